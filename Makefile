@@ -1,0 +1,42 @@
+# gmvh: `make demo` runs the whole job on the embedded default; `make test` runs lint, types, tests.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint typecheck pytest system-deps bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+system-deps:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian chromium for the browser test"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+
+demo: $(STAMP)
+	$(BIN)/gmvh demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check gmvh_core workbench tests
+	$(BIN)/ruff format --check gmvh_core workbench tests
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
+pytest: $(STAMP) system-deps
+	$(BIN)/pytest
+
+test: lint typecheck pytest
+
+bench: $(STAMP)
+	$(BIN)/gmvh bench sim
+	$(BIN)/gmvh bench track
+	$(BIN)/gmvh bench train
+	$(BIN)/gmvh bench workbench
+
+clean:
+	rm -rf $(VENV) demo_out

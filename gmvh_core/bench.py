@@ -1,0 +1,76 @@
+"""Benchmark results: merged into `bench/results.json` and the README's numbers table."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.io import atomic_write_json, atomic_write_text
+from gmvh_core.provenance import git_commit
+
+REPO = Path(__file__).resolve().parent.parent
+RESULTS = REPO / "bench" / "results.json"
+README = REPO / "README.md"
+BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
+    """This machine's float32 matmul throughput with torch (GFLOP/s, best of `repeats`)."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
+def record(section: str, command: str, numbers: dict[str, Any],
+           goals: dict[str, str] | None = None, results: Path = RESULTS,
+           readme: Path = README) -> dict[str, Any]:
+    """Store one benchmark section (its numbers, goals, command, commit) and refresh the README."""
+    all_results: dict[str, Any] = {}
+    if results.is_file():
+        all_results = json.loads(results.read_text())
+    entry = {"command": command, "commit": git_commit(), "date": time.strftime("%Y-%m-%d"),
+             "numbers": {k: _plain(v) for k, v in numbers.items()}, "goals": goals or {}}
+    all_results[section] = entry
+    atomic_write_json(results, all_results)
+    if readme.is_file():
+        _update_readme(readme, all_results)
+    return entry
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, float):
+        return round(v, 4)
+    return v
+
+
+def _update_readme(readme: Path, all_results: dict[str, Any]) -> None:
+    lines = [BEGIN, "| benchmark | number | value | goal | command |", "|---|---|---|---|---|"]
+    for section, entry in sorted(all_results.items()):
+        for key, value in entry["numbers"].items():
+            if isinstance(value, (dict, list)):
+                continue
+            goal = entry.get("goals", {}).get(key, "")
+            lines.append(f"| {section} | {key} | {value} | {goal} | `{entry['command']}` |")
+    lines.append(f"\nCommit of each section: see `bench/results.json`. {END}")
+    text = readme.read_text()
+    block = "\n".join(lines)
+    if BEGIN in text and END in text:
+        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text,
+                      flags=re.S)
+    else:
+        text += "\n## Numbers\n\n" + block + "\n"
+    atomic_write_text(readme, text)

@@ -1,0 +1,46 @@
+"""`gmvh bench {sim,track,train,workbench}`: each area's measurements, recorded in one place.
+
+An area provides a module with `add_arguments(parser)` and `run(args) -> (numbers, goals)`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import shlex
+import sys
+from typing import Any
+
+from gmvh_core.bench import record
+
+BENCHES = {
+    "sim": "gmvh_core.sim.bench",
+    "track": "gmvh_core.tracking.bench",
+    "train": "gmvh_core.learn.bench",
+    "workbench": "workbench.bench",
+}
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bench", help="run a benchmark; write bench/results.json and the README")
+    bsub = p.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    for name, module_name in BENCHES.items():
+        bp = bsub.add_parser(name, help=f"benchmark {name}")
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError:
+            continue
+        module.add_arguments(bp)
+        bp.set_defaults(func=_runner(name, module))
+
+
+def _runner(name: str, module: Any) -> Any:
+    def run(args: argparse.Namespace) -> int:
+        numbers, goals = module.run(args)
+        command = "gmvh " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        record(name, command, numbers, goals)
+        for k, v in numbers.items():
+            print(f"{name}.{k} = {v}")
+        return 0
+
+    return run

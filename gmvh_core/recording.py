@@ -1,0 +1,371 @@
+"""The clip and data-set format (docs/FORMAT.md): read, validate, write atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import shutil
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_dir, atomic_save_npz, atomic_write_json, atomic_write_text, read_json
+
+FORMAT_VERSION = 1
+VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.json", "truth.npz"
+DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
+FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
+EDGES = ("right", "left", "top", "bottom")
+TRUTH_KEYS = ("frame_t_s", "grain_xy", "grain_angle", "grain_visible", "grain_vertices",
+              "grain_radius_px", "probe_box_px")
+
+
+@dataclass
+class ClipMeta:
+    """Everything `meta.json` holds (one field per key; see docs/FORMAT.md)."""
+
+    clip_id: str
+    material: str
+    source: str  # "synthetic" or "real"
+    fps: float
+    width: int
+    height: int
+    n_frames: int
+    phase_start_s: float
+    phase_end_s: float
+    video_start_s: float = 0.0
+    depth_m: float | None = None
+    speed_mps: float | None = None
+    sim_speed_mps: float | None = None
+    seed: int | None = None
+    entry_edge: str = "right"
+    roi_px: list[int] | None = None
+    px_per_m: float | None = None
+    has_force: bool = True
+    material_params: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    format_version: int = FORMAT_VERSION
+
+    def frame_time(self, i: int | np.ndarray) -> Any:
+        """Time of frame `i` on the force's time axis."""
+        return self.video_start_s + np.asarray(i) / self.fps
+
+    def phase_frames(self) -> tuple[int, int]:
+        """First and one-past-last frame index inside the constant-velocity phase."""
+        first = math.ceil((self.phase_start_s - self.video_start_s) * self.fps - 1e-6)
+        last = math.floor((self.phase_end_s - self.video_start_s) * self.fps + 1e-6)
+        return max(first, 0), min(last + 1, self.n_frames)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {"format_version": d.pop("format_version"), **d}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any], where: Path) -> ClipMeta:
+        if not isinstance(d, dict):
+            raise GmvhError(where, "meta.json must hold a JSON object")
+        version = d.get("format_version")
+        if version != FORMAT_VERSION:
+            raise GmvhError(where, f"format version {version!r} is not supported "
+                                   f"(this gmvh reads version {FORMAT_VERSION})")
+        known = {f for f in cls.__dataclass_fields__}
+        required = {"clip_id", "material", "source", "fps", "width", "height", "n_frames",
+                    "phase_start_s", "phase_end_s"}
+        missing = sorted(required - d.keys())
+        if missing:
+            raise GmvhError(where, f"missing keys: {', '.join(missing)}")
+        unknown = sorted(d.keys() - known)
+        if unknown:
+            raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")
+        meta = cls(**d)
+        meta.validate(where)
+        return meta
+
+    def validate(self, where: Path | str) -> None:
+        if self.source not in ("synthetic", "real"):
+            raise GmvhError(where, f"source must be 'synthetic' or 'real', not {self.source!r}")
+        if not (self.fps > 0 and self.width > 0 and self.height > 0 and self.n_frames > 0):
+            raise GmvhError(where, "fps, width, height and n_frames must be positive")
+        if not self.phase_end_s > self.phase_start_s:
+            raise GmvhError(where, f"phase_end_s ({self.phase_end_s}) must exceed "
+                                   f"phase_start_s ({self.phase_start_s})")
+        if self.entry_edge not in EDGES:
+            raise GmvhError(where, f"entry_edge must be one of {EDGES}, not {self.entry_edge!r}")
+        if self.roi_px is not None:
+            check_roi(self.roi_px, self.width, self.height, where)
+
+
+def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) -> None:
+    x, y, w, h = (float(v) for v in roi)
+    if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
+        raise GmvhError(where, f"ROI {x:g},{y:g},{w:g},{h:g} is not inside the "
+                               f"{width}x{height} frame")
+
+
+@dataclass
+class Force:
+    """A force recording: times (s) and components (N); `resultant` = |(fx, fy)|."""
+
+    t_s: np.ndarray  # [K] float64, strictly increasing
+    fx_n: np.ndarray  # [K]
+    fy_n: np.ndarray  # [K]
+
+    @property
+    def resultant(self) -> np.ndarray:
+        return np.hypot(self.fx_n, self.fy_n)
+
+    def resample(self, t0: float, t1: float, n: int) -> np.ndarray:
+        """Resultant force linearly resampled on `n` points spanning [t0, t1]: [n] float32."""
+        if t0 < self.t_s[0] - 1e-9 or t1 > self.t_s[-1] + 1e-9:
+            raise GmvhError(None, f"force covers {self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s, "
+                                  f"not the phase {t0:.3f}..{t1:.3f} s")
+        return np.interp(np.linspace(t0, t1, n), self.t_s, self.resultant).astype(np.float32)
+
+
+def parse_force_csv(text: str, where: Path | str) -> Force:
+    """Parse and validate a `t_s,fx_n,fy_n` CSV."""
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise GmvhError(where, "empty force CSV")
+    header = tuple(c.strip() for c in rows[0])
+    if header != FORCE_COLUMNS:
+        raise GmvhError(where, f"header must be {','.join(FORCE_COLUMNS)}, got {','.join(header)}")
+    body = [r for r in rows[1:] if r]
+    if len(body) < 2:
+        raise GmvhError(where, "force CSV has fewer than 2 samples")
+    try:
+        arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
+    except ValueError as exc:
+        raise GmvhError(where, f"non-numeric value ({exc})") from None
+    except TypeError:
+        raise GmvhError(where, "ragged rows") from None
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        bad = next(i for i, r in enumerate(body) if len(r) != 3)
+        raise GmvhError(where, f"row {bad + 2} has {len(body[bad])} columns, expected 3 "
+                               "(truncated file?)")
+    if not np.isfinite(arr).all():
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise GmvhError(where, f"row {bad + 2} has a NaN or infinite value")
+    dt = np.diff(arr[:, 0])
+    if (dt <= 0).any():
+        bad = int(np.flatnonzero(dt <= 0)[0])
+        raise GmvhError(where, f"time is not strictly increasing at row {bad + 3}")
+    return Force(t_s=arr[:, 0], fx_n=arr[:, 1], fy_n=arr[:, 2])
+
+
+def format_force_csv(force: Force) -> str:
+    out = io.StringIO()
+    out.write(",".join(FORCE_COLUMNS) + "\n")
+    for t, fx, fy in zip(force.t_s, force.fx_n, force.fy_n, strict=True):
+        out.write(f"{t:.6f},{fx:.6g},{fy:.6g}\n")
+    return out.getvalue()
+
+
+@dataclass
+class Clip:
+    """One recording on disk; arrays are loaded on demand."""
+
+    path: Path
+    meta: ClipMeta
+
+    @property
+    def video_path(self) -> Path:
+        return self.path / VIDEO_NAME
+
+    @property
+    def force_path(self) -> Path:
+        return self.path / FORCE_NAME
+
+    @property
+    def truth_path(self) -> Path:
+        return self.path / TRUTH_NAME
+
+    @property
+    def material(self) -> str:
+        return self.meta.material
+
+    @property
+    def clip_id(self) -> str:
+        return self.meta.clip_id
+
+    @property
+    def key(self) -> str:
+        """`material/clip`: the clip's place in a data set (and in a tracks folder)."""
+        return f"{self.meta.material}/{self.meta.clip_id}"
+
+    def load_force(self) -> Force:
+        if not self.meta.has_force:
+            raise GmvhError(self.path, "clip has no force recording (video only)")
+        try:
+            text = self.force_path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise GmvhError(self.force_path, "file not found") from None
+        return parse_force_csv(text, self.force_path)
+
+    def phase_force(self, n: int = 405) -> np.ndarray:
+        """Resultant force over the constant-velocity phase, resampled to `n` samples."""
+        try:
+            return self.load_force().resample(self.meta.phase_start_s, self.meta.phase_end_s, n)
+        except GmvhError as exc:
+            raise GmvhError(self.force_path, exc.problem) from None
+
+    def load_truth(self) -> dict[str, np.ndarray]:
+        if not self.truth_path.is_file():
+            raise GmvhError(self.truth_path, "no ground truth (only synthetic clips have it)")
+        try:
+            with np.load(self.truth_path, allow_pickle=False) as z:
+                truth = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise GmvhError(self.truth_path, f"unreadable ({exc})") from None
+        validate_truth(truth, self.meta, self.truth_path)
+        return truth
+
+
+def validate_truth(truth: dict[str, np.ndarray], meta: ClipMeta, where: Path | str) -> None:
+    missing = [k for k in TRUTH_KEYS if k not in truth]
+    if missing:
+        raise GmvhError(where, f"missing arrays: {', '.join(missing)}")
+    f, g = truth["grain_xy"].shape[:2]
+    expect = {"frame_t_s": (f,), "grain_xy": (f, g, 2), "grain_angle": (f, g),
+              "grain_visible": (f, g), "grain_radius_px": (g,), "probe_box_px": (f, 4)}
+    for k, shape in expect.items():
+        if truth[k].shape != shape:
+            raise GmvhError(where, f"{k} has shape {truth[k].shape}, expected {shape}")
+    gv = truth["grain_vertices"]
+    if gv.ndim != 3 or gv.shape[0] != g or gv.shape[2] != 2:
+        raise GmvhError(where, f"grain_vertices has shape {gv.shape}, expected ({g}, V, 2)")
+    if f != meta.n_frames:
+        raise GmvhError(where, f"{f} frames of truth but the video has {meta.n_frames}")
+
+
+def load_clip(path: str | Path, check_video: bool = True) -> Clip:
+    """Load and validate one clip folder (meta, presence of files, video header)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise GmvhError(path, "clip folder not found")
+    meta = ClipMeta.from_json(read_json(path / META_NAME), path / META_NAME)
+    clip = Clip(path=path, meta=meta)
+    if meta.has_force and not clip.force_path.is_file():
+        raise GmvhError(clip.force_path, "file not found (meta.json says has_force)")
+    if check_video:
+        from gmvh_core.video import probe_video
+
+        info = probe_video(clip.video_path)
+        if (info.width, info.height) != (meta.width, meta.height):
+            raise GmvhError(clip.video_path, f"video is {info.width}x{info.height}, "
+                                             f"meta.json says {meta.width}x{meta.height}")
+        if info.n_frames < meta.n_frames:
+            raise GmvhError(clip.video_path, f"video has {info.n_frames} frames, meta.json says "
+                                             f"{meta.n_frames} (truncated?)")
+    return clip
+
+
+def write_clip(data_root: str | Path, meta: ClipMeta, frames: Iterable[np.ndarray] | Path,
+               force: Force | None, truth: dict[str, np.ndarray] | None = None,
+               crf: int = 23) -> Clip:
+    """Write a clip folder atomically: `frames` are RGB arrays, or the path of an MP4 to copy."""
+    from gmvh_core.video import write_video
+
+    meta.has_force = force is not None
+    dest = Path(data_root) / meta.material / meta.clip_id
+    meta.validate(dest / META_NAME)
+    with atomic_dir(dest) as tmp:
+        if isinstance(frames, Path):
+            shutil.copyfile(frames, tmp / VIDEO_NAME)
+        else:
+            n = write_video(tmp / VIDEO_NAME, frames, meta.fps, crf=crf)
+            if n != meta.n_frames:
+                raise GmvhError(dest, f"wrote {n} frames, meta says {meta.n_frames}")
+        if force is not None:
+            atomic_write_text(tmp / FORCE_NAME, format_force_csv(force))
+        if truth is not None:
+            validate_truth(truth, meta, tmp / TRUTH_NAME)
+            atomic_save_npz(tmp / TRUTH_NAME, **truth)
+        atomic_write_json(tmp / META_NAME, meta.to_json())
+    return Clip(path=dest, meta=meta)
+
+
+def clip_exists(data_root: str | Path, material: str, clip_id: str) -> bool:
+    """True when a complete clip folder is there (meta.json is written last)."""
+    return (Path(data_root) / material / clip_id / META_NAME).is_file()
+
+
+@dataclass
+class Dataset:
+    """A data set folder: its clips (sorted by material, clip) and its catalog file."""
+
+    root: Path
+    clips: list[Clip]
+
+    @property
+    def catalog_path(self) -> Path:
+        return self.root / CATALOG_NAME
+
+    @property
+    def materials(self) -> list[str]:
+        return sorted({c.material for c in self.clips})
+
+    def by_material(self) -> dict[str, list[Clip]]:
+        out: dict[str, list[Clip]] = {}
+        for c in self.clips:
+            out.setdefault(c.material, []).append(c)
+        return out
+
+    def clip(self, key: str) -> Clip:
+        for c in self.clips:
+            if c.key == key:
+                return c
+        raise GmvhError(self.root, f"no clip {key!r} in this data set")
+
+
+def init_dataset(root: str | Path, catalog_text: str | None = None) -> Path:
+    """Create (or check) a data set folder; write its catalog if given and not yet there."""
+    root = Path(root)
+    marker = root / DATASET_NAME
+    if marker.is_file():
+        _check_dataset_version(marker)
+    else:
+        from gmvh_core import __version__
+
+        atomic_write_json(marker, {"format_version": FORMAT_VERSION,
+                                   "created_by": f"gmvh {__version__}"})
+    if catalog_text is not None and not (root / CATALOG_NAME).is_file():
+        atomic_write_text(root / CATALOG_NAME, catalog_text)
+    return root
+
+
+def _check_dataset_version(marker: Path) -> None:
+    info = read_json(marker)
+    version = info.get("format_version") if isinstance(info, dict) else None
+    if version != FORMAT_VERSION:
+        raise GmvhError(marker, f"data set format version {version!r} is not supported "
+                                f"(this gmvh reads version {FORMAT_VERSION})")
+
+
+def load_dataset(root: str | Path, check_video: bool = False,
+                 materials: Iterable[str] | None = None) -> Dataset:
+    """Load and validate a data set folder `DATA/<material>/<clip>/`."""
+    root = Path(root)
+    if not root.is_dir():
+        raise GmvhError(root, "data set folder not found")
+    marker = root / DATASET_NAME
+    if not marker.is_file():
+        raise GmvhError(root, f"not a gmvh data set (no {DATASET_NAME})")
+    _check_dataset_version(marker)
+    wanted = set(materials) if materials is not None else None
+    clips = []
+    for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
+        clip = load_clip(meta_path.parent, check_video=check_video)
+        if clip.material != meta_path.parent.parent.name:
+            raise GmvhError(meta_path, f"material {clip.material!r} does not match its folder "
+                                       f"{meta_path.parent.parent.name!r}")
+        if wanted is None or clip.material in wanted:
+            clips.append(clip)
+    if not clips:
+        raise GmvhError(root, "data set holds no clips")
+    return Dataset(root=root, clips=clips)

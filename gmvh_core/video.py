@@ -1,0 +1,98 @@
+"""Reading and writing H.264 MP4 video with PyAV (RGB uint8 frames, H x W x 3)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    width: int
+    height: int
+    fps: float
+    n_frames: int
+
+
+def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 23) -> int:
+    """Encode RGB frames (H x W x 3 uint8) as browser-playable H.264; returns the frame count.
+
+    Writes `path` directly: callers write into a temporary clip folder that is renamed whole.
+    """
+    path = Path(path)
+    n = 0
+    with av.open(str(path), mode="w") as container:
+        stream = None
+        for frame in frames:
+            if stream is None:
+                h, w = frame.shape[:2]
+                rate = Fraction(fps).limit_denominator(1001)
+                stream = container.add_stream("libx264", rate=rate)
+                stream.width, stream.height = w - w % 2, h - h % 2
+                stream.pix_fmt = "yuv420p"
+                stream.options = {"preset": "veryfast", "bf": "0", "crf": str(crf)}
+            img = np.ascontiguousarray(frame[: stream.height, : stream.width, :3])
+            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                container.mux(packet)
+            n += 1
+        if stream is None:
+            raise GmvhError(path, "no frames to write")
+        for packet in stream.encode():
+            container.mux(packet)
+    return n
+
+
+def probe_video(path: str | Path) -> VideoInfo:
+    """Resolution, frame rate and frame count of a video, or a GmvhError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise GmvhError(path, "video file not found")
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise GmvhError(path, "no video stream in file")
+            s = container.streams.video[0]
+            fps = float(s.average_rate or s.guessed_rate or 0)
+            n = s.frames
+            if n == 0:  # container does not say: count by demuxing (cheap, no decode)
+                n = sum(1 for p in container.demux(s) if p.size > 0)
+            return VideoInfo(width=s.codec_context.width, height=s.codec_context.height,
+                             fps=fps, n_frames=int(n))
+    except av.error.FFmpegError as exc:
+        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def iter_frames(path: str | Path, start: int = 0, stop: int | None = None,
+                gray: bool = False) -> Iterator[np.ndarray]:
+    """Decode frames `start <= i < stop` as RGB (H x W x 3) or gray (H x W) uint8 arrays."""
+    path = Path(path)
+    if not path.is_file():
+        raise GmvhError(path, "video file not found")
+    fmt = "gray" if gray else "rgb24"
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            for i, frame in enumerate(container.decode(stream)):
+                if stop is not None and i >= stop:
+                    break
+                if i >= start:
+                    yield frame.to_ndarray(format=fmt)
+    except av.error.FFmpegError as exc:
+        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def read_frames(path: str | Path, start: int = 0, stop: int | None = None,
+                gray: bool = False) -> np.ndarray:
+    """All frames in `[start, stop)` as one array: F x H x W x 3 (or F x H x W if gray)."""
+    frames = list(iter_frames(path, start, stop, gray))
+    if not frames:
+        raise GmvhError(path, f"no decodable frames in range [{start}, {stop})")
+    return np.stack(frames)

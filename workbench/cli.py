@@ -1,0 +1,60 @@
+"""The `gmvh` command: the one place that sees both packages.
+
+Each area contributes subcommands through a module with `register(subparsers)`; each
+`register` adds parsers whose `func` default takes the parsed arguments and returns an exit
+code. User errors (GmvhError) become one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from gmvh_core.errors import GmvhError
+
+COMMAND_MODULES = (
+    "gmvh_core.sim.command",  # simulate, materials, physics
+    "gmvh_core.ingest",  # ingest
+    "gmvh_core.tracking.command",  # track
+    "gmvh_core.learn.command",  # train, evaluate, embed, estimate
+    "gmvh_core.pipeline",  # reproduce, demo
+    "workbench.app",  # workbench
+    "gmvh_core.benchcmd",  # bench
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gmvh", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name is not None and name.startswith(exc.name):
+                continue  # area not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except GmvhError as exc:
+        print(f"gmvh: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gmvh: interrupted; finished results are kept, nothing half-written",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
