@@ -1,0 +1,1 @@
+"""Point tracking on clips: ROI grid with row re-seeding, backends, diagnostics."""

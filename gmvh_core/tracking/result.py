@@ -1,0 +1,80 @@
+"""The tracking result of one clip and its on-disk form `TRACKS/<material>/<clip>/tracks.npz`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_save_npz
+
+TRACKS_NAME, QUALITY_NAME = "tracks.npz", "quality.json"
+
+
+@dataclass
+class TrackResult:
+    """Tracked ROI grid of one clip. T time steps, R rows (m + dm), N points per row."""
+
+    points: np.ndarray  # float32 [2, T, R, N] pixels (x, y); NaN where not alive
+    visible: np.ndarray  # bool [T, R, N]
+    frame_index: np.ndarray  # int32 [T] video frame of each step
+    row_start_step: np.ndarray  # int32 [R] step at which each row was seeded
+    fb_error: np.ndarray  # float32 [T, R, N] forward-backward error (px), NaN where not alive
+    app_error: np.ndarray  # float32 [T, R, N] appearance error (0..1), NaN where not alive
+    roi: np.ndarray  # int32 [4] x, y, w, h
+    config: dict[str, Any]  # tracking config (backend, grid, schedule, ...)
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return tuple(self.points.shape)  # type: ignore[return-value]
+
+    def validate(self, where: Path | str = "tracks") -> None:
+        if self.points.ndim != 4 or self.points.shape[0] != 2:
+            raise GmvhError(where, f"points have shape {self.points.shape}, expected (2, T, R, N)")
+        _, t, r, n = self.points.shape
+        expect = {"visible": (t, r, n), "frame_index": (t,), "row_start_step": (r,),
+                  "fb_error": (t, r, n), "app_error": (t, r, n), "roi": (4,)}
+        for name, shape in expect.items():
+            if getattr(self, name).shape != shape:
+                raise GmvhError(where, f"{name} has shape {getattr(self, name).shape}, "
+                                       f"expected {shape}")
+
+    def save(self, path: str | Path) -> Path:
+        self.validate(path)
+        return atomic_save_npz(
+            path, points=self.points.astype(np.float32), visible=self.visible.astype(bool),
+            frame_index=self.frame_index.astype(np.int32),
+            row_start_step=self.row_start_step.astype(np.int32),
+            fb_error=self.fb_error.astype(np.float32), app_error=self.app_error.astype(np.float32),
+            roi=np.asarray(self.roi, dtype=np.int32),
+            config_json=np.array(json.dumps(self.config, sort_keys=True)))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrackResult:
+        path = Path(path)
+        if not path.is_file():
+            raise GmvhError(path, "tracks file not found (run `gmvh track` first)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise GmvhError(path, f"unreadable tracks file ({exc})") from None
+        missing = [k for k in ("points", "visible", "frame_index", "row_start_step", "fb_error",
+                               "app_error", "roi", "config_json") if k not in arrays]
+        if missing:
+            raise GmvhError(path, f"missing arrays: {', '.join(missing)}")
+        result = cls(points=arrays["points"], visible=arrays["visible"],
+                     frame_index=arrays["frame_index"], row_start_step=arrays["row_start_step"],
+                     fb_error=arrays["fb_error"], app_error=arrays["app_error"],
+                     roi=arrays["roi"], config=json.loads(str(arrays["config_json"])))
+        result.validate(path)
+        return result
+
+
+def tracks_path(tracks_root: str | Path, material: str, clip_id: str) -> Path:
+    """Where the tracks of `DATA/<material>/<clip_id>` live under a tracks folder."""
+    return Path(tracks_root) / material / clip_id / TRACKS_NAME
