@@ -18,7 +18,8 @@ COMMAND_MODULES = (
     "gmvh_core.sim.command",  # simulate, materials, physics
     "gmvh_core.ingest",  # ingest
     "gmvh_core.tracking.command",  # track
-    "gmvh_core.learn.command",  # train, evaluate, embed, estimate
+    "gmvh_core.learn.command",  # train, evaluate
+    "gmvh_core.analysis.command",  # embed, estimate, analyze
     "gmvh_core.pipeline",  # reproduce, demo
     "workbench.app",  # workbench
     "gmvh_core.benchcmd",  # bench

@@ -1,0 +1,80 @@
+"""Run one function over many tasks: in-process, local processes, or Ray (optional extra)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+from gmvh_core.errors import GmvhError
+
+T = TypeVar("T")
+R = TypeVar("R")
+EXECUTORS = ("process", "ray")
+log = logging.getLogger(__name__)
+
+
+def map_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int = 1,
+              executor: str = "process", desc: str = "tasks",
+              on_result: Callable[[T, R], None] | None = None) -> list[R]:
+    """Apply `fn` (a top-level, picklable function) to every task; results in task order.
+
+    `workers <= 1` runs in this process. `executor="ray"` hands the same function to Ray
+    (`pip install gmvh[ray]`; connects to `RAY_ADDRESS` or starts a local cluster).
+    `on_result` is called in this process as each task finishes (e.g. to log progress).
+    """
+    if executor not in EXECUTORS:
+        raise GmvhError(None, f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+    if executor == "ray":
+        return _map_ray(fn, tasks, workers, desc, on_result)
+    results: list[Any] = [None] * len(tasks)
+    bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=len(tasks) == 0)
+    if workers <= 1 or len(tasks) <= 1:
+        for i, task in enumerate(tasks):
+            results[i] = fn(task)
+            if on_result:
+                on_result(task, results[i])
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                results[i] = fut.result()
+                if on_result:
+                    on_result(tasks[i], results[i])
+                bar.update()
+    bar.close()
+    return results
+
+
+def _map_ray(fn: Callable[[T], R], tasks: Sequence[T], workers: int, desc: str,
+             on_result: Callable[[T, R], None] | None) -> list[R]:
+    try:
+        import ray
+    except ImportError:
+        raise GmvhError(None, "executor 'ray' needs Ray: pip install 'gmvh[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(fn)
+        refs = [remote.remote(task) for task in tasks]
+        index = {ref: i for i, ref in enumerate(refs)}
+        results: list[Any] = [None] * len(tasks)
+        pending = list(refs)
+        with tqdm(total=len(tasks), desc=desc, unit="task") as bar:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                i = index[done[0]]
+                results[i] = ray.get(done[0])
+                if on_result:
+                    on_result(tasks[i], results[i])
+                bar.update()
+        return results
+    finally:
+        if started:
+            ray.shutdown()
