@@ -33,15 +33,25 @@ def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def record(section: str, command: str, numbers: dict[str, Any],
-           goals: dict[str, str] | None = None, results: Path = RESULTS,
-           readme: Path = README) -> dict[str, Any]:
+def record(
+    section: str,
+    command: str,
+    numbers: dict[str, Any],
+    goals: dict[str, str] | None = None,
+    results: Path = RESULTS,
+    readme: Path = README,
+) -> dict[str, Any]:
     """Store one benchmark section (its numbers, goals, command, commit) and refresh the README."""
     all_results: dict[str, Any] = {}
     if results.is_file():
         all_results = json.loads(results.read_text())
-    entry = {"command": command, "commit": git_commit(), "date": time.strftime("%Y-%m-%d"),
-             "numbers": {k: _plain(v) for k, v in numbers.items()}, "goals": goals or {}}
+    entry = {
+        "command": command,
+        "commit": git_commit(),
+        "date": time.strftime("%Y-%m-%d"),
+        "numbers": {k: _plain(v) for k, v in numbers.items()},
+        "goals": goals or {},
+    }
     all_results[section] = entry
     atomic_write_json(results, all_results)
     if readme.is_file():
@@ -69,8 +79,7 @@ def _update_readme(readme: Path, all_results: dict[str, Any]) -> None:
     text = readme.read_text()
     block = "\n".join(lines)
     if BEGIN in text and END in text:
-        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text,
-                      flags=re.S)
+        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text, flags=re.S)
     else:
         text += "\n## Numbers\n\n" + block + "\n"
     atomic_write_text(readme, text)

@@ -17,9 +17,14 @@ EXECUTORS = ("process", "ray")
 log = logging.getLogger(__name__)
 
 
-def map_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int = 1,
-              executor: str = "process", desc: str = "tasks",
-              on_result: Callable[[T, R], None] | None = None) -> list[R]:
+def map_tasks(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    workers: int = 1,
+    executor: str = "process",
+    desc: str = "tasks",
+    on_result: Callable[[T, R], None] | None = None,
+) -> list[R]:
     """Apply `fn` (a top-level, picklable function) to every task; results in task order.
 
     `workers <= 1` runs in this process. `executor="ray"` hands the same function to Ray
@@ -51,8 +56,13 @@ def map_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int = 1,
     return results
 
 
-def _map_ray(fn: Callable[[T], R], tasks: Sequence[T], workers: int, desc: str,
-             on_result: Callable[[T, R], None] | None) -> list[R]:
+def _map_ray(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    workers: int,
+    desc: str,
+    on_result: Callable[[T, R], None] | None,
+) -> list[R]:
     try:
         import ray
     except ImportError:

@@ -9,8 +9,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
-_PACKAGES = ("gmvh", "numpy", "scipy", "torch", "pymunk", "av", "opencv-python-headless",
-             "rerun-sdk", "viser", "matplotlib")
+_PACKAGES = (
+    "gmvh",
+    "numpy",
+    "scipy",
+    "torch",
+    "pymunk",
+    "av",
+    "opencv-python-headless",
+    "rerun-sdk",
+    "viser",
+    "matplotlib",
+)
 
 
 def package_versions() -> dict[str, str]:
@@ -27,15 +37,30 @@ def git_commit(repo: Path | None = None) -> str:
     """The commit of the gmvh source tree, with `+dirty` when it has uncommitted changes."""
     where = repo or Path(__file__).resolve().parent.parent
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True,
-                             text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=where, capture_output=True, text=True, timeout=10).stdout
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout
         return sha + ("+dirty" if dirty.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
 
 def provenance() -> dict[str, Any]:
-    return {"packages": package_versions(), "git_commit": git_commit(),
-            "command": sys.argv, "platform": platform.platform()}
+    return {
+        "packages": package_versions(),
+        "git_commit": git_commit(),
+        "command": sys.argv,
+        "platform": platform.platform(),
+    }

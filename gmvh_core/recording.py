@@ -14,15 +14,28 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_dir, atomic_save_npz, atomic_write_json, atomic_write_text, read_json
+from gmvh_core.io import (
+    atomic_dir,
+    atomic_save_npz,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+)
 
 FORMAT_VERSION = 1
 VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.json", "truth.npz"
 DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
 FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
 EDGES = ("right", "left", "top", "bottom")
-TRUTH_KEYS = ("frame_t_s", "grain_xy", "grain_angle", "grain_visible", "grain_vertices",
-              "grain_radius_px", "probe_box_px")
+TRUTH_KEYS = (
+    "frame_t_s",
+    "grain_xy",
+    "grain_angle",
+    "grain_visible",
+    "grain_vertices",
+    "grain_radius_px",
+    "probe_box_px",
+)
 
 
 @dataclass
@@ -71,11 +84,23 @@ class ClipMeta:
             raise GmvhError(where, "meta.json must hold a JSON object")
         version = d.get("format_version")
         if version != FORMAT_VERSION:
-            raise GmvhError(where, f"format version {version!r} is not supported "
-                                   f"(this gmvh reads version {FORMAT_VERSION})")
+            raise GmvhError(
+                where,
+                f"format version {version!r} is not supported "
+                f"(this gmvh reads version {FORMAT_VERSION})",
+            )
         known = {f for f in cls.__dataclass_fields__}
-        required = {"clip_id", "material", "source", "fps", "width", "height", "n_frames",
-                    "phase_start_s", "phase_end_s"}
+        required = {
+            "clip_id",
+            "material",
+            "source",
+            "fps",
+            "width",
+            "height",
+            "n_frames",
+            "phase_start_s",
+            "phase_end_s",
+        }
         missing = sorted(required - d.keys())
         if missing:
             raise GmvhError(where, f"missing keys: {', '.join(missing)}")
@@ -92,8 +117,11 @@ class ClipMeta:
         if not (self.fps > 0 and self.width > 0 and self.height > 0 and self.n_frames > 0):
             raise GmvhError(where, "fps, width, height and n_frames must be positive")
         if not self.phase_end_s > self.phase_start_s:
-            raise GmvhError(where, f"phase_end_s ({self.phase_end_s}) must exceed "
-                                   f"phase_start_s ({self.phase_start_s})")
+            raise GmvhError(
+                where,
+                f"phase_end_s ({self.phase_end_s}) must exceed "
+                f"phase_start_s ({self.phase_start_s})",
+            )
         if self.entry_edge not in EDGES:
             raise GmvhError(where, f"entry_edge must be one of {EDGES}, not {self.entry_edge!r}")
         if self.roi_px is not None:
@@ -103,8 +131,9 @@ class ClipMeta:
 def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) -> None:
     x, y, w, h = (float(v) for v in roi)
     if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
-        raise GmvhError(where, f"ROI {x:g},{y:g},{w:g},{h:g} is not inside the "
-                               f"{width}x{height} frame")
+        raise GmvhError(
+            where, f"ROI {x:g},{y:g},{w:g},{h:g} is not inside the {width}x{height} frame"
+        )
 
 
 @dataclass
@@ -122,8 +151,11 @@ class Force:
     def resample(self, t0: float, t1: float, n: int) -> np.ndarray:
         """Resultant force linearly resampled on `n` points spanning [t0, t1]: [n] float32."""
         if t0 < self.t_s[0] - 1e-9 or t1 > self.t_s[-1] + 1e-9:
-            raise GmvhError(None, f"force covers {self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s, "
-                                  f"not the phase {t0:.3f}..{t1:.3f} s")
+            raise GmvhError(
+                None,
+                f"force covers {self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s, "
+                f"not the phase {t0:.3f}..{t1:.3f} s",
+            )
         return np.interp(np.linspace(t0, t1, n), self.t_s, self.resultant).astype(np.float32)
 
 
@@ -146,8 +178,9 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
         raise GmvhError(where, "ragged rows") from None
     if arr.ndim != 2 or arr.shape[1] != 3:
         bad = next(i for i, r in enumerate(body) if len(r) != 3)
-        raise GmvhError(where, f"row {bad + 2} has {len(body[bad])} columns, expected 3 "
-                               "(truncated file?)")
+        raise GmvhError(
+            where, f"row {bad + 2} has {len(body[bad])} columns, expected 3 (truncated file?)"
+        )
     if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise GmvhError(where, f"row {bad + 2} has a NaN or infinite value")
@@ -231,8 +264,14 @@ def validate_truth(truth: dict[str, np.ndarray], meta: ClipMeta, where: Path | s
     if missing:
         raise GmvhError(where, f"missing arrays: {', '.join(missing)}")
     f, g = truth["grain_xy"].shape[:2]
-    expect = {"frame_t_s": (f,), "grain_xy": (f, g, 2), "grain_angle": (f, g),
-              "grain_visible": (f, g), "grain_radius_px": (g,), "probe_box_px": (f, 4)}
+    expect = {
+        "frame_t_s": (f,),
+        "grain_xy": (f, g, 2),
+        "grain_angle": (f, g),
+        "grain_visible": (f, g),
+        "grain_radius_px": (g,),
+        "probe_box_px": (f, 4),
+    }
     for k, shape in expect.items():
         if truth[k].shape != shape:
             raise GmvhError(where, f"{k} has shape {truth[k].shape}, expected {shape}")
@@ -257,17 +296,26 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
 
         info = probe_video(clip.video_path)
         if (info.width, info.height) != (meta.width, meta.height):
-            raise GmvhError(clip.video_path, f"video is {info.width}x{info.height}, "
-                                             f"meta.json says {meta.width}x{meta.height}")
+            raise GmvhError(
+                clip.video_path,
+                f"video is {info.width}x{info.height}, meta.json says {meta.width}x{meta.height}",
+            )
         if info.n_frames < meta.n_frames:
-            raise GmvhError(clip.video_path, f"video has {info.n_frames} frames, meta.json says "
-                                             f"{meta.n_frames} (truncated?)")
+            raise GmvhError(
+                clip.video_path,
+                f"video has {info.n_frames} frames, meta.json says {meta.n_frames} (truncated?)",
+            )
     return clip
 
 
-def write_clip(data_root: str | Path, meta: ClipMeta, frames: Iterable[np.ndarray] | Path,
-               force: Force | None, truth: dict[str, np.ndarray] | None = None,
-               crf: int = 23) -> Clip:
+def write_clip(
+    data_root: str | Path,
+    meta: ClipMeta,
+    frames: Iterable[np.ndarray] | Path,
+    force: Force | None,
+    truth: dict[str, np.ndarray] | None = None,
+    crf: int = 23,
+) -> Clip:
     """Write a clip folder atomically: `frames` are RGB arrays, or the path of an MP4 to copy."""
     from gmvh_core.video import write_video
 
@@ -332,8 +380,9 @@ def init_dataset(root: str | Path, catalog_text: str | None = None) -> Path:
     else:
         from gmvh_core import __version__
 
-        atomic_write_json(marker, {"format_version": FORMAT_VERSION,
-                                   "created_by": f"gmvh {__version__}"})
+        atomic_write_json(
+            marker, {"format_version": FORMAT_VERSION, "created_by": f"gmvh {__version__}"}
+        )
     if catalog_text is not None and not (root / CATALOG_NAME).is_file():
         atomic_write_text(root / CATALOG_NAME, catalog_text)
     return root
@@ -343,12 +392,16 @@ def _check_dataset_version(marker: Path) -> None:
     info = read_json(marker)
     version = info.get("format_version") if isinstance(info, dict) else None
     if version != FORMAT_VERSION:
-        raise GmvhError(marker, f"data set format version {version!r} is not supported "
-                                f"(this gmvh reads version {FORMAT_VERSION})")
+        raise GmvhError(
+            marker,
+            f"data set format version {version!r} is not supported "
+            f"(this gmvh reads version {FORMAT_VERSION})",
+        )
 
 
-def load_dataset(root: str | Path, check_video: bool = False,
-                 materials: Iterable[str] | None = None) -> Dataset:
+def load_dataset(
+    root: str | Path, check_video: bool = False, materials: Iterable[str] | None = None
+) -> Dataset:
     """Load and validate a data set folder `DATA/<material>/<clip>/`."""
     root = Path(root)
     if not root.is_dir():
@@ -362,8 +415,11 @@ def load_dataset(root: str | Path, check_video: bool = False,
     for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
         clip = load_clip(meta_path.parent, check_video=check_video)
         if clip.material != meta_path.parent.parent.name:
-            raise GmvhError(meta_path, f"material {clip.material!r} does not match its folder "
-                                       f"{meta_path.parent.parent.name!r}")
+            raise GmvhError(
+                meta_path,
+                f"material {clip.material!r} does not match its folder "
+                f"{meta_path.parent.parent.name!r}",
+            )
         if wanted is None or clip.material in wanted:
             clips.append(clip)
     if not clips:

@@ -63,14 +63,16 @@ def probe_video(path: str | Path) -> VideoInfo:
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
                 n = sum(1 for p in container.demux(s) if p.size > 0)
-            return VideoInfo(width=s.codec_context.width, height=s.codec_context.height,
-                             fps=fps, n_frames=int(n))
+            return VideoInfo(
+                width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)
+            )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
-def iter_frames(path: str | Path, start: int = 0, stop: int | None = None,
-                gray: bool = False) -> Iterator[np.ndarray]:
+def iter_frames(
+    path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False
+) -> Iterator[np.ndarray]:
     """Decode frames `start <= i < stop` as RGB (H x W x 3) or gray (H x W) uint8 arrays."""
     path = Path(path)
     if not path.is_file():
@@ -89,8 +91,9 @@ def iter_frames(path: str | Path, start: int = 0, stop: int | None = None,
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
-def read_frames(path: str | Path, start: int = 0, stop: int | None = None,
-                gray: bool = False) -> np.ndarray:
+def read_frames(
+    path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False
+) -> np.ndarray:
     """All frames in `[start, stop)` as one array: F x H x W x 3 (or F x H x W if gray)."""
     frames = list(iter_frames(path, start, stop, gray))
     if not frames:

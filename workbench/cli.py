@@ -44,16 +44,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     try:
         return int(args.func(args) or 0)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("gmvh: interrupted; finished results are kept, nothing half-written",
-              file=sys.stderr)
+        print("gmvh: interrupted; finished results are kept, nothing half-written", file=sys.stderr)
         return 130
 
 

@@ -30,28 +30,40 @@ class TrackResult:
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
-        return tuple(self.points.shape)  # type: ignore[return-value]
+        p = self.points.shape
+        return (p[0], p[1], p[2], p[3])
 
     def validate(self, where: Path | str = "tracks") -> None:
         if self.points.ndim != 4 or self.points.shape[0] != 2:
             raise GmvhError(where, f"points have shape {self.points.shape}, expected (2, T, R, N)")
         _, t, r, n = self.points.shape
-        expect = {"visible": (t, r, n), "frame_index": (t,), "row_start_step": (r,),
-                  "fb_error": (t, r, n), "app_error": (t, r, n), "roi": (4,)}
+        expect = {
+            "visible": (t, r, n),
+            "frame_index": (t,),
+            "row_start_step": (r,),
+            "fb_error": (t, r, n),
+            "app_error": (t, r, n),
+            "roi": (4,),
+        }
         for name, shape in expect.items():
             if getattr(self, name).shape != shape:
-                raise GmvhError(where, f"{name} has shape {getattr(self, name).shape}, "
-                                       f"expected {shape}")
+                raise GmvhError(
+                    where, f"{name} has shape {getattr(self, name).shape}, expected {shape}"
+                )
 
     def save(self, path: str | Path) -> Path:
         self.validate(path)
         return atomic_save_npz(
-            path, points=self.points.astype(np.float32), visible=self.visible.astype(bool),
+            path,
+            points=self.points.astype(np.float32),
+            visible=self.visible.astype(bool),
             frame_index=self.frame_index.astype(np.int32),
             row_start_step=self.row_start_step.astype(np.int32),
-            fb_error=self.fb_error.astype(np.float32), app_error=self.app_error.astype(np.float32),
+            fb_error=self.fb_error.astype(np.float32),
+            app_error=self.app_error.astype(np.float32),
             roi=np.asarray(self.roi, dtype=np.int32),
-            config_json=np.array(json.dumps(self.config, sort_keys=True)))
+            config_json=np.array(json.dumps(self.config, sort_keys=True)),
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> TrackResult:
@@ -63,14 +75,32 @@ class TrackResult:
                 arrays = {k: z[k] for k in z.files}
         except (OSError, ValueError) as exc:
             raise GmvhError(path, f"unreadable tracks file ({exc})") from None
-        missing = [k for k in ("points", "visible", "frame_index", "row_start_step", "fb_error",
-                               "app_error", "roi", "config_json") if k not in arrays]
+        missing = [
+            k
+            for k in (
+                "points",
+                "visible",
+                "frame_index",
+                "row_start_step",
+                "fb_error",
+                "app_error",
+                "roi",
+                "config_json",
+            )
+            if k not in arrays
+        ]
         if missing:
             raise GmvhError(path, f"missing arrays: {', '.join(missing)}")
-        result = cls(points=arrays["points"], visible=arrays["visible"],
-                     frame_index=arrays["frame_index"], row_start_step=arrays["row_start_step"],
-                     fb_error=arrays["fb_error"], app_error=arrays["app_error"],
-                     roi=arrays["roi"], config=json.loads(str(arrays["config_json"])))
+        result = cls(
+            points=arrays["points"],
+            visible=arrays["visible"],
+            frame_index=arrays["frame_index"],
+            row_start_step=arrays["row_start_step"],
+            fb_error=arrays["fb_error"],
+            app_error=arrays["app_error"],
+            roi=arrays["roi"],
+            config=json.loads(str(arrays["config_json"])),
+        )
         result.validate(path)
         return result
 
