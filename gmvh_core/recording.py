@@ -170,17 +170,15 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
     body = [r for r in rows[1:] if r]
     if len(body) < 2:
         raise GmvhError(where, "force CSV has fewer than 2 samples")
+    for i, r in enumerate(body):
+        if len(r) != 3:
+            raise GmvhError(
+                where, f"row {i + 2} has {len(r)} columns, expected 3 (truncated file?)"
+            )
     try:
         arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
     except ValueError as exc:
         raise GmvhError(where, f"non-numeric value ({exc})") from None
-    except TypeError:
-        raise GmvhError(where, "ragged rows") from None
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        bad = next(i for i, r in enumerate(body) if len(r) != 3)
-        raise GmvhError(
-            where, f"row {bad + 2} has {len(body[bad])} columns, expected 3 (truncated file?)"
-        )
     if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise GmvhError(where, f"row {bad + 2} has a NaN or infinite value")

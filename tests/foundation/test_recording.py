@@ -1,0 +1,163 @@
+"""The clip / data-set format: round trip and every bad input named in docs/FORMAT.md."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import (
+    ClipMeta,
+    Force,
+    format_force_csv,
+    init_dataset,
+    load_clip,
+    load_dataset,
+    parse_force_csv,
+    write_clip,
+)
+
+
+def _meta(**kw: object) -> ClipMeta:
+    base = dict(
+        clip_id="c000",
+        material="sand",
+        source="synthetic",
+        fps=10.0,
+        width=64,
+        height=48,
+        n_frames=8,
+        phase_start_s=0.1,
+        phase_end_s=0.6,
+        seed=1,
+        roi_px=[10, 10, 20, 20],
+    )
+    base.update(kw)
+    return ClipMeta(**base)  # type: ignore[arg-type]
+
+
+def _frames(n: int = 8) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    return [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(n)]
+
+
+def _force() -> Force:
+    t = np.linspace(0, 0.8, 81)
+    return Force(t_s=t, fx_n=np.sin(t) + 1, fy_n=0.5 * t)
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    root = init_dataset(tmp_path / "data", "[materials]\n")
+    write_clip(root, _meta(), _frames(), _force())
+    return root
+
+
+def test_round_trip(data: Path) -> None:
+    ds = load_dataset(data, check_video=True)
+    assert [c.key for c in ds.clips] == ["sand/c000"]
+    clip = ds.clips[0]
+    assert clip.meta.roi_px == [10, 10, 20, 20] and clip.meta.seed == 1
+    f = clip.load_force()
+    np.testing.assert_allclose(f.resultant, np.hypot(_force().fx_n, _force().fy_n), rtol=1e-5)
+    phase = clip.phase_force(405)
+    assert phase.shape == (405,) and np.isfinite(phase).all()
+    assert clip.meta.phase_frames() == (1, 7)
+
+
+def test_overwrite_is_atomic_and_leaves_no_temp(data: Path) -> None:
+    write_clip(data, _meta(seed=2), _frames(), _force())
+    assert load_clip(data / "sand" / "c000").meta.seed == 2
+    assert not [p for p in (data / "sand").iterdir() if p.name.startswith(".")]
+
+
+def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
+    root = init_dataset(tmp_path / "d")
+    with pytest.raises(GmvhError, match="wrote 8 frames"):
+        write_clip(root, _meta(n_frames=9), _frames(8), _force())
+    assert not (root / "sand" / "c000").exists()
+    assert not list((root / "sand").iterdir())
+
+
+def test_video_only_clip(tmp_path: Path) -> None:
+    root = init_dataset(tmp_path / "d")
+    clip = write_clip(root, _meta(source="real"), _frames(), None)
+    clip = load_clip(clip.path)
+    assert not clip.meta.has_force
+    with pytest.raises(GmvhError, match="no force"):
+        clip.load_force()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda m: m.update(format_version=7), "format version 7"),
+        (lambda m: m.pop("fps"), "missing keys: fps"),
+        (lambda m: m.update(colour="red"), "unknown keys: colour"),
+        (lambda m: m.update(roi_px=[60, 10, 20, 20]), "not inside the 64x48 frame"),
+        (lambda m: m.update(phase_end_s=0.0), "must exceed"),
+        (lambda m: m.update(source="phone"), "source must be"),
+    ],
+)
+def test_bad_meta(data: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
+    path = data / "sand" / "c000" / "meta.json"
+    meta = json.loads(path.read_text())
+    edit(meta)
+    path.write_text(json.dumps(meta))
+    with pytest.raises(GmvhError, match=message) as exc:
+        load_clip(path.parent)
+    assert str(path) in str(exc.value)
+
+
+def test_corrupt_and_missing_video(data: Path) -> None:
+    video = data / "sand" / "c000" / "video.mp4"
+    video.write_bytes(b"\x00garbage" * 100)
+    with pytest.raises(GmvhError, match="video"):
+        load_clip(video.parent)
+    video.unlink()
+    with pytest.raises(GmvhError, match="not found"):
+        load_clip(video.parent)
+
+
+def test_dataset_version_and_empty(tmp_path: Path) -> None:
+    with pytest.raises(GmvhError, match="not found"):
+        load_dataset(tmp_path / "none")
+    root = init_dataset(tmp_path / "d")
+    with pytest.raises(GmvhError, match="no clips"):
+        load_dataset(root)
+    (root / "dataset.json").write_text('{"format_version": 99}')
+    with pytest.raises(GmvhError, match="version 99"):
+        load_dataset(root)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "empty"),
+        ("t,fx,fy\n0,1,2\n1,1,2\n", "header must be"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "truncated"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "row 3 has a NaN"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 4"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n", "non-numeric"),
+        ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2"),
+    ],
+)
+def test_bad_force_csv(text: str, message: str) -> None:
+    with pytest.raises(GmvhError, match=message):
+        parse_force_csv(text, "force.csv")
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)), min_size=2, max_size=40))
+def test_force_csv_round_trip(values: list[tuple[float, float]]) -> None:
+    t = np.arange(len(values)) * 0.01
+    fx, fy = (np.array(v) for v in zip(*values, strict=True))
+    back = parse_force_csv(format_force_csv(Force(t, fx, fy)), "x")
+    np.testing.assert_allclose(back.t_s, t, atol=1e-6)
+    np.testing.assert_allclose(back.fx_n, fx, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(back.fy_n, fy, rtol=1e-5, atol=1e-3)
