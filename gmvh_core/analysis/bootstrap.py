@@ -1,0 +1,175 @@
+"""Estimate relative size and density of one clip from its latent, with bootstrap uncertainty.
+
+Each bootstrap draw (a) resamples the seen calibration materials with replacement (all clips
+of a drawn material come along) and refits the regressions and the force law, and (b) adds a
+draw of the clip's latent noise, N(0, pooled within-material covariance), to the clip's latent:
+one clip is one noisy sample of where its material sits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from gmvh_core.analysis.calibrate import (
+    FORCE_KEYS,
+    Calibration,
+    CalibrationConfig,
+    ForceLaw,
+    G,
+    fit_force_law,
+    fit_property,
+    predict,
+)
+from gmvh_core.analysis.ood import knn_distance
+
+
+@dataclass
+class Interval:
+    """A point estimate with a bootstrap interval (in the calibration's units)."""
+
+    value: float  # point estimate (calibration on all seen materials, the clip's own latent)
+    lo: float  # 5% bootstrap quantile
+    hi: float  # 95% bootstrap quantile
+    relative: float  # value placed on the seen materials' range: 0 = smallest, 1 = largest
+    unit: str  # "log_mm", "log_kg_m3" or "class"
+
+
+@dataclass
+class PropertyEstimate:
+    """What `gmvh estimate` reports for one clip."""
+
+    size: Interval | None  # from video
+    density_video: Interval | None  # from video alone (weak by physics; see FINDINGS)
+    density_force: Interval | None  # from the force magnitude against the size estimate
+    nearest: list[tuple[str, float, str]]  # (material, distance, seen|unseen|external)
+    ood_distance: float  # kNN Mahalanobis distance to seen-train clips
+    ood_threshold: float  # calibrated threshold
+    ood: bool  # out of distribution
+    extra: dict[str, Any] = field(default_factory=dict)  # mm / kg m^-3 conversions
+
+
+def _interval(value: float, draws: np.ndarray, known: dict[str, float], unit: str) -> Interval:
+    vals = np.array(list(known.values()))
+    span = float(np.ptp(vals)) if len(vals) else 0.0
+    rel = (value - float(vals.min())) / span if span > 0 else math.nan
+    draws = draws[np.isfinite(draws)]
+    lo, hi = np.quantile(draws, [0.05, 0.95]) if len(draws) else (math.nan, math.nan)
+    return Interval(float(value), float(lo), float(hi), float(rel), unit)
+
+
+def _refit(cal: Calibration, rng: np.random.Generator) -> tuple[Calibration, np.ndarray]:
+    """A copy of `cal` refit on materials resampled with replacement; and the clip indices."""
+    ref_m = np.asarray(cal.ref_materials)
+    names = sorted(set(cal.ref_materials))
+    for _ in range(100):
+        drawn = rng.choice(names, size=len(names), replace=True)
+        if len(set(drawn)) >= 2:
+            break
+    idx = np.concatenate([np.flatnonzero(ref_m == m) for m in drawn])
+    z = np.asarray(cal.ref_latents)[idx]
+    mats = [str(m) for m in ref_m[idx]]
+    cfg = CalibrationConfig(**cal.config)
+    sw = fit_property(z, mats, cal.size_known, cfg)
+    dw = fit_property(z, mats, cal.density_known, cfg)
+    boot = Calibration(**{**cal.__dict__})
+    boot.size_weights = None if sw is None else sw.tolist()
+    boot.density_weights = None if dw is None else dw.tolist()
+    if cal.ref_forces is not None:
+        law = fit_force_law(*(np.asarray(cal.ref_forces[k])[idx] for k in FORCE_KEYS))
+        boot.force_law = law or cal.force_law
+    return boot, idx
+
+
+def density_from_force(law: ForceLaw, force_n: float, depth_m: float, size_mm: float) -> float:
+    """log rho = log(F / (g H^2)) - log c - beta log d."""
+    if not (force_n > 0 and depth_m > 0 and size_mm > 0):
+        return math.nan
+    return math.log(force_n / (G * depth_m**2)) - law.log_c - law.beta * math.log(size_mm)
+
+
+def _size_mm(cal: Calibration, size_value: float) -> float:
+    return math.exp(size_value) if cal.size_kind == "log_mm" else math.nan
+
+
+def bootstrap_draws(
+    cal: Calibration, z: np.ndarray, n: int, seed: int, force: tuple[float, float] | None
+) -> np.ndarray:
+    """Draws [n, 3] of (size, density from video, density from force) for a clip latent z [l].
+
+    `force` is (mean force N, depth m) of the clip, or None.
+    """
+    rng = np.random.default_rng(seed)
+    cov = np.asarray(cal.within_cov)
+    out = np.full((n, 3), math.nan)
+    for b in tqdm(range(n), desc="bootstrap", unit="draw", disable=n < 200, leave=False):
+        boot, _ = _refit(cal, rng)
+        zb = z + rng.multivariate_normal(np.zeros(len(z)), cov)
+        out[b, 0] = predict(boot, "size", zb[None])[0]
+        out[b, 1] = predict(boot, "density", zb[None])[0]
+        if force is not None and boot.force_law is not None:
+            out[b, 2] = density_from_force(boot.force_law, *force, _size_mm(cal, out[b, 0]))
+    return out
+
+
+def nearest_materials(cal: Calibration, z: np.ndarray, k: int = 3) -> list[tuple[str, float, str]]:
+    """The k embedded materials whose mean latent is nearest (Mahalanobis, within-cov)."""
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    rows = []
+    for name, mean in cal.material_means.items():
+        d = z - np.asarray(mean)
+        rows.append((name, float(np.sqrt(d @ inv @ d)), cal.material_split[name]))
+    return sorted(rows, key=lambda r: r[1])[:k]
+
+
+def estimate_latent(
+    cal: Calibration,
+    z: np.ndarray,
+    n_bootstrap: int = 200,
+    seed: int = 0,
+    force: tuple[float, float] | None = None,
+) -> PropertyEstimate:
+    """Estimate properties of one clip from its normalized latent z [l] (and force, depth)."""
+    draws = bootstrap_draws(cal, z, n_bootstrap, seed, force)
+    size_v = float(predict(cal, "size", z[None])[0])
+    dens_v = float(predict(cal, "density", z[None])[0])
+    size = (
+        None
+        if math.isnan(size_v)
+        else _interval(size_v, draws[:, 0], cal.size_known, cal.size_kind)
+    )
+    dens = (
+        None
+        if math.isnan(dens_v)
+        else _interval(dens_v, draws[:, 1], cal.density_known, cal.density_kind)
+    )
+    dforce = None
+    if force is not None and cal.force_law is not None:
+        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v))
+        if not math.isnan(df):
+            known = {m: v for m, v in cal.density_known.items()}
+            if cal.density_kind != "log_kg_m3" and cal.ref_forces is not None:
+                known = dict(zip(cal.ref_materials, np.log(cal.ref_forces["density"]), strict=True))
+            dforce = _interval(df, draws[:, 2], known, "log_kg_m3")
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    dist = float(knn_distance(np.asarray(cal.ref_latents), z[None], inv, int(cal.config["knn"]))[0])
+    extra = {}
+    if size is not None and size.unit == "log_mm":
+        extra["size_mm"] = [math.exp(v) for v in (size.value, size.lo, size.hi)]
+    for name, iv in (("density_video_kg_m3", dens), ("density_force_kg_m3", dforce)):
+        if iv is not None and iv.unit == "log_kg_m3":
+            extra[name] = [math.exp(v) for v in (iv.value, iv.lo, iv.hi)]
+    return PropertyEstimate(
+        size=size,
+        density_video=dens,
+        density_force=dforce,
+        nearest=nearest_materials(cal, z),
+        ood_distance=dist,
+        ood_threshold=cal.ood_threshold,
+        ood=dist > cal.ood_threshold,
+        extra=extra,
+    )

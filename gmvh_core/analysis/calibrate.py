@@ -1,0 +1,227 @@
+"""Calibration of latent -> relative size/density on the seen materials, with bootstrap.
+
+Everything here is fit ONLY on seen-material clips: a ridge regression from the normalized
+latent to the known size (log mm from the catalog, or the class ordinal 0/1/2 from class marks),
+the same for density (video alone; expected weak, see FINDINGS), the pooled within-material
+covariance (the latent noise of one clip), the OOD threshold and, when forces are known, the
+force law log(F / (g H^2)) = log c + log rho + beta log d.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.analysis.ood import heldout_distances
+from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, read_json
+
+G = 9.81
+CALIBRATION_NAME = "calibration.json"
+FORCE_KEYS = ("force_n", "depth_m", "size_mm", "density")
+
+
+@dataclass
+class CalibrationConfig:
+    """How the calibration is fit."""
+
+    ridge: float = 1e-2  # ridge penalty per clip of the latent -> property regression
+    knn: int = 5  # neighbours in the OOD distance
+    ood_quantile: float = 0.99  # the OOD threshold is this quantile of held-out distances
+    ood_mode: str = "materials"  # held-out sample: "materials" (leave one out) or "clips"
+    min_materials: int = 2  # fewest seen materials with a known value to fit a regression
+
+
+@dataclass
+class ForceLaw:
+    """log(F / (g H^2)) = log_c + log(rho) + beta * log(d_mm), fit on seen clips."""
+
+    log_c: float  # log of the shape constant (F in N, H in m, rho in kg/m^3)
+    beta: float  # exponent of size (0: force independent of size)
+    rmse: float  # residual of the fit (log units)
+    n_clips: int  # clips it was fit on
+
+
+@dataclass
+class Calibration:
+    """Everything `gmvh estimate` needs besides the model (saved as RUN/calibration.json)."""
+
+    latent_mean: list[float]  # raw latent mean of the seen-train clips
+    latent_std: list[float]  # raw latent std of the seen-train clips
+    ref_latents: list[list[float]]  # normalized latents of the seen-train clips [K, l]
+    ref_materials: list[str]  # material of each reference clip [K]
+    size_known: dict[str, float]  # seen material -> known size target
+    size_kind: str  # "log_mm" (catalog) or "class" (ordinal 0..2 from marks)
+    density_known: dict[str, float]  # seen material -> known density target
+    density_kind: str  # "log_kg_m3" or "class"
+    size_weights: list[float] | None  # ridge weights (last = intercept) or None
+    density_weights: list[float] | None  # ridge weights from video alone, or None
+    within_cov: list[list[float]]  # pooled within-material latent covariance [l, l]
+    ood_threshold: float  # OOD when the kNN distance exceeds this
+    ood_thresholds: dict[str, float]  # threshold for each OOD mode, for comparison
+    material_means: dict[str, list[float]]  # every embedded material -> mean normalized latent
+    material_split: dict[str, str]  # every embedded material -> "seen" | "unseen" | "external"
+    force_law: ForceLaw | None = None  # density from force, or None when forces are unknown
+    ref_forces: dict[str, list[float]] | None = None  # ClipForces fields of the reference clips
+    config: dict[str, Any] = field(default_factory=dict)  # the CalibrationConfig used
+
+    def normalize(self, raw: np.ndarray) -> np.ndarray:
+        return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
+
+    def save(self, path: str | Path) -> Path:
+        return atomic_write_json(path, asdict(self))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Calibration:
+        d = read_json(path)
+        try:
+            law = d.pop("force_law")
+            cal = cls(**d, force_law=ForceLaw(**law) if law else None)
+        except TypeError as exc:
+            raise GmvhError(path, f"not a calibration file ({exc})") from None
+        return cal
+
+
+def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (floored) of raw latents [K, l]."""
+    if len(raw) < 2:
+        raise GmvhError(None, f"need at least 2 clips to normalize latents, got {len(raw)}")
+    std = raw.std(axis=0)
+    return raw.mean(axis=0), np.where(std > 1e-8, std, 1.0)
+
+
+def fit_property(
+    z: np.ndarray, materials: list[str], known: dict[str, float], cfg: CalibrationConfig
+) -> np.ndarray | None:
+    """Ridge weights from latent [K, l] to the known value of each clip's material (or None)."""
+    mask = np.array([m in known for m in materials])
+    have = {m for m in materials if m in known}
+    if len(have) < cfg.min_materials or len({known[m] for m in have}) < 2:
+        return None
+    y = np.array([known[m] for m, ok in zip(materials, mask, strict=True) if ok])
+    return ridge_fit(z[mask], y, cfg.ridge)
+
+
+def fit_force_law(
+    force_n: np.ndarray, depth_m: np.ndarray, size_mm: np.ndarray, density: np.ndarray
+) -> ForceLaw | None:
+    """Least squares of log(F / (g H^2 rho)) on log d over clips (arrays [K])."""
+    ok = (force_n > 0) & (depth_m > 0) & (size_mm > 0) & (density > 0)
+    if ok.sum() < 2:
+        return None
+    y = np.log(force_n[ok] / (G * depth_m[ok] ** 2 * density[ok]))
+    x = np.log(size_mm[ok])
+    if np.ptp(x) > 0:
+        a = np.stack([np.ones_like(x), x], axis=1)
+        (log_c, beta), *_ = np.linalg.lstsq(a, y, rcond=None)
+    else:
+        log_c, beta = float(y.mean()), 0.0
+    rmse = float(np.sqrt(np.mean((y - log_c - beta * x) ** 2)))
+    return ForceLaw(float(log_c), float(beta), rmse, int(ok.sum()))
+
+
+@dataclass
+class ClipForces:
+    """Force level of each embedded clip, for the force law (NaN where unknown)."""
+
+    force_n: np.ndarray  # [K] mean resultant force over the constant-velocity phase (N)
+    depth_m: np.ndarray  # [K] probe depth (m)
+    size_mm: np.ndarray  # [K] true size of the clip's material (catalog), NaN if unknown
+    density: np.ndarray  # [K] true density of the clip's material (kg/m^3), NaN if unknown
+
+
+def build_calibration(
+    raw: np.ndarray,
+    materials: list[str],
+    splits: list[str],
+    size: tuple[dict[str, float], str],
+    density: tuple[dict[str, float], str],
+    cfg: CalibrationConfig,
+    forces: ClipForces | None = None,
+) -> Calibration:
+    """Fit the calibration on the seen clips (split train / val / test) of an embedding.
+
+    `size` and `density` are (known values by material, kind); values of materials that are
+    not seen are dropped here, so no unseen property ever enters the fit.
+    """
+    split_arr = np.asarray(splits)
+    train = split_arr == "train"
+    held = np.isin(split_arr, ("val", "test"))
+    if train.sum() < 2:
+        raise GmvhError(None, f"need at least 2 seen-train clips to calibrate, got {train.sum()}")
+    mean, std = latent_norm(raw[train])
+    z = (raw - mean) / std
+    mats_train = [m for m, t in zip(materials, train, strict=True) if t]
+    seen = set(mats_train)
+    size_known = {m: v for m, v in size[0].items() if m in seen}
+    dens_known = {m: v for m, v in density[0].items() if m in seen}
+    if len(seen) < 2:
+        raise GmvhError(None, f"need at least 2 seen materials to calibrate, got {sorted(seen)}")
+    cov = pooled_within_cov(z[train], mats_train)
+    thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
+    names, means = material_means(z, materials)
+    split_of = {m: _material_split(m, materials, splits) for m in names}
+    law, ref_forces = None, None
+    if forces is not None:
+        ref_forces = {k: np.asarray(getattr(forces, k))[train].tolist() for k in FORCE_KEYS}
+        law = fit_force_law(*(np.asarray(ref_forces[k]) for k in FORCE_KEYS))
+    size_w = fit_property(z[train], mats_train, size_known, cfg)
+    dens_w = fit_property(z[train], mats_train, dens_known, cfg)
+    return Calibration(
+        latent_mean=mean.tolist(),
+        latent_std=std.tolist(),
+        ref_latents=z[train].tolist(),
+        ref_materials=mats_train,
+        size_known=size_known,
+        size_kind=size[1],
+        density_known=dens_known,
+        density_kind=density[1],
+        size_weights=None if size_w is None else size_w.tolist(),
+        density_weights=None if dens_w is None else dens_w.tolist(),
+        within_cov=cov.tolist(),
+        ood_threshold=thresholds[cfg.ood_mode],
+        ood_thresholds=thresholds,
+        material_means={n: m.tolist() for n, m in zip(names, means, strict=True)},
+        material_split=split_of,
+        force_law=law,
+        config=asdict(cfg),
+    )
+
+
+def _ood_thresholds(
+    ref: np.ndarray,
+    ref_materials: list[str],
+    held: np.ndarray,
+    inv: np.ndarray,
+    cfg: CalibrationConfig,
+) -> dict[str, float]:
+    """The threshold of each OOD mode that this split allows (the configured one must be)."""
+    thresholds = {}
+    for mode in ("materials", "clips"):
+        if mode == "clips" and len(held) == 0:
+            continue
+        d = heldout_distances(ref, ref_materials, inv, cfg.knn, mode, held)
+        thresholds[mode] = float(np.quantile(d, cfg.ood_quantile))
+    if cfg.ood_mode not in thresholds:
+        raise GmvhError(None, f"cannot calibrate OOD mode {cfg.ood_mode!r} on this split")
+    return thresholds
+
+
+def _material_split(name: str, materials: list[str], splits: list[str]) -> str:
+    kinds = {s for m, s in zip(materials, splits, strict=True) if m == name}
+    if kinds & {"train", "val", "test"}:
+        return "seen"
+    return "external" if "external" in kinds else "unseen"
+
+
+def predict(cal: Calibration, which: str, z: np.ndarray) -> np.ndarray:
+    """Point prediction of "size" or "density" from normalized latents [Q, l]: [Q]."""
+    w = cal.size_weights if which == "size" else cal.density_weights
+    if w is None:
+        return np.full(len(z), math.nan)
+    return ridge_predict(np.asarray(w), z)

@@ -1,0 +1,127 @@
+"""Calibration, bootstrap and OOD threshold on synthetic latents with known size."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gmvh_core.analysis.bootstrap import estimate_latent
+from gmvh_core.analysis.calibrate import (
+    G,
+    Calibration,
+    CalibrationConfig,
+    ClipForces,
+    build_calibration,
+)
+from gmvh_core.analysis.stats import spearman
+from gmvh_core.errors import GmvhError
+
+SEEN = {"a": 1.0, "b": 2.0, "c": 3.0, "d": 4.5, "e": 6.0}  # size mm
+UNSEEN = {"u1": 1.5, "u2": 3.5, "u3": 5.0}
+DENS = {"a": 800.0, "b": 1500.0, "c": 600.0, "d": 1200.0, "e": 1000.0}
+
+
+def _clip_latent(rng: np.random.Generator, size_mm: float) -> np.ndarray:
+    """Raw latent: log size along (1, 1, 0) with a scale and offset, small clip noise."""
+    s = math.log(size_mm)
+    return np.array([3 * s + 1, 3 * s - 2, 0.0]) + rng.normal(0, 0.15, 3)
+
+
+def _embedding(seed: int = 0, far: bool = False):
+    rng = np.random.default_rng(seed)
+    raw, mats, splits = [], [], []
+    for name, size in {**SEEN, **UNSEEN}.items():
+        for k in range(20):
+            raw.append(_clip_latent(rng, size))
+            mats.append(name)
+            splits.append(("train" if k < 16 else "val") if name in SEEN else "unseen")
+    if far:  # a material off the size line (like wet sand): offset on z2
+        for _ in range(10):
+            raw.append(_clip_latent(rng, 3.0) + np.array([0, 0, 3.0]))
+            mats.append("wet")
+            splits.append("external")
+    return np.array(raw), mats, splits
+
+
+def _cal(raw, mats, splits, forces=None, mode="materials") -> Calibration:
+    size = ({m: math.log(v) for m, v in {**SEEN, **UNSEEN}.items()}, "log_mm")
+    dens = ({m: math.log(v) for m, v in DENS.items()}, "log_kg_m3")
+    return build_calibration(raw, mats, splits, size, dens, CalibrationConfig(ood_mode=mode), forces)
+
+
+def test_calibration_uses_seen_only_and_sorts_unseen(tmp_path) -> None:
+    raw, mats, splits = _embedding()
+    cal = _cal(raw, mats, splits)
+    assert set(cal.size_known) == set(SEEN)  # unseen sizes never enter the fit
+    assert cal.material_split["u1"] == "unseen" and cal.material_split["a"] == "seen"
+    cal.save(tmp_path / "c.json")
+    cal = Calibration.load(tmp_path / "c.json")
+    est = {}
+    for name, size in UNSEEN.items():
+        z = cal.normalize(raw[np.asarray(mats) == name][0])
+        e = estimate_latent(cal, z, n_bootstrap=100, seed=1)
+        assert e.size is not None
+        assert e.size.lo <= e.size.value <= e.size.hi
+        assert e.size.lo - 0.3 < math.log(size) < e.size.hi + 0.3
+        est[name] = e.size.value
+        assert not e.ood
+    assert spearman(np.array(list(est.values())), np.array(list(UNSEEN.values()))) == 1.0
+
+
+def test_bootstrap_is_seeded_and_interval_grows_with_noise() -> None:
+    raw, mats, splits = _embedding()
+    cal = _cal(raw, mats, splits)
+    z = cal.normalize(raw[0])
+    e1 = estimate_latent(cal, z, n_bootstrap=50, seed=3)
+    e2 = estimate_latent(cal, z, n_bootstrap=50, seed=3)
+    assert e1.size == e2.size
+    wide = Calibration(**{**cal.__dict__, "within_cov": (np.asarray(cal.within_cov) * 25).tolist()})
+    e3 = estimate_latent(wide, z, n_bootstrap=50, seed=3)
+    assert e3.size is not None and e1.size is not None
+    assert e3.size.hi - e3.size.lo > 2 * (e1.size.hi - e1.size.lo)
+
+
+def test_ood_flags_off_manifold_cluster_only() -> None:
+    raw, mats, splits = _embedding(far=True)
+    cal = _cal(raw, mats, splits)
+    m = np.asarray(mats)
+    flags = {}
+    for name in ("wet", "u2", "c"):
+        zs = cal.normalize(raw[m == name])
+        flags[name] = np.mean([estimate_latent(cal, z, n_bootstrap=5).ood for z in zs])
+    assert flags["wet"] == 1.0
+    assert flags["u2"] <= 0.1 and flags["c"] <= 0.1
+    assert set(cal.ood_thresholds) == {"materials", "clips"}
+    assert cal.ood_thresholds["clips"] < cal.ood_thresholds["materials"]
+
+
+def test_density_from_force_recovers_density() -> None:
+    raw, mats, splits = _embedding()
+    rng = np.random.default_rng(0)
+    true_size = {**SEEN, **UNSEEN}
+    dens_all = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
+    depth = np.full(len(mats), 0.06)
+    rho = np.array([dens_all[m] for m in mats])
+    size = np.array([true_size[m] for m in mats])
+    force = 2.0 * G * rho * depth**2 * size**0.1 * np.exp(rng.normal(0, 0.03, len(mats)))
+    known = np.array([m in SEEN for m in mats])
+    forces = ClipForces(force, depth, np.where(known, size, np.nan), np.where(known, rho, np.nan))
+    cal = _cal(raw, mats, splits, forces)
+    assert cal.force_law is not None
+    assert cal.force_law.beta == pytest.approx(0.1, abs=0.05)
+    got = {}
+    for name in UNSEEN:
+        i = int(np.flatnonzero(np.asarray(mats) == name)[0])
+        e = estimate_latent(cal, cal.normalize(raw[i]), 50, 0, (float(force[i]), 0.06))
+        assert e.density_force is not None
+        got[name] = math.exp(e.density_force.value)
+        assert got[name] == pytest.approx(dens_all[name], rel=0.15)
+
+
+def test_bad_calibration_input() -> None:
+    raw, mats, splits = _embedding()
+    with pytest.raises(GmvhError, match="2 seen materials"):
+        only_a = [s if m == "a" else "unseen" for m, s in zip(mats, splits, strict=True)]
+        _cal(raw, mats, only_a)
+    with pytest.raises(GmvhError, match="seen-train clips"):
+        _cal(raw, mats, ["unseen"] * len(mats))

@@ -1,0 +1,76 @@
+"""rank_axis_pairs on constructed latents with a known best pair."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gmvh_core.analysis.pairs import (
+    choose_pair,
+    class_values,
+    format_ranking,
+    parse_pair,
+    rank_axis_pairs,
+)
+from gmvh_core.errors import GmvhError
+
+
+def _latents(seed: int = 0) -> tuple[np.ndarray, list[str], dict, dict]:
+    """6 materials; size lies along z1 + z3, density along z1 - z3; z0, z2 are noise."""
+    rng = np.random.default_rng(seed)
+    sizes = {f"m{k}": float(k) for k in range(6)}
+    dens = {f"m{k}": float(v) for k, v in enumerate([3, 0, 4, 1, 5, 2])}
+    rows, mats = [], []
+    for name in sizes:
+        s, d = sizes[name], dens[name]
+        for _ in range(10):
+            z = rng.normal(0, 0.05, 4) + np.array([0, (s + d) / 2, 0, (s - d) / 2])
+            z[[0, 2]] = rng.normal(0, 1, 2)
+            rows.append(z)
+            mats.append(name)
+    return np.array(rows), mats, sizes, dens
+
+
+def test_best_pair_is_the_constructed_one() -> None:
+    z, mats, sizes, dens = _latents()
+    ranking = rank_axis_pairs(z, mats, sizes, dens)
+    assert len(ranking) == 6  # all pairs of 4 dims
+    best = ranking[0]
+    assert (best.i, best.j) == (1, 3)
+    assert best.size_rho == pytest.approx(1.0)
+    assert best.density_rho == pytest.approx(1.0)
+    # the size direction in the (1, 3) plane is the diagonal (1, 1) / sqrt 2
+    assert np.allclose(best.size_dir, [math.sqrt(0.5), math.sqrt(0.5)], atol=0.05)
+    assert all(ranking[k].score >= ranking[k + 1].score for k in range(5))
+    assert ranking[-1].score < 0.9
+
+
+def test_override_and_table() -> None:
+    z, mats, sizes, dens = _latents()
+    ranking = rank_axis_pairs(z, mats, sizes, dens)
+    chosen = choose_pair(ranking, parse_pair("2,0"), 4)
+    assert (chosen.i, chosen.j) == (0, 2)
+    assert "*z0,z2" in format_ranking(ranking, chosen)
+    with pytest.raises(GmvhError, match="not a pair"):
+        choose_pair(ranking, (1, 4), 4)
+    with pytest.raises(GmvhError, match="I,J"):
+        parse_pair("1;2")
+
+
+def test_size_only_marks_and_json_leaves_out_nan() -> None:
+    z, mats, sizes, _ = _latents()
+    ranking = rank_axis_pairs(z, mats, sizes, {})
+    assert math.isnan(ranking[0].density_rho)
+    assert ranking[0].score == ranking[0].size_rho
+    assert "density_rho" not in ranking[0].to_json()
+
+
+def test_bad_marks() -> None:
+    z, mats, sizes, dens = _latents()
+    with pytest.raises(GmvhError, match="unknown material.*ghost"):
+        rank_axis_pairs(z, mats, {**sizes, "ghost": 1.0}, dens)
+    with pytest.raises(GmvhError, match="at least 3 materials"):
+        rank_axis_pairs(z[:20], mats[:20], {}, {})
+    with pytest.raises(GmvhError, match="not one of"):
+        class_values({"m0": "huge"}, "size")
+    assert class_values({"a": "small", "b": "large"}, "size") == {"a": 0.0, "b": 2.0}
