@@ -7,10 +7,10 @@ import pytest
 
 from gmvh_core.analysis.bootstrap import estimate_latent
 from gmvh_core.analysis.calibrate import (
-    G,
     Calibration,
     CalibrationConfig,
     ClipForces,
+    G,
     build_calibration,
 )
 from gmvh_core.analysis.stats import spearman
@@ -46,7 +46,8 @@ def _embedding(seed: int = 0, far: bool = False):
 def _cal(raw, mats, splits, forces=None, mode="materials") -> Calibration:
     size = ({m: math.log(v) for m, v in {**SEEN, **UNSEEN}.items()}, "log_mm")
     dens = ({m: math.log(v) for m, v in DENS.items()}, "log_kg_m3")
-    return build_calibration(raw, mats, splits, size, dens, CalibrationConfig(ood_mode=mode), forces)
+    cfg = CalibrationConfig(ood_mode=mode)
+    return build_calibration(raw, mats, splits, size, dens, cfg, forces)
 
 
 def test_calibration_uses_seen_only_and_sorts_unseen(tmp_path) -> None:
