@@ -1,0 +1,96 @@
+"""The `gmvh ingest` subcommand: flags -> IngestConfig -> ingest()."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
+from gmvh_core.ingest.forcecsv import TIME_UNITS, ColumnMapping
+from gmvh_core.recording import EDGES
+
+
+def _roi(text: str) -> list[int]:
+    try:
+        values = [int(round(float(v))) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"ROI must be X,Y,W,H in pixels, not {text!r}") from None
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"ROI must be X,Y,W,H in pixels, not {text!r}")
+    return values
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "ingest",
+        help="bring a real recording (video + optional force CSV) into a data set",
+        description="Turn a real video (any resolution, frame rate, codec) and an optional force "
+        "CSV into DATA/<material>/<clip>/ (see docs/INGEST.md).",
+    )
+    p.add_argument("--video", type=Path, required=True, help="input video file")
+    p.add_argument("--force", type=Path, help="force CSV (omit for a video-only clip)")
+    p.add_argument("--material", required=True, help="catalog name of the material")
+    p.add_argument("--out", type=Path, required=True, help="data set folder DATA")
+    p.add_argument("--clip-id", help="clip folder name (default: the video file name)")
+    p.add_argument("--catalog", type=Path, help="catalog TOML when DATA has none yet")
+    p.add_argument("--layout", choices=LAYOUTS, default="columns", help="force CSV layout")
+    p.add_argument("--row", type=int, default=0, help="drag (0-based row) of a wide file")
+    p.add_argument("--time-col", default="t_s", help="time column (columns layout)")
+    p.add_argument("--fx-col", default="fx_n", help="horizontal force column (N)")
+    p.add_argument("--fy-col", default="fy_n", help="vertical force column (N)")
+    p.add_argument("--force-col", help="a resultant-force column instead of fx/fy")
+    p.add_argument("--time-unit", choices=sorted(TIME_UNITS), default="s", help="time unit")
+    p.add_argument("--force-offset-s", type=float, default=0.0, help="force time of frame 0")
+    p.add_argument("--phase-start-s", type=float, help="phase start (skip detection)")
+    p.add_argument("--phase-end-s", type=float, help="phase end (skip detection)")
+    p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
+    p.add_argument("--roi", type=_roi, help="tracking ROI X,Y,W,H in source-video pixels")
+    p.add_argument("--depth-m", type=float, help="probe depth (m)")
+    p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
+    p.add_argument("--max-side", type=int, default=1280, help="cap on the stored video's side")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing clip")
+    p.set_defaults(func=run)
+
+
+def config_from_args(args: argparse.Namespace) -> IngestConfig:
+    mapping = ColumnMapping(
+        time_col=args.time_col,
+        fx_col=args.fx_col,
+        fy_col=args.fy_col,
+        force_col=args.force_col,
+        time_unit=args.time_unit,
+    )
+    if args.layout != "columns" and args.force is None:
+        raise GmvhError(None, f"--layout {args.layout} needs --force")
+    return IngestConfig(
+        video=args.video,
+        material=args.material,
+        out=args.out,
+        force=args.force,
+        clip_id=args.clip_id,
+        catalog=args.catalog,
+        layout=args.layout,
+        row=args.row,
+        mapping=mapping,
+        force_offset_s=args.force_offset_s,
+        phase_start_s=args.phase_start_s,
+        phase_end_s=args.phase_end_s,
+        entry_edge=args.entry_edge,
+        roi=args.roi,
+        depth_m=args.depth_m,
+        speed_mps=args.speed_mps,
+        max_side=args.max_side,
+        overwrite=args.overwrite,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    clip = ingest(config_from_args(args))
+    m = clip.meta
+    kind = "video + force" if m.has_force else "video only (estimation, not training)"
+    print(
+        f"ingested {clip.path}: {m.width}x{m.height} {m.n_frames} frames at {m.fps:.3f} fps, "
+        f"{kind}, phase {m.phase_start_s:.3f}..{m.phase_end_s:.3f} s"
+    )
+    return 0

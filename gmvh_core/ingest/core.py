@@ -1,0 +1,237 @@
+"""Ingest one real recording (video + optional force CSV) into a data set clip folder."""
+
+from __future__ import annotations
+
+import logging
+import re
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.catalog import Catalog, load_catalog
+from gmvh_core.errors import GmvhError
+from gmvh_core.ingest.forcecsv import ColumnMapping, WideDrag, read_columns_csv, read_wide_csv
+from gmvh_core.ingest.phase import PhaseRule, detect_phase, resample_force, uniform_grid
+from gmvh_core.ingest.videoin import (
+    SourceVideo,
+    convert_video,
+    inspect_video,
+    scale_roi,
+    target_size,
+)
+from gmvh_core.io import read_json
+from gmvh_core.recording import (
+    CATALOG_NAME,
+    DATASET_NAME,
+    EDGES,
+    FORMAT_VERSION,
+    Clip,
+    ClipMeta,
+    Force,
+    clip_exists,
+    init_dataset,
+    write_clip,
+)
+
+log = logging.getLogger(__name__)
+LAYOUTS = ("columns", "gm10ts", "gm10ts-avd")
+_SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+@dataclass
+class IngestConfig:
+    """One `gmvh ingest` run."""
+
+    video: Path  # the input video (any container and codec PyAV reads)
+    material: str  # catalog name of the material
+    out: Path  # data set folder DATA (created if missing)
+    force: Path | None = None  # force CSV; None: a video-only clip (estimation only)
+    clip_id: str | None = None  # clip folder name; None: the video file name without suffix
+    catalog: Path | None = None  # catalog TOML when DATA has none; None: the shipped catalog
+    layout: str = "columns"  # force CSV layout: "columns", "gm10ts" or "gm10ts-avd"
+    row: int = 0  # drag (row, 0-based) of a wide GM10-ts file
+    mapping: ColumnMapping = field(default_factory=ColumnMapping)  # columns and time unit
+    force_offset_s: float = 0.0  # force time (s) of video frame 0
+    phase_start_s: float | None = None  # phase start (force time axis); None: detect
+    phase_end_s: float | None = None  # phase end (force time axis); None: detect
+    entry_edge: str = "bottom"  # image edge where new grains enter (the arm camera: bottom)
+    roi: list[int] | None = None  # tracking ROI x, y, w, h in source-video pixels
+    depth_m: float | None = None  # probe depth (m)
+    speed_mps: float | None = None  # drag speed (m/s)
+    max_side: int = 1280  # longest side of the stored video; larger videos are scaled down
+    force_rate_hz: float = 100.0  # rate of the stored, resampled force
+    overwrite: bool = False  # replace an existing clip of the same id
+
+
+def _check_out(out: Path) -> None:
+    """DATA must be absent, empty of a marker, or a data set of this format version."""
+    if out.exists() and not out.is_dir():
+        raise GmvhError(out, "data set path exists and is not a folder")
+    marker = out / DATASET_NAME
+    if marker.exists():
+        info = read_json(marker)
+        version = info.get("format_version") if isinstance(info, dict) else None
+        if version != FORMAT_VERSION:
+            raise GmvhError(
+                marker,
+                f"data set format version {version!r} is not supported "
+                f"(this gmvh reads version {FORMAT_VERSION})",
+            )
+
+
+def resolve_catalog(out: Path, catalog: Path | None) -> Catalog:
+    """The catalog that governs DATA: DATA/catalog.toml, else `catalog`, else the shipped one."""
+    own = out / CATALOG_NAME
+    if own.is_file():
+        if catalog is not None and catalog.resolve() != own.resolve():
+            log.warning("%s has its own catalog: --catalog %s is not used", out, catalog)
+        return load_catalog(own)
+    return load_catalog(catalog)
+
+
+def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
+    """The force record in seconds on its own time axis, and what to note in meta.extra."""
+    if cfg.force is None:
+        return None, {}
+    if cfg.layout not in LAYOUTS:
+        raise GmvhError(cfg.force, f"layout must be one of {', '.join(LAYOUTS)}")
+    note: dict[str, Any] = {"force_file": cfg.force.name, "layout": cfg.layout}
+    note["time_unit"] = cfg.mapping.time_unit
+    if cfg.layout == "columns":
+        force = read_columns_csv(cfg.force, cfg.mapping)
+        note["columns"] = asdict(cfg.mapping)
+        note["resultant_only"] = cfg.mapping.force_col is not None
+        return force, note
+    drags = read_wide_csv(cfg.force, cfg.layout == "gm10ts-avd", cfg.mapping.time_unit)
+    if not 0 <= cfg.row < len(drags):
+        raise GmvhError(cfg.force, f"--row {cfg.row} is out of range (the file has {len(drags)})")
+    drag: WideDrag = drags[cfg.row]
+    note.update(row=cfg.row, material_id=drag.material_id, resultant_only=True)
+    if drag.params is not None:
+        note["params"] = drag.params
+    return drag.to_force(), note
+
+
+def plan_phase(
+    force: Force | None, cfg: IngestConfig, t0: float, t1: float
+) -> tuple[float, float, bool]:
+    """Phase start and end on the force's axis inside the video span [t0, t1]; detected?"""
+    start, end, detected = cfg.phase_start_s, cfg.phase_end_s, False
+    if force is not None and (start is None or end is None):
+        where = cfg.force if cfg.force is not None else cfg.video
+        found = detect_phase(force, where, PhaseRule(rate_hz=cfg.force_rate_hz))
+        start = found[0] if start is None else start
+        end = found[1] if end is None else end
+        detected = True
+    start = t0 if start is None else max(start, t0)
+    end = t1 if end is None else min(end, t1)
+    if not end > start:
+        raise GmvhError(
+            cfg.force or cfg.video,
+            f"phase {start:.3f}..{end:.3f} s does not overlap the video ({t0:.3f}..{t1:.3f} s)",
+        )
+    return start, end, detected
+
+
+def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
+    if force.t_s[0] > t0 + 1e-6 or force.t_s[-1] < t1 - 1e-6:
+        raise GmvhError(
+            where,
+            f"force covers {force.t_s[0]:.3f}..{force.t_s[-1]:.3f} s, not the video "
+            f"{t0:.3f}..{t1:.3f} s (check --force-offset-s and --time-unit)",
+        )
+
+
+def clip_id_for(cfg: IngestConfig) -> str:
+    raw = cfg.clip_id if cfg.clip_id is not None else cfg.video.stem
+    cid = _SAFE_ID.sub("_", raw).strip("._")
+    if not cid:
+        raise GmvhError(cfg.video, f"cannot make a clip id from {raw!r}; give --clip-id")
+    if cfg.clip_id is not None and cid != cfg.clip_id:
+        raise GmvhError(None, f"--clip-id {cfg.clip_id!r} may use only letters, digits, . _ -")
+    return cid
+
+
+def _check_args(cfg: IngestConfig) -> None:
+    if cfg.entry_edge not in EDGES:
+        raise GmvhError(None, f"--entry-edge must be one of {', '.join(EDGES)}")
+    for name in ("depth_m", "speed_mps"):
+        value = getattr(cfg, name)
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise GmvhError(None, f"--{name.replace('_', '-')} must be a positive number")
+    if cfg.roi is not None and len(cfg.roi) != 4:
+        raise GmvhError(None, "--roi must be X,Y,W,H")
+
+
+def build_meta(
+    cfg: IngestConfig, cid: str, src: SourceVideo, size: tuple[int, int, float], n: int
+) -> ClipMeta:
+    """The clip's meta.json without the phase (set by the caller)."""
+    width, height, scale = size
+    roi = scale_roi(cfg.roi, src, width, height) if cfg.roi is not None else None
+    video_note = {
+        "file": src.path.name,
+        "codec": src.codec,
+        "pix_fmt": src.pix_fmt,
+        "size": [src.width, src.height],
+        "fps": src.fps,
+        "rotation_deg": src.rotation,
+        "scale": scale,
+    }
+    return ClipMeta(
+        clip_id=cid,
+        material=cfg.material,
+        source="real",
+        fps=src.fps,
+        width=width,
+        height=height,
+        n_frames=n,
+        phase_start_s=0.0,
+        phase_end_s=0.0,
+        video_start_s=cfg.force_offset_s,
+        depth_m=cfg.depth_m,
+        speed_mps=cfg.speed_mps,
+        entry_edge=cfg.entry_edge,
+        roi_px=roi,
+        extra={"ingest": {"video": video_note, "roi_source_px": cfg.roi}},
+    )
+
+
+def ingest(cfg: IngestConfig) -> Clip:
+    """Check every input, then write DATA/<material>/<clip>/ atomically; returns the clip."""
+    _check_args(cfg)
+    cfg.out = Path(cfg.out)
+    _check_out(cfg.out)
+    catalog = resolve_catalog(cfg.out, cfg.catalog)
+    catalog[cfg.material]  # GmvhError for an unknown material
+    cid = clip_id_for(cfg)
+    if clip_exists(cfg.out, cfg.material, cid) and not cfg.overwrite:
+        raise GmvhError(cfg.out / cfg.material / cid, "clip exists (use --clip-id or --overwrite)")
+    src = inspect_video(cfg.video)
+    size = target_size(src, cfg.max_side)
+    if cfg.roi is not None:
+        scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode
+    force, force_note = load_force(cfg)
+    t0 = cfg.force_offset_s
+    if force is not None and cfg.force is not None:
+        check_coverage(force, cfg.force, t0, t0 + (src.n_frames - 1) / src.fps)
+    with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
+        video, n = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1])
+        t1 = t0 + (n - 1) / src.fps
+        meta = build_meta(cfg, cid, src, size, n)
+        stored = None
+        if force is not None and cfg.force is not None:
+            check_coverage(force, cfg.force, t0, t1)
+            stored = resample_force(force, uniform_grid(t0, t1, cfg.force_rate_hz))
+            t1 = float(stored.t_s[-1])
+        start, end, detected = plan_phase(force, cfg, t0, t1)
+        meta.phase_start_s, meta.phase_end_s = start, end
+        meta.extra["ingest"].update(force=force_note or None, phase_detected=detected)
+        meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None
+        init_dataset(cfg.out, catalog.text)
+        clip = write_clip(cfg.out, meta, video, stored)
+    log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
+    return clip

@@ -1,0 +1,189 @@
+"""Force CSV readers: a column layout with a header, and the wide GM10-ts layouts.
+
+Layouts:
+- columns: a header row, then one sample per row; which columns hold time and force is set by
+  a `ColumnMapping` (defaults `t_s`, `fx_n`, `fy_n`; or one resultant column). Comma,
+  semicolon or tab separated; lines starting with `#` are comments.
+- wide (GM10-ts): no header, one drag per row: material id, then K time samples, then K force
+  samples (the resultant). The variant with parameters has three drag parameters
+  (a, v, d) between the id and the time samples.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import Force
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3}
+WIDE_PARAM_NAMES = ("a", "v", "d")
+
+
+@dataclass(frozen=True)
+class ColumnMapping:
+    """Which columns of a header-row CSV hold the time and the force."""
+
+    time_col: str = "t_s"  # header name of the time column
+    fx_col: str = "fx_n"  # header name of the horizontal force (N); unused if force_col is set
+    fy_col: str = "fy_n"  # header name of the vertical force (N); unused if force_col is set
+    force_col: str | None = None  # header name of a resultant-only column: stored as fx=F, fy=0
+    time_unit: str = "s"  # unit of the time column: "s" or "ms"
+
+    def columns(self) -> tuple[str, ...]:
+        if self.force_col is not None:
+            return (self.time_col, self.force_col)
+        return (self.time_col, self.fx_col, self.fy_col)
+
+
+@dataclass
+class WideDrag:
+    """One drag (row) of a wide GM10-ts force file."""
+
+    material_id: str  # first cell of the row, as written
+    params: dict[str, float] | None  # {"a", "v", "d"} for the parameter variant, else None
+    t_s: np.ndarray  # [K] float64, strictly increasing, seconds
+    force: np.ndarray  # [K] float64, resultant force (N)
+
+    def to_force(self) -> Force:
+        """As a `Force` (the resultant stored as fx, fy = 0)."""
+        return Force(t_s=self.t_s.copy(), fx_n=self.force.copy(), fy_n=np.zeros_like(self.force))
+
+
+def read_text(path: str | Path) -> str:
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise GmvhError(path, "force file not found") from None
+    except IsADirectoryError:
+        raise GmvhError(path, "is a folder, not a force file") from None
+    except UnicodeDecodeError:
+        raise GmvhError(path, "not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+
+
+def _rows(text: str) -> list[tuple[int, list[str]]]:
+    """Non-empty, non-comment rows with their 1-based line numbers, cells stripped."""
+    lines = text.splitlines()
+    delim = ","
+    first = next((ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")), "")
+    if "," not in first:
+        delim = ";" if ";" in first else ("\t" if "\t" in first else ",")
+    out = []
+    for no, line in enumerate(lines, start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        cells = next(csv.reader([line], delimiter=delim))
+        out.append((no, [c.strip() for c in cells]))
+    return out
+
+
+def _number(cell: str, where: Path | str, line: int, col: str) -> float:
+    if cell == "":
+        raise GmvhError(where, f"line {line}: empty value in column {col} (truncated file?)")
+    try:
+        value = float(cell)
+    except ValueError:
+        raise GmvhError(where, f"line {line}: {cell!r} in column {col} is not a number") from None
+    if not math.isfinite(value):
+        raise GmvhError(where, f"line {line}: column {col} is {cell!r} (NaN or infinite)")
+    return value
+
+
+def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -> None:
+    if len(t) < 2:
+        raise GmvhError(where, f"{what} has fewer than 2 samples")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        i = int(bad[0])
+        raise GmvhError(
+            where,
+            f"{what}: time is not strictly increasing at line {lines[i + 1]} "
+            f"({t[i]:g} then {t[i + 1]:g})",
+        )
+
+
+def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
+    """Parse a header-row force CSV through `mapping`; times converted to seconds."""
+    if mapping.time_unit not in TIME_UNITS:
+        raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
+    rows = _rows(text)
+    if not rows:
+        raise GmvhError(where, "empty force CSV")
+    header = rows[0][1]
+    missing = [c for c in mapping.columns() if c not in header]
+    if missing:
+        raise GmvhError(
+            where, f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}"
+        )
+    idx = [header.index(c) for c in mapping.columns()]
+    values, lines = [], []
+    for no, cells in rows[1:]:
+        if len(cells) < len(header):
+            raise GmvhError(
+                where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
+            )
+        values.append([_number(cells[i], where, no, header[i]) for i in idx])
+        lines.append(no)
+    arr = np.array(values, dtype=np.float64).reshape(-1, len(idx))
+    t = arr[:, 0] * TIME_UNITS[mapping.time_unit]
+    _check_time(t, lines, where, "force CSV")
+    if mapping.force_col is not None:
+        return Force(t_s=t, fx_n=arr[:, 1].copy(), fy_n=np.zeros(len(t)))
+    return Force(t_s=t, fx_n=arr[:, 1].copy(), fy_n=arr[:, 2].copy())
+
+
+def read_columns_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Force:
+    """Read a header-row force CSV file (see `ColumnMapping`)."""
+    return parse_columns_csv(read_text(path), Path(path), mapping or ColumnMapping())
+
+
+def parse_wide_csv(
+    text: str, where: Path | str, with_params: bool, time_unit: str = "s"
+) -> list[WideDrag]:
+    """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces)."""
+    if time_unit not in TIME_UNITS:
+        raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
+    rows = _rows(text)
+    if not rows:
+        raise GmvhError(where, "empty force file")
+    head = 1 + (len(WIDE_PARAM_NAMES) if with_params else 0)
+    layout = "id, a, v, d, K times, K forces" if with_params else "id, K times, K forces"
+    drags = []
+    for r, (no, cells) in enumerate(rows):
+        n = len(cells) - head
+        if r and len(cells) != len(rows[r - 1][1]):
+            raise GmvhError(
+                where,
+                f"line {no} has {len(cells)} values, the line before {len(rows[r - 1][1])} "
+                "(truncated file?)",
+            )
+        if n < 4 or n % 2:
+            raise GmvhError(where, f"line {no} has {len(cells)} values; expected {layout}")
+        nums = np.array(
+            [_number(c, where, no, f"#{head + i + 1}") for i, c in enumerate(cells[head:])]
+        )
+        k = n // 2
+        t = nums[:k] * TIME_UNITS[time_unit]
+        _check_time(t, [no] * k, where, f"drag on line {no}")
+        params = None
+        if with_params:
+            vals = [
+                _number(c, where, no, name)
+                for c, name in zip(cells[1:head], WIDE_PARAM_NAMES, strict=True)
+            ]
+            params = dict(zip(WIDE_PARAM_NAMES, vals, strict=True))
+        drags.append(WideDrag(material_id=cells[0], params=params, t_s=t, force=nums[k:]))
+    return drags
+
+
+def read_wide_csv(path: str | Path, with_params: bool, time_unit: str = "s") -> list[WideDrag]:
+    """Read a wide GM10-ts force file (`with_params`: the variant with a, v, d)."""
+    return parse_wide_csv(read_text(path), Path(path), with_params, time_unit)

@@ -1,0 +1,153 @@
+"""Bring a source video into the clip format: probe it, then copy or transcode to H.264 MP4."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+from tqdm import tqdm
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import check_roi
+from gmvh_core.video import probe_video, write_video
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SourceVideo:
+    """What ingest needs to know about an input video before converting it."""
+
+    path: Path  # the input file
+    width: int  # displayed width (after the rotation tag), pixels
+    height: int  # displayed height, pixels
+    fps: float  # average frame rate
+    n_frames: int  # frame count as the container reports it (or counted by demuxing)
+    codec: str  # decoder name, e.g. "h264"
+    pix_fmt: str | None  # pixel format of the stream, e.g. "yuv420p"
+    container: str  # demuxer name, e.g. "mov,mp4,m4a,3gp,3g2,mj2"
+    b_frames: bool  # whether the decoder reports B-frame reordering
+    rotation: int  # display rotation (degrees counterclockwise) from the first frame
+
+
+def inspect_video(path: Path) -> SourceVideo:
+    """Probe a video and decode its first frame; GmvhError naming the file on any problem."""
+    info = probe_video(path)
+    if info.n_frames <= 0:
+        raise GmvhError(path, "video has no frames")
+    if not info.fps > 0:
+        raise GmvhError(path, "video has no frame rate")
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            first = next(iter(container.decode(stream)), None)
+            cc = stream.codec_context
+            if first is None:
+                raise GmvhError(path, "video has no decodable frames")
+            rotation = int(round((first.rotation or 0) / 90.0)) * 90 % 360
+            w, h = first.width, first.height
+            if rotation in (90, 270):
+                w, h = h, w
+            return SourceVideo(
+                path=path,
+                width=w,
+                height=h,
+                fps=info.fps,
+                n_frames=info.n_frames,
+                codec=cc.name,
+                pix_fmt=cc.pix_fmt,
+                container=container.format.name,
+                b_frames=bool(cc.has_b_frames),
+                rotation=rotation,
+            )
+    except av.error.FFmpegError as exc:
+        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def target_size(src: SourceVideo, max_side: int) -> tuple[int, int, float]:
+    """Stored width, height (even) and the scale from source to stored pixels.
+
+    A frame within `max_side` keeps its pixels (an odd last row or column is cropped); a
+    larger one is scaled down so that its longest side is about `max_side`.
+    """
+    longest = max(src.width, src.height)
+    if max_side <= 0 or longest <= max_side:
+        return max(2, src.width - src.width % 2), max(2, src.height - src.height % 2), 1.0
+    scale = max_side / longest
+    w = max(2, int(round(src.width * scale / 2)) * 2)
+    h = max(2, int(round(src.height * scale / 2)) * 2)
+    return w, h, scale
+
+
+def can_copy(src: SourceVideo, width: int, height: int) -> bool:
+    """True when the file already is what `video.mp4` must be (docs/FORMAT.md)."""
+    return (
+        src.codec == "h264"
+        and src.pix_fmt == "yuv420p"
+        and "mp4" in src.container.split(",")
+        and not src.b_frames
+        and src.rotation == 0
+        and (width, height) == (src.width, src.height)
+    )
+
+
+def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list[int]:
+    """An ROI in source pixels, checked against the source frame, in stored pixels."""
+    check_roi(roi, src.width, src.height, src.path)
+    sx = sy = 1.0
+    if (width, height) != (src.width - src.width % 2, src.height - src.height % 2):
+        sx, sy = width / src.width, height / src.height
+    x, y = min(int(round(roi[0] * sx)), width - 1), min(int(round(roi[1] * sy)), height - 1)
+    w = max(1, min(int(round(roi[2] * sx)), width - x))
+    h = max(1, min(int(round(roi[3] * sy)), height - y))
+    return [x, y, w, h]
+
+
+def _frames(src: SourceVideo, width: int, height: int) -> Iterator[np.ndarray]:
+    """Decoded RGB frames, turned upright and scaled to (about) width x height: H x W x 3."""
+    turns = {0: 0, 90: 1, 180: 2, 270: 3}[src.rotation]  # np.rot90 turns counterclockwise
+    if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
+        width, height = src.width, src.height  # no scaling: write_video crops an odd side
+    dec_w, dec_h = (height, width) if turns % 2 else (width, height)
+    with av.open(str(src.path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for frame in container.decode(stream):
+            img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
+            yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
+
+
+def count_frames(src: SourceVideo) -> int:
+    """Decode the whole video (no conversion) and count its frames."""
+    try:
+        with av.open(str(src.path)) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            return sum(1 for _ in container.decode(stream))
+    except av.error.FFmpegError as exc:
+        raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
+
+
+def convert_video(src: SourceVideo, dest: Path, width: int, height: int) -> tuple[Path, int]:
+    """The H.264 MP4 to store (the source itself, or a transcode at `dest`) and its frames."""
+    if can_copy(src, width, height):
+        log.info("%s is H.264 yuv420p MP4: copied as is", src.path)
+        return src.path, count_frames(src)
+    log.info(
+        "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
+        src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
+    )  # fmt: skip
+    bar = tqdm(_frames(src, width, height), total=src.n_frames, desc="transcode", unit="frame")
+    try:
+        n = write_video(dest, bar, src.fps)
+    except av.error.FFmpegError as exc:
+        raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
+    except GmvhError:
+        raise GmvhError(src.path, "video has no decodable frames") from None
+    finally:
+        bar.close()
+    return dest, n

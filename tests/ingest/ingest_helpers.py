@@ -1,0 +1,46 @@
+"""Helpers for the ingest tests: small real videos and drag force curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import numpy as np
+
+
+def frames(n: int, h: int, w: int) -> list[np.ndarray]:
+    """Textured frames with a moving bright bar, so each frame differs."""
+    rng = np.random.default_rng(0)
+    base = (rng.random((h, w, 3)) * 200).astype(np.uint8)
+    out = []
+    for i in range(n):
+        img = base.copy()
+        img[:, (3 * i) % w, :] = 255
+        out.append(img)
+    return out
+
+
+def write_avi(path: Path, n: int, h: int, w: int, fps: int = 25) -> Path:
+    """A non-H.264 video: MPEG-4 part 2 in AVI."""
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("mpeg4", rate=fps)
+        s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+        for img in frames(n, h, w):
+            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    return path
+
+
+def drag_force(t: np.ndarray, ramp_end: float, stop: float, level: float = 4.0) -> np.ndarray:
+    """A drag: linear ramp from 0 to `level` until `ramp_end`, plateau, drop to 0 at `stop`."""
+    rise = np.clip(t / ramp_end, 0.0, 1.0) * level
+    fall = np.clip((stop + 0.1 - t) / 0.1, 0.0, 1.0)
+    return rise * fall
+
+
+def write_columns(path: Path, t: np.ndarray, fx: np.ndarray, fy: np.ndarray, head: str) -> Path:
+    lines = [head] + [f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in zip(t, fx, fy, strict=True)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

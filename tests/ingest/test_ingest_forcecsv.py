@@ -1,0 +1,154 @@
+"""Force CSV readers: column layout with a mapping, wide GM10-ts layouts, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.ingest import (
+    ColumnMapping,
+    parse_columns_csv,
+    parse_wide_csv,
+    read_columns_csv,
+    read_wide_csv,
+)
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, width=32)
+
+
+@st.composite
+def series(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = draw(st.integers(2, 40))
+    steps = draw(st.lists(st.floats(1e-3, 10.0), min_size=n, max_size=n))
+    t = np.round(np.cumsum(steps), 6)
+    t = np.unique(t)
+    fx = np.array(draw(st.lists(finite, min_size=len(t), max_size=len(t))), dtype=np.float64)
+    fy = np.array(draw(st.lists(finite, min_size=len(t), max_size=len(t))), dtype=np.float64)
+    return t, fx, fy
+
+
+@settings(max_examples=60, deadline=None)
+@given(series(), st.sampled_from([",", ";", "\t"]), st.booleans())
+def test_columns_round_trip(data: tuple, delim: str, extra: bool) -> None:
+    t, fx, fy = data
+    if len(t) < 2:
+        return
+    cols = ["extra", "Fy", "time", "Fx"] if extra else ["time", "Fx", "Fy"]
+    lines = [delim.join(cols)]
+    for a, b, c in zip(t, fx, fy, strict=True):
+        row = {"time": repr(float(a)), "Fx": repr(float(b)), "Fy": repr(float(c)), "extra": "x"}
+        lines.append(delim.join(row[k] for k in cols))
+    mapping = ColumnMapping(time_col="time", fx_col="Fx", fy_col="Fy")
+    force = parse_columns_csv("\n".join(lines) + "\n", "f.csv", mapping)
+    np.testing.assert_array_equal(force.t_s, t)
+    np.testing.assert_array_equal(force.fx_n, fx)
+    np.testing.assert_array_equal(force.fy_n, fy)
+
+
+@settings(max_examples=60, deadline=None)
+@given(series(), st.booleans(), st.integers(1, 3))
+def test_wide_round_trip(data: tuple, with_params: bool, n_rows: int) -> None:
+    t, f, _ = data
+    if len(t) < 2:
+        return
+    head = ["7", "0.5", "0.015", "0.06"] if with_params else ["7"]
+    row = ",".join(head + [repr(float(v)) for v in t] + [repr(float(v)) for v in f])
+    drags = parse_wide_csv("\n".join([row] * n_rows), "w.csv", with_params)
+    assert len(drags) == n_rows
+    for d in drags:
+        assert d.material_id == "7"
+        np.testing.assert_array_equal(d.t_s, t)
+        np.testing.assert_array_equal(d.force, f)
+        assert d.params == ({"a": 0.5, "v": 0.015, "d": 0.06} if with_params else None)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.text(alphabet="0123456789.,-eE\nabn ;", max_size=120))
+def test_parsers_raise_only_gmvh_error(text: str) -> None:
+    """Any text gives a Force / drag list or a GmvhError naming the file, nothing else."""
+    for parse in (
+        lambda: parse_columns_csv("t_s,fx_n,fy_n\n" + text, "x.csv", ColumnMapping()),
+        lambda: parse_wide_csv(text, "x.csv", False),
+        lambda: parse_wide_csv(text, "x.csv", True),
+    ):
+        try:
+            parse()
+        except GmvhError as exc:
+            assert exc.where == "x.csv"
+            assert "\n" not in str(exc)
+
+
+def test_ms_and_resultant_column(tmp_path: Path) -> None:
+    p = tmp_path / "f.csv"
+    p.write_text("# sensor log\nms;F;other\n0;1.5;x\n10;2.5;y\n20;3.5;z\n", encoding="utf-8")
+    force = read_columns_csv(p, ColumnMapping(time_col="ms", force_col="F", time_unit="ms"))
+    np.testing.assert_allclose(force.t_s, [0.0, 0.01, 0.02])
+    np.testing.assert_array_equal(force.fx_n, [1.5, 2.5, 3.5])
+    np.testing.assert_array_equal(force.fy_n, [0, 0, 0])
+    np.testing.assert_array_equal(force.resultant, [1.5, 2.5, 3.5])
+
+
+def test_wide_file_with_params(tmp_path: Path) -> None:
+    p = tmp_path / "gm10.csv"
+    p.write_text("3,1,0.02,0.05,0,0.1,0.2,5,6,7\n4,2,0.03,0.06,0,0.2,0.4,1,2,3\n", encoding="utf-8")
+    drags = read_wide_csv(p, with_params=True)
+    assert [d.material_id for d in drags] == ["3", "4"]
+    assert drags[1].params == {"a": 2.0, "v": 0.03, "d": 0.06}
+    np.testing.assert_allclose(drags[1].t_s, [0, 0.2, 0.4])
+    np.testing.assert_allclose(drags[0].to_force().resultant, [5, 6, 7])
+    with pytest.raises(GmvhError, match="expected id, K times, K forces"):
+        read_wide_csv(p, with_params=False)  # 3 + 2K values after the id: never 2K
+
+
+@pytest.mark.parametrize(
+    "body, problem",
+    [
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "line 4 has 2 values"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,", "empty value in column fy_n"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "NaN or infinite"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0,1,2\n", "not strictly increasing"),
+        ("time,fx_n,fy_n\n0,1,2\n0.1,1,2\n", "missing column(s) t_s"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,a,2\n", "'a' in column fx_n is not a number"),
+        ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2 samples"),
+        ("", "empty force CSV"),
+    ],
+)
+def test_columns_bad_input(tmp_path: Path, body: str, problem: str) -> None:
+    p = tmp_path / "bad.csv"
+    p.write_text(body, encoding="utf-8")
+    with pytest.raises(GmvhError) as err:
+        read_columns_csv(p)
+    assert problem in err.value.problem
+    assert err.value.where == str(p)
+
+
+@pytest.mark.parametrize(
+    "body, with_params, problem",
+    [
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6", False, "line 2 has 6 values, the line before 7"),
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6,", False, "empty value"),
+        ("1,0,0.1,0.2,5,6\n", False, "expected id, K times, K forces"),
+        ("1,0,0.2,0.1,5,6,7\n", False, "not strictly increasing"),
+        ("1,0,0.1,0.2,5,nan,7\n", False, "NaN or infinite"),
+        ("1,1,2,0,0.1,5,6\n", True, "expected id, a, v, d"),
+        ("1,x,2,3,0,0.1,5,6\n", True, "'x' in column a is not a number"),
+    ],
+)
+def test_wide_bad_input(tmp_path: Path, body: str, with_params: bool, problem: str) -> None:
+    p = tmp_path / "bad.csv"
+    p.write_text(body, encoding="utf-8")
+    with pytest.raises(GmvhError) as err:
+        read_wide_csv(p, with_params)
+    assert problem in err.value.problem
+    assert err.value.where == str(p)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(GmvhError, match="force file not found"):
+        read_columns_csv(tmp_path / "nope.csv")
