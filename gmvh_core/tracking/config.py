@@ -1,0 +1,99 @@
+"""The tracking configuration, its cache key and named presets."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+BACKEND_NAMES = ("lk", "cotracker", "truth")
+SPACINGS = ("drift", "roi")
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """How one clip is tracked. Defaults give the paper's 2 x 155 x 49 x 12."""
+
+    backend: str = "lk"  # "lk" (OpenCV pyramidal LK), "cotracker" (user's install) or "truth"
+    grid_rows: int = 11  # m: rows of the initial ROI grid (lines parallel to the entry edge)
+    grid_cols: int = 12  # n: points per row
+    extra_rows: int = 38  # dm: rows added at the entry edge during tracking
+    reseed_every: int = 4  # k: steps between two added rows
+    steps: int = 155  # T_p: tracked time steps from the start of the constant-velocity phase
+    frame_stride: int = 1  # video frames per time step; 0 = largest stride fitting the phase
+    entry_edge: str | None = None  # edge where new grains enter; None = the clip's meta
+    row_spacing: str = "drift"  # "drift": k x measured drift per step; "roi": ROI depth / m
+    min_cell_px: float = 4.0  # smallest grid spacing (px) an ROI must allow (else bad input)
+    fb_threshold_px: float = 1.0  # forward-backward error above which a point is lost
+    win_size: int = 15  # LK window side (px, odd)
+    levels: int = 2  # LK pyramid levels above the base image
+    lk_iters: int = 30  # LK iterations per level
+    border_px: float = 2.0  # a point closer than this to the image border has left the view
+    cotracker_checkpoint: str | None = None  # path of the user's CoTracker checkpoint
+    cotracker_device: str = "cpu"  # torch device for CoTracker
+
+    def validate(self) -> None:
+        if self.backend not in BACKEND_NAMES:
+            raise GmvhError(
+                None, f"unknown backend {self.backend!r} (choose from {', '.join(BACKEND_NAMES)})"
+            )
+        if self.row_spacing not in SPACINGS:
+            raise GmvhError(
+                None, f"row_spacing must be one of {SPACINGS}, not {self.row_spacing!r}"
+            )
+        if min(self.grid_rows, self.grid_cols, self.steps, self.reseed_every) < 1:
+            raise GmvhError(None, "grid, steps and reseed_every must be at least 1")
+        if self.extra_rows < 0 or self.frame_stride < 0:
+            raise GmvhError(None, "extra_rows and frame_stride must not be negative")
+        if self.extra_rows * self.reseed_every >= self.steps:
+            raise GmvhError(
+                None,
+                f"{self.extra_rows} extra rows every {self.reseed_every} steps do not fit "
+                f"in {self.steps} steps",
+            )
+        if self.win_size < 3 or self.win_size % 2 == 0:
+            raise GmvhError(None, f"win_size must be odd and at least 3, not {self.win_size}")
+
+    @property
+    def n_rows(self) -> int:
+        """R = m + dm."""
+        return self.grid_rows + self.extra_rows
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def key(self) -> str:
+        """Stable hash of everything that changes the result (the cache key)."""
+        text = json.dumps(self.to_json(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def with_(self, **changes: Any) -> TrackConfig:
+        """A copy with some fields changed (None values are ignored)."""
+        known = {f.name for f in fields(self)}
+        bad = sorted(set(changes) - known)
+        if bad:
+            raise GmvhError(None, f"unknown tracking option(s): {', '.join(bad)}")
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrackConfig:
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+PRESETS: dict[str, TrackConfig] = {
+    # a few rows over a short phase: for tests and the tiny demo
+    "tiny": TrackConfig(grid_rows=4, grid_cols=5, extra_rows=6, reseed_every=3, steps=24),
+    # the paper's shape: 2 x 155 x 49 x 12 from a 300-frame clip
+    "default": TrackConfig(),
+}
+
+
+def preset(name: str) -> TrackConfig:
+    if name not in PRESETS:
+        names = ", ".join(PRESETS)
+        raise GmvhError(None, f"unknown tracking preset {name!r} (choose from {names})")
+    return PRESETS[name]

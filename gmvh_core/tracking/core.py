@@ -1,0 +1,171 @@
+"""`track_clip`: one clip -> its TrackResult, with the backend chosen by name."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import logging
+from collections.abc import Iterator
+from typing import Any
+
+import cv2
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import Clip
+from gmvh_core.tracking.backend import BackendOutput, Progress
+from gmvh_core.tracking.config import TrackConfig
+from gmvh_core.tracking.grid import (
+    QueryPlan,
+    check_grid_fits,
+    make_plan,
+    measure_drift,
+    plan_from_result,
+    resolve_roi,
+    tracked_frames,
+)
+from gmvh_core.tracking.result import TrackResult
+from gmvh_core.video import iter_frames, probe_video
+
+log = logging.getLogger(__name__)
+
+
+def cache_key(config: TrackConfig, roi: tuple[int, int, int, int] | None) -> str:
+    """Key of a cached result: the config plus an explicit ROI (None: the clip's default)."""
+    text = f"{config.key()}|{list(roi) if roi is not None else None}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def iter_steps(clip: Clip, frame_index: np.ndarray, gray: bool) -> Iterator[np.ndarray]:
+    """Decoded frames of the tracked steps, in order; GmvhError if the video ends early."""
+    wanted = set(int(i) for i in frame_index)
+    last, got = int(frame_index[-1]), 0
+    for i, frame in enumerate(iter_frames(clip.video_path, 0, last + 1, gray=gray)):
+        if i in wanted:
+            got += 1
+            yield frame
+    if got < len(wanted):
+        raise GmvhError(
+            clip.video_path,
+            f"video ends before frame {last} (the end of the tracked phase; "
+            f"{got} of {len(wanted)} tracked frames decoded)",
+        )
+
+
+def _gray(frame: np.ndarray) -> np.ndarray:
+    return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+
+
+def plan_clip(
+    clip: Clip, config: TrackConfig, roi: tuple[int, int, int, int] | None, gray: bool = True
+) -> tuple[QueryPlan, Iterator[np.ndarray]]:
+    """Check the inputs, measure the drift and lay out the grid; the frames from step 0 on."""
+    config.validate()
+    edge = config.entry_edge or clip.meta.entry_edge
+    frame_index = tracked_frames(clip, config)
+    box = resolve_roi(clip, config, roi)
+    check_grid_fits(box, edge, config, clip.video_path)
+    probe_video(clip.video_path)
+    frames = iter_steps(clip, frame_index, gray)
+    k = min(config.reseed_every, config.steps - 1)
+    head = list(itertools.islice(frames, k + 1))
+    if len(head) < k + 1:
+        raise GmvhError(clip.video_path, "video ends inside the tracked phase")
+    drift = measure_drift(_gray(head[0]), _gray(head[k]), box, edge, max(k, 1)) if k else 0.0
+    plan = make_plan(config, box, edge, frame_index, drift)
+    return plan, itertools.chain(head, frames)
+
+
+def run_backend(
+    clip: Clip,
+    plan: QueryPlan,
+    frames: Iterator[np.ndarray] | None,
+    config: TrackConfig,
+    progress: Progress | None = None,
+    predictor: Any = None,
+) -> BackendOutput:
+    """The chosen backend's tracks of a plan (frames: gray for lk, RGB for cotracker)."""
+    size = (clip.meta.width, clip.meta.height)
+    if config.backend == "lk":
+        from gmvh_core.tracking.lk import track_lk
+
+        assert frames is not None
+        return track_lk(frames, plan, config, progress)
+    if config.backend == "truth":
+        from gmvh_core.tracking.truth import track_truth
+
+        return track_truth(clip.load_truth(), plan, config, size, progress)
+    from gmvh_core.tracking.cotracker import load_predictor, track_cotracker
+
+    assert frames is not None
+    if predictor is None:
+        predictor = load_predictor(config.cotracker_checkpoint, config.cotracker_device)
+    return track_cotracker(frames, plan, config, size, predictor, progress)
+
+
+def track_clip(
+    clip: Clip,
+    config: TrackConfig,
+    roi: tuple[int, int, int, int] | None = None,
+    progress: Progress | None = None,
+    predictor: Any = None,
+) -> TrackResult:
+    """Track one clip's ROI grid through its constant-velocity phase.
+
+    `roi` (x, y, w, h on the first tracked frame) overrides the clip's `roi_px`; `progress`
+    gets the finished fraction; `predictor` injects a CoTracker-style online predictor.
+    """
+    config.validate()
+    if config.backend == "cotracker" and predictor is None:
+        from gmvh_core.tracking.cotracker import load_predictor
+
+        predictor = load_predictor(config.cotracker_checkpoint, config.cotracker_device)
+    if config.backend == "truth":
+        clip.load_truth()  # fail before decoding anything
+    plan, frames = plan_clip(clip, config, roi, gray=config.backend != "cotracker")
+    stream = None if config.backend == "truth" else frames
+    out = run_backend(clip, plan, stream, config, progress, predictor)
+    return _result(clip, plan, out, config, cache_key(config, roi))
+
+
+def _result(clip: Clip, plan: QueryPlan, out: BackendOutput, config: TrackConfig, key: str):
+    meta = {
+        **config.to_json(),
+        "key": key,
+        "clip": clip.key,
+        "image_size": [clip.meta.width, clip.meta.height],
+        "entry_edge": plan.entry_edge,
+        "spacing_px": round(plan.spacing_px, 4),
+        "drift_px_per_step": round(plan.drift_px, 4),
+    }
+    result = TrackResult(
+        points=out.points,
+        visible=out.visible,
+        frame_index=plan.frame_index,
+        row_start_step=plan.row_start_step,
+        fb_error=out.fb_error,
+        app_error=out.app_error,
+        roi=np.asarray(plan.roi, dtype=np.int32),
+        config=meta,
+    )
+    result.validate(clip.path)
+    return result
+
+
+def truth_like(clip: Clip, result: TrackResult) -> TrackResult:
+    """True tracks of exactly the query points (and steps) of `result` (synthetic clips)."""
+    from gmvh_core.tracking.truth import track_truth
+
+    cfg = TrackConfig.from_json(result.config).with_(backend="truth")
+    r = result.roi
+    plan = QueryPlan(
+        roi=(int(r[0]), int(r[1]), int(r[2]), int(r[3])),
+        entry_edge=str(result.config.get("entry_edge", clip.meta.entry_edge)),
+        frame_index=result.frame_index,
+        row_start_step=result.row_start_step,
+        query_xy=plan_from_result(result.points, result.row_start_step),
+        spacing_px=float(result.config.get("spacing_px", 0.0)),
+        drift_px=float(result.config.get("drift_px_per_step", 0.0)),
+    )
+    out = track_truth(clip.load_truth(), plan, cfg, (clip.meta.width, clip.meta.height))
+    return _result(clip, plan, out, cfg, "truth-of-" + str(result.config.get("key")))

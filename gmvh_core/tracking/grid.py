@@ -1,0 +1,168 @@
+"""The ROI grid and its re-seeding schedule: which point is queried where and when.
+
+A row is a line of n points parallel to the entry edge (the image edge where new grains enter
+as the camera advances). The m initial rows fill the ROI from the entry edge inward; every k
+steps a new row is seeded at the entry edge, until there are m + dm rows. Rows are ordered so
+that the row index grows against the drift: row 0 is the deepest initial row, the last row is
+the last one seeded at the entry edge.
+
+Row spacing ("drift", the default): k x the drift per step measured on the clip (phase
+correlation of the ROI between steps 0 and k), so that a newly seeded row lands one spacing
+behind the row seeded k steps before it and all rows stay evenly spaced on the grains as they
+drift. The spacing is clipped to [min_cell_px, ROI depth / m] so the initial rows fit in the
+ROI. "roi" uses ROI depth / m (the plain grid), which is even only when the drift per k steps
+happens to equal it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import Clip, check_roi
+from gmvh_core.tracking.config import TrackConfig
+
+log = logging.getLogger(__name__)
+
+# inward unit direction (from the entry edge into the ROI) per entry edge
+INWARD = {"right": (-1.0, 0.0), "left": (1.0, 0.0), "top": (0.0, 1.0), "bottom": (0.0, -1.0)}
+
+
+@dataclass
+class QueryPlan:
+    """Where and when every point of the grid is seeded. R rows, N points, T steps."""
+
+    roi: tuple[int, int, int, int]  # x, y, w, h pixels of the first tracked frame
+    entry_edge: str  # "right", "left", "top" or "bottom"
+    frame_index: np.ndarray  # int32 [T] video frame of each step
+    row_start_step: np.ndarray  # int32 [R] step at which each row is seeded
+    query_xy: np.ndarray  # float32 [R, N, 2] position of each point at its row's start step
+    spacing_px: float  # distance between rows (px)
+    drift_px: float  # measured drift per step towards the inside of the ROI (px)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.frame_index.shape[0])
+
+
+def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
+    """Video frame of each step: [T] int32 inside the constant-velocity phase, or GmvhError.
+
+    `frame_stride` 0 picks the largest stride that fits `steps` into the phase (real videos at
+    a higher frame rate than the 300-frame synthetic clips).
+    """
+    first, stop = clip.meta.phase_frames()
+    n_phase = stop - first
+    stride = config.frame_stride or max(n_phase // config.steps, 1)
+    need = config.steps * stride
+    if n_phase < need:
+        raise GmvhError(
+            clip.video_path,
+            f"constant-velocity phase has {n_phase} frames ({first}..{stop - 1}) but tracking "
+            f"needs steps x frame_stride = {config.steps} x {stride} = {need}",
+        )
+    return (first + np.arange(config.steps) * stride).astype(np.int32)
+
+
+def resolve_roi(
+    clip: Clip, config: TrackConfig, roi: tuple[int, int, int, int] | None
+) -> tuple[int, int, int, int]:
+    """The ROI to track: given, else the clip's `roi_px`, else the entry half of the frame."""
+    m = clip.meta
+    if roi is None and m.roi_px is not None:
+        roi = (int(m.roi_px[0]), int(m.roi_px[1]), int(m.roi_px[2]), int(m.roi_px[3]))
+    if roi is None:
+        edge = config.entry_edge or m.entry_edge
+        w, h, mx, my = m.width, m.height, m.width // 20, m.height // 20
+        roi = {
+            "right": (w // 2, my, w // 2 - mx, h - 2 * my),
+            "left": (mx, my, w // 2 - mx, h - 2 * my),
+            "top": (mx, my, w - 2 * mx, h // 2 - my),
+            "bottom": (mx, h // 2, w - 2 * mx, h // 2 - my),
+        }[edge]
+    where = clip.path / "meta.json" if roi is None else clip.video_path
+    check_roi(roi, m.width, m.height, where)
+    return roi
+
+
+def _depth_and_across(roi: tuple[int, int, int, int], edge: str) -> tuple[float, float]:
+    _, _, w, h = roi
+    return (float(w), float(h)) if edge in ("right", "left") else (float(h), float(w))
+
+
+def check_grid_fits(roi: tuple[int, int, int, int], edge: str, config: TrackConfig, where: object):
+    depth, across = _depth_and_across(roi, edge)
+    m, n, cell = config.grid_rows, config.grid_cols, config.min_cell_px
+    if depth / m < cell or across / n < cell:
+        raise GmvhError(
+            str(where),
+            f"ROI {roi[2]}x{roi[3]} is too small for a {m} x {n} grid "
+            f"(needs at least {cell:g} px per cell: {math.ceil(m * cell)} px deep, "
+            f"{math.ceil(n * cell)} px across the {edge} edge)",
+        )
+
+
+def measure_drift(frame0: np.ndarray, frame_k: np.ndarray, roi: tuple, edge: str, k: int) -> float:
+    """Drift per step (px) towards the inside of the ROI, from phase correlation of two frames."""
+    x, y, w, h = roi
+    a = frame0[y : y + h, x : x + w].astype(np.float32)
+    b = frame_k[y : y + h, x : x + w].astype(np.float32)
+    window = cv2.createHanningWindow((w, h), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(a, b, window)
+    ix, iy = INWARD[edge]
+    return float(dx * ix + dy * iy) / k
+
+
+def row_positions(roi: tuple, edge: str, n: int, depth_px: np.ndarray) -> np.ndarray:
+    """Points of rows at `depth_px` [R] from the entry edge: float32 [R, N, 2]."""
+    x, y, w, h = (float(v) for v in roi)
+    across = (np.arange(n) + 0.5) / n  # [N] fraction along the edge
+    d = np.asarray(depth_px, dtype=np.float64)[:, None]  # [R, 1]
+    out = np.empty((d.shape[0], n, 2), dtype=np.float64)
+    if edge in ("right", "left"):
+        out[..., 0] = x + w - d if edge == "right" else x + d
+        out[..., 1] = y + across[None, :] * h
+    else:
+        out[..., 0] = x + across[None, :] * w
+        out[..., 1] = y + d if edge == "top" else y + h - d
+    return out.astype(np.float32)
+
+
+def make_plan(
+    config: TrackConfig,
+    roi: tuple[int, int, int, int],
+    edge: str,
+    frame_index: np.ndarray,
+    drift_px: float,
+) -> QueryPlan:
+    """The grid and schedule for one clip, given its ROI, entry edge and measured drift."""
+    m, dm, k = config.grid_rows, config.extra_rows, config.reseed_every
+    depth, _ = _depth_and_across(roi, edge)
+    if config.row_spacing == "drift":
+        spacing = float(np.clip(k * drift_px, config.min_cell_px, depth / m))
+    else:
+        spacing = depth / m
+    starts = np.concatenate([np.zeros(m), (np.arange(dm) + 1) * k]).astype(np.int32)
+    row_depth = np.concatenate([(m - 1 - np.arange(m)) * spacing, np.zeros(dm)]) + spacing / 2
+    queries = row_positions(roi, edge, config.grid_cols, row_depth)
+    log.debug("grid spacing %.2f px, drift %.3f px/step", spacing, drift_px)
+    return QueryPlan(
+        roi=roi,
+        entry_edge=edge,
+        frame_index=np.asarray(frame_index, dtype=np.int32),
+        row_start_step=starts,
+        query_xy=queries,
+        spacing_px=spacing,
+        drift_px=drift_px,
+    )
+
+
+def plan_from_result(points: np.ndarray, row_start_step: np.ndarray) -> np.ndarray:
+    """Query points of a result: each row's positions at its start step, float32 [R, N, 2]."""
+    rows = np.arange(row_start_step.shape[0])
+    return np.moveaxis(points[:, row_start_step, rows, :], 0, -1).astype(np.float32)
