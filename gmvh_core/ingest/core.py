@@ -222,6 +222,7 @@ def ingest(cfg: IngestConfig) -> Clip:
         video, n = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1])
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
+        meta.extra["ingest"]["video"]["transcoded"] = video != src.path
         stored = None
         if force is not None and cfg.force is not None:
             check_coverage(force, cfg.force, t0, t1)

@@ -1,0 +1,153 @@
+"""`gmvh ingest` end to end: round trips through load_clip, and every bad input."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from ingest_helpers import drag_force, frames, write_columns
+
+from gmvh_core.recording import load_clip, load_dataset
+from gmvh_core.video import write_video
+from workbench.cli import main
+
+
+def run(tmp_path: Path, *args: str | Path) -> tuple[int, Path]:
+    out = tmp_path / "DATA"
+    argv = ["ingest", "--material", "sand", "--out", str(out), *(str(a) for a in args)]
+    return main(argv), out
+
+
+def test_h264_mp4_is_copied_and_round_trips(tmp_path, mp4, force_csv, catalog, capsys) -> None:
+    rc, out = run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)
+    assert rc == 0
+    assert "ingested" in capsys.readouterr().out
+    clip = load_clip(out / "sand" / "drag", check_video=True)
+    m = clip.meta
+    assert (m.source, m.fps, m.width, m.height, m.n_frames) == ("real", 30.0, 64, 48, 60)
+    assert m.entry_edge == "bottom" and m.has_force and m.video_start_s == 0.0
+    assert filecmp.cmp(clip.video_path, mp4, shallow=False)
+    assert m.extra["ingest"]["video"]["transcoded"] is False
+    force = clip.load_force()
+    np.testing.assert_allclose(np.diff(force.t_s), 0.01, atol=1e-6)
+    assert force.t_s[0] == 0.0 and abs(force.t_s[-1] - 59 / 30) < 0.01
+    # the force file ramps to 0.3 s and stops at 1.5 s: the phase lies between
+    assert 0.25 <= m.phase_start_s <= 0.45 and 1.35 <= m.phase_end_s <= 1.55
+    assert m.extra["ingest"]["phase_detected"] is True
+    pf = clip.phase_force(405)
+    assert pf.shape == (405,)
+    assert abs(float(np.median(pf)) - 4.0 * np.hypot(1, 0.25)) < 0.2
+    assert load_dataset(out).catalog_path.read_text() == catalog.read_text()
+
+
+def test_avi_is_transcoded(tmp_path, avi, force_csv, catalog) -> None:
+    args = ["--video", avi, "--force", force_csv, "--catalog", catalog, "--roi", "10,5,60,40"]
+    rc, out = run(tmp_path, *args, "--clip-id", "c1", "--depth-m", "0.06", "--speed-mps", "0.015")
+    assert rc == 0
+    clip = load_clip(out / "sand" / "c1", check_video=True)
+    m = clip.meta
+    assert (m.fps, m.width, m.height, m.n_frames) == (25.0, 82, 60, 50)
+    assert m.roi_px == [10, 5, 60, 40] and (m.depth_m, m.speed_mps) == (0.06, 0.015)
+    with av.open(str(clip.video_path)) as c:
+        s = c.streams.video[0]
+        assert (s.codec_context.name, s.codec_context.pix_fmt) == ("h264", "yuv420p")
+    assert m.extra["ingest"]["video"]["transcoded"] is True
+    assert m.extra["ingest"]["video"]["size"] == [83, 61]
+
+
+def test_large_frames_are_scaled(tmp_path, force_csv, catalog) -> None:
+    big = tmp_path / "big.mp4"
+    write_video(big, frames(12, 200, 400), 60.0)
+    args = ["--video", big, "--force", force_csv, "--catalog", catalog, "--max-side", "128"]
+    rc, out = run(tmp_path, *args, "--roi", "100,50,200,100", "--phase-start-s", "0.05")
+    assert rc == 0
+    m = load_clip(out / "sand" / "big", check_video=True).meta
+    assert (m.width, m.height, m.n_frames, m.fps) == (128, 64, 12, 60.0)
+    assert m.extra["ingest"]["video"]["scale"] == pytest.approx(0.32)
+    assert m.roi_px == [32, 16, 64, 32]
+    assert m.phase_start_s == 0.05 and m.phase_end_s == pytest.approx(0.18)
+
+
+def test_b_frame_h264_is_transcoded(tmp_path, force_csv, catalog) -> None:
+    src = tmp_path / "bframes.mp4"
+    with av.open(str(src), "w") as c:
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        s.options = {"bf": "2"}
+        for img in frames(30, 48, 64):
+            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog)
+    assert rc == 0
+    m = load_clip(out / "sand" / "bframes", check_video=True).meta
+    assert m.extra["ingest"]["video"]["transcoded"] is True and m.n_frames == 30
+
+
+def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
+    t = np.arange(0, 4000, 2.0)  # ms
+    f = drag_force(t / 1000, 0.4, 3.0)
+    csv = tmp_path / "log.csv"
+    write_columns(csv, t, f, np.zeros_like(t), "stamp,F,unused")
+    args = ["--video", mp4, "--force", csv, "--catalog", catalog, "--time-col", "stamp"]
+    args += ["--force-col", "F", "--time-unit", "ms", "--force-offset-s", "0.2"]
+    rc, out = run(tmp_path, *args)
+    assert rc == 0
+    clip = load_clip(out / "sand" / "drag")
+    m = clip.meta
+    assert m.video_start_s == 0.2
+    force = clip.load_force()
+    assert force.t_s[0] == pytest.approx(0.2) and force.t_s[-1] == pytest.approx(
+        0.2 + 59 / 30, abs=0.01
+    )
+    assert np.all(force.fy_n == 0)
+    assert m.extra["ingest"]["force"]["resultant_only"] is True
+    assert 0.3 <= m.phase_start_s <= 0.5 and m.phase_end_s == pytest.approx(force.t_s[-1])
+
+
+@pytest.mark.parametrize(
+    "layout, head", [("gm10ts", ["12"]), ("gm10ts-avd", ["12", "1", "0.015", "0.06"])]
+)
+def test_wide_layouts(tmp_path, mp4, catalog, layout, head) -> None:
+    t = np.arange(0, 3, 0.01)
+    rows = []
+    for level in (2.0, 5.0):
+        f = drag_force(t, 0.3, 1.6, level=level)
+        rows.append(",".join(head + [f"{v:.4f}" for v in t] + [f"{v:.4f}" for v in f]))
+    wide = tmp_path / "gm10.csv"
+    wide.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    args = ["--video", mp4, "--force", wide, "--layout", layout, "--row", "1"]
+    rc, out = run(tmp_path, *args, "--catalog", catalog)
+    assert rc == 0
+    clip = load_clip(out / "sand" / "drag")
+    note = clip.meta.extra["ingest"]["force"]
+    assert note["row"] == 1 and note["material_id"] == "12"
+    assert note.get("params") == ({"a": 1.0, "v": 0.015, "d": 0.06} if len(head) > 1 else None)
+    assert abs(float(np.median(clip.phase_force(100))) - 5.0) < 0.1
+    assert 1.45 <= clip.meta.phase_end_s <= 1.65
+
+
+def test_video_only(tmp_path, avi, catalog) -> None:
+    rc, out = run(tmp_path, "--video", avi, "--catalog", catalog, "--phase-end-s", "1.5")
+    assert rc == 0
+    clip = load_clip(out / "sand" / "phone", check_video=True)
+    assert clip.meta.has_force is False and not clip.force_path.exists()
+    assert (clip.meta.phase_start_s, clip.meta.phase_end_s) == (0.0, 1.5)
+    assert clip.meta.phase_frames() == (0, 38)
+    rc, out = run(tmp_path, "--video", avi, "--clip-id", "whole")
+    assert rc == 0  # DATA's own catalog now governs: no --catalog needed
+    m = load_clip(out / "sand" / "whole").meta
+    assert (m.phase_start_s, m.phase_end_s) == (0.0, pytest.approx(49 / 25))
+
+
+def test_existing_clip_needs_overwrite(tmp_path, mp4, catalog, capsys) -> None:
+    assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
+    assert run(tmp_path, "--video", mp4)[0] == 2
+    assert "clip exists" in capsys.readouterr().err
+    assert run(tmp_path, "--video", mp4, "--overwrite", "--entry-edge", "left")[0] == 0
+    assert json.loads((tmp_path / "DATA/sand/drag/meta.json").read_text())["entry_edge"] == "left"
