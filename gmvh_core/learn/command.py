@@ -1,0 +1,84 @@
+"""`gmvh train` and `gmvh evaluate`: parse, call one core function, say where the output went."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, make_config
+
+log = logging.getLogger(__name__)
+DEFAULT_SWEEP = "2,3,4,5,6,8,10,20"
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="data set folder")
+    p.add_argument("--tracks", required=True, help="tracks folder (from `gmvh track`)")
+    p.add_argument("--out", required=True, help="run folder to create (or resume)")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="named config (default: gm15 values)")
+    p.add_argument("--epochs", type=int, help="most epochs")
+    p.add_argument("--unseen", action="append", metavar="NAME", help="hold out a material")
+    p.add_argument("--seed", type=int, help="seed of split, weights and batch order")
+    p.add_argument("--model", choices=MODELS, help="points (default), if, vf or classifier")
+    p.add_argument("--latent-dim", type=int, help="latent size l (default 4)")
+    p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
+    p.add_argument("--batch-size", type=int, help="clips per step (default 32)")
+    p.add_argument("--max-clips", type=int, help="bounded mode: clips per material")
+    p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
+    p.add_argument("--ddp", action="store_true", help="data-parallel under torchrun (gloo)")
+    p.add_argument("--rerun", action="store_true", help="stream training to a Rerun viewer")
+    p.add_argument("--rerun-save", metavar="FILE.rrd", help="save the Rerun stream to a file")
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    return make_config(
+        args.preset,
+        data=args.data,
+        tracks=args.tracks,
+        epochs=args.epochs,
+        unseen=args.unseen,
+        seed=args.seed,
+        model=args.model,
+        latent_dim=args.latent_dim,
+        force_norm=args.force_norm,
+        batch_size=args.batch_size,
+        max_clips_per_material=args.max_clips,
+        threads=args.threads,
+    )
+
+
+def train(args: argparse.Namespace) -> int:
+    from gmvh_core.learn.train import distributed_setup, train_run, world
+
+    if args.ddp:
+        distributed_setup()
+    cfg = config_from_args(args)
+    out = train_run(cfg, Path(args.out), getattr(args, "epoch_callbacks", []), args.resume)
+    if world()[0] == 0:
+        print(f"run written to {out}")
+    return 0
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    from gmvh_core.learn.evaluate import evaluate_run
+
+    sweep = [int(v) for v in args.sweep.split(",") if v.strip()] if args.sweep else []
+    metrics = evaluate_run(
+        Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True
+    )
+    print(f"metrics written to {metrics}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("train", help="train the visuo-haptic model (or a baseline) into a run")
+    add_train_arguments(p)
+    p.set_defaults(func=train)
+    e = sub.add_parser("evaluate", help="test/unseen MSE, baselines, latent sweep, report")
+    e.add_argument("run", help="run folder from `gmvh train`")
+    e.add_argument("--skip-baselines", action="store_true", help="no IF/VF/classifier/norm runs")
+    e.add_argument("--sweep", default=DEFAULT_SWEEP, help="latent sizes ('' for none)")
+    e.set_defaults(func=evaluate)

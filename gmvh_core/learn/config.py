@@ -1,0 +1,121 @@
+"""Training configuration (one dataclass, one comment per field) and named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+MODELS = ("points", "if", "vf", "classifier")
+FORCE_NORMS = ("clip", "dataset")
+# Fields that change the network or the meaning of its outputs: a checkpoint made with other
+# values of these cannot be loaded into this config.
+ARCH_FIELDS = (
+    "model",
+    "latent_dim",
+    "force_norm",
+    "force_samples",
+    "channels",
+    "input_shape",
+    "frames",
+    "image_width",
+    "image_height",
+    "n_classes",
+)
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run depends on; saved as `RUN/config.json`."""
+
+    data: str = ""  # data set folder (absolute path once a run is made)
+    tracks: str = ""  # tracks folder (absolute path once a run is made); unused by if/vf
+    unseen: list[str] = field(default_factory=list)  # materials held out of training
+    seed: int = 0  # seed of the split, the initial weights and the batch order
+    epochs: int = 60  # most epochs to train
+    batch_size: int = 32  # clips per optimizer step
+    lr: float = 1e-3  # Adam learning rate
+    latent_dim: int = 4  # size l of the latent code
+    force_norm: str = "clip"  # "clip": each curve to [-1, 1]; "dataset": train-set min/max
+    model: str = "points"  # "points" (tracks), "if" (one frame), "vf" (video), "classifier"
+    patience: int = 10  # early stopping: epochs without a better validation loss
+    force_samples: int = 405  # force samples per clip over the constant-velocity phase
+    channels: int = 32  # channels of both encoder convolutions and of the decoder
+    input_shape: list[int] = field(default_factory=lambda: [3, 155, 49, 12])  # points C,T,R,N
+    frames: int = 32  # vf/classifier: frames sampled evenly over the phase
+    image_width: int = 64  # if/vf/classifier: frame width after downsampling (gray)
+    image_height: int = 48  # if/vf/classifier: frame height after downsampling
+    n_classes: int = 0  # classifier: number of seen materials (set from the split)
+    val_frac: float = 0.1  # fraction of each seen material's clips for validation
+    test_frac: float = 0.1  # fraction of each seen material's clips for test
+    max_clips_per_material: int = 0  # bounded mode: use at most this many clips (0: all)
+    cache_dir: str = ""  # where downsampled frames are cached ("" -> RUN/cache)
+    threads: int = 0  # torch threads (0: torch's default)
+
+    def validate(self, where: Path | str | None = None) -> None:
+        if self.model not in MODELS:
+            raise GmvhError(where, f"model must be one of {', '.join(MODELS)}, not {self.model!r}")
+        if self.force_norm not in FORCE_NORMS:
+            raise GmvhError(
+                where,
+                f"force_norm must be one of {', '.join(FORCE_NORMS)}, not {self.force_norm!r}",
+            )
+        if self.latent_dim < 1 or self.epochs < 0 or self.batch_size < 1 or self.patience < 1:
+            raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
+        if len(self.input_shape) != 4:
+            raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: Any, where: Path | str | None = None) -> TrainConfig:
+        if not isinstance(d, dict):
+            raise GmvhError(where, "config must be a JSON object")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
+        cfg = cls(**d)
+        cfg.validate(where)
+        return cfg
+
+    def arch(self) -> dict[str, Any]:
+        """The fields a checkpoint must agree on."""
+        d = asdict(self)
+        return {k: d[k] for k in ARCH_FIELDS}
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # a few seconds: tests and smoke runs
+    "tiny": {
+        "epochs": 3,
+        "batch_size": 8,
+        "patience": 3,
+        "frames": 8,
+        "image_width": 32,
+        "image_height": 24,
+    },
+    # minutes: the demo data set
+    "demo": {"epochs": 30, "patience": 8},
+    # GM15 size (10 seen x 100 clips, 5 unseen): the paper's setting
+    "gm15": {"epochs": 60, "patience": 10},
+}
+
+
+def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
+    """A TrainConfig from a preset name plus overrides (None values are ignored)."""
+    values: dict[str, Any] = {}
+    if preset is not None:
+        if preset not in PRESETS:
+            raise GmvhError(
+                None, f"unknown preset {preset!r} (choose from {', '.join(sorted(PRESETS))})"
+            )
+        values.update(PRESETS[preset])
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    cfg = TrainConfig(**values)
+    cfg.validate()
+    return cfg

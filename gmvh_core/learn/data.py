@@ -1,0 +1,251 @@
+"""The data split and the model inputs: tracked points, cached downsampled frames, forces."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_save_npz, atomic_write_json, read_json
+from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
+from gmvh_core.tracking.result import TrackResult, tracks_path
+
+log = logging.getLogger(__name__)
+SPLITS = ("train", "val", "test", "unseen")
+
+
+@dataclass
+class Split:
+    """Clip keys (`material/clip`) of each part of a run's data."""
+
+    train: list[str] = field(default_factory=list)
+    val: list[str] = field(default_factory=list)
+    test: list[str] = field(default_factory=list)
+    unseen: list[str] = field(default_factory=list)
+    seed: int = 0  # the seed that drew it
+    unseen_materials: list[str] = field(default_factory=list)  # the held-out material names
+
+    @property
+    def seen_materials(self) -> list[str]:
+        return sorted({k.split("/")[0] for k in self.train + self.val + self.test})
+
+    def part_of(self) -> dict[str, str]:
+        """Clip key -> split name."""
+        return {k: name for name in SPLITS for k in getattr(self, name)}
+
+    def save(self, path: str | Path) -> Path:
+        return atomic_write_json(path, asdict(self))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Split:
+        d = read_json(path)
+        if not isinstance(d, dict) or not all(isinstance(d.get(s), list) for s in SPLITS):
+            raise GmvhError(path, f"a split must hold the lists {', '.join(SPLITS)}")
+        return cls(**{k: d[k] for k in (*SPLITS, "seed", "unseen_materials") if k in d})
+
+
+def make_split(
+    dataset: Dataset,
+    unseen: list[str],
+    seed: int,
+    val_frac: float = 0.1,
+    test_frac: float = 0.1,
+    max_clips_per_material: int = 0,
+) -> Split:
+    """Hold out `unseen` materials; split every other material 80/10/10 with `seed`."""
+    by_mat = dataset.by_material()
+    if not by_mat:
+        raise GmvhError(dataset.root, "data set holds no clips")
+    if len(by_mat) < 2:
+        raise GmvhError(
+            dataset.root, f"data set holds a single material ({next(iter(by_mat))}); need >= 2"
+        )
+    unknown = sorted(set(unseen) - by_mat.keys())
+    if unknown:
+        raise GmvhError(
+            dataset.root,
+            f"unseen material(s) {', '.join(unknown)} not in the data set "
+            f"(it holds {', '.join(sorted(by_mat))})",
+        )
+    seen = sorted(set(by_mat) - set(unseen))
+    if not seen:
+        raise GmvhError(dataset.root, "every material is held out as unseen: nothing to train on")
+    split = Split(seed=seed, unseen_materials=sorted(unseen))
+    for i, mat in enumerate(sorted(by_mat)):
+        keys = sorted(c.key for c in by_mat[mat] if c.meta.has_force)
+        rng = np.random.default_rng([seed, i])
+        keys = [keys[j] for j in rng.permutation(len(keys))]
+        if max_clips_per_material > 0:
+            keys = keys[:max_clips_per_material]
+        if mat in unseen:
+            split.unseen.extend(sorted(keys))
+            continue
+        n_val = max(1, round(val_frac * len(keys)))
+        n_test = max(1, round(test_frac * len(keys)))
+        if len(keys) - n_val - n_test < 1:
+            raise GmvhError(
+                dataset.root / mat,
+                f"{len(keys)} clips with force are too few for a train/val/test split (need >= 3)",
+            )
+        split.val.extend(sorted(keys[:n_val]))
+        split.test.extend(sorted(keys[n_val : n_val + n_test]))
+        split.train.extend(sorted(keys[n_val + n_test :]))
+    return split
+
+
+def featurize_tracks(result: TrackResult, meta: ClipMeta) -> np.ndarray:
+    """Tracked points as model input: float32 [3, T, R, N], never NaN.
+
+    Channels: x and y relative to the tracking ROI, scaled to [-1, 1] over the ROI, and a
+    visibility mask (1 where the point is alive, visible and finite). Coordinates of points
+    that are not alive are filled with 0, so the mask tells the network what is missing.
+    """
+    pts = result.points.astype(np.float32)  # 2 T R N
+    alive = result.visible & np.isfinite(pts).all(axis=0)  # T R N
+    x, y, w, h = (float(v) for v in result.roi)
+    if w <= 0 or h <= 0:
+        w, h = float(meta.width), float(meta.height)
+        x = y = 0.0
+    xn = (pts[0] - x) / w * 2.0 - 1.0
+    yn = (pts[1] - y) / h * 2.0 - 1.0
+    out = np.stack([xn, yn, alive.astype(np.float32)])
+    out[:2][:, ~alive] = 0.0
+    return out.astype(np.float32)
+
+
+@dataclass
+class Examples:
+    """Model inputs of a list of clips (the same order everywhere)."""
+
+    x: np.ndarray  # float32 [B, C, ...]: points [B, 3, T, R, N] or frames [B, 1, F, H, W]
+    force: np.ndarray  # float32 [B, S] raw newtons (empty [B, 0] if not needed)
+    materials: list[str]
+    keys: list[str]
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def subset(self, idx: np.ndarray | list[int]) -> Examples:
+        idx = np.asarray(idx, dtype=int)
+        return Examples(
+            x=self.x[idx],
+            force=self.force[idx],
+            materials=[self.materials[i] for i in idx],
+            keys=[self.keys[i] for i in idx],
+        )
+
+
+def _clip_force(clip: Clip, n: int) -> np.ndarray:
+    if not clip.meta.has_force:
+        raise GmvhError(clip.path, "clip has no force recording; it cannot be trained on")
+    f = clip.phase_force(n)
+    if not np.isfinite(f).all():
+        raise GmvhError(clip.force_path, "force has NaN or infinite values in the phase")
+    return f
+
+
+def load_track_input(tracks_root: str | Path, clip: Clip) -> np.ndarray:
+    """One clip's featurized tracks [3, T, R, N]."""
+    path = tracks_path(tracks_root, clip.material, clip.clip_id)
+    return featurize_tracks(TrackResult.load(path), clip.meta)
+
+
+def load_examples(
+    data_root: str | Path,
+    tracks_root: str | Path,
+    keys: list[str],
+    need_force: bool = True,
+    force_samples: int = 405,
+    expect_shape: tuple[int, ...] | None = None,
+) -> Examples:
+    """Featurized tracks of `keys` (+ raw phase forces): x [B, 3, T, R, N], force [B, S]."""
+    dataset = load_dataset(data_root)
+    xs: list[np.ndarray] = []
+    forces: list[np.ndarray] = []
+    for key in tqdm(keys, desc="tracks", unit="clip", disable=len(keys) < 50):
+        clip = dataset.clip(key)
+        x = load_track_input(tracks_root, clip)
+        shape = expect_shape or (xs[0].shape if xs else x.shape)
+        if x.shape != tuple(shape):
+            raise GmvhError(
+                tracks_path(tracks_root, clip.material, clip.clip_id),
+                f"tracks have shape {x.shape[1:]} (T, R, N), the others {tuple(shape)[1:]}",
+            )
+        xs.append(x)
+        forces.append(_clip_force(clip, force_samples) if need_force else np.zeros(0, np.float32))
+    return _stack(xs, forces, keys)
+
+
+def _stack(xs: list[np.ndarray], forces: list[np.ndarray], keys: list[str]) -> Examples:
+    if not xs:
+        raise GmvhError(None, "no clips to load")
+    return Examples(
+        x=np.stack(xs).astype(np.float32),
+        force=np.stack(forces).astype(np.float32),
+        materials=[k.split("/")[0] for k in keys],
+        keys=list(keys),
+    )
+
+
+def clip_frames(
+    clip: Clip, frames: int, width: int, height: int, cache_dir: str | Path
+) -> np.ndarray:
+    """`frames` gray frames evenly spaced over the phase, area-downsampled: uint8 [F, H, W].
+
+    The first is the phase's first frame (the IF input). Cached atomically per clip under
+    `cache_dir/<material>/<clip>/frames_<F>x<W>x<H>.npz` so a video is decoded once.
+    """
+    import cv2
+
+    from gmvh_core.video import iter_frames
+
+    cache = Path(cache_dir) / clip.material / clip.clip_id / f"frames_{frames}x{width}x{height}.npz"
+    if cache.is_file():
+        with np.load(cache, allow_pickle=False) as z:
+            arr: np.ndarray = z["frames"]
+        if arr.shape == (frames, height, width):
+            return arr
+    first, stop = clip.meta.phase_frames()
+    if stop <= first:
+        raise GmvhError(clip.path / "meta.json", "the constant-velocity phase holds no frames")
+    want = np.unique(np.linspace(first, stop - 1, frames).round().astype(int))
+    wanted = set(want.tolist())
+    got: dict[int, np.ndarray] = {}
+    for i, fr in enumerate(iter_frames(clip.video_path, first, stop, gray=True), start=first):
+        if i in wanted:
+            got[i] = cv2.resize(fr, (width, height), interpolation=cv2.INTER_AREA)
+    if not got:
+        raise GmvhError(clip.video_path, "no frames decoded in the phase")
+    idx = np.linspace(first, stop - 1, frames).round().astype(int)
+    last = got[max(got)]
+    arr = np.stack([got.get(int(i), last) for i in idx]).astype(np.uint8)
+    atomic_save_npz(cache, frames=arr)
+    return arr
+
+
+def load_frame_examples(
+    data_root: str | Path,
+    keys: list[str],
+    frames: int,
+    width: int,
+    height: int,
+    cache_dir: str | Path,
+    need_force: bool = True,
+    force_samples: int = 405,
+    first_only: bool = False,
+) -> Examples:
+    """Downsampled video of `keys`: x [B, 1, F, H, W] in [-1, 1] (F = 1 if `first_only`)."""
+    dataset = load_dataset(data_root)
+    xs: list[np.ndarray] = []
+    forces: list[np.ndarray] = []
+    for key in tqdm(keys, desc="frames", unit="clip", disable=len(keys) < 20):
+        clip = dataset.clip(key)
+        arr = clip_frames(clip, frames, width, height, cache_dir)
+        arr = arr[:1] if first_only else arr
+        xs.append((arr.astype(np.float32) / 127.5 - 1.0)[None])
+        forces.append(_clip_force(clip, force_samples) if need_force else np.zeros(0, np.float32))
+    return _stack(xs, forces, keys)

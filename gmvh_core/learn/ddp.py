@@ -1,0 +1,37 @@
+"""Data-parallel training under torchrun (CPU, gloo):
+
+    torchrun --nproc_per_node 2 -m gmvh_core.learn.ddp --data DATA --tracks TRACKS --out RUN
+
+Each process trains on its DistributedSampler shard; gradients are averaged; rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.learn.command import add_train_arguments, train
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="gmvh-ddp", description=__doc__.splitlines()[0])
+    add_train_arguments(parser)
+    args = parser.parse_args(argv)
+    args.ddp = True
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return train(args)
+    except GmvhError as exc:
+        print(f"gmvh: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        import torch.distributed as dist
+
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,147 @@
+"""The encoder-decoder (tracked points -> force) and the paper's baselines (IF, VF, classifier).
+
+Encoder (paper: Conv3d 2->32, Conv3d 32->32, FC -> l). Kernel sizes and strides are not
+published; we chose them for CPU speed. Tracked points [3, T=155, R=49, N=12] (x, y, mask):
+  conv1 kernel (5, 3, 3), stride (4, 2, 2) -> 32 x 39 x 25 x 6 (the force has 405 samples for 155
+        steps, so a stride of 4 over time keeps ~10 force samples per output step; the grid
+        is halved in both directions as neighbouring points move together)
+  conv2 kernel (3, 3, 3), stride (2, 2, 2) -> 32 x 20 x 13 x 3
+  FC 24,960 -> l.
+This is ~47 M multiply-adds per clip forward: an epoch of 800 clips takes seconds on 2 cores.
+VF frames [1, F=32, 48, 64]: conv1 (3, 5, 5) stride (2, 4, 4), conv2 (3, 3, 3) stride 2.
+IF frame [1, 1, 48, 64]: the same as 2-D convolutions (time kernel 1).
+Decoder (paper: FC -> 32 channels, four ConvTranspose1d -> 405): FC l -> 32 x 25, then
+ConvTranspose1d kernel 4 stride 2 (x2 length) three times (25 -> 200) and kernel 7 stride 2
+(200 -> 405); other lengths are cropped from the next size up.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from gmvh_core.learn.config import TrainConfig
+
+Kernel = tuple[int, int, int]
+# model -> (conv1 kernel, conv1 stride, conv2 kernel, conv2 stride)
+KERNELS: dict[str, tuple[Kernel, Kernel, Kernel, Kernel]] = {
+    "points": ((5, 3, 3), (4, 2, 2), (3, 3, 3), (2, 2, 2)),
+    "vf": ((3, 5, 5), (2, 4, 4), (3, 3, 3), (2, 2, 2)),
+    "classifier": ((3, 5, 5), (2, 4, 4), (3, 3, 3), (2, 2, 2)),
+    "if": ((1, 5, 5), (1, 4, 4), (1, 3, 3), (1, 2, 2)),
+}
+
+
+def input_shape(cfg: TrainConfig) -> tuple[int, int, int, int]:
+    """The per-clip input of `cfg.model`: C, D, H, W."""
+    if cfg.model == "points":
+        c, t, r, n = cfg.input_shape
+        return (c, t, r, n)
+    depth = 1 if cfg.model == "if" else cfg.frames
+    return (1, depth, cfg.image_height, cfg.image_width)
+
+
+def _half(k: Kernel) -> Kernel:
+    return (k[0] // 2, k[1] // 2, k[2] // 2)
+
+
+class Encoder(nn.Module):
+    """Two strided Conv3d + FC: [B, C, D, H, W] -> latent [B, out]."""
+
+    def __init__(self, in_shape: tuple[int, int, int, int], kind: str, ch: int, out: int) -> None:
+        super().__init__()
+        k1, s1, k2, s2 = KERNELS[kind]
+        self.convs = nn.Sequential(
+            nn.Conv3d(in_shape[0], ch, k1, s1, padding=_half(k1)),
+            nn.ReLU(),
+            nn.Conv3d(ch, ch, k2, s2, padding=_half(k2)),
+            nn.ReLU(),
+        )
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, *in_shape)).numel()
+        self.fc = nn.Linear(flat, out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.convs(x).flatten(1))  # B out
+
+
+class Decoder(nn.Module):
+    """FC -> [ch, L0], four ConvTranspose1d -> force [B, n]."""
+
+    def __init__(self, latent: int, ch: int, n: int) -> None:
+        super().__init__()
+        self.n, self.ch = n, ch
+        self.l0 = max(1, math.ceil((n - 5) / 16))  # 16 * l0 + 5 >= n
+        self.fc = nn.Linear(latent, ch * self.l0)
+        half = max(ch // 2, 1)
+        self.deconvs = nn.Sequential(
+            nn.ReLU(),
+            nn.ConvTranspose1d(ch, ch, 4, 2, 1),
+            nn.ReLU(),
+            nn.ConvTranspose1d(ch, ch, 4, 2, 1),
+            nn.ReLU(),
+            nn.ConvTranspose1d(ch, half, 4, 2, 1),
+            nn.ReLU(),
+            nn.ConvTranspose1d(half, 1, 7, 2, 0),
+        )
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        h = self.fc(z).view(-1, self.ch, self.l0)  # B ch L0
+        return self.deconvs(h)[:, 0, : self.n]  # B n
+
+
+class ForceModel(nn.Module):
+    """Input -> latent -> force curve (points, if, vf)."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        super().__init__()
+        self.encoder = Encoder(input_shape(cfg), cfg.model, cfg.channels, cfg.latent_dim)
+        self.decoder = Decoder(cfg.latent_dim, cfg.channels, cfg.force_samples)
+
+    def encode(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
+        return self.encoder(x)  # B l
+
+    def forward(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
+        return self.decoder(self.encoder(x))  # B S
+
+
+class Classifier(nn.Module):
+    """Video + force -> material class; its hidden layer (size l, tanh) is the latent."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        super().__init__()
+        feat = 64
+        self.video = Encoder(input_shape(cfg), "classifier", cfg.channels, feat)
+        self.force = nn.Sequential(
+            nn.Conv1d(1, 16, 8, 4, 2),
+            nn.ReLU(),
+            nn.Conv1d(16, 16, 8, 4, 2),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            flat = self.force(torch.zeros(1, 1, cfg.force_samples)).shape[1]
+        self.force_fc = nn.Linear(flat, feat)
+        self.hidden = nn.Linear(2 * feat, cfg.latent_dim)
+        self.head = nn.Linear(cfg.latent_dim, max(cfg.n_classes, 1))
+
+    def encode(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
+        if force is None:
+            raise ValueError("the classifier needs the (normalized) force as well as the video")
+        v = torch.relu(self.video(x))
+        f = torch.relu(self.force_fc(self.force(force[:, None, :])))
+        return torch.tanh(self.hidden(torch.cat([v, f], dim=1)))  # B l
+
+    def forward(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
+        return self.head(self.encode(x, force))  # B classes
+
+
+def build_model(cfg: TrainConfig) -> nn.Module:
+    """The network of `cfg.model`, freshly initialized from `cfg.seed` (untrained)."""
+    cfg.validate()
+    torch.manual_seed(cfg.seed)
+    if cfg.model == "classifier":
+        return Classifier(cfg)
+    return ForceModel(cfg)

@@ -1,0 +1,110 @@
+"""A trained run folder, loaded for use: encode, predict, normalize."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import torch
+from torch import nn
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import read_json
+from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.data import Examples, Split
+from gmvh_core.learn.model import build_model
+from gmvh_core.learn.norm import ForceNorm
+from gmvh_core.learn.train import BEST, CONFIG_NAME, HISTORY_NAME, LAST, SPLIT_NAME, read_checkpoint
+from gmvh_core.learn.train import examples_for as _examples_for
+
+__all__ = ["TrainedRun", "build_model", "load_run"]
+
+
+@dataclass
+class TrainedRun:
+    """A run's config, split, force scale and model (eval mode, best checkpoint)."""
+
+    path: Path
+    cfg: TrainConfig
+    split: Split
+    model: nn.Module
+    norm: ForceNorm
+    classes: list[str]  # seen materials (the classifier's class order)
+    history: dict[str, Any]
+
+    def _net(self) -> Any:
+        return cast(Any, self.model)
+
+    @torch.no_grad()
+    def encode(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
+        """Inputs [B, C, ...] -> latents [B, l] (the classifier also needs the raw force)."""
+        f = None if force_raw is None else torch.from_numpy(self.normalize_force(force_raw))
+        out = [
+            self._net()
+            .encode(
+                torch.from_numpy(np.ascontiguousarray(x[i : i + 64])),
+                None if f is None else f[i : i + 64],
+            )
+            .numpy()
+            for i in range(0, len(x), 64)
+        ]
+        return np.concatenate(out).astype(np.float32)
+
+    @torch.no_grad()
+    def predict(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
+        """Inputs [B, C, ...] -> force [B, S] in normalized units (class logits: classifier)."""
+        f = None if force_raw is None else torch.from_numpy(self.normalize_force(force_raw))
+        out = [
+            self.model(
+                torch.from_numpy(np.ascontiguousarray(x[i : i + 64])),
+                None if f is None else f[i : i + 64],
+            ).numpy()
+            for i in range(0, len(x), 64)
+        ]
+        return np.concatenate(out).astype(np.float32)
+
+    def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:
+        """Raw newtons [B, S] -> the model's normalized units."""
+        return self.norm.normalize(force_raw)
+
+    def examples(
+        self, keys: list[str], data: str | None = None, tracks: str | None = None
+    ) -> Examples:
+        """Inputs of this run's model for clip keys (of its own or another data set)."""
+        cfg = TrainConfig(**self.cfg.to_json())
+        cfg.data, cfg.tracks = data or cfg.data, tracks or cfg.tracks
+        need = cfg.model == "classifier" or data is None
+        return _examples_for(cfg, keys, Path(cfg.cache_dir), need_force=need)
+
+
+def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
+    """Load `RUN/` with its best (or `last`) checkpoint; errors name the file at fault."""
+    run_dir = Path(run_dir)
+    if not (run_dir / CONFIG_NAME).is_file():
+        raise GmvhError(run_dir, "not a training run (no config.json)")
+    cfg = TrainConfig.from_json(read_json(run_dir / CONFIG_NAME), run_dir / CONFIG_NAME)
+    split = Split.load(run_dir / SPLIT_NAME)
+    path = run_dir / (BEST if checkpoint == "best" else LAST)
+    if checkpoint == "best" and not path.is_file():
+        path = run_dir / LAST
+    blob = read_checkpoint(path, cfg)
+    model = build_model(cfg)
+    try:
+        model.load_state_dict(blob["model"])
+    except RuntimeError as exc:
+        raise GmvhError(
+            path, f"weights do not fit the model ({str(exc).splitlines()[0]})"
+        ) from None
+    model.eval()
+    history = read_json(run_dir / HISTORY_NAME) if (run_dir / HISTORY_NAME).is_file() else {}
+    return TrainedRun(
+        path=run_dir,
+        cfg=cfg,
+        split=split,
+        model=model,
+        norm=ForceNorm.from_json(blob["norm"]),
+        classes=list(blob.get("classes", [])),
+        history=history,
+    )

@@ -1,0 +1,390 @@
+"""Training: a run folder with config, split, provenance, history and atomic checkpoints.
+
+`RUN/` holds `config.json`, `split.json`, `provenance.json`, `history.json` and
+`checkpoints/{last,best}.pt`. The batch order of epoch e is a permutation seeded by
+`seed + e` (DistributedSampler), so `--resume` from `last.pt` continues bit for bit.
+Under torchrun (WORLD_SIZE > 1) the same loop runs data-parallel over gloo; rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DistributedSampler
+from tqdm import tqdm
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_bytes, atomic_write_json, read_json
+from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
+from gmvh_core.learn.model import build_model
+from gmvh_core.learn.norm import ForceNorm
+from gmvh_core.provenance import provenance
+from gmvh_core.recording import load_dataset
+
+log = logging.getLogger(__name__)
+CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME = (
+    "config.json",
+    "split.json",
+    "provenance.json",
+    "history.json",
+)
+LAST, BEST = "checkpoints/last.pt", "checkpoints/best.pt"
+
+
+@dataclass
+class EpochInfo:
+    """What a callback sees after each epoch (latents of the val, test and unseen clips)."""
+
+    epoch: int  # 1-based number of the finished epoch
+    train_loss: float
+    val_loss: float
+    latents: np.ndarray  # float32 [K, l]
+    keys: list[str]
+    materials: list[str]
+
+
+@dataclass
+class TrainState:
+    """The resumable part of a run."""
+
+    epoch: int = 0  # epochs finished
+    best_val: float = float("inf")
+    best_epoch: int = 0
+    bad_epochs: int = 0  # epochs since the best one
+    history: list[dict[str, Any]] = field(default_factory=list)
+    finished: bool = False
+
+
+def world() -> tuple[int, int]:
+    """(rank, world size) of this process (1 process unless torchrun started it)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def load_split_examples(cfg: TrainConfig, split: Split, cache: Path) -> dict[str, Examples]:
+    """The model inputs of every non-empty part of the split."""
+    out = {}
+    for name in ("train", "val", "test", "unseen"):
+        keys = getattr(split, name)
+        if keys:
+            out[name] = examples_for(cfg, keys, cache)
+    return out
+
+
+def examples_for(
+    cfg: TrainConfig, keys: list[str], cache: Path, need_force: bool = True
+) -> Examples:
+    """Inputs of `cfg.model` for `keys` (tracks for points, cached frames otherwise)."""
+    if cfg.model == "points":
+        shape = tuple(cfg.input_shape) if cfg.input_shape else None
+        return load_examples(cfg.data, cfg.tracks, keys, need_force, cfg.force_samples, shape)
+    return load_frame_examples(
+        cfg.data,
+        keys,
+        cfg.frames,
+        cfg.image_width,
+        cfg.image_height,
+        cache,
+        need_force,
+        cfg.force_samples,
+        first_only=cfg.model == "if",
+    )
+
+
+def save_checkpoint(
+    path: Path,
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    st: TrainState,
+    cfg: TrainConfig,
+    norm: ForceNorm,
+    classes: list[str],
+) -> None:
+    """Atomically write weights, optimizer and loop state (temp file + rename)."""
+    buf = io.BytesIO()
+    blob = {
+        "model": model.state_dict(),
+        "optim": opt.state_dict(),
+        "state": {k: v for k, v in vars(st).items() if k != "history"},
+        "history": st.history,
+        "arch": cfg.arch(),
+        "config": cfg.to_json(),
+        "norm": norm.to_json(),
+        "classes": classes,
+    }
+    torch.save(blob, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any]:
+    """Load a checkpoint (weights_only); reject one made with another architecture."""
+    if not path.is_file():
+        raise GmvhError(path, "checkpoint not found")
+    try:
+        blob: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
+        raise GmvhError(path, f"unreadable checkpoint ({type(exc).__name__}: {exc})") from None
+    if cfg is not None:
+        want, got = cfg.arch(), blob.get("arch", {})
+        diff = [
+            f"{k}={got.get(k)!r} (config says {want[k]!r})" for k in want if got.get(k) != want[k]
+        ]
+        if diff:
+            raise GmvhError(path, "checkpoint was made with another config: " + ", ".join(diff))
+    return blob
+
+
+def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Split]:
+    """Make (or, on resume, check and reload) the run folder's config and split."""
+    cfg.data, cfg.tracks = str(Path(cfg.data).resolve()), str(Path(cfg.tracks).resolve())
+    if not cfg.cache_dir:
+        cfg.cache_dir = str((out / "cache").resolve())
+    if resume:
+        if not (out / LAST).is_file():
+            raise GmvhError(out / LAST, "nothing to resume (no checkpoint)")
+        old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
+        a, b = old.to_json(), cfg.to_json()
+        free = ("epochs", "patience", "threads", "input_shape", "n_classes", "cache_dir")
+        diff = [k for k in a if k not in free and a[k] != b[k]]
+        if diff:
+            raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
+        cfg.input_shape, cfg.n_classes, cfg.cache_dir = old.input_shape, old.n_classes, old.cache_dir
+        return cfg, Split.load(out / SPLIT_NAME)
+    if (out / LAST).is_file():
+        raise GmvhError(out, "folder already holds a run (use --resume, or another --out)")
+    dataset = load_dataset(cfg.data)
+    split = make_split(
+        dataset, cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac, cfg.max_clips_per_material
+    )
+    cfg.n_classes = len(split.seen_materials) if cfg.model == "classifier" else 0
+    if cfg.model == "points":
+        cfg.input_shape = []  # taken from the tracks below
+    return cfg, split
+
+
+def train_run(
+    cfg: TrainConfig,
+    out: str | Path,
+    callbacks: Sequence[Callable[[EpochInfo], None]] = (),
+    resume: bool = False,
+) -> Path:
+    """Train `cfg` into the run folder `out`; returns `out`. See the module docstring."""
+    out = Path(out)
+    cfg.validate()
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    cfg, split = _prepare(cfg, out, resume)
+    data = load_split_examples(cfg, split, Path(cfg.cache_dir))
+    if "val" not in data or "train" not in data:
+        raise GmvhError(out, "the split has no training or validation clips")
+    if cfg.model == "points":
+        cfg.input_shape = list(data["train"].x.shape[1:])
+    rank, _ = world()
+    if rank == 0:
+        atomic_write_json(out / CONFIG_NAME, cfg.to_json())
+        if not resume:
+            split.save(out / SPLIT_NAME)
+            atomic_write_json(out / PROV_NAME, provenance())
+    fit(cfg, data, out, callbacks, resume)
+    return out
+
+
+def _targets(cfg: TrainConfig, ex: Examples, norm: ForceNorm, classes: list[str]) -> torch.Tensor:
+    if cfg.model == "classifier":
+        # unseen materials have no class: -100 is cross_entropy's ignore index
+        labels = [classes.index(m) if m in classes else -100 for m in ex.materials]
+        return torch.tensor(labels, dtype=torch.long)
+    return torch.from_numpy(norm.normalize(ex.force))
+
+
+def _restore(
+    cfg: TrainConfig, out: Path, model: nn.Module, opt: torch.optim.Optimizer
+) -> TrainState:
+    blob = read_checkpoint(out / LAST, cfg)
+    model.load_state_dict(blob["model"])
+    opt.load_state_dict(blob["optim"])
+    st = TrainState(**blob["state"])
+    st.history = list(blob["history"])
+    st.finished = st.finished and st.epoch >= cfg.epochs
+    return st
+
+
+def fit(
+    cfg: TrainConfig,
+    data: dict[str, Examples],
+    out: Path,
+    callbacks: Sequence[Callable[[EpochInfo], None]] = (),
+    resume: bool = False,
+) -> TrainState:
+    """The epoch loop: Adam, MSE (cross-entropy for the classifier), early stopping."""
+    rank, size = world()
+    classes = sorted(set(data["train"].materials))
+    norm = ForceNorm.fit(cfg.force_norm, data["train"].force)
+    model = build_model(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    st = _restore(cfg, out, model, opt) if resume else TrainState()
+    if st.finished:
+        log.info("%s: already finished after %d epochs", out, st.epoch)
+        return st
+    net: nn.Module = model
+    if size > 1:
+        net = nn.parallel.DistributedDataParallel(model)
+    tensors = {k: (torch.from_numpy(v.x), _targets(cfg, v, norm, classes)) for k, v in data.items()}
+    forces = {k: torch.from_numpy(norm.normalize(v.force)) for k, v in data.items()}
+    bar = tqdm(
+        range(st.epoch, cfg.epochs),
+        desc=f"train {cfg.model}",
+        unit="epoch",
+        disable=rank != 0,
+        initial=st.epoch,
+        total=cfg.epochs,
+    )
+    for epoch in bar:
+        t0 = time.perf_counter()
+        train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
+        val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
+        _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
+        bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
+        if rank == 0:
+            _write_epoch(out, model, opt, st, cfg, norm, classes, st.best_epoch == st.epoch)
+            if callbacks:
+                info = _epoch_info(cfg, model, data, forces, epoch, train_loss, val_loss)
+                for cb in callbacks:
+                    cb(info)
+        if st.finished:
+            break
+    return st
+
+
+def _update(
+    st: TrainState, epoch: int, tr: float, va: float, secs: float, cfg: TrainConfig
+) -> None:
+    st.epoch = epoch + 1
+    st.history.append({"epoch": epoch + 1, "train_loss": tr, "val_loss": va, "seconds": secs})
+    if va < st.best_val:
+        st.best_val, st.best_epoch, st.bad_epochs = va, epoch + 1, 0
+    else:
+        st.bad_epochs += 1
+    st.finished = st.bad_epochs >= cfg.patience or st.epoch >= cfg.epochs
+
+
+def _write_epoch(
+    out: Path,
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    st: TrainState,
+    cfg: TrainConfig,
+    norm: ForceNorm,
+    classes: list[str],
+    best: bool,
+) -> None:
+    save_checkpoint(out / LAST, model, opt, st, cfg, norm, classes)
+    if best:
+        save_checkpoint(out / BEST, model, opt, st, cfg, norm, classes)
+    atomic_write_json(
+        out / HISTORY_NAME,
+        {
+            "epochs": st.history,
+            "best_epoch": st.best_epoch,
+            "best_val_loss": st.best_val,
+            "finished": st.finished,
+            "stopped_early": st.finished and st.epoch < cfg.epochs,
+            "train_seconds": float(sum(h["seconds"] for h in st.history)),
+        },
+    )
+
+
+def _loss(cfg: TrainConfig, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    if cfg.model == "classifier":
+        return nn.functional.cross_entropy(pred, target)
+    return nn.functional.mse_loss(pred, target)
+
+
+def _train_epoch(
+    cfg: TrainConfig,
+    net: nn.Module,
+    opt: torch.optim.Optimizer,
+    xy: tuple[torch.Tensor, torch.Tensor],
+    force: torch.Tensor,
+    epoch: int,
+) -> float:
+    """One pass over this rank's shard; returns the mean training loss."""
+    rank, size = world()
+    x, y = xy
+    sampler: DistributedSampler[int] = DistributedSampler(
+        cast(Any, range(len(x))), num_replicas=size, rank=rank, seed=cfg.seed
+    )
+    sampler.set_epoch(epoch)
+    order = torch.tensor(list(sampler), dtype=torch.long)
+    per_rank = max(1, -(-cfg.batch_size // size))
+    net.train()
+    total, count = 0.0, 0
+    for i in range(0, len(order), per_rank):
+        idx = order[i : i + per_rank]
+        opt.zero_grad()
+        loss = _loss(cfg, net(x[idx], force[idx]), y[idx])
+        loss.backward()
+        opt.step()
+        total += float(loss.detach()) * len(idx)
+        count += len(idx)
+    return total / max(count, 1)
+
+
+@torch.no_grad()
+def evaluate_loss(
+    cfg: TrainConfig,
+    model: nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    force: torch.Tensor,
+    batch: int = 64,
+) -> float:
+    """Mean loss over a whole set (the same on every rank)."""
+    model.eval()
+    total = 0.0
+    for i in range(0, len(x), batch):
+        sl = slice(i, i + batch)
+        total += float(_loss(cfg, model(x[sl], force[sl]), y[sl])) * len(x[sl])
+    return total / max(len(x), 1)
+
+
+@torch.no_grad()
+def _epoch_info(
+    cfg: TrainConfig,
+    model: nn.Module,
+    data: dict[str, Examples],
+    forces: dict[str, torch.Tensor],
+    epoch: int,
+    tr: float,
+    va: float,
+) -> EpochInfo:
+    model.eval()
+    lat, keys, mats = [], [], []
+    for name in ("val", "test", "unseen"):
+        if name in data:
+            encode = cast(Any, model).encode
+            lat.append(encode(torch.from_numpy(data[name].x), forces[name]).numpy())
+            keys += data[name].keys
+            mats += data[name].materials
+    return EpochInfo(epoch + 1, tr, va, np.concatenate(lat).astype(np.float32), keys, mats)
+
+
+def distributed_setup() -> bool:
+    """Join the torchrun process group (gloo) when WORLD_SIZE > 1; True if it did."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return False
+    if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("gloo")
+    return True

@@ -1,0 +1,106 @@
+"""Split, featurization, example loading and their bad inputs."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CLIPS, MATERIALS, N, R, T, Tiny, _tracks, build_tiny
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.learn.data import Split, featurize_tracks, load_examples, make_split
+from gmvh_core.learn.norm import ForceNorm
+from gmvh_core.recording import load_dataset
+from gmvh_core.tracking.result import TrackResult, tracks_path
+
+
+def test_split_is_deterministic_and_disjoint(tiny: Tiny, tmp_path: Path) -> None:
+    ds = load_dataset(tiny.data)
+    a = make_split(ds, ["litter"], seed=3)
+    b = make_split(ds, ["litter"], seed=3)
+    c = make_split(ds, ["litter"], seed=4)
+    assert a == b
+    assert a.train != c.train
+    parts = [set(a.train), set(a.val), set(a.test), set(a.unseen)]
+    assert sum(len(p) for p in parts) == len(MATERIALS) * CLIPS
+    assert len(set().union(*parts)) == len(MATERIALS) * CLIPS
+    assert {k.split("/")[0] for k in a.unseen} == {"litter"}
+    assert len(a.val) == len(a.test) == 3  # one per seen material (10% of 6, at least 1)
+    a.save(tmp_path / "split.json")
+    assert Split.load(tmp_path / "split.json") == a
+
+
+def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:
+    ds = load_dataset(tiny.data)
+    with pytest.raises(GmvhError, match="gravel"):
+        make_split(ds, ["gravel"], seed=0)
+    with pytest.raises(GmvhError, match="single material"):
+        make_split(load_dataset(tiny.data, materials=["sand"]), [], seed=0)
+    with pytest.raises(GmvhError, match="too few"):
+        make_split(ds, [], seed=0, max_clips_per_material=2)
+    with pytest.raises(GmvhError, match="nothing to train"):
+        make_split(ds, list(MATERIALS), seed=0)
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "dataset.json").write_text('{"format_version": 1}')
+    with pytest.raises(GmvhError, match="no clips"):
+        load_dataset(tmp_path / "empty")
+
+
+def test_featurize_masks_nan(tiny: Tiny) -> None:
+    ds = load_dataset(tiny.data)
+    clip = ds.clips[0]
+    result = TrackResult.load(tracks_path(tiny.tracks, clip.material, clip.clip_id))
+    x = featurize_tracks(result, clip.meta)
+    assert x.shape == (3, T, R, N) and x.dtype == np.float32
+    assert np.isfinite(x).all()
+    missing = ~np.isfinite(result.points).all(axis=0)
+    assert missing.any()
+    assert (x[2][missing] == 0).all() and (x[:2][:, missing] == 0).all()
+    assert (x[2][~missing & result.visible] == 1).all()
+
+
+def test_load_examples_shapes(tiny: Tiny) -> None:
+    keys = [c.key for c in load_dataset(tiny.data).clips[:5]]
+    ex = load_examples(tiny.data, tiny.tracks, keys)
+    assert ex.x.shape == (5, 3, T, R, N)
+    assert ex.force.shape == (5, 405) and np.isfinite(ex.force).all()
+    assert ex.materials == [k.split("/")[0] for k in keys]
+
+
+def test_bad_tracks_shape_and_nan_force(tmp_path: Path) -> None:
+    tiny = build_tiny(tmp_path / "bad", seed=1)
+    ds = load_dataset(tiny.data)
+    odd = ds.clips[1]
+    t = _tracks(np.random.default_rng(0), 1.0)
+    t.points, t.visible = t.points[:, :, :3], t.visible[:, :3]
+    t.fb_error, t.app_error, t.row_start_step = (
+        t.fb_error[:, :3],
+        t.app_error[:, :3],
+        t.row_start_step[:3],
+    )
+    t.save(tracks_path(tiny.tracks, odd.material, odd.clip_id))
+    keys = [c.key for c in ds.clips[:3]]
+    with pytest.raises(GmvhError, match=f"{odd.clip_id}.*tracks have shape"):
+        load_examples(tiny.data, tiny.tracks, keys)
+    bad = ds.clips[4]
+    text = bad.force_path.read_text().splitlines()
+    text[5] = "0.1,nan,0.2"
+    bad.force_path.write_text("\n".join(text) + "\n")
+    with pytest.raises(GmvhError, match="force.csv.*NaN"):
+        load_examples(tiny.data, tiny.tracks, [bad.key])
+    shutil.rmtree(tracks_path(tiny.tracks, ds.clips[0].material, ds.clips[0].clip_id).parent)
+    with pytest.raises(GmvhError, match="tracks file not found"):
+        load_examples(tiny.data, tiny.tracks, [ds.clips[0].key])
+
+
+def test_force_norm_modes() -> None:
+    f = np.array([[1.0, 2.0, 3.0], [10.0, 20.0, 30.0]])
+    clip = ForceNorm.fit("clip", f).normalize(f)
+    np.testing.assert_allclose(clip, [[-1, 0, 1], [-1, 0, 1]])
+    ds = ForceNorm.fit("dataset", f)
+    out = ds.normalize(f)
+    assert out.min() == -1 and out.max() == 1
+    np.testing.assert_allclose(ForceNorm.from_json(ds.to_json()).normalize(f), out)
+    assert (ForceNorm.fit("clip", f).normalize(np.ones((1, 3))) == 0).all()

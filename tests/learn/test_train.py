@@ -1,0 +1,104 @@
+"""Training runs: folder contents, resume equivalence, config checks, every model kind."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import N, R, T, Tiny
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.learn.config import TrainConfig, make_config
+from gmvh_core.learn.model import build_model
+from gmvh_core.learn.run import load_run
+from gmvh_core.learn.train import EpochInfo, train_run
+
+
+def _cfg(tiny: Tiny, **kw: object) -> TrainConfig:
+    base: dict[str, object] = {
+        "data": str(tiny.data),
+        "tracks": str(tiny.tracks),
+        "unseen": ["litter"],
+        "batch_size": 4,
+    }
+    base.update(kw)
+    return make_config("tiny", **base)
+
+
+def test_model_shapes() -> None:
+    cfg = TrainConfig(input_shape=[3, 155, 49, 12], latent_dim=4)
+    model = build_model(cfg)
+    x = torch.zeros(2, 3, 155, 49, 12)
+    assert model.encode(x).shape == (2, 4)  # type: ignore[operator]
+    assert model(x).shape == (2, 405)
+    for kind, shape in (("if", (2, 1, 1, 48, 64)), ("vf", (2, 1, 32, 48, 64))):
+        m = build_model(TrainConfig(model=kind, latent_dim=3))
+        assert m(torch.zeros(shape)).shape == (2, 405)
+    c = build_model(TrainConfig(model="classifier", n_classes=5, latent_dim=4))
+    v, f = torch.zeros(2, 1, 32, 48, 64), torch.zeros(2, 405)
+    assert c(v, f).shape == (2, 5) and c.encode(v, f).shape == (2, 4)  # type: ignore[operator]
+
+
+def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
+    seen: list[EpochInfo] = []
+    out = train_run(_cfg(tiny), tmp_path / "run", callbacks=[seen.append])
+    for name in ("config.json", "split.json", "provenance.json", "history.json"):
+        assert (out / name).is_file()
+    assert (out / "checkpoints/last.pt").is_file() and (out / "checkpoints/best.pt").is_file()
+    cfg = json.loads((out / "config.json").read_text())
+    assert Path(cfg["data"]).is_absolute() and cfg["input_shape"] == [3, T, R, N]
+    hist = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in hist["epochs"]] == [1, 2, 3] and hist["finished"]
+    assert [i.epoch for i in seen] == [1, 2, 3]
+    assert seen[0].latents.shape == (len(seen[0].keys), 4) and np.isfinite(seen[0].latents).all()
+    run = load_run(out)
+    ex = run.examples(run.split.test)
+    assert run.predict(ex.x).shape == (len(ex), 405)
+    norm = run.normalize_force(ex.force)
+    assert norm.min() >= -1 - 1e-6 and norm.max() <= 1 + 1e-6
+    with pytest.raises(GmvhError, match="already holds a run"):
+        train_run(_cfg(tiny), out)
+
+
+def test_resume_is_bit_for_bit(tiny: Tiny, tmp_path: Path) -> None:
+    full = train_run(_cfg(tiny, epochs=4, patience=10), tmp_path / "full")
+    train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "half")
+    half = train_run(_cfg(tiny, epochs=4, patience=10), tmp_path / "half", resume=True)
+    a = load_run(full, "last").model.state_dict()
+    b = load_run(half, "last").model.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ha = json.loads((full / "history.json").read_text())["epochs"]
+    hb = json.loads((half / "history.json").read_text())["epochs"]
+    assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
+
+
+def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> None:
+    a = train_run(_cfg(tiny, epochs=1), tmp_path / "a")
+    b = train_run(_cfg(tiny, epochs=1), tmp_path / "b")
+    wa, wb = load_run(a).model.state_dict(), load_run(b).model.state_dict()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    cfg = json.loads((a / "config.json").read_text())
+    cfg["latent_dim"] = 6
+    (a / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(GmvhError, match=r"best\.pt.*latent_dim=4"):
+        load_run(a)
+    with pytest.raises(GmvhError, match="another config"):
+        train_run(_cfg(tiny, epochs=2, model="if"), b, resume=True)
+
+
+@pytest.mark.parametrize("model", ["if", "vf", "classifier"])
+def test_baselines_train(tiny: Tiny, tmp_path: Path, model: str) -> None:
+    out = train_run(_cfg(tiny, model=model, epochs=2), tmp_path / model)
+    run = load_run(out)
+    ex = run.examples(run.split.test)
+    z = run.encode(ex.x, ex.force)
+    assert z.shape == (len(ex), 4) and np.isfinite(z).all()
+    cache = list((out / "cache").rglob("frames_*.npz"))
+    assert len(cache) == 24  # every clip decoded once and cached
+    if model == "classifier":
+        assert run.predict(ex.x, ex.force).shape == (len(ex), 3)
