@@ -160,7 +160,8 @@ def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Sp
         diff = [k for k in a if k not in free and a[k] != b[k]]
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
-        cfg.input_shape, cfg.n_classes, cfg.cache_dir = old.input_shape, old.n_classes, old.cache_dir
+        cfg.input_shape, cfg.n_classes = old.input_shape, old.n_classes
+        cfg.cache_dir = old.cache_dir
         return cfg, Split.load(out / SPLIT_NAME)
     if (out / LAST).is_file():
         raise GmvhError(out, "folder already holds a run (use --resume, or another --out)")
