@@ -340,6 +340,10 @@ def _train_epoch(
         opt.step()
         total += float(loss.detach()) * len(idx)
         count += len(idx)
+    if size > 1:  # the mean over all ranks' samples
+        sums = torch.tensor([total, float(count)], dtype=torch.float64)
+        torch.distributed.all_reduce(sums)
+        total, count = float(sums[0]), int(sums[1])
     return total / max(count, 1)
 
 

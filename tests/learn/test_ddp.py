@@ -1,0 +1,47 @@
+"""Data-parallel training with two gloo processes under torch.distributed.run."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from conftest import Tiny
+
+from gmvh_core.learn.config import make_config
+from gmvh_core.learn.run import load_run
+from gmvh_core.learn.train import train_run
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
+    """Two ranks with half batches each see the same samples per step as one process."""
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+           "--master_port", str(_free_port()), "-m", "gmvh_core.learn.ddp",
+           "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+           "--preset", "tiny", "--unseen", "litter", "--threads", "1", "--epochs", "2"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    hist = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in hist["epochs"]] == [1, 2]
+    single = train_run(
+        make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), unseen=["litter"],
+                    epochs=2, threads=1),
+        tmp_path / "single",
+    )  # fmt: skip
+    a = load_run(out, "last").model.state_dict()
+    b = load_run(single, "last").model.state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
+    hs = json.loads((single / "history.json").read_text())["epochs"]
+    for x, y in zip(hist["epochs"], hs, strict=True):
+        assert abs(x["train_loss"] - y["train_loss"]) < 1e-4
