@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import av
@@ -44,3 +45,17 @@ def write_columns(path: Path, t: np.ndarray, fx: np.ndarray, fy: np.ndarray, hea
     lines = [head] + [f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in zip(t, fx, fy, strict=True)]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def tag_rotate_clockwise(src: Path, dest: Path) -> Path:
+    """Copy an MP4 with its track matrix set to "display turned 90 degrees clockwise"
+
+    (the tag a phone writes for a portrait video; FFmpeg reports rotation -90).
+    """
+    data = bytearray(src.read_bytes())
+    i = data.find(b"tkhd")
+    assert i > 0 and data[i + 4] == 0, "expects a version-0 tkhd box"
+    off = i + 4 + 4 + 12 + 4 + 4 + 8 + 8  # type, version/flags, times, track id, ..., volume
+    struct.pack_into(">9i", data, off, 0, 65536, 0, -65536, 0, 0, 0, 0, 1 << 30)
+    dest.write_bytes(bytes(data))
+    return dest

@@ -1,4 +1,4 @@
-"""`gmvh ingest` end to end: round trips through load_clip, and every bad input."""
+"""`gmvh ingest` end to end: real videos and force files round trip through load_clip."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
-from ingest_helpers import drag_force, frames, write_columns
+from ingest_helpers import drag_force, frames, tag_rotate_clockwise, write_columns
 
+from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.recording import load_clip, load_dataset
-from gmvh_core.video import write_video
+from gmvh_core.video import probe_video, read_frames, write_video
 from workbench.cli import main
 
 
@@ -151,3 +152,39 @@ def test_existing_clip_needs_overwrite(tmp_path, mp4, catalog, capsys) -> None:
     assert "clip exists" in capsys.readouterr().err
     assert run(tmp_path, "--video", mp4, "--overwrite", "--entry-edge", "left")[0] == 0
     assert json.loads((tmp_path / "DATA/sand/drag/meta.json").read_text())["entry_edge"] == "left"
+
+
+def test_portrait_phone_video_2997(tmp_path, catalog) -> None:
+    """1080x1920 at 29.97 fps: scaled to 720x1280, frame times on the NTSC rate."""
+    src = tmp_path / "portrait.mp4"
+    write_video(src, frames(6, 1920, 1080), 30000 / 1001)
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog, "--roi", "0,960,1080,960")
+    assert rc == 0
+    clip = load_clip(out / "sand" / "portrait", check_video=True)
+    m = clip.meta
+    assert (m.width, m.height, m.n_frames) == (720, 1280, 6)
+    assert m.fps == pytest.approx(29.97, abs=1e-3)
+    assert m.roi_px == [0, 640, 720, 640]
+    assert m.phase_end_s == pytest.approx(5 * 1001 / 30000)
+    assert probe_video(clip.video_path).fps == pytest.approx(m.fps, abs=1e-3)
+
+
+def test_rotation_tag_is_applied(tmp_path, catalog) -> None:
+    img = np.zeros((32, 64, 3), np.uint8)
+    img[:8, :8] = (255, 0, 0)  # red block top-left of the stored (landscape) frame
+    plain = tmp_path / "plain.mp4"
+    write_video(plain, [img] * 4, 60.0)
+    src = tag_rotate_clockwise(plain, tmp_path / "rot.mp4")
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog)
+    assert rc == 0
+    clip = load_clip(out / "sand" / "rot", check_video=True)
+    assert (clip.meta.width, clip.meta.height, clip.meta.fps) == (32, 64, 60.0)
+    assert clip.meta.extra["ingest"]["video"]["rotation_deg"] == 270
+    first = read_frames(clip.video_path, 0, 1)[0]
+    assert first[2:6, 26:30, 0].mean() > 200 and first[2:6, 2:6, 0].mean() < 50  # now top-right
+
+
+def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
+    rc, out = run(tmp_path, "--video", mp4)
+    assert rc == 0
+    assert (out / "catalog.toml").read_text() == shipped_catalog_path("gm15").read_text()
