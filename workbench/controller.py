@@ -1,0 +1,197 @@
+"""State -> Rerun: what the workbench logs when the user changes something.
+
+A `Workbench` listens to the `WorkbenchState`. Showing a clip starts a new Rerun recording (one
+per clip view, so nothing of the previous clip lingers on the timelines); marks and the axis
+pair re-log the static latent entities of the current recording at once. Re-tracking runs in a
+background thread and streams the new tracks and predicted force when it is done.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import rerun as rr
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.tracking.result import TrackResult
+from workbench import log as L
+from workbench import state as S
+from workbench.sources import PairScore, RunData, predict_force, rank_axis_pairs
+
+logger = logging.getLogger(__name__)
+
+APP_ID = "gmvh_workbench"
+RecordingFactory = Callable[[str], rr.RecordingStream]
+
+
+@dataclass
+class Retrack:
+    """Progress of the background re-tracking (read by the panel)."""
+
+    key: str | None = None
+    fraction: float = 0.0
+    running: bool = False
+    message: str = ""
+    thread: threading.Thread | None = field(default=None, repr=False)
+
+
+class Workbench:
+    def __init__(self, state: S.WorkbenchState, new_recording: RecordingFactory) -> None:
+        self.state = state
+        self.run: RunData = state.run
+        self.new_recording = new_recording
+        self.rec: rr.RecordingStream | None = None
+        self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
+        self.ranking: list[PairScore] = list(self.run.axis_pairs)
+        self.retrack = Retrack()
+        self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
+        self._lock = threading.RLock()
+        state.listeners.append(self.on_change)
+
+    # ---- listener ------------------------------------------------------------------------
+    def on_change(self, what: str) -> None:
+        with self._lock:
+            if what in (S.CLIP, S.LOADED) or self.rec is None:
+                self.show_clip()
+            elif what == S.CLASSES:
+                self.rerank()
+                self.log_latents()
+            elif what == S.AXES:
+                self.log_latents()
+            elif what == S.ROI and self.state.session.clip is not None:
+                roi = self.state.roi_for(self.state.session.clip)
+                if roi is not None:
+                    L.log_roi(self.rec, roi)
+                    self.rec.flush()
+
+    def current_key(self) -> str:
+        key = self.state.session.clip
+        return key if key is not None else self.run.dataset.clips[0].key
+
+    # ---- logging -------------------------------------------------------------------------
+    def show_clip(self) -> rr.RecordingStream:
+        """A new recording holding the current clip, its tracks, forces and the latent map."""
+        key = self.current_key()
+        clip = self.run.clip(key)
+        if self.rec is not None:
+            self.rec.flush()
+        rec = self.new_recording(key)
+        self.rec = rec
+        L.log_clip(rec, clip)
+        roi = self.state.roi_for(key)
+        if roi is not None:
+            L.log_roi(rec, roi)
+        self.log_tracks(key)
+        self.log_latents()
+        return rec
+
+    def log_tracks(self, key: str) -> None:
+        assert self.rec is not None
+        clip = self.run.clip(key)
+        tracks = self.tracks.get(key) or self.run.load_tracks(clip)
+        fit = None
+        if tracks is not None:
+            L.log_tracks(self.rec, clip, tracks)
+            L.log_quality(self.rec, clip, tracks)
+            fit = self._fit(tracks, key)
+        L.log_force(self.rec, clip, fit)
+        self.rec.flush()
+
+    def _fit(self, tracks: TrackResult, key: str) -> Any:
+        try:
+            return predict_force(self.run.model, tracks, self.run.clip(key))
+        except (GmvhError, ValueError, RuntimeError) as exc:
+            logger.warning("%s: no predicted force (%s)", key, exc)
+            return None
+
+    def log_latents(self) -> None:
+        if self.rec is None:
+            return
+        table = self.run.latents
+        if table is None:
+            logger.warning("%s: no latents.csv; the latent map stays empty", self.run.run)
+            return
+        L.log_latents(
+            self.rec,
+            table.keys,
+            table.materials,
+            table.z,
+            self.state.axis_pair,
+            self.state.classes(),
+            self.run.unseen,
+            self.current_key(),
+        )
+        self.rec.flush()
+        self.last_logged_s = time.perf_counter()
+
+    def rerank(self) -> None:
+        """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""
+        if self.run.latents is None:
+            return
+        known = set(self.run.latents.materials)
+        classes = {m: c for m, c in self.state.classes().items() if m in known}
+        try:
+            self.ranking = rank_axis_pairs(self.run.latents, classes)
+        except GmvhError as exc:
+            logger.warning("axis pairs not re-ranked: %s", exc)
+
+    # ---- re-tracking ---------------------------------------------------------------------
+    def start_retrack(self, preset: str = "as tracked") -> threading.Thread:
+        """Re-track the current clip with its session ROI in a background thread."""
+        if self.retrack.running:
+            raise GmvhError(None, f"already re-tracking {self.retrack.key}")
+        key = self.current_key()
+        config = self._track_config(key, preset)
+        roi = self.state.roi_for(key)
+        self.retrack = Retrack(key=key, running=True, message=f"tracking {key} ...")
+        thread = threading.Thread(
+            target=self._retrack, args=(key, config, roi), name="gmvh-retrack", daemon=True
+        )
+        self.retrack.thread = thread
+        thread.start()
+        return thread
+
+    def _track_config(self, key: str, preset: str) -> Any:
+        from gmvh_core.tracking.config import BACKEND_NAMES, TrackConfig
+        from gmvh_core.tracking.config import preset as track_preset
+
+        if preset != "as tracked":
+            return track_preset(preset)
+        old = self.tracks.get(key) or self.run.load_tracks(self.run.clip(key))
+        if old is not None and old.config.get("backend") in BACKEND_NAMES:
+            return TrackConfig.from_json(old.config)
+        if old is not None:  # tracked by something else: keep its grid, use the default tracker
+            names = {f.name for f in fields(TrackConfig)} - {"backend"}
+            return TrackConfig.from_json({k: v for k, v in old.config.items() if k in names})
+        return TrackConfig()
+
+    def _retrack(self, key: str, config: Any, roi: list[int] | None) -> None:
+        from gmvh_core.tracking.core import track_clip
+
+        def progress(fraction: float) -> None:
+            self.retrack.fraction = float(fraction)
+
+        try:
+            result = track_clip(
+                self.run.clip(key),
+                config,
+                roi=tuple(roi) if roi is not None else None,  # type: ignore[arg-type]
+                progress=progress,
+            )
+        except (GmvhError, ValueError, RuntimeError) as exc:
+            logger.warning("re-tracking %s failed: %s", key, exc)
+            self.retrack.message, self.retrack.running = f"failed: {exc}", False
+            return
+        with self._lock:
+            self.tracks[key] = result
+            if self.current_key() == key:
+                self.show_clip()  # a fresh recording: the old tracks do not linger
+        alive = float(result.visible[-1].mean()) if result.visible.size else 0.0
+        self.retrack.fraction, self.retrack.running = 1.0, False
+        self.retrack.message = f"re-tracked {key}: {alive:.0%} of the grid alive at the end"
+        logger.info("%s", self.retrack.message)

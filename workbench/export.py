@@ -1,0 +1,171 @@
+"""Export for collaborators: one folder with the `.rrd`, PNG figures and a markdown report."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from gmvh_core.io import atomic_dir, atomic_write_json, atomic_write_text
+from workbench import log as L
+from workbench.controller import APP_ID, Workbench
+
+logger = logging.getLogger(__name__)
+
+RRD_NAME, LATENT_PNG, FORCE_PNG, REPORT_NAME = (
+    "workbench.rrd",
+    "latent_map.png",
+    "force_fit.png",
+    "report.md",
+)
+
+
+def write_rrd(bench: Workbench, path: Path) -> Path:
+    """The current clip and latent map as a `.rrd` file with the workbench blueprint."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(APP_ID, recording_id=f"export-{bench.current_key()}")
+    rec.save(str(path), default_blueprint=L.blueprint(bench.state.axis_pair))
+    live = bench.rec
+    bench.rec = rec
+    try:
+        clip = bench.run.clip(bench.current_key())
+        L.log_clip(rec, clip)
+        bench.log_tracks(clip.key)
+        bench.log_latents()
+    finally:
+        bench.rec = live
+        rec.flush()
+        rec.disconnect()
+    return path
+
+
+def plot_latent_map(bench: Workbench, path: Path) -> bool:
+    table = bench.run.latents
+    if table is None:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    i, j = bench.state.axis_pair
+    zn = L.normalize_latents(table.z)
+    colors, radii = L.class_style(table.materials, bench.state.classes())
+    fig, ax = plt.subplots(figsize=(6, 5), dpi=120)
+    ax.scatter(zn[:, i], zn[:, j], c=colors[:, :3] / 255.0, s=(radii / 0.05) ** 2 * 18)
+    unseen = np.array([m in bench.run.unseen for m in table.materials], dtype=bool)
+    ax.scatter(
+        zn[unseen, i], zn[unseen, j], s=160, facecolors="none", edgecolors="k", label="unseen"
+    )
+    for m in sorted(set(table.materials)):
+        sel = np.array(table.materials) == m
+        ax.annotate(m, (zn[sel, i].mean(), zn[sel, j].mean()), fontsize=8)
+    ax.set_xlabel(f"z{i} (normalized)")
+    ax.set_ylabel(f"z{j} (normalized)")
+    ax.set_title("latent map: colour = size class, marker size = density class")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def plot_force_fit(bench: Workbench, path: Path) -> str:
+    """True vs predicted force of the current clip (or the measured force alone)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clip = bench.run.clip(bench.current_key())
+    tracks = bench.tracks.get(clip.key) or bench.run.load_tracks(clip)
+    fit = bench._fit(tracks, clip.key) if tracks is not None else None
+    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
+    if fit is not None:
+        true, pred = fit
+        t = np.linspace(clip.meta.phase_start_s, clip.meta.phase_end_s, len(true))
+        ax.plot(t, true, "k-", label="true")
+        ax.plot(t, pred, "r-", label="predicted")
+        ax.set_ylabel("force (normalized)")
+        what = f"MSE {float(np.mean((true - pred) ** 2)):.4f} (normalized)"
+    elif clip.meta.has_force:
+        force = clip.load_force()
+        ax.plot(force.t_s, force.resultant, "k-", label="measured")
+        ax.set_ylabel("resultant force (N)")
+        what = "measured force only (no model in the run)"
+    else:
+        what = "no force recorded"
+    ax.set_xlabel("time (s)")
+    ax.set_title(f"{clip.key}: {what}")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return what
+
+
+def export(bench: Workbench, folder: str | Path) -> Path:
+    """Write `folder/` (atomically, as a whole): rrd, figures, report, the session."""
+    folder = Path(folder)
+    with atomic_dir(folder) as tmp:
+        write_rrd(bench, tmp / RRD_NAME)
+        has_map = plot_latent_map(bench, tmp / LATENT_PNG)
+        force_note = plot_force_fit(bench, tmp / FORCE_PNG)
+        atomic_write_json(tmp / "session.json", bench.state.session.to_json())
+        atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+    logger.info("exported to %s", folder)
+    return folder
+
+
+def report(bench: Workbench, has_map: bool, force_note: str) -> str:
+    """A short markdown report: what the run is, the chosen axes, the marks, the notes."""
+    s = bench.state.session
+    i, j = bench.state.axis_pair
+    lines = [
+        f"# gmvh workbench report: {bench.run.run.name}",
+        "",
+        f"- run: `{bench.run.run}`",
+        f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
+        f"{len(bench.run.dataset.materials)} materials)",
+        f"- clip shown: `{bench.current_key()}`",
+        f"- latent axes: z{i} (right) and z{j} (up)",
+        f"- unseen materials: {', '.join(sorted(bench.run.unseen)) or 'none'}",
+        "",
+        "## Latent map",
+        "",
+        f"![latent map]({LATENT_PNG})" if has_map else "_no latents in this run_",
+        "",
+        _ranking_table(bench),
+        "## Force fit",
+        "",
+        f"![force fit]({FORCE_PNG})",
+        "",
+        force_note,
+        "",
+        "## Class marks",
+        "",
+        "| material | size | density |",
+        "|---|---|---|",
+        *(f"| {m} | {c[0]} | {c[1]} |" for m, c in sorted(bench.state.classes().items())),
+        "",
+        "## Notes",
+        "",
+        s.notes.strip() or "_none_",
+        "",
+        f"Open `{RRD_NAME}` with `rerun {RRD_NAME}` (rerun-sdk 0.41).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _ranking_table(bench: Workbench) -> str:
+    if not bench.ranking:
+        return ""
+    rows = ["| pair | score | size rho | density rho |", "|---|---|---|---|"]
+    rows += [
+        f"| z{p.i}/z{p.j} | {p.score:.2f} | {p.size_rho:+.2f} | {p.density_rho:+.2f} |"
+        for p in bench.ranking[:6]
+    ]
+    return "\n".join(rows) + "\n"

@@ -1,0 +1,368 @@
+"""Results -> Rerun: one small `log_*` function per kind of data, and the blueprint.
+
+Every function takes the recording stream explicitly (a viewer connection, a `.rrd` file or a
+memory sink) and logs on two timelines: `frame` (video frame index) and `time` (seconds of video
+time, frame `i` at `i / fps`). Long series go in columns (`send_columns`), never a call per sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from gmvh_core.recording import Clip
+from gmvh_core.tracking.result import TrackResult
+
+FRAME, TIME, EPOCH = "frame", "time", "epoch"
+VIDEO = "clip/video"
+ROI = "clip/roi"
+POINTS = "clip/tracks/points"
+TRAILS = "clip/tracks/trails"
+FORCE_N = "force/newtons/resultant"
+FIT_TRUE, FIT_PRED = "force/fit/true", "force/fit/predicted"
+ALIVE = "quality/alive_fraction"
+FB_MEDIAN, FB_P90 = "quality/fb_error_px/median", "quality/fb_error_px/p90"
+LATENT_CLIPS = "latent/map/clips"
+LATENT_UNSEEN = "latent/map/unseen"
+LATENT_CURRENT = "latent/map/current"
+LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
+LATENT_3D = "latent/space3d"
+LATENT_DIM = "latent_dim"  # the x-axis of the parallel-coordinate series
+LOSS = "training/loss"  # + /<name>
+
+GOOD, BAD_FB, LOST = (60, 200, 90, 255), (255, 60, 40, 255), (255, 200, 0, 255)
+SIZE_COLORS = {
+    "small": (66, 133, 244, 255),
+    "medium": (52, 168, 83, 255),
+    "large": (234, 67, 53, 255),
+}
+UNMARKED_COLOR = (150, 150, 150, 255)
+DENSITY_RADII = {"light": 0.05, "medium": 0.09, "heavy": 0.14}
+UNMARKED_RADIUS = 0.07
+HIDDEN, CLASS_GOOD, CLASS_BAD_FB, CLASS_LOST = 0, 1, 2, 3  # class ids of tracked points
+TRAIL_STEPS = 3  # positions in a trail (the current one and the last 2)
+FB_BAD_PX = 1.0  # forward-backward error that marks a point as doubtful
+
+
+def video_seconds(clip: Clip, frames: np.ndarray) -> np.ndarray:
+    return np.asarray(frames, dtype=np.float64) / clip.meta.fps
+
+
+def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
+    """The clip's MP4 as one static video asset plus a frame reference per frame; frame count."""
+    asset = rr.AssetVideo(path=clip.video_path)
+    rec.log(VIDEO, asset, static=True)
+    ts_ns = asset.read_frame_timestamps_nanos()
+    frames = np.arange(len(ts_ns))
+    rec.send_columns(
+        VIDEO,
+        indexes=[
+            rr.TimeColumn(FRAME, sequence=frames),
+            rr.TimeColumn(TIME, duration=video_seconds(clip, frames)),
+        ],
+        columns=rr.VideoFrameReference.columns_nanos(ts_ns),
+    )
+    if clip.meta.roi_px is not None:
+        log_roi(rec, clip.meta.roi_px)
+    return len(ts_ns)
+
+
+def log_roi(rec: rr.RecordingStream, roi: Sequence[float]) -> None:
+    x, y, w, h = (float(v) for v in roi)
+    rec.log(ROI, rr.Boxes2D(mins=[x, y], sizes=[w, h], colors=[(255, 255, 255, 200)]), static=True)
+
+
+def _quality_classes(tracks: TrackResult) -> tuple[np.ndarray, ...]:
+    """Per step and track: shown position, class id and last-alive step. T steps, K = R*N.
+
+    Returns the last known positions [T, K, 2], the positions shown [T, K, 2] (NaN where
+    hidden), class ids [T, K] and the step each track was last alive at or before each step
+    [T, K] (-1 before it is born).
+    """
+    _, t, r, n = tracks.shape
+    pts = tracks.points.transpose(1, 2, 3, 0).reshape(t, r * n, 2)  # T K 2
+    alive = np.isfinite(pts).all(axis=2)  # T K
+    last = np.where(alive, np.arange(t)[:, None], -1)
+    last = np.maximum.accumulate(last, axis=0)  # T K
+    held = pts[np.maximum(last, 0), np.arange(r * n)[None, :]]  # T K 2: last known position
+    lost = ~alive & (last >= 0) & (np.arange(t)[:, None] - last <= TRAIL_STEPS)
+    fb = tracks.fb_error.reshape(t, r * n)
+    cls = np.full((t, r * n), HIDDEN, dtype=np.uint16)
+    cls[alive] = CLASS_GOOD
+    cls[alive & (np.nan_to_num(fb, nan=0.0) > FB_BAD_PX)] = CLASS_BAD_FB
+    cls[lost] = CLASS_LOST
+    shown = np.where((alive | lost)[..., None], held, np.nan).astype(np.float32)
+    return held.astype(np.float32), shown, cls, last
+
+
+def log_track_legend(rec: rr.RecordingStream) -> None:
+    """Class ids of the tracked points -> colour and label (logged once, static)."""
+    rec.log(
+        "clip/tracks",
+        rr.AnnotationContext(
+            [
+                (HIDDEN, "hidden", (0, 0, 0, 0)),
+                (CLASS_GOOD, "tracked", GOOD),
+                (CLASS_BAD_FB, f"fb error > {FB_BAD_PX:g} px", BAD_FB),
+                (CLASS_LOST, "lost", LOST),
+            ]
+        ),
+        static=True,
+    )
+
+
+def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
+    """Tracked grid per step (stable keypoint id per track) with short trails; points logged."""
+    held, shown, cls, last = _quality_classes(tracks)
+    t, k = cls.shape
+    frames = tracks.frame_index.astype(np.int64)
+    indexes = [
+        rr.TimeColumn(FRAME, sequence=frames),
+        rr.TimeColumn(TIME, duration=video_seconds(clip, frames)),
+    ]
+    log_track_legend(rec)
+    rec.log(POINTS, rr.Points2D.from_fields(radii=[1.5]), static=True)
+    shown_mask = cls != HIDDEN  # T K: only points that are tracked or just lost are sent
+    ids = np.broadcast_to(np.arange(k, dtype=np.uint16), (t, k))
+    rec.send_columns(
+        POINTS,
+        indexes=indexes,
+        columns=rr.Points2D.columns(
+            positions=shown[shown_mask],
+            class_ids=cls[shown_mask],
+            keypoint_ids=ids[shown_mask],  # the stable id of each track (its grid index)
+        ).partition(shown_mask.sum(axis=1)),
+    )
+    # trails: the last TRAIL_STEPS positions of every track alive now (held where unseen)
+    alive = (cls == CLASS_GOOD) | (cls == CLASS_BAD_FB)  # T K
+    past = np.maximum(np.arange(t)[:, None] - np.arange(TRAIL_STEPS)[None, ::-1], 0)  # T S
+    hist = held[past]  # T S K 2
+    born = last[past] >= 0  # T S K
+    hist = np.where(born[..., None], hist, held[:, None]).transpose(0, 2, 1, 3)  # T K S 2
+    strips = hist[alive].astype(np.float32)  # A S 2
+    rec.log(
+        TRAILS, rr.LineStrips2D.from_fields(radii=[0.5], colors=[GOOD[:3] + (140,)]), static=True
+    )
+    rec.send_columns(
+        TRAILS,
+        indexes=indexes,
+        columns=rr.LineStrips2D.columns(strips=strips).partition(alive.sum(axis=1)),
+    )
+    return int(shown_mask.sum())
+
+
+def _series(
+    rec: rr.RecordingStream, entity: str, frames: np.ndarray, seconds: np.ndarray, y: np.ndarray
+) -> None:
+    rec.send_columns(
+        entity,
+        indexes=[
+            rr.TimeColumn(FRAME, sequence=frames.astype(np.int64)),
+            rr.TimeColumn(TIME, duration=seconds),
+        ],
+        columns=rr.Scalars.columns(scalars=np.asarray(y, dtype=np.float64)),
+    )
+
+
+def _style(rec: rr.RecordingStream, entity: str, name: str, color: tuple[int, ...]) -> None:
+    rec.log(entity, rr.SeriesLines(names=[name], colors=[color]), static=True)
+
+
+def log_force(
+    rec: rr.RecordingStream, clip: Clip, fit: tuple[np.ndarray, np.ndarray] | None = None
+) -> int:
+    """Measured resultant force (N) over the whole drag and, if given, the phase force fit
+    (true and predicted, normalized units); returns the number of samples logged."""
+    if not clip.meta.has_force:
+        return 0
+    force = clip.load_force()
+    video_t = force.t_s - clip.meta.video_start_s
+    frames = np.clip(np.round(video_t * clip.meta.fps), 0, None)
+    _style(rec, FORCE_N, "resultant force (N)", (30, 30, 30, 255))
+    _series(rec, FORCE_N, frames, video_t, force.resultant)
+    n = len(force.t_s)
+    if fit is not None:
+        n += log_force_fit(rec, clip, *fit)
+    return n
+
+
+def log_force_fit(
+    rec: rr.RecordingStream, clip: Clip, true: np.ndarray, predicted: np.ndarray
+) -> int:
+    """True and predicted phase force (normalized), T_f samples each spanning the phase."""
+    t = np.linspace(clip.meta.phase_start_s, clip.meta.phase_end_s, len(true))
+    video_t = t - clip.meta.video_start_s
+    frames = np.round(video_t * clip.meta.fps)
+    _style(rec, FIT_TRUE, "true (normalized)", (30, 30, 30, 255))
+    _style(rec, FIT_PRED, "predicted (normalized)", (234, 67, 53, 255))
+    _series(rec, FIT_TRUE, frames, video_t, true)
+    _series(rec, FIT_PRED, frames, video_t, predicted)
+    return len(true) + len(predicted)
+
+
+def log_quality(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
+    """Alive fraction of the grid and forward-backward error (median, 90th pct.) per step."""
+    _, t, r, n = tracks.shape
+    alive = np.isfinite(tracks.points[0]).reshape(t, r * n)
+    born = tracks.row_start_step[None, :] <= np.arange(t)[:, None]  # T R
+    seeded = np.repeat(born, n, axis=1).sum(axis=1)
+    frac = alive.sum(axis=1) / np.maximum(seeded, 1)
+    fb = tracks.fb_error.reshape(t, r * n)
+    with np.errstate(all="ignore"):
+        any_alive = alive.any(axis=1)
+        fb_med = np.where(any_alive, np.nanmedian(np.where(alive, fb, np.nan), axis=1), 0.0)
+        fb_p90 = np.where(any_alive, np.nanpercentile(np.where(alive, fb, np.nan), 90, axis=1), 0.0)
+    frames = tracks.frame_index.astype(np.int64)
+    seconds = video_seconds(clip, frames)
+    _style(rec, ALIVE, "alive fraction", (52, 168, 83, 255))
+    _style(rec, FB_MEDIAN, "fb error median (px)", (66, 133, 244, 255))
+    _style(rec, FB_P90, "fb error p90 (px)", (234, 67, 53, 255))
+    _series(rec, ALIVE, frames, seconds, frac)
+    _series(rec, FB_MEDIAN, frames, seconds, fb_med)
+    _series(rec, FB_P90, frames, seconds, fb_p90)
+    return 3 * t
+
+
+def normalize_latents(z: np.ndarray) -> np.ndarray:
+    """Each dimension to zero mean and unit spread (as the paper reads the map): [C, l]."""
+    sd = z.std(axis=0)
+    return (z - z.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+
+
+def class_style(
+    materials: Sequence[str], classes: Mapping[str, tuple[str, str]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colours [C, 4] by size class and radii [C] by density class of each clip's material."""
+    marks = [classes.get(m, ("", "")) for m in materials]
+    colors = np.array([SIZE_COLORS.get(s, UNMARKED_COLOR) for s, _ in marks], dtype=np.uint8)
+    radii = np.array([DENSITY_RADII.get(d, UNMARKED_RADIUS) for _, d in marks], dtype=np.float32)
+    return colors.reshape(-1, 4), radii
+
+
+def log_latents(
+    rec: rr.RecordingStream,
+    keys: Sequence[str],
+    materials: Sequence[str],
+    z: np.ndarray,
+    pair: tuple[int, int],
+    classes: Mapping[str, tuple[str, str]],
+    unseen: set[str],
+    current: str | None = None,
+) -> int:
+    """The latent map on axis pair (i, j) (z_j drawn upward), unseen materials boxed, the
+    current clip ringed; a 3-D view and parallel coordinates of all dims. Static: a change
+    replaces it. Returns the number of clips drawn."""
+    zn = normalize_latents(np.asarray(z, dtype=np.float64))
+    i, j = pair
+    xy = np.stack([zn[:, i], -zn[:, j]], axis=1)
+    colors, radii = class_style(materials, classes)
+    labels = [
+        f"{k} ({'/'.join(classes.get(m, ('?', '?')))})"
+        for k, m in zip(keys, materials, strict=True)
+    ]
+    rec.log(
+        LATENT_CLIPS,
+        rr.Points2D(xy, colors=colors, radii=radii, labels=labels, show_labels=False),
+        static=True,
+    )
+    mask = np.array([m in unseen for m in materials], dtype=bool)
+    rec.log(
+        LATENT_UNSEEN,
+        rr.Boxes2D(
+            centers=xy[mask].reshape(-1, 2),
+            half_sizes=np.full((int(mask.sum()), 2), 0.2),
+            colors=[(255, 255, 255, 220)],
+            labels=["unseen"],
+            show_labels=False,
+        ),
+        static=True,
+    )
+    log_current(rec, keys, xy, current)
+    _log_latent_3d(rec, zn, pair, colors, radii, labels)
+    _log_parallel(rec, zn, colors)
+    return len(keys)
+
+
+def log_current(
+    rec: rr.RecordingStream, keys: Sequence[str], xy: np.ndarray, current: str | None
+) -> None:
+    where = [n for n, k in enumerate(keys) if k == current]
+    rec.log(
+        LATENT_CURRENT,
+        rr.Points2D(
+            xy[where].reshape(-1, 2),
+            radii=[0.22],
+            colors=[(255, 230, 0, 110)],
+            labels=[current or ""],
+            show_labels=True,
+        ),
+        static=True,
+    )
+
+
+def _log_latent_3d(
+    rec: rr.RecordingStream,
+    zn: np.ndarray,
+    pair: tuple[int, int],
+    colors: np.ndarray,
+    radii: np.ndarray,
+    labels: list[str],
+) -> None:
+    dims = list(pair) + [d for d in range(zn.shape[1]) if d not in pair][:1]
+    xyz = np.zeros((len(zn), 3))
+    xyz[:, : len(dims)] = zn[:, dims]
+    rec.log(
+        LATENT_3D,
+        rr.Points3D(xyz, colors=colors, radii=radii, labels=labels, show_labels=False),
+        static=True,
+    )
+
+
+def _log_parallel(rec: rr.RecordingStream, zn: np.ndarray, colors: np.ndarray) -> None:
+    """Parallel coordinates: one line per clip through (d, -z_d) for d = 0..l-1."""
+    c, dim = zn.shape
+    strips = np.stack([np.broadcast_to(np.arange(dim), (c, dim)), -zn], axis=2)  # C l 2
+    ticks = [[(d, -3.0), (d, 3.0)] for d in range(dim)]
+    rec.log(
+        LATENT_PARALLEL + "/clips",
+        rr.LineStrips2D(strips.astype(np.float32), colors=colors, radii=[0.01]),
+        static=True,
+    )
+    rec.log(
+        LATENT_PARALLEL + "/axes",
+        rr.LineStrips2D(
+            ticks,
+            colors=[(200, 200, 200, 255)],
+            radii=[0.005],
+            labels=[f"z{d}" for d in range(dim)],
+            show_labels=True,
+        ),
+        static=True,
+    )
+
+
+def blueprint(pair: tuple[int, int] = (0, 1), training: bool = False) -> rrb.Blueprint:
+    """Video + tracks, force, quality on the left; latent map, 3-D and parallel on the right."""
+    left = rrb.Vertical(
+        rrb.Spatial2DView(origin="clip", name="video + tracked grid"),
+        rrb.TimeSeriesView(origin="force/newtons", name="measured force (N)"),
+        rrb.TimeSeriesView(origin="force/fit", name="force fit: true vs predicted (normalized)"),
+        rrb.TimeSeriesView(origin="quality", name="track quality"),
+        row_shares=[3, 1, 1, 1],
+    )
+    right_views: list[rrb.View | rrb.Container] = [
+        rrb.Spatial2DView(origin="latent/map", name=f"latent map: z{pair[0]} right, z{pair[1]} up"),
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=LATENT_3D, name="latent 3-D"),
+            rrb.Spatial2DView(origin=LATENT_PARALLEL, name="latent: parallel coordinates"),
+        ),
+    ]
+    if training:
+        right_views.append(rrb.TimeSeriesView(origin=LOSS, name="training loss"))
+    return rrb.Blueprint(
+        rrb.Horizontal(left, rrb.Vertical(*right_views, row_shares=[2, 1, 1][: len(right_views)])),
+        collapse_panels=False,
+    )

@@ -1,0 +1,251 @@
+"""The viser control panel: each callback turns one GUI event into one call on the state.
+
+Handles are grouped in folders (clip, ROI and re-tracking, latent axes, class marks, notes,
+session, export). When the state changes from elsewhere (a loaded session), `sync()` writes the
+state back into the handles with the callbacks muted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from gmvh_core.errors import GmvhError
+from workbench import state as S
+from workbench.controller import Workbench
+from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED
+
+log = logging.getLogger(__name__)
+
+ALL = "(all materials)"
+PRESETS = ("as tracked", "tiny", "default")
+
+
+def parse_roi(text: str) -> list[int]:
+    """'x, y, w, h' (commas or spaces) -> four integers, or a GmvhError saying what is wrong."""
+    parts = text.replace(",", " ").split()
+    try:
+        values = [int(round(float(p))) for p in parts]
+    except ValueError:
+        raise GmvhError(None, f"ROI {text!r}: type four numbers x, y, w, h") from None
+    if len(values) != 4:
+        raise GmvhError(None, f"ROI {text!r}: type four numbers x, y, w, h, not {len(values)}")
+    return values
+
+
+class Panel:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        bench: Workbench,
+        export: Callable[[str], Path] | None = None,
+    ) -> None:
+        self.server = server
+        self.bench = bench
+        self.state = bench.state
+        self.export = export
+        self._muted = False
+        gui = server.gui
+        gui.add_markdown("**gmvh workbench** — drives the Rerun viewer")
+        self.status = gui.add_markdown(self._warnings())
+        self._clip_folder(gui)
+        self._roi_folder(gui)
+        self._latent_folder(gui)
+        self._class_folder(gui)
+        self._session_folder(gui)
+        self.state.listeners.append(self._on_state)
+
+    # ---- building ------------------------------------------------------------------------
+    def _clip_folder(self, gui: Any) -> None:
+        with gui.add_folder("Clip"):
+            self.material = gui.add_dropdown(
+                "material",
+                [ALL, *self.bench.run.dataset.materials],
+                initial_value=self.state.session.material_filter or ALL,
+            )
+            keys = self.state.clip_keys()
+            self.clip = gui.add_dropdown("clip", keys, initial_value=self.bench.current_key())
+        self.material.on_update(
+            self._guard(
+                lambda _: self.state.set_filter(
+                    None if self.material.value == ALL else self.material.value
+                )
+            )
+        )
+        self.clip.on_update(self._guard(lambda _: self.state.set_clip(self.clip.value)))
+
+    def _roi_folder(self, gui: Any) -> None:
+        with gui.add_folder("ROI and re-tracking"):
+            self.roi = gui.add_text("ROI x,y,w,h", self._roi_text(), hint="pixels of frame 0")
+            self.apply_roi = gui.add_button("Apply ROI")
+            self.preset = gui.add_dropdown("tracking preset", PRESETS, initial_value=PRESETS[0])
+            self.retrack = gui.add_button("Re-track clip", icon=None)
+            self.progress = gui.add_progress_bar(0.0, animated=False)
+            self.retrack_msg = gui.add_markdown("")
+        self.apply_roi.on_click(
+            self._guard(
+                lambda _: self.state.set_roi(self.bench.current_key(), parse_roi(self.roi.value))
+            )
+        )
+        self.retrack.on_click(self._guard(lambda _: self._start_retrack()))
+
+    def _latent_folder(self, gui: Any) -> None:
+        dim = self.bench.run.latents.dim if self.bench.run.latents is not None else 0
+        dims = [f"z{d}" for d in range(dim)] or ["(no latents)"]
+        i, j = self.state.axis_pair
+        with gui.add_folder("Latent axes"):
+            self.axis_i = gui.add_dropdown(
+                "x axis", dims, initial_value=dims[min(i, len(dims) - 1)]
+            )
+            self.axis_j = gui.add_dropdown(
+                "y axis", dims, initial_value=dims[min(j, len(dims) - 1)]
+            )
+            self.ranking = gui.add_markdown(self._ranking_text())
+        self.axis_i.on_update(self._guard(lambda _: self._set_axes()))
+        self.axis_j.on_update(self._guard(lambda _: self._set_axes()))
+
+    def _class_folder(self, gui: Any) -> None:
+        self.size: dict[str, Any] = {}
+        self.density: dict[str, Any] = {}
+        classes = self.state.classes()
+        with gui.add_folder("Class marks", expand_by_default=False):
+            for m in self.bench.run.dataset.materials:
+                size, density = classes.get(m, (UNMARKED, UNMARKED))
+                self.size[m] = gui.add_dropdown(
+                    f"{m} size", [UNMARKED, *SIZE_CLASSES], initial_value=_opt(size, SIZE_CLASSES)
+                )
+                self.density[m] = gui.add_dropdown(
+                    f"{m} density",
+                    [UNMARKED, *DENSITY_CLASSES],
+                    initial_value=_opt(density, DENSITY_CLASSES),
+                )
+                self.size[m].on_update(self._guard(self._size_cb(m)))
+                self.density[m].on_update(self._guard(self._density_cb(m)))
+
+    def _session_folder(self, gui: Any) -> None:
+        with gui.add_folder("Notes and session"):
+            self.notes = gui.add_text("notes", self.state.session.notes, multiline=True)
+            self.session_name = gui.add_text("session name", self.state.name)
+            self.save = gui.add_button("Save session")
+            self.load = gui.add_button("Load session")
+            self.export_dir = gui.add_text("export folder", "exports/" + self.state.name)
+            self.export_button = gui.add_button("Export for collaborators")
+            self.session_msg = gui.add_markdown("")
+        self.notes.on_update(self._guard(lambda _: self.state.set_notes(self.notes.value)))
+        self.save.on_click(
+            self._guard(
+                lambda _: self._say(
+                    f"saved `{self.state.save_as(self.session_name.value.strip())}`"
+                )
+            )
+        )
+        self.load.on_click(self._guard(lambda _: self.state.load(self.session_name.value.strip())))
+        self.export_button.on_click(self._guard(lambda _: self._export()))
+
+    # ---- callbacks -----------------------------------------------------------------------
+    def _guard(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """Ignore events caused by `sync()`; show a GmvhError in the panel instead of raising."""
+
+        def cb(event: Any) -> None:
+            if self._muted:
+                return
+            try:
+                fn(event)
+            except GmvhError as exc:
+                log.warning("%s", exc)
+                self._say(f"**error:** {exc}")
+
+        return cb
+
+    def _size_cb(self, material: str) -> Callable[[Any], None]:
+        return lambda _: self.state.set_size_class(material, self.size[material].value)
+
+    def _density_cb(self, material: str) -> Callable[[Any], None]:
+        return lambda _: self.state.set_density_class(material, self.density[material].value)
+
+    def _set_axes(self) -> None:
+        i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
+        self.state.set_axis_pair(i, j)
+
+    def _start_retrack(self) -> None:
+        self.bench.start_retrack(self.preset.value)
+        self.retrack.disabled = True
+        self.progress.value = 0.0
+
+    def poll(self) -> None:
+        """Mirror the background re-tracking into the progress bar (called by the app loop)."""
+        r = self.bench.retrack
+        self.progress.value = round(100 * r.fraction, 1)
+        self.retrack_msg.content = r.message
+        self.retrack.disabled = r.running
+
+    def _export(self) -> None:
+        if self.export is None:
+            raise GmvhError(None, "export is not available in this mode")
+        self._say(f"exported to `{self.export(self.export_dir.value.strip())}`")
+
+    def _say(self, text: str) -> None:
+        self.session_msg.content = text
+
+    # ---- state -> handles ----------------------------------------------------------------
+    def _on_state(self, what: str) -> None:
+        if what in (S.FILTER, S.LOADED):
+            keys = self.state.clip_keys()
+            with self._mute():
+                self.clip.options = keys
+                if self.clip.value not in keys and keys:
+                    self.clip.value = keys[0]
+            if keys and self.state.session.clip not in keys:
+                self.state.set_clip(keys[0])
+        if what in (S.CLASSES, S.LOADED):
+            self.ranking.content = self._ranking_text()
+        if what in (S.LOADED, S.CLIP):
+            self.sync()
+
+    @contextlib.contextmanager
+    def _mute(self) -> Iterator[None]:
+        self._muted = True
+        try:
+            yield
+        finally:
+            self._muted = False
+
+    def sync(self) -> None:
+        """Write the whole state into the handles (no callbacks fire)."""
+        s = self.state.session
+        classes = self.state.classes()
+        with self._mute(), self.server.atomic():
+            self.material.value = s.material_filter or ALL
+            self.clip.value = self.bench.current_key()
+            self.roi.value = self._roi_text()
+            self.axis_i.value, self.axis_j.value = (f"z{d}" for d in self.state.axis_pair)
+            for m, (size, density) in classes.items():
+                if m in self.size:
+                    self.size[m].value = _opt(size, SIZE_CLASSES)
+                    self.density[m].value = _opt(density, DENSITY_CLASSES)
+            self.notes.value = s.notes
+            self.session_name.value = self.state.name
+            self.ranking.content = self._ranking_text()
+
+    def _roi_text(self) -> str:
+        roi = self.state.roi_for(self.bench.current_key())
+        return ", ".join(str(v) for v in roi) if roi is not None else ""
+
+    def _ranking_text(self) -> str:
+        if not self.bench.ranking:
+            return "_no axis-pair ranking (no latents or too few marked materials)_"
+        lines = [f"{n + 1}. {p.label()}" for n, p in enumerate(self.bench.ranking[:6])]
+        return "**ranking by the marks:**\n\n" + "\n".join(lines)
+
+    def _warnings(self) -> str:
+        w = self.bench.run.warnings
+        return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
+
+
+def _opt(value: str, allowed: tuple[str, ...]) -> str:
+    return value if value in allowed else UNMARKED

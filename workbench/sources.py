@@ -1,0 +1,293 @@
+"""What the workbench reads: a RUN folder and the DATA and TRACKS it was trained on.
+
+Everything optional degrades to a logged warning (kept in `RunData.warnings` for the panel):
+a RUN without latents shows no latent map, one without a model shows no predicted force.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from dataclasses import dataclass, field
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import read_json
+from gmvh_core.recording import Clip, Dataset, load_dataset
+from gmvh_core.tracking.result import TrackResult, tracks_path
+
+log = logging.getLogger(__name__)
+
+SIZE_CLASSES = ("small", "medium", "large")
+DENSITY_CLASSES = ("light", "medium", "heavy")
+UNMARKED = "unmarked"
+
+
+@dataclass
+class LatentTable:
+    """`RUN/latents.csv`: one row per clip. C clips, l latent dimensions."""
+
+    keys: list[str]  # [C] material/clip
+    materials: list[str]  # [C]
+    splits: list[str]  # [C] train, val, test or unseen
+    z: np.ndarray  # float64 [C, l]
+
+    @property
+    def dim(self) -> int:
+        return int(self.z.shape[1])
+
+
+@dataclass(frozen=True)
+class PairScore:
+    """How well latent dimensions (i, j) order the materials by size and density."""
+
+    i: int
+    j: int
+    size_rho: float
+    density_rho: float
+    score: float
+
+    def to_json(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in ("i", "j", "size_rho", "density_rho", "score")}
+
+    def label(self) -> str:
+        return (
+            f"z{self.i}/z{self.j}: score {self.score:.2f} "
+            f"(size {self.size_rho:+.2f}, density {self.density_rho:+.2f})"
+        )
+
+
+@dataclass
+class RunData:
+    run: Path
+    dataset: Dataset
+    tracks: Path | None
+    config: dict[str, Any]
+    split: dict[str, list[str]]
+    latents: LatentTable | None
+    axis_pairs: list[PairScore]
+    classes: dict[str, tuple[str, str]]  # material -> (size class, density class) from catalog
+    model: Any | None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def unseen(self) -> set[str]:
+        """Materials held out of training."""
+        return set(self.config.get("unseen") or []) | {
+            k.split("/")[0] for k in self.split.get("unseen", [])
+        }
+
+    def clip(self, key: str) -> Clip:
+        return self.dataset.clip(key)
+
+    def load_tracks(self, clip: Clip) -> TrackResult | None:
+        if self.tracks is None:
+            return None
+        path = tracks_path(self.tracks, clip.material, clip.clip_id)
+        if not path.is_file():
+            log.warning("%s: no tracks for %s (run `gmvh track`)", path, clip.key)
+            return None
+        return TrackResult.load(path)
+
+
+def read_latents(path: Path) -> LatentTable:
+    """Parse `latents.csv` (columns clip, material, split, z0..z{l-1})."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except FileNotFoundError:
+        raise GmvhError(path, "file not found") from None
+    if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
+        raise GmvhError(path, "header must be clip,material,split,z0,z1,... (two z at least)")
+    dims = rows[0][3:]
+    if dims != [f"z{i}" for i in range(len(dims))]:
+        raise GmvhError(path, f"latent columns must be z0..z{len(dims) - 1}, got {','.join(dims)}")
+    body = [r for r in rows[1:] if r]
+    if not body:
+        raise GmvhError(path, "no latent rows")
+    try:
+        z = np.array([[float(v) for v in r[3:]] for r in body], dtype=np.float64)
+    except ValueError as exc:
+        raise GmvhError(path, f"non-numeric latent ({exc})") from None
+    if z.ndim != 2 or z.shape[1] != len(dims) or not np.isfinite(z).all():
+        raise GmvhError(path, "ragged rows or non-finite latent values")
+    return LatentTable(
+        keys=[r[0] for r in body], materials=[r[1] for r in body], splits=[r[2] for r in body], z=z
+    )
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return 0.0
+    from scipy.stats import spearmanr
+
+    rho = float(spearmanr(a, b).statistic)
+    return rho if np.isfinite(rho) else 0.0
+
+
+def rank_pairs_local(
+    z: np.ndarray, materials: list[str], sizes: dict[str, float], densities: dict[str, float]
+) -> list[PairScore]:
+    """Fallback ranking when gmvh_core.analysis is absent: per-material means of the normalized
+    latent; size along i + j (bottom-left small, top-right large), density along i - j."""
+    zn = (z - z.mean(0)) / np.where(z.std(0) > 0, z.std(0), 1.0)
+    names = sorted(set(materials) & set(sizes) & set(densities))
+    if not names:
+        return []
+    idx = np.array(materials)
+    means = np.stack([zn[idx == m].mean(0) for m in names])  # [M, l]
+    s = np.array([sizes[m] for m in names])
+    d = np.array([densities[m] for m in names])
+    out = []
+    for i, j in combinations(range(z.shape[1]), 2):
+        size_rho = _spearman(means[:, i] + means[:, j], s)
+        density_rho = _spearman(means[:, i] - means[:, j], d)
+        out.append(PairScore(i, j, size_rho, density_rho, (abs(size_rho) + abs(density_rho)) / 2))
+    return sorted(out, key=lambda p: -p.score)
+
+
+def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> list[PairScore]:
+    """Rank latent pairs by the user's class marks (gmvh_core.analysis if there, else local)."""
+    sizes = {m: float(SIZE_CLASSES.index(s)) for m, (s, _) in classes.items() if s in SIZE_CLASSES}
+    densities = {
+        m: float(DENSITY_CLASSES.index(d)) for m, (_, d) in classes.items() if d in DENSITY_CLASSES
+    }
+    try:
+        from gmvh_core.analysis import rank_axis_pairs as core_rank
+    except ImportError:
+        return rank_pairs_local(table.z, table.materials, sizes, densities)
+    scores = core_rank(table.z, table.materials, sizes, densities)
+    return [
+        PairScore(int(p.i), int(p.j), float(p.size_rho), float(p.density_rho), float(p.score))
+        for p in scores
+    ]
+
+
+def read_axis_pairs(path: Path) -> list[PairScore]:
+    """`RUN/axis_pairs.json`: a list of {i, j, size_rho, density_rho, score}, or {"pairs": [..]}."""
+    raw = read_json(path)
+    items = raw.get("pairs") if isinstance(raw, dict) else raw
+    if not isinstance(items, list):
+        raise GmvhError(path, "expected a list of pairs (or an object with a 'pairs' list)")
+    try:
+        return [
+            PairScore(
+                int(p["i"]),
+                int(p["j"]),
+                float(p.get("size_rho", 0.0)),
+                float(p.get("density_rho", 0.0)),
+                float(p.get("score", 0.0)),
+            )
+            for p in items
+        ]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise GmvhError(path, f"bad pair entry ({exc!r})") from None
+
+
+def _catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[str, str]]:
+    """Size and density classes per material: the catalog, else the clips' material_params."""
+    classes: dict[str, tuple[str, str]] = {}
+    for clip in dataset.clips:
+        params = clip.meta.material_params or {}
+        classes.setdefault(
+            clip.material,
+            (str(params.get("size_class", UNMARKED)), str(params.get("density_class", UNMARKED))),
+        )
+    if dataset.catalog_path.is_file():
+        try:
+            from gmvh_core.catalog import load_catalog
+
+            catalog = load_catalog(dataset.catalog_path)
+            for name, mat in catalog.materials.items():
+                classes[name] = (str(mat.size_class), str(mat.density_class))
+        except (ImportError, GmvhError, AttributeError) as exc:
+            _warn(warnings, f"{dataset.catalog_path}: classes not read from catalog ({exc})")
+    return classes
+
+
+def _warn(warnings: list[str], message: str) -> None:
+    log.warning("%s", message)
+    warnings.append(message)
+
+
+def _load_model(run: Path, warnings: list[str]) -> Any | None:
+    try:
+        from gmvh_core.learn.run import load_run
+    except ImportError:
+        _warn(warnings, f"{run}: no predicted force (gmvh_core.learn is not installed)")
+        return None
+    try:
+        return load_run(run)
+    except (GmvhError, OSError, RuntimeError) as exc:
+        _warn(warnings, f"{run}: no predicted force (model not loadable: {exc})")
+        return None
+
+
+def _path_from(config: dict[str, Any], key: str, override: str | Path | None) -> Path | None:
+    if override is not None:
+        return Path(override)
+    value = config.get(key)
+    return Path(value) if value else None
+
+
+def load_run_data(
+    run: str | Path,
+    data: str | Path | None = None,
+    tracks: str | Path | None = None,
+    with_model: bool = True,
+) -> RunData:
+    """Read a RUN folder and what it points to; optional parts become warnings."""
+    run = Path(run)
+    if not run.is_dir():
+        raise GmvhError(run, "run folder not found")
+    config = read_json(run / "config.json")
+    if not isinstance(config, dict):
+        raise GmvhError(run / "config.json", "must hold a JSON object")
+    data_path = _path_from(config, "data", data)
+    if data_path is None:
+        raise GmvhError(run / "config.json", "no 'data' path (pass --data)")
+    dataset = load_dataset(data_path)
+    warnings: list[str] = []
+    split: dict[str, list[str]] = {}
+    if (run / "split.json").is_file():
+        raw = read_json(run / "split.json")
+        if not isinstance(raw, dict):
+            raise GmvhError(run / "split.json", "must map split names to lists of clip keys")
+        split = {str(k): [str(x) for x in v] for k, v in raw.items()}
+    tracks_root = _path_from(config, "tracks", tracks)
+    if tracks_root is None or not tracks_root.is_dir():
+        _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")
+        tracks_root = None
+    latents = None
+    if (run / "latents.csv").is_file():
+        latents = read_latents(run / "latents.csv")
+    else:
+        _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
+    classes = _catalog_classes(dataset, warnings)
+    pairs: list[PairScore] = []
+    if (run / "axis_pairs.json").is_file():
+        pairs = read_axis_pairs(run / "axis_pairs.json")
+    elif latents is not None:
+        pairs = rank_axis_pairs(latents, classes)
+    model = _load_model(run, warnings) if with_model else None
+    return RunData(
+        run, dataset, tracks_root, config, split, latents, pairs, classes, model, warnings
+    )
+
+
+def predict_force(
+    model: Any, tracks: TrackResult, clip: Clip
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(true, predicted) phase force in the model's normalized units: [T_f] each, or None."""
+    if model is None or not clip.meta.has_force:
+        return None
+    from gmvh_core.learn.data import featurize_tracks
+
+    x = featurize_tracks(tracks, clip.meta)[None]
+    predicted = np.asarray(model.predict(x), dtype=np.float64).reshape(-1)
+    true = np.asarray(model.normalize_force(clip.phase_force(len(predicted))), dtype=np.float64)
+    return true.reshape(-1), predicted

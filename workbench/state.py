@@ -1,0 +1,264 @@
+"""What the user has chosen in the workbench, and its file `sessions/NAME.json`.
+
+Every change goes through a `WorkbenchState.set_*` method, which validates it, saves the session
+atomically (so a crash never loses a mark) and then tells the listeners what changed. Logging to
+Rerun is a listener: it is a function of the state, never of the GUI.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, read_json
+from gmvh_core.recording import check_roi
+from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+# what changed, as told to listeners
+CLIP, ROI, AXES, CLASSES, NOTES, FILTER, LOADED = (
+    "clip",
+    "roi",
+    "axes",
+    "classes",
+    "notes",
+    "filter",
+    "loaded",
+)
+
+
+@dataclass
+class Session:
+    """One saved workbench session (`sessions/NAME.json`, schema version 1)."""
+
+    run: str  # the RUN folder
+    data: str | None = None  # DATA override (None: the run's own)
+    tracks: str | None = None  # TRACKS override (None: the run's own)
+    clip: str | None = None  # the clip shown, "material/clip"
+    material_filter: str | None = None  # only clips of this material in the picker
+    rois: dict[str, list[int]] = field(default_factory=dict)  # clip key -> x, y, w, h (pixels)
+    axis_pair: list[int] = field(default_factory=lambda: [0, 1])  # latent dims (i, j)
+    size_class: dict[str, str] = field(default_factory=dict)  # material -> small/medium/large
+    density_class: dict[str, str] = field(default_factory=dict)  # material -> light/medium/heavy
+    notes: str = ""  # free text
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {"schema_version": d.pop("schema_version"), **d}
+
+    @classmethod
+    def from_json(cls, d: Any, where: Path) -> Session:
+        if not isinstance(d, dict):
+            raise GmvhError(where, "a session must be a JSON object")
+        if d.get("schema_version") != SCHEMA_VERSION:
+            raise GmvhError(
+                where,
+                f"schema version {d.get('schema_version')!r} is not supported "
+                f"(this gmvh reads version {SCHEMA_VERSION})",
+            )
+        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")
+        if not isinstance(d.get("run"), str):
+            raise GmvhError(where, "'run' must be the path of a run folder (a string)")
+        session = cls(**d)
+        session.validate(where)
+        return session
+
+    def validate(self, where: Path | str) -> None:
+        """Check types and values; the message names the key and says what is wrong."""
+        for key in ("data", "tracks", "clip", "material_filter"):
+            if getattr(self, key) is not None and not isinstance(getattr(self, key), str):
+                raise GmvhError(where, f"'{key}' must be a string or null")
+        if not isinstance(self.notes, str):
+            raise GmvhError(where, "'notes' must be a string")
+        pair = self.axis_pair
+        if (
+            not isinstance(pair, list)
+            or len(pair) != 2
+            or not all(isinstance(v, int) and v >= 0 for v in pair)
+            or pair[0] == pair[1]
+        ):
+            raise GmvhError(where, f"'axis_pair' must be two different dims [i, j], not {pair!r}")
+        _check_marks(self.size_class, SIZE_CLASSES, "size_class", where)
+        _check_marks(self.density_class, DENSITY_CLASSES, "density_class", where)
+        if not isinstance(self.rois, dict):
+            raise GmvhError(where, "'rois' must map clip keys to [x, y, w, h]")
+        for key, roi in self.rois.items():
+            if not (
+                isinstance(roi, list) and len(roi) == 4 and all(isinstance(v, int) for v in roi)
+            ):
+                raise GmvhError(where, f"rois[{key!r}] must be four integers x, y, w, h")
+            if roi[2] <= 0 or roi[3] <= 0 or roi[0] < 0 or roi[1] < 0:
+                raise GmvhError(where, f"rois[{key!r}] = {roi}: needs x, y >= 0 and w, h > 0")
+
+
+def _check_marks(marks: Any, allowed: tuple[str, ...], key: str, where: Path | str) -> None:
+    if not isinstance(marks, dict):
+        raise GmvhError(where, f"'{key}' must map material names to classes")
+    for material, value in marks.items():
+        if value not in allowed + (UNMARKED,):
+            raise GmvhError(
+                where,
+                f"{key}[{material!r}] = {value!r}: choose from {', '.join(allowed + (UNMARKED,))}",
+            )
+
+
+def session_path(sessions_dir: str | Path, name: str) -> Path:
+    if not NAME_RE.match(name):
+        raise GmvhError(
+            None, f"session name {name!r}: use letters, digits, '_', '-', '.' (64 at most)"
+        )
+    return Path(sessions_dir) / f"{name}.json"
+
+
+def load_session(sessions_dir: str | Path, name: str) -> Session:
+    path = session_path(sessions_dir, name)
+    return Session.from_json(read_json(path), path)
+
+
+def save_session(sessions_dir: str | Path, name: str, session: Session) -> Path:
+    path = session_path(sessions_dir, name)
+    session.validate(path)
+    return atomic_write_json(path, session.to_json())
+
+
+Listener = Callable[[str], None]
+
+
+class WorkbenchState:
+    """The session being edited, checked against the run it belongs to, saved on every change."""
+
+    def __init__(
+        self,
+        session: Session,
+        name: str,
+        sessions_dir: str | Path,
+        run_data: Any,
+        autosave: bool = True,
+    ) -> None:
+        self.session = session
+        self.name = name
+        self.sessions_dir = Path(sessions_dir)
+        self.run = run_data  # workbench.sources.RunData
+        self.autosave = autosave
+        self.listeners: list[Listener] = []
+        session_path(self.sessions_dir, name)  # check the name now, not at the first save
+        self._check_against_run(session, f"session {name!r}")
+
+    # ---- reading -------------------------------------------------------------------------
+    def classes(self) -> dict[str, tuple[str, str]]:
+        """Material -> (size class, density class): the user's marks over the catalog's."""
+        out = dict(self.run.classes)
+        for m in set(self.session.size_class) | set(self.session.density_class):
+            size, density = out.get(m, (UNMARKED, UNMARKED))
+            out[m] = (
+                self.session.size_class.get(m, size),
+                self.session.density_class.get(m, density),
+            )
+        return out
+
+    def clip_keys(self) -> list[str]:
+        """The clips in the picker (filtered by material when a filter is set)."""
+        keys = [c.key for c in self.run.dataset.clips]
+        f = self.session.material_filter
+        return [k for k in keys if f is None or k.split("/")[0] == f]
+
+    def roi_for(self, key: str) -> list[int] | None:
+        if key in self.session.rois:
+            return list(self.session.rois[key])
+        roi = self.run.clip(key).meta.roi_px
+        return [int(v) for v in roi] if roi is not None else None
+
+    @property
+    def axis_pair(self) -> tuple[int, int]:
+        return self.session.axis_pair[0], self.session.axis_pair[1]
+
+    # ---- changing ------------------------------------------------------------------------
+    def set_clip(self, key: str) -> None:
+        self.run.clip(key)  # GmvhError if unknown
+        self._change(CLIP, clip=key)
+
+    def set_filter(self, material: str | None) -> None:
+        if material is not None and material not in self.run.dataset.materials:
+            raise GmvhError(None, f"no material {material!r} in the data set")
+        self._change(FILTER, material_filter=material)
+
+    def set_roi(self, key: str, roi: list[int]) -> None:
+        clip = self.run.clip(key)
+        check_roi(roi, clip.meta.width, clip.meta.height, clip.key)
+        self._change(ROI, rois={**self.session.rois, key: [int(v) for v in roi]})
+
+    def set_axis_pair(self, i: int, j: int) -> None:
+        dim = self.run.latents.dim if self.run.latents is not None else 0
+        if i == j or not (0 <= i < dim and 0 <= j < dim):
+            raise GmvhError(None, f"axis pair ({i}, {j}) must be two different dims below {dim}")
+        self._change(AXES, axis_pair=[int(i), int(j)])
+
+    def set_size_class(self, material: str, value: str) -> None:
+        self._check_material(material)
+        _check_marks({material: value}, SIZE_CLASSES, "size_class", material)
+        self._change(CLASSES, size_class={**self.session.size_class, material: value})
+
+    def set_density_class(self, material: str, value: str) -> None:
+        self._check_material(material)
+        _check_marks({material: value}, DENSITY_CLASSES, "density_class", material)
+        self._change(CLASSES, density_class={**self.session.density_class, material: value})
+
+    def set_notes(self, text: str) -> None:
+        self._change(NOTES, notes=str(text))
+
+    def save_as(self, name: str) -> Path:
+        """Save under a new name; later changes go to that file."""
+        path = save_session(self.sessions_dir, name, self.session)
+        self.name = name
+        log.info("session saved to %s", path)
+        return path
+
+    def load(self, name: str) -> None:
+        """Replace the session with `sessions/NAME.json` (validated against this run)."""
+        session = load_session(self.sessions_dir, name)
+        self._check_against_run(session, session_path(self.sessions_dir, name))
+        self.session, self.name = session, name
+        self._notify(LOADED)
+
+    # ---- internals -----------------------------------------------------------------------
+    def _change(self, what: str, **values: Any) -> None:
+        for k, v in values.items():
+            setattr(self.session, k, v)
+        if self.autosave:
+            save_session(self.sessions_dir, self.name, self.session)
+        self._notify(what)
+
+    def _notify(self, what: str) -> None:
+        for listener in list(self.listeners):
+            listener(what)
+
+    def _check_material(self, material: str) -> None:
+        if material not in self.run.dataset.materials:
+            raise GmvhError(None, f"no material {material!r} in the data set")
+
+    def _check_against_run(self, session: Session, where: Path | str) -> None:
+        session.validate(where)
+        keys = {c.key for c in self.run.dataset.clips}
+        if session.clip is not None and session.clip not in keys:
+            raise GmvhError(
+                where, f"clip {session.clip!r} is not in the data set {self.run.dataset.root}"
+            )
+        stray = sorted(set(session.rois) - keys)
+        if stray:
+            raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")
+        if self.run.latents is not None and max(session.axis_pair) >= self.run.latents.dim:
+            raise GmvhError(
+                where, f"axis_pair {session.axis_pair} needs dims below {self.run.latents.dim}"
+            )
