@@ -1,0 +1,69 @@
+"""`gmvh track DATA --out TRACKS`: track every clip, skip cached ones, print a summary table."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.tracking.config import BACKEND_NAMES, PRESETS, preset
+
+log = logging.getLogger(__name__)
+
+
+def _ints(text: str, n: int, what: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise GmvhError(
+            None, f"{what} must be {n} integers separated by commas, not {text!r}"
+        ) from None
+    if len(vals) != n:
+        raise GmvhError(None, f"{what} must be {n} integers separated by commas, not {text!r}")
+    return vals
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("track", help="track the ROI grid of every clip of a data set")
+    p.add_argument("data", help="data set folder (DATA)")
+    p.add_argument("--out", required=True, help="tracks folder (TRACKS)")
+    p.add_argument("--backend", default=None, help=f"one of {', '.join(BACKEND_NAMES)} (lk)")
+    p.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--roi", default=None, help="X,Y,W,H on the first tracked frame")
+    p.add_argument("--grid", default=None, help="M,N: initial rows and points per row")
+    p.add_argument("--workers", type=int, default=1, help="parallel clips")
+    p.add_argument("--executor", default="process", help="process or ray")
+    p.add_argument("--material", action="append", default=None, help="only this material")
+    p.add_argument("--max-clips", type=int, default=None, help="track at most N clips")
+    p.add_argument("--frame-stride", type=int, default=None, help="frames per step (0 = auto)")
+    p.add_argument("--cotracker-checkpoint", default=None, help="checkpoint of your CoTracker")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gmvh_core.tracking.dataset import format_table, track_dataset
+
+    config = preset(args.preset)
+    grid = _ints(args.grid, 2, "--grid") if args.grid else (None, None)
+    config = config.with_(
+        backend=args.backend,
+        grid_rows=grid[0],
+        grid_cols=grid[1],
+        frame_stride=args.frame_stride,
+        cotracker_checkpoint=args.cotracker_checkpoint,
+    )
+    roi = _ints(args.roi, 4, "--roi") if args.roi else None
+    summary = track_dataset(
+        args.data,
+        args.out,
+        config,
+        workers=args.workers,
+        executor=args.executor,
+        materials=args.material,
+        max_clips=args.max_clips,
+        roi=roi,  # type: ignore[arg-type]
+    )
+    print(format_table(summary))
+    print(f"{summary['tracked']} clips tracked, {summary['cached']} cached -> {args.out}")
+    return 0

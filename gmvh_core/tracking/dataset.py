@@ -1,0 +1,159 @@
+"""`track_dataset`: every clip of a data set -> `TRACKS/<material>/<clip>/`, cached by config."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_dir, atomic_write_json, read_json
+from gmvh_core.parallel import map_tasks
+from gmvh_core.recording import load_clip, load_dataset
+from gmvh_core.tracking.config import TrackConfig
+from gmvh_core.tracking.core import cache_key, track_clip, truth_like
+from gmvh_core.tracking.quality import THRESHOLDS_PX, diagnose
+from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, tracks_path
+
+log = logging.getLogger(__name__)
+CONFIG_NAME, SUMMARY_NAME = "tracking.json", "summary.json"
+
+
+@dataclass(frozen=True)
+class ClipTask:
+    """One clip to track (plain data, so it can travel to a worker process)."""
+
+    clip_path: str  # the clip folder
+    out_path: str  # its tracks.npz
+    config: dict[str, Any]  # TrackConfig as JSON
+    roi: tuple[int, int, int, int] | None  # explicit ROI, or None for the clip's own
+
+
+def cached_key(path: Path) -> str | None:
+    """The cache key stored in a tracks.npz, or None if absent or unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return json.loads(str(z["config_json"])).get("key")
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def track_one(task: ClipTask) -> dict[str, Any]:
+    """Track one clip unless cached; its diagnostics (with truth errors on synthetic clips)."""
+    try:
+        clip = load_clip(task.clip_path, check_video=False)
+        config = TrackConfig.from_json(task.config)
+        out = Path(task.out_path)
+        row = {"material": clip.material, "clip": clip.clip_id}
+        if cached_key(out) == cache_key(config, task.roi) and (out.parent / QUALITY_NAME).is_file():
+            return {**row, "cached": True, "quality": read_json(out.parent / QUALITY_NAME)}
+        result = track_clip(clip, config, task.roi)
+        truth = None
+        if config.backend != "truth" and clip.truth_path.is_file():
+            truth = truth_like(clip, result)
+        quality = diagnose(result, truth)
+        with atomic_dir(out.parent) as tmp:
+            result.save(tmp / TRACKS_NAME)
+            atomic_write_json(tmp / QUALITY_NAME, quality)
+        return {**row, "cached": False, "quality": quality}
+    except GmvhError as exc:  # GmvhError does not pickle; carry it back as text
+        return {"error": [exc.where, exc.problem]}
+
+
+def track_dataset(
+    data_root: str | Path,
+    tracks_root: str | Path,
+    config: TrackConfig,
+    workers: int = 1,
+    executor: str = "process",
+    materials: Iterable[str] | None = None,
+    max_clips: int | None = None,
+    roi: tuple[int, int, int, int] | None = None,
+) -> dict[str, Any]:
+    """Track every clip (skipping cached ones); the per-material summary, also in summary.json."""
+    config.validate()
+    ds = load_dataset(data_root, materials=materials)
+    clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
+    root = Path(tracks_root)
+    tasks = [
+        ClipTask(str(c.path), str(tracks_path(root, c.material, c.clip_id)), config.to_json(), roi)
+        for c in clips
+    ]
+    atomic_write_json(
+        root / CONFIG_NAME,
+        {
+            "format_version": 1,
+            "config": config.to_json(),
+            "key": cache_key(config, roi),
+            "roi": roi,
+        },
+    )
+    rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
+    errors = [r["error"] for r in rows if "error" in r]
+    if errors:
+        raise GmvhError(
+            errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
+        )
+    summary = summarize(rows)
+    atomic_write_json(root / SUMMARY_NAME, summary)
+    return summary
+
+
+def _mean(values: list[Any]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-material table of the clip diagnostics (means over clips; median of clip medians)."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault(r["material"], []).append(r["quality"])
+    table: dict[str, Any] = {}
+    for mat, qs in sorted(by.items()):
+        entry: dict[str, Any] = {
+            "clips": len(qs),
+            "failed": sum(bool(q["failed"]) for q in qs),
+            "mean_alive": _mean([q["mean_alive"] for q in qs]),
+            "lost_fraction": _mean([q["lost_fraction"] for q in qs]),
+            "coverage": _mean([q["coverage"] for q in qs]),
+            "median_fb_error_px": _mean([q["median_fb_error_px"] for q in qs]),
+        }
+        truths = [q["truth"] for q in qs if "truth" in q]
+        if truths:
+            meds = [t["median_error_px"] for t in truths if t["median_error_px"] is not None]
+            entry["median_error_px"] = float(np.median(meds)) if meds else None
+            entry["tracked_share"] = _mean([t["tracked_share"] for t in truths])
+            for thr in THRESHOLDS_PX:
+                entry[f"within_{thr}px"] = _mean([t[f"within_{thr}px"] for t in truths])
+        table[mat] = entry
+    return {
+        "materials": table,
+        "tracked": sum(not r["cached"] for r in rows),
+        "cached": sum(bool(r["cached"]) for r in rows),
+    }
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """The per-material summary as a fixed-width text table."""
+    cols = ["clips", "failed", "mean_alive", "lost_fraction", "coverage", "median_fb_error_px"]
+    cols += ["median_error_px", "within_1px", "within_2px", "within_4px", "within_8px"]
+    short = ["clips", "failed", "alive", "lost", "cover", "fb_px", "err_px", "<1px", "<2px"]
+    short += ["<4px", "<8px"]
+    mats = summary["materials"]
+    width = max([len("material")] + [len(m) for m in mats])
+    lines = ["material".ljust(width) + "".join(s.rjust(9) for s in short)]
+    for mat, e in mats.items():
+        cells = []
+        for c in cols:
+            v = e.get(c)
+            cells.append("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v))
+        lines.append(mat.ljust(width) + "".join(c.rjust(9) for c in cells))
+    return "\n".join(lines)

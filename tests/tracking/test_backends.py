@@ -1,0 +1,76 @@
+"""The lk and truth backends on tiny synthetic clips with known motion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tracking_helpers import TINY, cut_frames, plain_clip
+
+from gmvh_core.recording import Clip
+from gmvh_core.tracking.core import track_clip, truth_like
+from gmvh_core.tracking.quality import diagnose
+from gmvh_core.tracking.result import TrackResult
+
+
+@pytest.fixture(scope="module")
+def lk_result(clip: Clip) -> TrackResult:
+    return track_clip(clip, TINY)
+
+
+def test_shapes_and_reseeding_schedule(clip: Clip, lk_result: TrackResult) -> None:
+    r = lk_result
+    assert r.shape == (2, 24, 10, 5)
+    assert r.frame_index.tolist() == list(range(4, 28))  # phase starts at frame 4, stride 1
+    assert r.row_start_step.tolist() == [0, 0, 0, 0, 3, 6, 9, 12, 15, 18]
+    t = np.arange(24)[:, None]
+    before = t < r.row_start_step[None, :]  # T R
+    assert np.isnan(r.points[:, before]).all() and not r.visible[before].any()
+    assert r.visible[r.row_start_step, np.arange(10)].all()  # every row alive when seeded
+    entry_x = r.points[0, r.row_start_step[4:], np.arange(4, 10)]
+    assert np.allclose(entry_x, entry_x[0, 0])  # added rows seeded on one line at the edge
+    assert np.isnan(r.points[:, ~r.visible]).all()
+
+
+def test_lk_matches_truth_within_a_pixel(clip: Clip, lk_result: TrackResult) -> None:
+    truth = truth_like(clip, lk_result)
+    q = diagnose(lk_result, truth)
+    assert q["truth"]["truth_points"] > 300
+    assert q["truth"]["median_error_px"] < 1.0
+    assert q["truth"]["within_4px"] > 0.85  # LK's translation model lags rotating grains
+    assert q["truth"]["within_8px"] > 0.95
+    assert not q["failed"]
+
+
+def test_truth_follows_the_material_point_not_the_centre(clip: Clip) -> None:
+    res = track_clip(clip, TINY.with_(backend="truth"))
+    truth = clip.load_truth()
+    # every visible truth point keeps its distance to the centre of the grain it started on
+    from gmvh_core.tracking.truth import attach
+
+    r, s = 0, int(res.row_start_step[0])
+    q = res.points[:, s, r, :].T  # N 2
+    g, uv = attach(truth, int(res.frame_index[s]), q.astype(np.float64))
+    on = g >= 0
+    assert on.any() and (np.linalg.norm(uv[on], axis=1) > 0.5).any()  # not snapped to centres
+    for t in range(res.points.shape[1]):
+        vis = res.visible[t, r] & on
+        centre = truth["grain_xy"][res.frame_index[t], g[vis]]
+        d = np.linalg.norm(res.points[:, t, r, vis].T - centre, axis=1)
+        assert np.allclose(d, np.linalg.norm(uv[vis], axis=1), atol=1e-3)
+    # points off every grain are never visible
+    assert not res.visible[:, r, ~on].any()
+
+
+def test_forward_backward_check_drops_points_at_a_cut(tmp_path: Path) -> None:
+    clip = plain_clip(tmp_path, "cut", cut_frames(40, cut=16, seed=3), phase=(4, 36))
+    res = track_clip(clip, TINY)
+    step = 16 - 4  # the cut, in steps
+    seeded_before = res.row_start_step < step
+    assert res.visible[step - 1, seeded_before].mean() > 0.95  # smooth drift: all alive
+    assert res.visible[step, seeded_before].mean() < 0.3  # cut: forward-backward fails
+    fb = res.fb_error[1:step][res.visible[1:step]]
+    assert np.nanmax(fb) <= TINY.fb_threshold_px
+    q = diagnose(res)
+    assert q["lost_fraction"] > 0.35 and q["failed"]

@@ -1,0 +1,94 @@
+"""`gmvh track`: outputs, cache, summary table, and one clear line for every bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tracking_helpers import SYNTH, cut_frames, plain_clip
+
+from gmvh_core.tracking.synthetic import write_synthetic_clip
+from workbench.cli import main
+
+
+def test_track_writes_results_caches_and_prints_a_table(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "tracks"
+    assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
+    first = capsys.readouterr().out
+    assert "disks" in first and "2 clips tracked, 0 cached" in first
+    with np.load(out / "disks" / "c0" / "tracks.npz", allow_pickle=False) as z:  # plain numpy
+        assert z["points"].shape == (2, 24, 10, 5) and z["points"].dtype == np.float32
+        assert z["visible"].dtype == bool and z["visible"].shape == (24, 10, 5)
+    quality = json.loads((out / "disks" / "c0" / "quality.json").read_text())
+    assert quality["truth"]["median_error_px"] < 1.0 and "failed" in quality
+    config = json.loads((out / "tracking.json").read_text())
+    assert config["config"]["grid_rows"] == 4
+    stamp = (out / "disks" / "c0" / "tracks.npz").stat().st_mtime_ns
+    assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
+    assert "0 clips tracked, 2 cached" in capsys.readouterr().out
+    assert (out / "disks" / "c0" / "tracks.npz").stat().st_mtime_ns == stamp
+    # another grid is another config: re-tracked
+    args = ["track", str(data_root), "--out", str(out), "--preset", "tiny", "--grid", "3,4"]
+    assert main([*args, "--max-clips", "1"]) == 0
+    assert "1 clips tracked, 0 cached" in capsys.readouterr().out
+
+
+def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+def test_bad_roi(data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["track", str(data_root), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad([*base, "--roi", "100,10,100,50"], capsys, "video.mp4", "not inside the 160x120 frame")
+    _bad([*base, "--roi", "40,10,12,50"], capsys, "too small for a 4 x 5 grid")
+    _bad([*base, "--roi", "1,2,3"], capsys, "--roi must be 4 integers")
+
+
+def test_unknown_backend(data_root: Path, tmp_path: Path, capsys) -> None:
+    argv = ["track", str(data_root), "--out", str(tmp_path / "t"), "--backend", "sift"]
+    _bad(argv, capsys, "unknown backend 'sift'")
+
+
+def test_cotracker_missing(data_root: Path, tmp_path: Path, capsys, monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "cotracker", None)
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", None)
+    base = ["track", str(data_root), "--out", str(tmp_path / "t"), "--backend", "cotracker"]
+    _bad(base, capsys, "needs --cotracker-checkpoint")
+    _bad([*base, "--cotracker-checkpoint", str(tmp_path / "x.pth")], capsys, "x.pth", "not found")
+    (tmp_path / "x.pth").write_bytes(b"0")
+    _bad([*base, "--cotracker-checkpoint", str(tmp_path / "x.pth")], capsys, "CoTracker install")
+
+
+def test_phase_shorter_than_tracking(tmp_path: Path, capsys) -> None:
+    plain_clip(tmp_path / "d", "short", cut_frames(30, cut=99, seed=1), phase=(2, 20))
+    argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "video.mp4", "phase has 19 frames", "24 x 1 = 24")
+
+
+def test_video_shorter_than_the_phase(tmp_path: Path, capsys) -> None:
+    data = tmp_path / "d"
+    clip = write_synthetic_clip(data, "trunc", seed=1, cfg=SYNTH)
+    short = plain_clip(tmp_path / "other", "s", cut_frames(12, cut=99, seed=1), phase=(0, 10))
+    shutil.copyfile(short.video_path, clip.video_path)  # 12 frames where 40 are promised
+    argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "video.mp4", "video ends")
+
+
+def test_unreadable_video(tmp_path: Path, capsys) -> None:
+    data = tmp_path / "d"
+    clip = write_synthetic_clip(data, "broken", seed=2, cfg=SYNTH)
+    clip.video_path.write_bytes(b"\x00garbage" * 100)
+    argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "video.mp4", "unreadable")

@@ -1,0 +1,77 @@
+"""The CoTracker adapter, driven by a stand-in with CoTracker's online call convention."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tracking_helpers import TINY
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.recording import Clip
+from gmvh_core.tracking.core import track_clip
+from gmvh_core.tracking.cotracker import load_predictor
+
+
+class StandInOnline:
+    """Mimics CoTrackerOnlinePredictor: registers queries on the first call, then takes chunks
+    of up to 2 x step frames (B T 3 H W) overlapping by `step` and returns the tracks of every
+    frame so far (B T N 2) and visibility (B T N). Its 'tracking' moves every point by a known
+    velocity from its query frame on."""
+
+    def __init__(self, step: int, velocity: tuple[float, float]) -> None:
+        self.step, self.velocity = step, np.array(velocity)
+        self.seen, self.chunks, self.queries = 0, [], None
+
+    def __call__(self, video_chunk, is_first_step=False, queries=None, grid_size=0):
+        assert video_chunk.ndim == 5 and video_chunk.shape[:3] == (1, video_chunk.shape[1], 3)
+        assert video_chunk.dtype == torch.float32 and video_chunk.shape[1] <= 2 * self.step
+        if is_first_step:
+            assert queries is not None and queries.shape[0] == 1 and queries.shape[2] == 3
+            self.queries = queries[0].numpy()
+            return None, None
+        t_len = video_chunk.shape[1]
+        self.seen = t_len if self.seen == 0 else self.seen + t_len - self.step
+        self.chunks.append(t_len)
+        t = np.arange(self.seen)[:, None]  # T 1
+        tq, xy = self.queries[None, :, 0], self.queries[None, :, 1:]
+        moved = xy + np.clip(t - tq, 0, None)[..., None] * self.velocity  # T N 2
+        tracks = torch.from_numpy(moved.astype(np.float32))[None]
+        return tracks, torch.from_numpy(t >= tq)[None]
+
+
+def test_adapter_maps_online_output_into_the_result(clip: Clip) -> None:
+    stand_in = StandInOnline(step=4, velocity=(-0.5, 0.25))
+    res = track_clip(clip, TINY.with_(backend="cotracker"), predictor=stand_in)
+    assert res.shape == (2, 24, 10, 5)
+    assert stand_in.seen == 24  # every step reached the predictor, in chunks of <= 8 frames
+    assert max(stand_in.chunks) == 8
+    t = np.arange(24)[:, None]
+    before = t < res.row_start_step[None, :]
+    assert not res.visible[before].any() and np.isnan(res.points[:, before]).all()
+    # an alive point sits where the stand-in put it: its query plus velocity x elapsed steps
+    r, s = 5, int(res.row_start_step[5])
+    q = res.points[:, s, r, :]
+    later = res.points[:, s + 4, r, :]
+    vis = res.visible[s + 4, r]
+    assert vis.any()
+    assert np.allclose(later[:, vis] - q[:, vis], np.array([[-2.0], [1.0]]), atol=1e-4)
+
+
+def test_missing_checkpoint_and_install_are_clear(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "cotracker", None)  # as if not installed
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", None)
+    with pytest.raises(GmvhError, match="needs --cotracker-checkpoint"):
+        load_predictor(None)
+    with pytest.raises(GmvhError, match="checkpoint not found"):
+        load_predictor(str(tmp_path / "nope.pth"))
+    ckpt = tmp_path / "scaled_online.pth"
+    ckpt.write_bytes(b"not a checkpoint")
+    with pytest.raises(GmvhError, match="CoTracker install"):
+        load_predictor(str(ckpt))
