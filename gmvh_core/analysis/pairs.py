@@ -4,8 +4,11 @@ Projection (stated once, used everywhere): for a pair (i, j) take the per-materi
 of the materials whose value is known, m_k in R^2. The direction u in the pair's plane is the
 least-squares fit of the ranks of the known values on the centred means (u = argmin
 sum_k (r_k - mean(r) - u . (m_k - mean(m)))^2). The pair's score for that property is the
-Spearman correlation between u . m_k and the known values. Size and density get their own
-directions; the combined score is the mean of the two (or the one that is known).
+Spearman correlation between u . m_k and the known values (`size_rho`, `density_rho`). With
+few materials a free direction sorts almost anything, so the ranking uses the leave-one-
+material-out version: each material's rank is predicted by the fit on the others, and
+`size_loo`/`density_loo` are the Spearman of those predictions with the known values. The
+combined `score` is the mean of the known LOO rhos (ties broken by the in-sample rhos).
 """
 
 from __future__ import annotations
@@ -30,7 +33,9 @@ class PairScore:
     j: int  # second latent dimension (j > i)
     size_rho: float  # Spearman of the size projection with known size (NaN: unknown)
     density_rho: float  # Spearman of the density projection with known density (NaN: unknown)
-    score: float  # mean of the known rhos (NaN when none)
+    size_loo: float  # leave-one-material-out Spearman for size (NaN: unknown)
+    density_loo: float  # leave-one-material-out Spearman for density (NaN: unknown)
+    score: float  # mean of the known LOO rhos (NaN when none)
     size_dir: list[float]  # unit direction in the (i, j) plane that sorts size
     density_dir: list[float]  # unit direction in the (i, j) plane that sorts density
 
@@ -51,26 +56,43 @@ def class_values(marks: dict[str, str], kind: str) -> dict[str, float]:
     return out
 
 
-def _direction(means: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Least-squares direction of the value ranks on the centred 2-D means: unit [2]."""
-    ranks = stats.rankdata(values)
+def _rank_fit(means: np.ndarray, ranks: np.ndarray) -> np.ndarray:
+    """Least-squares coefficients of the ranks on the centred 2-D means: [2]."""
     mc = means - means.mean(axis=0)
     u, *_ = np.linalg.lstsq(mc, ranks - ranks.mean(), rcond=None)
+    return np.asarray(u)
+
+
+def _direction(means: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Unit direction of `_rank_fit` of the value ranks: [2]."""
+    u = _rank_fit(means, stats.rankdata(values))
     norm = float(np.linalg.norm(u))
     return u / norm if norm > 0 else np.array([1.0, 0.0])
 
 
+def _loo_rho(means: np.ndarray, values: np.ndarray) -> float:
+    """Spearman of each material's rank predicted by the rank fit on the other materials."""
+    ranks = stats.rankdata(values)
+    pred = np.empty(len(values))
+    for k in range(len(values)):
+        rest = np.arange(len(values)) != k
+        u = _rank_fit(means[rest], ranks[rest])
+        pred[k] = ranks[rest].mean() + (means[k] - means[rest].mean(axis=0)) @ u
+    return spearman(pred, values)
+
+
 def _score_one(
     means: np.ndarray, names: list[str], known: dict[str, float]
-) -> tuple[float, np.ndarray]:
+) -> tuple[float, float, np.ndarray]:
+    """(in-sample rho, leave-one-out rho, unit direction) of one property in one pair."""
     idx = [k for k, n in enumerate(names) if n in known]
     if len(idx) < 3:
-        return math.nan, np.zeros(2)
+        return math.nan, math.nan, np.zeros(2)
     vals = np.array([known[names[k]] for k in idx])
     if np.ptp(vals) == 0:
-        return math.nan, np.zeros(2)
+        return math.nan, math.nan, np.zeros(2)
     u = _direction(means[idx], vals)
-    return spearman(means[idx] @ u, vals), u
+    return spearman(means[idx] @ u, vals), _loo_rho(means[idx], vals), u
 
 
 def check_known(known: dict[str, float], materials: list[str], what: str) -> None:
@@ -101,13 +123,26 @@ def rank_axis_pairs(
     out = []
     for i, j in itertools.combinations(range(latents.shape[1]), 2):
         m2 = means[:, [i, j]]
-        s_rho, s_dir = _score_one(m2, names, size_by_material)
-        d_rho, d_dir = _score_one(m2, names, density_by_material)
-        known = [r for r in (s_rho, d_rho) if not math.isnan(r)]
-        score = float(np.mean(known)) if known else math.nan
-        out.append(PairScore(i, j, s_rho, d_rho, score, s_dir.tolist(), d_dir.tolist()))
-    out.sort(key=lambda p: (-p.score if not math.isnan(p.score) else math.inf, p.i, p.j))
+        s_rho, s_loo, s_dir = _score_one(m2, names, size_by_material)
+        d_rho, d_loo, d_dir = _score_one(m2, names, density_by_material)
+        score = _nanmean([s_loo, d_loo])
+        out.append(
+            PairScore(i, j, s_rho, d_rho, s_loo, d_loo, score, s_dir.tolist(), d_dir.tolist())
+        )
+    out.sort(key=_sort_key)
     return out
+
+
+def _nanmean(vals: list[float]) -> float:
+    known = [v for v in vals if not math.isnan(v)]
+    return float(np.mean(known)) if known else math.nan
+
+
+def _sort_key(p: PairScore) -> tuple[float, float, int, int]:
+    def neg(v: float) -> float:
+        return -v if not math.isnan(v) else math.inf
+
+    return neg(p.score), neg(_nanmean([p.size_rho, p.density_rho])), p.i, p.j
 
 
 def choose_pair(ranking: list[PairScore], override: tuple[int, int] | None, dim: int) -> PairScore:
@@ -137,8 +172,9 @@ def format_ranking(ranking: list[PairScore], chosen: PairScore) -> str:
     def f(v: float) -> str:
         return "   -  " if math.isnan(v) else f"{v:+.3f}"
 
-    lines = ["pair   size_rho  density_rho  score"]
+    lines = ["pair   size_rho  size_loo  dens_rho  dens_loo  score"]
     for p in ranking:
         mark = "*" if (p.i, p.j) == (chosen.i, chosen.j) else " "
-        lines.append(f"{mark}z{p.i},z{p.j}  {f(p.size_rho)}    {f(p.density_rho)}     {f(p.score)}")
+        vals = (p.size_rho, p.size_loo, p.density_rho, p.density_loo, p.score)
+        lines.append(f"{mark}z{p.i},z{p.j}  " + "    ".join(f(v) for v in vals))
     return "\n".join(lines)

@@ -219,10 +219,10 @@ def ingest(cfg: IngestConfig) -> Clip:
     if force is not None and cfg.force is not None:
         check_coverage(force, cfg.force, t0, t0 + (src.n_frames - 1) / src.fps)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
-        video, n = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1])
+        video, n, dev = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1])
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
-        meta.extra["ingest"]["video"]["transcoded"] = video != src.path
+        meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)
         stored = None
         if force is not None and cfg.force is not None:
             check_coverage(force, cfg.force, t0, t1)

@@ -107,8 +107,11 @@ def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list
     return [x, y, w, h]
 
 
-def _frames(src: SourceVideo, width: int, height: int) -> Iterator[np.ndarray]:
-    """Decoded RGB frames, turned upright and scaled to (about) width x height: H x W x 3."""
+def _frames(src: SourceVideo, width: int, height: int, times: list[float]) -> Iterator[np.ndarray]:
+    """Decoded RGB frames, turned upright and scaled to (about) width x height: H x W x 3.
+
+    Appends each frame's presentation time (s) to `times`.
+    """
     turns = {0: 0, 90: 1, 180: 2, 270: 3}[src.rotation]  # np.rot90 turns counterclockwise
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
@@ -117,37 +120,54 @@ def _frames(src: SourceVideo, width: int, height: int) -> Iterator[np.ndarray]:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         for frame in container.decode(stream):
+            times.append(float(frame.time) if frame.time is not None else float("nan"))
             img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
             yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
 
 
-def count_frames(src: SourceVideo) -> int:
-    """Decode the whole video (no conversion) and count its frames."""
-    try:
-        with av.open(str(src.path)) as container:
-            stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
-            return sum(1 for _ in container.decode(stream))
-    except av.error.FFmpegError as exc:
-        raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
+def _frame_times(src: SourceVideo) -> list[float]:
+    """Decode the whole video (no conversion): each frame's presentation time (s)."""
+    with av.open(str(src.path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        return [
+            float(f.time) if f.time is not None else float("nan") for f in container.decode(stream)
+        ]
 
 
-def convert_video(src: SourceVideo, dest: Path, width: int, height: int) -> tuple[Path, int]:
-    """The H.264 MP4 to store (the source itself, or a transcode at `dest`) and its frames."""
-    if can_copy(src, width, height):
-        log.info("%s is H.264 yuv420p MP4: copied as is", src.path)
-        return src.path, count_frames(src)
-    log.info(
-        "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
-        src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
-    )  # fmt: skip
-    bar = tqdm(_frames(src, width, height), total=src.n_frames, desc="transcode", unit="frame")
+def timing_deviation(times: list[float], fps: float) -> float:
+    """Largest gap (s) between the frames' own times and the constant-rate times i / fps."""
+    t = np.asarray(times, dtype=np.float64)
+    if len(t) < 2 or not np.isfinite(t).all():
+        return 0.0
+    return float(np.max(np.abs((t - t[0]) - np.arange(len(t)) / fps)))
+
+
+def convert_video(src: SourceVideo, dest: Path, width: int, height: int) -> tuple[Path, int, float]:
+    """The H.264 MP4 to store (the source, or a transcode at `dest`), its frame count, and the
+    largest deviation (s) of its frame times from the constant rate the clip assumes."""
+    times: list[float] = []
     try:
-        n = write_video(dest, bar, src.fps)
+        if can_copy(src, width, height):
+            log.info("%s is H.264 yuv420p MP4 without B-frames: copied as is", src.path)
+            path, times = src.path, _frame_times(src)
+        else:
+            log.info(
+                "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
+                src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
+            )  # fmt: skip
+            frames = _frames(src, width, height, times)
+            with tqdm(frames, total=src.n_frames, desc="transcode", unit="frame") as bar:
+                write_video(dest, bar, src.fps)
+            path = dest
     except av.error.FFmpegError as exc:
         raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
     except GmvhError:
         raise GmvhError(src.path, "video has no decodable frames") from None
-    finally:
-        bar.close()
-    return dest, n
+    dev = timing_deviation(times, src.fps)
+    if dev > 0.5 / src.fps:
+        log.warning(
+            "%s: variable frame rate; frame times deviate up to %.3f s from %.3f fps, "
+            "which the clip assumes", src.path, dev, src.fps,
+        )  # fmt: skip
+    return path, len(times), dev

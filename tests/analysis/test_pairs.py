@@ -61,7 +61,7 @@ def test_size_only_marks_and_json_leaves_out_nan() -> None:
     z, mats, sizes, _ = _latents()
     ranking = rank_axis_pairs(z, mats, sizes, {})
     assert math.isnan(ranking[0].density_rho)
-    assert ranking[0].score == ranking[0].size_rho
+    assert ranking[0].score == ranking[0].size_loo
     assert "density_rho" not in ranking[0].to_json()
 
 

@@ -46,6 +46,13 @@ def case_corrupt_video(tmp, a):
     return a["video"], "corrupt video"
 
 
+def case_truncated_video(tmp, a):
+    data = a["video"].read_bytes()
+    a["video"] = tmp / "cut.mp4"
+    a["video"].write_bytes(data[: len(data) // 2])
+    return a["video"], "corrupt video"
+
+
 def case_zero_frames(tmp, a):
     a["video"] = _zero_frames(tmp / "empty.avi")
     return a["video"], "no frames"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import filecmp
 import json
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -188,3 +189,28 @@ def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
     rc, out = run(tmp_path, "--video", mp4)
     assert rc == 0
     assert (out / "catalog.toml").read_text() == shipped_catalog_path("gm15").read_text()
+
+
+def test_variable_frame_rate_is_measured(tmp_path, catalog, caplog) -> None:
+    """A phone-style VFR video: a 0.2 s hole in the frame times is recorded and warned of."""
+    src = tmp_path / "vfr.mp4"
+    with av.open(str(src), "w") as c:
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        s.codec_context.time_base = Fraction(1, 1000)
+        s.options = {"bf": "0"}
+        for i, img in enumerate(frames(20, 48, 64)):
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+            frame.pts, frame.time_base = (
+                round(i * 1000 / 30) + (200 if i >= 10 else 0),
+                s.codec_context.time_base,
+            )
+            for p in s.encode(frame):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog)
+    assert rc == 0
+    dev = load_clip(out / "sand" / "vfr").meta.extra["ingest"]["video"]["time_dev_s"]
+    assert 0.05 < dev < 0.3  # relative to the average rate, which spreads the hole
+    assert "variable frame rate" in caplog.text

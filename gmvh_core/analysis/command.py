@@ -1,0 +1,92 @@
+"""CLI: `gmvh embed`, `gmvh pairs`, `gmvh estimate`, `gmvh analyze`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from gmvh_core.analysis.pairs import format_ranking, parse_pair
+
+log = logging.getLogger(__name__)
+
+
+def _pair(text: str) -> tuple[int, int]:
+    return parse_pair(text)
+
+
+def _roi(text: str) -> list[int]:
+    from gmvh_core.errors import GmvhError
+
+    try:
+        vals = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise GmvhError(None, f"--roi must be X,Y,W,H (integers), not {text!r}") from None
+    if len(vals) != 4:
+        raise GmvhError(None, f"--roi must be X,Y,W,H, not {text!r}")
+    return vals
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "embed", help="latents of every clip, calibration and axis-pair ranking of a run"
+    )
+    p.add_argument("run", type=Path, help="training run folder RUN")
+    p.add_argument("--data", type=Path, help="embed another data set with the same model")
+    p.add_argument("--tracks", type=Path, help="tracks folder of --data")
+    p.add_argument("--out", type=Path, help="latents CSV (default RUN/latents.csv)")
+    p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")
+    p.add_argument("--pair", type=_pair, help="latent pair I,J to use instead of the best")
+    p.set_defaults(func=run_embed_cmd)
+    _register_estimate(subparsers)
+    _register_analyze(subparsers)
+
+
+def run_embed_cmd(args: argparse.Namespace) -> int:
+    from gmvh_core.analysis.embed import run_embed
+
+    res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair)
+    if res.chosen is not None:
+        print(format_ranking(res.ranking, res.chosen))
+        print(f"pair z{res.chosen.i},z{res.chosen.j}; ranking in {res.pairs}")
+    print(
+        f"latents: {res.latents}\nper material: {res.by_material}\ncalibration: {res.calibration}"
+    )
+    return 0
+
+
+def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "estimate", help="relative size and density of one video, with uncertainty and OOD flag"
+    )
+    p.add_argument("run", type=Path, help="training run folder RUN")
+    p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
+    p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
+    p.add_argument("--roi", type=_roi, help="tracking ROI X,Y,W,H")
+    p.add_argument("--entry-edge", default="bottom", help="raw video: edge where grains enter")
+    p.add_argument("--depth-m", type=float, help="probe depth (m) if the clip does not say")
+    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=run_estimate_cmd)
+
+
+def run_estimate_cmd(args: argparse.Namespace) -> int:
+    from gmvh_core.analysis.estimate import EstimateConfig, estimate, format_report
+    from gmvh_core.errors import GmvhError
+
+    if args.bootstrap < 1:
+        raise GmvhError(None, "--bootstrap must be at least 1")
+    cfg = EstimateConfig(
+        video=args.video,
+        force=args.force,
+        roi=args.roi,
+        entry_edge=args.entry_edge,
+        depth_m=args.depth_m,
+        n_bootstrap=args.bootstrap,
+        seed=args.seed,
+    )
+    rep = estimate(args.run, cfg)
+    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    return 0

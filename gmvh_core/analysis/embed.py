@@ -1,0 +1,197 @@
+"""`gmvh embed`: the normalized latent of every clip, per-material means, calibration, pairs.
+
+Latents are z-scored with the mean and std of the run's seen-train clips (stored in
+`RUN/calibration.json`), so latents of another data set embedded with the same model are on
+the same scale.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gmvh_core.analysis.calibrate import (
+    CALIBRATION_NAME,
+    Calibration,
+    CalibrationConfig,
+    ClipForces,
+    build_calibration,
+)
+from gmvh_core.analysis.known import Known, apply_marks, from_dataset
+from gmvh_core.analysis.pairs import PairScore, choose_pair, rank_axis_pairs
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, atomic_write_text
+from gmvh_core.recording import load_dataset
+
+log = logging.getLogger(__name__)
+LATENTS_NAME, BY_MATERIAL_NAME, PAIRS_NAME = (
+    "latents.csv",
+    "latents_by_material.csv",
+    "axis_pairs.json",
+)
+
+
+@dataclass
+class Embedding:
+    """Latents of a list of clips. K clips, l latent dims."""
+
+    keys: list[str]  # clip keys material/clip [K]
+    materials: list[str]  # [K]
+    splits: list[str]  # train | val | test | unseen | external [K]
+    raw: np.ndarray  # float32 [K, l] encoder output
+    force_n: np.ndarray  # [K] mean phase force (N); NaN where not known
+    depth_m: np.ndarray  # [K] probe depth (m); NaN where not known
+
+
+def embed_keys(run, keys: list[str], splits: list[str], data=None, tracks=None) -> Embedding:
+    """Encode clips `keys` with a TrainedRun (its own data set unless `data` is given)."""
+    if not keys:
+        raise GmvhError(data or run.path, "no clips to embed")
+    ex = run.examples(keys, data, tracks)
+    force_raw = ex.force if ex.force.size else None
+    raw = run.encode(ex.x, force_raw if run.cfg.model == "classifier" else None)
+    dataset = load_dataset(data or run.cfg.data)
+    depth = np.array([dataset.clip(k).meta.depth_m or math.nan for k in keys], dtype=float)
+    force = ex.force.mean(axis=1) if ex.force.size else np.full(len(keys), math.nan)
+    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth)
+
+
+def embed_run(run) -> Embedding:
+    """Every clip of the run's split."""
+    part = run.split.part_of()
+    keys = sorted(part)
+    return embed_keys(run, keys, [part[k] for k in keys])
+
+
+def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:
+    """Every clip of another data set (split "external")."""
+    dataset = load_dataset(data)
+    keys = [c.key for c in dataset.clips]
+    return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks))
+
+
+def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibration:
+    """Calibration on the embedding's seen clips (true sizes/densities only for the force law)."""
+    size = np.array([known.size_mm.get(m, math.nan) for m in emb.materials])
+    dens = np.array([known.density_kg_m3.get(m, math.nan) for m in emb.materials])
+    forces = None
+    if np.isfinite(emb.force_n).any():
+        forces = ClipForces(emb.force_n, emb.depth_m, size, dens)
+    return build_calibration(
+        emb.raw.astype(float),
+        emb.materials,
+        emb.splits,
+        (known.size, known.size_kind),
+        (known.density, known.density_kind),
+        cfg,
+        forces,
+    )
+
+
+def latents_csv(emb: Embedding, z: np.ndarray) -> str:
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["clip", "material", "split", *[f"z{i}" for i in range(z.shape[1])]])
+    for k, m, s, row in zip(emb.keys, emb.materials, emb.splits, z, strict=True):
+        w.writerow([k, m, s, *[f"{v:.6g}" for v in row]])
+    return out.getvalue()
+
+
+def by_material_csv(emb: Embedding, z: np.ndarray, cal: Calibration) -> str:
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["material", "kind", "n_clips", *[f"z{i}" for i in range(z.shape[1])]])
+    mats = np.asarray(emb.materials)
+    for name in sorted(set(emb.materials)):
+        kind = cal.material_split.get(name, "external")
+        mean = z[mats == name].mean(axis=0)
+        w.writerow([name, kind, int((mats == name).sum()), *[f"{v:.6g}" for v in mean]])
+    return out.getvalue()
+
+
+def seen_pairs(emb: Embedding, z: np.ndarray, known: Known) -> list[PairScore]:
+    """Axis-pair ranking on the seen materials only (train/val/test clips)."""
+    seen = np.isin(emb.splits, ("train", "val", "test"))
+    mats = [m for m, s in zip(emb.materials, seen, strict=True) if s]
+    names = set(mats)
+    return rank_axis_pairs(
+        z[seen],
+        mats,
+        {m: v for m, v in known.size.items() if m in names},
+        {m: v for m, v in known.density.items() if m in names},
+    )
+
+
+def load_known(dataset_root: str | Path, marks: str | Path | None) -> Known:
+    dataset = load_dataset(dataset_root)
+    known = from_dataset(dataset)
+    return apply_marks(known, marks, dataset.materials) if marks else known
+
+
+@dataclass
+class EmbedResult:
+    """What `gmvh embed` wrote."""
+
+    latents: Path  # latents.csv (or --out)
+    by_material: Path  # latents_by_material.csv
+    calibration: Path  # calibration.json
+    pairs: Path | None  # axis_pairs.json (own data set only)
+    ranking: list[PairScore]  # ranking of the seen materials (empty for external data)
+    chosen: PairScore | None  # the best pair or the user's --pair
+
+
+def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfig):
+    """Embed a run's own split and calibrate on it: (run, embedding, known, calibration)."""
+    from gmvh_core.learn.run import load_run
+
+    run = load_run(run_dir)
+    emb = embed_run(run)
+    known = load_known(run.cfg.data, marks)
+    return run, emb, known, calibrate(emb, known, cfg)
+
+
+def run_embed(
+    run_dir: str | Path,
+    data: str | Path | None = None,
+    tracks: str | Path | None = None,
+    out: str | Path | None = None,
+    marks: str | Path | None = None,
+    pair: tuple[int, int] | None = None,
+    cfg: CalibrationConfig | None = None,
+) -> EmbedResult:
+    """Embed, calibrate and rank axis pairs; write the files into the run folder."""
+    run_dir = Path(run_dir)
+    run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
+    cal_path = cal.save(run_dir / CALIBRATION_NAME)
+    ranking: list[PairScore] = []
+    chosen, pairs_path = None, None
+    if data is None:
+        z = cal.normalize(emb.raw)
+        ranking = seen_pairs(emb, z, known)
+        chosen = choose_pair(ranking, pair, z.shape[1])
+        pairs_path = atomic_write_json(
+            run_dir / PAIRS_NAME,
+            {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
+             "projection": "least-squares direction of value ranks on per-material means"},
+        )  # fmt: skip
+        default_out = run_dir / LATENTS_NAME
+    else:
+        if tracks is None:
+            raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
+        emb = embed_external(run, data, tracks)
+        z = cal.normalize(emb.raw)
+        default_out = run_dir / f"latents_{Path(data).name}.csv"
+    lat_path = Path(out) if out else default_out
+    atomic_write_text(lat_path, latents_csv(emb, z))
+    bym = atomic_write_text(
+        lat_path.with_name(lat_path.stem.replace("latents", "latents_by_material") + ".csv")
+        if lat_path.stem.startswith("latents") else lat_path.with_suffix(".by_material.csv"),
+        by_material_csv(emb, z, cal),
+    )  # fmt: skip
+    return EmbedResult(lat_path, bym, cal_path, pairs_path, ranking, chosen)

@@ -1,0 +1,80 @@
+"""Known property values of materials: from a catalog, or from the user's class marks.
+
+A marks file is JSON: {"material": {"size": "small", "density": "heavy"}, ...} (either key may
+be left out). Catalog values become log size (mm) and log density (kg/m^3); marks become the
+class ordinals 0, 1, 2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gmvh_core.analysis.pairs import class_values
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import read_json
+from gmvh_core.recording import CATALOG_NAME, Dataset
+
+
+@dataclass
+class Known:
+    """What is known about each material (for calibration, axis pairs and evaluation)."""
+
+    size: dict[str, float] = field(default_factory=dict)  # material -> size target
+    size_kind: str = "log_mm"  # "log_mm" or "class"
+    density: dict[str, float] = field(default_factory=dict)  # material -> density target
+    density_kind: str = "log_kg_m3"  # "log_kg_m3" or "class"
+    size_mm: dict[str, float] = field(default_factory=dict)  # true size (catalog), if known
+    density_kg_m3: dict[str, float] = field(default_factory=dict)  # true density, if known
+    size_class: dict[str, float] = field(default_factory=dict)  # size class ordinal
+    density_class: dict[str, float] = field(default_factory=dict)  # density class ordinal
+
+
+def from_dataset(dataset: Dataset) -> Known:
+    """Catalog values of the data set's materials (its catalog.toml, else clip meta params)."""
+    params: dict[str, dict] = {}
+    if (dataset.root / CATALOG_NAME).is_file():
+        from gmvh_core.catalog import load_catalog
+
+        cat = load_catalog(dataset.root / CATALOG_NAME)
+        params = {n: m.to_dict() for n, m in cat.materials.items() if n in dataset.materials}
+    for clip in dataset.clips:
+        if clip.material not in params and clip.meta.material_params:
+            params[clip.material] = clip.meta.material_params
+    known = Known()
+    for name, p in params.items():
+        if p.get("size_mm"):
+            known.size_mm[name] = float(p["size_mm"])
+        if p.get("density_kg_m3"):
+            known.density_kg_m3[name] = float(p["density_kg_m3"])
+        for kind, attr in (("size", "size_class"), ("density", "density_class")):
+            if p.get(attr):
+                getattr(known, attr).update(class_values({name: str(p[attr])}, kind))
+    known.size = {m: math.log(v) for m, v in known.size_mm.items()}
+    known.density = {m: math.log(v) for m, v in known.density_kg_m3.items()}
+    return known
+
+
+def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> Known:
+    """Replace the calibration targets with the user's class marks (checked names)."""
+    raw = read_json(marks_path)
+    if not isinstance(raw, dict):
+        raise GmvhError(marks_path, "class marks must be a JSON object material -> marks")
+    unknown = sorted(set(raw) - set(materials))
+    if unknown:
+        raise GmvhError(marks_path, f"unknown material(s) in class marks: {', '.join(unknown)}")
+    sizes, dens = {}, {}
+    for name, m in raw.items():
+        if not isinstance(m, dict):
+            raise GmvhError(marks_path, f"marks of {name!r} must be {{'size': .., 'density': ..}}")
+        try:
+            if "size" in m:
+                sizes.update(class_values({name: m["size"]}, "size"))
+            if "density" in m:
+                dens.update(class_values({name: m["density"]}, "density"))
+        except GmvhError as exc:
+            raise GmvhError(marks_path, exc.problem) from None
+    known.size, known.size_kind = sizes, "class"
+    known.density, known.density_kind = dens, "class"
+    return known
