@@ -42,6 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--force-col", help="a resultant-force column instead of fx/fy")
     p.add_argument("--time-unit", choices=sorted(TIME_UNITS), default="s", help="time unit")
     p.add_argument("--force-offset-s", type=float, default=0.0, help="force time of frame 0")
+    p.add_argument("--tare-s", type=float, default=0.0, help="zero the force on its first T s")
     p.add_argument("--phase-start-s", type=float, help="phase start (skip detection)")
     p.add_argument("--phase-end-s", type=float, help="phase end (skip detection)")
     p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
@@ -74,6 +75,7 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
         row=args.row,
         mapping=mapping,
         force_offset_s=args.force_offset_s,
+        tare_s=args.tare_s,
         phase_start_s=args.phase_start_s,
         phase_end_s=args.phase_end_s,
         entry_edge=args.entry_edge,

@@ -55,6 +55,7 @@ class IngestConfig:
     row: int = 0  # drag (row, 0-based) of a wide GM10-ts file
     mapping: ColumnMapping = field(default_factory=ColumnMapping)  # columns and time unit
     force_offset_s: float = 0.0  # force time (s) of video frame 0
+    tare_s: float = 0.0  # subtract the mean fx, fy of the first tare_s seconds (0: no tare)
     phase_start_s: float | None = None  # phase start (force time axis); None: detect
     phase_end_s: float | None = None  # phase end (force time axis); None: detect
     entry_edge: str = "bottom"  # image edge where new grains enter (the arm camera: bottom)
@@ -104,7 +105,7 @@ def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
         force = read_columns_csv(cfg.force, cfg.mapping)
         note["columns"] = asdict(cfg.mapping)
         note["resultant_only"] = cfg.mapping.force_col is not None
-        return force, note
+        return tare(force, cfg, note), note
     drags = read_wide_csv(cfg.force, cfg.layout == "gm10ts-avd", cfg.mapping.time_unit)
     if not 0 <= cfg.row < len(drags):
         raise GmvhError(cfg.force, f"--row {cfg.row} is out of range (the file has {len(drags)})")
@@ -112,7 +113,19 @@ def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
     note.update(row=cfg.row, material_id=drag.material_id, resultant_only=True)
     if drag.params is not None:
         note["params"] = drag.params
-    return drag.to_force(), note
+    return tare(drag.to_force(), cfg, note), note
+
+
+def tare(force: Force, cfg: IngestConfig, note: dict[str, Any]) -> Force:
+    """Subtract the sensor offset: the mean of the first `cfg.tare_s` seconds (before contact)."""
+    if cfg.tare_s <= 0:
+        return force
+    head = force.t_s < force.t_s[0] + cfg.tare_s
+    if head.sum() < 2:
+        raise GmvhError(cfg.force, f"--tare-s {cfg.tare_s:g} covers fewer than 2 force samples")
+    fx0, fy0 = float(force.fx_n[head].mean()), float(force.fy_n[head].mean())
+    note["tare_n"] = [fx0, fy0]
+    return Force(t_s=force.t_s, fx_n=force.fx_n - fx0, fy_n=force.fy_n - fy0)
 
 
 def plan_phase(
@@ -158,6 +171,8 @@ def clip_id_for(cfg: IngestConfig) -> str:
 def _check_args(cfg: IngestConfig) -> None:
     if cfg.entry_edge not in EDGES:
         raise GmvhError(None, f"--entry-edge must be one of {', '.join(EDGES)}")
+    if not (np.isfinite(cfg.tare_s) and cfg.tare_s >= 0):
+        raise GmvhError(None, "--tare-s must be a number >= 0")
     for name in ("depth_m", "speed_mps"):
         value = getattr(cfg, name)
         if value is not None and not (np.isfinite(value) and value > 0):

@@ -214,3 +214,26 @@ def test_variable_frame_rate_is_measured(tmp_path, catalog, caplog) -> None:
     dev = load_clip(out / "sand" / "vfr").meta.extra["ingest"]["video"]["time_dev_s"]
     assert 0.05 < dev < 0.3  # relative to the average rate, which spreads the hole
     assert "variable frame rate" in caplog.text
+
+
+def test_tare_removes_sensor_offset(tmp_path, mp4, catalog) -> None:
+    t = np.arange(0, 3, 0.005)
+    f = drag_force(t - 0.3, 0.3, 1.2)  # contact at 0.3 s
+    csv = write_columns(tmp_path / "off.csv", t, f - 1.5, np.full_like(t, 0.7), "t_s,fx_n,fy_n")
+    args = ["--video", mp4, "--force", csv, "--catalog", catalog, "--tare-s", "0.2"]
+    rc, out = run(tmp_path, *args)
+    assert rc == 0
+    clip = load_clip(out / "sand" / "drag")
+    assert clip.meta.extra["ingest"]["force"]["tare_n"] == pytest.approx([-1.5, 0.7])
+    force = clip.load_force()
+    assert abs(force.fy_n).max() < 1e-5 and abs(force.fx_n[:20]).max() < 1e-5
+    assert 0.55 <= clip.meta.phase_start_s <= 0.7 and 1.4 <= clip.meta.phase_end_s <= 1.55
+
+
+def test_data_catalog_governs(tmp_path, mp4, catalog, capsys) -> None:
+    assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
+    other = shipped_catalog_path("gm15")  # has millet; DATA's own catalog does not
+    argv = ["ingest", "--video", str(mp4), "--material", "millet", "--catalog", str(other)]
+    assert main([*argv, "--out", str(tmp_path / "DATA")]) == 2
+    err = capsys.readouterr().err
+    assert "DATA/catalog.toml" in err and "unknown material 'millet'" in err
