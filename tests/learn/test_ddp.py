@@ -25,19 +25,46 @@ def _free_port() -> int:
 def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
     """Two ranks with half batches each see the same samples per step as one process."""
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", str(_free_port()), "-m", "gmvh_core.learn.ddp",
-           "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
-           "--preset", "tiny", "--unseen", "litter", "--threads", "1", "--epochs", "2"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        str(_free_port()),
+        "-m",
+        "gmvh_core.learn.ddp",
+        "--data",
+        str(tiny.data),
+        "--tracks",
+        str(tiny.tracks),
+        "--out",
+        str(out),
+        "--preset",
+        "tiny",
+        "--unseen",
+        "litter",
+        "--threads",
+        "1",
+        "--epochs",
+        "2",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     hist = json.loads((out / "history.json").read_text())
     assert [h["epoch"] for h in hist["epochs"]] == [1, 2]
     single = train_run(
-        make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), unseen=["litter"],
-                    epochs=2, threads=1),
+        make_config(
+            "tiny",
+            data=str(tiny.data),
+            tracks=str(tiny.tracks),
+            unseen=["litter"],
+            epochs=2,
+            threads=1,
+        ),
         tmp_path / "single",
-    )  # fmt: skip
+    )
     a = load_run(out, "last").model.state_dict()
     b = load_run(single, "last").model.state_dict()
     for k in a:

@@ -1,0 +1,174 @@
+"""`gmvh evaluate RUN`: test/unseen MSE per material, the paper's comparison on the same split
+(IF, VF, tracked points; under both force scalings), the classifier baseline and the
+latent-size sweep. Baselines and sweep runs are ordinary run folders in `RUN/ablations/<name>/`;
+finished ones are reused, interrupted ones resumed.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, read_json
+from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.data import Examples
+from gmvh_core.learn.run import TrainedRun, load_run
+from gmvh_core.learn.train import HISTORY_NAME, LAST, train_run
+
+log = logging.getLogger(__name__)
+METRICS_NAME = "metrics.json"
+# Paper (Zhang et al.), average normalized MSE: (test, unseen)
+PAPER = {"if": (0.1431, 0.1982), "vf": (0.1711, 0.2134), "points": (0.1368, 0.1609)}
+
+
+def per_clip_mse(run: TrainedRun, ex: Examples) -> np.ndarray:
+    """Normalized-force MSE of each clip [B]."""
+    pred = run.predict(ex.x)
+    return np.asarray(((pred - run.normalize_force(ex.force)) ** 2).mean(axis=1))
+
+
+def ms_per_case(run: TrainedRun, ex: Examples, cases: int = 32) -> float:
+    """Median inference time of one clip (batch of 1, after one warm-up), in ms."""
+    xs = ex.x[: max(1, min(cases, len(ex)))]
+    force = ex.force[:1] if run.cfg.model == "classifier" else None
+    run.predict(xs[:1], force)
+    times = []
+    for i in range(max(cases, len(xs))):
+        t0 = time.perf_counter()
+        run.predict(xs[i % len(xs) : i % len(xs) + 1], force)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def _by_material(mse: np.ndarray, materials: list[str]) -> dict[str, dict[str, float]]:
+    out = {}
+    for m in sorted(set(materials)):
+        v = mse[[i for i, x in enumerate(materials) if x == m]]
+        out[m] = {"mean": float(v.mean()), "std": float(v.std()), "clips": int(len(v))}
+    return out
+
+
+def score_force_run(run: TrainedRun) -> dict[str, Any]:
+    """Test and unseen MSE (mean over clips, and per material), cost."""
+    res: dict[str, Any] = {
+        "model": run.cfg.model,
+        "force_norm": run.cfg.force_norm,
+        "latent_dim": run.cfg.latent_dim,
+    }
+    ex = None
+    for part in ("test", "unseen"):
+        keys = getattr(run.split, part)
+        if not keys:
+            res[f"{part}_mse"] = None
+            continue
+        ex = run.examples(keys)
+        mse = per_clip_mse(run, ex)
+        res[f"{part}_mse"] = float(mse.mean())
+        res[f"{part}_per_material"] = _by_material(mse, ex.materials)
+    res["train_minutes"] = float(run.history.get("train_seconds", 0.0)) / 60
+    res["epochs"] = len(run.history.get("epochs", []))
+    res["best_val_loss"] = run.history.get("best_val_loss")
+    res["ms_per_case"] = ms_per_case(run, ex) if ex is not None else None
+    return res
+
+
+def score_classifier(run: TrainedRun) -> dict[str, Any]:
+    """Test accuracy of the material classifier (video + force); its cost."""
+    ex = run.examples(run.split.test)
+    logits = run.predict(ex.x, ex.force)
+    truth = np.array([run.classes.index(m) for m in ex.materials])
+    return {
+        "test_accuracy": float((logits.argmax(axis=1) == truth).mean()),
+        "chance": 1.0 / max(len(run.classes), 1),
+        "classes": run.classes,
+        "train_minutes": float(run.history.get("train_seconds", 0.0)) / 60,
+        "ms_per_case": ms_per_case(run, ex),
+        "latent_dim": run.cfg.latent_dim,
+    }
+
+
+def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
+    """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`."""
+    out = main.path / "ablations" / name
+    hist = out / HISTORY_NAME
+    if hist.is_file() and read_json(hist).get("finished"):
+        log.info("ablation %s: finished, reused", name)
+    else:
+        base = TrainConfig(**main.cfg.to_json())
+        cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
+        train_run(cfg, out, resume=(out / LAST).is_file())
+    run = load_run(out)
+    if run.split != main.split:
+        raise GmvhError(out / "split.json", "ablation split differs from the main run's split")
+    return run
+
+
+def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
+    """norm -> model -> scores, for IF, VF and tracked points on the main run's split."""
+    norms = [main.cfg.force_norm]
+    if both_norms:
+        norms += [n for n in ("clip", "dataset") if n != main.cfg.force_norm]
+    table: dict[str, dict[str, Any]] = {}
+    for norm in norms:
+        row: dict[str, Any] = {}
+        for model in ("if", "vf", "points"):
+            if model == "points" and norm == main.cfg.force_norm:
+                run = main
+            else:
+                run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
+            row[model] = score_force_run(run)
+        for part in ("test", "unseen"):
+            ref = row["if"][f"{part}_mse"]
+            for model in row:
+                got = row[model][f"{part}_mse"]
+                row[model][f"{part}_ratio_to_if"] = got / ref if got is not None and ref else None
+        table[norm] = row
+    return table
+
+
+def latent_sweep(main: TrainedRun, sizes: list[int]) -> dict[str, Any]:
+    """Best validation MSE of the points model for each latent size."""
+    out: dict[str, Any] = {}
+    for size in sizes:
+        run = (
+            main
+            if size == main.cfg.latent_dim
+            else ablation(main, f"latent_{size}", latent_dim=size)
+        )
+        out[str(size)] = {
+            "val_mse": run.history.get("best_val_loss"),
+            "epochs": len(run.history.get("epochs", [])),
+        }
+    return out
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    baselines: bool = True,
+    sweep: list[int] | None = None,
+    figures: bool = True,
+    both_norms: bool = True,
+) -> Path:
+    """Write `RUN/metrics.json` (+ `report.md` and `figures/`); returns the metrics path."""
+    main = load_run(run_dir)
+    if main.cfg.model != "points":
+        raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")
+    metrics: dict[str, Any] = {"run": str(main.path), "main": score_force_run(main)}
+    if baselines:
+        metrics["comparison"] = comparison(main, both_norms)
+        metrics["classifier"] = score_classifier(ablation(main, "classifier", model="classifier"))
+    if sweep:
+        metrics["latent_sweep"] = latent_sweep(main, sweep)
+    metrics["paper"] = {k: {"test_mse": v[0], "unseen_mse": v[1]} for k, v in PAPER.items()}
+    path = atomic_write_json(main.path / METRICS_NAME, metrics)
+    if figures:
+        from gmvh_core.learn.report import write_report
+
+        write_report(main, metrics)
+    return path

@@ -1,0 +1,178 @@
+"""`RUN/report.md` and `RUN/figures/*.png` from an evaluated run (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.io import atomic_write_bytes, atomic_write_text
+from gmvh_core.learn.run import TrainedRun
+
+
+def _save(fig: Any, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def plot_forces(run: TrainedRun, path: Path, per_part: int = 3) -> Path:
+    """Predicted vs true normalized force of a few test and unseen clips."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = run.split.test[:: max(1, len(run.split.test) // per_part)][:per_part]
+    keys += run.split.unseen[:: max(1, len(run.split.unseen) // per_part)][:per_part]
+    ex = run.examples(keys)
+    pred, true = run.predict(ex.x), run.normalize_force(ex.force)
+    fig, axes = plt.subplots(len(keys), 1, figsize=(7, 1.6 * len(keys)), sharex=True, squeeze=False)
+    for ax, k, p, t in zip(axes[:, 0], keys, pred, true, strict=True):
+        part = "unseen" if k in run.split.unseen else "test"
+        ax.plot(t, color="k", lw=1, label="true")
+        ax.plot(p, color="tab:red", lw=1, label="predicted")
+        ax.set_title(f"{k} ({part}), MSE {float(((p - t) ** 2).mean()):.4f}", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    axes[-1, 0].set_xlabel("force sample over the constant-velocity phase")
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(main: dict[str, Any], path: Path) -> Path:
+    """Per-material MSE (mean +- std over clips), test and unseen."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(m, v, "test") for m, v in main.get("test_per_material", {}).items()]
+    rows += [(m, v, "unseen") for m, v in main.get("unseen_per_material", {}).items()]
+    fig, ax = plt.subplots(figsize=(max(4, 0.6 * len(rows)), 3))
+    colors = ["tab:blue" if p == "test" else "tab:orange" for _, _, p in rows]
+    ax.bar(
+        range(len(rows)),
+        [v["mean"] for _, v, _ in rows],
+        yerr=[v["std"] for _, v, _ in rows],
+        color=colors,
+        capsize=3,
+    )
+    ax.set_xticks(range(len(rows)), [m for m, _, _ in rows], rotation=45, ha="right")
+    ax.set_ylabel("MSE (normalized force)")
+    ax.set_title("per-material error (blue: test, orange: unseen)", fontsize=9)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_latents(run: TrainedRun, path: Path) -> Path:
+    """Latent codes of test and unseen clips: every pair of the first four dimensions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = run.split.test + run.split.unseen
+    ex = run.examples(keys)
+    z = run.encode(ex.x)
+    z = (z - z.mean(0)) / np.where(z.std(0) > 0, z.std(0), 1)
+    dims = min(z.shape[1], 4)
+    pairs = [(i, j) for i in range(dims) for j in range(i + 1, dims)] or [(0, 0)]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(3 * len(pairs), 3), squeeze=False)
+    mats = sorted(set(ex.materials))
+    cmap = plt.get_cmap("tab20")
+    for ax, (i, j) in zip(axes[0], pairs, strict=True):
+        for c, m in enumerate(mats):
+            sel = [k for k, x in enumerate(ex.materials) if x == m]
+            unseen = m in run.split.unseen_materials
+            ax.scatter(
+                z[sel, i],
+                z[sel, j],
+                s=10,
+                color=cmap(c % 20),
+                marker="x" if unseen else "o",
+                label=m,
+            )
+        ax.set_xlabel(f"z{i}")
+        ax.set_ylabel(f"z{j}")
+    axes[0, -1].legend(fontsize=6, loc="best")
+    fig.tight_layout()
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def _fmt(v: Any) -> str:
+    return "n/a" if v is None else f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def report_markdown(metrics: dict[str, Any]) -> str:
+    """The report's text from metrics.json."""
+    m = metrics["main"]
+    lines = [
+        f"# Evaluation of `{metrics['run']}`",
+        "",
+        f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
+        f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}.",
+        "",
+        "| material | split | MSE mean | std | clips |",
+        "|---|---|---|---|---|",
+    ]
+    for part in ("test", "unseen"):
+        for mat, v in m.get(f"{part}_per_material", {}).items():
+            lines.append(f"| {mat} | {part} | {v['mean']:.4f} | {v['std']:.4f} | {v['clips']} |")
+    for norm, row in metrics.get("comparison", {}).items():
+        lines += [
+            "",
+            f"## Comparison on the same split (force scaled per {norm})",
+            "",
+            "| method | test MSE | unseen MSE | test / IF | unseen / IF | train min | ms/case |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for model, s in row.items():
+            lines.append(
+                f"| {model} | {_fmt(s['test_mse'])} | {_fmt(s['unseen_mse'])} | "
+                f"{_fmt(s['test_ratio_to_if'])} | {_fmt(s['unseen_ratio_to_if'])} | "
+                f"{_fmt(s['train_minutes'])} | {_fmt(s['ms_per_case'])} |"
+            )
+    lines += [
+        "",
+        "Paper (normalized MSE test / unseen): "
+        + ", ".join(f"{k} {v['test_mse']} / {v['unseen_mse']}" for k, v in metrics["paper"].items())
+        + "; its ratios to IF: 0.956 test, 0.81 unseen.",
+    ]
+    if "classifier" in metrics:
+        c = metrics["classifier"]
+        lines += [
+            "",
+            "## Classifier baseline (video + force -> material)",
+            "",
+            f"Test accuracy {c['test_accuracy']:.3f} (chance {c['chance']:.3f}); its "
+            f"hidden layer (size {c['latent_dim']}) is the latent compared in the analysis.",
+        ]
+    if "latent_sweep" in metrics:
+        lines += [
+            "",
+            "## Latent size sweep (best validation MSE)",
+            "",
+            "| l | val MSE | epochs |",
+            "|---|---|---|",
+        ]
+        for size, v in metrics["latent_sweep"].items():
+            lines.append(f"| {size} | {_fmt(v['val_mse'])} | {v['epochs']} |")
+    lines += ["", "Figures: `figures/forces.png`, `figures/errors.png`, `figures/latents.png`.", ""]
+    return "\n".join(lines)
+
+
+def write_report(run: TrainedRun, metrics: dict[str, Any]) -> Path:
+    """Figures and `RUN/report.md`; returns the report's path."""
+    figs = run.path / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    plot_forces(run, figs / "forces.png")
+    plot_errors(metrics["main"], figs / "errors.png")
+    plot_latents(run, figs / "latents.png")
+    return atomic_write_text(run.path / "report.md", report_markdown(metrics))

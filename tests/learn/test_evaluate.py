@@ -1,0 +1,58 @@
+"""`evaluate_run`: metrics, baselines on the same split, sweep, report and figures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from conftest import Tiny
+
+from gmvh_core.learn.config import make_config
+from gmvh_core.learn.evaluate import evaluate_run
+from gmvh_core.learn.train import train_run
+
+
+def test_evaluate_writes_everything_and_reuses_ablations(tiny: Tiny, tmp_path: Path) -> None:
+    cfg = make_config(
+        "tiny",
+        data=str(tiny.data),
+        tracks=str(tiny.tracks),
+        unseen=["litter"],
+        epochs=2,
+        batch_size=4,
+    )
+    run = train_run(cfg, tmp_path / "run")
+    path = evaluate_run(run, baselines=True, sweep=[2, 4])
+    m = json.loads(path.read_text())
+    main = m["main"]
+    assert set(main["test_per_material"]) == {"millet", "sand", "macaroni"}
+    assert set(main["unseen_per_material"]) == {"litter"}
+    assert math.isfinite(main["test_mse"]) and math.isfinite(main["unseen_mse"])
+    assert main["ms_per_case"] > 0
+    assert set(m["comparison"]) == {"clip", "dataset"}
+    for row in m["comparison"].values():
+        assert set(row) == {"if", "vf", "points"}
+        assert row["if"]["test_ratio_to_if"] == 1.0
+        assert all(math.isfinite(s["unseen_mse"]) and s["train_minutes"] > 0 for s in row.values())
+    assert m["comparison"]["clip"]["points"]["test_mse"] == main["test_mse"]
+    assert 0.0 <= m["classifier"]["test_accuracy"] <= 1.0
+    assert set(m["latent_sweep"]) == {"2", "4"}
+    assert m["latent_sweep"]["4"]["val_mse"] == main["best_val_loss"]
+    for fig in ("forces", "errors", "latents"):
+        assert (run / "figures" / f"{fig}.png").stat().st_size > 1000
+    report = (run / "report.md").read_text()
+    assert "| if |" in report and "Latent size sweep" in report
+    ablations = sorted(p.name for p in (run / "ablations").iterdir())
+    assert ablations == [
+        "classifier",
+        "if_clip",
+        "if_dataset",
+        "latent_2",
+        "points_dataset",
+        "vf_clip",
+        "vf_dataset",
+    ]
+    before = (run / "ablations/vf_clip/checkpoints/last.pt").stat().st_mtime_ns
+    evaluate_run(run, baselines=True, sweep=[2], figures=False)
+    assert (run / "ablations/vf_clip/checkpoints/last.pt").stat().st_mtime_ns == before
