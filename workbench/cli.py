@@ -49,6 +49,12 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
+        if args.command == "train" and (
+            getattr(args, "rerun", False) or getattr(args, "rerun_save", None)
+        ):
+            import workbench.live
+
+            args.epoch_callbacks = [workbench.live.streamer_from_args(args)]
         return int(args.func(args) or 0)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)

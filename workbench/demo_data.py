@@ -165,10 +165,7 @@ def _write_run(run: Path, data: Path, tracks: Path, keys: list[str]) -> None:
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerows(lines)
     atomic_write_text(run / "latents.csv", buf.getvalue())
-    from workbench.sources import rank_pairs_local, read_latents
+    from workbench.sources import rank_axis_pairs, read_latents
 
-    table = read_latents(run / "latents.csv")
-    sizes = {m: SIZE_VALUE[s] for m, (s, _) in DEMO_MATERIALS.items()}
-    densities = {m: DENSITY_VALUE[d] for m, (_, d) in DEMO_MATERIALS.items()}
-    pairs = rank_pairs_local(table.z, table.materials, sizes, densities)
+    pairs = rank_axis_pairs(read_latents(run / "latents.csv"), DEMO_MATERIALS)
     atomic_write_json(run / "axis_pairs.json", {"pairs": [p.to_json() for p in pairs]})

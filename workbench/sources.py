@@ -188,7 +188,7 @@ def read_axis_pairs(path: Path) -> list[PairScore]:
         raise GmvhError(path, f"bad pair entry ({exc!r})") from None
 
 
-def _catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[str, str]]:
+def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[str, str]]:
     """Size and density classes per material: the catalog, else the clips' material_params."""
     classes: dict[str, tuple[str, str]] = {}
     for clip in dataset.clips:
@@ -267,7 +267,7 @@ def load_run_data(
         latents = read_latents(run / "latents.csv")
     else:
         _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
-    classes = _catalog_classes(dataset, warnings)
+    classes = catalog_classes(dataset, warnings)
     pairs: list[PairScore] = []
     if (run / "axis_pairs.json").is_file():
         pairs = read_axis_pairs(run / "axis_pairs.json")

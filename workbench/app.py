@@ -1,0 +1,137 @@
+"""`gmvh workbench RUN`: the Rerun viewer and the viser panel over a run, its data and tracks.
+
+    gmvh workbench RUN                       # web viewer + panel on 127.0.0.1, prints both URLs
+    gmvh workbench RUN --native              # the native Rerun window instead of the web viewer
+    gmvh workbench RUN --headless --save x.rrd [--clip KEY]   # the same recording, no servers
+    gmvh workbench RUN --headless --export DIR                # rrd + figures + report
+
+Imports of rerun and viser happen when the command runs, not when `gmvh` starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("workbench", help="inspect tracks, force and latents in Rerun + viser")
+    p.add_argument("run", type=Path, help="a RUN folder written by `gmvh train`")
+    p.add_argument("--data", type=Path, default=None, help="data set (default: the run's own)")
+    p.add_argument("--tracks", type=Path, default=None, help="tracks (default: the run's own)")
+    p.add_argument("--host", default="127.0.0.1", help="address both servers bind to")
+    p.add_argument("--rerun-port", type=int, default=0, help="viewer gRPC port (0: a free one)")
+    p.add_argument("--web-port", type=int, default=0, help="web viewer port (0: a free one)")
+    p.add_argument("--viser-port", type=int, default=0, help="panel port (0: a free one)")
+    p.add_argument("--native", action="store_true", help="open the native Rerun viewer")
+    p.add_argument("--headless", action="store_true", help="no servers: write --save/--export")
+    p.add_argument("--save", type=Path, default=None, help="write the recording to FILE.rrd")
+    p.add_argument("--session", default=None, help="session name (sessions/NAME.json)")
+    p.add_argument("--sessions-dir", type=Path, default=Path("sessions"), help="session folder")
+    p.add_argument("--clip", default=None, help="clip to show first, material/clip")
+    p.add_argument("--export", type=Path, default=None, help="export folder (rrd, PNGs, report)")
+    p.add_argument("--seconds", type=float, default=None, help="serve this long, then stop")
+    p.set_defaults(func=run)
+
+
+def open_state(args: argparse.Namespace) -> Any:
+    """Load the run and the session (`--session NAME` if it exists, else a new one)."""
+    from workbench import state as S
+    from workbench.sources import load_run_data
+
+    run_data = load_run_data(args.run, args.data, args.tracks)
+    name = args.session or _default_name(args.run)
+    path = S.session_path(args.sessions_dir, name)
+    if path.is_file():
+        session = S.load_session(args.sessions_dir, name)
+        log.info("session %s loaded from %s", name, path)
+    else:
+        session = S.Session(
+            run=str(Path(args.run).resolve()),
+            data=str(args.data) if args.data else None,
+            tracks=str(args.tracks) if args.tracks else None,
+        )
+        if run_data.axis_pairs:
+            best = run_data.axis_pairs[0]
+            session.axis_pair = [best.i, best.j]
+    if args.clip is not None:
+        run_data.clip(args.clip)
+        session.clip = args.clip
+    return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+
+
+def _default_name(run: Path) -> str:
+    name = "".join(c if c.isalnum() or c in "_-." else "_" for c in Path(run).resolve().name)
+    return (name or "session")[:64].lstrip("._-") or "session"
+
+
+def run(args: argparse.Namespace) -> int:
+    from workbench import controller, export, viewer
+    from workbench import log as L
+
+    state = open_state(args)
+    blueprint = L.blueprint(state.axis_pair)
+    if args.headless:
+        if args.save is None and args.export is None:
+            raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")
+        if args.save is not None:
+            factory = viewer.file_factory(args.save, blueprint, controller.APP_ID)
+            bench = controller.Workbench(state, factory)
+            rec = bench.show_clip()
+            rec.flush()
+            rec.disconnect()
+            print(f"wrote {args.save}")
+        if args.export is not None:
+            bench = controller.Workbench(state, lambda key: _null_recording())
+            print(f"exported to {export.export(bench, args.export)}")
+        return 0
+    return serve(args, state, blueprint)
+
+
+def _null_recording() -> Any:
+    import rerun as rr
+
+    rec = rr.RecordingStream("gmvh_workbench_export")
+    rec.memory_recording()
+    return rec
+
+
+def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
+    import viser
+
+    from workbench import controller, export, viewer
+    from workbench.panel import Panel
+
+    rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
+    server = None
+    try:
+        factory = viewer.grpc_factory(rerun_viewer.grpc_url, blueprint, controller.APP_ID)
+        bench = controller.Workbench(state, factory)
+        bench.show_clip()
+        port = args.viser_port or viewer.free_port(args.host)
+        server = viser.ViserServer(host=args.host, port=port, verbose=False)
+        panel = Panel(server, bench, export=lambda folder: export.export(bench, folder))
+        if rerun_viewer.web_url:
+            print(f"Rerun viewer: {rerun_viewer.web_url}")
+        else:
+            print(f"Rerun viewer: native window (gRPC {rerun_viewer.grpc_url})")
+        print(f"viser panel:  http://{args.host}:{port}")
+        print(
+            f"session:      {state.sessions_dir / (state.name + '.json')} (saved on every change)"
+        )
+        end = time.monotonic() + args.seconds if args.seconds else None
+        while end is None or time.monotonic() < end:
+            panel.poll()
+            time.sleep(0.2)
+    finally:
+        if server is not None:
+            server.stop()
+        rerun_viewer.stop()
+    return 0

@@ -1,0 +1,126 @@
+"""The Rerun viewer process and where recordings go (viewer, `.rrd` file or memory)."""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import socket
+import subprocess
+import time
+from dataclasses import dataclass
+from typing import Any
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from gmvh_core.errors import GmvhError
+
+log = logging.getLogger(__name__)
+
+
+def viewer_binary() -> Path:
+    """The real viewer binary shipped in the rerun-sdk wheel (`rerun_cli/rerun`)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or not spec.submodule_search_locations:
+        raise GmvhError(None, "rerun_cli is not installed (pip install rerun-sdk==0.41.0)")
+    path = Path(next(iter(spec.submodule_search_locations))) / "rerun"
+    if not path.is_file():
+        raise GmvhError(path, "the Rerun viewer binary is missing from the rerun-sdk wheel")
+    return path
+
+
+def free_port(host: str) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(host: str, port: int, timeout_s: float = 20.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex((host, port)) == 0:
+                return
+        time.sleep(0.1)
+    raise GmvhError(None, f"the Rerun viewer did not open {host}:{port} within {timeout_s:.0f} s")
+
+
+@dataclass
+class Viewer:
+    """A running viewer process: its gRPC port (SDK connects) and, for the web, the page URL."""
+
+    process: subprocess.Popen[bytes]
+    host: str
+    grpc_port: int
+    web_port: int | None
+
+    @property
+    def grpc_url(self) -> str:
+        return f"rerun+http://{self.host}:{self.grpc_port}/proxy"
+
+    @property
+    def web_url(self) -> str | None:
+        if self.web_port is None:
+            return None
+        return f"http://{self.host}:{self.web_port}/?url={self.grpc_url}"
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5)
+
+
+def start_viewer(
+    host: str = "127.0.0.1", grpc_port: int = 0, web_port: int = 0, native: bool = False
+) -> Viewer:
+    """Start the viewer binary: a web viewer + gRPC server on `host`, or the native window."""
+    binary = viewer_binary()
+    grpc_port = grpc_port or free_port(host)
+    if native:
+        cmd = [str(binary), "--bind", host, "--port", str(grpc_port)]
+        web: int | None = None
+    else:
+        web = web_port or free_port(host)
+        cmd = [str(binary), "--serve-web", "--bind", host, "--port", str(grpc_port)]
+        cmd += ["--web-viewer-port", str(web)]
+    log.info("starting the Rerun viewer: %s", " ".join(cmd))
+    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    viewer = Viewer(process, host, grpc_port, web)
+    try:
+        wait_port(host, grpc_port)
+        if web is not None:
+            wait_port(host, web)
+    except GmvhError:
+        viewer.stop()
+        raise GmvhError(binary, f"the viewer did not start (try: {' '.join(cmd)})") from None
+    return viewer
+
+
+def grpc_factory(url: str, blueprint: rrb.Blueprint, app_id: str) -> Any:
+    """New recordings that stream to a running viewer."""
+
+    def new(key: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream(app_id, recording_id=f"{key}-{time.time_ns()}")
+        rec.connect_grpc(url, default_blueprint=blueprint)
+        rec.send_recording_name(key)
+        return rec
+
+    return new
+
+
+def file_factory(path: Path, blueprint: rrb.Blueprint, app_id: str) -> Any:
+    """One recording written to `path` (headless mode logs a single clip)."""
+
+    def new(key: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream(app_id, recording_id=key)
+        rec.save(str(path), default_blueprint=blueprint)
+        rec.send_recording_name(key)
+        return rec
+
+    return new
