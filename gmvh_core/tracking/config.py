@@ -28,7 +28,7 @@ class TrackConfig:
     row_spacing: str = "drift"  # "drift": k x measured drift per step; "roi": ROI depth / m
     min_cell_px: float = 4.0  # smallest grid spacing (px) an ROI must allow (else bad input)
     fb_threshold_px: float = 1.0  # forward-backward error above which a point is lost
-    win_size: int = 15  # LK window side (px, odd)
+    win_size: int = 9  # LK window side (px, odd): small, so it stays on one grain
     levels: int = 2  # LK pyramid levels above the base image
     lk_iters: int = 30  # LK iterations per level
     border_px: float = 2.0  # a point closer than this to the image border has left the view

@@ -23,8 +23,8 @@ from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import QueryPlan
 
 
-def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
-    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing."""
+def _predictor_class(checkpoint: str | None) -> Any:
+    """CoTracker's online predictor class, after checking the checkpoint path exists."""
     if checkpoint is None:
         raise GmvhError(None, "backend 'cotracker' needs --cotracker-checkpoint PATH")
     path = Path(checkpoint)
@@ -38,8 +38,20 @@ def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
             "backend 'cotracker' needs your own CoTracker install "
             "(pip install git+https://github.com/facebookresearch/co-tracker); not found",
         ) from None
+    return CoTrackerOnlinePredictor
+
+
+def check_available(checkpoint: str | None) -> None:
+    """GmvhError unless a CoTracker install and the checkpoint file are there (loads nothing)."""
+    _predictor_class(checkpoint)
+
+
+def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
+    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing."""
+    predictor_class = _predictor_class(checkpoint)
+    path = Path(str(checkpoint))
     try:
-        return CoTrackerOnlinePredictor(checkpoint=str(path)).to(device)
+        return predictor_class(checkpoint=str(path)).to(device)
     except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's fault
         raise GmvhError(path, f"CoTracker could not load this checkpoint ({exc})") from None
 

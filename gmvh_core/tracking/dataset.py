@@ -79,6 +79,10 @@ def track_dataset(
 ) -> dict[str, Any]:
     """Track every clip (skipping cached ones); the per-material summary, also in summary.json."""
     config.validate()
+    if config.backend == "cotracker":
+        from gmvh_core.tracking.cotracker import check_available
+
+        check_available(config.cotracker_checkpoint)
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     root = Path(tracks_root)

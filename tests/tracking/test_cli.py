@@ -40,8 +40,10 @@ def test_track_writes_results_caches_and_prints_a_table(
 
 def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:
     assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
+    err = capsys.readouterr().err  # besides the progress bar: exactly one error line
+    lines = [line for line in err.splitlines() if line.startswith("gmvh:")]
+    assert len(lines) == 1, err
+    err = lines[0]
     for w in words:
         assert w in err, err
     return err

@@ -1,0 +1,120 @@
+"""`gmvh bench track`: seconds per 300-frame clip, ratio to plain decoding, accuracy vs truth.
+
+Clips come from the simulator (`gmvh_core.sim`, its default 300-frame preset) when it is
+installed, else from the tracking test generator (textured disks, 640 x 480, 300 frames), and
+the source is recorded. Decoding is timed on the same video in the same run: `iter_frames`
+over all frames as RGB (plain decoding) and as gray.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from gmvh_core.recording import Clip, load_dataset
+from gmvh_core.tracking.config import PRESETS, preset
+from gmvh_core.tracking.core import track_clip, truth_like
+from gmvh_core.tracking.dataset import format_table, summarize
+from gmvh_core.tracking.quality import diagnose
+from gmvh_core.tracking.synthetic import SynthConfig, write_synthetic_clip
+from gmvh_core.video import iter_frames
+
+log = logging.getLogger(__name__)
+SIM_MATERIALS = "millet,coffee_bean,large_macaroni,glass_beads,crushed_peanut"
+FALLBACK = SynthConfig(
+    width=640, height=480, n_frames=300, phase=(60, 240), radius_px=14, drift_px=2.0,
+    wobble_px=1.0, spin_rad=0.01, crf=23,
+)  # fmt: skip
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=None, help="use the clips of this data set (else simulate)")
+    p.add_argument("--materials", default=SIM_MATERIALS, help="materials to simulate")
+    p.add_argument("--clips", type=int, default=2, help="clips per material")
+    p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
+    p.add_argument("--preset", default="default", help=f"tracking preset ({', '.join(PRESETS)})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated clips")
+
+
+def _simulate(root: Path, args: argparse.Namespace) -> str:
+    """Write the bench clips under root; what made them."""
+    try:
+        sim: Any = importlib.import_module("gmvh_core.sim")
+        simulate_clip = sim.simulate_clip
+    except (ImportError, AttributeError):
+        log.warning("no simulator (gmvh_core.sim.simulate_clip): using the tracking generator")
+        for i in tqdm(range(args.clips), desc="generate", unit="clip"):
+            write_synthetic_clip(root, f"b{i:02d}", args.seed + i, FALLBACK)
+        return "tracking generator: textured disks 640x480, 300 frames"
+    from gmvh_core.catalog import load_catalog
+    from gmvh_core.sim.config import get_preset
+
+    catalog, cfg = load_catalog(), get_preset(args.sim_preset)
+    jobs = [(m, i) for m in args.materials.split(",") for i in range(args.clips)]
+    for m, i in tqdm(jobs, desc="simulate", unit="clip"):
+        simulate_clip(catalog[m], cfg, args.seed + i, f"b{i:02d}", root)
+    return f"simulator preset {args.sim_preset}"
+
+
+def _decode_s(clip: Clip, gray: bool) -> float:
+    t = time.perf_counter()
+    n = sum(1 for _ in iter_frames(clip.video_path, gray=gray))
+    assert n == clip.meta.n_frames
+    return time.perf_counter() - t
+
+
+def _measure(clip: Clip, args: argparse.Namespace) -> dict[str, Any]:
+    config = preset(args.preset)
+    decode = _decode_s(clip, gray=False)
+    decode_gray = _decode_s(clip, gray=True)
+    t = time.perf_counter()
+    result = track_clip(clip, config)
+    track = time.perf_counter() - t
+    truth = truth_like(clip, result) if clip.truth_path.is_file() else None
+    q = diagnose(result, truth)
+    return {"material": clip.material, "clip": clip.clip_id, "cached": False, "quality": q,
+            "decode_s": decode, "decode_gray_s": decode_gray, "track_s": track,
+            "frames": clip.meta.n_frames, "shape": list(result.shape)}  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    with tempfile.TemporaryDirectory(prefix="gmvh-bench-track-") as tmp:
+        if args.data:
+            source, root = f"data set {args.data}", Path(args.data)
+        else:
+            root = Path(tmp) / "data"
+            source = _simulate(root, args)
+        clips = load_dataset(root).clips
+        rows = [_measure(c, args) for c in tqdm(clips, desc="bench track", unit="clip")]
+    summary = summarize(rows)
+    print(format_table(summary))
+    per300 = [r["track_s"] * 300 / r["frames"] for r in rows]
+    ratio = [r["track_s"] / r["decode_s"] for r in rows]
+    numbers: dict[str, Any] = {
+        "clips": len(rows),
+        "source": source,
+        "shape": "x".join(str(v) for v in rows[0]["shape"]),
+        "track_s_per_300_frames": float(np.mean(per300)),
+        "decode_s_per_300_frames": float(
+            np.mean([r["decode_s"] * 300 / r["frames"] for r in rows])
+        ),
+        "ratio_to_decode": float(np.mean(ratio)),
+        "ratio_to_gray_decode": float(np.mean([r["track_s"] / r["decode_gray_s"] for r in rows])),
+        "accuracy": summary["materials"],
+    }
+    goals = {"ratio_to_decode": "<= 3"}
+    for mat, e in summary["materials"].items():
+        for key in ("median_error_px", "within_4px", "failed"):
+            if e.get(key) is not None:
+                numbers[f"{mat}.{key}"] = e[key]
+        if "median_error_px" in e:
+            goals[f"{mat}.median_error_px"] = "<= 1 (textured free-flowing)"
+    return numbers, goals

@@ -1,0 +1,21 @@
+"""`gmvh bench track` on a given (tiny) data set: timings and the accuracy table."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gmvh_core.tracking import bench
+
+
+def test_bench_reports_timing_ratio_and_accuracy(data_root: Path) -> None:
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    args = p.parse_args(["--data", str(data_root), "--preset", "tiny"])
+    numbers, goals = bench.run(args)
+    assert numbers["clips"] == 2 and numbers["shape"] == "2x24x10x5"
+    assert numbers["track_s_per_300_frames"] > 0 and numbers["ratio_to_decode"] > 0
+    acc = numbers["accuracy"]["disks"]
+    assert acc["clips"] == 2 and acc["median_error_px"] < 1.0
+    assert numbers["disks.median_error_px"] == acc["median_error_px"]
+    assert "ratio_to_decode" in goals
