@@ -20,7 +20,7 @@ COMMAND_MODULES = (
     "gmvh_core.tracking.command",  # track
     "gmvh_core.learn.command",  # train, evaluate
     "gmvh_core.analysis.command",  # embed, estimate, analyze
-    "gmvh_core.pipeline",  # reproduce, demo
+    "workbench.demo",  # demo, reproduce
     "workbench.app",  # workbench
     "gmvh_core.benchcmd",  # bench
 )

@@ -1,0 +1,105 @@
+"""Named presets of the whole job: simulate, track, train, evaluate, analyze, estimate."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """One end-to-end study. Stage presets name each area's own presets."""
+
+    name: str  # preset name, recorded in the output
+    seen: tuple[str, ...]  # materials split 80/10/10 into train/val/test
+    unseen: tuple[str, ...]  # materials held out entirely (scored as unseen)
+    extra: tuple[str, ...]  # extra materials only estimated (the beach sands: OOD check)
+    clips: int  # clips per seen/unseen material
+    extra_clips: int  # clips per extra material
+    sim_preset: str  # gmvh_core.sim PRESETS key
+    track_preset: str  # gmvh_core.tracking PRESETS key
+    train_preset: str  # gmvh_core.learn PRESETS key
+    sweep: tuple[int, ...] = ()  # latent sizes of the validation-loss sweep (empty: skip)
+    baselines: bool = True  # train IF, VF and classifier baselines in evaluate
+    analyze_seeds: int = 3  # seeds of the controls in analyze
+    lomo: bool = False  # leave-one-material-out evaluation in analyze
+    lomo_clips: int = 10  # clips per material in the LOMO runs
+    lomo_epochs: int = 10  # epochs of each LOMO run
+    seed: int = 0  # base seed of everything
+    workers: int = 2  # local processes for simulate and track
+    overrides: dict[str, Any] = field(default_factory=dict)  # extra per-stage settings
+
+    @property
+    def materials(self) -> tuple[str, ...]:
+        return self.seen + self.unseen
+
+
+# Unseen materials span sizes 3.2..10 mm while density and friction do not rise with size among
+# them, so a size rank correlation on them cannot be a density or friction one in disguise.
+GM15_SEEN = (
+    "millet",
+    "cassia_seed",
+    "coffee_bean",
+    "sand",
+    "inshell_peanut",
+    "crushed_peanut",
+    "cat_litter",
+    "large_macaroni",
+    "mung_bean",
+    "glass_beads",
+)
+GM15_UNSEEN = ("rice", "black_pepper", "soybean", "sunflower_seed", "gravel")
+BEACH = ("beach_far", "beach_middle", "beach_near")
+
+PRESETS: dict[str, PipelineConfig] = {
+    "tiny": PipelineConfig(
+        name="tiny",
+        seen=("millet", "coffee_bean", "crushed_peanut"),
+        unseen=("soybean",),
+        extra=("beach_far", "beach_near"),
+        clips=5,
+        extra_clips=1,
+        sim_preset="tiny",
+        track_preset="tiny",
+        train_preset="tiny",
+        sweep=(2, 4),
+        analyze_seeds=2,
+    ),
+    "demo": PipelineConfig(
+        name="demo",
+        seen=("millet", "coffee_bean", "sand", "crushed_peanut", "large_macaroni", "cat_litter"),
+        unseen=("rice", "soybean"),
+        extra=("beach_far", "beach_near"),
+        clips=8,
+        extra_clips=2,
+        sim_preset="demo",
+        track_preset="default",
+        train_preset="demo",
+        sweep=(2, 4, 8),
+        analyze_seeds=3,
+    ),
+    "gm15": PipelineConfig(
+        name="gm15",
+        seen=GM15_SEEN,
+        unseen=GM15_UNSEEN,
+        extra=BEACH,
+        clips=100,
+        extra_clips=10,
+        sim_preset="gm15",
+        track_preset="default",
+        train_preset="gm15",
+        sweep=(2, 3, 4, 5, 6, 8, 10, 20),
+        analyze_seeds=3,
+        lomo=True,
+        lomo_clips=12,
+        lomo_epochs=15,
+    ),
+}
+
+
+def get_preset(name: str, **changes: Any) -> PipelineConfig:
+    if name not in PRESETS:
+        raise GmvhError(None, f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+    return replace(PRESETS[name], **changes)

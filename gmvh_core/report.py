@@ -1,0 +1,176 @@
+"""`OUT/REPORT.md` of a whole study: our numbers beside the paper's, stage timings, estimates.
+
+Reads only what the stages wrote (metrics.json, properties.md, estimates.json, pipeline.json);
+the paper's numbers come from `paper_reference.toml` (the paper's text, not our results).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.io import atomic_write_text
+from gmvh_core.provenance import git_commit
+
+PAPER_REFERENCE = Path(__file__).with_name("paper_reference.toml")
+MODEL_NAMES = {
+    "if": "IF (one frame -> force)",
+    "vf": "VF (raw video -> force)",
+    "points": "tracked points -> force",
+}
+
+
+def paper_reference() -> dict[str, Any]:
+    return tomllib.loads(PAPER_REFERENCE.read_text())
+
+
+def _fmt(v: Any, digits: int = 4) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _load(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
+    lines = ["## Force prediction: ours beside the paper", ""]
+    comp = metrics.get("comparison")
+    if not comp:
+        main = metrics.get("main", {})
+        return lines + [
+            f"Baselines not run. Tracked points: test MSE {_fmt(main.get('test_mse'))}"
+            f", unseen MSE {_fmt(main.get('unseen_mse'))}.",
+            "",
+        ]
+    pm = paper["mse"]
+    for norm, row in comp.items():
+        lines += [
+            f"Force scaled to [-1, 1] **per {'clip' if norm == 'clip' else 'data set'}**:",
+            "",
+            "| method | test MSE | unseen MSE | test / IF | unseen / IF | train min | "
+            "ms/case | paper test | paper unseen | paper test / IF | paper unseen / IF |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for model in ("if", "vf", "points"):
+            s, p = row[model], pm[model.upper() if model != "points" else "points"]
+            ref = pm["IF"]
+            lines.append(
+                f"| {MODEL_NAMES[model]} | {_fmt(s.get('test_mse'))} | {_fmt(s.get('unseen_mse'))}"
+                f" | {_fmt(s.get('test_ratio_to_if'), 3)} | {_fmt(s.get('unseen_ratio_to_if'), 3)}"
+                f" | {_fmt(s.get('train_minutes'), 2)} | {_fmt(s.get('ms_per_case'), 2)}"
+                f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
+                f" | {p['unseen'] / ref['unseen']:.3f} |"
+            )
+        lines.append("")
+    return lines
+
+
+def sweep_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
+    sweep = metrics.get("latent_sweep")
+    if not sweep:
+        return []
+    lines = [
+        "## Latent size sweep (validation MSE)",
+        "",
+        "| latent size | ours | paper |",
+        "|---|---|---|",
+    ]
+    for size, entry in sweep.items():
+        lines.append(
+            f"| {size} | {_fmt(entry.get('val_mse'))} | {_fmt(paper['latent_sweep'].get(size))} |"
+        )
+    return lines + [""]
+
+
+def estimates_section(estimates: dict[str, Any] | None) -> list[str]:
+    if not estimates:
+        return []
+    lines = [
+        "## Estimates from single clips",
+        "",
+        "| case | size (mm) [90% interval] | density (video) | density (force) | OOD "
+        "(distance / threshold) | nearest |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, entry in estimates.items():
+        e = entry["estimate"]
+
+        def iv(key: str, e: dict[str, Any] = e) -> str:
+            v = e.get(key)
+            return "n/a" if not v else f"{v['value']:.3g} [{v['lo']:.3g}, {v['hi']:.3g}]"
+
+        near = ", ".join(str(n[0]) for n in e.get("nearest", [])[:3])
+        lines.append(
+            f"| {name} | {iv('size')} | {iv('density_video')} | {iv('density_force')} | "
+            f"{'**yes**' if e.get('ood') else 'no'} ({_fmt(e.get('ood_distance'), 2)} / "
+            f"{_fmt(e.get('ood_threshold'), 2)}) | {near} |"
+        )
+    lines += ["", "Commands: " + "; ".join(f"`{v['command']}`" for v in estimates.values()), ""]
+    return lines
+
+
+def timing_section(state: dict[str, Any]) -> list[str]:
+    lines = [
+        "## Stage timings (this machine)",
+        "",
+        "| stage | seconds (last run) | seconds (all runs) | runs |",
+        "|---|---|---|---|",
+    ]
+    for name, s in state.get("stages", {}).items():
+        lines.append(
+            f"| {name} | {s.get('seconds_last')} | {s.get('seconds_total')} | {s.get('runs')} |"
+        )
+    return lines + [""]
+
+
+def write_report(out: Path, state: dict[str, Any]) -> Path:
+    """Write `out/REPORT.md` from the stage outputs under `out`."""
+    paper = paper_reference()
+    run = out / "run"
+    metrics = _load(run / "metrics.json") or {}
+    cfg = state.get("config", {})
+    lines = [
+        f"# gmvh study `{state.get('preset')}`",
+        "",
+        f"Written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by gmvh at commit "
+        f"`{git_commit()}`; command `gmvh reproduce --preset {state.get('preset')} "
+        f"--out {out.name}` (or `gmvh demo`). Data: simulated (pymunk 2-D probe drag), "
+        f"{len(cfg.get('seen', []))} seen + {len(cfg.get('unseen', []))} unseen materials "
+        f"x {cfg.get('clips')} clips; extra (estimate only): "
+        f"{', '.join(cfg.get('extra', [])) or 'none'}.",
+        "",
+        "Every number below is what the code printed in this run; the paper's columns are "
+        "from its text (`gmvh_core/paper_reference.toml`).",
+        "",
+    ]
+    lines += timing_section(state)
+    lines += comparison_section(metrics, paper)
+    if "classifier" in metrics:
+        c = metrics["classifier"]
+        lines += [
+            "## Classifier baseline (video + force -> material)",
+            "",
+            f"Test accuracy {_fmt(c.get('test_accuracy'), 3)} (chance "
+            f"{_fmt(c.get('chance'), 3)}); its hidden layer (size {c.get('latent_dim')}) is "
+            "scored as a latent in the property section.",
+            "",
+        ]
+    lines += sweep_section(metrics, paper)
+    props = run / "properties.md"
+    if props.is_file():
+        lines += [
+            "## Property estimation (from `gmvh analyze`)",
+            "",
+            props.read_text().replace("\n# ", "\n### "),
+            "",
+        ]
+    lines += estimates_section(_load(out / "estimates.json"))
+    lines += ["Details: `run/report.md`, `run/properties.md`, `run/figures/`, `export/`.", ""]
+    return atomic_write_text(out / "REPORT.md", "\n".join(lines))

@@ -1,0 +1,92 @@
+"""The whole job on the tiny preset, through `gmvh demo`, asserting on what each stage wrote."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gmvh_core.presets import get_preset
+from gmvh_core.recording import load_dataset
+from gmvh_core.tracking.result import TrackResult
+from workbench.cli import main
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "out"
+    assert main(["demo", "--preset", "tiny", "--headless", "--out", str(out)]) == 0
+    return out
+
+
+def test_simulate_stage(demo_out: Path) -> None:
+    cfg = get_preset("tiny")
+    ds = load_dataset(demo_out / "data", check_video=True)
+    counts = {m: len(c) for m, c in ds.by_material().items()}
+    assert counts == {m: cfg.clips for m in cfg.materials}
+    extra = load_dataset(demo_out / "extra_data")
+    assert set(extra.materials) == set(cfg.extra)
+    assert all(c.truth_path.is_file() for c in ds.clips)
+
+
+def test_track_stage(demo_out: Path) -> None:
+    ds = load_dataset(demo_out / "data")
+    for clip in ds.clips:
+        res = TrackResult.load(demo_out / "tracks" / clip.material / clip.clip_id / "tracks.npz")
+        assert res.points.shape[0] == 2 and res.visible.any()
+        assert np.isnan(res.points[:, ~res.visible]).all()
+
+
+def test_train_and_evaluate_stage(demo_out: Path) -> None:
+    run = demo_out / "run"
+    for name in (
+        "config.json",
+        "split.json",
+        "provenance.json",
+        "checkpoints/best.pt",
+        "metrics.json",
+        "report.md",
+    ):
+        assert (run / name).is_file(), name
+    split = json.loads((run / "split.json").read_text())
+    assert {k.split("/")[0] for k in split["unseen"]} == set(get_preset("tiny").unseen)
+    assert not set(split["train"]) & set(split["test"])
+    assert list((run / "figures").glob("*.png"))
+
+
+def test_embed_and_analyze_stage(demo_out: Path) -> None:
+    run = demo_out / "run"
+    with open(run / "latents.csv") as f:
+        rows = list(csv.DictReader(f))
+    n_clips = len(load_dataset(demo_out / "data").clips)
+    assert len(rows) == n_clips
+    assert all(np.isfinite(float(r["z0"])) for r in rows)
+    assert (run / "properties.json").is_file() and (run / "axis_pairs.json").is_file()
+
+
+def test_estimate_stage(demo_out: Path) -> None:
+    est = json.loads((demo_out / "estimates.json").read_text())
+    cfg = get_preset("tiny")
+    assert f"{cfg.unseen[0]}-video" in est and f"{cfg.unseen[0]}-force" in est
+    for name in est:
+        assert "size" in json.dumps(est[name]["estimate"])
+
+
+def test_workbench_export_and_report(demo_out: Path) -> None:
+    rrd = demo_out / "export" / "workbench.rrd"
+    assert rrd.is_file() and rrd.stat().st_size > 10_000
+    report = (demo_out / "REPORT.md").read_text()
+    assert "paper" in report.lower() and "| stage |" in report
+    stages = json.loads((demo_out / "pipeline.json").read_text())["stages"]
+    assert {"simulate", "track", "train", "evaluate", "embed", "analyze", "estimate"} <= set(stages)
+
+
+def test_rerun_resumes_without_redoing(demo_out: Path) -> None:
+    before = (demo_out / "data" / "millet" / "c000" / "meta.json").stat().st_mtime_ns
+    assert main(["demo", "--preset", "tiny", "--headless", "--out", str(demo_out)]) == 0
+    assert (demo_out / "data" / "millet" / "c000" / "meta.json").stat().st_mtime_ns == before
+    stages = json.loads((demo_out / "pipeline.json").read_text())["stages"]
+    assert stages["simulate"]["runs"] == 2

@@ -1,0 +1,224 @@
+"""`gmvh demo` and `gmvh reproduce`: the whole job, stage by stage, through the same commands a
+user types (so the README's commands are exactly what runs). Every stage is resumable: each
+command skips what it already finished, and `OUT/pipeline.json` records stage timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json
+from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
+from gmvh_core.report import write_report
+
+log = logging.getLogger(__name__)
+Stage = tuple[str, list[list[str]]]
+
+
+def register(sub: Any) -> None:
+    for name, default, help_ in (
+        ("demo", "demo", "the whole job on a small data set; opens the workbench"),
+        ("reproduce", "gm15", "the paper-scale study on simulated data; writes REPORT.md"),
+    ):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("--preset", default=default, choices=sorted(PRESETS), help="study preset")
+        p.add_argument("--out", type=Path, default=Path(f"{name}_out"), help="output folder")
+        p.add_argument("--workers", type=int, default=2, help="local processes (sim, track)")
+        p.add_argument(
+            "--headless",
+            action="store_true",
+            help="write the .rrd and report instead of opening the workbench "
+            "(also DEMO_HEADLESS=1)",
+        )
+        p.add_argument("--seed", type=int, default=0, help="base seed")
+        p.set_defaults(func=run_demo, open_workbench=name == "demo")
+
+
+def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
+    """The commands of each stage, in order."""
+    data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
+    common = ["--seed", str(cfg.seed), "--workers", str(cfg.workers)]
+    sim = ["simulate", "--preset", cfg.sim_preset, "--clips", str(cfg.clips), "--out", str(data)]
+    sim += [a for m in cfg.materials for a in ("--material", m)] + common
+    sim_extra = [
+        "simulate",
+        "--preset",
+        cfg.sim_preset,
+        "--clips",
+        str(cfg.extra_clips),
+        "--out",
+        str(extra),
+        *[a for m in cfg.extra for a in ("--material", m)],
+        *common,
+    ]
+    track = [
+        "track",
+        str(data),
+        "--preset",
+        cfg.track_preset,
+        "--out",
+        str(tracks),
+        "--workers",
+        str(cfg.workers),
+    ]
+    train = [
+        "train",
+        "--data",
+        str(data),
+        "--tracks",
+        str(tracks),
+        "--out",
+        str(run),
+        "--preset",
+        cfg.train_preset,
+        "--seed",
+        str(cfg.seed),
+        *[a for m in cfg.unseen for a in ("--unseen", m)],
+    ]
+    if (run / "checkpoints" / "last.pt").is_file():
+        train.append("--resume")
+    evaluate = ["evaluate", str(run)]
+    evaluate += ["--sweep", ",".join(map(str, cfg.sweep))] if cfg.sweep else ["--sweep", ""]
+    if not cfg.baselines:
+        evaluate.append("--skip-baselines")
+    analyze = ["analyze", str(run), "--seeds", str(cfg.analyze_seeds)]
+    if cfg.lomo:
+        analyze += [
+            "--lomo",
+            "--lomo-clips",
+            str(cfg.lomo_clips),
+            "--lomo-epochs",
+            str(cfg.lomo_epochs),
+        ]
+    return [
+        ("simulate", [sim] + ([sim_extra] if cfg.extra else [])),
+        ("track", [track]),
+        ("train", [train]),
+        ("evaluate", [evaluate]),
+        ("embed", [["embed", str(run)]]),
+        ("analyze", [analyze]),
+    ]
+
+
+def estimate_targets(cfg: PipelineConfig, out: Path) -> list[tuple[str, Path, bool]]:
+    """(name, clip folder, with force?) for the estimate stage: one unseen clip from video
+    alone, the same with its force, and one clip of every extra material (OOD check)."""
+    targets: list[tuple[str, Path, bool]] = []
+    if cfg.unseen:
+        clip = _first_clip(out / "data" / cfg.unseen[0])
+        targets += [(f"{cfg.unseen[0]}-video", clip, False), (f"{cfg.unseen[0]}-force", clip, True)]
+    for m in cfg.extra:
+        targets.append((f"{m}-video", _first_clip(out / "extra_data" / m), False))
+    return targets
+
+
+def _first_clip(material_dir: Path) -> Path:
+    clips = sorted(p.parent for p in material_dir.glob("*/meta.json"))
+    if not clips:
+        raise GmvhError(material_dir, "no clip to estimate (did simulate run?)")
+    return clips[0]
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from workbench.cli import main as gmvh
+
+    cfg = get_preset(args.preset, workers=args.workers, seed=args.seed)
+    out: Path = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    state = _load_state(out, cfg)
+    for name, commands in stages(cfg, out):
+        _run_stage(state, out, name, _each(gmvh, commands))
+    _run_stage(state, out, "estimate", lambda: _estimate_all(gmvh, cfg, out))
+    headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
+    export = out / "export"
+    wb = [
+        "workbench",
+        str(out / "run"),
+        "--export",
+        str(export),
+        "--headless",
+        "--save",
+        str(export / "workbench.rrd"),
+    ]
+    _run_stage(state, out, "workbench-export", lambda: _call(gmvh, wb))
+    report = write_report(out, state)
+    print(
+        f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
+        f"\n  figures:    {out / 'run' / 'figures'}\n  workbench:  {out / 'export'}"
+        f"\n  live view:  gmvh workbench {out / 'run'}"
+    )
+    if not headless:
+        return _call(gmvh, ["workbench", str(out / "run")])
+    return 0
+
+
+def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callable[[], None]:
+    def run() -> None:
+        for argv in commands:
+            _call(gmvh, argv)
+
+    return run
+
+
+def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
+    log.info("$ gmvh %s", " ".join(argv))
+    code = gmvh(argv)
+    if code != 0:
+        raise GmvhError(None, f"stage command failed (exit {code}): gmvh {' '.join(argv)}")
+    return code
+
+
+def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Path) -> None:
+    results = {}
+    for name, clip, with_force in estimate_targets(cfg, out):
+        argv = [
+            "estimate",
+            str(out / "run"),
+            "--video",
+            str(clip / "video.mp4"),
+            "--json",
+            "--seed",
+            str(cfg.seed),
+        ]
+        if with_force:
+            argv += ["--force", str(clip / "force.csv")]
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            _call(gmvh, argv)
+        results[name] = {
+            "clip": str(clip),
+            "command": "gmvh " + " ".join(argv),
+            "estimate": json.loads(buf.getvalue()),
+        }
+    atomic_write_json(out / "estimates.json", results)
+
+
+def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
+    path = out / "pipeline.json"
+    state: dict[str, Any] = {"preset": cfg.name, "config": cfg.__dict__, "stages": {}}
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old.get("preset") == cfg.name:
+            state["stages"] = old.get("stages", {})
+    return state
+
+
+def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any]) -> None:
+    t0 = time.perf_counter()
+    fn()
+    seconds = time.perf_counter() - t0
+    entry = state["stages"].setdefault(name, {"seconds_total": 0.0, "runs": 0})
+    entry["runs"] += 1
+    entry["seconds_last"] = round(seconds, 1)
+    entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
+    atomic_write_json(out / "pipeline.json", state)
