@@ -90,3 +90,39 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
     rep = estimate(args.run, cfg)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     return 0
+
+
+def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "analyze", help="property estimation beside controls (PCA, untrained, first step, chance)"
+    )
+    p.add_argument("run", type=Path, help="training run folder RUN")
+    p.add_argument("--seeds", type=int, default=3, help="seeds of every seeded method")
+    p.add_argument("--seed-epochs", type=int, default=0, help="epochs of retrained seeds")
+    p.add_argument("--lomo", action="store_true", help="leave-one-material-out evaluation")
+    p.add_argument("--lomo-clips", type=int, default=10, help="clips per material in LOMO")
+    p.add_argument("--lomo-epochs", type=int, default=10, help="epochs per LOMO run")
+    p.add_argument("--ood-data", type=Path, help="another data set to test the OOD flag on")
+    p.add_argument("--ood-tracks", type=Path, help="tracks folder of --ood-data")
+    p.add_argument("--ood-mode", default="materials", help="OOD threshold: materials | clips")
+    p.set_defaults(func=run_analyze_cmd)
+
+
+def run_analyze_cmd(args: argparse.Namespace) -> int:
+    from gmvh_core.analysis.analyze import PROPERTIES_JSON, PROPERTIES_MD, AnalyzeConfig, analyze
+    from gmvh_core.analysis.calibrate import CalibrationConfig
+
+    cfg = AnalyzeConfig(
+        seeds=args.seeds,
+        seed_epochs=args.seed_epochs,
+        lomo=args.lomo,
+        lomo_clips=args.lomo_clips,
+        lomo_epochs=args.lomo_epochs,
+        ood_data=None if args.ood_data is None else str(args.ood_data),
+        ood_tracks=None if args.ood_tracks is None else str(args.ood_tracks),
+        calibration=CalibrationConfig(ood_mode=args.ood_mode),
+    )
+    analyze(args.run, cfg)
+    print((args.run / PROPERTIES_MD).read_text(encoding="utf-8"))
+    print(f"wrote {args.run / PROPERTIES_JSON} and {args.run / PROPERTIES_MD}")
+    return 0

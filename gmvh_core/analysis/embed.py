@@ -11,7 +11,7 @@ import csv
 import io
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,9 +47,16 @@ class Embedding:
     raw: np.ndarray  # float32 [K, l] encoder output
     force_n: np.ndarray  # [K] mean phase force (N); NaN where not known
     depth_m: np.ndarray  # [K] probe depth (m); NaN where not known
+    x: np.ndarray | None = None  # [K, C, T, R, N] model inputs, kept only when asked for
+
+    def with_raw(self, raw: np.ndarray) -> Embedding:
+        """The same clips with other latents (a control's)."""
+        return replace(self, raw=np.asarray(raw, dtype=np.float32), x=None)
 
 
-def embed_keys(run, keys: list[str], splits: list[str], data=None, tracks=None) -> Embedding:
+def embed_keys(
+    run, keys: list[str], splits: list[str], data=None, tracks=None, keep_x: bool = False
+) -> Embedding:
     """Encode clips `keys` with a TrainedRun (its own data set unless `data` is given)."""
     if not keys:
         raise GmvhError(data or run.path, "no clips to embed")
@@ -59,14 +66,15 @@ def embed_keys(run, keys: list[str], splits: list[str], data=None, tracks=None) 
     dataset = load_dataset(data or run.cfg.data)
     depth = np.array([dataset.clip(k).meta.depth_m or math.nan for k in keys], dtype=float)
     force = ex.force.mean(axis=1) if ex.force.size else np.full(len(keys), math.nan)
-    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth)
+    x = ex.x if keep_x else None
+    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth, x)
 
 
-def embed_run(run) -> Embedding:
+def embed_run(run, keep_x: bool = False) -> Embedding:
     """Every clip of the run's split."""
     part = run.split.part_of()
     keys = sorted(part)
-    return embed_keys(run, keys, [part[k] for k in keys])
+    return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x)
 
 
 def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:

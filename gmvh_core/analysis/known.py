@@ -31,8 +31,8 @@ class Known:
     density_class: dict[str, float] = field(default_factory=dict)  # density class ordinal
 
 
-def from_dataset(dataset: Dataset) -> Known:
-    """Catalog values of the data set's materials (its catalog.toml, else clip meta params)."""
+def material_params(dataset: Dataset) -> dict[str, dict]:
+    """Catalog entry of each material of the data set (catalog.toml, else clip meta params)."""
     params: dict[str, dict] = {}
     if (dataset.root / CATALOG_NAME).is_file():
         from gmvh_core.catalog import load_catalog
@@ -42,6 +42,31 @@ def from_dataset(dataset: Dataset) -> Known:
     for clip in dataset.clips:
         if clip.material not in params and clip.meta.material_params:
             params[clip.material] = clip.meta.material_params
+    return params
+
+
+DENSITY_KEYS = ("name", "label", "density_kg_m3", "density_class", "note", "colour")
+
+
+def density_only_groups(params: dict[str, dict]) -> list[list[str]]:
+    """Groups of >= 2 materials whose entries differ only in density (and name, note, colour)."""
+    groups: dict[str, list[str]] = {}
+    for name, p in params.items():
+        rest = {k: v for k, v in p.items() if k not in DENSITY_KEYS}
+        if "size_mm" not in rest:
+            continue
+        groups.setdefault(repr(sorted(rest.items())), []).append(name)
+    out = []
+    for names in groups.values():
+        dens = {params[n].get("density_kg_m3") for n in names}
+        if len(names) >= 2 and len(dens) == len(names):
+            out.append(sorted(names))
+    return sorted(out)
+
+
+def from_dataset(dataset: Dataset) -> Known:
+    """Catalog values of the data set's materials (its catalog.toml, else clip meta params)."""
+    params = material_params(dataset)
     known = Known()
     for name, p in params.items():
         if p.get("size_mm"):

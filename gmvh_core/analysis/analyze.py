@@ -1,0 +1,224 @@
+"""`gmvh analyze`: every property-estimation result beside its controls, over several seeds.
+
+Methods scored on the same clips and the same calibration rule (evaluate.score_latents):
+`trained` (the run, plus retrained seeds under RUN/seeds/), `pca_tracks` (a), `untrained` (b),
+`first_step_pca` (c) and `chance` (d). Optional: the leave-one-material-out evaluation
+(lomo.py) and an external data set for the OOD flag (e.g. beach sand).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.analysis import controls
+from gmvh_core.analysis.calibrate import CalibrationConfig
+from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
+from gmvh_core.analysis.evaluate import score_latents
+from gmvh_core.analysis.known import Known
+from gmvh_core.analysis.ood import knn_distance
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json
+
+log = logging.getLogger(__name__)
+PROPERTIES_JSON, PROPERTIES_MD = "properties.json", "properties.md"
+METRICS = (
+    "unseen_size_rho",
+    "unseen_density_video_rho",
+    "unseen_density_force_rho",
+    "unseen_force_level_rho",
+    "all_size_rho",
+    "ood_rate_unseen",
+    "ood_rate_seen_heldout",
+)
+
+
+@dataclass
+class AnalyzeConfig:
+    """One `gmvh analyze` call."""
+
+    seeds: int = 3  # seeds of every seeded method (trained, untrained, chance; LOMO runs)
+    seed_epochs: int = 0  # epochs of the retrained seeds of the model (0: the run's own)
+    lomo: bool = False  # run the leave-one-material-out evaluation
+    lomo_clips: int = 10  # clips per material in each LOMO training run
+    lomo_epochs: int = 10  # epochs of each LOMO training run
+    ood_data: str | None = None  # another data set to test the OOD flag on (e.g. beach)
+    ood_tracks: str | None = None  # its tracks folder
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)  # how to calibrate
+
+
+def seed_run(run: Any, seed: int, epochs: int) -> Path:
+    """The run retrained with another seed under RUN/seeds/s<seed>/ (skipped when done)."""
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.train import train_run
+
+    out = run.path / "seeds" / f"s{seed}"
+    if (out / "done.json").is_file():
+        return out
+    cfg = TrainConfig(**{**run.cfg.to_json(), "seed": seed, "epochs": epochs or run.cfg.epochs})
+    resume = (out / "checkpoints" / "last.pt").is_file()
+    log.info("training seed %d into %s", seed, out)
+    train_run(cfg, out, resume=resume)
+    atomic_write_json(out / "done.json", {"seed": seed})
+    return out
+
+
+def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) -> dict[str, list]:
+    """Scores of every method, one entry per seed (deterministic methods: one entry)."""
+    from gmvh_core.learn.run import load_run
+
+    cal = cfg.calibration
+    dim = emb.raw.shape[1]
+    out: dict[str, list] = {"trained": [score_latents(emb, known, cal)]}
+    for s in range(1, cfg.seeds):
+        other = embed_run(load_run(seed_run(run, run.cfg.seed + s, cfg.seed_epochs)))
+        out["trained"].append(score_latents(other, known, cal))
+    out["pca_tracks"] = [score_latents(emb.with_raw(controls.tracks_pca(emb, dim)), known, cal)]
+    out["first_step_pca"] = [
+        score_latents(emb.with_raw(controls.first_step_pca(emb, dim)), known, cal)
+    ]
+    out["untrained"] = [
+        score_latents(emb.with_raw(controls.untrained_encoder(emb, run.cfg, s)), known, cal)
+        for s in range(cfg.seeds)
+    ]
+    out["chance"] = [
+        score_latents(emb.with_raw(controls.chance(emb, dim, s)), known, cal)
+        for s in range(cfg.seeds)
+    ]
+    return out
+
+
+def summarize(per_seed: dict[str, list]) -> dict[str, dict[str, list[float]]]:
+    """method -> metric -> [mean, std, n] over seeds (NaN values left out)."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for method, runs in per_seed.items():
+        out[method] = {}
+        for metric in METRICS:
+            v = np.array([r[metric] for r in runs], dtype=float)
+            v = v[np.isfinite(v)]
+            out[method][metric] = (
+                [float(v.mean()), float(v.std()), len(v)] if len(v) else [math.nan, math.nan, 0]
+            )
+    return out
+
+
+def _centroid_accuracy(z: np.ndarray, mats: np.ndarray) -> float:
+    """Leave-one-clip-out nearest-centroid accuracy among the given clips' materials."""
+    names = sorted(set(mats.tolist()))
+    hits = 0
+    for k in range(len(z)):
+        rest = np.arange(len(z)) != k
+        cents = [z[rest & (mats == n)].mean(axis=0) for n in names]
+        hits += names[int(np.argmin([np.linalg.norm(z[k] - c) for c in cents]))] == mats[k]
+    return hits / len(z)
+
+
+def density_only_report(
+    emb: Embedding, known: Known, groups: list[list[str]], cfg: CalibrationConfig
+) -> list[dict[str, Any]]:
+    """Materials that differ only in density: can the video latent / the force tell them apart?"""
+    from gmvh_core.analysis.calibrate import predict
+    from gmvh_core.analysis.evaluate import force_density, per_material
+
+    cal = calibrate(emb, known, cfg)
+    z = cal.normalize(emb.raw.astype(float))
+    fd = force_density(emb, cal, predict(cal, "size", z))
+    mats = np.asarray(emb.materials)
+    out = []
+    for group in groups:
+        m = np.isin(mats, group)
+        if len({*mats[m].tolist()}) < 2:
+            continue
+        true = {n: known.density_kg_m3[n] for n in group}
+        est = {n: math.exp(v) for n, v in per_material(fd[m], mats[m].tolist()).items()}
+        names = list(true)
+        logs = np.log([true[n] for n in names])
+        force_pick = [names[int(np.argmin(np.abs(logs - v)))] if np.isfinite(v) else ""
+                      for v in fd[m]]  # fmt: skip
+        out.append({
+            "materials": group,
+            "true_density_kg_m3": true,
+            "video_nearest_centroid_accuracy": _centroid_accuracy(z[m], mats[m]),
+            "chance_accuracy": 1.0 / len(group),
+            "force_density_estimate_kg_m3": est,
+            "force_assignment_accuracy": float(np.mean(np.array(force_pick) == mats[m])),
+        })  # fmt: skip
+    return out
+
+
+def external_ood(run: Any, cfg: AnalyzeConfig) -> dict[str, Any] | None:
+    """OOD flag rate per material of another data set (e.g. beach_far / beach_near)."""
+    if cfg.ood_data is None:
+        return None
+    if cfg.ood_tracks is None:
+        raise GmvhError(cfg.ood_data, "--ood-data needs --ood-tracks")
+    from gmvh_core.analysis.estimate import load_calibration
+
+    cal = load_calibration(run.path)
+    ext = embed_external(run, cfg.ood_data, cfg.ood_tracks)
+    z = cal.normalize(ext.raw.astype(float))
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    dist = knn_distance(np.asarray(cal.ref_latents), z, inv, int(cal.config["knn"]))
+    mats = np.asarray(ext.materials)
+    return {
+        "data": str(cfg.ood_data),
+        "threshold": cal.ood_threshold,
+        "flag_rate": {n: float((dist[mats == n] > cal.ood_threshold).mean())
+                      for n in sorted(set(ext.materials))},
+        "median_distance": {n: float(np.median(dist[mats == n])) for n in sorted(set(mats))},
+    }  # fmt: skip
+
+
+def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
+    """Score the run and its controls; write RUN/properties.json and RUN/properties.md."""
+    from gmvh_core.analysis.known import density_only_groups, material_params
+    from gmvh_core.analysis.lomo import run_lomo
+    from gmvh_core.learn.run import load_run
+    from gmvh_core.recording import load_dataset
+
+    if cfg.seeds < 1:
+        raise GmvhError(None, "--seeds must be at least 1")
+    run_dir = Path(run_dir)
+    run = load_run(run_dir)
+    if run.cfg.model != "points":
+        raise GmvhError(run_dir, f"analyze needs a tracked-points run, not {run.cfg.model!r}")
+    emb = embed_run(run, keep_x=True)
+    known = load_known(run.cfg.data, None)
+    if not known.size:
+        raise GmvhError(run.cfg.data, "no known sizes (no catalog and no material params)")
+    per_seed = method_scores(run, emb, known, cfg)
+    groups = density_only_groups(material_params(load_dataset(run.cfg.data)))
+    result = {
+        "run": str(run_dir),
+        "seeds": cfg.seeds,
+        "config": {k: v for k, v in asdict(cfg).items() if k != "calibration"},
+        "calibration": asdict(cfg.calibration),
+        "summary": summarize(per_seed),
+        "per_seed": per_seed,
+        "density_only": density_only_report(emb, known, groups, cfg.calibration),
+        "external_ood": external_ood(run, cfg),
+        "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
+                         cfg.calibration) if cfg.lomo else None,
+    }  # fmt: skip
+    atomic_write_json(run_dir / PROPERTIES_JSON, _clean(result))
+    from gmvh_core.analysis.report import properties_markdown
+    from gmvh_core.io import atomic_write_text
+
+    atomic_write_text(run_dir / PROPERTIES_MD, properties_markdown(result))
+    return result
+
+
+def _clean(obj: Any) -> Any:
+    """NaN -> None, so the JSON is strict."""
+    if isinstance(obj, float):
+        return None if math.isnan(obj) else obj
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    return obj

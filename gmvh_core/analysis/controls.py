@@ -1,0 +1,66 @@
+"""Control latents for the same clips: PCA of the tracks, the untrained encoder, a first-step
+PCA (what one frame of tracks holds) and chance. Each returns [K, l] for the embedding's clips.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gmvh_core.analysis.embed import Embedding
+from gmvh_core.errors import GmvhError
+
+
+def pca_fit_project(train: np.ndarray, allx: np.ndarray, dim: int) -> np.ndarray:
+    """PCA fit on `train` [n, D] (Gram-matrix form, D may be large), project `allx`: [K, dim]."""
+    mean = train.mean(axis=0)
+    xc = (train - mean).astype(np.float64)
+    gram = xc @ xc.T
+    vals, vecs = np.linalg.eigh(gram)
+    top = np.argsort(vals)[::-1][:dim]
+    comps = xc.T @ vecs[:, top] / np.sqrt(np.maximum(vals[top], 1e-12))  # D dim
+    return np.asarray((allx - mean) @ comps, dtype=np.float32)
+
+
+def _train_mask(emb: Embedding) -> np.ndarray:
+    mask = np.asarray(emb.splits) == "train"
+    if mask.sum() < 2:
+        raise GmvhError(None, "controls need at least 2 seen-train clips")
+    return mask
+
+
+def tracks_pca(emb: Embedding, dim: int) -> np.ndarray:
+    """(a) PCA of the whole featurized tracks, no force at all."""
+    if emb.x is None:
+        raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
+    flat = emb.x.reshape(len(emb.x), -1)
+    return pca_fit_project(flat[_train_mask(emb)], flat, dim)
+
+
+def first_step_pca(emb: Embedding, dim: int) -> np.ndarray:
+    """(c) PCA of the tracks' first time step only (what the first frame's grid holds)."""
+    if emb.x is None:
+        raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
+    flat = emb.x[:, :, 0].reshape(len(emb.x), -1)
+    return pca_fit_project(flat[_train_mask(emb)], flat, dim)
+
+
+@torch.no_grad()
+def untrained_encoder(emb: Embedding, cfg, seed: int) -> np.ndarray:
+    """(b) The run's encoder architecture with fresh weights from `seed`, no training."""
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.run import build_model
+
+    if emb.x is None:
+        raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
+    c = TrainConfig(**{**cfg.to_json(), "seed": seed})
+    model = build_model(c).eval()
+    enc = getattr(model, "encode")  # noqa: B009 - ForceModel.encode
+    out = [enc(torch.from_numpy(np.ascontiguousarray(emb.x[i : i + 64]))).numpy()
+           for i in range(0, len(emb.x), 64)]  # fmt: skip
+    return np.concatenate(out).astype(np.float32)
+
+
+def chance(emb: Embedding, dim: int, seed: int) -> np.ndarray:
+    """(d) Random latents: what a score reaches by luck with this many materials."""
+    return np.random.default_rng(seed).normal(size=(len(emb.keys), dim)).astype(np.float32)

@@ -1,0 +1,81 @@
+"""Property-estimation scores of one set of clip latents (the model's or a control's).
+
+Every score calibrates on the seen-train clips only (see calibrate.py) and is evaluated on
+materials the calibration never saw: the unseen materials of the split (`unseen_*`), or each
+material in turn in the leave-one-material-out runs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.analysis.bootstrap import density_from_force
+from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, predict
+from gmvh_core.analysis.embed import Embedding, calibrate
+from gmvh_core.analysis.known import Known
+from gmvh_core.analysis.ood import knn_distance
+from gmvh_core.analysis.stats import spearman
+
+
+def per_material(values: np.ndarray, materials: list[str]) -> dict[str, float]:
+    """Mean of finite per-clip values by material."""
+    mats = np.asarray(materials)
+    out = {}
+    for m in sorted(set(materials)):
+        v = values[(mats == m) & np.isfinite(values)]
+        if len(v):
+            out[m] = float(v.mean())
+    return out
+
+
+def rho_on(pred: dict[str, float], truth: dict[str, float], names: list[str]) -> float:
+    names = [n for n in names if n in pred and n in truth]
+    return spearman(np.array([pred[n] for n in names]), np.array([truth[n] for n in names]))
+
+
+def force_density(emb: Embedding, cal: Calibration, size_pred: np.ndarray) -> np.ndarray:
+    """log density per clip from its force and the video size estimate (NaN where unknown)."""
+    out = np.full(len(emb.keys), math.nan)
+    if cal.force_law is None:
+        return out
+    for k in range(len(out)):
+        d = math.exp(size_pred[k]) if cal.size_kind == "log_mm" else math.nan
+        out[k] = density_from_force(cal.force_law, emb.force_n[k], emb.depth_m[k], d)
+    return out
+
+
+def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[str, Any]:
+    """Calibrate on seen-train, score on the unseen materials: rhos, OOD rates, estimates."""
+    cal = calibrate(emb, known, cfg)
+    z = cal.normalize(emb.raw.astype(float))
+    unseen = sorted({m for m, s in zip(emb.materials, emb.splits, strict=True) if s == "unseen"})
+    size_p, dens_p = predict(cal, "size", z), predict(cal, "density", z)
+    size_m = per_material(size_p, emb.materials)
+    dens_m = per_material(dens_p, emb.materials)
+    force_m = per_material(force_density(emb, cal, size_p), emb.materials)
+    level_m = per_material(np.log(emb.force_n / np.maximum(emb.depth_m, 1e-9) ** 2), emb.materials)
+    true_size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
+    true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    dist = knn_distance(np.asarray(cal.ref_latents), z, inv, cfg.knn)
+    split = np.asarray(emb.splits)
+    return {
+        "unseen_materials": unseen,
+        "unseen_size_rho": rho_on(size_m, true_size, unseen),
+        "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
+        "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
+        "unseen_force_level_rho": rho_on(level_m, true_dens, unseen),
+        "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
+        "ood_rate_unseen": _rate(dist[split == "unseen"] > cal.ood_threshold),
+        "ood_rate_seen_heldout": _rate(dist[np.isin(split, ("val", "test"))] > cal.ood_threshold),
+        "ood_threshold": cal.ood_threshold,
+        "size_estimate_by_material": size_m,
+        "density_force_by_material": force_m,
+    }
+
+
+def _rate(flags: np.ndarray) -> float:
+    return float(flags.mean()) if len(flags) else math.nan

@@ -1,0 +1,122 @@
+"""Leave-one-material-out evaluation: per material and seed, train without it, calibrate on
+the others, estimate its size (video) and density (force + video size), for the model and the
+controls. Each finished (material, seed) is stored under RUN/lomo/<material>/s<seed>/ and
+skipped when run again.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from gmvh_core.analysis import controls
+from gmvh_core.analysis.calibrate import CalibrationConfig, predict
+from gmvh_core.analysis.embed import Embedding, calibrate, embed_run
+from gmvh_core.analysis.evaluate import force_density
+from gmvh_core.analysis.known import Known
+from gmvh_core.analysis.stats import spearman
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, read_json
+
+log = logging.getLogger(__name__)
+RESULT_NAME = "lomo_result.json"
+
+
+def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: CalibrationConfig):
+    cal = calibrate(emb, known, cfg)
+    z = cal.normalize(emb.raw.astype(float))
+    m = np.asarray(emb.materials) == material
+    size = predict(cal, "size", z)
+    fd = force_density(emb, cal, size)
+    dv = predict(cal, "density", z)
+    return {
+        "size": float(np.nanmean(size[m])),
+        "density_video": float(np.nanmean(dv[m])),
+        "density_force": float(np.nanmean(fd[m])) if np.isfinite(fd[m]).any() else math.nan,
+    }
+
+
+def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known: Known,
+             cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
+    """Train without `material` (seed), then estimate it with the model and the controls."""
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.run import load_run
+    from gmvh_core.learn.train import train_run
+
+    out = run.path / "lomo" / material / f"s{seed}"
+    if (out / RESULT_NAME).is_file():
+        return dict(read_json(out / RESULT_NAME))
+    tcfg = TrainConfig(**{**run.cfg.to_json(), "unseen": [material], "seed": seed,
+                          "epochs": epochs, "max_clips_per_material": clips,
+                          "patience": max(1, min(run.cfg.patience, epochs))})  # fmt: skip
+    train_run(tcfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
+    emb = embed_run(load_run(out), keep_x=True)
+    dim = emb.raw.shape[1]
+    latents = {
+        "trained": emb.raw,
+        "pca_tracks": controls.tracks_pca(emb, dim),
+        "first_step_pca": controls.first_step_pca(emb, dim),
+        "untrained": controls.untrained_encoder(emb, tcfg, seed),
+        "chance": controls.chance(emb, dim, seed),
+    }
+    res = {
+        "material": material,
+        "seed": seed,
+        "epochs": epochs,
+        "clips_per_material": clips,
+        "methods": {k: _heldout_estimates(emb.with_raw(v), known, material, cfg)
+                    for k, v in latents.items()},
+    }  # fmt: skip
+    atomic_write_json(out / RESULT_NAME, res)
+    return res
+
+
+def run_lomo(run: Any, known: Known, seeds: int, epochs: int, clips: int,
+             cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
+    """Every material x seed, then Spearman over materials per method and seed."""
+    from gmvh_core.recording import load_dataset
+
+    materials = load_dataset(run.cfg.data).materials
+    if len(materials) < 4:
+        raise GmvhError(run.cfg.data, f"LOMO needs at least 4 materials, got {len(materials)}")
+    tasks = [(m, run.cfg.seed + s) for s in range(seeds) for m in materials]
+    results = [lomo_one(run, m, s, epochs, clips, known, cfg)
+               for m, s in tqdm(tasks, desc="lomo", unit="run")]  # fmt: skip
+    return aggregate(results, known, materials)
+
+
+def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str]) -> dict[str, Any]:
+    """method -> property -> {per_seed rhos, mean, std} over the held-out materials."""
+    true = {
+        "size": {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class,
+        "density_video": {m: math.log(v) for m, v in known.density_kg_m3.items()},
+        "density_force": {m: math.log(v) for m, v in known.density_kg_m3.items()},
+    }
+    seeds = sorted({r["seed"] for r in results})
+    methods = sorted(results[0]["methods"]) if results else []
+    out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {}}
+    for meth in methods:
+        out["methods"][meth] = {}
+        for prop, truth in true.items():
+            rhos = []
+            for s in seeds:
+                est = {r["material"]: r["methods"][meth][prop] for r in results if r["seed"] == s}
+                names = [n for n in materials if n in truth and math.isfinite(est.get(n, math.nan))]
+                rhos.append(spearman(np.array([est[n] for n in names]),
+                                     np.array([truth[n] for n in names])))  # fmt: skip
+            v = np.array([r for r in rhos if math.isfinite(r)])
+            out["methods"][meth][prop] = {
+                "per_seed": rhos,
+                "mean": float(v.mean()) if len(v) else math.nan,
+                "std": float(v.std()) if len(v) else math.nan,
+            }
+    if results:
+        out["epochs"], out["clips_per_material"] = (
+            results[0]["epochs"],
+            results[0]["clips_per_material"],
+        )
+    return out
