@@ -49,6 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--roi", type=_roi, help="tracking ROI X,Y,W,H in source-video pixels")
     p.add_argument("--depth-m", type=float, help="probe depth (m)")
     p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
+    p.add_argument("--first-frame", type=int, default=0, help="first video frame to keep")
+    p.add_argument("--frames", type=int, help="frames to keep from --first-frame (default: all)")
     p.add_argument("--max-side", type=int, default=1280, help="cap on the stored video's side")
     p.add_argument("--overwrite", action="store_true", help="replace an existing clip")
     p.set_defaults(func=run)
@@ -83,6 +85,8 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
         depth_m=args.depth_m,
         speed_mps=args.speed_mps,
         max_side=args.max_side,
+        first_frame=args.first_frame,
+        frames=args.frames,
         overwrite=args.overwrite,
     )
 

@@ -55,6 +55,8 @@ class IngestConfig:
     row: int = 0  # drag (row, 0-based) of a wide GM10-ts file
     mapping: ColumnMapping = field(default_factory=ColumnMapping)  # columns and time unit
     force_offset_s: float = 0.0  # force time (s) of video frame 0
+    first_frame: int = 0  # first video frame to keep (cut a segment, as the paper's 300 frames)
+    frames: int | None = None  # number of frames to keep from first_frame; None: to the end
     tare_s: float = 0.0  # subtract the mean fx, fy of the first tare_s seconds (0: no tare)
     phase_start_s: float | None = None  # phase start (force time axis); None: detect
     phase_end_s: float | None = None  # phase end (force time axis); None: detect
@@ -168,6 +170,17 @@ def clip_id_for(cfg: IngestConfig) -> str:
     return cid
 
 
+def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
+    """The source frames to keep, `first <= i < stop` (None: to the end)."""
+    if cfg.first_frame < 0 or cfg.first_frame >= src.n_frames:
+        raise GmvhError(
+            src.path, f"--first-frame {cfg.first_frame} is outside its {src.n_frames} frames"
+        )
+    if cfg.frames is not None and cfg.frames < 1:
+        raise GmvhError(None, "--frames must be at least 1")
+    return cfg.first_frame, None if cfg.frames is None else cfg.first_frame + cfg.frames
+
+
 def _check_args(cfg: IngestConfig) -> None:
     if cfg.entry_edge not in EDGES:
         raise GmvhError(None, f"--entry-edge must be one of {', '.join(EDGES)}")
@@ -206,12 +219,18 @@ def build_meta(
         n_frames=n,
         phase_start_s=0.0,
         phase_end_s=0.0,
-        video_start_s=cfg.force_offset_s,
+        video_start_s=cfg.force_offset_s + cfg.first_frame / src.fps,
         depth_m=cfg.depth_m,
         speed_mps=cfg.speed_mps,
         entry_edge=cfg.entry_edge,
         roi_px=roi,
-        extra={"ingest": {"video": video_note, "roi_source_px": cfg.roi}},
+        extra={
+            "ingest": {
+                "video": video_note,
+                "roi_source_px": cfg.roi,
+                "source_frames": [cfg.first_frame, cfg.first_frame + n],
+            }
+        },
     )
 
 
@@ -230,11 +249,15 @@ def ingest(cfg: IngestConfig) -> Clip:
     if cfg.roi is not None:
         scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode
     force, force_note = load_force(cfg)
-    t0 = cfg.force_offset_s
+    span = segment(cfg, src)
+    t0 = cfg.force_offset_s + span[0] / src.fps
     if force is not None and cfg.force is not None:
-        check_coverage(force, cfg.force, t0, t0 + (src.n_frames - 1) / src.fps)
+        n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
+        check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
-        video, n, dev = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1])
+        video, n, dev = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1], span)
+        if n == 0:
+            raise GmvhError(src.path, f"no frames from --first-frame {span[0]}")
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)

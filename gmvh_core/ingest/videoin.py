@@ -107,32 +107,34 @@ def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list
     return [x, y, w, h]
 
 
-def _frames(src: SourceVideo, width: int, height: int, times: list[float]) -> Iterator[np.ndarray]:
-    """Decoded RGB frames, turned upright and scaled to (about) width x height: H x W x 3.
+def _decode(src: SourceVideo, span: tuple[int, int | None]) -> Iterator[av.VideoFrame]:
+    """The decoded frames `span[0] <= i < span[1]` (None: to the end)."""
+    first, stop = span
+    with av.open(str(src.path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for i, frame in enumerate(container.decode(stream)):
+            if stop is not None and i >= stop:
+                break
+            if i >= first:
+                yield frame
 
-    Appends each frame's presentation time (s) to `times`.
+
+def _frames(
+    src: SourceVideo, width: int, height: int, span: tuple[int, int | None], times: list[float]
+) -> Iterator[np.ndarray]:
+    """Decoded RGB frames of `span`, turned upright and scaled to (about) width x height.
+
+    H x W x 3 uint8 each; appends each frame's presentation time (s) to `times`.
     """
     turns = {0: 0, 90: 1, 180: 2, 270: 3}[src.rotation]  # np.rot90 turns counterclockwise
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
     dec_w, dec_h = (height, width) if turns % 2 else (width, height)
-    with av.open(str(src.path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        for frame in container.decode(stream):
-            times.append(float(frame.time) if frame.time is not None else float("nan"))
-            img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
-            yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
-
-
-def _frame_times(src: SourceVideo) -> list[float]:
-    """Decode the whole video (no conversion): each frame's presentation time (s)."""
-    with av.open(str(src.path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        return [
-            float(f.time) if f.time is not None else float("nan") for f in container.decode(stream)
-        ]
+    for frame in _decode(src, span):
+        times.append(float(frame.time) if frame.time is not None else float("nan"))
+        img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
+        yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
 
 
 def timing_deviation(times: list[float], fps: float) -> float:
@@ -143,21 +145,27 @@ def timing_deviation(times: list[float], fps: float) -> float:
     return float(np.max(np.abs((t - t[0]) - np.arange(len(t)) / fps)))
 
 
-def convert_video(src: SourceVideo, dest: Path, width: int, height: int) -> tuple[Path, int, float]:
+def convert_video(
+    src: SourceVideo, dest: Path, width: int, height: int, span: tuple[int, int | None] = (0, None)
+) -> tuple[Path, int, float]:
     """The H.264 MP4 to store (the source, or a transcode at `dest`), its frame count, and the
     largest deviation (s) of its frame times from the constant rate the clip assumes."""
     times: list[float] = []
     try:
-        if can_copy(src, width, height):
+        if can_copy(src, width, height) and span == (0, None):
             log.info("%s is H.264 yuv420p MP4 without B-frames: copied as is", src.path)
-            path, times = src.path, _frame_times(src)
+            times = [
+                float(f.time) if f.time is not None else float("nan") for f in _decode(src, span)
+            ]
+            path = src.path
         else:
             log.info(
                 "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
                 src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
             )  # fmt: skip
-            frames = _frames(src, width, height, times)
-            with tqdm(frames, total=src.n_frames, desc="transcode", unit="frame") as bar:
+            frames = _frames(src, width, height, span, times)
+            total = min(src.n_frames, span[1] or src.n_frames) - span[0]
+            with tqdm(frames, total=total, desc="transcode", unit="frame") as bar:
                 write_video(dest, bar, src.fps)
             path = dest
     except av.error.FFmpegError as exc:

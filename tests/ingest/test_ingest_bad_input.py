@@ -127,6 +127,11 @@ def case_no_phase_in_force(tmp, a):
     return a["force"], "cannot detect the constant-velocity phase"
 
 
+def case_first_frame_out_of_range(tmp, a):
+    a["extra"] = ["--first-frame", "60"]
+    return a["video"], "--first-frame 60 is outside its 60 frames"
+
+
 def case_phase_outside_video(tmp, a):
     a["extra"] = ["--phase-start-s", "5", "--phase-end-s", "6"]
     return a["video"], "does not overlap the video"

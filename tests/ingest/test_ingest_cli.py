@@ -237,3 +237,23 @@ def test_data_catalog_governs(tmp_path, mp4, catalog, capsys) -> None:
     assert main([*argv, "--out", str(tmp_path / "DATA")]) == 2
     err = capsys.readouterr().err
     assert "DATA/catalog.toml" in err and "unknown material 'millet'" in err
+
+
+def test_segment_cut(tmp_path, mp4, force_csv, catalog) -> None:
+    """--first-frame/--frames cut a segment: frame 0 of the clip is source frame 15 at 0.5 s."""
+    args = ["--video", mp4, "--force", force_csv, "--catalog", catalog]
+    rc, out = run(tmp_path, *args, "--first-frame", "15", "--frames", "30")
+    assert rc == 0
+    clip = load_clip(out / "sand" / "drag", check_video=True)
+    m = clip.meta
+    assert (m.n_frames, m.video_start_s) == (30, pytest.approx(0.5))
+    assert m.extra["ingest"]["source_frames"] == [15, 45]
+    force = clip.load_force()
+    assert force.t_s[0] == pytest.approx(0.5) and force.t_s[-1] == pytest.approx(
+        0.5 + 29 / 30, abs=0.01
+    )
+    assert m.phase_start_s == pytest.approx(0.5) and 1.35 <= m.phase_end_s <= 1.55
+    got = read_frames(clip.video_path, 0, 1)[0].astype(float)
+    want = read_frames(mp4, 15, 16)[0].astype(float)
+    other = read_frames(mp4, 16, 17)[0].astype(float)
+    assert np.abs(got - want).mean() < np.abs(got - other).mean()
