@@ -1,0 +1,158 @@
+"""The material catalog: TOML presets of granular materials that the simulator draws.
+
+A catalog file holds one `[materials.<name>]` table per material with the fields of
+`Material`. Users extend it by copying a shipped catalog (`gmvh materials --json`, or
+`gmvh_core/catalogs/gm15.toml`) and passing `--catalog FILE`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import MISSING, asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+CATALOG_DIR = Path(__file__).resolve().parent / "catalogs"
+SHAPES = ("round", "polygon")
+SIZE_CLASSES = ("small", "medium", "large")
+DENSITY_CLASSES = ("light", "medium", "heavy")
+
+
+@dataclass(frozen=True)
+class Material:
+    """One granular material. Units are in the field names; `note` explains choices."""
+
+    name: str  # catalog key, also the data folder name (snake_case)
+    label: str  # human name
+    size_mm: float  # TRUE mean particle size (diameter, mm) of the real material
+    sim_radius_mm: float  # simulated mean grain radius (mm); fine grains are coarse-grained
+    size_rel_std: float  # relative standard deviation of the simulated radius
+    shape: str  # "round" (disk) or "polygon"
+    n_vertices: int  # polygon corners (ignored for round grains)
+    aspect: float  # length / width of a grain (1 = isotropic)
+    density_kg_m3: float  # bulk density (mass of a container volume / volume), kg/m^3
+    friction: float  # Coulomb friction coefficient grain-grain and grain-probe
+    restitution: float  # coefficient of restitution (0 = no bounce)
+    cohesion: float  # tensile strength of grain-grain bonds, kPa (0 = cohesionless)
+    colour: tuple[int, int, int]  # mean RGB colour, 0..255
+    colour_var: float  # relative per-grain colour variation, 0..1
+    texture: float  # contrast of the grain-fixed texture (spots, stripes), 0..1
+    size_class: str  # small | medium | large (by hand, as in GM15-VF)
+    density_class: str  # light | medium | heavy
+    note: str = ""  # free text: coarse-graining, what a field stands for, caveats
+    adhesion: float = 0.0  # extra grain-probe friction coefficient (oil film, moisture)
+    sheen: float = 0.0  # strength of a specular highlight fixed to the light, 0..1
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["colour"] = list(self.colour)
+        return d
+
+
+@dataclass
+class Catalog:
+    """A loaded catalog: its file, its exact text (copied into data sets) and its materials."""
+
+    path: Path
+    text: str
+    materials: dict[str, Material]
+
+    def __getitem__(self, name: str) -> Material:
+        try:
+            return self.materials[name]
+        except KeyError:
+            known = ", ".join(self.names())
+            raise GmvhError(self.path, f"unknown material {name!r} (known: {known})") from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.materials
+
+    def names(self) -> list[str]:
+        return list(self.materials)
+
+
+def shipped_catalog_path(name: str = "gm15") -> Path:
+    """Path of a catalog shipped with gmvh: "gm15" or "controlled"."""
+    path = CATALOG_DIR / f"{name}.toml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in CATALOG_DIR.glob("*.toml")))
+        raise GmvhError(path, f"no shipped catalog {name!r} (shipped: {known})")
+    return path
+
+
+def load_catalog(path: str | Path | None = None) -> Catalog:
+    """Read and validate a catalog file (None: the shipped gm15 catalog)."""
+    path = Path(path) if path is not None else shipped_catalog_path("gm15")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise GmvhError(path, "catalog file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise GmvhError(path, f"unreadable catalog ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise GmvhError(path, f"not valid TOML ({exc})") from None
+    table = data.get("materials")
+    if not isinstance(table, dict) or not table:
+        raise GmvhError(path, "no [materials.<name>] tables")
+    materials = {name: _parse_material(name, entry, path) for name, entry in table.items()}
+    return Catalog(path=path, text=text, materials=materials)
+
+
+def _parse_material(name: str, entry: Any, path: Path) -> Material:
+    where = f"materials.{name}"
+    if not isinstance(entry, dict):
+        raise GmvhError(path, f"{where} must be a table")
+    if not name.replace("_", "").isalnum() or name.lower() != name:
+        raise GmvhError(path, f"{where}: name must be snake_case letters, digits and _")
+    known = {f.name for f in fields(Material)} - {"name"}
+    unknown = sorted(entry.keys() - known)
+    if unknown:
+        raise GmvhError(path, f"{where}: unknown field(s) {', '.join(unknown)}")
+    required = {f.name for f in fields(Material) if f.default is MISSING} - {"name"}
+    missing = sorted(required - entry.keys())
+    if missing:
+        raise GmvhError(path, f"{where}: missing field(s) {', '.join(missing)}")
+    values: dict[str, Any] = {"name": name}
+    for f in fields(Material):
+        if f.name == "name" or f.name not in entry:
+            continue
+        values[f.name] = _check_field(f.name, entry[f.name], f"{where}.{f.name}", path)
+    return Material(**values)
+
+
+_POSITIVE = {"size_mm", "sim_radius_mm", "density_kg_m3", "aspect"}
+_UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen"}
+_NONNEG = {"friction", "cohesion", "adhesion"}
+_CHOICES = {"shape": SHAPES, "size_class": SIZE_CLASSES, "density_class": DENSITY_CLASSES}
+
+
+def _check_field(name: str, value: Any, where: str, path: Path) -> Any:
+    if name in ("label", "note") or name in _CHOICES:
+        if not isinstance(value, str):
+            raise GmvhError(path, f"{where} must be a string")
+        if name in _CHOICES and value not in _CHOICES[name]:
+            raise GmvhError(path, f"{where} must be one of {', '.join(_CHOICES[name])}")
+        return value
+    if name == "colour":
+        ok = isinstance(value, list) and len(value) == 3
+        if not ok or not all(isinstance(c, int) and 0 <= c <= 255 for c in value):
+            raise GmvhError(path, f"{where} must be [r, g, b] with integers 0..255")
+        return (value[0], value[1], value[2])
+    if name == "n_vertices":
+        if not isinstance(value, int) or isinstance(value, bool) or not 3 <= value <= 12:
+            raise GmvhError(path, f"{where} must be an integer 3..12")
+        return value
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise GmvhError(path, f"{where} must be a number")
+    v = float(value)
+    if name in _POSITIVE and not v > 0:
+        raise GmvhError(path, f"{where} must be > 0")
+    if name in _UNIT and not 0 <= v <= 1:
+        raise GmvhError(path, f"{where} must be in 0..1")
+    if name in _NONNEG and not v >= 0:
+        raise GmvhError(path, f"{where} must be >= 0")
+    return v

@@ -1,0 +1,257 @@
+"""A settled bed of grains: generate grain outlines, pour them into a box, let them settle.
+
+Units: mm, s, kg (so a force in the engine is in mN). World y points up. A settled bed is
+kept as arrays (`Bed`) and rebuilt into a fresh pymunk space for every clip: settling costs
+more than a drag, so `settled_bed` caches it per (material, geometry, bed seed) in-process.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+import pymunk.batch
+
+from gmvh_core.catalog import Material
+from gmvh_core.sim.config import SimConfig
+
+log = logging.getLogger(__name__)
+GRAVITY_MM_S2 = 9810.0
+N_OUTLINE = 24  # vertices per stored grain outline (disks as a 24-gon)
+WALL = 2.0  # wall segment radius, mm
+
+
+@dataclass
+class Bed:
+    """A settled bed. G grains; outlines are grain-local (mm, y up) at angle 0."""
+
+    radius: np.ndarray  # float64 [G] bounding radius, mm
+    area: np.ndarray  # float64 [G] grain area, mm^2
+    outline: np.ndarray  # float64 [G, V, 2] convex outline, mm (disks: 24-gon)
+    is_disk: np.ndarray  # bool [G]
+    xy: np.ndarray  # float64 [G, 2] settled centres, mm
+    angle: np.ndarray  # float64 [G] settled angles, rad (counter-clockwise, y up)
+    length_mm: float  # inner length of the box
+    surface_mm: float  # bed surface height above the floor (median of the top profile)
+    settle_wall_s: float  # seconds spent settling
+
+
+def bed_length_mm(cfg: SimConfig) -> float:
+    return cfg.bed_behind_mm + cfg.start_jitter_mm + cfg.travel_mm + cfg.bed_ahead_mm
+
+
+def bed_height_mm(cfg: SimConfig) -> float:
+    return cfg.depth_mm + cfg.below_tip_mm
+
+
+def grain_radius_mm(material: Material, cfg: SimConfig) -> float:
+    return max(material.sim_radius_mm, cfg.min_radius_mm)
+
+
+def make_outlines(
+    material: Material, n: int, r_mean: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area-equivalent radii [n] and convex outlines [n, V, 2] (mm, grain-local, angle 0)."""
+    r = r_mean * np.clip(1 + material.size_rel_std * rng.standard_normal(n), 0.55, 1.6)
+    disk = material.shape == "round" and material.aspect <= 1.1
+    nv = N_OUTLINE if material.shape == "round" else material.n_vertices
+    base = np.linspace(0, 2 * np.pi, nv, endpoint=False)
+    phi = base[None, :] + (0 if disk else 0.25 * (2 * np.pi / nv)) * rng.uniform(-1, 1, (n, nv))
+    rad = np.ones((n, nv)) if material.shape == "round" else rng.uniform(0.85, 1.15, (n, nv))
+    sx, sy = math.sqrt(material.aspect), 1 / math.sqrt(material.aspect)
+    pts = np.stack([rad * np.cos(phi) * sx, rad * np.sin(phi) * sy], axis=-1)
+    unit_area = 0.5 * np.abs(
+        np.sum(
+            pts[..., 0] * np.roll(pts[..., 1], -1, 1) - np.roll(pts[..., 0], -1, 1) * pts[..., 1], 1
+        )
+    )
+    pts *= (r / np.sqrt(unit_area / np.pi))[:, None, None]
+    return r, pts
+
+
+def _pad_outline(verts: list[tuple[float, float]]) -> np.ndarray:
+    v = np.asarray(verts, dtype=np.float64)
+    if len(v) < N_OUTLINE:
+        v = np.concatenate([v, np.repeat(v[-1:], N_OUTLINE - len(v), 0)])
+    return v[:N_OUTLINE]
+
+
+def new_space(cfg: SimConfig, r_mean: float, r_max: float, n: int) -> pymunk.Space:
+    space = pymunk.Space()
+    space.use_spatial_hash(4.4 * r_max, 4 * n + 64)
+    space.gravity = (0.0, -GRAVITY_MM_S2)
+    space.iterations = cfg.iterations
+    space.collision_slop = 0.03 * r_mean
+    space.solver_mode = pymunk.SolverMode.AUTO
+    return space
+
+
+def add_box(space: pymunk.Space, length: float, height: float, material: Material) -> None:
+    """Floor and two side walls (static segments), friction as the grains'."""
+    pts = [((0, 0), (length, 0)), ((0, 0), (0, 4 * height)), ((length, 0), (length, 4 * height))]
+    for a, b in pts:
+        seg = pymunk.Segment(space.static_body, a, b, WALL)
+        seg.friction = math.sqrt(material.friction)
+        seg.elasticity = math.sqrt(material.restitution)
+        space.add(seg)
+
+
+def add_grain(
+    space: pymunk.Space,
+    material: Material,
+    cfg: SimConfig,
+    outline: np.ndarray,
+    disk: bool,
+    radius: float,
+    xy: tuple[float, float],
+    angle: float,
+) -> tuple[pymunk.Body, pymunk.Shape]:
+    rho = material.density_kg_m3 / cfg.packing * 1e-6 * cfg.slab_mm * 1e-3  # kg per mm^2
+    if disk:
+        mass = rho * math.pi * radius**2
+        body = pymunk.Body(mass, pymunk.moment_for_circle(mass, 0, radius))
+        shape: pymunk.Shape = pymunk.Circle(body, radius)
+    else:
+        verts = [tuple(p) for p in outline]
+        shape_tmp = pymunk.Poly(None, verts)
+        mass = rho * shape_tmp.area
+        body = pymunk.Body(mass, pymunk.moment_for_poly(mass, verts))
+        shape = pymunk.Poly(body, verts)
+    body.position = xy
+    body.angle = angle
+    shape.friction = math.sqrt(material.friction)
+    shape.elasticity = math.sqrt(material.restitution)
+    space.add(body, shape)
+    return body, shape
+
+
+def _pour_positions(
+    length: float,
+    height: float,
+    r_mean: float,
+    r_max: float,
+    n_target: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    s = 2.05 * r_max
+    nx = max(int((length - 2 * WALL) // s), 1)
+    rows = math.ceil(n_target / nx)
+    x = WALL + s / 2 + s * np.arange(nx)
+    y = WALL + s / 2 + s * np.arange(rows)
+    xx, yy = np.meshgrid(x, y)
+    xy = np.stack([xx.ravel(), yy.ravel()], 1)[:n_target]
+    return xy + rng.uniform(-0.02, 0.02, xy.shape) * s
+
+
+def surface_height(xy: np.ndarray, radius: np.ndarray, x0: float, x1: float, col: float) -> float:
+    """Median over columns of width `col` in [x0, x1] of the highest grain top."""
+    tops = []
+    for a in np.arange(x0, x1, col):
+        m = (xy[:, 0] >= a) & (xy[:, 0] < a + col)
+        if m.any():
+            tops.append(float(np.max(xy[m, 1] + radius[m])))
+    return float(np.median(tops)) if tops else 0.0
+
+
+def body_state(space: pymunk.Space, ids: np.ndarray, buf: pymunk.batch.Buffer) -> np.ndarray:
+    """[G, 5] x, y, angle, vx, vy of the bodies with `ids` (pymunk body ids), in that order."""
+    buf.clear()
+    fields = (
+        pymunk.batch.BodyFields.BODY_ID
+        | pymunk.batch.BodyFields.POSITION
+        | pymunk.batch.BodyFields.ANGLE
+        | pymunk.batch.BodyFields.VELOCITY
+    )
+    pymunk.batch.get_space_bodies(space, fields, buf)
+    got_ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
+    layout = pymunk.batch.get_body_layout(fields)
+    vals = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, layout.float_stride)
+    order = np.argsort(got_ids)
+    idx = order[np.searchsorted(got_ids, ids, sorter=order)]
+    p, a, v = (layout[f][0] for f in (fields.POSITION, fields.ANGLE, fields.VELOCITY))
+    return vals[idx][:, [p, p + 1, a, v, v + 1]]
+
+
+def pour_and_settle(material: Material, cfg: SimConfig, seed: int) -> Bed:
+    """Pour a bed of `material` into the box for `cfg` and let it come to rest."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    length, height = bed_length_mm(cfg), bed_height_mm(cfg)
+    r_mean = grain_radius_mm(material, cfg)
+    n = max(int(length * height * 0.8 / (math.pi * r_mean**2)), 8)
+    radius, outline = make_outlines(material, n, r_mean, rng)
+    bound = np.linalg.norm(outline, axis=-1).max(1)
+    disk = material.shape == "round" and material.aspect <= 1.1
+    pos = _pour_positions(length, height, r_mean, float(bound.max()), n, rng)
+    angles = rng.uniform(0, 2 * np.pi, n)
+    space = new_space(cfg, r_mean, float(bound.max()), n)
+    space.damping = 0.3
+    add_box(space, length, height, material)
+    bodies, outlines = [], []
+    for i in range(n):
+        body, shape = add_grain(
+            space, material, cfg, outline[i], disk, radius[i], tuple(pos[i]), angles[i]
+        )
+        bodies.append(body)
+        if disk:
+            outlines.append(_pad_outline([tuple(p) for p in outline[i]]))
+        else:
+            outlines.append(_pad_outline([tuple(v) for v in shape.get_vertices()]))
+    ids = np.array([b.id for b in bodies], dtype=np.uintp)
+    buf = pymunk.batch.Buffer()
+    steps = int(cfg.settle_s / cfg.dt)
+    for k in range(steps):
+        space.step(cfg.dt)
+        if k % 100 == 99 and k > steps // 3:
+            st = body_state(space, ids, buf)
+            if np.abs(st[:, 3:5]).max() < 2.0:
+                break
+    st = body_state(space, ids, buf)
+    outl = np.stack(outlines)
+    area = np.array([_poly_area(o) for o in outl]) if not disk else math.pi * radius**2
+    bed = Bed(
+        radius=bound if not disk else radius,
+        area=np.asarray(area, dtype=np.float64),
+        outline=outl,
+        is_disk=np.full(n, disk),
+        xy=st[:, :2].copy(),
+        angle=st[:, 2].copy(),
+        length_mm=length,
+        surface_mm=surface_height(st[:, :2], bound, 10, length - 10, 4 * r_mean),
+        settle_wall_s=time.perf_counter() - t0,
+    )
+    log.debug("settled %d grains of %s in %.2f s", n, material.name, bed.settle_wall_s)
+    return bed
+
+
+def _poly_area(v: np.ndarray) -> float:
+    x, y = v[:, 0], v[:, 1]
+    return float(0.5 * abs(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+
+
+_CACHE: dict[tuple[object, ...], Bed] = {}
+
+
+def settled_bed(material: Material, cfg: SimConfig, bed_seed: int) -> Bed:
+    """A settled bed, computed once per process for each (material, geometry, seed)."""
+    key = (
+        material,
+        bed_length_mm(cfg),
+        bed_height_mm(cfg),
+        cfg.min_radius_mm,
+        cfg.dt,
+        cfg.iterations,
+        cfg.settle_s,
+        cfg.packing,
+        cfg.slab_mm,
+        bed_seed,
+    )
+    if key not in _CACHE:
+        if len(_CACHE) > 8:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = pour_and_settle(material, cfg, bed_seed)
+    return _CACHE[key]

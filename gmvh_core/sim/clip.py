@@ -1,0 +1,202 @@
+"""Simulate clips and data sets: physics, rendering, force sensor, then `write_clip`."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.catalog import Catalog, Material, load_catalog
+from gmvh_core.errors import GmvhError
+from gmvh_core.parallel import map_tasks
+from gmvh_core.recording import ClipMeta, Force, clip_exists, init_dataset, write_clip
+from gmvh_core.sim.bed import settled_bed
+from gmvh_core.sim.config import SimConfig
+from gmvh_core.sim.drag import DragResult, run_drag
+from gmvh_core.sim.render import iter_video, make_camera, make_look, make_truth
+
+log = logging.getLogger(__name__)
+FORCE_CONVENTION = "force of the probe on the grains; x along the drag, y up (N)"
+
+
+def derive_seed(seed: int, *parts: object) -> int:
+    """A stable 63-bit seed from a base seed and labels (not Python's salted hash())."""
+    text = ":".join([str(int(seed)), *(str(p) for p in parts)])
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
+
+
+def default_roi(cfg: SimConfig) -> list[int]:
+    """ROI in front of the probe: from a little above the surface down to the probe tip."""
+    x = int(round(cfg.probe_px_x + cfg.probe_thick_mm / 2 * cfg.px_per_mm + 4))
+    y = int(round(cfg.surface_px_y - cfg.roi_above_px))
+    h = int(round(cfg.depth_mm * cfg.px_per_mm + cfg.roi_above_px))
+    w = min(cfg.roi_w_px, cfg.width - x)
+    return [x, max(y, 0), w, min(h, cfg.height - max(y, 0))]
+
+
+def sensor_force(drag: DragResult, cfg: SimConfig, rng: np.random.Generator) -> Force:
+    """The drag force as an F/T sensor records it: binned, with noise and an offset."""
+    n = int(np.floor(cfg.duration_s * cfg.force_hz))
+    t = (np.arange(n) + 0.5) / cfg.force_hz
+    f = -drag.force_n(t, 1.0 / cfg.force_hz)  # the probe pushes the grains
+    mag = np.hypot(f[:, 0], f[:, 1])[:, None]
+    noise = rng.standard_normal((n, 2)) * (cfg.force_noise_n + cfg.force_rel_noise * mag)
+    f = f + noise + rng.normal(0, cfg.force_offset_n, 2)
+    return Force(t_s=t, fx_n=f[:, 0], fy_n=f[:, 1])
+
+
+def simulate_clip(
+    material: Material,
+    config: SimConfig,
+    seed: int,
+    clip_id: str,
+    out_root: str | Path,
+    bed_seed: int | None = None,
+) -> Path:
+    """Simulate one drag of `material` and write it as `out_root/<material>/<clip_id>/`."""
+    config.validate()
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    bed = settled_bed(material, config, derive_seed(seed, "bed") if bed_seed is None else bed_seed)
+    t_bed = time.perf_counter() - t0
+    start_x = config.bed_behind_mm + rng.uniform(0, config.start_jitter_mm)
+    drag = run_drag(bed, material, config, start_x)
+    cam = make_camera(drag, config)
+    truth = make_truth(drag, bed, cam, config)
+    look = make_look(material, truth, config, rng)
+    force = sensor_force(drag, config, rng)
+    meta = _meta(material, config, seed, clip_id, bed, drag, truth)
+    t1 = time.perf_counter()
+    clip = write_clip(out_root, meta, iter_video(look, truth, config), force, truth, crf=config.crf)
+    meta.extra["timings_s"] = {
+        "bed": round(t_bed, 3),
+        "settle_of_this_bed": round(bed.settle_wall_s, 3),
+        **{k: round(v, 3) for k, v in drag.timings.items()},
+        "render_encode": round(time.perf_counter() - t1, 3),
+    }
+    from gmvh_core.io import atomic_write_json
+
+    atomic_write_json(clip.path / "meta.json", meta.to_json())
+    return clip.path
+
+
+def _meta(
+    material: Material,
+    cfg: SimConfig,
+    seed: int,
+    clip_id: str,
+    bed: Any,
+    drag: DragResult,
+    truth: dict[str, np.ndarray],
+) -> ClipMeta:
+    return ClipMeta(
+        clip_id=clip_id,
+        material=material.name,
+        source="synthetic",
+        fps=cfg.fps,
+        width=cfg.width,
+        height=cfg.height,
+        n_frames=cfg.frames,
+        phase_start_s=cfg.ramp_s,
+        phase_end_s=(cfg.frames - 1) / cfg.fps,
+        video_start_s=0.0,
+        depth_m=cfg.depth_mm / 1000.0,
+        speed_mps=cfg.speed_mps,
+        sim_speed_mps=cfg.sim_speed_mps,
+        seed=int(seed),
+        entry_edge="right",
+        roi_px=default_roi(cfg),
+        px_per_m=cfg.px_per_mm * 1000.0,
+        material_params=material.to_dict(),
+        extra={
+            "n_grains": int(len(bed.radius)),
+            "n_grains_truth": int(truth["grain_xy"].shape[1]),
+            "bonds_start": drag.bonds_start,
+            "bonds_end": drag.bonds_end,
+            "force_convention": FORCE_CONVENTION,
+            "sim_config": cfg.to_dict(),
+        },
+    )
+
+
+@dataclass(frozen=True)
+class ClipTask:
+    """One clip to simulate (picklable: goes to a worker process or a Ray task)."""
+
+    material: Material  # what to simulate
+    config: SimConfig  # how
+    seed: int  # per-clip seed
+    bed_seed: int  # seed of the settled bed (shared by several clips)
+    clip_id: str  # folder name
+    out_root: str  # data set folder
+
+
+def run_task(task: ClipTask) -> str:
+    """Simulate one task's clip (skipping it if it is already complete)."""
+    if clip_exists(task.out_root, task.material.name, task.clip_id):
+        return str(Path(task.out_root) / task.material.name / task.clip_id)
+    path = simulate_clip(
+        task.material, task.config, task.seed, task.clip_id, task.out_root, bed_seed=task.bed_seed
+    )
+    return str(path)
+
+
+def plan_dataset(
+    out: str | Path,
+    catalog: Catalog,
+    materials: list[str] | None,
+    clips_per_material: int,
+    seed: int,
+    config: SimConfig,
+) -> list[ClipTask]:
+    """Every clip of the data set, in order; seeds derive from (seed, material, index)."""
+    names = materials or catalog.names()
+    tasks = []
+    for name in names:
+        mat = catalog[name]
+        for i in range(clips_per_material):
+            tasks.append(
+                ClipTask(
+                    material=mat,
+                    config=config,
+                    seed=derive_seed(seed, name, i),
+                    bed_seed=derive_seed(seed, name, "bed", i % max(config.beds_per_material, 1)),
+                    clip_id=f"c{i:03d}",
+                    out_root=str(out),
+                )
+            )
+    return tasks
+
+
+def simulate_dataset(
+    out: str | Path,
+    catalog: Catalog | str | Path | None = None,
+    materials: list[str] | None = None,
+    clips_per_material: int = 1,
+    seed: int = 0,
+    config: SimConfig | None = None,
+    workers: int = 1,
+    executor: str = "process",
+) -> list[Path]:
+    """Simulate `clips_per_material` clips of each material into `out`; skip finished clips."""
+    cat = catalog if isinstance(catalog, Catalog) else load_catalog(catalog)
+    cfg = config or SimConfig()
+    cfg.validate()
+    if clips_per_material < 1:
+        raise GmvhError(None, "clips per material must be >= 1")
+    tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
+    init_dataset(out, cat.text)
+    todo = [t for t in tasks if not clip_exists(t.out_root, t.material.name, t.clip_id)]
+    log.info(
+        "%d clips planned, %d already there, %d to simulate",
+        len(tasks),
+        len(tasks) - len(todo),
+        len(todo),
+    )
+    map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+    return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]

@@ -1,0 +1,120 @@
+"""Simulator configuration: one dataclass, named presets."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Probe-drag simulation and rendering settings (lengths in mm unless named otherwise)."""
+
+    frames: int = 300  # video frames
+    fps: float = 30.0  # video frame rate (represented time)
+    width: int = 640  # image width, px
+    height: int = 480  # image height, px
+    px_per_mm: float = 4.0  # image scale
+    depth_cm: float = 6.0  # probe tip depth below the bed surface
+    speed_mps: float = 0.015  # drag speed the clip stands for
+    sim_speed_mps: float = 0.1  # drag speed actually simulated (quasi-static stand-in)
+    ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
+    dt: float = 0.001  # physics time step, s (simulated time)
+    iterations: int = 10  # solver iterations per step
+    settle_s: float = 1.2  # simulated time to settle a freshly poured bed
+    insert_settle_s: float = 0.08  # simulated time to relax after inserting the probe
+    min_radius_mm: float = 0.0  # floor on grain radius (coarse-grain further for speed)
+    bed_behind_mm: float = 40.0  # bed length behind the probe's start position
+    bed_ahead_mm: float = 140.0  # bed length ahead of the probe's final position
+    below_tip_mm: float = 20.0  # bed depth below the probe tip
+    active_ahead_depths: float = 2.0  # simulate grains up to this many depths ahead of the probe
+    active_margin_mm: float = 20.0  # ... plus this margin (grains beyond rest, frozen)
+    bond_check_every: int = 2  # steps between checks of cohesive bonds for breaking
+    slab_mm: float = 20.0  # out-of-plane thickness the 2-D slice stands for (probe width)
+    packing: float = 0.82  # bulk / grain density (2-D packing fraction)
+    probe_thick_mm: float = 4.0  # probe plate thickness
+    probe_px_x: float = 100.0  # probe centre x in the image, px
+    surface_px_y: float = 150.0  # bed surface y in the image, px
+    roi_w_px: int = 120  # default ROI width in front of the probe, px
+    roi_above_px: int = 20  # ROI top above the surface, px
+    start_jitter_mm: float = 15.0  # random shift of the probe start along the bed, per clip
+    beds_per_material: int = 4  # distinct settled beds per material (reused across clips)
+    force_hz: float = 120.0  # force sampling rate (represented time)
+    force_noise_n: float = 0.02  # sensor white noise, N (std)
+    force_rel_noise: float = 0.01  # sensor noise proportional to the force (std, fraction)
+    force_offset_n: float = 0.05  # sensor offset, N (std across clips, per axis)
+    image_noise: float = 3.0  # pixel noise std (0..255 units)
+    blur_px: float = 0.7  # Gaussian blur sigma, px
+    light_change: float = 0.06  # amplitude of the slow lighting change (fraction)
+    crf: int = 23  # H.264 quality
+
+    @property
+    def n_sim_frames(self) -> int:
+        return self.frames
+
+    @property
+    def time_scale(self) -> float:
+        """Represented seconds per simulated second."""
+        return self.sim_speed_mps / self.speed_mps
+
+    @property
+    def duration_s(self) -> float:
+        """Represented duration of the video."""
+        return self.frames / self.fps
+
+    @property
+    def travel_mm(self) -> float:
+        """Probe travel over the video."""
+        return self.speed_mps * 1000.0 * (self.duration_s - self.ramp_s / 2)
+
+    @property
+    def depth_mm(self) -> float:
+        return self.depth_cm * 10.0
+
+    def validate(self) -> None:
+        for name in ("frames", "fps", "width", "height", "px_per_mm", "depth_cm", "speed_mps"):
+            if not getattr(self, name) > 0:
+                raise GmvhError(None, f"sim config: {name} must be > 0")
+        if not (self.sim_speed_mps > 0 and self.dt > 0 and self.iterations > 0):
+            raise GmvhError(None, "sim config: sim_speed_mps, dt and iterations must be > 0")
+        if self.ramp_s >= self.duration_s:
+            raise GmvhError(None, "sim config: ramp_s must be shorter than the video")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_(self, **changes: Any) -> SimConfig:
+        """A copy with some fields changed (None values are ignored)."""
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+PRESETS: dict[str, SimConfig] = {
+    # a few frames on a short, shallow bed of coarse grains: for tests
+    "tiny": SimConfig(
+        frames=24,
+        depth_cm=2.0,
+        ramp_s=0.2,
+        settle_s=0.6,
+        min_radius_mm=3.0,
+        bed_behind_mm=30.0,
+        bed_ahead_mm=40.0,
+        below_tip_mm=10.0,
+        start_jitter_mm=5.0,
+        beds_per_material=1,
+        surface_px_y=200.0,
+    ),
+    # shorter clips, shallower bed: a quick look at every material
+    "demo": SimConfig(frames=180, depth_cm=4.0, bed_ahead_mm=120.0, surface_px_y=180.0),
+    # the GM15-VF set-up: 300 frames, 6 cm deep, 0.015 m/s
+    "gm15": SimConfig(),
+}
+
+
+def get_preset(name: str) -> SimConfig:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        known = ", ".join(PRESETS)
+        raise GmvhError(None, f"unknown sim preset {name!r} (known: {known})") from None

@@ -1,0 +1,259 @@
+"""One probe drag through a settled bed: insert the probe, drag it, record grains and force.
+
+Only grains near the probe are simulated: grains outside a window around it are frozen
+(static bodies; at rest in a settled bed they would not move) and thawed as the probe comes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pymunk
+import pymunk.batch
+
+from gmvh_core.catalog import Material
+from gmvh_core.sim.bed import Bed, add_box, add_grain, bed_height_mm, body_state, new_space
+from gmvh_core.sim.config import SimConfig
+
+MN_TO_N = 1e-3  # engine force unit (kg mm / s^2) in newtons
+
+
+@dataclass
+class DragResult:
+    """Everything a drag produced. F frames, G grains kept (those not removed by the probe)."""
+
+    frame_t_s: np.ndarray  # float64 [F] represented time of each frame
+    grain_xy: np.ndarray  # float64 [F, G, 2] world centres, mm (y up)
+    grain_angle: np.ndarray  # float64 [F, G] world angle, rad (counter-clockwise)
+    keep: np.ndarray  # int64 [G] indices into the bed's grains
+    probe_x: np.ndarray  # float64 [F] probe centre x, mm
+    step_t_s: np.ndarray  # float64 [S] represented time at the end of each step
+    impulse: np.ndarray  # float64 [S, 2] impulse of the grains on the probe, kg mm / s
+    dt_sim: float  # simulated seconds per step
+    time_scale: float  # represented seconds per simulated second
+    tip_y: float  # probe tip height, mm
+    surface_y: float  # local bed surface height before the drag, mm
+    bonds_start: int = 0  # cohesive bonds at the start of the drag
+    bonds_end: int = 0  # bonds left at the end
+    timings: dict[str, float] = field(default_factory=dict)  # wall seconds per part
+
+    def force_n(self, t_s: np.ndarray, window_s: float) -> np.ndarray:
+        """Mean force of the grains on the probe (N) over [t - w/2, t + w/2]: [K, 2].
+
+        Times are represented (video) time.
+        """
+        cum = np.concatenate([np.zeros((1, 2)), np.cumsum(self.impulse, 0)])
+        st = np.concatenate([[self.step_t_s[0] - self.dt_sim * self.time_scale], self.step_t_s])
+        a = np.clip(t_s - window_s / 2, st[0], st[-1])
+        b = np.clip(t_s + window_s / 2, st[0], st[-1])
+        ia = np.stack([np.interp(a, st, cum[:, k]) for k in range(2)], 1)
+        ib = np.stack([np.interp(b, st, cum[:, k]) for k in range(2)], 1)
+        sim_w = np.maximum(b - a, 1e-12)[:, None] / self.time_scale
+        return (ib - ia) / sim_w * MN_TO_N
+
+
+def _probe(
+    space: pymunk.Space, material: Material, cfg: SimConfig, x: float, tip: float, top: float
+) -> tuple[pymunk.Body, pymunk.Shape]:
+    body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+    body.position = (x, 0.0)
+    h = cfg.probe_thick_mm / 2
+    shape = pymunk.Poly(body, [(-h, tip), (h, tip), (h, top), (-h, top)])
+    mu = max(material.friction, 1e-3)
+    shape.friction = (mu + material.adhesion) / math.sqrt(mu)
+    shape.elasticity = math.sqrt(material.restitution)
+    space.add(body, shape)
+    return body, shape
+
+
+def _bond(
+    space: pymunk.Space,
+    bodies: list[pymunk.Body],
+    index: dict[int, int],
+    material: Material,
+    bed: Bed,
+    cfg: SimConfig,
+    dt: float,
+) -> list[tuple[pymunk.Constraint, float]]:
+    """Glue touching grains with pivot joints that break above the cohesive strength."""
+    if material.cohesion <= 0:
+        return []
+    buf = pymunk.batch.Buffer()
+    af = pymunk.batch.ArbiterFields
+    fields = af.BODY_A_ID | af.BODY_B_ID | af.POINT_A_1
+    pymunk.batch.get_space_arbiters(space, fields, buf)
+    ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).reshape(-1, 2)
+    pts = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(len(ids), -1)
+    bonds: list[tuple[pymunk.Constraint, float]] = []
+    for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True):
+        if ia not in index or ib not in index:
+            continue
+        a, b = index[ia], index[ib]
+        joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
+        r = min(bed.radius[a], bed.radius[b])
+        strength = material.cohesion * 1e3 * (r * 1e-3) * (cfg.slab_mm * 1e-3) / MN_TO_N
+        space.add(joint)
+        bonds.append((joint, strength * dt))
+    return bonds
+
+
+@dataclass
+class _World:
+    space: pymunk.Space
+    bodies: list[pymunk.Body]
+    ids: np.ndarray  # uintp [G] body ids of the kept grains
+    keep: np.ndarray  # [G] bed indices
+    probe: pymunk.Body
+    mass: np.ndarray  # [G] (mass, moment) for thawing
+    moment: np.ndarray
+    frozen: np.ndarray  # bool [G]
+
+
+def build_world(
+    bed: Bed, material: Material, cfg: SimConfig, start_x: float
+) -> tuple[_World, float, float]:
+    """A fresh space from the settled bed, with the probe inserted at `start_x` (tip depth H)."""
+    n = len(bed.radius)
+    space = new_space(cfg, float(np.median(bed.radius)), float(bed.radius.max()), n)
+    add_box(space, bed.length_mm, bed_height_mm(cfg), material)
+    bodies = []
+    for i in range(n):
+        body, _ = add_grain(
+            space,
+            material,
+            cfg,
+            bed.outline[i],
+            bool(bed.is_disk[i]),
+            float(bed.radius[i]),
+            tuple(bed.xy[i]),
+            float(bed.angle[i]),
+        )
+        bodies.append(body)
+    x0 = start_x - 15 * cfg.probe_thick_mm
+    surface = _local_surface(bed, x0, start_x + cfg.depth_mm)
+    tip = surface - cfg.depth_mm
+    probe, shape = _probe(space, material, cfg, start_x, tip, surface + cfg.depth_mm + 40)
+    hit = {id(q.shape.body) for q in space.shape_query(shape) if q.shape.body is not None}
+    keep = []
+    for i, b in enumerate(bodies):
+        if id(b) in hit:
+            space.remove(b, *b.shapes)
+        else:
+            keep.append(i)
+    kept = [bodies[i] for i in keep]
+    world = _World(
+        space=space,
+        bodies=kept,
+        ids=np.array([b.id for b in kept], dtype=np.uintp),
+        keep=np.array(keep, dtype=np.int64),
+        probe=probe,
+        mass=np.array([b.mass for b in kept]),
+        moment=np.array([b.moment for b in kept]),
+        frozen=np.zeros(len(kept), dtype=bool),
+    )
+    return world, tip, surface
+
+
+def _local_surface(bed: Bed, x0: float, x1: float) -> float:
+    from gmvh_core.sim.bed import surface_height
+
+    return surface_height(bed.xy, bed.radius, x0, x1, 4 * float(np.median(bed.radius)))
+
+
+def _update_frozen(world: _World, x: np.ndarray, probe_x: float, cfg: SimConfig) -> None:
+    """Freeze grains outside [probe - behind, probe + ahead]; thaw those inside."""
+    lo = probe_x - cfg.bed_behind_mm * 0.9
+    hi = probe_x + cfg.active_ahead_depths * cfg.depth_mm + cfg.active_margin_mm
+    want = (x < lo) | (x > hi)
+    for i in np.flatnonzero(want != world.frozen):
+        b = world.bodies[i]
+        if want[i]:
+            b.body_type = pymunk.Body.STATIC
+        else:
+            b.body_type = pymunk.Body.DYNAMIC
+            b.mass, b.moment = float(world.mass[i]), float(world.moment[i])
+            b.velocity, b.angular_velocity = (0.0, 0.0), 0.0
+    world.frozen = want
+
+
+def probe_speed(t_rep: float, cfg: SimConfig) -> float:
+    """Represented probe speed (mm/s) at represented time t: linear ramp, then constant."""
+    v = cfg.speed_mps * 1000.0
+    return v * min(1.0, max(t_rep, 0.0) / cfg.ramp_s) if cfg.ramp_s > 0 else v
+
+
+def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> DragResult:
+    """Insert the probe at `start_x`, relax, then drag it over the video's frames."""
+    t0 = time.perf_counter()
+    world, tip, surface = build_world(bed, material, cfg, start_x)
+    space, probe = world.space, world.probe
+    frame_sim = 1.0 / cfg.fps / cfg.time_scale
+    spf = max(1, round(frame_sim / cfg.dt))
+    dt = frame_sim / spf
+    for _ in range(int(cfg.insert_settle_s / dt)):
+        space.step(dt)
+    index = {int(i): k for k, i in enumerate(world.ids)}
+    bonds = _bond(space, world.bodies, index, material, bed, cfg, dt)
+    n_bonds0 = len(bonds)
+    t_build = time.perf_counter() - t0
+    buf = pymunk.batch.Buffer()
+    n_f, n_steps = cfg.frames, cfg.frames * spf
+    xy = np.empty((n_f, len(world.ids), 2))
+    ang = np.empty((n_f, len(world.ids)))
+    probe_x = np.empty(n_f)
+    impulse = np.zeros((n_steps, 2))
+    acc = [0.0, 0.0]
+
+    def add_impulse(arb: pymunk.Arbiter) -> None:
+        j = arb.total_impulse
+        acc[0] += j.x
+        acc[1] += j.y
+
+    x_probe = start_x
+    for k in range(n_steps):
+        if k % spf == 0:
+            f = k // spf
+            st = body_state(space, world.ids, buf)
+            xy[f], ang[f], probe_x[f] = st[:, :2], st[:, 2], x_probe
+            _update_frozen(world, st[:, 0], x_probe, cfg)
+        t_mid = (k + 0.5) * dt * cfg.time_scale
+        v = probe_speed(t_mid, cfg) * cfg.time_scale
+        probe.velocity = (v, 0.0)
+        space.step(dt)
+        x_probe += v * dt
+        acc[0] = acc[1] = 0.0
+        probe.each_arbiter(add_impulse)
+        impulse[k] = acc
+        if bonds and k % cfg.bond_check_every == 0:
+            bonds = _break_bonds(space, bonds)
+    return DragResult(
+        frame_t_s=np.arange(n_f) / cfg.fps,
+        grain_xy=xy,
+        grain_angle=ang,
+        keep=world.keep,
+        probe_x=probe_x,
+        step_t_s=(np.arange(n_steps) + 1) * dt * cfg.time_scale,
+        impulse=impulse,
+        dt_sim=dt,
+        time_scale=cfg.time_scale,
+        tip_y=tip,
+        surface_y=surface,
+        bonds_start=n_bonds0,
+        bonds_end=len(bonds),
+        timings={"build_s": t_build, "drag_s": time.perf_counter() - t0 - t_build},
+    )
+
+
+def _break_bonds(
+    space: pymunk.Space, bonds: list[tuple[pymunk.Constraint, float]]
+) -> list[tuple[pymunk.Constraint, float]]:
+    kept = []
+    for joint, limit in bonds:
+        if joint.impulse > limit:
+            space.remove(joint)
+        else:
+            kept.append((joint, limit))
+    return kept

@@ -1,0 +1,247 @@
+"""Render a drag as video frames and its ground truth (docs/FORMAT.md `truth.npz`).
+
+Every grain carries a sprite (texture + shading in grain-local coordinates), so its texture
+turns with it; the image is built per frame from an id map (one convex fill per visible
+grain) and vectorized lookups. Optional sheen is fixed to the light, not to the grain.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from gmvh_core.catalog import Material
+from gmvh_core.sim.bed import Bed
+from gmvh_core.sim.config import SimConfig
+from gmvh_core.sim.drag import DragResult
+
+SPRITE = 32  # sprite side, texels
+N_SPRITES = 48  # distinct grain textures per clip
+N_NOISE = 8  # pre-drawn sensor-noise frames
+PROBE_RGB = np.array([150, 154, 160], dtype=np.float32)
+
+
+@dataclass
+class Camera:
+    """World (mm, y up) to image (px, y down) for each frame."""
+
+    x0: np.ndarray  # [F] world x of the image's left edge, mm
+    y_top: float  # world y of the image's top edge, mm
+    ppmm: float  # px per mm
+
+    def to_px(self, xy: np.ndarray) -> np.ndarray:
+        """[F, G, 2] world mm -> [F, G, 2] image px."""
+        x = (xy[..., 0] - self.x0[:, None]) * self.ppmm
+        y = (self.y_top - xy[..., 1]) * self.ppmm
+        return np.stack([x, y], -1)
+
+
+def make_camera(drag: DragResult, cfg: SimConfig) -> Camera:
+    ppmm = cfg.px_per_mm
+    return Camera(
+        x0=drag.probe_x - cfg.probe_px_x / ppmm,
+        y_top=drag.surface_y + cfg.surface_px_y / ppmm,
+        ppmm=ppmm,
+    )
+
+
+def make_truth(drag: DragResult, bed: Bed, cam: Camera, cfg: SimConfig) -> dict[str, np.ndarray]:
+    """Ground truth of the grains visible in at least one frame (docs/FORMAT.md)."""
+    xy = cam.to_px(drag.grain_xy)  # F G 2
+    rad = bed.radius[drag.keep] * cam.ppmm
+    vis = (
+        (xy[..., 0] > -rad)
+        & (xy[..., 0] < cfg.width + rad)
+        & (xy[..., 1] > -rad)
+        & (xy[..., 1] < cfg.height + rad)
+    )
+    ever = vis.any(0)
+    outline = bed.outline[drag.keep][ever] * np.array([cam.ppmm, -cam.ppmm])
+    return {
+        "frame_t_s": drag.frame_t_s.astype(np.float64),
+        "grain_xy": xy[:, ever].astype(np.float32),
+        "grain_angle": (-drag.grain_angle[:, ever]).astype(np.float32),
+        "grain_visible": vis[:, ever],
+        "grain_vertices": outline.astype(np.float32),
+        "grain_radius_px": rad[ever].astype(np.float32),
+        "probe_box_px": probe_boxes(drag, cam, cfg).astype(np.float32),
+    }
+
+
+def probe_boxes(drag: DragResult, cam: Camera, cfg: SimConfig) -> np.ndarray:
+    """[F, 4] probe rectangle x0, y0, x1, y1 in the image (clipped to it)."""
+    h = cfg.probe_thick_mm / 2
+    x0 = (drag.probe_x - h - cam.x0) * cam.ppmm
+    x1 = (drag.probe_x + h - cam.x0) * cam.ppmm
+    y1 = np.full_like(x0, min((cam.y_top - drag.tip_y) * cam.ppmm, cfg.height))
+    return np.stack([x0, np.zeros_like(x0), x1, y1], 1)
+
+
+def _sprites(material: Material, rng: np.random.Generator) -> np.ndarray:
+    """[N_SPRITES * SPRITE * SPRITE] float32 shading factors: texture spots x soft vignette."""
+    c = (np.arange(SPRITE) + 0.5) / SPRITE * 2 - 1
+    rr = c[None, :] ** 2 + c[:, None] ** 2
+    vignette = np.clip(1.0 - 0.35 * rr, 0.5, 1.0)
+    out = np.empty((N_SPRITES, SPRITE, SPRITE), dtype=np.float32)
+    for k in range(N_SPRITES):
+        raw = rng.standard_normal((SPRITE, SPRITE)).astype(np.float32)
+        noise = np.asarray(cv2.GaussianBlur(raw, (0, 0), 1.6), dtype=np.float32)
+        noise = noise / (noise.std() + 1e-6)
+        spots = np.tanh(1.5 * noise)  # blobs with sharp-ish edges: corners to track
+        out[k] = vignette * (1 + 0.45 * material.texture * spots)
+    return out.ravel()
+
+
+@dataclass
+class _Look:
+    """Per-clip appearance: what every grain looks like and the fixed scene."""
+
+    verts: np.ndarray  # float32 [G, V, 2] image-local outline, px
+    rad: np.ndarray  # float32 [G] bounding radius, px
+    atlas: np.ndarray  # uint8 [A, A, 3] one coloured, textured sprite per grain
+    origin: np.ndarray  # float32 [G, 2] top-left corner of each grain's sprite in the atlas
+    blank: tuple[float, float]  # an atlas texel left black (where no grain is)
+    background: np.ndarray  # uint8 [H, W, 3]
+    grid: tuple[np.ndarray, np.ndarray]  # float32 [H, W] pixel x and y
+    noise: list[tuple[np.ndarray, np.ndarray]]  # (add, subtract) uint8 [H, W, 3] frames
+    gain: np.ndarray  # float32 [F] slow global lighting change
+    sheen: float  # strength of the light-fixed highlight
+
+
+def _atlas(
+    material: Material, g: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """A sprite per grain (texture x shading x the grain's colour) tiled into one image."""
+    var = material.colour_var
+    tone = 1 + var * rng.standard_normal((g, 1))  # brightness, shared by channels
+    hue = 1 + 0.3 * var * rng.standard_normal((g, 3))
+    colour = np.clip(np.array(material.colour, dtype=np.float32) * tone * hue, 0, 255)
+    tex = _sprites(material, rng).reshape(N_SPRITES, SPRITE, SPRITE)
+    shade = tex[rng.integers(0, N_SPRITES, g)]  # G S S
+    cells = int(np.ceil(np.sqrt(g + 1)))
+    atlas = np.zeros((cells * SPRITE, cells * SPRITE, 3), dtype=np.uint8)
+    tiles = np.clip(shade[..., None] * colour[:, None, None, :], 0, 255).astype(np.uint8)
+    k = np.arange(g)
+    oy, ox = (k // cells) * SPRITE, (k % cells) * SPRITE
+    for i in range(g):
+        atlas[oy[i] : oy[i] + SPRITE, ox[i] : ox[i] + SPRITE] = tiles[i]
+    last = cells * cells - 1  # never a grain: g < cells^2
+    blank = (
+        float((last % cells) * SPRITE + SPRITE / 2),
+        float((last // cells) * SPRITE + SPRITE / 2),
+    )
+    return atlas, np.stack([ox, oy], 1).astype(np.float32), blank
+
+
+def make_look(
+    material: Material, truth: dict[str, np.ndarray], cfg: SimConfig, rng: np.random.Generator
+) -> _Look:
+    g = len(truth["grain_radius_px"])
+    atlas, origin, blank = _atlas(material, g, rng)
+    h, w = cfg.height, cfg.width
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    light = 1.0 + 0.08 * (1 - xx / w) - 0.06 * (yy / h)
+    wall = (np.array([70, 74, 82], dtype=np.float32) + 12 * (1 - yy / h)[..., None]) * light[
+        ..., None
+    ]
+    noise = []
+    for _ in range(N_NOISE):
+        n = rng.normal(0, cfg.image_noise, (h, w, 3))
+        noise.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
+    t = np.arange(cfg.frames) / cfg.fps
+    phase = rng.uniform(0, 2 * np.pi)
+    gain = 1 + cfg.light_change * np.sin(2 * np.pi * t / 11.0 + phase)
+    return _Look(
+        verts=truth["grain_vertices"],
+        rad=truth["grain_radius_px"],
+        atlas=atlas,
+        origin=origin,
+        blank=blank,
+        background=np.clip(wall, 0, 255).astype(np.uint8),
+        grid=(xx, yy),
+        noise=noise,
+        gain=gain.astype(np.float32),
+        sheen=material.sheen,
+    )
+
+
+def _id_map(
+    look: _Look, xy: np.ndarray, ang: np.ndarray, vis: np.ndarray, h: int, w: int
+) -> np.ndarray:
+    """uint16 [H, W]: 1 + index of the grain covering each pixel, 0 where none."""
+    ids = np.zeros((h, w), dtype=np.uint16)
+    idx = np.flatnonzero(vis)
+    c, s = np.cos(ang[idx]), np.sin(ang[idx])
+    v = look.verts[idx]
+    px = c[:, None] * v[..., 0] - s[:, None] * v[..., 1] + xy[idx, None, 0]
+    py = s[:, None] * v[..., 0] + c[:, None] * v[..., 1] + xy[idx, None, 1]
+    pts = np.round(np.stack([px, py], -1) * 4).astype(np.int32)
+    for k, g in enumerate(idx.tolist()):
+        cv2.fillConvexPoly(ids, pts[k], g + 1, lineType=cv2.LINE_8, shift=2)
+    return ids
+
+
+def _sprite_maps(
+    look: _Look, xy: np.ndarray, ang: np.ndarray, ids: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Atlas coordinates of every pixel: grain-local position turned back by the grain angle."""
+    half = SPRITE / 2
+    sc = (half - 0.5) / look.rad
+    a, b = np.cos(ang) * sc, np.sin(ang) * sc
+    cx, cy = xy[:, 0], xy[:, 1]
+    ox, oy = look.origin[:, 0] + half, look.origin[:, 1] + half
+    # u = a (x - cx) + b (y - cy) + ox ; v = -b (x - cx) + a (y - cy) + oy ; row 0: blank texel
+    ka = np.concatenate([[0.0], a]).astype(np.float32)
+    kb = np.concatenate([[0.0], b]).astype(np.float32)
+    ku = np.concatenate([[look.blank[0]], ox - a * cx - b * cy]).astype(np.float32)
+    kv = np.concatenate([[look.blank[1]], oy + b * cx - a * cy]).astype(np.float32)
+    xx, yy = look.grid
+    pa, pb = np.take(ka, ids), np.take(kb, ids)
+    mx = pa * xx
+    mx += pb * yy
+    mx += np.take(ku, ids)
+    my = pa * yy
+    my -= pb * xx
+    my += np.take(kv, ids)
+    return mx, my
+
+
+def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConfig) -> np.ndarray:
+    """One RGB uint8 frame [H, W, 3]."""
+    h, w = cfg.height, cfg.width
+    xy, ang = truth["grain_xy"][f], truth["grain_angle"][f]
+    ids = _id_map(look, xy, ang, truth["grain_visible"][f], h, w)
+    mx, my = _sprite_maps(look, xy, ang, ids)
+    frame = cv2.remap(look.atlas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    if look.sheen > 0:
+        frame = _add_sheen(frame, look, xy, ids)
+    cv2.copyTo(look.background, (ids == 0).view(np.uint8), frame)
+    box = truth["probe_box_px"][f]
+    p0, p1 = (int(box[0]), int(box[1])), (int(box[2]), int(box[3]))
+    cv2.rectangle(frame, p0, p1, PROBE_RGB.tolist(), thickness=-1)
+    cv2.rectangle(frame, p0, p1, (90.0, 92.0, 96.0), thickness=1)
+    img = cv2.convertScaleAbs(frame, alpha=float(look.gain[f]))
+    if cfg.blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), cfg.blur_px)
+    add, sub = look.noise[f % N_NOISE]
+    return cv2.subtract(cv2.add(img, add), sub)
+
+
+def _add_sheen(frame: np.ndarray, look: _Look, xy: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """A highlight up-left of each grain centre, fixed to the light: it does not turn."""
+    r = np.concatenate([[1.0], look.rad]).astype(np.float32)
+    hx = np.concatenate([[-1e4], xy[:, 0] - 0.35 * look.rad]).astype(np.float32)
+    hy = np.concatenate([[-1e4], xy[:, 1] - 0.35 * look.rad]).astype(np.float32)
+    xx, yy = look.grid
+    rr = np.take(r, ids)
+    d2 = (xx - np.take(hx, ids)) ** 2 + (yy - np.take(hy, ids)) ** 2
+    glow = (look.sheen * 150) * np.exp(-d2 / (0.12 * rr * rr))
+    return cv2.add(frame, cv2.merge([glow, glow, glow]).astype(np.uint8))
+
+
+def iter_video(look: _Look, truth: dict[str, np.ndarray], cfg: SimConfig) -> Iterator[np.ndarray]:
+    for f in range(cfg.frames):
+        yield render_frame(look, truth, f, cfg)
