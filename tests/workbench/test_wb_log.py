@@ -1,0 +1,107 @@
+"""A headless `.rrd` of one clip, read back: entities, timelines, counts of points and samples."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+from wb_helpers import read_rrd
+
+from gmvh_core.tracking.result import TrackResult, tracks_path
+from workbench import app
+from workbench import log as L
+from workbench.demo_data import DemoRun
+from workbench.sources import load_run_data
+
+
+def workbench_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    app.register(parser.add_subparsers(dest="command"))
+    return parser.parse_args(["workbench", *argv])
+
+
+def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
+    key = demo.keys[3]
+    out = tmp_path / "clip.rrd"
+    args = workbench_args(
+        str(demo.run),
+        "--headless",
+        "--save",
+        str(out),
+        "--clip",
+        key,
+        "--sessions-dir",
+        str(tmp_path / "sessions"),
+    )
+    assert args.func(args) == 0
+    ents = read_rrd(out)
+    run = load_run_data(demo.run, with_model=False)
+    clip = run.clip(key)
+    tracks = TrackResult.load(tracks_path(demo.tracks, clip.material, clip.clip_id))
+
+    # video: one static asset, one frame reference per frame, on both timelines
+    assert ents[L.VIDEO].static
+    assert ents[L.VIDEO].instances["VideoFrameReference:timestamp"] == clip.meta.n_frames
+    assert {L.FRAME, L.TIME} <= ents[L.VIDEO].timelines
+    # tracked points: one row per step; as many points as alive or just lost
+    t_steps = tracks.points.shape[1]
+    assert ents[L.POINTS].rows == t_steps + 1  # + the static radius
+    alive = int(np.isfinite(tracks.points[0]).sum())
+    n_points = ents[L.POINTS].instances["Points2D:positions"]
+    assert alive <= n_points <= alive + L.TRAIL_STEPS * tracks.points[0, 0].size
+    assert ents[L.POINTS].instances["Points2D:keypoint_ids"] == n_points
+    assert ents[L.TRAILS].instances["LineStrips2D:strips"] == alive
+    # force: every sample of force.csv, in one column, on frame and time
+    force = clip.load_force()
+    assert ents[L.FORCE_N].instances["Scalars:scalars"] == len(force.t_s)
+    assert {L.FRAME, L.TIME} <= ents[L.FORCE_N].timelines
+    for q in (L.ALIVE, L.FB_MEDIAN, L.FB_P90):
+        assert ents[q].instances["Scalars:scalars"] == t_steps
+    # latent map: every clip once, the current one highlighted, unseen boxed
+    assert ents[L.LATENT_CLIPS].instances["Points2D:positions"] == len(demo.keys)
+    n_unseen = sum(k.startswith("macaroni/") for k in demo.keys)
+    assert ents[L.LATENT_UNSEEN].instances["Boxes2D:half_sizes"] == n_unseen
+    assert list(ents[L.LATENT_CURRENT].last["Points2D:labels"]) == [key]
+    assert ents[L.LATENT_3D].instances["Points3D:positions"] == len(demo.keys)
+
+
+def test_track_quality_classes() -> None:
+    """A point with a high fb error is marked, a just-lost point is held, then hidden."""
+    pts = np.zeros((2, 10, 1, 2), dtype=np.float32)
+    pts[:, 5:, 0, 1] = np.nan  # the second track is lost after step 4
+    fb = np.full((10, 1, 2), 0.1, dtype=np.float32)
+    fb[2, 0, 0] = 5.0
+    r = TrackResult(
+        pts,
+        np.isfinite(pts[0]),
+        np.arange(10, dtype=np.int32),
+        np.zeros(1, np.int32),
+        fb,
+        fb * 0,
+        np.array([0, 0, 4, 4], np.int32),
+        {},
+    )
+    held, shown, cls, _ = L._quality_classes(r)
+    assert cls[2, 0] == L.CLASS_BAD_FB and cls[3, 0] == L.CLASS_GOOD
+    assert cls[5, 1] == L.CLASS_LOST and np.isfinite(shown[5, 1]).all()
+    gone = 4 + L.TRAIL_STEPS + 1  # last alive at step 4
+    assert cls[gone - 1, 1] == L.CLASS_LOST
+    assert cls[gone, 1] == L.HIDDEN and np.isnan(shown[gone, 1]).all()
+
+
+def test_run_without_latents_degrades(
+    demo: DemoRun, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    (demo.run / "latents.csv").unlink()
+    (demo.run / "axis_pairs.json").unlink()
+    out = tmp_path / "x.rrd"
+    args = workbench_args(
+        str(demo.run), "--headless", "--save", str(out), "--sessions-dir", str(tmp_path / "s")
+    )
+    assert args.func(args) == 0
+    ents = read_rrd(out)
+    assert L.POINTS in ents and L.LATENT_CLIPS not in ents
+    assert "no latent map" in caplog.text
+    assert "no predicted force" in caplog.text

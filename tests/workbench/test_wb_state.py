@@ -1,0 +1,93 @@
+"""Sessions: save/load round trip, validation that explains, corrupt files, autosave."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from wb_helpers import make_bench
+
+from gmvh_core.errors import GmvhError
+from workbench import state as S
+from workbench.demo_data import DemoRun
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    s = S.Session(
+        run="/r",
+        clip="a/b",
+        rois={"a/b": [1, 2, 30, 40]},
+        axis_pair=[2, 3],
+        size_class={"sand": "small"},
+        density_class={"sand": "heavy"},
+        notes="wet",
+    )
+    path = S.save_session(tmp_path, "one", s)
+    assert json.loads(path.read_text())["schema_version"] == S.SCHEMA_VERSION
+    assert S.load_session(tmp_path, "one") == s
+    assert not list(tmp_path.glob(".*tmp"))  # atomic write left nothing behind
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"schema_version": 99}, "schema version 99 is not supported"),
+        ({"axis_pair": [1, 1]}, "'axis_pair' must be two different dims"),
+        ({"size_class": {"sand": "huge"}}, "size_class['sand'] = 'huge': choose from"),
+        ({"density_class": []}, "'density_class' must map material names"),
+        ({"rois": {"a/b": [0, 0, -3, 4]}}, "needs x, y >= 0 and w, h > 0"),
+        ({"rois": {"a/b": [0, 0, 3]}}, "must be four integers"),
+        ({"colour": 1}, "unknown keys: colour"),
+        ({"run": None}, "'run' must be the path of a run folder"),
+        ({"notes": 5}, "'notes' must be a string"),
+    ],
+)
+def test_validation_explains(tmp_path: Path, change: dict, message: str) -> None:
+    d = {**S.Session(run="/r").to_json(), **change}
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(GmvhError) as err:
+        S.load_session(tmp_path, "bad")
+    assert message in str(err.value)
+    assert str(tmp_path / "bad.json") in str(err.value)
+
+
+def test_corrupt_and_missing_file(tmp_path: Path) -> None:
+    (tmp_path / "cut.json").write_text('{"schema_version": 1, "run": "/r", "no')
+    with pytest.raises(GmvhError, match="not valid JSON"):
+        S.load_session(tmp_path, "cut")
+    with pytest.raises(GmvhError, match="file not found"):
+        S.load_session(tmp_path, "nothere")
+    with pytest.raises(GmvhError, match="session name"):
+        S.session_path(tmp_path, "../escape")
+
+
+def test_every_change_is_saved_at_once(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path, "crash")
+    state.set_size_class("millet", "large")
+    state.set_density_class("millet", "light")
+    state.set_notes("millet looks big")
+    state.set_roi(demo.keys[0], [10, 10, 40, 30])
+    saved = S.load_session(tmp_path, "crash")  # as if the process died right now
+    assert saved.size_class == {"millet": "large"}
+    assert saved.density_class == {"millet": "light"}
+    assert saved.notes == "millet looks big"
+    assert saved.rois == {demo.keys[0]: [10, 10, 40, 30]}
+    assert state.classes()["millet"] == ("large", "light")
+
+
+def test_state_rejects_what_the_run_lacks(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path)
+    with pytest.raises(GmvhError, match="no material 'gravel'"):
+        state.set_size_class("gravel", "small")
+    with pytest.raises(GmvhError, match="not inside the 160x120 frame"):
+        state.set_roi(demo.keys[0], [150, 0, 40, 30])
+    with pytest.raises(GmvhError, match="two different dims below 4"):
+        state.set_axis_pair(0, 4)
+    with pytest.raises(GmvhError, match="no clip"):
+        state.set_clip("gravel/clip000")
+    bad = S.Session(run=str(demo.run), clip="gravel/x")
+    S.save_session(tmp_path, "other", bad)
+    with pytest.raises(GmvhError, match="clip 'gravel/x' is not in the data set"):
+        state.load("other")
+    assert state.name == "test"  # a failed load changes nothing

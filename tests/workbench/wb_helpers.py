@@ -1,0 +1,80 @@
+"""Reading `.rrd` files back in tests (RrdReader: entities, timelines, counts, last values)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
+
+
+@dataclass
+class Entity:
+    rows: int = 0
+    static: bool = False
+    timelines: set[str] = field(default_factory=set)
+    instances: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    last: dict[str, Any] = field(default_factory=dict)  # component -> last row's values
+
+
+def read_rrd(path: Path) -> dict[str, Entity]:
+    """Entity path (no leading '/') -> rows, timelines, instance counts and last values."""
+    out: dict[str, Entity] = defaultdict(Entity)
+    for chunk in RrdReader(path).stream():
+        e = out[chunk.entity_path.lstrip("/")]
+        e.rows += chunk.num_rows
+        e.static |= chunk.is_static
+        e.timelines |= set(chunk.timeline_names)
+        batch = chunk.to_record_batch()
+        for name, column in zip(batch.schema.names, batch.columns, strict=True):
+            meta = batch.schema.field(name).metadata or {}
+            if meta.get(b"rerun:kind") != b"data":
+                continue
+            if isinstance(column, (pa.ListArray, pa.LargeListArray)):
+                e.instances[name] += len(column.flatten())
+                last = column[len(column) - 1].values
+                e.last[name] = np.asarray(last.to_pylist(), dtype=object)
+    return dict(out)
+
+
+def rrd_from_memory(mem: Any, path: Path) -> dict[str, Entity]:
+    path.write_bytes(mem.drain_as_bytes())
+    return read_rrd(path)
+
+
+class MemoryRecordings:
+    """A recording factory for the Workbench: each new recording goes to a memory sink."""
+
+    def __init__(self) -> None:
+        self.recordings: list[tuple[str, Any, Any]] = []  # (clip key, stream, memory sink)
+
+    def __call__(self, key: str) -> Any:
+        import rerun as rr
+
+        rec = rr.RecordingStream("gmvh_test", recording_id=f"{key}-{len(self.recordings)}")
+        mem = rec.memory_recording()
+        self.recordings.append((key, rec, mem))
+        return rec
+
+    def read_last(self, path: Path) -> dict[str, Entity]:
+        """Everything logged to the latest recording so far (drained: call once per check)."""
+        _, rec, mem = self.recordings[-1]
+        rec.flush()
+        return rrd_from_memory(mem, path)
+
+
+def make_bench(run: Path, sessions: Path, name: str = "test") -> tuple[Any, Any, MemoryRecordings]:
+    from workbench.controller import Workbench
+    from workbench.sources import load_run_data
+    from workbench.state import Session, WorkbenchState
+
+    data = load_run_data(run, with_model=False)
+    state = WorkbenchState(Session(run=str(run)), name, sessions, data)
+    mems = MemoryRecordings()
+    bench = Workbench(state, mems)
+    bench.show_clip()
+    return state, bench, mems
