@@ -1,0 +1,137 @@
+"""The viser panel in process: GUI events -> state -> what is logged to Rerun."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import viser
+from wb_helpers import make_bench
+
+from workbench import log as L
+from workbench import state as S
+from workbench.demo_data import DemoRun
+from workbench.export import export
+from workbench.panel import ALL, Panel, parse_roi
+from workbench.viewer import free_port
+
+
+@pytest.fixture
+def panel(demo: DemoRun, tmp_path: Path) -> Iterator[tuple[Panel, Any]]:
+    state, bench, mems = make_bench(demo.run, tmp_path / "sessions", "gui")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port("127.0.0.1"), verbose=False)
+    p = Panel(server, bench, export=lambda folder: export(bench, folder))
+    yield p, mems
+    server.stop()
+
+
+def test_axis_pair_dropdowns_relog_the_map(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    p, mems = panel
+    mems.read_last(tmp_path / "before.rrd")  # drain what showing the clip logged
+    p.axis_i.value = "z2"
+    assert p.state.axis_pair == (2, 1)
+    assert S.load_session(tmp_path / "sessions", "gui").axis_pair == [2, 1]
+    ents = mems.read_last(tmp_path / "after.rrd")
+    table = p.bench.run.latents
+    xy = np.array(list(ents[L.LATENT_CLIPS].last["Points2D:positions"]), dtype=float)
+    np.testing.assert_allclose(xy[:, 0], L.normalize_latents(table.z)[:, 2], atol=1e-5)
+    np.testing.assert_allclose(xy[:, 1], -L.normalize_latents(table.z)[:, 1], atol=1e-5)
+    p.axis_j.value = "z2"  # same dim twice: refused, explained, state unchanged
+    assert p.state.axis_pair == (2, 1)
+    assert "two different dims" in p.session_msg.content
+
+
+def test_class_marks_recolour_and_rerank(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    p, mems = panel
+    mems.read_last(tmp_path / "before.rrd")
+    before = p.ranking.content
+    p.size["millet"].value = "large"
+    p.density["coffee_bean"].value = "heavy"
+    ents = mems.read_last(tmp_path / "after.rrd")
+    table = p.bench.run.latents
+    colors = ents[L.LATENT_CLIPS].last["Points2D:colors"]
+    radii = ents[L.LATENT_CLIPS].last["Points2D:radii"]
+    for n, m in enumerate(table.materials):
+        if m == "millet":
+            want = L.SIZE_COLORS["large"]
+            assert int(colors[n]) == (want[0] << 24 | want[1] << 16 | want[2] << 8 | want[3])
+        if m == "coffee_bean":
+            assert radii[n] == pytest.approx(L.DENSITY_RADII["heavy"])
+    assert p.state.classes()["millet"][0] == "large"
+    assert p.ranking.content.startswith("**ranking") and p.ranking.content != before
+
+
+def test_clip_filter_roi_and_notes(panel: tuple[Panel, Any], demo: DemoRun, tmp_path: Path) -> None:
+    p, mems = panel
+    p.material.value = "macaroni"
+    assert all(k.startswith("macaroni/") for k in p.clip.options)
+    assert p.state.session.clip.startswith("macaroni/")
+    assert mems.recordings[-1][0] == p.state.session.clip  # a fresh recording for the clip
+    p.clip.value = p.clip.options[-1]
+    assert mems.recordings[-1][0] == p.clip.options[-1]
+    p.material.value = ALL
+    assert len(p.clip.options) == len(demo.keys)
+    mems.read_last(tmp_path / "drain.rrd")
+    p.roi.value = "10, 20, 50, 40"
+    p.apply_roi.value = True
+    assert p.state.roi_for(p.state.session.clip) == [10, 20, 50, 40]
+    box = mems.read_last(tmp_path / "roi.rrd")[L.ROI]
+    assert list(box.last["Boxes2D:half_sizes"][0]) == [25.0, 20.0]
+    p.roi.value = "1, 2, 3"
+    p.apply_roi.value = True
+    assert "four numbers" in p.session_msg.content
+    p.notes.value = "grains stick"
+    assert S.load_session(tmp_path / "sessions", "gui").notes == "grains stick"
+
+
+def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    p, _ = panel
+    p.notes.value = "first"
+    p.session_name.value = "kept"
+    p.save.value = True
+    assert (tmp_path / "sessions" / "kept.json").is_file()
+    p.notes.value = "second"
+    p.load.value = True
+    assert p.state.session.notes == "second"  # autosave went to kept.json after save-as
+    S.save_session(tmp_path / "sessions", "old", S.Session(run=str(p.bench.run.run), notes="old"))
+    p.session_name.value = "old"
+    p.load.value = True
+    assert p.notes.value == "old" and p.state.name == "old"
+    p.export_dir.value = str(tmp_path / "exp")
+    p.export_button.value = True
+    assert {f.name for f in (tmp_path / "exp").iterdir()} >= {
+        "workbench.rrd",
+        "latent_map.png",
+        "force_fit.png",
+        "report.md",
+        "session.json",
+    }
+    assert "old" in (tmp_path / "exp" / "report.md").read_text()
+    assert (tmp_path / "exp" / "latent_map.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    p, mems = panel
+    n_before = len(mems.recordings)
+    p.preset.value = "tiny"
+    p.retrack.value = True
+    thread = p.bench.retrack.thread
+    assert thread is not None
+    thread.join(timeout=60)
+    p.poll()
+    key = p.state.session.clip or p.bench.current_key()
+    assert p.progress.value == 100.0, p.bench.retrack.message
+    assert "re-tracked" in p.retrack_msg.content
+    result = p.bench.tracks[key]
+    assert result.points.shape[1] == 24  # the tiny preset's steps
+    assert len(mems.recordings) == n_before + 1
+    ents = mems.read_last(tmp_path / "retracked.rrd")
+    assert ents[L.POINTS].rows == result.points.shape[1] + 1
+
+
+def test_parse_roi() -> None:
+    assert parse_roi("1,2, 3 4") == [1, 2, 3, 4]
+    assert parse_roi("1.4 2 3 4.6") == [1, 2, 3, 5]
