@@ -102,3 +102,19 @@ def test_baselines_train(tiny: Tiny, tmp_path: Path, model: str) -> None:
     assert len(cache) == 24  # every clip decoded once and cached
     if model == "classifier":
         assert run.predict(ex.x, ex.force).shape == (len(ex), 3)
+
+
+def test_bench_train_small() -> None:
+    import argparse
+
+    from gmvh_core.learn import bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(
+        ["--preset", "tiny", "--train-clips", "8", "--val-clips", "4", "--epochs", "1"]
+    )
+    numbers, goals = bench.run(args)
+    assert numbers["epochs"] == 1 and numbers["train_minutes"] > 0
+    assert numbers["ms_per_case"] > 0 and 0 < numbers["flops_fraction"] < 5
+    assert set(goals) <= set(numbers)

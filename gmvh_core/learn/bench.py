@@ -1,0 +1,113 @@
+"""`gmvh bench train`: full training time at GM15 size, ms per case, FLOP/s vs matmul FLOP/s.
+
+Without a GM15-size data set of tracks on disk this trains on synthetic arrays of the exact
+input shape (3 x 155 x 49 x 12: x, y and the visibility mask of 49 x 12 points over 155 steps)
+and count (800 train, 100 validation clips), through the same epoch loop as `gmvh train`
+(checkpoints included); early stopping is off so every epoch of the preset is timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from gmvh_core.bench import matmul_gflops
+from gmvh_core.learn.config import PRESETS, make_config
+from gmvh_core.learn.data import Examples
+from gmvh_core.learn.model import build_model
+from gmvh_core.learn.train import fit
+
+log = logging.getLogger(__name__)
+SHAPE = (3, 155, 49, 12)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="gm15", choices=sorted(PRESETS), help="training config")
+    p.add_argument("--train-clips", type=int, default=800, help="training clips (GM15: 800)")
+    p.add_argument("--val-clips", type=int, default=100, help="validation clips (GM15: 100)")
+    p.add_argument("--epochs", type=int, help="epochs to time (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic arrays")
+
+
+def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
+    """Random-walk tracks with a mask and smooth random force curves of the real shapes."""
+    rng = np.random.default_rng(seed)
+    x = np.empty((n, *SHAPE), np.float32)
+    for i in range(n):
+        walk = np.cumsum(rng.normal(0, 0.01, size=(2, *SHAPE[1:])), axis=1, dtype=np.float32)
+        x[i, :2] = walk + rng.uniform(-1, 1, size=(2, 1, *SHAPE[2:]))
+        x[i, 2] = rng.random(SHAPE[1:]) > 0.1
+    t = np.linspace(0, 1, force_samples, dtype=np.float32)
+    force = 1 + rng.random((n, 1)) * (1 + t) + 0.1 * rng.normal(size=(n, force_samples))
+    return Examples(
+        x=x,
+        force=force.astype(np.float32),
+        materials=[f"m{i % 10}" for i in range(n)],
+        keys=[f"m{i % 10}/c{i:04d}" for i in range(n)],
+    )
+
+
+def step_flops(cfg: Any, batch: int) -> tuple[float, float]:
+    """FLOPs per clip of one training step (forward + backward) and of inference."""
+    model = build_model(cfg)
+    x, y = torch.zeros(batch, *SHAPE), torch.zeros(batch, cfg.force_samples)
+    with FlopCounterMode(display=False) as fc:
+        torch.nn.functional.mse_loss(model(x), y).backward()
+    train = fc.get_total_flops() / batch
+    with FlopCounterMode(display=False) as fc, torch.no_grad():
+        model(x)
+    return float(train), float(fc.get_total_flops() / batch)
+
+
+def inference_ms(cfg: Any, cases: int = 50) -> float:
+    """Median time of the encoder-decoder on one clip (batch of 1), ms."""
+    model = build_model(cfg).eval()
+    x = torch.randn(1, *SHAPE)
+    times = []
+    with torch.no_grad():
+        for i in range(cases + 5):
+            t0 = time.perf_counter()
+            model(x)
+            if i >= 5:
+                times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    cfg = make_config(args.preset, input_shape=list(SHAPE))
+    cfg.epochs = args.epochs or cfg.epochs
+    cfg.patience = cfg.epochs + 1  # time every epoch
+    data = {
+        "train": synthetic(args.train_clips, args.seed),
+        "val": synthetic(args.val_clips, args.seed + 1),
+    }
+    gflops_peak = matmul_gflops()
+    with tempfile.TemporaryDirectory(prefix="gmvh-bench-train-") as tmp:
+        t0 = time.perf_counter()
+        st = fit(cfg, data, Path(tmp))
+        seconds = time.perf_counter() - t0
+    per_train, per_infer = step_flops(cfg, cfg.batch_size)
+    flops = st.epoch * (per_train * args.train_clips + per_infer * args.val_clips)
+    achieved = flops / seconds / 1e9
+    numbers = {
+        "data": f"synthetic arrays {'x'.join(map(str, SHAPE))}, {args.train_clips} train + "
+        f"{args.val_clips} val clips (no GM15-size tracks on disk)",
+        "torch_threads": torch.get_num_threads(),
+        "epochs": st.epoch,
+        "train_minutes": seconds / 60,
+        "seconds_per_epoch": seconds / max(st.epoch, 1),
+        "ms_per_case": inference_ms(cfg),
+        "train_gflops_per_s": achieved,
+        "matmul_gflops_per_s": gflops_peak,
+        "flops_fraction": achieved / gflops_peak,
+    }
+    goals = {"train_minutes": "<= 10", "ms_per_case": "<= 2", "flops_fraction": ">= 0.3"}
+    return numbers, goals
