@@ -39,8 +39,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")
     p.add_argument("--pair", type=_pair, help="latent pair I,J to use instead of the best")
     p.set_defaults(func=run_embed_cmd)
+    p = subparsers.add_parser(
+        "pairs", help="re-rank latent axis pairs from RUN/latents.csv (catalog or class marks)"
+    )
+    p.add_argument("run", type=Path, help="training run folder RUN (with latents.csv)")
+    p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")
+    p.add_argument("--pair", type=_pair, help="latent pair I,J to use instead of the best")
+    p.set_defaults(func=run_pairs_cmd)
     _register_estimate(subparsers)
     _register_analyze(subparsers)
+
+
+def run_pairs_cmd(args: argparse.Namespace) -> int:
+    from gmvh_core.analysis.embed import rank_from_file
+
+    ranking, chosen = rank_from_file(args.run, args.marks, args.pair)
+    print(format_ranking(ranking, chosen))
+    print(f"pair z{chosen.i},z{chosen.j}")
+    return 0
 
 
 def run_embed_cmd(args: argparse.Namespace) -> int:

@@ -26,7 +26,7 @@ from gmvh_core.analysis.calibrate import (
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.pairs import PairScore, choose_pair, rank_axis_pairs
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, atomic_write_text
+from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -203,3 +203,34 @@ def run_embed(
         by_material_csv(emb, z, cal),
     )  # fmt: skip
     return EmbedResult(lat_path, bym, cal_path, pairs_path, ranking, chosen)
+
+
+def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.ndarray]:
+    """Parse latents.csv: (clip keys, materials, splits, z [K, l])."""
+    path = Path(path)
+    if not path.is_file():
+        raise GmvhError(path, "latents not found (run `gmvh embed RUN` first)")
+    rows = list(csv.reader(io.StringIO(path.read_text(encoding="utf-8"))))
+    if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
+        raise GmvhError(path, "header must be clip,material,split,z0,z1,...")
+    try:
+        z = np.array([[float(v) for v in r[3:]] for r in rows[1:] if r], dtype=float)
+    except ValueError as exc:
+        raise GmvhError(path, f"non-numeric latent ({exc})") from None
+    body = [r for r in rows[1:] if r]
+    if not body:
+        raise GmvhError(path, "no clips in the latents file")
+    return [r[0] for r in body], [r[1] for r in body], [r[2] for r in body], z
+
+
+def rank_from_file(
+    run_dir: str | Path, marks: str | Path | None, pair: tuple[int, int] | None
+) -> tuple[list[PairScore], PairScore]:
+    """Re-rank axis pairs from RUN/latents.csv (seen clips) with the catalog or class marks."""
+    run_dir = Path(run_dir)
+    keys, mats, splits, z = read_latents(run_dir / LATENTS_NAME)
+    cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
+    known = load_known(cfg_data, marks)
+    emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
+    ranking = seen_pairs(emb, z, known)
+    return ranking, choose_pair(ranking, pair, z.shape[1])

@@ -2,6 +2,12 @@
 the others, estimate its size (video) and density (force + video size), for the model and the
 controls. Each finished (material, seed) is stored under RUN/lomo/<material>/s<seed>/ and
 skipped when run again.
+
+A regression fit without material m predicts m near the mean of the others' targets when the
+latent carries little, and that mean is anti-correlated with m's own target: raw LOMO
+predictions of an uninformative latent give rho near -1. So the video estimates are scored
+as m's place among the seen materials of the same fold: the fraction of seen materials whose
+mean predicted value (same model) lies below m's (`size_rel`, `density_video_rel`).
 """
 
 from __future__ import annotations
@@ -33,11 +39,24 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
     size = predict(cal, "size", z)
     fd = force_density(emb, cal, size)
     dv = predict(cal, "density", z)
+    seen = [n for n, s in cal.material_split.items() if s == "seen"]
     return {
         "size": float(np.nanmean(size[m])),
+        "size_rel": _place(size, emb.materials, material, seen),
         "density_video": float(np.nanmean(dv[m])),
+        "density_video_rel": _place(dv, emb.materials, material, seen),
         "density_force": float(np.nanmean(fd[m])) if np.isfinite(fd[m]).any() else math.nan,
     }
+
+
+def _place(pred: np.ndarray, materials: list[str], target: str, seen: list[str]) -> float:
+    """Fraction of seen materials whose mean prediction is below the target's (ties: half)."""
+    mats = np.asarray(materials)
+    if not np.isfinite(pred).any() or not seen:
+        return math.nan
+    t = float(np.nanmean(pred[mats == target]))
+    others = np.array([np.nanmean(pred[mats == n]) for n in seen])
+    return float(((others < t) + 0.5 * (others == t)).mean())
 
 
 def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known: Known,
@@ -91,11 +110,9 @@ def run_lomo(run: Any, known: Known, seeds: int, epochs: int, clips: int,
 
 def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str]) -> dict[str, Any]:
     """method -> property -> {per_seed rhos, mean, std} over the held-out materials."""
-    true = {
-        "size": {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class,
-        "density_video": {m: math.log(v) for m, v in known.density_kg_m3.items()},
-        "density_force": {m: math.log(v) for m, v in known.density_kg_m3.items()},
-    }
+    size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
+    dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
+    true = {"size_rel": size, "density_video_rel": dens, "density_force": dens}
     seeds = sorted({r["seed"] for r in results})
     methods = sorted(results[0]["methods"]) if results else []
     out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {}}

@@ -48,12 +48,14 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         f"{lomo.get('clips_per_material')} clips per material, "
         f"{lomo.get('epochs')} epochs per run.",
         "",
+        "Video estimates scored by their place among the fold's seen materials (lomo.py).",
+        "",
         "| method | size rho | density rho, video | density rho, force |",
         "|---|---|---|---|",
     ]
     for method, props in lomo["methods"].items():
         cells = [f"{_f(props[p]['mean'])} ± {_f(props[p]['std'])}"
-                 for p in ("size", "density_video", "density_force")]  # fmt: skip
+                 for p in ("size_rel", "density_video_rel", "density_force")]  # fmt: skip
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return lines
 

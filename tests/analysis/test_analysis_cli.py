@@ -1,0 +1,126 @@
+"""The analysis commands on a tiny tracked data set and a tiny trained run."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from analysis_helpers import MATERIALS, UNSEEN, TinyRun
+
+from gmvh_core.analysis.embed import read_latents
+from gmvh_core.errors import GmvhError
+from workbench.cli import main
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun, capsys) -> None:
+    assert main(["embed", str(tiny_run.run)]) == 0
+    assert "size_rho" in capsys.readouterr().out
+    keys, mats, splits, z = read_latents(tiny_run.run / "latents.csv")
+    split = json.loads((tiny_run.run / "split.json").read_text())
+    assert sorted(keys) == sorted(split["train"] + split["val"] + split["test"] + split["unseen"])
+    assert {s for s, m in zip(splits, mats, strict=True) if m in UNSEEN} == {"unseen"}
+    train = z[np.asarray(splits) == "train"]
+    assert np.allclose(train.mean(axis=0), 0, atol=1e-4)
+    assert np.allclose(train.std(axis=0), 1, atol=1e-3)
+    by_mat = _rows(tiny_run.run / "latents_by_material.csv")
+    assert {r["material"] for r in by_mat} == set(MATERIALS)
+    pairs = json.loads((tiny_run.run / "axis_pairs.json").read_text())
+    assert len(pairs["pairs"]) == 6 and pairs["chosen"] == [pairs["pairs"][0]["i"],
+                                                           pairs["pairs"][0]["j"]]  # fmt: skip
+    cal = json.loads((tiny_run.run / "calibration.json").read_text())
+    assert set(cal["size_known"]) == set(MATERIALS) - set(UNSEEN)
+    assert main(["embed", str(tiny_run.run), "--pair", "1,3"]) == 0
+    assert json.loads((tiny_run.run / "axis_pairs.json").read_text())["chosen"] == [1, 3]
+
+
+def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ext.csv"
+    args = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
+            str(tiny_run.tracks), "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    rows = _rows(out)
+    assert len(rows) == 6 * len(MATERIALS) and {r["split"] for r in rows} == {"external"}
+    assert main(["embed", str(tiny_run.run), "--pair", "0,7"]) == 2
+    assert "not a pair of dims" in capsys.readouterr().err
+    assert main(["embed", str(tmp_path)]) == 2
+    assert "not a training run" in capsys.readouterr().err
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"ghost": {"size": "small"}}))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 2
+    assert "unknown material(s) in class marks: ghost" in capsys.readouterr().err
+    with pytest.raises(GmvhError, match="latents not found"):
+        read_latents(tmp_path / "latents.csv")
+
+
+def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    assert main(["embed", str(tiny_run.run)]) == 0
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"fine": {"size": "small"}, "bean": {"size": "medium"},
+                                 "pebble": {"size": "large"}}))  # fmt: skip
+    capsys.readouterr()
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
+    out = capsys.readouterr().out
+    assert "*z0,z1" in out and out.count("\n") == 8  # header, 6 pairs, chosen line
+
+
+def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
+    clip = tiny_run.data / "nut" / "c00"
+    args = ["estimate", str(tiny_run.run), "--video", str(clip), "--force",
+            str(clip / "force.csv"), "--bootstrap", "60", "--json"]  # fmt: skip
+    assert main(args) == 0
+    rep = json.loads(capsys.readouterr().out)
+    size = rep["size"]
+    assert size["lo"] <= size["value"] <= size["hi"] and size["unit"] == "log_mm"
+    dens = rep["extra"]["density_force_kg_m3"]
+    assert dens[0] == pytest.approx(MATERIALS["nut"][1], rel=0.15)
+    assert isinstance(rep["ood"], bool) and rep["ood_threshold"] > 0
+    assert len(rep["nearest"]) == 3
+    assert main(args) == 0  # seeded: the same report twice
+    assert json.loads(capsys.readouterr().out)["size"] == size
+
+
+def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    raw = tmp_path / "phone.mp4"
+    shutil.copyfile(tiny_run.data / "pebble" / "c01" / "video.mp4", raw)
+    args = ["estimate", str(tiny_run.run), "--video", str(raw), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "30"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "ingested raw video" in out and "density (force): not available" in out
+    assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
+    assert "video not found" in capsys.readouterr().err
+
+
+def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
+    args = ["analyze", str(tiny_run.run), "--seeds", "2", "--seed-epochs", "1", "--lomo",
+            "--lomo-clips", "4", "--lomo-epochs", "1"]  # fmt: skip
+    assert main(args) == 0
+    res = json.loads((tiny_run.run / "properties.json").read_text())
+    assert set(res["summary"]) == {"trained", "pca_tracks", "first_step_pca", "untrained",
+                                   "chance"}  # fmt: skip
+    assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
+    assert len(res["per_seed"]["untrained"]) == 2 and len(res["per_seed"]["pca_tracks"]) == 1
+    rho = res["summary"]["chance"]["unseen_size_rho"][0]
+    assert rho is None or -1.0 <= rho <= 1.0
+    lomo = res["lomo"]
+    assert lomo["materials"] == sorted(MATERIALS) and lomo["seeds"] == [0, 1]
+    # force density is what the force path measures: all materials ordered from F/H^2
+    assert lomo["methods"]["trained"]["density_force"]["mean"] > 0.8
+    done = sorted((tiny_run.run / "lomo").glob("*/s*/lomo_result.json"))
+    assert len(done) == 2 * len(MATERIALS)
+    stamps = [p.stat().st_mtime_ns for p in done]
+    assert main(args) == 0  # resumes: nothing retrained
+    assert [p.stat().st_mtime_ns for p in done] == stamps
+    md = (tiny_run.run / "properties.md").read_text()
+    assert "Leave-one-material-out" in md and "pca_tracks" in md
+    assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])
