@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
@@ -51,12 +52,17 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
 
 def train(args: argparse.Namespace) -> int:
+    import torch.distributed as dist
+
     from gmvh_core.learn.train import distributed_setup, train_run, world
 
-    if args.ddp:
-        distributed_setup()
-    cfg = config_from_args(args)
-    out = train_run(cfg, Path(args.out), getattr(args, "epoch_callbacks", []), args.resume)
+    started = (args.ddp or int(os.environ.get("WORLD_SIZE", "1")) > 1) and distributed_setup()
+    try:
+        cfg = config_from_args(args)
+        out = train_run(cfg, Path(args.out), getattr(args, "epoch_callbacks", []), args.resume)
+    finally:
+        if started and dist.is_initialized():
+            dist.destroy_process_group()
     if world()[0] == 0:
         print(f"run written to {out}")
     return 0

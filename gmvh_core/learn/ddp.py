@@ -26,11 +26,6 @@ def main(argv: list[str] | None = None) -> int:
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
-    finally:
-        import torch.distributed as dist
-
-        if dist.is_initialized():
-            dist.destroy_process_group()
 
 
 if __name__ == "__main__":

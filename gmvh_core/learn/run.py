@@ -65,6 +65,13 @@ class TrainedRun:
         ]
         return np.concatenate(out).astype(np.float32)
 
+    def untrained(self, seed: int) -> TrainedRun:
+        """The same run with freshly initialized weights from `seed` (the untrained control)."""
+        cfg = TrainConfig(**self.cfg.to_json())
+        cfg.seed = seed
+        model = build_model(cfg).eval()
+        return TrainedRun(self.path, self.cfg, self.split, model, self.norm, self.classes, {})
+
     def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:
         """Raw newtons [B, S] -> the model's normalized units."""
         return self.norm.normalize(force_raw)

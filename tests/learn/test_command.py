@@ -1,0 +1,91 @@
+"""The `train` and `evaluate` subcommands as the CLI parses them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import Tiny
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.learn import command
+from gmvh_core.learn.run import load_run
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    command.register(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(argv)
+
+
+def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    base = [
+        "train",
+        "--data",
+        str(tiny.data),
+        "--tracks",
+        str(tiny.tracks),
+        "--out",
+        str(out),
+        "--preset",
+        "tiny",
+        "--unseen",
+        "litter",
+        "--unseen",
+        "sand",
+        "--latent-dim",
+        "3",
+        "--force-norm",
+        "dataset",
+        "--seed",
+        "5",
+    ]
+    args = _parse([*base, "--epochs", "1", "--rerun"])
+    assert args.rerun and args.rerun_save is None
+    calls: list[int] = []
+    args.epoch_callbacks = [lambda info: calls.append(info.epoch)]
+    assert args.func(args) == 0 and calls == [1]
+    args = _parse([*base, "--epochs", "2", "--resume"])
+    assert args.func(args) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["latent_dim"], cfg["force_norm"], cfg["seed"], cfg["epochs"]) == (
+        3,
+        "dataset",
+        5,
+        2,
+    )
+    assert sorted(cfg["unseen"]) == ["litter", "sand"]
+    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+    args = _parse(["evaluate", str(out), "--skip-baselines", "--sweep", ""])
+    assert args.func(args) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["main"]["unseen_per_material"]) == {"litter", "sand"}
+    assert "comparison" not in metrics and "latent_sweep" not in metrics
+    run = load_run(out)
+    ex = run.examples(run.split.test)
+    z, z0 = run.encode(ex.x), run.untrained(seed=1).encode(ex.x)
+    assert z.shape == z0.shape == (len(ex), 3) and not np.allclose(z, z0)
+
+
+def test_bad_unseen_name(tiny: Tiny, tmp_path: Path) -> None:
+    args = _parse(
+        [
+            "train",
+            "--data",
+            str(tiny.data),
+            "--tracks",
+            str(tiny.tracks),
+            "--out",
+            str(tmp_path / "r"),
+            "--preset",
+            "tiny",
+            "--unseen",
+            "gravel",
+        ]
+    )
+    with pytest.raises(GmvhError, match="gravel"):
+        args.func(args)
