@@ -14,7 +14,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split
-from gmvh_core.learn.model import build_model
+from gmvh_core.learn.model import build_model, input_shape
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.train import BEST, CONFIG_NAME, HISTORY_NAME, LAST, SPLIT_NAME, read_checkpoint
 from gmvh_core.learn.train import examples_for as _examples_for
@@ -37,9 +37,20 @@ class TrainedRun:
     def _net(self) -> Any:
         return cast(Any, self.model)
 
+    def check_input(self, x: np.ndarray, where: str | Path | None = None) -> None:
+        """GmvhError unless `x` is a batch of this model's inputs (e.g. tracks of its shape)."""
+        want = input_shape(self.cfg)
+        if x.ndim != 5 or tuple(x.shape[1:]) != want:
+            raise GmvhError(
+                where or self.path,
+                f"input of shape {tuple(x.shape[1:])} does not fit this run's model "
+                f"(it takes {want}; tracks must be tracked with the same grid and steps)",
+            )
+
     @torch.no_grad()
     def encode(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
         """Inputs [B, C, ...] -> latents [B, l] (the classifier also needs the raw force)."""
+        self.check_input(x)
         f = None if force_raw is None else torch.from_numpy(self.normalize_force(force_raw))
         out = [
             self._net()
@@ -55,6 +66,7 @@ class TrainedRun:
     @torch.no_grad()
     def predict(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
         """Inputs [B, C, ...] -> force [B, S] in normalized units (class logits: classifier)."""
+        self.check_input(x)
         f = None if force_raw is None else torch.from_numpy(self.normalize_force(force_raw))
         out = [
             self.model(

@@ -118,3 +118,9 @@ def test_bench_train_small() -> None:
     assert numbers["epochs"] == 1 and numbers["train_minutes"] > 0
     assert numbers["ms_per_case"] > 0 and 0 < numbers["flops_fraction"] < 5
     assert set(goals) <= set(numbers)
+
+
+def test_run_rejects_tracks_of_another_shape(tiny: Tiny, tmp_path: Path) -> None:
+    run = load_run(train_run(_cfg(tiny, epochs=1), tmp_path / "run"))
+    with pytest.raises(GmvhError, match=r"does not fit this run's model"):
+        run.encode(np.zeros((2, 3, T + 1, R, N), np.float32))
