@@ -47,8 +47,8 @@ class AnalyzeConfig:
     lomo: bool = False  # run the leave-one-material-out evaluation
     lomo_clips: int = 10  # clips per material in each LOMO training run
     lomo_epochs: int = 10  # epochs of each LOMO training run
-    ood_data: str | None = None  # another data set to test the OOD flag on (e.g. beach)
-    ood_tracks: str | None = None  # its tracks folder
+    external: list[tuple[str, str]] = field(default_factory=list)  # (data, tracks) of other
+    # data sets embedded with the run's calibration: OOD flag (beach) and density-only groups
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)  # how to calibrate
 
 
@@ -118,17 +118,14 @@ def _centroid_accuracy(z: np.ndarray, mats: np.ndarray) -> float:
     return hits / len(z)
 
 
-def density_only_report(
-    emb: Embedding, known: Known, groups: list[list[str]], cfg: CalibrationConfig
+def density_only_groups_report(
+    z: np.ndarray, fd: np.ndarray, materials: list[str], known: Known, groups: list[list[str]]
 ) -> list[dict[str, Any]]:
-    """Materials that differ only in density: can the video latent / the force tell them apart?"""
-    from gmvh_core.analysis.calibrate import predict
-    from gmvh_core.analysis.evaluate import force_density, per_material
+    """Materials that differ only in density: can the video latent z [K, l] / the force
+    density estimate fd [K] (log kg/m^3) tell them apart?"""
+    from gmvh_core.analysis.evaluate import per_material
 
-    cal = calibrate(emb, known, cfg)
-    z = cal.normalize(emb.raw.astype(float))
-    fd = force_density(emb, cal, predict(cal, "size", z))
-    mats = np.asarray(emb.materials)
+    mats = np.asarray(materials)
     out = []
     for group in groups:
         m = np.isin(mats, group)
@@ -151,26 +148,44 @@ def density_only_report(
     return out
 
 
-def external_ood(run: Any, cfg: AnalyzeConfig) -> dict[str, Any] | None:
-    """OOD flag rate per material of another data set (e.g. beach_far / beach_near)."""
-    if cfg.ood_data is None:
-        return None
-    if cfg.ood_tracks is None:
-        raise GmvhError(cfg.ood_data, "--ood-data needs --ood-tracks")
+def density_only_report(
+    emb: Embedding, known: Known, groups: list[list[str]], cfg: CalibrationConfig
+) -> list[dict[str, Any]]:
+    """The density-only check on the run's own clips (calibrated on its seen-train clips)."""
+    from gmvh_core.analysis.calibrate import predict
+    from gmvh_core.analysis.evaluate import force_density
+
+    cal = calibrate(emb, known, cfg)
+    z = cal.normalize(emb.raw.astype(float))
+    fd = force_density(emb, cal, predict(cal, "size", z))
+    return density_only_groups_report(z, fd, emb.materials, known, groups)
+
+
+def external_report(run: Any, data: str, tracks: str) -> dict[str, Any]:
+    """Another data set through the run's calibration: OOD flag rates and density-only groups."""
+    from gmvh_core.analysis.calibrate import predict
     from gmvh_core.analysis.estimate import load_calibration
+    from gmvh_core.analysis.evaluate import force_density
+    from gmvh_core.analysis.known import density_only_groups, from_dataset, material_params
+    from gmvh_core.recording import load_dataset
 
     cal = load_calibration(run.path)
-    ext = embed_external(run, cfg.ood_data, cfg.ood_tracks)
+    ext = embed_external(run, data, tracks)
     z = cal.normalize(ext.raw.astype(float))
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     dist = knn_distance(np.asarray(cal.ref_latents), z, inv, int(cal.config["knn"]))
     mats = np.asarray(ext.materials)
+    names = sorted(set(ext.materials))
+    dataset = load_dataset(data)
+    groups = density_only_groups(material_params(dataset))
+    fd = force_density(ext, cal, predict(cal, "size", z))
     return {
-        "data": str(cfg.ood_data),
+        "data": str(data),
         "threshold": cal.ood_threshold,
-        "flag_rate": {n: float((dist[mats == n] > cal.ood_threshold).mean())
-                      for n in sorted(set(ext.materials))},
-        "median_distance": {n: float(np.median(dist[mats == n])) for n in sorted(set(mats))},
+        "flag_rate": {n: float((dist[mats == n] > cal.ood_threshold).mean()) for n in names},
+        "median_distance": {n: float(np.median(dist[mats == n])) for n in names},
+        "density_only": density_only_groups_report(z, fd, ext.materials, from_dataset(dataset),
+                                                   groups),
     }  # fmt: skip
 
 
@@ -201,7 +216,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "summary": summarize(per_seed),
         "per_seed": per_seed,
         "density_only": density_only_report(emb, known, groups, cfg.calibration),
-        "external_ood": external_ood(run, cfg),
+        "external": [external_report(run, d, t) for d, t in cfg.external],
         "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
                          cfg.calibration) if cfg.lomo else None,
     }  # fmt: skip

@@ -118,8 +118,14 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lomo", action="store_true", help="leave-one-material-out evaluation")
     p.add_argument("--lomo-clips", type=int, default=10, help="clips per material in LOMO")
     p.add_argument("--lomo-epochs", type=int, default=10, help="epochs per LOMO run")
-    p.add_argument("--ood-data", type=Path, help="another data set to test the OOD flag on")
-    p.add_argument("--ood-tracks", type=Path, help="tracks folder of --ood-data")
+    p.add_argument(
+        "--external",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("DATA", "TRACKS"),
+        help="another data set and its tracks: OOD flag rates and density-only check",
+    )
     p.add_argument("--ood-mode", default="materials", help="OOD threshold: materials | clips")
     p.set_defaults(func=run_analyze_cmd)
 
@@ -134,8 +140,7 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
         lomo=args.lomo,
         lomo_clips=args.lomo_clips,
         lomo_epochs=args.lomo_epochs,
-        ood_data=None if args.ood_data is None else str(args.ood_data),
-        ood_tracks=None if args.ood_tracks is None else str(args.ood_tracks),
+        external=[(str(d), str(t)) for d, t in args.external],
         calibration=CalibrationConfig(ood_mode=args.ood_mode),
     )
     analyze(args.run, cfg)

@@ -84,14 +84,14 @@ def properties_markdown(res: dict[str, Any]) -> str:
            f"materials; mean ± std over seeds (up to {res['seeds']}).", "",
            *_summary_table(res["summary"]), "", "## Materials that differ only in density", "",
            *_density_only(res["density_only"]), ""]  # fmt: skip
-    ext = res.get("external_ood")
-    if ext:
-        out += ["## OOD flag on another data set", "", f"{ext['data']}, threshold "
-                f"{_f(ext['threshold'])}", "", "| material | flag rate | median distance |",
+    for ext in res.get("external") or []:
+        out += [f"## Another data set: {ext['data']}", "", "OOD flag (threshold "
+                f"{_f(ext['threshold'])}):", "", "| material | flag rate | median distance |",
                 "|---|---|---|"]  # fmt: skip
         out += [f"| {n} | {_f(r)} | {_f(ext['median_distance'][n])} |"
                 for n, r in ext["flag_rate"].items()]  # fmt: skip
-        out.append("")
+        out += ["", "Materials that differ only in density:", "",
+                *_density_only(ext["density_only"]), ""]  # fmt: skip
     if res.get("lomo"):
         out += ["## Leave-one-material-out", "", *_lomo_table(res["lomo"]), ""]
     return "\n".join(out)

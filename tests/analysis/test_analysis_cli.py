@@ -103,7 +103,8 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
 
 def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     args = ["analyze", str(tiny_run.run), "--seeds", "2", "--seed-epochs", "1", "--lomo",
-            "--lomo-clips", "4", "--lomo-epochs", "1"]  # fmt: skip
+            "--lomo-clips", "4", "--lomo-epochs", "1", "--external", str(tiny_run.data),
+            str(tiny_run.tracks)]  # fmt: skip
     assert main(args) == 0
     res = json.loads((tiny_run.run / "properties.json").read_text())
     assert set(res["summary"]) == {"trained", "pca_tracks", "first_step_pca", "untrained",
@@ -121,6 +122,9 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     stamps = [p.stat().st_mtime_ns for p in done]
     assert main(args) == 0  # resumes: nothing retrained
     assert [p.stat().st_mtime_ns for p in done] == stamps
+    ext = res["external"][0]
+    assert set(ext["flag_rate"]) == set(MATERIALS)
+    assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])

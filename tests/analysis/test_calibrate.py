@@ -126,3 +126,26 @@ def test_bad_calibration_input() -> None:
         _cal(raw, mats, only_a)
     with pytest.raises(GmvhError, match="seen-train clips"):
         _cal(raw, mats, ["unseen"] * len(mats))
+
+
+def test_density_only_groups_and_report() -> None:
+    from gmvh_core.analysis.analyze import density_only_groups_report
+    from gmvh_core.analysis.known import Known, density_only_groups
+
+    base = {"size_mm": 5.0, "friction": 0.5, "density_kg_m3": 1000.0, "name": "base"}
+    params = {
+        "base": base,
+        "heavy": {**base, "density_kg_m3": 2000.0, "name": "heavy"},
+        "small": {**base, "size_mm": 3.0, "name": "small"},
+    }
+    groups = density_only_groups(params)
+    assert groups == [["base", "heavy"]]
+    rng = np.random.default_rng(0)
+    mats = ["base"] * 10 + ["heavy"] * 10
+    z = rng.normal(size=(20, 3))  # the video latent cannot tell them apart
+    fd = np.log([1000.0] * 10 + [2000.0] * 10) + rng.normal(0, 0.05, 20)
+    known = Known(density_kg_m3={"base": 1000.0, "heavy": 2000.0})
+    rep = density_only_groups_report(z, fd, mats, known, groups)[0]
+    assert rep["force_assignment_accuracy"] == 1.0
+    assert rep["video_nearest_centroid_accuracy"] <= 0.8
+    assert rep["force_density_estimate_kg_m3"]["heavy"] == pytest.approx(2000.0, rel=0.05)
