@@ -9,7 +9,6 @@ over all frames as RGB (plain decoding) and as gray.
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import tempfile
 import time
@@ -42,25 +41,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
     p.add_argument("--preset", default="default", help=f"tracking preset ({', '.join(PRESETS)})")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated clips")
+    p.add_argument("--workers", type=int, default=2, help="processes simulating clips")
 
 
 def _simulate(root: Path, args: argparse.Namespace) -> str:
     """Write the bench clips under root; what made them."""
     try:
-        sim: Any = importlib.import_module("gmvh_core.sim")
-        simulate_clip = sim.simulate_clip
-    except (ImportError, AttributeError):
-        log.warning("no simulator (gmvh_core.sim.simulate_clip): using the tracking generator")
+        from gmvh_core.sim import get_preset, simulate_dataset
+    except ImportError:
+        log.warning("no simulator (gmvh_core.sim): clips from the tracking generator")
         for i in tqdm(range(args.clips), desc="generate", unit="clip"):
             write_synthetic_clip(root, f"b{i:02d}", args.seed + i, FALLBACK)
         return "tracking generator: textured disks 640x480, 300 frames"
-    from gmvh_core.catalog import load_catalog
-    from gmvh_core.sim.config import get_preset
-
-    catalog, cfg = load_catalog(), get_preset(args.sim_preset)
-    jobs = [(m, i) for m in args.materials.split(",") for i in range(args.clips)]
-    for m, i in tqdm(jobs, desc="simulate", unit="clip"):
-        simulate_clip(catalog[m], cfg, args.seed + i, f"b{i:02d}", root)
+    simulate_dataset(
+        root,
+        materials=args.materials.split(","),
+        clips_per_material=args.clips,
+        seed=args.seed,
+        config=get_preset(args.sim_preset),
+        workers=args.workers,
+    )
     return f"simulator preset {args.sim_preset}"
 
 

@@ -25,7 +25,7 @@ class TrackConfig:
     steps: int = 155  # T_p: tracked time steps from the start of the constant-velocity phase
     frame_stride: int = 1  # video frames per time step; 0 = largest stride fitting the phase
     entry_edge: str | None = None  # edge where new grains enter; None = the clip's meta
-    row_spacing: str = "drift"  # "drift": k x measured drift per step; "roi": ROI depth / m
+    row_spacing: str = "roi"  # "roi": ROI depth / m (paper); "drift": k x measured inflow per step
     min_cell_px: float = 4.0  # smallest grid spacing (px) an ROI must allow (else bad input)
     fb_threshold_px: float = 1.0  # forward-backward error above which a point is lost
     win_size: int = 9  # LK window side (px, odd): small, so it stays on one grain

@@ -71,7 +71,8 @@ def plan_clip(
     head = list(itertools.islice(frames, k + 1))
     if len(head) < k + 1:
         raise GmvhError(clip.video_path, "video ends inside the tracked phase")
-    drift = measure_drift(_gray(head[0]), _gray(head[k]), box, edge, max(k, 1)) if k else 0.0
+    m = config.grid_rows
+    drift = measure_drift(_gray(head[0]), _gray(head[k]), box, edge, k, m) if k else 0.0
     plan = make_plan(config, box, edge, frame_index, drift)
     return plan, itertools.chain(head, frames)
 

@@ -6,12 +6,15 @@ steps a new row is seeded at the entry edge, until there are m + dm rows. Rows a
 that the row index grows against the drift: row 0 is the deepest initial row, the last row is
 the last one seeded at the entry edge.
 
-Row spacing ("drift", the default): k x the drift per step measured on the clip (phase
-correlation of the ROI between steps 0 and k), so that a newly seeded row lands one spacing
-behind the row seeded k steps before it and all rows stay evenly spaced on the grains as they
-drift. The spacing is clipped to [min_cell_px, ROI depth / m] so the initial rows fit in the
-ROI. "roi" uses ROI depth / m (the plain grid), which is even only when the drift per k steps
-happens to equal it.
+Row spacing. "roi" (the default): ROI depth / m, so the m initial rows sample the ROI as an
+m x n grid (as the paper does) and cover all of it from the first step; every added row is
+seeded at the entry edge, so added rows are spaced by k x the actual inflow and stay evenly
+spaced among themselves. "drift": k x the inflow per step measured on the clip (LK of a probe
+grid in the entry-edge strip between steps 0 and k), clipped to [min_cell_px, ROI depth / m],
+so initial rows are spaced like the added ones. Why "roi" by default: in the simulator's
+default ROI (the failure wedge in front of the probe) the inflow is only 0.1-0.9 px per frame
+(grains are pushed along), so k x drift is under 4 px and "drift" would squeeze the 11 initial
+rows into the first ~44 px of a 120 px ROI, leaving most of it untracked at the start.
 """
 
 from __future__ import annotations
@@ -107,15 +110,23 @@ def check_grid_fits(roi: tuple[int, int, int, int], edge: str, config: TrackConf
         )
 
 
-def measure_drift(frame0: np.ndarray, frame_k: np.ndarray, roi: tuple, edge: str, k: int) -> float:
-    """Drift per step (px) towards the inside of the ROI, from phase correlation of two frames."""
-    x, y, w, h = roi
-    a = frame0[y : y + h, x : x + w].astype(np.float32)
-    b = frame_k[y : y + h, x : x + w].astype(np.float32)
-    window = cv2.createHanningWindow((w, h), cv2.CV_32F)
-    (dx, dy), _ = cv2.phaseCorrelate(a, b, window)
+def measure_drift(
+    frame0: np.ndarray, frame_k: np.ndarray, roi: tuple, edge: str, k: int, rows: int
+) -> float:
+    """Drift per step (px) towards the inside of the ROI where new grains enter: the median
+    LK displacement (forward-backward checked) of a probe grid in the entry-edge strip (one
+    ROI cell deep) from step 0 to step k; 0 if nothing there can be followed."""
+    depth, _ = _depth_and_across(roi, edge)
+    cell = depth / rows
+    probe = row_positions(roi, edge, 16, np.linspace(0.1, 1.0, 4) * cell).reshape(-1, 1, 2)
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(frame0, frame_k, probe, None, winSize=(15, 15), maxLevel=3)
+    pb, stb, _ = cv2.calcOpticalFlowPyrLK(frame_k, frame0, p1, None, winSize=(15, 15), maxLevel=3)
+    ok = (st.ravel() == 1) & (stb.ravel() == 1) & (np.linalg.norm(pb - probe, axis=2).ravel() < 1)
+    if ok.sum() < 4:
+        return 0.0
     ix, iy = INWARD[edge]
-    return float(dx * ix + dy * iy) / k
+    d = (p1 - probe).reshape(-1, 2)[ok]
+    return float(np.median(d[:, 0] * ix + d[:, 1] * iy)) / k
 
 
 def row_positions(roi: tuple, edge: str, n: int, depth_px: np.ndarray) -> np.ndarray:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tracking_helpers import TINY
+from tracking_helpers import TINY, cut_frames
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.tracking.config import PRESETS, TrackConfig
-from gmvh_core.tracking.grid import make_plan, row_positions
+from gmvh_core.tracking.grid import make_plan, measure_drift, row_positions
 
 
 def test_default_preset_gives_paper_shape() -> None:
@@ -30,8 +30,8 @@ def test_key_is_stable_and_follows_fields() -> None:
 
 
 def test_drift_spacing_keeps_rows_evenly_spaced() -> None:
-    drift, k = 1.5, TINY.reseed_every
-    plan = make_plan(TINY, (40, 10, 100, 100), "right", np.arange(24), drift_px=drift)
+    drift, k, cfg = 1.5, TINY.reseed_every, TINY.with_(row_spacing="drift")
+    plan = make_plan(cfg, (40, 10, 100, 100), "right", np.arange(24), drift_px=drift)
     assert plan.spacing_px == pytest.approx(k * drift)
     x = plan.query_xy[..., 0]  # R N
     # initial rows: row 0 deepest, last initial row half a spacing inside the right edge
@@ -45,7 +45,9 @@ def test_drift_spacing_keeps_rows_evenly_spaced() -> None:
 
 
 def test_spacing_is_clipped_to_the_roi_and_roi_mode() -> None:
-    fast = make_plan(TINY, (40, 10, 100, 100), "right", np.arange(24), drift_px=50.0)
+    fast = make_plan(
+        TINY.with_(row_spacing="drift"), (40, 10, 100, 100), "right", np.arange(24), drift_px=50.0
+    )
     assert fast.spacing_px == pytest.approx(100 / TINY.grid_rows)
     roi = make_plan(TINY.with_(row_spacing="roi"), (40, 10, 100, 80), "top", np.arange(24), 1.0)
     assert roi.spacing_px == pytest.approx(80 / TINY.grid_rows)
@@ -68,3 +70,10 @@ def test_bad_config_is_refused() -> None:
         TINY.with_(backend="sift").validate()
     with pytest.raises(GmvhError, match="do not fit"):
         TINY.with_(extra_rows=10).validate()
+
+
+def test_measured_inflow_matches_the_known_drift() -> None:
+    frames = [f[..., 0] for f in cut_frames(8, cut=99, seed=4)]  # texture moving 1 px/frame left
+    roi = (40, 10, 100, 100)
+    assert measure_drift(frames[0], frames[4], roi, "right", 4, 4) == pytest.approx(1.0, abs=0.05)
+    assert measure_drift(frames[0], frames[4], roi, "left", 4, 4) == pytest.approx(-1.0, abs=0.05)
