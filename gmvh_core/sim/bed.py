@@ -85,7 +85,9 @@ def new_space(cfg: SimConfig, r_mean: float, r_max: float, n: int) -> pymunk.Spa
     space.use_spatial_hash(4.4 * r_max, 4 * n + 64)
     space.gravity = (0.0, -GRAVITY_MM_S2)
     space.iterations = cfg.iterations
-    space.collision_slop = 0.03 * r_mean
+    # allowed overlap, mm (the default 0.1 assumes pixels). With 3% of a radius, drags at
+    # 0.1 m/s read 15-25% more force than at 0.015 m/s; with 0.5% they agree within ~3%
+    space.collision_slop = 0.005 * r_mean
     space.solver_mode = pymunk.SolverMode.AUTO
     return space
 

@@ -1,0 +1,115 @@
+"""CLI: `gmvh simulate`, `gmvh materials`, `gmvh physics`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.catalog import load_catalog
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json
+from gmvh_core.parallel import EXECUTORS
+from gmvh_core.sim.config import PRESETS, get_preset
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("simulate", help="simulate probe-drag clips into a data set folder")
+    p.add_argument("--material", action="append", help="material name (repeatable; default all)")
+    p.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
+    p.add_argument("--clips", type=int, default=1, help="clips per material")
+    p.add_argument("--seed", type=int, default=0, help="base seed")
+    p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
+    p.add_argument("--depth-cm", type=float, help="probe depth, cm (overrides the preset)")
+    p.add_argument("--speed-mps", type=float, help="drag speed the clips stand for, m/s")
+    p.add_argument("--sim-speed-mps", type=float, help="drag speed simulated, m/s")
+    p.add_argument("--frames", type=int, help="video frames per clip")
+    p.add_argument("--out", type=Path, required=True, help="data set folder")
+    p.add_argument("--workers", type=int, default=1, help="parallel workers")
+    p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
+    p.set_defaults(func=cmd_simulate)
+
+    m = sub.add_parser("materials", help="list the material catalog")
+    m.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
+    m.add_argument("--json", action="store_true", help="print the full entries as JSON")
+    m.set_defaults(func=cmd_materials)
+
+    ph = sub.add_parser("physics", help="physical sanity report of the simulated drag")
+    ph.add_argument("--out", type=Path, help="write the report as JSON here")
+    ph.add_argument("--seed", type=int, default=0, help="seed of the first bed")
+    ph.add_argument("--beds", type=int, default=3, help="beds to average each force over")
+    ph.set_defaults(func=cmd_physics)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from gmvh_core.sim.clip import simulate_dataset
+
+    cfg = get_preset(args.preset).with_(
+        depth_cm=args.depth_cm,
+        speed_mps=args.speed_mps,
+        sim_speed_mps=args.sim_speed_mps,
+        frames=args.frames,
+    )
+    cfg.validate()
+    if args.workers < 1:
+        raise GmvhError(None, "--workers must be >= 1")
+    catalog = load_catalog(args.catalog)
+    for name in args.material or []:
+        catalog[name]  # unknown names fail before any work
+    paths = simulate_dataset(
+        args.out,
+        catalog,
+        args.material,
+        args.clips,
+        args.seed,
+        cfg,
+        workers=args.workers,
+        executor=args.executor,
+    )
+    print(f"{len(paths)} clips in {args.out}")
+    return 0
+
+
+def cmd_materials(args: argparse.Namespace) -> int:
+    catalog = load_catalog(args.catalog)
+    if args.json:
+        print(json.dumps({n: m.to_dict() for n, m in catalog.materials.items()}, indent=2))
+        return 0
+    head = ("name", "size mm", "sim r mm", "kg/m^3", "mu", "coh kPa")
+    print(f"{head[0]:16} {head[1]:>8} {head[2]:>8} {head[3]:>7} {head[4]:>5} {head[5]:>7}  classes")
+    for m in catalog.materials.values():
+        print(
+            f"{m.name:16} {m.size_mm:8.2f} {m.sim_radius_mm:8.2f} {m.density_kg_m3:7.0f} "
+            f"{m.friction:5.2f} {m.cohesion:7.2f}  {m.size_class}/{m.density_class}"
+        )
+    print(f"({len(catalog.materials)} materials from {catalog.path})")
+    return 0
+
+
+def cmd_physics(args: argparse.Namespace) -> int:
+    from gmvh_core.sim.physics import PhysicsConfig, physics_report
+
+    report = physics_report(PhysicsConfig(seed=args.seed, n_beds=args.beds))
+    d = report.to_dict()
+    if args.out:
+        atomic_write_json(args.out, d)
+    print(f"mean force over travel H..2H (N), {report.n_grains} grains per bed")
+    print("  depth cm -> N: " + ", ".join(f"{k}: {v:.3f}" for k, v in report.depth_force.items()))
+    print(f"  depth exponent: {report.depth_exponent:.2f}")
+    print(f"  density x2 -> force x{report.density_ratio:.3f}")
+    print(
+        "  friction -> N: " + ", ".join(f"{k}: {v:.3f}" for k, v in report.friction_force.items())
+    )
+    print(
+        "  sim speed m/s -> N: " + ", ".join(f"{k}: {v:.3f}" for k, v in report.speed_force.items())
+    )
+    print(f"  speed change: {100 * report.speed_change:.1f}%")
+    for name, ok in report.checks.items():
+        print(f"  [{'ok' if ok else 'FAIL'}] {name}")
+    if args.out:
+        print(f"report: {args.out}")
+    return 0 if report.ok else 1

@@ -1,0 +1,72 @@
+"""`gmvh simulate / materials / physics` end to end on the tiny preset."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gmvh_core.recording import load_dataset
+from workbench.cli import main
+
+
+def test_simulate_tiny_end_to_end(tmp_path: Path) -> None:
+    out = tmp_path / "data"
+    args = ["simulate", "--preset", "tiny", "--material", "millet", "--material", "gravel"]
+    args += [
+        "--clips",
+        "1",
+        "--seed",
+        "4",
+        "--frames",
+        "12",
+        "--depth-cm",
+        "1.5",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    ds = load_dataset(out, check_video=True)
+    assert [c.key for c in ds.clips] == ["gravel/c000", "millet/c000"]
+    assert all(c.meta.n_frames == 12 and c.meta.depth_m == pytest.approx(0.015) for c in ds.clips)
+    assert main(args) == 0  # second run: everything is skipped
+    assert len(load_dataset(out).clips) == 2
+
+
+def test_unknown_material_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(
+        ["simulate", "--preset", "tiny", "--material", "kryptonite", "--out", str(tmp_path)]
+    )
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "unknown material 'kryptonite'" in err
+    assert not (tmp_path / "kryptonite").exists()
+
+
+def test_bad_catalog_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[materials.x\n")
+    assert main(["materials", "--catalog", str(bad)]) == 2
+    assert str(bad) in capsys.readouterr().err
+
+
+def test_materials_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["materials", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["crushed_peanut"]["cohesion"] > 0 and len(d) == 18
+
+
+def test_physics_command_writes_a_report(tmp_path: Path) -> None:
+    out = tmp_path / "physics.json"
+    code = main(["physics", "--beds", "1", "--out", str(out)])
+    d = json.loads(out.read_text())
+    assert code == (0 if d["ok"] else 1)
+    assert set(d["checks"]) == {
+        "depth exponent in [1.5, 2.5]",
+        "force proportional to density within 10%",
+        "force rises with friction",
+        "speed change < 10%",
+    }

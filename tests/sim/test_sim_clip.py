@@ -1,0 +1,132 @@
+"""Simulated clips: format round trip, ground truth vs rendered texture, skip and atomicity."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gmvh_core.catalog import load_catalog
+from gmvh_core.recording import load_clip, load_dataset
+from gmvh_core.sim import PRESETS, derive_seed, simulate_clip, simulate_dataset
+from gmvh_core.sim import render as render_mod
+from gmvh_core.sim.bed import pour_and_settle
+from gmvh_core.sim.drag import run_drag
+from gmvh_core.video import read_frames
+
+
+def test_round_trip_through_the_loader(tiny_data: Path) -> None:
+    ds = load_dataset(tiny_data, check_video=True)
+    assert ds.materials == ["beach_near", "glass_beads"]
+    assert (tiny_data / "catalog.toml").read_text() == load_catalog().text
+    cfg = PRESETS["tiny"]
+    for clip in ds.clips:
+        m = clip.meta
+        assert m.source == "synthetic" and m.entry_edge == "right"
+        assert (m.width, m.height, m.n_frames, m.fps) == (640, 480, cfg.frames, 30.0)
+        assert m.depth_m == pytest.approx(0.02) and m.speed_mps == 0.015 and m.sim_speed_mps == 0.1
+        assert m.px_per_m == pytest.approx(4000)
+        assert m.material_params == load_catalog()[m.material].to_dict()
+        assert m.extra["n_grains"] > 0 and "timings_s" in m.extra
+        x, y, w, h = m.roi_px or [0, 0, 0, 0]
+        assert (
+            100 <= w <= 130
+            and y < cfg.surface_px_y
+            and y + h == pytest.approx(cfg.surface_px_y + cfg.depth_mm * cfg.px_per_mm, abs=1)
+        )
+        force = clip.load_force()
+        assert np.median(np.diff(force.t_s)) <= 0.01  # >= 100 Hz
+        assert force.t_s[0] <= m.phase_start_s and force.t_s[-1] >= m.phase_end_s
+        assert np.isfinite(clip.phase_force(50)).all()
+        truth = clip.load_truth()
+        assert truth["grain_visible"].any(axis=1).all()
+        box = truth["probe_box_px"]
+        assert np.allclose(box[:, 0], box[0, 0], atol=1.0)  # the camera moves with the probe
+        assert read_frames(clip.video_path).shape == (cfg.frames, 480, 640, 3)
+
+
+def test_phase_spans_enough_frames_in_the_default_config() -> None:
+    cfg = PRESETS["gm15"]
+    assert cfg.frames == 300 and cfg.depth_cm == 6.0 and cfg.speed_mps == 0.015
+    first, last = cfg.ramp_s * cfg.fps, cfg.frames - 1
+    assert last - first + 1 >= 160
+
+
+def _sample(img: np.ndarray, p: np.ndarray) -> np.ndarray:
+    x, y = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
+    return img[y, x].astype(np.float64)
+
+
+def _rot(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a)[:, None], np.sin(a)[:, None]
+    return np.concatenate([c * d[:, :1] - s * d[:, 1:], s * d[:, :1] + c * d[:, 1:]], 1)
+
+
+def test_truth_transform_lands_on_the_same_texture() -> None:
+    mat = load_catalog()["cat_litter"]
+    cfg = PRESETS["tiny"].with_(frames=45, image_noise=0.0, blur_px=0.0, light_change=0.0)
+    bed = pour_and_settle(mat, cfg, 5)
+    drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm + 2)
+    cam = render_mod.make_camera(drag, cfg)
+    truth = render_mod.make_truth(drag, bed, cam, cfg)
+    look = render_mod.make_look(mat, truth, cfg, np.random.default_rng(0))
+    k = cfg.frames - 1
+    img0, imgk = (render_mod.render_frame(look, truth, f, cfg) for f in (0, k))
+    xy0, xyk = truth["grain_xy"][0], truth["grain_xy"][k]
+    a0, ak = truth["grain_angle"][0], truth["grain_angle"][k]
+    r = truth["grain_radius_px"]
+
+    def inside(p: np.ndarray) -> np.ndarray:
+        return (p[:, 0] > r + 2) & (p[:, 0] < 600) & (p[:, 1] > r + 2) & (p[:, 1] < 470 - r)
+
+    turned = np.flatnonzero(inside(xy0) & inside(xyk) & (np.abs(ak - a0) > 0.25))
+    assert len(turned) >= 5, "too few grains turned to test the angle convention"
+    rng = np.random.default_rng(1)
+    g = np.repeat(turned, 8)
+    phi = rng.uniform(0, 2 * np.pi, len(g))
+    d0 = 0.4 * r[g, None] * np.stack([np.cos(phi), np.sin(phi)], 1)  # offsets in frame 0
+    ok = _sample(img0, xy0[g] + d0)
+    good = _sample(imgk, xyk[g] + _rot(ak[g] - a0[g], d0))
+    wrong = _sample(imgk, xyk[g] + _rot(a0[g] - ak[g], d0))
+    err_good = np.abs(ok - good).mean()
+    err_wrong = np.abs(ok - wrong).mean()
+    print(f"texture error: true convention {err_good:.1f}, flipped {err_wrong:.1f}")
+    assert err_good < 0.5 * err_wrong, (err_good, err_wrong)
+    # and the docs' formula: a grain-local point (u, v) is at xy + R(angle) (u, v)
+    uv = _rot(-a0[g], d0)
+    assert np.allclose(xy0[g] + _rot(a0[g], uv), xy0[g] + d0, atol=1e-4)
+
+
+def test_skip_finished_and_new_clips(tiny_data: Path) -> None:
+    meta = tiny_data / "glass_beads" / "c000" / "meta.json"
+    before = meta.stat().st_mtime_ns
+    paths = simulate_dataset(tiny_data, load_catalog(), ["glass_beads"], 2, 3, PRESETS["tiny"])
+    assert [p.name for p in paths] == ["c000", "c001"]
+    assert meta.stat().st_mtime_ns == before
+    assert load_clip(paths[1]).meta.seed == derive_seed(3, "glass_beads", 1)
+
+
+def test_seeds_are_stable_and_distinct() -> None:
+    assert derive_seed(0, "sand", 0) == derive_seed(0, "sand", 0)
+    assert len({derive_seed(0, m, i) for m in ("sand", "millet") for i in range(5)}) == 10
+    assert derive_seed(0, "sand", 0) != derive_seed(1, "sand", 0)
+    assert 0 <= derive_seed(2**40, "x") < 2**63
+
+
+def test_same_seed_same_clip(tmp_path: Path) -> None:
+    mat = load_catalog()["glass_beads"]
+    a = simulate_clip(mat, PRESETS["tiny"], 11, "c000", tmp_path / "a")
+    b = simulate_clip(mat, PRESETS["tiny"], 11, "c000", tmp_path / "b")
+    assert (a / "force.csv").read_text() == (b / "force.csv").read_text()
+
+
+def test_interrupted_clip_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(*args: object) -> object:
+        yield np.zeros((480, 640, 3), np.uint8)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("gmvh_core.sim.clip.iter_video", boom)
+    with pytest.raises(KeyboardInterrupt):
+        simulate_clip(load_catalog()["glass_beads"], PRESETS["tiny"], 1, "c000", tmp_path)
+    assert list((tmp_path / "glass_beads").iterdir()) == []

@@ -1,0 +1,48 @@
+"""Physical sanity of the drag on a small bed (the same function `gmvh physics` reports)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gmvh_core.catalog import load_catalog
+from gmvh_core.sim.bed import pour_and_settle
+from gmvh_core.sim.config import PRESETS
+from gmvh_core.sim.drag import run_drag
+from gmvh_core.sim.physics import PhysicsConfig, PhysicsReport, physics_report
+
+
+@pytest.fixture(scope="module")
+def report() -> PhysicsReport:
+    return physics_report(PhysicsConfig(n_beds=2))
+
+
+def test_force_grows_with_depth_like_h_squared(report: PhysicsReport) -> None:
+    f = list(report.depth_force.values())
+    assert f == sorted(f)
+    assert 1.5 <= report.depth_exponent <= 2.5
+
+
+def test_force_proportional_to_density(report: PhysicsReport) -> None:
+    assert report.density_ratio == pytest.approx(2.0, rel=0.10)
+
+
+def test_force_rises_with_friction(report: PhysicsReport) -> None:
+    lo, hi = report.friction_force.values()
+    assert hi > lo
+
+
+def test_quasi_static_speed(report: PhysicsReport) -> None:
+    assert report.speed_change < 0.10
+    assert report.ok
+
+
+def test_cohesive_bed_keeps_bonds_and_probe_is_resisted() -> None:
+    mat = load_catalog()["beach_near"]
+    cfg = PRESETS["tiny"]
+    bed = pour_and_settle(mat, cfg, 0)
+    drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm)
+    assert drag.bonds_start > len(bed.radius)  # about two bonds per grain
+    assert 0 < drag.bonds_end <= drag.bonds_start
+    f = drag.force_n(np.array([0.5, 0.7]), 0.1)
+    assert (f[:, 0] < 0).all()  # the grains push back against the drag (+x)
