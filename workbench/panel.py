@@ -18,6 +18,7 @@ import viser
 from gmvh_core.errors import GmvhError
 from workbench import state as S
 from workbench.controller import Workbench
+from workbench.roi_scene import RoiScene
 from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED
 
 log = logging.getLogger(__name__)
@@ -58,6 +59,8 @@ class Panel:
         self._latent_folder(gui)
         self._class_folder(gui)
         self._session_folder(gui)
+        self.roi_scene = RoiScene(server, self._guard(self._dragged_roi))
+        self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
         self.state.listeners.append(self._on_state)
 
     # ---- building ------------------------------------------------------------------------
@@ -81,6 +84,7 @@ class Panel:
 
     def _roi_folder(self, gui: Any) -> None:
         with gui.add_folder("ROI and re-tracking"):
+            gui.add_markdown("Shift-drag a rectangle on frame 0 (the canvas), or type it:")
             self.roi = gui.add_text("ROI x,y,w,h", self._roi_text(), hint="pixels of frame 0")
             self.apply_roi = gui.add_button("Apply ROI")
             self.preset = gui.add_dropdown("tracking preset", PRESETS, initial_value=PRESETS[0])
@@ -168,6 +172,9 @@ class Panel:
     def _density_cb(self, material: str) -> Callable[[Any], None]:
         return lambda _: self.state.set_density_class(material, self.density[material].value)
 
+    def _dragged_roi(self, roi: list[int]) -> None:
+        self.state.set_roi(self.bench.current_key(), roi)
+
     def _set_axes(self) -> None:
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
         self.state.set_axis_pair(i, j)
@@ -206,6 +213,11 @@ class Panel:
             self.ranking.content = self._ranking_text()
         if what in (S.LOADED, S.CLIP):
             self.sync()
+            self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
+        if what == S.ROI:
+            with self._mute():
+                self.roi.value = self._roi_text()
+            self.roi_scene.show_roi(self._roi())
 
     @contextlib.contextmanager
     def _mute(self) -> Iterator[None]:
@@ -232,8 +244,11 @@ class Panel:
             self.session_name.value = self.state.name
             self.ranking.content = self._ranking_text()
 
+    def _roi(self) -> list[int] | None:
+        return self.state.roi_for(self.bench.current_key())
+
     def _roi_text(self) -> str:
-        roi = self.state.roi_for(self.bench.current_key())
+        roi = self._roi()
         return ", ".join(str(v) for v in roi) if roi is not None else ""
 
     def _ranking_text(self) -> str:

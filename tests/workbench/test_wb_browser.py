@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Any
 
+import pytest
 import viser
 from playwright.sync_api import sync_playwright
 from wb_helpers import make_bench
@@ -41,13 +43,45 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
             page.get_by_text("Re-track clip").first.wait_for(timeout=30_000)
             text = page.inner_text("body")
             shot = tmp_path / "panel.png"
+            page.wait_for_timeout(1500)  # let the canvas draw frame 0
             page.screenshot(path=str(shot))
+            roi_before = state.roi_for(bench.current_key())
+            dragged = _shift_drag(page)
             browser.close()
         for label in CONTROLS:
             assert label in text, f"{label!r} not on the page"
         assert "ranking by the marks" in text
         assert shot.stat().st_size > 10_000
+        roi = state.roi_for(bench.current_key())
+        assert roi != roi_before, "the shift-drag did not set an ROI"
+        _check_dragged_roi(roi, dragged)
         (REPO / "docs").mkdir(exist_ok=True)
         shutil.copyfile(shot, REPO / "docs" / "workbench-panel.png")
     finally:
         server.stop()
+
+
+def _shift_drag(page: Any) -> tuple[float, float]:
+    """Shift-drag a rectangle around the canvas centre; returns its size over the canvas size."""
+    box = page.locator("canvas").first.bounding_box()
+    assert box is not None
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    dx, dy = box["width"] * 0.1, box["height"] * 0.1
+    page.keyboard.down("Shift")
+    page.mouse.move(cx - dx, cy - dy)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(cx - dx + 2 * dx * k / 10, cy - dy + 2 * dy * k / 10)
+    page.mouse.up()
+    page.keyboard.up("Shift")
+    page.wait_for_timeout(1000)
+    return 2 * dx, 2 * dy
+
+
+def _check_dragged_roi(roi: list[int], dragged: tuple[float, float]) -> None:
+    """The rectangle was centred on the canvas, where frame 0's centre (80, 60) is drawn."""
+    x, y, w, h = roi
+    assert abs(x + w / 2 - 80) < 6 and abs(y + h / 2 - 60) < 6, roi
+    assert 0 < w < 160 and 0 < h < 120, roi
+    # one pixel is square on screen: the ROI keeps the dragged rectangle's aspect
+    assert w / h == pytest.approx(dragged[0] / dragged[1], rel=0.15), roi
