@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-clips", type=int, default=100, help="validation clips (GM15: 100)")
     p.add_argument("--epochs", type=int, help="epochs to time (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic arrays")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
 
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
@@ -82,6 +84,8 @@ def inference_ms(cfg: Any, cases: int = 50) -> float:
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     cfg = make_config(args.preset, input_shape=list(SHAPE))
     cfg.epochs = args.epochs or cfg.epochs
     cfg.patience = cfg.epochs + 1  # time every epoch
@@ -89,6 +93,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "train": synthetic(args.train_clips, args.seed),
         "val": synthetic(args.val_clips, args.seed + 1),
     }
+    load_before = round(os.getloadavg()[0], 2)  # other work on the machine slows every number
     gflops_peak = matmul_gflops()
     with tempfile.TemporaryDirectory(prefix="gmvh-bench-train-") as tmp:
         t0 = time.perf_counter()
@@ -101,6 +106,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "data": f"synthetic arrays {'x'.join(map(str, SHAPE))}, {args.train_clips} train + "
         f"{args.val_clips} val clips (no GM15-size tracks on disk)",
         "torch_threads": torch.get_num_threads(),
+        "load_average_1min_before": load_before,
         "epochs": st.epoch,
         "train_minutes": seconds / 60,
         "seconds_per_epoch": seconds / max(st.epoch, 1),

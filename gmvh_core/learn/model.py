@@ -11,8 +11,9 @@ This is ~47 M multiply-adds per clip forward: an epoch of 800 clips takes second
 VF frames [1, F=32, 48, 64]: conv1 (3, 5, 5) stride (2, 4, 4), conv2 (3, 3, 3) stride 2.
 IF frame [1, 1, 48, 64]: the same as 2-D convolutions (time kernel 1).
 Decoder (paper: FC -> 32 channels, four ConvTranspose1d -> 405): FC l -> 32 x 25, then
-ConvTranspose1d kernel 4 stride 2 (x2 length) three times (25 -> 200) and kernel 7 stride 2
-(200 -> 405); other lengths are cropped from the next size up.
+ConvTranspose1d kernel 4 stride 2 (x2 length) three times (25 -> 200) and kernel 8 stride 2
+(200 -> 406, cropped to 405). Every kernel is a multiple of its stride, so each output sample
+gets the same number of contributions (no checkerboard ripple, which a kernel of 7 showed).
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class Decoder(nn.Module):
     def __init__(self, latent: int, ch: int, n: int) -> None:
         super().__init__()
         self.n, self.ch = n, ch
-        self.l0 = max(1, math.ceil((n - 5) / 16))  # 16 * l0 + 5 >= n
+        self.l0 = max(1, math.ceil((n - 6) / 16))  # 16 * l0 + 6 >= n
         self.fc = nn.Linear(latent, ch * self.l0)
         half = max(ch // 2, 1)
         self.deconvs = nn.Sequential(
@@ -84,7 +85,7 @@ class Decoder(nn.Module):
             nn.ReLU(),
             nn.ConvTranspose1d(ch, half, 4, 2, 1),
             nn.ReLU(),
-            nn.ConvTranspose1d(half, 1, 7, 2, 0),
+            nn.ConvTranspose1d(half, 1, 8, 2, 0),
         )
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
