@@ -110,7 +110,7 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     from workbench.panel import Panel
 
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
-    server = None
+    server, bench = None, None
     try:
         factory = viewer.grpc_factory(rerun_viewer.grpc_url, blueprint, controller.APP_ID)
         bench = controller.Workbench(state, factory)
@@ -133,5 +133,8 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     finally:
         if server is not None:
             server.stop()
+        if bench is not None and bench.rec is not None:
+            bench.rec.flush()
+            bench.rec.disconnect()
         rerun_viewer.stop()
     return 0
