@@ -34,7 +34,7 @@ def register(sub: Any) -> None:
     p.add_argument("--grid", default=None, help="M,N: initial rows and points per row")
     p.add_argument("--workers", type=int, default=1, help="parallel clips")
     p.add_argument("--executor", default="process", help="process or ray")
-    p.add_argument("--material", action="append", default=None, help="only this material")
+    p.add_argument("--material", nargs="+", action="extend", default=None, help="only these")
     p.add_argument("--max-clips", type=int, default=None, help="track at most N clips")
     p.add_argument("--frame-stride", type=int, default=None, help="frames per step (0 = auto)")
     p.add_argument("--cotracker-checkpoint", default=None, help="checkpoint of your CoTracker")

@@ -41,8 +41,10 @@ def lost_fraction(result: TrackResult, width: int, height: int) -> float:
         return 1.0
     r_i, n_i = np.nonzero(ended)
     xy = result.points[:, last[r_i, n_i], r_i, n_i].T  # [K, 2] last positions
-    step = np.nanmedian(np.abs(np.diff(result.points, axis=1)).max(axis=0)) if t_n > 1 else 0.0
-    margin = float(result.config.get("border_px", 2.0)) + 2 * float(np.nan_to_num(step)) + 1
+    moves = np.abs(np.diff(result.points, axis=1)).max(axis=0)  # T-1 R N per-step motion
+    moves = moves[np.isfinite(moves)]
+    step = float(np.median(moves)) if moves.size else 0.0
+    margin = float(result.config.get("border_px", 2.0)) + 2 * step + 1
     near = (
         (xy[:, 0] < margin)
         | (xy[:, 1] < margin)
