@@ -44,7 +44,7 @@ def register(sub: Any) -> None:
 def open_state(args: argparse.Namespace) -> Any:
     """Load the run and the session (`--session NAME` if it exists, else a new one)."""
     from workbench import state as S
-    from workbench.sources import load_run_data
+    from workbench.sources import load_run_data, read_chosen_pair
 
     run_data = load_run_data(args.run, args.data, args.tracks)
     name = args.session or _default_name(args.run)
@@ -58,9 +58,13 @@ def open_state(args: argparse.Namespace) -> Any:
             data=str(args.data) if args.data else None,
             tracks=str(args.tracks) if args.tracks else None,
         )
-        if run_data.axis_pairs:
-            best = run_data.axis_pairs[0]
-            session.axis_pair = [best.i, best.j]
+        chosen = None
+        if (Path(args.run) / "axis_pairs.json").is_file():
+            chosen = read_chosen_pair(Path(args.run) / "axis_pairs.json")
+        if chosen is None and run_data.axis_pairs:
+            chosen = (run_data.axis_pairs[0].i, run_data.axis_pairs[0].j)
+        if chosen is not None:
+            session.axis_pair = [chosen[0], chosen[1]]
     if args.clip is not None:
         run_data.clip(args.clip)
         session.clip = args.clip

@@ -77,9 +77,12 @@ class RunData:
     @property
     def unseen(self) -> set[str]:
         """Materials held out of training."""
-        return set(self.config.get("unseen") or []) | {
-            k.split("/")[0] for k in self.split.get("unseen", [])
-        }
+        keys = {k.split("/")[0] for k in self.split.get("unseen", [])}
+        return (
+            set(self.config.get("unseen") or [])
+            | set(self.split.get("unseen_materials", []))
+            | keys
+        )
 
     def clip(self, key: str) -> Clip:
         return self.dataset.clip(key)
@@ -165,6 +168,15 @@ def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> 
         PairScore(int(p.i), int(p.j), float(p.size_rho), float(p.density_rho), float(p.score))
         for p in scores
     ]
+
+
+def read_chosen_pair(path: Path) -> tuple[int, int] | None:
+    """The pair `gmvh embed` chose (`"chosen": [i, j]` in axis_pairs.json), if it says."""
+    raw = read_json(path)
+    chosen = raw.get("chosen") if isinstance(raw, dict) else None
+    if isinstance(chosen, list) and len(chosen) == 2 and all(isinstance(v, int) for v in chosen):
+        return chosen[0], chosen[1]
+    return None
 
 
 def read_axis_pairs(path: Path) -> list[PairScore]:
@@ -257,7 +269,8 @@ def load_run_data(
         raw = read_json(run / "split.json")
         if not isinstance(raw, dict):
             raise GmvhError(run / "split.json", "must map split names to lists of clip keys")
-        split = {str(k): [str(x) for x in v] for k, v in raw.items()}
+        # lists of clip keys (train, val, test, unseen, unseen_materials); other keys ignored
+        split = {str(k): [str(x) for x in v] for k, v in raw.items() if isinstance(v, list)}
     tracks_root = _path_from(config, "tracks", tracks)
     if tracks_root is None or not tracks_root.is_dir():
         _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")

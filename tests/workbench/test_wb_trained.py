@@ -1,0 +1,59 @@
+"""End to end on a really trained (tiny) run: live stream of training, predicted force logged."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from test_wb_log import workbench_args
+from wb_helpers import read_rrd
+
+from gmvh_core.analysis.embed import run_embed
+from gmvh_core.learn.config import make_config
+from gmvh_core.learn.train import train_run
+from workbench import log as L
+from workbench.demo_data import write_demo_run
+from workbench.live import TrainingStreamer
+
+
+@dataclass
+class Trained:
+    run: Path
+    stream: Path
+    epochs: int
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Trained:
+    root = tmp_path_factory.mktemp("trained")
+    demo = write_demo_run(root, clips_per_material=3)
+    cfg = make_config("tiny", data=str(demo.data), tracks=str(demo.tracks), unseen=["macaroni"])
+    streamer = TrainingStreamer(save=root / "train.rrd", unseen={"macaroni"})
+    run = train_run(cfg, root / "trained", [streamer])
+    streamer.close()
+    run_embed(run)
+    return Trained(run=run, stream=root / "train.rrd", epochs=streamer.epochs)
+
+
+def test_training_stream_has_every_epoch(trained: Trained) -> None:
+    ents = read_rrd(trained.stream)
+    assert trained.epochs >= 1
+    assert ents[f"{L.LOSS}/train"].instances["Scalars:scalars"] == trained.epochs
+    assert ents[f"{L.LOSS}/val"].instances["Scalars:scalars"] == trained.epochs
+    assert ents[L.LATENT_CLIPS].rows == trained.epochs
+    assert L.EPOCH in ents[L.LATENT_CLIPS].timelines
+
+
+def test_workbench_logs_the_predicted_force(trained: Trained, tmp_path: Path) -> None:
+    out = tmp_path / "trained.rrd"
+    args = workbench_args(
+        str(trained.run), "--headless", "--save", str(out), "--sessions-dir", str(tmp_path / "s")
+    )
+    assert args.func(args) == 0
+    ents = read_rrd(out)
+    n = make_config("tiny").force_samples
+    assert ents[L.FIT_PRED].instances["Scalars:scalars"] == n
+    assert ents[L.FIT_TRUE].instances["Scalars:scalars"] == n
+    assert {L.FRAME, L.TIME} <= ents[L.FIT_PRED].timelines
+    assert ents[L.LATENT_CLIPS].instances["Points2D:positions"] == 12  # latents.csv from embed
