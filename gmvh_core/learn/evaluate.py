@@ -18,8 +18,10 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples
+from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.run import TrainedRun, load_run
 from gmvh_core.learn.train import HISTORY_NAME, LAST, train_run
+from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
 METRICS_NAME = "metrics.json"
@@ -109,6 +111,31 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     return run
 
 
+def _phase_forces(run: TrainedRun, keys: list[str]) -> np.ndarray:
+    ds = load_dataset(run.cfg.data)
+    return np.stack([ds.clip(k).phase_force(run.cfg.force_samples) for k in keys])
+
+
+def mean_curve(main: TrainedRun, norm: str) -> dict[str, Any]:
+    """The floor any model must beat: predict the mean training curve for every clip."""
+    scale = ForceNorm.fit(norm, _phase_forces(main, main.split.train))
+    mean = scale.normalize(_phase_forces(main, main.split.train)).mean(axis=0)
+    res: dict[str, Any] = {
+        "model": "mean_curve",
+        "force_norm": norm,
+        "train_minutes": 0.0,
+        "ms_per_case": 0.0,
+    }
+    for part in ("test", "unseen"):
+        keys = getattr(main.split, part)
+        res[f"{part}_mse"] = (
+            float(((scale.normalize(_phase_forces(main, keys)) - mean) ** 2).mean())
+            if keys
+            else None
+        )
+    return res
+
+
 def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
     """norm -> model -> scores, for IF, VF and tracked points on the main run's split."""
     norms = [main.cfg.force_norm]
@@ -123,6 +150,7 @@ def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
             else:
                 run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
+        row["mean_curve"] = mean_curve(main, norm)
         for part in ("test", "unseen"):
             ref = row["if"][f"{part}_mse"]
             for model in row:

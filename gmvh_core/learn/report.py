@@ -139,6 +139,13 @@ def report_markdown(metrics: dict[str, Any]) -> str:
                 f"{_fmt(s['test_ratio_to_if'])} | {_fmt(s['unseen_ratio_to_if'])} | "
                 f"{_fmt(s['train_minutes'])} | {_fmt(s['ms_per_case'])} |"
             )
+    if "comparison" in metrics:
+        lines += [
+            "",
+            "`mean_curve` predicts the mean training curve for every clip: the floor a "
+            "model must beat. MSEs compare within one force scaling, not across: per-clip "
+            "scaling removes the force level (mostly density), data-set scaling keeps it.",
+        ]
     lines += [
         "",
         "Paper (normalized MSE test / unseen): "

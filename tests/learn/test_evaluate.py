@@ -32,9 +32,11 @@ def test_evaluate_writes_everything_and_reuses_ablations(tiny: Tiny, tmp_path: P
     assert main["ms_per_case"] > 0
     assert set(m["comparison"]) == {"clip", "dataset"}
     for row in m["comparison"].values():
-        assert set(row) == {"if", "vf", "points"}
+        assert set(row) == {"if", "vf", "points", "mean_curve"}
+        assert row["mean_curve"]["test_mse"] > 0
         assert row["if"]["test_ratio_to_if"] == 1.0
-        assert all(math.isfinite(s["unseen_mse"]) and s["train_minutes"] > 0 for s in row.values())
+        trained = [row[k] for k in ("if", "vf", "points")]
+        assert all(math.isfinite(s["unseen_mse"]) and s["train_minutes"] > 0 for s in trained)
     assert m["comparison"]["clip"]["points"]["test_mse"] == main["test_mse"]
     assert 0.0 <= m["classifier"]["test_accuracy"] <= 1.0
     assert set(m["latent_sweep"]) == {"2", "4"}
