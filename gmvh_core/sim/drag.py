@@ -69,35 +69,71 @@ def _probe(
     return body, shape
 
 
+@dataclass
+class Bonds:
+    """Cohesive bonds (pivot joints) between touching grains; B bonds."""
+
+    joints: list[pymunk.Constraint]  # [B]
+    limit: np.ndarray  # float64 [B] impulse per step that breaks a bond
+    a: np.ndarray  # int64 [B] grain index of one end
+    b: np.ndarray  # int64 [B] grain index of the other end
+    attached: np.ndarray  # bool [B] in the space now (a bond between two frozen grains is not)
+    broken: np.ndarray  # bool [B]
+
+    def sync(self, space: pymunk.Space, frozen: np.ndarray) -> None:
+        """Detach bonds whose both grains are frozen (static-static joints give NaN)."""
+        want = ~(frozen[self.a] & frozen[self.b]) & ~self.broken
+        for i in np.flatnonzero(want != self.attached).tolist():
+            (space.add if want[i] else space.remove)(self.joints[i])
+        self.attached = want
+
+    def break_overloaded(self, space: pymunk.Space) -> None:
+        for i in np.flatnonzero(self.attached).tolist():
+            if self.joints[i].impulse > self.limit[i]:
+                space.remove(self.joints[i])
+                self.attached[i], self.broken[i] = False, True
+
+    @property
+    def n_intact(self) -> int:
+        return int((~self.broken).sum())
+
+
 def _bond(
     space: pymunk.Space,
     bodies: list[pymunk.Body],
     index: dict[int, int],
     material: Material,
     bed: Bed,
+    keep: np.ndarray,
     cfg: SimConfig,
     dt: float,
-) -> list[tuple[pymunk.Constraint, float]]:
+) -> Bonds | None:
     """Glue touching grains with pivot joints that break above the cohesive strength."""
     if material.cohesion <= 0:
-        return []
+        return None
     buf = pymunk.batch.Buffer()
     af = pymunk.batch.ArbiterFields
     fields = af.BODY_A_ID | af.BODY_B_ID | af.POINT_A_1
     pymunk.batch.get_space_arbiters(space, fields, buf)
     ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).reshape(-1, 2)
     pts = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(len(ids), -1)
-    bonds: list[tuple[pymunk.Constraint, float]] = []
+    joints: list[pymunk.Constraint] = []
+    limits: list[float] = []
+    ends: list[tuple[int, int]] = []
     for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True):
         if ia not in index or ib not in index:
             continue
         a, b = index[ia], index[ib]
         joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
-        r = min(bed.radius[a], bed.radius[b])
+        r = min(bed.radius[keep[a]], bed.radius[keep[b]])
         strength = material.cohesion * 1e3 * (r * 1e-3) * (cfg.slab_mm * 1e-3) / MN_TO_N
         space.add(joint)
-        bonds.append((joint, strength * dt))
-    return bonds
+        joints.append(joint)
+        limits.append(strength * dt)
+        ends.append((a, b))
+    e = np.array(ends, dtype=np.int64).reshape(-1, 2)
+    n = len(joints)
+    return Bonds(joints, np.array(limits), e[:, 0], e[:, 1], np.ones(n, bool), np.zeros(n, bool))
 
 
 @dataclass
@@ -196,8 +232,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
     for _ in range(int(cfg.insert_settle_s / dt)):
         space.step(dt)
     index = {int(i): k for k, i in enumerate(world.ids)}
-    bonds = _bond(space, world.bodies, index, material, bed, cfg, dt)
-    n_bonds0 = len(bonds)
+    bonds = _bond(space, world.bodies, index, material, bed, world.keep, cfg, dt)
     t_build = time.perf_counter() - t0
     buf = pymunk.batch.Buffer()
     n_f, n_steps = cfg.frames, cfg.frames * spf
@@ -219,6 +254,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
             st = body_state(space, world.ids, buf)
             xy[f], ang[f], probe_x[f] = st[:, :2], st[:, 2], x_probe
             _update_frozen(world, st[:, 0], x_probe, cfg)
+            if bonds is not None:
+                bonds.sync(space, world.frozen)
         t_mid = (k + 0.5) * dt * cfg.time_scale
         v = probe_speed(t_mid, cfg) * cfg.time_scale
         probe.velocity = (v, 0.0)
@@ -227,8 +264,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         acc[0] = acc[1] = 0.0
         probe.each_arbiter(add_impulse)
         impulse[k] = acc
-        if bonds and k % cfg.bond_check_every == 0:
-            bonds = _break_bonds(space, bonds)
+        if bonds is not None and k % cfg.bond_check_every == 0:
+            bonds.break_overloaded(space)
     return DragResult(
         frame_t_s=np.arange(n_f) / cfg.fps,
         grain_xy=xy,
@@ -241,19 +278,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         time_scale=cfg.time_scale,
         tip_y=tip,
         surface_y=surface,
-        bonds_start=n_bonds0,
-        bonds_end=len(bonds),
+        bonds_start=len(bonds.joints) if bonds else 0,
+        bonds_end=bonds.n_intact if bonds else 0,
         timings={"build_s": t_build, "drag_s": time.perf_counter() - t0 - t_build},
     )
-
-
-def _break_bonds(
-    space: pymunk.Space, bonds: list[tuple[pymunk.Constraint, float]]
-) -> list[tuple[pymunk.Constraint, float]]:
-    kept = []
-    for joint, limit in bonds:
-        if joint.impulse > limit:
-            space.remove(joint)
-        else:
-            kept.append((joint, limit))
-    return kept

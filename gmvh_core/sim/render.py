@@ -18,7 +18,7 @@ from gmvh_core.sim.bed import Bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult
 
-SPRITE = 32  # sprite side, texels
+SPRITE = 32  # sprite side, texels (16 for grains under 10 px radius: a smaller atlas)
 N_SPRITES = 48  # distinct grain textures per clip
 N_NOISE = 8  # pre-drawn sensor-noise frames
 PROBE_RGB = np.array([150, 154, 160], dtype=np.float32)
@@ -80,19 +80,19 @@ def probe_boxes(drag: DragResult, cam: Camera, cfg: SimConfig) -> np.ndarray:
     return np.stack([x0, np.zeros_like(x0), x1, y1], 1)
 
 
-def _sprites(material: Material, rng: np.random.Generator) -> np.ndarray:
-    """[N_SPRITES * SPRITE * SPRITE] float32 shading factors: texture spots x soft vignette."""
-    c = (np.arange(SPRITE) + 0.5) / SPRITE * 2 - 1
+def _sprites(material: Material, rng: np.random.Generator, size: int) -> np.ndarray:
+    """[N_SPRITES, size, size] float32 shading factors: texture spots x soft vignette."""
+    c = (np.arange(size) + 0.5) / size * 2 - 1
     rr = c[None, :] ** 2 + c[:, None] ** 2
     vignette = np.clip(1.0 - 0.35 * rr, 0.5, 1.0)
-    out = np.empty((N_SPRITES, SPRITE, SPRITE), dtype=np.float32)
+    out = np.empty((N_SPRITES, size, size), dtype=np.float32)
     for k in range(N_SPRITES):
-        raw = rng.standard_normal((SPRITE, SPRITE)).astype(np.float32)
-        noise = np.asarray(cv2.GaussianBlur(raw, (0, 0), 1.6), dtype=np.float32)
+        raw = rng.standard_normal((size, size)).astype(np.float32)
+        noise = np.asarray(cv2.GaussianBlur(raw, (0, 0), 1.6 * size / 32), dtype=np.float32)
         noise = noise / (noise.std() + 1e-6)
         spots = np.tanh(1.5 * noise)  # blobs with sharp-ish edges: corners to track
         out[k] = vignette * (1 + 0.45 * material.texture * spots)
-    return out.ravel()
+    return out
 
 
 @dataclass
@@ -101,6 +101,8 @@ class _Look:
 
     verts: np.ndarray  # float32 [G, V, 2] image-local outline, px
     rad: np.ndarray  # float32 [G] bounding radius, px
+    sprite: int  # sprite side, texels
+    draw_step: int  # draw every n-th outline vertex (2 for 24-gon disks: 12-gons suffice)
     atlas: np.ndarray  # uint8 [A, A, 3] one coloured, textured sprite per grain
     origin: np.ndarray  # float32 [G, 2] top-left corner of each grain's sprite in the atlas
     blank: tuple[float, float]  # an atlas texel left black (where no grain is)
@@ -112,35 +114,41 @@ class _Look:
 
 
 def _atlas(
-    material: Material, g: int, rng: np.random.Generator
+    material: Material, g: int, rng: np.random.Generator, size: int
 ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
     """A sprite per grain (texture x shading x the grain's colour) tiled into one image."""
     var = material.colour_var
     tone = 1 + var * rng.standard_normal((g, 1))  # brightness, shared by channels
     hue = 1 + 0.3 * var * rng.standard_normal((g, 3))
     colour = np.clip(np.array(material.colour, dtype=np.float32) * tone * hue, 0, 255)
-    tex = _sprites(material, rng).reshape(N_SPRITES, SPRITE, SPRITE)
+    tex = _sprites(material, rng, size)
     shade = tex[rng.integers(0, N_SPRITES, g)]  # G S S
     cells = int(np.ceil(np.sqrt(g + 1)))
-    atlas = np.zeros((cells * SPRITE, cells * SPRITE, 3), dtype=np.uint8)
+    atlas = np.zeros((cells * size, cells * size, 3), dtype=np.uint8)
     tiles = np.clip(shade[..., None] * colour[:, None, None, :], 0, 255).astype(np.uint8)
     k = np.arange(g)
-    oy, ox = (k // cells) * SPRITE, (k % cells) * SPRITE
+    oy, ox = (k // cells) * size, (k % cells) * size
     for i in range(g):
-        atlas[oy[i] : oy[i] + SPRITE, ox[i] : ox[i] + SPRITE] = tiles[i]
+        atlas[oy[i] : oy[i] + size, ox[i] : ox[i] + size] = tiles[i]
     last = cells * cells - 1  # never a grain: g < cells^2
     blank = (
-        float((last % cells) * SPRITE + SPRITE / 2),
-        float((last // cells) * SPRITE + SPRITE / 2),
+        float((last % cells) * size + size / 2),
+        float((last // cells) * size + size / 2),
     )
     return atlas, np.stack([ox, oy], 1).astype(np.float32), blank
+
+
+def _is_24gon(verts: np.ndarray) -> bool:
+    """True when no outline is padded (all 24 vertices distinct): disks."""
+    return bool(len(verts)) and bool((np.abs(np.diff(verts, axis=1)).sum(-1) > 1e-6).all())
 
 
 def make_look(
     material: Material, truth: dict[str, np.ndarray], cfg: SimConfig, rng: np.random.Generator
 ) -> _Look:
     g = len(truth["grain_radius_px"])
-    atlas, origin, blank = _atlas(material, g, rng)
+    size = 16 if float(truth["grain_radius_px"].max(initial=0)) <= 10 else SPRITE
+    atlas, origin, blank = _atlas(material, g, rng, size)
     h, w = cfg.height, cfg.width
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     light = 1.0 + 0.08 * (1 - xx / w) - 0.06 * (yy / h)
@@ -157,6 +165,8 @@ def make_look(
     return _Look(
         verts=truth["grain_vertices"],
         rad=truth["grain_radius_px"],
+        sprite=size,
+        draw_step=2 if _is_24gon(truth["grain_vertices"]) else 1,
         atlas=atlas,
         origin=origin,
         blank=blank,
@@ -175,7 +185,7 @@ def _id_map(
     ids = np.zeros((h, w), dtype=np.uint16)
     idx = np.flatnonzero(vis)
     c, s = np.cos(ang[idx]), np.sin(ang[idx])
-    v = look.verts[idx]
+    v = look.verts[idx][:, :: look.draw_step]
     px = c[:, None] * v[..., 0] - s[:, None] * v[..., 1] + xy[idx, None, 0]
     py = s[:, None] * v[..., 0] + c[:, None] * v[..., 1] + xy[idx, None, 1]
     pts = np.round(np.stack([px, py], -1) * 4).astype(np.int32)
@@ -188,7 +198,7 @@ def _sprite_maps(
     look: _Look, xy: np.ndarray, ang: np.ndarray, ids: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Atlas coordinates of every pixel: grain-local position turned back by the grain angle."""
-    half = SPRITE / 2
+    half = look.sprite / 2
     sc = (half - 0.5) / look.rad
     a, b = np.cos(ang) * sc, np.sin(ang) * sc
     cx, cy = xy[:, 0], xy[:, 1]

@@ -43,6 +43,7 @@ def test_cohesive_bed_keeps_bonds_and_probe_is_resisted() -> None:
     bed = pour_and_settle(mat, cfg, 0)
     drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm)
     assert drag.bonds_start > len(bed.radius)  # about two bonds per grain
-    assert 0 < drag.bonds_end <= drag.bonds_start
+    assert 0 < drag.bonds_end < drag.bonds_start  # the probe breaks some
+    assert np.isfinite(drag.grain_xy).all()  # bonds between frozen grains are detached
     f = drag.force_n(np.array([0.5, 0.7]), 0.1)
     assert (f[:, 0] < 0).all()  # the grains push back against the drag (+x)
