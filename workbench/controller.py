@@ -183,7 +183,7 @@ class Workbench:
                 roi=tuple(roi) if roi is not None else None,  # type: ignore[arg-type]
                 progress=progress,
             )
-        except (GmvhError, ValueError, RuntimeError) as exc:
+        except Exception as exc:  # a worker thread: report any failure in the panel, never hang
             logger.warning("re-tracking %s failed: %s", key, exc)
             self.retrack.message, self.retrack.running = f"failed: {exc}", False
             return

@@ -44,6 +44,7 @@ DENSITY_RADII = {"light": 0.05, "medium": 0.09, "heavy": 0.14}
 UNMARKED_RADIUS = 0.07
 HIDDEN, CLASS_GOOD, CLASS_BAD_FB, CLASS_LOST = 0, 1, 2, 3  # class ids of tracked points
 TRAIL_STEPS = 3  # positions in a trail (the current one and the last 2)
+POINT_RADIUS_PX, TRAIL_RADIUS_PX = 2.5, 1.0  # sizes in image pixels
 FB_BAD_PX = 1.0  # forward-backward error that marks a point as doubtful
 
 
@@ -124,7 +125,7 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
         rr.TimeColumn(TIME, duration=video_seconds(clip, frames)),
     ]
     log_track_legend(rec)
-    rec.log(POINTS, rr.Points2D.from_fields(radii=[1.5]), static=True)
+    rec.log(POINTS, rr.Points2D.from_fields(radii=[POINT_RADIUS_PX]), static=True)
     shown_mask = cls != HIDDEN  # T K: only points that are tracked or just lost are sent
     ids = np.broadcast_to(np.arange(k, dtype=np.uint16), (t, k))
     rec.send_columns(
@@ -144,7 +145,9 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
     hist = np.where(born[..., None], hist, held[:, None]).transpose(0, 2, 1, 3)  # T K S 2
     strips = hist[alive].astype(np.float32)  # A S 2
     rec.log(
-        TRAILS, rr.LineStrips2D.from_fields(radii=[0.5], colors=[GOOD[:3] + (140,)]), static=True
+        TRAILS,
+        rr.LineStrips2D.from_fields(radii=[TRAIL_RADIUS_PX], colors=[GOOD[:3] + (140,)]),
+        static=True,
     )
     rec.send_columns(
         TRAILS,

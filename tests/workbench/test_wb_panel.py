@@ -135,3 +135,17 @@ def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None
 def test_parse_roi() -> None:
     assert parse_roi("1,2, 3 4") == [1, 2, 3, 4]
     assert parse_roi("1.4 2 3 4.6") == [1, 2, 3, 5]
+
+
+def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
+    p, _ = panel
+    p.roi.value = "0, 0, 2, 2"  # too small for the grid: the tracker refuses it
+    p.apply_roi.value = True
+    p.preset.value = "tiny"
+    p.retrack.value = True
+    thread = p.bench.retrack.thread
+    assert thread is not None
+    thread.join(timeout=60)
+    p.poll()
+    assert p.retrack_msg.content.startswith("failed:")
+    assert p.retrack.disabled is False  # the button comes back
