@@ -1,7 +1,14 @@
-"""The data split and the model inputs: tracked points, cached downsampled frames, forces."""
+"""The data split and the model inputs: tracked points, cached downsampled frames, forces.
+
+Baseline inputs (CPU memory): VF takes 32 gray frames spaced evenly over the constant-velocity
+phase, area-downsampled from 640x480 to 64x48 (10x in each direction): 98 KB per clip as
+uint8 on disk, 393 KB as float32 in memory, so 1,500 GM15 clips fit in 0.6 GB. IF takes the
+first of them (the phase's first frame). The classifier takes the VF frames plus the force.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -197,13 +204,16 @@ def clip_frames(
     """`frames` gray frames evenly spaced over the phase, area-downsampled: uint8 [F, H, W].
 
     The first is the phase's first frame (the IF input). Cached atomically per clip under
-    `cache_dir/<material>/<clip>/frames_<F>x<W>x<H>.npz` so a video is decoded once.
+    `cache_dir/<data-set hash>/<material>/<clip>/frames_<F>x<W>x<H>.npz` so a video is
+    decoded once (the hash of the data set's path keeps two data sets apart).
     """
     import cv2
 
     from gmvh_core.video import iter_frames
 
-    cache = Path(cache_dir) / clip.material / clip.clip_id / f"frames_{frames}x{width}x{height}.npz"
+    root = hashlib.sha1(str(clip.path.resolve().parent.parent).encode()).hexdigest()[:10]
+    name = f"frames_{frames}x{width}x{height}.npz"
+    cache = Path(cache_dir) / root / clip.material / clip.clip_id / name
     if cache.is_file():
         with np.load(cache, allow_pickle=False) as z:
             arr: np.ndarray = z["frames"]

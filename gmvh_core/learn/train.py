@@ -183,7 +183,7 @@ def train_run(
 ) -> Path:
     """Train `cfg` into the run folder `out`; returns `out`. See the module docstring."""
     out = Path(out)
-    cfg.validate()
+    cfg = TrainConfig.from_json(cfg.to_json())  # a copy: the caller's config is not changed
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     cfg, split = _prepare(cfg, out, resume)
