@@ -8,11 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CLIPS, MATERIALS, N, R, T, Tiny, _tracks, build_tiny
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.data import Split, featurize_tracks, load_examples, make_split
 from gmvh_core.learn.norm import ForceNorm
-from gmvh_core.recording import load_dataset
+from gmvh_core.recording import ClipMeta, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 
@@ -104,3 +106,48 @@ def test_force_norm_modes() -> None:
     assert out.min() == -1 and out.max() == 1
     np.testing.assert_allclose(ForceNorm.from_json(ds.to_json()).normalize(f), out)
     assert (ForceNorm.fit("clip", f).normalize(np.ones((1, 3))) == 0).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    t=st.integers(1, 6),
+    r=st.integers(1, 5),
+    n=st.integers(1, 5),
+    seed=st.integers(0, 2**31 - 1),
+    p_nan=st.floats(0.0, 1.0),
+)
+def test_featurize_property(t: int, r: int, n: int, seed: int, p_nan: float) -> None:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 100, size=(2, t, r, n)).astype(np.float32)
+    gone = rng.random((t, r, n)) < p_nan
+    pts[:, gone] = np.nan
+    visible = ~gone & (rng.random((t, r, n)) < 0.9)
+    res = TrackResult(
+        points=pts,
+        visible=visible,
+        frame_index=np.arange(t, dtype=np.int32),
+        row_start_step=np.zeros(r, np.int32),
+        fb_error=np.zeros((t, r, n), np.float32),
+        app_error=np.zeros((t, r, n), np.float32),
+        roi=np.array([0, 0, 100, 100]),
+        config={},
+    )
+    meta = load_dataset_meta()
+    x = featurize_tracks(res, meta)
+    assert x.shape == (3, t, r, n) and np.isfinite(x).all()
+    np.testing.assert_array_equal(x[2] == 1, visible)
+    assert (np.abs(x[:2]) <= 1 + 1e-6).all()
+
+
+def load_dataset_meta() -> ClipMeta:
+    return ClipMeta(
+        clip_id="c",
+        material="m",
+        source="synthetic",
+        fps=10,
+        width=100,
+        height=100,
+        n_frames=10,
+        phase_start_s=0.0,
+        phase_end_s=0.5,
+    )
