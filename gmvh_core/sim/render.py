@@ -195,7 +195,7 @@ def _id_map(
 
 
 def _sprite_maps(
-    look: _Look, xy: np.ndarray, ang: np.ndarray, ids: np.ndarray
+    look: _Look, xy: np.ndarray, ang: np.ndarray, ids: np.ndarray, top: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Atlas coordinates of every pixel: grain-local position turned back by the grain angle."""
     half = look.sprite / 2
@@ -208,7 +208,7 @@ def _sprite_maps(
     kb = np.concatenate([[0.0], b]).astype(np.float32)
     ku = np.concatenate([[look.blank[0]], ox - a * cx - b * cy]).astype(np.float32)
     kv = np.concatenate([[look.blank[1]], oy + b * cx - a * cy]).astype(np.float32)
-    xx, yy = look.grid
+    xx, yy = look.grid[0][top:], look.grid[1][top:]
     pa, pb = np.take(ka, ids), np.take(kb, ids)
     mx = pa * xx
     mx += pb * yy
@@ -223,12 +223,16 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     """One RGB uint8 frame [H, W, 3]."""
     h, w = cfg.height, cfg.width
     xy, ang = truth["grain_xy"][f], truth["grain_angle"][f]
-    ids = _id_map(look, xy, ang, truth["grain_visible"][f], h, w)
-    mx, my = _sprite_maps(look, xy, ang, ids)
-    frame = cv2.remap(look.atlas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    vis = truth["grain_visible"][f]
+    ids = _id_map(look, xy, ang, vis, h, w)
+    top = int(np.clip(np.min(xy[vis, 1] - look.rad[vis], initial=h), 0, h - 1))  # first grain row
+    band = ids[top:]
+    mx, my = _sprite_maps(look, xy, ang, band, top)
+    frame = look.background.copy()
+    grains = cv2.remap(look.atlas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
     if look.sheen > 0:
-        frame = _add_sheen(frame, look, xy, ids)
-    cv2.copyTo(look.background, (ids == 0).view(np.uint8), frame)
+        grains = _add_sheen(grains, look, xy, band, top)
+    cv2.copyTo(grains, (band != 0).view(np.uint8), frame[top:])
     box = truth["probe_box_px"][f]
     p0, p1 = (int(box[0]), int(box[1])), (int(box[2]), int(box[3]))
     cv2.rectangle(frame, p0, p1, PROBE_RGB.tolist(), thickness=-1)
@@ -240,12 +244,14 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     return cv2.subtract(cv2.add(img, add), sub)
 
 
-def _add_sheen(frame: np.ndarray, look: _Look, xy: np.ndarray, ids: np.ndarray) -> np.ndarray:
+def _add_sheen(
+    frame: np.ndarray, look: _Look, xy: np.ndarray, ids: np.ndarray, top: int
+) -> np.ndarray:
     """A highlight up-left of each grain centre, fixed to the light: it does not turn."""
     r = np.concatenate([[1.0], look.rad]).astype(np.float32)
     hx = np.concatenate([[-1e4], xy[:, 0] - 0.35 * look.rad]).astype(np.float32)
     hy = np.concatenate([[-1e4], xy[:, 1] - 0.35 * look.rad]).astype(np.float32)
-    xx, yy = look.grid
+    xx, yy = look.grid[0][top:], look.grid[1][top:]
     rr = np.take(r, ids)
     d2 = (xx - np.take(hx, ids)) ** 2 + (yy - np.take(hy, ids)) ** 2
     glow = (look.sheen * 150) * np.exp(-d2 / (0.12 * rr * rr))
