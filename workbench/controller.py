@@ -59,8 +59,8 @@ class Workbench:
             if what in (S.CLIP, S.LOADED) or self.rec is None:
                 self.show_clip()
             elif what == S.CLASSES:
+                self.log_latents()  # recolour first: the ranking below may take longer
                 self.rerank()
-                self.log_latents()
             elif what == S.AXES:
                 self.log_latents()
             elif what == S.ROI and self.state.session.clip is not None:
