@@ -29,8 +29,10 @@ class SimConfig:
     bed_behind_mm: float = 40.0  # bed length behind the probe's start position
     bed_ahead_mm: float = 140.0  # bed length ahead of the probe's final position
     below_tip_mm: float = 20.0  # bed depth below the probe tip
-    active_ahead_depths: float = 2.0  # simulate grains up to this many depths ahead of the probe
-    active_margin_mm: float = 20.0  # ... plus this margin (grains beyond rest, frozen)
+    # simulate grains up to this many depths ahead of the probe (beyond: frozen). Measured on
+    # millet at 6 cm: 2 depths read 5-15% more force late in the drag than 6, 3 depths 3-8%
+    active_ahead_depths: float = 5.0
+    active_margin_mm: float = 20.0  # ... plus this margin
     bond_check_every: int = 2  # steps between checks of cohesive bonds for breaking
     slab_mm: float = 20.0  # out-of-plane thickness the 2-D slice stands for (probe width)
     packing: float = 0.82  # bulk / grain density (2-D packing fraction)
