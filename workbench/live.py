@@ -77,6 +77,7 @@ class TrainingStreamer:
             )
         self.epochs = 0
         self._closed = False
+        self.viewer: Any = None  # the viewer process this streamer started, if any
 
     def __call__(self, info: Any) -> None:
         rec = self.rec
@@ -135,14 +136,19 @@ def streamer_from_args(args: Any) -> TrainingStreamer:
     if save:
         return TrainingStreamer(save=save, classes=classes, unseen=unseen)
     host, port = DEFAULT_VIEWER
+    viewer = None
     if not _listening(host, port):
         from workbench.viewer import start_viewer
 
         viewer = start_viewer(host, port, 0, native=False)
         print(f"Rerun viewer: {viewer.web_url}")
         print(f"(left running after training: stop it with `kill {viewer.process.pid}`)")
+    else:
+        print(f"streaming to the Rerun viewer on {host}:{port}")
     url = f"rerun+http://{host}:{port}/proxy"
-    return TrainingStreamer(viewer_url=url, classes=classes, unseen=unseen)
+    streamer = TrainingStreamer(viewer_url=url, classes=classes, unseen=unseen)
+    streamer.viewer = viewer
+    return streamer
 
 
 def _classes_of(data: str | None) -> dict[str, tuple[str, str]]:

@@ -40,3 +40,29 @@ def test_streamer_writes_every_epoch(tmp_path: Path) -> None:
     assert ents[L.LATENT_UNSEEN].instances["Boxes2D:half_sizes"] == 3  # one unseen clip x 3
     assert ents[L.LATENT_3D].instances["Points3D:positions"] == 9
     assert streamer.epochs == 4
+
+
+def test_rerun_flag_starts_a_viewer_and_streams(monkeypatch, tmp_path: Path) -> None:
+    """`gmvh train --rerun` with no viewer running: one is started on loopback and fed."""
+    import argparse
+    import urllib.request
+
+    from workbench import live
+    from workbench.viewer import free_port
+
+    port = free_port("127.0.0.1")
+    monkeypatch.setattr(live, "DEFAULT_VIEWER", ("127.0.0.1", port))
+    args = argparse.Namespace(rerun=True, rerun_save=None, data=None, unseen=["sand"])
+    streamer = live.streamer_from_args(args)
+    try:
+        assert streamer.viewer is not None and streamer.viewer.grpc_port == port
+        streamer(
+            EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "sand/1"], ["a", "sand"])
+        )
+        streamer.close()
+        with urllib.request.urlopen(streamer.viewer.web_url, timeout=5) as r:  # noqa: S310
+            assert r.status == 200
+        assert streamer.epochs == 1
+    finally:
+        streamer.rec.disconnect()
+        streamer.viewer.stop()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from wb_helpers import read_rrd
 
+from gmvh_core.errors import GmvhError
 from gmvh_core.tracking.result import TrackResult, tracks_path
 from workbench import app
 from workbench import log as L
@@ -105,3 +106,28 @@ def test_run_without_latents_degrades(
     assert L.POINTS in ents and L.LATENT_CLIPS not in ents
     assert "no latent map" in caplog.text
     assert "no predicted force" in caplog.text
+
+
+def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
+    out = tmp_path / "for_collaborators"
+    args = workbench_args(
+        str(demo.run), "--headless", "--export", str(out), "--sessions-dir", str(tmp_path / "s")
+    )
+    assert args.func(args) == 0
+    assert sorted(f.name for f in out.iterdir()) == [
+        "force_fit.png",
+        "latent_map.png",
+        "report.md",
+        "session.json",
+        "workbench.rrd",
+    ]
+    ents = read_rrd(out / "workbench.rrd")
+    assert L.VIDEO in ents and L.LATENT_CLIPS in ents
+    report = (out / "report.md").read_text()
+    assert "![latent map](latent_map.png)" in report and "| millet | small | medium |" in report
+
+
+def test_headless_needs_an_output(demo: DemoRun, tmp_path: Path) -> None:
+    args = workbench_args(str(demo.run), "--headless", "--sessions-dir", str(tmp_path / "s"))
+    with pytest.raises(GmvhError, match="--headless needs --save"):
+        args.func(args)
