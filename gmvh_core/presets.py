@@ -21,6 +21,7 @@ class PipelineConfig:
     sim_preset: str  # gmvh_core.sim PRESETS key
     track_preset: str  # gmvh_core.tracking PRESETS key
     train_preset: str  # gmvh_core.learn PRESETS key
+    sim_frames: int | None = None  # frames per clip (None: the sim preset's)
     sweep: tuple[int, ...] = ()  # latent sizes of the validation-loss sweep (empty: skip)
     baselines: bool = True  # train IF, VF and classifier baselines in evaluate
     analyze_seeds: int = 3  # seeds of the controls in analyze
@@ -62,6 +63,7 @@ PRESETS: dict[str, PipelineConfig] = {
         clips=5,
         extra_clips=1,
         sim_preset="tiny",
+        sim_frames=40,
         track_preset="tiny",
         train_preset="tiny",
         sweep=(2, 4),

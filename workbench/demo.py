@@ -48,6 +48,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """The commands of each stage, in order."""
     data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
     common = ["--seed", str(cfg.seed), "--workers", str(cfg.workers)]
+    if cfg.sim_frames:
+        common += ["--frames", str(cfg.sim_frames)]
     sim = ["simulate", "--preset", cfg.sim_preset, "--clips", str(cfg.clips), "--out", str(data)]
     sim += [a for m in cfg.materials for a in ("--material", m)] + common
     sim_extra = [
@@ -141,6 +143,7 @@ def run_demo(args: argparse.Namespace) -> int:
     _run_stage(state, out, "estimate", lambda: _estimate_all(gmvh, cfg, out))
     headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
     export = out / "export"
+    export.mkdir(exist_ok=True)
     wb = [
         "workbench",
         str(out / "run"),
