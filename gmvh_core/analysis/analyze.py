@@ -31,6 +31,7 @@ METRICS = (
     "unseen_size_rho",
     "unseen_density_video_rho",
     "unseen_density_force_rho",
+    "unseen_density_force_size_rho",
     "unseen_force_level_rho",
     "all_size_rho",
     "ood_rate_unseen",
@@ -157,7 +158,7 @@ def density_only_report(
 
     cal = calibrate(emb, known, cfg)
     z = cal.normalize(emb.raw.astype(float))
-    fd = force_density(emb, cal, predict(cal, "size", z))
+    fd = force_density(emb, cal, predict(cal, "size", z), z)
     return density_only_groups_report(z, fd, emb.materials, known, groups)
 
 
@@ -178,11 +179,15 @@ def external_report(run: Any, data: str, tracks: str) -> dict[str, Any]:
     names = sorted(set(ext.materials))
     dataset = load_dataset(data)
     groups = density_only_groups(material_params(dataset))
-    fd = force_density(ext, cal, predict(cal, "size", z))
+    fd = force_density(ext, cal, predict(cal, "size", z), z)
+    latent_ood = dist > cal.ood_threshold
+    failed = np.asarray(ext.alive) < float(cal.config.get("min_alive", 0.1))
     return {
         "data": str(data),
         "threshold": cal.ood_threshold,
-        "flag_rate": {n: float((dist[mats == n] > cal.ood_threshold).mean()) for n in names},
+        "flag_rate": {n: float((latent_ood | failed)[mats == n].mean()) for n in names},
+        "flag_rate_latent": {n: float(latent_ood[mats == n].mean()) for n in names},
+        "tracking_failed_rate": {n: float(failed[mats == n].mean()) for n in names},
         "median_distance": {n: float(np.median(dist[mats == n])) for n in names},
         "density_only": density_only_groups_report(z, fd, ext.materials, from_dataset(dataset),
                                                    groups),

@@ -26,6 +26,7 @@ from gmvh_core.analysis.calibrate import (
     predict,
 )
 from gmvh_core.analysis.ood import knn_distance
+from gmvh_core.analysis.stats import ridge_predict
 
 
 @dataclass
@@ -80,16 +81,32 @@ def _refit(cal: Calibration, rng: np.random.Generator) -> tuple[Calibration, np.
     boot.size_weights = None if sw is None else sw.tolist()
     boot.density_weights = None if dw is None else dw.tolist()
     if cal.ref_forces is not None:
-        law = fit_force_law(*(np.asarray(cal.ref_forces[k])[idx] for k in FORCE_KEYS))
+        arrs = [np.asarray(cal.ref_forces[k])[idx] for k in FORCE_KEYS]
+        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z, cfg.ridge)
+        if law is not None and cal.force_law is not None:
+            law.form = cal.force_law.form
         boot.force_law = law or cal.force_law
     return boot, idx
 
 
-def density_from_force(law: ForceLaw, force_n: float, depth_m: float, size_mm: float) -> float:
-    """log rho = log(F / (g H^2)) - log c - beta log d."""
-    if not (force_n > 0 and depth_m > 0 and size_mm > 0):
+def density_from_force(
+    law: ForceLaw,
+    force_n: float,
+    depth_m: float,
+    size_mm: float,
+    z: np.ndarray | None = None,
+    form: str | None = None,
+) -> float:
+    """log rho = log(F / (g H^2)) - (ridge(z) in the latent form, log c + beta log d in the
+    size form); `form` overrides the law's own."""
+    if not (force_n > 0 and depth_m > 0):
         return math.nan
-    return math.log(force_n / (G * depth_m**2)) - law.log_c - law.beta * math.log(size_mm)
+    level = math.log(force_n / (G * depth_m**2))
+    if (form or law.form) == "latent" and law.latent_weights is not None and z is not None:
+        return level - float(ridge_predict(np.asarray(law.latent_weights), z[None])[0])
+    if not size_mm > 0:
+        return math.nan
+    return level - law.log_c - law.beta * math.log(size_mm)
 
 
 def _size_mm(cal: Calibration, size_value: float) -> float:
@@ -112,7 +129,7 @@ def bootstrap_draws(
         out[b, 0] = predict(boot, "size", zb[None])[0]
         out[b, 1] = predict(boot, "density", zb[None])[0]
         if force is not None and boot.force_law is not None:
-            out[b, 2] = density_from_force(boot.force_law, *force, _size_mm(cal, out[b, 0]))
+            out[b, 2] = density_from_force(boot.force_law, *force, _size_mm(cal, out[b, 0]), zb)
     return out
 
 
@@ -149,7 +166,7 @@ def estimate_latent(
     )
     dforce = None
     if force is not None and cal.force_law is not None:
-        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v))
+        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z)
         if not math.isnan(df):
             known = {m: v for m, v in cal.density_known.items()}
             if cal.density_kind != "log_kg_m3" and cal.ref_forces is not None:

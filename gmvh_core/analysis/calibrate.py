@@ -35,16 +35,26 @@ class CalibrationConfig:
     ood_quantile: float = 0.99  # the OOD threshold is this quantile of held-out distances
     ood_mode: str = "materials"  # held-out sample: "materials" (leave one out) or "clips"
     min_materials: int = 2  # fewest seen materials with a known value to fit a regression
+    min_alive: float = 0.1  # a clip with fewer alive track entries is "tracking failed" (OOD)
+    force_form: str = "size"  # density from force: "size" (beta log d) or "latent" (ridge on z)
 
 
 @dataclass
 class ForceLaw:
-    """log(F / (g H^2)) = log_c + log(rho) + beta * log(d_mm), fit on seen clips."""
+    """log(F / (g H^2)) = log_c + log(rho) + beta * log(d_mm), fit on seen clips.
+
+    With `latent_weights`, the per-unit-density force is predicted from the clip's latent
+    instead (log(F / (g H^2 rho)) = ridge(z)): the latent carries size, friction and shape,
+    which change the force at equal density; density = measured / predicted-per-unit-density.
+    """
 
     log_c: float  # log of the shape constant (F in N, H in m, rho in kg/m^3)
     beta: float  # exponent of size (0: force independent of size)
     rmse: float  # residual of the fit (log units)
     n_clips: int  # clips it was fit on
+    latent_weights: list[float] | None = None  # ridge weights of log(F/(g H^2 rho)) on z
+    latent_rmse: float | None = None  # residual of the latent fit (log units)
+    form: str = "size"  # which form `gmvh estimate` uses: "size" or "latent"
 
 
 @dataclass
@@ -108,9 +118,29 @@ def fit_property(
 
 
 def fit_force_law(
+    force_n: np.ndarray,
+    depth_m: np.ndarray,
+    size_mm: np.ndarray,
+    density: np.ndarray,
+    z: np.ndarray | None = None,
+    ridge: float = 1e-2,
+) -> ForceLaw | None:
+    """Least squares of log(F / (g H^2 rho)) on log d over clips (arrays [K]); and on the
+    latents z [K, l] when given."""
+    law = _fit_size_law(force_n, depth_m, size_mm, density)
+    if law is None or z is None:
+        return law
+    ok = (force_n > 0) & (depth_m > 0) & (density > 0)
+    y = np.log(force_n[ok] / (G * depth_m[ok] ** 2 * density[ok]))
+    w = ridge_fit(z[ok], y, ridge)
+    law.latent_weights = w.tolist()
+    law.latent_rmse = float(np.sqrt(np.mean((y - ridge_predict(w, z[ok])) ** 2)))
+    return law
+
+
+def _fit_size_law(
     force_n: np.ndarray, depth_m: np.ndarray, size_mm: np.ndarray, density: np.ndarray
 ) -> ForceLaw | None:
-    """Least squares of log(F / (g H^2 rho)) on log d over clips (arrays [K])."""
     ok = (force_n > 0) & (depth_m > 0) & (size_mm > 0) & (density > 0)
     if ok.sum() < 2:
         return None
@@ -169,7 +199,10 @@ def build_calibration(
     law, ref_forces = None, None
     if forces is not None:
         ref_forces = {k: np.asarray(getattr(forces, k))[train].tolist() for k in FORCE_KEYS}
-        law = fit_force_law(*(np.asarray(ref_forces[k]) for k in FORCE_KEYS))
+        arrs = [np.asarray(ref_forces[k]) for k in FORCE_KEYS]
+        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z[train], cfg.ridge)
+        if law is not None:
+            law.form = cfg.force_form
     size_w = fit_property(z[train], mats_train, size_known, cfg)
     dens_w = fit_property(z[train], mats_train, dens_known, cfg)
     return Calibration(

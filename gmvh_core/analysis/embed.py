@@ -48,6 +48,7 @@ class Embedding:
     force_n: np.ndarray  # [K] mean phase force (N); NaN where not known
     depth_m: np.ndarray  # [K] probe depth (m); NaN where not known
     x: np.ndarray | None = None  # [K, C, T, R, N] model inputs, kept only when asked for
+    alive: np.ndarray | None = None  # [K] fraction of track entries alive (mask channel)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -64,10 +65,20 @@ def embed_keys(
     force_raw = ex.force if ex.force.size else None
     raw = run.encode(ex.x, force_raw if run.cfg.model == "classifier" else None)
     dataset = load_dataset(data or run.cfg.data)
-    depth = np.array([dataset.clip(k).meta.depth_m or math.nan for k in keys], dtype=float)
-    force = ex.force.mean(axis=1) if ex.force.size else np.full(len(keys), math.nan)
+    clips = [dataset.clip(k) for k in keys]
+    depth = np.array([c.meta.depth_m or math.nan for c in clips], dtype=float)
+    force = np.array(
+        [c.phase_force(run.cfg.force_samples).mean() if c.meta.has_force else math.nan
+         for c in clips]
+    )  # fmt: skip
     x = ex.x if keep_x else None
-    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth, x)
+    alive = alive_fraction(ex.x)
+    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive)
+
+
+def alive_fraction(x: np.ndarray) -> np.ndarray:
+    """Fraction of alive track entries of each clip (featurized tracks [K, 3, T, R, N]): [K]."""
+    return np.asarray(x[:, 2].reshape(len(x), -1).mean(axis=1), dtype=float)
 
 
 def embed_run(run, keep_x: bool = False) -> Embedding:

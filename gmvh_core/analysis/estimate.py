@@ -148,7 +148,12 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         raise GmvhError(cfg.video, f"tracks have shape {x.shape[1:]}, the model wants {want}")
     z = cal.normalize(run.encode(x)[0].astype(float))
     est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force)
-    return report(est, cal, z, clip, ingested, force)
+    rep = report(est, cal, z, clip, ingested, force)
+    alive = float(x[0, 2].mean())
+    failed = alive < float(cal.config.get("min_alive", 0.1))
+    rep.update(alive_fraction=alive, tracking_failed=failed, ood_latent=est.ood,
+               ood=bool(est.ood or failed))  # fmt: skip
+    return rep
 
 
 def report(

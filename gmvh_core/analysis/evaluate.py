@@ -36,14 +36,19 @@ def rho_on(pred: dict[str, float], truth: dict[str, float], names: list[str]) ->
     return spearman(np.array([pred[n] for n in names]), np.array([truth[n] for n in names]))
 
 
-def force_density(emb: Embedding, cal: Calibration, size_pred: np.ndarray) -> np.ndarray:
-    """log density per clip from its force and the video size estimate (NaN where unknown)."""
+def force_density(
+    emb: Embedding, cal: Calibration, size_pred: np.ndarray, z: np.ndarray | None = None
+) -> np.ndarray:
+    """log density per clip from its force and its latents z [K, l] (the force law's latent
+    form), or, without z, the video size estimate (size form). NaN where unknown."""
+    form = "latent" if z is not None else "size"
     out = np.full(len(emb.keys), math.nan)
     if cal.force_law is None:
         return out
     for k in range(len(out)):
         d = math.exp(size_pred[k]) if cal.size_kind == "log_mm" else math.nan
-        out[k] = density_from_force(cal.force_law, emb.force_n[k], emb.depth_m[k], d)
+        zk = None if z is None else z[k]
+        out[k] = density_from_force(cal.force_law, emb.force_n[k], emb.depth_m[k], d, zk, form)
     return out
 
 
@@ -55,7 +60,8 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     size_p, dens_p = predict(cal, "size", z), predict(cal, "density", z)
     size_m = per_material(size_p, emb.materials)
     dens_m = per_material(dens_p, emb.materials)
-    force_m = per_material(force_density(emb, cal, size_p), emb.materials)
+    force_m = per_material(force_density(emb, cal, size_p, z), emb.materials)
+    force_size_m = per_material(force_density(emb, cal, size_p), emb.materials)
     level_m = per_material(np.log(emb.force_n / np.maximum(emb.depth_m, 1e-9) ** 2), emb.materials)
     true_size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
     true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
@@ -67,11 +73,17 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_size_rho": rho_on(size_m, true_size, unseen),
         "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
         "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
+        "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),
         "unseen_force_level_rho": rho_on(level_m, true_dens, unseen),
         "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
         "ood_rate_unseen": _rate(dist[split == "unseen"] > cal.ood_threshold),
         "ood_rate_seen_heldout": _rate(dist[np.isin(split, ("val", "test"))] > cal.ood_threshold),
         "ood_threshold": cal.ood_threshold,
+        "tracking_failed_by_material": per_material(
+            (np.asarray(emb.alive) < cfg.min_alive).astype(float), emb.materials
+        )
+        if emb.alive is not None
+        else {},
         "size_estimate_by_material": size_m,
         "density_force_by_material": force_m,
     }

@@ -37,7 +37,8 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
     z = cal.normalize(emb.raw.astype(float))
     m = np.asarray(emb.materials) == material
     size = predict(cal, "size", z)
-    fd = force_density(emb, cal, size)
+    fd = force_density(emb, cal, size, z)
+    fs = force_density(emb, cal, size)
     dv = predict(cal, "density", z)
     seen = [n for n, s in cal.material_split.items() if s == "seen"]
     return {
@@ -46,6 +47,7 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
         "density_video": float(np.nanmean(dv[m])),
         "density_video_rel": _place(dv, emb.materials, material, seen),
         "density_force": float(np.nanmean(fd[m])) if np.isfinite(fd[m]).any() else math.nan,
+        "density_force_size": float(np.nanmean(fs[m])) if np.isfinite(fs[m]).any() else math.nan,
     }
 
 
@@ -112,7 +114,8 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
     """method -> property -> {per_seed rhos, mean, std} over the held-out materials."""
     size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
     dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
-    true = {"size_rel": size, "density_video_rel": dens, "density_force": dens}
+    true = {"size_rel": size, "density_video_rel": dens, "density_force": dens,
+            "density_force_size": dens}  # fmt: skip
     seeds = sorted({r["seed"] for r in results})
     methods = sorted(results[0]["methods"]) if results else []
     out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {}}

@@ -12,10 +12,12 @@ METHOD_NOTES = {
     "first_step_pca": "(c) first time step of the tracks only (PCA)",
     "chance": "(d) random latents",
 }
+LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_size")
 COLUMNS = (
     ("unseen_size_rho", "size rho (unseen)"),
     ("unseen_density_video_rho", "density rho, video (unseen)"),
-    ("unseen_density_force_rho", "density rho, force (unseen)"),
+    ("unseen_density_force_rho", "density rho, force / latent law (unseen)"),
+    ("unseen_density_force_size_rho", "density rho, force / size law (unseen)"),
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
     ("ood_rate_unseen", "OOD rate unseen"),
     ("ood_rate_seen_heldout", "OOD rate seen held-out"),
@@ -50,12 +52,12 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         "",
         "Video estimates scored by their place among the fold's seen materials (lomo.py).",
         "",
-        "| method | size rho | density rho, video | density rho, force |",
-        "|---|---|---|---|",
+        "| method | size rho | density rho, video | density rho, force (latent law) "
+        "| density rho, force (size law) |",
+        "|---|---|---|---|---|",
     ]
     for method, props in lomo["methods"].items():
-        cells = [f"{_f(props[p]['mean'])} ± {_f(props[p]['std'])}"
-                 for p in ("size_rel", "density_video_rel", "density_force")]  # fmt: skip
+        cells = [f"{_f(props[p]['mean'])} ± {_f(props[p]['std'])}" for p in LOMO_PROPS]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return lines
 
@@ -86,9 +88,11 @@ def properties_markdown(res: dict[str, Any]) -> str:
            *_density_only(res["density_only"]), ""]  # fmt: skip
     for ext in res.get("external") or []:
         out += [f"## Another data set: {ext['data']}", "", "OOD flag (threshold "
-                f"{_f(ext['threshold'])}):", "", "| material | flag rate | median distance |",
-                "|---|---|---|"]  # fmt: skip
-        out += [f"| {n} | {_f(r)} | {_f(ext['median_distance'][n])} |"
+                f"{_f(ext['threshold'])}; OOD = latent distance over it, or tracking failed):", "",
+                "| material | OOD rate | latent OOD | tracking failed | median distance |",
+                "|---|---|---|---|---|"]  # fmt: skip
+        out += [f"| {n} | {_f(r)} | {_f(ext['flag_rate_latent'][n])} | "
+                f"{_f(ext['tracking_failed_rate'][n])} | {_f(ext['median_distance'][n])} |"
                 for n, r in ext["flag_rate"].items()]  # fmt: skip
         out += ["", "Materials that differ only in density:", "",
                 *_density_only(ext["density_only"]), ""]  # fmt: skip

@@ -84,6 +84,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     dens = rep["extra"]["density_force_kg_m3"]
     assert dens[0] == pytest.approx(MATERIALS["nut"][1], rel=0.15)
     assert isinstance(rep["ood"], bool) and rep["ood_threshold"] > 0
+    assert 0.0 < rep["alive_fraction"] <= 1.0
+    assert rep["ood"] == (rep["ood_latent"] or rep["tracking_failed"])
     assert len(rep["nearest"]) == 3
     assert main(args) == 0  # seeded: the same report twice
     assert json.loads(capsys.readouterr().out)["size"] == size
@@ -125,6 +127,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     ext = res["external"][0]
     assert set(ext["flag_rate"]) == set(MATERIALS)
     assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
+    assert all(ext["flag_rate"][n] >= ext["flag_rate_latent"][n] for n in MATERIALS)
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])
