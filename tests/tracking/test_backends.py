@@ -74,3 +74,12 @@ def test_forward_backward_check_drops_points_at_a_cut(tmp_path: Path) -> None:
     assert np.nanmax(fb) <= TINY.fb_threshold_px
     q = diagnose(res)
     assert q["lost_fraction"] > 0.35 and q["failed"]
+
+
+def test_progress_reaches_one_and_stride_picks_frames(clip: Clip) -> None:
+    seen: list[float] = []
+    cfg = TINY.with_(steps=10, extra_rows=2, frame_stride=0)  # auto: phase 4..36 -> stride 3
+    res = track_clip(clip, cfg, progress=seen.append)
+    assert res.frame_index.tolist() == list(range(4, 34, 3))
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+    assert res.shape == (2, 10, 6, 5)

@@ -94,3 +94,15 @@ def test_unreadable_video(tmp_path: Path, capsys) -> None:
     clip.video_path.write_bytes(b"\x00garbage" * 100)
     argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
     _bad(argv, capsys, "video.mp4", "unreadable")
+
+
+def test_truth_backend_from_the_command_line(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "truth"
+    argv = ["track", str(data_root), "--out", str(out), "--preset", "tiny", "--backend", "truth"]
+    assert main([*argv, "--max-clips", "1"]) == 0
+    assert "1 clips tracked" in capsys.readouterr().out
+    with np.load(out / "disks" / "c0" / "tracks.npz", allow_pickle=False) as z:
+        vis, pts = z["visible"], z["points"]
+    assert vis.any() and np.isfinite(pts[:, vis]).all() and np.isnan(pts[:, ~vis]).all()
