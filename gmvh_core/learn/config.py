@@ -18,6 +18,7 @@ ARCH_FIELDS = (
     "latent_dim",
     "force_norm",
     "force_samples",
+    "features",
     "channels",
     "input_shape",
     "frames",
@@ -44,6 +45,7 @@ class TrainConfig:
     patience: int = 10  # early stopping: epochs without a better validation loss
     force_samples: int = 405  # force samples per clip over the constant-velocity phase
     channels: int = 32  # channels of both encoder convolutions and of the decoder
+    features: str = "pos"  # points input: "pos" (x, y, mask) or "pos_disp" (+ displacement)
     input_shape: list[int] = field(default_factory=lambda: [3, 155, 49, 12])  # points C,T,R,N
     frames: int = 32  # vf/classifier: frames sampled evenly over the phase
     image_width: int = 64  # if/vf/classifier: frame width after downsampling (gray)
@@ -65,6 +67,8 @@ class TrainConfig:
             )
         if self.latent_dim < 1 or self.epochs < 0 or self.batch_size < 1 or self.patience < 1:
             raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
+        if self.features not in ("pos", "pos_disp"):
+            raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
         if len(self.input_shape) != 4:
             raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")
 

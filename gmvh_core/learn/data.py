@@ -104,12 +104,16 @@ def make_split(
     return split
 
 
-def featurize_tracks(result: TrackResult, meta: ClipMeta) -> np.ndarray:
-    """Tracked points as model input: float32 [3, T, R, N], never NaN.
+FEATURES = ("pos", "pos_disp")
 
-    Channels: x and y relative to the tracking ROI, scaled to [-1, 1] over the ROI, and a
-    visibility mask (1 where the point is alive, visible and finite). Coordinates of points
-    that are not alive are filled with 0, so the mask tells the network what is missing.
+
+def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos") -> np.ndarray:
+    """Tracked points as model input: float32 [C, T, R, N], never NaN.
+
+    "pos" (the paper's input, C = 3): x and y relative to the tracking ROI, scaled to [-1, 1]
+    over the ROI, and a visibility mask (1 where the point is alive, visible and finite).
+    "pos_disp" (C = 5) adds each point's displacement since its first alive step, in the same
+    units, before the mask. Entries of points that are not alive are 0; the mask says so.
     """
     pts = result.points.astype(np.float32)  # 2 T R N
     alive = result.visible & np.isfinite(pts).all(axis=0)  # T R N
@@ -119,9 +123,21 @@ def featurize_tracks(result: TrackResult, meta: ClipMeta) -> np.ndarray:
         x = y = 0.0
     xn = (pts[0] - x) / w * 2.0 - 1.0
     yn = (pts[1] - y) / h * 2.0 - 1.0
-    out = np.stack([xn, yn, alive.astype(np.float32)])
-    out[:2][:, ~alive] = 0.0
+    chans = [xn, yn]
+    if features == "pos_disp":
+        chans += list(_displacement(np.stack([xn, yn]), alive))
+    elif features != "pos":
+        raise GmvhError(None, f"unknown track features {features!r} (choose from {FEATURES})")
+    out = np.stack([*chans, alive.astype(np.float32)])
+    out[:-1][:, ~alive] = 0.0
     return out.astype(np.float32)
+
+
+def _displacement(pos: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """pos [2, T, R, N] minus each point's position at its first alive step."""
+    first = np.argmax(alive, axis=0)  # R N (0 where never alive: masked anyway)
+    start = np.take_along_axis(pos, first[None, None], axis=1)  # 2 1 R N
+    return np.where(alive[None], pos - start, 0.0)
 
 
 @dataclass
@@ -155,10 +171,10 @@ def _clip_force(clip: Clip, n: int) -> np.ndarray:
     return f
 
 
-def load_track_input(tracks_root: str | Path, clip: Clip) -> np.ndarray:
-    """One clip's featurized tracks [3, T, R, N]."""
+def load_track_input(tracks_root: str | Path, clip: Clip, features: str = "pos") -> np.ndarray:
+    """One clip's featurized tracks [C, T, R, N]."""
     path = tracks_path(tracks_root, clip.material, clip.clip_id)
-    return featurize_tracks(TrackResult.load(path), clip.meta)
+    return featurize_tracks(TrackResult.load(path), clip.meta, features)
 
 
 def load_examples(
@@ -168,6 +184,7 @@ def load_examples(
     need_force: bool = True,
     force_samples: int = 405,
     expect_shape: tuple[int, ...] | None = None,
+    features: str = "pos",
 ) -> Examples:
     """Featurized tracks of `keys` (+ raw phase forces): x [B, 3, T, R, N], force [B, S]."""
     dataset = load_dataset(data_root)
@@ -175,7 +192,7 @@ def load_examples(
     forces: list[np.ndarray] = []
     for key in tqdm(keys, desc="tracks", unit="clip", disable=len(keys) < 50):
         clip = dataset.clip(key)
-        x = load_track_input(tracks_root, clip)
+        x = load_track_input(tracks_root, clip, features)
         shape = expect_shape or (xs[0].shape if xs else x.shape)
         if x.shape != tuple(shape):
             raise GmvhError(

@@ -13,11 +13,13 @@ from torch import nn
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.learn.config import TrainConfig
-from gmvh_core.learn.data import Examples, Split
+from gmvh_core.learn.data import Examples, Split, featurize_tracks
 from gmvh_core.learn.model import build_model, input_shape
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.train import BEST, CONFIG_NAME, HISTORY_NAME, LAST, SPLIT_NAME, read_checkpoint
 from gmvh_core.learn.train import examples_for as _examples_for
+from gmvh_core.recording import ClipMeta
+from gmvh_core.tracking.result import TrackResult
 
 __all__ = ["TrainedRun", "build_model", "load_run"]
 
@@ -36,6 +38,10 @@ class TrainedRun:
 
     def _net(self) -> Any:
         return cast(Any, self.model)
+
+    def featurize(self, result: TrackResult, meta: ClipMeta) -> np.ndarray:
+        """One clip's tracks as this run's input [C, T, R, N] (uses the run's features)."""
+        return featurize_tracks(result, meta, self.cfg.features)
 
     def check_input(self, x: np.ndarray, where: str | Path | None = None) -> None:
         """GmvhError unless `x` is a batch of this model's inputs (e.g. tracks of its shape)."""

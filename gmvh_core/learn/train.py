@@ -89,7 +89,9 @@ def examples_for(
     """Inputs of `cfg.model` for `keys` (tracks for points, cached frames otherwise)."""
     if cfg.model == "points":
         shape = tuple(cfg.input_shape) if cfg.input_shape else None
-        return load_examples(cfg.data, cfg.tracks, keys, need_force, cfg.force_samples, shape)
+        return load_examples(
+            cfg.data, cfg.tracks, keys, need_force, cfg.force_samples, shape, cfg.features
+        )
     return load_frame_examples(
         cfg.data,
         keys,

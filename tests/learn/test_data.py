@@ -151,3 +151,22 @@ def load_dataset_meta() -> ClipMeta:
         phase_start_s=0.0,
         phase_end_s=0.5,
     )
+
+
+def test_pos_disp_features(tiny: Tiny) -> None:
+    clip = load_dataset(tiny.data).clips[2]
+    result = TrackResult.load(tracks_path(tiny.tracks, clip.material, clip.clip_id))
+    x = featurize_tracks(result, clip.meta, "pos_disp")
+    assert x.shape == (5, T, R, N) and np.isfinite(x).all()
+    mask = x[4] == 1
+    first = np.argmax(mask, axis=0)
+    for r in range(R):
+        for n in range(N):
+            if mask[:, r, n].any():
+                assert x[2, first[r, n], r, n] == 0 and x[3, first[r, n], r, n] == 0
+                t = np.flatnonzero(mask[:, r, n])[-1]
+                np.testing.assert_allclose(
+                    x[2:4, t, r, n], x[0:2, t, r, n] - x[0:2, first[r, n], r, n], atol=1e-6
+                )
+    with pytest.raises(GmvhError, match="unknown track features"):
+        featurize_tracks(result, clip.meta, "velocity")
