@@ -42,33 +42,53 @@ def register(sub: Any) -> None:
 
 
 def open_state(args: argparse.Namespace) -> Any:
-    """Load the run and the session (`--session NAME` if it exists, else a new one)."""
-    from workbench import state as S
-    from workbench.sources import load_run_data, read_chosen_pair
+    """Load the session (`--session NAME` if it exists, else a new one) and the run it names.
 
-    run_data = load_run_data(args.run, args.data, args.tracks)
+    `--data`/`--tracks` win over the session's overrides, which win over the run's own paths.
+    """
+    from workbench import state as S
+    from workbench.sources import load_run_data
+
     name = args.session or _default_name(args.run)
     path = S.session_path(args.sessions_dir, name)
+    run = Path(args.run).resolve()
+    session = None
     if path.is_file():
         session = S.load_session(args.sessions_dir, name)
         log.info("session %s loaded from %s", name, path)
-    else:
-        session = S.Session(
-            run=str(Path(args.run).resolve()),
-            data=str(args.data) if args.data else None,
-            tracks=str(args.tracks) if args.tracks else None,
-        )
-        chosen = None
-        if (Path(args.run) / "axis_pairs.json").is_file():
-            chosen = read_chosen_pair(Path(args.run) / "axis_pairs.json")
-        if chosen is None and run_data.axis_pairs:
-            chosen = (run_data.axis_pairs[0].i, run_data.axis_pairs[0].j)
+        if Path(session.run).resolve() != run:
+            log.warning("%s: saved for run %s, opened with %s", path, session.run, run)
+            session.run = str(run)
+    data = args.data or (session.data if session else None)
+    tracks = args.tracks or (session.tracks if session else None)
+    run_data = load_run_data(args.run, data, tracks)
+    if session is None:
+        session = S.Session(run=str(run), data=_str(args.data), tracks=_str(args.tracks))
+        chosen = _first_pair(run, run_data)
         if chosen is not None:
             session.axis_pair = [chosen[0], chosen[1]]
+    else:
+        session.data, session.tracks = _str(data), _str(tracks)
     if args.clip is not None:
         run_data.clip(args.clip)
         session.clip = args.clip
     return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+
+
+def _str(path: Any) -> str | None:
+    return str(path) if path else None
+
+
+def _first_pair(run: Path, run_data: Any) -> tuple[int, int] | None:
+    """The pair `gmvh embed` chose, else the best ranked one."""
+    from workbench.sources import read_chosen_pair
+
+    chosen = None
+    if (run / "axis_pairs.json").is_file():
+        chosen = read_chosen_pair(run / "axis_pairs.json")
+    if chosen is None and run_data.axis_pairs:
+        chosen = (run_data.axis_pairs[0].i, run_data.axis_pairs[0].j)
+    return chosen
 
 
 def _default_name(run: Path) -> str:

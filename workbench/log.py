@@ -28,6 +28,7 @@ FB_MEDIAN, FB_P90 = "quality/fb_error_px/median", "quality/fb_error_px/p90"
 LATENT_CLIPS = "latent/map/clips"
 LATENT_UNSEEN = "latent/map/unseen"
 LATENT_CURRENT = "latent/map/current"
+LATENT_AXES = "latent/map/axes"
 LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
 LATENT_3D = "latent/space3d"
 LATENT_DIM = "latent_dim"  # the x-axis of the parallel-coordinate series
@@ -284,6 +285,18 @@ def log_latents(
         static=True,
     )
     log_current(rec, keys, xy, current)
+    span = float(np.abs(xy).max()) * 1.1 if len(xy) else 1.0
+    rec.log(
+        LATENT_AXES,
+        rr.LineStrips2D(
+            [[(-span, 0.0), (span, 0.0)], [(0.0, span), (0.0, -span)]],
+            colors=[(160, 160, 160, 255)],
+            radii=[0.005],
+            labels=[f"z{i} →", f"z{j} ↑"],
+            show_labels=True,
+        ),
+        static=True,
+    )
     _log_latent_3d(rec, zn, pair, colors, radii, labels)
     _log_parallel(rec, zn, colors)
     return len(keys)

@@ -131,3 +131,28 @@ def test_headless_needs_an_output(demo: DemoRun, tmp_path: Path) -> None:
     args = workbench_args(str(demo.run), "--headless", "--sessions-dir", str(tmp_path / "s"))
     with pytest.raises(GmvhError, match="--headless needs --save"):
         args.func(args)
+
+
+def test_session_is_reopened(demo: DemoRun, tmp_path: Path) -> None:
+    """A session saved earlier comes back: its clip, axes and marks drive the recording."""
+    from workbench import state as S
+
+    key = demo.keys[1]
+    saved = S.Session(run=str(demo.run), clip=key, axis_pair=[3, 2], size_class={"millet": "large"})
+    S.save_session(tmp_path / "s", "again", saved)
+    out = tmp_path / "again.rrd"
+    args = workbench_args(
+        str(demo.run),
+        "--headless",
+        "--save",
+        str(out),
+        "--session",
+        "again",
+        "--sessions-dir",
+        str(tmp_path / "s"),
+    )
+    state = app.open_state(args)
+    assert state.session.clip == key and state.axis_pair == (3, 2)
+    assert state.classes()["millet"] == ("large", "medium")
+    assert args.func(args) == 0
+    assert list(read_rrd(out)[L.LATENT_CURRENT].last["Points2D:labels"]) == [key]
