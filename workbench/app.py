@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     from workbench import log as L
 
     state = open_state(args)
-    blueprint = L.blueprint(state.axis_pair)
+    blueprint = L.blueprint()
     if args.headless:
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")

@@ -26,7 +26,7 @@ def write_rrd(bench: Workbench, path: Path) -> Path:
     import rerun as rr
 
     rec = rr.RecordingStream(APP_ID, recording_id=f"export-{bench.current_key()}")
-    rec.save(str(path), default_blueprint=L.blueprint(bench.state.axis_pair))
+    rec.save(str(path), default_blueprint=L.blueprint())
     live = bench.rec
     bench.rec = rec
     try:

@@ -144,7 +144,7 @@ def streamer_from_args(args: Any) -> TrainingStreamer:
         print(f"Rerun viewer: {viewer.web_url}")
         print(f"(left running after training: stop it with `kill {viewer.process.pid}`)")
     else:
-        print(f"streaming to the Rerun viewer on {host}:{port}")
+        logger.info("streaming to the Rerun viewer on %s:%d", host, port)
     url = f"rerun+http://{host}:{port}/proxy"
     streamer = TrainingStreamer(viewer_url=url, classes=classes, unseen=unseen)
     streamer.viewer = viewer

@@ -360,8 +360,11 @@ def _log_parallel(rec: rr.RecordingStream, zn: np.ndarray, colors: np.ndarray) -
     )
 
 
-def blueprint(pair: tuple[int, int] = (0, 1), training: bool = False) -> rrb.Blueprint:
-    """Video + tracks, force, quality on the left; latent map, 3-D and parallel on the right."""
+def blueprint(training: bool = False) -> rrb.Blueprint:
+    """Video + tracks, force, quality on the left; latent map, 3-D and parallel on the right.
+
+    The map's axes are labelled in the data, so the layout (which the user may rearrange) is
+    never resent when the axis pair changes."""
     left = rrb.Vertical(
         rrb.Spatial2DView(origin="clip", name="video + tracked grid"),
         rrb.TimeSeriesView(origin="force/newtons", name="measured force (N)"),
@@ -370,7 +373,7 @@ def blueprint(pair: tuple[int, int] = (0, 1), training: bool = False) -> rrb.Blu
         row_shares=[3, 1, 1, 1],
     )
     right_views: list[rrb.View | rrb.Container] = [
-        rrb.Spatial2DView(origin="latent/map", name=f"latent map: z{pair[0]} right, z{pair[1]} up"),
+        rrb.Spatial2DView(origin="latent/map", name="latent map (chosen axis pair, labelled)"),
         rrb.Horizontal(
             rrb.Spatial3DView(origin=LATENT_3D, name="latent 3-D"),
             rrb.Spatial2DView(origin=LATENT_PARALLEL, name="latent: parallel coordinates"),
