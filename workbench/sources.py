@@ -298,9 +298,14 @@ def predict_force(
     """(true, predicted) phase force in the model's normalized units: [T_f] each, or None."""
     if model is None or not clip.meta.has_force:
         return None
-    from gmvh_core.learn.data import featurize_tracks
+    if hasattr(model, "featurize"):  # the run's own features (pos, pos_disp, ...)
+        x = model.featurize(tracks, clip.meta)[None]
+    else:
+        from gmvh_core.learn.data import featurize_tracks
 
-    x = featurize_tracks(tracks, clip.meta)[None]
+        x = featurize_tracks(tracks, clip.meta)[None]
+    if hasattr(model, "check_input"):  # e.g. re-tracked with another grid: explain, not crash
+        model.check_input(x, clip.key)
     predicted = np.asarray(model.predict(x), dtype=np.float64).reshape(-1)
     true = np.asarray(model.normalize_force(clip.phase_force(len(predicted))), dtype=np.float64)
     return true.reshape(-1), predicted

@@ -57,3 +57,18 @@ def test_workbench_logs_the_predicted_force(trained: Trained, tmp_path: Path) ->
     assert ents[L.FIT_TRUE].instances["Scalars:scalars"] == n
     assert {L.FRAME, L.TIME} <= ents[L.FIT_PRED].timelines
     assert ents[L.LATENT_CLIPS].instances["Points2D:positions"] == 12  # latents.csv from embed
+
+
+def test_retracked_with_another_grid_gives_no_prediction(trained: Trained, tmp_path: Path) -> None:
+    """Tracks of another shape than the model takes: a logged reason, no predicted curve."""
+    from wb_helpers import make_bench
+
+    from gmvh_core.tracking.config import preset
+    from gmvh_core.tracking.core import track_clip
+
+    _, bench, _ = make_bench(trained.run, tmp_path / "s", with_model=True)
+    key = bench.current_key()
+    bench.tracks[key] = track_clip(bench.run.clip(key), preset("tiny").with_(grid_cols=3))
+    assert bench._fit(bench.tracks[key], key) is None
+    original = bench.run.load_tracks(bench.run.clip(key))
+    assert original is not None and bench._fit(original, key) is not None

@@ -67,12 +67,14 @@ class MemoryRecordings:
         return rrd_from_memory(mem, path)
 
 
-def make_bench(run: Path, sessions: Path, name: str = "test") -> tuple[Any, Any, MemoryRecordings]:
+def make_bench(
+    run: Path, sessions: Path, name: str = "test", with_model: bool = False
+) -> tuple[Any, Any, MemoryRecordings]:
     from workbench.controller import Workbench
     from workbench.sources import load_run_data
     from workbench.state import Session, WorkbenchState
 
-    data = load_run_data(run, with_model=False)
+    data = load_run_data(run, with_model=with_model)
     state = WorkbenchState(Session(run=str(run)), name, sessions, data)
     mems = MemoryRecordings()
     bench = Workbench(state, mems)
