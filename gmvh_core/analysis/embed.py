@@ -77,8 +77,8 @@ def embed_keys(
 
 
 def alive_fraction(x: np.ndarray) -> np.ndarray:
-    """Fraction of alive track entries of each clip (featurized tracks [K, 3, T, R, N]): [K]."""
-    return np.asarray(x[:, 2].reshape(len(x), -1).mean(axis=1), dtype=float)
+    """Fraction of alive track entries of each clip (featurized tracks [K, C, T, R, N]): [K]."""
+    return np.asarray(x[:, -1].reshape(len(x), -1).mean(axis=1), dtype=float)  # mask: last
 
 
 def embed_run(run, keep_x: bool = False) -> Embedding:

@@ -128,7 +128,6 @@ def clip_force(clip: Clip, cfg: EstimateConfig, ingested: bool) -> tuple[float, 
 
 def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     """Track, featurize, encode and read one video; returns the JSON-ready report."""
-    from gmvh_core.learn.data import featurize_tracks
     from gmvh_core.learn.run import load_run
 
     run_dir = Path(run_dir)
@@ -141,15 +140,13 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         clip, ingested = resolve_clip(cfg, run.cfg, Path(tmp))
         result = clip_tracks(clip, run, ingested, cfg.roi)
-        x = featurize_tracks(result, clip.meta)[None]
+        x = run.featurize(result, clip.meta)[None]
         force = clip_force(clip, cfg, ingested)
-    want = tuple(run.cfg.input_shape)
-    if x.shape[1:] != want:
-        raise GmvhError(cfg.video, f"tracks have shape {x.shape[1:]}, the model wants {want}")
+    run.check_input(x, cfg.video)
     z = cal.normalize(run.encode(x)[0].astype(float))
     est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force)
     rep = report(est, cal, z, clip, ingested, force)
-    alive = float(x[0, 2].mean())
+    alive = float(x[0, -1].mean())  # the mask channel
     failed = alive < float(cal.config.get("min_alive", 0.1))
     rep.update(alive_fraction=alive, tracking_failed=failed, ood_latent=est.ood,
                ood=bool(est.ood or failed))  # fmt: skip
