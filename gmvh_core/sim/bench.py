@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     with tempfile.TemporaryDirectory() as tmp:
         write_video(Path(tmp) / "v.mp4", frames, cfg.fps, crf=cfg.crf)
     tick()
-    w, c = np.diff(wall), np.diff(cpu)
+    w, c = [float(v) for v in np.diff(wall)], [float(v) for v in np.diff(cpu)]
     numbers = {
         "material": mat.name,
         "frames": cfg.frames,
@@ -68,10 +68,10 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "physics_s_per_clip": w[1],
         "render_s_per_clip": w[2],
         "encode_s_per_clip": w[3],
-        "s_per_clip": w[1:].sum(),
-        "cpu_s_per_clip": c[1:].sum(),
+        "s_per_clip": sum(w[1:]),
+        "cpu_s_per_clip": sum(c[1:]),
         "cpu_physics_render_encode_s": [round(float(v), 3) for v in c[1:]],
-        "realtime_factor": cfg.duration_s / w[1:].sum(),
+        "realtime_factor": cfg.duration_s / sum(w[1:]),
         "load_avg_1min": round(os.getloadavg()[0], 2),
         "one_core": pinned,
     }

@@ -19,9 +19,11 @@ class SimConfig:
     px_per_mm: float = 4.0  # image scale
     depth_cm: float = 6.0  # probe tip depth below the bed surface
     speed_mps: float = 0.015  # drag speed the clip stands for
-    sim_speed_mps: float = 0.1  # drag speed actually simulated (quasi-static stand-in)
+    # drag speed actually simulated (quasi-static stand-in): `gmvh physics` measures the force
+    # at 0.1 and 0.15 m/s within 10% of 0.015 m/s
+    sim_speed_mps: float = 0.15
     ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
-    dt: float = 0.001  # physics time step, s (simulated time)
+    dt: float = 0.001  # physics time step, s (simulated; rounded to a whole number per frame)
     iterations: int = 10  # solver iterations per step
     settle_s: float = 1.2  # simulated time to settle a freshly poured bed
     insert_settle_s: float = 0.08  # simulated time to relax after inserting the probe
@@ -81,8 +83,12 @@ class SimConfig:
                 raise GmvhError(None, f"sim config: {name} must be > 0")
         if not (self.sim_speed_mps > 0 and self.dt > 0 and self.iterations > 0):
             raise GmvhError(None, "sim config: sim_speed_mps, dt and iterations must be > 0")
-        if self.ramp_s >= self.duration_s:
-            raise GmvhError(None, "sim config: ramp_s must be shorter than the video")
+        if self.ramp_s >= (self.frames - 1) / self.fps:
+            raise GmvhError(
+                None,
+                f"sim config: {self.frames} frames leave no constant-speed phase after the "
+                f"{self.ramp_s} s start ramp (use more frames)",
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -29,10 +29,10 @@ class PhysicsConfig:
 
     material: str = "base"  # material of the shipped controlled catalog
     depths_cm: tuple[float, ...] = (2.0, 3.0, 4.0)  # probe depths for the exponent fit
-    speeds_mps: tuple[float, float] = (0.015, 0.1)  # simulated speeds compared (slow, fast)
+    speeds_mps: tuple[float, ...] = (0.015, 0.1, 0.15)  # simulated speeds (slowest first)
     frictions: tuple[float, float] = (0.3, 0.6)  # friction coefficients compared
     density_factor: float = 2.0  # density multiplier compared against the base
-    sim_speed_mps: float = 0.1  # simulated speed of all other runs
+    sim_speed_mps: float = 0.15  # simulated speed of all other runs (the clips' default)
     seed: int = 0  # seed of the first bed
     n_beds: int = 3  # forces are averaged over this many independently poured beds
 
@@ -46,7 +46,7 @@ class PhysicsReport:
     density_ratio: float  # F(density x factor) / F(density), expected = factor
     friction_force: dict[str, float]  # friction -> force
     speed_force: dict[str, float]  # simulated speed (m/s) -> force
-    speed_change: float  # |F(fast) / F(slow) - 1|
+    speed_change: float  # max |F(v) / F(slowest) - 1|
     checks: dict[str, bool] = field(default_factory=dict)  # verdict per property
     n_grains: int = 0  # grains in the bed
 
@@ -124,8 +124,8 @@ def physics_report(config: PhysicsConfig | None = None) -> PhysicsReport:
     ratio = forces["density"] / f_ref
     fric = {str(mu): forces[f"friction:{mu}"] for mu in pc.frictions}
     speed = {str(v): forces[f"speed:{v}"] for v in pc.speeds_mps}
-    slow, fast = (speed[str(v)] for v in pc.speeds_mps)
-    change = abs(fast / slow - 1)
+    slow = speed[str(pc.speeds_mps[0])]
+    change = max(abs(f / slow - 1) for f in speed.values())
     checks = {
         "depth exponent in [1.5, 2.5]": 1.5 <= k <= 2.5,
         "force proportional to density within 10%": abs(ratio / pc.density_factor - 1) < 0.10,

@@ -70,3 +70,11 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
         "force rises with friction",
         "speed change < 10%",
     }
+
+
+def test_too_few_frames_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["simulate", "--preset", "tiny", "--frames", "3", "--out", str(tmp_path / "d")])
+    assert code == 2 and "no constant-speed phase" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

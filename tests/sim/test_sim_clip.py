@@ -25,7 +25,11 @@ def test_round_trip_through_the_loader(tiny_data: Path) -> None:
         m = clip.meta
         assert m.source == "synthetic" and m.entry_edge == "right"
         assert (m.width, m.height, m.n_frames, m.fps) == (640, 480, cfg.frames, 30.0)
-        assert m.depth_m == pytest.approx(0.02) and m.speed_mps == 0.015 and m.sim_speed_mps == 0.1
+        assert (
+            m.depth_m == pytest.approx(0.02)
+            and m.speed_mps == 0.015
+            and m.sim_speed_mps == cfg.sim_speed_mps
+        )
         assert m.px_per_m == pytest.approx(4000)
         assert m.material_params == load_catalog()[m.material].to_dict()
         assert m.extra["n_grains"] > 0 and "timings_s" in m.extra
