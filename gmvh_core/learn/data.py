@@ -84,6 +84,8 @@ def make_split(
     split = Split(seed=seed, unseen_materials=sorted(unseen))
     for i, mat in enumerate(sorted(by_mat)):
         keys = sorted(c.key for c in by_mat[mat] if c.meta.has_force)
+        if len(keys) < len(by_mat[mat]):
+            log.info("%s: %d video-only clips left out", mat, len(by_mat[mat]) - len(keys))
         rng = np.random.default_rng([seed, i])
         keys = [keys[j] for j in rng.permutation(len(keys))]
         if max_clips_per_material > 0:
