@@ -189,8 +189,9 @@ def _id_map(
     px = c[:, None] * v[..., 0] - s[:, None] * v[..., 1] + xy[idx, None, 0]
     py = s[:, None] * v[..., 0] + c[:, None] * v[..., 1] + xy[idx, None, 1]
     pts = np.round(np.stack([px, py], -1) * 4).astype(np.int32)
-    for k, g in enumerate(idx.tolist()):
-        cv2.fillConvexPoly(ids, pts[k], g + 1, lineType=cv2.LINE_8, shift=2)
+    fill = cv2.fillConvexPoly
+    for p, g in zip(pts, (idx + 1).tolist(), strict=True):
+        fill(ids, p, g, cv2.LINE_8, 2)  # shift 2: quarter-pixel vertices
     return ids
 
 
@@ -209,13 +210,14 @@ def _sprite_maps(
     ku = np.concatenate([[look.blank[0]], ox - a * cx - b * cy]).astype(np.float32)
     kv = np.concatenate([[look.blank[1]], oy + b * cx - a * cy]).astype(np.float32)
     xx, yy = look.grid[0][top:], look.grid[1][top:]
-    pa, pb = np.take(ka, ids), np.take(kb, ids)
+    ix = ids.astype(np.intp)  # index once: np.take would convert uint16 ids on every call
+    pa, pb = ka[ix], kb[ix]
     mx = pa * xx
     mx += pb * yy
-    mx += np.take(ku, ids)
+    mx += ku[ix]
     my = pa * yy
     my -= pb * xx
-    my += np.take(kv, ids)
+    my += kv[ix]
     return mx, my
 
 
@@ -229,7 +231,9 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     band = ids[top:]
     mx, my = _sprite_maps(look, xy, ang, band, top)
     frame = look.background.copy()
-    grains = cv2.remap(look.atlas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    # small sprites are near 1 texel per pixel: nearest is enough (and 2-4x faster)
+    interp = cv2.INTER_NEAREST if look.sprite < SPRITE else cv2.INTER_LINEAR
+    grains = cv2.remap(look.atlas, mx, my, interp, borderMode=cv2.BORDER_CONSTANT)
     if look.sheen > 0:
         grains = _add_sheen(grains, look, xy, band, top)
     cv2.copyTo(grains, (band != 0).view(np.uint8), frame[top:])
@@ -252,8 +256,9 @@ def _add_sheen(
     hx = np.concatenate([[-1e4], xy[:, 0] - 0.35 * look.rad]).astype(np.float32)
     hy = np.concatenate([[-1e4], xy[:, 1] - 0.35 * look.rad]).astype(np.float32)
     xx, yy = look.grid[0][top:], look.grid[1][top:]
-    rr = np.take(r, ids)
-    d2 = (xx - np.take(hx, ids)) ** 2 + (yy - np.take(hy, ids)) ** 2
+    ix = ids.astype(np.intp)
+    rr = r[ix]
+    d2 = (xx - hx[ix]) ** 2 + (yy - hy[ix]) ** 2
     glow = (look.sheen * 150) * np.exp(-d2 / (0.12 * rr * rr))
     return cv2.add(frame, cv2.merge([glow, glow, glow]).astype(np.uint8))
 
