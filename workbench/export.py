@@ -115,6 +115,9 @@ def export(bench: Workbench, folder: str | Path) -> Path:
         force_note = plot_force_fit(bench, tmp / FORCE_PNG)
         atomic_write_json(tmp / "session.json", bench.state.session.to_json())
         atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+        for f in tmp.iterdir():  # for collaborators: readable like any shared folder
+            f.chmod(0o644)
+        tmp.chmod(0o755)
     logger.info("exported to %s", folder)
     return folder
 
@@ -126,7 +129,7 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     lines = [
         f"# gmvh workbench report: {bench.run.run.name}",
         "",
-        f"- run: `{bench.run.run}`",
+        f"- run: `{bench.run.run.resolve()}`",
         f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
         f"{len(bench.run.dataset.materials)} materials)",
         f"- clip shown: `{bench.current_key()}`",
@@ -148,7 +151,7 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
         "| material | size | density |",
         "|---|---|---|",
-        *(f"| {m} | {c[0]} | {c[1]} |" for m, c in sorted(bench.state.classes().items())),
+        *(f"| {m} | {c[0]} | {c[1]} |" for m, c in _marks(bench)),
         "",
         "## Notes",
         "",
@@ -158,6 +161,12 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _marks(bench: Workbench) -> list[tuple[str, tuple[str, str]]]:
+    """Class marks of the materials in this data set (not the whole catalog)."""
+    present = set(bench.run.dataset.materials)
+    return [(m, c) for m, c in sorted(bench.state.classes().items()) if m in present]
 
 
 def _ranking_table(bench: Workbench) -> str:
