@@ -247,7 +247,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         acc[0] += j.x
         acc[1] += j.y
 
-    x_probe = start_x
+    x_probe, v_set = start_x, -1.0
     for k in range(n_steps):
         if k % spf == 0:
             f = k // spf
@@ -258,7 +258,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
                 bonds.sync(space, world.frozen)
         t_mid = (k + 0.5) * dt * cfg.time_scale
         v = probe_speed(t_mid, cfg) * cfg.time_scale
-        probe.velocity = (v, 0.0)
+        if v != v_set:  # constant after the ramp: setting it costs a Python call
+            probe.velocity, v_set = (v, 0.0), v
         space.step(dt)
         x_probe += v * dt
         acc[0] = acc[1] = 0.0

@@ -78,3 +78,21 @@ def test_too_few_frames_is_a_clear_error(
     code = main(["simulate", "--preset", "tiny", "--frames", "3", "--out", str(tmp_path / "d")])
     assert code == 2 and "no constant-speed phase" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_bench_numbers_on_the_tiny_preset() -> None:
+    import argparse
+
+    from gmvh_core.sim import bench
+
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    numbers, goals = bench.run(
+        p.parse_args(["--preset", "tiny", "--material", "glass_beads", "--all-cores"])
+    )
+    assert numbers["grains"] > 0 and numbers["frames"] == 24
+    parts = (
+        numbers["physics_s_per_clip"] + numbers["render_s_per_clip"] + numbers["encode_s_per_clip"]
+    )
+    assert parts > 0 and numbers["s_per_clip"] == pytest.approx(parts)
+    assert numbers["realtime_factor"] > 0 and "s_per_clip" in goals
