@@ -3,22 +3,20 @@
 from __future__ import annotations
 
 import logging
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from gmvh_core.io import atomic_dir, atomic_write_json, atomic_write_text
+from gmvh_core.io import atomic_write_json, atomic_write_text
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
 
 logger = logging.getLogger(__name__)
 
-RRD_NAME, LATENT_PNG, FORCE_PNG, REPORT_NAME = (
-    "workbench.rrd",
-    "latent_map.png",
-    "force_fit.png",
-    "report.md",
-)
+RRD_NAME, LATENT_PNG, FORCE_PNG = "workbench.rrd", "latent_map.png", "force_fit.png"
+REPORT_NAME, SESSION_NAME = "report.md", "session.json"
 
 
 def write_rrd(bench: Workbench, path: Path) -> Path:
@@ -107,17 +105,22 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
 
 
 def export(bench: Workbench, folder: str | Path) -> Path:
-    """Write `folder/` (atomically, as a whole): rrd, figures, report, the session."""
+    """Write rrd, figures, report and session into `folder/` (other files there are kept).
+
+    Everything is built in a hidden temporary folder inside `folder` and then renamed into
+    place file by file, so each file appears complete or not at all."""
     folder = Path(folder)
-    with atomic_dir(folder) as tmp:
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
+        tmp = Path(name)
         write_rrd(bench, tmp / RRD_NAME)
         has_map = plot_latent_map(bench, tmp / LATENT_PNG)
         force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-        atomic_write_json(tmp / "session.json", bench.state.session.to_json())
+        atomic_write_json(tmp / SESSION_NAME, bench.state.session.to_json())
         atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
-        for f in tmp.iterdir():  # for collaborators: readable like any shared folder
-            f.chmod(0o644)
-        tmp.chmod(0o755)
+        for f in sorted(tmp.iterdir()):
+            f.chmod(0o644)  # for collaborators: readable like any shared file
+            os.replace(f, folder / f.name)
     logger.info("exported to %s", folder)
     return folder
 

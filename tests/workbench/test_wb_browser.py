@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -55,8 +56,8 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
         roi = state.roi_for(bench.current_key())
         assert roi != roi_before, "the shift-drag did not set an ROI"
         _check_dragged_roi(roi, dragged)
-        (REPO / "docs").mkdir(exist_ok=True)
-        shutil.copyfile(shot, REPO / "docs" / "workbench-panel.png")
+        if os.environ.get("GMVH_UPDATE_DOCS") == "1":  # refresh the README's screenshot
+            shutil.copyfile(shot, REPO / "docs" / "workbench-panel.png")
     finally:
         server.stop()
 

@@ -110,6 +110,8 @@ def test_run_without_latents_degrades(
 
 def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     out = tmp_path / "for_collaborators"
+    out.mkdir()
+    (out / "mine.txt").write_text("kept")  # the user's own file in the folder survives
     args = workbench_args(
         str(demo.run), "--headless", "--export", str(out), "--sessions-dir", str(tmp_path / "s")
     )
@@ -117,6 +119,7 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     assert sorted(f.name for f in out.iterdir()) == [
         "force_fit.png",
         "latent_map.png",
+        "mine.txt",
         "report.md",
         "session.json",
         "workbench.rrd",
