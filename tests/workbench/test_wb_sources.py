@@ -1,0 +1,52 @@
+"""Reading a RUN folder: bad files give one line naming the file and the problem."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gmvh_core.errors import GmvhError
+from workbench.demo_data import DemoRun
+from workbench.sources import load_run_data, read_axis_pairs, read_latents
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "header must be clip,material,split"),
+        ("clip,material,split,a,b\nx,m,train,1,2\n", "latent columns must be z0..z1"),
+        ("clip,material,split,z0,z1\n", "no latent rows"),
+        ("clip,material,split,z0,z1\nx,m,train,1,oops\n", "non-numeric latent"),
+        ("clip,material,split,z0,z1\nx,m,train,1\n", "ragged rows"),
+        ("clip,material,split,z0,z1\nx,m,train,1,nan\n", "non-finite"),
+    ],
+)
+def test_bad_latents(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "latents.csv"
+    path.write_text(text)
+    with pytest.raises(GmvhError, match=message) as err:
+        read_latents(path)
+    assert str(path) in str(err.value)
+
+
+def test_bad_axis_pairs(tmp_path: Path) -> None:
+    path = tmp_path / "axis_pairs.json"
+    path.write_text(json.dumps({"pairs": [{"i": 0}]}))
+    with pytest.raises(GmvhError, match="bad pair entry"):
+        read_axis_pairs(path)
+    path.write_text(json.dumps({"chosen": [0, 1]}))
+    with pytest.raises(GmvhError, match="expected a list of pairs"):
+        read_axis_pairs(path)
+
+
+def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
+    with pytest.raises(GmvhError, match="run folder not found"):
+        load_run_data(tmp_path / "nothing")
+    (demo.run / "config.json").write_text(json.dumps({"latent_dim": 4}))
+    with pytest.raises(GmvhError, match="no 'data' path"):
+        load_run_data(demo.run)
+    run = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks", with_model=False)
+    assert run.tracks is None and any("no tracks folder" in w for w in run.warnings)
+    assert run.load_tracks(run.dataset.clips[0]) is None
