@@ -46,12 +46,21 @@ def check_available(checkpoint: str | None) -> None:
     _predictor_class(checkpoint)
 
 
+_LOADED: dict[tuple[str, str], Any] = {}  # (checkpoint, device) -> predictor, per process
+
+
 def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
-    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing."""
+    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing.
+
+    Loaded once per process and reused: every clip starts with `is_first_step=True`, which
+    resets CoTracker's online state."""
     predictor_class = _predictor_class(checkpoint)
     path = Path(str(checkpoint))
+    if (str(path), device) in _LOADED:
+        return _LOADED[(str(path), device)]
     try:
-        return predictor_class(checkpoint=str(path)).to(device)
+        _LOADED[(str(path), device)] = predictor_class(checkpoint=str(path)).to(device)
+        return _LOADED[(str(path), device)]
     except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's fault
         raise GmvhError(path, f"CoTracker could not load this checkpoint ({exc})") from None
 
@@ -111,7 +120,8 @@ def track_cotracker(
     if tracks is None:
         raise GmvhError(None, "CoTracker returned no tracks (clip shorter than one chunk?)")
     xy = tracks[0].detach().cpu().numpy().astype(np.float32)  # T' N 2
-    v = vis[0].detach().cpu().numpy().astype(bool)  # T' N (or T' N 1)
+    v = vis[0].detach().cpu().numpy()  # T' N (or T' N 1): bool, or a probability
+    v = v > 0.5 if v.dtype.kind == "f" else v.astype(bool)
     v = v.reshape(v.shape[0], -1)
     if xy.shape[1] != r_n * n_n or v.shape[1] != r_n * n_n:
         raise GmvhError(None, f"CoTracker returned {xy.shape[1]} tracks for {r_n * n_n} queries")

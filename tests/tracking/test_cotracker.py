@@ -21,8 +21,8 @@ class StandInOnline:
     frame so far (B T N 2) and visibility (B T N). Its 'tracking' moves every point by a known
     velocity from its query frame on."""
 
-    def __init__(self, step: int, velocity: tuple[float, float]) -> None:
-        self.step, self.velocity = step, np.array(velocity)
+    def __init__(self, step: int, velocity: tuple[float, float], prob: bool = False) -> None:
+        self.step, self.velocity, self.prob = step, np.array(velocity), prob
         self.seen, self.chunks, self.queries = 0, [], None
 
     def __call__(self, video_chunk, is_first_step=False, queries=None, grid_size=0):
@@ -39,11 +39,17 @@ class StandInOnline:
         tq, xy = self.queries[None, :, 0], self.queries[None, :, 1:]
         moved = xy + np.clip(t - tq, 0, None)[..., None] * self.velocity  # T N 2
         tracks = torch.from_numpy(moved.astype(np.float32))[None]
-        return tracks, torch.from_numpy(t >= tq)[None]
+        vis = t >= tq
+        if self.prob:  # some versions return a visibility probability (B T N 1)
+            return tracks, torch.from_numpy(np.where(vis, 0.9, 0.1).astype(np.float32))[
+                None, ..., None
+            ]
+        return tracks, torch.from_numpy(vis)[None]
 
 
-def test_adapter_maps_online_output_into_the_result(clip: Clip) -> None:
-    stand_in = StandInOnline(step=4, velocity=(-0.5, 0.25))
+@pytest.mark.parametrize("prob", [False, True])
+def test_adapter_maps_online_output_into_the_result(clip: Clip, prob: bool) -> None:
+    stand_in = StandInOnline(step=4, velocity=(-0.5, 0.25), prob=prob)
     res = track_clip(clip, TINY.with_(backend="cotracker"), predictor=stand_in)
     assert res.shape == (2, 24, 10, 5)
     assert stand_in.seen == 24  # every step reached the predictor, in chunks of <= 8 frames
