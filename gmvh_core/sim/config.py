@@ -55,10 +55,6 @@ class SimConfig:
     crf: int = 23  # H.264 quality
 
     @property
-    def n_sim_frames(self) -> int:
-        return self.frames
-
-    @property
     def time_scale(self) -> float:
         """Represented seconds per simulated second."""
         return self.sim_speed_mps / self.speed_mps
