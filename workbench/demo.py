@@ -41,6 +41,7 @@ def register(sub: Any) -> None:
             "(also DEMO_HEADLESS=1)",
         )
         p.add_argument("--seed", type=int, default=0, help="base seed")
+        p.add_argument("--clips", type=int, help="clips per material (default: the preset's)")
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
 
 
@@ -134,7 +135,8 @@ def _first_clip(material_dir: Path) -> Path:
 def run_demo(args: argparse.Namespace) -> int:
     from workbench.cli import main as gmvh
 
-    cfg = get_preset(args.preset, workers=args.workers, seed=args.seed)
+    changes = {"clips": args.clips} if args.clips else {}
+    cfg = get_preset(args.preset, workers=args.workers, seed=args.seed, **changes)
     out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     state = _load_state(out, cfg)
