@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import os
 import socket
 from pathlib import Path
 from typing import Any
@@ -132,6 +133,8 @@ def streamer_from_args(args: Any) -> TrainingStreamer:
         _classes_of(getattr(args, "data", None)),
         set(getattr(args, "unseen", None) or []),
     )
+    if int(os.environ.get("RANK", "0")) > 0:  # torchrun: only rank 0 trains the callbacks
+        return TrainingStreamer(recording=rr.RecordingStream(APP_ID, default_enabled=False))
     save = getattr(args, "rerun_save", None)
     if save:
         return TrainingStreamer(save=save, classes=classes, unseen=unseen)

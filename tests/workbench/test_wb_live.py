@@ -66,3 +66,19 @@ def test_rerun_flag_starts_a_viewer_and_streams(monkeypatch, tmp_path: Path) -> 
     finally:
         streamer.rec.disconnect()
         streamer.viewer.stop()
+
+
+def test_other_ranks_write_nothing(monkeypatch, tmp_path: Path) -> None:
+    """Under torchrun every rank builds the callback; only rank 0 may touch the file."""
+    import argparse
+
+    from workbench import live
+
+    monkeypatch.setenv("RANK", "1")
+    out = tmp_path / "rank1.rrd"
+    args = argparse.Namespace(rerun=False, rerun_save=str(out), data=None, unseen=None)
+    streamer = live.streamer_from_args(args)
+    streamer(EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "b/1"], ["a", "b"]))
+    streamer.close()
+    assert not out.exists()
+    assert streamer.rec.is_enabled() is False
