@@ -50,12 +50,12 @@ class Workbench:
         self.ranking: list[PairScore] = list(self.run.axis_pairs)
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
-        self._lock = threading.RLock()
+        self.lock = threading.RLock()  # held while logging (GUI, re-tracking, export threads)
         state.listeners.append(self.on_change)
 
     # ---- listener ------------------------------------------------------------------------
     def on_change(self, what: str) -> None:
-        with self._lock:
+        with self.lock:
             if what in (S.CLIP, S.LOADED) or self.rec is None:
                 self.show_clip()
             elif what == S.CLASSES:
@@ -187,7 +187,7 @@ class Workbench:
             logger.warning("re-tracking %s failed: %s", key, exc)
             self.retrack.message, self.retrack.running = f"failed: {exc}", False
             return
-        with self._lock:
+        with self.lock:
             self.tracks[key] = result
             if self.current_key() == key:
                 self.show_clip()  # a fresh recording: the old tracks do not linger

@@ -6,6 +6,7 @@ import logging
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +26,12 @@ def write_rrd(bench: Workbench, path: Path) -> Path:
 
     rec = rr.RecordingStream(APP_ID, recording_id=f"export-{bench.current_key()}")
     rec.save(str(path), default_blueprint=L.blueprint())
+    with bench.lock:  # no GUI event may log into the export meanwhile
+        _log_into(bench, rec)
+    return path
+
+
+def _log_into(bench: Workbench, rec: Any) -> None:
     live = bench.rec
     bench.rec = rec
     try:
@@ -36,7 +43,6 @@ def write_rrd(bench: Workbench, path: Path) -> Path:
         bench.rec = live
         rec.flush()
         rec.disconnect()
-    return path
 
 
 def plot_latent_map(bench: Workbench, path: Path) -> bool:

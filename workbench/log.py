@@ -13,6 +13,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from gmvh_core.errors import GmvhError
 from gmvh_core.recording import Clip
 from gmvh_core.tracking.result import TrackResult
 
@@ -55,9 +56,12 @@ def video_seconds(clip: Clip, frames: np.ndarray) -> np.ndarray:
 
 def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
     """The clip's MP4 as one static video asset plus a frame reference per frame; frame count."""
-    asset = rr.AssetVideo(path=clip.video_path)
+    try:
+        asset = rr.AssetVideo(path=clip.video_path)
+        ts_ns = asset.read_frame_timestamps_nanos()
+    except Exception as exc:  # rerun raises its own error types for unreadable video
+        raise GmvhError(clip.video_path, f"video not readable by Rerun ({exc})") from None
     rec.log(VIDEO, asset, static=True)
-    ts_ns = asset.read_frame_timestamps_nanos()
     frames = np.arange(len(ts_ns))
     rec.send_columns(
         VIDEO,

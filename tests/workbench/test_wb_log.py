@@ -159,3 +159,22 @@ def test_session_is_reopened(demo: DemoRun, tmp_path: Path) -> None:
     assert state.classes()["millet"] == ("large", "medium")
     assert args.func(args) == 0
     assert list(read_rrd(out)[L.LATENT_CURRENT].last["Points2D:labels"]) == [key]
+
+
+def test_unreadable_video_is_named(demo: DemoRun, tmp_path: Path) -> None:
+    import shutil
+
+    from gmvh_core.recording import load_clip
+
+    src = load_run_data(demo.run, with_model=False).dataset.clips[0]
+    broken = tmp_path / "clip"
+    shutil.copytree(src.path, broken)
+    (broken / "video.mp4").write_bytes(b"not a video at all")
+    clip = load_clip(broken, check_video=False)
+    import rerun as rr
+
+    rec = rr.RecordingStream("t")
+    rec.memory_recording()
+    with pytest.raises(GmvhError, match="video not readable by Rerun") as err:
+        L.log_clip(rec, clip)
+    assert str(broken / "video.mp4") in str(err.value)
