@@ -73,13 +73,7 @@ class Panel:
             )
             keys = self.state.clip_keys()
             self.clip = gui.add_dropdown("clip", keys, initial_value=self.bench.current_key())
-        self.material.on_update(
-            self._guard(
-                lambda _: self.state.set_filter(
-                    None if self.material.value == ALL else self.material.value
-                )
-            )
-        )
+        self.material.on_update(self._guard(lambda _: self._set_filter()))
         self.clip.on_update(self._guard(lambda _: self.state.set_clip(self.clip.value)))
 
     def _roi_folder(self, gui: Any) -> None:
@@ -88,14 +82,10 @@ class Panel:
             self.roi = gui.add_text("ROI x,y,w,h", self._roi_text(), hint="pixels of frame 0")
             self.apply_roi = gui.add_button("Apply ROI")
             self.preset = gui.add_dropdown("tracking preset", PRESETS, initial_value=PRESETS[0])
-            self.retrack = gui.add_button("Re-track clip", icon=None)
+            self.retrack = gui.add_button("Re-track clip")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.retrack_msg = gui.add_markdown("")
-        self.apply_roi.on_click(
-            self._guard(
-                lambda _: self.state.set_roi(self.bench.current_key(), parse_roi(self.roi.value))
-            )
-        )
+        self.apply_roi.on_click(self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value))))
         self.retrack.on_click(self._guard(lambda _: self._start_retrack()))
 
     def _latent_folder(self, gui: Any) -> None:
@@ -103,12 +93,10 @@ class Panel:
         dims = [f"z{d}" for d in range(dim)] or ["(no latents)"]
         i, j = self.state.axis_pair
         with gui.add_folder("Latent axes"):
-            self.axis_i = gui.add_dropdown(
-                "x axis", dims, initial_value=dims[min(i, len(dims) - 1)]
-            )
-            self.axis_j = gui.add_dropdown(
-                "y axis", dims, initial_value=dims[min(j, len(dims) - 1)]
-            )
+            off = dim == 0
+            first, second = dims[min(i, len(dims) - 1)], dims[min(j, len(dims) - 1)]
+            self.axis_i = gui.add_dropdown("x axis", dims, initial_value=first, disabled=off)
+            self.axis_j = gui.add_dropdown("y axis", dims, initial_value=second, disabled=off)
             self.ranking = gui.add_markdown(self._ranking_text())
         self.axis_i.on_update(self._guard(lambda _: self._set_axes()))
         self.axis_j.on_update(self._guard(lambda _: self._set_axes()))
@@ -171,6 +159,10 @@ class Panel:
 
     def _density_cb(self, material: str) -> Callable[[Any], None]:
         return lambda _: self.state.set_density_class(material, self.density[material].value)
+
+    def _set_filter(self) -> None:
+        value = self.material.value
+        self.state.set_filter(None if value == ALL else value)
 
     def _dragged_roi(self, roi: list[int]) -> None:
         self.state.set_roi(self.bench.current_key(), roi)
