@@ -149,3 +149,21 @@ def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
     p.poll()
     assert p.retrack_msg.content.startswith("failed:")
     assert p.retrack.disabled is False  # the button comes back
+
+
+def test_panel_without_latents(demo: DemoRun, tmp_path: Path) -> None:
+    """A run not yet embedded: the panel says so, marks still save, nothing crashes."""
+    (demo.run / "latents.csv").unlink()
+    (demo.run / "axis_pairs.json").unlink()
+    state, bench, mems = make_bench(demo.run, tmp_path / "sessions", "bare")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port("127.0.0.1"), verbose=False)
+    try:
+        p = Panel(server, bench)
+        assert "no latent map" in p.status.content
+        assert p.axis_i.disabled and p.axis_j.disabled
+        p.size["millet"].value = "large"
+        assert S.load_session(tmp_path / "sessions", "bare").size_class == {"millet": "large"}
+        assert "no axis-pair ranking" in p.ranking.content
+        assert L.LATENT_CLIPS not in mems.read_last(tmp_path / "bare.rrd")
+    finally:
+        server.stop()
