@@ -87,7 +87,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert 0.0 < rep["alive_fraction"] <= 1.0
     assert rep["ood"] == (rep["ood_latent"] or rep["tracking_failed"])
     assert len(rep["nearest"]) == 3
-    assert main(args) == 0  # seeded: the same report twice
+    args[3] = str(clip / "video.mp4")  # the clip's video: the same clip, the same seeded report
+    assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["size"] == size
 
 
