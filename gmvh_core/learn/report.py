@@ -144,7 +144,9 @@ def report_markdown(metrics: dict[str, Any]) -> str:
             "",
             "`mean_curve` predicts the mean training curve for every clip: the floor a "
             "model must beat. MSEs compare within one force scaling, not across: per-clip "
-            "scaling removes the force level (mostly density), data-set scaling keeps it.",
+            "scaling removes the force level (mostly density), data-set scaling keeps it. "
+            "ms/case times the model alone on one clip already in memory (no video decoding, "
+            "no tracking); train min is this machine's wall time.",
         ]
     lines += [
         "",
