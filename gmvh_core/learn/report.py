@@ -125,6 +125,14 @@ def report_markdown(metrics: dict[str, Any]) -> str:
     for part in ("test", "unseen"):
         for mat, v in m.get(f"{part}_per_material", {}).items():
             lines.append(f"| {mat} | {part} | {v['mean']:.4f} | {v['std']:.4f} | {v['clips']} |")
+    lines += _comparison_lines(metrics)
+    lines += _extra_lines(metrics)
+    lines += ["", "Figures: `figures/forces.png`, `figures/errors.png`, `figures/latents.png`.", ""]
+    return "\n".join(lines)
+
+
+def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
     for norm, row in metrics.get("comparison", {}).items():
         lines += [
             "",
@@ -148,7 +156,11 @@ def report_markdown(metrics: dict[str, Any]) -> str:
             "ms/case times the model alone on one clip already in memory (no video decoding, "
             "no tracking); train min is this machine's wall time.",
         ]
-    lines += [
+    return lines
+
+
+def _extra_lines(metrics: dict[str, Any]) -> list[str]:
+    lines = [
         "",
         "Paper (normalized MSE test / unseen): "
         + ", ".join(f"{k} {v['test_mse']} / {v['unseen_mse']}" for k, v in metrics["paper"].items())
@@ -173,8 +185,7 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         ]
         for size, v in metrics["latent_sweep"].items():
             lines.append(f"| {size} | {_fmt(v['val_mse'])} | {v['epochs']} |")
-    lines += ["", "Figures: `figures/forces.png`, `figures/errors.png`, `figures/latents.png`.", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def write_report(run: TrainedRun, metrics: dict[str, Any]) -> Path:
