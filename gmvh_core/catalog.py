@@ -42,7 +42,7 @@ class Material:
     size_class: str  # small | medium | large (by hand, as in GM15-VF)
     density_class: str  # light | medium | heavy
     note: str = ""  # free text: coarse-graining, what a field stands for, caveats
-    adhesion: float = 0.0  # extra grain-probe friction coefficient (oil film, moisture)
+    adhesion: float = 0.0  # adhesive strength grain-probe, kPa (oil film, moisture)
     sheen: float = 0.0  # strength of a specular highlight fixed to the light, 0..1
 
     def to_dict(self) -> dict[str, Any]:

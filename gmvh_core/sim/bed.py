@@ -88,6 +88,9 @@ def new_space(cfg: SimConfig, r_mean: float, r_max: float, n: int) -> pymunk.Spa
     # allowed overlap, mm (the default 0.1 assumes pixels). With 3% of a radius, drags at
     # 0.1 m/s read 15-25% more force than at 0.015 m/s; with 0.5% they agree within ~3%
     space.collision_slop = 0.005 * r_mean
+    # correct overlaps faster than the default (10% left after 1/60 s): with 30% the mean
+    # force at 0.15 m/s came within ~3% of 0.015 m/s over 4 beds (default: ~3-11%)
+    space.collision_bias = (1 - 0.3) ** 60
     space.solver_mode = pymunk.SolverMode.AUTO
     return space
 

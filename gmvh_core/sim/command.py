@@ -41,7 +41,7 @@ def register(sub: Any) -> None:
     ph = sub.add_parser("physics", help="physical sanity report of the simulated drag")
     ph.add_argument("--out", type=Path, help="write the report as JSON here")
     ph.add_argument("--seed", type=int, default=0, help="seed of the first bed")
-    ph.add_argument("--beds", type=int, default=3, help="beds to average each force over")
+    ph.add_argument("--beds", type=int, default=4, help="beds to average each force over")
     ph.set_defaults(func=cmd_physics)
 
 

@@ -19,9 +19,9 @@ class SimConfig:
     px_per_mm: float = 4.0  # image scale
     depth_cm: float = 6.0  # probe tip depth below the bed surface
     speed_mps: float = 0.015  # drag speed the clip stands for
-    # drag speed actually simulated (quasi-static stand-in): `gmvh physics` measures the force
-    # at 0.1 and 0.15 m/s within 10% of 0.015 m/s
-    sim_speed_mps: float = 0.15
+    # drag speed actually simulated (quasi-static stand-in): `gmvh physics` checks the force at
+    # 0.1 m/s against 0.015 m/s (0.15 m/s read 3-14% more over 4-bed means: not used)
+    sim_speed_mps: float = 0.1
     ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
     dt: float = 0.001  # physics time step, s (simulated; rounded to a whole number per frame)
     iterations: int = 10  # solver iterations per step

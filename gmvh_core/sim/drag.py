@@ -19,6 +19,7 @@ from gmvh_core.sim.bed import Bed, add_box, add_grain, bed_height_mm, body_state
 from gmvh_core.sim.config import SimConfig
 
 MN_TO_N = 1e-3  # engine force unit (kg mm / s^2) in newtons
+PROBE_TYPE = 1  # collision type of the probe (grains keep the default 0)
 
 
 @dataclass
@@ -62,8 +63,8 @@ def _probe(
     body.position = (x, 0.0)
     h = cfg.probe_thick_mm / 2
     shape = pymunk.Poly(body, [(-h, tip), (h, tip), (h, top), (-h, top)])
-    mu = max(material.friction, 1e-3)
-    shape.friction = (mu + material.adhesion) / math.sqrt(mu)
+    shape.friction = math.sqrt(material.friction)
+    shape.collision_type = PROBE_TYPE
     shape.elasticity = math.sqrt(material.restitution)
     space.add(body, shape)
     return body, shape
@@ -215,6 +216,35 @@ def _update_frozen(world: _World, x: np.ndarray, probe_x: float, cfg: SimConfig)
     world.frozen = want
 
 
+def add_adhesion(
+    space: pymunk.Space, material: Material, cfg: SimConfig, dt: float, acc: list[float]
+) -> None:
+    """Sticky grains: a grain touching the probe is pulled onto it by the adhesive strength.
+
+    The pull (adhesion kPa x grain radius x slab) acts along the contact normal; its reaction
+    on the probe is added to `acc`, the impulse of the grains on the probe in this step.
+    """
+    if material.adhesion <= 0:
+        return
+    per_mm = material.adhesion * 1e3 * 1e-3 * (cfg.slab_mm * 1e-3) / MN_TO_N * dt
+
+    def pull(arb: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
+        probe_shape, grain = arb.shapes
+        body = grain.body
+        if body is None or body.body_type != pymunk.Body.DYNAMIC:
+            return
+        n = arb.normal  # from the probe to the grain
+        bb = grain.bb
+        j = per_mm * (bb.right - bb.left) / 2  # ~ grain radius, mm
+        pts = arb.contact_point_set.points
+        at = pts[0].point_b if pts else body.position
+        body.apply_impulse_at_world_point((-n.x * j, -n.y * j), at)
+        acc[0] += n.x * j
+        acc[1] += n.y * j
+
+    space.on_collision(PROBE_TYPE, None, post_solve=pull)
+
+
 def probe_speed(t_rep: float, cfg: SimConfig) -> float:
     """Represented probe speed (mm/s) at represented time t: linear ramp, then constant."""
     v = cfg.speed_mps * 1000.0
@@ -247,6 +277,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         acc[0] += j.x
         acc[1] += j.y
 
+    add_adhesion(space, material, cfg, dt, acc)
     x_probe, v_set = start_x, -1.0
     for k in range(n_steps):
         if k % spf == 0:
@@ -260,9 +291,9 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         v = probe_speed(t_mid, cfg) * cfg.time_scale
         if v != v_set:  # constant after the ramp: setting it costs a Python call
             probe.velocity, v_set = (v, 0.0), v
-        space.step(dt)
-        x_probe += v * dt
         acc[0] = acc[1] = 0.0
+        space.step(dt)  # (adhesion adds its reaction to acc during the step)
+        x_probe += v * dt
         probe.each_arbiter(add_impulse)
         impulse[k] = acc
         if bonds is not None and k % cfg.bond_check_every == 0:

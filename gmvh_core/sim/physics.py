@@ -29,12 +29,12 @@ class PhysicsConfig:
 
     material: str = "base"  # material of the shipped controlled catalog
     depths_cm: tuple[float, ...] = (2.0, 3.0, 4.0)  # probe depths for the exponent fit
-    speeds_mps: tuple[float, ...] = (0.015, 0.1, 0.15)  # simulated speeds (slowest first)
+    speeds_mps: tuple[float, ...] = (0.015, 0.1)  # simulated speeds (slowest first)
     frictions: tuple[float, float] = (0.3, 0.6)  # friction coefficients compared
     density_factor: float = 2.0  # density multiplier compared against the base
-    sim_speed_mps: float = 0.15  # simulated speed of all other runs (the clips' default)
+    sim_speed_mps: float = 0.1  # simulated speed of all other runs (the clips' default)
     seed: int = 0  # seed of the first bed
-    n_beds: int = 3  # forces are averaged over this many independently poured beds
+    n_beds: int = 4  # forces are averaged over this many beds (one drag: ~7% chaotic noise)
 
 
 @dataclass

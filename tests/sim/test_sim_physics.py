@@ -14,7 +14,7 @@ from gmvh_core.sim.physics import PhysicsConfig, PhysicsReport, physics_report
 
 @pytest.fixture(scope="module")
 def report() -> PhysicsReport:
-    return physics_report(PhysicsConfig(n_beds=2))
+    return physics_report(PhysicsConfig())
 
 
 def test_force_grows_with_depth_like_h_squared(report: PhysicsReport) -> None:
