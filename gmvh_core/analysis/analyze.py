@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.analysis import controls
-from gmvh_core.analysis.calibrate import CalibrationConfig
+from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
 from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
@@ -162,15 +162,13 @@ def density_only_report(
     return density_only_groups_report(z, fd, emb.materials, known, groups)
 
 
-def external_report(run: Any, data: str, tracks: str) -> dict[str, Any]:
+def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[str, Any]:
     """Another data set through the run's calibration: OOD flag rates and density-only groups."""
     from gmvh_core.analysis.calibrate import predict
-    from gmvh_core.analysis.estimate import load_calibration
     from gmvh_core.analysis.evaluate import force_density
     from gmvh_core.analysis.known import density_only_groups, from_dataset, material_params
     from gmvh_core.recording import load_dataset
 
-    cal = load_calibration(run.path)
     ext = embed_external(run, data, tracks)
     z = cal.normalize(ext.raw.astype(float))
     inv = np.linalg.inv(np.asarray(cal.within_cov))
@@ -221,7 +219,8 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "summary": summarize(per_seed),
         "per_seed": per_seed,
         "density_only": density_only_report(emb, known, groups, cfg.calibration),
-        "external": [external_report(run, d, t) for d, t in cfg.external],
+        "external": [external_report(run, calibrate(emb, known, cfg.calibration), d, t)
+                     for d, t in cfg.external],  # fmt: skip
         "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
                          cfg.calibration) if cfg.lomo else None,
     }  # fmt: skip
