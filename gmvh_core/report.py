@@ -89,28 +89,33 @@ def sweep_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
-def estimates_section(estimates: dict[str, Any] | None) -> list[str]:
+def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[str]:
     if not estimates:
         return []
     lines = [
         "## Estimates from single clips",
         "",
-        "| case | size (mm) [90% interval] | density (video) | density (force) | OOD "
-        "(distance / threshold) | nearest |",
-        "|---|---|---|---|---|---|",
+        "| case | true size mm | size mm [90%] | true density | density, video [90%] | "
+        "density, force [90%] | OOD (distance / threshold; tracking failed) | nearest |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in estimates.items():
         e = entry["estimate"]
+        extra = e.get("extra", {})
 
-        def iv(key: str, e: dict[str, Any] = e) -> str:
-            v = e.get(key)
-            return "n/a" if not v else f"{v['value']:.3g} [{v['lo']:.3g}, {v['hi']:.3g}]"
+        def iv(key: str, extra: dict[str, Any] = extra) -> str:
+            v = extra.get(key)
+            return "n/a" if not v else f"{v[0]:.3g} [{v[1]:.3g}, {v[2]:.3g}]"
 
-        near = ", ".join(str(n[0]) for n in e.get("nearest", [])[:3])
+        material = name.rsplit("-", 1)[0]
+        m = catalog.materials.get(material) if catalog is not None else None
+        near = ", ".join(f"{n[0]} ({n[2]})" for n in e.get("nearest", [])[:3])
         lines.append(
-            f"| {name} | {iv('size')} | {iv('density_video')} | {iv('density_force')} | "
-            f"{'**yes**' if e.get('ood') else 'no'} ({_fmt(e.get('ood_distance'), 2)} / "
-            f"{_fmt(e.get('ood_threshold'), 2)}) | {near} |"
+            f"| {name} | {_fmt(m.size_mm if m else None, 2)} | {iv('size_mm')} | "
+            f"{_fmt(m.density_kg_m3 if m else None, 0)} | {iv('density_video_kg_m3')} | "
+            f"{iv('density_force_kg_m3')} | {'**yes**' if e.get('ood') else 'no'} "
+            f"({_fmt(e.get('ood_distance'), 2)} / {_fmt(e.get('ood_threshold'), 2)}; "
+            f"{'yes' if e.get('tracking_failed') else 'no'}) | {near} |"
         )
     lines += ["", "Commands: " + "; ".join(f"`{v['command']}`" for v in estimates.values()), ""]
     return lines
@@ -128,6 +133,13 @@ def timing_section(state: dict[str, Any]) -> list[str]:
             f"| {name} | {s.get('seconds_last')} | {s.get('seconds_total')} | {s.get('runs')} |"
         )
     return lines + [""]
+
+
+def _catalog(data: Path) -> Any:
+    from gmvh_core.catalog import load_catalog
+
+    path = data / "catalog.toml"
+    return load_catalog(path) if path.is_file() else None
 
 
 def write_report(out: Path, state: dict[str, Any]) -> Path:
@@ -171,6 +183,6 @@ def write_report(out: Path, state: dict[str, Any]) -> Path:
             props.read_text().replace("\n# ", "\n### "),
             "",
         ]
-    lines += estimates_section(_load(out / "estimates.json"))
+    lines += estimates_section(_load(out / "estimates.json"), _catalog(out / "data"))
     lines += ["Details: `run/report.md`, `run/properties.md`, `run/figures/`, `export/`.", ""]
     return atomic_write_text(out / "REPORT.md", "\n".join(lines))

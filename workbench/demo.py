@@ -48,6 +48,7 @@ def register(sub: Any) -> None:
 def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """The commands of each stage, in order."""
     data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
+    extra_tracks = out / "extra_tracks"
     common = ["--seed", str(cfg.seed), "--workers", str(cfg.workers)]
     if cfg.sim_frames:
         common += ["--frames", str(cfg.sim_frames)]
@@ -64,16 +65,9 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         *[a for m in cfg.extra for a in ("--material", m)],
         *common,
     ]
-    track = [
-        "track",
-        str(data),
-        "--preset",
-        cfg.track_preset,
-        "--out",
-        str(tracks),
-        "--workers",
-        str(cfg.workers),
-    ]
+    track_opts = ["--preset", cfg.track_preset, "--workers", str(cfg.workers)]
+    track = ["track", str(data), "--out", str(tracks), *track_opts]
+    track_extra = ["track", str(extra), "--out", str(extra_tracks), *track_opts]
     train = [
         "train",
         "--data",
@@ -95,6 +89,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     if not cfg.baselines:
         evaluate.append("--skip-baselines")
     analyze = ["analyze", str(run), "--seeds", str(cfg.analyze_seeds)]
+    if cfg.extra:
+        analyze += ["--external", str(extra), str(extra_tracks)]
     if cfg.lomo:
         analyze += [
             "--lomo",
@@ -105,7 +101,7 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         ]
     return [
         ("simulate", [sim] + ([sim_extra] if cfg.extra else [])),
-        ("track", [track]),
+        ("track", [track] + ([track_extra] if cfg.extra else [])),
         ("train", [train]),
         ("evaluate", [evaluate]),
         ("embed", [["embed", str(run)]]),
