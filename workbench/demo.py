@@ -19,6 +19,7 @@ from typing import Any
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
 from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
+from gmvh_core.provenance import git_commit
 from gmvh_core.report import write_report
 
 log = logging.getLogger(__name__)
@@ -222,4 +223,5 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
     entry["runs"] += 1
     entry["seconds_last"] = round(seconds, 1)
     entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
+    entry["commit"] = git_commit()
     atomic_write_json(out / "pipeline.json", state)
