@@ -374,7 +374,7 @@ def init_dataset(root: str | Path, catalog_text: str | None = None) -> Path:
     root = Path(root)
     marker = root / DATASET_NAME
     if marker.is_file():
-        _check_dataset_version(marker)
+        check_dataset_version(marker)
     else:
         from gmvh_core import __version__
 
@@ -386,7 +386,7 @@ def init_dataset(root: str | Path, catalog_text: str | None = None) -> Path:
     return root
 
 
-def _check_dataset_version(marker: Path) -> None:
+def check_dataset_version(marker: Path) -> None:
     info = read_json(marker)
     version = info.get("format_version") if isinstance(info, dict) else None
     if version != FORMAT_VERSION:
@@ -407,7 +407,7 @@ def load_dataset(
     marker = root / DATASET_NAME
     if not marker.is_file():
         raise GmvhError(root, f"not a gmvh data set (no {DATASET_NAME})")
-    _check_dataset_version(marker)
+    check_dataset_version(marker)
     wanted = set(materials) if materials is not None else None
     clips = []
     for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):

@@ -8,24 +8,13 @@ import logging
 from pathlib import Path
 
 from gmvh_core.analysis.pairs import format_ranking, parse_pair
+from gmvh_core.args import parse_roi
 
 log = logging.getLogger(__name__)
 
 
 def _pair(text: str) -> tuple[int, int]:
     return parse_pair(text)
-
-
-def _roi(text: str) -> list[int]:
-    from gmvh_core.errors import GmvhError
-
-    try:
-        vals = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise GmvhError(None, f"--roi must be X,Y,W,H (integers), not {text!r}") from None
-    if len(vals) != 4:
-        raise GmvhError(None, f"--roi must be X,Y,W,H, not {text!r}")
-    return vals
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -79,7 +68,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path, help="training run folder RUN")
     p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
     p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
-    p.add_argument("--roi", type=_roi, help="tracking ROI X,Y,W,H")
+    p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H")
     p.add_argument("--entry-edge", default="bottom", help="raw video: edge where grains enter")
     p.add_argument("--depth-m", type=float, help="probe depth (m) if the clip does not say")
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws")

@@ -5,20 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gmvh_core.args import parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
 from gmvh_core.ingest.forcecsv import TIME_UNITS, ColumnMapping
 from gmvh_core.recording import EDGES
-
-
-def _roi(text: str) -> list[int]:
-    try:
-        values = [int(round(float(v))) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"ROI must be X,Y,W,H in pixels, not {text!r}") from None
-    if len(values) != 4:
-        raise argparse.ArgumentTypeError(f"ROI must be X,Y,W,H in pixels, not {text!r}")
-    return values
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--phase-start-s", type=float, help="phase start (skip detection)")
     p.add_argument("--phase-end-s", type=float, help="phase end (skip detection)")
     p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
-    p.add_argument("--roi", type=_roi, help="tracking ROI X,Y,W,H in source-video pixels")
+    p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H in source-video pixels")
     p.add_argument("--depth-m", type=float, help="probe depth (m)")
     p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
     p.add_argument("--first-frame", type=int, default=0, help="first video frame to keep")

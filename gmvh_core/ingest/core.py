@@ -22,15 +22,14 @@ from gmvh_core.ingest.videoin import (
     scale_roi,
     target_size,
 )
-from gmvh_core.io import read_json
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
     EDGES,
-    FORMAT_VERSION,
     Clip,
     ClipMeta,
     Force,
+    check_dataset_version,
     clip_exists,
     init_dataset,
     write_clip,
@@ -75,14 +74,7 @@ def _check_out(out: Path) -> None:
         raise GmvhError(out, "data set path exists and is not a folder")
     marker = out / DATASET_NAME
     if marker.exists():
-        info = read_json(marker)
-        version = info.get("format_version") if isinstance(info, dict) else None
-        if version != FORMAT_VERSION:
-            raise GmvhError(
-                marker,
-                f"data set format version {version!r} is not supported "
-                f"(this gmvh reads version {FORMAT_VERSION})",
-            )
+        check_dataset_version(marker)
 
 
 def resolve_catalog(out: Path, catalog: Path | None) -> Catalog:

@@ -26,7 +26,6 @@ from gmvh_core.recording import load_dataset
 log = logging.getLogger(__name__)
 METRICS_NAME = "metrics.json"
 # Paper (Zhang et al.), average normalized MSE: (test, unseen)
-PAPER = {"if": (0.1431, 0.1982), "vf": (0.1711, 0.2134), "points": (0.1368, 0.1609)}
 
 
 def per_clip_mse(run: TrainedRun, ex: Examples) -> np.ndarray:
@@ -193,7 +192,13 @@ def evaluate_run(
         metrics["classifier"] = score_classifier(ablation(main, "classifier", model="classifier"))
     if sweep:
         metrics["latent_sweep"] = latent_sweep(main, sweep)
-    metrics["paper"] = {k: {"test_mse": v[0], "unseen_mse": v[1]} for k, v in PAPER.items()}
+    from gmvh_core.report import paper_reference
+
+    paper = paper_reference()["mse"]
+    metrics["paper"] = {
+        k: {"test_mse": paper[name]["test"], "unseen_mse": paper[name]["unseen"]}
+        for k, name in (("if", "IF"), ("vf", "VF"), ("points", "points"))
+    }
     path = atomic_write_json(main.path / METRICS_NAME, metrics)
     if figures:
         from gmvh_core.learn.report import write_report

@@ -6,22 +6,10 @@ import argparse
 import logging
 from typing import Any
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.args import parse_ints
 from gmvh_core.tracking.config import BACKEND_NAMES, PRESETS, preset
 
 log = logging.getLogger(__name__)
-
-
-def _ints(text: str, n: int, what: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise GmvhError(
-            None, f"{what} must be {n} integers separated by commas, not {text!r}"
-        ) from None
-    if len(vals) != n:
-        raise GmvhError(None, f"{what} must be {n} integers separated by commas, not {text!r}")
-    return vals
 
 
 def register(sub: Any) -> None:
@@ -45,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from gmvh_core.tracking.dataset import format_table, track_dataset
 
     config = preset(args.preset)
-    grid = _ints(args.grid, 2, "--grid") if args.grid else (None, None)
+    grid = parse_ints(args.grid, 2, "--grid") if args.grid else (None, None)
     config = config.with_(
         backend=args.backend,
         grid_rows=grid[0],
@@ -53,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         frame_stride=args.frame_stride,
         cotracker_checkpoint=args.cotracker_checkpoint,
     )
-    roi = _ints(args.roi, 4, "--roi") if args.roi else None
+    roi = parse_ints(args.roi, 4, "--roi") if args.roi else None
     summary = track_dataset(
         args.data,
         args.out,
