@@ -59,7 +59,7 @@ def make_outlines(
     r = r_mean * np.clip(1 + material.size_rel_std * rng.standard_normal(n), 0.55, 1.6)
     disk = material.shape == "round" and material.aspect <= 1.1
     nv = N_OUTLINE if disk else material.n_vertices  # round but elongated: an n-gon ellipse
-    base = np.linspace(0, 2 * np.pi, nv, endpoint=False)
+    base = np.linspace(0, 2 * np.pi, nv, endpoint=False) + (0 if disk else np.pi / nv)  # flat sides
     phi = base[None, :] + (0 if disk else 0.25 * (2 * np.pi / nv)) * rng.uniform(-1, 1, (n, nv))
     rad = np.ones((n, nv)) if material.shape == "round" else rng.uniform(0.85, 1.15, (n, nv))
     sx, sy = math.sqrt(material.aspect), 1 / math.sqrt(material.aspect)

@@ -35,7 +35,7 @@ class SimConfig:
     # millet at 6 cm: 2 depths read 5-15% more force late in the drag than 6, 3 depths 3-8%
     active_ahead_depths: float = 5.0
     active_margin_mm: float = 20.0  # ... plus this margin
-    bond_check_every: int = 2  # steps between checks of cohesive bonds for breaking
+    bond_check_every: int = 4  # steps between checks of cohesive bonds for breaking
     slab_mm: float = 20.0  # out-of-plane thickness the 2-D slice stands for (probe width)
     packing: float = 0.82  # bulk / grain density (2-D packing fraction)
     probe_thick_mm: float = 4.0  # probe plate thickness
