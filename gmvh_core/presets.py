@@ -72,7 +72,7 @@ PRESETS: dict[str, PipelineConfig] = {
     "demo": PipelineConfig(
         name="demo",
         seen=("millet", "coffee_bean", "sand", "crushed_peanut", "large_macaroni", "cat_litter"),
-        unseen=("rice", "soybean"),
+        unseen=("rice", "soybean", "black_pepper"),
         extra=("beach_far", "beach_near"),
         clips=8,
         extra_clips=2,
@@ -88,7 +88,7 @@ PRESETS: dict[str, PipelineConfig] = {
         unseen=GM15_UNSEEN,
         extra=BEACH,
         clips=100,
-        extra_clips=10,
+        extra_clips=4,
         sim_preset="gm15",
         track_preset="default",
         train_preset="gm15",
