@@ -181,9 +181,14 @@ def _marks(bench: Workbench) -> list[tuple[str, tuple[str, str]]]:
 def _ranking_table(bench: Workbench) -> str:
     if not bench.ranking:
         return ""
-    rows = ["| pair | score | size rho | density rho |", "|---|---|---|---|"]
+    rows = [
+        "| pair | score | size rho (LOO) | density rho (LOO) | size rho (in-sample) | "
+        "density rho (in-sample) |",
+        "|---|---|---|---|---|---|",
+    ]
     rows += [
-        f"| z{p.i}/z{p.j} | {p.score:.2f} | {p.size_rho:+.2f} | {p.density_rho:+.2f} |"
+        f"| z{p.i}/z{p.j} | {p.score:.2f} | {p.size_loo:+.2f} | {p.density_loo:+.2f} | "
+        f"{p.size_rho:+.2f} | {p.density_rho:+.2f} |"
         for p in bench.ranking[:6]
     ]
     return "\n".join(rows) + "\n"

@@ -9,12 +9,12 @@ from __future__ import annotations
 import csv
 import logging
 from dataclasses import dataclass, field
-from itertools import combinations
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gmvh_core.analysis import rank_axis_pairs as core_rank
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.recording import Clip, Dataset, load_dataset
@@ -43,21 +43,26 @@ class LatentTable:
 
 @dataclass(frozen=True)
 class PairScore:
-    """How well latent dimensions (i, j) order the materials by size and density."""
+    """How well latent dimensions (i, j) order the materials by size and density
+    (the workbench's view of `gmvh_core.analysis.PairScore`; `*_loo` are leave-one-material-out
+    rank correlations, `score` their mean, `*_rho` the in-sample ones)."""
 
     i: int
     j: int
     size_rho: float
     density_rho: float
     score: float
+    size_loo: float = float("nan")
+    density_loo: float = float("nan")
 
     def to_json(self) -> dict[str, float]:
-        return {k: getattr(self, k) for k in ("i", "j", "size_rho", "density_rho", "score")}
+        keys = ("i", "j", "size_rho", "density_rho", "score", "size_loo", "density_loo")
+        return {k: getattr(self, k) for k in keys}
 
     def label(self) -> str:
         return (
-            f"z{self.i}/z{self.j}: score {self.score:.2f} "
-            f"(size {self.size_rho:+.2f}, density {self.density_rho:+.2f})"
+            f"z{self.i}/z{self.j}: score {self.score:.2f} (leave-one-material-out: size "
+            f"{self.size_loo:+.2f}, density {self.density_loo:+.2f})"
         )
 
 
@@ -123,49 +128,23 @@ def read_latents(path: Path) -> LatentTable:
     )
 
 
-def _spearman(a: np.ndarray, b: np.ndarray) -> float:
-    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
-        return 0.0
-    from scipy.stats import spearmanr
-
-    rho = float(spearmanr(a, b).statistic)
-    return rho if np.isfinite(rho) else 0.0
-
-
-def rank_pairs_local(
-    z: np.ndarray, materials: list[str], sizes: dict[str, float], densities: dict[str, float]
-) -> list[PairScore]:
-    """Fallback ranking when gmvh_core.analysis is absent: per-material means of the normalized
-    latent; size along i + j (bottom-left small, top-right large), density along i - j."""
-    zn = (z - z.mean(0)) / np.where(z.std(0) > 0, z.std(0), 1.0)
-    names = sorted(set(materials) & set(sizes) & set(densities))
-    if not names:
-        return []
-    idx = np.array(materials)
-    means = np.stack([zn[idx == m].mean(0) for m in names])  # [M, l]
-    s = np.array([sizes[m] for m in names])
-    d = np.array([densities[m] for m in names])
-    out = []
-    for i, j in combinations(range(z.shape[1]), 2):
-        size_rho = _spearman(means[:, i] + means[:, j], s)
-        density_rho = _spearman(means[:, i] - means[:, j], d)
-        out.append(PairScore(i, j, size_rho, density_rho, (abs(size_rho) + abs(density_rho)) / 2))
-    return sorted(out, key=lambda p: -p.score)
-
-
 def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> list[PairScore]:
-    """Rank latent pairs by the user's class marks (gmvh_core.analysis if there, else local)."""
+    """Rank latent pairs by the user's class marks (`gmvh_core.analysis.rank_axis_pairs`)."""
     sizes = {m: float(SIZE_CLASSES.index(s)) for m, (s, _) in classes.items() if s in SIZE_CLASSES}
     densities = {
         m: float(DENSITY_CLASSES.index(d)) for m, (_, d) in classes.items() if d in DENSITY_CLASSES
     }
-    try:
-        from gmvh_core.analysis import rank_axis_pairs as core_rank
-    except ImportError:
-        return rank_pairs_local(table.z, table.materials, sizes, densities)
     scores = core_rank(table.z, table.materials, sizes, densities)
     return [
-        PairScore(int(p.i), int(p.j), float(p.size_rho), float(p.density_rho), float(p.score))
+        PairScore(
+            int(p.i),
+            int(p.j),
+            float(p.size_rho),
+            float(p.density_rho),
+            float(p.score),
+            float(p.size_loo),
+            float(p.density_loo),
+        )
         for p in scores
     ]
 
@@ -193,6 +172,8 @@ def read_axis_pairs(path: Path) -> list[PairScore]:
                 float(p.get("size_rho", 0.0)),
                 float(p.get("density_rho", 0.0)),
                 float(p.get("score", 0.0)),
+                float(p.get("size_loo", float("nan"))),
+                float(p.get("density_loo", float("nan"))),
             )
             for p in items
         ]
