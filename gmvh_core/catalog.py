@@ -44,6 +44,7 @@ class Material:
     note: str = ""  # free text: coarse-graining, what a field stands for, caveats
     adhesion: float = 0.0  # adhesive strength grain-probe, kPa (oil film, moisture)
     sheen: float = 0.0  # strength of a specular highlight fixed to the light, 0..1
+    oil_film: float = 0.0  # oil film bridging grains and smearing their outlines, 0..1
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -125,7 +126,7 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
 
 
 _POSITIVE = {"size_mm", "sim_radius_mm", "density_kg_m3", "aspect"}
-_UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen"}
+_UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen", "oil_film"}
 _NONNEG = {"friction", "cohesion", "adhesion"}
 _CHOICES = {"shape": SHAPES, "size_class": SIZE_CLASSES, "density_class": DENSITY_CLASSES}
 

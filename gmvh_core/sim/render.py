@@ -2,7 +2,10 @@
 
 Every grain carries a sprite (texture + shading in grain-local coordinates), so its texture
 turns with it; the image is built per frame from an id map (one convex fill per visible
-grain) and vectorized lookups. Optional sheen is fixed to the light, not to the grain.
+grain) and vectorized lookups. Optional sheen is fixed to the light, not to the grain: it
+sits where the surface faces a lamp on the camera rig, so it slides over a grain that moves. An
+optional oil film (`oil_film`) fills the narrow gaps between grains with a film of their
+colour and smears outlines (and highlights) into neighbours: a low-contrast, merged mass.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from gmvh_core.sim.drag import DragResult
 SPRITE = 32  # sprite side, texels (16 for grains under 10 px radius: a smaller atlas)
 N_SPRITES = 48  # distinct grain textures per clip
 N_NOISE = 8  # pre-drawn sensor-noise frames
+FILM_SMEAR = 0.6  # blur of the oil film smear, x film_px (Gaussian sigma)
+FILM_REACH = 1.0  # how far from an outline the smear reaches, x film_px
 PROBE_RGB = np.array([150, 154, 160], dtype=np.float32)
 
 
@@ -111,6 +116,8 @@ class _Look:
     noise: list[tuple[np.ndarray, np.ndarray]]  # (add, subtract) uint8 [H, W, 3] frames
     gain: np.ndarray  # float32 [F] slow global lighting change
     sheen: float  # strength of the light-fixed highlight
+    oil_film: float = 0.0  # oil film bridging and smearing grain outlines, 0..1
+    film_px: float = 0.0  # the film's reach (median grain radius x oil_film), px
 
 
 def _atlas(
@@ -175,6 +182,8 @@ def make_look(
         noise=noise,
         gain=gain.astype(np.float32),
         sheen=material.sheen,
+        oil_film=material.oil_film,
+        film_px=material.oil_film * float(np.median(truth["grain_radius_px"])) if g else 0.0,
     )
 
 
@@ -234,9 +243,12 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     # small sprites are near 1 texel per pixel: nearest is enough (and 2-4x faster)
     interp = cv2.INTER_NEAREST if look.sprite < SPRITE else cv2.INTER_LINEAR
     grains = cv2.remap(look.atlas, mx, my, interp, borderMode=cv2.BORDER_CONSTANT)
+    mask = (band != 0).view(np.uint8)
     if look.sheen > 0:
-        grains = _add_sheen(grains, look, xy, band, top)
-    cv2.copyTo(grains, (band != 0).view(np.uint8), frame[top:])
+        grains = _add_sheen(grains, look, xy, band, top, cfg)
+    if look.oil_film > 0:
+        grains, mask = _oil_film(grains, look, band, mask)
+    cv2.copyTo(grains, mask, frame[top:])
     box = truth["probe_box_px"][f]
     p0, p1 = (int(box[0]), int(box[1])), (int(box[2]), int(box[3]))
     cv2.rectangle(frame, p0, p1, PROBE_RGB.tolist(), thickness=-1)
@@ -248,13 +260,50 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     return cv2.subtract(cv2.add(img, add), sub)
 
 
+def _oil_film(
+    grains: np.ndarray, look: _Look, ids: np.ndarray, mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Oil bridging grains: gaps narrower than ~2 `film_px` fill with a film of the local grain
+    colour and outlines blur into their neighbours within ~`film_px` of a boundary."""
+    r = max(look.film_px, 0.5)
+    k = 2 * int(np.ceil(r)) + 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+    sigma = FILM_SMEAR * r
+    m = mask.astype(np.float32)
+    wsum = np.asarray(cv2.GaussianBlur(m, (0, 0), sigma), dtype=np.float32)
+    mean = np.asarray(cv2.GaussianBlur(grains * m[..., None], (0, 0), sigma), dtype=np.float32)
+    mean /= np.maximum(wsum, 1e-3)[..., None]
+    film = mean * 0.93  # a thin film over darker depths: a touch darker than the grains
+    img = np.where((closed & ~mask)[..., None] != 0, film, grains.astype(np.float32))
+    edge = np.zeros(ids.shape, dtype=bool)  # pixels beside another grain or the wall
+    edge[:, 1:] |= ids[:, 1:] != ids[:, :-1]
+    edge[:, :-1] |= ids[:, 1:] != ids[:, :-1]
+    edge[1:] |= ids[1:] != ids[:-1]
+    edge[:-1] |= ids[1:] != ids[:-1]
+    dist = cv2.distanceTransform((~edge).view(np.uint8), cv2.DIST_L2, 3)
+    wgt = look.oil_film * np.exp(-((dist / (FILM_REACH * r)) ** 2))
+    smeared = cv2.GaussianBlur(img, (0, 0), sigma)
+    img += wgt[..., None] * (smeared - img)
+    return np.clip(img, 0, 255).astype(np.uint8), closed
+
+
 def _add_sheen(
-    frame: np.ndarray, look: _Look, xy: np.ndarray, ids: np.ndarray, top: int
+    frame: np.ndarray, look: _Look, xy: np.ndarray, ids: np.ndarray, top: int, cfg: SimConfig
 ) -> np.ndarray:
-    """A highlight up-left of each grain centre, fixed to the light: it does not turn."""
+    """A highlight on each grain where its surface normal bisects the directions to the camera
+    (out of the image) and to a lamp on the camera rig, close above the bed in front of the
+    probe: fixed to the light, it does not turn with the grain and slides over it as the grain
+    passes the lamp."""
+    lamp = np.array([cfg.probe_px_x + 0.5 * cfg.roi_w_px, cfg.surface_px_y - 40.0])
+    d = np.concatenate([lamp - xy, np.full((len(xy), 1), 60.0)], 1)  # lamp 60 px off-plane
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[:, 2] += 1.0  # + view direction
+    n = d / np.linalg.norm(d, axis=1, keepdims=True)  # the normal facing the lamp
+    off = 0.9 * look.rad[:, None] * n[:, :2]
     r = np.concatenate([[1.0], look.rad]).astype(np.float32)
-    hx = np.concatenate([[-1e4], xy[:, 0] - 0.35 * look.rad]).astype(np.float32)
-    hy = np.concatenate([[-1e4], xy[:, 1] - 0.35 * look.rad]).astype(np.float32)
+    hx = np.concatenate([[-1e4], xy[:, 0] + off[:, 0]]).astype(np.float32)
+    hy = np.concatenate([[-1e4], xy[:, 1] + off[:, 1]]).astype(np.float32)
     xx, yy = look.grid[0][top:], look.grid[1][top:]
     ix = ids.astype(np.intp)
     rr = r[ix]
