@@ -121,10 +121,14 @@ def _bond(
     joints: list[pymunk.Constraint] = []
     limits: list[float] = []
     ends: list[tuple[int, int]] = []
-    for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True):
-        if ia not in index or ib not in index:
-            continue
-        a, b = index[ia], index[ib]
+    # Chipmunk lists arbiters in the order of a pointer-keyed hash set: sort the contacts by
+    # grain index so the joints (and so the solver's order) are the same in every run.
+    contacts = sorted(
+        (index[ia], index[ib], p)
+        for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True)
+        if ia in index and ib in index
+    )
+    for a, b, p in contacts:
         joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
         r = min(bed.radius[keep[a]], bed.radius[keep[b]])
         strength = material.cohesion * 1e3 * (r * 1e-3) * (cfg.slab_mm * 1e-3) / MN_TO_N

@@ -134,3 +134,15 @@ def test_interrupted_clip_leaves_nothing(tmp_path: Path, monkeypatch: pytest.Mon
     with pytest.raises(KeyboardInterrupt):
         simulate_clip(load_catalog()["glass_beads"], PRESETS["tiny"], 1, "c000", tmp_path)
     assert list((tmp_path / "glass_beads").iterdir()) == []
+
+
+def test_cohesive_drag_is_reproducible(tmp_path: Path) -> None:
+    """Bonded (cohesive) beds must repeat bit for bit: Chipmunk lists contacts in a
+    pointer-keyed order, so the simulator sorts them before gluing grains."""
+    material = load_catalog()["beach_near"]
+    cfg = PRESETS["tiny"]
+    forces = []
+    for run in ("a", "b"):
+        clip = simulate_clip(material, cfg, 7, "c000", tmp_path / run)
+        forces.append((clip / "force.csv").read_bytes())
+    assert forces[0] == forces[1]
