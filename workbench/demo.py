@@ -216,6 +216,7 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
 
 
 def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any]) -> None:
+    commit = git_commit()  # of the code this stage runs (it is imported now)
     t0 = time.perf_counter()
     fn()
     seconds = time.perf_counter() - t0
@@ -223,5 +224,5 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
     entry["runs"] += 1
     entry["seconds_last"] = round(seconds, 1)
     entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
-    entry["commit"] = git_commit()
+    entry["commit"] = commit
     atomic_write_json(out / "pipeline.json", state)
