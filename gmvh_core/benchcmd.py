@@ -26,10 +26,7 @@ def register(sub: Any) -> None:
     bsub = p.add_subparsers(dest="bench", required=True, metavar="WHAT")
     for name, module_name in BENCHES.items():
         bp = bsub.add_parser(name, help=f"benchmark {name}")
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError:
-            continue
+        module = importlib.import_module(module_name)
         module.add_arguments(bp)
         bp.set_defaults(func=_runner(name, module))
 
