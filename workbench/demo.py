@@ -160,7 +160,9 @@ def run_demo(args: argparse.Namespace) -> int:
         f"\n  live view:  gmvh workbench {out / 'run'}"
     )
     if not headless:
-        return _call(gmvh, ["workbench", str(out / "run")])
+        print("Opening the workbench (Ctrl-C to stop; everything above is already saved).")
+        code = gmvh(["workbench", str(out / "run")])
+        return 0 if code in (0, 130) else code  # 130: the user pressed Ctrl-C
     return 0
 
 
