@@ -151,14 +151,20 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
             f"session:      {state.sessions_dir / (state.name + '.json')} (saved on every change)"
         )
         end = time.monotonic() + args.seconds if args.seconds else None
-        while end is None or time.monotonic() < end:
-            panel.poll()
-            time.sleep(0.2)
+        try:
+            while end is None or time.monotonic() < end:
+                panel.poll()
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            log.info("stopping the workbench (Ctrl-C); the session is saved")
     finally:
         if server is not None:
             server.stop()
         if bench is not None and bench.rec is not None:
-            bench.rec.flush()
-            bench.rec.disconnect()
+            try:
+                bench.rec.flush(timeout_sec=2.0)
+                bench.rec.disconnect()
+            except RuntimeError as exc:  # Ctrl-C reaches the viewer process first
+                log.info("Rerun viewer already closed (%s)", exc)
         rerun_viewer.stop()
     return 0
