@@ -22,6 +22,9 @@ class PipelineConfig:
     track_preset: str  # gmvh_core.tracking PRESETS key
     train_preset: str  # gmvh_core.learn PRESETS key
     sim_frames: int | None = None  # frames per clip (None: the sim preset's)
+    controlled: tuple[str, ...] = ()  # materials of the controlled catalog, estimate only
+    # (base / base_heavy / base_light differ only in density: can video or force tell them?)
+    controlled_clips: int = 2  # clips per controlled material
     sweep: tuple[int, ...] = ()  # latent sizes of the validation-loss sweep (empty: skip)
     baselines: bool = True  # train IF, VF and classifier baselines in evaluate
     analyze_seeds: int = 3  # seeds of the controls in analyze
@@ -64,6 +67,8 @@ PRESETS: dict[str, PipelineConfig] = {
         extra_clips=1,
         sim_preset="tiny",
         sim_frames=40,
+        controlled=("base", "base_heavy"),
+        controlled_clips=1,
         track_preset="tiny",
         train_preset="tiny",
         sweep=(2, 4),
@@ -89,6 +94,8 @@ PRESETS: dict[str, PipelineConfig] = {
         extra=BEACH,
         clips=100,
         extra_clips=4,
+        controlled=("base", "base_heavy", "base_light"),
+        controlled_clips=4,
         sim_preset="gm15",
         track_preset="default",
         train_preset="gm15",

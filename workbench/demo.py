@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
 from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
@@ -50,6 +51,7 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """The commands of each stage, in order."""
     data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
     extra_tracks = out / "extra_tracks"
+    ctrl, ctrl_tracks = out / "controlled_data", out / "controlled_tracks"
     common = ["--seed", str(cfg.seed), "--workers", str(cfg.workers)]
     if cfg.sim_frames:
         common += ["--frames", str(cfg.sim_frames)]
@@ -66,9 +68,23 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         *[a for m in cfg.extra for a in ("--material", m)],
         *common,
     ]
+    sim_ctrl = [
+        "simulate",
+        "--preset",
+        cfg.sim_preset,
+        "--clips",
+        str(cfg.controlled_clips),
+        "--out",
+        str(ctrl),
+        "--catalog",
+        str(shipped_catalog_path("controlled")),
+        *[a for m in cfg.controlled for a in ("--material", m)],
+        *common,
+    ]
     track_opts = ["--preset", cfg.track_preset, "--workers", str(cfg.workers)]
     track = ["track", str(data), "--out", str(tracks), *track_opts]
     track_extra = ["track", str(extra), "--out", str(extra_tracks), *track_opts]
+    track_ctrl = ["track", str(ctrl), "--out", str(ctrl_tracks), *track_opts]
     train = [
         "train",
         "--data",
@@ -92,6 +108,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     analyze = ["analyze", str(run), "--seeds", str(cfg.analyze_seeds)]
     if cfg.extra:
         analyze += ["--external", str(extra), str(extra_tracks)]
+    if cfg.controlled:
+        analyze += ["--external", str(ctrl), str(ctrl_tracks)]
     if cfg.lomo:
         analyze += [
             "--lomo",
@@ -101,8 +119,16 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
             str(cfg.lomo_epochs),
         ]
     return [
-        ("simulate", [sim] + ([sim_extra] if cfg.extra else [])),
-        ("track", [track] + ([track_extra] if cfg.extra else [])),
+        (
+            "simulate",
+            [sim] + ([sim_extra] if cfg.extra else []) + ([sim_ctrl] if cfg.controlled else []),
+        ),
+        (
+            "track",
+            [track]
+            + ([track_extra] if cfg.extra else [])
+            + ([track_ctrl] if cfg.controlled else []),
+        ),
         ("train", [train]),
         ("evaluate", [evaluate]),
         ("embed", [["embed", str(run)]]),

@@ -29,6 +29,8 @@ def test_simulate_stage(demo_out: Path) -> None:
     assert counts == {m: cfg.clips for m in cfg.materials}
     extra = load_dataset(demo_out / "extra_data")
     assert set(extra.materials) == set(cfg.extra)
+    controlled = load_dataset(demo_out / "controlled_data")
+    assert set(controlled.materials) == set(cfg.controlled)
     assert all(c.truth_path.is_file() for c in ds.clips)
 
 
@@ -64,7 +66,12 @@ def test_embed_and_analyze_stage(demo_out: Path) -> None:
     n_clips = len(load_dataset(demo_out / "data").clips)
     assert len(rows) == n_clips
     assert all(np.isfinite(float(r["z0"])) for r in rows)
-    assert (run / "properties.json").is_file() and (run / "axis_pairs.json").is_file()
+    assert (run / "axis_pairs.json").is_file()
+    props = json.loads((run / "properties.json").read_text())
+    external = {Path(e["data"]).name: e for e in props["external"]}
+    assert set(external["extra_data"]["flag_rate"]) == set(get_preset("tiny").extra)
+    groups = external["controlled_data"]["density_only"]
+    assert groups and set(groups[0]["materials"]) == set(get_preset("tiny").controlled)
 
 
 def test_estimate_stage(demo_out: Path) -> None:
