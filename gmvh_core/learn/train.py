@@ -220,7 +220,8 @@ def _restore(
     opt.load_state_dict(blob["optim"])
     st = TrainState(**blob["state"])
     st.history = list(blob["history"])
-    st.finished = st.finished and st.epoch >= cfg.epochs
+    # finished stays finished unless the config now allows more (more epochs or patience)
+    st.finished = st.finished and (st.epoch >= cfg.epochs or st.bad_epochs >= cfg.patience)
     return st
 
 

@@ -77,6 +77,18 @@ def test_resume_is_bit_for_bit(tiny: Tiny, tmp_path: Path) -> None:
     assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
 
 
+def test_resume_of_a_stopped_run_trains_nothing(tiny: Tiny, tmp_path: Path) -> None:
+    """lr 0 and patience 1 stop the run early; resuming it with the same config must not train
+    on."""
+    cfg = _cfg(tiny, epochs=8, patience=1, lr=0.0)
+    out = train_run(cfg, tmp_path / "run")
+    hist = json.loads((out / "history.json").read_text())
+    assert hist["finished"] and len(hist["epochs"]) < 8  # stopped early
+    before = (out / "checkpoints" / "last.pt").read_bytes()
+    train_run(cfg, out, resume=True)
+    assert (out / "checkpoints" / "last.pt").read_bytes() == before
+
+
 def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> None:
     a = train_run(_cfg(tiny, epochs=1), tmp_path / "a")
     b = train_run(_cfg(tiny, epochs=1), tmp_path / "b")
