@@ -125,12 +125,16 @@ def timing_section(state: dict[str, Any]) -> list[str]:
     lines = [
         "## Stage timings (this machine)",
         "",
-        "| stage | seconds (last run) | seconds (all runs) | runs |",
-        "|---|---|---|---|",
+        "A stage run again after it finished only checks its outputs (seconds of the last run); "
+        "the total is the work done.",
+        "",
+        "| stage | seconds (all runs) | seconds (last run) | runs | commit of the last run |",
+        "|---|---|---|---|---|",
     ]
     for name, s in state.get("stages", {}).items():
         lines.append(
-            f"| {name} | {s.get('seconds_last')} | {s.get('seconds_total')} | {s.get('runs')} |"
+            f"| {name} | {s.get('seconds_total')} | {s.get('seconds_last')} | {s.get('runs')} | "
+            f"`{s.get('commit', 'n/a')}` |"
         )
     return lines + [""]
 
