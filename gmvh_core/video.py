@@ -70,6 +70,18 @@ def probe_video(path: str | Path) -> VideoInfo:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
+def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:
+    """The decoded PyAV frames `start <= i < stop` (None: to the end); FFmpeg errors pass up."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for i, frame in enumerate(container.decode(stream)):
+            if stop is not None and i >= stop:
+                break
+            if i >= start:
+                yield frame
+
+
 def iter_frames(
     path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False
 ) -> Iterator[np.ndarray]:
@@ -79,14 +91,8 @@ def iter_frames(
         raise GmvhError(path, "video file not found")
     fmt = "gray" if gray else "rgb24"
     try:
-        with av.open(str(path)) as container:
-            stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
-            for i, frame in enumerate(container.decode(stream)):
-                if stop is not None and i >= stop:
-                    break
-                if i >= start:
-                    yield frame.to_ndarray(format=fmt)
+        for frame in decode(path, start, stop):
+            yield frame.to_ndarray(format=fmt)
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 

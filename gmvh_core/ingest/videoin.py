@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import check_roi
-from gmvh_core.video import probe_video, write_video
+from gmvh_core.video import decode, probe_video, write_video
 
 log = logging.getLogger(__name__)
 
@@ -107,19 +107,6 @@ def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list
     return [x, y, w, h]
 
 
-def _decode(src: SourceVideo, span: tuple[int, int | None]) -> Iterator[av.VideoFrame]:
-    """The decoded frames `span[0] <= i < span[1]` (None: to the end)."""
-    first, stop = span
-    with av.open(str(src.path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        for i, frame in enumerate(container.decode(stream)):
-            if stop is not None and i >= stop:
-                break
-            if i >= first:
-                yield frame
-
-
 def _frames(
     src: SourceVideo, width: int, height: int, span: tuple[int, int | None], times: list[float]
 ) -> Iterator[np.ndarray]:
@@ -131,7 +118,7 @@ def _frames(
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
     dec_w, dec_h = (height, width) if turns % 2 else (width, height)
-    for frame in _decode(src, span):
+    for frame in decode(src.path, *span):
         times.append(float(frame.time) if frame.time is not None else float("nan"))
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
         yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
@@ -155,7 +142,8 @@ def convert_video(
         if can_copy(src, width, height) and span == (0, None):
             log.info("%s is H.264 yuv420p MP4 without B-frames: copied as is", src.path)
             times = [
-                float(f.time) if f.time is not None else float("nan") for f in _decode(src, span)
+                float(f.time) if f.time is not None else float("nan")
+                for f in decode(src.path, *span)
             ]
             path = src.path
         else:
