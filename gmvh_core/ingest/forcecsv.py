@@ -7,6 +7,9 @@ Layouts:
 - wide (GM10-ts): no header, one drag per row: material id, then K time samples, then K force
   samples (the resultant). The variant with parameters has three drag parameters
   (a, v, d) between the id and the time samples.
+
+Both layouts: a last data line without a line end, or with fewer values than the header (or
+the line before), is reported as a truncated file.
 """
 
 from __future__ import annotations
@@ -69,16 +72,32 @@ def read_text(path: str | Path) -> str:
         raise GmvhError(path, f"unreadable ({exc.strerror})") from None
 
 
-def _rows(text: str) -> list[tuple[int, list[str]]]:
+def _is_data(line: str) -> bool:
+    return bool(line.strip()) and not line.lstrip().startswith("#")
+
+
+def _check_complete(text: str, where: Path | str) -> None:
+    """A CSV writer ends every row with a line end: a data line without one was cut short."""
+    lines = text.splitlines()
+    if lines and not text.endswith(("\n", "\r")) and _is_data(lines[-1]):
+        raise GmvhError(
+            where,
+            f"looks truncated: last line ({len(lines)}) has no line end "
+            "(if the file is complete, end it with a newline)",
+        )
+
+
+def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
     """Non-empty, non-comment rows with their 1-based line numbers, cells stripped."""
+    _check_complete(text, where)
     lines = text.splitlines()
     delim = ","
-    first = next((ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")), "")
+    first = next((ln for ln in lines if _is_data(ln)), "")
     if "," not in first:
         delim = ";" if ";" in first else ("\t" if "\t" in first else ",")
     out = []
     for no, line in enumerate(lines, start=1):
-        if not line.strip() or line.lstrip().startswith("#"):
+        if not _is_data(line):
             continue
         cells = next(csv.reader([line], delimiter=delim))
         out.append((no, [c.strip() for c in cells]))
@@ -114,7 +133,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     if mapping.time_unit not in TIME_UNITS:
         raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
-    rows = _rows(text)
+    rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force CSV")
     header = rows[0][1]
@@ -151,7 +170,7 @@ def parse_wide_csv(
     """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces)."""
     if time_unit not in TIME_UNITS:
         raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
-    rows = _rows(text)
+    rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force file")
     head = 1 + (len(WIDE_PARAM_NAMES) if with_params else 0)

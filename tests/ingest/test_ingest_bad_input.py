@@ -68,6 +68,38 @@ def case_truncated_csv(tmp, a):
     return a["force"], "truncated"
 
 
+def _cut_in_last_number(text: str) -> str:
+    """As a copy interrupted inside the last number: no line end, a few digits short."""
+    return text.rstrip("\n")[:-2]
+
+
+LONG = "t_s,fx_n,fy_n\n" + "".join(f"{i / 100:.2f},1.2345,0.5678\n" for i in range(300))
+WIDE = ",".join(f"{i / 100:.2f}" for i in range(300)) + "," + ",".join(["1.2345"] * 300)
+
+
+def case_truncated_csv_in_number(tmp, a):
+    a["force"] = _csv(_cut_in_last_number(LONG))(tmp)
+    return a["force"], "looks truncated: last line (301) has no line end"
+
+
+def case_truncated_gm10ts_in_number(tmp, a):
+    a["force"] = _csv(_cut_in_last_number(f"3,{WIDE}\n4,{WIDE}\n"))(tmp)
+    a["extra"] = ["--layout", "gm10ts"]
+    return a["force"], "looks truncated: last line (2) has no line end"
+
+
+def case_truncated_gm10ts_avd_in_number(tmp, a):
+    a["force"] = _csv(_cut_in_last_number(f"3,1,0.015,0.06,{WIDE}\n"))(tmp)
+    a["extra"] = ["--layout", "gm10ts-avd"]
+    return a["force"], "looks truncated: last line (1) has no line end"
+
+
+def case_short_last_row_gm10ts(tmp, a):
+    a["force"] = _csv(f"3,{WIDE}\n4,{WIDE.rsplit(',', 1)[0]}\n")(tmp)
+    a["extra"] = ["--layout", "gm10ts", "--row", "0"]
+    return a["force"], "line 2 has 600 values, the line before 601 (truncated file?)"
+
+
 def case_nan(tmp, a):
     a["force"] = _csv(GOOD.replace("\n1.00,1,0\n", "\n1.00,nan,0\n"))(tmp)
     return a["force"], "NaN"

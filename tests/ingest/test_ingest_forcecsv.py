@@ -58,7 +58,7 @@ def test_wide_round_trip(data: tuple, with_params: bool, n_rows: int) -> None:
         return
     head = ["7", "0.5", "0.015", "0.06"] if with_params else ["7"]
     row = ",".join(head + [repr(float(v)) for v in t] + [repr(float(v)) for v in f])
-    drags = parse_wide_csv("\n".join([row] * n_rows), "w.csv", with_params)
+    drags = parse_wide_csv("\n".join([row] * n_rows) + "\n", "w.csv", with_params)
     assert len(drags) == n_rows
     for d in drags:
         assert d.material_id == "7"
@@ -108,8 +108,12 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "body, problem",
     [
-        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "line 4 has 2 values"),
-        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,", "empty value in column fy_n"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1.25,2.75", "last line (4) has no line end"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "looks truncated: last line (4)"),
+        ("t_s,fx_n,fy_n\r\n0,1,2\r\n0.1,1,2\r\n0.2,1.2", "looks truncated: last line (4)"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1\n", "line 4 has 2 values"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1\n0.2,1,2\n", "line 3 has 2 values, the header 3"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,\n", "empty value in column fy_n"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "NaN or infinite"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
         ("t_s,fx_n,fy_n\n0,1,2\n0,1,2\n", "not strictly increasing"),
@@ -131,8 +135,10 @@ def test_columns_bad_input(tmp_path: Path, body: str, problem: str) -> None:
 @pytest.mark.parametrize(
     "body, with_params, problem",
     [
-        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6", False, "line 2 has 6 values, the line before 7"),
-        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6,", False, "empty value"),
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6,7.5", False, "last line (2) has no line end"),
+        ("1,0.5,0.01,0.06,0,0.1,5,6.25", True, "last line (1) has no line end"),
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6\n", False, "line 2 has 6 values, the line before 7"),
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,6,\n", False, "empty value"),
         ("1,0,0.1,0.2,5,6\n", False, "expected id, K times, K forces"),
         ("1,0,0.2,0.1,5,6,7\n", False, "not strictly increasing"),
         ("1,0,0.1,0.2,5,nan,7\n", False, "NaN or infinite"),
@@ -147,6 +153,17 @@ def test_wide_bad_input(tmp_path: Path, body: str, with_params: bool, problem: s
         read_wide_csv(p, with_params)
     assert problem in err.value.problem
     assert err.value.where == str(p)
+
+
+def test_unterminated_comment_or_blank_last_line_is_fine() -> None:
+    """Only a data line without a line end is a sign of truncation."""
+    for tail in ("# end of log", "   "):
+        force = parse_columns_csv(
+            "t_s,fx_n,fy_n\r\n0,1,2\r\n0.1,1,2\r\n" + tail, "f.csv", ColumnMapping()
+        )
+        np.testing.assert_array_equal(force.t_s, [0.0, 0.1])
+    (drag,) = parse_wide_csv("1,0,0.1,5,6\n# done", "w.csv", False)
+    np.testing.assert_array_equal(drag.force, [5.0, 6.0])
 
 
 def test_missing_file(tmp_path: Path) -> None:
