@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,8 +12,10 @@ from hypothesis import strategies as st
 from ingest_helpers import drag_force
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.ingest import PhaseRule, detect_phase, resample_force
+from gmvh_core.ingest import PhaseRule, detect_phase, read_columns_csv, resample_force
 from gmvh_core.recording import Force
+
+DATA = Path(__file__).parent / "data"  # force.csv of simulated clips and their true phase
 
 
 def make(t: np.ndarray, f: np.ndarray) -> Force:
@@ -69,12 +74,70 @@ def test_too_short_is_an_error() -> None:
 
 
 def test_rule_is_configurable() -> None:
-    t = np.arange(0, 4, 0.01)
-    f = drag_force(t, 1.0, 3.0)
-    early, _ = detect_phase(make(t, f), "f.csv", PhaseRule(level_frac=0.5))
-    late, _ = detect_phase(make(t, f), "f.csv", PhaseRule(level_frac=0.95))
-    assert early < late
-    assert abs(early - 0.5) < 0.1 and abs(late - 0.95) < 0.1
+    """A ramp longer than `max_ramp_s` (1 s) is cut short; a larger one finds its knee."""
+    t = np.arange(0, 8, 0.01)
+    f = drag_force(t, 3.0, 7.0)
+    short, _ = detect_phase(make(t, f), "f.csv")
+    start, _ = detect_phase(make(t, f), "f.csv", PhaseRule(max_ramp_s=3.0))
+    assert short < 1.5
+    assert abs(start - 3.0) < 0.05
+
+
+def heap(t: np.ndarray, t_on: float, ramp: float, level: float, growth: float) -> np.ndarray:
+    """The 2-D simulator's shape: a ramp from `t_on`, then a force that keeps rising."""
+    r = np.clip((t - t_on) / ramp, 0.0, 1.0) * level
+    return r + growth * np.maximum(t - t_on - ramp, 0.0)
+
+
+@pytest.mark.parametrize("t_on", [0.0, 1.0])  # the record starts at the drag, or before it
+@pytest.mark.parametrize("noise", [0.0, 0.05, 0.2])
+def test_rising_force_runs_to_the_end(t_on: float, noise: float) -> None:
+    """A force still rising at the end of the record: the phase runs to its end."""
+    rng = np.random.default_rng(7)
+    t = np.arange(0, t_on + 5, 1 / 120)
+    f = heap(t, t_on, 0.5, 2.0, 0.6)  # 2 N at the knee, 4.7 N at the end
+    fx = f + 0.3 + noise * 2.0 * rng.standard_normal(len(t))  # untared sensor offset
+    fy = -0.2 + noise * 2.0 * rng.standard_normal(len(t))
+    start, end = detect_phase(Force(t_s=t, fx_n=fx, fy_n=fy), "f.csv")
+    assert abs(start - (t_on + 0.5)) < 0.15
+    assert end == pytest.approx(t[-1], abs=0.01)
+
+
+def test_rising_force_then_stop() -> None:
+    """A heap that grows until the probe stops: the phase ends at the stop."""
+    t = np.arange(0, 8, 0.01)
+    f = heap(t, 1.0, 0.5, 2.0, 0.6) * np.clip((6.1 - t) / 0.1, 0, 1) + 0.1
+    start, end = detect_phase(make(t, f), "f.csv")
+    assert abs(start - 1.5) < 0.05 and abs(end - 6.0) < 0.05
+
+
+def test_stick_slip_peak_near_the_end_is_not_a_stop() -> None:
+    """A tail at the drag's typical level after a high peak is no stop."""
+    t = np.arange(0, 6, 0.01)
+    f = drag_force(t, 0.5, 10.0) + 4.0 * np.exp(-(((t - 5.0) / 0.1) ** 2))
+    _, end = detect_phase(make(t, f), "f.csv")
+    assert end == pytest.approx(t[-1])
+
+
+def sim_records() -> list[tuple[str, dict]]:
+    truth = json.loads((DATA / "sim_truth.json").read_text())
+    return sorted(truth.items())
+
+
+@pytest.mark.parametrize("name, truth", sim_records(), ids=[n for n, _ in sim_records()])
+@pytest.mark.parametrize("noise", [0.0, 0.2])
+def test_simulated_clips(name: str, truth: dict, noise: float) -> None:
+    """Force of simulated clips (2-D, the heap keeps growing): compare with their meta.json.
+
+    The simulator's drag starts at t = 0 with a 0.5 s speed ramp and runs past the last frame.
+    """
+    force = read_columns_csv(DATA / name)
+    rng = np.random.default_rng(1)
+    scale = noise * float(np.median(force.resultant))
+    fx = force.fx_n + scale * rng.standard_normal(len(force.t_s))
+    start, end = detect_phase(Force(t_s=force.t_s, fx_n=fx, fy_n=force.fy_n), name)
+    assert abs(start - truth["phase_start_s"]) < 0.3
+    assert 0 <= end - truth["phase_end_s"] < 1.5 / 30  # the record runs one frame longer
 
 
 def test_resample_averages_dense_force() -> None:
