@@ -1,4 +1,9 @@
-"""`gmvh bench sim`: seconds per 300-frame clip (physics, render, encode), on one core."""
+"""`gmvh bench sim`: seconds per 300-frame clip (physics, render, encode), on one core.
+
+Besides the cost, it measures what the physics settings cost in accuracy: the mean drag force
+of the default settings and of a faster setting against a converged reference (half the time
+step, twice the solver iterations) on the same settled beds.
+"""
 
 from __future__ import annotations
 
@@ -12,20 +17,35 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.catalog import load_catalog
+from gmvh_core.catalog import Material, load_catalog
+from gmvh_core.errors import GmvhError
 from gmvh_core.sim.bed import pour_and_settle
-from gmvh_core.sim.config import get_preset
+from gmvh_core.sim.config import SimConfig, get_preset
 from gmvh_core.sim.drag import run_drag
 from gmvh_core.sim.render import make_camera, make_look, make_truth, render_frame
 from gmvh_core.video import write_video
 
 log = logging.getLogger(__name__)
 
+# the fastest setting tried that brings a millet clip near 5 s: 3 steps per frame, 6 iterations
+FAST = {"dt": 0.00167, "iterations": 6, "active_ahead_depths": 3.0}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--material", default="millet", help="material (default: millet, ~3000 grains)")
+    p.add_argument(
+        "--material",
+        action="append",
+        help="material (repeatable; default: millet, ~3100 grains, and cassia_seed, ~2300)",
+    )
     p.add_argument("--preset", default="gm15", help="sim config preset (default gm15: 300 frames)")
     p.add_argument("--seed", type=int, default=0, help="bed and clip seed")
+    p.add_argument(
+        "--convergence-beds",
+        type=int,
+        default=2,
+        help="beds of the first material for the accuracy check against a converged reference "
+        "(0: skip)",
+    )
     p.add_argument("--all-cores", action="store_true", help="do not pin to one core")
 
 
@@ -36,48 +56,102 @@ def _pin_one_core() -> bool:
     return True
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
-    pinned = False if args.all_cores else _pin_one_core()
-    cfg = get_preset(args.preset)
-    mat = load_catalog()[args.material]
+def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
+    """Settle a bed, then time one clip's physics, rendering and encoding (wall and CPU)."""
     wall, cpu = [time.perf_counter()], [time.process_time()]
 
     def tick() -> None:
         wall.append(time.perf_counter())
         cpu.append(time.process_time())
 
-    bed = pour_and_settle(mat, cfg, args.seed)
+    bed = pour_and_settle(mat, cfg, seed)
     tick()
     drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm + cfg.start_jitter_mm / 2)
     tick()
     cam = make_camera(drag, cfg)
     truth = make_truth(drag, bed, cam, cfg)
-    look = make_look(mat, truth, cfg, np.random.default_rng(args.seed))
+    look = make_look(mat, truth, cfg, np.random.default_rng(seed))
     frames = [render_frame(look, truth, f, cfg) for f in range(cfg.frames)]
     tick()
     with tempfile.TemporaryDirectory() as tmp:
         write_video(Path(tmp) / "v.mp4", frames, cfg.fps, crf=cfg.crf)
     tick()
     w, c = [float(v) for v in np.diff(wall)], [float(v) for v in np.diff(cpu)]
-    numbers = {
-        "material": mat.name,
-        "frames": cfg.frames,
+    return {
         "grains": len(bed.radius),
         "grains_visible_mean": round(float(truth["grain_visible"].sum(1).mean()), 1),
-        "settle_s_per_bed": w[0],
-        "physics_s_per_clip": w[1],
-        "render_s_per_clip": w[2],
-        "encode_s_per_clip": w[3],
-        "s_per_clip": sum(w[1:]),
-        "cpu_s_per_clip": sum(c[1:]),
+        "settle_s_per_bed": round(w[0], 3),
+        "physics_s_per_clip": round(w[1], 3),
+        "render_s_per_clip": round(w[2], 3),
+        "encode_s_per_clip": round(w[3], 3),
+        "s_per_clip": round(sum(w[1:]), 3),
+        "cpu_s_per_clip": round(sum(c[1:]), 3),
         "cpu_physics_render_encode_s": [round(float(v), 3) for v in c[1:]],
-        "realtime_factor": cfg.duration_s / sum(w[1:]),
-        "load_avg_1min": round(os.getloadavg()[0], 2),
-        "one_core": pinned,
+        "realtime_factor": round(cfg.duration_s / sum(w[1:]), 3),
     }
+
+
+def mean_force_n(mat: Material, cfg: SimConfig, bed: Any) -> tuple[float, float]:
+    """(CPU s of the drag, mean drag force in N over the travel beyond x = H).
+
+    A drag shorter than 2H (test presets) averages over its second half instead.
+    """
+    c0 = time.process_time()
+    drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm + cfg.start_jitter_mm / 2)
+    cpu = time.process_time() - c0
+    f = -drag.force_n(drag.frame_t_s, 1.0 / cfg.fps)[:, 0]
+    x = drag.probe_x - drag.probe_x[0]
+    return cpu, float(f[x >= min(cfg.depth_mm, x[-1] / 2)].mean())
+
+
+def convergence(mat: Material, cfg: SimConfig, beds: int, seed: int) -> dict[str, Any]:
+    """Mean force of the default and the FAST settings against a converged reference."""
+    ref_cfg = cfg.with_(dt=cfg.dt / 2, iterations=2 * cfg.iterations)
+    variants = {"default": cfg, "fast": cfg.with_(**FAST), "reference": ref_cfg}
+    got: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
+    for b in range(beds):
+        bed = pour_and_settle(mat, cfg, seed + b)
+        for name, v in variants.items():
+            got[name].append(mean_force_n(mat, v, bed))
+    ref = np.array([f for _, f in got["reference"]])
+    out: dict[str, Any] = {
+        "convergence_beds": beds,
+        "reference_settings": f"dt {ref_cfg.dt * 1e3:g} ms, {ref_cfg.iterations} iterations",
+        "fast_settings": ", ".join(f"{k} {v:g}" for k, v in FAST.items()),
+    }
+    for name in ("default", "fast"):
+        a = np.array(got[name])
+        out[f"{name}_cpu_physics_s"] = round(float(a[:, 0].mean()), 3)
+        out[f"{name}_force_vs_reference_pct"] = round(float((a[:, 1] / ref - 1).mean() * 100), 1)
+    out["reference_cpu_physics_s"] = round(float(np.mean([c for c, _ in got["reference"]])), 3)
+    return out
+
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    pinned = False if args.all_cores else _pin_one_core()
+    cfg = get_preset(args.preset)
+    catalog = load_catalog()
+    names = args.material or ["millet", "cassia_seed"]
+    for name in names:
+        if name not in catalog.names():
+            raise GmvhError(None, f"unknown material {name!r}")
+    numbers: dict[str, Any] = {"material": names[0], "frames": cfg.frames}
+    first = _clip_cost(catalog[names[0]], cfg, args.seed)
+    numbers.update(first)
+    for name in names[1:]:
+        other = _clip_cost(catalog[name], cfg, args.seed)
+        for key in ("grains", "s_per_clip", "cpu_s_per_clip", "cpu_physics_render_encode_s"):
+            numbers[f"{name}.{key}"] = other[key]
+    if args.convergence_beds > 0:
+        numbers.update(convergence(catalog[names[0]], cfg, args.convergence_beds, args.seed))
+    numbers["load_avg_1min"] = round(os.getloadavg()[0], 2)
+    numbers["one_core"] = pinned
     goals = {
         "s_per_clip": "<= 5 s for >= 2000 grains (one core; the settled bed is reused)",
         "cpu_s_per_clip": "<= 5 s (CPU time: fairer on a shared machine)",
         "grains": ">= 2000",
+        "default_force_vs_reference_pct": "within +-5% (the clips' physics is converged)",
     }
+    for name in names[1:]:
+        goals[f"{name}.cpu_s_per_clip"] = "<= 5 s"
     return numbers, goals

@@ -1,0 +1,43 @@
+"""`gmvh bench sim` on the tiny preset: the cost split and the convergence check are real."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from gmvh_core.catalog import load_catalog
+from gmvh_core.errors import GmvhError
+from gmvh_core.sim import bench
+from gmvh_core.sim.config import get_preset
+
+
+def _args(**kw: object) -> argparse.Namespace:
+    base = {"material": ["coffee_bean"], "preset": "tiny", "seed": 0, "convergence_beds": 1}
+    return argparse.Namespace(all_cores=True, **{**base, **kw})
+
+
+def test_bench_sim_splits_the_cost_and_compares_with_the_reference() -> None:
+    numbers, goals = bench.run(_args())
+    parts = numbers["cpu_physics_render_encode_s"]
+    assert len(parts) == 3 and all(p > 0 for p in parts)
+    assert numbers["cpu_s_per_clip"] == pytest.approx(sum(parts), abs=0.01)
+    assert numbers["grains"] > 0 and numbers["frames"] == get_preset("tiny").frames
+    # the reference halves dt and doubles the iterations: it must cost more than the default
+    assert numbers["reference_cpu_physics_s"] > numbers["default_cpu_physics_s"]
+    assert abs(numbers["default_force_vs_reference_pct"]) < 100
+    assert "default_force_vs_reference_pct" in goals
+
+
+def test_convergence_reports_each_setting() -> None:
+    mat = load_catalog()["coffee_bean"]
+    out = bench.convergence(mat, get_preset("tiny"), beds=1, seed=3)
+    assert out["reference_settings"] == "dt 0.5 ms, 20 iterations"
+    assert {"default_cpu_physics_s", "fast_cpu_physics_s", "fast_force_vs_reference_pct"} <= set(
+        out
+    )
+
+
+def test_unknown_material_is_one_clear_error() -> None:
+    with pytest.raises(GmvhError, match="unknown material 'nope'"):
+        bench.run(_args(material=["nope"]))
