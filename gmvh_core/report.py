@@ -89,6 +89,14 @@ def sweep_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def _ood_cell(e: dict[str, Any]) -> str:
+    """score / threshold and its inputs (older estimates: latent distance / threshold)."""
+    sc = e.get("ood_score")
+    if not sc:
+        return f"{_fmt(e.get('ood_distance'), 2)} / {_fmt(e.get('ood_threshold'), 2)}"
+    return f"{_fmt(sc['score'], 2)} / {_fmt(sc['threshold'], 2)}, {sc['inputs']}"
+
+
 def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[str]:
     if not estimates:
         return []
@@ -96,7 +104,8 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
         "## Estimates from single clips",
         "",
         "| case | true size mm | size mm [90%] | true density | density, video [90%] | "
-        "density, force [90%] | OOD (distance / threshold; tracking failed) | nearest |",
+        "density, force [90%] | OOD (score / threshold, inputs; tracking failed) "
+        "| nearest seen |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in estimates.items():
@@ -114,7 +123,7 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
             f"| {name} | {_fmt(m.size_mm if m else None, 2)} | {iv('size_mm')} | "
             f"{_fmt(m.density_kg_m3 if m else None, 0)} | {iv('density_video_kg_m3')} | "
             f"{iv('density_force_kg_m3')} | {'**yes**' if e.get('ood') else 'no'} "
-            f"({_fmt(e.get('ood_distance'), 2)} / {_fmt(e.get('ood_threshold'), 2)}; "
+            f"({_ood_cell(e)}; "
             f"{'yes' if e.get('tracking_failed') else 'no'}) | {near} |"
         )
     lines += ["", "Commands: " + "; ".join(f"`{v['command']}`" for v in estimates.values()), ""]

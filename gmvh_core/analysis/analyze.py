@@ -21,7 +21,7 @@ from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
 from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
-from gmvh_core.analysis.ood import knn_distance
+from gmvh_core.analysis.ood import knn_distance, ood_scores
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
 
@@ -171,25 +171,71 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
 
     ext = embed_external(run, data, tracks)
     z = cal.normalize(ext.raw.astype(float))
-    inv = np.linalg.inv(np.asarray(cal.within_cov))
-    dist = knn_distance(np.asarray(cal.ref_latents), z, inv, int(cal.config["knn"]))
     mats = np.asarray(ext.materials)
     names = sorted(set(ext.materials))
     dataset = load_dataset(data)
     groups = density_only_groups(material_params(dataset))
     fd = force_density(ext, cal, predict(cal, "size", z), z)
-    latent_ood = dist > cal.ood_threshold
     failed = np.asarray(ext.alive) < float(cal.config.get("min_alive", 0.1))
-    return {
-        "data": str(data),
+    out = {"data": str(data), **ood_summary(cal, z, ext.force_feats, failed, mats, names)}
+    out["density_only"] = density_only_groups_report(z, fd, ext.materials, from_dataset(dataset),
+                                                     groups)  # fmt: skip
+    return out
+
+
+def ood_summary(
+    cal: Calibration, z: np.ndarray, feats: np.ndarray | None, failed: np.ndarray,
+    mats: np.ndarray, names: list[str],
+) -> dict[str, Any]:  # fmt: skip
+    """Per-material OOD flag rates of clips z [K, l]: the calibrated score (ood.py) with and
+    without its force part, the old latent distance rule, and tracking failures."""
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    ref = np.asarray(cal.ref_latents)
+    dist = knn_distance(ref, z, inv, int(cal.config["knn"]))
+    latent_ood = dist > cal.ood_threshold
+    by = {n: mats == n for n in names}
+    out: dict[str, Any] = {
         "threshold": cal.ood_threshold,
-        "flag_rate": {n: float((latent_ood | failed)[mats == n].mean()) for n in names},
-        "flag_rate_latent": {n: float(latent_ood[mats == n].mean()) for n in names},
-        "tracking_failed_rate": {n: float(failed[mats == n].mean()) for n in names},
-        "median_distance": {n: float(np.median(dist[mats == n])) for n in names},
-        "density_only": density_only_groups_report(z, fd, ext.materials, from_dataset(dataset),
-                                                   groups),
-    }  # fmt: skip
+        "flag_rate_latent": {n: float(latent_ood[m].mean()) for n, m in by.items()},
+        "tracking_failed_rate": {n: float(failed[m].mean()) for n, m in by.items()},
+        "median_distance": {n: float(np.median(dist[m])) for n, m in by.items()},
+    }
+    if cal.ood_score is None:
+        out["flag_rate"] = {n: float((latent_ood | failed)[m].mean()) for n, m in by.items()}
+        return out
+    full = ood_scores(cal.ood_score, ref, z, inv, feats)
+    video = ood_scores(cal.ood_score, ref, z, inv, None)
+    flag = full.flag | failed
+    out.update(
+        score=asdict(cal.ood_score),
+        flag_rate={n: float(flag[m].mean()) for n, m in by.items()},
+        flag_rate_video={n: float((video.flag | failed)[m].mean()) for n, m in by.items()},
+        median_score={n: float(np.median(full.score[m])) for n, m in by.items()},
+        median_force_part={n: _nanmedian(full.force[m]) for n, m in by.items()},
+        with_force={n: float(np.isfinite(full.force[m]).mean()) for n, m in by.items()},
+        clip_scores={n: full.score[m].tolist() for n, m in by.items()},
+    )
+    return out
+
+
+def own_ood_report(emb: Embedding, cal: Calibration) -> dict[str, Any]:
+    """OOD flag rates of the run's own materials (seen: val/test clips only, the calibration
+    sample of the threshold; unseen: all clips)."""
+    z = cal.normalize(emb.raw.astype(float))
+    split = np.asarray(emb.splits)
+    keep = split != "train"
+    mats = np.asarray(emb.materials)[keep]
+    feats = None if emb.force_feats is None else emb.force_feats[keep]
+    failed = (np.asarray(emb.alive) < float(cal.config.get("min_alive", 0.1)))[keep]
+    names = sorted(set(mats.tolist()))
+    out = ood_summary(cal, z[keep], feats, failed, mats, names)
+    out["kind"] = {n: cal.material_split.get(n, "unseen") for n in names}
+    return out
+
+
+def _nanmedian(v: np.ndarray) -> float:
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if len(v) else math.nan
 
 
 def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
@@ -210,6 +256,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     if not known.size:
         raise GmvhError(run.cfg.data, "no known sizes (no catalog and no material params)")
     per_seed = method_scores(run, emb, known, cfg)
+    cal = calibrate(emb, known, cfg.calibration)
     groups = density_only_groups(material_params(load_dataset(run.cfg.data)))
     result = {
         "run": str(run_dir),
@@ -219,8 +266,8 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "summary": summarize(per_seed),
         "per_seed": per_seed,
         "density_only": density_only_report(emb, known, groups, cfg.calibration),
-        "external": [external_report(run, calibrate(emb, known, cfg.calibration), d, t)
-                     for d, t in cfg.external],  # fmt: skip
+        "ood_own": own_ood_report(emb, cal),
+        "external": [external_report(run, cal, d, t) for d, t in cfg.external],
         "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
                          cfg.calibration) if cfg.lomo else None,
     }  # fmt: skip

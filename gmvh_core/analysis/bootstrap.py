@@ -47,11 +47,13 @@ class PropertyEstimate:
     size: Interval | None  # from video
     density_video: Interval | None  # from video alone (weak by physics; see FINDINGS)
     density_force: Interval | None  # from the force magnitude against the size estimate
-    nearest: list[tuple[str, float, str]]  # (material, distance, seen|unseen|external)
+    nearest: list[tuple[str, float, str]]  # (material, distance, "seen"): calibrated ones only
     ood_distance: float  # kNN Mahalanobis distance to seen-train clips
     ood_threshold: float  # calibrated threshold
     ood: bool  # out of distribution
     extra: dict[str, Any] = field(default_factory=dict)  # mm / kg m^-3 conversions
+    nearest_heldout: list[tuple[str, float, str]] = field(default_factory=list)  # embedded
+    # materials the calibration did not use (unseen/external): (material, distance, kind)
 
 
 def _interval(value: float, draws: np.ndarray, known: dict[str, float], unit: str) -> Interval:
@@ -133,11 +135,16 @@ def bootstrap_draws(
     return out
 
 
-def nearest_materials(cal: Calibration, z: np.ndarray, k: int = 3) -> list[tuple[str, float, str]]:
-    """The k embedded materials whose mean latent is nearest (Mahalanobis, within-cov)."""
+def nearest_materials(
+    cal: Calibration, z: np.ndarray, k: int = 3, seen: bool = True
+) -> list[tuple[str, float, str]]:
+    """The k materials whose mean latent is nearest (Mahalanobis, within-cov): the seen ones
+    (the calibration's), or with `seen=False` the embedded materials it did not use."""
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     rows = []
     for name, mean in cal.material_means.items():
+        if (cal.material_split[name] == "seen") != seen:
+            continue
         d = z - np.asarray(mean)
         rows.append((name, float(np.sqrt(d @ inv @ d)), cal.material_split[name]))
     return sorted(rows, key=lambda r: r[1])[:k]
@@ -185,6 +192,7 @@ def estimate_latent(
         density_video=dens,
         density_force=dforce,
         nearest=nearest_materials(cal, z),
+        nearest_heldout=nearest_materials(cal, z, seen=False),
         ood_distance=dist,
         ood_threshold=cal.ood_threshold,
         ood=dist > cal.ood_threshold,

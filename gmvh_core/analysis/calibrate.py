@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.analysis.ood import heldout_distances
+from gmvh_core.analysis.ood import OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
@@ -34,6 +34,7 @@ class CalibrationConfig:
     knn: int = 5  # neighbours in the OOD distance
     ood_quantile: float = 0.99  # the OOD threshold is this quantile of held-out distances
     ood_mode: str = "materials"  # held-out sample: "materials" (leave one out) or "clips"
+    ood_alpha: float = 0.05  # false-alarm level of the calibrated OOD score (held-out seen)
     min_materials: int = 2  # fewest seen materials with a known value to fit a regression
     min_alive: float = 0.1  # a clip with fewer alive track entries is "tracking failed" (OOD)
     force_form: str = "size"  # density from force: "size" (beta log d) or "latent" (ridge on z)
@@ -79,6 +80,7 @@ class Calibration:
     force_law: ForceLaw | None = None  # density from force, or None when forces are unknown
     ref_forces: dict[str, list[float]] | None = None  # ClipForces fields of the reference clips
     config: dict[str, Any] = field(default_factory=dict)  # the CalibrationConfig used
+    ood_score: OodScore | None = None  # the calibrated OOD score (ood.py); None in old files
 
     def normalize(self, raw: np.ndarray) -> np.ndarray:
         return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
@@ -91,7 +93,9 @@ class Calibration:
         d = read_json(path)
         try:
             law = d.pop("force_law")
-            cal = cls(**d, force_law=ForceLaw(**law) if law else None)
+            score = d.pop("ood_score", None)
+            cal = cls(**d, force_law=ForceLaw(**law) if law else None,
+                      ood_score=OodScore(**score) if score else None)  # fmt: skip
         except TypeError as exc:
             raise GmvhError(path, f"not a calibration file ({exc})") from None
         return cal
@@ -173,11 +177,13 @@ def build_calibration(
     density: tuple[dict[str, float], str],
     cfg: CalibrationConfig,
     forces: ClipForces | None = None,
+    force_feats: np.ndarray | None = None,
 ) -> Calibration:
     """Fit the calibration on the seen clips (split train / val / test) of an embedding.
 
     `size` and `density` are (known values by material, kind); values of materials that are
-    not seen are dropped here, so no unseen property ever enters the fit.
+    not seen are dropped here, so no unseen property ever enters the fit. `force_feats`
+    [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score.
     """
     split_arr = np.asarray(splits)
     train = split_arr == "train"
@@ -194,6 +200,7 @@ def build_calibration(
         raise GmvhError(None, f"need at least 2 seen materials to calibrate, got {sorted(seen)}")
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
+    score = _fit_score(z, train, held, cov, cfg, force_feats)
     names, means = material_means(z, materials)
     split_of = {m: _material_split(m, materials, splits) for m in names}
     law, ref_forces = None, None
@@ -223,7 +230,22 @@ def build_calibration(
         material_split=split_of,
         force_law=law,
         config=asdict(cfg),
+        ood_score=score,
     )
+
+
+def _fit_score(
+    z: np.ndarray, train: np.ndarray, held: np.ndarray, cov: np.ndarray, cfg: CalibrationConfig,
+    force_feats: np.ndarray | None,
+) -> OodScore | None:  # fmt: skip
+    """The calibrated OOD score (None without held-out seen clips)."""
+    if not held.any():
+        return None
+    ff = None if force_feats is None else np.asarray(force_feats, dtype=float)
+    return fit_ood_score(
+        z[train], z[held], np.linalg.inv(cov), cfg.knn, cfg.ood_alpha,
+        None if ff is None else ff[train], None if ff is None else ff[held],
+    )  # fmt: skip
 
 
 def _ood_thresholds(

@@ -71,6 +71,11 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H")
     p.add_argument("--entry-edge", default="bottom", help="raw video: edge where grains enter")
     p.add_argument("--depth-m", type=float, help="probe depth (m) if the clip does not say")
+    p.add_argument(
+        "--material", default="unknown", help="raw video: your label for its material (a name only)"
+    )
+    p.add_argument("--phase-start-s", type=float, help="raw video: constant-velocity phase start")
+    p.add_argument("--phase-end-s", type=float, help="raw video: constant-velocity phase end")
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -89,6 +94,9 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         roi=args.roi,
         entry_edge=args.entry_edge,
         depth_m=args.depth_m,
+        material=args.material,
+        phase_start_s=args.phase_start_s,
+        phase_end_s=args.phase_end_s,
         n_bootstrap=args.bootstrap,
         seed=args.seed,
     )

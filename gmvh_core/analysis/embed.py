@@ -49,6 +49,7 @@ class Embedding:
     depth_m: np.ndarray  # [K] probe depth (m); NaN where not known
     x: np.ndarray | None = None  # [K, C, T, R, N] model inputs, kept only when asked for
     alive: np.ndarray | None = None  # [K] fraction of track entries alive (mask channel)
+    force_feats: np.ndarray | None = None  # [K, 2] ood.force_features (NaN rows: no force)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -73,7 +74,26 @@ def embed_keys(
     )  # fmt: skip
     x = ex.x if keep_x else None
     alive = alive_fraction(ex.x)
-    return Embedding(list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive)
+    feats = clip_force_features(run, ex.x, clips)
+    return Embedding(
+        list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive, feats
+    )
+
+
+def clip_force_features(run, x: np.ndarray, clips: list) -> np.ndarray | None:
+    """ood.force_features of clips (model inputs x [K, ...]) with a force recording: [K, 2]
+    (NaN rows for clips without force); None for a run that does not predict force."""
+    from gmvh_core.analysis.ood import FORCE_FEATURES, force_features
+
+    if run.cfg.model == "classifier":
+        return None
+    out = np.full((len(clips), len(FORCE_FEATURES)), np.nan)
+    have = [k for k, c in enumerate(clips) if c.meta.has_force]
+    if have:
+        raw = np.stack([clips[k].phase_force(run.cfg.force_samples) for k in have])
+        pred = run.predict(x[have])
+        out[have] = force_features(raw, pred, run.normalize_force(raw))
+    return out
 
 
 def alive_fraction(x: np.ndarray) -> np.ndarray:
@@ -110,6 +130,7 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         (known.density, known.density_kind),
         cfg,
         forces,
+        emb.force_feats,
     )
 
 

@@ -1,15 +1,22 @@
 """`gmvh estimate`: relative size and density of one video, with uncertainty and OOD flag.
 
 The video may be a clip folder, a clip's `video.mp4`, or any raw video (ingested into a
-temporary clip first: no force unless `--force`, entry edge, ROI and depth from flags). It is
+temporary clip first: material "unknown" unless `--material`, no force unless `--force`,
+entry edge, ROI, depth and the constant-velocity phase from flags; without phase flags or a
+force to detect it from, the whole video is the phase, and the report says so). It is
 tracked with the tracking config of the run's training tracks, featurized, encoded, and read
-through `RUN/calibration.json` (made by `gmvh embed`; made here if missing).
+through `RUN/calibration.json` (made by `gmvh embed`; made here if missing or older than the
+calibrated OOD score).
+
+OOD flag: the calibrated score of ood.py over its threshold, or tracking failed. The score
+uses the force too when there is one (the clip's own force recording, or `--force`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,6 +42,9 @@ class EstimateConfig:
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
     entry_edge: str = "bottom"  # raw video: where new grains enter the view
     depth_m: float | None = None  # probe depth (m) when the clip does not say
+    material: str = "unknown"  # raw video: the user's name for its material (a label only)
+    phase_start_s: float | None = None  # raw video: constant-velocity phase start (s)
+    phase_end_s: float | None = None  # raw video: phase end (s)
     n_bootstrap: int = 200  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
 
@@ -43,40 +53,88 @@ def load_calibration(run_dir: Path) -> Calibration:
     """RUN/calibration.json, made (by embedding the run's own split) when missing."""
     path = run_dir / CALIBRATION_NAME
     if path.is_file():
-        return Calibration.load(path)
+        cal = Calibration.load(path)
+        if cal.ood_score is not None:
+            return cal
+        log.info("%s predates the calibrated OOD score: calibrating again", path)
+    else:
+        log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
 
-    log.info("%s missing: embedding the run's clips to calibrate", path)
     *_, cal = own_embedding(run_dir, None, CalibrationConfig())
     cal.save(path)
     return cal
 
 
-def _ingest(cfg: EstimateConfig, run_cfg: Any, tmp: Path) -> Clip:
-    from gmvh_core.catalog import load_catalog
+PLACEHOLDER = {
+    "size_mm": 1.0, "sim_radius_mm": 1.0, "size_rel_std": 0.1, "shape": "round",
+    "n_vertices": 6, "aspect": 1.0, "density_kg_m3": 1000.0, "friction": 0.5,
+    "restitution": 0.0, "cohesion": 0.0, "colour": [128, 128, 128], "colour_var": 0.1,
+    "texture": 0.0, "size_class": "medium", "density_class": "medium",
+}  # fmt: skip
+
+
+def material_label(text: str) -> str:
+    """A catalog-safe name (snake_case) for the user's material label."""
+    name = re.sub(r"[^a-z0-9]+", "_", text.strip().lower()).strip("_")
+    if not name:
+        raise GmvhError(None, f"--material {text!r} has no letters or digits")
+    return name
+
+
+def query_catalog(tmp: Path, name: str) -> Path:
+    """A one-material catalog for the ingested query clip: its values are placeholders that
+    nothing reads (ingest needs a catalog entry; the estimate uses the video alone)."""
+    import json
+
+    lines = [f"[materials.{name}]", f'label = "{name} (unknown material of a raw video)"',
+             'note = "placeholder values: gmvh estimate does not read them"']  # fmt: skip
+    lines += [f"{k} = {json.dumps(v)}" for k, v in PLACEHOLDER.items()]
+    path = tmp / "query_catalog.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _ingest(cfg: EstimateConfig, tmp: Path) -> Clip:
     from gmvh_core.ingest.core import IngestConfig, ingest
 
-    cat_path = Path(run_cfg.data) / "catalog.toml"
-    catalog = load_catalog(cat_path if cat_path.is_file() else None)
-    placeholder = catalog.names()[0]  # the clip's label is unknown; ingest needs a name
+    name = material_label(cfg.material)
     icfg = IngestConfig(
-        video=cfg.video, material=placeholder, out=tmp / "data", force=cfg.force,
-        clip_id="query", catalog=catalog.path, entry_edge=cfg.entry_edge, roi=cfg.roi,
-        depth_m=cfg.depth_m,
+        video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
+        clip_id="query", catalog=query_catalog(tmp, name), entry_edge=cfg.entry_edge,
+        roi=cfg.roi, depth_m=cfg.depth_m, phase_start_s=cfg.phase_start_s,
+        phase_end_s=cfg.phase_end_s,
     )  # fmt: skip
     return ingest(icfg)
 
 
-def resolve_clip(cfg: EstimateConfig, run_cfg: Any, tmp: Path) -> tuple[Clip, bool]:
+def phase_note(clip: Clip, cfg: EstimateConfig, ingested: bool) -> dict[str, Any]:
+    """Where the constant-velocity phase came from, and its span (s)."""
+    if not ingested:
+        source = "the clip's meta.json"
+    elif cfg.phase_start_s is not None or cfg.phase_end_s is not None:
+        source = "--phase-start-s/--phase-end-s"
+    elif clip.meta.extra.get("ingest", {}).get("phase_detected"):
+        source = "detected from the force"
+    else:
+        source = "the whole video (no force and no --phase-start-s/--phase-end-s)"
+    return {"start_s": clip.meta.phase_start_s, "end_s": clip.meta.phase_end_s, "source": source}
+
+
+def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
     """The clip to estimate, and whether it was ingested from a raw video."""
     v = Path(cfg.video)
-    if v.is_dir():
-        return load_clip(v), False
-    if not v.is_file():
+    if not v.exists():
         raise GmvhError(v, "video not found")
-    if (v.parent / META_NAME).is_file():
-        return load_clip(v.parent), False
-    return _ingest(cfg, run_cfg, tmp), True
+    folder = v if v.is_dir() else v.parent
+    if v.is_dir() or (folder / META_NAME).is_file():
+        if cfg.phase_start_s is not None or cfg.phase_end_s is not None:
+            raise GmvhError(v, "--phase-start-s/--phase-end-s are for a raw video; this clip's "
+                            "meta.json gives its phase")  # fmt: skip
+        if cfg.material != "unknown":
+            raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
+        return load_clip(folder), False
+    return _ingest(cfg, tmp), True
 
 
 def track_config_of(run_cfg: Any, split_keys: list[str]) -> Any:
@@ -105,25 +163,66 @@ def clip_tracks(clip: Clip, run: Any, ingested: bool, roi: list[int] | None) -> 
     return track_clip(clip, tcfg, use_roi)
 
 
-def clip_force(clip: Clip, cfg: EstimateConfig, ingested: bool) -> tuple[float, float] | None:
-    """(mean phase force N, depth m) for the force path, or None without --force."""
+def phase_force_curve(
+    clip: Clip, cfg: EstimateConfig, ingested: bool, n: int
+) -> tuple[np.ndarray | None, str | None]:
+    """The clip's force over its phase [n] (N) and where it came from: `--force`, else the
+    clip's own force recording (then it feeds the OOD score only), else (None, None)."""
     if cfg.force is None:
-        return None
-    depth = cfg.depth_m or clip.meta.depth_m
-    if not depth:
-        raise GmvhError(clip.path, "density from force needs the probe depth (--depth-m)")
+        if ingested or not clip.meta.has_force:
+            return None, None
+        return clip.phase_force(n), "the clip's force.csv, used for the OOD score only"
     if ingested:
-        return float(clip.phase_force().mean()), float(depth)
+        return clip.phase_force(n), "--force"
     try:
         text = Path(cfg.force).read_text(encoding="utf-8")
     except OSError as exc:
         raise GmvhError(cfg.force, f"unreadable force file ({exc.strerror})") from None
     force = parse_force_csv(text, cfg.force)
     try:
-        f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, 405)
+        f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
         raise GmvhError(cfg.force, exc.problem) from None
-    return float(f.mean()), float(depth)
+    return f, "--force"
+
+
+def clip_force(
+    clip: Clip, cfg: EstimateConfig, curve: np.ndarray | None
+) -> tuple[float, float] | None:
+    """(mean phase force N, depth m) for density from force (only with --force), or None."""
+    if cfg.force is None or curve is None:
+        return None
+    depth = cfg.depth_m or clip.meta.depth_m
+    if not depth:
+        raise GmvhError(clip.path, "density from force needs the probe depth (--depth-m)")
+    return float(curve.mean()), float(depth)
+
+
+def ood_report(
+    run: Any, cal: Calibration, x: np.ndarray, z: np.ndarray, curve: np.ndarray | None,
+    source: str | None,
+) -> dict[str, Any]:  # fmt: skip
+    """The calibrated OOD score of one clip (inputs x [1, ...], latent z [l], force [S])."""
+    from gmvh_core.analysis.ood import force_features, ood_scores
+
+    assert cal.ood_score is not None  # load_calibration makes it
+    feats = None
+    if curve is not None:
+        raw = np.asarray(curve, dtype=np.float32)[None]
+        feats = force_features(raw, run.predict(x), run.normalize_force(raw))
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z[None], inv, feats)
+    has_force = bool(np.isfinite(res.force[0]))
+    return {
+        "score": float(res.score[0]),
+        "threshold": float(res.threshold[0]),
+        "false_alarm_bound": float(res.bound[0]),
+        "latent_part": float(res.latent[0]),
+        "force_part": float(res.force[0]) if has_force else None,
+        "inputs": "video + force" if has_force else "video alone",
+        "force_source": source if has_force else None,
+        "flag": bool(res.flag[0]),
+    }
 
 
 def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
@@ -138,18 +237,25 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     cal = load_calibration(run_dir)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
-        clip, ingested = resolve_clip(cfg, run.cfg, Path(tmp))
+        clip, ingested = resolve_clip(cfg, Path(tmp))
         result = clip_tracks(clip, run, ingested, cfg.roi)
         x = run.featurize(result, clip.meta)[None]
-        force = clip_force(clip, cfg, ingested)
+        curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
+        force = clip_force(clip, cfg, curve)
+        phase = phase_note(clip, cfg, ingested)
     run.check_input(x, cfg.video)
     z = cal.normalize(run.encode(x)[0].astype(float))
     est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force)
     rep = report(est, cal, z, clip, ingested, force)
     alive = float(x[0, -1].mean())  # the mask channel
     failed = alive < float(cal.config.get("min_alive", 0.1))
-    rep.update(alive_fraction=alive, tracking_failed=failed, ood_latent=est.ood,
-               ood=bool(est.ood or failed))  # fmt: skip
+    score = ood_report(run, cal, x, z, curve, source)
+    rep.update(
+        video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
+        material=clip.material if ingested else None, alive_fraction=alive,
+        tracking_failed=failed, ood_latent=est.ood, ood_score=score,
+        ood=bool(score["flag"] or failed),
+    )  # fmt: skip
     return rep
 
 
@@ -173,6 +279,14 @@ def report(
 def format_report(d: dict[str, Any]) -> str:
     """Human-readable summary of an estimate report."""
     lines = [f"video: {d['video']}"]
+    if d.get("ingested"):
+        lines[0] += f" (raw video, ingested; material label {d['material']!r}, not a known one)"
+    ph = d.get("phase")
+    if ph:
+        lines.append(f"phase: {ph['start_s']:.2f}..{ph['end_s']:.2f} s from {ph['source']}")
+        if ph["source"].startswith("the whole video"):
+            lines.append("  (the model saw only constant-velocity phases: give the phase if the "
+                         "video holds more)")  # fmt: skip
     for key, label in (("size", "size"), ("density_video", "density (video alone)"),
                        ("density_force", "density (force)")):  # fmt: skip
         iv = d.get(key)
@@ -185,10 +299,28 @@ def format_report(d: dict[str, Any]) -> str:
         )
     for name, vals in d["extra"].items():
         lines.append(f"  {name}: {vals[0]:.4g} (90% {vals[1]:.4g}..{vals[2]:.4g})")
-    near = ", ".join(f"{n} ({dist:.2f}, {kind})" for n, dist, kind in d["nearest"])
-    lines.append(f"nearest materials: {near}")
-    flag = "OUT OF DISTRIBUTION" if d["ood"] else "in distribution"
-    lines.append(
-        f"OOD: {flag} (distance {d['ood_distance']:.2f}, threshold {d['ood_threshold']:.2f})"
-    )
+    near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])
+    lines.append(f"nearest seen materials (calibrated on): {near}")
+    if d.get("nearest_heldout"):
+        held = ", ".join(f"{n} ({dist:.2f}, {kind})" for n, dist, kind in d["nearest_heldout"])
+        lines.append(f"nearest held-out materials (NOT calibrated on, labels for checking): {held}")
+    lines.append(_ood_line(d))
     return "\n".join(lines)
+
+
+def _ood_line(d: dict[str, Any]) -> str:
+    flag = "OUT OF DISTRIBUTION" if d["ood"] else "in distribution"
+    sc = d.get("ood_score")
+    track = "tracking FAILED" if d.get("tracking_failed") else "tracking ok"
+    track += f" (alive {d['alive_fraction']:.2f})"
+    if not sc:
+        return f"OOD: {flag} (distance {d['ood_distance']:.2f}, threshold " \
+               f"{d['ood_threshold']:.2f}; {track})"  # fmt: skip
+    parts = f"latent {sc['latent_part']:.2f}"
+    if sc["force_part"] is not None:
+        parts += f", force consistency {sc['force_part']:.2f} [force: {sc['force_source']}]"
+    return (
+        f"OOD: {flag}: score {sc['score']:.2f} vs threshold {sc['threshold']:.2f} "
+        f"({sc['inputs']}; false-alarm bound {sc['false_alarm_bound']:.3f} on held-out seen "
+        f"clips; parts: {parts}); {track}"
+    )

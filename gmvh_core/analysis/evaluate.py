@@ -16,7 +16,7 @@ from gmvh_core.analysis.bootstrap import density_from_force
 from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, predict
 from gmvh_core.analysis.embed import Embedding, calibrate
 from gmvh_core.analysis.known import Known
-from gmvh_core.analysis.ood import knn_distance
+from gmvh_core.analysis.ood import knn_distance, ood_scores
 from gmvh_core.analysis.stats import spearman
 
 
@@ -65,8 +65,7 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     level_m = per_material(np.log(emb.force_n / np.maximum(emb.depth_m, 1e-9) ** 2), emb.materials)
     true_size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
     true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
-    inv = np.linalg.inv(np.asarray(cal.within_cov))
-    dist = knn_distance(np.asarray(cal.ref_latents), z, inv, cfg.knn)
+    flags = ood_flags(emb, cal, z)
     split = np.asarray(emb.splits)
     return {
         "unseen_materials": unseen,
@@ -76,9 +75,8 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),
         "unseen_force_level_rho": rho_on(level_m, true_dens, unseen),
         "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
-        "ood_rate_unseen": _rate(dist[split == "unseen"] > cal.ood_threshold),
-        "ood_rate_seen_heldout": _rate(dist[np.isin(split, ("val", "test"))] > cal.ood_threshold),
-        "ood_threshold": cal.ood_threshold,
+        "ood_rate_unseen": _rate(flags[split == "unseen"]),
+        "ood_rate_seen_heldout": _rate(flags[np.isin(split, ("val", "test"))]),
         "tracking_failed_by_material": per_material(
             (np.asarray(emb.alive) < cfg.min_alive).astype(float), emb.materials
         )
@@ -87,6 +85,21 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "size_estimate_by_material": size_m,
         "density_force_by_material": force_m,
     }
+
+
+def ood_flags(emb: Embedding, cal: Calibration, z: np.ndarray) -> np.ndarray:
+    """The OOD flag of each clip [K]: the calibrated score (latent, and force consistency where
+    the clip has force) over its threshold, or tracking failed. Calibrations without the score
+    (too few held-out clips) fall back to the latent distance rule."""
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    ref = np.asarray(cal.ref_latents)
+    if cal.ood_score is not None:
+        flags = ood_scores(cal.ood_score, ref, z, inv, emb.force_feats).flag
+    else:
+        flags = knn_distance(ref, z, inv, int(cal.config["knn"])) > cal.ood_threshold
+    if emb.alive is not None:
+        flags = flags | (np.asarray(emb.alive) < float(cal.config.get("min_alive", 0.1)))
+    return np.asarray(flags)
 
 
 def _rate(flags: np.ndarray) -> float:

@@ -1,6 +1,10 @@
-"""Out-of-distribution distance: mean Mahalanobis distance to the k nearest seen clips."""
+"""Out-of-distribution scores: the kNN latent distance, and the calibrated score (latent plus
+video-force consistency) with a conformal threshold on held-out seen clips."""
 
 from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,3 +47,157 @@ def heldout_distances(
         raise GmvhError(None, "OOD mode 'materials' needs at least 2 seen materials")
     parts = [knn_distance(ref[mats != m], ref[mats == m], inv_cov, k) for m in names]
     return np.concatenate(parts)
+
+
+# --- The calibrated OOD score -------------------------------------------------------------
+# Two parts, each in units of its typical value among seen-train clips (median of their
+# leave-one-out values):
+#   latent:  mean Mahalanobis distance to the k nearest seen-train latents (knn_distance);
+#   force:   when the clip has a force recording, how far its force statistics (FORCE_FEATURES)
+#            lie from those of the seen-train clips nearest to it in latent space: the video
+#            says "this behaves like those clips", the force says whether it does.
+# The score is the larger of the parts (the latent part alone without force). Its threshold
+# is a split-conformal quantile of the scores of held-out SEEN clips (val/test): for a new
+# clip of a seen material, P(score > threshold) <= `false_alarm_bound` (exchangeability).
+FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
+
+
+def force_features(force_n: np.ndarray, pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Per-clip force statistics [K, 2]: log(std/mean) of the raw phase force [K, S] (N) and
+    log MSE of the model's force prediction `pred` [K, S] against `target` [K, S] (both in the
+    model's normalized units). NaN rows where the force is not known (NaN)."""
+    f = np.asarray(force_n, dtype=float)
+    mean = f.mean(axis=1)
+    rel = f.std(axis=1) / np.where(np.abs(mean) > 1e-12, np.abs(mean), np.nan)
+    mse = ((np.asarray(pred, dtype=float) - np.asarray(target, dtype=float)) ** 2).mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([np.log(rel), np.log(np.maximum(mse, 1e-12))], axis=1)
+    out[~np.isfinite(out).all(axis=1)] = np.nan
+    return out
+
+
+def knn_index(
+    ref: np.ndarray, query: np.ndarray, inv_cov: np.ndarray, k: int, self_ref: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices [Q, k] of the k nearest references (Mahalanobis) and their mean distance [Q];
+    `self_ref`: the query is `ref` itself and each clip leaves itself out."""
+    diff = query[:, None, :] - ref[None, :, :]  # Q K l
+    d = np.sqrt(np.maximum(np.einsum("qki,ij,qkj->qk", diff, inv_cov, diff), 0.0))
+    if self_ref:
+        np.fill_diagonal(d, np.inf)
+    k = min(k, len(ref) - (1 if self_ref else 0))
+    if k < 1:
+        raise GmvhError(None, "too few reference clips for the out-of-distribution score")
+    idx = np.argsort(d, axis=1)[:, :k]
+    return idx, np.take_along_axis(d, idx, axis=1).mean(axis=1)
+
+
+def conformal_threshold(scores: np.ndarray, alpha: float) -> tuple[float, float]:
+    """Split-conformal threshold of held-out scores [n] at false-alarm level `alpha`, and the
+    bound it achieves (1 - r/(n+1), r the rank used; above alpha when n is too small)."""
+    s = np.sort(np.asarray(scores, dtype=float))
+    if len(s) == 0:
+        raise GmvhError(None, "no held-out seen clips (val/test) to calibrate the OOD threshold")
+    n = len(s)
+    r = min(n, int(np.ceil((n + 1) * (1 - alpha))))
+    return float(s[r - 1]), 1.0 - r / (n + 1)
+
+
+@dataclass
+class OodScore:
+    """The calibrated OOD score (saved in calibration.json as `ood_score`)."""
+
+    alpha: float  # false-alarm level asked for
+    k: int  # neighbours in both parts
+    latent_unit: float  # median leave-one-out latent kNN distance of seen-train clips
+    threshold_video: float  # conformal threshold of the latent part alone (no force)
+    bound_video: float  # false-alarm bound that threshold achieves
+    n_heldout_video: int  # held-out seen clips it was calibrated on
+    force_ref: list[list[float]] | None = None  # FORCE_FEATURES of seen-train clips with force
+    force_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
+    force_scale: list[float] | None = None  # std of their leave-one-out residuals [2]
+    force_unit: float | None = None  # median leave-one-out force part of seen-train clips
+    threshold_force: float | None = None  # conformal threshold of max(latent, force part)
+    bound_force: float | None = None  # false-alarm bound of that threshold
+    n_heldout_force: int = 0  # held-out seen clips with force it was calibrated on
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _force_part(
+    ref_z: np.ndarray, ref_f: np.ndarray, z: np.ndarray, f: np.ndarray, inv: np.ndarray,
+    k: int, scale: np.ndarray | None, self_ref: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Residuals [Q, 2] of force features from their latent neighbours' mean, and their
+    scaled norm [Q] (NaN where f is NaN)."""
+    idx, _ = knn_index(ref_z, z, inv, k, self_ref)
+    res = f - ref_f[idx].mean(axis=1)
+    s = np.ones(res.shape[1]) if scale is None else scale
+    return res, np.sqrt(((res / s) ** 2).sum(axis=1))
+
+
+def fit_ood_score(
+    ref_z: np.ndarray, held_z: np.ndarray, inv: np.ndarray, k: int, alpha: float,
+    ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
+) -> OodScore:  # fmt: skip
+    """Fit the units on seen-train clips (leave-one-out) and the thresholds on held-out seen
+    clips (latents [n, l], force features [n, 2] or None)."""
+    _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
+    unit = float(max(np.median(lat_loo), 1e-9))
+    _, held_lat = knn_index(ref_z, held_z, inv, k)
+    thr, bound = conformal_threshold(held_lat / unit, alpha)
+    out = OodScore(alpha, k, unit, thr, bound, len(held_z))
+    if ref_f is None or held_f is None:
+        return out
+    ok_r, ok_h = np.isfinite(ref_f).all(axis=1), np.isfinite(held_f).all(axis=1)
+    if ok_r.sum() <= k or ok_h.sum() == 0:
+        return out
+    rz, rf = ref_z[ok_r], ref_f[ok_r]
+    res, _ = _force_part(rz, rf, rz, rf, inv, k, None, self_ref=True)
+    scale = np.maximum(res.std(axis=0), 1e-9)
+    _, loo = _force_part(rz, rf, rz, rf, inv, k, scale, self_ref=True)
+    out.force_ref, out.force_scale = rf.tolist(), scale.tolist()
+    out.force_unit = float(max(np.median(loo), 1e-9))
+    out.force_ref_index = np.flatnonzero(ok_r).tolist()
+    _, held_force = _force_part(rz, rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
+    held_max = np.maximum(held_lat[ok_h] / unit, held_force / out.force_unit)
+    out.threshold_force, out.bound_force = conformal_threshold(held_max, alpha)
+    out.n_heldout_force = int(ok_h.sum())
+    return out
+
+
+@dataclass
+class OodResult:
+    """The OOD score of Q clips."""
+
+    latent: np.ndarray  # [Q] latent part (units of the seen-train typical value)
+    force: np.ndarray  # [Q] force part, NaN where the clip has no force (or no force model)
+    score: np.ndarray  # [Q] max of the parts that are known
+    threshold: np.ndarray  # [Q] the threshold that applies (video alone or video + force)
+    bound: np.ndarray  # [Q] its false-alarm bound on held-out seen clips
+
+    @property
+    def flag(self) -> np.ndarray:
+        return np.asarray(self.score > self.threshold)
+
+
+def ood_scores(
+    o: OodScore, ref_z: np.ndarray, z: np.ndarray, inv: np.ndarray, f: np.ndarray | None = None
+) -> OodResult:
+    """Score clips with latents z [Q, l] (normalized) and force features f [Q, 2] or None."""
+    _, dist = knn_index(ref_z, z, inv, o.k)
+    lat = dist / o.latent_unit
+    force = np.full(len(z), np.nan)
+    has_f = np.zeros(len(z), dtype=bool)
+    if f is not None and o.force_ref is not None and o.force_unit and o.force_scale:
+        has_f = np.isfinite(f).all(axis=1)
+        if has_f.any():
+            rz = ref_z[np.asarray(o.force_ref_index, dtype=int)]
+            _, part = _force_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv, o.k,
+                                  np.asarray(o.force_scale))  # fmt: skip
+            force[has_f] = part / o.force_unit
+    score = np.where(has_f, np.fmax(lat, force), lat)
+    thr = np.where(has_f, o.threshold_force or np.inf, o.threshold_video)
+    bound = np.where(has_f, o.bound_force or 0.0, o.bound_video)
+    return OodResult(lat, force, score, thr, bound)

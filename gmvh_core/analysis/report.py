@@ -80,21 +80,51 @@ def _density_only(groups: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _ood_table(o: dict[str, Any]) -> list[str]:
+    """The OOD flag rates of one set of clips (analyze.ood_summary)."""
+    sc = o.get("score")
+    if sc is None:
+        head = [f"OOD flag (latent distance over {_f(o['threshold'])}, or tracking failed):", ""]
+        rows = ["| material | OOD rate | tracking failed | median distance |", "|---|---|---|---|"]
+        return head + rows + [
+            f"| {n} | {_f(r)} | {_f(o['tracking_failed_rate'][n])} | "
+            f"{_f(o['median_distance'][n])} |" for n, r in o["flag_rate"].items()
+        ]  # fmt: skip
+    head = [
+        "OOD flag = calibrated score over its threshold, or tracking failed. Score = max of the "
+        "latent kNN distance and (clips with force) the video-force consistency, each in units "
+        "of its typical seen-train value; threshold = conformal quantile of held-out seen "
+        f"clips at alpha {_f(sc['alpha'])}: {_f(sc['threshold_force'])} with force (bound "
+        f"{_f(sc['bound_force'])}, n={sc['n_heldout_force']}), {_f(sc['threshold_video'])} "
+        f"video alone (bound {_f(sc['bound_video'])}, n={sc['n_heldout_video']}). "
+        f"Old latent rule: distance over {_f(o['threshold'])}.", "",
+        "| material | kind | OOD rate | video alone | old latent rule | tracking failed "
+        "| median score | median force part | clips with force |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    kind = o.get("kind", {})
+    return head + [
+        f"| {n} | {kind.get(n, 'external')} | {_f(r)} | {_f(o['flag_rate_video'][n])} | "
+        f"{_f(o['flag_rate_latent'][n])} | {_f(o['tracking_failed_rate'][n])} | "
+        f"{_f(o['median_score'][n])} | {_f(o['median_force_part'][n])} | "
+        f"{_f(o['with_force'][n])} |" for n, r in o["flag_rate"].items()
+    ]  # fmt: skip
+
+
 def properties_markdown(res: dict[str, Any]) -> str:
     out = [f"# Property estimation: {res['run']}", "",
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
            f"materials; mean ± std over seeds (up to {res['seeds']}).", "",
            *_summary_table(res["summary"]), "", "## Materials that differ only in density", "",
            *_density_only(res["density_only"]), ""]  # fmt: skip
+    if res.get("ood_own"):
+        out += ["## Out-of-distribution flag on the run's own clips", "",
+                "Seen materials: their val/test clips (the sample the threshold is a quantile "
+                "of); unseen materials: all clips.", ""]  # fmt: skip
+        out += [*_ood_table(res["ood_own"]), ""]
     for ext in res.get("external") or []:
-        out += [f"## Another data set: {ext['data']}", "", "OOD flag (threshold "
-                f"{_f(ext['threshold'])}; OOD = latent distance over it, or tracking failed):", "",
-                "| material | OOD rate | latent OOD | tracking failed | median distance |",
-                "|---|---|---|---|---|"]  # fmt: skip
-        out += [f"| {n} | {_f(r)} | {_f(ext['flag_rate_latent'][n])} | "
-                f"{_f(ext['tracking_failed_rate'][n])} | {_f(ext['median_distance'][n])} |"
-                for n, r in ext["flag_rate"].items()]  # fmt: skip
-        out += ["", "Materials that differ only in density:", "",
+        out += [f"## Another data set: {ext['data']}", "", *_ood_table(ext), "",
+                "Materials that differ only in density:", "",
                 *_density_only(ext["density_only"]), ""]  # fmt: skip
     if res.get("lomo"):
         out += ["## Leave-one-material-out", "", *_lomo_table(res["lomo"]), ""]

@@ -85,11 +85,24 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert dens[0] == pytest.approx(MATERIALS["nut"][1], rel=0.15)
     assert isinstance(rep["ood"], bool) and rep["ood_threshold"] > 0
     assert 0.0 < rep["alive_fraction"] <= 1.0
-    assert rep["ood"] == (rep["ood_latent"] or rep["tracking_failed"])
-    assert len(rep["nearest"]) == 3
+    sc = rep["ood_score"]
+    assert sc["inputs"] == "video + force" and sc["force_source"] == "--force"
+    assert sc["score"] == pytest.approx(max(sc["latent_part"], sc["force_part"]))
+    assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
+    seen = {"fine", "bean", "pebble"}
+    assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
+    assert {n[0] for n in rep["nearest_heldout"]} == set(UNSEEN)
+    assert {n[2] for n in rep["nearest_heldout"]} == {"unseen"}
     args[3] = str(clip / "video.mp4")  # the clip's video: the same clip, the same seeded report
     assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["size"] == size
+    # without --force the clip's own force recording feeds the OOD score (not the density)
+    assert main(args[:4] + ["--bootstrap", "20", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["density_force"] is None and rep["ood_score"]["inputs"] == "video + force"
+    assert "force.csv" in rep["ood_score"]["force_source"]
+    assert main(args[:4] + ["--phase-start-s", "0.1"]) == 2
+    assert "are for a raw video" in capsys.readouterr().err
 
 
 def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
@@ -99,7 +112,19 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
             "--roi", "33,8,67,67", "--bootstrap", "30"]  # fmt: skip
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "ingested raw video" in out and "density (force): not available" in out
+    assert "raw video, ingested; material label 'unknown'" in out
+    assert "density (force): not available" in out
+    assert "phase: 0.00..0.97 s from the whole video" in out
+    assert "video alone" in out and "nearest seen materials" in out
+    assert main([*args, "--material", "Wet sand!", "--phase-start-s", "0.02", "--phase-end-s",
+                 "0.95", "--json"]) == 0  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["material"] == "wet_sand" and rep["ingested"] is True
+    assert rep["phase"] == {"start_s": 0.02, "end_s": 0.95,
+                            "source": "--phase-start-s/--phase-end-s"}  # fmt: skip
+    assert rep["ood_score"]["force_part"] is None and rep["video"] == str(raw)
+    assert main([*args, "--material", "?!"]) == 2
+    assert "has no letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
     assert "video not found" in capsys.readouterr().err
 
@@ -128,7 +153,12 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     ext = res["external"][0]
     assert set(ext["flag_rate"]) == set(MATERIALS)
     assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
-    assert all(ext["flag_rate"][n] >= ext["flag_rate_latent"][n] for n in MATERIALS)
+    assert all(ext["flag_rate"][n] >= ext["tracking_failed_rate"][n] for n in MATERIALS)
+    assert ext["score"]["alpha"] == 0.05 and ext["with_force"] == dict.fromkeys(MATERIALS, 1.0)
+    own = res["ood_own"]
+    assert set(own["flag_rate"]) == set(MATERIALS) and own["kind"]["grit"] == "unseen"
+    assert own["kind"]["fine"] == "seen"
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
+    assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])

@@ -1,6 +1,8 @@
 """Calibration, bootstrap and OOD threshold on synthetic latents with known size."""
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -149,3 +151,53 @@ def test_density_only_groups_and_report() -> None:
     assert rep["force_assignment_accuracy"] == 1.0
     assert rep["video_nearest_centroid_accuracy"] <= 0.8
     assert rep["force_density_estimate_kg_m3"]["heavy"] == pytest.approx(2000.0, rel=0.05)
+
+
+def test_conformal_threshold_rank_and_bound() -> None:
+    from gmvh_core.analysis.ood import conformal_threshold
+
+    scores = np.arange(1.0, 20.0)  # n = 19: rank ceil(20 * 0.95) = 19, bound 1 - 19/20
+    assert conformal_threshold(scores, 0.05) == (19.0, pytest.approx(0.05))
+    thr, bound = conformal_threshold(scores, 0.2)  # rank 16
+    assert thr == 16.0 and bound == pytest.approx(0.2)
+    thr, bound = conformal_threshold(np.array([3.0, 1.0, 2.0]), 0.05)  # too few: the max
+    assert thr == 3.0 and bound == pytest.approx(0.25)
+    with pytest.raises(GmvhError, match="no held-out seen clips"):
+        conformal_threshold(np.array([]), 0.05)
+
+
+def _force_feats(rng: np.random.Generator, mats: list[str], off: dict[str, float]) -> np.ndarray:
+    """Force features that follow size (as the relative fluctuation does), shifted for `off`."""
+    sizes = {**SEEN, **UNSEEN, "wet": 3.0}
+    f = np.array([[0.5 * math.log(sizes[m]), -3.0] for m in mats])
+    f += rng.normal(0, 0.05, f.shape)
+    f[:, 0] += np.array([off.get(m, 0.0) for m in mats])
+    return f
+
+
+def test_ood_score_sees_force_inconsistency_at_its_false_alarm_level() -> None:
+    from gmvh_core.analysis.ood import ood_scores
+
+    raw, mats, splits = _embedding()
+    rng = np.random.default_rng(1)
+    for _ in range(10):  # like wet sand: the video of a seen material, a force that is not
+        raw = np.vstack([raw, _clip_latent(rng, 3.0)])
+        mats.append("wet")
+        splits.append("external")
+    feats = _force_feats(rng, mats, {"wet": -0.8})
+    size = ({m: math.log(v) for m, v in SEEN.items()}, "log_mm")
+    dens = ({m: math.log(v) for m, v in DENS.items()}, "log_kg_m3")
+    cal = build_calibration(raw, mats, splits, size, dens, CalibrationConfig(), None, feats)
+    o = cal.ood_score
+    assert o is not None and o.n_heldout_force == 20 and o.bound_force == pytest.approx(1 / 21)
+    z, m = cal.normalize(raw), np.asarray(mats)
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    res = ood_scores(o, np.asarray(cal.ref_latents), z, inv, feats)
+    video = ood_scores(o, np.asarray(cal.ref_latents), z, inv, None)
+    assert res.flag[m == "wet"].mean() == 1.0  # the force part sees it
+    assert video.flag[m == "wet"].mean() == 0.0  # the video alone does not
+    held = np.isin(splits, ("val",))
+    assert res.flag[held].mean() <= 0.05 and np.isnan(video.force).all()
+    assert np.allclose(res.score, np.fmax(res.latent, res.force))
+    back = Calibration.load(cal.save(Path(tempfile.mkdtemp()) / "cal.json"))
+    assert back.ood_score == o
