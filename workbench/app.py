@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -127,12 +129,25 @@ def _null_recording() -> Any:
     return rec
 
 
+def _stop_on_signals() -> None:
+    """SIGTERM and SIGHUP stop the workbench like Ctrl-C: the viewer is stopped, not orphaned."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def stop(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, stop)
+
+
 def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     import viser
 
     from workbench import controller, export, viewer
     from workbench.panel import Panel
 
+    _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None
     try:
@@ -151,12 +166,11 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
             f"session:      {state.sessions_dir / (state.name + '.json')} (saved on every change)"
         )
         end = time.monotonic() + args.seconds if args.seconds else None
-        try:
-            while end is None or time.monotonic() < end:
-                panel.poll()
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            log.info("stopping the workbench (Ctrl-C); the session is saved")
+        while end is None or time.monotonic() < end:
+            panel.poll()
+            time.sleep(0.2)
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM or SIGHUP, whenever it comes
+        log.info("stopping the workbench; the session is saved")
     finally:
         if server is not None:
             server.stop()

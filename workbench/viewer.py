@@ -90,7 +90,12 @@ def start_viewer(
         cmd = [str(binary), "--serve-web", "--bind", host, "--port", str(grpc_port)]
         cmd += ["--web-viewer-port", str(web)]
     log.info("starting the Rerun viewer: %s", " ".join(cmd))
-    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # its own process group: Ctrl-C in the terminal reaches gmvh only, which flushes the
+    # recording, disconnects and then stops the viewer (a viewer killed first makes the SDK
+    # log errors). `gmvh workbench` turns SIGTERM and SIGHUP into the same clean stop.
+    process = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0
+    )
     viewer = Viewer(process, host, grpc_port, web)
     try:
         wait_port(host, grpc_port)

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import re
+import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -49,3 +53,33 @@ def test_serve_prints_urls_and_both_answer(
     assert _get(viser_url) == 200
     thread.join(timeout=30)
     assert result == [0]
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(1)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_sigterm_stops_workbench_and_viewer_cleanly(demo: DemoRun, tmp_path: Path) -> None:
+    gmvh = Path(sys.executable).parent / "gmvh"
+    cmd = [str(gmvh), "workbench", str(demo.run), "--sessions-dir", str(tmp_path / "s")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        lines: list[str] = []
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not any("viser panel:" in x for x in lines):
+            lines.append(proc.stdout.readline())
+        assert any("viser panel:" in x for x in lines), lines
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "ERROR" not in err, err
+    assert "stopping the workbench" in err
+    grpc = re.search(r"--port (\d+)", err)
+    assert grpc is not None, err
+    assert not _port_open(int(grpc.group(1)))  # the viewer went with it
