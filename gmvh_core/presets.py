@@ -33,6 +33,7 @@ class PipelineConfig:
     lomo_epochs: int = 10  # epochs of each LOMO run
     seed: int = 0  # base seed of everything
     workers: int = 2  # local processes for simulate and track
+    executor: str = "process"  # simulate and track: local processes or a Ray cluster ("ray")
     overrides: dict[str, Any] = field(default_factory=dict)  # extra per-stage settings
 
     @property

@@ -19,6 +19,7 @@ from typing import Any
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
+from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
 from gmvh_core.report import write_report
@@ -37,6 +38,12 @@ def register(sub: Any) -> None:
         p.add_argument("--out", type=Path, default=Path(f"{name}_out"), help="output folder")
         p.add_argument("--workers", type=int, default=2, help="local processes (sim, track)")
         p.add_argument(
+            "--executor",
+            default="process",
+            choices=EXECUTORS,
+            help="simulate and track in local processes or on a Ray cluster (RAY_ADDRESS)",
+        )
+        p.add_argument(
             "--headless",
             action="store_true",
             help="write the .rrd and report instead of opening the workbench "
@@ -52,7 +59,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
     extra_tracks = out / "extra_tracks"
     ctrl, ctrl_tracks = out / "controlled_data", out / "controlled_tracks"
-    common = ["--seed", str(cfg.seed), "--workers", str(cfg.workers)]
+    parallel = ["--workers", str(cfg.workers), "--executor", cfg.executor]
+    common = ["--seed", str(cfg.seed), *parallel]
     if cfg.sim_frames:
         common += ["--frames", str(cfg.sim_frames)]
     sim = ["simulate", "--preset", cfg.sim_preset, "--clips", str(cfg.clips), "--out", str(data)]
@@ -81,7 +89,7 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         *[a for m in cfg.controlled for a in ("--material", m)],
         *common,
     ]
-    track_opts = ["--preset", cfg.track_preset, "--workers", str(cfg.workers)]
+    track_opts = ["--preset", cfg.track_preset, *parallel]
     track = ["track", str(data), "--out", str(tracks), *track_opts]
     track_extra = ["track", str(extra), "--out", str(extra_tracks), *track_opts]
     track_ctrl = ["track", str(ctrl), "--out", str(ctrl_tracks), *track_opts]
@@ -159,7 +167,9 @@ def run_demo(args: argparse.Namespace) -> int:
     from workbench.cli import main as gmvh
 
     changes = {"clips": args.clips} if args.clips else {}
-    cfg = get_preset(args.preset, workers=args.workers, seed=args.seed, **changes)
+    cfg = get_preset(
+        args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
+    )
     out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     state = _load_state(out, cfg)

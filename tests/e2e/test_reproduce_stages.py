@@ -1,0 +1,34 @@
+"""`gmvh reproduce` builds its stages from the preset: the parallel options reach every stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gmvh_core.presets import get_preset
+from workbench.demo import stages
+
+
+def _option(argv: list[str], flag: str) -> str:
+    return argv[argv.index(flag) + 1]
+
+
+@pytest.mark.parametrize("executor", ["process", "ray"])
+def test_executor_and_workers_reach_simulate_and_track(tmp_path: Path, executor: str) -> None:
+    cfg = get_preset("gm15", executor=executor, workers=5)
+    plan = dict(stages(cfg, tmp_path))
+    commands = plan["simulate"] + plan["track"]
+    assert len(commands) == 6  # data, beach sands, controlled set: simulated and tracked
+    for argv in commands:
+        assert _option(argv, "--executor") == executor
+        assert _option(argv, "--workers") == "5"
+    assert all("--executor" not in argv for argv in plan["train"] + plan["analyze"])
+
+
+def test_gm15_preset_is_the_paper_scale_design(tmp_path: Path) -> None:
+    cfg = get_preset("gm15")
+    sim = dict(stages(cfg, tmp_path))["simulate"][0]
+    assert _option(sim, "--clips") == "100"
+    assert sim.count("--material") == len(cfg.seen) + len(cfg.unseen) == 15
+    assert len(cfg.unseen) == 5
