@@ -31,6 +31,11 @@ class TrackConfig:
     win_size: int = 9  # LK window side (px, odd): small, so it stays on one grain
     levels: int = 2  # LK pyramid levels above the base image
     lk_iters: int = 30  # LK iterations per level
+    refine_iters: int = 2  # Gauss-Newton steps re-aligning each point to its seeding patch; 0 = off
+    refine_coarse: float = (
+        2.0  # sample spacing (px) of the coarse re-alignment window; 0 = fine only
+    )
+    refine_max_px: float = 2.0  # largest move (px) from the LK position a re-alignment may make
     border_px: float = 2.0  # a point closer than this to the image border has left the view
     cotracker_checkpoint: str | None = None  # path of the user's CoTracker checkpoint
     cotracker_device: str = "cpu"  # torch device for CoTracker
@@ -53,6 +58,10 @@ class TrackConfig:
                 None,
                 f"{self.extra_rows} extra rows every {self.reseed_every} steps do not fit "
                 f"in {self.steps} steps",
+            )
+        if self.refine_iters < 0 or self.refine_coarse < 0 or self.refine_max_px <= 0:
+            raise GmvhError(
+                None, "refine_iters and refine_coarse must not be negative, refine_max_px positive"
             )
         if self.win_size < 3 or self.win_size % 2 == 0:
             raise GmvhError(None, f"win_size must be odd and at least 3, not {self.win_size}")
