@@ -31,10 +31,8 @@ class TrackConfig:
     win_size: int = 9  # LK window side (px, odd): small, so it stays on one grain
     levels: int = 2  # LK pyramid levels above the base image
     lk_iters: int = 30  # LK iterations per level
-    refine_iters: int = 2  # Gauss-Newton steps re-aligning each point to its seeding patch; 0 = off
-    refine_coarse: float = (
-        2.0  # sample spacing (px) of the coarse re-alignment window; 0 = fine only
-    )
+    refine_iters: int = 1  # Gauss-Newton steps a step re-aligning to the seeding patch; 0 = off
+    refine_coarse: float = 2.0  # sample spacing (px) of the coarse re-alignment window; 0: none
     refine_max_px: float = 2.0  # largest move (px) from the LK position a re-alignment may make
     border_px: float = 2.0  # a point closer than this to the image border has left the view
     cotracker_checkpoint: str | None = None  # path of the user's CoTracker checkpoint
