@@ -2,7 +2,9 @@
 
 Methods scored on the same clips and the same calibration rule (evaluate.score_latents):
 `trained` (the run, plus retrained seeds under RUN/seeds/), `pca_tracks` (a), `untrained` (b),
-`first_step_pca` (c) and `chance` (d). Optional: the leave-one-material-out evaluation
+`first_frame` (c: the IF model, one frame -> force, trained with the run's recipe and the same
+seeds under RUN/controls/first_frame/), `first_step_pca` (the first time step of the tracks,
+PCA) and `chance` (d). Optional: the leave-one-material-out evaluation
 (lomo.py) and an external data set for the OOD flag (e.g. beach sand).
 """
 
@@ -69,6 +71,13 @@ def seed_run(run: Any, seed: int, epochs: int) -> Path:
     return out
 
 
+def first_frame_seed(run: Any, seed: int, cfg: AnalyzeConfig) -> Path:
+    """(c) The first-frame model with `seed` under RUN/controls/first_frame/s<seed>/ (its split is
+    the trained seed's: both are drawn from the seed)."""
+    out = run.path / "controls" / "first_frame" / f"s{seed}"
+    return controls.first_frame_run(run, out, seed, epochs=cfg.seed_epochs or run.cfg.epochs)
+
+
 def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) -> dict[str, list]:
     """Scores of every method, one entry per seed (deterministic methods: one entry)."""
     from gmvh_core.learn.run import load_run
@@ -80,6 +89,10 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
         other = embed_run(load_run(seed_run(run, run.cfg.seed + s, cfg.seed_epochs)))
         out["trained"].append(score_latents(other, known, cal))
     out["pca_tracks"] = [score_latents(emb.with_raw(controls.tracks_pca(emb, dim)), known, cal)]
+    out["first_frame"] = [
+        score_latents(embed_run(load_run(first_frame_seed(run, run.cfg.seed + s, cfg))), known, cal)
+        for s in range(cfg.seeds)
+    ]
     out["first_step_pca"] = [
         score_latents(emb.with_raw(controls.first_step_pca(emb, dim)), known, cal)
     ]

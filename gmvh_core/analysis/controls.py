@@ -1,14 +1,22 @@
-"""Control latents for the same clips: PCA of the tracks, the untrained encoder, a first-step
-PCA (what one frame of tracks holds) and chance. Each returns [K, l] for the embedding's clips.
+"""Control latents: PCA of the tracks (a), the untrained encoder (b), a trained first-frame-only
+model (c; plus a first-step PCA of the tracks, what one frame of tracks holds) and chance (d).
+Each array control returns [K, l] for the embedding's clips; (c) is a run of its own.
 """
 
 from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from gmvh_core.analysis.embed import Embedding
 from gmvh_core.errors import GmvhError
+
+log = logging.getLogger(__name__)
+DONE_NAME = "done.json"
 
 
 def pca_fit_project(train: np.ndarray, allx: np.ndarray, dim: int) -> np.ndarray:
@@ -64,3 +72,22 @@ def untrained_encoder(emb: Embedding, cfg, seed: int) -> np.ndarray:
 def chance(emb: Embedding, dim: int, seed: int) -> np.ndarray:
     """(d) Random latents: what a score reaches by luck with this many materials."""
     return np.random.default_rng(seed).normal(size=(len(emb.keys), dim)).astype(np.float32)
+
+
+def first_frame_run(run: Any, out: Path, seed: int, **changes: Any) -> Path:
+    """(c) The paper's IF model (the phase's first frame -> force, same encoder-decoder family,
+    latent size, force scaling, optimizer, epochs, patience and seed as `run`, with `changes`)
+    trained into `out` (reused when done, resumed when interrupted). It sees one frame: size
+    that it ranks is in the first image, not in the motion."""
+    from gmvh_core.io import atomic_write_json
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.train import train_run
+
+    if (out / DONE_NAME).is_file():
+        return out
+    base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0}
+    cfg = TrainConfig(**{**base, **changes})
+    log.info("training the first-frame control (seed %d) into %s", seed, out)
+    train_run(cfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
+    atomic_write_json(out / DONE_NAME, {"seed": seed, "model": "if"})
+    return out

@@ -73,7 +73,7 @@ def embed_keys(
          for c in clips]
     )  # fmt: skip
     x = ex.x if keep_x else None
-    alive = alive_fraction(ex.x)
+    alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
     feats = clip_force_features(run, ex.x, clips)
     return Embedding(
         list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive, feats

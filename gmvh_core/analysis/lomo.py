@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -69,11 +70,16 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
     from gmvh_core.learn.train import train_run
 
     out = run.path / "lomo" / material / f"s{seed}"
+    patience = max(1, min(run.cfg.patience, epochs))
+    changes = {"unseen": [material], "seed": seed, "epochs": epochs,
+               "max_clips_per_material": clips, "patience": patience}  # fmt: skip
     if (out / RESULT_NAME).is_file():
-        return dict(read_json(out / RESULT_NAME))
-    tcfg = TrainConfig(**{**run.cfg.to_json(), "unseen": [material], "seed": seed,
-                          "epochs": epochs, "max_clips_per_material": clips,
-                          "patience": max(1, min(run.cfg.patience, epochs))})  # fmt: skip
+        res = dict(read_json(out / RESULT_NAME))
+        if "first_frame" not in res["methods"]:  # made before the first-frame control
+            res["methods"]["first_frame"] = _first_frame(run, out, material, changes, known, cfg)
+            atomic_write_json(out / RESULT_NAME, res)
+        return res
+    tcfg = TrainConfig(**{**run.cfg.to_json(), **changes})
     train_run(tcfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
     emb = embed_run(load_run(out), keep_x=True)
     dim = emb.raw.shape[1]
@@ -92,8 +98,19 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
         "methods": {k: _heldout_estimates(emb.with_raw(v), known, material, cfg)
                     for k, v in latents.items()},
     }  # fmt: skip
+    res["methods"]["first_frame"] = _first_frame(run, out, material, changes, known, cfg)
     atomic_write_json(out / RESULT_NAME, res)
     return res
+
+
+def _first_frame(run: Any, out: Path, material: str, changes: dict[str, Any], known: Known,
+                 cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
+    """(c) The first-frame model trained without `material` (the fold's recipe and seed)."""
+    from gmvh_core.learn.run import load_run
+
+    rest = {k: v for k, v in changes.items() if k != "seed"}
+    ff = controls.first_frame_run(run, out / "first_frame", changes["seed"], **rest)
+    return _heldout_estimates(embed_run(load_run(ff)), known, material, cfg)
 
 
 def run_lomo(run: Any, known: Known, seeds: int, epochs: int, clips: int,

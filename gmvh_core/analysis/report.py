@@ -9,7 +9,8 @@ METHOD_NOTES = {
     "trained": "the run's encoder (force-supervised), retrained seeds",
     "pca_tracks": "(a) PCA of the tracks, no force",
     "untrained": "(b) the same encoder, untrained (seeded init)",
-    "first_step_pca": "(c) first time step of the tracks only (PCA)",
+    "first_frame": "(c) first-frame-only model (IF: one image -> force, same recipe and seeds)",
+    "first_step_pca": "(c') first time step of the tracks only (PCA, untrained)",
     "chance": "(d) random latents",
 }
 LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_size")

@@ -135,9 +135,18 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
             str(tiny_run.tracks)]  # fmt: skip
     assert main(args) == 0
     res = json.loads((tiny_run.run / "properties.json").read_text())
-    assert set(res["summary"]) == {"trained", "pca_tracks", "first_step_pca", "untrained",
-                                   "chance"}  # fmt: skip
+    assert set(res["summary"]) == {"trained", "pca_tracks", "first_frame", "first_step_pca",
+                                   "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
+    # (c) is a trained first-frame (IF) model per seed, with the trained seeds' splits
+    assert len(res["per_seed"]["first_frame"]) == 2
+    for s in (0, 1):
+        ff = tiny_run.run / "controls" / "first_frame" / f"s{s}"
+        cfg = json.loads((ff / "config.json").read_text())
+        assert cfg["model"] == "if" and cfg["seed"] == s and cfg["latent_dim"] == 4
+    assert json.loads((ff / "split.json").read_text()) == json.loads(
+        (tiny_run.run / "seeds" / "s1" / "split.json").read_text())  # fmt: skip
+    assert all(not r["tracking_failed_by_material"] for r in res["per_seed"]["first_frame"])
     assert len(res["per_seed"]["untrained"]) == 2 and len(res["per_seed"]["pca_tracks"]) == 1
     rho = res["summary"]["chance"]["unseen_size_rho"][0]
     assert rho is None or -1.0 <= rho <= 1.0
@@ -162,3 +171,5 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])
+    assert "first_frame" in lomo["methods"] and "first-frame-only model" in md
+    assert len(list((tiny_run.run / "lomo").glob("*/s*/first_frame/done.json"))) == 12
