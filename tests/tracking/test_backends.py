@@ -83,3 +83,25 @@ def test_progress_reaches_one_and_stride_picks_frames(clip: Clip) -> None:
     assert res.frame_index.tolist() == list(range(4, 34, 3))
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
     assert res.shape == (2, 10, 6, 5)
+
+
+def test_lk_on_the_points_bounding_box_matches_lk_on_whole_frames(
+    clip: Clip, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gmvh_core.tracking import lk
+
+    cfg = TINY.with_(refine_iters=0)
+    crop, widths = lk._crop, []
+
+    def recorded(a, b, p0, c):  # type: ignore[no-untyped-def]
+        out = crop(a, b, p0, c)
+        widths.append(out[0].shape[1])
+        return out
+
+    monkeypatch.setattr(lk, "_crop", recorded)
+    cut = track_clip(clip, cfg)
+    assert min(widths) < clip.meta.width  # the frames were cut
+    monkeypatch.setattr(lk, "_crop", lambda a, b, p0, c: (a, b, np.zeros(2, np.float32)))
+    whole = track_clip(clip, cfg)
+    assert np.array_equal(cut.visible, whole.visible)
+    assert np.nanmax(np.abs(cut.points - whole.points)) < 0.02
