@@ -127,8 +127,9 @@ def _centroid_accuracy(z: np.ndarray, mats: np.ndarray) -> float:
     hits = 0
     for k in range(len(z)):
         rest = np.arange(len(z)) != k
-        cents = [z[rest & (mats == n)].mean(axis=0) for n in names]
-        hits += names[int(np.argmin([np.linalg.norm(z[k] - c) for c in cents]))] == mats[k]
+        have = [n for n in names if (rest & (mats == n)).any()]  # a lone clip has no centroid
+        cents = [z[rest & (mats == n)].mean(axis=0) for n in have]
+        hits += have[int(np.argmin([np.linalg.norm(z[k] - c) for c in cents]))] == mats[k]
     return hits / len(z)
 
 

@@ -21,7 +21,7 @@ COLUMNS = (
     ("unseen_density_force_size_rho", "density rho, force / size law (unseen)"),
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
     ("ood_rate_unseen", "OOD rate unseen"),
-    ("ood_rate_seen_heldout", "OOD rate seen held-out"),
+    ("ood_rate_seen_heldout", "OOD rate seen held-out (the threshold's calibration sample)"),
 )
 
 

@@ -103,6 +103,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert "force.csv" in rep["ood_score"]["force_source"]
     assert main(args[:4] + ["--phase-start-s", "0.1"]) == 2
     assert "are for a raw video" in capsys.readouterr().err
+    assert main(args[:4] + ["--material", "sand"]) == 2
+    assert "--material is for a raw video" in capsys.readouterr().err
 
 
 def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
