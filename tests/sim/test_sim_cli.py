@@ -88,11 +88,21 @@ def test_bench_numbers_on_the_tiny_preset() -> None:
     p = argparse.ArgumentParser()
     bench.add_arguments(p)
     numbers, goals = bench.run(
-        p.parse_args(["--preset", "tiny", "--material", "glass_beads", "--all-cores"])
+        p.parse_args(
+            [
+                "--preset",
+                "tiny",
+                "--material",
+                "glass_beads",
+                "--all-cores",
+                "--convergence-beds",
+                "0",
+            ]
+        )
     )
     assert numbers["grains"] > 0 and numbers["frames"] == 24
     parts = (
         numbers["physics_s_per_clip"] + numbers["render_s_per_clip"] + numbers["encode_s_per_clip"]
     )
-    assert parts > 0 and numbers["s_per_clip"] == pytest.approx(parts)
+    assert parts > 0 and numbers["s_per_clip"] == pytest.approx(parts, abs=0.003)  # rounded
     assert numbers["realtime_factor"] > 0 and "s_per_clip" in goals
