@@ -155,6 +155,21 @@ def _catalog(data: Path) -> Any:
     return load_catalog(path) if path.is_file() else None
 
 
+def study_command(state: dict[str, Any], out: Path) -> str:
+    """The `gmvh reproduce` command line of the study in `state` (options that differ from the
+    preset's defaults are spelled out)."""
+    from gmvh_core.presets import PRESETS
+
+    preset = str(state.get("preset"))
+    cfg = state.get("config", {})
+    argv = ["gmvh", "reproduce", "--preset", preset]
+    default = PRESETS.get(preset)
+    for key in ("clips", "seed", "workers", "executor"):
+        if key in cfg and (default is None or cfg[key] != getattr(default, key)):
+            argv += [f"--{key}", str(cfg[key])]
+    return " ".join([*argv, "--out", out.name])
+
+
 def write_report(out: Path, state: dict[str, Any]) -> Path:
     """Write `out/REPORT.md` from the stage outputs under `out`."""
     paper = paper_reference()
@@ -165,8 +180,8 @@ def write_report(out: Path, state: dict[str, Any]) -> Path:
         f"# gmvh study `{state.get('preset')}`",
         "",
         f"Written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by gmvh at commit "
-        f"`{git_commit()}`; command `gmvh reproduce --preset {state.get('preset')} "
-        f"--out {out.name}` (or `gmvh demo`). Data: simulated (pymunk 2-D probe drag), "
+        f"`{git_commit()}`; command `{study_command(state, out)}`. Data: simulated "
+        "(pymunk 2-D probe drag), "
         f"{len(cfg.get('seen', []))} seen + {len(cfg.get('unseen', []))} unseen materials "
         f"x {cfg.get('clips')} clips; extra (estimate only): "
         f"{', '.join(cfg.get('extra', [])) or 'none'}.",
