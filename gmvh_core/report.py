@@ -135,15 +135,17 @@ def timing_section(state: dict[str, Any]) -> list[str]:
         "## Stage timings (this machine)",
         "",
         "A stage run again after it finished only checks its outputs (seconds of the last run); "
-        "the total is the work done.",
+        "the total is the work done, including runs that were interrupted (killed runs, which "
+        "could not record their time, are not in it).",
         "",
-        "| stage | seconds (all runs) | seconds (last run) | runs | commit of the last run |",
-        "|---|---|---|---|---|",
+        "| stage | seconds (all runs) | seconds (last run) | runs | interrupted runs | "
+        "commit of the last run |",
+        "|---|---|---|---|---|---|",
     ]
     for name, s in state.get("stages", {}).items():
         lines.append(
             f"| {name} | {s.get('seconds_total')} | {s.get('seconds_last')} | {s.get('runs')} | "
-            f"`{s.get('commit', 'n/a')}` |"
+            f"{s.get('interrupted_runs', 0)} | `{s.get('commit', 'n/a')}` |"
         )
     return lines + [""]
 

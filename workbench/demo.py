@@ -256,9 +256,16 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
 def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any]) -> None:
     commit = git_commit()  # of the code this stage runs (it is imported now)
     t0 = time.perf_counter()
-    fn()
-    seconds = time.perf_counter() - t0
     entry = state["stages"].setdefault(name, {"seconds_total": 0.0, "runs": 0})
+    try:
+        fn()
+    except BaseException:  # Ctrl-C or a failed command: its time is work done too
+        seconds = time.perf_counter() - t0
+        entry["interrupted_runs"] = entry.get("interrupted_runs", 0) + 1
+        entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
+        atomic_write_json(out / "pipeline.json", state)
+        raise
+    seconds = time.perf_counter() - t0
     entry["runs"] += 1
     entry["seconds_last"] = round(seconds, 1)
     entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)

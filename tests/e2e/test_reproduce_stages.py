@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from gmvh_core.presets import get_preset
-from workbench.demo import stages
+from gmvh_core.report import timing_section
+from workbench.demo import _run_stage, stages
 
 
 def _option(argv: list[str], flag: str) -> str:
@@ -32,3 +36,20 @@ def test_gm15_preset_is_the_paper_scale_design(tmp_path: Path) -> None:
     assert _option(sim, "--clips") == "100"
     assert sim.count("--material") == len(cfg.seen) + len(cfg.unseen) == 15
     assert len(cfg.unseen) == 5
+
+
+def test_an_interrupted_stage_keeps_its_time(tmp_path: Path) -> None:
+    state: dict[str, Any] = {"stages": {}}
+
+    def interrupted() -> None:
+        time.sleep(0.05)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _run_stage(state, tmp_path, "simulate", interrupted)
+    _run_stage(state, tmp_path, "simulate", lambda: None)
+    saved = json.loads((tmp_path / "pipeline.json").read_text())["stages"]["simulate"]
+    assert saved["interrupted_runs"] == 1 and saved["runs"] == 1
+    assert saved["seconds_total"] >= 0.05 > saved["seconds_last"]
+    table = "\n".join(timing_section({"stages": {"simulate": saved}}))
+    assert "| simulate |" in table and "| 1 | 1 |" in table
