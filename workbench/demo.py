@@ -260,14 +260,12 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
     try:
         fn()
     except BaseException:  # Ctrl-C or a failed command: its time is work done too
-        seconds = time.perf_counter() - t0
         entry["interrupted_runs"] = entry.get("interrupted_runs", 0) + 1
-        entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
-        atomic_write_json(out / "pipeline.json", state)
         raise
-    seconds = time.perf_counter() - t0
-    entry["runs"] += 1
-    entry["seconds_last"] = round(seconds, 1)
-    entry["seconds_total"] = round(entry["seconds_total"] + seconds, 1)
-    entry["commit"] = commit
-    atomic_write_json(out / "pipeline.json", state)
+    else:
+        entry["runs"] += 1
+        entry["seconds_last"] = round(time.perf_counter() - t0, 1)
+        entry["commit"] = commit
+    finally:
+        entry["seconds_total"] = round(entry["seconds_total"] + time.perf_counter() - t0, 1)
+        atomic_write_json(out / "pipeline.json", state)
