@@ -113,15 +113,20 @@ def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     assert (tmp_path / "exp" / "latent_map.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None:
-    p, mems = panel
-    n_before = len(mems.recordings)
+def _retrack_tiny(p: Panel) -> None:
+    """Re-track the current clip with the tiny preset from the panel and wait for it."""
     p.preset.value = "tiny"
     p.retrack.value = True
     thread = p.bench.retrack.thread
     assert thread is not None
     thread.join(timeout=60)
     p.poll()
+
+
+def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    p, mems = panel
+    n_before = len(mems.recordings)
+    _retrack_tiny(p)
     key = p.state.session.clip or p.bench.current_key()
     assert p.progress.value == 100.0, p.bench.retrack.message
     assert "re-tracked" in p.retrack_msg.content
@@ -141,12 +146,7 @@ def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
     p, _ = panel
     p.roi.value = "0, 0, 2, 2"  # too small for the grid: the tracker refuses it
     p.apply_roi.value = True
-    p.preset.value = "tiny"
-    p.retrack.value = True
-    thread = p.bench.retrack.thread
-    assert thread is not None
-    thread.join(timeout=60)
-    p.poll()
+    _retrack_tiny(p)
     assert p.retrack_msg.content.startswith("failed:")
     assert p.retrack.disabled is False  # the button comes back
 
