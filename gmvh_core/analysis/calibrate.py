@@ -178,12 +178,14 @@ def build_calibration(
     cfg: CalibrationConfig,
     forces: ClipForces | None = None,
     force_feats: np.ndarray | None = None,
+    motion_feats: np.ndarray | None = None,
 ) -> Calibration:
     """Fit the calibration on the seen clips (split train / val / test) of an embedding.
 
     `size` and `density` are (known values by material, kind); values of materials that are
     not seen are dropped here, so no unseen property ever enters the fit. `force_feats`
-    [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score.
+    [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score,
+    `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part.
     """
     split_arr = np.asarray(splits)
     train = split_arr == "train"
@@ -200,7 +202,7 @@ def build_calibration(
         raise GmvhError(None, f"need at least 2 seen materials to calibrate, got {sorted(seen)}")
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
-    score = _fit_score(z, train, held, cov, cfg, force_feats)
+    score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats)
     names, means = material_means(z, materials)
     split_of = {m: _material_split(m, materials, splits) for m in names}
     law, ref_forces = None, None
@@ -236,15 +238,17 @@ def build_calibration(
 
 def _fit_score(
     z: np.ndarray, train: np.ndarray, held: np.ndarray, cov: np.ndarray, cfg: CalibrationConfig,
-    force_feats: np.ndarray | None,
+    force_feats: np.ndarray | None, motion_feats: np.ndarray | None = None,
 ) -> OodScore | None:  # fmt: skip
     """The calibrated OOD score (None without held-out seen clips)."""
     if not held.any():
         return None
     ff = None if force_feats is None else np.asarray(force_feats, dtype=float)
+    mf = None if motion_feats is None else np.asarray(motion_feats, dtype=float)
     return fit_ood_score(
         z[train], z[held], np.linalg.inv(cov), cfg.knn, cfg.ood_alpha,
         None if ff is None else ff[train], None if ff is None else ff[held],
+        None if mf is None else mf[train], None if mf is None else mf[held],
     )  # fmt: skip
 
 

@@ -24,6 +24,7 @@ from gmvh_core.analysis.calibrate import (
     build_calibration,
 )
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
+from gmvh_core.analysis.motion import clip_motion_features
 from gmvh_core.analysis.pairs import PairScore, choose_pair, rank_axis_pairs
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
@@ -50,6 +51,7 @@ class Embedding:
     x: np.ndarray | None = None  # [K, C, T, R, N] model inputs, kept only when asked for
     alive: np.ndarray | None = None  # [K] fraction of track entries alive (mask channel)
     force_feats: np.ndarray | None = None  # [K, 2] ood.force_features (NaN rows: no force)
+    motion_feats: np.ndarray | None = None  # [K, F] motion.motion_features (points runs only)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -75,8 +77,9 @@ def embed_keys(
     x = ex.x if keep_x else None
     alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
     feats = clip_force_features(run, ex.x, clips)
+    motion = clip_motion_features(ex.x) if run.cfg.model == "points" else None
     return Embedding(
-        list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive, feats
+        list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive, feats, motion
     )
 
 
@@ -131,6 +134,7 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         cfg,
         forces,
         emb.force_feats,
+        emb.motion_feats,
     )
 
 

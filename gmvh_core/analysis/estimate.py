@@ -9,7 +9,8 @@ through `RUN/calibration.json` (made by `gmvh embed`; made here if missing or ol
 calibrated OOD score).
 
 OOD flag: the calibrated score of ood.py over its threshold, or tracking failed. The score
-uses the force too when there is one (the clip's own force recording, or `--force`).
+uses the latent and the tracks' motion statistics (motion.py), and the force too when there is
+one (the clip's own force recording, or `--force`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 
 from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
+from gmvh_core.analysis.ood import OOD_SCORE_VERSION
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import META_NAME, Clip, load_clip, parse_force_csv
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -54,9 +56,9 @@ def load_calibration(run_dir: Path) -> Calibration:
     path = run_dir / CALIBRATION_NAME
     if path.is_file():
         cal = Calibration.load(path)
-        if cal.ood_score is not None:
+        if cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION:
             return cal
-        log.info("%s predates the calibrated OOD score: calibrating again", path)
+        log.info("%s predates the OOD score's motion part: calibrating again", path)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
@@ -203,6 +205,7 @@ def ood_report(
     source: str | None,
 ) -> dict[str, Any]:  # fmt: skip
     """The calibrated OOD score of one clip (inputs x [1, ...], latent z [l], force [S])."""
+    from gmvh_core.analysis.motion import motion_features
     from gmvh_core.analysis.ood import force_features, ood_scores
 
     assert cal.ood_score is not None  # load_calibration makes it
@@ -211,13 +214,16 @@ def ood_report(
         raw = np.asarray(curve, dtype=np.float32)[None]
         feats = force_features(raw, run.predict(x), run.normalize_force(raw))
     inv = np.linalg.inv(np.asarray(cal.within_cov))
-    res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z[None], inv, feats)
+    motion = motion_features(x[0])[None]
+    res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z[None], inv, feats, motion)
     has_force = bool(np.isfinite(res.force[0]))
+    has_motion = bool(np.isfinite(res.motion[0]))
     return {
         "score": float(res.score[0]),
         "threshold": float(res.threshold[0]),
         "false_alarm_bound": float(res.bound[0]),
         "latent_part": float(res.latent[0]),
+        "motion_part": float(res.motion[0]) if has_motion else None,
         "force_part": float(res.force[0]) if has_force else None,
         "inputs": "video + force" if has_force else "video alone",
         "force_source": source if has_force else None,
@@ -317,6 +323,8 @@ def _ood_line(d: dict[str, Any]) -> str:
         return f"OOD: {flag} (distance {d['ood_distance']:.2f}, threshold " \
                f"{d['ood_threshold']:.2f}; {track})"  # fmt: skip
     parts = f"latent {sc['latent_part']:.2f}"
+    if sc.get("motion_part") is not None:
+        parts += f", motion {sc['motion_part']:.2f}"
     if sc["force_part"] is not None:
         parts += f", force consistency {sc['force_part']:.2f} [force: {sc['force_source']}]"
     return (

@@ -1,8 +1,10 @@
-"""Out-of-distribution scores: the kNN latent distance, and the calibrated score (latent plus
-video-force consistency) with a conformal threshold on held-out seen clips."""
+"""Out-of-distribution scores: the kNN latent distance, and the calibrated score (latent, track
+motion statistics and video-force consistency) with a conformal threshold on held-out seen
+clips."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -50,16 +52,20 @@ def heldout_distances(
 
 
 # --- The calibrated OOD score -------------------------------------------------------------
-# Two parts, each in units of its typical value among seen-train clips (median of their
+# Three parts, each in units of its typical value among seen-train clips (median of their
 # leave-one-out values):
 #   latent:  mean Mahalanobis distance to the k nearest seen-train latents (knn_distance);
+#   motion:  mean distance to the k nearest seen-train clips in the space of the tracks' motion
+#            statistics (motion.py: strain localization, coherent motion, moving extent),
+#            each standardized by its seen-train mean and std; it needs the video alone;
 #   force:   when the clip has a force recording, how far its force statistics (FORCE_FEATURES)
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
-# The score is the larger of the parts (the latent part alone without force). Its threshold
+# The score is the largest known part (no force part without force). Its threshold
 # is a split-conformal quantile of the scores of held-out SEEN clips (val/test): for a new
 # clip of a seen material, P(score > threshold) <= `false_alarm_bound` (exchangeability).
 FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
+OOD_SCORE_VERSION = 2  # 2: with the motion part
 
 
 def force_features(force_n: np.ndarray, pred: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -108,18 +114,23 @@ class OodScore:
     """The calibrated OOD score (saved in calibration.json as `ood_score`)."""
 
     alpha: float  # false-alarm level asked for
-    k: int  # neighbours in both parts
+    k: int  # neighbours in every part
     latent_unit: float  # median leave-one-out latent kNN distance of seen-train clips
-    threshold_video: float  # conformal threshold of the latent part alone (no force)
+    threshold_video: float  # conformal threshold of max(latent, motion) (no force)
     bound_video: float  # false-alarm bound that threshold achieves
     n_heldout_video: int  # held-out seen clips it was calibrated on
     force_ref: list[list[float]] | None = None  # FORCE_FEATURES of seen-train clips with force
     force_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
     force_scale: list[float] | None = None  # std of their leave-one-out residuals [2]
     force_unit: float | None = None  # median leave-one-out force part of seen-train clips
-    threshold_force: float | None = None  # conformal threshold of max(latent, force part)
+    threshold_force: float | None = None  # conformal threshold of max(all three parts)
     bound_force: float | None = None  # false-alarm bound of that threshold
     n_heldout_force: int = 0  # held-out seen clips with force it was calibrated on
+    motion_ref: list[list[float]] | None = None  # standardized motion stats of seen-train clips
+    motion_mean: list[float] | None = None  # seen-train mean of each motion statistic [F]
+    motion_std: list[float] | None = None  # seen-train std of each motion statistic [F]
+    motion_unit: float | None = None  # median leave-one-out motion part of seen-train clips
+    version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -137,17 +148,54 @@ def _force_part(
     return res, np.sqrt(((res / s) ** 2).sum(axis=1))
 
 
+def fit_motion(ref_m: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Standardization (mean, std [F]) of seen-train motion statistics [n, F] (NaN rows left
+    out), their standardized rows [n', F] and the median leave-one-out kNN distance (unit)."""
+    m = np.asarray(ref_m, dtype=float)
+    m = m[np.isfinite(m).all(axis=1)]
+    if len(m) <= k:
+        raise GmvhError(None, f"{len(m)} seen-train clips with motion statistics are too few for "
+                        f"the motion part (need more than k = {k})")  # fmt: skip
+    mean, std = m.mean(axis=0), np.maximum(m.std(axis=0), 1e-9)
+    z = (m - mean) / std
+    _, loo = knn_index(z, z, np.eye(z.shape[1]), k, self_ref=True)
+    return mean, std, z, float(max(np.median(loo), 1e-9))
+
+
+def motion_part(o: OodScore, m: np.ndarray) -> np.ndarray:
+    """Motion part [Q] of clips with motion statistics m [Q, F] (NaN rows: NaN; all NaN
+    without a motion fit)."""
+    m = np.asarray(m, dtype=float)
+    out = np.full(len(m), np.nan)
+    if o.motion_ref is None or o.motion_mean is None or o.motion_std is None or not o.motion_unit:
+        return out
+    ok = np.isfinite(m).all(axis=1)
+    if ok.any():
+        z = (m[ok] - np.asarray(o.motion_mean)) / np.asarray(o.motion_std)
+        ref = np.asarray(o.motion_ref)
+        _, d = knn_index(ref, z, np.eye(ref.shape[1]), o.k)
+        out[ok] = d / o.motion_unit
+    return out
+
+
 def fit_ood_score(
     ref_z: np.ndarray, held_z: np.ndarray, inv: np.ndarray, k: int, alpha: float,
     ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
+    ref_m: np.ndarray | None = None, held_m: np.ndarray | None = None,
 ) -> OodScore:  # fmt: skip
     """Fit the units on seen-train clips (leave-one-out) and the thresholds on held-out seen
-    clips (latents [n, l], force features [n, 2] or None)."""
+    clips (latents [n, l], force features [n, 2] or None, motion statistics [n, F] or None).
+    A part whose seen-train clips are too few (k or fewer with known values) is left out."""
     _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
     unit = float(max(np.median(lat_loo), 1e-9))
     _, held_lat = knn_index(ref_z, held_z, inv, k)
-    thr, bound = conformal_threshold(held_lat / unit, alpha)
-    out = OodScore(alpha, k, unit, thr, bound, len(held_z))
+    out = OodScore(alpha, k, unit, math.nan, math.nan, len(held_z), version=OOD_SCORE_VERSION)
+    held_video = held_lat / unit
+    if ref_m is not None and held_m is not None and np.isfinite(ref_m).all(axis=1).sum() > k:
+        mean, std, mz, out.motion_unit = fit_motion(ref_m, k)
+        out.motion_ref, out.motion_mean, out.motion_std = mz.tolist(), mean.tolist(), std.tolist()
+        held_video = np.fmax(held_video, motion_part(out, held_m))
+    out.threshold_video, out.bound_video = conformal_threshold(held_video, alpha)
     if ref_f is None or held_f is None:
         return out
     ok_r, ok_h = np.isfinite(ref_f).all(axis=1), np.isfinite(held_f).all(axis=1)
@@ -161,7 +209,7 @@ def fit_ood_score(
     out.force_unit = float(max(np.median(loo), 1e-9))
     out.force_ref_index = np.flatnonzero(ok_r).tolist()
     _, held_force = _force_part(rz, rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
-    held_max = np.maximum(held_lat[ok_h] / unit, held_force / out.force_unit)
+    held_max = np.fmax(held_video[ok_h], held_force / out.force_unit)
     out.threshold_force, out.bound_force = conformal_threshold(held_max, alpha)
     out.n_heldout_force = int(ok_h.sum())
     return out
@@ -173,6 +221,7 @@ class OodResult:
 
     latent: np.ndarray  # [Q] latent part (units of the seen-train typical value)
     force: np.ndarray  # [Q] force part, NaN where the clip has no force (or no force model)
+    motion: np.ndarray  # [Q] motion part, NaN where not known (no statistics or no motion fit)
     score: np.ndarray  # [Q] max of the parts that are known
     threshold: np.ndarray  # [Q] the threshold that applies (video alone or video + force)
     bound: np.ndarray  # [Q] its false-alarm bound on held-out seen clips
@@ -183,9 +232,11 @@ class OodResult:
 
 
 def ood_scores(
-    o: OodScore, ref_z: np.ndarray, z: np.ndarray, inv: np.ndarray, f: np.ndarray | None = None
-) -> OodResult:
-    """Score clips with latents z [Q, l] (normalized) and force features f [Q, 2] or None."""
+    o: OodScore, ref_z: np.ndarray, z: np.ndarray, inv: np.ndarray, f: np.ndarray | None = None,
+    m: np.ndarray | None = None,
+) -> OodResult:  # fmt: skip
+    """Score clips with latents z [Q, l] (normalized), force features f [Q, 2] or None and
+    motion statistics m [Q, F] or None."""
     _, dist = knn_index(ref_z, z, inv, o.k)
     lat = dist / o.latent_unit
     force = np.full(len(z), np.nan)
@@ -197,7 +248,9 @@ def ood_scores(
             _, part = _force_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv, o.k,
                                   np.asarray(o.force_scale))  # fmt: skip
             force[has_f] = part / o.force_unit
-    score = np.where(has_f, np.fmax(lat, force), lat)
+    motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
+    video = np.fmax(lat, motion)
+    score = np.where(has_f, np.fmax(video, force), video)
     thr = np.where(has_f, o.threshold_force or np.inf, o.threshold_video)
     bound = np.where(has_f, o.bound_force or 0.0, o.bound_video)
-    return OodResult(lat, force, score, thr, bound)
+    return OodResult(lat, force, motion, score, thr, bound)

@@ -87,7 +87,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert 0.0 < rep["alive_fraction"] <= 1.0
     sc = rep["ood_score"]
     assert sc["inputs"] == "video + force" and sc["force_source"] == "--force"
-    assert sc["score"] == pytest.approx(max(sc["latent_part"], sc["force_part"]))
+    parts = [sc["latent_part"], sc["force_part"], sc["motion_part"]]
+    assert sc["score"] == pytest.approx(max(v for v in parts if v is not None))
     assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
     seen = {"fine", "bean", "pebble"}
     assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
