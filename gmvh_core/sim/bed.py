@@ -52,12 +52,17 @@ def grain_radius_mm(material: Material, cfg: SimConfig) -> float:
     return max(material.sim_radius_mm, cfg.min_radius_mm)
 
 
+def is_disk(material: Material) -> bool:
+    """Round grains of aspect <= 1.1 are simulated as disks; all others as convex polygons."""
+    return material.shape == "round" and material.aspect <= 1.1
+
+
 def make_outlines(
     material: Material, n: int, r_mean: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """Area-equivalent radii [n] and convex outlines [n, V, 2] (mm, grain-local, angle 0)."""
     r = r_mean * np.clip(1 + material.size_rel_std * rng.standard_normal(n), 0.55, 1.6)
-    disk = material.shape == "round" and material.aspect <= 1.1
+    disk = is_disk(material)
     nv = N_OUTLINE if disk else material.n_vertices  # round but elongated: an n-gon ellipse
     base = np.linspace(0, 2 * np.pi, nv, endpoint=False) + (0 if disk else np.pi / nv)  # flat sides
     phi = base[None, :] + (0 if disk else 0.25 * (2 * np.pi / nv)) * rng.uniform(-1, 1, (n, nv))
@@ -80,11 +85,11 @@ def _pad_outline(verts: list[tuple[float, float]]) -> np.ndarray:
     return v[:N_OUTLINE]
 
 
-def new_space(cfg: SimConfig, r_mean: float, r_max: float, n: int) -> pymunk.Space:
+def new_space(r_mean: float, r_max: float, n: int, iterations: int) -> pymunk.Space:
     space = pymunk.Space()
     space.use_spatial_hash(4.4 * r_max, 4 * n + 64)
     space.gravity = (0.0, -GRAVITY_MM_S2)
-    space.iterations = cfg.iterations
+    space.iterations = iterations
     # allowed overlap, mm (the default 0.1 assumes pixels). With 3% of a radius, drags at
     # 0.1 m/s read 15-25% more force than at 0.015 m/s; with 0.5% they agree within ~3%
     space.collision_slop = 0.005 * r_mean
@@ -190,10 +195,10 @@ def pour_and_settle(material: Material, cfg: SimConfig, seed: int) -> Bed:
     n = max(int(length * height * 0.8 / (math.pi * r_mean**2)), 8)
     radius, outline = make_outlines(material, n, r_mean, rng)
     bound = np.linalg.norm(outline, axis=-1).max(1)
-    disk = material.shape == "round" and material.aspect <= 1.1
+    disk = is_disk(material)
     pos = _pour_positions(length, height, r_mean, float(bound.max()), n, rng)
     angles = rng.uniform(0, 2 * np.pi, n)
-    space = new_space(cfg, r_mean, float(bound.max()), n)
+    space = new_space(r_mean, float(bound.max()), n, cfg.settle_iterations)
     space.damping = 0.3
     add_box(space, length, height, material)
     bodies, outlines = [], []
@@ -208,9 +213,9 @@ def pour_and_settle(material: Material, cfg: SimConfig, seed: int) -> Bed:
             outlines.append(_pad_outline([tuple(v) for v in shape.get_vertices()]))
     ids = np.array([b.id for b in bodies], dtype=np.uintp)
     buf = pymunk.batch.Buffer()
-    steps = int(cfg.settle_s / cfg.dt)
+    steps = int(cfg.settle_s / cfg.settle_dt)
     for k in range(steps):
-        space.step(cfg.dt)
+        space.step(cfg.settle_dt)
         if k % 100 == 99 and k > steps // 3:
             st = body_state(space, ids, buf)
             if np.abs(st[:, 3:5]).max() < 2.0:
@@ -248,8 +253,8 @@ def settled_bed(material: Material, cfg: SimConfig, bed_seed: int) -> Bed:
         bed_length_mm(cfg),
         bed_height_mm(cfg),
         cfg.min_radius_mm,
-        cfg.dt,
-        cfg.iterations,
+        cfg.settle_dt,
+        cfg.settle_iterations,
         cfg.settle_s,
         cfg.packing,
         cfg.slab_mm,

@@ -1,8 +1,8 @@
 """`gmvh bench sim`: seconds per 300-frame clip (physics, render, encode), on one core.
 
 Besides the cost, it measures what the physics settings cost in accuracy: the mean drag force
-of the default settings and of a faster setting against a converged reference (half the time
-step, twice the solver iterations) on the same settled beds.
+of the default settings and of the previous default (dt 1 ms, 10 iterations) against a
+converged reference (dt 0.25 ms, 40 iterations) on the same settled beds.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from gmvh_core.catalog import Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.sim.bed import pour_and_settle
+from gmvh_core.sim.bed import is_disk, pour_and_settle
 from gmvh_core.sim.config import SimConfig, get_preset
 from gmvh_core.sim.drag import run_drag
 from gmvh_core.sim.render import make_camera, make_look, make_truth, render_frame
@@ -27,8 +27,11 @@ from gmvh_core.video import write_video
 
 log = logging.getLogger(__name__)
 
-# the fastest setting tried that brings a millet clip near 5 s: 3 steps per frame, 6 iterations
-FAST = {"dt": 0.00167, "iterations": 6, "active_ahead_depths": 3.0}
+# the step of every bed before the current defaults (disks 2.5 ms / 30, polygons 1 ms / 30)
+PREVIOUS = {"dt": 0.001, "iterations": 10, "disk_dt": 0.001, "disk_iterations": 10}
+# converged for both shapes: halving dt again (0.5 ms / 20 iterations) moved the force of one
+# millet bed by 2-3%
+REFERENCE = {"dt": 0.00025, "iterations": 40, "disk_dt": 0.00025, "disk_iterations": 40}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--convergence-beds",
         type=int,
-        default=2,
+        default=3,
         help="beds of the first material for the accuracy check against a converged reference "
         "(0: skip)",
     )
@@ -104,26 +107,35 @@ def mean_force_n(mat: Material, cfg: SimConfig, bed: Any) -> tuple[float, float]
     return cpu, float(f[x >= min(cfg.depth_mm, x[-1] / 2)].mean())
 
 
+def _settings(cfg: SimConfig, disk: bool) -> str:
+    dt, iterations = cfg.step(disk)
+    return f"dt {dt * 1e3:g} ms, {iterations} iterations"
+
+
 def convergence(mat: Material, cfg: SimConfig, beds: int, seed: int) -> dict[str, Any]:
-    """Mean force of the default and the FAST settings against a converged reference."""
-    ref_cfg = cfg.with_(dt=cfg.dt / 2, iterations=2 * cfg.iterations)
-    variants = {"default": cfg, "fast": cfg.with_(**FAST), "reference": ref_cfg}
+    """Mean force of the default and the PREVIOUS settings against a converged reference, on
+    the same beds of `mat`."""
+    disk = is_disk(mat)
+    ref_cfg, old_cfg = cfg.with_(**REFERENCE), cfg.with_(**PREVIOUS)
+    variants = {"default": cfg, "previous": old_cfg, "reference": ref_cfg}
     got: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     for b in range(beds):
         bed = pour_and_settle(mat, cfg, seed + b)
         for name, v in variants.items():
             got[name].append(mean_force_n(mat, v, bed))
     ref = np.array([f for _, f in got["reference"]])
-    out: dict[str, Any] = {
-        "convergence_beds": beds,
-        "reference_settings": f"dt {ref_cfg.dt * 1e3:g} ms, {ref_cfg.iterations} iterations",
-        "fast_settings": ", ".join(f"{k} {v:g}" for k, v in FAST.items()),
-    }
-    for name in ("default", "fast"):
+    out: dict[str, Any] = {"convergence_beds": beds}
+    for name, v in variants.items():
         a = np.array(got[name])
+        out[f"{name}_settings"] = _settings(v, disk)
         out[f"{name}_cpu_physics_s"] = round(float(a[:, 0].mean()), 3)
-        out[f"{name}_force_vs_reference_pct"] = round(float((a[:, 1] / ref - 1).mean() * 100), 1)
-    out["reference_cpu_physics_s"] = round(float(np.mean([c for c, _ in got["reference"]])), 3)
+        if name != "reference":
+            pct = (a[:, 1] / ref - 1) * 100
+            out[f"{name}_force_vs_reference_pct"] = round(float(pct.mean()), 1)
+            out[f"{name}_force_vs_reference_pct_range"] = [
+                round(float(pct.min()), 1),
+                round(float(pct.max()), 1),
+            ]
     return out
 
 
@@ -136,14 +148,12 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         if name not in catalog.names():
             raise GmvhError(None, f"unknown material {name!r}")
     numbers: dict[str, Any] = {"material": names[0], "frames": cfg.frames}
-    first = _clip_cost(catalog[names[0]], cfg, args.seed)
-    numbers.update(first)
-    for name in names[1:]:
-        other = _clip_cost(catalog[name], cfg, args.seed)
-        for key in ("grains", "s_per_clip", "cpu_s_per_clip", "cpu_physics_render_encode_s"):
-            numbers[f"{name}.{key}"] = other[key]
-    if args.convergence_beds > 0:
-        numbers.update(convergence(catalog[names[0]], cfg, args.convergence_beds, args.seed))
+    for i, name in enumerate(names):
+        at = "" if i == 0 else f"{name}."
+        got = _clip_cost(catalog[name], cfg, args.seed)
+        if args.convergence_beds > 0:
+            got.update(convergence(catalog[name], cfg, args.convergence_beds, args.seed))
+        numbers.update({f"{at}{k}": v for k, v in got.items()})
     numbers["load_avg_1min"] = round(os.getloadavg()[0], 2)
     numbers["one_core"] = pinned
     goals = {
@@ -154,4 +164,5 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     }
     for name in names[1:]:
         goals[f"{name}.cpu_s_per_clip"] = "<= 5 s"
+        goals[f"{name}.default_force_vs_reference_pct"] = "within +-5%"
     return numbers, goals

@@ -23,8 +23,19 @@ class SimConfig:
     # 0.1 m/s against 0.015 m/s (0.15 m/s read 3-14% more over 4-bed means: not used)
     sim_speed_mps: float = 0.1
     ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
-    dt: float = 0.001  # physics time step, s (simulated; rounded to a whole number per frame)
-    iterations: int = 10  # solver iterations per step
+    # physics time step of a drag, s (simulated; rounded to a whole number per frame) and
+    # solver iterations per step, for beds of polygons and (disk_*) of disks. The step costs,
+    # the iterations little (Chipmunk's AVX2 contact solver). Against dt 0.25 ms / 40
+    # iterations (`gmvh bench sim` repeats this): disks at 2.5 ms / 30 read the mean drag force
+    # of millet +1.3% (3 beds, -4.1..+5.8; the old 1 ms / 10: -0.3%, -4.2..+3.9) at 60% of the
+    # cost; polygons at 2.5 ms read cassia 28-34% low, at the old 1 ms / 10 13.7% low (4 beds,
+    # -18.5..-5.6), at 1 ms / 30 +1.8% (-6.6..+17.3; one drag varies ~7% by chaos alone)
+    dt: float = 0.001
+    iterations: int = 30
+    disk_dt: float = 0.0025
+    disk_iterations: int = 30
+    settle_dt: float = 0.001  # time step while pouring and settling a bed (grains fall fast)
+    settle_iterations: int = 10  # solver iterations while settling
     settle_s: float = 1.2  # simulated time to settle a freshly poured bed
     insert_settle_s: float = 0.08  # simulated time to relax after inserting the probe
     min_radius_mm: float = 0.0  # floor on grain radius (coarse-grain further for speed)
@@ -74,17 +85,21 @@ class SimConfig:
         return self.depth_cm * 10.0
 
     def validate(self) -> None:
-        for name in ("frames", "fps", "width", "height", "px_per_mm", "depth_cm", "speed_mps"):
+        positive = ("frames", "fps", "width", "height", "px_per_mm", "depth_cm", "speed_mps")
+        steps = ("dt", "iterations", "disk_dt", "disk_iterations", "settle_dt", "settle_iterations")
+        for name in (*positive, "sim_speed_mps", *steps):
             if not getattr(self, name) > 0:
                 raise GmvhError(None, f"sim config: {name} must be > 0")
-        if not (self.sim_speed_mps > 0 and self.dt > 0 and self.iterations > 0):
-            raise GmvhError(None, "sim config: sim_speed_mps, dt and iterations must be > 0")
         if self.ramp_s >= (self.frames - 1) / self.fps:
             raise GmvhError(
                 None,
                 f"sim config: {self.frames} frames leave no constant-speed phase after the "
                 f"{self.ramp_s} s start ramp (use more frames)",
             )
+
+    def step(self, disk: bool) -> tuple[float, int]:
+        """(time step s, solver iterations) of a drag through a bed of disks or of polygons."""
+        return (self.disk_dt, self.disk_iterations) if disk else (self.dt, self.iterations)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -158,7 +158,8 @@ def build_world(
 ) -> tuple[_World, float, float]:
     """A fresh space from the settled bed, with the probe inserted at `start_x` (tip depth H)."""
     n = len(bed.radius)
-    space = new_space(cfg, float(np.median(bed.radius)), float(bed.radius.max()), n)
+    iterations = cfg.step(bool(bed.is_disk.all()))[1]
+    space = new_space(float(np.median(bed.radius)), float(bed.radius.max()), n, iterations)
     add_box(space, bed.length_mm, bed_height_mm(cfg), material)
     bodies = []
     for i in range(n):
@@ -261,7 +262,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
     world, tip, surface = build_world(bed, material, cfg, start_x)
     space, probe = world.space, world.probe
     frame_sim = 1.0 / cfg.fps / cfg.time_scale
-    spf = max(1, round(frame_sim / cfg.dt))
+    spf = max(1, round(frame_sim / cfg.step(bool(bed.is_disk.all()))[0]))
     dt = frame_sim / spf
     for _ in range(int(cfg.insert_settle_s / dt)):
         space.step(dt)

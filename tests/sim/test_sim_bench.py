@@ -23,7 +23,7 @@ def test_bench_sim_splits_the_cost_and_compares_with_the_reference() -> None:
     assert len(parts) == 3 and all(p > 0 for p in parts)
     assert numbers["cpu_s_per_clip"] == pytest.approx(sum(parts), abs=0.01)
     assert numbers["grains"] > 0 and numbers["frames"] == get_preset("tiny").frames
-    # the reference halves dt and doubles the iterations: it must cost more than the default
+    # the reference has a tenth of the time step and more iterations: it must cost more
     assert numbers["reference_cpu_physics_s"] > numbers["default_cpu_physics_s"]
     assert abs(numbers["default_force_vs_reference_pct"]) < 100
     assert "default_force_vs_reference_pct" in goals
@@ -32,10 +32,22 @@ def test_bench_sim_splits_the_cost_and_compares_with_the_reference() -> None:
 def test_convergence_reports_each_setting() -> None:
     mat = load_catalog()["coffee_bean"]
     out = bench.convergence(mat, get_preset("tiny"), beds=1, seed=3)
-    assert out["reference_settings"] == "dt 0.5 ms, 20 iterations"
-    assert {"default_cpu_physics_s", "fast_cpu_physics_s", "fast_force_vs_reference_pct"} <= set(
-        out
+    assert out["reference_settings"] == "dt 0.25 ms, 40 iterations"
+    assert out["default_settings"] == "dt 1 ms, 30 iterations"  # polygons
+    assert out["previous_settings"] == "dt 1 ms, 10 iterations"
+    lo, hi = out["default_force_vs_reference_pct_range"]
+    assert lo <= out["default_force_vs_reference_pct"] <= hi
+
+
+def test_convergence_of_disks_compares_the_previous_step() -> None:
+    mat = load_catalog()["glass_beads"]
+    cfg = get_preset("tiny")
+    out = bench.convergence(mat, cfg, beds=1, seed=3)
+    assert (
+        out["default_settings"] == f"dt {cfg.disk_dt * 1e3:g} ms, {cfg.disk_iterations} iterations"
     )
+    assert out["previous_settings"] == "dt 1 ms, 10 iterations"
+    assert {"default_force_vs_reference_pct", "previous_force_vs_reference_pct"} <= set(out)
 
 
 def test_unknown_material_is_one_clear_error() -> None:
