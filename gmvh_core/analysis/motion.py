@@ -25,6 +25,12 @@ depend on the overall speed or the pixel scale. They
 are computed from the featurized tracks (positions in ROI units and the alive mask), so the
 score sees exactly what the model sees. A clip with fewer than `MIN_WINDOWS` windows of at
 least `MIN_EDGES` live edges gets NaN statistics (its motion part is then unknown).
+
+Measured (gm15 study, 20 clips per material): the simulated wet `beach_near` sand does not
+move as blocks in the view. Its statistics lie among the seen materials' (motion part about 1,
+the seen-train typical value), and so does its true grain motion: the top-10% strain share of
+the simulator's grain positions in the ROI is that of dry sand and `beach_far`. This part
+therefore does not flag it; it is kept as a generic check of unusual motion.
 """
 
 from __future__ import annotations
