@@ -27,7 +27,7 @@ from gmvh_core.video import write_video
 
 log = logging.getLogger(__name__)
 
-# the step of every bed before the current defaults (disks 2.5 ms / 30, polygons 1 ms / 30)
+# the step of every bed before the current defaults (disks 2.5 ms / 30, polygons 1.25 / 30)
 PREVIOUS = {"dt": 0.001, "iterations": 10, "disk_dt": 0.001, "disk_iterations": 10}
 # converged for both shapes: halving dt again (0.5 ms / 20 iterations) moved the force of one
 # millet bed by 2-3%

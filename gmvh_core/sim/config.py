@@ -25,12 +25,12 @@ class SimConfig:
     ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
     # physics time step of a drag, s (simulated; rounded to a whole number per frame) and
     # solver iterations per step, for beds of polygons and (disk_*) of disks. The step costs,
-    # the iterations little (Chipmunk's AVX2 contact solver). Against dt 0.25 ms / 40
-    # iterations (`gmvh bench sim` repeats this): disks at 2.5 ms / 30 read the mean drag force
-    # of millet +1.3% (3 beds, -4.1..+5.8; the old 1 ms / 10: -0.3%, -4.2..+3.9) at 60% of the
-    # cost; polygons at 2.5 ms read cassia 28-34% low, at the old 1 ms / 10 13.7% low (4 beds,
-    # -18.5..-5.6), at 1 ms / 30 +1.8% (-6.6..+17.3; one drag varies ~7% by chaos alone)
-    dt: float = 0.001
+    # the iterations little (Chipmunk's AVX2 contact solver). Mean drag force against dt
+    # 0.25 ms / 40 iterations on the same 3 beds (`gmvh bench sim` repeats this; one drag varies
+    # ~7% by chaos alone): disks (millet) at 2.5 ms / 30 -0.1% (-4.1..+5.8; the old
+    # 1 ms / 10: -3.2% at 1.6x the cost); polygons (cassia) at 1.25 ms / 30 +0.4% (-6.1..+4.6),
+    # 1 ms / 30 +4.6%, 1.67 ms / 40 -3.0%, 2.5 ms ~-30%, the old 1 ms / 10 -12%
+    dt: float = 0.00125
     iterations: int = 30
     disk_dt: float = 0.0025
     disk_iterations: int = 30
