@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gmvh_core.catalog import load_catalog
+from gmvh_core.errors import GmvhError
 from gmvh_core.sim.bed import pour_and_settle
 from gmvh_core.sim.config import PRESETS
 from gmvh_core.sim.drag import run_drag
@@ -47,3 +48,22 @@ def test_cohesive_bed_keeps_bonds_and_probe_is_resisted() -> None:
     assert np.isfinite(drag.grain_xy).all()  # bonds between frozen grains are detached
     f = drag.force_n(np.array([0.5, 0.7]), 0.1)
     assert (f[:, 0] < 0).all()  # the grains push back against the drag (+x)
+
+
+@pytest.mark.parametrize(("material", "disk"), [("glass_beads", True), ("coffee_bean", False)])
+def test_each_shape_drags_with_its_own_step(material: str, disk: bool) -> None:
+    mat = load_catalog()[material]
+    cfg = PRESETS["tiny"].with_(frames=12)
+    bed = pour_and_settle(mat, cfg, 0)
+    assert bool(bed.is_disk.all()) is disk
+    drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm)
+    frame_sim = 1.0 / cfg.fps / cfg.time_scale
+    want_dt = cfg.step(disk)[0]
+    assert drag.dt_sim == pytest.approx(frame_sim / max(1, round(frame_sim / want_dt)))
+    assert len(drag.impulse) == cfg.frames * round(frame_sim / drag.dt_sim)
+
+
+@pytest.mark.parametrize("field", ["disk_dt", "disk_iterations", "settle_dt", "settle_iterations"])
+def test_step_settings_must_be_positive(field: str) -> None:
+    with pytest.raises(GmvhError, match=f"sim config: {field} must be > 0"):
+        PRESETS["tiny"].with_(**{field: 0}).validate()
