@@ -7,12 +7,14 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.io import atomic_write_text
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_dir, atomic_write_text, read_json
 from gmvh_core.provenance import git_commit
 
 PAPER_REFERENCE = Path(__file__).with_name("paper_reference.toml")
@@ -216,3 +218,82 @@ def write_report(out: Path, state: dict[str, Any]) -> Path:
     lines += estimates_section(_load(out / "estimates.json"), _catalog(out / "data"))
     lines += ["Details: `run/report.md`, `run/properties.md`, `run/figures/`, `export/`.", ""]
     return atomic_write_text(out / "REPORT.md", "\n".join(lines))
+
+
+# what `publish_study` copies: (path under the study folder, path in the published folder)
+PUBLISHED_FILES = (
+    ("REPORT.md", "REPORT.md"),
+    ("pipeline.json", "pipeline.json"),
+    ("estimates.json", "estimates.json"),
+    ("run/metrics.json", "metrics.json"),
+    ("run/properties.json", "properties.json"),
+    ("run/properties.md", "properties.md"),
+    ("run/report.md", "run-report.md"),
+    ("run/axis_pairs.json", "axis_pairs.json"),
+    ("run/calibration.json", "calibration.json"),
+    ("run/split.json", "split.json"),
+    ("run/config.json", "config.json"),
+    ("run/provenance.json", "provenance.json"),
+)
+PUBLISHED_GLOBS = (("run/figures", "*.png", "figures"), ("export", "*.png", "export"))
+
+
+def publish_study(out: Path, dest: Path) -> Path:
+    """Copy a finished study's report, numbers and figures from `out` into a new folder `dest`
+    (for committing beside the code), with a README naming the command and each stage's
+    commit. The folder appears complete or not at all; an existing `dest` is never touched."""
+    out, dest = Path(out), Path(dest)
+    state = read_json(out / "pipeline.json")
+    if not (out / "REPORT.md").is_file():
+        raise GmvhError(out / "REPORT.md", "file not found (run `gmvh reproduce` to the end)")
+    if dest.exists():
+        raise GmvhError(dest, "already exists; publish into a new folder")
+    copied: list[tuple[str, str]] = []
+    missing: list[str] = []
+    with atomic_dir(dest) as tmp:
+        pairs = list(PUBLISHED_FILES)
+        for folder, pattern, to in PUBLISHED_GLOBS:
+            pairs += [
+                (f"{folder}/{p.name}", f"{to}/{p.name}") for p in (out / folder).glob(pattern)
+            ]
+        if (out / "export" / "report.md").is_file():
+            pairs.append(("export/report.md", "export/report.md"))
+        for src, to in sorted(pairs, key=lambda p: p[1]):
+            if not (out / src).is_file():
+                missing.append(src)
+                continue
+            (tmp / to).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(out / src, tmp / to)
+            copied.append((src, to))
+        text = _published_readme(out, state, copied, missing)
+        (tmp / "README.md").write_text(text, encoding="utf-8")
+    return dest
+
+
+def _published_readme(
+    out: Path, state: dict[str, Any], copied: list[tuple[str, str]], missing: list[str]
+) -> str:
+    cfg = state.get("config", {})
+    lines = [
+        f"# Study `{state.get('preset')}` at {cfg.get('clips')} clips per material",
+        "",
+        "Produced by",
+        "",
+        f"    {study_command(state, out)}",
+        "",
+        f"and published by `gmvh publish` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} "
+        f"(gmvh at `{git_commit()}`). Each stage's code is the commit of its last run:",
+        "",
+        "| stage | commit | seconds (all runs) | runs | interrupted runs |",
+        "|---|---|---|---|---|",
+    ]
+    for name, s in state.get("stages", {}).items():
+        lines.append(
+            f"| {name} | `{s.get('commit', 'n/a')}` | {s.get('seconds_total')} | "
+            f"{s.get('runs')} | {s.get('interrupted_runs', 0)} |"
+        )
+    lines += ["", "Files (copies of what the run wrote; path in the study folder -> here):", ""]
+    lines += [f"- `{src}` -> `{to}`" for src, to in copied]
+    if missing:
+        lines += ["", "Not written by this run: " + ", ".join(f"`{m}`" for m in missing) + "."]
+    return "\n".join(lines) + "\n"

@@ -22,7 +22,7 @@ from gmvh_core.io import atomic_write_json
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
-from gmvh_core.report import write_report
+from gmvh_core.report import publish_study, write_report
 
 log = logging.getLogger(__name__)
 Stage = tuple[str, list[list[str]]]
@@ -52,6 +52,18 @@ def register(sub: Any) -> None:
         p.add_argument("--seed", type=int, default=0, help="base seed")
         p.add_argument("--clips", type=int, help="clips per material (default: the preset's)")
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
+    p = sub.add_parser(
+        "publish", help="copy a finished study's report, numbers and figures into a new folder"
+    )
+    p.add_argument("study", type=Path, help="the study folder (`gmvh reproduce --out`)")
+    p.add_argument("dest", type=Path, help="new folder to write (e.g. reports/gm15-100clips)")
+    p.set_defaults(func=run_publish)
+
+
+def run_publish(args: argparse.Namespace) -> int:
+    dest = publish_study(args.study, args.dest)
+    print(f"published {args.study} -> {dest} (see {dest / 'README.md'})")
+    return 0
 
 
 def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:

@@ -97,3 +97,30 @@ def test_rerun_resumes_without_redoing(demo_out: Path) -> None:
     assert (demo_out / "data" / "millet" / "c000" / "meta.json").stat().st_mtime_ns == before
     stages = json.loads((demo_out / "pipeline.json").read_text())["stages"]
     assert stages["simulate"]["runs"] == 2
+
+
+def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: Path) -> None:
+    dest = tmp_path / "reports" / "tiny"
+    assert main(["publish", str(demo_out), str(dest)]) == 0
+    assert (dest / "REPORT.md").read_bytes() == (demo_out / "REPORT.md").read_bytes()
+    assert (dest / "metrics.json").read_bytes() == (demo_out / "run" / "metrics.json").read_bytes()
+    figures = sorted(p.name for p in (demo_out / "run" / "figures").glob("*.png"))
+    assert figures and sorted(p.name for p in (dest / "figures").glob("*.png")) == figures
+    readme = (dest / "README.md").read_text()
+    state = json.loads((demo_out / "pipeline.json").read_text())
+    assert "gmvh reproduce --preset tiny" in readme  # the demo runs the same stages
+    for name, stage in state["stages"].items():
+        assert f"| {name} | `{stage['commit']}` |" in readme
+    # an existing folder is never overwritten, and the first copy stays whole
+    before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
+    assert main(["publish", str(demo_out), str(dest)]) != 0
+    assert {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()} == before
+
+
+def test_publish_refuses_an_unfinished_study(demo_out: Path, tmp_path: Path) -> None:
+    half = tmp_path / "half"
+    half.mkdir()
+    (half / "pipeline.json").write_text((demo_out / "pipeline.json").read_text())
+    assert main(["publish", str(half), str(tmp_path / "pub")]) != 0
+    assert not (tmp_path / "pub").exists()
+    assert main(["publish", str(tmp_path / "nothing"), str(tmp_path / "pub")]) != 0
