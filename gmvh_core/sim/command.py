@@ -42,6 +42,11 @@ def register(sub: Any) -> None:
     ph.add_argument("--out", type=Path, help="write the report as JSON here")
     ph.add_argument("--seed", type=int, default=0, help="seed of the first bed")
     ph.add_argument("--beds", type=int, default=4, help="beds to average each force over")
+    ph.add_argument(
+        "--material",
+        default="base",
+        help="material of the controlled catalog (default base: disks; base_polygon: polygons)",
+    )
     ph.set_defaults(func=cmd_physics)
 
 
@@ -93,11 +98,11 @@ def cmd_materials(args: argparse.Namespace) -> int:
 def cmd_physics(args: argparse.Namespace) -> int:
     from gmvh_core.sim.physics import PhysicsConfig, physics_report
 
-    report = physics_report(PhysicsConfig(seed=args.seed, n_beds=args.beds))
+    report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
     d = report.to_dict()
     if args.out:
         atomic_write_json(args.out, d)
-    print(f"mean force over travel H..2H (N), {report.n_grains} grains per bed")
+    print(f"{args.material}: mean force over travel H..2H (N), {report.n_grains} grains per bed")
     print("  depth cm -> N: " + ", ".join(f"{k}: {v:.3f}" for k, v in report.depth_force.items()))
     print(f"  depth exponent: {report.depth_exponent:.2f}")
     print(f"  density x2 -> force x{report.density_ratio:.3f}")

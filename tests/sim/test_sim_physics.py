@@ -13,9 +13,10 @@ from gmvh_core.sim.drag import run_drag
 from gmvh_core.sim.physics import PhysicsConfig, PhysicsReport, physics_report
 
 
-@pytest.fixture(scope="module")
-def report() -> PhysicsReport:
-    return physics_report(PhysicsConfig())
+@pytest.fixture(scope="module", params=["base", "base_polygon"])
+def report(request: pytest.FixtureRequest) -> PhysicsReport:
+    """Disks and polygons: each shape drags with its own time step."""
+    return physics_report(PhysicsConfig(material=request.param))
 
 
 def test_force_grows_with_depth_like_h_squared(report: PhysicsReport) -> None:
