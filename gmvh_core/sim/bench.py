@@ -29,8 +29,8 @@ log = logging.getLogger(__name__)
 
 # the step of every bed before the current defaults (disks 2.5 ms / 30, polygons 1.25 / 30)
 PREVIOUS = {"dt": 0.001, "iterations": 10, "disk_dt": 0.001, "disk_iterations": 10}
-# converged for both shapes: halving dt again (0.5 ms / 20 iterations) moved the force of one
-# millet bed by 2-3%
+# taken as converged for both shapes: the next coarser setting (0.5 ms, 20 or 40 iterations)
+# read one millet bed 2-3% lower
 REFERENCE = {"dt": 0.00025, "iterations": 40, "disk_dt": 0.00025, "disk_iterations": 40}
 
 
