@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -13,8 +14,16 @@ import numpy as np
 
 from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
+from gmvh_core.io import read_json
 from gmvh_core.parallel import map_tasks
-from gmvh_core.recording import ClipMeta, Force, clip_exists, init_dataset, write_clip
+from gmvh_core.recording import (
+    META_NAME,
+    ClipMeta,
+    Force,
+    clip_exists,
+    init_dataset,
+    write_clip,
+)
 from gmvh_core.sim.bed import settled_bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult, run_drag
@@ -173,6 +182,35 @@ def plan_dataset(
     return tasks
 
 
+def _as_json(d: dict[str, Any]) -> dict[str, Any]:
+    """`d` as meta.json stores it (tuples become lists)."""
+    out: dict[str, Any] = json.loads(json.dumps(d))
+    return out
+
+
+def check_finished(task: ClipTask) -> None:
+    """A clip that is already there must come from this task's material, settings and seed:
+    a resumed run never mixes clips of other settings into a data set."""
+    path = Path(task.out_root) / task.material.name / task.clip_id / META_NAME
+    meta = read_json(path)
+    extra = meta.get("extra") if isinstance(meta.get("extra"), dict) else {}
+    got_cfg, want_cfg = extra.get("sim_config") or {}, _as_json(task.config.to_dict())
+    got_mat, want_mat = meta.get("material_params") or {}, _as_json(task.material.to_dict())
+    diffs = [k for k in sorted(set(got_cfg) & set(want_cfg)) if got_cfg[k] != want_cfg[k]]
+    diffs += [
+        f"material {k}" for k in sorted(set(got_mat) & set(want_mat)) if got_mat[k] != want_mat[k]
+    ]
+    if meta.get("seed") != task.seed:
+        diffs.append("seed")
+    if diffs:
+        shown = ", ".join(diffs[:4]) + (", ..." if len(diffs) > 4 else "")
+        raise GmvhError(
+            path,
+            f"this clip was simulated with other settings ({shown}); simulate into a new "
+            "--out (or delete the old clips) rather than mix them",
+        )
+
+
 def simulate_dataset(
     out: str | Path,
     catalog: Catalog | str | Path | None = None,
@@ -191,7 +229,10 @@ def simulate_dataset(
         raise GmvhError(None, "clips per material must be >= 1")
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     init_dataset(out, cat.text)
-    todo = [t for t in tasks if not clip_exists(t.out_root, t.material.name, t.clip_id)]
+    done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
+    for t in (t for t, d in zip(tasks, done, strict=True) if d):
+        check_finished(t)
+    todo = [t for t, d in zip(tasks, done, strict=True) if not d]
     log.info(
         "%d clips planned, %d already there, %d to simulate",
         len(tasks),

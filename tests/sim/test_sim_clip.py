@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gmvh_core.catalog import load_catalog
+from gmvh_core.catalog import Catalog, load_catalog
+from gmvh_core.errors import GmvhError
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.sim import PRESETS, derive_seed, simulate_clip, simulate_dataset
 from gmvh_core.sim import render as render_mod
@@ -146,3 +148,21 @@ def test_cohesive_drag_is_reproducible(tmp_path: Path) -> None:
         clip = simulate_clip(material, cfg, 7, "c000", tmp_path / run)
         forces.append((clip / "force.csv").read_bytes())
     assert forces[0] == forces[1]
+
+
+def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
+    cat, tiny = load_catalog(), PRESETS["tiny"]
+    simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+    meta = tmp_path / "glass_beads" / "c000" / "meta.json"
+    with pytest.raises(
+        GmvhError, match=r"meta\.json: this clip was simulated with other settings \(depth_cm\)"
+    ):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 2, 3, tiny.with_(depth_cm=3.0))
+    with pytest.raises(GmvhError, match=r"\(seed\)"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 4, tiny)
+    heavy = replace(cat["glass_beads"], density_kg_m3=3000.0)
+    with pytest.raises(GmvhError, match=r"\(material density_kg_m3\)"):
+        other = Catalog(cat.path, cat.text, {"glass_beads": heavy})
+        simulate_dataset(tmp_path, other, ["glass_beads"], 1, 3, tiny)
+    assert not (tmp_path / "glass_beads" / "c001").exists()  # refused before simulating
+    assert meta.is_file()
