@@ -46,8 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--convergence-beds",
         type=int,
         default=3,
-        help="beds of each material for the accuracy check against a converged reference "
-        "(0: skip)",
+        help="beds of each material for the accuracy check against a converged reference (0: skip)",
     )
     p.add_argument("--all-cores", action="store_true", help="do not pin to one core")
 
