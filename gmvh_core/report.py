@@ -235,7 +235,11 @@ PUBLISHED_FILES = (
     ("run/config.json", "config.json"),
     ("run/provenance.json", "provenance.json"),
 )
-PUBLISHED_GLOBS = (("run/figures", "*.png", "figures"), ("export", "*.png", "export"))
+PUBLISHED_GLOBS = (
+    ("run/figures", "*.png", "figures"),
+    ("export", "*.png", "export"),
+    ("export", "report.md", "export"),
+)
 
 
 def publish_study(out: Path, dest: Path) -> Path:
@@ -256,8 +260,6 @@ def publish_study(out: Path, dest: Path) -> Path:
             pairs += [
                 (f"{folder}/{p.name}", f"{to}/{p.name}") for p in (out / folder).glob(pattern)
             ]
-        if (out / "export" / "report.md").is_file():
-            pairs.append(("export/report.md", "export/report.md"))
         for src, to in sorted(pairs, key=lambda p: p[1]):
             if not (out / src).is_file():
                 missing.append(src)

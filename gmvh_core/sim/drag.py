@@ -154,11 +154,10 @@ class _World:
 
 
 def build_world(
-    bed: Bed, material: Material, cfg: SimConfig, start_x: float
+    bed: Bed, material: Material, cfg: SimConfig, start_x: float, iterations: int
 ) -> tuple[_World, float, float]:
     """A fresh space from the settled bed, with the probe inserted at `start_x` (tip depth H)."""
     n = len(bed.radius)
-    iterations = cfg.step(bool(bed.is_disk.all()))[1]
     space = new_space(float(np.median(bed.radius)), float(bed.radius.max()), n, iterations)
     add_box(space, bed.length_mm, bed_height_mm(cfg), material)
     bodies = []
@@ -259,10 +258,11 @@ def probe_speed(t_rep: float, cfg: SimConfig) -> float:
 def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> DragResult:
     """Insert the probe at `start_x`, relax, then drag it over the video's frames."""
     t0 = time.perf_counter()
-    world, tip, surface = build_world(bed, material, cfg, start_x)
+    step_dt, iterations = cfg.step(bool(bed.is_disk.all()))
+    world, tip, surface = build_world(bed, material, cfg, start_x, iterations)
     space, probe = world.space, world.probe
     frame_sim = 1.0 / cfg.fps / cfg.time_scale
-    spf = max(1, round(frame_sim / cfg.step(bool(bed.is_disk.all()))[0]))
+    spf = max(1, round(frame_sim / step_dt))
     dt = frame_sim / spf
     for _ in range(int(cfg.insert_settle_s / dt)):
         space.step(dt)
