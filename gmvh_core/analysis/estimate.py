@@ -19,7 +19,7 @@ import logging
 import math
 import re
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -140,14 +140,16 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
 
 
 def track_config_of(run_cfg: Any, split_keys: list[str]) -> Any:
-    """The tracking config of the run's training tracks (so the input shape matches)."""
+    """The tracking config of the run's training tracks (so the input shape matches), less
+    their entry edge: stored tracks record the edge of their own clip, and the clip estimated
+    here has its own (its meta.json, or `--entry-edge` for a raw video)."""
     from gmvh_core.tracking.config import TrackConfig
 
     for key in split_keys:
         mat, cid = key.split("/", 1)
         path = tracks_path(run_cfg.tracks, mat, cid)
         if path.is_file():
-            return TrackConfig.from_json(TrackResult.load(path).config)
+            return replace(TrackConfig.from_json(TrackResult.load(path).config), entry_edge=None)
     raise GmvhError(run_cfg.tracks, "no training tracks to take the tracking config from")
 
 
@@ -250,6 +252,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         force = clip_force(clip, cfg, curve)
         phase = phase_note(clip, cfg, ingested)
     run.check_input(x, cfg.video)
+    view = view_report(clip, result, training_view(run), cfg.roi is not None)
     z = cal.normalize(run.encode(x)[0].astype(float))
     est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force)
     rep = report(est, cal, z, clip, ingested, force)
@@ -260,9 +263,66 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,
         tracking_failed=failed, ood_latent=est.ood, ood_score=score,
-        ood=bool(score["flag"] or failed),
+        ood=bool(score["flag"] or failed), view=view,
     )  # fmt: skip
     return rep
+
+
+VIEW_TOLERANCE = 0.1  # ROI corners may differ by this fraction of the frame and match
+
+
+def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
+    """The commonest view (frame size, ROI, entry edge) of the run's training clips: the first
+    `limit` of them, read from their meta.json; None when none can be read."""
+    import json
+    from collections import Counter
+
+    seen: Counter[str] = Counter()
+    views: dict[str, dict[str, Any]] = {}
+    for key in run.split.train[:limit]:
+        path = Path(run.cfg.data) / key / META_NAME
+        try:
+            m = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
+             "entry_edge": m.get("entry_edge")}  # fmt: skip
+        k = json.dumps(v, sort_keys=True)
+        seen[k] += 1
+        views[k] = v
+    if not seen:
+        return None
+    k, n = seen.most_common(1)[0]
+    return {**views[k], "clips": n, "of": sum(seen.values())}
+
+
+def view_report(
+    clip: Clip, result: TrackResult, train: dict[str, Any] | None, roi_given: bool
+) -> dict[str, Any]:
+    """The view this estimate tracked (ROI, entry edge, frame) beside the training clips'; a
+    note when they differ. A view unlike training (another ROI or entry edge) moves the latent
+    and the motion statistics by itself, so the OOD score then measures the view too."""
+    m = clip.meta
+    edge = result.config.get("entry_edge") or m.entry_edge
+    roi = [int(v) for v in result.roi]
+    source = "--roi" if roi_given else "the clip's meta.json" if m.roi_px is not None else (
+        f"default: the {edge} half of the frame")  # fmt: skip
+    view: dict[str, Any] = {"frame": [m.width, m.height], "roi_px": roi, "entry_edge": edge,
+                            "roi_source": source, "training": train, "note": None}  # fmt: skip
+    if train is None or train["roi_px"] is None:
+        return view
+    tw, th = train["frame"]
+    rel = np.array(roi, float) / [m.width, m.height, m.width, m.height]
+    trel = np.array(train["roi_px"], float) / [tw, th, tw, th]
+    if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE:
+        t_roi = ",".join(str(int(v)) for v in train["roi_px"])
+        view["note"] = (
+            f"this view (ROI {','.join(map(str, roi))} of {m.width}x{m.height}, {source}; entry "
+            f"edge {edge}) is unlike the run's training clips' (ROI {t_roi} of {tw}x{th}, entry "
+            f"edge {train['entry_edge']}): the latent and the OOD score then see the view as "
+            f"well as the material; pass --roi and --entry-edge to match"
+        )
+    return view
 
 
 def report(
@@ -311,6 +371,9 @@ def format_report(d: dict[str, Any]) -> str:
         held = ", ".join(f"{n} ({dist:.2f}, {kind})" for n, dist, kind in d["nearest_heldout"])
         lines.append(f"nearest held-out materials (NOT calibrated on, labels for checking): {held}")
     lines.append(_ood_line(d))
+    view = d.get("view") or {}
+    if view.get("note"):
+        lines.append(f"note: {view['note']}")
     return "\n".join(lines)
 
 

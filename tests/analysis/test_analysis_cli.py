@@ -119,6 +119,14 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "density (force): not available" in out
     assert "phase: 0.00..0.97 s from the whole video" in out
     assert "video alone" in out and "nearest seen materials" in out
+    assert "unlike the run's training clips" not in out  # the training clips' ROI and edge
+    # the default view (bottom half, entry edge bottom) is not the training view: said so
+    assert main(args[:4] + ["--bootstrap", "30", "--json"]) == 0
+    view = json.loads(capsys.readouterr().out)["view"]
+    assert view["entry_edge"] == "bottom" and view["roi_source"].startswith("default")
+    train = view["training"]
+    assert train["entry_edge"] == "right" and train["roi_px"] == [33, 8, 67, 67]
+    assert "pass --roi and --entry-edge to match" in view["note"]
     assert main([*args, "--material", "Wet sand!", "--phase-start-s", "0.02", "--phase-end-s",
                  "0.95", "--json"]) == 0  # fmt: skip
     rep = json.loads(capsys.readouterr().out)
