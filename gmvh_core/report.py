@@ -149,6 +149,15 @@ def timing_section(state: dict[str, Any]) -> list[str]:
             f"| {name} | {s.get('seconds_total')} | {s.get('seconds_last')} | {s.get('runs')} | "
             f"{s.get('interrupted_runs', 0)} | `{s.get('commit', 'n/a')}` |"
         )
+    side = state.get("side_by_side")
+    if side:
+        lines += [
+            "",
+            "These branches ran side by side, each in its own process sharing the cores (their "
+            "seconds overlap in wall time): "
+            + "; ".join(" -> ".join(b) for b in side)
+            + " (their output: `logs/<stage>.log`).",
+        ]
     return lines + [""]
 
 

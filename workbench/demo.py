@@ -7,12 +7,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import json
 import logging
 import os
+import subprocess
+import sys
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -185,8 +190,13 @@ def run_demo(args: argparse.Namespace) -> int:
     out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     state = _load_state(out, cfg)
-    for name, commands in stages(cfg, out):
-        _run_stage(state, out, name, _each(gmvh, commands))
+    plan = stages(cfg, out)
+    side = SIDE_BY_SIDE if cfg.workers >= 2 else ()
+    for name, commands in plan:
+        if name not in {n for branch in side for n in branch}:
+            _run_stage(state, out, name, _each(gmvh, commands))
+    if side:
+        _run_side_by_side(state, out, dict(plan), side, cfg.workers)
     _run_stage(state, out, "estimate", lambda: _estimate_all(gmvh, cfg, out))
     headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
     export = out / "export"
@@ -212,6 +222,62 @@ def run_demo(args: argparse.Namespace) -> int:
         code = gmvh(["workbench", str(out / "run")])
         return 0 if code in (0, 130) else code  # 130: the user pressed Ctrl-C
     return 0
+
+
+# After training, evaluate (the baselines and the latent sweep) and embed -> analyze (controls,
+# seeds, leave-one-material-out) read only the run and each other's nothing: with 2 or more
+# workers they run side by side, each in its own process with an equal share of the torch
+# threads (two one-thread trainings use two cores better than one two-thread training).
+SIDE_BY_SIDE: tuple[tuple[str, ...], ...] = (("evaluate",), ("embed", "analyze"))
+_STATE_LOCK = threading.Lock()
+
+
+def _run_side_by_side(
+    state: dict[str, Any],
+    out: Path,
+    plan: dict[str, list[list[str]]],
+    branches: tuple[tuple[str, ...], ...],
+    workers: int,
+) -> None:
+    """Each branch's stages in order, the branches at once; each stage's command in a child
+    process (`python -m workbench.cli`) logging to OUT/logs/<stage>.log."""
+    threads = max(1, workers // len(branches))
+    with _STATE_LOCK:
+        state["side_by_side"] = [list(b) for b in branches]
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+
+    def branch(names: tuple[str, ...]) -> None:
+        for name in names:
+            commands = plan.get(name, [])
+            _run_stage(state, out, name, functools.partial(_child, name, commands, logs, threads))
+
+    log.info("side by side (%d torch threads each): %s; logs in %s", threads,
+             " | ".join(" -> ".join(b) for b in branches), logs)  # fmt: skip
+    with ThreadPoolExecutor(max_workers=len(branches)) as pool:
+        futures = [pool.submit(branch, b) for b in branches]
+        errors = [f.exception() for f in futures]
+    for err in errors:
+        if err is not None:
+            raise err
+
+
+def _child(name: str, commands: list[list[str]], logs: Path, threads: int) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    path = logs / f"{name}.log"
+    with open(path, "a", encoding="utf-8") as f:
+        for argv in commands:
+            log.info("$ gmvh %s  (log: %s)", " ".join(argv), path)
+            f.write(f"$ gmvh {' '.join(argv)}\n")
+            f.flush()
+            cmd = [sys.executable, "-m", "workbench.cli", *argv]
+            code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+            if code != 0:
+                last = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+                why = last[-1] if last else "no output"
+                raise GmvhError(
+                    path, f"stage command failed (exit {code}): gmvh {' '.join(argv)}: {why}"
+                )
 
 
 def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callable[[], None]:
@@ -268,7 +334,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
 def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any]) -> None:
     commit = git_commit()  # of the code this stage runs (it is imported now)
     t0 = time.perf_counter()
-    entry = state["stages"].setdefault(name, {"seconds_total": 0.0, "runs": 0})
+    with _STATE_LOCK:
+        entry = state["stages"].setdefault(name, {"seconds_total": 0.0, "runs": 0})
     try:
         fn()
     except BaseException:  # Ctrl-C or a failed command: its time is work done too
@@ -279,5 +346,6 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
         entry["seconds_last"] = round(time.perf_counter() - t0, 1)
         entry["commit"] = commit
     finally:
-        entry["seconds_total"] = round(entry["seconds_total"] + time.perf_counter() - t0, 1)
-        atomic_write_json(out / "pipeline.json", state)
+        with _STATE_LOCK:
+            entry["seconds_total"] = round(entry["seconds_total"] + time.perf_counter() - t0, 1)
+            atomic_write_json(out / "pipeline.json", state)

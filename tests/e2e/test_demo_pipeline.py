@@ -87,8 +87,26 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
     assert rrd.is_file() and rrd.stat().st_size > 10_000
     report = (demo_out / "REPORT.md").read_text()
     assert "paper" in report.lower() and "| stage |" in report
-    stages = json.loads((demo_out / "pipeline.json").read_text())["stages"]
+    state = json.loads((demo_out / "pipeline.json").read_text())
+    stages = state["stages"]
     assert {"simulate", "track", "train", "evaluate", "embed", "analyze", "estimate"} <= set(stages)
+    # 2 workers: evaluate ran beside embed -> analyze, each stage logging to its own file
+    assert state["side_by_side"] == [["evaluate"], ["embed", "analyze"]]
+    for name in ("evaluate", "embed", "analyze"):
+        assert f"$ gmvh {name} " in (demo_out / "logs" / f"{name}.log").read_text()
+        assert stages[name]["runs"] >= 1 and stages[name]["seconds_last"] > 0
+    assert "ran side by side" in report
+
+
+def test_side_by_side_stage_failure_names_its_log(tmp_path: Path) -> None:
+    from gmvh_core.errors import GmvhError
+    from workbench.demo import _child
+
+    with pytest.raises(GmvhError) as err:
+        _child("evaluate", [["evaluate", str(tmp_path / "no_run")]], tmp_path, 1)
+    msg = str(err.value)
+    assert "evaluate.log" in msg and "stage command failed (exit 2)" in msg
+    assert "no_run" in msg and "\n" not in msg
 
 
 def test_rerun_resumes_without_redoing(demo_out: Path) -> None:
