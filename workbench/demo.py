@@ -225,9 +225,9 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 # After training, evaluate (the baselines and the latent sweep) and embed -> analyze (controls,
-# seeds, leave-one-material-out) read only the run and each other's nothing: with 2 or more
-# workers they run side by side, each in its own process with an equal share of the torch
-# threads (two one-thread trainings use two cores better than one two-thread training).
+# seeds, leave-one-material-out) read the trained run and none of each other's output: with 2
+# or more workers they run side by side, each in its own process with an equal share of the
+# torch threads, so that the two do not oversubscribe the cores.
 SIDE_BY_SIDE: tuple[tuple[str, ...], ...] = (("evaluate",), ("embed", "analyze"))
 _STATE_LOCK = threading.Lock()
 
