@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -16,6 +17,7 @@ from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.parallel import map_tasks
+from gmvh_core.provenance import git_commit, package_versions
 from gmvh_core.recording import (
     META_NAME,
     ClipMeta,
@@ -129,8 +131,16 @@ def _meta(
             "bonds_end": drag.bonds_end,
             "force_convention": FORCE_CONVENTION,
             "sim_config": cfg.to_dict(),
+            "provenance": clip_provenance(),
         },
     )
+
+
+@functools.cache
+def clip_provenance() -> dict[str, Any]:
+    """What made a clip: the gmvh commit and package versions (once per worker process), so a
+    data set simulated over several runs shows which code made each clip."""
+    return {"git_commit": git_commit(), "packages": package_versions()}
 
 
 @dataclass(frozen=True)

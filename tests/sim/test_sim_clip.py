@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 
 from gmvh_core.catalog import Catalog, load_catalog
 from gmvh_core.errors import GmvhError
+from gmvh_core.provenance import git_commit
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.sim import PRESETS, derive_seed, simulate_clip, simulate_dataset
 from gmvh_core.sim import render as render_mod
@@ -35,6 +37,9 @@ def test_round_trip_through_the_loader(tiny_data: Path) -> None:
         assert m.px_per_m == pytest.approx(4000)
         assert m.material_params == load_catalog()[m.material].to_dict()
         assert m.extra["n_grains"] > 0 and "timings_s" in m.extra
+        made_by = m.extra["provenance"]  # which code made this clip
+        assert made_by["git_commit"] == git_commit()
+        assert made_by["packages"]["pymunk"] == importlib.metadata.version("pymunk")
         x, y, w, h = m.roi_px or [0, 0, 0, 0]
         assert (
             100 <= w <= 130
