@@ -22,6 +22,7 @@ MODEL_NAMES = {
     "if": "IF (one frame -> force)",
     "vf": "VF (raw video -> force)",
     "points": "tracked points -> force",
+    "material_mean": "label oracle: the material's mean training curve",
 }
 
 
@@ -60,7 +61,17 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
             "ms/case | paper test | paper unseen | paper test / IF | paper unseen / IF |",
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for model in ("if", "vf", "points"):
+        for model in ("if", "vf", "points", "material_mean"):
+            if model not in row:  # studies evaluated before the label oracle existed
+                continue
+            if model == "material_mean":
+                s = row[model]
+                lines.append(
+                    f"| {MODEL_NAMES[model]} | {_fmt(s.get('test_mse'))} | n/a"
+                    f" | {_fmt(s.get('test_ratio_to_if'), 3)} | n/a | 0 | 0"
+                    " | n/a | n/a | n/a | n/a |"
+                )
+                continue
             s, p = row[model], pm[model.upper() if model != "points" else "points"]
             ref = pm["IF"]
             lines.append(

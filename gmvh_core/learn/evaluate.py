@@ -135,6 +135,30 @@ def mean_curve(main: TrainedRun, norm: str) -> dict[str, Any]:
     return res
 
 
+def material_mean(main: TrainedRun, norm: str) -> dict[str, Any]:
+    """A label oracle for the seen test clips: predict each clip's material's mean training
+    curve. A model that only recognizes the material reaches this; below it, a model predicts
+    the clip's own curve. Unseen materials have no training curves: None there."""
+    train = main.split.train
+    scale = ForceNorm.fit(norm, _phase_forces(main, train))
+    y = scale.normalize(_phase_forces(main, train))
+    mats = np.array([k.split("/", 1)[0] for k in train])
+    means = {m: y[mats == m].mean(axis=0) for m in set(mats.tolist())}
+    keys = main.split.test
+    test = None
+    if keys:
+        pred = np.stack([means[k.split("/", 1)[0]] for k in keys])
+        test = float(((scale.normalize(_phase_forces(main, keys)) - pred) ** 2).mean())
+    return {
+        "model": "material_mean",
+        "force_norm": norm,
+        "train_minutes": 0.0,
+        "ms_per_case": 0.0,
+        "test_mse": test,
+        "unseen_mse": None,
+    }
+
+
 def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
     """norm -> model -> scores, for IF, VF and tracked points on the main run's split."""
     norms = [main.cfg.force_norm]
@@ -150,6 +174,7 @@ def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
                 run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
         row["mean_curve"] = mean_curve(main, norm)
+        row["material_mean"] = material_mean(main, norm)
         for part in ("test", "unseen"):
             ref = row["if"][f"{part}_mse"]
             for model in row:

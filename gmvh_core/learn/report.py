@@ -151,8 +151,11 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
         lines += [
             "",
             "`mean_curve` predicts the mean training curve for every clip: the floor a "
-            "model must beat. MSEs compare within one force scaling, not across: per-clip "
-            "scaling removes the force level (mostly density), data-set scaling keeps it. "
+            "model must beat. `material_mean` predicts the mean training curve of the clip's "
+            "own material (it is given the label): what recognizing the material alone reaches "
+            "on seen clips (undefined on unseen ones). MSEs compare within one force "
+            "scaling, not across: per-clip scaling removes the force level (mostly "
+            "density), data-set scaling keeps it. "
             "ms/case times the model alone on one clip already in memory (no video decoding, "
             "no tracking); train min is this machine's wall time.",
         ]

@@ -32,8 +32,11 @@ def test_evaluate_writes_everything_and_reuses_ablations(tiny: Tiny, tmp_path: P
     assert main["ms_per_case"] > 0
     assert set(m["comparison"]) == {"clip", "dataset"}
     for row in m["comparison"].values():
-        assert set(row) == {"if", "vf", "points", "mean_curve"}
+        assert set(row) == {"if", "vf", "points", "mean_curve", "material_mean"}
         assert row["mean_curve"]["test_mse"] > 0
+        # knowing each clip's material can only help the mean-curve floor on seen clips
+        assert 0 < row["material_mean"]["test_mse"] <= row["mean_curve"]["test_mse"]
+        assert row["material_mean"]["unseen_mse"] is None
         assert row["if"]["test_ratio_to_if"] == 1.0
         trained = [row[k] for k in ("if", "vf", "points")]
         assert all(math.isfinite(s["unseen_mse"]) and s["train_minutes"] > 0 for s in trained)
