@@ -115,48 +115,46 @@ def _phase_forces(run: TrainedRun, keys: list[str]) -> np.ndarray:
     return np.stack([ds.clip(k).phase_force(run.cfg.force_samples) for k in keys])
 
 
-def mean_curve(main: TrainedRun, norm: str) -> dict[str, Any]:
-    """The floor any model must beat: predict the mean training curve for every clip."""
-    scale = ForceNorm.fit(norm, _phase_forces(main, main.split.train))
-    mean = scale.normalize(_phase_forces(main, main.split.train)).mean(axis=0)
-    res: dict[str, Any] = {
-        "model": "mean_curve",
-        "force_norm": norm,
-        "train_minutes": 0.0,
-        "ms_per_case": 0.0,
+def held_out_forces(main: TrainedRun) -> dict[str, np.ndarray | None]:
+    """The raw phase force curves of the main run's test and unseen clips (None for an empty
+    part), loaded once for the floors below."""
+    return {
+        part: _phase_forces(main, keys) if (keys := getattr(main.split, part)) else None
+        for part in ("test", "unseen")
     }
-    for part in ("test", "unseen"):
-        keys = getattr(main.split, part)
-        res[f"{part}_mse"] = (
-            float(((scale.normalize(_phase_forces(main, keys)) - mean) ** 2).mean())
-            if keys
-            else None
-        )
-    return res
 
 
-def material_mean(main: TrainedRun, norm: str) -> dict[str, Any]:
+def _floor(name: str, norm: str, test: float | None, unseen: float | None) -> dict[str, Any]:
+    return {"model": name, "force_norm": norm, "train_minutes": 0.0, "ms_per_case": 0.0,
+            "test_mse": test, "unseen_mse": unseen}  # fmt: skip
+
+
+def mean_curve(train: np.ndarray, held: dict[str, np.ndarray | None], norm: str) -> dict[str, Any]:
+    """The floor any model must beat: predict the mean training curve for every clip."""
+    scale = ForceNorm.fit(norm, train)
+    mean = scale.normalize(train).mean(axis=0)
+    mse = {
+        part: None if y is None else float(((scale.normalize(y) - mean) ** 2).mean())
+        for part, y in held.items()
+    }
+    return _floor("mean_curve", norm, mse["test"], mse["unseen"])
+
+
+def material_mean(
+    main: TrainedRun, train: np.ndarray, test: np.ndarray | None, norm: str
+) -> dict[str, Any]:
     """A label oracle for the seen test clips: predict each clip's material's mean training
     curve. A model that only recognizes the material reaches this; below it, a model predicts
     the clip's own curve. Unseen materials have no training curves: None there."""
-    train = main.split.train
-    scale = ForceNorm.fit(norm, _phase_forces(main, train))
-    y = scale.normalize(_phase_forces(main, train))
-    mats = np.array([k.split("/", 1)[0] for k in train])
+    scale = ForceNorm.fit(norm, train)
+    y = scale.normalize(train)
+    mats = np.array([k.split("/", 1)[0] for k in main.split.train])
     means = {m: y[mats == m].mean(axis=0) for m in set(mats.tolist())}
-    keys = main.split.test
-    test = None
-    if keys:
-        pred = np.stack([means[k.split("/", 1)[0]] for k in keys])
-        test = float(((scale.normalize(_phase_forces(main, keys)) - pred) ** 2).mean())
-    return {
-        "model": "material_mean",
-        "force_norm": norm,
-        "train_minutes": 0.0,
-        "ms_per_case": 0.0,
-        "test_mse": test,
-        "unseen_mse": None,
-    }
+    mse = None
+    if test is not None:
+        pred = np.stack([means[k.split("/", 1)[0]] for k in main.split.test])
+        mse = float(((scale.normalize(test) - pred) ** 2).mean())
+    return _floor("material_mean", norm, mse, None)
 
 
 def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
@@ -165,6 +163,7 @@ def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
     if both_norms:
         norms += [n for n in ("clip", "dataset") if n != main.cfg.force_norm]
     table: dict[str, dict[str, Any]] = {}
+    train, held = _phase_forces(main, main.split.train), held_out_forces(main)
     for norm in norms:
         row: dict[str, Any] = {}
         for model in ("if", "vf", "points"):
@@ -173,8 +172,8 @@ def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
             else:
                 run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
-        row["mean_curve"] = mean_curve(main, norm)
-        row["material_mean"] = material_mean(main, norm)
+        row["mean_curve"] = mean_curve(train, held, norm)
+        row["material_mean"] = material_mean(main, train, held["test"], norm)
         for part in ("test", "unseen"):
             ref = row["if"][f"{part}_mse"]
             for model in row:
