@@ -61,17 +61,7 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
             "ms/case | paper test | paper unseen | paper test / IF | paper unseen / IF |",
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for model in ("if", "vf", "points", "material_mean"):
-            if model not in row:  # studies evaluated before the label oracle existed
-                continue
-            if model == "material_mean":
-                s = row[model]
-                lines.append(
-                    f"| {MODEL_NAMES[model]} | {_fmt(s.get('test_mse'))} | n/a"
-                    f" | {_fmt(s.get('test_ratio_to_if'), 3)} | n/a | 0 | 0"
-                    " | n/a | n/a | n/a | n/a |"
-                )
-                continue
+        for model in ("if", "vf", "points"):
             s, p = row[model], pm[model.upper() if model != "points" else "points"]
             ref = pm["IF"]
             lines.append(
@@ -80,6 +70,13 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
                 f" | {_fmt(s.get('train_minutes'), 2)} | {_fmt(s.get('ms_per_case'), 2)}"
                 f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
                 f" | {p['unseen'] / ref['unseen']:.3f} |"
+            )
+        oracle = row.get("material_mean")  # absent in studies evaluated before it existed
+        if oracle:
+            lines.append(
+                f"| {MODEL_NAMES['material_mean']} | {_fmt(oracle.get('test_mse'))} | n/a"
+                f" | {_fmt(oracle.get('test_ratio_to_if'), 3)} | n/a | 0 | 0"
+                " | n/a | n/a | n/a | n/a |"
             )
         lines.append("")
     return lines

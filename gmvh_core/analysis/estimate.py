@@ -277,23 +277,21 @@ def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
     import json
     from collections import Counter
 
-    seen: Counter[str] = Counter()
-    views: dict[str, dict[str, Any]] = {}
+    from gmvh_core.io import read_json
+
+    seen: Counter[str] = Counter()  # each view as its JSON text
     for key in run.split.train[:limit]:
-        path = Path(run.cfg.data) / key / META_NAME
         try:
-            m = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            m = read_json(Path(run.cfg.data) / key / META_NAME)
+        except (GmvhError, OSError):
             continue
         v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
              "entry_edge": m.get("entry_edge")}  # fmt: skip
-        k = json.dumps(v, sort_keys=True)
-        seen[k] += 1
-        views[k] = v
+        seen[json.dumps(v, sort_keys=True)] += 1
     if not seen:
         return None
     k, n = seen.most_common(1)[0]
-    return {**views[k], "clips": n, "of": sum(seen.values())}
+    return {**json.loads(k), "clips": n, "of": sum(seen.values())}
 
 
 def view_report(
