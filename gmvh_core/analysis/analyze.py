@@ -34,6 +34,8 @@ METRICS = (
     "unseen_density_video_rho",
     "unseen_density_force_rho",
     "unseen_density_force_size_rho",
+    "unseen_density_force_tracks_rho",
+    "unseen_density_force_auto_rho",
     "unseen_force_level_rho",
     "all_size_rho",
     "ood_rate_unseen",
@@ -172,7 +174,8 @@ def density_only_report(
 
     cal = calibrate(emb, known, cfg)
     z = cal.normalize(emb.raw.astype(float))
-    fd = force_density(emb, cal, predict(cal, "size", z), z)
+    form = cal.force_law.form if cal.force_law else None  # the form `gmvh estimate` uses
+    fd = force_density(emb, cal, predict(cal, "size", z), z, form)
     return density_only_groups_report(z, fd, emb.materials, known, groups)
 
 
@@ -189,7 +192,8 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
     names = sorted(set(ext.materials))
     dataset = load_dataset(data)
     groups = density_only_groups(material_params(dataset))
-    fd = force_density(ext, cal, predict(cal, "size", z), z)
+    form = cal.force_law.form if cal.force_law else None  # the form `gmvh estimate` uses
+    fd = force_density(ext, cal, predict(cal, "size", z), z, form)
     failed = np.asarray(ext.alive) < float(cal.config.get("min_alive", 0.1))
     summary = ood_summary(cal, z, ext.force_feats, failed, mats, names, ext.motion_feats)
     out = {"data": str(data), **summary}

@@ -2,8 +2,9 @@
 
 Each bootstrap draw (a) resamples the seen calibration materials with replacement (all clips
 of a drawn material come along) and refits the regressions and the force law, and (b) adds a
-draw of the clip's latent noise, N(0, pooled within-material covariance), to the clip's latent:
-one clip is one noisy sample of where its material sits.
+draw of the clip's latent noise, N(0, pooled within-material covariance), to the clip's latent
+(and likewise to its tracks' principal components, for the force law's tracks form): one clip
+is one noisy sample of where its material sits.
 """
 
 from __future__ import annotations
@@ -20,13 +21,13 @@ from gmvh_core.analysis.calibrate import (
     Calibration,
     CalibrationConfig,
     ForceLaw,
-    G,
     fit_force_law,
     fit_property,
+    law_log_density,
     predict,
 )
 from gmvh_core.analysis.ood import knn_distance
-from gmvh_core.analysis.stats import ridge_predict
+from gmvh_core.analysis.stats import pooled_within_cov
 
 
 @dataclass
@@ -54,6 +55,7 @@ class PropertyEstimate:
     extra: dict[str, Any] = field(default_factory=dict)  # mm / kg m^-3 conversions
     nearest_heldout: list[tuple[str, float, str]] = field(default_factory=list)  # embedded
     # materials the calibration did not use (unseen/external): (material, distance, kind)
+    density_force_form: str | None = None  # the force law's form used (calibrate.ForceLaw)
 
 
 def _interval(value: float, draws: np.ndarray, known: dict[str, float], unit: str) -> Interval:
@@ -84,7 +86,8 @@ def _refit(cal: Calibration, rng: np.random.Generator) -> tuple[Calibration, np.
     boot.density_weights = None if dw is None else dw.tolist()
     if cal.ref_forces is not None:
         arrs = [np.asarray(cal.ref_forces[k])[idx] for k in FORCE_KEYS]
-        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z, cfg.ridge)
+        pcs = None if cal.ref_track_pcs is None else np.asarray(cal.ref_track_pcs)[idx]
+        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z, cfg.ridge, pcs)
         if law is not None and cal.force_law is not None:
             law.form = cal.force_law.form
         boot.force_law = law or cal.force_law
@@ -98,17 +101,21 @@ def density_from_force(
     size_mm: float,
     z: np.ndarray | None = None,
     form: str | None = None,
+    pcs: np.ndarray | None = None,
 ) -> float:
-    """log rho = log(F / (g H^2)) - (ridge(z) in the latent form, log c + beta log d in the
-    size form); `form` overrides the law's own."""
-    if not (force_n > 0 and depth_m > 0):
-        return math.nan
-    level = math.log(force_n / (G * depth_m**2))
-    if (form or law.form) == "latent" and law.latent_weights is not None and z is not None:
-        return level - float(ridge_predict(np.asarray(law.latent_weights), z[None])[0])
-    if not size_mm > 0:
-        return math.nan
-    return level - law.log_c - law.beta * math.log(size_mm)
+    """log rho = log(F / (g H^2)) minus the law's per-unit-density level: ridge(z) in the latent
+    form, ridge(pcs) in the tracks form, log c + beta log d in the size form; `form` overrides
+    the law's own."""
+    log_size = np.array([math.log(size_mm) if size_mm > 0 else math.nan])
+    return float(law_log_density(law, form or law.form, np.array([force_n]), np.array([depth_m]),
+                                 log_size, None if z is None else np.asarray(z)[None],
+                                 None if pcs is None else np.asarray(pcs)[None])[0])  # fmt: skip
+
+
+def law_form(law: ForceLaw, pcs: np.ndarray | None) -> str:
+    """The law's form, or "latent" for the tracks form when the clip's components are unknown
+    (a caller without the run's tracks basis); reports say which form was used."""
+    return "latent" if law.form == "tracks" and pcs is None else law.form
 
 
 def _size_mm(cal: Calibration, size_value: float) -> float:
@@ -116,22 +123,35 @@ def _size_mm(cal: Calibration, size_value: float) -> float:
 
 
 def bootstrap_draws(
-    cal: Calibration, z: np.ndarray, n: int, seed: int, force: tuple[float, float] | None
+    cal: Calibration,
+    z: np.ndarray,
+    n: int,
+    seed: int,
+    force: tuple[float, float] | None,
+    pcs: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draws [n, 3] of (size, density from video, density from force) for a clip latent z [l].
 
-    `force` is (mean force N, depth m) of the clip, or None.
+    `force` is (mean force N, depth m) of the clip, or None; `pcs` [P] its tracks' principal
+    components (trackpca.py), or None.
     """
     rng = np.random.default_rng(seed)
     cov = np.asarray(cal.within_cov)
+    pcov = None
+    if pcs is not None and cal.ref_track_pcs is not None:
+        pcov = pooled_within_cov(np.asarray(cal.ref_track_pcs), cal.ref_materials)
     out = np.full((n, 3), math.nan)
     for b in tqdm(range(n), desc="bootstrap", unit="draw", disable=n < 200, leave=False):
         boot, _ = _refit(cal, rng)
         zb = z + rng.multivariate_normal(np.zeros(len(z)), cov)
+        pb = None if pcov is None or pcs is None else pcs + rng.multivariate_normal(
+            np.zeros(len(pcs)), pcov)  # fmt: skip
         out[b, 0] = predict(boot, "size", zb[None])[0]
         out[b, 1] = predict(boot, "density", zb[None])[0]
         if force is not None and boot.force_law is not None:
-            out[b, 2] = density_from_force(boot.force_law, *force, _size_mm(cal, out[b, 0]), zb)
+            size_mm = _size_mm(cal, out[b, 0])
+            form = law_form(boot.force_law, pb)
+            out[b, 2] = density_from_force(boot.force_law, *force, size_mm, zb, form, pb)
     return out
 
 
@@ -156,9 +176,11 @@ def estimate_latent(
     n_bootstrap: int = 200,
     seed: int = 0,
     force: tuple[float, float] | None = None,
+    pcs: np.ndarray | None = None,
 ) -> PropertyEstimate:
-    """Estimate properties of one clip from its normalized latent z [l] (and force, depth)."""
-    draws = bootstrap_draws(cal, z, n_bootstrap, seed, force)
+    """Estimate properties of one clip from its normalized latent z [l] (and force, depth; and
+    its tracks' principal components `pcs` [P] for the force law's tracks form)."""
+    draws = bootstrap_draws(cal, z, n_bootstrap, seed, force, pcs)
     size_v = float(predict(cal, "size", z[None])[0])
     dens_v = float(predict(cal, "density", z[None])[0])
     size = (
@@ -171,9 +193,10 @@ def estimate_latent(
         if math.isnan(dens_v)
         else _interval(dens_v, draws[:, 1], cal.density_known, cal.density_kind)
     )
-    dforce = None
+    dforce, form = None, None
     if force is not None and cal.force_law is not None:
-        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z)
+        form = law_form(cal.force_law, pcs)
+        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z, form, pcs)
         if not math.isnan(df):
             known = {m: v for m, v in cal.density_known.items()}
             if cal.density_kind != "log_kg_m3" and cal.ref_forces is not None:
@@ -197,4 +220,5 @@ def estimate_latent(
         ood_threshold=cal.ood_threshold,
         ood=dist > cal.ood_threshold,
         extra=extra,
+        density_force_form=form,
     )

@@ -4,7 +4,8 @@ Everything here is fit ONLY on seen-material clips: a ridge regression from the 
 latent to the known size (log mm from the catalog, or the class ordinal 0/1/2 from class marks),
 the same for density (video alone; expected weak, see FINDINGS), the pooled within-material
 covariance (the latent noise of one clip), the OOD threshold and, when forces are known, the
-force law log(F / (g H^2)) = log c + log rho + beta log d.
+force law log(F / (g H^2)) = log c + log rho + beta log d (and its latent and tracks forms; the
+form `gmvh estimate` uses is the one with the smallest leave-one-seen-material-out error).
 """
 
 from __future__ import annotations
@@ -37,7 +38,10 @@ class CalibrationConfig:
     ood_alpha: float = 0.05  # false-alarm level of the calibrated OOD score (held-out seen)
     min_materials: int = 2  # fewest seen materials with a known value to fit a regression
     min_alive: float = 0.1  # a clip with fewer alive track entries is "tracking failed" (OOD)
-    force_form: str = "size"  # density from force: "size" (beta log d) or "latent" (ridge on z)
+    # density from force: "size" (beta log d), "latent" (ridge on z), "tracks" (ridge on the
+    # tracks' principal components, trackpca.py) or "auto": the form with the smallest
+    # leave-one-seen-material-out error of log density (ForceLaw.cv_rmse)
+    force_form: str = "auto"
 
 
 @dataclass
@@ -47,6 +51,9 @@ class ForceLaw:
     With `latent_weights`, the per-unit-density force is predicted from the clip's latent
     instead (log(F / (g H^2 rho)) = ridge(z)): the latent carries size, friction and shape,
     which change the force at equal density; density = measured / predicted-per-unit-density.
+    With `track_weights`, the same from the principal components of the clip's tracks.
+    `cv_rmse` holds each form's leave-one-seen-material-out RMSE of the held-out material's
+    mean log density; form "auto" resolves to the smallest when the calibration is built.
     """
 
     log_c: float  # log of the shape constant (F in N, H in m, rho in kg/m^3)
@@ -55,7 +62,11 @@ class ForceLaw:
     n_clips: int  # clips it was fit on
     latent_weights: list[float] | None = None  # ridge weights of log(F/(g H^2 rho)) on z
     latent_rmse: float | None = None  # residual of the latent fit (log units)
-    form: str = "size"  # which form `gmvh estimate` uses: "size" or "latent"
+    form: str = "size"  # which form `gmvh estimate` uses: "size", "latent" or "tracks"
+    track_weights: list[float] | None = None  # ridge weights of log(F/(g H^2 rho)) on the
+    # tracks' principal components
+    track_rmse: float | None = None  # residual of the tracks fit (log units)
+    cv_rmse: dict[str, float] | None = None  # form -> leave-one-seen-material-out RMSE
 
 
 @dataclass
@@ -81,6 +92,8 @@ class Calibration:
     ref_forces: dict[str, list[float]] | None = None  # ClipForces fields of the reference clips
     config: dict[str, Any] = field(default_factory=dict)  # the CalibrationConfig used
     ood_score: OodScore | None = None  # the calibrated OOD score (ood.py); None in old files
+    ref_track_pcs: list[list[float]] | None = None  # tracks' principal components of the
+    # seen-train clips [K, P] (trackpca.py), for the force law's tracks form
 
     def normalize(self, raw: np.ndarray) -> np.ndarray:
         return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
@@ -121,6 +134,9 @@ def fit_property(
     return ridge_fit(z[mask], y, cfg.ridge)
 
 
+FORCE_FORMS = ("size", "latent", "tracks")
+
+
 def fit_force_law(
     force_n: np.ndarray,
     depth_m: np.ndarray,
@@ -128,18 +144,94 @@ def fit_force_law(
     density: np.ndarray,
     z: np.ndarray | None = None,
     ridge: float = 1e-2,
+    pcs: np.ndarray | None = None,
 ) -> ForceLaw | None:
-    """Least squares of log(F / (g H^2 rho)) on log d over clips (arrays [K]); and on the
-    latents z [K, l] when given."""
+    """Least squares of log(F / (g H^2 rho)) on log d over clips (arrays [K]); and ridge fits
+    on the latents z [K, l] and on the tracks' principal components pcs [K, P] when given."""
     law = _fit_size_law(force_n, depth_m, size_mm, density)
-    if law is None or z is None:
+    if law is None:
         return law
     ok = (force_n > 0) & (depth_m > 0) & (density > 0)
     y = np.log(force_n[ok] / (G * depth_m[ok] ** 2 * density[ok]))
-    w = ridge_fit(z[ok], y, ridge)
-    law.latent_weights = w.tolist()
-    law.latent_rmse = float(np.sqrt(np.mean((y - ridge_predict(w, z[ok])) ** 2)))
+    for feats, name in ((z, "latent"), (pcs, "track")):
+        if feats is None:
+            continue
+        w = ridge_fit(feats[ok], y, ridge)
+        setattr(law, f"{name}_weights", w.tolist())
+        resid = y - ridge_predict(w, feats[ok])
+        setattr(law, f"{name}_rmse", float(np.sqrt(np.mean(resid**2))))
     return law
+
+
+def law_log_density(
+    law: ForceLaw,
+    form: str,
+    force_n: np.ndarray,
+    depth_m: np.ndarray,
+    log_size: np.ndarray | None = None,
+    z: np.ndarray | None = None,
+    pcs: np.ndarray | None = None,
+) -> np.ndarray:
+    """log density of clips [K] from their force and the law's `form` (NaN where it cannot)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        level = np.log(force_n / (G * depth_m**2))
+    level = np.where((force_n > 0) & (depth_m > 0), level, math.nan)
+    if form == "latent" and law.latent_weights is not None and z is not None:
+        return level - ridge_predict(np.asarray(law.latent_weights), z)
+    if form == "tracks" and law.track_weights is not None and pcs is not None:
+        return level - ridge_predict(np.asarray(law.track_weights), pcs)
+    if form == "size" and log_size is not None:
+        return level - law.log_c - law.beta * log_size
+    return np.full(len(level), math.nan)
+
+
+def cross_validate_law(
+    forces: ClipForces,
+    materials: list[str],
+    ridge: float,
+    log_size: np.ndarray | None,
+    z: np.ndarray | None,
+    pcs: np.ndarray | None,
+) -> dict[str, float]:
+    """Each form's leave-one-material-out RMSE of the held-out material's mean log density
+    (seen clips only; the size form uses the video size estimate `log_size` [K] of each clip,
+    as `gmvh estimate` does). Forms without their inputs are left out."""
+    mats = np.asarray(materials)
+    f, h, d, rho = (np.asarray(getattr(forces, k), dtype=float) for k in FORCE_KEYS)
+    names = sorted({m for m, r in zip(materials, rho, strict=True) if r > 0})
+    have = {"size": log_size, "latent": z, "tracks": pcs}
+    errs: dict[str, list[float]] = {k: [] for k, v in have.items() if v is not None}
+    if len(names) < 3:
+        return {}
+    for name in names:
+        out, held = mats != name, mats == name
+        law = fit_force_law(f[out], h[out], d[out], rho[out],
+                            None if z is None else z[out], ridge,
+                            None if pcs is None else pcs[out])  # fmt: skip
+        if law is None:
+            return {}
+        truth = math.log(float(np.mean(rho[held])))
+        for form in errs:
+            est = law_log_density(law, form, f[held], h[held],
+                                  None if log_size is None else log_size[held],
+                                  None if z is None else z[held],
+                                  None if pcs is None else pcs[held])  # fmt: skip
+            est = est[np.isfinite(est)]
+            if len(est):
+                errs[form].append(float(est.mean()) - truth)
+    full = {k: v for k, v in errs.items() if len(v) == len(names)}
+    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in full.items()}
+
+
+def choose_form(law: ForceLaw, wanted: str) -> str:
+    """The form `gmvh estimate` uses: `wanted`, or for "auto" the smallest cross-validated error."""
+    if wanted != "auto":
+        if wanted not in FORCE_FORMS:
+            known = ", ".join(("auto", *FORCE_FORMS))
+            raise GmvhError(None, f"unknown force form {wanted!r} (known: {known})")
+        return wanted
+    cv = {k: v for k, v in (law.cv_rmse or {}).items() if math.isfinite(v)}
+    return min(cv, key=lambda k: cv[k]) if cv else "size"
 
 
 def _fit_size_law(
@@ -179,13 +271,15 @@ def build_calibration(
     forces: ClipForces | None = None,
     force_feats: np.ndarray | None = None,
     motion_feats: np.ndarray | None = None,
+    track_pcs: np.ndarray | None = None,
 ) -> Calibration:
     """Fit the calibration on the seen clips (split train / val / test) of an embedding.
 
     `size` and `density` are (known values by material, kind); values of materials that are
     not seen are dropped here, so no unseen property ever enters the fit. `force_feats`
     [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score,
-    `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part.
+    `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part, `track_pcs`
+    [K, P] (trackpca.py) the force law's tracks form.
     """
     split_arr = np.asarray(splits)
     train = split_arr == "train"
@@ -205,15 +299,22 @@ def build_calibration(
     score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats)
     names, means = material_means(z, materials)
     split_of = {m: _material_split(m, materials, splits) for m in names}
+    size_w = fit_property(z[train], mats_train, size_known, cfg)
+    dens_w = fit_property(z[train], mats_train, dens_known, cfg)
+    pcs = None if track_pcs is None else np.asarray(track_pcs, dtype=float)[train]
     law, ref_forces = None, None
     if forces is not None:
         ref_forces = {k: np.asarray(getattr(forces, k))[train].tolist() for k in FORCE_KEYS}
         arrs = [np.asarray(ref_forces[k]) for k in FORCE_KEYS]
-        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z[train], cfg.ridge)
+        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z[train], cfg.ridge, pcs)
         if law is not None:
-            law.form = cfg.force_form
-    size_w = fit_property(z[train], mats_train, size_known, cfg)
-    dens_w = fit_property(z[train], mats_train, dens_known, cfg)
+            log_size = None
+            if size_w is not None and size[1] == "log_mm":
+                log_size = ridge_predict(size_w, z[train])
+            train_forces = ClipForces(*arrs)
+            law.cv_rmse = cross_validate_law(train_forces, mats_train, cfg.ridge, log_size,
+                                             z[train], pcs)  # fmt: skip
+            law.form = choose_form(law, cfg.force_form)
     return Calibration(
         latent_mean=mean.tolist(),
         latent_std=std.tolist(),
@@ -233,6 +334,7 @@ def build_calibration(
         force_law=law,
         config=asdict(cfg),
         ood_score=score,
+        ref_track_pcs=None if pcs is None else pcs.tolist(),
     )
 
 

@@ -6,9 +6,13 @@ import argparse
 import json
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gmvh_core.analysis.pairs import format_ranking, parse_pair
 from gmvh_core.args import parse_roi
+
+if TYPE_CHECKING:
+    from gmvh_core.analysis.calibrate import ForceLaw
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, help="latents CSV (default RUN/latents.csv)")
     p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")
     p.add_argument("--pair", type=_pair, help="latent pair I,J to use instead of the best")
+    _force_form_arg(p)
     p.set_defaults(func=run_embed_cmd)
     p = subparsers.add_parser(
         "pairs", help="re-rank latent axis pairs from RUN/latents.csv (catalog or class marks)"
@@ -39,6 +44,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _register_analyze(subparsers)
 
 
+FORCE_FORMS = ("auto", "size", "latent", "tracks")
+
+
+def _force_form_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force-form",
+        choices=FORCE_FORMS,
+        default="auto",
+        help="density from force: the force law's form (auto: the smallest "
+        "leave-one-seen-material-out error; size: F ~ rho d^beta H^2; latent / tracks: the "
+        "per-unit-density force from the latent / the tracks' principal components)",
+    )
+
+
 def run_pairs_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.embed import rank_from_file
 
@@ -49,16 +68,28 @@ def run_pairs_cmd(args: argparse.Namespace) -> int:
 
 
 def run_embed_cmd(args: argparse.Namespace) -> int:
+    from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
     from gmvh_core.analysis.embed import run_embed
 
-    res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair)
+    cal_cfg = CalibrationConfig(force_form=args.force_form)
+    res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair, cal_cfg)
     if res.chosen is not None:
         print(format_ranking(res.ranking, res.chosen))
         print(f"pair z{res.chosen.i},z{res.chosen.j}; ranking in {res.pairs}")
     print(
         f"latents: {res.latents}\nper material: {res.by_material}\ncalibration: {res.calibration}"
     )
+    law = Calibration.load(res.calibration).force_law
+    if law is not None:
+        print(f"density from force: {force_law_line(law)}")
     return 0
+
+
+def force_law_line(law: ForceLaw) -> str:
+    """Which form of the force law is used, and each form's cross-validated error."""
+    cv = ", ".join(f"{k} {v:.3f}" for k, v in (law.cv_rmse or {}).items())
+    why = f" (leave-one-seen-material-out RMSE of log density: {cv})" if cv else ""
+    return f"{law.form} form{why}"
 
 
 def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
@@ -124,6 +155,7 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
         help="another data set and its tracks: OOD flag rates and density-only check",
     )
     p.add_argument("--ood-mode", default="materials", help="OOD threshold: materials | clips")
+    _force_form_arg(p)
     p.set_defaults(func=run_analyze_cmd)
 
 
@@ -138,7 +170,7 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
         lomo_clips=args.lomo_clips,
         lomo_epochs=args.lomo_epochs,
         external=[(str(d), str(t)) for d, t in args.external],
-        calibration=CalibrationConfig(ood_mode=args.ood_mode),
+        calibration=CalibrationConfig(ood_mode=args.ood_mode, force_form=args.force_form),
     )
     analyze(args.run, cfg)
     print((args.run / PROPERTIES_MD).read_text(encoding="utf-8"))

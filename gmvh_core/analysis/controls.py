@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from gmvh_core.analysis.embed import Embedding
+from gmvh_core.analysis.trackpca import pca_basis
 from gmvh_core.errors import GmvhError
 
 log = logging.getLogger(__name__)
@@ -21,12 +22,7 @@ DONE_NAME = "done.json"
 
 def pca_fit_project(train: np.ndarray, allx: np.ndarray, dim: int) -> np.ndarray:
     """PCA fit on `train` [n, D] (Gram-matrix form, D may be large), project `allx`: [K, dim]."""
-    mean = train.mean(axis=0)
-    xc = (train - mean).astype(np.float64)
-    gram = xc @ xc.T
-    vals, vecs = np.linalg.eigh(gram)
-    top = np.argsort(vals)[::-1][:dim]
-    comps = xc.T @ vecs[:, top] / np.sqrt(np.maximum(vals[top], 1e-12))  # D dim
+    mean, comps = pca_basis(train, dim)
     return np.asarray((allx - mean) @ comps, dtype=np.float32)
 
 

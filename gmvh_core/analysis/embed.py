@@ -26,6 +26,7 @@ from gmvh_core.analysis.calibrate import (
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.motion import clip_motion_features
 from gmvh_core.analysis.pairs import PairScore, choose_pair, rank_axis_pairs
+from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
 from gmvh_core.recording import load_dataset
@@ -52,6 +53,8 @@ class Embedding:
     alive: np.ndarray | None = None  # [K] fraction of track entries alive (mask channel)
     force_feats: np.ndarray | None = None  # [K, 2] ood.force_features (NaN rows: no force)
     motion_feats: np.ndarray | None = None  # [K, F] motion.motion_features (points runs only)
+    track_pcs: np.ndarray | None = None  # [K, P] tracks' principal components (trackpca.py;
+    # points runs only), for the force law's tracks form
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -59,9 +62,19 @@ class Embedding:
 
 
 def embed_keys(
-    run, keys: list[str], splits: list[str], data=None, tracks=None, keep_x: bool = False
+    run,
+    keys: list[str],
+    splits: list[str],
+    data=None,
+    tracks=None,
+    keep_x: bool = False,
+    basis: TrackBasis | None = None,
 ) -> Embedding:
-    """Encode clips `keys` with a TrainedRun (its own data set unless `data` is given)."""
+    """Encode clips `keys` with a TrainedRun (its own data set unless `data` is given).
+
+    Points runs also project the tracks on `basis`; without one, the basis is fit on the
+    clips of split "train" of the run's own data set and saved in the run (fit_track_basis), or
+    else loaded from the run."""
     if not keys:
         raise GmvhError(data or run.path, "no clips to embed")
     ex = run.examples(keys, data, tracks)
@@ -78,9 +91,43 @@ def embed_keys(
     alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
     feats = clip_force_features(run, ex.x, clips)
     motion = clip_motion_features(ex.x) if run.cfg.model == "points" else None
+    pcs = None
+    if run.cfg.model == "points":
+        train = np.asarray(splits) == "train"
+        if basis is None:
+            own = data is None and train.sum() >= 2
+            basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
+        pcs = basis.project(ex.x, data or run.path)
     return Embedding(
-        list(keys), list(ex.materials), list(splits), raw, force, depth, x, alive, feats, motion
+        list(keys),
+        list(ex.materials),
+        list(splits),
+        raw,
+        force,
+        depth,
+        x,
+        alive,
+        feats,
+        motion,
+        pcs,
     )
+
+
+def fit_track_basis(run, x_train: np.ndarray | None = None) -> TrackBasis:
+    """The tracks basis of a points run (`latent_dim` components of its seen-train clips'
+    inputs), saved as RUN/track_basis.npz; `x_train` are those inputs when already loaded."""
+    if x_train is None:
+        keys = sorted(k for k, s in run.split.part_of().items() if s == "train")
+        x_train = run.examples(keys).x
+    basis = TrackBasis.fit(x_train, run.cfg.latent_dim)
+    basis.save(run.path / BASIS_NAME)
+    return basis
+
+
+def load_track_basis(run) -> TrackBasis:
+    """RUN/track_basis.npz (fit and saved first when missing, e.g. a run embedded before it)."""
+    path = run.path / BASIS_NAME
+    return TrackBasis.load(path) if path.is_file() else fit_track_basis(run)
 
 
 def clip_force_features(run, x: np.ndarray, clips: list) -> np.ndarray | None:
@@ -115,7 +162,8 @@ def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:
     """Every clip of another data set (split "external")."""
     dataset = load_dataset(data)
     keys = [c.key for c in dataset.clips]
-    return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks))
+    basis = load_track_basis(run) if run.cfg.model == "points" else None
+    return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks), basis=basis)
 
 
 def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibration:
@@ -135,6 +183,7 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         forces,
         emb.force_feats,
         emb.motion_feats,
+        emb.track_pcs,
     )
 
 

@@ -56,9 +56,13 @@ def load_calibration(run_dir: Path) -> Calibration:
     path = run_dir / CALIBRATION_NAME
     if path.is_file():
         cal = Calibration.load(path)
+        stale_law = cal.force_law is not None and cal.force_law.cv_rmse is None
         if cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION:
-            return cal
-        log.info("%s predates the OOD score's motion part: calibrating again", path)
+            if not stale_law:
+                return cal
+            log.info("%s predates the force law's tracks form: calibrating again", path)
+        else:
+            log.info("%s predates the OOD score's motion part: calibrating again", path)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
@@ -254,7 +258,12 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     run.check_input(x, cfg.video)
     view = view_report(clip, result, training_view(run), cfg.roi is not None)
     z = cal.normalize(run.encode(x)[0].astype(float))
-    est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force)
+    pcs = None
+    if cal.ref_track_pcs is not None:
+        from gmvh_core.analysis.embed import load_track_basis
+
+        pcs = load_track_basis(run).project(x, cfg.video)[0]
+    est = estimate_latent(cal, z, cfg.n_bootstrap, cfg.seed, force, pcs)
     rep = report(est, cal, z, clip, ingested, force)
     alive = float(x[0, -1].mean())  # the mask channel
     failed = alive < float(cal.config.get("min_alive", 0.1))
@@ -361,6 +370,8 @@ def format_report(d: dict[str, Any]) -> str:
         lines.append(
             f"{label}: {iv['value']:.3f} [{iv['lo']:.3f}, {iv['hi']:.3f}] {iv['unit']}{rel}"
         )
+        if key == "density_force" and d.get("density_force_form"):
+            lines[-1] += f" (force law: {d['density_force_form']} form)"
     for name, vals in d["extra"].items():
         lines.append(f"  {name}: {vals[0]:.4g} (90% {vals[1]:.4g}..{vals[2]:.4g})")
     near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])

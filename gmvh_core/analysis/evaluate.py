@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.analysis.bootstrap import density_from_force
-from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, predict
+from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, law_log_density, predict
 from gmvh_core.analysis.embed import Embedding, calibrate
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.ood import knn_distance, ood_scores
@@ -37,19 +36,22 @@ def rho_on(pred: dict[str, float], truth: dict[str, float], names: list[str]) ->
 
 
 def force_density(
-    emb: Embedding, cal: Calibration, size_pred: np.ndarray, z: np.ndarray | None = None
+    emb: Embedding,
+    cal: Calibration,
+    size_pred: np.ndarray,
+    z: np.ndarray | None = None,
+    form: str | None = None,
 ) -> np.ndarray:
-    """log density per clip from its force and its latents z [K, l] (the force law's latent
-    form), or, without z, the video size estimate (size form). NaN where unknown."""
-    form = "latent" if z is not None else "size"
-    out = np.full(len(emb.keys), math.nan)
+    """log density per clip from its force by the force law's `form` ("size": the video size
+    estimate `size_pred`; "latent": the latents z [K, l]; "tracks": the embedding's tracks
+    components; None: the latent form with z, else the size form). NaN where unknown."""
+    form = form or ("latent" if z is not None else "size")
     if cal.force_law is None:
-        return out
-    for k in range(len(out)):
-        d = math.exp(size_pred[k]) if cal.size_kind == "log_mm" else math.nan
-        zk = None if z is None else z[k]
-        out[k] = density_from_force(cal.force_law, emb.force_n[k], emb.depth_m[k], d, zk, form)
-    return out
+        return np.full(len(emb.keys), math.nan)
+    log_size = np.asarray(size_pred, dtype=float) if cal.size_kind == "log_mm" else None
+    pcs = None if emb.track_pcs is None else np.asarray(emb.track_pcs, dtype=float)
+    return law_log_density(cal.force_law, form, np.asarray(emb.force_n, dtype=float),
+                           np.asarray(emb.depth_m, dtype=float), log_size, z, pcs)  # fmt: skip
 
 
 def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[str, Any]:
@@ -62,6 +64,10 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     dens_m = per_material(dens_p, emb.materials)
     force_m = per_material(force_density(emb, cal, size_p, z), emb.materials)
     force_size_m = per_material(force_density(emb, cal, size_p), emb.materials)
+    force_tracks_m = per_material(force_density(emb, cal, size_p, z, "tracks"), emb.materials)
+    law = cal.force_law
+    form = law.form if law is not None else None
+    force_auto_m = per_material(force_density(emb, cal, size_p, z, form), emb.materials)
     level_m = per_material(np.log(emb.force_n / np.maximum(emb.depth_m, 1e-9) ** 2), emb.materials)
     true_size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
     true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
@@ -73,6 +79,10 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
         "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
         "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),
+        "unseen_density_force_tracks_rho": rho_on(force_tracks_m, true_dens, unseen),
+        "unseen_density_force_auto_rho": rho_on(force_auto_m, true_dens, unseen),
+        "force_form": form,
+        "force_cv_rmse": None if law is None else law.cv_rmse,
         "unseen_force_level_rho": rho_on(level_m, true_dens, unseen),
         "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
         "ood_rate_unseen": _rate(flags[split == "unseen"]),

@@ -40,6 +40,8 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
     size = predict(cal, "size", z)
     fd = force_density(emb, cal, size, z)
     fs = force_density(emb, cal, size)
+    ft = force_density(emb, cal, size, z, "tracks")
+    fa = force_density(emb, cal, size, z, cal.force_law.form if cal.force_law else None)
     dv = predict(cal, "density", z)
     seen = [n for n, s in cal.material_split.items() if s == "seen"]
     return {
@@ -48,8 +50,15 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
         "density_video": float(np.nanmean(dv[m])),
         "density_video_rel": _place(dv, emb.materials, material, seen),
         "density_force": float(np.nanmean(fd[m])) if np.isfinite(fd[m]).any() else math.nan,
-        "density_force_size": float(np.nanmean(fs[m])) if np.isfinite(fs[m]).any() else math.nan,
+        "density_force_size": _mean(fs[m]),
+        "density_force_tracks": _mean(ft[m]),
+        "density_force_auto": _mean(fa[m]),
+        "force_form": cal.force_law.form if cal.force_law else None,
     }
+
+
+def _mean(v: np.ndarray) -> float:
+    return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
 
 
 def _place(pred: np.ndarray, materials: list[str], target: str, seen: list[str]) -> float:
@@ -66,7 +75,6 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
              cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
     """Train without `material` (seed), then estimate it with the model and the controls."""
     from gmvh_core.learn.config import TrainConfig
-    from gmvh_core.learn.run import load_run
     from gmvh_core.learn.train import train_run
 
     out = run.path / "lomo" / material / f"s{seed}"
@@ -75,12 +83,31 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
                "max_clips_per_material": clips, "patience": patience}  # fmt: skip
     if (out / RESULT_NAME).is_file():
         res = dict(read_json(out / RESULT_NAME))
-        if "first_frame" not in res["methods"]:  # made before the first-frame control
-            res["methods"]["first_frame"] = _first_frame(run, out, material, changes, known, cfg)
+        if "density_force_auto" not in res["methods"].get("trained", {}):  # before the
+            # tracks form of the force law: estimate again from the fold's trained models
+            res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
             atomic_write_json(out / RESULT_NAME, res)
         return res
     tcfg = TrainConfig(**{**run.cfg.to_json(), **changes})
     train_run(tcfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
+    res = {
+        "material": material,
+        "seed": seed,
+        "epochs": epochs,
+        "clips_per_material": clips,
+        "methods": _fold_methods(run, out, material, seed, changes, known, cfg),
+    }
+    atomic_write_json(out / RESULT_NAME, res)
+    return res
+
+
+def _fold_methods(run: Any, out: Path, material: str, seed: int, changes: dict[str, Any],
+                  known: Known, cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
+    """The held-out material's estimates by the fold's model and every control."""
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.run import load_run
+
+    tcfg = TrainConfig(**{**run.cfg.to_json(), **changes})
     emb = embed_run(load_run(out), keep_x=True)
     dim = emb.raw.shape[1]
     latents = {
@@ -90,17 +117,10 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
         "untrained": controls.untrained_encoder(emb, tcfg, seed),
         "chance": controls.chance(emb, dim, seed),
     }
-    res = {
-        "material": material,
-        "seed": seed,
-        "epochs": epochs,
-        "clips_per_material": clips,
-        "methods": {k: _heldout_estimates(emb.with_raw(v), known, material, cfg)
-                    for k, v in latents.items()},
-    }  # fmt: skip
-    res["methods"]["first_frame"] = _first_frame(run, out, material, changes, known, cfg)
-    atomic_write_json(out / RESULT_NAME, res)
-    return res
+    methods = {k: _heldout_estimates(emb.with_raw(v), known, material, cfg)
+               for k, v in latents.items()}  # fmt: skip
+    methods["first_frame"] = _first_frame(run, out, material, changes, known, cfg)
+    return methods
 
 
 def _first_frame(run: Any, out: Path, material: str, changes: dict[str, Any], known: Known,
@@ -132,7 +152,8 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
     size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
     dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
     true = {"size_rel": size, "density_video_rel": dens, "density_force": dens,
-            "density_force_size": dens}  # fmt: skip
+            "density_force_size": dens, "density_force_tracks": dens,
+            "density_force_auto": dens}  # fmt: skip
     seeds = sorted({r["seed"] for r in results})
     methods = sorted(results[0]["methods"]) if results else []
     out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {}}
@@ -141,7 +162,8 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
         for prop, truth in true.items():
             rhos = []
             for s in seeds:
-                est = {r["material"]: r["methods"][meth][prop] for r in results if r["seed"] == s}
+                est = {r["material"]: r["methods"][meth].get(prop, math.nan)
+                       for r in results if r["seed"] == s}  # fmt: skip
                 names = [n for n in materials if n in truth and math.isfinite(est.get(n, math.nan))]
                 rhos.append(spearman(np.array([est[n] for n in names]),
                                      np.array([truth[n] for n in names])))  # fmt: skip

@@ -13,12 +13,18 @@ METHOD_NOTES = {
     "first_step_pca": "(c') first time step of the tracks only (PCA, untrained)",
     "chance": "(d) random latents",
 }
-LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_size")
+LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_size",
+              "density_force_tracks", "density_force_auto")  # fmt: skip
 COLUMNS = (
     ("unseen_size_rho", "size rho (unseen)"),
     ("unseen_density_video_rho", "density rho, video (unseen)"),
     ("unseen_density_force_rho", "density rho, force / latent law (unseen)"),
     ("unseen_density_force_size_rho", "density rho, force / size law (unseen)"),
+    ("unseen_density_force_tracks_rho", "density rho, force / tracks law (unseen)"),
+    (
+        "unseen_density_force_auto_rho",
+        "density rho, force / the law `gmvh estimate` uses (chosen on seen materials; unseen)",
+    ),
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
     ("ood_rate_unseen", "OOD rate unseen"),
     ("ood_rate_seen_heldout", "OOD rate seen held-out (the threshold's calibration sample)"),
@@ -54,8 +60,9 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         "Video estimates scored by their place among the fold's seen materials (lomo.py).",
         "",
         "| method | size rho | density rho, video | density rho, force (latent law) "
-        "| density rho, force (size law) |",
-        "|---|---|---|---|---|",
+        "| density rho, force (size law) | density rho, force (tracks law) "
+        "| density rho, force (the law `gmvh estimate` uses, chosen on the fold's seen) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for method, props in lomo["methods"].items():
         cells = [f"{_f(props[p]['mean'])} ± {_f(props[p]['std'])}" for p in LOMO_PROPS]

@@ -13,6 +13,7 @@ import pytest
 from analysis_helpers import MATERIALS, UNSEEN, TinyRun
 
 from gmvh_core.analysis.embed import read_latents
+from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
 from workbench.cli import main
 
@@ -24,7 +25,8 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun, capsys) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0
-    assert "size_rho" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "size_rho" in out
     keys, mats, splits, z = read_latents(tiny_run.run / "latents.csv")
     split = json.loads((tiny_run.run / "split.json").read_text())
     assert sorted(keys) == sorted(split["train"] + split["val"] + split["test"] + split["unseen"])
@@ -39,6 +41,18 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
                                                            pairs["pairs"][0]["j"]]  # fmt: skip
     cal = json.loads((tiny_run.run / "calibration.json").read_text())
     assert set(cal["size_known"]) == set(MATERIALS) - set(UNSEEN)
+    # the force law: every form cross-validated on the seen materials, the best one chosen
+    law = cal["force_law"]
+    assert set(law["cv_rmse"]) == {"size", "latent", "tracks"}
+    assert law["form"] == min(law["cv_rmse"], key=law["cv_rmse"].get)
+    assert f"density from force: {law['form']} form" in out
+    basis = TrackBasis.load(tiny_run.run / "track_basis.npz")
+    assert len(cal["ref_track_pcs"]) == len(split["train"]) == len(train)
+    assert len(cal["ref_track_pcs"][0]) == basis.dim
+    assert main(["embed", str(tiny_run.run), "--force-form", "latent"]) == 0
+    assert json.loads((tiny_run.run / "calibration.json").read_text())["force_law"]["form"] == (
+        "latent"
+    )
     assert main(["embed", str(tiny_run.run), "--pair", "1,3"]) == 0
     assert json.loads((tiny_run.run / "axis_pairs.json").read_text())["chosen"] == [1, 3]
 
@@ -83,6 +97,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert size["lo"] <= size["value"] <= size["hi"] and size["unit"] == "log_mm"
     dens = rep["extra"]["density_force_kg_m3"]
     assert dens[0] == pytest.approx(MATERIALS["nut"][1], rel=0.15)
+    cal = json.loads((tiny_run.run / "calibration.json").read_text())
+    assert rep["density_force_form"] == cal["force_law"]["form"]
     assert isinstance(rep["ood"], bool) and rep["ood_threshold"] > 0
     assert 0.0 < rep["alive_fraction"] <= 1.0
     sc = rep["ood_score"]

@@ -201,3 +201,65 @@ def test_ood_score_sees_force_inconsistency_at_its_false_alarm_level() -> None:
     assert np.allclose(res.score, np.fmax(res.latent, res.force))
     back = Calibration.load(cal.save(Path(tempfile.mkdtemp()) / "cal.json"))
     assert back.ood_score == o
+
+
+def _friction_forces(seed: int = 0):
+    """Forces whose per-unit-density level (a per-material factor, like friction) shows in the
+    tracks' components but not in the latent: (raw, mats, splits, forces, pcs, force, rho)."""
+    raw, mats, splits = _embedding(seed)
+    rng = np.random.default_rng(seed + 1)
+    names = sorted({*SEEN, *UNSEEN})
+    level = dict(zip(names, rng.uniform(-0.8, 0.8, len(names)), strict=True))
+    dens_all = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
+    rho = np.array([dens_all[m] for m in mats])
+    c = np.array([level[m] for m in mats])
+    depth = np.full(len(mats), 0.06)
+    force = G * rho * depth**2 * np.exp(c + rng.normal(0, 0.03, len(mats)))
+    pcs = np.stack([c + rng.normal(0, 0.05, len(mats)), rng.normal(0, 1, len(mats))], 1)
+    seen = np.array([m in SEEN for m in mats])
+    size = np.array([{**SEEN, **UNSEEN}[m] for m in mats])
+    forces = ClipForces(force, depth, np.where(seen, size, np.nan), np.where(seen, rho, np.nan))
+    return raw, mats, splits, forces, pcs, force, dens_all
+
+
+def _cal_pcs(raw, mats, splits, forces, pcs, form="auto") -> Calibration:
+    size = ({m: math.log(v) for m, v in {**SEEN, **UNSEEN}.items()}, "log_mm")
+    dens = ({m: math.log(v) for m, v in DENS.items()}, "log_kg_m3")
+    cfg = CalibrationConfig(force_form=form)
+    return build_calibration(raw, mats, splits, size, dens, cfg, forces, track_pcs=pcs)
+
+
+def test_force_law_form_is_chosen_on_seen_materials_and_reads_unseen_density() -> None:
+    raw, mats, splits, forces, pcs, force, dens_all = _friction_forces()
+    cal = _cal_pcs(raw, mats, splits, forces, pcs)
+    law = cal.force_law
+    assert law is not None and law.cv_rmse is not None
+    assert set(law.cv_rmse) == {"size", "latent", "tracks"}
+    # the level is in the tracks' components only: their form wins the seen-only CV
+    assert law.form == "tracks"
+    assert law.cv_rmse["tracks"] < 0.5 * min(law.cv_rmse["size"], law.cv_rmse["latent"])
+    assert cal.ref_track_pcs is not None and len(cal.ref_track_pcs) == splits.count("train")
+    for name in UNSEEN:
+        i = int(np.flatnonzero(np.asarray(mats) == name)[0])
+        e = estimate_latent(cal, cal.normalize(raw[i]), 50, 0, (float(force[i]), 0.06), pcs[i])
+        assert e.density_force is not None and e.density_force_form == "tracks"
+        assert math.exp(e.density_force.value) == pytest.approx(dens_all[name], rel=0.15)
+        assert e.density_force.lo <= e.density_force.value <= e.density_force.hi
+        # without the clip's components the estimate says it fell back to the latent form
+        e2 = estimate_latent(cal, cal.normalize(raw[i]), 5, 0, (float(force[i]), 0.06))
+        assert e2.density_force_form == "latent"
+    # the saved calibration keeps the law, its CV table and the reference components
+    with tempfile.TemporaryDirectory() as tmp:
+        back = Calibration.load(cal.save(Path(tmp) / "c.json"))
+    assert back.force_law == law and back.ref_track_pcs == cal.ref_track_pcs
+
+
+def test_force_law_form_can_be_forced_and_unknown_forms_fail() -> None:
+    raw, mats, splits, forces, pcs, *_ = _friction_forces()
+    cal = _cal_pcs(raw, mats, splits, forces, pcs, form="size")
+    assert cal.force_law is not None and cal.force_law.form == "size"
+    no_pcs = _cal_pcs(raw, mats, splits, forces, None)
+    assert no_pcs.force_law is not None and no_pcs.force_law.cv_rmse is not None
+    assert "tracks" not in no_pcs.force_law.cv_rmse and no_pcs.force_law.form != "tracks"
+    with pytest.raises(GmvhError, match="unknown force form 'pressure'"):
+        _cal_pcs(raw, mats, splits, forces, pcs, form="pressure")

@@ -1,0 +1,64 @@
+"""The tracks' principal components (trackpca.py): fit, projection, file round trip, errors."""
+
+import numpy as np
+import pytest
+
+from gmvh_core.analysis.controls import pca_fit_project
+from gmvh_core.analysis.trackpca import TrackBasis, pca_basis
+from gmvh_core.errors import GmvhError
+
+
+def _inputs(n: int = 40, seed: int = 0) -> np.ndarray:
+    """Model-like inputs [n, C, T, R, N] with two strong directions plus noise."""
+    rng = np.random.default_rng(seed)
+    shape = (3, 5, 4, 6)
+    d = int(np.prod(shape))
+    dirs = rng.normal(size=(2, d))
+    coef = rng.normal(size=(n, 2)) * np.array([5.0, 2.0])
+    x = coef @ dirs + 0.1 * rng.normal(size=(n, d))
+    return x.reshape(n, *shape).astype(np.float32)
+
+
+def test_chunked_pca_equals_one_block() -> None:
+    flat = _inputs().reshape(40, -1)
+    m1, c1 = pca_basis(flat, 3, chunk=7)
+    m2, c2 = pca_basis(flat, 3, chunk=10**6)
+    np.testing.assert_allclose(m1, m2, rtol=1e-6)
+    np.testing.assert_allclose(np.abs(c1), np.abs(c2), rtol=1e-6, atol=1e-9)
+    # the components are orthonormal
+    np.testing.assert_allclose(c1.T @ c1, np.eye(3), atol=1e-6)
+
+
+def test_basis_projects_like_the_pca_control_with_unit_scale(tmp_path) -> None:
+    x = _inputs()
+    basis = TrackBasis.fit(x[:30], 2)
+    proj = basis.project(x)
+    assert proj.shape == (40, 2)
+    np.testing.assert_allclose(proj[:30].std(axis=0), 1.0, rtol=1e-5)
+    control = pca_fit_project(x[:30].reshape(30, -1), x.reshape(40, -1), 2)
+    for k in range(2):  # the same directions (up to sign) as control (a), rescaled
+        r = np.corrcoef(proj[:, k], control[:, k])[0, 1]
+        assert abs(r) == pytest.approx(1.0, abs=1e-5)
+    back = TrackBasis.load(basis.save(tmp_path / "b.npz"))
+    np.testing.assert_allclose(back.project(x), proj, rtol=1e-6)
+    assert back.shape == x.shape[1:]
+
+
+def test_basis_errors_name_the_problem(tmp_path) -> None:
+    x = _inputs()
+    basis = TrackBasis.fit(x, 2)
+    with pytest.raises(GmvhError, match=r"do not fit the tracks basis"):
+        basis.project(x[:, :, :4])
+    with pytest.raises(GmvhError, match="at least 2 clips"):
+        TrackBasis.fit(x[:1], 2)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(GmvhError, match="not a tracks basis file") as err:
+        TrackBasis.load(bad)
+    assert str(bad) in str(err.value)
+    with pytest.raises(GmvhError, match="not found"):
+        TrackBasis.load(tmp_path / "missing.npz")
+    np.savez(tmp_path / "odd.npz", mean=np.zeros(5), comps=np.zeros((4, 2)), scale=np.ones(2),
+             shape=np.array([5]))  # fmt: skip
+    with pytest.raises(GmvhError, match="inconsistent"):
+        TrackBasis.load(tmp_path / "odd.npz")
