@@ -45,6 +45,9 @@ class Material:
     adhesion: float = 0.0  # adhesive strength grain-probe, kPa (oil film, moisture)
     sheen: float = 0.0  # strength of a specular highlight fixed to the light, 0..1
     oil_film: float = 0.0  # oil film bridging grains and smearing their outlines, 0..1
+    # strength of a re-formed bond, as a fraction of `cohesion`: wet grains that touch again
+    # form a new liquid bridge (0 = a broken bond stays broken, as in a cemented material)
+    cohesion_reform: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -126,7 +129,8 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
 
 
 _POSITIVE = {"size_mm", "sim_radius_mm", "density_kg_m3", "aspect"}
-_UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen", "oil_film"}
+_UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen", "oil_film",
+         "cohesion_reform"}  # fmt: skip
 _NONNEG = {"friction", "cohesion", "adhesion"}
 _CHOICES = {"shape": SHAPES, "size_class": SIZE_CLASSES, "density_class": DENSITY_CLASSES}
 

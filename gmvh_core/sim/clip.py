@@ -7,7 +7,7 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +129,7 @@ def _meta(
             "n_grains_truth": int(truth["grain_xy"].shape[1]),
             "bonds_start": drag.bonds_start,
             "bonds_end": drag.bonds_end,
+            "bonds_reformed": drag.bonds_reformed,
             "force_convention": FORCE_CONVENTION,
             "sim_config": cfg.to_dict(),
             "provenance": clip_provenance(),
@@ -206,9 +207,14 @@ def check_finished(task: ClipTask) -> None:
     extra = meta.get("extra") if isinstance(meta.get("extra"), dict) else {}
     got_cfg, want_cfg = extra.get("sim_config") or {}, _as_json(task.config.to_dict())
     got_mat, want_mat = meta.get("material_params") or {}, _as_json(task.material.to_dict())
-    diffs = [k for k in sorted(set(got_cfg) & set(want_cfg)) if got_cfg[k] != want_cfg[k]]
+    # a field newer than the clip counts as its default (what the clip was made with)
+    cfg_default = _as_json(SimConfig().to_dict())
+    mat_default = {f.name: f.default for f in fields(Material) if f.default is not MISSING}
+    diffs = [k for k in sorted(want_cfg) if got_cfg.get(k, cfg_default.get(k)) != want_cfg[k]]
     diffs += [
-        f"material {k}" for k in sorted(set(got_mat) & set(want_mat)) if got_mat[k] != want_mat[k]
+        f"material {k}"
+        for k in sorted(want_mat)
+        if got_mat.get(k, mat_default.get(k)) != want_mat[k]
     ]
     if meta.get("seed") != task.seed:
         diffs.append("seed")

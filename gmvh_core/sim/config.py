@@ -47,6 +47,7 @@ class SimConfig:
     active_ahead_depths: float = 5.0
     active_margin_mm: float = 20.0  # ... plus this margin
     bond_check_every: int = 4  # steps between checks of cohesive bonds for breaking
+    reform_every_checks: int = 2  # bond checks between re-forming bonds (cohesion_reform > 0)
     slab_mm: float = 20.0  # out-of-plane thickness the 2-D slice stands for (probe width)
     packing: float = 0.82  # bulk / grain density (2-D packing fraction)
     probe_thick_mm: float = 4.0  # probe plate thickness

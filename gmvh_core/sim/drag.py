@@ -20,6 +20,7 @@ from gmvh_core.sim.config import SimConfig
 
 MN_TO_N = 1e-3  # engine force unit (kg mm / s^2) in newtons
 PROBE_TYPE = 1  # collision type of the probe (grains keep the default 0)
+DYNAMIC = pymunk.Body.DYNAMIC
 
 
 @dataclass
@@ -38,7 +39,8 @@ class DragResult:
     tip_y: float  # probe tip height, mm
     surface_y: float  # local bed surface height before the drag, mm
     bonds_start: int = 0  # cohesive bonds at the start of the drag
-    bonds_end: int = 0  # bonds left at the end
+    bonds_end: int = 0  # bonds left at the end (re-formed ones included)
+    bonds_reformed: int = 0  # bonds formed during the drag (wet grains, cohesion_reform)
     timings: dict[str, float] = field(default_factory=dict)  # wall seconds per part
 
     def force_n(self, t_s: np.ndarray, window_s: float) -> np.ndarray:
@@ -70,9 +72,12 @@ def _probe(
     return body, shape
 
 
+NewBond = tuple[pymunk.Constraint, float, int, int]  # joint, breaking impulse, grain a < b
+
+
 @dataclass
 class Bonds:
-    """Cohesive bonds (pivot joints) between touching grains; B bonds."""
+    """Cohesive bonds (pivot joints) between touching grains; B bonds (re-formed ones appended)."""
 
     joints: list[pymunk.Constraint]  # [B]
     limit: np.ndarray  # float64 [B] impulse per step that breaks a bond
@@ -80,6 +85,13 @@ class Bonds:
     b: np.ndarray  # int64 [B] grain index of the other end
     attached: np.ndarray  # bool [B] in the space now (a bond between two frozen grains is not)
     broken: np.ndarray  # bool [B]
+    intact: set[tuple[int, int]] = field(default_factory=set)  # (a, b) of unbroken bonds, a < b
+    n_initial: int = 0  # bonds of the settled bed (the rest re-formed during the drag)
+
+    def __post_init__(self) -> None:
+        if not self.intact:
+            self.intact = {(int(i), int(j)) for i, j in zip(self.a, self.b, strict=True)}
+        self.n_initial = self.n_initial or len(self.joints)
 
     def sync(self, space: pymunk.Space, frozen: np.ndarray) -> None:
         """Detach bonds whose both grains are frozen (static-static joints give NaN)."""
@@ -93,10 +105,49 @@ class Bonds:
             if self.joints[i].impulse > self.limit[i]:
                 space.remove(self.joints[i])
                 self.attached[i], self.broken[i] = False, True
+                self.intact.discard((int(self.a[i]), int(self.b[i])))
+
+    def add(self, space: pymunk.Space, new: list[NewBond]) -> None:
+        """Attach new bonds (joint, breaking impulse, grain a, grain b with a < b)."""
+        if not new:
+            return
+        for joint, *_ in new:
+            space.add(joint)
+        self.joints += [j for j, *_ in new]
+        self.limit = np.append(self.limit, [lim for _, lim, _, _ in new])
+        self.a = np.append(self.a, [a for *_, a, _ in new]).astype(np.int64)
+        self.b = np.append(self.b, [b for *_, b in new]).astype(np.int64)
+        self.attached = np.append(self.attached, np.ones(len(new), bool))
+        self.broken = np.append(self.broken, np.zeros(len(new), bool))
+        self.intact.update((a, b) for *_, a, b in new)
 
     @property
     def n_intact(self) -> int:
         return int((~self.broken).sum())
+
+
+def _contacts(space: pymunk.Space, index: dict[int, int]) -> list[tuple[int, int, list[float]]]:
+    """Touching grain pairs (a < b, grain indices) and a contact point, in grain order.
+
+    Chipmunk lists arbiters in the order of a pointer-keyed hash set: sorting by grain index
+    makes the joints (and so the solver's order) the same in every run."""
+    buf = pymunk.batch.Buffer()
+    af = pymunk.batch.ArbiterFields
+    fields = af.BODY_A_ID | af.BODY_B_ID | af.POINT_A_1
+    pymunk.batch.get_space_arbiters(space, fields, buf)
+    ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).reshape(-1, 2)
+    pts = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(len(ids), -1)
+    out = []
+    for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True):
+        if ia in index and ib in index:
+            a, b = index[ia], index[ib]
+            out.append((min(a, b), max(a, b), p))
+    return sorted(out)
+
+
+def bond_strength(material: Material, radius_mm: float, cfg: SimConfig) -> float:
+    """Tensile strength of one bond (engine force units): cohesion x grain radius x slab."""
+    return material.cohesion * 1e3 * (radius_mm * 1e-3) * (cfg.slab_mm * 1e-3) / MN_TO_N
 
 
 def _bond(
@@ -112,33 +163,44 @@ def _bond(
     """Glue touching grains with pivot joints that break above the cohesive strength."""
     if material.cohesion <= 0:
         return None
-    buf = pymunk.batch.Buffer()
-    af = pymunk.batch.ArbiterFields
-    fields = af.BODY_A_ID | af.BODY_B_ID | af.POINT_A_1
-    pymunk.batch.get_space_arbiters(space, fields, buf)
-    ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).reshape(-1, 2)
-    pts = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(len(ids), -1)
     joints: list[pymunk.Constraint] = []
     limits: list[float] = []
     ends: list[tuple[int, int]] = []
-    # Chipmunk lists arbiters in the order of a pointer-keyed hash set: sort the contacts by
-    # grain index so the joints (and so the solver's order) are the same in every run.
-    contacts = sorted(
-        (index[ia], index[ib], p)
-        for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True)
-        if ia in index and ib in index
-    )
-    for a, b, p in contacts:
+    for a, b, p in _contacts(space, index):
         joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
         r = min(bed.radius[keep[a]], bed.radius[keep[b]])
-        strength = material.cohesion * 1e3 * (r * 1e-3) * (cfg.slab_mm * 1e-3) / MN_TO_N
         space.add(joint)
         joints.append(joint)
-        limits.append(strength * dt)
+        limits.append(bond_strength(material, r, cfg) * dt)
         ends.append((a, b))
     e = np.array(ends, dtype=np.int64).reshape(-1, 2)
     n = len(joints)
     return Bonds(joints, np.array(limits), e[:, 0], e[:, 1], np.ones(n, bool), np.zeros(n, bool))
+
+
+def reform_bonds(
+    space: pymunk.Space,
+    bonds: Bonds,
+    bodies: list[pymunk.Body],
+    index: dict[int, int],
+    material: Material,
+    radius: np.ndarray,
+    cfg: SimConfig,
+    dt: float,
+) -> int:
+    """Wet grains: bond every touching pair without an intact bond (a new liquid bridge, of
+    `cohesion_reform` x the strength). Returns the number of new bonds."""
+    new: list[NewBond] = []
+    for a, b, p in _contacts(space, index):
+        if (a, b) in bonds.intact or (bodies[a].body_type != DYNAMIC != bodies[b].body_type):
+            continue  # bonded already, or two frozen grains (an arbiter cached for a few steps)
+        r = min(radius[a], radius[b])
+        strength = material.cohesion_reform * bond_strength(material, r, cfg)
+        joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
+        joint.max_force = strength  # a bridge pulls at most its strength (it then breaks)
+        new.append((joint, strength * dt * 0.999, a, b))
+    bonds.add(space, new)
+    return len(new)
 
 
 @dataclass
@@ -283,6 +345,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         acc[1] += j.y
 
     add_adhesion(space, material, cfg, dt, acc)
+    reform = bonds is not None and material.cohesion_reform > 0
+    radius = bed.radius[world.keep]
     x_probe, v_set = start_x, -1.0
     for k in range(n_steps):
         if k % spf == 0:
@@ -303,6 +367,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         impulse[k] = acc
         if bonds is not None and k % cfg.bond_check_every == 0:
             bonds.break_overloaded(space)
+            if reform and k % (cfg.bond_check_every * cfg.reform_every_checks) == 0:
+                reform_bonds(space, bonds, world.bodies, index, material, radius, cfg, dt)
     return DragResult(
         frame_t_s=np.arange(n_f) / cfg.fps,
         grain_xy=xy,
@@ -315,7 +381,8 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         time_scale=cfg.time_scale,
         tip_y=tip,
         surface_y=surface,
-        bonds_start=len(bonds.joints) if bonds else 0,
+        bonds_start=bonds.n_initial if bonds else 0,
         bonds_end=bonds.n_intact if bonds else 0,
+        bonds_reformed=len(bonds.joints) - bonds.n_initial if bonds else 0,
         timings={"build_s": t_build, "drag_s": time.perf_counter() - t0 - t_build},
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -171,3 +172,13 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
         simulate_dataset(tmp_path, other, ["glass_beads"], 1, 3, tiny)
     assert not (tmp_path / "glass_beads" / "c001").exists()  # refused before simulating
     assert meta.is_file()
+    # a clip made before a field existed was made with its default: same default, resumes;
+    # a material that sets the newer field is another material
+    old = json.loads(meta.read_text())
+    del old["material_params"]["cohesion_reform"], old["extra"]["sim_config"]["reform_every_checks"]
+    meta.write_text(json.dumps(old))
+    simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+    wet = replace(cat["glass_beads"], cohesion_reform=0.5)
+    with pytest.raises(GmvhError, match=r"\(material cohesion_reform\)"):
+        simulate_dataset(tmp_path, Catalog(cat.path, cat.text, {"glass_beads": wet}),
+                         ["glass_beads"], 1, 3, tiny)  # fmt: skip

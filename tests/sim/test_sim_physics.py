@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -49,6 +51,23 @@ def test_cohesive_bed_keeps_bonds_and_probe_is_resisted() -> None:
     assert np.isfinite(drag.grain_xy).all()  # bonds between frozen grains are detached
     f = drag.force_n(np.array([0.5, 0.7]), 0.1)
     assert (f[:, 0] < 0).all()  # the grains push back against the drag (+x)
+
+
+def test_wet_bed_reforms_bridges_without_blowing_up() -> None:
+    base = load_catalog()["beach_near"]
+    cfg = PRESETS["tiny"]
+    bed = pour_and_settle(base, cfg, 0)
+    cemented = run_drag(bed, replace(base, cohesion_reform=0.0), cfg, cfg.bed_behind_mm)
+    wet = run_drag(bed, replace(base, cohesion_reform=1.0), cfg, cfg.bed_behind_mm)
+    assert cemented.bonds_reformed == 0 and wet.bonds_reformed > 0
+    assert wet.bonds_start == cemented.bonds_start  # the same settled bonds to begin with
+    assert wet.bonds_end > cemented.bonds_end  # new bridges keep the disturbed grains bonded
+    # re-formed bridges pull at most their strength: no grain is flung far above the bed
+    r = float(bed.radius.max())
+    assert wet.grain_xy[..., 1].max() < bed.surface_mm + cfg.depth_mm + 10 * r
+    assert np.isfinite(wet.grain_xy).all()
+    t = np.array([0.5, 0.7])
+    assert (wet.force_n(t, 0.1)[:, 0] < 0).all()
 
 
 @pytest.mark.parametrize(("material", "disk"), [("glass_beads", True), ("coffee_bean", False)])
