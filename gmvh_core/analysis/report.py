@@ -122,11 +122,31 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
     ]  # fmt: skip
 
 
+def _force_law_note(res: dict[str, Any]) -> list[str]:
+    """Which form of the force law each seed of the trained run chose, and why."""
+    runs = (res.get("per_seed") or {}).get("trained") or []
+    rows = []
+    for k, r in enumerate(runs):
+        cv = r.get("force_cv_rmse") or {}
+        errs = ", ".join(f"{f} {_f(v)}" for f, v in cv.items())
+        rows.append(f"- seed {k}: {r.get('force_form') or 'n/a'}"
+                    + (f" (leave-one-seen-material-out RMSE of log density: {errs})" if errs
+                       else ""))  # fmt: skip
+    if not rows:
+        return []
+    return ["Density from force: `gmvh estimate` uses the force-law form with the smallest "
+            "leave-one-seen-material-out error (unseen materials play no part in the choice). "
+            "The tracks law reads the principal components of the clip's tracks, not the "
+            "method's latents, so its column is the same for every method whose clips have "
+            "tracks (the first-frame model's do not).", "", *rows]  # fmt: skip
+
+
 def properties_markdown(res: dict[str, Any]) -> str:
     out = [f"# Property estimation: {res['run']}", "",
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
            f"materials; mean ± std over seeds (up to {res['seeds']}).", "",
-           *_summary_table(res["summary"]), "", "## Materials that differ only in density", "",
+           *_summary_table(res["summary"]), "", *_force_law_note(res), "",
+           "## Materials that differ only in density", "",
            *_density_only(res["density_only"]), ""]  # fmt: skip
     if res.get("ood_own"):
         out += ["## Out-of-distribution flag on the run's own clips", "",

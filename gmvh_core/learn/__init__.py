@@ -12,6 +12,8 @@ Run folder (`gmvh train --out RUN`):
     RUN/metrics.json       `gmvh evaluate`: MSE per material, comparison, classifier, sweep
     RUN/report.md, RUN/figures/*.png
     RUN/ablations/<name>/  baselines and sweep runs, each a run folder of its own
+    RUN/latents.csv, RUN/calibration.json, RUN/axis_pairs.json, RUN/track_basis.npz
+                           `gmvh embed` (analysis/embed.py; the basis: analysis/trackpca.py)
 
 API: `config.TrainConfig`/`PRESETS`, `data.make_split`/`featurize_tracks`/`load_examples`,
 `train.train_run`/`EpochInfo`, `run.load_run` -> `TrainedRun` (`encode`, `predict`,

@@ -199,4 +199,11 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])
     assert "first_frame" in lomo["methods"] and "first-frame-only model" in md
+    # every force-law form is scored, and the one gmvh estimate uses is the seen-CV choice
+    for r in res["per_seed"]["trained"]:
+        cv = r["force_cv_rmse"]
+        assert r["force_form"] == min(cv, key=cv.get)
+        assert -1.0 <= r["unseen_density_force_auto_rho"] <= 1.0
+    assert {"density_force_tracks", "density_force_auto"} <= set(lomo["methods"]["trained"])
+    assert "density rho, force / tracks law" in md and "seed 0: " in md
     assert len(list((tiny_run.run / "lomo").glob("*/s*/first_frame/done.json"))) == 12
