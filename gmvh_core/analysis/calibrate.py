@@ -195,7 +195,9 @@ def cross_validate_law(
 ) -> dict[str, float]:
     """Each form's leave-one-material-out RMSE of the held-out material's mean log density
     (seen clips only; the size form uses the video size estimate `log_size` [K] of each clip,
-    as `gmvh estimate` does). Forms without their inputs are left out."""
+    as `gmvh estimate` does). Forms without their inputs are left out. The latents, the tracks'
+    components and the size regression behind `log_size` are fit once on all seen materials,
+    not refit per fold: only the force law is held out."""
     mats = np.asarray(materials)
     f, h, d, rho = (np.asarray(getattr(forces, k), dtype=float) for k in FORCE_KEYS)
     names = sorted({m for m, r in zip(materials, rho, strict=True) if r > 0})
