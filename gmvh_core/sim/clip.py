@@ -61,6 +61,33 @@ def sensor_force(drag: DragResult, cfg: SimConfig, rng: np.random.Generator) -> 
     return Force(t_s=t, fx_n=f[:, 0], fy_n=f[:, 1])
 
 
+UNSTABLE_SPEED = 10.0  # a grain faster than this many drag travels per frame was flung
+UNSTABLE_SHARE = 0.1  # ... and a clip where this share of grains was is a numerical blow-up
+
+
+def flung_share(grain_xy: np.ndarray, max_step_mm: float) -> float:
+    """Share of grains (world centres [F, G, 2], mm) that ever move over `max_step_mm` in one
+    frame."""
+    if grain_xy.shape[0] < 2 or grain_xy.shape[1] == 0:
+        return 0.0
+    step = np.linalg.norm(np.diff(grain_xy, axis=0), axis=-1).max(axis=0)
+    return float((step > max_step_mm).mean())
+
+
+def check_stable(drag: DragResult, cfg: SimConfig, where: Path) -> None:
+    """GmvhError when the drag blew up: strong bonds or large steps can fling grains out of the
+    bed (measured: beach_near at 40 kPa flings half of them; the shipped materials under 1%)."""
+    travel = cfg.speed_mps * 1000.0 / cfg.fps
+    share = flung_share(drag.grain_xy, UNSTABLE_SPEED * travel)
+    if share > UNSTABLE_SHARE:
+        raise GmvhError(
+            where,
+            f"the simulation blew up: {share:.0%} of the grains moved over "
+            f"{UNSTABLE_SPEED:g}x the probe's travel in one frame (lower the material's "
+            "cohesion or the time step dt); no clip written",
+        )
+
+
 def simulate_clip(
     material: Material,
     config: SimConfig,
@@ -77,6 +104,7 @@ def simulate_clip(
     t_bed = time.perf_counter() - t0
     start_x = config.bed_behind_mm + rng.uniform(0, config.start_jitter_mm)
     drag = run_drag(bed, material, config, start_x)
+    check_stable(drag, config, Path(out_root) / material.name / clip_id)
     cam = make_camera(drag, config)
     truth = make_truth(drag, bed, cam, config)
     look = make_look(material, truth, config, rng)

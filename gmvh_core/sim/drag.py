@@ -166,12 +166,16 @@ def _bond(
     joints: list[pymunk.Constraint] = []
     limits: list[float] = []
     ends: list[tuple[int, int]] = []
+    wet = material.cohesion_reform > 0  # liquid bridges yield at their strength (below)
     for a, b, p in _contacts(space, index):
         joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
         r = min(bed.radius[keep[a]], bed.radius[keep[b]])
+        strength = bond_strength(material, r, cfg)
+        if wet:
+            joint.max_force = strength
         space.add(joint)
         joints.append(joint)
-        limits.append(bond_strength(material, r, cfg) * dt)
+        limits.append(strength * dt * (0.999 if wet else 1.0))
         ends.append((a, b))
     e = np.array(ends, dtype=np.int64).reshape(-1, 2)
     n = len(joints)

@@ -87,3 +87,22 @@ def test_each_shape_drags_with_its_own_step(material: str, disk: bool) -> None:
 def test_step_settings_must_be_positive(field: str) -> None:
     with pytest.raises(GmvhError, match=f"sim config: {field} must be > 0"):
         PRESETS["tiny"].with_(**{field: 0}).validate()
+
+
+def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
+    from gmvh_core.sim.clip import check_stable, flung_share
+
+    cfg = PRESETS["tiny"]
+    travel = cfg.speed_mps * 1000.0 / cfg.fps
+    rng = np.random.default_rng(0)
+    xy = np.cumsum(rng.uniform(0, 0.5 * travel, (cfg.frames, 50, 2)), axis=0)  # creeping
+    assert flung_share(xy, 10 * travel) == 0.0
+    xy[5:, :20, 1] += 30 * travel  # 20 of 50 grains jump 30 travels in one frame
+    assert flung_share(xy, 10 * travel) == pytest.approx(0.4)
+    mat = load_catalog()["glass_beads"]
+    drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
+    check_stable(drag, cfg, tmp_path)  # a normal drag passes
+    drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 100 * travel
+    with pytest.raises(GmvhError, match=r"blew up: 50% of the grains") as err:
+        check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
+    assert "c000" in str(err.value)
