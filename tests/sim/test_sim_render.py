@@ -86,21 +86,14 @@ def test_materials_without_oil_film_never_take_the_film_path(
     assert np.array_equal(_render("millet", oil_film=0.0), before)
 
 
-def test_catalog_checks_cohesion_reform_range(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("field", "good", "bad"), [("oil_film", "1.0", "1.5"), ("cohesion_reform", "1.0", "-0.5")]
+)
+def test_catalog_checks_unit_ranges(tmp_path: Path, field: str, good: str, bad: str) -> None:
     text = (Path(load_catalog().path)).read_text(encoding="utf-8")
-    bad = text.replace("cohesion_reform = 1.0", "cohesion_reform = -0.5")
-    assert bad != text
+    broken = text.replace(f"{field} = {good}", f"{field} = {bad}")
+    assert broken != text
     path = tmp_path / "bad.toml"
-    path.write_text(bad, encoding="utf-8")
-    with pytest.raises(GmvhError, match="cohesion_reform must be in 0..1"):
-        load_catalog(path)
-
-
-def test_catalog_checks_oil_film_range(tmp_path: Path) -> None:
-    text = (Path(load_catalog().path)).read_text(encoding="utf-8")
-    bad = text.replace("oil_film = 1.0", "oil_film = 1.5")
-    assert bad != text
-    path = tmp_path / "bad.toml"
-    path.write_text(bad, encoding="utf-8")
-    with pytest.raises(GmvhError, match="oil_film must be in 0..1"):
+    path.write_text(broken, encoding="utf-8")
+    with pytest.raises(GmvhError, match=f"{field} must be in 0..1"):
         load_catalog(path)
