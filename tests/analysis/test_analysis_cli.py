@@ -186,6 +186,19 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     stamps = [p.stat().st_mtime_ns for p in done]
     assert main(args) == 0  # resumes: nothing retrained
     assert [p.stat().st_mtime_ns for p in done] == stamps
+    # a fold result from before the force law's tracks form is estimated again from the
+    # fold's trained model (not retrained)
+    old = json.loads(done[0].read_text())
+    for m in old["methods"].values():
+        for key in ("density_force_tracks", "density_force_auto"):
+            m.pop(key, None)
+    done[0].write_text(json.dumps(old))
+    ckpt = done[0].parent / "checkpoints" / "best.pt"
+    ckpt_stamp = ckpt.stat().st_mtime_ns
+    assert main(args) == 0
+    again = json.loads(done[0].read_text())
+    assert "density_force_auto" in again["methods"]["trained"]
+    assert ckpt.stat().st_mtime_ns == ckpt_stamp
     ext = res["external"][0]
     assert set(ext["flag_rate"]) == set(MATERIALS)
     assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
