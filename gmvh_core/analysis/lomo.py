@@ -83,6 +83,14 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
                "max_clips_per_material": clips, "patience": patience}  # fmt: skip
     if (out / RESULT_NAME).is_file():
         res = dict(read_json(out / RESULT_NAME))
+        made = (res.get("clips_per_material"), res.get("epochs"))
+        if made != (clips, epochs):
+            raise GmvhError(
+                out / RESULT_NAME,
+                f"this fold was made with {made[0]} clips per material and {made[1]} epochs, "
+                f"not {clips} and {epochs}: use those --lomo-clips/--lomo-epochs, or move "
+                f"{run.path / 'lomo'} away to start again",
+            )
         if "density_force_auto" not in res["methods"].get("trained", {}):  # before the
             # tracks form of the force law: estimate again from the fold's trained models
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)

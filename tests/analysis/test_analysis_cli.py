@@ -199,6 +199,12 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     again = json.loads(done[0].read_text())
     assert "density_force_auto" in again["methods"]["trained"]
     assert ckpt.stat().st_mtime_ns == ckpt_stamp
+    # other LOMO settings never reuse these folds silently
+    other = [*args[:8], "5", *args[9:]]  # --lomo-clips 5
+    assert main(other) == 2
+    err = capsys.readouterr().err
+    assert "made with 4 clips per material and 1 epochs, not 5 and 1" in err
+    assert "lomo_result.json" in err
     ext = res["external"][0]
     assert set(ext["flag_rate"]) == set(MATERIALS)
     assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
