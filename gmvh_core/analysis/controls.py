@@ -34,7 +34,13 @@ def _train_mask(emb: Embedding) -> np.ndarray:
 
 
 def tracks_pca(emb: Embedding, dim: int) -> np.ndarray:
-    """(a) PCA of the whole featurized tracks, no force at all."""
+    """(a) PCA of the whole featurized tracks, no force at all.
+
+    The embedding's tracks components (trackpca.py, fit on the same seen-train clips) are
+    this PCA already, each scaled to unit std, which the calibration's z-scoring undoes: they
+    are reused rather than fit twice."""
+    if emb.track_pcs is not None and emb.track_pcs.shape[1] == dim:
+        return np.asarray(emb.track_pcs, dtype=np.float32)
     if emb.x is None:
         raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
     flat = emb.x.reshape(len(emb.x), -1)

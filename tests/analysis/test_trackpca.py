@@ -62,3 +62,19 @@ def test_basis_errors_name_the_problem(tmp_path) -> None:
              shape=np.array([5]))  # fmt: skip
     with pytest.raises(GmvhError, match="inconsistent"):
         TrackBasis.load(tmp_path / "odd.npz")
+
+
+def test_pca_control_reuses_the_embedding_components() -> None:
+    from gmvh_core.analysis.controls import tracks_pca
+    from gmvh_core.analysis.embed import Embedding
+
+    x = _inputs()
+    splits = ["train"] * 30 + ["test"] * 10
+    basis = TrackBasis.fit(x[:30], 4)
+    emb = Embedding([f"m/c{i}" for i in range(40)], ["m"] * 40, splits,
+                    np.zeros((40, 4), np.float32), np.zeros(40), np.zeros(40), x=x,
+                    track_pcs=basis.project(x))  # fmt: skip
+    fresh = tracks_pca(Embedding(**{**emb.__dict__, "track_pcs": None}), 4)
+    reused = tracks_pca(emb, 4)
+    z = [(v - v[:30].mean(0)) / v[:30].std(0) for v in (fresh, reused)]
+    np.testing.assert_allclose(z[0], z[1], atol=1e-4)  # the same latents once z-scored
