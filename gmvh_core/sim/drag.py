@@ -72,7 +72,12 @@ def _probe(
     return body, shape
 
 
-NewBond = tuple[pymunk.Constraint, float, int, int]  # joint, breaking impulse, grain a < b
+NewBond = tuple[pymunk.Constraint, float, int, int]  # joint, breaking impulse, grain a, b
+
+
+def pair_key(a: int, b: int) -> tuple[int, int]:
+    """A grain pair, either way round."""
+    return (int(a), int(b)) if a < b else (int(b), int(a))
 
 
 @dataclass
@@ -85,12 +90,12 @@ class Bonds:
     b: np.ndarray  # int64 [B] grain index of the other end
     attached: np.ndarray  # bool [B] in the space now (a bond between two frozen grains is not)
     broken: np.ndarray  # bool [B]
-    intact: set[tuple[int, int]] = field(default_factory=set)  # (a, b) of unbroken bonds, a < b
+    intact: set[tuple[int, int]] = field(default_factory=set)  # pair_key of unbroken bonds
     n_initial: int = 0  # bonds of the settled bed (the rest re-formed during the drag)
 
     def __post_init__(self) -> None:
         if not self.intact:
-            self.intact = {(int(i), int(j)) for i, j in zip(self.a, self.b, strict=True)}
+            self.intact = {pair_key(i, j) for i, j in zip(self.a, self.b, strict=True)}
         self.n_initial = self.n_initial or len(self.joints)
 
     def sync(self, space: pymunk.Space, frozen: np.ndarray) -> None:
@@ -105,10 +110,10 @@ class Bonds:
             if self.joints[i].impulse > self.limit[i]:
                 space.remove(self.joints[i])
                 self.attached[i], self.broken[i] = False, True
-                self.intact.discard((int(self.a[i]), int(self.b[i])))
+                self.intact.discard(pair_key(self.a[i], self.b[i]))
 
     def add(self, space: pymunk.Space, new: list[NewBond]) -> None:
-        """Attach new bonds (joint, breaking impulse, grain a, grain b with a < b)."""
+        """Attach new bonds (joint, breaking impulse, grain a, grain b)."""
         if not new:
             return
         for joint, *_ in new:
@@ -119,7 +124,7 @@ class Bonds:
         self.b = np.append(self.b, [b for *_, b in new]).astype(np.int64)
         self.attached = np.append(self.attached, np.ones(len(new), bool))
         self.broken = np.append(self.broken, np.zeros(len(new), bool))
-        self.intact.update((a, b) for *_, a, b in new)
+        self.intact.update(pair_key(a, b) for *_, a, b in new)
 
     @property
     def n_intact(self) -> int:
@@ -127,7 +132,7 @@ class Bonds:
 
 
 def _contacts(space: pymunk.Space, index: dict[int, int]) -> list[tuple[int, int, list[float]]]:
-    """Touching grain pairs (a < b, grain indices) and a contact point, in grain order.
+    """Touching grain pairs (grain indices, in the arbiter's order) and a contact point, sorted.
 
     Chipmunk lists arbiters in the order of a pointer-keyed hash set: sorting by grain index
     makes the joints (and so the solver's order) the same in every run."""
@@ -140,8 +145,7 @@ def _contacts(space: pymunk.Space, index: dict[int, int]) -> list[tuple[int, int
     out = []
     for (ia, ib), p in zip(ids.tolist(), pts.tolist(), strict=True):
         if ia in index and ib in index:
-            a, b = index[ia], index[ib]
-            out.append((min(a, b), max(a, b), p))
+            out.append((index[ia], index[ib], p))
     return sorted(out)
 
 
@@ -196,8 +200,9 @@ def reform_bonds(
     `cohesion_reform` x the strength). Returns the number of new bonds."""
     new: list[NewBond] = []
     for a, b, p in _contacts(space, index):
-        if (a, b) in bonds.intact or (bodies[a].body_type != DYNAMIC != bodies[b].body_type):
-            continue  # bonded already, or two frozen grains (an arbiter cached for a few steps)
+        frozen = bodies[a].body_type != DYNAMIC and bodies[b].body_type != DYNAMIC
+        if frozen or pair_key(a, b) in bonds.intact:
+            continue  # two frozen grains (an arbiter cached for a few steps), or bonded already
         r = min(radius[a], radius[b])
         strength = material.cohesion_reform * bond_strength(material, r, cfg)
         joint = pymunk.PivotJoint(bodies[a], bodies[b], (p[0], p[1]))
