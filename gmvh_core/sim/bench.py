@@ -22,6 +22,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.sim.bed import is_disk, pour_and_settle
 from gmvh_core.sim.config import SimConfig, get_preset
 from gmvh_core.sim.drag import run_drag
+from gmvh_core.sim.raster import warm_up
 from gmvh_core.sim.render import make_camera, make_look, make_truth, render_frame
 from gmvh_core.video import write_video
 
@@ -59,7 +60,13 @@ def _pin_one_core() -> bool:
 
 
 def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
-    """Settle a bed, then time one clip's physics, rendering and encoding (wall and CPU)."""
+    """Settle a bed, then time one clip's physics, rendering and encoding (wall and CPU).
+
+    The renderer is compiled (or loaded from Numba's cache) first: a worker pays that once,
+    not per clip; it is reported as `jit_load_s`."""
+    t_jit = time.perf_counter()
+    warm_up()
+    jit_s = time.perf_counter() - t_jit
     wall, cpu = [time.perf_counter()], [time.process_time()]
 
     def tick() -> None:
@@ -90,6 +97,7 @@ def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
         "cpu_s_per_clip": round(sum(c[1:]), 3),
         "cpu_physics_render_encode_s": [round(float(v), 3) for v in c[1:]],
         "realtime_factor": round(cfg.duration_s / sum(w[1:]), 3),
+        "jit_load_s": round(jit_s, 3),
     }
 
 

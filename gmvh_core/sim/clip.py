@@ -29,7 +29,7 @@ from gmvh_core.recording import (
 from gmvh_core.sim.bed import settled_bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult, run_drag
-from gmvh_core.sim.render import iter_video, make_camera, make_look, make_truth
+from gmvh_core.sim.render import RENDER_VERSION, iter_video, make_camera, make_look, make_truth
 
 log = logging.getLogger(__name__)
 FORCE_CONVENTION = "force of the probe on the grains; x along the drag, y up (N)"
@@ -158,6 +158,7 @@ def _meta(
             "bonds_start": drag.bonds_start,
             "bonds_end": drag.bonds_end,
             "bonds_reformed": drag.bonds_reformed,
+            "render_version": RENDER_VERSION,
             "force_convention": FORCE_CONVENTION,
             "sim_config": cfg.to_dict(),
             "provenance": clip_provenance(),
@@ -246,6 +247,9 @@ def check_finished(task: ClipTask) -> None:
     ]
     if meta.get("seed") != task.seed:
         diffs.append("seed")
+    rendered = extra.get("render_version", 1)  # clips before the field: the first renderer
+    if rendered != RENDER_VERSION:
+        diffs.append(f"renderer version {rendered}, this gmvh draws {RENDER_VERSION}")
     if diffs:
         shown = ", ".join(diffs[:4]) + (", ..." if len(diffs) > 4 else "")
         raise GmvhError(

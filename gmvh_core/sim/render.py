@@ -1,11 +1,12 @@
 """Render a drag as video frames and its ground truth (docs/FORMAT.md `truth.npz`).
 
 Every grain carries a sprite (texture + shading in grain-local coordinates), so its texture
-turns with it; the image is built per frame from an id map (one convex fill per visible
-grain) and vectorized lookups. Optional sheen is fixed to the light, not to the grain: it
-sits where the surface faces a lamp on the camera rig, so it slides over a grain that moves. An
-optional oil film (`oil_film`) fills the narrow gaps between grains with a film of their
-colour and smears outlines (and highlights) into neighbours: a low-contrast, merged mass.
+turns with it; each frame's grains and their id map are drawn in one compiled pass
+(`gmvh_core/sim/raster.py`, renderer version `RENDER_VERSION`). Optional sheen is fixed to
+the light, not to the grain: it sits where the surface faces a lamp on the camera rig, so it
+slides over a grain that moves. An optional oil film (`oil_film`) fills the narrow gaps
+between grains with a film of their colour and smears outlines (and highlights) into
+neighbours: a low-contrast, merged mass.
 """
 
 from __future__ import annotations
@@ -20,13 +21,18 @@ from gmvh_core.catalog import Material
 from gmvh_core.sim.bed import Bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult
+from gmvh_core.sim.raster import draw_grains
 
-SPRITE = 32  # sprite side, texels (16 for grains under 10 px radius: a smaller atlas)
+SPRITE = 32  # sprite side, texels (16 for grains under 10 px radius: fewer bytes per grain)
 N_SPRITES = 48  # distinct grain textures per clip
 N_NOISE = 8  # pre-drawn sensor-noise frames
 FILM_SMEAR = 0.6  # blur of the oil film smear, x film_px (Gaussian sigma)
 FILM_REACH = 1.0  # how far from an outline the smear reaches, x film_px
 PROBE_RGB = np.array([150, 154, 160], dtype=np.float32)
+# 1: OpenCV id map + per-pixel sprite maps + remap (to 250f636); 2: the compiled rasterizer
+# (edge pixels and texel centres differ by a fraction of a pixel). Stored in meta.json: a
+# resumed `gmvh simulate` does not mix clips of two renderers
+RENDER_VERSION = 2
 
 
 @dataclass
@@ -108,9 +114,7 @@ class _Look:
     rad: np.ndarray  # float32 [G] bounding radius, px
     sprite: int  # sprite side, texels
     draw_step: int  # draw every n-th outline vertex (2 for 24-gon disks: 12-gons suffice)
-    atlas: np.ndarray  # uint8 [A, A, 3] one coloured, textured sprite per grain
-    origin: np.ndarray  # float32 [G, 2] top-left corner of each grain's sprite in the atlas
-    blank: tuple[float, float]  # an atlas texel left black (where no grain is)
+    tiles: np.ndarray  # uint8 [G, S, S, 3] one coloured, textured sprite per grain
     background: np.ndarray  # uint8 [H, W, 3]
     grid: tuple[np.ndarray, np.ndarray]  # float32 [H, W] pixel x and y
     noise: list[tuple[np.ndarray, np.ndarray]]  # (add, subtract) uint8 [H, W, 3] frames
@@ -120,29 +124,15 @@ class _Look:
     film_px: float = 0.0  # the film's reach (median grain radius x oil_film), px
 
 
-def _atlas(
-    material: Material, g: int, rng: np.random.Generator, size: int
-) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
-    """A sprite per grain (texture x shading x the grain's colour) tiled into one image."""
+def _tiles(material: Material, g: int, rng: np.random.Generator, size: int) -> np.ndarray:
+    """uint8 [G, size, size, 3]: a sprite per grain (texture x shading x the grain's colour)."""
     var = material.colour_var
     tone = 1 + var * rng.standard_normal((g, 1))  # brightness, shared by channels
     hue = 1 + 0.3 * var * rng.standard_normal((g, 3))
     colour = np.clip(np.array(material.colour, dtype=np.float32) * tone * hue, 0, 255)
     tex = _sprites(material, rng, size)
     shade = tex[rng.integers(0, N_SPRITES, g)]  # G S S
-    cells = int(np.ceil(np.sqrt(g + 1)))
-    atlas = np.zeros((cells * size, cells * size, 3), dtype=np.uint8)
-    tiles = np.clip(shade[..., None] * colour[:, None, None, :], 0, 255).astype(np.uint8)
-    k = np.arange(g)
-    oy, ox = (k // cells) * size, (k % cells) * size
-    for i in range(g):
-        atlas[oy[i] : oy[i] + size, ox[i] : ox[i] + size] = tiles[i]
-    last = cells * cells - 1  # never a grain: g < cells^2
-    blank = (
-        float((last % cells) * size + size / 2),
-        float((last // cells) * size + size / 2),
-    )
-    return atlas, np.stack([ox, oy], 1).astype(np.float32), blank
+    return np.clip(shade[..., None] * colour[:, None, None, :], 0, 255).astype(np.uint8)
 
 
 def _is_24gon(verts: np.ndarray) -> bool:
@@ -155,7 +145,7 @@ def make_look(
 ) -> _Look:
     g = len(truth["grain_radius_px"])
     size = 16 if float(truth["grain_radius_px"].max(initial=0)) <= 10 else SPRITE
-    atlas, origin, blank = _atlas(material, g, rng, size)
+    tiles = _tiles(material, g, rng, size)
     h, w = cfg.height, cfg.width
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     light = 1.0 + 0.08 * (1 - xx / w) - 0.06 * (yy / h)
@@ -174,9 +164,7 @@ def make_look(
         rad=truth["grain_radius_px"],
         sprite=size,
         draw_step=2 if _is_24gon(truth["grain_vertices"]) else 1,
-        atlas=atlas,
-        origin=origin,
-        blank=blank,
+        tiles=tiles,
         background=np.clip(wall, 0, 255).astype(np.uint8),
         grid=(xx, yy),
         noise=noise,
@@ -187,68 +175,27 @@ def make_look(
     )
 
 
-def _id_map(
-    look: _Look, xy: np.ndarray, ang: np.ndarray, vis: np.ndarray, h: int, w: int
-) -> np.ndarray:
-    """uint16 [H, W]: 1 + index of the grain covering each pixel, 0 where none."""
-    ids = np.zeros((h, w), dtype=np.uint16)
-    idx = np.flatnonzero(vis)
-    c, s = np.cos(ang[idx]), np.sin(ang[idx])
-    v = look.verts[idx][:, :: look.draw_step]
-    px = c[:, None] * v[..., 0] - s[:, None] * v[..., 1] + xy[idx, None, 0]
-    py = s[:, None] * v[..., 0] + c[:, None] * v[..., 1] + xy[idx, None, 1]
-    pts = np.round(np.stack([px, py], -1) * 4).astype(np.int32)
-    fill = cv2.fillConvexPoly
-    for p, g in zip(pts, (idx + 1).tolist(), strict=True):
-        fill(ids, p, g, cv2.LINE_8, 2)  # shift 2: quarter-pixel vertices
-    return ids
-
-
-def _sprite_maps(
-    look: _Look, xy: np.ndarray, ang: np.ndarray, ids: np.ndarray, top: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Atlas coordinates of every pixel: grain-local position turned back by the grain angle."""
-    half = look.sprite / 2
-    sc = (half - 0.5) / look.rad
-    a, b = np.cos(ang) * sc, np.sin(ang) * sc
-    cx, cy = xy[:, 0], xy[:, 1]
-    ox, oy = look.origin[:, 0] + half, look.origin[:, 1] + half
-    # u = a (x - cx) + b (y - cy) + ox ; v = -b (x - cx) + a (y - cy) + oy ; row 0: blank texel
-    ka = np.concatenate([[0.0], a]).astype(np.float32)
-    kb = np.concatenate([[0.0], b]).astype(np.float32)
-    ku = np.concatenate([[look.blank[0]], ox - a * cx - b * cy]).astype(np.float32)
-    kv = np.concatenate([[look.blank[1]], oy + b * cx - a * cy]).astype(np.float32)
-    xx, yy = look.grid[0][top:], look.grid[1][top:]
-    ix = ids.astype(np.intp)  # index once: np.take would convert uint16 ids on every call
-    pa, pb = ka[ix], kb[ix]
-    mx = pa * xx
-    mx += pb * yy
-    mx += ku[ix]
-    my = pa * yy
-    my -= pb * xx
-    my += kv[ix]
-    return mx, my
-
-
 def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConfig) -> np.ndarray:
     """One RGB uint8 frame [H, W, 3]."""
     h, w = cfg.height, cfg.width
     xy, ang = truth["grain_xy"][f], truth["grain_angle"][f]
     vis = truth["grain_visible"][f]
-    ids = _id_map(look, xy, ang, vis, h, w)
+    frame = look.background.copy()
+    ids = np.zeros((h, w), dtype=np.uint16)
+    # the oil film blurs grains into a black surround (as before the film): draw on black
+    canvas = np.zeros_like(frame) if look.oil_film > 0 else frame
+    # small sprites are near 1 texel per pixel: nearest is enough
+    linear = look.sprite >= SPRITE
+    draw_grains(canvas, ids, xy, ang, vis, look.verts, look.draw_step, look.rad, look.tiles, linear)
     top = int(np.clip(np.min(xy[vis, 1] - look.rad[vis], initial=h), 0, h - 1))  # first grain row
     band = ids[top:]
-    mx, my = _sprite_maps(look, xy, ang, band, top)
-    frame = look.background.copy()
-    # small sprites are near 1 texel per pixel: nearest is enough (and 2-4x faster)
-    interp = cv2.INTER_NEAREST if look.sprite < SPRITE else cv2.INTER_LINEAR
-    grains = cv2.remap(look.atlas, mx, my, interp, borderMode=cv2.BORDER_CONSTANT)
-    mask = (band != 0).view(np.uint8)
+    grains = canvas[top:]
     if look.sheen > 0:
-        grains = _add_sheen(grains, look, xy, band, top, cfg)
+        grains[:] = _add_sheen(grains, look, xy, band, top, cfg)
     if look.oil_film > 0:
-        grains, mask = _oil_film(grains, look, band, mask)
-    cv2.copyTo(grains, mask, frame[top:])
+        mask = (band != 0).view(np.uint8)
+        film, closed = _oil_film(grains, look, band, mask)
+        cv2.copyTo(film, closed, frame[top:])
     box = truth["probe_box_px"][f]
     p0, p1 = (int(box[0]), int(box[1])), (int(box[2]), int(box[3]))
     cv2.rectangle(frame, p0, p1, PROBE_RGB.tolist(), thickness=-1)

@@ -182,3 +182,8 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match=r"\(material cohesion_reform\)"):
         simulate_dataset(tmp_path, Catalog(cat.path, cat.text, {"glass_beads": wet}),
                          ["glass_beads"], 1, 3, tiny)  # fmt: skip
+    # a clip drawn by the first renderer (before meta.json named one) is not mixed in
+    del old["extra"]["render_version"]
+    meta.write_text(json.dumps(old))
+    with pytest.raises(GmvhError, match=r"renderer version 1, this gmvh draws 2"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)

@@ -1,0 +1,53 @@
+"""H.264 writing: colours survive the encode (OpenCV's RGB -> I420 matches FFmpeg's range)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import numpy as np
+
+from gmvh_core.video import read_frames, write_video
+
+
+def _frames(n: int, h: int, w: int) -> list[np.ndarray]:
+    yy, xx = np.mgrid[0:h, 0:w]
+    out = []
+    for k in range(n):
+        r = 40 + 180 * xx / w
+        g = 200 - 150 * yy / h
+        b = 128 + 100 * np.sin((xx + 3 * k) / 9.0)
+        out.append(np.clip(np.stack([r, g, b], -1), 0, 255).astype(np.uint8))
+    return out
+
+
+def test_colours_round_trip_and_the_swscale_path_agrees(tmp_path: Path) -> None:
+    frames = _frames(6, 96, 130)
+    path = tmp_path / "v.mp4"
+    assert write_video(path, frames, 30.0, crf=18) == 6
+    back = read_frames(path).astype(np.float64)
+    ref = np.stack(frames).astype(np.float64)
+    assert back.shape == ref.shape
+    err = back - ref
+    assert np.abs(err.mean(axis=(0, 1, 2))).max() < 2.0  # no colour shift in any channel
+    assert np.abs(err).mean() < 3.0
+    # FFmpeg's own conversion of the same frames lands as close (the two agree)
+    sw = np.stack(
+        [
+            av.VideoFrame.from_ndarray(f, format="rgb24")
+            .reformat(format="yuv420p")
+            .to_ndarray(format="rgb24")
+            for f in frames
+        ]
+    ).astype(np.float64)
+    assert np.abs(back - sw).mean() < 3.0
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        assert (s.codec_context.name, s.codec_context.pix_fmt) == ("h264", "yuv420p")
+        assert (s.codec_context.width, s.codec_context.height) == (130, 96)
+
+
+def test_odd_sizes_are_cropped_to_even(tmp_path: Path) -> None:
+    path = tmp_path / "odd.mp4"
+    write_video(path, _frames(2, 51, 77), 30.0)
+    assert read_frames(path).shape == (2, 50, 76, 3)
