@@ -217,12 +217,14 @@ def _oil_film(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
     sigma = FILM_SMEAR * r
-    m = mask.astype(np.float32)
-    wsum = np.asarray(cv2.GaussianBlur(m, (0, 0), sigma), dtype=np.float32)
-    mean = np.asarray(cv2.GaussianBlur(grains * m[..., None], (0, 0), sigma), dtype=np.float32)
-    mean /= np.maximum(wsum, 1e-3)[..., None]
-    film = mean * 0.93  # a thin film over darker depths: a touch darker than the grains
-    img = np.where((closed & ~mask)[..., None] != 0, film, grains.astype(np.float32))
+    # 8-bit blurs (OpenCV's fixed-point path, ~2.5x faster than float; within ~1 level): the
+    # grains are drawn on black, so blurring them is blurring grains x mask
+    gap = (closed & ~mask) != 0  # bridged by the film
+    wsum = cv2.GaussianBlur(mask * 255, (0, 0), sigma)[gap].astype(np.float32)
+    mean = cv2.GaussianBlur(grains, (0, 0), sigma)[gap].astype(np.float32)
+    mean *= (255 * 0.93) / np.maximum(wsum, 0.255)[:, None]  # 0.93: a film over darker depths
+    img = grains.copy()
+    img[gap] = np.clip(mean + 0.5, 0, 255).astype(np.uint8)
     edge = np.zeros(ids.shape, dtype=bool)  # pixels beside another grain or the wall
     edge[:, 1:] |= ids[:, 1:] != ids[:, :-1]
     edge[:, :-1] |= ids[:, 1:] != ids[:, :-1]
@@ -231,8 +233,8 @@ def _oil_film(
     dist = cv2.distanceTransform((~edge).view(np.uint8), cv2.DIST_L2, 3)
     wgt = look.oil_film * np.exp(-((dist / (FILM_REACH * r)) ** 2))
     smeared = cv2.GaussianBlur(img, (0, 0), sigma)
-    img += wgt[..., None] * (smeared - img)
-    return np.clip(img, 0, 255).astype(np.uint8), closed
+    wgt = wgt.astype(np.float32)
+    return cv2.blendLinear(img, smeared, 1 - wgt, wgt), closed
 
 
 def _add_sheen(
