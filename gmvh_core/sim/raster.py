@@ -48,7 +48,7 @@ def draw_grains(
     ang: np.ndarray,
     vis: np.ndarray,
     verts: np.ndarray,
-    step: int,
+    n_verts: np.ndarray,
     rad: np.ndarray,
     tiles: np.ndarray,
     linear: bool,
@@ -57,18 +57,18 @@ def draw_grains(
     `ids` (uint16 [H, W], 0 where no grain).
 
     xy [G, 2] centres and ang [G] angles in the image (px, rad); verts [G, V, 2] outlines in
-    grain-local px (every `step`-th vertex is drawn); rad [G] bounding radii; tiles
-    [G, S, S, 3] each grain's sprite (one contiguous block per grain: a grain's texels stay
-    together in memory).
+    grain-local px, of which the first n_verts [G] are drawn (the rest pad); rad [G] bounding
+    radii; tiles [G, S, S, 3] each grain's sprite (one contiguous block per grain: a grain's
+    texels stay together in memory).
     """
     h, w = ids.shape
-    n_v = (verts.shape[1] + step - 1) // step
-    px = np.empty(n_v)
-    py = np.empty(n_v)
-    e_lo = np.empty(n_v)  # each edge's lowest y, the x there and dx/dy
-    e_hi = np.empty(n_v)
-    e_x = np.empty(n_v)
-    e_m = np.empty(n_v)
+    n_max = verts.shape[1]
+    px = np.empty(n_max)
+    py = np.empty(n_max)
+    e_lo = np.empty(n_max)  # each edge's lowest y, the x there and dx/dy
+    e_hi = np.empty(n_max)
+    e_x = np.empty(n_max)
+    e_m = np.empty(n_max)
     n_y, n_x = tiles.shape[1], tiles.shape[2]
     half = n_x / 2
     for g in range(xy.shape[0]):
@@ -77,8 +77,9 @@ def draw_grains(
         cx, cy = xy[g, 0], xy[g, 1]
         c, s = math.cos(ang[g]), math.sin(ang[g])
         y_lo, y_hi = 1e30, -1e30
+        n_v = n_verts[g]
         for k in range(n_v):
-            vx, vy = verts[g, k * step, 0], verts[g, k * step, 1]
+            vx, vy = verts[g, k, 0], verts[g, k, 1]
             px[k] = c * vx - s * vy + cx
             py[k] = s * vx + c * vy + cy
             y_lo, y_hi = min(y_lo, py[k]), max(y_hi, py[k])
@@ -136,7 +137,7 @@ def warm_up() -> None:
             np.zeros(1, dtype=np.float32),
             np.ones(1, dtype=bool),
             verts,
-            2,
+            np.array([24], dtype=np.int64),
             4 * one,
             np.zeros((1, 16, 16, 3), dtype=np.uint8),
             linear,

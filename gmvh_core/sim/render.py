@@ -110,10 +110,10 @@ def _sprites(material: Material, rng: np.random.Generator, size: int) -> np.ndar
 class _Look:
     """Per-clip appearance: what every grain looks like and the fixed scene."""
 
-    verts: np.ndarray  # float32 [G, V, 2] image-local outline, px
     rad: np.ndarray  # float32 [G] bounding radius, px
     sprite: int  # sprite side, texels
-    draw_step: int  # draw every n-th outline vertex (2 for 24-gon disks: 12-gons suffice)
+    draw_verts: np.ndarray  # float32 [G, V', 2] the outline as drawn (24-gon disks as 12-gons)
+    n_verts: np.ndarray  # int64 [G] vertices of each drawn outline (the rest repeat the last)
     tiles: np.ndarray  # uint8 [G, S, S, 3] one coloured, textured sprite per grain
     background: np.ndarray  # uint8 [H, W, 3]
     grid: tuple[np.ndarray, np.ndarray]  # float32 [H, W] pixel x and y
@@ -140,12 +140,24 @@ def _is_24gon(verts: np.ndarray) -> bool:
     return bool(len(verts)) and bool((np.abs(np.diff(verts, axis=1)).sum(-1) > 1e-6).all())
 
 
+def drawn_outlines(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The outlines as drawn: 24-gon disks as 12-gons (enough at these sizes), and the number
+    of vertices of each before its padding (a polygon repeats its last vertex up to 24)."""
+    drawn = np.ascontiguousarray(verts[:, ::2] if _is_24gon(verts) else verts, dtype=np.float32)
+    moves = np.abs(np.diff(drawn, axis=1)).sum(-1) > 1e-6  # [G, V'-1]
+    # the last vertex that differs from the one before it, + 1 (at least 3 for a polygon)
+    last = drawn.shape[1] - 1 - np.argmax(moves[:, ::-1], axis=1)
+    n_verts = np.where(moves.any(1), last + 1, drawn.shape[1])
+    return drawn, np.maximum(n_verts, min(3, drawn.shape[1])).astype(np.int64)
+
+
 def make_look(
     material: Material, truth: dict[str, np.ndarray], cfg: SimConfig, rng: np.random.Generator
 ) -> _Look:
     g = len(truth["grain_radius_px"])
     size = 16 if float(truth["grain_radius_px"].max(initial=0)) <= 10 else SPRITE
     tiles = _tiles(material, g, rng, size)
+    drawn, n_verts = drawn_outlines(truth["grain_vertices"])
     h, w = cfg.height, cfg.width
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     light = 1.0 + 0.08 * (1 - xx / w) - 0.06 * (yy / h)
@@ -160,10 +172,10 @@ def make_look(
     phase = rng.uniform(0, 2 * np.pi)
     gain = 1 + cfg.light_change * np.sin(2 * np.pi * t / 11.0 + phase)
     return _Look(
-        verts=truth["grain_vertices"],
         rad=truth["grain_radius_px"],
         sprite=size,
-        draw_step=2 if _is_24gon(truth["grain_vertices"]) else 1,
+        draw_verts=drawn,
+        n_verts=n_verts,
         tiles=tiles,
         background=np.clip(wall, 0, 255).astype(np.uint8),
         grid=(xx, yy),
@@ -186,7 +198,8 @@ def render_frame(look: _Look, truth: dict[str, np.ndarray], f: int, cfg: SimConf
     canvas = np.zeros_like(frame) if look.oil_film > 0 else frame
     # small sprites are near 1 texel per pixel: nearest is enough
     linear = look.sprite >= SPRITE
-    draw_grains(canvas, ids, xy, ang, vis, look.verts, look.draw_step, look.rad, look.tiles, linear)
+    outline = look.draw_verts, look.n_verts
+    draw_grains(canvas, ids, xy, ang, vis, *outline, look.rad, look.tiles, linear)
     top = int(np.clip(np.min(xy[vis, 1] - look.rad[vis], initial=h), 0, h - 1))  # first grain row
     band = ids[top:]
     grains = canvas[top:]

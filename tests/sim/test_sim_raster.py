@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.sim.raster import draw_grains
+from gmvh_core.sim.render import drawn_outlines
 
 H, W = 120, 160
 
@@ -50,7 +51,8 @@ def test_id_map_matches_opencv_polygon_fill() -> None:
         frame = np.zeros((H, W, 3), dtype=np.uint8)
         ids = np.zeros((H, W), dtype=np.uint16)
         tiles = _tiles(len(xy), 16, seed)
-        draw_grains(frame, ids, xy, ang, vis, verts, 1, r.astype(np.float32), tiles, False)
+        n_verts = np.full(len(xy), 24 if kind == "disk" else 4)
+        draw_grains(frame, ids, xy, ang, vis, verts, n_verts, r.astype(np.float32), tiles, False)
         ref = _cv_ids(xy, ang, verts, vis)
         # the two differ only in which edge pixels count as inside
         assert (ids == ref).mean() > 0.95
@@ -75,7 +77,7 @@ def test_texture_turns_and_moves_with_the_grain() -> None:
         ids = np.zeros((H, W), dtype=np.uint16)
         xy = np.array([[cx, 60.3]], dtype=np.float32)
         ang = np.array([angle], dtype=np.float32)
-        draw_grains(frame, ids, xy, ang, vis, verts, 1, rad, tiles, False)
+        draw_grains(frame, ids, xy, ang, vis, verts, np.array([4]), rad, tiles, False)
         out.append(frame[60 - 10 : 60 + 11, int(cx) - 10 : int(cx) + 11].astype(int))
     # nearest texels, one texel per pixel: the turned patch is the first patch turned by 90
     # degrees clockwise on screen (image y points down), up to a pixel of texel rounding
@@ -98,7 +100,16 @@ def test_bilinear_sampling_of_a_flat_sprite_is_exact_and_clipped_grains_are_safe
     xy = np.array([[2.0, 3.0]], dtype=np.float32)
     rad = np.array([12.0], dtype=np.float32)
     ang, vis = np.zeros(1, np.float32), np.ones(1, bool)
-    draw_grains(frame, ids, xy, ang, vis, verts, 2, rad, tiles, True)
+    draw_grains(frame, ids, xy, ang, vis, verts, np.array([24]), rad, tiles, True)
     assert (ids > 0).sum() > 100
     assert (frame[ids > 0] == (10, 120, 250)).all()
     assert (frame[ids == 0] == 0).all()
+
+
+def test_drawn_outlines_halve_disks_and_drop_the_padding() -> None:
+    disk, box = _outline("disk", 5.0), _outline("box", 5.0)
+    drawn, n = drawn_outlines(np.stack([disk, disk]).astype(np.float32))
+    assert drawn.shape == (2, 12, 2) and n.tolist() == [12, 12]
+    assert np.allclose(drawn[0], disk[::2])
+    drawn, n = drawn_outlines(np.stack([box, disk]).astype(np.float32))  # a mixed bed
+    assert drawn.shape == (2, 24, 2) and n.tolist() == [4, 24]
