@@ -25,7 +25,9 @@ class SimConfig:
     ramp_s: float = 0.5  # represented time of the acceleration at the start of the drag
     # physics time step of a drag, s (simulated; rounded to a whole number per frame) and
     # solver iterations per step, for beds of polygons and (disk_*) of disks. The step costs,
-    # the iterations little (Chipmunk's AVX2 contact solver). Mean drag force against dt
+    # the iterations less (Chipmunk's AVX2 contact solver): 10 instead of 30 saves 18-24% of a
+    # drag and reads the force 17% (disks) to 26% (polygons) low, 20 reads it ~5% low
+    # (docs/experiments/solver_iterations.py). Mean drag force against dt
     # 0.25 ms / 40 iterations on the same 3 beds (`gmvh bench sim` repeats this; one drag varies
     # ~7% by chaos alone): disks (millet) at 2.5 ms / 30 -0.1% (-4.1..+5.8; the old
     # 1 ms / 10: -3.2% at 1.6x the cost); polygons (cassia) at 1.25 ms / 30 +0.4% (-6.1..+4.6),
