@@ -165,8 +165,9 @@ def make_look(
         ..., None
     ]
     noise = []
-    for _ in range(N_NOISE):
-        n = rng.normal(0, cfg.image_noise, (h, w, 3))
+    for _ in range(N_NOISE):  # float32 draws: a third of the time of float64 ones
+        n = rng.standard_normal((h, w, 3), dtype=np.float32)
+        n *= cfg.image_noise
         noise.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
     t = np.arange(cfg.frames) / cfg.fps
     phase = rng.uniform(0, 2 * np.pi)
