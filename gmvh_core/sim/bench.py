@@ -101,21 +101,6 @@ def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
     }
 
 
-def reference_s(repeats: int = 5) -> float:
-    """Best of `repeats` CPU seconds of a fixed workload (64 products of 256 x 256 float64
-    matrices): how fast this machine is right now, to read the clip seconds against (a shared
-    virtual machine here ran the same clip at 6.0 and at 9.0 s an hour apart)."""
-    a = np.random.default_rng(0).standard_normal((256, 256))
-    best = np.inf
-    for _ in range(repeats):
-        t = time.process_time()
-        b = a
-        for _ in range(64):
-            b = np.tanh(b @ a / 16.0)
-        best = min(best, time.process_time() - t)
-    return float(best)
-
-
 def mean_force_n(mat: Material, cfg: SimConfig, bed: Any) -> tuple[float, float]:
     """(CPU s of the drag, mean drag force in N over the travel beyond x = H).
 
@@ -170,17 +155,12 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         if name not in catalog.names():
             raise GmvhError(None, f"unknown material {name!r}")
     numbers: dict[str, Any] = {"material": names[0], "frames": cfg.frames}
-    ref_before = reference_s()
     for i, name in enumerate(names):
         at = "" if i == 0 else f"{name}."
         got = _clip_cost(catalog[name], cfg, args.seed)
         if args.convergence_beds > 0:
             got.update(convergence(catalog[name], cfg, args.convergence_beds, args.seed))
         numbers.update({f"{at}{k}": v for k, v in got.items()})
-    numbers["machine_reference_s"] = round(min(ref_before, reference_s()), 4)  # before, after
-    numbers["s_per_clip_over_reference"] = round(
-        numbers["s_per_clip"] / numbers["machine_reference_s"], 1
-    )
     numbers["load_avg_1min"] = round(os.getloadavg()[0], 2)
     numbers["one_core"] = pinned
     goals = {

@@ -24,12 +24,6 @@ def test_bench_sim_splits_the_cost_and_compares_with_the_reference() -> None:
     assert len(parts) == 3 and all(p > 0 for p in parts)
     assert numbers["cpu_s_per_clip"] == pytest.approx(sum(parts), abs=0.01)
     assert numbers["grains"] > 0 and numbers["frames"] == get_preset("tiny").frames
-    # the machine's speed in the same run, to read the seconds against
-    ref = numbers["machine_reference_s"]
-    assert ref > 0
-    assert numbers["s_per_clip_over_reference"] == pytest.approx(
-        numbers["s_per_clip"] / ref, rel=0.05, abs=0.1
-    )
     # the reference has a tenth of the time step and more iterations: it must cost more
     assert numbers["reference_cpu_physics_s"] > numbers["default_cpu_physics_s"]
     # a tiny bed's drag force is chaotic (it can differ several-fold between settings), so only
