@@ -2,12 +2,12 @@
 
 For each visible grain in order (later grains cover earlier ones) it walks the rows of its
 turned outline, finds the row's span inside the convex outline, and writes each pixel's colour
-from the grain's sprite in the atlas (nearest texel, or bilinear) and the grain's id. This
-replaces an id map filled polygon by polygon, per-pixel affine maps and a remap: three passes
-over the image and a Python call per grain (`gmvh bench sim` times the two).
+from the grain's sprite (nearest texel, or bilinear) and the grain's id. It replaced an id map
+filled polygon by polygon, per-pixel affine maps and a remap: three passes over the image and
+a Python call per grain (a millet clip's frames: 3.3 -> 1.3 s).
 
 Pixel centres are at integer coordinates (OpenCV's convention); a pixel is inside when its
-centre is inside the outline.
+centre is inside the outline grown by GROW.
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ import math
 import numba
 import numpy as np
 
-# outlines grow by this much (px): a pixel within half a pixel of the outline is drawn, as
-# OpenCV's polygon fill (which also draws the edge pixels) does
+# outlines grow by this much (px), as OpenCV's polygon fill, which also draws the edge pixels,
+# does: at 0.7 the covered area of a millet frame is within 0.5% of that fill's, and 96-97% of
+# the pixels carry the same id
 GROW = 0.7
 
 
