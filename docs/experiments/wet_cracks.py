@@ -10,6 +10,7 @@ packing. It prints the count and the holes' share of that region for each frame.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -50,10 +51,11 @@ def main(clips: list[str]) -> None:
         path = Path(clip)
         with np.load(path / "truth.npz") as z:
             truth = {k: z[k] for k in z.files}
+        meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
         n_frames = len(truth["frame_t_s"])
         parts = []
         for f in (0, min(150, n_frames - 1), n_frames - 1):
-            count, share = voids(truth, f, 480, 640)
+            count, share = voids(truth, f, int(meta["height"]), int(meta["width"]))
             parts.append(f"frame {f}: {count} voids ({100 * share:.1f}%)")
         print(f"{path.parent.name}/{path.name}: " + "; ".join(parts))
 
