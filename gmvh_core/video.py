@@ -42,8 +42,8 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
                 # millet clip: 29.3 vs 29.5 dB, 2.3 MB per 300 frames either way)
                 stream.options = {"preset": "superfast", "bf": "0", "crf": str(crf)}
             img = np.ascontiguousarray(frame[: stream.height, : stream.width, :3])
-            # OpenCV's RGB -> I420 (BT.601, limited range, as FFmpeg's) is ~3x faster than
-            # FFmpeg's swscale here; on a millet clip it read 29.1 dB against swscale's 29.0
+            # OpenCV's RGB -> I420 (BT.601, limited range, as FFmpeg's): 0.3 ms a frame against
+            # 1.4-2.2 ms for FFmpeg's swscale here; a millet clip read 29.1 dB against its 29.0
             yuv = np.asarray(cv2.cvtColor(img, cv2.COLOR_RGB2YUV_I420), dtype=np.uint8)
             for packet in stream.encode(av.VideoFrame.from_ndarray(yuv, format="yuv420p")):
                 container.mux(packet)
