@@ -87,11 +87,11 @@ def draw_grains(
         for k in range(n_v):
             k2 = k + 1 if k + 1 < n_v else 0
             lo, hi = (k, k2) if py[k] <= py[k2] else (k2, k)
-            e_lo[k], e_hi[k], e_x[k] = py[lo], py[hi], px[lo]
-            # a level edge never decides a span: its ends belong to the edges beside it
-            e_m[k] = (px[hi] - px[lo]) / (py[hi] - py[lo]) if py[hi] > py[lo] else 0.0
-            if py[hi] <= py[lo]:
-                e_lo[k], e_hi[k] = 1e30, -1e30
+            if py[hi] > py[lo]:
+                e_lo[k], e_hi[k], e_x[k] = py[lo], py[hi], px[lo]
+                e_m[k] = (px[hi] - px[lo]) / (py[hi] - py[lo])
+            else:  # a level edge never decides a span: its ends belong to the edges beside it
+                e_lo[k], e_hi[k], e_x[k], e_m[k] = 1e30, -1e30, 0.0, 0.0
         r0 = max(int(math.ceil(y_lo - GROW)), 0)
         r1 = min(int(math.floor(y_hi + GROW)), h - 1)
         sc = (half - 0.5) / rad[g]
@@ -129,7 +129,6 @@ def warm_up() -> None:
     """Compile (or load from Numba's cache) both sampling modes on a one-grain frame."""
     phi = np.arange(24) * 2 * np.pi / 24
     verts = (4.0 * np.stack([np.cos(phi), np.sin(phi)], 1))[None].astype(np.float32)
-    one = np.ones(1, dtype=np.float32)
     for linear in (False, True):
         draw_grains(
             np.zeros((8, 8, 3), dtype=np.uint8),
@@ -139,7 +138,7 @@ def warm_up() -> None:
             np.ones(1, dtype=bool),
             verts,
             np.array([24], dtype=np.int64),
-            4 * one,
+            np.full(1, 4.0, dtype=np.float32),
             np.zeros((1, 16, 16, 3), dtype=np.uint8),
             linear,
         )
