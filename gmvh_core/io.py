@@ -8,11 +8,57 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+import zipfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+# what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
+NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+# the file that marks each kind of gmvh output folder
+FOLDER_MARKERS = {
+    "dataset.json": "a data set",
+    "tracking.json": "a tracks folder",
+    "split.json": "a training run",
+}
+
+
+def check_out_folder(
+    out: str | Path, marker: str, inputs: Iterable[str | Path] = (), flag: str = "--out"
+) -> None:
+    """Refuse an output folder that would overwrite the user's other data: one of the command's
+    inputs (or a folder inside or around one), a file, or a folder that holds another kind of
+    gmvh output. `marker` is the FOLDER_MARKERS file this command's output carries."""
+    from gmvh_core.errors import GmvhError
+
+    out = Path(out)
+    target = out.resolve()
+    for src in inputs:
+        s = Path(src).resolve()
+        if target == s or s in target.parents or target in s.parents:
+            raise GmvhError(out, f"{flag} must be a folder apart from the input {src}")
+    if target.exists() and not target.is_dir():
+        raise GmvhError(out, f"{flag} exists and is not a folder")
+    for name, kind in FOLDER_MARKERS.items():
+        if name != marker and (target / name).is_file():
+            raise GmvhError(out, f"holds {kind} ({name}); choose another {flag}")
+
+
+def check_out_file(path: str | Path, flag: str = "--out") -> None:
+    """Refuse, before any work, an output file path that is a folder or lies under a file."""
+    from gmvh_core.errors import GmvhError
+
+    path = Path(path)
+    if path.is_dir():
+        raise GmvhError(path, f"{flag} is a folder; give a file path")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise GmvhError(path, f"{parent} is a file, not a folder")
+            break
 
 
 def _tmp_name(path: Path) -> Path:
@@ -24,6 +70,7 @@ def _tmp_name(path: Path) -> Path:
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write `data` to `path` via a temporary file in the same folder and a rename."""
     path = Path(path)
+    check_out_file(path, "output")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_name(path)
     try:

@@ -15,6 +15,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
+    NPZ_ERRORS,
     atomic_dir,
     atomic_save_npz,
     atomic_write_json,
@@ -251,7 +252,7 @@ class Clip:
         try:
             with np.load(self.truth_path, allow_pickle=False) as z:
                 truth = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except NPZ_ERRORS as exc:
             raise GmvhError(self.truth_path, f"unreadable ({exc})") from None
         validate_truth(truth, self.meta, self.truth_path)
         return truth

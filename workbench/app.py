@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 import time
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.io import check_out_file
 
 log = logging.getLogger(__name__)
 
@@ -108,11 +110,19 @@ def run(args: argparse.Namespace) -> int:
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")
         if args.save is not None:
-            factory = viewer.file_factory(args.save, blueprint, controller.APP_ID)
-            bench = controller.Workbench(state, factory)
-            rec = bench.show_clip()
-            rec.flush()
-            rec.disconnect()
+            save = Path(args.save)
+            check_out_file(save, "--save")
+            save.parent.mkdir(parents=True, exist_ok=True)
+            tmp = save.with_name(f".{save.name}.partial")  # renamed once complete
+            try:
+                factory = viewer.file_factory(tmp, blueprint, controller.APP_ID)
+                bench = controller.Workbench(state, factory)
+                rec = bench.show_clip()
+                rec.flush()
+                rec.disconnect()
+                os.replace(tmp, save)
+            finally:
+                tmp.unlink(missing_ok=True)
             print(f"wrote {args.save}")
         if args.export is not None:
             bench = controller.Workbench(state, lambda key: _null_recording())

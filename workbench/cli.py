@@ -2,7 +2,8 @@
 
 Each area contributes subcommands through a module with `register(subparsers)`; each
 `register` adds parsers whose `func` default takes the parsed arguments and returns an exit
-code. User errors (GmvhError) become one line on stderr and exit status 2.
+code. User errors (GmvhError) and paths the system refuses (OSError: a folder that cannot be
+written, a file where a folder should be) become one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -41,12 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
     try:
+        args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose else logging.INFO,
+            format="%(levelname)s %(name)s: %(message)s",
+        )
         if args.command == "train" and (
             getattr(args, "rerun", False) or getattr(args, "rerun_save", None)
         ):
@@ -56,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the system refuses (not writable, a file for a folder, ...)
+        where = exc.filename if exc.filename is not None else "file system"
+        print(f"gmvh: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("gmvh: interrupted; finished results are kept, nothing half-written", file=sys.stderr)

@@ -25,10 +25,10 @@ from gmvh_core.analysis.calibrate import (
 )
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.motion import clip_motion_features
-from gmvh_core.analysis.pairs import PairScore, choose_pair, rank_axis_pairs
+from gmvh_core.analysis.pairs import PairScore, check_pair, choose_pair, rank_axis_pairs
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
+from gmvh_core.io import atomic_write_json, atomic_write_text, check_out_file, read_json
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -260,7 +260,11 @@ def run_embed(
 ) -> EmbedResult:
     """Embed, calibrate and rank axis pairs; write the files into the run folder."""
     run_dir = Path(run_dir)
+    if out:
+        check_out_file(out)
     run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
+    if pair is not None:
+        check_pair(pair, emb.raw.shape[1])  # before anything is written
     cal_path = cal.save(run_dir / CALIBRATION_NAME)
     ranking: list[PairScore] = []
     chosen, pairs_path = None, None
@@ -317,5 +321,10 @@ def rank_from_file(
     cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
     known = load_known(cfg_data, marks)
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
-    ranking = seen_pairs(emb, z, known)
+    try:
+        ranking = seen_pairs(emb, z, known)
+    except GmvhError as exc:
+        if exc.where is not None:
+            raise
+        raise GmvhError(run_dir / LATENTS_NAME, exc.problem) from None
     return ranking, choose_pair(ranking, pair, z.shape[1])

@@ -149,12 +149,16 @@ def choose_pair(ranking: list[PairScore], override: tuple[int, int] | None, dim:
     """The best pair, or the user's `--pair I,J` (checked against the latent size `dim`)."""
     if override is None:
         return ranking[0]
-    i, j = sorted(override)
-    if i == j or i < 0 or j >= dim:
-        raise GmvhError(
-            None, f"--pair {override[0]},{override[1]} is not a pair of dims in 0..{dim - 1}"
-        )
+    i, j = check_pair(override, dim)
     return next(p for p in ranking if (p.i, p.j) == (i, j))
+
+
+def check_pair(pair: tuple[int, int], dim: int) -> tuple[int, int]:
+    """The user's `--pair I,J` as (low, high), or a GmvhError if it is not two dims of 0..dim-1."""
+    i, j = sorted(pair)
+    if i == j or i < 0 or j >= dim:
+        raise GmvhError(None, f"--pair {pair[0]},{pair[1]} is not a pair of dims in 0..{dim - 1}")
+    return i, j
 
 
 def parse_pair(text: str) -> tuple[int, int]:

@@ -22,6 +22,7 @@ from gmvh_core.ingest.videoin import (
     scale_roi,
     target_size,
 )
+from gmvh_core.io import check_out_folder
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
@@ -72,6 +73,7 @@ def _check_out(out: Path) -> None:
     """DATA must be absent, empty of a marker, or a data set of this format version."""
     if out.exists() and not out.is_dir():
         raise GmvhError(out, "data set path exists and is not a folder")
+    check_out_folder(out, DATASET_NAME)
     marker = out / DATASET_NAME
     if marker.exists():
         check_dataset_version(marker)

@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_save_npz, atomic_write_json, read_json
+from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
@@ -234,10 +234,13 @@ def clip_frames(
     name = f"frames_{frames}x{width}x{height}.npz"
     cache = Path(cache_dir) / root / clip.material / clip.clip_id / name
     if cache.is_file():
-        with np.load(cache, allow_pickle=False) as z:
-            arr: np.ndarray = z["frames"]
-        if arr.shape == (frames, height, width):
-            return arr
+        try:  # a cache cut short (an interrupted run before writes were atomic) is remade
+            with np.load(cache, allow_pickle=False) as z:
+                arr: np.ndarray = z["frames"]
+            if arr.shape == (frames, height, width):
+                return arr
+        except NPZ_ERRORS:
+            pass
     first, stop = clip.meta.phase_frames()
     if stop <= first:
         raise GmvhError(clip.path / "meta.json", "the constant-velocity phase holds no frames")

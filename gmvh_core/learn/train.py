@@ -24,7 +24,7 @@ from torch.utils.data import DistributedSampler
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_bytes, atomic_write_json, read_json
+from gmvh_core.io import atomic_write_bytes, atomic_write_json, check_out_folder, read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
 from gmvh_core.learn.model import build_model
@@ -151,6 +151,7 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
 def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Split]:
     """Make (or, on resume, check and reload) the run folder's config and split."""
     cfg.data, cfg.tracks = str(Path(cfg.data).resolve()), str(Path(cfg.tracks).resolve())
+    check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks])
     if not cfg.cache_dir:
         cfg.cache_dir = str((out / "cache").resolve())
     if resume:

@@ -15,7 +15,7 @@ import numpy as np
 
 from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import read_json
+from gmvh_core.io import check_out_folder, read_json
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import git_commit, package_versions
 from gmvh_core.recording import (
@@ -275,6 +275,7 @@ def simulate_dataset(
     cfg.validate()
     if clips_per_material < 1:
         raise GmvhError(None, "clips per material must be >= 1")
+    check_out_folder(out, "dataset.json")
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     init_dataset(out, cat.text)
     done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]

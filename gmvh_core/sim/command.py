@@ -10,7 +10,7 @@ from typing import Any
 
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json
+from gmvh_core.io import atomic_write_json, check_out_file
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.sim.config import PRESETS, get_preset
 
@@ -98,6 +98,8 @@ def cmd_materials(args: argparse.Namespace) -> int:
 def cmd_physics(args: argparse.Namespace) -> int:
     from gmvh_core.sim.physics import PhysicsConfig, physics_report
 
+    if args.out:
+        check_out_file(args.out)
     report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
     d = report.to_dict()
     if args.out:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_dir, atomic_write_json, read_json
+from gmvh_core.io import NPZ_ERRORS, atomic_dir, atomic_write_json, check_out_folder, read_json
 from gmvh_core.parallel import map_tasks
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
@@ -41,7 +41,7 @@ def cached_key(path: Path) -> str | None:
     try:
         with np.load(path, allow_pickle=False) as z:
             return json.loads(str(z["config_json"])).get("key")
-    except (OSError, ValueError, KeyError):
+    except NPZ_ERRORS:
         return None
 
 
@@ -83,6 +83,7 @@ def track_dataset(
         from gmvh_core.tracking.cotracker import check_available
 
         check_available(config.cotracker_checkpoint)
+    check_out_folder(tracks_root, CONFIG_NAME, [data_root])
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     root = Path(tracks_root)

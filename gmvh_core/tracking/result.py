@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_save_npz
+from gmvh_core.io import NPZ_ERRORS, atomic_save_npz
 
 TRACKS_NAME, QUALITY_NAME = "tracks.npz", "quality.json"
 
@@ -73,7 +73,7 @@ class TrackResult:
         try:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except NPZ_ERRORS as exc:
             raise GmvhError(path, f"unreadable tracks file ({exc})") from None
         missing = [
             k

@@ -64,8 +64,16 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     assert main(args) == 0
     rows = _rows(out)
     assert len(rows) == 6 * len(MATERIALS) and {r["split"] for r in rows} == {"external"}
+    cal = tiny_run.run / "calibration.json"
+    stamp = cal.stat().st_mtime_ns if cal.exists() else None
     assert main(["embed", str(tiny_run.run), "--pair", "0,7"]) == 2
     assert "not a pair of dims" in capsys.readouterr().err
+    assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp  # checked first
+    assert main(["embed", str(tiny_run.run), "--pair", "1"]) == 2  # a flag's parser fails
+    err = capsys.readouterr().err
+    assert err.startswith("gmvh: error: --pair must be I,J") and "Traceback" not in err
+    assert main(["embed", str(tiny_run.run), "--out", str(tmp_path)]) == 2
+    assert "is a folder; give a file path" in capsys.readouterr().err
     assert main(["embed", str(tmp_path)]) == 2
     assert "not a training run" in capsys.readouterr().err
     marks = tmp_path / "marks.json"

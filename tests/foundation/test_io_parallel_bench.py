@@ -9,7 +9,13 @@ import pytest
 
 from gmvh_core.bench import BEGIN, END, record
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_dir, atomic_write_json, read_json
+from gmvh_core.io import (
+    atomic_dir,
+    atomic_write_json,
+    check_out_file,
+    check_out_folder,
+    read_json,
+)
 from gmvh_core.parallel import map_tasks
 
 
@@ -36,6 +42,38 @@ def test_read_json_errors(tmp_path: Path) -> None:
         read_json(tmp_path / "bad.json")
     atomic_write_json(tmp_path / "ok.json", {"a": 1})
     assert read_json(tmp_path / "ok.json") == {"a": 1}
+
+
+def test_out_folder_guard(tmp_path: Path) -> None:
+    data, tracks = tmp_path / "data", tmp_path / "tracks"
+    data.mkdir()
+    (data / "dataset.json").write_text("{}")
+    tracks.mkdir()
+    (tracks / "tracking.json").write_text("{}")
+    for out in (data, data / "sub", tmp_path):  # the input, inside it, around it
+        with pytest.raises(GmvhError, match="apart from the input"):
+            check_out_folder(out, "tracking.json", [data])
+    with pytest.raises(GmvhError, match=r"holds a data set \(dataset.json\)"):
+        check_out_folder(data, "split.json")
+    with pytest.raises(GmvhError, match="holds a tracks folder"):
+        check_out_folder(tracks, "dataset.json")
+    check_out_folder(tracks, "tracking.json", [data])  # its own kind: a resumed run
+    check_out_folder(tmp_path / "new", "split.json", [data, tracks])
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(GmvhError, match="not a folder"):
+        check_out_folder(tmp_path / "f", "split.json")
+
+
+def test_out_file_guard(tmp_path: Path) -> None:
+    with pytest.raises(GmvhError, match="is a folder"):
+        check_out_file(tmp_path)
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(GmvhError, match="is a file, not a folder"):
+        check_out_file(tmp_path / "f" / "g" / "out.json")
+    with pytest.raises(GmvhError, match="is a folder"):  # before any temporary file is made
+        atomic_write_json(tmp_path, {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+    check_out_file(tmp_path / "new" / "out.json")
 
 
 @pytest.mark.parametrize("workers", [1, 2])

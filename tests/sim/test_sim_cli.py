@@ -46,6 +46,28 @@ def test_unknown_material_is_one_line_exit_2(
     assert not (tmp_path / "kryptonite").exists()
 
 
+def test_simulate_into_another_kind_of_folder_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tracks = tmp_path / "tracks"
+    (tracks / "m" / "c000").mkdir(parents=True)
+    (tracks / "tracking.json").write_text("{}")
+    (tracks / "m" / "c000" / "tracks.npz").write_bytes(b"kept")
+    args = ["simulate", "--preset", "tiny", "--material", "millet", "--out", str(tracks)]
+    assert main(args) == 2
+    assert "holds a tracks folder (tracking.json)" in capsys.readouterr().err
+    assert (tracks / "m" / "c000" / "tracks.npz").read_bytes() == b"kept"
+    assert sorted(p.name for p in tracks.iterdir()) == ["m", "tracking.json"]
+
+
+def test_unwritable_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "f").write_text("x")  # a file where a folder must be made
+    args = ["simulate", "--preset", "tiny", "--material", "millet", "--out"]
+    assert main([*args, str(tmp_path / "f" / "data")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(tmp_path / "f") in err and "Traceback" not in err
+
+
 def test_bad_catalog_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[materials.x\n")

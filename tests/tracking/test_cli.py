@@ -106,3 +106,35 @@ def test_truth_backend_from_the_command_line(
     with np.load(out / "disks" / "c0" / "tracks.npz", allow_pickle=False) as z:
         vis, pts = z["visible"], z["points"]
     assert vis.any() and np.isfinite(pts[:, vis]).all() and np.isnan(pts[:, ~vis]).all()
+
+
+def test_out_that_would_overwrite_the_data_is_refused(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = tmp_path / "data"
+    shutil.copytree(data_root, data)
+    before = sorted(str(p.relative_to(data)) for p in data.rglob("*"))
+    _bad(["track", str(data), "--out", str(data), "--preset", "tiny"], capsys, "apart from")
+    _bad(["track", str(data), "--out", str(data / "t"), "--preset", "tiny"], capsys, "apart from")
+    assert sorted(str(p.relative_to(data)) for p in data.rglob("*")) == before
+    (tmp_path / "file").write_text("x")
+    _bad(["track", str(data), "--out", str(tmp_path / "file"), "--preset", "tiny"], capsys,
+         "not a folder")  # fmt: skip
+
+
+def test_truncated_tracks_file_is_one_line(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.result import TrackResult
+
+    out = tmp_path / "tracks"
+    assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
+    path = out / "disks" / "c0" / "tracks.npz"
+    path.write_bytes(path.read_bytes()[:500])  # a zip cut short: BadZipFile inside np.load
+    with pytest.raises(GmvhError, match="unreadable tracks file"):
+        TrackResult.load(path)
+    # the cache sees a broken file as absent and tracks the clip again
+    assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
+    assert "1 clips tracked, 1 cached" in capsys.readouterr().out
+    assert TrackResult.load(path).points.shape[0] == 2
