@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import shutil
 from collections.abc import Iterable
@@ -108,6 +109,8 @@ class ClipMeta:
         unknown = sorted(d.keys() - known)
         if unknown:
             raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")
+        for key, value in d.items():
+            _check_type(key, value, where)
         meta = cls(**d)
         meta.validate(where)
         return meta
@@ -127,6 +130,43 @@ class ClipMeta:
             raise GmvhError(where, f"entry_edge must be one of {EDGES}, not {self.entry_edge!r}")
         if self.roi_px is not None:
             check_roi(self.roi_px, self.width, self.height, where)
+
+
+_NUMBER = ("fps", "phase_start_s", "phase_end_s", "video_start_s")
+_OPT_NUMBER = ("depth_m", "speed_mps", "sim_speed_mps", "px_per_m")
+_INT = ("width", "height", "n_frames", "format_version")
+_STR = ("clip_id", "material", "source", "entry_edge")
+
+
+def _check_type(key: str, value: Any, where: Path | str) -> None:
+    """One meta.json value against its field's type (numbers finite; bool is not a number)."""
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    ok = True
+    if key in _NUMBER or key in _OPT_NUMBER:
+        ok = number(value) or (key in _OPT_NUMBER and value is None)
+        want = "a finite number"
+    elif key in _INT or key == "seed":
+        ok = (isinstance(value, int) and not isinstance(value, bool)) or (
+            key == "seed" and value is None
+        )
+        want = "an integer"
+    elif key in _STR:
+        ok, want = isinstance(value, str), "a string"
+    elif key == "has_force":
+        ok, want = isinstance(value, bool), "true or false"
+    elif key == "roi_px":
+        ok = value is None or (
+            isinstance(value, list) and len(value) == 4 and all(number(v) for v in value)
+        )
+        want = "[x, y, w, h] (4 numbers) or null"
+    elif key in ("material_params", "extra"):
+        ok = isinstance(value, dict) or (key == "material_params" and value is None)
+        want = "a JSON object"
+    if not ok:
+        raise GmvhError(where, f"{key} must be {want}, not {json.dumps(value)}")
 
 
 def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) -> None:
@@ -178,8 +218,16 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
             )
     try:
         arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
-    except ValueError as exc:
-        raise GmvhError(where, f"non-numeric value ({exc})") from None
+    except ValueError:
+        for i, r in enumerate(body):  # name the first bad row
+            for v in r:
+                try:
+                    float(v)
+                except ValueError:
+                    cut = " (truncated file?)" if i == len(body) - 1 else ""
+                    raise GmvhError(where, f"row {i + 2}: non-numeric value {v!r}{cut}") from None
+        raise
+
     if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise GmvhError(where, f"row {bad + 2} has a NaN or infinite value")
@@ -237,6 +285,8 @@ class Clip:
             text = self.force_path.read_text(encoding="utf-8")
         except FileNotFoundError:
             raise GmvhError(self.force_path, "file not found") from None
+        except UnicodeDecodeError:
+            raise GmvhError(self.force_path, "not a text CSV (not UTF-8)") from None
         return parse_force_csv(text, self.force_path)
 
     def phase_force(self, n: int = 405) -> np.ndarray:
@@ -287,6 +337,13 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
     if not path.is_dir():
         raise GmvhError(path, "clip folder not found")
     meta = ClipMeta.from_json(read_json(path / META_NAME), path / META_NAME)
+    # tracks, caches and runs key a clip by DATA/<material>/<clip_id>: the folders must agree
+    if (meta.material, meta.clip_id) != (path.resolve().parent.name, path.resolve().name):
+        raise GmvhError(
+            path / META_NAME,
+            f"material/clip_id {meta.material}/{meta.clip_id} do not match the clip's folder "
+            f"{path.resolve().parent.name}/{path.resolve().name}",
+        )
     clip = Clip(path=path, meta=meta)
     if meta.has_force and not clip.force_path.is_file():
         raise GmvhError(clip.force_path, "file not found (meta.json says has_force)")

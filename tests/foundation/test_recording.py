@@ -102,6 +102,11 @@ def test_video_only_clip(tmp_path: Path) -> None:
         (lambda m: m.update(roi_px=[60, 10, 20, 20]), "not inside the 64x48 frame"),
         (lambda m: m.update(phase_end_s=0.0), "must exceed"),
         (lambda m: m.update(source="phone"), "source must be"),
+        (lambda m: m.update(fps="thirty"), 'fps must be a finite number, not "thirty"'),
+        (lambda m: m.update(width=64.5), "width must be an integer"),
+        (lambda m: m.update(has_force="yes"), "has_force must be true or false"),
+        (lambda m: m.update(roi_px=[1, 2]), r"roi_px must be \[x, y, w, h\]"),
+        (lambda m: m.update(clip_id="c001"), "do not match the clip's folder sand/c000"),
     ],
 )
 def test_bad_meta(data: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
@@ -143,13 +148,22 @@ def test_dataset_version_and_empty(tmp_path: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "truncated"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "row 3 has a NaN"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 4"),
-        ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n", "non-numeric"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n0.2,1,2\n", "row 3: non-numeric value 'x'$"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,\n", r"row 3: non-numeric value '' \(truncated file\?\)"),
         ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2"),
     ],
 )
 def test_bad_force_csv(text: str, message: str) -> None:
     with pytest.raises(GmvhError, match=message):
         parse_force_csv(text, "force.csv")
+
+
+def test_binary_force_csv_in_a_data_set(data: Path) -> None:
+    clip = load_clip(data / "sand" / "c000")
+    clip.force_path.write_bytes(bytes(range(256)))
+    with pytest.raises(GmvhError, match="not a text CSV") as exc:
+        clip.load_force()
+    assert str(clip.force_path) in str(exc.value)
 
 
 @settings(max_examples=50, deadline=None)
