@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
+import math
+from collections.abc import Callable
+
 from gmvh_core.errors import GmvhError
 
 
@@ -19,3 +23,54 @@ def parse_ints(text: str, n: int, what: str) -> tuple[int, ...]:
 def parse_roi(text: str) -> list[int]:
     """`"X,Y,W,H"` in pixels."""
     return list(parse_ints(text, 4, "--roi X,Y,W,H"))
+
+
+def int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse `type`: an integer >= `low` (argparse prints the flag and exits 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, not {value}")
+        return value
+
+    return parse
+
+
+def port(text: str) -> int:
+    """An argparse `type`: a TCP port, 0 (any free one) to 65535."""
+    value = int_at_least(0)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, not {value}")
+    return value
+
+
+def finite_float(low: float | None = None, positive: bool = False) -> Callable[[str], float]:
+    """An argparse `type`: a finite number (>= `low`, or > 0 with `positive`)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, not {text}")
+        if low is not None and value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low:g}, not {value:g}")
+        if positive and value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, not {value:g}")
+        return value
+
+    return parse
+
+
+def int_list(text: str) -> list[int]:
+    """An argparse `type`: comma-separated integers ('' for none)."""
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        msg = f"must be integers separated by commas, not {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None

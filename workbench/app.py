@@ -14,11 +14,13 @@ import argparse
 import logging
 import os
 import signal
+import socket
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import finite_float, port
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_out_file
 
@@ -31,9 +33,9 @@ def register(sub: Any) -> None:
     p.add_argument("--data", type=Path, default=None, help="data set (default: the run's own)")
     p.add_argument("--tracks", type=Path, default=None, help="tracks (default: the run's own)")
     p.add_argument("--host", default="127.0.0.1", help="address both servers bind to")
-    p.add_argument("--rerun-port", type=int, default=0, help="viewer gRPC port (0: a free one)")
-    p.add_argument("--web-port", type=int, default=0, help="web viewer port (0: a free one)")
-    p.add_argument("--viser-port", type=int, default=0, help="panel port (0: a free one)")
+    p.add_argument("--rerun-port", type=port, default=0, help="viewer gRPC port (0: a free one)")
+    p.add_argument("--web-port", type=port, default=0, help="web viewer port (0: a free one)")
+    p.add_argument("--viser-port", type=port, default=0, help="panel port (0: a free one)")
     p.add_argument("--native", action="store_true", help="open the native Rerun viewer")
     p.add_argument("--headless", action="store_true", help="no servers: write --save/--export")
     p.add_argument("--save", type=Path, default=None, help="write the recording to FILE.rrd")
@@ -41,7 +43,12 @@ def register(sub: Any) -> None:
     p.add_argument("--sessions-dir", type=Path, default=Path("sessions"), help="session folder")
     p.add_argument("--clip", default=None, help="clip to show first, material/clip")
     p.add_argument("--export", type=Path, default=None, help="export folder (rrd, PNGs, report)")
-    p.add_argument("--seconds", type=float, default=None, help="serve this long, then stop")
+    p.add_argument(
+        "--seconds",
+        type=finite_float(positive=True),
+        default=None,
+        help="serve this long, then stop",
+    )
     p.set_defaults(func=run)
 
 
@@ -157,6 +164,10 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     from workbench import controller, export, viewer
     from workbench.panel import Panel
 
+    try:  # an address this machine has, before any server starts
+        socket.getaddrinfo(args.host, None)
+    except OSError as exc:
+        raise GmvhError(None, f"--host {args.host}: not an address here ({exc})") from None
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None

@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a path the system refuses (not writable, a file for a folder, ...)
-        where = exc.filename if exc.filename is not None else "file system"
-        print(f"gmvh: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("gmvh: interrupted; finished results are kept, nothing half-written", file=sys.stderr)

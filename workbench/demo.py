@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import int_at_least
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
@@ -41,7 +42,9 @@ def register(sub: Any) -> None:
         p = sub.add_parser(name, help=help_)
         p.add_argument("--preset", default=default, choices=sorted(PRESETS), help="study preset")
         p.add_argument("--out", type=Path, default=Path(f"{name}_out"), help="output folder")
-        p.add_argument("--workers", type=int, default=2, help="local processes (sim, track)")
+        p.add_argument(
+            "--workers", type=int_at_least(1), default=2, help="local processes (sim, track)"
+        )
         p.add_argument(
             "--executor",
             default="process",
@@ -55,7 +58,9 @@ def register(sub: Any) -> None:
             "(also DEMO_HEADLESS=1)",
         )
         p.add_argument("--seed", type=int, default=0, help="base seed")
-        p.add_argument("--clips", type=int, help="clips per material (default: the preset's)")
+        p.add_argument(
+            "--clips", type=int_at_least(1), help="clips per material (default: the preset's)"
+        )
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gmvh_core.args import parse_roi
+from gmvh_core.args import finite_float, int_at_least, parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
 from gmvh_core.ingest.forcecsv import TIME_UNITS, ColumnMapping
@@ -32,8 +32,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fy-col", default="fy_n", help="vertical force column (N)")
     p.add_argument("--force-col", help="a resultant-force column instead of fx/fy")
     p.add_argument("--time-unit", choices=sorted(TIME_UNITS), default="s", help="time unit")
-    p.add_argument("--force-offset-s", type=float, default=0.0, help="force time of frame 0")
-    p.add_argument("--tare-s", type=float, default=0.0, help="zero the force on its first T s")
+    p.add_argument(
+        "--force-offset-s", type=finite_float(), default=0.0, help="force time of frame 0"
+    )
+    p.add_argument(
+        "--tare-s", type=finite_float(0.0), default=0.0, help="zero the force on its first T s"
+    )
     p.add_argument("--phase-start-s", type=float, help="phase start (skip detection)")
     p.add_argument("--phase-end-s", type=float, help="phase end (skip detection)")
     p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
@@ -41,8 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--depth-m", type=float, help="probe depth (m)")
     p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
     p.add_argument("--first-frame", type=int, default=0, help="first video frame to keep")
-    p.add_argument("--frames", type=int, help="frames to keep from --first-frame (default: all)")
-    p.add_argument("--max-side", type=int, default=1280, help="cap on the stored video's side")
+    p.add_argument(
+        "--frames", type=int_at_least(1), help="frames to keep from --first-frame (default: all)"
+    )
+    p.add_argument(
+        "--max-side", type=int_at_least(16), default=1280, help="cap on the stored video's side"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing clip")
     p.set_defaults(func=run)
 

@@ -116,6 +116,13 @@ def tare(force: Force, cfg: IngestConfig, note: dict[str, Any]) -> Force:
     """Subtract the sensor offset: the mean of the first `cfg.tare_s` seconds (before contact)."""
     if cfg.tare_s <= 0:
         return force
+    span = float(force.t_s[-1] - force.t_s[0])
+    if cfg.tare_s >= span / 2:
+        raise GmvhError(
+            cfg.force,
+            f"--tare-s {cfg.tare_s:g} is not short of the force record ({span:.3f} s): "
+            "it should cover only the time before the probe touches the grains",
+        )
     head = force.t_s < force.t_s[0] + cfg.tare_s
     if head.sum() < 2:
         raise GmvhError(cfg.force, f"--tare-s {cfg.tare_s:g} covers fewer than 2 force samples")
@@ -135,12 +142,18 @@ def plan_phase(
         start = found[0] if start is None else start
         end = found[1] if end is None else end
         detected = True
-    start = t0 if start is None else max(start, t0)
-    end = t1 if end is None else min(end, t1)
+    asked = (t0 if start is None else start, t1 if end is None else end)
+    if not asked[1] > asked[0]:
+        raise GmvhError(
+            cfg.force or cfg.video, f"phase end {asked[1]:.3f} s is not after its start "
+            f"{asked[0]:.3f} s",
+        )  # fmt: skip
+    start, end = max(asked[0], t0), min(asked[1], t1)
     if not end > start:
         raise GmvhError(
             cfg.force or cfg.video,
-            f"phase {start:.3f}..{end:.3f} s does not overlap the video ({t0:.3f}..{t1:.3f} s)",
+            f"phase {asked[0]:.3f}..{asked[1]:.3f} s does not overlap the video "
+            f"({t0:.3f}..{t1:.3f} s)",
         )
     return start, end, detected
 
@@ -172,6 +185,11 @@ def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
         )
     if cfg.frames is not None and cfg.frames < 1:
         raise GmvhError(None, "--frames must be at least 1")
+    if cfg.frames is not None and cfg.first_frame + cfg.frames > src.n_frames:
+        log.warning(
+            "%s: --frames %d from frame %d asks for more than its %d frames; keeping those there",
+            src.path, cfg.frames, cfg.first_frame, src.n_frames,
+        )  # fmt: skip
     return cfg.first_frame, None if cfg.frames is None else cfg.first_frame + cfg.frames
 
 
@@ -186,6 +204,12 @@ def _check_args(cfg: IngestConfig) -> None:
             raise GmvhError(None, f"--{name.replace('_', '-')} must be a positive number")
     if cfg.roi is not None and len(cfg.roi) != 4:
         raise GmvhError(None, "--roi must be X,Y,W,H")
+    m = cfg.mapping
+    if m.force_col is not None and (m.fx_col, m.fy_col) != ("fx_n", "fy_n"):
+        raise GmvhError(None, "--force-col replaces --fx-col and --fy-col: give one or the other")
+    cols = m.columns()
+    if len(set(cols)) != len(cols):
+        raise GmvhError(None, f"one CSV column named for two roles ({', '.join(cols)})")
 
 
 def build_meta(

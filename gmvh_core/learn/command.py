@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import int_at_least, int_list
+from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, make_config
 
 log = logging.getLogger(__name__)
@@ -19,14 +21,14 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tracks", required=True, help="tracks folder (from `gmvh track`)")
     p.add_argument("--out", required=True, help="run folder to create (or resume)")
     p.add_argument("--preset", choices=sorted(PRESETS), help="named config (default: gm15 values)")
-    p.add_argument("--epochs", type=int, help="most epochs")
+    p.add_argument("--epochs", type=int_at_least(1), help="most epochs")
     p.add_argument("--unseen", action="append", metavar="NAME", help="hold out a material")
     p.add_argument("--seed", type=int, help="seed of split, weights and batch order")
     p.add_argument("--model", choices=MODELS, help="points (default), if, vf or classifier")
     p.add_argument("--latent-dim", type=int, help="latent size l (default 4)")
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
     p.add_argument("--batch-size", type=int, help="clips per step (default 32)")
-    p.add_argument("--max-clips", type=int, help="bounded mode: clips per material")
+    p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
     p.add_argument("--ddp", action="store_true", help="data-parallel under torchrun (gloo)")
@@ -71,7 +73,9 @@ def train(args: argparse.Namespace) -> int:
 def evaluate(args: argparse.Namespace) -> int:
     from gmvh_core.learn.evaluate import evaluate_run
 
-    sweep = [int(v) for v in args.sweep.split(",") if v.strip()] if args.sweep else []
+    sweep = list(args.sweep)
+    if any(v < 1 for v in sweep):
+        raise GmvhError(None, f"--sweep latent sizes must be >= 1, not {sweep}")
     metrics = evaluate_run(
         Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True
     )
@@ -86,5 +90,7 @@ def register(sub: Any) -> None:
     e = sub.add_parser("evaluate", help="test/unseen MSE, baselines, latent sweep, report")
     e.add_argument("run", help="run folder from `gmvh train`")
     e.add_argument("--skip-baselines", action="store_true", help="no IF/VF/classifier/norm runs")
-    e.add_argument("--sweep", default=DEFAULT_SWEEP, help="latent sizes ('' for none)")
+    e.add_argument(
+        "--sweep", type=int_list, default=DEFAULT_SWEEP, help="latent sizes ('' for none)"
+    )
     e.set_defaults(func=evaluate)

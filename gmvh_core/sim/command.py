@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import int_at_least
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, check_out_file
@@ -21,15 +22,15 @@ def register(sub: Any) -> None:
     p = sub.add_parser("simulate", help="simulate probe-drag clips into a data set folder")
     p.add_argument("--material", action="append", help="material name (repeatable; default all)")
     p.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
-    p.add_argument("--clips", type=int, default=1, help="clips per material")
+    p.add_argument("--clips", type=int_at_least(1), default=1, help="clips per material")
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
     p.add_argument("--depth-cm", type=float, help="probe depth, cm (overrides the preset)")
     p.add_argument("--speed-mps", type=float, help="drag speed the clips stand for, m/s")
     p.add_argument("--sim-speed-mps", type=float, help="drag speed simulated, m/s")
-    p.add_argument("--frames", type=int, help="video frames per clip")
+    p.add_argument("--frames", type=int_at_least(2), help="video frames per clip")
     p.add_argument("--out", type=Path, required=True, help="data set folder")
-    p.add_argument("--workers", type=int, default=1, help="parallel workers")
+    p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel workers")
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
     p.set_defaults(func=cmd_simulate)
 
@@ -41,7 +42,9 @@ def register(sub: Any) -> None:
     ph = sub.add_parser("physics", help="physical sanity report of the simulated drag")
     ph.add_argument("--out", type=Path, help="write the report as JSON here")
     ph.add_argument("--seed", type=int, default=0, help="seed of the first bed")
-    ph.add_argument("--beds", type=int, default=4, help="beds to average each force over")
+    ph.add_argument(
+        "--beds", type=int_at_least(1), default=4, help="beds to average each force over"
+    )
     ph.add_argument(
         "--material",
         default="base",

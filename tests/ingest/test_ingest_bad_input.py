@@ -169,6 +169,29 @@ def case_phase_outside_video(tmp, a):
     return a["video"], "does not overlap the video"
 
 
+def case_force_col_with_fx_col(tmp, a):
+    a["force"] = _csv(GOOD)(tmp)
+    a["extra"] = ["--force-col", "fx_n", "--fx-col", "A"]
+    return "--force-col", "give one or the other"
+
+
+def case_one_column_for_two_roles(tmp, a):
+    a["force"] = _csv(GOOD)(tmp)
+    a["extra"] = ["--fx-col", "t_s"]
+    return "t_s, t_s, fy_n", "one CSV column named for two roles"
+
+
+def case_tare_longer_than_the_record(tmp, a):
+    a["force"] = _csv(GOOD)(tmp)  # 3 s
+    a["extra"] = ["--tare-s", "2"]
+    return a["force"], "--tare-s 2 is not short of the force record (2.990 s)"
+
+
+def case_reversed_phase(tmp, a):
+    a["extra"] = ["--phase-start-s", "1.0", "--phase-end-s", "0.5"]
+    return a["video"], "phase end 0.500 s is not after its start 1.000 s"
+
+
 CASES = [v for k, v in sorted(globals().items()) if k.startswith("case_")]
 
 
