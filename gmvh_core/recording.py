@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
 import shutil
 from collections.abc import Iterable
@@ -24,6 +25,7 @@ from gmvh_core.io import (
     read_json,
 )
 
+log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.json", "truth.npz"
 DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
@@ -328,7 +330,9 @@ def validate_truth(truth: dict[str, np.ndarray], meta: ClipMeta, where: Path | s
     if gv.ndim != 3 or gv.shape[0] != g or gv.shape[2] != 2:
         raise GmvhError(where, f"grain_vertices has shape {gv.shape}, expected ({g}, V, 2)")
     if f != meta.n_frames:
-        raise GmvhError(where, f"{f} frames of truth but the video has {meta.n_frames}")
+        raise GmvhError(
+            where, f"{f} frames of truth, but meta.json says the video has {meta.n_frames}"
+        )
 
 
 def load_clip(path: str | Path, check_video: bool = True) -> Clip:
@@ -337,13 +341,6 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
     if not path.is_dir():
         raise GmvhError(path, "clip folder not found")
     meta = ClipMeta.from_json(read_json(path / META_NAME), path / META_NAME)
-    # tracks, caches and runs key a clip by DATA/<material>/<clip_id>: the folders must agree
-    if (meta.material, meta.clip_id) != (path.resolve().parent.name, path.resolve().name):
-        raise GmvhError(
-            path / META_NAME,
-            f"material/clip_id {meta.material}/{meta.clip_id} do not match the clip's folder "
-            f"{path.resolve().parent.name}/{path.resolve().name}",
-        )
     clip = Clip(path=path, meta=meta)
     if meta.has_force and not clip.force_path.is_file():
         raise GmvhError(clip.force_path, "file not found (meta.json says has_force)")
@@ -470,14 +467,25 @@ def load_dataset(
     clips = []
     for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
         clip = load_clip(meta_path.parent, check_video=check_video)
-        if clip.material != meta_path.parent.parent.name:
+        # tracks, caches and runs key a clip by <material>/<clip_id>: the folders must agree
+        folder = (meta_path.parent.parent.name, meta_path.parent.name)
+        if (clip.material, clip.clip_id) != folder:
             raise GmvhError(
                 meta_path,
-                f"material {clip.material!r} does not match its folder "
-                f"{meta_path.parent.parent.name!r}",
+                f"material/clip_id {clip.material}/{clip.clip_id} do not match its folder "
+                f"{folder[0]}/{folder[1]}",
             )
         if wanted is None or clip.material in wanted:
             clips.append(clip)
+    bare = [
+        d for d in sorted(root.glob("*/*")) if d.is_dir() and not d.name.startswith(".")
+        and not d.parent.name.startswith(".") and not (d / META_NAME).is_file()
+    ]  # fmt: skip
+    if bare:
+        log.warning(
+            "%s: %d clip folder(s) without %s skipped (%s%s)", root, len(bare), META_NAME,
+            bare[0].relative_to(root), ", ..." if len(bare) > 1 else "",
+        )  # fmt: skip
     if not clips:
         raise GmvhError(root, "data set holds no clips")
     return Dataset(root=root, clips=clips)

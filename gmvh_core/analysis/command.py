@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from gmvh_core.analysis.pairs import format_ranking, parse_pair
 from gmvh_core.args import parse_roi
+from gmvh_core.errors import GmvhError
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -115,7 +116,6 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
 
 def run_estimate_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.estimate import EstimateConfig, estimate, format_report
-    from gmvh_core.errors import GmvhError
 
     if args.bootstrap < 1:
         raise GmvhError(None, "--bootstrap must be at least 1")
@@ -154,7 +154,9 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
         metavar=("DATA", "TRACKS"),
         help="another data set and its tracks: OOD flag rates and density-only check",
     )
-    p.add_argument("--ood-mode", default="materials", help="OOD threshold: materials | clips")
+    p.add_argument(
+        "--ood-mode", default="materials", choices=("materials", "clips"), help="OOD threshold"
+    )
     _force_form_arg(p)
     p.set_defaults(func=run_analyze_cmd)
 
@@ -162,7 +164,12 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
 def run_analyze_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.analyze import PROPERTIES_JSON, PROPERTIES_MD, AnalyzeConfig, analyze
     from gmvh_core.analysis.calibrate import CalibrationConfig
+    from gmvh_core.recording import load_dataset
 
+    for data, tracks in args.external:  # before the controls train for minutes
+        load_dataset(data)
+        if not Path(tracks).is_dir():
+            raise GmvhError(tracks, "tracks folder not found (run `gmvh track`)")
     cfg = AnalyzeConfig(
         seeds=args.seeds,
         seed_epochs=args.seed_epochs,

@@ -249,12 +249,17 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     cal = load_calibration(run_dir)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
-        clip, ingested = resolve_clip(cfg, Path(tmp))
-        result = clip_tracks(clip, run, ingested, cfg.roi)
-        x = run.featurize(result, clip.meta)[None]
-        curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
-        force = clip_force(clip, cfg, curve)
-        phase = phase_note(clip, cfg, ingested)
+        try:
+            clip, ingested = resolve_clip(cfg, Path(tmp))
+            result = clip_tracks(clip, run, ingested, cfg.roi)
+            x = run.featurize(result, clip.meta)[None]
+            curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
+            force = clip_force(clip, cfg, curve)
+            phase = phase_note(clip, cfg, ingested)
+        except GmvhError as exc:  # name the user's video, not its ingested copy
+            if exc.where is not None and exc.where.startswith(tmp):
+                raise GmvhError(cfg.video, exc.problem) from None
+            raise
     run.check_input(x, cfg.video)
     view = view_report(clip, result, training_view(run), cfg.roi is not None)
     z = cal.normalize(run.encode(x)[0].astype(float))

@@ -52,6 +52,13 @@ class Split:
         d = read_json(path)
         if not isinstance(d, dict) or not all(isinstance(d.get(s), list) for s in SPLITS):
             raise GmvhError(path, f"a split must hold the lists {', '.join(SPLITS)}")
+        if not d["train"] or not d["val"]:
+            raise GmvhError(path, "a split needs training and validation clips")
+        keys = [k for s in SPLITS for k in d[s]]
+        if not all(isinstance(k, str) and k.count("/") == 1 for k in keys):
+            raise GmvhError(path, "clips must be named MATERIAL/CLIP")
+        if len(set(keys)) != len(keys):
+            raise GmvhError(path, "a clip is named in more than one place")
         return cls(**{k: d[k] for k in (*SPLITS, "seed", "unseen_materials") if k in d})
 
 
@@ -189,6 +196,8 @@ def load_examples(
     features: str = "pos",
 ) -> Examples:
     """Featurized tracks of `keys` (+ raw phase forces): x [B, 3, T, R, N], force [B, S]."""
+    if not keys:
+        raise GmvhError(data_root, "no clips to load (an empty part of the split)")
     dataset = load_dataset(data_root)
     xs: list[np.ndarray] = []
     forces: list[np.ndarray] = []

@@ -137,7 +137,16 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     try:
         blob: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
-        raise GmvhError(path, f"unreadable checkpoint ({type(exc).__name__}: {exc})") from None
+        # torch's own text runs to many lines and suggests weights_only=False, which is not
+        # for a file of unknown origin: keep at most its first line, without that advice
+        first = (str(exc).strip().splitlines() or [""])[0][:160]
+        detail = "not a weights-only file" if "weights_only" in first else first
+        raise GmvhError(
+            path, f"unreadable checkpoint, not one gmvh wrote or cut short ({type(exc).__name__}: "
+            f"{detail})",
+        ) from None  # fmt: skip
+    if not isinstance(blob, dict):
+        raise GmvhError(path, f"not a gmvh checkpoint (holds a {type(blob).__name__})")
     if cfg is not None:
         want, got = cfg.arch(), blob.get("arch", {})
         diff = [

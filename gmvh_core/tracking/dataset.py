@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,6 +92,7 @@ def track_dataset(
         ClipTask(str(c.path), str(tracks_path(root, c.material, c.clip_id)), config.to_json(), roi)
         for c in clips
     ]
+    created = not root.exists()
     atomic_write_json(
         root / CONFIG_NAME,
         {
@@ -100,12 +102,17 @@ def track_dataset(
             "roi": roi,
         },
     )
-    rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
-    errors = [r["error"] for r in rows if "error" in r]
-    if errors:
-        raise GmvhError(
-            errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
-        )
+    try:
+        rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
+        errors = [r["error"] for r in rows if "error" in r]
+        if errors:
+            raise GmvhError(
+                errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
+            )
+    except BaseException:
+        if created and not any(root.rglob(TRACKS_NAME)):  # nothing tracked: leave no folder
+            shutil.rmtree(root, ignore_errors=True)
+        raise
     summary = summarize(rows)
     atomic_write_json(root / SUMMARY_NAME, summary)
     return summary

@@ -106,7 +106,6 @@ def test_video_only_clip(tmp_path: Path) -> None:
         (lambda m: m.update(width=64.5), "width must be an integer"),
         (lambda m: m.update(has_force="yes"), "has_force must be true or false"),
         (lambda m: m.update(roi_px=[1, 2]), r"roi_px must be \[x, y, w, h\]"),
-        (lambda m: m.update(clip_id="c001"), "do not match the clip's folder sand/c000"),
     ],
 )
 def test_bad_meta(data: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
@@ -138,6 +137,16 @@ def test_dataset_version_and_empty(tmp_path: Path) -> None:
     (root / "dataset.json").write_text('{"format_version": 99}')
     with pytest.raises(GmvhError, match="version 99"):
         load_dataset(root)
+
+
+def test_clip_id_must_match_its_folder_in_a_data_set(data: Path) -> None:
+    path = data / "sand" / "c000" / "meta.json"
+    meta = json.loads(path.read_text())
+    path.write_text(json.dumps({**meta, "clip_id": "c001"}))
+    load_clip(path.parent)  # a lone clip folder may be named anything
+    with pytest.raises(GmvhError, match="sand/c001 do not match its folder sand/c000") as exc:
+        load_dataset(data)
+    assert str(path) in str(exc.value)
 
 
 @pytest.mark.parametrize(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -48,6 +49,20 @@ def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:
     (tmp_path / "empty" / "dataset.json").write_text('{"format_version": 1}')
     with pytest.raises(GmvhError, match="no clips"):
         load_dataset(tmp_path / "empty")
+    split = make_split(ds, [], seed=0)
+    edits = {
+        "a split needs training and validation clips": {"val": []},
+        "clips must be named MATERIAL/CLIP": {"test": ["sand"]},
+        "more than one place": {"test": [split.train[0]]},
+    }
+    for message, edit in edits.items():
+        path = split.save(tmp_path / "split.json")
+        path.write_text(json.dumps({**json.loads(path.read_text()), **edit}))
+        with pytest.raises(GmvhError, match=message) as exc:
+            Split.load(path)
+        assert str(path) in str(exc.value)
+    with pytest.raises(GmvhError, match="no clips to load"):
+        load_examples(tiny.data, tiny.tracks, [])
 
 
 def test_featurize_masks_nan(tiny: Tiny) -> None:

@@ -101,6 +101,13 @@ def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> N
         load_run(a)
     with pytest.raises(GmvhError, match="another config"):
         train_run(_cfg(tiny, epochs=2, model="if"), b, resume=True)
+    best = b / "checkpoints" / "best.pt"
+    best.write_bytes(np.random.default_rng(0).bytes(4000))
+    with pytest.raises(GmvhError, match="unreadable checkpoint") as exc:
+        load_run(b)
+    assert "weights_only=False" not in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(GmvhError, match="apart from the input"):  # a run into its own data
+        train_run(_cfg(tiny, epochs=1), tiny.tracks / "run")
 
 
 @pytest.mark.parametrize("model", ["if", "vf", "classifier"])

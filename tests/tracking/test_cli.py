@@ -138,3 +138,18 @@ def test_truncated_tracks_file_is_one_line(
     assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
     assert "1 clips tracked, 1 cached" in capsys.readouterr().out
     assert TrackResult.load(path).points.shape[0] == 2
+
+
+def test_failed_track_leaves_no_folder_and_bare_clip_folders_are_named(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog
+) -> None:
+    out = tmp_path / "tracks"
+    args = ["track", str(data_root), "--out", str(out), "--preset", "tiny", "--roi", "0,0,8,8"]
+    _bad(args, capsys, "ROI")
+    assert not out.exists()  # not even tracking.json
+    data = tmp_path / "data"
+    shutil.copytree(data_root, data)
+    (data / "disks" / "c9").mkdir()  # a clip folder whose meta.json is missing
+    with caplog.at_level("WARNING"):
+        assert main(["track", str(data), "--out", str(out), "--preset", "tiny"]) == 0
+    assert "1 clip folder(s) without meta.json skipped (disks/c9)" in caplog.text
