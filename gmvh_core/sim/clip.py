@@ -6,6 +6,7 @@ import functools
 import hashlib
 import json
 import logging
+import shutil
 import time
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
@@ -277,6 +278,7 @@ def simulate_dataset(
         raise GmvhError(None, "clips per material must be >= 1")
     check_out_folder(out, "dataset.json")
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
+    created = not Path(out).exists()
     init_dataset(out, cat.text)
     done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
     for t in (t for t, d in zip(tasks, done, strict=True) if d):
@@ -288,5 +290,10 @@ def simulate_dataset(
         len(tasks) - len(todo),
         len(todo),
     )
-    map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+    try:
+        map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+    except BaseException:
+        if created and not any(Path(out).glob("*/*/meta.json")):  # no clip finished
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]

@@ -15,6 +15,7 @@ from analysis_helpers import MATERIALS, UNSEEN, TinyRun
 from gmvh_core.analysis.embed import read_latents
 from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
+from gmvh_core.video import write_video
 from workbench.cli import main
 
 
@@ -158,6 +159,11 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert rep["phase"] == {"start_s": 0.02, "end_s": 0.95,
                             "source": "--phase-start-s/--phase-end-s"}  # fmt: skip
     assert rep["ood_score"]["force_part"] is None and rep["video"] == str(raw)
+    tiny = tmp_path / "tiny.mp4"  # a video too small for the grid: the error names it
+    write_video(tiny, [np.zeros((8, 8, 3), np.uint8)] * 12, 30.0)
+    assert main(["estimate", str(tiny_run.run), "--video", str(tiny)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"gmvh: error: {tiny}: ") and "gmvh-estimate" not in err
     assert main([*args, "--material", "?!"]) == 2
     assert "has no letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2

@@ -144,6 +144,18 @@ def test_interrupted_clip_leaves_nothing(tmp_path: Path, monkeypatch: pytest.Mon
     assert list((tmp_path / "glass_beads").iterdir()) == []
 
 
+def test_failed_first_simulate_leaves_no_data_set(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def boom(task: object) -> object:
+        raise GmvhError(None, "drag blew up")
+
+    monkeypatch.setattr("gmvh_core.sim.clip.run_task", boom)
+    with pytest.raises(GmvhError, match="blew up"):
+        simulate_dataset(tmp_path / "new", load_catalog(), ["glass_beads"], 1, 0, PRESETS["tiny"])
+    assert not (tmp_path / "new").exists()  # not even dataset.json and catalog.toml
+
+
 def test_cohesive_drag_is_reproducible(tmp_path: Path) -> None:
     """Bonded (cohesive) beds must repeat bit for bit: Chipmunk lists contacts in a
     pointer-keyed order, so the simulator sorts them before gluing grains."""
