@@ -18,7 +18,8 @@ import numpy as np
 # what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
-# the file that marks each kind of gmvh output folder
+# the file that marks each kind of gmvh output folder (recording.DATASET_NAME,
+# tracking.dataset.CONFIG_NAME, learn.train.SPLIT_NAME: those modules import this one)
 FOLDER_MARKERS = {
     "dataset.json": "a data set",
     "tracking.json": "a tracks folder",

@@ -70,9 +70,8 @@ class IngestConfig:
 
 
 def _check_out(out: Path) -> None:
-    """DATA must be absent, empty of a marker, or a data set of this format version."""
-    if out.exists() and not out.is_dir():
-        raise GmvhError(out, "data set path exists and is not a folder")
+    """DATA must be absent, a folder without another kind's marker, or a data set of this
+    format version."""
     check_out_folder(out, DATASET_NAME)
     marker = out / DATASET_NAME
     if marker.exists():

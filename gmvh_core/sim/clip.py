@@ -20,6 +20,7 @@ from gmvh_core.io import check_out_folder, read_json
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import git_commit, package_versions
 from gmvh_core.recording import (
+    DATASET_NAME,
     META_NAME,
     ClipMeta,
     Force,
@@ -276,7 +277,7 @@ def simulate_dataset(
     cfg.validate()
     if clips_per_material < 1:
         raise GmvhError(None, "clips per material must be >= 1")
-    check_out_folder(out, "dataset.json")
+    check_out_folder(out, DATASET_NAME)
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     created = not Path(out).exists()
     init_dataset(out, cat.text)
@@ -293,7 +294,7 @@ def simulate_dataset(
     try:
         map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
     except BaseException:
-        if created and not any(Path(out).glob("*/*/meta.json")):  # no clip finished
+        if created and not any(Path(out).glob(f"*/*/{META_NAME}")):  # no clip finished
             shutil.rmtree(out, ignore_errors=True)
         raise
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]

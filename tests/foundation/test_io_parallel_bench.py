@@ -64,6 +64,15 @@ def test_out_folder_guard(tmp_path: Path) -> None:
         check_out_folder(tmp_path / "f", "split.json")
 
 
+def test_folder_markers_are_the_files_the_commands_write() -> None:
+    from gmvh_core.io import FOLDER_MARKERS
+    from gmvh_core.learn.train import SPLIT_NAME
+    from gmvh_core.recording import DATASET_NAME
+    from gmvh_core.tracking.dataset import CONFIG_NAME
+
+    assert set(FOLDER_MARKERS) == {DATASET_NAME, CONFIG_NAME, SPLIT_NAME}
+
+
 def test_out_file_guard(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="is a folder"):
         check_out_file(tmp_path)
