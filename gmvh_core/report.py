@@ -259,12 +259,29 @@ PUBLISHED_GLOBS = (
 )
 
 
+def read_pipeline_state(path: Path) -> dict[str, Any]:
+    """A study's `pipeline.json`: an object whose 'config' and 'stages' (of objects) are
+    objects, or a GmvhError naming the file."""
+    state = read_json(path)
+    stages = state.get("stages", {}) if isinstance(state, dict) else None
+    if (
+        not isinstance(state, dict)
+        or not isinstance(state.get("config", {}), dict)
+        or not isinstance(stages, dict)
+        or not all(isinstance(v, dict) for v in stages.values())
+    ):
+        raise GmvhError(path, "not a gmvh pipeline record (an object with 'config' and 'stages')")
+    return state
+
+
 def publish_study(out: Path, dest: Path) -> Path:
     """Copy a finished study's report, numbers and figures from `out` into a new folder `dest`
     (for committing beside the code), with a README naming the command and each stage's
     commit. The folder appears complete or not at all; an existing `dest` is never touched."""
     out, dest = Path(out), Path(dest)
-    state = read_json(out / "pipeline.json")
+    if out.resolve() in dest.resolve().parents or dest.resolve() == out.resolve():
+        raise GmvhError(dest, f"publish outside the study {out}, into a new folder")
+    state = read_pipeline_state(out / "pipeline.json")
     if not (out / "REPORT.md").is_file():
         raise GmvhError(out / "REPORT.md", "file not found (run `gmvh reproduce` to the end)")
     if dest.exists():

@@ -68,7 +68,12 @@ def open_state(args: argparse.Namespace) -> Any:
         session = S.load_session(args.sessions_dir, name)
         log.info("session %s loaded from %s", name, path)
         if Path(session.run).resolve() != run:
-            log.warning("%s: saved for run %s, opened with %s", path, session.run, run)
+            if Path(session.run).is_dir():  # another run that is still there: not this session
+                raise GmvhError(
+                    path, f"saved for the run {session.run}, not {run}: open it with that run, "
+                    "or give another --session",
+                )  # fmt: skip
+            log.warning("%s: saved for run %s (gone), opened with %s", path, session.run, run)
             session.run = str(run)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
@@ -80,10 +85,27 @@ def open_state(args: argparse.Namespace) -> Any:
             session.axis_pair = [chosen[0], chosen[1]]
     else:
         session.data, session.tracks = _str(data), _str(tracks)
+        _check_against_run(session, path, run_data)
     if args.clip is not None:
         run_data.clip(args.clip)
         session.clip = args.clip
     return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+
+
+def _check_against_run(session: Any, path: Path, run_data: Any) -> None:
+    """A loaded session's ROIs inside their clips' frames and its axis pair inside the latent."""
+    from gmvh_core.recording import check_roi
+
+    known = {c.key: c for c in run_data.dataset.clips}
+    for key, roi in session.rois.items():
+        if key in known:
+            m = known[key].meta
+            check_roi(roi, m.width, m.height, f"{path}: rois[{key!r}]")
+    if run_data.latents is not None and max(session.axis_pair) >= run_data.latents.dim:
+        raise GmvhError(
+            path, f"axis_pair {session.axis_pair} is outside the run's "
+            f"{run_data.latents.dim}-D latent",
+        )  # fmt: skip
 
 
 def _str(path: Any) -> str | None:
@@ -110,14 +132,19 @@ def _default_name(run: Path) -> str:
 def run(args: argparse.Namespace) -> int:
     from workbench import controller, export, viewer
     from workbench import log as L
+    from workbench.export import check_export_folder
 
     state = open_state(args)
     blueprint = L.blueprint()
     if args.headless:
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")
+        if args.export is not None:
+            check_export_folder(Path(args.export), Path(args.sessions_dir), run=Path(args.run))
         if args.save is not None:
             save = Path(args.save)
+            if save.suffix != ".rrd":  # never over a session, a run's file or anything else
+                raise GmvhError(save, "--save writes a Rerun recording: give a FILE.rrd")
             check_out_file(save, "--save")
             save.parent.mkdir(parents=True, exist_ok=True)
             tmp = save.with_name(f".{save.name}.partial")  # renamed once complete
@@ -162,6 +189,7 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     import viser
 
     from workbench import controller, export, viewer
+    from workbench.export import check_export_folder
     from workbench.panel import Panel
 
     try:  # an address this machine has, before any server starts
@@ -177,7 +205,12 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
         bench.show_clip()
         port = args.viser_port or viewer.free_port(args.host)
         server = viser.ViserServer(host=args.host, port=port, verbose=False)
-        panel = Panel(server, bench, export=lambda folder: export.export(bench, folder))
+
+        def checked_export(folder: str) -> Path:
+            check_export_folder(Path(folder), Path(args.sessions_dir), Path(args.run))
+            return export.export(bench, folder)
+
+        panel = Panel(server, bench, export=checked_export)
         if rerun_viewer.web_url:
             print(f"Rerun viewer: {rerun_viewer.web_url}")
         else:

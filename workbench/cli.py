@@ -41,8 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
     try:
+        parser = build_parser()  # (imports torch: seconds, during which Ctrl-C may come)
         args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
         logging.basicConfig(
             level=logging.DEBUG if args.verbose else logging.INFO,

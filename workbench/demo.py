@@ -24,11 +24,11 @@ from typing import Any
 from gmvh_core.args import int_at_least
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json
+from gmvh_core.io import atomic_write_json, check_out_folder
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
-from gmvh_core.report import publish_study, write_report
+from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
 log = logging.getLogger(__name__)
 Stage = tuple[str, list[list[str]]]
@@ -193,6 +193,7 @@ def run_demo(args: argparse.Namespace) -> int:
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
     out: Path = args.out.resolve()
+    check_out_folder(out, "pipeline.json")  # not into a data set, tracks or run
     out.mkdir(parents=True, exist_ok=True)
     state = _load_state(out, cfg)
     plan = stages(cfg, out)
@@ -330,7 +331,7 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
     path = out / "pipeline.json"
     state: dict[str, Any] = {"preset": cfg.name, "config": cfg.__dict__, "stages": {}}
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = read_pipeline_state(path)
         if old.get("preset") == cfg.name:
             state["stages"] = old.get("stages", {})
     return state

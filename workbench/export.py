@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
@@ -108,6 +109,27 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
     fig.savefig(path)
     plt.close(fig)
     return what
+
+
+def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
+    """Refuse an export folder whose files an export would replace: the sessions folder, the
+    run, or a folder holding a file of an export's names that no earlier export wrote (there
+    is no workbench.rrd). Other files in the folder are kept."""
+    target = folder.resolve()
+    for other, what in ((sessions_dir, "the sessions folder"), (run, "the run folder")):
+        o = other.resolve()
+        if target == o or o in target.parents or target in o.parents:
+            raise GmvhError(folder, f"--export must be a folder apart from {what} {other}")
+    if target.exists() and not target.is_dir():
+        raise GmvhError(folder, "--export exists and is not a folder")
+    if target.is_dir() and not (target / RRD_NAME).is_file():
+        mine = [
+            n for n in (LATENT_PNG, FORCE_PNG, REPORT_NAME, SESSION_NAME) if (target / n).exists()
+        ]
+        if mine:
+            mine_s = ", ".join(mine)
+            raise GmvhError(folder, f"an export would replace your {mine_s} (no earlier export "
+                            f"is there, no {RRD_NAME}): choose another folder")  # fmt: skip
 
 
 def export(bench: Workbench, folder: str | Path) -> Path:

@@ -109,6 +109,8 @@ def read_latents(path: Path) -> LatentTable:
             rows = list(csv.reader(f))
     except FileNotFoundError:
         raise GmvhError(path, "file not found") from None
+    except UnicodeDecodeError:
+        raise GmvhError(path, "not a text CSV (not UTF-8)") from None
     if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
         raise GmvhError(path, "header must be clip,material,split,z0,z1,... (two z at least)")
     dims = rows[0][3:]

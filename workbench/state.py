@@ -60,10 +60,11 @@ class Session:
     def from_json(cls, d: Any, where: Path) -> Session:
         if not isinstance(d, dict):
             raise GmvhError(where, "a session must be a JSON object")
-        if d.get("schema_version") != SCHEMA_VERSION:
+        version = d.get("schema_version")
+        if type(version) is not int or version != SCHEMA_VERSION:  # (True == 1 in Python)
             raise GmvhError(
                 where,
-                f"schema version {d.get('schema_version')!r} is not supported "
+                f"schema version {version!r} is not supported "
                 f"(this gmvh reads version {SCHEMA_VERSION})",
             )
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
@@ -86,7 +87,7 @@ class Session:
         if (
             not isinstance(pair, list)
             or len(pair) != 2
-            or not all(isinstance(v, int) and v >= 0 for v in pair)
+            or not all(type(v) is int and v >= 0 for v in pair)
             or pair[0] == pair[1]
         ):
             raise GmvhError(where, f"'axis_pair' must be two different dims [i, j], not {pair!r}")
@@ -95,9 +96,7 @@ class Session:
         if not isinstance(self.rois, dict):
             raise GmvhError(where, "'rois' must map clip keys to [x, y, w, h]")
         for key, roi in self.rois.items():
-            if not (
-                isinstance(roi, list) and len(roi) == 4 and all(isinstance(v, int) for v in roi)
-            ):
+            if not (isinstance(roi, list) and len(roi) == 4 and all(type(v) is int for v in roi)):
                 raise GmvhError(where, f"rois[{key!r}] must be four integers x, y, w, h")
             if roi[2] <= 0 or roi[3] <= 0 or roi[0] < 0 or roi[1] < 0:
                 raise GmvhError(where, f"rois[{key!r}] = {roi}: needs x, y >= 0 and w, h > 0")
@@ -115,7 +114,7 @@ def _check_marks(marks: Any, allowed: tuple[str, ...], key: str, where: Path | s
 
 
 def session_path(sessions_dir: str | Path, name: str) -> Path:
-    if not NAME_RE.match(name):
+    if not NAME_RE.fullmatch(name):  # (match's `$` would let a trailing newline through)
         raise GmvhError(
             None, f"session name {name!r}: use letters, digits, '_', '-', '.' (64 at most)"
         )

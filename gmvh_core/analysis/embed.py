@@ -299,7 +299,10 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
     path = Path(path)
     if not path.is_file():
         raise GmvhError(path, "latents not found (run `gmvh embed RUN` first)")
-    rows = list(csv.reader(io.StringIO(path.read_text(encoding="utf-8"))))
+    try:
+        rows = list(csv.reader(io.StringIO(path.read_text(encoding="utf-8"))))
+    except UnicodeDecodeError:
+        raise GmvhError(path, "not a text CSV (not UTF-8)") from None
     if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
         raise GmvhError(path, "header must be clip,material,split,z0,z1,...")
     try:

@@ -186,6 +186,8 @@ def phase_force_curve(
         text = Path(cfg.force).read_text(encoding="utf-8")
     except OSError as exc:
         raise GmvhError(cfg.force, f"unreadable force file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise GmvhError(cfg.force, "not a text CSV (not UTF-8)") from None
     force = parse_force_csv(text, cfg.force)
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)

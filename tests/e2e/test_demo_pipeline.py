@@ -142,3 +142,24 @@ def test_publish_refuses_an_unfinished_study(demo_out: Path, tmp_path: Path) -> 
     assert main(["publish", str(half), str(tmp_path / "pub")]) != 0
     assert not (tmp_path / "pub").exists()
     assert main(["publish", str(tmp_path / "nothing"), str(tmp_path / "pub")]) != 0
+
+
+def test_publish_and_reproduce_refuse_wrong_places(
+    demo_out: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["publish", str(demo_out), str(demo_out / "pub")]) == 2
+    assert "publish outside the study" in capsys.readouterr().err
+    assert not (demo_out / "pub").exists()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "REPORT.md").write_text("# x\n")
+    for text in ("[]", '{"stages": [1]}', '{"config": "x"}'):
+        (bad / "pipeline.json").write_text(text)
+        assert main(["publish", str(bad), str(tmp_path / "pub")]) == 2
+        assert "not a gmvh pipeline record" in capsys.readouterr().err
+        assert main(["reproduce", "--preset", "tiny", "--out", str(bad), "--headless"]) == 2
+        assert "not a gmvh pipeline record" in capsys.readouterr().err
+    assert (
+        main(["reproduce", "--preset", "tiny", "--out", str(demo_out / "data"), "--headless"]) == 2
+    )
+    assert "holds a data set (dataset.json)" in capsys.readouterr().err

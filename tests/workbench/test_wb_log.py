@@ -130,6 +130,53 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     assert "![latent map](latent_map.png)" in report and "| millet | small | medium |" in report
 
 
+def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> None:
+    sessions = tmp_path / "s"
+    from workbench import state as S
+
+    S.save_session(sessions, "session", S.Session(run=str(demo.run)))
+    kept = (sessions / "session.json").read_bytes()
+    base = [str(demo.run), "--headless", "--sessions-dir", str(sessions)]
+    cases = {  # output -> what the one line says
+        ("--save", str(sessions / "session.json")): "give a FILE.rrd",
+        ("--save", str(demo.run / "config.json")): "give a FILE.rrd",
+        ("--export", str(sessions)): "apart from the sessions folder",
+        ("--export", str(demo.run)): "apart from the run folder",
+    }
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report")
+    cases[("--export", str(mine))] = "would replace your report.md"
+    for (flag, where), message in cases.items():
+        args = workbench_args(*base, flag, where)
+        with pytest.raises(GmvhError, match=message):
+            args.func(args)
+    assert (sessions / "session.json").read_bytes() == kept
+    assert (mine / "report.md").read_text() == "my own report"
+
+
+def test_session_of_another_run_and_out_of_frame_values(demo: DemoRun, tmp_path: Path) -> None:
+    from workbench import state as S
+
+    sessions, other = tmp_path / "s", tmp_path / "other_run"
+    other.mkdir()
+    S.save_session(sessions, "theirs", S.Session(run=str(other)))
+    key = demo.keys[0]
+    S.save_session(sessions, "far", S.Session(run=str(demo.run), rois={key: [900, 900, 10, 10]}))
+    S.save_session(sessions, "dims", S.Session(run=str(demo.run), axis_pair=[0, 9]))
+    base = [str(demo.run), "--headless", "--save", str(tmp_path / "x.rrd")]
+    for name, message in (
+        ("theirs", "saved for the run"),
+        ("far", "ROI 900,900,10,10 is not inside"),
+        ("dims", "outside the run's 4-D latent"),
+    ):
+        args = workbench_args(*base, "--session", name, "--sessions-dir", str(sessions))
+        with pytest.raises(GmvhError, match=message):
+            args.func(args)
+    assert S.load_session(sessions, "theirs").run == str(other)  # not taken over
+    assert not (tmp_path / "x.rrd").exists()
+
+
 def test_headless_needs_an_output(demo: DemoRun, tmp_path: Path) -> None:
     args = workbench_args(str(demo.run), "--headless", "--sessions-dir", str(tmp_path / "s"))
     with pytest.raises(GmvhError, match="--headless needs --save"):

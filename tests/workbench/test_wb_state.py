@@ -41,6 +41,9 @@ def test_round_trip(tmp_path: Path) -> None:
         ({"colour": 1}, "unknown keys: colour"),
         ({"run": None}, "'run' must be the path of a run folder"),
         ({"notes": 5}, "'notes' must be a string"),
+        ({"axis_pair": [True, False]}, "'axis_pair' must be two different dims"),
+        ({"schema_version": True}, "schema version True is not supported"),
+        ({"rois": {"a/b": [True, 0, 3, 4]}}, "must be four integers"),
     ],
 )
 def test_validation_explains(tmp_path: Path, change: dict, message: str) -> None:
@@ -60,6 +63,8 @@ def test_corrupt_and_missing_file(tmp_path: Path) -> None:
         S.load_session(tmp_path, "nothere")
     with pytest.raises(GmvhError, match="session name"):
         S.session_path(tmp_path, "../escape")
+    with pytest.raises(GmvhError, match="session name"):
+        S.session_path(tmp_path, "abc\n")
 
 
 def test_every_change_is_saved_at_once(demo: DemoRun, tmp_path: Path) -> None:
