@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 
 from gmvh_core.errors import GmvhError
 
@@ -40,7 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # so that temporary files and folders are removed on the way out
+
+
 def main(argv: list[str] | None = None) -> int:
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)  # `kill` cleans up as Ctrl-C does
     try:
         parser = build_parser()  # (imports torch: seconds, during which Ctrl-C may come)
         args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)

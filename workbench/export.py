@@ -138,17 +138,23 @@ def export(bench: Workbench, folder: str | Path) -> Path:
     Everything is built in a hidden temporary folder inside `folder` and then renamed into
     place file by file, so each file appears complete or not at all."""
     folder = Path(folder)
+    created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
-        tmp = Path(name)
-        write_rrd(bench, tmp / RRD_NAME)
-        has_map = plot_latent_map(bench, tmp / LATENT_PNG)
-        force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-        atomic_write_json(tmp / SESSION_NAME, bench.state.session.to_json())
-        atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
-        for f in sorted(tmp.iterdir()):
-            f.chmod(0o644)  # for collaborators: readable like any shared file
-            os.replace(f, folder / f.name)
+    try:
+        with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
+            tmp = Path(name)
+            write_rrd(bench, tmp / RRD_NAME)
+            has_map = plot_latent_map(bench, tmp / LATENT_PNG)
+            force_note = plot_force_fit(bench, tmp / FORCE_PNG)
+            atomic_write_json(tmp / SESSION_NAME, bench.state.session.to_json())
+            atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+            for f in sorted(tmp.iterdir()):
+                f.chmod(0o644)  # for collaborators: readable like any shared file
+                os.replace(f, folder / f.name)
+    except BaseException:
+        if created and not any(folder.iterdir()):  # interrupted before any file: no folder
+            folder.rmdir()
+        raise
     logger.info("exported to %s", folder)
     return folder
 
