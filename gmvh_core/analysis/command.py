@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from gmvh_core.analysis.pairs import format_ranking, parse_pair
 from gmvh_core.args import parse_roi
 from gmvh_core.errors import GmvhError
+from gmvh_core.recording import EDGES
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -101,7 +102,9 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
     p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H")
-    p.add_argument("--entry-edge", default="bottom", help="raw video: edge where grains enter")
+    p.add_argument(
+        "--entry-edge", choices=EDGES, default=None, help="raw video: edge where grains enter"
+    )
     p.add_argument("--depth-m", type=float, help="probe depth (m) if the clip does not say")
     p.add_argument(
         "--material", default="unknown", help="raw video: your label for its material (a name only)"
@@ -123,7 +126,8 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         video=args.video,
         force=args.force,
         roi=args.roi,
-        entry_edge=args.entry_edge,
+        entry_edge=args.entry_edge or "bottom",
+        entry_edge_given=args.entry_edge is not None,
         depth_m=args.depth_m,
         material=args.material,
         phase_start_s=args.phase_start_s,

@@ -43,6 +43,7 @@ class EstimateConfig:
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
     entry_edge: str = "bottom"  # raw video: where new grains enter the view
+    entry_edge_given: bool = False  # the user chose it (a clip folder has its own: refused)
     depth_m: float | None = None  # probe depth (m) when the clip does not say
     material: str = "unknown"  # raw video: the user's name for its material (a label only)
     phase_start_s: float | None = None  # raw video: constant-velocity phase start (s)
@@ -139,6 +140,8 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
                             "meta.json gives its phase")  # fmt: skip
         if cfg.material != "unknown":
             raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
+        if cfg.entry_edge_given:
+            raise GmvhError(v, "--entry-edge is for a raw video; this clip's meta.json gives it")
         return load_clip(folder), False
     return _ingest(cfg, tmp), True
 

@@ -93,6 +93,10 @@ def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> K
     for name, m in raw.items():
         if not isinstance(m, dict):
             raise GmvhError(marks_path, f"marks of {name!r} must be {{'size': .., 'density': ..}}")
+        odd = sorted(set(m) - {"size", "density"})
+        if odd:
+            raise GmvhError(marks_path, f"marks of {name!r}: unknown key(s) {', '.join(odd)} "
+                            "(use 'size' and 'density')")  # fmt: skip
         try:
             if "size" in m:
                 sizes.update(class_values({name: m["size"]}, "size"))
@@ -100,6 +104,8 @@ def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> K
                 dens.update(class_values({name: m["density"]}, "density"))
         except GmvhError as exc:
             raise GmvhError(marks_path, exc.problem) from None
+    if not sizes and not dens:
+        raise GmvhError(marks_path, "no material has a size or density mark")
     known.size, known.size_kind = sizes, "class"
     known.density, known.density_kind = dens, "class"
     return known

@@ -81,6 +81,13 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     marks.write_text(json.dumps({"ghost": {"size": "small"}}))
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 2
     assert "unknown material(s) in class marks: ghost" in capsys.readouterr().err
+    for marks_json, message in (
+        ({"fine": {"sise": "small"}}, "unknown key(s) sise"),
+        ({}, "no material has a size or density mark"),
+    ):
+        marks.write_text(json.dumps(marks_json))
+        assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 2
+        assert message in capsys.readouterr().err
     with pytest.raises(GmvhError, match="latents not found"):
         read_latents(tmp_path / "latents.csv")
 
@@ -131,6 +138,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert "are for a raw video" in capsys.readouterr().err
     assert main(args[:4] + ["--material", "sand"]) == 2
     assert "--material is for a raw video" in capsys.readouterr().err
+    assert main(args[:4] + ["--entry-edge", "left"]) == 2
+    assert "--entry-edge is for a raw video" in capsys.readouterr().err
 
 
 def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:

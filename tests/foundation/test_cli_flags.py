@@ -36,6 +36,7 @@ def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> Non
         (["workbench", "r", "--rerun-port", "99999"], "--rerun-port"),
         (["workbench", "r", "--seconds", "-1"], "--seconds"),
         (["reproduce", "--clips", "0"], "--clips"),
+        (["estimate", "r", "--video", "v", "--entry-edge", "diagonal"], "--entry-edge"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:
