@@ -9,7 +9,7 @@ import os
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,26 @@ FOLDER_MARKERS = {
 }
 
 
+def nested(a: str | Path, b: str | Path) -> bool:
+    """Whether two paths are the same folder or one lies inside the other (resolved)."""
+    ra, rb = Path(a).resolve(), Path(b).resolve()
+    return ra == rb or ra in rb.parents or rb in ra.parents
+
+
+@contextlib.contextmanager
+def removed_if_unfinished(folder: str | Path, finished: Callable[[Path], bool]) -> Iterator[None]:
+    """Run the block; should it fail, remove `folder` if the block's run created it and
+    `finished(folder)` says nothing in it is complete (a first run leaves no skeleton)."""
+    folder = Path(folder)
+    created = not folder.exists()
+    try:
+        yield
+    except BaseException:
+        if created and folder.is_dir() and not finished(folder):
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
 def check_out_folder(
     out: str | Path, marker: str, inputs: Iterable[str | Path] = (), flag: str = "--out"
 ) -> None:
@@ -38,8 +58,7 @@ def check_out_folder(
     out = Path(out)
     target = out.resolve()
     for src in inputs:
-        s = Path(src).resolve()
-        if target == s or s in target.parents or target in s.parents:
+        if nested(target, src):
             raise GmvhError(out, f"{flag} must be a folder apart from the input {src}")
     if target.exists() and not target.is_dir():
         raise GmvhError(out, f"{flag} exists and is not a folder")

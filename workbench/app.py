@@ -134,18 +134,20 @@ def run(args: argparse.Namespace) -> int:
     from workbench import log as L
     from workbench.export import check_export_folder
 
-    state = open_state(args)
-    blueprint = L.blueprint()
-    if args.headless:
+    if args.headless:  # the outputs first, before the run and its data are loaded
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")
         if args.export is not None:
             check_export_folder(Path(args.export), Path(args.sessions_dir), run=Path(args.run))
         if args.save is not None:
+            if Path(args.save).suffix != ".rrd":  # never over a session, a run's file, ...
+                raise GmvhError(args.save, "--save writes a Rerun recording: give a FILE.rrd")
+            check_out_file(args.save, "--save")
+    state = open_state(args)
+    blueprint = L.blueprint()
+    if args.headless:
+        if args.save is not None:
             save = Path(args.save)
-            if save.suffix != ".rrd":  # never over a session, a run's file or anything else
-                raise GmvhError(save, "--save writes a Rerun recording: give a FILE.rrd")
-            check_out_file(save, "--save")
             save.parent.mkdir(parents=True, exist_ok=True)
             tmp = save.with_name(f".{save.name}.partial")  # renamed once complete
             try:

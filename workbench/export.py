@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, atomic_write_text
+from gmvh_core.io import atomic_write_json, atomic_write_text, nested, removed_if_unfinished
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
 
@@ -117,8 +117,7 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
     is no workbench.rrd). Other files in the folder are kept."""
     target = folder.resolve()
     for other, what in ((sessions_dir, "the sessions folder"), (run, "the run folder")):
-        o = other.resolve()
-        if target == o or o in target.parents or target in o.parents:
+        if nested(target, other):
             raise GmvhError(folder, f"--export must be a folder apart from {what} {other}")
     if target.exists() and not target.is_dir():
         raise GmvhError(folder, "--export exists and is not a folder")
@@ -138,9 +137,8 @@ def export(bench: Workbench, folder: str | Path) -> Path:
     Everything is built in a hidden temporary folder inside `folder` and then renamed into
     place file by file, so each file appears complete or not at all."""
     folder = Path(folder)
-    created = not folder.exists()
-    folder.mkdir(parents=True, exist_ok=True)
-    try:
+    with removed_if_unfinished(folder, lambda d: any(d.iterdir())):  # no file written yet
+        folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
             tmp = Path(name)
             write_rrd(bench, tmp / RRD_NAME)
@@ -151,10 +149,6 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             for f in sorted(tmp.iterdir()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file
                 os.replace(f, folder / f.name)
-    except BaseException:
-        if created and not any(folder.iterdir()):  # interrupted before any file: no folder
-            folder.rmdir()
-        raise
     logger.info("exported to %s", folder)
     return folder
 

@@ -6,7 +6,6 @@ import functools
 import hashlib
 import json
 import logging
-import shutil
 import time
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
@@ -16,7 +15,7 @@ import numpy as np
 
 from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_out_folder, read_json
+from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import git_commit, package_versions
 from gmvh_core.recording import (
@@ -279,22 +278,17 @@ def simulate_dataset(
         raise GmvhError(None, "clips per material must be >= 1")
     check_out_folder(out, DATASET_NAME)
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
-    created = not Path(out).exists()
-    init_dataset(out, cat.text)
-    done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
-    for t in (t for t, d in zip(tasks, done, strict=True) if d):
-        check_finished(t)
-    todo = [t for t, d in zip(tasks, done, strict=True) if not d]
-    log.info(
-        "%d clips planned, %d already there, %d to simulate",
-        len(tasks),
-        len(tasks) - len(todo),
-        len(todo),
-    )
-    try:
+    with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
+        init_dataset(out, cat.text)
+        done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
+        for t in (t for t, d in zip(tasks, done, strict=True) if d):
+            check_finished(t)
+        todo = [t for t, d in zip(tasks, done, strict=True) if not d]
+        log.info(
+            "%d clips planned, %d already there, %d to simulate",
+            len(tasks),
+            len(tasks) - len(todo),
+            len(todo),
+        )
         map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
-    except BaseException:
-        if created and not any(Path(out).glob(f"*/*/{META_NAME}")):  # no clip finished
-            shutil.rmtree(out, ignore_errors=True)
-        raise
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,7 +12,14 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import NPZ_ERRORS, atomic_dir, atomic_write_json, check_out_folder, read_json
+from gmvh_core.io import (
+    NPZ_ERRORS,
+    atomic_dir,
+    atomic_write_json,
+    check_out_folder,
+    read_json,
+    removed_if_unfinished,
+)
 from gmvh_core.parallel import map_tasks
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
@@ -92,27 +98,22 @@ def track_dataset(
         ClipTask(str(c.path), str(tracks_path(root, c.material, c.clip_id)), config.to_json(), roi)
         for c in clips
     ]
-    created = not root.exists()
-    atomic_write_json(
-        root / CONFIG_NAME,
-        {
-            "format_version": 1,
-            "config": config.to_json(),
-            "key": cache_key(config, roi),
-            "roi": roi,
-        },
-    )
-    try:
+    with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # nothing tracked
+        atomic_write_json(
+            root / CONFIG_NAME,
+            {
+                "format_version": 1,
+                "config": config.to_json(),
+                "key": cache_key(config, roi),
+                "roi": roi,
+            },
+        )
         rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
         errors = [r["error"] for r in rows if "error" in r]
         if errors:
             raise GmvhError(
                 errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
             )
-    except BaseException:
-        if created and not any(root.rglob(TRACKS_NAME)):  # nothing tracked: leave no folder
-            shutil.rmtree(root, ignore_errors=True)
-        raise
     summary = summarize(rows)
     atomic_write_json(root / SUMMARY_NAME, summary)
     return summary
