@@ -16,10 +16,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rerun as rr
-
-from workbench import log as L
-
 logger = logging.getLogger(__name__)
 
 
@@ -52,6 +48,10 @@ def _sim_clip(data: Path, tracks: Path) -> str:
 
 def _log_once(bench: Any, key: str, path: Path) -> float:
     """Seconds to log one clip (video, tracks, quality, force, latents) into a finished .rrd."""
+    import rerun as rr
+
+    from workbench import log as L
+
     rec = rr.RecordingStream("gmvh_bench", recording_id=f"bench-{time.time_ns()}")
     rec.save(str(path), default_blueprint=L.blueprint())
     t0 = time.perf_counter()
@@ -89,8 +89,10 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
 
 
 def _run(args: argparse.Namespace, root: Path) -> tuple[dict[str, Any], dict[str, str]]:
+    import rerun as rr
     import viser
 
+    from workbench import log as L
     from workbench.controller import APP_ID, Workbench
     from workbench.demo_data import write_demo_run
     from workbench.panel import Panel

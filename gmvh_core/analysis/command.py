@@ -8,7 +8,6 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gmvh_core.analysis.pairs import format_ranking, parse_pair
 from gmvh_core.args import parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import EDGES
@@ -20,6 +19,8 @@ log = logging.getLogger(__name__)
 
 
 def _pair(text: str) -> tuple[int, int]:
+    from gmvh_core.analysis.pairs import parse_pair  # (scipy: imported when a command runs)
+
     return parse_pair(text)
 
 
@@ -62,6 +63,7 @@ def _force_form_arg(p: argparse.ArgumentParser) -> None:
 
 def run_pairs_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.embed import rank_from_file
+    from gmvh_core.analysis.pairs import format_ranking
 
     ranking, chosen = rank_from_file(args.run, args.marks, args.pair)
     print(format_ranking(ranking, chosen))
@@ -72,6 +74,7 @@ def run_pairs_cmd(args: argparse.Namespace) -> int:
 def run_embed_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
     from gmvh_core.analysis.embed import run_embed
+    from gmvh_core.analysis.pairs import format_ranking
 
     cal_cfg = CalibrationConfig(force_form=args.force_form)
     res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair, cal_cfg)

@@ -14,17 +14,16 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch.utils.flop_counter import FlopCounterMode
 
-from gmvh_core.bench import matmul_gflops
 from gmvh_core.learn.config import PRESETS, make_config
-from gmvh_core.learn.data import Examples
-from gmvh_core.learn.model import build_model
-from gmvh_core.learn.train import fit
+
+if TYPE_CHECKING:
+    from gmvh_core.learn.data import Examples
+
+# torch and the model are imported where they run: `gmvh --help` builds this module's parser
 
 log = logging.getLogger(__name__)
 SHAPE = (3, 155, 49, 12)
@@ -41,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
     """Random-walk tracks with a mask and smooth random force curves of the real shapes."""
+    from gmvh_core.learn.data import Examples
+
     rng = np.random.default_rng(seed)
     x = np.empty((n, *SHAPE), np.float32)
     for i in range(n):
@@ -59,6 +60,11 @@ def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
 
 def step_flops(cfg: Any, batch: int) -> tuple[float, float]:
     """FLOPs per clip of one training step (forward + backward) and of inference."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from gmvh_core.learn.model import build_model
+
     model = build_model(cfg)
     x, y = torch.zeros(batch, *SHAPE), torch.zeros(batch, cfg.force_samples)
     with FlopCounterMode(display=False) as fc:
@@ -71,6 +77,10 @@ def step_flops(cfg: Any, batch: int) -> tuple[float, float]:
 
 def inference_ms(cfg: Any, cases: int = 50) -> float:
     """Median time of the encoder-decoder on one clip (batch of 1), ms."""
+    import torch
+
+    from gmvh_core.learn.model import build_model
+
     model = build_model(cfg).eval()
     x = torch.randn(1, *SHAPE)
     times = []
@@ -84,6 +94,11 @@ def inference_ms(cfg: Any, cases: int = 50) -> float:
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    import torch
+
+    from gmvh_core.bench import matmul_gflops
+    from gmvh_core.learn.train import fit
+
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cfg = make_config(args.preset, input_shape=list(SHAPE))

@@ -19,12 +19,10 @@ import numpy as np
 
 from gmvh_core.catalog import Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.sim.bed import is_disk, pour_and_settle
 from gmvh_core.sim.config import SimConfig, get_preset
-from gmvh_core.sim.drag import run_drag
-from gmvh_core.sim.raster import warm_up
-from gmvh_core.sim.render import make_camera, make_look, make_truth, render_frame
-from gmvh_core.video import write_video
+
+# the engine, renderer and encoder are imported where they run: `gmvh --help` builds this
+# module's parser
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +62,12 @@ def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
 
     The renderer is compiled (or loaded from Numba's cache) first: a worker pays that once,
     not per clip; it is reported as `jit_load_s`."""
+    from gmvh_core.sim.bed import pour_and_settle
+    from gmvh_core.sim.drag import run_drag
+    from gmvh_core.sim.raster import warm_up
+    from gmvh_core.sim.render import make_camera, make_look, make_truth, render_frame
+    from gmvh_core.video import write_video
+
     t_jit = time.perf_counter()
     warm_up()
     jit_s = time.perf_counter() - t_jit
@@ -106,6 +110,8 @@ def mean_force_n(mat: Material, cfg: SimConfig, bed: Any) -> tuple[float, float]
 
     A drag shorter than 2H (test presets) averages over its second half instead.
     """
+    from gmvh_core.sim.drag import run_drag
+
     c0 = time.process_time()
     drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm + cfg.start_jitter_mm / 2)
     cpu = time.process_time() - c0
@@ -122,6 +128,8 @@ def _settings(cfg: SimConfig, disk: bool) -> str:
 def convergence(mat: Material, cfg: SimConfig, beds: int, seed: int) -> dict[str, Any]:
     """Mean force of the default and the PREVIOUS settings against a converged reference, on
     the same beds of `mat`."""
+    from gmvh_core.sim.bed import is_disk, pour_and_settle
+
     disk = is_disk(mat)
     ref_cfg, old_cfg = cfg.with_(**REFERENCE), cfg.with_(**PREVIOUS)
     variants = {"default": cfg, "previous": old_cfg, "reference": ref_cfg}

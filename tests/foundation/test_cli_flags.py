@@ -1,9 +1,12 @@
-"""The `gmvh` entry point: flags out of range stop at argparse (exit 2, the flag named), and
-`kill` (SIGTERM) unwinds like Ctrl-C, so temporary files go."""
+"""The `gmvh` entry point: flags out of range stop at argparse (exit 2, the flag named),
+`kill` (SIGTERM) unwinds like Ctrl-C, so temporary files go, and building the parser (`gmvh
+--help`, every command's start) loads none of the heavy libraries."""
 
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 
 import pytest
 
@@ -20,6 +23,28 @@ def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> Non
     finally:
         signal.signal(signal.SIGTERM, before)
     assert "materials from" in capsys.readouterr().out
+
+
+HEAVY = ("torch", "rerun", "viser", "numba", "pymunk", "scipy", "matplotlib")
+
+
+def test_parser_loads_no_heavy_library() -> None:
+    """They cost seconds (torch and numba most): each is loaded by the command that runs."""
+    code = (
+        "import sys; from workbench import cli; cli.build_parser(); "
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+def test_lazy_package_names_still_import() -> None:
+    from gmvh_core.analysis import rank_axis_pairs
+    from gmvh_core.sim import simulate_clip
+
+    assert callable(simulate_clip) and callable(rank_axis_pairs)
+    with pytest.raises(ImportError):
+        from gmvh_core.sim import no_such_name  # noqa: F401
 
 
 @pytest.mark.parametrize(
