@@ -56,6 +56,41 @@ class PropertyEstimate:
     nearest_heldout: list[tuple[str, float, str]] = field(default_factory=list)  # embedded
     # materials the calibration did not use (unseen/external): (material, distance, kind)
     density_force_form: str | None = None  # the force law's form used (calibrate.ForceLaw)
+    # why density from force is not available, or a warning that its level is implausible
+    density_force_note: str | None = None
+    force_level_out: bool = False  # the force's level lies far outside the seen materials'
+
+
+# a density from force further outside the seen materials' range than this many times the
+# force law's held-out error, and than a factor LEVEL_FACTOR, is reported as a force level out
+# of distribution: a force in mN or kN read as N is a factor 1000 off, one in kgf 9.8; a new
+# material a little denser than every seen one is not flagged for its level
+LEVEL_ERRORS = 4.0
+LEVEL_FACTOR = 3.0
+
+
+def force_level_check(
+    law: ForceLaw, form: str, log_density: float, known: dict[str, float]
+) -> str | None:
+    """A warning when log density `log_density` lies outside the range of `known` (log
+    densities of the seen materials) by more than LEVEL_ERRORS held-out errors of the law's
+    form and more than a factor LEVEL_FACTOR."""
+    cv = (law.cv_rmse or {}).get(form)
+    fit = {"size": law.rmse, "latent": law.latent_rmse, "tracks": law.track_rmse}.get(form)
+    err = cv if cv is not None and math.isfinite(cv) else fit
+    if err is None or not math.isfinite(err) or not known:
+        return None
+    lo, hi = min(known.values()), max(known.values())
+    off = max(lo - log_density, log_density - hi, 0.0)
+    if off <= max(LEVEL_ERRORS * err, math.log(LEVEL_FACTOR)):
+        return None
+    factor = math.exp(off)
+    side = "above the largest" if log_density > hi else "below the smallest"
+    return (
+        f"the force implies a density {factor:.3g} times {side} seen material's "
+        f"({off:.1f} log units, the force law's held-out error is {err:.2f}): check that the "
+        f"force is in newtons and the probe depth in metres"
+    )
 
 
 def _interval(value: float, draws: np.ndarray, known: dict[str, float], unit: str) -> Interval:
@@ -193,15 +228,25 @@ def estimate_latent(
         if math.isnan(dens_v)
         else _interval(dens_v, draws[:, 1], cal.density_known, cal.density_kind)
     )
-    dforce, form = None, None
-    if force is not None and cal.force_law is not None:
+    dforce, form, note = None, None, None
+    if force is not None and cal.force_law is None:
+        note = "this run's calibration has no force law (no seen clip with force and depth)"
+    elif force is not None and cal.force_law is not None:
         form = law_form(cal.force_law, pcs)
         df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z, form, pcs)
-        if not math.isnan(df):
+        if not force[0] > 0:
+            note = f"the mean force over the phase is {force[0]:.3g} N (a drag pushes: > 0)"
+        elif math.isnan(df):
+            note = f"the {form} form of the force law needs a size estimate"
+        else:
             known = {m: v for m, v in cal.density_known.items()}
-            if cal.density_kind != "log_kg_m3" and cal.ref_forces is not None:
+            in_log_density = cal.density_kind == "log_kg_m3"
+            if not in_log_density and cal.ref_forces is not None:
                 known = dict(zip(cal.ref_materials, np.log(cal.ref_forces["density"]), strict=True))
+                in_log_density = True
             dforce = _interval(df, draws[:, 2], known, "log_kg_m3")
+            if in_log_density:
+                note = force_level_check(cal.force_law, form, df, known)
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     dist = float(knn_distance(np.asarray(cal.ref_latents), z[None], inv, int(cal.config["knn"]))[0])
     extra = {}
@@ -221,4 +266,6 @@ def estimate_latent(
         ood=dist > cal.ood_threshold,
         extra=extra,
         density_force_form=form,
+        density_force_note=note,
+        force_level_out=dforce is not None and note is not None,
     )

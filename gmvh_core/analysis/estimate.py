@@ -282,7 +282,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,
         tracking_failed=failed, ood_latent=est.ood, ood_score=score,
-        ood=bool(score["flag"] or failed), view=view,
+        ood=bool(score["flag"] or failed or est.force_level_out), view=view,
     )  # fmt: skip
     return rep
 
@@ -373,8 +373,9 @@ def format_report(d: dict[str, Any]) -> str:
     for key, label in (("size", "size"), ("density_video", "density (video alone)"),
                        ("density_force", "density (force)")):  # fmt: skip
         iv = d.get(key)
+        note = d.get("density_force_note") if key == "density_force" else None
         if iv is None:
-            lines.append(f"{label}: not available")
+            lines.append(f"{label}: not available" + (f" ({note})" if note else ""))
             continue
         rel = "" if math.isnan(iv["relative"]) else f", relative {iv['relative']:.2f} of seen range"
         lines.append(
@@ -382,6 +383,8 @@ def format_report(d: dict[str, Any]) -> str:
         )
         if key == "density_force" and d.get("density_force_form"):
             lines[-1] += f" (force law: {d['density_force_form']} form)"
+        if note:
+            lines.append(f"  warning: {note}")
     for name, vals in d["extra"].items():
         lines.append(f"  {name}: {vals[0]:.4g} (90% {vals[1]:.4g}..{vals[2]:.4g})")
     near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])
@@ -398,6 +401,8 @@ def format_report(d: dict[str, Any]) -> str:
 
 def _ood_line(d: dict[str, Any]) -> str:
     flag = "OUT OF DISTRIBUTION" if d["ood"] else "in distribution"
+    if d.get("force_level_out"):
+        flag += " (the force's level: see the warning above)"
     sc = d.get("ood_score")
     track = "tracking FAILED" if d.get("tracking_failed") else "tracking ok"
     track += f" (alive {d['alive_fraction']:.2f})"

@@ -126,6 +126,17 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
     assert {n[0] for n in rep["nearest_heldout"]} == set(UNSEEN)
     assert {n[2] for n in rep["nearest_heldout"]} == {"unseen"}
+    # the same force in mN (a units mistake): flagged, with a warning naming the likely cause
+    milli = tiny_run.run.parent / "force_mN.csv"
+    rows = (clip / "force.csv").read_text().splitlines()
+    milli.write_text("\n".join([rows[0]] + [
+        ",".join([r.split(",")[0]] + [str(1000 * float(v)) for v in r.split(",")[1:]])
+        for r in rows[1:]
+    ]) + "\n")  # fmt: skip
+    assert main(args[:5] + [str(milli), "--bootstrap", "20"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: the force implies a density" in out and "in newtons" in out
+    assert "OUT OF DISTRIBUTION (the force's level" in out
     args[3] = str(clip / "video.mp4")  # the clip's video: the same clip, the same seeded report
     assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["size"] == size

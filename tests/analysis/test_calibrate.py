@@ -119,6 +119,19 @@ def test_density_from_force_recovers_density() -> None:
         assert e.density_force is not None
         got[name] = math.exp(e.density_force.value)
         assert got[name] == pytest.approx(dens_all[name], rel=0.15)
+        assert e.density_force_note is None and not e.force_level_out
+    # a force in mN read as N: still an estimate, but flagged with the likely cause
+    i = int(np.flatnonzero(np.asarray(mats) == "u2")[0])
+    e = estimate_latent(cal, cal.normalize(raw[i]), 20, 0, (1000 * float(force[i]), 0.06))
+    assert e.density_force is not None and e.force_level_out
+    assert e.density_force_note is not None and "newtons" in e.density_force_note
+    assert "above the largest" in e.density_force_note
+    # no drag force at all: no estimate, and the reason
+    e = estimate_latent(cal, cal.normalize(raw[i]), 20, 0, (0.0, 0.06))
+    assert e.density_force is None and not e.force_level_out
+    assert e.density_force_note is not None and "mean force over the phase is 0 N" in (
+        e.density_force_note
+    )
 
 
 def test_bad_calibration_input() -> None:
