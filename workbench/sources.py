@@ -15,16 +15,14 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.analysis import rank_axis_pairs as core_rank
+from gmvh_core.analysis.known import UNMARKED
+from gmvh_core.analysis.stats import DENSITY_CLASSES, SIZE_CLASSES
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.recording import Clip, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
-
-SIZE_CLASSES = ("small", "medium", "large")
-DENSITY_CLASSES = ("light", "medium", "heavy")
-UNMARKED = "unmarked"
 
 
 @dataclass

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from gmvh_core.analysis.pairs import class_values
 from gmvh_core.errors import GmvhError
@@ -81,11 +82,33 @@ def from_dataset(dataset: Dataset) -> Known:
     return known
 
 
+UNMARKED = "unmarked"  # a material the user has not put in a class (as the workbench writes)
+
+
+def session_marks(raw: dict[str, Any], marks_path: str | Path) -> dict[str, dict[str, str]]:
+    """The class marks of a saved workbench session (its `size_class` and `density_class`
+    maps) in the marks layout material -> {"size": .., "density": ..}."""
+    out: dict[str, dict[str, str]] = {}
+    for key, kind in (("size_class", "size"), ("density_class", "density")):
+        marks = raw.get(key, {})
+        if not isinstance(marks, dict):
+            raise GmvhError(marks_path, f"session's '{key}' must map material names to classes")
+        for name, cls in marks.items():
+            out.setdefault(name, {})[kind] = cls
+    return out
+
+
 def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> Known:
-    """Replace the calibration targets with the user's class marks (checked names)."""
+    """Replace the calibration targets with the user's class marks (checked names).
+
+    The file maps material -> {"size": "small"|"medium"|"large", "density": "light"|...},
+    either key optional and "unmarked" meaning no mark; a saved workbench session
+    (sessions/NAME.json) is read for its marks as well."""
     raw = read_json(marks_path)
     if not isinstance(raw, dict):
         raise GmvhError(marks_path, "class marks must be a JSON object material -> marks")
+    if "schema_version" in raw and ("size_class" in raw or "density_class" in raw):
+        raw = session_marks(raw, marks_path)
     unknown = sorted(set(raw) - set(materials))
     if unknown:
         raise GmvhError(marks_path, f"unknown material(s) in class marks: {', '.join(unknown)}")
@@ -98,9 +121,9 @@ def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> K
             raise GmvhError(marks_path, f"marks of {name!r}: unknown key(s) {', '.join(odd)} "
                             "(use 'size' and 'density')")  # fmt: skip
         try:
-            if "size" in m:
+            if m.get("size", UNMARKED) != UNMARKED:
                 sizes.update(class_values({name: m["size"]}, "size"))
-            if "density" in m:
+            if m.get("density", UNMARKED) != UNMARKED:
                 dens.update(class_values({name: m["density"]}, "density"))
         except GmvhError as exc:
             raise GmvhError(marks_path, exc.problem) from None

@@ -101,6 +101,26 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
     out = capsys.readouterr().out
     assert "*z0,z1" in out and out.count("\n") == 8  # header, 6 pairs, chosen line
+    # the same marks in a saved workbench session, "unmarked" meaning no mark: the same table
+    session = tmp_path / "session.json"
+    session.write_text(json.dumps({
+        "schema_version": 1, "run": str(tiny_run.run),
+        "size_class": {"fine": "small", "bean": "medium", "pebble": "large"},
+        "density_class": {"fine": "unmarked"},
+    }))  # fmt: skip
+    assert main(["pairs", str(tiny_run.run), "--marks", str(session), "--pair", "0,1"]) == 0
+    assert capsys.readouterr().out == out
+    marks.write_text(
+        json.dumps(
+            {
+                "fine": {"size": "small", "density": "unmarked"},
+                "bean": {"size": "medium"},
+                "pebble": {"size": "large"},
+            }
+        )
+    )
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
+    assert capsys.readouterr().out == out
 
 
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
