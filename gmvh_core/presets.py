@@ -67,7 +67,6 @@ PRESETS: dict[str, PipelineConfig] = {
         clips=5,
         extra_clips=1,
         sim_preset="tiny",
-        sim_frames=40,
         controlled=("base", "base_heavy"),
         controlled_clips=1,
         track_preset="tiny",

@@ -64,6 +64,9 @@ def probe_video(path: str | Path) -> VideoInfo:
         with av.open(str(path)) as container:
             if not container.streams.video:
                 raise GmvhError(path, "no video stream in file")
+            fmt = container.format.name
+            if fmt.endswith("_pipe") or fmt.startswith("image2"):  # png_pipe, jpeg_pipe, ...
+                raise GmvhError(path, f"a still image ({fmt.removesuffix('_pipe')}), not a video")
             s = container.streams.video[0]
             fps = float(s.average_rate or s.guessed_rate or 0)
             n = s.frames

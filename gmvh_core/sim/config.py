@@ -113,9 +113,10 @@ class SimConfig:
 
 
 PRESETS: dict[str, SimConfig] = {
-    # a few frames on a short, shallow bed of coarse grains: for tests
+    # a few frames on a short, shallow bed of coarse grains: for tests. 40 frames leave a
+    # 34-frame constant-speed phase, enough for `gmvh track --preset tiny` (24 steps)
     "tiny": SimConfig(
-        frames=24,
+        frames=40,
         depth_cm=2.0,
         ramp_s=0.2,
         settle_s=0.6,

@@ -1,13 +1,17 @@
-"""H.264 writing: colours survive the encode (OpenCV's RGB -> I420 matches FFmpeg's range)."""
+"""H.264 writing: colours survive the encode (OpenCV's RGB -> I420 matches FFmpeg's range);
+a still image under a video's name is refused as such."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
+import pytest
 
-from gmvh_core.video import read_frames, write_video
+from gmvh_core.errors import GmvhError
+from gmvh_core.video import probe_video, read_frames, write_video
 
 
 def _frames(n: int, h: int, w: int) -> list[np.ndarray]:
@@ -51,3 +55,13 @@ def test_odd_sizes_are_cropped_to_even(tmp_path: Path) -> None:
     path = tmp_path / "odd.mp4"
     write_video(path, _frames(2, 51, 77), 30.0)
     assert read_frames(path).shape == (2, 50, 76, 3)
+
+
+@pytest.mark.parametrize(("ext", "name"), [(".png", "png"), (".jpg", "jpeg")])
+def test_a_still_image_is_not_a_video(tmp_path: Path, ext: str, name: str) -> None:
+    image = tmp_path / f"still{ext}"
+    assert cv2.imwrite(str(image), _frames(1, 48, 64)[0])
+    renamed = tmp_path / "drag.mp4"
+    renamed.write_bytes(image.read_bytes())
+    with pytest.raises(GmvhError, match=rf"drag.mp4: a still image \({name}\), not a video"):
+        probe_video(renamed)

@@ -122,7 +122,7 @@ def test_bench_numbers_on_the_tiny_preset() -> None:
             ]
         )
     )
-    assert numbers["grains"] > 0 and numbers["frames"] == 24
+    assert numbers["grains"] > 0 and numbers["frames"] == 40
     parts = (
         numbers["physics_s_per_clip"] + numbers["render_s_per_clip"] + numbers["encode_s_per_clip"]
     )

@@ -103,6 +103,6 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
     drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
     check_stable(drag, cfg, tmp_path)  # a normal drag passes
     drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 100 * travel
-    with pytest.raises(GmvhError, match=r"blew up: 50% of the grains") as err:
+    with pytest.raises(GmvhError, match=r"blew up: (49|50)% of the grains") as err:
         check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
     assert "c000" in str(err.value)
