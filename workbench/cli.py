@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -42,6 +43,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # so that temporary files and folders are removed on the way out
 
@@ -66,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `gmvh materials | head`: the reader has gone, nothing to say
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, as a shell tool killed by the signal reports
     except OSError as exc:  # a path the system refuses (not writable, a file for a folder, ...)
         where = f"{exc.filename}: " if exc.filename is not None else ""
         print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -70,3 +70,16 @@ def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFi
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert f"argument {flag}:" in err and "Traceback" not in err
+
+
+def test_a_closed_pipe_ends_quietly() -> None:
+    """`gmvh materials | head`: the reader goes early; no error line, the SIGPIPE status."""
+    code = "import sys; from workbench import cli; sys.exit(cli.main(['materials', '--json']))"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # before gmvh writes a byte
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert err == ""
