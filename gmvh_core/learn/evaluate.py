@@ -20,7 +20,7 @@ from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.run import TrainedRun, load_run
-from gmvh_core.learn.train import HISTORY_NAME, LAST, train_run
+from gmvh_core.learn.train import ABLATIONS, HISTORY_NAME, LAST, train_run
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
 
 def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`."""
-    out = main.path / "ablations" / name
+    out = main.path / ABLATIONS / name
     hist = out / HISTORY_NAME
     if hist.is_file() and read_json(hist).get("finished"):
         log.info("ablation %s: finished, reused", name)

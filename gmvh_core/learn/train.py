@@ -41,6 +41,8 @@ CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME = (
 )
 LAST, BEST = "checkpoints/last.pt", "checkpoints/best.pt"
 
+ABLATIONS = "ablations"  # RUN/ablations/<name>/: the runs `gmvh evaluate` trains
+
 
 @dataclass
 class EpochInfo:
@@ -257,28 +259,33 @@ def fit(
         net = nn.parallel.DistributedDataParallel(model)
     tensors = {k: (torch.from_numpy(v.x), _targets(cfg, v, norm, classes)) for k, v in data.items()}
     forces = {k: torch.from_numpy(norm.normalize(v.force)) for k, v in data.items()}
+    # an ablation's bar names it (evaluate trains a dozen: IF, VF, the latent sweep, ...)
+    name = f"{out.name} ({cfg.model})" if out.parent.name == ABLATIONS else cfg.model
     bar = tqdm(
-        range(st.epoch, cfg.epochs),
-        desc=f"train {cfg.model}",
+        desc=f"train {name}",
         unit="epoch",
         disable=rank != 0,
         initial=st.epoch,
         total=cfg.epochs,
     )
-    for epoch in bar:
-        t0 = time.perf_counter()
-        train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
-        val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
-        _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
-        bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
-        if rank == 0:
-            _write_epoch(out, model, opt, st, cfg, norm, classes, st.best_epoch == st.epoch)
-            if callbacks:
-                info = _epoch_info(cfg, model, data, forces, epoch, train_loss, val_loss)
-                for cb in callbacks:
-                    cb(info)
-        if st.finished:
-            break
+    with bar:  # counts finished epochs (an iterating bar stops one short when the loop breaks)
+        for epoch in range(st.epoch, cfg.epochs):
+            t0 = time.perf_counter()
+            train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
+            val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
+            _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
+            bar.update(1)
+            bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
+            if rank == 0:
+                _write_epoch(out, model, opt, st, cfg, norm, classes, st.best_epoch == st.epoch)
+                if callbacks:
+                    info = _epoch_info(cfg, model, data, forces, epoch, train_loss, val_loss)
+                    for cb in callbacks:
+                        cb(info)
+            if st.finished:
+                if epoch + 1 < cfg.epochs:
+                    bar.set_postfix_str(f"stopped early: best epoch {st.best_epoch}")
+                break
     return st
 
 

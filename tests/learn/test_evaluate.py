@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import pytest
 from conftest import Tiny
 
 from gmvh_core.learn.config import make_config
@@ -13,7 +14,9 @@ from gmvh_core.learn.evaluate import evaluate_run
 from gmvh_core.learn.train import train_run
 
 
-def test_evaluate_writes_everything_and_reuses_ablations(tiny: Tiny, tmp_path: Path) -> None:
+def test_evaluate_writes_everything_and_reuses_ablations(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     cfg = make_config(
         "tiny",
         data=str(tiny.data),
@@ -25,6 +28,8 @@ def test_evaluate_writes_everything_and_reuses_ablations(tiny: Tiny, tmp_path: P
     run = train_run(cfg, tmp_path / "run")
     path = evaluate_run(run, baselines=True, sweep=[2, 4])
     m = json.loads(path.read_text())
+    bars = capsys.readouterr().err  # each ablation's progress bar names it
+    assert "train latent_2 (points)" in bars and "train if_clip (if)" in bars
     main = m["main"]
     assert set(main["test_per_material"]) == {"millet", "sand", "macaroni"}
     assert set(main["unseen_per_material"]) == {"litter"}

@@ -63,8 +63,12 @@ def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
         train_run(_cfg(tiny), out)
 
 
-def test_resume_is_bit_for_bit(tiny: Tiny, tmp_path: Path) -> None:
+def test_resume_is_bit_for_bit(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     full = train_run(_cfg(tiny, epochs=4, patience=10), tmp_path / "full")
+    bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    assert "train points: 100%" in bar and "4/4" in bar  # the last epoch counted
     train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "half")
     half = train_run(_cfg(tiny, epochs=4, patience=10), tmp_path / "half", resume=True)
     a = load_run(full, "last").model.state_dict()
@@ -77,13 +81,18 @@ def test_resume_is_bit_for_bit(tiny: Tiny, tmp_path: Path) -> None:
     assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
 
 
-def test_resume_of_a_stopped_run_trains_nothing(tiny: Tiny, tmp_path: Path) -> None:
+def test_resume_of_a_stopped_run_trains_nothing(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """lr 0 and patience 1 stop the run early; resuming it with the same config must not train
-    on."""
+    on. The progress bar counts the epochs trained and says it stopped early."""
     cfg = _cfg(tiny, epochs=8, patience=1, lr=0.0)
     out = train_run(cfg, tmp_path / "run")
     hist = json.loads((out / "history.json").read_text())
     assert hist["finished"] and len(hist["epochs"]) < 8  # stopped early
+    bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    assert f"{len(hist['epochs'])}/8" in bar
+    assert f"stopped early: best epoch {hist['best_epoch']}" in bar
     before = (out / "checkpoints" / "last.pt").read_bytes()
     train_run(cfg, out, resume=True)
     assert (out / "checkpoints" / "last.pt").read_bytes() == before
