@@ -296,6 +296,13 @@ def build_calibration(
     dens_known = {m: v for m, v in density[0].items() if m in seen}
     if len(seen) < 2:
         raise GmvhError(None, f"need at least 2 seen materials to calibrate, got {sorted(seen)}")
+    if len(mats_train) == len(seen):  # the spread within a material is then unknown
+        raise GmvhError(
+            None,
+            f"every seen material has 1 training clip ({len(seen)} materials): calibration "
+            "needs 2 or more of some material to measure the spread within a material "
+            "(distances, intervals and the OOD threshold rest on it); use more clips",
+        )
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
     score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats)

@@ -262,7 +262,12 @@ def run_embed(
     run_dir = Path(run_dir)
     if out:
         check_out_file(out)
-    run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
+    try:
+        run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
+    except GmvhError as exc:  # the calibration's own problems name the run
+        if exc.where is not None:
+            raise
+        raise GmvhError(run_dir, exc.problem) from None
     if pair is not None:
         check_pair(pair, emb.raw.shape[1])  # before anything is written
     cal_path = cal.save(run_dir / CALIBRATION_NAME)

@@ -374,6 +374,8 @@ def format_report(d: dict[str, Any]) -> str:
                        ("density_force", "density (force)")):  # fmt: skip
         iv = d.get(key)
         note = d.get("density_force_note") if key == "density_force" else None
+        if key == "density_force" and d.get("force_mean_n") is None:
+            note = "needs the drag's force: --force F.csv"
         if iv is None:
             lines.append(f"{label}: not available" + (f" ({note})" if note else ""))
             continue

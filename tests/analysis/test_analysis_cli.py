@@ -181,7 +181,7 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "raw video, ingested; material label 'unknown'" in out
-    assert "density (force): not available" in out
+    assert "density (force): not available (needs the drag's force: --force F.csv)" in out
     assert "phase: 0.00..0.97 s from the whole video" in out
     assert "video alone" in out and "nearest seen materials" in out
     assert "unlike the run's training clips" not in out  # the training clips' ROI and edge

@@ -141,6 +141,19 @@ def test_bad_calibration_input() -> None:
         _cal(raw, mats, only_a)
     with pytest.raises(GmvhError, match="seen-train clips"):
         _cal(raw, mats, ["unseen"] * len(mats))
+    # one training clip per seen material: no spread within a material to measure distances by
+    first: dict[str, int] = {}
+    for i, (m, sp) in enumerate(zip(mats, splits, strict=True)):
+        if sp == "train":
+            first.setdefault(m, i)
+    one_each = [
+        ("train" if first.get(m) == i else "val") if sp == "train" else sp
+        for i, (m, sp) in enumerate(zip(mats, splits, strict=True))
+    ]
+    with pytest.raises(GmvhError, match="every seen material has 1 training clip"):
+        _cal(raw, mats, one_each)
+    one_each[max(first.values()) + 1] = "train"  # a second clip of one material is enough
+    assert _cal(raw, mats, one_each).within_cov is not None
 
 
 def test_density_only_groups_and_report() -> None:
