@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+from typing import Any
 
 from gmvh_core.errors import GmvhError
 
@@ -30,8 +31,32 @@ COMMAND_MODULES = (
 )
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help that shows a flag's default when it has one and its text does not already say."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if (
+            default is None
+            or default is False
+            or default == argparse.SUPPRESS
+            or "default" in text.lower()
+            or not action.option_strings
+            or action.nargs == 0
+        ):
+            return action.help
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gmvh",
         description="gmvh: learn granular-material properties from video and force "
         "(simulate or ingest, track, train, evaluate, estimate, inspect).",

@@ -83,3 +83,13 @@ def test_a_closed_pipe_ends_quietly() -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141
     assert err == ""
+
+
+def test_help_shows_defaults(capsys: pytest.CaptureFixture[str]) -> None:
+    """A flag's default is in its help (the servers' address above all); not twice."""
+    with pytest.raises(SystemExit):
+        cli.main(["workbench", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "address both servers bind to (default: 127.0.0.1)" in out
+    assert "data set (default: the run's own)" in out and "own) (default" not in out
+    assert "--headless no servers" in out  # a switch shows no default
