@@ -11,8 +11,14 @@ Usage: python docs/experiments/wet_appearance.py CLIP [CLIP ...]   (clip folders
   to the frame's right edge, smoothed over 4 px) and the 90th percentile of its |slope|, median
   over frames: cohesion can hold faces steeper than the angle of repose.
 
+- `big holes`: the backdrop's connected pieces below the bed surface from the ROI's left edge
+  to the frame's right edge (12 px below the surface, 4-connected, at least 3 px) that are at
+  least 20 times the clip's median piece: open holes and cracks, not a packing's pores (the
+  median piece is a pore, so the count does not depend on the grain size). Median over the
+  frames read from the first quarter of the clip on.
+
 Every 10th frame is read. It prints the pore share at the first frame and its largest value,
-and the slope, for each clip.
+the slope and the big holes, for each clip.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 
 BACKDROP_LEVELS = 25.0  # RGB distance to the backdrop colour that counts as a gap
 EVERY = 10  # frames
+HOLE_X_MEDIAN = 20.0  # a piece of backdrop this many times the median piece is a hole
 
 
 def frames(path: Path) -> list[np.ndarray]:
@@ -36,15 +43,33 @@ def frames(path: Path) -> list[np.ndarray]:
         ]
 
 
-def stats(clip: Path) -> tuple[float, float, float]:
-    """(pore share at frame 0, largest pore share, median 90th-percentile surface slope)."""
+def big_holes(gap: np.ndarray, x: int) -> int:
+    """Pieces of backdrop (gap: bool [H, W]) below the surface right of x, of at least
+    HOLE_X_MEDIAN times the median piece."""
+    region = gap[:, x:]
+    surface = np.argmax(~region, axis=0)
+    below = np.arange(region.shape[0])[:, None] > surface[None, :] + 12
+    below[-10:] = False  # the frame's bottom edge
+    _, _, st, _ = cv2.connectedComponentsWithStats(
+        (region & below).astype(np.uint8), connectivity=4
+    )
+    area = st[1:, cv2.CC_STAT_AREA].astype(float)
+    area = area[area >= 3]
+    return int((area >= HOLE_X_MEDIAN * np.median(area)).sum()) if len(area) >= 5 else 0
+
+
+def stats(clip: Path) -> tuple[float, float, float, float]:
+    """(pore share at frame 0, largest pore share, median 90th-percentile surface slope, median
+    number of big holes)."""
     meta = json.loads((clip / "meta.json").read_text(encoding="utf-8"))
     x, y, w, h = meta["roi_px"]
     imgs = frames(clip / "video.mp4")
     backdrop = np.median(imgs[0][:20].reshape(-1, 3).astype(np.float32), axis=0)
-    pores, slopes = [], []
-    for img in imgs:
+    pores, slopes, holes = [], [], []
+    for i, img in enumerate(imgs):
         gap = np.linalg.norm(img.astype(np.float32) - backdrop, axis=2) < BACKDROP_LEVELS
+        if i >= len(imgs) // 4:
+            holes.append(big_holes(gap, x))
         roi = gap[y : y + h, x : x + w]
         surface = np.argmax(~roi, axis=0)  # first grain row of each ROI column
         bed = np.arange(h)[:, None] > surface[None, :] + 8
@@ -55,16 +80,16 @@ def stats(clip: Path) -> tuple[float, float, float]:
         top[~cols.any(0)] = np.nan
         smooth = cv2.GaussianBlur(top[None], (0, 0), 4)[0]
         slopes.append(float(np.nanpercentile(np.abs(np.gradient(smooth)), 90)))
-    return float(pores[0]), float(max(pores)), float(np.median(slopes[3:]))
+    return float(pores[0]), float(max(pores)), float(np.median(slopes[3:])), float(np.median(holes))
 
 
 def main(clips: list[str]) -> None:
     for clip in clips:
         path = Path(clip)
-        p0, p_max, slope = stats(path)
+        p0, p_max, slope, holes = stats(path)
         print(
             f"{path.parent.name}/{path.name}: pore share {p0:.3f} at frame 0, "
-            f"{p_max:.3f} at most; surface slope p90 {slope:.2f}"
+            f"{p_max:.3f} at most; surface slope p90 {slope:.2f}; big holes {holes:.1f}"
         )
 
 
