@@ -102,17 +102,20 @@ def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> K
     """Replace the calibration targets with the user's class marks (checked names).
 
     The file maps material -> {"size": "small"|"medium"|"large", "density": "light"|...},
-    either key optional and "unmarked" meaning no mark; a saved workbench session
-    (sessions/NAME.json) is read for its marks as well."""
+    either key optional and "unmarked" meaning no mark. A saved workbench session
+    (sessions/NAME.json) gives the classes the workbench ranked by: the catalog's classes with
+    the session's marks over them."""
     raw = read_json(marks_path)
     if not isinstance(raw, dict):
         raise GmvhError(marks_path, "class marks must be a JSON object material -> marks")
+    sizes: dict[str, float] = {}
+    dens: dict[str, float] = {}
     if "schema_version" in raw and ("size_class" in raw or "density_class" in raw):
         raw = session_marks(raw, marks_path)
+        sizes, dens = dict(known.size_class), dict(known.density_class)
     unknown = sorted(set(raw) - set(materials))
     if unknown:
         raise GmvhError(marks_path, f"unknown material(s) in class marks: {', '.join(unknown)}")
-    sizes, dens = {}, {}
     for name, m in raw.items():
         if not isinstance(m, dict):
             raise GmvhError(marks_path, f"marks of {name!r} must be {{'size': .., 'density': ..}}")
@@ -121,10 +124,11 @@ def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> K
             raise GmvhError(marks_path, f"marks of {name!r}: unknown key(s) {', '.join(odd)} "
                             "(use 'size' and 'density')")  # fmt: skip
         try:
-            if m.get("size", UNMARKED) != UNMARKED:
-                sizes.update(class_values({name: m["size"]}, "size"))
-            if m.get("density", UNMARKED) != UNMARKED:
-                dens.update(class_values({name: m["density"]}, "density"))
+            for kind, out in (("size", sizes), ("density", dens)):
+                if m.get(kind) == UNMARKED:
+                    out.pop(name, None)
+                elif kind in m:
+                    out.update(class_values({name: m[kind]}, kind))
         except GmvhError as exc:
             raise GmvhError(marks_path, exc.problem) from None
     if not sizes and not dens:

@@ -101,26 +101,30 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
     out = capsys.readouterr().out
     assert "*z0,z1" in out and out.count("\n") == 8  # header, 6 pairs, chosen line
-    # the same marks in a saved workbench session, "unmarked" meaning no mark: the same table
+    # "unmarked" is no mark: the same table
+    marks.write_text(json.dumps({"fine": {"size": "small", "density": "unmarked"},
+                                 "bean": {"size": "medium"}, "pebble": {"size": "large"}}))  # fmt: skip
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
+    assert capsys.readouterr().out == out
+    # a saved workbench session: the catalog's classes with the session's marks over them, as
+    # the workbench ranks by
     session = tmp_path / "session.json"
     session.write_text(json.dumps({
         "schema_version": 1, "run": str(tiny_run.run),
-        "size_class": {"fine": "small", "bean": "medium", "pebble": "large"},
-        "density_class": {"fine": "unmarked"},
+        "size_class": {"fine": "large"}, "density_class": {"pebble": "unmarked"},
     }))  # fmt: skip
-    assert main(["pairs", str(tiny_run.run), "--marks", str(session), "--pair", "0,1"]) == 0
-    assert capsys.readouterr().out == out
-    marks.write_text(
-        json.dumps(
-            {
-                "fine": {"size": "small", "density": "unmarked"},
-                "bean": {"size": "medium"},
-                "pebble": {"size": "large"},
-            }
-        )
-    )
-    assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
-    assert capsys.readouterr().out == out
+    assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 0
+    from_session = capsys.readouterr().out
+    spelled = {m: {"size": s, "density": d} for m, (_, _, s, d) in MATERIALS.items()}
+    spelled["fine"]["size"] = "large"
+    spelled["pebble"]["density"] = "unmarked"
+    marks.write_text(json.dumps(spelled))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
+    assert capsys.readouterr().out == from_session
+    del spelled["fine"]  # a marks file is not read over the catalog: fine unmarked, another table
+    marks.write_text(json.dumps(spelled))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
+    assert capsys.readouterr().out != from_session
 
 
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
