@@ -102,8 +102,9 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     out = capsys.readouterr().out
     assert "*z0,z1" in out and out.count("\n") == 8  # header, 6 pairs, chosen line
     # "unmarked" is no mark: the same table
-    marks.write_text(json.dumps({"fine": {"size": "small", "density": "unmarked"},
-                                 "bean": {"size": "medium"}, "pebble": {"size": "large"}}))  # fmt: skip
+    unmarked = {"fine": {"size": "small", "density": "unmarked"}, "bean": {"size": "medium"},
+                "pebble": {"size": "large"}}  # fmt: skip
+    marks.write_text(json.dumps(unmarked))
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
     assert capsys.readouterr().out == out
     # a saved workbench session: the catalog's classes with the session's marks over them, as
