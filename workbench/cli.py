@@ -55,6 +55,23 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
+class _Version(argparse.Action):
+    """`gmvh --version`: the package version and the commit of its source tree (git is asked
+    only when the flag is given)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        from gmvh_core.provenance import git_commit
+
+        try:
+            number = version("gmvh")
+        except PackageNotFoundError:
+            number = "not installed"
+        print(f"gmvh {number} (commit {git_commit()})")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="gmvh",
@@ -62,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(simulate or ingest, track, train, evaluate, estimate, inspect).",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action=_Version, nargs=0, help="version and git commit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)

@@ -93,3 +93,14 @@ def test_help_shows_defaults(capsys: pytest.CaptureFixture[str]) -> None:
     assert "address both servers bind to (default: 127.0.0.1)" in out
     assert "data set (default: the run's own)" in out and "own) (default" not in out
     assert "--headless no servers" in out  # a switch shows no default
+
+
+def test_version_names_the_package_and_commit(capsys: pytest.CaptureFixture[str]) -> None:
+    from importlib.metadata import version
+
+    from gmvh_core.provenance import git_commit
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out == f"gmvh {version('gmvh')} (commit {git_commit()})\n"
