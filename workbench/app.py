@@ -118,7 +118,13 @@ def _first_pair(run: Path, run_data: Any) -> tuple[int, int] | None:
 
     chosen = None
     if (run / "axis_pairs.json").is_file():
-        chosen = read_chosen_pair(run / "axis_pairs.json")
+        dim = run_data.latents.dim if run_data.latents is not None else None
+        try:
+            chosen = read_chosen_pair(run / "axis_pairs.json", dim)
+        except GmvhError as exc:  # the best ranked pair instead, and say so in the panel
+            message = f"{exc}; showing the best ranked pair"
+            log.warning("%s", message)
+            run_data.warnings.append(message)
     if chosen is None and run_data.axis_pairs:
         chosen = (run_data.axis_pairs[0].i, run_data.axis_pairs[0].j)
     return chosen

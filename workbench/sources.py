@@ -149,13 +149,23 @@ def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> 
     ]
 
 
-def read_chosen_pair(path: Path) -> tuple[int, int] | None:
-    """The pair `gmvh embed` chose (`"chosen": [i, j]` in axis_pairs.json), if it says."""
+def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | None:
+    """The pair `gmvh embed` chose (`"chosen": [i, j]` in axis_pairs.json), None if it does
+    not say; a `chosen` that is not two different dims (below `dim`) is an error."""
     raw = read_json(path)
-    chosen = raw.get("chosen") if isinstance(raw, dict) else None
-    if isinstance(chosen, list) and len(chosen) == 2 and all(isinstance(v, int) for v in chosen):
-        return chosen[0], chosen[1]
-    return None
+    if not isinstance(raw, dict) or "chosen" not in raw:
+        return None
+    chosen = raw["chosen"]
+    if not (
+        isinstance(chosen, list)
+        and len(chosen) == 2
+        and all(type(v) is int and v >= 0 for v in chosen)
+        and chosen[0] != chosen[1]
+    ):
+        raise GmvhError(path, f"'chosen' must be two different latent dims [i, j], not {chosen!r}")
+    if dim is not None and max(chosen) >= dim:
+        raise GmvhError(path, f"'chosen' {chosen} is outside the run's {dim}-D latent")
+    return chosen[0], chosen[1]
 
 
 def read_axis_pairs(path: Path) -> list[PairScore]:

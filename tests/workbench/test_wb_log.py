@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -225,3 +226,18 @@ def test_unreadable_video_is_named(demo: DemoRun, tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="video not readable by Rerun") as err:
         L.log_clip(rec, clip)
     assert str(broken / "video.mp4") in str(err.value)
+
+
+def test_a_bad_chosen_pair_falls_back_with_a_warning(demo: DemoRun, tmp_path: Path) -> None:
+    import shutil
+
+    run = tmp_path / "copied_run"
+    shutil.copytree(demo.run, run)
+    pairs = json.loads((run / "axis_pairs.json").read_text())
+    pairs["chosen"] = [0, 9]  # a hand edit past the 4-D latent
+    (run / "axis_pairs.json").write_text(json.dumps(pairs))
+    state = app.open_state(workbench_args(str(run), "--sessions-dir", str(tmp_path / "s")))
+    best = state.run.axis_pairs[0]
+    assert state.axis_pair == (best.i, best.j)
+    assert any("outside the run's 4-D latent; showing the best ranked pair" in w
+               for w in state.run.warnings)  # fmt: skip

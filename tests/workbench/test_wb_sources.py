@@ -9,7 +9,7 @@ import pytest
 
 from gmvh_core.errors import GmvhError
 from workbench.demo_data import DemoRun
-from workbench.sources import load_run_data, read_axis_pairs, read_latents
+from workbench.sources import load_run_data, read_axis_pairs, read_chosen_pair, read_latents
 
 
 @pytest.mark.parametrize(
@@ -39,6 +39,15 @@ def test_bad_axis_pairs(tmp_path: Path) -> None:
     path.write_text(json.dumps({"chosen": [0, 1]}))
     with pytest.raises(GmvhError, match="expected a list of pairs"):
         read_axis_pairs(path)
+    assert read_chosen_pair(path, 4) == (0, 1)
+    bad = [([1, 1], "two different"), ([0, "1"], "two different"), (3, "two different"),
+           ([0, 4], "outside the run's 4-D latent")]  # fmt: skip
+    for chosen, message in bad:
+        path.write_text(json.dumps({"chosen": chosen}))
+        with pytest.raises(GmvhError, match=message):
+            read_chosen_pair(path, 4)
+    path.write_text(json.dumps({"pairs": []}))
+    assert read_chosen_pair(path, 4) is None
 
 
 def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
