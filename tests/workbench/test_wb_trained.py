@@ -27,7 +27,7 @@ class Trained:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Trained:
     root = tmp_path_factory.mktemp("trained")
-    demo = write_demo_run(root, clips_per_material=3)
+    demo = write_demo_run(root, clips_per_material=4)  # 2 training clips each: a calibration
     cfg = make_config("tiny", data=str(demo.data), tracks=str(demo.tracks), unseen=["macaroni"])
     streamer = TrainingStreamer(save=root / "train.rrd", unseen={"macaroni"})
     run = train_run(cfg, root / "trained", [streamer])
@@ -56,7 +56,8 @@ def test_workbench_logs_the_predicted_force(trained: Trained, tmp_path: Path) ->
     assert ents[L.FIT_PRED].instances["Scalars:scalars"] == n
     assert ents[L.FIT_TRUE].instances["Scalars:scalars"] == n
     assert {L.FRAME, L.TIME} <= ents[L.FIT_PRED].timelines
-    assert ents[L.LATENT_CLIPS].instances["Points2D:positions"] == 12  # latents.csv from embed
+    clips = len((trained.run / "latents.csv").read_text().splitlines()) - 1  # from embed
+    assert clips == 16 and ents[L.LATENT_CLIPS].instances["Points2D:positions"] == clips
 
 
 def test_retracked_with_another_grid_gives_no_prediction(trained: Trained, tmp_path: Path) -> None:
