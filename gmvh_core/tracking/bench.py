@@ -21,7 +21,7 @@ from tqdm import tqdm
 from gmvh_core.recording import Clip, load_dataset
 from gmvh_core.tracking.config import PRESETS, preset
 from gmvh_core.tracking.core import track_clip, truth_like
-from gmvh_core.tracking.dataset import format_table, summarize
+from gmvh_core.tracking.dataset import format_table, legend, summarize
 from gmvh_core.tracking.quality import diagnose
 from gmvh_core.tracking.synthetic import SynthConfig, write_synthetic_clip
 from gmvh_core.video import iter_frames
@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         rows = [_measure(c, args) for c in tqdm(clips, desc="bench track", unit="clip")]
     summary = summarize(rows)
     print(format_table(summary))
+    print(legend())
     per300 = [r["track_s"] * 300 / r["frames"] for r in rows]
     ratio = [r["track_s"] / r["decode_s"] for r in rows]
     numbers: dict[str, Any] = {

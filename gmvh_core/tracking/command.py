@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gmvh_core.tracking.dataset import format_table, track_dataset
+    from gmvh_core.tracking.dataset import format_table, legend, track_dataset
 
     config = preset(args.preset)
     grid = parse_ints(args.grid, 2, "--grid") if args.grid else (None, None)
@@ -53,5 +53,6 @@ def run(args: argparse.Namespace) -> int:
         roi=roi,  # type: ignore[arg-type]
     )
     print(format_table(summary))
+    print(legend())
     print(f"{summary['tracked']} clips tracked, {summary['cached']} cached -> {args.out}")
     return 0

@@ -24,7 +24,7 @@ from gmvh_core.parallel import map_tasks
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, track_clip, truth_like
-from gmvh_core.tracking.quality import THRESHOLDS_PX, diagnose
+from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
 from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, tracks_path
 
 log = logging.getLogger(__name__)
@@ -152,6 +152,17 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "tracked": sum(not r["cached"] for r in rows),
         "cached": sum(bool(r["cached"]) for r in rows),
     }
+
+
+def legend() -> str:
+    """What the columns of `format_table` mean (printed under it)."""
+    return (
+        "alive: mean share of the seeded points alive; lost: share of the tracks that ended "
+        f"away from the image border (over {FAIL_LOST_FRACTION}: failed); cover: mean share "
+        f"of the ROI grid's cells holding a live point (under {FAIL_COVERAGE}: failed); fb_px: "
+        "median forward-backward error; err_px, <Npx: median error and share within N px of "
+        "the simulator's true tracks (synthetic clips only)"
+    )
 
 
 def format_table(summary: dict[str, Any]) -> str:

@@ -21,6 +21,7 @@ def test_track_writes_results_caches_and_prints_a_table(
     assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
     first = capsys.readouterr().out
     assert "disks" in first and "2 clips tracked, 0 cached" in first
+    assert "lost: share of the tracks that ended away from the image border (over 0.35" in first
     with np.load(out / "disks" / "c0" / "tracks.npz", allow_pickle=False) as z:  # plain numpy
         assert z["points"].shape == (2, 24, 10, 5) and z["points"].dtype == np.float32
         assert z["visible"].dtype == bool and z["visible"].shape == (24, 10, 5)
