@@ -11,6 +11,7 @@ Imports of rerun and viser happen when the command runs, not when `gmvh` starts.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import signal
@@ -193,6 +194,22 @@ def _stop_on_signals() -> None:
         signal.signal(sig, stop)
 
 
+def host_warning(host: str) -> str | None:
+    """A warning when the servers would be reachable from other machines (they have no login:
+    whoever reaches the panel can edit the session); a GmvhError for an address that is not
+    this machine's."""
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError as exc:
+        raise GmvhError(None, f"--host {host}: not an address here ({exc})") from None
+    if all(ipaddress.ip_address(str(info[4][0]).split("%")[0]).is_loopback for info in infos):
+        return None
+    return (
+        f"--host {host}: the viewer and the panel are reachable from other machines and have no "
+        "login (anyone who reaches the panel can edit this session)"
+    )
+
+
 def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     import viser
 
@@ -200,10 +217,9 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     from workbench.export import check_export_folder
     from workbench.panel import Panel
 
-    try:  # an address this machine has, before any server starts
-        socket.getaddrinfo(args.host, None)
-    except OSError as exc:
-        raise GmvhError(None, f"--host {args.host}: not an address here ({exc})") from None
+    warning = host_warning(args.host)  # (an address this machine has, before any server)
+    if warning:
+        log.warning("%s", warning)
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None

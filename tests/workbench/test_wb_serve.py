@@ -83,3 +83,14 @@ def test_sigterm_stops_workbench_and_viewer_cleanly(demo: DemoRun, tmp_path: Pat
     grpc = re.search(r"--port (\d+)", err)
     assert grpc is not None, err
     assert not _port_open(int(grpc.group(1)))  # the viewer went with it
+
+
+def test_host_other_than_loopback_is_warned_about() -> None:
+    from gmvh_core.errors import GmvhError
+    from workbench.app import host_warning
+
+    assert host_warning("127.0.0.1") is None and host_warning("localhost") is None
+    warning = host_warning("0.0.0.0")
+    assert warning is not None and "reachable from other machines" in warning
+    with pytest.raises(GmvhError, match="--host no.such.host.invalid: not an address here"):
+        host_warning("no.such.host.invalid")
