@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import platform
 import subprocess
@@ -64,3 +65,11 @@ def provenance() -> dict[str, Any]:
         "command": sys.argv,
         "platform": platform.platform(),
     }
+
+
+@functools.cache
+def code_provenance() -> dict[str, Any]:
+    """The gmvh commit and package versions (asked once per process): stored with each clip and
+    each clip's tracks, so a data set or tracks folder made over several runs shows which code
+    made each part."""
+    return {"git_commit": git_commit(), "packages": package_versions()}

@@ -155,11 +155,17 @@ def export(bench: Workbench, folder: str | Path) -> Path:
 
 def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     """A short markdown report: what the run is, the chosen axes, the marks, the notes."""
+    from gmvh_core.provenance import code_provenance
+
     s = bench.state.session
     i, j = bench.state.axis_pair
+    made = code_provenance()
+    versions = made["packages"]
     lines = [
         f"# gmvh workbench report: {bench.run.run.name}",
         "",
+        f"- made by gmvh {versions['gmvh']} at commit `{made['git_commit']}` (rerun-sdk "
+        f"{versions['rerun-sdk']}, viser {versions['viser']})",
         f"- run: `{bench.run.run.resolve()}`",
         f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
         f"{len(bench.run.dataset.materials)} materials)",
@@ -188,7 +194,8 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
         s.notes.strip() or "_none_",
         "",
-        f"Open `{RRD_NAME}` with `rerun {RRD_NAME}` (rerun-sdk 0.41).",
+        f"Open `{RRD_NAME}` with `rerun {RRD_NAME}` (a viewer of rerun-sdk "
+        f"{versions['rerun-sdk']}).",
         "",
     ]
     return "\n".join(lines)

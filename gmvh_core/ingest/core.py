@@ -23,6 +23,7 @@ from gmvh_core.ingest.videoin import (
     target_size,
 )
 from gmvh_core.io import check_out_folder
+from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
@@ -246,7 +247,8 @@ def build_meta(
                 "video": video_note,
                 "roi_source_px": cfg.roi,
                 "source_frames": [cfg.first_frame, cfg.first_frame + n],
-            }
+            },
+            "provenance": code_provenance(),
         },
     )
 

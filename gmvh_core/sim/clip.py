@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
@@ -17,7 +16,7 @@ from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished
 from gmvh_core.parallel import map_tasks
-from gmvh_core.provenance import git_commit, package_versions
+from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
     DATASET_NAME,
     META_NAME,
@@ -162,16 +161,9 @@ def _meta(
             "render_version": RENDER_VERSION,
             "force_convention": FORCE_CONVENTION,
             "sim_config": cfg.to_dict(),
-            "provenance": clip_provenance(),
+            "provenance": code_provenance(),
         },
     )
-
-
-@functools.cache
-def clip_provenance() -> dict[str, Any]:
-    """What made a clip: the gmvh commit and package versions (once per worker process), so a
-    data set simulated over several runs shows which code made each clip."""
-    return {"git_commit": git_commit(), "packages": package_versions()}
 
 
 @dataclass(frozen=True)

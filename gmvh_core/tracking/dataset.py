@@ -21,6 +21,7 @@ from gmvh_core.io import (
     removed_if_unfinished,
 )
 from gmvh_core.parallel import map_tasks
+from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, track_clip, truth_like
@@ -65,7 +66,7 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         truth = None
         if config.backend != "truth" and clip.truth_path.is_file():
             truth = truth_like(clip, result)
-        quality = diagnose(result, truth)
+        quality = {**diagnose(result, truth), "provenance": code_provenance()}
         with atomic_dir(out.parent) as tmp:
             result.save(tmp / TRACKS_NAME)
             atomic_write_json(tmp / QUALITY_NAME, quality)

@@ -40,6 +40,7 @@ def test_h264_mp4_is_copied_and_round_trips(tmp_path, mp4, force_csv, catalog, c
     # the force file ramps to 0.3 s and stops at 1.5 s: the phase lies between
     assert 0.25 <= m.phase_start_s <= 0.45 and 1.35 <= m.phase_end_s <= 1.55
     assert m.extra["ingest"]["phase_detected"] is True
+    assert m.extra["provenance"]["git_commit"] and "av" in m.extra["provenance"]["packages"]
     pf = clip.phase_force(405)
     assert pf.shape == (405,)
     assert abs(float(np.median(pf)) - 4.0 * np.hypot(1, 0.25)) < 0.2

@@ -22,6 +22,9 @@ def test_track_writes_results_caches_and_prints_a_table(
     first = capsys.readouterr().out
     assert "disks" in first and "2 clips tracked, 0 cached" in first
     assert "lost: share of the tracks that ended away from the image border (over 0.35" in first
+    quality = json.loads((out / "disks" / "c0" / "quality.json").read_text())
+    assert quality["provenance"]["packages"]["opencv-python-headless"] != "not installed"
+    assert quality["provenance"]["git_commit"]  # which code tracked this clip
     with np.load(out / "disks" / "c0" / "tracks.npz", allow_pickle=False) as z:  # plain numpy
         assert z["points"].shape == (2, 24, 10, 5) and z["points"].dtype == np.float32
         assert z["visible"].dtype == bool and z["visible"].shape == (24, 10, 5)

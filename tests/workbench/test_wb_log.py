@@ -129,6 +129,12 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     assert L.VIDEO in ents and L.LATENT_CLIPS in ents
     report = (out / "report.md").read_text()
     assert "![latent map](latent_map.png)" in report and "| millet | small | medium |" in report
+    from importlib.metadata import version
+
+    from gmvh_core.provenance import git_commit
+
+    assert f"at commit `{git_commit()}`" in report  # which code made what collaborators see
+    assert f"a viewer of rerun-sdk {version('rerun-sdk')}" in report
 
 
 def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> None:
