@@ -16,6 +16,7 @@ _PACKAGES = (
     "scipy",
     "torch",
     "pymunk",
+    "numba",
     "av",
     "opencv-python-headless",
     "rerun-sdk",
