@@ -41,7 +41,9 @@ class _HelpFormatter(argparse.HelpFormatter):
             default is None
             or default is False
             or default == argparse.SUPPRESS
+            or (isinstance(default, list | tuple) and not default)  # repeatable, none given
             or "default" in text.lower()
+            or f"{default}:" in text  # says what the default means ("0: a free one")
             or not action.option_strings
             or action.nargs == 0
         ):

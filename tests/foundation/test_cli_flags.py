@@ -93,6 +93,10 @@ def test_help_shows_defaults(capsys: pytest.CaptureFixture[str]) -> None:
     assert "address both servers bind to (default: 127.0.0.1)" in out
     assert "data set (default: the run's own)" in out and "own) (default" not in out
     assert "--headless no servers" in out  # a switch shows no default
+    assert "viewer gRPC port (0: a free one) --web-port" in out  # its text says it already
+    with pytest.raises(SystemExit):
+        cli.main(["analyze", "--help"])
+    assert "(default: [])" not in capsys.readouterr().out  # a repeatable flag given none
 
 
 def test_version_names_the_package_and_commit(capsys: pytest.CaptureFixture[str]) -> None:
