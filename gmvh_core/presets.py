@@ -7,6 +7,10 @@ from typing import Any
 
 from gmvh_core.errors import GmvhError
 
+# clips per material that leave 2 training clips after the default 80/10/10 split (1 val, 1
+# test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
+MIN_CLIPS = 4
+
 
 @dataclass(frozen=True)
 class PipelineConfig:

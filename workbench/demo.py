@@ -26,7 +26,7 @@ from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, check_out_folder
 from gmvh_core.parallel import EXECUTORS
-from gmvh_core.presets import PRESETS, PipelineConfig, get_preset
+from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
@@ -59,7 +59,9 @@ def register(sub: Any) -> None:
         )
         p.add_argument("--seed", type=int, default=0, help="base seed")
         p.add_argument(
-            "--clips", type=int_at_least(1), help="clips per material (default: the preset's)"
+            "--clips",
+            type=int_at_least(MIN_CLIPS),
+            help=f"clips per material, at least {MIN_CLIPS} (default: the preset's)",
         )
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(

@@ -8,8 +8,9 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gmvh_core.args import parse_roi
+from gmvh_core.args import int_at_least, parse_roi
 from gmvh_core.errors import GmvhError
+from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
 
 if TYPE_CHECKING:
@@ -151,8 +152,13 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=3, help="seeds of every seeded method")
     p.add_argument("--seed-epochs", type=int, default=0, help="epochs of retrained seeds")
     p.add_argument("--lomo", action="store_true", help="leave-one-material-out evaluation")
-    p.add_argument("--lomo-clips", type=int, default=10, help="clips per material in LOMO")
-    p.add_argument("--lomo-epochs", type=int, default=10, help="epochs per LOMO run")
+    p.add_argument(
+        "--lomo-clips",
+        type=int_at_least(MIN_CLIPS),
+        default=10,
+        help=f"clips per material in LOMO (at least {MIN_CLIPS})",
+    )
+    p.add_argument("--lomo-epochs", type=int_at_least(1), default=10, help="epochs per LOMO run")
     p.add_argument(
         "--external",
         nargs=2,

@@ -26,7 +26,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--clip-id", help="clip folder name (default: the video file name)")
     p.add_argument("--catalog", type=Path, help="catalog TOML when DATA has none yet")
     p.add_argument("--layout", choices=LAYOUTS, default="columns", help="force CSV layout")
-    p.add_argument("--row", type=int, default=0, help="drag (0-based row) of a wide file")
+    p.add_argument(
+        "--row", type=int_at_least(0), default=0, help="drag (0-based row) of a wide file"
+    )
     p.add_argument("--time-col", default="t_s", help="time column (columns layout)")
     p.add_argument("--fx-col", default="fx_n", help="horizontal force column (N)")
     p.add_argument("--fy-col", default="fy_n", help="vertical force column (N)")
@@ -44,7 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H in source-video pixels")
     p.add_argument("--depth-m", type=float, help="probe depth (m)")
     p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
-    p.add_argument("--first-frame", type=int, default=0, help="first video frame to keep")
+    p.add_argument(
+        "--first-frame", type=int_at_least(0), default=0, help="first video frame to keep"
+    )
     p.add_argument(
         "--frames", type=int_at_least(1), help="frames to keep from --first-frame (default: all)"
     )

@@ -29,7 +29,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
     p.add_argument("--batch-size", type=int, help="clips per step (default 32)")
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
-    p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--threads", type=int_at_least(1), help="torch threads")
     p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
     p.add_argument("--ddp", action="store_true", help="data-parallel under torchrun (gloo)")
     p.add_argument("--rerun", action="store_true", help="stream training to a Rerun viewer")

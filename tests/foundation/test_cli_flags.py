@@ -62,6 +62,13 @@ def test_lazy_package_names_still_import() -> None:
         (["workbench", "r", "--seconds", "-1"], "--seconds"),
         (["reproduce", "--clips", "0"], "--clips"),
         (["estimate", "r", "--video", "v", "--entry-edge", "diagonal"], "--entry-edge"),
+        (["reproduce", "--clips", "3"], "--clips"),  # 1 training clip each: no calibration
+        (["analyze", "r", "--lomo-clips", "3"], "--lomo-clips"),
+        (["analyze", "r", "--lomo-epochs", "0"], "--lomo-epochs"),
+        (["train", "--data", "d", "--tracks", "t", "--out", "r", "--threads", "0"], "--threads"),
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--row", "-1"], "--row"),
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--first-frame", "-5"],
+         "--first-frame"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:
