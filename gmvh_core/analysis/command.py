@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gmvh_core.args import int_at_least, parse_roi
+from gmvh_core.args import finite_float, int_at_least, parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
@@ -109,12 +109,24 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--entry-edge", choices=EDGES, default=None, help="raw video: edge where grains enter"
     )
-    p.add_argument("--depth-m", type=float, help="probe depth (m) if the clip does not say")
+    p.add_argument(
+        "--depth-m",
+        type=finite_float(positive=True),
+        help="probe depth (m) if the clip does not say",
+    )
     p.add_argument(
         "--material", default="unknown", help="raw video: your label for its material (a name only)"
     )
-    p.add_argument("--phase-start-s", type=float, help="raw video: constant-velocity phase start")
-    p.add_argument("--phase-end-s", type=float, help="raw video: constant-velocity phase end")
+    p.add_argument(
+        "--phase-start-s",
+        type=finite_float(),
+        help="raw video: constant-velocity phase start",
+    )
+    p.add_argument(
+        "--phase-end-s",
+        type=finite_float(),
+        help="raw video: constant-velocity phase end",
+    )
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")

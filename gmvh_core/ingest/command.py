@@ -40,8 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tare-s", type=finite_float(0.0), default=0.0, help="zero the force on its first T s"
     )
-    p.add_argument("--phase-start-s", type=float, help="phase start (skip detection)")
-    p.add_argument("--phase-end-s", type=float, help="phase end (skip detection)")
+    p.add_argument("--phase-start-s", type=finite_float(), help="phase start (skip detection)")
+    p.add_argument("--phase-end-s", type=finite_float(), help="phase end (skip detection)")
     p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H in source-video pixels")
     p.add_argument("--depth-m", type=float, help="probe depth (m)")

@@ -63,6 +63,10 @@ def test_lazy_package_names_still_import() -> None:
         (["reproduce", "--clips", "0"], "--clips"),
         (["estimate", "r", "--video", "v", "--entry-edge", "diagonal"], "--entry-edge"),
         (["reproduce", "--clips", "3"], "--clips"),  # 1 training clip each: no calibration
+        (["estimate", "r", "--video", "v", "--depth-m", "0"], "--depth-m"),
+        (["estimate", "r", "--video", "v", "--phase-start-s", "nan"], "--phase-start-s"),
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--phase-end-s", "inf"],
+         "--phase-end-s"),
         (["analyze", "r", "--lomo-clips", "3"], "--lomo-clips"),
         (["analyze", "r", "--lomo-epochs", "0"], "--lomo-epochs"),
         (["train", "--data", "d", "--tracks", "t", "--out", "r", "--threads", "0"], "--threads"),
