@@ -42,8 +42,9 @@ class EstimateConfig:
     video: Path  # clip folder, a clip's video.mp4, or a raw video file
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
-    entry_edge: str = "bottom"  # raw video: where new grains enter the view
-    entry_edge_given: bool = False  # the user chose it (a clip folder has its own: refused)
+    # raw video: where new grains enter the view (None: ingest's default, bottom; a clip folder
+    # has its own)
+    entry_edge: str | None = None
     depth_m: float | None = None  # probe depth (m) when the clip does not say
     material: str = "unknown"  # raw video: the user's name for its material (a label only)
     phase_start_s: float | None = None  # raw video: constant-velocity phase start (s)
@@ -108,9 +109,9 @@ def _ingest(cfg: EstimateConfig, tmp: Path) -> Clip:
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
-        clip_id="query", catalog=query_catalog(tmp, name), entry_edge=cfg.entry_edge,
-        roi=cfg.roi, depth_m=cfg.depth_m, phase_start_s=cfg.phase_start_s,
-        phase_end_s=cfg.phase_end_s,
+        clip_id="query", catalog=query_catalog(tmp, name),
+        entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
+        phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
     )  # fmt: skip
     return ingest(icfg)
 
@@ -140,7 +141,7 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
                             "meta.json gives its phase")  # fmt: skip
         if cfg.material != "unknown":
             raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
-        if cfg.entry_edge_given:
+        if cfg.entry_edge is not None:
             raise GmvhError(v, "--entry-edge is for a raw video; this clip's meta.json gives it")
         return load_clip(folder), False
     return _ingest(cfg, tmp), True
