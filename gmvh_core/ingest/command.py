@@ -11,6 +11,8 @@ from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
 from gmvh_core.ingest.forcecsv import TIME_UNITS, ColumnMapping
 from gmvh_core.recording import EDGES
 
+COLUMNS = ColumnMapping()  # the default column names of the columns layout
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -29,11 +31,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--row", type=int_at_least(0), default=0, help="drag (0-based row) of a wide file"
     )
-    p.add_argument("--time-col", default="t_s", help="time column (columns layout)")
-    p.add_argument("--fx-col", default="fx_n", help="horizontal force column (N)")
-    p.add_argument("--fy-col", default="fy_n", help="vertical force column (N)")
+    p.add_argument("--time-col", default=COLUMNS.time_col, help="time column (columns layout)")
+    p.add_argument("--fx-col", default=COLUMNS.fx_col, help="horizontal force column (N)")
+    p.add_argument("--fy-col", default=COLUMNS.fy_col, help="vertical force column (N)")
     p.add_argument("--force-col", help="a resultant-force column instead of fx/fy")
-    p.add_argument("--time-unit", choices=sorted(TIME_UNITS), default="s", help="time unit")
+    p.add_argument(
+        "--time-unit", choices=sorted(TIME_UNITS), default=COLUMNS.time_unit, help="time unit"
+    )
     p.add_argument(
         "--force-offset-s", type=finite_float(), default=0.0, help="force time of frame 0"
     )

@@ -205,7 +205,8 @@ def _check_args(cfg: IngestConfig) -> None:
     if cfg.roi is not None and len(cfg.roi) != 4:
         raise GmvhError(None, "--roi must be X,Y,W,H")
     m = cfg.mapping
-    if m.force_col is not None and (m.fx_col, m.fy_col) != ("fx_n", "fy_n"):
+    default = ColumnMapping()
+    if m.force_col is not None and (m.fx_col, m.fy_col) != (default.fx_col, default.fy_col):
         raise GmvhError(None, "--force-col replaces --fx-col and --fy-col: give one or the other")
     cols = m.columns()
     if len(set(cols)) != len(cols):
