@@ -60,12 +60,8 @@ def git_commit(repo: Path | None = None) -> str:
 
 
 def provenance() -> dict[str, Any]:
-    return {
-        "packages": package_versions(),
-        "git_commit": git_commit(),
-        "command": sys.argv,
-        "platform": platform.platform(),
-    }
+    """What a run folder records: the code (commit, packages), the command and the platform."""
+    return {**code_provenance(), "command": sys.argv, "platform": platform.platform()}
 
 
 @functools.cache
