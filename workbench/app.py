@@ -84,29 +84,12 @@ def open_state(args: argparse.Namespace) -> Any:
         chosen = _first_pair(run, run_data)
         if chosen is not None:
             session.axis_pair = [chosen[0], chosen[1]]
-    else:
+    else:  # (checked against the run by WorkbenchState)
         session.data, session.tracks = _str(data), _str(tracks)
-        _check_against_run(session, path, run_data)
     if args.clip is not None:
         run_data.clip(args.clip)
         session.clip = args.clip
     return S.WorkbenchState(session, name, args.sessions_dir, run_data)
-
-
-def _check_against_run(session: Any, path: Path, run_data: Any) -> None:
-    """A loaded session's ROIs inside their clips' frames and its axis pair inside the latent."""
-    from gmvh_core.recording import check_roi
-
-    known = {c.key: c for c in run_data.dataset.clips}
-    for key, roi in session.rois.items():
-        if key in known:
-            m = known[key].meta
-            check_roi(roi, m.width, m.height, f"{path}: rois[{key!r}]")
-    if run_data.latents is not None and max(session.axis_pair) >= run_data.latents.dim:
-        raise GmvhError(
-            path, f"axis_pair {session.axis_pair} is outside the run's "
-            f"{run_data.latents.dim}-D latent",
-        )  # fmt: skip
 
 
 def _str(path: Any) -> str | None:

@@ -149,6 +149,16 @@ def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> 
     ]
 
 
+def is_axis_pair(pair: Any) -> bool:
+    """Two different latent dims [i, j] (ints, not bools, >= 0): a session's or embed's pair."""
+    return (
+        isinstance(pair, list)
+        and len(pair) == 2
+        and all(type(v) is int and v >= 0 for v in pair)
+        and pair[0] != pair[1]
+    )
+
+
 def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | None:
     """The pair `gmvh embed` chose (`"chosen": [i, j]` in axis_pairs.json), None if it does
     not say; a `chosen` that is not two different dims (below `dim`) is an error."""
@@ -156,12 +166,7 @@ def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | No
     if not isinstance(raw, dict) or "chosen" not in raw:
         return None
     chosen = raw["chosen"]
-    if not (
-        isinstance(chosen, list)
-        and len(chosen) == 2
-        and all(type(v) is int and v >= 0 for v in chosen)
-        and chosen[0] != chosen[1]
-    ):
+    if not is_axis_pair(chosen):
         raise GmvhError(path, f"'chosen' must be two different latent dims [i, j], not {chosen!r}")
     if dim is not None and max(chosen) >= dim:
         raise GmvhError(path, f"'chosen' {chosen} is outside the run's {dim}-D latent")

@@ -17,7 +17,7 @@ from typing import Any
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.recording import check_roi
-from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED
+from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED, is_axis_pair
 
 log = logging.getLogger(__name__)
 
@@ -83,14 +83,10 @@ class Session:
                 raise GmvhError(where, f"'{key}' must be a string or null")
         if not isinstance(self.notes, str):
             raise GmvhError(where, "'notes' must be a string")
-        pair = self.axis_pair
-        if (
-            not isinstance(pair, list)
-            or len(pair) != 2
-            or not all(type(v) is int and v >= 0 for v in pair)
-            or pair[0] == pair[1]
-        ):
-            raise GmvhError(where, f"'axis_pair' must be two different dims [i, j], not {pair!r}")
+        if not is_axis_pair(self.axis_pair):
+            raise GmvhError(
+                where, f"'axis_pair' must be two different dims [i, j], not {self.axis_pair!r}"
+            )
         _check_marks(self.size_class, SIZE_CLASSES, "size_class", where)
         _check_marks(self.density_class, DENSITY_CLASSES, "density_class", where)
         if not isinstance(self.rois, dict):
@@ -152,8 +148,8 @@ class WorkbenchState:
         self.run = run_data  # workbench.sources.RunData
         self.autosave = autosave
         self.listeners: list[Listener] = []
-        session_path(self.sessions_dir, name)  # check the name now, not at the first save
-        self._check_against_run(session, f"session {name!r}")
+        # (the name is checked now, not at the first save)
+        self._check_against_run(session, session_path(self.sessions_dir, name))
 
     # ---- reading -------------------------------------------------------------------------
     def classes(self) -> dict[str, tuple[str, str]]:
@@ -248,16 +244,22 @@ class WorkbenchState:
             raise GmvhError(None, f"no material {material!r} in the data set")
 
     def _check_against_run(self, session: Session, where: Path | str) -> None:
+        """A session's values against this run: its clip and ROIs' clips in the data set, each
+        ROI inside its clip's frame, its axis pair inside the latent."""
         session.validate(where)
-        keys = {c.key for c in self.run.dataset.clips}
-        if session.clip is not None and session.clip not in keys:
+        clips = {c.key: c for c in self.run.dataset.clips}
+        if session.clip is not None and session.clip not in clips:
             raise GmvhError(
                 where, f"clip {session.clip!r} is not in the data set {self.run.dataset.root}"
             )
-        stray = sorted(set(session.rois) - keys)
+        stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")
+        for key, roi in session.rois.items():
+            m = clips[key].meta
+            check_roi(roi, m.width, m.height, f"{where}: rois[{key!r}]")
         if self.run.latents is not None and max(session.axis_pair) >= self.run.latents.dim:
             raise GmvhError(
-                where, f"axis_pair {session.axis_pair} needs dims below {self.run.latents.dim}"
-            )
+                where, f"axis_pair {session.axis_pair} is outside the run's "
+                f"{self.run.latents.dim}-D latent",
+            )  # fmt: skip
