@@ -127,7 +127,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         type=finite_float(),
         help="raw video: constant-velocity phase end",
     )
-    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws")
+    p.add_argument("--bootstrap", type=int_at_least(1), default=200, help="bootstrap draws")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run_estimate_cmd)
@@ -136,8 +136,6 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
 def run_estimate_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.estimate import EstimateConfig, estimate, format_report
 
-    if args.bootstrap < 1:
-        raise GmvhError(None, "--bootstrap must be at least 1")
     cfg = EstimateConfig(
         video=args.video,
         force=args.force,
@@ -160,7 +158,7 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
         "analyze", help="property estimation beside controls (PCA, untrained, first step, chance)"
     )
     p.add_argument("run", type=Path, help="training run folder RUN")
-    p.add_argument("--seeds", type=int, default=3, help="seeds of every seeded method")
+    p.add_argument("--seeds", type=int_at_least(1), default=3, help="seeds of every seeded method")
     p.add_argument("--seed-epochs", type=int, default=0, help="epochs of retrained seeds")
     p.add_argument("--lomo", action="store_true", help="leave-one-material-out evaluation")
     p.add_argument(
