@@ -195,7 +195,8 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
     form = cal.force_law.form if cal.force_law else None  # the form `gmvh estimate` uses
     fd = force_density(ext, cal, predict(cal, "size", z), z, form)
     failed = np.asarray(ext.alive) < float(cal.config.get("min_alive", 0.1))
-    summary = ood_summary(cal, z, ext.force_feats, failed, mats, names, ext.motion_feats)
+    summary = ood_summary(cal, z, ext.force_feats, failed, mats, names, ext.motion_feats,
+                          ext.appearance_feats)  # fmt: skip
     out = {"data": str(data), **summary}
     out["density_only"] = density_only_groups_report(z, fd, ext.materials, from_dataset(dataset),
                                                      groups)  # fmt: skip
@@ -205,6 +206,7 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
 def ood_summary(
     cal: Calibration, z: np.ndarray, feats: np.ndarray | None, failed: np.ndarray,
     mats: np.ndarray, names: list[str], motion: np.ndarray | None = None,
+    appear: np.ndarray | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Per-material OOD flag rates of clips z [K, l]: the calibrated score (ood.py) with and
     without its force part, the old latent distance rule, and tracking failures."""
@@ -222,8 +224,8 @@ def ood_summary(
     if cal.ood_score is None:
         out["flag_rate"] = {n: float((latent_ood | failed)[m].mean()) for n, m in by.items()}
         return out
-    full = ood_scores(cal.ood_score, ref, z, inv, feats, motion)
-    video = ood_scores(cal.ood_score, ref, z, inv, None, motion)
+    full = ood_scores(cal.ood_score, ref, z, inv, feats, motion, appear)
+    video = ood_scores(cal.ood_score, ref, z, inv, None, motion, appear)
     flag = full.flag | failed
     out.update(
         score=asdict(cal.ood_score),
@@ -232,6 +234,7 @@ def ood_summary(
         median_score={n: float(np.median(full.score[m])) for n, m in by.items()},
         median_force_part={n: _nanmedian(full.force[m]) for n, m in by.items()},
         median_motion_part={n: _nanmedian(full.motion[m]) for n, m in by.items()},
+        median_appearance_part={n: _nanmedian(full.appearance[m]) for n, m in by.items()},
         with_force={n: float(np.isfinite(full.force[m]).mean()) for n, m in by.items()},
         clip_scores={n: full.score[m].tolist() for n, m in by.items()},
     )
@@ -247,9 +250,10 @@ def own_ood_report(emb: Embedding, cal: Calibration) -> dict[str, Any]:
     mats = np.asarray(emb.materials)[keep]
     feats = None if emb.force_feats is None else emb.force_feats[keep]
     motion = None if emb.motion_feats is None else emb.motion_feats[keep]
+    appear = None if emb.appearance_feats is None else emb.appearance_feats[keep]
     failed = (np.asarray(emb.alive) < float(cal.config.get("min_alive", 0.1)))[keep]
     names = sorted(set(mats.tolist()))
-    out = ood_summary(cal, z[keep], feats, failed, mats, names, motion)
+    out = ood_summary(cal, z[keep], feats, failed, mats, names, motion, appear)
     out["kind"] = {n: cal.material_split.get(n, "unseen") for n in names}
     return out
 

@@ -274,14 +274,16 @@ def build_calibration(
     force_feats: np.ndarray | None = None,
     motion_feats: np.ndarray | None = None,
     track_pcs: np.ndarray | None = None,
+    appearance_feats: np.ndarray | None = None,
 ) -> Calibration:
     """Fit the calibration on the seen clips (split train / val / test) of an embedding.
 
     `size` and `density` are (known values by material, kind); values of materials that are
     not seen are dropped here, so no unseen property ever enters the fit. `force_feats`
     [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score,
-    `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part, `track_pcs`
-    [K, P] (trackpca.py) the force law's tracks form.
+    `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part,
+    `appearance_feats` [K, A] (appearance.clip_appearance, NaN rows where not known) its
+    appearance part, `track_pcs` [K, P] (trackpca.py) the force law's tracks form.
     """
     split_arr = np.asarray(splits)
     train = split_arr == "train"
@@ -305,7 +307,8 @@ def build_calibration(
         )
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
-    score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats)
+    score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats, appearance_feats,
+                       mats_train)  # fmt: skip
     names, means = material_means(z, materials)
     split_of = {m: _material_split(m, materials, splits) for m in names}
     size_w = fit_property(z[train], mats_train, size_known, cfg)
@@ -350,16 +353,19 @@ def build_calibration(
 def _fit_score(
     z: np.ndarray, train: np.ndarray, held: np.ndarray, cov: np.ndarray, cfg: CalibrationConfig,
     force_feats: np.ndarray | None, motion_feats: np.ndarray | None = None,
+    appearance_feats: np.ndarray | None = None, mats_train: list[str] | None = None,
 ) -> OodScore | None:  # fmt: skip
     """The calibrated OOD score (None without held-out seen clips)."""
     if not held.any():
         return None
     ff = None if force_feats is None else np.asarray(force_feats, dtype=float)
     mf = None if motion_feats is None else np.asarray(motion_feats, dtype=float)
+    af = None if appearance_feats is None else np.asarray(appearance_feats, dtype=float)
     return fit_ood_score(
         z[train], z[held], np.linalg.inv(cov), cfg.knn, cfg.ood_alpha,
         None if ff is None else ff[train], None if ff is None else ff[held],
         None if mf is None else mf[train], None if mf is None else mf[held],
+        None if af is None else af[train], None if af is None else af[held], mats_train,
     )  # fmt: skip
 
 

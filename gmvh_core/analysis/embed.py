@@ -55,6 +55,7 @@ class Embedding:
     motion_feats: np.ndarray | None = None  # [K, F] motion.motion_features (points runs only)
     track_pcs: np.ndarray | None = None  # [K, P] tracks' principal components (trackpca.py;
     # points runs only), for the force law's tracks form
+    appearance_feats: np.ndarray | None = None  # [K, A] appearance.clip_appearance (points runs)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -91,8 +92,9 @@ def embed_keys(
     alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
     feats = clip_force_features(run, ex.x, clips)
     motion = clip_motion_features(ex.x) if run.cfg.model == "points" else None
-    pcs = None
+    pcs, appear = None, None
     if run.cfg.model == "points":
+        appear = clip_appearance_feats(clips, tracks or run.cfg.tracks)
         train = np.asarray(splits) == "train"
         if basis is None:
             own = data is None and train.sum() >= 2
@@ -110,7 +112,23 @@ def embed_keys(
         feats,
         motion,
         pcs,
+        appear,
     )
+
+
+def clip_appearance_feats(clips: list, tracks_root: str | Path) -> np.ndarray:
+    """appearance.clip_appearance of each clip's video over its tracked ROI and frames: [K, A]
+    (NaN rows where the backdrop is not plain)."""
+    from tqdm import tqdm
+
+    from gmvh_core.analysis.appearance import clip_appearance
+    from gmvh_core.tracking.result import TrackResult, tracks_path
+
+    rows = []
+    for c in tqdm(clips, desc="appearance", unit="clip", leave=False):
+        tr = TrackResult.load(tracks_path(tracks_root, c.material, c.clip_id))
+        rows.append(clip_appearance(c.video_path, tr.roi, tr.frame_index))
+    return np.stack(rows)
 
 
 def fit_track_basis(run, x_train: np.ndarray | None = None) -> TrackBasis:
@@ -184,6 +202,7 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         emb.force_feats,
         emb.motion_feats,
         emb.track_pcs,
+        emb.appearance_feats,
     )
 
 

@@ -9,7 +9,8 @@ through `RUN/calibration.json` (made by `gmvh embed`; made here if missing or ol
 calibrated OOD score).
 
 OOD flag: the calibrated score of ood.py over its threshold, or tracking failed. The score
-uses the latent and the tracks' motion statistics (motion.py), and the force too when there is
+uses the latent, the tracks' motion statistics (motion.py), the video's pore share
+(appearance.py, where the backdrop above the bed is plain), and the force too when there is
 one (the clip's own force recording, or `--force`).
 """
 
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.analysis.appearance import clip_appearance
 from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION
@@ -64,7 +66,7 @@ def load_calibration(run_dir: Path) -> Calibration:
                 return cal
             log.info("%s predates the force law's tracks form: calibrating again", path)
         else:
-            log.info("%s predates the OOD score's motion part: calibrating again", path)
+            log.info("%s predates the OOD score's appearance part: calibrating again", path)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
@@ -214,9 +216,10 @@ def clip_force(
 
 def ood_report(
     run: Any, cal: Calibration, x: np.ndarray, z: np.ndarray, curve: np.ndarray | None,
-    source: str | None,
+    source: str | None, appear: np.ndarray | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The calibrated OOD score of one clip (inputs x [1, ...], latent z [l], force [S])."""
+    """The calibrated OOD score of one clip (inputs x [1, ...], latent z [l], force [S],
+    appearance statistics [1, A] or None)."""
     from gmvh_core.analysis.motion import motion_features
     from gmvh_core.analysis.ood import force_features, ood_scores
 
@@ -227,15 +230,18 @@ def ood_report(
         feats = force_features(raw, run.predict(x), run.normalize_force(raw))
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     motion = motion_features(x[0])[None]
-    res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z[None], inv, feats, motion)
+    ref = np.asarray(cal.ref_latents)
+    res = ood_scores(cal.ood_score, ref, z[None], inv, feats, motion, appear)
     has_force = bool(np.isfinite(res.force[0]))
     has_motion = bool(np.isfinite(res.motion[0]))
+    has_appear = bool(np.isfinite(res.appearance[0]))
     return {
         "score": float(res.score[0]),
         "threshold": float(res.threshold[0]),
         "false_alarm_bound": float(res.bound[0]),
         "latent_part": float(res.latent[0]),
         "motion_part": float(res.motion[0]) if has_motion else None,
+        "appearance_part": float(res.appearance[0]) if has_appear else None,
         "force_part": float(res.force[0]) if has_force else None,
         "inputs": "video + force" if has_force else "video alone",
         "force_source": source if has_force else None,
@@ -262,6 +268,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
             force = clip_force(clip, cfg, curve)
             phase = phase_note(clip, cfg, ingested)
+            appear = clip_appearance(clip.video_path, result.roi, result.frame_index)[None]
         except GmvhError as exc:  # name the user's video, not its ingested copy
             if exc.where is not None and exc.where.startswith(tmp):
                 raise GmvhError(cfg.video, exc.problem) from None
@@ -278,7 +285,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     rep = report(est, cal, z, clip, ingested, force)
     alive = float(x[0, -1].mean())  # the mask channel
     failed = alive < float(cal.config.get("min_alive", 0.1))
-    score = ood_report(run, cal, x, z, curve, source)
+    score = ood_report(run, cal, x, z, curve, source, appear)
     rep.update(
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,
@@ -415,6 +422,8 @@ def _ood_line(d: dict[str, Any]) -> str:
     parts = f"latent {sc['latent_part']:.2f}"
     if sc.get("motion_part") is not None:
         parts += f", motion {sc['motion_part']:.2f}"
+    if sc.get("appearance_part") is not None:
+        parts += f", appearance {sc['appearance_part']:.2f}"
     if sc["force_part"] is not None:
         parts += f", force consistency {sc['force_part']:.2f} [force: {sc['force_source']}]"
     return (

@@ -98,13 +98,15 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
 
 
 def ood_flags(emb: Embedding, cal: Calibration, z: np.ndarray) -> np.ndarray:
-    """The OOD flag of each clip [K]: the calibrated score (latent, motion statistics, and force
-    consistency where the clip has force) over its threshold, or tracking failed. Calibrations
-    without the score (too few held-out clips) fall back to the latent distance rule."""
+    """The OOD flag of each clip [K]: the calibrated score (latent, motion and appearance
+    statistics, and force consistency where the clip has force) over its threshold, or
+    tracking failed. Calibrations without the score (too few held-out clips) fall back to the
+    latent distance rule."""
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     ref = np.asarray(cal.ref_latents)
     if cal.ood_score is not None:
-        flags = ood_scores(cal.ood_score, ref, z, inv, emb.force_feats, emb.motion_feats).flag
+        flags = ood_scores(cal.ood_score, ref, z, inv, emb.force_feats, emb.motion_feats,
+                           emb.appearance_feats).flag  # fmt: skip
     else:
         flags = knn_distance(ref, z, inv, int(cal.config["knn"])) > cal.ood_threshold
     if emb.alive is not None:

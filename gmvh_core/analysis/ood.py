@@ -1,6 +1,6 @@
 """Out-of-distribution scores: the kNN latent distance, and the calibrated score (latent, track
-motion statistics and video-force consistency) with a conformal threshold on held-out seen
-clips."""
+motion statistics, video appearance and video-force consistency) with a conformal threshold on
+held-out seen clips."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.analysis.stats import pooled_within_cov
 from gmvh_core.errors import GmvhError
 
 
@@ -52,20 +53,26 @@ def heldout_distances(
 
 
 # --- The calibrated OOD score -------------------------------------------------------------
-# Three parts, each in units of its typical value among seen-train clips (median of their
+# Four parts, each in units of its typical value among seen-train clips (median of their
 # leave-one-out values):
 #   latent:  mean Mahalanobis distance to the k nearest seen-train latents (knn_distance);
 #   motion:  mean distance to the k nearest seen-train clips in the space of the tracks' motion
 #            statistics (motion.py: strain localization, coherent motion, moving extent),
 #            each standardized by its seen-train mean and std; it needs the video alone;
+#   appearance: mean Mahalanobis distance to the k nearest seen-train clips in the joint space
+#            of latent and appearance statistics (appearance.py: the pore share), with the
+#            joint covariance of clips around their material's mean: a clip that encodes like
+#            dry sand but shows more pores than dry sand lies far from every seen clip there,
+#            while the pore share alone lies inside the seen range; video alone;
 #   force:   when the clip has a force recording, how far its force statistics (FORCE_FEATURES)
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
-# The score is the largest known part (no force part without force). Its threshold
+# The score is the largest known part (no force part without force, no appearance part where
+# the video has no plain backdrop). Its threshold
 # is a split-conformal quantile of the scores of held-out SEEN clips (val/test): for a new
 # clip of a seen material, P(score > threshold) <= `false_alarm_bound` (exchangeability).
 FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
-OOD_SCORE_VERSION = 2  # 2: with the motion part
+OOD_SCORE_VERSION = 3  # 2: with the motion part; 3: with the appearance part
 
 
 def force_features(force_n: np.ndarray, pred: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -130,18 +137,22 @@ class OodScore:
     motion_mean: list[float] | None = None  # seen-train mean of each motion statistic [F]
     motion_std: list[float] | None = None  # seen-train std of each motion statistic [F]
     motion_unit: float | None = None  # median leave-one-out motion part of seen-train clips
+    appearance_ref: list[list[float]] | None = None  # appearance stats of seen-train clips
+    appearance_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
+    appearance_inv_cov: list[list[float]] | None = None  # [l+A, l+A] joint within-material
+    appearance_unit: float | None = None  # median leave-one-out appearance part (seen-train)
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def _force_part(
+def _neighbour_part(
     ref_z: np.ndarray, ref_f: np.ndarray, z: np.ndarray, f: np.ndarray, inv: np.ndarray,
     k: int, scale: np.ndarray | None, self_ref: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Residuals [Q, 2] of force features from their latent neighbours' mean, and their
-    scaled norm [Q] (NaN where f is NaN)."""
+    """Residuals [Q, F] of features f (force or appearance) from the mean of the latent
+    neighbours' features ref_f, and their scaled norm [Q] (NaN where f is NaN)."""
     idx, _ = knn_index(ref_z, z, inv, k, self_ref)
     res = f - ref_f[idx].mean(axis=1)
     s = np.ones(res.shape[1]) if scale is None else scale
@@ -178,14 +189,68 @@ def motion_part(o: OodScore, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _fit_neighbour(
+    ref_z: np.ndarray, ref_f: np.ndarray, inv: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """The fit of a latent-neighbour part (force or appearance) on seen-train clips: rows of
+    ref_f [n, F] with known values, those values, the std of their leave-one-out residuals [F]
+    and the median leave-one-out part (unit); None when k or fewer rows are known."""
+    ok = np.isfinite(ref_f).all(axis=1)
+    if ok.sum() <= k:
+        return None
+    rz, rf = ref_z[ok], ref_f[ok]
+    res, _ = _neighbour_part(rz, rf, rz, rf, inv, k, None, self_ref=True)
+    scale = np.maximum(res.std(axis=0), 1e-9)
+    _, loo = _neighbour_part(rz, rf, rz, rf, inv, k, scale, self_ref=True)
+    return np.flatnonzero(ok), rf, scale, float(max(np.median(loo), 1e-9))
+
+
+def fit_appearance(
+    ref_z: np.ndarray, ref_a: np.ndarray, mats: list[str], k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """The appearance part's fit on seen-train clips (latents [n, l], appearance statistics
+    [n, A], materials [n]): rows with known statistics, those statistics, the inverse of the
+    joint within-material covariance [l+A, l+A] and the median leave-one-out distance (unit);
+    None when k or fewer rows are known or no material has two of them."""
+    ok = np.isfinite(ref_a).all(axis=1)
+    kept = [m for m, o in zip(mats, ok, strict=True) if o]
+    if ok.sum() <= k or len(set(kept)) == len(kept):
+        return None
+    joint = np.hstack([ref_z[ok], ref_a[ok]])
+    inv = np.linalg.inv(pooled_within_cov(joint, kept))
+    _, loo = knn_index(joint, joint, inv, k, self_ref=True)
+    return np.flatnonzero(ok), ref_a[ok], inv, float(max(np.median(loo), 1e-9))
+
+
+def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Appearance part [Q] of clips with latents z [Q, l] and appearance statistics a [Q, A]
+    (NaN rows: NaN; all NaN without an appearance fit); ref_z: the calibration's latents."""
+    a = np.asarray(a, dtype=float)
+    out = np.full(len(z), np.nan)
+    if o.appearance_ref is None or not o.appearance_unit or o.appearance_inv_cov is None:
+        return out
+    ok = np.isfinite(a).all(axis=1)
+    if ok.any():
+        rz = ref_z[np.asarray(o.appearance_ref_index, dtype=int)]
+        joint = np.hstack([rz, np.asarray(o.appearance_ref)])
+        query = np.hstack([z[ok], a[ok]])
+        _, d = knn_index(joint, query, np.asarray(o.appearance_inv_cov), o.k)
+        out[ok] = d / o.appearance_unit
+    return out
+
+
 def fit_ood_score(
     ref_z: np.ndarray, held_z: np.ndarray, inv: np.ndarray, k: int, alpha: float,
     ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
     ref_m: np.ndarray | None = None, held_m: np.ndarray | None = None,
+    ref_a: np.ndarray | None = None, held_a: np.ndarray | None = None,
+    ref_mats: list[str] | None = None,
 ) -> OodScore:  # fmt: skip
     """Fit the units on seen-train clips (leave-one-out) and the thresholds on held-out seen
-    clips (latents [n, l], force features [n, 2] or None, motion statistics [n, F] or None).
-    A part whose seen-train clips are too few (k or fewer with known values) is left out."""
+    clips (latents [n, l], force features [n, 2], motion statistics [n, F] and appearance
+    statistics [n, A], each or None; the appearance part needs the seen-train clips'
+    materials `ref_mats`). A part whose seen-train clips are too few (k or fewer with known
+    values) is left out."""
     _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
     unit = float(max(np.median(lat_loo), 1e-9))
     _, held_lat = knn_index(ref_z, held_z, inv, k)
@@ -195,20 +260,24 @@ def fit_ood_score(
         mean, std, mz, out.motion_unit = fit_motion(ref_m, k)
         out.motion_ref, out.motion_mean, out.motion_std = mz.tolist(), mean.tolist(), std.tolist()
         held_video = np.fmax(held_video, motion_part(out, held_m))
+    fit_a = None
+    if ref_a is not None and held_a is not None and ref_mats is not None:
+        fit_a = fit_appearance(ref_z, np.asarray(ref_a, dtype=float), ref_mats, k)
+    if fit_a is not None and held_a is not None:
+        idx, ra, inv_a, out.appearance_unit = fit_a
+        out.appearance_ref, out.appearance_inv_cov = ra.tolist(), inv_a.tolist()
+        out.appearance_ref_index = idx.tolist()
+        held_video = np.fmax(held_video, appearance_part(out, ref_z, held_z, held_a))
     out.threshold_video, out.bound_video = conformal_threshold(held_video, alpha)
-    if ref_f is None or held_f is None:
+    fit_f = None if ref_f is None or held_f is None else _fit_neighbour(ref_z, ref_f, inv, k)
+    if fit_f is None or held_f is None:
         return out
-    ok_r, ok_h = np.isfinite(ref_f).all(axis=1), np.isfinite(held_f).all(axis=1)
-    if ok_r.sum() <= k or ok_h.sum() == 0:
+    ok_h = np.isfinite(held_f).all(axis=1)
+    if ok_h.sum() == 0:
         return out
-    rz, rf = ref_z[ok_r], ref_f[ok_r]
-    res, _ = _force_part(rz, rf, rz, rf, inv, k, None, self_ref=True)
-    scale = np.maximum(res.std(axis=0), 1e-9)
-    _, loo = _force_part(rz, rf, rz, rf, inv, k, scale, self_ref=True)
-    out.force_ref, out.force_scale = rf.tolist(), scale.tolist()
-    out.force_unit = float(max(np.median(loo), 1e-9))
-    out.force_ref_index = np.flatnonzero(ok_r).tolist()
-    _, held_force = _force_part(rz, rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
+    idx, rf, scale, out.force_unit = fit_f
+    out.force_ref, out.force_scale, out.force_ref_index = rf.tolist(), scale.tolist(), idx.tolist()
+    _, held_force = _neighbour_part(ref_z[idx], rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
     held_max = np.fmax(held_video[ok_h], held_force / out.force_unit)
     out.threshold_force, out.bound_force = conformal_threshold(held_max, alpha)
     out.n_heldout_force = int(ok_h.sum())
@@ -222,6 +291,7 @@ class OodResult:
     latent: np.ndarray  # [Q] latent part (units of the seen-train typical value)
     force: np.ndarray  # [Q] force part, NaN where the clip has no force (or no force model)
     motion: np.ndarray  # [Q] motion part, NaN where not known (no statistics or no motion fit)
+    appearance: np.ndarray  # [Q] appearance part, NaN where not known (no plain backdrop or fit)
     score: np.ndarray  # [Q] max of the parts that are known
     threshold: np.ndarray  # [Q] the threshold that applies (video alone or video + force)
     bound: np.ndarray  # [Q] its false-alarm bound on held-out seen clips
@@ -233,10 +303,10 @@ class OodResult:
 
 def ood_scores(
     o: OodScore, ref_z: np.ndarray, z: np.ndarray, inv: np.ndarray, f: np.ndarray | None = None,
-    m: np.ndarray | None = None,
+    m: np.ndarray | None = None, a: np.ndarray | None = None,
 ) -> OodResult:  # fmt: skip
-    """Score clips with latents z [Q, l] (normalized), force features f [Q, 2] or None and
-    motion statistics m [Q, F] or None."""
+    """Score clips with latents z [Q, l] (normalized), force features f [Q, 2], motion
+    statistics m [Q, F] and appearance statistics a [Q, A] (each or None)."""
     _, dist = knn_index(ref_z, z, inv, o.k)
     lat = dist / o.latent_unit
     force = np.full(len(z), np.nan)
@@ -245,12 +315,13 @@ def ood_scores(
         has_f = np.isfinite(f).all(axis=1)
         if has_f.any():
             rz = ref_z[np.asarray(o.force_ref_index, dtype=int)]
-            _, part = _force_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv, o.k,
+            _, part = _neighbour_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv, o.k,
                                   np.asarray(o.force_scale))  # fmt: skip
             force[has_f] = part / o.force_unit
     motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
-    video = np.fmax(lat, motion)
+    appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a)
+    video = np.fmax(np.fmax(lat, motion), appear)
     score = np.where(has_f, np.fmax(video, force), video)
     thr = np.where(has_f, o.threshold_force or np.inf, o.threshold_video)
     bound = np.where(has_f, o.bound_force or 0.0, o.bound_video)
-    return OodResult(lat, force, motion, score, thr, bound)
+    return OodResult(lat, force, motion, appear, score, thr, bound)

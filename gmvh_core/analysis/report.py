@@ -101,23 +101,25 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
     head = [
         "OOD flag = calibrated score over its threshold, or tracking failed. Score = max of the "
         "latent kNN distance, the kNN distance of the tracks' motion statistics (strain "
-        "localization, coherent motion, moving extent) and (clips with force) the video-force "
-        "consistency, each in units of its typical seen-train value; threshold = conformal "
-        "quantile of held-out seen "
+        "localization, coherent motion, moving extent), the video's pore share against that of "
+        "the clips nearest in latent (where the backdrop is plain) and (clips with force) the "
+        "video-force consistency, each in units of its typical seen-train value; threshold = "
+        "conformal quantile of held-out seen "
         f"clips at alpha {_f(sc['alpha'])}: {_f(sc['threshold_force'])} with force (bound "
         f"{_f(sc['bound_force'])}, n={sc['n_heldout_force']}), {_f(sc['threshold_video'])} "
         f"video alone (bound {_f(sc['bound_video'])}, n={sc['n_heldout_video']}). "
         f"Old latent rule: distance over {_f(o['threshold'])}.", "",
         "| material | kind | OOD rate | video alone | old latent rule | tracking failed "
-        "| median score | median motion part | median force part | clips with force |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| median score | median motion part | median appearance part | median force part "
+        "| clips with force |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     kind = o.get("kind", {})
     return head + [
         f"| {n} | {kind.get(n, 'external')} | {_f(r)} | {_f(o['flag_rate_video'][n])} | "
         f"{_f(o['flag_rate_latent'][n])} | {_f(o['tracking_failed_rate'][n])} | "
         f"{_f(o['median_score'][n])} | {_f(o.get('median_motion_part', {}).get(n))} | "
-        f"{_f(o['median_force_part'][n])} | "
+        f"{_f(o.get('median_appearance_part', {}).get(n))} | {_f(o['median_force_part'][n])} | "
         f"{_f(o['with_force'][n])} |" for n, r in o["flag_rate"].items()
     ]  # fmt: skip
 
