@@ -307,8 +307,7 @@ def build_calibration(
         )
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
-    score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats, appearance_feats,
-                       mats_train)  # fmt: skip
+    score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats, appearance_feats)
     names, means = material_means(z, materials)
     split_of = {m: _material_split(m, materials, splits) for m in names}
     size_w = fit_property(z[train], mats_train, size_known, cfg)
@@ -353,7 +352,7 @@ def build_calibration(
 def _fit_score(
     z: np.ndarray, train: np.ndarray, held: np.ndarray, cov: np.ndarray, cfg: CalibrationConfig,
     force_feats: np.ndarray | None, motion_feats: np.ndarray | None = None,
-    appearance_feats: np.ndarray | None = None, mats_train: list[str] | None = None,
+    appearance_feats: np.ndarray | None = None,
 ) -> OodScore | None:  # fmt: skip
     """The calibrated OOD score (None without held-out seen clips)."""
     if not held.any():
@@ -365,7 +364,7 @@ def _fit_score(
         z[train], z[held], np.linalg.inv(cov), cfg.knn, cfg.ood_alpha,
         None if ff is None else ff[train], None if ff is None else ff[held],
         None if mf is None else mf[train], None if mf is None else mf[held],
-        None if af is None else af[train], None if af is None else af[held], mats_train,
+        None if af is None else af[train], None if af is None else af[held],
     )  # fmt: skip
 
 

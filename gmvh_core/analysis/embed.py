@@ -8,6 +8,7 @@ the same scale.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import logging
 import math
@@ -117,18 +118,33 @@ def embed_keys(
 
 
 def clip_appearance_feats(clips: list, tracks_root: str | Path) -> np.ndarray:
-    """appearance.clip_appearance of each clip's video over its tracked ROI and frames: [K, A]
-    (NaN rows where the backdrop is not plain)."""
+    """appearance.track_appearance of each clip's video over its tracked ROI and frames:
+    [K, A] (NaN rows where the backdrop is not plain). Each clip is read once per process (the
+    seeds and leave-one-material-out runs of `gmvh analyze` embed the same clips again)."""
     from tqdm import tqdm
 
-    from gmvh_core.analysis.appearance import clip_appearance
-    from gmvh_core.tracking.result import TrackResult, tracks_path
+    from gmvh_core.tracking.result import tracks_path
 
     rows = []
     for c in tqdm(clips, desc="appearance", unit="clip", leave=False):
-        tr = TrackResult.load(tracks_path(tracks_root, c.material, c.clip_id))
-        rows.append(clip_appearance(c.video_path, tr.roi, tr.frame_index))
+        path = tracks_path(tracks_root, c.material, c.clip_id)
+        stamp = tuple((p.stat().st_mtime_ns, p.stat().st_size) if p.is_file() else (0, 0)
+                      for p in (path, c.video_path))  # fmt: skip
+        rows.append(_appearance_of(str(c.path), str(path), stamp))
     return np.stack(rows)
+
+
+@functools.lru_cache(maxsize=8192)
+def _appearance_of(clip_dir: str, tracks_file: str, stamp: tuple) -> np.ndarray:
+    """track_appearance of one clip folder and its tracks.npz (stamp: their files' mtimes and
+    sizes, so a re-tracked or re-made clip is read again)."""
+    from gmvh_core.analysis.appearance import track_appearance
+    from gmvh_core.recording import load_clip
+    from gmvh_core.tracking.result import TrackResult
+
+    out = track_appearance(load_clip(clip_dir, check_video=False), TrackResult.load(tracks_file))
+    out.setflags(write=False)
+    return out
 
 
 def fit_track_basis(run, x_train: np.ndarray | None = None) -> TrackBasis:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.analysis.appearance import clip_appearance
+from gmvh_core.analysis.appearance import track_appearance
 from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION
@@ -268,7 +268,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
             force = clip_force(clip, cfg, curve)
             phase = phase_note(clip, cfg, ingested)
-            appear = clip_appearance(clip.video_path, result.roi, result.frame_index)[None]
+            appear = track_appearance(clip, result)[None]
         except GmvhError as exc:  # name the user's video, not its ingested copy
             if exc.where is not None and exc.where.startswith(tmp):
                 raise GmvhError(cfg.video, exc.problem) from None

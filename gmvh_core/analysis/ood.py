@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.analysis.stats import pooled_within_cov
 from gmvh_core.errors import GmvhError
 
 
@@ -59,11 +58,9 @@ def heldout_distances(
 #   motion:  mean distance to the k nearest seen-train clips in the space of the tracks' motion
 #            statistics (motion.py: strain localization, coherent motion, moving extent),
 #            each standardized by its seen-train mean and std; it needs the video alone;
-#   appearance: mean Mahalanobis distance to the k nearest seen-train clips in the joint space
-#            of latent and appearance statistics (appearance.py: the pore share), with the
-#            joint covariance of clips around their material's mean: a clip that encodes like
-#            dry sand but shows more pores than dry sand lies far from every seen clip there,
-#            while the pore share alone lies inside the seen range; video alone;
+#   appearance: how far the video's appearance statistics (appearance.py: how much the holes
+#            in the bed grow during the drag) lie from those of the seen-train clips nearest
+#            to it in latent space, scaled as the force part; it needs the video alone;
 #   force:   when the clip has a force recording, how far its force statistics (FORCE_FEATURES)
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
@@ -123,14 +120,14 @@ class OodScore:
     alpha: float  # false-alarm level asked for
     k: int  # neighbours in every part
     latent_unit: float  # median leave-one-out latent kNN distance of seen-train clips
-    threshold_video: float  # conformal threshold of max(latent, motion) (no force)
+    threshold_video: float  # conformal threshold of max(latent, motion, appearance) (no force)
     bound_video: float  # false-alarm bound that threshold achieves
     n_heldout_video: int  # held-out seen clips it was calibrated on
     force_ref: list[list[float]] | None = None  # FORCE_FEATURES of seen-train clips with force
     force_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
     force_scale: list[float] | None = None  # std of their leave-one-out residuals [2]
     force_unit: float | None = None  # median leave-one-out force part of seen-train clips
-    threshold_force: float | None = None  # conformal threshold of max(all three parts)
+    threshold_force: float | None = None  # conformal threshold of max(all four parts)
     bound_force: float | None = None  # false-alarm bound of that threshold
     n_heldout_force: int = 0  # held-out seen clips with force it was calibrated on
     motion_ref: list[list[float]] | None = None  # standardized motion stats of seen-train clips
@@ -139,7 +136,7 @@ class OodScore:
     motion_unit: float | None = None  # median leave-one-out motion part of seen-train clips
     appearance_ref: list[list[float]] | None = None  # appearance stats of seen-train clips
     appearance_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
-    appearance_inv_cov: list[list[float]] | None = None  # [l+A, l+A] joint within-material
+    appearance_scale: list[float] | None = None  # std of their leave-one-out residuals [A]
     appearance_unit: float | None = None  # median leave-one-out appearance part (seen-train)
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
@@ -205,37 +202,20 @@ def _fit_neighbour(
     return np.flatnonzero(ok), rf, scale, float(max(np.median(loo), 1e-9))
 
 
-def fit_appearance(
-    ref_z: np.ndarray, ref_a: np.ndarray, mats: list[str], k: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
-    """The appearance part's fit on seen-train clips (latents [n, l], appearance statistics
-    [n, A], materials [n]): rows with known statistics, those statistics, the inverse of the
-    joint within-material covariance [l+A, l+A] and the median leave-one-out distance (unit);
-    None when k or fewer rows are known or no material has two of them."""
-    ok = np.isfinite(ref_a).all(axis=1)
-    kept = [m for m, o in zip(mats, ok, strict=True) if o]
-    if ok.sum() <= k or len(set(kept)) == len(kept):
-        return None
-    joint = np.hstack([ref_z[ok], ref_a[ok]])
-    inv = np.linalg.inv(pooled_within_cov(joint, kept))
-    _, loo = knn_index(joint, joint, inv, k, self_ref=True)
-    return np.flatnonzero(ok), ref_a[ok], inv, float(max(np.median(loo), 1e-9))
-
-
-def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray,
+                    inv: np.ndarray) -> np.ndarray:  # fmt: skip
     """Appearance part [Q] of clips with latents z [Q, l] and appearance statistics a [Q, A]
     (NaN rows: NaN; all NaN without an appearance fit); ref_z: the calibration's latents."""
     a = np.asarray(a, dtype=float)
     out = np.full(len(z), np.nan)
-    if o.appearance_ref is None or not o.appearance_unit or o.appearance_inv_cov is None:
+    if o.appearance_ref is None or not o.appearance_unit or o.appearance_scale is None:
         return out
     ok = np.isfinite(a).all(axis=1)
     if ok.any():
         rz = ref_z[np.asarray(o.appearance_ref_index, dtype=int)]
-        joint = np.hstack([rz, np.asarray(o.appearance_ref)])
-        query = np.hstack([z[ok], a[ok]])
-        _, d = knn_index(joint, query, np.asarray(o.appearance_inv_cov), o.k)
-        out[ok] = d / o.appearance_unit
+        _, part = _neighbour_part(rz, np.asarray(o.appearance_ref), z[ok], a[ok], inv, o.k,
+                                  np.asarray(o.appearance_scale))  # fmt: skip
+        out[ok] = part / o.appearance_unit
     return out
 
 
@@ -244,13 +224,11 @@ def fit_ood_score(
     ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
     ref_m: np.ndarray | None = None, held_m: np.ndarray | None = None,
     ref_a: np.ndarray | None = None, held_a: np.ndarray | None = None,
-    ref_mats: list[str] | None = None,
 ) -> OodScore:  # fmt: skip
     """Fit the units on seen-train clips (leave-one-out) and the thresholds on held-out seen
     clips (latents [n, l], force features [n, 2], motion statistics [n, F] and appearance
-    statistics [n, A], each or None; the appearance part needs the seen-train clips'
-    materials `ref_mats`). A part whose seen-train clips are too few (k or fewer with known
-    values) is left out."""
+    statistics [n, A], each or None). A part whose seen-train clips are too few (k or fewer
+    with known values) is left out."""
     _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
     unit = float(max(np.median(lat_loo), 1e-9))
     _, held_lat = knn_index(ref_z, held_z, inv, k)
@@ -260,14 +238,12 @@ def fit_ood_score(
         mean, std, mz, out.motion_unit = fit_motion(ref_m, k)
         out.motion_ref, out.motion_mean, out.motion_std = mz.tolist(), mean.tolist(), std.tolist()
         held_video = np.fmax(held_video, motion_part(out, held_m))
-    fit_a = None
-    if ref_a is not None and held_a is not None and ref_mats is not None:
-        fit_a = fit_appearance(ref_z, np.asarray(ref_a, dtype=float), ref_mats, k)
+    fit_a = None if ref_a is None or held_a is None else _fit_neighbour(ref_z, ref_a, inv, k)
     if fit_a is not None and held_a is not None:
-        idx, ra, inv_a, out.appearance_unit = fit_a
-        out.appearance_ref, out.appearance_inv_cov = ra.tolist(), inv_a.tolist()
+        idx, ra, scale, out.appearance_unit = fit_a
+        out.appearance_ref, out.appearance_scale = ra.tolist(), scale.tolist()
         out.appearance_ref_index = idx.tolist()
-        held_video = np.fmax(held_video, appearance_part(out, ref_z, held_z, held_a))
+        held_video = np.fmax(held_video, appearance_part(out, ref_z, held_z, held_a, inv))
     out.threshold_video, out.bound_video = conformal_threshold(held_video, alpha)
     fit_f = None if ref_f is None or held_f is None else _fit_neighbour(ref_z, ref_f, inv, k)
     if fit_f is None or held_f is None:
@@ -319,7 +295,7 @@ def ood_scores(
                                   np.asarray(o.force_scale))  # fmt: skip
             force[has_f] = part / o.force_unit
     motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
-    appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a)
+    appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a, inv)
     video = np.fmax(np.fmax(lat, motion), appear)
     score = np.where(has_f, np.fmax(video, force), video)
     thr = np.where(has_f, o.threshold_force or np.inf, o.threshold_video)
