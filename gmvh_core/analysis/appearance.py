@@ -15,6 +15,9 @@ Why: a cohesive (wet) bed cracks open ahead of the probe as the drag goes on, wh
 cohesionless bed closes every gap larger than a pore. The count itself depends on grain shape
 and size (large, angular grains leave gaps as large as a grid cell between them from the
 start), its growth much less; the OOD score judges it together with the latent (ood.py).
+Measured (docs/experiments/ood_video_alone.py; simulated 180-frame clips, 8 to 12 training
+clips per material): the 10 seen materials' training clips read -0.89 to 1.79 (glass beads
+the highest), the wet `beach_near` sand 2.80 (median of 6 clips), `beach_far` 0.35.
 
 The statistic needs a plain backdrop above the bed, as the simulator renders and a lab rig
 can have. Where the top rows are not plain (median deviation from their median colour over
