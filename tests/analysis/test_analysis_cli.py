@@ -144,7 +144,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert 0.0 < rep["alive_fraction"] <= 1.0
     sc = rep["ood_score"]
     assert sc["inputs"] == "video + force" and sc["force_source"] == "--force"
-    parts = [sc["latent_part"], sc["force_part"], sc["motion_part"]]
+    parts = [sc["latent_part"], sc["force_part"], sc["motion_part"], sc["appearance_part"]]
+    assert sc["appearance_part"] is None  # these clips are texture to the top: no backdrop
     assert sc["score"] == pytest.approx(max(v for v in parts if v is not None))
     assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
     seen = {"fine", "bean", "pebble"}

@@ -72,6 +72,12 @@ def test_embed_and_analyze_stage(demo_out: Path) -> None:
     assert set(external["extra_data"]["flag_rate"]) == set(get_preset("tiny").extra)
     groups = external["controlled_data"]["density_only"]
     assert groups and set(groups[0]["materials"]) == set(get_preset("tiny").controlled)
+    # the simulator renders a plain backdrop above the bed: the appearance part is fit and used
+    score = json.loads((run / "calibration.json").read_text())["ood_score"]
+    assert score["appearance_ref"] and np.isfinite(score["appearance_ref"]).all()
+    assert score["appearance_unit"] > 0
+    parts = external["extra_data"]["median_appearance_part"]
+    assert set(parts) == set(get_preset("tiny").extra) and all(np.isfinite(list(parts.values())))
 
 
 def test_estimate_stage(demo_out: Path) -> None:
@@ -80,6 +86,7 @@ def test_estimate_stage(demo_out: Path) -> None:
     assert f"{cfg.unseen[0]}-video" in est and f"{cfg.unseen[0]}-force" in est
     for name in est:
         assert "size" in json.dumps(est[name]["estimate"])
+        assert est[name]["estimate"]["ood_score"]["appearance_part"] is not None
 
 
 def test_workbench_export_and_report(demo_out: Path) -> None:
