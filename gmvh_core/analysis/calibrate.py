@@ -282,7 +282,7 @@ def build_calibration(
     not seen are dropped here, so no unseen property ever enters the fit. `force_feats`
     [K, 2] (ood.force_features, NaN rows without force) enable the force part of the OOD score,
     `motion_feats` [K, F] (motion.motion_features of the tracks) its motion part,
-    `appearance_feats` [K, A] (appearance.clip_appearance, NaN rows where not known) its
+    `appearance_feats` [K, A] (appearance.track_appearance, NaN rows where not known) its
     appearance part, `track_pcs` [K, P] (trackpca.py) the force law's tracks form.
     """
     split_arr = np.asarray(splits)

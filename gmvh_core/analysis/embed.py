@@ -56,7 +56,7 @@ class Embedding:
     motion_feats: np.ndarray | None = None  # [K, F] motion.motion_features (points runs only)
     track_pcs: np.ndarray | None = None  # [K, P] tracks' principal components (trackpca.py;
     # points runs only), for the force law's tracks form
-    appearance_feats: np.ndarray | None = None  # [K, A] appearance.clip_appearance (points runs)
+    appearance_feats: np.ndarray | None = None  # [K, A] appearance.track_appearance (points runs)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""

@@ -9,9 +9,9 @@ through `RUN/calibration.json` (made by `gmvh embed`; made here if missing or ol
 calibrated OOD score).
 
 OOD flag: the calibrated score of ood.py over its threshold, or tracking failed. The score
-uses the latent, the tracks' motion statistics (motion.py), the video's pore share
-(appearance.py, where the backdrop above the bed is plain), and the force too when there is
-one (the clip's own force recording, or `--force`).
+uses the latent, the tracks' motion statistics (motion.py), how the holes in the bed grow in
+the video (appearance.py, where the backdrop above the bed is plain), and the force too when
+there is one (the clip's own force recording, or `--force`).
 """
 
 from __future__ import annotations

@@ -291,8 +291,8 @@ def ood_scores(
         has_f = np.isfinite(f).all(axis=1)
         if has_f.any():
             rz = ref_z[np.asarray(o.force_ref_index, dtype=int)]
-            _, part = _neighbour_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv, o.k,
-                                  np.asarray(o.force_scale))  # fmt: skip
+            _, part = _neighbour_part(rz, np.asarray(o.force_ref), z[has_f], f[has_f], inv,
+                                      o.k, np.asarray(o.force_scale))  # fmt: skip
             force[has_f] = part / o.force_unit
     motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
     appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a, inv)
