@@ -92,16 +92,18 @@ def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterato
 
 
 def iter_frames(
-    path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False
+    path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False, step: int = 1
 ) -> Iterator[np.ndarray]:
-    """Decode frames `start <= i < stop` as RGB (H x W x 3) or gray (H x W) uint8 arrays."""
+    """Decode frames `start <= i < stop` as RGB (H x W x 3) or gray (H x W) uint8 arrays; with
+    `step` > 1 only every step-th of them from `start` (the others are decoded, not converted)."""
     path = Path(path)
     if not path.is_file():
         raise GmvhError(path, "video file not found")
     fmt = "gray" if gray else "rgb24"
     try:
-        for frame in decode(path, start, stop):
-            yield frame.to_ndarray(format=fmt)
+        for i, frame in enumerate(decode(path, start, stop)):
+            if i % step == 0:
+                yield frame.to_ndarray(format=fmt)
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 

@@ -95,13 +95,13 @@ def clip_appearance(
     first, last = int(frame_index[0]), int(frame_index[-1])
     nan = np.full(len(APPEARANCE_FEATURES), np.nan)
     backdrop, counts, cols = None, [], (0, 0)
-    for i, frame in enumerate(iter_frames(video, first, last + 1), start=first):
-        if i == first:
+    for k, frame in enumerate(iter_frames(video, first, last + 1, step=EVERY)):
+        if k == 0:
             backdrop = backdrop_colour(frame)
             if backdrop is None:
                 return nan
             cols = region_columns(roi, frame.shape[1], entry_edge)
-        if (i - first) % EVERY == 0 and backdrop is not None:
+        if backdrop is not None:
             counts.append(count_holes(frame, roi, backdrop, cols, cell_px**2))
     third = max(len(counts) // 3, 1)
     early, late = np.asarray(counts[:third]), np.asarray(counts[-third:])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.video import probe_video, read_frames, write_video
+from gmvh_core.video import iter_frames, probe_video, read_frames, write_video
 
 
 def _frames(n: int, h: int, w: int) -> list[np.ndarray]:
@@ -65,3 +65,13 @@ def test_a_still_image_is_not_a_video(tmp_path: Path, ext: str, name: str) -> No
     renamed.write_bytes(image.read_bytes())
     with pytest.raises(GmvhError, match=rf"drag.mp4: a still image \({name}\), not a video"):
         probe_video(renamed)
+
+
+def test_iter_frames_with_a_step_yields_every_step_th_frame(tmp_path: Path) -> None:
+    # frame i is filled with grey level 10 * i, so each decoded frame names its index
+    frames = [np.full((32, 48, 3), 10 * i, np.uint8) for i in range(20)]
+    path = tmp_path / "v.mp4"
+    write_video(path, frames, fps=30.0)
+    got = [int(round(float(f.mean()) / 10)) for f in iter_frames(path, 3, 17, step=5)]
+    assert got == [3, 8, 13]
+    assert len(list(iter_frames(path, 3, 17))) == 14
