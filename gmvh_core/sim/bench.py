@@ -108,13 +108,16 @@ def _clip_cost(mat: Material, cfg: SimConfig, seed: int) -> dict[str, Any]:
 def mean_force_n(mat: Material, cfg: SimConfig, bed: Any) -> tuple[float, float]:
     """(CPU s of the drag, mean drag force in N over the travel beyond x = H).
 
-    A drag shorter than 2H (test presets) averages over its second half instead.
+    A drag shorter than 2H (test presets) averages over its second half instead. The drag runs
+    in this thread, so its CPU time is this thread's: the process's also counts whatever other
+    threads of the process do meanwhile (thread pools of torch or the renderer, a viewer's
+    logging threads), and once read a 0.03 s tiny drag as 0.41 s in a full test run.
     """
     from gmvh_core.sim.drag import run_drag
 
-    c0 = time.process_time()
+    c0 = time.thread_time()
     drag = run_drag(bed, mat, cfg, cfg.bed_behind_mm + cfg.start_jitter_mm / 2)
-    cpu = time.process_time() - c0
+    cpu = time.thread_time() - c0
     f = -drag.force_n(drag.frame_t_s, 1.0 / cfg.fps)[:, 0]
     x = drag.probe_x - drag.probe_x[0]
     return cpu, float(f[x >= min(cfg.depth_mm, x[-1] / 2)].mean())
