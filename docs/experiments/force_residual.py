@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -41,13 +42,19 @@ def motion_series(x: np.ndarray, samples: int) -> np.ndarray:
     return np.stack([[np.interp(t, grid, row) for row in s] for s in series], -1)
 
 
-def main(run_dir: str) -> None:
+def split_targets(run_dir: str) -> tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]:
+    """(run, its examples, per-clip scaled force targets [K, S], split [K], materials [K]) of
+    every clip of a run's split."""
     run = load_run(Path(run_dir))
     part = run.split.part_of()
     keys = sorted(part)
     ex = run.examples(keys)
     y = run.normalize_force(ex.force)
-    split, mats = np.array([part[k] for k in keys]), np.array(ex.materials)
+    return run, ex, y, np.array([part[k] for k in keys]), np.array(ex.materials)
+
+
+def main(run_dir: str) -> None:
+    _, ex, y, split, mats = split_targets(run_dir)
     tr, te = split == "train", split == "test"
     f = motion_series(ex.x, y.shape[1])
     f = (f - f[tr].mean((0, 1))) / (f[tr].std((0, 1)) + 1e-9)

@@ -16,13 +16,10 @@ followed by `gmvh train --data DATA --tracks T --out RUN --preset demo --seed 0`
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
-from force_residual import LAGS, SMOOTH, motion_series
+from force_residual import LAGS, SMOOTH, motion_series, split_targets
 from scipy.ndimage import uniform_filter1d
-
-from gmvh_core.learn.run import load_run
 
 
 def block_series(x: np.ndarray, samples: int) -> np.ndarray:
@@ -44,12 +41,7 @@ def block_series(x: np.ndarray, samples: int) -> np.ndarray:
 
 
 def report(run_dir: str) -> None:
-    run = load_run(Path(run_dir))
-    part = run.split.part_of()
-    keys = sorted(part)
-    ex = run.examples(keys)
-    y = run.normalize_force(ex.force)
-    split, mats = np.array([part[k] for k in keys]), np.array(ex.materials)
+    run, ex, y, split, mats = split_targets(run_dir)
     tr, held = split == "train", np.isin(split, ("val", "test"))
     mean = {m: y[tr & (mats == m)].mean(0) for m in set(mats[tr])}
     base = np.stack([mean[m] for m in mats])
