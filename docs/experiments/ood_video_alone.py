@@ -8,7 +8,9 @@ held-out seen clips (val/test, the threshold's calibration sample) and every cli
 further DATA/TRACKS pair, it prints per material: the share of clips flagged from video alone
 (no force part), the same without the appearance part, the median latent, motion and
 appearance parts, the largest appearance part, and the median hole growth (appearance.py),
-with the threshold. Tracking failures are not counted as flags here.
+with the threshold. Tracking failures are not counted as flags here. Last, the same flags for
+a per-part calibration instead: each part divided by its median on the run's val clips, the
+threshold a conformal quantile of the test clips' largest scaled part.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration
 from gmvh_core.analysis.embed import Embedding, embed_external, embed_run
-from gmvh_core.analysis.ood import ood_scores
+from gmvh_core.analysis.ood import conformal_threshold, ood_scores
 from gmvh_core.learn.run import load_run
 
 
@@ -48,6 +50,29 @@ def rows(emb: Embedding, cal: Calibration, label: str) -> None:
         )
 
 
+def parts(emb: Embedding, cal: Calibration) -> np.ndarray:
+    """Latent, motion and appearance parts [K, 3] (video alone) of an embedding's clips."""
+    assert cal.ood_score is not None
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    z = cal.normalize(emb.raw.astype(float))
+    r = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z, inv, None, emb.motion_feats,
+                   emb.appearance_feats)  # fmt: skip
+    return np.stack([r.latent, r.motion, r.appearance], axis=1)
+
+
+def per_part(own: Embedding, others: list[Embedding], cal: Calibration) -> None:
+    """Flags of the per-part calibration (units from val, threshold from test)."""
+    p, split = parts(own, cal), np.asarray(own.splits)
+    units = np.nanmedian(p[split == "val"], axis=0)
+    thr, bound = conformal_threshold(np.nanmax(p[split == "test"] / units, axis=1), 0.05)
+    print(f"per-part calibration: threshold {thr:.2f} (bound {bound:.3f}, "
+          f"{int((split == 'test').sum())} test clips)")  # fmt: skip
+    for emb in others:
+        score, mats = np.nanmax(parts(emb, cal) / units, axis=1), np.asarray(emb.materials)
+        for m in sorted(set(mats.tolist())):
+            print(f"per-part  {m:16s} flagged {(score[mats == m] > thr).mean():.2f}")
+
+
 def main(run_dir: str, pairs: list[str]) -> None:
     run = load_run(run_dir)
     cal = Calibration.load(f"{run_dir}/{CALIBRATION_NAME}")
@@ -56,9 +81,12 @@ def main(run_dir: str, pairs: list[str]) -> None:
         f"threshold (video alone) {cal.ood_score.threshold_video:.2f}, "
         f"{cal.ood_score.n_heldout_video} held-out seen clips"
     )
-    rows(embed_run(run), cal, "held-out")
-    for data, tracks in zip(pairs[::2], pairs[1::2], strict=True):
-        rows(embed_external(run, data, tracks), cal, "external")
+    own = embed_run(run)
+    rows(own, cal, "held-out")
+    others = [embed_external(run, d, t) for d, t in zip(pairs[::2], pairs[1::2], strict=True)]
+    for emb in others:
+        rows(emb, cal, "external")
+    per_part(own, others, cal)
 
 
 if __name__ == "__main__":
