@@ -33,7 +33,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gmvh_core.recording import Clip
 from gmvh_core.tracking.result import TrackResult
 from gmvh_core.video import iter_frames
 
@@ -94,15 +93,13 @@ def clip_appearance(
     or the region holds no bed."""
     first, last = int(frame_index[0]), int(frame_index[-1])
     nan = np.full(len(APPEARANCE_FEATURES), np.nan)
-    backdrop, counts, cols = None, [], (0, 0)
-    for k, frame in enumerate(iter_frames(video, first, last + 1, step=EVERY)):
-        if k == 0:
-            backdrop = backdrop_colour(frame)
-            if backdrop is None:
-                return nan
-            cols = region_columns(roi, frame.shape[1], entry_edge)
-        if backdrop is not None:
-            counts.append(count_holes(frame, roi, backdrop, cols, cell_px**2))
+    frames = iter_frames(video, first, last + 1, step=EVERY)
+    head = next(frames, None)
+    backdrop = None if head is None else backdrop_colour(head)
+    if head is None or backdrop is None:
+        return nan
+    cols = region_columns(roi, head.shape[1], entry_edge)
+    counts = [count_holes(f, roi, backdrop, cols, cell_px**2) for f in (head, *frames)]
     third = max(len(counts) // 3, 1)
     early, late = np.asarray(counts[:third]), np.asarray(counts[-third:])
     if not (np.isfinite(early).any() and np.isfinite(late).any()):
@@ -110,9 +107,10 @@ def clip_appearance(
     return np.array([math.log1p(np.nanmedian(late)) - math.log1p(np.nanmedian(early))])
 
 
-def track_appearance(clip: Clip, tracks: TrackResult) -> np.ndarray:
-    """clip_appearance of a clip over its tracks' ROI, frames, grid spacing (the ROI's width
-    over its points per row less one) and entry edge: [A]."""
+def track_appearance(video: str | Path, tracks: TrackResult, clip_edge: str | None) -> np.ndarray:
+    """clip_appearance of a clip's video over its tracks' ROI, frames, grid spacing (the ROI's
+    width over its points per row less one) and entry edge (the clip's, `clip_edge`, where the
+    tracks do not record one): [A]."""
     cell = float(tracks.roi[2]) / max(tracks.points.shape[3] - 1, 1)
-    edge = tracks.config.get("entry_edge") or clip.meta.entry_edge
-    return clip_appearance(clip.video_path, tracks.roi, tracks.frame_index, cell, edge)
+    edge = tracks.config.get("entry_edge") or clip_edge
+    return clip_appearance(video, tracks.roi, tracks.frame_index, cell, edge)

@@ -125,24 +125,26 @@ def clip_appearance_feats(clips: list, tracks_root: str | Path) -> np.ndarray:
 
     from gmvh_core.tracking.result import tracks_path
 
+    def stamp(p: Path) -> tuple[int, int]:
+        st = p.stat() if p.is_file() else None
+        return (st.st_mtime_ns, st.st_size) if st else (0, 0)
+
     rows = []
     for c in tqdm(clips, desc="appearance", unit="clip", leave=False):
         path = tracks_path(tracks_root, c.material, c.clip_id)
-        stamp = tuple((p.stat().st_mtime_ns, p.stat().st_size) if p.is_file() else (0, 0)
-                      for p in (path, c.video_path))  # fmt: skip
-        rows.append(_appearance_of(str(c.path), str(path), stamp))
+        key = (stamp(path), stamp(c.video_path))
+        rows.append(_appearance_of(str(c.video_path), str(path), c.meta.entry_edge, key))
     return np.stack(rows)
 
 
 @functools.lru_cache(maxsize=8192)
-def _appearance_of(clip_dir: str, tracks_file: str, stamp: tuple) -> np.ndarray:
-    """track_appearance of one clip folder and its tracks.npz (stamp: their files' mtimes and
+def _appearance_of(video: str, tracks_file: str, clip_edge: str | None, stamp: tuple) -> np.ndarray:
+    """track_appearance of one clip's video and its tracks.npz (stamp: their files' mtimes and
     sizes, so a re-tracked or re-made clip is read again)."""
     from gmvh_core.analysis.appearance import track_appearance
-    from gmvh_core.recording import load_clip
     from gmvh_core.tracking.result import TrackResult
 
-    out = track_appearance(load_clip(clip_dir, check_video=False), TrackResult.load(tracks_file))
+    out = track_appearance(video, TrackResult.load(tracks_file), clip_edge)
     out.setflags(write=False)
     return out
 

@@ -271,7 +271,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
             # a second read of the video: only when the calibration can use it
             appear = None
             if cal.ood_score is not None and cal.ood_score.appearance_ref is not None:
-                appear = track_appearance(clip, result)[None]
+                appear = track_appearance(clip.video_path, result, clip.meta.entry_edge)[None]
         except GmvhError as exc:  # name the user's video, not its ingested copy
             if exc.where is not None and exc.where.startswith(tmp):
                 raise GmvhError(cfg.video, exc.problem) from None
