@@ -228,7 +228,7 @@ def ood_summary(
     video = ood_scores(cal.ood_score, ref, z, inv, None, motion, appear)
     flag = full.flag | failed
     out.update(
-        score=asdict(cal.ood_score),
+        score={k: v for k, v in asdict(cal.ood_score).items() if not k.startswith("heldout_")},
         flag_rate={n: float(flag[m].mean()) for n, m in by.items()},
         flag_rate_video={n: float((video.flag | failed)[m].mean()) for n, m in by.items()},
         median_score={n: float(np.median(full.score[m])) for n, m in by.items()},

@@ -66,7 +66,8 @@ def load_calibration(run_dir: Path) -> Calibration:
                 return cal
             log.info("%s predates the force law's tracks form: calibrating again", path)
         else:
-            log.info("%s predates the OOD score's appearance part: calibrating again", path)
+            log.info("%s predates the OOD score's version %d: calibrating again", path,
+                     OOD_SCORE_VERSION)  # fmt: skip
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
@@ -243,6 +244,10 @@ def ood_report(
         "motion_part": float(res.motion[0]) if has_motion else None,
         "appearance_part": float(res.appearance[0]) if has_appear else None,
         "force_part": float(res.force[0]) if has_force else None,
+        "part_scales": {
+            n: float(v) if np.isfinite(v) else None
+            for n, v in zip(("latent", "motion", "appearance", "force"), res.scales[0], strict=True)
+        },
         "inputs": "video + force" if has_force else "video alone",
         "force_source": source if has_force else None,
         "flag": bool(res.flag[0]),
@@ -422,15 +427,19 @@ def _ood_line(d: dict[str, Any]) -> str:
     if not sc:
         return f"OOD: {flag} (distance {d['ood_distance']:.2f}, threshold " \
                f"{d['ood_threshold']:.2f}; {track})"  # fmt: skip
-    parts = f"latent {sc['latent_part']:.2f}"
-    if sc.get("motion_part") is not None:
-        parts += f", motion {sc['motion_part']:.2f}"
-    if sc.get("appearance_part") is not None:
-        parts += f", appearance {sc['appearance_part']:.2f}"
+    scales = sc.get("part_scales") or {}
+    names = {"latent": "latent", "motion": "motion", "appearance": "appearance",
+             "force": "force consistency"}  # fmt: skip
+    shown = []
+    for key, label in names.items():
+        v, s = sc.get(f"{key}_part"), scales.get(key, 1.0)
+        if v is not None and s is not None:
+            shown.append(f"{label} {v:.2f}/{s:.2f}")
+    parts = ", ".join(shown)
     if sc["force_part"] is not None:
-        parts += f", force consistency {sc['force_part']:.2f} [force: {sc['force_source']}]"
+        parts += f" [force: {sc['force_source']}]"
     return (
         f"OOD: {flag}: score {sc['score']:.2f} vs threshold {sc['threshold']:.2f} "
         f"({sc['inputs']}; false-alarm bound {sc['false_alarm_bound']:.3f} on held-out seen "
-        f"clips; parts: {parts}); {track}"
+        f"clips; score = the largest part over its held-out scale: {parts}); {track}"
     )

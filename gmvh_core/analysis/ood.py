@@ -65,11 +65,16 @@ def heldout_distances(
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
 # The score is the largest known part (no force part without force, no appearance part where
-# the video has no plain backdrop). Its threshold
-# is a split-conformal quantile of the scores of held-out SEEN clips (val/test): for a new
-# clip of a seen material, P(score > threshold) <= `false_alarm_bound` (exchangeability).
+# the video has no plain backdrop), each part first divided by its TAIL_QUANTILE over the
+# held-out SEEN clips (val/test) and the clip itself. So a part whose held-out values spread
+# far (a latent that generalizes badly) does not raise the threshold of the others. The
+# threshold is the split-conformal quantile of the held-out clips' scores under the same
+# scales: full conformal, since the scales are a symmetric function of the held-out clips and
+# the clip, so for a new clip of a seen material P(score > threshold) <= `false_alarm_bound`
+# (exchangeability).
 FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
-OOD_SCORE_VERSION = 3  # 2: with the motion part; 3: with the appearance part
+OOD_SCORE_VERSION = 4  # 2: the motion part; 3: the appearance part; 4: per-part tail scales
+TAIL_QUANTILE = 0.75  # each part's scale in the score: this quantile over held-out clips
 
 
 def force_features(force_n: np.ndarray, pred: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -120,14 +125,15 @@ class OodScore:
     alpha: float  # false-alarm level asked for
     k: int  # neighbours in every part
     latent_unit: float  # median leave-one-out latent kNN distance of seen-train clips
-    threshold_video: float  # conformal threshold of max(latent, motion, appearance) (no force)
+    threshold_video: float  # conformal threshold of the video-alone score (scales from the
+    # held-out clips alone; a clip's own threshold also counts the clip in its scales)
     bound_video: float  # false-alarm bound that threshold achieves
     n_heldout_video: int  # held-out seen clips it was calibrated on
     force_ref: list[list[float]] | None = None  # FORCE_FEATURES of seen-train clips with force
     force_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
     force_scale: list[float] | None = None  # std of their leave-one-out residuals [2]
     force_unit: float | None = None  # median leave-one-out force part of seen-train clips
-    threshold_force: float | None = None  # conformal threshold of max(all four parts)
+    threshold_force: float | None = None  # conformal threshold of the score of all four parts
     bound_force: float | None = None  # false-alarm bound of that threshold
     n_heldout_force: int = 0  # held-out seen clips with force it was calibrated on
     motion_ref: list[list[float]] | None = None  # standardized motion stats of seen-train clips
@@ -138,6 +144,11 @@ class OodScore:
     appearance_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
     appearance_scale: list[float] | None = None  # std of their leave-one-out residuals [A]
     appearance_unit: float | None = None  # median leave-one-out appearance part (seen-train)
+    heldout_video: list[list[float | None]] | None = None  # [n, 3] latent, motion, appearance
+    # parts of the held-out seen clips (None: not known), the sample of the video-alone score
+    heldout_force: list[list[float | None]] | None = None  # [n_f, 4] the same and the force
+    # part of the held-out clips with force, the sample of the video + force score
+    tail_quantile: float = TAIL_QUANTILE  # the quantile that scales each part
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:
@@ -219,32 +230,78 @@ def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray
     return out
 
 
+def _rows(a: np.ndarray) -> list[list[float | None]]:
+    """Parts [n, P] as JSON rows (None: not known)."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
+
+
+def _array(rows: list[list[float | None]]) -> np.ndarray:
+    return np.array([[np.nan if v is None else v for v in r] for r in rows], dtype=float)
+
+
+def tail_scores(
+    held: np.ndarray, parts: np.ndarray, q: float, alpha: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Scores [Q] of clips with parts [Q, P] (NaN: not known) against the held-out seen clips'
+    parts [n, P], each clip's threshold [Q], its scales [Q, P] and the false-alarm bound. For
+    each clip, every part is divided by its quantile q over the held-out clips and the clip;
+    the score is the largest scaled part, the threshold the conformal quantile of the held-out
+    clips' scores under the same scales. Parts known for no held-out clip are left out (NaN
+    scale)."""
+    held, parts = np.asarray(held, dtype=float), np.asarray(parts, dtype=float)
+    use = np.isfinite(held).any(axis=0)
+    h, p = held[:, use], parts[:, use]
+    score, thr, bound = np.empty(len(p)), np.empty(len(p)), math.nan
+    scales = np.full(parts.shape, np.nan)
+    for i, row in enumerate(p):
+        scale = np.maximum(np.nanquantile(np.vstack([h, row[None]]), q, axis=0), 1e-9)
+        score[i] = np.nanmax(row / scale)
+        thr[i], bound = conformal_threshold(np.nanmax(h / scale, axis=1), alpha)
+        scales[i, use] = scale
+    return score, thr, scales, bound
+
+
+def _heldout_threshold(held: np.ndarray, q: float, alpha: float) -> tuple[float, float]:
+    """The conformal threshold with scales from the held-out clips alone (for reports)."""
+    use = np.isfinite(held).any(axis=0)
+    h = held[:, use]
+    scale = np.maximum(np.nanquantile(h, q, axis=0), 1e-9)
+    return conformal_threshold(np.nanmax(h / scale, axis=1), alpha)
+
+
 def fit_ood_score(
     ref_z: np.ndarray, held_z: np.ndarray, inv: np.ndarray, k: int, alpha: float,
     ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
     ref_m: np.ndarray | None = None, held_m: np.ndarray | None = None,
     ref_a: np.ndarray | None = None, held_a: np.ndarray | None = None,
+    tail_quantile: float = TAIL_QUANTILE,
 ) -> OodScore:  # fmt: skip
-    """Fit the units on seen-train clips (leave-one-out) and the thresholds on held-out seen
-    clips (latents [n, l], force features [n, 2], motion statistics [n, F] and appearance
-    statistics [n, A], each or None). A part whose seen-train clips are too few (k or fewer
-    with known values) is left out."""
+    """Fit the units on seen-train clips (leave-one-out) and keep the parts of the held-out
+    seen clips, the sample of the thresholds (latents [n, l], force features [n, 2], motion
+    statistics [n, F] and appearance statistics [n, A], each or None). A part whose seen-train
+    clips are too few (k or fewer with known values) is left out."""
     _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
     unit = float(max(np.median(lat_loo), 1e-9))
     _, held_lat = knn_index(ref_z, held_z, inv, k)
-    out = OodScore(alpha, k, unit, math.nan, math.nan, len(held_z), version=OOD_SCORE_VERSION)
-    held_video = held_lat / unit
+    if not 0.0 < tail_quantile <= 1.0:
+        raise GmvhError(None, f"OOD tail quantile {tail_quantile} is not in (0, 1]")
+    out = OodScore(alpha, k, unit, math.nan, math.nan, len(held_z), version=OOD_SCORE_VERSION,
+                   tail_quantile=tail_quantile)  # fmt: skip
+    nan = np.full(len(held_z), np.nan)
+    held_mot, held_app = nan, nan
     if ref_m is not None and held_m is not None and np.isfinite(ref_m).all(axis=1).sum() > k:
         mean, std, mz, out.motion_unit = fit_motion(ref_m, k)
         out.motion_ref, out.motion_mean, out.motion_std = mz.tolist(), mean.tolist(), std.tolist()
-        held_video = np.fmax(held_video, motion_part(out, held_m))
+        held_mot = motion_part(out, held_m)
     fit_a = None if ref_a is None or held_a is None else _fit_neighbour(ref_z, ref_a, inv, k)
     if fit_a is not None and held_a is not None:
         idx, ra, scale, out.appearance_unit = fit_a
         out.appearance_ref, out.appearance_scale = ra.tolist(), scale.tolist()
         out.appearance_ref_index = idx.tolist()
-        held_video = np.fmax(held_video, appearance_part(out, ref_z, held_z, held_a, inv))
-    out.threshold_video, out.bound_video = conformal_threshold(held_video, alpha)
+        held_app = appearance_part(out, ref_z, held_z, held_a, inv)
+    held_video = np.stack([held_lat / unit, held_mot, held_app], axis=1)
+    out.heldout_video = _rows(held_video)
+    out.threshold_video, out.bound_video = _heldout_threshold(held_video, tail_quantile, alpha)
     fit_f = None if ref_f is None or held_f is None else _fit_neighbour(ref_z, ref_f, inv, k)
     if fit_f is None or held_f is None:
         return out
@@ -254,8 +311,9 @@ def fit_ood_score(
     idx, rf, scale, out.force_unit = fit_f
     out.force_ref, out.force_scale, out.force_ref_index = rf.tolist(), scale.tolist(), idx.tolist()
     _, held_force = _neighbour_part(ref_z[idx], rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
-    held_max = np.fmax(held_video[ok_h], held_force / out.force_unit)
-    out.threshold_force, out.bound_force = conformal_threshold(held_max, alpha)
+    held_all = np.column_stack([held_video[ok_h], held_force / out.force_unit])
+    out.heldout_force = _rows(held_all)
+    out.threshold_force, out.bound_force = _heldout_threshold(held_all, tail_quantile, alpha)
     out.n_heldout_force = int(ok_h.sum())
     return out
 
@@ -268,13 +326,22 @@ class OodResult:
     force: np.ndarray  # [Q] force part, NaN where the clip has no force (or no force model)
     motion: np.ndarray  # [Q] motion part, NaN where not known (no statistics or no motion fit)
     appearance: np.ndarray  # [Q] appearance part, NaN where not known (no plain backdrop or fit)
-    score: np.ndarray  # [Q] max of the parts that are known
+    score: np.ndarray  # [Q] max of the known parts, each over its held-out tail scale
     threshold: np.ndarray  # [Q] the threshold that applies (video alone or video + force)
     bound: np.ndarray  # [Q] its false-alarm bound on held-out seen clips
+    scales: np.ndarray  # [Q, 4] each part's scale in the score (latent, motion, appearance,
+    # force; NaN where the part is not in it): score = max(part / scale)
 
     @property
     def flag(self) -> np.ndarray:
         return np.asarray(self.score > self.threshold)
+
+    @property
+    def scaled(self) -> np.ndarray:
+        """[Q, 4] each part over its scale (NaN where it is not in the score)."""
+        return (
+            np.column_stack([self.latent, self.motion, self.appearance, self.force]) / self.scales
+        )
 
 
 def ood_scores(
@@ -296,8 +363,21 @@ def ood_scores(
             force[has_f] = part / o.force_unit
     motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
     appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a, inv)
-    video = np.fmax(np.fmax(lat, motion), appear)
-    score = np.where(has_f, np.fmax(video, force), video)
-    thr = np.where(has_f, o.threshold_force or np.inf, o.threshold_video)
-    bound = np.where(has_f, o.bound_force or 0.0, o.bound_video)
-    return OodResult(lat, force, motion, appear, score, thr, bound)
+    parts = np.stack([lat, motion, appear], axis=1)
+    scales = np.ones((len(z), 4))  # before version 4: the seen-train unit for every part
+    if o.heldout_video is not None:
+        score, thr, sv, b = tail_scores(_array(o.heldout_video), parts, o.tail_quantile, o.alpha)
+        scales[:, :3] = sv
+    else:
+        score, thr, b = np.nanmax(parts, axis=1), np.full(len(z), o.threshold_video), o.bound_video
+    bound = np.full(len(z), b)
+    if has_f.any():
+        fp = np.column_stack([parts, force])[has_f]
+        if o.heldout_force is not None:
+            sf, tf, sc, bf = tail_scores(_array(o.heldout_force), fp, o.tail_quantile, o.alpha)
+            score[has_f], thr[has_f], bound[has_f], scales[has_f] = sf, tf, bf, sc
+        else:
+            score[has_f] = np.nanmax(fp, axis=1)
+            thr[has_f], bound[has_f] = o.threshold_force or np.inf, o.bound_force or 0.0
+    scales[~np.isfinite(np.column_stack([parts, force]))] = np.nan
+    return OodResult(lat, force, motion, appear, score, thr, bound, scales)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -144,9 +145,14 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert 0.0 < rep["alive_fraction"] <= 1.0
     sc = rep["ood_score"]
     assert sc["inputs"] == "video + force" and sc["force_source"] == "--force"
-    parts = [sc["latent_part"], sc["force_part"], sc["motion_part"], sc["appearance_part"]]
     assert sc["appearance_part"] is None  # these clips are texture to the top: no backdrop
-    assert sc["score"] == pytest.approx(max(v for v in parts if v is not None))
+    assert sc["part_scales"]["appearance"] is None and sc["part_scales"]["force"] > 0
+    scales = sc["part_scales"]
+    assert {n for n, s in scales.items() if s is not None} == {
+        n for n in scales if sc[f"{n}_part"] is not None
+    }  # a known part has a scale; the score is the largest scaled part
+    scaled = [sc[f"{n}_part"] / s for n, s in scales.items() if s is not None]
+    assert sc["score"] == pytest.approx(max(scaled))
     assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
     seen = {"fine", "bean", "pebble"}
     assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
@@ -163,6 +169,7 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     out = capsys.readouterr().out
     assert "warning: the force implies a density" in out and "in newtons" in out
     assert "OUT OF DISTRIBUTION (the force's level" in out
+    assert re.search(r"largest part over its held-out scale: latent \d+\.\d\d/\d+\.\d\d", out)
     args[3] = str(clip / "video.mp4")  # the clip's video: the same clip, the same seeded report
     assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["size"] == size

@@ -127,7 +127,8 @@ def test_appearance_part_flags_holes_unlike_the_latent_neighbours() -> None:
     assert not latent_only.flag[wet].any()
     assert appear[wet].max() < appear[m == "d"].min()  # growth alone is inside the seen range
     assert with_a.flag[held].mean() <= o.alpha
-    assert np.allclose(with_a.score, np.fmax(with_a.latent, with_a.appearance))
+    assert np.allclose(with_a.score, np.nanmax(with_a.scaled, axis=1))
+    assert np.isfinite(with_a.scaled[:, [0, 2]]).all()
     back = Calibration.load(cal.save(Path(tempfile.mkdtemp()) / "cal.json"))
     assert back.ood_score == o
     again = ood_scores(back.ood_score, ref, z, inv, None, None, appear)
@@ -144,4 +145,4 @@ def test_appearance_part_left_out_where_the_backdrop_is_not_plain() -> None:
     z = cal.normalize(raw)
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z, inv, None, None, appear)
-    assert np.isnan(res.appearance).all() and np.allclose(res.score, res.latent)
+    assert np.isnan(res.appearance).all() and np.allclose(res.score, res.scaled[:, 0])

@@ -128,7 +128,8 @@ def test_motion_part_flags_blocks_from_video_alone_and_round_trips() -> None:
     assert with_motion.flag[wet].all()  # the blocks are seen by their motion
     assert not latent_only.flag[wet].any()  # their latent is a seen material's
     assert with_motion.flag[held].mean() <= o.alpha  # the conformal threshold's promise
-    assert np.allclose(with_motion.score, np.fmax(with_motion.latent, with_motion.motion))
+    assert np.allclose(with_motion.score, np.nanmax(with_motion.scaled, axis=1))
+    assert np.isfinite(with_motion.scaled[:, :2]).all()
     assert np.isnan(latent_only.motion).all()
     back = Calibration.load(cal.save(Path(tempfile.mkdtemp()) / "cal.json"))
     assert back.ood_score == o
@@ -147,7 +148,7 @@ def test_motion_part_left_out_without_enough_seen_clips() -> None:
     z = cal.normalize(raw)
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z, inv, None, motion)
-    assert np.isnan(res.motion).all() and np.allclose(res.score, res.latent)
+    assert np.isnan(res.motion).all() and np.allclose(res.score, res.scaled[:, 0])
 
 
 def test_files_without_the_motion_part_load_as_an_older_version() -> None:
