@@ -1,0 +1,44 @@
+"""How much do held-out clips gain from sharing a settled bed with training clips?
+
+Usage: python docs/experiments/shared_beds.py RUN [BEDS]
+
+`gmvh simulate` settles BEDS beds per material (the gm15 and demo presets: 4) and drags the
+probe through each several times, so clip c{i} lies on bed i % BEDS and a run's held-out clips
+share beds with its training clips. Real recordings usually re-make the bed for each drag.
+For each held-out seen clip of RUN (val/test), it predicts the force scaled per clip (the
+model's target) by the mean of its material's training clips on the same bed, and by the mean
+of as many training clips of that material on other beds (50 random draws). It prints both
+MSEs: a gap means the bed itself carries part of a clip's force.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from force_residual import split_targets
+
+
+def main(run_dir: str, beds: int) -> None:
+    run, _, y, split, mats = split_targets(run_dir)
+    keys = sorted(run.split.part_of())
+    bed = np.array([int(k.split("/")[1].lstrip("c")) % beds for k in keys])
+    train, rng = split == "train", np.random.default_rng(0)
+    same_mse, other_mse = [], []
+    for i in np.flatnonzero(split != "train"):
+        same = np.flatnonzero(train & (mats == mats[i]) & (bed == bed[i]))
+        other = np.flatnonzero(train & (mats == mats[i]) & (bed != bed[i]))
+        if len(same) == 0 or len(other) < len(same):
+            continue
+        same_mse.append(((y[i] - y[same].mean(0)) ** 2).mean())
+        draws = [rng.choice(other, len(same), replace=False) for _ in range(50)]
+        other_mse.append(np.mean([((y[i] - y[d].mean(0)) ** 2).mean() for d in draws]))
+    same, other = np.mean(same_mse), np.mean(other_mse)
+    print(f"{len(same_mse)} held-out clips: MSE from the same bed's training clips {same:.4f}, "
+          f"from as many on other beds {other:.4f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    if len(sys.argv) not in (2, 3):
+        sys.exit(__doc__.split("\n\n")[1])
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) == 3 else 4)
