@@ -29,6 +29,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
     p.add_argument("--batch-size", type=int, help="clips per step (default 32)")
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
+    p.add_argument("--split-by", choices=("bed", "clip"),
+                   help="val/test take whole settled beds (default; clips whose bed is not "
+                        "known are split by clip) or single clips")  # fmt: skip
     p.add_argument("--threads", type=int_at_least(1), help="torch threads")
     p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
     p.add_argument("--ddp", action="store_true", help="data-parallel under torchrun (gloo)")
@@ -49,6 +52,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         force_norm=args.force_norm,
         batch_size=args.batch_size,
         max_clips_per_material=args.max_clips,
+        split_by=args.split_by,
         threads=args.threads,
     )
 

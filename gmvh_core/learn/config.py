@@ -54,6 +54,7 @@ class TrainConfig:
     val_frac: float = 0.1  # fraction of each seen material's clips for validation
     test_frac: float = 0.1  # fraction of each seen material's clips for test
     max_clips_per_material: int = 0  # bounded mode: use at most this many clips (0: all)
+    split_by: str = "bed"  # val/test take whole settled beds ("bed") or single clips ("clip")
     cache_dir: str = ""  # where downsampled frames are cached ("" -> RUN/cache)
     threads: int = 0  # torch threads (0: torch's default)
 
@@ -69,6 +70,8 @@ class TrainConfig:
             raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
         if self.features not in ("pos", "pos_disp"):
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
+        if self.split_by not in ("bed", "clip"):
+            raise GmvhError(where, f"split_by must be 'bed' or 'clip', not {self.split_by!r}")
         if len(self.input_shape) != 4:
             raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")
 
@@ -83,6 +86,7 @@ class TrainConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
+        d = {"split_by": "clip", **d}  # runs made before split_by were split by clip
         cfg = cls(**d)
         cfg.validate(where)
         return cfg

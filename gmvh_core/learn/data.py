@@ -34,6 +34,7 @@ class Split:
     test: list[str] = field(default_factory=list)
     unseen: list[str] = field(default_factory=list)
     seed: int = 0  # the seed that drew it
+    split_by: str = "clip"  # "bed": val/test clips share no settled bed with train (make_split)
     unseen_materials: list[str] = field(default_factory=list)  # the held-out material names
 
     @property
@@ -59,7 +60,46 @@ class Split:
             raise GmvhError(path, "clips must be named MATERIAL/CLIP")
         if len(set(keys)) != len(keys):
             raise GmvhError(path, "a clip is named in more than one place")
-        return cls(**{k: d[k] for k in (*SPLITS, "seed", "unseen_materials") if k in d})
+        return cls(**{k: d[k] for k in (*SPLITS, "seed", "split_by", "unseen_materials") if k in d})
+
+
+SPLIT_BY = ("bed", "clip")
+
+
+def bed_of(clip: Clip) -> str | None:
+    """The settled bed a clip was dragged through, where known: meta.json's `extra.bed` (the
+    simulator writes it; a user may for recordings made on one bed preparation), or for
+    simulated clips written before it, clip c<i> of a data set simulated with B beds per
+    material lies on bed i % B. None: not known (the clip is its own bed)."""
+    extra = clip.meta.extra
+    if extra.get("bed") is not None:
+        return str(extra["bed"])
+    beds = (extra.get("sim_config") or {}).get("beds_per_material")
+    cid = clip.meta.clip_id
+    if clip.meta.source == "synthetic" and isinstance(beds, int) and beds > 0:
+        if cid.startswith("c") and cid[1:].isdigit():
+            return f"index-{int(cid[1:]) % beds}"
+    return None
+
+
+def _held_out_beds(
+    keys: list[str], beds: dict[str, str], n_held: int, rng: np.random.Generator
+) -> list[str] | None:
+    """Clips (in `keys` order) of whole beds, drawn in random order until at least n_held
+    clips are held out; None when the clips' beds are not all known, or that leaves no bed to
+    train on or holds out more than twice n_held."""
+    if not all(beds.get(k) for k in keys):
+        return None
+    names = sorted({beds[k] for k in keys})
+    held: set[str] = set()
+    for j in rng.permutation(len(names)):
+        if sum(beds[k] in held for k in keys) >= n_held:
+            break
+        held.add(names[j])
+    out = [k for k in keys if beds[k] in held]
+    if len(held) == len(names) or len(out) > 2 * n_held:
+        return None
+    return out
 
 
 def make_split(
@@ -69,8 +109,16 @@ def make_split(
     val_frac: float = 0.1,
     test_frac: float = 0.1,
     max_clips_per_material: int = 0,
+    split_by: str = "clip",
 ) -> Split:
-    """Hold out `unseen` materials; split every other material 80/10/10 with `seed`."""
+    """Hold out `unseen` materials; split every other material 80/10/10 with `seed`.
+
+    split_by "bed": val and test take whole settled beds (bed_of), so no held-out clip shares
+    a bed with a training clip, as a new recording on a new bed would not; they then hold at
+    least the asked share (one of 4 beds: 25%), divided between them in the asked ratio. A
+    material whose beds are not known, or has too few of them, is split by clip."""
+    if split_by not in SPLIT_BY:
+        raise GmvhError(None, f"unknown split_by {split_by!r} (choose from {SPLIT_BY})")
     by_mat = dataset.by_material()
     if not by_mat:
         raise GmvhError(dataset.root, "data set holds no clips")
@@ -89,6 +137,7 @@ def make_split(
     if not seen:
         raise GmvhError(dataset.root, "every material is held out as unseen: nothing to train on")
     split = Split(seed=seed, unseen_materials=sorted(unseen))
+    how = set()
     for i, mat in enumerate(sorted(by_mat)):
         keys = sorted(c.key for c in by_mat[mat] if c.meta.has_force)
         if len(keys) < len(by_mat[mat]):
@@ -107,9 +156,23 @@ def make_split(
                 dataset.root / mat,
                 f"{len(keys)} clips with force are too few for a train/val/test split (need >= 3)",
             )
+        if split_by == "bed":
+            beds = {c.key: bed_of(c) or "" for c in by_mat[mat]}
+            held = _held_out_beds(keys, beds, n_val + n_test, rng)
+            if held is not None and len(held) >= 2:
+                n_val = max(1, round(len(held) * val_frac / (val_frac + test_frac)))
+                n_val = min(n_val, len(held) - 1)
+                split.val.extend(sorted(held[:n_val]))
+                split.test.extend(sorted(held[n_val:]))
+                split.train.extend(sorted(set(keys) - set(held)))
+                how.add("bed")
+                continue
+            log.info("%s: beds not known or too few to split by bed; split by clip", mat)
+        how.add("clip")
         split.val.extend(sorted(keys[:n_val]))
         split.test.extend(sorted(keys[n_val : n_val + n_test]))
         split.train.extend(sorted(keys[n_val + n_test :]))
+    split.split_by = "mixed" if len(how) > 1 else (how.pop() if how else split_by)
     return split
 
 

@@ -170,19 +170,28 @@ def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Sp
             raise GmvhError(out / LAST, "nothing to resume (no checkpoint)")
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
         a, b = old.to_json(), cfg.to_json()
-        free = ("epochs", "patience", "threads", "input_shape", "n_classes", "cache_dir")
+        free = (
+            "epochs",
+            "patience",
+            "threads",
+            "input_shape",
+            "n_classes",
+            "cache_dir",
+            "split_by",
+        )
         diff = [k for k in a if k not in free and a[k] != b[k]]
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
         cfg.input_shape, cfg.n_classes = old.input_shape, old.n_classes
-        cfg.cache_dir = old.cache_dir
+        cfg.cache_dir, cfg.split_by = old.cache_dir, old.split_by
         return cfg, Split.load(out / SPLIT_NAME)
     if (out / LAST).is_file():
         raise GmvhError(out, "folder already holds a run (use --resume, or another --out)")
     dataset = load_dataset(cfg.data)
     split = make_split(
-        dataset, cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac, cfg.max_clips_per_material
-    )
+        dataset, cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac, cfg.max_clips_per_material,
+        cfg.split_by,
+    )  # fmt: skip
     cfg.n_classes = len(split.seen_materials) if cfg.model == "classifier" else 0
     if cfg.model == "points":
         cfg.input_shape = []  # taken from the tracks below

@@ -100,7 +100,8 @@ def simulate_clip(
     config.validate()
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    bed = settled_bed(material, config, derive_seed(seed, "bed") if bed_seed is None else bed_seed)
+    bed_seed = derive_seed(seed, "bed") if bed_seed is None else bed_seed
+    bed = settled_bed(material, config, bed_seed)
     t_bed = time.perf_counter() - t0
     start_x = config.bed_behind_mm + rng.uniform(0, config.start_jitter_mm)
     drag = run_drag(bed, material, config, start_x)
@@ -110,6 +111,7 @@ def simulate_clip(
     look = make_look(material, truth, config, rng)
     force = sensor_force(drag, config, rng)
     meta = _meta(material, config, seed, clip_id, bed, drag, truth)
+    meta.extra["bed"] = str(bed_seed)  # clips of one settled bed share it (learn/data.bed_of)
     t1 = time.perf_counter()
     clip = write_clip(out_root, meta, iter_video(look, truth, config), force, truth, crf=config.crf)
     meta.extra["timings_s"] = {

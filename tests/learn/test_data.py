@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.learn.data import Split, featurize_tracks, load_examples, make_split
+from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.data import Split, bed_of, featurize_tracks, load_examples, make_split
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.recording import ClipMeta, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -33,6 +34,58 @@ def test_split_is_deterministic_and_disjoint(tiny: Tiny, tmp_path: Path) -> None
     assert len(a.val) == len(a.test) == 3  # one per seen material (10% of 6, at least 1)
     a.save(tmp_path / "split.json")
     assert Split.load(tmp_path / "split.json") == a
+
+
+def _with_extra(src: Path, dst: Path, extra: dict) -> Path:
+    """A copy of the data set at src whose clips' meta.json hold `extra`."""
+    shutil.copytree(src, dst)
+    for path in dst.glob("*/*/meta.json"):
+        path.write_text(json.dumps({**json.loads(path.read_text()), "extra": extra}))
+    return dst
+
+
+def test_split_by_bed_holds_out_whole_beds(tiny: Tiny, tmp_path: Path) -> None:
+    # clips simulated before the bed was recorded: clip c<i> lies on bed i % beds_per_material
+    ds = load_dataset(
+        _with_extra(tiny.data, tmp_path / "d", {"sim_config": {"beds_per_material": 3}})
+    )
+    beds = {c.key: bed_of(c) for c in ds.clips}
+    assert beds["sand/c04"] == beds["sand/c01"] == "index-1" != beds["sand/c02"]
+    a = make_split(ds, ["litter"], seed=3, split_by="bed")
+    assert a == make_split(ds, ["litter"], seed=3, split_by="bed") and a.split_by == "bed"
+    assert a.train != make_split(ds, ["litter"], seed=4, split_by="bed").train
+
+    def mat_beds(keys: list[str]) -> set[tuple[str, str | None]]:
+        return {(k.split("/")[0], beds[k]) for k in keys}
+
+    assert not mat_beds(a.val + a.test) & mat_beds(a.train)  # no held-out clip on a train bed
+    assert len(a.val) == len(a.test) == 3  # 3 beds of 2 clips: one bed, a val and a test clip
+    assert len(mat_beds(a.val + a.test)) == 3  # one bed per seen material
+    a.save(tmp_path / "split.json")
+    assert Split.load(tmp_path / "split.json").split_by == "bed"
+    by_clip = make_split(ds, ["litter"], seed=3)
+    assert by_clip.split_by == "clip" and mat_beds(by_clip.val + by_clip.test) & mat_beds(
+        by_clip.train
+    )
+
+
+def test_split_by_bed_falls_back_to_clips_with_one_or_unknown_beds(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    one = load_dataset(_with_extra(tiny.data, tmp_path / "one", {"bed": "the only bed"}))
+    split = make_split(one, ["litter"], seed=3, split_by="bed")
+    assert split.split_by == "clip" and len(split.val) == len(split.test) == 3
+    assert bed_of(one.clips[0]) == "the only bed"  # a recorded bed wins
+    unknown = load_dataset(tiny.data)  # no bed in meta.json: each clip is its own bed
+    assert bed_of(unknown.clips[0]) is None
+    assert make_split(unknown, [], seed=0, split_by="bed").split_by == "clip"
+    with pytest.raises(GmvhError, match="unknown split_by 'beds'"):
+        make_split(unknown, [], seed=0, split_by="beds")
+    old = TrainConfig().to_json()
+    del old["split_by"]  # a run made before the option was split by clip
+    assert TrainConfig.from_json(old).split_by == "clip" and TrainConfig().split_by == "bed"
+    with pytest.raises(GmvhError, match="split_by must be"):
+        TrainConfig.from_json({**old, "split_by": "material"})
 
 
 def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:

@@ -117,6 +117,9 @@ def test_skip_finished_and_new_clips(tiny_data: Path) -> None:
     assert [p.name for p in paths] == ["c000", "c001"]
     assert meta.stat().st_mtime_ns == before
     assert load_clip(paths[1]).meta.seed == derive_seed(3, "glass_beads", 1)
+    # the tiny preset settles one bed per material: both clips name it (learn/data.bed_of)
+    bed = str(derive_seed(3, "glass_beads", "bed", 0))
+    assert [load_clip(p).meta.extra["bed"] for p in paths] == [bed, bed]
 
 
 def test_seeds_are_stable_and_distinct() -> None:
