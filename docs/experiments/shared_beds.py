@@ -8,7 +8,9 @@ share beds with its training clips. Real recordings usually re-make the bed for 
 For each held-out seen clip of RUN (val/test), it predicts the force scaled per clip (the
 model's target) by the mean of its material's training clips on the same bed, and by the mean
 of as many training clips of that material on other beds (50 random draws). It prints both
-MSEs: a gap means the bed itself carries part of a clip's force.
+MSEs: a gap means the bed itself carries part of a clip's force. RUN must be split by clip
+(`gmvh train --split-by clip`, or a run made before that option): split by bed, no held-out
+clip shares a bed with a training clip.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ def main(run_dir: str, beds: int) -> None:
         same_mse.append(((y[i] - y[same].mean(0)) ** 2).mean())
         draws = [rng.choice(other, len(same), replace=False) for _ in range(50)]
         other_mse.append(np.mean([((y[i] - y[d].mean(0)) ** 2).mean() for d in draws]))
+    if not same_mse:
+        sys.exit(f"no held-out clip of {run_dir} shares a bed with a training clip "
+                 f"(split_by {run.split.split_by!r})")  # fmt: skip
     same, other = np.mean(same_mse), np.mean(other_mse)
     print(f"{len(same_mse)} held-out clips: MSE from the same bed's training clips {same:.4f}, "
           f"from as many on other beds {other:.4f}")  # fmt: skip

@@ -137,7 +137,7 @@ def make_split(
     if not seen:
         raise GmvhError(dataset.root, "every material is held out as unseen: nothing to train on")
     split = Split(seed=seed, unseen_materials=sorted(unseen))
-    how = set()
+    how: set[str] = set()  # how each seen material was split
     for i, mat in enumerate(sorted(by_mat)):
         keys = sorted(c.key for c in by_mat[mat] if c.meta.has_force)
         if len(keys) < len(by_mat[mat]):
@@ -160,7 +160,8 @@ def make_split(
             beds = {c.key: bed_of(c) or "" for c in by_mat[mat]}
             held = _held_out_beds(keys, beds, n_val + n_test, rng)
             if held is not None and len(held) >= 2:
-                n_val = max(1, round(len(held) * val_frac / (val_frac + test_frac)))
+                share = val_frac / (val_frac + test_frac) if val_frac + test_frac > 0 else 0.5
+                n_val = max(1, round(len(held) * share))
                 n_val = min(n_val, len(held) - 1)
                 split.val.extend(sorted(held[:n_val]))
                 split.test.extend(sorted(held[n_val:]))
