@@ -210,7 +210,8 @@ def evaluate_run(
     main = load_run(run_dir)
     if main.cfg.model != "points":
         raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")
-    metrics: dict[str, Any] = {"run": str(main.path), "main": score_force_run(main)}
+    metrics: dict[str, Any] = {"run": str(main.path), "split_by": main.split.split_by,
+                               "main": score_force_run(main)}  # fmt: skip
     if baselines:
         metrics["comparison"] = comparison(main, both_norms)
         metrics["classifier"] = score_classifier(ablation(main, "classifier", model="classifier"))

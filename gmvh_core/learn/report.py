@@ -110,6 +110,14 @@ def _fmt(v: Any) -> str:
     return "n/a" if v is None else f"{v:.4f}" if isinstance(v, float) else str(v)
 
 
+_SPLIT_NOTE = {
+    "bed": "Seen materials split by settled bed: no test clip shares a bed with a training clip.",
+    "clip": "Seen materials split by clip: test clips may share a settled bed with training "
+    "clips, which makes the seen test easier than a new recording on a new bed.",
+    "mixed": "Seen materials split by settled bed where their beds are known, else by clip.",
+}
+
+
 def report_markdown(metrics: dict[str, Any]) -> str:
     """The report's text from metrics.json."""
     m = metrics["main"]
@@ -118,6 +126,8 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         "",
         f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
         f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}.",
+        "",
+        _SPLIT_NOTE.get(metrics.get("split_by", "clip"), ""),
         "",
         "| material | split | MSE mean | std | clips |",
         "|---|---|---|---|---|",
