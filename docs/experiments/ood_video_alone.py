@@ -1,6 +1,6 @@
 """Is a material unlike the seen ones flagged from its video alone? Per-material OOD flag rates
 of a run's calibrated score, with and without its appearance part, and with one scale for
-every part (the score before version 4) instead of each part's held-out tail scale.
+every part (the score before version 4) instead of each part's held-out scale.
 
 Usage: python docs/experiments/ood_video_alone.py RUN [DATA TRACKS ...]
 
@@ -66,7 +66,7 @@ def main(run_dir: str, pairs: list[str]) -> None:
     o = cal.ood_score
     assert o is not None
     print(
-        f"threshold (video alone) {o.threshold_video:.2f} in held-out tail scales "
+        f"threshold (video alone) {o.threshold_video:.2f} in held-out scales "
         f"(one scale: {one_scale_threshold(o):.2f}), {o.n_heldout_video} held-out seen clips"
     )
     rows(embed_run(run), cal, "held-out")

@@ -36,7 +36,8 @@ class CalibrationConfig:
     ood_quantile: float = 0.99  # the OOD threshold is this quantile of held-out distances
     ood_mode: str = "materials"  # held-out sample: "materials" (leave one out) or "clips"
     ood_alpha: float = 0.05  # false-alarm level of the calibrated OOD score (held-out seen)
-    ood_tail_quantile: float = 0.75  # each part of that score over this quantile (held-out)
+    ood_scale_quantile: float = 0.75  # each part of that score over (at most) this
+    # quantile of it over held-out seen clips (ood.scale_quantile)
     min_materials: int = 2  # fewest seen materials with a known value to fit a regression
     min_alive: float = 0.1  # a clip with fewer alive track entries is "tracking failed" (OOD)
     # density from force: "size" (beta log d), "latent" (ridge on z), "tracks" (ridge on the
@@ -366,7 +367,7 @@ def _fit_score(
         None if ff is None else ff[train], None if ff is None else ff[held],
         None if mf is None else mf[train], None if mf is None else mf[held],
         None if af is None else af[train], None if af is None else af[held],
-        cfg.ood_tail_quantile,
+        cfg.ood_scale_quantile,
     )  # fmt: skip
 
 

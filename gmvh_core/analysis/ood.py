@@ -65,16 +65,26 @@ def heldout_distances(
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
 # The score is the largest known part (no force part without force, no appearance part where
-# the video has no plain backdrop), each part first divided by its TAIL_QUANTILE over the
-# held-out SEEN clips (val/test) and the clip itself. So a part whose held-out values spread
-# far (a latent that generalizes badly) does not raise the threshold of the others. The
+# the video has no plain backdrop), each part first divided by a quantile of it over the
+# held-out SEEN clips (val/test) and the clip itself (scale_quantile: the 75th percentile, or
+# lower for few clips). So a part that runs larger on held-out clips than its seen-train unit
+# (a latent that generalizes worse than it fits) does not raise the threshold of the others. The
 # threshold is the split-conformal quantile of the held-out clips' scores under the same
 # scales: full conformal, since the scales are a symmetric function of the held-out clips and
 # the clip, so for a new clip of a seen material P(score > threshold) <= `false_alarm_bound`
 # (exchangeability).
 FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
-OOD_SCORE_VERSION = 4  # 2: the motion part; 3: the appearance part; 4: per-part tail scales
-TAIL_QUANTILE = 0.75  # each part's scale in the score: this quantile over held-out clips
+OOD_SCORE_VERSION = 4  # 2: the motion part; 3: the appearance part; 4: per-part held-out scales
+SCALE_QUANTILE = 0.75  # each part's scale in the score: this quantile over held-out clips ...
+MIN_ABOVE = 6  # ... or a lower one, so that at least this many held-out clips lie above it
+
+
+def scale_quantile(n: int, q_max: float = SCALE_QUANTILE) -> float:
+    """The quantile that scales each part over n held-out clips: q_max, lowered so that at
+    least MIN_ABOVE of them lie above it, but not below the median. A quantile with few clips
+    above it jumps by a whole gap between clips when one clip joins (full conformal counts the
+    new clip in): with 12 clips, the 75th percentile has 3 above it."""
+    return min(q_max, max(0.5, 1.0 - MIN_ABOVE / max(n, 1)))
 
 
 def force_features(force_n: np.ndarray, pred: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -148,7 +158,7 @@ class OodScore:
     # parts of the held-out seen clips (None: not known), the sample of the video-alone score
     heldout_force: list[list[float | None]] | None = None  # [n_f, 4] the same and the force
     # part of the held-out clips with force, the sample of the video + force score
-    tail_quantile: float = TAIL_QUANTILE  # the quantile that scales each part
+    scale_quantile: float = SCALE_QUANTILE  # the largest quantile that scales each part
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:
@@ -239,18 +249,20 @@ def _array(rows: list[list[float | None]]) -> np.ndarray:
     return np.array([[np.nan if v is None else v for v in r] for r in rows], dtype=float)
 
 
-def tail_scores(
+def scaled_scores(
     held: np.ndarray, parts: np.ndarray, q: float, alpha: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Scores [Q] of clips with parts [Q, P] (NaN: not known) against the held-out seen clips'
     parts [n, P], each clip's threshold [Q], its scales [Q, P] and the false-alarm bound. For
-    each clip, every part is divided by its quantile q over the held-out clips and the clip;
+    each clip, every part is divided by its quantile scale_quantile(n, q) over the held-out
+    clips and the clip;
     the score is the largest scaled part, the threshold the conformal quantile of the held-out
     clips' scores under the same scales. Parts known for no held-out clip are left out (NaN
     scale)."""
     held, parts = np.asarray(held, dtype=float), np.asarray(parts, dtype=float)
     use = np.isfinite(held).any(axis=0)
     h, p = held[:, use], parts[:, use]
+    q = scale_quantile(len(held), q)
     score, thr, bound = np.empty(len(p)), np.empty(len(p)), math.nan
     scales = np.full(parts.shape, np.nan)
     for i, row in enumerate(p):
@@ -265,7 +277,7 @@ def _heldout_threshold(held: np.ndarray, q: float, alpha: float) -> tuple[float,
     """The conformal threshold with scales from the held-out clips alone (for reports)."""
     use = np.isfinite(held).any(axis=0)
     h = held[:, use]
-    scale = np.maximum(np.nanquantile(h, q, axis=0), 1e-9)
+    scale = np.maximum(np.nanquantile(h, scale_quantile(len(held), q), axis=0), 1e-9)
     return conformal_threshold(np.nanmax(h / scale, axis=1), alpha)
 
 
@@ -274,7 +286,7 @@ def fit_ood_score(
     ref_f: np.ndarray | None = None, held_f: np.ndarray | None = None,
     ref_m: np.ndarray | None = None, held_m: np.ndarray | None = None,
     ref_a: np.ndarray | None = None, held_a: np.ndarray | None = None,
-    tail_quantile: float = TAIL_QUANTILE,
+    q_max: float = SCALE_QUANTILE,
 ) -> OodScore:  # fmt: skip
     """Fit the units on seen-train clips (leave-one-out) and keep the parts of the held-out
     seen clips, the sample of the thresholds (latents [n, l], force features [n, 2], motion
@@ -283,10 +295,10 @@ def fit_ood_score(
     _, lat_loo = knn_index(ref_z, ref_z, inv, k, self_ref=True)
     unit = float(max(np.median(lat_loo), 1e-9))
     _, held_lat = knn_index(ref_z, held_z, inv, k)
-    if not 0.0 < tail_quantile <= 1.0:
-        raise GmvhError(None, f"OOD tail quantile {tail_quantile} is not in (0, 1]")
+    if not 0.5 <= q_max <= 1.0:
+        raise GmvhError(None, f"OOD scale quantile {q_max} is not in [0.5, 1]")
     out = OodScore(alpha, k, unit, math.nan, math.nan, len(held_z), version=OOD_SCORE_VERSION,
-                   tail_quantile=tail_quantile)  # fmt: skip
+                   scale_quantile=q_max)  # fmt: skip
     nan = np.full(len(held_z), np.nan)
     held_mot, held_app = nan, nan
     if ref_m is not None and held_m is not None and np.isfinite(ref_m).all(axis=1).sum() > k:
@@ -301,7 +313,7 @@ def fit_ood_score(
         held_app = appearance_part(out, ref_z, held_z, held_a, inv)
     held_video = np.stack([held_lat / unit, held_mot, held_app], axis=1)
     out.heldout_video = _rows(held_video)
-    out.threshold_video, out.bound_video = _heldout_threshold(held_video, tail_quantile, alpha)
+    out.threshold_video, out.bound_video = _heldout_threshold(held_video, q_max, alpha)
     fit_f = None if ref_f is None or held_f is None else _fit_neighbour(ref_z, ref_f, inv, k)
     if fit_f is None or held_f is None:
         return out
@@ -313,7 +325,7 @@ def fit_ood_score(
     _, held_force = _neighbour_part(ref_z[idx], rf, held_z[ok_h], held_f[ok_h], inv, k, scale)
     held_all = np.column_stack([held_video[ok_h], held_force / out.force_unit])
     out.heldout_force = _rows(held_all)
-    out.threshold_force, out.bound_force = _heldout_threshold(held_all, tail_quantile, alpha)
+    out.threshold_force, out.bound_force = _heldout_threshold(held_all, q_max, alpha)
     out.n_heldout_force = int(ok_h.sum())
     return out
 
@@ -326,7 +338,7 @@ class OodResult:
     force: np.ndarray  # [Q] force part, NaN where the clip has no force (or no force model)
     motion: np.ndarray  # [Q] motion part, NaN where not known (no statistics or no motion fit)
     appearance: np.ndarray  # [Q] appearance part, NaN where not known (no plain backdrop or fit)
-    score: np.ndarray  # [Q] max of the known parts, each over its held-out tail scale
+    score: np.ndarray  # [Q] max of the known parts, each over its held-out scale
     threshold: np.ndarray  # [Q] the threshold that applies (video alone or video + force)
     bound: np.ndarray  # [Q] its false-alarm bound on held-out seen clips
     scales: np.ndarray  # [Q, 4] each part's scale in the score (latent, motion, appearance,
@@ -366,7 +378,7 @@ def ood_scores(
     parts = np.stack([lat, motion, appear], axis=1)
     scales = np.ones((len(z), 4))  # before version 4: the seen-train unit for every part
     if o.heldout_video is not None:
-        score, thr, sv, b = tail_scores(_array(o.heldout_video), parts, o.tail_quantile, o.alpha)
+        score, thr, sv, b = scaled_scores(_array(o.heldout_video), parts, o.scale_quantile, o.alpha)
         scales[:, :3] = sv
     else:
         score, thr, b = np.nanmax(parts, axis=1), np.full(len(z), o.threshold_video), o.bound_video
@@ -374,7 +386,7 @@ def ood_scores(
     if has_f.any():
         fp = np.column_stack([parts, force])[has_f]
         if o.heldout_force is not None:
-            sf, tf, sc, bf = tail_scores(_array(o.heldout_force), fp, o.tail_quantile, o.alpha)
+            sf, tf, sc, bf = scaled_scores(_array(o.heldout_force), fp, o.scale_quantile, o.alpha)
             score[has_f], thr[has_f], bound[has_f], scales[has_f] = sf, tf, bf, sc
         else:
             score[has_f] = np.nanmax(fp, axis=1)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from gmvh_core.analysis.ood import scale_quantile
+
 METHOD_NOTES = {
     "trained": "the run's encoder (force-supervised), retrained seeds",
     "pca_tracks": "(a) PCA of the tracks, no force",
@@ -88,6 +90,10 @@ def _density_only(groups: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _scale_q(sc: dict[str, Any], n_key: str) -> float | None:
+    return scale_quantile(sc[n_key], sc["scale_quantile"]) if sc.get(n_key) else None
+
+
 def _ood_table(o: dict[str, Any]) -> list[str]:
     """The OOD flag rates of one set of clips (analyze.ood_summary)."""
     sc = o.get("score")
@@ -103,10 +109,10 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
         "latent kNN distance, the kNN distance of the tracks' motion statistics (strain "
         "localization, coherent motion, moving extent), the growth of holes in the video's bed "
         "against that of the clips nearest in latent (where the backdrop is plain) and (clips "
-        "with force) the video-force consistency, each part divided by its "
-        f"{100 * sc['tail_quantile']:.0f}th percentile over the held-out seen clips (the parts "
-        "in the table are in units of their typical seen-train value); threshold = conformal "
-        "quantile of held-out seen "
+        "with force) the video-force consistency, each part divided by a quantile of it over "
+        f"the held-out seen clips ({_f(_scale_q(sc, 'n_heldout_video'))} video alone, "
+        f"{_f(_scale_q(sc, 'n_heldout_force'))} with force; the parts in the table are in units "
+        "of their typical seen-train value); threshold = conformal quantile of held-out seen "
         f"clips at alpha {_f(sc['alpha'])}: {_f(sc['threshold_force'])} with force (bound "
         f"{_f(sc['bound_force'])}, n={sc['n_heldout_force']}), {_f(sc['threshold_video'])} "
         f"video alone (bound {_f(sc['bound_video'])}, n={sc['n_heldout_video']}). "

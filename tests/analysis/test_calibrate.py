@@ -192,8 +192,8 @@ def test_conformal_threshold_rank_and_bound() -> None:
         conformal_threshold(np.array([]), 0.05)
 
 
-def test_tail_scales_keep_a_spread_part_from_hiding_another() -> None:
-    from gmvh_core.analysis.ood import conformal_threshold, tail_scores
+def test_held_out_scales_keep_a_part_that_runs_large_from_hiding_another() -> None:
+    from gmvh_core.analysis.ood import conformal_threshold, scale_quantile, scaled_scores
 
     rng = np.random.default_rng(0)
     n = 39  # conformal rank 38 of 39 at alpha 0.05: bound 1 - 38/40 = 0.05
@@ -203,31 +203,35 @@ def test_tail_scales_keep_a_spread_part_from_hiding_another() -> None:
     query = np.array([[2.5, 3.0]])  # a typical latent, a second part 3x its typical value
     one_scale, _ = conformal_threshold(held.max(axis=1), 0.05)  # every part in one unit
     assert query.max() < one_scale  # the latent's spread hides the second part
-    score, thr, scales, bound = tail_scores(held, query, 0.75, 0.05)
+    score, thr, scales, bound = scaled_scores(held, query, 0.75, 0.05)
     assert score[0] > thr[0] and bound == pytest.approx(0.05)
     assert scales[0, 0] > scales[0, 1]  # each part over its own held-out quantile
     bag = np.vstack([held, query])
+    assert scale_quantile(n) == 0.75  # 9 of 39 clips above it
     assert np.allclose(scales[0], np.quantile(bag, 0.75, axis=0))
+    # fewer clips: lowered until 6 lie above it, never below the median
+    assert scale_quantile(20) == pytest.approx(0.7) and scale_quantile(12) == 0.5
+    assert scale_quantile(4) == 0.5 and scale_quantile(400, 0.9) == 0.9
     assert score[0] == pytest.approx((query[0] / scales[0]).max())
 
 
-def test_tail_scores_false_alarms_at_most_alpha_and_unknown_parts_left_out() -> None:
-    from gmvh_core.analysis.ood import fit_ood_score, tail_scores
+def test_scaled_scores_false_alarms_at_most_alpha_and_unknown_parts_left_out() -> None:
+    from gmvh_core.analysis.ood import fit_ood_score, scaled_scores
 
     rng = np.random.default_rng(1)
     flags = []
     for _ in range(1500):  # exchangeable: the query is drawn as the held-out clips are
         bag = rng.lognormal(0.0, [0.2, 0.6, 1.0], (40, 3))
         bag[rng.random(40) < 0.3, 2] = np.nan  # a part some clips do not have
-        score, thr, _, _ = tail_scores(bag[:-1], bag[-1:], 0.75, 0.05)
+        score, thr, _, _ = scaled_scores(bag[:-1], bag[-1:], 0.75, 0.05)
         flags.append(score[0] > thr[0])
     assert 0.02 < np.mean(flags) <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / 1500)
     held = np.column_stack([rng.lognormal(0, 0.2, 20), np.full(20, np.nan)])
-    score, _, scales, _ = tail_scores(held, np.array([[1.0, 50.0]]), 0.75, 0.05)
+    score, _, scales, _ = scaled_scores(held, np.array([[1.0, 50.0]]), 0.75, 0.05)
     assert np.isnan(scales[0, 1]) and score[0] == pytest.approx(1.0 / scales[0, 0])
     z = rng.normal(size=(12, 2))
-    with pytest.raises(GmvhError, match="tail quantile 0.0 is not in"):
-        fit_ood_score(z[:8], z[8:], np.eye(2), 3, 0.05, tail_quantile=0.0)
+    with pytest.raises(GmvhError, match="scale quantile 0.2 is not in"):
+        fit_ood_score(z[:8], z[8:], np.eye(2), 3, 0.05, q_max=0.2)
 
 
 def _force_feats(rng: np.random.Generator, mats: list[str], off: dict[str, float]) -> np.ndarray:
