@@ -10,8 +10,9 @@ form `gmvh estimate` uses is the one with the smallest leave-one-seen-material-o
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,8 @@ from gmvh_core.analysis.ood import OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
+
+log = logging.getLogger(__name__)
 
 G = 9.81
 CALIBRATION_NAME = "calibration.json"
@@ -109,6 +112,10 @@ class Calibration:
         try:
             law = d.pop("force_law")
             score = d.pop("ood_score", None)
+            known = {f.name for f in fields(OodScore)}
+            if score and set(score) - known:  # another gmvh's score: left out, made again
+                log.info("%s: an OOD score of another gmvh version; it is fit again", path)
+                score = None
             cal = cls(**d, force_law=ForceLaw(**law) if law else None,
                       ood_score=OodScore(**score) if score else None)  # fmt: skip
         except TypeError as exc:

@@ -168,3 +168,8 @@ def test_files_without_the_motion_part_load_as_an_older_version() -> None:
     path.write_text(json.dumps(d))
     old = Calibration.load(path).ood_score
     assert old is not None and old.version < OOD_SCORE_VERSION and old.motion_ref is None
+    # a score written by another gmvh (a field this one does not know) is left out, to fit again
+    d["ood_score"]["a_later_field"] = 1.0
+    path.write_text(json.dumps(d))
+    back = Calibration.load(path)
+    assert back.ood_score is None and back.ref_latents == cal.ref_latents
