@@ -43,15 +43,18 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
         "dataset",
         "--seed",
         "5",
+        "--split-by",
+        "clip",
     ]
     args = _parse([*base, "--epochs", "1", "--rerun"])
     assert args.rerun and args.rerun_save is None
     calls: list[int] = []
     args.epoch_callbacks = [lambda info: calls.append(info.epoch)]
     assert args.func(args) == 0 and calls == [1]
-    args = _parse([*base, "--epochs", "2", "--resume"])
-    assert args.func(args) == 0
+    args = _parse([*base, "--epochs", "2", "--resume", "--split-by", "bed"])
+    assert args.func(args) == 0  # a resumed run keeps its split, whatever --split-by says
     cfg = json.loads((out / "config.json").read_text())
+    assert cfg["split_by"] == "clip" == json.loads((out / "split.json").read_text())["split_by"]
     assert (cfg["latent_dim"], cfg["force_norm"], cfg["seed"], cfg["epochs"]) == (
         3,
         "dataset",
