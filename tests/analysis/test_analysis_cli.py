@@ -283,6 +283,10 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
+    assert "heldout_video" not in ext["score"]  # the held-out parts stay in calibration.json
+    n_held = own["score"]["n_heldout_video"]  # few clips: each part over a lower quantile
+    q = min(0.75, max(0.5, 1 - 6 / n_held))
+    assert f"quantile of it over the held-out seen clips ({q:.3f} video alone" in md
     assert not math.isnan(lomo["methods"]["trained"]["density_force"]["mean"])
     assert "first_frame" in lomo["methods"] and "first-frame-only model" in md
     # every force-law form is scored, and the one gmvh estimate uses is the seen-CV choice
