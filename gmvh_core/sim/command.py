@@ -29,6 +29,10 @@ def register(sub: Any) -> None:
     p.add_argument("--speed-mps", type=float, help="drag speed the clips stand for, m/s")
     p.add_argument("--sim-speed-mps", type=float, help="drag speed simulated, m/s")
     p.add_argument("--frames", type=int_at_least(2), help="video frames per clip")
+    p.add_argument("--beds", type=int_at_least(1),
+                   help="settled beds per material, reused by its clips in turn (default: the "
+                        "preset's, 4 for demo and gm15; --beds equal to --clips gives every "
+                        "clip its own bed, at one bed's settling more per clip)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="data set folder")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel workers")
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
@@ -61,6 +65,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         speed_mps=args.speed_mps,
         sim_speed_mps=args.sim_speed_mps,
         frames=args.frames,
+        beds_per_material=args.beds,
     )
     cfg.validate()
     if args.workers < 1:

@@ -23,6 +23,8 @@ def test_simulate_tiny_end_to_end(tmp_path: Path) -> None:
         "12",
         "--depth-cm",
         "1.5",
+        "--beds",
+        "2",
         "--out",
         str(out),
     ]
@@ -30,6 +32,7 @@ def test_simulate_tiny_end_to_end(tmp_path: Path) -> None:
     ds = load_dataset(out, check_video=True)
     assert [c.key for c in ds.clips] == ["gravel/c000", "millet/c000"]
     assert all(c.meta.n_frames == 12 and c.meta.depth_m == pytest.approx(0.015) for c in ds.clips)
+    assert all(c.meta.extra["sim_config"]["beds_per_material"] == 2 for c in ds.clips)
     assert main(args) == 0  # second run: everything is skipped
     assert len(load_dataset(out).clips) == 2
 
