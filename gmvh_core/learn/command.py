@@ -10,7 +10,7 @@ from typing import Any
 
 from gmvh_core.args import int_at_least, int_list
 from gmvh_core.errors import GmvhError
-from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, make_config
+from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, SPLIT_BY, make_config
 
 log = logging.getLogger(__name__)
 DEFAULT_SWEEP = "2,3,4,5,6,8,10,20"
@@ -29,7 +29,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
     p.add_argument("--batch-size", type=int, help="clips per step (default 32)")
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
-    p.add_argument("--split-by", choices=("bed", "clip"),
+    p.add_argument("--split-by", choices=SPLIT_BY,
                    help="val/test take whole settled beds (default; clips whose bed is not "
                         "known are split by clip) or single clips")  # fmt: skip
     p.add_argument("--threads", type=int_at_least(1), help="torch threads")

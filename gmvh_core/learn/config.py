@@ -11,6 +11,7 @@ from gmvh_core.errors import GmvhError
 
 MODELS = ("points", "if", "vf", "classifier")
 FORCE_NORMS = ("clip", "dataset")
+SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # Fields that change the network or the meaning of its outputs: a checkpoint made with other
 # values of these cannot be loaded into this config.
 ARCH_FIELDS = (
@@ -70,7 +71,7 @@ class TrainConfig:
             raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
         if self.features not in ("pos", "pos_disp"):
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
-        if self.split_by not in ("bed", "clip"):
+        if self.split_by not in SPLIT_BY:
             raise GmvhError(where, f"split_by must be 'bed' or 'clip', not {self.split_by!r}")
         if len(self.input_shape) != 4:
             raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
+from gmvh_core.learn.config import SPLIT_BY
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
@@ -61,9 +62,6 @@ class Split:
         if len(set(keys)) != len(keys):
             raise GmvhError(path, "a clip is named in more than one place")
         return cls(**{k: d[k] for k in (*SPLITS, "seed", "split_by", "unseen_materials") if k in d})
-
-
-SPLIT_BY = ("bed", "clip")
 
 
 def bed_of(clip: Clip) -> str | None:
