@@ -27,9 +27,7 @@ from gmvh_core.learn.run import load_run
 
 def one_scale_threshold(o: OodScore) -> float:
     """The threshold of the largest part in seen-train units over the held-out clips."""
-    assert o.heldout_video is not None, "calibrated before version 4: run `gmvh embed RUN`"
-    held = np.array([[np.nan if v is None else v for v in r] for r in o.heldout_video])
-    return conformal_threshold(np.nanmax(held, axis=1), o.alpha)[0]
+    return conformal_threshold(np.nanmax(o.heldout_parts(), axis=1), o.alpha)[0]
 
 
 def rows(emb: Embedding, cal: Calibration, label: str) -> None:

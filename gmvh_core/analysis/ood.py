@@ -164,6 +164,15 @@ class OodScore:
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
+    def heldout_parts(self, force: bool = False) -> np.ndarray:
+        """The held-out seen clips' parts: [n, 3] latent, motion, appearance (video alone) or
+        [n_f, 4] with the force part; NaN where not known."""
+        rows = self.heldout_force if force else self.heldout_video
+        if rows is None:
+            raise GmvhError(None, f"this OOD score (version {self.version}) keeps no held-out "
+                            "parts: calibrate again (`gmvh embed RUN`)")  # fmt: skip
+        return np.array([[np.nan if v is None else v for v in r] for r in rows], dtype=float)
+
 
 def _neighbour_part(
     ref_z: np.ndarray, ref_f: np.ndarray, z: np.ndarray, f: np.ndarray, inv: np.ndarray,
@@ -243,10 +252,6 @@ def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray
 def _rows(a: np.ndarray) -> list[list[float | None]]:
     """Parts [n, P] as JSON rows (None: not known)."""
     return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
-
-
-def _array(rows: list[list[float | None]]) -> np.ndarray:
-    return np.array([[np.nan if v is None else v for v in r] for r in rows], dtype=float)
 
 
 def scaled_scores(
@@ -376,20 +381,13 @@ def ood_scores(
     motion = np.full(len(z), np.nan) if m is None else motion_part(o, m)
     appear = np.full(len(z), np.nan) if a is None else appearance_part(o, ref_z, z, a, inv)
     parts = np.stack([lat, motion, appear], axis=1)
-    scales = np.ones((len(z), 4))  # before version 4: the seen-train unit for every part
-    if o.heldout_video is not None:
-        score, thr, sv, b = scaled_scores(_array(o.heldout_video), parts, o.scale_quantile, o.alpha)
-        scales[:, :3] = sv
-    else:
-        score, thr, b = np.nanmax(parts, axis=1), np.full(len(z), o.threshold_video), o.bound_video
+    scales = np.full((len(z), 4), np.nan)
+    score, thr, scales[:, :3], b = scaled_scores(o.heldout_parts(), parts, o.scale_quantile,
+                                                 o.alpha)  # fmt: skip
     bound = np.full(len(z), b)
-    if has_f.any():
+    if has_f.any():  # a force part is fit only with held-out clips with force
         fp = np.column_stack([parts, force])[has_f]
-        if o.heldout_force is not None:
-            sf, tf, sc, bf = scaled_scores(_array(o.heldout_force), fp, o.scale_quantile, o.alpha)
-            score[has_f], thr[has_f], bound[has_f], scales[has_f] = sf, tf, bf, sc
-        else:
-            score[has_f] = np.nanmax(fp, axis=1)
-            thr[has_f], bound[has_f] = o.threshold_force or np.inf, o.bound_force or 0.0
+        sf, tf, sc, bf = scaled_scores(o.heldout_parts(force=True), fp, o.scale_quantile, o.alpha)
+        score[has_f], thr[has_f], bound[has_f], scales[has_f] = sf, tf, bf, sc
     scales[~np.isfinite(np.column_stack([parts, force]))] = np.nan
     return OodResult(lat, force, motion, appear, score, thr, bound, scales)
