@@ -1,16 +1,16 @@
 """How much do held-out clips gain from sharing a settled bed with training clips?
 
-Usage: python docs/experiments/shared_beds.py RUN [BEDS]
+Usage: python docs/experiments/shared_beds.py RUN
 
-`gmvh simulate` settles BEDS beds per material (the gm15 and demo presets: 4) and drags the
-probe through each several times, so clip c{i} lies on bed i % BEDS and a run's held-out clips
-share beds with its training clips. Real recordings usually re-make the bed for each drag.
-For each held-out seen clip of RUN (val/test), it predicts the force scaled per clip (the
-model's target) by the mean of its material's training clips on the same bed, and by the mean
-of as many training clips of that material on other beds (50 random draws). It prints both
-MSEs: a gap means the bed itself carries part of a clip's force. RUN must be split by clip
-(`gmvh train --split-by clip`, or a run made before that option): split by bed, no held-out
-clip shares a bed with a training clip.
+`gmvh simulate` settles a few beds per material (`--beds`; the gm15 and demo presets: 4) and
+drags the probe through each several times; each clip's bed is learn/data.bed_of. Split by
+clip, a run's held-out clips share beds with its training clips. Real recordings usually
+re-make the bed for each drag. For each held-out seen clip of RUN (val/test), it predicts the
+force scaled per clip (the model's target) by the mean of its material's training clips on the
+same bed, and by the mean of as many training clips of that material on other beds (50 random
+draws). It prints both MSEs: a gap means the bed itself carries part of a clip's force. RUN
+must be split by clip (`gmvh train --split-by clip`, or a run made before that option): split
+by bed, no held-out clip shares a bed with a training clip.
 """
 
 from __future__ import annotations
@@ -20,11 +20,14 @@ import sys
 import numpy as np
 from force_residual import split_targets
 
+from gmvh_core.learn.data import bed_of
+from gmvh_core.recording import load_dataset
 
-def main(run_dir: str, beds: int) -> None:
-    run, _, y, split, mats = split_targets(run_dir)
-    keys = sorted(run.split.part_of())
-    bed = np.array([int(k.split("/")[1].lstrip("c")) % beds for k in keys])
+
+def main(run_dir: str) -> None:
+    run, ex, y, split, mats = split_targets(run_dir)
+    ds = load_dataset(run.cfg.data)
+    bed = np.array([bed_of(ds.clip(k)) or k for k in ex.keys])  # unknown: its own bed
     train, rng = split == "train", np.random.default_rng(0)
     same_mse, other_mse = [], []
     for i in np.flatnonzero(split != "train"):
@@ -44,6 +47,6 @@ def main(run_dir: str, beds: int) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (2, 3):
+    if len(sys.argv) != 2:
         sys.exit(__doc__.split("\n\n")[1])
-    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) == 3 else 4)
+    main(sys.argv[1])
