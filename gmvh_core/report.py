@@ -26,6 +26,14 @@ MODEL_NAMES = {
 }
 
 
+def classifier_epochs(c: dict[str, Any]) -> str:
+    """'N epochs (stopped by validation)' or 'N epochs (the cap)'; metrics before these keys."""
+    if "epochs" not in c:
+        return "an unrecorded number of epochs"
+    why = "stopped by validation" if c.get("stopped_early") else "the cap"
+    return f"{c['epochs']} epochs ({why})"
+
+
 def paper_reference() -> dict[str, Any]:
     return tomllib.loads(PAPER_REFERENCE.read_text())
 
@@ -219,8 +227,8 @@ def write_report(out: Path, state: dict[str, Any]) -> Path:
             "## Classifier baseline (video + force -> material)",
             "",
             f"Test accuracy {_fmt(c.get('test_accuracy'), 3)} (chance "
-            f"{_fmt(c.get('chance'), 3)}); its hidden layer (size {c.get('latent_dim')}) is "
-            "scored as a latent in the property section.",
+            f"{_fmt(c.get('chance'), 3)}) after {classifier_epochs(c)}; its hidden layer "
+            f"(size {c.get('latent_dim')}) is scored as a latent in the property section.",
             "",
         ]
     lines += sweep_section(metrics, paper)

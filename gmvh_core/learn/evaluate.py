@@ -20,11 +20,17 @@ from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.run import TrainedRun, load_run
-from gmvh_core.learn.train import ABLATIONS, HISTORY_NAME, LAST, train_run
+from gmvh_core.learn.train import ABLATIONS, CONFIG_NAME, HISTORY_NAME, LAST, train_run
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
 METRICS_NAME = "metrics.json"
+# The classifier's cross-entropy falls far more slowly than the force models' MSE: capped at the
+# main run's epochs it was still falling steadily when stopped (0.50 test accuracy on the
+# 100-clip study). So it gets this many times the main run's epochs, and a patience of at least
+# CLASSIFIER_PATIENCE, and its early stopping on validation ends it.
+CLASSIFIER_EPOCHS = 10
+CLASSIFIER_PATIENCE = 20
 # Paper (Zhang et al.), average normalized MSE: (test, unseen)
 
 
@@ -89,25 +95,48 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
         "chance": 1.0 / max(len(run.classes), 1),
         "classes": run.classes,
         "train_minutes": float(run.history.get("train_seconds", 0.0)) / 60,
+        "epochs": len(run.history.get("epochs", [])),
+        "max_epochs": run.cfg.epochs,
+        "stopped_early": bool(run.history.get("stopped_early", False)),
         "ms_per_case": ms_per_case(run, ex),
         "latent_dim": run.cfg.latent_dim,
     }
 
 
 def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
-    """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`."""
+    """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`.
+
+    A finished ablation is reused unless it was stopped by a smaller epoch cap or patience than
+    `changes` now ask for; then it is resumed from its last checkpoint.
+    """
     out = main.path / ABLATIONS / name
     hist = out / HISTORY_NAME
-    if hist.is_file() and read_json(hist).get("finished"):
+    base = TrainConfig(**main.cfg.to_json())
+    cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
+    if hist.is_file() and read_json(hist).get("finished") and not _allows_more(out, cfg):
         log.info("ablation %s: finished, reused", name)
     else:
-        base = TrainConfig(**main.cfg.to_json())
-        cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
         train_run(cfg, out, resume=(out / LAST).is_file())
     run = load_run(out)
     if run.split != main.split:
         raise GmvhError(out / "split.json", "ablation split differs from the main run's split")
     return run
+
+
+def _allows_more(out: Path, cfg: TrainConfig) -> bool:
+    """Whether `cfg` would train the finished run in `out` further (a higher cap or patience)."""
+    if not (out / CONFIG_NAME).is_file():
+        return False
+    old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
+    return cfg.epochs > old.epochs or cfg.patience > old.patience
+
+
+def classifier_run(main: TrainedRun) -> TrainedRun:
+    """The classifier baseline on the main run's split, trained until validation stops it."""
+    return ablation(
+        main, "classifier", model="classifier", epochs=main.cfg.epochs * CLASSIFIER_EPOCHS,
+        patience=max(main.cfg.patience, CLASSIFIER_PATIENCE),
+    )  # fmt: skip
 
 
 def _phase_forces(run: TrainedRun, keys: list[str]) -> np.ndarray:
@@ -214,7 +243,7 @@ def evaluate_run(
                                "main": score_force_run(main)}  # fmt: skip
     if baselines:
         metrics["comparison"] = comparison(main, both_norms)
-        metrics["classifier"] = score_classifier(ablation(main, "classifier", model="classifier"))
+        metrics["classifier"] = score_classifier(classifier_run(main))
     if sweep:
         metrics["latent_sweep"] = latent_sweep(main, sweep)
     from gmvh_core.report import paper_reference

@@ -10,6 +10,7 @@ import numpy as np
 
 from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
+from gmvh_core.report import classifier_epochs
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -185,8 +186,9 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
             "",
             "## Classifier baseline (video + force -> material)",
             "",
-            f"Test accuracy {c['test_accuracy']:.3f} (chance {c['chance']:.3f}); its "
-            f"hidden layer (size {c['latent_dim']}) is the latent compared in the analysis.",
+            f"Test accuracy {c['test_accuracy']:.3f} (chance {c['chance']:.3f}) after "
+            f"{classifier_epochs(c)}; its hidden layer (size {c['latent_dim']}) is the latent "
+            "compared in the analysis.",
         ]
     if "latent_sweep" in metrics:
         lines += [

@@ -10,7 +10,14 @@ import pytest
 from conftest import Tiny
 
 from gmvh_core.learn.config import make_config
-from gmvh_core.learn.evaluate import evaluate_run
+from gmvh_core.learn.evaluate import (
+    CLASSIFIER_EPOCHS,
+    CLASSIFIER_PATIENCE,
+    ablation,
+    classifier_run,
+    evaluate_run,
+)
+from gmvh_core.learn.run import load_run
 from gmvh_core.learn.train import train_run
 
 
@@ -68,3 +75,21 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     before = (run / "ablations/vf_clip/checkpoints/last.pt").stat().st_mtime_ns
     evaluate_run(run, baselines=True, sweep=[2], figures=False)
     assert (run / "ablations/vf_clip/checkpoints/last.pt").stat().st_mtime_ns == before
+    cls = m["classifier"]
+    assert cls["max_epochs"] == 2 * CLASSIFIER_EPOCHS and 1 <= cls["epochs"] <= cls["max_epochs"]
+    assert f"after {cls['epochs']} epochs (" in report
+
+
+def test_classifier_resumes_a_run_stopped_by_a_smaller_cap(tiny: Tiny, tmp_path: Path) -> None:
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=2)
+    main = load_run(train_run(cfg, tmp_path / "run"))
+    capped = ablation(main, "classifier", model="classifier", epochs=2)  # as before the cap
+    assert len(capped.history["epochs"]) == 2 and capped.history["finished"]
+    first = capped.history["epochs"][:2]
+    again = ablation(main, "classifier", model="classifier", epochs=2)  # same cap: reused
+    assert again.history == capped.history
+    run = classifier_run(main)
+    assert run.cfg.epochs == 2 * CLASSIFIER_EPOCHS and run.cfg.patience >= CLASSIFIER_PATIENCE
+    # resumed from its last checkpoint: the first two epochs are the capped run's
+    assert len(run.history["epochs"]) > 2 and run.history["epochs"][:2] == first
+    assert run.split == main.split and run.classes == sorted(main.split.seen_materials)
