@@ -68,16 +68,36 @@ def bed_of(clip: Clip) -> str | None:
     """The settled bed a clip was dragged through, where known: meta.json's `extra.bed` (the
     simulator writes it; a user may for recordings made on one bed preparation), or for
     simulated clips written before it, clip c<i> of a data set simulated with B beds per
-    material lies on bed i % B. None: not known (the clip is its own bed)."""
+    material lies on bed i % B. None: not known (the clip is its own bed). For the clips of one
+    material together use `beds_of`, which keeps a grown data set's names consistent."""
     extra = clip.meta.extra
     if extra.get("bed") is not None:
         return str(extra["bed"])
-    beds = (extra.get("sim_config") or {}).get("beds_per_material")
+    return _index_bed(clip)
+
+
+def _index_bed(clip: Clip) -> str | None:
+    """'index-<i % B>' for simulated clip c<i> of a data set with B beds per material."""
+    beds = (clip.meta.extra.get("sim_config") or {}).get("beds_per_material")
     cid = clip.meta.clip_id
     if clip.meta.source == "synthetic" and isinstance(beds, int) and beds > 0:
         if cid.startswith("c") and cid[1:].isdigit():
             return f"index-{int(cid[1:]) % beds}"
     return None
+
+
+def beds_of(clips: list[Clip]) -> dict[str, str | None]:
+    """bed_of of one material's clips, by key. A data set simulated before `extra.bed` was
+    written and grown after it (`gmvh simulate --clips` more) names the same settled bed in two
+    ways: 'index-<i % B>' for its old clips, the bed's seed for its new ones. Then every clip
+    is named by its index, if that is known for all of them, so that a split by bed cannot hold
+    out one of a bed's names and train on the other."""
+    recorded = [c.meta.extra.get("bed") is not None for c in clips]
+    if any(recorded) and not all(recorded):
+        index = {c.key: _index_bed(c) for c in clips}
+        if all(index.values()):
+            return index
+    return {c.key: bed_of(c) for c in clips}
 
 
 def _held_out_beds(
@@ -111,7 +131,7 @@ def make_split(
 ) -> Split:
     """Hold out `unseen` materials; split every other material 80/10/10 with `seed`.
 
-    split_by "bed": val and test take whole settled beds (bed_of), so no held-out clip shares
+    split_by "bed": val and test take whole settled beds (beds_of), so no held-out clip shares
     a bed with a training clip, as a new recording on a new bed would not; they then hold at
     least the asked share (one of 4 beds: 25%), divided between them in the asked ratio. A
     material whose beds are not known, or has too few of them, is split by clip."""
@@ -155,7 +175,7 @@ def make_split(
                 f"{len(keys)} clips with force are too few for a train/val/test split (need >= 3)",
             )
         if split_by == "bed":
-            beds = {c.key: bed_of(c) or "" for c in by_mat[mat]}
+            beds = {k: b or "" for k, b in beds_of(by_mat[mat]).items()}
             held = _held_out_beds(keys, beds, n_val + n_test, rng)
             if held is not None and len(held) >= 2:
                 share = val_frac / (val_frac + test_frac) if val_frac + test_frac > 0 else 0.5

@@ -14,7 +14,14 @@ from hypothesis import strategies as st
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import TrainConfig
-from gmvh_core.learn.data import Split, bed_of, featurize_tracks, load_examples, make_split
+from gmvh_core.learn.data import (
+    Split,
+    bed_of,
+    beds_of,
+    featurize_tracks,
+    load_examples,
+    make_split,
+)
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.recording import ClipMeta, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -67,6 +74,40 @@ def test_split_by_bed_holds_out_whole_beds(tiny: Tiny, tmp_path: Path) -> None:
     assert by_clip.split_by == "clip" and mat_beds(by_clip.val + by_clip.test) & mat_beds(
         by_clip.train
     )
+
+
+def test_a_grown_data_set_names_each_bed_once(tiny: Tiny, tmp_path: Path) -> None:
+    # simulated before extra.bed was written (c00-c02), then grown by resume (c03-c05), which
+    # records each bed's seed: clip c<i> still lies on bed i % 3
+    root = _with_extra(tiny.data, tmp_path / "d", {"sim_config": {"beds_per_material": 3}})
+    for path in root.glob("*/*/meta.json"):
+        meta = json.loads(path.read_text())
+        i = int(meta["clip_id"][1:])
+        if i >= 3:
+            meta["extra"]["bed"] = f"seed-of-bed-{i % 3}"
+            path.write_text(json.dumps(meta))
+    ds = load_dataset(root)
+    sand = [c for c in ds.clips if c.material == "sand"]
+    assert {bed_of(c) for c in sand} == {f"index-{j}" for j in range(3)} | {
+        f"seed-of-bed-{j}" for j in range(3)
+    }  # clip by clip: each bed under two names
+    beds = beds_of(sand)
+    assert beds["sand/c04"] == beds["sand/c01"] == "index-1" and len(set(beds.values())) == 3
+    for seed in range(6):
+        a = make_split(ds, ["litter"], seed=seed, split_by="bed")
+        assert a.split_by == "bed"
+        for mat in ("sand", "millet", "macaroni"):
+            b = beds_of([c for c in ds.clips if c.material == mat])
+            held = {b[k] for k in a.val + a.test if k.startswith(mat + "/")}
+            assert held and not held & {b[k] for k in a.train if k.startswith(mat + "/")}
+    # a data set whose clips all record their bed keeps the recorded names
+    for path in root.glob("*/*/meta.json"):
+        meta = json.loads(path.read_text())
+        meta["extra"]["bed"] = f"seed-of-bed-{int(meta['clip_id'][1:]) % 3}"
+        path.write_text(json.dumps(meta))
+    assert set(beds_of([c for c in load_dataset(root).clips if c.material == "sand"]).values()) == {
+        f"seed-of-bed-{j}" for j in range(3)
+    }
 
 
 def test_split_by_bed_falls_back_to_clips_with_one_or_unknown_beds(
