@@ -85,7 +85,11 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
     print(
         f"latents: {res.latents}\nper material: {res.by_material}\ncalibration: {res.calibration}"
     )
-    law = Calibration.load(res.calibration).force_law
+    cal = Calibration.load(res.calibration)
+    o, law = cal.ood_score, cal.force_law
+    if o is not None:
+        beds = "" if o.n_heldout_beds is None else f" on {o.n_heldout_beds} settled beds"
+        print(f"OOD threshold (video alone): {o.n_heldout_video} held-out seen clips{beds}")
     if law is not None:
         print(f"density from force: {force_law_line(law)}")
     return 0

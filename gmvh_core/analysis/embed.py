@@ -30,6 +30,7 @@ from gmvh_core.analysis.pairs import PairScore, check_pair, choose_pair, rank_ax
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text, check_out_file, read_json
+from gmvh_core.learn.data import beds_of
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,8 @@ class Embedding:
     track_pcs: np.ndarray | None = None  # [K, P] tracks' principal components (trackpca.py;
     # points runs only), for the force law's tracks form
     appearance_feats: np.ndarray | None = None  # [K, A] appearance.track_appearance (points runs)
+    beds: list[str] | None = None  # [K] settled bed of each clip (learn/data.beds_of over its
+    # material's clips; the clip's own key where not known)
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -101,6 +104,9 @@ def embed_keys(
             own = data is None and train.sum() >= 2
             basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
         pcs = basis.project(ex.x, data or run.path)
+    named: dict[str, str | None] = {}
+    for m in sorted({c.material for c in clips}):
+        named |= beds_of([c for c in dataset.clips if c.material == m])
     return Embedding(
         list(keys),
         list(ex.materials),
@@ -114,6 +120,7 @@ def embed_keys(
         motion,
         pcs,
         appear,
+        [named.get(k) or k for k in keys],
     )
 
 
@@ -209,7 +216,7 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
     forces = None
     if np.isfinite(emb.force_n).any():
         forces = ClipForces(emb.force_n, emb.depth_m, size, dens)
-    return build_calibration(
+    cal = build_calibration(
         emb.raw.astype(float),
         emb.materials,
         emb.splits,
@@ -222,6 +229,10 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         emb.track_pcs,
         emb.appearance_feats,
     )
+    if cal.ood_score is not None and emb.beds is not None:
+        held = [i for i, s in enumerate(emb.splits) if s in ("val", "test")]
+        cal.ood_score.n_heldout_beds = len({(emb.materials[i], emb.beds[i]) for i in held})
+    return cal
 
 
 def latents_csv(emb: Embedding, z: np.ndarray) -> str:

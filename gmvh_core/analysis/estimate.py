@@ -215,6 +215,16 @@ def clip_force(
     return float(curve.mean()), float(depth)
 
 
+def _sample(sc: dict[str, Any]) -> str:
+    """'150 held-out seen clips on 10 settled beds' (older estimates: 'held-out seen clips')."""
+    n, beds = sc.get("heldout_clips"), sc.get("heldout_beds")
+    if n is None:
+        return "held-out seen clips"
+    if beds is None or beds >= n:
+        return f"{n} held-out seen clips"
+    return f"{n} held-out seen clips on {beds} settled beds (a new bed may be flagged more often)"
+
+
 def ood_report(
     run: Any, cal: Calibration, x: np.ndarray, z: np.ndarray, curve: np.ndarray | None,
     source: str | None, appear: np.ndarray | None = None,
@@ -232,7 +242,8 @@ def ood_report(
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     motion = motion_features(x[0])[None]
     ref = np.asarray(cal.ref_latents)
-    res = ood_scores(cal.ood_score, ref, z[None], inv, feats, motion, appear)
+    o = cal.ood_score
+    res = ood_scores(o, ref, z[None], inv, feats, motion, appear)
     has_force = bool(np.isfinite(res.force[0]))
     has_motion = bool(np.isfinite(res.motion[0]))
     has_appear = bool(np.isfinite(res.appearance[0]))
@@ -240,6 +251,8 @@ def ood_report(
         "score": float(res.score[0]),
         "threshold": float(res.threshold[0]),
         "false_alarm_bound": float(res.bound[0]),
+        "heldout_clips": o.n_heldout_force if has_force else o.n_heldout_video,
+        "heldout_beds": o.n_heldout_beds,
         "latent_part": float(res.latent[0]),
         "motion_part": float(res.motion[0]) if has_motion else None,
         "appearance_part": float(res.appearance[0]) if has_appear else None,
@@ -440,6 +453,6 @@ def _ood_line(d: dict[str, Any]) -> str:
         parts += f" [force: {sc['force_source']}]"
     return (
         f"OOD: {flag}: score {sc['score']:.2f} vs threshold {sc['threshold']:.2f} "
-        f"({sc['inputs']}; false-alarm bound {sc['false_alarm_bound']:.3f} on held-out seen "
-        f"clips; score = the largest part over its held-out scale: {parts}); {track}"
+        f"({sc['inputs']}; false-alarm bound {sc['false_alarm_bound']:.3f} on {_sample(sc)}; "
+        f"score = the largest part over its held-out scale: {parts}); {track}"
     )

@@ -159,6 +159,9 @@ class OodScore:
     heldout_force: list[list[float | None]] | None = None  # [n_f, 4] the same and the force
     # part of the held-out clips with force, the sample of the video + force score
     scale_quantile: float = SCALE_QUANTILE  # the largest quantile that scales each part
+    n_heldout_beds: int | None = None  # settled beds the held-out seen clips lie on (None:
+    # not counted). The bound is per clip of these beds; clips of a new bed can be flagged more
+    # often where beds differ more than the clips of one bed do.
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:

@@ -7,6 +7,7 @@ import json
 import math
 import re
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -154,6 +155,10 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     scaled = [sc[f"{n}_part"] / s for n, s in scales.items() if s is not None]
     assert sc["score"] == pytest.approx(max(scaled))
     assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
+    o = cal["ood_score"]
+    assert sc["heldout_clips"] == o["n_heldout_force"] > 0  # the video + force sample
+    # no clip here records a settled bed: each held-out clip counts as its own
+    assert sc["heldout_beds"] == o["n_heldout_beds"] == o["n_heldout_video"]
     seen = {"fine", "bean", "pebble"}
     assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
     assert {n[0] for n in rep["nearest_heldout"]} == set(UNSEEN)
@@ -297,3 +302,31 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     assert {"density_force_tracks", "density_force_auto"} <= set(lomo["methods"]["trained"])
     assert "density rho, force / tracks law" in md and "seed 0: " in md
     assert len(list((tiny_run.run / "lomo").glob("*/s*/first_frame/done.json"))) == 12
+
+
+def test_ood_sample_counts_settled_beds(tiny_run: TinyRun) -> None:
+    from gmvh_core.analysis.calibrate import CalibrationConfig
+    from gmvh_core.analysis.embed import calibrate, embed_run
+    from gmvh_core.analysis.estimate import _sample
+    from gmvh_core.analysis.known import from_dataset
+    from gmvh_core.learn.run import load_run
+    from gmvh_core.recording import load_dataset
+
+    run = load_run(tiny_run.run)
+    emb = embed_run(run)
+    known = from_dataset(load_dataset(tiny_run.data))
+    held = [i for i, s in enumerate(emb.splits) if s in ("val", "test")]
+    own = calibrate(emb, known, CalibrationConfig()).ood_score
+    assert own is not None and own.n_heldout_beds == own.n_heldout_video == len(held)
+    # every clip of a material dragged through one bed: one bed per seen material held out
+    one_bed = replace(emb, beds=list(emb.materials))
+    o = calibrate(one_bed, known, CalibrationConfig()).ood_score
+    assert o is not None and o.n_heldout_beds == len({emb.materials[i] for i in held}) < len(held)
+    n, beds = o.n_heldout_video, o.n_heldout_beds
+    text = _sample({"heldout_clips": n, "heldout_beds": beds})
+    assert (
+        text
+        == f"{n} held-out seen clips on {beds} settled beds (a new bed may be flagged more often)"
+    )
+    assert _sample({"heldout_clips": n, "heldout_beds": n}) == f"{n} held-out seen clips"
+    assert _sample({}) == "held-out seen clips"  # an estimate written before the counts
