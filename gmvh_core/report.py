@@ -34,6 +34,28 @@ def classifier_epochs(c: dict[str, Any]) -> str:
     return f"{c['epochs']} epochs ({why})"
 
 
+def classifier_pairs_text(c: dict[str, Any]) -> str:
+    """How the classifier's hidden layer orders the seen materials (evaluate's `pairs`)."""
+    size = c.get("latent_dim")
+    pairs = c.get("pairs")
+    if pairs is None:
+        return f"its hidden layer (size {size}) was not ranked (metrics written before that)"
+    best = pairs.get("best")
+    if best is None:
+        return f"its hidden layer (size {size}) could not be ranked: {pairs.get('why_none')}"
+
+    def rho(key: str) -> str:
+        v = best.get(key)
+        return "n/a" if v is None else f"{v:.2f}"
+
+    return (
+        f"its hidden layer (size {size}), ranked as the main latent is: the best pair "
+        f"z{best['i']},z{best['j']} orders the seen materials by size with Spearman "
+        f"{rho('size_rho')} (leave one material out {rho('size_loo')}) and by density "
+        f"{rho('density_rho')} ({rho('density_loo')})"
+    )
+
+
 def paper_reference() -> dict[str, Any]:
     return tomllib.loads(PAPER_REFERENCE.read_text())
 
@@ -227,8 +249,8 @@ def write_report(out: Path, state: dict[str, Any]) -> Path:
             "## Classifier baseline (video + force -> material)",
             "",
             f"Test accuracy {_fmt(c.get('test_accuracy'), 3)} (chance "
-            f"{_fmt(c.get('chance'), 3)}) after {classifier_epochs(c)}; its hidden layer "
-            f"(size {c.get('latent_dim')}) is scored as a latent in the property section.",
+            f"{_fmt(c.get('chance'), 3)}) after {classifier_epochs(c)}; "
+            f"{classifier_pairs_text(c)}.",
             "",
         ]
     lines += sweep_section(metrics, paper)

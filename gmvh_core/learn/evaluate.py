@@ -103,6 +103,28 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
     }
 
 
+def classifier_pairs(run: TrainedRun) -> dict[str, Any]:
+    """The paper's check of the classifier baseline: does its hidden layer order the seen
+    materials by size and density? Its latent pairs ranked as `gmvh embed` ranks the main
+    run's (analysis/pairs.py), on latents standardized over the seen-train clips. Returns the
+    best pair and the whole ranking, or the reason there is none (fewer than 3 seen materials
+    with known classes)."""
+    from gmvh_core.analysis.embed import embed_run, load_known, seen_pairs
+
+    emb = embed_run(run)
+    train = np.asarray(emb.splits) == "train"
+    raw = emb.raw.astype(float)
+    z = (raw - raw[train].mean(axis=0)) / np.maximum(raw[train].std(axis=0), 1e-9)
+    try:
+        ranking = seen_pairs(emb, z, load_known(run.cfg.data, None))
+    except GmvhError as exc:
+        return {"best": None, "ranking": [], "why_none": exc.problem}
+    if not np.isfinite(ranking[0].score):
+        why = "no size or density classes are known for the seen materials"
+        return {"best": None, "ranking": [], "why_none": why}
+    return {"best": ranking[0].to_json(), "ranking": [p.to_json() for p in ranking]}
+
+
 def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`.
 
@@ -243,7 +265,8 @@ def evaluate_run(
                                "main": score_force_run(main)}  # fmt: skip
     if baselines:
         metrics["comparison"] = comparison(main, both_norms)
-        metrics["classifier"] = score_classifier(classifier_run(main))
+        cls = classifier_run(main)
+        metrics["classifier"] = {**score_classifier(cls), "pairs": classifier_pairs(cls)}
     if sweep:
         metrics["latent_sweep"] = latent_sweep(main, sweep)
     from gmvh_core.report import paper_reference

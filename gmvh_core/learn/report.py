@@ -10,7 +10,7 @@ import numpy as np
 
 from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
-from gmvh_core.report import classifier_epochs
+from gmvh_core.report import classifier_epochs, classifier_pairs_text
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -187,8 +187,7 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
             "## Classifier baseline (video + force -> material)",
             "",
             f"Test accuracy {c['test_accuracy']:.3f} (chance {c['chance']:.3f}) after "
-            f"{classifier_epochs(c)}; its hidden layer (size {c['latent_dim']}) is the latent "
-            "compared in the analysis.",
+            f"{classifier_epochs(c)}; {classifier_pairs_text(c)}.",
         ]
     if "latent_sweep" in metrics:
         lines += [

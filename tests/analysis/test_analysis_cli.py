@@ -330,3 +330,18 @@ def test_ood_sample_counts_settled_beds(tiny_run: TinyRun) -> None:
     )
     assert _sample({"heldout_clips": n, "heldout_beds": n}) == f"{n} held-out seen clips"
     assert _sample({}) == "held-out seen clips"  # an estimate written before the counts
+
+
+def test_classifier_hidden_layer_ranked_like_the_main_latent(tiny_run: TinyRun, tmp_path) -> None:
+    from gmvh_core.learn.evaluate import ablation, classifier_pairs
+    from gmvh_core.learn.run import load_run
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)  # the session's run stays as it is
+    cls = ablation(load_run(run_dir), "classifier", model="classifier", epochs=2)
+    pairs = classifier_pairs(cls)
+    ranking = pairs["ranking"]
+    assert len(ranking) == 6 and pairs["best"] == ranking[0]  # 4 dims: 6 pairs, best first
+    assert all(-1 <= p["size_rho"] <= 1 and -1 <= p["density_rho"] <= 1 for p in ranking)
+    scores = [p["score"] for p in ranking]
+    assert scores == sorted(scores, reverse=True)

@@ -78,6 +78,24 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     cls = m["classifier"]
     assert cls["max_epochs"] == 2 * CLASSIFIER_EPOCHS and 1 <= cls["epochs"] <= cls["max_epochs"]
     assert f"after {cls['epochs']} epochs (" in report
+    # these clips' catalog gives no size or density classes: the hidden layer is not ranked
+    assert cls["pairs"] == {
+        "best": None, "ranking": [],
+        "why_none": "no size or density classes are known for the seen materials",
+    }  # fmt: skip
+    assert "could not be ranked: no size or density classes" in report
+
+
+def test_classifier_pairs_text_for_old_and_unrankable_metrics() -> None:
+    from gmvh_core.report import classifier_pairs_text
+
+    assert "was not ranked" in classifier_pairs_text({"latent_dim": 4})
+    why = {"latent_dim": 4, "pairs": {"best": None, "ranking": [], "why_none": "2 materials"}}
+    assert classifier_pairs_text(why).endswith("could not be ranked: 2 materials")
+    best = {"i": 0, "j": 2, "size_rho": 0.5, "size_loo": -0.25, "density_loo": 0.1}
+    text = classifier_pairs_text({"latent_dim": 4, "pairs": {"best": best, "ranking": [best]}})
+    assert "z0,z2" in text and "Spearman 0.50 (leave one material out -0.25)" in text
+    assert "by density n/a (0.10)" in text  # an undefined rho is left out of the JSON
 
 
 def test_classifier_resumes_a_run_stopped_by_a_smaller_cap(tiny: Tiny, tmp_path: Path) -> None:
