@@ -28,7 +28,8 @@ METRICS_NAME = "metrics.json"
 # The classifier's cross-entropy falls far more slowly than the force models' MSE: capped at the
 # main run's epochs it was still falling steadily when stopped (0.50 test accuracy on the
 # 100-clip study). So it gets this many times the main run's epochs, and a patience of at least
-# CLASSIFIER_PATIENCE, and its early stopping on validation ends it.
+# CLASSIFIER_PATIENCE, and its early stopping on validation ends it. That is a fairer baseline,
+# though it barely raised the accuracy (README: the held-out beds, not the epochs, limit it).
 CLASSIFIER_EPOCHS = 10
 CLASSIFIER_PATIENCE = 20
 # Paper (Zhang et al.), average normalized MSE: (test, unseen)
