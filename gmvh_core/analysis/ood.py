@@ -274,7 +274,7 @@ def scaled_scores(
     score, thr, bound = np.empty(len(p)), np.empty(len(p)), math.nan
     scales = np.full(parts.shape, np.nan)
     for i, row in enumerate(p):
-        scale = np.maximum(np.nanquantile(np.vstack([h, row[None]]), q, axis=0), 1e-9)
+        scale = _scale(np.vstack([h, row[None]]), q)
         score[i] = np.nanmax(row / scale)
         thr[i], bound = conformal_threshold(np.nanmax(h / scale, axis=1), alpha)
         scales[i, use] = scale
@@ -285,8 +285,13 @@ def _heldout_threshold(held: np.ndarray, q: float, alpha: float) -> tuple[float,
     """The conformal threshold with scales from the held-out clips alone (for reports)."""
     use = np.isfinite(held).any(axis=0)
     h = held[:, use]
-    scale = np.maximum(np.nanquantile(h, scale_quantile(len(held), q), axis=0), 1e-9)
+    scale = _scale(h, scale_quantile(len(held), q))
     return conformal_threshold(np.nanmax(h / scale, axis=1), alpha)
+
+
+def _scale(sample: np.ndarray, q: float) -> np.ndarray:
+    """Each part's (column's) quantile q over `sample`, NaN left out, at least 1e-9."""
+    return np.maximum(np.nanquantile(sample, q, axis=0), 1e-9)
 
 
 def fit_ood_score(
