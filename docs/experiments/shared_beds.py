@@ -3,8 +3,8 @@
 Usage: python docs/experiments/shared_beds.py RUN
 
 `gmvh simulate` settles a few beds per material (`--beds`; the gm15 and demo presets: 4) and
-drags the probe through each several times; each clip's bed is learn/data.beds_of. Split by
-clip, a run's held-out clips share beds with its training clips. Real recordings usually
+drags the probe through each several times; each clip's bed is learn/data.dataset_beds. Split
+by clip, a run's held-out clips share beds with its training clips. Real recordings usually
 re-make the bed for each drag. For each held-out seen clip of RUN (val/test), it predicts the
 force scaled per clip (the model's target) by the mean of its material's training clips on the
 same bed, and by the mean of as many training clips of that material on other beds (50 random
@@ -20,16 +20,14 @@ import sys
 import numpy as np
 from force_residual import split_targets
 
-from gmvh_core.learn.data import beds_of
+from gmvh_core.learn.data import dataset_beds
 from gmvh_core.recording import load_dataset
 
 
 def main(run_dir: str) -> None:
     run, ex, y, split, mats = split_targets(run_dir)
     ds = load_dataset(run.cfg.data)
-    named: dict[str, str | None] = {}
-    for m in sorted(set(mats.tolist())):
-        named |= beds_of([c for c in ds.clips if c.material == m])
+    named = dataset_beds(ds.clips)
     bed = np.array([named.get(k) or k for k in ex.keys])  # unknown: its own bed
     train, rng = split == "train", np.random.default_rng(0)
     same_mse, other_mse = [], []

@@ -30,7 +30,7 @@ from gmvh_core.analysis.pairs import PairScore, check_pair, choose_pair, rank_ax
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text, check_out_file, read_json
-from gmvh_core.learn.data import beds_of
+from gmvh_core.learn.data import dataset_beds
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -104,9 +104,7 @@ def embed_keys(
             own = data is None and train.sum() >= 2
             basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
         pcs = basis.project(ex.x, data or run.path)
-    named: dict[str, str | None] = {}
-    for m in sorted({c.material for c in clips}):
-        named |= beds_of([c for c in dataset.clips if c.material == m])
+    named = dataset_beds(dataset.clips)
     return Embedding(
         list(keys),
         list(ex.materials),

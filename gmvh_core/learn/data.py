@@ -100,6 +100,18 @@ def beds_of(clips: list[Clip]) -> dict[str, str | None]:
     return {c.key: bed_of(c) for c in clips}
 
 
+def dataset_beds(clips: list[Clip]) -> dict[str, str | None]:
+    """beds_of over each material's clips, by key (pass a whole data set's clips, so that each
+    material's names agree with its split's)."""
+    by_mat: dict[str, list[Clip]] = {}
+    for c in clips:
+        by_mat.setdefault(c.material, []).append(c)
+    out: dict[str, str | None] = {}
+    for group in by_mat.values():
+        out |= beds_of(group)
+    return out
+
+
 def _held_out_beds(
     keys: list[str], beds: dict[str, str], n_held: int, rng: np.random.Generator
 ) -> list[str] | None:
