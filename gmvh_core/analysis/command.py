@@ -90,6 +90,10 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
     if o is not None:
         beds = "" if o.n_heldout_beds is None else f" on {o.n_heldout_beds} settled beds"
         print(f"OOD threshold (video alone): {o.n_heldout_video} held-out seen clips{beds}")
+        if o.n_heldout_force:
+            nb = o.n_heldout_beds_force
+            beds = "" if nb is None else f" on {nb} settled beds"
+            print(f"OOD threshold (video + force): {o.n_heldout_force} held-out seen clips{beds}")
     if law is not None:
         print(f"density from force: {force_law_line(law)}")
     return 0

@@ -227,10 +227,20 @@ def calibrate(emb: Embedding, known: Known, cfg: CalibrationConfig) -> Calibrati
         emb.track_pcs,
         emb.appearance_feats,
     )
-    if cal.ood_score is not None and emb.beds is not None:
+    o = cal.ood_score
+    if o is not None and emb.beds is not None:
         held = [i for i, s in enumerate(emb.splits) if s in ("val", "test")]
-        cal.ood_score.n_heldout_beds = len({(emb.materials[i], emb.beds[i]) for i in held})
+        o.n_heldout_beds = _bed_count(emb, held)
+        if o.n_heldout_force and emb.force_feats is not None:
+            with_force = [i for i in held if np.isfinite(emb.force_feats[i]).all()]
+            o.n_heldout_beds_force = _bed_count(emb, with_force)
     return cal
+
+
+def _bed_count(emb: Embedding, rows: list[int]) -> int:
+    """How many settled beds the clips `rows` of an embedding lie on."""
+    assert emb.beds is not None
+    return len({(emb.materials[i], emb.beds[i]) for i in rows})
 
 
 def latents_csv(emb: Embedding, z: np.ndarray) -> str:

@@ -29,7 +29,7 @@ import numpy as np
 from gmvh_core.analysis.appearance import track_appearance
 from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
-from gmvh_core.analysis.ood import OOD_SCORE_VERSION
+from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import META_NAME, Clip, load_clip, parse_force_csv
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -225,6 +225,17 @@ def _sample(sc: dict[str, Any]) -> str:
     return f"{n} held-out seen clips on {beds} settled beds (a new bed may be flagged more often)"
 
 
+def _heldout_beds(o: OodScore, force: bool) -> int | None:
+    """The settled beds of the held-out sample that calibrated the score used (None: not
+    counted). A calibration older than the count for the force sample has it only where every
+    held-out clip has force."""
+    if not force:
+        return o.n_heldout_beds
+    if o.n_heldout_beds_force is not None or o.n_heldout_force != o.n_heldout_video:
+        return o.n_heldout_beds_force
+    return o.n_heldout_beds
+
+
 def ood_report(
     run: Any, cal: Calibration, x: np.ndarray, z: np.ndarray, curve: np.ndarray | None,
     source: str | None, appear: np.ndarray | None = None,
@@ -252,7 +263,7 @@ def ood_report(
         "threshold": float(res.threshold[0]),
         "false_alarm_bound": float(res.bound[0]),
         "heldout_clips": o.n_heldout_force if has_force else o.n_heldout_video,
-        "heldout_beds": o.n_heldout_beds,
+        "heldout_beds": _heldout_beds(o, has_force),
         "latent_part": float(res.latent[0]),
         "motion_part": float(res.motion[0]) if has_motion else None,
         "appearance_part": float(res.appearance[0]) if has_appear else None,

@@ -162,6 +162,8 @@ class OodScore:
     n_heldout_beds: int | None = None  # settled beds the held-out seen clips lie on (None:
     # not counted). The bound is per clip of these beds; clips of a new bed can be flagged more
     # often where beds differ more than the clips of one bed do.
+    n_heldout_beds_force: int | None = None  # the settled beds of the held-out clips with
+    # force (the video + force sample; None: not counted)
     version: int = 1  # OOD_SCORE_VERSION of the code that fit it (1: files without the field)
 
     def to_json(self) -> dict[str, Any]:

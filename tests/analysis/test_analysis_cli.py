@@ -158,7 +158,7 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     o = cal["ood_score"]
     assert sc["heldout_clips"] == o["n_heldout_force"] > 0  # the video + force sample
     # no clip here records a settled bed: each held-out clip counts as its own
-    assert sc["heldout_beds"] == o["n_heldout_beds"] == o["n_heldout_video"]
+    assert sc["heldout_beds"] == o["n_heldout_beds_force"] == o["n_heldout_video"]
     seen = {"fine", "bean", "pebble"}
     assert [n[2] for n in rep["nearest"]] == ["seen"] * 3 and {n[0] for n in rep["nearest"]} == seen
     assert {n[0] for n in rep["nearest_heldout"]} == set(UNSEEN)
@@ -330,6 +330,38 @@ def test_ood_sample_counts_settled_beds(tiny_run: TinyRun) -> None:
     )
     assert _sample({"heldout_clips": n, "heldout_beds": n}) == f"{n} held-out seen clips"
     assert _sample({}) == "held-out seen clips"  # an estimate written before the counts
+
+
+def test_ood_force_sample_counts_its_own_beds(tiny_run: TinyRun) -> None:
+    from gmvh_core.analysis.calibrate import CalibrationConfig
+    from gmvh_core.analysis.embed import calibrate, embed_run
+    from gmvh_core.analysis.estimate import _heldout_beds
+    from gmvh_core.analysis.known import from_dataset
+    from gmvh_core.learn.run import load_run
+    from gmvh_core.recording import load_dataset
+
+    emb = embed_run(load_run(tiny_run.run))
+    known = from_dataset(load_dataset(tiny_run.data))
+    held = [i for i, s in enumerate(emb.splits) if s in ("val", "test")]
+    assert emb.force_feats is not None
+    # one bed per clip, and the force of every held-out clip of the first seen material lost
+    lost = [i for i in held if emb.materials[i] == emb.materials[held[0]]]
+    feats = emb.force_feats.copy()
+    feats[lost] = np.nan
+    part = replace(emb, beds=[f"bed{i}" for i in range(len(emb.keys))], force_feats=feats)
+    o = calibrate(part, known, CalibrationConfig()).ood_score
+    assert o is not None and o.n_heldout_beds == o.n_heldout_video == len(held)
+    assert o.n_heldout_force == o.n_heldout_beds_force == len(held) - len(lost) > 0
+    assert _heldout_beds(o, force=False) == len(held)
+    assert _heldout_beds(o, force=True) == len(held) - len(lost)
+    # a calibration written before the force sample's count: known only if all clips had force
+    old = replace(o, n_heldout_beds_force=None)
+    assert _heldout_beds(old, force=True) is None
+    full = calibrate(replace(part, force_feats=emb.force_feats), known, CalibrationConfig())
+    assert full.ood_score is not None
+    assert _heldout_beds(replace(full.ood_score, n_heldout_beds_force=None), force=True) == len(
+        held
+    )
 
 
 def test_classifier_hidden_layer_ranked_like_the_main_latent(tiny_run: TinyRun, tmp_path) -> None:
