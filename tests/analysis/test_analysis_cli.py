@@ -49,6 +49,11 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
     assert set(law["cv_rmse"]) == {"size", "latent", "tracks"}
     assert law["form"] == min(law["cv_rmse"], key=law["cv_rmse"].get)
     assert f"density from force: {law['form']} form" in out
+    o = cal["ood_score"]  # both samples of the threshold, and the beds they lie on
+    video = f"OOD threshold (video alone): {o['n_heldout_video']} held-out seen clips on "
+    assert video + f"{o['n_heldout_beds']} settled beds" in out
+    force = f"OOD threshold (video + force): {o['n_heldout_force']} held-out seen clips on "
+    assert force + f"{o['n_heldout_beds_force']} settled beds" in out
     basis = TrackBasis.load(tiny_run.run / "track_basis.npz")
     assert len(cal["ref_track_pcs"]) == len(split["train"]) == len(train)
     assert len(cal["ref_track_pcs"][0]) == basis.dim
