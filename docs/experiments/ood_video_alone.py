@@ -9,8 +9,11 @@ held-out seen clips (val/test, the threshold's calibration sample) and every cli
 further DATA/TRACKS pair, it prints per material: the share of clips flagged from video alone
 (no force part), the same without the appearance part, the same with every part in its
 seen-train unit and one conformal threshold over the held-out clips' largest part (`one
-scale`), the median latent, motion and appearance parts, the largest appearance part, and the
-median hole growth (appearance.py). Tracking failures are not counted as flags here.
+scale`), the median latent, motion and appearance parts, the largest appearance part, the
+median hole growth (appearance.py), and the median score and scaled appearance part. The parts
+are in seen-train units; the score and the scaled part are in the terms that decide a flag
+(each part over its 75th percentile on the held-out clips and the clip: compare them with the
+threshold). Tracking failures are not counted as flags here.
 """
 
 from __future__ import annotations
@@ -50,11 +53,14 @@ def rows(emb: Embedding, cal: Calibration, label: str) -> None:
             continue
         lat, mot = np.median(full.latent[s]), np.nanmedian(full.motion[s])
         app, top = np.nanmedian(full.appearance[s]), np.nanmax(full.appearance[s])
+        scaled_app = full.scaled[s, 2]
+        scaled = np.nanmedian(scaled_app) if np.isfinite(scaled_app).any() else np.nan
         print(
             f"{label:9s} {m:16s} clips {int(s.sum()):2d}  flagged {full.flag[s].mean():.2f} "
             f"(without appearance {base.flag[s].mean():.2f}, one scale {one[s].mean():.2f})  "
             f"latent {lat:.2f}  motion {mot:.2f}  appearance {app:.2f} (max {top:.2f})  "
-            f"hole growth {np.nanmedian(growth[s]):.2f}"
+            f"hole growth {np.nanmedian(growth[s]):.2f}  "
+            f"score {np.median(full.score[s]):.2f} (scaled appearance {scaled:.2f})"
         )
 
 
