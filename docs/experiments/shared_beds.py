@@ -27,7 +27,7 @@ from gmvh_core.recording import load_dataset
 def main(run_dir: str) -> None:
     run, ex, y, split, mats = split_targets(run_dir)
     ds = load_dataset(run.cfg.data)
-    named = dataset_beds(ds.clips)
+    named = dataset_beds(ds)
     bed = np.array([named.get(k) or k for k in ex.keys])  # unknown: its own bed
     train, rng = split == "train", np.random.default_rng(0)
     same_mse, other_mse = [], []

@@ -88,12 +88,12 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
     cal = Calibration.load(res.calibration)
     o, law = cal.ood_score, cal.force_law
     if o is not None:
-        beds = "" if o.n_heldout_beds is None else f" on {o.n_heldout_beds} settled beds"
-        print(f"OOD threshold (video alone): {o.n_heldout_video} held-out seen clips{beds}")
+        samples = [("video alone", o.n_heldout_video, o.n_heldout_beds)]
         if o.n_heldout_force:
-            nb = o.n_heldout_beds_force
-            beds = "" if nb is None else f" on {nb} settled beds"
-            print(f"OOD threshold (video + force): {o.n_heldout_force} held-out seen clips{beds}")
+            samples.append(("video + force", o.n_heldout_force, o.n_heldout_beds_force))
+        for inputs, n, beds in samples:
+            on = "" if beds is None else f" on {beds} settled beds"
+            print(f"OOD threshold ({inputs}): {n} held-out seen clips{on}")
     if law is not None:
         print(f"density from force: {force_law_line(law)}")
     return 0

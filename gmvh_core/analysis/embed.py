@@ -104,7 +104,7 @@ def embed_keys(
             own = data is None and train.sum() >= 2
             basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
         pcs = basis.project(ex.x, data or run.path)
-    named = dataset_beds(dataset.clips)
+    named = dataset_beds(dataset)
     return Embedding(
         list(keys),
         list(ex.materials),

@@ -100,14 +100,11 @@ def beds_of(clips: list[Clip]) -> dict[str, str | None]:
     return {c.key: bed_of(c) for c in clips}
 
 
-def dataset_beds(clips: list[Clip]) -> dict[str, str | None]:
-    """beds_of over each material's clips, by key (pass a whole data set's clips, so that each
-    material's names agree with its split's)."""
-    by_mat: dict[str, list[Clip]] = {}
-    for c in clips:
-        by_mat.setdefault(c.material, []).append(c)
+def dataset_beds(dataset: Dataset) -> dict[str, str | None]:
+    """beds_of over each material's clips of a whole data set, by key (so that each material's
+    names agree with its split's)."""
     out: dict[str, str | None] = {}
-    for group in by_mat.values():
+    for group in dataset.by_material().values():
         out |= beds_of(group)
     return out
 

@@ -107,15 +107,16 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
 def classifier_pairs(run: TrainedRun) -> dict[str, Any]:
     """The paper's check of the classifier baseline: does its hidden layer order the seen
     materials by size and density? Its latent pairs ranked as `gmvh embed` ranks the main
-    run's (analysis/pairs.py), on latents standardized over the seen-train clips. Returns the
-    best pair and the whole ranking, or the reason there is none (fewer than 3 seen materials
-    with known classes)."""
+    run's (analysis/pairs.py), on latents normalized over the seen-train clips as the main
+    run's are (calibrate.latent_norm). Returns the best pair and the whole ranking, or the
+    reason there is none (fewer than 3 seen materials with known classes)."""
+    from gmvh_core.analysis.calibrate import latent_norm
     from gmvh_core.analysis.embed import embed_run, load_known, seen_pairs
 
     emb = embed_run(run)
-    train = np.asarray(emb.splits) == "train"
     raw = emb.raw.astype(float)
-    z = (raw - raw[train].mean(axis=0)) / np.maximum(raw[train].std(axis=0), 1e-9)
+    mean, std = latent_norm(raw[np.asarray(emb.splits) == "train"])
+    z = (raw - mean) / std
     try:
         ranking = seen_pairs(emb, z, load_known(run.cfg.data, None))
     except GmvhError as exc:

@@ -94,7 +94,7 @@ def test_a_grown_data_set_names_each_bed_once(tiny: Tiny, tmp_path: Path) -> Non
     }  # clip by clip: each bed under two names
     beds = beds_of(sand)
     assert beds["sand/c04"] == beds["sand/c01"] == "index-1" and len(set(beds.values())) == 3
-    whole = dataset_beds(ds.clips)  # every material at once, each named as beds_of names it
+    whole = dataset_beds(ds)  # every material at once, each named as beds_of names it
     assert set(whole) == {c.key for c in ds.clips} and {k: whole[k] for k in beds} == beds
     for seed in range(6):
         a = make_split(ds, ["litter"], seed=seed, split_by="bed")
