@@ -241,9 +241,10 @@ def estimate_latent(
         else:
             known = {m: v for m, v in cal.density_known.items()}
             in_log_density = cal.density_kind == "log_kg_m3"
-            if not in_log_density and cal.ref_forces is not None:
-                known = dict(zip(cal.ref_materials, np.log(cal.ref_forces["density"]), strict=True))
-                in_log_density = True
+            rho = zip(cal.ref_materials, (cal.ref_forces or {}).get("density", []), strict=False)
+            true_log = {m: math.log(v) for m, v in rho if v > 0}  # NaN: not known
+            if not in_log_density and true_log:  # class marks: the seen clips' true densities
+                known, in_log_density = true_log, True
             dforce = _interval(df, draws[:, 2], known, "log_kg_m3")
             if in_log_density:
                 note = force_level_check(cal.force_law, form, df, known)

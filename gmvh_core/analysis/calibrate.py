@@ -324,17 +324,12 @@ def build_calibration(
     pcs = None if track_pcs is None else np.asarray(track_pcs, dtype=float)[train]
     law, ref_forces = None, None
     if forces is not None:
-        ref_forces = {k: np.asarray(getattr(forces, k))[train].tolist() for k in FORCE_KEYS}
-        arrs = [np.asarray(ref_forces[k]) for k in FORCE_KEYS]
-        law = fit_force_law(arrs[0], arrs[1], arrs[2], arrs[3], z[train], cfg.ridge, pcs)
-        if law is not None:
-            log_size = None
-            if size_w is not None and size[1] == "log_mm":
-                log_size = ridge_predict(size_w, z[train])
-            train_forces = ClipForces(*arrs)
-            law.cv_rmse = cross_validate_law(train_forces, mats_train, cfg.ridge, log_size,
-                                             z[train], pcs)  # fmt: skip
-            law.form = choose_form(law, cfg.force_form)
+        train_forces = ClipForces(*(np.asarray(getattr(forces, k))[train] for k in FORCE_KEYS))
+        ref_forces = {k: getattr(train_forces, k).tolist() for k in FORCE_KEYS}
+        log_size = None
+        if size_w is not None and size[1] == "log_mm":
+            log_size = ridge_predict(size_w, z[train])
+        law = _fit_law(train_forces, z[train], mats_train, log_size, pcs, cfg)
     return Calibration(
         latent_mean=mean.tolist(),
         latent_std=std.tolist(),
@@ -352,10 +347,26 @@ def build_calibration(
         material_means={n: m.tolist() for n, m in zip(names, means, strict=True)},
         material_split=split_of,
         force_law=law,
+        ref_forces=ref_forces,
         config=asdict(cfg),
         ood_score=score,
         ref_track_pcs=None if pcs is None else pcs.tolist(),
     )
+
+
+def _fit_law(
+    train: ClipForces, z: np.ndarray, mats: list[str], log_size: np.ndarray | None,
+    pcs: np.ndarray | None, cfg: CalibrationConfig,
+) -> ForceLaw | None:  # fmt: skip
+    """The force law on the seen-train clips' forces (latents z [n, l], their size estimates
+    log_size [n] or None, track PCs [n, P] or None), its leave-one-material-out errors and
+    the form chosen by them; None where too few clips have a force."""
+    law = fit_force_law(train.force_n, train.depth_m, train.size_mm, train.density, z,
+                        cfg.ridge, pcs)  # fmt: skip
+    if law is not None:
+        law.cv_rmse = cross_validate_law(train, mats, cfg.ridge, log_size, z, pcs)
+        law.form = choose_form(law, cfg.force_form)
+    return law
 
 
 def _fit_score(

@@ -332,3 +332,27 @@ def test_force_law_form_can_be_forced_and_unknown_forms_fail() -> None:
     assert "tracks" not in no_pcs.force_law.cv_rmse and no_pcs.force_law.form != "tracks"
     with pytest.raises(GmvhError, match="unknown force form 'pressure'"):
         _cal_pcs(raw, mats, splits, forces, pcs, form="pressure")
+
+
+def test_force_bootstrap_refits_the_law_on_the_kept_reference_forces() -> None:
+    """The calibration keeps the seen-train clips' forces, so each bootstrap draw refits the
+    force law on its resampled materials: the density-from-force interval then carries the
+    law's own uncertainty and is wider than with the law held fixed (as it was while the
+    calibration did not keep them)."""
+    raw, mats, splits, forces, pcs, force, dens_all = _friction_forces()
+    cal = _cal_pcs(raw, mats, splits, forces, pcs)
+    assert cal.ref_forces is not None
+    assert {k: len(v) for k, v in cal.ref_forces.items()} == dict.fromkeys(
+        ("force_n", "depth_m", "size_mm", "density"), splits.count("train")
+    )
+    fixed = Calibration(**{**cal.__dict__, "ref_forces": None})
+    for name in UNSEEN:
+        i = int(np.flatnonzero(np.asarray(mats) == name)[0])
+        args = (50, 0, (float(force[i]), 0.06), pcs[i])
+        e = estimate_latent(cal, cal.normalize(raw[i]), *args).density_force
+        e0 = estimate_latent(fixed, fixed.normalize(raw[i]), *args).density_force
+        assert e is not None and e0 is not None and e.value == e0.value
+        assert e.hi - e.lo > 1.1 * (e0.hi - e0.lo)
+        assert e.lo <= math.log(dens_all[name]) <= e.hi
+    with tempfile.TemporaryDirectory() as tmp:
+        assert Calibration.load(cal.save(Path(tmp) / "c.json")).ref_forces == cal.ref_forces
