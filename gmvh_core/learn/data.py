@@ -147,22 +147,7 @@ def make_split(
     if split_by not in SPLIT_BY:
         raise GmvhError(None, f"unknown split_by {split_by!r} (choose from {SPLIT_BY})")
     by_mat = dataset.by_material()
-    if not by_mat:
-        raise GmvhError(dataset.root, "data set holds no clips")
-    if len(by_mat) < 2:
-        raise GmvhError(
-            dataset.root, f"data set holds a single material ({next(iter(by_mat))}); need >= 2"
-        )
-    unknown = sorted(set(unseen) - by_mat.keys())
-    if unknown:
-        raise GmvhError(
-            dataset.root,
-            f"unseen material(s) {', '.join(unknown)} not in the data set "
-            f"(it holds {', '.join(sorted(by_mat))})",
-        )
-    seen = sorted(set(by_mat) - set(unseen))
-    if not seen:
-        raise GmvhError(dataset.root, "every material is held out as unseen: nothing to train on")
+    _check_materials(dataset.root, sorted(by_mat), unseen)
     split = Split(seed=seed, unseen_materials=sorted(unseen))
     how: set[str] = set()  # how each seen material was split
     for i, mat in enumerate(sorted(by_mat)):
@@ -188,20 +173,39 @@ def make_split(
             held = _held_out_beds(keys, beds, n_val + n_test, rng)
             if held is not None and len(held) >= 2:
                 share = val_frac / (val_frac + test_frac) if val_frac + test_frac > 0 else 0.5
-                n_val = max(1, round(len(held) * share))
-                n_val = min(n_val, len(held) - 1)
-                split.val.extend(sorted(held[:n_val]))
-                split.test.extend(sorted(held[n_val:]))
-                split.train.extend(sorted(set(keys) - set(held)))
+                n_held_val = min(max(1, round(len(held) * share)), len(held) - 1)
+                _extend(split, held[:n_held_val], held[n_held_val:], sorted(set(keys) - set(held)))
                 how.add("bed")
                 continue
             log.info("%s: beds not known or too few to split by bed; split by clip", mat)
         how.add("clip")
-        split.val.extend(sorted(keys[:n_val]))
-        split.test.extend(sorted(keys[n_val : n_val + n_test]))
-        split.train.extend(sorted(keys[n_val + n_test :]))
+        _extend(split, keys[:n_val], keys[n_val : n_val + n_test], keys[n_val + n_test :])
     split.split_by = "mixed" if len(how) > 1 else (how.pop() if how else split_by)
     return split
+
+
+def _check_materials(root: Path, materials: list[str], unseen: list[str]) -> None:
+    """A split needs two or more materials, unseen ones among them, and a seen one."""
+    if not materials:
+        raise GmvhError(root, "data set holds no clips")
+    if len(materials) < 2:
+        raise GmvhError(root, f"data set holds a single material ({materials[0]}); need >= 2")
+    unknown = sorted(set(unseen) - set(materials))
+    if unknown:
+        raise GmvhError(
+            root,
+            f"unseen material(s) {', '.join(unknown)} not in the data set "
+            f"(it holds {', '.join(materials)})",
+        )
+    if not set(materials) - set(unseen):
+        raise GmvhError(root, "every material is held out as unseen: nothing to train on")
+
+
+def _extend(split: Split, val: list[str], test: list[str], train: list[str]) -> None:
+    """Add one material's val, test and train clips to the split, each sorted."""
+    split.val.extend(sorted(val))
+    split.test.extend(sorted(test))
+    split.train.extend(sorted(train))
 
 
 FEATURES = ("pos", "pos_disp")
