@@ -78,93 +78,62 @@ def run_publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(cfg: PipelineConfig, clips: int, out: Path, materials: tuple[str, ...],
+              common: list[str], catalog: str | None = None) -> list[str]:  # fmt: skip
+    """The `gmvh simulate` command of one data set of the demo."""
+    cmd = ["simulate", "--preset", cfg.sim_preset, "--clips", str(clips), "--out", str(out)]
+    if catalog is not None:
+        cmd += ["--catalog", str(shipped_catalog_path(catalog))]
+    return cmd + [a for m in materials for a in ("--material", m)] + common
+
+
+def _analyze(cfg: PipelineConfig, run: Path, externals: list[tuple[Path, Path]]) -> list[str]:
+    """The `gmvh analyze` command: the run beside its controls, with the external sets."""
+    cmd = ["analyze", str(run), "--seeds", str(cfg.analyze_seeds)]
+    for data, tracks in externals:
+        cmd += ["--external", str(data), str(tracks)]
+    if cfg.lomo:
+        cmd += ["--lomo", "--lomo-clips", str(cfg.lomo_clips)]
+        cmd += ["--lomo-epochs", str(cfg.lomo_epochs)]
+    return cmd
+
+
 def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """The commands of each stage, in order."""
-    data, extra, tracks, run = out / "data", out / "extra_data", out / "tracks", out / "run"
-    extra_tracks = out / "extra_tracks"
-    ctrl, ctrl_tracks = out / "controlled_data", out / "controlled_tracks"
+    data, tracks, run = out / "data", out / "tracks", out / "run"
     parallel = ["--workers", str(cfg.workers), "--executor", cfg.executor]
     common = ["--seed", str(cfg.seed), *parallel]
     if cfg.sim_frames:
         common += ["--frames", str(cfg.sim_frames)]
-    sim = ["simulate", "--preset", cfg.sim_preset, "--clips", str(cfg.clips), "--out", str(data)]
-    sim += [a for m in cfg.materials for a in ("--material", m)] + common
-    sim_extra = [
-        "simulate",
-        "--preset",
-        cfg.sim_preset,
-        "--clips",
-        str(cfg.extra_clips),
-        "--out",
-        str(extra),
-        *[a for m in cfg.extra for a in ("--material", m)],
-        *common,
-    ]
-    sim_ctrl = [
-        "simulate",
-        "--preset",
-        cfg.sim_preset,
-        "--clips",
-        str(cfg.controlled_clips),
-        "--out",
-        str(ctrl),
-        "--catalog",
-        str(shipped_catalog_path("controlled")),
-        *[a for m in cfg.controlled for a in ("--material", m)],
-        *common,
-    ]
+    sims = [_simulate(cfg, cfg.clips, data, cfg.materials, common)]
+    externals: list[tuple[Path, Path]] = []  # (data, tracks) of the extra and controlled sets
+    if cfg.extra:
+        sims.append(_simulate(cfg, cfg.extra_clips, out / "extra_data", cfg.extra, common))
+        externals.append((out / "extra_data", out / "extra_tracks"))
+    if cfg.controlled:
+        ctrl = out / "controlled_data"
+        sims.append(_simulate(cfg, cfg.controlled_clips, ctrl, cfg.controlled, common,
+                              "controlled"))  # fmt: skip
+        externals.append((ctrl, out / "controlled_tracks"))
     track_opts = ["--preset", cfg.track_preset, *parallel]
-    track = ["track", str(data), "--out", str(tracks), *track_opts]
-    track_extra = ["track", str(extra), "--out", str(extra_tracks), *track_opts]
-    track_ctrl = ["track", str(ctrl), "--out", str(ctrl_tracks), *track_opts]
-    train = [
-        "train",
-        "--data",
-        str(data),
-        "--tracks",
-        str(tracks),
-        "--out",
-        str(run),
-        "--preset",
-        cfg.train_preset,
-        "--seed",
-        str(cfg.seed),
-        *[a for m in cfg.unseen for a in ("--unseen", m)],
-    ]
+    tracks_cmds = [["track", str(d), "--out", str(t), *track_opts]
+                   for d, t in [(data, tracks), *externals]]  # fmt: skip
+    train = ["train", "--data", str(data), "--tracks", str(tracks), "--out", str(run)]
+    train += ["--preset", cfg.train_preset, "--seed", str(cfg.seed)]
+    train += [a for m in cfg.unseen for a in ("--unseen", m)]
     if (run / "checkpoints" / "last.pt").is_file():
         train.append("--resume")
     evaluate = ["evaluate", str(run)]
     evaluate += ["--sweep", ",".join(map(str, cfg.sweep))] if cfg.sweep else ["--sweep", ""]
     if not cfg.baselines:
         evaluate.append("--skip-baselines")
-    analyze = ["analyze", str(run), "--seeds", str(cfg.analyze_seeds)]
-    if cfg.extra:
-        analyze += ["--external", str(extra), str(extra_tracks)]
-    if cfg.controlled:
-        analyze += ["--external", str(ctrl), str(ctrl_tracks)]
-    if cfg.lomo:
-        analyze += [
-            "--lomo",
-            "--lomo-clips",
-            str(cfg.lomo_clips),
-            "--lomo-epochs",
-            str(cfg.lomo_epochs),
-        ]
     return [
-        (
-            "simulate",
-            [sim] + ([sim_extra] if cfg.extra else []) + ([sim_ctrl] if cfg.controlled else []),
-        ),
-        (
-            "track",
-            [track]
-            + ([track_extra] if cfg.extra else [])
-            + ([track_ctrl] if cfg.controlled else []),
-        ),
+        ("simulate", sims),
+        ("track", tracks_cmds),
         ("train", [train]),
         ("evaluate", [evaluate]),
         ("embed", [["embed", str(run)]]),
-        ("analyze", [analyze]),
+        ("analyze", [_analyze(cfg, run, externals)]),
     ]
 
 
