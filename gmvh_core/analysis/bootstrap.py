@@ -19,7 +19,6 @@ from tqdm import tqdm
 from gmvh_core.analysis.calibrate import (
     FORCE_KEYS,
     Calibration,
-    CalibrationConfig,
     ForceLaw,
     fit_force_law,
     fit_property,
@@ -113,7 +112,7 @@ def _refit(cal: Calibration, rng: np.random.Generator) -> tuple[Calibration, np.
     idx = np.concatenate([np.flatnonzero(ref_m == m) for m in drawn])
     z = np.asarray(cal.ref_latents)[idx]
     mats = [str(m) for m in ref_m[idx]]
-    cfg = CalibrationConfig(**cal.config)
+    cfg = cal.settings()
     sw = fit_property(z, mats, cal.size_known, cfg)
     dw = fit_property(z, mats, cal.density_known, cfg)
     boot = Calibration(**{**cal.__dict__})

@@ -106,6 +106,12 @@ class Calibration:
     def save(self, path: str | Path) -> Path:
         return atomic_write_json(path, asdict(self))
 
+    def settings(self) -> CalibrationConfig:
+        """The CalibrationConfig it was made with (settings this gmvh no longer has are left
+        out; newer ones take their defaults)."""
+        names = {f.name for f in fields(CalibrationConfig)}
+        return CalibrationConfig(**{k: v for k, v in self.config.items() if k in names})
+
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         d = read_json(path)

@@ -56,23 +56,30 @@ class EstimateConfig:
 
 
 def load_calibration(run_dir: Path) -> Calibration:
-    """RUN/calibration.json, made (by embedding the run's own split) when missing."""
+    """RUN/calibration.json, made (by embedding the run's own split) when missing, and made
+    again with its own settings when an older gmvh wrote it. One calibrated on the user's
+    class marks is not remade (the marks file is not kept): the error says how."""
     path = run_dir / CALIBRATION_NAME
+    cfg = CalibrationConfig()
     if path.is_file():
         cal = Calibration.load(path)
         stale_law = cal.force_law is not None and cal.force_law.cv_rmse is None
         if cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION:
             if not stale_law:
                 return cal
-            log.info("%s predates the force law's tracks form: calibrating again", path)
+            why = "predates the force law's tracks form"
         else:
-            log.info("%s predates the OOD score's version %d: calibrating again", path,
-                     OOD_SCORE_VERSION)  # fmt: skip
+            why = f"predates the OOD score's version {OOD_SCORE_VERSION}"
+        if "class" in (cal.size_kind, cal.density_kind):
+            raise GmvhError(path, f"{why} and was calibrated on class marks: run `gmvh embed "
+                            f"{run_dir} --marks FILE` again with your marks")  # fmt: skip
+        cfg = cal.settings()
+        log.info("%s %s: calibrating again with its settings", path, why)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import own_embedding
 
-    *_, cal = own_embedding(run_dir, None, CalibrationConfig())
+    *_, cal = own_embedding(run_dir, None, cfg)
     cal.save(path)
     return cal
 

@@ -382,3 +382,39 @@ def test_classifier_hidden_layer_ranked_like_the_main_latent(tiny_run: TinyRun, 
     assert all(-1 <= p["size_rho"] <= 1 and -1 <= p["density_rho"] <= 1 for p in ranking)
     scores = [p["score"] for p in ranking]
     assert scores == sorted(scores, reverse=True)
+
+
+def test_stale_calibration_is_made_again_with_its_own_settings(
+    tiny_run: TinyRun, tmp_path: Path
+) -> None:
+    """A calibration.json of an older OOD score is remade when a run is estimated, with the
+    settings it was made with; one made on class marks is not remade without them."""
+    from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration
+    from gmvh_core.analysis.estimate import load_calibration
+    from gmvh_core.analysis.ood import OOD_SCORE_VERSION
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)  # the session's run stays as it is
+    path = run_dir / CALIBRATION_NAME
+
+    def make_stale() -> None:
+        d = json.loads(path.read_text())
+        d["ood_score"]["version"] = OOD_SCORE_VERSION - 1
+        d["config"]["an_old_setting"] = 1  # settings this gmvh no longer has are left out
+        path.write_text(json.dumps(d))
+
+    assert main(["embed", str(run_dir), "--force-form", "size"]) == 0
+    make_stale()
+    cal = load_calibration(run_dir)
+    assert cal.ood_score is not None and cal.ood_score.version == OOD_SCORE_VERSION
+    assert cal.config["force_form"] == "size" and "an_old_setting" not in cal.config
+    assert Calibration.load(path).config == cal.config  # written back
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"fine": {"size": "small"}, "bean": {"size": "medium"},
+                                 "pebble": {"size": "large"}}))  # fmt: skip
+    assert main(["embed", str(run_dir), "--marks", str(marks)]) == 0
+    make_stale()
+    before = path.read_text()
+    with pytest.raises(GmvhError, match=r"class marks: run `gmvh embed .* --marks FILE`"):
+        load_calibration(run_dir)
+    assert path.read_text() == before  # the user's calibration is left as it was
