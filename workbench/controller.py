@@ -47,7 +47,8 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
-        self.ranking: list[PairScore] = list(self.run.axis_pairs)
+        self.ranking: list[PairScore] = []
+        self.rank_for_session()
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
         self.lock = threading.RLock()  # held while logging (GUI, re-tracking, export threads)
@@ -56,6 +57,8 @@ class Workbench:
     # ---- listener ------------------------------------------------------------------------
     def on_change(self, what: str) -> None:
         with self.lock:
+            if what == S.LOADED:
+                self.rank_for_session()
             if what in (S.CLIP, S.LOADED) or self.rec is None:
                 self.show_clip()
             elif what == S.CLASSES:
@@ -128,6 +131,15 @@ class Workbench:
         )
         self.rec.flush()
         self.last_logged_s = time.perf_counter()
+
+    def rank_for_session(self) -> None:
+        """The run's own axis-pair ranking (`gmvh embed`), or one by the session's class marks
+        where it has any (a saved session opened or loaded)."""
+        s = self.state.session
+        if s.size_class or s.density_class:
+            self.rerank()
+        else:
+            self.ranking = list(self.run.axis_pairs)
 
     def rerank(self) -> None:
         """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""

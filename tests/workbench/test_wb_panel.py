@@ -167,3 +167,27 @@ def test_panel_without_latents(demo: DemoRun, tmp_path: Path) -> None:
         assert L.LATENT_CLIPS not in mems.read_last(tmp_path / "bare.rrd")
     finally:
         server.stop()
+
+
+def test_a_session_with_marks_ranks_by_them_when_loaded_or_opened(
+    panel: tuple[Panel, Any], demo: DemoRun, tmp_path: Path
+) -> None:
+    p, _ = panel
+    own = p.ranking.content  # the run's own ranking (`gmvh embed`): the session has no marks
+    p.state.save_as("plain")
+    p.state.save_as("marked")  # the marks below are saved to it
+    p.size["millet"].value = "large"
+    p.density["coffee_bean"].value = "heavy"
+    marked = [q.label() for q in p.bench.ranking]
+    p.state.load("plain")  # a session without marks: back to the run's ranking
+    assert p.ranking.content == own
+    p.state.load("marked")  # the panel shows the loaded session's ranking, not the last one
+    assert [q.label() for q in p.bench.ranking] == marked
+    assert p.ranking.content != own and "ranking by the marks" in p.ranking.content
+    # a workbench opened on the saved session ranks by its marks from the start
+    from workbench.controller import Workbench
+    from workbench.sources import load_run_data
+
+    session = S.load_session(tmp_path / "sessions", "marked")
+    state = S.WorkbenchState(session, "marked", tmp_path / "sessions", load_run_data(demo.run))
+    assert [q.label() for q in Workbench(state, lambda key: None).ranking] == marked
