@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from gmvh_core.errors import GmvhError
@@ -38,7 +38,6 @@ class PipelineConfig:
     seed: int = 0  # base seed of everything
     workers: int = 2  # local processes for simulate and track
     executor: str = "process"  # simulate and track: local processes or a Ray cluster ("ray")
-    overrides: dict[str, Any] = field(default_factory=dict)  # extra per-stage settings
 
     @property
     def materials(self) -> tuple[str, ...]:

@@ -63,6 +63,10 @@ def register(sub: Any) -> None:
             type=int_at_least(MIN_CLIPS),
             help=f"clips per material, at least {MIN_CLIPS} (default: the preset's)",
         )
+        p.add_argument("--frames", type=int_at_least(2),
+                       help="video frames per clip (default: the sim preset's)")  # fmt: skip
+        p.add_argument("--skip-baselines", action="store_true",
+                       help="evaluate without the IF, VF and classifier baselines")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"
@@ -159,7 +163,11 @@ def _first_clip(material_dir: Path) -> Path:
 def run_demo(args: argparse.Namespace) -> int:
     from workbench.cli import main as gmvh
 
-    changes = {"clips": args.clips} if args.clips else {}
+    changes: dict[str, Any] = {"clips": args.clips} if args.clips else {}
+    if args.frames:
+        changes["sim_frames"] = args.frames
+    if args.skip_baselines:
+        changes["baselines"] = False
     cfg = get_preset(
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )

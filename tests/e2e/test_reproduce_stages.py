@@ -53,3 +53,16 @@ def test_an_interrupted_stage_keeps_its_time(tmp_path: Path) -> None:
     assert saved["seconds_total"] >= 0.05 > saved["seconds_last"]
     table = "\n".join(timing_section({"stages": {"simulate": saved}}))
     assert "| simulate |" in table and "| 1 | 1 |" in table
+
+
+def test_frames_and_skip_baselines_reach_their_stages(tmp_path: Path) -> None:
+    from workbench.cli import build_parser
+
+    args = build_parser().parse_args(["reproduce", "--frames", "180", "--skip-baselines"])
+    assert (args.frames, args.skip_baselines) == (180, True)
+    plan = dict(stages(get_preset("gm15", sim_frames=180, baselines=False), tmp_path))
+    assert [_option(argv, "--frames") for argv in plan["simulate"]] == ["180"] * 3
+    assert "--skip-baselines" in plan["evaluate"][0]
+    default = dict(stages(get_preset("gm15"), tmp_path))
+    assert all("--frames" not in argv for argv in default["simulate"])
+    assert "--skip-baselines" not in default["evaluate"][0]

@@ -63,6 +63,7 @@ def test_lazy_package_names_still_import() -> None:
         (["reproduce", "--clips", "0"], "--clips"),
         (["estimate", "r", "--video", "v", "--entry-edge", "diagonal"], "--entry-edge"),
         (["reproduce", "--clips", "3"], "--clips"),  # 1 training clip each: no calibration
+        (["reproduce", "--frames", "1"], "--frames"),
         (["estimate", "r", "--video", "v", "--depth-m", "0"], "--depth-m"),
         (["estimate", "r", "--video", "v", "--phase-start-s", "nan"], "--phase-start-s"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--phase-end-s", "inf"],
