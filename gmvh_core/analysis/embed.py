@@ -318,6 +318,14 @@ def run_embed(
     run_dir = Path(run_dir)
     if out:
         check_out_file(out)
+    if data is not None and tracks is None:
+        raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
+    if data is not None and pair is not None:
+        raise GmvhError(
+            data,
+            "--pair chooses the axis pair of the run's own embedding, and with --data no "
+            "ranking is made: run `gmvh embed RUN --pair I,J`",
+        )
     try:
         run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
     except GmvhError as exc:  # the calibration's own problems name the run
@@ -340,8 +348,7 @@ def run_embed(
         )  # fmt: skip
         default_out = run_dir / LATENTS_NAME
     else:
-        if tracks is None:
-            raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
+        assert tracks is not None
         emb = embed_external(run, data, tracks)
         z = cal.normalize(emb.raw)
         default_out = run_dir / f"latents_{Path(data).name}.csv"

@@ -66,6 +66,7 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
 
 
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
     out = tmp_path / "ext.csv"
     args = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
             str(tiny_run.tracks), "--out", str(out)]  # fmt: skip
@@ -77,6 +78,12 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     assert main(["embed", str(tiny_run.run), "--pair", "0,7"]) == 2
     assert "not a pair of dims" in capsys.readouterr().err
     assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp  # checked first
+    for extra, message in ((["--pair", "0,1"], "with --data no ranking is made"),
+                           ([], "--data needs --tracks")):  # fmt: skip
+        argv = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), *extra]
+        assert main(argv + ([] if not extra else ["--tracks", str(tiny_run.tracks)])) == 2
+        assert message in capsys.readouterr().err
+        assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp
     assert main(["embed", str(tiny_run.run), "--pair", "1"]) == 2  # a flag's parser fails
     err = capsys.readouterr().err
     assert err.startswith("gmvh: error: --pair must be I,J") and "Traceback" not in err
