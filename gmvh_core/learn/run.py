@@ -88,7 +88,7 @@ class TrainedRun:
         cfg = TrainConfig(**self.cfg.to_json())
         cfg.seed = seed
         model = build_model(cfg).eval()
-        return TrainedRun(self.path, self.cfg, self.split, model, self.norm, self.classes, {})
+        return TrainedRun(self.path, cfg, self.split, model, self.norm, self.classes, {})
 
     def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:
         """Raw newtons [B, S] -> the model's normalized units."""

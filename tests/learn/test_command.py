@@ -70,8 +70,11 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
     assert "comparison" not in metrics and "latent_sweep" not in metrics
     run = load_run(out)
     ex = run.examples(run.split.test)
-    z, z0 = run.encode(ex.x), run.untrained(seed=1).encode(ex.x)
+    control = run.untrained(seed=1)
+    z, z0 = run.encode(ex.x), control.encode(ex.x)
     assert z.shape == z0.shape == (len(ex), 3) and not np.allclose(z, z0)
+    assert control.cfg.seed == 1 and run.cfg.seed != 1  # its config says what made it
+    assert np.allclose(z0, run.untrained(seed=1).encode(ex.x))  # seeded
 
 
 def test_bad_unseen_name(tiny: Tiny, tmp_path: Path) -> None:
