@@ -334,24 +334,25 @@ def run_embed(
         raise GmvhError(run_dir, exc.problem) from None
     if pair is not None:
         check_pair(pair, emb.raw.shape[1])  # before anything is written
-    cal_path = cal.save(run_dir / CALIBRATION_NAME)
     ranking: list[PairScore] = []
     chosen, pairs_path = None, None
     if data is None:
         z = cal.normalize(emb.raw)
         ranking = seen_pairs(emb, z, known)
         chosen = choose_pair(ranking, pair, z.shape[1])
+        default_out = run_dir / LATENTS_NAME
+    else:
+        assert tracks is not None
+        emb = embed_external(run, data, tracks)  # a bad --data fails before anything is written
+        z = cal.normalize(emb.raw)
+        default_out = run_dir / f"latents_{Path(data).name}.csv"
+    cal_path = cal.save(run_dir / CALIBRATION_NAME)
+    if chosen is not None:
         pairs_path = atomic_write_json(
             run_dir / PAIRS_NAME,
             {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
              "projection": "least-squares direction of value ranks on per-material means"},
         )  # fmt: skip
-        default_out = run_dir / LATENTS_NAME
-    else:
-        assert tracks is not None
-        emb = embed_external(run, data, tracks)
-        z = cal.normalize(emb.raw)
-        default_out = run_dir / f"latents_{Path(data).name}.csv"
     lat_path = Path(out) if out else default_out
     atomic_write_text(lat_path, latents_csv(emb, z))
     bym = atomic_write_text(

@@ -84,6 +84,10 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
         assert main(argv + ([] if not extra else ["--tracks", str(tiny_run.tracks)])) == 2
         assert message in capsys.readouterr().err
         assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp
+    missing = tmp_path / "no_such_data"  # found only after the run's own clips are embedded
+    argv = ["embed", str(tiny_run.run), "--data", str(missing), "--tracks", str(tiny_run.tracks)]
+    assert main(argv) == 2 and str(missing) in capsys.readouterr().err
+    assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp  # nothing written
     assert main(["embed", str(tiny_run.run), "--pair", "1"]) == 2  # a flag's parser fails
     err = capsys.readouterr().err
     assert err.startswith("gmvh: error: --pair must be I,J") and "Traceback" not in err
