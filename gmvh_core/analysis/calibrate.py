@@ -115,8 +115,10 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         d = read_json(path)
+        if not isinstance(d, dict):
+            raise GmvhError(path, "not a calibration file (not a JSON object)")
         try:
-            law = d.pop("force_law")
+            law = d.pop("force_law", None)
             score = d.pop("ood_score", None)
             known = {f.name for f in fields(OodScore)}
             if score and set(score) - known:  # another gmvh's score: left out, made again
@@ -124,7 +126,7 @@ class Calibration:
                 score = None
             cal = cls(**d, force_law=ForceLaw(**law) if law else None,
                       ood_score=OodScore(**score) if score else None)  # fmt: skip
-        except TypeError as exc:
+        except (TypeError, AttributeError) as exc:
             raise GmvhError(path, f"not a calibration file ({exc})") from None
         return cal
 

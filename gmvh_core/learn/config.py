@@ -29,6 +29,29 @@ ARCH_FIELDS = (
 )
 
 
+def _check_value(key: str, value: Any, default: Any, where: Path | str | None) -> None:
+    """A config.json value against the type of its field's default: an int where the default
+    is an int (a float where it is a float also takes an int; bool is not a number), a string,
+    or a list of them."""
+
+    def same(v: Any, ref: Any) -> bool:
+        if isinstance(ref, bool) or isinstance(v, bool):
+            return isinstance(v, bool) and isinstance(ref, bool)
+        if isinstance(ref, float):
+            return isinstance(v, int | float)
+        return isinstance(v, type(ref))
+
+    if isinstance(default, list):
+        ok = isinstance(value, list | tuple) and all(
+            isinstance(v, str) if not default else same(v, default[0]) for v in value
+        )
+    else:
+        ok = same(value, default)
+    if not ok:
+        want = f"a list like {default}" if isinstance(default, list) else type(default).__name__
+        raise GmvhError(where, f"config key {key!r} must be {want}, not {value!r}")
+
+
 @dataclass
 class TrainConfig:
     """Everything one training run depends on; saved as `RUN/config.json`."""
@@ -88,6 +111,9 @@ class TrainConfig:
         if unknown:
             raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
         d = {"split_by": "clip", **d}  # runs made before split_by were split by clip
+        for f in dataclasses.fields(cls):
+            if f.name in d:
+                _check_value(f.name, d[f.name], getattr(cls(), f.name), where)
         cfg = cls(**d)
         cfg.validate(where)
         return cfg

@@ -91,6 +91,12 @@ class TrackResult:
         ]
         if missing:
             raise GmvhError(path, f"missing arrays: {', '.join(missing)}")
+        try:
+            config = json.loads(str(arrays["config_json"]))
+        except ValueError:
+            config = None
+        if not isinstance(config, dict):
+            raise GmvhError(path, "config_json is not a JSON object")
         result = cls(
             points=arrays["points"],
             visible=arrays["visible"],
@@ -99,7 +105,7 @@ class TrackResult:
             fb_error=arrays["fb_error"],
             app_error=arrays["app_error"],
             roi=arrays["roi"],
-            config=json.loads(str(arrays["config_json"])),
+            config=config,
         )
         result.validate(path)
         return result

@@ -356,3 +356,12 @@ def test_force_bootstrap_refits_the_law_on_the_kept_reference_forces() -> None:
         assert e.lo <= math.log(dens_all[name]) <= e.hi
     with tempfile.TemporaryDirectory() as tmp:
         assert Calibration.load(cal.save(Path(tmp) / "c.json")).ref_forces == cal.ref_forces
+
+
+@pytest.mark.parametrize("text", ["{}", "[]", '{"force_law": 5}'])
+def test_a_file_that_is_not_a_calibration_names_itself(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "calibration.json"
+    path.write_text(text)
+    with pytest.raises(GmvhError, match="not a calibration file") as err:
+        Calibration.load(path)
+    assert str(path) in str(err.value)

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -130,6 +132,26 @@ def test_split_by_bed_falls_back_to_clips_with_one_or_unknown_beds(
     assert TrainConfig.from_json(old).split_by == "clip" and TrainConfig().split_by == "bed"
     with pytest.raises(GmvhError, match="split_by must be"):
         TrainConfig.from_json({**old, "split_by": "material"})
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("epochs", "60", "'epochs' must be int, not '60'"),
+        ("latent_dim", None, "'latent_dim' must be int, not None"),
+        ("epochs", True, "'epochs' must be int, not True"),
+        ("lr", "fast", "'lr' must be float"),
+        ("unseen", "rice", "'unseen' must be a list like []"),
+        ("input_shape", [3, 155, 49, 12.5], "'input_shape' must be a list like [3, 155, 49, 12]"),
+        ("model", 3, "'model' must be str, not 3"),
+    ],
+)
+def test_config_json_of_the_wrong_type_names_the_key(key: str, value: Any, message: str) -> None:
+    good = {**TrainConfig().to_json(), "lr": 1}  # an int where a float is asked is a number
+    assert TrainConfig.from_json(good, "RUN/config.json").lr == 1
+    with pytest.raises(GmvhError, match=re.escape(message)) as err:
+        TrainConfig.from_json({**good, key: value}, "RUN/config.json")
+    assert "RUN/config.json" in str(err.value)
 
 
 def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:

@@ -142,6 +142,15 @@ def test_truncated_tracks_file_is_one_line(
     assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
     assert "1 clips tracked, 1 cached" in capsys.readouterr().out
     assert TrackResult.load(path).points.shape[0] == 2
+    # a config that is not a JSON object names the file too
+    import numpy as np
+
+    arrays = dict(np.load(path, allow_pickle=False))
+    for bad in ("{not json", "[1, 2]"):
+        np.savez(path, **{**arrays, "config_json": np.array(bad)})
+        with pytest.raises(GmvhError, match="config_json is not a JSON object") as err:
+            TrackResult.load(path)
+        assert str(path) in str(err.value)
 
 
 def test_failed_track_leaves_no_folder_and_bare_clip_folders_are_named(
