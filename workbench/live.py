@@ -3,7 +3,8 @@
 `TrainingStreamer` is an epoch callback for `gmvh_core.learn.train` (it receives an `EpochInfo`:
 epoch, train_loss, val_loss, latents [K, l], keys, materials). Everything is logged on an
 `epoch` timeline, so scrubbing it replays how the property map formed. `--rerun-save FILE.rrd`
-writes the stream to a file; `--rerun` sends it to a viewer on 127.0.0.1:9876 if one is running
+writes the stream to a file (to a hidden `.FILE.rrd.partial` beside it, renamed when training
+ends or is stopped); `--rerun` sends it to a viewer on 127.0.0.1:9876 if one is running
 (`rerun`), else starts a web viewer and leaves it running for you to keep watching.
 """
 
@@ -66,9 +67,11 @@ class TrainingStreamer:
         self.unseen = unseen or set()
         self.rec = recording or rr.RecordingStream(APP_ID)
         self.save = Path(save) if save is not None else None
+        self.partial: Path | None = None  # where the stream goes until it is closed
         if recording is None:
             if self.save is not None:
-                self.rec.save(str(self.save), default_blueprint=training_blueprint())
+                self.partial = _partial_of(self.save)
+                self.rec.save(str(self.partial), default_blueprint=training_blueprint())
                 atexit.register(self.close)  # the file's footer is written even on Ctrl-C
             elif viewer_url is not None:
                 self.rec.connect_grpc(viewer_url, default_blueprint=training_blueprint())
@@ -120,11 +123,32 @@ class TrainingStreamer:
         )
 
     def close(self) -> None:
+        """Finish the file: FILE.rrd is replaced only by a stream of at least one epoch (a
+        training that failed before its first epoch leaves an earlier FILE.rrd as it was)."""
         self.rec.flush()
         if self.save is not None and not self._closed:
             self._closed = True
             self.rec.disconnect()
+            if self.partial is None:
+                return
+            if self.epochs == 0:
+                self.partial.unlink(missing_ok=True)
+                return
+            os.replace(self.partial, self.save)
             logger.info("training stream written to %s", self.save)
+
+
+def _partial_of(save: Path) -> Path:
+    """The hidden file beside FILE.rrd that the stream goes to until it is complete, after
+    FILE.rrd is checked: a Rerun recording's name, not a folder, its folder made."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.io import check_out_file
+
+    if save.suffix != ".rrd":  # never over a run's config.json, a session, ...
+        raise GmvhError(save, "--rerun-save writes a Rerun recording: give a FILE.rrd")
+    check_out_file(save, "--rerun-save")
+    save.parent.mkdir(parents=True, exist_ok=True)
+    return save.with_name(f".{save.name}.partial")
 
 
 def streamer_from_args(args: Any) -> TrainingStreamer:

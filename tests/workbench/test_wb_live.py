@@ -40,6 +40,36 @@ def test_streamer_writes_every_epoch(tmp_path: Path) -> None:
     assert ents[L.LATENT_UNSEEN].instances["Boxes2D:half_sizes"] == 3  # one unseen clip x 3
     assert ents[L.LATENT_3D].instances["Points3D:positions"] == 9
     assert streamer.epochs == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train.rrd"]  # the partial renamed
+
+
+def test_rerun_save_replaces_a_recording_only_with_a_whole_stream(tmp_path: Path) -> None:
+    import pytest
+
+    from gmvh_core.errors import GmvhError
+
+    out = tmp_path / "train.rrd"
+    out.write_bytes(b"an earlier recording")
+    streamer = TrainingStreamer(save=out)  # a training that fails before its first epoch
+    assert out.read_bytes() == b"an earlier recording"  # while it streams, the old one stays
+    streamer.close()
+    assert out.read_bytes() == b"an earlier recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train.rrd"]
+    streamer = TrainingStreamer(save=out)
+    streamer(EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "b/1"], ["a", "b"]))
+    assert out.read_bytes() == b"an earlier recording"
+    streamer.close()
+    assert read_rrd(out)[f"{L.LOSS}/train"].instances["Scalars:scalars"] == 1
+    (tmp_path / "a_folder.rrd").mkdir()
+    for bad, message in ((tmp_path / "config.json", "give a FILE.rrd"),
+                         (tmp_path / "a_folder.rrd", "is a folder")):  # fmt: skip
+        with pytest.raises(GmvhError, match=message):
+            TrainingStreamer(save=bad)
+    nested = tmp_path / "new" / "folder" / "t.rrd"  # its folder is made
+    streamer = TrainingStreamer(save=nested)
+    streamer(EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "b/1"], ["a", "b"]))
+    streamer.close()
+    assert nested.is_file()
 
 
 def test_rerun_flag_starts_a_viewer_and_streams(monkeypatch, tmp_path: Path) -> None:
