@@ -278,9 +278,8 @@ def evaluate_run(
         k: {"test_mse": paper[name]["test"], "unseen_mse": paper[name]["unseen"]}
         for k, name in (("if", "IF"), ("vf", "VF"), ("points", "points"))
     }
-    path = atomic_write_json(main.path / METRICS_NAME, metrics)
-    if figures:
+    if figures:  # the report and figures first, so new metrics never sit beside an old report
         from gmvh_core.learn.report import write_report
 
         write_report(main, metrics)
-    return path
+    return atomic_write_json(main.path / METRICS_NAME, metrics)
