@@ -15,14 +15,17 @@ are in seen-train units; the score and the scaled part are in the terms that dec
 (each part over its 75th percentile on the held-out clips and the clip: compare them with the
 threshold). Tracking failures are not counted as flags here.
 
-`one-sided` is a variant tried in session 13: the appearance part counts only hole growth above
-that of the clip's latent neighbours (a residual below them scores 0), for the held-out clips
-and the scored clip alike, so the conformal threshold and the bound are those of the variant.
+Beside each count, the count with the appearance part's other side rule: `two-sided` for a
+calibration of version 5 (the appearance part counts only hole growth above that of the clip's
+latent neighbours; a residual below them scores 0), `one-sided` for one of version 4 and
+before. The variant is applied to the held-out clips and the scored clip alike, so its
+conformal threshold and bound are its own.
 """
 
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -30,7 +33,7 @@ from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration
 from gmvh_core.analysis.embed import Embedding, embed_external, embed_run
 from gmvh_core.analysis.ood import (
     OodScore,
-    _neighbour_part,
+    appearance_part,
     conformal_threshold,
     ood_scores,
     scaled_scores,
@@ -43,45 +46,44 @@ def one_scale_threshold(o: OodScore) -> float:
     return conformal_threshold(np.nanmax(o.heldout_parts(), axis=1), o.alpha)[0]
 
 
-def one_sided_parts(emb: Embedding, cal: Calibration) -> np.ndarray:
-    """[Q, 3] latent, motion and one-sided appearance parts of an embedding's clips."""
+def flipped_parts(emb: Embedding, cal: Calibration) -> np.ndarray:
+    """[Q, 3] latent, motion and appearance parts of an embedding's clips with the appearance
+    part's other side rule (two-sided for a one-sided calibration, and the reverse)."""
     o = cal.ood_score
     assert o is not None
+    flipped = replace(o, appearance_one_sided=not o.appearance_one_sided)
     inv = np.linalg.inv(np.asarray(cal.within_cov))
-    ref = np.asarray(cal.ref_latents)
     z = cal.normalize(emb.raw.astype(float))
-    full = ood_scores(o, ref, z, inv, None, emb.motion_feats, emb.appearance_feats)
-    app = full.appearance.copy()
-    if emb.appearance_feats is not None and o.appearance_ref_index is not None:
-        rz = ref[np.asarray(o.appearance_ref_index, dtype=int)]
-        res, _ = _neighbour_part(rz, np.asarray(o.appearance_ref), z, emb.appearance_feats, inv,
-                                 o.k, np.asarray(o.appearance_scale))  # fmt: skip
-        app = np.where(res[:, 0] > 0, app, np.where(np.isfinite(app), 0.0, np.nan))
+    ref = np.asarray(cal.ref_latents)
+    a = emb.appearance_feats
+    app = np.full(len(z), np.nan) if a is None else appearance_part(flipped, ref, z, a, inv)
+    full = ood_scores(o, ref, z, inv, None, emb.motion_feats, None)
     return np.stack([full.latent, full.motion, app], axis=1)
 
 
-def heldout_one_sided(emb: Embedding, cal: Calibration) -> np.ndarray:
-    """The run's held-out seen clips' one-sided parts [n, 3], checked against the two-sided
-    parts the calibration keeps (same clips, same order up to sorting)."""
+def heldout_flipped(emb: Embedding, cal: Calibration) -> np.ndarray:
+    """The run's held-out seen clips' flipped parts [n, 3], checked against the parts the
+    calibration keeps (same clips: the same latent parts up to order)."""
     o = cal.ood_score
     assert o is not None
     held = np.isin(np.asarray(emb.splits), ("val", "test"))
-    parts = one_sided_parts(emb, cal)[held]
+    parts = flipped_parts(emb, cal)[held]
     kept = o.heldout_parts()
     assert len(kept) == len(parts), (len(kept), len(parts))
     assert np.allclose(np.sort(kept[:, 0]), np.sort(parts[:, 0])), "held-out latents differ"
     return parts
 
 
-def rows(emb: Embedding, cal: Calibration, label: str, held_one: np.ndarray) -> None:
+def rows(emb: Embedding, cal: Calibration, label: str, held_flip: np.ndarray) -> None:
     o = cal.ood_score
     assert o is not None, "the run's calibration has no OOD score (no held-out seen clips)"
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     ref = np.asarray(cal.ref_latents)
     z = cal.normalize(emb.raw.astype(float))
     full = ood_scores(o, ref, z, inv, None, emb.motion_feats, emb.appearance_feats)
-    s1, t1, _, _ = scaled_scores(held_one, one_sided_parts(emb, cal), o.scale_quantile, o.alpha)
+    s1, t1, _, _ = scaled_scores(held_flip, flipped_parts(emb, cal), o.scale_quantile, o.alpha)
     flag1 = s1 > t1
+    other = "two-sided" if o.appearance_one_sided else "one-sided"
     base = ood_scores(o, ref, z, inv, None, emb.motion_feats, None)
     parts = np.stack([full.latent, full.motion, full.appearance], axis=1)
     one = np.nanmax(parts, axis=1) > one_scale_threshold(o)
@@ -99,7 +101,7 @@ def rows(emb: Embedding, cal: Calibration, label: str, held_one: np.ndarray) -> 
         scaled = np.nanmedian(scaled_app) if np.isfinite(scaled_app).any() else np.nan
         print(
             f"{label:9s} {m:16s} clips {int(s.sum()):2d}  flagged {full.flag[s].mean():.2f} "
-            f"[{int(full.flag[s].sum())}; one-sided {int(flag1[s].sum())}] "
+            f"[{int(full.flag[s].sum())}; {other} {int(flag1[s].sum())}] "
             f"(without appearance {base.flag[s].mean():.2f}, one scale {one[s].mean():.2f})  "
             f"latent {lat:.2f}  motion {mot:.2f}  appearance {app:.2f} (max {top:.2f})  "
             f"hole growth {np.nanmedian(growth[s]):.2f}  "
@@ -117,12 +119,13 @@ def main(run_dir: str, pairs: list[str]) -> None:
         f"(one scale: {one_scale_threshold(o):.2f}), {o.n_heldout_video} held-out seen clips"
     )
     own = embed_run(run)
-    held_one = heldout_one_sided(own, cal)
-    _, t1, _, _ = scaled_scores(held_one, held_one[:1], o.scale_quantile, o.alpha)
-    print(f"one-sided appearance: threshold about {t1[0]:.2f} (with a held-out clip's scales)")
-    rows(own, cal, "held-out", held_one)
+    held_flip = heldout_flipped(own, cal)
+    _, t1, _, _ = scaled_scores(held_flip, held_flip[:1], o.scale_quantile, o.alpha)
+    other = "two-sided" if o.appearance_one_sided else "one-sided"
+    print(f"{other} appearance: threshold about {t1[0]:.2f} (with a held-out clip's scales)")
+    rows(own, cal, "held-out", held_flip)
     for d, t in zip(pairs[::2], pairs[1::2], strict=True):
-        rows(embed_external(run, d, t), cal, "external", held_one)
+        rows(embed_external(run, d, t), cal, "external", held_flip)
 
 
 if __name__ == "__main__":

@@ -59,8 +59,11 @@ def heldout_distances(
 #            statistics (motion.py: strain localization, coherent motion, moving extent),
 #            each standardized by its seen-train mean and std; it needs the video alone;
 #   appearance: how far the video's appearance statistics (appearance.py: how much the holes
-#            in the bed grow during the drag) lie from those of the seen-train clips nearest
-#            to it in latent space, scaled as the force part; it needs the video alone;
+#            in the bed grow during the drag) lie ABOVE those of the seen-train clips nearest
+#            to it in latent space, scaled as the force part (one-sided: a bed that cracks open
+#            more than its look-alikes, as wet sand does; less growth than theirs scores 0. Its
+#            unit stays the two-sided median, which a one-sided part would put near 0); it
+#            needs the video alone;
 #   force:   when the clip has a force recording, how far its force statistics (FORCE_FEATURES)
 #            lie from those of the seen-train clips nearest to it in latent space: the video
 #            says "this behaves like those clips", the force says whether it does.
@@ -74,7 +77,8 @@ def heldout_distances(
 # the clip, so for a new clip of a seen material P(score > threshold) <= `false_alarm_bound`
 # (exchangeability).
 FORCE_FEATURES = ("log_rel_fluctuation", "log_reconstruction_mse")
-OOD_SCORE_VERSION = 4  # 2: the motion part; 3: the appearance part; 4: per-part held-out scales
+OOD_SCORE_VERSION = 5  # 2: the motion part; 3: the appearance part; 4: per-part held-out
+# scales; 5: the appearance part one-sided
 SCALE_QUANTILE = 0.75  # each part's scale in the score: this quantile over held-out clips ...
 MIN_ABOVE = 6  # ... or a lower one, so that at least this many held-out clips lie above it
 
@@ -154,6 +158,8 @@ class OodScore:
     appearance_ref_index: list[int] | None = None  # their rows in the calibration's ref_latents
     appearance_scale: list[float] | None = None  # std of their leave-one-out residuals [A]
     appearance_unit: float | None = None  # median leave-one-out appearance part (seen-train)
+    appearance_one_sided: bool = False  # only growth above the neighbours' counts (False in
+    # files of version 4 and before, whose parts were fit two-sided)
     heldout_video: list[list[float | None]] | None = None  # [n, 3] latent, motion, appearance
     # parts of the held-out seen clips (None: not known), the sample of the video-alone score
     heldout_force: list[list[float | None]] | None = None  # [n_f, 4] the same and the force
@@ -181,14 +187,16 @@ class OodScore:
 
 def _neighbour_part(
     ref_z: np.ndarray, ref_f: np.ndarray, z: np.ndarray, f: np.ndarray, inv: np.ndarray,
-    k: int, scale: np.ndarray | None, self_ref: bool = False,
+    k: int, scale: np.ndarray | None, self_ref: bool = False, one_sided: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Residuals [Q, F] of features f (force or appearance) from the mean of the latent
-    neighbours' features ref_f, and their scaled norm [Q] (NaN where f is NaN)."""
+    neighbours' features ref_f, and their scaled norm [Q] (NaN where f is NaN); `one_sided`:
+    the norm of the residuals above 0 only."""
     idx, _ = knn_index(ref_z, z, inv, k, self_ref)
     res = f - ref_f[idx].mean(axis=1)
     s = np.ones(res.shape[1]) if scale is None else scale
-    return res, np.sqrt(((res / s) ** 2).sum(axis=1))
+    counted = np.maximum(res, 0.0) if one_sided else res  # NaN stays NaN
+    return res, np.sqrt(((counted / s) ** 2).sum(axis=1))
 
 
 def fit_motion(ref_m: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -249,7 +257,8 @@ def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray
     if ok.any():
         rz = ref_z[np.asarray(o.appearance_ref_index, dtype=int)]
         _, part = _neighbour_part(rz, np.asarray(o.appearance_ref), z[ok], a[ok], inv, o.k,
-                                  np.asarray(o.appearance_scale))  # fmt: skip
+                                  np.asarray(o.appearance_scale),
+                                  one_sided=o.appearance_one_sided)  # fmt: skip
         out[ok] = part / o.appearance_unit
     return out
 
@@ -292,8 +301,16 @@ def _heldout_threshold(held: np.ndarray, q: float, alpha: float) -> tuple[float,
 
 
 def _scale(sample: np.ndarray, q: float) -> np.ndarray:
-    """Each part's (column's) quantile q over `sample`, NaN left out, at least 1e-9."""
-    return np.maximum(np.nanquantile(sample, q, axis=0), 1e-9)
+    """Each part's (column's) quantile q over `sample`, NaN left out; where that is 0 (a
+    one-sided part that most of the sample does not show), the median of its positive values
+    (1 without any), so that one clip's part cannot be divided by nothing. Either way a
+    symmetric function of the sample, as full conformal needs."""
+    scale = np.nanquantile(sample, q, axis=0)
+    for j in np.flatnonzero(np.isfinite(scale) & (scale <= 1e-9)):
+        col = sample[:, j]
+        pos = col[np.isfinite(col) & (col > 1e-9)]
+        scale[j] = float(np.median(pos)) if len(pos) else 1.0
+    return scale
 
 
 def fit_ood_score(
@@ -323,6 +340,7 @@ def fit_ood_score(
     fit_a = None if ref_a is None or held_a is None else _fit_neighbour(ref_z, ref_a, inv, k)
     if fit_a is not None and held_a is not None:
         idx, ra, scale, out.appearance_unit = fit_a
+        out.appearance_one_sided = True
         out.appearance_ref, out.appearance_scale = ra.tolist(), scale.tolist()
         out.appearance_ref_index = idx.tolist()
         held_app = appearance_part(out, ref_z, held_z, held_a, inv)

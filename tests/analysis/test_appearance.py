@@ -15,7 +15,7 @@ from gmvh_core.analysis.appearance import (
     region_columns,
 )
 from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, build_calibration
-from gmvh_core.analysis.ood import ood_scores
+from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, ood_scores, scaled_scores
 from gmvh_core.errors import GmvhError
 from gmvh_core.video import write_video
 
@@ -146,3 +146,44 @@ def test_appearance_part_left_out_where_the_backdrop_is_not_plain() -> None:
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     res = ood_scores(cal.ood_score, np.asarray(cal.ref_latents), z, inv, None, None, appear)
     assert np.isnan(res.appearance).all() and np.allclose(res.score, res.scaled[:, 0])
+
+
+def test_appearance_part_counts_only_more_cracking_than_the_neighbours() -> None:
+    """One-sided: a clip whose holes grow less than its latent neighbours' scores 0 (a wet bed
+    cracks open; a bed that closes more than its look-alikes is not what the part is for), one
+    whose holes grow more scores as before. A calibration of version 4, fit two-sided, keeps
+    scoring both sides."""
+    raw, mats, splits, appear = _clips()
+    dry = np.flatnonzero(np.asarray(mats) == "c")[15:]  # c's val clips, their growth lowered
+    appear_ext = appear.copy()
+    appear_ext[dry] -= 3.0
+    size = ({m: float(i) for i, m in enumerate("abcd")}, "class")
+    cal = build_calibration(raw, mats, splits, size, size, CalibrationConfig(), None, None,
+                            None, None, appear)  # fmt: skip
+    o = cal.ood_score
+    assert o is not None and o.appearance_one_sided and o.version == OOD_SCORE_VERSION
+    z, m = cal.normalize(raw), np.asarray(mats)
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    ref = np.asarray(cal.ref_latents)
+    one = ood_scores(o, ref, z, inv, None, None, appear_ext)
+    assert np.all(one.appearance[dry] == 0.0) and not one.flag[dry].any()
+    assert one.flag[m == "wet"].all() and (one.appearance[m == "wet"] > 0).all()
+    old = OodScore(**{**o.to_json(), "appearance_one_sided": False, "version": 4})
+    two = ood_scores(old, ref, z, inv, None, None, appear_ext)
+    assert (two.appearance[dry] > 5 * np.median(two.appearance[m == "a"])).all()
+    wet = m == "wet"
+    assert np.allclose(two.appearance[wet], one.appearance[wet])  # the same above 0
+    d = o.to_json()
+    del d["appearance_one_sided"]  # a file written before the field: two-sided, as it was fit
+    assert OodScore(**d).appearance_one_sided is False
+
+
+def test_a_part_most_clips_score_0_on_is_scaled_by_its_positive_values() -> None:
+    held = np.zeros((40, 3))
+    held[:, 0] = np.linspace(1.0, 2.0, 40)
+    held[:, 1] = np.nan  # a part no held-out clip has: left out
+    held[:4, 2] = [1.0, 2.0, 3.0, 4.0]  # 36 of 40 held-out clips show no excess cracking
+    clip = np.array([[1.5, np.nan, 6.0]])
+    score, thr, scales, _ = scaled_scores(held, clip, 0.75, 0.05)
+    assert scales[0, 2] == np.median([1.0, 2.0, 3.0, 4.0, 6.0])  # not 0: no division by nothing
+    assert np.isnan(scales[0, 1]) and score[0] == 6.0 / scales[0, 2] and np.isfinite(thr[0])
