@@ -293,8 +293,8 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
             "--seed",
             str(cfg.seed),
         ]
-        if with_force:
-            argv += ["--force", str(clip / "force.csv")]
+        # a "-video" case is the video alone, its OOD flag too (as for a phone video)
+        argv += ["--force", str(clip / "force.csv")] if with_force else ["--video-only"]
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             _call(gmvh, argv)

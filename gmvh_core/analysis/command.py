@@ -113,6 +113,12 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path, help="training run folder RUN")
     p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
     p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
+    p.add_argument(
+        "--video-only",
+        action="store_true",
+        help="score the OOD flag from the video alone, also where the clip folder holds a "
+        "force.csv (which otherwise feeds the flag: as for a phone video)",
+    )
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H")
     p.add_argument(
         "--entry-edge", choices=EDGES, default=None, help="raw video: edge where grains enter"
@@ -147,6 +153,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
     cfg = EstimateConfig(
         video=args.video,
         force=args.force,
+        video_only=args.video_only,
         roi=args.roi,
         entry_edge=args.entry_edge,
         depth_m=args.depth_m,

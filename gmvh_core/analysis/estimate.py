@@ -43,6 +43,7 @@ class EstimateConfig:
 
     video: Path  # clip folder, a clip's video.mp4, or a raw video file
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
+    video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
     # raw video: where new grains enter the view (None: ingest's default, bottom; a clip folder
     # has its own)
@@ -191,7 +192,7 @@ def phase_force_curve(
     """The clip's force over its phase [n] (N) and where it came from: `--force`, else the
     clip's own force recording (then it feeds the OOD score only), else (None, None)."""
     if cfg.force is None:
-        if ingested or not clip.meta.has_force:
+        if ingested or not clip.meta.has_force or cfg.video_only:
             return None, None
         return clip.phase_force(n), "the clip's force.csv, used for the OOD score only"
     if ingested:
@@ -295,6 +296,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         raise GmvhError(
             run_dir, f"estimate needs a tracked-points run, not model {run.cfg.model!r}"
         )
+    if cfg.video_only and cfg.force is not None:
+        raise GmvhError(cfg.force, "--force and --video-only exclude each other")
     cal = load_calibration(run_dir)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         try:

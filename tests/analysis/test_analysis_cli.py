@@ -199,6 +199,15 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     rep = json.loads(capsys.readouterr().out)
     assert rep["density_force"] is None and rep["ood_score"]["inputs"] == "video + force"
     assert "force.csv" in rep["ood_score"]["force_source"]
+    # --video-only leaves it out: the flag from the video alone, as for a phone video
+    assert main(args[:4] + ["--bootstrap", "20", "--json", "--video-only"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    sc = alone["ood_score"]
+    assert sc["inputs"] == "video alone" and sc["force_part"] is None
+    assert sc["heldout_clips"] == o["n_heldout_video"]
+    assert alone["size"] == rep["size"]  # the estimate itself does not use the force
+    assert main(args + ["--video-only"]) == 2
+    assert "--force and --video-only exclude each other" in capsys.readouterr().err
     assert main(args[:4] + ["--phase-start-s", "0.1"]) == 2
     assert "are for a raw video" in capsys.readouterr().err
     assert main(args[:4] + ["--material", "sand"]) == 2

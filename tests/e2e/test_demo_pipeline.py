@@ -87,6 +87,8 @@ def test_estimate_stage(demo_out: Path) -> None:
     for name in est:
         assert "size" in json.dumps(est[name]["estimate"])
         assert est[name]["estimate"]["ood_score"]["appearance_part"] is not None
+        inputs = est[name]["estimate"]["ood_score"]["inputs"]
+        assert inputs == ("video alone" if name.endswith("-video") else "video + force")
 
 
 def test_workbench_export_and_report(demo_out: Path) -> None:
