@@ -78,8 +78,10 @@ def resolve_roi(
 ) -> tuple[int, int, int, int]:
     """The ROI to track: given, else the clip's `roi_px`, else the entry half of the frame."""
     m = clip.meta
+    where = clip.video_path  # a given ROI is checked against the video's frame
     if roi is None and m.roi_px is not None:
         roi = (int(m.roi_px[0]), int(m.roi_px[1]), int(m.roi_px[2]), int(m.roi_px[3]))
+        where = clip.path / "meta.json"  # its roi_px
     if roi is None:
         edge = config.entry_edge or m.entry_edge
         w, h, mx, my = m.width, m.height, m.width // 20, m.height // 20
@@ -89,7 +91,6 @@ def resolve_roi(
             "top": (mx, my, w - 2 * mx, h // 2 - my),
             "bottom": (mx, h // 2, w - 2 * mx, h // 2 - my),
         }[edge]
-    where = clip.path / "meta.json" if roi is None else clip.video_path
     check_roi(roi, m.width, m.height, where)
     return roi
 

@@ -58,6 +58,17 @@ def test_bad_roi(data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[
     _bad([*base, "--roi", "100,10,100,50"], capsys, "video.mp4", "not inside the 160x120 frame")
     _bad([*base, "--roi", "40,10,12,50"], capsys, "too small for a 4 x 5 grid")
     _bad([*base, "--roi", "1,2,3"], capsys, "--roi must be 4 integers")
+    # a clip's own roi_px outside its frame names its meta.json
+    import json
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(data_root, data)
+    meta = sorted(data.glob("*/*/meta.json"))[0]
+    d = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**d, "roi_px": [100, 10, 100, 50]}))
+    argv = ["track", str(data), "--out", str(tmp_path / "t2"), "--preset", "tiny"]
+    _bad(argv, capsys, str(meta), "not inside the 160x120 frame")
 
 
 def test_unknown_backend(data_root: Path, tmp_path: Path, capsys) -> None:
