@@ -96,6 +96,7 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
     assert rrd.is_file() and rrd.stat().st_size > 10_000
     report = (demo_out / "REPORT.md").read_text()
     assert "paper" in report.lower() and "| stage |" in report
+    assert "holes in the video's bed above that of the clips nearest" in report  # one-sided
     state = json.loads((demo_out / "pipeline.json").read_text())
     stages = state["stages"]
     assert {"simulate", "track", "train", "evaluate", "embed", "analyze", "estimate"} <= set(stages)
