@@ -240,8 +240,10 @@ def estimate_latent(
         else:
             known = {m: v for m, v in cal.density_known.items()}
             in_log_density = cal.density_kind == "log_kg_m3"
-            rho = zip(cal.ref_materials, (cal.ref_forces or {}).get("density", []), strict=False)
-            true_log = {m: math.log(v) for m, v in rho if v > 0}  # NaN: not known
+            true_log: dict[str, float] = {}  # the seen clips' true log densities (NaN: not known)
+            if cal.ref_forces is not None:
+                rho = zip(cal.ref_materials, cal.ref_forces["density"], strict=True)
+                true_log = {m: math.log(v) for m, v in rho if v > 0}
             if not in_log_density and true_log:  # class marks: the seen clips' true densities
                 known, in_log_density = true_log, True
             dforce = _interval(df, draws[:, 2], known, "log_kg_m3")

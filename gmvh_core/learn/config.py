@@ -111,9 +111,10 @@ class TrainConfig:
         if unknown:
             raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
         d = {"split_by": "clip", **d}  # runs made before split_by were split by clip
+        defaults = cls()
         for f in dataclasses.fields(cls):
             if f.name in d:
-                _check_value(f.name, d[f.name], getattr(cls(), f.name), where)
+                _check_value(f.name, d[f.name], getattr(defaults, f.name), where)
         cfg = cls(**d)
         cfg.validate(where)
         return cfg
