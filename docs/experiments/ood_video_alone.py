@@ -32,6 +32,7 @@ import numpy as np
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration
 from gmvh_core.analysis.embed import Embedding, embed_external, embed_run
 from gmvh_core.analysis.ood import (
+    OodResult,
     OodScore,
     appearance_part,
     conformal_threshold,
@@ -46,19 +47,29 @@ def one_scale_threshold(o: OodScore) -> float:
     return conformal_threshold(np.nanmax(o.heldout_parts(), axis=1), o.alpha)[0]
 
 
-def flipped_parts(emb: Embedding, cal: Calibration) -> np.ndarray:
-    """[Q, 3] latent, motion and appearance parts of an embedding's clips with the appearance
-    part's other side rule (two-sided for a one-sided calibration, and the reverse)."""
+def flipped_parts(cal: Calibration, z: np.ndarray, a: np.ndarray | None, full: OodResult
+                  ) -> np.ndarray:  # fmt: skip
+    """[Q, 3] latent and motion parts of clips with latents z [Q, l] (those of their scores
+    `full`) and their appearance part from statistics a [Q, A] under the other side rule
+    (two-sided for a one-sided calibration, and the reverse)."""
     o = cal.ood_score
     assert o is not None
     flipped = replace(o, appearance_one_sided=not o.appearance_one_sided)
     inv = np.linalg.inv(np.asarray(cal.within_cov))
-    z = cal.normalize(emb.raw.astype(float))
     ref = np.asarray(cal.ref_latents)
-    a = emb.appearance_feats
     app = np.full(len(z), np.nan) if a is None else appearance_part(flipped, ref, z, a, inv)
-    full = ood_scores(o, ref, z, inv, None, emb.motion_feats, None)
     return np.stack([full.latent, full.motion, app], axis=1)
+
+
+def scores(emb: Embedding, cal: Calibration) -> tuple[np.ndarray, OodResult]:
+    """Normalized latents [Q, l] of an embedding's clips and their video-alone scores."""
+    o = cal.ood_score
+    assert o is not None, "the run's calibration has no OOD score (no held-out seen clips)"
+    inv = np.linalg.inv(np.asarray(cal.within_cov))
+    z = cal.normalize(emb.raw.astype(float))
+    full = ood_scores(o, np.asarray(cal.ref_latents), z, inv, None, emb.motion_feats,
+                      emb.appearance_feats)  # fmt: skip
+    return z, full
 
 
 def heldout_flipped(emb: Embedding, cal: Calibration) -> np.ndarray:
@@ -67,7 +78,8 @@ def heldout_flipped(emb: Embedding, cal: Calibration) -> np.ndarray:
     o = cal.ood_score
     assert o is not None
     held = np.isin(np.asarray(emb.splits), ("val", "test"))
-    parts = flipped_parts(emb, cal)[held]
+    z, full = scores(emb, cal)
+    parts = flipped_parts(cal, z, emb.appearance_feats, full)[held]
     kept = o.heldout_parts()
     assert len(kept) == len(parts), (len(kept), len(parts))
     assert np.allclose(np.sort(kept[:, 0]), np.sort(parts[:, 0])), "held-out latents differ"
@@ -79,9 +91,9 @@ def rows(emb: Embedding, cal: Calibration, label: str, held_flip: np.ndarray) ->
     assert o is not None, "the run's calibration has no OOD score (no held-out seen clips)"
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     ref = np.asarray(cal.ref_latents)
-    z = cal.normalize(emb.raw.astype(float))
-    full = ood_scores(o, ref, z, inv, None, emb.motion_feats, emb.appearance_feats)
-    s1, t1, _, _ = scaled_scores(held_flip, flipped_parts(emb, cal), o.scale_quantile, o.alpha)
+    z, full = scores(emb, cal)
+    flip = flipped_parts(cal, z, emb.appearance_feats, full)
+    s1, t1, _, _ = scaled_scores(held_flip, flip, o.scale_quantile, o.alpha)
     flag1 = s1 > t1
     other = "two-sided" if o.appearance_one_sided else "one-sided"
     base = ood_scores(o, ref, z, inv, None, emb.motion_feats, None)
