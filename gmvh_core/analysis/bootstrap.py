@@ -227,28 +227,7 @@ def estimate_latent(
         if math.isnan(dens_v)
         else _interval(dens_v, draws[:, 1], cal.density_known, cal.density_kind)
     )
-    dforce, form, note = None, None, None
-    if force is not None and cal.force_law is None:
-        note = "this run's calibration has no force law (no seen clip with force and depth)"
-    elif force is not None and cal.force_law is not None:
-        form = law_form(cal.force_law, pcs)
-        df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z, form, pcs)
-        if not force[0] > 0:
-            note = f"the mean force over the phase is {force[0]:.3g} N (a drag pushes: > 0)"
-        elif math.isnan(df):
-            note = f"the {form} form of the force law needs a size estimate"
-        else:
-            known = {m: v for m, v in cal.density_known.items()}
-            in_log_density = cal.density_kind == "log_kg_m3"
-            true_log: dict[str, float] = {}  # the seen clips' true log densities (NaN: not known)
-            if cal.ref_forces is not None:
-                rho = zip(cal.ref_materials, cal.ref_forces["density"], strict=True)
-                true_log = {m: math.log(v) for m, v in rho if v > 0}
-            if not in_log_density and true_log:  # class marks: the seen clips' true densities
-                known, in_log_density = true_log, True
-            dforce = _interval(df, draws[:, 2], known, "log_kg_m3")
-            if in_log_density:
-                note = force_level_check(cal.force_law, form, df, known)
+    dforce, form, note = _force_estimate(cal, force, size_v, z, pcs, draws[:, 2])
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     dist = float(knn_distance(np.asarray(cal.ref_latents), z[None], inv, int(cal.config["knn"]))[0])
     extra = {}
@@ -271,3 +250,36 @@ def estimate_latent(
         density_force_note=note,
         force_level_out=dforce is not None and note is not None,
     )
+
+
+def _force_estimate(
+    cal: Calibration,
+    force: tuple[float, float] | None,
+    size_v: float,
+    z: np.ndarray,
+    pcs: np.ndarray | None,
+    draws: np.ndarray,
+) -> tuple[Interval | None, str | None, str | None]:
+    """Density from a force recording: (interval or None, the law's form, a note or None)."""
+    if force is None:
+        return None, None, None
+    if cal.force_law is None:
+        why = "this run's calibration has no force law (no seen clip with force and depth)"
+        return None, None, why
+    form = law_form(cal.force_law, pcs)
+    df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z, form, pcs)
+    if not force[0] > 0:
+        return None, form, f"the mean force over the phase is {force[0]:.3g} N (a drag pushes: > 0)"
+    if math.isnan(df):
+        return None, form, f"the {form} form of the force law needs a size estimate"
+    known = dict(cal.density_known)
+    in_log_density = cal.density_kind == "log_kg_m3"
+    true_log: dict[str, float] = {}  # the seen clips' true log densities (NaN: not known)
+    if cal.ref_forces is not None:
+        rho = zip(cal.ref_materials, cal.ref_forces["density"], strict=True)
+        true_log = {m: math.log(v) for m, v in rho if v > 0}
+    if not in_log_density and true_log:  # class marks: the seen clips' true densities
+        known, in_log_density = true_log, True
+    dforce = _interval(df, draws, known, "log_kg_m3")
+    note = force_level_check(cal.force_law, form, df, known) if in_log_density else None
+    return dforce, form, note

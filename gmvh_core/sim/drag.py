@@ -326,17 +326,26 @@ def probe_speed(t_rep: float, cfg: SimConfig) -> float:
     return v * min(1.0, max(t_rep, 0.0) / cfg.ramp_s) if cfg.ramp_s > 0 else v
 
 
-def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> DragResult:
-    """Insert the probe at `start_x`, relax, then drag it over the video's frames."""
-    t0 = time.perf_counter()
+def _insert(
+    bed: Bed, material: Material, cfg: SimConfig, start_x: float
+) -> tuple[_World, float, float, int, float]:
+    """The world with the probe inserted at `start_x` and relaxed: (world, tip y, surface y,
+    engine steps per frame, engine step)."""
     step_dt, iterations = cfg.step(bool(bed.is_disk.all()))
     world, tip, surface = build_world(bed, material, cfg, start_x, iterations)
-    space, probe = world.space, world.probe
     frame_sim = 1.0 / cfg.fps / cfg.time_scale
     spf = max(1, round(frame_sim / step_dt))
     dt = frame_sim / spf
     for _ in range(int(cfg.insert_settle_s / dt)):
-        space.step(dt)
+        world.space.step(dt)
+    return world, tip, surface, spf, dt
+
+
+def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> DragResult:
+    """Insert the probe at `start_x`, relax, then drag it over the video's frames."""
+    t0 = time.perf_counter()
+    world, tip, surface, spf, dt = _insert(bed, material, cfg, start_x)
+    space, probe = world.space, world.probe
     index = {int(i): k for k, i in enumerate(world.ids)}
     bonds = _bond(space, world.bodies, index, material, bed, world.keep, cfg, dt)
     t_build = time.perf_counter() - t0
