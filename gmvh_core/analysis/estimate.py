@@ -331,10 +331,22 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     rep.update(
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,
-        tracking_failed=failed, ood_latent=est.ood, ood_score=score,
+        tracking_failed=failed, tracking_check=tracking_check(result),
+        ood_latent=est.ood, ood_score=score,
         ood=bool(score["flag"] or failed or est.force_level_out), view=view,
     )  # fmt: skip
     return rep
+
+
+def tracking_check(result: TrackResult) -> dict[str, Any]:
+    """`gmvh track`'s own quality verdict on the tracks (tracking/quality.py): lost fraction,
+    coverage, failed and why. Reported beside the estimate, not part of the OOD flag: it also
+    fails on large seeds whose grid points fall in pores (docs/RESULTS.md, Crushed peanut)."""
+    from gmvh_core.tracking.quality import diagnose
+
+    q = diagnose(result)
+    keep = ("lost_fraction", "coverage", "failed", "fail_reasons")
+    return {k: q[k] for k in keep}
 
 
 VIEW_TOLERANCE = 0.1  # ROI corners may differ by this fraction of the frame and match
@@ -445,6 +457,13 @@ def format_report(d: dict[str, Any]) -> str:
         held = ", ".join(f"{n} ({dist:.2f}, {kind})" for n, dist, kind in d["nearest_heldout"])
         lines.append(f"nearest held-out materials (NOT calibrated on, labels for checking): {held}")
     lines.append(_ood_line(d))
+    check = d.get("tracking_check")
+    if check and check["failed"]:
+        lines.append(
+            f"warning: the tracking quality check fails ({'; '.join(check['fail_reasons'])}): "
+            "the tracks may not follow the grains (grains that stick, an oil film, or large "
+            "grains with grid points in pores); inspect them with `gmvh workbench`"
+        )
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")

@@ -15,8 +15,11 @@ import pytest
 from analysis_helpers import MATERIALS, UNSEEN, TinyRun
 
 from gmvh_core.analysis.embed import read_latents
+from gmvh_core.analysis.estimate import format_report
 from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
+from gmvh_core.tracking.quality import diagnose
+from gmvh_core.tracking.result import TrackResult, tracks_path
 from gmvh_core.video import write_video
 from workbench.cli import main
 
@@ -171,6 +174,15 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     scaled = [sc[f"{n}_part"] / s for n, s in scales.items() if s is not None]
     assert sc["score"] == pytest.approx(max(scaled))
     assert rep["ood"] == (sc["score"] > sc["threshold"] or rep["tracking_failed"])
+    # gmvh track's own quality verdict on these tracks, reported beside the flag
+    stored = TrackResult.load(tracks_path(tiny_run.tracks, "nut", "c00"))
+    want = diagnose(stored)
+    assert rep["tracking_check"] == {k: want[k] for k in rep["tracking_check"]}
+    assert set(rep["tracking_check"]) == {"lost_fraction", "coverage", "failed", "fail_reasons"}
+    assert "tracking quality check fails" not in format_report(rep)
+    bad = {**rep, "tracking_check": {**rep["tracking_check"], "failed": True,
+                                     "fail_reasons": ["lost_fraction 0.41 > 0.35"]}}  # fmt: skip
+    assert "tracking quality check fails (lost_fraction 0.41 > 0.35)" in format_report(bad)
     o = cal["ood_score"]
     assert sc["heldout_clips"] == o["n_heldout_force"] > 0  # the video + force sample
     # no clip here records a settled bed: each held-out clip counts as its own
