@@ -475,8 +475,9 @@ def _ood_line(d: dict[str, Any]) -> str:
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
     sc = d.get("ood_score")
-    track = "tracking FAILED" if d.get("tracking_failed") else "tracking ok"
-    track += f" (alive {d['alive_fraction']:.2f})"
+    track = f"track entries alive {d['alive_fraction']:.2f}"
+    if d.get("tracking_failed"):
+        track += " (too few: tracking FAILED, flagged)"
     if not sc:
         return f"OOD: {flag} (distance {d['ood_distance']:.2f}, threshold " \
                f"{d['ood_threshold']:.2f}; {track})"  # fmt: skip
