@@ -11,6 +11,7 @@ Imports of rerun and viser happen when the command runs, not when `gmvh` starts.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import ipaddress
 import logging
 import os
@@ -39,11 +40,18 @@ def register(sub: Any) -> None:
     p.add_argument("--viser-port", type=port, default=0, help="panel port (0: a free one)")
     p.add_argument("--native", action="store_true", help="open the native Rerun viewer")
     p.add_argument("--headless", action="store_true", help="no servers: write --save/--export")
-    p.add_argument("--save", type=Path, default=None, help="write the recording to FILE.rrd")
+    p.add_argument(
+        "--save", type=Path, default=None, help="with --headless: write the recording to FILE.rrd"
+    )
     p.add_argument("--session", default=None, help="session name (sessions/NAME.json)")
     p.add_argument("--sessions-dir", type=Path, default=Path("sessions"), help="session folder")
     p.add_argument("--clip", default=None, help="clip to show first, material/clip")
-    p.add_argument("--export", type=Path, default=None, help="export folder (rrd, PNGs, report)")
+    p.add_argument(
+        "--export",
+        type=Path,
+        default=None,
+        help="with --headless: export folder (rrd, PNGs, report)",
+    )
     p.add_argument(
         "--seconds",
         type=finite_float(positive=True),
@@ -61,7 +69,7 @@ def open_state(args: argparse.Namespace) -> Any:
     from workbench import state as S
     from workbench.sources import load_run_data
 
-    name = args.session or _default_name(args.run)
+    name = args.session or _default_name(args.run, Path(args.sessions_dir))
     path = S.session_path(args.sessions_dir, name)
     run = Path(args.run).resolve()
     session = None
@@ -89,6 +97,9 @@ def open_state(args: argparse.Namespace) -> Any:
     if args.clip is not None:
         run_data.clip(args.clip)
         session.clip = args.clip
+        if session.material_filter not in (None, args.clip.split("/")[0]):
+            log.info("--clip %s: the clip picker shows every material", args.clip)
+            session.material_filter = None
     return S.WorkbenchState(session, name, args.sessions_dir, run_data)
 
 
@@ -114,9 +125,24 @@ def _first_pair(run: Path, run_data: Any) -> tuple[int, int] | None:
     return chosen
 
 
-def _default_name(run: Path) -> str:
-    name = "".join(c if c.isalnum() or c in "_-." else "_" for c in Path(run).resolve().name)
-    return (name or "session")[:64].lstrip("._-") or "session"
+def _default_name(run: Path, sessions_dir: Path) -> str:
+    """The run folder's name, plus a hash of its full path: two runs both called `run` (every
+    `gmvh demo --out DIR` makes DIR/run) get sessions of their own. A session saved under the
+    bare name (before the hash) for this very run is still opened under it."""
+    from workbench import state as S
+
+    path = Path(run).resolve()
+    name = "".join(c if c.isalnum() or c in "_-." else "_" for c in path.name)
+    bare = (name or "session")[:64].lstrip("._-") or "session"
+    old = S.session_path(sessions_dir, bare)
+    if old.is_file():
+        try:
+            if Path(S.load_session(sessions_dir, bare).run).resolve() == path:
+                return bare
+        except GmvhError:
+            pass  # unreadable: not this run's; open_state reports it if it is asked for
+    digest = hashlib.sha256(str(path).encode()).hexdigest()[:8]
+    return f"{bare[:55]}-{digest}"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -124,6 +150,11 @@ def run(args: argparse.Namespace) -> int:
     from workbench import log as L
     from workbench.export import check_export_folder
 
+    if not args.headless and (args.save is not None or args.export is not None):
+        raise GmvhError(
+            None, "--save and --export are written by a --headless run; add --headless (the "
+            "live workbench exports from its panel)",
+        )  # fmt: skip
     if args.headless:  # the outputs first, before the run and its data are loaded
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")

@@ -66,32 +66,41 @@ class Workbench:
                 self.rerank()
             elif what == S.AXES:
                 self.log_latents()
-            elif what == S.ROI and self.state.session.clip is not None:
-                roi = self.state.roi_for(self.state.session.clip)
+            elif what == S.ROI:  # the panel edits the shown clip's ROI (current_key)
+                roi = self.state.roi_for(self.current_key())
                 if roi is not None:
                     L.log_roi(self.rec, roi)
                     self.rec.flush()
 
     def current_key(self) -> str:
         key = self.state.session.clip
-        return key if key is not None else self.run.dataset.clips[0].key
+        if key is not None:
+            return key
+        keys = self.state.clip_keys()  # the first clip the picker offers
+        return keys[0] if keys else self.run.dataset.clips[0].key
 
     # ---- logging -------------------------------------------------------------------------
     def show_clip(self) -> rr.RecordingStream:
         """A new recording holding the current clip, its tracks, forces and the latent map."""
         key = self.current_key()
-        clip = self.run.clip(key)
+        self.run.clip(key)  # an unknown key fails here, before a new recording replaces the old
         if self.rec is not None:
             self.rec.flush()
         rec = self.new_recording(key)
         self.rec = rec
-        L.log_clip(rec, clip)
+        self.log_view(key)
+        return rec
+
+    def log_view(self, key: str) -> None:
+        """Into the current recording: clip `key`, its session ROI, tracks, forces and the
+        latent map (the live view and the export log the same)."""
+        assert self.rec is not None
+        L.log_clip(self.rec, self.run.clip(key))
         roi = self.state.roi_for(key)
         if roi is not None:
-            L.log_roi(rec, roi)
+            L.log_roi(self.rec, roi)
         self.log_tracks(key)
         self.log_latents()
-        return rec
 
     def log_tracks(self, key: str) -> None:
         assert self.rec is not None
@@ -145,10 +154,8 @@ class Workbench:
         """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""
         if self.run.latents is None:
             return
-        known = set(self.run.latents.materials)
-        classes = {m: c for m, c in self.state.classes().items() if m in known}
-        try:
-            self.ranking = rank_axis_pairs(self.run.latents, classes)
+        try:  # (on the seen materials' clips; marks of other materials are left out)
+            self.ranking = rank_axis_pairs(self.run.latents, self.state.classes())
         except GmvhError as exc:
             logger.warning("axis pairs not re-ranked: %s", exc)
 

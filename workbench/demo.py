@@ -192,9 +192,7 @@ def run_demo(args: argparse.Namespace) -> int:
         "--export",
         str(export),
         "--headless",
-        "--save",
-        str(export / "workbench.rrd"),
-    ]
+    ]  # (the export holds workbench.rrd)
     _run_stage(state, out, "workbench-export", lambda: _call(gmvh, wb))
     report = write_report(out, state)
     print(

@@ -36,10 +36,7 @@ def _log_into(bench: Workbench, rec: Any) -> None:
     live = bench.rec
     bench.rec = rec
     try:
-        clip = bench.run.clip(bench.current_key())
-        L.log_clip(rec, clip)
-        bench.log_tracks(clip.key)
-        bench.log_latents()
+        bench.log_view(bench.current_key())
     finally:
         bench.rec = live
         rec.flush()

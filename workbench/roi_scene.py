@@ -68,6 +68,7 @@ class RoiScene:
         self.server = server
         self.on_roi = on_roi
         self.size = (1, 1)
+        self.roi_handle: Any = None  # the drawn "/roi" lines, None while none is drawn
         server.scene.on_rect_select(modifier="shift")(self._on_rect)
         server.on_client_connect(lambda client: self._aim(client.camera))
 
@@ -84,14 +85,18 @@ class RoiScene:
             self._aim(client.camera)
 
     def show_roi(self, roi: list[int] | None) -> None:
+        """Draw `roi` over frame 0; None takes an earlier clip's rectangle away."""
         if roi is None:
+            if self.roi_handle is not None:
+                self.roi_handle.remove()
+                self.roi_handle = None
             return
         w, h = self.size
         x, y, rw, rh = roi
         corners = [(x, y), (x + rw, y), (x + rw, y + rh), (x, y + rh)]
         pts = [((cx - w / 2) * SCALE, (h / 2 - cy) * SCALE, 0.001) for cx, cy in corners]
         segs = np.array([[pts[k], pts[(k + 1) % 4]] for k in range(4)], dtype=np.float32)
-        self.server.scene.add_line_segments(
+        self.roi_handle = self.server.scene.add_line_segments(
             "/roi", segs, colors=ROI_COLOR, thickness=3.0, thickness_units="screen"
         )
 

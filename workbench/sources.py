@@ -128,13 +128,28 @@ def read_latents(path: Path) -> LatentTable:
     )
 
 
+SEEN_SPLITS = ("train", "val", "test")
+
+
 def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> list[PairScore]:
-    """Rank latent pairs by the user's class marks (`gmvh_core.analysis.rank_axis_pairs`)."""
-    sizes = {m: float(SIZE_CLASSES.index(s)) for m, (s, _) in classes.items() if s in SIZE_CLASSES}
-    densities = {
-        m: float(DENSITY_CLASSES.index(d)) for m, (_, d) in classes.items() if d in DENSITY_CLASSES
+    """Rank latent pairs by the user's class marks (`gmvh_core.analysis.rank_axis_pairs`) on
+    the seen materials' clips (train/val/test rows), as `gmvh embed` does: held-out materials
+    take no part. A table with no seen row (another data set embedded) is ranked whole."""
+    seen = [k for k, s in enumerate(table.splits) if s in SEEN_SPLITS]
+    rows = seen or list(range(len(table.materials)))
+    mats = [table.materials[k] for k in rows]
+    names = set(mats)
+    sizes = {
+        m: float(SIZE_CLASSES.index(s))
+        for m, (s, _) in classes.items()
+        if s in SIZE_CLASSES and m in names
     }
-    scores = core_rank(table.z, table.materials, sizes, densities)
+    densities = {
+        m: float(DENSITY_CLASSES.index(d))
+        for m, (_, d) in classes.items()
+        if d in DENSITY_CLASSES and m in names
+    }
+    scores = core_rank(table.z[rows], mats, sizes, densities)
     return [
         PairScore(
             int(p.i),
@@ -281,7 +296,10 @@ def load_run_data(
     if (run / "axis_pairs.json").is_file():
         pairs = read_axis_pairs(run / "axis_pairs.json")
     elif latents is not None:
-        pairs = rank_axis_pairs(latents, classes)
+        try:
+            pairs = rank_axis_pairs(latents, classes)
+        except GmvhError as exc:
+            _warn(warnings, f"{run / 'latents.csv'}: axis pairs not ranked ({exc.problem})")
     model = _load_model(run, warnings) if with_model else None
     return RunData(
         run, dataset, tracks_root, config, split, latents, pairs, classes, model, warnings

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import re
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -214,7 +214,13 @@ class WorkbenchState:
         self._change(NOTES, notes=str(text))
 
     def save_as(self, name: str) -> Path:
-        """Save under a new name; later changes go to that file."""
+        """Save under a new name; later changes go to that file. Another session of that
+        name is never replaced (load it, or pick another name)."""
+        target = session_path(self.sessions_dir, name)
+        if name != self.name and target.is_file():
+            raise GmvhError(
+                target, "a saved session of that name exists: load it, or pick another name"
+            )
         path = save_session(self.sessions_dir, name, self.session)
         self.name = name
         log.info("session saved to %s", path)
@@ -223,16 +229,29 @@ class WorkbenchState:
     def load(self, name: str) -> None:
         """Replace the session with `sessions/NAME.json` (validated against this run)."""
         session = load_session(self.sessions_dir, name)
-        self._check_against_run(session, session_path(self.sessions_dir, name))
+        path = session_path(self.sessions_dir, name)
+        here = Path(self.run.run).resolve()
+        if Path(session.run).resolve() != here:
+            if Path(session.run).is_dir():  # another run that is still there (as open_state)
+                raise GmvhError(path, f"saved for the run {session.run}, not {here}")
+            log.warning("%s: saved for run %s (gone), loaded with %s", path, session.run, here)
+            session.run = str(here)
+        self._check_against_run(session, path)
         self.session, self.name = session, name
         self._notify(LOADED)
 
     # ---- internals -----------------------------------------------------------------------
     def _change(self, what: str, **values: Any) -> None:
-        for k, v in values.items():
-            setattr(self.session, k, v)
+        """Save the changed session first; only once it is saved does it replace the shown one
+        (a session that cannot be written leaves the panel and the views as they were)."""
+        changed = replace(self.session, **values)
         if self.autosave:
-            save_session(self.sessions_dir, self.name, self.session)
+            path = session_path(self.sessions_dir, self.name)
+            try:
+                save_session(self.sessions_dir, self.name, changed)
+            except OSError as exc:
+                raise GmvhError(path, f"session not saved ({exc.strerror or exc})") from None
+        self.session = changed
         self._notify(what)
 
     def _notify(self, what: str) -> None:
@@ -252,6 +271,14 @@ class WorkbenchState:
             raise GmvhError(
                 where, f"clip {session.clip!r} is not in the data set {self.run.dataset.root}"
             )
+        f = session.material_filter
+        if f is not None and f not in self.run.dataset.materials:
+            raise GmvhError(
+                where, f"material_filter {f!r} is not a material of the data set "
+                f"{self.run.dataset.root}",
+            )  # fmt: skip
+        if f is not None and session.clip is not None and session.clip.split("/")[0] != f:
+            raise GmvhError(where, f"clip {session.clip!r} is not of material_filter {f!r}")
         stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")

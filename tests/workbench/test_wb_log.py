@@ -247,3 +247,45 @@ def test_a_bad_chosen_pair_falls_back_with_a_warning(demo: DemoRun, tmp_path: Pa
     assert state.axis_pair == (best.i, best.j)
     assert any("outside the run's 4-D latent; showing the best ranked pair" in w
                for w in state.run.warnings)  # fmt: skip
+
+
+def test_two_runs_of_one_name_get_sessions_of_their_own(demo: DemoRun, tmp_path: Path) -> None:
+    """Every `gmvh demo --out DIR` writes DIR/run: a session saved for one must not stop the
+    other from opening; a session saved under the bare name for this run still opens."""
+    import shutil
+
+    from workbench import state as S
+
+    sessions = tmp_path / "s"
+    twin = tmp_path / "b" / "run"
+    shutil.copytree(demo.run, twin)
+    names = []
+    for run in (demo.run, twin):
+        state = app.open_state(workbench_args(str(run), "--sessions-dir", str(sessions)))
+        state.set_notes(f"mine: {run}")
+        names.append(state.name)
+    assert names[0] != names[1] and all(n.startswith("run-") for n in names)
+    assert S.load_session(sessions, names[0]).notes == f"mine: {demo.run}"
+    S.save_session(sessions, "run", S.Session(run=str(twin.resolve()), notes="bare"))
+    again = app.open_state(workbench_args(str(twin), "--sessions-dir", str(sessions)))
+    assert again.name == "run" and again.session.notes == "bare"
+
+
+def test_outputs_without_headless_are_refused(demo: DemoRun, tmp_path: Path) -> None:
+    for flag, where in (("--save", tmp_path / "x.rrd"), ("--export", tmp_path / "exp")):
+        args = workbench_args(str(demo.run), flag, str(where), "--sessions-dir", str(tmp_path))
+        with pytest.raises(GmvhError, match="written by a --headless run"):
+            args.func(args)
+        assert not where.exists()
+
+
+def test_clip_of_another_material_than_the_saved_filter(demo: DemoRun, tmp_path: Path) -> None:
+    from workbench import state as S
+
+    other = next(k for k in demo.keys if not k.startswith("millet/"))
+    S.save_session(tmp_path, "f", S.Session(run=str(demo.run), material_filter="millet"))
+    args = workbench_args(str(demo.run), "--session", "f", "--sessions-dir", str(tmp_path),
+                          "--clip", other)  # fmt: skip
+    state = app.open_state(args)
+    assert state.session.clip == other and state.session.material_filter is None
+    assert other in state.clip_keys()

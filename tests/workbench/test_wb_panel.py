@@ -191,3 +191,37 @@ def test_a_session_with_marks_ranks_by_them_when_loaded_or_opened(
     session = S.load_session(tmp_path / "sessions", "marked")
     state = S.WorkbenchState(session, "marked", tmp_path / "sessions", load_run_data(demo.run))
     assert [q.label() for q in Workbench(state, lambda key: None).ranking] == marked
+
+
+def test_roi_of_the_first_clip_reaches_rerun_and_the_export(
+    panel: tuple[Panel, Any], tmp_path: Path
+) -> None:
+    """A new session shows the first clip with no clip chosen: an ROI typed for it is logged
+    to the live recording, drawn on frame 0, and in the exported .rrd."""
+    p, mems = panel
+    assert p.state.session.clip is None
+    mems.read_last(tmp_path / "drain.rrd")
+    p.roi.value = "12, 22, 60, 30"
+    p.apply_roi.value = True
+    assert p.state.roi_for(p.bench.current_key()) == [12, 22, 60, 30]
+    box = mems.read_last(tmp_path / "roi.rrd")[L.ROI]
+    assert list(box.last["Boxes2D:half_sizes"][0]) == [30.0, 15.0]
+    assert p.roi_scene.roi_handle is not None
+    p.export_dir.value = str(tmp_path / "exp")
+    p.export_button.value = True
+    from wb_helpers import read_rrd
+
+    exported = read_rrd(tmp_path / "exp" / "workbench.rrd")[L.ROI]
+    assert list(exported.last["Boxes2D:half_sizes"][0]) == [30.0, 15.0]
+    p.roi_scene.show_roi(None)  # a clip without an ROI: the earlier rectangle goes
+    assert p.roi_scene.roi_handle is None
+
+
+def test_marks_of_held_out_materials_do_not_move_the_ranking(panel: tuple[Panel, Any]) -> None:
+    """The panel ranks on the seen materials' clips, as `gmvh embed` does."""
+    p, _ = panel
+    p.size["millet"].value = "large"
+    ranked = [q.label() for q in p.bench.ranking]
+    for value in ("small", "medium"):  # macaroni is the demo run's unseen material
+        p.size["macaroni"].value = value
+        assert [q.label() for q in p.bench.ranking] == ranked

@@ -96,3 +96,53 @@ def test_state_rejects_what_the_run_lacks(demo: DemoRun, tmp_path: Path) -> None
     with pytest.raises(GmvhError, match="clip 'gravel/x' is not in the data set"):
         state.load("other")
     assert state.name == "test"  # a failed load changes nothing
+
+
+def test_load_and_save_as_keep_other_sessions(demo: DemoRun, tmp_path: Path) -> None:
+    """Loading another run's session is refused (as opening it is); saving over another saved
+    session is refused; a filter the data set lacks, or a clip outside it, is named."""
+    state, _, _ = make_bench(demo.run, tmp_path)
+    other = tmp_path / "other_run"
+    other.mkdir()
+    S.save_session(tmp_path, "theirs", S.Session(run=str(other), notes="theirs"))
+    with pytest.raises(GmvhError, match="saved for the run"):
+        state.load("theirs")
+    assert state.name == "test" and S.load_session(tmp_path, "theirs").run == str(other)
+    gone = S.Session(run=str(tmp_path / "gone_run"), notes="kept")
+    S.save_session(tmp_path, "orphan", gone)
+    state.load("orphan")  # a run that is gone: adopted by this one, as open_state does
+    assert state.session.notes == "kept" and state.session.run == str(demo.run.resolve())
+    kept = (tmp_path / "theirs.json").read_bytes()
+    with pytest.raises(GmvhError, match="a saved session of that name exists"):
+        state.save_as("theirs")
+    assert (tmp_path / "theirs.json").read_bytes() == kept and state.name == "orphan"
+    state.save_as("orphan")  # its own name: saved again
+    for session, message in (
+        (S.Session(run=str(demo.run), material_filter="gravel"), "'gravel' is not a material"),
+        (S.Session(run=str(demo.run), material_filter="millet", clip=demo.keys[-1]),
+         "is not of material_filter 'millet'"),
+    ):  # fmt: skip
+        S.save_session(tmp_path, "bad", session)
+        with pytest.raises(GmvhError, match=message):
+            state.load("bad")
+
+
+def test_a_session_that_cannot_be_saved_changes_nothing(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A full disk: the change is refused with the file named, the shown session and the
+    listeners (panel, views) stay as they were, and the saved file keeps the last change."""
+    state, _, _ = make_bench(demo.run, tmp_path)
+    heard: list[str] = []
+    state.listeners.append(heard.append)
+    state.set_notes("first")
+
+    def full(*_: object, **__: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(S, "atomic_write_json", full)
+    with pytest.raises(GmvhError, match=r"test\.json: session not saved \(No space left"):
+        state.set_notes("second")
+    assert state.session.notes == "first" and heard == [S.NOTES]
+    monkeypatch.undo()
+    assert S.load_session(tmp_path, "test").notes == "first"
