@@ -13,7 +13,7 @@ def parse_ints(text: str, n: int, what: str) -> tuple[int, ...]:
     """`"1,2,3"` -> (1, 2, 3); exactly `n` integers or a GmvhError naming the flag."""
     try:
         vals = tuple(int(round(float(v))) for v in text.split(","))
-    except ValueError:
+    except (ValueError, OverflowError):  # not a number, NaN, or infinite
         vals = ()
     if len(vals) != n:
         raise GmvhError(None, f"{what} must be {n} integers separated by commas, not {text!r}")

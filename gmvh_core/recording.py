@@ -210,13 +210,15 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
     header = tuple(c.strip() for c in rows[0])
     if header != FORCE_COLUMNS:
         raise GmvhError(where, f"header must be {','.join(FORCE_COLUMNS)}, got {','.join(header)}")
-    body = [r for r in rows[1:] if r]
+    numbered = [(k + 1, r) for k, r in enumerate(rows) if k > 0 and r]  # (line, cells)
+    body = [r for _, r in numbered]
+    line = [k for k, _ in numbered]  # a row's line in the file (blank lines skipped)
     if len(body) < 2:
         raise GmvhError(where, "force CSV has fewer than 2 samples")
     for i, r in enumerate(body):
         if len(r) != 3:
             raise GmvhError(
-                where, f"row {i + 2} has {len(r)} columns, expected 3 (truncated file?)"
+                where, f"row {line[i]} has {len(r)} columns, expected 3 (truncated file?)"
             )
     try:
         arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
@@ -227,16 +229,16 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
                     float(v)
                 except ValueError:
                     cut = " (truncated file?)" if i == len(body) - 1 else ""
-                    raise GmvhError(where, f"row {i + 2}: non-numeric value {v!r}{cut}") from None
+                    raise GmvhError(where, f"row {line[i]}: non-numeric value {v!r}{cut}") from None
         raise
 
     if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
-        raise GmvhError(where, f"row {bad + 2} has a NaN or infinite value")
+        raise GmvhError(where, f"row {line[bad]} has a NaN or infinite value")
     dt = np.diff(arr[:, 0])
     if (dt <= 0).any():
         bad = int(np.flatnonzero(dt <= 0)[0])
-        raise GmvhError(where, f"time is not strictly increasing at row {bad + 3}")
+        raise GmvhError(where, f"time is not strictly increasing at row {line[bad + 1]}")
     return Force(t_s=arr[:, 0], fx_n=arr[:, 1], fy_n=arr[:, 2])
 
 

@@ -31,7 +31,7 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import META_NAME, Clip, load_clip, parse_force_csv
+from gmvh_core.recording import META_NAME, Clip, load_clip
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -54,6 +54,24 @@ class EstimateConfig:
     phase_end_s: float | None = None  # raw video: phase end (s)
     n_bootstrap: int = 200  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
+
+
+def check_calibration_dim(cal: Calibration, dim: int, path: Path) -> None:
+    """A calibration's latent arrays must be of the run's latent size `dim`."""
+    arrays = {
+        "latent_mean": np.asarray(cal.latent_mean, dtype=float),
+        "latent_std": np.asarray(cal.latent_std, dtype=float),
+        "ref_latents": np.asarray(cal.ref_latents, dtype=float),
+        "within_cov": np.asarray(cal.within_cov, dtype=float),
+    }
+    for name, a in arrays.items():
+        want = {"latent_mean": (dim,), "latent_std": (dim,), "within_cov": (dim, dim)}.get(name)
+        ok = a.shape == want if want else a.ndim == 2 and a.shape[1] == dim
+        if not ok:
+            raise GmvhError(
+                path, f"{name} has shape {a.shape}, not that of the run's {dim}-D latent: it "
+                "belongs to another run (`gmvh embed RUN` makes this run's)",
+            )  # fmt: skip
 
 
 def load_calibration(run_dir: Path) -> Calibration:
@@ -154,7 +172,13 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
             raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
         if cfg.entry_edge is not None:
             raise GmvhError(v, "--entry-edge is for a raw video; this clip's meta.json gives it")
-        return load_clip(folder), False
+        clip = load_clip(folder)
+        if v.is_file() and v.resolve() != clip.video_path.resolve():
+            raise GmvhError(
+                v, f"a file of the clip {folder}, not its video: give the clip folder or "
+                f"{clip.video_path.name}",
+            )  # fmt: skip
+        return clip, False
     return _ingest(cfg, tmp), True
 
 
@@ -197,13 +221,9 @@ def phase_force_curve(
         return clip.phase_force(n), "the clip's force.csv, used for the OOD score only"
     if ingested:
         return clip.phase_force(n), "--force"
-    try:
-        text = Path(cfg.force).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise GmvhError(cfg.force, f"unreadable force file ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise GmvhError(cfg.force, "not a text CSV (not UTF-8)") from None
-    force = parse_force_csv(text, cfg.force)
+    from gmvh_core.ingest.forcecsv import read_columns_csv
+
+    force = read_columns_csv(cfg.force)  # as `gmvh ingest --force` reads it (BOM, ; and #)
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
@@ -299,6 +319,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
     cal = load_calibration(run_dir)
+    check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         try:
             clip, ingested = resolve_clip(cfg, Path(tmp))

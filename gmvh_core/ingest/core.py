@@ -136,6 +136,12 @@ def plan_phase(
 ) -> tuple[float, float, bool]:
     """Phase start and end on the force's axis inside the video span [t0, t1]; detected?"""
     start, end, detected = cfg.phase_start_s, cfg.phase_end_s, False
+    for flag, value in (("--phase-start-s", start), ("--phase-end-s", end)):
+        if value is not None and not t0 - 1e-6 <= value <= t1 + 1e-6:
+            raise GmvhError(
+                cfg.video, f"{flag} {value:g} is outside the video ({t0:.3f}..{t1:.3f} s on "
+                "the force's time axis)",
+            )  # fmt: skip
     if force is not None and (start is None or end is None):
         where = cfg.force if cfg.force is not None else cfg.video
         found = detect_phase(force, where, PhaseRule(rate_hz=cfg.force_rate_hz))
@@ -170,10 +176,13 @@ def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
 def clip_id_for(cfg: IngestConfig) -> str:
     raw = cfg.clip_id if cfg.clip_id is not None else cfg.video.stem
     cid = _SAFE_ID.sub("_", raw).strip("._")
+    if cfg.clip_id is not None and cid != cfg.clip_id:
+        raise GmvhError(
+            None, f"--clip-id {cfg.clip_id!r} may use only letters, digits, . _ - (and must "
+            "not start or end with . or _)",
+        )  # fmt: skip
     if not cid:
         raise GmvhError(cfg.video, f"cannot make a clip id from {raw!r}; give --clip-id")
-    if cfg.clip_id is not None and cid != cfg.clip_id:
-        raise GmvhError(None, f"--clip-id {cfg.clip_id!r} may use only letters, digits, . _ -")
     return cid
 
 
@@ -262,8 +271,14 @@ def ingest(cfg: IngestConfig) -> Clip:
     catalog = resolve_catalog(cfg.out, cfg.catalog)
     catalog[cfg.material]  # GmvhError for an unknown material
     cid = clip_id_for(cfg)
+    target = cfg.out / cfg.material / cid
+    if target.exists() and not clip_exists(cfg.out, cfg.material, cid):
+        raise GmvhError(
+            target, "is there and is not a clip (no meta.json): never replaced, not even with "
+            "--overwrite; give another --clip-id",
+        )  # fmt: skip
     if clip_exists(cfg.out, cfg.material, cid) and not cfg.overwrite:
-        raise GmvhError(cfg.out / cfg.material / cid, "clip exists (use --clip-id or --overwrite)")
+        raise GmvhError(target, "clip exists (use --clip-id or --overwrite)")
     src = inspect_video(cfg.video)
     size = target_size(src, cfg.max_side)
     if cfg.roi is not None:
@@ -276,8 +291,16 @@ def ingest(cfg: IngestConfig) -> Clip:
         check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1], span)
-        if n == 0:
-            raise GmvhError(src.path, f"no frames from --first-frame {span[0]}")
+        if n < 2:
+            raise GmvhError(
+                src.path, f"{n} frame(s) from --first-frame {span[0]}: a drag needs at least 2"
+            )
+        wanted = min(src.n_frames, span[1] or src.n_frames) - span[0]
+        if n < wanted - max(1, 0.02 * wanted):  # (a container count may be off by a frame)
+            raise GmvhError(
+                src.path, f"only {n} of its {wanted} frames decode: the file is truncated or "
+                "corrupt",
+            )  # fmt: skip
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)

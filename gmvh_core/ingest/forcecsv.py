@@ -142,6 +142,9 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         raise GmvhError(
             where, f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}"
         )
+    twice = sorted({c for c in mapping.columns() if header.count(c) > 1})
+    if twice:
+        raise GmvhError(where, f"column(s) {', '.join(twice)} appear more than once in the header")
     idx = [header.index(c) for c in mapping.columns()]
     values, lines = [], []
     for no, cells in rows[1:]:

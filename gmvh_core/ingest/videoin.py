@@ -39,6 +39,8 @@ def inspect_video(path: Path) -> SourceVideo:
     info = probe_video(path)
     if info.n_frames <= 0:
         raise GmvhError(path, "video has no frames")
+    if info.n_frames < 2:
+        raise GmvhError(path, "video has 1 frame: a drag needs at least 2")
     if not info.fps > 0:
         raise GmvhError(path, "video has no frame rate")
     try:
@@ -52,6 +54,8 @@ def inspect_video(path: Path) -> SourceVideo:
             w, h = first.width, first.height
             if rotation in (90, 270):
                 w, h = h, w
+            if min(w, h) < 2:
+                raise GmvhError(path, f"frames are {w}x{h} pixels: too small for a clip")
             return SourceVideo(
                 path=path,
                 width=w,

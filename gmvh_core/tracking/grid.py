@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import Clip, check_roi
+from gmvh_core.recording import META_NAME, Clip, check_roi
 from gmvh_core.tracking.config import TrackConfig
 
 log = logging.getLogger(__name__)
@@ -61,6 +61,12 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
     """
     first, stop = clip.meta.phase_frames()
     n_phase = stop - first
+    if n_phase <= 0:
+        raise GmvhError(
+            clip.path / META_NAME,
+            f"phase {clip.meta.phase_start_s:.3f}..{clip.meta.phase_end_s:.3f} s holds no frame "
+            f"of the video ({clip.meta.n_frames} frames at {clip.meta.fps:g} fps)",
+        )
     stride = config.frame_stride or max(n_phase // config.steps, 1)
     need = config.steps * stride
     if n_phase < need:

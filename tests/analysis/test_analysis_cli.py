@@ -450,3 +450,33 @@ def test_stale_calibration_is_made_again_with_its_own_settings(
     with pytest.raises(GmvhError, match=r"class marks: run `gmvh embed .* --marks FILE`"):
         load_calibration(run_dir)
     assert path.read_text() == before  # the user's calibration is left as it was
+
+
+def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    """A calibration of another latent size, a clip folder's non-video file as --video: one
+    line naming the file. A --force CSV with a BOM, semicolons and comments reads as ingest
+    reads it, giving the same estimate as the clean file."""
+    clip = tiny_run.data / "nut" / "c00"
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    cal_path = run_dir / "calibration.json"
+    d = json.loads(cal_path.read_text())
+    d["latent_mean"], d["latent_std"] = d["latent_mean"][:-1], d["latent_std"][:-1]
+    cal_path.write_text(json.dumps(d))
+    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "10"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"gmvh: error: {cal_path}: latent_mean")
+    assert "belongs to another run" in err
+    args = ["estimate", str(tiny_run.run), "--video", str(clip / "force.csv")]
+    assert main(args) == 2
+    assert f"{clip / 'force.csv'}: a file of the clip {clip}, not its video" in (
+        capsys.readouterr().err
+    )
+    rows = (clip / "force.csv").read_text().splitlines()
+    odd = tmp_path / "force_excel.csv"
+    odd.write_text("\ufeff# exported\n" + "\n".join(r.replace(",", ";") for r in rows) + "\n")
+    base = ["estimate", str(tiny_run.run), "--video", str(clip), "--bootstrap", "20", "--json"]
+    assert main([*base, "--force", str(clip / "force.csv")]) == 0
+    clean = json.loads(capsys.readouterr().out)
+    assert main([*base, "--force", str(odd)]) == 0
+    assert json.loads(capsys.readouterr().out)["density_force"] == clean["density_force"]

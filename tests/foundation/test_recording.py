@@ -160,6 +160,10 @@ def test_clip_id_must_match_its_folder_in_a_data_set(data: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n0.2,1,2\n", "row 3: non-numeric value 'x'$"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,\n", r"row 3: non-numeric value '' \(truncated file\?\)"),
         ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2"),
+        # rows are numbered by their line in the file, blank lines counted
+        ("t_s,fx_n,fy_n\n0,1,2\n\n0.1,x,2\n0.2,1,2\n", "row 4: non-numeric value 'x'$"),
+        ("t_s,fx_n,fy_n\n\n0,1,2\n0.1,nan,2\n", "row 4 has a NaN"),
+        ("t_s,fx_n,fy_n\n0,1,2\n\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 5"),
     ],
 )
 def test_bad_force_csv(text: str, message: str) -> None:

@@ -166,7 +166,73 @@ def case_first_frame_out_of_range(tmp, a):
 
 def case_phase_outside_video(tmp, a):
     a["extra"] = ["--phase-start-s", "5", "--phase-end-s", "6"]
-    return a["video"], "does not overlap the video"
+    return a["video"], "--phase-start-s 5 is outside the video (0.000..1.967 s"
+
+
+def case_phase_end_past_the_video(tmp, a):
+    a["extra"] = ["--phase-start-s", "0.5", "--phase-end-s", "100"]
+    return a["video"], "--phase-end-s 100 is outside the video"
+
+
+def _faststart(path: Path, n: int, w: int = 64, h: int = 48) -> Path:
+    """An H.264 MP4 with its index before the frames (as phones and web exports write it)."""
+    c = av.open(str(path), "w", options={"movflags": "faststart"})
+    s = c.add_stream("libx264", rate=30)
+    s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+    s.options = {"bf": "0", "g": "10"}
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+        for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+            c.mux(packet)
+    for packet in s.encode():
+        c.mux(packet)
+    c.close()
+    return path
+
+
+def case_truncated_video_that_still_decodes(tmp, a):
+    """Its index is whole, so the first frames decode: the missing ones must be noticed."""
+    data = _faststart(tmp / "fs.mp4", 60).read_bytes()
+    a["video"] = tmp / "fs_cut.mp4"
+    a["video"].write_bytes(data[: len(data) // 2])
+    return a["video"], "of its 60 frames decode: the file is truncated or corrupt"
+
+
+def case_one_frame_video(tmp, a):
+    a["video"] = _faststart(tmp / "one.mp4", 1)
+    return a["video"], "video has 1 frame: a drag needs at least 2"
+
+
+def case_one_pixel_wide_video(tmp, a):
+    a["video"] = tmp / "thin.mov"
+    c = av.open(str(a["video"]), "w")
+    s = c.add_stream("png", rate=25)
+    s.width, s.height, s.pix_fmt = 1, 48, "rgb24"
+    for _ in range(5):
+        frame = av.VideoFrame.from_ndarray(np.zeros((48, 1, 3), dtype=np.uint8), format="rgb24")
+        for packet in s.encode(frame):
+            c.mux(packet)
+    for packet in s.encode():
+        c.mux(packet)
+    c.close()
+    return a["video"], "frames are 1x48 pixels: too small for a clip"
+
+
+def case_infinite_roi(tmp, a):
+    a["extra"] = ["--roi=inf,0,10,10"]
+    return "--roi X,Y,W,H", "must be 4 integers separated by commas, not 'inf,0,10,10'"
+
+
+def case_clip_id_of_dots(tmp, a):
+    a["extra"] = ["--clip-id", ".."]  # (after the test's own --clip-id c: this one wins)
+    return "--clip-id '..'", "may use only letters, digits"
+
+
+def case_column_named_twice(tmp, a):
+    body = GOOD.replace("t_s,fx_n,fy_n", "t_s,fx_n,fy_n,fx_n").replace(",0\n", ",0,5\n")
+    a["force"] = _csv(body)(tmp)
+    return a["force"], "column(s) fx_n appear more than once in the header"
 
 
 def case_force_col_with_fx_col(tmp, a):
@@ -211,6 +277,21 @@ def test_bad_input(tmp_path: Path, mp4: Path, catalog: Path, case, capsys) -> No
     assert not (out / a["material"] / "c").exists()
     leftovers = [p for p in out.rglob("*") if ".partial" in p.name] if out.exists() else []
     assert leftovers == []
+
+
+def test_a_folder_that_is_not_a_clip_is_never_replaced(
+    tmp_path: Path, mp4: Path, catalog: Path, capsys
+) -> None:
+    mine = tmp_path / "DATA" / "sand" / "mine"
+    mine.mkdir(parents=True)
+    (mine / "notes.txt").write_text("precious")
+    argv = ["ingest", "--video", str(mp4), "--material", "sand", "--out", str(tmp_path / "DATA")]
+    argv += ["--catalog", str(catalog), "--clip-id", "mine"]
+    for extra in ([], ["--overwrite"]):
+        assert main(argv + extra) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"{mine}: is there and is not a clip (no meta.json)" in err
+        assert (mine / "notes.txt").read_text() == "precious"
 
 
 def test_force_time_not_covering_short_csv(tmp_path: Path, mp4: Path, catalog: Path) -> None:

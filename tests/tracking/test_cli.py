@@ -94,6 +94,12 @@ def test_phase_shorter_than_tracking(tmp_path: Path, capsys) -> None:
     _bad(argv, capsys, "video.mp4", "phase has 19 frames", "24 x 1 = 24")
 
 
+def test_phase_past_the_video(tmp_path: Path, capsys) -> None:
+    plain_clip(tmp_path / "d", "late", cut_frames(30, cut=99, seed=1), phase=(150, 160))
+    argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "meta.json", "phase 5.000..5.333 s holds no frame", "30 frames at 30 fps")
+
+
 def test_video_shorter_than_the_phase(tmp_path: Path, capsys) -> None:
     data = tmp_path / "d"
     clip = write_synthetic_clip(data, "trunc", seed=1, cfg=SYNTH)
