@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import Clip
+from gmvh_core.recording import META_NAME, Clip
 from gmvh_core.tracking.backend import BackendOutput, Progress
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import (
@@ -34,6 +34,22 @@ def cache_key(config: TrackConfig, roi: tuple[int, int, int, int] | None) -> str
     """Key of a cached result: the config plus an explicit ROI (None: the clip's default)."""
     text = f"{config.key()}|{list(roi) if roi is not None else None}"
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def clip_inputs(clip: Clip) -> str:
+    """Fingerprint of what a clip's tracks are made from: its meta.json and video bytes. A
+    cached result is reused only for the same inputs (a data set simulated again in place, or
+    another data set's clip of the same name, is tracked anew)."""
+    h = hashlib.sha256()
+    for path in (clip.path / META_NAME, clip.video_path):
+        try:
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+        except OSError as exc:
+            raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+        h.update(b"|")
+    return h.hexdigest()[:16]
 
 
 def iter_steps(clip: Clip, frame_index: np.ndarray, gray: bool) -> Iterator[np.ndarray]:
@@ -63,9 +79,14 @@ def plan_clip(
     config.validate()
     edge = config.entry_edge or clip.meta.entry_edge
     frame_index = tracked_frames(clip, config)
+    info = probe_video(clip.video_path)
+    w, h = clip.meta.width, clip.meta.height
+    if abs(info.width - w) > 1 or abs(info.height - h) > 1:  # the ROI is checked against meta
+        raise GmvhError(
+            clip.video_path, f"frames are {info.width}x{info.height}, but {META_NAME} says {w}x{h}"
+        )
     box = resolve_roi(clip, config, roi)
     check_grid_fits(box, edge, config, clip.video_path)
-    probe_video(clip.video_path)
     frames = iter_steps(clip, frame_index, gray)
     k = min(config.reseed_every, config.steps - 1)
     head = list(itertools.islice(frames, k + 1))
@@ -133,6 +154,7 @@ def _result(clip: Clip, plan: QueryPlan, out: BackendOutput, config: TrackConfig
     meta = {
         **config.to_json(),
         "key": key,
+        "inputs": clip_inputs(clip),
         "clip": clip.key,
         "image_size": [clip.meta.width, clip.meta.height],
         "entry_edge": plan.entry_edge,

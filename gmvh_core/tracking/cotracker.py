@@ -58,11 +58,36 @@ def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
     path = Path(str(checkpoint))
     if (str(path), device) in _LOADED:
         return _LOADED[(str(path), device)]
+    _check_weights_only(path)
     try:
         _LOADED[(str(path), device)] = predictor_class(checkpoint=str(path)).to(device)
         return _LOADED[(str(path), device)]
     except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's fault
-        raise GmvhError(path, f"CoTracker could not load this checkpoint ({exc})") from None
+        raise GmvhError(
+            path, f"CoTracker could not load this checkpoint ({_first_line(exc)})"
+        ) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    """torch's load errors run to many lines and advise weights_only=False: the first line."""
+    first = (str(exc).strip().splitlines() or [""])[0][:160]
+    if "weights only" in first.lower() or "weights_only" in first:
+        first = "it holds objects other than tensors and plain containers"
+    return f"{type(exc).__name__}: {first}"
+
+
+def _check_weights_only(path: Path) -> None:
+    """Load the checkpoint once with `weights_only=True` before CoTracker's own loader reads it
+    (upstream calls torch.load without that flag): a file holding anything but tensors and
+    plain containers is refused before any of its code could run."""
+    import torch
+
+    try:
+        torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
+        raise GmvhError(
+            path, f"not a weights-only checkpoint; not loaded ({_first_line(exc)})"
+        ) from None
 
 
 def _queries(plan: QueryPlan) -> np.ndarray:

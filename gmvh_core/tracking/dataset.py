@@ -24,7 +24,7 @@ from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
-from gmvh_core.tracking.core import cache_key, track_clip, truth_like
+from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
 from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, tracks_path
 
@@ -42,15 +42,19 @@ class ClipTask:
     roi: tuple[int, int, int, int] | None  # explicit ROI, or None for the clip's own
 
 
-def cached_key(path: Path) -> str | None:
-    """The cache key stored in a tracks.npz, or None if absent or unreadable."""
+def cached_key(path: Path) -> tuple[str | None, str | None]:
+    """The cache key and input fingerprint stored in a tracks.npz ((None, None): absent or
+    unreadable; an older file has no fingerprint)."""
     if not path.is_file():
-        return None
+        return None, None
     try:
         with np.load(path, allow_pickle=False) as z:
-            return json.loads(str(z["config_json"])).get("key")
+            meta = json.loads(str(z["config_json"]))
     except NPZ_ERRORS:
-        return None
+        return None, None
+    if not isinstance(meta, dict):
+        return None, None
+    return meta.get("key"), meta.get("inputs")
 
 
 def track_one(task: ClipTask) -> dict[str, Any]:
@@ -60,7 +64,12 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         config = TrackConfig.from_json(task.config)
         out = Path(task.out_path)
         row = {"material": clip.material, "clip": clip.clip_id}
-        if cached_key(out) == cache_key(config, task.roi) and (out.parent / QUALITY_NAME).is_file():
+        key, inputs = cached_key(out)
+        if (
+            key == cache_key(config, task.roi)
+            and inputs == clip_inputs(clip)
+            and (out.parent / QUALITY_NAME).is_file()
+        ):
             return {**row, "cached": True, "quality": read_json(out.parent / QUALITY_NAME)}
         result = track_clip(clip, config, task.roi)
         truth = None
@@ -73,6 +82,8 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         return {**row, "cached": False, "quality": quality}
     except GmvhError as exc:  # GmvhError does not pickle; carry it back as text
         return {"error": [exc.where, exc.problem]}
+    except OSError as exc:  # a file system problem: one line under either executor
+        return {"error": [exc.filename, exc.strerror or str(exc)]}
 
 
 def track_dataset(
@@ -95,20 +106,21 @@ def track_dataset(
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     root = Path(tracks_root)
+    record = {
+        "format_version": 1,
+        "config": config.to_json(),
+        "key": cache_key(config, roi),
+        "roi": roi,
+        "data": str(Path(data_root).resolve()),
+    }
+    _check_same_settings(root, record)
     tasks = [
         ClipTask(str(c.path), str(tracks_path(root, c.material, c.clip_id)), config.to_json(), roi)
         for c in clips
     ]
     with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # nothing tracked
-        atomic_write_json(
-            root / CONFIG_NAME,
-            {
-                "format_version": 1,
-                "config": config.to_json(),
-                "key": cache_key(config, roi),
-                "roi": roi,
-            },
-        )
+        atomic_write_json(root / CONFIG_NAME, record)
+        (root / SUMMARY_NAME).unlink(missing_ok=True)  # rewritten once every clip is done
         rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
         errors = [r["error"] for r in rows if "error" in r]
         if errors:
@@ -118,6 +130,28 @@ def track_dataset(
     summary = summarize(rows)
     atomic_write_json(root / SUMMARY_NAME, summary)
     return summary
+
+
+def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
+    """A TRACKS folder holds the tracks of one data set under one setting (config and --roi):
+    another setting or data set would leave clips it does not reach (--material, --max-clips)
+    with the old tracks under a tracking.json that names the new."""
+    path = root / CONFIG_NAME
+    if not path.is_file():
+        return
+    old = read_json(path)
+    if not isinstance(old, dict):
+        raise GmvhError(path, "not a tracks folder's record (not a JSON object)")
+    if old.get("key") != record["key"]:
+        raise GmvhError(
+            path, "these tracks were made with other settings (config or --roi): give another "
+            "--out, or remove the folder to track it again",
+        )  # fmt: skip
+    if old.get("data") not in (None, record["data"]):
+        raise GmvhError(
+            path, f"these tracks are of the data set {old['data']}, not {record['data']}: give "
+            "another --out",
+        )  # fmt: skip
 
 
 def _mean(values: list[Any]) -> float | None:

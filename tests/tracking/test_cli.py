@@ -36,10 +36,32 @@ def test_track_writes_results_caches_and_prints_a_table(
     assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
     assert "0 clips tracked, 2 cached" in capsys.readouterr().out
     assert (out / "disks" / "c0" / "tracks.npz").stat().st_mtime_ns == stamp
-    # another grid is another config: re-tracked
+    # another grid is another config: refused in this folder (clips it did not reach would
+    # keep the old tracks under a tracking.json naming the new), tracked in a new one
     args = ["track", str(data_root), "--out", str(out), "--preset", "tiny", "--grid", "3,4"]
+    _bad([*args, "--max-clips", "1"], capsys, "tracking.json", "made with other settings")
+    assert json.loads((out / "tracking.json").read_text())["config"]["grid_rows"] == 4
+    assert (out / "disks" / "c0" / "tracks.npz").stat().st_mtime_ns == stamp
+    args[3] = str(tmp_path / "tracks_3x4")
     assert main([*args, "--max-clips", "1"]) == 0
     assert "1 clips tracked, 0 cached" in capsys.readouterr().out
+    # a clip whose video changed (simulated again in place) is tracked again, not reused
+    video = data_root / "disks" / "c0" / "video.mp4"
+    other = tmp_path / "copy"
+    shutil.copytree(data_root, other)
+    (other / "disks" / "c0" / "video.mp4").write_bytes(
+        (data_root / "disks" / "c1" / "video.mp4").read_bytes()
+    )
+    assert video.read_bytes() != (other / "disks" / "c0" / "video.mp4").read_bytes()
+    _bad(["track", str(other), "--out", str(out), "--preset", "tiny"], capsys,
+         "tracking.json", f"of the data set {data_root.resolve()}")  # fmt: skip
+    moved = tmp_path / "moved_tracks"
+    shutil.copytree(out, moved)
+    record = json.loads((moved / "tracking.json").read_text())
+    record["data"] = str(other.resolve())
+    (moved / "tracking.json").write_text(json.dumps(record))
+    assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
+    assert "1 clips tracked, 1 cached" in capsys.readouterr().out
 
 
 def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:
@@ -183,3 +205,18 @@ def test_failed_track_leaves_no_folder_and_bare_clip_folders_are_named(
     with caplog.at_level("WARNING"):
         assert main(["track", str(data), "--out", str(out), "--preset", "tiny"]) == 0
     assert "1 clip folder(s) without meta.json skipped (disks/c9)" in caplog.text
+
+
+def test_a_failed_run_leaves_no_stale_summary(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """summary.json describes a finished run only; a file-system error is one line too."""
+    out = tmp_path / "t"
+    base = ["track", str(data_root), "--out", str(out), "--preset", "tiny"]
+    assert main(base) == 0
+    capsys.readouterr()
+    assert (out / "summary.json").is_file()
+    shutil.rmtree(out / "disks")
+    (out / "disks").write_text("in the way")  # a file where a material folder must go
+    _bad(base, capsys, str(out / "disks"))
+    assert not (out / "summary.json").exists()

@@ -81,3 +81,36 @@ def test_missing_checkpoint_and_install_are_clear(
     ckpt.write_bytes(b"not a checkpoint")
     with pytest.raises(GmvhError, match="CoTracker install"):
         load_predictor(str(ckpt))
+
+
+def test_checkpoint_is_loaded_weights_only_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Upstream's loader calls torch.load without weights_only: the adapter loads the file with
+    weights_only=True first, so a checkpoint holding other objects never reaches it."""
+    import sys
+    import types
+
+    built: list[str] = []
+
+    class Predictor:  # the user's install: loads the checkpoint the way upstream does
+        def __init__(self, checkpoint: str) -> None:
+            built.append(checkpoint)
+            self.state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+
+        def to(self, device: str) -> Predictor:
+            return self
+
+    module = types.ModuleType("cotracker.predictor")
+    module.CoTrackerOnlinePredictor = Predictor  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "cotracker", types.ModuleType("cotracker"))
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", module)
+    unsafe = tmp_path / "unsafe.pth"
+    torch.save({"model": Path("not a tensor")}, unsafe)  # a pickled class: not weights-only
+    with pytest.raises(GmvhError, match="not a weights-only checkpoint; not loaded") as err:
+        load_predictor(str(unsafe))
+    assert "\n" not in str(err.value) and "weights_only=False" not in str(err.value)
+    assert built == []  # upstream's loader never saw it
+    good = tmp_path / "good.pth"
+    torch.save({"model": {"w": torch.zeros(2)}}, good)
+    assert isinstance(load_predictor(str(good)), Predictor) and built == [str(good)]
