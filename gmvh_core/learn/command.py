@@ -62,16 +62,33 @@ def train(args: argparse.Namespace) -> int:
 
     from gmvh_core.learn.train import distributed_setup, train_run, world
 
+    if args.resume and args.split_by is not None:
+        _check_resumed_split_by(Path(args.out), args.split_by)
     started = (args.ddp or int(os.environ.get("WORLD_SIZE", "1")) > 1) and distributed_setup()
+    rank = world()[0]  # (before the process group is gone: every rank reads 0 after it)
     try:
         cfg = config_from_args(args)
         out = train_run(cfg, Path(args.out), getattr(args, "epoch_callbacks", []), args.resume)
     finally:
         if started and dist.is_initialized():
             dist.destroy_process_group()
-    if world()[0] == 0:
+    if rank == 0:
         print(f"run written to {out}")
     return 0
+
+
+def _check_resumed_split_by(out: Path, split_by: str) -> None:
+    """`--resume --split-by X` on a run split another way: refused (the split is the run's)."""
+    from gmvh_core.io import read_json
+    from gmvh_core.learn.train import CONFIG_NAME
+
+    path = out / CONFIG_NAME
+    if not path.is_file():
+        return  # (train_run says there is nothing to resume)
+    old = read_json(path)
+    made = old.get("split_by") if isinstance(old, dict) else None
+    if made is not None and made != split_by:
+        raise GmvhError(path, f"this run is split by {made}: resume without --split-by {split_by}")
 
 
 def evaluate(args: argparse.Namespace) -> int:

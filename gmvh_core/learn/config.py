@@ -92,6 +92,8 @@ class TrainConfig:
             )
         if self.latent_dim < 1 or self.epochs < 0 or self.batch_size < 1 or self.patience < 1:
             raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
+        if not 0 <= self.seed < 2**32:  # numpy's seed range
+            raise GmvhError(where, f"seed must be an integer from 0 to 2**32 - 1, not {self.seed}")
         if self.features not in ("pos", "pos_disp"):
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
         if self.split_by not in SPLIT_BY:

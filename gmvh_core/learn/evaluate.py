@@ -140,7 +140,7 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     if hist.is_file() and read_json(hist).get("finished") and not _allows_more(out, cfg):
         log.info("ablation %s: finished, reused", name)
     else:
-        train_run(cfg, out, resume=(out / LAST).is_file())
+        train_run(cfg, out, resume=(out / LAST).is_file(), split=main.split)
     run = load_run(out)
     if run.split != main.split:
         raise GmvhError(out / "split.json", "ablation split differs from the main run's split")

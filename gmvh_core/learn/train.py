@@ -159,8 +159,12 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     return blob
 
 
-def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Split]:
-    """Make (or, on resume, check and reload) the run folder's config and split."""
+def _prepare(
+    cfg: TrainConfig, out: Path, resume: bool, split: Split | None = None
+) -> tuple[TrainConfig, Split]:
+    """Make (or, on resume, check and reload) the run folder's config and split. A given
+    `split` (an ablation's: its main run's) is used instead of drawing one, and a resumed run
+    must hold it."""
     cfg.data, cfg.tracks = str(Path(cfg.data).resolve()), str(Path(cfg.tracks).resolve())
     check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks])
     if not cfg.cache_dir:
@@ -184,14 +188,23 @@ def _prepare(cfg: TrainConfig, out: Path, resume: bool) -> tuple[TrainConfig, Sp
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
         cfg.input_shape, cfg.n_classes = old.input_shape, old.n_classes
         cfg.cache_dir, cfg.split_by = old.cache_dir, old.split_by
-        return cfg, Split.load(out / SPLIT_NAME)
+        done = int(read_checkpoint(out / LAST, cfg)["state"]["epoch"])  # (checked before any write)
+        if cfg.epochs < done:
+            raise GmvhError(
+                out / LAST,
+                f"this run has trained {done} epochs: resume with --epochs {done} or more",
+            )
+        saved = Split.load(out / SPLIT_NAME)
+        if split is not None and saved != split:
+            raise GmvhError(out / SPLIT_NAME, "this run's split differs from the one it must have")
+        return cfg, saved
     if (out / LAST).is_file():
         raise GmvhError(out, "folder already holds a run (use --resume, or another --out)")
-    dataset = load_dataset(cfg.data)
-    split = make_split(
-        dataset, cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac, cfg.max_clips_per_material,
-        cfg.split_by,
-    )  # fmt: skip
+    if split is None:
+        split = make_split(
+            load_dataset(cfg.data), cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac,
+            cfg.max_clips_per_material, cfg.split_by,
+        )  # fmt: skip
     cfg.n_classes = len(split.seen_materials) if cfg.model == "classifier" else 0
     if cfg.model == "points":
         cfg.input_shape = []  # taken from the tracks below
@@ -203,13 +216,15 @@ def train_run(
     out: str | Path,
     callbacks: Sequence[Callable[[EpochInfo], None]] = (),
     resume: bool = False,
+    split: Split | None = None,
 ) -> Path:
-    """Train `cfg` into the run folder `out`; returns `out`. See the module docstring."""
+    """Train `cfg` into the run folder `out`; returns `out`. See the module docstring. A given
+    `split` is used instead of drawing one from `cfg` (evaluate's ablations: the main run's)."""
     out = Path(out)
     cfg = TrainConfig.from_json(cfg.to_json())  # a copy: the caller's config is not changed
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    cfg, split = _prepare(cfg, out, resume)
+    cfg, split = _prepare(cfg, out, resume, split)
     data = load_split_examples(cfg, split, Path(cfg.cache_dir))
     if "val" not in data or "train" not in data:
         raise GmvhError(out, "the split has no training or validation clips")
@@ -320,7 +335,8 @@ def _write_epoch(
     classes: list[str],
     best: bool,
 ) -> None:
-    save_checkpoint(out / LAST, model, opt, st, cfg, norm, classes)
+    # last.pt is the commit point of an epoch: written last, so that a run stopped in between
+    # resumes this epoch again (deterministically) and rewrites best.pt and history.json
     if best:
         save_checkpoint(out / BEST, model, opt, st, cfg, norm, classes)
     atomic_write_json(
@@ -334,6 +350,7 @@ def _write_epoch(
             "train_seconds": float(sum(h["seconds"] for h in st.history)),
         },
     )
+    save_checkpoint(out / LAST, model, opt, st, cfg, norm, classes)
 
 
 def _loss(cfg: TrainConfig, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -52,7 +52,11 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
     args.epoch_callbacks = [lambda info: calls.append(info.epoch)]
     assert args.func(args) == 0 and calls == [1]
     args = _parse([*base, "--epochs", "2", "--resume", "--split-by", "bed"])
-    assert args.func(args) == 0  # a resumed run keeps its split, whatever --split-by says
+    with pytest.raises(GmvhError, match="this run is split by clip: resume without --split-by"):
+        args.func(args)  # a resumed run keeps its split: another --split-by is refused
+    assert json.loads((out / "config.json").read_text())["epochs"] == 1  # nothing rewritten
+    args = _parse([*base, "--epochs", "2", "--resume"])
+    assert args.func(args) == 0
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["split_by"] == "clip" == json.loads((out / "split.json").read_text())["split_by"]
     assert (cfg["latent_dim"], cfg["force_norm"], cfg["seed"], cfg["epochs"]) == (

@@ -152,3 +152,62 @@ def test_run_rejects_tracks_of_another_shape(tiny: Tiny, tmp_path: Path) -> None
     run = load_run(train_run(_cfg(tiny, epochs=1), tmp_path / "run"))
     with pytest.raises(GmvhError, match=r"does not fit this run's model"):
         run.encode(np.zeros((2, 3, T + 1, R, N), np.float32))
+
+
+def test_stopped_in_the_last_epoch_resumes_to_the_same_files(
+    tiny: Tiny, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """last.pt is an epoch's commit point: a stop after best.pt / history.json but before it
+    (Ctrl-C) is resumed into the files an uninterrupted run writes."""
+    import gmvh_core.learn.train as train_mod
+
+    full = train_run(_cfg(tiny, epochs=3, patience=10), tmp_path / "full")
+    real = train_mod.save_checkpoint
+
+    def stop_before_last_of_epoch_3(path: Path, model, opt, st, *rest) -> None:  # type: ignore[no-untyped-def]
+        if path.name == "last.pt" and st.epoch == 3:
+            raise KeyboardInterrupt
+        real(path, model, opt, st, *rest)
+
+    monkeypatch.setattr(train_mod, "save_checkpoint", stop_before_last_of_epoch_3)
+    half = tmp_path / "half"
+    with pytest.raises(KeyboardInterrupt):
+        train_run(_cfg(tiny, epochs=3, patience=10), half)
+    monkeypatch.undo()
+    train_run(_cfg(tiny, epochs=3, patience=10), half, resume=True)
+    for name in ("last", "best"):
+        a, b = load_run(full, name).model.state_dict(), load_run(half, name).model.state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), name
+    ha, hb = (json.loads((d / "history.json").read_text()) for d in (full, half))
+    assert ha["finished"] and hb["finished"]
+    assert [h["val_loss"] for h in ha["epochs"]] == [h["val_loss"] for h in hb["epochs"]]
+
+
+def test_a_refused_resume_rewrites_nothing(tiny: Tiny, tmp_path: Path) -> None:
+    out = train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "run")
+    config = (out / "config.json").read_bytes()
+    with pytest.raises(GmvhError, match="has trained 2 epochs: resume with --epochs 2 or more"):
+        train_run(_cfg(tiny, epochs=1, patience=10), out, resume=True)
+    (out / "checkpoints" / "last.pt").write_bytes(b"cut short")
+    with pytest.raises(GmvhError, match="unreadable checkpoint"):
+        train_run(_cfg(tiny, epochs=5, patience=10), out, resume=True)
+    assert (out / "config.json").read_bytes() == config
+
+
+def test_a_given_split_is_the_runs(tiny: Tiny, tmp_path: Path) -> None:
+    """evaluate's ablations train on the main run's split, and a resumed one must hold it."""
+    main_run = load_run(train_run(_cfg(tiny, epochs=1), tmp_path / "main"))
+    abl = train_run(_cfg(tiny, epochs=1, seed=7), tmp_path / "abl", split=main_run.split)
+    assert load_run(abl).split == main_run.split  # not the one seed 7 would draw
+    other = load_run(train_run(_cfg(tiny, epochs=1, seed=7), tmp_path / "other")).split
+    assert other != main_run.split
+    with pytest.raises(GmvhError, match="split differs from the one it must have"):
+        train_run(_cfg(tiny, epochs=2, seed=7), tmp_path / "other", resume=True,
+                  split=main_run.split)  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32])
+def test_seed_out_of_range(tiny: Tiny, tmp_path: Path, seed: int) -> None:
+    with pytest.raises(GmvhError, match="seed must be an integer from 0 to 2"):
+        train_run(_cfg(tiny, seed=seed), tmp_path / "run")
+    assert not (tmp_path / "run" / "config.json").exists()
