@@ -64,6 +64,11 @@ def train(args: argparse.Namespace) -> int:
 
     if args.resume and args.split_by is not None:
         _check_resumed_split_by(Path(args.out), args.split_by)
+    if args.ddp and int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        log.warning(
+            "--ddp without torchrun (WORLD_SIZE unset or 1): training in one process; start "
+            "it as `torchrun --nproc_per_node N -m gmvh_core.learn.ddp ...`"
+        )
     started = (args.ddp or int(os.environ.get("WORLD_SIZE", "1")) > 1) and distributed_setup()
     rank = world()[0]  # (before the process group is gone: every rank reads 0 after it)
     try:

@@ -327,15 +327,20 @@ def clip_frames(
     """`frames` gray frames evenly spaced over the phase, area-downsampled: uint8 [F, H, W].
 
     The first is the phase's first frame (the IF input). Cached atomically per clip under
-    `cache_dir/<data-set hash>/<material>/<clip>/frames_<F>x<W>x<H>.npz` so a video is
-    decoded once (the hash of the data set's path keeps two data sets apart).
+    `cache_dir/<data-set hash>/<material>/<clip>/frames_<F>x<W>x<H>_<tag>.npz` so a video is
+    decoded once (the hash of the data set's path keeps two data sets apart; the tag, of the
+    phase frames and the video file's size and modification time, a clip ingested again).
     """
     import cv2
 
     from gmvh_core.video import iter_frames
 
     root = hashlib.sha1(str(clip.path.resolve().parent.parent).encode()).hexdigest()[:10]
-    name = f"frames_{frames}x{width}x{height}.npz"
+    first, stop = clip.meta.phase_frames()
+    st = clip.video_path.stat() if clip.video_path.is_file() else None
+    made = f"{first}-{stop}-{st.st_size}-{st.st_mtime_ns}" if st else f"{first}-{stop}"
+    tag = hashlib.sha1(made.encode()).hexdigest()[:8]  # the phase and the video file's identity
+    name = f"frames_{frames}x{width}x{height}_{tag}.npz"
     cache = Path(cache_dir) / root / clip.material / clip.clip_id / name
     if cache.is_file():
         try:  # a cache cut short (an interrupted run before writes were atomic) is remade
@@ -345,7 +350,6 @@ def clip_frames(
                 return arr
         except NPZ_ERRORS:
             pass
-    first, stop = clip.meta.phase_frames()
     if stop <= first:
         raise GmvhError(clip.path / "meta.json", "the constant-velocity phase holds no frames")
     want = np.unique(np.linspace(first, stop - 1, frames).round().astype(int))

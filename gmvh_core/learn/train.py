@@ -183,6 +183,7 @@ def _prepare(
             "cache_dir",
             "split_by",
         )
+        a["unseen"], b["unseen"] = sorted(a["unseen"]), sorted(b["unseen"])  # (a set)
         diff = [k for k in a if k not in free and a[k] != b[k]]
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")

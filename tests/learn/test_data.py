@@ -304,3 +304,22 @@ def test_pos_disp_features(tiny: Tiny) -> None:
                 )
     with pytest.raises(GmvhError, match="unknown track features"):
         featurize_tracks(result, clip.meta, "velocity")
+
+
+def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
+    """A clip whose video is replaced in place (ingested again) is decoded again, not served
+    from the cache of its old video."""
+    from gmvh_core.learn.data import clip_frames
+    from gmvh_core.recording import load_clip
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny.data, data)
+    clips = load_dataset(data).clips
+    a, b = clips[0], next(c for c in clips[1:] if c.material != clips[0].material)
+    cache = tmp_path / "cache"
+    before = clip_frames(a, 4, 16, 12, cache)
+    assert np.array_equal(clip_frames(a, 4, 16, 12, cache), before)  # served from the cache
+    shutil.copyfile(b.video_path, a.video_path)
+    after = clip_frames(load_clip(a.path), 4, 16, 12, cache)
+    assert np.array_equal(after, clip_frames(b, 4, 16, 12, tmp_path / "fresh"))
+    assert not np.array_equal(after, before)
