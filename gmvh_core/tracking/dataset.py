@@ -114,8 +114,13 @@ def track_dataset(
         "data": str(Path(data_root).resolve()),
     }
     _check_same_settings(root, record)
-    tasks = [
-        ClipTask(str(c.path), str(tracks_path(root, c.material, c.clip_id)), config.to_json(), roi)
+    tasks = [  # absolute paths: a Ray worker on another node starts in another folder
+        ClipTask(
+            str(c.path.resolve()),
+            str(tracks_path(root.resolve(), c.material, c.clip_id)),
+            config.to_json(),
+            roi,
+        )
         for c in clips
     ]
     with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # nothing tracked
