@@ -278,7 +278,10 @@ class WorkbenchState:
                 f"{self.run.dataset.root}",
             )  # fmt: skip
         if f is not None and session.clip is not None and session.clip.split("/")[0] != f:
-            raise GmvhError(where, f"clip {session.clip!r} is not of material_filter {f!r}")
+            # (saved between a filter change and the clip change it brings): kept loadable
+            log.warning("%s: clip %s is not of material_filter %s; the filter is cleared",
+                        where, session.clip, f)  # fmt: skip
+            session.material_filter = None
         stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")

@@ -117,14 +117,17 @@ def test_load_and_save_as_keep_other_sessions(demo: DemoRun, tmp_path: Path) -> 
         state.save_as("theirs")
     assert (tmp_path / "theirs.json").read_bytes() == kept and state.name == "orphan"
     state.save_as("orphan")  # its own name: saved again
-    for session, message in (
-        (S.Session(run=str(demo.run), material_filter="gravel"), "'gravel' is not a material"),
-        (S.Session(run=str(demo.run), material_filter="millet", clip=demo.keys[-1]),
-         "is not of material_filter 'millet'"),
-    ):  # fmt: skip
-        S.save_session(tmp_path, "bad", session)
-        with pytest.raises(GmvhError, match=message):
-            state.load("bad")
+    bad = S.Session(run=str(demo.run), material_filter="gravel")
+    S.save_session(tmp_path, "bad", bad)
+    with pytest.raises(GmvhError, match="'gravel' is not a material"):
+        state.load("bad")
+    # a clip outside the filter (saved between a filter change and the clip change it brings)
+    other = next(k for k in demo.keys if not k.startswith("millet/"))
+    S.save_session(tmp_path, "mid", S.Session(run=str(demo.run), material_filter="millet",
+                                              clip=other))  # fmt: skip
+    state.load("mid")
+    assert state.session.clip == other and state.session.material_filter is None
+    assert other in state.clip_keys()
 
 
 def test_a_session_that_cannot_be_saved_changes_nothing(
