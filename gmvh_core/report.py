@@ -218,6 +218,11 @@ def study_command(state: dict[str, Any], out: Path) -> str:
     for key in ("clips", "seed", "workers", "executor"):
         if key in cfg and (default is None or cfg[key] != getattr(default, key)):
             argv += [f"--{key}", str(cfg[key])]
+    frames = cfg.get("sim_frames")
+    if frames is not None and (default is None or frames != default.sim_frames):
+        argv += ["--frames", str(frames)]
+    if cfg.get("baselines") is False and (default is None or default.baselines):
+        argv.append("--skip-baselines")
     return " ".join([*argv, "--out", out.name])
 
 
@@ -289,6 +294,11 @@ PUBLISHED_GLOBS = (
 )
 
 
+# every stage of `gmvh reproduce` / `gmvh demo` (workbench/demo.py), in order
+STUDY_STAGES = ("simulate", "track", "train", "evaluate", "embed", "analyze", "estimate",
+                "workbench-export")  # fmt: skip
+
+
 def read_pipeline_state(path: Path) -> dict[str, Any]:
     """A study's `pipeline.json`: an object whose 'config' and 'stages' (of objects) are
     objects, or a GmvhError naming the file."""
@@ -314,6 +324,14 @@ def publish_study(out: Path, dest: Path) -> Path:
     state = read_pipeline_state(out / "pipeline.json")
     if not (out / "REPORT.md").is_file():
         raise GmvhError(out / "REPORT.md", "file not found (run `gmvh reproduce` to the end)")
+    stages = state.get("stages", {})
+    unfinished = [n for n in STUDY_STAGES if not stages.get(n, {}).get("runs")]
+    unfinished += [n for n, e in stages.items() if e.get("last_run") == "failed"]
+    if unfinished:
+        raise GmvhError(
+            out / "pipeline.json", f"stages not finished (or failed last): "
+            f"{', '.join(sorted(set(unfinished)))}; run `gmvh reproduce` to the end",
+        )  # fmt: skip
     if dest.exists():
         raise GmvhError(dest, "already exists; publish into a new folder")
     copied: list[tuple[str, str]] = []

@@ -304,13 +304,28 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
     atomic_write_json(out / "estimates.json", results)
 
 
+RESUME_FREE = ("workers", "executor")  # how a study runs, not what it makes
+
+
 def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
+    """The study's pipeline.json, or a new one. A study is resumed only with its own settings:
+    its stages reuse what is on disk (clips, tracks, a trained run to --resume), so other
+    settings would mix with the old outputs under a report naming the new ones."""
     path = out / "pipeline.json"
     state: dict[str, Any] = {"preset": cfg.name, "config": cfg.__dict__, "stages": {}}
     if path.is_file():
         old = read_pipeline_state(path)
-        if old.get("preset") == cfg.name:
-            state["stages"] = old.get("stages", {})
+        new = json.loads(json.dumps(cfg.__dict__))  # (tuples as lists, as stored)
+        made = old.get("config") if isinstance(old.get("config"), dict) else {}
+        diff = [f"{k} {made[k]!r}, not {new[k]!r}" for k in new
+                if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
+        if old.get("preset") != cfg.name or diff:
+            what = "; ".join(diff) or f"preset {old.get('preset')!r}, not {cfg.name!r}"
+            raise GmvhError(
+                path, f"this study was made with other settings ({what}): resume it with its "
+                "own flags, or give another --out",
+            )  # fmt: skip
+        state["stages"] = old.get("stages", {})
     return state
 
 
@@ -322,12 +337,16 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
     try:
         fn()
     except BaseException:  # Ctrl-C or a failed command: its time is work done too
-        entry["interrupted_runs"] = entry.get("interrupted_runs", 0) + 1
+        with _STATE_LOCK:  # (another stage may be writing pipeline.json meanwhile)
+            entry["interrupted_runs"] = entry.get("interrupted_runs", 0) + 1
+            entry["last_run"] = "failed"
         raise
     else:
-        entry["runs"] += 1
-        entry["seconds_last"] = round(time.perf_counter() - t0, 1)
-        entry["commit"] = commit
+        with _STATE_LOCK:
+            entry["runs"] += 1
+            entry["seconds_last"] = round(time.perf_counter() - t0, 1)
+            entry["commit"] = commit
+            entry["last_run"] = "finished"
     finally:
         with _STATE_LOCK:
             entry["seconds_total"] = round(entry["seconds_total"] + time.perf_counter() - t0, 1)

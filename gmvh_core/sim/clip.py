@@ -18,6 +18,7 @@ from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
+    CATALOG_NAME,
     DATASET_NAME,
     META_NAME,
     ClipMeta,
@@ -254,6 +255,55 @@ def check_finished(task: ClipTask) -> None:
         )
 
 
+def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> None:
+    """A data set has one catalog.toml: a resumed run's materials must be in it, unchanged
+    (another --catalog would leave clips that the data set's catalog does not describe)."""
+    path = out / CATALOG_NAME
+    if not path.is_file():
+        return
+    have = load_catalog(path)
+    for mat in {m.name: m for m in planned}.values():
+        if mat.name not in have.materials:
+            raise GmvhError(
+                path, f"has no material {mat.name!r}: this data set was made from another "
+                "catalog; simulate into a new --out",
+            )  # fmt: skip
+        old = have.materials[mat.name]
+        diffs = [f"material {f.name}" for f in fields(Material)
+                 if getattr(old, f.name) != getattr(mat, f.name)]  # fmt: skip
+        if diffs:
+            raise GmvhError(
+                path, f"{mat.name!r} differs from the catalog given to this run "
+                f"({', '.join(diffs)}); simulate into a new --out",
+            )  # fmt: skip
+
+
+def _other_clips(
+    out: Path, cat: Catalog, planned: list[ClipTask], seed: int, cfg: SimConfig
+) -> list[ClipTask]:
+    """The data set's simulated clips that this run does not plan (other materials, higher
+    indices), as the tasks this run's settings would have made them with: checking them
+    refuses a resumed run with other settings (a mix of clips made two ways)."""
+    mine = {(t.material.name, t.clip_id) for t in planned}
+    out_tasks = []
+    for meta in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}")):
+        name, clip_id = meta.parent.parent.name, meta.parent.name
+        if (name, clip_id) in mine or name not in cat.materials:
+            continue  # (a material the catalog lacks: _check_catalog_of's concern)
+        i = int(clip_id[1:])
+        out_tasks.append(
+            ClipTask(
+                material=cat[name],
+                config=cfg,
+                seed=derive_seed(seed, name, i),
+                bed_seed=derive_seed(seed, name, "bed", i % max(cfg.beds_per_material, 1)),
+                clip_id=clip_id,
+                out_root=str(out),
+            )
+        )
+    return out_tasks
+
+
 def simulate_dataset(
     out: str | Path,
     catalog: Catalog | str | Path | None = None,
@@ -272,10 +322,13 @@ def simulate_dataset(
         raise GmvhError(None, "clips per material must be >= 1")
     check_out_folder(out, DATASET_NAME)
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
+    _check_catalog_of(Path(out), cat, [t.material for t in tasks])
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
         init_dataset(out, cat.text)
         done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
         for t in (t for t, d in zip(tasks, done, strict=True) if d):
+            check_finished(t)
+        for t in _other_clips(Path(out), cat, tasks, seed, cfg):  # not in this run's plan
             check_finished(t)
         todo = [t for t, d in zip(tasks, done, strict=True) if not d]
         log.info(

@@ -173,3 +173,45 @@ def test_publish_and_reproduce_refuse_wrong_places(
         main(["reproduce", "--preset", "tiny", "--out", str(demo_out / "data"), "--headless"]) == 2
     )
     assert "holds a data set (dataset.json)" in capsys.readouterr().err
+
+
+def test_a_study_resumes_only_with_its_own_settings(
+    demo_out: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Other settings would mix with what the stages find on disk (a trained run is resumed)."""
+    before = (demo_out / "pipeline.json").read_bytes()
+    clips = get_preset("tiny").clips
+    argv = ["reproduce", "--preset", "tiny", "--out", str(demo_out), "--headless"]
+    assert main([*argv, "--clips", str(clips + 1)]) == 2
+    assert f"made with other settings (clips {clips}, not {clips + 1})" in capsys.readouterr().err
+    assert main([*argv, "--seed", "3", "--skip-baselines"]) == 2
+    err = capsys.readouterr().err
+    assert "baselines True, not False" in err and "seed 0, not 3" in err
+    assert (demo_out / "pipeline.json").read_bytes() == before
+
+
+def test_publish_refuses_a_study_whose_stage_failed_last(demo_out: Path, tmp_path: Path) -> None:
+    import shutil
+
+    study = tmp_path / "study"
+    shutil.copytree(demo_out, study, ignore=shutil.ignore_patterns("data", "tracks", "*_data",
+                                                                     "*_tracks"))  # fmt: skip
+    state = json.loads((study / "pipeline.json").read_text())
+    assert all(s.get("last_run") == "finished" for s in state["stages"].values())
+    state["stages"]["evaluate"]["last_run"] = "failed"
+    (study / "pipeline.json").write_text(json.dumps(state))
+    assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
+    assert not (tmp_path / "pub").exists()
+    del state["stages"]["estimate"]
+    state["stages"]["evaluate"]["last_run"] = "finished"
+    (study / "pipeline.json").write_text(json.dumps(state))
+    assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
+
+
+def test_study_command_spells_out_frames_and_baselines() -> None:
+    from gmvh_core.report import study_command
+
+    state = {"preset": "gm15", "config": {"clips": 100, "seed": 3, "sim_frames": 60,
+                                          "baselines": False}}  # fmt: skip
+    cmd = study_command(state, Path("out"))
+    assert cmd == "gmvh reproduce --preset gm15 --seed 3 --frames 60 --skip-baselines --out out"

@@ -202,3 +202,20 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
     meta.write_text(json.dumps(old))
     with pytest.raises(GmvhError, match=r"renderer version 1, this gmvh draws 2"):
         simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+
+
+def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Path) -> None:
+    """A resumed run checks the data set's clips it does not plan too, and the data set's
+    catalog: clips of two settings or two catalogs never share a data set."""
+    cat, tiny = load_catalog(), PRESETS["tiny"]
+    simulate_dataset(tmp_path, cat, ["millet"], 1, 0, tiny)
+    with pytest.raises(GmvhError, match=r"millet/c000/meta\.json: .*other settings \(frames, seed"):
+        simulate_dataset(tmp_path, cat, ["rice"], 1, 7, tiny.with_(frames=20))
+    assert not (tmp_path / "rice").exists()
+    simulate_dataset(tmp_path, cat, ["rice"], 1, 0, tiny)  # the same settings: added
+    assert (tmp_path / "rice" / "c000" / "meta.json").is_file()
+    root = Path(__file__).parents[2]
+    controlled = load_catalog(root / "gmvh_core" / "catalogs" / "controlled.toml")
+    with pytest.raises(GmvhError, match=r"catalog\.toml: has no material 'base'"):
+        simulate_dataset(tmp_path, controlled, ["base"], 1, 0, tiny)
+    assert not (tmp_path / "base").exists()
