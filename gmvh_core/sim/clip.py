@@ -200,7 +200,7 @@ def plan_dataset(
     config: SimConfig,
 ) -> list[ClipTask]:
     """Every clip of the data set, in order; seeds derive from (seed, material, index)."""
-    names = materials or catalog.names()
+    names = list(dict.fromkeys(materials or catalog.names()))  # a name given twice: once
     tasks = []
     for name in names:
         mat = catalog[name]

@@ -219,3 +219,10 @@ def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Pat
     with pytest.raises(GmvhError, match=r"catalog\.toml: has no material 'base'"):
         simulate_dataset(tmp_path, controlled, ["base"], 1, 0, tiny)
     assert not (tmp_path / "base").exists()
+
+
+def test_a_material_named_twice_is_planned_once(tmp_path: Path) -> None:
+    from gmvh_core.sim.clip import plan_dataset
+
+    tasks = plan_dataset(tmp_path, load_catalog(), ["millet", "millet"], 2, 0, PRESETS["tiny"])
+    assert [(t.material.name, t.clip_id) for t in tasks] == [("millet", "c000"), ("millet", "c001")]
