@@ -316,7 +316,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
     if path.is_file():
         old = read_pipeline_state(path)
         new = json.loads(json.dumps(cfg.__dict__))  # (tuples as lists, as stored)
-        made = old.get("config") if isinstance(old.get("config"), dict) else {}
+        cfg_old = old.get("config")
+        made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
         diff = [f"{k} {made[k]!r}, not {new[k]!r}" for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         if old.get("preset") != cfg.name or diff:
