@@ -12,3 +12,13 @@ class GmvhError(Exception):
         self.where = str(where) if where is not None else None
         self.problem = problem
         super().__init__(f"{self.where}: {problem}" if self.where else problem)
+
+
+def torch_load_problem(exc: BaseException) -> str:
+    """A `torch.load` failure as one line: its type and first line. torch's own text runs to
+    many lines and suggests weights_only=False, which is not for a file of unknown origin: that
+    advice is replaced by what it means."""
+    first = (str(exc).strip().splitlines() or [""])[0][:160]
+    if "weights only" in first.lower() or "weights_only" in first:
+        first = "not a weights-only file"
+    return f"{type(exc).__name__}: {first}"

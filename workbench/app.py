@@ -76,14 +76,7 @@ def open_state(args: argparse.Namespace) -> Any:
     if path.is_file():
         session = S.load_session(args.sessions_dir, name)
         log.info("session %s loaded from %s", name, path)
-        if Path(session.run).resolve() != run:
-            if Path(session.run).is_dir():  # another run that is still there: not this session
-                raise GmvhError(
-                    path, f"saved for the run {session.run}, not {run}: open it with that run, "
-                    "or give another --session",
-                )  # fmt: skip
-            log.warning("%s: saved for run %s (gone), opened with %s", path, session.run, run)
-            session.run = str(run)
+        S.adopt_run(session, run, path)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
     run_data = load_run_data(args.run, data, tracks)

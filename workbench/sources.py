@@ -16,7 +16,7 @@ import numpy as np
 
 from gmvh_core.analysis import rank_axis_pairs as core_rank
 from gmvh_core.analysis.known import UNMARKED
-from gmvh_core.analysis.stats import DENSITY_CLASSES, SIZE_CLASSES
+from gmvh_core.analysis.stats import DENSITY_CLASSES, SEEN_SPLITS, SIZE_CLASSES
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.recording import Clip, Dataset, load_dataset
@@ -126,9 +126,6 @@ def read_latents(path: Path) -> LatentTable:
     return LatentTable(
         keys=[r[0] for r in body], materials=[r[1] for r in body], splits=[r[2] for r in body], z=z
     )
-
-
-SEEN_SPLITS = ("train", "val", "test")
 
 
 def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> list[PairScore]:

@@ -128,6 +128,21 @@ def save_session(sessions_dir: str | Path, name: str, session: Session) -> Path:
     return atomic_write_json(path, session.to_json())
 
 
+def adopt_run(session: Session, run: Path, path: Path) -> None:
+    """A session belongs to one run: one saved for another run that is still there is refused
+    (its file would take this run's changes); one whose run is gone is adopted by `run`."""
+    here = run.resolve()
+    if Path(session.run).resolve() == here:
+        return
+    if Path(session.run).is_dir():
+        raise GmvhError(
+            path, f"saved for the run {session.run}, not {here}: open it with that run, or give "
+            "another --session",
+        )  # fmt: skip
+    log.warning("%s: saved for run %s (gone), opened with %s", path, session.run, here)
+    session.run = str(here)
+
+
 Listener = Callable[[str], None]
 
 
@@ -230,12 +245,7 @@ class WorkbenchState:
         """Replace the session with `sessions/NAME.json` (validated against this run)."""
         session = load_session(self.sessions_dir, name)
         path = session_path(self.sessions_dir, name)
-        here = Path(self.run.run).resolve()
-        if Path(session.run).resolve() != here:
-            if Path(session.run).is_dir():  # another run that is still there (as open_state)
-                raise GmvhError(path, f"saved for the run {session.run}, not {here}")
-            log.warning("%s: saved for run %s (gone), loaded with %s", path, session.run, here)
-            session.run = str(here)
+        adopt_run(session, Path(self.run.run), path)
         self._check_against_run(session, path)
         self.session, self.name = session, name
         self._notify(LOADED)

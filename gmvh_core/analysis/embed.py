@@ -27,6 +27,7 @@ from gmvh_core.analysis.calibrate import (
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.motion import clip_motion_features
 from gmvh_core.analysis.pairs import PairScore, check_pair, choose_pair, rank_axis_pairs
+from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, atomic_write_text, check_out_file, read_json
@@ -266,7 +267,7 @@ def by_material_csv(emb: Embedding, z: np.ndarray, cal: Calibration) -> str:
 
 def seen_pairs(emb: Embedding, z: np.ndarray, known: Known) -> list[PairScore]:
     """Axis-pair ranking on the seen materials only (train/val/test clips)."""
-    seen = np.isin(emb.splits, ("train", "val", "test"))
+    seen = np.isin(emb.splits, SEEN_SPLITS)
     mats = [m for m, s in zip(emb.materials, seen, strict=True) if s]
     names = set(mats)
     return rank_axis_pairs(

@@ -58,16 +58,14 @@ class EstimateConfig:
 
 def check_calibration_dim(cal: Calibration, dim: int, path: Path) -> None:
     """A calibration's latent arrays must be of the run's latent size `dim`."""
-    arrays = {
-        "latent_mean": np.asarray(cal.latent_mean, dtype=float),
-        "latent_std": np.asarray(cal.latent_std, dtype=float),
-        "ref_latents": np.asarray(cal.ref_latents, dtype=float),
-        "within_cov": np.asarray(cal.within_cov, dtype=float),
-    }
-    for name, a in arrays.items():
-        want = {"latent_mean": (dim,), "latent_std": (dim,), "within_cov": (dim, dim)}.get(name)
-        ok = a.shape == want if want else a.ndim == 2 and a.shape[1] == dim
-        if not ok:
+    for name, ok in (
+        ("latent_mean", lambda s: s == (dim,)),
+        ("latent_std", lambda s: s == (dim,)),
+        ("ref_latents", lambda s: len(s) == 2 and s[1] == dim),
+        ("within_cov", lambda s: s == (dim, dim)),
+    ):
+        a = np.asarray(getattr(cal, name), dtype=float)
+        if not ok(a.shape):
             raise GmvhError(
                 path, f"{name} has shape {a.shape}, not that of the run's {dim}-D latent: it "
                 "belongs to another run (`gmvh embed RUN` makes this run's)",

@@ -9,6 +9,7 @@ from scipy import stats
 
 SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
+SEEN_SPLITS = ("train", "val", "test")  # the seen materials' parts of a split (not "unseen")
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:

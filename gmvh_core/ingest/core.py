@@ -271,13 +271,13 @@ def ingest(cfg: IngestConfig) -> Clip:
     catalog = resolve_catalog(cfg.out, cfg.catalog)
     catalog[cfg.material]  # GmvhError for an unknown material
     cid = clip_id_for(cfg)
-    target = cfg.out / cfg.material / cid
-    if target.exists() and not clip_exists(cfg.out, cfg.material, cid):
+    target, exists = cfg.out / cfg.material / cid, clip_exists(cfg.out, cfg.material, cid)
+    if target.exists() and not exists:
         raise GmvhError(
             target, "is there and is not a clip (no meta.json): never replaced, not even with "
             "--overwrite; give another --clip-id",
         )  # fmt: skip
-    if clip_exists(cfg.out, cfg.material, cid) and not cfg.overwrite:
+    if exists and not cfg.overwrite:
         raise GmvhError(target, "clip exists (use --clip-id or --overwrite)")
     src = inspect_video(cfg.video)
     size = target_size(src, cfg.max_side)

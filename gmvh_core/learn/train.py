@@ -23,7 +23,7 @@ from torch import nn
 from torch.utils.data import DistributedSampler
 from tqdm import tqdm
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, torch_load_problem
 from gmvh_core.io import atomic_write_bytes, atomic_write_json, check_out_folder, read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
@@ -139,13 +139,9 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     try:
         blob: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
-        # torch's own text runs to many lines and suggests weights_only=False, which is not
-        # for a file of unknown origin: keep at most its first line, without that advice
-        first = (str(exc).strip().splitlines() or [""])[0][:160]
-        detail = "not a weights-only file" if "weights_only" in first else first
         raise GmvhError(
-            path, f"unreadable checkpoint, not one gmvh wrote or cut short ({type(exc).__name__}: "
-            f"{detail})",
+            path, f"unreadable checkpoint, not one gmvh wrote or cut short "
+            f"({torch_load_problem(exc)})",
         ) from None  # fmt: skip
     if not isinstance(blob, dict):
         raise GmvhError(path, f"not a gmvh checkpoint (holds a {type(blob).__name__})")

@@ -201,21 +201,23 @@ def plan_dataset(
 ) -> list[ClipTask]:
     """Every clip of the data set, in order; seeds derive from (seed, material, index)."""
     names = list(dict.fromkeys(materials or catalog.names()))  # a name given twice: once
-    tasks = []
-    for name in names:
-        mat = catalog[name]
-        for i in range(clips_per_material):
-            tasks.append(
-                ClipTask(
-                    material=mat,
-                    config=config,
-                    seed=derive_seed(seed, name, i),
-                    bed_seed=derive_seed(seed, name, "bed", i % max(config.beds_per_material, 1)),
-                    clip_id=f"c{i:03d}",
-                    out_root=str(out),
-                )
-            )
-    return tasks
+    return [
+        _task(catalog[name], config, seed, i, out)
+        for name in names
+        for i in range(clips_per_material)
+    ]
+
+
+def _task(mat: Material, config: SimConfig, seed: int, i: int, out: str | Path) -> ClipTask:
+    """Clip `i` of material `mat`: its seeds derive from (seed, material, index)."""
+    return ClipTask(
+        material=mat,
+        config=config,
+        seed=derive_seed(seed, mat.name, i),
+        bed_seed=derive_seed(seed, mat.name, "bed", i % max(config.beds_per_material, 1)),
+        clip_id=f"c{i:03d}",
+        out_root=str(out),
+    )
 
 
 def _as_json(d: dict[str, Any]) -> dict[str, Any]:
@@ -285,23 +287,11 @@ def _other_clips(
     indices), as the tasks this run's settings would have made them with: checking them
     refuses a resumed run with other settings (a mix of clips made two ways)."""
     mine = {(t.material.name, t.clip_id) for t in planned}
-    out_tasks = []
-    for meta in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}")):
-        name, clip_id = meta.parent.parent.name, meta.parent.name
-        if (name, clip_id) in mine or name not in cat.materials:
-            continue  # (a material the catalog lacks: _check_catalog_of's concern)
-        i = int(clip_id[1:])
-        out_tasks.append(
-            ClipTask(
-                material=cat[name],
-                config=cfg,
-                seed=derive_seed(seed, name, i),
-                bed_seed=derive_seed(seed, name, "bed", i % max(cfg.beds_per_material, 1)),
-                clip_id=clip_id,
-                out_root=str(out),
-            )
-        )
-    return out_tasks
+    found = [(m.parent.parent.name, m.parent.name)
+             for m in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}"))]  # fmt: skip
+    # (a material the catalog lacks is _check_catalog_of's concern)
+    return [_task(cat[name], cfg, seed, int(cid[1:]), out) for name, cid in found
+            if (name, cid) not in mine and name in cat.materials]  # fmt: skip
 
 
 def simulate_dataset(

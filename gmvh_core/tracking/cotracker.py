@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, torch_load_problem
 from gmvh_core.tracking.backend import BackendOutput, Progress, inside_image
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import QueryPlan
@@ -64,16 +64,8 @@ def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
         return _LOADED[(str(path), device)]
     except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's fault
         raise GmvhError(
-            path, f"CoTracker could not load this checkpoint ({_first_line(exc)})"
+            path, f"CoTracker could not load this checkpoint ({torch_load_problem(exc)})"
         ) from None
-
-
-def _first_line(exc: BaseException) -> str:
-    """torch's load errors run to many lines and advise weights_only=False: the first line."""
-    first = (str(exc).strip().splitlines() or [""])[0][:160]
-    if "weights only" in first.lower() or "weights_only" in first:
-        first = "it holds objects other than tensors and plain containers"
-    return f"{type(exc).__name__}: {first}"
 
 
 def _check_weights_only(path: Path) -> None:
@@ -86,7 +78,7 @@ def _check_weights_only(path: Path) -> None:
         torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file
         raise GmvhError(
-            path, f"not a weights-only checkpoint; not loaded ({_first_line(exc)})"
+            path, f"not a weights-only checkpoint; not loaded ({torch_load_problem(exc)})"
         ) from None
 
 
