@@ -182,7 +182,7 @@ def run_demo(args: argparse.Namespace) -> int:
             _run_stage(state, out, name, _each(gmvh, commands))
     if side:
         _run_side_by_side(state, out, dict(plan), side, cfg.workers)
-    _run_stage(state, out, "estimate", lambda: _estimate_all(gmvh, cfg, out))
+    _run_stage(state, out, ESTIMATE, lambda: _estimate_all(gmvh, cfg, out))
     headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
     export = out / "export"
     export.mkdir(exist_ok=True)
@@ -193,7 +193,7 @@ def run_demo(args: argparse.Namespace) -> int:
         str(export),
         "--headless",
     ]  # (the export holds workbench.rrd)
-    _run_stage(state, out, "workbench-export", lambda: _call(gmvh, wb))
+    _run_stage(state, out, EXPORT, lambda: _call(gmvh, wb))
     report = write_report(out, state)
     print(
         f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
@@ -211,6 +211,8 @@ def run_demo(args: argparse.Namespace) -> int:
 # seeds, leave-one-material-out) read the trained run and none of each other's output: with 2
 # or more workers they run side by side, each in its own process with an equal share of the
 # torch threads, so that the two do not oversubscribe the cores.
+# the stages run after those of `stages` (report.STUDY_STAGES lists all of them, in order)
+ESTIMATE, EXPORT = "estimate", "workbench-export"
 SIDE_BY_SIDE: tuple[tuple[str, ...], ...] = (("evaluate",), ("embed", "analyze"))
 _STATE_LOCK = threading.Lock()
 

@@ -10,8 +10,8 @@ from typing import Any
 import pytest
 
 from gmvh_core.presets import get_preset
-from gmvh_core.report import timing_section
-from workbench.demo import _run_stage, stages
+from gmvh_core.report import STUDY_STAGES, timing_section
+from workbench.demo import ESTIMATE, EXPORT, _run_stage, stages
 
 
 def _option(argv: list[str], flag: str) -> str:
@@ -28,6 +28,14 @@ def test_executor_and_workers_reach_simulate_and_track(tmp_path: Path, executor:
         assert _option(argv, "--executor") == executor
         assert _option(argv, "--workers") == "5"
     assert all("--executor" not in argv for argv in plan["train"] + plan["analyze"])
+
+
+@pytest.mark.parametrize("preset", ["demo", "gm15"])
+def test_publish_checks_every_stage_the_study_runs(tmp_path: Path, preset: str) -> None:
+    """`gmvh publish` refuses a study with a stage missing from report.STUDY_STAGES' list:
+    that list must be the demo's own stages, in order."""
+    names = [name for name, _ in stages(get_preset(preset), tmp_path)] + [ESTIMATE, EXPORT]
+    assert names == list(STUDY_STAGES)
 
 
 def test_gm15_preset_is_the_paper_scale_design(tmp_path: Path) -> None:
