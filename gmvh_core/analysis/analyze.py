@@ -1,7 +1,8 @@
 """`gmvh analyze`: every property-estimation result beside its controls, over several seeds.
 
 Methods scored on the same clips and the same calibration rule (evaluate.score_latents):
-`trained` (the run, plus retrained seeds under RUN/seeds/), `pca_tracks` (a), `untrained` (b),
+`trained` (the run, plus retrained seeds under RUN/seeds/), `pca_tracks` (a), `visibility_pca`
+(a': the tracks' visibility mask alone, PCA), `untrained` (b),
 `first_frame` (c: the IF model, one frame -> force, trained with the run's recipe and the same
 seeds under RUN/controls/first_frame/), `first_step_pca` (the first time step of the tracks,
 PCA) and `chance` (d). Optional: the leave-one-material-out evaluation
@@ -91,6 +92,9 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
         other = embed_run(load_run(seed_run(run, run.cfg.seed + s, cfg.seed_epochs)))
         out["trained"].append(score_latents(other, known, cal))
     out["pca_tracks"] = [score_latents(emb.with_raw(controls.tracks_pca(emb, dim)), known, cal)]
+    out["visibility_pca"] = [
+        score_latents(emb.with_raw(controls.visibility_pca(emb, dim)), known, cal)
+    ]
     out["first_frame"] = [
         score_latents(embed_run(load_run(first_frame_seed(run, run.cfg.seed + s, cfg))), known, cal)
         for s in range(cfg.seeds)

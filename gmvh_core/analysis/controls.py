@@ -1,4 +1,5 @@
-"""Control latents: PCA of the tracks (a), the untrained encoder (b), a trained first-frame-only
+"""Control latents: PCA of the tracks (a; and of their visibility mask alone, a'), the
+untrained encoder (b), a trained first-frame-only
 model (c; plus a first-step PCA of the tracks, what one frame of tracks holds) and chance (d).
 Each array control returns [K, l] for the embedding's clips; (c) is a run of its own.
 """
@@ -44,6 +45,16 @@ def tracks_pca(emb: Embedding, dim: int) -> np.ndarray:
     if emb.x is None:
         raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
     flat = emb.x.reshape(len(emb.x), -1)
+    return pca_fit_project(flat[_train_mask(emb)], flat, dim)
+
+
+def visibility_pca(emb: Embedding, dim: int) -> np.ndarray:
+    """(a') PCA of the tracks' visibility mask alone: which grid points are alive at which
+    step, with no positions and no force. What a score owes to where the tracker keeps or
+    loses points (on large grains many grid points are seeded in pores and lost)."""
+    if emb.x is None:
+        raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
+    flat = emb.x[:, -1].reshape(len(emb.x), -1)  # the mask is the last channel (data.py)
     return pca_fit_project(flat[_train_mask(emb)], flat, dim)
 
 

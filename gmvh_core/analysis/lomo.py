@@ -57,6 +57,11 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
     }
 
 
+# every method a fold scores (_fold_methods)
+FOLD_METHODS = ("trained", "pca_tracks", "visibility_pca", "first_step_pca", "untrained",
+                "chance", "first_frame")  # fmt: skip
+
+
 def _mean(v: np.ndarray) -> float:
     return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
 
@@ -91,8 +96,11 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
                 f"not {clips} and {epochs}: use those --lomo-clips/--lomo-epochs, or move "
                 f"{run.path / 'lomo'} away to start again",
             )
-        if "density_force_auto" not in res["methods"].get("trained", {}):  # before the
-            # tracks form of the force law: estimate again from the fold's trained models
+        methods = res.get("methods", {})
+        if "density_force_auto" not in methods.get("trained", {}) or any(
+            m not in methods for m in FOLD_METHODS
+        ):  # made before the tracks form of the force law or before a control was added:
+            # estimate again from the fold's trained models
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
             atomic_write_json(out / RESULT_NAME, res)
         return res
@@ -121,6 +129,7 @@ def _fold_methods(run: Any, out: Path, material: str, seed: int, changes: dict[s
     latents = {
         "trained": emb.raw,
         "pca_tracks": controls.tracks_pca(emb, dim),
+        "visibility_pca": controls.visibility_pca(emb, dim),
         "first_step_pca": controls.first_step_pca(emb, dim),
         "untrained": controls.untrained_encoder(emb, tcfg, seed),
         "chance": controls.chance(emb, dim, seed),

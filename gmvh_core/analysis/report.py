@@ -10,6 +10,8 @@ from gmvh_core.analysis.ood import scale_quantile
 METHOD_NOTES = {
     "trained": "the run's encoder (force-supervised), retrained seeds",
     "pca_tracks": "(a) PCA of the tracks, no force",
+    "visibility_pca": "(a') PCA of the tracks' visibility mask alone (which points are alive "
+    "when; no positions, no force)",
     "untrained": "(b) the same encoder, untrained (seeded init)",
     "first_frame": "(c) first-frame-only model (IF: one image -> force, same recipe and seeds)",
     "first_step_pca": "(c') first time step of the tracks only (PCA, untrained)",

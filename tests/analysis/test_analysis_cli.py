@@ -16,6 +16,7 @@ from analysis_helpers import MATERIALS, UNSEEN, TinyRun
 
 from gmvh_core.analysis.embed import read_latents
 from gmvh_core.analysis.estimate import format_report
+from gmvh_core.analysis.lomo import FOLD_METHODS
 from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.tracking.quality import diagnose
@@ -271,8 +272,8 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
             str(tiny_run.tracks)]  # fmt: skip
     assert main(args) == 0
     res = json.loads((tiny_run.run / "properties.json").read_text())
-    assert set(res["summary"]) == {"trained", "pca_tracks", "first_frame", "first_step_pca",
-                                   "untrained", "chance"}  # fmt: skip
+    assert set(res["summary"]) == {"trained", "pca_tracks", "visibility_pca", "first_frame",
+                                   "first_step_pca", "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
     # (c) is a trained first-frame (IF) model per seed, with the trained seeds' splits
     assert len(res["per_seed"]["first_frame"]) == 2
@@ -302,11 +303,16 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
         for key in ("density_force_tracks", "density_force_auto"):
             m.pop(key, None)
     done[0].write_text(json.dumps(old))
+    older = json.loads(done[1].read_text())  # and one from before the visibility control
+    del older["methods"]["visibility_pca"]
+    done[1].write_text(json.dumps(older))
     ckpt = done[0].parent / "checkpoints" / "best.pt"
     ckpt_stamp = ckpt.stat().st_mtime_ns
     assert main(args) == 0
     again = json.loads(done[0].read_text())
     assert "density_force_auto" in again["methods"]["trained"]
+    assert "visibility_pca" in json.loads(done[1].read_text())["methods"]
+    assert set(lomo["methods"]) == set(FOLD_METHODS)
     assert ckpt.stat().st_mtime_ns == ckpt_stamp
     # other LOMO settings never reuse these folds silently
     other = [*args[:8], "5", *args[9:]]  # --lomo-clips 5

@@ -78,3 +78,24 @@ def test_pca_control_reuses_the_embedding_components() -> None:
     reused = tracks_pca(emb, 4)
     z = [(v - v[:30].mean(0)) / v[:30].std(0) for v in (fresh, reused)]
     np.testing.assert_allclose(z[0], z[1], atol=1e-4)  # the same latents once z-scored
+
+
+def test_visibility_control_reads_the_mask_alone() -> None:
+    """(a') sees which points are alive when, and nothing of where they are."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.controls import visibility_pca
+
+    rng = np.random.default_rng(1)
+    x = _inputs()
+    x[:, -1] = rng.random(x[:, -1].shape) < 0.7  # a mask channel
+    splits = ["train"] * 30 + ["test"] * 10
+    z = visibility_pca(SimpleNamespace(x=x, splits=splits), 2)  # type: ignore[arg-type]
+    moved = x.copy()
+    moved[:, :-1] = rng.normal(size=moved[:, :-1].shape)  # other positions, the same mask
+    np.testing.assert_array_equal(z, visibility_pca(SimpleNamespace(x=moved, splits=splits), 2))  # type: ignore[arg-type]
+    flat = x[:, -1].reshape(40, -1)
+    np.testing.assert_allclose(z, pca_fit_project(flat[:30], flat, 2), rtol=1e-6)
+    other = x.copy()
+    other[:, -1] = rng.random(other[:, -1].shape) < 0.7  # another mask
+    assert not np.allclose(z, visibility_pca(SimpleNamespace(x=other, splits=splits), 2))  # type: ignore[arg-type]
