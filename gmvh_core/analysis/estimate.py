@@ -316,6 +316,10 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
+    if cfg.force is not None:  # a bad force file fails now, not after the tracking
+        from gmvh_core.ingest.forcecsv import read_columns_csv
+
+        read_columns_csv(cfg.force)
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:

@@ -486,3 +486,50 @@ def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, caps
     clean = json.loads(capsys.readouterr().out)
     assert main([*base, "--force", str(odd)]) == 0
     assert json.loads(capsys.readouterr().out)["density_force"] == clean["density_force"]
+
+
+def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    """A missing, NaN, infinite or cut-off --force, an ROI outside a raw video's frame and a
+    file that is no video: exit 2 and one line naming the file and the problem."""
+    clip = tiny_run.data / "nut" / "c00"
+    lines = (clip / "force.csv").read_text().splitlines()
+    assert lines[0] == "t_s,fx_n,fy_n"
+
+    def force(name: str, body: list[str]) -> Path:
+        p = tmp_path / name
+        p.write_text("\n".join(body) + "\n")
+        return p
+
+    row = lines[5].split(",")
+    bad = {
+        tmp_path / "none.csv": "not found",
+        force("nan.csv", [*lines[:5], f"{row[0]},nan,{row[2]}", *lines[6:]]): "line 6",
+        force("inf.csv", [*lines[:5], f"{row[0]},{row[1]},-inf", *lines[6:]]): "line 6",
+        force("cut.csv", [*lines[:-1], lines[-1].split(",")[0] + ","]): f"line {len(lines)}",
+    }
+    for path, why in bad.items():
+        args = ["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(path)]
+        assert main(args) == 2, path
+        err = capsys.readouterr().err.strip()  # (read before the calibration is made)
+        assert err.startswith(f"gmvh: error: {path}: ") and why in err, err
+        assert len(err.splitlines()) == 1, err
+    raw = tmp_path / "phone.mp4"
+    shutil.copyfile(clip / "video.mp4", raw)
+    assert main(["estimate", str(tiny_run.run), "--video", str(raw), "--roi", "0,0,5000,40"]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {raw}: ") and "not inside the" in err, err
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(np.random.default_rng(0).bytes(4096))
+    assert main(["estimate", str(tiny_run.run), "--video", str(junk)]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {junk}: "), err
+
+
+def _error_line(err: str) -> str:
+    """The error line of a command's stderr, which may start with progress bars (a
+    calibration made on the way): the one line after them, and no traceback."""
+    assert "Traceback" not in err, err
+    lines = [x for x in re.split(r"[\r\n]", err) if x.strip()]
+    assert lines[-1].startswith("gmvh: error: "), err
+    assert sum(x.startswith("gmvh: error: ") for x in lines) == 1, err
+    return lines[-1]

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
 from gmvh_core.presets import get_preset
 from gmvh_core.report import STUDY_STAGES, timing_section
+from workbench import demo
 from workbench.demo import ESTIMATE, EXPORT, _run_stage, stages
 
 
@@ -46,11 +47,13 @@ def test_gm15_preset_is_the_paper_scale_design(tmp_path: Path) -> None:
     assert len(cfg.unseen) == 5
 
 
-def test_an_interrupted_stage_keeps_its_time(tmp_path: Path) -> None:
+def test_an_interrupted_stage_keeps_its_time(tmp_path: Path, monkeypatch) -> None:
     state: dict[str, Any] = {"stages": {}}
+    clock = [100.0]  # a fake clock: the stage takes what the test says, not the machine
+    monkeypatch.setattr(demo, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
 
     def interrupted() -> None:
-        time.sleep(0.05)
+        clock[0] += 7.0
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -58,7 +61,7 @@ def test_an_interrupted_stage_keeps_its_time(tmp_path: Path) -> None:
     _run_stage(state, tmp_path, "simulate", lambda: None)
     saved = json.loads((tmp_path / "pipeline.json").read_text())["stages"]["simulate"]
     assert saved["interrupted_runs"] == 1 and saved["runs"] == 1
-    assert saved["seconds_total"] >= 0.05 > saved["seconds_last"]
+    assert saved["seconds_total"] == 7.0 and saved["seconds_last"] == 0.0
     table = "\n".join(timing_section({"stages": {"simulate": saved}}))
     assert "| simulate |" in table and "| 1 | 1 |" in table
 

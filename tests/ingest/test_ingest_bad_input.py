@@ -294,8 +294,10 @@ def test_a_folder_that_is_not_a_clip_is_never_replaced(
         assert (mine / "notes.txt").read_text() == "precious"
 
 
-def test_force_time_not_covering_short_csv(tmp_path: Path, mp4: Path, catalog: Path) -> None:
-    """A force file that starts after the first frame is refused too."""
+def test_force_time_not_covering_short_csv(
+    tmp_path: Path, mp4: Path, catalog: Path, capsys
+) -> None:
+    """A force file that starts after the first frame is refused too, for that reason."""
     t = np.arange(0.5, 5, 0.01)
     csv = write_columns(
         tmp_path / "late.csv", t, np.ones_like(t), np.zeros_like(t), "t_s,fx_n,fy_n"
@@ -303,4 +305,7 @@ def test_force_time_not_covering_short_csv(tmp_path: Path, mp4: Path, catalog: P
     argv = ["ingest", "--video", str(mp4), "--force", str(csv), "--material", "sand"]
     argv += ["--out", str(tmp_path / "D"), "--catalog", str(catalog)]
     assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"gmvh: error: {csv}: force covers 0.500..4.990 s, not the video 0.000")
+    assert len(err.splitlines()) == 1
     assert not (tmp_path / "D" / "sand").exists()

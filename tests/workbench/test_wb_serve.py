@@ -11,6 +11,7 @@ import threading
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import pytest
 from test_wb_log import workbench_args
@@ -29,7 +30,7 @@ def test_serve_prints_urls_and_both_answer(
     args = workbench_args(
         str(demo.run),
         "--seconds",
-        "8",
+        "20",  # from the URLs' print: time for two GETs on a loaded machine
         "--session",
         "served",
         "--sessions-dir",
@@ -40,7 +41,7 @@ def test_serve_prints_urls_and_both_answer(
     thread.start()
     urls: list[str] = []
     out = ""
-    end = time.monotonic() + 20
+    end = time.monotonic() + 120
     while len(urls) < 2 and time.monotonic() < end:
         out += capsys.readouterr().out
         urls = re.findall(r"(?:Rerun viewer|viser panel): +(http://\S+)", out)
@@ -85,12 +86,20 @@ def test_sigterm_stops_workbench_and_viewer_cleanly(demo: DemoRun, tmp_path: Pat
     assert not _port_open(int(grpc.group(1)))  # the viewer went with it
 
 
-def test_host_other_than_loopback_is_warned_about() -> None:
+def test_host_other_than_loopback_is_warned_about(monkeypatch: pytest.MonkeyPatch) -> None:
     from gmvh_core.errors import GmvhError
     from workbench.app import host_warning
 
     assert host_warning("127.0.0.1") is None and host_warning("localhost") is None
     warning = host_warning("0.0.0.0")
     assert warning is not None and "reachable from other machines" in warning
+    real = socket.getaddrinfo
+
+    def resolve(host: str, *args: Any, **kwargs: Any) -> Any:  # no DNS query from a test
+        if host == "no.such.host.invalid":
+            raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+        return real(host, *args, **kwargs)
+
+    monkeypatch.setattr(socket, "getaddrinfo", resolve)
     with pytest.raises(GmvhError, match="--host no.such.host.invalid: not an address here"):
         host_warning("no.such.host.invalid")
