@@ -34,8 +34,8 @@ test: lint typecheck pytest
 
 bench: $(STAMP)
 	$(BIN)/gmvh bench sim
-	$(BIN)/gmvh bench track
-	$(BIN)/gmvh bench train
+	$(BIN)/gmvh bench track --workers 2
+	$(BIN)/gmvh bench train --threads 1
 	$(BIN)/gmvh bench workbench
 
 clean:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
 
@@ -60,6 +61,14 @@ def map_tasks(
     return results
 
 
+def ray_init_options(workers: int, env: Mapping[str, str]) -> dict[str, Any]:
+    """ray.init's options: a local Ray of `workers` CPUs, or, with RAY_ADDRESS set, the
+    cluster it names (whose CPUs Ray schedules on: a cluster refuses num_cpus)."""
+    if env.get("RAY_ADDRESS"):
+        return {"log_to_driver": False}
+    return {"num_cpus": max(workers, 1), "include_dashboard": False, "log_to_driver": False}
+
+
 def _map_ray(
     fn: Callable[[T], R],
     tasks: Sequence[T],
@@ -73,7 +82,14 @@ def _map_ray(
         raise GmvhError(None, "executor 'ray' needs Ray: pip install 'gmvh[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+        where = os.environ.get("RAY_ADDRESS") or "a local Ray"
+        try:
+            ray.init(**ray_init_options(workers, os.environ))
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise GmvhError(
+                None, f"executor 'ray': cannot start or reach {where}: {first}"
+            ) from None
     try:
         remote = ray.remote(fn)
         refs = [remote.remote(task) for task in tasks]

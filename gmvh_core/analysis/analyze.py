@@ -24,7 +24,7 @@ from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
 from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
-from gmvh_core.analysis.ood import knn_distance, ood_scores
+from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
 
@@ -41,6 +41,7 @@ METRICS = (
     "all_size_rho",
     "ood_rate_unseen",
     "ood_rate_seen_heldout",
+    "ood_rate_seen_heldout_loo",
 )
 
 
@@ -259,6 +260,7 @@ def own_ood_report(emb: Embedding, cal: Calibration) -> dict[str, Any]:
     names = sorted(set(mats.tolist()))
     out = ood_summary(cal, z[keep], feats, failed, mats, names, motion, appear)
     out["kind"] = {n: cal.material_split.get(n, "unseen") for n in names}
+    out["heldout_loo"] = loo_false_alarms(cal.ood_score)
     return out
 
 

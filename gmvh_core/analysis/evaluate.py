@@ -15,7 +15,7 @@ import numpy as np
 from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, law_log_density, predict
 from gmvh_core.analysis.embed import Embedding, calibrate
 from gmvh_core.analysis.known import Known
-from gmvh_core.analysis.ood import knn_distance, ood_scores
+from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
 from gmvh_core.analysis.stats import spearman
 
 
@@ -87,6 +87,7 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
         "ood_rate_unseen": _rate(flags[split == "unseen"]),
         "ood_rate_seen_heldout": _rate(flags[np.isin(split, ("val", "test"))]),
+        "ood_rate_seen_heldout_loo": _loo_rate(loo_false_alarms(cal.ood_score)),
         "tracking_failed_by_material": per_material(
             (np.asarray(emb.alive) < cfg.min_alive).astype(float), emb.materials
         )
@@ -112,6 +113,13 @@ def ood_flags(emb: Embedding, cal: Calibration, z: np.ndarray) -> np.ndarray:
     if emb.alive is not None:
         flags = flags | (np.asarray(emb.alive) < float(cal.config.get("min_alive", 0.1)))
     return np.asarray(flags)
+
+
+def _loo_rate(loo: dict[str, Any] | None) -> float:
+    """The video-alone leave-one-out false-alarm rate of the held-out seen clips."""
+    if not loo or not loo["video"][1]:
+        return math.nan
+    return loo["video"][0] / loo["video"][1]
 
 
 def _rate(flags: np.ndarray) -> float:

@@ -292,6 +292,36 @@ def scaled_scores(
     return score, thr, scales, bound
 
 
+def leave_one_out_flags(o: OodScore, force: bool = False) -> np.ndarray:
+    """Whether each held-out seen clip [n] is flagged by a score whose scales and threshold
+    come from the OTHER held-out clips: the false-alarm rate a new clip of a seen material
+    meets. Scored against the sample it belongs to, a clip is part of its own threshold, and
+    with fewer than 1/alpha clips that threshold is their largest score: 0 by construction."""
+    held = o.heldout_parts(force)
+    flags = np.zeros(len(held), dtype=bool)
+    if len(held) < 2:
+        return flags[:0]
+    for i in range(len(held)):
+        score, thr, _, _ = scaled_scores(np.delete(held, i, axis=0), held[i : i + 1],
+                                         o.scale_quantile, o.alpha)  # fmt: skip
+        flags[i] = score[0] > thr[0]
+    return flags
+
+
+def loo_false_alarms(o: OodScore | None) -> dict[str, Any] | None:
+    """Leave-one-out false alarms on the held-out seen clips, video alone and (where they have
+    force) video + force: {"video": [flagged, n], "video_force": [flagged, n]}."""
+    if o is None or o.heldout_video is None:
+        return None
+    out: dict[str, Any] = {}
+    for key, force in (("video", False), ("video_force", True)):
+        if force and not o.heldout_force:
+            continue
+        f = leave_one_out_flags(o, force)
+        out[key] = [int(f.sum()), len(f)]
+    return out
+
+
 def _heldout_threshold(held: np.ndarray, q: float, alpha: float) -> tuple[float, float]:
     """The conformal threshold with scales from the held-out clips alone (for reports)."""
     use = np.isfinite(held).any(axis=0)

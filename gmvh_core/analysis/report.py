@@ -32,6 +32,10 @@ COLUMNS = (
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
     ("ood_rate_unseen", "OOD rate unseen"),
     ("ood_rate_seen_heldout", "OOD rate seen held-out (the threshold's calibration sample)"),
+    (
+        "ood_rate_seen_heldout_loo",
+        "false alarms, seen held-out, each clip against the others (leave-one-out, video alone)",
+    ),
 )
 
 
@@ -135,6 +139,18 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
     ]  # fmt: skip
 
 
+def _loo_note(loo: dict[str, Any] | None) -> list[str]:
+    """The held-out seen clips' false alarms, each scored against the other held-out clips."""
+    if not loo:
+        return []
+    parts = [f"{'video alone' if k == 'video' else 'video + force'} {a} of {n}"
+             for k, (a, n) in loo.items()]  # fmt: skip
+    return ["False alarms on the held-out seen clips, each scored with the scales and the "
+            "threshold of the other held-out clips (leave-one-out; the rates above count each "
+            "clip in its own threshold's sample, which with few clips cannot flag it): "
+            f"{', '.join(parts)}.", ""]  # fmt: skip
+
+
 def _force_law_note(res: dict[str, Any]) -> list[str]:
     """Which form of the force law each seed of the trained run chose, and why."""
     runs = (res.get("per_seed") or {}).get("trained") or []
@@ -165,7 +181,7 @@ def properties_markdown(res: dict[str, Any]) -> str:
         out += ["## Out-of-distribution flag on the run's own clips", "",
                 "Seen materials: their val/test clips (the sample the threshold is a quantile "
                 "of); unseen materials: all clips.", ""]  # fmt: skip
-        out += [*_ood_table(res["ood_own"]), ""]
+        out += [*_ood_table(res["ood_own"]), "", *_loo_note(res["ood_own"].get("heldout_loo"))]
     for ext in res.get("external") or []:
         out += [f"## Another data set: {ext['data']}", "", *_ood_table(ext), "",
                 "Materials that differ only in density:", "",

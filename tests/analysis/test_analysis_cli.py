@@ -328,9 +328,14 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     own = res["ood_own"]
     assert set(own["flag_rate"]) == set(MATERIALS) and own["kind"]["grit"] == "unseen"
     assert own["kind"]["fine"] == "seen"
+    flagged, n = own["heldout_loo"]["video"]  # each held-out clip against the others
+    assert n == own["score"]["n_heldout_video"] and 0 <= flagged <= n
+    assert res["summary"]["trained"]["ood_rate_seen_heldout_loo"][0] == pytest.approx(
+        np.mean([r["ood_rate_seen_heldout_loo"] for r in res["per_seed"]["trained"]]))  # fmt: skip
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
+    assert "(leave-one-out; the rates above" in md and f"video alone {flagged} of {n}" in md
     assert "heldout_video" not in ext["score"]  # the held-out parts stay in calibration.json
     n_held = own["score"]["n_heldout_video"]  # few clips: each part over a lower quantile
     q = min(0.75, max(0.5, 1 - 6 / n_held))

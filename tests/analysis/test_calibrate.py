@@ -365,3 +365,24 @@ def test_a_file_that_is_not_a_calibration_names_itself(tmp_path: Path, text: str
     with pytest.raises(GmvhError, match="not a calibration file") as err:
         Calibration.load(path)
     assert str(path) in str(err.value)
+
+
+def test_leave_one_out_false_alarms_see_what_the_in_sample_rate_cannot() -> None:
+    """With fewer than 1/alpha held-out clips the threshold is their largest score, so scored
+    in-sample none can be flagged; scored against the others, an outlying clip is."""
+    from gmvh_core.analysis.ood import OodScore, leave_one_out_flags, loo_false_alarms
+
+    rng = np.random.default_rng(4)
+    held = np.abs(rng.normal(1.0, 0.2, size=(12, 3)))
+    held[5] = [9.0, 1.0, 1.0]  # one held-out clip far out in its latent part
+    rows = [[float(v) for v in r] for r in held]
+    o = OodScore(alpha=0.05, k=3, latent_unit=1.0, threshold_video=0.0, bound_video=0.0,
+                 n_heldout_video=12, heldout_video=rows)  # fmt: skip
+    from gmvh_core.analysis.ood import scaled_scores
+
+    score, thr, _, _ = scaled_scores(held, held, o.scale_quantile, o.alpha)
+    assert not (score > thr).any()  # in-sample: 0 by construction
+    flags = leave_one_out_flags(o)
+    assert flags.tolist() == [i == 5 for i in range(12)]
+    assert loo_false_alarms(o) == {"video": [1, 12]}  # no held-out force parts: video only
+    assert loo_false_alarms(None) is None

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gmvh_core.catalog import load_catalog
 from gmvh_core.recording import load_dataset
 from gmvh_core.sim import PRESETS, simulate_dataset
 
 
-def test_ray_executor_two_tiny_clips(tmp_path: Path) -> None:
+def test_ray_executor_two_tiny_clips(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # a local Ray, whatever the shell says
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     cfg = PRESETS["tiny"].with_(frames=8)
     paths = simulate_dataset(tmp_path, load_catalog(), ["glass_beads"], 2, 0, cfg, 2, "ray")
     ds = load_dataset(tmp_path)
@@ -17,3 +21,14 @@ def test_ray_executor_two_tiny_clips(tmp_path: Path) -> None:
     local = simulate_dataset(tmp_path / "local", load_catalog(), ["glass_beads"], 2, 0, cfg)
     for a, b in zip(paths, local, strict=True):
         assert (a / "force.csv").read_text() == (b / "force.csv").read_text()
+
+
+def test_ray_on_a_cluster_leaves_its_cpus_to_the_cluster() -> None:
+    """With RAY_ADDRESS, ray.init connects to that cluster, which refuses num_cpus."""
+    from gmvh_core.parallel import ray_init_options
+
+    local = ray_init_options(3, {})
+    assert local["num_cpus"] == 3 and local["include_dashboard"] is False
+    assert ray_init_options(0, {})["num_cpus"] == 1
+    cluster = ray_init_options(3, {"RAY_ADDRESS": "ray://head:10001"})
+    assert "num_cpus" not in cluster and "include_dashboard" not in cluster
