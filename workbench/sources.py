@@ -6,7 +6,6 @@ a RUN without latents shows no latent map, one without a model shows no predicte
 
 from __future__ import annotations
 
-import csv
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,31 +100,11 @@ class RunData:
 
 
 def read_latents(path: Path) -> LatentTable:
-    """Parse `latents.csv` (columns clip, material, split, z0..z{l-1})."""
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except FileNotFoundError:
-        raise GmvhError(path, "file not found") from None
-    except UnicodeDecodeError:
-        raise GmvhError(path, "not a text CSV (not UTF-8)") from None
-    if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
-        raise GmvhError(path, "header must be clip,material,split,z0,z1,... (two z at least)")
-    dims = rows[0][3:]
-    if dims != [f"z{i}" for i in range(len(dims))]:
-        raise GmvhError(path, f"latent columns must be z0..z{len(dims) - 1}, got {','.join(dims)}")
-    body = [r for r in rows[1:] if r]
-    if not body:
-        raise GmvhError(path, "no latent rows")
-    try:
-        z = np.array([[float(v) for v in r[3:]] for r in body], dtype=np.float64)
-    except ValueError as exc:
-        raise GmvhError(path, f"non-numeric latent ({exc})") from None
-    if z.ndim != 2 or z.shape[1] != len(dims) or not np.isfinite(z).all():
-        raise GmvhError(path, "ragged rows or non-finite latent values")
-    return LatentTable(
-        keys=[r[0] for r in body], materials=[r[1] for r in body], splits=[r[2] for r in body], z=z
-    )
+    """Parse `latents.csv` (columns clip, material, split, z0..z{l-1}) as `gmvh embed` does."""
+    from gmvh_core.analysis.embed import read_latents as read_table
+
+    keys, materials, splits, z = read_table(path)
+    return LatentTable(keys=keys, materials=materials, splits=splits, z=z)
 
 
 def rank_axis_pairs(table: LatentTable, classes: dict[str, tuple[str, str]]) -> list[PairScore]:

@@ -209,15 +209,20 @@ def cross_validate_law(
     log_size: np.ndarray | None,
     z: np.ndarray | None,
     pcs: np.ndarray | None,
+    size_known: dict[str, float] | None = None,
+    cfg: CalibrationConfig | None = None,
 ) -> dict[str, float]:
     """Each form's leave-one-material-out RMSE of the held-out material's mean log density
     (seen clips only; the size form uses the video size estimate `log_size` [K] of each clip,
-    as `gmvh estimate` does). Forms without their inputs are left out. The latents, the tracks'
-    components and the size regression behind `log_size` are fit once on all seen materials,
-    not refit per fold: only the force law is held out."""
+    as `gmvh estimate` does). Forms without their inputs are left out. The latents and the
+    tracks' components are fit once on all seen materials; the force law is refit per fold,
+    and so is the size regression behind the size form when `size_known` and `cfg` are given
+    (from the latents z), so that the held-out material's size plays no part in its fold.
+    Only materials with a usable force (force and depth > 0 on some clip) are folds."""
     mats = np.asarray(materials)
     f, h, d, rho = (np.asarray(getattr(forces, k), dtype=float) for k in FORCE_KEYS)
-    names = sorted({m for m, r in zip(materials, rho, strict=True) if r > 0})
+    usable = (f > 0) & (h > 0) & (rho > 0)  # (NaN compares False)
+    names = sorted({m for m, ok in zip(materials, usable, strict=True) if ok})
     have = {"size": log_size, "latent": z, "tracks": pcs}
     errs: dict[str, list[float]] = {k: [] for k, v in have.items() if v is not None}
     if len(names) < 3:
@@ -230,9 +235,15 @@ def cross_validate_law(
         if law is None:
             return {}
         truth = math.log(float(np.mean(rho[held])))
+        fold_size = log_size
+        if log_size is not None and z is not None and size_known is not None and cfg:
+            w = fit_property(z[out], list(mats[out]), size_known, cfg)
+            fold_size = None if w is None else ridge_predict(w, z)
         for form in errs:
+            if form == "size" and fold_size is None:
+                continue  # too few other materials of known size for this fold
             est = law_log_density(law, form, f[held], h[held],
-                                  None if log_size is None else log_size[held],
+                                  None if fold_size is None else fold_size[held],
                                   None if z is None else z[held],
                                   None if pcs is None else pcs[held])  # fmt: skip
             est = est[np.isfinite(est)]
@@ -337,7 +348,7 @@ def build_calibration(
         log_size = None
         if size_w is not None and size[1] == "log_mm":
             log_size = ridge_predict(size_w, z[train])
-        law = _fit_law(train_forces, z[train], mats_train, log_size, pcs, cfg)
+        law = _fit_law(train_forces, z[train], mats_train, log_size, pcs, cfg, size_known)
     return Calibration(
         latent_mean=mean.tolist(),
         latent_std=std.tolist(),
@@ -364,15 +375,17 @@ def build_calibration(
 
 def _fit_law(
     train: ClipForces, z: np.ndarray, mats: list[str], log_size: np.ndarray | None,
-    pcs: np.ndarray | None, cfg: CalibrationConfig,
+    pcs: np.ndarray | None, cfg: CalibrationConfig, size_known: dict[str, float] | None = None,
 ) -> ForceLaw | None:  # fmt: skip
     """The force law on the seen-train clips' forces (latents z [n, l], their size estimates
-    log_size [n] or None, track PCs [n, P] or None), its leave-one-material-out errors and
-    the form chosen by them; None where too few clips have a force."""
+    log_size [n] or None, track PCs [n, P] or None), its leave-one-material-out errors (the
+    size regression refit per fold from `size_known`) and the form chosen by them; None where
+    too few clips have a force."""
     law = fit_force_law(train.force_n, train.depth_m, train.size_mm, train.density, z,
                         cfg.ridge, pcs)  # fmt: skip
     if law is not None:
-        law.cv_rmse = cross_validate_law(train, mats, cfg.ridge, log_size, z, pcs)
+        law.cv_rmse = cross_validate_law(train, mats, cfg.ridge, log_size, z, pcs,
+                                         size_known, cfg)  # fmt: skip
         law.form = choose_form(law, cfg.force_form)
     return law
 

@@ -126,7 +126,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--depth-m",
         type=finite_float(positive=True),
-        help="probe depth (m) if the clip does not say",
+        help="probe depth (m); over the clip's own depth_m where it has one",
     )
     p.add_argument(
         "--material", default="unknown", help="raw video: your label for its material (a name only)"
@@ -192,7 +192,11 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
         help="another data set and its tracks: OOD flag rates and density-only check",
     )
     p.add_argument(
-        "--ood-mode", default="materials", choices=("materials", "clips"), help="OOD threshold"
+        "--ood-mode",
+        default="materials",
+        choices=("materials", "clips"),
+        help="threshold of the old latent-distance rule only (its column in the OOD tables); "
+        "the OOD flag itself is the calibrated score, whose threshold is conformal",
     )
     _force_form_arg(p)
     p.set_defaults(func=run_analyze_cmd)

@@ -75,17 +75,24 @@ def embed_keys(
     tracks=None,
     keep_x: bool = False,
     basis: TrackBasis | None = None,
+    refit_basis: bool = False,
 ) -> Embedding:
     """Encode clips `keys` with a TrainedRun (its own data set unless `data` is given).
 
-    Points runs also project the tracks on `basis`; without one, the basis is fit on the
-    clips of split "train" of the run's own data set and saved in the run (fit_track_basis), or
-    else loaded from the run."""
+    Points runs also project the tracks on `basis`; without one, on the run's saved basis
+    (RUN/track_basis.npz). With `refit_basis` (what calibrates the run: `gmvh embed`), the
+    basis is fit again on the clips of split "train" of the run's own data set and saved
+    (fit_track_basis), so that it always belongs with the calibration.json written beside it;
+    other readers (analyze, evaluate) never replace it under that calibration."""
     if not keys:
         raise GmvhError(data or run.path, "no clips to embed")
     ex = run.examples(keys, data, tracks)
     force_raw = ex.force if ex.force.size else None
     raw = run.encode(ex.x, force_raw if run.cfg.model == "classifier" else None)
+    bad = np.flatnonzero(~np.isfinite(raw).all(axis=1))
+    if len(bad):  # (a diverged model; calibration and pair ranking would fail obscurely)
+        raise GmvhError(run.path, f"the model encodes {len(bad)} clip(s) to a non-finite "
+                        f"latent, first {keys[int(bad[0])]}: retrain the run")  # fmt: skip
     dataset = load_dataset(data or run.cfg.data)
     clips = [dataset.clip(k) for k in keys]
     depth = np.array([c.meta.depth_m or math.nan for c in clips], dtype=float)
@@ -102,7 +109,7 @@ def embed_keys(
         appear = clip_appearance_feats(clips, tracks or run.cfg.tracks)
         train = np.asarray(splits) == "train"
         if basis is None:
-            own = data is None and train.sum() >= 2
+            own = data is None and train.sum() >= 2 and refit_basis
             basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
         pcs = basis.project(ex.x, data or run.path)
     named = dataset_beds(dataset)
@@ -193,11 +200,11 @@ def alive_fraction(x: np.ndarray) -> np.ndarray:
     return np.asarray(x[:, -1].reshape(len(x), -1).mean(axis=1), dtype=float)  # mask: last
 
 
-def embed_run(run, keep_x: bool = False) -> Embedding:
-    """Every clip of the run's split."""
+def embed_run(run, keep_x: bool = False, refit_basis: bool = False) -> Embedding:
+    """Every clip of the run's split (`refit_basis`: see embed_keys)."""
     part = run.split.part_of()
     keys = sorted(part)
-    return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x)
+    return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x, refit_basis=refit_basis)
 
 
 def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:
@@ -301,7 +308,7 @@ def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfi
     from gmvh_core.learn.run import load_run
 
     run = load_run(run_dir)
-    emb = embed_run(run)
+    emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
     known = load_known(run.cfg.data, marks)
     return run, emb, known, calibrate(emb, known, cfg)
 
@@ -339,7 +346,12 @@ def run_embed(
     chosen, pairs_path = None, None
     if data is None:
         z = cal.normalize(emb.raw)
-        ranking = seen_pairs(emb, z, known)
+        try:
+            ranking = seen_pairs(emb, z, known)
+        except GmvhError as exc:  # e.g. too few seen materials: name the run, write nothing
+            if exc.where is not None:
+                raise
+            raise GmvhError(run_dir, f"{exc.problem} (its seen materials)") from None
         chosen = choose_pair(ranking, pair, z.shape[1])
         default_out = run_dir / LATENTS_NAME
     else:
@@ -365,7 +377,8 @@ def run_embed(
 
 
 def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.ndarray]:
-    """Parse latents.csv: (clip keys, materials, splits, z [K, l])."""
+    """Parse latents.csv: (clip keys, materials, splits, z [K, l] finite), or a GmvhError
+    naming the file and the problem."""
     path = Path(path)
     if not path.is_file():
         raise GmvhError(path, "latents not found (run `gmvh embed RUN` first)")
@@ -374,14 +387,24 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
     except UnicodeDecodeError:
         raise GmvhError(path, "not a text CSV (not UTF-8)") from None
     if not rows or rows[0][:3] != ["clip", "material", "split"] or len(rows[0]) < 5:
-        raise GmvhError(path, "header must be clip,material,split,z0,z1,...")
-    try:
-        z = np.array([[float(v) for v in r[3:]] for r in rows[1:] if r], dtype=float)
-    except ValueError as exc:
-        raise GmvhError(path, f"non-numeric latent ({exc})") from None
+        raise GmvhError(path, "header must be clip,material,split,z0,z1,... (two z at least)")
+    dims = rows[0][3:]
+    if dims != [f"z{i}" for i in range(len(dims))]:
+        raise GmvhError(path, f"latent columns must be z0..z{len(dims) - 1}, got {','.join(dims)}")
     body = [r for r in rows[1:] if r]
     if not body:
         raise GmvhError(path, "no clips in the latents file")
+    for line, r in enumerate(rows[1:], start=2):
+        if r and len(r) != len(rows[0]):
+            raise GmvhError(path, f"line {line} has {len(r)} fields, not the header's "
+                            f"{len(rows[0])}")  # fmt: skip
+    try:
+        z = np.array([[float(v) for v in r[3:]] for r in body], dtype=float)
+    except ValueError as exc:
+        raise GmvhError(path, f"non-numeric latent ({exc})") from None
+    if not np.isfinite(z).all():
+        row = int(np.flatnonzero(~np.isfinite(z).all(axis=1))[0])
+        raise GmvhError(path, f"clip {body[row][0]}: latent not finite (NaN or infinite)")
     return [r[0] for r in body], [r[1] for r in body], [r[2] for r in body], z
 
 

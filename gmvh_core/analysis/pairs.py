@@ -71,13 +71,17 @@ def _direction(means: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def _loo_rho(means: np.ndarray, values: np.ndarray) -> float:
-    """Spearman of each material's rank predicted by the rank fit on the other materials."""
-    ranks = stats.rankdata(values)
+    """Spearman of each material's rank predicted by the rank fit on the other materials.
+
+    The ranks are those among the other materials: ranks among all would hand each fold the
+    held-out material's rank through the others' mean (it falls as the held-out rank rises),
+    pulling every prediction towards anti-correlation."""
     pred = np.empty(len(values))
     for k in range(len(values)):
         rest = np.arange(len(values)) != k
-        u = _rank_fit(means[rest], ranks[rest])
-        pred[k] = ranks[rest].mean() + (means[k] - means[rest].mean(axis=0)) @ u
+        ranks = stats.rankdata(values[rest])
+        u = _rank_fit(means[rest], ranks)
+        pred[k] = ranks.mean() + (means[k] - means[rest].mean(axis=0)) @ u
     return spearman(pred, values)
 
 

@@ -538,3 +538,43 @@ def _error_line(err: str) -> str:
     assert lines[-1].startswith("gmvh: error: "), err
     assert sum(x.startswith("gmvh: error: ") for x in lines) == 1, err
     return lines[-1]
+
+
+def test_only_embed_refits_the_tracks_basis_its_calibration_uses(tiny_run: TinyRun) -> None:
+    """calibration.json's track weights belong to RUN/track_basis.npz: readers of the run
+    (analyze, evaluate) project on the saved basis and never replace it; `gmvh embed` (what
+    writes the calibration) fits it again."""
+    from gmvh_core.analysis.calibrate import CalibrationConfig
+    from gmvh_core.analysis.embed import embed_run, own_embedding
+    from gmvh_core.learn.run import load_run
+
+    assert main(["embed", str(tiny_run.run)]) == 0
+    path = tiny_run.run / "track_basis.npz"
+    fitted = TrackBasis.load(path)
+    other = replace(fitted, comps=-fitted.comps)  # as if fit on other tracks
+    other.save(path)
+    emb = embed_run(load_run(tiny_run.run), keep_x=True)
+    assert emb.x is not None and emb.track_pcs is not None
+    np.testing.assert_array_equal(TrackBasis.load(path).comps, other.comps)  # kept
+    np.testing.assert_allclose(emb.track_pcs, other.project(emb.x), rtol=1e-5, atol=1e-6)
+    own_embedding(tiny_run.run, None, CalibrationConfig())
+    np.testing.assert_allclose(TrackBasis.load(path).comps, fitted.comps, rtol=1e-5, atol=1e-6)
+
+
+def test_a_model_that_encodes_nan_is_one_error_naming_the_run(tiny_run: TinyRun) -> None:
+    from gmvh_core.analysis.embed import embed_run
+    from gmvh_core.learn.run import load_run
+
+    run = load_run(tiny_run.run)
+    encode = run.encode
+
+    def diverged(x, force=None):
+        z = encode(x, force)
+        z[1] = np.nan
+        return z
+
+    run.encode = diverged  # type: ignore[method-assign]
+    keys = sorted(run.split.part_of())
+    with pytest.raises(GmvhError, match=f"to a non-finite latent, first {keys[1]}") as err:
+        embed_run(run)
+    assert err.value.where == str(tiny_run.run)

@@ -386,3 +386,33 @@ def test_leave_one_out_false_alarms_see_what_the_in_sample_rate_cannot() -> None
     assert flags.tolist() == [i == 5 for i in range(12)]
     assert loo_false_alarms(o) == {"video": [1, 12]}  # no held-out force parts: video only
     assert loo_false_alarms(None) is None
+
+
+def test_force_law_cv_skips_a_material_without_usable_force_and_holds_out_its_size() -> None:
+    """A seen material whose clips have no force (no depth at ingest) is no fold, rather than
+    emptying the table (so "auto" fell back to the size form); and the size form's folds
+    refit the size regression without the held-out material."""
+    from gmvh_core.analysis.calibrate import cross_validate_law, fit_property, ridge_predict
+
+    raw, mats, splits, forces, pcs, *_ = _friction_forces()
+    full = _cal_pcs(raw, mats, splits, forces, pcs).force_law
+    assert full is not None and set(full.cv_rmse or {}) == {"size", "latent", "tracks"}
+    gone = sorted(SEEN)[0]
+    no_force = np.where(np.asarray(mats) == gone, np.nan, forces.force_n)
+    cut = ClipForces(no_force, forces.depth_m, forces.size_mm, forces.density)
+    law = _cal_pcs(raw, mats, splits, cut, pcs).force_law
+    assert law is not None and set(law.cv_rmse or {}) == {"size", "latent", "tracks"}
+    assert law.form == "tracks"
+    # the size form: held out with its size regression, or (as before) with one fit on all
+    train = [i for i, s in enumerate(splits) if s == "train"]
+    tf = ClipForces(*(np.asarray(getattr(forces, k))[train] for k in ("force_n", "depth_m",
+                    "size_mm", "density")))  # fmt: skip
+    tm, z = [mats[i] for i in train], raw[train]
+    cfg = CalibrationConfig()
+    known = {m: math.log(v) for m, v in SEEN.items()}
+    w = fit_property(z, tm, known, cfg)
+    assert w is not None
+    once = cross_validate_law(tf, tm, cfg.ridge, ridge_predict(w, z), z, None)
+    held = cross_validate_law(tf, tm, cfg.ridge, ridge_predict(w, z), z, None, known, cfg)
+    assert set(once) == set(held) == {"size", "latent"}
+    assert held["latent"] == once["latent"] and held["size"] != once["size"]

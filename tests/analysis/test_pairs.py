@@ -74,3 +74,14 @@ def test_bad_marks() -> None:
     with pytest.raises(GmvhError, match="not one of"):
         class_values({"m0": "huge"}, "size")
     assert class_values({"a": "small", "b": "large"}, "size") == {"a": 0.0, "b": 2.0}
+
+
+def test_leave_one_out_rho_of_chance_latents_is_not_pulled_negative() -> None:
+    """Each fold ranks the other materials only: ranks among all would leak the held-out
+    material's rank through the others' mean (about -0.26 on average here)."""
+    from gmvh_core.analysis.pairs import _loo_rho
+
+    rng = np.random.default_rng(0)
+    rhos = [_loo_rho(rng.normal(size=(15, 2)), rng.permutation(15).astype(float))
+            for _ in range(400)]  # fmt: skip
+    assert np.mean(rhos) > -0.13  # what is left is the small bias of any leave-one-out fit

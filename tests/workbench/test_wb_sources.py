@@ -17,10 +17,11 @@ from workbench.sources import load_run_data, read_axis_pairs, read_chosen_pair, 
     [
         ("", "header must be clip,material,split"),
         ("clip,material,split,a,b\nx,m,train,1,2\n", "latent columns must be z0..z1"),
-        ("clip,material,split,z0,z1\n", "no latent rows"),
+        ("clip,material,split,z0,z1\n", "no clips in the latents file"),
         ("clip,material,split,z0,z1\nx,m,train,1,oops\n", "non-numeric latent"),
-        ("clip,material,split,z0,z1\nx,m,train,1\n", "ragged rows"),
-        ("clip,material,split,z0,z1\nx,m,train,1,nan\n", "non-finite"),
+        ("clip,material,split,z0,z1\nx,m,train,1\n", "line 2 has 4 fields, not the header's 5"),
+        ("clip,material,split,z0,z1\nx,m,train,1,nan\n", "clip x: latent not finite"),
+        ("clip,material,split,z0,z1\nx,m,train,1,2\ny,m,train,-inf,2\n", "clip y: latent not"),
     ],
 )
 def test_bad_latents(tmp_path: Path, text: str, message: str) -> None:
