@@ -67,6 +67,7 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
     )
     assert main(["embed", str(tiny_run.run), "--pair", "1,3"]) == 0
     assert json.loads((tiny_run.run / "axis_pairs.json").read_text())["chosen"] == [1, 3]
+    assert main(["embed", str(tiny_run.run)]) == 0  # the shared run back as embed leaves it
 
 
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
@@ -578,3 +579,23 @@ def test_a_model_that_encodes_nan_is_one_error_naming_the_run(tiny_run: TinyRun)
     with pytest.raises(GmvhError, match=f"to a non-finite latent, first {keys[1]}") as err:
         embed_run(run)
     assert err.value.where == str(tiny_run.run)
+
+
+def test_a_checkpoint_of_another_config_is_one_line_in_every_command(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """A run folder whose best.pt was trained with another latent size (its config.json says
+    6): embed, evaluate, analyze and estimate each refuse it with exit 2 and one line naming
+    the checkpoint."""
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run, ignore=shutil.ignore_patterns("seeds", "controls", "lomo"))
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["latent_dim"] = 6
+    (run / "config.json").write_text(json.dumps(cfg))
+    clip = tiny_run.data / "nut" / "c00"
+    for argv in (["embed", str(run)], ["evaluate", str(run)], ["analyze", str(run)],
+                 ["estimate", str(run), "--video", str(clip)]):  # fmt: skip
+        assert main(argv) == 2, argv
+        err = _error_line(capsys.readouterr().err)
+        assert err.startswith(f"gmvh: error: {run / 'checkpoints' / 'best.pt'}: "), err
+        assert "latent_dim=4" in err, err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -110,10 +111,12 @@ def test_truth_transform_lands_on_the_same_texture() -> None:
     assert np.allclose(xy0[g] + _rot(a0[g], uv), xy0[g] + d0, atol=1e-4)
 
 
-def test_skip_finished_and_new_clips(tiny_data: Path) -> None:
-    meta = tiny_data / "glass_beads" / "c000" / "meta.json"
+def test_skip_finished_and_new_clips(tiny_data: Path, tmp_path: Path) -> None:
+    data = tmp_path / "data"  # a copy: the session's tiny_data stays one clip a material
+    shutil.copytree(tiny_data, data)
+    meta = data / "glass_beads" / "c000" / "meta.json"
     before = meta.stat().st_mtime_ns
-    paths = simulate_dataset(tiny_data, load_catalog(), ["glass_beads"], 2, 3, PRESETS["tiny"])
+    paths = simulate_dataset(data, load_catalog(), ["glass_beads"], 2, 3, PRESETS["tiny"])
     assert [p.name for p in paths] == ["c000", "c001"]
     assert meta.stat().st_mtime_ns == before
     assert load_clip(paths[1]).meta.seed == derive_seed(3, "glass_beads", 1)

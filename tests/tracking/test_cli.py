@@ -190,6 +190,21 @@ def test_truncated_tracks_file_is_one_line(
         with pytest.raises(GmvhError, match="config_json is not a JSON object") as err:
             TrackResult.load(path)
         assert str(path) in str(err.value)
+    # arrays of the wrong shape or missing ones name the file and the array
+    t, r, n = arrays["visible"].shape
+    for change, message in (
+        ({"points": arrays["points"][0]}, r"points have shape \(\d+, \d+, \d+\), expected"),
+        ({"visible": arrays["visible"][:, :-1]}, rf"visible has shape \({t}, {r - 1}, {n}\)"),
+        ({"frame_index": arrays["frame_index"][:-1]}, rf"frame_index has shape \({t - 1},\)"),
+        ({"roi": arrays["roi"][:3]}, r"roi has shape \(3,\), expected \(4,\)"),
+    ):
+        np.savez(path, **{**arrays, **change})
+        with pytest.raises(GmvhError, match=message) as err:
+            TrackResult.load(path)
+        assert str(path) in str(err.value)
+    np.savez(path, **{k: v for k, v in arrays.items() if k not in ("fb_error", "roi")})
+    with pytest.raises(GmvhError, match="missing arrays: fb_error, roi"):
+        TrackResult.load(path)
 
 
 def test_failed_track_leaves_no_folder_and_bare_clip_folders_are_named(
