@@ -65,13 +65,14 @@ def seed_run(run: Any, seed: int, epochs: int) -> Path:
     from gmvh_core.learn.train import train_run
 
     out = run.path / "seeds" / f"s{seed}"
-    if (out / "done.json").is_file():
+    epochs = epochs or run.cfg.epochs
+    if controls.check_done(out, {"epochs": epochs}, "--seed-epochs"):
         return out
-    cfg = TrainConfig(**{**run.cfg.to_json(), "seed": seed, "epochs": epochs or run.cfg.epochs})
+    cfg = TrainConfig(**{**run.cfg.to_json(), "seed": seed, "epochs": epochs})
     resume = (out / "checkpoints" / "last.pt").is_file()
     log.info("training seed %d into %s", seed, out)
     train_run(cfg, out, resume=resume)
-    atomic_write_json(out / "done.json", {"seed": seed})
+    atomic_write_json(out / "done.json", {"seed": seed, "epochs": epochs})
     return out
 
 

@@ -96,11 +96,29 @@ def first_frame_run(run: Any, out: Path, seed: int, **changes: Any) -> Path:
     from gmvh_core.learn.config import TrainConfig
     from gmvh_core.learn.train import train_run
 
-    if (out / DONE_NAME).is_file():
-        return out
     base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0}
     cfg = TrainConfig(**{**base, **changes})
+    if check_done(out, {"epochs": cfg.epochs}, "--seed-epochs / --lomo-epochs"):
+        return out
     log.info("training the first-frame control (seed %d) into %s", seed, out)
     train_run(cfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
-    atomic_write_json(out / DONE_NAME, {"seed": seed, "model": "if"})
+    atomic_write_json(out / DONE_NAME, {"seed": seed, "model": "if", "epochs": cfg.epochs})
     return out
+
+
+def check_done(out: Path, settings: dict[str, Any], flags: str) -> bool:
+    """Whether `out` holds a finished retrained model (its done.json) made with `settings`;
+    a GmvhError naming the file when it was made with others (older files that do not record
+    them are taken as they are)."""
+    from gmvh_core.io import read_json
+
+    path = out / DONE_NAME
+    if not path.is_file():
+        return False
+    done = read_json(path)
+    other = {k: done[k] for k in settings if isinstance(done, dict) and k in done}
+    diff = [f"{k} {other[k]}, not {v}" for k, v in settings.items() if k in other and other[k] != v]
+    if diff:
+        raise GmvhError(path, f"made with {'; '.join(diff)}: use those settings ({flags}), or "
+                        f"move {out.parent} away to train again")  # fmt: skip
+    return True

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -97,10 +98,13 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
                 f"{run.path / 'lomo'} away to start again",
             )
         methods = res.get("methods", {})
-        if "density_force_auto" not in methods.get("trained", {}) or any(
-            m not in methods for m in FOLD_METHODS
-        ):  # made before the tracks form of the force law or before a control was added:
-            # estimate again from the fold's trained models
+        if (
+            "density_force_auto" not in methods.get("trained", {})
+            or any(m not in methods for m in FOLD_METHODS)
+            or res.get("calibration") != asdict(cfg)
+        ):  # made before the tracks form of the force law, before a control was added or with
+            # other calibration settings: estimate again from the fold's trained models
+            res["calibration"] = asdict(cfg)
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
             atomic_write_json(out / RESULT_NAME, res)
         return res
@@ -111,6 +115,7 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
         "seed": seed,
         "epochs": epochs,
         "clips_per_material": clips,
+        "calibration": asdict(cfg),
         "methods": _fold_methods(run, out, material, seed, changes, known, cfg),
     }
     atomic_write_json(out / RESULT_NAME, res)

@@ -56,7 +56,10 @@ def _summary_table(summary: dict[str, Any]) -> list[str]:
     for method, cells in summary.items():
         row = [_ms(cells[k]) for k, _ in COLUMNS]
         lines.append(f"| {method}: {METHOD_NOTES.get(method, '')} | " + " | ".join(row) + " |")
-    return lines
+    return [*lines, "", "A control's OOD rates are not the control's alone: its latents give the "
+            "latent part and the latent neighbours of the force and appearance parts, but the "
+            "force features (the trained model's prediction errors) and the motion and "
+            "appearance statistics are the run's for every method."]  # fmt: skip
 
 
 def _lomo_table(lomo: dict[str, Any]) -> list[str]:

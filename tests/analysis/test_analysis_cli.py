@@ -321,6 +321,13 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     err = capsys.readouterr().err
     assert "made with 4 clips per material and 1 epochs, not 5 and 1" in err
     assert "lomo_result.json" in err
+    # nor retrained seeds of other epochs; other calibration settings re-score the folds
+    assert main([*args[:5], "2", *args[6:]]) == 2  # --seed-epochs 2
+    err = capsys.readouterr().err
+    assert "seeds/s1/done.json: made with epochs 1, not 2" in err
+    assert main([*args, "--force-form", "latent"]) == 0
+    assert json.loads(done[0].read_text())["calibration"]["force_form"] == "latent"
+    assert ckpt.stat().st_mtime_ns == ckpt_stamp  # estimated again, not retrained
     ext = res["external"][0]
     assert set(ext["flag_rate"]) == set(MATERIALS)
     assert all(0.0 <= r <= 1.0 for r in ext["flag_rate"].values())
