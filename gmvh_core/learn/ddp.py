@@ -22,9 +22,16 @@ def main(argv: list[str] | None = None) -> int:
     args.ddp = True
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
+        if getattr(args, "rerun", False) or getattr(args, "rerun_save", None):
+            raise GmvhError(None, "--rerun / --rerun-save stream from `gmvh train`; under "
+                            "torchrun they are not supported")  # fmt: skip
         return train(args)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the system refuses, as `gmvh train` reports it
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

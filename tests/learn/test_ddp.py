@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from conftest import Tiny
 
@@ -72,3 +73,20 @@ def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
     hs = json.loads((single / "history.json").read_text())["epochs"]
     for x, y in zip(hist["epochs"], hs, strict=True):
         assert abs(x["train_loss"] - y["train_loss"]) < 1e-4
+
+
+def test_ddp_refuses_the_live_view_and_names_a_path_it_cannot_write(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gmvh_core.learn.ddp import main
+
+    base = ["--data", str(tiny.data), "--tracks", str(tiny.tracks), "--preset", "tiny"]
+    assert main([*base, "--out", str(tmp_path / "run"), "--rerun"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("gmvh: error: --rerun / --rerun-save stream from `gmvh train`; under "
+                   "torchrun they are not supported")  # fmt: skip
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "file").write_text("x")
+    assert main([*base, "--out", str(tmp_path / "file" / "run"), "--epochs", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("gmvh: error: ") and str(tmp_path / "file") in err
