@@ -23,7 +23,7 @@ from gmvh_core.catalog import load_catalog
 from gmvh_core.learn.run import load_run
 from gmvh_core.recording import load_dataset
 
-METHODS = ("trained", "untrained", "pca_tracks", "first_frame", "chance")
+METHODS = ("trained", "untrained", "pca_tracks", "visibility_pca", "first_frame", "chance")
 
 
 def rhos(res: list[dict], size: dict[str, float], method: str, drop: set[str]) -> list[float]:
@@ -44,16 +44,17 @@ def main(run_dir: str, drop: list[str]) -> None:
     if not res:
         raise SystemExit(f"{run_dir}: no lomo/*/s*/lomo_result.json (run gmvh analyze --lomo)")
     size = {m: float(np.log(catalog.materials[m].size_mm)) for m in {r["material"] for r in res}}
-    print(f"{'material':16} size_mm " + " ".join(f"{m[:11]:>11}" for m in METHODS))
+    methods = [k for k in METHODS if all(k in r["methods"] for r in res)]  # (older folds: fewer)
+    print(f"{'material':16} size_mm " + " ".join(f"{m[:11]:>11}" for m in methods))
     for m in sorted(size, key=size.get):
         places = [np.mean([r["methods"][k]["size_rel"] for r in res if r["material"] == m])
-                  for k in METHODS]  # fmt: skip
+                  for k in methods]  # fmt: skip
         print(f"{m:16} {np.exp(size[m]):7.1f} " + " ".join(f"{v:11.2f}" for v in places))
     for label, left_out in (("all materials", set()), (f"without {', '.join(drop)}", set(drop))):
         if label != "all materials" and not drop:
             continue
         print(f"\nsize Spearman per seed, {label}:")
-        for k in METHODS:
+        for k in methods:
             r = rhos(res, size, k, left_out)
             print(f"  {k:12} " + " ".join(f"{v:.3f}" for v in r) + f"  mean {np.mean(r):.3f}")
 
