@@ -19,17 +19,19 @@ README = REPO / "README.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
-    """This machine's float32 matmul throughput with torch (GFLOP/s, best of `repeats`)."""
+def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 1.0) -> float:
+    """This machine's float32 matmul throughput with torch at its current thread count
+    (GFLOP/s, the best of at least `repeats` products, timed for at least `min_seconds`)."""
     import torch
 
     a, b = torch.randn(n, n), torch.randn(n, n)
     a @ b
-    best = float("inf")
-    for _ in range(repeats):
+    best, k, start = float("inf"), 0, time.perf_counter()
+    while k < repeats or time.perf_counter() - start < min_seconds:
         t = time.perf_counter()
         a @ b
         best = min(best, time.perf_counter() - t)
+        k += 1
     return 2 * n**3 / best / 1e9
 
 
@@ -40,14 +42,16 @@ def record(
     goals: dict[str, str] | None = None,
     results: Path = RESULTS,
     readme: Path = README,
+    commit: str | None = None,
 ) -> dict[str, Any]:
-    """Store one benchmark section (its numbers, goals, command, commit) and refresh the README."""
+    """Store one benchmark section (its numbers, goals, command, commit: the one the run
+    started at, else the current one) and refresh the README."""
     all_results: dict[str, Any] = {}
     if results.is_file():
         all_results = json.loads(results.read_text())
     entry = {
         "command": command,
-        "commit": git_commit(),
+        "commit": commit or git_commit(),
         "date": time.strftime("%Y-%m-%d"),
         "numbers": {k: _plain(v) for k, v in numbers.items()},
         "goals": goals or {},

@@ -12,6 +12,7 @@ import sys
 from typing import Any
 
 from gmvh_core.bench import record
+from gmvh_core.provenance import git_commit
 
 BENCHES = {
     "sim": "gmvh_core.sim.bench",
@@ -33,9 +34,12 @@ def register(sub: Any) -> None:
 
 def _runner(name: str, module: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
+        commit = git_commit()  # the code measured: the commit the run starts at
         numbers, goals = module.run(args)
+        if git_commit() != commit:
+            commit += " (the tree changed during the run)"
         command = "gmvh " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        record(name, command, numbers, goals)
+        record(name, command, numbers, goals, commit=commit)
         for k, v in numbers.items():
             print(f"{name}.{k} = {v}")
         return 0

@@ -109,26 +109,40 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "val": synthetic(args.val_clips, args.seed + 1),
     }
     load_before = round(os.getloadavg()[0], 2)  # other work on the machine slows every number
-    gflops_peak = matmul_gflops()
+    peak_before = matmul_gflops()
     with tempfile.TemporaryDirectory(prefix="gmvh-bench-train-") as tmp:
         t0 = time.perf_counter()
         st = fit(cfg, data, Path(tmp))
         seconds = time.perf_counter() - t0
+    peak_after = matmul_gflops()  # the machine's best of before and after is the peak
+    gflops_peak = max(peak_before, peak_after)
     per_train, per_infer = step_flops(cfg, cfg.batch_size)
     flops = st.epoch * (per_train * args.train_clips + per_infer * args.val_clips)
     achieved = flops / seconds / 1e9
+    ms = inference_ms(cfg)
     numbers = {
         "data": f"synthetic arrays {'x'.join(map(str, SHAPE))}, {args.train_clips} train + "
-        f"{args.val_clips} val clips (no GM15-size tracks on disk)",
+        f"{args.val_clips} val clips (random values of the tracks' shape: the cost does not "
+        "depend on them)",
         "torch_threads": torch.get_num_threads(),
         "load_average_1min_before": load_before,
         "epochs": st.epoch,
         "train_minutes": seconds / 60,
         "seconds_per_epoch": seconds / max(st.epoch, 1),
-        "ms_per_case": inference_ms(cfg),
+        "inference_batch": 1,
+        "ms_per_case": ms,
         "train_gflops_per_s": achieved,
+        "matmul_gflops_per_s_before": peak_before,
+        "matmul_gflops_per_s_after": peak_after,
         "matmul_gflops_per_s": gflops_peak,
         "flops_fraction": achieved / gflops_peak,
+        "inference_fraction": per_infer / (ms / 1e3) / 1e9 / gflops_peak,
     }
-    goals = {"train_minutes": "<= 10", "ms_per_case": "<= 2", "flops_fraction": ">= 0.3"}
+    goals = {"ms_per_case": "<= 2", "flops_fraction": ">= 0.3"}
+    full = make_config(args.preset, input_shape=list(SHAPE)).epochs
+    if (args.train_clips, args.val_clips, st.epoch) == (800, 100, full):  # the GM15 run
+        goals["train_minutes"] = "<= 10"
+    if numbers["inference_fraction"] > 1 or numbers["flops_fraction"] > 1:
+        log.warning("a measured rate exceeds the matmul peak: the peak sample was low "
+                    "(another load on the machine?); run the benchmark again")  # fmt: skip
     return numbers, goals

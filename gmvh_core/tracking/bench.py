@@ -2,8 +2,10 @@
 
 Clips come from the simulator (`gmvh_core.sim`, its default 300-frame preset) when it is
 installed, else from the tracking test generator (textured disks, 640 x 480, 300 frames), and
-the source is recorded. Decoding is timed on the same video in the same run: `iter_frames`
-over all frames as RGB (plain decoding) and as gray.
+the source is recorded. Decoding is timed on the same video in the same run, over the frames
+that tracking decodes (from the first frame to the last tracked one: `core.iter_steps`), with
+`iter_frames` as RGB (plain decoding) and as gray, after one untimed decode of the whole video
+(so that neither pays for a cold file cache).
 """
 
 from __future__ import annotations
@@ -64,25 +66,29 @@ def _simulate(root: Path, args: argparse.Namespace) -> str:
     return f"simulator preset {args.sim_preset}"
 
 
-def _decode_s(clip: Clip, gray: bool) -> float:
+def _decode_s(clip: Clip, stop: int, gray: bool) -> float:
+    """Seconds to decode frames 0 <= i < stop, as tracking does."""
     t = time.perf_counter()
-    n = sum(1 for _ in iter_frames(clip.video_path, gray=gray))
-    assert n == clip.meta.n_frames
+    n = sum(1 for _ in iter_frames(clip.video_path, 0, stop, gray=gray))
+    assert n == stop, (n, stop)
     return time.perf_counter() - t
 
 
 def _measure(clip: Clip, args: argparse.Namespace) -> dict[str, Any]:
     config = preset(args.preset)
-    decode = _decode_s(clip, gray=False)
-    decode_gray = _decode_s(clip, gray=True)
+    sum(1 for _ in iter_frames(clip.video_path, gray=True))  # warm the file cache, untimed
     t = time.perf_counter()
     result = track_clip(clip, config)
     track = time.perf_counter() - t
+    stop = int(result.frame_index[-1]) + 1  # tracking decodes frames 0..the last tracked one
+    decode = _decode_s(clip, stop, gray=False)
+    decode_gray = _decode_s(clip, stop, gray=True)
     truth = truth_like(clip, result) if clip.truth_path.is_file() else None
     q = diagnose(result, truth)
     return {"material": clip.material, "clip": clip.clip_id, "cached": False, "quality": q,
             "decode_s": decode, "decode_gray_s": decode_gray, "track_s": track,
-            "frames": clip.meta.n_frames, "shape": list(result.shape)}  # fmt: skip
+            "frames": clip.meta.n_frames, "frames_decoded": stop,
+            "steps": int(result.shape[1]), "shape": list(result.shape)}  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
@@ -97,15 +103,17 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     summary = summarize(rows)
     print(format_table(summary))
     print(legend())
-    per300 = [r["track_s"] * 300 / r["frames"] for r in rows]
+    per300 = [r["track_s"] * 300 / r["frames_decoded"] for r in rows]
     ratio = [r["track_s"] / r["decode_s"] for r in rows]
     numbers: dict[str, Any] = {
         "clips": len(rows),
         "source": source,
         "shape": "x".join(str(v) for v in rows[0]["shape"]),
+        "frames_per_clip": float(np.mean([r["frames"] for r in rows])),
+        "frames_decoded_per_clip": float(np.mean([r["frames_decoded"] for r in rows])),
         "track_s_per_300_frames": float(np.mean(per300)),
         "decode_s_per_300_frames": float(
-            np.mean([r["decode_s"] * 300 / r["frames"] for r in rows])
+            np.mean([r["decode_s"] * 300 / r["frames_decoded"] for r in rows])
         ),
         "ratio_to_decode": float(np.mean(ratio)),
         "ratio_to_gray_decode": float(np.mean([r["track_s"] / r["decode_gray_s"] for r in rows])),

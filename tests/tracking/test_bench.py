@@ -15,6 +15,15 @@ def test_bench_reports_timing_ratio_and_accuracy(data_root: Path) -> None:
     numbers, goals = bench.run(args)
     assert numbers["clips"] == 2 and numbers["shape"] == "2x24x10x5"
     assert numbers["track_s_per_300_frames"] > 0 and numbers["ratio_to_decode"] > 0
+    # decoding is timed over the frames tracking decodes: up to the last tracked one
+    from gmvh_core.recording import load_dataset
+    from gmvh_core.tracking.config import preset
+    from gmvh_core.tracking.core import track_clip
+
+    clips = load_dataset(data_root).clips
+    last = [int(track_clip(c, preset("tiny")).frame_index[-1]) + 1 for c in clips]
+    assert numbers["frames_decoded_per_clip"] == sum(last) / len(last)
+    assert numbers["frames_decoded_per_clip"] < numbers["frames_per_clip"]
     acc = numbers["accuracy"]["disks"]
     assert acc["clips"] == 2 and acc["median_error_px"] < 1.0
     assert numbers["disks.median_error_px"] == acc["median_error_px"]
