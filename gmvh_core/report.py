@@ -6,7 +6,6 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 import tomllib
@@ -23,6 +22,7 @@ MODEL_NAMES = {
     "vf": "VF (raw video -> force)",
     "points": "tracked points -> force",
     "material_mean": "label oracle: the material's mean training curve",
+    "mean_curve": "floor: the mean training curve for every clip",
 }
 
 
@@ -69,7 +69,8 @@ def _fmt(v: Any, digits: int = 4) -> str:
 
 
 def _load(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.is_file() else None
+    """A stage's JSON output (None where missing), or a GmvhError naming the file."""
+    return read_json(path) if path.is_file() else None
 
 
 def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
@@ -101,6 +102,13 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
                 f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
                 f" | {p['unseen'] / ref['unseen']:.3f} |"
             )
+        floor = row.get("mean_curve")
+        if floor:
+            lines.append(
+                f"| {MODEL_NAMES['mean_curve']} | {_fmt(floor.get('test_mse'))}"
+                f" | {_fmt(floor.get('unseen_mse'))} | {_fmt(floor.get('test_ratio_to_if'), 3)}"
+                f" | {_fmt(floor.get('unseen_ratio_to_if'), 3)} | 0 | 0 | n/a | n/a | n/a | n/a |"
+            )
         oracle = row.get("material_mean")  # absent in studies evaluated before it existed
         if oracle:
             lines.append(
@@ -109,6 +117,15 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
                 " | n/a | n/a | n/a | n/a |"
             )
         lines.append("")
+    lines += [
+        "MSE in units of the scaled force; compare rows within one scaling only. Train min: "
+        "the epoch loop's wall time (frame decoding, caching and tracking not included). The "
+        "main points run trains in the study's train stage; every other row trains inside "
+        "`gmvh evaluate`, which the study runs beside embed and analyze with half the torch "
+        "threads each: those minutes and ms/case are measured under more load. ms/case: the "
+        "model alone on one clip (no decoding or tracking).",
+        "",
+    ]
     return lines
 
 
@@ -227,7 +244,16 @@ def study_command(state: dict[str, Any], out: Path) -> str:
 
 
 def write_report(out: Path, state: dict[str, Any]) -> Path:
-    """Write `out/REPORT.md` from the stage outputs under `out`."""
+    """Write `out/REPORT.md` from the stage outputs under `out` (a GmvhError naming the study
+    when one of them lacks what the report reads: a file from another tool or version)."""
+    try:
+        return _write_report(out, state)
+    except (KeyError, TypeError, AttributeError, IndexError) as exc:
+        raise GmvhError(out, f"a stage's output lacks what REPORT.md reads ({exc!r}): run "
+                        "the stage again") from None  # fmt: skip
+
+
+def _write_report(out: Path, state: dict[str, Any]) -> Path:
     paper = paper_reference()
     run = out / "run"
     metrics = _load(run / "metrics.json") or {}

@@ -20,7 +20,14 @@ from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.run import TrainedRun, load_run
-from gmvh_core.learn.train import ABLATIONS, CONFIG_NAME, HISTORY_NAME, LAST, train_run
+from gmvh_core.learn.train import (
+    ABLATIONS,
+    CONFIG_NAME,
+    HISTORY_NAME,
+    LAST,
+    config_diff,
+    train_run,
+)
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -131,12 +138,19 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     """Train (or reuse, or resume) `RUN/ablations/<name>` = the main config with `changes`.
 
     A finished ablation is reused unless it was stopped by a smaller epoch cap or patience than
-    `changes` now ask for; then it is resumed from its last checkpoint.
+    `changes` now ask for; then it is resumed from its last checkpoint. One trained with other
+    settings (the main run's, or `changes`, changed since) is refused, not reused.
     """
     out = main.path / ABLATIONS / name
     hist = out / HISTORY_NAME
     base = TrainConfig(**main.cfg.to_json())
     cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
+    if (out / CONFIG_NAME).is_file():
+        old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
+        diff = config_diff(old, cfg)
+        if diff:
+            raise GmvhError(out / CONFIG_NAME, f"ablation {name} was trained with other settings "
+                            f"({', '.join(diff)}): move {out} away to train it again")  # fmt: skip
     if hist.is_file() and read_json(hist).get("finished") and not _allows_more(out, cfg):
         log.info("ablation %s: finished, reused", name)
     else:

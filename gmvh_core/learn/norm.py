@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,5 +45,16 @@ class ForceNorm:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> ForceNorm:
-        return cls(mode=str(d["mode"]), lo=float(d["lo"]), hi=float(d["hi"]))
+    def from_json(cls, d: Any, where: Path | str | None = None) -> ForceNorm:
+        """The stored scale; a GmvhError naming `where` for one that is not (a dataset scale
+        must span a range: hi > lo)."""
+        try:
+            norm = cls(mode=str(d["mode"]), lo=float(d["lo"]), hi=float(d["hi"]))
+        except (KeyError, TypeError, ValueError):
+            raise GmvhError(where, f"force scale must be {{mode, lo, hi}}, got {d!r}") from None
+        if norm.mode not in ("clip", "dataset") or (
+            norm.mode == "dataset"
+            and not (math.isfinite(norm.lo) and math.isfinite(norm.hi) and norm.hi > norm.lo)
+        ):
+            raise GmvhError(where, f"force scale {d!r} is not one gmvh fits")
+        return norm

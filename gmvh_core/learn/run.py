@@ -107,6 +107,8 @@ class TrainedRun:
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     """Load `RUN/` with its best (or `last`) checkpoint; errors name the file at fault."""
     run_dir = Path(run_dir)
+    if checkpoint not in ("best", "last"):
+        raise GmvhError(run_dir, f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
     if not (run_dir / CONFIG_NAME).is_file():
         raise GmvhError(run_dir, "not a training run (no config.json)")
     cfg = TrainConfig.from_json(read_json(run_dir / CONFIG_NAME), run_dir / CONFIG_NAME)
@@ -115,6 +117,9 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     if checkpoint == "best" and not path.is_file():
         path = run_dir / LAST
     blob = read_checkpoint(path, cfg)
+    missing = [k for k in ("model", "norm") if k not in blob]
+    if missing or not isinstance(blob["model"], dict):
+        raise GmvhError(path, f"not a gmvh checkpoint (no {' or '.join(missing) or 'weights'})")
     model = build_model(cfg)
     try:
         model.load_state_dict(blob["model"])
@@ -123,13 +128,14 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
             path, f"weights do not fit the model ({str(exc).splitlines()[0]})"
         ) from None
     model.eval()
+    norm = ForceNorm.from_json(blob["norm"], path)
     history = read_json(run_dir / HISTORY_NAME) if (run_dir / HISTORY_NAME).is_file() else {}
     return TrainedRun(
         path=run_dir,
         cfg=cfg,
         split=split,
         model=model,
-        norm=ForceNorm.from_json(blob["norm"]),
+        norm=norm,
         classes=list(blob.get("classes", [])),
         history=history,
     )

@@ -155,6 +155,18 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     return blob
 
 
+# config fields a resumed or reused run may differ in: how long and where it trains, not what
+RESUME_FREE = ("epochs", "patience", "threads", "input_shape", "n_classes", "cache_dir",
+               "split_by")  # fmt: skip
+
+
+def config_diff(old: TrainConfig, new: TrainConfig) -> list[str]:
+    """The config fields (other than RESUME_FREE) in which `new` differs from `old`."""
+    a, b = old.to_json(), new.to_json()
+    a["unseen"], b["unseen"] = sorted(a["unseen"]), sorted(b["unseen"])  # (a set)
+    return [k for k in a if k not in RESUME_FREE and a[k] != b.get(k)]
+
+
 def _prepare(
     cfg: TrainConfig, out: Path, resume: bool, split: Split | None = None
 ) -> tuple[TrainConfig, Split]:
@@ -169,18 +181,7 @@ def _prepare(
         if not (out / LAST).is_file():
             raise GmvhError(out / LAST, "nothing to resume (no checkpoint)")
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
-        a, b = old.to_json(), cfg.to_json()
-        free = (
-            "epochs",
-            "patience",
-            "threads",
-            "input_shape",
-            "n_classes",
-            "cache_dir",
-            "split_by",
-        )
-        a["unseen"], b["unseen"] = sorted(a["unseen"]), sorted(b["unseen"])  # (a set)
-        diff = [k for k in a if k not in free and a[k] != b[k]]
+        diff = config_diff(old, cfg)
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
         cfg.input_shape, cfg.n_classes = old.input_shape, old.n_classes

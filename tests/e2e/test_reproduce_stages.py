@@ -77,3 +77,27 @@ def test_frames_and_skip_baselines_reach_their_stages(tmp_path: Path) -> None:
     default = dict(stages(get_preset("gm15"), tmp_path))
     assert all("--frames" not in argv for argv in default["simulate"])
     assert "--skip-baselines" not in default["evaluate"][0]
+
+
+def test_report_reads_its_stage_files_or_names_them(tmp_path: Path) -> None:
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.report import write_report
+
+    state: dict[str, Any] = {"preset": "tiny", "config": {}, "stages": {}}
+    (tmp_path / "run").mkdir()
+    metrics = tmp_path / "run" / "metrics.json"
+    metrics.write_text('{"comparison": ')  # cut short
+    with pytest.raises(GmvhError) as err:
+        write_report(tmp_path, state)
+    assert err.value.where == str(metrics)
+    metrics.write_text(json.dumps({"comparison": {"clip": {"if": {}}}}))  # no VF, no points
+    with pytest.raises(GmvhError, match="lacks what REPORT.md reads") as err:
+        write_report(tmp_path, state)
+    assert err.value.where == str(tmp_path)
+    row = {m: {"test_mse": 0.1, "unseen_mse": 0.2} for m in ("if", "vf", "points")}
+    row["mean_curve"] = {"test_mse": 0.12, "unseen_mse": 0.25, "test_ratio_to_if": 1.2,
+                         "unseen_ratio_to_if": 1.25}  # fmt: skip
+    metrics.write_text(json.dumps({"comparison": {"clip": row}}))
+    text = write_report(tmp_path, state).read_text()
+    assert "| floor: the mean training curve for every clip | 0.1200 | 0.2500 | 1.200 |" in text
+    assert "every other row trains inside `gmvh evaluate`" in text

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from conftest import Tiny
 
+from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import make_config
 from gmvh_core.learn.evaluate import (
     CLASSIFIER_EPOCHS,
@@ -111,3 +112,9 @@ def test_classifier_resumes_a_run_stopped_by_a_smaller_cap(tiny: Tiny, tmp_path:
     # resumed from its last checkpoint: the first two epochs are the capped run's
     assert len(run.history["epochs"]) > 2 and run.history["epochs"][:2] == first
     assert run.split == main.split and run.classes == sorted(main.split.seen_materials)
+    # one trained with other settings is refused, not reused or retrained over
+    with pytest.raises(GmvhError, match=r"ablation classifier was trained with other settings "
+                       r"\(lr\): move .* away") as err:  # fmt: skip
+        ablation(main, "classifier", model="classifier", epochs=2, lr=1e-4)
+    assert err.value.where == str(tmp_path / "run" / "ablations" / "classifier" / "config.json")
+    assert ablation(main, "classifier", model="classifier", epochs=2).history == run.history

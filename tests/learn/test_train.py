@@ -211,3 +211,23 @@ def test_seed_out_of_range(tiny: Tiny, tmp_path: Path, seed: int) -> None:
     with pytest.raises(GmvhError, match="seed must be an integer from 0 to 2"):
         train_run(_cfg(tiny, seed=seed), tmp_path / "run")
     assert not (tmp_path / "run" / "config.json").exists()
+
+
+def test_a_checkpoint_without_weights_or_scale_names_itself(tiny: Tiny, tmp_path: Path) -> None:
+    run = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    best = run / "checkpoints" / "best.pt"
+    good = torch.load(best, map_location="cpu", weights_only=True)
+    for change, message in (
+        ({"norm": None}, "no norm"),
+        ({"model": None}, "no model"),
+        ({"norm": {"mode": "dataset", "lo": 1.0, "hi": 1.0}}, "is not one gmvh fits"),
+        ({"norm": {"mode": "dataset"}}, "force scale must be {mode, lo, hi}"),
+    ):
+        blob = {**good, **change}
+        blob = {k: v for k, v in blob.items() if v is not None}
+        torch.save(blob, best)
+        with pytest.raises(GmvhError, match=message) as err:
+            load_run(run)
+        assert err.value.where == str(best)
+    with pytest.raises(GmvhError, match="checkpoint must be 'best' or 'last', not 'bset'"):
+        load_run(run, checkpoint="bset")
