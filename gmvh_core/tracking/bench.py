@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from gmvh_core.catalog import load_catalog
+from gmvh_core.errors import GmvhError
 from gmvh_core.recording import Clip, load_dataset
 from gmvh_core.tracking.config import PRESETS, preset
 from gmvh_core.tracking.core import track_clip, truth_like
@@ -98,8 +100,10 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         else:
             root = Path(tmp) / "data"
             source = _simulate(root, args)
-        clips = load_dataset(root).clips
+        dataset = load_dataset(root)
+        clips = dataset.clips
         rows = [_measure(c, args) for c in tqdm(clips, desc="bench track", unit="clip")]
+        free = _free_flowing(dataset)
     summary = summarize(rows)
     print(format_table(summary))
     print(legend())
@@ -124,6 +128,17 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         for key in ("median_error_px", "within_4px", "failed"):
             if e.get(key) is not None:
                 numbers[f"{mat}.{key}"] = e[key]
-        if "median_error_px" in e:
+        if "median_error_px" in e and mat in free:
             goals[f"{mat}.median_error_px"] = "<= 1 (textured free-flowing)"
     return numbers, goals
+
+
+def _free_flowing(dataset: Any) -> set[str]:
+    """Materials the accuracy goal is for: without cohesion or an oil film (catalog), or every
+    material of a data set without a catalog (the test generator's disks)."""
+    try:
+        catalog = load_catalog(dataset.catalog_path)
+    except GmvhError:
+        return set(dataset.materials)
+    return {m for m in dataset.materials if m not in catalog
+            or (catalog[m].cohesion == 0 and catalog[m].oil_film == 0)}  # fmt: skip
