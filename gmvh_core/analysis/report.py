@@ -54,7 +54,7 @@ def _summary_table(summary: dict[str, Any]) -> list[str]:
     lines = ["| method | " + " | ".join(c[1] for c in COLUMNS) + " |",
              "|---" * (len(COLUMNS) + 1) + "|"]  # fmt: skip
     for method, cells in summary.items():
-        row = [_ms(cells[k]) for k, _ in COLUMNS]
+        row = [_ms(cells.get(k, [math.nan, math.nan, 0])) for k, _ in COLUMNS]  # (older files)
         lines.append(f"| {method}: {METHOD_NOTES.get(method, '')} | " + " | ".join(row) + " |")
     return [*lines, "", "A control's OOD rates are not the control's alone: its latents give the "
             "latent part and the latent neighbours of the force and appearance parts, but the "
