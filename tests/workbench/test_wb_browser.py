@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,9 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
             page.screenshot(path=str(shot))
             roi_before = state.roi_for(bench.current_key())
             dragged = _shift_drag(page)
+            end = time.monotonic() + 30  # the drag reaches the state through the websocket
+            while state.roi_for(bench.current_key()) == roi_before and time.monotonic() < end:
+                page.wait_for_timeout(100)
             browser.close()
         for label in CONTROLS:
             assert label in text, f"{label!r} not on the page"
@@ -64,6 +68,7 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
 
 def _shift_drag(page: Any) -> tuple[float, float]:
     """Shift-drag a rectangle around the canvas centre; returns its size over the canvas size."""
+    page.locator("canvas").first.wait_for(timeout=30_000)
     box = page.locator("canvas").first.bounding_box()
     assert box is not None
     cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
@@ -75,7 +80,6 @@ def _shift_drag(page: Any) -> tuple[float, float]:
         page.mouse.move(cx - dx + 2 * dx * k / 10, cy - dy + 2 * dy * k / 10)
     page.mouse.up()
     page.keyboard.up("Shift")
-    page.wait_for_timeout(1000)
     return 2 * dx, 2 * dy
 
 
