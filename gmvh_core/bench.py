@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+import fcntl
 import re
 import time
 from pathlib import Path
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.io import atomic_write_json, atomic_write_text
+from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
 from gmvh_core.provenance import git_commit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -45,10 +45,8 @@ def record(
     commit: str | None = None,
 ) -> dict[str, Any]:
     """Store one benchmark section (its numbers, goals, command, commit: the one the run
-    started at, else the current one) and refresh the README."""
-    all_results: dict[str, Any] = {}
-    if results.is_file():
-        all_results = json.loads(results.read_text())
+    started at, else the current one) and refresh the README. Two benchmarks finishing at once
+    take turns (a lock file beside the results), so neither loses the other's section."""
     entry = {
         "command": command,
         "commit": commit or git_commit(),
@@ -56,10 +54,14 @@ def record(
         "numbers": {k: _plain(v) for k, v in numbers.items()},
         "goals": goals or {},
     }
-    all_results[section] = entry
-    atomic_write_json(results, all_results)
-    if readme.is_file():
-        _update_readme(readme, all_results)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    with open(results.with_name(f".{results.name}.lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        all_results: dict[str, Any] = read_json(results) if results.is_file() else {}
+        all_results[section] = entry
+        atomic_write_json(results, all_results)
+        if readme.is_file():
+            _update_readme(readme, all_results)
     return entry
 
 

@@ -115,3 +115,20 @@ def test_record_updates_results_and_readme(tmp_path: Path) -> None:
     text = readme.read_text()
     assert "| sim | s_per_clip | 1.2346 | <= 5 | `gmvh bench sim` |" in text
     assert "old" not in text and text.endswith("after\n")
+
+
+def test_benchmarks_recording_at_once_keep_each_others_sections(tmp_path: Path) -> None:
+    import threading
+
+    results, readme = tmp_path / "results.json", tmp_path / "README.md"
+    readme.write_text(f"{BEGIN}\n{END}\n")
+    names = [f"b{k}" for k in range(8)]
+    threads = [threading.Thread(target=record, args=(n, f"gmvh bench {n}", {"v": 1.0}),
+                                kwargs={"results": results, "readme": readme})
+               for n in names]  # fmt: skip
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(json.loads(results.read_text())) == names
+    assert all(f"| {n} | v | 1.0 |" in readme.read_text() for n in names)
