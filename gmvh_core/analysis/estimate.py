@@ -31,7 +31,7 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import META_NAME, Clip, load_clip
+from gmvh_core.recording import META_NAME, Clip, Force, load_clip
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -209,24 +209,30 @@ def clip_tracks(clip: Clip, run: Any, ingested: bool, roi: list[int] | None) -> 
 
 
 def phase_force_curve(
-    clip: Clip, cfg: EstimateConfig, ingested: bool, n: int
+    clip: Clip, cfg: EstimateConfig, ingested: bool, n: int, force: Force | None
 ) -> tuple[np.ndarray | None, str | None]:
-    """The clip's force over its phase [n] (N) and where it came from: `--force`, else the
-    clip's own force recording (then it feeds the OOD score only), else (None, None)."""
+    """The clip's force over its phase [n] (N) and where it came from: `--force` (`force`, as
+    read_force read it), else the clip's own force recording (then it feeds the OOD score
+    only), else (None, None)."""
     if cfg.force is None:
         if ingested or not clip.meta.has_force or cfg.video_only:
             return None, None
         return clip.phase_force(n), "the clip's force.csv, used for the OOD score only"
     if ingested:
         return clip.phase_force(n), "--force"
-    from gmvh_core.ingest.forcecsv import read_columns_csv
-
-    force = read_columns_csv(cfg.force)  # as `gmvh ingest --force` reads it (BOM, ; and #)
+    assert force is not None  # (read from cfg.force before tracking)
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
         raise GmvhError(cfg.force, exc.problem) from None
     return f, "--force"
+
+
+def read_force(path: Path) -> Force:
+    """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
+    from gmvh_core.ingest.forcecsv import read_columns_csv
+
+    return read_columns_csv(path)
 
 
 def clip_force(
@@ -316,10 +322,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
-    if cfg.force is not None:  # a bad force file fails now, not after the tracking
-        from gmvh_core.ingest.forcecsv import read_columns_csv
-
-        read_columns_csv(cfg.force)
+    force_csv = None if cfg.force is None else read_force(cfg.force)  # (fails before tracking)
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
@@ -327,7 +330,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
             clip, ingested = resolve_clip(cfg, Path(tmp))
             result = clip_tracks(clip, run, ingested, cfg.roi)
             x = run.featurize(result, clip.meta)[None]
-            curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples)
+            curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
+                                              force_csv)  # fmt: skip
             force = clip_force(clip, cfg, curve)
             phase = phase_note(clip, cfg, ingested)
             # a second read of the video: only when the calibration can use it
