@@ -13,14 +13,19 @@ from gmvh_core.learn.run import TrainedRun
 from gmvh_core.report import classifier_epochs, classifier_pairs_text
 
 
-def _save(fig: Any, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+def _png(fig: Any) -> bytes:
+    """The figure as PNG bytes (and closed)."""
+    import matplotlib.pyplot as plt
+
+    try:
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
 
 
-def plot_forces(run: TrainedRun, path: Path, per_part: int = 3) -> Path:
+def plot_forces(run: TrainedRun, per_part: int = 3) -> bytes:
     """Predicted vs true normalized force of a few test and unseen clips."""
     import matplotlib
 
@@ -39,12 +44,10 @@ def plot_forces(run: TrainedRun, path: Path, per_part: int = 3) -> Path:
         ax.set_title(f"{k} ({part}), MSE {float(((p - t) ** 2).mean()):.4f}", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     axes[-1, 0].set_xlabel("force sample over the constant-velocity phase")
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _png(fig)
 
 
-def plot_errors(main: dict[str, Any], path: Path) -> Path:
+def plot_errors(main: dict[str, Any]) -> bytes:
     """Per-material MSE (mean +- std over clips), test and unseen."""
     import matplotlib
 
@@ -65,12 +68,10 @@ def plot_errors(main: dict[str, Any], path: Path) -> Path:
     ax.set_xticks(range(len(rows)), [m for m, _, _ in rows], rotation=45, ha="right")
     ax.set_ylabel("MSE (normalized force)")
     ax.set_title("per-material error (blue: test, orange: unseen)", fontsize=9)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _png(fig)
 
 
-def plot_latents(run: TrainedRun, path: Path) -> Path:
+def plot_latents(run: TrainedRun) -> bytes:
     """Latent codes of test and unseen clips: every pair of the first four dimensions."""
     import matplotlib
 
@@ -102,9 +103,7 @@ def plot_latents(run: TrainedRun, path: Path) -> Path:
         ax.set_ylabel(f"z{j}")
     axes[0, -1].legend(fontsize=6, loc="best")
     fig.tight_layout()
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return _png(fig)
 
 
 def _fmt(v: Any) -> str:
@@ -203,10 +202,16 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
 
 
 def write_report(run: TrainedRun, metrics: dict[str, Any]) -> Path:
-    """Figures and `RUN/report.md`; returns the report's path."""
+    """Figures and `RUN/report.md`; returns the report's path. Every figure and the report
+    are made before any is written, so a failure while plotting leaves the old set whole."""
+    pngs = {
+        "forces.png": plot_forces(run),
+        "errors.png": plot_errors(metrics["main"]),
+        "latents.png": plot_latents(run),
+    }
+    text = report_markdown(metrics)
     figs = run.path / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    plot_forces(run, figs / "forces.png")
-    plot_errors(metrics["main"], figs / "errors.png")
-    plot_latents(run, figs / "latents.png")
-    return atomic_write_text(run.path / "report.md", report_markdown(metrics))
+    for name, data in pngs.items():
+        atomic_write_bytes(figs / name, data)
+    return atomic_write_text(run.path / "report.md", text)

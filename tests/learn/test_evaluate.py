@@ -87,6 +87,33 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     assert "could not be ranked: no size or density classes" in report
 
 
+def test_a_failed_figure_leaves_the_old_report_and_figures_whole(
+    tiny: Tiny, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gmvh_core.learn import report as learn_report
+
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=1)
+    run = train_run(cfg, tmp_path / "run")
+    evaluate_run(run, baselines=False)
+    names = ["report.md", "metrics.json"] + [
+        f"figures/{f}.png" for f in ("forces", "errors", "latents")
+    ]
+
+    def files() -> dict[str, tuple[int, int]]:  # a rewrite (temp file + rename) is a new inode
+        return {n: ((run / n).stat().st_ino, (run / n).stat().st_mtime_ns) for n in names}
+
+    before = files()
+
+    def broken(_run: object) -> bytes:
+        raise RuntimeError("plot failed")
+
+    monkeypatch.setattr(learn_report, "plot_latents", broken)
+    with pytest.raises(RuntimeError, match="plot failed"):
+        evaluate_run(run, baselines=False)
+    assert files() == before  # the last figure failed, so none was written
+    assert not list(run.rglob("*.tmp*"))
+
+
 def test_classifier_pairs_text_for_old_and_unrankable_metrics() -> None:
     from gmvh_core.report import classifier_pairs_text
 
