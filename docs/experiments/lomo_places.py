@@ -6,7 +6,9 @@ Reads the fold results that `gmvh analyze RUN --lomo` wrote (RUN/lomo/<material>
 lomo_result.json). It prints each material's true size and its mean place among its fold's seen
 materials (`size_rel` of analysis/lomo.py, 0 = below all of them, 1 = above all) for the trained
 latent and the controls. Then it prints the size Spearman per seed and method, as `gmvh analyze`
-reports it. Given MATERIAL names, it prints that Spearman again without those materials.
+reports it, and again with each method's place averaged with the first-frame model's (motion
+and appearance combined; a check made after the fact, not a method of `gmvh analyze`). Given
+MATERIAL names, it prints those Spearmans again without those materials.
 True sizes come from the catalog of the run's data set.
 """
 
@@ -27,9 +29,12 @@ METHODS = ("trained", "untrained", "pca_tracks", "visibility_pca", "first_frame"
 
 
 def rhos(res: list[dict], size: dict[str, float], method: str, drop: set[str]) -> list[float]:
+    """Size Spearman per seed of `method`'s places ("a+b": the mean of a's and b's places)."""
     out = []
+    parts = method.split("+")
     for seed in sorted({r["seed"] for r in res}):
-        est = {r["material"]: r["methods"][method]["size_rel"] for r in res if r["seed"] == seed}
+        est = {r["material"]: float(np.mean([r["methods"][k]["size_rel"] for k in parts]))
+               for r in res if r["seed"] == seed}  # fmt: skip
         names = [m for m in est if m not in drop]
         out.append(spearman(np.array([est[m] for m in names]), np.array([size[m] for m in names])))
     return out
@@ -54,9 +59,12 @@ def main(run_dir: str, drop: list[str]) -> None:
         if label != "all materials" and not drop:
             continue
         print(f"\nsize Spearman per seed, {label}:")
-        for k in methods:
+        combined = [f"{k}+first_frame" for k in methods if k != "first_frame"]
+        if "first_frame" not in methods:
+            combined = []
+        for k in methods + combined:
             r = rhos(res, size, k, left_out)
-            print(f"  {k:12} " + " ".join(f"{v:.3f}" for v in r) + f"  mean {np.mean(r):.3f}")
+            print(f"  {k:26} " + " ".join(f"{v:.3f}" for v in r) + f"  mean {np.mean(r):.3f}")
 
 
 if __name__ == "__main__":
