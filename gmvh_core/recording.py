@@ -179,6 +179,9 @@ def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) 
         )
 
 
+TIME_SLACK_S = 1e-6  # force.csv's times are written to the microsecond (format_force_csv)
+
+
 @dataclass
 class Force:
     """A force recording: times (s) and components (N); `resultant` = |(fx, fy)|."""
@@ -192,8 +195,10 @@ class Force:
         return np.hypot(self.fx_n, self.fy_n)
 
     def resample(self, t0: float, t1: float, n: int) -> np.ndarray:
-        """Resultant force linearly resampled on `n` points spanning [t0, t1]: [n] float32."""
-        if t0 < self.t_s[0] - 1e-9 or t1 > self.t_s[-1] + 1e-9:
+        """Resultant force linearly resampled on `n` points spanning [t0, t1]: [n] float32.
+        A phase may pass the recording's ends by TIME_SLACK_S (force.csv keeps microseconds,
+        meta.json the exact frame times); np.interp holds the end values there."""
+        if t0 < self.t_s[0] - TIME_SLACK_S or t1 > self.t_s[-1] + TIME_SLACK_S:
             raise GmvhError(
                 None,
                 f"force covers {self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s, "

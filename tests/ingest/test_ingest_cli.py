@@ -258,3 +258,21 @@ def test_segment_cut(tmp_path, mp4, force_csv, catalog) -> None:
     want = read_frames(mp4, 15, 16)[0].astype(float)
     other = read_frames(mp4, 16, 17)[0].astype(float)
     assert np.abs(got - want).mean() < np.abs(got - other).mean()
+
+
+def test_a_cut_at_a_frame_off_the_microsecond_grid_keeps_its_phase_force(
+    tmp_path, mp4, catalog
+) -> None:
+    # at 30 fps frame 10 starts at 0.3333... s, but force.csv keeps microseconds (0.333333):
+    # a drag that runs past the cut must still cover the phase it ends
+    t = np.arange(0, 3.0, 0.001)
+    f = drag_force(t, 0.3, 2.8)
+    force = write_columns(tmp_path / "long.csv", t, f, 0.25 * f, "t_s,fx_n,fy_n")
+    rc, out = run(tmp_path, "--video", mp4, "--force", force, "--catalog", catalog,
+                  "--first-frame", "10", "--frames", "40")  # fmt: skip
+    assert rc == 0
+    clip = load_clip(out / "sand" / "drag")
+    assert clip.meta.video_start_s == pytest.approx(1 / 3)
+    assert clip.meta.phase_end_s == pytest.approx(clip.meta.video_start_s + 39 / 30)
+    pf = clip.phase_force(405)
+    assert pf.shape == (405,) and np.isfinite(pf).all()
