@@ -13,6 +13,10 @@ class GmvhError(Exception):
         self.problem = problem
         super().__init__(f"{self.where}: {problem}" if self.where else problem)
 
+    def __reduce__(self) -> tuple[type[GmvhError], tuple[str | None, str]]:
+        # rebuilt from both fields, so an error raised in a worker process reaches the CLI whole
+        return (type(self), (self.where, self.problem))
+
 
 def torch_load_problem(exc: BaseException) -> str:
     """A `torch.load` failure as one line: its type and first line. torch's own text runs to

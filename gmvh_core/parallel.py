@@ -49,7 +49,8 @@ def map_tasks(
         # spawn, not fork: a forked child of a process whose threads (torch, FFmpeg) hold locks
         # can hang forever in its first decode.
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        try:
             futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
             for fut in as_completed(futures):
                 i = futures[fut]
@@ -57,6 +58,12 @@ def map_tasks(
                 if on_result:
                     on_result(tasks[i], results[i])
                 bar.update()
+        except BaseException:
+            # a failed task, Ctrl-C or kill: the tasks in progress end, no queued one starts
+            pool.shutdown(wait=True, cancel_futures=True)
+            bar.close()
+            raise
+        pool.shutdown(wait=True)
     bar.close()
     return results
 

@@ -23,6 +23,18 @@ def _square(x: int) -> int:
     return x * x
 
 
+def _fail_first(task: tuple[int, str]) -> int:
+    """Task 0 fails at once; the others take a second and leave a marker file."""
+    import time
+
+    i, folder = task
+    if i == 0:
+        raise GmvhError(f"{folder}/clip{i}", "the simulation blew up")
+    time.sleep(1.0)
+    (Path(folder) / f"done{i}").touch()
+    return i
+
+
 def test_atomic_dir_failure_keeps_old(tmp_path: Path) -> None:
     final = tmp_path / "run"
     with atomic_dir(final) as d:
@@ -91,6 +103,21 @@ def test_map_tasks_order(workers: int) -> None:
     out = map_tasks(_square, list(range(7)), workers=workers, on_result=lambda t, r: seen.append(t))
     assert out == [i * i for i in range(7)]
     assert sorted(seen) == list(range(7))
+
+
+def test_gmvh_error_survives_pickling() -> None:
+    import pickle
+
+    err = pickle.loads(pickle.dumps(GmvhError("/data/c1", "boom")))  # noqa: S301 (our own bytes)
+    assert (err.where, err.problem, str(err)) == ("/data/c1", "boom", "/data/c1: boom")
+
+
+def test_a_failed_task_in_a_worker_names_itself_and_stops_the_queue(tmp_path: Path) -> None:
+    tasks = [(i, str(tmp_path)) for i in range(12)]
+    with pytest.raises(GmvhError, match="clip0: the simulation blew up"):
+        map_tasks(_fail_first, tasks, workers=2)
+    # the queue was cancelled: at most the tasks already handed to the 2 workers ran (12 before)
+    assert len(list(tmp_path.glob("done*"))) <= 6
 
 
 def test_map_tasks_unknown_executor() -> None:
