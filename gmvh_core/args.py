@@ -40,6 +40,17 @@ def int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
+SEED_MAX = 2**31 - 1  # below numpy's and torch's limit (2**32 - 1), with room for derived seeds
+
+
+def seed(text: str) -> int:
+    """An argparse `type`: a seed, 0 to SEED_MAX (so a bad one fails before any work)."""
+    value = int_at_least(0)(text)
+    if value > SEED_MAX:
+        raise argparse.ArgumentTypeError(f"a seed is 0..{SEED_MAX}, not {value}")
+    return value
+
+
 def port(text: str) -> int:
     """An argparse `type`: a TCP port, 0 (any free one) to 65535."""
     value = int_at_least(0)(text)

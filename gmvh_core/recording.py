@@ -473,6 +473,8 @@ def load_dataset(
     wanted = set(materials) if materials is not None else None
     clips = []
     for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
+        if meta_path.parent.name.startswith(".") or meta_path.parent.parent.name.startswith("."):
+            continue  # an interrupted write's hidden leftover (io.atomic_dir), not a clip
         clip = load_clip(meta_path.parent, check_video=check_video)
         # tracks, caches and runs key a clip by <material>/<clip_id>: the folders must agree
         folder = (meta_path.parent.parent.name, meta_path.parent.name)

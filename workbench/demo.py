@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.args import int_at_least
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, check_out_folder
@@ -57,7 +58,7 @@ def register(sub: Any) -> None:
             help="write the .rrd and report instead of opening the workbench "
             "(also DEMO_HEADLESS=1)",
         )
-        p.add_argument("--seed", type=int, default=0, help="base seed")
+        p.add_argument("--seed", type=seed_arg, default=0, help="base seed")
         p.add_argument(
             "--clips",
             type=int_at_least(MIN_CLIPS),

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gmvh_core.args import finite_float, int_at_least, parse_roi
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
@@ -142,7 +143,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         help="raw video: constant-velocity phase end",
     )
     p.add_argument("--bootstrap", type=int_at_least(1), default=200, help="bootstrap draws")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run_estimate_cmd)
 

@@ -14,6 +14,14 @@ from gmvh_core.recording import EDGES
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
 
 
+def _max_side(text: str) -> int:
+    """0 (keep the full size) or a side of at least 16 px."""
+    value = int_at_least(0)(text)
+    if 0 < value < 16:
+        raise argparse.ArgumentTypeError(f"must be 0 (full size) or >= 16, not {value}")
+    return value
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "ingest",
@@ -57,7 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--frames", type=int_at_least(1), help="frames to keep from --first-frame (default: all)"
     )
     p.add_argument(
-        "--max-side", type=int_at_least(16), default=1280, help="cap on the stored video's side"
+        "--max-side",
+        type=_max_side,
+        default=1280,
+        help="cap on the stored video's side (0: keep the full size)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing clip")
     p.set_defaults(func=run)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.learn.config import PRESETS, make_config
 
 if TYPE_CHECKING:
@@ -34,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-clips", type=int, default=800, help="training clips (GM15: 800)")
     p.add_argument("--val-clips", type=int, default=100, help="validation clips (GM15: 100)")
     p.add_argument("--epochs", type=int, help="epochs to time (default: the preset's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic arrays")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the synthetic arrays")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
 
 

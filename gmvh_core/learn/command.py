@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.args import int_at_least, int_list
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, SPLIT_BY, make_config
 
@@ -23,7 +24,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", choices=sorted(PRESETS), help="named config (default: gm15 values)")
     p.add_argument("--epochs", type=int_at_least(1), help="most epochs")
     p.add_argument("--unseen", action="append", metavar="NAME", help="hold out a material")
-    p.add_argument("--seed", type=int, help="seed of split, weights and batch order")
+    p.add_argument("--seed", type=seed_arg, help="seed of split, weights and batch order")
     p.add_argument("--model", choices=MODELS, help="points (default), if, vf or classifier")
     p.add_argument("--latent-dim", type=int, help="latent size l (default 4)")
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import Material, load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.sim.config import SimConfig, get_preset
@@ -40,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="material (repeatable; default: millet, ~3100 grains, and cassia_seed, ~2300)",
     )
     p.add_argument("--preset", default="gm15", help="sim config preset (default gm15: 300 frames)")
-    p.add_argument("--seed", type=int, default=0, help="bed and clip seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="bed and clip seed")
     p.add_argument(
         "--convergence-beds",
         type=int,

@@ -231,6 +231,8 @@ def check_finished(task: ClipTask) -> None:
     a resumed run never mixes clips of other settings into a data set."""
     path = Path(task.out_root) / task.material.name / task.clip_id / META_NAME
     meta = read_json(path)
+    if not isinstance(meta, dict):
+        raise GmvhError(path, "not a clip's meta.json (not a JSON object)")
     extra = meta.get("extra") if isinstance(meta.get("extra"), dict) else {}
     got_cfg, want_cfg = extra.get("sim_config") or {}, _as_json(task.config.to_dict())
     got_mat, want_mat = meta.get("material_params") or {}, _as_json(task.material.to_dict())

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.args import int_at_least
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, check_out_file
@@ -23,7 +24,7 @@ def register(sub: Any) -> None:
     p.add_argument("--material", action="append", help="material name (repeatable; default all)")
     p.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
     p.add_argument("--clips", type=int_at_least(1), default=1, help="clips per material")
-    p.add_argument("--seed", type=int, default=0, help="base seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="base seed")
     p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
     p.add_argument("--depth-cm", type=float, help="probe depth, cm (overrides the preset)")
     p.add_argument("--speed-mps", type=float, help="drag speed the clips stand for, m/s")
@@ -45,7 +46,7 @@ def register(sub: Any) -> None:
 
     ph = sub.add_parser("physics", help="physical sanity report of the simulated drag")
     ph.add_argument("--out", type=Path, help="write the report as JSON here")
-    ph.add_argument("--seed", type=int, default=0, help="seed of the first bed")
+    ph.add_argument("--seed", type=seed_arg, default=0, help="seed of the first bed")
     ph.add_argument(
         "--beds", type=int_at_least(1), default=4, help="beds to average each force over"
     )

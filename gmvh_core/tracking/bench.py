@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import Clip, load_dataset
@@ -44,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clips", type=int, default=2, help="clips per material")
     p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
     p.add_argument("--preset", default="default", help=f"tracking preset ({', '.join(PRESETS)})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated clips")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated clips")
     p.add_argument("--workers", type=int, default=2, help="processes simulating clips")
 
 

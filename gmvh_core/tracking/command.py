@@ -7,6 +7,7 @@ import logging
 from typing import Any
 
 from gmvh_core.args import int_at_least, parse_ints
+from gmvh_core.parallel import EXECUTORS
 from gmvh_core.tracking.config import BACKEND_NAMES, PRESETS, preset
 
 log = logging.getLogger(__name__)
@@ -21,7 +22,7 @@ def register(sub: Any) -> None:
     p.add_argument("--roi", default=None, help="X,Y,W,H on the first tracked frame")
     p.add_argument("--grid", default=None, help="M,N: initial rows and points per row")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel clips")
-    p.add_argument("--executor", default="process", help="process or ray")
+    p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
     p.add_argument("--material", nargs="+", action="extend", default=None, help="only these")
     p.add_argument("--max-clips", type=int_at_least(1), default=None, help="track at most N clips")
     p.add_argument("--frame-stride", type=int, default=None, help="frames per step (0 = auto)")

@@ -76,6 +76,15 @@ def test_lazy_package_names_still_import() -> None:
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--row", "-1"], "--row"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--first-frame", "-5"],
          "--first-frame"),
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--max-side", "8"],
+         "--max-side"),
+        (["track", "d", "--out", "t", "--executor", "prcess"], "--executor"),
+        (["physics", "--seed", "-1"], "--seed"),
+        (["simulate", "--out", "d", "--seed", "-1"], "--seed"),
+        (["reproduce", "--seed", str(2**32)], "--seed"),
+        (["train", "--data", "d", "--tracks", "t", "--out", "r", "--seed", "x"], "--seed"),
+        (["estimate", "r", "--video", "v", "--seed", "-1"], "--seed"),
+        (["bench", "train", "--seed", "-2"], "--seed"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -122,3 +131,9 @@ def test_version_names_the_package_and_commit(capsys: pytest.CaptureFixture[str]
         cli.main(["--version"])
     assert exit_info.value.code == 0
     assert capsys.readouterr().out == f"gmvh {version('gmvh')} (commit {git_commit()})\n"
+
+
+def test_max_side_zero_keeps_the_full_size() -> None:
+    from gmvh_core.ingest.command import _max_side
+
+    assert (_max_side("0"), _max_side("16"), _max_side("1280")) == (0, 16, 1280)

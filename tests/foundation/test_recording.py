@@ -149,6 +149,15 @@ def test_clip_id_must_match_its_folder_in_a_data_set(data: Path) -> None:
     assert str(path) in str(exc.value)
 
 
+def test_an_interrupted_writes_hidden_leftovers_are_no_clips(data: Path) -> None:
+    import shutil
+
+    # io.atomic_dir's temp and old folders, left by a kill in its last steps
+    shutil.copytree(data / "sand" / "c000", data / "sand" / ".c000.old-123")
+    shutil.copytree(data / "sand" / "c000", data / ".hidden" / "c000")
+    assert [c.key for c in load_dataset(data).clips] == ["sand/c000"]
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

@@ -205,6 +205,9 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
     meta.write_text(json.dumps(old))
     with pytest.raises(GmvhError, match=r"renderer version 1, this gmvh draws 2"):
         simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+    meta.write_text("[]")  # valid JSON, but no clip's record
+    with pytest.raises(GmvhError, match=r"meta\.json: not a clip's meta\.json"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
 
 
 def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Path) -> None:
