@@ -233,7 +233,7 @@ def check_finished(task: ClipTask) -> None:
     meta = read_json(path)
     if not isinstance(meta, dict):
         raise GmvhError(path, "not a clip's meta.json (not a JSON object)")
-    extra = meta.get("extra") if isinstance(meta.get("extra"), dict) else {}
+    extra: dict[str, Any] = meta["extra"] if isinstance(meta.get("extra"), dict) else {}
     got_cfg, want_cfg = extra.get("sim_config") or {}, _as_json(task.config.to_dict())
     got_mat, want_mat = meta.get("material_params") or {}, _as_json(task.material.to_dict())
     # a field newer than the clip counts as its default (what the clip was made with)
