@@ -97,7 +97,9 @@ def open_state(args: argparse.Namespace) -> Any:
 
 
 def _str(path: Any) -> str | None:
-    return str(path) if path else None
+    """A --data/--tracks path as the session stores it: absolute, so that it names the same
+    folder when the workbench is opened again from another directory."""
+    return str(Path(path).resolve()) if path else None
 
 
 def _first_pair(run: Path, run_data: Any) -> tuple[int, int] | None:
@@ -125,7 +127,7 @@ def _default_name(run: Path, sessions_dir: Path) -> str:
     from workbench import state as S
 
     path = Path(run).resolve()
-    name = "".join(c if c.isalnum() or c in "_-." else "_" for c in path.name)
+    name = "".join(c if (c.isascii() and c.isalnum()) or c in "_-." else "_" for c in path.name)
     bare = (name or "session")[:64].lstrip("._-") or "session"
     old = S.session_path(sessions_dir, bare)
     if old.is_file():

@@ -7,12 +7,15 @@ Rerun is a listener: it is a function of the state, never of the GUI.
 
 from __future__ import annotations
 
+import functools
+import json
 import logging
 import re
+import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
@@ -128,6 +131,10 @@ def save_session(sessions_dir: str | Path, name: str, session: Session) -> Path:
     return atomic_write_json(path, session.to_json())
 
 
+def _resolved(path: str | None) -> Path | None:
+    return Path(path).resolve() if path else None
+
+
 def adopt_run(session: Session, run: Path, path: Path) -> None:
     """A session belongs to one run: one saved for another run that is still there is refused
     (its file would take this run's changes); one whose run is gone is adopted by `run`."""
@@ -144,6 +151,32 @@ def adopt_run(session: Session, run: Path, path: Path) -> None:
 
 
 Listener = Callable[[str], None]
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _locked(method: F) -> F:
+    """One change at a time: viser runs GUI callbacks on a thread pool, and a change reads the
+    session it replaces, so two at once would lose one of them."""
+
+    @functools.wraps(method)
+    def wrapper(self: WorkbenchState, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return cast(F, wrapper)
+
+
+def _as_saved(session: Session) -> Any:
+    """The session as its file reads back (JSON turns tuples into lists)."""
+    return json.loads(json.dumps(session.to_json()))
+
+
+def _on_disk(path: Path) -> Any:
+    """The session file's JSON as it is now (None: no file, or not readable as JSON)."""
+    try:
+        return read_json(path) if path.is_file() else None
+    except GmvhError:
+        return None
 
 
 class WorkbenchState:
@@ -163,8 +196,11 @@ class WorkbenchState:
         self.run = run_data  # workbench.sources.RunData
         self.autosave = autosave
         self.listeners: list[Listener] = []
+        self._lock = threading.RLock()
         # (the name is checked now, not at the first save)
-        self._check_against_run(session, session_path(self.sessions_dir, name))
+        path = session_path(self.sessions_dir, name)
+        self._check_against_run(session, path)
+        self._disk = _on_disk(path)  # the file as this workbench last read or wrote it
 
     # ---- reading -------------------------------------------------------------------------
     def classes(self) -> dict[str, tuple[str, str]]:
@@ -195,39 +231,47 @@ class WorkbenchState:
         return self.session.axis_pair[0], self.session.axis_pair[1]
 
     # ---- changing ------------------------------------------------------------------------
+    @_locked
     def set_clip(self, key: str) -> None:
         self.run.clip(key)  # GmvhError if unknown
         self._change(CLIP, clip=key)
 
+    @_locked
     def set_filter(self, material: str | None) -> None:
         if material is not None and material not in self.run.dataset.materials:
             raise GmvhError(None, f"no material {material!r} in the data set")
         self._change(FILTER, material_filter=material)
 
+    @_locked
     def set_roi(self, key: str, roi: list[int]) -> None:
         clip = self.run.clip(key)
         check_roi(roi, clip.meta.width, clip.meta.height, clip.key)
         self._change(ROI, rois={**self.session.rois, key: [int(v) for v in roi]})
 
+    @_locked
     def set_axis_pair(self, i: int, j: int) -> None:
         dim = self.run.latents.dim if self.run.latents is not None else 0
         if i == j or not (0 <= i < dim and 0 <= j < dim):
             raise GmvhError(None, f"axis pair ({i}, {j}) must be two different dims below {dim}")
         self._change(AXES, axis_pair=[int(i), int(j)])
 
+    @_locked
     def set_size_class(self, material: str, value: str) -> None:
         self._check_material(material)
         _check_marks({material: value}, SIZE_CLASSES, "size_class", material)
         self._change(CLASSES, size_class={**self.session.size_class, material: value})
 
+    @_locked
     def set_density_class(self, material: str, value: str) -> None:
         self._check_material(material)
         _check_marks({material: value}, DENSITY_CLASSES, "density_class", material)
         self._change(CLASSES, density_class={**self.session.density_class, material: value})
 
+    @_locked
     def set_notes(self, text: str) -> None:
         self._change(NOTES, notes=str(text))
 
+    @_locked
     def save_as(self, name: str) -> Path:
         """Save under a new name; later changes go to that file. Another session of that
         name is never replaced (load it, or pick another name)."""
@@ -236,18 +280,31 @@ class WorkbenchState:
             raise GmvhError(
                 target, "a saved session of that name exists: load it, or pick another name"
             )
-        path = save_session(self.sessions_dir, name, self.session)
-        self.name = name
+        try:
+            path = save_session(self.sessions_dir, name, self.session)
+        except OSError as exc:  # (a read-only folder, a folder of that name): one line, shown
+            raise GmvhError(target, f"session not saved ({exc.strerror or exc})") from None
+        self.name, self._disk = name, _as_saved(self.session)
         log.info("session saved to %s", path)
         return path
 
+    @_locked
     def load(self, name: str) -> None:
         """Replace the session with `sessions/NAME.json` (validated against this run)."""
         session = load_session(self.sessions_dir, name)
         path = session_path(self.sessions_dir, name)
+        disk = _as_saved(session)
         adopt_run(session, Path(self.run.run), path)
+        for what in ("data", "tracks"):  # its ROIs and marks were made on those
+            saved, here = getattr(session, what), getattr(self.session, what)
+            if _resolved(saved) != _resolved(here):
+                own = "the run's own"
+                raise GmvhError(
+                    path, f"saved with --{what} {saved or own}, but this workbench shows "
+                    f"{here or own}: open it with that --{what}",
+                )  # fmt: skip
         self._check_against_run(session, path)
-        self.session, self.name = session, name
+        self.session, self.name, self._disk = session, name, disk
         self._notify(LOADED)
 
     # ---- internals -----------------------------------------------------------------------
@@ -257,10 +314,16 @@ class WorkbenchState:
         changed = replace(self.session, **values)
         if self.autosave:
             path = session_path(self.sessions_dir, self.name)
+            if _on_disk(path) != self._disk:  # another workbench (or a hand edit) changed it
+                raise GmvhError(
+                    path, "session not saved: the file was changed by another workbench since "
+                    "this one read it (Load it again, or Save as another name)",
+                )  # fmt: skip
             try:
                 save_session(self.sessions_dir, self.name, changed)
             except OSError as exc:
                 raise GmvhError(path, f"session not saved ({exc.strerror or exc})") from None
+            self._disk = _as_saved(changed)
         self.session = changed
         self._notify(what)
 

@@ -149,3 +149,79 @@ def test_a_session_that_cannot_be_saved_changes_nothing(
     assert state.session.notes == "first" and heard == [S.NOTES]
     monkeypatch.undo()
     assert S.load_session(tmp_path, "test").notes == "first"
+
+
+def test_two_workbenches_on_one_session_never_erase_each_other(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    a, _, _ = make_bench(demo.run, tmp_path, "shared")
+    a.set_size_class("millet", "large")
+    b, _, _ = make_bench(demo.run, tmp_path, "shared")  # opened after a's first save
+    a.set_roi(demo.keys[0], [10, 10, 40, 30])
+    with pytest.raises(GmvhError, match=r"shared\.json: session not saved: the file was changed"):
+        b.set_notes("b's notes")  # b read the file before a's ROI
+    saved = S.load_session(tmp_path, "shared")
+    assert saved.size_class == {"millet": "large"}
+    assert saved.rois == {demo.keys[0]: [10, 10, 40, 30]}
+    assert b.session.notes == ""  # a refused change is not shown either
+    b.load("shared")  # the way out the message names: b now holds a's marks
+    b.set_notes("b's notes")
+    saved = S.load_session(tmp_path, "shared")
+    assert saved.notes == "b's notes" and saved.rois == {demo.keys[0]: [10, 10, 40, 30]}
+    with pytest.raises(GmvhError, match="changed by another workbench"):
+        a.set_notes("a's")  # and now a is the one behind
+
+
+def test_changes_from_several_threads_at_once_are_all_kept(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+
+    state, _, _ = make_bench(demo.run, tmp_path)
+    slow_save, started = S.save_session, threading.Barrier(2, timeout=5)
+
+    def slow(*args: object) -> Path:
+        import time
+
+        time.sleep(0.05)  # a slow disk: the other change starts while this one saves
+        return slow_save(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(S, "save_session", slow)
+    materials = sorted({k.split("/")[0] for k in demo.keys})[:2]
+
+    def mark(m: str) -> None:
+        started.wait()  # both threads start their change together (viser's GUI thread pool)
+        state.set_size_class(m, "large")
+
+    threads = [threading.Thread(target=mark, args=(m,)) for m in materials]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert state.session.size_class == {m: "large" for m in materials}
+    assert S.load_session(tmp_path, "test").size_class == {m: "large" for m in materials}
+
+
+def test_loading_a_session_of_another_data_set_is_refused(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path)
+    other = S.Session(run=str(demo.run), data=str(tmp_path / "phone_data"), notes="phone")
+    S.save_session(tmp_path, "phone", other)
+    with pytest.raises(GmvhError, match=r"phone\.json: saved with --data .*phone_data, but"):
+        state.load("phone")
+    assert state.name == "test" and state.session.notes == ""
+
+
+def test_default_session_names_are_ascii(tmp_path: Path) -> None:
+    from workbench.app import _default_name
+
+    name = _default_name(tmp_path / "Messung_für_Sand", tmp_path)
+    assert name.startswith("Messung_f_r_Sand-")
+    S.session_path(tmp_path, name)  # a name the sessions folder takes
+
+
+def test_save_as_onto_a_folder_is_one_error(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path)
+    (tmp_path / "taken.json").mkdir()
+    with pytest.raises(GmvhError, match=r"taken\.json: "):
+        state.save_as("taken")
+    assert state.name == "test"
