@@ -35,26 +35,27 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+CODE_DIRS = ("gmvh_core", "workbench")  # an untracked file there is code a run may have used
+
+
 def git_commit(repo: Path | None = None) -> str:
-    """The commit of the gmvh source tree, with `+dirty` when it has uncommitted changes."""
-    where = repo or Path(__file__).resolve().parent.parent
-    try:
-        sha = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=where,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
+    """The commit of the gmvh source tree, with `+dirty` when it has uncommitted changes (or
+    untracked files in the code folders); "unknown" when that tree is no git checkout of its
+    own (an installed copy inside some other repository records nothing of that one)."""
+    where = (repo or Path(__file__).resolve().parent.parent).resolve()
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", *args], cwd=where, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=where,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout
-        return sha + ("+dirty" if dirty.strip() else "")
+
+    try:
+        if Path(git("rev-parse", "--show-toplevel")).resolve() != where:
+            return "unknown"
+        sha = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        dirty += git("status", "--porcelain", "--untracked-files=normal", "--", *CODE_DIRS)
+        return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 

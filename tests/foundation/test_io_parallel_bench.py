@@ -159,3 +159,30 @@ def test_benchmarks_recording_at_once_keep_each_others_sections(tmp_path: Path) 
         t.join()
     assert sorted(json.loads(results.read_text())) == names
     assert all(f"| {n} | v | 1.0 |" in readme.read_text() for n in names)
+
+
+def test_git_commit_is_the_trees_own(tmp_path: Path) -> None:
+    import subprocess
+
+    from gmvh_core.provenance import git_commit
+
+    def git(cwd: Path, *args: str) -> str:
+        cmd = ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args]
+        return subprocess.run(cmd, cwd=cwd, check=True, capture_output=True, text=True).stdout
+
+    outer = tmp_path / "project"
+    (outer / "gmvh_core").mkdir(parents=True)
+    (outer / "gmvh_core" / "a.py").write_text("x = 1\n")
+    git(outer, "init", "-q")
+    git(outer, "add", ".")
+    git(outer, "commit", "-qm", "one")
+    sha = git(outer, "rev-parse", "HEAD").strip()
+    assert git_commit(outer) == sha
+    (outer / "notes.txt").write_text("mine")  # untracked, not code
+    assert git_commit(outer) == sha
+    (outer / "gmvh_core" / "new.py").write_text("y = 2\n")  # untracked code a run may import
+    assert git_commit(outer) == sha + "+dirty"
+    # a copy installed inside another repository (a .venv in the user's project) is not it
+    inner = outer / ".venv" / "site-packages"
+    inner.mkdir(parents=True)
+    assert git_commit(inner) == "unknown"
