@@ -1,6 +1,7 @@
 """Training: a run folder with config, split, provenance, history and atomic checkpoints.
 
-`RUN/` holds `config.json`, `split.json`, `provenance.json`, `history.json` and
+`RUN/` holds `config.json`, `split.json`, `provenance.json` (the code, packages, command and
+platform of the first run, and of each `--resume` under `resumed`), `history.json` and
 `checkpoints/{last,best}.pt`. The batch order of epoch e is a permutation seeded by
 `seed + e` (DistributedSampler), so `--resume` from `last.pt` continues bit for bit.
 Under torchrun (WORLD_SIZE > 1) the same loop runs data-parallel over gloo; rank 0 writes.
@@ -234,8 +235,23 @@ def train_run(
         if not resume:
             split.save(out / SPLIT_NAME)
             atomic_write_json(out / PROV_NAME, provenance())
+        else:  # each resume records its own code and command beside the first run's
+            atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, provenance()))
     fit(cfg, data, out, callbacks, resume)
     return out
+
+
+def _with_resume(path: Path, now: dict[str, Any]) -> dict[str, Any]:
+    """provenance.json with `now` appended to its `resumed` list (a run folder from before
+    provenance.json existed, or with an unreadable one, starts a new record)."""
+    try:
+        first = read_json(path) if path.is_file() else None
+    except GmvhError:
+        first = None
+    if not isinstance(first, dict):
+        return {"first_run": "not recorded", "resumed": [now]}
+    resumed: list[Any] = first["resumed"] if isinstance(first.get("resumed"), list) else []
+    return {**first, "resumed": [*resumed, now]}
 
 
 def _targets(cfg: TrainConfig, ex: Examples, norm: ForceNorm, classes: list[str]) -> torch.Tensor:

@@ -94,8 +94,14 @@ def test_resume_of_a_stopped_run_trains_nothing(
     assert f"{len(hist['epochs'])}/8" in bar
     assert f"stopped early: best epoch {hist['best_epoch']}" in bar
     before = (out / "checkpoints" / "last.pt").read_bytes()
+    first = json.loads((out / "provenance.json").read_text())
     train_run(cfg, out, resume=True)
     assert (out / "checkpoints" / "last.pt").read_bytes() == before
+    prov = json.loads(
+        (out / "provenance.json").read_text()
+    )  # the resume's code, beside the first's
+    assert prov["git_commit"] == first["git_commit"] and len(prov["resumed"]) == 1
+    assert {"git_commit", "packages", "command"} <= set(prov["resumed"][0])
 
 
 def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> None:
