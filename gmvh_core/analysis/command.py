@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from gmvh_core.args import finite_float, int_at_least, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
+from gmvh_core.ingest.forcecsv import TIME_UNITS
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
 
@@ -115,6 +116,13 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
     p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
     p.add_argument(
+        "--time-unit", choices=sorted(TIME_UNITS), default="s", help="--force's time unit"
+    )
+    p.add_argument(
+        "--force-offset-s", type=finite_float(), default=0.0,
+        help="raw video: the force time of its frame 0 (as gmvh ingest)",
+    )  # fmt: skip
+    p.add_argument(
         "--video-only",
         action="store_true",
         help="score the OOD flag from the video alone, also where the clip folder holds a "
@@ -154,6 +162,8 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
     cfg = EstimateConfig(
         video=args.video,
         force=args.force,
+        time_unit=args.time_unit,
+        force_offset_s=args.force_offset_s,
         video_only=args.video_only,
         roi=args.roi,
         entry_edge=args.entry_edge,

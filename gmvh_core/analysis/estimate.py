@@ -43,6 +43,8 @@ class EstimateConfig:
 
     video: Path  # clip folder, a clip's video.mp4, or a raw video file
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
+    time_unit: str = "s"  # the force CSV's time unit (s or ms)
+    force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
     # raw video: where new grains enter the view (None: ingest's default, bottom; a clip folder
@@ -132,10 +134,12 @@ def query_catalog(tmp: Path, name: str) -> Path:
 
 def _ingest(cfg: EstimateConfig, tmp: Path) -> Clip:
     from gmvh_core.ingest.core import IngestConfig, ingest
+    from gmvh_core.ingest.forcecsv import ColumnMapping
 
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
+        mapping=ColumnMapping(time_unit=cfg.time_unit), force_offset_s=cfg.force_offset_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
@@ -170,6 +174,9 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
             raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
         if cfg.entry_edge is not None:
             raise GmvhError(v, "--entry-edge is for a raw video; this clip's meta.json gives it")
+        if cfg.force_offset_s != 0.0:
+            raise GmvhError(v, "--force-offset-s is for a raw video; a clip's --force is read "
+                            "on its meta.json's times")  # fmt: skip
         clip = load_clip(folder)
         if v.is_file() and v.resolve() != clip.video_path.resolve():
             raise GmvhError(
@@ -228,11 +235,11 @@ def phase_force_curve(
     return f, "--force"
 
 
-def read_force(path: Path) -> Force:
+def read_force(path: Path, time_unit: str = "s") -> Force:
     """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
-    from gmvh_core.ingest.forcecsv import read_columns_csv
+    from gmvh_core.ingest.forcecsv import ColumnMapping, read_columns_csv
 
-    return read_columns_csv(path)
+    return read_columns_csv(path, ColumnMapping(time_unit=time_unit))
 
 
 def clip_force(
@@ -322,7 +329,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
-    force_csv = None if cfg.force is None else read_force(cfg.force)  # (fails before tracking)
+    # (read before tracking, so a bad file fails at once)
+    force_csv = None if cfg.force is None else read_force(cfg.force, cfg.time_unit)
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:

@@ -267,6 +267,40 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "video not found" in capsys.readouterr().err
 
 
+def test_estimate_raw_video_with_a_shifted_force_in_ms(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """A force log that starts 1.25 s before the video and counts milliseconds reads, with
+    --force-offset-s and --time-unit, as the same log on the video's own clock."""
+    clip = tiny_run.data / "pebble" / "c01"
+    raw = tmp_path / "phone.mp4"
+    shutil.copyfile(clip / "video.mp4", raw)
+    rows = (clip / "force.csv").read_text().strip().splitlines()[1:]
+    shifted = ["t_s,fx_n,fy_n"]  # (the columns' names stay; their time unit is ms)
+    for row in rows:
+        t, fx, fy = row.split(",")
+        shifted.append(f"{(float(t) + 1.25) * 1000:.6f},{fx},{fy}")
+    (tmp_path / "shifted.csv").write_text("\n".join(shifted) + "\n")
+    base = ["estimate", str(tiny_run.run), "--video", str(raw), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20", "--depth-m", "0.03", "--json"]  # fmt: skip
+    phase = ["--phase-start-s", "0.02", "--phase-end-s", "0.95"]  # (on the force's clock)
+    assert main([*base, "--force", str(clip / "force.csv"), *phase]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main([*base, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
+                 "--force-offset-s", "1.25", "--phase-start-s", "1.27", "--phase-end-s",
+                 "2.2"]) == 0  # fmt: skip
+    moved = json.loads(capsys.readouterr().out)
+    assert moved["phase"]["start_s"] == pytest.approx(plain["phase"]["start_s"] + 1.25, abs=1e-3)
+    assert moved["force_mean_n"] == pytest.approx(plain["force_mean_n"], rel=1e-3)
+    assert moved["density_force"]["value"] == pytest.approx(plain["density_force"]["value"])
+    # without the offset the log does not line up with the video, and the error says how
+    assert main([*base, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
+                 *phase]) == 2  # fmt: skip
+    assert "check --force-offset-s and --time-unit" in capsys.readouterr().err
+    assert main([*base[:3], str(clip), "--force-offset-s", "1.0"]) == 2  # a clip keeps its times
+    assert "--force-offset-s is for a raw video" in capsys.readouterr().err
+
+
 def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
     args = ["analyze", str(tiny_run.run), "--seeds", "2", "--seed-epochs", "1", "--lomo",
             "--lomo-clips", "4", "--lomo-epochs", "1", "--external", str(tiny_run.data),
