@@ -385,6 +385,7 @@ def tracking_check(result: TrackResult) -> dict[str, Any]:
 
 
 VIEW_TOLERANCE = 0.1  # ROI corners may differ by this fraction of the frame and match
+FPS_TOLERANCE = 0.02  # frame rates within 2% (29.97 against 30) count as the same
 
 
 def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
@@ -402,7 +403,7 @@ def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
         except (GmvhError, OSError):
             continue
         v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
-             "entry_edge": m.get("entry_edge")}  # fmt: skip
+             "entry_edge": m.get("entry_edge"), "fps": m.get("fps")}  # fmt: skip
         seen[json.dumps(v, sort_keys=True)] += 1
     if not seen:
         return None
@@ -423,7 +424,16 @@ def view_report(
         f"default: the {edge} half of the frame")  # fmt: skip
     view: dict[str, Any] = {"frame": [m.width, m.height], "roi_px": roi, "entry_edge": edge,
                             "roi_source": source, "training": train, "note": None}  # fmt: skip
-    if train is None or train["roi_px"] is None:
+    if train is None:
+        return view
+    fps = train.get("fps")
+    if isinstance(fps, (int, float)) and fps > 0 and abs(m.fps / fps - 1) > FPS_TOLERANCE:
+        view["fps_note"] = (
+            f"this video is {m.fps:g} fps, the run's training clips {fps:g} fps: a tracked step "
+            "spans another stretch of the drag, so the motion the latent and the OOD score read "
+            "is another one too (resample the video to the training frame rate to compare)"
+        )
+    if train["roi_px"] is None:
         return view
     tw, th = train["frame"]
     rel = np.array(roi, float) / [m.width, m.height, m.width, m.height]
@@ -502,6 +512,8 @@ def format_report(d: dict[str, Any]) -> str:
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")
+    if view.get("fps_note"):
+        lines.append(f"note: {view['fps_note']}")
     return "\n".join(lines)
 
 

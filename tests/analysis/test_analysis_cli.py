@@ -267,6 +267,29 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "video not found" in capsys.readouterr().err
 
 
+def test_estimate_says_when_the_frame_rate_is_not_the_training_clips(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    from gmvh_core.recording import load_clip
+    from gmvh_core.video import read_frames
+
+    clip = load_clip(tiny_run.data / "pebble" / "c01")
+    fast = tmp_path / "fast.mp4"  # the same frames, played twice as fast (a 60 fps phone)
+    write_video(fast, list(read_frames(clip.video_path)), 2 * clip.meta.fps)
+    args = ["estimate", str(tiny_run.run), "--video", str(fast), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20"]  # fmt: skip
+    assert main([*args, "--json"]) == 0
+    note = json.loads(capsys.readouterr().out)["view"]["fps_note"]
+    assert f"{2 * clip.meta.fps:g} fps, the run's training clips {clip.meta.fps:g} fps" in note
+    assert main(args) == 0
+    assert "note: this video is" in capsys.readouterr().out
+    same = tmp_path / "same.mp4"
+    shutil.copyfile(clip.video_path, same)
+    args[3] = str(same)
+    assert main([*args, "--json"]) == 0
+    assert "fps_note" not in json.loads(capsys.readouterr().out)["view"]
+
+
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
