@@ -12,6 +12,7 @@ import io
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -233,22 +234,57 @@ def _run_side_by_side(
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
 
+    children = _Children()
+
     def branch(names: tuple[str, ...]) -> None:
         for name in names:
             commands = plan.get(name, [])
-            _run_stage(state, out, name, functools.partial(_child, name, commands, logs, threads))
+            child = functools.partial(_child, name, commands, logs, threads, children)
+            _run_stage(state, out, name, child)
 
     log.info("side by side (%d torch threads each): %s; logs in %s", threads,
              " | ".join(" -> ".join(b) for b in branches), logs)  # fmt: skip
-    with ThreadPoolExecutor(max_workers=len(branches)) as pool:
+    pool = ThreadPoolExecutor(max_workers=len(branches))
+    try:
         futures = [pool.submit(branch, b) for b in branches]
         errors = [f.exception() for f in futures]
-    for err in errors:
+    except BaseException:  # Ctrl-C (which the children got too) or `kill` (which they did not)
+        children.stop()
+        pool.shutdown(wait=True)
+        raise
+    pool.shutdown(wait=True)
+    for err in errors:  # (an interrupted child's stage re-raises KeyboardInterrupt: exit 130)
         if err is not None:
             raise err
 
 
-def _child(name: str, commands: list[list[str]], logs: Path, threads: int) -> None:
+class _Children:
+    """The stage commands running side by side: stopped together, and none started after."""
+
+    def __init__(self) -> None:
+        self.live: list[subprocess.Popen[bytes]] = []
+        self.stopped = False
+
+    def start(self, cmd: list[str], log_file: Any, env: dict[str, str]) -> subprocess.Popen[bytes]:
+        with _STATE_LOCK:
+            if self.stopped:
+                raise KeyboardInterrupt  # the study was stopped: no next stage
+            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, env=env)
+            self.live.append(proc)
+            return proc
+
+    def stop(self) -> None:
+        """SIGTERM to every live child (gmvh's CLI cleans up on it as on Ctrl-C)."""
+        with _STATE_LOCK:
+            self.stopped = True
+            live = [p for p in self.live if p.poll() is None]
+        for proc in live:
+            proc.terminate()
+
+
+def _child(
+    name: str, commands: list[list[str]], logs: Path, threads: int, children: _Children
+) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     path = logs / f"{name}.log"
     with open(path, "a", encoding="utf-8") as f:
@@ -257,7 +293,9 @@ def _child(name: str, commands: list[list[str]], logs: Path, threads: int) -> No
             f.write(f"$ gmvh {' '.join(argv)}\n")
             f.flush()
             cmd = [sys.executable, "-m", "workbench.cli", *argv]
-            code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+            code = children.start(cmd, f, env).wait()
+            if code in (130, -signal.SIGTERM, -signal.SIGINT) or children.stopped:
+                raise KeyboardInterrupt  # interrupted, not failed
             if code != 0:
                 last = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
                 why = last[-1] if last else "no output"
@@ -277,6 +315,8 @@ def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callab
 def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
     log.info("$ gmvh %s", " ".join(argv))
     code = gmvh(argv)
+    if code == 130:  # the command was interrupted (Ctrl-C, kill): so is the study
+        raise KeyboardInterrupt
     if code != 0:
         raise GmvhError(None, f"stage command failed (exit {code}): gmvh {' '.join(argv)}")
     return code

@@ -101,3 +101,63 @@ def test_report_reads_its_stage_files_or_names_them(tmp_path: Path) -> None:
     text = write_report(tmp_path, state).read_text()
     assert "| floor: the mean training curve for every clip | 0.1200 | 0.2500 | 1.200 |" in text
     assert "every other row trains inside `gmvh evaluate`" in text
+
+
+DRIVER = """
+import signal, sys
+from pathlib import Path
+from workbench import cli, demo
+signal.signal(signal.SIGTERM, cli._interrupt)
+sys.executable = sys.argv[1]  # the stage commands: a stand-in that waits to be stopped
+plan = {name: [[name]] for name in ("evaluate", "embed", "analyze")}
+Path(sys.argv[2]).mkdir()
+try:
+    demo._run_side_by_side({"stages": {}}, Path(sys.argv[2]), plan, demo.SIDE_BY_SIDE, 2)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+FAKE = """#!/bin/sh
+trap 'touch "$MARKS/stopped-$3"; exit 143' TERM
+touch "$MARKS/started-$3"
+sleep 60 &
+wait
+"""
+
+
+def test_kill_stops_the_side_by_side_stages_and_starts_no_next(tmp_path: Path) -> None:
+    """`kill` reaches only the study's own process: it stops the stage commands running side
+    by side (evaluate | embed -> analyze), and analyze never starts."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    fake = tmp_path / "fake_python"
+    fake.write_text(FAKE)
+    fake.chmod(0o755)
+    env = {**os.environ, "MARKS": str(marks)}
+    study = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, str(fake), str(tmp_path / "study")], env=env
+    )
+    deadline = time.monotonic() + 120  # (a wait for the children to start, not a timed check)
+    while not {"started-evaluate", "started-embed"} <= {p.name for p in marks.iterdir()}:
+        assert study.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    study.send_signal(signal.SIGTERM)
+    assert study.wait(timeout=60) == 130
+    names = {p.name for p in marks.iterdir()}
+    assert {"stopped-evaluate", "stopped-embed"} <= names
+    assert "started-analyze" not in names  # the next stage of the branch was not started
+
+
+def test_an_interrupted_stage_command_interrupts_the_study() -> None:
+    """Exit 130 (the command's own Ctrl-C) is an interrupt, not a failed stage (exit 2)."""
+    from gmvh_core.errors import GmvhError
+
+    with pytest.raises(KeyboardInterrupt):
+        demo._call(lambda argv: 130, ["train"])
+    with pytest.raises(GmvhError, match="stage command failed \\(exit 2\\)"):
+        demo._call(lambda argv: 2, ["train"])
