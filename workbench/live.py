@@ -160,6 +160,13 @@ def streamer_from_args(args: Any) -> TrainingStreamer:
     if int(os.environ.get("RANK", "0")) > 0:  # torchrun: only rank 0 trains the callbacks
         return TrainingStreamer(recording=rr.RecordingStream(APP_ID, default_enabled=False))
     save = getattr(args, "rerun_save", None)
+    if save and getattr(args, "resume", False) and Path(save).is_file():
+        from gmvh_core.errors import GmvhError
+
+        raise GmvhError(
+            save, "holds the stream of the epochs before this --resume, which would be "
+            "replaced by the resumed ones: give another --rerun-save FILE.rrd",
+        )  # fmt: skip
     if save:
         return TrainingStreamer(save=save, classes=classes, unseen=unseen)
     host, port = DEFAULT_VIEWER

@@ -112,3 +112,23 @@ def test_other_ranks_write_nothing(monkeypatch, tmp_path: Path) -> None:
     streamer.close()
     assert not out.exists()
     assert streamer.rec.is_enabled() is False
+
+
+def test_resume_does_not_replace_the_earlier_epochs_stream(monkeypatch, tmp_path: Path) -> None:
+    import argparse
+
+    import pytest
+
+    from gmvh_core.errors import GmvhError
+    from workbench import live
+
+    monkeypatch.delenv("RANK", raising=False)
+    old = tmp_path / "train.rrd"
+    old.write_bytes(b"epochs 1..k")
+    args = argparse.Namespace(rerun=False, rerun_save=str(old), data=None, unseen=None,
+                              resume=True)  # fmt: skip
+    with pytest.raises(GmvhError, match=r"train\.rrd: holds the stream of the epochs before"):
+        live.streamer_from_args(args)
+    assert old.read_bytes() == b"epochs 1..k"
+    args.rerun_save = str(tmp_path / "resumed.rrd")  # a new file is fine
+    live.streamer_from_args(args).close()
