@@ -199,6 +199,7 @@ def _prepare(
         return cfg, saved
     if (out / LAST).is_file():
         raise GmvhError(out, "folder already holds a run (use --resume, or another --out)")
+    _check_no_foreign_files(out)
     if split is None:
         split = make_split(
             load_dataset(cfg.data), cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac,
@@ -208,6 +209,21 @@ def _prepare(
     if cfg.model == "points":
         cfg.input_shape = []  # taken from the tracks below
     return cfg, split
+
+
+def _check_no_foreign_files(out: Path) -> None:
+    """A new run may start over a run of its own that stopped before its first checkpoint
+    (its config.json is a training config), never over a user's other files of those names."""
+    present = [n for n in (CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME) if (out / n).exists()]
+    if not present:
+        return
+    try:
+        TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
+    except GmvhError:
+        raise GmvhError(
+            out, f"holds {', '.join(present)} but no gmvh run's config.json: these are not a "
+            "run's files, and training would replace them; choose another --out",
+        ) from None
 
 
 def train_run(

@@ -237,3 +237,18 @@ def test_a_checkpoint_without_weights_or_scale_names_itself(tiny: Tiny, tmp_path
         assert err.value.where == str(best)
     with pytest.raises(GmvhError, match="checkpoint must be 'best' or 'last', not 'bset'"):
         load_run(run, checkpoint="bset")
+
+
+def test_a_new_run_never_replaces_a_users_own_files(tiny: Tiny, tmp_path: Path) -> None:
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "config.json").write_text('{"camera": "phone"}')
+    with pytest.raises(GmvhError, match="holds config.json but no gmvh run's config.json"):
+        train_run(_cfg(tiny, epochs=1), mine)
+    assert (mine / "config.json").read_text() == '{"camera": "phone"}'
+    # a run that stopped before its first checkpoint starts again in its own folder
+    out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    (out / "checkpoints" / "last.pt").unlink()
+    (out / "checkpoints" / "best.pt").unlink()
+    train_run(_cfg(tiny, epochs=1), out)
+    assert (out / "checkpoints" / "last.pt").is_file()
