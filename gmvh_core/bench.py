@@ -53,6 +53,7 @@ def record(
         "date": time.strftime("%Y-%m-%d"),
         "numbers": {k: _plain(v) for k, v in numbers.items()},
         "goals": goals or {},
+        "machine": _machine(),
     }
     results.parent.mkdir(parents=True, exist_ok=True)
     with open(results.with_name(f".{results.name}.lock"), "a") as lock:
@@ -63,6 +64,17 @@ def record(
         if readme.is_file():
             _update_readme(readme, all_results)
     return entry
+
+
+def _machine() -> dict[str, Any]:
+    """Where a benchmark ran: the platform, the CPUs, and the versions of the packages timed."""
+    import os
+    import platform
+
+    from gmvh_core.provenance import code_provenance
+
+    return {"platform": platform.platform(), "processor": platform.processor() or None,
+            "cpus": os.cpu_count(), "packages": code_provenance()["packages"]}  # fmt: skip
 
 
 def _plain(v: Any) -> Any:

@@ -16,13 +16,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import int_at_least
+
 logger = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", choices=("sim", "demo"), default="sim", help="clip to log")
-    parser.add_argument("--repeats", type=int, default=3, help="timed logging runs (median)")
-    parser.add_argument("--changes", type=int, default=20, help="GUI changes timed")
+    parser.add_argument(
+        "--repeats", type=int_at_least(1), default=3, help="timed logging runs (median)"
+    )
+    parser.add_argument("--changes", type=int_at_least(1), default=20, help="GUI changes timed")
     parser.add_argument("--workdir", type=Path, default=None, help="keep the files here")
 
 

@@ -221,7 +221,8 @@ def _check_no_foreign_files(out: Path) -> None:
         TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
     except GmvhError:
         raise GmvhError(
-            out, f"holds {', '.join(present)} but no gmvh run's config.json: these are not a "
+            out,
+            f"holds {', '.join(present)} but no gmvh run's config.json: these are not a "
             "run's files, and training would replace them; choose another --out",
         ) from None
 

@@ -85,6 +85,8 @@ def test_lazy_package_names_still_import() -> None:
         (["train", "--data", "d", "--tracks", "t", "--out", "r", "--seed", "x"], "--seed"),
         (["estimate", "r", "--video", "v", "--seed", "-1"], "--seed"),
         (["bench", "train", "--seed", "-2"], "--seed"),
+        (["bench", "workbench", "--repeats", "0"], "--repeats"),
+        (["bench", "workbench", "--changes", "0"], "--changes"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:

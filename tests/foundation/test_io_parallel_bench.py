@@ -139,6 +139,8 @@ def test_record_updates_results_and_readme(tmp_path: Path) -> None:
     record("track", "gmvh bench track", {"ratio": 2.0}, results=results, readme=readme)
     data = json.loads(results.read_text())
     assert data["sim"]["numbers"]["s_per_clip"] == 1.2346 and "track" in data
+    machine = data["sim"]["machine"]  # where it ran, and with which versions
+    assert machine["cpus"] >= 1 and machine["platform"] and "torch" in machine["packages"]
     text = readme.read_text()
     assert "| sim | s_per_clip | 1.2346 | <= 5 | `gmvh bench sim` |" in text
     assert "old" not in text and text.endswith("after\n")
