@@ -93,7 +93,16 @@ def open_state(args: argparse.Namespace) -> Any:
         if session.material_filter not in (None, args.clip.split("/")[0]):
             log.info("--clip %s: the clip picker shows every material", args.clip)
             session.material_filter = None
-    return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+    try:
+        return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+    except GmvhError as exc:  # a saved session the data set has outgrown: say the ways out
+        if not path.is_file():
+            raise
+        raise GmvhError(
+            exc.where,
+            f"{exc.problem} (the session is kept as it is: open the run with another "
+            "--session NAME, or edit or remove that file)",
+        ) from None
 
 
 def _str(path: Any) -> str | None:

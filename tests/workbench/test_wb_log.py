@@ -289,3 +289,19 @@ def test_clip_of_another_material_than_the_saved_filter(demo: DemoRun, tmp_path:
     state = app.open_state(args)
     assert state.session.clip == other and state.session.material_filter is None
     assert other in state.clip_keys()
+
+
+def test_a_session_the_data_set_outgrew_is_kept_and_the_error_says_the_ways_out(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    from workbench import state as S
+
+    sessions = tmp_path / "s"
+    S.save_session(sessions, "old", S.Session(run=str(demo.run), clip="gravel/gone"))
+    kept = (sessions / "old.json").read_bytes()
+    args = workbench_args(str(demo.run), "--sessions-dir", str(sessions), "--session", "old")
+    with pytest.raises(GmvhError, match=r"old\.json: clip 'gravel/gone' is not in the data set"
+                       r".*open the run with another --session NAME") as exc:  # fmt: skip
+        app.open_state(args)
+    assert "\n" not in str(exc.value)
+    assert (sessions / "old.json").read_bytes() == kept
