@@ -3,7 +3,8 @@
 Layouts:
 - columns: a header row, then one sample per row; which columns hold time and force is set by
   a `ColumnMapping` (defaults `t_s`, `fx_n`, `fy_n`; or one resultant column). Comma,
-  semicolon or tab separated; lines starting with `#` are comments.
+  semicolon or tab separated (those two may write decimal commas: 0,25); lines starting with
+  `#` are comments.
 - wide (GM10-ts): no header, one drag per row: material id, then K time samples, then K force
   samples (the resultant). The variant with parameters has three drag parameters
   (a, v, d) between the id and the time samples.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,6 +89,9 @@ def _check_complete(text: str, where: Path | str) -> None:
         )
 
 
+DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d*(?:[eE][+-]?\d+)?")  # one comma, no thousands mark
+
+
 def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
     """Non-empty, non-comment rows with their 1-based line numbers, cells stripped."""
     _check_complete(text, where)
@@ -99,8 +104,10 @@ def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
     for no, line in enumerate(lines, start=1):
         if not _is_data(line):
             continue
-        cells = next(csv.reader([line], delimiter=delim))
-        out.append((no, [c.strip() for c in cells]))
+        cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
+        if delim != ",":  # a ;- or tab-separated file may write decimal commas (0,25)
+            cells = [c.replace(",", ".") if DECIMAL_COMMA.fullmatch(c) else c for c in cells]
+        out.append((no, cells))
     return out
 
 

@@ -93,6 +93,19 @@ def test_ms_and_resultant_column(tmp_path: Path) -> None:
     np.testing.assert_array_equal(force.resultant, [1.5, 2.5, 3.5])
 
 
+def test_decimal_commas_in_a_semicolon_or_tab_file() -> None:
+    for sep in (";", "\t"):
+        text = sep.join(["t_s", "fx_n", "fy_n"]) + "\n"
+        text += "\n".join(sep.join(r) for r in [["0", "1,5", "-0,25"], ["0,01", "2,5e-1", "0"]])
+        force = parse_columns_csv(text + "\n", "f.csv", ColumnMapping())
+        np.testing.assert_allclose(force.t_s, [0.0, 0.01])
+        np.testing.assert_allclose(force.fx_n, [1.5, 0.25])
+        np.testing.assert_allclose(force.fy_n, [-0.25, 0.0])
+    # a thousands mark is not read as a decimal comma, and the error names the value
+    with pytest.raises(GmvhError, match="'1.234,5' in column fx_n is not a number"):
+        parse_columns_csv("t_s;fx_n;fy_n\n0;1.234,5;0\n0,1;1;0\n", "f.csv", ColumnMapping())
+
+
 def test_wide_file_with_params(tmp_path: Path) -> None:
     p = tmp_path / "gm10.csv"
     p.write_text("3,1,0.02,0.05,0,0.1,0.2,5,6,7\n4,2,0.03,0.06,0,0.2,0.4,1,2,3\n", encoding="utf-8")
