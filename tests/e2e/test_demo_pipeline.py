@@ -110,10 +110,10 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
 
 def test_side_by_side_stage_failure_names_its_log(tmp_path: Path) -> None:
     from gmvh_core.errors import GmvhError
-    from workbench.demo import _child
+    from workbench.demo import _child, _Children
 
     with pytest.raises(GmvhError) as err:
-        _child("evaluate", [["evaluate", str(tmp_path / "no_run")]], tmp_path, 1)
+        _child("evaluate", [["evaluate", str(tmp_path / "no_run")]], tmp_path, 1, _Children())
     msg = str(err.value)
     assert "evaluate.log" in msg and "stage command failed (exit 2)" in msg
     assert "no_run" in msg and "\n" not in msg
