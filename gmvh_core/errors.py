@@ -18,6 +18,11 @@ class GmvhError(Exception):
         return (type(self), (self.where, self.problem))
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`), raised as an interrupt so that the same cleanup runs as for Ctrl-C.
+    Unlike Ctrl-C it reaches only this process, not the commands it started."""
+
+
 def torch_load_problem(exc: BaseException) -> str:
     """A `torch.load` failure as one line: its type and first line. torch's own text runs to
     many lines and suggests weights_only=False, which is not for a file of unknown origin: that

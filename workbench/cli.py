@@ -17,7 +17,7 @@ import sys
 import threading
 from typing import Any
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, Terminated
 
 COMMAND_MODULES = (
     "gmvh_core.sim.command",  # simulate, materials, physics
@@ -98,7 +98,7 @@ def _silence_stdout() -> None:
 
 
 def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # so that temporary files and folders are removed on the way out
+    raise Terminated  # (a KeyboardInterrupt) so that temporary files are removed on the way out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ from typing import Any
 from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
@@ -248,14 +248,21 @@ def _run_side_by_side(
     try:
         futures = [pool.submit(branch, b) for b in branches]
         errors = [f.exception() for f in futures]
-    except BaseException:  # Ctrl-C (which the children got too) or `kill` (which they did not)
-        children.stop()
+    except Terminated:  # `kill` reached only this process: stop the children too
+        children.stop(terminate=True)
+        pool.shutdown(wait=True)
+        raise
+    except BaseException:  # Ctrl-C (which the children got too: they clean up and end)
+        children.stop(terminate=False)
         pool.shutdown(wait=True)
         raise
     pool.shutdown(wait=True)
     for err in errors:  # (an interrupted child's stage re-raises KeyboardInterrupt: exit 130)
         if err is not None:
             raise err
+
+
+INTERRUPTED = (130, 143, -signal.SIGTERM, -signal.SIGINT)  # exit codes of a stopped command
 
 
 class _Children:
@@ -273,13 +280,15 @@ class _Children:
             self.live.append(proc)
             return proc
 
-    def stop(self) -> None:
-        """SIGTERM to every live child (gmvh's CLI cleans up on it as on Ctrl-C)."""
+    def stop(self, terminate: bool) -> None:
+        """No child starts from now on; with `terminate`, SIGTERM to every live one (gmvh's
+        CLI cleans up on it as on Ctrl-C, which they got already when `terminate` is False)."""
         with _STATE_LOCK:
             self.stopped = True
             live = [p for p in self.live if p.poll() is None]
-        for proc in live:
-            proc.terminate()
+        if terminate:
+            for proc in live:
+                proc.terminate()
 
 
 def _child(
@@ -294,7 +303,7 @@ def _child(
             f.flush()
             cmd = [sys.executable, "-m", "workbench.cli", *argv]
             code = children.start(cmd, f, env).wait()
-            if code in (130, -signal.SIGTERM, -signal.SIGINT) or children.stopped:
+            if code != 0 and (code in INTERRUPTED or children.stopped):
                 raise KeyboardInterrupt  # interrupted, not failed
             if code != 0:
                 last = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()

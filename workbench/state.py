@@ -280,6 +280,8 @@ class WorkbenchState:
             raise GmvhError(
                 target, "a saved session of that name exists: load it, or pick another name"
             )
+        if name == self.name and self.autosave:
+            self._check_unchanged(target)
         try:
             path = save_session(self.sessions_dir, name, self.session)
         except OSError as exc:  # (a read-only folder, a folder of that name): one line, shown
@@ -291,13 +293,14 @@ class WorkbenchState:
     @_locked
     def load(self, name: str) -> None:
         """Replace the session with `sessions/NAME.json` (validated against this run)."""
-        session = load_session(self.sessions_dir, name)
         path = session_path(self.sessions_dir, name)
-        disk = _as_saved(session)
+        disk = read_json(path)  # the file as read (a hand-written one may leave keys out)
+        session = Session.from_json(disk, path)
         adopt_run(session, Path(self.run.run), path)
         for what in ("data", "tracks"):  # its ROIs and marks were made on those
             saved, here = getattr(session, what), getattr(self.session, what)
-            if _resolved(saved) != _resolved(here):
+            own = self.run.config.get(what)  # (None in a session: the run's own folder)
+            if _resolved(saved or own) != _resolved(here or own):
                 own = "the run's own"
                 raise GmvhError(
                     path, f"saved with --{what} {saved or own}, but this workbench shows "
@@ -314,11 +317,7 @@ class WorkbenchState:
         changed = replace(self.session, **values)
         if self.autosave:
             path = session_path(self.sessions_dir, self.name)
-            if _on_disk(path) != self._disk:  # another workbench (or a hand edit) changed it
-                raise GmvhError(
-                    path, "session not saved: the file was changed by another workbench since "
-                    "this one read it (Load it again, or Save as another name)",
-                )  # fmt: skip
+            self._check_unchanged(path)
             try:
                 save_session(self.sessions_dir, self.name, changed)
             except OSError as exc:
@@ -326,6 +325,15 @@ class WorkbenchState:
             self._disk = _as_saved(changed)
         self.session = changed
         self._notify(what)
+
+    def _check_unchanged(self, path: Path) -> None:
+        """Refuse to write over a session file that another workbench (or a hand edit) changed
+        since this one last read or wrote it: its marks would be lost."""
+        if _on_disk(path) != self._disk:
+            raise GmvhError(
+                path, "session not saved: the file was changed by another workbench since "
+                "this one read it (Load it again, or Save as another name)",
+            )  # fmt: skip
 
     def _notify(self, what: str) -> None:
         for listener in list(self.listeners):

@@ -219,11 +219,11 @@ def _check_no_foreign_files(out: Path) -> None:
         return
     try:
         TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
-    except GmvhError:
+    except GmvhError as exc:
         raise GmvhError(
             out,
-            f"holds {', '.join(present)} but no gmvh run's config.json: these are not a "
-            "run's files, and training would replace them; choose another --out",
+            f"holds {', '.join(present)} but no gmvh run's config.json ({exc.problem}): "
+            "training would replace them; choose another --out (or remove them)",
         ) from None
 
 

@@ -117,9 +117,10 @@ except KeyboardInterrupt:
     sys.exit(130)
 """
 FAKE = """#!/bin/sh
-trap 'touch "$MARKS/stopped-$3"; exit 143' TERM
+trap 'kill $nap; touch "$MARKS/stopped-$3"; exit 143' TERM
 touch "$MARKS/started-$3"
 sleep 60 &
+nap=$!
 wait
 """
 
@@ -142,12 +143,16 @@ def test_kill_stops_the_side_by_side_stages_and_starts_no_next(tmp_path: Path) -
     study = subprocess.Popen(
         [sys.executable, "-c", DRIVER, str(fake), str(tmp_path / "study")], env=env
     )
-    deadline = time.monotonic() + 120  # (a wait for the children to start, not a timed check)
-    while not {"started-evaluate", "started-embed"} <= {p.name for p in marks.iterdir()}:
-        assert study.poll() is None and time.monotonic() < deadline
-        time.sleep(0.1)
-    study.send_signal(signal.SIGTERM)
-    assert study.wait(timeout=60) == 130
+    try:
+        deadline = time.monotonic() + 120  # (a wait for the children to start, not a timing)
+        while not {"started-evaluate", "started-embed"} <= {p.name for p in marks.iterdir()}:
+            assert study.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        study.send_signal(signal.SIGTERM)
+        assert study.wait(timeout=60) == 130
+    finally:
+        if study.poll() is None:
+            study.kill()
     names = {p.name for p in marks.iterdir()}
     assert {"stopped-evaluate", "stopped-embed"} <= names
     assert "started-analyze" not in names  # the next stage of the branch was not started

@@ -225,3 +225,33 @@ def test_save_as_onto_a_folder_is_one_error(demo: DemoRun, tmp_path: Path) -> No
     with pytest.raises(GmvhError, match=r"taken\.json: "):
         state.save_as("taken")
     assert state.name == "test"
+
+
+def test_a_hand_written_session_loads_and_takes_changes(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path)
+    (tmp_path / "hand.json").write_text(json.dumps(
+        {"schema_version": 1, "run": str(demo.run), "notes": "x"}))  # fmt: skip
+    state.load("hand")  # (it leaves out every optional key)
+    state.set_notes("edited")
+    assert S.load_session(tmp_path, "hand").notes == "edited"
+
+
+def test_save_under_its_own_name_does_not_erase_the_other_workbenchs_marks(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    a, _, _ = make_bench(demo.run, tmp_path, "shared")
+    b, _, _ = make_bench(demo.run, tmp_path, "shared")
+    a.set_size_class("millet", "large")
+    with pytest.raises(GmvhError, match="changed by another workbench"):
+        b.save_as("shared")  # the panel's Save box holds the current name
+    assert S.load_session(tmp_path, "shared").size_class == {"millet": "large"}
+    b.save_as("b_copy")  # another name is the way out
+    assert S.load_session(tmp_path, "b_copy").size_class == {}
+
+
+def test_load_counts_the_runs_own_data_as_the_same_folder(demo: DemoRun, tmp_path: Path) -> None:
+    state, _, _ = make_bench(demo.run, tmp_path)
+    own = json.loads((demo.run / "config.json").read_text())["data"]
+    S.save_session(tmp_path, "named", S.Session(run=str(demo.run), data=own, notes="same"))
+    state.load("named")  # the run's own data, named: the same data set as None
+    assert state.session.notes == "same"
