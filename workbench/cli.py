@@ -116,7 +116,14 @@ def main(argv: list[str] | None = None) -> int:
         ):
             import workbench.live
 
-            args.epoch_callbacks = [workbench.live.streamer_from_args(args)]
+            streamer = workbench.live.streamer_from_args(args)
+            args.epoch_callbacks = [streamer]
+            try:
+                return int(args.func(args) or 0)
+            except BaseException:  # a viewer started for a training that never streamed
+                if streamer.viewer is not None and streamer.epochs == 0:
+                    streamer.viewer.stop()
+                raise
         return int(args.func(args) or 0)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)

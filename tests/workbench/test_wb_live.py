@@ -132,3 +132,24 @@ def test_resume_does_not_replace_the_earlier_epochs_stream(monkeypatch, tmp_path
     assert old.read_bytes() == b"epochs 1..k"
     args.rerun_save = str(tmp_path / "resumed.rrd")  # a new file is fine
     live.streamer_from_args(args).close()
+
+
+def test_a_training_refused_before_its_first_epoch_leaves_no_viewer(
+    monkeypatch, tmp_path: Path, capsys
+) -> None:
+    from workbench import cli, live, viewer
+
+    started: list[viewer.Viewer] = []
+    real = viewer.start_viewer
+
+    def spy(*args: object, **kwargs: object) -> viewer.Viewer:
+        started.append(real(*args, **kwargs))  # type: ignore[arg-type]
+        return started[-1]
+
+    monkeypatch.setattr(viewer, "start_viewer", spy)
+    monkeypatch.setattr(live, "DEFAULT_VIEWER", ("127.0.0.1", viewer.free_port("127.0.0.1")))
+    argv = ["train", "--data", str(tmp_path / "none"), "--tracks", str(tmp_path / "t"),
+            "--out", str(tmp_path / "run"), "--rerun"]  # fmt: skip
+    assert cli.main(argv) == 2
+    assert "data set folder not found" in capsys.readouterr().err
+    assert len(started) == 1 and started[0].process.poll() is not None  # stopped again
