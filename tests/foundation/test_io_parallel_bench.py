@@ -188,3 +188,24 @@ def test_git_commit_is_the_trees_own(tmp_path: Path) -> None:
     inner = outer / ".venv" / "site-packages"
     inner.mkdir(parents=True)
     assert git_commit(inner) == "unknown"
+
+
+def test_written_files_and_folders_get_the_usual_modes(tmp_path: Path) -> None:
+    """mkstemp and mkdtemp make owner-only files: a shared data set or report must be readable
+    by collaborators like any file the user writes (the umask decides)."""
+    import os
+
+    from gmvh_core.io import atomic_write_text, umask
+
+    mask = umask()
+    f = atomic_write_text(tmp_path / "report.md", "x")
+    assert f.stat().st_mode & 0o777 == 0o666 & ~mask
+    with atomic_dir(tmp_path / "clip") as d:
+        (d / "meta.json").write_text("{}")
+    assert (tmp_path / "clip").stat().st_mode & 0o777 == 0o777 & ~mask
+    old = os.umask(0o077)  # a private user's umask is kept
+    try:
+        assert umask() == 0o077
+        assert atomic_write_text(tmp_path / "private.md", "x").stat().st_mode & 0o777 == 0o600
+    finally:
+        os.umask(old)
