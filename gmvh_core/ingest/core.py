@@ -165,7 +165,12 @@ def plan_phase(
 
 
 def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
-    if force.t_s[0] > t0 + 1e-6 or force.t_s[-1] < t1 - 1e-6:
+    """The force must cover the video t0..t1, to within half of its sampling step at each end
+    (a sensor that reports each bin at its centre, as the simulator's does, starts half a step
+    after frame 0; the end values are held over that gap), and never more than 50 ms."""
+    step = float(np.median(np.diff(force.t_s))) if len(force.t_s) > 1 else 0.0
+    slack = min(0.5 * step, 0.05) + 1e-6
+    if force.t_s[0] > t0 + slack or force.t_s[-1] < t1 - slack:
         raise GmvhError(
             where,
             f"force covers {force.t_s[0]:.3f}..{force.t_s[-1]:.3f} s, not the video "

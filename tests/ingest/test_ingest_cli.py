@@ -276,3 +276,18 @@ def test_a_cut_at_a_frame_off_the_microsecond_grid_keeps_its_phase_force(
     assert clip.meta.phase_end_s == pytest.approx(clip.meta.video_start_s + 39 / 30)
     pf = clip.phase_force(405)
     assert pf.shape == (405,) and np.isfinite(pf).all()
+
+
+def test_a_force_reported_at_bin_centres_covers_the_video(tmp_path, mp4, catalog, capsys) -> None:
+    # a sensor (and the simulator) that reports each 10 ms bin at its centre starts 5 ms after
+    # frame 0: within one step, so it covers the video; two steps late it does not
+    t = np.arange(0.005, 2.5, 0.01)
+    f = drag_force(t, 0.3, 1.5)
+    half = write_columns(tmp_path / "half.csv", t, f, 0.25 * f, "t_s,fx_n,fy_n")
+    rc, out = run(tmp_path, "--video", mp4, "--force", half, "--catalog", catalog)
+    assert rc == 0
+    assert np.isfinite(load_clip(out / "sand" / "drag").phase_force(405)).all()
+    late = write_columns(tmp_path / "late.csv", t + 0.02, f, 0.25 * f, "t_s,fx_n,fy_n")
+    rc, _ = run(tmp_path, "--video", mp4, "--force", late, "--catalog", catalog, "--overwrite")
+    assert rc == 2
+    assert "force covers 0.025..2.515 s, not the video 0.000..1.967 s" in capsys.readouterr().err
