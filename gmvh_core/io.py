@@ -67,8 +67,10 @@ def check_out_folder(
             raise GmvhError(out, f"holds {kind} ({name}); choose another {flag}")
 
 
-def check_out_file(path: str | Path, flag: str = "--out") -> None:
-    """Refuse, before any work, an output file path that is a folder or lies under a file."""
+def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -> None:
+    """Refuse, before any work, an output file path that is a folder or lies under a file;
+    with `probe`, also one whose nearest existing folder takes no new file (tried with an
+    empty temporary file, removed at once: a command's own check before its work)."""
     from gmvh_core.errors import GmvhError
 
     path = Path(path)
@@ -78,6 +80,14 @@ def check_out_file(path: str | Path, flag: str = "--out") -> None:
         if parent.exists():
             if not parent.is_dir():
                 raise GmvhError(path, f"{parent} is a file, not a folder")
+            if probe:
+                try:
+                    with tempfile.TemporaryFile(dir=parent):
+                        pass
+                except OSError as exc:
+                    raise GmvhError(
+                        path, f"{flag}: cannot write in {parent} ({exc.strerror or exc})"
+                    ) from None
             break
 
 

@@ -471,7 +471,7 @@ def load_dataset(
         raise GmvhError(root, f"not a gmvh data set (no {DATASET_NAME})")
     check_dataset_version(marker)
     wanted = set(materials) if materials is not None else None
-    clips = []
+    clips, held = [], set()
     for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
         if meta_path.parent.name.startswith(".") or meta_path.parent.parent.name.startswith("."):
             continue  # an interrupted write's hidden leftover (io.atomic_dir), not a clip
@@ -484,8 +484,14 @@ def load_dataset(
                 f"material/clip_id {clip.material}/{clip.clip_id} do not match its folder "
                 f"{folder[0]}/{folder[1]}",
             )
+        held.add(clip.material)
         if wanted is None or clip.material in wanted:
             clips.append(clip)
+    if wanted is not None and held and wanted - held:
+        raise GmvhError(
+            root, f"no clips of material(s) {', '.join(sorted(wanted - held))} (the data set "
+            f"holds {', '.join(sorted(held))})",
+        )  # fmt: skip
     bare = [
         d for d in sorted(root.glob("*/*")) if d.is_dir() and not d.name.startswith(".")
         and not d.parent.name.startswith(".") and not (d / META_NAME).is_file()

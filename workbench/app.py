@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         if args.save is not None:
             if Path(args.save).suffix != ".rrd":  # never over a session, a run's file, ...
                 raise GmvhError(args.save, "--save writes a Rerun recording: give a FILE.rrd")
-            check_out_file(args.save, "--save")
+            check_out_file(args.save, "--save", probe=True)
     state = open_state(args)
     blueprint = L.blueprint()
     if args.headless:

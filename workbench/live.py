@@ -146,7 +146,7 @@ def _partial_of(save: Path) -> Path:
 
     if save.suffix != ".rrd":  # never over a run's config.json, a session, ...
         raise GmvhError(save, "--rerun-save writes a Rerun recording: give a FILE.rrd")
-    check_out_file(save, "--rerun-save")
+    check_out_file(save, "--rerun-save", probe=True)
     save.parent.mkdir(parents=True, exist_ok=True)
     return save.with_name(f".{save.name}.partial")
 

@@ -325,7 +325,7 @@ def run_embed(
     """Embed, calibrate and rank axis pairs; write the files into the run folder."""
     run_dir = Path(run_dir)
     if out:
-        check_out_file(out)
+        check_out_file(out, probe=True)
     if data is not None and tracks is None:
         raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
     if data is not None and pair is not None:

@@ -154,7 +154,7 @@ def phase_note(clip: Clip, cfg: EstimateConfig, ingested: bool) -> dict[str, Any
     elif cfg.phase_start_s is not None or cfg.phase_end_s is not None:
         source = "--phase-start-s/--phase-end-s"
     elif clip.meta.extra.get("ingest", {}).get("phase_detected"):
-        source = "detected from the force"
+        source = "the force (detected)"
     else:
         source = "the whole video (no force and no --phase-start-s/--phase-end-s)"
     return {"start_s": clip.meta.phase_start_s, "end_s": clip.meta.phase_end_s, "source": source}
@@ -166,6 +166,11 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
     if not v.exists():
         raise GmvhError(v, "video not found")
     folder = v if v.is_dir() else v.parent
+    if v.is_dir() and not (v / META_NAME).is_file():
+        raise GmvhError(
+            v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>) or "
+            "a video file",
+        )  # fmt: skip
     if v.is_dir() or (folder / META_NAME).is_file():
         if cfg.phase_start_s is not None or cfg.phase_end_s is not None:
             raise GmvhError(v, "--phase-start-s/--phase-end-s are for a raw video; this clip's "

@@ -108,7 +108,7 @@ def cmd_physics(args: argparse.Namespace) -> int:
     from gmvh_core.sim.physics import PhysicsConfig, physics_report
 
     if args.out:
-        check_out_file(args.out)
+        check_out_file(args.out, probe=True)
     report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
     d = report.to_dict()
     if args.out:

@@ -265,6 +265,8 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "has no letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
     assert "video not found" in capsys.readouterr().err
+    assert main(["estimate", str(tiny_run.run), "--video", str(tiny_run.data)]) == 2  # DATA
+    assert "a folder without meta.json: give a clip folder" in capsys.readouterr().err
 
 
 def test_estimate_says_when_the_frame_rate_is_not_the_training_clips(

@@ -209,3 +209,16 @@ def test_written_files_and_folders_get_the_usual_modes(tmp_path: Path) -> None:
         assert atomic_write_text(tmp_path / "private.md", "x").stat().st_mode & 0o777 == 0o600
     finally:
         os.umask(old)
+
+
+def test_an_out_file_in_a_folder_that_takes_no_file_is_refused_before_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from workbench.cli import main
+
+    check_out_file(tmp_path / "ok.json", probe=True)
+    assert not list(tmp_path.iterdir())  # the probe leaves nothing
+    # /proc takes no new file, even for root: refused at once, before the drags
+    assert main(["physics", "--out", "/proc/gmvh-report.json"]) == 2
+    out = capsys.readouterr()
+    assert "--out: cannot write in /proc" in out.err and "mean force" not in out.out

@@ -149,6 +149,14 @@ def test_clip_id_must_match_its_folder_in_a_data_set(data: Path) -> None:
     assert str(path) in str(exc.value)
 
 
+def test_a_material_the_data_set_lacks_is_named(data: Path) -> None:
+    assert [c.key for c in load_dataset(data, materials=["sand"]).clips] == ["sand/c000"]
+    with pytest.raises(
+        GmvhError, match=r"no clips of material\(s\) snad \(the data set holds sand\)"
+    ):
+        load_dataset(data, materials=["sand", "snad"])  # (track --material with a typo)
+
+
 def test_an_interrupted_writes_hidden_leftovers_are_no_clips(data: Path) -> None:
     import shutil
 
