@@ -296,6 +296,22 @@ def _other_clips(
             if (name, cid) not in mine and name in cat.materials]  # fmt: skip
 
 
+def _check_no_recordings(out: Path) -> None:
+    """Simulated clips never go into a data set of real recordings (or ingested videos)."""
+    for path in sorted(out.glob(f"*/*/{META_NAME}")):
+        if path.parent.name.startswith(".") or path.parent.parent.name.startswith("."):
+            continue
+        try:
+            meta = read_json(path)
+        except GmvhError:
+            continue  # (an unreadable clip is reported where it is read)
+        if isinstance(meta, dict) and meta.get("source") == "real":
+            raise GmvhError(
+                path, "a real recording: simulate into another --out, not into a data set "
+                "of recordings (a mix of simulated and real clips)",
+            )  # fmt: skip
+
+
 def simulate_dataset(
     out: str | Path,
     catalog: Catalog | str | Path | None = None,
@@ -313,6 +329,7 @@ def simulate_dataset(
     if clips_per_material < 1:
         raise GmvhError(None, "clips per material must be >= 1")
     check_out_folder(out, DATASET_NAME)
+    _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     _check_catalog_of(Path(out), cat, [t.material for t in tasks])
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done

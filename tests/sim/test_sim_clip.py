@@ -174,6 +174,19 @@ def test_cohesive_drag_is_reproducible(tmp_path: Path) -> None:
     assert forces[0] == forces[1]
 
 
+def test_simulate_never_mixes_into_a_data_set_of_recordings(tmp_path: Path) -> None:
+    cat, tiny = load_catalog(), PRESETS["tiny"]
+    simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+    meta = tmp_path / "glass_beads" / "c000" / "meta.json"
+    real = tmp_path / "glass_beads" / "phone1"  # as gmvh ingest names a clip: its video's name
+    real.mkdir()
+    recorded = {**json.loads(meta.read_text()), "source": "real", "clip_id": "phone1"}
+    (real / "meta.json").write_text(json.dumps(recorded))
+    with pytest.raises(GmvhError, match=r"phone1/meta\.json: a real recording: simulate into"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 2, 3, tiny)
+    assert not (tmp_path / "glass_beads" / "c001").exists()
+
+
 def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
     cat, tiny = load_catalog(), PRESETS["tiny"]
     simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
