@@ -259,9 +259,22 @@ def load_run_data(
         # lists of clip keys (train, val, test, unseen, unseen_materials); other keys ignored
         split = {str(k): [str(x) for x in v] for k, v in raw.items() if isinstance(v, list)}
     tracks_root = _path_from(config, "tracks", tracks)
-    if tracks_root is None or not tracks_root.is_dir():
+    own_data = _path_from(config, "data", None)
+    other_data = data is not None and (
+        own_data is None or own_data.resolve() != data_path.resolve()
+    )
+    if tracks is None and other_data and tracks_root is not None:
+        # the run's own tracks are of its own data set: never shown on another one's clips
+        _warn(warnings, f"--data {data} without --tracks: no tracked points shown (the run's "
+              f"tracks {tracks_root} are of its own data set)")  # fmt: skip
+        tracks_root = None
+    elif tracks_root is None or not tracks_root.is_dir():
         _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")
         tracks_root = None
+    else:
+        from gmvh_core.tracking.dataset import check_tracks_of
+
+        check_tracks_of(tracks_root, data_path)  # (tracks of another data set: refused)
     latents = None
     if (run / "latents.csv").is_file():
         latents = read_latents(run / "latents.csv")

@@ -209,7 +209,10 @@ def embed_run(run, keep_x: bool = False, refit_basis: bool = False) -> Embedding
 
 def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:
     """Every clip of another data set (split "external")."""
+    from gmvh_core.tracking.dataset import check_tracks_of
+
     dataset = load_dataset(data)
+    check_tracks_of(tracks, data)
     keys = [c.key for c in dataset.clips]
     basis = load_track_basis(run) if run.cfg.model == "points" else None
     return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks), basis=basis)

@@ -137,6 +137,21 @@ def track_dataset(
     return summary
 
 
+def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
+    """Tracks are read by clip name: a tracks folder made for another data set (its
+    tracking.json names the data set it tracked) would give another clip's motion."""
+    path = Path(tracks_root) / CONFIG_NAME
+    if not path.is_file():
+        return  # (an older or hand-made tracks folder: nothing to check against)
+    rec = read_json(path)
+    made_for = rec.get("data") if isinstance(rec, dict) else None
+    if made_for and Path(made_for).resolve() != Path(data_root).resolve():
+        raise GmvhError(
+            tracks_root, f"these tracks are of the data set {made_for}, not {Path(data_root)}: "
+            "give the tracks of that data set (gmvh track DATA --out TRACKS)",
+        )  # fmt: skip
+
+
 def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
     """A TRACKS folder holds the tracks of one data set under one setting (config and --roi):
     another setting or data set would leave clips it does not reach (--material, --max-clips)

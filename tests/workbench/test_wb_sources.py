@@ -60,3 +60,22 @@ def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
     run = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks", with_model=False)
     assert run.tracks is None and any("no tracks folder" in w for w in run.warnings)
     assert run.load_tracks(run.dataset.clips[0]) is None
+
+
+def test_tracks_of_one_data_set_are_never_shown_on_another(demo: DemoRun, tmp_path: Path) -> None:
+    """Tracks are read by clip name: another data set's clips of the same names must not get
+    them (the run's own tracks, or a tracks folder whose tracking.json names another set)."""
+    import shutil
+
+    other = tmp_path / "phone_data"
+    shutil.copytree(demo.data, other)
+    run = load_run_data(demo.run, data=other, with_model=False)
+    assert run.tracks is None
+    assert any("without --tracks: no tracked points shown" in w for w in run.warnings)
+    tracks = tmp_path / "tracks"
+    shutil.copytree(demo.tracks, tracks)
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(demo.data.resolve())}))
+    with pytest.raises(GmvhError, match="these tracks are of the data set"):
+        load_run_data(demo.run, data=other, tracks=tracks, with_model=False)
+    own = load_run_data(demo.run, data=demo.data, tracks=tracks, with_model=False)
+    assert own.tracks == tracks  # its own data set, named: shown
