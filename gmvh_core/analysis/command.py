@@ -32,7 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "embed", help="latents of every clip, calibration and axis-pair ranking of a run"
     )
     p.add_argument("run", type=Path, help="training run folder RUN")
-    p.add_argument("--data", type=Path, help="embed another data set with the same model")
+    p.add_argument(
+        "--data", type=Path,
+        help="embed another data set with the same model (the run's calibration is used as it "
+        "is; RUN is written only when it has none yet)",
+    )  # fmt: skip
     p.add_argument("--tracks", type=Path, help="tracks folder of --data")
     p.add_argument("--out", type=Path, help="latents CSV (default RUN/latents.csv)")
     p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")

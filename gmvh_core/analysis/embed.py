@@ -337,8 +337,19 @@ def run_embed(
             "--pair chooses the axis pair of the run's own embedding, and with --data no "
             "ranking is made: run `gmvh embed RUN --pair I,J`",
         )
+    wanted = cfg or CalibrationConfig()
+    if data is not None and marks is None:
+        saved = _fresh_calibration(run_dir, wanted)
+        if saved is not None:  # another data set through the run as it is: RUN is not touched
+            from gmvh_core.learn.run import load_run
+
+            assert tracks is not None
+            emb = embed_external(load_run(run_dir), data, tracks)
+            return _write_latents(emb, saved.normalize(emb.raw), saved, out,
+                                  run_dir / f"latents_{Path(data).name}.csv",
+                                  run_dir / CALIBRATION_NAME)  # fmt: skip
     try:
-        run, emb, known, cal = own_embedding(run_dir, marks, cfg or CalibrationConfig())
+        run, emb, known, cal = own_embedding(run_dir, marks, wanted)
     except GmvhError as exc:  # the calibration's own problems name the run
         if exc.where is not None:
             raise
@@ -369,6 +380,28 @@ def run_embed(
             {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
              "projection": "least-squares direction of value ranks on per-material means"},
         )  # fmt: skip
+    res = _write_latents(emb, z, cal, out, default_out, cal_path)
+    return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen)
+
+
+def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration | None:
+    """RUN/calibration.json when it was made with `wanted`'s settings by this gmvh's OOD
+    score (else None: it is made again). One made on the user's class marks is kept too."""
+    from gmvh_core.analysis.ood import OOD_SCORE_VERSION
+
+    path = run_dir / CALIBRATION_NAME
+    if not path.is_file():
+        return None
+    cal = Calibration.load(path)
+    fresh = cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION
+    fresh &= cal.force_law is None or cal.force_law.cv_rmse is not None
+    return cal if fresh and cal.settings() == wanted else None
+
+
+def _write_latents(
+    emb: Embedding, z: np.ndarray, cal: Calibration, out: str | Path | None, default_out: Path,
+    cal_path: Path,
+) -> EmbedResult:  # fmt: skip
     lat_path = Path(out) if out else default_out
     atomic_write_text(lat_path, latents_csv(emb, z))
     bym = atomic_write_text(
@@ -376,7 +409,7 @@ def run_embed(
         if lat_path.stem.startswith("latents") else lat_path.with_suffix(".by_material.csv"),
         by_material_csv(emb, z, cal),
     )  # fmt: skip
-    return EmbedResult(lat_path, bym, cal_path, pairs_path, ranking, chosen)
+    return EmbedResult(lat_path, bym, cal_path, None, [], None)
 
 
 def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.ndarray]:

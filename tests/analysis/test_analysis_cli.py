@@ -72,10 +72,14 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
 
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
+    run_files = ["calibration.json", "track_basis.npz", "latents.csv", "axis_pairs.json"]
+    before = {n: (tiny_run.run / n).stat().st_mtime_ns for n in run_files}
     out = tmp_path / "ext.csv"
     args = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
             str(tiny_run.tracks), "--out", str(out)]  # fmt: skip
     assert main(args) == 0
+    # another data set goes through the run as it is calibrated: the run's files stay
+    assert {n: (tiny_run.run / n).stat().st_mtime_ns for n in run_files} == before
     rows = _rows(out)
     assert len(rows) == 6 * len(MATERIALS) and {r["split"] for r in rows} == {"external"}
     cal = tiny_run.run / "calibration.json"
