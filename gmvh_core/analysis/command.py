@@ -34,8 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path, help="training run folder RUN")
     p.add_argument(
         "--data", type=Path,
-        help="embed another data set with the same model (the run's calibration is used as it "
-        "is; RUN is written only when it has none yet)",
+        help="embed another data set with the same model, through the run's calibration as it "
+        "is (made if it has none); latents to --out, else RUN/latents_<DATA>.csv",
     )  # fmt: skip
     p.add_argument("--tracks", type=Path, help="tracks folder of --data")
     p.add_argument("--out", type=Path, help="latents CSV (default RUN/latents.csv)")
