@@ -375,6 +375,11 @@ def publish_study(out: Path, dest: Path) -> Path:
             (tmp / to).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(out / src, tmp / to)
             copied.append((src, to))
+        if (tmp / "REPORT.md").is_file():  # its links name the files where they are now
+            report = (tmp / "REPORT.md").read_text(encoding="utf-8")
+            for src, to in copied + [(f"{f}/", f"{t}/") for f, _, t in PUBLISHED_GLOBS]:
+                report = report.replace(f"`{src}`", f"`{to}`")
+            (tmp / "REPORT.md").write_text(report, encoding="utf-8")
         text = _published_readme(out, state, copied, missing)
         (tmp / "README.md").write_text(text, encoding="utf-8")
     return dest

@@ -130,7 +130,13 @@ def test_rerun_resumes_without_redoing(demo_out: Path) -> None:
 def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: Path) -> None:
     dest = tmp_path / "reports" / "tiny"
     assert main(["publish", str(demo_out), str(dest)]) == 0
-    assert (dest / "REPORT.md").read_bytes() == (demo_out / "REPORT.md").read_bytes()
+    published = (dest / "REPORT.md").read_text()  # the study's report, its links renamed
+    assert "Details: `run-report.md`, `properties.md`, `figures/`, `export/`." in published
+    assert published.replace("`run-report.md`", "`run/report.md`").replace(
+        "`properties.md`", "`run/properties.md`").replace("`figures/`", "`run/figures/`") == (
+        demo_out / "REPORT.md").read_text()  # fmt: skip
+    for path in ("run-report.md", "properties.md", "figures", "export"):
+        assert (dest / path).exists()
     assert (dest / "metrics.json").read_bytes() == (demo_out / "run" / "metrics.json").read_bytes()
     figures = sorted(p.name for p in (demo_out / "run" / "figures").glob("*.png"))
     assert figures and sorted(p.name for p in (dest / "figures").glob("*.png")) == figures
