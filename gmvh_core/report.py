@@ -161,7 +161,7 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
         "## Estimates from single clips",
         "",
         "| case | true size mm | size mm [90%] | true density | density, video [90%] | "
-        "density, force [90%] | OOD (score / threshold, inputs; tracking failed) "
+        "density, force [90%] | OOD (score / threshold, inputs; too few live tracks) "
         "| nearest seen |",
         "|---|---|---|---|---|---|---|---|",
     ]

@@ -107,14 +107,18 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
     """The OOD flag rates of one set of clips (analyze.ood_summary)."""
     sc = o.get("score")
     if sc is None:
-        head = [f"OOD flag (latent distance over {_f(o['threshold'])}, or tracking failed):", ""]
-        rows = ["| material | OOD rate | tracking failed | median distance |", "|---|---|---|---|"]
+        t = _f(o["threshold"])
+        head = [f"OOD flag (latent distance over {t}, or too few live tracks):", ""]
+        rows = ["| material | OOD rate | too few live tracks | median distance |",
+                "|---|---|---|---|"]  # fmt: skip
         return head + rows + [
             f"| {n} | {_f(r)} | {_f(o['tracking_failed_rate'][n])} | "
             f"{_f(o['median_distance'][n])} |" for n, r in o["flag_rate"].items()
         ]  # fmt: skip
     head = [
-        "OOD flag = calibrated score over its threshold, or tracking failed. Score = max of the "
+        "OOD flag = calibrated score over its threshold, or too few live tracks (alive share "
+        "under the calibration's min_alive; gmvh track's own quality check is apart). Score = "
+        "max of the "
         "latent kNN distance, the kNN distance of the tracks' motion statistics (strain "
         "localization, coherent motion, moving extent), the growth of holes in the video's bed "
         f"{'above' if sc.get('appearance_one_sided') else 'against'} that of the clips nearest "
@@ -127,7 +131,7 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
         f"{_f(sc['bound_force'])}, n={sc['n_heldout_force']}), {_f(sc['threshold_video'])} "
         f"video alone (bound {_f(sc['bound_video'])}, n={sc['n_heldout_video']}). "
         f"Old latent rule: distance over {_f(o['threshold'])}.", "",
-        "| material | kind | OOD rate | video alone | old latent rule | tracking failed "
+        "| material | kind | OOD rate | video alone | old latent rule | too few live tracks "
         "| median score | median motion part | median appearance part | median force part "
         "| clips with force |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
