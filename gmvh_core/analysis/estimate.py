@@ -236,7 +236,8 @@ def phase_force_curve(
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
-        raise GmvhError(cfg.force, exc.problem) from None
+        hint = f" (its times read as {cfg.time_unit}: check --time-unit)"
+        raise GmvhError(cfg.force, exc.problem + hint) from None
     return f, "--force"
 
 

@@ -589,6 +589,13 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
         err = capsys.readouterr().err.strip()  # (read before the calibration is made)
         assert err.startswith(f"gmvh: error: {path}: ") and why in err, err
         assert len(err.splitlines()) == 1, err
+    ms = force("ms.csv", [lines[0]] + [  # a log in ms (from 0.5 s) read as seconds
+        ",".join([str(1000 * (float(r.split(",")[0]) + 0.5))] + r.split(",")[1:])
+        for r in lines[1:]
+    ])  # fmt: skip
+    assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(ms)]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {ms}: force covers") and "check --time-unit" in err
     raw = tmp_path / "phone.mp4"
     shutil.copyfile(clip / "video.mp4", raw)
     assert main(["estimate", str(tiny_run.run), "--video", str(raw), "--roi", "0,0,5000,40"]) == 2
