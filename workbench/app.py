@@ -72,14 +72,16 @@ def open_state(args: argparse.Namespace) -> Any:
     name = args.session or _default_name(args.run, Path(args.sessions_dir))
     path = S.session_path(args.sessions_dir, name)
     run = Path(args.run).resolve()
-    session = None
+    session, adopted = None, None
     if path.is_file():
         session = S.load_session(args.sessions_dir, name)
         log.info("session %s loaded from %s", name, path)
-        S.adopt_run(session, run, path)
+        adopted = S.adopt_run(session, run, path)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
     run_data = load_run_data(args.run, data, tracks)
+    if adopted:
+        run_data.warnings.append(adopted)  # (shown in the panel, not only in the log)
     if session is None:
         session = S.Session(run=str(run), data=_str(args.data), tracks=_str(args.tracks))
         chosen = _first_pair(run, run_data)

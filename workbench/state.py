@@ -135,19 +135,21 @@ def _resolved(path: str | None) -> Path | None:
     return Path(path).resolve() if path else None
 
 
-def adopt_run(session: Session, run: Path, path: Path) -> None:
+def adopt_run(session: Session, run: Path, path: Path) -> str | None:
     """A session belongs to one run: one saved for another run that is still there is refused
     (its file would take this run's changes); one whose run is gone is adopted by `run`."""
     here = run.resolve()
     if Path(session.run).resolve() == here:
-        return
+        return None
     if Path(session.run).is_dir():
         raise GmvhError(
             path, f"saved for the run {session.run}, not {here}: open it with that run, or give "
             "another --session",
         )  # fmt: skip
-    log.warning("%s: saved for run %s (gone), opened with %s", path, session.run, here)
+    message = f"{path}: saved for the run {session.run}, which is gone; now this run's"
+    log.warning("%s", message)
     session.run = str(here)
+    return message
 
 
 Listener = Callable[[str], None]
@@ -363,6 +365,14 @@ class WorkbenchState:
             log.warning("%s: clip %s is not of material_filter %s; the filter is cleared",
                         where, session.clip, f)  # fmt: skip
             session.material_filter = None
+        marked = set(session.size_class) | set(session.density_class)
+        unknown = sorted(marked - set(self.run.dataset.materials))
+        if unknown:  # kept (a data set may come back), but said: they rank nothing here
+            names = ", ".join(unknown)
+            message = f"{where}: class marks for materials not in the data set: {names}"
+            log.warning("%s", message)
+            if message not in self.run.warnings:
+                self.run.warnings.append(message)
         stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")

@@ -305,3 +305,19 @@ def test_a_session_the_data_set_outgrew_is_kept_and_the_error_says_the_ways_out(
         app.open_state(args)
     assert "\n" not in str(exc.value)
     assert (sessions / "old.json").read_bytes() == kept
+
+
+def test_an_adopted_session_and_marks_of_absent_materials_are_said_in_the_panel(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    from workbench import state as S
+
+    sessions = tmp_path / "s"
+    gone = tmp_path / "gone_run"
+    S.save_session(sessions, "old", S.Session(run=str(gone), size_class={"snad": "small"}))
+    args = workbench_args(str(demo.run), "--sessions-dir", str(sessions), "--session", "old")
+    state = app.open_state(args)
+    assert state.session.size_class == {"snad": "small"}  # kept, as the user wrote it
+    said = " | ".join(state.run.warnings)
+    assert f"saved for the run {gone}, which is gone; now this run's" in said
+    assert "class marks for materials not in the data set: snad" in said
