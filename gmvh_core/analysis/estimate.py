@@ -373,9 +373,14 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,
         tracking_failed=failed, tracking_check=tracking_check(result),
-        ood_latent=est.ood, ood_score=score,
-        ood=bool(score["flag"] or failed or est.force_level_out), view=view,
+        ood_latent=est.ood, ood_score=score, view=view,
+        # a view (ROI, entry edge, frame rate) unlike every training clip's is out of the
+        # distribution the model knows, whatever the score: the demo run scored a seen
+        # material's clip in the default view in distribution with a wrong size
+        view_unlike_training=bool(view.get("note") or view.get("fps_note")),
     )  # fmt: skip
+    rep["ood"] = bool(score["flag"] or failed or est.force_level_out
+                      or rep["view_unlike_training"])  # fmt: skip
     return rep
 
 
@@ -527,6 +532,8 @@ def _ood_line(d: dict[str, Any]) -> str:
     flag = "OUT OF DISTRIBUTION" if d["ood"] else "in distribution"
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
+    if d.get("view_unlike_training"):
+        flag += " (the view is unlike the training clips': see the note above)"
     sc = d.get("ood_score")
     track = f"track entries alive {d['alive_fraction']:.2f}"
     if d.get("tracking_failed"):

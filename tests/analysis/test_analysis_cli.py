@@ -248,8 +248,10 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "unlike the run's training clips" not in out  # the training clips' ROI and edge
     # the default view (bottom half, entry edge bottom) is not the training view: said so
     assert main(args[:4] + ["--bootstrap", "30", "--json"]) == 0
-    view = json.loads(capsys.readouterr().out)["view"]
+    other = json.loads(capsys.readouterr().out)
+    view = other["view"]
     assert view["entry_edge"] == "bottom" and view["roi_source"].startswith("default")
+    assert other["view_unlike_training"] is True and other["ood"] is True  # whatever the score
     train = view["training"]
     assert train["entry_edge"] == "right" and train["roi_px"] == [33, 8, 67, 67]
     assert "pass --roi and --entry-edge to match" in view["note"]
@@ -257,6 +259,8 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
                  "0.95", "--json"]) == 0  # fmt: skip
     rep = json.loads(capsys.readouterr().out)
     assert rep["material"] == "wet_sand" and rep["ingested"] is True
+    assert rep["view_unlike_training"] is False  # the training clips' ROI and entry edge
+    assert rep["ood"] == (rep["ood_score"]["flag"] or rep["tracking_failed"])
     assert rep["phase"] == {"start_s": 0.02, "end_s": 0.95,
                             "source": "--phase-start-s/--phase-end-s"}  # fmt: skip
     assert rep["ood_score"]["force_part"] is None and rep["video"] == str(raw)
