@@ -459,6 +459,13 @@ def check_dataset_version(marker: Path) -> None:
         )
 
 
+def clip_meta_paths(root: Path) -> list[Path]:
+    """Every `DATA/<material>/<clip>/meta.json`, sorted, less the hidden leftovers of an
+    interrupted write (io.atomic_dir's `.c000.*.partial`, `.c000.old-PID`)."""
+    paths = sorted(root.glob(f"*/*/{META_NAME}"))
+    return [p for p in paths if not (p.parent.name[:1] == "." or p.parent.parent.name[:1] == ".")]
+
+
 def load_dataset(
     root: str | Path, check_video: bool = False, materials: Iterable[str] | None = None
 ) -> Dataset:
@@ -472,9 +479,7 @@ def load_dataset(
     check_dataset_version(marker)
     wanted = set(materials) if materials is not None else None
     clips, held = [], set()
-    for meta_path in sorted(root.glob(f"*/*/{META_NAME}")):
-        if meta_path.parent.name.startswith(".") or meta_path.parent.parent.name.startswith("."):
-            continue  # an interrupted write's hidden leftover (io.atomic_dir), not a clip
+    for meta_path in clip_meta_paths(root):
         clip = load_clip(meta_path.parent, check_video=check_video)
         # tracks, caches and runs key a clip by <material>/<clip_id>: the folders must agree
         folder = (meta_path.parent.parent.name, meta_path.parent.name)

@@ -24,6 +24,7 @@ from gmvh_core.recording import (
     ClipMeta,
     Force,
     clip_exists,
+    clip_meta_paths,
     init_dataset,
     write_clip,
 )
@@ -298,9 +299,7 @@ def _other_clips(
 
 def _check_no_recordings(out: Path) -> None:
     """Simulated clips never go into a data set of real recordings (or ingested videos)."""
-    for path in sorted(out.glob(f"*/*/{META_NAME}")):
-        if path.parent.name.startswith(".") or path.parent.parent.name.startswith("."):
-            continue
+    for path in clip_meta_paths(out):
         try:
             meta = read_json(path)
         except GmvhError:
