@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.analysis.ood import OodScore, fit_ood_score, heldout_distances
+from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
@@ -105,6 +105,14 @@ class Calibration:
 
     def save(self, path: str | Path) -> Path:
         return atomic_write_json(path, asdict(self))
+
+    def stale(self) -> str | None:
+        """Why an older gmvh's calibration must be made again (None: it is current)."""
+        if self.ood_score is None or self.ood_score.version < OOD_SCORE_VERSION:
+            return f"predates the OOD score's version {OOD_SCORE_VERSION}"
+        if self.force_law is not None and self.force_law.cv_rmse is None:
+            return "predates the force law's tracks form"
+        return None
 
     def settings(self) -> CalibrationConfig:
         """The CalibrationConfig it was made with (settings this gmvh no longer has are left

@@ -385,17 +385,13 @@ def run_embed(
 
 
 def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration | None:
-    """RUN/calibration.json when it was made with `wanted`'s settings by this gmvh's OOD
-    score (else None: it is made again). One made on the user's class marks is kept too."""
-    from gmvh_core.analysis.ood import OOD_SCORE_VERSION
-
+    """RUN/calibration.json when it is current and was made with `wanted`'s settings (else
+    None: it is made again). One made on the user's class marks is kept too."""
     path = run_dir / CALIBRATION_NAME
     if not path.is_file():
         return None
     cal = Calibration.load(path)
-    fresh = cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION
-    fresh &= cal.force_law is None or cal.force_law.cv_rmse is not None
-    return cal if fresh and cal.settings() == wanted else None
+    return cal if cal.stale() is None and cal.settings() == wanted else None
 
 
 def _write_latents(

@@ -29,7 +29,7 @@ import numpy as np
 from gmvh_core.analysis.appearance import track_appearance
 from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
-from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore
+from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import META_NAME, Clip, Force, load_clip
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -82,13 +82,9 @@ def load_calibration(run_dir: Path) -> Calibration:
     cfg = CalibrationConfig()
     if path.is_file():
         cal = Calibration.load(path)
-        stale_law = cal.force_law is not None and cal.force_law.cv_rmse is None
-        if cal.ood_score is not None and cal.ood_score.version >= OOD_SCORE_VERSION:
-            if not stale_law:
-                return cal
-            why = "predates the force law's tracks form"
-        else:
-            why = f"predates the OOD score's version {OOD_SCORE_VERSION}"
+        why = cal.stale()
+        if why is None:
+            return cal
         if "class" in (cal.size_kind, cal.density_kind):
             raise GmvhError(path, f"{why} and was calibrated on class marks: run `gmvh embed "
                             f"{run_dir} --marks FILE` again with your marks")  # fmt: skip
