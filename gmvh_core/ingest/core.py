@@ -28,6 +28,7 @@ from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
     EDGES,
+    TIME_SLACK_S,
     Clip,
     ClipMeta,
     Force,
@@ -169,7 +170,7 @@ def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
     (a sensor that reports each bin at its centre, as the simulator's does, starts half a step
     after frame 0; the end values are held over that gap), and never more than 50 ms."""
     step = float(np.median(np.diff(force.t_s))) if len(force.t_s) > 1 else 0.0
-    slack = min(0.5 * step, 0.05) + 1e-6
+    slack = min(0.5 * step, 0.05) + TIME_SLACK_S
     if force.t_s[0] > t0 + slack or force.t_s[-1] < t1 - slack:
         raise GmvhError(
             where,
