@@ -284,11 +284,8 @@ class WorkbenchState:
             )
         if name == self.name and self.autosave:
             self._check_unchanged(target)
-        try:
-            path = save_session(self.sessions_dir, name, self.session)
-        except OSError as exc:  # (a read-only folder, a folder of that name): one line, shown
-            raise GmvhError(target, f"session not saved ({exc.strerror or exc})") from None
-        self.name, self._disk = name, _as_saved(self.session)
+        path = self._write(name, self.session)
+        self.name = name
         log.info("session saved to %s", path)
         return path
 
@@ -318,15 +315,21 @@ class WorkbenchState:
         (a session that cannot be written leaves the panel and the views as they were)."""
         changed = replace(self.session, **values)
         if self.autosave:
-            path = session_path(self.sessions_dir, self.name)
-            self._check_unchanged(path)
-            try:
-                save_session(self.sessions_dir, self.name, changed)
-            except OSError as exc:
-                raise GmvhError(path, f"session not saved ({exc.strerror or exc})") from None
-            self._disk = _as_saved(changed)
+            self._check_unchanged(session_path(self.sessions_dir, self.name))
+            self._write(self.name, changed)
         self.session = changed
         self._notify(what)
+
+    def _write(self, name: str, session: Session) -> Path:
+        """Save `session` as NAME and remember it as the file now reads; a path the system
+        refuses (a read-only folder, a folder of that name, a full disk) is one line."""
+        path = session_path(self.sessions_dir, name)
+        try:
+            save_session(self.sessions_dir, name, session)
+        except OSError as exc:
+            raise GmvhError(path, f"session not saved ({exc.strerror or exc})") from None
+        self._disk = _as_saved(session)
+        return path
 
     def _check_unchanged(self, path: Path) -> None:
         """Refuse to write over a session file that another workbench (or a hand edit) changed
