@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -106,6 +108,54 @@ def iter_frames(
                 yield frame.to_ndarray(format=fmt)
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+_DONE = object()  # prefetch's end-of-frames marker
+
+
+def prefetch(frames: Iterator[np.ndarray], depth: int = 8) -> Iterator[np.ndarray]:
+    """The same frames, decoded up to `depth` ahead in a background thread, so that the caller's
+    work on one frame overlaps the decoding of the next (FFmpeg and the array conversion
+    release the GIL). An error of the decoder is raised here, in order; closing this generator
+    stops the thread and closes `frames`."""
+    q: queue.Queue[object] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for frame in frames:
+                if not put(frame):
+                    return
+            put(_DONE)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(exc)
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None:
+                close()
+
+    thread = threading.Thread(target=produce, name="gmvh-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is _DONE:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()
 
 
 def read_frames(

@@ -69,27 +69,29 @@ def _simulate(root: Path, args: argparse.Namespace) -> str:
     return f"simulator preset {args.sim_preset}"
 
 
-def _decode_s(clip: Clip, stop: int, gray: bool) -> float:
-    """Seconds to decode frames 0 <= i < stop, as tracking does."""
-    t = time.perf_counter()
+def _decode_s(clip: Clip, stop: int, gray: bool) -> tuple[float, float]:
+    """Wall and CPU seconds (of all this process's threads) to decode frames 0 <= i < stop, as
+    tracking does."""
+    t, cpu = time.perf_counter(), time.process_time()
     n = sum(1 for _ in iter_frames(clip.video_path, 0, stop, gray=gray))
     assert n == stop, (n, stop)
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - cpu
 
 
 def _measure(clip: Clip, args: argparse.Namespace) -> dict[str, Any]:
     config = preset(args.preset)
     sum(1 for _ in iter_frames(clip.video_path, gray=True))  # warm the file cache, untimed
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     result = track_clip(clip, config)
-    track = time.perf_counter() - t
+    track, track_cpu = time.perf_counter() - t, time.process_time() - cpu
     stop = int(result.frame_index[-1]) + 1  # tracking decodes frames 0..the last tracked one
-    decode = _decode_s(clip, stop, gray=False)
-    decode_gray = _decode_s(clip, stop, gray=True)
+    decode, decode_cpu = _decode_s(clip, stop, gray=False)
+    decode_gray, _ = _decode_s(clip, stop, gray=True)
     truth = truth_like(clip, result) if clip.truth_path.is_file() else None
     q = diagnose(result, truth)
     return {"material": clip.material, "clip": clip.clip_id, "cached": False, "quality": q,
             "decode_s": decode, "decode_gray_s": decode_gray, "track_s": track,
+            "decode_cpu_s": decode_cpu, "track_cpu_s": track_cpu,
             "frames": clip.meta.n_frames, "frames_decoded": stop,
             "steps": int(result.shape[1]), "shape": list(result.shape)}  # fmt: skip
 
@@ -122,6 +124,9 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         ),
         "ratio_to_decode": float(np.mean(ratio)),
         "ratio_to_gray_decode": float(np.mean([r["track_s"] / r["decode_gray_s"] for r in rows])),
+        # the same in CPU seconds: tracking decodes in a thread beside its own work, so its
+        # wall time overlaps the decoding, its CPU time does not
+        "cpu_ratio_to_decode": float(np.mean([r["track_cpu_s"] / r["decode_cpu_s"] for r in rows])),
         "accuracy": summary["materials"],
     }
     goals = {"ratio_to_decode": "<= 3"}

@@ -25,7 +25,7 @@ from gmvh_core.tracking.grid import (
     tracked_frames,
 )
 from gmvh_core.tracking.result import TrackResult
-from gmvh_core.video import iter_frames, probe_video
+from gmvh_core.video import iter_frames, prefetch, probe_video
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ def iter_steps(clip: Clip, frame_index: np.ndarray, gray: bool) -> Iterator[np.n
     """Decoded frames of the tracked steps, in order; GmvhError if the video ends early."""
     wanted = set(int(i) for i in frame_index)
     last, got = int(frame_index[-1]), 0
-    for i, frame in enumerate(iter_frames(clip.video_path, 0, last + 1, gray=gray)):
+    for i, frame in enumerate(prefetch(iter_frames(clip.video_path, 0, last + 1, gray=gray))):
         if i in wanted:
             got += 1
             yield frame

@@ -3,6 +3,8 @@ a still image under a video's name is refused as such."""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import av
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.video import iter_frames, probe_video, read_frames, write_video
+from gmvh_core.video import iter_frames, prefetch, probe_video, read_frames, write_video
 
 
 def _frames(n: int, h: int, w: int) -> list[np.ndarray]:
@@ -75,3 +77,45 @@ def test_iter_frames_with_a_step_yields_every_step_th_frame(tmp_path: Path) -> N
     got = [int(round(float(f.mean()) / 10)) for f in iter_frames(path, 3, 17, step=5)]
     assert got == [3, 8, 13]
     assert len(list(iter_frames(path, 3, 17))) == 14
+
+
+def test_prefetch_yields_the_same_frames_in_order(tmp_path: Path) -> None:
+    frames = [np.full((32, 48, 3), 10 * i, np.uint8) for i in range(20)]
+    path = tmp_path / "v.mp4"
+    write_video(path, frames, fps=30.0)
+    plain = list(iter_frames(path, 2, 18, gray=True))
+    ahead = list(prefetch(iter_frames(path, 2, 18, gray=True), depth=3))
+    assert len(ahead) == len(plain) == 16
+    assert all(np.array_equal(a, b) for a, b in zip(ahead, plain, strict=True))
+
+
+def test_prefetch_raises_the_decoders_error_after_the_good_frames() -> None:
+    def broken() -> Iterator[np.ndarray]:
+        yield np.zeros((2, 2), np.uint8)
+        yield np.ones((2, 2), np.uint8)
+        raise GmvhError("v.mp4", "unreadable or corrupt video (test)")
+
+    got = []
+    with pytest.raises(GmvhError, match="corrupt video"):
+        for frame in prefetch(broken()):
+            got.append(int(frame[0, 0]))
+    assert got == [0, 1]
+
+
+def test_closing_prefetch_stops_its_thread_and_closes_the_source() -> None:
+    closed = threading.Event()
+
+    def endless() -> Iterator[np.ndarray]:
+        try:
+            while True:
+                yield np.zeros((2, 2), np.uint8)
+        finally:
+            closed.set()
+
+    before = threading.active_count()
+    it = prefetch(endless(), depth=2)
+    next(it)
+    assert threading.active_count() == before + 1
+    it.close()
+    assert closed.is_set()  # the decoder (its container) is closed, not left to the GC
+    assert threading.active_count() == before

@@ -101,3 +101,66 @@ def test_refine_options_are_checked() -> None:
     for bad in ({"refine_iters": -1}, {"refine_coarse": -1.0}, {"refine_max_px": 0.0}):
         with pytest.raises(GmvhError):
             TrackConfig(**bad).validate()  # type: ignore[arg-type]
+
+
+def _reference_align(
+    win: Windows,
+    img: np.ndarray,
+    value: np.ndarray,
+    sd: np.ndarray,
+    xy: np.ndarray,
+    angle: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Gauss-Newton step of the module's docstring in plain float64 numpy, sampling with
+    scipy's bilinear interpolation (edge pixels replicated): the compiled fit's reference."""
+    from scipy.ndimage import map_coordinates
+
+    ref = img.astype(np.float64)
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    x = c * win.dx - s * win.dy + xy[None, :, 0, None]
+    y = s * win.dx + c * win.dy + xy[None, :, 1, None]
+    got = map_coordinates(ref, [y.ravel(), x.ravel()], order=1, mode="nearest").reshape(x.shape)
+    resid = got - value
+    w = win.weight / np.maximum(1.0, np.abs(resid) / 5.0)
+    sdw = sd * w[..., None, :]
+    h = sdw @ np.swapaxes(sd, -1, -2) + 1e-3 * np.eye(5)
+    d = np.linalg.solve(h, sdw @ resid[..., None])[..., 0]
+    a = angle - d[..., 2]
+    x0 = xy[None, :, 0] - (np.cos(a) * d[..., 0] - np.sin(a) * d[..., 1])
+    y0 = xy[None, :, 1] - (np.sin(a) * d[..., 0] + np.cos(a) * d[..., 1])
+    return np.stack([x0, y0], -1), a, np.sqrt((win.weight * resid**2).sum(-1))
+
+
+def test_the_compiled_fit_matches_a_plain_numpy_reference_inside_and_at_the_border() -> None:
+    img = _texture(3)
+    win = Windows.square([1.0, 2.0])
+    rng = np.random.default_rng(0)
+    # points well inside, and points whose windows reach over every image edge
+    xy = np.concatenate([rng.uniform(20, 76, (20, 2)), [[1.0, 50.0], [94.5, 3.0], [50.0, 95.0]]])
+    tpl = Templates.empty(2, 1, len(xy), win.dx.shape[-1])
+    seed(tpl, win, img, np.ones((1, len(xy)), bool), xy)
+    moved = np.roll(img, (1, -1), axis=(0, 1))
+    start, angle = xy + rng.uniform(-0.4, 0.4, xy.shape), rng.uniform(-0.1, 0.1, (2, len(xy)))
+    for frame in (moved, moved.astype(np.float32)):  # the tracker's uint8 frames and float
+        q, ang, rms = align(win, frame, tpl.value[:, 0], tpl.sd[:, 0], start, angle, 1)
+        q_ref, ang_ref, rms_ref = _reference_align(
+            win, moved, tpl.value[:, 0], tpl.sd[:, 0], start, angle
+        )
+        assert np.abs(q - q_ref).max() < 2e-3
+        assert np.abs(ang - ang_ref).max() < 2e-4
+        assert np.allclose(rms, rms_ref, rtol=1e-3, atol=1e-3)
+
+
+def test_a_fit_from_a_non_finite_start_is_refused_and_the_lk_position_kept() -> None:
+    img = _texture(4)
+    win = Windows.square([1.0])
+    tpl = Templates.empty(1, 1, 1, win.dx.shape[-1])
+    seed(tpl, win, img, np.ones((1, 1), bool), np.array([[48.0, 48.0]]))
+    q, ang, rms = align(win, img, tpl.value[:, 0], tpl.sd[:, 0], np.array([[np.nan, 48.0]]),
+                        tpl.angle[:, 0], 1)  # fmt: skip
+    assert np.isnan(q).all() and np.isnan(ang).all() and np.isnan(rms).all()
+    refiner = Refiner(TrackConfig(), 1, 1)
+    refiner.seed(img, np.ones((1, 1), bool), np.array([[48.0, 48.0]], np.float32))
+    refiner.tpl.angle[:] = np.inf  # a fit that ran off on an earlier step
+    out = refiner.refine(img, np.array([[0, 0]]), np.array([[48.0, 48.0]], np.float32))
+    assert np.array_equal(out, [[48.0, 48.0]])
