@@ -72,8 +72,10 @@ def run_pairs_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.embed import rank_from_file
     from gmvh_core.analysis.pairs import format_ranking
 
-    ranking, chosen = rank_from_file(args.run, args.marks, args.pair)
+    ranking, chosen, notes = rank_from_file(args.run, args.marks, args.pair)
     print(format_ranking(ranking, chosen))
+    for note in notes:
+        print(f"note: {note}")
     print(f"pair z{chosen.i},z{chosen.j}")
     return 0
 
@@ -87,6 +89,8 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
     res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair, cal_cfg)
     if res.chosen is not None:
         print(format_ranking(res.ranking, res.chosen))
+        for note in res.notes:
+            print(f"note: {note}")
         print(f"pair z{res.chosen.i},z{res.chosen.j}; ranking in {res.pairs}")
     print(
         f"latents: {res.latents}\nper material: {res.by_material}\ncalibration: {res.calibration}"

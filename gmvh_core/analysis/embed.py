@@ -12,7 +12,7 @@ import functools
 import io
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,13 @@ from gmvh_core.analysis.calibrate import (
 )
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.motion import clip_motion_features
-from gmvh_core.analysis.pairs import PairScore, check_pair, choose_pair, rank_axis_pairs
+from gmvh_core.analysis.pairs import (
+    PairScore,
+    check_pair,
+    choose_pair,
+    rank_axis_pairs,
+    unranked_notes,
+)
 from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
@@ -304,6 +310,7 @@ class EmbedResult:
     pairs: Path | None  # axis_pairs.json (own data set only)
     ranking: list[PairScore]  # ranking of the seen materials (empty for external data)
     chosen: PairScore | None  # the best pair or the user's --pair
+    notes: list[str] = field(default_factory=list)  # why a property ranks no pair
 
 
 def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfig):
@@ -357,7 +364,7 @@ def run_embed(
     if pair is not None:
         check_pair(pair, emb.raw.shape[1])  # before anything is written
     ranking: list[PairScore] = []
-    chosen, pairs_path = None, None
+    chosen, pairs_path, notes = None, None, []
     if data is None:
         z = cal.normalize(emb.raw)
         try:
@@ -367,6 +374,8 @@ def run_embed(
                 raise
             raise GmvhError(run_dir, f"{exc.problem} (its seen materials)") from None
         chosen = choose_pair(ranking, pair, z.shape[1])
+        seen = [m for m, sp in zip(emb.materials, emb.splits, strict=True) if sp in SEEN_SPLITS]
+        notes = unranked_notes(seen, known.size, known.density)
         default_out = run_dir / LATENTS_NAME
     else:
         assert tracks is not None
@@ -381,7 +390,7 @@ def run_embed(
              "projection": "least-squares direction of value ranks on per-material means"},
         )  # fmt: skip
     res = _write_latents(emb, z, cal, out, default_out, cal_path)
-    return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen)
+    return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
 
 
 def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration | None:
@@ -442,8 +451,9 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
 
 def rank_from_file(
     run_dir: str | Path, marks: str | Path | None, pair: tuple[int, int] | None
-) -> tuple[list[PairScore], PairScore]:
-    """Re-rank axis pairs from RUN/latents.csv (seen clips) with the catalog or class marks."""
+) -> tuple[list[PairScore], PairScore, list[str]]:
+    """Re-rank axis pairs from RUN/latents.csv (seen clips) with the catalog or class marks:
+    the ranking, the chosen pair and `unranked_notes`."""
     run_dir = Path(run_dir)
     keys, mats, splits, z = read_latents(run_dir / LATENTS_NAME)
     cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
@@ -455,4 +465,6 @@ def rank_from_file(
         if exc.where is not None:
             raise
         raise GmvhError(run_dir / LATENTS_NAME, exc.problem) from None
-    return ranking, choose_pair(ranking, pair, z.shape[1])
+    seen = [m for m, sp in zip(mats, splits, strict=True) if sp in SEEN_SPLITS]
+    notes = unranked_notes(seen, known.size, known.density)
+    return ranking, choose_pair(ranking, pair, z.shape[1]), notes

@@ -99,6 +99,29 @@ def _score_one(
     return spearman(means[idx] @ u, vals), _loo_rho(means[idx], vals), u
 
 
+def unranked_notes(
+    materials: list[str], size_by_material: dict[str, float], density_by_material: dict[str, float]
+) -> list[str]:
+    """Why a property's columns of the ranking are empty: it needs at least 3 of the ranked
+    materials with a value, and not all of one value (`_score_one`). One line per such
+    property."""
+    names = set(materials)
+    notes = []
+    for what, known in (("size", size_by_material), ("density", density_by_material)):
+        vals = [v for m, v in known.items() if m in names]
+        if len(vals) < 3:
+            notes.append(
+                f"{what}: {len(vals)} of the {len(names)} ranked materials have a {what} "
+                f"(at least 3 are needed), so no pair is ranked by {what}"
+            )
+        elif np.ptp(vals) == 0:
+            notes.append(f"{what}: every marked material has the same {what} class, so no pair "
+                         f"is ranked by {what}")  # fmt: skip
+    if len(notes) == 2:
+        notes.append("no property ranks the pairs: the first pair is shown (give --pair I,J)")
+    return notes
+
+
 def check_known(known: dict[str, float], materials: list[str], what: str) -> None:
     unknown = sorted(set(known) - set(materials))
     if unknown:

@@ -127,7 +127,8 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     capsys.readouterr()
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
     out = capsys.readouterr().out
-    assert "*z0,z1" in out and out.count("\n") == 8  # header, 6 pairs, chosen line
+    assert "*z0,z1" in out and out.count("\n") == 9  # header, 6 pairs, a note, chosen line
+    assert "note: density: 0 of the " in out  # no density marks: no pair ranked by density
     # "unmarked" is no mark: the same table
     unmarked = {"fine": {"size": "small", "density": "unmarked"}, "bean": {"size": "medium"},
                 "pebble": {"size": "large"}}  # fmt: skip
@@ -153,6 +154,21 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     marks.write_text(json.dumps(spelled))
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
     assert capsys.readouterr().out != from_session
+
+
+def test_pairs_says_why_its_ranking_is_empty(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    assert main(["embed", str(tiny_run.run)]) == 0
+    capsys.readouterr()
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"fine": {"size": "small", "density": "light"}}))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
+    out = capsys.readouterr().out
+    assert "note: size: 1 of the " in out and "note: density: 1 of the " in out
+    assert "no property ranks the pairs: the first pair is shown" in out
+    same = {m: {"size": "small"} for m in MATERIALS}
+    marks.write_text(json.dumps(same))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
+    assert "every marked material has the same size class" in capsys.readouterr().out
 
 
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
