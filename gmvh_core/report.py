@@ -183,7 +183,16 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
             f"({_ood_cell(e)}; "
             f"{'yes' if e.get('tracking_failed') else 'no'}) | {near} |"
         )
-    lines += ["", "Commands: " + "; ".join(f"`{v['command']}`" for v in estimates.values()), ""]
+    lines += [
+        "",
+        "Each clip's score and threshold are in scales made with the clip itself: every part "
+        "of the score is divided by a quantile of it over the held-out seen clips and this "
+        "clip (full conformal), so the threshold differs a little from clip to clip and from "
+        "the one in the calibration's own summary (docs/FORMAT.md, `ood_score`).",
+        "",
+        "Commands: " + "; ".join(f"`{v['command']}`" for v in estimates.values()),
+        "",
+    ]
     return lines
 
 

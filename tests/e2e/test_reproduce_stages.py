@@ -166,3 +166,17 @@ def test_an_interrupted_stage_command_interrupts_the_study() -> None:
         demo._call(lambda argv: 130, ["train"])
     with pytest.raises(GmvhError, match="stage command failed \\(exit 2\\)"):
         demo._call(lambda argv: 2, ["train"])
+
+
+def test_the_estimates_table_says_why_each_clip_has_its_own_threshold() -> None:
+    from gmvh_core.report import estimates_section
+
+    est = {"score": 7.47, "threshold": 4.71, "inputs": "video alone"}
+    lines = estimates_section(
+        {"beach_near-c000": {"estimate": {"ood": True, "ood_score": est, "nearest": []},
+                             "command": "gmvh estimate RUN --video V"}},
+        None,
+    )  # fmt: skip
+    text = "\n".join(lines)
+    assert "| beach_near-c000 |" in text and "**yes** (7.47 / 4.71, video alone; no)" in text
+    assert "scales made with the clip itself" in text and "`gmvh estimate RUN --video V`" in text
