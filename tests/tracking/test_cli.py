@@ -235,3 +235,13 @@ def test_a_failed_run_leaves_no_stale_summary(
     (out / "disks").write_text("in the way")  # a file where a material folder must go
     _bad(base, capsys, str(out / "disks"))
     assert not (out / "summary.json").exists()
+
+
+def test_every_failed_clip_is_named_not_only_the_first(tmp_path: Path, capsys, caplog) -> None:
+    for name in ("a", "b"):
+        plain_clip(tmp_path / "d", name, cut_frames(30, cut=99, seed=1), phase=(2, 20))
+    argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    with caplog.at_level("ERROR"):
+        _bad(argv, capsys, "phase has 19 frames", "(+1 more)")
+    logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(logged) == 1 and "phase has 19 frames" in logged[0]
