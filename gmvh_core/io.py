@@ -20,8 +20,9 @@ NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 # the file that marks each kind of gmvh output folder (recording.DATASET_NAME,
 # tracking.dataset.CONFIG_NAME, learn.train.SPLIT_NAME: those modules import this one)
+DATASET_MARKER = "dataset.json"
 FOLDER_MARKERS = {
-    "dataset.json": "a data set",
+    DATASET_MARKER: "a data set",
     "tracking.json": "a tracks folder",
     "split.json": "a training run",
 }
@@ -51,8 +52,9 @@ def check_out_folder(
     out: str | Path, marker: str, inputs: Iterable[str | Path] = (), flag: str = "--out"
 ) -> None:
     """Refuse an output folder that would overwrite the user's other data: one of the command's
-    inputs (or a folder inside or around one), a file, or a folder that holds another kind of
-    gmvh output. `marker` is the FOLDER_MARKERS file this command's output carries."""
+    inputs (or a folder inside or around one), a file, a folder that holds another kind of
+    gmvh output, or one inside a data set. `marker` is the FOLDER_MARKERS file this command's
+    output carries."""
     from gmvh_core.errors import GmvhError
 
     out = Path(out)
@@ -62,6 +64,10 @@ def check_out_folder(
             raise GmvhError(out, f"{flag} must be a folder apart from the input {src}")
     if target.exists() and not target.is_dir():
         raise GmvhError(out, f"{flag} exists and is not a folder")
+    for parent in target.parents:  # a data set's folders are its materials and clips
+        if (parent / DATASET_MARKER).is_file():
+            raise GmvhError(out, f"{flag} lies inside the data set {parent}; give a folder "
+                            "outside it")  # fmt: skip
     for name, kind in FOLDER_MARKERS.items():
         if name != marker and (target / name).is_file():
             raise GmvhError(out, f"holds {kind} ({name}); choose another {flag}")

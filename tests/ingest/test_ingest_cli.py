@@ -156,6 +156,24 @@ def test_existing_clip_needs_overwrite(tmp_path, mp4, catalog, capsys) -> None:
     assert json.loads((tmp_path / "DATA/sand/drag/meta.json").read_text())["entry_edge"] == "left"
 
 
+def test_out_inside_a_data_set_is_refused(tmp_path, mp4, catalog, capsys) -> None:
+    assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    for inside in ("DATA/sand", "DATA/sand/drag", "DATA/new/place"):
+        argv = [
+            "ingest",
+            "--material",
+            "sand",
+            "--video",
+            str(mp4),
+            "--out",
+            str(tmp_path / inside),
+        ]
+        assert main(argv) == 2
+        assert f"lies inside the data set {tmp_path / 'DATA'}" in capsys.readouterr().err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
 def test_portrait_phone_video_2997(tmp_path, catalog) -> None:
     """1080x1920 at 29.97 fps: scaled to 720x1280, frame times on the NTSC rate."""
     src = tmp_path / "portrait.mp4"

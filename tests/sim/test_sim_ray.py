@@ -15,8 +15,8 @@ def test_ray_executor_two_tiny_clips(tmp_path: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.delenv("RAY_ADDRESS", raising=False)  # a local Ray, whatever the shell says
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     cfg = PRESETS["tiny"].with_(frames=8)
-    paths = simulate_dataset(tmp_path, load_catalog(), ["glass_beads"], 2, 0, cfg, 2, "ray")
-    ds = load_dataset(tmp_path)
+    paths = simulate_dataset(tmp_path / "ray", load_catalog(), ["glass_beads"], 2, 0, cfg, 2, "ray")
+    ds = load_dataset(tmp_path / "ray")
     assert [c.path for c in ds.clips] == paths
     local = simulate_dataset(tmp_path / "local", load_catalog(), ["glass_beads"], 2, 0, cfg)
     for a, b in zip(paths, local, strict=True):
