@@ -202,8 +202,25 @@ def track_config_of(run_cfg: Any, split_keys: list[str]) -> Any:
     raise GmvhError(run_cfg.tracks, "no training tracks to take the tracking config from")
 
 
-def clip_tracks(clip: Clip, run: Any, ingested: bool, roi: list[int] | None) -> TrackResult:
-    """Stored tracks of a run's own clip, else track it with the run's tracking config."""
+def matched_stride(fps: float, train_fps: Any, train_stride: int) -> int | None:
+    """Frames per tracked step that make a step span the training clips' time: the training
+    stride times fps / train_fps when that is a whole number of at least 2 (a 60 fps video
+    against 30 fps training: every 2nd frame); None when it is not (or nothing to match)."""
+    if not isinstance(train_fps, (int, float)) or train_fps <= 0 or train_stride < 1:
+        return None
+    k = fps / train_fps * train_stride
+    whole = round(k)
+    if whole < 2 * train_stride or abs(k / whole - 1) > FPS_TOLERANCE:
+        return None
+    return int(whole)
+
+
+def clip_tracks(
+    clip: Clip, run: Any, ingested: bool, roi: list[int] | None, train: dict[str, Any] | None
+) -> TrackResult:
+    """Stored tracks of a run's own clip, else track it with the run's tracking config (with
+    `matched_stride` frames per step where the video's frame rate is a whole multiple of the
+    training clips' in `train`, training_view's)."""
     from gmvh_core.tracking.core import track_clip
 
     stored = tracks_path(run.cfg.tracks, clip.material, clip.clip_id)
@@ -211,6 +228,11 @@ def clip_tracks(clip: Clip, run: Any, ingested: bool, roi: list[int] | None) -> 
     if own and not ingested and roi is None and stored.is_file():
         return TrackResult.load(stored)
     tcfg = track_config_of(run.cfg, run.split.train)
+    stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), tcfg.frame_stride)
+    if stride is not None:
+        log.info("%g fps: tracking every %d frames, as the training clips' %g fps", clip.meta.fps,
+                 stride, (train or {})["fps"])  # fmt: skip
+        tcfg = tcfg.with_(frame_stride=stride)
     log.info("tracking %s (%s backend)", clip.path, tcfg.backend)
     use_roi = None if ingested or roi is None else (roi[0], roi[1], roi[2], roi[3])
     return track_clip(clip, tcfg, use_roi)
@@ -338,7 +360,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         try:
             clip, ingested = resolve_clip(cfg, Path(tmp))
-            result = clip_tracks(clip, run, ingested, cfg.roi)
+            train_view = training_view(run)
+            result = clip_tracks(clip, run, ingested, cfg.roi, train_view)
             x = run.featurize(result, clip.meta)[None]
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
                                               force_csv)  # fmt: skip
@@ -353,7 +376,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
                 raise GmvhError(cfg.video, exc.problem) from None
             raise
     run.check_input(x, cfg.video)
-    view = view_report(clip, result, training_view(run), cfg.roi is not None)
+    train_stride = track_config_of(run.cfg, run.split.train).frame_stride
+    view = view_report(clip, result, train_view, cfg.roi is not None, train_stride)
     z = cal.normalize(run.encode(x)[0].astype(float))
     pcs = None
     if cal.ref_track_pcs is not None:
@@ -419,11 +443,13 @@ def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
 
 
 def view_report(
-    clip: Clip, result: TrackResult, train: dict[str, Any] | None, roi_given: bool
-) -> dict[str, Any]:
-    """The view this estimate tracked (ROI, entry edge, frame) beside the training clips'; a
-    note when they differ. A view unlike training (another ROI or entry edge) moves the latent
-    and the motion statistics by itself, so the OOD score then measures the view too."""
+    clip: Clip, result: TrackResult, train: dict[str, Any] | None, roi_given: bool,
+    train_stride: int = 1,
+) -> dict[str, Any]:  # fmt: skip
+    """The view this estimate tracked (ROI, entry edge, frame, the time a tracked step spans)
+    beside the training clips' (tracked `train_stride` frames a step); a note when they
+    differ. A view unlike training (another ROI or entry edge) moves the latent and the
+    motion statistics by itself, so the OOD score then measures the view too."""
     m = clip.meta
     edge = result.config.get("entry_edge") or m.entry_edge
     roi = [int(v) for v in result.roi]
@@ -434,12 +460,26 @@ def view_report(
     if train is None:
         return view
     fps = train.get("fps")
-    if isinstance(fps, (int, float)) and fps > 0 and abs(m.fps / fps - 1) > FPS_TOLERANCE:
-        view["fps_note"] = (
-            f"this video is {m.fps:g} fps, the run's training clips {fps:g} fps: a tracked step "
-            "spans another stretch of the drag, so the motion the latent and the OOD score read "
-            "is another one too (resample the video to the training frame rate to compare)"
-        )
+    idx = np.asarray(result.frame_index)
+    stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+    view["frame_stride"] = stride
+    if isinstance(fps, (int, float)) and fps > 0:
+        # (training tracks made with frame_stride 0, "auto", took 1 frame a step on clips whose
+        # phase held fewer than twice the steps: taken as 1 here)
+        step, train_step = stride / m.fps, max(train_stride, 1) / fps
+        if abs(step / train_step - 1) > FPS_TOLERANCE:
+            view["fps_note"] = (
+                f"this video is {m.fps:g} fps, the run's training clips {fps:g} fps: a tracked "
+                f"step spans {step * 1e3:.1f} ms of the drag against {train_step * 1e3:.1f} ms, "
+                "so the motion the latent and the OOD score read is another one too (gmvh "
+                f"matches a whole multiple of {fps:g} fps by tracking every n-th frame; "
+                f"re-encode the video at {fps:g} fps, or a whole multiple of it, to compare)"
+            )
+        elif stride != max(train_stride, 1):
+            view["fps_matched"] = (
+                f"{m.fps:g} fps: every {stride} frames tracked, so a step spans the "
+                f"{train_step * 1e3:.1f} ms of the training clips' {fps:g} fps"
+            )
     if train["roi_px"] is None:
         return view
     tw, th = train["frame"]
@@ -521,6 +561,8 @@ def format_report(d: dict[str, Any]) -> str:
         lines.append(f"note: {view['note']}")
     if view.get("fps_note"):
         lines.append(f"note: {view['fps_note']}")
+    if view.get("fps_matched"):
+        lines.append(f"frame rate: {view['fps_matched']}")
     return "\n".join(lines)
 
 
@@ -529,7 +571,7 @@ def _ood_line(d: dict[str, Any]) -> str:
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
     if d.get("view_unlike_training"):
-        flag += " (the view is unlike the training clips': see the note above)"
+        flag += " (the view or frame rate is unlike the training clips': see the note below)"
     sc = d.get("ood_score")
     track = f"track entries alive {d['alive_fraction']:.2f}"
     if d.get("tracking_failed"):

@@ -293,27 +293,43 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "a folder without meta.json: give a clip folder" in capsys.readouterr().err
 
 
-def test_estimate_says_when_the_frame_rate_is_not_the_training_clips(
+def test_estimate_matches_or_notes_another_frame_rate(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
     from gmvh_core.recording import load_clip
     from gmvh_core.video import read_frames
 
     clip = load_clip(tiny_run.data / "pebble" / "c01")
-    fast = tmp_path / "fast.mp4"  # the same frames, played twice as fast (a 60 fps phone)
-    write_video(fast, list(read_frames(clip.video_path)), 2 * clip.meta.fps)
-    args = ["estimate", str(tiny_run.run), "--video", str(fast), "--entry-edge", "right",
+    frames = list(read_frames(clip.video_path))
+    args = ["estimate", str(tiny_run.run), "--video", "", "--entry-edge", "right",
             "--roi", "33,8,67,67", "--bootstrap", "20"]  # fmt: skip
-    assert main([*args, "--json"]) == 0
-    note = json.loads(capsys.readouterr().out)["view"]["fps_note"]
-    assert f"{2 * clip.meta.fps:g} fps, the run's training clips {clip.meta.fps:g} fps" in note
+
+    def estimate(frames: list, fps: float, name: str) -> dict:
+        path = tmp_path / name
+        write_video(path, frames, fps)
+        args[3] = str(path)
+        assert main([*args, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    same = estimate(frames, clip.meta.fps, "same.mp4")
+    assert "fps_note" not in same["view"] and same["view"]["frame_stride"] == 1
+    # a 60 fps phone of the same drag (each frame twice): every 2nd frame is tracked
+    double = estimate([f for f in frames for _ in range(2)], 2 * clip.meta.fps, "double.mp4")
+    assert double["view"]["frame_stride"] == 2 and "fps_note" not in double["view"]
+    assert "every 2 frames tracked" in double["view"]["fps_matched"]
+    assert not double["view_unlike_training"]
+    # the same frames tracked (re-encoded: 0.05 here, of latents up to 0.7 in size)
+    assert np.abs(np.subtract(double["latent"], same["latent"])).max() < 0.15
+    # 1.5 times the rate is no whole number of frames a step: noted, and out of distribution
+    fast = estimate(frames, 1.5 * clip.meta.fps, "fast.mp4")
+    note = fast["view"]["fps_note"]
+    assert f"{1.5 * clip.meta.fps:g} fps, the run's training clips {clip.meta.fps:g} fps" in note
+    assert "spans 22.2 ms of the drag against 33.3 ms" in note
+    assert fast["view_unlike_training"] and fast["ood"]
     assert main(args) == 0
-    assert "note: this video is" in capsys.readouterr().out
-    same = tmp_path / "same.mp4"
-    shutil.copyfile(clip.video_path, same)
-    args[3] = str(same)
-    assert main([*args, "--json"]) == 0
-    assert "fps_note" not in json.loads(capsys.readouterr().out)["view"]
+    out = capsys.readouterr().out
+    assert "see the note below" in out and "note: this video is" in out
+    assert out.index("see the note below") < out.index("note: this video is")
 
 
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
