@@ -158,6 +158,13 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         type=finite_float(),
         help="raw video: constant-velocity phase end",
     )
+    p.add_argument(
+        "--max-side",
+        type=int_at_least(0),
+        default=None,
+        help="raw video: longest side of the frames as tracked (default: the training clips'; "
+        "0: the video's own)",
+    )
     p.add_argument("--bootstrap", type=int_at_least(1), default=200, help="bootstrap draws")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -179,6 +186,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         material=args.material,
         phase_start_s=args.phase_start_s,
         phase_end_s=args.phase_end_s,
+        max_side=args.max_side,
         n_bootstrap=args.bootstrap,
         seed=args.seed,
     )

@@ -54,6 +54,9 @@ class EstimateConfig:
     material: str = "unknown"  # raw video: the user's name for its material (a label only)
     phase_start_s: float | None = None  # raw video: constant-velocity phase start (s)
     phase_end_s: float | None = None  # raw video: phase end (s)
+    # raw video: longest side of its frames as tracked (None: the training clips' longest side,
+    # so that grains of the same view span as many pixels; 0: the video's own size)
+    max_side: int | None = None
     n_bootstrap: int = 200  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
 
@@ -128,7 +131,7 @@ def query_catalog(tmp: Path, name: str) -> Path:
     return path
 
 
-def _ingest(cfg: EstimateConfig, tmp: Path) -> Clip:
+def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     from gmvh_core.ingest.core import IngestConfig, ingest
     from gmvh_core.ingest.forcecsv import ColumnMapping
 
@@ -139,6 +142,7 @@ def _ingest(cfg: EstimateConfig, tmp: Path) -> Clip:
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
+        max_side=IngestConfig.max_side if max_side is None else max_side,
     )  # fmt: skip
     return ingest(icfg)
 
@@ -156,8 +160,11 @@ def phase_note(clip: Clip, cfg: EstimateConfig, ingested: bool) -> dict[str, Any
     return {"start_s": clip.meta.phase_start_s, "end_s": clip.meta.phase_end_s, "source": source}
 
 
-def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
-    """The clip to estimate, and whether it was ingested from a raw video."""
+def resolve_clip(
+    cfg: EstimateConfig, tmp: Path, train_side: int | None = None
+) -> tuple[Clip, bool]:
+    """The clip to estimate, and whether it was ingested from a raw video (its frames scaled
+    to `--max-side`, else to the training clips' longest side `train_side`)."""
     v = Path(cfg.video)
     if not v.exists():
         raise GmvhError(v, "video not found")
@@ -178,6 +185,9 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
         if cfg.force_offset_s != 0.0:
             raise GmvhError(v, "--force-offset-s is for a raw video; a clip's --force is read "
                             "on its meta.json's times")  # fmt: skip
+        if cfg.max_side is not None:
+            raise GmvhError(v, "--max-side is for a raw video; a clip folder is tracked at the "
+                            "size it was ingested at")  # fmt: skip
         clip = load_clip(folder)
         if v.is_file() and v.resolve() != clip.video_path.resolve():
             raise GmvhError(
@@ -185,7 +195,7 @@ def resolve_clip(cfg: EstimateConfig, tmp: Path) -> tuple[Clip, bool]:
                 f"{clip.video_path.name}",
             )  # fmt: skip
         return clip, False
-    return _ingest(cfg, tmp), True
+    return _ingest(cfg, tmp, train_side if cfg.max_side is None else cfg.max_side), True
 
 
 def track_config_of(run_cfg: Any, split_keys: list[str]) -> Any:
@@ -358,9 +368,10 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
+        train_view = training_view(run)
         try:
-            clip, ingested = resolve_clip(cfg, Path(tmp))
-            train_view = training_view(run)
+            side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None
+            clip, ingested = resolve_clip(cfg, Path(tmp), side)
             result = clip_tracks(clip, run, ingested, cfg.roi, train_view)
             x = run.featurize(result, clip.meta)[None]
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
@@ -377,7 +388,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
             raise
     run.check_input(x, cfg.video)
     train_stride = track_config_of(run.cfg, run.split.train).frame_stride
-    view = view_report(clip, result, train_view, cfg.roi is not None, train_stride)
+    view = view_report(clip, result, train_view, cfg.roi is not None, train_stride, ingested)
     z = cal.normalize(run.encode(x)[0].astype(float))
     pcs = None
     if cal.ref_track_pcs is not None:
@@ -394,10 +405,12 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         material=clip.material if ingested else None, alive_fraction=alive,
         tracking_failed=failed, tracking_check=tracking_check(result),
         ood_latent=est.ood, ood_score=score, view=view,
-        # a view (ROI, entry edge, frame rate) unlike every training clip's is out of the
-        # distribution the model knows, whatever the score: the demo run scored a seen
+        # a view (ROI, entry edge, frame rate, frame size) unlike every training clip's is out
+        # of the distribution the model knows, whatever the score: the demo run scored a seen
         # material's clip in the default view in distribution with a wrong size
-        view_unlike_training=bool(view.get("note") or view.get("fps_note")),
+        view_unlike_training=bool(
+            view.get("note") or view.get("fps_note") or view.get("scale_note")
+        ),
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
                       or rep["view_unlike_training"])  # fmt: skip
@@ -444,12 +457,13 @@ def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
 
 def view_report(
     clip: Clip, result: TrackResult, train: dict[str, Any] | None, roi_given: bool,
-    train_stride: int = 1,
+    train_stride: int = 1, raw: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """The view this estimate tracked (ROI, entry edge, frame, the time a tracked step spans)
     beside the training clips' (tracked `train_stride` frames a step); a note when they
     differ. A view unlike training (another ROI or entry edge) moves the latent and the
-    motion statistics by itself, so the OOD score then measures the view too."""
+    motion statistics by itself, so the OOD score then measures the view too. For a `raw`
+    video (ingested here) the note gives the ROI in the video's own pixels, as --roi takes it."""
     m = clip.meta
     edge = result.config.get("entry_edge") or m.entry_edge
     roi = [int(v) for v in result.roi]
@@ -457,6 +471,13 @@ def view_report(
         f"default: the {edge} half of the frame")  # fmt: skip
     view: dict[str, Any] = {"frame": [m.width, m.height], "roi_px": roi, "entry_edge": edge,
                             "roi_source": source, "training": train, "note": None}  # fmt: skip
+    shown, (fw, fh) = roi, (m.width, m.height)  # the ROI as --roi takes it
+    src_size = (m.extra.get("ingest") or {}).get("video", {}).get("size")
+    if raw and src_size and all(src_size):
+        sx, sy = src_size[0] / m.width, src_size[1] / m.height
+        shown = [round(roi[0] * sx), round(roi[1] * sy), round(roi[2] * sx), round(roi[3] * sy)]
+        fw, fh = src_size
+        view["roi_video_px"] = shown
     if train is None:
         return view
     fps = train.get("fps")
@@ -480,15 +501,22 @@ def view_report(
                 f"{m.fps:g} fps: every {stride} frames tracked, so a step spans the "
                 f"{train_step * 1e3:.1f} ms of the training clips' {fps:g} fps"
             )
+    tw, th = train["frame"]
+    if tw and th and abs(max(m.width, m.height) / max(tw, th) - 1) > VIEW_TOLERANCE:
+        view["scale_note"] = (
+            f"the frames are {m.width}x{m.height}, the run's training clips' {tw}x{th}: in the "
+            f"same view the grains span {max(m.width, m.height) / max(tw, th):.2g} times the "
+            "pixels, which the latent reads as another size (ingest the video with --max-side "
+            f"{max(tw, th)}, or give estimate the raw video, to match)"
+        )
     if train["roi_px"] is None:
         return view
-    tw, th = train["frame"]
     rel = np.array(roi, float) / [m.width, m.height, m.width, m.height]
     trel = np.array(train["roi_px"], float) / [tw, th, tw, th]
     if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE:
         t_roi = ",".join(str(int(v)) for v in train["roi_px"])
         view["note"] = (
-            f"this view (ROI {','.join(map(str, roi))} of {m.width}x{m.height}, {source}; entry "
+            f"this view (ROI {','.join(map(str, shown))} of {fw}x{fh}, {source}; entry "
             f"edge {edge}) is unlike the run's training clips' (ROI {t_roi} of {tw}x{th}, entry "
             f"edge {train['entry_edge']}): the latent and the OOD score then see the view as "
             f"well as the material; pass --roi and --entry-edge to match"
@@ -559,8 +587,9 @@ def format_report(d: dict[str, Any]) -> str:
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")
-    if view.get("fps_note"):
-        lines.append(f"note: {view['fps_note']}")
+    for key in ("fps_note", "scale_note"):
+        if view.get(key):
+            lines.append(f"note: {view[key]}")
     if view.get("fps_matched"):
         lines.append(f"frame rate: {view['fps_matched']}")
     return "\n".join(lines)

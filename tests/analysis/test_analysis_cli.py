@@ -332,6 +332,42 @@ def test_estimate_matches_or_notes_another_frame_rate(
     assert out.index("see the note below") < out.index("note: this video is")
 
 
+def test_estimate_scales_a_larger_raw_video_to_the_training_size_or_flags_it(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    import cv2
+
+    from gmvh_core.recording import load_clip
+    from gmvh_core.video import read_frames
+
+    clip = load_clip(tiny_run.data / "pebble" / "c01")
+    w, h = clip.meta.width, clip.meta.height
+    big = tmp_path / "big.mp4"  # the same view filmed at twice the resolution
+    frames = [cv2.resize(f, (2 * w, 2 * h), interpolation=cv2.INTER_CUBIC)
+              for f in read_frames(clip.video_path)]  # fmt: skip
+    write_video(big, frames, clip.meta.fps)
+    args = ["estimate", str(tiny_run.run), "--video", str(big), "--entry-edge", "right",
+            "--roi", "66,16,134,134", "--bootstrap", "20", "--json"]  # fmt: skip
+    assert main(args) == 0  # scaled to the training clips' longest side
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["view"]["frame"] == [w, h] and "scale_note" not in rep["view"]
+    assert main([*args, "--max-side", "0"]) == 0  # kept at its own size: noted and flagged
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["view"]["frame"] == [2 * w, 2 * h]
+    assert f"the frames are {2 * w}x{2 * h}, the run's training clips' {w}x{h}" in (
+        rep["view"]["scale_note"])  # fmt: skip
+    assert rep["view_unlike_training"] and rep["ood"]
+    # a view note names the ROI in the raw video's own pixels, as --roi takes them
+    args[args.index("--roi") + 1] = "0,0,100,100"
+    assert main(args) == 0
+    view = json.loads(capsys.readouterr().out)["view"]
+    assert view["roi_video_px"] == [0, 0, 100, 100] and view["roi_px"] == [0, 0, 50, 50]
+    assert f"ROI 0,0,100,100 of {2 * w}x{2 * h}" in view["note"]
+    folder = ["estimate", str(tiny_run.run), "--video", str(clip.path), "--max-side", "64"]
+    assert main(folder) == 2
+    assert "--max-side is for a raw video" in capsys.readouterr().err
+
+
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
