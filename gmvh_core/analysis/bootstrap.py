@@ -88,7 +88,7 @@ def force_level_check(
     return (
         f"the force implies a density {factor:.3g} times {side} seen material's "
         f"({off:.1f} log units, the force law's held-out error is {err:.2f}): check that the "
-        f"force is in newtons and the probe depth in metres"
+        f"force is in newtons (or give its --force-unit) and the probe depth in metres"
     )
 
 

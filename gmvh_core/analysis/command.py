@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from gmvh_core.args import finite_float, int_at_least, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
-from gmvh_core.ingest.forcecsv import TIME_UNITS
+from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
 
@@ -127,6 +127,9 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         "--time-unit", choices=sorted(TIME_UNITS), default="s", help="--force's time unit"
     )
     p.add_argument(
+        "--force-unit", choices=list(FORCE_UNITS), default="N", help="--force's force unit"
+    )
+    p.add_argument(
         "--force-offset-s", type=finite_float(), default=0.0,
         help="raw video: the force time of its frame 0 (as gmvh ingest)",
     )  # fmt: skip
@@ -178,6 +181,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         video=args.video,
         force=args.force,
         time_unit=args.time_unit,
+        force_unit=args.force_unit,
         force_offset_s=args.force_offset_s,
         video_only=args.video_only,
         roi=args.roi,

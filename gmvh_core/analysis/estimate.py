@@ -44,6 +44,7 @@ class EstimateConfig:
     video: Path  # clip folder, a clip's video.mp4, or a raw video file
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
     time_unit: str = "s"  # the force CSV's time unit (s or ms)
+    force_unit: str = "N"  # the force CSV's force unit (N, mN or kN)
     force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
@@ -138,7 +139,8 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
-        mapping=ColumnMapping(time_unit=cfg.time_unit), force_offset_s=cfg.force_offset_s,
+        mapping=ColumnMapping(time_unit=cfg.time_unit, force_unit=cfg.force_unit),
+        force_offset_s=cfg.force_offset_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
@@ -269,11 +271,11 @@ def phase_force_curve(
     return f, "--force"
 
 
-def read_force(path: Path, time_unit: str = "s") -> Force:
+def read_force(path: Path, time_unit: str = "s", force_unit: str = "N") -> Force:
     """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
     from gmvh_core.ingest.forcecsv import ColumnMapping, read_columns_csv
 
-    return read_columns_csv(path, ColumnMapping(time_unit=time_unit))
+    return read_columns_csv(path, ColumnMapping(time_unit=time_unit, force_unit=force_unit))
 
 
 def clip_force(
@@ -364,7 +366,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
     # (read before tracking, so a bad file fails at once)
-    force_csv = None if cfg.force is None else read_force(cfg.force, cfg.time_unit)
+    force_csv = None if cfg.force is None else read_force(cfg.force, cfg.time_unit, cfg.force_unit)
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:

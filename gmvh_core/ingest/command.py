@@ -8,7 +8,7 @@ from pathlib import Path
 from gmvh_core.args import finite_float, int_at_least, parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
-from gmvh_core.ingest.forcecsv import TIME_UNITS, ColumnMapping
+from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS, ColumnMapping
 from gmvh_core.recording import EDGES
 
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
@@ -40,11 +40,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--row", type=int_at_least(0), default=0, help="drag (0-based row) of a wide file"
     )
     p.add_argument("--time-col", default=COLUMNS.time_col, help="time column (columns layout)")
-    p.add_argument("--fx-col", default=COLUMNS.fx_col, help="horizontal force column (N)")
-    p.add_argument("--fy-col", default=COLUMNS.fy_col, help="vertical force column (N)")
+    p.add_argument("--fx-col", default=COLUMNS.fx_col, help="horizontal force column")
+    p.add_argument("--fy-col", default=COLUMNS.fy_col, help="vertical force column")
     p.add_argument("--force-col", help="a resultant-force column instead of fx/fy")
     p.add_argument(
         "--time-unit", choices=sorted(TIME_UNITS), default=COLUMNS.time_unit, help="time unit"
+    )
+    p.add_argument(
+        "--force-unit", choices=list(FORCE_UNITS), default=COLUMNS.force_unit, help="force unit"
     )
     p.add_argument(
         "--force-offset-s", type=finite_float(), default=0.0, help="force time of frame 0"
@@ -81,6 +84,7 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
         fy_col=args.fy_col,
         force_col=args.force_col,
         time_unit=args.time_unit,
+        force_unit=args.force_unit,
     )
     if args.layout != "columns" and args.force is None:
         raise GmvhError(None, f"--layout {args.layout} needs --force")

@@ -97,13 +97,15 @@ def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
     if cfg.layout not in LAYOUTS:
         raise GmvhError(cfg.force, f"layout must be one of {', '.join(LAYOUTS)}")
     note: dict[str, Any] = {"force_file": cfg.force.name, "layout": cfg.layout}
-    note["time_unit"] = cfg.mapping.time_unit
+    note["time_unit"], note["force_unit"] = cfg.mapping.time_unit, cfg.mapping.force_unit
     if cfg.layout == "columns":
         force = read_columns_csv(cfg.force, cfg.mapping)
         note["columns"] = asdict(cfg.mapping)
         note["resultant_only"] = cfg.mapping.force_col is not None
         return tare(force, cfg, note), note
-    drags = read_wide_csv(cfg.force, cfg.layout == "gm10ts-avd", cfg.mapping.time_unit)
+    drags = read_wide_csv(
+        cfg.force, cfg.layout == "gm10ts-avd", cfg.mapping.time_unit, cfg.mapping.force_unit
+    )
     if not 0 <= cfg.row < len(drags):
         raise GmvhError(cfg.force, f"--row {cfg.row} is out of range (the file has {len(drags)})")
     drag: WideDrag = drags[cfg.row]

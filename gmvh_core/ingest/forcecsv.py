@@ -27,6 +27,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.recording import Force
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3}
+FORCE_UNITS = {"N": 1.0, "mN": 1e-3, "kN": 1e3}  # to newtons
 WIDE_PARAM_NAMES = ("a", "v", "d")
 
 
@@ -39,6 +40,7 @@ class ColumnMapping:
     fy_col: str = "fy_n"  # header name of the vertical force (N); unused if force_col is set
     force_col: str | None = None  # header name of a resultant-only column: stored as fx=F, fy=0
     time_unit: str = "s"  # unit of the time column: "s" or "ms"
+    force_unit: str = "N"  # unit of the force columns: "N", "mN" or "kN"
 
     def columns(self) -> tuple[str, ...]:
         if self.force_col is not None:
@@ -68,8 +70,12 @@ def read_text(path: str | Path) -> str:
         raise GmvhError(path, "force file not found") from None
     except IsADirectoryError:
         raise GmvhError(path, "is a folder, not a force file") from None
-    except UnicodeDecodeError:
-        raise GmvhError(path, "not a text file (not UTF-8)") from None
+    except UnicodeDecodeError as exc:
+        line = bytes(exc.object[: exc.start]).count(b"\n") + 1
+        raise GmvhError(
+            path, f"not UTF-8 text: byte 0x{exc.object[exc.start]:02x} on line {line} (save the "
+            "file as UTF-8; a binary file is not a force CSV)",
+        ) from None  # fmt: skip
     except OSError as exc:
         raise GmvhError(path, f"unreadable ({exc.strerror})") from None
 
@@ -138,8 +144,7 @@ def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -
 
 def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
-    if mapping.time_unit not in TIME_UNITS:
-        raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
+    _check_units(mapping.time_unit, mapping.force_unit, where)
     rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force CSV")
@@ -164,9 +169,17 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     arr = np.array(values, dtype=np.float64).reshape(-1, len(idx))
     t = arr[:, 0] * TIME_UNITS[mapping.time_unit]
     _check_time(t, lines, where, "force CSV")
+    newtons = arr[:, 1:] * FORCE_UNITS[mapping.force_unit]
     if mapping.force_col is not None:
-        return Force(t_s=t, fx_n=arr[:, 1].copy(), fy_n=np.zeros(len(t)))
-    return Force(t_s=t, fx_n=arr[:, 1].copy(), fy_n=arr[:, 2].copy())
+        return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=np.zeros(len(t)))
+    return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=newtons[:, 1].copy())
+
+
+def _check_units(time_unit: str, force_unit: str, where: Path | str) -> None:
+    if time_unit not in TIME_UNITS:
+        raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
+    if force_unit not in FORCE_UNITS:
+        raise GmvhError(where, f"force unit must be one of {', '.join(FORCE_UNITS)}")
 
 
 def read_columns_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Force:
@@ -175,11 +188,11 @@ def read_columns_csv(path: str | Path, mapping: ColumnMapping | None = None) -> 
 
 
 def parse_wide_csv(
-    text: str, where: Path | str, with_params: bool, time_unit: str = "s"
+    text: str, where: Path | str, with_params: bool, time_unit: str = "s", force_unit: str = "N"
 ) -> list[WideDrag]:
-    """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces)."""
-    if time_unit not in TIME_UNITS:
-        raise GmvhError(where, f"time unit must be one of {sorted(TIME_UNITS)}")
+    """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces); times
+    in seconds, forces in newtons."""
+    _check_units(time_unit, force_unit, where)
     rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force file")
@@ -209,10 +222,13 @@ def parse_wide_csv(
                 for c, name in zip(cells[1:head], WIDE_PARAM_NAMES, strict=True)
             ]
             params = dict(zip(WIDE_PARAM_NAMES, vals, strict=True))
-        drags.append(WideDrag(material_id=cells[0], params=params, t_s=t, force=nums[k:]))
+        force = nums[k:] * FORCE_UNITS[force_unit]
+        drags.append(WideDrag(material_id=cells[0], params=params, t_s=t, force=force))
     return drags
 
 
-def read_wide_csv(path: str | Path, with_params: bool, time_unit: str = "s") -> list[WideDrag]:
+def read_wide_csv(
+    path: str | Path, with_params: bool, time_unit: str = "s", force_unit: str = "N"
+) -> list[WideDrag]:
     """Read a wide GM10-ts force file (`with_params`: the variant with a, v, d)."""
-    return parse_wide_csv(read_text(path), Path(path), with_params, time_unit)
+    return parse_wide_csv(read_text(path), Path(path), with_params, time_unit, force_unit)

@@ -111,6 +111,14 @@ def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
     assert np.all(force.fy_n == 0)
     assert m.extra["ingest"]["force"]["resultant_only"] is True
     assert 0.3 <= m.phase_start_s <= 0.5 and m.phase_end_s == pytest.approx(force.t_s[-1])
+    # the same log in millinewtons, said so: stored in newtons, the same phase
+    write_columns(csv, t, 1000 * f, np.zeros_like(t), "stamp,F,unused")
+    rc, _ = run(tmp_path, *args, "--force-unit", "mN", "--clip-id", "milli")
+    assert rc == 0
+    milli = load_clip(out / "sand" / "milli")
+    assert np.allclose(milli.load_force().fx_n, force.fx_n, rtol=1e-6)
+    assert milli.meta.extra["ingest"]["force"]["force_unit"] == "mN"
+    assert milli.meta.phase_start_s == pytest.approx(m.phase_start_s)
 
 
 @pytest.mark.parametrize(

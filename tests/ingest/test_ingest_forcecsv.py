@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -182,3 +183,23 @@ def test_unterminated_comment_or_blank_last_line_is_fine() -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="force file not found"):
         read_columns_csv(tmp_path / "nope.csv")
+
+
+def test_a_file_in_another_encoding_names_the_byte_and_its_line(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.csv"
+    path.write_bytes("t_s,fx_n,fy_n\n# sensor at 21 \u00b0C\n0,1,2\n".encode("latin-1"))
+    with pytest.raises(GmvhError, match=r"not UTF-8 text: byte 0xb0 on line 2 \(save the file as"):
+        read_columns_csv(path)
+
+
+def test_forces_in_millinewtons_or_kilonewtons_are_read_as_newtons(tmp_path: Path) -> None:
+    text = "t_ms,Fx_mN,Fy_mN\n0,1500,-250\n10,2000,0\n"
+    mapping = ColumnMapping(time_col="t_ms", fx_col="Fx_mN", fy_col="Fy_mN", time_unit="ms")
+    plain = parse_columns_csv(text, "f.csv", mapping)
+    milli = parse_columns_csv(text, "f.csv", replace(mapping, force_unit="mN"))
+    assert np.allclose(milli.fx_n, [1.5, 2.0]) and np.allclose(milli.fy_n, [-0.25, 0.0])
+    assert np.allclose(plain.fx_n, [1500, 2000]) and np.allclose(milli.t_s, [0, 0.01])
+    wide = parse_wide_csv("A,0,1,2,3,4,5\n", "w.csv", False, force_unit="kN")
+    assert np.allclose(wide[0].force, [3000, 4000, 5000])
+    with pytest.raises(GmvhError, match="force unit must be one of N, mN, kN"):
+        parse_columns_csv(text, "f.csv", replace(mapping, force_unit="lbf"))
