@@ -277,7 +277,14 @@ def ingest(cfg: IngestConfig) -> Clip:
     cfg.out = Path(cfg.out)
     _check_out(cfg.out)
     catalog = resolve_catalog(cfg.out, cfg.catalog)
-    catalog[cfg.material]  # GmvhError for an unknown material
+    try:
+        catalog[cfg.material]
+    except GmvhError as exc:
+        if (cfg.out / CATALOG_NAME).is_file():  # DATA's own catalog governs, not --catalog
+            own = cfg.out / CATALOG_NAME
+            raise GmvhError(exc.where, f"{exc.problem}; to bring a new material into this data "
+                            f"set, add its table to {own}") from None  # fmt: skip
+        raise
     cid = clip_id_for(cfg)
     target, exists = cfg.out / cfg.material / cid, clip_exists(cfg.out, cfg.material, cid)
     if target.exists() and not exists:
@@ -324,4 +331,21 @@ def ingest(cfg: IngestConfig) -> Clip:
         init_dataset(cfg.out, catalog.text)
         clip = write_clip(cfg.out, meta, video, stored)
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
+    _warn_if_too_short(clip)
     return clip
+
+
+def _warn_if_too_short(clip: Clip) -> None:
+    """A phase of fewer frames than `gmvh track`'s default preset tracks cannot be tracked
+    with it (nor estimated by a model trained on its tracks): said at once, not at `track`."""
+    from gmvh_core.tracking.config import preset
+
+    steps = preset("default").steps
+    first, stop = clip.meta.phase_frames()
+    if stop - first < steps:
+        log.warning(
+            "%s: its constant-velocity phase holds %d frames, and gmvh track's default preset "
+            "tracks %d steps of at least one frame: it cannot track this clip (ingest a longer "
+            "part of the recording: --first-frame, --frames, the phase flags)",
+            clip.path, stop - first, steps,
+        )  # fmt: skip

@@ -73,8 +73,9 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
         raise GmvhError(
             clip.video_path,
             f"constant-velocity phase has {n_phase} frames ({first}..{stop - 1}) but tracking "
-            f"needs steps x frame_stride = {config.steps} x {stride} = {need} (record a longer "
-            "phase; simulated clips: `gmvh simulate --frames`, 40 with the tiny presets)",
+            f"needs steps x frame_stride = {config.steps} x {stride} = {need} (a recording: "
+            "ingest a longer part of it, or leave the clip out of the data set; simulated "
+            "clips: `gmvh simulate --frames`, 40 with the tiny presets)",
         )
     return (first + np.arange(config.steps) * stride).astype(np.int32)
 

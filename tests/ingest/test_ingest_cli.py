@@ -156,6 +156,14 @@ def test_video_only(tmp_path, avi, catalog) -> None:
     assert (m.phase_start_s, m.phase_end_s) == (0.0, pytest.approx(49 / 25))
 
 
+def test_a_phase_too_short_to_track_is_said_at_ingest(tmp_path, avi, catalog, caplog) -> None:
+    with caplog.at_level("WARNING"):
+        rc, out = run(tmp_path, "--video", avi, "--catalog", catalog, "--phase-end-s", "1.5")
+    assert rc == 0  # kept (a video-only clip), but a user learns now that track will refuse it
+    assert "its constant-velocity phase holds 38 frames" in caplog.text
+    assert "default preset tracks 155 steps" in caplog.text
+
+
 def test_existing_clip_needs_overwrite(tmp_path, mp4, catalog, capsys) -> None:
     assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
     assert run(tmp_path, "--video", mp4)[0] == 2
@@ -264,6 +272,7 @@ def test_data_catalog_governs(tmp_path, mp4, catalog, capsys) -> None:
     assert main([*argv, "--out", str(tmp_path / "DATA")]) == 2
     err = capsys.readouterr().err
     assert "DATA/catalog.toml" in err and "unknown material 'millet'" in err
+    assert f"add its table to {tmp_path / 'DATA' / 'catalog.toml'}" in err
 
 
 def test_segment_cut(tmp_path, mp4, force_csv, catalog) -> None:
