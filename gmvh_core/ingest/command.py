@@ -59,8 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--phase-end-s", type=finite_float(), help="phase end (skip detection)")
     p.add_argument("--entry-edge", choices=EDGES, default="bottom", help="where grains enter")
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H in source-video pixels")
-    p.add_argument("--depth-m", type=float, help="probe depth (m)")
-    p.add_argument("--speed-mps", type=float, help="drag speed (m/s)")
+    p.add_argument("--depth-m", type=finite_float(positive=True), help="probe depth (m)")
+    p.add_argument("--speed-mps", type=finite_float(positive=True), help="drag speed (m/s)")
     p.add_argument(
         "--first-frame", type=int_at_least(0), default=0, help="first video frame to keep"
     )

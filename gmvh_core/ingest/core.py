@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import re
 import tempfile
 from dataclasses import asdict, dataclass, field
@@ -210,9 +211,19 @@ def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
     return cfg.first_frame, None if cfg.frames is None else cfg.first_frame + cfg.frames
 
 
+PLAUSIBLE = {"depth_m": 1.0, "speed_mps": 2.0}  # above these a value is likely not in m, m/s
+
+
 def _check_args(cfg: IngestConfig) -> None:
     if cfg.entry_edge not in EDGES:
         raise GmvhError(None, f"--entry-edge must be one of {', '.join(EDGES)}")
+    for key, most in PLAUSIBLE.items():
+        value = getattr(cfg, key)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise GmvhError(None, f"--{key.replace('_', '-')} must be a number > 0")
+        if value is not None and value > most:
+            log.warning("--%s %g is more than %g: is it in %s?", key.replace("_", "-"), value,
+                        most, "metres" if key == "depth_m" else "m/s")  # fmt: skip
     if not (np.isfinite(cfg.tare_s) and cfg.tare_s >= 0):
         raise GmvhError(None, "--tare-s must be a number >= 0")
     for name in ("depth_m", "speed_mps"):

@@ -309,3 +309,19 @@ def test_force_time_not_covering_short_csv(
     assert err.startswith(f"gmvh: error: {csv}: force covers 0.500..4.990 s, not the video 0.000")
     assert len(err.splitlines()) == 1
     assert not (tmp_path / "D" / "sand").exists()
+
+
+def test_depth_and_speed_must_be_positive_and_look_like_metres(
+    tmp_path: Path, mp4: Path, catalog: Path, capsys, caplog
+) -> None:
+    base = ["ingest", "--video", str(mp4), "--material", "sand", "--catalog", str(catalog)]
+    for flag, bad in (("--depth-m", "-0.05"), ("--depth-m", "nan"), ("--speed-mps", "0")):
+        with pytest.raises(SystemExit) as stop:  # argparse's own usage error
+            main([*base, "--out", str(tmp_path / "D"), f"{flag}={bad}"])
+        assert stop.value.code == 2 and "must be" in capsys.readouterr().err
+    assert not (tmp_path / "D").exists()
+    with caplog.at_level("WARNING"):
+        argv = [*base, "--out", str(tmp_path / "D"), "--depth-m", "6", "--speed-mps", "15"]
+        assert main(argv) == 0
+    assert "--depth-m 6 is more than 1: is it in metres?" in caplog.text
+    assert "--speed-mps 15 is more than 2: is it in m/s?" in caplog.text
