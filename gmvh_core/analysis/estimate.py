@@ -365,6 +365,11 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
+    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N"):
+        raise GmvhError(
+            None, "--time-unit and --force-unit are the units of --force; give --force too "
+            "(a clip folder's force.csv is in seconds and newtons)",
+        )  # fmt: skip
     # (read before tracking, so a bad file fails at once)
     force_csv = None if cfg.force is None else read_force(cfg.force, cfg.time_unit, cfg.force_unit)
     cal = load_calibration(run_dir)

@@ -668,6 +668,9 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(ms)]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {ms}: force covers") and "check --time-unit" in err
+    for unit in (["--time-unit", "ms"], ["--force-unit", "mN"]):  # units of no --force
+        assert main(["estimate", str(tiny_run.run), "--video", str(clip), *unit]) == 2
+        assert "are the units of --force; give --force too" in _error_line(capsys.readouterr().err)
     raw = tmp_path / "phone.mp4"
     shutil.copyfile(clip / "video.mp4", raw)
     assert main(["estimate", str(tiny_run.run), "--video", str(raw), "--roi", "0,0,5000,40"]) == 2
