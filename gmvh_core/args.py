@@ -85,3 +85,11 @@ def int_list(text: str) -> list[int]:
     except ValueError:
         msg = f"must be integers separated by commas, not {text!r}"
         raise argparse.ArgumentTypeError(msg) from None
+
+
+def max_side_arg(text: str) -> int:
+    """0 (keep the full size) or a side of at least 16 px."""
+    value = int_at_least(0)(text)
+    if 0 < value < 16:
+        raise argparse.ArgumentTypeError(f"must be 0 (full size) or >= 16, not {value}")
+    return value

@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gmvh_core.args import finite_float, int_at_least, parse_roi
+from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
@@ -163,7 +163,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-side",
-        type=int_at_least(0),
+        type=max_side_arg,
         default=None,
         help="raw video: longest side of the frames as tracked (default: the training clips'; "
         "0: the video's own)",

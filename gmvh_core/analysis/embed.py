@@ -375,7 +375,7 @@ def run_embed(
             raise GmvhError(run_dir, f"{exc.problem} (its seen materials)") from None
         chosen = choose_pair(ranking, pair, z.shape[1])
         seen = [m for m, sp in zip(emb.materials, emb.splits, strict=True) if sp in SEEN_SPLITS]
-        notes = unranked_notes(seen, known.size, known.density)
+        notes = unranked_notes(seen, known.size, known.density, pair)
         default_out = run_dir / LATENTS_NAME
     else:
         assert tracks is not None
@@ -466,5 +466,5 @@ def rank_from_file(
             raise
         raise GmvhError(run_dir / LATENTS_NAME, exc.problem) from None
     seen = [m for m, sp in zip(mats, splits, strict=True) if sp in SEEN_SPLITS]
-    notes = unranked_notes(seen, known.size, known.density)
+    notes = unranked_notes(seen, known.size, known.density, pair)
     return ranking, choose_pair(ranking, pair, z.shape[1]), notes

@@ -55,8 +55,8 @@ class EstimateConfig:
     material: str = "unknown"  # raw video: the user's name for its material (a label only)
     phase_start_s: float | None = None  # raw video: constant-velocity phase start (s)
     phase_end_s: float | None = None  # raw video: phase end (s)
-    # raw video: longest side of its frames as tracked (None: the training clips' longest side,
-    # so that grains of the same view span as many pixels; 0: the video's own size)
+    # raw video: longest side of its frames as tracked, scaled down only (None: the training
+    # clips' longest side, so that grains of the same view span as many pixels; 0: its own)
     max_side: int | None = None
     n_bootstrap: int = 200  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
@@ -166,7 +166,7 @@ def resolve_clip(
     cfg: EstimateConfig, tmp: Path, train_side: int | None = None
 ) -> tuple[Clip, bool]:
     """The clip to estimate, and whether it was ingested from a raw video (its frames scaled
-    to `--max-side`, else to the training clips' longest side `train_side`)."""
+    down to `--max-side`, else down to the training clips' longest side `train_side`)."""
     v = Path(cfg.video)
     if not v.exists():
         raise GmvhError(v, "video not found")
@@ -200,17 +200,22 @@ def resolve_clip(
     return _ingest(cfg, tmp, train_side if cfg.max_side is None else cfg.max_side), True
 
 
-def track_config_of(run_cfg: Any, split_keys: list[str]) -> Any:
+def track_config_of(run_cfg: Any, split_keys: list[str]) -> tuple[Any, int]:
     """The tracking config of the run's training tracks (so the input shape matches), less
     their entry edge: stored tracks record the edge of their own clip, and the clip estimated
-    here has its own (its meta.json, or `--entry-edge` for a raw video)."""
+    here has its own (its meta.json, or `--entry-edge` for a raw video); and the frames a step
+    those tracks took (their config's `frame_stride`, or what 0, "auto", chose for them)."""
     from gmvh_core.tracking.config import TrackConfig
 
     for key in split_keys:
         mat, cid = key.split("/", 1)
         path = tracks_path(run_cfg.tracks, mat, cid)
         if path.is_file():
-            return replace(TrackConfig.from_json(TrackResult.load(path).config), entry_edge=None)
+            tracks = TrackResult.load(path)
+            idx = np.asarray(tracks.frame_index)
+            stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+            config = replace(TrackConfig.from_json(tracks.config), entry_edge=None)
+            return config, max(stride, 1)
     raise GmvhError(run_cfg.tracks, "no training tracks to take the tracking config from")
 
 
@@ -239,8 +244,8 @@ def clip_tracks(
     own = Path(run.cfg.data).resolve() == clip.path.parent.parent.resolve()
     if own and not ingested and roi is None and stored.is_file():
         return TrackResult.load(stored)
-    tcfg = track_config_of(run.cfg, run.split.train)
-    stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), tcfg.frame_stride)
+    tcfg, train_stride = track_config_of(run.cfg, run.split.train)
+    stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), train_stride)
     if stride is not None:
         log.info("%g fps: tracking every %d frames, as the training clips' %g fps", clip.meta.fps,
                  stride, (train or {})["fps"])  # fmt: skip
@@ -394,7 +399,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
                 raise GmvhError(cfg.video, exc.problem) from None
             raise
     run.check_input(x, cfg.video)
-    train_stride = track_config_of(run.cfg, run.split.train).frame_stride
+    train_stride = track_config_of(run.cfg, run.split.train)[1]
     view = view_report(clip, result, train_view, cfg.roi is not None, train_stride, ingested)
     z = cal.normalize(run.encode(x)[0].astype(float))
     pcs = None
@@ -481,7 +486,9 @@ def view_report(
     shown, (fw, fh) = roi, (m.width, m.height)  # the ROI as --roi takes it
     src_size = (m.extra.get("ingest") or {}).get("video", {}).get("size")
     if raw and src_size and all(src_size):
-        sx, sy = src_size[0] / m.width, src_size[1] / m.height
+        sx = sy = 1.0  # as ingest's scale_roi: an odd last row or column is only cropped
+        if (m.width, m.height) != (src_size[0] - src_size[0] % 2, src_size[1] - src_size[1] % 2):
+            sx, sy = src_size[0] / m.width, src_size[1] / m.height
         shown = [round(roi[0] * sx), round(roi[1] * sy), round(roi[2] * sx), round(roi[3] * sy)]
         fw, fh = src_size
         view["roi_video_px"] = shown
@@ -492,8 +499,6 @@ def view_report(
     stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
     view["frame_stride"] = stride
     if isinstance(fps, (int, float)) and fps > 0:
-        # (training tracks made with frame_stride 0, "auto", took 1 frame a step on clips whose
-        # phase held fewer than twice the steps: taken as 1 here)
         step, train_step = stride / m.fps, max(train_stride, 1) / fps
         if abs(step / train_step - 1) > FPS_TOLERANCE:
             view["fps_note"] = (
@@ -509,12 +514,17 @@ def view_report(
                 f"{train_step * 1e3:.1f} ms of the training clips' {fps:g} fps"
             )
     tw, th = train["frame"]
-    if tw and th and abs(max(m.width, m.height) / max(tw, th) - 1) > VIEW_TOLERANCE:
+    ratio = max(m.width, m.height) / max(tw, th) if tw and th else 1.0
+    if abs(ratio - 1) > VIEW_TOLERANCE:
+        fix = (  # frames are only ever scaled down (ingest's and estimate's --max-side)
+            f"ingest the video with --max-side {max(tw, th)}, or give estimate the raw video"
+            if ratio > 1 else "gmvh does not scale frames up: film the view at the training "
+            f"clips' size or larger, or rescale the video to a longest side of {max(tw, th)}"
+        )  # fmt: skip
         view["scale_note"] = (
             f"the frames are {m.width}x{m.height}, the run's training clips' {tw}x{th}: in the "
-            f"same view the grains span {max(m.width, m.height) / max(tw, th):.2g} times the "
-            "pixels, which the latent reads as another size (ingest the video with --max-side "
-            f"{max(tw, th)}, or give estimate the raw video, to match)"
+            f"same view the grains span {ratio:.2g} times the pixels, which the latent reads as "
+            f"another size ({fix}, to match)"
         )
     if train["roi_px"] is None:
         return view
@@ -607,7 +617,8 @@ def _ood_line(d: dict[str, Any]) -> str:
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
     if d.get("view_unlike_training"):
-        flag += " (the view or frame rate is unlike the training clips': see the note below)"
+        flag += (" (the view, frame rate or frame size is unlike the training clips': see the "
+                 "note below)")  # fmt: skip
     sc = d.get("ood_score")
     track = f"track entries alive {d['alive_fraction']:.2f}"
     if d.get("tracking_failed"):

@@ -100,11 +100,14 @@ def _score_one(
 
 
 def unranked_notes(
-    materials: list[str], size_by_material: dict[str, float], density_by_material: dict[str, float]
+    materials: list[str],
+    size_by_material: dict[str, float],
+    density_by_material: dict[str, float],
+    pair: tuple[int, int] | None = None,
 ) -> list[str]:
     """Why a property's columns of the ranking are empty: it needs at least 3 of the ranked
     materials with a value, and not all of one value (`_score_one`). One line per such
-    property."""
+    property, and a last one on the pair shown (`pair`: the user's --pair) when none ranks."""
     names = set(materials)
     notes = []
     for what, known in (("size", size_by_material), ("density", density_by_material)):
@@ -115,10 +118,12 @@ def unranked_notes(
                 f"(at least 3 are needed), so no pair is ranked by {what}"
             )
         elif np.ptp(vals) == 0:
-            notes.append(f"{what}: every marked material has the same {what} class, so no pair "
-                         f"is ranked by {what}")  # fmt: skip
+            notes.append(f"{what}: every ranked material has the same {what} (class or value), "
+                         f"so no pair is ranked by {what}")  # fmt: skip
     if len(notes) == 2:
-        notes.append("no property ranks the pairs: the first pair is shown (give --pair I,J)")
+        shown = ("the first pair is shown (give --pair I,J)" if pair is None
+                 else f"the pair --pair {pair[0]},{pair[1]} is shown")  # fmt: skip
+        notes.append(f"no property ranks the pairs: {shown}")
     return notes
 
 

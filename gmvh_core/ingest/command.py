@@ -5,21 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gmvh_core.args import finite_float, int_at_least, parse_roi
+from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.errors import GmvhError
-from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest
+from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest, warn_if_too_short
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS, ColumnMapping
 from gmvh_core.recording import EDGES
 
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
-
-
-def _max_side(text: str) -> int:
-    """0 (keep the full size) or a side of at least 16 px."""
-    value = int_at_least(0)(text)
-    if 0 < value < 16:
-        raise argparse.ArgumentTypeError(f"must be 0 (full size) or >= 16, not {value}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -69,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-side",
-        type=_max_side,
+        type=max_side_arg,
         default=1280,
         help="cap on the stored video's side (0: keep the full size)",
     )
@@ -115,6 +107,7 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
 
 def run(args: argparse.Namespace) -> int:
     clip = ingest(config_from_args(args))
+    warn_if_too_short(clip)
     m = clip.meta
     kind = "video + force" if m.has_force else "video only (estimation, not training)"
     print(

@@ -226,10 +226,6 @@ def _check_args(cfg: IngestConfig) -> None:
                         most, "metres" if key == "depth_m" else "m/s")  # fmt: skip
     if not (np.isfinite(cfg.tare_s) and cfg.tare_s >= 0):
         raise GmvhError(None, "--tare-s must be a number >= 0")
-    for name in ("depth_m", "speed_mps"):
-        value = getattr(cfg, name)
-        if value is not None and not (np.isfinite(value) and value > 0):
-            raise GmvhError(None, f"--{name.replace('_', '-')} must be a positive number")
     if cfg.roi is not None and len(cfg.roi) != 4:
         raise GmvhError(None, "--roi must be X,Y,W,H")
     m = cfg.mapping
@@ -342,13 +338,13 @@ def ingest(cfg: IngestConfig) -> Clip:
         init_dataset(cfg.out, catalog.text)
         clip = write_clip(cfg.out, meta, video, stored)
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
-    _warn_if_too_short(clip)
     return clip
 
 
-def _warn_if_too_short(clip: Clip) -> None:
+def warn_if_too_short(clip: Clip) -> None:
     """A phase of fewer frames than `gmvh track`'s default preset tracks cannot be tracked
-    with it (nor estimated by a model trained on its tracks): said at once, not at `track`."""
+    with it (nor estimated by a model trained on its tracks): said at once, not at `track`.
+    (`gmvh ingest`'s; estimate tracks with its run's own config and says so itself.)"""
     from gmvh_core.tracking.config import preset
 
     steps = preset("default").steps

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import logging
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from typing import Any
 
 import cv2
@@ -52,7 +53,9 @@ def clip_inputs(clip: Clip) -> str:
     return h.hexdigest()[:16]
 
 
-def iter_steps(clip: Clip, frame_index: np.ndarray, gray: bool) -> Iterator[np.ndarray]:
+def iter_steps(
+    clip: Clip, frame_index: np.ndarray, gray: bool
+) -> Generator[np.ndarray, None, None]:
     """Decoded frames of the tracked steps, in order; GmvhError if the video ends early."""
     wanted = set(int(i) for i in frame_index)
     last, got = int(frame_index[-1]), 0
@@ -74,7 +77,7 @@ def _gray(frame: np.ndarray) -> np.ndarray:
 
 def plan_clip(
     clip: Clip, config: TrackConfig, roi: tuple[int, int, int, int] | None, gray: bool = True
-) -> tuple[QueryPlan, Iterator[np.ndarray]]:
+) -> tuple[QueryPlan, Steps]:
     """Check the inputs, measure the drift and lay out the grid; the frames from step 0 on."""
     config.validate()
     edge = config.entry_edge or clip.meta.entry_edge
@@ -88,14 +91,36 @@ def plan_clip(
     box = resolve_roi(clip, config, roi)
     check_grid_fits(box, edge, config, clip.video_path)
     frames = iter_steps(clip, frame_index, gray)
-    k = min(config.reseed_every, config.steps - 1)
-    head = list(itertools.islice(frames, k + 1))
-    if len(head) < k + 1:
-        raise GmvhError(clip.video_path, "video ends inside the tracked phase")
-    m = config.grid_rows
-    drift = measure_drift(_gray(head[0]), _gray(head[k]), box, edge, k, m) if k else 0.0
-    plan = make_plan(config, box, edge, frame_index, drift)
-    return plan, itertools.chain(head, frames)
+    try:
+        k = min(config.reseed_every, config.steps - 1)
+        head = list(itertools.islice(frames, k + 1))
+        if len(head) < k + 1:
+            raise GmvhError(clip.video_path, "video ends inside the tracked phase")
+        m = config.grid_rows
+        drift = measure_drift(_gray(head[0]), _gray(head[k]), box, edge, k, m) if k else 0.0
+        plan = make_plan(config, box, edge, frame_index, drift)
+    except BaseException:
+        frames.close()  # stops the decoding thread now, not when the traceback is dropped
+        raise
+    return plan, Steps(head, frames)
+
+
+class Steps:
+    """The frames of the tracked steps: those read already, then the rest of the stream.
+    `close()` (also on an unstarted one) stops the decoding thread of the stream."""
+
+    def __init__(self, head: list[np.ndarray], rest: Generator[np.ndarray, None, None]) -> None:
+        self._it = itertools.chain(head, rest)
+        self._rest = rest
+
+    def __iter__(self) -> Steps:
+        return self
+
+    def __next__(self) -> np.ndarray:
+        return next(self._it)
+
+    def close(self) -> None:
+        self._rest.close()
 
 
 def run_backend(
@@ -145,8 +170,9 @@ def track_clip(
     if config.backend == "truth":
         clip.load_truth()  # fail before decoding anything
     plan, frames = plan_clip(clip, config, roi, gray=config.backend != "cotracker")
-    stream = None if config.backend == "truth" else frames
-    out = run_backend(clip, plan, stream, config, progress, predictor)
+    with contextlib.closing(frames):  # a failed backend stops the decoding thread at once
+        stream = None if config.backend == "truth" else frames
+        out = run_backend(clip, plan, stream, config, progress, predictor)
     return _result(clip, plan, out, config, cache_key(config, roi))
 
 

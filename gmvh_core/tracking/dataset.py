@@ -129,7 +129,7 @@ def track_dataset(
         rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
         errors = [r["error"] for r in rows if "error" in r]
         for where, problem in errors[1:]:  # the first is the command's own error line
-            log.error("%s: %s", where, problem)
+            log.error("%s", problem if where is None else f"{where}: {problem}")
         if errors:
             raise GmvhError(
                 errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))

@@ -165,10 +165,12 @@ def test_pairs_says_why_its_ranking_is_empty(tiny_run: TinyRun, tmp_path: Path, 
     out = capsys.readouterr().out
     assert "note: size: 1 of the " in out and "note: density: 1 of the " in out
     assert "no property ranks the pairs: the first pair is shown" in out
+    assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "1,2"]) == 0
+    assert "no property ranks the pairs: the pair --pair 1,2 is shown" in capsys.readouterr().out
     same = {m: {"size": "small"} for m in MATERIALS}
     marks.write_text(json.dumps(same))
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks)]) == 0
-    assert "every marked material has the same size class" in capsys.readouterr().out
+    assert "every ranked material has the same size (class or value)" in capsys.readouterr().out
 
 
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
@@ -332,6 +334,37 @@ def test_estimate_matches_or_notes_another_frame_rate(
     assert out.index("see the note below") < out.index("note: this video is")
 
 
+def test_matched_stride_takes_whole_multiples_of_the_training_rate_only() -> None:
+    from gmvh_core.analysis.estimate import matched_stride
+
+    assert matched_stride(60.0, 30.0, 1) == 2
+    assert matched_stride(59.94, 30.0, 1) == 2  # an NTSC phone rate is within the tolerance
+    assert matched_stride(120.0, 30.0, 2) == 8  # 4 times the rate at 2 frames a step
+    assert matched_stride(30.0, 30.0, 1) is None  # the same rate: nothing to match
+    assert matched_stride(45.0, 30.0, 2) is None  # 3 frames a step would do, 45/30 is not whole
+    assert matched_stride(45.0, 30.0, 1) is None
+    assert matched_stride(15.0, 30.0, 1) is None  # below the training rate
+    assert matched_stride(60.0, None, 1) is None and matched_stride(60.0, 30.0, 0) is None
+
+
+def test_estimate_reads_the_stride_auto_chose_for_the_training_tracks(
+    tiny_run: TinyRun, tmp_path: Path
+) -> None:
+    """Training tracks made with frame_stride 0 ("auto") took what auto chose (2 here, a phase
+    of twice the steps): that is the training step, not 1 frame."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.estimate import track_config_of
+
+    src = TrackResult.load(tracks_path(tiny_run.tracks, "nut", "c00"))
+    assert track_config_of(SimpleNamespace(tracks=tiny_run.tracks), ["nut/c00"])[1] == 1
+    auto = replace(src, frame_index=src.frame_index[0] + 2 * np.arange(len(src.frame_index)),
+                   config={**src.config, "frame_stride": 0})  # fmt: skip
+    auto.save(tracks_path(tmp_path, "nut", "c00"))
+    config, stride = track_config_of(SimpleNamespace(tracks=tmp_path), ["nut/c00"])
+    assert stride == 2 and config.frame_stride == 0 and config.entry_edge is None
+
+
 def test_estimate_scales_a_larger_raw_video_to_the_training_size_or_flags_it(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
@@ -363,16 +396,46 @@ def test_estimate_scales_a_larger_raw_video_to_the_training_size_or_flags_it(
     view = json.loads(capsys.readouterr().out)["view"]
     assert view["roi_video_px"] == [0, 0, 100, 100] and view["roi_px"] == [0, 0, 50, 50]
     assert f"ROI 0,0,100,100 of {2 * w}x{2 * h}" in view["note"]
+    # a smaller video is not scaled up: flagged, and the note says what would match
+    small = tmp_path / "small.mp4"
+    half = ((w // 4) * 2, (h // 4) * 2)  # even sides
+    write_video(small, [cv2.resize(f, half, interpolation=cv2.INTER_AREA)
+                        for f in read_frames(clip.video_path)], clip.meta.fps)  # fmt: skip
+    args[args.index("--video") + 1] = str(small)
+    args[args.index("--roi") + 1] = "16,4,34,34"
+    assert main(args) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["view"]["frame"] == list(half) and rep["ood"]
+    assert "gmvh does not scale frames up" in rep["view"]["scale_note"]
     folder = ["estimate", str(tiny_run.run), "--video", str(clip.path), "--max-side", "64"]
     assert main(folder) == 2
     assert "--max-side is for a raw video" in capsys.readouterr().err
 
 
+def test_view_note_gives_the_roi_of_an_odd_sized_video_as_roi_takes_it() -> None:
+    """A 641 x 481 video is stored 640 x 480, cropped, not scaled: its ROI is the same."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.estimate import view_report
+
+    def roi_of(size: list[int], stored: tuple[int, int]) -> list[int]:
+        meta = SimpleNamespace(width=stored[0], height=stored[1], entry_edge="right",
+                               roi_px=None, fps=30.0,
+                               extra={"ingest": {"video": {"size": size}}})  # fmt: skip
+        result = SimpleNamespace(config={}, roi=[321, 161, 319, 319], frame_index=[0, 1])
+        view = view_report(SimpleNamespace(meta=meta), result, None, True, 1, raw=True)
+        return view["roi_video_px"]
+
+    assert roi_of([641, 481], (640, 480)) == [321, 161, 319, 319]
+    assert roi_of([1280, 960], (640, 480)) == [642, 322, 638, 638]
+
+
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
-    """A force log that starts 1.25 s before the video and counts milliseconds reads, with
-    --force-offset-s and --time-unit, as the same log on the video's own clock."""
+    """A force log that starts 1.25 s before the video and counts milliseconds and mN reads,
+    with --force-offset-s, --time-unit and --force-unit, as the same log on the video's own
+    clock in N."""
     clip = tiny_run.data / "pebble" / "c01"
     raw = tmp_path / "phone.mp4"
     shutil.copyfile(clip / "video.mp4", raw)
@@ -380,23 +443,23 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     shifted = ["t_s,fx_n,fy_n"]  # (the columns' names stay; their time unit is ms)
     for row in rows:
         t, fx, fy = row.split(",")
-        shifted.append(f"{(float(t) + 1.25) * 1000:.6f},{fx},{fy}")
-    (tmp_path / "shifted.csv").write_text("\n".join(shifted) + "\n")
+        shifted.append(f"{(float(t) + 1.25) * 1000:.6f},{float(fx) * 1e3!r},{float(fy) * 1e3!r}")
+    (tmp_path / "shifted.csv").write_text("\n".join(shifted) + "\n")  # in ms and mN
     base = ["estimate", str(tiny_run.run), "--video", str(raw), "--entry-edge", "right",
             "--roi", "33,8,67,67", "--bootstrap", "20", "--depth-m", "0.03", "--json"]  # fmt: skip
     phase = ["--phase-start-s", "0.02", "--phase-end-s", "0.95"]  # (on the force's clock)
     assert main([*base, "--force", str(clip / "force.csv"), *phase]) == 0
     plain = json.loads(capsys.readouterr().out)
     assert main([*base, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
-                 "--force-offset-s", "1.25", "--phase-start-s", "1.27", "--phase-end-s",
-                 "2.2"]) == 0  # fmt: skip
+                 "--force-unit", "mN", "--force-offset-s", "1.25", "--phase-start-s", "1.27",
+                 "--phase-end-s", "2.2"]) == 0  # fmt: skip
     moved = json.loads(capsys.readouterr().out)
     assert moved["phase"]["start_s"] == pytest.approx(plain["phase"]["start_s"] + 1.25, abs=1e-3)
     assert moved["force_mean_n"] == pytest.approx(plain["force_mean_n"], rel=1e-3)
     assert moved["density_force"]["value"] == pytest.approx(plain["density_force"]["value"])
     # without the offset the log does not line up with the video, and the error says how
     assert main([*base, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
-                 *phase]) == 2  # fmt: skip
+                 "--force-unit", "mN", *phase]) == 2  # fmt: skip
     assert "check --force-offset-s and --time-unit" in capsys.readouterr().err
     assert main([*base[:3], str(clip), "--force-offset-s", "1.0"]) == 2  # a clip keeps its times
     assert "--force-offset-s is for a raw video" in capsys.readouterr().err

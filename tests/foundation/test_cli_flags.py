@@ -136,6 +136,9 @@ def test_version_names_the_package_and_commit(capsys: pytest.CaptureFixture[str]
 
 
 def test_max_side_zero_keeps_the_full_size() -> None:
-    from gmvh_core.ingest.command import _max_side
+    from gmvh_core.args import max_side_arg
 
-    assert (_max_side("0"), _max_side("16"), _max_side("1280")) == (0, 16, 1280)
+    assert (max_side_arg("0"), max_side_arg("16"), max_side_arg("1280")) == (0, 16, 1280)
+    for command in (["ingest", "v.mp4", "--out", "d"], ["estimate", "run", "--video", "v.mp4"]):
+        with pytest.raises(SystemExit):  # ingest and estimate take the same sides
+            cli.main([*command, "--max-side", "8"])

@@ -105,3 +105,22 @@ def test_lk_on_the_points_bounding_box_matches_lk_on_whole_frames(
     whole = track_clip(clip, cfg)
     assert np.array_equal(cut.visible, whole.visible)
     assert np.nanmax(np.abs(cut.points - whole.points)) < 0.02
+
+
+@pytest.mark.parametrize("where", ["gmvh_core.tracking.lk.track_lk",
+                                   "gmvh_core.tracking.core.measure_drift"])  # fmt: skip
+def test_a_failed_track_stops_its_decoding_thread_at_once(
+    clip: Clip, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    """While the error is still held (its traceback keeps the frames' generator alive), no
+    decoding thread runs on: the frames are closed where tracking fails."""
+    import threading
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("backend failed")
+
+    monkeypatch.setattr(where, fail)
+    with pytest.raises(RuntimeError, match="backend failed") as info:
+        track_clip(clip, TINY)
+    assert info.value.__traceback__ is not None  # (held here, with its frames)
+    assert not [t for t in threading.enumerate() if t.name == "gmvh-decode"]
