@@ -516,11 +516,16 @@ def view_report(
     tw, th = train["frame"]
     ratio = max(m.width, m.height) / max(tw, th) if tw and th else 1.0
     if abs(ratio - 1) > VIEW_TOLERANCE:
-        fix = (  # frames are only ever scaled down (ingest's and estimate's --max-side)
-            f"ingest the video with --max-side {max(tw, th)}, or give estimate the raw video"
-            if ratio > 1 else "gmvh does not scale frames up: film the view at the training "
-            f"clips' size or larger, or rescale the video to a longest side of {max(tw, th)}"
-        )  # fmt: skip
+        if ratio < 1:  # frames are only ever scaled down (ingest's and estimate's --max-side)
+            fix = (
+                "gmvh does not scale frames up: film the view at the training clips' size "
+                f"or larger, or rescale the video to a longest side of {max(tw, th)}"
+            )
+        elif raw:
+            fix = f"leave out --max-side, or give --max-side {max(tw, th)}"
+        else:
+            fix = (f"ingest the video with --max-side {max(tw, th)}, or give estimate the raw "
+                   "video")  # fmt: skip
         view["scale_note"] = (
             f"the frames are {m.width}x{m.height}, the run's training clips' {tw}x{th}: in the "
             f"same view the grains span {ratio:.2g} times the pixels, which the latent reads as "

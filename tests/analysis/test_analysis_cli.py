@@ -389,6 +389,7 @@ def test_estimate_scales_a_larger_raw_video_to_the_training_size_or_flags_it(
     assert rep["view"]["frame"] == [2 * w, 2 * h]
     assert f"the frames are {2 * w}x{2 * h}, the run's training clips' {w}x{h}" in (
         rep["view"]["scale_note"])  # fmt: skip
+    assert f"leave out --max-side, or give --max-side {max(w, h)}" in rep["view"]["scale_note"]
     assert rep["view_unlike_training"] and rep["ood"]
     # a view note names the ROI in the raw video's own pixels, as --roi takes them
     args[args.index("--roi") + 1] = "0,0,100,100"
