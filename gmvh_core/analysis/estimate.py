@@ -232,12 +232,36 @@ def matched_stride(fps: float, train_fps: Any, train_stride: int) -> int | None:
     return int(whole)
 
 
+def check_phase_holds(clip: Clip, tcfg: Any, source: str) -> None:
+    """A raw video's phase must hold the run's tracked steps: said with where the phase came
+    from (`source`, phase_note's) and the flags that set it."""
+    first, stop = clip.meta.phase_frames()
+    n = stop - first
+    stride = tcfg.frame_stride or max(n // tcfg.steps, 1)
+    need = tcfg.steps * stride
+    if n < need:
+        m = clip.meta
+        raise GmvhError(
+            clip.video_path,
+            f"its constant-velocity phase {m.phase_start_s:.2f}..{m.phase_end_s:.2f} s (from "
+            f"{source}) holds {n} frames, and the run tracks {tcfg.steps} steps of {stride} "
+            f"frame(s): give --phase-start-s/--phase-end-s (on the force's clock with --force) "
+            f"to span at least {need} frames, {need / m.fps:.2f} s",
+        )
+
+
 def clip_tracks(
-    clip: Clip, run: Any, ingested: bool, roi: list[int] | None, train: dict[str, Any] | None
+    clip: Clip,
+    run: Any,
+    ingested: bool,
+    roi: list[int] | None,
+    train: dict[str, Any] | None,
+    phase_source: str | None = None,
 ) -> TrackResult:
     """Stored tracks of a run's own clip, else track it with the run's tracking config (with
     `matched_stride` frames per step where the video's frame rate is a whole multiple of the
-    training clips' in `train`, training_view's)."""
+    training clips' in `train`, training_view's). A raw video's phase (from `phase_source`) is
+    checked to hold the steps first."""
     from gmvh_core.tracking.core import track_clip
 
     stored = tracks_path(run.cfg.tracks, clip.material, clip.clip_id)
@@ -250,6 +274,8 @@ def clip_tracks(
         log.info("%g fps: tracking every %d frames, as the training clips' %g fps", clip.meta.fps,
                  stride, (train or {})["fps"])  # fmt: skip
         tcfg = tcfg.with_(frame_stride=stride)
+    if phase_source is not None:
+        check_phase_holds(clip, tcfg, phase_source)
     log.info("tracking %s (%s backend)", clip.path, tcfg.backend)
     use_roi = None if ingested or roi is None else (roi[0], roi[1], roi[2], roi[3])
     return track_clip(clip, tcfg, use_roi)
@@ -384,7 +410,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         try:
             side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None
             clip, ingested = resolve_clip(cfg, Path(tmp), side)
-            result = clip_tracks(clip, run, ingested, cfg.roi, train_view)
+            source = phase_note(clip, cfg, ingested)["source"] if ingested else None
+            result = clip_tracks(clip, run, ingested, cfg.roi, train_view, source)
             x = run.featurize(result, clip.meta)[None]
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
                                               force_csv)  # fmt: skip

@@ -136,14 +136,16 @@ def tare(force: Force, cfg: IngestConfig, note: dict[str, Any]) -> Force:
 
 
 def plan_phase(
-    force: Force | None, cfg: IngestConfig, t0: float, t1: float
+    force: Force | None, cfg: IngestConfig, t0: float, t1: float, frame_s: float = 0.0
 ) -> tuple[float, float, bool]:
-    """Phase start and end on the force's axis inside the video span [t0, t1]; detected?"""
+    """Phase start and end on the force's axis inside the video span [t0, t1] (first and last
+    frame); detected? A given end up to one frame (`frame_s`) past the last frame, the video's
+    duration, is taken as the last frame."""
     start, end, detected = cfg.phase_start_s, cfg.phase_end_s, False
-    for flag, value in (("--phase-start-s", start), ("--phase-end-s", end)):
-        if value is not None and not t0 - 1e-6 <= value <= t1 + 1e-6:
+    for flag, value, most in (("--phase-start-s", start, t1), ("--phase-end-s", end, t1 + frame_s)):
+        if value is not None and not t0 - 1e-6 <= value <= most + 1e-6:
             raise GmvhError(
-                cfg.video, f"{flag} {value:g} is outside the video ({t0:.3f}..{t1:.3f} s on "
+                cfg.video, f"{flag} {value:g} is outside the video ({t0:.4f}..{most:.4f} s on "
                 "the force's time axis)",
             )  # fmt: skip
     if force is not None and (start is None or end is None):
@@ -331,7 +333,7 @@ def ingest(cfg: IngestConfig) -> Clip:
             check_coverage(force, cfg.force, t0, t1)
             stored = resample_force(force, uniform_grid(t0, t1, cfg.force_rate_hz))
             t1 = float(stored.t_s[-1])
-        start, end, detected = plan_phase(force, cfg, t0, t1)
+        start, end, detected = plan_phase(force, cfg, t0, t1, 1.0 / src.fps)
         meta.phase_start_s, meta.phase_end_s = start, end
         meta.extra["ingest"].update(force=force_note or None, phase_detected=detected)
         meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None

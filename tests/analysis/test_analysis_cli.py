@@ -740,6 +740,12 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     assert main(["estimate", str(tiny_run.run), "--video", str(raw), "--roi", "0,0,5000,40"]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {raw}: ") and "not inside the" in err, err
+    short = ["--phase-start-s", "0.1", "--phase-end-s", "0.3"]  # fewer frames than the steps
+    assert main(["estimate", str(tiny_run.run), "--video", str(raw), *short]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {raw}: its constant-velocity phase 0.10..0.30 s (from "
+                          "--phase-start-s/--phase-end-s) holds "), err  # fmt: skip
+    assert "give --phase-start-s/--phase-end-s" in err, err
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     assert main(["estimate", str(tiny_run.run), "--video", str(junk)]) == 2

@@ -166,7 +166,7 @@ def case_first_frame_out_of_range(tmp, a):
 
 def case_phase_outside_video(tmp, a):
     a["extra"] = ["--phase-start-s", "5", "--phase-end-s", "6"]
-    return a["video"], "--phase-start-s 5 is outside the video (0.000..1.967 s"
+    return a["video"], "--phase-start-s 5 is outside the video (0.0000..1.9667 s"
 
 
 def case_phase_end_past_the_video(tmp, a):

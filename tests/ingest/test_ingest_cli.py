@@ -164,6 +164,17 @@ def test_a_phase_too_short_to_track_is_said_at_ingest(tmp_path, avi, catalog, ca
     assert "default preset tracks 155 steps" in caplog.text
 
 
+def test_a_phase_end_at_the_videos_duration_is_its_last_frame(tmp_path, avi, catalog) -> None:
+    """50 frames at 25 fps: 2.0 s long, its last frame at 1.96 s. An end of 2.0 (the duration,
+    as a player shows it) is the last frame; more than one frame past it is refused."""
+    rc, out = run(tmp_path, "--video", avi, "--catalog", catalog, "--phase-end-s", "2.0")
+    assert rc == 0
+    m = load_clip(out / "sand" / "phone").meta
+    assert m.phase_end_s == pytest.approx(49 / 25) and m.phase_frames() == (0, 50)
+    rc, _ = run(tmp_path, "--video", avi, "--clip-id", "late", "--phase-end-s", "2.05")
+    assert rc == 2 and not (out / "sand" / "late").exists()
+
+
 def test_existing_clip_needs_overwrite(tmp_path, mp4, catalog, capsys) -> None:
     assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
     assert run(tmp_path, "--video", mp4)[0] == 2
