@@ -31,7 +31,7 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import META_NAME, Clip, Force, load_clip
+from gmvh_core.recording import FPS_TOLERANCE, META_NAME, VIEW_TOLERANCE, Clip, Force, load_clip
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -306,7 +306,15 @@ def read_force(path: Path, time_unit: str = "s", force_unit: str = "N") -> Force
     """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
     from gmvh_core.ingest.forcecsv import ColumnMapping, read_columns_csv
 
-    return read_columns_csv(path, ColumnMapping(time_unit=time_unit, force_unit=force_unit))
+    try:
+        return read_columns_csv(path, ColumnMapping(time_unit=time_unit, force_unit=force_unit))
+    except GmvhError as exc:
+        if not exc.problem.startswith("missing column"):
+            raise
+        raise GmvhError(exc.where, exc.problem + (
+            " (estimate reads those columns only: `gmvh ingest` the video with this CSV and "
+            "--time-col/--fx-col/--fy-col or --force-col, then estimate the clip folder)"
+        )) from None  # fmt: skip
 
 
 def clip_force(
@@ -465,10 +473,6 @@ def tracking_check(result: TrackResult) -> dict[str, Any]:
     q = diagnose(result)
     keep = ("lost_fraction", "coverage", "failed", "fail_reasons")
     return {k: q[k] for k in keep}
-
-
-VIEW_TOLERANCE = 0.1  # ROI corners may differ by this fraction of the frame and match
-FPS_TOLERANCE = 0.02  # frame rates within 2% (29.97 against 30) count as the same
 
 
 def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:

@@ -22,7 +22,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
-from gmvh_core.recording import load_clip, load_dataset
+from gmvh_core.recording import FPS_TOLERANCE, VIEW_TOLERANCE, Clip, load_clip, load_dataset
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
@@ -114,6 +114,8 @@ def track_dataset(
         "data": str(Path(data_root).resolve()),
     }
     _check_same_settings(root, record)
+    for line in mixed_clips(clips, config):
+        log.warning("%s", line)
     tasks = [  # absolute paths: a Ray worker on another node starts in another folder
         ClipTask(
             str(c.path.resolve()),
@@ -137,6 +139,34 @@ def track_dataset(
     summary = summarize(rows)
     atomic_write_json(root / SUMMARY_NAME, summary)
     return summary
+
+
+def mixed_clips(clips: list[Clip], config: TrackConfig) -> list[str]:
+    """Clips unlike the data set's commonest frame rate or frame size: a tracked step of
+    `frame_stride` frames spans another time there, and grains another number of pixels, so
+    a model trained on these tracks reads them as other motion or another size. One line per
+    kind, naming up to 3 of the clips."""
+    if not clips:
+        return []
+    rates = [float(c.meta.fps) for c in clips]
+    sides = [float(max(c.meta.width, c.meta.height)) for c in clips]
+    lines: list[str] = []
+    for values, tol, unit, why in (
+        (rates, FPS_TOLERANCE, "fps", f"with --frame-stride {config.frame_stride} a tracked "
+         "step spans another time there (ingest or re-encode them at the common rate; at a "
+         "whole multiple n of it, track them apart with --frame-stride n)"),
+        (sides, VIEW_TOLERANCE, "px longest side", "grains span another number of pixels "
+         "there, which a model reads as another size (ingest them with --max-side set to the "
+         "common side)"),
+    ):  # fmt: skip
+        common = max(set(values), key=values.count)
+        odd = [(c, v) for c, v in zip(clips, values, strict=True) if abs(v / common - 1) > tol]
+        if odd:
+            named = ", ".join(f"{c.key} ({v:g} {unit})" for c, v in odd[:3])
+            more = f" and {len(odd) - 3} more" if len(odd) > 3 else ""
+            lines.append(f"{len(odd)} of {len(clips)} clips are unlike the commonest {common:g} "
+                         f"{unit}: {named}{more}; {why}")  # fmt: skip
+    return lines
 
 
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:

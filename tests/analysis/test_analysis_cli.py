@@ -732,6 +732,11 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(ms)]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {ms}: force covers") and "check --time-unit" in err
+    named = force("named.csv", ["time_ms,Fx_mN,Fy_mN", *lines[1:]])  # a logger's own names
+    assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(named)]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {named}: missing column(s) t_s, fx_n, fy_n"), err
+    assert "`gmvh ingest` the video with this CSV and --time-col/--fx-col/--fy-col" in err
     for unit in (["--time-unit", "ms"], ["--force-unit", "mN"]):  # units of no --force
         assert main(["estimate", str(tiny_run.run), "--video", str(clip), *unit]) == 2
         assert "are the units of --force; give --force too" in _error_line(capsys.readouterr().err)

@@ -245,3 +245,31 @@ def test_every_failed_clip_is_named_not_only_the_first(tmp_path: Path, capsys, c
         _bad(argv, capsys, "phase has 19 frames", "(+1 more)")
     logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
     assert len(logged) == 1 and "phase has 19 frames" in logged[0]
+
+
+def test_clips_at_another_frame_rate_or_size_are_warned_about(tmp_path: Path, caplog) -> None:
+    """A 60 fps phone clip among 30 fps clips is tracked a frame a step (its steps span half
+    the time), a larger frame shows larger grains: both are said before tracking."""
+    from dataclasses import replace
+
+    data = tmp_path / "d"
+    for i in range(3):
+        write_synthetic_clip(data, f"c{i}", seed=10 + i, cfg=SYNTH)
+    write_synthetic_clip(data, "fast", seed=20, cfg=replace(SYNTH, fps=60.0))
+    write_synthetic_clip(data, "big", seed=21, cfg=replace(SYNTH, width=200, height=150))
+    argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    with caplog.at_level("WARNING"):
+        assert main(argv) == 0
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    rate = [w for w in warned if "unlike the commonest 30 fps" in w]
+    assert len(rate) == 1 and rate[0].startswith("1 of 5 clips")
+    assert "disks/fast (60 fps)" in rate[0]
+    assert "with --frame-stride 1 a tracked step spans another time" in rate[0]
+    size = [w for w in warned if "unlike the commonest 160 px longest side" in w]
+    assert len(size) == 1 and "disks/big (200 px longest side)" in size[0]
+    caplog.clear()
+    shutil.rmtree(data / "disks" / "fast")
+    shutil.rmtree(data / "disks" / "big")
+    with caplog.at_level("WARNING"):  # alike clips: nothing to say
+        assert main([*argv[:3], str(tmp_path / "t2"), *argv[4:]]) == 0
+    assert not [r for r in caplog.records if "unlike the commonest" in r.getMessage()]
