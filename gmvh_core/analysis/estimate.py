@@ -418,13 +418,14 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         try:
             side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None
             clip, ingested = resolve_clip(cfg, Path(tmp), side)
-            source = phase_note(clip, cfg, ingested)["source"] if ingested else None
-            result = clip_tracks(clip, run, ingested, cfg.roi, train_view, source)
-            x = run.featurize(result, clip.meta)[None]
+            phase = phase_note(clip, cfg, ingested)
+            # (before tracking: a --force on another clock or without --depth-m fails at once)
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
                                               force_csv)  # fmt: skip
             force = clip_force(clip, cfg, curve)
-            phase = phase_note(clip, cfg, ingested)
+            result = clip_tracks(clip, run, ingested, cfg.roi, train_view,
+                                 phase["source"] if ingested else None)  # fmt: skip
+            x = run.featurize(result, clip.meta)[None]
             # a second read of the video: only when the calibration can use it
             appear = None
             if cal.ood_score is not None and cal.ood_score.appearance_ref is not None:

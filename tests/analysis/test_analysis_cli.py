@@ -729,7 +729,9 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
         ",".join([str(1000 * (float(r.split(",")[0]) + 0.5))] + r.split(",")[1:])
         for r in lines[1:]
     ])  # fmt: skip
-    assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(ms)]) == 2
+    with pytest.MonkeyPatch.context() as mp:  # said before any tracking
+        mp.setattr("gmvh_core.analysis.estimate.clip_tracks", _no_tracking)
+        assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(ms)]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {ms}: force covers") and "check --time-unit" in err
     named = force("named.csv", ["time_ms,Fx_mN,Fy_mN", *lines[1:]])  # a logger's own names
@@ -756,6 +758,10 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     assert main(["estimate", str(tiny_run.run), "--video", str(junk)]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {junk}: "), err
+
+
+def _no_tracking(*args: object, **kwargs: object) -> None:
+    raise AssertionError("tracked before the inputs were checked")
 
 
 def _error_line(err: str) -> str:
