@@ -75,7 +75,6 @@ def open_state(args: argparse.Namespace) -> Any:
     session, adopted = None, None
     if path.is_file():
         session = S.load_session(args.sessions_dir, name)
-        log.info("session %s loaded from %s", name, path)
         adopted = S.adopt_run(session, run, path)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
@@ -96,7 +95,7 @@ def open_state(args: argparse.Namespace) -> Any:
             log.info("--clip %s: the clip picker shows every material", args.clip)
             session.material_filter = None
     try:
-        return S.WorkbenchState(session, name, args.sessions_dir, run_data)
+        state = S.WorkbenchState(session, name, args.sessions_dir, run_data)
     except GmvhError as exc:  # a saved session the data set has outgrown: say the ways out
         if not path.is_file():
             raise
@@ -105,6 +104,9 @@ def open_state(args: argparse.Namespace) -> Any:
             f"{exc.problem} (the session is kept as it is: open the run with another "
             "--session NAME, or edit or remove that file)",
         ) from None
+    if path.is_file():  # (said once it is checked against the run: a refused one is not)
+        log.info("session %s loaded from %s", name, path)
+    return state
 
 
 def _str(path: Any) -> str | None:

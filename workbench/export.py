@@ -11,7 +11,13 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, atomic_write_text, nested, removed_if_unfinished
+from gmvh_core.io import (
+    FOLDER_MARKERS,
+    atomic_write_json,
+    atomic_write_text,
+    nested,
+    removed_if_unfinished,
+)
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
 
@@ -110,14 +116,21 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
 
 def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
     """Refuse an export folder whose files an export would replace: the sessions folder, the
-    run, or a folder holding a file of an export's names that no earlier export wrote (there
-    is no workbench.rrd). Other files in the folder are kept."""
+    run, a data set, tracks folder or run (or a folder inside one), or a folder holding a file
+    of an export's names that no earlier export wrote (there is no workbench.rrd). Other
+    files in the folder are kept."""
     target = folder.resolve()
     for other, what in ((sessions_dir, "the sessions folder"), (run, "the run folder")):
         if nested(target, other):
-            raise GmvhError(folder, f"--export must be a folder apart from {what} {other}")
+            raise GmvhError(folder, f"an export folder must lie apart from {what} {other}")
     if target.exists() and not target.is_dir():
-        raise GmvhError(folder, "--export exists and is not a folder")
+        raise GmvhError(folder, "the export folder exists and is not a folder")
+    for parent in (target, *target.parents):  # never inside a data set, tracks or a run
+        for marker, kind in FOLDER_MARKERS.items():
+            if (parent / marker).is_file():
+                where = "is" if parent == target else f"lies inside {parent},"
+                raise GmvhError(folder, f"the export folder {where} {kind} ({marker}): "
+                                "choose a folder outside it")  # fmt: skip
     if target.is_dir() and not (target / RRD_NAME).is_file():
         mine = [
             n for n in (LATENT_PNG, FORCE_PNG, REPORT_NAME, SESSION_NAME) if (target / n).exists()

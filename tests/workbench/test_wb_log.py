@@ -149,7 +149,12 @@ def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> N
         ("--save", str(demo.run / "config.json")): "give a FILE.rrd",
         ("--export", str(sessions)): "apart from the sessions folder",
         ("--export", str(demo.run)): "apart from the run folder",
+        ("--export", str(demo.data)): "the export folder is a data set",
+        ("--export", str(demo.data / "new")): "lies inside",
+        ("--export", str(tmp_path / "tracks")): "is a tracks folder",
     }
+    (tmp_path / "tracks").mkdir()  # (as `gmvh track` writes one)
+    (tmp_path / "tracks" / "tracking.json").write_text("{}")
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "report.md").write_text("my own report")
