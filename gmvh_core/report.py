@@ -6,6 +6,7 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 
 from __future__ import annotations
 
+import re
 import shutil
 import time
 import tomllib
@@ -326,7 +327,11 @@ PUBLISHED_GLOBS = (
     ("run/figures", "*.png", "figures"),
     ("export", "*.png", "export"),
     ("export", "report.md", "export"),
+    ("export", "session.json", "export"),
 )
+# the export's Rerun recording is not published (it holds the video frames: megabytes), so the
+# export report's line that opens it names where it stays
+RRD_LINE = re.compile(r"^Open `workbench\.rrd` with `rerun workbench\.rrd`(.*)$", re.M)
 
 
 # every stage of `gmvh reproduce` / `gmvh demo` (workbench/demo.py), in order
@@ -389,9 +394,18 @@ def publish_study(out: Path, dest: Path) -> Path:
             for src, to in copied + [(f"{f}/", f"{t}/") for f, _, t in PUBLISHED_GLOBS]:
                 report = report.replace(f"`{src}`", f"`{to}`")
             (tmp / "REPORT.md").write_text(report, encoding="utf-8")
+        if (tmp / "export" / "report.md").is_file():
+            _point_at_the_recording(tmp / "export" / "report.md", out / "export" / "workbench.rrd")
         text = _published_readme(out, state, copied, missing)
         (tmp / "README.md").write_text(text, encoding="utf-8")
     return dest
+
+
+def _point_at_the_recording(report: Path, rrd: Path) -> None:
+    text = report.read_text(encoding="utf-8")
+    line = ("The Rerun recording `workbench.rrd` is not published (its video frames make it "
+            f"large); it stays in the study: `rerun {rrd.resolve()}`")  # fmt: skip
+    report.write_text(RRD_LINE.sub(lambda m: line + m.group(1), text), encoding="utf-8")
 
 
 def _published_readme(

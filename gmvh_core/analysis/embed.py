@@ -294,10 +294,14 @@ def seen_pairs(emb: Embedding, z: np.ndarray, known: Known) -> list[PairScore]:
     )
 
 
-def load_known(dataset_root: str | Path, marks: str | Path | None) -> Known:
+def load_known(
+    dataset_root: str | Path, marks: str | Path | None, run_dir: Path | None = None
+) -> Known:
+    """The catalog's values of a data set, or the class marks (`run_dir`: the run a saved
+    session given as marks must belong to)."""
     dataset = load_dataset(dataset_root)
     known = from_dataset(dataset)
-    return apply_marks(known, marks, dataset.materials) if marks else known
+    return apply_marks(known, marks, dataset.materials, run_dir) if marks else known
 
 
 @dataclass
@@ -319,7 +323,7 @@ def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfi
 
     run = load_run(run_dir)
     emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
-    known = load_known(run.cfg.data, marks)
+    known = load_known(run.cfg.data, marks, run_dir)
     return run, emb, known, calibrate(emb, known, cfg)
 
 
@@ -457,7 +461,7 @@ def rank_from_file(
     run_dir = Path(run_dir)
     keys, mats, splits, z = read_latents(run_dir / LATENTS_NAME)
     cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
-    known = load_known(cfg_data, marks)
+    known = load_known(cfg_data, marks, run_dir)
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
     try:
         ranking = seen_pairs(emb, z, known)

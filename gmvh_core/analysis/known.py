@@ -7,6 +7,7 @@ class ordinals 0, 1, 2.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +17,8 @@ from gmvh_core.analysis.pairs import class_values
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.recording import CATALOG_NAME, Dataset
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -98,22 +101,51 @@ def session_marks(raw: dict[str, Any], marks_path: str | Path) -> dict[str, dict
     return out
 
 
-def apply_marks(known: Known, marks_path: str | Path, materials: list[str]) -> Known:
+def check_session_run(raw: dict[str, Any], marks_path: str | Path, run_dir: Path) -> None:
+    """A session's marks belong to its run (as the workbench holds them): one saved for
+    another run that is still there is refused; one whose run is gone is read, with a
+    warning (the workbench adopts it)."""
+    saved = raw.get("run")
+    if not isinstance(saved, str):
+        raise GmvhError(marks_path, "session's 'run' must be the path of a run folder (a string)")
+    here = run_dir.resolve()
+    if Path(saved).resolve() == here:
+        return
+    if Path(saved).is_dir():
+        raise GmvhError(marks_path, f"a session saved for the run {saved}, not {here}: give "
+                        "that run, or a session of this one")  # fmt: skip
+    log.warning("%s: a session saved for the run %s, which is gone; its marks are read for %s",
+                marks_path, saved, here)  # fmt: skip
+
+
+def apply_marks(
+    known: Known, marks_path: str | Path, materials: list[str], run_dir: Path | None = None
+) -> Known:
     """Replace the calibration targets with the user's class marks (checked names).
 
     The file maps material -> {"size": "small"|"medium"|"large", "density": "light"|...},
     either key optional and "unmarked" meaning no mark. A saved workbench session
     (sessions/NAME.json) gives the classes the workbench ranked by: the catalog's classes with
-    the session's marks over them."""
+    the session's marks over them. The session must be of `run_dir` (when given); its marks of
+    materials not in the data set rank nothing and are said and left out, as the workbench
+    keeps them (a marks file naming an unknown material is an error: a typo, most likely)."""
     raw = read_json(marks_path)
     if not isinstance(raw, dict):
         raise GmvhError(marks_path, "class marks must be a JSON object material -> marks")
     sizes: dict[str, float] = {}
     dens: dict[str, float] = {}
+    unknown = sorted(set(raw) - set(materials))
     if "schema_version" in raw and ("size_class" in raw or "density_class" in raw):
+        if run_dir is not None:
+            check_session_run(raw, marks_path, run_dir)
         raw = session_marks(raw, marks_path)
         sizes, dens = dict(known.size_class), dict(known.density_class)
-    unknown = sorted(set(raw) - set(materials))
+        unknown = sorted(set(raw) - set(materials))
+        if unknown:
+            log.warning("%s: class marks for materials not in the data set are left out: %s",
+                        marks_path, ", ".join(unknown))  # fmt: skip
+            raw = {m: v for m, v in raw.items() if m in materials}
+            unknown = []
     if unknown:
         raise GmvhError(marks_path, f"unknown material(s) in class marks: {', '.join(unknown)}")
     for name, m in raw.items():

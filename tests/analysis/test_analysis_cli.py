@@ -119,7 +119,9 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
         read_latents(tmp_path / "latents.csv")
 
 
-def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+def test_pairs_with_class_marks(
+    tiny_run: TinyRun, tmp_path: Path, capsys, caplog: pytest.LogCaptureFixture
+) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0
     marks = tmp_path / "marks.json"
     marks.write_text(json.dumps({"fine": {"size": "small"}, "bean": {"size": "medium"},
@@ -144,6 +146,23 @@ def test_pairs_with_class_marks(tiny_run: TinyRun, tmp_path: Path, capsys) -> No
     }))  # fmt: skip
     assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 0
     from_session = capsys.readouterr().out
+    # marks of a material the data set lacks (kept by the workbench) rank nothing: said, left out
+    with_gone = json.loads(session.read_text())
+    with_gone["size_class"]["gone"] = "small"
+    session.write_text(json.dumps(with_gone))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 0
+    assert capsys.readouterr().out == from_session
+    assert "not in the data set are left out: gone" in caplog.text
+    # a session of another run that is still there is refused, as the workbench refuses it
+    other = tmp_path / "other_run"
+    other.mkdir()
+    session.write_text(json.dumps({**with_gone, "run": str(other)}))
+    assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 2
+    err = capsys.readouterr().err
+    assert f"a session saved for the run {other}, not" in err and str(session) in err
+    other.rmdir()  # its run gone: read for this run, with a warning
+    assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 0
+    assert capsys.readouterr().out == from_session and "which is gone" in caplog.text
     spelled = {m: {"size": s, "density": d} for m, (_, _, s, d) in MATERIALS.items()}
     spelled["fine"]["size"] = "large"
     spelled["pebble"]["density"] = "unmarked"

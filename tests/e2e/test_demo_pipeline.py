@@ -135,8 +135,14 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     assert published.replace("`run-report.md`", "`run/report.md`").replace(
         "`properties.md`", "`run/properties.md`").replace("`figures/`", "`run/figures/`") == (
         demo_out / "REPORT.md").read_text()  # fmt: skip
-    for path in ("run-report.md", "properties.md", "figures", "export"):
+    for path in ("run-report.md", "properties.md", "figures", "export", "export/session.json"):
         assert (dest / path).exists()
+    # the recording stays in the study (megabytes of frames): the export's report says where
+    export = (dest / "export" / "report.md").read_text()
+    rrd = (demo_out / "export" / "workbench.rrd").resolve()
+    assert rrd.is_file() and not (dest / "export" / "workbench.rrd").exists()
+    assert f"it stays in the study: `rerun {rrd}` (a viewer of rerun-sdk" in export
+    assert "Open `workbench.rrd`" not in export
     assert (dest / "metrics.json").read_bytes() == (demo_out / "run" / "metrics.json").read_bytes()
     figures = sorted(p.name for p in (demo_out / "run" / "figures").glob("*.png"))
     assert figures and sorted(p.name for p in (dest / "figures").glob("*.png")) == figures
