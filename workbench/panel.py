@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 ALL = "(all materials)"
 PRESETS = ("as tracked", "tiny", "default")
+ERROR = "error:"  # (the panel message of a refused change starts **error:**)
 
 
 def parse_roi(text: str) -> list[int]:
@@ -141,16 +142,23 @@ class Panel:
 
     # ---- callbacks -----------------------------------------------------------------------
     def _guard(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
-        """Ignore events caused by `sync()`; show a GmvhError in the panel instead of raising."""
+        """Ignore events caused by `sync()`; show a GmvhError in the panel instead of raising,
+        with the choices put back to what the state holds (a refused change shows nowhere);
+        an error shown before is cleared by the next change that works."""
 
         def cb(event: Any) -> None:
             if self._muted:
                 return
+            shown = self.session_msg.content
             try:
                 fn(event)
             except GmvhError as exc:
                 log.warning("%s", exc)
-                self._say(f"**error:** {exc}")
+                self._sync_choices()
+                self._say(f"**{ERROR}** {exc}")
+                return
+            if shown.startswith(f"**{ERROR}**") and self.session_msg.content == shown:
+                self._say("")
 
         return cb
 
@@ -222,19 +230,25 @@ class Panel:
     def sync(self) -> None:
         """Write the whole state into the handles (no callbacks fire)."""
         s = self.state.session
-        classes = self.state.classes()
+        self._sync_choices()
         with self._mute(), self.server.atomic():
-            self.material.value = s.material_filter or ALL
-            self.clip.value = self.bench.current_key()
             self.roi.value = self._roi_text()
-            self.axis_i.value, self.axis_j.value = (f"z{d}" for d in self.state.axis_pair)
-            for m, (size, density) in classes.items():
-                if m in self.size:
-                    self.size[m].value = _opt(size, SIZE_CLASSES)
-                    self.density[m].value = _opt(density, DENSITY_CLASSES)
             self.notes.value = s.notes
             self.session_name.value = self.state.name
             self.ranking.content = self._ranking_text()
+
+    def _sync_choices(self) -> None:
+        """Write the state into the dropdowns (not the text fields: what the user typed stays
+        there to be corrected)."""
+        s = self.state.session
+        with self._mute(), self.server.atomic():
+            self.material.value = s.material_filter or ALL
+            self.clip.value = self.bench.current_key()
+            self.axis_i.value, self.axis_j.value = (f"z{d}" for d in self.state.axis_pair)
+            for m, (size, density) in self.state.classes().items():
+                if m in self.size:
+                    self.size[m].value = _opt(size, SIZE_CLASSES)
+                    self.density[m].value = _opt(density, DENSITY_CLASSES)
 
     def _roi(self) -> list[int] | None:
         return self.state.roi_for(self.bench.current_key())

@@ -42,6 +42,14 @@ def test_axis_pair_dropdowns_relog_the_map(panel: tuple[Panel, Any], tmp_path: P
     p.axis_j.value = "z2"  # same dim twice: refused, explained, state unchanged
     assert p.state.axis_pair == (2, 1)
     assert "two different dims" in p.session_msg.content
+    assert (p.axis_i.value, p.axis_j.value) == ("z2", "z1")  # the dropdown shows the state
+    p.axis_j.value = "z3"  # a change that works clears the error shown before
+    assert p.state.axis_pair == (2, 3) and p.session_msg.content == ""
+    p.session_name.value = "no-such-session"
+    p.load.value = True  # a typed name that fails stays in its field to be corrected
+    assert "no-such-session" in p.session_msg.content and p.session_name.value == "no-such-session"
+    p.notes.value = "after"
+    assert p.session_msg.content == ""
 
 
 def test_class_marks_recolour_and_rerank(panel: tuple[Panel, Any], tmp_path: Path) -> None:
