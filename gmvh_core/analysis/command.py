@@ -38,7 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "is (made if it has none); latents to --out, else RUN/latents_<DATA>.csv",
     )  # fmt: skip
     p.add_argument("--tracks", type=Path, help="tracks folder of --data")
-    p.add_argument("--out", type=Path, help="latents CSV (default RUN/latents.csv)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="a latents CSV outside any data set, tracks folder or run (default RUN/latents.csv; "
+        "with --data RUN/latents_<DATA>.csv); the run's own clips go to RUN/latents.csv too, "
+        "beside the calibration made from them; per-material means go beside each file",
+    )
     p.add_argument("--marks", type=Path, help="class marks JSON instead of the catalog")
     p.add_argument("--pair", type=_pair, help="latent pair I,J to use instead of the best")
     _force_form_arg(p)

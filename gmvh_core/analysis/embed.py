@@ -36,7 +36,13 @@ from gmvh_core.analysis.pairs import (
 from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, atomic_write_text, check_out_file, read_json
+from gmvh_core.io import (
+    FOLDER_MARKERS,
+    atomic_write_json,
+    atomic_write_text,
+    check_out_file,
+    read_json,
+)
 from gmvh_core.learn.data import dataset_beds
 from gmvh_core.recording import load_dataset
 
@@ -67,6 +73,8 @@ class Embedding:
     appearance_feats: np.ndarray | None = None  # [K, A] appearance.track_appearance (points runs)
     beds: list[str] | None = None  # [K] settled bed of each clip (learn/data.beds_of over its
     # material's clips; the clip's own key where not known)
+    new_basis: TrackBasis | None = None  # a tracks basis fit here (refit_basis): saved with
+    # the calibration by save_calibration, so that a failed calibration leaves the run as it was
 
     def with_raw(self, raw: np.ndarray) -> Embedding:
         """The same clips with other latents (a control's)."""
@@ -88,8 +96,8 @@ def embed_keys(
     Points runs also project the tracks on `basis`; without one, on the run's saved basis
     (RUN/track_basis.npz). With `refit_basis` (what calibrates the run: `gmvh embed`), the
     basis is fit again on the clips of split "train" of the run's own data set and saved
-    (fit_track_basis), so that it always belongs with the calibration.json written beside it;
-    other readers (analyze, evaluate) never replace it under that calibration."""
+    (fit_track_basis) by save_calibration with the calibration.json it belongs with; other
+    readers (analyze, evaluate) never replace it under that calibration."""
     if not keys:
         raise GmvhError(data or run.path, "no clips to embed")
     ex = run.examples(keys, data, tracks)
@@ -110,13 +118,16 @@ def embed_keys(
     alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
     feats = clip_force_features(run, ex.x, clips)
     motion = clip_motion_features(ex.x) if run.cfg.model == "points" else None
-    pcs, appear = None, None
+    pcs, appear, new_basis = None, None, None
     if run.cfg.model == "points":
         appear = clip_appearance_feats(clips, tracks or run.cfg.tracks)
         train = np.asarray(splits) == "train"
         if basis is None:
             own = data is None and train.sum() >= 2 and refit_basis
-            basis = fit_track_basis(run, ex.x[train]) if own else load_track_basis(run)
+            if own:
+                basis = new_basis = fit_track_basis(run, ex.x[train], save=False)
+            else:
+                basis = load_track_basis(run)
         pcs = basis.project(ex.x, data or run.path)
     named = dataset_beds(dataset)
     return Embedding(
@@ -133,6 +144,7 @@ def embed_keys(
         pcs,
         appear,
         [named.get(k) or k for k in keys],
+        new_basis,
     )
 
 
@@ -168,14 +180,16 @@ def _appearance_of(video: str, tracks_file: str, clip_edge: str | None, stamp: t
     return out
 
 
-def fit_track_basis(run, x_train: np.ndarray | None = None) -> TrackBasis:
+def fit_track_basis(run, x_train: np.ndarray | None = None, save: bool = True) -> TrackBasis:
     """The tracks basis of a points run (`latent_dim` components of its seen-train clips'
-    inputs), saved as RUN/track_basis.npz; `x_train` are those inputs when already loaded."""
+    inputs), saved as RUN/track_basis.npz unless not `save`; `x_train` are those inputs when
+    already loaded."""
     if x_train is None:
         keys = sorted(k for k, s in run.split.part_of().items() if s == "train")
         x_train = run.examples(keys).x
     basis = TrackBasis.fit(x_train, run.cfg.latent_dim)
-    basis.save(run.path / BASIS_NAME)
+    if save:
+        basis.save(run.path / BASIS_NAME)
     return basis
 
 
@@ -213,14 +227,18 @@ def embed_run(run, keep_x: bool = False, refit_basis: bool = False) -> Embedding
     return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x, refit_basis=refit_basis)
 
 
-def embed_external(run, data: str | Path, tracks: str | Path) -> Embedding:
-    """Every clip of another data set (split "external")."""
+def embed_external(
+    run, data: str | Path, tracks: str | Path, basis: TrackBasis | None = None
+) -> Embedding:
+    """Every clip of another data set (split "external"), on `basis` (a points run's; its
+    saved one when not given)."""
     from gmvh_core.tracking.dataset import check_tracks_of
 
     dataset = load_dataset(data)
     check_tracks_of(tracks, data)
     keys = [c.key for c in dataset.clips]
-    basis = load_track_basis(run) if run.cfg.model == "points" else None
+    if basis is None and run.cfg.model == "points":
+        basis = load_track_basis(run)
     return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks), basis=basis)
 
 
@@ -327,6 +345,13 @@ def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfi
     return run, emb, known, calibrate(emb, known, cfg)
 
 
+def save_calibration(run_dir: Path, emb: Embedding, cal: Calibration) -> Path:
+    """RUN/calibration.json, and the tracks basis fit with it (own_embedding's), together."""
+    if emb.new_basis is not None:
+        emb.new_basis.save(run_dir / BASIS_NAME)
+    return cal.save(run_dir / CALIBRATION_NAME)
+
+
 def run_embed(
     run_dir: str | Path,
     data: str | Path | None = None,
@@ -339,7 +364,7 @@ def run_embed(
     """Embed, calibrate and rank axis pairs; write the files into the run folder."""
     run_dir = Path(run_dir)
     if out:
-        check_out_file(out, probe=True)
+        check_latents_out(Path(out))
     if data is not None and tracks is None:
         raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
     if data is not None and pair is not None:
@@ -357,7 +382,7 @@ def run_embed(
             assert tracks is not None
             emb = embed_external(load_run(run_dir), data, tracks)
             return _write_latents(emb, saved.normalize(emb.raw), saved, out,
-                                  run_dir / f"latents_{Path(data).name}.csv",
+                                  run_dir / f"latents_{Path(data).resolve().name}.csv",
                                   run_dir / CALIBRATION_NAME)  # fmt: skip
     try:
         run, emb, known, cal = own_embedding(run_dir, marks, wanted)
@@ -365,6 +390,7 @@ def run_embed(
         if exc.where is not None:
             raise
         raise GmvhError(run_dir, exc.problem) from None
+    emb_own = emb
     if pair is not None:
         check_pair(pair, emb.raw.shape[1])  # before anything is written
     ranking: list[PairScore] = []
@@ -383,17 +409,19 @@ def run_embed(
         default_out = run_dir / LATENTS_NAME
     else:
         assert tracks is not None
-        emb = embed_external(run, data, tracks)  # a bad --data fails before anything is written
+        # (on the basis this calibration was made with; a bad --data fails before anything
+        # is written)
+        emb = embed_external(run, data, tracks, emb.new_basis)
         z = cal.normalize(emb.raw)
-        default_out = run_dir / f"latents_{Path(data).name}.csv"
-    cal_path = cal.save(run_dir / CALIBRATION_NAME)
+        default_out = run_dir / f"latents_{Path(data).resolve().name}.csv"
+    cal_path = save_calibration(run_dir, emb_own, cal)
     if chosen is not None:
         pairs_path = atomic_write_json(
             run_dir / PAIRS_NAME,
             {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
              "projection": "least-squares direction of value ranks on per-material means"},
         )  # fmt: skip
-    res = _write_latents(emb, z, cal, out, default_out, cal_path)
+    res = _write_latents(emb, z, cal, out, default_out, cal_path, own=data is None)
     return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
 
 
@@ -407,18 +435,56 @@ def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration 
     return cal if cal.stale() is None and cal.settings() == wanted else None
 
 
+LATENTS_HEADER = "clip,material,split,"  # how a latents CSV (or its by-material one) starts
+BY_MATERIAL_HEADER = "material,"
+
+
+def by_material_path(lat_path: Path) -> Path:
+    """Where the per-material means of a latents CSV go: latents*.csv ->
+    latents_by_material*.csv, another NAME.csv -> NAME.by_material.csv."""
+    if lat_path.stem.startswith("latents"):
+        return lat_path.with_name(lat_path.stem.replace("latents", "latents_by_material") + ".csv")
+    return lat_path.with_suffix(".by_material.csv")
+
+
+def check_latents_out(out: Path) -> None:
+    """Refuse an --out that would replace what is not an earlier latents CSV (a checkpoint, a
+    clip's tracks or force), or lies inside a data set, tracks folder or run (a run's own
+    latents.csv is written by `gmvh embed RUN` without --out)."""
+    check_out_file(out, probe=True)
+    for parent in out.resolve().parents:
+        for marker, kind in FOLDER_MARKERS.items():
+            if (parent / marker).is_file():
+                raise GmvhError(out, f"--out lies inside {kind} {parent} ({marker}): give a "
+                                "file outside it")  # fmt: skip
+    for path, header in ((out, LATENTS_HEADER), (by_material_path(out), BY_MATERIAL_HEADER)):
+        if path.exists() and not _starts_with(path, header):
+            raise GmvhError(path, "exists and is not a latents CSV gmvh wrote: give a new file "
+                            "for --out")  # fmt: skip
+
+
+def _starts_with(path: Path, header: str) -> bool:
+    try:
+        with path.open("rb") as f:
+            return f.read(len(header)) == header.encode()
+    except OSError:
+        return False
+
+
 def _write_latents(
     emb: Embedding, z: np.ndarray, cal: Calibration, out: str | Path | None, default_out: Path,
-    cal_path: Path,
+    cal_path: Path, own: bool = False,
 ) -> EmbedResult:  # fmt: skip
+    """The latents CSV and its per-material means at `out` (else `default_out`); a run's own
+    clips (`own`) always go to `default_out` too, beside the calibration made from them (so
+    that `gmvh pairs RUN` reads what calibrated the run)."""
     lat_path = Path(out) if out else default_out
-    atomic_write_text(lat_path, latents_csv(emb, z))
-    bym = atomic_write_text(
-        lat_path.with_name(lat_path.stem.replace("latents", "latents_by_material") + ".csv")
-        if lat_path.stem.startswith("latents") else lat_path.with_suffix(".by_material.csv"),
-        by_material_csv(emb, z, cal),
-    )  # fmt: skip
-    return EmbedResult(lat_path, bym, cal_path, None, [], None)
+    text, means = latents_csv(emb, z), by_material_csv(emb, z, cal)
+    targets = [lat_path] + ([default_out] if own and out else [])
+    for path in targets:
+        atomic_write_text(path, text)
+        atomic_write_text(by_material_path(path), means)
+    return EmbedResult(lat_path, by_material_path(lat_path), cal_path, None, [], None)
 
 
 def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.ndarray]:

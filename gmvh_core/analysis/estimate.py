@@ -96,10 +96,10 @@ def load_calibration(run_dir: Path) -> Calibration:
         log.info("%s %s: calibrating again with its settings", path, why)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
-    from gmvh_core.analysis.embed import own_embedding
+    from gmvh_core.analysis.embed import own_embedding, save_calibration
 
-    *_, cal = own_embedding(run_dir, None, cfg)
-    cal.save(path)
+    _, emb, _, cal = own_embedding(run_dir, None, cfg)
+    save_calibration(run_dir, emb, cal)
     return cal
 
 

@@ -70,6 +70,32 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
     assert main(["embed", str(tiny_run.run)]) == 0  # the shared run back as embed leaves it
 
 
+def test_embed_out_keeps_the_run_whole(
+    tiny_run: TinyRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """The run's own clips go to RUN/latents.csv beside the calibration made from them, also
+    with --out (else `gmvh pairs RUN` read older latents, or none); a calibration that fails
+    leaves the run's tracks basis as it was."""
+    own = tmp_path / "own.csv"
+    assert main(["embed", str(tiny_run.run), "--out", str(own)]) == 0
+    assert own.read_text() == (tiny_run.run / "latents.csv").read_text()
+    assert (tmp_path / "own.by_material.csv").read_text() == (
+        tiny_run.run / "latents_by_material.csv"
+    ).read_text()
+    assert main(["pairs", str(tiny_run.run)]) == 0
+    basis = tiny_run.run / "track_basis.npz"
+    before = basis.read_bytes(), basis.stat().st_mtime_ns
+    import gmvh_core.analysis.embed as E
+
+    def refuse(*_: object) -> None:
+        raise GmvhError(None, "need at least 2 seen materials to calibrate")
+
+    monkeypatch.setattr(E, "calibrate", refuse)
+    assert main(["embed", str(tiny_run.run)]) == 2
+    assert "need at least 2 seen materials" in capsys.readouterr().err
+    assert (basis.read_bytes(), basis.stat().st_mtime_ns) == before
+
+
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
     run_files = ["calibration.json", "track_basis.npz", "latents.csv", "axis_pairs.json"]
@@ -102,6 +128,23 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     assert err.startswith("gmvh: error: --pair must be I,J") and "Traceback" not in err
     assert main(["embed", str(tiny_run.run), "--out", str(tmp_path)]) == 2
     assert "is a folder; give a file path" in capsys.readouterr().err
+    # --out never replaces a checkpoint, a clip's tracks or a file gmvh did not write
+    weights = tiny_run.run / "checkpoints" / "best.pt"
+    mine = tmp_path / "mine.csv"
+    mine.write_text("my own table\n")
+    (tmp_path / "tracks").mkdir()  # (as `gmvh track` writes one)
+    (tmp_path / "tracks" / "tracking.json").write_text("{}")
+    kept = {p: p.read_bytes() for p in (weights, mine)}
+    for target, message in (
+        (weights, "--out lies inside a training run"),
+        (tmp_path / "tracks" / "new.csv", "--out lies inside a tracks folder"),
+        (tiny_run.data / "new.csv", "--out lies inside a data set"),
+        (mine, "exists and is not a latents CSV gmvh wrote"),
+    ):
+        assert main(["embed", str(tiny_run.run), "--out", str(target)]) == 2
+        assert message in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in kept} == kept and not (tiny_run.data / "new.csv").exists()
+    assert main(args) == 0  # (an earlier latents CSV is replaced)
     assert main(["embed", str(tmp_path)]) == 2
     assert "not a training run" in capsys.readouterr().err
     marks = tmp_path / "marks.json"
@@ -798,7 +841,7 @@ def test_only_embed_refits_the_tracks_basis_its_calibration_uses(tiny_run: TinyR
     (analyze, evaluate) project on the saved basis and never replace it; `gmvh embed` (what
     writes the calibration) fits it again."""
     from gmvh_core.analysis.calibrate import CalibrationConfig
-    from gmvh_core.analysis.embed import embed_run, own_embedding
+    from gmvh_core.analysis.embed import embed_run, own_embedding, save_calibration
     from gmvh_core.learn.run import load_run
 
     assert main(["embed", str(tiny_run.run)]) == 0
@@ -810,7 +853,9 @@ def test_only_embed_refits_the_tracks_basis_its_calibration_uses(tiny_run: TinyR
     assert emb.x is not None and emb.track_pcs is not None
     np.testing.assert_array_equal(TrackBasis.load(path).comps, other.comps)  # kept
     np.testing.assert_allclose(emb.track_pcs, other.project(emb.x), rtol=1e-5, atol=1e-6)
-    own_embedding(tiny_run.run, None, CalibrationConfig())
+    _, emb, _, cal = own_embedding(tiny_run.run, None, CalibrationConfig())
+    np.testing.assert_array_equal(TrackBasis.load(path).comps, other.comps)  # not yet saved
+    save_calibration(tiny_run.run, emb, cal)  # (with the calibration made on it)
     np.testing.assert_allclose(TrackBasis.load(path).comps, fitted.comps, rtol=1e-5, atol=1e-6)
 
 
