@@ -212,10 +212,14 @@ class Force:
 
 
 def parse_force_csv(text: str, where: Path | str) -> Force:
-    """Parse and validate a `t_s,fx_n,fy_n` CSV."""
+    """Parse and validate a `t_s,fx_n,fy_n` CSV (as format_force_csv writes it: every row
+    ends with a line end, so a last data row without one was cut short)."""
     rows = list(csv.reader(io.StringIO(text)))
     if not rows:
         raise GmvhError(where, "empty force CSV")
+    if len(rows) > 1 and not text.endswith(("\n", "\r")):
+        raise GmvhError(where, f"looks truncated: last line ({len(text.splitlines())}) has no "
+                        "line end (if the file is complete, end it with a newline)")  # fmt: skip
     header = tuple(c.strip() for c in rows[0])
     if header != FORCE_COLUMNS:
         raise GmvhError(where, f"header must be {','.join(FORCE_COLUMNS)}, got {','.join(header)}")

@@ -172,6 +172,8 @@ def test_an_interrupted_writes_hidden_leftovers_are_no_clips(data: Path) -> None
         ("", "empty"),
         ("t,fx,fy\n0,1,2\n1,1,2\n", "header must be"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1", "truncated"),
+        # cut inside the last number: every row whole, but no line end
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,-0.00037", r"looks truncated: last line \(4\)"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "row 3 has a NaN"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 4"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n0.2,1,2\n", "row 3: non-numeric value 'x'$"),
