@@ -185,7 +185,7 @@ def make_split(
 
 
 def _check_materials(root: Path, materials: list[str], unseen: list[str]) -> None:
-    """A split needs two or more materials, unseen ones among them, and a seen one."""
+    """A split needs two or more materials, unseen ones among them, and two seen ones."""
     if not materials:
         raise GmvhError(root, "data set holds no clips")
     if len(materials) < 2:
@@ -197,8 +197,12 @@ def _check_materials(root: Path, materials: list[str], unseen: list[str]) -> Non
             f"unseen material(s) {', '.join(unknown)} not in the data set "
             f"(it holds {', '.join(materials)})",
         )
-    if not set(materials) - set(unseen):
+    seen = sorted(set(materials) - set(unseen))
+    if not seen:
         raise GmvhError(root, "every material is held out as unseen: nothing to train on")
+    if len(seen) < 2:  # (the calibration places materials against each other)
+        raise GmvhError(root, f"one seen material ({seen[0]}) is left: a run needs >= 2 seen "
+                        "materials to calibrate sizes and densities; hold out fewer")  # fmt: skip
 
 
 def _extend(split: Split, val: list[str], test: list[str], train: list[str]) -> None:

@@ -176,6 +176,9 @@ def _prepare(
     must hold it."""
     cfg.data, cfg.tracks = str(Path(cfg.data).resolve()), str(Path(cfg.tracks).resolve())
     check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks])
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)
     if not cfg.cache_dir:
         cfg.cache_dir = str((out / "cache").resolve())
     if resume:

@@ -11,6 +11,7 @@ from gmvh_core.analysis.pairs import (
     format_ranking,
     parse_pair,
     rank_axis_pairs,
+    unranked_notes,
 )
 from gmvh_core.errors import GmvhError
 
@@ -69,8 +70,13 @@ def test_bad_marks() -> None:
     z, mats, sizes, dens = _latents()
     with pytest.raises(GmvhError, match="unknown material.*ghost"):
         rank_axis_pairs(z, mats, {**sizes, "ghost": 1.0}, dens)
-    with pytest.raises(GmvhError, match="at least 3 materials"):
-        rank_axis_pairs(z[:20], mats[:20], {}, {})
+    # two materials (a run with two seen ones) rank no pair, and the notes say why
+    two = {m: sizes[m] for m in ("m0", "m1")}
+    ranking = rank_axis_pairs(z[:20], mats[:20], two, {m: dens[m] for m in two})
+    assert len(ranking) == 6 and all(math.isnan(p.score) for p in ranking)
+    assert [(p.i, p.j) for p in ranking][0] == (0, 1)
+    notes = unranked_notes(mats[:20], two, {})
+    assert notes[0].startswith("size: 2 of the 2 ranked materials") and len(notes) == 3
     with pytest.raises(GmvhError, match="not one of"):
         class_values({"m0": "huge"}, "size")
     assert class_values({"a": "small", "b": "large"}, "size") == {"a": 0.0, "b": 2.0}

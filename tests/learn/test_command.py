@@ -99,3 +99,19 @@ def test_bad_unseen_name(tiny: Tiny, tmp_path: Path) -> None:
     )
     with pytest.raises(GmvhError, match="gravel"):
         args.func(args)
+
+
+def test_tracks_of_another_data_set(tiny: Tiny, tmp_path: Path) -> None:
+    """Tracks are read by clip name: a tracks folder whose tracking.json names another data
+    set is refused by name (it failed on a missing clip's tracks, or trained on wrong ones)."""
+    import shutil
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(tmp_path / "other")}))
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tracks),
+            "--out", str(tmp_path / "r"), "--preset", "tiny"]  # fmt: skip
+    args = _parse(argv)
+    with pytest.raises(GmvhError, match="these tracks are of the data set .*other, not"):
+        args.func(args)
+    assert not (tmp_path / "r").exists()

@@ -164,6 +164,9 @@ def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:
         make_split(ds, [], seed=0, max_clips_per_material=2)
     with pytest.raises(GmvhError, match="nothing to train"):
         make_split(ds, list(MATERIALS), seed=0)
+    last = sorted(MATERIALS)[-1]  # one seen material calibrates nothing (embed failed late)
+    with pytest.raises(GmvhError, match=f"one seen material \\({last}\\) is left"):
+        make_split(ds, sorted(MATERIALS)[:-1], seed=0)
     (tmp_path / "empty").mkdir()
     (tmp_path / "empty" / "dataset.json").write_text('{"format_version": 1}')
     with pytest.raises(GmvhError, match="no clips"):
