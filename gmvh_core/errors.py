@@ -27,7 +27,8 @@ def torch_load_problem(exc: BaseException) -> str:
     """A `torch.load` failure as one line: its type and first line. torch's own text runs to
     many lines and suggests weights_only=False, which is not for a file of unknown origin: that
     advice is replaced by what it means."""
-    first = (str(exc).strip().splitlines() or [""])[0][:160]
+    first = (str(exc).strip().splitlines() or [""])[0]
+    first = first.split(". ")[0].rstrip(".")[:160]  # its first sentence, not cut inside one
     if "weights only" in first.lower() or "weights_only" in first:
         first = "not a weights-only file"
     return f"{type(exc).__name__}: {first}"

@@ -107,10 +107,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()  # (imports torch: seconds, during which Ctrl-C may come)
         args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
-        logging.basicConfig(
-            level=logging.DEBUG if args.verbose else logging.INFO,
+        logging.basicConfig(  # other libraries' warnings; gmvh's own lines from INFO on
+            level=logging.DEBUG if args.verbose else logging.WARNING,
             format="%(levelname)s %(name)s: %(message)s",
         )
+        for ours in ("gmvh_core", "workbench"):  # (torch logs cache stats at INFO on exit)
+            logging.getLogger(ours).setLevel(logging.DEBUG if args.verbose else logging.INFO)
         if args.command == "train" and (
             getattr(args, "rerun", False) or getattr(args, "rerun_save", None)
         ):
@@ -135,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename is not None else ""
         print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("gmvh: interrupted; finished results are kept, nothing half-written", file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130  # 128 + SIGTERM / SIGINT, as shells
 
 
 if __name__ == "__main__":

@@ -324,7 +324,9 @@ def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callab
 def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
     log.info("$ gmvh %s", " ".join(argv))
     code = gmvh(argv)
-    if code == 130:  # the command was interrupted (Ctrl-C, kill): so is the study
+    if code == 143:  # the command was stopped (kill): so is the study
+        raise Terminated
+    if code == 130:  # the command was interrupted (Ctrl-C): so is the study
         raise KeyboardInterrupt
     if code != 0:
         raise GmvhError(None, f"stage command failed (exit {code}): gmvh {' '.join(argv)}")

@@ -144,9 +144,10 @@ def plan_phase(
     start, end, detected = cfg.phase_start_s, cfg.phase_end_s, False
     for flag, value, most in (("--phase-start-s", start, t1), ("--phase-end-s", end, t1 + frame_s)):
         if value is not None and not t0 - 1e-6 <= value <= most + 1e-6:
+            axis = "on the force's time axis" if force is not None else "of video time"
             raise GmvhError(
-                cfg.video, f"{flag} {value:g} is outside the video ({t0:.4f}..{most:.4f} s on "
-                "the force's time axis)",
+                cfg.video, f"{flag} {value:g} is outside the video ({t0:.4f}..{most:.4f} s "
+                f"{axis})",
             )  # fmt: skip
     if force is not None and (start is None or end is None):
         where = cfg.force if cfg.force is not None else cfg.video

@@ -90,8 +90,9 @@ class TrainConfig:
                 where,
                 f"force_norm must be one of {', '.join(FORCE_NORMS)}, not {self.force_norm!r}",
             )
-        if self.latent_dim < 1 or self.epochs < 0 or self.batch_size < 1 or self.patience < 1:
-            raise GmvhError(where, "latent_dim, batch_size and patience must be >= 1, epochs >= 0")
+        for key, least in (("latent_dim", 1), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
+            if getattr(self, key) < least:
+                raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
             raise GmvhError(where, f"seed must be an integer from 0 to 2**32 - 1, not {self.seed}")
         if self.features not in ("pos", "pos_disp"):

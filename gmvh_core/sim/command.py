@@ -84,7 +84,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=args.executor,
     )
-    print(f"{len(paths)} clips in {args.out}")
+    from gmvh_core.recording import load_dataset
+
+    held = len(load_dataset(args.out).clips)  # (earlier runs' other materials or clips too)
+    print(
+        f"{len(paths)} clips asked for are in {args.out}"
+        + (f" (it holds {held})" if held != len(paths) else "")
+    )
     return 0
 
 

@@ -159,11 +159,15 @@ def test_kill_stops_the_side_by_side_stages_and_starts_no_next(tmp_path: Path) -
 
 
 def test_an_interrupted_stage_command_interrupts_the_study() -> None:
-    """Exit 130 (the command's own Ctrl-C) is an interrupt, not a failed stage (exit 2)."""
-    from gmvh_core.errors import GmvhError
+    """Exit 130 or 143 (the command's own Ctrl-C or kill) is an interrupt, not a failed stage
+    (exit 2)."""
+    from gmvh_core.errors import GmvhError, Terminated
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as stop:
         demo._call(lambda argv: 130, ["train"])
+    assert not isinstance(stop.value, Terminated)
+    with pytest.raises(Terminated):  # (its `kill`: exit 143, so the study's exit says kill too)
+        demo._call(lambda argv: 143, ["train"])
     with pytest.raises(GmvhError, match="stage command failed \\(exit 2\\)"):
         demo._call(lambda argv: 2, ["train"])
 

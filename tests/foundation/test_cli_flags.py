@@ -25,6 +25,27 @@ def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> Non
     assert "materials from" in capsys.readouterr().out
 
 
+def test_kill_exits_143_and_ctrl_c_130(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """As a shell reports a command the signal stopped: 128 + SIGTERM, 128 + SIGINT."""
+    import argparse
+
+    from gmvh_core.errors import Terminated
+
+    for stop, code in ((Terminated, 143), (KeyboardInterrupt, 130)):
+
+        def func(args: argparse.Namespace, stop: type[BaseException] = stop) -> int:
+            raise stop
+
+        parser = argparse.ArgumentParser()
+        parser.add_argument("--verbose", action="store_true")
+        parser.set_defaults(func=func, command="stand-in")
+        monkeypatch.setattr(cli, "build_parser", lambda parser=parser: parser)
+        assert cli.main([]) == code
+        assert "gmvh: interrupted; finished results are kept" in capsys.readouterr().err
+
+
 HEAVY = ("torch", "rerun", "viser", "numba", "pymunk", "scipy", "matplotlib")
 
 
@@ -51,6 +72,10 @@ def test_lazy_package_names_still_import() -> None:
     ("argv", "flag"),
     [
         (["train", "--data", "d", "--tracks", "t", "--out", "r", "--epochs", "0"], "--epochs"),
+        (["train", "--data", "d", "--tracks", "t", "--out", "r", "--batch-size", "0"],
+         "--batch-size"),
+        (["train", "--data", "d", "--tracks", "t", "--out", "r", "--latent-dim", "0"],
+         "--latent-dim"),
         (["simulate", "--out", "d", "--clips", "0"], "--clips"),
         (["simulate", "--out", "d", "--workers", "0"], "--workers"),
         (["track", "d", "--out", "t", "--max-clips", "0"], "--max-clips"),

@@ -325,3 +325,14 @@ def test_depth_and_speed_must_be_positive_and_look_like_metres(
         assert main(argv) == 0
     assert "--depth-m 6 is more than 1: is it in metres?" in caplog.text
     assert "--speed-mps 15 is more than 2: is it in m/s?" in caplog.text
+
+
+def test_a_phase_outside_a_video_without_force_names_video_time() -> None:
+    """Without a force there is no force time axis: the bounds are the video's own."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.ingest.core import IngestConfig, plan_phase
+
+    cfg = IngestConfig(Path("v.mp4"), "sand", Path("out"), phase_end_s=50.0)
+    bounds = r"outside the video \(0\.0000\.\.1\.3667 s of video time\)"
+    with pytest.raises(GmvhError, match=bounds):
+        plan_phase(None, cfg, 0.0, 4 / 3, 1 / 30)

@@ -121,6 +121,11 @@ def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> N
     with pytest.raises(GmvhError, match="unreadable checkpoint") as exc:
         load_run(b)
     assert "weights_only=False" not in str(exc.value) and "\n" not in str(exc.value)
+    good = (a / "checkpoints" / "best.pt").read_bytes()
+    best.write_bytes(good[: len(good) // 2])  # cut short: torch's first sentence, whole
+    with pytest.raises(GmvhError, match="unreadable checkpoint") as exc:
+        load_run(b)
+    assert str(exc.value).endswith("failed finding central directory)"), str(exc.value)
     with pytest.raises(GmvhError, match="apart from the input"):  # a run into its own data
         train_run(_cfg(tiny, epochs=1), tiny.tracks / "run")
 

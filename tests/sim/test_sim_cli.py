@@ -11,7 +11,7 @@ from gmvh_core.recording import load_dataset
 from workbench.cli import main
 
 
-def test_simulate_tiny_end_to_end(tmp_path: Path) -> None:
+def test_simulate_tiny_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "data"
     args = ["simulate", "--preset", "tiny", "--material", "millet", "--material", "gravel"]
     args += [
@@ -35,6 +35,12 @@ def test_simulate_tiny_end_to_end(tmp_path: Path) -> None:
     assert all(c.meta.extra["sim_config"]["beds_per_material"] == 2 for c in ds.clips)
     assert main(args) == 0  # second run: everything is skipped
     assert len(load_dataset(out).clips) == 2
+    assert capsys.readouterr().out.splitlines()[-1] == f"2 clips asked for are in {out}"
+    one = args[:3] + args[5:]  # millet only
+    assert main(one) == 0  # what the run asked for, and what the data set holds besides
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        f"1 clips asked for are in {out} (it holds 2)"
+    )
 
 
 def test_unknown_material_is_one_line_exit_2(
