@@ -21,9 +21,10 @@ NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 # the file that marks each kind of gmvh output folder (recording.DATASET_NAME,
 # tracking.dataset.CONFIG_NAME, learn.train.SPLIT_NAME: those modules import this one)
 DATASET_MARKER = "dataset.json"
+TRACKS_MARKER = "tracking.json"  # (tracking/dataset.CONFIG_NAME)
 FOLDER_MARKERS = {
     DATASET_MARKER: "a data set",
-    "tracking.json": "a tracks folder",
+    TRACKS_MARKER: "a tracks folder",
     "split.json": "a training run",
 }
 
@@ -49,12 +50,17 @@ def removed_if_unfinished(folder: str | Path, finished: Callable[[Path], bool]) 
 
 
 def check_out_folder(
-    out: str | Path, marker: str, inputs: Iterable[str | Path] = (), flag: str = "--out"
+    out: str | Path,
+    marker: str,
+    inputs: Iterable[str | Path] = (),
+    flag: str = "--out",
+    own: Iterable[str] = (),
 ) -> None:
-    """Refuse an output folder that would overwrite the user's other data: one of the command's
-    inputs (or a folder inside or around one), a file, a folder that holds another kind of
-    gmvh output, or one inside a data set. `marker` is the FOLDER_MARKERS file this command's
-    output carries."""
+    """Refuse an output folder that would overwrite or mix with the user's other data: one of
+    the command's inputs (or a folder inside or around one), a file, a folder that holds
+    another kind of gmvh output, one inside a data set or tracks folder, or a folder of other
+    files (visible ones) without `marker`, the file this command's output carries. `own`: the
+    names its output may hold before `marker` is written (a run stopped early)."""
     from gmvh_core.errors import GmvhError
 
     out = Path(out)
@@ -68,9 +74,21 @@ def check_out_folder(
         if (parent / DATASET_MARKER).is_file():
             raise GmvhError(out, f"{flag} lies inside the data set {parent}; give a folder "
                             "outside it")  # fmt: skip
+        if (parent / TRACKS_MARKER).is_file():  # (a run's folders may hold runs: ablations)
+            raise GmvhError(out, f"{flag} lies inside the tracks folder {parent}; give a "
+                            "folder outside it")  # fmt: skip
     for name, kind in FOLDER_MARKERS.items():
         if name != marker and (target / name).is_file():
             raise GmvhError(out, f"holds {kind} ({name}); choose another {flag}")
+    if target.is_dir() and not (target / marker).is_file():
+        skip = {marker, *own}
+        theirs = sorted(p.name for p in target.iterdir() if p.name[0] != "." and p.name not in skip)
+        if theirs:
+            named = ", ".join(theirs[:3]) + (
+                f" and {len(theirs) - 3} more" if len(theirs) > 3 else ""
+            )
+            raise GmvhError(out, f"holds other files ({named}) and no {marker}: choose a new or "
+                            f"empty folder for {flag}")  # fmt: skip
 
 
 def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -> None:

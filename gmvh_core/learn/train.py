@@ -175,7 +175,8 @@ def _prepare(
     `split` (an ablation's: its main run's) is used instead of drawing one, and a resumed run
     must hold it."""
     cfg.data, cfg.tracks = str(Path(cfg.data).resolve()), str(Path(cfg.tracks).resolve())
-    check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks])
+    early = (CONFIG_NAME, PROV_NAME, HISTORY_NAME, "cache", "checkpoints")  # before split.json
+    check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks], own=early)
     from gmvh_core.tracking.dataset import check_tracks_of
 
     check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)

@@ -74,6 +74,19 @@ def test_out_folder_guard(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("x")
     with pytest.raises(GmvhError, match="not a folder"):
         check_out_folder(tmp_path / "f", "split.json")
+    with pytest.raises(GmvhError, match="lies inside the tracks folder"):  # (train --out)
+        check_out_folder(tracks / "run", "split.json", [data])
+    # a folder of the user's own files takes no output mixed in (hidden files do not count)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / ".hidden").write_text("x")
+    check_out_folder(mine, "split.json")
+    (mine / "a.txt").write_text("keep")
+    with pytest.raises(GmvhError, match=r"holds other files \(a.txt\) and no split.json"):
+        check_out_folder(mine, "split.json")
+    check_out_folder(mine, "split.json", own=["a.txt"])  # (what a run stopped early left)
+    (mine / "split.json").write_text("{}")
+    check_out_folder(mine, "split.json")  # its own kind, with more in it
 
 
 def test_folder_markers_are_the_files_the_commands_write() -> None:

@@ -286,7 +286,16 @@ def test_a_folder_that_is_not_a_clip_is_never_replaced(
     mine.mkdir(parents=True)
     (mine / "notes.txt").write_text("precious")
     argv = ["ingest", "--video", str(mp4), "--material", "sand", "--out", str(tmp_path / "DATA")]
-    argv += ["--catalog", str(catalog), "--clip-id", "mine"]
+    argv += ["--catalog", str(catalog)]
+    # a folder of the user's files that is not a data set takes none
+    assert main([*argv, "--clip-id", "first"]) == 2
+    err = capsys.readouterr().err
+    assert "DATA: holds other files (sand) and no dataset.json: choose a new or empty" in err
+    assert sorted(p.name for p in (tmp_path / "DATA" / "sand").iterdir()) == ["mine"]
+    (mine.parent.parent / "sand").rename(tmp_path / "kept")
+    assert main([*argv, "--clip-id", "first"]) == 0  # a data set, then a folder inside it
+    (tmp_path / "kept" / "mine").rename(mine)
+    argv += ["--clip-id", "mine"]
     for extra in ([], ["--overwrite"]):
         assert main(argv + extra) == 2
         err = capsys.readouterr().err.strip()
