@@ -27,6 +27,7 @@ from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
+from gmvh_core.provenance import provenance
 
 log = logging.getLogger(__name__)
 PROPERTIES_JSON, PROPERTIES_MD = "properties.json", "properties.md"
@@ -302,6 +303,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "external": [external_report(run, cal, d, t) for d, t in cfg.external],
         "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
                          cfg.calibration) if cfg.lomo else None,
+        "provenance": provenance(),
     }  # fmt: skip
     atomic_write_json(run_dir / PROPERTIES_JSON, _clean(result))
     from gmvh_core.analysis.report import properties_markdown

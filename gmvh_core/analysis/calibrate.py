@@ -99,11 +99,16 @@ class Calibration:
     ood_score: OodScore | None = None  # the calibrated OOD score (ood.py); None in old files
     ref_track_pcs: list[list[float]] | None = None  # tracks' principal components of the
     # seen-train clips [K, P] (trackpca.py), for the force law's tracks form
+    provenance: dict[str, Any] = field(default_factory=dict)  # the code and command that
+    # saved it (provenance.provenance); empty in older files
 
     def normalize(self, raw: np.ndarray) -> np.ndarray:
         return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
 
     def save(self, path: str | Path) -> Path:
+        from gmvh_core.provenance import provenance
+
+        self.provenance = provenance()
         return atomic_write_json(path, asdict(self))
 
     def stale(self) -> str | None:

@@ -296,4 +296,7 @@ def evaluate_run(
         from gmvh_core.learn.report import write_report
 
         write_report(main, metrics)
+    from gmvh_core.provenance import provenance
+
+    metrics["provenance"] = provenance()  # (the run's own is of its training)
     return atomic_write_json(main.path / METRICS_NAME, metrics)

@@ -48,6 +48,7 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
                                                            pairs["pairs"][0]["j"]]  # fmt: skip
     cal = json.loads((tiny_run.run / "calibration.json").read_text())
     assert set(cal["size_known"]) == set(MATERIALS) - set(UNSEEN)
+    assert cal["provenance"]["git_commit"] and "torch" in cal["provenance"]["packages"]
     # the force law: every form cross-validated on the seen materials, the best one chosen
     law = cal["force_law"]
     assert set(law["cv_rmse"]) == {"size", "latent", "tracks"}
@@ -534,6 +535,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
             str(tiny_run.tracks)]  # fmt: skip
     assert main(args) == 0
     res = json.loads((tiny_run.run / "properties.json").read_text())
+    assert res["provenance"]["git_commit"] and "torch" in res["provenance"]["packages"]
     assert set(res["summary"]) == {"trained", "pca_tracks", "visibility_pca", "first_frame",
                                    "first_step_pca", "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored

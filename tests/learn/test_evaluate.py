@@ -95,6 +95,8 @@ def test_a_failed_figure_leaves_the_old_report_and_figures_whole(
     cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=1)
     run = train_run(cfg, tmp_path / "run")
     evaluate_run(run, baselines=False)
+    recorded = json.loads((run / "metrics.json").read_text())["provenance"]
+    assert recorded["git_commit"] and "torch" in recorded["packages"]  # the code that scored
     names = ["report.md", "metrics.json"] + [
         f"figures/{f}.png" for f in ("forces", "errors", "latents")
     ]
