@@ -25,7 +25,13 @@ from torch.utils.data import DistributedSampler
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError, torch_load_problem
-from gmvh_core.io import atomic_write_bytes, atomic_write_json, check_out_folder, read_json
+from gmvh_core.io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    check_out_folder,
+    read_json,
+    removed_if_unfinished,
+)
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
 from gmvh_core.learn.model import build_model
@@ -244,6 +250,22 @@ def train_run(
     cfg = TrainConfig.from_json(cfg.to_json())  # a copy: the caller's config is not changed
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    with removed_if_unfinished(out, _holds_work):  # a new run stopped before it saved anything
+        return _train(cfg, out, callbacks, resume, split)
+
+
+def _holds_work(out: Path) -> bool:
+    """A checkpoint, or decoded frames in the run's cache (minutes of decoding, for vf)."""
+    return (out / LAST).is_file() or any(p.is_file() for p in (out / "cache").rglob("*"))
+
+
+def _train(
+    cfg: TrainConfig,
+    out: Path,
+    callbacks: Sequence[Callable[[EpochInfo], None]],
+    resume: bool,
+    split: Split | None,
+) -> Path:
     cfg, split = _prepare(cfg, out, resume, split)
     data = load_split_examples(cfg, split, Path(cfg.cache_dir))
     if "val" not in data or "train" not in data:

@@ -257,3 +257,21 @@ def test_a_new_run_never_replaces_a_users_own_files(tiny: Tiny, tmp_path: Path) 
     (out / "checkpoints" / "best.pt").unlink()
     train_run(_cfg(tiny, epochs=1), out)
     assert (out / "checkpoints" / "last.pt").is_file()
+
+
+def test_a_new_run_stopped_before_its_first_checkpoint_leaves_no_folder(
+    tiny: Tiny, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gmvh_core.learn import train as T
+
+    def stopped(*_: object) -> None:
+        raise KeyboardInterrupt  # (Ctrl-C while the first epoch runs)
+
+    monkeypatch.setattr(T, "fit", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    assert not (tmp_path / "run").exists()  # no config, split or provenance left behind
+    (tmp_path / "kept").mkdir()  # a folder the user made is kept
+    with pytest.raises(KeyboardInterrupt):
+        train_run(_cfg(tiny, epochs=1), tmp_path / "kept")
+    assert (tmp_path / "kept").is_dir()
