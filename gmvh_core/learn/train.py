@@ -278,7 +278,8 @@ def _train(
         if not resume:
             split.save(out / SPLIT_NAME)
             atomic_write_json(out / PROV_NAME, provenance())
-        else:  # each resume records its own code and command beside the first run's
+        elif not _stays_finished(cfg, out):  # each resume that trains records its own code
+            # and command beside the first run's
             atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, provenance()))
     fit(cfg, data, out, callbacks, resume)
     return out
@@ -303,6 +304,12 @@ def _targets(cfg: TrainConfig, ex: Examples, norm: ForceNorm, classes: list[str]
         labels = [classes.index(m) if m in classes else -100 for m in ex.materials]
         return torch.tensor(labels, dtype=torch.long)
     return torch.from_numpy(norm.normalize(ex.force))
+
+
+def _stays_finished(cfg: TrainConfig, out: Path) -> bool:
+    """Whether a resumed run has nothing left to train (as _restore decides it)."""
+    st = read_checkpoint(out / LAST, cfg)["state"]
+    return bool(st["finished"]) and (st["epoch"] >= cfg.epochs or st["bad_epochs"] >= cfg.patience)
 
 
 def _restore(

@@ -97,9 +97,11 @@ def test_resume_of_a_stopped_run_trains_nothing(
     first = json.loads((out / "provenance.json").read_text())
     train_run(cfg, out, resume=True)
     assert (out / "checkpoints" / "last.pt").read_bytes() == before
-    prov = json.loads(
-        (out / "provenance.json").read_text()
-    )  # the resume's code, beside the first's
+    # a resume that trains nothing records nothing; one that trains on records its code
+    assert json.loads((out / "provenance.json").read_text()) == first
+    train_run(_cfg(tiny, epochs=len(hist["epochs"]) + 1, patience=8, lr=0.0), out, resume=True)
+    assert (out / "checkpoints" / "last.pt").read_bytes() != before
+    prov = json.loads((out / "provenance.json").read_text())
     assert prov["git_commit"] == first["git_commit"] and len(prov["resumed"]) == 1
     assert {"git_commit", "packages", "command"} <= set(prov["resumed"][0])
 
