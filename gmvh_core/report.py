@@ -395,16 +395,19 @@ def publish_study(out: Path, dest: Path) -> Path:
                 report = report.replace(f"`{src}`", f"`{to}`")
             (tmp / "REPORT.md").write_text(report, encoding="utf-8")
         if (tmp / "export" / "report.md").is_file():
-            _point_at_the_recording(tmp / "export" / "report.md", out / "export" / "workbench.rrd")
+            _point_at_the_recording(tmp / "export" / "report.md")
         text = _published_readme(out, state, copied, missing)
         (tmp / "README.md").write_text(text, encoding="utf-8")
     return dest
 
 
-def _point_at_the_recording(report: Path, rrd: Path) -> None:
+def _point_at_the_recording(report: Path) -> None:
+    """(in words that hold wherever the published folder goes: not the study's own path)"""
     text = report.read_text(encoding="utf-8")
-    line = ("The Rerun recording `workbench.rrd` is not published (its video frames make it "
-            f"large); it stays in the study: `rerun {rrd.resolve()}`")  # fmt: skip
+    line = (
+        "The Rerun recording `workbench.rrd` is not published (its video frames make it large); "
+        "the command in ../README.md writes it into the study's export/ folder"
+    )
     report.write_text(RRD_LINE.sub(lambda m: line + m.group(1), text), encoding="utf-8")
 
 

@@ -112,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
             format="%(levelname)s %(name)s: %(message)s",
         )
         for ours in ("gmvh_core", "workbench"):  # (torch logs cache stats at INFO on exit)
-            logging.getLogger(ours).setLevel(logging.DEBUG if args.verbose else logging.INFO)
+            mine = logging.getLogger(ours)
+            if args.verbose or mine.level == logging.NOTSET:  # (a study's stage commands run
+                mine.setLevel(logging.DEBUG if args.verbose else logging.INFO)  # in-process:
+                # they keep its -v)
         if args.command == "train" and (
             getattr(args, "rerun", False) or getattr(args, "rerun_save", None)
         ):

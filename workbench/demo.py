@@ -303,6 +303,8 @@ def _child(
             f.flush()
             cmd = [sys.executable, "-m", "workbench.cli", *argv]
             code = children.start(cmd, f, env).wait()
+            if code in (143, -signal.SIGTERM) and not children.stopped:
+                raise Terminated  # the command alone was killed: so the study says
             if code != 0 and (code in INTERRUPTED or children.stopped):
                 raise KeyboardInterrupt  # interrupted, not failed
             if code != 0:

@@ -20,6 +20,7 @@ from gmvh_core.io import (
 )
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
+from workbench.sources import fmt
 
 logger = logging.getLogger(__name__)
 
@@ -226,8 +227,8 @@ def _ranking_table(bench: Workbench) -> str:
         "|---|---|---|---|---|---|",
     ]
     rows += [
-        f"| z{p.i}/z{p.j} | {p.score:.2f} | {p.size_loo:+.2f} | {p.density_loo:+.2f} | "
-        f"{p.size_rho:+.2f} | {p.density_rho:+.2f} |"
+        f"| z{p.i}/z{p.j} | {fmt(p.score, '.2f')} | {fmt(p.size_loo)} | {fmt(p.density_loo)} | "
+        f"{fmt(p.size_rho)} | {fmt(p.density_rho)} |"
         for p in bench.ranking[:6]
     ]
     return "\n".join(rows) + "\n"

@@ -58,9 +58,14 @@ class PairScore:
 
     def label(self) -> str:
         return (
-            f"z{self.i}/z{self.j}: score {self.score:.2f} (leave-one-material-out: size "
-            f"{self.size_loo:+.2f}, density {self.density_loo:+.2f})"
+            f"z{self.i}/z{self.j}: score {fmt(self.score, '.2f')} (leave-one-material-out: size "
+            f"{fmt(self.size_loo)}, density {fmt(self.density_loo)})"
         )
+
+
+def fmt(value: float, spec: str = "+.2f") -> str:
+    """A rank correlation as shown; 'n/a' where it is undefined (NaN: too few materials)."""
+    return "n/a" if np.isnan(value) else format(value, spec)
 
 
 @dataclass
@@ -164,6 +169,9 @@ def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | No
     return chosen[0], chosen[1]
 
 
+NAN = float("nan")
+
+
 def read_axis_pairs(path: Path) -> list[PairScore]:
     """`RUN/axis_pairs.json`: a list of {i, j, size_rho, density_rho, score}, or {"pairs": [..]}."""
     raw = read_json(path)
@@ -175,11 +183,11 @@ def read_axis_pairs(path: Path) -> list[PairScore]:
             PairScore(
                 int(p["i"]),
                 int(p["j"]),
-                float(p.get("size_rho", 0.0)),
-                float(p.get("density_rho", 0.0)),
-                float(p.get("score", 0.0)),
-                float(p.get("size_loo", float("nan"))),
-                float(p.get("density_loo", float("nan"))),
+                float(p.get("size_rho", NAN)),  # (left out of the file where undefined)
+                float(p.get("density_rho", NAN)),
+                float(p.get("score", NAN)),
+                float(p.get("size_loo", NAN)),
+                float(p.get("density_loo", NAN)),
             )
             for p in items
         ]

@@ -98,6 +98,9 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
         for note in res.notes:
             print(f"note: {note}")
         print(f"pair z{res.chosen.i},z{res.chosen.j}; ranking in {res.pairs}")
+    elif res.pairs is not None:  # --data with a calibration made again: the run's own too
+        own = Path(args.run) / "latents.csv"
+        print(f"calibrated again: the run's own latents in {own}, their ranking in {res.pairs}")
     print(
         f"latents: {res.latents}\nper material: {res.by_material}\ncalibration: {res.calibration}"
     )

@@ -363,6 +363,8 @@ def run_embed(
 ) -> EmbedResult:
     """Embed, calibrate and rank axis pairs; write the files into the run folder."""
     run_dir = Path(run_dir)
+    if out and data is None and Path(out).resolve() == (run_dir / LATENTS_NAME).resolve():
+        out = None  # (the run's own latents where they go anyway)
     if out:
         check_latents_out(Path(out))
     if data is not None and tracks is None:
@@ -390,39 +392,41 @@ def run_embed(
         if exc.where is not None:
             raise
         raise GmvhError(run_dir, exc.problem) from None
-    emb_own = emb
     if pair is not None:
         check_pair(pair, emb.raw.shape[1])  # before anything is written
-    ranking: list[PairScore] = []
-    chosen, pairs_path, notes = None, None, []
-    if data is None:
-        z = cal.normalize(emb.raw)
-        try:
-            ranking = seen_pairs(emb, z, known)
-        except GmvhError as exc:  # e.g. too few seen materials: name the run, write nothing
-            if exc.where is not None:
-                raise
-            raise GmvhError(run_dir, f"{exc.problem} (its seen materials)") from None
-        chosen = choose_pair(ranking, pair, z.shape[1])
-        seen = [m for m, sp in zip(emb.materials, emb.splits, strict=True) if sp in SEEN_SPLITS]
-        notes = unranked_notes(seen, known.size, known.density, pair)
-        default_out = run_dir / LATENTS_NAME
-    else:
+    # the run's own clips, ranked, written beside the calibration made from them (with --data
+    # too, when the calibration is made again: RUN/latents.csv and its pairs must not stay
+    # of an older calibration)
+    z_own = cal.normalize(emb.raw)
+    try:
+        ranking = seen_pairs(emb, z_own, known)
+    except GmvhError as exc:  # (latents of another shape): name the run, write nothing
+        if exc.where is not None:
+            raise
+        raise GmvhError(run_dir, f"{exc.problem} (its seen materials)") from None
+    chosen = choose_pair(ranking, pair, z_own.shape[1])
+    seen = [m for m, sp in zip(emb.materials, emb.splits, strict=True) if sp in SEEN_SPLITS]
+    notes = unranked_notes(seen, known.size, known.density, pair)
+    ext = None
+    if data is not None:
         assert tracks is not None
         # (on the basis this calibration was made with; a bad --data fails before anything
         # is written)
-        emb = embed_external(run, data, tracks, emb.new_basis)
-        z = cal.normalize(emb.raw)
-        default_out = run_dir / f"latents_{Path(data).resolve().name}.csv"
-    cal_path = save_calibration(run_dir, emb_own, cal)
-    if chosen is not None:
-        pairs_path = atomic_write_json(
-            run_dir / PAIRS_NAME,
-            {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
-             "projection": "least-squares direction of value ranks on per-material means"},
-        )  # fmt: skip
-    res = _write_latents(emb, z, cal, out, default_out, cal_path, own=data is None)
-    return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
+        ext = embed_external(run, data, tracks, emb.new_basis)
+    cal_path = save_calibration(run_dir, emb, cal)
+    pairs_path = atomic_write_json(
+        run_dir / PAIRS_NAME,
+        {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
+         "projection": "least-squares direction of value ranks on per-material means"},
+    )  # fmt: skip
+    own_out = run_dir / LATENTS_NAME
+    res = _write_latents(emb, z_own, cal, out if ext is None else None, own_out, cal_path,
+                         own=True)  # fmt: skip
+    if ext is None:
+        return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
+    default_out = run_dir / f"latents_{Path(str(data)).resolve().name}.csv"
+    res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
+    return replace(res, pairs=pairs_path)  # (no ranking shown: it is of the run's own clips)
 
 
 def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration | None:

@@ -96,11 +96,10 @@ def load_calibration(run_dir: Path) -> Calibration:
         log.info("%s %s: calibrating again with its settings", path, why)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
-    from gmvh_core.analysis.embed import own_embedding, save_calibration
+    from gmvh_core.analysis.embed import run_embed
 
-    _, emb, _, cal = own_embedding(run_dir, None, cfg)
-    save_calibration(run_dir, emb, cal)
-    return cal
+    # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it)
+    return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
 
 
 PLACEHOLDER = {

@@ -118,18 +118,25 @@ def classifier_pairs(run: TrainedRun) -> dict[str, Any]:
     run's are (calibrate.latent_norm). Returns the best pair and the whole ranking, or the
     reason there is none (fewer than 3 seen materials with known classes)."""
     from gmvh_core.analysis.calibrate import latent_norm
-    from gmvh_core.analysis.embed import embed_run, load_known, seen_pairs
+    from gmvh_core.analysis.embed import SEEN_SPLITS, embed_run, load_known, seen_pairs
+    from gmvh_core.analysis.pairs import unranked_notes
 
     emb = embed_run(run)
     raw = emb.raw.astype(float)
     mean, std = latent_norm(raw[np.asarray(emb.splits) == "train"])
     z = (raw - mean) / std
+    known = load_known(run.cfg.data, None)
     try:
-        ranking = seen_pairs(emb, z, load_known(run.cfg.data, None))
+        ranking = seen_pairs(emb, z, known)
     except GmvhError as exc:
         return {"best": None, "ranking": [], "why_none": exc.problem}
     if not np.isfinite(ranking[0].score):
-        why = "no size or density classes are known for the seen materials"
+        seen = [m for m, s in zip(emb.materials, emb.splits, strict=True) if s in SEEN_SPLITS]
+        if not set(seen) & (set(known.size) | set(known.density)):
+            why = "no size or density classes are known for the seen materials"
+        else:  # (e.g. two seen materials: too few to order)
+            notes = unranked_notes(seen, known.size, known.density)
+            why = "; ".join(n for n in notes if not n.startswith("no property ranks"))
         return {"best": None, "ranking": [], "why_none": why}
     return {"best": ranking[0].to_json(), "ranking": [p.to_json() for p in ranking]}
 

@@ -255,7 +255,11 @@ def train_run(
 
 
 def _holds_work(out: Path) -> bool:
-    """A checkpoint, or decoded frames in the run's cache (minutes of decoding, for vf)."""
+    """A checkpoint, or decoded frames in the run's cache (minutes of decoding, for vf). Only
+    rank 0 (the one that writes) may remove the folder: another rank's check could come just
+    before its first checkpoint."""
+    if world()[0] != 0:
+        return True
     return (out / LAST).is_file() or any(p.is_file() for p in (out / "cache").rglob("*"))
 
 

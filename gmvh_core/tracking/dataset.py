@@ -171,17 +171,24 @@ def mixed_clips(clips: list[Clip], config: TrackConfig) -> list[str]:
 
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     """Tracks are read by clip name: a tracks folder made for another data set (its
-    tracking.json names the data set it tracked) would give another clip's motion."""
+    tracking.json names the data set it tracked, and that folder is still there) would give
+    another clip's motion. One whose data set has gone from that path (the pair moved or
+    copied to another machine) is taken, with a warning."""
     path = Path(tracks_root) / CONFIG_NAME
     if not path.is_file():
         return  # (an older or hand-made tracks folder: nothing to check against)
     rec = read_json(path)
     made_for = rec.get("data") if isinstance(rec, dict) else None
-    if made_for and Path(made_for).resolve() != Path(data_root).resolve():
-        raise GmvhError(
-            tracks_root, f"these tracks are of the data set {made_for}, not {Path(data_root)}: "
-            "give the tracks of that data set (gmvh track DATA --out TRACKS)",
-        )  # fmt: skip
+    if not made_for or Path(made_for).resolve() == Path(data_root).resolve():
+        return
+    if not Path(made_for).is_dir():
+        log.warning("%s: made for the data set %s, which is not there; read as the tracks "
+                    "of %s (matched by clip name)", tracks_root, made_for, data_root)  # fmt: skip
+        return
+    raise GmvhError(
+        tracks_root, f"these tracks are of the data set {made_for}, not {Path(data_root)}: "
+        "give the tracks of that data set (gmvh track DATA --out TRACKS)",
+    )  # fmt: skip
 
 
 def _check_same_settings(root: Path, record: dict[str, Any]) -> None:

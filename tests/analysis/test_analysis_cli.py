@@ -78,12 +78,26 @@ def test_embed_out_keeps_the_run_whole(
     with --out (else `gmvh pairs RUN` read older latents, or none); a calibration that fails
     leaves the run's tracks basis as it was."""
     own = tmp_path / "own.csv"
+    for name in ("latents.csv", "latents_by_material.csv"):  # (an earlier test wrote them)
+        (tiny_run.run / name).unlink(missing_ok=True)
     assert main(["embed", str(tiny_run.run), "--out", str(own)]) == 0
     assert own.read_text() == (tiny_run.run / "latents.csv").read_text()
     assert (tmp_path / "own.by_material.csv").read_text() == (
         tiny_run.run / "latents_by_material.csv"
     ).read_text()
     assert main(["pairs", str(tiny_run.run)]) == 0
+    # another data set through a run calibrated again: its own latents and pairs come anew too
+    for name in ("latents.csv", "calibration.json", "axis_pairs.json"):
+        (tiny_run.run / name).unlink()
+    ext = tmp_path / "ext.csv"
+    argv = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
+            str(tiny_run.tracks), "--out", str(ext)]  # fmt: skip
+    assert main(argv) == 0
+    assert "calibrated again: the run's own latents in" in capsys.readouterr().out
+    assert (tiny_run.run / "latents.csv").read_text() == own.read_text()
+    assert (tiny_run.run / "axis_pairs.json").is_file() and ext.is_file()
+    # the run's own latents file named as --out is where they go anyway
+    assert main(["embed", str(tiny_run.run), "--out", str(tiny_run.run / "latents.csv")]) == 0
     basis = tiny_run.run / "track_basis.npz"
     before = basis.read_bytes(), basis.stat().st_mtime_ns
     import gmvh_core.analysis.embed as E
@@ -898,3 +912,30 @@ def test_a_checkpoint_of_another_config_is_one_line_in_every_command(
         err = _error_line(capsys.readouterr().err)
         assert err.startswith(f"gmvh: error: {run / 'checkpoints' / 'best.pt'}: "), err
         assert "latent_dim=4" in err, err
+
+
+def test_a_run_with_two_seen_materials_is_embedded_without_a_ranking(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """Two seen materials calibrate, but order nothing: embed writes its files and says why no
+    pair is ranked, the workbench shows the scores as n/a (not 0.00), and evaluate's
+    classifier check names the reason (not 'no classes are known')."""
+    from gmvh_core.learn.config import make_config
+    from gmvh_core.learn.evaluate import classifier_pairs
+    from gmvh_core.learn.run import load_run
+    from gmvh_core.learn.train import train_run
+    from workbench.sources import read_axis_pairs
+
+    unseen = sorted(set(MATERIALS) - {"fine", "bean"})
+    cfg = make_config("tiny", data=str(tiny_run.data), tracks=str(tiny_run.tracks),
+                      unseen=unseen, epochs=2, threads=1)  # fmt: skip
+    run = train_run(cfg, tmp_path / "two")
+    capsys.readouterr()
+    assert main(["embed", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "note: size: 2 of the 2 ranked materials have a size (at least 3 are needed)" in out
+    pairs = read_axis_pairs(run / "axis_pairs.json")
+    assert len(pairs) == 6 and all(math.isnan(p.score) for p in pairs)
+    assert pairs[0].label() == "z0/z1: score n/a (leave-one-material-out: size n/a, density n/a)"
+    why = classifier_pairs(load_run(run))["why_none"]
+    assert why.startswith("size: 2 of the 2 ranked materials") and "density: 2 of the 2" in why

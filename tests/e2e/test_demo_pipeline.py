@@ -141,7 +141,9 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     export = (dest / "export" / "report.md").read_text()
     rrd = (demo_out / "export" / "workbench.rrd").resolve()
     assert rrd.is_file() and not (dest / "export" / "workbench.rrd").exists()
-    assert f"it stays in the study: `rerun {rrd}` (a viewer of rerun-sdk" in export
+    assert (
+        "the command in ../README.md writes it into the study's export/ folder (a viewer" in export
+    )
     assert "Open `workbench.rrd`" not in export
     assert (dest / "metrics.json").read_bytes() == (demo_out / "run" / "metrics.json").read_bytes()
     figures = sorted(p.name for p in (demo_out / "run" / "figures").glob("*.png"))

@@ -46,6 +46,22 @@ def test_kill_exits_143_and_ctrl_c_130(
         assert "gmvh: interrupted; finished results are kept" in capsys.readouterr().err
 
 
+def test_verbose_holds_for_a_studys_in_process_stage_commands() -> None:
+    """`gmvh -v reproduce` runs each stage's command through main() without -v: the first one
+    must not turn gmvh's debug lines off again."""
+    import logging
+
+    ours = [logging.getLogger(n) for n in ("gmvh_core", "workbench")]
+    before = [lg.level for lg in ours]
+    try:
+        assert cli.main(["-v", "materials"]) == 0
+        assert cli.main(["materials"]) == 0  # (a stage command)
+        assert [lg.getEffectiveLevel() for lg in ours] == [logging.DEBUG, logging.DEBUG]
+    finally:
+        for lg, level in zip(ours, before, strict=True):
+            lg.setLevel(level)
+
+
 HEAVY = ("torch", "rerun", "viser", "numba", "pymunk", "scipy", "matplotlib")
 
 

@@ -101,17 +101,26 @@ def test_bad_unseen_name(tiny: Tiny, tmp_path: Path) -> None:
         args.func(args)
 
 
-def test_tracks_of_another_data_set(tiny: Tiny, tmp_path: Path) -> None:
+def test_tracks_of_another_data_set(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     """Tracks are read by clip name: a tracks folder whose tracking.json names another data
-    set is refused by name (it failed on a missing clip's tracks, or trained on wrong ones)."""
+    set that is there is refused by name (it failed on a missing clip's tracks, or trained on
+    wrong ones); one whose data set is gone from that path (the pair moved) is taken, said."""
     import shutil
 
-    tracks = tmp_path / "tracks"
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    tracks, other = tmp_path / "tracks", tmp_path / "other"
     shutil.copytree(tiny.tracks, tracks)
-    (tracks / "tracking.json").write_text(json.dumps({"data": str(tmp_path / "other")}))
+    other.mkdir()
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(other)}))
     argv = ["train", "--data", str(tiny.data), "--tracks", str(tracks),
             "--out", str(tmp_path / "r"), "--preset", "tiny"]  # fmt: skip
     args = _parse(argv)
     with pytest.raises(GmvhError, match="these tracks are of the data set .*other, not"):
         args.func(args)
     assert not (tmp_path / "r").exists()
+    other.rmdir()
+    check_tracks_of(tracks, tiny.data)
+    assert "which is not there; read as the tracks of" in caplog.text
