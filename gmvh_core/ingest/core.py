@@ -75,7 +75,7 @@ class IngestConfig:
 def _check_out(out: Path) -> None:
     """DATA must be absent, a folder without another kind's marker, or a data set of this
     format version."""
-    check_out_folder(out, DATASET_NAME)
+    check_out_folder(out, DATASET_NAME, own=[CATALOG_NAME])  # (put there for the first ingest)
     marker = out / DATASET_NAME
     if marker.exists():
         check_dataset_version(marker)

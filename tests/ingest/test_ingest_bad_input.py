@@ -345,3 +345,16 @@ def test_a_phase_outside_a_video_without_force_names_video_time() -> None:
     bounds = r"outside the video \(0\.0000\.\.1\.3667 s of video time\)"
     with pytest.raises(GmvhError, match=bounds):
         plan_phase(None, cfg, 0.0, 4 / 3, 1 / 30)
+
+
+def test_a_catalog_put_in_a_new_data_folder_is_taken(
+    tmp_path: Path, mp4: Path, catalog: Path
+) -> None:
+    """DATA/catalog.toml governs the data set (INGEST.md): a folder holding only it is a data
+    set to be, not a folder of the user's other files."""
+    data = tmp_path / "DATA"
+    data.mkdir()
+    (data / "catalog.toml").write_text(catalog.read_text())
+    argv = ["ingest", "--video", str(mp4), "--material", "sand", "--out", str(data)]
+    assert main(argv) == 0
+    assert (data / "dataset.json").is_file() and (data / "sand").is_dir()
