@@ -45,7 +45,11 @@ def register(sub: Any) -> None:
         p.add_argument("--preset", default=default, choices=sorted(PRESETS), help="study preset")
         p.add_argument("--out", type=Path, default=Path(f"{name}_out"), help="output folder")
         p.add_argument(
-            "--workers", type=int_at_least(1), default=2, help="local processes (sim, track)"
+            "--workers",
+            type=int_at_least(1),
+            default=2,
+            help="local processes (sim, track); 2 or more also runs evaluate beside "
+            "embed -> analyze",
         )
         p.add_argument(
             "--executor",
@@ -68,7 +72,8 @@ def register(sub: Any) -> None:
         p.add_argument("--frames", type=int_at_least(2),
                        help="video frames per clip (default: the sim preset's)")  # fmt: skip
         p.add_argument("--skip-baselines", action="store_true",
-                       help="evaluate without the IF, VF and classifier baselines")  # fmt: skip
+                       help="evaluate without the comparison: no IF, VF, classifier or "
+                            "other-force-scaling runs, no floor rows")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"

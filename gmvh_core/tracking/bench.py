@@ -44,7 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--materials", default=SIM_MATERIALS, help="materials to simulate")
     p.add_argument("--clips", type=int, default=2, help="clips per material")
     p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
-    p.add_argument("--preset", default="default", help=f"tracking preset ({', '.join(PRESETS)})")
+    p.add_argument(
+        "--preset",
+        default="default",
+        help=f"tracking preset, one of {', '.join(PRESETS)} (the one named 'default' unless given)",
+    )
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated clips")
     p.add_argument("--workers", type=int, default=2, help="processes simulating clips")
 

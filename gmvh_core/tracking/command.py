@@ -18,7 +18,11 @@ def register(sub: Any) -> None:
     p.add_argument("data", help="data set folder (DATA)")
     p.add_argument("--out", required=True, help="tracks folder (TRACKS)")
     p.add_argument("--backend", default=None, help=f"one of {', '.join(BACKEND_NAMES)} (lk)")
-    p.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument(
+        "--preset",
+        default="default",
+        help=f"tracking preset, one of {', '.join(PRESETS)} (the one named 'default' unless given)",
+    )
     p.add_argument("--roi", default=None, help="X,Y,W,H on the first tracked frame")
     p.add_argument("--grid", default=None, help="M,N: initial rows and points per row")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel clips")
