@@ -26,7 +26,7 @@ from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError, Terminated
-from gmvh_core.io import atomic_write_json, check_out_folder
+from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
@@ -179,9 +179,37 @@ def run_demo(args: argparse.Namespace) -> int:
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
     out: Path = args.out.resolve()
-    check_out_folder(out, "pipeline.json")  # not into a data set, tracks or run
+    check_out_folder(out, "pipeline.json", own=STUDY_PARTS)  # not into a data set, tracks or run
+    with removed_if_unfinished(out, _holds_work):  # a first run that failed before any clip
+        report = _run_study(gmvh, cfg, out)
+    print(
+        f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
+        f"\n  figures:    {out / 'run' / 'figures'}\n  workbench:  {out / 'export'}"
+        f"\n  live view:  gmvh workbench {out / 'run'}"
+    )
+    headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
+    if not headless:
+        print("Opening the workbench (Ctrl-C to stop; everything above is already saved).")
+        code = gmvh(["workbench", str(out / "run")])
+        return 0 if code in (0, 130) else code  # 130: the user pressed Ctrl-C
+    return 0
+
+
+# what a study folder holds besides pipeline.json (a study killed before it wrote that file is
+# resumed, not refused as a folder of the user's files)
+STUDY_PARTS = ("data", "extra_data", "tracks", "extra_tracks", "run", "logs", "export",
+               "REPORT.md", "estimates.json")  # fmt: skip
+
+
+def _holds_work(out: Path) -> bool:
+    return any(any((out / d).glob("*/*/meta.json")) for d in ("data", "extra_data"))
+
+
+def _run_study(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     state = _load_state(out, cfg)
+    atomic_write_json(out / "pipeline.json", state)  # before any stage: a study killed (kill
+    # -9, out of memory) in its first stage is resumed with its settings
     plan = stages(cfg, out)
     side = SIDE_BY_SIDE if cfg.workers >= 2 else ()
     for name, commands in plan:
@@ -190,7 +218,6 @@ def run_demo(args: argparse.Namespace) -> int:
     if side:
         _run_side_by_side(state, out, dict(plan), side, cfg.workers)
     _run_stage(state, out, ESTIMATE, lambda: _estimate_all(gmvh, cfg, out))
-    headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
     export = out / "export"
     export.mkdir(exist_ok=True)
     wb = [
@@ -201,17 +228,7 @@ def run_demo(args: argparse.Namespace) -> int:
         "--headless",
     ]  # (the export holds workbench.rrd)
     _run_stage(state, out, EXPORT, lambda: _call(gmvh, wb))
-    report = write_report(out, state)
-    print(
-        f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
-        f"\n  figures:    {out / 'run' / 'figures'}\n  workbench:  {out / 'export'}"
-        f"\n  live view:  gmvh workbench {out / 'run'}"
-    )
-    if not headless:
-        print("Opening the workbench (Ctrl-C to stop; everything above is already saved).")
-        code = gmvh(["workbench", str(out / "run")])
-        return 0 if code in (0, 130) else code  # 130: the user pressed Ctrl-C
-    return 0
+    return write_report(out, state)
 
 
 # After training, evaluate (the baselines and the latent sweep) and embed -> analyze (controls,
@@ -368,6 +385,20 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
 RESUME_FREE = ("workers", "executor")  # how a study runs, not what it makes
 
 
+FLAGS = {"clips": "--clips", "sim_frames": "--frames", "seed": "--seed"}
+
+
+def _setting(key: str, made: Any, now: Any) -> str:
+    """A study setting that differs, in the flag a user gives."""
+    if key == "baselines":
+        return "made without --skip-baselines" if made else "made with --skip-baselines"
+    if key in FLAGS:
+        return f"made with {FLAGS[key]} {'(its default)' if made is None else made}, not " + (
+            "its default" if now is None else f"{now}"
+        )
+    return f"{key} {made!r}, not {now!r} (set by --preset)"
+
+
 def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
     """The study's pipeline.json, or a new one. A study is resumed only with its own settings:
     its stages reuse what is on disk (clips, tracks, a trained run to --resume), so other
@@ -379,10 +410,14 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         new = json.loads(json.dumps(cfg.__dict__))  # (tuples as lists, as stored)
         cfg_old = old.get("config")
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
-        diff = [f"{k} {made[k]!r}, not {new[k]!r}" for k in new
+        diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
-        if old.get("preset") != cfg.name or diff:
-            what = "; ".join(diff) or f"preset {old.get('preset')!r}, not {cfg.name!r}"
+        stages_old = old.get("stages", {})
+        made_any = any(e.get("runs") for e in stages_old.values())  # (else nothing was made
+        # with those settings but clips, which simulate checks itself: the new ones stand)
+        if made_any and (old.get("preset") != cfg.name or diff):
+            what = ("; ".join(diff) if old.get("preset") == cfg.name
+                    else f"--preset {old.get('preset')}, not {cfg.name}")  # fmt: skip
             raise GmvhError(
                 path, f"this study was made with other settings ({what}): resume it with its "
                 "own flags, or give another --out",

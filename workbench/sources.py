@@ -257,6 +257,9 @@ def load_run_data(
     data_path = _path_from(config, "data", data)
     if data_path is None:
         raise GmvhError(run / "config.json", "no 'data' path (pass --data)")
+    if data is None and not Path(data_path).is_dir():  # (the run's own: moved with it?)
+        raise GmvhError(data_path, "the run's data set folder is not there (moved?): give "
+                        "--data DATA and --tracks TRACKS where they are now")  # fmt: skip
     dataset = load_dataset(data_path)
     warnings: list[str] = []
     split: dict[str, list[str]] = {}

@@ -206,7 +206,12 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
             path, "these tracks were made with other settings (config or --roi): give another "
             "--out, or remove the folder to track it again",
         )  # fmt: skip
-    if old.get("data") not in (None, record["data"]):
+    made_for = old.get("data")
+    if made_for not in (None, record["data"]) and not Path(str(made_for)).is_dir():
+        log.warning("%s: made for the data set %s, which is not there (moved?): the tracks "
+                    "are taken as %s's, matched by clip name", path, made_for,
+                    record["data"])  # fmt: skip
+    elif made_for not in (None, record["data"]):
         raise GmvhError(
             path, f"these tracks are of the data set {old['data']}, not {record['data']}: give "
             "another --out",

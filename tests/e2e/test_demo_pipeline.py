@@ -197,11 +197,39 @@ def test_a_study_resumes_only_with_its_own_settings(
     clips = get_preset("tiny").clips
     argv = ["reproduce", "--preset", "tiny", "--out", str(demo_out), "--headless"]
     assert main([*argv, "--clips", str(clips + 1)]) == 2
-    assert f"made with other settings (clips {clips}, not {clips + 1})" in capsys.readouterr().err
+    err = capsys.readouterr().err  # (in the flags a user gives)
+    assert f"made with other settings (made with --clips {clips}, not {clips + 1})" in err
     assert main([*argv, "--seed", "3", "--skip-baselines"]) == 2
     err = capsys.readouterr().err
-    assert "baselines True, not False" in err and "seed 0, not 3" in err
+    assert "made without --skip-baselines" in err and "made with --seed 0, not 3" in err
     assert (demo_out / "pipeline.json").read_bytes() == before
+
+
+def test_a_study_killed_in_its_first_stage_resumes_and_one_that_failed_leaves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """pipeline.json is written before the first stage: a study killed there (kill -9) holds
+    it and its clips, and is resumed, not refused as a folder of the user's files. A first run
+    that fails before any clip leaves no folder, so the corrected command runs."""
+    out = tmp_path / "study"
+    argv = ["reproduce", "--preset", "tiny", "--out", str(out), "--headless", "--workers", "1"]
+    assert main([*argv, "--frames", "3"]) == 2  # too few frames: the simulate stage fails
+    assert "frames" in capsys.readouterr().err and not out.exists()
+    import workbench.demo as D
+
+    def killed(*_: object) -> None:  # as if the process died in the first stage, after a
+        (out / "data" / "sand" / "c000").mkdir(parents=True)  # clip
+        (out / "data" / "sand" / "c000" / "meta.json").write_text("{}")
+        raise SystemExit(137)  # (no clean-up runs on kill -9; SystemExit skips ours too)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(D, "stages", killed)
+        with pytest.raises(SystemExit):
+            main(argv)
+    assert json.loads((out / "pipeline.json").read_text())["preset"] == "tiny"
+    from gmvh_core.io import check_out_folder
+
+    check_out_folder(out, "pipeline.json", own=D.STUDY_PARTS)  # resumed, not refused
 
 
 def test_publish_refuses_a_study_whose_stage_failed_last(demo_out: Path, tmp_path: Path) -> None:

@@ -273,3 +273,24 @@ def test_clips_at_another_frame_rate_or_size_are_warned_about(tmp_path: Path, ca
     with caplog.at_level("WARNING"):  # alike clips: nothing to say
         assert main([*argv[:3], str(tmp_path / "t2"), *argv[4:]]) == 0
     assert not [r for r in caplog.records if "unlike the commonest" in r.getMessage()]
+
+
+def test_tracks_of_a_moved_data_set_are_taken_with_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A study moved to another folder: its tracking.json names a data set path that is gone,
+    so the tracks are the moved data set's (a data set still there is another one: refused)."""
+    import json
+
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.dataset import _check_same_settings
+
+    root = tmp_path / "tracks"
+    root.mkdir()
+    record = {"key": "k", "data": str(tmp_path / "new_data")}
+    (root / "tracking.json").write_text(json.dumps({"key": "k", "data": str(tmp_path / "old")}))
+    _check_same_settings(root, record)
+    assert "which is not there (moved?)" in caplog.text
+    (tmp_path / "old").mkdir()
+    with pytest.raises(GmvhError, match="these tracks are of the data set"):
+        _check_same_settings(root, record)

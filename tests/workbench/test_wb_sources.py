@@ -79,3 +79,12 @@ def test_tracks_of_one_data_set_are_never_shown_on_another(demo: DemoRun, tmp_pa
         load_run_data(demo.run, data=other, tracks=tracks, with_model=False)
     own = load_run_data(demo.run, data=demo.data, tracks=tracks, with_model=False)
     assert own.tracks == tracks  # its own data set, named: shown
+
+
+def test_a_run_whose_data_set_moved_says_how_to_open_it(demo: DemoRun, tmp_path: Path) -> None:
+    run = tmp_path / "moved_run"
+    run.mkdir()
+    config = json.loads((demo.run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "data": str(tmp_path / "gone")}))
+    with pytest.raises(GmvhError, match=r"not there \(moved\?\): give --data DATA and --tracks"):
+        load_run_data(run, with_model=False)
