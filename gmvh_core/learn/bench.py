@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.learn.config import PRESETS, make_config
 
@@ -32,11 +33,17 @@ SHAPE = (3, 155, 49, 12)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="gm15", choices=sorted(PRESETS), help="training config")
-    p.add_argument("--train-clips", type=int, default=800, help="training clips (GM15: 800)")
-    p.add_argument("--val-clips", type=int, default=100, help="validation clips (GM15: 100)")
-    p.add_argument("--epochs", type=int, help="epochs to time (default: the preset's)")
+    p.add_argument(
+        "--train-clips", type=int_at_least(1), default=800, help="training clips (GM15: 800)"
+    )
+    p.add_argument(
+        "--val-clips", type=int_at_least(1), default=100, help="validation clips (GM15: 100)"
+    )
+    p.add_argument("--epochs", type=int_at_least(1), help="epochs to time (default: the preset's)")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the synthetic arrays")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--threads", type=int_at_least(0), default=0, help="torch threads (0: torch's default)"
+    )
 
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import Material, load_catalog
 from gmvh_core.errors import GmvhError
@@ -44,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=seed_arg, default=0, help="bed and clip seed")
     p.add_argument(
         "--convergence-beds",
-        type=int,
+        type=int_at_least(0),
         default=3,
         help="beds of each material for the accuracy check against a converged reference (0: skip)",
     )

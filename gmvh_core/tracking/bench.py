@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
@@ -42,15 +43,16 @@ FALLBACK = SynthConfig(
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="use the clips of this data set (else simulate)")
     p.add_argument("--materials", default=SIM_MATERIALS, help="materials to simulate")
-    p.add_argument("--clips", type=int, default=2, help="clips per material")
+    p.add_argument("--clips", type=int_at_least(1), default=2, help="clips per material")
     p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
     p.add_argument(
         "--preset",
         default="default",
+        choices=sorted(PRESETS),
         help=f"tracking preset, one of {', '.join(PRESETS)} (the one named 'default' unless given)",
     )
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated clips")
-    p.add_argument("--workers", type=int, default=2, help="processes simulating clips")
+    p.add_argument("--workers", type=int_at_least(1), default=2, help="processes simulating clips")
 
 
 def _simulate(root: Path, args: argparse.Namespace) -> str:

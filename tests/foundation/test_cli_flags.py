@@ -93,6 +93,10 @@ def test_lazy_package_names_still_import() -> None:
         (["train", "--data", "d", "--tracks", "t", "--out", "r", "--latent-dim", "0"],
          "--latent-dim"),
         (["simulate", "--out", "d", "--clips", "0"], "--clips"),
+        (["bench", "train", "--train-clips", "0"], "--train-clips"),  # (it timed inference only)
+        (["bench", "train", "--threads", "-1"], "--threads"),
+        (["bench", "track", "--workers", "0"], "--workers"),
+        (["bench", "sim", "--convergence-beds", "-1"], "--convergence-beds"),
         (["simulate", "--out", "d", "--workers", "0"], "--workers"),
         (["track", "d", "--out", "t", "--max-clips", "0"], "--max-clips"),
         (["physics", "--beds", "0"], "--beds"),
