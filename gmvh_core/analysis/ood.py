@@ -234,12 +234,17 @@ def _fit_neighbour(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
     """The fit of a latent-neighbour part (force or appearance) on seen-train clips: rows of
     ref_f [n, F] with known values, those values, the std of their leave-one-out residuals [F]
-    and the median leave-one-out part (unit); None when k or fewer rows are known."""
+    and the median leave-one-out part (unit); None when k or fewer rows are known, or when
+    their values do not vary from their neighbours' at all (e.g. no seen-train clip's bed
+    opens a hole: a typical value of 0, so a part in its units would read 1e17, not a
+    measure)."""
     ok = np.isfinite(ref_f).all(axis=1)
     if ok.sum() <= k:
         return None
     rz, rf = ref_z[ok], ref_f[ok]
     res, _ = _neighbour_part(rz, rf, rz, rf, inv, k, None, self_ref=True)
+    if (res.std(axis=0) <= 1e-9).all():
+        return None
     scale = np.maximum(res.std(axis=0), 1e-9)
     _, loo = _neighbour_part(rz, rf, rz, rf, inv, k, scale, self_ref=True)
     return np.flatnonzero(ok), rf, scale, float(max(np.median(loo), 1e-9))

@@ -416,3 +416,20 @@ def test_force_law_cv_skips_a_material_without_usable_force_and_holds_out_its_si
     held = cross_validate_law(tf, tm, cfg.ridge, ridge_predict(w, z), z, None, known, cfg)
     assert set(once) == set(held) == {"size", "latent"}
     assert held["latent"] == once["latent"] and held["size"] != once["size"]
+
+
+def test_an_appearance_no_seen_clip_shows_is_left_out_not_scaled_by_nothing() -> None:
+    """Seen-train clips whose beds never open a hole (all 0) give no unit for the part: it is
+    left out (n/a), not read as 4e17 'typical values' for a clip that does."""
+    from gmvh_core.analysis.ood import fit_ood_score
+
+    rng = np.random.default_rng(2)
+    ref_z, held_z = rng.normal(size=(20, 2)), rng.normal(size=(8, 2))
+    ref_a, held_a = np.zeros((20, 2)), np.zeros((8, 2))
+    held_a[0] = [0.4, 0.1]
+    o = fit_ood_score(ref_z, held_z, np.eye(2), 3, 0.05, ref_a=ref_a, held_a=held_a)
+    assert o.appearance_ref is None and o.appearance_unit is None
+    assert all(row[2] is None for row in o.heldout_video)  # the appearance column: unknown
+    ref_a[:, 0] = rng.lognormal(0, 0.3, 20)  # a part the seen clips do show is kept
+    o = fit_ood_score(ref_z, held_z, np.eye(2), 3, 0.05, ref_a=ref_a, held_a=held_a)
+    assert o.appearance_unit is not None and o.appearance_unit > 1e-6
