@@ -91,6 +91,18 @@ def check_out_folder(
                             f"empty folder for {flag}")  # fmt: skip
 
 
+def check_not_inside_outputs(path: Path, flag: str) -> None:
+    """Refuse a file path inside a data set, tracks folder or run (FOLDER_MARKERS): their
+    folders are what gmvh reads, not where a user's own files go."""
+    from gmvh_core.errors import GmvhError
+
+    for parent in path.resolve().parents:
+        for marker, kind in FOLDER_MARKERS.items():
+            if (parent / marker).is_file():
+                raise GmvhError(path, f"{flag} lies inside {kind} {parent} ({marker}): give a "
+                                "file outside it")  # fmt: skip
+
+
 def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -> None:
     """Refuse, before any work, an output file path that is a folder or lies under a file;
     with `probe`, also one whose nearest existing folder takes no new file (tried with an

@@ -74,7 +74,9 @@ def _load(path: Path) -> Any:
     return read_json(path) if path.is_file() else None
 
 
-def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
+def comparison_section(
+    metrics: dict[str, Any], paper: dict[str, Any], side_by_side: bool = True
+) -> list[str]:
     lines = ["## Force prediction: ours beside the paper", ""]
     comp = metrics.get("comparison")
     if not comp:
@@ -122,9 +124,13 @@ def comparison_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[s
         "MSE in units of the scaled force; compare rows within one scaling only. Train min: "
         "the epoch loop's wall time (frame decoding, caching and tracking not included). The "
         "main points run trains in the study's train stage; every other row trains inside "
-        "`gmvh evaluate`, which the study runs beside embed and analyze with half the torch "
-        "threads each: those minutes and ms/case are measured under more load. ms/case: the "
-        "model alone on one clip (no decoding or tracking).",
+        + (
+            "`gmvh evaluate`, which the study ran beside embed and analyze with half the torch "
+            "threads each: those minutes and ms/case are measured under more load. "
+            if side_by_side
+            else "`gmvh evaluate`, which the study ran on its own. "
+        )
+        + "ms/case: the model alone on one clip (no decoding or tracking).",
         "",
     ]
     return lines
@@ -283,7 +289,7 @@ def _write_report(out: Path, state: dict[str, Any]) -> Path:
         "",
     ]
     lines += timing_section(state)
-    lines += comparison_section(metrics, paper)
+    lines += comparison_section(metrics, paper, bool(state.get("side_by_side")))
     if "classifier" in metrics:
         c = metrics["classifier"]
         lines += [
@@ -372,6 +378,12 @@ def publish_study(out: Path, dest: Path) -> Path:
             out / "pipeline.json", f"stages not finished (or failed last): "
             f"{', '.join(sorted(set(unfinished)))}; run `gmvh reproduce` to the end",
         )  # fmt: skip
+    report_time = (out / "REPORT.md").stat().st_mtime
+    for name in ("run/metrics.json", "run/properties.json", "estimates.json"):
+        if (out / name).is_file() and (out / name).stat().st_mtime > report_time:
+            raise GmvhError(out / "REPORT.md", f"older than {name} (a command ran on the study "
+                            "after it): run `gmvh reproduce` again with the study's flags to "
+                            "write it anew, then publish")  # fmt: skip
     if dest.exists():
         raise GmvhError(dest, "already exists; publish into a new folder")
     copied: list[tuple[str, str]] = []

@@ -24,7 +24,7 @@ from typing import Any
 
 from gmvh_core.args import finite_float, port
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_out_file
+from gmvh_core.io import check_not_inside_outputs, check_out_file
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
             if Path(args.save).suffix != ".rrd":  # never over a session, a run's file, ...
                 raise GmvhError(args.save, "--save writes a Rerun recording: give a FILE.rrd")
             check_out_file(args.save, "--save", probe=True)
+            check_not_inside_outputs(Path(args.save), "--save")
     state = open_state(args)
     blueprint = L.blueprint()
     if args.headless:

@@ -214,7 +214,9 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run", type=Path, help="training run folder RUN")
     p.add_argument("--seeds", type=int_at_least(1), default=3, help="seeds of every seeded method")
-    p.add_argument("--seed-epochs", type=int, default=0, help="epochs of retrained seeds")
+    p.add_argument(
+        "--seed-epochs", type=int_at_least(0), default=0, help="epochs of retrained seeds"
+    )
     p.add_argument("--lomo", action="store_true", help="leave-one-material-out evaluation")
     p.add_argument(
         "--lomo-clips",

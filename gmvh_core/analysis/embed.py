@@ -37,9 +37,9 @@ from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
-    FOLDER_MARKERS,
     atomic_write_json,
     atomic_write_text,
+    check_not_inside_outputs,
     check_out_file,
     read_json,
 )
@@ -456,11 +456,7 @@ def check_latents_out(out: Path) -> None:
     clip's tracks or force), or lies inside a data set, tracks folder or run (a run's own
     latents.csv is written by `gmvh embed RUN` without --out)."""
     check_out_file(out, probe=True)
-    for parent in out.resolve().parents:
-        for marker, kind in FOLDER_MARKERS.items():
-            if (parent / marker).is_file():
-                raise GmvhError(out, f"--out lies inside {kind} {parent} ({marker}): give a "
-                                "file outside it")  # fmt: skip
+    check_not_inside_outputs(out, "--out")
     for path, header in ((out, LATENTS_HEADER), (by_material_path(out), BY_MATERIAL_HEADER)):
         if path.exists() and not _starts_with(path, header):
             raise GmvhError(path, "exists and is not a latents CSV gmvh wrote: give a new file "

@@ -120,9 +120,13 @@ def _ood_table(o: dict[str, Any]) -> list[str]:
         "under the calibration's min_alive; gmvh track's own quality check is apart). Score = "
         "max of the "
         "latent kNN distance, the kNN distance of the tracks' motion statistics (strain "
-        "localization, coherent motion, moving extent), the growth of holes in the video's bed "
-        f"{'above' if sc.get('appearance_one_sided') else 'against'} that of the clips nearest "
-        "in latent (where the backdrop is plain) and (clips "
+        "localization, coherent motion, moving extent), "
+        + (f"the growth of holes in the video's bed "
+           f"{'above' if sc.get('appearance_one_sided') else 'against'} that of the clips "
+           "nearest in latent (where the backdrop is plain)" if sc.get("appearance_unit")
+           else "(not the growth of holes in the bed: no seen-train clip's bed opens one, so "
+           "that part has no unit and is left out)")
+        + " and (clips "
         "with force) the video-force consistency, each part divided by a quantile of it over "
         f"the held-out seen clips ({_f(_scale_q(sc, 'n_heldout_video'))} video alone, "
         f"{_f(_scale_q(sc, 'n_heldout_force'))} with force; the parts in the table are in units "

@@ -72,12 +72,13 @@ def test_embed_and_analyze_stage(demo_out: Path) -> None:
     assert set(external["extra_data"]["flag_rate"]) == set(get_preset("tiny").extra)
     groups = external["controlled_data"]["density_only"]
     assert groups and set(groups[0]["materials"]) == set(get_preset("tiny").controlled)
-    # the simulator renders a plain backdrop above the bed: the appearance part is fit and used
+    # the tiny preset's short drags open no hole in any seen-train bed: the appearance part has
+    # no unit and is left out (not scaled by nothing; the demo preset's beds do open them)
     score = json.loads((run / "calibration.json").read_text())["ood_score"]
-    assert score["appearance_ref"] and np.isfinite(score["appearance_ref"]).all()
-    assert score["appearance_unit"] > 0
+    assert score["appearance_ref"] is None and score["appearance_unit"] is None
     parts = external["extra_data"]["median_appearance_part"]
-    assert set(parts) == set(get_preset("tiny").extra) and all(np.isfinite(list(parts.values())))
+    assert set(parts) == set(get_preset("tiny").extra)
+    assert all(v is None or not np.isfinite(v) for v in parts.values())
 
 
 def test_estimate_stage(demo_out: Path) -> None:
@@ -86,7 +87,7 @@ def test_estimate_stage(demo_out: Path) -> None:
     assert f"{cfg.unseen[0]}-video" in est and f"{cfg.unseen[0]}-force" in est
     for name in est:
         assert "size" in json.dumps(est[name]["estimate"])
-        assert est[name]["estimate"]["ood_score"]["appearance_part"] is not None
+        assert est[name]["estimate"]["ood_score"]["appearance_part"] is None  # (left out)
         inputs = est[name]["estimate"]["ood_score"]["inputs"]
         assert inputs == ("video alone" if name.endswith("-video") else "video + force")
 
@@ -96,7 +97,7 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
     assert rrd.is_file() and rrd.stat().st_size > 10_000
     report = (demo_out / "REPORT.md").read_text()
     assert "paper" in report.lower() and "| stage |" in report
-    assert "holes in the video's bed above that of the clips nearest" in report  # one-sided
+    assert "not the growth of holes in the bed: no seen-train clip's bed opens one" in report
     state = json.loads((demo_out / "pipeline.json").read_text())
     stages = state["stages"]
     assert {"simulate", "track", "train", "evaluate", "embed", "analyze", "estimate"} <= set(stages)
@@ -157,6 +158,24 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     assert main(["publish", str(demo_out), str(dest)]) != 0
     assert {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()} == before
+
+
+def test_publish_refuses_a_report_older_than_the_results(
+    demo_out: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A command run on the study after its REPORT.md (analyze --lomo, say) makes the report
+    disagree with the files published beside it."""
+    import os
+    import shutil
+
+    study = tmp_path / "study"
+    shutil.copytree(demo_out, study, ignore=shutil.ignore_patterns("data", "tracks", "*_data",
+                                                                     "*_tracks"))  # fmt: skip
+    later = (study / "REPORT.md").stat().st_mtime + 10
+    os.utime(study / "run" / "properties.json", (later, later))
+    assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
+    assert "REPORT.md: older than run/properties.json" in capsys.readouterr().err
+    assert not (tmp_path / "pub").exists()
 
 
 def test_publish_refuses_an_unfinished_study(demo_out: Path, tmp_path: Path) -> None:

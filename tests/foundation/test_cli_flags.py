@@ -95,6 +95,7 @@ def test_lazy_package_names_still_import() -> None:
         (["simulate", "--out", "d", "--clips", "0"], "--clips"),
         (["bench", "train", "--train-clips", "0"], "--train-clips"),  # (it timed inference only)
         (["bench", "train", "--threads", "-1"], "--threads"),
+        (["analyze", "r", "--seed-epochs", "-1"], "--seed-epochs"),
         (["bench", "track", "--workers", "0"], "--workers"),
         (["bench", "sim", "--convergence-beds", "-1"], "--convergence-beds"),
         (["simulate", "--out", "d", "--workers", "0"], "--workers"),

@@ -147,6 +147,8 @@ def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> N
     cases = {  # output -> what the one line says
         ("--save", str(sessions / "session.json")): "give a FILE.rrd",
         ("--save", str(demo.run / "config.json")): "give a FILE.rrd",
+        ("--save", str(demo.run / "x.rrd")): "--save lies inside a training run",
+        ("--save", str(demo.data / "x.rrd")): "--save lies inside a data set",
         ("--export", str(sessions)): "apart from the sessions folder",
         ("--export", str(demo.run)): "apart from the run folder",
         ("--export", str(demo.data)): "the export folder is a data set",
