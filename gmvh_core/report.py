@@ -365,8 +365,14 @@ def publish_study(out: Path, dest: Path) -> Path:
     (for committing beside the code), with a README naming the command and each stage's
     commit. The folder appears complete or not at all; an existing `dest` is never touched."""
     out, dest = Path(out), Path(dest)
+    if not out.is_dir():
+        raise GmvhError(out, "study folder not found")
     if out.resolve() in dest.resolve().parents or dest.resolve() == out.resolve():
         raise GmvhError(dest, f"publish outside the study {out}, into a new folder")
+    for parent in dest.resolve().parents:  # (a study, or a publication: both hold it)
+        if (parent / "pipeline.json").is_file():
+            raise GmvhError(dest, f"lies inside {parent}, a study or a published one: publish "
+                            "into a folder of its own")  # fmt: skip
     state = read_pipeline_state(out / "pipeline.json")
     if not (out / "REPORT.md").is_file():
         raise GmvhError(out / "REPORT.md", "file not found (run `gmvh reproduce` to the end)")

@@ -101,7 +101,18 @@ def _interrupt(signum: int, frame: object) -> None:
     raise Terminated  # (a KeyboardInterrupt) so that temporary files are removed on the way out
 
 
+_DEPTH = threading.local()  # how many main() calls this thread is inside (a study's stages)
+
+
 def main(argv: list[str] | None = None) -> int:
+    _DEPTH.n = getattr(_DEPTH, "n", 0) + 1
+    try:
+        return _main(argv)
+    finally:
+        _DEPTH.n -= 1
+
+
+def _main(argv: list[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill` cleans up as Ctrl-C does
     try:
@@ -141,7 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        print("gmvh: interrupted; finished results are kept, nothing half-written", file=sys.stderr)
+        if _DEPTH.n == 1:  # (a study's stage command leaves it to the study to say, once)
+            print("gmvh: interrupted; finished results are kept, nothing half-written",
+                  file=sys.stderr)  # fmt: skip
         return 143 if isinstance(exc, Terminated) else 130  # 128 + SIGTERM / SIGINT, as shells
 
 

@@ -109,6 +109,8 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     run_dir = Path(run_dir)
     if checkpoint not in ("best", "last"):
         raise GmvhError(run_dir, f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
+    if not run_dir.is_dir():
+        raise GmvhError(run_dir, "run folder not found")
     if not (run_dir / CONFIG_NAME).is_file():
         raise GmvhError(run_dir, "not a training run (no config.json)")
     cfg = TrainConfig.from_json(read_json(run_dir / CONFIG_NAME), run_dir / CONFIG_NAME)

@@ -543,9 +543,16 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     assert "--force-offset-s is for a raw video" in capsys.readouterr().err
 
 
-def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, capsys) -> None:
+def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    import shutil
+
+    own = ["analyze", str(tiny_run.run), "--external", str(tiny_run.data), str(tiny_run.tracks)]
+    assert main(own) == 2  # the run's own clips are no external set
+    assert "--external: this is the run's own data set" in capsys.readouterr().err
+    other = tmp_path / "other_data"  # (the same clips in another folder: an external set)
+    shutil.copytree(tiny_run.data, other)
     args = ["analyze", str(tiny_run.run), "--seeds", "2", "--seed-epochs", "1", "--lomo",
-            "--lomo-clips", "4", "--lomo-epochs", "1", "--external", str(tiny_run.data),
+            "--lomo-clips", "4", "--lomo-epochs", "1", "--external", str(other),
             str(tiny_run.tracks)]  # fmt: skip
     assert main(args) == 0
     res = json.loads((tiny_run.run / "properties.json").read_text())

@@ -157,6 +157,7 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     # an existing folder is never overwritten, and the first copy stays whole
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     assert main(["publish", str(demo_out), str(dest)]) != 0
+    assert main(["publish", str(demo_out), str(dest / "again")]) == 2  # nor nested in it
     assert {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()} == before
 
 
@@ -178,13 +179,19 @@ def test_publish_refuses_a_report_older_than_the_results(
     assert not (tmp_path / "pub").exists()
 
 
-def test_publish_refuses_an_unfinished_study(demo_out: Path, tmp_path: Path) -> None:
+def test_publish_refuses_an_unfinished_study(
+    demo_out: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     half = tmp_path / "half"
     half.mkdir()
     (half / "pipeline.json").write_text((demo_out / "pipeline.json").read_text())
     assert main(["publish", str(half), str(tmp_path / "pub")]) != 0
     assert not (tmp_path / "pub").exists()
-    assert main(["publish", str(tmp_path / "nothing"), str(tmp_path / "pub")]) != 0
+    capsys.readouterr()
+    assert main(["publish", str(tmp_path / "nothing"), str(tmp_path / "pub")]) == 2
+    assert "nothing: study folder not found" in capsys.readouterr().err
+    assert main(["analyze", str(tmp_path / "nothing")]) == 2
+    assert "nothing: run folder not found" in capsys.readouterr().err
 
 
 def test_publish_and_reproduce_refuse_wrong_places(

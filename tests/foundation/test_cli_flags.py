@@ -46,6 +46,30 @@ def test_kill_exits_143_and_ctrl_c_130(
         assert "gmvh: interrupted; finished results are kept" in capsys.readouterr().err
 
 
+def test_an_interrupted_stage_command_is_said_once(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A study runs its stage commands through main(): Ctrl-C in one is said by the study."""
+    import argparse
+
+    def stage(args: argparse.Namespace) -> int:
+        raise KeyboardInterrupt
+
+    def study(args: argparse.Namespace) -> int:
+        if cli.main(["stage"]) == 130:  # (as demo._call does)
+            raise KeyboardInterrupt
+        return 0
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--verbose", action="store_true")
+    sub = parser.add_subparsers(dest="command")
+    sub.add_parser("stage").set_defaults(func=stage)
+    sub.add_parser("study").set_defaults(func=study)
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    assert cli.main(["study"]) == 130
+    assert capsys.readouterr().err.count("gmvh: interrupted") == 1
+
+
 def test_verbose_holds_for_a_studys_in_process_stage_commands() -> None:
     """`gmvh -v reproduce` runs each stage's command through main() without -v: the first one
     must not turn gmvh's debug lines off again."""
