@@ -70,13 +70,12 @@ def check_out_folder(
             raise GmvhError(out, f"{flag} must be a folder apart from the input {src}")
     if target.exists() and not target.is_dir():
         raise GmvhError(out, f"{flag} exists and is not a folder")
-    for parent in target.parents:  # a data set's folders are its materials and clips
-        if (parent / DATASET_MARKER).is_file():
-            raise GmvhError(out, f"{flag} lies inside the data set {parent}; give a folder "
-                            "outside it")  # fmt: skip
-        if (parent / TRACKS_MARKER).is_file():  # (a run's folders may hold runs: ablations)
-            raise GmvhError(out, f"{flag} lies inside the tracks folder {parent}; give a "
-                            "folder outside it")  # fmt: skip
+    # a data set's folders are its materials and clips (a run's may hold runs: ablations)
+    around = output_around(target, (DATASET_MARKER, TRACKS_MARKER))
+    if around is not None:
+        parent, marker, _ = around
+        what = "the data set" if marker == DATASET_MARKER else "the tracks folder"
+        raise GmvhError(out, f"{flag} lies inside {what} {parent}; give a folder outside it")
     for name, kind in FOLDER_MARKERS.items():
         if name != marker and (target / name).is_file():
             raise GmvhError(out, f"holds {kind} ({name}); choose another {flag}")
@@ -91,16 +90,29 @@ def check_out_folder(
                             f"empty folder for {flag}")  # fmt: skip
 
 
+def output_around(
+    path: Path, markers: Iterable[str] = tuple(FOLDER_MARKERS), itself: bool = False
+) -> tuple[Path, str, str] | None:
+    """The nearest folder above `path` (or `path` itself, with `itself`) that holds one of
+    `markers`: (that folder, its marker, its FOLDER_MARKERS kind); None when there is none."""
+    target = path.resolve()
+    for parent in (target, *target.parents) if itself else target.parents:
+        for marker in markers:
+            if (parent / marker).is_file():
+                return parent, marker, FOLDER_MARKERS[marker]
+    return None
+
+
 def check_not_inside_outputs(path: Path, flag: str) -> None:
     """Refuse a file path inside a data set, tracks folder or run (FOLDER_MARKERS): their
     folders are what gmvh reads, not where a user's own files go."""
     from gmvh_core.errors import GmvhError
 
-    for parent in path.resolve().parents:
-        for marker, kind in FOLDER_MARKERS.items():
-            if (parent / marker).is_file():
-                raise GmvhError(path, f"{flag} lies inside {kind} {parent} ({marker}): give a "
-                                "file outside it")  # fmt: skip
+    around = output_around(path)
+    if around is not None:
+        parent, marker, kind = around
+        raise GmvhError(path, f"{flag} lies inside {kind} {parent} ({marker}): give a file "
+                        "outside it")  # fmt: skip
 
 
 def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -> None:

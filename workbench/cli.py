@@ -122,11 +122,12 @@ def _main(argv: list[str] | None) -> int:
             level=logging.DEBUG if args.verbose else logging.WARNING,
             format="%(levelname)s %(name)s: %(message)s",
         )
-        for ours in ("gmvh_core", "workbench"):  # (torch logs cache stats at INFO on exit)
+        # (torch logs cache stats at INFO on exit); a study's stage commands run in-process
+        # and keep its -v: a level once set is changed only by -v
+        for ours in ("gmvh_core", "workbench"):
             mine = logging.getLogger(ours)
-            if args.verbose or mine.level == logging.NOTSET:  # (a study's stage commands run
-                mine.setLevel(logging.DEBUG if args.verbose else logging.INFO)  # in-process:
-                # they keep its -v)
+            if args.verbose or mine.level == logging.NOTSET:
+                mine.setLevel(logging.DEBUG if args.verbose else logging.INFO)
         if args.command == "train" and (
             getattr(args, "rerun", False) or getattr(args, "rerun_save", None)
         ):

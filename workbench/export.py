@@ -12,10 +12,10 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
-    FOLDER_MARKERS,
     atomic_write_json,
     atomic_write_text,
     nested,
+    output_around,
     removed_if_unfinished,
 )
 from workbench import log as L
@@ -126,12 +126,12 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
             raise GmvhError(folder, f"an export folder must lie apart from {what} {other}")
     if target.exists() and not target.is_dir():
         raise GmvhError(folder, "the export folder exists and is not a folder")
-    for parent in (target, *target.parents):  # never inside a data set, tracks or a run
-        for marker, kind in FOLDER_MARKERS.items():
-            if (parent / marker).is_file():
-                where = "is" if parent == target else f"lies inside {parent},"
-                raise GmvhError(folder, f"the export folder {where} {kind} ({marker}): "
-                                "choose a folder outside it")  # fmt: skip
+    around = output_around(target, itself=True)  # never a data set, tracks or run, nor inside
+    if around is not None:
+        parent, marker, kind = around
+        where = "is" if parent == target else f"lies inside {parent},"
+        raise GmvhError(folder, f"the export folder {where} {kind} ({marker}): choose a folder "
+                        "outside it")  # fmt: skip
     if target.is_dir() and not (target / RRD_NAME).is_file():
         mine = [
             n for n in (LATENT_PNG, FORCE_PNG, REPORT_NAME, SESSION_NAME) if (target / n).exists()

@@ -149,8 +149,9 @@ def rank_axis_pairs(
         raise GmvhError(None, f"{len(materials)} material names for {len(latents)} latents")
     check_known(size_by_material, materials, "size marks")
     check_known(density_by_material, materials, "density marks")
-    names, means = material_means(latents, materials)  # (fewer than 3: every score NaN, as
-    out = []  # for too few marks; unranked_notes says why)
+    # (fewer than 3 materials: every score NaN, as for too few marks; unranked_notes says why)
+    names, means = material_means(latents, materials)
+    out = []
     for i, j in itertools.combinations(range(latents.shape[1]), 2):
         m2 = means[:, [i, j]]
         s_rho, s_loo, s_dir = _score_one(m2, names, size_by_material)
