@@ -44,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads", type=int_at_least(0), default=0, help="torch threads (0: torch's default)"
     )
+    p.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's mmap and trim thresholds as they are (gmvh raises them for "
+        "training), to measure what that gains",
+    )
 
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
@@ -106,7 +112,10 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
 
     from gmvh_core.bench import matmul_gflops
     from gmvh_core.learn.train import fit
+    from gmvh_core.memory import keep_freed_memory, leave_default
 
+    if args.default_malloc:
+        leave_default()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cfg = make_config(args.preset, input_shape=list(SHAPE))
@@ -134,6 +143,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "depend on them)",
         "torch_threads": torch.get_num_threads(),
         "load_average_1min_before": load_before,
+        # fit() raised glibc's mmap/trim thresholds (gmvh_core.memory): False where it could not
+        "freed_memory_kept": keep_freed_memory(),
         "epochs": st.epoch,
         "train_minutes": seconds / 60,
         "seconds_per_epoch": seconds / max(st.epoch, 1),

@@ -36,6 +36,7 @@ from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
+from gmvh_core.memory import keep_freed_memory
 from gmvh_core.provenance import provenance
 from gmvh_core.recording import load_dataset
 
@@ -337,6 +338,7 @@ def fit(
     resume: bool = False,
 ) -> TrainState:
     """The epoch loop: Adam, MSE (cross-entropy for the classifier), early stopping."""
+    keep_freed_memory()  # each step's activations reuse the last step's pages
     rank, size = world()
     classes = sorted(set(data["train"].materials))
     norm = ForceNorm.fit(cfg.force_norm, data["train"].force)

@@ -159,6 +159,25 @@ def test_bench_train_small() -> None:
     assert numbers["epochs"] == 1 and numbers["train_minutes"] > 0
     assert numbers["ms_per_case"] > 0 and 0 < numbers["flops_fraction"] < 5
     assert set(goals) <= set(numbers)
+    assert numbers["freed_memory_kept"] is True  # fit() raised glibc's thresholds
+
+
+def test_bench_train_default_malloc_leaves_glibc_as_it_is() -> None:
+    """The baseline of the memory change: in a fresh process (the thresholds are process-wide)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import argparse\n"
+        "from gmvh_core.learn import bench\n"
+        "p = argparse.ArgumentParser()\n"
+        "bench.add_arguments(p)\n"
+        "a = p.parse_args(['--preset', 'tiny', '--train-clips', '4', '--val-clips', '2',\n"
+        "                  '--epochs', '1', '--default-malloc'])\n"
+        "print(bench.run(a)[0]['freed_memory_kept'])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split()[-1] == "False"
 
 
 def test_run_rejects_tracks_of_another_shape(tiny: Tiny, tmp_path: Path) -> None:
