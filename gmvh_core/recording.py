@@ -474,6 +474,31 @@ def clip_meta_paths(root: Path) -> list[Path]:
     return [p for p in paths if not (p.parent.name[:1] == "." or p.parent.parent.name[:1] == ".")]
 
 
+def same_recordings(a: str | Path, b: str | Path) -> bool:
+    """Whether data set folders `a` and `b` hold the same recordings under the clip names they
+    share (one copied from the other, e.g. with its study): at least one clip name in common,
+    and every common clip's meta.json and force.csv the same bytes and its other files the
+    same sizes. Tracks and runs key clips by name, so this is what makes them valid for both."""
+    clips_a = {p.parent.relative_to(a) for p in clip_meta_paths(Path(a))}
+    common = clips_a & {p.parent.relative_to(b) for p in clip_meta_paths(Path(b))}
+    return bool(common) and all(_same_clip(Path(a) / c, Path(b) / c) for c in common)
+
+
+def _same_clip(a: Path, b: Path) -> bool:
+    files_a = {p.name: p for p in a.iterdir() if p.is_file()}
+    files_b = {p.name: p for p in b.iterdir() if p.is_file()}
+    if files_a.keys() != files_b.keys():
+        return False
+    for name, pa in files_a.items():
+        pb = files_b[name]
+        if name in (META_NAME, FORCE_NAME):
+            if pa.read_bytes() != pb.read_bytes():
+                return False
+        elif pa.stat().st_size != pb.stat().st_size:
+            return False
+    return True
+
+
 def load_dataset(
     root: str | Path, check_video: bool = False, materials: Iterable[str] | None = None
 ) -> Dataset:

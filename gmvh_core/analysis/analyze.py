@@ -63,13 +63,14 @@ class AnalyzeConfig:
 def seed_run(run: Any, seed: int, epochs: int) -> Path:
     """The run retrained with another seed under RUN/seeds/s<seed>/ (skipped when done)."""
     from gmvh_core.learn.config import TrainConfig
-    from gmvh_core.learn.train import train_run
+    from gmvh_core.learn.train import follow_move, train_run
 
     out = run.path / "seeds" / f"s{seed}"
     epochs = epochs or run.cfg.epochs
-    if controls.check_done(out, {"epochs": epochs}, "--seed-epochs"):
-        return out
     cfg = TrainConfig(**{**run.cfg.to_json(), "seed": seed, "epochs": epochs})
+    if controls.check_done(out, {"epochs": epochs}, "--seed-epochs"):
+        follow_move(out, cfg)
+        return out
     resume = (out / "checkpoints" / "last.pt").is_file()
     log.info("training seed %d into %s", seed, out)
     train_run(cfg, out, resume=resume)

@@ -94,11 +94,12 @@ def first_frame_run(run: Any, out: Path, seed: int, **changes: Any) -> Path:
     that it ranks is in the first image, not in the motion."""
     from gmvh_core.io import atomic_write_json
     from gmvh_core.learn.config import TrainConfig
-    from gmvh_core.learn.train import train_run
+    from gmvh_core.learn.train import follow_move, train_run
 
     base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0}
     cfg = TrainConfig(**{**base, **changes})
     if check_done(out, {"epochs": cfg.epochs}, "--seed-epochs / --lomo-epochs"):
+        follow_move(out, cfg)
         return out
     log.info("training the first-frame control (seed %d) into %s", seed, out)
     train_run(cfg, out, resume=(out / "checkpoints" / "last.pt").is_file())

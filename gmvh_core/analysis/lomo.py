@@ -81,13 +81,15 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
              cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
     """Train without `material` (seed), then estimate it with the model and the controls."""
     from gmvh_core.learn.config import TrainConfig
-    from gmvh_core.learn.train import train_run
+    from gmvh_core.learn.train import follow_move, train_run
 
     out = run.path / "lomo" / material / f"s{seed}"
     patience = max(1, min(run.cfg.patience, epochs))
     changes = {"unseen": [material], "seed": seed, "epochs": epochs,
                "max_clips_per_material": clips, "patience": patience}  # fmt: skip
+    tcfg = TrainConfig(**{**run.cfg.to_json(), **changes})
     if (out / RESULT_NAME).is_file():
+        follow_move(out, tcfg)  # (a moved or copied study)
         res = dict(read_json(out / RESULT_NAME))
         made = (res.get("clips_per_material"), res.get("epochs"))
         if made != (clips, epochs):
@@ -108,7 +110,6 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
             atomic_write_json(out / RESULT_NAME, res)
         return res
-    tcfg = TrainConfig(**{**run.cfg.to_json(), **changes})
     train_run(tcfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
     res = {
         "material": material,

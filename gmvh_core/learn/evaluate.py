@@ -25,7 +25,8 @@ from gmvh_core.learn.train import (
     CONFIG_NAME,
     HISTORY_NAME,
     LAST,
-    config_diff,
+    follow_move,
+    resume_diff,
     train_run,
 )
 from gmvh_core.recording import load_dataset
@@ -154,10 +155,11 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
     if (out / CONFIG_NAME).is_file():
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
-        diff = config_diff(old, cfg)
+        diff = resume_diff(old, cfg)
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"ablation {name} was trained with other settings "
                             f"({', '.join(diff)}): move {out} away to train it again")  # fmt: skip
+        follow_move(out, cfg)  # a moved or copied study: the reused run names its new places
     if hist.is_file() and read_json(hist).get("finished") and not _allows_more(out, cfg):
         log.info("ablation %s: finished, reused", name)
     else:

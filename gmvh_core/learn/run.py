@@ -16,7 +16,15 @@ from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, featurize_tracks
 from gmvh_core.learn.model import build_model, input_shape
 from gmvh_core.learn.norm import ForceNorm
-from gmvh_core.learn.train import BEST, CONFIG_NAME, HISTORY_NAME, LAST, SPLIT_NAME, read_checkpoint
+from gmvh_core.learn.train import (
+    BEST,
+    CONFIG_NAME,
+    HISTORY_NAME,
+    LAST,
+    SPLIT_NAME,
+    frame_cache,
+    read_checkpoint,
+)
 from gmvh_core.learn.train import examples_for as _examples_for
 from gmvh_core.recording import ClipMeta
 from gmvh_core.tracking.result import TrackResult
@@ -114,6 +122,7 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     if not (run_dir / CONFIG_NAME).is_file():
         raise GmvhError(run_dir, "not a training run (no config.json)")
     cfg = TrainConfig.from_json(read_json(run_dir / CONFIG_NAME), run_dir / CONFIG_NAME)
+    cfg.cache_dir = frame_cache(cfg, run_dir)  # (a moved or copied run's own)
     split = Split.load(run_dir / SPLIT_NAME)
     path = run_dir / (BEST if checkpoint == "best" else LAST)
     if checkpoint == "best" and not path.is_file():

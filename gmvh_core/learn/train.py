@@ -14,7 +14,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -193,11 +193,11 @@ def _prepare(
         if not (out / LAST).is_file():
             raise GmvhError(out / LAST, "nothing to resume (no checkpoint)")
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
-        diff = config_diff(old, cfg)
+        diff = resume_diff(old, cfg)
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
-        cfg.input_shape, cfg.n_classes = old.input_shape, old.n_classes
-        cfg.cache_dir, cfg.split_by = old.cache_dir, old.split_by
+        # (the frame cache is the one asked for now: a moved run's old one may be another's)
+        cfg.input_shape, cfg.n_classes, cfg.split_by = old.input_shape, old.n_classes, old.split_by
         done = int(read_checkpoint(out / LAST, cfg)["state"]["epoch"])  # (checked before any write)
         if cfg.epochs < done:
             raise GmvhError(
@@ -220,6 +220,68 @@ def _prepare(
     if cfg.model == "points":
         cfg.input_shape = []  # taken from the tracks below
     return cfg, split
+
+
+def frame_cache(cfg: TrainConfig, run: Path) -> str:
+    """Where the run in `run` caches decoded frames (IF, VF, classifier): its recorded
+    `cache_dir`, unless that is the default `RUN/cache` of this run or of the run it sits in
+    (ablations, seeds, controls and folds share their main run's) at another place, because
+    the study was moved or copied since: then that run's cache where it is now, so that a copy
+    never writes into the original."""
+    if not cfg.cache_dir:
+        return str((run / "cache").resolve())
+    was = Path(cfg.cache_dir)
+    if was.name != "cache":
+        return cfg.cache_dir  # (one the user chose)
+    for home in [run.resolve(), *run.resolve().parents][:4]:  # RUN, RUN/lomo/<material>/s0
+        if home.name == was.parent.name and (home / CONFIG_NAME).is_file():
+            return str(home / "cache")
+    return cfg.cache_dir
+
+
+def resume_diff(old: TrainConfig, new: TrainConfig) -> list[str]:
+    """`config_diff`, less the data set and tracks of a run (or study) moved or copied since."""
+    moved = _moved(old, new)
+    return [k for k in config_diff(old, new) if k not in moved]
+
+
+def relocated(old: TrainConfig, new: TrainConfig) -> TrainConfig:
+    """`old` (a finished run's config, reused) with `new`'s data set, tracks and frame cache,
+    for a run moved or copied since (call after `resume_diff` found no difference)."""
+    return replace(old, data=new.data, tracks=new.tracks, cache_dir=new.cache_dir)
+
+
+def follow_move(out: Path, cfg: TrainConfig) -> None:
+    """A finished run in `out`, reused as it is (an ablation, a seed, a control): when its study
+    was moved or copied since, its config.json is made to name `cfg`'s data set, tracks and
+    frame cache, so that what reads the run later reads this study's files. Nothing is written
+    when another setting differs (the caller's own checks decide then)."""
+    path = out / CONFIG_NAME
+    if not path.is_file():
+        return
+    old = TrainConfig.from_json(read_json(path), path)
+    if resume_diff(old, cfg):
+        return
+    now = relocated(old, cfg)
+    if now != old:
+        atomic_write_json(path, now.to_json())
+
+
+def _moved(old: TrainConfig, new: TrainConfig) -> list[str]:
+    """Of `data` and `tracks`, those that a resume of a moved or copied run (or study) may take
+    at their new place: the old path is gone, or holds the same recordings (data) or the same
+    tracks of them (see `recording.same_recordings`, `tracking.dataset.same_tracks`)."""
+    from gmvh_core.recording import same_recordings
+    from gmvh_core.tracking.dataset import same_tracks
+
+    same = {"data": same_recordings, "tracks": same_tracks}
+    out = []
+    for key, check in same.items():
+        was, now = getattr(old, key), getattr(new, key)
+        if was != now and (not Path(was).exists() or check(was, now)):
+            log.info("resumed with %s %s in place of %s (moved or copied)", key, now, was)
+            out.append(key)
+    return out
 
 
 def _check_no_foreign_files(out: Path) -> None:

@@ -22,7 +22,14 @@ from gmvh_core.io import (
 )
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
-from gmvh_core.recording import FPS_TOLERANCE, VIEW_TOLERANCE, Clip, load_clip, load_dataset
+from gmvh_core.recording import (
+    FPS_TOLERANCE,
+    VIEW_TOLERANCE,
+    Clip,
+    load_clip,
+    load_dataset,
+    same_recordings,
+)
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
@@ -185,10 +192,34 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
         log.warning("%s: made for the data set %s, which is not there; read as the tracks "
                     "of %s (matched by clip name)", tracks_root, made_for, data_root)  # fmt: skip
         return
+    if same_recordings(made_for, data_root):
+        log.info("%s: made for the data set %s, which holds the same recordings as %s (a copy): "
+                 "read as its tracks", tracks_root, made_for, data_root)  # fmt: skip
+        return
     raise GmvhError(
         tracks_root, f"these tracks are of the data set {made_for}, not {Path(data_root)}: "
         "give the tracks of that data set (gmvh track DATA --out TRACKS)",
     )  # fmt: skip
+
+
+def same_tracks(a: str | Path, b: str | Path) -> bool:
+    """Whether tracks folders `a` and `b` are one copied from the other: made with the same
+    settings (tracking.json's key) of data sets that hold the same recordings, or of the same
+    data set."""
+    try:
+        rec_a, rec_b = read_json(Path(a) / CONFIG_NAME), read_json(Path(b) / CONFIG_NAME)
+    except GmvhError:
+        return False
+    if not (isinstance(rec_a, dict) and isinstance(rec_b, dict)):
+        return False
+    if rec_a.get("key") is None or rec_a.get("key") != rec_b.get("key"):
+        return False
+    data_a, data_b = rec_a.get("data"), rec_b.get("data")
+    if not (isinstance(data_a, str) and isinstance(data_b, str)):
+        return False
+    return data_a == data_b or (
+        Path(data_a).is_dir() and Path(data_b).is_dir() and same_recordings(data_a, data_b)
+    )
 
 
 def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
@@ -211,6 +242,10 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
         log.warning("%s: made for the data set %s, which is not there (moved?): the tracks "
                     "are taken as %s's, matched by clip name", path, made_for,
                     record["data"])  # fmt: skip
+    elif made_for not in (None, record["data"]) and same_recordings(str(made_for), record["data"]):
+        log.info("%s: made for the data set %s, which holds the same recordings as %s (a "
+                 "copy): the tracks are taken as the copy's", path, made_for,
+                 record["data"])  # fmt: skip
     elif made_for not in (None, record["data"]):
         raise GmvhError(
             path, f"these tracks are of the data set {old['data']}, not {record['data']}: give "

@@ -231,6 +231,27 @@ def test_a_study_resumes_only_with_its_own_settings(
     assert (demo_out / "pipeline.json").read_bytes() == before
 
 
+def test_a_copied_then_moved_study_resumes_at_its_new_place(demo_out: Path, tmp_path: Path) -> None:
+    """A study sent to a collaborator (copied: the original still there) and then moved (the
+    path the copy's files name is gone) resumes with its own files: every run and tracks
+    folder then names the study's own data set, and the original is left as it was."""
+    import shutil
+
+    original = {p: p.read_bytes() for p in demo_out.rglob("config.json")}
+    copy = tmp_path / "copy"
+    shutil.copytree(demo_out, copy)
+    argv = ["demo", "--preset", "tiny", "--headless", "--out"]
+    assert main([*argv, str(copy)]) == 0
+    moved = tmp_path / "moved"
+    copy.rename(moved)
+    assert main([*argv, str(moved)]) == 0
+    for path in [*moved.rglob("config.json"), *moved.rglob("tracking.json")]:
+        text = path.read_text()
+        assert str(demo_out) not in text and str(copy) + "/" not in text, path
+    assert json.loads((moved / "run" / "config.json").read_text())["data"] == str(moved / "data")
+    assert {p: p.read_bytes() for p in demo_out.rglob("config.json")} == original
+
+
 def test_a_study_killed_in_its_first_stage_resumes_and_one_that_failed_leaves_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

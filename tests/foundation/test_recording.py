@@ -19,6 +19,7 @@ from gmvh_core.recording import (
     load_clip,
     load_dataset,
     parse_force_csv,
+    same_recordings,
     write_clip,
 )
 
@@ -207,3 +208,24 @@ def test_force_csv_round_trip(values: list[tuple[float, float]]) -> None:
     np.testing.assert_allclose(back.t_s, t, atol=1e-6)
     np.testing.assert_allclose(back.fx_n, fx, rtol=1e-5, atol=1e-3)
     np.testing.assert_allclose(back.fy_n, fy, rtol=1e-5, atol=1e-3)
+
+
+def test_same_recordings_tells_a_copy_from_another_data_set(data: Path, tmp_path: Path) -> None:
+    """Tracks and runs key clips by name: a copy (a study sent on) holds the same recordings
+    under those names; another recording under the same name, or no shared name, does not."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(data, copy)
+    write_clip(copy, _meta(clip_id="c001"), _frames(), _force())  # more clips: still a copy
+    assert same_recordings(data, copy) and same_recordings(copy, data)
+    force = copy / "sand" / "c000" / "force.csv"
+    force.write_text(force.read_text().replace("0.", "2.", 1))
+    assert not same_recordings(data, copy)
+    other = init_dataset(tmp_path / "other", "[materials]\n")
+    write_clip(other, _meta(clip_id="c009"), _frames(), _force())
+    assert not same_recordings(data, other)  # no clip name in common
+    redone = tmp_path / "redone"
+    shutil.copytree(data, redone)
+    write_clip(redone, _meta(), [f // 3 for f in _frames()], _force())  # another video only
+    assert not same_recordings(data, redone)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -296,3 +297,56 @@ def test_a_new_run_stopped_before_its_first_checkpoint_leaves_no_folder(
     with pytest.raises(KeyboardInterrupt):
         train_run(_cfg(tiny, epochs=1), tmp_path / "kept")
     assert (tmp_path / "kept").is_dir()
+
+
+def test_a_copied_run_resumes_at_its_new_place_and_another_data_set_is_refused(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """A run copied with its data set and tracks (a study sent to a collaborator) resumes
+    with the copies, whose config.json then names them; a data set whose clip of the same
+    name is another recording is still another config."""
+    import shutil
+
+    old = tmp_path / "a"
+    shutil.copytree(tiny.data, old / "data")
+    shutil.copytree(tiny.tracks, old / "tracks")
+    record = {"key": "k", "data": str(old / "data")}
+    (old / "tracks" / "tracking.json").write_text(json.dumps(record))
+    cfg = _cfg(tiny, data=str(old / "data"), tracks=str(old / "tracks"), epochs=1)
+    train_run(cfg, old / "run")
+    new = tmp_path / "b"
+    shutil.copytree(old, new)
+    moved = replace(cfg, data=str(new / "data"), tracks=str(new / "tracks"), epochs=2)
+    train_run(moved, new / "run", resume=True)
+    saved = json.loads((new / "run" / "config.json").read_text())
+    assert (saved["data"], saved["tracks"]) == (str(new / "data"), str(new / "tracks"))
+    assert saved["cache_dir"] == str((new / "run" / "cache").resolve())
+    assert json.loads((old / "run" / "history.json").read_text())["epochs"][-1]["epoch"] == 1
+    assert json.loads((new / "run" / "history.json").read_text())["epochs"][-1]["epoch"] == 2
+    other = tmp_path / "c"  # a copy whose millet/c00 is another recording, tracked anew
+    shutil.copytree(old, other)
+    force = other / "data" / "millet" / "c00" / "force.csv"
+    force.write_text(force.read_text().replace("0.", "1.", 1))
+    (other / "tracks" / "tracking.json").write_text(
+        json.dumps({"key": "k", "data": str(other / "data")})
+    )
+    at_c = replace(cfg, data=str(other / "data"), tracks=str(other / "tracks"), epochs=2)
+    with pytest.raises(GmvhError, match=r"resume with another config \(data, tracks\)"):
+        train_run(at_c, other / "run", resume=True)
+
+
+def test_frame_cache_follows_a_moved_run_and_keeps_a_chosen_one(tmp_path: Path) -> None:
+    """A copied run's config names the original's RUN/cache: the copy (and its ablations,
+    seeds and folds, which share it) use their own, so nothing is written into the original."""
+    from gmvh_core.learn.train import frame_cache
+
+    run = tmp_path / "new" / "run"
+    (run / "lomo" / "sand" / "s0").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    old = str(tmp_path / "old" / "run" / "cache")
+    own = str((run / "cache").resolve())
+    assert frame_cache(TrainConfig(cache_dir=""), run) == own
+    assert frame_cache(TrainConfig(cache_dir=old), run) == own
+    assert frame_cache(TrainConfig(cache_dir=old), run / "lomo" / "sand" / "s0") == own
+    chosen = str(tmp_path / "frames")
+    assert frame_cache(TrainConfig(cache_dir=chosen), run) == chosen

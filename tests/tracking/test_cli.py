@@ -294,3 +294,29 @@ def test_tracks_of_a_moved_data_set_are_taken_with_a_warning(
     (tmp_path / "old").mkdir()
     with pytest.raises(GmvhError, match="these tracks are of the data set"):
         _check_same_settings(root, record)
+
+
+def test_tracks_of_a_copied_data_set_are_the_copys_and_a_changed_clip_is_refused(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A study copied whole (its data set still at the old path too): the tracks folder's
+    data set holds the same recordings as the copy, so it is taken, said at INFO; once a clip
+    of the copy is another recording under the same name, it is refused."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.dataset import _check_same_settings, check_tracks_of
+
+    old, new = tmp_path / "old", tmp_path / "new"
+    write_synthetic_clip(old, "c0", seed=10, cfg=SYNTH)
+    shutil.copytree(old, new)
+    root = tmp_path / "tracks"
+    root.mkdir()
+    (root / "tracking.json").write_text(json.dumps({"key": "k", "data": str(old)}))
+    with caplog.at_level("INFO"):
+        _check_same_settings(root, {"key": "k", "data": str(new)})
+        check_tracks_of(root, new)
+    assert caplog.text.count("which holds the same recordings as") == 2
+    write_synthetic_clip(new, "c0", seed=11, cfg=SYNTH)
+    with pytest.raises(GmvhError, match="these tracks are of the data set"):
+        _check_same_settings(root, {"key": "k", "data": str(new)})
+    with pytest.raises(GmvhError, match="these tracks are of the data set"):
+        check_tracks_of(root, new)
