@@ -196,9 +196,9 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 # what a study folder holds besides pipeline.json (a study killed before it wrote that file is
-# resumed, not refused as a folder of the user's files)
-STUDY_PARTS = ("data", "extra_data", "tracks", "extra_tracks", "run", "logs", "export",
-               "REPORT.md", "estimates.json")  # fmt: skip
+# resumed, not refused as a folder of the user's files). Not REPORT.md or estimates.json: they
+# come after pipeline.json, so without it those names are the user's own files.
+STUDY_PARTS = ("data", "extra_data", "tracks", "extra_tracks", "run", "logs", "export")
 
 
 def _holds_work(out: Path) -> bool:

@@ -288,6 +288,9 @@ def _check_no_foreign_files(out: Path) -> None:
     """A new run may start over a run of its own that stopped before its first checkpoint
     (its config.json is a training config), never over a user's other files of those names."""
     present = [n for n in (CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME) if (out / n).exists()]
+    present += [
+        n for n in ("checkpoints", "cache") if (out / n).is_dir() and any((out / n).iterdir())
+    ]
     if not present:
         return
     try:

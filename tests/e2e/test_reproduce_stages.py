@@ -184,3 +184,17 @@ def test_the_estimates_table_says_why_each_clip_has_its_own_threshold() -> None:
     text = "\n".join(lines)
     assert "| beach_near-c000 |" in text and "**yes** (7.47 / 4.71, video alone; no)" in text
     assert "scales made with the clip itself" in text and "`gmvh estimate RUN --video V`" in text
+
+
+def test_a_study_never_replaces_a_users_report_or_estimates(tmp_path: Path) -> None:
+    """Without pipeline.json (written before the first stage) REPORT.md and estimates.json in
+    --out are the user's own: refused before any work."""
+    from workbench.cli import main
+
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "REPORT.md").write_text("MY OWN REPORT")
+    (out / "estimates.json").write_text('{"mine": 1}')
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out), "--headless"]) == 2
+    assert (out / "REPORT.md").read_text() == "MY OWN REPORT"
+    assert sorted(p.name for p in out.iterdir()) == ["REPORT.md", "estimates.json"]

@@ -273,6 +273,12 @@ def test_a_new_run_never_replaces_a_users_own_files(tiny: Tiny, tmp_path: Path) 
     with pytest.raises(GmvhError, match="holds config.json but no gmvh run's config.json"):
         train_run(_cfg(tiny, epochs=1), mine)
     assert (mine / "config.json").read_text() == '{"camera": "phone"}'
+    models = tmp_path / "models"  # a user's own checkpoints/ (and cache/): not gmvh's
+    (models / "checkpoints").mkdir(parents=True)
+    (models / "checkpoints" / "best.pt").write_text("my precious model")
+    with pytest.raises(GmvhError, match="holds checkpoints but no gmvh run's config.json"):
+        train_run(_cfg(tiny, epochs=1), models)
+    assert (models / "checkpoints" / "best.pt").read_text() == "my precious model"
     # a run that stopped before its first checkpoint starts again in its own folder
     out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
     (out / "checkpoints" / "last.pt").unlink()
