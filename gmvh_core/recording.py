@@ -230,9 +230,8 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
         raise GmvhError(where, "force CSV has fewer than 2 samples")
     for i, r in enumerate(body):
         if len(r) != 3:
-            raise GmvhError(
-                where, f"row {line[i]} has {len(r)} columns, expected 3 (truncated file?)"
-            )
+            why = " (decimal commas? write decimal points)" if len(r) > 3 else " (truncated file?)"
+            raise GmvhError(where, f"row {line[i]} has {len(r)} columns, expected 3{why}")
     try:
         arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
     except ValueError:

@@ -98,14 +98,25 @@ def _check_complete(text: str, where: Path | str) -> None:
 DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d*(?:[eE][+-]?\d+)?")  # one comma, no thousands mark
 
 
+DECIMAL_COMMA_HINT = (
+    ": decimal commas (0,25) cannot be told from the separator in a comma-separated file; "
+    "write decimal points, or separate the values with ; or tabs"
+)
+
+
+def _delimiter(text: str) -> str:
+    """The first data line's separator: a comma if it holds one, else ; or a tab."""
+    first = next((ln for ln in text.splitlines() if _is_data(ln)), "")
+    if "," not in first:
+        return ";" if ";" in first else ("\t" if "\t" in first else ",")
+    return ","
+
+
 def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
     """Non-empty, non-comment rows with their 1-based line numbers, cells stripped."""
     _check_complete(text, where)
     lines = text.splitlines()
-    delim = ","
-    first = next((ln for ln in lines if _is_data(ln)), "")
-    if "," not in first:
-        delim = ";" if ";" in first else ("\t" if "\t" in first else ",")
+    delim = _delimiter(text)
     out = []
     for no, line in enumerate(lines, start=1):
         if not _is_data(line):
@@ -163,6 +174,11 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         if len(cells) < len(header):
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
+            )
+        if len(cells) > len(header):  # (its extra values were dropped silently before)
+            hint = DECIMAL_COMMA_HINT if _delimiter(text) == "," else ""
+            raise GmvhError(
+                where, f"line {no} has {len(cells)} values, the header {len(header)}{hint}"
             )
         values.append([_number(cells[i], where, no, header[i]) for i in idx])
         lines.append(no)

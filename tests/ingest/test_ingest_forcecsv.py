@@ -107,6 +107,19 @@ def test_decimal_commas_in_a_semicolon_or_tab_file() -> None:
         parse_columns_csv("t_s;fx_n;fy_n\n0;1.234,5;0\n0,1;1;0\n", "f.csv", ColumnMapping())
 
 
+def test_decimal_commas_in_a_comma_separated_file_are_refused_not_split() -> None:
+    """`0,0075` in a comma-separated file reads as two values: the row has more values than
+    the header (they were dropped silently, fx and fy read from the wrong cells)."""
+    from gmvh_core.recording import parse_force_csv
+
+    text = "time_ms,Fx,Fy\n0,0,0075,-0,0637\n2,-0,0079,0,0990\n"
+    mapping = ColumnMapping(time_col="time_ms", fx_col="Fx", fy_col="Fy", time_unit="ms")
+    with pytest.raises(GmvhError, match="line 2 has 5 values, the header 3: decimal commas"):
+        parse_columns_csv(text, "f.csv", mapping)
+    with pytest.raises(GmvhError, match=r"row 2 has 5 columns, expected 3 \(decimal commas"):
+        parse_force_csv("t_s,fx_n,fy_n\n0,0,1,0,2\n0,1,0,1,0,2\n", "f.csv")
+
+
 def test_wide_file_with_params(tmp_path: Path) -> None:
     p = tmp_path / "gm10.csv"
     p.write_text("3,1,0.02,0.05,0,0.1,0.2,5,6,7\n4,2,0.03,0.06,0,0.2,0.4,1,2,3\n", encoding="utf-8")
