@@ -216,6 +216,23 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
     return classes
 
 
+def _warn_if_older_than_the_model(run: Path, warnings: list[str]) -> None:
+    """The latents, pairs and calibration are written together by `gmvh embed`: the
+    calibration records the checkpoint, so a run trained since shows an older model's map."""
+    from gmvh_core.analysis.calibrate import Calibration, model_id
+
+    path = run / "calibration.json"
+    if not path.is_file():
+        return
+    try:
+        made_from = Calibration.load(path).model
+    except GmvhError:
+        return  # (the estimate path names a bad calibration itself)
+    if made_from and made_from != model_id(run):
+        _warn(warnings, f"{run / 'latents.csv'}: made from an earlier checkpoint of this run "
+              f"(trained since): run `gmvh embed {run}` for this model's latents")  # fmt: skip
+
+
 def _warn(warnings: list[str], message: str) -> None:
     log.warning("%s", message)
     warnings.append(message)
@@ -289,6 +306,7 @@ def load_run_data(
     latents = None
     if (run / "latents.csv").is_file():
         latents = read_latents(run / "latents.csv")
+        _warn_if_older_than_the_model(run, warnings)
     else:
         _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
     classes = catalog_classes(dataset, warnings)

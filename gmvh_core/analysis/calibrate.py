@@ -30,6 +30,18 @@ CALIBRATION_NAME = "calibration.json"
 FORCE_KEYS = ("force_n", "depth_m", "size_mm", "density")
 
 
+def model_id(run_dir: str | Path) -> str | None:
+    """The identity of the model a run's results are made from: the SHA-1 (16 hex digits) of
+    the checkpoint `learn.run.load_run` loads (best.pt, else last.pt); None without one."""
+    import hashlib
+
+    for name in ("best.pt", "last.pt"):
+        path = Path(run_dir) / "checkpoints" / name
+        if path.is_file():
+            return hashlib.sha1(path.read_bytes()).hexdigest()[:16]
+    return None
+
+
 @dataclass
 class CalibrationConfig:
     """How the calibration is fit."""
@@ -101,6 +113,7 @@ class Calibration:
     # seen-train clips [K, P] (trackpca.py), for the force law's tracks form
     provenance: dict[str, Any] = field(default_factory=dict)  # the code and command that
     # saved it (provenance.provenance); empty in older files
+    model: str = ""  # the run's checkpoint it was made from (model_id); empty in older files
 
     def normalize(self, raw: np.ndarray) -> np.ndarray:
         return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
@@ -109,10 +122,15 @@ class Calibration:
         from gmvh_core.provenance import provenance
 
         self.provenance = provenance()
+        self.model = model_id(Path(path).parent) or ""
         return atomic_write_json(path, asdict(self))
 
-    def stale(self) -> str | None:
-        """Why an older gmvh's calibration must be made again (None: it is current)."""
+    def stale(self, run_dir: str | Path | None = None) -> str | None:
+        """Why an older gmvh's calibration, or one made from an earlier checkpoint of the run
+        in `run_dir` (trained further since: `gmvh train --resume`), must be made again (None:
+        it is current)."""
+        if run_dir is not None and self.model and self.model != model_id(run_dir):
+            return "was made from an earlier checkpoint of this run (it was trained since)"
         if self.ood_score is None or self.ood_score.version < OOD_SCORE_VERSION:
             return f"predates the OOD score's version {OOD_SCORE_VERSION}"
         if self.force_law is not None and self.force_law.cv_rmse is None:

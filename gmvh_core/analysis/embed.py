@@ -436,7 +436,7 @@ def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration 
     if not path.is_file():
         return None
     cal = Calibration.load(path)
-    return cal if cal.stale() is None and cal.settings() == wanted else None
+    return cal if cal.stale(run_dir) is None and cal.settings() == wanted else None
 
 
 LATENTS_HEADER = "clip,material,split,"  # how a latents CSV (or its by-material one) starts

@@ -86,7 +86,7 @@ def load_calibration(run_dir: Path) -> Calibration:
     cfg = CalibrationConfig()
     if path.is_file():
         cal = Calibration.load(path)
-        why = cal.stale()
+        why = cal.stale(run_dir)
         if why is None:
             return cal
         if "class" in (cal.size_kind, cal.density_kind):

@@ -755,6 +755,48 @@ def test_stale_calibration_is_made_again_with_its_own_settings(
     assert path.read_text() == before  # the user's calibration is left as it was
 
 
+def test_a_run_trained_since_its_calibration_is_calibrated_again(
+    tiny_run: TinyRun, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`gmvh train --resume` changes the model: the calibration (made from the older
+    checkpoint, which it records) is remade by estimate, and the workbench says the latent
+    map is an older model's until `gmvh embed` runs."""
+    from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, model_id
+    from gmvh_core.analysis.estimate import load_calibration
+    from workbench.sources import load_run_data
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    assert main(["embed", str(run_dir)]) == 0
+    first = Calibration.load(run_dir / CALIBRATION_NAME).model
+    assert first == model_id(run_dir)
+    argv = [
+        "train",
+        "--data",
+        str(tiny_run.data),
+        "--tracks",
+        str(tiny_run.tracks),
+        "--out",
+        str(run_dir),
+        "--preset",
+        "tiny",
+        "--resume",
+        "--epochs",
+        "4",
+        "--threads",
+        "1",
+    ]
+    assert main([*argv, *[f for u in UNSEEN for f in ("--unseen", u)]]) == 0
+    assert model_id(run_dir) != first
+    with caplog.at_level("WARNING"):
+        assert any("earlier checkpoint" in w for w in load_run_data(run_dir).warnings)
+    assert "made from an earlier checkpoint of this run" in caplog.text
+    with caplog.at_level("INFO"):
+        cal = load_calibration(run_dir)
+    assert "was made from an earlier checkpoint of this run" in caplog.text
+    assert cal.model == model_id(run_dir) == Calibration.load(run_dir / CALIBRATION_NAME).model
+
+
 def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     """A calibration of another latent size, a clip folder's non-video file as --video: one
     line naming the file. A --force CSV with a BOM, semicolons and comments reads as ingest

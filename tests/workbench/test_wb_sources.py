@@ -69,6 +69,8 @@ def test_tracks_of_one_data_set_are_never_shown_on_another(demo: DemoRun, tmp_pa
 
     other = tmp_path / "phone_data"
     shutil.copytree(demo.data, other)
+    force = sorted(other.glob("*/*/force.csv"))[0]  # a clip of that name is another recording
+    force.write_text(force.read_text().replace("0", "1", 3))
     run = load_run_data(demo.run, data=other, with_model=False)
     assert run.tracks is None
     assert any("without --tracks: no tracked points shown" in w for w in run.warnings)
@@ -79,6 +81,9 @@ def test_tracks_of_one_data_set_are_never_shown_on_another(demo: DemoRun, tmp_pa
         load_run_data(demo.run, data=other, tracks=tracks, with_model=False)
     own = load_run_data(demo.run, data=demo.data, tracks=tracks, with_model=False)
     assert own.tracks == tracks  # its own data set, named: shown
+    copy = tmp_path / "copy"  # the same recordings (a study copied whole): shown too
+    shutil.copytree(demo.data, copy)
+    assert load_run_data(demo.run, data=copy, tracks=tracks, with_model=False).tracks == tracks
 
 
 def test_a_run_whose_data_set_moved_says_how_to_open_it(demo: DemoRun, tmp_path: Path) -> None:
