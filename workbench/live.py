@@ -142,11 +142,12 @@ def _partial_of(save: Path) -> Path:
     """The hidden file beside FILE.rrd that the stream goes to until it is complete, after
     FILE.rrd is checked: a Rerun recording's name, not a folder, its folder made."""
     from gmvh_core.errors import GmvhError
-    from gmvh_core.io import check_out_file
+    from gmvh_core.io import check_not_inside_outputs, check_out_file
 
     if save.suffix != ".rrd":  # never over a run's config.json, a session, ...
         raise GmvhError(save, "--rerun-save writes a Rerun recording: give a FILE.rrd")
     check_out_file(save, "--rerun-save", probe=True)
+    check_not_inside_outputs(save, "--rerun-save")  # (as the workbench's --save)
     save.parent.mkdir(parents=True, exist_ok=True)
     return save.with_name(f".{save.name}.partial")
 

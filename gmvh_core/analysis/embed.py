@@ -384,7 +384,7 @@ def run_embed(
             assert tracks is not None
             emb = embed_external(load_run(run_dir), data, tracks)
             return _write_latents(emb, saved.normalize(emb.raw), saved, out,
-                                  run_dir / f"latents_{Path(data).resolve().name}.csv",
+                                  external_latents_path(run_dir, data),
                                   run_dir / CALIBRATION_NAME)  # fmt: skip
     try:
         run, emb, known, cal = own_embedding(run_dir, marks, wanted)
@@ -424,7 +424,7 @@ def run_embed(
                          own=True)  # fmt: skip
     if ext is None:
         return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
-    default_out = run_dir / f"latents_{Path(str(data)).resolve().name}.csv"
+    default_out = external_latents_path(run_dir, str(data))  # (ext: data is given)
     res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
     return replace(res, pairs=pairs_path)  # (no ranking shown: it is of the run's own clips)
 
@@ -441,6 +441,16 @@ def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration 
 
 LATENTS_HEADER = "clip,material,split,"  # how a latents CSV (or its by-material one) starts
 BY_MATERIAL_HEADER = "material,"
+
+
+def external_latents_path(run_dir: Path, data: str | Path) -> Path:
+    """Where `gmvh embed RUN --data DATA` writes by default: RUN/latents_<DATA's name>.csv, or
+    latents_data_<name>.csv for a name that would read as a by-material file (a data set
+    named by_material would replace the run's own latents_by_material.csv)."""
+    name = Path(str(data)).resolve().name
+    if name.startswith("by_material"):
+        name = f"data_{name}"
+    return run_dir / f"latents_{name}.csv"
 
 
 def by_material_path(lat_path: Path) -> Path:

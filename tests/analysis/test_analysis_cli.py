@@ -988,3 +988,14 @@ def test_a_run_with_two_seen_materials_is_embedded_without_a_ranking(
     assert pairs[0].label() == "z0/z1: score n/a (leave-one-material-out: size n/a, density n/a)"
     why = classifier_pairs(load_run(run))["why_none"]
     assert why.startswith("size: 2 of the 2 ranked materials") and "density: 2 of the 2" in why
+
+
+def test_a_data_set_named_by_material_never_takes_the_runs_own_file_name(tmp_path: Path) -> None:
+    from gmvh_core.analysis.embed import by_material_path, external_latents_path
+
+    run = tmp_path / "run"
+    for name in ("by_material", "by_material_x"):
+        path = external_latents_path(run, tmp_path / name)
+        assert path.name == f"latents_data_{name}.csv"
+        assert by_material_path(path).name != "latents_by_material.csv"
+    assert external_latents_path(run, tmp_path / "phone").name == "latents_phone.csv"

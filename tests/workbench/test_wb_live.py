@@ -153,3 +153,22 @@ def test_a_training_refused_before_its_first_epoch_leaves_no_viewer(
     assert cli.main(argv) == 2
     assert "data set folder not found" in capsys.readouterr().err
     assert len(started) == 1 and started[0].process.poll() is not None  # stopped again
+
+
+def test_rerun_save_never_goes_inside_a_data_set(monkeypatch, tmp_path: Path) -> None:
+    """As the workbench's --save: a data set's (tracks', run's) folders are what gmvh reads."""
+    import argparse
+
+    import pytest
+
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.recording import init_dataset
+    from workbench import live
+
+    monkeypatch.delenv("RANK", raising=False)
+    data = init_dataset(tmp_path / "data")
+    inside = data / "sand" / "c000" / "stream.rrd"
+    args = argparse.Namespace(rerun=False, rerun_save=str(inside), data=None, unseen=None)
+    with pytest.raises(GmvhError, match="--rerun-save lies inside a data set"):
+        live.streamer_from_args(args)
+    assert not (data / "sand").exists()
