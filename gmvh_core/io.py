@@ -239,3 +239,38 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, "file not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise GmvhError(path, f"not valid JSON ({exc})") from None
+
+
+@contextlib.contextmanager
+def writing(folder: str | Path, command: str) -> Iterator[None]:
+    """Hold `folder` for one gmvh command: a second command that would write the same folder
+    at the same time (two `gmvh train --out RUN`) is refused with a GmvhError naming the
+    first, instead of both finishing with one's files under the other's. The lock is an
+    advisory flock on a file in the temp directory keyed by the folder's resolved path (no
+    file is added to the folder), released when the command ends, however it ends."""
+    import fcntl
+    import hashlib
+
+    from gmvh_core.errors import GmvhError
+
+    key = hashlib.sha1(str(Path(folder).resolve()).encode()).hexdigest()[:16]
+    locks = Path(tempfile.gettempdir()) / f"gmvh-locks-{os.getuid()}"
+    try:
+        locks.mkdir(mode=0o700, exist_ok=True)
+        handle = open(locks / f"{key}.lock", "a+", encoding="utf-8")  # noqa: SIM115
+    except OSError:  # (no writable temp directory: run unguarded, as before)
+        yield
+        return
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            other = handle.read().strip() or "another gmvh command"
+            raise GmvhError(folder, f"{other} is writing this folder now: wait for it to end, "
+                            "or give another folder") from None  # fmt: skip
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"`{command}` (process {os.getpid()})")
+        handle.flush()
+        yield

@@ -26,7 +26,7 @@ from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError, Terminated
-from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished
+from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit
@@ -180,8 +180,8 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     out: Path = args.out.resolve()
     check_out_folder(out, "pipeline.json", own=STUDY_PARTS)  # not into a data set, tracks or run
-    with removed_if_unfinished(out, _holds_work):  # a first run that failed before any clip
-        report = _run_study(gmvh, cfg, out)
+    with writing(out, "gmvh reproduce"), removed_if_unfinished(out, _holds_work):  # (a first
+        report = _run_study(gmvh, cfg, out)  # run that failed before any clip leaves nothing)
     print(
         f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
         f"\n  figures:    {out / 'run' / 'figures'}\n  workbench:  {out / 'export'}"

@@ -9,6 +9,7 @@ Under torchrun (WORLD_SIZE > 1) the same loop runs data-parallel over gloo; rank
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 import os
@@ -31,6 +32,7 @@ from gmvh_core.io import (
     check_out_folder,
     read_json,
     removed_if_unfinished,
+    writing,
 )
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
@@ -316,7 +318,8 @@ def train_run(
     cfg = TrainConfig.from_json(cfg.to_json())  # a copy: the caller's config is not changed
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    with removed_if_unfinished(out, _holds_work):  # a new run stopped before it saved anything
+    hold = writing(out, "gmvh train") if world()[0] == 0 else contextlib.nullcontext()
+    with hold, removed_if_unfinished(out, _holds_work):  # (a new run stopped before it saved)
         return _train(cfg, out, callbacks, resume, split)
 
 

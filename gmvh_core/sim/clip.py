@@ -14,7 +14,7 @@ import numpy as np
 
 from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished
+from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished, writing
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
@@ -321,7 +321,24 @@ def simulate_dataset(
     workers: int = 1,
     executor: str = "process",
 ) -> list[Path]:
-    """Simulate `clips_per_material` clips of each material into `out`; skip finished clips."""
+    """Simulate `clips_per_material` clips of each material into `out`; skip finished clips.
+    One command at a time writes a data set (io.writing)."""
+    with writing(out, "gmvh simulate"):
+        return _simulate_dataset(
+            out, catalog, materials, clips_per_material, seed, config, workers, executor
+        )
+
+
+def _simulate_dataset(
+    out: str | Path,
+    catalog: Catalog | str | Path | None,
+    materials: list[str] | None,
+    clips_per_material: int,
+    seed: int,
+    config: SimConfig | None,
+    workers: int,
+    executor: str,
+) -> list[Path]:
     cat = catalog if isinstance(catalog, Catalog) else load_catalog(catalog)
     cfg = config or SimConfig()
     cfg.validate()

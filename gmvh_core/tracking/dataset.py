@@ -19,6 +19,7 @@ from gmvh_core.io import (
     check_out_folder,
     read_json,
     removed_if_unfinished,
+    writing,
 )
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
@@ -103,7 +104,24 @@ def track_dataset(
     max_clips: int | None = None,
     roi: tuple[int, int, int, int] | None = None,
 ) -> dict[str, Any]:
-    """Track every clip (skipping cached ones); the per-material summary, also in summary.json."""
+    """Track every clip (skipping cached ones); the per-material summary, also in summary.json.
+    One command at a time writes a tracks folder (io.writing)."""
+    with writing(tracks_root, "gmvh track"):
+        return _track_dataset(
+            data_root, tracks_root, config, workers, executor, materials, max_clips, roi
+        )
+
+
+def _track_dataset(
+    data_root: str | Path,
+    tracks_root: str | Path,
+    config: TrackConfig,
+    workers: int,
+    executor: str,
+    materials: Iterable[str] | None,
+    max_clips: int | None,
+    roi: tuple[int, int, int, int] | None,
+) -> dict[str, Any]:
     config.validate()
     if config.backend == "cotracker":
         from gmvh_core.tracking.cotracker import check_available

@@ -235,3 +235,31 @@ def test_an_out_file_in_a_folder_that_takes_no_file_is_refused_before_work(
     assert main(["physics", "--out", "/proc/gmvh-report.json"]) == 2
     out = capsys.readouterr()
     assert "--out: cannot write in /proc" in out.err and "mean force" not in out.out
+
+
+def test_one_command_at_a_time_writes_a_folder(tmp_path: Path) -> None:
+    """A second command for a folder being written is refused, naming the first; the folder
+    is free again when the first ends, and nothing is added to it."""
+    from gmvh_core.io import writing
+
+    run = tmp_path / "run"
+    with writing(run, "gmvh train"):
+        with pytest.raises(GmvhError, match=r"`gmvh train` \(process \d+\) is writing this"):
+            with writing(tmp_path / "." / "run", "gmvh train"):  # (the same folder, resolved)
+                pass
+        with writing(tmp_path / "other", "gmvh track"):  # another folder: free
+            pass
+    with writing(run, "gmvh evaluate"):
+        pass
+    assert not run.exists()
+
+
+def test_a_second_simulate_into_a_data_set_being_written_is_refused(tmp_path: Path) -> None:
+    from gmvh_core.io import writing
+    from workbench.cli import main
+
+    out = tmp_path / "data"
+    with writing(out, "gmvh simulate"):
+        argv = ["simulate", "--preset", "tiny", "--clips", "1", "--material", "sand"]
+        assert main([*argv, "--out", str(out)]) == 2
+    assert not out.exists()
