@@ -340,6 +340,25 @@ PUBLISHED_GLOBS = (
 RRD_LINE = re.compile(r"^Open `workbench\.rrd` with `rerun workbench\.rrd`(.*)$", re.M)
 
 
+def _check_report_is_newest(out: Path, sources: list[str]) -> None:
+    """REPORT.md is the study's last file: one of the files published beside it, or the run's
+    checkpoint, written after it (`gmvh train --resume`, `gmvh embed RUN --pair`, ... run on
+    the study since) would be published with a report that does not describe it."""
+    report_time = (out / "REPORT.md").stat().st_mtime
+    later = [
+        name
+        for name in [*sources, "run/checkpoints/best.pt", "run/checkpoints/last.pt"]
+        if name not in ("REPORT.md", "pipeline.json")  # (the stages' record comes after it)
+        and (out / name).is_file()
+        and (out / name).stat().st_mtime > report_time
+    ]
+    if later:
+        raise GmvhError(out / "REPORT.md", f"older than {', '.join(later[:3])}"
+                        f"{f' (+{len(later) - 3} more)' if len(later) > 3 else ''} (a command "
+                        "ran on the study after it): run `gmvh reproduce` again with the study's "
+                        "flags to write it anew, then publish")  # fmt: skip
+
+
 # every stage of `gmvh reproduce` / `gmvh demo` (workbench/demo.py), in order
 STUDY_STAGES = ("simulate", "track", "train", "evaluate", "embed", "analyze", "estimate",
                 "workbench-export")  # fmt: skip
@@ -384,22 +403,15 @@ def publish_study(out: Path, dest: Path) -> Path:
             out / "pipeline.json", f"stages not finished (or failed last): "
             f"{', '.join(sorted(set(unfinished)))}; run `gmvh reproduce` to the end",
         )  # fmt: skip
-    report_time = (out / "REPORT.md").stat().st_mtime
-    for name in ("run/metrics.json", "run/properties.json", "estimates.json"):
-        if (out / name).is_file() and (out / name).stat().st_mtime > report_time:
-            raise GmvhError(out / "REPORT.md", f"older than {name} (a command ran on the study "
-                            "after it): run `gmvh reproduce` again with the study's flags to "
-                            "write it anew, then publish")  # fmt: skip
+    pairs = list(PUBLISHED_FILES)
+    for folder, pattern, to in PUBLISHED_GLOBS:
+        pairs += [(f"{folder}/{p.name}", f"{to}/{p.name}") for p in (out / folder).glob(pattern)]
+    _check_report_is_newest(out, [src for src, _ in pairs])
     if dest.exists():
         raise GmvhError(dest, "already exists; publish into a new folder")
     copied: list[tuple[str, str]] = []
     missing: list[str] = []
     with atomic_dir(dest) as tmp:
-        pairs = list(PUBLISHED_FILES)
-        for folder, pattern, to in PUBLISHED_GLOBS:
-            pairs += [
-                (f"{folder}/{p.name}", f"{to}/{p.name}") for p in (out / folder).glob(pattern)
-            ]
         for src, to in sorted(pairs, key=lambda p: p[1]):
             if not (out / src).is_file():
                 missing.append(src)

@@ -177,6 +177,14 @@ def test_publish_refuses_a_report_older_than_the_results(
     assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
     assert "REPORT.md: older than run/properties.json" in capsys.readouterr().err
     assert not (tmp_path / "pub").exists()
+    earlier = later - 20  # every published file, and the model (train --resume since)
+    os.utime(study / "run" / "properties.json", (earlier, earlier))
+    for name in ("run/calibration.json", "run/checkpoints/best.pt"):
+        os.utime(study / name, (later, later))
+    assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
+    err = capsys.readouterr().err
+    assert "older than run/calibration.json, run/checkpoints/best.pt" in err
+    assert not (tmp_path / "pub").exists()
 
 
 def test_publish_refuses_an_unfinished_study(
