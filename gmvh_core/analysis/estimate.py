@@ -199,23 +199,26 @@ def resolve_clip(
     return _ingest(cfg, tmp, train_side if cfg.max_side is None else cfg.max_side), True
 
 
-def track_config_of(run_cfg: Any, split_keys: list[str]) -> tuple[Any, int]:
+def track_config_of(
+    run_cfg: Any, split_keys: list[str], run_dir: Path | None = None
+) -> tuple[Any, int]:
     """The tracking config of the run's training tracks (so the input shape matches), less
     their entry edge: stored tracks record the edge of their own clip, and the clip estimated
     here has its own (its meta.json, or `--entry-edge` for a raw video); and the frames a step
-    those tracks took (their config's `frame_stride`, or what 0, "auto", chose for them)."""
+    those tracks took (their config's `frame_stride`, or what 0, "auto", chose for them). Read
+    from RUN/inputs.json (learn.inputs) when `run_dir` has one, else from the tracks."""
+    from gmvh_core.learn.inputs import read_inputs, tracks_config_of
     from gmvh_core.tracking.config import TrackConfig
 
-    for key in split_keys:
-        mat, cid = key.split("/", 1)
-        path = tracks_path(run_cfg.tracks, mat, cid)
-        if path.is_file():
-            tracks = TrackResult.load(path)
-            idx = np.asarray(tracks.frame_index)
-            stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
-            config = replace(TrackConfig.from_json(tracks.config), entry_edge=None)
-            return config, max(stride, 1)
-    raise GmvhError(run_cfg.tracks, "no training tracks to take the tracking config from")
+    rec = read_inputs(run_dir) if run_dir is not None else None
+    if rec is not None:  # (kept in the run: its tracks may be elsewhere, or not sent with it)
+        found: tuple[dict[str, Any], int] | None = (rec["track_config"], int(rec["frame_stride"]))
+    else:
+        found = tracks_config_of(run_cfg.tracks, split_keys)
+    if found is None:
+        raise GmvhError(run_cfg.tracks, "no training tracks to take the tracking config from")
+    config = replace(TrackConfig.from_json(found[0]), entry_edge=None)
+    return config, max(found[1], 1)
 
 
 def matched_stride(fps: float, train_fps: Any, train_stride: int) -> int | None:
@@ -267,7 +270,7 @@ def clip_tracks(
     own = Path(run.cfg.data).resolve() == clip.path.parent.parent.resolve()
     if own and not ingested and roi is None and stored.is_file():
         return TrackResult.load(stored)
-    tcfg, train_stride = track_config_of(run.cfg, run.split.train)
+    tcfg, train_stride = track_config_of(run.cfg, run.split.train, run.path)
     stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), train_stride)
     if stride is not None:
         log.info("%g fps: tracking every %d frames, as the training clips' %g fps", clip.meta.fps,
@@ -434,7 +437,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
                 raise GmvhError(cfg.video, exc.problem) from None
             raise
     run.check_input(x, cfg.video)
-    train_stride = track_config_of(run.cfg, run.split.train)[1]
+    train_stride = track_config_of(run.cfg, run.split.train, run.path)[1]
     view = view_report(clip, result, train_view, cfg.roi is not None, train_stride, ingested)
     z = cal.normalize(run.encode(x)[0].astype(float))
     pcs = None
@@ -476,26 +479,15 @@ def tracking_check(result: TrackResult) -> dict[str, Any]:
 
 
 def training_view(run: Any, limit: int = 200) -> dict[str, Any] | None:
-    """The commonest view (frame size, ROI, entry edge) of the run's training clips: the first
-    `limit` of them, read from their meta.json; None when none can be read."""
-    import json
-    from collections import Counter
+    """The commonest view (frame size, ROI, entry edge, fps) of the run's training clips: kept
+    in RUN/inputs.json, else read from the first `limit` clips' meta.json; None when none can
+    be read."""
+    from gmvh_core.learn.inputs import read_inputs, views_of
 
-    from gmvh_core.io import read_json
-
-    seen: Counter[str] = Counter()  # each view as its JSON text
-    for key in run.split.train[:limit]:
-        try:
-            m = read_json(Path(run.cfg.data) / key / META_NAME)
-        except (GmvhError, OSError):
-            continue
-        v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
-             "entry_edge": m.get("entry_edge"), "fps": m.get("fps")}  # fmt: skip
-        seen[json.dumps(v, sort_keys=True)] += 1
-    if not seen:
-        return None
-    k, n = seen.most_common(1)[0]
-    return {**json.loads(k), "clips": n, "of": sum(seen.values())}
+    rec = read_inputs(run.path)
+    if rec is not None and rec.get("view") is not None:
+        return dict(rec["view"])
+    return views_of(run.cfg.data, run.split.train, limit)
 
 
 def view_report(

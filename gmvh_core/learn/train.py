@@ -36,6 +36,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
+from gmvh_core.learn.inputs import INPUTS_NAME, record_inputs
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.memory import keep_freed_memory
@@ -348,6 +349,8 @@ def _train(
     rank, _ = world()
     if rank == 0:
         atomic_write_json(out / CONFIG_NAME, cfg.to_json())
+        if cfg.model == "points" and not (out / INPUTS_NAME).is_file():
+            record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
         if not resume:
             split.save(out / SPLIT_NAME)
             atomic_write_json(out / PROV_NAME, provenance())

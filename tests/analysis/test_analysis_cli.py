@@ -250,6 +250,28 @@ def test_pairs_says_why_its_ranking_is_empty(tiny_run: TinyRun, tmp_path: Path, 
     assert "every ranked material has the same size (class or value)" in capsys.readouterr().out
 
 
+def test_a_run_sent_alone_estimates(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    """RUN/inputs.json keeps the training clips' view and tracking config: a run copied
+    without its data set and tracks (a collaborator's) estimates as the original does."""
+    clip = tiny_run.data / "nut" / "c00"
+    args = ["--video", str(clip), "--bootstrap", "60", "--json", "--seed", "0"]
+    orig = tmp_path / "orig"
+    shutil.copytree(tiny_run.run, orig)  # (the session's run stays as it is)
+    assert main(["embed", str(orig)]) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(orig), *args]) == 0
+    there = json.loads(capsys.readouterr().out)
+    alone = tmp_path / "run"
+    shutil.copytree(orig, alone)
+    config = json.loads((alone / "config.json").read_text())
+    gone = {"data": str(tmp_path / "gone" / "data"), "tracks": str(tmp_path / "gone" / "tracks")}
+    (alone / "config.json").write_text(json.dumps({**config, **gone}))
+    assert main(["estimate", str(alone), *args]) == 0
+    here = json.loads(capsys.readouterr().out)
+    assert here["size"] == there["size"] and here["view"] == there["view"]
+    assert here["view"]["training"] is not None and (alone / "inputs.json").is_file()
+
+
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     clip = tiny_run.data / "nut" / "c00"
     args = ["estimate", str(tiny_run.run), "--video", str(clip), "--force",

@@ -1,0 +1,85 @@
+"""RUN/inputs.json: what `gmvh estimate` needs of the run's training data set and tracks (the
+training clips' view and the tracking config their tracks were made with), kept in the run so
+that a run sent on alone, without its data set and tracks, still estimates a new video.
+
+    {"view": {"frame": [W, H], "roi_px": [x, y, w, h], "entry_edge": "right", "fps": 30.0,
+              "clips": 180, "of": 180},
+     "track_config": {... TrackConfig.to_json() of the first training clip's tracks ...},
+     "frame_stride": 1}
+
+A run trained before this file existed is read from its data set and tracks as before.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import atomic_write_json, read_json
+from gmvh_core.recording import META_NAME
+from gmvh_core.tracking.result import TrackResult, tracks_path
+
+log = logging.getLogger(__name__)
+INPUTS_NAME = "inputs.json"
+
+
+def views_of(data: str | Path, keys: list[str], limit: int = 200) -> dict[str, Any] | None:
+    """The commonest view (frame size, ROI, entry edge, fps) of the clips `keys` of the data
+    set `data`: the first `limit` of them, read from their meta.json; None when none can be
+    read."""
+    seen: Counter[str] = Counter()  # each view as its JSON text
+    for key in keys[:limit]:
+        try:
+            m = read_json(Path(data) / key / META_NAME)
+        except (GmvhError, OSError):
+            continue
+        v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
+             "entry_edge": m.get("entry_edge"), "fps": m.get("fps")}  # fmt: skip
+        seen[json.dumps(v, sort_keys=True)] += 1
+    if not seen:
+        return None
+    k, n = seen.most_common(1)[0]
+    return {**json.loads(k), "clips": n, "of": sum(seen.values())}
+
+
+def tracks_config_of(tracks: str | Path, keys: list[str]) -> tuple[dict[str, Any], int] | None:
+    """The tracking config (as stored with the tracks) and frames a step of the first of
+    `keys` with tracks in `tracks`; None when none has."""
+    for key in keys:
+        mat, cid = key.split("/", 1)
+        path = tracks_path(tracks, mat, cid)
+        if path.is_file():
+            result = TrackResult.load(path)
+            idx = np.asarray(result.frame_index)
+            stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+            return dict(result.config), max(stride, 1)
+    return None
+
+
+def record_inputs(out: Path, data: str, tracks: str, train_keys: list[str]) -> None:
+    """Write RUN/inputs.json from the training clips (nothing when their tracks hold none)."""
+    found = tracks_config_of(tracks, train_keys)
+    if found is None:
+        return
+    config, stride = found
+    atomic_write_json(
+        out / INPUTS_NAME,
+        {"view": views_of(data, train_keys), "track_config": config, "frame_stride": stride},
+    )
+
+
+def read_inputs(run_dir: Path) -> dict[str, Any] | None:
+    """RUN/inputs.json, or None for a run trained before it was written."""
+    path = run_dir / INPUTS_NAME
+    if not path.is_file():
+        return None
+    rec = read_json(path)
+    if not isinstance(rec, dict) or not isinstance(rec.get("track_config"), dict):
+        raise GmvhError(path, "not a run's inputs record (no track_config)")
+    return rec
