@@ -69,6 +69,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _force_flags(args: argparse.Namespace) -> list[tuple[str, object, object]]:
+    """The flags that only describe a force CSV: (flag, value given, its default)."""
+    return [
+        ("--row", args.row, 0),
+        ("--time-col", args.time_col, COLUMNS.time_col),
+        ("--fx-col", args.fx_col, COLUMNS.fx_col),
+        ("--fy-col", args.fy_col, COLUMNS.fy_col),
+        ("--force-col", args.force_col, None),
+        ("--time-unit", args.time_unit, COLUMNS.time_unit),
+        ("--force-unit", args.force_unit, COLUMNS.force_unit),
+        ("--force-offset-s", args.force_offset_s, 0.0),
+        ("--tare-s", args.tare_s, 0.0),
+    ]
+
+
 def config_from_args(args: argparse.Namespace) -> IngestConfig:
     mapping = ColumnMapping(
         time_col=args.time_col,
@@ -80,6 +95,11 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
     )
     if args.layout != "columns" and args.force is None:
         raise GmvhError(None, f"--layout {args.layout} needs --force")
+    if args.force is None:  # (a video-only clip would take them without a word)
+        given = [flag for flag, value, default in _force_flags(args) if value != default]
+        if given:
+            raise GmvhError(None, f"{', '.join(given)} describe --force: give --force too, or "
+                            "leave them out for a video-only clip")  # fmt: skip
     return IngestConfig(
         video=args.video,
         material=args.material,

@@ -258,6 +258,11 @@ def case_reversed_phase(tmp, a):
     return a["video"], "phase end 0.500 s is not after its start 1.000 s"
 
 
+def case_force_flags_without_force(tmp, a):
+    a["extra"] = ["--time-unit", "ms", "--force-unit", "mN", "--row", "3"]
+    return "--row, --time-unit, --force-unit", "describe --force: give --force too"
+
+
 CASES = [v for k, v in sorted(globals().items()) if k.startswith("case_")]
 
 
