@@ -74,11 +74,25 @@ def probe_video(path: str | Path) -> VideoInfo:
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
                 n = sum(1 for p in container.demux(s) if p.size > 0)
+                _check_not_cut(path, fmt, container.duration, fps, n)
             return VideoInfo(
                 width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)
             )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def _check_not_cut(path: Path, fmt: str, duration_us: int | None, fps: float, n: int) -> None:
+    """A Matroska/WebM file keeps its duration in the header and no frame count, so a file cut
+    short demuxes (and decodes) fewer frames without an error: compare them. Other containers
+    give a frame count (or only an estimated duration) and are checked where they decode."""
+    if "matroska" not in fmt or not duration_us or fps <= 0:
+        return
+    expected = round(duration_us / 1e6 * fps)
+    if n < expected - max(1, 0.02 * expected):
+        raise GmvhError(path, f"holds {n} frames where its header's duration "
+                        f"({duration_us / 1e6:.2f} s at {fps:g} fps) says {expected}: the file is "
+                        "truncated")  # fmt: skip
 
 
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:

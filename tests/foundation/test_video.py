@@ -119,3 +119,24 @@ def test_closing_prefetch_stops_its_thread_and_closes_the_source() -> None:
     it.close()
     assert closed.is_set()  # the decoder (its container) is closed, not left to the GC
     assert threading.active_count() == before
+
+
+def test_a_matroska_file_cut_short_is_named_truncated(tmp_path: Path) -> None:
+    """MKV/WebM hold no frame count: a file cut in half demuxes half its frames without an
+    error, and only its header's duration shows that frames are missing."""
+    full = tmp_path / "full.mkv"
+    rng = np.random.default_rng(0)
+    with av.open(str(full), "w") as c:
+        s = c.add_stream("mpeg4", rate=30)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        for _ in range(90):
+            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(packet)
+        for packet in s.encode():
+            c.mux(packet)
+    assert probe_video(full).n_frames == 90
+    cut = tmp_path / "cut.mkv"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
+    with pytest.raises(GmvhError, match=r"header's duration \(3\.00 s at 30 fps\) says 90: the"):
+        probe_video(cut)
