@@ -180,6 +180,10 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     out: Path = args.out.resolve()
     check_out_folder(out, "pipeline.json", own=STUDY_PARTS)  # not into a data set, tracks or run
+    from workbench.export import check_export_folder
+
+    check_export_folder(out / "export", Path("sessions"), out / "run")  # (the last stage's, at
+    # once: a user's report.md there would fail the study after every other stage)
     with writing(out, "gmvh reproduce"), removed_if_unfinished(out, _holds_work):  # (a first
         report = _run_study(gmvh, cfg, out)  # run that failed before any clip leaves nothing)
     print(

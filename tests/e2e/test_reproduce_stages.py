@@ -198,3 +198,20 @@ def test_a_study_never_replaces_a_users_report_or_estimates(tmp_path: Path) -> N
     assert main(["reproduce", "--preset", "tiny", "--out", str(out), "--headless"]) == 2
     assert (out / "REPORT.md").read_text() == "MY OWN REPORT"
     assert sorted(p.name for p in out.iterdir()) == ["REPORT.md", "estimates.json"]
+
+
+def test_a_users_files_in_the_export_folder_are_refused_before_any_stage(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The export is the last stage: its folder is checked before the first."""
+    from workbench.cli import main
+
+    out = tmp_path / "study"
+    (out / "export").mkdir(parents=True)
+    (out / "export" / "report.md").write_text("my notes")
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out), "--headless"]) == 2
+    assert "an export would replace your report.md" in capsys.readouterr().err
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
+        "export",
+        "export/report.md",
+    ]
