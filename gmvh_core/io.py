@@ -38,14 +38,21 @@ def nested(a: str | Path, b: str | Path) -> bool:
 @contextlib.contextmanager
 def removed_if_unfinished(folder: str | Path, finished: Callable[[Path], bool]) -> Iterator[None]:
     """Run the block; should it fail, remove `folder` if the block's run created it and
-    `finished(folder)` says nothing in it is complete (a first run leaves no skeleton)."""
+    `finished(folder)` says nothing in it is complete (a first run leaves no skeleton), and
+    the parent folders it made for it, as long as they are empty (`--out new/a/b`)."""
     folder = Path(folder)
     created = not folder.exists()
+    made = [p for p in Path(os.path.abspath(folder)).parents if not p.exists()]  # innermost first
     try:
         yield
     except BaseException:
         if created and folder.is_dir() and not finished(folder):
             shutil.rmtree(folder, ignore_errors=True)
+            for parent in made:
+                try:
+                    parent.rmdir()  # (only if empty: something else may have been put there)
+                except OSError:
+                    break
         raise
 
 

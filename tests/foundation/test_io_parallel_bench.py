@@ -263,3 +263,21 @@ def test_a_second_simulate_into_a_data_set_being_written_is_refused(tmp_path: Pa
         argv = ["simulate", "--preset", "tiny", "--clips", "1", "--material", "sand"]
         assert main([*argv, "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_a_failed_first_run_leaves_no_folder_nor_the_parents_it_made(tmp_path: Path) -> None:
+    from gmvh_core.io import removed_if_unfinished
+
+    out = tmp_path / "new" / "a" / "b"
+    with pytest.raises(KeyboardInterrupt), removed_if_unfinished(out, lambda d: False):
+        out.mkdir(parents=True)
+        (out / "config.json").write_text("{}")
+        raise KeyboardInterrupt
+    assert sorted(tmp_path.iterdir()) == []
+    (tmp_path / "new").mkdir()  # a parent that was there stays, and one holding a file too
+    out = tmp_path / "new" / "a" / "b"
+    with pytest.raises(KeyboardInterrupt), removed_if_unfinished(out, lambda d: False):
+        out.mkdir(parents=True)
+        (tmp_path / "new" / "a" / "notes.txt").write_text("mine")
+        raise KeyboardInterrupt
+    assert sorted(p.name for p in (tmp_path / "new").rglob("*")) == ["a", "notes.txt"]
