@@ -216,6 +216,34 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
     return classes
 
 
+def _with_external(
+    own: LatentTable, run: Path, data: Path, tracks: Path | None, warnings: list[str]
+) -> LatentTable:
+    """The run's latent table and, after it, another data set's clips embedded with the run
+    (`gmvh embed RUN --data DATA`: RUN/latents_<DATA>.csv, split `external`), so that its clips
+    are placed on the latent map beside the run's materials; the run's own table alone (said)
+    when that file is not there."""
+    from gmvh_core.analysis.embed import external_latents_path
+
+    path = external_latents_path(run, data)
+    if not path.is_file():
+        how = f"gmvh embed {run} --data {data} --tracks {tracks or 'TRACKS'}"
+        _warn(warnings, f"{path}: not there, so {data}'s clips are not on the latent map "
+              f"(`{how}` places them)")  # fmt: skip
+        return own
+    ext = read_latents(path)
+    if ext.dim != own.dim:
+        _warn(warnings, f"{path}: {ext.dim}-D latents, not the run's {own.dim}-D: left out")
+        return own
+    log.info("%s: %d clips of %s placed on the latent map", path, len(ext.keys), data)
+    return LatentTable(
+        keys=own.keys + ext.keys,
+        materials=own.materials + ext.materials,
+        splits=own.splits + ext.splits,
+        z=np.concatenate([own.z, ext.z]),
+    )
+
+
 def _warn_if_older_than_the_model(run: Path, warnings: list[str]) -> None:
     """The latents, pairs and calibration are written together by `gmvh embed`: the
     calibration records the checkpoint, so a run trained since shows an older model's map."""
@@ -309,6 +337,8 @@ def load_run_data(
         _warn_if_older_than_the_model(run, warnings)
     else:
         _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
+    if other_data and latents is not None:
+        latents = _with_external(latents, run, data_path, tracks_root, warnings)
     classes = catalog_classes(dataset, warnings)
     pairs: list[PairScore] = []
     if (run / "axis_pairs.json").is_file():

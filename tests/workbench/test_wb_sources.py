@@ -93,3 +93,27 @@ def test_a_run_whose_data_set_moved_says_how_to_open_it(demo: DemoRun, tmp_path:
     (run / "config.json").write_text(json.dumps({**config, "data": str(tmp_path / "gone")}))
     with pytest.raises(GmvhError, match=r"not there \(moved\?\): give --data DATA and --tracks"):
         load_run_data(run, with_model=False)
+
+
+def test_another_data_sets_embedded_clips_are_placed_on_the_latent_map(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """`gmvh embed RUN --data DATA` writes RUN/latents_<DATA>.csv: the workbench opened on DATA
+    puts those clips on the map beside the run's; without the file it says how to make it."""
+    import shutil
+
+    phone = tmp_path / "phone"
+    shutil.copytree(demo.data, phone)
+    own = load_run_data(demo.run, with_model=False).latents
+    assert own is not None
+    shown = load_run_data(demo.run, data=phone, with_model=False)
+    assert shown.latents is not None and shown.latents.keys == own.keys
+    assert any("clips are not on the latent map (`gmvh embed" in w for w in shown.warnings)
+    dims = ",".join(f"z{k}" for k in range(own.dim))
+    rows = [f"{k},{k.split('/')[0]},external," + ",".join(["0.5"] * own.dim) for k in own.keys[:2]]
+    (demo.run / "latents_phone.csv").write_text(
+        f"clip,material,split,{dims}\n" + "\n".join(rows) + "\n"
+    )
+    placed = load_run_data(demo.run, data=phone, with_model=False).latents
+    assert placed is not None and placed.keys == own.keys + own.keys[:2]
+    assert placed.splits[-2:] == ["external", "external"] and placed.z.shape[0] == len(own.keys) + 2
