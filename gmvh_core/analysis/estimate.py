@@ -558,6 +558,15 @@ def view_report(
         return view
     rel = np.array(roi, float) / [m.width, m.height, m.width, m.height]
     trel = np.array(train["roi_px"], float) / [tw, th, tw, th]
+    if tw and th and abs(m.width / m.height - tw / th) > VIEW_TOLERANCE * tw / th:
+        # another frame shape: the ROI cannot sit at the same fractions of both frames, so
+        # compare its size in the pixels of the same scale (the longest sides match)
+        rel = np.array(roi[2:], float) / max(m.width, m.height)
+        trel = np.array(train["roi_px"][2:], float) / max(tw, th)
+        view["shape_note"] = (
+            f"the frames are {m.width}x{m.height}, the training clips' {tw}x{th} (another "
+            "shape): the ROI is compared by its size in pixels, not its place in the frame"
+        )
     if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE:
         t_roi = ",".join(str(int(v)) for v in train["roi_px"])
         view["note"] = (
@@ -637,6 +646,8 @@ def format_report(d: dict[str, Any]) -> str:
             lines.append(f"note: {view[key]}")
     if view.get("fps_matched"):
         lines.append(f"frame rate: {view['fps_matched']}")
+    if view.get("shape_note"):
+        lines.append(f"frame shape: {view['shape_note']}")
     return "\n".join(lines)
 
 
@@ -648,7 +659,10 @@ def _ood_line(d: dict[str, Any]) -> str:
         flag += (" (the view, frame rate or frame size is unlike the training clips': see the "
                  "note below)")  # fmt: skip
     sc = d.get("ood_score")
-    track = f"track entries alive {d['alive_fraction']:.2f}"
+    track = (
+        f"track entries alive {d['alive_fraction']:.2f}, over every row and step, "
+        "rows not yet entered too"
+    )  # (`gmvh track`'s alive counts seeded points only)
     if d.get("tracking_failed"):
         track += " (too few: tracking FAILED, flagged)"
     if not sc:

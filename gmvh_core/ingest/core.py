@@ -304,6 +304,11 @@ def ingest(cfg: IngestConfig) -> Clip:
         )  # fmt: skip
     if exists and not cfg.overwrite:
         raise GmvhError(target, "clip exists (use --clip-id or --overwrite)")
+    if (cfg.phase_start_s, cfg.phase_end_s) != (None, None) and not (
+        cfg.phase_start_s is None or cfg.phase_end_s is None or cfg.phase_end_s > cfg.phase_start_s
+    ):  # (said again, with the video's span, after the transcode: this one fails at once)
+        raise GmvhError(cfg.force or cfg.video, f"phase end {cfg.phase_end_s:.3f} s is not after "
+                        f"its start {cfg.phase_start_s:.3f} s")  # fmt: skip
     src = inspect_video(cfg.video)
     size = target_size(src, cfg.max_side)
     if cfg.roi is not None:

@@ -530,6 +530,27 @@ def test_view_note_gives_the_roi_of_an_odd_sized_video_as_roi_takes_it() -> None
     assert roi_of([1280, 960], (640, 480)) == [642, 322, 638, 638]
 
 
+def test_a_frame_of_another_shape_compares_the_roi_by_its_size_in_pixels() -> None:
+    """640 x 360 against training's 640 x 480: the same pixel ROI cannot sit at the same
+    fractions of both frames, so its size is compared (no advice to pass another --roi)."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.estimate import view_report
+
+    train = {"frame": [640, 480], "roi_px": [112, 160, 120, 180], "entry_edge": "right",
+             "fps": 30.0}  # fmt: skip
+
+    def view_of(roi: list[int]) -> dict:
+        meta = SimpleNamespace(width=640, height=360, entry_edge="right", roi_px=roi, fps=30.0,
+                               extra={})  # fmt: skip
+        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1])
+        return view_report(SimpleNamespace(meta=meta), result, train, True, 1)
+
+    same = view_of([112, 90, 120, 180])
+    assert same["note"] is None and "another shape" in same["shape_note"]
+    assert "pass --roi and --entry-edge" in view_of([112, 90, 60, 90])["note"]  # half the size
+
+
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
