@@ -47,8 +47,11 @@ class TrackConfig:
             raise GmvhError(
                 None, f"row_spacing must be one of {SPACINGS}, not {self.row_spacing!r}"
             )
-        if min(self.grid_rows, self.grid_cols, self.steps, self.reseed_every) < 1:
-            raise GmvhError(None, "grid, steps and reseed_every must be at least 1")
+        low = [f"{name} {v}" for name, v in (("grid rows (--grid R,N)", self.grid_rows),
+               ("grid columns (--grid R,N)", self.grid_cols), ("steps", self.steps),
+               ("reseed_every", self.reseed_every)) if v < 1]  # fmt: skip
+        if low:
+            raise GmvhError(None, f"{', '.join(low)}: must be at least 1")
         if self.extra_rows < 0 or self.frame_stride < 0:
             raise GmvhError(None, "extra_rows and frame_stride must not be negative")
         if self.extra_rows * self.reseed_every >= self.steps:

@@ -70,6 +70,8 @@ def test_bad_config_is_refused() -> None:
         TINY.with_(backend="sift").validate()
     with pytest.raises(GmvhError, match="do not fit"):
         TINY.with_(extra_rows=10).validate()
+    with pytest.raises(GmvhError, match=r"grid rows \(--grid R,N\) 0, steps 0: must be at"):
+        TINY.with_(grid_rows=0, steps=0).validate()
 
 
 def test_measured_inflow_matches_the_known_drift() -> None:
