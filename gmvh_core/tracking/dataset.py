@@ -150,6 +150,7 @@ def _track_dataset(
         )
         for c in clips
     ]
+    before = _summary_of(root)  # (materials this run does not reach keep their rows)
     with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # nothing tracked
         atomic_write_json(root / CONFIG_NAME, record)
         (root / SUMMARY_NAME).unlink(missing_ok=True)  # rewritten once every clip is done
@@ -162,8 +163,20 @@ def _track_dataset(
                 errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
             )
     summary = summarize(rows)
-    atomic_write_json(root / SUMMARY_NAME, summary)
+    kept = {m: e for m, e in before.items() if m not in summary["materials"]}
+    written = {**summary, "materials": dict(sorted({**kept, **summary["materials"]}.items()))}
+    atomic_write_json(root / SUMMARY_NAME, written)  # (the table printed is this run's)
     return summary
+
+
+def _summary_of(root: Path) -> dict[str, Any]:
+    """The materials of an earlier summary.json of this tracks folder ({} when none)."""
+    try:
+        old = read_json(root / SUMMARY_NAME) if (root / SUMMARY_NAME).is_file() else {}
+    except GmvhError:
+        return {}
+    mats = old.get("materials") if isinstance(old, dict) else None
+    return dict(mats) if isinstance(mats, dict) else {}
 
 
 def mixed_clips(clips: list[Clip], config: TrackConfig) -> list[str]:

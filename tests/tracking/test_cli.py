@@ -320,3 +320,14 @@ def test_tracks_of_a_copied_data_set_are_the_copys_and_a_changed_clip_is_refused
         _check_same_settings(root, {"key": "k", "data": str(new)})
     with pytest.raises(GmvhError, match="these tracks are of the data set"):
         check_tracks_of(root, new)
+
+
+def test_a_run_on_some_materials_keeps_the_others_in_the_summary(tmp_path: Path) -> None:
+    data, out = tmp_path / "d", tmp_path / "t"
+    for material in ("disks", "rods"):
+        write_synthetic_clip(data, "c0", seed=10, cfg=SYNTH, material=material)
+    base = ["track", str(data), "--out", str(out), "--preset", "tiny"]
+    assert main(base) == 0
+    assert main([*base, "--material", "disks"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(summary["materials"]) == ["disks", "rods"]
