@@ -21,6 +21,7 @@ import sys
 log = logging.getLogger(__name__)
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's <malloc.h>
 THRESHOLD = 1 << 30  # 1 GiB: above any one tensor of a gmvh model's step
+FALLBACK = 32 << 20  # the most older glibc takes: tensors above it are still mapped anew
 _DONE: list[bool] = []
 
 
@@ -34,9 +35,9 @@ def keep_freed_memory() -> bool:
         name = ctypes.util.find_library("c") or "libc.so.6"
         try:
             libc = ctypes.CDLL(name)
-            ok = bool(libc.mallopt(M_MMAP_THRESHOLD, THRESHOLD)) and bool(
-                libc.mallopt(M_TRIM_THRESHOLD, THRESHOLD)
-            )
+            # glibc before 2.35 takes an mmap threshold of at most 32 MiB (HEAP_MAX_SIZE / 2)
+            mmap = any(libc.mallopt(M_MMAP_THRESHOLD, v) for v in (THRESHOLD, FALLBACK))
+            ok = mmap and bool(libc.mallopt(M_TRIM_THRESHOLD, THRESHOLD))
         except (OSError, AttributeError) as exc:  # no such library or symbol
             log.debug("mallopt unavailable (%s): memory is handled as glibc's default", exc)
     _DONE.append(ok)

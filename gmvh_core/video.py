@@ -73,8 +73,13 @@ def probe_video(path: str | Path) -> VideoInfo:
             fps = float(s.average_rate or s.guessed_rate or 0)
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
-                n = sum(1 for p in container.demux(s) if p.size > 0)
-                _check_not_cut(path, fmt, container.duration, fps, n)
+                n, end_s = 0, 0.0
+                for p in container.demux():  # every stream: an audio track may run longer
+                    if p.size > 0 and p.stream.index == s.index:
+                        n += 1
+                    if p.pts is not None and p.time_base is not None:
+                        end_s = max(end_s, float((p.pts + (p.duration or 0)) * p.time_base))
+                _check_not_cut(path, fmt, container.duration, end_s, fps)
             return VideoInfo(
                 width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)
             )
@@ -82,17 +87,17 @@ def probe_video(path: str | Path) -> VideoInfo:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
-def _check_not_cut(path: Path, fmt: str, duration_us: int | None, fps: float, n: int) -> None:
+def _check_not_cut(path: Path, fmt: str, duration_us: int | None, end_s: float, fps: float) -> None:
     """A Matroska/WebM file keeps its duration in the header and no frame count, so a file cut
-    short demuxes (and decodes) fewer frames without an error: compare them. Other containers
-    give a frame count (or only an estimated duration) and are checked where they decode."""
+    short demuxes (and decodes) fewer frames without an error: its last packet, of any stream,
+    ends well before that duration. Other containers give a frame count (or only an estimated
+    duration) and are checked where they decode."""
     if "matroska" not in fmt or not duration_us or fps <= 0:
         return
-    expected = round(duration_us / 1e6 * fps)
-    if n < expected - max(1, 0.02 * expected):
-        raise GmvhError(path, f"holds {n} frames where its header's duration "
-                        f"({duration_us / 1e6:.2f} s at {fps:g} fps) says {expected}: the file is "
-                        "truncated")  # fmt: skip
+    duration_s = duration_us / 1e6
+    if end_s < duration_s - max(1.5 / fps, 0.02 * duration_s):
+        raise GmvhError(path, f"its streams end at {end_s:.2f} s where its header's duration "
+                        f"says {duration_s:.2f} s: the file is truncated")  # fmt: skip
 
 
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:

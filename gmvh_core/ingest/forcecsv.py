@@ -175,6 +175,8 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
             )
+        while len(cells) > len(header) and cells[-1] == "":  # a separator ending the row
+            cells = cells[:-1]
         if len(cells) > len(header):  # (its extra values were dropped silently before)
             hint = DECIMAL_COMMA_HINT if _delimiter(text) == "," else ""
             raise GmvhError(

@@ -234,11 +234,16 @@ def frame_cache(cfg: TrainConfig, run: Path) -> str:
     if not cfg.cache_dir:
         return str((run / "cache").resolve())
     was = Path(cfg.cache_dir)
-    if was.name != "cache":
-        return cfg.cache_dir  # (one the user chose)
-    for home in [run.resolve(), *run.resolve().parents][:4]:  # RUN, RUN/lomo/<material>/s0
-        if home.name == was.parent.name and (home / CONFIG_NAME).is_file():
-            return str(home / "cache")
+    homes = [p for p in [run.resolve(), *run.resolve().parents][:4] if (p / CONFIG_NAME).is_file()]
+    home = homes[-1] if homes else run.resolve()  # the main run (RUN/lomo/<material>/s0: RUN)
+    if was == home / "cache" or was.name != "cache":
+        return cfg.cache_dir  # (its own, or one the user chose)
+    if (
+        was.parent.name == home.name
+        or not was.parent.exists()
+        or (was.parent / CONFIG_NAME).is_file()
+    ):
+        return str(home / "cache")  # another run's own cache: this run moved or was copied
     return cfg.cache_dir
 
 
@@ -287,13 +292,19 @@ def _moved(old: TrainConfig, new: TrainConfig) -> list[str]:
     return out
 
 
+def _cached_frames(path: Path) -> bool:
+    """A file that `learn.data.clip_frames` writes: frames_*.npz, or its hidden partial."""
+    return path.name.lstrip(".").startswith("frames_")
+
+
 def _check_no_foreign_files(out: Path) -> None:
     """A new run may start over a run of its own that stopped before its first checkpoint
     (its config.json is a training config), never over a user's other files of those names."""
     present = [n for n in (CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME) if (out / n).exists()]
-    present += [
-        n for n in ("checkpoints", "cache") if (out / n).is_dir() and any((out / n).iterdir())
-    ]
+    if (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
+        present.append("checkpoints")
+    if any(p.is_file() and not _cached_frames(p) for p in (out / "cache").rglob("*")):
+        present.append("cache")  # (decoded frames are a run's own: kept for its rerun)
     if not present:
         return
     try:
@@ -349,7 +360,7 @@ def _train(
     rank, _ = world()
     if rank == 0:
         atomic_write_json(out / CONFIG_NAME, cfg.to_json())
-        if cfg.model == "points" and not (out / INPUTS_NAME).is_file():
+        if cfg.model == "points" and (not resume or not (out / INPUTS_NAME).is_file()):
             record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
         if not resume:
             split.save(out / SPLIT_NAME)

@@ -138,5 +138,29 @@ def test_a_matroska_file_cut_short_is_named_truncated(tmp_path: Path) -> None:
     assert probe_video(full).n_frames == 90
     cut = tmp_path / "cut.mkv"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
-    with pytest.raises(GmvhError, match=r"header's duration \(3\.00 s at 30 fps\) says 90: the"):
+    with pytest.raises(GmvhError, match=r"header's duration says 3\.00 s: the file is truncated"):
         probe_video(cut)
+
+
+def test_a_matroska_file_whose_audio_outlasts_its_video_is_whole(tmp_path: Path) -> None:
+    """The header's duration covers every stream: a camera's audio track 1 s longer than the
+    video is not a cut."""
+    path = tmp_path / "va.mkv"
+    with av.open(str(path), "w") as c:
+        v = c.add_stream("mpeg4", rate=30)
+        v.width, v.height, v.pix_fmt = 64, 48, "yuv420p"
+        a = c.add_stream("mp2", rate=44100)
+        a.layout = "mono"
+        for _ in range(60):  # 2 s of video
+            for packet in v.encode(av.VideoFrame(64, 48, "yuv420p")):
+                c.mux(packet)
+        for packet in v.encode():
+            c.mux(packet)
+        for k in range(3 * 44100 // 1152):  # 3 s of silence
+            frame = av.AudioFrame.from_ndarray(np.zeros((1, 1152), np.int16), "s16", "mono")
+            frame.sample_rate, frame.pts = 44100, k * 1152
+            for packet in a.encode(frame):
+                c.mux(packet)
+        for packet in a.encode():
+            c.mux(packet)
+    assert probe_video(path).n_frames == 60

@@ -118,6 +118,11 @@ def test_decimal_commas_in_a_comma_separated_file_are_refused_not_split() -> Non
         parse_columns_csv(text, "f.csv", mapping)
     with pytest.raises(GmvhError, match=r"row 2 has 5 columns, expected 3 \(decimal commas"):
         parse_force_csv("t_s,fx_n,fy_n\n0,0,1,0,2\n0,1,0,1,0,2\n", "f.csv")
+    for sep in (",", ";"):  # a logger that ends every row with its separator: read as it is
+        rows = ["0.0", "1.0", "2.0", ""], ["0.1", "1.5", "2.5", ""]
+        text = "t_s,fx_n,fy_n\n".replace(",", sep) + "".join(sep.join(r) + "\n" for r in rows)
+        force = parse_columns_csv(text, "f.csv", ColumnMapping())
+        np.testing.assert_allclose(force.fx_n, [1.0, 1.5])
 
 
 def test_wide_file_with_params(tmp_path: Path) -> None:

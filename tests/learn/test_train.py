@@ -281,10 +281,27 @@ def test_a_new_run_never_replaces_a_users_own_files(tiny: Tiny, tmp_path: Path) 
     assert (models / "checkpoints" / "best.pt").read_text() == "my precious model"
     # a run that stopped before its first checkpoint starts again in its own folder
     out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    made = json.loads((out / "inputs.json").read_text())
     (out / "checkpoints" / "last.pt").unlink()
     (out / "checkpoints" / "best.pt").unlink()
+    (out / "inputs.json").write_text(json.dumps({**made, "frame_stride": 9}))  # other tracks'
+    frames = out / "cache" / "0123456789" / "millet" / "c00" / "frames_8x64x48_ab.npz"
+    frames.parent.mkdir(parents=True)
+    frames.write_bytes(b"decoded frames it kept for this rerun")
     train_run(_cfg(tiny, epochs=1), out)
     assert (out / "checkpoints" / "last.pt").is_file()
+    assert json.loads((out / "inputs.json").read_text()) == made  # a new run's own
+    # a VF run stopped while decoding keeps its frames, before its config.json: rerun there
+    kept = tmp_path / "vf"
+    (kept / frames.relative_to(out)).parent.mkdir(parents=True)
+    (kept / frames.relative_to(out)).write_bytes(b"frames")
+    train_run(_cfg(tiny, epochs=1), kept)
+    assert (kept / "checkpoints" / "last.pt").is_file()
+    other = tmp_path / "other"  # a cache/ holding other files is the user's
+    (other / "cache").mkdir(parents=True)
+    (other / "cache" / "notes.txt").write_text("mine")
+    with pytest.raises(GmvhError, match="holds cache but no gmvh run's config.json"):
+        train_run(_cfg(tiny, epochs=1), other)
 
 
 def test_a_new_run_stopped_before_its_first_checkpoint_leaves_no_folder(
@@ -356,3 +373,12 @@ def test_frame_cache_follows_a_moved_run_and_keeps_a_chosen_one(tmp_path: Path) 
     assert frame_cache(TrainConfig(cache_dir=old), run / "lomo" / "sand" / "s0") == own
     chosen = str(tmp_path / "frames")
     assert frame_cache(TrainConfig(cache_dir=chosen), run) == chosen
+    (tmp_path / "old" / "run").mkdir(parents=True)  # `cp -r run run2`: the original is there
+    (tmp_path / "old" / "run" / "config.json").write_text("{}")
+    copy = tmp_path / "old" / "run2"
+    copy.mkdir()
+    (copy / "config.json").write_text("{}")
+    assert frame_cache(TrainConfig(cache_dir=old), copy) == str((copy / "cache").resolve())
+    (tmp_path / "data" / "frames").mkdir(parents=True)  # a chosen folder named cache: kept
+    mine = str(tmp_path / "data" / "frames" / "cache")
+    assert frame_cache(TrainConfig(cache_dir=mine), copy) == mine
