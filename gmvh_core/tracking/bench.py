@@ -5,7 +5,10 @@ installed, else from the tracking test generator (textured disks, 640 x 480, 300
 the source is recorded. Decoding is timed on the same video in the same run, over the frames
 that tracking decodes (from the first frame to the last tracked one: `core.iter_steps`), with
 `iter_frames` as RGB (plain decoding) and as gray, after one untimed decode of the whole video
-(so that neither pays for a cold file cache).
+(so that neither pays for a cold file cache). The first clip is tracked once, untimed, before
+the clips are measured: what that first tracking costs over the same clip's next one (loading the
+compiled re-alignment, or compiling it on a fresh checkout, and starting OpenCV) is paid once per
+tracking process, not per clip, and is reported on its own as `startup_s`.
 """
 
 from __future__ import annotations
@@ -102,6 +105,14 @@ def _measure(clip: Clip, args: argparse.Namespace) -> dict[str, Any]:
             "steps": int(result.shape[1]), "shape": list(result.shape)}  # fmt: skip
 
 
+def _first_track_s(clip: Clip, args: argparse.Namespace) -> float:
+    """Seconds of this process's first tracking (of clip, its file cache warm)."""
+    sum(1 for _ in iter_frames(clip.video_path, gray=True))
+    t = time.perf_counter()
+    track_clip(clip, preset(args.preset))
+    return time.perf_counter() - t
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     with tempfile.TemporaryDirectory(prefix="gmvh-bench-track-") as tmp:
         if args.data:
@@ -111,6 +122,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
             source = _simulate(root, args)
         dataset = load_dataset(root)
         clips = dataset.clips
+        first = _first_track_s(clips[0], args)
         rows = [_measure(c, args) for c in tqdm(clips, desc="bench track", unit="clip")]
         free = _free_flowing(dataset)
     summary = summarize(rows)
@@ -133,6 +145,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         # the same in CPU seconds: tracking decodes in a thread beside its own work, so its
         # wall time overlaps the decoding, its CPU time does not
         "cpu_ratio_to_decode": float(np.mean([r["track_cpu_s"] / r["decode_cpu_s"] for r in rows])),
+        "startup_s": first - rows[0]["track_s"],  # once per tracking process, not in the above
         "accuracy": summary["materials"],
     }
     goals = {"ratio_to_decode": "<= 3"}

@@ -7,6 +7,11 @@ A point is lost when LK reports failure or its forward-backward error exceeds
 A lost point stays lost (NaN) for the rest of the clip. With `refine_iters` > 0 every live
 point is then re-aligned against its patch at seeding (`gmvh_core.tracking.refine`), which
 stops the frame-to-frame drift and follows the grain's rotation.
+
+OpenCV runs on one thread while a clip is tracked (the caller's count is put back after). Its
+thread pool split a step's few hundred points over the cores without making the step faster
+(the decoding thread holds the other core), at a fifth more CPU time, which `gmvh track
+--workers N` pays in throughput. Each point is tracked alone: the points come out the same.
 """
 
 from __future__ import annotations
@@ -86,6 +91,17 @@ def track_lk(
     progress: Progress | None = None,
 ) -> BackendOutput:
     """Track the plan's points through gray frames (H x W uint8, one per step, read once)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _track(frames, plan, config, progress)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _track(
+    frames: Iterable[np.ndarray], plan: QueryPlan, config: TrackConfig, progress: Progress | None
+) -> BackendOutput:
     t_n = plan.n_steps
     r_n, n_n = plan.query_xy.shape[:2]
     out = BackendOutput.empty(t_n, r_n, n_n)

@@ -124,3 +124,30 @@ def test_a_failed_track_stops_its_decoding_thread_at_once(
         track_clip(clip, TINY)
     assert info.value.__traceback__ is not None  # (held here, with its frames)
     assert not [t for t in threading.enumerate() if t.name == "gmvh-decode"]
+
+
+def test_lk_runs_opencv_on_one_thread_with_the_same_points(clip: Clip) -> None:
+    """Its thread pool splits the points, each tracked alone: the flow is the same on one
+    thread, and tracking puts the caller's thread count back."""
+    import cv2
+
+    from gmvh_core.tracking.lk import _flow
+
+    rng = np.random.default_rng(0)
+    a = cv2.GaussianBlur(rng.integers(0, 256, (240, 320), dtype=np.uint8), (5, 5), 1.5)
+    b = np.roll(a, (1, 2), axis=(0, 1))
+    p0 = (rng.random((600, 2)) * [280, 200] + 20).astype(np.float32)
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(4)
+        many = _flow(a, b, p0, TINY)
+        cv2.setNumThreads(1)
+        one = _flow(a, b, p0, TINY)
+        for x, y in zip(many, one, strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert np.median(np.abs(one[0] - p0 - [2, 1])) < 0.1  # and it did track the shift
+        cv2.setNumThreads(3)
+        track_clip(clip, TINY)
+        assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)

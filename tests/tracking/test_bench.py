@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
+
+import pytest
 
 from gmvh_core.tracking import bench
 
@@ -28,3 +31,26 @@ def test_bench_reports_timing_ratio_and_accuracy(data_root: Path) -> None:
     assert acc["clips"] == 2 and acc["median_error_px"] < 1.0
     assert numbers["disks.median_error_px"] == acc["median_error_px"]
     assert "ratio_to_decode" in goals
+
+
+def test_a_processs_first_tracking_is_reported_apart_not_as_a_clips(
+    data_root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One-time costs (compiled code loaded, OpenCV started) would raise the first clip's ratio:
+    they are timed on an untimed-for-the-ratio first run and said as startup_s."""
+    calls: list[float] = []
+    real = bench.track_clip
+
+    def slow_first(*a: object, **k: object) -> object:
+        if not calls:
+            time.sleep(0.5)
+        calls.append(0.0)
+        return real(*a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(bench, "track_clip", slow_first)
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    numbers, _ = bench.run(p.parse_args(["--data", str(data_root), "--preset", "tiny"]))
+    assert len(calls) == 3  # the first run, then each of the 2 clips
+    assert 0.45 < numbers["startup_s"] < 1.5
+    assert numbers["track_s_per_300_frames"] * numbers["frames_decoded_per_clip"] / 300 < 0.45
