@@ -74,7 +74,30 @@ def _machine() -> dict[str, Any]:
     from gmvh_core.provenance import code_provenance
 
     return {"platform": platform.platform(), "processor": platform.processor() or None,
-            "cpus": os.cpu_count(), "packages": code_provenance()["packages"]}  # fmt: skip
+            "cpus": os.cpu_count(), "cpu": cpu_description(),
+            "packages": code_provenance()["packages"]}  # fmt: skip
+
+
+VECTOR_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile")
+
+
+def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict[str, Any] | None:
+    """The first CPU's model, family and the vector instruction sets that oneDNN's kernels
+    (training) and OpenCV (tracking) choose between. Two VMs that both said "AMD EPYC" and
+    multiplied matrices equally fast trained 2.4 times apart (sessions 20 and 21): what the
+    CPU is tells such numbers apart. None where the file is not there (not Linux)."""
+    try:
+        text = cpuinfo.read_text(errors="replace")
+    except OSError:
+        return None
+    first = text.split("\n\n", 1)[0]
+    info = dict(
+        (k.strip(), v.strip()) for k, _, v in (ln.partition(":") for ln in first.splitlines())
+    )
+    flags = set(info.get("flags", "").split())
+    vector = [f for f in VECTOR_FLAGS if f in flags]
+    return {"model_name": info.get("model name"), "family": info.get("cpu family"),
+            "model": info.get("model"), "vector": vector}  # fmt: skip
 
 
 def _plain(v: Any) -> Any:

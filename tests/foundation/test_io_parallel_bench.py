@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gmvh_core.bench import BEGIN, END, record
+from gmvh_core.bench import BEGIN, END, cpu_description, record
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
     atomic_dir,
@@ -157,6 +157,17 @@ def test_record_updates_results_and_readme(tmp_path: Path) -> None:
     text = readme.read_text()
     assert "| sim | s_per_clip | 1.2346 | <= 5 | `gmvh bench sim` |" in text
     assert "old" not in text and text.endswith("after\n")
+
+
+def test_the_machine_record_says_which_vector_instructions_the_cpu_has(tmp_path: Path) -> None:
+    info = tmp_path / "cpuinfo"
+    cpu = "processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 17\n"
+    cpu += "model name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma avx512f avx512_bf16 erms\n"
+    info.write_text(cpu.format(0) + "\n" + cpu.format(1).replace("avx512f ", ""))
+    got = cpu_description(info)
+    assert got == {"model_name": "AMD EPYC", "family": "25", "model": "17",
+                   "vector": ["avx2", "fma", "avx512f", "avx512_bf16"]}  # fmt: skip
+    assert cpu_description(tmp_path / "none") is None
 
 
 def test_benchmarks_recording_at_once_keep_each_others_sections(tmp_path: Path) -> None:
