@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import multiprocessing
 import os
@@ -16,7 +17,28 @@ from gmvh_core.errors import GmvhError
 T = TypeVar("T")
 R = TypeVar("R")
 EXECUTORS = ("process", "ray")
+SHARE_ENV = "GMVH_CPU_SHARE"  # set in map_tasks' workers: the cores each of them may use
 log = logging.getLogger(__name__)
+
+
+def cpu_share() -> int:
+    """The cores this process may use: those of its affinity mask, or, in one of `map_tasks`'
+    worker processes, its share of them (cores // workers; 1 under Ray, which gives each task
+    one CPU). Code with its own thread pool (OpenCV's, in tracking) sizes it by this, so that
+    N workers on N cores do not each start N threads."""
+    try:
+        return max(1, int(os.environ[SHARE_ENV]))
+    except (KeyError, ValueError):
+        pass
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # (no affinity masks: not Linux)
+        return max(1, os.cpu_count() or 1)
+
+
+def _in_share(fn: Callable[[T], R], share: int, task: T) -> R:
+    os.environ[SHARE_ENV] = str(share)
+    return fn(task)
 
 
 def map_tasks(
@@ -50,8 +72,9 @@ def map_tasks(
         # can hang forever in its first decode.
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        job = functools.partial(_in_share, fn, max(1, cpu_share() // workers))
         try:
-            futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+            futures = {pool.submit(job, task): i for i, task in enumerate(tasks)}
             for fut in as_completed(futures):
                 i = futures[fut]
                 results[i] = fut.result()
@@ -98,8 +121,8 @@ def _map_ray(
                 None, f"executor 'ray': cannot start or reach {where}: {first}"
             ) from None
     try:
-        remote = ray.remote(fn)
-        refs = [remote.remote(task) for task in tasks]
+        remote: Any = ray.remote(_in_share)  # (Ray takes functions, not partials)
+        refs = [remote.remote(fn, 1, task) for task in tasks]
         index = {ref: i for i, ref in enumerate(refs)}
         results: list[Any] = [None] * len(tasks)
         pending = list(refs)

@@ -8,10 +8,12 @@ A lost point stays lost (NaN) for the rest of the clip. With `refine_iters` > 0 
 point is then re-aligned against its patch at seeding (`gmvh_core.tracking.refine`), which
 stops the frame-to-frame drift and follows the grain's rotation.
 
-OpenCV runs on one thread while a clip is tracked (the caller's count is put back after). Its
-thread pool split a step's few hundred points over the cores without making the step faster
-(the decoding thread holds the other core), at a fifth more CPU time, which `gmvh track
---workers N` pays in throughput. Each point is tracked alone: the points come out the same.
+While a clip is tracked OpenCV's thread pool gets the process's cores less one, which the
+decoding thread takes (`parallel.cpu_share`: a worker of `gmvh track --workers N` has its share
+of the cores), and at least one thread; the caller's count is put back after. On 2 cores its
+default pool (2 threads) split a step's few hundred points over both without making the step
+faster, at a fifth more CPU time, which N workers pay in throughput. Each point is tracked
+alone: the points come out the same on any number of threads.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from collections.abc import Iterable
 import cv2
 import numpy as np
 
+from gmvh_core.parallel import cpu_share
 from gmvh_core.tracking.backend import BackendOutput, Progress, inside_image
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import QueryPlan
@@ -92,7 +95,7 @@ def track_lk(
 ) -> BackendOutput:
     """Track the plan's points through gray frames (H x W uint8, one per step, read once)."""
     threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
+    cv2.setNumThreads(max(1, cpu_share() - 1))
     try:
         return _track(frames, plan, config, progress)
     finally:

@@ -118,6 +118,27 @@ def test_map_tasks_order(workers: int) -> None:
     assert sorted(seen) == list(range(7))
 
 
+def _share(_: int) -> int:
+    from gmvh_core.parallel import cpu_share
+
+    return cpu_share()
+
+
+def test_each_worker_knows_its_share_of_the_cores(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from gmvh_core.parallel import SHARE_ENV, cpu_share
+
+    monkeypatch.delenv(SHARE_ENV, raising=False)
+    cores = len(os.sched_getaffinity(0))
+    assert cpu_share() == cores
+    assert map_tasks(_share, [0, 1], workers=1) == [cores, cores]  # in this process: all
+    assert map_tasks(_share, [0, 1, 2], workers=2) == [max(1, cores // 2)] * 3
+    assert map_tasks(_share, [0, 1], workers=4 * cores) == [1, 1]
+    monkeypatch.setenv(SHARE_ENV, "not a number")
+    assert cpu_share() == cores
+
+
 def test_gmvh_error_survives_pickling() -> None:
     import pickle
 

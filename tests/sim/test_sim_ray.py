@@ -21,6 +21,21 @@ def test_ray_executor_two_tiny_clips(tmp_path: Path, monkeypatch: pytest.MonkeyP
     local = simulate_dataset(tmp_path / "local", load_catalog(), ["glass_beads"], 2, 0, cfg)
     for a, b in zip(paths, local, strict=True):
         assert (a / "force.csv").read_text() == (b / "force.csv").read_text()
+    import sys
+
+    from ray import cloudpickle
+
+    from gmvh_core.parallel import cpu_share, map_tasks
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # (workers cannot import tests)
+    shares = map_tasks(_share, [0, 1], workers=2, executor="ray")
+    assert shares == [1, 1] and cpu_share() >= 1  # Ray gives each task one CPU
+
+
+def _share(_: int) -> int:
+    from gmvh_core.parallel import cpu_share
+
+    return cpu_share()
 
 
 def test_ray_on_a_cluster_leaves_its_cpus_to_the_cluster() -> None:

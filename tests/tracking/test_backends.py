@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -151,3 +152,25 @@ def test_lk_runs_opencv_on_one_thread_with_the_same_points(clip: Clip) -> None:
         assert cv2.getNumThreads() == 3
     finally:
         cv2.setNumThreads(before)
+
+
+@pytest.mark.parametrize(("share", "threads"), [("1", 1), ("2", 1), ("5", 4)])
+def test_lk_gives_opencv_the_cores_the_decoding_thread_leaves(
+    clip: Clip, monkeypatch: pytest.MonkeyPatch, share: str, threads: int
+) -> None:
+    import cv2
+
+    import gmvh_core.tracking.lk as lk
+    from gmvh_core.parallel import SHARE_ENV
+
+    seen: list[int] = []
+    flow = lk._flow
+
+    def spy(*a: Any) -> Any:
+        seen.append(cv2.getNumThreads())
+        return flow(*a)
+
+    monkeypatch.setattr(lk, "_flow", spy)
+    monkeypatch.setenv(SHARE_ENV, share)
+    track_clip(clip, TINY)
+    assert seen and set(seen) == {threads}
