@@ -243,12 +243,20 @@ def check_phase_holds(clip: Clip, tcfg: Any, source: str) -> None:
     need = tcfg.steps * stride
     if n < need:
         m = clip.meta
+        runs = f"the run tracks {tcfg.steps} steps of {stride} frame(s)"
+        if m.n_frames < need:  # no phase flags can help: the whole video is too short
+            raise GmvhError(
+                clip.video_path,
+                f"the video holds {m.n_frames} frames ({m.n_frames / m.fps:.2f} s), and {runs}: "
+                f"{need} frames, {need / m.fps:.2f} s of the drag at constant velocity; film a "
+                "longer drag",
+            )
+        clock = " (on the force's clock)" if m.has_force else ""
         raise GmvhError(
             clip.video_path,
             f"its constant-velocity phase {m.phase_start_s:.2f}..{m.phase_end_s:.2f} s (from "
-            f"{source}) holds {n} frames, and the run tracks {tcfg.steps} steps of {stride} "
-            f"frame(s): give --phase-start-s/--phase-end-s (on the force's clock with --force) "
-            f"to span at least {need} frames, {need / m.fps:.2f} s",
+            f"{source}) holds {n} frames, and {runs}: give --phase-start-s/--phase-end-s"
+            f"{clock} to span at least {need} frames, {need / m.fps:.2f} s",
         )
 
 
@@ -460,6 +468,7 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         # material's clip in the default view in distribution with a wrong size
         view_unlike_training=bool(
             view.get("note") or view.get("fps_note") or view.get("scale_note")
+            or view.get("timing_note")
         ),
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
@@ -515,6 +524,15 @@ def view_report(
         shown = [round(roi[0] * sx), round(roi[1] * sy), round(roi[2] * sx), round(roi[3] * sy)]
         fw, fh = src_size
         view["roi_video_px"] = shown
+    dev = (m.extra.get("ingest") or {}).get("video", {}).get("time_dev_s")
+    vfr = isinstance(dev, (int, float)) and m.fps > 0 and dev > 0.5 / m.fps
+    if vfr:  # (ingest warned too; a scripted user reads only this)
+        view["timing_note"] = (
+            f"the video's frame times deviate up to {dev:.3f} s from a constant {m.fps:g} fps "
+            "(a variable frame rate, as phones record in low light): its tracked steps span "
+            "unequal times of the drag, which the latent reads as other motion (re-encode the "
+            "video at a constant frame rate)"
+        )
     if train is None:
         return view
     fps = train.get("fps")
@@ -524,8 +542,9 @@ def view_report(
     if isinstance(fps, (int, float)) and fps > 0:
         step, train_step = stride / m.fps, max(train_stride, 1) / fps
         if abs(step / train_step - 1) > FPS_TOLERANCE:
+            rate = f"{m.fps:g} fps on average" if vfr else f"{m.fps:g} fps"
             view["fps_note"] = (
-                f"this video is {m.fps:g} fps, the run's training clips {fps:g} fps: a tracked "
+                f"this video is {rate}, the run's training clips {fps:g} fps: a tracked "
                 f"step spans {step * 1e3:.1f} ms of the drag against {train_step * 1e3:.1f} ms, "
                 "so the motion the latent and the OOD score read is another one too (gmvh "
                 f"matches a whole multiple of {fps:g} fps by tracking every n-th frame; "
@@ -641,7 +660,7 @@ def format_report(d: dict[str, Any]) -> str:
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")
-    for key in ("fps_note", "scale_note"):
+    for key in ("fps_note", "scale_note", "timing_note"):
         if view.get(key):
             lines.append(f"note: {view[key]}")
     if view.get("fps_matched"):
@@ -656,8 +675,8 @@ def _ood_line(d: dict[str, Any]) -> str:
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
     if d.get("view_unlike_training"):
-        flag += (" (the view, frame rate or frame size is unlike the training clips': see the "
-                 "note below)")  # fmt: skip
+        flag += (" (the view, frame rate, frame timing or scale is unlike the training "
+                 "clips': see the note below)")  # fmt: skip
     sc = d.get("ood_score")
     track = (
         f"track entries alive {d['alive_fraction']:.2f}, over every row and step, "

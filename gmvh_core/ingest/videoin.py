@@ -50,6 +50,10 @@ def inspect_video(path: Path) -> SourceVideo:
             cc = stream.codec_context
             if first is None:
                 raise GmvhError(path, "video has no decodable frames")
+            if _mirrored(first):
+                raise GmvhError(path, "its display matrix mirrors the picture (a front camera's "
+                                "or an editor's flip), which gmvh does not apply: export the "
+                                "video without the flip")  # fmt: skip
             rotation = int(round((first.rotation or 0) / 90.0)) * 90 % 360
             w, h = first.width, first.height
             if rotation in (90, 270):
@@ -70,6 +74,16 @@ def inspect_video(path: Path) -> SourceVideo:
             )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def _mirrored(frame: av.VideoFrame) -> bool:
+    """Whether the frame's display matrix (9 int32, its 2 x 2 part in 16.16 fixed point) has a
+    negative determinant: a flip, which PyAV's `rotation` reads as a turn of 180 degrees."""
+    for side in frame.side_data.values():
+        if side.type == av.sidedata.sidedata.Type.DISPLAYMATRIX and side.buffer_size >= 36:
+            a, b, _, c, d = np.frombuffer(bytes(side), "<i4", count=5).astype(np.float64)
+            return a * d - b * c < 0
+    return False
 
 
 def target_size(src: SourceVideo, max_side: int) -> tuple[int, int, float]:

@@ -21,7 +21,7 @@ from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.tracking.quality import diagnose
 from gmvh_core.tracking.result import TrackResult, tracks_path
-from gmvh_core.video import write_video
+from gmvh_core.video import read_frames, write_video
 from workbench.cli import main
 
 
@@ -398,7 +398,6 @@ def test_estimate_matches_or_notes_another_frame_rate(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
     from gmvh_core.recording import load_clip
-    from gmvh_core.video import read_frames
 
     clip = load_clip(tiny_run.data / "pebble" / "c01")
     frames = list(read_frames(clip.video_path))
@@ -431,6 +430,46 @@ def test_estimate_matches_or_notes_another_frame_rate(
     out = capsys.readouterr().out
     assert "see the note below" in out and "note: this video is" in out
     assert out.index("see the note below") < out.index("note: this video is")
+
+
+def test_estimate_flags_a_variable_frame_rate_in_the_report(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """Ingest warns on stderr; the report (and its JSON) must say it too, and flag the clip."""
+    from fractions import Fraction
+
+    import av
+
+    from gmvh_core.recording import load_clip
+
+    clip = load_clip(tiny_run.data / "pebble" / "c01")
+    path = tmp_path / "vfr.mp4"
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=30)
+        h, w = clip.meta.height, clip.meta.width
+        s.width, s.height, s.pix_fmt, s.options = w, h, "yuv420p", {"bf": "0"}
+        s.codec_context.time_base = Fraction(1, 90000)
+        for i, img in enumerate(read_frames(clip.video_path)):  # every other frame 20 ms late
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+            frame.pts, frame.time_base = (
+                round((i / clip.meta.fps + 0.02 * (i % 2)) * 90000),
+                (Fraction(1, 90000)),
+            )
+            for packet in s.encode(frame):
+                c.mux(packet)
+        for packet in s.encode():
+            c.mux(packet)
+    args = ["estimate", str(tiny_run.run), "--video", str(path), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20"]  # fmt: skip
+    assert main([*args, "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    note = rep["view"]["timing_note"]
+    assert re.search(r"deviate up to 0\.0[12]\d s from a constant", note), note
+    assert "variable frame rate" in note
+    assert "on average" in rep["view"].get("fps_note", "on average")  # (if its mean is off)
+    assert rep["view_unlike_training"] and rep["ood"]
+    assert main(args) == 0
+    assert "note: the video's frame times deviate" in capsys.readouterr().out
 
 
 def test_matched_stride_takes_whole_multiples_of_the_training_rate_only() -> None:
@@ -470,7 +509,6 @@ def test_estimate_scales_a_larger_raw_video_to_the_training_size_or_flags_it(
     import cv2
 
     from gmvh_core.recording import load_clip
-    from gmvh_core.video import read_frames
 
     clip = load_clip(tiny_run.data / "pebble" / "c01")
     w, h = clip.meta.width, clip.meta.height
@@ -922,7 +960,15 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {raw}: its constant-velocity phase 0.10..0.30 s (from "
                           "--phase-start-s/--phase-end-s) holds "), err  # fmt: skip
-    assert "give --phase-start-s/--phase-end-s" in err, err
+    assert "give --phase-start-s/--phase-end-s to span" in err, err  # (no force: no clock)
+    frames = list(read_frames(raw))
+    cut = tmp_path / "cut.mp4"  # the whole video is shorter than the steps: no flag can help
+    write_video(cut, frames[:10], 30.0)
+    assert main(["estimate", str(tiny_run.run), "--video", str(cut)]) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith(f"gmvh: error: {cut}: the video holds 10 frames (0.33 s), and the run "
+                          "tracks "), err  # fmt: skip
+    assert err.endswith("film a longer drag") and "--phase" not in err, err
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     assert main(["estimate", str(tiny_run.run), "--video", str(junk)]) == 2

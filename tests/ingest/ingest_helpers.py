@@ -52,10 +52,17 @@ def tag_rotate_clockwise(src: Path, dest: Path) -> Path:
 
     (the tag a phone writes for a portrait video; FFmpeg reports rotation -90).
     """
+    return tag_matrix(src, dest, (0, 65536, -65536, 0))
+
+
+def tag_matrix(src: Path, dest: Path, abcd: tuple[int, int, int, int]) -> Path:
+    """Copy an MP4 with its track matrix's 2 x 2 part set to abcd (16.16 fixed point): (0, 1,
+    -1, 0) turns the display 90 degrees clockwise, (-1, 0, 0, 1) mirrors it."""
     data = bytearray(src.read_bytes())
     i = data.find(b"tkhd")
     assert i > 0 and data[i + 4] == 0, "expects a version-0 tkhd box"
     off = i + 4 + 4 + 12 + 4 + 4 + 8 + 8  # type, version/flags, times, track id, ..., volume
-    struct.pack_into(">9i", data, off, 0, 65536, 0, -65536, 0, 0, 0, 0, 1 << 30)
+    a, b, c, d = abcd
+    struct.pack_into(">9i", data, off, a, b, 0, c, d, 0, 0, 0, 1 << 30)
     dest.write_bytes(bytes(data))
     return dest

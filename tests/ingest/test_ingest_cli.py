@@ -10,7 +10,7 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
-from ingest_helpers import drag_force, frames, tag_rotate_clockwise, write_columns
+from ingest_helpers import drag_force, frames, tag_matrix, tag_rotate_clockwise, write_columns
 
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.recording import load_clip, load_dataset
@@ -229,6 +229,19 @@ def test_rotation_tag_is_applied(tmp_path, catalog) -> None:
     assert clip.meta.extra["ingest"]["video"]["rotation_deg"] == 270
     first = read_frames(clip.video_path, 0, 1)[0]
     assert first[2:6, 26:30, 0].mean() > 200 and first[2:6, 2:6, 0].mean() < 50  # now top-right
+
+
+def test_a_mirrored_display_matrix_is_refused_not_read_as_a_half_turn(tmp_path, catalog) -> None:
+    """PyAV reads a flip's matrix as rotation -180: applied, the frames came out upside down."""
+    plain = tmp_path / "plain.mp4"
+    write_video(plain, [np.zeros((32, 64, 3), np.uint8)] * 4, 30.0)
+    src = tag_matrix(plain, tmp_path / "flip.mp4", (-65536, 0, 0, 65536))
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog)
+    assert rc == 2 and not out.exists()
+    upright = tag_matrix(plain, tmp_path / "half.mp4", (-65536, 0, 0, -65536))  # a half turn
+    rc, out = run(tmp_path, "--video", upright, "--catalog", catalog)
+    assert rc == 0
+    assert load_clip(out / "sand" / "half").meta.extra["ingest"]["video"]["rotation_deg"] == 180
 
 
 def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
