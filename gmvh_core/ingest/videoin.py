@@ -79,8 +79,10 @@ def inspect_video(path: Path) -> SourceVideo:
 def _mirrored(frame: av.VideoFrame) -> bool:
     """Whether the frame's display matrix (9 int32, its 2 x 2 part in 16.16 fixed point) has a
     negative determinant: a flip, which PyAV's `rotation` reads as a turn of 180 degrees."""
+    from av.sidedata.sidedata import Type
+
     for side in frame.side_data.values():
-        if side.type == av.sidedata.sidedata.Type.DISPLAYMATRIX and side.buffer_size >= 36:
+        if side.type == Type.DISPLAYMATRIX and side.buffer_size >= 36:
             a, b, _, c, d = np.frombuffer(bytes(side), "<i4", count=5).astype(np.float64)
             return a * d - b * c < 0
     return False
