@@ -62,23 +62,30 @@ def probe_video(path: str | Path) -> VideoInfo:
     path = Path(path)
     if not path.is_file():
         raise GmvhError(path, "video file not found")
+    if path.stat().st_size == 0:
+        raise GmvhError(path, "empty file (0 bytes), not a video")
     try:
         with av.open(str(path)) as container:
             if not container.streams.video:
                 raise GmvhError(path, "no video stream in file")
             fmt = container.format.name
             if fmt.endswith("_pipe") or fmt.startswith("image2"):  # png_pipe, jpeg_pipe, ...
-                raise GmvhError(path, f"a still image ({fmt.removesuffix('_pipe')}), not a video")
+                kind = path.suffix.lstrip(".") or fmt if fmt.startswith("image2") else fmt
+                raise GmvhError(path, f"a still image ({kind.removesuffix('_pipe')}), not a video")
             s = container.streams.video[0]
             fps = float(s.average_rate or s.guessed_rate or 0)
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
-                n, end_s = 0, 0.0
+                n, end_s, cut = 0, 0.0, False
                 for p in container.demux():  # every stream: an audio track may run longer
                     if p.size > 0 and p.stream.index == s.index:
                         n += 1
+                        cut = p.is_corrupt  # (a fragmented MP4 cut inside its last frame)
                     if p.pts is not None and p.time_base is not None:
                         end_s = max(end_s, float((p.pts + (p.duration or 0)) * p.time_base))
+                if cut:
+                    raise GmvhError(path, f"its last frame's data (frame {n}) is cut short: the "
+                                    "file is truncated")  # fmt: skip
                 _check_not_cut(path, fmt, container.duration, end_s, fps)
             return VideoInfo(
                 width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)

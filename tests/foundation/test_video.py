@@ -121,6 +121,35 @@ def test_closing_prefetch_stops_its_thread_and_closes_the_source() -> None:
     assert threading.active_count() == before
 
 
+def test_a_fragmented_mp4_cut_inside_its_last_frame_and_an_empty_file_are_named(
+    tmp_path: Path,
+) -> None:
+    """A fragmented MP4 (a camera that writes as it films) has no frame count either: cut, its
+    last packet is flagged corrupt, and one frame fewer decodes without an error."""
+    full = tmp_path / "frag.mp4"
+    rng = np.random.default_rng(0)
+    with av.open(str(full), "w", options={"movflags": "frag_keyframe+empty_moov"}) as c:
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt, s.options = 64, 48, "yuv420p", {"g": "10", "bf": "0"}
+        for _ in range(30):
+            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(packet)
+        for packet in s.encode():
+            c.mux(packet)
+    assert probe_video(full).n_frames == 30
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(full.read_bytes()[:-1000])  # (inside the last frame: 300 is in a trailing box)
+    with pytest.raises(
+        GmvhError, match=r"cut.mp4: its last frame's data \(frame \d+\) is cut short"
+    ):
+        probe_video(cut)
+    empty = tmp_path / "empty.mp4"
+    empty.touch()
+    with pytest.raises(GmvhError, match=r"empty.mp4: empty file \(0 bytes\), not a video"):
+        probe_video(empty)
+
+
 def test_a_matroska_file_cut_short_is_named_truncated(tmp_path: Path) -> None:
     """MKV/WebM hold no frame count: a file cut in half demuxes half its frames without an
     error, and only its header's duration shows that frames are missing."""
