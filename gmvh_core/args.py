@@ -12,7 +12,8 @@ from gmvh_core.errors import GmvhError
 def parse_ints(text: str, n: int, what: str) -> tuple[int, ...]:
     """`"1,2,3"` -> (1, 2, 3); exactly `n` integers or a GmvhError naming the flag."""
     try:
-        vals = tuple(int(round(float(v))) for v in text.split(","))
+        floats = [float(v) for v in text.split(",")]
+        vals = tuple(int(v) for v in floats if v == int(v))  # (2.5 is no integer: refused)
     except (ValueError, OverflowError):  # not a number, NaN, or infinite
         vals = ()
     if len(vals) != n:

@@ -7,6 +7,7 @@ A catalog file holds one `[materials.<name>]` table per material with the fields
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -132,6 +133,10 @@ _POSITIVE = {"size_mm", "sim_radius_mm", "density_kg_m3", "aspect"}
 _UNIT = {"colour_var", "texture", "restitution", "size_rel_std", "sheen", "oil_film",
          "cohesion_reform"}  # fmt: skip
 _NONNEG = {"friction", "cohesion", "adhesion"}
+# largest values taken: above them a typo (60 for 6), not a granular material of a probe drag
+# (a grain of sim_radius_mm over 20 is as large as the bed below the probe tip)
+_AT_MOST = {"size_mm": 200.0, "sim_radius_mm": 20.0, "density_kg_m3": 25000.0, "aspect": 10.0,
+            "friction": 5.0, "cohesion": 100.0, "adhesion": 100.0}  # fmt: skip
 _CHOICES = {"shape": SHAPES, "size_class": SIZE_CLASSES, "density_class": DENSITY_CLASSES}
 
 
@@ -154,6 +159,10 @@ def _check_field(name: str, value: Any, where: str, path: Path) -> Any:
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         raise GmvhError(path, f"{where} must be a number")
     v = float(value)
+    if not math.isfinite(v):
+        raise GmvhError(path, f"{where} must be a finite number, not {v}")
+    if name in _AT_MOST and v > _AT_MOST[name]:
+        raise GmvhError(path, f"{where} is {v:g}: at most {_AT_MOST[name]:g} is taken (a typo?)")
     if name in _POSITIVE and not v > 0:
         raise GmvhError(path, f"{where} must be > 0")
     if name in _UNIT and not 0 <= v <= 1:

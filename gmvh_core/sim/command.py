@@ -8,11 +8,11 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.args import int_at_least
+from gmvh_core.args import finite_float, int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, check_out_file
+from gmvh_core.io import atomic_write_json, check_not_inside_outputs, check_out_file
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.sim.config import PRESETS, get_preset
 
@@ -26,9 +26,15 @@ def register(sub: Any) -> None:
     p.add_argument("--clips", type=int_at_least(1), default=1, help="clips per material")
     p.add_argument("--seed", type=seed_arg, default=0, help="base seed")
     p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
-    p.add_argument("--depth-cm", type=float, help="probe depth, cm (overrides the preset)")
-    p.add_argument("--speed-mps", type=float, help="drag speed the clips stand for, m/s")
-    p.add_argument("--sim-speed-mps", type=float, help="drag speed simulated, m/s")
+    p.add_argument(
+        "--depth-cm", type=finite_float(positive=True), help="probe depth, cm (overrides preset)"
+    )
+    p.add_argument(
+        "--speed-mps", type=finite_float(positive=True), help="drag speed the clips stand for, m/s"
+    )
+    p.add_argument(
+        "--sim-speed-mps", type=finite_float(positive=True), help="drag speed simulated, m/s"
+    )
     p.add_argument("--frames", type=int_at_least(2), help="video frames per clip")
     p.add_argument("--beds", type=int_at_least(1),
                    help="settled beds per material, reused by its clips in turn (default: the "
@@ -115,6 +121,7 @@ def cmd_physics(args: argparse.Namespace) -> int:
 
     if args.out:
         check_out_file(args.out, probe=True)
+        check_not_inside_outputs(Path(args.out), "--out")
     report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
     d = report.to_dict()
     if args.out:

@@ -93,6 +93,16 @@ class SimConfig:
         for name in (*positive, "sim_speed_mps", *steps):
             if not getattr(self, name) > 0:
                 raise GmvhError(None, f"sim config: {name} must be > 0")
+        if not 1e-3 <= self.time_scale <= 1e3:  # (1e-9 m/s: 1e8 physics steps a frame, a hang)
+            raise GmvhError(
+                None,
+                f"sim config: a simulated drag at {self.sim_speed_mps:g} m/s standing for "
+                f"{self.speed_mps:g} m/s runs {self.time_scale:.3g} times as fast: keep the two "
+                "within 1000 times of each other (--sim-speed-mps, --speed-mps)",
+            )
+        if self.sim_speed_mps > 5.0:
+            raise GmvhError(None, f"sim config: sim_speed_mps {self.sim_speed_mps:g} m/s is "
+                            "over 5 m/s: grains would be flung, not dragged")  # fmt: skip
         if self.ramp_s >= (self.frames - 1) / self.fps:
             raise GmvhError(
                 None,

@@ -157,6 +157,9 @@ def test_lazy_package_names_still_import() -> None:
         (["bench", "train", "--seed", "-2"], "--seed"),
         (["bench", "workbench", "--repeats", "0"], "--repeats"),
         (["bench", "workbench", "--changes", "0"], "--changes"),
+        (["simulate", "--out", "d", "--depth-cm", "inf"], "--depth-cm"),
+        (["simulate", "--out", "d", "--speed-mps", "-1"], "--speed-mps"),
+        (["simulate", "--out", "d", "--sim-speed-mps", "inf"], "--sim-speed-mps"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -212,3 +215,17 @@ def test_max_side_zero_keeps_the_full_size() -> None:
     for command in (["ingest", "v.mp4", "--out", "d"], ["estimate", "run", "--video", "v.mp4"]):
         with pytest.raises(SystemExit):  # ingest and estimate take the same sides
             cli.main([*command, "--max-side", "8"])
+
+
+def test_grid_and_roi_values_must_be_whole_numbers() -> None:
+    """2.5 used to round to 2 (half to even) without a word, where the error says integers."""
+    from gmvh_core.args import parse_ints, parse_roi
+    from gmvh_core.errors import GmvhError
+
+    assert parse_ints("11,12", 2, "--grid R,N") == (11, 12)
+    assert parse_roi("100,150,1e2,80.0") == [100, 150, 100, 80]
+    for text in ("2.5,3.5", "11,12.4"):
+        with pytest.raises(GmvhError, match="--grid R,N must be 2 integers"):
+            parse_ints(text, 2, "--grid R,N")
+    with pytest.raises(GmvhError, match="--roi X,Y,W,H must be 4 integers"):
+        parse_roi("100.4,150.6,40,40")

@@ -111,6 +111,10 @@ def test_bad_catalog_names_the_file_and_problem(tmp_path: Path, text: str, probl
         ("shape", '"blob"', "materials.millet.shape must be one of"),
         ("colour", "[1, 2]", "materials.millet.colour must be"),
         ("friction", '"high"', "materials.millet.friction must be a number"),
+        ("friction", "inf", "materials.millet.friction must be a finite number, not inf"),
+        ("density_kg_m3", "1e300", "materials.millet.density_kg_m3 is 1e.300: at most 25000"),
+        ("sim_radius_mm", "60", "materials.millet.sim_radius_mm is 60: at most 20 is taken"),
+        ("size_mm", "-inf", "materials.millet.size_mm must be a finite number"),
     ],
 )
 def test_bad_field_is_named(tmp_path: Path, field: str, value: str, problem: str) -> None:

@@ -103,6 +103,19 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
     }
 
 
+def test_physics_out_inside_a_data_set_is_refused_before_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """It replaced a clip's meta.json with its report."""
+    data = tmp_path / "data"
+    (data / "sand" / "c000").mkdir(parents=True)
+    (data / "dataset.json").write_text("{}")
+    meta = data / "sand" / "c000" / "meta.json"
+    meta.write_text("{}")
+    assert main(["physics", "--beds", "1", "--out", str(meta)]) == 2
+    assert "--out" in capsys.readouterr().err and meta.read_text() == "{}"
+
+
 def test_too_few_frames_is_a_clear_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

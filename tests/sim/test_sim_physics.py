@@ -89,6 +89,15 @@ def test_step_settings_must_be_positive(field: str) -> None:
         PRESETS["tiny"].with_(**{field: 0}).validate()
 
 
+def test_drag_speeds_far_apart_or_too_fast_are_refused_before_work() -> None:
+    """1e-9 m/s stood for by 0.1 m/s simulated ran 1e8 physics steps a frame (a hang)."""
+    with pytest.raises(GmvhError, match="runs 1e\\+08 times as fast: keep the two within 1000"):
+        PRESETS["tiny"].with_(speed_mps=1e-9).validate()
+    with pytest.raises(GmvhError, match="sim_speed_mps 9 m/s is over 5 m/s"):
+        PRESETS["tiny"].with_(sim_speed_mps=9.0).validate()
+    PRESETS["tiny"].with_(speed_mps=0.001).validate()  # 100 times: taken
+
+
 def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
     from gmvh_core.sim.clip import check_stable, flung_share
 
