@@ -18,6 +18,16 @@ import numpy as np
 # what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
+
+def npz_problem(exc: BaseException) -> str:
+    """What was wrong with an .npz that np.load(allow_pickle=False) refused, in gmvh's words
+    (numpy's own advice for pickled data is to load it unsafely, which gmvh never does)."""
+    text = str(exc)
+    if "pickle" in text:  # ("pickled (object) data", "Object arrays ... allow_pickle=False")
+        return "it holds pickled Python objects, which gmvh never loads: not a file gmvh wrote"
+    return text
+
+
 # the file that marks each kind of gmvh output folder (recording.DATASET_NAME,
 # tracking.dataset.CONFIG_NAME, learn.train.SPLIT_NAME: those modules import this one)
 DATASET_MARKER = "dataset.json"

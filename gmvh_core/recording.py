@@ -22,6 +22,7 @@ from gmvh_core.io import (
     atomic_save_npz,
     atomic_write_json,
     atomic_write_text,
+    npz_problem,
     read_json,
 )
 
@@ -319,7 +320,7 @@ class Clip:
             with np.load(self.truth_path, allow_pickle=False) as z:
                 truth = {k: z[k] for k in z.files}
         except NPZ_ERRORS as exc:
-            raise GmvhError(self.truth_path, f"unreadable ({exc})") from None
+            raise GmvhError(self.truth_path, f"unreadable ({npz_problem(exc)})") from None
         validate_truth(truth, self.meta, self.truth_path)
         return truth
 

@@ -34,7 +34,7 @@ from gmvh_core.recording import (
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
-from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, tracks_path
+from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
 CONFIG_NAME, SUMMARY_NAME = "tracking.json", "summary.json"
@@ -65,6 +65,23 @@ def cached_key(path: Path) -> tuple[str | None, str | None]:
     return meta.get("key"), meta.get("inputs")
 
 
+def _cached_quality(out: Path, config: TrackConfig) -> dict[str, Any] | None:
+    """The diagnostics of cached tracks whose key matches, or None (tracked again, said) when
+    the tracks or their quality.json do not load, or hold another shape than config gives."""
+    try:
+        result = TrackResult.load(out)
+        want = (2, config.steps, config.n_rows, config.grid_cols)
+        if result.shape != want:
+            raise GmvhError(out, f"holds tracks of shape {result.shape}, not {want}")
+        quality = read_json(out.parent / QUALITY_NAME)
+        if not isinstance(quality, dict):
+            raise GmvhError(out.parent / QUALITY_NAME, "not a JSON object")
+    except GmvhError as exc:
+        log.warning("%s: tracking it again", exc)
+        return None
+    return quality
+
+
 def track_one(task: ClipTask) -> dict[str, Any]:
     """Track one clip unless cached; its diagnostics (with truth errors on synthetic clips)."""
     try:
@@ -73,12 +90,10 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         out = Path(task.out_path)
         row = {"material": clip.material, "clip": clip.clip_id}
         key, inputs = cached_key(out)
-        if (
-            key == cache_key(config, task.roi)
-            and inputs == clip_inputs(clip)
-            and (out.parent / QUALITY_NAME).is_file()
-        ):
-            return {**row, "cached": True, "quality": read_json(out.parent / QUALITY_NAME)}
+        if key == cache_key(config, task.roi) and inputs == clip_inputs(clip):
+            quality = _cached_quality(out, config)
+            if quality is not None:
+                return {**row, "cached": True, "quality": quality}
         result = track_clip(clip, config, task.roi)
         truth = None
         if config.backend != "truth" and clip.truth_path.is_file():

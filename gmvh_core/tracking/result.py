@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import NPZ_ERRORS, atomic_save_npz
+from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, npz_problem
 
 TRACKS_NAME, QUALITY_NAME = "tracks.npz", "quality.json"
 
@@ -74,7 +74,7 @@ class TrackResult:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
         except NPZ_ERRORS as exc:
-            raise GmvhError(path, f"unreadable tracks file ({exc})") from None
+            raise GmvhError(path, f"unreadable tracks file ({npz_problem(exc)})") from None
         missing = [
             k
             for k in (
@@ -108,6 +108,13 @@ class TrackResult:
             config=config,
         )
         result.validate(path)
+        kinds = {"points": "f", "fb_error": "f", "app_error": "f", "visible": "b",
+                 "frame_index": "iu", "row_start_step": "iu", "roi": "iu"}  # fmt: skip
+        for name, kind in kinds.items():
+            if arrays[name].dtype.kind not in kind:
+                want = "bool" if kind == "b" else "number"
+                raise GmvhError(path, f"{name} is of type {arrays[name].dtype}, not the {want} "
+                                "type gmvh writes")  # fmt: skip
         return result
 
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from tracking_helpers import SYNTH, cut_frames, plain_clip
 
+from gmvh_core.errors import GmvhError
+from gmvh_core.tracking.result import TrackResult
 from gmvh_core.tracking.synthetic import write_synthetic_clip
 from workbench.cli import main
 
@@ -331,3 +333,39 @@ def test_a_run_on_some_materials_keeps_the_others_in_the_summary(tmp_path: Path)
     assert main([*base, "--material", "disks"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["materials"]) == ["disks", "rods"]
+
+
+def test_cached_tracks_that_do_not_load_or_fit_are_tracked_again(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Their key alone (config_json) used to be enough: a cut or reshaped tracks.npz, or a
+    broken quality.json, was reported cached and broke training and the workbench later."""
+    out = tmp_path / "tracks"
+    args = ["track", str(data_root), "--out", str(out), "--preset", "tiny"]
+    assert main(args) == 0
+    capsys.readouterr()
+    path = out / "disks" / "c0" / "tracks.npz"
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    good = TrackResult.load(path)
+    cases = {
+        "float visible": {**arrays, "visible": arrays["visible"].astype(np.float32)},
+        "a row short": {**arrays, "points": arrays["points"][:, :, :-1],
+                        "visible": arrays["visible"][:, :-1],
+                        "fb_error": arrays["fb_error"][:, :-1],
+                        "app_error": arrays["app_error"][:, :-1],
+                        "row_start_step": arrays["row_start_step"][:-1]},
+        "no points": {k: v for k, v in arrays.items() if k != "points"},
+    }  # fmt: skip
+    for name, broken in cases.items():
+        np.savez(path, **broken)
+        assert main(args) == 0, name
+        assert "1 clips tracked, 1 cached" in capsys.readouterr().out, name
+        again = TrackResult.load(path)
+        np.testing.assert_array_equal(again.points, good.points)
+    (out / "disks" / "c0" / "quality.json").write_text("{not json")
+    assert main(args) == 0
+    assert "1 clips tracked, 1 cached" in capsys.readouterr().out
+    np.savez(path, **{**arrays, "points": np.array([object()] * 3, dtype=object)})
+    with pytest.raises(GmvhError, match="holds pickled Python objects, which gmvh never loads"):
+        TrackResult.load(path)
