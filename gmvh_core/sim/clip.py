@@ -26,6 +26,7 @@ from gmvh_core.recording import (
     clip_exists,
     clip_meta_paths,
     init_dataset,
+    load_clip,
     write_clip,
 )
 from gmvh_core.sim.bed import settled_bed
@@ -258,6 +259,19 @@ def check_finished(task: ClipTask) -> None:
             f"this clip was simulated with other settings ({shown}); simulate into a new "
             "--out (or delete the old clips) rather than mix them",
         )
+    _check_whole(path.parent)
+
+
+def _check_whole(folder: Path) -> None:
+    """A finished clip's files still load (a video or force.csv deleted, cut or edited since
+    would otherwise count as done): else a GmvhError naming the file and the way out."""
+    try:
+        clip = load_clip(folder, check_video=True)
+        if clip.meta.has_force:
+            clip.load_force()
+    except GmvhError as exc:
+        why = f"{exc.problem}: this clip was changed since it was simulated"
+        raise GmvhError(exc.where, f"{why}; delete its folder to simulate it again") from None
 
 
 def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> None:

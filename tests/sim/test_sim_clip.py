@@ -223,6 +223,23 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
         simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
 
 
+def test_resume_refuses_a_finished_clip_whose_files_were_changed(tmp_path: Path) -> None:
+    """Its meta.json alone made it count as done: a deleted video or a cut force.csv was
+    reported "in the data set"."""
+    cat, tiny = load_catalog(), PRESETS["tiny"].with_(frames=8)
+    simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
+    clip = tmp_path / "glass_beads" / "c000"
+    force = (clip / "force.csv").read_text()
+    (clip / "force.csv").write_text(force[: len(force) // 2])
+    with pytest.raises(GmvhError, match=r"force\.csv: .*changed since it was simulated; delete"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 2, 3, tiny)
+    (clip / "force.csv").write_text(force)
+    (clip / "video.mp4").unlink()
+    with pytest.raises(GmvhError, match=r"video\.mp4: .*delete its folder to simulate it again"):
+        simulate_dataset(tmp_path, cat, ["glass_beads"], 2, 3, tiny)
+    assert not (tmp_path / "glass_beads" / "c001").exists()  # refused before simulating
+
+
 def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Path) -> None:
     """A resumed run checks the data set's clips it does not plan too, and the data set's
     catalog: clips of two settings or two catalogs never share a data set."""
