@@ -315,6 +315,8 @@ def load_run_data(
         # lists of clip keys (train, val, test, unseen, unseen_materials); other keys ignored
         split = {str(k): [str(x) for x in v] for k, v in raw.items() if isinstance(v, list)}
     tracks_root = _path_from(config, "tracks", tracks)
+    if tracks is not None and tracks_root is not None and not tracks_root.is_dir():
+        raise GmvhError(tracks_root, "tracks folder not found")  # (given: --tracks or session)
     own_data = _path_from(config, "data", None)
     other_data = data is not None and (
         own_data is None or own_data.resolve() != data_path.resolve()

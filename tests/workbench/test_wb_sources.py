@@ -57,7 +57,9 @@ def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
     (demo.run / "config.json").write_text(json.dumps({"latent_dim": 4}))
     with pytest.raises(GmvhError, match="no 'data' path"):
         load_run_data(demo.run)
-    run = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks", with_model=False)
+    with pytest.raises(GmvhError, match="no_tracks: tracks folder not found"):  # (a typo)
+        load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks", with_model=False)
+    run = load_run_data(demo.run, data=demo.data, with_model=False)  # the run names none
     assert run.tracks is None and any("no tracks folder" in w for w in run.warnings)
     assert run.load_tracks(run.dataset.clips[0]) is None
 
