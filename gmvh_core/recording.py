@@ -373,6 +373,12 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
                 clip.video_path,
                 f"video has {info.n_frames} frames, meta.json says {meta.n_frames} (truncated?)",
             )
+        if info.fps > 0 and abs(info.fps / meta.fps - 1) > 0.01:  # (the phase is read in s)
+            raise GmvhError(
+                path / META_NAME,
+                f"says {meta.fps:g} fps, the video is {info.fps:g} fps: its phase would be read "
+                "at the wrong frames",
+            )
     return clip
 
 

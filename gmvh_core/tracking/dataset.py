@@ -94,6 +94,7 @@ def track_one(task: ClipTask) -> dict[str, Any]:
             quality = _cached_quality(out, config)
             if quality is not None:
                 return {**row, "cached": True, "quality": quality}
+        load_clip(task.clip_path, check_video=True)  # (its video as meta.json says, first)
         result = track_clip(clip, config, task.roi)
         truth = None
         if config.backend != "truth" and clip.truth_path.is_file():

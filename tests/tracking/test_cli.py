@@ -130,7 +130,20 @@ def test_video_shorter_than_the_phase(tmp_path: Path, capsys) -> None:
     short = plain_clip(tmp_path / "other", "s", cut_frames(12, cut=99, seed=1), phase=(0, 10))
     shutil.copyfile(short.video_path, clip.video_path)  # 12 frames where 40 are promised
     argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
-    _bad(argv, capsys, "video.mp4", "video ends")
+    _bad(argv, capsys, "video.mp4", "video has 12 frames, meta.json says 40 (truncated?)")
+
+
+def test_a_meta_json_whose_frame_rate_is_not_the_videos_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Its phase (in seconds) was read at the wrong frames, with only a warning that the clip
+    is at another frame rate than the others."""
+    data = tmp_path / "d"
+    clip = write_synthetic_clip(data, "fast", seed=1, cfg=SYNTH)
+    meta = json.loads((clip.path / "meta.json").read_text())
+    (clip.path / "meta.json").write_text(json.dumps({**meta, "fps": 2 * meta["fps"]}))
+    argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "meta.json: says 60 fps, the video is 30 fps")
 
 
 def test_unreadable_video(tmp_path: Path, capsys) -> None:
