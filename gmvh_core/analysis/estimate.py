@@ -654,8 +654,10 @@ def format_report(d: dict[str, Any]) -> str:
     if check and check["failed"]:
         lines.append(
             f"warning: the tracking quality check fails ({'; '.join(check['fail_reasons'])}): "
-            "the tracks may not follow the grains (grains that stick, an oil film, or large "
-            "grains with grid points in pores); inspect them with `gmvh workbench`"
+            "the tracks may not follow the grains (grains that stick, an oil film, large "
+            "grains with grid points in pores, or blank, dark or blurred frames in the phase: "
+            "give --phase-start-s/--phase-end-s to leave them out); inspect them with "
+            "`gmvh workbench`"
         )
     view = d.get("view") or {}
     if view.get("note"):

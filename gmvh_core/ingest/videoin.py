@@ -160,7 +160,8 @@ def convert_video(
     times: list[float] = []
     try:
         if can_copy(src, width, height) and span == (0, None):
-            log.info("%s is H.264 yuv420p MP4 without B-frames: copied as is", src.path)
+            kind = src.path.suffix.lstrip(".").upper() or "MP4"  # (.mov, .3gp: the same demuxer)
+            log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
             times = [
                 float(f.time) if f.time is not None else float("nan")
                 for f in decode(src.path, *span)

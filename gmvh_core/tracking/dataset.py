@@ -232,7 +232,9 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     if not path.is_file():
         return  # (an older or hand-made tracks folder: nothing to check against)
     rec = read_json(path)
-    made_for = rec.get("data") if isinstance(rec, dict) else None
+    if not isinstance(rec, dict):  # (as `gmvh track` refuses it)
+        raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
+    made_for = rec.get("data")
     if not made_for or Path(made_for).resolve() == Path(data_root).resolve():
         return
     if not Path(made_for).is_dir():

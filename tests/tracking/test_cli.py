@@ -382,3 +382,15 @@ def test_cached_tracks_that_do_not_load_or_fit_are_tracked_again(
     np.savez(path, **{**arrays, "points": np.array([object()] * 3, dtype=object)})
     with pytest.raises(GmvhError, match="holds pickled Python objects, which gmvh never loads"):
         TrackResult.load(path)
+
+
+def test_a_tracking_json_that_is_no_object_is_refused_where_tracks_are_read(
+    tmp_path: Path,
+) -> None:
+    """The workbench read such a folder's tracks without a word; `gmvh track` refused it."""
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "tracking.json").write_text("[1, 2]")
+    with pytest.raises(GmvhError, match=r"tracking\.json: not a tracks folder's tracking\.json"):
+        check_tracks_of(tmp_path / "t", tmp_path / "d")
