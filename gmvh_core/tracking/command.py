@@ -7,6 +7,7 @@ import logging
 from typing import Any
 
 from gmvh_core.args import int_at_least, parse_ints
+from gmvh_core.errors import GmvhError
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.tracking.config import BACKEND_NAMES, PRESETS, preset
 
@@ -38,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
     from gmvh_core.tracking.dataset import format_table, legend, track_dataset
 
     config = preset(args.preset)
+    if args.cotracker_checkpoint and (args.backend or config.backend) != "cotracker":
+        raise GmvhError(None, "--cotracker-checkpoint is for --backend cotracker (it would "
+                        "change the tracks' settings and be ignored)")  # fmt: skip
     grid = parse_ints(args.grid, 2, "--grid") if args.grid else (None, None)
     config = config.with_(
         backend=args.backend,

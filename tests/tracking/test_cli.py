@@ -110,6 +110,10 @@ def test_cotracker_missing(data_root: Path, tmp_path: Path, capsys, monkeypatch)
     _bad([*base, "--cotracker-checkpoint", str(tmp_path / "x.pth")], capsys, "x.pth", "not found")
     (tmp_path / "x.pth").write_bytes(b"0")
     _bad([*base, "--cotracker-checkpoint", str(tmp_path / "x.pth")], capsys, "CoTracker install")
+    lk = ["track", str(data_root), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad([*lk, "--cotracker-checkpoint", str(tmp_path / "x.pth")], capsys,
+         "--cotracker-checkpoint is for --backend cotracker")  # fmt: skip
+    assert not (tmp_path / "t").exists()
 
 
 def test_phase_shorter_than_tracking(tmp_path: Path, capsys) -> None:
