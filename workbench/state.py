@@ -117,7 +117,10 @@ def session_path(sessions_dir: str | Path, name: str) -> Path:
         raise GmvhError(
             None, f"session name {name!r}: use letters, digits, '_', '-', '.' (64 at most)"
         )
-    return Path(sessions_dir) / f"{name}.json"
+    path = Path(sessions_dir) / f"{name}.json"
+    if path.is_dir():  # (it was taken for no session yet, and the first save failed)
+        raise GmvhError(path, "a folder, not a session file: give another session name")
+    return path
 
 
 def load_session(sessions_dir: str | Path, name: str) -> Session:

@@ -65,6 +65,9 @@ def test_corrupt_and_missing_file(tmp_path: Path) -> None:
         S.session_path(tmp_path, "../escape")
     with pytest.raises(GmvhError, match="session name"):
         S.session_path(tmp_path, "abc\n")
+    (tmp_path / "isdir.json").mkdir()  # was taken for no session, then its save failed
+    with pytest.raises(GmvhError, match=r"isdir\.json: a folder, not a session file"):
+        S.session_path(tmp_path, "isdir")
 
 
 def test_every_change_is_saved_at_once(demo: DemoRun, tmp_path: Path) -> None:
