@@ -23,8 +23,10 @@ def npz_problem(exc: BaseException) -> str:
     """What was wrong with an .npz that np.load(allow_pickle=False) refused, in gmvh's words
     (numpy's own advice for pickled data is to load it unsafely, which gmvh never does)."""
     text = str(exc)
-    if "pickle" in text:  # ("pickled (object) data", "Object arrays ... allow_pickle=False")
+    if "Object arrays cannot be loaded" in text:  # (an .npz of Python objects)
         return "it holds pickled Python objects, which gmvh never loads: not a file gmvh wrote"
+    if "pickled" in text:  # (numpy's answer to any file that is neither .npz nor .npy)
+        return "not an .npz file (corrupt, or another kind of file)"
     return text
 
 

@@ -8,6 +8,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any, TypeVar
 
 from tqdm import tqdm
@@ -24,16 +25,35 @@ log = logging.getLogger(__name__)
 def cpu_share() -> int:
     """The cores this process may use: those of its affinity mask, or, in one of `map_tasks`'
     worker processes, its share of them (cores // workers; 1 under Ray, which gives each task
-    one CPU). Code with its own thread pool (OpenCV's, in tracking) sizes it by this, so that
-    N workers on N cores do not each start N threads."""
+    one CPU), and at most what a container's CPU quota allows. OpenCV's thread pool in
+    tracking is sized by this, so that N workers on N cores do not each start an N-thread
+    pool (FFmpeg's decoder threads are left at FFmpeg's own count)."""
     try:
         return max(1, int(os.environ[SHARE_ENV]))
     except (KeyError, ValueError):
         pass
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # (no affinity masks: not Linux)
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    quota = _cgroup_cpus()  # a container's CPU limit (docker --cpus=2 on a 16-core host)
+    return max(1, min(cores, quota) if quota else cores)
+
+
+def _cgroup_cpus(root: str = "/sys/fs/cgroup") -> int | None:
+    """The CPUs a cgroup quota allows this process (rounded up), or None where none is set:
+    cgroup v2's cpu.max ("200000 100000"), else v1's cpu.cfs_quota_us / cpu.cfs_period_us."""
+    base = Path(root)
+    for files in (["cpu.max"], ["cpu/cpu.cfs_quota_us", "cpu/cpu.cfs_period_us"]):
+        try:
+            text = [w for f in files for w in (base / f).read_text().split()]
+            quota, period = text[0], text[1]
+            if quota in ("max", "-1"):
+                return None
+            return max(1, -(-int(quota) // int(period)))
+        except (OSError, ValueError, IndexError):
+            continue
+    return None
 
 
 def _in_share(fn: Callable[[T], R], share: int, task: T) -> R:
@@ -72,7 +92,7 @@ def map_tasks(
         # can hang forever in its first decode.
         ctx = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        job = functools.partial(_in_share, fn, max(1, cpu_share() // workers))
+        job = functools.partial(_in_share, fn, max(1, cpu_share() // min(workers, len(tasks))))
         try:
             futures = {pool.submit(job, task): i for i, task in enumerate(tasks)}
             for fut in as_completed(futures):

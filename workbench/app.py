@@ -78,7 +78,7 @@ def open_state(args: argparse.Namespace) -> Any:
         adopted = S.adopt_run(session, run, path)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
-    run_data = load_run_data(args.run, data, tracks)
+    run_data = load_run_data(args.run, data, tracks, tracks_from_session=not args.tracks)
     if adopted:
         run_data.warnings.append(adopted)  # (shown in the panel, not only in the log)
     if session is None:
@@ -142,7 +142,10 @@ def _default_name(run: Path, sessions_dir: Path) -> str:
     path = Path(run).resolve()
     name = "".join(c if (c.isascii() and c.isalnum()) or c in "_-." else "_" for c in path.name)
     bare = (name or "session")[:64].lstrip("._-") or "session"
-    old = S.session_path(sessions_dir, bare)
+    try:
+        old = S.session_path(sessions_dir, bare)
+    except GmvhError:  # (a folder of that name: not this run's session)
+        old = Path(sessions_dir) / f"{bare}.json"
     if old.is_file():
         try:
             if Path(S.load_session(sessions_dir, bare).run).resolve() == path:

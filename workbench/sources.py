@@ -291,8 +291,11 @@ def load_run_data(
     data: str | Path | None = None,
     tracks: str | Path | None = None,
     with_model: bool = True,
+    tracks_from_session: bool = False,
 ) -> RunData:
-    """Read a RUN folder and what it points to; optional parts become warnings."""
+    """Read a RUN folder and what it points to; optional parts become warnings. A `tracks`
+    folder the user gave that is not there is an error; one a saved session remembers
+    (`tracks_from_session`) that has gone since is a warning, as the run's own."""
     run = Path(run)
     if not run.is_dir():
         raise GmvhError(run, "run folder not found")
@@ -315,8 +318,13 @@ def load_run_data(
         # lists of clip keys (train, val, test, unseen, unseen_materials); other keys ignored
         split = {str(k): [str(x) for x in v] for k, v in raw.items() if isinstance(v, list)}
     tracks_root = _path_from(config, "tracks", tracks)
-    if tracks is not None and tracks_root is not None and not tracks_root.is_dir():
-        raise GmvhError(tracks_root, "tracks folder not found")  # (given: --tracks or session)
+    gone = tracks is not None and tracks_root is not None and not tracks_root.is_dir()
+    if gone:
+        if not tracks_from_session:
+            raise GmvhError(tracks_root, "tracks folder not found")  # (a typo in --tracks)
+        _warn(warnings, f"the session's tracks folder {tracks_root} is not there (moved or "
+              "deleted?): no tracked points shown; give --tracks where they are now")  # fmt: skip
+        tracks_root = None
     own_data = _path_from(config, "data", None)
     other_data = data is not None and (
         own_data is None or own_data.resolve() != data_path.resolve()
@@ -327,7 +335,8 @@ def load_run_data(
               f"tracks {tracks_root} are of its own data set)")  # fmt: skip
         tracks_root = None
     elif tracks_root is None or not tracks_root.is_dir():
-        _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")
+        if not gone:  # (said above)
+            _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")
         tracks_root = None
     else:
         from gmvh_core.tracking.dataset import check_tracks_of

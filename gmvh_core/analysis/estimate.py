@@ -468,7 +468,6 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         # material's clip in the default view in distribution with a wrong size
         view_unlike_training=bool(
             view.get("note") or view.get("fps_note") or view.get("scale_note")
-            or view.get("timing_note")
         ),
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
@@ -516,7 +515,7 @@ def view_report(
     view: dict[str, Any] = {"frame": [m.width, m.height], "roi_px": roi, "entry_edge": edge,
                             "roi_source": source, "training": train, "note": None}  # fmt: skip
     shown, (fw, fh) = roi, (m.width, m.height)  # the ROI as --roi takes it
-    src_size = (m.extra.get("ingest") or {}).get("video", {}).get("size")
+    src_size = ((m.extra.get("ingest") or {}).get("video") or {}).get("size")
     if raw and src_size and all(src_size):
         sx = sy = 1.0  # as ingest's scale_roi: an odd last row or column is only cropped
         if (m.width, m.height) != (src_size[0] - src_size[0] % 2, src_size[1] - src_size[1] % 2):
@@ -524,15 +523,16 @@ def view_report(
         shown = [round(roi[0] * sx), round(roi[1] * sy), round(roi[2] * sx), round(roi[3] * sy)]
         fw, fh = src_size
         view["roi_video_px"] = shown
-    dev = (m.extra.get("ingest") or {}).get("video", {}).get("time_dev_s")
+    dev = ((m.extra.get("ingest") or {}).get("video") or {}).get("time_dev_s")
     vfr = isinstance(dev, (int, float)) and m.fps > 0 and dev > 0.5 / m.fps
     if vfr:  # (ingest warned too; a scripted user reads only this)
         view["timing_note"] = (
             f"the video's frame times deviate up to {dev:.3f} s from a constant {m.fps:g} fps "
             "(a variable frame rate, as phones record in low light): its tracked steps span "
-            "unequal times of the drag, which the latent reads as other motion (re-encode the "
-            "video at a constant frame rate)"
-        )
+            "unequal times of the drag, which the latent reads as other motion unless the "
+            "training clips were recorded so too (re-encode the video at a constant frame "
+            "rate to compare)"
+        )  # (a note, not a flag: the training clips' own timing is not recorded)
     if train is None:
         return view
     fps = train.get("fps")

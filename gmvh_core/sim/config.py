@@ -93,12 +93,14 @@ class SimConfig:
         for name in (*positive, "sim_speed_mps", *steps):
             if not getattr(self, name) > 0:
                 raise GmvhError(None, f"sim config: {name} must be > 0")
-        if not 1e-3 <= self.time_scale <= 1e3:  # (1e-9 m/s: 1e8 physics steps a frame, a hang)
+        # (simulated time scales as 1 / time_scale: 1e-9 m/s stood for by 0.1 m/s ran 2.4e8
+        # physics steps while the probe was inserted, a hang; 0.1 is 67 times the default's)
+        if not 0.1 <= self.time_scale <= 1e3:
             raise GmvhError(
                 None,
                 f"sim config: a simulated drag at {self.sim_speed_mps:g} m/s standing for "
-                f"{self.speed_mps:g} m/s runs {self.time_scale:.3g} times as fast: keep the two "
-                "within 1000 times of each other (--sim-speed-mps, --speed-mps)",
+                f"{self.speed_mps:g} m/s runs {self.time_scale:.3g} times as fast: keep that "
+                "between 0.1 and 1000 (--sim-speed-mps, --speed-mps)",
             )
         if self.sim_speed_mps > 5.0:
             raise GmvhError(None, f"sim config: sim_speed_mps {self.sim_speed_mps:g} m/s is "

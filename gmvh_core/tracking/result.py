@@ -112,7 +112,7 @@ class TrackResult:
                  "frame_index": "iu", "row_start_step": "iu", "roi": "iu"}  # fmt: skip
         for name, kind in kinds.items():
             if arrays[name].dtype.kind not in kind:
-                want = "bool" if kind == "b" else "number"
+                want = {"b": "bool", "f": "float"}.get(kind, "integer")
                 raise GmvhError(path, f"{name} is of type {arrays[name].dtype}, not the {want} "
                                 "type gmvh writes")  # fmt: skip
         return result

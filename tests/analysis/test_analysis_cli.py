@@ -435,7 +435,8 @@ def test_estimate_matches_or_notes_another_frame_rate(
 def test_estimate_flags_a_variable_frame_rate_in_the_report(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
-    """Ingest warns on stderr; the report (and its JSON) must say it too, and flag the clip."""
+    """Ingest warns on stderr; the report (and its JSON) must say it too. A note, not a flag:
+    the training clips' own frame timing is not recorded to compare with."""
     from fractions import Fraction
 
     import av
@@ -467,7 +468,6 @@ def test_estimate_flags_a_variable_frame_rate_in_the_report(
     assert re.search(r"deviate up to 0\.0[12]\d s from a constant", note), note
     assert "variable frame rate" in note
     assert "on average" in rep["view"].get("fps_note", "on average")  # (if its mean is off)
-    assert rep["view_unlike_training"] and rep["ood"]
     assert main(args) == 0
     assert "note: the video's frame times deviate" in capsys.readouterr().out
 

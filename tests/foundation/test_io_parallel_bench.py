@@ -134,9 +134,27 @@ def test_each_worker_knows_its_share_of_the_cores(monkeypatch: pytest.MonkeyPatc
     assert cpu_share() == cores
     assert map_tasks(_share, [0, 1], workers=1) == [cores, cores]  # in this process: all
     assert map_tasks(_share, [0, 1, 2], workers=2) == [max(1, cores // 2)] * 3
-    assert map_tasks(_share, [0, 1], workers=4 * cores) == [1, 1]
+    assert map_tasks(_share, [0, 1], workers=4 * cores) == [max(1, cores // 2)] * 2  # 2 used
     monkeypatch.setenv(SHARE_ENV, "not a number")
     assert cpu_share() == cores
+
+
+def test_a_containers_cpu_quota_caps_the_share(tmp_path: Path) -> None:
+    """docker --cpus=2 on a 16-core host: the affinity mask says 16, the quota 2."""
+    from gmvh_core.parallel import _cgroup_cpus
+
+    assert _cgroup_cpus(str(tmp_path)) is None  # (no cgroup files)
+    (tmp_path / "cpu.max").write_text("max 100000\n")
+    assert _cgroup_cpus(str(tmp_path)) is None
+    (tmp_path / "cpu.max").write_text("250000 100000\n")
+    assert _cgroup_cpus(str(tmp_path)) == 3  # 2.5 CPUs: rounded up
+    (tmp_path / "cpu.max").unlink()
+    (tmp_path / "cpu").mkdir()
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("200000\n")
+    (tmp_path / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert _cgroup_cpus(str(tmp_path)) == 2
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")
+    assert _cgroup_cpus(str(tmp_path)) is None
 
 
 def test_gmvh_error_survives_pickling() -> None:

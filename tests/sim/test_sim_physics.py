@@ -91,8 +91,10 @@ def test_step_settings_must_be_positive(field: str) -> None:
 
 def test_drag_speeds_far_apart_or_too_fast_are_refused_before_work() -> None:
     """1e-9 m/s stood for by 0.1 m/s simulated ran 1e8 physics steps a frame (a hang)."""
-    with pytest.raises(GmvhError, match="runs 1e\\+08 times as fast: keep the two within 1000"):
+    with pytest.raises(GmvhError, match="runs 1e\\+08 times as fast: keep that between 0.1"):
         PRESETS["tiny"].with_(speed_mps=1e-9).validate()
+    with pytest.raises(GmvhError, match="runs 0.01 times as fast"):  # hours of physics
+        PRESETS["tiny"].with_(sim_speed_mps=0.001, speed_mps=0.1).validate()
     with pytest.raises(GmvhError, match="sim_speed_mps 9 m/s is over 5 m/s"):
         PRESETS["tiny"].with_(sim_speed_mps=9.0).validate()
     PRESETS["tiny"].with_(speed_mps=0.001).validate()  # 100 times: taken

@@ -59,6 +59,10 @@ def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
         load_run_data(demo.run)
     with pytest.raises(GmvhError, match="no_tracks: tracks folder not found"):  # (a typo)
         load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks", with_model=False)
+    kept = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks",
+                         with_model=False, tracks_from_session=True)  # fmt: skip
+    assert kept.tracks is None  # a session's folder gone since: said, the session still opens
+    assert any("the session's tracks folder" in w and "give --tracks" in w for w in kept.warnings)
     run = load_run_data(demo.run, data=demo.data, with_model=False)  # the run names none
     assert run.tracks is None and any("no tracks folder" in w for w in run.warnings)
     assert run.load_tracks(run.dataset.clips[0]) is None
