@@ -26,8 +26,8 @@ def cpu_share() -> int:
     """The cores this process may use: those of its affinity mask, or, in one of `map_tasks`'
     worker processes, its share of them (cores // workers; 1 under Ray, which gives each task
     one CPU), and at most what a container's CPU quota allows. OpenCV's thread pool in
-    tracking is sized by this, so that N workers on N cores do not each start an N-thread
-    pool (FFmpeg's decoder threads are left at FFmpeg's own count)."""
+    tracking and a worker's FFmpeg decoder are sized by this, so that N workers on N cores do
+    not each start N threads."""
     try:
         return max(1, int(os.environ[SHARE_ENV]))
     except (KeyError, ValueError):

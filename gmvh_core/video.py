@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections.abc import Iterable, Iterator
@@ -107,11 +108,24 @@ def _check_not_cut(path: Path, fmt: str, duration_us: int | None, end_s: float, 
                         f"says {duration_s:.2f} s: the file is truncated")  # fmt: skip
 
 
+def decoder_threads() -> int | None:
+    """FFmpeg's decoding threads in one of `map_tasks`' workers: its share of the cores
+    (`parallel.cpu_share`), so that N workers on N cores do not each start a thread per core
+    (`gmvh track --workers 2` on the demo's 72 clips: 32.9 and 31.8 s against 33.9 and 34.6 s,
+    the same frames). None (FFmpeg's own count) in a process of its own."""
+    from gmvh_core.parallel import SHARE_ENV, cpu_share
+
+    return cpu_share() if os.environ.get(SHARE_ENV) else None
+
+
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:
     """The decoded PyAV frames `start <= i < stop` (None: to the end); FFmpeg errors pass up."""
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
+        threads = decoder_threads()
+        if threads is not None:
+            stream.codec_context.thread_count = threads
         for i, frame in enumerate(container.decode(stream)):
             if stop is not None and i >= stop:
                 break

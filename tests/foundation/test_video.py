@@ -193,3 +193,19 @@ def test_a_matroska_file_whose_audio_outlasts_its_video_is_whole(tmp_path: Path)
         for packet in a.encode():
             c.mux(packet)
     assert probe_video(path).n_frames == 60
+
+
+def test_a_workers_decoder_takes_its_share_of_the_cores_and_the_same_frames(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gmvh_core.parallel import SHARE_ENV
+    from gmvh_core.video import decoder_threads
+
+    path = tmp_path / "v.mp4"
+    write_video(path, _frames(12, 48, 64), 30.0)
+    monkeypatch.delenv(SHARE_ENV, raising=False)
+    assert decoder_threads() is None  # a process of its own: FFmpeg's count
+    alone = read_frames(path)
+    monkeypatch.setenv(SHARE_ENV, "1")
+    assert decoder_threads() == 1
+    np.testing.assert_array_equal(read_frames(path), alone)
