@@ -360,26 +360,33 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
     if meta.has_force and not clip.force_path.is_file():
         raise GmvhError(clip.force_path, "file not found (meta.json says has_force)")
     if check_video:
-        from gmvh_core.video import probe_video
-
-        info = probe_video(clip.video_path)
-        if (info.width, info.height) != (meta.width, meta.height):
-            raise GmvhError(
-                clip.video_path,
-                f"video is {info.width}x{info.height}, meta.json says {meta.width}x{meta.height}",
-            )
-        if info.n_frames < meta.n_frames:
-            raise GmvhError(
-                clip.video_path,
-                f"video has {info.n_frames} frames, meta.json says {meta.n_frames} (truncated?)",
-            )
-        if info.fps > 0 and abs(info.fps / meta.fps - 1) > 0.01:  # (the phase is read in s)
-            raise GmvhError(
-                path / META_NAME,
-                f"says {meta.fps:g} fps, the video is {info.fps:g} fps: its phase would be read "
-                "at the wrong frames",
-            )
+        check_video_of(clip)
     return clip
+
+
+def check_video_of(clip: Clip) -> None:
+    """The clip's video is as its meta.json says (frame size, at least its frames, its frame
+    rate), from the video's header: else a GmvhError naming the file."""
+    from gmvh_core.video import probe_video
+
+    meta = clip.meta
+    info = probe_video(clip.video_path)
+    if (info.width, info.height) != (meta.width, meta.height):
+        raise GmvhError(
+            clip.video_path,
+            f"video is {info.width}x{info.height}, meta.json says {meta.width}x{meta.height}",
+        )
+    if info.n_frames < meta.n_frames:
+        raise GmvhError(
+            clip.video_path,
+            f"video has {info.n_frames} frames, meta.json says {meta.n_frames} (truncated?)",
+        )
+    if info.fps > 0 and abs(info.fps / meta.fps - 1) > 0.01:  # (the phase is read in s)
+        raise GmvhError(
+            clip.path / META_NAME,
+            f"says {meta.fps:g} fps, the video is {info.fps:g} fps: its phase would be read "
+            "at the wrong frames",
+        )
 
 
 def write_clip(

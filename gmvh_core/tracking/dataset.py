@@ -27,6 +27,7 @@ from gmvh_core.recording import (
     FPS_TOLERANCE,
     VIEW_TOLERANCE,
     Clip,
+    check_video_of,
     load_clip,
     load_dataset,
     same_recordings,
@@ -94,7 +95,7 @@ def track_one(task: ClipTask) -> dict[str, Any]:
             quality = _cached_quality(out, config)
             if quality is not None:
                 return {**row, "cached": True, "quality": quality}
-        load_clip(task.clip_path, check_video=True)  # (its video as meta.json says, first)
+        check_video_of(clip)  # (its video as meta.json says, before tracking it)
         result = track_clip(clip, config, task.roi)
         truth = None
         if config.backend != "truth" and clip.truth_path.is_file():
