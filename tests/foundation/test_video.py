@@ -121,22 +121,36 @@ def test_closing_prefetch_stops_its_thread_and_closes_the_source() -> None:
     assert threading.active_count() == before
 
 
-def test_a_fragmented_mp4_cut_inside_its_last_frame_and_an_empty_file_are_named(
-    tmp_path: Path,
-) -> None:
-    """A fragmented MP4 (a camera that writes as it films) has no frame count either: cut, its
-    last packet is flagged corrupt, and one frame fewer decodes without an error."""
-    full = tmp_path / "frag.mp4"
+def _noise_video(
+    path: Path,
+    codec: str,
+    n: int,
+    options: dict[str, str] | None = None,
+    container_options: dict[str, str] | None = None,
+) -> Path:
+    """n frames of seeded 64 x 48 noise at 30 fps (large packets: a cut lands inside one)."""
     rng = np.random.default_rng(0)
-    with av.open(str(full), "w", options={"movflags": "frag_keyframe+empty_moov"}) as c:
-        s = c.add_stream("libx264", rate=30)
-        s.width, s.height, s.pix_fmt, s.options = 64, 48, "yuv420p", {"g": "10", "bf": "0"}
-        for _ in range(30):
+    with av.open(str(path), "w", options=container_options or {}) as c:
+        s = c.add_stream(codec, rate=30)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        if options:
+            s.options = options
+        for _ in range(n):
             img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
             for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 c.mux(packet)
         for packet in s.encode():
             c.mux(packet)
+    return path
+
+
+def test_a_fragmented_mp4_cut_inside_its_last_frame_and_an_empty_file_are_named(
+    tmp_path: Path,
+) -> None:
+    """A fragmented MP4 (a camera that writes as it films) has no frame count either: cut, its
+    last packet is flagged corrupt, and one frame fewer decodes without an error."""
+    full = _noise_video(tmp_path / "frag.mp4", "libx264", 30, {"g": "10", "bf": "0"},
+                        {"movflags": "frag_keyframe+empty_moov"})  # fmt: skip
     assert probe_video(full).n_frames == 30
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(full.read_bytes()[:-1000])  # (inside the last frame: 300 is in a trailing box)
@@ -153,17 +167,7 @@ def test_a_fragmented_mp4_cut_inside_its_last_frame_and_an_empty_file_are_named(
 def test_a_matroska_file_cut_short_is_named_truncated(tmp_path: Path) -> None:
     """MKV/WebM hold no frame count: a file cut in half demuxes half its frames without an
     error, and only its header's duration shows that frames are missing."""
-    full = tmp_path / "full.mkv"
-    rng = np.random.default_rng(0)
-    with av.open(str(full), "w") as c:
-        s = c.add_stream("mpeg4", rate=30)
-        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
-        for _ in range(90):
-            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                c.mux(packet)
-        for packet in s.encode():
-            c.mux(packet)
+    full = _noise_video(tmp_path / "full.mkv", "mpeg4", 90)
     assert probe_video(full).n_frames == 90
     cut = tmp_path / "cut.mkv"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
