@@ -167,20 +167,24 @@ def _track_dataset(
         )
         for c in clips
     ]
-    before = _summary_of(root)  # (materials this run does not reach keep their rows)
-    with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # nothing tracked
-        atomic_write_json(root / CONFIG_NAME, record)
-        (root / SUMMARY_NAME).unlink(missing_ok=True)  # rewritten once every clip is done
-        rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
-        errors = [r["error"] for r in rows if "error" in r]
-        for where, problem in errors[1:]:  # the first is the command's own error line
-            log.error("%s", problem if where is None else f"{where}: {problem}")
-        if errors:
-            raise GmvhError(
-                errors[0][0], errors[0][1] + (f" (+{len(errors) - 1} more)" * (len(errors) > 1))
-            )
+    reached = {c.material for c in clips}
+    kept = {m: e for m, e in _summary_of(root).items() if m not in reached}  # (keep their rows)
+    try:
+        with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # none tracked
+            atomic_write_json(root / CONFIG_NAME, record)
+            (root / SUMMARY_NAME).unlink(missing_ok=True)  # rewritten once every clip is done
+            rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
+            errors = [r["error"] for r in rows if "error" in r]
+            for where, problem in errors[1:]:  # the first is the command's own error line
+                log.error("%s", problem if where is None else f"{where}: {problem}")
+            if errors:
+                more = f" (+{len(errors) - 1} more)" * (len(errors) > 1)
+                raise GmvhError(errors[0][0], errors[0][1] + more)
+    except BaseException:  # the materials this run did not reach are still summed up
+        if kept and root.is_dir():
+            atomic_write_json(root / SUMMARY_NAME, {"materials": dict(sorted(kept.items()))})
+        raise
     summary = summarize(rows)
-    kept = {m: e for m, e in before.items() if m not in summary["materials"]}
     written = {**summary, "materials": dict(sorted({**kept, **summary["materials"]}.items()))}
     atomic_write_json(root / SUMMARY_NAME, written)  # (the table printed is this run's)
     return summary

@@ -341,7 +341,11 @@ def test_tracks_of_a_copied_data_set_are_the_copys_and_a_changed_clip_is_refused
         check_tracks_of(root, new)
 
 
-def test_a_run_on_some_materials_keeps_the_others_in_the_summary(tmp_path: Path) -> None:
+def test_a_run_on_some_materials_keeps_the_others_in_the_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Also when it fails: the rows of the materials it did not reach stay (the failed
+    run's own materials are dropped: their tracks are not all there)."""
     data, out = tmp_path / "d", tmp_path / "t"
     for material in ("disks", "rods"):
         write_synthetic_clip(data, "c0", seed=10, cfg=SYNTH, material=material)
@@ -350,6 +354,12 @@ def test_a_run_on_some_materials_keeps_the_others_in_the_summary(tmp_path: Path)
     assert main([*base, "--material", "disks"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["materials"]) == ["disks", "rods"]
+    rods = summary["materials"]["rods"]
+    capsys.readouterr()
+    shutil.rmtree(out / "disks")
+    (out / "disks").write_text("in the way")  # a file where a material folder must go
+    _bad([*base, "--material", "disks"], capsys, str(out / "disks"))
+    assert json.loads((out / "summary.json").read_text())["materials"] == {"rods": rods}
 
 
 def test_cached_tracks_that_do_not_load_or_fit_are_tracked_again(
