@@ -6,6 +6,7 @@ import hashlib
 import json
 import logging
 import time
+from collections.abc import Iterable
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,20 @@ def default_roi(cfg: SimConfig) -> list[int]:
     h = int(round(cfg.depth_mm * cfg.px_per_mm + cfg.roi_above_px))
     w = min(cfg.roi_w_px, cfg.width - x)
     return [x, max(y, 0), w, min(h, cfg.height - max(y, 0))]
+
+
+def too_large_for_view(materials: Iterable[Material], cfg: SimConfig) -> list[str]:
+    """A line for each material whose grains (2 x sim_radius_mm) are wider than the ROI's
+    shorter side: its tracking grid would sit on one or two grains."""
+    _, _, w, h = default_roi(cfg)
+    side_mm = min(w, h) / cfg.px_per_mm
+    return [
+        f"{m.name}: grains of {2 * m.sim_radius_mm:g} mm (2 x sim_radius_mm) are wider than "
+        f"the ROI's {side_mm:g} mm side in this preset: the tracking grid sits on one grain "
+        "or two, and gmvh track's quality check will fail its clips"
+        for m in materials
+        if 2 * m.sim_radius_mm > side_mm
+    ]
 
 
 def sensor_force(drag: DragResult, cfg: SimConfig, rng: np.random.Generator) -> Force:
@@ -362,6 +377,8 @@ def _simulate_dataset(
     _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     _check_catalog_of(Path(out), cat, [t.material for t in tasks])
+    for line in too_large_for_view({t.material.name: t.material for t in tasks}.values(), cfg):
+        log.warning("%s", line)
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
         init_dataset(out, cat.text)
         done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]

@@ -262,3 +262,16 @@ def test_a_material_named_twice_is_planned_once(tmp_path: Path) -> None:
 
     tasks = plan_dataset(tmp_path, load_catalog(), ["millet", "millet"], 2, 0, PRESETS["tiny"])
     assert [(t.material.name, t.clip_id) for t in tasks] == [("millet", "c000"), ("millet", "c001")]
+
+
+def test_grains_wider_than_the_roi_are_warned_about() -> None:
+    """No shipped material in any preset; a catalog typo of a 19 mm radius in the tiny view
+    (its ROI's shorter side 25 mm) is named once per material."""
+    from gmvh_core.sim.clip import too_large_for_view
+
+    cat = load_catalog()
+    for cfg in PRESETS.values():
+        assert too_large_for_view(cat.materials.values(), cfg) == []
+    huge = replace(cat["millet"], name="huge", sim_radius_mm=19.0)
+    (line,) = too_large_for_view([huge, cat["millet"]], PRESETS["tiny"])
+    assert line.startswith("huge: grains of 38 mm") and "ROI's 25 mm side" in line
