@@ -101,7 +101,9 @@ class RunData:
         if not path.is_file():
             log.warning("%s: no tracks for %s (run `gmvh track`)", path, clip.key)
             return None
-        return TrackResult.load(path)
+        tracks = TrackResult.load(path)
+        tracks.check_frames_of(clip.meta.n_frames, path)
+        return tracks
 
 
 def read_latents(path: Path) -> LatentTable:

@@ -50,6 +50,18 @@ class TrackResult:
                 raise GmvhError(
                     where, f"{name} has shape {getattr(self, name).shape}, expected {shape}"
                 )
+        frames = np.asarray(self.frame_index)
+        if frames.size and (frames.min() < 0 or (np.diff(frames.astype(np.int64)) <= 0).any()):
+            raise GmvhError(where, "frame_index is not a rising run of video frames from 0 on")
+
+    def check_frames_of(self, n_frames: int, where: Path | str = "tracks") -> None:
+        """GmvhError when a step is past the clip's last video frame (tracks of another,
+        longer clip put in its place)."""
+        if self.frame_index.size and int(self.frame_index.max()) >= n_frames:
+            raise GmvhError(
+                where, f"its steps run to video frame {int(self.frame_index.max())}, past the "
+                f"clip's last ({n_frames - 1}): tracks of another clip? (run `gmvh track` again)",
+            )  # fmt: skip
 
     def save(self, path: str | Path) -> Path:
         self.validate(path)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gmvh_core.errors import GmvhError
@@ -123,3 +124,30 @@ def test_another_data_sets_embedded_clips_are_placed_on_the_latent_map(
     placed = load_run_data(demo.run, data=phone, with_model=False).latents
     assert placed is not None and placed.keys == own.keys + own.keys[:2]
     assert placed.splits[-2:] == ["external", "external"] and placed.z.shape[0] == len(own.keys) + 2
+
+
+def test_tracks_past_the_end_of_their_clips_video_are_refused(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """A longer clip's tracks put in a clip's place used to be shown with steps past the
+    video's last frame (no frame under the points there)."""
+    import shutil
+
+    from gmvh_core.tracking.result import TrackResult, tracks_path
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(demo.tracks, tracks)
+    run = load_run_data(demo.run, data=demo.data, tracks=tracks, with_model=False)
+    clip = run.dataset.clips[0]
+    path = tracks_path(tracks, clip.material, clip.clip_id)
+    result = run.load_tracks(clip)
+    assert result is not None
+    result.frame_index = result.frame_index + clip.meta.n_frames - int(result.frame_index[0])
+    result.save(path)
+    with pytest.raises(GmvhError, match=r"past the clip's last \(\d+\): tracks of another clip"):
+        run.load_tracks(clip)
+    result.frame_index[1] = result.frame_index[0]  # not rising: any reader refuses it
+    np.savez(path, **{**dict(np.load(path)), "frame_index": result.frame_index})
+    with pytest.raises(GmvhError, match="frame_index is not a rising run") as err:
+        TrackResult.load(path)
+    assert str(path) in str(err.value)
