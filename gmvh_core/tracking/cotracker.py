@@ -42,8 +42,10 @@ def _predictor_class(checkpoint: str | None) -> Any:
 
 
 def check_available(checkpoint: str | None) -> None:
-    """GmvhError unless a CoTracker install and the checkpoint file are there (loads nothing)."""
+    """GmvhError unless a CoTracker install is there and the checkpoint loads weights-only:
+    checked once before a data set is tracked (a bad file was reported once per clip)."""
     _predictor_class(checkpoint)
+    _check_weights_only(Path(str(checkpoint)))
 
 
 _LOADED: dict[tuple[str, str], Any] = {}  # (checkpoint, device) -> predictor, per process

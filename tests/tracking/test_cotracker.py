@@ -114,3 +114,26 @@ def test_checkpoint_is_loaded_weights_only_first(
     good = tmp_path / "good.pth"
     torch.save({"model": {"w": torch.zeros(2)}}, good)
     assert isinstance(load_predictor(str(good)), Predictor) and built == [str(good)]
+
+
+def test_a_bad_checkpoint_is_one_error_before_any_clip(
+    data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`gmvh track` checks the checkpoint once, up front: it was reported once per clip."""
+    import sys
+    import types
+
+    from gmvh_core.tracking.config import TrackConfig
+    from gmvh_core.tracking.dataset import track_dataset
+
+    module = types.ModuleType("cotracker.predictor")
+    module.CoTrackerOnlinePredictor = object  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "cotracker", types.ModuleType("cotracker"))
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", module)
+    bad = tmp_path / "cut.pth"
+    bad.write_bytes(b"PK\x03\x04 not a whole checkpoint")
+    config = TrackConfig(backend="cotracker", cotracker_checkpoint=str(bad))
+    with pytest.raises(GmvhError, match="not a weights-only checkpoint") as err:
+        track_dataset(data_root, tmp_path / "tracks", config)
+    assert str(err.value.where) == str(bad) and "more)" not in str(err.value)
+    assert not (tmp_path / "tracks").exists()
