@@ -70,6 +70,40 @@ def _by_material(mse: np.ndarray, materials: list[str]) -> dict[str, dict[str, f
     return out
 
 
+def stale_results(run_dir: str | Path) -> list[str]:
+    """One line per result of a run made from an earlier checkpoint than the one it holds now
+    (`gmvh train --resume` trained it further since), naming the command that remakes it.
+    Results written before they recorded their checkpoint are judged by the files' times."""
+    from gmvh_core.analysis.calibrate import CALIBRATION_NAME, model_id
+
+    run_dir = Path(run_dir)
+    now = model_id(run_dir)
+    names = ("best.pt", "last.pt")
+    ckpts = [p for p in (run_dir / "checkpoints" / n for n in names) if p.is_file()]
+    if now is None or not ckpts:
+        return []
+    lines = []
+    for name, key, what, command in (
+        (METRICS_NAME, "model_id", "metrics.json and report.md", "gmvh evaluate"),
+        (CALIBRATION_NAME, "model", "latents.csv and calibration.json", "gmvh embed"),
+    ):
+        path = run_dir / name
+        try:
+            made = read_json(path).get(key) if path.is_file() else False
+        except (GmvhError, AttributeError):  # (unreadable: the command that reads it says so)
+            continue
+        if made is False:
+            continue
+        if made:
+            stale = made != now
+        else:
+            stale = ckpts[0].stat().st_mtime > path.stat().st_mtime
+        if stale:
+            lines.append(f"{run_dir}: {what} are of an earlier checkpoint (trained since): "
+                         f"run `{command} {run_dir}` again")  # fmt: skip
+    return lines
+
+
 def score_force_run(run: TrainedRun) -> dict[str, Any]:
     """Test and unseen MSE (mean over clips, and per material), cost."""
     res: dict[str, Any] = {
@@ -286,7 +320,10 @@ def evaluate_run(
     main = load_run(run_dir)
     if main.cfg.model != "points":
         raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")
+    from gmvh_core.analysis.calibrate import model_id
+
     metrics: dict[str, Any] = {"run": str(main.path), "split_by": main.split.split_by,
+                               "model_id": model_id(main.path),
                                "main": score_force_run(main)}  # fmt: skip
     if baselines:
         metrics["comparison"] = comparison(main, both_norms)

@@ -125,7 +125,12 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         f"# Evaluation of `{metrics['run']}`",
         "",
         f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
-        f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}.",
+        f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}."
+        + (
+            f" Checkpoint `{metrics['model_id']}` (SHA-1 of checkpoints/best.pt)."
+            if metrics.get("model_id")
+            else ""
+        ),  # fmt: skip
         "",
         _SPLIT_NOTE.get(metrics.get("split_by", "clip"), ""),
         "",

@@ -369,6 +369,11 @@ def _train(
             # and command beside the first run's
             atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, provenance()))
     fit(cfg, data, out, callbacks, resume)
+    if rank == 0 and resume:
+        from gmvh_core.learn.evaluate import stale_results
+
+        for line in stale_results(out):
+            log.warning("%s", line)
     return out
 
 

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import Tiny
 
+from gmvh_core.analysis.calibrate import model_id
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn import command
+from gmvh_core.learn.evaluate import stale_results
 from gmvh_core.learn.run import load_run
 
 
@@ -79,6 +82,42 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
     assert z.shape == z0.shape == (len(ex), 3) and not np.allclose(z, z0)
     assert control.cfg.seed == 1 and run.cfg.seed != 1  # its config says what made it
     assert np.allclose(z0, run.untrained(seed=1).encode(ex.x))  # seeded
+    assert (
+        metrics["model_id"] == model_id(out)
+        and metrics["model_id"] in (out / "report.md").read_text()
+    )
+
+
+def test_a_resume_that_trains_on_says_the_metrics_are_of_the_earlier_checkpoint(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A run resumed by hand (outside `gmvh reproduce`) kept its old metrics and report
+    without a word."""
+    out = tmp_path / "run"
+    base = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--unseen", "sand"]  # fmt: skip
+    args = _parse([*base, "--epochs", "1"])
+    assert args.func(args) == 0
+    args = _parse(["evaluate", str(out), "--skip-baselines", "--sweep", ""])
+    assert args.func(args) == 0
+    with caplog.at_level("WARNING"):
+        args = _parse([*base, "--epochs", "1", "--resume"])  # trains nothing: still current
+        assert args.func(args) == 0
+        assert "of an earlier checkpoint" not in caplog.text
+        args = _parse([*base, "--epochs", "3", "--resume"])
+        assert args.func(args) == 0
+    said = "metrics.json and report.md are of an earlier checkpoint (trained since): run "
+    assert f"{said}`gmvh evaluate {out}` again" in caplog.text
+    args = _parse(["evaluate", str(out), "--skip-baselines", "--sweep", ""])
+    assert args.func(args) == 0
+    assert stale_results(out) == []
+    metrics = json.loads((out / "metrics.json").read_text())
+    del metrics["model_id"]  # written before metrics named their checkpoint: by file times
+    (out / "metrics.json").write_text(json.dumps(metrics))
+    assert stale_results(out) == []
+    (out / "checkpoints" / "best.pt").touch()
+    os.utime(out / "metrics.json", (1.0, 1.0))
+    assert len(stale_results(out)) == 1
 
 
 def test_bad_unseen_name(tiny: Tiny, tmp_path: Path) -> None:
