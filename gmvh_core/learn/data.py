@@ -325,27 +325,42 @@ def _stack(xs: list[np.ndarray], forces: list[np.ndarray], keys: list[str]) -> E
     )
 
 
+_DIGESTS: dict[tuple[str, int, int], str] = {}  # (path, size, mtime) -> SHA-1, per process
+
+
+def _file_digest(path: Path) -> str:
+    """SHA-1 of a file's bytes (read once per process while its size and time stay)."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _DIGESTS:
+        h = hashlib.sha1()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        _DIGESTS[key] = h.hexdigest()
+    return _DIGESTS[key]
+
+
 def clip_frames(
     clip: Clip, frames: int, width: int, height: int, cache_dir: str | Path
 ) -> np.ndarray:
     """`frames` gray frames evenly spaced over the phase, area-downsampled: uint8 [F, H, W].
 
     The first is the phase's first frame (the IF input). Cached atomically per clip under
-    `cache_dir/<data-set hash>/<material>/<clip>/frames_<F>x<W>x<H>_<tag>.npz` so a video is
-    decoded once (the hash of the data set's path keeps two data sets apart; the tag, of the
-    phase frames and the video file's size and modification time, a clip ingested again).
+    `cache_dir/<material>/<clip>/frames_<F>x<W>x<H>_<tag>.npz` so a video is decoded once;
+    the tag hashes the phase frames and the video file's bytes, so two data sets' clips of one
+    name, or a clip ingested again, never share frames, while a copied study's clips do (the
+    tag used to hash the data set's path and the file's time, which a copy changes).
     """
     import cv2
 
     from gmvh_core.video import iter_frames
 
-    root = hashlib.sha1(str(clip.path.resolve().parent.parent).encode()).hexdigest()[:10]
     first, stop = clip.meta.phase_frames()
-    st = clip.video_path.stat() if clip.video_path.is_file() else None
-    made = f"{first}-{stop}-{st.st_size}-{st.st_mtime_ns}" if st else f"{first}-{stop}"
-    tag = hashlib.sha1(made.encode()).hexdigest()[:8]  # the phase and the video file's identity
+    digest = _file_digest(clip.video_path) if clip.video_path.is_file() else ""
+    tag = hashlib.sha1(f"{first}-{stop}-{digest}".encode()).hexdigest()[:12]
     name = f"frames_{frames}x{width}x{height}_{tag}.npz"
-    cache = Path(cache_dir) / root / clip.material / clip.clip_id / name
+    cache = Path(cache_dir) / clip.material / clip.clip_id / name
     if cache.is_file():
         try:  # a cache cut short (an interrupted run before writes were atomic) is remade
             with np.load(cache, allow_pickle=False) as z:

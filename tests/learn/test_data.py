@@ -322,6 +322,12 @@ def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
     cache = tmp_path / "cache"
     before = clip_frames(a, 4, 16, 12, cache)
     assert np.array_equal(clip_frames(a, 4, 16, 12, cache), before)  # served from the cache
+    copy = tmp_path / "copy"  # `cp -r`: another path, new file times, the same videos
+    shutil.copytree(data, copy, copy_function=shutil.copyfile)
+    with pytest.MonkeyPatch.context() as mp:  # served from the cache: nothing decoded
+        mp.setattr("gmvh_core.video.iter_frames", None)
+        copied = clip_frames(load_clip(copy / a.material / a.clip_id), 4, 16, 12, cache)
+    assert np.array_equal(copied, before)
     shutil.copyfile(b.video_path, a.video_path)
     after = clip_frames(load_clip(a.path), 4, 16, 12, cache)
     assert np.array_equal(after, clip_frames(b, 4, 16, 12, tmp_path / "fresh"))
