@@ -260,36 +260,46 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, f"not valid JSON ({exc})") from None
 
 
+RUN_PARTS = ("evaluate", "embed", "analyze")  # what each writes into a RUN, apart
+
+
 @contextlib.contextmanager
-def writing(folder: str | Path, command: str) -> Iterator[None]:
+def writing(folder: str | Path, command: str, parts: Iterable[str] = ("",)) -> Iterator[None]:
     """Hold `folder` for one gmvh command: a second command that would write the same folder
     at the same time (two `gmvh train --out RUN`) is refused with a GmvhError naming the
     first, instead of both finishing with one's files under the other's. The lock is an
     advisory flock on a file in the temp directory keyed by the folder's resolved path (no
-    file is added to the folder), released when the command ends, however it ends."""
+    file is added to the folder), released when the command ends, however it ends.
+
+    `parts` are the folder's parts the command writes, each locked apart ("" the folder
+    itself): `gmvh evaluate RUN` holds part "evaluate" only, so `gmvh embed RUN` may run
+    beside it (a study's stages do), while `gmvh train` holds every part of RUN."""
     import fcntl
     import hashlib
 
     from gmvh_core.errors import GmvhError
 
-    key = hashlib.sha1(str(Path(folder).resolve()).encode()).hexdigest()[:16]
+    where = str(Path(folder).resolve())
     locks = Path(tempfile.gettempdir()) / f"gmvh-locks-{os.getuid()}"
-    try:
-        locks.mkdir(mode=0o700, exist_ok=True)
-        handle = open(locks / f"{key}.lock", "a+", encoding="utf-8")  # noqa: SIM115
-    except OSError:  # (no writable temp directory: run unguarded, as before)
-        yield
-        return
-    with handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+    with contextlib.ExitStack() as held:
+        for part in parts:
+            key = hashlib.sha1((where + (f"::{part}" if part else "")).encode()).hexdigest()
+            try:
+                locks.mkdir(mode=0o700, exist_ok=True)
+                handle = held.enter_context(
+                    open(locks / f"{key[:16]}.lock", "a+", encoding="utf-8")
+                )
+            except OSError:  # (no writable temp directory: run unguarded, as before)
+                break
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                other = handle.read().strip() or "another gmvh command"
+                raise GmvhError(folder, f"{other} is writing this folder now: wait for it to "
+                                "end, or give another folder") from None  # fmt: skip
             handle.seek(0)
-            other = handle.read().strip() or "another gmvh command"
-            raise GmvhError(folder, f"{other} is writing this folder now: wait for it to end, "
-                            "or give another folder") from None  # fmt: skip
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"`{command}` (process {os.getpid()})")
-        handle.flush()
+            handle.truncate()
+            handle.write(f"`{command}` (process {os.getpid()})")
+            handle.flush()
         yield

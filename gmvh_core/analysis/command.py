@@ -12,6 +12,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
+from gmvh_core.io import writing
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import EDGES
 
@@ -92,7 +93,8 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.pairs import format_ranking
 
     cal_cfg = CalibrationConfig(force_form=args.force_form)
-    res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair, cal_cfg)
+    with writing(args.run, "gmvh embed", ["embed"]):  # (its latents, calibration and ranking)
+        res = run_embed(args.run, args.data, args.tracks, args.out, args.marks, args.pair, cal_cfg)
     if res.chosen is not None:
         print(format_ranking(res.ranking, res.chosen))
         for note in res.notes:
@@ -269,7 +271,8 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
         external=[(str(d), str(t)) for d, t in args.external],
         calibration=CalibrationConfig(ood_mode=args.ood_mode, force_form=args.force_form),
     )
-    analyze(args.run, cfg)
+    with writing(args.run, "gmvh analyze", ["analyze"]):  # (its controls, folds and properties)
+        analyze(args.run, cfg)
     print((args.run / PROPERTIES_MD).read_text(encoding="utf-8"))
     print(f"wrote {args.run / PROPERTIES_JSON} and {args.run / PROPERTIES_MD}")
     return 0

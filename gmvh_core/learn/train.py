@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError, torch_load_problem
 from gmvh_core.io import (
+    RUN_PARTS,
     atomic_write_bytes,
     atomic_write_json,
     check_out_folder,
@@ -330,7 +331,11 @@ def train_run(
     cfg = TrainConfig.from_json(cfg.to_json())  # a copy: the caller's config is not changed
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    hold = writing(out, "gmvh train") if world()[0] == 0 else contextlib.nullcontext()
+    hold = (
+        writing(out, "gmvh train", ("", *RUN_PARTS))
+        if world()[0] == 0
+        else contextlib.nullcontext()
+    )
     with hold, removed_if_unfinished(out, _holds_work):  # (a new run stopped before it saved)
         return _train(cfg, out, callbacks, resume, split)
 

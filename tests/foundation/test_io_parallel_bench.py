@@ -315,6 +315,35 @@ def test_a_second_simulate_into_a_data_set_being_written_is_refused(tmp_path: Pa
     assert not out.exists()
 
 
+def test_evaluate_embed_and_analyze_wait_for_no_one_writing_their_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """They write into RUN (baselines, latents, calibration, folds): while `gmvh train
+    --resume RUN` (or another of them) writes it, each is refused before reading it."""
+    from gmvh_core.io import RUN_PARTS, writing
+    from workbench.cli import main
+
+    run = tmp_path / "run"
+    with writing(run, "gmvh train", ["", *RUN_PARTS]):  # as train_run holds it
+        for argv in (["evaluate", str(run)], ["embed", str(run)], ["analyze", str(run)]):
+            assert main(argv) == 2
+            assert "`gmvh train` (process" in capsys.readouterr().err
+    assert main(["evaluate", str(run)]) == 2  # free again: now the missing run is the error
+    assert "is writing" not in capsys.readouterr().err
+    with writing(run, "gmvh evaluate", ["evaluate"]):  # a study runs these two side by side
+        with writing(run, "gmvh embed", ["embed"]):
+            pass
+        assert main(["evaluate", str(run)]) == 2
+        assert "`gmvh evaluate` (process" in capsys.readouterr().err
+        with pytest.raises(GmvhError, match="`gmvh evaluate` .* is writing this folder"):
+            with writing(run, "gmvh train", ["", *RUN_PARTS]):
+                pass
+        argv = ["train", "--data", str(tmp_path / "d"), "--tracks", str(tmp_path / "t")]
+        assert main([*argv, "--out", str(run)]) == 2  # (train_run holds every part)
+        assert "`gmvh evaluate` (process" in capsys.readouterr().err
+    assert not run.exists()
+
+
 def test_a_failed_first_run_leaves_no_folder_nor_the_parents_it_made(tmp_path: Path) -> None:
     from gmvh_core.io import removed_if_unfinished
 
