@@ -104,6 +104,14 @@ def open_state(args: argparse.Namespace) -> Any:
             f"{exc.problem} (the session is kept as it is: open the run with another "
             "--session NAME, or edit or remove that file)",
         ) from None
+    if session.clip is not None:  # (its view would fail half-drawn: say the ways out)
+        try:
+            run_data.check_tracks(run_data.clip(session.clip))
+        except GmvhError as exc:
+            whose = "--clip" if args.clip is not None else f"the clip of session {name}"
+            raise GmvhError(exc.where, f"{exc.problem} ({whose}, {session.clip}: open the "
+                            "run with --clip OTHER, or track it again; the session is kept "
+                            "as it is)") from None  # fmt: skip
     if path.is_file():  # (said once it is checked against the run: a refused one is not)
         log.info("session %s loaded from %s", name, path)
     return state
@@ -246,6 +254,10 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     warning = host_warning(args.host)  # (an address this machine has, before any server)
     if warning:
         log.warning("%s", warning)
+    for flag, asked in (("--rerun-port", args.rerun_port), ("--web-port", args.web_port),
+                        ("--viser-port", args.viser_port)):  # fmt: skip
+        if asked:
+            viewer.check_free(args.host, asked, flag)
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None
@@ -265,7 +277,7 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
             print(f"Rerun viewer: {rerun_viewer.web_url}")
         else:
             print(f"Rerun viewer: native window (gRPC {rerun_viewer.grpc_url})")
-        print(f"viser panel:  http://{args.host}:{port}")
+        print(f"viser panel:  http://{args.host}:{server.get_port()}")
         print(
             f"session:      {state.sessions_dir / (state.name + '.json')} (saved on every change)"
         )

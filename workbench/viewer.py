@@ -36,6 +36,19 @@ def free_port(host: str) -> int:
         return int(s.getsockname()[1])
 
 
+def check_free(host: str, port: int, flag: str) -> None:
+    """GmvhError when `port` on `host` is taken: the viewer would fail to start, and viser
+    would move to the next port without a word while the printed address named the other
+    program."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise GmvhError(None, f"{flag} {port}: {host}:{port} is in use ({exc.strerror}; "
+                            "another program or workbench): give another port, or leave "
+                            f"{flag} out for a free one") from None  # fmt: skip
+
+
 def wait_port(host: str, port: int, timeout_s: float = 20.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

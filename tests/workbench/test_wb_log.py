@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -328,3 +329,31 @@ def test_an_adopted_session_and_marks_of_absent_materials_are_said_in_the_panel(
     said = " | ".join(state.run.warnings)
     assert f"saved for the run {gone}, which is gone; now this run's" in said
     assert "class marks for materials not in the data set: snad" in said
+
+
+def test_a_clip_whose_tracks_cannot_be_shown_is_refused_before_the_session_names_it(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """A cut tracks.npz used to be saved as the session's clip before its view failed half
+    drawn, and then the session did not open again."""
+    import shutil
+
+    from workbench import state as S
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(demo.tracks, tracks)
+    sessions = tmp_path / "s"
+    base = [str(demo.run), "--tracks", str(tracks), "--sessions-dir", str(sessions)]
+    state = app.open_state(workbench_args(*base, "--session", "t"))
+    state.set_clip(demo.keys[0])
+    saved = (sessions / "t.json").read_text()
+    bad = demo.keys[1]
+    path = tracks_path(tracks, *bad.split("/"))
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(GmvhError, match="unreadable tracks file"):
+        state.set_clip(bad)
+    assert state.session.clip == demo.keys[0] and (sessions / "t.json").read_text() == saved
+    S.save_session(sessions, "t", replace(state.session, clip=bad))  # (cut after it was saved)
+    with pytest.raises(GmvhError, match=r"the clip of session t, .*: open the run with --clip"):
+        app.open_state(workbench_args(*base, "--session", "t"))
+    assert app.open_state(workbench_args(*base, "--session", "t", "--clip", demo.keys[0]))

@@ -103,3 +103,21 @@ def test_host_other_than_loopback_is_warned_about(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(socket, "getaddrinfo", resolve)
     with pytest.raises(GmvhError, match="--host no.such.host.invalid: not an address here"):
         host_warning("no.such.host.invalid")
+
+
+@pytest.mark.parametrize("flag", ["--viser-port", "--web-port", "--rerun-port"])
+def test_a_port_in_use_is_refused_before_any_server_starts(
+    demo: DemoRun, tmp_path: Path, flag: str
+) -> None:
+    """viser moved to the next port without a word (the printed address was the other
+    program's); the viewer failed with a command to try that failed the same way."""
+    from gmvh_core.errors import GmvhError
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        args = workbench_args(str(demo.run), flag, port, "--seconds", "1",
+                              "--sessions-dir", str(tmp_path / "s"))  # fmt: skip
+        with pytest.raises(GmvhError, match=rf"{flag} {port}: 127.0.0.1:{port} is in use"):
+            args.func(args)
