@@ -48,6 +48,8 @@ class Workbench:
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
         self.ranking: list[PairScore] = []
+        self.ranked_by = "run"  # "run": `gmvh embed`'s ranking; "marks": by the session's marks
+        self.clip_notes: dict[str, str] = {}  # what a clip's view lacks, and why (the panel's)
         self.rank_for_session()
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
@@ -106,20 +108,33 @@ class Workbench:
         assert self.rec is not None
         clip = self.run.clip(key)
         tracks = self.tracks.get(key) or self.run.load_tracks(clip)
-        fit = None
         if tracks is not None:
             L.log_tracks(self.rec, clip, tracks)
             L.log_quality(self.rec, clip, tracks)
-            fit = self._fit(tracks, key)
+        fit, why = self.fit_of(key, tracks)
+        if why is None:
+            self.clip_notes.pop(key, None)
+        else:
+            self.clip_notes[key] = why
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
 
-    def _fit(self, tracks: TrackResult, key: str) -> Any:
+    def fit_of(self, key: str, tracks: TrackResult | None) -> tuple[Any, str | None]:
+        """(true, predicted) force of clip `key` from `tracks`, or None; and, without one,
+        why not in a user's words."""
+        clip = self.run.clip(key)
+        if tracks is None:
+            return None, "no tracks for this clip (run `gmvh track`, or re-track it here)"
+        if self.run.model is None:
+            return None, "no predicted force: no model in the run"
+        if not clip.meta.has_force:
+            return None, "no force recorded for this clip"
         try:
-            return predict_force(self.run.model, tracks, self.run.clip(key))
+            fit = predict_force(self.run.model, tracks, clip)
         except (GmvhError, ValueError, RuntimeError) as exc:
             logger.warning("%s: no predicted force (%s)", key, exc)
-            return None
+            return None, f"no predicted force ({exc})"
+        return fit, None if fit is not None else "no predicted force"
 
     def log_latents(self) -> None:
         if self.rec is None:
@@ -148,7 +163,7 @@ class Workbench:
         if s.size_class or s.density_class:
             self.rerank()
         else:
-            self.ranking = list(self.run.axis_pairs)
+            self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"
 
     def rerank(self) -> None:
         """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""
@@ -156,6 +171,7 @@ class Workbench:
             return
         try:  # (on the seen materials' clips; marks of other materials are left out)
             self.ranking = rank_axis_pairs(self.run.latents, self.state.classes())
+            self.ranked_by = "marks"
         except GmvhError as exc:
             logger.warning("axis pairs not re-ranked: %s", exc)
 
@@ -213,4 +229,7 @@ class Workbench:
         alive = float(result.visible[-1].mean()) if result.visible.size else 0.0
         self.retrack.fraction, self.retrack.running = 1.0, False
         self.retrack.message = f"re-tracked {key}: {alive:.0%} of the grid alive at the end"
+        why = self.fit_of(key, result)[1]
+        if why is not None and self.run.model is not None:  # (e.g. another preset's grid)
+            self.retrack.message += f"; {why}"
         logger.info("%s", self.retrack.message)

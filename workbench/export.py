@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +75,12 @@ def plot_latent_map(bench: Workbench, path: Path) -> bool:
     ax.set_xlabel(f"z{i} (normalized)")
     ax.set_ylabel(f"z{j} (normalized)")
     ax.set_title("latent map: colour = size class, marker size = density class")
-    ax.legend(loc="best", fontsize=8)
+    for size, rgba in L.SIZE_COLORS.items():  # (legend entries: one per class)
+        ax.scatter([], [], color=np.asarray(rgba[:3]) / 255.0, s=60, label=f"size {size}")
+    for density, radius in L.DENSITY_RADII.items():
+        ax.scatter([], [], color="0.6", s=(radius / 0.05) ** 2 * 18, label=f"density {density}")
+    ax.scatter([], [], color=np.asarray(L.UNMARKED_COLOR[:3]) / 255.0, s=60, label="unmarked")
+    ax.legend(loc="best", fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -90,7 +96,7 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
 
     clip = bench.run.clip(bench.current_key())
     tracks = bench.tracks.get(clip.key) or bench.run.load_tracks(clip)
-    fit = bench._fit(tracks, clip.key) if tracks is not None else None
+    fit, why = bench.fit_of(clip.key, tracks)
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
     if fit is not None:
         true, pred = fit
@@ -103,7 +109,7 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
         force = clip.load_force()
         ax.plot(force.t_s, force.resultant, "k-", label="measured")
         ax.set_ylabel("resultant force (N)")
-        what = "measured force only (no model in the run)"
+        what = f"measured force only: {why}"
     else:
         what = "no force recorded"
     ax.set_xlabel("time (s)")
@@ -155,7 +161,8 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             write_rrd(bench, tmp / RRD_NAME)
             has_map = plot_latent_map(bench, tmp / LATENT_PNG)
             force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-            atomic_write_json(tmp / SESSION_NAME, bench.state.session.to_json())
+            shown = replace(bench.state.session, clip=bench.current_key())  # (not None)
+            atomic_write_json(tmp / SESSION_NAME, shown.to_json())
             atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
             for f in sorted(tmp.iterdir()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file
@@ -170,8 +177,14 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
 
     s = bench.state.session
     i, j = bench.state.axis_pair
+    key = bench.current_key()
+    roi = bench.state.roi_for(key)
     made = code_provenance()
     versions = made["packages"]
+    lacks = [*bench.run.warnings, *([bench.clip_notes[key]] if key in bench.clip_notes else [])]
+    if key in bench.tracks:
+        lacks.append(f"the tracks shown for `{key}` are a re-tracking in the workbench, "
+                     "not the tracks folder's")  # fmt: skip
     lines = [
         f"# gmvh workbench report: {bench.run.run.name}",
         "",
@@ -180,15 +193,27 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         f"- run: `{bench.run.run.resolve()}`",
         f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
         f"{len(bench.run.dataset.materials)} materials)",
-        f"- clip shown: `{bench.current_key()}`",
-        f"- latent axes: z{i} (right) and z{j} (up)",
+        f"- clip shown: `{key}`, ROI "
+        + (f"x {roi[0]}, y {roi[1]}, w {roi[2]}, h {roi[3]} px" if roi else "none"),
+        *([f"- latent axes: z{i} (right) and z{j} (up)"] if has_map else []),
         f"- unseen materials: {', '.join(sorted(bench.run.unseen)) or 'none'}",
         "",
+        "## What this export holds",
+        "",
+        f"- `{RRD_NAME}`: the clip shown (video, tracked points, forces) and the latent map, "
+        f"with the workbench's layout: open it with `rerun {RRD_NAME}` (a viewer of "
+        f"rerun-sdk {versions['rerun-sdk']})",
+        *([f"- `{LATENT_PNG}`: the latent map on the axes above"] if has_map else []),
+        f"- `{FORCE_PNG}`: the clip's force, true and predicted",
+        f"- `{SESSION_NAME}`: the session (clip, ROIs, axes, marks, notes); to open it, copy it "
+        "into a sessions folder as NAME.json and run `gmvh workbench RUN --session NAME`",
+        "",
+        *(["## Missing from this view", "", *(f"- {m}" for m in lacks), ""] if lacks else []),
         "## Latent map",
         "",
         f"![latent map]({LATENT_PNG})" if has_map else "_no latents in this run_",
         "",
-        _ranking_table(bench),
+        _ranking_table(bench) if has_map else "",
         "## Force fit",
         "",
         f"![force fit]({FORCE_PNG})",
@@ -197,16 +222,15 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
         "## Class marks",
         "",
-        "| material | size | density |",
-        "|---|---|---|",
-        *(f"| {m} | {c[0]} | {c[1]} |" for m, c in _marks(bench)),
+        "Each class is the session's mark where it has one, else the catalog's.",
+        "",
+        "| material | size | density | marked in this session |",
+        "|---|---|---|---|",
+        *(f"| {m} | {c[0]} | {c[1]} | {_marked(s, m)} |" for m, c in _marks(bench)),
         "",
         "## Notes",
         "",
         s.notes.strip() or "_none_",
-        "",
-        f"Open `{RRD_NAME}` with `rerun {RRD_NAME}` (a viewer of rerun-sdk "
-        f"{versions['rerun-sdk']}).",
         "",
     ]
     return "\n".join(lines)
@@ -218,10 +242,21 @@ def _marks(bench: Workbench) -> list[tuple[str, tuple[str, str]]]:
     return [(m, c) for m, c in sorted(bench.state.classes().items()) if m in present]
 
 
+def _marked(session: Any, material: str) -> str:
+    """Which of a material's classes the session marked (the rest are the catalog's)."""
+    which = [what for what, marks in (("size", session.size_class),
+             ("density", session.density_class)) if material in marks]  # fmt: skip
+    return " and ".join(which) or "no"
+
+
 def _ranking_table(bench: Workbench) -> str:
     if not bench.ranking:
         return ""
+    by = "the class marks (the session's over the catalog's)" if bench.ranked_by == "marks" \
+        else "`gmvh embed` (the run's classes)"  # fmt: skip
     rows = [
+        f"Axis pairs ranked by {by}:",
+        "",
         "| pair | score | size rho (LOO) | density rho (LOO) | size rho (in-sample) | "
         "density rho (in-sample) |",
         "|---|---|---|---|---|---|",

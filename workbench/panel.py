@@ -74,6 +74,7 @@ class Panel:
             )
             keys = self.state.clip_keys()
             self.clip = gui.add_dropdown("clip", keys, initial_value=self.bench.current_key())
+            self.clip_msg = gui.add_markdown(self._clip_note())  # what its view lacks
         self.material.on_update(self._guard(lambda _: self._set_filter()))
         self.clip.on_update(self._guard(lambda _: self.state.set_clip(self.clip.value)))
 
@@ -190,6 +191,9 @@ class Panel:
         self.progress.value = round(100 * r.fraction, 1)
         self.retrack_msg.content = r.message
         self.retrack.disabled = r.running
+        note = self._clip_note()  # (a re-tracking may change it)
+        if self.clip_msg.content != note:
+            self.clip_msg.content = note
 
     def _export(self) -> None:
         if self.export is None:
@@ -213,6 +217,7 @@ class Panel:
             self.ranking.content = self._ranking_text()
         if what in (S.LOADED, S.CLIP):
             self.sync()
+            self.clip_msg.content = self._clip_note()
             self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
         if what == S.ROI:
             with self._mute():
@@ -261,7 +266,12 @@ class Panel:
         if not self.bench.ranking:
             return "_no axis-pair ranking (no latents or too few marked materials)_"
         lines = [f"{n + 1}. {p.label()}" for n, p in enumerate(self.bench.ranking[:6])]
-        return "**ranking by the marks:**\n\n" + "\n".join(lines)
+        by = "the class marks" if self.bench.ranked_by == "marks" else "`gmvh embed`"
+        return f"**ranking by {by}:**\n\n" + "\n".join(lines)
+
+    def _clip_note(self) -> str:
+        note = self.bench.clip_notes.get(self.bench.current_key())
+        return f"⚠ {note}" if note else ""
 
     def _warnings(self) -> str:
         w = self.bench.run.warnings

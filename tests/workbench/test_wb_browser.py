@@ -55,7 +55,7 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
             browser.close()
         for label in CONTROLS:
             assert label in text, f"{label!r} not on the page"
-        assert "ranking by the marks" in text
+        assert "ranking by gmvh embed" in text  # (no class marks in this session)
         assert shot.stat().st_size > 10_000
         roi = state.roi_for(bench.current_key())
         assert roi != roi_before, "the shift-drag did not set an ROI"

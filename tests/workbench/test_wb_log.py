@@ -129,13 +129,49 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     ents = read_rrd(out / "workbench.rrd")
     assert L.VIDEO in ents and L.LATENT_CLIPS in ents
     report = (out / "report.md").read_text()
-    assert "![latent map](latent_map.png)" in report and "| millet | small | medium |" in report
+    assert "![latent map](latent_map.png)" in report
+    assert "| millet | small | medium | no |" in report  # (the catalog's classes)
+    assert "## What this export holds" in report and "--session NAME" in report
+    assert "Axis pairs ranked by `gmvh embed`" in report
+    assert "no predicted force (model not loadable" in report.split("## Missing")[1]  # (no model)
+    shown = json.loads((out / "session.json").read_text())["clip"]  # (null before)
+    roi = json.loads((demo.data / shown / "meta.json").read_text())["roi_px"]
+    assert f"clip shown: `{shown}`, ROI x {roi[0]}, y {roi[1]}, w {roi[2]}" in report
     from importlib.metadata import version
 
     from gmvh_core.provenance import git_commit
 
     assert f"at commit `{git_commit()}`" in report  # which code made what collaborators see
     assert f"a viewer of rerun-sdk {version('rerun-sdk')}" in report
+
+
+def test_an_export_says_what_its_view_lacks_and_why(demo: DemoRun, tmp_path: Path) -> None:
+    """No latents: no axes nor ranking (the report printed both beside "no latents"); a clip
+    without tracks: said, and the force figure says why there is no prediction (it blamed a
+    missing model); the user's marks are told apart from the catalog's."""
+    import shutil
+
+    from workbench import state as S
+
+    run, tracks = tmp_path / "run_without_latents", tmp_path / "tracks"
+    shutil.copytree(demo.run, run)
+    shutil.copytree(demo.tracks, tracks)
+    (run / "latents.csv").unlink()
+    key = demo.keys[2]
+    tracks_path(tracks, *key.split("/")).unlink()
+    sessions = tmp_path / "s"
+    S.save_session(sessions, "m", S.Session(run=str(run), size_class={"millet": "large"}))
+    out = tmp_path / "out"
+    argv = [str(run), "--tracks", str(tracks), "--clip", key, "--session", "m", "--headless"]
+    args = workbench_args(*argv, "--export", str(out), "--sessions-dir", str(sessions))
+    assert args.func(args) == 0
+    report = (out / "report.md").read_text()
+    assert "_no latents in this run_" in report
+    assert "latent axes:" not in report and "| pair | score |" not in report
+    missing = report.split("## Missing from this view")[1].split("##")[0]
+    assert "latents.csv" in missing and "no tracks for this clip" in missing
+    assert "measured force only: no tracks for this clip" in report
+    assert "| millet | large | medium | size |" in report
 
 
 def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> None:

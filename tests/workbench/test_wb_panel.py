@@ -188,10 +188,10 @@ def test_a_session_with_marks_ranks_by_them_when_loaded_or_opened(
     p.density["coffee_bean"].value = "heavy"
     marked = [q.label() for q in p.bench.ranking]
     p.state.load("plain")  # a session without marks: back to the run's ranking
-    assert p.ranking.content == own
+    assert p.ranking.content == own and "ranking by `gmvh embed`" in own
     p.state.load("marked")  # the panel shows the loaded session's ranking, not the last one
     assert [q.label() for q in p.bench.ranking] == marked
-    assert p.ranking.content != own and "ranking by the marks" in p.ranking.content
+    assert p.ranking.content != own and "ranking by the class marks" in p.ranking.content
     # a workbench opened on the saved session ranks by its marks from the start
     from workbench.controller import Workbench
     from workbench.sources import load_run_data
@@ -233,3 +233,13 @@ def test_marks_of_held_out_materials_do_not_move_the_ranking(panel: tuple[Panel,
     for value in ("small", "medium"):  # macaroni is the demo run's unseen material
         p.size["macaroni"].value = value
         assert [q.label() for q in p.bench.ranking] == ranked
+
+
+def test_the_panel_says_what_the_shown_clips_view_lacks(panel: tuple[Panel, Any]) -> None:
+    """It was a log line only (no tracks, no predicted force and why)."""
+    p, _ = panel
+    assert p.bench.run.model is None  # (the demo run has no trained model)
+    assert p.clip_msg.content == "⚠ no predicted force: no model in the run"
+    other = next(k for k in p.state.clip_keys() if k != p.bench.current_key())
+    p.clip.value = other
+    assert p.bench.current_key() == other and "no model in the run" in p.clip_msg.content

@@ -70,6 +70,9 @@ def test_retracked_with_another_grid_gives_no_prediction(trained: Trained, tmp_p
     _, bench, _ = make_bench(trained.run, tmp_path / "s", with_model=True)
     key = bench.current_key()
     bench.tracks[key] = track_clip(bench.run.clip(key), preset("tiny").with_(grid_cols=3))
-    assert bench._fit(bench.tracks[key], key) is None
+    fit, why = bench.fit_of(key, bench.tracks[key])
+    assert fit is None and why is not None and "does not fit this run's model" in why
+    bench.show_clip()  # the panel's clip note says so (it was only a log line)
+    assert bench.clip_notes[key] == why
     original = bench.run.load_tracks(bench.run.clip(key))
-    assert original is not None and bench._fit(original, key) is not None
+    assert original is not None and bench.fit_of(key, original)[0] is not None
