@@ -78,7 +78,19 @@ def open_state(args: argparse.Namespace) -> Any:
         adopted = S.adopt_run(session, run, path)
     data = args.data or (session.data if session else None)
     tracks = args.tracks or (session.tracks if session else None)
-    run_data = load_run_data(args.run, data, tracks, tracks_from_session=not args.tracks)
+    kept = [(flag, p) for flag, given, p in (("--data", args.data, session and session.data),
+            ("--tracks", args.tracks, session and session.tracks)) if p and not given]  # fmt: skip
+    if session is not None and session.data and not args.data and not Path(session.data).is_dir():
+        raise GmvhError(path, f"names the data set {session.data}, which is not there "
+                        "(moved?): give --data DATA (the session is kept as it is)")  # fmt: skip
+    try:
+        run_data = load_run_data(args.run, data, tracks, tracks_from_session=not args.tracks)
+    except GmvhError as exc:  # say which of the paths came from the session, not the user
+        if not kept:
+            raise
+        named = " and ".join(f"{flag} {p}" for flag, p in kept)
+        raise GmvhError(exc.where, f"{exc.problem} ({named}: from the session {path}; give "
+                        "them on the command line)") from None  # fmt: skip
     if adopted:
         run_data.warnings.append(adopted)  # (shown in the panel, not only in the log)
     if session is None:

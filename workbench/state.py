@@ -337,6 +337,10 @@ class WorkbenchState:
     def _check_unchanged(self, path: Path) -> None:
         """Refuse to write over a session file that another workbench (or a hand edit) changed
         since this one last read or wrote it: its marks would be lost."""
+        if not path.exists() and not path.is_symlink():  # deleted since: nothing to lose
+            if self._disk is not None:
+                log.warning("%s: the session file was deleted since it was read; saved anew", path)
+            return
         if _on_disk(path) != self._disk:
             raise GmvhError(
                 path, "session not saved: the file was changed by another workbench since "

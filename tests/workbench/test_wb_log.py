@@ -393,3 +393,28 @@ def test_a_clip_whose_tracks_cannot_be_shown_is_refused_before_the_session_names
     with pytest.raises(GmvhError, match=r"the clip of session t, .*: open the run with --clip"):
         app.open_state(workbench_args(*base, "--session", "t"))
     assert app.open_state(workbench_args(*base, "--session", "t", "--clip", demo.keys[0]))
+
+
+def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_path: Path) -> None:
+    """The user typed neither: the error named a data set folder alone."""
+    import shutil
+
+    from workbench import state as S
+
+    sessions = tmp_path / "s"
+    S.save_session(sessions, "gone", S.Session(run=str(demo.run), data=str(tmp_path / "nope")))
+    base = [str(demo.run), "--sessions-dir", str(sessions), "--session"]
+    with pytest.raises(GmvhError, match=r"names the data set .*nope, which is not there") as err:
+        app.open_state(workbench_args(*base, "gone"))
+    assert str(err.value.where) == str(sessions / "gone.json")
+    other = tmp_path / "other"
+    shutil.copytree(demo.data, other)
+    force = sorted(other.glob("*/*/force.csv"))[0]  # another recording under a clip's name
+    force.write_text(force.read_text().replace("0", "1", 3))
+    tracks = tmp_path / "tracks"
+    shutil.copytree(demo.tracks, tracks)
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(demo.data.resolve())}))
+    S.save_session(sessions, "mixed", S.Session(run=str(demo.run), data=str(other),
+                                                tracks=str(tracks)))  # fmt: skip
+    with pytest.raises(GmvhError, match=r"these tracks are of .*: from the session .*mixed"):
+        app.open_state(workbench_args(*base, "mixed"))

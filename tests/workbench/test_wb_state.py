@@ -258,3 +258,18 @@ def test_load_counts_the_runs_own_data_as_the_same_folder(demo: DemoRun, tmp_pat
     S.save_session(tmp_path, "named", S.Session(run=str(demo.run), data=own, notes="same"))
     state.load("named")  # the run's own data, named: the same data set as None
     assert state.session.notes == "same"
+
+
+def test_a_session_file_deleted_while_open_is_saved_anew(
+    demo: DemoRun, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Every change was refused as "changed by another workbench (Load it again)", and
+    loading it failed: file not found."""
+    state, _, _ = make_bench(demo.run, tmp_path, "gone")
+    state.set_size_class("millet", "large")
+    (tmp_path / "gone.json").unlink()
+    with caplog.at_level("WARNING"):
+        state.set_notes("kept")
+    assert "was deleted since it was read; saved anew" in caplog.text
+    saved = S.load_session(tmp_path, "gone")
+    assert saved.notes == "kept" and saved.size_class == {"millet": "large"}
