@@ -231,6 +231,14 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
     return classes
 
 
+def _moved_or_copied(own: Path, given: Path) -> bool:
+    """Whether `given` is the run's own data set at another place, as `gmvh train --resume`
+    takes it: its old folder is gone, or holds the same recordings."""
+    from gmvh_core.recording import same_recordings
+
+    return not own.is_dir() or same_recordings(own, given)
+
+
 def _with_external(
     own: LatentTable, run: Path, data: Path, tracks: Path | None, warnings: list[str]
 ) -> LatentTable:
@@ -344,6 +352,9 @@ def load_run_data(
     other_data = data is not None and (
         own_data is None or own_data.resolve() != data_path.resolve()
     )
+    if other_data and own_data is not None and _moved_or_copied(own_data, data_path):
+        log.info("--data %s: the run's own data set, moved or copied (%s)", data, own_data)
+        other_data = False  # (its clips are the run's: its latents and tracks are theirs)
     if tracks is None and other_data and tracks_root is not None:
         # the run's own tracks are of its own data set: never shown on another one's clips
         _warn(warnings, f"--data {data} without --tracks: no tracked points shown (the run's "

@@ -113,6 +113,11 @@ def test_another_data_sets_embedded_clips_are_placed_on_the_latent_map(
     shutil.copytree(demo.data, phone)
     own = load_run_data(demo.run, with_model=False).latents
     assert own is not None
+    copied = load_run_data(demo.run, data=phone, with_model=False)  # the run's own recordings
+    assert not any("not on the latent map" in w for w in copied.warnings)  # (a copied study)
+    assert copied.latents is not None and copied.latents.keys == own.keys
+    force = sorted(phone.glob("*/*/force.csv"))[0]  # now other recordings under its names
+    force.write_text(force.read_text().replace("0", "1", 3))
     shown = load_run_data(demo.run, data=phone, with_model=False)
     assert shown.latents is not None and shown.latents.keys == own.keys
     assert any("clips are not on the latent map (`gmvh embed" in w for w in shown.warnings)
