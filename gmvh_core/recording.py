@@ -178,7 +178,10 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
 
 def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) -> None:
     x, y, w, h = (float(v) for v in roi)
-    if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
+    if w <= 0 or h <= 0:
+        raise GmvhError(where, f"ROI {x:g},{y:g},{w:g},{h:g} has no area (its width and height "
+                        "are the last two numbers: x,y,w,h)")  # fmt: skip
+    if x < 0 or y < 0 or x + w > width or y + h > height:
         raise GmvhError(
             where, f"ROI {x:g},{y:g},{w:g},{h:g} is not inside the {width}x{height} frame"
         )

@@ -90,6 +90,8 @@ def test_state_rejects_what_the_run_lacks(demo: DemoRun, tmp_path: Path) -> None
         state.set_size_class("gravel", "small")
     with pytest.raises(GmvhError, match="not inside the 160x120 frame"):
         state.set_roi(demo.keys[0], [150, 0, 40, 30])
+    with pytest.raises(GmvhError, match=r"ROI 0,0,0,5 has no area \(its width and height"):
+        state.set_roi(demo.keys[0], [0, 0, 0, 5])  # (it was "not inside the frame")
     with pytest.raises(GmvhError, match="two different dims below 4"):
         state.set_axis_pair(0, 4)
     with pytest.raises(GmvhError, match="no clip"):
