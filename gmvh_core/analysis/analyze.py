@@ -275,7 +275,7 @@ def _nanmedian(v: np.ndarray) -> float:
 def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     """Score the run and its controls; write RUN/properties.json and RUN/properties.md."""
     from gmvh_core.analysis.known import density_only_groups, material_params
-    from gmvh_core.analysis.lomo import run_lomo
+    from gmvh_core.analysis.lomo import LOMO_MIN_MATERIALS, run_lomo
     from gmvh_core.learn.run import load_run
     from gmvh_core.recording import load_dataset
 
@@ -285,10 +285,19 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     run = load_run(run_dir)
     if run.cfg.model != "points":
         raise GmvhError(run_dir, f"analyze needs a tracked-points run, not {run.cfg.model!r}")
-    emb = embed_run(run, keep_x=True)
     known = load_known(run.cfg.data, None)
     if not known.size:
         raise GmvhError(run.cfg.data, "no known sizes (no catalog and no material params)")
+    materials = load_dataset(run.cfg.data).materials
+    if cfg.lomo and len(materials) < LOMO_MIN_MATERIALS:  # (before the seeds and controls)
+        raise GmvhError(run.cfg.data, f"--lomo needs at least {LOMO_MIN_MATERIALS} materials, "
+                        f"got {len(materials)}")  # fmt: skip
+    unseen = sorted(set(run.split.unseen_materials))
+    if len(unseen) < 3:  # (a Spearman over fewer is not defined: those columns read n/a)
+        log.warning("%s: %d unseen material(s) (%s): the unseen rank correlations need at "
+                    "least 3 and read n/a (train with more --unseen, or use --lomo)", run_dir,
+                    len(unseen), ", ".join(unseen) or "none")  # fmt: skip
+    emb = embed_run(run, keep_x=True)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
     groups = density_only_groups(material_params(load_dataset(run.cfg.data)))

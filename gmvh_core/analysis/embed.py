@@ -335,13 +335,21 @@ class EmbedResult:
     notes: list[str] = field(default_factory=list)  # why a property ranks no pair
 
 
-def own_embedding(run_dir: Path, marks: str | Path | None, cfg: CalibrationConfig):
-    """Embed a run's own split and calibrate on it: (run, embedding, known, calibration)."""
+def own_embedding(
+    run_dir: Path,
+    marks: str | Path | None,
+    cfg: CalibrationConfig,
+    pair: tuple[int, int] | None = None,
+):
+    """Embed a run's own split and calibrate on it: (run, embedding, known, calibration).
+    The marks and `pair` are checked first: the embedding takes minutes on a large run."""
     from gmvh_core.learn.run import load_run
 
     run = load_run(run_dir)
-    emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
     known = load_known(run.cfg.data, marks, run_dir)
+    if pair is not None:
+        check_pair(pair, run.cfg.latent_dim)
+    emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
     return run, emb, known, calibrate(emb, known, cfg)
 
 
@@ -369,6 +377,9 @@ def run_embed(
         check_latents_out(Path(out))
     if data is not None and tracks is None:
         raise GmvhError(data, "--data needs --tracks (the tracks of that data set)")
+    if tracks is not None and data is None:
+        raise GmvhError(tracks, "--tracks needs --data (the data set these tracks are of; "
+                        "the run's own clips are embedded with the run's own tracks)")  # fmt: skip
     if data is not None and pair is not None:
         raise GmvhError(
             data,
@@ -387,7 +398,7 @@ def run_embed(
                                   external_latents_path(run_dir, data),
                                   run_dir / CALIBRATION_NAME)  # fmt: skip
     try:
-        run, emb, known, cal = own_embedding(run_dir, marks, wanted)
+        run, emb, known, cal = own_embedding(run_dir, marks, wanted, pair)
     except GmvhError as exc:  # the calibration's own problems name the run
         if exc.where is not None:
             raise

@@ -156,14 +156,18 @@ def _first_frame(run: Any, out: Path, material: str, changes: dict[str, Any], kn
     return _heldout_estimates(embed_run(load_run(ff)), known, material, cfg)
 
 
+LOMO_MIN_MATERIALS = 4  # a fold's Spearman over the other materials needs at least 3
+
+
 def run_lomo(run: Any, known: Known, seeds: int, epochs: int, clips: int,
              cfg: CalibrationConfig) -> dict[str, Any]:  # fmt: skip
     """Every material x seed, then Spearman over materials per method and seed."""
     from gmvh_core.recording import load_dataset
 
     materials = load_dataset(run.cfg.data).materials
-    if len(materials) < 4:
-        raise GmvhError(run.cfg.data, f"LOMO needs at least 4 materials, got {len(materials)}")
+    if len(materials) < LOMO_MIN_MATERIALS:
+        raise GmvhError(run.cfg.data, f"LOMO needs at least {LOMO_MIN_MATERIALS} materials, "
+                        f"got {len(materials)}")  # fmt: skip
     tasks = [(m, run.cfg.seed + s) for s in range(seeds) for m in materials]
     results = [lomo_one(run, m, s, epochs, clips, known, cfg)
                for m, s in tqdm(tasks, desc="lomo", unit="run")]  # fmt: skip

@@ -27,7 +27,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--unseen", action="append", metavar="NAME", help="hold out a material")
     p.add_argument("--seed", type=seed_arg, help="seed of split, weights and batch order")
     p.add_argument("--model", choices=MODELS, help="points (default), if, vf or classifier")
-    p.add_argument("--latent-dim", type=int_at_least(1), help="latent size l (default 4)")
+    p.add_argument(
+        "--latent-dim",
+        type=int_at_least(2),
+        help="latent size l (default 4; at least 2: embed and estimate read pairs of axes)",
+    )
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
     p.add_argument("--batch-size", type=int_at_least(1), help="clips per step (default 32)")
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")

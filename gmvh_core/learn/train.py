@@ -190,6 +190,7 @@ def _prepare(
     check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks], own=early)
     from gmvh_core.tracking.dataset import check_tracks_of
 
+    load_dataset(cfg.data)  # (a missing or empty one is named as such, not as the tracks')
     check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)
     if not cfg.cache_dir:
         cfg.cache_dir = str((out / "cache").resolve())

@@ -125,9 +125,13 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     assert len(rows) == 6 * len(MATERIALS) and {r["split"] for r in rows} == {"external"}
     cal = tiny_run.run / "calibration.json"
     stamp = cal.stat().st_mtime_ns if cal.exists() else None
-    assert main(["embed", str(tiny_run.run), "--pair", "0,7"]) == 2
+    with pytest.MonkeyPatch.context() as mp:  # checked before the clips are embedded
+        mp.setattr("gmvh_core.analysis.embed.embed_run", None)
+        assert main(["embed", str(tiny_run.run), "--pair", "0,7"]) == 2
     assert "not a pair of dims" in capsys.readouterr().err
     assert (cal.stat().st_mtime_ns if cal.exists() else None) == stamp  # checked first
+    assert main(["embed", str(tiny_run.run), "--tracks", str(tiny_run.tracks)]) == 2
+    assert "--tracks needs --data" in capsys.readouterr().err  # (it was ignored)
     for extra, message in ((["--pair", "0,1"], "with --data no ranking is made"),
                            ([], "--data needs --tracks")):  # fmt: skip
         argv = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), *extra]
@@ -1088,3 +1092,25 @@ def test_a_data_set_named_by_material_never_takes_the_runs_own_file_name(tmp_pat
         assert path.name == f"latents_data_{name}.csv"
         assert by_material_path(path).name != "latents_by_material.csv"
     assert external_latents_path(run, tmp_path / "phone").name == "latents_phone.csv"
+
+
+def test_analyze_checks_its_materials_before_any_training(
+    tiny_run: TinyRun, monkeypatch: pytest.MonkeyPatch, capsys, caplog
+) -> None:
+    """Too few materials for --lomo was found after the seeds and controls had trained; too
+    few unseen materials for a rank correlation was never said (n/a columns)."""
+    import gmvh_core.analysis.analyze as A
+    import gmvh_core.analysis.lomo as lomo
+    import gmvh_core.learn.run as R
+
+    monkeypatch.setattr(lomo, "LOMO_MIN_MATERIALS", len(MATERIALS) + 1)
+    monkeypatch.setattr(A, "embed_run", None)  # nothing may be embedded or trained first
+    assert main(["analyze", str(tiny_run.run), "--lomo", "--lomo-clips", "4"]) == 2
+    assert f"--lomo needs at least {len(MATERIALS) + 1} materials" in capsys.readouterr().err
+    run = R.load_run(tiny_run.run)
+    run.split.unseen_materials = run.split.unseen_materials[:2]
+    monkeypatch.setattr(R, "load_run", lambda _: run)
+    with caplog.at_level("WARNING"), pytest.raises(TypeError):  # (past the checks: embed_run)
+        A.analyze(tiny_run.run, A.AnalyzeConfig(seeds=1))
+    assert "2 unseen material(s)" in caplog.text
+    assert "the unseen rank correlations need at least 3 and read n/a" in caplog.text

@@ -163,3 +163,19 @@ def test_tracks_of_another_data_set(
     other.rmdir()
     check_tracks_of(tracks, tiny.data)
     assert "which is not there; read as the tracks of" in caplog.text
+
+
+def test_train_refuses_a_latent_of_one_and_names_a_missing_data_set(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 1-D latent trained, but embed and estimate could never read it (they read pairs);
+    a missing data set was named as "tracks of another data set"."""
+    from workbench.cli import main
+
+    base = ["train", "--tracks", str(tiny.tracks), "--out", str(tmp_path / "r")]
+    with pytest.raises(SystemExit) as stop:  # (argparse's own exit)
+        main([*base, "--data", str(tiny.data), "--latent-dim", "1"])
+    assert stop.value.code == 2 and "--latent-dim: must be >= 2" in capsys.readouterr().err
+    assert main([*base, "--data", str(tmp_path / "nope")]) == 2
+    assert capsys.readouterr().err.strip().endswith("nope: data set folder not found")
+    assert not (tmp_path / "r").exists()
