@@ -337,7 +337,11 @@ PUBLISHED_GLOBS = (
 )
 # the export's Rerun recording is not published (it holds the video frames: megabytes), so the
 # export report's line that opens it names where it stays
-RRD_LINE = re.compile(r"^Open `workbench\.rrd` with `rerun workbench\.rrd`(.*)$", re.M)
+RRD_LINE = re.compile(  # the export report's line on its recording (and an older export's)
+    r"^(?:- `workbench\.rrd`: .*: open it with|Open `workbench\.rrd` with) `rerun "
+    r"workbench\.rrd`(.*)$",
+    re.M,
+)
 
 
 def _check_report_is_newest(out: Path, sources: list[str]) -> None:
@@ -435,8 +439,8 @@ def _point_at_the_recording(report: Path) -> None:
     """(in words that hold wherever the published folder goes: not the study's own path)"""
     text = report.read_text(encoding="utf-8")
     line = (
-        "The Rerun recording `workbench.rrd` is not published (its video frames make it large); "
-        "the command in ../README.md writes it into the study's export/ folder"
+        "- The Rerun recording `workbench.rrd` is not published (its video frames make it "
+        "large); the command in ../README.md writes it into the study's export/ folder"
     )
     report.write_text(RRD_LINE.sub(lambda m: line + m.group(1), text), encoding="utf-8")
 
