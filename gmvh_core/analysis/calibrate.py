@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Iterable
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -148,18 +149,89 @@ class Calibration:
         d = read_json(path)
         if not isinstance(d, dict):
             raise GmvhError(path, "not a calibration file (not a JSON object)")
-        try:
-            law = d.pop("force_law", None)
-            score = d.pop("ood_score", None)
-            known = {f.name for f in fields(OodScore)}
-            if score and set(score) - known:  # another gmvh's score: left out, made again
-                log.info("%s: an OOD score of another gmvh version; it is fit again", path)
-                score = None
-            cal = cls(**d, force_law=ForceLaw(**law) if law else None,
-                      ood_score=OodScore(**score) if score else None)  # fmt: skip
-        except (TypeError, AttributeError) as exc:
-            raise GmvhError(path, f"not a calibration file ({exc})") from None
+        law = d.pop("force_law", None)
+        score = d.pop("ood_score", None)
+        known = {f.name for f in fields(OodScore)}
+        if isinstance(score, dict) and set(score) - known:  # another gmvh's: made again
+            log.info("%s: an OOD score of another gmvh version; it is fit again", path)
+            score = None
+        check_fields(cls, d, path, skip={"force_law", "ood_score"})
+        if law is not None:
+            check_fields(ForceLaw, law, path, "force_law.")
+        if score is not None:
+            check_fields(OodScore, score, path, "ood_score.")
+        cal = cls(**d, force_law=ForceLaw(**law) if law else None,
+                  ood_score=OodScore(**score) if score else None)  # fmt: skip
+        cal.check_shapes(path)
         return cal
+
+    def check_shapes(self, path: str | Path) -> None:
+        """GmvhError unless the arrays fit each other (a hand edit, another run's file)."""
+        dim, k = len(self.latent_mean), len(self.ref_latents)
+        problems = []
+        if dim < 2 or len(self.latent_std) != dim:
+            problems.append(f"latent_mean and latent_std must be {max(dim, 2)} numbers each")
+        if any(v <= 0 for v in self.latent_std):
+            problems.append("latent_std must be positive")
+        if any(len(r) != dim for r in self.ref_latents) or len(self.ref_materials) != k:
+            problems.append(f"ref_latents must be {k} rows of {dim} and ref_materials {k} names")
+        if len(self.within_cov) != dim or any(len(r) != dim for r in self.within_cov):
+            problems.append(f"within_cov must be {dim} x {dim}")
+        for name in ("size_weights", "density_weights"):
+            w = getattr(self, name)
+            if w is not None and len(w) != dim + 1:
+                problems.append(f"{name} must be {dim + 1} numbers")
+        if any(len(v) != dim for v in self.material_means.values()):
+            problems.append(f"material_means must be {dim} numbers each")
+        if self.ref_track_pcs is not None and len(self.ref_track_pcs) != k:
+            problems.append(f"ref_track_pcs must be {k} rows")
+        if problems:
+            raise GmvhError(path, f"not a calibration of this shape ({'; '.join(problems)}): "
+                            "run `gmvh embed RUN` to make it again")  # fmt: skip
+
+
+def check_fields(
+    cls: type, d: dict[str, Any], path: str | Path, prefix: str = "", skip: Iterable[str] = ()
+) -> None:
+    """GmvhError naming the first field of dataclass `cls` that `d` lacks, or whose value is
+    not of its annotated kind (finite numbers where it says float), or a key it does not know."""
+    names, skip = {f.name: f for f in fields(cls)}, set(skip)
+    unknown = sorted(set(d) - set(names) - skip)
+    if unknown:
+        raise GmvhError(path, f"not a calibration file (unknown key {prefix}{unknown[0]})")
+    for name, f in names.items():
+        if name in skip:
+            continue
+        if name not in d:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise GmvhError(path, f"not a calibration file (no {prefix}{name})")
+            continue
+        if not _of_kind(d[name], str(f.type)):
+            raise GmvhError(path, f"{prefix}{name} is not a {f.type} (a hand edit?): run "
+                            "`gmvh embed RUN` to make the calibration again")  # fmt: skip
+
+
+def _of_kind(value: Any, kind: str) -> bool:
+    """Whether a JSON value is of an annotation written as text (float: a finite number)."""
+    kind = kind.strip()
+    if kind.endswith("| None"):
+        return value is None or _of_kind(value, kind[: -len("| None")])
+    if kind == "Any":
+        return True
+    if kind == "float":
+        return isinstance(value, (int, float)) and not isinstance(value, bool) \
+            and math.isfinite(value)  # fmt: skip
+    if kind == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind in ("str", "bool"):
+        return isinstance(value, {"str": str, "bool": bool}[kind])
+    if kind.startswith("list[") and kind.endswith("]"):
+        return isinstance(value, list) and all(_of_kind(v, kind[5:-1]) for v in value)
+    if kind.startswith("dict[str, ") and kind.endswith("]"):
+        return isinstance(value, dict) and all(
+            isinstance(k, str) and _of_kind(v, kind[10:-1]) for k, v in value.items()
+        )
+    return True  # (a kind this check does not know: taken as it is)
 
 
 def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

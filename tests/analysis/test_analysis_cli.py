@@ -890,13 +890,17 @@ def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, caps
     run_dir = tmp_path / "run"
     shutil.copytree(tiny_run.run, run_dir)
     cal_path = run_dir / "calibration.json"
+    if not cal_path.is_file():  # (run alone: no earlier test embedded the run)
+        assert main(["embed", str(run_dir)]) == 0
+        capsys.readouterr()
     d = json.loads(cal_path.read_text())
     d["latent_mean"], d["latent_std"] = d["latent_mean"][:-1], d["latent_std"][:-1]
     cal_path.write_text(json.dumps(d))
     assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "10"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith(f"gmvh: error: {cal_path}: latent_mean")
-    assert "belongs to another run" in err
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"gmvh: error: {cal_path}: not a calibration of this shape")
+    assert "ref_latents must be" in err and "run `gmvh embed RUN` to make it again" in err
     args = ["estimate", str(tiny_run.run), "--video", str(clip / "force.csv")]
     assert main(args) == 2
     assert f"{clip / 'force.csv'}: a file of the clip {clip}, not its video" in (
@@ -1114,3 +1118,54 @@ def test_analyze_checks_its_materials_before_any_training(
         A.analyze(tiny_run.run, A.AnalyzeConfig(seeds=1))
     assert "2 unseen material(s)" in caplog.text
     assert "the unseen rank correlations need at least 3 and read n/a" in caplog.text
+
+
+def test_a_hand_edited_calibration_is_one_line_naming_the_field(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """Wrong types, NaN or zero scales, cut arrays and missing keys gave tracebacks in
+    estimate, or (NaN, 0 std) an OOD score that silently lost its latent part."""
+    from gmvh_core.analysis.calibrate import Calibration
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    assert main(["embed", str(run_dir)]) == 0
+    capsys.readouterr()
+    cal_path = run_dir / "calibration.json"
+    good = json.loads(cal_path.read_text())
+    some = sorted(good["size_known"])[0]
+    edits = {  # edit -> what the one line says
+        "latent_mean": (lambda d: d.update(latent_mean="abc"), "latent_mean is not a list[float]"),
+        "nan": (lambda d: d["latent_std"].__setitem__(0, math.nan), "latent_std is not a list"),
+        "zero": (lambda d: d["latent_std"].__setitem__(0, 0.0), "latent_std must be positive"),
+        "class": (lambda d: d["size_known"].update({some: "big"}), "size_known is not a dict"),
+        "cut": (lambda d: d.update(ref_materials=d["ref_materials"][:2]), "ref_latents must be"),
+        "gone": (lambda d: d.pop("latent_mean"), "not a calibration file (no latent_mean)"),
+        "extra": (lambda d: d.update(surprise=1), "unknown key surprise"),
+        "law": (lambda d: d["force_law"].update(beta="x") if d.get("force_law") else
+                d.update(force_law={"beta": "x"}), "force_law."),
+    }  # fmt: skip
+    for name, (edit, message) in edits.items():
+        d = json.loads(json.dumps(good))
+        edit(d)
+        cal_path.write_text(json.dumps(d))
+        with pytest.raises(GmvhError, match=re.escape(message)):
+            Calibration.load(cal_path)
+        clip = tiny_run.data / "nut" / "c00"
+        assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith(f"gmvh: error: {cal_path}: "), err
+    dim = len(good["latent_mean"])  # a whole calibration of another latent size
+    other = json.loads(json.dumps(good))
+    for key in ("latent_mean", "latent_std"):
+        other[key] = other[key][:-1]
+    other["ref_latents"] = [r[:-1] for r in other["ref_latents"]]
+    other["within_cov"] = [r[:-1] for r in other["within_cov"][:-1]]
+    other["material_means"] = {m: v[:-1] for m, v in other["material_means"].items()}
+    for key in ("size_weights", "density_weights"):
+        other[key] = other[key][:-2] + other[key][-1:] if other[key] else other[key]
+    cal_path.write_text(json.dumps(other))
+    assert len(Calibration.load(cal_path).latent_mean) == dim - 1  # consistent in itself
+    clip = tiny_run.data / "nut" / "c00"
+    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2
+    assert "belongs to another run" in capsys.readouterr().err
