@@ -402,6 +402,9 @@ def ood_report(
     }
 
 
+NO_FORCE_NOTE = "needs the drag's force: --force F.csv"
+
+
 def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     """Track, featurize, encode and read one video; returns the JSON-ready report."""
     from gmvh_core.learn.run import load_run
@@ -472,6 +475,8 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
                       or rep["view_unlike_training"])  # fmt: skip
+    if force is None and not rep.get("density_force_note"):  # (the JSON says why, as the text)
+        rep["density_force_note"] = NO_FORCE_NOTE
     return rep
 
 
@@ -630,7 +635,7 @@ def format_report(d: dict[str, Any]) -> str:
         iv = d.get(key)
         note = d.get("density_force_note") if key == "density_force" else None
         if key == "density_force" and d.get("force_mean_n") is None:
-            note = "needs the drag's force: --force F.csv"
+            note = NO_FORCE_NOTE
         if iv is None:
             lines.append(f"{label}: not available" + (f" ({note})" if note else ""))
             continue

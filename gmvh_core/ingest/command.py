@@ -98,7 +98,8 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
     if args.force is None:  # (a video-only clip would take them without a word)
         given = [flag for flag, value, default in _force_flags(args) if value != default]
         if given:
-            raise GmvhError(None, f"{', '.join(given)} describe --force: give --force too, or "
+            verb = "describes" if len(given) == 1 else "describe"
+            raise GmvhError(None, f"{', '.join(given)} {verb} --force: give --force too, or "
                             "leave them out for a video-only clip")  # fmt: skip
     return IngestConfig(
         video=args.video,

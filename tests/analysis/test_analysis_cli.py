@@ -337,6 +337,7 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert main(args[:4] + ["--bootstrap", "20", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["density_force"] is None and rep["ood_score"]["inputs"] == "video + force"
+    assert rep["density_force_note"] == "needs the drag's force: --force F.csv"  # (was null)
     assert "force.csv" in rep["ood_score"]["force_source"]
     # --video-only leaves it out: the flag from the video alone, as for a phone video
     assert main(args[:4] + ["--bootstrap", "20", "--json", "--video-only"]) == 0
