@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ import numpy as np
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import check_fields
 from gmvh_core.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
@@ -155,11 +155,12 @@ class Calibration:
         if isinstance(score, dict) and set(score) - known:  # another gmvh's: made again
             log.info("%s: an OOD score of another gmvh version; it is fit again", path)
             score = None
-        check_fields(cls, d, path, skip={"force_law", "ood_score"})
+        what, fix = "a calibration file", "run `gmvh embed RUN` to make the calibration again"
+        check_fields(cls, d, path, what, fix, skip={"force_law", "ood_score"})
         if law is not None:
-            check_fields(ForceLaw, law, path, "force_law.")
+            check_fields(ForceLaw, law, path, what, fix, "force_law.")
         if score is not None:
-            check_fields(OodScore, score, path, "ood_score.")
+            check_fields(OodScore, score, path, what, fix, "ood_score.")
         cal = cls(**d, force_law=ForceLaw(**law) if law else None,
                   ood_score=OodScore(**score) if score else None)  # fmt: skip
         cal.check_shapes(path)
@@ -188,50 +189,6 @@ class Calibration:
         if problems:
             raise GmvhError(path, f"not a calibration of this shape ({'; '.join(problems)}): "
                             "run `gmvh embed RUN` to make it again")  # fmt: skip
-
-
-def check_fields(
-    cls: type, d: dict[str, Any], path: str | Path, prefix: str = "", skip: Iterable[str] = ()
-) -> None:
-    """GmvhError naming the first field of dataclass `cls` that `d` lacks, or whose value is
-    not of its annotated kind (finite numbers where it says float), or a key it does not know."""
-    names, skip = {f.name: f for f in fields(cls)}, set(skip)
-    unknown = sorted(set(d) - set(names) - skip)
-    if unknown:
-        raise GmvhError(path, f"not a calibration file (unknown key {prefix}{unknown[0]})")
-    for name, f in names.items():
-        if name in skip:
-            continue
-        if name not in d:
-            if f.default is MISSING and f.default_factory is MISSING:
-                raise GmvhError(path, f"not a calibration file (no {prefix}{name})")
-            continue
-        if not _of_kind(d[name], str(f.type)):
-            raise GmvhError(path, f"{prefix}{name} is not a {f.type} (a hand edit?): run "
-                            "`gmvh embed RUN` to make the calibration again")  # fmt: skip
-
-
-def _of_kind(value: Any, kind: str) -> bool:
-    """Whether a JSON value is of an annotation written as text (float: a finite number)."""
-    kind = kind.strip()
-    if kind.endswith("| None"):
-        return value is None or _of_kind(value, kind[: -len("| None")])
-    if kind == "Any":
-        return True
-    if kind == "float":
-        return isinstance(value, (int, float)) and not isinstance(value, bool) \
-            and math.isfinite(value)  # fmt: skip
-    if kind == "int":
-        return isinstance(value, int) and not isinstance(value, bool)
-    if kind in ("str", "bool"):
-        return isinstance(value, {"str": str, "bool": bool}[kind])
-    if kind.startswith("list[") and kind.endswith("]"):
-        return isinstance(value, list) and all(_of_kind(v, kind[5:-1]) for v in value)
-    if kind.startswith("dict[str, ") and kind.endswith("]"):
-        return isinstance(value, dict) and all(
-            isinstance(k, str) and _of_kind(v, kind[10:-1]) for k, v in value.items()
-        )
-    return True  # (a kind this check does not know: taken as it is)
 
 
 def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -61,6 +61,14 @@ class Split:
             raise GmvhError(path, "clips must be named MATERIAL/CLIP")
         if len(set(keys)) != len(keys):
             raise GmvhError(path, "a clip is named in more than one place")
+        if d.get("split_by", "clip") not in ("bed", "clip"):
+            raise GmvhError(path, f"split_by must be 'bed' or 'clip', not {d['split_by']!r}")
+        seed = d.get("seed", 0)
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise GmvhError(path, f"seed must be a whole number, not {seed!r}")
+        mats = d.get("unseen_materials", [])
+        if not isinstance(mats, list) or not all(isinstance(m, str) for m in mats):
+            raise GmvhError(path, "unseen_materials must be a list of material names")
         return cls(**{k: d[k] for k in (*SPLITS, "seed", "split_by", "unseen_materials") if k in d})
 
 

@@ -21,8 +21,10 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import check_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.recording import META_NAME
+from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -82,4 +84,26 @@ def read_inputs(run_dir: Path) -> dict[str, Any] | None:
     rec = read_json(path)
     if not isinstance(rec, dict) or not isinstance(rec.get("track_config"), dict):
         raise GmvhError(path, "not a run's inputs record (no track_config)")
+    fix = "remove the file (estimate then reads the run's data set and tracks) or train again"
+    check_fields(TrackConfig, rec["track_config"], path, "a run's inputs record", fix,
+                 prefix="track_config.", unknown_ok=True)  # fmt: skip
+    stride, view = rec.get("frame_stride"), rec.get("view")
+    if not (isinstance(stride, int) and not isinstance(stride, bool) and stride >= 1):
+        raise GmvhError(path, f"frame_stride must be a whole number of frames >= 1; {fix}")
+    if view is not None and not _view_ok(view):
+        raise GmvhError(path, "view must hold frame [width, height], roi_px [x, y, w, h] (or "
+                        f"null), entry_edge and a positive fps; {fix}")  # fmt: skip
     return rec
+
+
+def _view_ok(view: Any) -> bool:
+    if not isinstance(view, dict):
+        return False
+    frame: Any = view.get("frame")
+    roi, fps, edge = (view.get(k) for k in ("roi_px", "fps", "entry_edge"))
+    return (
+        of_kind(frame, "list[int]") and len(frame) == 2 and min(frame) > 0
+        and (roi is None or (of_kind(roi, "list[float]") and len(roi) == 4))
+        and (fps is None or (of_kind(fps, "float") and fps > 0))
+        and (edge is None or isinstance(edge, str))
+    )  # fmt: skip

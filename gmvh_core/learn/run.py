@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -11,6 +12,7 @@ import torch
 from torch import nn
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import of_kind
 from gmvh_core.io import read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, featurize_tracks
@@ -28,6 +30,8 @@ from gmvh_core.learn.train import (
 from gmvh_core.learn.train import examples_for as _examples_for
 from gmvh_core.recording import ClipMeta
 from gmvh_core.tracking.result import TrackResult
+
+log = logging.getLogger(__name__)
 
 __all__ = ["TrainedRun", "build_model", "load_run"]
 
@@ -112,6 +116,21 @@ class TrainedRun:
         return _examples_for(cfg, keys, Path(cfg.cache_dir), need_force=need)
 
 
+def check_history(history: Any, path: Path) -> None:
+    """GmvhError unless history.json is what `gmvh train` writes (a hand edit gave tracebacks
+    where evaluate reads its times)."""
+    if not isinstance(history, dict):
+        raise GmvhError(path, "not a run's history (not a JSON object)")
+    loss = history.get("best_val_loss")  # (inf when no epoch's loss was finite)
+    if loss is not None and (not isinstance(loss, (int, float)) or isinstance(loss, bool)):
+        raise GmvhError(path, "best_val_loss is not a number (a hand edit?)")
+    for key, kind in (("train_seconds", "float"), ("epochs", "list[Any]"),
+                      ("best_epoch", "int | None")):  # fmt: skip
+        if key in history and not of_kind(history[key], kind):
+            raise GmvhError(path, f"{key} is not a {kind.replace('list[Any]', 'list')} (a hand "
+                            "edit?)")  # fmt: skip
+
+
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     """Load `RUN/` with its best (or `last`) checkpoint; errors name the file at fault."""
     run_dir = Path(run_dir)
@@ -126,6 +145,9 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     split = Split.load(run_dir / SPLIT_NAME)
     path = run_dir / (BEST if checkpoint == "best" else LAST)
     if checkpoint == "best" and not path.is_file():
+        if (run_dir / LAST).is_file():
+            log.warning("%s: not there; read %s instead (the last epoch's weights, not the "
+                        "best on validation)", path, LAST)  # fmt: skip
         path = run_dir / LAST
     blob = read_checkpoint(path, cfg)
     missing = [k for k in ("model", "norm") if k not in blob]
@@ -134,13 +156,14 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     model = build_model(cfg)
     try:
         model.load_state_dict(blob["model"])
-    except RuntimeError as exc:
-        raise GmvhError(
-            path, f"weights do not fit the model ({str(exc).splitlines()[0]})"
-        ) from None
+    except RuntimeError as exc:  # (torch's first line only names the model: add the next)
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        raise GmvhError(path, f"weights do not fit the model ({' '.join(lines[:2])[:300]})") \
+            from None  # fmt: skip
     model.eval()
     norm = ForceNorm.from_json(blob["norm"], path)
     history = read_json(run_dir / HISTORY_NAME) if (run_dir / HISTORY_NAME).is_file() else {}
+    check_history(history, run_dir / HISTORY_NAME)
     return TrainedRun(
         path=run_dir,
         cfg=cfg,

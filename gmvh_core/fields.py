@@ -1,0 +1,64 @@
+"""Checking a JSON record against the dataclass it is loaded into: a hand-edited file is one
+line naming the field, not a traceback where the value is first used."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import MISSING, fields
+from pathlib import Path
+from typing import Any
+
+from gmvh_core.errors import GmvhError
+
+
+def check_fields(
+    cls: type,
+    d: dict[str, Any],
+    path: str | Path,
+    what: str,
+    fix: str,
+    prefix: str = "",
+    skip: Iterable[str] = (),
+    unknown_ok: bool = False,
+) -> None:
+    """GmvhError naming the first field of dataclass `cls` that `d` lacks, or whose value is
+    not of its annotated kind (finite numbers where it says float), or (unless `unknown_ok`)
+    a key it does not know. `what` names the file's kind, `fix` the way out."""
+    names, skip = {f.name: f for f in fields(cls)}, set(skip)
+    unknown = sorted(set(d) - set(names) - skip)
+    if unknown and not unknown_ok:
+        raise GmvhError(path, f"not {what} (unknown key {prefix}{unknown[0]})")
+    for name, f in names.items():
+        if name in skip:
+            continue
+        if name not in d:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise GmvhError(path, f"not {what} (no {prefix}{name})")
+            continue
+        if not of_kind(d[name], str(f.type)):
+            raise GmvhError(path, f"{prefix}{name} is not a {f.type} (a hand edit?): {fix}")
+
+
+def of_kind(value: Any, kind: str) -> bool:
+    """Whether a JSON value is of an annotation written as text (float: a finite number)."""
+    kind = kind.strip()
+    if kind.endswith("| None"):
+        return value is None or of_kind(value, kind[: -len("| None")])
+    if kind == "Any":
+        return True
+    if kind == "float":
+        return (
+            isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        )
+    if kind == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind in ("str", "bool"):
+        return isinstance(value, {"str": str, "bool": bool}[kind])
+    if kind.startswith("list[") and kind.endswith("]"):
+        return isinstance(value, list) and all(of_kind(v, kind[5:-1]) for v in value)
+    if kind.startswith("dict[str, ") and kind.endswith("]"):
+        return isinstance(value, dict) and all(
+            isinstance(k, str) and of_kind(v, kind[10:-1]) for k, v in value.items()
+        )
+    return True  # (a kind this check does not know: taken as it is)
