@@ -231,6 +231,19 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
     return classes
 
 
+def _checked_latents(run: Path, table: LatentTable, warnings: list[str]) -> LatentTable | None:
+    """The run's latents when they are its own (`gmvh pairs` checks the same), else None and
+    a warning: another run's or a hand-edited file is not drawn as this run's map."""
+    from gmvh_core.analysis.embed import check_latents_of_run
+
+    try:
+        check_latents_of_run(run, table.keys, table.materials, table.splits, table.z)
+    except GmvhError as exc:
+        _warn(warnings, f"{exc}; no latent map")
+        return None
+    return table
+
+
 def _moved_or_copied(own: Path, given: Path) -> bool:
     """Whether `given` is the run's own data set at another place, as `gmvh train --resume`
     takes it: its old folder is gone, or holds the same recordings."""
@@ -372,6 +385,7 @@ def load_run_data(
     if (run / "latents.csv").is_file():
         latents = read_latents(run / "latents.csv")
         _warn_if_older_than_the_model(run, warnings)
+        latents = _checked_latents(run, latents, warnings)
     else:
         _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
     if other_data and latents is not None:

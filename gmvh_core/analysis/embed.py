@@ -540,6 +540,33 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
     return [r[0] for r in body], [r[1] for r in body], [r[2] for r in body], z
 
 
+def check_latents_of_run(
+    run_dir: Path, keys: list[str], mats: list[str], splits: list[str], z: np.ndarray
+) -> None:
+    """GmvhError unless RUN/latents.csv is this run's own: its latent size, and each clip in
+    the part of the run's split the file says, under its own material (a hand edit, or another
+    run's file, was ranked as it stood)."""
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.data import SPLITS
+
+    path = run_dir / LATENTS_NAME
+    cfg = TrainConfig.from_json(read_json(run_dir / "config.json"), run_dir / "config.json")
+    if z.shape[1] != cfg.latent_dim:
+        raise GmvhError(path, f"{z.shape[1]} latent columns, the run's latent_dim is "
+                        f"{cfg.latent_dim}: another run's file? (`gmvh embed RUN` writes "
+                        "it)")  # fmt: skip
+    raw = read_json(run_dir / "split.json")  # (as written: the lists it holds)
+    parts = raw if isinstance(raw, dict) else {}
+    part = {k: s for s in SPLITS for k in parts.get(s, []) if isinstance(k, str)}
+    if len(set(keys)) != len(keys):
+        raise GmvhError(path, "a clip is listed twice (`gmvh embed RUN` writes it again)")
+    for key, mat, sp in zip(keys, mats, splits, strict=True):
+        if part.get(key) != sp or key.split("/")[0] != mat:
+            said = "not in the run's split" if key not in part else f"{part[key]} in the split"
+            raise GmvhError(path, f"clip {key} ({mat}, {sp}) is {said}; this is not the run's "
+                            "own latents file (`gmvh embed RUN` writes it again)")  # fmt: skip
+
+
 def rank_from_file(
     run_dir: str | Path, marks: str | Path | None, pair: tuple[int, int] | None
 ) -> tuple[list[PairScore], PairScore, list[str]]:
@@ -547,6 +574,7 @@ def rank_from_file(
     the ranking, the chosen pair and `unranked_notes`."""
     run_dir = Path(run_dir)
     keys, mats, splits, z = read_latents(run_dir / LATENTS_NAME)
+    check_latents_of_run(run_dir, keys, mats, splits, z)
     cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
     known = load_known(cfg_data, marks, run_dir)
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))

@@ -1170,3 +1170,38 @@ def test_a_hand_edited_calibration_is_one_line_naming_the_field(
     clip = tiny_run.data / "nut" / "c00"
     assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2
     assert "belongs to another run" in capsys.readouterr().err
+
+
+def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """Another run's 2-D latents, an extra column, relabelled splits or materials, an
+    unknown or twice-listed clip were all ranked as they stood."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    if not (run_dir / "latents.csv").is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    assert main(["pairs", str(run_dir)]) == 0
+    capsys.readouterr()
+    path = run_dir / "latents.csv"
+    good = path.read_text().splitlines()
+    head, rows = good[0], [r.split(",") for r in good[1:]]
+    unseen = next(k for k, r in enumerate(rows) if r[2] == "unseen")
+
+    def relabel(k: int, col: int, value: str) -> list[str]:
+        return [head] + [",".join(r[:col] + [value] + r[col + 1:]) if i == k else ",".join(r)
+                         for i, r in enumerate(rows)]  # fmt: skip
+
+    cases = {
+        "cut": ([",".join(c.split(",")[:5]) for c in good], "2 latent columns, the run's"),
+        "extra": ([good[0] + ",z4"] + [c + ",0" for c in good[1:]], "5 latent columns"),
+        "split": (relabel(unseen, 2, "train"), "is unseen in the split"),
+        "material": (relabel(0, 1, "unobtainium"), "this is not the run's own latents file"),
+        "unknown": (good + ["nut/c99," + ",".join(rows[0][1:])], "is not in the run's split"),
+        "twice": (good + [good[1]], "a clip is listed twice"),
+    }
+    for name, (lines, message) in cases.items():
+        path.write_text("\n".join(lines) + "\n")
+        assert main(["pairs", str(run_dir)]) == 2, name
+        err = capsys.readouterr().err
+        assert message in err and err.startswith(f"gmvh: error: {path}: "), (name, err)

@@ -156,3 +156,13 @@ def test_tracks_past_the_end_of_their_clips_video_are_refused(
     with pytest.raises(GmvhError, match="frame_index is not a rising run") as err:
         TrackResult.load(path)
     assert str(path) in str(err.value)
+
+
+def test_a_latents_file_that_is_not_the_runs_is_not_drawn(demo: DemoRun) -> None:
+    """(as `gmvh pairs` refuses it) another run's latent size, or a clip under another split."""
+    path = demo.run / "latents.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(",".join(r.split(",")[:5]) for r in lines) + "\n")  # 2-D
+    run = load_run_data(demo.run, with_model=False)
+    assert run.latents is None
+    assert any("2 latent columns, the run's latent_dim is 4" in w for w in run.warnings)
