@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import NPZ_ERRORS, atomic_save_npz
+from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, npz_problem
 
 BASIS_NAME = "track_basis.npz"
 
@@ -89,7 +89,7 @@ class TrackBasis:
         except FileNotFoundError:
             raise GmvhError(path, "tracks basis not found (run `gmvh embed RUN`)") from None
         except NPZ_ERRORS as exc:
-            raise GmvhError(path, f"not a tracks basis file ({exc})") from None
+            raise GmvhError(path, f"not a tracks basis file ({npz_problem(exc)})") from None
         if comps.ndim != 2 or mean.shape != (comps.shape[0],) or scale.shape != (comps.shape[1],):
             raise GmvhError(path, f"inconsistent tracks basis (mean {mean.shape}, components "
                                   f"{comps.shape}, scale {scale.shape})")  # fmt: skip

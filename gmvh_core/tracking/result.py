@@ -47,9 +47,10 @@ class TrackResult:
         }
         for name, shape in expect.items():
             if getattr(self, name).shape != shape:
-                raise GmvhError(
-                    where, f"{name} has shape {getattr(self, name).shape}, expected {shape}"
-                )
+                raise GmvhError(where, f"{name} has shape {getattr(self, name).shape}, expected "
+                                f"{shape} (points hold {t} steps of {r} x {n})")  # fmt: skip
+        if np.isinf(self.points).any():  # (NaN is a lost point; infinity is no position)
+            raise GmvhError(where, "points hold infinite values")
         frames = np.asarray(self.frame_index)
         if frames.size and (frames.min() < 0 or (np.diff(frames.astype(np.int64)) <= 0).any()):
             raise GmvhError(where, "frame_index is not a rising run of video frames from 0 on")

@@ -56,6 +56,10 @@ def test_basis_errors_name_the_problem(tmp_path) -> None:
     with pytest.raises(GmvhError, match="not a tracks basis file") as err:
         TrackBasis.load(bad)
     assert str(bad) in str(err.value)
+    bad.write_text("junk")  # (numpy's message advised loading it with allow_pickle)
+    with pytest.raises(GmvhError, match="not a tracks basis file") as err:
+        TrackBasis.load(bad)
+    assert "allow_pickle" not in str(err.value)
     with pytest.raises(GmvhError, match="not found"):
         TrackBasis.load(tmp_path / "missing.npz")
     np.savez(tmp_path / "odd.npz", mean=np.zeros(5), comps=np.zeros((4, 2)), scale=np.ones(2),

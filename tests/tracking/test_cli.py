@@ -216,6 +216,18 @@ def test_truncated_tracks_file_is_one_line(
         ({"visible": arrays["visible"][:, :-1]}, rf"visible has shape \({t}, {r - 1}, {n}\)"),
         ({"frame_index": arrays["frame_index"][:-1]}, rf"frame_index has shape \({t - 1},\)"),
         ({"roi": arrays["roi"][:3]}, r"roi has shape \(3,\), expected \(4,\)"),
+        (
+            {"points": arrays["points"][:, :-2]},  # (it named visible alone)
+            rf"visible has shape \({t}, {r}, {n}\), expected \({t - 2}, {r}, {n}\) \(points hold",
+        ),
+        (
+            {
+                "points": np.concatenate(
+                    [arrays["points"][:, :1] + np.inf, arrays["points"][:, 1:]], 1
+                )
+            },
+            "points hold infinite values",
+        ),
     ):
         np.savez(path, **{**arrays, **change})
         with pytest.raises(GmvhError, match=message) as err:
