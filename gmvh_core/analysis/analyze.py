@@ -293,10 +293,12 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         raise GmvhError(run.cfg.data, f"--lomo needs at least {LOMO_MIN_MATERIALS} materials, "
                         f"got {len(materials)}")  # fmt: skip
     unseen = sorted(set(run.split.unseen_materials))
+    few = None
     if len(unseen) < 3:  # (a Spearman over fewer is not defined: those columns read n/a)
-        log.warning("%s: %d unseen material(s) (%s): the unseen rank correlations need at "
-                    "least 3 and read n/a (train with more --unseen, or use --lomo)", run_dir,
-                    len(unseen), ", ".join(unseen) or "none")  # fmt: skip
+        few = (f"{len(unseen)} unseen material(s) ({', '.join(unseen) or 'none'}): the unseen "
+               "rank correlations need at least 3 and read n/a (train with more --unseen, or "
+               "use --lomo)")  # fmt: skip
+        log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
@@ -314,6 +316,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "lomo": run_lomo(run, known, cfg.seeds, cfg.lomo_epochs, cfg.lomo_clips,
                          cfg.calibration) if cfg.lomo else None,
         "provenance": provenance(),
+        "notes": [few] if few else [],
     }  # fmt: skip
     atomic_write_json(run_dir / PROPERTIES_JSON, _clean(result))
     from gmvh_core.analysis.report import properties_markdown

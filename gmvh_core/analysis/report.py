@@ -185,6 +185,8 @@ def properties_markdown(res: dict[str, Any]) -> str:
     out = [f"# Property estimation: {res['run']}", "",
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
            f"materials; mean ± std over seeds (up to {res['seeds']}).", "",
+           *(f"Note: {n}." for n in res.get("notes") or []),
+           *([""] if res.get("notes") else []),
            *_summary_table(res["summary"]), "", *_force_law_note(res), "",
            "## Materials that differ only in density", "",
            *_density_only(res["density_only"]), ""]  # fmt: skip

@@ -1119,6 +1119,13 @@ def test_analyze_checks_its_materials_before_any_training(
         A.analyze(tiny_run.run, A.AnalyzeConfig(seeds=1))
     assert "2 unseen material(s)" in caplog.text
     assert "the unseen rank correlations need at least 3 and read n/a" in caplog.text
+    from gmvh_core.analysis.report import properties_markdown  # (and properties.md says so)
+
+    note = "2 unseen material(s) (a, b): ... read n/a"
+    text = properties_markdown(
+        {"run": "R", "seeds": 1, "summary": {}, "density_only": {}, "notes": [note]}
+    )
+    assert "Note: 2 unseen material(s) (a, b): ... read n/a." in text
 
 
 def test_a_hand_edited_calibration_is_one_line_naming_the_field(
