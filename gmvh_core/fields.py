@@ -21,10 +21,15 @@ def check_fields(
     prefix: str = "",
     skip: Iterable[str] = (),
     unknown_ok: bool = False,
+    finite: bool = True,
 ) -> None:
     """GmvhError naming the first field of dataclass `cls` that `d` lacks, or whose value is
     not of its annotated kind (finite numbers where it says float), or (unless `unknown_ok`)
-    a key it does not know. `what` names the file's kind, `fix` the way out."""
+    a key it does not know. `what` names the file's kind, `fix` the way out. `finite=False`
+    takes NaN and infinity as floats (values gmvh writes where one is not known)."""
+    if not isinstance(d, dict):
+        raise GmvhError(path, f"not {what} ({prefix.rstrip('.') or 'the file'} is not a JSON "
+                        "object)")  # fmt: skip
     names, skip = {f.name: f for f in fields(cls)}, set(skip)
     unknown = sorted(set(d) - set(names) - skip)
     if unknown and not unknown_ok:
@@ -36,29 +41,32 @@ def check_fields(
             if f.default is MISSING and f.default_factory is MISSING:
                 raise GmvhError(path, f"not {what} (no {prefix}{name})")
             continue
-        if not of_kind(d[name], str(f.type)):
+        if not of_kind(d[name], str(f.type), finite):
             raise GmvhError(path, f"{prefix}{name} is not a {f.type} (a hand edit?): {fix}")
 
 
-def of_kind(value: Any, kind: str) -> bool:
-    """Whether a JSON value is of an annotation written as text (float: a finite number)."""
+def of_kind(value: Any, kind: str, finite: bool = True) -> bool:
+    """Whether a JSON value is of an annotation written as text (float: a number, finite
+    unless `finite` is False)."""
     kind = kind.strip()
     if kind.endswith("| None"):
-        return value is None or of_kind(value, kind[: -len("| None")])
+        return value is None or of_kind(value, kind[: -len("| None")], finite)
     if kind == "Any":
         return True
     if kind == "float":
         return (
-            isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            isinstance(value, (int, float))
+            and not isinstance(value, bool)
+            and (math.isfinite(value) or not finite)
         )
     if kind == "int":
         return isinstance(value, int) and not isinstance(value, bool)
     if kind in ("str", "bool"):
         return isinstance(value, {"str": str, "bool": bool}[kind])
     if kind.startswith("list[") and kind.endswith("]"):
-        return isinstance(value, list) and all(of_kind(v, kind[5:-1]) for v in value)
+        return isinstance(value, list) and all(of_kind(v, kind[5:-1], finite) for v in value)
     if kind.startswith("dict[str, ") and kind.endswith("]"):
         return isinstance(value, dict) and all(
-            isinstance(k, str) and of_kind(v, kind[10:-1]) for k, v in value.items()
+            isinstance(k, str) and of_kind(v, kind[10:-1], finite) for k, v in value.items()
         )
     return True  # (a kind this check does not know: taken as it is)

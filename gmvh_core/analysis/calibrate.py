@@ -21,7 +21,7 @@ import numpy as np
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
-from gmvh_core.fields import check_fields
+from gmvh_core.fields import check_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
@@ -156,11 +156,18 @@ class Calibration:
             log.info("%s: an OOD score of another gmvh version; it is fit again", path)
             score = None
         what, fix = "a calibration file", "run `gmvh embed RUN` to make the calibration again"
-        check_fields(cls, d, path, what, fix, skip={"force_law", "ood_score"})
+        # (the latent's own arrays must be finite; the force records, force law and OOD score
+        # hold NaN where a value is not known: a clip without force, a material without size)
+        check_fields(cls, d, path, what, fix, skip={"force_law", "ood_score", "ref_forces"})
+        forces = d.get("ref_forces")
+        if forces is not None and not of_kind(forces, "dict[str, list[float]]", finite=False):
+            raise GmvhError(
+                path, f"ref_forces is not a dict[str, list[float]] (a hand edit?): {fix}"
+            )
         if law is not None:
-            check_fields(ForceLaw, law, path, what, fix, "force_law.")
+            check_fields(ForceLaw, law, path, what, fix, "force_law.", finite=False)
         if score is not None:
-            check_fields(OodScore, score, path, what, fix, "ood_score.")
+            check_fields(OodScore, score, path, what, fix, "ood_score.", finite=False)
         cal = cls(**d, force_law=ForceLaw(**law) if law else None,
                   ood_score=OodScore(**score) if score else None)  # fmt: skip
         cal.check_shapes(path)

@@ -433,3 +433,22 @@ def test_an_appearance_no_seen_clip_shows_is_left_out_not_scaled_by_nothing() ->
     ref_a[:, 0] = rng.lognormal(0, 0.3, 20)  # a part the seen clips do show is kept
     o = fit_ood_score(ref_z, held_z, np.eye(2), 3, 0.05, ref_a=ref_a, held_a=held_a)
     assert o.appearance_unit is not None and o.appearance_unit > 1e-6
+
+
+def test_a_calibration_with_unknown_force_values_loads_back(tmp_path: Path) -> None:
+    """Clips without force or materials without a catalog size are NaN in ref_forces (by
+    design): the field check refused the file gmvh had just written (found by a review)."""
+    rng = np.random.default_rng(0)
+    mats = [m for m in "abc" for _ in range(8)]
+    splits = (["train"] * 6 + ["val", "test"]) * 3
+    raw = rng.normal(size=(24, 4)) + np.repeat(np.arange(3), 8)[:, None]
+    force = rng.uniform(1, 2, 24)
+    force[0] = math.nan  # a video-only clip
+    forces = ClipForces(force, np.full(24, 0.02), np.full(24, math.nan), np.full(24, 1500.0))
+    cal = build_calibration(raw, mats, splits, ({"a": 0.0, "b": 0.7, "c": 1.1}, "log_mm"),
+                            ({"a": 7.3, "b": 7.3, "c": 7.3}, "log_kg_m3"), CalibrationConfig(),
+                            forces)  # fmt: skip
+    path = cal.save(tmp_path / "calibration.json")
+    assert "NaN" in path.read_text()
+    back = Calibration.load(path)
+    assert back.ref_forces is not None and math.isnan(back.ref_forces["force_n"][0])
