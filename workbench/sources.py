@@ -244,12 +244,22 @@ def _checked_latents(run: Path, table: LatentTable, warnings: list[str]) -> Late
     return table
 
 
-def _moved_or_copied(own: Path, given: Path) -> bool:
-    """Whether `given` is the run's own data set at another place, as `gmvh train --resume`
-    takes it: its old folder is gone, or holds the same recordings."""
-    from gmvh_core.recording import same_recordings
+def _moved_or_copied(own: Path, given: Path, run: Path) -> bool:
+    """Whether `given` is the run's own data set at another place: its old folder holds the
+    same recordings, or (gone) `given` holds every clip of the run's split (another data set,
+    e.g. one embedded with `gmvh embed RUN --data`, does not)."""
+    from gmvh_core.recording import clip_meta_paths, same_recordings
 
-    return not own.is_dir() or same_recordings(own, given)
+    if own.is_dir():
+        return same_recordings(own, given)
+    try:
+        raw = read_json(run / "split.json")
+    except GmvhError:
+        return False
+    keys = {k for v in (raw.values() if isinstance(raw, dict) else []) if isinstance(v, list)
+            for k in v if isinstance(k, str) and "/" in k}  # fmt: skip
+    have = {p.parent.relative_to(given).as_posix() for p in clip_meta_paths(given)}
+    return bool(keys) and keys <= have
 
 
 def _with_external(
@@ -365,7 +375,7 @@ def load_run_data(
     other_data = data is not None and (
         own_data is None or own_data.resolve() != data_path.resolve()
     )
-    if other_data and own_data is not None and _moved_or_copied(own_data, data_path):
+    if other_data and own_data is not None and _moved_or_copied(own_data, data_path, run):
         log.info("--data %s: the run's own data set, moved or copied (%s)", data, own_data)
         other_data = False  # (its clips are the run's: its latents and tracks are theirs)
     if tracks is None and other_data and tracks_root is not None:

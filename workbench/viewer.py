@@ -41,6 +41,8 @@ def check_free(host: str, port: int, flag: str) -> None:
     would move to the next port without a word while the printed address named the other
     program."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # (as the servers bind: a
+        # port left in TIME_WAIT by the last workbench is free to them)
         try:
             s.bind((host, port))
         except OSError as exc:

@@ -295,9 +295,9 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     unseen = sorted(set(run.split.unseen_materials))
     few = None
     if len(unseen) < 3:  # (a Spearman over fewer is not defined: those columns read n/a)
+        how = "train with more --unseen" + ("" if cfg.lomo else ", or use --lomo")
         few = (f"{len(unseen)} unseen material(s) ({', '.join(unseen) or 'none'}): the unseen "
-               "rank correlations need at least 3 and read n/a (train with more --unseen, or "
-               "use --lomo)")  # fmt: skip
+               f"rank correlations need at least 3 and read n/a ({how})")  # fmt: skip
         log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
     per_seed = method_scores(run, emb, known, cfg)

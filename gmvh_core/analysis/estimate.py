@@ -97,9 +97,12 @@ def load_calibration(run_dir: Path) -> Calibration:
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import run_embed
+    from gmvh_core.io import writing
 
-    # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it)
-    return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
+    # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it, holding
+    # the run's "embed" part as that command does)
+    with writing(run_dir, "gmvh estimate (calibrating the run)", ["embed"]):
+        return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
 
 
 PLACEHOLDER = {

@@ -336,15 +336,22 @@ def _stack(xs: list[np.ndarray], forces: list[np.ndarray], keys: list[str]) -> E
 _DIGESTS: dict[tuple[str, int, int], str] = {}  # (path, size, mtime) -> SHA-1, per process
 
 
+DIGEST_BLOCK = 1 << 20  # bytes read at each of the start, middle and end of a video
+
+
 def _file_digest(path: Path) -> str:
-    """SHA-1 of a file's bytes (read once per process while its size and time stay)."""
+    """SHA-1 of a file's size and of its first, middle and last MiB (once per process while
+    its size and time stay): what tells two encodings apart, without reading gigabytes of
+    video on every process that finds its frames cached."""
     st = path.stat()
     key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
     if key not in _DIGESTS:
-        h = hashlib.sha1()
+        h = hashlib.sha1(str(st.st_size).encode())
         with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
+            for at in sorted({0, max(0, st.st_size // 2 - DIGEST_BLOCK // 2),
+                              max(0, st.st_size - DIGEST_BLOCK)}):  # fmt: skip
+                f.seek(at)
+                h.update(f.read(DIGEST_BLOCK))
         _DIGESTS[key] = h.hexdigest()
     return _DIGESTS[key]
 
@@ -356,9 +363,10 @@ def clip_frames(
 
     The first is the phase's first frame (the IF input). Cached atomically per clip under
     `cache_dir/<material>/<clip>/frames_<F>x<W>x<H>_<tag>.npz` so a video is decoded once;
-    the tag hashes the phase frames and the video file's bytes, so two data sets' clips of one
-    name, or a clip ingested again, never share frames, while a copied study's clips do (the
-    tag used to hash the data set's path and the file's time, which a copy changes).
+    the tag hashes the phase frames and the video file (`_file_digest`), so two data sets'
+    clips of one name, or a clip ingested again, never share frames, while a copied study's
+    clips do (the tag used to hash the data set's path and the file's time, which a copy
+    changes).
     """
     import cv2
 

@@ -1212,3 +1212,19 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
         assert main(["pairs", str(run_dir)]) == 2, name
         err = capsys.readouterr().err
         assert message in err and err.startswith(f"gmvh: error: {path}: "), (name, err)
+
+
+def test_estimate_calibrating_a_run_holds_its_embed_part(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """It writes what `gmvh embed` writes (found by a review): not beside one."""
+    from gmvh_core.io import writing
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    (run_dir / "calibration.json").unlink(missing_ok=True)
+    clip = tiny_run.data / "nut" / "c00"
+    with writing(run_dir, "gmvh embed", ["embed"]):
+        assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2
+    assert "`gmvh embed` (process" in capsys.readouterr().err
+    assert not (run_dir / "calibration.json").exists()

@@ -393,6 +393,11 @@ def test_a_clip_whose_tracks_cannot_be_shown_is_refused_before_the_session_names
     with pytest.raises(GmvhError, match=r"the clip of session t, .*: open the run with --clip"):
         app.open_state(workbench_args(*base, "--session", "t"))
     assert app.open_state(workbench_args(*base, "--session", "t", "--clip", demo.keys[0]))
+    first = app.open_state(workbench_args(*base, "--session", "new")).clip_keys()[0]
+    path = tracks_path(tracks, *first.split("/"))
+    path.write_bytes(path.read_bytes()[:1000])  # a new session shows the first clip: checked
+    with pytest.raises(GmvhError, match=r"the first clip, .*: open the run with --clip"):
+        app.open_state(workbench_args(*base, "--session", "newer"))
 
 
 def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_path: Path) -> None:

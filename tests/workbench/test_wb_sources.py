@@ -166,3 +166,23 @@ def test_a_latents_file_that_is_not_the_runs_is_not_drawn(demo: DemoRun) -> None
     run = load_run_data(demo.run, with_model=False)
     assert run.latents is None
     assert any("2 latent columns, the run's latent_dim is 4" in w for w in run.warnings)
+
+
+def test_with_the_runs_data_set_gone_only_one_holding_its_clips_is_its_own(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """Any --data was taken for the run's own, moved, once the old folder was gone (found by
+    a review): another data set's embedded clips were then left off the map, silently."""
+    import shutil
+
+    config = json.loads((demo.run / "config.json").read_text())
+    (demo.run / "config.json").write_text(json.dumps({**config, "data": str(tmp_path / "gone")}))
+    moved = tmp_path / "moved"
+    shutil.copytree(demo.data, moved)
+    own = load_run_data(demo.run, data=moved, with_model=False)
+    assert not any("not on the latent map" in w for w in own.warnings)
+    other = tmp_path / "other"
+    shutil.copytree(demo.data, other)
+    shutil.rmtree(other / demo.keys[0])  # (not every clip of the run's split)
+    shown = load_run_data(demo.run, data=other, with_model=False)
+    assert any("not on the latent map" in w for w in shown.warnings)
