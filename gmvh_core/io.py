@@ -281,11 +281,14 @@ def writing(folder: str | Path, command: str, parts: Iterable[str] = ("",)) -> I
 
     where = str(Path(folder).resolve())
     locks = Path(tempfile.gettempdir()) / f"gmvh-locks-{os.getuid()}"
+    try:
+        locks.mkdir(mode=0o700, exist_ok=True)
+    except OSError:  # (no writable temp directory: run unguarded, as before)
+        parts = ()
     with contextlib.ExitStack() as held:
         for part in parts:
             key = hashlib.sha1((where + (f"::{part}" if part else "")).encode()).hexdigest()
             try:
-                locks.mkdir(mode=0o700, exist_ok=True)
                 handle = held.enter_context(
                     open(locks / f"{key[:16]}.lock", "a+", encoding="utf-8")
                 )

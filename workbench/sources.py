@@ -231,33 +231,37 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
     return classes
 
 
-def _checked_latents(run: Path, table: LatentTable, warnings: list[str]) -> LatentTable | None:
+def _checked_latents(
+    run: Path,
+    config: dict[str, Any],
+    split: dict[str, list[str]],
+    table: LatentTable,
+    warnings: list[str],
+) -> LatentTable | None:
     """The run's latents when they are its own (`gmvh pairs` checks the same), else None and
     a warning: another run's or a hand-edited file is not drawn as this run's map."""
     from gmvh_core.analysis.embed import check_latents_of_run
+    from gmvh_core.learn.config import TrainConfig
 
     try:
-        check_latents_of_run(run, table.keys, table.materials, table.splits, table.z)
+        dim = TrainConfig.from_json(config, run / "config.json").latent_dim
+        check_latents_of_run(run / "latents.csv", dim, split, table.keys, table.materials,
+                             table.splits, table.z)  # fmt: skip
     except GmvhError as exc:
         _warn(warnings, f"{exc}; no latent map")
         return None
     return table
 
 
-def _moved_or_copied(own: Path, given: Path, run: Path) -> bool:
+def _moved_or_copied(own: Path, given: Path, split: dict[str, list[str]]) -> bool:
     """Whether `given` is the run's own data set at another place: its old folder holds the
-    same recordings, or (gone) `given` holds every clip of the run's split (another data set,
-    e.g. one embedded with `gmvh embed RUN --data`, does not)."""
+    same recordings, or (gone) `given` holds every clip of the run's `split` (another data
+    set, e.g. one embedded with `gmvh embed RUN --data`, does not)."""
     from gmvh_core.recording import clip_meta_paths, same_recordings
 
     if own.is_dir():
         return same_recordings(own, given)
-    try:
-        raw = read_json(run / "split.json")
-    except GmvhError:
-        return False
-    keys = {k for v in (raw.values() if isinstance(raw, dict) else []) if isinstance(v, list)
-            for k in v if isinstance(k, str) and "/" in k}  # fmt: skip
+    keys = {k for v in split.values() for k in v if "/" in k}  # (not unseen_materials' names)
     have = {p.parent.relative_to(given).as_posix() for p in clip_meta_paths(given)}
     return bool(keys) and keys <= have
 
@@ -375,7 +379,7 @@ def load_run_data(
     other_data = data is not None and (
         own_data is None or own_data.resolve() != data_path.resolve()
     )
-    if other_data and own_data is not None and _moved_or_copied(own_data, data_path, run):
+    if other_data and own_data is not None and _moved_or_copied(own_data, data_path, split):
         log.info("--data %s: the run's own data set, moved or copied (%s)", data, own_data)
         other_data = False  # (its clips are the run's: its latents and tracks are theirs)
     if tracks is None and other_data and tracks_root is not None:
@@ -395,7 +399,7 @@ def load_run_data(
     if (run / "latents.csv").is_file():
         latents = read_latents(run / "latents.csv")
         _warn_if_older_than_the_model(run, warnings)
-        latents = _checked_latents(run, latents, warnings)
+        latents = _checked_latents(run, config, split, latents, warnings)
     else:
         _warn(warnings, f"{run / 'latents.csv'}: not there (run `gmvh embed`); no latent map")
     if other_data and latents is not None:

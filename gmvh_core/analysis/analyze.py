@@ -288,10 +288,10 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     known = load_known(run.cfg.data, None)
     if not known.size:
         raise GmvhError(run.cfg.data, "no known sizes (no catalog and no material params)")
-    materials = load_dataset(run.cfg.data).materials
-    if cfg.lomo and len(materials) < LOMO_MIN_MATERIALS:  # (before the seeds and controls)
+    dataset = load_dataset(run.cfg.data)
+    if cfg.lomo and len(dataset.materials) < LOMO_MIN_MATERIALS:  # (before seeds and controls)
         raise GmvhError(run.cfg.data, f"--lomo needs at least {LOMO_MIN_MATERIALS} materials, "
-                        f"got {len(materials)}")  # fmt: skip
+                        f"got {len(dataset.materials)}")  # fmt: skip
     unseen = sorted(set(run.split.unseen_materials))
     few = None
     if len(unseen) < 3:  # (a Spearman over fewer is not defined: those columns read n/a)
@@ -302,7 +302,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     emb = embed_run(run, keep_x=True)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
-    groups = density_only_groups(material_params(load_dataset(run.cfg.data)))
+    groups = density_only_groups(material_params(dataset))
     result = {
         "run": str(run_dir),
         "seeds": cfg.seeds,

@@ -14,6 +14,7 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -541,23 +542,24 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
 
 
 def check_latents_of_run(
-    run_dir: Path, keys: list[str], mats: list[str], splits: list[str], z: np.ndarray
+    path: Path,
+    latent_dim: int,
+    split: dict[str, Any],
+    keys: list[str],
+    mats: list[str],
+    splits: list[str],
+    z: np.ndarray,
 ) -> None:
-    """GmvhError unless RUN/latents.csv is this run's own: its latent size, and each clip in
-    the part of the run's split the file says, under its own material (a hand edit, or another
-    run's file, was ranked as it stood)."""
-    from gmvh_core.learn.config import TrainConfig
+    """GmvhError unless the latents file at `path` is the run's own: of its `latent_dim`, and
+    each clip in the part of the run's `split` (split.json as written) the file says, under
+    its own material (a hand edit, or another run's file, was ranked as it stood)."""
     from gmvh_core.learn.data import SPLITS
 
-    path = run_dir / LATENTS_NAME
-    cfg = TrainConfig.from_json(read_json(run_dir / "config.json"), run_dir / "config.json")
-    if z.shape[1] != cfg.latent_dim:
+    if z.shape[1] != latent_dim:
         raise GmvhError(path, f"{z.shape[1]} latent columns, the run's latent_dim is "
-                        f"{cfg.latent_dim}: another run's file? (`gmvh embed RUN` writes "
+                        f"{latent_dim}: another run's file? (`gmvh embed RUN` writes "
                         "it)")  # fmt: skip
-    raw = read_json(run_dir / "split.json")  # (as written: the lists it holds)
-    parts = raw if isinstance(raw, dict) else {}
-    part = {k: s for s in SPLITS for k in parts.get(s, []) if isinstance(k, str)}
+    part = {k: s for s in SPLITS for k in split.get(s, []) if isinstance(k, str)}
     if len(set(keys)) != len(keys):
         raise GmvhError(path, "a clip is listed twice (`gmvh embed RUN` writes it again)")
     for key, mat, sp in zip(keys, mats, splits, strict=True):
@@ -573,10 +575,14 @@ def rank_from_file(
     """Re-rank axis pairs from RUN/latents.csv (seen clips) with the catalog or class marks:
     the ranking, the chosen pair and `unranked_notes`."""
     run_dir = Path(run_dir)
+    from gmvh_core.learn.config import TrainConfig
+
     keys, mats, splits, z = read_latents(run_dir / LATENTS_NAME)
-    check_latents_of_run(run_dir, keys, mats, splits, z)
-    cfg_data = Path(str(read_json(run_dir / "config.json").get("data", "")))
-    known = load_known(cfg_data, marks, run_dir)
+    cfg = TrainConfig.from_json(read_json(run_dir / "config.json"), run_dir / "config.json")
+    split = read_json(run_dir / "split.json")  # (as written: the lists it holds)
+    split = split if isinstance(split, dict) else {}
+    check_latents_of_run(run_dir / LATENTS_NAME, cfg.latent_dim, split, keys, mats, splits, z)
+    known = load_known(Path(cfg.data), marks, run_dir)
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
     try:
         ranking = seen_pairs(emb, z, known)

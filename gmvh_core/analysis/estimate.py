@@ -523,7 +523,8 @@ def view_report(
     view: dict[str, Any] = {"frame": [m.width, m.height], "roi_px": roi, "entry_edge": edge,
                             "roi_source": source, "training": train, "note": None}  # fmt: skip
     shown, (fw, fh) = roi, (m.width, m.height)  # the ROI as --roi takes it
-    src_size = ((m.extra.get("ingest") or {}).get("video") or {}).get("size")
+    ingested_video = (m.extra.get("ingest") or {}).get("video") or {}
+    src_size = ingested_video.get("size")
     if raw and src_size and all(src_size):
         sx = sy = 1.0  # as ingest's scale_roi: an odd last row or column is only cropped
         if (m.width, m.height) != (src_size[0] - src_size[0] % 2, src_size[1] - src_size[1] % 2):
@@ -531,7 +532,7 @@ def view_report(
         shown = [round(roi[0] * sx), round(roi[1] * sy), round(roi[2] * sx), round(roi[3] * sy)]
         fw, fh = src_size
         view["roi_video_px"] = shown
-    dev = ((m.extra.get("ingest") or {}).get("video") or {}).get("time_dev_s")
+    dev = ingested_video.get("time_dev_s")
     vfr = isinstance(dev, (int, float)) and m.fps > 0 and dev > 0.5 / m.fps
     if vfr:  # (ingest warned too; a scripted user reads only this)
         view["timing_note"] = (

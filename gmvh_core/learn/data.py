@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import of_kind
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
 from gmvh_core.learn.config import SPLIT_BY
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
@@ -61,13 +62,11 @@ class Split:
             raise GmvhError(path, "clips must be named MATERIAL/CLIP")
         if len(set(keys)) != len(keys):
             raise GmvhError(path, "a clip is named in more than one place")
-        if d.get("split_by", "clip") not in ("bed", "clip"):
+        if d.get("split_by", "clip") not in SPLIT_BY:
             raise GmvhError(path, f"split_by must be 'bed' or 'clip', not {d['split_by']!r}")
-        seed = d.get("seed", 0)
-        if not isinstance(seed, int) or isinstance(seed, bool):
-            raise GmvhError(path, f"seed must be a whole number, not {seed!r}")
-        mats = d.get("unseen_materials", [])
-        if not isinstance(mats, list) or not all(isinstance(m, str) for m in mats):
+        if not of_kind(d.get("seed", 0), "int"):
+            raise GmvhError(path, f"seed must be a whole number, not {d['seed']!r}")
+        if not of_kind(d.get("unseen_materials", []), "list[str]"):
             raise GmvhError(path, "unseen_materials must be a list of material names")
         return cls(**{k: d[k] for k in (*SPLITS, "seed", "split_by", "unseen_materials") if k in d})
 

@@ -77,26 +77,26 @@ def stale_results(run_dir: str | Path) -> list[str]:
     from gmvh_core.analysis.calibrate import CALIBRATION_NAME, model_id
 
     run_dir = Path(run_dir)
-    now = model_id(run_dir)
-    names = ("best.pt", "last.pt")
+    names = ("best.pt", "last.pt")  # (model_id's: the first there is the one results read)
     ckpts = [p for p in (run_dir / "checkpoints" / n for n in names) if p.is_file()]
-    if now is None or not ckpts:
+    if not ckpts:
         return []
+    now = model_id(run_dir)
     lines = []
     for name, key, what, command in (
         (METRICS_NAME, "model_id", "metrics.json and report.md", "gmvh evaluate"),
         (CALIBRATION_NAME, "model", "latents.csv and calibration.json", "gmvh embed"),
     ):
         path = run_dir / name
-        try:
-            made = read_json(path).get(key) if path.is_file() else False
-        except (GmvhError, AttributeError):  # (unreadable: the command that reads it says so)
+        if not path.is_file():
             continue
-        if made is False:
+        try:
+            made = read_json(path).get(key)
+        except (GmvhError, AttributeError):  # (unreadable: the command that reads it says so)
             continue
         if made:
             stale = made != now
-        else:
+        else:  # (written before it named its checkpoint)
             stale = ckpts[0].stat().st_mtime > path.stat().st_mtime
         if stale:
             lines.append(f"{run_dir}: {what} are of an earlier checkpoint (trained since): "

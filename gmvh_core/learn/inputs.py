@@ -87,8 +87,9 @@ def read_inputs(run_dir: Path) -> dict[str, Any] | None:
     fix = "remove the file (estimate then reads the run's data set and tracks) or train again"
     check_fields(TrackConfig, rec["track_config"], path, "a run's inputs record", fix,
                  prefix="track_config.", unknown_ok=True)  # fmt: skip
-    stride, view = rec.get("frame_stride"), rec.get("view")
-    if not (isinstance(stride, int) and not isinstance(stride, bool) and stride >= 1):
+    stride: Any = rec.get("frame_stride")
+    view = rec.get("view")
+    if not (of_kind(stride, "int") and stride >= 1):
         raise GmvhError(path, f"frame_stride must be a whole number of frames >= 1; {fix}")
     if view is not None and not _view_ok(view):
         raise GmvhError(path, "view must hold frame [width, height], roi_px [x, y, w, h] (or "

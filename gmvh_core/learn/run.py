@@ -121,14 +121,14 @@ def check_history(history: Any, path: Path) -> None:
     where evaluate reads its times)."""
     if not isinstance(history, dict):
         raise GmvhError(path, "not a run's history (not a JSON object)")
-    loss = history.get("best_val_loss")  # (inf when no epoch's loss was finite)
-    if loss is not None and (not isinstance(loss, (int, float)) or isinstance(loss, bool)):
-        raise GmvhError(path, "best_val_loss is not a number (a hand edit?)")
-    for key, kind in (("train_seconds", "float"), ("epochs", "list[Any]"),
-                      ("best_epoch", "int | None")):  # fmt: skip
-        if key in history and not of_kind(history[key], kind):
-            raise GmvhError(path, f"{key} is not a {kind.replace('list[Any]', 'list')} (a hand "
-                            "edit?)")  # fmt: skip
+    for key, kind, finite, said in (
+        ("best_val_loss", "float | None", False, "number"),  # (inf when no loss was finite)
+        ("train_seconds", "float", True, "float"),
+        ("epochs", "list[Any]", True, "list"),
+        ("best_epoch", "int | None", True, "int | None"),
+    ):
+        if key in history and not of_kind(history[key], kind, finite):
+            raise GmvhError(path, f"{key} is not a {said} (a hand edit?)")
 
 
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
