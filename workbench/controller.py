@@ -107,7 +107,7 @@ class Workbench:
     def log_tracks(self, key: str) -> None:
         assert self.rec is not None
         clip = self.run.clip(key)
-        tracks = self.tracks.get(key) or self.run.load_tracks(clip)
+        tracks = self.tracks_of(key)
         if tracks is not None:
             L.log_tracks(self.rec, clip, tracks)
             L.log_quality(self.rec, clip, tracks)
@@ -118,6 +118,11 @@ class Workbench:
             self.clip_notes[key] = why
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
+
+    def tracks_of(self, key: str) -> TrackResult | None:
+        """The tracks shown for clip `key`: this session's re-tracking, else the tracks
+        folder's (None: none)."""
+        return self.tracks.get(key) or self.run.load_tracks(self.run.clip(key))
 
     def fit_of(self, key: str, tracks: TrackResult | None) -> tuple[Any, str | None]:
         """(true, predicted) force of clip `key` from `tracks`, or None; and, without one,
@@ -197,7 +202,7 @@ class Workbench:
 
         if preset != "as tracked":
             return track_preset(preset)
-        old = self.tracks.get(key) or self.run.load_tracks(self.run.clip(key))
+        old = self.tracks_of(key)
         if old is not None and old.config.get("backend") in BACKEND_NAMES:
             return TrackConfig.from_json(old.config)
         if old is not None:  # tracked by something else: keep its grid, use the default tracker

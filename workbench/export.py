@@ -95,7 +95,7 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
     import matplotlib.pyplot as plt
 
     clip = bench.run.clip(bench.current_key())
-    tracks = bench.tracks.get(clip.key) or bench.run.load_tracks(clip)
+    tracks = bench.tracks_of(clip.key)
     fit, why = bench.fit_of(clip.key, tracks)
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
     if fit is not None:
