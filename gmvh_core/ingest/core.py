@@ -253,6 +253,7 @@ def build_meta(
         "size": [src.width, src.height],
         "fps": src.fps,
         "rotation_deg": src.rotation,
+        "mirrored": src.flip,
         "scale": scale,
     }
     return ClipMeta(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,7 @@ class SourceVideo:
     container: str  # demuxer name, e.g. "mov,mp4,m4a,3gp,3g2,mj2"
     b_frames: bool  # whether the decoder reports B-frame reordering
     rotation: int  # display rotation (degrees counterclockwise) from the first frame
+    flip: bool = False  # mirrored left-right after the rotation (the display matrix's flip)
 
 
 def inspect_video(path: Path) -> SourceVideo:
@@ -50,11 +52,7 @@ def inspect_video(path: Path) -> SourceVideo:
             cc = stream.codec_context
             if first is None:
                 raise GmvhError(path, "video has no decodable frames")
-            if _mirrored(first):
-                raise GmvhError(path, "its display matrix mirrors the picture (a front camera's "
-                                "or an editor's flip), which gmvh does not apply: export the "
-                                "video without the flip")  # fmt: skip
-            rotation = int(round((first.rotation or 0) / 90.0)) * 90 % 360
+            rotation, flip = _orientation(first)
             w, h = first.width, first.height
             if rotation in (90, 270):
                 w, h = h, w
@@ -71,21 +69,47 @@ def inspect_video(path: Path) -> SourceVideo:
                 container=container.format.name,
                 b_frames=bool(cc.has_b_frames),
                 rotation=rotation,
+                flip=flip,
             )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
-def _mirrored(frame: av.VideoFrame) -> bool:
-    """Whether the frame's display matrix (9 int32, its 2 x 2 part in 16.16 fixed point) has a
-    negative determinant: a flip, which PyAV's `rotation` reads as a turn of 180 degrees."""
+def _orientation(frame: av.VideoFrame) -> tuple[int, bool]:
+    """The turn (degrees counterclockwise, a multiple of 90) and the left-right mirror after it
+    that show the frame as its display matrix says, applied as FFmpeg's own tools do.
+
+    The matrix (9 int32, its 2 x 2 part a, b, c, d in 16.16 fixed point) maps a stored pixel
+    (x, y), y down, to the shown (a x + c y, b x + d y). A flip has a negative determinant,
+    which PyAV's `rotation` reads as a turn of 180 degrees, so the matrix is read here: a front
+    camera's or an editor's flip is undone, not shown upside down. Angles between quarter turns
+    are rounded to the nearest one.
+    """
     from av.sidedata.sidedata import Type
 
     for side in frame.side_data.values():
         if side.type == Type.DISPLAYMATRIX and side.buffer_size >= 36:
             a, b, _, c, d = np.frombuffer(bytes(side), "<i4", count=5).astype(np.float64)
-            return a * d - b * c < 0
-    return False
+            theta = int(round(math.degrees(math.atan2(b, a)) / 90.0)) * 90 % 360
+            if theta == 90:  # FFmpeg: transpose (c > 0) or turn clockwise
+                return 270, bool(c > 0)
+            if theta == 270:  # anti-transpose (c < 0) or turn counterclockwise
+                return 90, bool(c < 0)
+            mirror, upside_down = bool(a < 0), bool(d < 0)
+            if theta == 180 and mirror and upside_down:  # hflip and vflip: a half turn
+                return 180, False
+            if theta == 180 and mirror:  # hflip
+                return 0, True
+            return (180, True) if upside_down else (0, False)  # vflip (a turn and a mirror)
+            return (180, True) if d < 0 else (0, False)
+    return 0, False
+
+
+def orient(img: np.ndarray, rotation: int, flip: bool) -> np.ndarray:
+    """An image (H x W [x C]) turned `rotation` degrees counterclockwise, then mirrored left-right
+    when `flip`."""
+    out = np.rot90(img, rotation // 90) if rotation else img
+    return np.ascontiguousarray(out[:, ::-1] if flip else out)
 
 
 def target_size(src: SourceVideo, max_side: int) -> tuple[int, int, float]:
@@ -111,6 +135,7 @@ def can_copy(src: SourceVideo, width: int, height: int) -> bool:
         and "mp4" in src.container.split(",")
         and not src.b_frames
         and src.rotation == 0
+        and not src.flip
         and (width, height) == (src.width, src.height)
     )
 
@@ -134,14 +159,14 @@ def _frames(
 
     H x W x 3 uint8 each; appends each frame's presentation time (s) to `times`.
     """
-    turns = {0: 0, 90: 1, 180: 2, 270: 3}[src.rotation]  # np.rot90 turns counterclockwise
+    turns = src.rotation // 90
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
     dec_w, dec_h = (height, width) if turns % 2 else (width, height)
     for frame in decode(src.path, *span):
         times.append(float(frame.time) if frame.time is not None else float("nan"))
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
-        yield np.ascontiguousarray(np.rot90(img, turns)) if turns else img
+        yield orient(img, src.rotation, src.flip) if turns or src.flip else img
 
 
 def timing_deviation(times: list[float], fps: float) -> float:

@@ -231,17 +231,53 @@ def test_rotation_tag_is_applied(tmp_path, catalog) -> None:
     assert first[2:6, 26:30, 0].mean() > 200 and first[2:6, 2:6, 0].mean() < 50  # now top-right
 
 
-def test_a_mirrored_display_matrix_is_refused_not_read_as_a_half_turn(tmp_path, catalog) -> None:
-    """PyAV reads a flip's matrix as rotation -180: applied, the frames came out upside down."""
+QUARTER = 65536  # 1.0 in the display matrix's 16.16 fixed point
+
+
+@pytest.mark.parametrize(
+    ("abcd", "rotation", "mirrored"),
+    [
+        ((1, 0, 0, 1), 0, False),
+        ((0, 1, -1, 0), 270, False),  # shown turned clockwise (a portrait phone video)
+        ((-1, 0, 0, -1), 180, False),
+        ((0, -1, 1, 0), 90, False),
+        ((-1, 0, 0, 1), 0, True),  # mirrored left-right (a front camera)
+        ((1, 0, 0, -1), 180, True),  # upside down
+        ((0, 1, 1, 0), 270, True),  # transposed
+        ((0, -1, -1, 0), 90, True),  # transposed the other way
+    ],
+)
+def test_every_display_matrix_of_quarter_turns_and_flips_is_applied(
+    tmp_path, catalog, abcd, rotation, mirrored
+) -> None:
+    """The stored frames show what the matrix maps each pixel to, (a x + c y, b x + d y) with y
+    down: a flip's matrix was refused (PyAV reads it as a half turn)."""
+    h, w = 32, 64
+    img = np.zeros((h, w, 3), np.uint8)
+    blocks = {(4, 4): 0, (20, 4): 1}  # stored (x, y) centres of a red and a green 8 x 8 block
+    for (x, y), ch in blocks.items():
+        img[y - 4 : y + 4, x - 4 : x + 4, ch] = 255
     plain = tmp_path / "plain.mp4"
-    write_video(plain, [np.zeros((32, 64, 3), np.uint8)] * 4, 30.0)
-    src = tag_matrix(plain, tmp_path / "flip.mp4", (-65536, 0, 0, 65536))
+    write_video(plain, [img] * 4, 30.0)
+    a, b, c, d = abcd
+    src = tag_matrix(
+        plain, tmp_path / "tagged.mp4", (a * QUARTER, b * QUARTER, c * QUARTER, d * QUARTER)
+    )
     rc, out = run(tmp_path, "--video", src, "--catalog", catalog)
-    assert rc == 2 and not out.exists()
-    upright = tag_matrix(plain, tmp_path / "half.mp4", (-65536, 0, 0, -65536))  # a half turn
-    rc, out = run(tmp_path, "--video", upright, "--catalog", catalog)
     assert rc == 0
-    assert load_clip(out / "sand" / "half").meta.extra["ingest"]["video"]["rotation_deg"] == 180
+    clip = load_clip(out / "sand" / "tagged", check_video=True)
+    note = clip.meta.extra["ingest"]["video"]
+    assert (note["rotation_deg"], note["mirrored"]) == (rotation, mirrored)
+    shown_w, shown_h = (h, w) if b else (w, h)
+    assert (clip.meta.width, clip.meta.height) == (shown_w, shown_h)
+    first = read_frames(clip.video_path, 0, 1)[0]
+    for (x, y), ch in blocks.items():
+        # the block's centre (x - 0.5, y - 0.5) mapped about the frame's centre
+        u, v = x - 0.5 - (w - 1) / 2, y - 0.5 - (h - 1) / 2
+        sx = round(a * u + c * v + (shown_w - 1) / 2)
+        sy = round(b * u + d * v + (shown_h - 1) / 2)
+        assert first[sy - 2 : sy + 2, sx - 2 : sx + 2, ch].mean() > 200, (x, y, sx, sy)
+        assert first[sy - 2 : sy + 2, sx - 2 : sx + 2, 2].mean() < 50
 
 
 def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
