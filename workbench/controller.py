@@ -196,6 +196,23 @@ class Workbench:
         thread.start()
         return thread
 
+    def roi_warning(self, key: str, preset: str = "as tracked") -> str | None:
+        """Why re-tracking the clip's session ROI with `preset` would be refused: its grid's
+        cells would be under the tracker's smallest spacing (None: it fits, or no ROI)."""
+        from gmvh_core.tracking.grid import check_grid_fits
+
+        roi = self.state.roi_for(key)
+        if roi is None:
+            return None
+        config = self._track_config(key, preset)
+        edge = config.entry_edge or self.run.clip(key).meta.entry_edge
+        x, y, w, h = (int(v) for v in roi)
+        try:
+            check_grid_fits((x, y, w, h), edge, config, key)
+        except GmvhError as exc:
+            return f"{exc}; re-tracking it with the {preset!r} grid would be refused"
+        return None
+
     def _track_config(self, key: str, preset: str) -> Any:
         from gmvh_core.tracking.config import BACKEND_NAMES, TrackConfig
         from gmvh_core.tracking.config import preset as track_preset

@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 ALL = "(all materials)"
 PRESETS = ("as tracked", "tiny", "default")
 ERROR = "error:"  # (the panel message of a refused change starts **error:**)
+WARNING = "warning:"  # (a change kept, with what it will not do)
 
 
 def parse_roi(text: str) -> list[int]:
@@ -174,7 +175,11 @@ class Panel:
         self.state.set_filter(None if value == ALL else value)
 
     def _dragged_roi(self, roi: list[int]) -> None:
-        self.state.set_roi(self.bench.current_key(), roi)
+        key = self.bench.current_key()
+        self.state.set_roi(key, roi)
+        warning = self.bench.roi_warning(key, self.preset.value)
+        if warning is not None:  # kept (another preset's grid may fit), but said
+            self._say(f"**{WARNING}** {warning}")
 
     def _set_axes(self) -> None:
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])

@@ -88,6 +88,13 @@ def test_clip_filter_roi_and_notes(panel: tuple[Panel, Any], demo: DemoRun, tmp_
     assert p.state.roi_for(p.state.session.clip) == [10, 20, 50, 40]
     box = mems.read_last(tmp_path / "roi.rrd")[L.ROI]
     assert list(box.last["Boxes2D:half_sizes"][0]) == [25.0, 20.0]
+    assert p.session_msg.content == ""  # fits the grid it was tracked with
+    p.roi.value = "3, 4, 2, 2"  # inside the frame, kept; too small for the tracker's grid, said
+    p.apply_roi.value = True
+    assert p.state.roi_for(p.state.session.clip) == [3, 4, 2, 2]
+    msg = p.session_msg.content
+    assert msg.startswith("**warning:**") and "ROI 2x2 is too small for a" in msg
+    assert msg.endswith("re-tracking it with the 'as tracked' grid would be refused")
     p.roi.value = "1, 2, 3"
     p.apply_roi.value = True
     assert "four numbers" in p.session_msg.content
