@@ -116,16 +116,6 @@ def open_state(args: argparse.Namespace) -> Any:
             f"{exc.problem} (the session is kept as it is: open the run with another "
             "--session NAME, or edit or remove that file)",
         ) from None
-    keys = state.clip_keys()
-    shown = session.clip or (keys[0] if keys else run_data.dataset.clips[0].key)
-    try:  # (the first view would fail half-drawn: say the ways out)
-        run_data.check_tracks(run_data.clip(shown))
-    except GmvhError as exc:
-        whose = ("--clip" if args.clip is not None else f"the clip of session {name}"
-                 if session.clip else "the first clip")  # fmt: skip
-        raise GmvhError(exc.where, f"{exc.problem} ({whose}, {shown}: open the run with "
-                        "--clip OTHER, or track it again; the session is kept as it is)") \
-            from None  # fmt: skip
     if path.is_file():  # (said once it is checked against the run: a refused one is not)
         log.info("session %s loaded from %s", name, path)
     return state

@@ -47,6 +47,7 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
+        self.tracks_problems: dict[str, str] = {}  # clip -> why its tracks file is not shown
         self.ranking: list[PairScore] = []
         self.ranked_by = "run"  # "run": `gmvh embed`'s ranking; "marks": by the session's marks
         self.clip_notes: dict[str, str] = {}  # what a clip's view lacks, and why (the panel's)
@@ -121,13 +122,27 @@ class Workbench:
 
     def tracks_of(self, key: str) -> TrackResult | None:
         """The tracks shown for clip `key`: this session's re-tracking, else the tracks
-        folder's (None: none)."""
-        return self.tracks.get(key) or self.run.load_tracks(self.run.clip(key))
+        folder's. None: none, or a file that cannot be shown (cut, of another clip), which
+        `tracks_problems` names: the clip is shown without them and can be re-tracked."""
+        if key in self.tracks:
+            return self.tracks[key]
+        try:
+            found = self.run.load_tracks(self.run.clip(key))
+        except GmvhError as exc:
+            if self.tracks_problems.get(key) != str(exc):
+                logger.warning("%s (the clip is shown without tracks)", exc)
+            self.tracks_problems[key] = str(exc)
+            return None
+        self.tracks_problems.pop(key, None)
+        return found
 
     def fit_of(self, key: str, tracks: TrackResult | None) -> tuple[Any, str | None]:
         """(true, predicted) force of clip `key` from `tracks`, or None; and, without one,
         why not in a user's words."""
         clip = self.run.clip(key)
+        if tracks is None and key in self.tracks_problems:
+            return None, (f"its tracks cannot be shown ({self.tracks_problems[key]}): re-track "
+                          "it here, or run `gmvh track` again")  # fmt: skip
         if tracks is None:
             return None, "no tracks for this clip (run `gmvh track`, or re-track it here)"
         if self.run.model is None:
@@ -214,6 +229,7 @@ class Workbench:
         return None
 
     def _track_config(self, key: str, preset: str) -> Any:
+        from gmvh_core.learn.inputs import read_inputs
         from gmvh_core.tracking.config import BACKEND_NAMES, TrackConfig
         from gmvh_core.tracking.config import preset as track_preset
 
@@ -222,10 +238,12 @@ class Workbench:
         old = self.tracks_of(key)
         if old is not None and old.config.get("backend") in BACKEND_NAMES:
             return TrackConfig.from_json(old.config)
-        if old is not None:  # tracked by something else: keep its grid, use the default tracker
-            names = {f.name for f in fields(TrackConfig)} - {"backend"}
-            return TrackConfig.from_json({k: v for k, v in old.config.items() if k in names})
-        return TrackConfig()
+        if old is None:  # no tracks (or none readable): the run's own, else the default
+            rec = read_inputs(self.run.run)
+            return TrackConfig.from_json(rec["track_config"]) if rec is not None else TrackConfig()
+        # tracked by something else: keep its grid, use the default tracker
+        names = {f.name for f in fields(TrackConfig)} - {"backend"}
+        return TrackConfig.from_json({k: v for k, v in old.config.items() if k in names})
 
     def _retrack(self, key: str, config: Any, roi: list[int] | None) -> None:
         from gmvh_core.tracking.core import track_clip
@@ -246,6 +264,7 @@ class Workbench:
             return
         with self.lock:
             self.tracks[key] = result
+            self.tracks_problems.pop(key, None)  # (the file's problem no longer shows)
             if self.current_key() == key:
                 self.show_clip()  # a fresh recording: the old tracks do not linger
         alive = float(result.visible[-1].mean()) if result.visible.size else 0.0

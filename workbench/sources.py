@@ -103,15 +103,6 @@ class RunData:
             return None
         return self._read_tracks(clip, path)
 
-    def check_tracks(self, clip: Clip) -> None:
-        """GmvhError when the clip has a tracks file that cannot be shown (cut, of another
-        clip): checked before a clip is picked, so the session never names a clip whose view
-        fails half-drawn."""
-        if self.tracks is not None:
-            path = tracks_path(self.tracks, clip.material, clip.clip_id)
-            if path.is_file():
-                self._read_tracks(clip, path)
-
     @staticmethod
     def _read_tracks(clip: Clip, path: Path) -> TrackResult:
         tracks = TrackResult.load(path)

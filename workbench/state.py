@@ -238,7 +238,7 @@ class WorkbenchState:
     # ---- changing ------------------------------------------------------------------------
     @_locked
     def set_clip(self, key: str) -> None:
-        self.run.check_tracks(self.run.clip(key))  # GmvhError if unknown or not showable
+        self.run.clip(key)  # GmvhError if unknown (tracks that cannot be shown are said there)
         self._change(CLIP, clip=key)
 
     @_locked

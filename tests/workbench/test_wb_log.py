@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -367,37 +366,51 @@ def test_an_adopted_session_and_marks_of_absent_materials_are_said_in_the_panel(
     assert "class marks for materials not in the data set: snad" in said
 
 
-def test_a_clip_whose_tracks_cannot_be_shown_is_refused_before_the_session_names_it(
+def test_a_clip_whose_tracks_cannot_be_shown_is_shown_without_them_and_re_tracked(
     demo: DemoRun, tmp_path: Path
 ) -> None:
-    """A cut tracks.npz used to be saved as the session's clip before its view failed half
-    drawn, and then the session did not open again."""
+    """A cut tracks.npz: its clip could not be picked in the panel, so not re-tracked there
+    either, and a session naming it did not open. Now the view says why it has no tracks, and
+    "as tracked" re-tracks it with the run's own tracking (inputs.json)."""
     import shutil
 
-    from workbench import state as S
+    from wb_helpers import MemoryRecordings
+
+    from gmvh_core.io import atomic_write_json
+    from gmvh_core.tracking.config import preset
+    from workbench.controller import Workbench
 
     tracks = tmp_path / "tracks"
     shutil.copytree(demo.tracks, tracks)
     sessions = tmp_path / "s"
     base = [str(demo.run), "--tracks", str(tracks), "--sessions-dir", str(sessions)]
-    state = app.open_state(workbench_args(*base, "--session", "t"))
-    state.set_clip(demo.keys[0])
-    saved = (sessions / "t.json").read_text()
     bad = demo.keys[1]
     path = tracks_path(tracks, *bad.split("/"))
     path.write_bytes(path.read_bytes()[:1000])
-    with pytest.raises(GmvhError, match="unreadable tracks file"):
-        state.set_clip(bad)
-    assert state.session.clip == demo.keys[0] and (sessions / "t.json").read_text() == saved
-    S.save_session(sessions, "t", replace(state.session, clip=bad))  # (cut after it was saved)
-    with pytest.raises(GmvhError, match=r"the clip of session t, .*: open the run with --clip"):
-        app.open_state(workbench_args(*base, "--session", "t"))
-    assert app.open_state(workbench_args(*base, "--session", "t", "--clip", demo.keys[0]))
-    first = app.open_state(workbench_args(*base, "--session", "new")).clip_keys()[0]
-    path = tracks_path(tracks, *first.split("/"))
-    path.write_bytes(path.read_bytes()[:1000])  # a new session shows the first clip: checked
-    with pytest.raises(GmvhError, match=r"the first clip, .*: open the run with --clip"):
-        app.open_state(workbench_args(*base, "--session", "newer"))
+    tiny = preset("tiny")
+    atomic_write_json(demo.run / "inputs.json", {"view": None, "track_config": tiny.to_json(),
+                                                 "frame_stride": 1})  # fmt: skip
+    state = app.open_state(workbench_args(*base, "--session", "t", "--clip", bad))
+    mems = MemoryRecordings()
+    bench = Workbench(state, mems)
+    bench.show_clip()
+    assert state.session.clip == bad and bench.tracks_of(bad) is None
+    ents = mems.read_last(tmp_path / "bad.rrd")
+    assert L.VIDEO in ents and L.POINTS not in ents
+    note = bench.clip_notes[bad]
+    assert note.startswith(f"its tracks cannot be shown ({path}: unreadable tracks file")
+    assert note.endswith("re-track it here, or run `gmvh track` again")
+    state.set_clip(demo.keys[0])  # picked again from another clip, as the panel does
+    state.set_clip(bad)
+    assert state.session.clip == bad
+    bench.start_retrack().join(timeout=120)
+    assert bench.retrack.message.startswith(f"re-tracked {bad}"), bench.retrack.message
+    used = bench.tracks[bad].config  # (with what tracking found: the edge, the drift)
+    assert {k: used[k] for k in ("grid_rows", "grid_cols", "extra_rows", "steps")} == {
+        "grid_rows": 4, "grid_cols": 5, "extra_rows": 6, "steps": 24}  # fmt: skip
+    assert bad not in bench.tracks_problems
+    assert L.POINTS in mems.read_last(tmp_path / "retracked.rrd")
+    assert app.open_state(workbench_args(*base, "--session", "t")).session.clip == bad
 
 
 def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_path: Path) -> None:
