@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import threading
@@ -116,6 +117,26 @@ def decoder_threads() -> int | None:
     from gmvh_core.parallel import SHARE_ENV, cpu_share
 
     return cpu_share() if os.environ.get(SHARE_ENV) else None
+
+
+@contextlib.contextmanager
+def decoder_errors() -> Iterator[list[str]]:
+    """What FFmpeg logs at error level meanwhile, from any thread (its decoding threads report
+    the damage they conceal, e.g. "h264: error while decoding MB 14 13", and decode on), as a
+    list filled on exit; FFmpeg's log level is put back after."""
+    import av.logging
+
+    found: list[str] = []
+    before = av.logging.get_level()
+    av.logging.set_level(av.logging.ERROR)
+    logs: list[tuple[int, str, str]] = []
+    try:
+        with av.logging.Capture(local=False) as logs:
+            yield found
+    finally:
+        av.logging.set_level(before)
+        found.extend(f"{name}: {msg.strip()}" for level, name, msg in logs
+                     if level <= av.logging.ERROR)  # fmt: skip
 
 
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:

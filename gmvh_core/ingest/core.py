@@ -321,7 +321,7 @@ def ingest(cfg: IngestConfig) -> Clip:
         n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
         check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
-        video, n, dev = convert_video(src, Path(tmp) / "video.mp4", size[0], size[1], span)
+        video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         if n < 2:
             raise GmvhError(
                 src.path, f"{n} frame(s) from --first-frame {span[0]}: a drag needs at least 2"
@@ -332,6 +332,10 @@ def ingest(cfg: IngestConfig) -> Clip:
                 src.path, f"only {n} of its {wanted} frames decode: the file is truncated or "
                 "corrupt",
             )  # fmt: skip
+        if damage:  # (decoded on, the damage patched over: the clip would hold it)
+            raise GmvhError(src.path, f"damaged video: FFmpeg's decoder reported {len(damage)} "
+                            f"error(s) and concealed them (first: {damage[0]!r}); copy or "
+                            "export the video again")  # fmt: skip
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import check_roi
-from gmvh_core.video import decode, probe_video, write_video
+from gmvh_core.video import decode, decoder_errors, probe_video, write_video
 
 log = logging.getLogger(__name__)
 
@@ -179,37 +179,41 @@ def timing_deviation(times: list[float], fps: float) -> float:
 
 def convert_video(
     src: SourceVideo, dest: Path, width: int, height: int, span: tuple[int, int | None] = (0, None)
-) -> tuple[Path, int, float]:
-    """The H.264 MP4 to store (the source, or a transcode at `dest`), its frame count, and the
-    largest deviation (s) of its frame times from the constant rate the clip assumes."""
+) -> tuple[Path, int, float, list[str]]:
+    """The H.264 MP4 to store (the source, or a transcode at `dest`), its frame count, the
+    largest deviation (s) of its frame times from the constant rate the clip assumes, and the
+    errors FFmpeg's decoder reported and concealed (damaged bytes it decoded on past)."""
     times: list[float] = []
-    try:
-        if can_copy(src, width, height) and span == (0, None):
-            kind = src.path.suffix.lstrip(".").upper() or "MP4"  # (.mov, .3gp: the same demuxer)
-            log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
-            times = [
-                float(f.time) if f.time is not None else float("nan")
-                for f in decode(src.path, *span)
-            ]
-            path = src.path
-        else:
-            log.info(
-                "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
-                src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
-            )  # fmt: skip
-            frames = _frames(src, width, height, span, times)
-            total = min(src.n_frames, span[1] or src.n_frames) - span[0]
-            with tqdm(frames, total=total, desc="transcode", unit="frame") as bar:
-                write_video(dest, bar, src.fps)
-            path = dest
-    except av.error.FFmpegError as exc:
-        raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
-    except GmvhError:
-        raise GmvhError(src.path, "video has no decodable frames") from None
+    with decoder_errors() as damage:
+        try:
+            if can_copy(src, width, height) and span == (0, None):
+                kind = (
+                    src.path.suffix.lstrip(".").upper() or "MP4"
+                )  # (.mov, .3gp: the same demuxer)
+                log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
+                times = [
+                    float(f.time) if f.time is not None else float("nan")
+                    for f in decode(src.path, *span)
+                ]
+                path = src.path
+            else:
+                log.info(
+                    "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
+                    src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
+                )  # fmt: skip
+                frames = _frames(src, width, height, span, times)
+                total = min(src.n_frames, span[1] or src.n_frames) - span[0]
+                with tqdm(frames, total=total, desc="transcode", unit="frame") as bar:
+                    write_video(dest, bar, src.fps)
+                path = dest
+        except av.error.FFmpegError as exc:
+            raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
+        except GmvhError:
+            raise GmvhError(src.path, "video has no decodable frames") from None
     dev = timing_deviation(times, src.fps)
     if dev > 0.5 / src.fps:
         log.warning(
             "%s: variable frame rate; frame times deviate up to %.3f s from %.3f fps, "
             "which the clip assumes", src.path, dev, src.fps,
         )  # fmt: skip
-    return path, len(times), dev
+    return path, len(times), dev, damage

@@ -199,6 +199,17 @@ def case_truncated_video_that_still_decodes(tmp, a):
     return a["video"], "of its 60 frames decode: the file is truncated or corrupt"
 
 
+def case_damaged_video_that_decodes_on(tmp, a):
+    """Bytes flipped inside its frames: FFmpeg conceals the damage and decodes every frame (it
+    was ingested, artefacts and all)."""
+    data = bytearray(_faststart(tmp / "whole.mp4", 30, 160, 120).read_bytes())
+    for k in range(20):
+        data[len(data) // 2 + 997 * k] ^= 0xFF
+    a["video"] = tmp / "damaged.mp4"
+    a["video"].write_bytes(bytes(data))
+    return a["video"], "damaged video: FFmpeg's decoder reported"
+
+
 def case_one_frame_video(tmp, a):
     a["video"] = _faststart(tmp / "one.mp4", 1)
     return a["video"], "video has 1 frame: a drag needs at least 2"
