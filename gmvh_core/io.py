@@ -260,11 +260,38 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, f"not valid JSON ({exc})") from None
 
 
+def _flock_within(handle: Any, folder: str | Path, wait_s: float) -> bool:
+    """An exclusive flock on `handle`, waited for up to `wait_s` (polled): whether it was got."""
+    import fcntl
+    import logging
+    import time
+
+    end = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() >= end:
+                return False
+        if not said:
+            handle.seek(0)
+            other = handle.read().strip() or "another gmvh command"
+            logging.getLogger(__name__).info(
+                "%s: %s is writing it now; waiting up to %g s", folder, other, wait_s
+            )
+            said = True
+        time.sleep(min(0.2, max(0.0, end - time.monotonic())))
+
+
 RUN_PARTS = ("evaluate", "embed", "analyze")  # what each writes into a RUN, apart
 
 
 @contextlib.contextmanager
-def writing(folder: str | Path, command: str, parts: Iterable[str] = ("",)) -> Iterator[None]:
+def writing(
+    folder: str | Path, command: str, parts: Iterable[str] = ("",), wait_s: float = 0.0
+) -> Iterator[None]:
     """Hold `folder` for one gmvh command: a second command that would write the same folder
     at the same time (two `gmvh train --out RUN`) is refused with a GmvhError naming the
     first, instead of both finishing with one's files under the other's. The lock is an
@@ -273,8 +300,10 @@ def writing(folder: str | Path, command: str, parts: Iterable[str] = ("",)) -> I
 
     `parts` are the folder's parts the command writes, each locked apart ("" the folder
     itself): `gmvh evaluate RUN` holds part "evaluate" only, so `gmvh embed RUN` may run
-    beside it (a study's stages do), while `gmvh train` holds every part of RUN."""
-    import fcntl
+    beside it (a study's stages do), while `gmvh train` holds every part of RUN.
+
+    With `wait_s` > 0 a held part is waited for up to that long (said once in the log), then
+    refused as above."""
     import hashlib
 
     from gmvh_core.errors import GmvhError
@@ -294,13 +323,11 @@ def writing(folder: str | Path, command: str, parts: Iterable[str] = ("",)) -> I
                 )
             except OSError:  # (no writable temp directory: run unguarded, as before)
                 break
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
+            if not _flock_within(handle, folder, wait_s):
                 handle.seek(0)
                 other = handle.read().strip() or "another gmvh command"
                 raise GmvhError(folder, f"{other} is writing this folder now: wait for it to "
-                                "end, or give another folder") from None  # fmt: skip
+                                "end, or give another folder")  # fmt: skip
             handle.seek(0)
             handle.truncate()
             handle.write(f"`{command}` (process {os.getpid()})")

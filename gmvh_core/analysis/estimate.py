@@ -62,6 +62,9 @@ class EstimateConfig:
     seed: int = 0  # seed of the bootstrap
 
 
+CALIBRATE_WAIT_S = 600.0  # how long an estimate waits for another command embedding the run
+
+
 def check_calibration_dim(cal: Calibration, dim: int, path: Path) -> None:
     """A calibration's latent arrays must be of the run's latent size `dim`."""
     for name, ok in (
@@ -100,8 +103,13 @@ def load_calibration(run_dir: Path) -> Calibration:
     from gmvh_core.io import writing
 
     # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it, holding
-    # the run's "embed" part as that command does)
-    with writing(run_dir, "gmvh estimate (calibrating the run)", ["embed"]):
+    # the run's "embed" part as that command does; another estimate calibrating it is waited
+    # for, and its calibration taken)
+    with writing(run_dir, "gmvh estimate (calibrating the run)", ["embed"], CALIBRATE_WAIT_S):
+        if path.is_file():
+            made = Calibration.load(path)
+            if made.stale(run_dir) is None:  # (made meanwhile)
+                return made
         return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
 
 

@@ -1215,16 +1215,46 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
 
 
 def test_estimate_calibrating_a_run_holds_its_embed_part(
-    tiny_run: TinyRun, tmp_path: Path, capsys
+    tiny_run: TinyRun, tmp_path: Path, capsys, caplog, monkeypatch
 ) -> None:
-    """It writes what `gmvh embed` writes (found by a review): not beside one."""
+    """It writes what `gmvh embed` writes (found by a review): not beside one. It waits for
+    one (a second estimate on an uncalibrated run was refused), and takes what it made."""
+    import threading
+
+    from gmvh_core.analysis import estimate
     from gmvh_core.io import writing
 
     run_dir = tmp_path / "run"
     shutil.copytree(tiny_run.run, run_dir)
-    (run_dir / "calibration.json").unlink(missing_ok=True)
+    made = tmp_path / "made.json"
+    if not (run_dir / "calibration.json").is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    shutil.move(run_dir / "calibration.json", made)
     clip = tiny_run.data / "nut" / "c00"
+    argv = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]
+    monkeypatch.setattr(estimate, "CALIBRATE_WAIT_S", 0.5)
+    caplog.set_level("INFO")
     with writing(run_dir, "gmvh embed", ["embed"]):
-        assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2
+        assert main(argv) == 2
     assert "`gmvh embed` (process" in capsys.readouterr().err
+    assert "is writing it now; waiting up to 0.5 s" in caplog.text
     assert not (run_dir / "calibration.json").exists()
+
+    monkeypatch.setattr(estimate, "CALIBRATE_WAIT_S", 60.0)
+    held, go = threading.Event(), threading.Event()
+    stamps: list[int] = []
+
+    def other_estimate() -> None:  # calibrates the run while this one waits
+        with writing(run_dir, "gmvh estimate (calibrating the run)", ["embed"]):
+            held.set()
+            go.wait(30)
+            shutil.copy(made, run_dir / "calibration.json")
+            stamps.append((run_dir / "calibration.json").stat().st_mtime_ns)
+
+    first = threading.Thread(target=other_estimate)
+    first.start()
+    held.wait(30)
+    threading.Timer(1.0, go.set).start()
+    assert main(argv) == 0
+    first.join()
+    assert (run_dir / "calibration.json").stat().st_mtime_ns == stamps[0]  # taken, not remade
