@@ -166,7 +166,8 @@ def plan_phase(
         raise GmvhError(
             cfg.force or cfg.video,
             f"phase {asked[0]:.3f}..{asked[1]:.3f} s does not overlap the video "
-            f"({t0:.3f}..{t1:.3f} s)",
+            f"({t0:.3f}..{t1:.3f} s)"
+            + (" (check --force-offset-s and --time-unit)" if detected else ""),
         )
     return start, end, detected
 
@@ -183,6 +184,42 @@ def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
             f"force covers {force.t_s[0]:.3f}..{force.t_s[-1]:.3f} s, not the video "
             f"{t0:.3f}..{t1:.3f} s (check --force-offset-s and --time-unit)",
         )
+
+
+MIN_FORCE_SAMPLES = 20  # force samples over the video below which the curve is not a drag's
+COARSE_FRAMES = 3  # force samples further apart than this many frames are warned of
+
+
+def check_sampling(
+    force: Force, where: Path, t0: float, t1: float, frame_s: float, note: dict[str, Any]
+) -> None:
+    """The force's samples over the video t0..t1: enough of them (a time column in ms read as
+    seconds leaves a few), no hole in them longer than a frame and 5 of its steps (a logger's
+    dropout, which the stored curve would bridge with a straight line), and a warning when
+    they are further apart than COARSE_FRAMES frames. Notes the sampling step."""
+    t = force.t_s
+    i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(t, t1, side="left")) + 1, len(t))
+    inside = t[i0:i1]  # (with the samples just outside each end)
+    steps = np.diff(inside)
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    note["sample_step_s"] = step
+    unit = "; is its time column in milliseconds (--time-unit ms)?" if step >= 0.25 else ""
+    n_in = int(((t >= t0) & (t <= t1)).sum())
+    if n_in < MIN_FORCE_SAMPLES:
+        raise GmvhError(where, f"only {n_in} force samples over the video's {t1 - t0:.3f} s "
+                        f"(one every {step:.3g} s): too few for a drag's curve{unit}")  # fmt: skip
+    if steps.size and steps.max() > max(5 * step, frame_s):
+        k = int(np.argmax(steps))
+        raise GmvhError(where, f"the force has no samples from {inside[k]:.3f} to "
+                        f"{inside[k + 1]:.3f} s, inside the video ({t0:.3f}..{t1:.3f} s), "
+                        f"where they are {step:.3g} s apart: a dropout, which would be stored "
+                        "as a straight line; ingest the frames before or after it "
+                        "(--first-frame, --frames)")  # fmt: skip
+    if step > COARSE_FRAMES * frame_s > 0:
+        log.warning("%s: force samples are %.3g s apart, %.0f video frames: the stored "
+                    "curve is interpolated between them%s", where, step, step / frame_s,
+                    unit)  # fmt: skip
 
 
 def clip_id_for(cfg: IngestConfig) -> str:
@@ -320,6 +357,7 @@ def ingest(cfg: IngestConfig) -> Clip:
     if force is not None and cfg.force is not None:
         n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
         check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
+        check_sampling(force, cfg.force, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps, force_note)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         if n < 2:

@@ -58,6 +58,23 @@ def case_zero_frames(tmp, a):
     return a["video"], "no frames"
 
 
+def case_time_in_ms_read_as_seconds(tmp, a):
+    """A logger's clock in ms under a seconds header: it covers the video with a few samples
+    (stored as a straight line between them, with the phase given)."""
+    a["force"] = _csv("t_s,fx_n,fy_n\n" + "".join(f"{i},1,0\n" for i in range(3000)))(tmp)
+    a["extra"] = ["--phase-start-s", "0.2", "--phase-end-s", "1.8"]
+    return a["force"], (
+        "only 2 force samples over the video's 1.967 s (one every 1 s): too few "
+        "for a drag's curve; is its time column in milliseconds (--time-unit ms)?"
+    )
+
+
+def case_dropout_in_the_force(tmp, a):
+    rows = GOOD.splitlines(keepends=True)
+    a["force"] = _csv("".join(rows[:101] + rows[151:]))(tmp)  # 1.00 .. 1.49 s missing
+    return a["force"], "no samples from 0.990 to 1.500 s, inside the video (0.000..1.967 s)"
+
+
 def case_missing_force(tmp, a):
     a["force"] = tmp / "nope.csv"
     return a["force"], "force file not found"

@@ -280,6 +280,21 @@ def test_every_display_matrix_of_quarter_turns_and_flips_is_applied(
         assert first[sy - 2 : sy + 2, sx - 2 : sx + 2, 2].mean() < 50
 
 
+def test_a_force_sampled_coarser_than_the_frames_is_warned_of(tmp_path, catalog, caplog) -> None:
+    """8 Hz against 30 fps: taken (enough samples), said, and its step noted."""
+    src = tmp_path / "slow.mp4"
+    write_video(src, frames(90, 48, 64), 30.0)
+    t = np.arange(0, 4, 0.125)
+    csv = write_columns(tmp_path / "slow.csv", t, np.ones_like(t), 0 * t, "t_s,fx_n,fy_n")
+    rc, out = run(tmp_path, "--video", src, "--force", csv, "--catalog", catalog,
+                  "--phase-start-s", "0.5", "--phase-end-s", "2.5")  # fmt: skip
+    assert rc == 0
+    assert "force samples are 0.125 s apart, 4 video frames" in caplog.text
+    assert "--time-unit" not in caplog.text
+    note = load_clip(out / "sand" / "slow").meta.extra["ingest"]["force"]
+    assert note["sample_step_s"] == pytest.approx(0.125)
+
+
 def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
     rc, out = run(tmp_path, "--video", mp4)
     assert rc == 0
