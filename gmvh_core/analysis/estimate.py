@@ -603,7 +603,10 @@ def view_report(
             f"the frames are {m.width}x{m.height}, the training clips' {tw}x{th} (another "
             "shape): the ROI is compared by its size in pixels, not its place in the frame"
         )
-    if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE:
+    # (its place within 10% of the frame, and its width and height within 10% of their own:
+    # a half-wide ROI is 0.09 of the frame off, and its grid reads other motion)
+    resized = np.abs(rel[-2:] / np.maximum(trel[-2:], 1e-9) - 1).max() > VIEW_TOLERANCE
+    if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE or resized:
         t_roi = ",".join(str(int(v)) for v in train["roi_px"])
         view["note"] = (
             f"this view (ROI {','.join(map(str, shown))} of {fw}x{fh}, {source}; entry "

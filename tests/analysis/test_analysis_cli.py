@@ -592,6 +592,29 @@ def test_a_frame_of_another_shape_compares_the_roi_by_its_size_in_pixels() -> No
     same = view_of([112, 90, 120, 180])
     assert same["note"] is None and "another shape" in same["shape_note"]
     assert "pass --roi and --entry-edge" in view_of([112, 90, 60, 90])["note"]  # half the size
+    assert view_of([112, 90, 90, 135])["note"] is not None  # three quarters (missed before)
+
+
+def test_an_roi_of_another_size_in_the_same_frame_is_unlike_training() -> None:
+    """Half the training ROI's width is 0.09 of the frame off, under the 10% the corners are
+    compared by (found by a walkthrough): its sides are compared with their own."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.estimate import view_report
+
+    train = {"frame": [640, 480], "roi_px": [112, 160, 120, 180], "entry_edge": "right",
+             "fps": 30.0}  # fmt: skip
+
+    def note_of(roi: list[int]) -> str | None:
+        meta = SimpleNamespace(width=640, height=480, entry_edge="right", roi_px=roi, fps=30.0,
+                               extra={})  # fmt: skip
+        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1])
+        return view_report(SimpleNamespace(meta=meta), result, train, True, 1)["note"]
+
+    assert note_of([112, 160, 120, 180]) is None
+    assert note_of([114, 158, 126, 175]) is None  # within 10% of each side
+    assert "is unlike the run's training clips'" in (note_of([112, 160, 60, 180]) or "")
+    assert note_of([112, 160, 120, 150]) is not None  # 17% shorter
 
 
 def test_estimate_raw_video_with_a_shifted_force_in_ms(
