@@ -62,6 +62,8 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
 def probe_video(path: str | Path) -> VideoInfo:
     """Resolution, frame rate and frame count of a video, or a GmvhError naming the file."""
     path = Path(path)
+    if path.is_dir():
+        raise GmvhError(path, "is a folder, not a video file")
     if not path.is_file():
         raise GmvhError(path, "video file not found")
     if path.stat().st_size == 0:

@@ -114,7 +114,8 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
         what = "no force recorded"
     ax.set_xlabel("time (s)")
     ax.set_title(f"{clip.key}: {what}")
-    ax.legend(loc="best", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # (nothing drawn without a force: no legend)
+        ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -135,6 +135,21 @@ def tare(force: Force, cfg: IngestConfig, note: dict[str, Any]) -> Force:
     return Force(t_s=force.t_s, fx_n=force.fx_n - fx0, fy_n=force.fy_n - fy0)
 
 
+def check_phase_flags(
+    cfg: IngestConfig, with_force: bool, t0: float, t1: float, frame_s: float, slack: float = 0.0
+) -> None:
+    """--phase-start-s/--phase-end-s inside the video span [t0, t1] (the end up to a frame
+    past the last one); `slack` widens it (the span estimated from the container's count)."""
+    for flag, value, most in (("--phase-start-s", cfg.phase_start_s, t1),
+                              ("--phase-end-s", cfg.phase_end_s, t1 + frame_s)):  # fmt: skip
+        if value is not None and not t0 - 1e-6 - slack <= value <= most + 1e-6 + slack:
+            axis = "on the force's time axis" if with_force else "of video time"
+            raise GmvhError(
+                cfg.video, f"{flag} {value:g} is outside the video ({t0:.4f}..{most:.4f} s "
+                f"{axis})",
+            )  # fmt: skip
+
+
 def plan_phase(
     force: Force | None, cfg: IngestConfig, t0: float, t1: float, frame_s: float = 0.0
 ) -> tuple[float, float, bool]:
@@ -142,13 +157,7 @@ def plan_phase(
     frame); detected? A given end up to one frame (`frame_s`) past the last frame, the video's
     duration, is taken as the last frame."""
     start, end, detected = cfg.phase_start_s, cfg.phase_end_s, False
-    for flag, value, most in (("--phase-start-s", start, t1), ("--phase-end-s", end, t1 + frame_s)):
-        if value is not None and not t0 - 1e-6 <= value <= most + 1e-6:
-            axis = "on the force's time axis" if force is not None else "of video time"
-            raise GmvhError(
-                cfg.video, f"{flag} {value:g} is outside the video ({t0:.4f}..{most:.4f} s "
-                f"{axis})",
-            )  # fmt: skip
+    check_phase_flags(cfg, force is not None, t0, t1, frame_s)
     if force is not None and (start is None or end is None):
         where = cfg.force if cfg.force is not None else cfg.video
         found = detect_phase(force, where, PhaseRule(rate_hz=cfg.force_rate_hz))
@@ -354,8 +363,11 @@ def ingest(cfg: IngestConfig) -> Clip:
     force, force_note = load_force(cfg)
     span = segment(cfg, src)
     t0 = cfg.force_offset_s + span[0] / src.fps
+    n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
+    # (before the transcode, on the container's frame count, give or take a frame)
+    check_phase_flags(cfg, force is not None, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps,
+                      slack=1 / src.fps)  # fmt: skip
     if force is not None and cfg.force is not None:
-        n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
         check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
         check_sampling(force, cfg.force, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps, force_note)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:

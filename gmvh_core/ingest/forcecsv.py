@@ -104,11 +104,17 @@ DECIMAL_COMMA_HINT = (
 )
 
 
+WHITESPACE = " "  # (the separator of a file whose columns are spaces apart, any number)
+
+
 def _delimiter(text: str) -> str:
-    """The first data line's separator: a comma if it holds one, else ; or a tab."""
+    """The first data line's separator: a comma if it holds one, else ; or a tab, else runs of
+    spaces (a column-aligned export) where that line has two or more words."""
     first = next((ln for ln in text.splitlines() if _is_data(ln)), "")
     if "," not in first:
-        return ";" if ";" in first else ("\t" if "\t" in first else ",")
+        if ";" in first or "\t" in first:
+            return ";" if ";" in first else "\t"
+        return WHITESPACE if len(first.split()) >= 2 else ","
     return ","
 
 
@@ -121,7 +127,10 @@ def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
     for no, line in enumerate(lines, start=1):
         if not _is_data(line):
             continue
-        cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
+        if delim == WHITESPACE:
+            cells = line.split()
+        else:
+            cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
         if delim != ",":  # a ;- or tab-separated file may write decimal commas (0,25)
             cells = [c.replace(",", ".") if DECIMAL_COMMA.fullmatch(c) else c for c in cells]
         out.append((no, cells))
@@ -159,7 +168,9 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force CSV")
-    header = rows[0][1]
+    header = list(rows[0][1])
+    while len(header) > 1 and header[-1] == "":  # a separator ending the header (Excel's)
+        header.pop()
     missing = [c for c in mapping.columns() if c not in header]
     if missing:
         raise GmvhError(
@@ -182,7 +193,13 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {len(header)}{hint}"
             )
-        values.append([_number(cells[i], where, no, header[i]) for i in idx])
+        try:
+            values.append([_number(cells[i], where, no, header[i]) for i in idx])
+        except GmvhError as exc:
+            if lines or "is not a number" not in exc.problem:
+                raise
+            raise GmvhError(where, f"{exc.problem} (a units row under the header? remove it, "
+                            "or start it with #)") from None  # fmt: skip
         lines.append(no)
     arr = np.array(values, dtype=np.float64).reshape(-1, len(idx))
     t = arr[:, 0] * TIME_UNITS[mapping.time_unit]

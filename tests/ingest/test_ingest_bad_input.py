@@ -40,6 +40,12 @@ def case_missing_video(tmp, a):
     return a["video"], "video file not found"
 
 
+def case_video_is_a_folder(tmp, a):
+    a["video"] = tmp / "clips"
+    a["video"].mkdir()
+    return a["video"], "is a folder, not a video file"
+
+
 def case_corrupt_video(tmp, a):
     a["video"] = tmp / "junk.mp4"
     a["video"].write_bytes(np.random.default_rng(0).bytes(5000))

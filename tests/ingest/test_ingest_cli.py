@@ -295,6 +295,21 @@ def test_a_force_sampled_coarser_than_the_frames_is_warned_of(tmp_path, catalog,
     assert note["sample_step_s"] == pytest.approx(0.125)
 
 
+def test_phase_flags_outside_the_video_are_refused_before_the_transcode(
+    tmp_path, catalog, caplog, capsys
+) -> None:
+    """A typo in --phase-start-s was said only after the whole video was transcoded."""
+    from ingest_helpers import write_avi
+
+    src = write_avi(tmp_path / "drag.avi", 20, 48, 64)
+    caplog.set_level("INFO")
+    rc, out = run(tmp_path, "--video", src, "--catalog", catalog, "--phase-start-s", "99")
+    assert rc == 2 and not out.exists()
+    assert "--phase-start-s 99 is outside the video (0.0000..0.7600 s of video time)" in (
+        capsys.readouterr().err)  # fmt: skip
+    assert "transcoding" not in caplog.text
+
+
 def test_shipped_catalog_is_the_default(tmp_path, mp4) -> None:
     rc, out = run(tmp_path, "--video", mp4)
     assert rc == 0

@@ -107,6 +107,30 @@ def test_decimal_commas_in_a_semicolon_or_tab_file() -> None:
         parse_columns_csv("t_s;fx_n;fy_n\n0;1.234,5;0\n0,1;1;0\n", "f.csv", ColumnMapping())
 
 
+def test_space_aligned_columns_and_a_header_ending_in_a_separator() -> None:
+    """Shapes lab exports write (found by a walkthrough): columns spaces apart (read as missing
+    columns before), and `t_s,fx_n,fy_n,` (every row was "truncated?")."""
+    aligned = "   t_s    fx_n   fy_n\n 0.00   1.50  -0.25\n 0.01   2.00   0.00\n"
+    trailing = "t_s,fx_n,fy_n,\n0.00,1.5,-0.25\n0.01,2,0\n"
+    for text in (aligned, trailing, trailing.replace(",\n", ",,\n", 1)):
+        force = parse_columns_csv(text, "f.csv", ColumnMapping())
+        np.testing.assert_allclose(force.t_s, [0.0, 0.01])
+        np.testing.assert_allclose(force.fx_n, [1.5, 2.0])
+        np.testing.assert_allclose(force.fy_n, [-0.25, 0.0])
+
+
+def test_a_units_row_under_the_header_is_named_as_such() -> None:
+    with pytest.raises(
+        GmvhError,
+        match=r"line 2: '\[s\]' in column t_s is not a number \(a "
+        r"units row under the header\? remove it, or start it with #\)",
+    ):
+        parse_columns_csv("t_s;fx_n;fy_n\n[s];[N];[N]\n0;1;0\n0,1;1;0\n", "f.csv",
+                          ColumnMapping())  # fmt: skip
+    text = "t_s;fx_n;fy_n\n#[s];[N];[N]\n0;1;0\n0,1;1;0\n"  # commented out, as it says
+    assert parse_columns_csv(text, "f.csv", ColumnMapping()).t_s.tolist() == [0.0, 0.1]
+
+
 def test_decimal_commas_in_a_comma_separated_file_are_refused_not_split() -> None:
     """`0,0075` in a comma-separated file reads as two values: the row has more values than
     the header (they were dropped silently, fx and fy read from the wrong cells)."""

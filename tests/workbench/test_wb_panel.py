@@ -250,3 +250,19 @@ def test_the_panel_says_what_the_shown_clips_view_lacks(panel: tuple[Panel, Any]
     other = next(k for k in p.state.clip_keys() if k != p.bench.current_key())
     p.clip.value = other
     assert p.bench.current_key() == other and "no model in the run" in p.clip_msg.content
+
+
+def test_the_force_figure_of_a_clip_without_force_draws_no_empty_legend(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """A video-only clip's export printed matplotlib's "No artists with labels" warning."""
+    import warnings
+
+    from workbench.export import plot_force_fit
+
+    _, bench, _ = make_bench(demo.run, tmp_path / "sessions")
+    bench.run.clip(bench.current_key()).meta.has_force = False  # (as an ingested video alone)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert plot_force_fit(bench, tmp_path / "force.png") == "no force recorded"
+    assert (tmp_path / "force.png").stat().st_size > 0
