@@ -180,7 +180,8 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     if twice:
         raise GmvhError(where, f"column(s) {', '.join(twice)} appear more than once in the header")
     idx = [header.index(c) for c in mapping.columns()]
-    values, lines = [], []
+    values: list[list[float]] = []
+    lines: list[int] = []
     for no, cells in rows[1:]:
         if len(cells) < len(header):
             raise GmvhError(
