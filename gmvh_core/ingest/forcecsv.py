@@ -155,10 +155,12 @@ def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -
     bad = np.flatnonzero(np.diff(t) <= 0)
     if len(bad):
         i = int(bad[0])
+        coarse = (" (a clock coarser than the sampling repeats its times: give a time column "
+                  "made from the sample number and rate)" if t[i + 1] == t[i] else "")  # fmt: skip
         raise GmvhError(
             where,
             f"{what}: time is not strictly increasing at line {lines[i + 1]} "
-            f"({t[i]:g} then {t[i + 1]:g})",
+            f"({t[i]:g} then {t[i + 1]:g}){coarse}",
         )
 
 

@@ -172,7 +172,11 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,\n", "empty value in column fy_n"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "NaN or infinite"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
-        ("t_s,fx_n,fy_n\n0,1,2\n0,1,2\n", "not strictly increasing"),
+        (
+            "t_s,fx_n,fy_n\n0,1,2\n0,1,2\n",
+            "not strictly increasing at line 3 (0 then 0) (a "
+            "clock coarser than the sampling repeats its times",
+        ),
         ("time,fx_n,fy_n\n0,1,2\n0.1,1,2\n", "missing column(s) t_s"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,a,2\n", "'a' in column fx_n is not a number"),
         ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2 samples"),
