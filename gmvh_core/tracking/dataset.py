@@ -228,6 +228,18 @@ def mixed_clips(clips: list[Clip], config: TrackConfig) -> list[str]:
     return lines
 
 
+def made_for_verdict(made_for: Any, data: str | Path) -> str:
+    """How tracks made for the data set `made_for` (tracking.json's "data") stand to the data
+    set `data`: "same" (that folder, or none recorded), "gone" (that folder is not there: the
+    pair moved or copied to another machine; taken as `data`'s), "copy" (it holds the same
+    recordings) or "other"."""
+    if not made_for or Path(str(made_for)).resolve() == Path(data).resolve():
+        return "same"
+    if not Path(str(made_for)).is_dir():
+        return "gone"
+    return "copy" if same_recordings(str(made_for), data) else "other"
+
+
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     """Tracks are read by clip name: a tracks folder made for another data set (its
     tracking.json names the data set it tracked, and that folder is still there) would give
@@ -240,15 +252,14 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     if not isinstance(rec, dict):  # (as `gmvh track` refuses it)
         raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
     made_for = rec.get("data")
-    if not made_for or Path(made_for).resolve() == Path(data_root).resolve():
-        return
-    if not Path(made_for).is_dir():
+    verdict = made_for_verdict(made_for, data_root)
+    if verdict == "gone":
         log.warning("%s: made for the data set %s, which is not there; read as the tracks "
                     "of %s (matched by clip name)", tracks_root, made_for, data_root)  # fmt: skip
-        return
-    if same_recordings(made_for, data_root):
+    elif verdict == "copy":
         log.info("%s: made for the data set %s, which holds the same recordings as %s (a copy): "
                  "read as its tracks", tracks_root, made_for, data_root)  # fmt: skip
+    if verdict != "other":
         return
     raise GmvhError(
         tracks_root, f"these tracks are of the data set {made_for}, not {Path(data_root)}: "
@@ -292,15 +303,16 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
             "--out, or remove the folder to track it again",
         )  # fmt: skip
     made_for = old.get("data")
-    if made_for not in (None, record["data"]) and not Path(str(made_for)).is_dir():
+    verdict = made_for_verdict(made_for, record["data"])
+    if verdict == "gone":
         log.warning("%s: made for the data set %s, which is not there (moved?): the tracks "
                     "are taken as %s's, matched by clip name", path, made_for,
                     record["data"])  # fmt: skip
-    elif made_for not in (None, record["data"]) and same_recordings(str(made_for), record["data"]):
+    elif verdict == "copy":
         log.info("%s: made for the data set %s, which holds the same recordings as %s (a "
                  "copy): the tracks are taken as the copy's", path, made_for,
                  record["data"])  # fmt: skip
-    elif made_for not in (None, record["data"]):
+    elif verdict == "other":
         raise GmvhError(
             path, f"these tracks are of the data set {old['data']}, not {record['data']}: give "
             "another --out",
