@@ -320,6 +320,11 @@ def phase_force_curve(
     except GmvhError as exc:
         hint = f" (its times read as {cfg.time_unit}: check --time-unit)"
         raise GmvhError(cfg.force, exc.problem + hint) from None
+    from gmvh_core.ingest.core import check_sampling  # (as ingest checks a raw video's)
+
+    m = clip.meta
+    check_sampling(force, cfg.force, m.phase_start_s, m.phase_end_s, 1 / m.fps, {},
+                   span="the clip's phase", fix="give a force recording without it")  # fmt: skip
     return f, "--force"
 
 

@@ -199,9 +199,13 @@ MIN_FORCE_SAMPLES = 20  # force samples over the video below which the curve is 
 COARSE_FRAMES = 3  # force samples further apart than this many frames are warned of
 
 
+FIX_DROPOUT = "ingest the frames before or after it (--first-frame, --frames)"
+
+
 def check_sampling(
-    force: Force, where: Path, t0: float, t1: float, frame_s: float, note: dict[str, Any]
-) -> None:
+    force: Force, where: Path, t0: float, t1: float, frame_s: float, note: dict[str, Any],
+    span: str = "the video", fix: str = FIX_DROPOUT,
+) -> None:  # fmt: skip
     """The force's samples over the video t0..t1: enough of them (a time column in ms read as
     seconds leaves a few), no hole in them longer than a frame and 5 of its steps (a logger's
     dropout, which the stored curve would bridge with a straight line), and a warning when
@@ -216,15 +220,14 @@ def check_sampling(
     unit = "; is its time column in milliseconds (--time-unit ms)?" if step >= 0.25 else ""
     n_in = int(((t >= t0) & (t <= t1)).sum())
     if n_in < MIN_FORCE_SAMPLES:
-        raise GmvhError(where, f"only {n_in} force samples over the video's {t1 - t0:.3f} s "
+        raise GmvhError(where, f"only {n_in} force samples over {span}'s {t1 - t0:.3f} s "
                         f"(one every {step:.3g} s): too few for a drag's curve{unit}")  # fmt: skip
     if steps.size and steps.max() > max(5 * step, frame_s):
         k = int(np.argmax(steps))
         raise GmvhError(where, f"the force has no samples from {inside[k]:.3f} to "
-                        f"{inside[k + 1]:.3f} s, inside the video ({t0:.3f}..{t1:.3f} s), "
+                        f"{inside[k + 1]:.3f} s, inside {span} ({t0:.3f}..{t1:.3f} s), "
                         f"where they are {step:.3g} s apart: a dropout, which would be stored "
-                        "as a straight line; ingest the frames before or after it "
-                        "(--first-frame, --frames)")  # fmt: skip
+                        f"as a straight line; {fix}")  # fmt: skip
     if step > COARSE_FRAMES * frame_s > 0:
         log.warning("%s: force samples are %.3g s apart, %.0f video frames: the stored "
                     "curve is interpolated between them%s", where, step, step / frame_s,

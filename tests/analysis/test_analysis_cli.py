@@ -328,6 +328,17 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert main(args[:5] + [str(milli), "--bootstrap", "20"]) == 0
     out = capsys.readouterr().out
     assert "warning: the force implies a density" in out and "in newtons" in out
+    # a dropout in a --force of a clip folder is refused, as ingest refuses it (a straight line)
+    gap = tiny_run.run.parent / "force_gap.csv"
+    t = np.array([float(r.split(",")[0]) for r in rows[1:]])
+    mid = (clip_meta := json.loads((clip / "meta.json").read_text()))["phase_start_s"]
+    mid = (mid + clip_meta["phase_end_s"]) / 2
+    hole = (t > mid - 0.2) & (t < mid + 0.2)
+    gap.write_text("\n".join([rows[0]] + [r for r, h in zip(rows[1:], hole, strict=True)
+                                          if not h]) + "\n")  # fmt: skip
+    assert main(args[:5] + [str(gap), "--bootstrap", "20"]) == 2
+    err = capsys.readouterr().err
+    assert "inside the clip's phase (" in err and "a dropout, which would be stored" in err
     assert "OUT OF DISTRIBUTION (the force's level" in out
     assert re.search(r"largest part over its held-out scale: latent \d+\.\d\d/\d+\.\d\d", out)
     args[3] = str(clip / "video.mp4")  # the clip's video: the same clip, the same seeded report
