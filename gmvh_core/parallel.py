@@ -6,6 +6,8 @@ import functools
 import logging
 import multiprocessing
 import os
+import signal
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -13,7 +15,7 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, Terminated
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -56,9 +58,42 @@ def _cgroup_cpus(root: str = "/sys/fs/cgroup") -> int | None:
     return None
 
 
+def _stop(signum: int, frame: object) -> None:
+    """A worker's SIGTERM or SIGINT: raised as Terminated or KeyboardInterrupt (the task's
+    temporary files are removed on the way out). One is enough: a second, such as its parent's
+    death after a `kill` or Ctrl-C of the group, would cut that cleanup short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent dies
+
+
+def _worker_init(parent: int) -> None:
+    """In each pool worker: SIGTERM (a `kill` of the command's process group) cleans up as
+    Ctrl-C does (`_stop`), and on Linux the worker gets SIGTERM when its parent dies (`kill -9`
+    of the command), so that it does not go on writing into a folder whose lock died with it."""
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        except (OSError, AttributeError):  # (no prctl in this libc: the worker lives on)
+            return
+        if os.getppid() != parent:  # (the parent died before the request was made)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _in_share(fn: Callable[[T], R], share: int, task: T) -> R:
     os.environ[SHARE_ENV] = str(share)
-    return fn(task)
+    try:
+        return fn(task)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM, its temporary files removed on the
+        # way out: take no other task (the pool would hand this worker those queued for it)
+        os._exit(143 if isinstance(exc, Terminated) else 130)
 
 
 def map_tasks(
@@ -91,7 +126,9 @@ def map_tasks(
         # spawn, not fork: a forked child of a process whose threads (torch, FFmpeg) hold locks
         # can hang forever in its first decode.
         ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        )
         job = functools.partial(_in_share, fn, max(1, cpu_share() // min(workers, len(tasks))))
         try:
             futures = {pool.submit(job, task): i for i, task in enumerate(tasks)}
