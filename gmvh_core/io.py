@@ -260,6 +260,16 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, f"not valid JSON ({exc})") from None
 
 
+def lock_folder() -> Path:
+    """Where `writing` keeps its lock files: /tmp's `gmvh-locks-<uid>`, whatever TMPDIR says
+    (a batch scheduler gives each job a TMPDIR of its own, which would keep two jobs on one
+    machine apart from nothing), else the temp directory's."""
+    base = Path("/tmp")
+    if not (base.is_dir() and os.access(base, os.W_OK | os.X_OK)):
+        base = Path(tempfile.gettempdir())
+    return base / f"gmvh-locks-{os.getuid()}"
+
+
 def _flock_within(handle: Any, folder: str | Path, wait_s: float) -> bool:
     """An exclusive flock on `handle`, waited for up to `wait_s` (polled): whether it was got."""
     import fcntl
@@ -295,8 +305,10 @@ def writing(
     """Hold `folder` for one gmvh command: a second command that would write the same folder
     at the same time (two `gmvh train --out RUN`) is refused with a GmvhError naming the
     first, instead of both finishing with one's files under the other's. The lock is an
-    advisory flock on a file in the temp directory keyed by the folder's resolved path (no
-    file is added to the folder), released when the command ends, however it ends.
+    advisory flock on a file in `lock_folder()` keyed by the folder's resolved path (no file
+    is added to the folder), released when the command ends, however it ends. So it keeps
+    apart the commands of one user on one machine, not those of two users of a shared folder
+    or of two machines on a network disk.
 
     `parts` are the folder's parts the command writes, each locked apart ("" the folder
     itself): `gmvh evaluate RUN` holds part "evaluate" only, so `gmvh embed RUN` may run
@@ -309,7 +321,7 @@ def writing(
     from gmvh_core.errors import GmvhError
 
     where = str(Path(folder).resolve())
-    locks = Path(tempfile.gettempdir()) / f"gmvh-locks-{os.getuid()}"
+    locks = lock_folder()
     try:
         locks.mkdir(mode=0o700, exist_ok=True)
     except OSError:  # (no writable temp directory: run unguarded, as before)

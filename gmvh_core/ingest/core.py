@@ -23,7 +23,7 @@ from gmvh_core.ingest.videoin import (
     scale_roi,
     target_size,
 )
-from gmvh_core.io import check_out_folder
+from gmvh_core.io import check_out_folder, read_json, writing
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
@@ -35,6 +35,7 @@ from gmvh_core.recording import (
     Force,
     check_dataset_version,
     clip_exists,
+    clip_meta_paths,
     init_dataset,
     write_clip,
 )
@@ -332,10 +333,31 @@ def build_meta(
 
 
 def ingest(cfg: IngestConfig) -> Clip:
-    """Check every input, then write DATA/<material>/<clip>/ atomically; returns the clip."""
+    """Check every input, then write DATA/<material>/<clip>/ atomically; returns the clip.
+    One command at a time writes a data set (io.writing), as `gmvh simulate` does."""
     _check_args(cfg)
     cfg.out = Path(cfg.out)
     _check_out(cfg.out)
+    with writing(cfg.out, "gmvh ingest"):
+        _check_no_simulated(cfg.out)
+        return _ingest(cfg)
+
+
+def _check_no_simulated(out: Path) -> None:
+    """Recordings never go into a data set of simulated clips (`gmvh simulate` refuses the
+    mix the other way round)."""
+    for path in clip_meta_paths(out):
+        try:
+            meta = read_json(path)
+        except GmvhError:
+            continue  # (an unreadable clip is reported where it is read)
+        if isinstance(meta, dict) and meta.get("source") not in (None, "real"):
+            raise GmvhError(out, f"holds simulated clips ({path.parent}): ingest recordings into "
+                            "another --out, not into a simulated data set (a mix of simulated "
+                            "and real clips)")  # fmt: skip
+
+
+def _ingest(cfg: IngestConfig) -> Clip:
     catalog = resolve_catalog(cfg.out, cfg.catalog)
     try:
         catalog[cfg.material]

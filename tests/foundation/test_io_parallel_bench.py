@@ -360,3 +360,21 @@ def test_a_failed_first_run_leaves_no_folder_nor_the_parents_it_made(tmp_path: P
         (tmp_path / "new" / "a" / "notes.txt").write_text("mine")
         raise KeyboardInterrupt
     assert sorted(p.name for p in (tmp_path / "new").rglob("*")) == ["a", "notes.txt"]
+
+
+def test_the_lock_folder_does_not_follow_tmpdir(tmp_path: Path, monkeypatch) -> None:
+    """Found by a walkthrough: two `gmvh train --out R` with other TMPDIRs (as a batch
+    scheduler gives each job) both ran."""
+    import tempfile
+
+    from gmvh_core.io import writing
+
+    run = tmp_path / "run"
+    with writing(run, "gmvh train"):
+        monkeypatch.setenv("TMPDIR", str(tmp_path / "other"))
+        (tmp_path / "other").mkdir()
+        monkeypatch.setattr(tempfile, "tempdir", None)  # (gettempdir reads TMPDIR again)
+        assert tempfile.gettempdir() == str(tmp_path / "other")
+        with pytest.raises(GmvhError, match=r"`gmvh train` \(process \d+\) is writing this"):
+            with writing(run, "gmvh train"):
+                pass

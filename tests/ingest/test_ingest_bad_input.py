@@ -397,3 +397,25 @@ def test_a_catalog_put_in_a_new_data_folder_is_taken(
     argv = ["ingest", "--video", str(mp4), "--material", "sand", "--out", str(data)]
     assert main(argv) == 0
     assert (data / "dataset.json").is_file() and (data / "sand").is_dir()
+
+
+def test_ingest_holds_its_data_set_and_keeps_out_of_simulated_ones(
+    tmp_path: Path, mp4: Path, catalog: Path, capsys
+) -> None:
+    """Found by a walkthrough: ingest took no lock (it ran beside a `gmvh simulate` of the same
+    data set) and put recordings into a simulated set, which the next simulate then refused."""
+    from gmvh_core.io import writing
+
+    out = tmp_path / "DATA"
+    argv = ["ingest", "--video", str(mp4), "--material", "sand", "--out", str(out)]
+    argv += ["--catalog", str(catalog)]
+    with writing(out, "gmvh simulate"):
+        assert main([*argv, "--clip-id", "a"]) == 2
+    assert "`gmvh simulate` (process" in capsys.readouterr().err and not out.exists()
+    assert main([*argv, "--clip-id", "a"]) == 0
+    meta = out / "sand" / "a" / "meta.json"
+    meta.write_text(meta.read_text().replace('"source": "real"', '"source": "synthetic"'))
+    assert main([*argv, "--clip-id", "b"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}: holds simulated clips ({out / 'sand' / 'a'})" in err
+    assert not (out / "sand" / "b").exists()
