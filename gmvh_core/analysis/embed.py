@@ -425,7 +425,10 @@ def run_embed(
         # (on the basis this calibration was made with; a bad --data fails before anything
         # is written)
         ext = embed_external(run, data, tracks, emb.new_basis)
-    cal_path = save_calibration(run_dir, emb, cal)
+    # calibration.json (with the model it is of: what says the run's results are stale) is
+    # written last, so that an embed cut short in between leaves it the older one, and the
+    # files written before it are said to be stale with it
+    cal_path = run_dir / CALIBRATION_NAME
     pairs_path = atomic_write_json(
         run_dir / PAIRS_NAME,
         {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
@@ -435,9 +438,11 @@ def run_embed(
     res = _write_latents(emb, z_own, cal, out if ext is None else None, own_out, cal_path,
                          own=True)  # fmt: skip
     if ext is None:
+        save_calibration(run_dir, emb, cal)
         return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
     default_out = external_latents_path(run_dir, str(data))  # (ext: data is given)
     res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
+    save_calibration(run_dir, emb, cal)
     return replace(res, pairs=pairs_path)  # (no ranking shown: it is of the run's own clips)
 
 

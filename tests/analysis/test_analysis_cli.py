@@ -1292,3 +1292,35 @@ def test_estimate_calibrating_a_run_holds_its_embed_part(
     assert main(argv) == 0
     first.join()
     assert (run_dir / "calibration.json").stat().st_mtime_ns == stamps[0]  # taken, not remade
+
+
+def test_embed_writes_the_calibration_it_marks_stale_by_last(
+    tiny_run: TinyRun, tmp_path: Path, monkeypatch
+) -> None:
+    """calibration.json names the model the results are of (`stale_results` reads it): written
+    first, an embed cut short after it left the older latents.csv and axis_pairs.json looking
+    current (found by a walkthrough with an injected Ctrl-C)."""
+    from gmvh_core.analysis import embed
+    from gmvh_core.learn.evaluate import stale_results
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    cal = run_dir / "calibration.json"
+    if not cal.is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    cal.write_text(cal.read_text().replace('"model": "', '"model": "older-', 1))
+    assert stale_results(run_dir)  # (as after `gmvh train --resume`)
+    before = {n: (run_dir / n).stat().st_mtime_ns for n in ("latents.csv", "axis_pairs.json")}
+    seen: list[str] = []
+
+    def cut_short(*args: object) -> None:  # an interrupt just before the calibration
+        seen.extend(n for n, t in before.items() if (run_dir / n).stat().st_mtime_ns != t)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(embed, "save_calibration", cut_short)
+    with pytest.raises(KeyboardInterrupt):
+        embed.run_embed(run_dir)
+    assert seen == ["latents.csv", "axis_pairs.json"]  # (rewritten before it)
+    assert "older-" in cal.read_text()
+    assert any("latents.csv and calibration.json are of an earlier" in s
+               for s in stale_results(run_dir))  # fmt: skip
