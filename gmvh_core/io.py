@@ -260,6 +260,30 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, f"not valid JSON ({exc})") from None
 
 
+def _lock_file(folder: str | Path, part: str = "") -> Path:
+    import hashlib
+
+    where = str(Path(folder).resolve()) + (f"::{part}" if part else "")
+    return lock_folder() / f"{hashlib.sha1(where.encode()).hexdigest()[:16]}.lock"
+
+
+def held_by(folder: str | Path, part: str = "") -> str | None:
+    """The command `writing` holds `folder` (its `part`) for now, or None: a look, taking
+    nothing (a command that reads a folder another is writing can say so)."""
+    import fcntl
+
+    try:
+        with open(_lock_file(folder, part), encoding="utf-8") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return handle.read().strip() or "another gmvh command"
+            fcntl.flock(handle, fcntl.LOCK_UN)
+    except OSError:  # (never held: no lock file)
+        return None
+    return None
+
+
 def lock_folder() -> Path:
     """Where `writing` keeps its lock files: /tmp's `gmvh-locks-<uid>`, whatever TMPDIR says
     (a batch scheduler gives each job a TMPDIR of its own, which would keep two jobs on one
@@ -316,11 +340,8 @@ def writing(
 
     With `wait_s` > 0 a held part is waited for up to that long (said once in the log), then
     refused as above."""
-    import hashlib
-
     from gmvh_core.errors import GmvhError
 
-    where = str(Path(folder).resolve())
     locks = lock_folder()
     try:
         locks.mkdir(mode=0o700, exist_ok=True)
@@ -328,11 +349,8 @@ def writing(
         parts = ()
     with contextlib.ExitStack() as held:
         for part in parts:
-            key = hashlib.sha1((where + (f"::{part}" if part else "")).encode()).hexdigest()
             try:
-                handle = held.enter_context(
-                    open(locks / f"{key[:16]}.lock", "a+", encoding="utf-8")
-                )
+                handle = held.enter_context(open(_lock_file(folder, part), "a+", encoding="utf-8"))
             except OSError:  # (no writable temp directory: run unguarded, as before)
                 break
             if not _flock_within(handle, folder, wait_s):

@@ -17,6 +17,7 @@ from gmvh_core.io import (
     atomic_dir,
     atomic_write_json,
     check_out_folder,
+    held_by,
     read_json,
     removed_if_unfinished,
     writing,
@@ -140,6 +141,10 @@ def _track_dataset(
     roi: tuple[int, int, int, int] | None,
 ) -> dict[str, Any]:
     config.validate()
+    writer = held_by(data_root)
+    if writer is not None:  # (what it has not finished yet is not there to track)
+        log.warning("%s: %s is writing this data set now: only its finished clips are "
+                    "tracked (track it again when it ends)", data_root, writer)  # fmt: skip
     if config.backend == "cotracker":
         from gmvh_core.tracking.cotracker import check_available
 

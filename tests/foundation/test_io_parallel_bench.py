@@ -378,3 +378,17 @@ def test_the_lock_folder_does_not_follow_tmpdir(tmp_path: Path, monkeypatch) -> 
         with pytest.raises(GmvhError, match=r"`gmvh train` \(process \d+\) is writing this"):
             with writing(run, "gmvh train"):
                 pass
+
+
+def test_held_by_names_the_writer_and_takes_nothing(tmp_path: Path) -> None:
+    from gmvh_core.io import held_by, writing
+
+    data = tmp_path / "data"
+    assert held_by(data) is None  # never held
+    with writing(data, "gmvh simulate"):
+        assert held_by(data).startswith("`gmvh simulate` (process ")  # type: ignore[union-attr]
+        assert held_by(data, "embed") is None  # another part
+        assert held_by(data).startswith("`gmvh simulate`")  # (looking took nothing)  # type: ignore[union-attr]
+    assert held_by(data) is None
+    with writing(data, "gmvh ingest"):  # and free for the next
+        pass

@@ -420,3 +420,18 @@ def test_a_tracking_json_that_is_no_object_is_refused_where_tracks_are_read(
     (tmp_path / "t" / "tracking.json").write_text("[1, 2]")
     with pytest.raises(GmvhError, match=r"tracking\.json: not a tracks folder's tracking\.json"):
         check_tracks_of(tmp_path / "t", tmp_path / "d")
+
+
+def test_tracking_a_data_set_being_written_says_so(
+    data_root: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Found by a walkthrough: `gmvh track` beside a `gmvh simulate` of its data set tracked
+    the clips finished so far and said nothing."""
+    from gmvh_core.io import writing
+
+    with writing(data_root, "gmvh simulate"):
+        assert (
+            main(["track", str(data_root), "--out", str(tmp_path / "t"), "--preset", "tiny"]) == 0
+        )
+    assert "`gmvh simulate` (process" in caplog.text
+    assert "is writing this data set now: only its finished clips are tracked" in caplog.text
