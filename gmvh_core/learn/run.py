@@ -149,6 +149,9 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
             log.warning("%s: not there; read %s instead (the last epoch's weights, not the "
                         "best on validation)", path, LAST)  # fmt: skip
         path = run_dir / LAST
+    if not path.is_file() and not (run_dir / "checkpoints").is_dir():
+        raise GmvhError(path, "not there: its training stopped before the first epoch ended "
+                        "(run the same `gmvh train` again; no --resume needed)")  # fmt: skip
     blob = read_checkpoint(path, cfg)
     missing = [k for k in ("model", "norm") if k not in blob]
     if missing or not isinstance(blob["model"], dict):

@@ -1324,3 +1324,18 @@ def test_embed_writes_the_calibration_it_marks_stale_by_last(
     assert "older-" in cal.read_text()
     assert any("latents.csv and calibration.json are of an earlier" in s
                for s in stale_results(run_dir))  # fmt: skip
+
+
+def test_a_run_stopped_before_its_first_checkpoint_says_so(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """It said only "checkpoints/last.pt: checkpoint not found" (found by a walkthrough)."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    shutil.rmtree(run_dir / "checkpoints")  # (as `gmvh train` killed in its first epoch)
+    assert main(["embed", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"{run_dir / 'checkpoints' / 'last.pt'}: not there: its training stopped before the " in err
+    )
+    assert "run the same `gmvh train` again" in err
