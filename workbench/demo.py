@@ -29,7 +29,7 @@ from gmvh_core.errors import GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
-from gmvh_core.provenance import git_commit
+from gmvh_core.provenance import git_commit, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
 log = logging.getLogger(__name__)
@@ -382,6 +382,7 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
             "clip": str(clip),
             "command": "gmvh " + " ".join(argv),
             "estimate": json.loads(buf.getvalue()),
+            "provenance": provenance(),
         }
     atomic_write_json(out / "estimates.json", results)
 

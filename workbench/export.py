@@ -19,6 +19,7 @@ from gmvh_core.io import (
     output_around,
     removed_if_unfinished,
 )
+from gmvh_core.provenance import provenance
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
 from workbench.sources import fmt
@@ -163,7 +164,7 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             has_map = plot_latent_map(bench, tmp / LATENT_PNG)
             force_note = plot_force_fit(bench, tmp / FORCE_PNG)
             shown = replace(bench.state.session, clip=bench.current_key())  # (not None)
-            atomic_write_json(tmp / SESSION_NAME, shown.to_json())
+            atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
             atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
             for f in sorted(tmp.iterdir()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file

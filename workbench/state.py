@@ -70,6 +70,7 @@ class Session:
                 f"schema version {version!r} is not supported "
                 f"(this gmvh reads version {SCHEMA_VERSION})",
             )
+        d = {k: v for k, v in d.items() if k != "provenance"}  # (an export's: what wrote it)
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
         if unknown:
             raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")

@@ -45,6 +45,7 @@ from gmvh_core.io import (
     read_json,
 )
 from gmvh_core.learn.data import dataset_beds
+from gmvh_core.provenance import provenance
 from gmvh_core.recording import load_dataset
 
 log = logging.getLogger(__name__)
@@ -432,7 +433,8 @@ def run_embed(
     pairs_path = atomic_write_json(
         run_dir / PAIRS_NAME,
         {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
-         "projection": "least-squares direction of value ranks on per-material means"},
+         "projection": "least-squares direction of value ranks on per-material means",
+         "provenance": provenance()},
     )  # fmt: skip
     own_out = run_dir / LATENTS_NAME
     res = _write_latents(emb, z_own, cal, out if ext is None else None, own_out, cal_path,

@@ -23,7 +23,7 @@ from gmvh_core.io import (
     writing,
 )
 from gmvh_core.parallel import map_tasks
-from gmvh_core.provenance import code_provenance
+from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     FPS_TOLERANCE,
     VIEW_TOLERANCE,
@@ -159,6 +159,7 @@ def _track_dataset(
         "key": cache_key(config, roi),
         "roi": roi,
         "data": str(Path(data_root).resolve()),
+        "provenance": provenance(),
     }
     _check_same_settings(root, record)
     for line in mixed_clips(clips, config):
@@ -187,10 +188,12 @@ def _track_dataset(
                 raise GmvhError(errors[0][0], errors[0][1] + more)
     except BaseException:  # the materials this run did not reach are still summed up
         if kept and root.is_dir():
-            atomic_write_json(root / SUMMARY_NAME, {"materials": dict(sorted(kept.items()))})
+            atomic_write_json(root / SUMMARY_NAME, {"materials": dict(sorted(kept.items())),
+                                                    "provenance": provenance()})  # fmt: skip
         raise
     summary = summarize(rows)
-    written = {**summary, "materials": dict(sorted({**kept, **summary["materials"]}.items()))}
+    written = {**summary, "materials": dict(sorted({**kept, **summary["materials"]}.items())),
+               "provenance": provenance()}  # fmt: skip
     atomic_write_json(root / SUMMARY_NAME, written)  # (the table printed is this run's)
     return summary
 

@@ -46,6 +46,7 @@ def test_embed_writes_normalized_latents_pairs_and_calibration(tiny_run: TinyRun
     pairs = json.loads((tiny_run.run / "axis_pairs.json").read_text())
     assert len(pairs["pairs"]) == 6 and pairs["chosen"] == [pairs["pairs"][0]["i"],
                                                            pairs["pairs"][0]["j"]]  # fmt: skip
+    assert pairs["provenance"]["git_commit"] and pairs["provenance"]["command"]
     cal = json.loads((tiny_run.run / "calibration.json").read_text())
     assert set(cal["size_known"]) == set(MATERIALS) - set(UNSEEN)
     assert cal["provenance"]["git_commit"] and "torch" in cal["provenance"]["packages"]

@@ -87,6 +87,7 @@ def test_estimate_stage(demo_out: Path) -> None:
     assert f"{cfg.unseen[0]}-video" in est and f"{cfg.unseen[0]}-force" in est
     for name in est:
         assert "size" in json.dumps(est[name]["estimate"])
+        assert est[name]["provenance"]["git_commit"]
         assert est[name]["estimate"]["ood_score"]["appearance_part"] is None  # (left out)
         inputs = est[name]["estimate"]["ood_score"]["inputs"]
         assert inputs == ("video alone" if name.endswith("-video") else "video + force")

@@ -34,6 +34,9 @@ def test_track_writes_results_caches_and_prints_a_table(
     assert quality["truth"]["median_error_px"] < 1.0 and "failed" in quality
     config = json.loads((out / "tracking.json").read_text())
     assert config["config"]["grid_rows"] == 4
+    summary = json.loads((out / "summary.json").read_text())
+    for record in (config, summary):  # (which code made the folder; they named none)
+        assert record["provenance"]["git_commit"] and "numpy" in record["provenance"]["packages"]
     stamp = (out / "disks" / "c0" / "tracks.npz").stat().st_mtime_ns
     assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 0
     assert "0 clips tracked, 2 cached" in capsys.readouterr().out

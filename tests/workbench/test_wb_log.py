@@ -110,6 +110,8 @@ def test_run_without_latents_degrades(
 
 
 def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
+    from workbench import state as S
+
     out = tmp_path / "for_collaborators"
     out.mkdir()
     (out / "mine.txt").write_text("kept")  # the user's own file in the folder survives
@@ -133,7 +135,10 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     assert "## What this export holds" in report and "--session NAME" in report
     assert "Axis pairs ranked by `gmvh embed`" in report
     assert "no predicted force (model not loadable" in report.split("## Missing")[1]  # (no model)
-    shown = json.loads((out / "session.json").read_text())["clip"]  # (null before)
+    exported = json.loads((out / "session.json").read_text())
+    shown = exported["clip"]  # (null before)
+    assert exported["provenance"]["git_commit"]  # (and it still opens as a session:)
+    assert S.Session.from_json(exported, out / "session.json").clip == shown
     roi = json.loads((demo.data / shown / "meta.json").read_text())["roi_px"]
     assert f"clip shown: `{shown}`, ROI x {roi[0]}, y {roi[1]}, w {roi[2]}" in report
     from importlib.metadata import version
