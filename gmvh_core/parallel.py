@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import multiprocessing
@@ -10,6 +11,7 @@ import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -58,12 +60,23 @@ def _cgroup_cpus(root: str = "/sys/fs/cgroup") -> int | None:
     return None
 
 
+_BUSY = False  # a pool worker: inside a task (set by _in_share)
+_STOPPING = 0  # a pool worker: the signal that stops it (0: none yet)
+
+
 def _stop(signum: int, frame: object) -> None:
-    """A worker's SIGTERM or SIGINT: raised as Terminated or KeyboardInterrupt (the task's
-    temporary files are removed on the way out). One is enough: a second, such as its parent's
-    death after a `kill` or Ctrl-C of the group, would cut that cleanup short."""
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """A pool worker's SIGTERM or SIGINT. Inside a task it is raised as Terminated or
+    KeyboardInterrupt (the task's temporary files are removed on the way out, then the worker
+    exits); between tasks the worker exits at once. One is enough: a second, such as its
+    parent's death after a `kill` or Ctrl-C of the group, is let pass, so as not to cut that
+    cleanup short (kept as this handler, not SIG_IGN: a signal that came in while the handler
+    was swapped reads as "OSError: Signal 15 ignored due to race condition" in the cleanup)."""
+    global _STOPPING
+    if _STOPPING:
+        return
+    _STOPPING = signum
+    if not _BUSY:  # (waiting for a task, or starting: nothing of its own to clean up)
+        os._exit(128 + signum)
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
@@ -84,16 +97,24 @@ def _worker_init(parent: int) -> None:
         except (OSError, AttributeError):  # (no prctl in this libc: the worker lives on)
             return
         if os.getppid() != parent:  # (the parent died before the request was made)
-            os.kill(os.getpid(), signal.SIGTERM)
+            os._exit(128 + signal.SIGTERM)
 
 
 def _in_share(fn: Callable[[T], R], share: int, task: T) -> R:
+    global _BUSY
     os.environ[SHARE_ENV] = str(share)
+    in_pool = signal.getsignal(signal.SIGTERM) is _stop  # (not in a Ray worker: Ray's own)
+    _BUSY = True
     try:
         return fn(task)
-    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM, its temporary files removed on the
-        # way out: take no other task (the pool would hand this worker those queued for it)
-        os._exit(143 if isinstance(exc, Terminated) else 130)
+    except BaseException:
+        if not (in_pool and _STOPPING):
+            raise
+        # Ctrl-C or SIGTERM, the task's temporary files removed on the way out: take no other
+        # task (the pool would hand this worker those queued for it)
+        os._exit(128 + _STOPPING)
+    finally:
+        _BUSY = False
 
 
 def map_tasks(
@@ -138,8 +159,18 @@ def map_tasks(
                 if on_result:
                     on_result(tasks[i], results[i])
                 bar.update()
-        except BaseException:
+        except BrokenProcessPool:  # a worker killed on its own (or by the kernel: memory)
+            pool.shutdown(wait=True, cancel_futures=True)
+            bar.close()
+            raise GmvhError(None, f"a {desc} worker process died (killed, or out of memory): "
+                            "what finished is kept; run the command again to go on") \
+                from None  # fmt: skip
+        except BaseException as exc:
             # a failed task, Ctrl-C or kill: the tasks in progress end, no queued one starts
+            if isinstance(exc, KeyboardInterrupt):  # (`kill` of this process alone, too): the
+                for proc in list(getattr(pool, "_processes", {}).values()):  # workers stop now,
+                    with contextlib.suppress(OSError):  # cleaning up, not at their task's end
+                        proc.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
             bar.close()
             raise
