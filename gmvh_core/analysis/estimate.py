@@ -62,6 +62,7 @@ class EstimateConfig:
     seed: int = 0  # seed of the bootstrap
 
 
+PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
 CALIBRATE_WAIT_S = 600.0  # how long an estimate waits for another command embedding the run
 
 
@@ -323,8 +324,11 @@ def phase_force_curve(
     from gmvh_core.ingest.core import check_sampling  # (as ingest checks a raw video's)
 
     m = clip.meta
+    # (over the phase, which is what is read: a few samples give its mean, but a clock in ms
+    # read as seconds leaves one or two)
     check_sampling(force, cfg.force, m.phase_start_s, m.phase_end_s, 1 / m.fps, {},
-                   span="the clip's phase", fix="give a force recording without it")  # fmt: skip
+                   cfg.time_unit, span="the clip's phase", fix="give a force recording "
+                   "without it", min_samples=PHASE_MIN_FORCE_SAMPLES)  # fmt: skip
     return f, "--force"
 
 

@@ -200,31 +200,34 @@ MIN_FORCE_SAMPLES = 20  # force samples over the video below which the curve is 
 COARSE_FRAMES = 3  # force samples further apart than this many frames are warned of
 
 
-FIX_DROPOUT = "ingest the frames before or after it (--first-frame, --frames)"
+FIX_DROPOUT = "use the frames before or after it (`gmvh ingest --first-frame`, `--frames`)"
 
 
 def check_sampling(
     force: Force, where: Path, t0: float, t1: float, frame_s: float, note: dict[str, Any],
-    span: str = "the video", fix: str = FIX_DROPOUT,
+    time_unit: str = "s", span: str = "the video", fix: str = FIX_DROPOUT,
+    min_samples: int = MIN_FORCE_SAMPLES,
 ) -> None:  # fmt: skip
     """The force's samples over the video t0..t1: enough of them (a time column in ms read as
-    seconds leaves a few), no hole in them longer than a frame and 5 of its steps (a logger's
-    dropout, which the stored curve would bridge with a straight line), and a warning when
-    they are further apart than COARSE_FRAMES frames. Notes the sampling step."""
+    seconds leaves a few), no hole in them longer than a frame and 5 of its steps inside the
+    span (a logger's dropout, which the stored curve would bridge with a straight line), and a
+    warning when they are further apart than COARSE_FRAMES frames. Notes the sampling step."""
     t = force.t_s
     i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
     i1 = min(int(np.searchsorted(t, t1, side="left")) + 1, len(t))
     inside = t[i0:i1]  # (with the samples just outside each end)
-    steps = np.diff(inside)
+    # (each hole's part inside the span: one that starts or ends outside counts up to its end)
+    holes = np.minimum(inside[1:], t1) - np.maximum(inside[:-1], t0)
     step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     note["sample_step_s"] = step
-    unit = "; is its time column in milliseconds (--time-unit ms)?" if step >= 0.25 else ""
+    unit = ("; is its time column in milliseconds (--time-unit ms)?"
+            if step >= 0.25 and time_unit == "s" else "")  # fmt: skip
     n_in = int(((t >= t0) & (t <= t1)).sum())
-    if n_in < MIN_FORCE_SAMPLES:
+    if n_in < min_samples:
         raise GmvhError(where, f"only {n_in} force samples over {span}'s {t1 - t0:.3f} s "
                         f"(one every {step:.3g} s): too few for a drag's curve{unit}")  # fmt: skip
-    if steps.size and steps.max() > max(5 * step, frame_s):
-        k = int(np.argmax(steps))
+    if holes.size and holes.max() > max(5 * step, frame_s):
+        k = int(np.argmax(holes))
         raise GmvhError(where, f"the force has no samples from {inside[k]:.3f} to "
                         f"{inside[k + 1]:.3f} s, inside {span} ({t0:.3f}..{t1:.3f} s), "
                         f"where they are {step:.3g} s apart: a dropout, which would be stored "
@@ -394,7 +397,8 @@ def _ingest(cfg: IngestConfig) -> Clip:
                       slack=1 / src.fps)  # fmt: skip
     if force is not None and cfg.force is not None:
         check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
-        check_sampling(force, cfg.force, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps, force_note)
+        check_sampling(force, cfg.force, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps, force_note,
+                       cfg.mapping.time_unit)  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         if n < 2:

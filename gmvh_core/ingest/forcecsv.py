@@ -170,6 +170,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     rows = _rows(text, where)
     if not rows:
         raise GmvhError(where, "empty force CSV")
+    cells_in_header = len(rows[0][1])  # (a row may have as many values: extra ones ignored)
     header = list(rows[0][1])
     while len(header) > 1 and header[-1] == "":  # a separator ending the header (Excel's)
         header.pop()
@@ -189,12 +190,12 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
             )
-        while len(cells) > len(header) and cells[-1] == "":  # a separator ending the row
+        while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
             cells = cells[:-1]
-        if len(cells) > len(header):  # (its extra values were dropped silently before)
+        if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
             hint = DECIMAL_COMMA_HINT if _delimiter(text) == "," else ""
             raise GmvhError(
-                where, f"line {no} has {len(cells)} values, the header {len(header)}{hint}"
+                where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )
         try:
             values.append([_number(cells[i], where, no, header[i]) for i in idx])

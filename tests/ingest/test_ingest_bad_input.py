@@ -419,3 +419,24 @@ def test_ingest_holds_its_data_set_and_keeps_out_of_simulated_ones(
     err = capsys.readouterr().err
     assert f"{out}: holds simulated clips ({out / 'sand' / 'a'})" in err
     assert not (out / "sand" / "b").exists()
+
+
+def test_a_hole_that_ends_at_the_video_start_is_no_dropout_inside_it() -> None:
+    """The hole before a record that starts with the video lies outside it (found by a
+    review: it was refused as 'inside the video'); the part of a hole inside it counts."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.ingest.core import check_sampling
+    from gmvh_core.recording import Force
+
+    t = np.concatenate([np.arange(-5, -3, 0.01), np.arange(0.005, 4.0, 0.01)])
+    force = Force(t_s=t, fx_n=np.ones_like(t), fy_n=np.zeros_like(t))
+    note: dict = {}
+    check_sampling(force, Path("f.csv"), 0.0, 3.9, 1 / 30, note)
+    assert note["sample_step_s"] == pytest.approx(0.01)
+    with pytest.raises(GmvhError, match=r"no samples from -3\.010 to 0\.005 s, inside the "):
+        check_sampling(force, Path("f.csv"), -3.2, 3.9, 1 / 30, {})  # (3 s of it inside)
+    slow = Force(t_s=np.arange(0, 4, 0.5), fx_n=np.ones(8), fy_n=np.zeros(8))
+    for unit, hint in (("s", True), ("ms", False)):  # (the unit asked about only when it is s)
+        with pytest.raises(GmvhError, match="too few") as err:
+            check_sampling(slow, Path("f.csv"), 0.0, 3.5, 1 / 30, {}, unit)
+        assert ("--time-unit ms" in str(err.value)) is hint

@@ -112,7 +112,8 @@ def test_space_aligned_columns_and_a_header_ending_in_a_separator() -> None:
     columns before), and `t_s,fx_n,fy_n,` (every row was "truncated?")."""
     aligned = "   t_s    fx_n   fy_n\n 0.00   1.50  -0.25\n 0.01   2.00   0.00\n"
     trailing = "t_s,fx_n,fy_n,\n0.00,1.5,-0.25\n0.01,2,0\n"
-    for text in (aligned, trailing, trailing.replace(",\n", ",,\n", 1)):
+    unnamed = "t_s,fx_n,fy_n,\n0.00,1.5,-0.25,7\n0.01,2,0,8\n"  # (a last column of no name)
+    for text in (aligned, trailing, trailing.replace(",\n", ",,\n", 1), unnamed):
         force = parse_columns_csv(text, "f.csv", ColumnMapping())
         np.testing.assert_allclose(force.t_s, [0.0, 0.01])
         np.testing.assert_allclose(force.fx_n, [1.5, 2.0])
