@@ -121,6 +121,9 @@ def decoder_threads() -> int | None:
     return cpu_share() if os.environ.get(SHARE_ENV) else None
 
 
+_DECODER_ERRORS = threading.Lock()
+
+
 @contextlib.contextmanager
 def decoder_errors() -> Iterator[list[str]]:
     """What FFmpeg logs at error level meanwhile, from any thread (its decoding threads report
@@ -129,16 +132,19 @@ def decoder_errors() -> Iterator[list[str]]:
     import av.logging
 
     found: list[str] = []
-    before = av.logging.get_level()
-    av.logging.set_level(av.logging.ERROR)
     logs: list[tuple[int, str, str]] = []
-    try:
-        with av.logging.Capture(local=False) as logs:
-            yield found
-    finally:
-        av.logging.set_level(before)
-        found.extend(f"{name}: {msg.strip()}" for level, name, msg in logs
-                     if level <= av.logging.ERROR)  # fmt: skip
+    with _DECODER_ERRORS:  # (FFmpeg's log settings are the process's: one capture at a time)
+        before, repeats = av.logging.get_level(), av.logging.get_skip_repeated()
+        av.logging.set_level(av.logging.ERROR)
+        av.logging.set_skip_repeated(False)  # (else a message like the last one before is lost)
+        try:
+            with av.logging.Capture(local=False) as logs:
+                yield found
+        finally:
+            av.logging.set_level(before)
+            av.logging.set_skip_repeated(repeats)
+            found.extend(f"{name}: {msg.strip()}" for level, name, msg in logs
+                         if level <= av.logging.ERROR)  # fmt: skip
 
 
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:

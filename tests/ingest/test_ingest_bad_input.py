@@ -440,3 +440,17 @@ def test_a_hole_that_ends_at_the_video_start_is_no_dropout_inside_it() -> None:
         with pytest.raises(GmvhError, match="too few") as err:
             check_sampling(slow, Path("f.csv"), 0.0, 3.5, 1 / 30, {}, unit)
         assert ("--time-unit ms" in str(err.value)) is hint
+
+
+def test_decoder_errors_sees_a_message_like_the_one_before_it() -> None:
+    """FFmpeg drops a log line like the one before it (its skip_repeated): a second ingest of
+    a damaged video whose only error was that line saw none (found by a review)."""
+    import av.logging
+
+    from gmvh_core.video import decoder_errors
+
+    for _ in range(2):
+        with decoder_errors() as found:
+            av.logging.log(av.logging.ERROR, "h264", "error while decoding MB 1 2\n")
+            av.logging.log(av.logging.WARNING, "h264", "not an error\n")
+        assert found == ["h264: error while decoding MB 1 2"]
