@@ -294,8 +294,12 @@ def lock_folder() -> Path:
     return base / f"gmvh-locks-{os.getuid()}"
 
 
-def _flock_within(handle: Any, folder: str | Path, wait_s: float) -> bool:
-    """An exclusive flock on `handle`, waited for up to `wait_s` (polled): whether it was got."""
+LOCK_GRACE_S = 0.5  # a held lock is tried again this long before a refusal (held_by's look)
+
+
+def _flock_within(handle: Any, folder: str | Path, wait_s: float, say: bool = True) -> bool:
+    """An exclusive flock on `handle`, waited for up to `wait_s` (polled; said in the log
+    once when `say`): whether it was got."""
     import fcntl
     import logging
     import time
@@ -309,7 +313,7 @@ def _flock_within(handle: Any, folder: str | Path, wait_s: float) -> bool:
         except BlockingIOError:
             if time.monotonic() >= end:
                 return False
-        if not said:
+        if not said and say:
             handle.seek(0)
             other = handle.read().strip() or "another gmvh command"
             logging.getLogger(__name__).info(
@@ -353,7 +357,8 @@ def writing(
                 handle = held.enter_context(open(_lock_file(folder, part), "a+", encoding="utf-8"))
             except OSError:  # (no writable temp directory: run unguarded, as before)
                 break
-            if not _flock_within(handle, folder, wait_s):
+            # (a command's `held_by` look holds it for an instant: not a writer)
+            if not _flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
                 handle.seek(0)
                 other = handle.read().strip() or "another gmvh command"
                 raise GmvhError(folder, f"{other} is writing this folder now: wait for it to "

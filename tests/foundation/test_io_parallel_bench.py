@@ -392,3 +392,21 @@ def test_held_by_names_the_writer_and_takes_nothing(tmp_path: Path) -> None:
     assert held_by(data) is None
     with writing(data, "gmvh ingest"):  # and free for the next
         pass
+
+
+def test_a_look_at_the_lock_does_not_refuse_a_writer(tmp_path: Path) -> None:
+    """held_by holds the lock for an instant: a command starting then was refused, naming the
+    last writer, long gone (found by a review)."""
+    import fcntl
+    import threading
+
+    from gmvh_core.io import _lock_file, writing
+
+    data = tmp_path / "data"
+    with writing(data, "gmvh simulate"):  # (makes the lock file, naming a writer)
+        pass
+    with open(_lock_file(data), encoding="utf-8") as look:
+        fcntl.flock(look, fcntl.LOCK_SH | fcntl.LOCK_NB)  # a look, as held_by's, that lasts
+        threading.Timer(0.15, fcntl.flock, (look, fcntl.LOCK_UN)).start()
+        with writing(data, "gmvh ingest"):  # taken once the look is over
+            pass
