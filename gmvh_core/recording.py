@@ -32,9 +32,9 @@ VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.
 DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
 FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
 EDGES = ("right", "left", "top", "bottom")
-# clips "in the same view": frame rates within 2% (29.97 against 30), longest sides within
-# 10%, ROI corners within 10% of the frame and ROI sides within 10% of their own (estimate's
-# view checks, track's mixed-clips warning)
+# clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
+# 10% (estimate's view checks, track's mixed-clips warning); ROI corners within 10% of the
+# frame and ROI sides within 10% of their own (estimate's)
 FPS_TOLERANCE = 0.02
 VIEW_TOLERANCE = 0.1
 TRUTH_KEYS = (

@@ -219,7 +219,10 @@ class Workbench:
         roi = self.state.roi_for(key)
         if roi is None:
             return None
-        config = self._track_config(key, preset)
+        try:
+            config = self._track_config(key, preset)
+        except GmvhError:  # (e.g. a broken inputs.json: re-tracking says so when asked)
+            return None
         edge = config.entry_edge or self.run.clip(key).meta.entry_edge
         x, y, w, h = (int(v) for v in roi)
         try:

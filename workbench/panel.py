@@ -90,6 +90,7 @@ class Panel:
             self.retrack_msg = gui.add_markdown("")
         self.apply_roi.on_click(self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value))))
         self.retrack.on_click(self._guard(lambda _: self._start_retrack()))
+        self.preset.on_update(self._guard(lambda _: self._say_roi_fit()))
 
     def _latent_folder(self, gui: Any) -> None:
         dim = self.bench.run.latents.dim if self.bench.run.latents is not None else 0
@@ -175,11 +176,17 @@ class Panel:
         self.state.set_filter(None if value == ALL else value)
 
     def _dragged_roi(self, roi: list[int]) -> None:
-        key = self.bench.current_key()
-        self.state.set_roi(key, roi)
-        warning = self.bench.roi_warning(key, self.preset.value)
-        if warning is not None:  # kept (another preset's grid may fit), but said
+        self.state.set_roi(self.bench.current_key(), roi)
+        self._say_roi_fit()
+
+    def _say_roi_fit(self) -> None:
+        """Whether the shown clip's ROI fits the chosen preset's grid: a warning (the ROI is
+        kept: another preset's grid may fit), or none, clearing one shown before."""
+        warning = self.bench.roi_warning(self.bench.current_key(), self.preset.value)
+        if warning is not None:
             self._say(f"**{WARNING}** {warning}")
+        elif self.session_msg.content.startswith(f"**{WARNING}**"):
+            self._say("")
 
     def _set_axes(self) -> None:
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
@@ -224,6 +231,7 @@ class Panel:
             self.sync()
             self.clip_msg.content = self._clip_note()
             self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
+            self._say_roi_fit()
         if what == S.ROI:
             with self._mute():
                 self.roi.value = self._roi_text()

@@ -101,7 +101,6 @@ def _orientation(frame: av.VideoFrame) -> tuple[int, bool]:
             if theta == 180 and mirror:  # hflip
                 return 0, True
             return (180, True) if upside_down else (0, False)  # vflip (a turn and a mirror)
-            return (180, True) if d < 0 else (0, False)
     return 0, False
 
 

@@ -95,6 +95,14 @@ def test_clip_filter_roi_and_notes(panel: tuple[Panel, Any], demo: DemoRun, tmp_
     msg = p.session_msg.content
     assert msg.startswith("**warning:**") and "ROI 2x2 is too small for a" in msg
     assert msg.endswith("re-tracking it with the 'as tracked' grid would be refused")
+    p.roi.value = "10, 20, 50, 40"  # one that fits clears the warning
+    p.apply_roi.value = True
+    assert p.session_msg.content == ""
+    p.preset.value = "default"  # 11 x 12 cells of 4 px: 48 px across the right edge, not 40
+    assert "ROI 50x40 is too small for a 11 x 12 grid" in p.session_msg.content
+    assert "with the 'default' grid would be refused" in p.session_msg.content
+    p.preset.value = "as tracked"
+    assert p.session_msg.content == ""
     p.roi.value = "1, 2, 3"
     p.apply_roi.value = True
     assert "four numbers" in p.session_msg.content
