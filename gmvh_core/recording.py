@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.json", "truth.npz"
 DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
+UNFINISHED_NAME = ".unfinished.json"  # in DATA while a `gmvh simulate` into it has clips to go
 FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
 EDGES = ("right", "left", "top", "bottom")
 # clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
@@ -559,3 +560,21 @@ def load_dataset(
     if not clips:
         raise GmvhError(root, "data set holds no clips")
     return Dataset(root=root, clips=clips)
+
+
+def unfinished_note(root: str | Path) -> str | None:
+    """Why the data set `root` may hold fewer clips than planned: the last `gmvh simulate` into
+    it stopped before its last clip (killed, or failed) and none writes it now; else None."""
+    from gmvh_core.io import held_by
+
+    path = Path(root) / UNFINISHED_NAME
+    if not path.is_file() or held_by(root) is not None:
+        return None
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+        planned = (f"it had {int(rec['to_simulate'])} of {int(rec['planned'])} planned clips "
+                   "to simulate")  # fmt: skip
+    except (OSError, ValueError, KeyError, TypeError):
+        planned = "its plan unreadable"
+    return (f"{root}: the last `gmvh simulate` into this data set did not finish ({planned}): "
+            "its clips are only those it finished; run it again to finish it")  # fmt: skip

@@ -42,7 +42,7 @@ from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.memory import keep_freed_memory
 from gmvh_core.provenance import provenance
-from gmvh_core.recording import load_dataset
+from gmvh_core.recording import load_dataset, unfinished_note
 
 log = logging.getLogger(__name__)
 CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME = (
@@ -191,6 +191,8 @@ def _prepare(
     from gmvh_core.tracking.dataset import check_tracks_of
 
     load_dataset(cfg.data)  # (a missing or empty one is named as such, not as the tracks')
+    if (note := unfinished_note(cfg.data)) is not None:
+        log.warning("%s", note)
     check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)
     if not cfg.cache_dir:
         cfg.cache_dir = str((out / "cache").resolve())

@@ -15,13 +15,20 @@ import numpy as np
 
 from gmvh_core.catalog import Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_out_folder, read_json, removed_if_unfinished, writing
+from gmvh_core.io import (
+    atomic_write_json,
+    check_out_folder,
+    read_json,
+    removed_if_unfinished,
+    writing,
+)
 from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
     META_NAME,
+    UNFINISHED_NAME,
     ClipMeta,
     Force,
     clip_exists,
@@ -393,5 +400,9 @@ def _simulate_dataset(
             len(tasks) - len(todo),
             len(todo),
         )
+        marker = Path(out) / UNFINISHED_NAME  # (removed once every planned clip is there)
+        if todo:
+            atomic_write_json(marker, {"planned": len(tasks), "to_simulate": len(todo)})
         map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+        marker.unlink(missing_ok=True)
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]

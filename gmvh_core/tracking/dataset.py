@@ -32,6 +32,7 @@ from gmvh_core.recording import (
     load_clip,
     load_dataset,
     same_recordings,
+    unfinished_note,
 )
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
@@ -145,6 +146,8 @@ def _track_dataset(
     if writer is not None:  # (what it has not finished yet is not there to track)
         log.warning("%s: %s is writing this data set now: only its finished clips are "
                     "tracked (track it again when it ends)", data_root, writer)  # fmt: skip
+    elif (note := unfinished_note(data_root)) is not None:
+        log.warning("%s", note)
     if config.backend == "cotracker":
         from gmvh_core.tracking.cotracker import check_available
 

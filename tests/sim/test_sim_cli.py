@@ -150,3 +150,36 @@ def test_bench_numbers_on_the_tiny_preset() -> None:
     )
     assert parts > 0 and numbers["s_per_clip"] == pytest.approx(parts, abs=0.003)  # rounded
     assert numbers["realtime_factor"] > 0 and "s_per_clip" in goals
+
+
+def test_a_data_set_whose_simulate_did_not_finish_says_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A data set cut short by an interrupt looked like a complete smaller one to `gmvh track`
+    and `gmvh train` (found by a walkthrough); a finished simulate clears the mark."""
+    from gmvh_core.recording import UNFINISHED_NAME, unfinished_note
+    from gmvh_core.sim import clip as sim_clip
+
+    out = tmp_path / "data"
+    args = ["simulate", "--preset", "tiny", "--material", "millet", "--clips", "2"]
+    args += ["--frames", "40", "--depth-cm", "1.5", "--out", str(out)]
+    real = sim_clip.run_task
+    calls: list[object] = []
+
+    def second_fails(task: object) -> object:  # (Ctrl-C after the first clip)
+        calls.append(task)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(task)
+
+    monkeypatch.setattr(sim_clip, "run_task", second_fails)
+    assert main(args) == 130
+    assert len(load_dataset(out).clips) == 1 and (out / UNFINISHED_NAME).is_file()
+    note = unfinished_note(out)
+    assert note is not None and "did not finish (it had 2 of 2 planned clips to simulate)" in note
+    assert main(["track", str(out), "--out", str(tmp_path / "t"), "--preset", "tiny"]) == 0
+    assert "the last `gmvh simulate` into this data set did not finish" in caplog.text
+    monkeypatch.setattr(sim_clip, "run_task", real)
+    assert main(args) == 0
+    assert len(load_dataset(out).clips) == 2 and not (out / UNFINISHED_NAME).exists()
+    assert unfinished_note(out) is None
