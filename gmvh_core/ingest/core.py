@@ -360,7 +360,9 @@ def _check_no_simulated(out: Path) -> None:
                             "and real clips)")  # fmt: skip
 
 
-def _ingest(cfg: IngestConfig) -> Clip:
+def _catalog_and_clip_id(cfg: IngestConfig) -> tuple[Catalog, str]:
+    """The catalog that holds the material, and the new clip's id (its folder must be free,
+    or a clip to replace with --overwrite)."""
     catalog = resolve_catalog(cfg.out, cfg.catalog)
     try:
         catalog[cfg.material]
@@ -379,6 +381,32 @@ def _ingest(cfg: IngestConfig) -> Clip:
         )  # fmt: skip
     if exists and not cfg.overwrite:
         raise GmvhError(target, "clip exists (use --clip-id or --overwrite)")
+    return catalog, cid
+
+
+def _check_decoded(
+    src: SourceVideo, n: int, span: tuple[int, int | None], damage: list[str]
+) -> None:
+    """The frames the transcode (or the copy's decode) read: at least 2, all the container
+    counts (give or take 2%), none the decoder had to patch over."""
+    if n < 2:
+        raise GmvhError(
+            src.path, f"{n} frame(s) from --first-frame {span[0]}: a drag needs at least 2"
+        )
+    wanted = min(src.n_frames, span[1] or src.n_frames) - span[0]
+    if n < wanted - max(1, 0.02 * wanted):  # (a container count may be off by a frame)
+        raise GmvhError(
+            src.path, f"only {n} of its {wanted} frames decode: the file is truncated or "
+            "corrupt",
+        )  # fmt: skip
+    if damage:  # (decoded on, the damage patched over: the clip would hold it)
+        raise GmvhError(src.path, f"damaged video: FFmpeg's decoder reported {len(damage)} "
+                        f"error(s) and concealed them (first: {damage[0]!r}); copy or "
+                        "export the video again")  # fmt: skip
+
+
+def _ingest(cfg: IngestConfig) -> Clip:
+    catalog, cid = _catalog_and_clip_id(cfg)
     if (cfg.phase_start_s, cfg.phase_end_s) != (None, None) and not (
         cfg.phase_start_s is None or cfg.phase_end_s is None or cfg.phase_end_s > cfg.phase_start_s
     ):  # (said again, with the video's span, after the transcode: this one fails at once)
@@ -401,20 +429,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
                        cfg.mapping.time_unit)  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
-        if n < 2:
-            raise GmvhError(
-                src.path, f"{n} frame(s) from --first-frame {span[0]}: a drag needs at least 2"
-            )
-        wanted = min(src.n_frames, span[1] or src.n_frames) - span[0]
-        if n < wanted - max(1, 0.02 * wanted):  # (a container count may be off by a frame)
-            raise GmvhError(
-                src.path, f"only {n} of its {wanted} frames decode: the file is truncated or "
-                "corrupt",
-            )  # fmt: skip
-        if damage:  # (decoded on, the damage patched over: the clip would hold it)
-            raise GmvhError(src.path, f"damaged video: FFmpeg's decoder reported {len(damage)} "
-                            f"error(s) and concealed them (first: {damage[0]!r}); copy or "
-                            "export the video again")  # fmt: skip
+        _check_decoded(src, n, span, damage)
         t1 = t0 + (n - 1) / src.fps
         meta = build_meta(cfg, cid, src, size, n)
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)
