@@ -8,7 +8,7 @@ import json
 import logging
 import math
 import shutil
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -490,6 +490,22 @@ def clip_meta_paths(root: Path) -> list[Path]:
     interrupted write (io.atomic_dir's `.c000.*.partial`, `.c000.old-PID`)."""
     paths = sorted(root.glob(f"*/*/{META_NAME}"))
     return [p for p in paths if not (p.parent.name[:1] == "." or p.parent.parent.name[:1] == ".")]
+
+
+def first_clip_whose_source(root: Path, test: Callable[[Any], bool]) -> Path | None:
+    """The meta.json of the first clip of `root` whose `source` passes `test`: what keeps
+    `gmvh simulate` and `gmvh ingest` from mixing recordings and simulated clips. An
+    unreadable meta.json is passed over (it is reported where the clip is read)."""
+    from gmvh_core.io import read_json
+
+    for path in clip_meta_paths(root):
+        try:
+            meta = read_json(path)
+        except GmvhError:
+            continue
+        if isinstance(meta, dict) and test(meta.get("source")):
+            return path
+    return None
 
 
 def same_recordings(a: str | Path, b: str | Path) -> bool:

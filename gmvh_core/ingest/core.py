@@ -23,7 +23,7 @@ from gmvh_core.ingest.videoin import (
     scale_roi,
     target_size,
 )
-from gmvh_core.io import check_out_folder, read_json, writing
+from gmvh_core.io import check_out_folder, writing
 from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
@@ -35,7 +35,7 @@ from gmvh_core.recording import (
     Force,
     check_dataset_version,
     clip_exists,
-    clip_meta_paths,
+    first_clip_whose_source,
     init_dataset,
     write_clip,
 )
@@ -349,15 +349,11 @@ def ingest(cfg: IngestConfig) -> Clip:
 def _check_no_simulated(out: Path) -> None:
     """Recordings never go into a data set of simulated clips (`gmvh simulate` refuses the
     mix the other way round)."""
-    for path in clip_meta_paths(out):
-        try:
-            meta = read_json(path)
-        except GmvhError:
-            continue  # (an unreadable clip is reported where it is read)
-        if isinstance(meta, dict) and meta.get("source") not in (None, "real"):
-            raise GmvhError(out, f"holds simulated clips ({path.parent}): ingest recordings into "
-                            "another --out, not into a simulated data set (a mix of simulated "
-                            "and real clips)")  # fmt: skip
+    path = first_clip_whose_source(out, lambda source: source not in (None, "real"))
+    if path is not None:
+        raise GmvhError(out, f"holds simulated clips ({path.parent}): ingest recordings into "
+                        "another --out, not into a simulated data set (a mix of simulated "
+                        "and real clips)")  # fmt: skip
 
 
 def _catalog_and_clip_id(cfg: IngestConfig) -> tuple[Catalog, str]:

@@ -32,7 +32,7 @@ from gmvh_core.recording import (
     ClipMeta,
     Force,
     clip_exists,
-    clip_meta_paths,
+    first_clip_whose_source,
     init_dataset,
     load_clip,
     write_clip,
@@ -335,16 +335,12 @@ def _other_clips(
 
 def _check_no_recordings(out: Path) -> None:
     """Simulated clips never go into a data set of real recordings (or ingested videos)."""
-    for path in clip_meta_paths(out):
-        try:
-            meta = read_json(path)
-        except GmvhError:
-            continue  # (an unreadable clip is reported where it is read)
-        if isinstance(meta, dict) and meta.get("source") == "real":
-            raise GmvhError(
-                path, "a real recording: simulate into another --out, not into a data set "
-                "of recordings (a mix of simulated and real clips)",
-            )  # fmt: skip
+    path = first_clip_whose_source(out, lambda source: source == "real")
+    if path is not None:
+        raise GmvhError(
+            path, "a real recording: simulate into another --out, not into a data set "
+            "of recordings (a mix of simulated and real clips)",
+        )  # fmt: skip
 
 
 def simulate_dataset(
