@@ -21,6 +21,7 @@ from gmvh_core.ingest.videoin import (
     convert_video,
     inspect_video,
     scale_roi,
+    span_frames,
     target_size,
 )
 from gmvh_core.io import check_out_folder, writing
@@ -389,7 +390,7 @@ def _check_decoded(
         raise GmvhError(
             src.path, f"{n} frame(s) from --first-frame {span[0]}: a drag needs at least 2"
         )
-    wanted = min(src.n_frames, span[1] or src.n_frames) - span[0]
+    wanted = span_frames(src, span)
     if n < wanted - max(1, 0.02 * wanted):  # (a container count may be off by a frame)
         raise GmvhError(
             src.path, f"only {n} of its {wanted} frames decode: the file is truncated or "
@@ -415,14 +416,12 @@ def _ingest(cfg: IngestConfig) -> Clip:
     force, force_note = load_force(cfg)
     span = segment(cfg, src)
     t0 = cfg.force_offset_s + span[0] / src.fps
-    n_est = min(src.n_frames, span[1] or src.n_frames) - span[0]
     # (before the transcode, on the container's frame count, give or take a frame)
-    check_phase_flags(cfg, force is not None, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps,
-                      slack=1 / src.fps)  # fmt: skip
+    t1_est, frame_s = t0 + (span_frames(src, span) - 1) / src.fps, 1 / src.fps
+    check_phase_flags(cfg, force is not None, t0, t1_est, frame_s, slack=frame_s)
     if force is not None and cfg.force is not None:
-        check_coverage(force, cfg.force, t0, t0 + (n_est - 1) / src.fps)
-        check_sampling(force, cfg.force, t0, t0 + (n_est - 1) / src.fps, 1 / src.fps, force_note,
-                       cfg.mapping.time_unit)  # fmt: skip
+        check_coverage(force, cfg.force, t0, t1_est)
+        check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         _check_decoded(src, n, span, damage)

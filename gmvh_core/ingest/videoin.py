@@ -111,6 +111,11 @@ def orient(img: np.ndarray, rotation: int, flip: bool) -> np.ndarray:
     return np.ascontiguousarray(out[:, ::-1] if flip else out)
 
 
+def span_frames(src: SourceVideo, span: tuple[int, int | None]) -> int:
+    """Frames of the source's `span` (first, stop) by the container's count."""
+    return min(src.n_frames, span[1] or src.n_frames) - span[0]
+
+
 def target_size(src: SourceVideo, max_side: int) -> tuple[int, int, float]:
     """Stored width, height (even) and the scale from source to stored pixels.
 
@@ -158,14 +163,13 @@ def _frames(
 
     H x W x 3 uint8 each; appends each frame's presentation time (s) to `times`.
     """
-    turns = src.rotation // 90
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
-    dec_w, dec_h = (height, width) if turns % 2 else (width, height)
+    dec_w, dec_h = (height, width) if src.rotation in (90, 270) else (width, height)
     for frame in decode(src.path, *span):
         times.append(float(frame.time) if frame.time is not None else float("nan"))
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
-        yield orient(img, src.rotation, src.flip) if turns or src.flip else img
+        yield orient(img, src.rotation, src.flip)
 
 
 def timing_deviation(times: list[float], fps: float) -> float:
@@ -186,9 +190,8 @@ def convert_video(
     with decoder_errors() as damage:
         try:
             if can_copy(src, width, height) and span == (0, None):
-                kind = (
-                    src.path.suffix.lstrip(".").upper() or "MP4"
-                )  # (.mov, .3gp: the same demuxer)
+                # (.mov, .3gp: the same demuxer)
+                kind = src.path.suffix.lstrip(".").upper() or "MP4"
                 log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
                 times = [
                     float(f.time) if f.time is not None else float("nan")
@@ -201,7 +204,7 @@ def convert_video(
                     src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
                 )  # fmt: skip
                 frames = _frames(src, width, height, span, times)
-                total = min(src.n_frames, span[1] or src.n_frames) - span[0]
+                total = span_frames(src, span)
                 with tqdm(frames, total=total, desc="transcode", unit="frame") as bar:
                     write_video(dest, bar, src.fps)
                 path = dest
