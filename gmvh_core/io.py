@@ -267,6 +267,12 @@ def _lock_file(folder: str | Path, part: str = "") -> Path:
     return lock_folder() / f"{hashlib.sha1(where.encode()).hexdigest()[:16]}.lock"
 
 
+def _holder(handle: Any) -> str:
+    """Who holds a lock file, as its holder wrote it (`command` (process N))."""
+    handle.seek(0)
+    return handle.read().strip() or "another gmvh command"
+
+
 def held_by(folder: str | Path, part: str = "") -> str | None:
     """The command `writing` holds `folder` (its `part`) for now, or None: a look, taking
     nothing (a command that reads a folder another is writing can say so)."""
@@ -277,7 +283,7 @@ def held_by(folder: str | Path, part: str = "") -> str | None:
             try:
                 fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
             except BlockingIOError:
-                return handle.read().strip() or "another gmvh command"
+                return _holder(handle)
             fcntl.flock(handle, fcntl.LOCK_UN)
     except OSError:  # (never held: no lock file)
         return None
@@ -314,8 +320,7 @@ def _flock_within(handle: Any, folder: str | Path, wait_s: float, say: bool = Tr
             if time.monotonic() >= end:
                 return False
         if not said and say:
-            handle.seek(0)
-            other = handle.read().strip() or "another gmvh command"
+            other = _holder(handle)
             logging.getLogger(__name__).info(
                 "%s: %s is writing it now; waiting up to %g s", folder, other, wait_s
             )
@@ -359,8 +364,7 @@ def writing(
                 break
             # (a command's `held_by` look holds it for an instant: not a writer)
             if not _flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
-                handle.seek(0)
-                other = handle.read().strip() or "another gmvh command"
+                other = _holder(handle)
                 raise GmvhError(folder, f"{other} is writing this folder now: wait for it to "
                                 "end, or give another folder")  # fmt: skip
             handle.seek(0)
