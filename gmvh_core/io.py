@@ -339,7 +339,8 @@ def writing(
     at the same time (two `gmvh train --out RUN`) is refused with a GmvhError naming the
     first, instead of both finishing with one's files under the other's. The lock is an
     advisory flock on a file in `lock_folder()` keyed by the folder's resolved path (no file
-    is added to the folder), released when the command ends, however it ends. So it keeps
+    is added to the folder), released when the command ends, however it ends, and the file
+    removed then (one a `kill -9` leaves is taken and removed by the next). So it keeps
     apart the commands of one user on one machine, not those of two users of a shared folder
     or of two machines on a network disk.
 
@@ -349,7 +350,6 @@ def writing(
 
     With `wait_s` > 0 a held part is waited for up to that long (said once in the log), then
     refused as above."""
-    from gmvh_core.errors import GmvhError
 
     locks = lock_folder()
     try:
@@ -358,17 +358,57 @@ def writing(
         parts = ()
     with contextlib.ExitStack() as held:
         for part in parts:
-            try:
-                handle = held.enter_context(open(_lock_file(folder, part), "a+", encoding="utf-8"))
-            except OSError:  # (no writable temp directory: run unguarded, as before)
+            path = _lock_file(folder, part)
+            handle = _take_lock(path, folder, wait_s)
+            if handle is None:  # (no writable temp directory: run unguarded, as before)
                 break
-            # (a command's `held_by` look holds it for an instant: not a writer)
-            if not _flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
-                other = _holder(handle)
-                raise GmvhError(folder, f"{other} is writing this folder now: wait for it to "
-                                "end, or give another folder")  # fmt: skip
+            held.enter_context(handle)
+            held.callback(_remove_lock_file, handle, path)  # (before the handle is closed)
             handle.seek(0)
             handle.truncate()
             handle.write(f"`{command}` (process {os.getpid()})")
             handle.flush()
         yield
+
+
+LOCK_TRIES = 20  # a lock file replaced under a waiter this often in a row is an error
+
+
+def _take_lock(path: Path, folder: str | Path, wait_s: float) -> Any:
+    """The open lock file at `path`, flocked (waited for as `writing` says), or None where it
+    cannot be made; a GmvhError naming its holder when it stays held."""
+    from gmvh_core.errors import GmvhError
+
+    for _ in range(LOCK_TRIES):
+        try:
+            handle = open(path, "a+", encoding="utf-8")
+        except OSError:
+            return None
+        # (a command's `held_by` look holds it for an instant: not a writer)
+        if not _flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
+            other = _holder(handle)
+            handle.close()
+            raise GmvhError(folder, f"{other} is writing this folder now: wait for it to end, "
+                            "or give another folder")  # fmt: skip
+        if _is_file_at(handle, path):
+            return handle
+        handle.close()  # (its last holder removed it as we waited: take the new one)
+    raise GmvhError(folder, f"could not take its lock file {path}: other commands kept "
+                    "replacing it; try again")  # fmt: skip
+
+
+def _is_file_at(handle: Any, path: Path) -> bool:
+    """Whether `handle` is still the file at `path` (its last holder removes it on release)."""
+    try:
+        return os.path.samestat(os.fstat(handle.fileno()), os.stat(path))
+    except OSError:
+        return False
+
+
+def _remove_lock_file(handle: Any, path: Path) -> None:
+    """Remove a held lock file before its lock is let go, so that lock files do not pile up.
+    A command waiting on it then holds a removed file, sees so (_is_file_at) and takes the
+    path's new one."""
+    if _is_file_at(handle, path):
+        with contextlib.suppress(OSError):
+            path.unlink()

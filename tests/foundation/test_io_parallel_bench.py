@@ -403,10 +403,65 @@ def test_a_look_at_the_lock_does_not_refuse_a_writer(tmp_path: Path) -> None:
     from gmvh_core.io import _lock_file, writing
 
     data = tmp_path / "data"
-    with writing(data, "gmvh simulate"):  # (makes the lock file, naming a writer)
-        pass
-    with open(_lock_file(data), encoding="utf-8") as look:
+    lock = _lock_file(data)
+    lock.parent.mkdir(mode=0o700, exist_ok=True)
+    lock.write_text("`gmvh simulate` (process 1)")  # (as a killed writer leaves it)
+    with open(lock, encoding="utf-8") as look:
         fcntl.flock(look, fcntl.LOCK_SH | fcntl.LOCK_NB)  # a look, as held_by's, that lasts
         threading.Timer(0.15, fcntl.flock, (look, fcntl.LOCK_UN)).start()
         with writing(data, "gmvh ingest"):  # taken once the look is over
             pass
+
+
+def test_lock_files_are_removed_when_the_command_ends(tmp_path: Path) -> None:
+    """They piled up in /tmp/gmvh-locks-<uid>, one per folder ever written (thousands after
+    a test run); one a killed writer left is taken and removed by the next."""
+    from gmvh_core.io import _lock_file, writing
+
+    data = tmp_path / "data"
+    with writing(data, "gmvh train", parts=("", "embed")):
+        assert _lock_file(data).is_file() and _lock_file(data, "embed").is_file()
+    assert not _lock_file(data).exists() and not _lock_file(data, "embed").exists()
+    with pytest.raises(KeyboardInterrupt):
+        with writing(data, "gmvh simulate"):
+            raise KeyboardInterrupt
+    assert not _lock_file(data).exists()
+    _lock_file(data).write_text("`gmvh simulate` (process 1)")  # (a kill -9's)
+    with writing(data, "gmvh ingest"):
+        assert "gmvh ingest" in _lock_file(data).read_text()
+    assert not _lock_file(data).exists()
+
+
+def test_a_waiter_takes_the_new_lock_file_after_its_holder_removed_the_old(
+    tmp_path: Path,
+) -> None:
+    """A command that waited on a lock file its holder then removed holds a removed file: it
+    must take the path's file, or a third command would make a new one and write beside it."""
+    import threading
+
+    from gmvh_core.io import _lock_file, held_by, writing
+
+    data = tmp_path / "data"
+    inside = threading.Event()
+    release = threading.Event()
+    seen: list[str | None] = []
+
+    def second() -> None:
+        inside.wait(5)
+        with writing(data, "gmvh embed", wait_s=5):  # waits on the first's file
+            seen.append(held_by(data))
+            release.wait(5)
+
+    waiter = threading.Thread(target=second)
+    waiter.start()
+    with writing(data, "gmvh train"):
+        inside.set()
+        threading.Event().wait(0.3)  # (the waiter has opened the first's file)
+    threading.Event().wait(0.5)  # (the waiter holds the lock now)
+    with pytest.raises(GmvhError, match=r"`gmvh embed` \(process \d+\) is writing"):
+        with writing(data, "gmvh evaluate"):
+            pass
+    release.set()
+    waiter.join(10)
+    assert seen and seen[0] is not None and seen[0].startswith("`gmvh embed`")
+    assert not _lock_file(data).exists()
