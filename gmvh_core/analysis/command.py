@@ -141,6 +141,10 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         "--force-unit", choices=list(FORCE_UNITS), default="N", help="--force's force unit"
     )
     p.add_argument(
+        "--skip-rows", type=int_at_least(0), default=0,
+        help="--force's lines above its header (an instrument's preamble)",
+    )  # fmt: skip
+    p.add_argument(
         "--force-offset-s", type=finite_float(), default=0.0,
         help="raw video: the force time of its frame 0 (as gmvh ingest)",
     )  # fmt: skip
@@ -193,6 +197,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         force=args.force,
         time_unit=args.time_unit,
         force_unit=args.force_unit,
+        skip_rows=args.skip_rows,
         force_offset_s=args.force_offset_s,
         video_only=args.video_only,
         roi=args.roi,

@@ -45,6 +45,7 @@ class EstimateConfig:
     force: Path | None = None  # force CSV (t_s,fx_n,fy_n) for density from force
     time_unit: str = "s"  # the force CSV's time unit (s or ms)
     force_unit: str = "N"  # the force CSV's force unit (N, mN or kN)
+    skip_rows: int = 0  # the force CSV's lines above its header (an instrument's preamble)
     force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
@@ -150,7 +151,9 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
-        mapping=ColumnMapping(time_unit=cfg.time_unit, force_unit=cfg.force_unit),
+        mapping=ColumnMapping(
+            time_unit=cfg.time_unit, force_unit=cfg.force_unit, skip_rows=cfg.skip_rows
+        ),
         force_offset_s=cfg.force_offset_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
@@ -332,12 +335,15 @@ def phase_force_curve(
     return f, "--force"
 
 
-def read_force(path: Path, time_unit: str = "s", force_unit: str = "N") -> Force:
+def read_force(
+    path: Path, time_unit: str = "s", force_unit: str = "N", skip_rows: int = 0
+) -> Force:
     """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
     from gmvh_core.ingest.forcecsv import ColumnMapping, read_columns_csv
 
+    mapping = ColumnMapping(time_unit=time_unit, force_unit=force_unit, skip_rows=skip_rows)
     try:
-        return read_columns_csv(path, ColumnMapping(time_unit=time_unit, force_unit=force_unit))
+        return read_columns_csv(path, mapping)
     except GmvhError as exc:
         if not exc.problem.startswith("missing column"):
             raise
@@ -437,13 +443,15 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         )
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
-    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N"):
+    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows):
         raise GmvhError(
-            None, "--time-unit and --force-unit are the units of --force; give --force too "
-            "(a clip folder's force.csv is in seconds and newtons)",
+            None, "--time-unit, --force-unit and --skip-rows describe --force; give --force too "
+            "(a clip folder's force.csv is in seconds and newtons, with no preamble)",
         )  # fmt: skip
     # (read before tracking, so a bad file fails at once)
-    force_csv = None if cfg.force is None else read_force(cfg.force, cfg.time_unit, cfg.force_unit)
+    force_csv = None if cfg.force is None else read_force(
+        cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows
+    )  # fmt: skip
     cal = load_calibration(run_dir)
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:

@@ -31,6 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--row", type=int_at_least(0), default=0, help="drag (0-based row) of a wide file"
     )
+    p.add_argument(
+        "--skip-rows",
+        type=int_at_least(0),
+        default=COLUMNS.skip_rows,
+        help="lines at the top of the force CSV to skip (an instrument's preamble)",
+    )
     p.add_argument("--time-col", default=COLUMNS.time_col, help="time column (columns layout)")
     p.add_argument("--fx-col", default=COLUMNS.fx_col, help="horizontal force column")
     p.add_argument("--fy-col", default=COLUMNS.fy_col, help="vertical force column")
@@ -73,6 +79,7 @@ def _force_flags(args: argparse.Namespace) -> list[tuple[str, object, object]]:
     """The flags that only describe a force CSV: (flag, value given, its default)."""
     return [
         ("--row", args.row, 0),
+        ("--skip-rows", args.skip_rows, COLUMNS.skip_rows),
         ("--time-col", args.time_col, COLUMNS.time_col),
         ("--fx-col", args.fx_col, COLUMNS.fx_col),
         ("--fy-col", args.fy_col, COLUMNS.fy_col),
@@ -92,6 +99,7 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
         force_col=args.force_col,
         time_unit=args.time_unit,
         force_unit=args.force_unit,
+        skip_rows=args.skip_rows,
     )
     if args.layout != "columns" and args.force is None:
         raise GmvhError(None, f"--layout {args.layout} needs --force")

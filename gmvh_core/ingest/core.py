@@ -106,8 +106,9 @@ def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
         note["columns"] = asdict(cfg.mapping)
         note["resultant_only"] = cfg.mapping.force_col is not None
         return tare(force, cfg, note), note
+    m = cfg.mapping
     drags = read_wide_csv(
-        cfg.force, cfg.layout == "gm10ts-avd", cfg.mapping.time_unit, cfg.mapping.force_unit
+        cfg.force, cfg.layout == "gm10ts-avd", m.time_unit, m.force_unit, m.skip_rows
     )
     if not 0 <= cfg.row < len(drags):
         raise GmvhError(cfg.force, f"--row {cfg.row} is out of range (the file has {len(drags)})")

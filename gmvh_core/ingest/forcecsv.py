@@ -4,7 +4,8 @@ Layouts:
 - columns: a header row, then one sample per row; which columns hold time and force is set by
   a `ColumnMapping` (defaults `t_s`, `fx_n`, `fy_n`; or one resultant column). Comma,
   semicolon or tab separated (those two may write decimal commas: 0,25); lines starting with
-  `#` are comments.
+  `#` are comments, and so are the mapping's `skip_rows` first lines (an instrument's
+  preamble).
 - wide (GM10-ts): no header, one drag per row: material id, then K time samples, then K force
   samples (the resultant). The variant with parameters has three drag parameters
   (a, v, d) between the id and the time samples.
@@ -41,6 +42,7 @@ class ColumnMapping:
     force_col: str | None = None  # header name of a resultant-only column: stored as fx=F, fy=0
     time_unit: str = "s"  # unit of the time column: "s" or "ms"
     force_unit: str = "N"  # unit of the force columns: "N", "mN" or "kN"
+    skip_rows: int = 0  # lines above the header (an instrument's preamble), taken as comments
 
     def columns(self) -> tuple[str, ...]:
         if self.force_col is not None:
@@ -107,10 +109,15 @@ DECIMAL_COMMA_HINT = (
 WHITESPACE = " "  # (the separator of a file whose columns are spaces apart, any number)
 
 
-def _delimiter(text: str) -> str:
-    """The first data line's separator: a comma if it holds one, else ; or a tab, else runs of
-    spaces (a column-aligned export) where that line has two or more words."""
-    first = next((ln for ln in text.splitlines() if _is_data(ln)), "")
+def _delimiter(text: str, skip: int = 0) -> str:
+    """The first data line's separator (below the `skip` first lines): a comma if it holds
+    one, else ; or a tab, else runs of spaces (a column-aligned export) where that line has
+    two or more words."""
+    first = next((ln for ln in text.splitlines()[skip:] if _is_data(ln)), "")
+    return _separator_of(first)
+
+
+def _separator_of(first: str) -> str:
     if "," not in first:
         if ";" in first or "\t" in first:
             return ";" if ";" in first else "\t"
@@ -118,23 +125,45 @@ def _delimiter(text: str) -> str:
     return ","
 
 
-def _rows(text: str, where: Path | str) -> list[tuple[int, list[str]]]:
-    """Non-empty, non-comment rows with their 1-based line numbers, cells stripped."""
+def _rows(text: str, where: Path | str, skip: int = 0) -> list[tuple[int, list[str]]]:
+    """Non-empty, non-comment rows below the `skip` first lines, with their 1-based line
+    numbers, cells stripped."""
     _check_complete(text, where)
     lines = text.splitlines()
-    delim = _delimiter(text)
+    if skip and skip >= len(lines):
+        raise GmvhError(where, f"--skip-rows {skip} skips the whole file ({len(lines)} lines)")
+    delim = _delimiter(text, skip)
     out = []
     for no, line in enumerate(lines, start=1):
-        if not _is_data(line):
-            continue
-        if delim == WHITESPACE:
-            cells = line.split()
-        else:
-            cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
-        if delim != ",":  # a ;- or tab-separated file may write decimal commas (0,25)
-            cells = [c.replace(",", ".") if DECIMAL_COMMA.fullmatch(c) else c for c in cells]
-        out.append((no, cells))
+        if no > skip and _is_data(line):
+            out.append((no, _cells(line, delim)))
     return out
+
+
+def _cells(line: str, delim: str) -> list[str]:
+    if delim == WHITESPACE:
+        cells = line.split()
+    else:
+        cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
+    if delim != ",":  # a ;- or tab-separated file may write decimal commas (0,25)
+        cells = [c.replace(",", ".") if DECIMAL_COMMA.fullmatch(c) else c for c in cells]
+    return cells
+
+
+def _header_further_down(text: str, columns: tuple[str, ...], skip: int) -> int | None:
+    """The line number of a later line that holds every one of `columns` (a header under an
+    instrument's preamble), or None."""
+    for no, line in enumerate(text.splitlines()[:PREAMBLE_LINES], start=1):
+        if (
+            no > skip + 1
+            and _is_data(line)
+            and set(columns) <= set(_cells(line, _separator_of(line)))
+        ):
+            return no
+    return None
+
+
+PREAMBLE_LINES = 200  # how far down a header under a preamble is looked for
 
 
 def _number(cell: str, where: Path | str, line: int, col: str) -> float:
@@ -167,7 +196,7 @@ def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -
 def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     _check_units(mapping.time_unit, mapping.force_unit, where)
-    rows = _rows(text, where)
+    rows = _rows(text, where, mapping.skip_rows)
     if not rows:
         raise GmvhError(where, "empty force CSV")
     cells_in_header = len(rows[0][1])  # (a row may have as many values: extra ones ignored)
@@ -176,8 +205,14 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         header.pop()
     missing = [c for c in mapping.columns() if c not in header]
     if missing:
+        below = _header_further_down(text, mapping.columns(), mapping.skip_rows)
+        hint = "" if below is None else (
+            f" (line {rows[0][0]}); line {below} holds the columns: give --skip-rows {below - 1}"
+            " (the lines above it are a preamble)"
+        )  # fmt: skip
         raise GmvhError(
-            where, f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}"
+            where,
+            f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}{hint}",
         )
     twice = sorted({c for c in mapping.columns() if header.count(c) > 1})
     if twice:
@@ -193,7 +228,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
             cells = cells[:-1]
         if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
-            hint = DECIMAL_COMMA_HINT if _delimiter(text) == "," else ""
+            hint = DECIMAL_COMMA_HINT if _delimiter(text, mapping.skip_rows) == "," else ""
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )
@@ -227,12 +262,17 @@ def read_columns_csv(path: str | Path, mapping: ColumnMapping | None = None) -> 
 
 
 def parse_wide_csv(
-    text: str, where: Path | str, with_params: bool, time_unit: str = "s", force_unit: str = "N"
+    text: str,
+    where: Path | str,
+    with_params: bool,
+    time_unit: str = "s",
+    force_unit: str = "N",
+    skip_rows: int = 0,
 ) -> list[WideDrag]:
-    """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces); times
-    in seconds, forces in newtons."""
+    """Parse a wide GM10-ts file: one drag per row (id, [a, v, d,] K times, K forces), below
+    its `skip_rows` first lines; times in seconds, forces in newtons."""
     _check_units(time_unit, force_unit, where)
-    rows = _rows(text, where)
+    rows = _rows(text, where, skip_rows)
     if not rows:
         raise GmvhError(where, "empty force file")
     head = 1 + (len(WIDE_PARAM_NAMES) if with_params else 0)
@@ -267,7 +307,13 @@ def parse_wide_csv(
 
 
 def read_wide_csv(
-    path: str | Path, with_params: bool, time_unit: str = "s", force_unit: str = "N"
+    path: str | Path,
+    with_params: bool,
+    time_unit: str = "s",
+    force_unit: str = "N",
+    skip_rows: int = 0,
 ) -> list[WideDrag]:
     """Read a wide GM10-ts force file (`with_params`: the variant with a, v, d)."""
-    return parse_wide_csv(read_text(path), Path(path), with_params, time_unit, force_unit)
+    return parse_wide_csv(
+        read_text(path), Path(path), with_params, time_unit, force_unit, skip_rows
+    )

@@ -950,6 +950,10 @@ def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, caps
     clean = json.loads(capsys.readouterr().out)
     assert main([*base, "--force", str(odd)]) == 0
     assert json.loads(capsys.readouterr().out)["density_force"] == clean["density_force"]
+    logger = tmp_path / "force_logger.csv"  # (an instrument's preamble, without #)
+    logger.write_text("Instrument: ATI Nano17, s/n 1\nRate: 1 kHz\n" + "\n".join(rows) + "\n")
+    assert main([*base, "--force", str(logger), "--skip-rows", "2"]) == 0
+    assert json.loads(capsys.readouterr().out)["density_force"] == clean["density_force"]
 
 
 def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
@@ -991,9 +995,16 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {named}: missing column(s) t_s, fx_n, fy_n"), err
     assert "`gmvh ingest` the video with this CSV and --time-col/--fx-col/--fy-col" in err
-    for unit in (["--time-unit", "ms"], ["--force-unit", "mN"]):  # units of no --force
+    for unit in (["--time-unit", "ms"], ["--force-unit", "mN"], ["--skip-rows", "3"]):
         assert main(["estimate", str(tiny_run.run), "--video", str(clip), *unit]) == 2
-        assert "are the units of --force; give --force too" in _error_line(capsys.readouterr().err)
+        assert "describe --force; give --force too" in _error_line(capsys.readouterr().err)
+    lines_of = (clip / "force.csv").read_text().splitlines()
+    preamble = force("preamble.csv", ["Instrument: ATI Nano17", "Rate: 1 kHz", *lines_of])
+    assert (
+        main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(preamble)]) == 2
+    )
+    err = _error_line(capsys.readouterr().err)
+    assert "line 3 holds the columns: give --skip-rows 2" in err, err
     raw = tmp_path / "phone.mp4"
     shutil.copyfile(clip / "video.mp4", raw)
     assert main(["estimate", str(tiny_run.run), "--video", str(raw), "--roi", "0,0,5000,40"]) == 2

@@ -297,6 +297,17 @@ def case_force_flags_without_force(tmp, a):
     return "--row, --time-unit, --force-unit", "describe --force: give --force too"
 
 
+def case_skip_rows_without_force(tmp, a):
+    a["extra"] = ["--skip-rows", "3"]
+    return "--skip-rows", "describes --force: give --force too"
+
+
+def case_a_preamble_above_the_header(tmp, a):
+    a["force"] = tmp / "logger.csv"
+    a["force"].write_text("Instrument: ATI Nano17\nRate: 1 kHz\n" + GOOD)
+    return a["force"], "line 3 holds the columns: give --skip-rows 2"
+
+
 CASES = [v for k, v in sorted(globals().items()) if k.startswith("case_")]
 
 

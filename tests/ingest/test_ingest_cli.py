@@ -119,6 +119,14 @@ def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
     assert np.allclose(milli.load_force().fx_n, force.fx_n, rtol=1e-6)
     assert milli.meta.extra["ingest"]["force"]["force_unit"] == "mN"
     assert milli.meta.phase_start_s == pytest.approx(m.phase_start_s)
+    # the same log under a logger's preamble: --skip-rows takes it as written, and says so
+    text = csv.read_text()
+    csv.write_text("Instrument: ATI Nano17, s/n 1\nRate: 500 Hz\n\n" + text)
+    rc, _ = run(tmp_path, *args, "--force-unit", "mN", "--clip-id", "logger", "--skip-rows", "3")
+    assert rc == 0
+    logger = load_clip(out / "sand" / "logger")
+    assert np.array_equal(logger.load_force().fx_n, milli.load_force().fx_n)
+    assert logger.meta.extra["ingest"]["force"]["columns"]["skip_rows"] == 3
 
 
 @pytest.mark.parametrize(

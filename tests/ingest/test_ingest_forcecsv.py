@@ -132,6 +132,34 @@ def test_a_units_row_under_the_header_is_named_as_such() -> None:
     assert parse_columns_csv(text, "f.csv", ColumnMapping()).t_s.tolist() == [0.0, 0.1]
 
 
+PREAMBLE = "Instrument: ATI Nano17, s/n 1234\nDate: 2026-12-22\nRate: 1 kHz\n\n"
+
+
+def test_an_instruments_preamble_is_skipped_with_skip_rows() -> None:
+    """A logger that writes lines above its header (without #) had no way in: the first line
+    was taken as the header. The error names the line that holds the columns and the flag,
+    and the separator is the data's, not the preamble's (its comma)."""
+    body = "t_s\tfx_n\tfy_n\n0.00\t1,5\t-0.25\n0.01\t2\t0\n"  # (tabs, decimal commas)
+    with pytest.raises(
+        GmvhError,
+        match=r"missing column\(s\) t_s, fx_n, fy_n; the header has Instrument: ATI Nano17,"
+        r"s/n 1234 \(line 1\); line 5 holds the columns: give --skip-rows 4 \(the lines above "
+        r"it are a preamble\)",
+    ):
+        parse_columns_csv(PREAMBLE + body, "f.csv", ColumnMapping())
+    force = parse_columns_csv(PREAMBLE + body, "f.csv", ColumnMapping(skip_rows=4))
+    np.testing.assert_allclose(force.t_s, [0.0, 0.01])
+    np.testing.assert_allclose(force.fx_n, [1.5, 2.0])
+    with pytest.raises(GmvhError, match=r"has Rate:,1,kHz \(line 3\); line 5 holds the c.* 4 "):
+        parse_columns_csv(PREAMBLE + body, "f.csv", ColumnMapping(skip_rows=2))  # too few
+    with pytest.raises(GmvhError, match=r"^f.csv: --skip-rows 9 skips the whole file \(7 lines"):
+        parse_columns_csv(PREAMBLE + body, "f.csv", ColumnMapping(skip_rows=9))
+    wide = "m1,0,0.1,0.2,0.3,1,2,3,4\n"
+    drags = parse_wide_csv(PREAMBLE + wide, "w.csv", with_params=False, skip_rows=4)
+    assert [d.material_id for d in drags] == ["m1"]
+    np.testing.assert_allclose(drags[0].force, [1, 2, 3, 4])
+
+
 def test_decimal_commas_in_a_comma_separated_file_are_refused_not_split() -> None:
     """`0,0075` in a comma-separated file reads as two values: the row has more values than
     the header (they were dropped silently, fx and fy read from the wrong cells)."""
