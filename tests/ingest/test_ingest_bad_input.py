@@ -320,13 +320,21 @@ def test_bad_input(tmp_path: Path, mp4: Path, catalog: Path, case, capsys) -> No
     argv += ["--out", str(out), "--catalog", str(a["catalog"]), "--clip-id", "c", *a["extra"]]
     if a["force"] is not None:
         argv += ["--force", str(a["force"])]
+    before = _tree(out)
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     assert str(where) in err and problem in err, err
-    assert not (out / a["material"] / "c").exists()
-    leftovers = [p for p in out.rglob("*") if ".partial" in p.name] if out.exists() else []
-    assert leftovers == []
+    # nothing half-written: no clip, and no data set begun (dataset.json, catalog.toml)
+    assert _tree(out) == before
+
+
+def _tree(root: Path) -> dict[str, bytes] | None:
+    """Every file under `root` with its bytes (None: no folder)."""
+    if not root.exists():
+        return None
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else b"<dir>"
+            for p in sorted(root.rglob("*"))}  # fmt: skip
 
 
 def test_a_folder_that_is_not_a_clip_is_never_replaced(

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from gmvh_core.recording import load_dataset
+from gmvh_core.sim import derive_seed
 from workbench.cli import main
 
 
@@ -33,6 +34,8 @@ def test_simulate_tiny_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert [c.key for c in ds.clips] == ["gravel/c000", "millet/c000"]
     assert all(c.meta.n_frames == 12 and c.meta.depth_m == pytest.approx(0.015) for c in ds.clips)
     assert all(c.meta.extra["sim_config"]["beds_per_material"] == 2 for c in ds.clips)
+    for c in ds.clips:  # (what learn/data.bed_of splits by: bed 0 of its material)
+        assert c.meta.extra["bed"] == str(derive_seed(4, c.meta.material, "bed", 0))
     assert main(args) == 0  # second run: everything is skipped
     assert len(load_dataset(out).clips) == 2
     assert capsys.readouterr().out.splitlines()[-1] == f"2 clips asked for are in {out}"
@@ -46,13 +49,23 @@ def test_simulate_tiny_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_unknown_material_is_one_line_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code = main(
-        ["simulate", "--preset", "tiny", "--material", "kryptonite", "--out", str(tmp_path)]
-    )
+    out = tmp_path / "data"
+    code = main(["simulate", "--preset", "tiny", "--material", "kryptonite", "--out", str(out)])
     assert code == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "unknown material 'kryptonite'" in err
-    assert not (tmp_path / "kryptonite").exists()
+    assert len(err.splitlines()) == 1, err
+    known = ", ".join(gm15_names())
+    assert err == f"gmvh: error: {GM15}: unknown material 'kryptonite' (known: {known})"
+    assert not out.exists()  # (no data set begun: dataset.json, catalog.toml)
+
+
+GM15 = Path(__file__).parents[2] / "gmvh_core" / "catalogs" / "gm15.toml"  # (the catalog looked in)
+
+
+def gm15_names() -> list[str]:
+    from gmvh_core.catalog import load_catalog
+
+    return load_catalog(GM15).names()
 
 
 def test_simulate_into_another_kind_of_folder_is_refused(

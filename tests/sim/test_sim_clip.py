@@ -264,6 +264,27 @@ def test_a_material_named_twice_is_planned_once(tmp_path: Path) -> None:
     assert [(t.material.name, t.clip_id) for t in tasks] == [("millet", "c000"), ("millet", "c001")]
 
 
+def test_beds_are_shared_by_every_beds_th_clip(tmp_path: Path) -> None:
+    """`--beds N` lays N beds per material and drags clip i through bed i mod N; val and test
+    take whole beds on that (learn/data.bed_of), so every clip on one bed would leak."""
+    from gmvh_core.sim.clip import plan_dataset
+
+    def beds(n: int, clips: int = 4) -> list[int]:
+        cfg = replace(PRESETS["tiny"], beds_per_material=n)
+        tasks = plan_dataset(tmp_path, load_catalog(), ["millet", "rice"], clips, 7, cfg)
+        assert [t.seed for t in tasks] == [
+            derive_seed(7, m, i) for m in ("millet", "rice") for i in range(clips)
+        ]  # (the drag's own seed does not follow the bed)
+        return [t.bed_seed for t in tasks]
+
+    two = beds(2)
+    assert two[0] == two[2] != two[1] == two[3]  # millet: beds 0, 1, 0, 1
+    assert len(set(two[:4]) | set(two[4:])) == 4  # rice's beds are its own
+    one = beds(1)
+    assert len(set(one[:4])) == 1 and len(set(one)) == 2
+    assert len(set(beds(4))) == 8  # --beds equal to --clips: a bed per clip
+
+
 def test_grains_wider_than_the_roi_are_warned_about() -> None:
     """No shipped material in any preset; a catalog typo of a 19 mm radius in the tiny view
     (its ROI's shorter side 25 mm) is named once per material."""

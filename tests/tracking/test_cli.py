@@ -67,6 +67,13 @@ def test_track_writes_results_caches_and_prints_a_table(
     (moved / "tracking.json").write_text(json.dumps(record))
     assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
     assert "1 clips tracked, 1 cached" in capsys.readouterr().out
+    # a clip whose meta.json changed (its phase a frame later: the tracked span) too
+    meta_path = other / "disks" / "c1" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["phase_start_s"] += 1 / meta["fps"]
+    meta_path.write_text(json.dumps(meta))
+    assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
+    assert "1 clips tracked, 1 cached" in capsys.readouterr().out
 
 
 def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:

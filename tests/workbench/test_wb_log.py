@@ -54,10 +54,20 @@ def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
     n_points = ents[L.POINTS].instances["Points2D:positions"]
     assert alive <= n_points <= alive + L.TRAIL_STEPS * tracks.points[0, 0].size
     assert ents[L.POINTS].instances["Points2D:keypoint_ids"] == n_points
+    # ... at the tracks' own positions: each logged id where the track is, every step
+    xy = np.stack([tracks.points[0], tracks.points[1]], axis=-1).reshape(t_steps, -1, 2)
+    rows = zip(ents[L.POINTS].series("Points2D:positions"),
+               ents[L.POINTS].series("Points2D:keypoint_ids"), strict=True)  # fmt: skip
+    for step, (pos, ids) in enumerate(rows):
+        alive_ids = np.flatnonzero(np.isfinite(xy[step, :, 0]))
+        assert set(alive_ids) <= set(ids)
+        logged = dict(zip(ids, map(tuple, pos), strict=True))
+        np.testing.assert_allclose([logged[i] for i in alive_ids], xy[step, alive_ids], atol=1e-4)
     assert ents[L.TRAILS].instances["LineStrips2D:strips"] == alive
     # force: every sample of force.csv, in one column, on frame and time
     force = clip.load_force()
     assert ents[L.FORCE_N].instances["Scalars:scalars"] == len(force.t_s)
+    np.testing.assert_allclose(ents[L.FORCE_N].scalars(), force.resultant)
     assert {L.FRAME, L.TIME} <= ents[L.FORCE_N].timelines
     for q in (L.ALIVE, L.FB_MEDIAN, L.FB_P90):
         assert ents[q].instances["Scalars:scalars"] == t_steps

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_wb_log import workbench_args
 from wb_helpers import read_rrd
@@ -56,6 +57,17 @@ def test_workbench_logs_the_predicted_force(trained: Trained, tmp_path: Path) ->
     assert ents[L.FIT_PRED].instances["Scalars:scalars"] == n
     assert ents[L.FIT_TRUE].instances["Scalars:scalars"] == n
     assert {L.FRAME, L.TIME} <= ents[L.FIT_PRED].timelines
+    # the curves are the model's prediction and the clip's own phase force, not one twice
+    from wb_helpers import make_bench
+
+    _, bench, _ = make_bench(trained.run, tmp_path / "s", with_model=True)
+    key = bench.current_key()
+    fit, why = bench.fit_of(key, bench.tracks_of(key))
+    assert fit is not None, why
+    true, predicted = fit
+    np.testing.assert_allclose(ents[L.FIT_TRUE].scalars(), true, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ents[L.FIT_PRED].scalars(), predicted, rtol=1e-5, atol=1e-6)
+    assert np.abs(true - predicted).max() > 1e-3
     clips = len((trained.run / "latents.csv").read_text().splitlines()) - 1  # from embed
     assert clips == 16 and ents[L.LATENT_CLIPS].instances["Points2D:positions"] == clips
 

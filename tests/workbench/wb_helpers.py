@@ -19,6 +19,19 @@ class Entity:
     timelines: set[str] = field(default_factory=set)
     instances: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     last: dict[str, Any] = field(default_factory=dict)  # component -> last row's values
+    # component -> (frame of the row or -1 where it has none, the row's values), every row
+    rows_of: dict[str, list[tuple[int, list[Any]]]] = field(
+        default_factory=lambda: defaultdict(list)
+    )
+
+    def series(self, name: str) -> list[list[Any]]:
+        """Every row's values of a component, in frame order (rows logged in one frame: in
+        the order logged)."""
+        return [v for _, v in sorted(self.rows_of[name], key=lambda r: r[0])]
+
+    def scalars(self) -> np.ndarray:
+        """A scalar series (one value per row), in frame order."""
+        return np.array([v for row in self.series("Scalars:scalars") for v in row], dtype=float)
 
 
 def read_rrd(path: Path) -> dict[str, Entity]:
@@ -30,7 +43,9 @@ def read_rrd(path: Path) -> dict[str, Entity]:
         e.static |= chunk.is_static
         e.timelines |= set(chunk.timeline_names)
         batch = chunk.to_record_batch()
-        for name, column in zip(batch.schema.names, batch.columns, strict=True):
+        names = batch.schema.names
+        frames = batch.column(names.index("frame")).to_pylist() if "frame" in names else None
+        for name, column in zip(names, batch.columns, strict=True):
             meta = batch.schema.field(name).metadata or {}
             if meta.get(b"rerun:kind") != b"data":
                 continue
@@ -38,6 +53,8 @@ def read_rrd(path: Path) -> dict[str, Entity]:
                 e.instances[name] += len(column.flatten())
                 last = column[len(column) - 1].values
                 e.last[name] = np.asarray(last.to_pylist(), dtype=object)
+                for i, row in enumerate(column.to_pylist()):
+                    e.rows_of[name].append((-1 if frames is None else frames[i], row or []))
     return dict(out)
 
 
