@@ -30,7 +30,9 @@ def register(sub: Any) -> None:
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
     p.add_argument("--material", nargs="+", action="extend", default=None, help="only these")
     p.add_argument("--max-clips", type=int_at_least(1), default=None, help="track at most N clips")
-    p.add_argument("--frame-stride", type=int, default=None, help="frames per step (0 = auto)")
+    p.add_argument(
+        "--frame-stride", type=int_at_least(0), default=None, help="frames per step (0 = auto)"
+    )
     p.add_argument("--cotracker-checkpoint", default=None, help="checkpoint of your CoTracker")
     p.set_defaults(func=run)
 

@@ -82,6 +82,14 @@ def test_pca_control_reuses_the_embedding_components() -> None:
     reused = tracks_pca(emb, 4)
     z = [(v - v[:30].mean(0)) / v[:30].std(0) for v in (fresh, reused)]
     np.testing.assert_allclose(z[0], z[1], atol=1e-4)  # the same latents once z-scored
+    # what it returns is the embedding's own components, not a second fit that agrees with them
+    stored = np.random.default_rng(5).normal(size=(40, 4)).astype(np.float32)
+    got = tracks_pca(Embedding(**{**emb.__dict__, "track_pcs": stored}), 4)
+    np.testing.assert_array_equal(got, stored)
+    # of another width they are not the control's: it is fit afresh
+    other = tracks_pca(Embedding(**{**emb.__dict__, "track_pcs": stored[:, :3]}), 4)
+    assert other.shape == (40, 4)
+    np.testing.assert_allclose(other, fresh, atol=1e-5)
 
 
 def test_visibility_control_reads_the_mask_alone() -> None:

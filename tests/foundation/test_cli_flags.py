@@ -124,6 +124,8 @@ def test_lazy_package_names_still_import() -> None:
         (["bench", "sim", "--convergence-beds", "-1"], "--convergence-beds"),
         (["simulate", "--out", "d", "--workers", "0"], "--workers"),
         (["track", "d", "--out", "t", "--max-clips", "0"], "--max-clips"),
+        (["track", "d", "--out", "t", "--frame-stride", "-1"], "--frame-stride"),
+        (["track", "d", "--out", "t", "--frame-stride", "1.5"], "--frame-stride"),
         (["physics", "--beds", "0"], "--beds"),
         (["evaluate", "r", "--sweep", "a,b"], "--sweep"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--force-offset-s", "nan"],
@@ -208,13 +210,18 @@ def test_version_names_the_package_and_commit(capsys: pytest.CaptureFixture[str]
     assert capsys.readouterr().out == f"gmvh {version('gmvh')} (commit {git_commit()})\n"
 
 
-def test_max_side_zero_keeps_the_full_size() -> None:
+def test_max_side_zero_keeps_the_full_size(capsys: pytest.CaptureFixture[str]) -> None:
+    """0 or a side >= 16, for ingest and estimate alike (ingest's full size: test_ingest_cli)."""
     from gmvh_core.args import max_side_arg
 
     assert (max_side_arg("0"), max_side_arg("16"), max_side_arg("1280")) == (0, 16, 1280)
-    for command in (["ingest", "v.mp4", "--out", "d"], ["estimate", "run", "--video", "v.mp4"]):
-        with pytest.raises(SystemExit):  # ingest and estimate take the same sides
+    ingest = ["ingest", "--video", "v.mp4", "--material", "m", "--out", "d"]
+    for command in (ingest, ["estimate", "run", "--video", "v.mp4"]):
+        with pytest.raises(SystemExit) as exc:
             cli.main([*command, "--max-side", "8"])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "argument --max-side: must be 0 (full size) or >= 16, not 8" in err
 
 
 def test_grid_and_roi_values_must_be_whole_numbers() -> None:

@@ -73,6 +73,13 @@ def test_large_frames_are_scaled(tmp_path, force_csv, catalog) -> None:
     assert m.extra["ingest"]["video"]["scale"] == pytest.approx(0.32)
     assert m.roi_px == [32, 16, 64, 32]
     assert m.phase_start_s == 0.05 and m.phase_end_s == pytest.approx(0.18)
+    # --max-side 0 keeps the full size, where the default (1280) or a smaller side would scale
+    rc, full = run(tmp_path / "full", *args[:-1], "0", "--roi", "100,50,200,100",
+                   "--phase-start-s", "0.05")  # fmt: skip
+    assert rc == 0
+    m = load_clip(full / "sand" / "big", check_video=True).meta
+    assert (m.width, m.height) == (400, 200) and m.roi_px == [100, 50, 200, 100]
+    assert m.extra["ingest"]["video"]["scale"] == 1.0
 
 
 def test_b_frame_h264_is_transcoded(tmp_path, force_csv, catalog) -> None:

@@ -44,6 +44,30 @@ def test_convergence_reports_each_setting() -> None:
     assert lo <= out["default_force_vs_reference_pct"] <= hi
 
 
+def test_convergence_compares_each_bed_with_its_own_reference(monkeypatch) -> None:
+    """The percentages are each bed's force against the reference on that bed, then averaged."""
+    from gmvh_core.sim import bed as bed_mod
+
+    monkeypatch.setattr(bed_mod, "pour_and_settle", lambda mat, cfg, seed: seed)
+    monkeypatch.setattr(bed_mod, "is_disk", lambda mat: False)
+
+    def mean_force(mat: object, cfg: object, bed: int) -> tuple[float, float]:
+        dt = cfg.dt  # type: ignore[attr-defined]
+        if dt == bench.REFERENCE["dt"]:
+            return 1.0, {3: 10.0, 4: 2.0}[bed]
+        if dt == bench.PREVIOUS["dt"]:
+            return 0.5, {3: 9.0, 4: 1.0}[bed]  # -10% and -50%
+        return 0.25, {3: 11.0, 4: 2.6}[bed]  # +10% and +30%
+
+    monkeypatch.setattr(bench, "mean_force_n", mean_force)
+    out = bench.convergence(load_catalog()["coffee_bean"], get_preset("tiny"), beds=2, seed=3)
+    assert out["default_force_vs_reference_pct"] == pytest.approx(20.0)
+    assert out["default_force_vs_reference_pct_range"] == pytest.approx([10.0, 30.0])
+    assert out["previous_force_vs_reference_pct"] == pytest.approx(-30.0)
+    assert out["previous_force_vs_reference_pct_range"] == pytest.approx([-50.0, -10.0])
+    assert out["reference_cpu_physics_s"] == 1.0 and out["default_cpu_physics_s"] == 0.25
+
+
 def test_convergence_of_disks_compares_the_previous_step() -> None:
     mat = load_catalog()["glass_beads"]
     cfg = get_preset("tiny")
