@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from gmvh_core.analysis.calibrate import model_id
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn import command
 from gmvh_core.learn.evaluate import stale_results
+from gmvh_core.learn.model import Classifier, input_shape
 from gmvh_core.learn.run import load_run
 
 
@@ -179,3 +182,25 @@ def test_train_refuses_a_latent_of_one_and_names_a_missing_data_set(
     assert main([*base, "--data", str(tmp_path / "nope")]) == 2
     assert capsys.readouterr().err.strip().endswith("nope: data set folder not found")
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("model", ["if", "vf", "classifier"])
+def test_train_a_baseline_via_cli(tiny: Tiny, tmp_path: Path, model: str) -> None:
+    """`--model` trains the paper's baselines into a run of their own: the config says which,
+    and the checkpoint loads as that model, not as the points model."""
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--epochs", "1", "--model", model, "--seed", "2"]  # fmt: skip
+    args = _parse(argv)
+    assert args.func(args) == 0
+    assert json.loads((out / "config.json").read_text())["model"] == model
+    run = load_run(out)
+    assert run.cfg.model == model
+    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 1
+    if model == "classifier":
+        assert isinstance(run.model, Classifier) and run.classes == sorted(run.classes)
+        return
+    want = (1, 1 if model == "if" else run.cfg.frames, run.cfg.image_height, run.cfg.image_width)
+    assert input_shape(run.cfg) == want != input_shape(replace(run.cfg, model="points"))
+    first = cast(Any, run.model).encoder.convs[0]
+    assert first.in_channels == 1  # a grey video, not the tracks' channels
