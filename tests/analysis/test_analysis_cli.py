@@ -1351,3 +1351,28 @@ def test_a_run_stopped_before_its_first_checkpoint_says_so(
         f"{run_dir / 'checkpoints' / 'last.pt'}: not there: its training stopped before the " in err
     )
     assert "run the same `gmvh train` again" in err
+
+
+def test_analyze_ood_mode_picks_the_threshold_it_reports(tiny_run: TinyRun, tmp_path: Path) -> None:
+    """--ood-mode clips: the latent-distance rule's threshold is the one calibrated on the
+    held-out clips of seen materials, not on leaving a material out (the default)."""
+    import shutil
+
+    from gmvh_core.analysis.calibrate import CalibrationConfig
+    from gmvh_core.analysis.embed import calibrate, embed_run, load_known
+    from gmvh_core.learn.run import load_run
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run)
+    got = {}
+    for mode in ("materials", "clips"):
+        argv = ["analyze", str(run), "--seeds", "1", "--ood-mode", mode]
+        assert main(argv if mode == "clips" else argv[:-2]) == 0
+        res = json.loads((run / "properties.json").read_text())
+        assert res["calibration"]["ood_mode"] == mode
+        got[mode] = res["ood_own"]["threshold"]
+    trained = load_run(run)
+    emb = embed_run(trained, keep_x=True)
+    cal = calibrate(emb, load_known(trained.cfg.data, None), CalibrationConfig())
+    assert got == pytest.approx(cal.ood_thresholds)
+    assert got["clips"] != got["materials"]
