@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -307,18 +308,31 @@ def load_examples(
     dataset = load_dataset(data_root)
     xs: list[np.ndarray] = []
     forces: list[np.ndarray] = []
+    where: list[Path] = []
     for key in tqdm(keys, desc="tracks", unit="clip", disable=len(keys) < 50):
         clip = dataset.clip(key)
-        x = load_track_input(tracks_root, clip, features)
-        shape = expect_shape or (xs[0].shape if xs else x.shape)
-        if x.shape != tuple(shape):
-            raise GmvhError(
-                tracks_path(tracks_root, clip.material, clip.clip_id),
-                f"tracks have shape {x.shape[1:]} (T, R, N), the others {tuple(shape)[1:]}",
-            )
-        xs.append(x)
+        xs.append(load_track_input(tracks_root, clip, features))
+        where.append(tracks_path(tracks_root, clip.material, clip.clip_id))
+        if expect_shape is not None and xs[-1].shape != tuple(expect_shape):
+            raise GmvhError(where[-1], f"tracks have shape {xs[-1].shape[1:]} (T, R, N), the "
+                            f"model's {tuple(expect_shape)[1:]}")  # fmt: skip
         forces.append(_clip_force(clip, force_samples) if need_force else np.zeros(0, np.float32))
+    _check_one_shape(xs, where)
     return _stack(xs, forces, keys)
+
+
+def _check_one_shape(xs: list[np.ndarray], where: list[Path]) -> None:
+    """GmvhError naming the first clip whose tracks are not of the most common shape (the odd
+    one out, whichever order the clips were read in)."""
+    shapes = Counter(x.shape for x in xs)
+    if len(shapes) < 2:
+        return
+    common = shapes.most_common(1)[0][0]
+    odd = [i for i, x in enumerate(xs) if x.shape != common]
+    more = f" (and {len(odd) - 1} more clips)" if len(odd) > 1 else ""
+    raise GmvhError(where[odd[0]], f"tracks have shape {xs[odd[0]].shape[1:]} (T, R, N), the "
+                    f"other {len(xs) - len(odd)} clips {common[1:]}{more}: track the data set "
+                    "with one grid and steps")  # fmt: skip
 
 
 def _stack(xs: list[np.ndarray], forces: list[np.ndarray], keys: list[str]) -> Examples:

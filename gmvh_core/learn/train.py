@@ -88,12 +88,19 @@ def world() -> tuple[int, int]:
 
 
 def load_split_examples(cfg: TrainConfig, split: Split, cache: Path) -> dict[str, Examples]:
-    """The model inputs of every non-empty part of the split."""
-    out = {}
-    for name in ("train", "val", "test", "unseen"):
-        keys = getattr(split, name)
-        if keys:
-            out[name] = examples_for(cfg, keys, cache)
+    """The model inputs of every non-empty part of the split (tracks are read in one go, so
+    that a clip tracked with another grid is named in whichever part it is)."""
+    parts = [(name, getattr(split, name)) for name in ("train", "val", "test", "unseen")]
+    parts = [(name, keys) for name, keys in parts if keys]
+    if cfg.model != "points":
+        return {name: examples_for(cfg, keys, cache) for name, keys in parts}
+    every = examples_for(cfg, [k for _, keys in parts for k in keys], cache)
+    out, start = {}, 0
+    for name, keys in parts:
+        end = start + len(keys)  # (slices: views of one array, no copy)
+        out[name] = Examples(every.x[start:end], every.force[start:end],
+                             every.materials[start:end], every.keys[start:end])  # fmt: skip
+        start = end
     return out
 
 

@@ -204,3 +204,37 @@ def test_train_a_baseline_via_cli(tiny: Tiny, tmp_path: Path, model: str) -> Non
     assert input_shape(run.cfg) == want != input_shape(replace(run.cfg, model="points"))
     first = cast(Any, run.model).encoder.convs[0]
     assert first.in_channels == 1  # a grey video, not the tracks' channels
+
+
+def test_train_names_the_tracks_of_another_shape(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One clip tracked with another grid: `gmvh train` names its tracks file and both shapes,
+    exits 2 and leaves no run behind."""
+    import shutil
+    from dataclasses import replace as swap
+
+    from gmvh_core.tracking.result import TrackResult
+    from workbench.cli import main
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    odd = sorted(tracks.glob("*/*/*.npz"))[3]
+    res = TrackResult.load(odd)
+    fewer = swap(res, points=res.points[:, :, :-1], visible=res.visible[:, :-1],
+                 row_start_step=res.row_start_step[:-1], fb_error=res.fb_error[:, :-1],
+                 app_error=res.app_error[:, :-1])  # fmt: skip
+    fewer.save(odd)
+    _, t, r, n = res.shape
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tracks), "--out", str(out),
+            "--preset", "tiny", "--epochs", "1"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(odd) in err[0]
+    n_clips = len(list(tracks.glob("*/*/*.npz")))  # the odd one is named, wherever it is read
+    assert (
+        f"tracks have shape ({t}, {r - 1}, {n}) (T, R, N), the other {n_clips - 1} clips "
+        f"({t}, {r}, {n}): track the data set with one grid and steps" in err[0]
+    )
+    assert not out.exists()
