@@ -578,6 +578,24 @@ def load_dataset(
     return Dataset(root=root, clips=clips)
 
 
+def unfinished_mark(root: str | Path) -> tuple[set[str], set[str]]:
+    """The clips (MATERIAL/CLIP) of the data set's unfinished mark: those planned, and those
+    planned that are not there yet. None of either where there is no mark, or where it is from
+    before the marks listed their clips."""
+
+    def names(value: object) -> set[str]:
+        if not isinstance(value, list):
+            return set()
+        return {c for c in value if isinstance(c, str) and c.count("/") == 1}
+
+    try:
+        rec = json.loads((Path(root) / UNFINISHED_NAME).read_text(encoding="utf-8"))
+        planned, listed = names(rec.get("planned_clips")), names(rec.get("clips"))
+    except (OSError, ValueError, AttributeError):
+        return set(), set()
+    return planned | listed, {c for c in listed if not clip_exists(root, *c.split("/"))}
+
+
 def unfinished_note(root: str | Path) -> str | None:
     """Why the data set `root` may hold fewer clips than planned: the last `gmvh simulate` into
     it stopped before its last clip (killed, or failed) and none writes it now; else None."""
@@ -588,9 +606,13 @@ def unfinished_note(root: str | Path) -> str | None:
         return None
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
-        planned = (f"it had {int(rec['to_simulate'])} of {int(rec['planned'])} planned clips "
-                   "to simulate")  # fmt: skip
-    except (OSError, ValueError, KeyError, TypeError):
+        every, to_go = unfinished_mark(root)
+        clips = sorted(to_go)
+        n_go = len(clips) if clips else int(rec["to_simulate"])
+        planned = f"{n_go} of {len(every) if every else int(rec['planned'])} planned clips to go"
+        if clips:
+            planned += f", {', '.join(clips[:2])}{', ...' if len(clips) > 2 else ''}"
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         planned = "its plan unreadable"
-    return (f"{root}: the last `gmvh simulate` into this data set did not finish ({planned}): "
-            "its clips are only those it finished; run it again to finish it")  # fmt: skip
+    return (f"{root}: a `gmvh simulate` into this data set did not finish ({planned}): its "
+            "clips are only those finished; run that simulate again to finish it")  # fmt: skip

@@ -35,6 +35,7 @@ from gmvh_core.recording import (
     first_clip_whose_source,
     init_dataset,
     load_clip,
+    unfinished_mark,
     write_clip,
 )
 from gmvh_core.sim.bed import settled_bed
@@ -397,8 +398,20 @@ def _simulate_dataset(
             len(todo),
         )
         marker = Path(out) / UNFINISHED_NAME  # (removed once every planned clip is there)
-        if todo:
-            atomic_write_json(marker, {"planned": len(tasks), "to_simulate": len(todo)})
+        earlier, _ = unfinished_mark(out)  # an earlier simulate's plan, if it did not finish
+        planned = earlier | {f"{t.material.name}/{t.clip_id}" for t in tasks}
+        _mark_unfinished(marker, planned, out)
         map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
-        marker.unlink(missing_ok=True)
+        _mark_unfinished(marker, planned, out)
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]
+
+
+def _mark_unfinished(marker: Path, planned: set[str], out: str | Path) -> None:
+    """Mark the planned clips still to go, or remove the mark when none are (a later simulate
+    of fewer materials leaves an earlier one's unfinished clips marked)."""
+    pending = {c for c in planned if not clip_exists(out, *c.split("/"))}
+    if not pending:
+        marker.unlink(missing_ok=True)
+        return
+    mark = {"planned": len(planned), "to_simulate": len(pending), "clips": sorted(pending)}
+    atomic_write_json(marker, {**mark, "planned_clips": sorted(planned)})

@@ -189,10 +189,17 @@ def test_a_data_set_whose_simulate_did_not_finish_says_so(
     assert main(args) == 130
     assert len(load_dataset(out).clips) == 1 and (out / UNFINISHED_NAME).is_file()
     note = unfinished_note(out)
-    assert note is not None and "did not finish (it had 2 of 2 planned clips to simulate)" in note
+    assert note is not None
+    assert "did not finish (1 of 2 planned clips to go, millet/c001)" in note
     assert main(["track", str(out), "--out", str(tmp_path / "t"), "--preset", "tiny"]) == 0
-    assert "the last `gmvh simulate` into this data set did not finish" in caplog.text
+    assert "a `gmvh simulate` into this data set did not finish" in caplog.text
     monkeypatch.setattr(sim_clip, "run_task", real)
+    # a later simulate of another material finishes its own clips, not the earlier one's:
+    # the mark stays, naming the clip still to go
+    other = [*args[:4], "coffee_bean", "--clips", "1", *args[7:]]
+    assert main(other) == 0
+    note = unfinished_note(out)
+    assert note is not None and "(1 of 3 planned clips to go, millet/c001)" in note
     assert main(args) == 0
-    assert len(load_dataset(out).clips) == 2 and not (out / UNFINISHED_NAME).exists()
+    assert len(load_dataset(out).clips) == 3 and not (out / UNFINISHED_NAME).exists()
     assert unfinished_note(out) is None
