@@ -374,14 +374,18 @@ def _train(
         cfg.input_shape = list(data["train"].x.shape[1:])
     rank, _ = world()
     if rank == 0:
-        atomic_write_json(out / CONFIG_NAME, cfg.to_json())
+        done = resume and _stays_finished(cfg, out)
+        if done:  # nothing to train: config.json keeps the epochs it trained to (a moved run's
+            follow_move(out, cfg)  # paths are followed)
+        else:
+            atomic_write_json(out / CONFIG_NAME, cfg.to_json())
         if cfg.model == "points" and (not resume or not (out / INPUTS_NAME).is_file()):
             record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
         if not resume:
             split.save(out / SPLIT_NAME)
             atomic_write_json(out / PROV_NAME, provenance())
-        elif not _stays_finished(cfg, out):  # each resume that trains records its own code
-            # and command beside the first run's
+        elif not done:  # each resume that trains records its own code and command beside the
+            # first run's
             atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, provenance()))
     fit(cfg, data, out, callbacks, resume)
     if rank == 0 and resume:

@@ -96,8 +96,14 @@ def test_resume_of_a_stopped_run_trains_nothing(
     assert f"stopped early: best epoch {hist['best_epoch']}" in bar
     before = (out / "checkpoints" / "last.pt").read_bytes()
     first = json.loads((out / "provenance.json").read_text())
+    config = (out / "config.json").read_bytes()
     train_run(cfg, out, resume=True)
     assert (out / "checkpoints" / "last.pt").read_bytes() == before
+    # more epochs with the same patience: still stopped, and config.json keeps the epochs it
+    # was trained to (it said 20 of a run that trains nothing)
+    train_run(_cfg(tiny, epochs=20, patience=1, lr=0.0), out, resume=True)
+    assert (out / "checkpoints" / "last.pt").read_bytes() == before
+    assert (out / "config.json").read_bytes() == config
     # a resume that trains nothing records nothing; one that trains on records its code
     assert json.loads((out / "provenance.json").read_text()) == first
     train_run(_cfg(tiny, epochs=len(hist["epochs"]) + 1, patience=8, lr=0.0), out, resume=True)
