@@ -142,6 +142,8 @@ def _track_dataset(
     roi: tuple[int, int, int, int] | None,
 ) -> dict[str, Any]:
     config.validate()
+    check_out_folder(tracks_root, CONFIG_NAME, [data_root])  # (--out DATA: before the look,
+    # which would find this command's own hold on it)
     writer = held_by(data_root)
     if writer is not None:  # (what it has not finished yet is not there to track)
         log.warning("%s: %s is writing this data set now: only its finished clips are "
@@ -152,7 +154,6 @@ def _track_dataset(
         from gmvh_core.tracking.cotracker import check_available
 
         check_available(config.cotracker_checkpoint)
-    check_out_folder(tracks_root, CONFIG_NAME, [data_root])
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     root = Path(tracks_root)

@@ -445,3 +445,18 @@ def test_tracking_a_data_set_being_written_says_so(
         )
     assert "`gmvh simulate` (process" in caplog.text
     assert "is writing this data set now: only its finished clips are tracked" in caplog.text
+
+
+def test_tracks_into_the_data_set_itself_are_refused_without_a_false_writer(
+    data_root: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    """`--out DATA` warned that `gmvh track` (its own process) was writing the data set, then
+    refused: only the refusal is said, and nothing is written into the data set."""
+    before = sorted(p.relative_to(data_root) for p in data_root.rglob("*"))
+    assert main(["track", str(data_root), "--out", str(data_root), "--preset", "tiny"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err == f"gmvh: error: {data_root}: --out must be a folder apart from the input {data_root}"
+    )
+    assert "is writing this data set now" not in caplog.text
+    assert sorted(p.relative_to(data_root) for p in data_root.rglob("*")) == before
