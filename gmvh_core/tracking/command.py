@@ -31,7 +31,11 @@ def register(sub: Any) -> None:
     p.add_argument("--material", nargs="+", action="extend", default=None, help="only these")
     p.add_argument("--max-clips", type=int_at_least(1), default=None, help="track at most N clips")
     p.add_argument(
-        "--frame-stride", type=int_at_least(0), default=None, help="frames per step (0 = auto)"
+        "--frame-stride",
+        type=int_at_least(0),
+        default=None,
+        help="video frames per time step (0: the largest that fits the phase; default: the "
+        "preset's, 1)",
     )
     p.add_argument("--cotracker-checkpoint", default=None, help="checkpoint of your CoTracker")
     p.set_defaults(func=run)
