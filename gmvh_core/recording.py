@@ -597,8 +597,9 @@ def unfinished_mark(root: str | Path) -> tuple[set[str], set[str]]:
 
 
 def unfinished_note(root: str | Path) -> str | None:
-    """Why the data set `root` may hold fewer clips than planned: the last `gmvh simulate` into
-    it stopped before its last clip (killed, or failed) and none writes it now; else None."""
+    """Why the data set `root` may hold fewer clips than planned: a `gmvh simulate` into it
+    stopped before its last clip (killed, or failed), its clips are still not all there, and
+    none writes it now; else None."""
     from gmvh_core.io import held_by
 
     path = Path(root) / UNFINISHED_NAME
