@@ -95,7 +95,40 @@ def probe_video(path: str | Path) -> VideoInfo:
                 width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)
             )
     except av.error.FFmpegError as exc:
+        if _mp4_index_missing(path):
+            raise GmvhError(path, "an MP4 whose index (its moov box, written when recording "
+                            "stops) is not there: the file is truncated, or was copied while "
+                            "still being recorded") from None  # fmt: skip
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def _mp4_index_missing(path: Path) -> bool:
+    """Whether `path` starts as an MP4/MOV (an ftyp box) and its top-level boxes end, or run
+    past the end of the file, before any moov box: a recording cut short before its index
+    (FFmpeg says only "Invalid data found")."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            at, first = 0, True
+            while at + 8 <= size:
+                f.seek(at)
+                head = f.read(16)
+                box_size, kind = int.from_bytes(head[:4], "big"), head[4:8]
+                if first and kind != b"ftyp":
+                    return False
+                first = False
+                if kind == b"moov":
+                    return False
+                if box_size == 1 and len(head) == 16:  # a 64-bit size follows
+                    box_size = int.from_bytes(head[8:16], "big")
+                if box_size == 0 or at + box_size > size:  # to the end, or cut inside it
+                    return True
+                if box_size < 8:
+                    return False  # (not boxes: let FFmpeg's message stand)
+                at += box_size
+            return not first
+    except OSError:
+        return False
 
 
 def _check_not_cut(path: Path, fmt: str, duration_us: int | None, end_s: float, fps: float) -> None:

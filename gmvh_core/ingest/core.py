@@ -173,7 +173,8 @@ def plan_phase(
             cfg.force or cfg.video, f"phase end {asked[1]:.3f} s is not after its start "
             f"{asked[0]:.3f} s",
         )  # fmt: skip
-    start, end = max(asked[0], t0), min(asked[1], t1)
+    # (to the nanosecond: a detected time's float noise, 0.7400000000000003, is not kept)
+    start, end = round(max(asked[0], t0), 9), round(min(asked[1], t1), 9)
     if not end > start:
         raise GmvhError(
             cfg.force or cfg.video,
@@ -423,6 +424,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
     if force is not None and cfg.force is not None:
         check_coverage(force, cfg.force, t0, t1_est)
         check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
+    _hint_cut(cfg, src, span, t0, t1_est)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         _check_decoded(src, n, span, damage)
@@ -442,6 +444,22 @@ def _ingest(cfg: IngestConfig) -> Clip:
         clip = write_clip(cfg.out, meta, video, stored)
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
     return clip
+
+
+def _hint_cut(
+    cfg: IngestConfig, src: SourceVideo, span: tuple[int, int | None], t0: float, t1: float
+) -> None:
+    """A given phase of under half the kept video: the flags that would store the drag alone
+    (the whole recording is kept, as asked; its conversion may take minutes)."""
+    if cfg.phase_start_s is None or cfg.phase_end_s is None:
+        return
+    if cfg.phase_end_s - cfg.phase_start_s >= 0.5 * (t1 - t0):
+        return
+    first = max(math.floor((cfg.phase_start_s - cfg.force_offset_s) * src.fps) - 1, span[0])
+    count = math.ceil((cfg.phase_end_s - cfg.phase_start_s) * src.fps) + 3
+    log.info("%s: the phase is %.1f s of the %.1f s kept; --first-frame %d --frames %d would "
+             "store the drag alone", cfg.video, cfg.phase_end_s - cfg.phase_start_s, t1 - t0,
+             first, count)  # fmt: skip
 
 
 def warn_if_too_short(clip: Clip) -> None:

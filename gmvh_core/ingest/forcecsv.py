@@ -19,6 +19,8 @@ from __future__ import annotations
 import csv
 import math
 import re
+from array import array
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -125,24 +127,32 @@ def _separator_of(first: str) -> str:
     return ","
 
 
-def _rows(text: str, where: Path | str, skip: int = 0) -> list[tuple[int, list[str]]]:
+def _iter_rows(text: str, where: Path | str, skip: int = 0) -> Iterator[tuple[int, list[str]]]:
     """Non-empty, non-comment rows below the `skip` first lines, with their 1-based line
-    numbers, cells stripped."""
+    numbers, cells stripped, one at a time (a long 10 kHz log held as lists of cells took
+    30 times its size). The file's checks are made at once, before the first row."""
     _check_complete(text, where)
     lines = text.splitlines()
     if skip and skip >= len(lines):
         raise GmvhError(where, f"--skip-rows {skip} skips the whole file ({len(lines)} lines)")
     delim = _delimiter(text, skip)
-    out = []
-    for no, line in enumerate(lines, start=1):
-        if no > skip and _is_data(line):
-            out.append((no, _cells(line, delim)))
-    return out
+    return (
+        (no, _cells(line, delim))
+        for no, line in enumerate(lines, start=1)
+        if no > skip and _is_data(line)
+    )
+
+
+def _rows(text: str, where: Path | str, skip: int = 0) -> list[tuple[int, list[str]]]:
+    """_iter_rows' rows as one list."""
+    return list(_iter_rows(text, where, skip))
 
 
 def _cells(line: str, delim: str) -> list[str]:
     if delim == WHITESPACE:
         cells = line.split()
+    elif '"' not in line:  # (no quoted cell: the same cells as csv's, faster)
+        cells = [c.strip() for c in line.split(delim)]
     else:
         cells = [c.strip() for c in next(csv.reader([line], delimiter=delim))]
     if delim != ",":  # a ;- or tab-separated file may write decimal commas (0,25)
@@ -178,7 +188,7 @@ def _number(cell: str, where: Path | str, line: int, col: str) -> float:
     return value
 
 
-def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -> None:
+def _check_time(t: np.ndarray, lines: Sequence[int], where: Path | str, what: str) -> None:
     if len(t) < 2:
         raise GmvhError(where, f"{what} has fewer than 2 samples")
     bad = np.flatnonzero(np.diff(t) <= 0)
@@ -196,18 +206,19 @@ def _check_time(t: np.ndarray, lines: list[int], where: Path | str, what: str) -
 def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     _check_units(mapping.time_unit, mapping.force_unit, where)
-    rows = _rows(text, where, mapping.skip_rows)
-    if not rows:
+    rows = _iter_rows(text, where, mapping.skip_rows)
+    first = next(rows, None)
+    if first is None:
         raise GmvhError(where, "empty force CSV")
-    cells_in_header = len(rows[0][1])  # (a row may have as many values: extra ones ignored)
-    header = list(rows[0][1])
+    cells_in_header = len(first[1])  # (a row may have as many values: extra ones ignored)
+    header = list(first[1])
     while len(header) > 1 and header[-1] == "":  # a separator ending the header (Excel's)
         header.pop()
     missing = [c for c in mapping.columns() if c not in header]
     if missing:
         below = _header_further_down(text, mapping.columns(), mapping.skip_rows)
         hint = "" if below is None else (
-            f" (line {rows[0][0]}); line {below} holds the columns: give --skip-rows {below - 1}"
+            f" (line {first[0]}); line {below} holds the columns: give --skip-rows {below - 1}"
             " (the lines above it are a preamble)"
         )  # fmt: skip
         raise GmvhError(
@@ -218,9 +229,9 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     if twice:
         raise GmvhError(where, f"column(s) {', '.join(twice)} appear more than once in the header")
     idx = [header.index(c) for c in mapping.columns()]
-    values: list[list[float]] = []
-    lines: list[int] = []
-    for no, cells in rows[1:]:
+    values = array("d")  # (row after row, flat: a list of lists took 30 times the file's size)
+    lines = array("q")
+    for no, cells in rows:
         if len(cells) < len(header):
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
@@ -233,14 +244,14 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
                 where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )
         try:
-            values.append([_number(cells[i], where, no, header[i]) for i in idx])
+            values.extend([_number(cells[i], where, no, header[i]) for i in idx])
         except GmvhError as exc:
             if lines or "is not a number" not in exc.problem:
                 raise
             raise GmvhError(where, f"{exc.problem} (a units row under the header? remove it, "
                             "or start it with #)") from None  # fmt: skip
         lines.append(no)
-    arr = np.array(values, dtype=np.float64).reshape(-1, len(idx))
+    arr = np.frombuffer(values, dtype=np.float64).reshape(-1, len(idx))
     t = arr[:, 0] * TIME_UNITS[mapping.time_unit]
     _check_time(t, lines, where, "force CSV")
     newtons = arr[:, 1:] * FORCE_UNITS[mapping.force_unit]

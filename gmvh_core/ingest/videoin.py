@@ -36,6 +36,9 @@ class SourceVideo:
     flip: bool = False  # mirrored left-right after the rotation (the display matrix's flip)
 
 
+MIN_FPS = 1.0  # below this a video's frame rate is taken as broken timestamps
+
+
 def inspect_video(path: Path) -> SourceVideo:
     """Probe a video and decode its first frame; GmvhError naming the file on any problem."""
     info = probe_video(path)
@@ -45,6 +48,11 @@ def inspect_video(path: Path) -> SourceVideo:
         raise GmvhError(path, "video has 1 frame: a drag needs at least 2")
     if not info.fps > 0:
         raise GmvhError(path, "video has no frame rate")
+    if info.fps < MIN_FPS:  # (a drag of seconds at under a frame a second: broken timestamps)
+        raise GmvhError(path, f"its frame rate reads {info.fps:.3g} fps ({info.n_frames} frames "
+                        f"over {info.n_frames / info.fps:.0f} s): its timestamps are likely "
+                        "broken; re-encode it at its camera's constant rate (e.g. `ffmpeg -i "
+                        "IN -r 30 OUT.mp4`)")  # fmt: skip
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
@@ -193,10 +201,10 @@ def convert_video(
                 # (.mov, .3gp: the same demuxer)
                 kind = src.path.suffix.lstrip(".").upper() or "MP4"
                 log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
-                times = [
-                    float(f.time) if f.time is not None else float("nan")
-                    for f in decode(src.path, *span)
-                ]
+                total = span_frames(src, span)  # (read through: its times and damage)
+                with tqdm(decode(src.path, *span), total=total, desc="check", unit="frame",
+                          disable=total < 1000) as bar:  # fmt: skip
+                    times = [float(f.time) if f.time is not None else float("nan") for f in bar]
                 path = src.path
             else:
                 log.info(

@@ -224,8 +224,9 @@ def mixed_clips(clips: list[Clip], config: TrackConfig) -> list[str]:
     lines: list[str] = []
     for values, tol, unit, why in (
         (rates, FPS_TOLERANCE, "fps", f"with --frame-stride {config.frame_stride} a tracked "
-         "step spans another time there (ingest or re-encode them at the common rate; at a "
-         "whole multiple n of it, track them apart with --frame-stride n)"),
+         "step spans another time there (re-encode them at the common rate, e.g. `ffmpeg -i IN "
+         "-r RATE OUT.mp4`, and ingest them again; at a whole multiple n of it, track them "
+         "apart with --frame-stride n)"),
         (sides, VIEW_TOLERANCE, "px longest side", "grains span another number of pixels "
          "there, which a model reads as another size (ingest them with --max-side set to the "
          "common side)"),

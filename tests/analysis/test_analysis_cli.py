@@ -1376,3 +1376,66 @@ def test_analyze_ood_mode_picks_the_threshold_it_reports(tiny_run: TinyRun, tmp_
     cal = calibrate(emb, load_known(trained.cfg.data, None), CalibrationConfig())
     assert got == pytest.approx(cal.ood_thresholds)
     assert got["clips"] != got["materials"]
+
+
+def test_estimate_converts_only_the_given_phase_of_a_long_video(
+    tiny_run: TinyRun, tmp_path: Path, capsys, caplog, monkeypatch
+) -> None:
+    """A long recording with the drag in its middle: with both phase flags, estimate converts
+    the phase and a margin (it converted the whole video, minutes for a long one), and the
+    frames it tracks are those of the given phase, as with the whole video converted (the
+    estimates themselves differ by the encodings' noise on these tiny clips); --force without
+    --depth-m fails before any conversion."""
+    import gmvh_core.analysis.estimate as E
+    import gmvh_core.ingest.core as C
+
+    clip = tiny_run.data / "pebble" / "c01"
+    meta = json.loads((clip / "meta.json").read_text())
+    fps, frames = meta["fps"], read_frames(clip / "video.mp4")
+    pad = int(3 * fps)  # 3 s of a still bed before and after the drag
+    long = tmp_path / "long.mp4"
+    write_video(long, [frames[0]] * pad + list(frames) + [frames[-1]] * pad, fps)
+    source = read_frames(long).astype(int)
+    start = meta["phase_start_s"] - meta["video_start_s"] + pad / fps
+    end = meta["phase_end_s"] - meta["video_start_s"] + pad / fps
+    argv = ["estimate", str(tiny_run.run), "--video", str(long), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20", "--json",
+            "--phase-start-s", f"{start:.4f}", "--phase-end-s", f"{end:.4f}"]  # fmt: skip
+    spans: list[tuple[int, int | None]] = []
+    offsets: list[list[float]] = []  # per run: the tracked frames' error at source shifts
+    convert, track = C.convert_video, E.clip_tracks
+
+    def converting(src, out, w, h, span):  # type: ignore[no-untyped-def]
+        spans.append(span)
+        return convert(src, out, w, h, span)
+
+    def tracking(c, *args, **kwargs):  # type: ignore[no-untyped-def]
+        first, stop = c.meta.phase_frames()
+        got = read_frames(c.video_path)[first:stop].astype(int)
+        at = c.meta.extra["ingest"]["source_frames"][0] + first  # its source frame
+        offsets.append([float(np.abs(got - source[at + k : at + k + len(got)]).mean())
+                        for k in (-1, 0, 1)])  # fmt: skip
+        return track(c, *args, **kwargs)
+
+    monkeypatch.setattr(C, "convert_video", converting)
+    monkeypatch.setattr(E, "clip_tracks", tracking)
+    with caplog.at_level("INFO"):
+        assert main(argv) == 0
+    cut = json.loads(capsys.readouterr().out)
+    margin = max(2, math.ceil(E.PHASE_MARGIN_S * fps))
+    first = math.floor(start * fps) - margin
+    assert spans == [(first, math.ceil(end * fps) + margin + 1)]  # (frames first..stop-1)
+    assert spans[0][1] - first < len(frames) + 2 * margin + 2 < 2 * pad + len(frames)
+    assert "the given phase and 0.25 s on each side" in caplog.text
+    assert cut["phase"]["start_s"] == pytest.approx(start, abs=1e-3)
+    monkeypatch.setattr(E, "phase_window", lambda cfg: (0, None))  # the whole video
+    assert main(argv) == 0
+    whole = json.loads(capsys.readouterr().out)
+    assert spans[-1] == (0, None) and whole["phase"] == cut["phase"]
+    for before, same, after in offsets:  # the source's own frames, not one beside them
+        assert same < 6 and same < min(before, after) / 2
+    # --force without --depth-m: refused before any conversion
+    spans.clear()
+    assert main([*argv, "--force", str(clip / "force.csv")]) == 2
+    assert "density from force needs the probe depth (--depth-m)" in capsys.readouterr().err
+    assert spans == []

@@ -213,3 +213,22 @@ def test_a_workers_decoder_takes_its_share_of_the_cores_and_the_same_frames(
     monkeypatch.setenv(SHARE_ENV, "1")
     assert decoder_threads() == 1
     np.testing.assert_array_equal(read_frames(path), alone)
+
+
+def test_an_mp4_cut_before_its_index_is_named_truncated(tmp_path: Path) -> None:
+    """A recording copied before it stopped has no moov box yet: named so, not as FFmpeg's
+    "Invalid data found when processing input"; a junk file keeps FFmpeg's word."""
+    from gmvh_core.video import _mp4_index_missing
+
+    full = tmp_path / "full.mp4"
+    write_video(full, [np.full((16, 16, 3), i, np.uint8) for i in range(30)], 30.0)
+    assert not _mp4_index_missing(full)
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
+    with pytest.raises(GmvhError, match=r"cut.mp4: an MP4 whose index .* the file is truncated"):
+        probe_video(cut)
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(np.random.default_rng(0).bytes(5000))
+    assert not _mp4_index_missing(junk)
+    with pytest.raises(GmvhError, match="unreadable or corrupt video"):
+        probe_video(junk)

@@ -53,10 +53,11 @@ def case_corrupt_video(tmp, a):
 
 
 def case_truncated_video(tmp, a):
+    """Its index (moov) is written last: cut before it, FFmpeg says only "Invalid data"."""
     data = a["video"].read_bytes()
     a["video"] = tmp / "cut.mp4"
     a["video"].write_bytes(data[: len(data) // 2])
-    return a["video"], "corrupt video"
+    return a["video"], "an MP4 whose index (its moov box, written when recording stops) is not "
 
 
 def case_zero_frames(tmp, a):
@@ -251,6 +252,24 @@ def case_one_pixel_wide_video(tmp, a):
         c.mux(packet)
     c.close()
     return a["video"], "frames are 1x48 pixels: too small for a clip"
+
+
+def case_a_frame_rate_of_broken_timestamps(tmp, a):
+    """Frames 100 s apart (a helper found 0.0097 fps ingested, with only a warning)."""
+    from fractions import Fraction
+
+    a["video"] = tmp / "slow.mov"
+    c = av.open(str(a["video"]), "w")
+    s = c.add_stream("png", rate=Fraction(1, 100))
+    s.width, s.height, s.pix_fmt = 64, 48, "rgb24"
+    for _ in range(5):
+        frame = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), dtype=np.uint8), format="rgb24")
+        for packet in s.encode(frame):
+            c.mux(packet)
+    for packet in s.encode():
+        c.mux(packet)
+    c.close()
+    return a["video"], "its frame rate reads 0.01 fps (5 frames over 500 s): its timestamps"
 
 
 def case_infinite_roi(tmp, a):

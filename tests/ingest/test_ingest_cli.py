@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import filecmp
 import json
+import re
 from fractions import Fraction
 from pathlib import Path
 
@@ -431,3 +432,26 @@ def test_a_force_reported_at_bin_centres_covers_the_video(tmp_path, mp4, catalog
     rc, _ = run(tmp_path, "--video", mp4, "--force", late, "--catalog", catalog, "--overwrite")
     assert rc == 2
     assert "force covers 0.025..2.515 s, not the video 0.000..1.967 s" in capsys.readouterr().err
+
+
+def test_a_short_given_phase_names_the_cut_that_stores_it_alone(
+    tmp_path, mp4, force_csv, catalog, caplog
+) -> None:
+    """The whole recording is kept as asked; the log names --first-frame/--frames for the
+    drag alone, and those flags keep the same phase on the same clock."""
+    base = ["--video", mp4, "--force", force_csv, "--catalog", catalog]
+    phase = ["--phase-start-s", "0.5", "--phase-end-s", "0.8"]
+    with caplog.at_level("INFO"):
+        rc, out = run(tmp_path / "a", *base, *phase)
+    assert rc == 0
+    hint = re.search(r"the phase is 0\.3 s of the 2\.0 s kept; --first-frame (\d+) --frames "
+                     r"(\d+) would store the drag alone", caplog.text)  # fmt: skip
+    assert hint is not None, caplog.text
+    whole = load_clip(out / "sand" / "drag").meta
+    rc, out = run(tmp_path / "b", *base, *phase, "--first-frame", hint[1], "--frames", hint[2])
+    assert rc == 0
+    cut = load_clip(out / "sand" / "drag").meta
+    assert cut.n_frames == int(hint[2]) < whole.n_frames
+    assert (cut.phase_start_s, cut.phase_end_s) == (whole.phase_start_s, whole.phase_end_s)
+    assert cut.phase_frames()[1] - cut.phase_frames()[0] == (
+        whole.phase_frames()[1] - whole.phase_frames()[0])  # fmt: skip
