@@ -174,6 +174,9 @@ def _frames(
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
     dec_w, dec_h = (height, width) if src.rotation in (90, 270) else (width, height)
+    if span[0] > 0:  # (frames are counted as decoded, so the ones before are decoded too)
+        log.info("%s: decoding its first %d frames to reach frame %d (not converted)", src.path,
+                 span[0], span[0])  # fmt: skip
     for frame in decode(src.path, *span):
         times.append(float(frame.time) if frame.time is not None else float("nan"))
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
