@@ -154,7 +154,8 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         help="score the OOD flag from the video alone, also where the clip folder holds a "
         "force.csv (which otherwise feeds the flag: as for a phone video)",
     )
-    p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H")
+    p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H: in a raw video's own "
+                   "pixels, in a clip folder's stored ones")  # fmt: skip
     p.add_argument(
         "--entry-edge", choices=EDGES, default=None, help="raw video: edge where grains enter"
     )

@@ -24,7 +24,12 @@ def register(sub: Any) -> None:
         default="default",
         help=f"tracking preset, one of {', '.join(PRESETS)} (the one named 'default' unless given)",
     )
-    p.add_argument("--roi", default=None, help="X,Y,W,H on the first tracked frame")
+    p.add_argument(
+        "--roi",
+        default=None,
+        help="X,Y,W,H in the stored clips' pixels, on the first tracked frame (ingest's --roi "
+        "is in the source video's)",
+    )
     p.add_argument("--grid", default=None, help="M,N: initial rows and points per row")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel clips")
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
