@@ -276,7 +276,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     """Score the run and its controls; write RUN/properties.json and RUN/properties.md."""
     from gmvh_core.analysis.known import density_only_groups, material_params
     from gmvh_core.analysis.lomo import LOMO_MIN_MATERIALS, run_lomo
-    from gmvh_core.learn.run import load_run
+    from gmvh_core.learn.run import check_data_there, load_run
     from gmvh_core.recording import load_dataset
 
     if cfg.seeds < 1:
@@ -285,6 +285,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     run = load_run(run_dir)
     if run.cfg.model != "points":
         raise GmvhError(run_dir, f"analyze needs a tracked-points run, not {run.cfg.model!r}")
+    check_data_there(run)
     known = load_known(run.cfg.data, None)
     if not known.size:
         raise GmvhError(run.cfg.data, "no known sizes (no catalog and no material params)")

@@ -345,9 +345,10 @@ def own_embedding(
 ):
     """Embed a run's own split and calibrate on it: (run, embedding, known, calibration).
     The marks and `pair` are checked first: the embedding takes minutes on a large run."""
-    from gmvh_core.learn.run import load_run
+    from gmvh_core.learn.run import check_data_there, load_run
 
     run = load_run(run_dir)
+    check_data_there(run)
     known = load_known(run.cfg.data, marks, run_dir)
     if pair is not None:
         check_pair(pair, run.cfg.latent_dim)

@@ -46,8 +46,29 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    return make_config(
-        args.preset,
+    """The config the flags ask for. With --resume and no --preset, a flag not given keeps
+    the run's own value (config.json's), not the gm15 default: `gmvh train --data NEW --tracks
+    NEW --out RUN --resume` points a finished run at its moved data set, and resumes the rest
+    of it as it was set up."""
+    import dataclasses
+
+    from gmvh_core.io import read_json
+    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.train import CONFIG_NAME
+
+    asked = _asked(args)
+    own = Path(args.out) / CONFIG_NAME
+    if args.resume and args.preset is None and own.is_file():
+        old = TrainConfig.from_json(read_json(own), own)
+        cfg = dataclasses.replace(old, **{k: v for k, v in asked.items() if v is not None})
+        cfg.validate()
+        return cfg
+    return make_config(args.preset, **asked)
+
+
+def _asked(args: argparse.Namespace) -> dict[str, Any]:
+    """The TrainConfig fields the flags set (None: not given)."""
+    return dict(
         data=args.data,
         tracks=args.tracks,
         epochs=args.epochs,

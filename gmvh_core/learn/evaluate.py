@@ -19,7 +19,7 @@ from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples
 from gmvh_core.learn.norm import ForceNorm
-from gmvh_core.learn.run import TrainedRun, load_run
+from gmvh_core.learn.run import TrainedRun, check_data_there, load_run
 from gmvh_core.learn.train import (
     ABLATIONS,
     CONFIG_NAME,
@@ -320,6 +320,7 @@ def evaluate_run(
     main = load_run(run_dir)
     if main.cfg.model != "points":
         raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")
+    check_data_there(main)
     from gmvh_core.analysis.calibrate import model_id
 
     metrics: dict[str, Any] = {"run": str(main.path), "split_by": main.split.split_by,

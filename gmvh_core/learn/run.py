@@ -131,6 +131,18 @@ def check_history(history: Any, path: Path) -> None:
             raise GmvhError(path, f"{key} is not a {said} (a hand edit?)")
 
 
+def check_data_there(run: TrainedRun) -> None:
+    """GmvhError naming the run's data set and tracks where config.json says they are when
+    they are not there (moved without the run), with the command that points the run at
+    their new place."""
+    for what, path in (("data set", run.cfg.data), ("tracks", run.cfg.tracks)):
+        if not Path(path).is_dir():
+            raise GmvhError(path, f"the run's {what} folder is not there (moved?): point the "
+                            "run at where its data set and tracks are now with `gmvh train "
+                            f"--data DATA --tracks TRACKS --out {run.path} --resume` (a "
+                            "finished run trains nothing; its settings stay)")  # fmt: skip
+
+
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     """Load `RUN/` with its best (or `last`) checkpoint; errors name the file at fault."""
     run_dir = Path(run_dir)

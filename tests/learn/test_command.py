@@ -238,3 +238,48 @@ def test_train_names_the_tracks_of_another_shape(
         f"({t}, {r}, {n}): track the data set with one grid and steps" in err[0]
     )
     assert not out.exists()
+
+
+def test_a_data_set_moved_without_its_run_is_named_and_followed(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """evaluate and embed said only "data set folder not found", and evaluate had no way to
+    the new place; `train --data NEW --tracks NEW --out RUN --resume`, no other flag, now
+    points a finished run at it (its own settings stay, nothing is trained)."""
+    import shutil
+
+    from workbench.cli import main
+
+    data, tracks, run = tmp_path / "data", tmp_path / "tracks", tmp_path / "run"
+    shutil.copytree(tiny.data, data)
+    shutil.copytree(tiny.tracks, tracks)
+    (tracks / "tracking.json").unlink(missing_ok=True)  # (made for the fixture's own data)
+    argv = ["train", "--data", str(data), "--tracks", str(tracks), "--out", str(run),
+            "--preset", "tiny", "--epochs", "1", "--latent-dim", "3", "--seed", "4"]  # fmt: skip
+    assert main(argv) == 0
+    before = json.loads((run / "config.json").read_text())
+    weights = (run / "checkpoints" / "last.pt").read_bytes()
+    moved = tmp_path / "elsewhere"
+    moved.mkdir()
+    data.rename(moved / "data")
+    tracks.rename(moved / "tracks")
+    capsys.readouterr()
+    for cmd in (["evaluate", str(run), "--skip-baselines", "--sweep", ""], ["embed", str(run)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == (f"gmvh: error: {data}: the run's data set folder is not there (moved?): "
+                       "point the run at where its data set and tracks are now with `gmvh "
+                       f"train --data DATA --tracks TRACKS --out {run} --resume` (a finished "
+                       "run trains nothing; its settings stay)")  # fmt: skip
+    follow = ["train", "--data", str(moved / "data"), "--tracks", str(moved / "tracks"),
+              "--out", str(run), "--resume"]  # fmt: skip
+    assert main(follow) == 0
+    after = json.loads((run / "config.json").read_text())
+    assert after["data"] == str(moved / "data") and after["tracks"] == str(moved / "tracks")
+    same = {k: v for k, v in after.items() if k not in ("data", "tracks", "cache_dir")}
+    assert same == {k: v for k, v in before.items() if k not in ("data", "tracks", "cache_dir")}
+    assert (run / "checkpoints" / "last.pt").read_bytes() == weights
+    assert main(["evaluate", str(run), "--skip-baselines", "--sweep", ""]) == 0
+    # a flag given on resume is taken, the others stay the run's: another latent is refused
+    assert main([*follow, "--latent-dim", "5"]) == 2
+    assert "resume with another config (latent_dim)" in capsys.readouterr().err
