@@ -26,6 +26,13 @@ class VideoInfo:
     n_frames: int
 
 
+def ffmpeg_name(path: str | Path) -> str:
+    """The name to give FFmpeg for a file: absolute, so that a relative name with a colon in
+    its first part (`take1:30.mp4`, a folder `d:1`) is not read as a protocol ("Protocol not
+    found")."""
+    return os.path.abspath(path)
+
+
 def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf: int = 23) -> int:
     """Encode RGB frames (H x W x 3 uint8) as browser-playable H.264; returns the frame count.
 
@@ -33,7 +40,7 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float, crf:
     """
     path = Path(path)
     n = 0
-    with av.open(str(path), mode="w") as container:
+    with av.open(ffmpeg_name(path), mode="w") as container:
         stream = None
         for frame in frames:
             if stream is None:
@@ -69,7 +76,7 @@ def probe_video(path: str | Path) -> VideoInfo:
     if path.stat().st_size == 0:
         raise GmvhError(path, "empty file (0 bytes), not a video")
     try:
-        with av.open(str(path)) as container:
+        with av.open(ffmpeg_name(path)) as container:
             if not container.streams.video:
                 raise GmvhError(path, "no video stream in file")
             fmt = container.format.name
@@ -182,7 +189,7 @@ def decoder_errors() -> Iterator[list[str]]:
 
 def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:
     """The decoded PyAV frames `start <= i < stop` (None: to the end); FFmpeg errors pass up."""
-    with av.open(str(path)) as container:
+    with av.open(ffmpeg_name(path)) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         threads = decoder_threads()

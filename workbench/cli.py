@@ -152,6 +152,13 @@ def _main(argv: list[str] | None) -> int:
         where = f"{exc.filename}: " if exc.filename is not None else ""
         print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # FFmpeg's own errors (PyAV's) that are not OSErrors: one line
+        if type(exc).__module__.split(".")[0] != "av":
+            raise
+        name = getattr(exc, "filename", None)
+        text = getattr(exc, "strerror", None) or str(exc)
+        print(f"gmvh: error: {f'{name}: ' if name else ''}{text} (FFmpeg)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:
         if _DEPTH.n == 1:  # (a study's stage command leaves it to the study to say, once)
             print("gmvh: interrupted; finished results are kept, nothing half-written",

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.recording import check_roi
-from gmvh_core.video import decode, decoder_errors, probe_video, write_video
+from gmvh_core.video import decode, decoder_errors, ffmpeg_name, probe_video, write_video
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ def inspect_video(path: Path) -> SourceVideo:
                         "broken; re-encode it at its camera's constant rate (e.g. `ffmpeg -i "
                         "IN -r 30 OUT.mp4`)")  # fmt: skip
     try:
-        with av.open(str(path)) as container:
+        with av.open(ffmpeg_name(path)) as container:
             stream = container.streams.video[0]
             first = next(iter(container.decode(stream)), None)
             cc = stream.codec_context

@@ -232,3 +232,36 @@ def test_an_mp4_cut_before_its_index_is_named_truncated(tmp_path: Path) -> None:
     assert not _mp4_index_missing(junk)
     with pytest.raises(GmvhError, match="unreadable or corrupt video"):
         probe_video(junk)
+
+
+def test_a_relative_name_with_a_colon_is_a_file_not_a_protocol(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`take1:30.mp4` or a folder `d:1` read as FFmpeg's protocol `take1`/`d` ("Protocol not
+    found": a traceback from simulate, "unreadable or corrupt" from ingest)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "d:1").mkdir()
+    frames = [np.full((16, 16, 3), 10 * i, np.uint8) for i in range(5)]
+    for name in ("take1:30.mp4", "d:1/v.mp4"):
+        assert write_video(name, frames, 30.0) == 5
+        assert probe_video(name).n_frames == 5
+        assert read_frames(name).shape == (5, 16, 16, 3)
+
+
+def test_an_ffmpeg_error_of_its_own_kind_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """PyAV's errors that are no OSError (ProtocolNotFoundError) printed a traceback."""
+    import argparse
+
+    from workbench import cli
+
+    def fails(args: argparse.Namespace) -> int:
+        raise av.error.ProtocolNotFoundError(-1330794744, "Protocol not found", "x:1.mp4")
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--verbose", action="store_true")
+    parser.set_defaults(func=fails, command="stand-in")
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    assert cli.main([]) == 2
+    assert capsys.readouterr().err == "gmvh: error: x:1.mp4: Protocol not found (FFmpeg)\n"
