@@ -94,3 +94,19 @@ def max_side_arg(text: str) -> int:
     if 0 < value < 16:
         raise argparse.ArgumentTypeError(f"must be 0 (full size) or >= 16, not {value}")
     return value
+
+
+_NOT_DECOMPOSED = str.maketrans(  # (letters NFKD leaves whole)
+    {"ß": "ss", "æ": "ae", "Æ": "AE", "ø": "o", "Ø": "O", "œ": "oe", "Œ": "OE", "ł": "l",
+     "Ł": "L", "đ": "d", "Đ": "D"}
+)  # fmt: skip
+
+
+def ascii_letters(text: str) -> str:
+    """`text` with its accented Latin letters as plain ones (Körner -> Korner, Straße ->
+    Strasse), for names that become folder and catalog names (ASCII: entity paths, other
+    systems); other scripts are left out (the caller names what is left)."""
+    import unicodedata
+
+    plain = unicodedata.normalize("NFKD", text.translate(_NOT_DECOMPOSED))
+    return plain.encode("ascii", "ignore").decode("ascii")

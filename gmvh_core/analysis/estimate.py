@@ -125,9 +125,12 @@ PLACEHOLDER = {
 
 def material_label(text: str) -> str:
     """A catalog-safe name (snake_case) for the user's material label."""
-    name = re.sub(r"[^a-z0-9]+", "_", text.strip().lower()).strip("_")
+    from gmvh_core.args import ascii_letters
+
+    name = re.sub(r"[^a-z0-9]+", "_", ascii_letters(text.strip()).lower()).strip("_")
     if not name:
-        raise GmvhError(None, f"--material {text!r} has no letters or digits")
+        raise GmvhError(None, f"--material {text!r} has no ASCII letters or digits (it labels "
+                        "the estimate's clip and catalog entry): give one that has")  # fmt: skip
     return name
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from gmvh_core.args import ascii_letters
 from gmvh_core.catalog import Catalog, load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import ColumnMapping, WideDrag, read_columns_csv, read_wide_csv
@@ -243,11 +244,15 @@ def check_sampling(
 
 def clip_id_for(cfg: IngestConfig) -> str:
     raw = cfg.clip_id if cfg.clip_id is not None else cfg.video.stem
-    cid = _SAFE_ID.sub("_", raw).strip("._")
+    # (a file name's accented letters kept as plain ones: Körner_ü and Körner_ä were both
+    # K_rner, the second refused as an existing clip)
+    cid = _SAFE_ID.sub("_", raw if cfg.clip_id is not None else ascii_letters(raw)).strip("._")
     if cfg.clip_id is not None and cid != cfg.clip_id:
+        plain = _SAFE_ID.sub("_", ascii_letters(raw)).strip("._")
+        hint = f": e.g. --clip-id {plain}" if plain and plain != raw else ""
         raise GmvhError(
-            None, f"--clip-id {cfg.clip_id!r} may use only letters, digits, . _ - (and must "
-            "not start or end with . or _)",
+            None, f"--clip-id {cfg.clip_id!r} may use only ASCII letters, digits, . _ - (and "
+            f"must not start or end with . or _){hint}",
         )  # fmt: skip
     if not cid:
         raise GmvhError(cfg.video, f"cannot make a clip id from {raw!r}; give --clip-id")

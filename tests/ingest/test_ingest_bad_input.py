@@ -279,7 +279,7 @@ def case_infinite_roi(tmp, a):
 
 def case_clip_id_of_dots(tmp, a):
     a["extra"] = ["--clip-id", ".."]  # (after the test's own --clip-id c: this one wins)
-    return "--clip-id '..'", "may use only letters, digits"
+    return "--clip-id '..'", "may use only ASCII letters, digits"
 
 
 def case_column_named_twice(tmp, a):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import filecmp
 import json
 import re
+import shutil
 from fractions import Fraction
 from pathlib import Path
 
@@ -455,3 +456,19 @@ def test_a_short_given_phase_names_the_cut_that_stores_it_alone(
     assert (cut.phase_start_s, cut.phase_end_s) == (whole.phase_start_s, whole.phase_end_s)
     assert cut.phase_frames()[1] - cut.phase_frames()[0] == (
         whole.phase_frames()[1] - whole.phase_frames()[0])  # fmt: skip
+
+
+def test_accented_file_names_keep_their_letters_plain(tmp_path, mp4, catalog, capsys) -> None:
+    """Körner_ü.mp4 and Körner_ä.mp4 were both clip K_rner (the second refused as existing);
+    a --clip-id with such letters is refused with the plain one to give."""
+    for name in ("Körner_ü.mp4", "Körner_ä.mp4", "Straße 1.mp4"):
+        shutil.copyfile(mp4, tmp_path / name)
+        rc, out = run(tmp_path, "--video", tmp_path / name, "--catalog", catalog)
+        assert rc == 0
+    assert sorted(p.name for p in (out / "sand").iterdir()) == [
+        "Korner_a", "Korner_u", "Strasse_1"]  # fmt: skip
+    rc, _ = run(tmp_path, "--video", mp4, "--catalog", catalog, "--clip-id", "Körner_ö")
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--clip-id 'Körner_ö' may use only ASCII letters" in err
+    assert err.rstrip().endswith(": e.g. --clip-id Korner_o")
