@@ -7,6 +7,7 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 from __future__ import annotations
 
 import re
+import shlex
 import shutil
 import time
 import tomllib
@@ -256,7 +257,7 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
-    return " ".join([*argv, "--out", out.name])
+    return shlex.join([*argv, "--out", out.name])
 
 
 def write_report(out: Path, state: dict[str, Any]) -> Path:

@@ -12,6 +12,7 @@ import io
 import json
 import logging
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -189,7 +190,7 @@ def run_demo(args: argparse.Namespace) -> int:
     print(
         f"\nDone. Open:\n  report:     {report}\n  run:        {out / 'run'}"
         f"\n  figures:    {out / 'run' / 'figures'}\n  workbench:  {out / 'export'}"
-        f"\n  live view:  gmvh workbench {out / 'run'}"
+        f"\n  live view:  gmvh workbench {shlex.quote(str(out / 'run'))}"
     )
     headless = args.headless or os.environ.get("DEMO_HEADLESS") == "1" or not args.open_workbench
     if not headless:
@@ -324,8 +325,8 @@ def _child(
     path = logs / f"{name}.log"
     with open(path, "a", encoding="utf-8") as f:
         for argv in commands:
-            log.info("$ gmvh %s  (log: %s)", " ".join(argv), path)
-            f.write(f"$ gmvh {' '.join(argv)}\n")
+            log.info("$ gmvh %s  (log: %s)", shlex.join(argv), path)
+            f.write(f"$ gmvh {shlex.join(argv)}\n")
             f.flush()
             cmd = [sys.executable, "-m", "workbench.cli", *argv]
             code = children.start(cmd, f, env).wait()
@@ -337,7 +338,7 @@ def _child(
                 last = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
                 why = last[-1] if last else "no output"
                 raise GmvhError(
-                    path, f"stage command failed (exit {code}): gmvh {' '.join(argv)}: {why}"
+                    path, f"stage command failed (exit {code}): gmvh {shlex.join(argv)}: {why}"
                 )
 
 
@@ -350,14 +351,14 @@ def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callab
 
 
 def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
-    log.info("$ gmvh %s", " ".join(argv))
+    log.info("$ gmvh %s", shlex.join(argv))
     code = gmvh(argv)
     if code == 143:  # the command was stopped (kill): so is the study
         raise Terminated
     if code == 130:  # the command was interrupted (Ctrl-C): so is the study
         raise KeyboardInterrupt
     if code != 0:
-        raise GmvhError(None, f"stage command failed (exit {code}): gmvh {' '.join(argv)}")
+        raise GmvhError(None, f"stage command failed (exit {code}): gmvh {shlex.join(argv)}")
     return code
 
 
@@ -380,7 +381,7 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
             _call(gmvh, argv)
         results[name] = {
             "clip": str(clip),
-            "command": "gmvh " + " ".join(argv),
+            "command": "gmvh " + shlex.join(argv),
             "estimate": json.loads(buf.getvalue()),
             "provenance": provenance(),
         }

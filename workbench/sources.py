@@ -7,6 +7,7 @@ a RUN without latents shows no latent map, one without a model shows no predicte
 from __future__ import annotations
 
 import logging
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -268,7 +269,11 @@ def _with_external(
 
     path = external_latents_path(run, data)
     if not path.is_file():
-        how = f"gmvh embed {run} --data {data} --tracks {tracks or 'TRACKS'}"
+        how = (
+            "gmvh embed " + shlex.join([str(run), "--data", str(data), "--tracks", str(tracks)])
+            if tracks
+            else f"gmvh embed {shlex.join([str(run), '--data', str(data)])} --tracks TRACKS"
+        )
         _warn(warnings, f"{path}: not there, so {data}'s clips are not on the latent map "
               f"(`{how}` places them)")  # fmt: skip
         return own
@@ -298,8 +303,9 @@ def _warn_if_older_than_the_model(run: Path, warnings: list[str]) -> None:
     except GmvhError:
         return  # (the estimate path names a bad calibration itself)
     if made_from and made_from != model_id(run):
+        again = f"gmvh embed {shlex.quote(str(run))}"
         _warn(warnings, f"{run / 'latents.csv'}: made from an earlier checkpoint of this run "
-              f"(trained since): run `gmvh embed {run}` for this model's latents")  # fmt: skip
+              f"(trained since): run `{again}` for this model's latents")  # fmt: skip
 
 
 def _warn(warnings: list[str], message: str) -> None:

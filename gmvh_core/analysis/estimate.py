@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import shlex
 import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -95,8 +96,9 @@ def load_calibration(run_dir: Path) -> Calibration:
         if why is None:
             return cal
         if "class" in (cal.size_kind, cal.density_kind):
-            raise GmvhError(path, f"{why} and was calibrated on class marks: run `gmvh embed "
-                            f"{run_dir} --marks FILE` again with your marks")  # fmt: skip
+            again = f"gmvh embed {shlex.quote(str(run_dir))} --marks FILE"
+            raise GmvhError(path, f"{why} and was calibrated on class marks: run `{again}` "
+                            "again with your marks")  # fmt: skip
         cfg = cal.settings()
         log.info("%s %s: calibrating again with its settings", path, why)
     else:

@@ -7,6 +7,7 @@ finished ones are reused, interrupted ones resumed.
 from __future__ import annotations
 
 import logging
+import shlex
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -100,7 +101,7 @@ def stale_results(run_dir: str | Path) -> list[str]:
             stale = ckpts[0].stat().st_mtime > path.stat().st_mtime
         if stale:
             lines.append(f"{run_dir}: {what} are of an earlier checkpoint (trained since): "
-                         f"run `{command} {run_dir}` again")  # fmt: skip
+                         f"run `{command} {shlex.quote(str(run_dir))}` again")  # fmt: skip
     return lines
 
 

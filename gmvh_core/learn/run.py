@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -135,11 +136,11 @@ def check_data_there(run: TrainedRun) -> None:
     """GmvhError naming the run's data set and tracks where config.json says they are when
     they are not there (moved without the run), with the command that points the run at
     their new place."""
+    follow = f"gmvh train --data DATA --tracks TRACKS --out {shlex.quote(str(run.path))} --resume"
     for what, path in (("data set", run.cfg.data), ("tracks", run.cfg.tracks)):
         if not Path(path).is_dir():
             raise GmvhError(path, f"the run's {what} folder is not there (moved?): point the "
-                            "run at where its data set and tracks are now with `gmvh train "
-                            f"--data DATA --tracks TRACKS --out {run.path} --resume` (a "
+                            f"run at where its data set and tracks are now with `{follow}` (a "
                             "finished run trains nothing; its settings stay)")  # fmt: skip
 
 
