@@ -169,8 +169,20 @@ def umask() -> int:
     return 0o022
 
 
+def _not_writable(folder: Path) -> Exception:
+    """The error of a folder a file or folder cannot be made in (it named the temporary
+    file, `.x.json.k7mbjdup.tmp: Permission denied`, not the user's folder)."""
+    from gmvh_core.errors import GmvhError
+
+    return GmvhError(folder, "folder not writable (permission denied): write elsewhere, or "
+                     "make it writable")  # fmt: skip
+
+
 def _tmp_name(path: Path) -> Path:
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except PermissionError:
+        raise _not_writable(path.parent) from None
     try:  # mkstemp makes the file owner-only: give it the mode any new file gets
         os.fchmod(fd, 0o666 & ~umask())
     finally:
@@ -231,7 +243,11 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+    try:
+        made = tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent)
+    except PermissionError:
+        raise _not_writable(final.parent) from None
+    tmp = Path(made)
     try:
         tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)
         yield tmp

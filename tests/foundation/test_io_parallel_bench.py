@@ -465,3 +465,28 @@ def test_a_waiter_takes_the_new_lock_file_after_its_holder_removed_the_old(
     waiter.join(10)
     assert seen and seen[0] is not None and seen[0].startswith("`gmvh embed`")
     assert not _lock_file(data).exists()
+
+
+def test_a_folder_not_writable_is_named_not_its_temporary_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A read-only output folder gave `.x.json.k7mbjdup.tmp: Permission denied` (a name the
+    user never gave). Root ignores the mode bits, so the refusal is the system's, stood in."""
+    import tempfile
+
+    from gmvh_core.io import atomic_dir, atomic_write_json
+
+    def refused(*args: object, **kwargs: object) -> None:
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.json.k7mb.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refused)
+    monkeypatch.setattr(tempfile, "mkdtemp", refused)
+    with pytest.raises(GmvhError) as err:
+        atomic_write_json(tmp_path / "x.json", {})
+    assert str(err.value) == (f"{tmp_path}: folder not writable (permission denied): write "
+                              "elsewhere, or make it writable")  # fmt: skip
+    with pytest.raises(GmvhError, match="folder not writable") as err:
+        with atomic_dir(tmp_path / "clip"):
+            pass
+    assert err.value.where == str(tmp_path)
+    assert list(tmp_path.iterdir()) == []
