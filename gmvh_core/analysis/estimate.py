@@ -293,10 +293,12 @@ def check_phase_holds(clip: Clip, tcfg: Any, source: str) -> None:
     if n < need:
         m = clip.meta
         runs = f"the run tracks {tcfg.steps} steps of {stride} frame(s)"
-        if m.n_frames < need:  # no phase flags can help: the whole video is too short
+        # (the source's frames: estimate converts only a given phase's part of a raw video)
+        total = int(m.extra.get("ingest", {}).get("video", {}).get("frames") or m.n_frames)
+        if total < need:  # no phase flags can help: the whole video is too short
             raise GmvhError(
                 clip.video_path,
-                f"the video holds {m.n_frames} frames ({m.n_frames / m.fps:.2f} s), and {runs}: "
+                f"the video holds {total} frames ({total / m.fps:.2f} s), and {runs}: "
                 f"{need} frames, {need / m.fps:.2f} s of the drag at constant velocity; film a "
                 "longer drag",
             )

@@ -313,6 +313,7 @@ def build_meta(
         "pix_fmt": src.pix_fmt,
         "size": [src.width, src.height],
         "fps": src.fps,
+        "frames": src.n_frames,  # (the whole source's, as its container counts them)
         "rotation_deg": src.rotation,
         "mirrored": src.flip,
         "scale": scale,

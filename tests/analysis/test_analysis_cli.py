@@ -404,7 +404,7 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert err.startswith(f"gmvh: error: {tiny}: ") and "gmvh-estimate" not in err
     assert main([*args, "--material", "?!"]) == 2
-    assert "has no letters or digits" in capsys.readouterr().err
+    assert "has no ASCII letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
     assert "video not found" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tiny_run.data)]) == 2  # DATA
@@ -1362,11 +1362,11 @@ def test_analyze_ood_mode_picks_the_threshold_it_reports(tiny_run: TinyRun, tmp_
     from gmvh_core.analysis.embed import calibrate, embed_run, load_known
     from gmvh_core.learn.run import load_run
 
-    run = tmp_path / "run"
-    shutil.copytree(tiny_run.run, run)
+    run = tmp_path / "run"  # (the trained run alone: other tests' analyze folders left out)
+    shutil.copytree(tiny_run.run, run, ignore=shutil.ignore_patterns("controls", "seeds", "lomo"))
     got = {}
     for mode in ("materials", "clips"):
-        argv = ["analyze", str(run), "--seeds", "1", "--ood-mode", mode]
+        argv = ["analyze", str(run), "--seeds", "1", "--seed-epochs", "1", "--ood-mode", mode]
         assert main(argv if mode == "clips" else argv[:-2]) == 0
         res = json.loads((run / "properties.json").read_text())
         assert res["calibration"]["ood_mode"] == mode
