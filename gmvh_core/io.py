@@ -83,12 +83,20 @@ def check_out_folder(
     from gmvh_core.errors import GmvhError
 
     out = Path(out)
+    if out.is_symlink() and not out.exists():  # (it said "File exists" when made)
+        raise GmvhError(out, f"{flag} is a symlink to {os.readlink(out)}, which is not there: "
+                        "make that folder, or give another")  # fmt: skip
     target = out.resolve()
     for src in inputs:
         if nested(target, src):
             raise GmvhError(out, f"{flag} must be a folder apart from the input {src}")
     if target.exists() and not target.is_dir():
         raise GmvhError(out, f"{flag} exists and is not a folder")
+    for parent in target.parents:  # (a file where a folder above it must go: "File exists")
+        if parent.exists():
+            if not parent.is_dir():
+                raise GmvhError(out, f"{parent} is a file, not a folder: {flag} cannot go there")
+            break
     # a data set's folders are its materials and clips (a run's may hold runs: ablations)
     around = output_around(target, (DATASET_MARKER, TRACKS_MARKER))
     if around is not None:

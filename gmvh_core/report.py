@@ -391,6 +391,16 @@ def publish_study(out: Path, dest: Path) -> Path:
     out, dest = Path(out), Path(dest)
     if not out.is_dir():
         raise GmvhError(out, "study folder not found")
+    if not (out / "pipeline.json").is_file():
+        what = "a training run" if (out / "config.json").is_file() else "a folder"
+        raise GmvhError(out, f"{what}, not a study (no pipeline.json): publish the folder that "
+                        "`gmvh reproduce --out` (or `gmvh demo --out`) wrote")  # fmt: skip
+    if (
+        dest.is_symlink()
+        or (dest.exists() and not dest.is_dir())
+        or any(p.exists() and not p.is_dir() for p in dest.resolve().parents)
+    ):  # (it said "File exists")
+        raise GmvhError(dest, "already exists, or lies under a file: publish into a new folder")
     if out.resolve() in dest.resolve().parents or dest.resolve() == out.resolve():
         raise GmvhError(dest, f"publish outside the study {out}, into a new folder")
     for parent in dest.resolve().parents:  # (a study, or a publication: both hold it)

@@ -222,6 +222,17 @@ def test_publish_and_reproduce_refuse_wrong_places(
         main(["reproduce", "--preset", "tiny", "--out", str(demo_out / "data"), "--headless"]) == 2
     )
     assert "holds a data set (dataset.json)" in capsys.readouterr().err
+    # a run folder for a study, and a place under a file: named (they said "file not found"
+    # of pipeline.json, and "File exists")
+    assert main(["publish", str(demo_out / "run"), str(tmp_path / "pub")]) == 2
+    assert capsys.readouterr().err == (
+        f"gmvh: error: {demo_out / 'run'}: a training run, not a study (no pipeline.json): "
+        "publish the folder that `gmvh reproduce --out` (or `gmvh demo --out`) wrote\n"
+    )
+    (tmp_path / "afile").write_text("x")
+    assert main(["publish", str(demo_out), str(tmp_path / "afile" / "pub")]) == 2
+    assert "already exists, or lies under a file" in capsys.readouterr().err
+    assert not (tmp_path / "pub").exists()
 
 
 def test_a_study_resumes_only_with_its_own_settings(

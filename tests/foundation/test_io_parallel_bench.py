@@ -490,3 +490,22 @@ def test_a_folder_not_writable_is_named_not_its_temporary_file(
             pass
     assert err.value.where == str(tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_out_folder_through_a_dangling_link_or_under_a_file_is_named(tmp_path: Path) -> None:
+    """Both said only "File exists" when the folder was made (found by a walkthrough)."""
+    from gmvh_core.io import check_out_folder
+
+    link = tmp_path / "dangling"
+    link.symlink_to(tmp_path / "gone")
+    with pytest.raises(GmvhError) as err:
+        check_out_folder(link, "config.json")
+    assert str(err.value) == (f"{link}: --out is a symlink to {tmp_path / 'gone'}, which is not "
+                              "there: make that folder, or give another")  # fmt: skip
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(GmvhError) as err:
+        check_out_folder(afile / "sub" / "run", "config.json")
+    assert str(err.value) == (f"{afile / 'sub' / 'run'}: {afile} is a file, not a folder: "
+                              "--out cannot go there")  # fmt: skip
+    check_out_folder(tmp_path / "new" / "run", "config.json")  # (parents made later: fine)
