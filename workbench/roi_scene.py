@@ -1,9 +1,13 @@
 """The first frame of the clip in the viser scene, for picking the ROI with a dragged rectangle.
 
-Frame 0 lies in the world plane z = 0 (one world unit = `1 / SCALE` pixels, image top towards
-+y) and the camera looks straight down at it. A shift-drag on the canvas is a rect-select; its
-two screen corners are turned into rays with the client's camera (viser cameras: OpenCV frame,
-+x right, +y down, +z forward; `fov` vertical) and intersected with the image plane.
+Frame 0 lies in the world plane z = 0 (one world unit = `1 / SCALE` pixels) as viser draws an
+image: a plane turned by pi about x (its client's `ViserImage`), so the image's top row lies
+towards -y and its face towards -z, as an OpenCV camera sees it. The camera looks at it from
+-z with -y up (image top up, left on the left). A shift-drag on the canvas is a rect-select;
+its two screen corners are turned into rays with the client's camera (viser cameras: OpenCV
+frame, +x right, +y down, +z forward; `fov` vertical) and intersected with the image plane.
+(Drawn with the top towards +y, as before, the frame showed upside down and a dragged ROI
+landed in the mirrored part of it.)
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ def screen_to_pixel(
         return (math.nan, math.nan)
     s = -p[2] / d[2]
     wx, wy = p[0] + s * d[0], p[1] + s * d[1]
-    return (wx / SCALE + width / 2, height / 2 - wy / SCALE)
+    return (wx / SCALE + width / 2, wy / SCALE + height / 2)
 
 
 def rect_to_roi(
@@ -94,24 +98,24 @@ class RoiScene:
         w, h = self.size
         x, y, rw, rh = roi
         corners = [(x, y), (x + rw, y), (x + rw, y + rh), (x, y + rh)]
-        pts = [((cx - w / 2) * SCALE, (h / 2 - cy) * SCALE, 0.001) for cx, cy in corners]
+        pts = [((cx - w / 2) * SCALE, (cy - h / 2) * SCALE, -0.001) for cx, cy in corners]
         segs = np.array([[pts[k], pts[(k + 1) % 4]] for k in range(4)], dtype=np.float32)
         self.roi_handle = self.server.scene.add_line_segments(
             "/roi", segs, colors=ROI_COLOR, thickness=3.0, thickness_units="screen"
         )
 
     def _aim(self, camera: Any) -> None:
-        """Look straight down at frame 0, image top up on the screen."""
+        """Look straight at frame 0's face (from -z), image top up on the screen (-y up)."""
         w, h = self.size
         fov = math.radians(50.0)
         dist = 0.7 * max(h, w * 0.75) * SCALE / math.tan(fov / 2)
         camera.fov = fov
-        camera.position = (0.0, 0.0, dist)
+        camera.position = (0.0, 0.0, -dist)
         camera.look_at = (0.0, 0.0, 0.0)
         if hasattr(camera, "up_direction"):
-            camera.up_direction = (0.0, 1.0, 0.0)
+            camera.up_direction = (0.0, -1.0, 0.0)
         else:
-            camera.up = (0.0, 1.0, 0.0)
+            camera.up = (0.0, -1.0, 0.0)
 
     def _on_rect(self, event: Any) -> None:
         w, h = self.size

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import viser
 from playwright.sync_api import sync_playwright
@@ -32,7 +33,20 @@ CONTROLS = (
 )
 
 
-def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
+def _marked_frame(h: int = 120, w: int = 160) -> np.ndarray:
+    """Frame 0 as the canvas must show it: top half red, bottom half blue, a green left
+    quarter (upside down or mirrored, the colours move)."""
+    img = np.zeros((h, w, 3), np.uint8)
+    img[: h // 2] = (255, 0, 0)
+    img[h // 2 :] = (0, 0, 255)
+    img[:, : w // 4] = (0, 255, 0)
+    return img
+
+
+def test_panel_in_chromium(demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import workbench.roi_scene as roi_scene
+
+    monkeypatch.setattr(roi_scene, "iter_frames", lambda *a, **k: iter([_marked_frame()]))
     state, bench, _ = make_bench(demo.run, tmp_path / "sessions", "browser")
     port = free_port("127.0.0.1")
     server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
@@ -47,6 +61,7 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
             shot = tmp_path / "panel.png"
             page.wait_for_timeout(1500)  # let the canvas draw frame 0
             page.screenshot(path=str(shot))
+            colours = _canvas_colours(page, shot)
             roi_before = state.roi_for(bench.current_key())
             dragged = _shift_drag(page)
             end = time.monotonic() + 30  # the drag reaches the state through the websocket
@@ -60,10 +75,32 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path) -> None:
         roi = state.roi_for(bench.current_key())
         assert roi != roi_before, "the shift-drag did not set an ROI"
         _check_dragged_roi(roi, dragged)
+        # frame 0 upright and not mirrored: its top above, its left quarter on the left
+        assert colours == {"top": "red", "bottom": "blue", "left": "green", "right": "red"}
         if os.environ.get("GMVH_UPDATE_DOCS") == "1":  # refresh the README's screenshot
             shutil.copyfile(shot, REPO / "docs" / "workbench-panel.png")
     finally:
         server.stop()
+
+
+def _canvas_colours(page: Any, shot: Path) -> dict[str, str]:
+    """The colour at four points of the canvas where frame 0 (160 x 120) is drawn: image
+    pixels (60, 20) above the centre, (60, 100) below, (20, 20) left, (140, 20) right (off the
+    session's ROI lines, x 80 and 133, y 30 and 90). The camera shows 0.7 x 120 = 84 image
+    pixels from the centre to the canvas's top."""
+    import cv2
+
+    box = page.locator("canvas").first.bounding_box()
+    img = cv2.imread(str(shot))  # BGR
+    px = box["height"] / 2 / 84  # screen pixels per image pixel
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+    def colour(x: float, y: float) -> str:
+        b, g, r = (int(v) for v in img[int(cy + (y - 60) * px), int(cx + (x - 80) * px)])
+        return {0: "blue", 1: "green", 2: "red"}[int(np.argmax([b, g, r]))]
+
+    return {"top": colour(60, 20), "bottom": colour(60, 100), "left": colour(20, 20),
+            "right": colour(140, 20)}  # fmt: skip
 
 
 def _shift_drag(page: Any) -> tuple[float, float]:
