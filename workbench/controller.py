@@ -29,6 +29,15 @@ APP_ID = "gmvh_workbench"
 RecordingFactory = Callable[[str], rr.RecordingStream]
 
 
+def tracking_failed(tracks: TrackResult) -> str | None:
+    """`gmvh track`'s own quality verdict on these tracks, said when it failed (None: it did
+    not): what the shown points and the estimate from them rest on."""
+    from gmvh_core.tracking.quality import diagnose
+
+    q = diagnose(tracks)
+    return f"tracking failed ({', '.join(q['fail_reasons'])})" if q["failed"] else None
+
+
 @dataclass
 class Retrack:
     """Progress of the background re-tracking (read by the panel)."""
@@ -109,14 +118,17 @@ class Workbench:
         assert self.rec is not None
         clip = self.run.clip(key)
         tracks = self.tracks_of(key)
+        failed = None
         if tracks is not None:
             L.log_tracks(self.rec, clip, tracks)
             L.log_quality(self.rec, clip, tracks)
+            failed = tracking_failed(tracks)
         fit, why = self.fit_of(key, tracks)
-        if why is None:
-            self.clip_notes.pop(key, None)
+        notes = [n for n in (failed, why) if n]  # (a failed tracking was shown as if fine)
+        if notes:
+            self.clip_notes[key] = "; ".join(notes)
         else:
-            self.clip_notes[key] = why
+            self.clip_notes.pop(key, None)
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
 

@@ -61,7 +61,7 @@ class Panel:
         self._latent_folder(gui)
         self._class_folder(gui)
         self._session_folder(gui)
-        self.roi_scene = RoiScene(server, self._guard(self._dragged_roi))
+        self.roi_scene = RoiScene(server, self._guard(self._dragged_roi, self.roi_msg))
         self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
         self.state.listeners.append(self._on_state)
 
@@ -88,9 +88,13 @@ class Panel:
             self.retrack = gui.add_button("Re-track clip")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.retrack_msg = gui.add_markdown("")
-        self.apply_roi.on_click(self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value))))
-        self.retrack.on_click(self._guard(lambda _: self._start_retrack()))
-        self.preset.on_update(self._guard(lambda _: self._say_roi_fit()))
+            self.roi_msg = gui.add_markdown("")  # (ROI errors beside the ROI, not far below)
+        roi = self.roi_msg
+        self.apply_roi.on_click(
+            self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value)), roi)
+        )
+        self.retrack.on_click(self._guard(lambda _: self._start_retrack(), roi))
+        self.preset.on_update(self._guard(lambda _: self._say_roi_fit(), roi))
 
     def _latent_folder(self, gui: Any) -> None:
         dim = self.bench.run.latents.dim if self.bench.run.latents is not None else 0
@@ -144,24 +148,28 @@ class Panel:
         self.export_button.on_click(self._guard(lambda _: self._export()))
 
     # ---- callbacks -----------------------------------------------------------------------
-    def _guard(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
-        """Ignore events caused by `sync()`; show a GmvhError in the panel instead of raising,
-        with the choices put back to what the state holds (a refused change shows nowhere);
-        an error shown before is cleared by the next change that works."""
+    def _guard(self, fn: Callable[[Any], None], where: Any = None) -> Callable[[Any], None]:
+        """Ignore events caused by `sync()`; show a GmvhError (or a refused path, an OSError)
+        in the panel instead of raising, in `where` (the markdown beside the control; the
+        session folder's by default), with the choices put back to what the state holds (a
+        refused change shows nowhere); an error shown before is cleared by the next change
+        that works."""
 
         def cb(event: Any) -> None:
             if self._muted:
                 return
-            shown = self.session_msg.content
+            msg = where if where is not None else self.session_msg
+            shown = msg.content
             try:
                 fn(event)
-            except GmvhError as exc:
-                log.warning("%s", exc)
+            except (GmvhError, OSError) as exc:
+                text = str(exc) if isinstance(exc, GmvhError) else _os_error(exc)
+                log.warning("%s", text)
                 self._sync_choices()
-                self._say(f"**{ERROR}** {exc}")
+                msg.content = f"**{ERROR}** {text}"
                 return
-            if shown.startswith(f"**{ERROR}**") and self.session_msg.content == shown:
-                self._say("")
+            if shown.startswith(f"**{ERROR}**") and msg.content == shown:
+                msg.content = ""
 
         return cb
 
@@ -184,9 +192,9 @@ class Panel:
         kept: another preset's grid may fit), or none, clearing one shown before."""
         warning = self.bench.roi_warning(self.bench.current_key(), self.preset.value)
         if warning is not None:
-            self._say(f"**{WARNING}** {warning}")
-        elif self.session_msg.content.startswith(f"**{WARNING}**"):
-            self._say("")
+            self.roi_msg.content = f"**{WARNING}** {warning}"
+        elif self.roi_msg.content.startswith(f"**{WARNING}**"):
+            self.roi_msg.content = ""
 
     def _set_axes(self) -> None:
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
@@ -200,8 +208,11 @@ class Panel:
     def poll(self) -> None:
         """Mirror the background re-tracking into the progress bar (called by the app loop)."""
         r = self.bench.retrack
-        self.progress.value = round(100 * r.fraction, 1)
-        self.retrack_msg.content = r.message
+        shown = r.running or r.key in (None, self.bench.current_key())  # (not another clip's)
+        self.progress.value = round(100 * r.fraction, 1) if shown else 0.0
+        message = r.message if shown else ""
+        if self.retrack_msg.content != message:
+            self.retrack_msg.content = message
         self.retrack.disabled = r.running
         note = self._clip_note()  # (a re-tracking may change it)
         if self.clip_msg.content != note:
@@ -210,7 +221,10 @@ class Panel:
     def _export(self) -> None:
         if self.export is None:
             raise GmvhError(None, "export is not available in this mode")
-        self._say(f"exported to `{self.export(self.export_dir.value.strip())}`")
+        folder = self.export_dir.value.strip()
+        if not folder:  # (it exported into the server's working folder)
+            raise GmvhError(None, "give an export folder (a new one)")
+        self._say(f"exported to `{Path(self.export(folder)).resolve()}`")
 
     def _say(self, text: str) -> None:
         self.session_msg.content = text
@@ -231,6 +245,7 @@ class Panel:
             self.sync()
             self.clip_msg.content = self._clip_note()
             self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
+            self.roi_msg.content = ""  # (another clip's ROI error or warning)
             self._say_roi_fit()
         if what == S.ROI:
             with self._mute():
@@ -289,6 +304,12 @@ class Panel:
     def _warnings(self) -> str:
         w = self.bench.run.warnings
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
+
+
+def _os_error(exc: OSError) -> str:
+    """One line for a path the system refused (not writable, not there, a file)."""
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{where}{exc.strerror or exc}"
 
 
 def _opt(value: str, allowed: tuple[str, ...]) -> str:

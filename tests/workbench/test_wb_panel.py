@@ -88,24 +88,24 @@ def test_clip_filter_roi_and_notes(panel: tuple[Panel, Any], demo: DemoRun, tmp_
     assert p.state.roi_for(p.state.session.clip) == [10, 20, 50, 40]
     box = mems.read_last(tmp_path / "roi.rrd")[L.ROI]
     assert list(box.last["Boxes2D:half_sizes"][0]) == [25.0, 20.0]
-    assert p.session_msg.content == ""  # fits the grid it was tracked with
+    assert p.roi_msg.content == ""  # fits the grid it was tracked with
     p.roi.value = "3, 4, 2, 2"  # inside the frame, kept; too small for the tracker's grid, said
     p.apply_roi.value = True
     assert p.state.roi_for(p.state.session.clip) == [3, 4, 2, 2]
-    msg = p.session_msg.content
+    msg = p.roi_msg.content
     assert msg.startswith("**warning:**") and "ROI 2x2 is too small for a" in msg
     assert msg.endswith("re-tracking it with the 'as tracked' grid would be refused")
     p.roi.value = "10, 20, 50, 40"  # one that fits clears the warning
     p.apply_roi.value = True
-    assert p.session_msg.content == ""
+    assert p.roi_msg.content == ""
     p.preset.value = "default"  # 11 x 12 cells of 4 px: 48 px across the right edge, not 40
-    assert "ROI 50x40 is too small for a 11 x 12 grid" in p.session_msg.content
-    assert "with the 'default' grid would be refused" in p.session_msg.content
+    assert "ROI 50x40 is too small for a 11 x 12 grid" in p.roi_msg.content
+    assert "with the 'default' grid would be refused" in p.roi_msg.content
     p.preset.value = "as tracked"
-    assert p.session_msg.content == ""
+    assert p.roi_msg.content == ""
     p.roi.value = "1, 2, 3"
     p.apply_roi.value = True
-    assert "four numbers" in p.session_msg.content
+    assert "four numbers" in p.roi_msg.content
     p.notes.value = "grains stick"
     assert S.load_session(tmp_path / "sessions", "gui").notes == "grains stick"
 
@@ -274,3 +274,49 @@ def test_the_force_figure_of_a_clip_without_force_draws_no_empty_legend(
         warnings.simplefilter("error")
         assert plot_force_fit(bench, tmp_path / "force.png") == "no force recorded"
     assert (tmp_path / "force.png").stat().st_size > 0
+
+
+def test_panel_messages_stand_where_they_belong(panel: tuple[Panel, Any], tmp_path: Path) -> None:
+    """From a walkthrough: an empty export folder exported into the server's working folder;
+    a refused path (OSError) was a traceback in the server's log with a stale message in the
+    panel; an ROI error showed under the session folder; a re-tracking's message stayed on
+    another clip; a failed tracking showed as if fine."""
+    p, _ = panel
+    p.export_dir.value = "  "
+    p.export_button.value = True
+    assert p.session_msg.content == "**error:** give an export folder (a new one)"
+    (tmp_path / "afile").write_text("x")
+    p.export_dir.value = str(tmp_path / "afile" / "exp")
+    p.export_button.value = True
+    assert p.session_msg.content.startswith("**error:**")
+    assert str(tmp_path / "afile") in p.session_msg.content
+    p.roi.value = "700, 0, 10, 10"
+    p.apply_roi.value = True
+    assert "is not inside the" in p.roi_msg.content and p.session_msg.content.startswith(
+        "**error:**")  # fmt: skip
+    _retrack_tiny(p)
+    assert "re-tracked" in p.retrack_msg.content
+    first = p.bench.current_key()
+    p.clip.value = next(k for k in p.clip.options if k != first)
+    p.poll()
+    assert p.retrack_msg.content == "" and p.roi_msg.content == ""
+    p.clip.value = first
+    p.poll()
+    assert p.retrack_msg.content != ""  # its own clip's message is back
+
+
+def test_a_failed_tracking_is_noted_beside_the_clip(demo: DemoRun, tmp_path: Path) -> None:
+    from workbench.controller import tracking_failed
+
+    state, bench, _ = make_bench(demo.run, tmp_path / "sessions", "failed")
+    key = bench.current_key()
+    tracks = bench.tracks_of(key)
+    assert tracks is not None and tracking_failed(tracks) is None
+    lost = type(tracks)(**{**tracks.__dict__})
+    lost.points = tracks.points.copy()
+    lost.points[:, 1:] = np.nan  # every track lost after the first step, inside the frame
+    why = tracking_failed(lost)
+    assert why is not None and why.startswith("tracking failed (")
+    bench.tracks[key] = lost
+    bench.log_tracks(key)
+    assert bench.clip_notes[key].startswith(why)
