@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from gmvh_core.errors import GmvhError
@@ -33,6 +34,12 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename is not None else ""
         print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C reaches every rank: one line, from rank 0 (each rank
+        # printed its traceback); the last checkpoint is whole (written atomically)
+        if os.environ.get("RANK", "0") == "0":
+            print("gmvh: interrupted; finished results are kept, nothing half-written "
+                  "(resume with --resume)", file=sys.stderr)  # fmt: skip
+        return 130
 
 
 if __name__ == "__main__":

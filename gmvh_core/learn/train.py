@@ -366,6 +366,10 @@ def _train(
     resume: bool,
     split: Split | None,
 ) -> Path:
+    size = world()[1]
+    if size > 1 and cfg.batch_size % size:  # (each rank took ceil(B / size): another batch)
+        raise GmvhError(None, f"--batch-size {cfg.batch_size} does not split over {size} "
+                        f"processes: give a multiple of {size}")  # fmt: skip
     cfg, split = _prepare(cfg, out, resume, split)
     data = load_split_examples(cfg, split, Path(cfg.cache_dir))
     if "val" not in data or "train" not in data:
@@ -383,10 +387,11 @@ def _train(
             record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
         if not resume:
             split.save(out / SPLIT_NAME)
-            atomic_write_json(out / PROV_NAME, provenance())
+            atomic_write_json(out / PROV_NAME, {**provenance(), **world_note()})
         elif not done:  # each resume that trains records its own code and command beside the
             # first run's
-            atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, provenance()))
+            now = {**provenance(), **world_note()}
+            atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, now))
     fit(cfg, data, out, callbacks, resume)
     if rank == 0 and resume:
         from gmvh_core.learn.evaluate import stale_results
@@ -551,7 +556,7 @@ def _train_epoch(
     )
     sampler.set_epoch(epoch)
     order = torch.tensor(list(sampler), dtype=torch.long)
-    per_rank = max(1, -(-cfg.batch_size // size))
+    per_rank = max(1, cfg.batch_size // size)  # (a multiple of size: _train checks)
     net.train()
     total, count = 0.0, 0
     for i in range(0, len(order), per_rank):
@@ -613,5 +618,18 @@ def distributed_setup() -> bool:
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
         return False
     if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo")
+        try:
+            torch.distributed.init_process_group("gloo")
+        except ValueError as exc:  # (WORLD_SIZE set by hand, without torchrun's others)
+            raise GmvhError(None, f"WORLD_SIZE={os.environ['WORLD_SIZE']} without a process "
+                            f"group ({str(exc).splitlines()[0]}): start it with `torchrun "
+                            "--nproc_per_node N -m gmvh_core.learn.ddp ...`, or unset "
+                            "WORLD_SIZE") from None  # fmt: skip
     return True
+
+
+def world_note() -> dict[str, Any]:
+    """What provenance.json says of a data-parallel run: its processes and backend ({} for
+    one process)."""
+    size = world()[1]
+    return {"ddp": {"world_size": size, "backend": "gloo"}} if size > 1 else {}

@@ -38,8 +38,9 @@ REFERENCE = {"dt": 0.00025, "iterations": 40, "disk_dt": 0.00025, "disk_iteratio
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--material",
-        action="append",
-        help="material (repeatable; default: millet, ~3100 grains, and cassia_seed, ~2300)",
+        nargs="+",
+        action="extend",
+        help="materials (one or more; default: millet, ~3100 grains, and cassia_seed, ~2300)",
     )
     p.add_argument("--preset", default="gm15", help="sim config preset (default gm15: 300 frames)")
     p.add_argument("--seed", type=seed_arg, default=0, help="bed and clip seed")

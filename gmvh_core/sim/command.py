@@ -21,7 +21,8 @@ log = logging.getLogger(__name__)
 
 def register(sub: Any) -> None:
     p = sub.add_parser("simulate", help="simulate probe-drag clips into a data set folder")
-    p.add_argument("--material", action="append", help="material name (repeatable; default all)")
+    p.add_argument("--material", nargs="+", action="extend",
+                   help="material names (one or more, or the flag again; default all)")  # fmt: skip
     p.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
     p.add_argument("--clips", type=int_at_least(1), default=1, help="clips per material")
     p.add_argument("--seed", type=seed_arg, default=0, help="base seed")

@@ -236,3 +236,14 @@ def test_grid_and_roi_values_must_be_whole_numbers() -> None:
             parse_ints(text, 2, "--grid R,N")
     with pytest.raises(GmvhError, match="--roi X,Y,W,H must be 4 integers"):
         parse_roi("100.4,150.6,40,40")
+
+
+def test_material_takes_several_names_as_track_does() -> None:
+    """`simulate --material millet coffee_bean` said "unrecognized arguments: coffee_bean"."""
+    parser = cli.build_parser()
+    for argv in (["simulate", "--out", "d"], ["track", "d", "--out", "t"],
+                 ["bench", "sim"]):  # fmt: skip
+        args = parser.parse_args([*argv, "--material", "millet", "coffee_bean"])
+        assert args.material == ["millet", "coffee_bean"]
+        again = parser.parse_args([*argv, "--material", "millet", "--material", "rice"])
+        assert again.material == ["millet", "rice"]

@@ -55,6 +55,17 @@ def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     hist = json.loads((out / "history.json").read_text())
     assert [h["epoch"] for h in hist["epochs"]] == [1, 2]
+    # the run says it was data-parallel (nothing did: its command line was ddp.py's argv)
+    assert json.loads((out / "provenance.json").read_text())["ddp"] == {
+        "world_size": 2, "backend": "gloo"}  # fmt: skip
+    # a batch that does not split over the processes is refused (each took ceil(B / 2))
+    odd = [*cmd[:-1], "1", "--batch-size", "5"]
+    odd[odd.index(str(out))] = str(tmp_path / "odd")
+    refused = subprocess.run(odd, capture_output=True, text=True, timeout=120)
+    assert refused.returncode != 0
+    assert "--batch-size 5 does not split over 2 processes: give a multiple of 2" in (
+        refused.stderr)  # fmt: skip
+    assert not (tmp_path / "odd").exists()
     single = train_run(
         make_config(
             "tiny",
@@ -90,3 +101,18 @@ def test_ddp_refuses_the_live_view_and_names_a_path_it_cannot_write(
     assert main([*base, "--out", str(tmp_path / "file" / "run"), "--epochs", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("gmvh: error: ") and str(tmp_path / "file") in err
+
+
+def test_world_size_without_torchrun_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    """WORLD_SIZE=2 set by hand gave torch's "environment variable RANK expected" traceback."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.learn.train import distributed_setup
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    for name in ("RANK", "MASTER_ADDR", "MASTER_PORT", "LOCAL_RANK"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(
+        GmvhError,
+        match=r"WORLD_SIZE=2 without a process group \(.*RANK.*\): start it with `torchrun",
+    ):
+        distributed_setup()
