@@ -271,6 +271,31 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
         raise
 
 
+def remove_leftovers(root: str | Path, depth: int = 3) -> int:
+    """Remove the temporary folders and files (`.NAME.*.partial`, `.NAME.*.tmp`) that
+    `atomic_dir` and the atomic writers leave only when their process was killed (SIGKILL, a
+    Ray worker stopped inside one), down to `depth` levels under `root`; the count removed.
+    Call it only while holding `writing(root)`: no other command's are there then."""
+    removed = 0
+    level = [Path(root)]
+    for _ in range(depth):
+        below: list[Path] = []
+        for folder in level:
+            if not folder.is_dir():
+                continue
+            for p in folder.iterdir():
+                if p.name.startswith(".") and p.name.endswith(".partial") and p.is_dir():
+                    shutil.rmtree(p, ignore_errors=True)
+                    removed += 1
+                elif p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file():
+                    p.unlink(missing_ok=True)
+                    removed += 1
+                elif p.is_dir() and not p.name.startswith("."):
+                    below.append(p)
+        level = below
+    return removed
+
+
 def read_json(path: str | Path) -> Any:
     """Read a JSON file, raising GmvhError naming the file on any problem."""
     from gmvh_core.errors import GmvhError

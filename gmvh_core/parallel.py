@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import logging
@@ -198,9 +199,11 @@ def _map_ray(
         import ray
     except ImportError:
         raise GmvhError(None, "executor 'ray' needs Ray: pip install 'gmvh[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        where = os.environ.get("RAY_ADDRESS") or "a local Ray"
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        if address:
+            check_ray_address(address)
+        where = address or "a local Ray"
         try:
             ray.init(**ray_init_options(workers, os.environ))
         except (ConnectionError, ValueError, RuntimeError) as exc:
@@ -208,6 +211,12 @@ def _map_ray(
             raise GmvhError(
                 None, f"executor 'ray': cannot start or reach {where}: {first}"
             ) from None
+        # one Ray for the command's every map (a study's stages started and stopped a local
+        # one 6 times, 120 s against 81 s), stopped when the command ends
+        atexit.register(ray.shutdown)
+        if address:
+            _check_cluster_code(ray)
+    pending: list[Any] = []
     try:
         remote: Any = ray.remote(_in_share)  # (Ray takes functions, not partials)
         refs = [remote.remote(fn, 1, task) for task in tasks]
@@ -223,6 +232,50 @@ def _map_ray(
                     on_result(tasks[i], results[i])
                 bar.update()
         return results
-    finally:
-        if started:
-            ray.shutdown()
+    except BaseException:  # Ctrl-C, a failed task: the others are told to stop, so that their
+        # temporary folders go (Ray's shutdown killed them inside one: a .partial was left)
+        for ref in pending:
+            ray.cancel(ref)
+        with contextlib.suppress(Exception):
+            ray.wait(pending, num_returns=len(pending), timeout=RAY_CANCEL_WAIT_S)
+        raise
+
+
+RAY_CANCEL_WAIT_S = 10.0  # how long cancelled Ray tasks are given to clean up
+RAY_CONNECT_S = 5.0  # how long a RAY_ADDRESS is given to answer
+
+
+def check_ray_address(address: str) -> None:
+    """GmvhError unless RAY_ADDRESS's host answers on its port within RAY_CONNECT_S (Ray
+    itself retried a dead address for minutes). `auto` and a bare host are left to Ray."""
+    import socket
+
+    rest = address.split("://", 1)[-1]
+    host, _, port = rest.rpartition(":")
+    if address == "auto" or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_S).close()
+    except OSError as exc:
+        raise GmvhError(None, f"executor 'ray': RAY_ADDRESS {address} does not answer "
+                        f"({exc.strerror or exc}): start the cluster there (`ray start "
+                        "--head`), or unset RAY_ADDRESS for a local Ray") from None  # fmt: skip
+
+
+def _code_of() -> tuple[str, str]:
+    """(the folder gmvh_core is imported from, its git commit), where this runs."""
+    import gmvh_core
+    from gmvh_core.provenance import git_commit
+
+    return str(Path(gmvh_core.__file__).resolve().parent), git_commit()
+
+
+def _check_cluster_code(ray: Any) -> None:
+    """A warning when the cluster's workers import another gmvh than this command (a head
+    started without the same code writes clips whose meta.json names another commit)."""
+    theirs = ray.get(ray.remote(_code_of).remote())
+    ours = _code_of()
+    if theirs[1] != ours[1]:
+        log.warning("the Ray cluster's workers run gmvh %s (commit %s), this command %s (commit "
+                    "%s): start the cluster with the same code (e.g. its PYTHONPATH) and a "
+                    "shared file system", theirs[0], theirs[1], ours[0], ours[1])  # fmt: skip

@@ -19,6 +19,7 @@ from gmvh_core.io import (
     atomic_write_json,
     check_out_folder,
     read_json,
+    remove_leftovers,
     removed_if_unfinished,
     writing,
 )
@@ -384,6 +385,8 @@ def _simulate_dataset(
     for line in too_large_for_view({t.material.name: t.material for t in tasks}.values(), cfg):
         log.warning("%s", line)
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
+        if left := remove_leftovers(out, depth=2):  # (held: none of another command's)
+            log.info("%s: removed %d temporary folder(s) of a simulate that was killed", out, left)
         init_dataset(out, cat.text)
         done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]
         for t in (t for t, d in zip(tasks, done, strict=True) if d):

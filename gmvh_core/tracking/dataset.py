@@ -19,6 +19,7 @@ from gmvh_core.io import (
     check_out_folder,
     held_by,
     read_json,
+    remove_leftovers,
     removed_if_unfinished,
     writing,
 )
@@ -144,6 +145,8 @@ def _track_dataset(
     config.validate()
     check_out_folder(tracks_root, CONFIG_NAME, [data_root])  # (--out DATA: before the look,
     # which would find this command's own hold on it)
+    if left := remove_leftovers(tracks_root, depth=3):  # (held: none of another command's)
+        log.info("%s: removed %d temporary file(s) of a track that was killed", tracks_root, left)
     writer = held_by(data_root)
     if writer is not None:  # (what it has not finished yet is not there to track)
         log.warning("%s: %s is writing this data set now: only its finished clips are "

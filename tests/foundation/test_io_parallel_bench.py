@@ -509,3 +509,20 @@ def test_an_out_folder_through_a_dangling_link_or_under_a_file_is_named(tmp_path
     assert str(err.value) == (f"{afile / 'sub' / 'run'}: {afile} is a file, not a folder: "
                               "--out cannot go there")  # fmt: skip
     check_out_folder(tmp_path / "new" / "run", "config.json")  # (parents made later: fine)
+
+
+def test_a_killed_commands_temporary_files_are_removed_by_the_next(tmp_path: Path) -> None:
+    """A Ray worker stopped inside `atomic_dir` left `DATA/millet/.c001.x.partial`, which no
+    later run removed; gmvh's own temporary names go, the user's files stay."""
+    from gmvh_core.io import remove_leftovers
+
+    (tmp_path / "millet" / ".c001.l_mf.partial" / "x").mkdir(parents=True)
+    (tmp_path / "millet" / "c000").mkdir()
+    (tmp_path / "millet" / "c000" / ".tracks.npz.k7mb.tmp").write_bytes(b"cut")
+    (tmp_path / "millet" / "c000" / "meta.json").write_text("{}")
+    (tmp_path / ".notes.tmp").mkdir()  # a folder of that name is the user's: kept
+    (tmp_path / "mine.partial").mkdir()  # not hidden: kept
+    assert remove_leftovers(tmp_path, depth=3) == 2
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    assert left == [".notes.tmp", "millet", "millet/c000", "millet/c000/meta.json",
+                    "mine.partial"]  # fmt: skip

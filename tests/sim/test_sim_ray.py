@@ -47,3 +47,27 @@ def test_ray_on_a_cluster_leaves_its_cpus_to_the_cluster() -> None:
     assert ray_init_options(0, {})["num_cpus"] == 1
     cluster = ray_init_options(3, {"RAY_ADDRESS": "ray://head:10001"})
     assert "num_cpus" not in cluster and "include_dashboard" not in cluster
+
+
+def test_a_dead_ray_address_is_one_line_in_seconds(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ray retried an address nothing listens on for minutes, printing its own lines."""
+    import socket
+    import time
+
+    import ray
+
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.parallel import check_ray_address, map_tasks
+
+    ray.shutdown()  # (an earlier test's local Ray stays up for the process: its command's)
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+    t0 = time.monotonic()
+    with pytest.raises(GmvhError, match=rf"RAY_ADDRESS 127.0.0.1:{port} does not answer"):
+        map_tasks(_share, [0, 1], workers=2, executor="ray")
+    assert time.monotonic() - t0 < 10
+    with pytest.raises(GmvhError, match="unset RAY_ADDRESS for a local Ray"):
+        check_ray_address(f"ray://127.0.0.1:{port}")
+    check_ray_address("auto")  # (left to Ray: it says itself that no cluster runs)
