@@ -346,6 +346,11 @@ def load_run_data(
     run = Path(run)
     if not run.is_dir():
         raise GmvhError(run, "run folder not found")
+    if not (run / "config.json").is_file() and (run / "workbench.rrd").is_file():
+        rrd = shlex.quote(str(run / "workbench.rrd"))
+        raise GmvhError(run, f"an exported workbench folder, not a run: open its recording with "
+                        f"`rerun {rrd}`, or its session with `gmvh workbench RUN --session "
+                        "NAME` (its report.md says how)")  # fmt: skip
     config = read_json(run / "config.json")
     if not isinstance(config, dict):
         raise GmvhError(run / "config.json", "must hold a JSON object")

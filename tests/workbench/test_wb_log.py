@@ -157,6 +157,12 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
 
     assert f"at commit `{git_commit()}`" in report  # which code made what collaborators see
     assert f"a viewer of rerun-sdk {version('rerun-sdk')}" in report
+    # the export given as a run says what it is (it said "config.json: file not found")
+    from workbench.sources import load_run_data
+
+    with pytest.raises(GmvhError, match=r"an exported workbench folder, not a run: open its "
+                       r"recording with `rerun .*workbench.rrd`"):  # fmt: skip
+        load_run_data(out)
 
 
 def test_an_export_says_what_its_view_lacks_and_why(demo: DemoRun, tmp_path: Path) -> None:
