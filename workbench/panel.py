@@ -197,8 +197,14 @@ class Panel:
             self.roi_msg.content = ""
 
     def _set_axes(self) -> None:
+        """The pair the dropdowns show; one set to the other's dim swaps the two (a swap
+        needed a step through a third dim: the same dim twice is no pair)."""
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
+        old_i, old_j = self.state.axis_pair
+        if i == j:
+            i, j = (i, old_i) if i != old_i else (old_j, j)
         self.state.set_axis_pair(i, j)
+        self._sync_choices()
 
     def _start_retrack(self) -> None:
         self.bench.start_retrack(self.preset.value)

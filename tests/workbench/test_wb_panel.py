@@ -39,11 +39,12 @@ def test_axis_pair_dropdowns_relog_the_map(panel: tuple[Panel, Any], tmp_path: P
     xy = np.array(list(ents[L.LATENT_CLIPS].last["Points2D:positions"]), dtype=float)
     np.testing.assert_allclose(xy[:, 0], L.normalize_latents(table.z)[:, 2], atol=1e-5)
     np.testing.assert_allclose(xy[:, 1], -L.normalize_latents(table.z)[:, 1], atol=1e-5)
-    p.axis_j.value = "z2"  # same dim twice: refused, explained, state unchanged
-    assert p.state.axis_pair == (2, 1)
-    assert "two different dims" in p.session_msg.content
-    assert (p.axis_i.value, p.axis_j.value) == ("z2", "z1")  # the dropdown shows the state
-    p.axis_j.value = "z3"  # a change that works clears the error shown before
+    p.axis_j.value = "z2"  # y set to x's dim: the two swap (the same dim twice is no pair)
+    assert p.state.axis_pair == (1, 2)
+    assert (p.axis_i.value, p.axis_j.value) == ("z1", "z2")  # the dropdowns show the state
+    p.axis_i.value = "z2"  # and back, from the other side
+    assert p.state.axis_pair == (2, 1) and (p.axis_i.value, p.axis_j.value) == ("z2", "z1")
+    p.axis_j.value = "z3"
     assert p.state.axis_pair == (2, 3) and p.session_msg.content == ""
     p.session_name.value = "no-such-session"
     p.load.value = True  # a typed name that fails stays in its field to be corrected
