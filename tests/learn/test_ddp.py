@@ -116,3 +116,23 @@ def test_world_size_without_torchrun_is_one_line(monkeypatch: pytest.MonkeyPatch
         match=r"WORLD_SIZE=2 without a process group \(.*RANK.*\): start it with `torchrun",
     ):
         distributed_setup()
+
+
+def test_ctrl_c_of_a_ddp_rank_is_one_line_from_rank_0(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each rank printed its KeyboardInterrupt traceback; rank 0 now says it once."""
+    import gmvh_core.learn.ddp as ddp
+
+    def interrupted(args: object) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ddp, "train", interrupted)
+    argv = ["--data", "d", "--tracks", "t", "--out", "r"]
+    for rank, said in (("0", True), ("1", False)):
+        monkeypatch.setenv("RANK", rank)
+        assert ddp.main(argv) == 130
+        err = capsys.readouterr().err
+        assert (err == "gmvh: interrupted; finished results are kept, nothing half-written "
+                "(resume with --resume)\n") is said, err  # fmt: skip
+        assert said or err == ""
