@@ -284,11 +284,14 @@ def remove_leftovers(root: str | Path, depth: int = 3) -> int:
             if not folder.is_dir():
                 continue
             for p in folder.iterdir():
-                if p.name.startswith(".") and p.name.endswith(".partial") and p.is_dir():
-                    shutil.rmtree(p, ignore_errors=True)
+                ours = p.name.startswith(".") and p.name.count(".") >= 3  # .NAME.XXXX.suffix
+                if p.is_symlink():
+                    continue  # (not followed, not removed: not a folder of this command's)
+                if ours and p.name.endswith(".partial") and p.is_dir():
+                    shutil.rmtree(p)
                     removed += 1
-                elif p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file():
-                    p.unlink(missing_ok=True)
+                elif ours and p.name.endswith(".tmp") and p.is_file():
+                    p.unlink()
                     removed += 1
                 elif p.is_dir() and not p.name.startswith("."):
                     below.append(p)

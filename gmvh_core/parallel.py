@@ -199,6 +199,9 @@ def _map_ray(
         import ray
     except ImportError:
         raise GmvhError(None, "executor 'ray' needs Ray: pip install 'gmvh[ray]'") from None
+    global _OWN_RAY_CPUS
+    if ray.is_initialized() and _OWN_RAY_CPUS is not None and workers > _OWN_RAY_CPUS:
+        release_ray()  # (the local Ray an earlier map started has fewer CPUs than asked)
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
         if address:
@@ -212,8 +215,9 @@ def _map_ray(
                 None, f"executor 'ray': cannot start or reach {where}: {first}"
             ) from None
         # one Ray for the command's every map (a study's stages started and stopped a local
-        # one 6 times, 120 s against 81 s), stopped when the command ends
-        atexit.register(ray.shutdown)
+        # one 6 times, 120 s against 81 s), stopped by release_ray or when the command ends
+        _OWN_RAY_CPUS = None if address else max(workers, 1)
+        atexit.register(release_ray)
         if address:
             _check_cluster_code(ray)
     pending: list[Any] = []
@@ -239,6 +243,19 @@ def _map_ray(
         with contextlib.suppress(Exception):
             ray.wait(pending, num_returns=len(pending), timeout=RAY_CANCEL_WAIT_S)
         raise
+
+
+_OWN_RAY_CPUS: int | None = None  # the CPUs of the local Ray this process started, if any
+
+
+def release_ray() -> None:
+    """Stop the Ray this process started or connected to for `map_tasks` (its idle workers
+    hold memory: about 200 MB each with the simulator and tracker imported)."""
+    global _OWN_RAY_CPUS
+    _OWN_RAY_CPUS = None
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
 
 
 RAY_CANCEL_WAIT_S = 10.0  # how long cancelled Ray tasks are given to clean up
@@ -273,9 +290,16 @@ def _code_of() -> tuple[str, str]:
 def _check_cluster_code(ray: Any) -> None:
     """A warning when the cluster's workers import another gmvh than this command (a head
     started without the same code writes clips whose meta.json names another commit)."""
-    theirs = ray.get(ray.remote(_code_of).remote())
     ours = _code_of()
-    if theirs[1] != ours[1]:
+    try:
+        theirs = ray.get(ray.remote(_code_of).remote(), timeout=RAY_CONNECT_S * 6)
+    except Exception as exc:  # noqa: BLE001 - any failure there is what this warns of
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        log.warning("the Ray cluster's workers could not say which gmvh they run (%s): they "
+                    "need this gmvh (e.g. its PYTHONPATH) and a shared file system",
+                    first[:200])  # fmt: skip
+        return
+    if theirs != ours and (theirs[1] != ours[1] or "unknown" in ours[1]):
         log.warning("the Ray cluster's workers run gmvh %s (commit %s), this command %s (commit "
                     "%s): start the cluster with the same code (e.g. its PYTHONPATH) and a "
                     "shared file system", theirs[0], theirs[1], ours[0], ours[1])  # fmt: skip

@@ -608,6 +608,8 @@ def unfinished_note(root: str | Path) -> str | None:
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
         every, to_go = unfinished_mark(root)
+        if every and not to_go:  # (every clip it lists is there now: nothing is missing)
+            return None
         clips = sorted(to_go)
         n_go = len(clips) if clips else int(rec["to_simulate"])
         planned = f"{n_go} of {len(every) if every else int(rec['planned'])} planned clips to go"

@@ -395,10 +395,10 @@ def publish_study(out: Path, dest: Path) -> Path:
         what = "a training run" if (out / "config.json").is_file() else "a folder"
         raise GmvhError(out, f"{what}, not a study (no pipeline.json): publish the folder that "
                         "`gmvh reproduce --out` (or `gmvh demo --out`) wrote")  # fmt: skip
-    if (
-        dest.is_symlink()
-        or (dest.exists() and not dest.is_dir())
-        or any(p.exists() and not p.is_dir() for p in dest.resolve().parents)
+    if dest.is_symlink() and not dest.exists():
+        raise GmvhError(dest, "a symlink to a place that is not there: publish into a new folder")
+    if (dest.exists() and not dest.is_dir()) or any(
+        p.exists() and not p.is_dir() for p in dest.resolve().parents
     ):  # (it said "File exists")
         raise GmvhError(dest, "already exists, or lies under a file: publish into a new folder")
     if out.resolve() in dest.resolve().parents or dest.resolve() == out.resolve():

@@ -28,7 +28,7 @@ from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
-from gmvh_core.parallel import EXECUTORS
+from gmvh_core.parallel import EXECUTORS, release_ray
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import git_commit, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
@@ -220,6 +220,8 @@ def _run_study(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Path)
     for name, commands in plan:
         if name not in {n for branch in side for n in branch}:
             _run_stage(state, out, name, _each(gmvh, commands))
+        if name == "track":  # (the last stage that maps clips: its Ray workers go now)
+            release_ray()
     if side:
         _run_side_by_side(state, out, dict(plan), side, cfg.workers)
     _run_stage(state, out, ESTIMATE, lambda: _estimate_all(gmvh, cfg, out))

@@ -381,8 +381,8 @@ def read_force(
     try:
         return read_columns_csv(path, mapping)
     except GmvhError as exc:
-        if not exc.problem.startswith("missing column"):
-            raise
+        if not exc.problem.startswith("missing column") or "--skip-rows" in exc.problem:
+            raise  # (a preamble's hint says what to do)
         raise GmvhError(exc.where, exc.problem + (
             " (estimate reads those columns only: `gmvh ingest` the video with this CSV and "
             "--time-col/--fx-col/--fy-col or --force-col, then estimate the clip folder)"

@@ -256,6 +256,18 @@ def clip_id_for(cfg: IngestConfig) -> str:
         )  # fmt: skip
     if not cid:
         raise GmvhError(cfg.video, f"cannot make a clip id from {raw!r}; give --clip-id")
+    before = _SAFE_ID.sub("_", raw).strip("._")  # (the id gmvh before session 24 made)
+    here = Path(cfg.out) / cfg.material
+    if (
+        cfg.clip_id is None
+        and before
+        and before != cid
+        and clip_exists(here.parent, cfg.material, before)
+        and not (here / cid).exists()
+    ):  # a re-ingest keeps the earlier id: a second copy of the recording could go to test
+        log.warning("%s: ingested before as clip %s (its accented letters dropped then); kept "
+                    "as that clip (--clip-id names it otherwise)", cfg.video, before)  # fmt: skip
+        return before
     return cid
 
 
@@ -458,6 +470,8 @@ def _hint_cut(
     """A given phase of under half the kept video: the flags that would store the drag alone
     (the whole recording is kept, as asked; its conversion may take minutes)."""
     if cfg.phase_start_s is None or cfg.phase_end_s is None:
+        return
+    if cfg.first_frame > 0 or cfg.frames is not None:  # (cut already: estimate's window too)
         return
     if cfg.phase_end_s - cfg.phase_start_s >= 0.5 * (t1 - t0):
         return

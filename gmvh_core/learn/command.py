@@ -22,7 +22,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="data set folder")
     p.add_argument("--tracks", required=True, help="tracks folder (from `gmvh track`)")
     p.add_argument("--out", required=True, help="run folder to create (or resume)")
-    p.add_argument("--preset", choices=sorted(PRESETS), help="named config (default: gm15 values)")
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        help="named config (default: gm15 values; with --resume, the run's own)",
+    )
     p.add_argument("--epochs", type=int_at_least(1), help="most epochs")
     p.add_argument("--unseen", action="append", metavar="NAME", help="hold out a material")
     p.add_argument("--seed", type=seed_arg, help="seed of split, weights and batch order")
@@ -60,6 +64,9 @@ def config_from_args(args: argparse.Namespace) -> Any:
     own = Path(args.out) / CONFIG_NAME
     if args.resume and args.preset is None and own.is_file():
         old = TrainConfig.from_json(read_json(own), own)
+        # (its frame cache is the one of the run where it is now: a moved or copied run
+        # wrote into the original's)
+        old = dataclasses.replace(old, cache_dir="")
         cfg = dataclasses.replace(old, **{k: v for k, v in asked.items() if v is not None})
         cfg.validate()
         return cfg

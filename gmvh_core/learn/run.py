@@ -137,7 +137,10 @@ def check_data_there(run: TrainedRun) -> None:
     they are not there (moved without the run), with the command that points the run at
     their new place."""
     follow = f"gmvh train --data DATA --tracks TRACKS --out {shlex.quote(str(run.path))} --resume"
-    for what, path in (("data set", run.cfg.data), ("tracks", run.cfg.tracks)):
+    needed = [("data set", run.cfg.data)]
+    if run.cfg.model == "points":  # (if, vf and the classifier read frames, not tracks)
+        needed.append(("tracks", run.cfg.tracks))
+    for what, path in needed:
         if not Path(path).is_dir():
             raise GmvhError(path, f"the run's {what} folder is not there (moved?): point the "
                             f"run at where its data set and tracks are now with `{follow}` (a "

@@ -219,6 +219,7 @@ def _prepare(
                 f"this run has trained {done} epochs: resume with --epochs {done} or more",
             )
         saved = Split.load(out / SPLIT_NAME)
+        _check_moved_inputs(out, old, cfg, saved)
         if split is not None and saved != split:
             raise GmvhError(out / SPLIT_NAME, "this run's split differs from the one it must have")
         return cfg, saved
@@ -234,6 +235,32 @@ def _prepare(
     if cfg.model == "points":
         cfg.input_shape = []  # taken from the tracks below
     return cfg, split
+
+
+def _check_moved_inputs(out: Path, old: TrainConfig, cfg: TrainConfig, split: Split) -> None:
+    """A resume at a new data set or tracks folder (taken when the old path is gone) must
+    still hold this run's clips, and tracks of its tracking settings (RUN/inputs.json): a data
+    set simulated again under the same clip names, or tracks of another preset of the same
+    shape, were taken as the run's own."""
+    from gmvh_core.learn.inputs import read_inputs, tracks_config_of
+
+    if cfg.data != old.data:
+        there = {c.key for c in load_dataset(cfg.data).clips}
+        keys = [*split.train, *split.val, *split.test, *split.unseen]
+        missing = [k for k in keys if k not in there]
+        if missing:
+            raise GmvhError(cfg.data, f"lacks {len(missing)} of this run's {len(keys)} clips "
+                            f"(e.g. {missing[0]}): not the data set it was trained on")  # fmt: skip
+    rec = read_inputs(out) if cfg.model == "points" and cfg.tracks != old.tracks else None
+    found = tracks_config_of(cfg.tracks, split.train) if rec is not None else None
+    if rec is not None and found is not None:
+        ours, theirs = rec["track_config"], found[0]
+        skip = {"entry_edge", "cotracker_checkpoint"}  # (a clip's own; where weights lie)
+        diff = sorted(k for k in ours if k in theirs and k not in skip and ours[k] != theirs[k])
+        if diff:
+            raise GmvhError(cfg.tracks, f"tracked with other settings than this run's tracks "
+                            f"({', '.join(diff)}; see {out / INPUTS_NAME}): not its "
+                            "tracks")  # fmt: skip
 
 
 def frame_cache(cfg: TrainConfig, run: Path) -> str:
@@ -368,8 +395,8 @@ def _train(
 ) -> Path:
     size = world()[1]
     if size > 1 and cfg.batch_size % size:  # (each rank took ceil(B / size): another batch)
-        raise GmvhError(None, f"--batch-size {cfg.batch_size} does not split over {size} "
-                        f"processes: give a multiple of {size}")  # fmt: skip
+        raise GmvhError(None, f"the batch size {cfg.batch_size} (--batch-size) does not split "
+                        f"over {size} processes: give a multiple of {size}")  # fmt: skip
     cfg, split = _prepare(cfg, out, resume, split)
     data = load_split_examples(cfg, split, Path(cfg.cache_dir))
     if "val" not in data or "train" not in data:

@@ -472,3 +472,17 @@ def test_accented_file_names_keep_their_letters_plain(tmp_path, mp4, catalog, ca
     err = capsys.readouterr().err
     assert "--clip-id 'Körner_ö' may use only ASCII letters" in err
     assert err.rstrip().endswith(": e.g. --clip-id Korner_o")
+
+
+def test_a_re_ingest_keeps_the_clip_id_an_earlier_gmvh_gave(
+    tmp_path, mp4, catalog, capsys, caplog
+) -> None:
+    """Before session 24 Körner_ü.mp4 became clip K_rner: ingested again it is that clip
+    (refused as existing), not a second copy Korner_u that a split could put in test."""
+    shutil.copyfile(mp4, tmp_path / "Körner_ü.mp4")
+    rc, out = run(tmp_path, "--video", mp4, "--catalog", catalog, "--clip-id", "K_rner")
+    assert rc == 0  # (as the earlier gmvh named it)
+    rc, _ = run(tmp_path, "--video", tmp_path / "Körner_ü.mp4", "--catalog", catalog)
+    assert rc == 2 and "K_rner" in capsys.readouterr().err
+    assert "ingested before as clip K_rner" in caplog.text
+    assert sorted(p.name for p in (out / "sand").iterdir()) == ["K_rner"]

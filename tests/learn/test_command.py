@@ -271,15 +271,42 @@ def test_a_data_set_moved_without_its_run_is_named_and_followed(
                        "point the run at where its data set and tracks are now with `gmvh "
                        f"train --data DATA --tracks TRACKS --out {run} --resume` (a finished "
                        "run trains nothing; its settings stay)")  # fmt: skip
+    # a data set that lacks some of the run's clips is not its own (the old path is gone, so
+    # nothing else tells them apart)
+    other = tmp_path / "other"
+    shutil.copytree(moved / "data", other)
+    shutil.rmtree(next(p for p in sorted(other.glob("*/*")) if p.is_dir()))
+    lacking = ["train", "--data", str(other), "--tracks", str(moved / "tracks"), "--out",
+               str(run), "--resume"]  # fmt: skip
+    assert main(lacking) == 2
+    assert "lacks 1 of this run's" in capsys.readouterr().err
     follow = ["train", "--data", str(moved / "data"), "--tracks", str(moved / "tracks"),
               "--out", str(run), "--resume"]  # fmt: skip
     assert main(follow) == 0
     after = json.loads((run / "config.json").read_text())
     assert after["data"] == str(moved / "data") and after["tracks"] == str(moved / "tracks")
-    same = {k: v for k, v in after.items() if k not in ("data", "tracks", "cache_dir")}
-    assert same == {k: v for k, v in before.items() if k not in ("data", "tracks", "cache_dir")}
+    same = {k: v for k, v in after.items() if k not in ("data", "tracks")}  # (its own cache)
+    assert same == {k: v for k, v in before.items() if k not in ("data", "tracks")}
     assert (run / "checkpoints" / "last.pt").read_bytes() == weights
     assert main(["evaluate", str(run), "--skip-baselines", "--sweep", ""]) == 0
     # a flag given on resume is taken, the others stay the run's: another latent is refused
     assert main([*follow, "--latent-dim", "5"]) == 2
     assert "resume with another config (latent_dim)" in capsys.readouterr().err
+
+
+def test_a_frames_run_needs_no_tracks_folder() -> None:
+    """if, vf and the classifier read frames: their tracks folder gone is no error (embed of
+    such a run was refused once the check came)."""
+    from types import SimpleNamespace
+
+    from gmvh_core.learn.run import check_data_there
+
+    here = str(Path(__file__).parent)
+    for model, refused in (("if", False), ("points", True)):
+        cfg = SimpleNamespace(model=model, data=here, tracks="/no/such/tracks")
+        run = SimpleNamespace(path=Path("r"), cfg=cfg)
+        if refused:
+            with pytest.raises(GmvhError, match="the run's tracks folder is not there"):
+                check_data_there(run)  # type: ignore[arg-type]
+        else:
+            check_data_there(run)  # type: ignore[arg-type]

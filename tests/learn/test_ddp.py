@@ -63,8 +63,8 @@ def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
     odd[odd.index(str(out))] = str(tmp_path / "odd")
     refused = subprocess.run(odd, capture_output=True, text=True, timeout=120)
     assert refused.returncode != 0
-    assert "--batch-size 5 does not split over 2 processes: give a multiple of 2" in (
-        refused.stderr)  # fmt: skip
+    said = "the batch size 5 (--batch-size) does not split over 2 processes: give a multiple of 2"
+    assert said in refused.stderr
     assert not (tmp_path / "odd").exists()
     single = train_run(
         make_config(

@@ -203,3 +203,22 @@ def test_a_data_set_whose_simulate_did_not_finish_says_so(
     assert main(args) == 0
     assert len(load_dataset(out).clips) == 3 and not (out / UNFINISHED_NAME).exists()
     assert unfinished_note(out) is None
+
+
+def test_an_unfinished_mark_whose_clips_are_all_there_says_nothing(tmp_path: Path) -> None:
+    """Its listed clips all there (made by hand, or by another command): no warning, where
+    the old count still read "1 of 2 planned clips to go"."""
+    import json
+
+    from gmvh_core.recording import META_NAME, UNFINISHED_NAME, unfinished_note
+
+    for clip in ("c000", "c001"):
+        (tmp_path / "millet" / clip).mkdir(parents=True)
+        (tmp_path / "millet" / clip / META_NAME).write_text("{}")
+    mark = {"planned": 2, "to_simulate": 1, "clips": ["millet/c001"],
+            "planned_clips": ["millet/c000", "millet/c001"]}  # fmt: skip
+    (tmp_path / UNFINISHED_NAME).write_text(json.dumps(mark))
+    assert unfinished_note(tmp_path) is None
+    (tmp_path / "millet" / "c001" / META_NAME).unlink()
+    note = unfinished_note(tmp_path)
+    assert note is not None and "(1 of 2 planned clips to go, millet/c001)" in note

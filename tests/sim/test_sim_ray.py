@@ -71,3 +71,30 @@ def test_a_dead_ray_address_is_one_line_in_seconds(monkeypatch: pytest.MonkeyPat
     with pytest.raises(GmvhError, match="unset RAY_ADDRESS for a local Ray"):
         check_ray_address(f"ray://127.0.0.1:{port}")
     check_ray_address("auto")  # (left to Ray: it says itself that no cluster runs)
+
+
+def test_one_local_ray_serves_the_command_and_grows_when_asked(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A study's stages started and stopped a local Ray per map; one kept for the command
+    must still give a later map the CPUs it asks for, and release_ray stops it."""
+    import sys
+
+    import ray
+    from ray import cloudpickle
+
+    from gmvh_core import parallel
+    from gmvh_core.parallel import map_tasks, release_ray
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    release_ray()
+    assert map_tasks(_share, [0], workers=1, executor="ray") == [1]
+    first = ray.get_runtime_context().get_node_id()
+    assert map_tasks(_share, [0], workers=1, executor="ray") == [1]
+    assert ray.get_runtime_context().get_node_id() == first  # the same Ray
+    assert map_tasks(_share, [0, 1], workers=2, executor="ray") == [1, 1]
+    assert ray.cluster_resources()["CPU"] == 2.0 and parallel._OWN_RAY_CPUS == 2
+    release_ray()
+    assert not ray.is_initialized() and parallel._OWN_RAY_CPUS is None

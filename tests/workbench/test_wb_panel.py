@@ -291,10 +291,11 @@ def test_panel_messages_stand_where_they_belong(panel: tuple[Panel, Any], tmp_pa
     p.export_button.value = True
     assert p.session_msg.content.startswith("**error:**")
     assert str(tmp_path / "afile") in p.session_msg.content
+    before = p.session_msg.content
     p.roi.value = "700, 0, 10, 10"
     p.apply_roi.value = True
-    assert "is not inside the" in p.roi_msg.content and p.session_msg.content.startswith(
-        "**error:**")  # fmt: skip
+    assert "is not inside the" in p.roi_msg.content
+    assert p.session_msg.content == before  # (not written there)
     _retrack_tiny(p)
     assert "re-tracked" in p.retrack_msg.content
     first = p.bench.current_key()
