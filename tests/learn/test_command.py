@@ -310,3 +310,33 @@ def test_a_frames_run_needs_no_tracks_folder() -> None:
                 check_data_there(run)  # type: ignore[arg-type]
         else:
             check_data_there(run)  # type: ignore[arg-type]
+
+
+def test_a_resume_at_tracks_of_other_settings_is_refused(tiny: Tiny, tmp_path: Path) -> None:
+    """With the old tracks folder gone, any folder of tracks of the same shape was taken as
+    the run's own; RUN/inputs.json says which settings they were tracked with."""
+    import shutil
+
+    from gmvh_core.learn.train import _check_moved_inputs
+    from gmvh_core.tracking.result import TrackResult
+    from workbench.cli import main
+
+    tracks, other = tmp_path / "tracks", tmp_path / "other"
+    shutil.copytree(tiny.tracks, tracks)
+    (tracks / "tracking.json").unlink(missing_ok=True)
+    run = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tracks), "--out", str(run),
+            "--preset", "tiny", "--epochs", "1"]  # fmt: skip
+    assert main(argv) == 0
+    shutil.copytree(tracks, other)
+    for path in other.glob("*/*/tracks.npz"):  # the same shape, another tracker
+        res = TrackResult.load(path)
+        res.config = {**res.config, "backend": "cotracker"}
+        res.save(path)
+    loaded = load_run(run)
+    moved = replace(loaded.cfg, tracks=str(other))
+    with pytest.raises(GmvhError, match=r"tracked with other settings than this run's tracks "
+                       r"\(backend; see .*inputs.json\): not its tracks"):  # fmt: skip
+        _check_moved_inputs(run, loaded.cfg, moved, loaded.split)
+    _check_moved_inputs(run, loaded.cfg, replace(loaded.cfg, tracks=str(tmp_path / "x")),
+                        loaded.split)  # (no tracks there to compare: left to loading them)  # fmt: skip
