@@ -23,6 +23,16 @@ class Terminated(KeyboardInterrupt):
     Unlike Ctrl-C it reaches only this process, not the commands it started."""
 
 
+INTERRUPTED = "gmvh: interrupted; finished results are kept, nothing half-written"
+
+
+def os_error_line(exc: OSError) -> str:
+    """A path the system refused (not writable, not there, a file for a folder) as one line:
+    the file it names and the system's reason."""
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{where}{exc.strerror or exc}"
+
+
 def torch_load_problem(exc: BaseException) -> str:
     """A `torch.load` failure as one line: its type and first line. torch's own text runs to
     many lines and suggests weights_only=False, which is not for a file of unknown origin: that

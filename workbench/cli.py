@@ -17,7 +17,7 @@ import sys
 import threading
 from typing import Any
 
-from gmvh_core.errors import GmvhError, Terminated
+from gmvh_core.errors import INTERRUPTED, GmvhError, Terminated, os_error_line
 
 COMMAND_MODULES = (
     "gmvh_core.sim.command",  # simulate, materials, physics
@@ -149,8 +149,7 @@ def _main(argv: list[str] | None) -> int:
         _silence_stdout()
         return 141  # 128 + SIGPIPE, as a shell tool killed by the signal reports
     except OSError as exc:  # a path the system refuses (not writable, a file for a folder, ...)
-        where = f"{exc.filename}: " if exc.filename is not None else ""
-        print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"gmvh: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except Exception as exc:  # FFmpeg's own errors (PyAV's) that are not OSErrors: one line
         if type(exc).__module__.split(".")[0] != "av":
@@ -161,8 +160,7 @@ def _main(argv: list[str] | None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         if _DEPTH.n == 1:  # (a study's stage command leaves it to the study to say, once)
-            print("gmvh: interrupted; finished results are kept, nothing half-written",
-                  file=sys.stderr)  # fmt: skip
+            print(INTERRUPTED, file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130  # 128 + SIGTERM / SIGINT, as shells
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import viser
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, os_error_line
 from workbench import state as S
 from workbench.controller import Workbench
 from workbench.roi_scene import RoiScene
@@ -163,7 +163,7 @@ class Panel:
             try:
                 fn(event)
             except (GmvhError, OSError) as exc:
-                text = str(exc) if isinstance(exc, GmvhError) else _os_error(exc)
+                text = str(exc) if isinstance(exc, GmvhError) else os_error_line(exc)
                 log.warning("%s", text)
                 self._sync_choices()
                 msg.content = f"**{ERROR}** {text}"
@@ -310,12 +310,6 @@ class Panel:
     def _warnings(self) -> str:
         w = self.bench.run.warnings
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
-
-
-def _os_error(exc: OSError) -> str:
-    """One line for a path the system refused (not writable, not there, a file)."""
-    where = f"{exc.filename}: " if exc.filename is not None else ""
-    return f"{where}{exc.strerror or exc}"
 
 
 def _opt(value: str, allowed: tuple[str, ...]) -> str:

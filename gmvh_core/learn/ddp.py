@@ -12,7 +12,7 @@ import logging
 import os
 import sys
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import INTERRUPTED, GmvhError, os_error_line
 from gmvh_core.learn.command import add_train_arguments, train
 
 
@@ -31,14 +31,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a path the system refuses, as `gmvh train` reports it
-        where = f"{exc.filename}: " if exc.filename is not None else ""
-        print(f"gmvh: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"gmvh: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C reaches every rank: one line, from rank 0 (each rank
         # printed its traceback); the last checkpoint is whole (written atomically)
         if os.environ.get("RANK", "0") == "0":
-            print("gmvh: interrupted; finished results are kept, nothing half-written "
-                  "(resume with --resume)", file=sys.stderr)  # fmt: skip
+            print(f"{INTERRUPTED} (resume with --resume)", file=sys.stderr)
         return 130
 
 
