@@ -88,9 +88,9 @@ def _is_data(line: str) -> bool:
     return bool(line.strip()) and not line.lstrip().startswith("#")
 
 
-def _check_complete(text: str, where: Path | str) -> None:
-    """A CSV writer ends every row with a line end: a data line without one was cut short."""
-    lines = text.splitlines()
+def _check_complete(text: str, lines: list[str], where: Path | str) -> None:
+    """A CSV writer ends every row with a line end: a data line without one was cut short
+    (`lines`: the text's)."""
     if lines and not text.endswith(("\n", "\r")) and _is_data(lines[-1]):
         raise GmvhError(
             where,
@@ -111,11 +111,11 @@ DECIMAL_COMMA_HINT = (
 WHITESPACE = " "  # (the separator of a file whose columns are spaces apart, any number)
 
 
-def _delimiter(text: str, skip: int = 0) -> str:
+def _delimiter(lines: list[str], skip: int = 0) -> str:
     """The first data line's separator (below the `skip` first lines): a comma if it holds
     one, else ; or a tab, else runs of spaces (a column-aligned export) where that line has
     two or more words."""
-    first = next((ln for ln in text.splitlines()[skip:] if _is_data(ln)), "")
+    first = next((ln for ln in lines[skip:] if _is_data(ln)), "")
     return _separator_of(first)
 
 
@@ -127,25 +127,29 @@ def _separator_of(first: str) -> str:
     return ","
 
 
-def _iter_rows(text: str, where: Path | str, skip: int = 0) -> Iterator[tuple[int, list[str]]]:
-    """Non-empty, non-comment rows below the `skip` first lines, with their 1-based line
-    numbers, cells stripped, one at a time (a long 10 kHz log held as lists of cells took
-    30 times its size). The file's checks are made at once, before the first row."""
-    _check_complete(text, where)
+def _iter_rows(
+    text: str, where: Path | str, skip: int = 0
+) -> tuple[str, Iterator[tuple[int, list[str]]]]:
+    """The separator, and the non-empty, non-comment rows below the `skip` first lines, with
+    their 1-based line numbers, cells stripped, one at a time (a long 10 kHz log held as lists
+    of cells took 30 times its size). The text is split into lines once, and the file's
+    checks are made at once, before the first row."""
     lines = text.splitlines()
+    _check_complete(text, lines, where)
     if skip and skip >= len(lines):
         raise GmvhError(where, f"--skip-rows {skip} skips the whole file ({len(lines)} lines)")
-    delim = _delimiter(text, skip)
-    return (
+    delim = _delimiter(lines, skip)
+    rows = (
         (no, _cells(line, delim))
         for no, line in enumerate(lines, start=1)
         if no > skip and _is_data(line)
     )
+    return delim, rows
 
 
 def _rows(text: str, where: Path | str, skip: int = 0) -> list[tuple[int, list[str]]]:
     """_iter_rows' rows as one list."""
-    return list(_iter_rows(text, where, skip))
+    return list(_iter_rows(text, where, skip)[1])
 
 
 def _cells(line: str, delim: str) -> list[str]:
@@ -206,7 +210,7 @@ def _check_time(t: np.ndarray, lines: Sequence[int], where: Path | str, what: st
 def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     _check_units(mapping.time_unit, mapping.force_unit, where)
-    rows = _iter_rows(text, where, mapping.skip_rows)
+    delim, rows = _iter_rows(text, where, mapping.skip_rows)
     first = next(rows, None)
     if first is None:
         raise GmvhError(where, "empty force CSV")
@@ -239,7 +243,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
             cells = cells[:-1]
         if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
-            hint = DECIMAL_COMMA_HINT if _delimiter(text, mapping.skip_rows) == "," else ""
+            hint = DECIMAL_COMMA_HINT if delim == "," else ""
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )
