@@ -149,28 +149,8 @@ def query_catalog(tmp: Path, name: str) -> Path:
     return path
 
 
-PHASE_MARGIN_S = 0.25  # video kept on each side of a given phase (estimate reads the phase)
-
-
-def phase_window(cfg: EstimateConfig) -> tuple[int, int | None]:
-    """The raw video's frames to convert, (first, count or None: to the end): with both
-    phase flags given, the phase and PHASE_MARGIN_S on each side, not the whole recording (a
-    2-minute video converted whole to use its 7 seconds). A phase not inside the video keeps
-    the whole one, for ingest to say so."""
-    if cfg.phase_start_s is None or cfg.phase_end_s is None:
-        return 0, None
-    from gmvh_core.ingest.videoin import inspect_video
-
-    src = inspect_video(Path(cfg.video))
-    margin = max(2, math.ceil(PHASE_MARGIN_S * src.fps))
-    first = math.floor((cfg.phase_start_s - cfg.force_offset_s) * src.fps) - margin
-    stop = math.ceil((cfg.phase_end_s - cfg.force_offset_s) * src.fps) + margin + 1
-    first, stop = max(first, 0), min(stop, src.n_frames)
-    if not first < stop or (first == 0 and stop == src.n_frames):
-        return 0, None
-    log.info("%s: converting frames %d..%d, the given phase and %g s on each side", cfg.video,
-             first, stop - 1, PHASE_MARGIN_S)  # fmt: skip
-    return first, stop - first
+PHASE_MARGIN_S = 0.25  # raw video kept on each side of a given phase (estimate reads the
+# phase, and a long recording converted whole took minutes)
 
 
 def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
@@ -180,7 +160,6 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     if cfg.force is not None and not cfg.depth_m:  # (a raw video gives none: said before its
         # conversion, minutes for a long one)
         raise GmvhError(cfg.video, "density from force needs the probe depth (--depth-m)")
-    first, frames = phase_window(cfg)
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
@@ -192,7 +171,7 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
         max_side=IngestConfig.max_side if max_side is None else max_side,
-        first_frame=first, frames=frames,
+        phase_margin_s=PHASE_MARGIN_S,
     )  # fmt: skip
     return ingest(icfg)
 

@@ -63,6 +63,9 @@ class IngestConfig:
     force_offset_s: float = 0.0  # force time (s) of video frame 0
     first_frame: int = 0  # first video frame to keep (cut a segment, as the paper's 300 frames)
     frames: int | None = None  # number of frames to keep from first_frame; None: to the end
+    phase_margin_s: float | None = None  # with both phase flags: keep only the phase and this
+    # much video on each side (estimate's query clip; first_frame and frames are not read
+    # then); None: first_frame and frames say
     tare_s: float = 0.0  # subtract the mean fx, fy of the first tare_s seconds (0: no tare)
     phase_start_s: float | None = None  # phase start (force time axis); None: detect
     phase_end_s: float | None = None  # phase end (force time axis); None: detect
@@ -273,6 +276,10 @@ def clip_id_for(cfg: IngestConfig) -> str:
 
 def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
     """The source frames to keep, `first <= i < stop` (None: to the end)."""
+    if cfg.phase_margin_s is not None and None not in (cfg.phase_start_s, cfg.phase_end_s):
+        window = phase_window(cfg, src, cfg.phase_margin_s)
+        if window is not None:
+            return window
     if cfg.first_frame < 0 or cfg.first_frame >= src.n_frames:
         raise GmvhError(
             src.path, f"--first-frame {cfg.first_frame} is outside its {src.n_frames} frames"
@@ -285,6 +292,22 @@ def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
             src.path, cfg.frames, cfg.first_frame, src.n_frames,
         )  # fmt: skip
     return cfg.first_frame, None if cfg.frames is None else cfg.first_frame + cfg.frames
+
+
+def phase_window(cfg: IngestConfig, src: SourceVideo, margin_s: float) -> tuple[int, int] | None:
+    """The frames (first, stop) of the given phase and `margin_s` on each side, not the whole
+    recording (a 2-minute video converted whole to use its 7 seconds); None when that is the
+    whole video, or the phase is not inside it (for the checks after to say so)."""
+    assert cfg.phase_start_s is not None and cfg.phase_end_s is not None
+    margin = max(2, math.ceil(margin_s * src.fps))
+    first = math.floor((cfg.phase_start_s - cfg.force_offset_s) * src.fps) - margin
+    stop = math.ceil((cfg.phase_end_s - cfg.force_offset_s) * src.fps) + margin + 1
+    first, stop = max(first, 0), min(stop, src.n_frames)
+    if not first < stop or (first == 0 and stop == src.n_frames):
+        return None
+    log.info("%s: converting frames %d..%d, the given phase and %g s on each side", cfg.video,
+             first, stop - 1, margin_s)  # fmt: skip
+    return first, stop
 
 
 PLAUSIBLE = {"depth_m": 1.0, "speed_mps": 2.0}  # above these a value is likely not in m, m/s
@@ -314,9 +337,15 @@ def _check_args(cfg: IngestConfig) -> None:
 
 
 def build_meta(
-    cfg: IngestConfig, cid: str, src: SourceVideo, size: tuple[int, int, float], n: int
+    cfg: IngestConfig,
+    cid: str,
+    src: SourceVideo,
+    size: tuple[int, int, float],
+    n: int,
+    first: int,
 ) -> ClipMeta:
-    """The clip's meta.json without the phase (set by the caller)."""
+    """The clip's meta.json without the phase (set by the caller): `n` frames from source
+    frame `first`."""
     width, height, scale = size
     roi = scale_roi(cfg.roi, src, width, height) if cfg.roi is not None else None
     video_note = {
@@ -340,7 +369,7 @@ def build_meta(
         n_frames=n,
         phase_start_s=0.0,
         phase_end_s=0.0,
-        video_start_s=cfg.force_offset_s + cfg.first_frame / src.fps,
+        video_start_s=cfg.force_offset_s + first / src.fps,
         depth_m=cfg.depth_m,
         speed_mps=cfg.speed_mps,
         entry_edge=cfg.entry_edge,
@@ -349,7 +378,7 @@ def build_meta(
             "ingest": {
                 "video": video_note,
                 "roi_source_px": cfg.roi,
-                "source_frames": [cfg.first_frame, cfg.first_frame + n],
+                "source_frames": [first, first + n],
             },
             "provenance": code_provenance(),
         },
@@ -447,7 +476,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         _check_decoded(src, n, span, damage)
         t1 = t0 + (n - 1) / src.fps
-        meta = build_meta(cfg, cid, src, size, n)
+        meta = build_meta(cfg, cid, src, size, n, span[0])
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)
         stored = None
         if force is not None and cfg.force is not None:
@@ -471,7 +500,7 @@ def _hint_cut(
     (the whole recording is kept, as asked; its conversion may take minutes)."""
     if cfg.phase_start_s is None or cfg.phase_end_s is None:
         return
-    if cfg.first_frame > 0 or cfg.frames is not None:  # (cut already: estimate's window too)
+    if span != (0, None):  # (cut already: by the flags, or to the phase's window)
         return
     if cfg.phase_end_s - cfg.phase_start_s >= 0.5 * (t1 - t0):
         return

@@ -1428,7 +1428,7 @@ def test_estimate_converts_only_the_given_phase_of_a_long_video(
     assert spans[0][1] - first < len(frames) + 2 * margin + 2 < 2 * pad + len(frames)
     assert "the given phase and 0.25 s on each side" in caplog.text
     assert cut["phase"]["start_s"] == pytest.approx(start, abs=1e-3)
-    monkeypatch.setattr(E, "phase_window", lambda cfg: (0, None))  # the whole video
+    monkeypatch.setattr(E, "PHASE_MARGIN_S", None)  # the whole video
     assert main(argv) == 0
     whole = json.loads(capsys.readouterr().out)
     assert spans[-1] == (0, None) and whole["phase"] == cut["phase"]
