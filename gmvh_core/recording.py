@@ -583,16 +583,24 @@ def unfinished_mark(root: str | Path) -> tuple[set[str], set[str]]:
     planned that are not there yet. None of either where there is no mark, or where it is from
     before the marks listed their clips."""
 
+    try:
+        rec = json.loads((Path(root) / UNFINISHED_NAME).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set(), set()
+    return _mark_clips(rec, root)
+
+
+def _mark_clips(rec: Any, root: str | Path) -> tuple[set[str], set[str]]:
+    """unfinished_mark's two sets, of the mark `rec` as read."""
+
     def names(value: object) -> set[str]:
         if not isinstance(value, list):
             return set()
         return {c for c in value if isinstance(c, str) and c.count("/") == 1}
 
-    try:
-        rec = json.loads((Path(root) / UNFINISHED_NAME).read_text(encoding="utf-8"))
-        planned, listed = names(rec.get("planned_clips")), names(rec.get("clips"))
-    except (OSError, ValueError, AttributeError):
+    if not isinstance(rec, dict):
         return set(), set()
+    planned, listed = names(rec.get("planned_clips")), names(rec.get("clips"))
     return planned | listed, {c for c in listed if not clip_exists(root, *c.split("/"))}
 
 
@@ -607,7 +615,7 @@ def unfinished_note(root: str | Path) -> str | None:
         return None
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
-        every, to_go = unfinished_mark(root)
+        every, to_go = _mark_clips(rec, root)  # (the mark as read here, not a second read)
         if every and not to_go:  # (every clip it lists is there now: nothing is missing)
             return None
         clips = sorted(to_go)

@@ -197,7 +197,8 @@ def _prepare(
     check_out_folder(out, SPLIT_NAME, [cfg.data, cfg.tracks], own=early)
     from gmvh_core.tracking.dataset import check_tracks_of
 
-    load_dataset(cfg.data)  # (a missing or empty one is named as such, not as the tracks')
+    dataset = load_dataset(cfg.data)  # (a missing or empty one is named as such, not as the
+    # tracks'; read once here, for the checks and the split below)
     if (note := unfinished_note(cfg.data)) is not None:
         log.warning("%s", note)
     check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)
@@ -219,7 +220,7 @@ def _prepare(
                 f"this run has trained {done} epochs: resume with --epochs {done} or more",
             )
         saved = Split.load(out / SPLIT_NAME)
-        _check_moved_inputs(out, old, cfg, saved)
+        _check_moved_inputs(out, old, cfg, saved, {c.key for c in dataset.clips})
         if split is not None and saved != split:
             raise GmvhError(out / SPLIT_NAME, "this run's split differs from the one it must have")
         return cfg, saved
@@ -228,7 +229,7 @@ def _prepare(
     _check_no_foreign_files(out)
     if split is None:
         split = make_split(
-            load_dataset(cfg.data), cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac,
+            dataset, cfg.unseen, cfg.seed, cfg.val_frac, cfg.test_frac,
             cfg.max_clips_per_material, cfg.split_by,
         )  # fmt: skip
     cfg.n_classes = len(split.seen_materials) if cfg.model == "classifier" else 0
@@ -237,15 +238,16 @@ def _prepare(
     return cfg, split
 
 
-def _check_moved_inputs(out: Path, old: TrainConfig, cfg: TrainConfig, split: Split) -> None:
+def _check_moved_inputs(
+    out: Path, old: TrainConfig, cfg: TrainConfig, split: Split, there: set[str]
+) -> None:
     """A resume at a new data set or tracks folder (taken when the old path is gone) must
-    still hold this run's clips, and tracks of its tracking settings (RUN/inputs.json): a data
-    set simulated again under the same clip names, or tracks of another preset of the same
-    shape, were taken as the run's own."""
+    still hold this run's clips (`there`: the data set's clip keys), and tracks of its
+    tracking settings (RUN/inputs.json): a data set simulated again under the same clip
+    names, or tracks of another preset of the same shape, were taken as the run's own."""
     from gmvh_core.learn.inputs import read_inputs, tracks_config_of
 
     if cfg.data != old.data:
-        there = {c.key for c in load_dataset(cfg.data).clips}
         keys = [*split.train, *split.val, *split.test, *split.unseen]
         missing = [k for k in keys if k not in there]
         if missing:

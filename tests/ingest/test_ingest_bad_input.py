@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import av
 import numpy as np
@@ -239,18 +240,23 @@ def case_one_frame_video(tmp, a):
     return a["video"], "video has 1 frame: a drag needs at least 2"
 
 
-def case_one_pixel_wide_video(tmp, a):
-    a["video"] = tmp / "thin.mov"
-    c = av.open(str(a["video"]), "w")
-    s = c.add_stream("png", rate=25)
-    s.width, s.height, s.pix_fmt = 1, 48, "rgb24"
-    for _ in range(5):
-        frame = av.VideoFrame.from_ndarray(np.zeros((48, 1, 3), dtype=np.uint8), format="rgb24")
+def _png_mov(path: Path, w: int, h: int, rate: Any, n: int = 5) -> Path:
+    """A MOV of `n` black PNG frames of w x h at `rate` frames a second."""
+    c = av.open(str(path), "w")
+    s = c.add_stream("png", rate=rate)
+    s.width, s.height, s.pix_fmt = w, h, "rgb24"
+    for _ in range(n):
+        frame = av.VideoFrame.from_ndarray(np.zeros((h, w, 3), dtype=np.uint8), format="rgb24")
         for packet in s.encode(frame):
             c.mux(packet)
     for packet in s.encode():
         c.mux(packet)
     c.close()
+    return path
+
+
+def case_one_pixel_wide_video(tmp, a):
+    a["video"] = _png_mov(tmp / "thin.mov", 1, 48, 25)
     return a["video"], "frames are 1x48 pixels: too small for a clip"
 
 
@@ -258,17 +264,7 @@ def case_a_frame_rate_of_broken_timestamps(tmp, a):
     """Frames 100 s apart (a helper found 0.0097 fps ingested, with only a warning)."""
     from fractions import Fraction
 
-    a["video"] = tmp / "slow.mov"
-    c = av.open(str(a["video"]), "w")
-    s = c.add_stream("png", rate=Fraction(1, 100))
-    s.width, s.height, s.pix_fmt = 64, 48, "rgb24"
-    for _ in range(5):
-        frame = av.VideoFrame.from_ndarray(np.zeros((48, 64, 3), dtype=np.uint8), format="rgb24")
-        for packet in s.encode(frame):
-            c.mux(packet)
-    for packet in s.encode():
-        c.mux(packet)
-    c.close()
+    a["video"] = _png_mov(tmp / "slow.mov", 64, 48, Fraction(1, 100))
     return a["video"], "its frame rate reads 0.01 fps (5 frames over 500 s): its timestamps"
 
 

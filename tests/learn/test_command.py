@@ -337,6 +337,6 @@ def test_a_resume_at_tracks_of_other_settings_is_refused(tiny: Tiny, tmp_path: P
     moved = replace(loaded.cfg, tracks=str(other))
     with pytest.raises(GmvhError, match=r"tracked with other settings than this run's tracks "
                        r"\(backend; see .*inputs.json\): not its tracks"):  # fmt: skip
-        _check_moved_inputs(run, loaded.cfg, moved, loaded.split)
+        _check_moved_inputs(run, loaded.cfg, moved, loaded.split, set())
     gone = replace(loaded.cfg, tracks=str(tmp_path / "x"))  # (no tracks there to compare:
-    _check_moved_inputs(run, loaded.cfg, gone, loaded.split)  # left to loading them)
+    _check_moved_inputs(run, loaded.cfg, gone, loaded.split, set())  # left to loading them)
