@@ -61,6 +61,7 @@ class Workbench:
         self.ranked_by = "run"  # "run": `gmvh embed`'s ranking; "marks": by the session's marks
         self.clip_notes: dict[str, str] = {}  # what a clip's view lacks, and why (the panel's)
         self.rank_for_session()
+        self.load_retracked()
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
         self.lock = threading.RLock()  # held while logging (GUI, re-tracking, export threads)
@@ -71,6 +72,7 @@ class Workbench:
         with self.lock:
             if what == S.LOADED:
                 self.rank_for_session()
+                self.load_retracked()
             if what in (S.CLIP, S.LOADED) or self.rec is None:
                 self.show_clip()
             elif what == S.CLASSES:
@@ -208,6 +210,55 @@ class Workbench:
             logger.warning("axis pairs not re-ranked: %s", exc)
 
     # ---- re-tracking ---------------------------------------------------------------------
+    def load_retracked(self) -> None:
+        """This session's saved re-trackings replace the tracks folder's for their clips. One
+        that cannot be read is said in the panel, and its clip shows the folder's tracks."""
+        self.tracks = {}
+        for key, name in self.state.session.retracked.items():
+            path = self.state.retracked_path(name)
+            try:
+                tracks = TrackResult.load(path)
+                tracks.check_frames_of(self.run.clip(key).meta.n_frames, path)
+            except GmvhError as exc:
+                message = f"{exc}; {key} is shown with the tracks folder's tracks"
+                logger.warning("%s", message)
+                if message not in self.run.warnings:
+                    self.run.warnings.append(message)
+                continue
+            self.tracks[key] = tracks
+
+    def drop_retracked(self) -> None:
+        """Show the current clip with the tracks folder's tracks again (its re-tracking is
+        taken out of the session; the file stays, other sessions may name it)."""
+        key = self.current_key()
+        if key not in self.tracks:
+            raise GmvhError(None, f"{key} is shown with the tracks folder's tracks already")
+        if self.retrack.running:
+            raise GmvhError(None, f"wait for the re-tracking of {self.retrack.key} to end")
+        if key in self.state.session.retracked:  # (saved first: a refusal changes nothing)
+            self.state.drop_retracked(key)
+        with self.lock:
+            self.tracks.pop(key, None)
+            if self.retrack.key == key:
+                self.retrack = Retrack()  # (its message is of the tracks now dropped)
+            self.show_clip()
+
+    def save_retracked(self, key: str, tracks: TrackResult) -> str | None:
+        """Keep a re-tracking with the session (`tracks/<digest>.npz` beside its file); None
+        when saved, else why not (it is still shown, for this session only)."""
+        name = f"{S.RETRACKED_DIR}/{tracks.digest()[:16]}.npz"
+        path = self.state.retracked_path(name)
+        try:
+            if not path.is_file():  # (the same tracks under the same name: written once)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tracks.save(path)
+            self.state.set_retracked(key, name)
+        except OSError as exc:
+            return f"not saved with the session ({path}: {exc.strerror or exc})"
+        except GmvhError as exc:
+            return f"not saved with the session ({exc})"
+        return None
+
     def start_retrack(self, preset: str = "as tracked") -> threading.Thread:
         """Re-track the current clip with its session ROI in a background thread."""
         if self.retrack.running:
@@ -282,9 +333,14 @@ class Workbench:
             self.tracks_problems.pop(key, None)  # (the file's problem no longer shows)
             if self.current_key() == key:
                 self.show_clip()  # a fresh recording: the old tracks do not linger
+        # (outside self.lock: a change takes the state's lock, then this one)
+        unsaved = self.save_retracked(key, result)
         alive = float(result.visible[-1].mean()) if result.visible.size else 0.0
         self.retrack.fraction, self.retrack.running = 1.0, False
         self.retrack.message = f"re-tracked {key}: {alive:.0%} of the grid alive at the end"
+        if unsaved is not None:
+            logger.warning("re-tracking of %s %s", key, unsaved)
+            self.retrack.message += f"; {unsaved}"
         why = self.fit_of(key, result)[1]
         if why is not None and self.run.model is not None:  # (e.g. another preset's grid)
             self.retrack.message += f"; {why}"

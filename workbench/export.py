@@ -13,6 +13,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
+    atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     nested,
@@ -23,6 +24,7 @@ from gmvh_core.provenance import provenance
 from workbench import log as L
 from workbench.controller import APP_ID, Workbench
 from workbench.sources import fmt
+from workbench.state import RETRACKED_DIR
 
 logger = logging.getLogger(__name__)
 
@@ -150,6 +152,23 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
                             f"is there, no {RRD_NAME}): choose another folder")  # fmt: skip
 
 
+def _retracked_shown(bench: Workbench) -> dict[str, str]:
+    """The session's re-trackings that the workbench shows (one it could not read when the
+    session was opened is said in the panel, and left out)."""
+    return {k: n for k, n in bench.state.session.retracked.items() if k in bench.tracks}
+
+
+def _copy_retracked(bench: Workbench, retracked: dict[str, str], folder: Path) -> None:
+    """Copy re-trackings into `folder/tracks/`, each file written once under its digest: the
+    export's session file reads them as the workbench did."""
+    for name in retracked.values():
+        target = folder / name
+        if not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(target, bench.state.retracked_path(name).read_bytes())
+            target.chmod(0o644)
+
+
 def export(bench: Workbench, folder: str | Path) -> Path:
     """Write rrd, figures, report and session into `folder/` (other files there are kept).
 
@@ -163,9 +182,11 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             write_rrd(bench, tmp / RRD_NAME)
             has_map = plot_latent_map(bench, tmp / LATENT_PNG)
             force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-            shown = replace(bench.state.session, clip=bench.current_key())  # (not None)
+            retracked = _retracked_shown(bench)
+            shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
             atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
             atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+            _copy_retracked(bench, retracked, folder)  # (before the session that names them)
             for f in sorted(tmp.iterdir()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file
                 os.replace(f, folder / f.name)
@@ -185,7 +206,9 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     versions = made["packages"]
     lacks = [*bench.run.warnings, *([bench.clip_notes[key]] if key in bench.clip_notes else [])]
     if key in bench.tracks:
-        lacks.append(f"the tracks shown for `{key}` are a re-tracking in the workbench, "
+        name = s.retracked.get(key)
+        kept = f"kept as `{name}` with the session" if name else "not saved with the session"
+        lacks.append(f"the tracks shown for `{key}` are a re-tracking in the workbench ({kept}), "
                      "not the tracks folder's")  # fmt: skip
     lines = [
         f"# gmvh workbench report: {bench.run.run.name}",
@@ -208,7 +231,13 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         *([f"- `{LATENT_PNG}`: the latent map on the axes above"] if has_map else []),
         f"- `{FORCE_PNG}`: the clip's force, true and predicted",
         f"- `{SESSION_NAME}`: the session (clip, ROIs, axes, marks, notes); to open it, copy it "
-        "into a sessions folder as NAME.json and run `gmvh workbench RUN --session NAME`",
+        "into a sessions folder as NAME.json"
+        + (
+            f" (with the `{RETRACKED_DIR}/` folder beside it, which holds its re-trackings)"
+            if s.retracked
+            else ""
+        )
+        + " and run `gmvh workbench RUN --session NAME`",
         "",
         *(["## Missing from this view", "", *(f"- {m}" for m in lacks), ""] if lacks else []),
         "## Latent map",

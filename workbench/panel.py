@@ -86,6 +86,7 @@ class Panel:
             self.apply_roi = gui.add_button("Apply ROI")
             self.preset = gui.add_dropdown("tracking preset", PRESETS, initial_value=PRESETS[0])
             self.retrack = gui.add_button("Re-track clip")
+            self.drop = gui.add_button("Show the tracks folder's tracks", disabled=True)
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.retrack_msg = gui.add_markdown("")
             self.roi_msg = gui.add_markdown("")  # (ROI errors beside the ROI, not far below)
@@ -94,6 +95,7 @@ class Panel:
             self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value)), roi)
         )
         self.retrack.on_click(self._guard(lambda _: self._start_retrack(), roi))
+        self.drop.on_click(self._guard(lambda _: self.bench.drop_retracked(), roi))
         self.preset.on_update(self._guard(lambda _: self._say_roi_fit(), roi))
 
     def _latent_folder(self, gui: Any) -> None:
@@ -220,6 +222,7 @@ class Panel:
         if self.retrack_msg.content != message:
             self.retrack_msg.content = message
         self.retrack.disabled = r.running
+        self.drop.disabled = r.running or self.bench.current_key() not in self.bench.tracks
         note = self._clip_note()  # (a re-tracking may change it)
         if self.clip_msg.content != note:
             self.clip_msg.content = note
@@ -304,8 +307,14 @@ class Panel:
         return f"**ranking by {by}:**\n\n" + "\n".join(lines)
 
     def _clip_note(self) -> str:
-        note = self.bench.clip_notes.get(self.bench.current_key())
-        return f"⚠ {note}" if note else ""
+        key = self.bench.current_key()
+        note = self.bench.clip_notes.get(key)
+        lines = [f"⚠ {note}"] if note else []
+        if key in self.bench.tracks:
+            kept = self.state.session.retracked.get(key)
+            where = f"kept with the session as `{kept}`" if kept else "this session only"
+            lines.append(f"shown with its re-tracking ({where})")
+        return "\n\n".join(lines)
 
     def _warnings(self) -> str:
         w = self.bench.run.warnings

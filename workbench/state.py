@@ -24,11 +24,15 @@ from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED, is_axis_p
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: `retracked` (version 1 files, without it, are read too)
+READS_VERSIONS = (1, 2)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
+RETRACKED_DIR = "tracks"  # re-trackings, beside the session files: tracks/<sha256[:16]>.npz
+RETRACKED_RE = re.compile(rf"^{RETRACKED_DIR}/[0-9a-f]{{16}}\.npz$")
+
 # what changed, as told to listeners
-CLIP, ROI, AXES, CLASSES, NOTES, FILTER, LOADED = (
+CLIP, ROI, AXES, CLASSES, NOTES, FILTER, LOADED, RETRACKED = (
     "clip",
     "roi",
     "axes",
@@ -36,12 +40,13 @@ CLIP, ROI, AXES, CLASSES, NOTES, FILTER, LOADED = (
     "notes",
     "filter",
     "loaded",
+    "retracked",
 )
 
 
 @dataclass
 class Session:
-    """One saved workbench session (`sessions/NAME.json`, schema version 1)."""
+    """One saved workbench session (`sessions/NAME.json`, schema version 2)."""
 
     run: str  # the RUN folder
     data: str | None = None  # DATA override (None: the run's own)
@@ -53,6 +58,8 @@ class Session:
     size_class: dict[str, str] = field(default_factory=dict)  # material -> small/medium/large
     density_class: dict[str, str] = field(default_factory=dict)  # material -> light/medium/heavy
     notes: str = ""  # free text
+    # clip key -> its re-tracking in the workbench, a file beside the session file
+    retracked: dict[str, str] = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict[str, Any]:
@@ -64,13 +71,16 @@ class Session:
         if not isinstance(d, dict):
             raise GmvhError(where, "a session must be a JSON object")
         version = d.get("schema_version")
-        if type(version) is not int or version != SCHEMA_VERSION:  # (True == 1 in Python)
+        if type(version) is not int or version not in READS_VERSIONS:  # (True == 1 in Python)
             raise GmvhError(
                 where,
                 f"schema version {version!r} is not supported "
-                f"(this gmvh reads version {SCHEMA_VERSION})",
+                f"(this gmvh reads versions {', '.join(map(str, READS_VERSIONS))})",
             )
+        if version < 2 and "retracked" in d:
+            raise GmvhError(where, "'retracked' is a key of schema version 2, not 1")
         d = {k: v for k, v in d.items() if k != "provenance"}  # (an export's: what wrote it)
+        d["schema_version"] = SCHEMA_VERSION  # (read as this version: it is saved so)
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
         if unknown:
             raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")
@@ -100,6 +110,14 @@ class Session:
                 raise GmvhError(where, f"rois[{key!r}] must be four integers x, y, w, h")
             if roi[2] <= 0 or roi[3] <= 0 or roi[0] < 0 or roi[1] < 0:
                 raise GmvhError(where, f"rois[{key!r}] = {roi}: needs x, y >= 0 and w, h > 0")
+        if not isinstance(self.retracked, dict):
+            raise GmvhError(where, "'retracked' must map clip keys to tracks files")
+        for key, name in self.retracked.items():
+            if not (isinstance(name, str) and RETRACKED_RE.fullmatch(name)):
+                raise GmvhError(
+                    where, f"retracked[{key!r}] = {name!r}: not a file name the workbench "
+                    f"writes ({RETRACKED_DIR}/<16 hex digits>.npz)",
+                )  # fmt: skip
 
 
 def _check_marks(marks: Any, allowed: tuple[str, ...], key: str, where: Path | str) -> None:
@@ -278,6 +296,21 @@ class WorkbenchState:
         self._change(NOTES, notes=str(text))
 
     @_locked
+    def set_retracked(self, key: str, name: str) -> None:
+        """Clip `key` is shown with its re-tracking `name` (a file under the sessions folder,
+        written before)."""
+        self.run.clip(key)
+        self._change(RETRACKED, retracked={**self.session.retracked, key: name})
+
+    @_locked
+    def drop_retracked(self, key: str) -> None:
+        kept = {k: v for k, v in self.session.retracked.items() if k != key}
+        self._change(RETRACKED, retracked=kept)
+
+    def retracked_path(self, name: str) -> Path:
+        return self.sessions_dir / name
+
+    @_locked
     def save_as(self, name: str) -> Path:
         """Save under a new name; later changes go to that file. Another session of that
         name is never replaced (load it, or pick another name)."""
@@ -387,6 +420,9 @@ class WorkbenchState:
         stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")
+        stray = sorted(set(session.retracked) - set(clips))
+        if stray:
+            raise GmvhError(where, f"re-trackings of clips not in the data set: {', '.join(stray)}")
         for key, roi in session.rois.items():
             m = clips[key].meta
             check_roi(roi, m.width, m.height, f"{where}: rois[{key!r}]")

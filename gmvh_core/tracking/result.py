@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +64,19 @@ class TrackResult:
                 where, f"its steps run to video frame {int(self.frame_index.max())}, past the "
                 f"clip's last ({n_frames - 1}): tracks of another clip? (run `gmvh track` again)",
             )  # fmt: skip
+
+    def digest(self) -> str:
+        """sha256 (hex) of the arrays and config as `save` writes them: the same tracks give
+        the same name (the workbench keeps re-trackings under it)."""
+        h = hashlib.sha256()
+        for name, dtype in (("points", np.float32), ("visible", bool), ("frame_index", np.int32),
+                            ("row_start_step", np.int32), ("fb_error", np.float32),
+                            ("app_error", np.float32), ("roi", np.int32)):  # fmt: skip
+            a = np.ascontiguousarray(np.asarray(getattr(self, name), dtype=dtype))
+            h.update(f"{name}{a.shape}".encode())
+            h.update(a.tobytes())
+        h.update(json.dumps(self.config, sort_keys=True).encode())
+        return h.hexdigest()
 
     def save(self, path: str | Path) -> Path:
         self.validate(path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -11,6 +12,7 @@ import pytest
 import viser
 from wb_helpers import make_bench
 
+from gmvh_core.errors import GmvhError
 from workbench import log as L
 from workbench import state as S
 from workbench.demo_data import DemoRun
@@ -322,3 +324,73 @@ def test_a_failed_tracking_is_noted_beside_the_clip(demo: DemoRun, tmp_path: Pat
     bench.tracks[key] = lost
     bench.log_tracks(key)
     assert bench.clip_notes[key].startswith(why)
+
+
+def _reopen(run: Path, sessions: Path, name: str) -> Any:
+    """A second workbench on the saved session `name` (as `gmvh workbench --session` opens)."""
+    from wb_helpers import MemoryRecordings
+
+    from workbench.controller import Workbench
+    from workbench.sources import load_run_data
+
+    state = S.WorkbenchState(S.load_session(sessions, name), name, sessions, load_run_data(run))
+    return Workbench(state, MemoryRecordings())
+
+
+def test_retracking_is_kept_with_the_session(
+    panel: tuple[Panel, Any], demo: DemoRun, tmp_path: Path
+) -> None:
+    """A re-tracking outlives the workbench: saved beside the session, shown again when it is
+    opened, copied into an export, and dropped from the session by its button."""
+    p, _ = panel
+    sessions = tmp_path / "sessions"
+    key = p.bench.current_key()
+    assert p.drop.disabled  # nothing re-tracked yet
+    _retrack_tiny(p)
+    name = S.load_session(sessions, "gui").retracked[key]
+    assert (sessions / name).is_file() and "kept with the session" in p.clip_msg.content
+    again = _reopen(demo.run, sessions, "gui")
+    shown = again.tracks_of(key)
+    assert shown is not None and shown.digest() == p.bench.tracks[key].digest()
+    assert shown.points.shape[1] == 24  # the tiny preset's, not the tracks folder's
+    folder = tmp_path / "exp"
+    p.export_dir.value = str(folder)
+    p.export_button.value = True
+    saved = S.Session.from_json(json.loads((folder / "session.json").read_text()), folder)
+    assert (
+        saved.retracked == {key: name}
+        and (folder / name).read_bytes() == (sessions / name).read_bytes()
+    )
+    assert f"kept as `{name}`" in (folder / "report.md").read_text()
+    p.poll()
+    assert not p.drop.disabled
+    p.drop.value = True  # back to the tracks folder's
+    assert key not in p.bench.tracks and S.load_session(sessions, "gui").retracked == {}
+    folder_tracks = p.bench.tracks_of(key)
+    assert folder_tracks is not None and folder_tracks.points.shape[1] != 24
+    assert (sessions / name).is_file()  # (other sessions may name it)
+
+
+def test_unreadable_retracking_is_said(
+    panel: tuple[Panel, Any], demo: DemoRun, tmp_path: Path
+) -> None:
+    p, _ = panel
+    sessions = tmp_path / "sessions"
+    key = p.bench.current_key()
+    _retrack_tiny(p)
+    name = S.load_session(sessions, "gui").retracked[key]
+    (sessions / name).write_bytes(b"cut")
+    again = _reopen(demo.run, sessions, "gui")
+    assert key not in again.tracks  # the tracks folder's are shown
+    assert any(str(sessions / name) in w and "unreadable" in w for w in again.run.warnings)
+
+
+def test_retracked_names_are_checked(demo: DemoRun, tmp_path: Path) -> None:
+    base = {"schema_version": 2, "run": str(demo.run)}
+    for bad in ("../../etc/passwd", "tracks/x.npz", 3):
+        with pytest.raises(GmvhError, match="retracked"):
+            S.Session.from_json({**base, "retracked": {demo.keys[0]: bad}}, tmp_path / "s.json")
+    with pytest.raises(GmvhError, match="schema version 2, not 1"):
+        S.Session.from_json({**base, "schema_version": 1, "retracked": {}}, tmp_path / "s.json")
+    old = S.Session.from_json({**base, "schema_version": 1}, tmp_path / "s.json")
+    assert old.retracked == {} and old.to_json()["schema_version"] == 2
