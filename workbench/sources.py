@@ -293,16 +293,16 @@ def _with_external(
 def _warn_if_older_than_the_model(run: Path, warnings: list[str]) -> None:
     """The latents, pairs and calibration are written together by `gmvh embed`: the
     calibration records the checkpoint, so a run trained since shows an older model's map."""
-    from gmvh_core.analysis.calibrate import Calibration, model_id
+    from gmvh_core.analysis.calibrate import Calibration, made_from
 
     path = run / "calibration.json"
     if not path.is_file():
         return
     try:
-        made_from = Calibration.load(path).model
+        recorded = Calibration.load(path).model
     except GmvhError:
         return  # (the estimate path names a bad calibration itself)
-    if made_from and made_from != model_id(run):
+    if recorded and not made_from(run, recorded):
         again = f"gmvh embed {shlex.quote(str(run))}"
         _warn(warnings, f"{run / 'latents.csv'}: made from an earlier checkpoint of this run "
               f"(trained since): run `{again}` for this model's latents")  # fmt: skip

@@ -10,6 +10,7 @@ form `gmvh estimate` uses is the one with the smallest leave-one-seen-material-o
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field, fields
@@ -31,16 +32,52 @@ CALIBRATION_NAME = "calibration.json"
 FORCE_KEYS = ("force_n", "depth_m", "size_mm", "density")
 
 
-def model_id(run_dir: str | Path) -> str | None:
-    """The identity of the model a run's results are made from: the SHA-1 (16 hex digits) of
-    the checkpoint `learn.run.load_run` loads (best.pt, else last.pt); None without one."""
-    import hashlib
-
+def _checkpoint_of(run_dir: str | Path) -> Path | None:
+    """The checkpoint `learn.run.load_run` loads (best.pt, else last.pt); None without one."""
     for name in ("best.pt", "last.pt"):
         path = Path(run_dir) / "checkpoints" / name
         if path.is_file():
-            return hashlib.sha1(path.read_bytes()).hexdigest()[:16]
+            return path
     return None
+
+
+def model_id(run_dir: str | Path) -> str | None:
+    """The identity of the model a run's results are made from: a SHA-1 (16 hex digits) of the
+    weights, architecture, force scale and classes of the checkpoint `learn.run.load_run` loads
+    (not of the file, which holds times and paths: two runs of one seed have one id, and a
+    resume that trains nothing keeps it); None without one, or an unreadable one (whose
+    reader says so)."""
+    import hashlib
+
+    from gmvh_core.learn.train import read_checkpoint
+
+    path = _checkpoint_of(run_dir)
+    if path is None:
+        return None
+    try:
+        blob = read_checkpoint(path)
+    except GmvhError:
+        return None
+    h = hashlib.sha1()
+    weights = blob.get("model")
+    for key, tensor in sorted(weights.items()) if isinstance(weights, dict) else []:
+        t = tensor.detach().cpu().contiguous()
+        h.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.numpy().tobytes() if t.numel() else b"")
+    rest = {k: blob.get(k) for k in ("arch", "norm", "classes")}
+    h.update(json.dumps(rest, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def made_from(run_dir: str | Path, recorded: str) -> bool:
+    """Whether a result that recorded `recorded` (a `model_id`) was made from the run's
+    checkpoint now; results of gmvh before 2026-12-22 recorded the SHA-1 of its file."""
+    import hashlib
+
+    if recorded == model_id(run_dir):
+        return True
+    path = _checkpoint_of(run_dir)
+    return path is not None and recorded == hashlib.sha1(path.read_bytes()).hexdigest()[:16]
 
 
 @dataclass
@@ -130,7 +167,7 @@ class Calibration:
         """Why an older gmvh's calibration, or one made from an earlier checkpoint of the run
         in `run_dir` (trained further since: `gmvh train --resume`), must be made again (None:
         it is current)."""
-        if run_dir is not None and self.model and self.model != model_id(run_dir):
+        if run_dir is not None and self.model and not made_from(run_dir, self.model):
             return "was made from an earlier checkpoint of this run (it was trained since)"
         if self.ood_score is None or self.ood_score.version < OOD_SCORE_VERSION:
             return f"predates the OOD score's version {OOD_SCORE_VERSION}"

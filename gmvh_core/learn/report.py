@@ -127,7 +127,7 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
         f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}."
         + (
-            f" Checkpoint `{metrics['model_id']}` (SHA-1 of checkpoints/best.pt)."
+            f" Model `{metrics['model_id']}` (SHA-1 of the weights in checkpoints/best.pt)."
             if metrics.get("model_id")
             else ""
         ),  # fmt: skip

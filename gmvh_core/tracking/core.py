@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import itertools
+import json
 import logging
 from collections.abc import Generator, Iterator
 from typing import Any
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.io import read_json
 from gmvh_core.recording import META_NAME, Clip
 from gmvh_core.tracking.backend import BackendOutput, Progress
 from gmvh_core.tracking.config import TrackConfig
@@ -37,19 +39,28 @@ def cache_key(config: TrackConfig, roi: tuple[int, int, int, int] | None) -> str
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+WALL_CLOCK_KEYS = ("timings_s",)  # meta.json's `extra` keys that differ run to run
+
+
 def clip_inputs(clip: Clip) -> str:
-    """Fingerprint of what a clip's tracks are made from: its meta.json and video bytes. A
-    cached result is reused only for the same inputs (a data set simulated again in place, or
-    another data set's clip of the same name, is tracked anew)."""
+    """Fingerprint of what a clip's tracks are made from: its meta.json (without the wall-clock
+    times of making it) and video bytes. A cached result is reused only for the same inputs (a
+    data set simulated again in place with other settings, or another data set's clip of the
+    same name, is tracked anew; one simulated again the same is not)."""
     h = hashlib.sha256()
-    for path in (clip.path / META_NAME, clip.video_path):
-        try:
-            with open(path, "rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
-        except OSError as exc:
-            raise GmvhError(path, f"unreadable ({exc.strerror})") from None
-        h.update(b"|")
+    meta = read_json(clip.path / META_NAME)
+    if isinstance(meta, dict) and isinstance(meta.get("extra"), dict):
+        extra = {k: v for k, v in meta["extra"].items() if k not in WALL_CLOCK_KEYS}
+        meta = {**meta, "extra": extra}
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    h.update(b"|")
+    try:
+        with open(clip.video_path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise GmvhError(clip.video_path, f"unreadable ({exc.strerror})") from None
+    h.update(b"|")
     return h.hexdigest()[:16]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 from dataclasses import replace
@@ -11,9 +12,10 @@ from typing import Any, cast
 
 import numpy as np
 import pytest
+import torch
 from conftest import Tiny
 
-from gmvh_core.analysis.calibrate import model_id
+from gmvh_core.analysis.calibrate import made_from, model_id
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn import command
 from gmvh_core.learn.evaluate import stale_results
@@ -89,6 +91,23 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
         metrics["model_id"] == model_id(out)
         and metrics["model_id"] in (out / "report.md").read_text()
     )
+    # the id is of the model, not of the file: its times and paths may differ (two runs of
+    # one seed, a resume that trains nothing), its weights may not
+    best = out / "checkpoints" / "best.pt"
+    legacy = hashlib.sha1(best.read_bytes()).hexdigest()[:16]  # (what gmvh recorded before)
+    blob = torch.load(best, map_location="cpu", weights_only=True)
+    blob["history"] = [{**h, "seconds": 99.0} for h in blob["history"]]
+    blob["config"] = {**blob["config"], "data": "/elsewhere/data"}
+    torch.save(blob, best)
+    assert model_id(out) == metrics["model_id"] and stale_results(out) == []
+    assert made_from(out, model_id(out)) and not made_from(out, legacy)
+    torch.save(blob, best)
+    with open(best, "rb") as f:  # a record of the file's own SHA-1 still reads as current
+        assert made_from(out, hashlib.sha1(f.read()).hexdigest()[:16])
+    name = next(iter(blob["model"]))
+    blob["model"][name] = blob["model"][name] + 1e-3
+    torch.save(blob, best)
+    assert model_id(out) != metrics["model_id"] and len(stale_results(out)) == 1
 
 
 def test_a_resume_that_trains_on_says_the_metrics_are_of_the_earlier_checkpoint(

@@ -74,6 +74,11 @@ def test_track_writes_results_caches_and_prints_a_table(
     meta_path.write_text(json.dumps(meta))
     assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
     assert "1 clips tracked, 1 cached" in capsys.readouterr().out
+    # but not one simulated again the same: only the wall-clock times of making it differ
+    meta["extra"]["timings_s"] = {"render": 12.5}
+    meta_path.write_text(json.dumps(meta, indent=1))
+    assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
+    assert "0 clips tracked, 2 cached" in capsys.readouterr().out
 
 
 def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:
