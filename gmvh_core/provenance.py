@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.metadata
 import platform
 import subprocess
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -60,9 +63,26 @@ def git_commit(repo: Path | None = None) -> str:
         return "unknown"
 
 
+_CALLED = threading.local()  # the gmvh command a caller (`gmvh demo`'s stages) runs in-process
+
+
+@contextlib.contextmanager
+def command_line(argv: list[str]) -> Iterator[None]:
+    """Record `argv` (a gmvh command run in-process, such as a stage of `gmvh demo`) as the
+    command of what this thread writes meanwhile; the process's own is kept as `called_by`."""
+    before = getattr(_CALLED, "argv", None)
+    _CALLED.argv = list(argv)
+    try:
+        yield
+    finally:
+        _CALLED.argv = before
+
+
 def provenance() -> dict[str, Any]:
     """What a run folder records: the code (commit, packages), the command and the platform."""
-    return {**code_provenance(), "command": sys.argv, "platform": platform.platform()}
+    called = getattr(_CALLED, "argv", None)
+    command = {"command": called, "called_by": sys.argv} if called else {"command": sys.argv}
+    return {**code_provenance(), **command, "platform": platform.platform()}
 
 
 @functools.cache

@@ -30,7 +30,7 @@ from gmvh_core.errors import GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.parallel import EXECUTORS, release_ray
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
-from gmvh_core.provenance import git_commit, provenance
+from gmvh_core.provenance import code_provenance, command_line, git_commit, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
 log = logging.getLogger(__name__)
@@ -354,7 +354,8 @@ def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callab
 
 def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
     log.info("$ gmvh %s", shlex.join(argv))
-    code = gmvh(argv)
+    with command_line(["gmvh", *argv]):  # (what the stage's outputs record as their command)
+        code = gmvh(argv)
     if code == 143:  # the command was stopped (kill): so is the study
         raise Terminated
     if code == 130:  # the command was interrupted (Ctrl-C): so is the study
@@ -451,6 +452,7 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
             entry["runs"] += 1
             entry["seconds_last"] = round(time.perf_counter() - t0, 1)
             entry["commit"] = commit
+            entry["packages"] = code_provenance()["packages"]
             entry["last_run"] = "finished"
     finally:
         with _STATE_LOCK:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from gmvh_core.presets import get_preset
+from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import load_dataset
 from gmvh_core.tracking.result import TrackResult
 from workbench.cli import main
@@ -53,6 +54,8 @@ def test_train_and_evaluate_stage(demo_out: Path) -> None:
         "report.md",
     ):
         assert (run / name).is_file(), name
+    made = json.loads((run / "provenance.json").read_text())  # the stage's command, not demo's
+    assert made["command"][:2] == ["gmvh", "train"] and "called_by" in made
     split = json.loads((run / "split.json").read_text())
     assert {k.split("/")[0] for k in split["unseen"]} == set(get_preset("tiny").unseen)
     assert not set(split["train"]) & set(split["test"])
@@ -107,6 +110,7 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
     for name in ("evaluate", "embed", "analyze"):
         assert f"$ gmvh {name} " in (demo_out / "logs" / f"{name}.log").read_text()
         assert stages[name]["runs"] >= 1 and stages[name]["seconds_last"] > 0
+        assert stages[name]["packages"]["torch"] == code_provenance()["packages"]["torch"]
     assert "ran side by side" in report
 
 
