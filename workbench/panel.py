@@ -54,6 +54,9 @@ class Panel:
         self.export = export
         self._muted = False
         gui = server.gui
+        # docked beside the canvas, not floating over its right part (frame 0's right ~12%
+        # was under the panel, where no ROI could be dragged)
+        gui.main_panel.dock_right()
         gui.add_markdown("**gmvh workbench** — drives the Rerun viewer")
         self.status = gui.add_markdown(self._warnings())
         self._clip_folder(gui)

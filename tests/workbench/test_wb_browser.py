@@ -75,8 +75,10 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path, monkeypatch: pytest.Mo
         roi = state.roi_for(bench.current_key())
         assert roi != roi_before, "the shift-drag did not set an ROI"
         _check_dragged_roi(roi, dragged)
-        # frame 0 upright and not mirrored: its top above, its left quarter on the left
-        assert colours == {"top": "red", "bottom": "blue", "left": "green", "right": "red"}
+        # frame 0 upright and not mirrored: its top above, its left quarter on the left; its
+        # right edge not under the panel (docked beside the canvas: it floated over it)
+        assert colours == {"top": "red", "bottom": "blue", "left": "green", "right": "red",
+                           "right edge": "red"}  # fmt: skip
         if os.environ.get("GMVH_UPDATE_DOCS") == "1":  # refresh the README's screenshot
             shutil.copyfile(shot, REPO / "docs" / "workbench-panel.png")
     finally:
@@ -84,10 +86,10 @@ def test_panel_in_chromium(demo: DemoRun, tmp_path: Path, monkeypatch: pytest.Mo
 
 
 def _canvas_colours(page: Any, shot: Path) -> dict[str, str]:
-    """The colour at four points of the canvas where frame 0 (160 x 120) is drawn: image
+    """The colour at five points of the canvas where frame 0 (160 x 120) is drawn: image
     pixels (60, 20) above the centre, (60, 100) below, (20, 20) left, (140, 20) right (off the
-    session's ROI lines, x 80 and 133, y 30 and 90). The camera shows 0.7 x 120 = 84 image
-    pixels from the centre to the canvas's top."""
+    session's ROI lines, x 80 and 133, y 30 and 90) and (157, 20) at its right edge. The
+    camera shows 0.7 x 120 = 84 image pixels from the centre to the canvas's top."""
     import cv2
 
     box = page.locator("canvas").first.bounding_box()
@@ -100,7 +102,7 @@ def _canvas_colours(page: Any, shot: Path) -> dict[str, str]:
         return {0: "blue", 1: "green", 2: "red"}[int(np.argmax([b, g, r]))]
 
     return {"top": colour(60, 20), "bottom": colour(60, 100), "left": colour(20, 20),
-            "right": colour(140, 20)}  # fmt: skip
+            "right": colour(140, 20), "right edge": colour(157, 20)}  # fmt: skip
 
 
 def _shift_drag(page: Any) -> tuple[float, float]:
