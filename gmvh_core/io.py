@@ -115,6 +115,15 @@ def check_out_folder(
             )
             raise GmvhError(out, f"holds other files ({named}) and no {marker}: choose a new or "
                             f"empty folder for {flag}")  # fmt: skip
+    # (before any work: a folder that takes no file failed only when the first was written)
+    nearest = next((p for p in (target, *target.parents) if p.is_dir()), None)
+    if nearest is not None:
+        try:
+            with tempfile.NamedTemporaryFile(dir=nearest, prefix=".gmvh-probe-"):
+                pass
+        except OSError as exc:
+            raise GmvhError(out, f"{flag}: cannot write in {nearest} ({exc.strerror or exc})"
+                            ) from None  # fmt: skip
 
 
 def output_around(
@@ -157,7 +166,7 @@ def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -
                 raise GmvhError(path, f"{parent} is a file, not a folder")
             if probe:
                 try:
-                    with tempfile.TemporaryFile(dir=parent):
+                    with tempfile.NamedTemporaryFile(dir=parent, prefix=".gmvh-probe-"):
                         pass
                 except OSError as exc:
                     raise GmvhError(

@@ -201,6 +201,10 @@ def test_train_refuses_a_latent_of_one_and_names_a_missing_data_set(
     assert main([*base, "--data", str(tmp_path / "nope")]) == 2
     assert capsys.readouterr().err.strip().endswith("nope: data set folder not found")
     assert not (tmp_path / "r").exists()
+    # an --out that takes no file is refused before any work (it failed at the first write)
+    args = ["train", "--tracks", str(tiny.tracks), "--data", str(tiny.data)]
+    assert main([*args, "--out", "/proc/gmvh-run"]) == 2
+    assert "/proc/gmvh-run: --out: cannot write in /proc (" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("model", ["if", "vf", "classifier"])
