@@ -201,6 +201,9 @@ def _prepare(
     # tracks'; read once here, for the checks and the split below)
     if (note := unfinished_note(cfg.data)) is not None:
         log.warning("%s", note)
+    if cfg.model == "points" and not Path(cfg.tracks).is_dir():  # (it named a clip's file)
+        raise GmvhError(cfg.tracks, "tracks folder not found (make it with `gmvh track DATA "
+                        "--out TRACKS`)")  # fmt: skip
     check_tracks_of(cfg.tracks, cfg.data)  # (read by clip name: another set's would pass)
     if not cfg.cache_dir:
         cfg.cache_dir = str((out / "cache").resolve())

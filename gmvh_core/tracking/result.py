@@ -52,6 +52,12 @@ class TrackResult:
                                 f"{shape} (points hold {t} steps of {r} x {n})")  # fmt: skip
         if np.isinf(self.points).any():  # (NaN is a lost point; infinity is no position)
             raise GmvhError(where, "points hold infinite values")
+        if self.visible.dtype == bool and np.isnan(self.points[:, self.visible]).any():
+            n = int(np.isnan(self.points[:, self.visible]).any(axis=0).sum())
+            raise GmvhError(
+                where, f"{n} points marked visible have no position (NaN): a visible point "
+                "needs one, a lost point is NaN and not visible",
+            )  # fmt: skip
         frames = np.asarray(self.frame_index)
         if frames.size and (frames.min() < 0 or (np.diff(frames.astype(np.int64)) <= 0).any()):
             raise GmvhError(where, "frame_index is not a rising run of video frames from 0 on")

@@ -205,6 +205,12 @@ def test_train_refuses_a_latent_of_one_and_names_a_missing_data_set(
     args = ["train", "--tracks", str(tiny.tracks), "--data", str(tiny.data)]
     assert main([*args, "--out", "/proc/gmvh-run"]) == 2
     assert "/proc/gmvh-run: --out: cannot write in /proc (" in capsys.readouterr().err
+    gone = tmp_path / "no_tracks"  # (it named the first clip's tracks.npz)
+    assert main(["train", "--data", str(tiny.data), "--tracks", str(gone), "--out",
+                 str(tmp_path / "r")]) == 2  # fmt: skip
+    said = f"{gone}: tracks folder not found (make it with `gmvh track DATA --out TRACKS`)"
+    assert capsys.readouterr().err.strip().endswith(said)
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize("model", ["if", "vf", "classifier"])

@@ -243,6 +243,13 @@ def test_truncated_tracks_file_is_one_line(
             },
             "points hold infinite values",
         ),
+        (  # (NaN is a lost point: it trained without a word)
+            {
+                "points": np.full_like(arrays["points"], np.nan),
+                "visible": np.ones_like(arrays["visible"]),
+            },  # fmt: skip
+            rf"{t * r * n} points marked visible have no position \(NaN\)",
+        ),
     ):
         np.savez(path, **{**arrays, **change})
         with pytest.raises(GmvhError, match=message) as err:
