@@ -157,6 +157,11 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     if not (run_dir / CONFIG_NAME).is_file():
         raise GmvhError(run_dir, "not a training run (no config.json)")
     cfg = TrainConfig.from_json(read_json(run_dir / CONFIG_NAME), run_dir / CONFIG_NAME)
+    # (an empty path is this process's folder: it was read as the data set or tracks there)
+    for key, needed in (("data", True), ("tracks", cfg.model == "points")):
+        if needed and not getattr(cfg, key):
+            raise GmvhError(run_dir / CONFIG_NAME, f"no {key} folder recorded (a hand edit?): "
+                            f"put back its \"{key}\" path, or train again")  # fmt: skip
     cfg.cache_dir = frame_cache(cfg, run_dir)  # (a moved or copied run's own)
     split = Split.load(run_dir / SPLIT_NAME)
     path = run_dir / (BEST if checkpoint == "best" else LAST)

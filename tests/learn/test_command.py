@@ -369,3 +369,32 @@ def test_a_resume_at_tracks_of_other_settings_is_refused(tiny: Tiny, tmp_path: P
         _check_moved_inputs(run, loaded.cfg, moved, loaded.split, set())
     gone = replace(loaded.cfg, tracks=str(tmp_path / "x"))  # (no tracks there to compare:
     _check_moved_inputs(run, loaded.cfg, gone, loaded.split, set())  # left to loading them)
+
+
+def test_a_run_whose_config_lost_its_folders_is_named(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    """A config.json without "data" (or "tracks") read the empty path as this process's
+    folder: "`.`: not a gmvh data set", or a relative clip's tracks.npz not found."""
+    from workbench.cli import main
+
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--epochs", "1", "--unseen", "sand"]  # fmt: skip
+    assert main(argv) == 0
+    good = (out / "config.json").read_text()
+    monkeypatch.chdir(tiny.data)  # (where the empty path was read as a data set)
+    for key in ("data", "tracks"):
+        for edit in ("drop", "empty"):
+            cfg = json.loads(good)
+            if edit == "drop":
+                del cfg[key]
+            else:
+                cfg[key] = ""
+            (out / "config.json").write_text(json.dumps(cfg))
+            for stage in (["evaluate", str(out), "--skip-baselines", "--sweep", ""],
+                            ["embed", str(out)]):  # fmt: skip
+                assert main(stage) == 2, (key, edit, stage)
+                err = capsys.readouterr().err.strip()
+                said = f'no {key} folder recorded (a hand edit?): put back its "{key}" path'
+                assert err.endswith(f"{out / 'config.json'}: {said}, or train again"), err
