@@ -422,6 +422,9 @@ def publish_study(out: Path, dest: Path) -> Path:
     for folder, pattern, to in PUBLISHED_GLOBS:
         pairs += [(f"{folder}/{p.name}", f"{to}/{p.name}") for p in (out / folder).glob(pattern)]
     _check_report_is_newest(out, [src for src, _ in pairs])
+    for src, _ in pairs:  # (a broken one was published as it was)
+        if src.endswith(".json") and (out / src).is_file():
+            read_json(out / src)
     if dest.exists():
         raise GmvhError(dest, "already exists; publish into a new folder")
     copied: list[tuple[str, str]] = []

@@ -190,6 +190,13 @@ def test_publish_refuses_a_report_older_than_the_results(
     err = capsys.readouterr().err
     assert "older than run/calibration.json, run/checkpoints/best.pt" in err
     assert not (tmp_path / "pub").exists()
+    for name in ("run/calibration.json", "run/checkpoints/best.pt"):
+        os.utime(study / name, (earlier, earlier))
+    (study / "run" / "metrics.json").write_text("{bad")  # (it was published as it was)
+    os.utime(study / "run" / "metrics.json", (earlier, earlier))
+    assert main(["publish", str(study), str(tmp_path / "pub")]) == 2
+    assert "run/metrics.json: not valid JSON (" in capsys.readouterr().err
+    assert not (tmp_path / "pub").exists()
 
 
 def test_publish_refuses_an_unfinished_study(
