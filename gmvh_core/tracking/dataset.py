@@ -27,8 +27,10 @@ from gmvh_core.parallel import map_tasks
 from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     FPS_TOLERANCE,
+    META_NAME,
     VIEW_TOLERANCE,
     Clip,
+    check_roi,
     check_video_of,
     load_clip,
     load_dataset,
@@ -159,6 +161,8 @@ def _track_dataset(
         check_available(config.cotracker_checkpoint)
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
+    if roi is not None:  # (before any work: each clip's worker said it, one line each)
+        _check_roi_fits(roi, clips)
     root = Path(tracks_root)
     record = {
         "format_version": 1,
@@ -203,6 +207,19 @@ def _track_dataset(
                "provenance": provenance()}  # fmt: skip
     atomic_write_json(root / SUMMARY_NAME, written)  # (the table printed is this run's)
     return summary
+
+
+def _check_roi_fits(roi: tuple[int, int, int, int], clips: list[Clip]) -> None:
+    """GmvhError naming the first clip whose frame `--roi` does not fit, and how many more."""
+    bad = []
+    for c in clips:
+        try:
+            check_roi(roi, c.meta.width, c.meta.height, c.path / META_NAME)
+        except GmvhError as exc:
+            bad.append(exc)
+    if bad:
+        more = f" (and {len(bad) - 1} more of the {len(clips)} clips)" if len(bad) > 1 else ""
+        raise GmvhError(None, f"--roi: {bad[0]}{more}")
 
 
 def _summary_of(root: Path) -> dict[str, Any]:

@@ -94,7 +94,13 @@ def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> st
 
 def test_bad_roi(data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     base = ["track", str(data_root), "--out", str(tmp_path / "t"), "--preset", "tiny"]
-    _bad([*base, "--roi", "100,10,100,50"], capsys, "video.mp4", "not inside the 160x120 frame")
+    # checked on every clip before any is tracked: one line (each clip's worker said it)
+    assert main([*base, "--roi", "100,10,100,50"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("not inside") == 1, err
+    assert "--roi: " in err and "meta.json: ROI 100,10,100,50 is not inside the 160x120 frame " \
+        "(and 1 more of the 2 clips)" in err  # fmt: skip
+    assert not (tmp_path / "t").exists()
     _bad([*base, "--roi", "40,10,12,50"], capsys, "too small for a 4 x 5 grid")
     _bad([*base, "--roi", "1,2,3"], capsys, "--roi must be 4 integers")
     # a clip's own roi_px outside its frame names its meta.json
