@@ -219,6 +219,26 @@ def iter_frames(
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
 
 
+def video_damage(path: str | Path) -> str | None:
+    """Decode every frame (nothing converted) and say what is wrong: a video FFmpeg stops on,
+    or one whose damaged bytes it concealed and decoded past (a header and index intact, the
+    frames garbled); None when every frame decodes clean."""
+    path = Path(path)
+    if not path.is_file():
+        return "video file not found"
+    frames = 0
+    try:
+        with decoder_errors() as damage:
+            for _ in decode(path):
+                frames += 1
+    except av.error.FFmpegError as exc:
+        return f"unreadable or corrupt video ({exc})"
+    if damage:
+        return (f"corrupt video: FFmpeg concealed {len(damage)} decoding error(s) in its "
+                f"{frames} frames (first: {damage[0]})")  # fmt: skip
+    return None if frames else "video has no decodable frames"
+
+
 _DONE = object()  # prefetch's end-of-frames marker
 
 

@@ -60,6 +60,9 @@ class Workbench:
         self.ranking: list[PairScore] = []
         self.ranked_by = "run"  # "run": `gmvh embed`'s ranking; "marks": by the session's marks
         self.clip_notes: dict[str, str] = {}  # what a clip's view lacks, and why (the panel's)
+        self.video_checks: dict[str, str | None] = {}  # clip -> its video's damage ("": none;
+        # None: being checked)
+        self._view_notes: dict[str, list[str]] = {}  # clip -> what its tracks and fit lack
         self.rank_for_session()
         self.load_retracked()
         self.retrack = Retrack()
@@ -103,7 +106,27 @@ class Workbench:
         rec = self.new_recording(key)
         self.rec = rec
         self.log_view(key)
+        if key not in self.video_checks:  # (decoded once per clip, beside the viewing)
+            self.video_checks[key] = None
+            threading.Thread(target=self._check_video, args=(key,), name="gmvh-video-check",
+                             daemon=True).start()  # fmt: skip
         return rec
+
+    def video_problem(self, key: str) -> str | None:
+        """What is wrong with clip `key`'s video, decoded to its end now unless already checked
+        (Rerun shows a damaged video garbled, without a word): None when it decodes clean."""
+        from gmvh_core.video import video_damage
+
+        if self.video_checks.get(key) is None:
+            self.video_checks[key] = video_damage(self.run.clip(key).video_path) or ""
+        return self.video_checks[key] or None
+
+    def _check_video(self, key: str) -> None:
+        problem = self.video_problem(key)
+        if problem is not None:
+            logger.warning("%s: %s", self.run.clip(key).video_path, problem)
+            with self.lock:
+                self._note(key)
 
     def log_view(self, key: str) -> None:
         """Into the current recording: clip `key`, its session ROI, tracks, forces and the
@@ -126,13 +149,19 @@ class Workbench:
             L.log_quality(self.rec, clip, tracks)
             failed = tracking_failed(tracks)
         fit, why = self.fit_of(key, tracks)
-        notes = [n for n in (failed, why) if n]  # (a failed tracking was shown as if fine)
+        self._view_notes[key] = [n for n in (failed, why) if n]  # (a failed tracking was shown
+        self._note(key)  # as if fine)
+        L.log_force(self.rec, clip, fit)
+        self.rec.flush()
+
+    def _note(self, key: str) -> None:
+        """The panel's note of what clip `key`'s view lacks: its video's damage, its tracks'."""
+        damage = self.video_checks.get(key)
+        notes = [*([f"its video: {damage}"] if damage else []), *self._view_notes.get(key, [])]
         if notes:
             self.clip_notes[key] = "; ".join(notes)
         else:
             self.clip_notes.pop(key, None)
-        L.log_force(self.rec, clip, fit)
-        self.rec.flush()
 
     def tracks_of(self, key: str) -> TrackResult | None:
         """The tracks shown for clip `key`: this session's re-tracking, else the tracks

@@ -175,6 +175,11 @@ def export(bench: Workbench, folder: str | Path) -> Path:
     Everything is built in a hidden temporary folder inside `folder` and then renamed into
     place file by file, so each file appears complete or not at all."""
     folder = Path(folder)
+    key = bench.current_key()
+    problem = bench.video_problem(key)  # (its recording would hold it garbled, as if fine)
+    if problem is not None:
+        raise GmvhError(bench.run.clip(key).video_path, f"{problem}: {key} not exported (ingest "
+                        "or simulate it again, or export another clip)")  # fmt: skip
     with removed_if_unfinished(folder, lambda d: any(d.iterdir())):  # no file written yet
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -457,3 +458,57 @@ def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_p
                                                 tracks=str(tracks)))  # fmt: skip
     with pytest.raises(GmvhError, match=r"these tracks are of .*: from the session .*mixed"):
         app.open_state(workbench_args(*base, "mixed"))
+
+
+def _damaged_copy(demo: DemoRun, tmp_path: Path) -> tuple[Path, str]:
+    """A copy of the data set with one clip's video garbled inside (its header and index
+    intact, so that Rerun reads its frame times and would show it broken)."""
+    import random
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(demo.data, data)
+    key = demo.keys[1]
+    video = data / key / "video.mp4"
+    raw = bytearray(video.read_bytes())
+    rng = random.Random(0)
+    for i in range(len(raw) // 3, len(raw) // 3 + 2000):
+        raw[i] = rng.randrange(256)
+    video.write_bytes(bytes(raw))
+    return data, key
+
+
+def test_a_damaged_video_is_not_exported_and_is_said_in_the_panel(
+    demo: DemoRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An export held the garbled video and its report said it held "the clip shown"."""
+    from wb_helpers import MemoryRecordings
+
+    from workbench import state as S
+    from workbench.cli import main
+    from workbench.controller import Workbench
+    from workbench.sources import load_run_data
+
+    data, key = _damaged_copy(demo, tmp_path)
+    out = tmp_path / "out"
+    argv = ["workbench", str(demo.run), "--data", str(data), "--clip", key, "--headless",
+            "--export", str(out), "--sessions-dir", str(tmp_path / "s")]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"gmvh: error: {data / key / 'video.mp4'}: unreadable or corrupt video")
+    assert err.endswith(f"{key} not exported (ingest or simulate it again, or export another "
+                        "clip)")  # fmt: skip
+    assert not out.exists()
+    run_data = load_run_data(demo.run, data)  # live: said beside the clip, once decoded
+    state = S.WorkbenchState(S.Session(run=str(demo.run), data=str(data), clip=key), "d",
+                             tmp_path / "s", run_data)  # fmt: skip
+    bench = Workbench(state, MemoryRecordings())
+    bench.show_clip()
+    end = time.monotonic() + 30
+    while "its video" not in bench.clip_notes.get(key, "") and time.monotonic() < end:
+        time.sleep(0.05)
+    assert bench.clip_notes[key].startswith("its video: unreadable or corrupt video")
+    other = demo.keys[0]
+    assert bench.video_problem(other) is None
+    state.set_clip(other)
+    assert "its video" not in bench.clip_notes.get(other, "")
