@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
@@ -132,7 +133,11 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         "estimate", help="relative size and density of one video, with uncertainty and OOD flag"
     )
     p.add_argument("run", type=Path, help="training run folder RUN")
-    p.add_argument("--video", type=Path, required=True, help="clip folder, video.mp4 or raw video")
+    p.add_argument(
+        "--video", type=Path, required=True, action="append",
+        help="clip folder, video.mp4 or raw video; repeat it, or give a data set folder (each "
+        "of its clips), to estimate several: a table, and one row each in --out",
+    )  # fmt: skip
     p.add_argument("--force", type=Path, help="force CSV t_s,fx_n,fy_n: density from force")
     p.add_argument(
         "--time-unit", choices=sorted(TIME_UNITS), default="s", help="--force's time unit"
@@ -187,14 +192,34 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bootstrap", type=int_at_least(1), default=200, help="bootstrap draws")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument(
+        "--out", type=Path, default=None,
+        help="also write the estimates to this file: .csv (a row per video: size, densities, "
+        "OOD, nearest, error) or .json (the full reports)",
+    )  # fmt: skip
     p.set_defaults(func=run_estimate_cmd)
 
 
 def run_estimate_cmd(args: argparse.Namespace) -> int:
-    from gmvh_core.analysis.estimate import EstimateConfig, estimate, format_report
+    from gmvh_core.analysis.estimate import (
+        ONE_VIDEO_FLAGS,
+        EstimateConfig,
+        estimate,
+        estimate_inputs,
+        estimate_many,
+        format_report,
+        format_summary,
+    )
+    from gmvh_core.io import check_not_inside_outputs, check_out_file
 
+    if args.out is not None:  # (before any work)
+        if args.out.suffix.lower() not in (".csv", ".json"):
+            raise GmvhError(args.out, "--out must end in .csv or .json")
+        check_out_file(args.out, probe=True)
+        check_not_inside_outputs(args.out, "--out")
+    videos = estimate_inputs(args.video)
     cfg = EstimateConfig(
-        video=args.video,
+        video=videos[0] if videos else args.video[0],
         force=args.force,
         time_unit=args.time_unit,
         force_unit=args.force_unit,
@@ -211,9 +236,48 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
         seed=args.seed,
     )
-    rep = estimate(args.run, cfg)
-    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    if not videos:
+        raise GmvhError(args.video[0], "a data set without clips: nothing to estimate")
+    if len(args.video) == 1 and len(videos) == 1 and args.video[0] == videos[0]:
+        reports = [estimate(args.run, cfg)]  # (one video: its report, as ever)
+        print(json.dumps(reports[0], indent=2) if args.json else format_report(reports[0]))
+    else:
+        given = [f"--{f.replace('_', '-')}" for f in ONE_VIDEO_FLAGS
+                 if getattr(cfg, f) != getattr(EstimateConfig(video=cfg.video), f)]  # fmt: skip
+        if given:
+            raise GmvhError(None, f"{', '.join(given)} describe one video: estimate the "
+                            f"{len(videos)} videos one by one with them")  # fmt: skip
+        reports = estimate_many(args.run, cfg, videos)
+        print(json.dumps(reports, indent=2) if args.json else format_summary(reports))
+    if args.out is not None:
+        _write_estimates(args.out, reports)
+        print(f"estimates written to {args.out}", file=sys.stderr)
+    failed = [r for r in reports if "error" in r]
+    if failed:
+        kept = f"; the others' estimates are in {args.out}" if args.out else ""
+        raise GmvhError(None, f"{len(failed)} of {len(reports)} videos failed (first: "
+                        f"{failed[0]['error']}){kept}")  # fmt: skip
     return 0
+
+
+def _write_estimates(path: Path, reports: list[dict[str, Any]]) -> None:
+    """The estimates as CSV rows (`estimate.SUMMARY_COLUMNS`) or the full JSON reports."""
+    import csv
+    import io
+
+    from gmvh_core.analysis.estimate import SUMMARY_COLUMNS, summary_row
+    from gmvh_core.io import atomic_write_json, atomic_write_text
+    from gmvh_core.provenance import provenance
+
+    if path.suffix.lower() == ".json":
+        atomic_write_json(path, {"estimates": reports, "provenance": provenance()})
+        return
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for rep in reports:
+        writer.writerow(summary_row(rep))
+    atomic_write_text(path, buf.getvalue())
 
 
 def _register_analyze(subparsers: argparse._SubParsersAction) -> None:

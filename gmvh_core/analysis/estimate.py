@@ -446,8 +446,8 @@ def ood_report(
 NO_FORCE_NOTE = "needs the drag's force: --force F.csv"
 
 
-def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
-    """Track, featurize, encode and read one video; returns the JSON-ready report."""
+def load_estimator(run_dir: str | Path) -> tuple[Any, Calibration]:
+    """The run's model and calibration, as `estimate` reads them (once for many videos)."""
     from gmvh_core.learn.run import load_run
 
     run_dir = Path(run_dir)
@@ -456,6 +456,18 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
         raise GmvhError(
             run_dir, f"estimate needs a tracked-points run, not model {run.cfg.model!r}"
         )
+    cal = load_calibration(run_dir)
+    check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
+    return run, cal
+
+
+def estimate(
+    run_dir: str | Path, cfg: EstimateConfig, loaded: tuple[Any, Calibration] | None = None
+) -> dict[str, Any]:
+    """Track, featurize, encode and read one video; returns the JSON-ready report. `loaded`:
+    the run's `load_estimator`, read before (else it is read now)."""
+    run_dir = Path(run_dir)
+    run, cal = loaded if loaded is not None else load_estimator(run_dir)
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
     if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows):
@@ -467,8 +479,6 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     force_csv = None if cfg.force is None else read_force(
         cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows
     )  # fmt: skip
-    cal = load_calibration(run_dir)
-    check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         train_view = training_view(run)
         try:
@@ -521,6 +531,100 @@ def estimate(run_dir: str | Path, cfg: EstimateConfig) -> dict[str, Any]:
     if force is None and not rep.get("density_force_note"):  # (the JSON says why, as the text)
         rep["density_force_note"] = NO_FORCE_NOTE
     return rep
+
+
+# flags that describe one video (or its one force recording): refused with several inputs
+ONE_VIDEO_FLAGS = ("force", "roi", "phase_start_s", "phase_end_s", "force_offset_s", "material")
+
+
+def estimate_inputs(videos: list[Path]) -> list[Path]:
+    """The `--video` values as the inputs to estimate: a data set folder (its dataset.json)
+    stands for each of its clips, in the data set's order."""
+    from gmvh_core.recording import DATASET_NAME, load_dataset
+
+    out: list[Path] = []
+    for v in videos:
+        if Path(v).is_dir() and (Path(v) / DATASET_NAME).is_file():
+            out += [c.path for c in load_dataset(v).clips]
+        else:
+            out.append(Path(v))
+    return out
+
+
+def estimate_many(
+    run_dir: str | Path, cfg: EstimateConfig, videos: list[Path]
+) -> list[dict[str, Any]]:
+    """`estimate` of each video with the same settings, the run read once. A video that
+    fails gives a report holding its `video` and `error` line (logged), and the others go on;
+    Ctrl-C stops them all."""
+    loaded = load_estimator(run_dir)
+    out: list[dict[str, Any]] = []
+    for n, video in enumerate(videos, 1):
+        log.info("estimate %d of %d: %s", n, len(videos), video)
+        try:
+            out.append(estimate(run_dir, replace(cfg, video=video), loaded))
+        except GmvhError as exc:
+            log.error("%s", exc)
+            folder = video if video.is_dir() else video.parent
+            key = f"{folder.parent.name}/{folder.name}" if (folder / META_NAME).is_file() else None
+            out.append({"video": str(video), "clip": key, "error": str(exc)})
+    return out
+
+
+SUMMARY_COLUMNS = (
+    "video", "clip", "material", "size", "size_lo", "size_hi", "size_unit", "size_relative",
+    "density_video", "density_video_lo", "density_video_hi", "density_force",
+    "density_force_lo", "density_force_hi", "density_unit", "ood", "ood_score",
+    "ood_threshold", "tracking_failed", "nearest", "error",
+)  # fmt: skip
+
+
+def summary_row(rep: dict[str, Any]) -> dict[str, Any]:
+    """One estimate report as a row of `SUMMARY_COLUMNS` (empty where it has no value)."""
+    row: dict[str, Any] = {k: "" for k in SUMMARY_COLUMNS}
+    row["video"], row["error"] = rep["video"], rep.get("error", "")
+    row["clip"] = rep.get("clip") or ""
+    row["material"] = rep.get("material") or (rep["clip"].split("/")[0] if rep.get("clip") else "")
+    if "error" in rep:
+        return row
+    for key in ("size", "density_video", "density_force"):
+        iv = rep.get(key)
+        if iv is None:
+            continue
+        row[key], row[f"{key}_lo"], row[f"{key}_hi"] = iv["value"], iv["lo"], iv["hi"]
+        row["size_unit" if key == "size" else "density_unit"] = iv["unit"]
+        if key == "size":
+            row["size_relative"] = iv["relative"]
+    sc = rep.get("ood_score") or {}
+    row["ood"], row["tracking_failed"] = bool(rep["ood"]), bool(rep.get("tracking_failed"))
+    row["ood_score"], row["ood_threshold"] = sc.get("score", ""), sc.get("threshold", "")
+    row["nearest"] = ";".join(str(n[0]) for n in rep.get("nearest", []))
+    return row
+
+
+def format_summary(reports: list[dict[str, Any]]) -> str:
+    """A table of several estimates: one line per video."""
+    lines = ["| video | size [90%] | density, video | density, force | OOD | nearest |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+
+    def iv(d: dict[str, Any] | None) -> str:
+        return "-" if d is None else f"{d['value']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]"
+
+    for rep in reports:
+        name = rep.get("clip") or rep["video"]
+        if "error" in rep:
+            lines.append(f"| {name} | failed: {rep['error']} | | | | |")
+            continue
+        flag = "OUT" + (" (tracking failed)" if rep.get("tracking_failed") else "")
+        lines.append(
+            f"| {name} | {iv(rep.get('size'))} | {iv(rep.get('density_video'))} | "
+            f"{iv(rep.get('density_force'))} | {flag if rep['ood'] else 'in'} | "
+            f"{', '.join(str(n[0]) for n in rep.get('nearest', [])[:3])} |"
+        )
+    unit = next((r["size"]["unit"] for r in reports if r.get("size")), None)
+    if unit:
+        lines.append(f"\nsize in {unit}; `gmvh estimate RUN --video V` for one video's full report")
+    return "\n".join(lines)
 
 
 def tracking_check(result: TrackResult) -> dict[str, Any]:

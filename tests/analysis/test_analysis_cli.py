@@ -407,7 +407,7 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "has no ASCII letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
     assert "video not found" in capsys.readouterr().err
-    assert main(["estimate", str(tiny_run.run), "--video", str(tiny_run.data)]) == 2  # DATA
+    assert main(["estimate", str(tiny_run.run), "--video", str(tiny_run.data / "nut")]) == 2
     assert "a folder without meta.json: give a clip folder" in capsys.readouterr().err
 
 
@@ -1439,3 +1439,54 @@ def test_estimate_converts_only_the_given_phase_of_a_long_video(
     assert main([*argv, "--force", str(clip / "force.csv")]) == 2
     assert "density from force needs the probe depth (--depth-m)" in capsys.readouterr().err
     assert spans == []
+
+
+def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    """A data set folder (each of its clips) and more --video: the run read once, a table, a
+    CSV row per video; one that fails is its row's error, and the command says so."""
+    import csv
+
+    data = tmp_path / "new"
+    shutil.copytree(tiny_run.data, data)
+    for m in MATERIALS:
+        if m not in ("nut", "fine"):
+            shutil.rmtree(data / m)
+    for c in sorted((data / "fine").iterdir())[2:]:
+        shutil.rmtree(c)
+    for c in sorted((data / "nut").iterdir())[1:]:
+        shutil.rmtree(c)
+    broken = data / "fine" / "c01" / "video.mp4"
+    broken.write_bytes(b"not a video")
+    one = tiny_run.data / "pebble" / "c00"
+    out = tmp_path / "est.csv"
+    base = ["estimate", str(tiny_run.run), "--bootstrap", "40", "--seed", "3"]
+    assert main([*base, "--video", str(data), "--video", str(one), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "| fine/c00 |" in captured.out and "| pebble/c00 |" in captured.out
+    assert f"| fine/c01 | failed: {broken}: unreadable or corrupt video" in captured.out
+    last = captured.err.strip().splitlines()[-1]
+    assert last.startswith("gmvh: error: 1 of 4 videos failed (first: ") and str(out) in last
+    with open(out) as f:
+        rows = list(csv.DictReader(f))
+    assert [r["clip"] for r in rows] == ["fine/c00", "fine/c01", "nut/c00", "pebble/c00"]
+    assert rows[1]["error"].startswith(str(broken)) and rows[1]["size"] == ""
+    assert all(r["error"] == "" and r["size"] != "" for r in rows[::2])
+    assert [r["material"] for r in rows] == ["fine", "fine", "nut", "pebble"]
+    assert main([*base, "--video", str(one), "--json"]) == 0  # the same as estimated alone
+    alone = json.loads(capsys.readouterr().out)
+    assert float(rows[3]["size"]) == pytest.approx(alone["size"]["value"], rel=1e-6)
+    assert rows[3]["ood"] == str(alone["ood"]) and rows[3]["nearest"].split(";")[0] == \
+        alone["nearest"][0][0]  # fmt: skip
+    # the full reports as JSON; a flag of one video with several is refused before any work
+    assert main([*base, "--video", str(one), "--video", str(one), "--out",
+                 str(tmp_path / "e.json")]) == 0  # fmt: skip
+    written = json.loads((tmp_path / "e.json").read_text())
+    assert len(written["estimates"]) == 2 and written["provenance"]["git_commit"]
+    assert written["estimates"][0]["size"] == alone["size"]
+    capsys.readouterr()
+    force = str(one / "force.csv")
+    assert main([*base, "--video", str(one), "--video", str(one), "--force", force]) == 2
+    assert "--force describe one video: estimate the 2 videos one by one" in capsys.readouterr().err
+    assert main([*base, "--video", str(one), "--out", str(tmp_path / "e.txt")]) == 2
+    assert "--out must end in .csv or .json" in capsys.readouterr().err
+    assert not (tmp_path / "e.txt").exists()
