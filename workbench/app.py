@@ -276,11 +276,10 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
             check_export_folder(Path(folder), Path(args.sessions_dir), Path(args.run))
             return export.export(bench, folder)
 
-        panel = Panel(server, bench, export=checked_export)
-        if rerun_viewer.web_url:
-            print(f"Rerun viewer: {rerun_viewer.web_url}")
-        else:
-            print(f"Rerun viewer: native window (gRPC {rerun_viewer.grpc_url})")
+        where = (rerun_viewer.web_url if rerun_viewer.web_url
+                 else f"native window (gRPC {rerun_viewer.grpc_url})")  # fmt: skip
+        panel = Panel(server, bench, export=checked_export, viewer=where)
+        print(f"Rerun viewer: {where}")
         print(f"viser panel:  http://{args.host}:{server.get_port()}")
         print(
             f"session:      {state.sessions_dir / (state.name + '.json')} (saved on every change)"
@@ -289,6 +288,7 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
         while end is None or time.monotonic() < end:
             panel.poll()
             time.sleep(0.2)
+        log.info("--seconds %g over: stopping the workbench; the session is saved", args.seconds)
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM or SIGHUP, whenever it comes
         log.info("stopping the workbench; the session is saved")
     finally:

@@ -222,8 +222,7 @@ class Workbench:
     def rank_for_session(self) -> None:
         """The run's own axis-pair ranking (`gmvh embed`), or one by the session's class marks
         where it has any (a saved session opened or loaded)."""
-        s = self.state.session
-        if s.size_class or s.density_class:
+        if self.state.marks_differ():
             self.rerank()
         else:
             self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"
@@ -231,6 +230,9 @@ class Workbench:
     def rerank(self) -> None:
         """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""
         if self.run.latents is None:
+            return
+        if not self.state.marks_differ():  # (the catalog's classes again: its own ranking, by
+            self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"  # the values)
             return
         try:  # (on the seen materials' clips; marks of other materials are left out)
             self.ranking = rank_axis_pairs(self.run.latents, self.state.classes())
@@ -255,6 +257,12 @@ class Workbench:
                     self.run.warnings.append(message)
                 continue
             self.tracks[key] = tracks
+
+    def forget_failed_retrack(self) -> None:
+        """A failed re-tracking's message is of the settings it was asked with: another
+        preset chosen since takes it away (its own warning, if any, is said instead)."""
+        if not self.retrack.running and self.retrack.message.startswith("failed:"):
+            self.retrack = Retrack()
 
     def drop_retracked(self) -> None:
         """Show the current clip with the tracks folder's tracks again (its re-tracking is
@@ -304,24 +312,30 @@ class Workbench:
         return thread
 
     def roi_warning(self, key: str, preset: str = "as tracked") -> str | None:
-        """Why re-tracking the clip's session ROI with `preset` would be refused: its grid's
-        cells would be under the tracker's smallest spacing (None: it fits, or no ROI)."""
-        from gmvh_core.tracking.grid import check_grid_fits
+        """Why re-tracking the clip (its session ROI) with `preset` would be refused: the
+        clip's phase is shorter than the preset's steps, or the grid's cells would be under
+        the tracker's smallest spacing (None: it fits)."""
+        from gmvh_core.tracking.grid import check_grid_fits, tracked_frames
 
-        roi = self.state.roi_for(key)
-        if roi is None:
-            return None
         try:
             config = self._track_config(key, preset)
         except GmvhError:  # (e.g. a broken inputs.json: re-tracking says so when asked)
             return None
-        edge = config.entry_edge or self.run.clip(key).meta.entry_edge
-        x, y, w, h = (int(v) for v in roi)
+        said = []
+        roi = self.state.roi_for(key)
+        if roi is not None:
+            edge = config.entry_edge or self.run.clip(key).meta.entry_edge
+            x, y, w, h = (int(v) for v in roi)
+            try:
+                check_grid_fits((x, y, w, h), edge, config, key)
+            except GmvhError as exc:
+                said.append(f"{exc}; re-tracking it with the {preset!r} grid would be refused")
         try:
-            check_grid_fits((x, y, w, h), edge, config, key)
+            tracked_frames(self.run.clip(key), config)
         except GmvhError as exc:
-            return f"{exc}; re-tracking it with the {preset!r} grid would be refused"
-        return None
+            said.append(f"{exc.problem}; re-tracking it with the {preset!r} preset would be "
+                        "refused")  # fmt: skip
+        return " Also: ".join(said) or None
 
     def _track_config(self, key: str, preset: str) -> Any:
         from gmvh_core.learn.inputs import read_inputs
@@ -336,9 +350,13 @@ class Workbench:
         if old is None:  # no tracks (or none readable): the run's own, else the default
             rec = read_inputs(self.run.run)
             return TrackConfig.from_json(rec["track_config"]) if rec is not None else TrackConfig()
-        # tracked by something else: keep its grid, use the default tracker
+        # tracked by something else: keep its grid and its steps, use the default tracker
         names = {f.name for f in fields(TrackConfig)} - {"backend"}
-        return TrackConfig.from_json({k: v for k, v in old.config.items() if k in names})
+        kept = {k: v for k, v in old.config.items() if k in names}
+        idx = [int(i) for i in old.frame_index]
+        kept.setdefault("steps", len(idx))
+        kept.setdefault("frame_stride", idx[1] - idx[0] if len(idx) > 1 else 1)
+        return TrackConfig.from_json(kept)
 
     def _retrack(self, key: str, config: Any, roi: list[int] | None) -> None:
         from gmvh_core.tracking.core import track_clip

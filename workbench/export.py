@@ -258,11 +258,16 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
         "## Class marks",
         "",
-        "Each class is the session's mark where it has one, else the catalog's.",
+        "Each class is the session's mark where it has one, else the catalog's. Materials "
+        "held out of training (unseen) take no part in the axis-pair ranking.",
         "",
         "| material | size | density | marked in this session |",
         "|---|---|---|---|",
-        *(f"| {m} | {c[0]} | {c[1]} | {_marked(s, m)} |" for m, c in _marks(bench)),
+        *(
+            f"| {m}{' (held out)' if m in bench.run.unseen else ''} | {c[0]} | {c[1]} | "
+            f"{_marked(s, m)} |"
+            for m, c in _marks(bench)
+        ),
         "",
         "## Notes",
         "",

@@ -47,6 +47,7 @@ class Panel:
         server: viser.ViserServer,
         bench: Workbench,
         export: Callable[[str], Path] | None = None,
+        viewer: str | None = None,
     ) -> None:
         self.server = server
         self.bench = bench
@@ -57,14 +58,21 @@ class Panel:
         # docked beside the canvas, not floating over its right part (frame 0's right ~12%
         # was under the panel, where no ROI could be dragged)
         gui.main_panel.dock_right()
-        gui.add_markdown("**gmvh workbench** — drives the Rerun viewer")
+        self.title = gui.add_markdown(
+            "**gmvh workbench** — drives the Rerun viewer"
+            + (f" ([{viewer}]({viewer}))" if viewer and viewer.startswith("http") else
+               f" ({viewer})" if viewer else "")
+        )  # fmt: skip
         self.status = gui.add_markdown(self._warnings())
         self._clip_folder(gui)
         self._roi_folder(gui)
         self._latent_folder(gui)
         self._class_folder(gui)
         self._session_folder(gui)
-        self.roi_scene = RoiScene(server, self._guard(self._dragged_roi, self.roi_msg))
+        self.roi_scene = RoiScene(
+            server, lambda roi, clipped: self._guard(
+                lambda _: self._dragged_roi(roi, clipped), self.roi_msg)(None)
+        )  # fmt: skip
         self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
         self.state.listeners.append(self._on_state)
 
@@ -99,7 +107,7 @@ class Panel:
         )
         self.retrack.on_click(self._guard(lambda _: self._start_retrack(), roi))
         self.drop.on_click(self._guard(lambda _: self.bench.drop_retracked(), roi))
-        self.preset.on_update(self._guard(lambda _: self._say_roi_fit(), roi))
+        self.preset.on_update(self._guard(lambda _: self._preset_changed(), roi))
 
     def _latent_folder(self, gui: Any) -> None:
         dim = self.bench.run.latents.dim if self.bench.run.latents is not None else 0
@@ -119,13 +127,19 @@ class Panel:
         self.density: dict[str, Any] = {}
         classes = self.state.classes()
         with gui.add_folder("Class marks", expand_by_default=False):
+            unseen = self.state.held_out()
+            if unseen & set(self.bench.run.dataset.materials):
+                gui.add_markdown("_held out_: unseen in training, their marks rank no axis pair")
             for m in self.bench.run.dataset.materials:
                 size, density = classes.get(m, (UNMARKED, UNMARKED))
+                name = f"{m} (held out)" if m in unseen else m
                 self.size[m] = gui.add_dropdown(
-                    f"{m} size", [UNMARKED, *SIZE_CLASSES], initial_value=_opt(size, SIZE_CLASSES)
+                    f"{name} size",
+                    [UNMARKED, *SIZE_CLASSES],
+                    initial_value=_opt(size, SIZE_CLASSES),
                 )
                 self.density[m] = gui.add_dropdown(
-                    f"{m} density",
+                    f"{name} density",
                     [UNMARKED, *DENSITY_CLASSES],
                     initial_value=_opt(density, DENSITY_CLASSES),
                 )
@@ -142,14 +156,8 @@ class Panel:
             self.export_button = gui.add_button("Export for collaborators")
             self.session_msg = gui.add_markdown("")
         self.notes.on_update(self._guard(lambda _: self.state.set_notes(self.notes.value)))
-        self.save.on_click(
-            self._guard(
-                lambda _: self._say(
-                    f"saved `{self.state.save_as(self.session_name.value.strip())}`"
-                )
-            )
-        )
-        self.load.on_click(self._guard(lambda _: self.state.load(self.session_name.value.strip())))
+        self.save.on_click(self._guard(lambda _: self._save_as()))
+        self.load.on_click(self._guard(lambda _: self._load()))
         self.export_button.on_click(self._guard(lambda _: self._export()))
 
     # ---- callbacks -----------------------------------------------------------------------
@@ -188,8 +196,19 @@ class Panel:
         value = self.material.value
         self.state.set_filter(None if value == ALL else value)
 
-    def _dragged_roi(self, roi: list[int]) -> None:
+    def _dragged_roi(self, roi: list[int] | None, clipped: bool = False) -> None:
+        """A typed ROI, or one dragged on the canvas (`clipped`: it reached past the frame;
+        None: it lay beside the frame)."""
+        if roi is None:
+            raise GmvhError(None, "the dragged rectangle lies outside frame 0: drag it over the "
+                            "frame (the ROI is as it was)")  # fmt: skip
         self.state.set_roi(self.bench.current_key(), roi)
+        self.roi_msg.content = f"note: the dragged rectangle was cut to frame 0: {roi}" * clipped
+        self._say_roi_fit()
+
+    def _preset_changed(self) -> None:
+        self.bench.forget_failed_retrack()
+        self.poll()
         self._say_roi_fit()
 
     def _say_roi_fit(self) -> None:
@@ -229,6 +248,30 @@ class Panel:
         note = self._clip_note()  # (a re-tracking may change it)
         if self.clip_msg.content != note:
             self.clip_msg.content = note
+
+    def _typed_name(self) -> str:
+        """The session name typed (a file name typed whole, `walk.json`, is taken as `walk`)."""
+        name = self.session_name.value.strip()
+        return name[: -len(".json")] if name.endswith(".json") else name
+
+    def _save_as(self) -> None:
+        old = self.state.name
+        path = self.state.save_as(self._typed_name())
+        self._follow_name(old)
+        self._say(f"saved `{path}`; later changes go there")
+
+    def _load(self) -> None:
+        old = self.state.name
+        self.state.load(self._typed_name())
+        self._follow_name(old)
+        self._say(f"loaded `{self.state.sessions_dir / (self.state.name + '.json')}`")
+
+    def _follow_name(self, old: str) -> None:
+        """The export folder's default follows the session's name (a folder typed stays)."""
+        with self._mute():
+            self.session_name.value = self.state.name
+            if self.export_dir.value.strip() == f"exports/{old}":
+                self.export_dir.value = f"exports/{self.state.name}"
 
     def _export(self) -> None:
         if self.export is None:
@@ -306,8 +349,14 @@ class Panel:
         if not self.bench.ranking:
             return "_no axis-pair ranking (no latents or too few marked materials)_"
         lines = [f"{n + 1}. {p.label()}" for n, p in enumerate(self.bench.ranking[:6])]
-        by = "the class marks" if self.bench.ranked_by == "marks" else "`gmvh embed`"
-        return f"**ranking by {by}:**\n\n" + "\n".join(lines)
+        if self.bench.ranked_by == "marks":
+            how = (
+                "**ranking by the class marks** (by class, ties and all, on the seen "
+                "materials; `gmvh embed` ranks by the catalog's sizes and densities):"
+            )
+        else:
+            how = "**ranking by `gmvh embed`** (the catalog's sizes and densities):"
+        return how + "\n\n" + "\n".join(lines)
 
     def _clip_note(self) -> str:
         key = self.bench.current_key()

@@ -59,16 +59,28 @@ def rect_to_roi(
     camera: Any, lo: tuple[float, float], hi: tuple[float, float], width: int, height: int
 ) -> list[int]:
     """Two screen corners -> x, y, w, h in pixels, clipped to the frame."""
+    return dragged_roi(camera, lo, hi, width, height)[0]
+
+
+def dragged_roi(
+    camera: Any, lo: tuple[float, float], hi: tuple[float, float], width: int, height: int
+) -> tuple[list[int], bool]:
+    """Two screen corners -> (x, y, w, h in pixels clipped to the frame, whether the
+    rectangle reached past the frame and was clipped)."""
     (x0, y0), (x1, y1) = (screen_to_pixel(camera, *c, width, height) for c in (lo, hi))
     xa, xb = sorted((min(max(x0, 0), width), min(max(x1, 0), width)))
     ya, yb = sorted((min(max(y0, 0), height), min(max(y1, 0), height)))
-    return [int(round(xa)), int(round(ya)), int(round(xb - xa)), int(round(yb - ya))]
+    roi = [int(round(xa)), int(round(ya)), int(round(xb - xa)), int(round(yb - ya))]
+    inside = all(0 <= v <= width for v in (x0, x1)) and all(0 <= v <= height for v in (y0, y1))
+    return roi, not inside
 
 
 class RoiScene:
     """Frame 0 + the current ROI in the 3-D canvas; shift-drag calls `on_roi([x, y, w, h])`."""
 
-    def __init__(self, server: viser.ViserServer, on_roi: Callable[[list[int]], None]) -> None:
+    def __init__(
+        self, server: viser.ViserServer, on_roi: Callable[[list[int] | None, bool], None]
+    ) -> None:
         self.server = server
         self.on_roi = on_roi
         self.size = (1, 1)
@@ -118,8 +130,8 @@ class RoiScene:
             camera.up = (0.0, -1.0, 0.0)
 
     def _on_rect(self, event: Any) -> None:
+        """`on_roi(roi, clipped)`; `on_roi(None, True)` for a rectangle beside the frame."""
         w, h = self.size
-        roi = rect_to_roi(event.client.camera, event.screen_min, event.screen_max, w, h)
-        log.info("ROI dragged on frame 0: %s", roi)
-        if roi[2] > 0 and roi[3] > 0:
-            self.on_roi(roi)
+        roi, clipped = dragged_roi(event.client.camera, event.screen_min, event.screen_max, w, h)
+        log.info("ROI dragged on frame 0: %s%s", roi, " (clipped to the frame)" * clipped)
+        self.on_roi(roi if roi[2] > 0 and roi[3] > 0 else None, clipped)

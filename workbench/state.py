@@ -238,6 +238,22 @@ class WorkbenchState:
             )
         return out
 
+    def marks_differ(self) -> bool:
+        """Whether any of the session's class marks differs from the catalog's class (marks
+        that only repeat the catalog change nothing: the run's own ranking stands)."""
+        for m in set(self.session.size_class) | set(self.session.density_class):
+            size, density = self.run.classes.get(m, (UNMARKED, UNMARKED))
+            if self.session.size_class.get(m, size) != size:
+                return True
+            if self.session.density_class.get(m, density) != density:
+                return True
+        return False
+
+    def held_out(self) -> set[str]:
+        """The materials the run held out of training (unseen): their marks rank nothing, as
+        in `gmvh embed`."""
+        return set(self.run.unseen)
+
     def clip_keys(self) -> list[str]:
         """The clips in the picker (filtered by material when a filter is set)."""
         keys = [c.key for c in self.run.dataset.clips]

@@ -105,6 +105,16 @@ def truth_errors(result: TrackResult, truth: TrackResult) -> dict[str, Any]:
     return out
 
 
+def _past(value: float, limit: float) -> str:
+    """`value` with the fewest decimals (2 at least) that tell it from `limit`: 0.497, not
+    0.50, beside "< 0.5"."""
+    for digits in range(2, 7):
+        text = f"{value:.{digits}f}"
+        if float(text) != limit:
+            return text
+    return f"{value:.6g}"
+
+
 def diagnose(result: TrackResult, truth: TrackResult | None = None) -> dict[str, Any]:
     """Quality of one result; with `truth` (same query points) also the error against it."""
     width, height = result.config.get("image_size", [0, 0])
@@ -117,9 +127,9 @@ def diagnose(result: TrackResult, truth: TrackResult | None = None) -> dict[str,
     lost = lost_fraction(result, int(width), int(height))
     reasons = []
     if lost > FAIL_LOST_FRACTION:
-        reasons.append(f"lost_fraction {lost:.2f} > {FAIL_LOST_FRACTION}")
+        reasons.append(f"lost_fraction {_past(lost, FAIL_LOST_FRACTION)} > {FAIL_LOST_FRACTION}")
     if cover.mean() < FAIL_COVERAGE:
-        reasons.append(f"mean coverage {cover.mean():.2f} < {FAIL_COVERAGE}")
+        reasons.append(f"mean coverage {_past(cover.mean(), FAIL_COVERAGE)} < {FAIL_COVERAGE}")
     out: dict[str, Any] = {
         "alive_fraction": [round(float(a), 4) for a in alive],
         "mean_alive": float(alive.mean()),

@@ -174,3 +174,11 @@ def test_lk_gives_opencv_the_cores_the_decoding_thread_leaves(
     monkeypatch.setenv(SHARE_ENV, share)
     track_clip(clip, TINY)
     assert seen and set(seen) == {threads}
+
+
+def test_a_failed_verdict_tells_its_value_from_the_limit() -> None:
+    """The workbench read "mean coverage 0.50 < 0.5" (it was 0.497)."""
+    from gmvh_core.tracking.quality import _past
+
+    assert _past(0.4996, 0.5) == "0.4996" and _past(0.497, 0.5) == "0.497"
+    assert _past(0.82, 0.35) == "0.82" and _past(0.3501, 0.35) == "0.3501"

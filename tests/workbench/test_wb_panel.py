@@ -119,13 +119,15 @@ def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     p.session_name.value = "kept"
     p.save.value = True
     assert (tmp_path / "sessions" / "kept.json").is_file()
+    assert p.export_dir.value == "exports/kept"  # (its default follows the session's name)
     p.notes.value = "second"
     p.load.value = True
     assert p.state.session.notes == "second"  # autosave went to kept.json after save-as
     S.save_session(tmp_path / "sessions", "old", S.Session(run=str(p.bench.run.run), notes="old"))
-    p.session_name.value = "old"
+    p.session_name.value = "old.json"  # (a file name typed whole)
     p.load.value = True
-    assert p.notes.value == "old" and p.state.name == "old"
+    assert p.notes.value == "old" and p.state.name == "old" and p.session_name.value == "old"
+    assert p.session_msg.content == f"loaded `{tmp_path / 'sessions' / 'old.json'}`"
     p.export_dir.value = str(tmp_path / "exp")
     p.export_button.value = True
     assert {f.name for f in (tmp_path / "exp").iterdir()} >= {
@@ -175,6 +177,10 @@ def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
     _retrack_tiny(p)
     assert p.retrack_msg.content.startswith("failed:")
     assert p.retrack.disabled is False  # the button comes back
+    p.preset.value = "default"  # another preset: the failure of the last one goes; this
+    assert p.retrack_msg.content == ""  # one's phase is too long for the clip: said before
+    assert "constant-velocity phase has" in p.roi_msg.content
+    assert "re-tracking it with the 'default' preset would be refused" in p.roi_msg.content
 
 
 def test_panel_without_latents(demo: DemoRun, tmp_path: Path) -> None:
@@ -394,3 +400,48 @@ def test_retracked_names_are_checked(demo: DemoRun, tmp_path: Path) -> None:
         S.Session.from_json({**base, "schema_version": 1, "retracked": {}}, tmp_path / "s.json")
     old = S.Session.from_json({**base, "schema_version": 1}, tmp_path / "s.json")
     assert old.retracked == {} and old.to_json()["schema_version"] == 2
+
+
+def test_marks_that_repeat_the_catalog_keep_the_runs_ranking(panel: tuple[Panel, Any]) -> None:
+    """Marking a material's class as the catalog has it re-ranked by class (with ties) and
+    changed the ranking without a change of any class (found by a walkthrough)."""
+    p, _ = panel
+    own = p.ranking.content
+    size = p.size["millet"].value  # (the catalog's class, shown before any mark)
+    p.size["millet"].value = "large" if size != "large" else "small"
+    assert "ranking by the class marks" in p.ranking.content and p.bench.ranked_by == "marks"
+    p.size["millet"].value = size  # a mark again, but the catalog's class
+    assert p.state.session.size_class == {"millet": size}
+    assert p.bench.ranked_by == "run" and p.ranking.content == own
+    held = sorted(p.state.held_out() & set(p.bench.run.dataset.materials))
+    assert held, "the demo run holds materials out"
+    label = p.size[held[0]].label
+    assert label == f"{held[0]} (held out) size"
+
+
+def test_a_drag_beside_or_past_the_frame_is_said(panel: tuple[Panel, Any]) -> None:
+    """A rectangle dragged beside frame 0 did nothing without a word; one reaching past it
+    was cut to the frame silently (found by a walkthrough)."""
+    p, _ = panel
+    key = p.bench.current_key()
+    before = p.state.roi_for(key)
+    p.roi_scene.on_roi(None, True)  # (as RoiScene calls it for such a drag)
+    assert "lies outside frame 0" in p.roi_msg.content and p.state.roi_for(key) == before
+    p.roi_scene.on_roi([0, 10, 40, 30], True)
+    assert p.state.roi_for(key) == [0, 10, 40, 30]
+    assert p.roi_msg.content.startswith("note: the dragged rectangle was cut to frame 0")
+    p.roi_scene.on_roi([5, 10, 40, 30], False)
+    assert "cut to frame 0" not in p.roi_msg.content
+
+
+def test_the_panel_says_where_the_viewer_is(demo: DemoRun, tmp_path: Path) -> None:
+    """The viewer's address was printed in the terminal only."""
+    _, bench, _ = make_bench(demo.run, tmp_path / "sessions", "where")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port("127.0.0.1"), verbose=False)
+    try:
+        url = "http://127.0.0.1:9090/?url=rerun%2Bhttp://127.0.0.1:9876/proxy"
+        assert f"]({url})" in Panel(server, bench, viewer=url).title.content
+        native = "native window (gRPC rerun+http://127.0.0.1:9876/proxy)"
+        assert native in Panel(server, bench, viewer=native).title.content
+    finally:
+        server.stop()

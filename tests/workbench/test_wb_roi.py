@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from workbench.roi_scene import SCALE, rect_to_roi, screen_to_pixel
+from workbench.roi_scene import SCALE, dragged_roi, rect_to_roi, screen_to_pixel
 
 
 @dataclass
@@ -93,3 +93,5 @@ def test_rect_is_clipped_to_the_frame() -> None:
     assert rect_to_roi(cam, (0.0, 0.0), (1.0, 1.0), 640, 480) == [0, 0, 640, 480]
     x, y, w, h = rect_to_roi(cam, (0.45, 0.45), (0.55, 0.6), 640, 480)
     assert x < 320 < x + w and y < 240 < y + h and h > w / 2
+    assert dragged_roi(cam, (0.0, 0.0), (1.0, 1.0), 640, 480)[1] is True  # (said: clipped)
+    assert dragged_roi(cam, (0.45, 0.45), (0.55, 0.6), 640, 480)[1] is False
