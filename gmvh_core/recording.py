@@ -474,6 +474,22 @@ def init_dataset(root: str | Path, catalog_text: str | None = None) -> Path:
     return root
 
 
+RUNS_KEPT = 200  # the newest entries of dataset.json's `runs`
+
+
+def record_run(root: str | Path, entry: dict[str, Any]) -> None:
+    """Add what a finished `gmvh simulate` / `gmvh ingest` did (its settings and
+    `provenance.provenance()`) to dataset.json's `runs`: which commands made the data set
+    (each clip's meta.json holds the code and settings of its own making)."""
+    marker = Path(root) / DATASET_NAME
+    info = read_json(marker)
+    if not isinstance(info, dict):
+        raise GmvhError(marker, "not a data set's dataset.json (not a JSON object)")
+    runs = info.get("runs")
+    kept: list[Any] = list(runs) if isinstance(runs, list) else []
+    atomic_write_json(marker, {**info, "runs": [*kept, entry][-RUNS_KEPT:]})
+
+
 def check_dataset_version(marker: Path) -> None:
     info = read_json(marker)
     version = info.get("format_version") if isinstance(info, dict) else None

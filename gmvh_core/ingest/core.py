@@ -26,7 +26,7 @@ from gmvh_core.ingest.videoin import (
     target_size,
 )
 from gmvh_core.io import check_out_folder, writing
-from gmvh_core.provenance import code_provenance
+from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
@@ -39,6 +39,7 @@ from gmvh_core.recording import (
     clip_exists,
     first_clip_whose_source,
     init_dataset,
+    record_run,
     write_clip,
 )
 
@@ -489,6 +490,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
         meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None
         init_dataset(cfg.out, catalog.text)
         clip = write_clip(cfg.out, meta, video, stored)
+        record_run(cfg.out, {"made": "ingest", "clip": clip.key, **provenance()})
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
     return clip
 

@@ -24,7 +24,7 @@ from gmvh_core.io import (
     writing,
 )
 from gmvh_core.parallel import map_tasks
-from gmvh_core.provenance import code_provenance
+from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
@@ -36,6 +36,7 @@ from gmvh_core.recording import (
     first_clip_whose_source,
     init_dataset,
     load_clip,
+    record_run,
     unfinished_mark,
     write_clip,
 )
@@ -406,6 +407,11 @@ def _simulate_dataset(
         _mark_unfinished(marker, planned, out)
         map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
         _mark_unfinished(marker, planned, out)
+        record_run(out, {
+            "made": "simulate", "seed": seed, "clips_per_material": clips_per_material,
+            "materials": sorted({t.material.name for t in tasks}), "simulated": len(todo),
+            **provenance(),
+        })  # fmt: skip
     return [Path(t.out_root) / t.material.name / t.clip_id for t in tasks]
 
 

@@ -47,6 +47,9 @@ def test_h264_mp4_is_copied_and_round_trips(tmp_path, mp4, force_csv, catalog, c
     assert pf.shape == (405,)
     assert abs(float(np.median(pf)) - 4.0 * np.hypot(1, 0.25)) < 0.2
     assert load_dataset(out).catalog_path.read_text() == catalog.read_text()
+    runs = json.loads((out / "dataset.json").read_text())["runs"]  # which commands made it
+    assert [r["made"] for r in runs] == ["ingest"] and runs[0]["clip"] == "sand/drag"
+    assert runs[0]["git_commit"] and runs[0]["command"]
 
 
 def test_avi_is_transcoded(tmp_path, avi, force_csv, catalog) -> None:

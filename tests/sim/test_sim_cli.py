@@ -39,11 +39,16 @@ def test_simulate_tiny_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(args) == 0  # second run: everything is skipped
     assert len(load_dataset(out).clips) == 2
     assert capsys.readouterr().out.splitlines()[-1] == f"2 clips asked for are in {out}"
-    one = args[:3] + args[5:]  # millet only
+    one = args[:3] + args[5:]  # gravel only
     assert main(one) == 0  # what the run asked for, and what the data set holds besides
     assert capsys.readouterr().out.splitlines()[-1] == (
         f"1 clips asked for are in {out} (it holds 2)"
     )
+    runs = json.loads((out / "dataset.json").read_text())["runs"]  # which commands made it
+    assert [(r["made"], r["seed"], r["simulated"], r["materials"]) for r in runs] == [
+        ("simulate", 4, 2, ["gravel", "millet"]), ("simulate", 4, 0, ["gravel", "millet"]),
+        ("simulate", 4, 0, ["gravel"])]  # fmt: skip
+    assert all(r["git_commit"] and r["command"] for r in runs)
 
 
 def test_unknown_material_is_one_line_exit_2(
