@@ -64,6 +64,19 @@ def clip_inputs(clip: Clip) -> str:
     return h.hexdigest()[:16]
 
 
+def legacy_clip_inputs(clip: Clip) -> str:
+    """`clip_inputs` as gmvh wrote it before 2026-12-22 (its meta.json's bytes, times and
+    all): tracks cached under it are still the same inputs' (not tracked again on upgrade)."""
+    h = hashlib.sha256()
+    for path in (clip.path / META_NAME, clip.video_path):
+        try:
+            h.update(path.read_bytes())
+        except OSError as exc:
+            raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+        h.update(b"|")
+    return h.hexdigest()[:16]
+
+
 def iter_steps(
     clip: Clip, frame_index: np.ndarray, gray: bool
 ) -> Generator[np.ndarray, None, None]:

@@ -38,7 +38,13 @@ from gmvh_core.recording import (
     unfinished_note,
 )
 from gmvh_core.tracking.config import TrackConfig
-from gmvh_core.tracking.core import cache_key, clip_inputs, track_clip, truth_like
+from gmvh_core.tracking.core import (
+    cache_key,
+    clip_inputs,
+    legacy_clip_inputs,
+    track_clip,
+    truth_like,
+)
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
 from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, TrackResult, tracks_path
 
@@ -96,7 +102,10 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         out = Path(task.out_path)
         row = {"material": clip.material, "clip": clip.clip_id}
         key, inputs = cached_key(out)
-        if key == cache_key(config, task.roi) and inputs == clip_inputs(clip):
+        same = inputs is not None and (
+            inputs == clip_inputs(clip) or inputs == legacy_clip_inputs(clip)
+        )
+        if key == cache_key(config, task.roi) and same:
             quality = _cached_quality(out, config)
             if quality is not None:
                 return {**row, "cached": True, "quality": quality}

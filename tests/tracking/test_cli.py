@@ -79,6 +79,16 @@ def test_track_writes_results_caches_and_prints_a_table(
     meta_path.write_text(json.dumps(meta, indent=1))
     assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
     assert "0 clips tracked, 2 cached" in capsys.readouterr().out
+    # nor tracks cached by an earlier gmvh, which hashed meta.json's bytes
+    from gmvh_core.recording import load_clip
+    from gmvh_core.tracking.core import legacy_clip_inputs
+
+    saved = moved / "disks" / "c1" / "tracks.npz"
+    old = TrackResult.load(saved)
+    old.config["inputs"] = legacy_clip_inputs(load_clip(other / "disks" / "c1"))
+    old.save(saved)
+    assert main(["track", str(other), "--out", str(moved), "--preset", "tiny"]) == 0
+    assert "0 clips tracked, 2 cached" in capsys.readouterr().out
 
 
 def _bad(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> str:
