@@ -335,6 +335,7 @@ PUBLISHED_GLOBS = (
     ("export", "*.png", "export"),
     ("export", "report.md", "export"),
     ("export", "session.json", "export"),
+    ("export/tracks", "*.npz", "export/tracks"),  # (the re-trackings its session names)
 )
 # the export's Rerun recording is not published (it holds the video frames: megabytes), so the
 # export report's line that opens it names where it stays

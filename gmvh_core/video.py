@@ -222,20 +222,21 @@ def iter_frames(
 def video_damage(path: str | Path) -> str | None:
     """Decode every frame (nothing converted) and say what is wrong: a video FFmpeg stops on,
     or one whose damaged bytes it concealed and decoded past (a header and index intact, the
-    frames garbled); None when every frame decodes clean."""
+    frames garbled: FFmpeg marks such frames corrupt); None when every frame decodes clean.
+    (Each frame's own mark: FFmpeg's log is the process's, and another thread may decode.)"""
     path = Path(path)
     if not path.is_file():
         return "video file not found"
-    frames = 0
+    frames = corrupt = 0
     try:
-        with decoder_errors() as damage:
-            for _ in decode(path):
-                frames += 1
+        for frame in decode(path):
+            frames += 1
+            corrupt += bool(frame.is_corrupt)
     except av.error.FFmpegError as exc:
         return f"unreadable or corrupt video ({exc})"
-    if damage:
-        return (f"corrupt video: FFmpeg concealed {len(damage)} decoding error(s) in its "
-                f"{frames} frames (first: {damage[0]})")  # fmt: skip
+    if corrupt:
+        return (f"corrupt video: {corrupt} of its {frames} frames decode damaged (FFmpeg "
+                "concealed the damage and decoded on)")  # fmt: skip
     return None if frames else "video has no decodable frames"
 
 

@@ -56,6 +56,7 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
+        self.retrack_warnings: list[str] = []  # the session's re-trackings that are not read
         self.tracks_problems: dict[str, str] = {}  # clip -> why its tracks file is not shown
         self.ranking: list[PairScore] = []
         self.ranked_by = "run"  # "run": `gmvh embed`'s ranking; "marks": by the session's marks
@@ -244,7 +245,7 @@ class Workbench:
     def load_retracked(self) -> None:
         """This session's saved re-trackings replace the tracks folder's for their clips. One
         that cannot be read is said in the panel, and its clip shows the folder's tracks."""
-        self.tracks = {}
+        self.tracks, self.retrack_warnings = {}, []
         for key, name in self.state.session.retracked.items():
             path = self.state.retracked_path(name)
             try:
@@ -253,8 +254,7 @@ class Workbench:
             except GmvhError as exc:
                 message = f"{exc}; {key} is shown with the tracks folder's tracks"
                 logger.warning("%s", message)
-                if message not in self.run.warnings:
-                    self.run.warnings.append(message)
+                self.retrack_warnings.append(message)
                 continue
             self.tracks[key] = tracks
 
@@ -279,6 +279,15 @@ class Workbench:
             if self.retrack.key == key:
                 self.retrack = Retrack()  # (its message is of the tracks now dropped)
             self.show_clip()
+
+    def kept_retracking(self, key: str) -> str | None:
+        """The session's file of the re-tracking shown for `key`, None when the tracks shown
+        are not that file's (not saved: the session names an older one, or none)."""
+        name = self.state.session.retracked.get(key)
+        shown = self.tracks.get(key)
+        if name is None or shown is None:
+            return None
+        return name if name == f"{S.RETRACKED_DIR}/{shown.digest()[:16]}.npz" else None
 
     def save_retracked(self, key: str, tracks: TrackResult) -> str | None:
         """Keep a re-tracking with the session (`tracks/<digest>.npz` beside its file); None

@@ -155,7 +155,7 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
 def _retracked_shown(bench: Workbench) -> dict[str, str]:
     """The session's re-trackings that the workbench shows (one it could not read when the
     session was opened is said in the panel, and left out)."""
-    return {k: n for k, n in bench.state.session.retracked.items() if k in bench.tracks}
+    return {k: n for k in bench.state.session.retracked if (n := bench.kept_retracking(k))}
 
 
 def _copy_retracked(bench: Workbench, retracked: dict[str, str], folder: Path) -> None:
@@ -209,9 +209,10 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     roi = bench.state.roi_for(key)
     made = code_provenance()
     versions = made["packages"]
-    lacks = [*bench.run.warnings, *([bench.clip_notes[key]] if key in bench.clip_notes else [])]
+    lacks = [*bench.run.warnings, *bench.retrack_warnings,
+             *([bench.clip_notes[key]] if key in bench.clip_notes else [])]  # fmt: skip
     if key in bench.tracks:
-        name = s.retracked.get(key)
+        name = bench.kept_retracking(key)
         kept = f"kept as `{name}` with the session" if name else "not saved with the session"
         lacks.append(f"the tracks shown for `{key}` are a re-tracking in the workbench ({kept}), "
                      "not the tracks folder's")  # fmt: skip

@@ -261,6 +261,9 @@ class Panel:
         self._say(f"saved `{path}`; later changes go there")
 
     def _load(self) -> None:
+        if self.bench.retrack.running:  # (its result would be shown, and saved, in the other)
+            raise GmvhError(None, f"wait for the re-tracking of {self.bench.retrack.key} to "
+                            "end, then load")  # fmt: skip
         old = self.state.name
         self.state.load(self._typed_name())
         self._follow_name(old)
@@ -296,6 +299,8 @@ class Panel:
                 self.state.set_clip(keys[0])
         if what in (S.CLASSES, S.LOADED):
             self.ranking.content = self._ranking_text()
+        if what == S.LOADED:
+            self.status.content = self._warnings()  # (the loaded session's re-trackings')
         if what in (S.LOADED, S.CLIP):
             self.sync()
             self.clip_msg.content = self._clip_note()
@@ -363,13 +368,13 @@ class Panel:
         note = self.bench.clip_notes.get(key)
         lines = [f"⚠ {note}"] if note else []
         if key in self.bench.tracks:
-            kept = self.state.session.retracked.get(key)
+            kept = self.bench.kept_retracking(key)
             where = f"kept with the session as `{kept}`" if kept else "this session only"
             lines.append(f"shown with its re-tracking ({where})")
         return "\n\n".join(lines)
 
     def _warnings(self) -> str:
-        w = self.bench.run.warnings
+        w = [*self.bench.run.warnings, *self.bench.retrack_warnings]
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
 
 

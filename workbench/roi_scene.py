@@ -134,4 +134,7 @@ class RoiScene:
         w, h = self.size
         roi, clipped = dragged_roi(event.client.camera, event.screen_min, event.screen_max, w, h)
         log.info("ROI dragged on frame 0: %s%s", roi, " (clipped to the frame)" * clipped)
-        self.on_roi(roi if roi[2] > 0 and roi[3] > 0 else None, clipped)
+        if roi[2] > 0 and roi[3] > 0:
+            self.on_roi(roi, clipped)
+        elif clipped:  # (beside the frame; a click on it, with no area, is no ROI: ignored)
+            self.on_roi(None, True)

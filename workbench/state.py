@@ -24,7 +24,7 @@ from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED, is_axis_p
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 2  # 2: `retracked` (version 1 files, without it, are read too)
+SCHEMA_VERSION = 2  # 2: `retracked` (written as 1 while it has none; 1 is read too)
 READS_VERSIONS = (1, 2)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -63,8 +63,13 @@ class Session:
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict[str, Any]:
+        """As saved: schema version 1 while it holds no re-tracking (an earlier gmvh reads
+        it, a collaborator's too), 2 with one."""
         d = asdict(self)
-        return {"schema_version": d.pop("schema_version"), **d}
+        d.pop("schema_version")
+        if not d["retracked"]:
+            return {"schema_version": 1, **{k: v for k, v in d.items() if k != "retracked"}}
+        return {"schema_version": SCHEMA_VERSION, **d}
 
     @classmethod
     def from_json(cls, d: Any, where: Path) -> Session:
@@ -239,9 +244,11 @@ class WorkbenchState:
         return out
 
     def marks_differ(self) -> bool:
-        """Whether any of the session's class marks differs from the catalog's class (marks
-        that only repeat the catalog change nothing: the run's own ranking stands)."""
-        for m in set(self.session.size_class) | set(self.session.density_class):
+        """Whether any of the session's class marks of a material the ranking reads (a seen
+        one of the data set) differs from the catalog's class (marks that only repeat the
+        catalog, or mark held-out materials, change nothing: the run's own ranking stands)."""
+        ranked = set(self.run.dataset.materials) - self.held_out()  # (what ranking reads)
+        for m in (set(self.session.size_class) | set(self.session.density_class)) & ranked:
             size, density = self.run.classes.get(m, (UNMARKED, UNMARKED))
             if self.session.size_class.get(m, size) != size:
                 return True

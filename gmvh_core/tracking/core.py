@@ -70,7 +70,9 @@ def legacy_clip_inputs(clip: Clip) -> str:
     h = hashlib.sha256()
     for path in (clip.path / META_NAME, clip.video_path):
         try:
-            h.update(path.read_bytes())
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
         except OSError as exc:
             raise GmvhError(path, f"unreadable ({exc.strerror})") from None
         h.update(b"|")

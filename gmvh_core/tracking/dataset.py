@@ -102,10 +102,11 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         out = Path(task.out_path)
         row = {"material": clip.material, "clip": clip.clip_id}
         key, inputs = cached_key(out)
-        same = inputs is not None and (
-            inputs == clip_inputs(clip) or inputs == legacy_clip_inputs(clip)
-        )
-        if key == cache_key(config, task.roi) and same:
+        if (
+            key == cache_key(config, task.roi)  # (first: the inputs are read only then)
+            and inputs is not None
+            and (inputs == clip_inputs(clip) or inputs == legacy_clip_inputs(clip))
+        ):
             quality = _cached_quality(out, config)
             if quality is not None:
                 return {**row, "cached": True, "quality": quality}

@@ -53,7 +53,8 @@ class TrackResult:
         if np.isinf(self.points).any():  # (NaN is a lost point; infinity is no position)
             raise GmvhError(where, "points hold infinite values")
         if self.visible.dtype == bool and np.isnan(self.points[:, self.visible]).any():
-            n = int(np.isnan(self.points[:, self.visible]).any(axis=0).sum())
+            bad = self.visible & np.isnan(self.points).any(axis=0)  # T R N
+            n = int(bad.any(axis=0).sum())  # (grid points, not point-steps)
             raise GmvhError(
                 where, f"{n} points marked visible have no position (NaN): a visible point "
                 "needs one, a lost point is NaN and not visible",

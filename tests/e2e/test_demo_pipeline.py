@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gmvh_core.presets import get_preset
-from gmvh_core.provenance import code_provenance
 from gmvh_core.recording import load_dataset
 from gmvh_core.tracking.result import TrackResult
 from workbench.cli import main
@@ -110,7 +110,7 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
     for name in ("evaluate", "embed", "analyze"):
         assert f"$ gmvh {name} " in (demo_out / "logs" / f"{name}.log").read_text()
         assert stages[name]["runs"] >= 1 and stages[name]["seconds_last"] > 0
-        assert stages[name]["packages"]["torch"] == code_provenance()["packages"]["torch"]
+        assert stages[name]["packages"]["torch"] == version("torch")  # (what the stage ran)
     assert "ran side by side" in report
 
 

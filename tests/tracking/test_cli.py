@@ -264,7 +264,7 @@ def test_truncated_tracks_file_is_one_line(
                 "points": np.full_like(arrays["points"], np.nan),
                 "visible": np.ones_like(arrays["visible"]),
             },  # fmt: skip
-            rf"{t * r * n} points marked visible have no position \(NaN\)",
+            rf"{r * n} points marked visible have no position \(NaN\)",
         ),
     ):
         np.savez(path, **{**arrays, **change})

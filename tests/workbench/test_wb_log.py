@@ -460,9 +460,12 @@ def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_p
         app.open_state(workbench_args(*base, "mixed"))
 
 
-def _damaged_copy(demo: DemoRun, tmp_path: Path) -> tuple[Path, str]:
+def _damaged_copy(
+    demo: DemoRun, tmp_path: Path, at: float = 1 / 3, width: int = 2000
+) -> tuple[Path, str]:
     """A copy of the data set with one clip's video garbled inside (its header and index
-    intact, so that Rerun reads its frame times and would show it broken)."""
+    intact, so that Rerun reads its frame times and would show it broken): `width` random
+    bytes from `at` of its length on."""
     import random
     import shutil
 
@@ -472,10 +475,24 @@ def _damaged_copy(demo: DemoRun, tmp_path: Path) -> tuple[Path, str]:
     video = data / key / "video.mp4"
     raw = bytearray(video.read_bytes())
     rng = random.Random(0)
-    for i in range(len(raw) // 3, len(raw) // 3 + 2000):
+    start = int(len(raw) * at)
+    for i in range(start, start + width):
         raw[i] = rng.randrange(256)
     video.write_bytes(bytes(raw))
     return data, key
+
+
+def test_a_video_damaged_and_concealed_is_named(demo: DemoRun, tmp_path: Path) -> None:
+    """8 garbled bytes: FFmpeg decodes on past them, and marks the frame it concealed them in
+    (each frame's own mark: another thread's decoding cannot be blamed on this clip)."""
+    from gmvh_core.video import video_damage
+
+    data, key = _damaged_copy(demo, tmp_path, at=0.5, width=8)
+    assert video_damage(data / key / "video.mp4") == (
+        "corrupt video: 1 of its 60 frames decode damaged (FFmpeg concealed the damage and "
+        "decoded on)"
+    )
+    assert video_damage(demo.data / key / "video.mp4") is None
 
 
 def test_a_damaged_video_is_not_exported_and_is_said_in_the_panel(

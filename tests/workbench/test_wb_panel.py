@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -388,7 +389,10 @@ def test_unreadable_retracking_is_said(
     (sessions / name).write_bytes(b"cut")
     again = _reopen(demo.run, sessions, "gui")
     assert key not in again.tracks  # the tracks folder's are shown
-    assert any(str(sessions / name) in w and "unreadable" in w for w in again.run.warnings)
+    p.session_name.value = "gui"  # loaded in the panel: said at its top
+    p.load.value = True
+    assert str(sessions / name) in p.status.content and "unreadable" in p.status.content
+    assert any(str(sessions / name) in w and "unreadable" in w for w in again.retrack_warnings)
 
 
 def test_retracked_names_are_checked(demo: DemoRun, tmp_path: Path) -> None:
@@ -399,7 +403,7 @@ def test_retracked_names_are_checked(demo: DemoRun, tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="schema version 2, not 1"):
         S.Session.from_json({**base, "schema_version": 1, "retracked": {}}, tmp_path / "s.json")
     old = S.Session.from_json({**base, "schema_version": 1}, tmp_path / "s.json")
-    assert old.retracked == {} and old.to_json()["schema_version"] == 2
+    assert old.retracked == {} and old.to_json()["schema_version"] == 1
 
 
 def test_marks_that_repeat_the_catalog_keep_the_runs_ranking(panel: tuple[Panel, Any]) -> None:
@@ -445,3 +449,43 @@ def test_the_panel_says_where_the_viewer_is(demo: DemoRun, tmp_path: Path) -> No
         assert native in Panel(server, bench, viewer=native).title.content
     finally:
         server.stop()
+
+
+def test_held_out_marks_rank_nothing_and_load_waits_for_a_retracking(
+    panel: tuple[Panel, Any], tmp_path: Path
+) -> None:
+    """A mark of a held-out material switched the ranking to one by class (which reads seen
+    materials only); a Load while re-tracking showed, and saved, the result in the other
+    session (found by a review)."""
+    p, _ = panel
+    own = p.ranking.content
+    held = sorted(p.state.held_out() & set(p.bench.run.dataset.materials))[0]
+    size = p.size[held].value
+    p.size[held].value = "large" if size != "large" else "small"
+    assert p.bench.ranked_by == "run" and p.ranking.content == own
+    S.save_session(tmp_path / "sessions", "other", S.Session(run=str(p.bench.run.run)))
+    gate = threading.Event()
+    from gmvh_core.tracking import core
+
+    real = core.track_clip
+
+    def held_back(*args: Any, **kwargs: Any) -> Any:
+        gate.wait(30)
+        return real(*args, **kwargs)
+
+    core.track_clip = held_back  # type: ignore[assignment]
+    try:
+        p.preset.value = "tiny"
+        p.retrack.value = True
+        p.session_name.value = "other"
+        p.load.value = True
+        assert "wait for the re-tracking of" in p.session_msg.content and p.state.name == "gui"
+    finally:
+        gate.set()
+        thread = p.bench.retrack.thread
+        assert thread is not None
+        thread.join(timeout=60)
+        core.track_clip = real  # type: ignore[assignment]
+    assert S.load_session(tmp_path / "sessions", "other").retracked == {}
+    p.load.value = True  # now it loads
+    assert p.state.name == "other" and p.bench.tracks == {}

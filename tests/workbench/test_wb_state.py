@@ -24,8 +24,14 @@ def test_round_trip(tmp_path: Path) -> None:
         notes="wet",
     )
     path = S.save_session(tmp_path, "one", s)
-    assert json.loads(path.read_text())["schema_version"] == S.SCHEMA_VERSION
+    # without a re-tracking, saved as version 1 (an earlier gmvh, a collaborator's, reads it)
+    assert json.loads(path.read_text())["schema_version"] == 1
+    assert "retracked" not in json.loads(path.read_text())
     assert S.load_session(tmp_path, "one") == s
+    s.retracked = {"a/b": "tracks/0123456789abcdef.npz"}
+    S.save_session(tmp_path, "two", s)
+    assert json.loads((tmp_path / "two.json").read_text())["schema_version"] == 2
+    assert S.load_session(tmp_path, "two") == s
     assert not list(tmp_path.glob(".*tmp"))  # atomic write left nothing behind
 
 
