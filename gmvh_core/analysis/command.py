@@ -204,6 +204,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.estimate import (
         ONE_VIDEO_FLAGS,
         EstimateConfig,
+        check_force_flags,
         estimate,
         estimate_inputs,
         estimate_many,
@@ -236,28 +237,57 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         n_bootstrap=args.bootstrap,
         seed=args.seed,
     )
+    check_force_flags(cfg)  # (a flag mistake is one refusal, not one failure per video)
     if not videos:
         raise GmvhError(args.video[0], "a data set without clips: nothing to estimate")
-    if len(args.video) == 1 and len(videos) == 1 and args.video[0] == videos[0]:
+    sets = [v for v in args.video if (Path(v) / "dataset.json").is_file()]
+    if len(videos) == 1 and not sets:  # (one video, given once or more)
         reports = [estimate(args.run, cfg)]  # (one video: its report, as ever)
         print(json.dumps(reports[0], indent=2) if args.json else format_report(reports[0]))
-    else:
-        given = [f"--{f.replace('_', '-')}" for f in ONE_VIDEO_FLAGS
-                 if getattr(cfg, f) != getattr(EstimateConfig(video=cfg.video), f)]  # fmt: skip
-        if given:
-            raise GmvhError(None, f"{', '.join(given)} describe one video: estimate the "
-                            f"{len(videos)} videos one by one with them")  # fmt: skip
+        if args.out is not None:
+            _write_estimates(args.out, reports)
+            print(f"estimate written to {args.out}", file=sys.stderr)
+        return 0
+    given = [f"--{f.replace('_', '-')}" for f in ONE_VIDEO_FLAGS
+             if getattr(cfg, f) != getattr(EstimateConfig(video=cfg.video), f)]  # fmt: skip
+    if given:
+        verb = "describes" if len(given) == 1 else "describe"
+        raise GmvhError(None, f"{' and '.join(given)} {verb} one video, not {len(videos)}: "
+                        "ingest each raw video with its own (`gmvh ingest --video V ... --out "
+                        "DATA`), then estimate the data set (`--video DATA`)")  # fmt: skip
+    try:
         reports = estimate_many(args.run, cfg, videos)
-        print(json.dumps(reports, indent=2) if args.json else format_summary(reports))
+    except KeyboardInterrupt as stop:  # the estimates finished are kept, the rest said
+        done: list[dict[str, Any]] = stop.args[0] if stop.args and isinstance(
+            stop.args[0], list) else []  # fmt: skip
+        if args.out is not None:
+            left = [{"video": str(v), "clip": None, "error": "not estimated: interrupted"}
+                    for v in videos[len(done):]]  # fmt: skip
+            _write_estimates(args.out, [*done, *left])
+            print(
+                f"interrupted after {len(done)} of {len(videos)} videos: their estimates, and "
+                f"the rest marked not estimated, are in {args.out}",
+                file=sys.stderr,
+            )
+        raise KeyboardInterrupt from None
+    print(json.dumps(_estimates_json(reports), indent=2) if args.json
+          else format_summary(reports))  # fmt: skip
     if args.out is not None:
         _write_estimates(args.out, reports)
         print(f"estimates written to {args.out}", file=sys.stderr)
     failed = [r for r in reports if "error" in r]
     if failed:
-        kept = f"; the others' estimates are in {args.out}" if args.out else ""
+        good = len(reports) - len(failed)
+        kept = f"; the other {good} estimates are in {args.out}" if args.out and good else ""
         raise GmvhError(None, f"{len(failed)} of {len(reports)} videos failed (first: "
                         f"{failed[0]['error']}){kept}")  # fmt: skip
     return 0
+
+
+def _estimates_json(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    from gmvh_core.provenance import provenance
+
+    return {"estimates": reports, "provenance": provenance()}
 
 
 def _write_estimates(path: Path, reports: list[dict[str, Any]]) -> None:
@@ -267,10 +297,9 @@ def _write_estimates(path: Path, reports: list[dict[str, Any]]) -> None:
 
     from gmvh_core.analysis.estimate import SUMMARY_COLUMNS, summary_row
     from gmvh_core.io import atomic_write_json, atomic_write_text
-    from gmvh_core.provenance import provenance
 
     if path.suffix.lower() == ".json":
-        atomic_write_json(path, {"estimates": reports, "provenance": provenance()})
+        atomic_write_json(path, _estimates_json(reports))
         return
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")

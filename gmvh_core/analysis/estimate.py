@@ -200,8 +200,8 @@ def resolve_clip(
     folder = v if v.is_dir() else v.parent
     if v.is_dir() and not (v / META_NAME).is_file():
         raise GmvhError(
-            v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>) or "
-            "a video file",
+            v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>), a "
+            "data set folder (each of its clips) or a video file",
         )  # fmt: skip
     if v.is_dir() or (folder / META_NAME).is_file():
         if cfg.phase_start_s is not None or cfg.phase_end_s is not None:
@@ -446,6 +446,17 @@ def ood_report(
 NO_FORCE_NOTE = "needs the drag's force: --force F.csv"
 
 
+def check_force_flags(cfg: EstimateConfig) -> None:
+    """The flags that go with --force, checked before any work."""
+    if cfg.video_only and cfg.force is not None:
+        raise GmvhError(cfg.force, "--force and --video-only exclude each other")
+    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows):
+        raise GmvhError(
+            None, "--time-unit, --force-unit and --skip-rows describe --force; give --force too "
+            "(a clip folder's force.csv is in seconds and newtons, with no preamble)",
+        )  # fmt: skip
+
+
 def load_estimator(run_dir: str | Path) -> tuple[Any, Calibration]:
     """The run's model and calibration, as `estimate` reads them (once for many videos)."""
     from gmvh_core.learn.run import load_run
@@ -468,13 +479,7 @@ def estimate(
     the run's `load_estimator`, read before (else it is read now)."""
     run_dir = Path(run_dir)
     run, cal = loaded if loaded is not None else load_estimator(run_dir)
-    if cfg.video_only and cfg.force is not None:
-        raise GmvhError(cfg.force, "--force and --video-only exclude each other")
-    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows):
-        raise GmvhError(
-            None, "--time-unit, --force-unit and --skip-rows describe --force; give --force too "
-            "(a clip folder's force.csv is in seconds and newtons, with no preamble)",
-        )  # fmt: skip
+    check_force_flags(cfg)
     # (read before tracking, so a bad file fails at once)
     force_csv = None if cfg.force is None else read_force(
         cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows
@@ -545,10 +550,33 @@ def estimate_inputs(videos: list[Path]) -> list[Path]:
     out: list[Path] = []
     for v in videos:
         if Path(v).is_dir() and (Path(v) / DATASET_NAME).is_file():
-            out += [c.path for c in load_dataset(v).clips]
+            clips = load_dataset(v).clips if _has_clips(Path(v)) else []
+            if not clips:
+                log.warning("%s: a data set without clips: nothing of it to estimate", v)
+            out += [c.path for c in clips]
         else:
             out.append(Path(v))
-    return out
+    seen: dict[Path, Path] = {}
+    for v in out:  # (the same recording given twice, by a folder and its video: once)
+        same = _recording_of(v)
+        if same in seen:
+            log.warning("%s: the recording of %s again: estimated once", v, seen[same])
+        else:
+            seen[same] = v
+    return list(seen.values())
+
+
+def _has_clips(root: Path) -> bool:
+    from gmvh_core.recording import clip_meta_paths
+
+    return bool(clip_meta_paths(root))
+
+
+def _recording_of(v: Path) -> Path:
+    """What a --video names, to tell the same one given twice: a clip folder (given as the
+    folder or its video), else the file."""
+    folder = v if v.is_dir() else v.parent
+    return (folder if (folder / META_NAME).is_file() else v).resolve()
 
 
 def estimate_many(
@@ -556,13 +584,15 @@ def estimate_many(
 ) -> list[dict[str, Any]]:
     """`estimate` of each video with the same settings, the run read once. A video that
     fails gives a report holding its `video` and `error` line (logged), and the others go on;
-    Ctrl-C stops them all."""
+    Ctrl-C stops them all (the KeyboardInterrupt holds the reports finished)."""
     loaded = load_estimator(run_dir)
     out: list[dict[str, Any]] = []
     for n, video in enumerate(videos, 1):
         log.info("estimate %d of %d: %s", n, len(videos), video)
         try:
             out.append(estimate(run_dir, replace(cfg, video=video), loaded))
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt(out) from None  # (the estimates finished, for the caller)
         except GmvhError as exc:
             log.error("%s", exc)
             folder = video if video.is_dir() else video.parent
@@ -575,7 +605,7 @@ SUMMARY_COLUMNS = (
     "video", "clip", "material", "size", "size_lo", "size_hi", "size_unit", "size_relative",
     "density_video", "density_video_lo", "density_video_hi", "density_force",
     "density_force_lo", "density_force_hi", "density_unit", "ood", "ood_score",
-    "ood_threshold", "tracking_failed", "nearest", "error",
+    "ood_threshold", "tracking_failed", "view_unlike_training", "nearest", "error",
 )  # fmt: skip
 
 
@@ -597,6 +627,7 @@ def summary_row(rep: dict[str, Any]) -> dict[str, Any]:
             row["size_relative"] = iv["relative"]
     sc = rep.get("ood_score") or {}
     row["ood"], row["tracking_failed"] = bool(rep["ood"]), bool(rep.get("tracking_failed"))
+    row["view_unlike_training"] = bool(rep.get("view_unlike_training"))
     row["ood_score"], row["ood_threshold"] = sc.get("score", ""), sc.get("threshold", "")
     row["nearest"] = ";".join(str(n[0]) for n in rep.get("nearest", []))
     return row
@@ -615,15 +646,23 @@ def format_summary(reports: list[dict[str, Any]]) -> str:
         if "error" in rep:
             lines.append(f"| {name} | failed: {rep['error']} | | | | |")
             continue
-        flag = "OUT" + (" (tracking failed)" if rep.get("tracking_failed") else "")
+        why = [w for w, on in (("tracking failed", rep.get("tracking_failed")),
+               ("view unlike training", rep.get("view_unlike_training")),
+               ("force level", rep.get("force_level_out")),
+               ("score", (rep.get("ood_score") or {}).get("flag"))) if on]  # fmt: skip
+        flag = "OUT" + (f" ({', '.join(why)})" if why else "")
         lines.append(
             f"| {name} | {iv(rep.get('size'))} | {iv(rep.get('density_video'))} | "
             f"{iv(rep.get('density_force'))} | {flag if rep['ood'] else 'in'} | "
             f"{', '.join(str(n[0]) for n in rep.get('nearest', [])[:3])} |"
         )
-    unit = next((r["size"]["unit"] for r in reports if r.get("size")), None)
-    if unit:
-        lines.append(f"\nsize in {unit}; `gmvh estimate RUN --video V` for one video's full report")
+    units = [next((r[k]["unit"] for r in reports if r.get(k)), None)
+             for k in ("size", "density_video", "density_force")]  # fmt: skip
+    said = [f"{what} in {u}" for what, u in (("size", units[0]), ("density", units[1] or units[2]))
+            if u]  # fmt: skip
+    if said:
+        full = "`gmvh estimate RUN --video V` for one video's full report (why it is OUT)"
+        lines.append(f"\n{', '.join(said)}; {full}")
     return "\n".join(lines)
 
 

@@ -9,6 +9,7 @@ import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -1478,15 +1479,57 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
     assert rows[3]["ood"] == str(alone["ood"]) and rows[3]["nearest"].split(";")[0] == \
         alone["nearest"][0][0]  # fmt: skip
     # the full reports as JSON; a flag of one video with several is refused before any work
-    assert main([*base, "--video", str(one), "--video", str(one), "--out",
+    two = tiny_run.data / "nut" / "c00"
+    assert main([*base, "--video", str(one), "--video", str(two), "--out",
                  str(tmp_path / "e.json")]) == 0  # fmt: skip
     written = json.loads((tmp_path / "e.json").read_text())
     assert len(written["estimates"]) == 2 and written["provenance"]["git_commit"]
     assert written["estimates"][0]["size"] == alone["size"]
     capsys.readouterr()
     force = str(one / "force.csv")
-    assert main([*base, "--video", str(one), "--video", str(one), "--force", force]) == 2
-    assert "--force describe one video: estimate the 2 videos one by one" in capsys.readouterr().err
+    assert main([*base, "--video", str(one), "--video", str(two), "--force", force]) == 2
+    err = capsys.readouterr().err
+    assert "--force describes one video, not 2: ingest each raw video with its own" in err
+    # a flag mistake is one refusal, not a failure per video
+    assert main([*base, "--video", str(data), "--time-unit", "ms"]) == 2
+    err = capsys.readouterr().err
+    assert "--time-unit, --force-unit and --skip-rows describe --force" in err
+    assert "videos failed" not in err
+    # the same recording twice (its folder, its video): estimated once
+    args = [*base, "--video", str(one), "--video", str(one / "video.mp4"), "--out", str(out)]
+    assert main(args) == 0
+    assert len(out.read_text().splitlines()) == 2  # (header and one row)
     assert main([*base, "--video", str(one), "--out", str(tmp_path / "e.txt")]) == 2
     assert "--out must end in .csv or .json" in capsys.readouterr().err
     assert not (tmp_path / "e.txt").exists()
+
+
+def test_an_interrupted_estimate_of_several_keeps_the_finished(
+    tiny_run: TinyRun, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """Ctrl-C after the first video: said "finished results are kept", but it wrote
+    nothing (and an earlier --out file stood as if it were the result)."""
+    import csv
+
+    from gmvh_core.analysis import estimate as E
+
+    real, calls = E.estimate, []
+
+    def stopped(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(E, "estimate", stopped)
+    out = tmp_path / "est.csv"
+    out.write_text("an earlier run's\n")
+    clips = [tiny_run.data / "nut" / "c00", tiny_run.data / "pea" / "c01", tiny_run.data / "bean"
+             / "c02"]  # fmt: skip
+    argv = ["estimate", str(tiny_run.run), "--bootstrap", "30", "--out", str(out)]
+    assert main([*argv, *[a for c in clips for a in ("--video", str(c))]]) == 130
+    assert "interrupted after 1 of 3 videos" in capsys.readouterr().err
+    with open(out) as f:
+        rows = list(csv.DictReader(f))
+    assert [r["error"] for r in rows] == ["", *["not estimated: interrupted"] * 2]
+    assert rows[0]["clip"] == "nut/c00" and rows[0]["size"] != ""
