@@ -30,6 +30,9 @@ LATENT_CLIPS = "latent/map/clips"
 LATENT_UNSEEN = "latent/map/unseen"
 LATENT_CURRENT = "latent/map/current"
 LATENT_AXES = "latent/map/axes"
+LATENT_AXIS_LABELS = "latent/map/axis_labels"  # at the axes' ends (a strip's label sits mid-way)
+LATENT_CURRENT_LABEL = "latent/map/current_label"  # above the current clip's ring, not on it
+LABEL_LIFT = 0.35  # how far (normalized latent units) a label stands above its marker
 LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
 LATENT_3D = "latent/space3d"
 LATENT_DIM = "latent_dim"  # the x-axis of the parallel-coordinate series
@@ -298,6 +301,17 @@ def log_latents(
             colors=[(160, 160, 160, 255)],
             radii=[0.005],
             labels=[f"z{i} →", f"z{j} ↑"],
+            show_labels=False,  # (drawn mid-way, both at the origin: the ends say them)
+        ),
+        static=True,
+    )
+    rec.log(
+        LATENT_AXIS_LABELS,
+        rr.Points2D(
+            [(span, 0.0), (0.0, -span)],
+            radii=[0.001],
+            colors=[(160, 160, 160, 255)],
+            labels=[f"z{i} →", f"z{j} ↑"],
             show_labels=True,
         ),
         static=True,
@@ -311,17 +325,23 @@ def log_current(
     rec: rr.RecordingStream, keys: Sequence[str], xy: np.ndarray, current: str | None
 ) -> None:
     where = [n for n, k in enumerate(keys) if k == current]
+    ring = xy[where].reshape(-1, 2)
     rec.log(
         LATENT_CURRENT,
         rr.Points2D(
-            xy[where].reshape(-1, 2),
-            radii=[0.22],
-            colors=[(255, 230, 0, 110)],
-            labels=[current or ""],
-            show_labels=True,
+            ring, radii=[0.22], colors=[(255, 230, 0, 110)], labels=[current or ""],
+            show_labels=False,
         ),
         static=True,
-    )
+    )  # fmt: skip
+    rec.log(  # (its label above the ring: on it, yellow on the clip's own marker, it was lost)
+        LATENT_CURRENT_LABEL,
+        rr.Points2D(
+            ring[:1] - [0.0, LABEL_LIFT], radii=[0.001], colors=[(90, 90, 90, 255)],
+            labels=[current or ""], show_labels=True,
+        ),
+        static=True,
+    )  # fmt: skip
 
 
 def _log_latent_3d(

@@ -77,6 +77,13 @@ def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
     n_unseen = sum(k.startswith("macaroni/") for k in demo.keys)
     assert ents[L.LATENT_UNSEEN].instances["Boxes2D:half_sizes"] == n_unseen
     assert list(ents[L.LATENT_CURRENT].last["Points2D:labels"]) == [key]
+    # its label stands above its ring, the axes' names at their ends (both sat on markers)
+    ring = np.array(list(ents[L.LATENT_CURRENT].last["Points2D:positions"]), dtype=float)
+    label = np.array(list(ents[L.LATENT_CURRENT_LABEL].last["Points2D:positions"]), dtype=float)
+    np.testing.assert_allclose(label, ring - [0.0, L.LABEL_LIFT], atol=1e-6)
+    assert list(ents[L.LATENT_CURRENT_LABEL].last["Points2D:labels"]) == [key]
+    ends = np.array(list(ents[L.LATENT_AXIS_LABELS].last["Points2D:positions"]), dtype=float)
+    assert ends[0, 0] > 0 == ends[0, 1] and ends[1, 1] < 0 == ends[1, 0]
     assert ents[L.LATENT_3D].instances["Points3D:positions"] == len(demo.keys)
 
 
