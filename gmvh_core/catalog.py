@@ -8,6 +8,7 @@ A catalog file holds one `[materials.<name>]` table per material with the fields
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -17,6 +18,7 @@ from gmvh_core.errors import GmvhError
 
 CATALOG_DIR = Path(__file__).resolve().parent / "catalogs"
 SHAPES = ("round", "polygon")
+NAME_RE = re.compile(r"[a-z0-9][a-z0-9_]*")
 SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
 
@@ -96,10 +98,15 @@ def load_catalog(path: str | Path | None = None) -> Catalog:
         raise GmvhError(path, "catalog file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise GmvhError(path, f"unreadable catalog ({exc})") from None
+    text = text.removeprefix("\ufeff")  # (a byte-order mark, as Windows editors save it)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise GmvhError(path, f"not valid TOML ({exc})") from None
+    other = sorted(set(data) - {"materials"})
+    if other:  # (a typo, [material.x], was left out without a word)
+        raise GmvhError(path, f"unknown top-level key(s) {', '.join(other)}: each material is "
+                        "a table [materials.<name>]")  # fmt: skip
     table = data.get("materials")
     if not isinstance(table, dict) or not table:
         raise GmvhError(path, "no [materials.<name>] tables")
@@ -111,8 +118,9 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
     where = f"materials.{name}"
     if not isinstance(entry, dict):
         raise GmvhError(path, f"{where} must be a table")
-    if not name.replace("_", "").isalnum() or name.lower() != name:
-        raise GmvhError(path, f"{where}: name must be snake_case letters, digits and _")
+    if not NAME_RE.fullmatch(name):  # (isalnum took accented letters, ², into folder names)
+        raise GmvhError(path, f"{where}: name must be snake_case ASCII: a-z, 0-9 and _, from a "
+                        "letter or digit")  # fmt: skip
     known = {f.name for f in fields(Material)} - {"name"}
     unknown = sorted(entry.keys() - known)
     if unknown:
@@ -126,6 +134,11 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
         if f.name == "name" or f.name not in entry:
             continue
         values[f.name] = _check_field(f.name, entry[f.name], f"{where}.{f.name}", path)
+    if not values["label"].strip():
+        raise GmvhError(path, f"{where}.label must not be empty (the name shown for it)")
+    if values.get("cohesion_reform", 0.0) > 0 and values["cohesion"] == 0:
+        raise GmvhError(path, f"{where}.cohesion_reform is a fraction of cohesion, which is 0: "
+                        "give the bonds a cohesion, or leave cohesion_reform out")  # fmt: skip
     return Material(**values)
 
 

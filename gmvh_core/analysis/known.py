@@ -43,10 +43,36 @@ def material_params(dataset: Dataset) -> dict[str, dict]:
 
         cat = load_catalog(dataset.root / CATALOG_NAME)
         params = {n: m.to_dict() for n, m in cat.materials.items() if n in dataset.materials}
+        _check_catalog_matches_clips(dataset, params)
     for clip in dataset.clips:
         if clip.material not in params and clip.meta.material_params:
             params[clip.material] = clip.meta.material_params
     return params
+
+
+SCORED_KEYS = ("size_mm", "density_kg_m3", "size_class", "density_class")  # what is scored
+
+
+def _check_catalog_matches_clips(dataset: Dataset, params: dict[str, dict]) -> None:
+    """GmvhError when the data set's catalog.toml gives a simulated material another size,
+    density or class than its clips were simulated with (their meta.json): an edited catalog
+    would score the clips against values they do not have. (Real clips carry none: their
+    catalog entry is the user's knowledge, and may be corrected.)"""
+    checked: set[str] = set()
+    for clip in dataset.clips:
+        made = clip.meta.material_params
+        if not made or clip.material in checked or clip.material not in params:
+            continue
+        checked.add(clip.material)
+        for key in SCORED_KEYS:
+            if key in made and params[clip.material].get(key) != made[key]:
+                raise GmvhError(
+                    dataset.root / CATALOG_NAME,
+                    f"materials.{clip.material}.{key} is {params[clip.material].get(key)!r}, "
+                    f"but {clip.key} was simulated with {made[key]!r} (its meta.json): the "
+                    "catalog was edited after the clips were made; put the value back (to "
+                    "score them against other classes, give `--marks`)",
+                )  # fmt: skip
 
 
 DENSITY_KEYS = ("name", "label", "density_kg_m3", "density_class", "note", "colour")

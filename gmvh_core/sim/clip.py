@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import MISSING, dataclass, fields
@@ -62,6 +63,28 @@ def default_roi(cfg: SimConfig) -> list[int]:
     h = int(round(cfg.depth_mm * cfg.px_per_mm + cfg.roi_above_px))
     w = min(cfg.roi_w_px, cfg.width - x)
     return [x, max(y, 0), w, min(h, cfg.height - max(y, 0))]
+
+
+MAX_GRAINS = 20000  # a bed of more is refused: the shipped catalog's largest is 3546 (gm15)
+
+
+def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: Path) -> None:
+    """GmvhError, before any work, for a material whose grains would fill this preset's bed
+    with more than MAX_GRAINS (a true sand radius of 0.15 mm: 177,000 in the demo's bed, a
+    simulation of hours and gigabytes that seemed to hang)."""
+    from gmvh_core.sim.bed import bed_height_mm, bed_length_mm, grain_radius_mm
+
+    area = bed_length_mm(cfg) * bed_height_mm(cfg) * 0.8  # (as pour_and_settle counts them)
+    for m in materials:
+        n = int(area / (math.pi * grain_radius_mm(m, cfg) ** 2))
+        if n > MAX_GRAINS:
+            raise GmvhError(
+                catalog, f"materials.{m.name}: grains of sim_radius_mm {m.sim_radius_mm:g} "
+                f"fill this preset's bed with about {n:,} grains (at most {MAX_GRAINS:,} are "
+                "taken: the 2-D simulation slows with their count); give a larger "
+                "sim_radius_mm, as the shipped catalog coarse-grains fine grains to 1.4-1.7 mm "
+                "(size_mm stays the true size that is scored)",
+            )  # fmt: skip
 
 
 def too_large_for_view(materials: Iterable[Material], cfg: SimConfig) -> list[str]:
@@ -310,7 +333,8 @@ def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> None:
         if mat.name not in have.materials:
             raise GmvhError(
                 path, f"has no material {mat.name!r}: this data set was made from another "
-                "catalog; simulate into a new --out",
+                "catalog; simulate into a new --out, or add its table to this file (its other "
+                "materials unchanged) and give it as --catalog",
             )  # fmt: skip
         old = have.materials[mat.name]
         diffs = [f"material {f.name}" for f in fields(Material)
@@ -383,6 +407,7 @@ def _simulate_dataset(
     _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     _check_catalog_of(Path(out), cat, [t.material for t in tasks])
+    check_grain_counts({t.material.name: t.material for t in tasks}.values(), cfg, cat.path)
     for line in too_large_for_view({t.material.name: t.material for t in tasks}.values(), cfg):
         log.warning("%s", line)
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done

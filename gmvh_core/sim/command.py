@@ -23,7 +23,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser("simulate", help="simulate probe-drag clips into a data set folder")
     p.add_argument("--material", nargs="+", action="extend",
                    help="material names (one or more, or the flag again; default all)")  # fmt: skip
-    p.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
+    p.add_argument(
+        "--catalog", type=Path,
+        help="catalog TOML (default: the --out data set's own catalog.toml, else shipped gm15)",
+    )  # fmt: skip
     p.add_argument("--clips", type=int_at_least(1), default=1, help="clips per material")
     p.add_argument("--seed", type=seed_arg, default=0, help="base seed")
     p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
@@ -78,7 +81,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg.validate()
     if args.workers < 1:
         raise GmvhError(None, "--workers must be >= 1")
-    catalog = load_catalog(args.catalog)
+    own = Path(args.out) / "catalog.toml"  # (a data set's own catalog, as ingest takes it)
+    if args.catalog is None and own.is_file():
+        log.info("%s: the data set's own catalog (give --catalog for another)", own)
+    catalog = load_catalog(args.catalog if args.catalog is not None or not own.is_file()
+                           else own)  # fmt: skip
     for name in args.material or []:
         catalog[name]  # unknown names fail before any work
     paths = simulate_dataset(

@@ -89,7 +89,11 @@ def test_controlled_variants_change_one_property() -> None:
 
 BAD = [
     ("not toml [", "not valid TOML"),
-    ("[other]\nx = 1\n", "no [materials"),
+    ("x = 1\n", "unknown top-level key(s) x: each material is a table [materials.<name>]"),
+    ("[material.a]\nx = 1\n", "unknown top-level key(s) material"),  # (a typo: it was left out)
+    ("", "no [materials"),
+    ('[materials."açaí"]\nlabel = "A"\n', "name must be snake_case ASCII"),
+    ('[materials."lentil²"]\nlabel = "A"\n', "name must be snake_case ASCII"),
     ("[materials.a]\nlabel = 'A'\n", "missing field"),
     ("[materials.a]\nfoo = 1\n", "unknown field"),
 ]
@@ -115,6 +119,7 @@ def test_bad_catalog_names_the_file_and_problem(tmp_path: Path, text: str, probl
         ("density_kg_m3", "1e300", "materials.millet.density_kg_m3 is 1e.300: at most 25000"),
         ("sim_radius_mm", "60", "materials.millet.sim_radius_mm is 60: at most 20 is taken"),
         ("size_mm", "-inf", "materials.millet.size_mm must be a finite number"),
+        ("label", '" "', "materials.millet.label must not be empty"),
     ],
 )
 def test_bad_field_is_named(tmp_path: Path, field: str, value: str, problem: str) -> None:
@@ -135,3 +140,20 @@ def test_unknown_material_and_missing_file(tmp_path: Path) -> None:
         load_catalog(tmp_path / "none.toml")
     with pytest.raises(GmvhError, match="no shipped catalog"):
         shipped_catalog_path("nope")
+
+
+def test_a_catalog_saved_with_a_byte_order_mark_reads(tmp_path: Path) -> None:
+    """A Windows editor's BOM was "not valid TOML (Invalid statement (at line 1, column 1))"."""
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + shipped_catalog_path().read_bytes())
+    cat = load_catalog(p)
+    assert cat.names() == load_catalog().names() and not cat.text.startswith("\ufeff")
+
+
+def test_a_bond_that_reforms_needs_a_bond(tmp_path: Path) -> None:
+    text = shipped_catalog_path().read_text()
+    p = tmp_path / "c.toml"  # (millet's cohesion is 0)
+    p.write_text(text.replace("[materials.millet]", "[materials.millet]\ncohesion_reform = 0.5", 1))
+    with pytest.raises(GmvhError, match="materials.millet.cohesion_reform is a fraction of "
+                       "cohesion, which is 0"):  # fmt: skip
+        load_catalog(p)

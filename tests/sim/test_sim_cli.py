@@ -227,3 +227,37 @@ def test_an_unfinished_mark_whose_clips_are_all_there_says_nothing(tmp_path: Pat
     (tmp_path / "millet" / "c001" / META_NAME).unlink()
     note = unfinished_note(tmp_path)
     assert note is not None and "(1 of 2 planned clips to go, millet/c001)" in note
+
+
+def test_the_data_sets_own_catalog_and_its_checks(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A custom material: simulate took gm15 without --catalog, though the data set had its
+    own; a true sand radius hung for minutes; an edited catalog scored clips silently against
+    values they were not simulated with (found by a walkthrough)."""
+    from gmvh_core.analysis.known import from_dataset
+    from gmvh_core.catalog import shipped_catalog_path
+    from gmvh_core.errors import GmvhError
+
+    text = shipped_catalog_path().read_text()
+    mine = tmp_path / "mine.toml"
+    lentil = text.split("[materials.millet]", 1)[1].split("\n[materials.", 1)[0]
+    mine.write_text(text + "\n[materials.lentil]" + lentil.replace('"Millet"', '"Lentil"'))
+    out = tmp_path / "data"
+    base = ["simulate", "--preset", "tiny", "--clips", "1", "--frames", "12", "--out", str(out)]
+    assert main([*base, "--material", "millet", "--catalog", str(mine)]) == 0
+    assert main([*base, "--material", "lentil"]) == 0  # the data set's own catalog
+    assert [c.key for c in load_dataset(out).clips] == ["lentil/c000", "millet/c000"]
+    capsys.readouterr()
+    sand = tmp_path / "sand.toml"
+    sand.write_text(text.replace("sim_radius_mm = 1.5", "sim_radius_mm = 0.15", 1))
+    demo = ["simulate", "--preset", "demo", "--clips", "1", "--material", "millet"]
+    assert main([*demo, "--catalog", str(sand), "--out", str(tmp_path / "fine")]) == 2
+    err = capsys.readouterr().err
+    assert "materials.millet: grains of sim_radius_mm 0.15 fill this preset's bed with about" in err
+    assert "at most 20,000 are taken" in err and not (tmp_path / "fine").exists()
+    catalog = out / "catalog.toml"
+    catalog.write_text(catalog.read_text().replace("size_mm = 2.0", "size_mm = 9.0", 1))
+    with pytest.raises(GmvhError, match=r"materials.millet.size_mm is 9.0, but millet/c000 was "
+                       r"simulated with 2.0 \(its meta.json\)"):  # fmt: skip
+        from_dataset(load_dataset(out))
