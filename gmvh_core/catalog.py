@@ -18,7 +18,7 @@ from gmvh_core.errors import GmvhError
 
 CATALOG_DIR = Path(__file__).resolve().parent / "catalogs"
 SHAPES = ("round", "polygon")
-NAME_RE = re.compile(r"[a-z0-9][a-z0-9_]*")
+NAME_RE = re.compile(r"[a-z0-9_]*[a-z0-9][a-z0-9_]*")  # (snake_case ASCII, as earlier ones)
 SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
 
@@ -119,8 +119,8 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
     if not isinstance(entry, dict):
         raise GmvhError(path, f"{where} must be a table")
     if not NAME_RE.fullmatch(name):  # (isalnum took accented letters, ², into folder names)
-        raise GmvhError(path, f"{where}: name must be snake_case ASCII: a-z, 0-9 and _, from a "
-                        "letter or digit")  # fmt: skip
+        raise GmvhError(path, f"{where}: name must be snake_case ASCII: a-z, 0-9 and _, with "
+                        "a letter or digit")  # fmt: skip
     known = {f.name for f in fields(Material)} - {"name"}
     unknown = sorted(entry.keys() - known)
     if unknown:

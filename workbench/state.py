@@ -20,7 +20,13 @@ from typing import Any, TypeVar, cast
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.recording import check_roi
-from workbench.sources import DENSITY_CLASSES, SIZE_CLASSES, UNMARKED, is_axis_pair
+from workbench.sources import (
+    DENSITY_CLASSES,
+    SEEN_SPLITS,
+    SIZE_CLASSES,
+    UNMARKED,
+    is_axis_pair,
+)
 
 log = logging.getLogger(__name__)
 
@@ -247,7 +253,12 @@ class WorkbenchState:
         """Whether any of the session's class marks of a material the ranking reads (a seen
         one of the data set) differs from the catalog's class (marks that only repeat the
         catalog, or mark held-out materials, change nothing: the run's own ranking stands)."""
-        ranked = set(self.run.dataset.materials) - self.held_out()  # (what ranking reads)
+        table = self.run.latents
+        if table is None:
+            return False  # (no latents: no ranking to change)
+        seen = [m for m, part in zip(table.materials, table.splits, strict=True)
+                if part in SEEN_SPLITS]  # fmt: skip
+        ranked = set(seen or table.materials)  # (the rows sources.rank_axis_pairs reads)
         for m in (set(self.session.size_class) | set(self.session.density_class)) & ranked:
             size, density = self.run.classes.get(m, (UNMARKED, UNMARKED))
             if self.session.size_class.get(m, size) != size:

@@ -252,14 +252,14 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
              if getattr(cfg, f) != getattr(EstimateConfig(video=cfg.video), f)]  # fmt: skip
     if given:
         verb = "describes" if len(given) == 1 else "describe"
-        raise GmvhError(None, f"{' and '.join(given)} {verb} one video, not {len(videos)}: "
+        many = f"{len(videos)} videos" if len(videos) > 1 else "a data set's clips"
+        raise GmvhError(None, f"{' and '.join(given)} {verb} one video, not {many}: "
                         "ingest each raw video with its own (`gmvh ingest --video V ... --out "
                         "DATA`), then estimate the data set (`--video DATA`)")  # fmt: skip
     try:
         reports = estimate_many(args.run, cfg, videos)
     except KeyboardInterrupt as stop:  # the estimates finished are kept, the rest said
-        done: list[dict[str, Any]] = stop.args[0] if stop.args and isinstance(
-            stop.args[0], list) else []  # fmt: skip
+        done: list[dict[str, Any]] = getattr(stop, "done", [])
         if args.out is not None:
             left = [{"video": str(v), "clip": None, "error": "not estimated: interrupted"}
                     for v in videos[len(done):]]  # fmt: skip
@@ -269,7 +269,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
                 f"the rest marked not estimated, are in {args.out}",
                 file=sys.stderr,
             )
-        raise KeyboardInterrupt from None
+        raise  # (as it came: a kill stays a kill, exit 143)
     print(json.dumps(_estimates_json(reports), indent=2) if args.json
           else format_summary(reports))  # fmt: skip
     if args.out is not None:

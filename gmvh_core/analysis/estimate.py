@@ -574,9 +574,17 @@ def _has_clips(root: Path) -> bool:
 
 def _recording_of(v: Path) -> Path:
     """What a --video names, to tell the same one given twice: a clip folder (given as the
-    folder or its video), else the file."""
-    folder = v if v.is_dir() else v.parent
-    return (folder if (folder / META_NAME).is_file() else v).resolve()
+    folder or as its video), else the file itself (another file of a clip folder stays apart:
+    its own error is said)."""
+    if v.is_dir():
+        return v.resolve()
+    if (v.parent / META_NAME).is_file():
+        try:
+            if v.resolve() == load_clip(v.parent).video_path.resolve():
+                return v.parent.resolve()
+        except GmvhError:
+            pass
+    return v.resolve()
 
 
 def estimate_many(
@@ -587,17 +595,20 @@ def estimate_many(
     Ctrl-C stops them all (the KeyboardInterrupt holds the reports finished)."""
     loaded = load_estimator(run_dir)
     out: list[dict[str, Any]] = []
-    for n, video in enumerate(videos, 1):
-        log.info("estimate %d of %d: %s", n, len(videos), video)
-        try:
-            out.append(estimate(run_dir, replace(cfg, video=video), loaded))
-        except KeyboardInterrupt:
-            raise KeyboardInterrupt(out) from None  # (the estimates finished, for the caller)
-        except GmvhError as exc:
-            log.error("%s", exc)
-            folder = video if video.is_dir() else video.parent
-            key = f"{folder.parent.name}/{folder.name}" if (folder / META_NAME).is_file() else None
-            out.append({"video": str(video), "clip": key, "error": str(exc)})
+    try:
+        for n, video in enumerate(videos, 1):
+            log.info("estimate %d of %d: %s", n, len(videos), video)
+            try:
+                out.append(estimate(run_dir, replace(cfg, video=video), loaded))
+            except GmvhError as exc:
+                log.error("%s", exc)
+                folder = video if video.is_dir() else video.parent
+                key = (f"{folder.parent.name}/{folder.name}" if (folder / META_NAME).is_file()
+                       else None)  # fmt: skip
+                out.append({"video": str(video), "clip": key, "error": str(exc)})
+    except KeyboardInterrupt as stop:  # (Ctrl-C, or a kill: Terminated is one too)
+        stop.done = out  # type: ignore[attr-defined]  # the estimates finished, for the caller
+        raise
     return out
 
 

@@ -165,11 +165,17 @@ def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list
 
 
 def _frames(
-    src: SourceVideo, width: int, height: int, span: tuple[int, int | None], times: list[float]
+    src: SourceVideo,
+    width: int,
+    height: int,
+    span: tuple[int, int | None],
+    times: list[float],
+    corrupt: list[int],
 ) -> Iterator[np.ndarray]:
     """Decoded RGB frames of `span`, turned upright and scaled to (about) width x height.
 
-    H x W x 3 uint8 each; appends each frame's presentation time (s) to `times`.
+    H x W x 3 uint8 each; appends each frame's presentation time (s) to `times`, and the
+    index of each frame the decoder marks corrupt (damage it concealed) to `corrupt`.
     """
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
@@ -179,6 +185,8 @@ def _frames(
                  span[0], span[0])  # fmt: skip
     for frame in decode(src.path, *span):
         times.append(float(frame.time) if frame.time is not None else float("nan"))
+        if frame.is_corrupt:  # (FFmpeg's own mark; its log may say nothing of it)
+            corrupt.append(len(times) - 1)
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
         yield orient(img, src.rotation, src.flip)
 
@@ -198,6 +206,7 @@ def convert_video(
     largest deviation (s) of its frame times from the constant rate the clip assumes, and the
     errors FFmpeg's decoder reported and concealed (damaged bytes it decoded on past)."""
     times: list[float] = []
+    corrupt: list[int] = []  # frames the decoder marks corrupt (its log may be silent)
     with decoder_errors() as damage:
         try:
             if can_copy(src, width, height) and span == (0, None):
@@ -207,14 +216,17 @@ def convert_video(
                 total = span_frames(src, span)  # (read through: its times and damage)
                 with tqdm(decode(src.path, *span), total=total, desc="check", unit="frame",
                           disable=total < 1000) as bar:  # fmt: skip
-                    times = [float(f.time) if f.time is not None else float("nan") for f in bar]
+                    for n, f in enumerate(bar):
+                        times.append(float(f.time) if f.time is not None else float("nan"))
+                        if f.is_corrupt:
+                            corrupt.append(n)
                 path = src.path
             else:
                 log.info(
                     "transcoding %s (%s %s, %dx%d) to H.264 %dx%d",
                     src.path, src.codec, src.pix_fmt, src.width, src.height, width, height,
                 )  # fmt: skip
-                frames = _frames(src, width, height, span, times)
+                frames = _frames(src, width, height, span, times, corrupt)
                 total = span_frames(src, span)
                 with tqdm(frames, total=total, desc="transcode", unit="frame") as bar:
                     write_video(dest, bar, src.fps)
@@ -223,6 +235,8 @@ def convert_video(
             raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
         except GmvhError:
             raise GmvhError(src.path, "video has no decodable frames") from None
+    if corrupt:
+        damage.append(f"{len(corrupt)} frame(s) decoded damaged, the first frame {corrupt[0]}")
     dev = timing_deviation(times, src.fps)
     if dev > 0.5 / src.fps:
         log.warning(

@@ -82,11 +82,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise GmvhError(None, "--workers must be >= 1")
     own = Path(args.out) / "catalog.toml"  # (a data set's own catalog, as ingest takes it)
-    if args.catalog is None and own.is_file():
+    takes_own = args.catalog is None and (Path(args.out) / "dataset.json").is_file() \
+        and own.is_file()  # fmt: skip
+    if takes_own:
         log.info("%s: the data set's own catalog (give --catalog for another)", own)
-    catalog = load_catalog(args.catalog if args.catalog is not None or not own.is_file()
-                           else own)  # fmt: skip
+    catalog = load_catalog(own if takes_own else args.catalog)
     for name in args.material or []:
+        if takes_own and name not in catalog:
+            known = ", ".join(catalog.names())
+            raise GmvhError(
+                own, f"unknown material {name!r} in this data set's catalog (known: {known}): "
+                "add its table to this file (its other materials unchanged), or simulate "
+                "into a new --out",
+            )  # fmt: skip
         catalog[name]  # unknown names fail before any work
     paths = simulate_dataset(
         args.out,

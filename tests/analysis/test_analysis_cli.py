@@ -1489,7 +1489,7 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
     force = str(one / "force.csv")
     assert main([*base, "--video", str(one), "--video", str(two), "--force", force]) == 2
     err = capsys.readouterr().err
-    assert "--force describes one video, not 2: ingest each raw video with its own" in err
+    assert "--force describes one video, not 2 videos: ingest each raw video with its own" in err
     # a flag mistake is one refusal, not a failure per video
     assert main([*base, "--video", str(data), "--time-unit", "ms"]) == 2
     err = capsys.readouterr().err

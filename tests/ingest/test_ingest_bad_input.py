@@ -235,6 +235,16 @@ def case_damaged_video_that_decodes_on(tmp, a):
     return a["video"], "damaged video: FFmpeg's decoder reported"
 
 
+def case_damaged_video_that_logs_nothing(tmp, a):
+    """One byte flipped at 40% of it: FFmpeg conceals the damage and logs nothing, but marks
+    the frame corrupt (it was ingested: the workbench's own check then refused the clip)."""
+    data = bytearray(_faststart(tmp / "whole.mp4", 30, 160, 120).read_bytes())
+    data[int(len(data) * 0.4)] ^= 0xFF
+    a["video"] = tmp / "damaged_quiet.mp4"
+    a["video"].write_bytes(bytes(data))
+    return a["video"], "1 frame(s) decoded damaged, the first frame"
+
+
 def case_one_frame_video(tmp, a):
     a["video"] = _faststart(tmp / "one.mp4", 1)
     return a["video"], "video has 1 frame: a drag needs at least 2"
