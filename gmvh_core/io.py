@@ -118,12 +118,20 @@ def check_out_folder(
     # (before any work: a folder that takes no file failed only when the first was written)
     nearest = next((p for p in (target, *target.parents) if p.is_dir()), None)
     if nearest is not None:
-        try:
-            with tempfile.NamedTemporaryFile(dir=nearest, prefix=".gmvh-probe-"):
-                pass
-        except OSError as exc:
-            raise GmvhError(out, f"{flag}: cannot write in {nearest} ({exc.strerror or exc})"
-                            ) from None  # fmt: skip
+        _probe_writable(nearest, out, flag)
+
+
+def _probe_writable(folder: Path, named: Path, flag: str) -> None:
+    """GmvhError (naming `named`, the output asked for) when `folder` takes no new file: tried
+    with an empty temporary file, removed at once."""
+    from gmvh_core.errors import GmvhError
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".gmvh-probe-"):
+            pass
+    except OSError as exc:
+        raise GmvhError(named, f"{flag}: cannot write in {folder} ({exc.strerror or exc})"
+                        ) from None  # fmt: skip
 
 
 def output_around(
@@ -165,13 +173,7 @@ def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -
             if not parent.is_dir():
                 raise GmvhError(path, f"{parent} is a file, not a folder")
             if probe:
-                try:
-                    with tempfile.NamedTemporaryFile(dir=parent, prefix=".gmvh-probe-"):
-                        pass
-                except OSError as exc:
-                    raise GmvhError(
-                        path, f"{flag}: cannot write in {parent} ({exc.strerror or exc})"
-                    ) from None
+                _probe_writable(parent, path, flag)
             break
 
 

@@ -56,6 +56,7 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
+        self.track_names: dict[str, str] = {}  # their file names (state.retracked_name), once
         self.retrack_warnings: list[str] = []  # the session's re-trackings that are not read
         self.tracks_problems: dict[str, str] = {}  # clip -> why its tracks file is not shown
         self.ranking: list[PairScore] = []
@@ -64,7 +65,7 @@ class Workbench:
         self.video_checks: dict[str, str | None] = {}  # clip -> its video's damage ("": none;
         # None: being checked)
         self._view_notes: dict[str, list[str]] = {}  # clip -> what its tracks and fit lack
-        self.rank_for_session()
+        self.rerank()
         self.load_retracked()
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
@@ -75,7 +76,7 @@ class Workbench:
     def on_change(self, what: str) -> None:
         with self.lock:
             if what == S.LOADED:
-                self.rank_for_session()
+                self.rerank()
                 self.load_retracked()
             if what in (S.CLIP, S.LOADED) or self.rec is None:
                 self.show_clip()
@@ -220,20 +221,13 @@ class Workbench:
         self.rec.flush()
         self.last_logged_s = time.perf_counter()
 
-    def rank_for_session(self) -> None:
-        """The run's own axis-pair ranking (`gmvh embed`), or one by the session's class marks
-        where it has any (a saved session opened or loaded)."""
-        if self.state.marks_differ():
-            self.rerank()
-        else:
-            self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"
-
     def rerank(self) -> None:
-        """Rank the axis pairs again by the user's class marks (keeps the old one on failure)."""
-        if self.run.latents is None:
+        """The run's own axis-pair ranking (`gmvh embed`) while the session's marks change no
+        class the ranking reads, else one by the marks (keeps the old one on failure)."""
+        if not self.state.marks_differ():  # (none, the catalog's classes again, or no latents:
+            self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"  # its own, by values)
             return
-        if not self.state.marks_differ():  # (the catalog's classes again: its own ranking, by
-            self.ranking, self.ranked_by = list(self.run.axis_pairs), "run"  # the values)
+        if self.run.latents is None:  # (said by marks_differ; for the type checker)
             return
         try:  # (on the seen materials' clips; marks of other materials are left out)
             self.ranking = rank_axis_pairs(self.run.latents, self.state.classes())
@@ -245,7 +239,7 @@ class Workbench:
     def load_retracked(self) -> None:
         """This session's saved re-trackings replace the tracks folder's for their clips. One
         that cannot be read is said in the panel, and its clip shows the folder's tracks."""
-        self.tracks, self.retrack_warnings = {}, []
+        self.tracks, self.track_names, self.retrack_warnings = {}, {}, []
         for key, name in self.state.session.retracked.items():
             path = self.state.retracked_path(name)
             try:
@@ -256,7 +250,7 @@ class Workbench:
                 logger.warning("%s", message)
                 self.retrack_warnings.append(message)
                 continue
-            self.tracks[key] = tracks
+            self._show_retracking(key, tracks)
 
     def forget_failed_retrack(self) -> None:
         """A failed re-tracking's message is of the settings it was asked with: another
@@ -276,6 +270,7 @@ class Workbench:
             self.state.drop_retracked(key)
         with self.lock:
             self.tracks.pop(key, None)
+            self.track_names.pop(key, None)
             if self.retrack.key == key:
                 self.retrack = Retrack()  # (its message is of the tracks now dropped)
             self.show_clip()
@@ -284,15 +279,17 @@ class Workbench:
         """The session's file of the re-tracking shown for `key`, None when the tracks shown
         are not that file's (not saved: the session names an older one, or none)."""
         name = self.state.session.retracked.get(key)
-        shown = self.tracks.get(key)
-        if name is None or shown is None:
-            return None
-        return name if name == f"{S.RETRACKED_DIR}/{shown.digest()[:16]}.npz" else None
+        return name if name is not None and name == self.track_names.get(key) else None
+
+    def _show_retracking(self, key: str, tracks: TrackResult) -> None:
+        """Show `tracks` for clip `key`, its file name reckoned once (the panel asks for it
+        every poll: a digest of the arrays each time)."""
+        self.tracks[key], self.track_names[key] = tracks, S.retracked_name(tracks)
 
     def save_retracked(self, key: str, tracks: TrackResult) -> str | None:
         """Keep a re-tracking with the session (`tracks/<digest>.npz` beside its file); None
         when saved, else why not (it is still shown, for this session only)."""
-        name = f"{S.RETRACKED_DIR}/{tracks.digest()[:16]}.npz"
+        name = self.track_names.get(key) or S.retracked_name(tracks)
         path = self.state.retracked_path(name)
         try:
             if not path.is_file():  # (the same tracks under the same name: written once)
@@ -385,7 +382,7 @@ class Workbench:
             self.retrack.message, self.retrack.running = f"failed: {exc}", False
             return
         with self.lock:
-            self.tracks[key] = result
+            self._show_retracking(key, result)
             self.tracks_problems.pop(key, None)  # (the file's problem no longer shows)
             if self.current_key() == key:
                 self.show_clip()  # a fresh recording: the old tracks do not linger

@@ -37,6 +37,12 @@ NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 RETRACKED_DIR = "tracks"  # re-trackings, beside the session files: tracks/<sha256[:16]>.npz
 RETRACKED_RE = re.compile(rf"^{RETRACKED_DIR}/[0-9a-f]{{16}}\.npz$")
 
+
+def retracked_name(tracks: Any) -> str:
+    """The file name a re-tracking is kept under (RETRACKED_RE): its digest's first 16."""
+    return f"{RETRACKED_DIR}/{tracks.digest()[:16]}.npz"
+
+
 # what changed, as told to listeners
 CLIP, ROI, AXES, CLASSES, NOTES, FILTER, LOADED, RETRACKED = (
     "clip",
@@ -66,13 +72,11 @@ class Session:
     notes: str = ""  # free text
     # clip key -> its re-tracking in the workbench, a file beside the session file
     retracked: dict[str, str] = field(default_factory=dict)
-    schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict[str, Any]:
         """As saved: schema version 1 while it holds no re-tracking (an earlier gmvh reads
         it, a collaborator's too), 2 with one."""
         d = asdict(self)
-        d.pop("schema_version")
         if not d["retracked"]:
             return {"schema_version": 1, **{k: v for k, v in d.items() if k != "retracked"}}
         return {"schema_version": SCHEMA_VERSION, **d}
@@ -90,8 +94,8 @@ class Session:
             )
         if version < 2 and "retracked" in d:
             raise GmvhError(where, "'retracked' is a key of schema version 2, not 1")
-        d = {k: v for k, v in d.items() if k != "provenance"}  # (an export's: what wrote it)
-        d["schema_version"] = SCHEMA_VERSION  # (read as this version: it is saved so)
+        # (an export's provenance: what wrote it; the version: to_json says it again)
+        d = {k: v for k, v in d.items() if k not in ("provenance", "schema_version")}
         unknown = sorted(set(d) - set(cls.__dataclass_fields__))
         if unknown:
             raise GmvhError(where, f"unknown keys: {', '.join(unknown)}")

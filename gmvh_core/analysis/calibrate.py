@@ -69,12 +69,13 @@ def model_id(run_dir: str | Path) -> str | None:
     return h.hexdigest()[:16]
 
 
-def made_from(run_dir: str | Path, recorded: str) -> bool:
+def made_from(run_dir: str | Path, recorded: str, current: str | None = None) -> bool:
     """Whether a result that recorded `recorded` (a `model_id`) was made from the run's
-    checkpoint now; results of gmvh before 2026-12-22 recorded the SHA-1 of its file."""
+    checkpoint now (`current`: its `model_id`, when the caller has it); results of gmvh
+    before 2026-12-22 recorded the SHA-1 of its file."""
     import hashlib
 
-    if recorded == model_id(run_dir):
+    if recorded == (current if current is not None else model_id(run_dir)):
         return True
     path = _checkpoint_of(run_dir)
     return path is not None and recorded == hashlib.sha1(path.read_bytes()).hexdigest()[:16]

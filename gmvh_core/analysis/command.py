@@ -15,7 +15,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.io import writing
 from gmvh_core.presets import MIN_CLIPS
-from gmvh_core.recording import EDGES
+from gmvh_core.recording import DATASET_NAME, EDGES
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -240,7 +240,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
     check_force_flags(cfg)  # (a flag mistake is one refusal, not one failure per video)
     if not videos:
         raise GmvhError(args.video[0], "a data set without clips: nothing to estimate")
-    sets = [v for v in args.video if (Path(v) / "dataset.json").is_file()]
+    sets = [v for v in args.video if (Path(v) / DATASET_NAME).is_file()]
     if len(videos) == 1 and not sets:  # (one video, given once or more)
         reports = [estimate(args.run, cfg)]  # (one video: its report, as ever)
         print(json.dumps(reports[0], indent=2) if args.json else format_report(reports[0]))

@@ -164,6 +164,14 @@ def scale_roi(roi: list[int], src: SourceVideo, width: int, height: int) -> list
     return [x, y, w, h]
 
 
+def _note_frame(frame: av.VideoFrame, times: list[float], corrupt: list[int]) -> None:
+    """Append a decoded frame's presentation time (s) to `times`, and its index to `corrupt`
+    when the decoder marks it corrupt (FFmpeg's own mark; its log may say nothing of it)."""
+    times.append(float(frame.time) if frame.time is not None else float("nan"))
+    if frame.is_corrupt:
+        corrupt.append(len(times) - 1)
+
+
 def _frames(
     src: SourceVideo,
     width: int,
@@ -184,9 +192,7 @@ def _frames(
         log.info("%s: decoding its first %d frames to reach frame %d (not converted)", src.path,
                  span[0], span[0])  # fmt: skip
     for frame in decode(src.path, *span):
-        times.append(float(frame.time) if frame.time is not None else float("nan"))
-        if frame.is_corrupt:  # (FFmpeg's own mark; its log may say nothing of it)
-            corrupt.append(len(times) - 1)
+        _note_frame(frame, times, corrupt)
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
         yield orient(img, src.rotation, src.flip)
 
@@ -216,10 +222,8 @@ def convert_video(
                 total = span_frames(src, span)  # (read through: its times and damage)
                 with tqdm(decode(src.path, *span), total=total, desc="check", unit="frame",
                           disable=total < 1000) as bar:  # fmt: skip
-                    for n, f in enumerate(bar):
-                        times.append(float(f.time) if f.time is not None else float("nan"))
-                        if f.is_corrupt:
-                            corrupt.append(n)
+                    for frame in bar:
+                        _note_frame(frame, times, corrupt)
                 path = src.path
             else:
                 log.info(

@@ -75,13 +75,14 @@ def stale_results(run_dir: str | Path) -> list[str]:
     """One line per result of a run made from an earlier checkpoint than the one it holds now
     (`gmvh train --resume` trained it further since), naming the command that remakes it.
     Results written before they recorded their checkpoint are judged by the files' times."""
-    from gmvh_core.analysis.calibrate import CALIBRATION_NAME, made_from
+    from gmvh_core.analysis.calibrate import CALIBRATION_NAME, made_from, model_id
 
     run_dir = Path(run_dir)
     names = ("best.pt", "last.pt")  # (model_id's: the first there is the one results read)
     ckpts = [p for p in (run_dir / "checkpoints" / n for n in names) if p.is_file()]
     if not ckpts:
         return []
+    now = model_id(run_dir)  # (loaded once for both records)
     lines = []
     for name, key, what, command in (
         (METRICS_NAME, "model_id", "metrics.json and report.md", "gmvh evaluate"),
@@ -95,7 +96,7 @@ def stale_results(run_dir: str | Path) -> list[str]:
         except (GmvhError, AttributeError):  # (unreadable: the command that reads it says so)
             continue
         if made:
-            stale = not made_from(run_dir, made)
+            stale = not made_from(run_dir, made, now)
         else:  # (written before it named its checkpoint)
             stale = ckpts[0].stat().st_mtime > path.stat().st_mtime
         if stale:

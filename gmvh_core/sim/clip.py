@@ -407,8 +407,9 @@ def _simulate_dataset(
     _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
     _check_catalog_of(Path(out), cat, [t.material for t in tasks])
-    check_grain_counts({t.material.name: t.material for t in tasks}.values(), cfg, cat.path)
-    for line in too_large_for_view({t.material.name: t.material for t in tasks}.values(), cfg):
+    its_materials = {t.material.name: t.material for t in tasks}.values()
+    check_grain_counts(its_materials, cfg, cat.path)
+    for line in too_large_for_view(its_materials, cfg):
         log.warning("%s", line)
     with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
         if left := remove_leftovers(out, depth=2):  # (held: none of another command's)

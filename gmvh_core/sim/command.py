@@ -14,6 +14,7 @@ from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, check_not_inside_outputs, check_out_file
 from gmvh_core.parallel import EXECUTORS
+from gmvh_core.recording import CATALOG_NAME, DATASET_NAME
 from gmvh_core.sim.config import PRESETS, get_preset
 
 log = logging.getLogger(__name__)
@@ -81,8 +82,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg.validate()
     if args.workers < 1:
         raise GmvhError(None, "--workers must be >= 1")
-    own = Path(args.out) / "catalog.toml"  # (a data set's own catalog, as ingest takes it)
-    takes_own = args.catalog is None and (Path(args.out) / "dataset.json").is_file() \
+    own = Path(args.out) / CATALOG_NAME  # (a data set's own catalog, as ingest takes it)
+    takes_own = args.catalog is None and (Path(args.out) / DATASET_NAME).is_file() \
         and own.is_file()  # fmt: skip
     if takes_own:
         log.info("%s: the data set's own catalog (give --catalog for another)", own)

@@ -8,6 +8,7 @@ import itertools
 import json
 import logging
 from collections.abc import Generator, Iterator
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -54,14 +55,19 @@ def clip_inputs(clip: Clip) -> str:
         meta = {**meta, "extra": extra}
     h.update(json.dumps(meta, sort_keys=True).encode())
     h.update(b"|")
+    _hash_file(h, clip.video_path)
+    return h.hexdigest()[:16]
+
+
+def _hash_file(h: Any, path: Path) -> None:
+    """Feed a file's bytes to hash `h`, 1 MiB at a time, and a separator."""
     try:
-        with open(clip.video_path, "rb") as f:
+        with open(path, "rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
                 h.update(block)
     except OSError as exc:
-        raise GmvhError(clip.video_path, f"unreadable ({exc.strerror})") from None
+        raise GmvhError(path, f"unreadable ({exc.strerror})") from None
     h.update(b"|")
-    return h.hexdigest()[:16]
 
 
 def legacy_clip_inputs(clip: Clip) -> str:
@@ -69,13 +75,7 @@ def legacy_clip_inputs(clip: Clip) -> str:
     all): tracks cached under it are still the same inputs' (not tracked again on upgrade)."""
     h = hashlib.sha256()
     for path in (clip.path / META_NAME, clip.video_path):
-        try:
-            with open(path, "rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
-        except OSError as exc:
-            raise GmvhError(path, f"unreadable ({exc.strerror})") from None
-        h.update(b"|")
+        _hash_file(h, path)
     return h.hexdigest()[:16]
 
 

@@ -52,8 +52,10 @@ class TrackResult:
                                 f"{shape} (points hold {t} steps of {r} x {n})")  # fmt: skip
         if np.isinf(self.points).any():  # (NaN is a lost point; infinity is no position)
             raise GmvhError(where, "points hold infinite values")
-        if self.visible.dtype == bool and np.isnan(self.points[:, self.visible]).any():
-            bad = self.visible & np.isnan(self.points).any(axis=0)  # T R N
+        bad = (
+            self.visible & np.isnan(self.points).any(axis=0) if self.visible.dtype == bool else None
+        )  # T R N: visible, no position (a non-bool visible is named by load)
+        if bad is not None and bad.any():
             n = int(bad.any(axis=0).sum())  # (grid points, not point-steps)
             raise GmvhError(
                 where, f"{n} points marked visible have no position (NaN): a visible point "
