@@ -240,7 +240,7 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "into a sessions folder as NAME.json"
         + (
             f" (with the `{RETRACKED_DIR}/` folder beside it, which holds its re-trackings)"
-            if s.retracked
+            if _retracked_shown(bench)  # (what the exported session names, and tracks/ holds)
             else ""
         )
         + " and run `gmvh workbench RUN --session NAME`",

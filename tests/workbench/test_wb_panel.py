@@ -393,6 +393,11 @@ def test_unreadable_retracking_is_said(
     p.load.value = True
     assert str(sessions / name) in p.status.content and "unreadable" in p.status.content
     assert any(str(sessions / name) in w and "unreadable" in w for w in again.retrack_warnings)
+    folder = tmp_path / "exp"  # an export carries no re-tracking, and its report names none
+    p.export_dir.value = str(folder)
+    p.export_button.value = True
+    assert json.loads((folder / "session.json").read_text()).get("retracked") is None
+    assert "re-trackings" not in (folder / "report.md").read_text()
 
 
 def test_retracked_names_are_checked(demo: DemoRun, tmp_path: Path) -> None:
