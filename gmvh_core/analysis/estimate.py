@@ -652,8 +652,10 @@ def format_summary(reports: list[dict[str, Any]]) -> str:
     def iv(d: dict[str, Any] | None) -> str:
         return "-" if d is None else f"{d['value']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]"
 
-    for rep in reports:
-        name = rep.get("clip") or rep["video"]
+    names = [rep.get("clip") or rep["video"] for rep in reports]
+    twice = {n for n in names if names.count(n) > 1}  # (same clips of two data sets)
+    for rep, name in zip(reports, names, strict=True):
+        name = rep["video"] if name in twice else name
         if "error" in rep:
             lines.append(f"| {name} | failed: {rep['error']} | | | | |")
             continue

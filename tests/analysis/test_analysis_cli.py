@@ -1533,3 +1533,16 @@ def test_an_interrupted_estimate_of_several_keeps_the_finished(
         rows = list(csv.DictReader(f))
     assert [r["error"] for r in rows] == ["", *["not estimated: interrupted"] * 2]
     assert rows[0]["clip"] == "nut/c00" and rows[0]["size"] != ""
+
+
+def test_the_batch_table_tells_same_named_clips_of_two_data_sets_apart() -> None:
+    """Two data sets' fine/c00 are named by their videos' paths; a unique clip keeps its name."""
+    from gmvh_core.analysis.estimate import format_summary
+
+    def rep(video: str, clip: str) -> dict[str, Any]:
+        return {"video": video, "clip": clip, "error": "unreadable"}
+
+    table = format_summary([rep("/a/fine/c00", "fine/c00"), rep("/b/fine/c00", "fine/c00"),
+                            rep("/a/nut/c00", "nut/c00")])  # fmt: skip
+    assert "| /a/fine/c00 | failed" in table and "| /b/fine/c00 | failed" in table
+    assert "| nut/c00 | failed" in table and "| fine/c00 |" not in table
