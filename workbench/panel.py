@@ -16,6 +16,7 @@ from typing import Any
 import viser
 
 from gmvh_core.errors import GmvhError, os_error_line
+from gmvh_core.tracking.result import TrackResult
 from workbench import state as S
 from workbench.controller import Workbench
 from workbench.roi_scene import RoiScene
@@ -370,12 +371,27 @@ class Panel:
         if key in self.bench.tracks:
             kept = self.bench.kept_retracking(key)
             where = f"kept with the session as `{kept}`" if kept else "this session only"
-            lines.append(f"shown with its re-tracking ({where})")
+            lines.append(
+                f"shown with its re-tracking ({where}): {_made_with(self.bench.tracks[key])}"
+            )
         return "\n\n".join(lines)
 
     def _warnings(self) -> str:
         w = [*self.bench.run.warnings, *self.bench.retrack_warnings]
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
+
+
+def _made_with(tracks: TrackResult) -> str:
+    """What a re-tracking was made with, from its own arrays (after a restart the preset chosen
+    is not known: its grid, steps, ROI and backend are)."""
+    steps, rows, per_row = tracks.visible.shape
+    idx = tracks.frame_index
+    stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+    roi = ",".join(str(int(v)) for v in tracks.roi)
+    backend = tracks.config.get("backend", "lk")
+    return (
+        f"{backend}, {rows} rows of {per_row} points, {steps} steps of {stride} frame(s), ROI {roi}"
+    )
 
 
 def _opt(value: str, allowed: tuple[str, ...]) -> str:

@@ -360,6 +360,10 @@ def test_retracking_is_kept_with_the_session(
     shown = again.tracks_of(key)
     assert shown is not None and shown.digest() == p.bench.tracks[key].digest()
     assert shown.points.shape[1] == 24  # the tiny preset's, not the tracks folder's
+    from workbench.panel import _made_with
+
+    made = _made_with(shown)  # what it was made with, said again after a restart
+    assert made in p.clip_msg.content and ", 24 steps of " in made and made.startswith("lk, ")
     folder = tmp_path / "exp"
     p.export_dir.value = str(folder)
     p.export_button.value = True
