@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
+import logging
 import os
 import queue
 import threading
@@ -10,12 +12,15 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import av
 import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -187,14 +192,58 @@ def decoder_errors() -> Iterator[list[str]]:
                          if level <= av.logging.ERROR)  # fmt: skip
 
 
-def decode(path: str | Path, start: int = 0, stop: int | None = None) -> Iterator[av.VideoFrame]:
-    """The decoded PyAV frames `start <= i < stop` (None: to the end); FFmpeg errors pass up."""
+def frame_time(path: str | Path, index: int) -> int | None:
+    """The presentation timestamp (the stream's time base) of frame `index`, read from the
+    packets alone (demuxed, nothing decoded: a thousand times faster); None when the packets
+    cannot say: one without a timestamp, two with the same, or too few. Packets the container
+    marks for discarding (an edit list's lead-in, which the decoder drops) do not count."""
     with av.open(ffmpeg_name(path)) as container:
         stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        threads = decoder_threads()
-        if threads is not None:
-            stream.codec_context.thread_count = threads
+        times = [p.pts for p in container.demux(stream) if p.size and not p.is_discard]
+    if len(times) <= index or any(t is None for t in times) or len(set(times)) < len(times):
+        return None
+    return sorted(times)[index]  # type: ignore[type-var]  # (None is ruled out above)
+
+
+def _open_decoder(container: Any) -> Any:
+    stream = container.streams.video[0]
+    stream.thread_type = "AUTO"
+    threads = decoder_threads()
+    if threads is not None:
+        stream.codec_context.thread_count = threads
+    return stream
+
+
+def decode(
+    path: str | Path, start: int = 0, stop: int | None = None, seek: bool = False
+) -> Iterator[av.VideoFrame]:
+    """The decoded PyAV frames `start <= i < stop` (None: to the end); FFmpeg errors pass up.
+
+    Frames are counted as decoded. With `seek`, a `start` past the first frame is reached by
+    seeking to the key frame before it (frame `start` found by the packets' timestamps) and
+    decoding from there, as `ffmpeg -ss` does, instead of decoding every frame before it; where
+    the packets cannot say which frame is `start` (`frame_time`), or the seek lands past it,
+    every frame is decoded as without it."""
+    target = frame_time(path, start) if seek and start > 0 else None
+    if target is not None:
+        with av.open(ffmpeg_name(path)) as container:
+            stream = _open_decoder(container)
+            container.seek(target, stream=stream, backward=True, any_frame=False)
+            frames = container.decode(stream)
+            first = next(frames, None)
+            if first is not None and first.pts is not None and first.pts <= target:
+                n = start
+                for frame in itertools.chain([first], frames):
+                    if stop is not None and n >= stop:
+                        break
+                    if frame.pts is None or frame.pts >= target:  # (the key frame's lead-in)
+                        n += 1
+                        yield frame
+                return
+            log.info("%s: no key frame found before frame %d; decoding from the start", path,
+                     start)  # fmt: skip
+    with av.open(ffmpeg_name(path)) as container:
+        stream = _open_decoder(container)
         for i, frame in enumerate(container.decode(stream)):
             if stop is not None and i >= stop:
                 break

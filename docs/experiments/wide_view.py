@@ -7,7 +7,7 @@ For each run: the smoothed (15-sample) residual of each held-out (val + test) cl
 beyond its material's mean training curve, predicted by a ridge regression on time-lagged
 motion series (force_residual.py's row series; and the mean speed and x velocity of 5 x 6
 blocks of the grid), its R^2; and the held-out MSE of the run's model and of the label oracle.
-Made for the README with two runs on the same clips:
+Made for docs/RESULTS.md with two runs on the same clips:
 `gmvh track DATA --out T1` (the default ROI, 120 px wide) and
 `gmvh track DATA --out T2 --roi 112,130,480,260 --grid 11,48` (to the frame's edge), each
 followed by `gmvh train --data DATA --tracks T --out RUN --preset demo --seed 0`.

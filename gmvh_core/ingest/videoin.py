@@ -188,10 +188,9 @@ def _frames(
     if abs(width - src.width) <= 1 and abs(height - src.height) <= 1:
         width, height = src.width, src.height  # no scaling: write_video crops an odd side
     dec_w, dec_h = (height, width) if src.rotation in (90, 270) else (width, height)
-    if span[0] > 0:  # (frames are counted as decoded, so the ones before are decoded too)
-        log.info("%s: decoding its first %d frames to reach frame %d (not converted)", src.path,
-                 span[0], span[0])  # fmt: skip
-    for frame in decode(src.path, *span):
+    if span[0] > 0:  # (found by the packets' times, reached from the key frame before it)
+        log.info("%s: seeking to frame %d", src.path, span[0])
+    for frame in decode(src.path, *span, seek=True):
         _note_frame(frame, times, corrupt)
         img = frame.to_ndarray(format="rgb24", width=dec_w, height=dec_h)
         yield orient(img, src.rotation, src.flip)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterator
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -265,3 +266,52 @@ def test_an_ffmpeg_error_of_its_own_kind_is_one_line(
     monkeypatch.setattr(cli, "build_parser", lambda: parser)
     assert cli.main([]) == 2
     assert capsys.readouterr().err == "gmvh: error: x:1.mp4: Protocol not found (FFmpeg)\n"
+
+
+def _moving_video(path: Path, codec: str, options: dict[str, str], vfr: bool = False) -> Path:
+    """60 frames of a pattern moving a pixel a frame (P and B frames compress it), key frames
+    every 12; with `vfr` the frames' times have uneven gaps (a phone's variable rate)."""
+    frames = _frames(60, 48, 64)
+    with av.open(str(path), "w") as c:
+        s = c.add_stream(codec, rate=30)
+        s.width, s.height = 64, 48
+        s.pix_fmt = "yuvj420p" if codec == "mjpeg" else "yuv420p"
+        s.options = options
+        if vfr:
+            s.codec_context.time_base = Fraction(1, 1000)
+        t = 0
+        for k, img in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+            if vfr:
+                frame.pts, frame.time_base = t, Fraction(1, 1000)
+                t += 25 + 20 * (k % 3)
+            for packet in s.encode(frame):
+                c.mux(packet)
+        for packet in s.encode():
+            c.mux(packet)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("name", "codec", "options", "vfr"),
+    [
+        ("b.mp4", "libx264", {"g": "12", "bf": "3"}, False),  # B-frames: decode order differs
+        ("vfr.mp4", "libx264", {"g": "12", "bf": "2"}, True),
+        ("b.avi", "mpeg4", {"g": "12", "bf": "2"}, False),  # AVI: packets may lack their times
+        ("all_key.mkv", "mjpeg", {}, False),
+    ],
+)
+def test_a_seek_to_a_later_frame_gives_the_frames_a_full_decode_gives(
+    tmp_path: Path, name: str, codec: str, options: dict[str, str], vfr: bool
+) -> None:
+    """`decode(seek=True)` (ingest's cut of a long video) yields the very frames, counted as
+    decoded, that decoding every frame from the first yields: at and between key frames, to a
+    stop and to the end."""
+    from gmvh_core.video import decode
+
+    path = _moving_video(tmp_path / name, codec, options, vfr)
+    for start, stop in [(1, 4), (11, 13), (12, 20), (25, None), (47, 52), (59, None)]:
+        full = [f.to_ndarray(format="rgb24") for f in decode(path, start, stop)]
+        sought = [f.to_ndarray(format="rgb24") for f in decode(path, start, stop, seek=True)]
+        assert len(full) == len(sought) == min(stop or 60, 60) - start
+        assert all(np.array_equal(a, b) for a, b in zip(full, sought, strict=True)), (start, stop)
