@@ -348,9 +348,13 @@ class Workbench:
         from gmvh_core.tracking.config import BACKEND_NAMES, TrackConfig
         from gmvh_core.tracking.config import preset as track_preset
 
-        if preset != "as tracked":
-            return track_preset(preset)
         old = self.tracks_of(key)
+        if preset != "as tracked":  # (the preset's grid and steps, by the clip's own tracker)
+            cfg = old.config if old is not None else {}
+            if cfg.get("backend") not in BACKEND_NAMES:
+                return track_preset(preset)
+            tracker = ("backend", "cotracker_checkpoint", "cotracker_device", "cotracker_weights")
+            return track_preset(preset).with_(**{k: cfg.get(k) for k in tracker})
         if old is not None and old.config.get("backend") in BACKEND_NAMES:
             return TrackConfig.from_json(old.config)
         if old is None:  # no tracks (or none readable): the run's own, else the default

@@ -191,6 +191,13 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--bootstrap", type=int_at_least(1), default=200, help="bootstrap draws")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap")
+    p.add_argument(
+        "--cotracker-checkpoint", type=Path, default=None,
+        help="a run tracked with CoTracker: its checkpoint's path here (default: the one its "
+        "tracks recorded; the weights must be the same)",
+    )  # fmt: skip
+    p.add_argument("--cotracker-device", default=None,
+                   help="a run tracked with CoTracker: the torch device to run it on")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument(
         "--out", type=Path, default=None,
@@ -236,6 +243,8 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         max_side=args.max_side,
         n_bootstrap=args.bootstrap,
         seed=args.seed,
+        cotracker_checkpoint=args.cotracker_checkpoint,
+        cotracker_device=args.cotracker_device,
     )
     check_force_flags(cfg)  # (a flag mistake is one refusal, not one failure per video)
     if not videos:

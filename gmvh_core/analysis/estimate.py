@@ -62,6 +62,10 @@ class EstimateConfig:
     max_side: int | None = None
     n_bootstrap: int = 200  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
+    # a run tracked with CoTracker: where its checkpoint is now (it must hold the same weights),
+    # and the torch device to run it on (None: as the run's tracks recorded)
+    cotracker_checkpoint: Path | None = None
+    cotracker_device: str | None = None
 
 
 PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
@@ -249,6 +253,33 @@ def track_config_of(
     return config, max(found[1], 1)
 
 
+def run_track_config(
+    run: Any, cfg: EstimateConfig | None = None, need_file: bool = True
+) -> tuple[Any, int]:
+    """`track_config_of` the run, with `cfg`'s CoTracker checkpoint and device over the ones
+    its tracks recorded (a run sent to a collaborator, or a checkpoint moved); with
+    `need_file`, the checkpoint must be there (tracking is to come)."""
+    tcfg, stride = track_config_of(run.cfg, run.split.train, run.path)
+    given = cfg is not None and (cfg.cotracker_checkpoint or cfg.cotracker_device) is not None
+    if tcfg.backend != "cotracker":
+        if given:
+            raise GmvhError(None, "--cotracker-checkpoint and --cotracker-device are for a "
+                            "run tracked with CoTracker; this run's tracks are "
+                            f"{tcfg.backend}'s")  # fmt: skip
+        return tcfg, stride
+    if cfg is not None and cfg.cotracker_checkpoint is not None:
+        from gmvh_core.tracking.cotracker import pin_checkpoint
+
+        tcfg = pin_checkpoint(tcfg, str(cfg.cotracker_checkpoint))
+    elif need_file and not Path(tcfg.cotracker_checkpoint or "").is_file():
+        raise GmvhError(tcfg.cotracker_checkpoint, "the CoTracker checkpoint this run's "
+                        "tracks were made with is not there: give it with "
+                        "--cotracker-checkpoint PATH")  # fmt: skip
+    if cfg is not None and cfg.cotracker_device is not None:
+        tcfg = tcfg.with_(cotracker_device=cfg.cotracker_device)
+    return tcfg, stride
+
+
 def matched_stride(fps: float, train_fps: Any, train_stride: int) -> int | None:
     """Frames per tracked step that make a step span the training clips' time: the training
     stride times fps / train_fps when that is a whole number of at least 2 (a 60 fps video
@@ -297,6 +328,7 @@ def clip_tracks(
     roi: list[int] | None,
     train: dict[str, Any] | None,
     phase_source: str | None = None,
+    cfg: EstimateConfig | None = None,
 ) -> TrackResult:
     """Stored tracks of a run's own clip, else track it with the run's tracking config (with
     `matched_stride` frames per step where the video's frame rate is a whole multiple of the
@@ -308,7 +340,7 @@ def clip_tracks(
     own = Path(run.cfg.data).resolve() == clip.path.parent.parent.resolve()
     if own and not ingested and roi is None and stored.is_file():
         return TrackResult.load(stored)
-    tcfg, train_stride = track_config_of(run.cfg, run.split.train, run.path)
+    tcfg, train_stride = run_track_config(run, cfg)
     stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), train_stride)
     if stride is not None:
         log.info("%g fps: tracking every %d frames, as the training clips' %g fps", clip.meta.fps,
@@ -495,7 +527,7 @@ def estimate(
                                               force_csv)  # fmt: skip
             force = clip_force(clip, cfg, curve)
             result = clip_tracks(clip, run, ingested, cfg.roi, train_view,
-                                 phase["source"] if ingested else None)  # fmt: skip
+                                 phase["source"] if ingested else None, cfg)  # fmt: skip
             x = run.featurize(result, clip.meta)[None]
             # a second read of the video: only when the calibration can use it
             appear = None
@@ -594,6 +626,7 @@ def estimate_many(
     fails gives a report holding its `video` and `error` line (logged), and the others go on;
     Ctrl-C stops them all (the KeyboardInterrupt holds the reports finished)."""
     loaded = load_estimator(run_dir)
+    run_track_config(loaded[0], cfg, need_file=False)  # (a flag wrong: once, not per video)
     out: list[dict[str, Any]] = []
     try:
         for n, video in enumerate(videos, 1):

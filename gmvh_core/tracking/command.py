@@ -42,7 +42,11 @@ def register(sub: Any) -> None:
         help="video frames per time step (0: the largest that fits the phase; default: the "
         "preset's, 1)",
     )
-    p.add_argument("--cotracker-checkpoint", default=None, help="checkpoint of your CoTracker")
+    p.add_argument("--cotracker-checkpoint", default=None,
+                   help="checkpoint of your CoTracker (e.g. CoTracker 3's scaled_online.pth); "
+                   "recorded as an absolute path with its SHA-1")  # fmt: skip
+    p.add_argument("--cotracker-device", default=None,
+                   help="torch device CoTracker runs on, e.g. cuda (default: cpu)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -50,9 +54,13 @@ def run(args: argparse.Namespace) -> int:
     from gmvh_core.tracking.dataset import format_table, legend, track_dataset
 
     config = preset(args.preset)
-    if args.cotracker_checkpoint and (args.backend or config.backend) != "cotracker":
-        raise GmvhError(None, "--cotracker-checkpoint is for --backend cotracker (it would "
-                        "change the tracks' settings and be ignored)")  # fmt: skip
+    if args.backend is not None and args.backend not in BACKEND_NAMES:  # (before its flags)
+        config.with_(backend=args.backend).validate()
+    for flag, value in (("--cotracker-checkpoint", args.cotracker_checkpoint),
+                        ("--cotracker-device", args.cotracker_device)):  # fmt: skip
+        if value and (args.backend or config.backend) != "cotracker":
+            raise GmvhError(None, f"{flag} is for --backend cotracker (it would change the "
+                            "tracks' settings and be ignored)")  # fmt: skip
     grid = parse_ints(args.grid, 2, "--grid") if args.grid else (None, None)
     config = config.with_(
         backend=args.backend,
@@ -60,7 +68,12 @@ def run(args: argparse.Namespace) -> int:
         grid_cols=grid[1],
         frame_stride=args.frame_stride,
         cotracker_checkpoint=args.cotracker_checkpoint,
+        cotracker_device=args.cotracker_device,
     )
+    if config.backend == "cotracker":
+        from gmvh_core.tracking.cotracker import pin_checkpoint
+
+        config = pin_checkpoint(config)
     roi = parse_ints(args.roi, 4, "--roi") if args.roi else None
     summary = track_dataset(
         args.data,

@@ -37,6 +37,7 @@ class TrackConfig:
     border_px: float = 2.0  # a point closer than this to the image border has left the view
     cotracker_checkpoint: str | None = None  # path of the user's CoTracker checkpoint
     cotracker_device: str = "cpu"  # torch device for CoTracker
+    cotracker_weights: str | None = None  # SHA-1 of the checkpoint file (cotracker.pin_checkpoint)
 
     def validate(self) -> None:
         if self.backend not in BACKEND_NAMES:
@@ -77,7 +78,10 @@ class TrackConfig:
 
     def key(self) -> str:
         """Stable hash of everything that changes the result (the cache key)."""
-        text = json.dumps(self.to_json(), sort_keys=True)
+        d = self.to_json()
+        if d["cotracker_weights"] is None:  # (a field added later: the cache keys made before)
+            del d["cotracker_weights"]
+        text = json.dumps(d, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def with_(self, **changes: Any) -> TrackConfig:

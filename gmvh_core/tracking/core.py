@@ -172,7 +172,9 @@ def run_backend(
 
     assert frames is not None
     if predictor is None:
-        predictor = load_predictor(config.cotracker_checkpoint, config.cotracker_device)
+        predictor = load_predictor(
+            config.cotracker_checkpoint, config.cotracker_device, config.cotracker_weights
+        )
     return track_cotracker(frames, plan, config, size, predictor, progress)
 
 
@@ -192,13 +194,20 @@ def track_clip(
     if config.backend == "cotracker" and predictor is None:
         from gmvh_core.tracking.cotracker import load_predictor
 
-        predictor = load_predictor(config.cotracker_checkpoint, config.cotracker_device)
+        predictor = load_predictor(
+            config.cotracker_checkpoint, config.cotracker_device, config.cotracker_weights
+        )
     if config.backend == "truth":
         clip.load_truth()  # fail before decoding anything
     plan, frames = plan_clip(clip, config, roi, gray=config.backend != "cotracker")
     with contextlib.closing(frames):  # a failed backend stops the decoding thread at once
         stream = None if config.backend == "truth" else frames
-        out = run_backend(clip, plan, stream, config, progress, predictor)
+        try:
+            out = run_backend(clip, plan, stream, config, progress, predictor)
+        except GmvhError as exc:  # (a backend's own problem, e.g. CoTracker's: name the clip)
+            if exc.where is not None:
+                raise
+            raise GmvhError(clip.video_path, exc.problem) from None
     return _result(clip, plan, out, config, cache_key(config, roi))
 
 

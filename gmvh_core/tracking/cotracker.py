@@ -23,51 +23,115 @@ from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import QueryPlan
 
 
-def _predictor_class(checkpoint: str | None) -> Any:
-    """CoTracker's online predictor class, after checking the checkpoint path exists."""
+def _checkpoint_file(checkpoint: str | None) -> Path:
+    """The checkpoint's path, after checking it is a file with bytes in it."""
     if checkpoint is None:
         raise GmvhError(None, "backend 'cotracker' needs --cotracker-checkpoint PATH")
     path = Path(checkpoint)
+    if path.is_dir():
+        raise GmvhError(path, "is a folder, not a CoTracker checkpoint file (e.g. "
+                        "scaled_online.pth)")  # fmt: skip
     if not path.is_file():
         raise GmvhError(path, "CoTracker checkpoint not found")
+    if path.stat().st_size == 0:
+        raise GmvhError(path, "CoTracker checkpoint is an empty file")
+    return path
+
+
+def _predictor_class() -> Any:
+    """CoTracker's online predictor class from the user's install, or why it cannot be had:
+    not installed, installed but not importing (its own error), or without the class."""
+    import importlib.util
+
     try:
-        from cotracker.predictor import CoTrackerOnlinePredictor
-    except ImportError:
+        found = importlib.util.find_spec("cotracker") is not None
+    except (ImportError, ValueError):  # (a stand-in module without a spec)
+        found = True
+    if not found:
         raise GmvhError(
             None,
             "backend 'cotracker' needs your own CoTracker install "
             "(pip install git+https://github.com/facebookresearch/co-tracker); not found",
-        ) from None
+        )
+    try:
+        from cotracker.predictor import CoTrackerOnlinePredictor
+    except ImportError as exc:
+        if "CoTrackerOnlinePredictor" in str(exc):
+            raise GmvhError(None, "your CoTracker install has no CoTrackerOnlinePredictor "
+                            "(gmvh uses CoTracker 2's or 3's online predictor)"
+                            ) from None  # fmt: skip
+        raise GmvhError(None, f"your CoTracker install does not import ({problem_line(exc)})"
+                        ) from None  # fmt: skip
     return CoTrackerOnlinePredictor
 
 
-def check_available(checkpoint: str | None) -> None:
-    """GmvhError unless a CoTracker install is there and the checkpoint loads weights-only:
-    checked once before a data set is tracked (a bad file was reported once per clip)."""
-    _predictor_class(checkpoint)
-    _check_weights_only(Path(str(checkpoint)))
+def problem_line(exc: BaseException, limit: int = 300) -> str:
+    """An exception as one line: its type and its text's lines joined (a state_dict mismatch
+    names the keys on the lines after its first)."""
+    text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    text = text if len(text) <= limit else text[: limit - 3] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def weights_digest(path: Path) -> str:
+    """SHA-1 of the checkpoint file: recorded with the tracks, so that new weights saved under
+    the same name are not taken for the old (a cache of the old tracks)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def pin_checkpoint(config: TrackConfig, checkpoint: str | None = None) -> TrackConfig:
+    """`config` with its checkpoint (or `checkpoint`) as an absolute path and its weights'
+    SHA-1: the tracks' record then names the file wherever the command was run from, and
+    new weights under the same path are other settings. Given a `checkpoint` for a config
+    that records weights (a run's, from `gmvh estimate`), the file must hold those weights."""
+    path = _checkpoint_file(checkpoint or config.cotracker_checkpoint).expanduser().resolve()
+    digest = weights_digest(path)
+    if checkpoint is not None and config.cotracker_weights not in (None, digest):
+        raise GmvhError(path, f"holds other weights (SHA-1 {digest[:12]}) than the run's tracks "
+                        f"were made with ({config.cotracker_weights[:12]}): give that "
+                        "checkpoint")  # fmt: skip
+    return config.with_(cotracker_checkpoint=str(path), cotracker_weights=digest)
+
+
+def check_available(config: TrackConfig) -> None:
+    """GmvhError unless a CoTracker install is there and builds its predictor from the
+    checkpoint (loaded weights-only first): checked once before a data set is tracked (a bad
+    file was reported once per clip)."""
+    load_predictor(config.cotracker_checkpoint, config.cotracker_device, config.cotracker_weights)
 
 
 _LOADED: dict[tuple[str, str], Any] = {}  # (checkpoint, device) -> predictor, per process
 
 
-def load_predictor(checkpoint: str | None, device: str = "cpu") -> Any:
-    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing.
+def load_predictor(checkpoint: str | None, device: str = "cpu", weights: str | None = None) -> Any:
+    """The user's CoTrackerOnlinePredictor on `device`, or a GmvhError saying what is missing;
+    with `weights` (a SHA-1), the file must still hold them.
 
     Loaded once per process and reused: every clip starts with `is_first_step=True`, which
     resets CoTracker's online state."""
-    predictor_class = _predictor_class(checkpoint)
-    path = Path(str(checkpoint))
+    path = _checkpoint_file(checkpoint)
+    predictor_class = _predictor_class()
+    if weights is not None and weights_digest(path) != weights:
+        raise GmvhError(path, "its weights changed since these tracks' settings were "
+                        "recorded (another file under the same name): track again into a new "
+                        "--out")  # fmt: skip
     if (str(path), device) in _LOADED:
         return _LOADED[(str(path), device)]
     _check_weights_only(path)
     try:
         _LOADED[(str(path), device)] = predictor_class(checkpoint=str(path)).to(device)
         return _LOADED[(str(path), device)]
-    except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's fault
+    except Exception as exc:  # noqa: BLE001 - the user's install may raise anything
         raise GmvhError(
-            path, f"CoTracker could not load this checkpoint ({torch_load_problem(exc)})"
-        ) from None
+            path, f"CoTracker could not build its predictor from this checkpoint on {device} "
+            f"({problem_line(exc)})"
+        ) from None  # fmt: skip
 
 
 def _check_weights_only(path: Path) -> None:
@@ -91,14 +155,19 @@ def _queries(plan: QueryPlan) -> np.ndarray:
     return np.concatenate([t[:, None], plan.query_xy.reshape(r_n * n_n, 2)], axis=1)
 
 
-def _run_online(predictor: Any, frames: Iterable[np.ndarray], queries: np.ndarray, device: str):
-    """Feed RGB frames (H x W x 3 uint8) chunk by chunk; the last tracks and visibility."""
+def _run_online(
+    predictor: Any, frames: Iterable[np.ndarray], queries: np.ndarray, device: str
+) -> Any:
+    """Feed RGB frames (H x W x 3 uint8) chunk by chunk; the last call's return (the tracks
+    and visibility of every frame so far), (None, None) for no frames."""
     import torch
 
-    step = int(predictor.step)
+    step = getattr(predictor, "step", None)
+    if not isinstance(step, int | np.integer) or step < 1:
+        raise GmvhError(None, f"the CoTracker predictor's step is {step!r}, not a whole number "
+                        "of frames (CoTracker's online predictor has one)")  # fmt: skip
     q = torch.from_numpy(queries)[None].to(device)  # B N 3
     buf: list[np.ndarray] = []
-    tracks = vis = None
     first = True
 
     def chunk(n: int) -> Any:
@@ -113,15 +182,14 @@ def _run_online(predictor: Any, frames: Iterable[np.ndarray], queries: np.ndarra
                     predictor(video_chunk=chunk(2 * step), is_first_step=True, queries=q)
                     first = False
                 else:
-                    tracks, vis = predictor(video_chunk=chunk(2 * step))
+                    predictor(video_chunk=chunk(2 * step))
             buf.append(frame)
             del buf[: -2 * step]
         if i < 0:
             return None, None
         if first:
             predictor(video_chunk=chunk(2 * step), is_first_step=True, queries=q)
-        tracks, vis = predictor(video_chunk=chunk(i % step + step + 1))
-    return tracks, vis
+        return predictor(video_chunk=chunk(i % step + step + 1))  # (the tracks so far)
 
 
 def track_cotracker(
@@ -135,26 +203,72 @@ def track_cotracker(
     """Track the plan with a CoTracker-style online predictor over RGB frames (one per step)."""
     t_n, (r_n, n_n) = plan.n_steps, plan.query_xy.shape[:2]
     counted = _counting(frames, t_n, progress)
-    tracks, vis = _run_online(predictor, counted, _queries(plan), config.cotracker_device)
-    if tracks is None:
-        raise GmvhError(None, "CoTracker returned no tracks (clip shorter than one chunk?)")
-    xy = tracks[0].detach().cpu().numpy().astype(np.float32)  # T' N 2
-    v = vis[0].detach().cpu().numpy()  # T' N (or T' N 1): bool, or a probability
-    v = v > 0.5 if v.dtype.kind == "f" else v.astype(bool)
-    v = v.reshape(v.shape[0], -1)
-    if xy.shape[1] != r_n * n_n or v.shape[1] != r_n * n_n:
-        raise GmvhError(None, f"CoTracker returned {xy.shape[1]} tracks for {r_n * n_n} queries")
+    try:
+        got = _run_online(predictor, counted, _queries(plan), config.cotracker_device)
+    except GmvhError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the user's install may raise anything
+        raise GmvhError(None, f"CoTracker failed ({problem_line(exc)})") from None
+    xy, v = _checked_output(got, t_n, r_n * n_n)
+    xy, v = xy.reshape(t_n, r_n, n_n, 2), v.reshape(t_n, r_n, n_n)
     out = BackendOutput.empty(t_n, r_n, n_n)
-    t_got = min(xy.shape[0], t_n)
-    xy, v = xy[:t_got].reshape(t_got, r_n, n_n, 2), v[:t_got].reshape(t_got, r_n, n_n)
-    started = np.arange(t_got)[:, None] >= plan.row_start_step[None, :]  # T' R
+    started = np.arange(t_n)[:, None] >= plan.row_start_step[None, :]  # T R
     v &= started[..., None] & inside_image(xy, *size, config.border_px)
     v = _end_at_first_loss(v, plan.row_start_step)
-    out.points[:, :t_got] = np.moveaxis(np.where(v[..., None], xy, np.nan), -1, 0)
-    out.visible[:t_got] = v
-    out.fb_error[:t_got] = np.where(v, np.float32(0.0), np.nan)  # no backward pass: 0 where alive
-    out.app_error[:t_got] = np.where(v, np.float32(0.0), np.nan)
+    out.points[:] = np.moveaxis(np.where(v[..., None], xy, np.nan), -1, 0)
+    out.visible[:] = v
+    out.fb_error[:] = np.where(v, np.float32(0.0), np.nan)  # no backward pass: 0 where alive
+    out.app_error[:] = np.where(v, np.float32(0.0), np.nan)
     return out
+
+
+def _as_array(x: Any) -> np.ndarray:
+    """A tensor (on any device) or array-like as a numpy array."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu()
+        if x.dtype.is_floating_point:  # (half and bfloat16 have no numpy twin)
+            x = x.float()
+        return np.asarray(x.numpy())
+    return np.asarray(x)
+
+
+def _checked_output(got: Any, t_n: int, n_q: int) -> tuple[np.ndarray, np.ndarray]:
+    """The predictor's last (tracks, visibility) as float32 [T, N, 2] and bool [T, N], or a
+    GmvhError saying what is wrong with them: CoTracker returns B T N 2 tracks and B T N (or
+    B T N 1) visibility, a bool or a probability, for every frame it was given."""
+    if not (isinstance(got, tuple | list) and len(got) == 2):
+        kind = f"a {len(got)}-tuple" if isinstance(got, tuple | list) else type(got).__name__
+        raise GmvhError(None, f"CoTracker returned {kind}, not (tracks, visibility)")
+    tracks, vis = got
+    if tracks is None or vis is None:
+        raise GmvhError(None, "CoTracker returned no tracks (clip shorter than one chunk?)")
+    xy, v = _as_array(tracks), _as_array(vis)
+    if xy.ndim != 4 or xy.shape[0] != 1 or xy.shape[-1] != 2:
+        raise GmvhError(None, f"CoTracker returned tracks of shape {xy.shape}, not (1, T, N, 2)")
+    xy = xy[0].astype(np.float32)
+    v = v.reshape(v.shape[:3]) if v.ndim == 4 and v.shape[-1] == 1 else v
+    if v.ndim != 3 or v.shape[0] != 1 or v.shape[1:] != xy.shape[:2]:
+        raise GmvhError(None, f"CoTracker returned visibility of shape {v.shape} for tracks of "
+                        f"shape (1, {xy.shape[0]}, {xy.shape[1]}, 2)")  # fmt: skip
+    v = v[0]
+    if xy.shape[1] != n_q:
+        raise GmvhError(None, f"CoTracker returned {xy.shape[1]} tracks for {n_q} queries")
+    if xy.shape[0] != t_n:
+        raise GmvhError(None, f"CoTracker returned tracks of {xy.shape[0]} frames for the "
+                        f"{t_n} it was given")  # fmt: skip
+    if v.dtype.kind == "f":
+        if not np.isfinite(v).all() or v.min() < 0 or v.max() > 1:
+            raise GmvhError(None, "CoTracker returned a visibility that is not a probability "
+                            f"(from {np.nanmin(v):.3g} to {np.nanmax(v):.3g}, or NaN: logits?); "
+                            "gmvh takes a bool or a value in [0, 1]")  # fmt: skip
+        v = v > 0.5
+    else:
+        v = v.astype(bool)
+    bad = v & ~np.isfinite(xy).all(-1)
+    if bad.any():
+        raise GmvhError(None, f"CoTracker returned {int(bad.sum())} visible points that are NaN "
+                        "or infinite")  # fmt: skip
+    return xy, v
 
 
 def _end_at_first_loss(v: np.ndarray, start: np.ndarray) -> np.ndarray:

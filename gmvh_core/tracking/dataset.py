@@ -168,7 +168,7 @@ def _track_dataset(
     if config.backend == "cotracker":
         from gmvh_core.tracking.cotracker import check_available
 
-        check_available(config.cotracker_checkpoint)
+        check_available(config)
     ds = load_dataset(data_root, materials=materials)
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     if roi is not None:  # (before any work: each clip's worker said it, one line each)

@@ -1546,3 +1546,71 @@ def test_the_batch_table_tells_same_named_clips_of_two_data_sets_apart() -> None
                             rep("/a/nut/c00", "nut/c00")])  # fmt: skip
     assert "| /a/fine/c00 | failed" in table and "| /b/fine/c00 | failed" in table
     assert "| nut/c00 | failed" in table and "| fine/c00 |" not in table
+
+
+def test_a_run_tracked_with_cotracker_estimates_with_its_checkpoint_where_it_is_now(
+    tiny_run: TinyRun, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run whose tracks were made by CoTracker tracks a new clip with the checkpoint they
+    recorded; moved (or sent with the run), `--cotracker-checkpoint` says where it is now,
+    and must hold the same weights. The flag is refused for a run of LK tracks."""
+    import sys
+    import types
+
+    import torch
+
+    import gmvh_core.tracking.cotracker as cot
+    from gmvh_core.io import atomic_write_json
+
+    class Predictor:  # the user's install: every point stays where it was asked for
+        step = 4
+
+        def __init__(self, checkpoint: str) -> None:
+            self.q: Any = None
+
+        def to(self, device: str) -> Any:
+            return self
+
+        def __call__(self, video_chunk: Any, is_first_step: bool = False, queries: Any = None):
+            if is_first_step:
+                self.q, self.seen = queries, 0
+                return None, None
+            self.seen = (
+                video_chunk.shape[1] if self.seen == 0 else self.seen + video_chunk.shape[1] - 4
+            )
+            xy = self.q[:, None, :, 1:].expand(1, self.seen, -1, -1)
+            return xy, torch.ones(xy.shape[:3], dtype=torch.bool)
+
+    module = types.ModuleType("cotracker.predictor")
+    module.CoTrackerOnlinePredictor = Predictor  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "cotracker", types.ModuleType("cotracker"))
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", module)
+    monkeypatch.setattr(cot, "_LOADED", {})
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    clip = tmp_path / "new" / "nut" / "c00"  # (not the run's own clip: tracked here)
+    shutil.copytree(tiny_run.data / "nut" / "c00", clip)
+    base = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "10"]
+    assert main([*base, "--cotracker-checkpoint", str(tmp_path / "c.pth")]) == 2
+    assert "are for a run tracked with CoTracker; this run's tracks are lk's" in (
+        capsys.readouterr().err
+    )
+    ckpt = tmp_path / "moved" / "scaled_online.pth"
+    ckpt.parent.mkdir()
+    torch.save({"model": {"w": torch.zeros(2)}}, ckpt)
+    inputs = json.loads((run_dir / "inputs.json").read_text())
+    inputs["track_config"].update(backend="cotracker", cotracker_weights=cot.weights_digest(ckpt),
+                                  cotracker_checkpoint="/gone/scaled_online.pth")  # fmt: skip
+    atomic_write_json(run_dir / "inputs.json", inputs)
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert (
+        "/gone/scaled_online.pth: the CoTracker checkpoint this run's tracks were made "
+        "with is not there: give it with --cotracker-checkpoint PATH"
+    ) in err
+    assert main([*base, "--cotracker-checkpoint", str(ckpt)]) == 0
+    assert "size" in capsys.readouterr().out
+    other = tmp_path / "other.pth"
+    torch.save({"model": {"w": torch.ones(2)}}, other)
+    assert main([*base, "--cotracker-checkpoint", str(other)]) == 2
+    assert "holds other weights" in capsys.readouterr().err

@@ -488,3 +488,11 @@ def test_tracks_into_the_data_set_itself_are_refused_without_a_false_writer(
     )
     assert "is writing this data set now" not in caplog.text
     assert sorted(p.relative_to(data_root) for p in data_root.rglob("*")) == before
+
+
+def test_a_misspelt_backend_is_named_before_its_flags(
+    data_root: Path, tmp_path: Path, capsys
+) -> None:
+    argv = ["track", str(data_root), "--out", str(tmp_path / "t"), "--backend", "CoTracker",
+            "--cotracker-checkpoint", str(tmp_path / "x.pth")]  # fmt: skip
+    _bad(argv, capsys, "unknown backend 'CoTracker' (choose from lk, cotracker, truth)")

@@ -137,3 +137,138 @@ def test_a_bad_checkpoint_is_one_error_before_any_clip(
         track_dataset(data_root, tmp_path / "tracks", config)
     assert str(err.value.where) == str(bad) and "more)" not in str(err.value)
     assert not (tmp_path / "tracks").exists()
+
+
+class Garbling(StandInOnline):
+    """The stand-in, its last answer garbled one way (or raising in the middle of a clip)."""
+
+    def __init__(self, how: str) -> None:
+        super().__init__(step=4, velocity=(-0.5, 0.25))
+        self.how = how
+
+    def __call__(self, video_chunk, is_first_step=False, queries=None, grid_size=0):
+        got = super().__call__(video_chunk, is_first_step, queries, grid_size)
+        if is_first_step:
+            return got
+        tracks, vis = got
+        if self.how == "raises":
+            raise RuntimeError("CUDA out of memory.\nTried to allocate 2 GiB")
+        if self.how == "three":
+            return tracks, vis, vis
+        if self.how == "numpy":  # arrays, not tensors: taken as they are
+            return tracks.numpy(), vis.numpy()
+        if self.how == "nan":
+            tracks[0, -1, 0] = float("nan")
+        if self.how == "logits":
+            return tracks, torch.where(vis, 3.0, -3.0)
+        if self.how == "nan_vis":
+            return tracks, torch.full(vis.shape, float("nan"))
+        if self.how == "short":
+            return tracks[:, :2], vis[:, :2]
+        return tracks, vis
+
+
+@pytest.mark.parametrize(
+    ("how", "said"),
+    [
+        ("raises", "CoTracker failed (RuntimeError: CUDA out of memory.; Tried to allocate 2 GiB)"),
+        ("three", "CoTracker returned a 3-tuple, not (tracks, visibility)"),
+        ("nan", "CoTracker returned 1 visible points that are NaN or infinite"),
+        ("logits", "not a probability (from -3 to 3, or NaN: logits?)"),
+        ("nan_vis", "not a probability"),
+        ("short", "CoTracker returned tracks of 2 frames for the 24 it was given"),
+    ],
+)
+def test_a_predictor_that_fails_or_returns_garbage_is_one_error_naming_the_clip(
+    clip: Clip, how: str, said: str
+) -> None:
+    with pytest.raises(GmvhError) as err:
+        track_clip(clip, TINY.with_(backend="cotracker"), predictor=Garbling(how))
+    assert err.value.where == str(clip.video_path) and said in err.value.problem
+    assert "\n" not in str(err.value)
+
+
+def test_a_predictor_without_a_step_or_of_numpy_arrays(clip: Clip) -> None:
+    numpy_out = track_clip(clip, TINY.with_(backend="cotracker"), predictor=Garbling("numpy"))
+    tensors = track_clip(clip, TINY.with_(backend="cotracker"), predictor=Garbling("none"))
+    assert np.array_equal(numpy_out.visible, tensors.visible) and tensors.visible.any()
+    no_step = Garbling("none")
+    del no_step.step
+    with pytest.raises(GmvhError, match="predictor's step is None, not a whole number"):
+        track_clip(clip, TINY.with_(backend="cotracker"), predictor=no_step)
+
+
+def _install(monkeypatch: pytest.MonkeyPatch, predictor: object | None = None) -> None:
+    import sys
+    import types
+
+    module = types.ModuleType("cotracker.predictor")
+    if predictor is not None:
+        module.CoTrackerOnlinePredictor = predictor  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "cotracker", types.ModuleType("cotracker"))
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", module)
+
+
+def test_checkpoint_and_install_problems_say_what_they_are(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder or an empty file is said as such; an install without the online predictor
+    says so (it read as not installed); a predictor that cannot be built says why, whole."""
+    import gmvh_core.tracking.cotracker as cot
+
+    _install(monkeypatch)
+    with pytest.raises(GmvhError, match="is a folder, not a CoTracker checkpoint file"):
+        load_predictor(str(tmp_path))
+    empty = tmp_path / "empty.pth"
+    empty.write_bytes(b"")
+    with pytest.raises(GmvhError, match="is an empty file"):
+        load_predictor(str(empty))
+    good = tmp_path / "good.pth"
+    torch.save({"model": {"w": torch.zeros(2)}}, good)
+    with pytest.raises(GmvhError, match="has no CoTrackerOnlinePredictor"):
+        load_predictor(str(good))
+
+    class Mismatch:
+        def __init__(self, checkpoint: str) -> None:
+            raise RuntimeError("Error(s) in loading state_dict:\n\tMissing key(s): 'fnet.w'")
+
+    _install(monkeypatch, Mismatch)
+    monkeypatch.setattr(cot, "_LOADED", {})
+    with pytest.raises(GmvhError) as err:
+        load_predictor(str(good))
+    assert "could not build its predictor from this checkpoint on cpu" in str(err.value)
+    assert "Missing key(s): 'fnet.w'" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_checkpoint_is_pinned_by_its_absolute_path_and_weights(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tracks' settings name the checkpoint wherever the command ran (a relative path
+    read as another setting, and failed from another folder) and its weights (new weights
+    under the same name were taken for the old)."""
+    import gmvh_core.tracking.cotracker as cot
+
+    class Predictor:
+        def __init__(self, checkpoint: str) -> None:
+            self.step = 4
+
+        def to(self, device: str) -> Predictor:
+            return self
+
+    _install(monkeypatch, Predictor)
+    monkeypatch.setattr(cot, "_LOADED", {})
+    ckpt = tmp_path / "scaled_online.pth"
+    torch.save({"model": {"w": torch.zeros(2)}}, ckpt)
+    monkeypatch.chdir(tmp_path)
+    config = TINY.with_(backend="cotracker", cotracker_checkpoint="scaled_online.pth")
+    pinned = cot.pin_checkpoint(config)
+    assert pinned.cotracker_checkpoint == str(ckpt) and pinned.cotracker_weights
+    assert cot.pin_checkpoint(config.with_(cotracker_checkpoint=str(ckpt))) == pinned
+    assert pinned.key() != TINY.with_(backend="cotracker", cotracker_checkpoint=str(ckpt)).key()
+    assert TINY.key() == TINY.with_(cotracker_weights=None).key()  # (lk keys as before)
+    load_predictor(pinned.cotracker_checkpoint, "cpu", pinned.cotracker_weights)
+    torch.save({"model": {"w": torch.ones(2)}}, ckpt)  # new weights under the same name
+    with pytest.raises(GmvhError, match="its weights changed since"):
+        load_predictor(pinned.cotracker_checkpoint, "cpu", pinned.cotracker_weights)
+    with pytest.raises(GmvhError, match="holds other weights .* than the run's tracks"):
+        cot.pin_checkpoint(pinned, str(ckpt))

@@ -498,3 +498,20 @@ def test_held_out_marks_rank_nothing_and_load_waits_for_a_retracking(
     assert S.load_session(tmp_path / "sessions", "other").retracked == {}
     p.load.value = True  # now it loads
     assert p.state.name == "other" and p.bench.tracks == {}
+
+
+def test_a_preset_re_tracks_with_the_clips_own_tracker(demo: DemoRun, tmp_path: Path) -> None:
+    """A clip tracked by CoTracker, re-tracked with the 'tiny' preset, keeps CoTracker and its
+    checkpoint (it was switched to LK without a word); 'as tracked' keeps it too."""
+    _, bench, _ = make_bench(demo.run, tmp_path / "sessions", "cot")
+    key = bench.current_key()
+    tracks = bench.tracks_of(key)
+    assert tracks is not None
+    theirs = {"backend": "cotracker", "cotracker_checkpoint": "/ckpt/scaled_online.pth",
+              "cotracker_device": "cuda", "cotracker_weights": "ab" * 20}  # fmt: skip
+    tracks.config = {**tracks.config, **theirs}
+    bench.tracks[key] = tracks
+    for preset in ("tiny", "as tracked"):
+        cfg = bench._track_config(key, preset)
+        assert {k: getattr(cfg, k) for k in theirs} == theirs, preset
+    assert bench._track_config(key, "tiny").steps == 24  # the preset's grid and steps
