@@ -23,27 +23,31 @@ SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Material:
-    """One granular material. Units are in the field names; `note` explains choices."""
+    """One granular material. Units are in the field names; `note` explains choices.
+
+    The true values and classes may be left out of a material only recorded (not simulated):
+    unknown, it is not scored or calibrated on for that property (a value made up to fill the
+    field was taken as the truth)."""
 
     name: str  # catalog key, also the data folder name (snake_case)
     label: str  # human name
-    size_mm: float  # TRUE mean particle size (diameter, mm) of the real material
+    size_mm: float | None = None  # TRUE mean particle size (diameter, mm); None: not known
     sim_radius_mm: float  # simulated mean grain radius (mm); fine grains are coarse-grained
     size_rel_std: float  # relative standard deviation of the simulated radius
     shape: str  # "round" (disk) or "polygon"
     n_vertices: int  # polygon corners (ignored for round grains)
     aspect: float  # length / width of a grain (1 = isotropic)
-    density_kg_m3: float  # bulk density (mass of a container volume / volume), kg/m^3
+    density_kg_m3: float | None = None  # bulk density (container mass / volume), kg/m^3
     friction: float  # Coulomb friction coefficient grain-grain and grain-probe
     restitution: float  # coefficient of restitution (0 = no bounce)
     cohesion: float  # tensile strength of grain-grain bonds, kPa (0 = cohesionless)
     colour: tuple[int, int, int]  # mean RGB colour, 0..255
     colour_var: float  # relative per-grain colour variation, 0..1
     texture: float  # contrast of the grain-fixed texture (spots, stripes), 0..1
-    size_class: str  # small | medium | large (by hand, as in GM15-VF)
-    density_class: str  # light | medium | heavy
+    size_class: str | None = None  # small | medium | large (by hand, as in GM15-VF)
+    density_class: str | None = None  # light | medium | heavy
     note: str = ""  # free text: coarse-graining, what a field stands for, caveats
     adhesion: float = 0.0  # adhesive strength grain-probe, kPa (oil film, moisture)
     sheen: float = 0.0  # strength of a specular highlight fixed to the light, 0..1

@@ -209,7 +209,10 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
         params = clip.meta.material_params or {}
         classes.setdefault(
             clip.material,
-            (str(params.get("size_class", UNMARKED)), str(params.get("density_class", UNMARKED))),
+            (
+                str(params.get("size_class") or UNMARKED),
+                str(params.get("density_class") or UNMARKED),
+            ),
         )
     if dataset.catalog_path.is_file():
         try:
@@ -217,7 +220,7 @@ def catalog_classes(dataset: Dataset, warnings: list[str]) -> dict[str, tuple[st
 
             catalog = load_catalog(dataset.catalog_path)
             for name, mat in catalog.materials.items():
-                classes[name] = (str(mat.size_class), str(mat.density_class))
+                classes[name] = (mat.size_class or UNMARKED, mat.density_class or UNMARKED)
         except (ImportError, GmvhError, AttributeError) as exc:
             _warn(warnings, f"{dataset.catalog_path}: classes not read from catalog ({exc})")
     return classes

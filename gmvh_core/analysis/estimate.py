@@ -32,7 +32,15 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
-from gmvh_core.recording import FPS_TOLERANCE, META_NAME, VIEW_TOLERANCE, Clip, Force, load_clip
+from gmvh_core.recording import (
+    DATASET_NAME,
+    FPS_TOLERANCE,
+    META_NAME,
+    VIEW_TOLERANCE,
+    Clip,
+    Force,
+    load_clip,
+)
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -88,15 +96,27 @@ def check_calibration_dim(cal: Calibration, dim: int, path: Path) -> None:
             )  # fmt: skip
 
 
-def load_calibration(run_dir: Path) -> Calibration:
+def load_calibration(run_dir: Path, data: Path | None = None) -> Calibration:
     """RUN/calibration.json, made (by embedding the run's own split) when missing, and made
-    again with its own settings when an older gmvh wrote it. One calibrated on the user's
-    class marks is not remade (the marks file is not kept): the error says how."""
+    again with its own settings when an older gmvh wrote it, or (given the run's `data`) when
+    the data set's catalog holds other values of its seen materials than it was made on. One
+    calibrated on the user's class marks is not remade (the marks file is not kept): the
+    error says how."""
     path = run_dir / CALIBRATION_NAME
     cfg = CalibrationConfig()
+
+    def stale(cal: Calibration) -> str | None:
+        why = cal.stale(run_dir)
+        if why is None and data is not None and (data / DATASET_NAME).is_file():
+            from gmvh_core.analysis.embed import load_known  # (a run sent alone: not there)
+            from gmvh_core.analysis.known import catalog_drift
+
+            why = catalog_drift(cal, load_known(data, None))
+        return why
+
     if path.is_file():
         cal = Calibration.load(path)
-        why = cal.stale(run_dir)
+        why = stale(cal)
         if why is None:
             return cal
         if "class" in (cal.size_kind, cal.density_kind):
@@ -116,16 +136,15 @@ def load_calibration(run_dir: Path) -> Calibration:
     with writing(run_dir, "gmvh estimate (calibrating the run)", ["embed"], CALIBRATE_WAIT_S):
         if path.is_file():
             made = Calibration.load(path)
-            if made.stale(run_dir) is None:  # (made meanwhile)
+            if stale(made) is None:  # (made meanwhile)
                 return made
         return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
 
 
-PLACEHOLDER = {
-    "size_mm": 1.0, "sim_radius_mm": 1.0, "size_rel_std": 0.1, "shape": "round",
-    "n_vertices": 6, "aspect": 1.0, "density_kg_m3": 1000.0, "friction": 0.5,
-    "restitution": 0.0, "cohesion": 0.0, "colour": [128, 128, 128], "colour_var": 0.1,
-    "texture": 0.0, "size_class": "medium", "density_class": "medium",
+PLACEHOLDER = {  # (the simulator's fields; its size, density and classes are not known)
+    "sim_radius_mm": 1.0, "size_rel_std": 0.1, "shape": "round", "n_vertices": 6,
+    "aspect": 1.0, "friction": 0.5, "restitution": 0.0, "cohesion": 0.0,
+    "colour": [128, 128, 128], "colour_var": 0.1, "texture": 0.0,
 }  # fmt: skip
 
 
@@ -499,7 +518,7 @@ def load_estimator(run_dir: str | Path) -> tuple[Any, Calibration]:
         raise GmvhError(
             run_dir, f"estimate needs a tracked-points run, not model {run.cfg.model!r}"
         )
-    cal = load_calibration(run_dir)
+    cal = load_calibration(run_dir, Path(run.cfg.data))
     check_calibration_dim(cal, run.cfg.latent_dim, run_dir / CALIBRATION_NAME)
     return run, cal
 
@@ -577,7 +596,7 @@ ONE_VIDEO_FLAGS = ("force", "roi", "phase_start_s", "phase_end_s", "force_offset
 def estimate_inputs(videos: list[Path]) -> list[Path]:
     """The `--video` values as the inputs to estimate: a data set folder (its dataset.json)
     stands for each of its clips, in the data set's order."""
-    from gmvh_core.recording import DATASET_NAME, load_dataset
+    from gmvh_core.recording import load_dataset
 
     out: list[Path] = []
     for v in videos:

@@ -194,3 +194,26 @@ def apply_marks(
     known.size, known.size_kind = sizes, "class"
     known.density, known.density_kind = dens, "class"
     return known
+
+
+def catalog_drift(cal: Any, known: Known) -> str | None:
+    """Why a calibration made on the catalog's values (`cal`: size_known, density_known, their
+    kinds and ref_materials) no longer matches the catalog's `known` values of its seen
+    materials: a value corrected, given or left out since (None: the same). One made on class
+    marks is not compared (the marks are not kept)."""
+    seen = set(cal.ref_materials)
+    for what, kind, then, now, unit in (
+        ("size", cal.size_kind, cal.size_known, known.size, "mm"),
+        ("density", cal.density_kind, cal.density_known, known.density, "kg/m^3"),
+    ):
+        if kind == "class" or known.size_kind == "class" and what == "size":
+            continue
+        now = {m: v for m, v in now.items() if m in seen}
+        for m in sorted(set(then) | set(now)):
+            a, b = then.get(m), now.get(m)
+            if a is None or b is None or abs(a - b) > 1e-9:
+                was, now_is = (("not known" if v is None else f"{math.exp(v):.4g} {unit}")
+                               for v in (a, b))  # fmt: skip
+                return (f"was calibrated on other catalog values ({what} of {m}: {was} then, "
+                        f"{now_is} now)")  # fmt: skip
+    return None

@@ -120,6 +120,7 @@ def add_grain(
     xy: tuple[float, float],
     angle: float,
 ) -> tuple[pymunk.Body, pymunk.Shape]:
+    assert material.density_kg_m3 is not None  # (check_grain_counts refuses a material without)
     rho = material.density_kg_m3 / cfg.packing * 1e-6 * cfg.slab_mm * 1e-3  # kg per mm^2
     if disk:
         mass = rho * math.pi * radius**2

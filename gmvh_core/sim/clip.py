@@ -69,13 +69,19 @@ MAX_GRAINS = 20000  # a bed of more is refused: the shipped catalog's largest is
 
 
 def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: Path) -> None:
-    """GmvhError, before any work, for a material whose grains would fill this preset's bed
+    """GmvhError, before any work, for a material without a true size or density (recordings
+    only), or one whose grains would fill this preset's bed
     with more than MAX_GRAINS (a true sand radius of 0.15 mm: 177,000 in the demo's bed, a
     simulation of hours and gigabytes that seemed to hang)."""
     from gmvh_core.sim.bed import bed_height_mm, bed_length_mm, grain_radius_mm
 
     area = bed_length_mm(cfg) * bed_height_mm(cfg) * 0.8  # (as pour_and_settle counts them)
     for m in materials:
+        lacks = [f for f in ("size_mm", "density_kg_m3") if getattr(m, f) is None]
+        if lacks:  # (the truth of a simulated material is known: it is made with it)
+            raise GmvhError(catalog, f"materials.{m.name} has no {' or '.join(lacks)}: a "
+                            "material of recordings only, which cannot be simulated; give "
+                            "the value")  # fmt: skip
         n = int(area / (math.pi * grain_radius_mm(m, cfg) ** 2))
         if n > MAX_GRAINS:
             raise GmvhError(

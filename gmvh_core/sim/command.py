@@ -124,10 +124,15 @@ def cmd_materials(args: argparse.Namespace) -> int:
         return 0
     head = ("name", "size mm", "sim r mm", "kg/m^3", "mu", "coh kPa")
     print(f"{head[0]:16} {head[1]:>8} {head[2]:>8} {head[3]:>7} {head[4]:>5} {head[5]:>7}  classes")
+
+    def num(v: float | None, width: int, digits: int) -> str:  # (-: not known, recordings only)
+        return f"{'-':>{width}}" if v is None else f"{v:{width}.{digits}f}"
+
     for m in catalog.materials.values():
         print(
-            f"{m.name:16} {m.size_mm:8.2f} {m.sim_radius_mm:8.2f} {m.density_kg_m3:7.0f} "
-            f"{m.friction:5.2f} {m.cohesion:7.2f}  {m.size_class}/{m.density_class}"
+            f"{m.name:16} {num(m.size_mm, 8, 2)} {m.sim_radius_mm:8.2f} "
+            f"{num(m.density_kg_m3, 7, 0)} {m.friction:5.2f} {m.cohesion:7.2f}  "
+            f"{m.size_class or '-'}/{m.density_class or '-'}"
         )
     print(f"({len(catalog.materials)} materials from {catalog.path})")
     return 0

@@ -107,6 +107,7 @@ def physics_report(config: PhysicsConfig | None = None) -> PhysicsReport:
     runs: list[tuple[str, Material, float, float]] = [
         (f"depth:{h}", base, h, pc.sim_speed_mps) for h in pc.depths_cm
     ]
+    assert base.density_kg_m3 is not None  # (the shipped controlled catalog's)
     heavy = replace(base, density_kg_m3=base.density_kg_m3 * pc.density_factor)
     runs.append(("density", heavy, h_ref, pc.sim_speed_mps))
     runs += [

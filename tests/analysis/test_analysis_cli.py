@@ -1614,3 +1614,40 @@ def test_a_run_tracked_with_cotracker_estimates_with_its_checkpoint_where_it_is_
     torch.save({"model": {"w": torch.ones(2)}}, other)
     assert main([*base, "--cotracker-checkpoint", str(other)]) == 2
     assert "holds other weights" in capsys.readouterr().err
+
+
+def test_a_calibration_on_other_catalog_values_is_made_again(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """The catalog's sizes and densities corrected (or given, or left out) after the run was
+    calibrated: estimate calibrates again (the old values stayed the truth without a word)."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.embed import load_known
+    from gmvh_core.analysis.estimate import load_calibration
+    from gmvh_core.analysis.known import Known, catalog_drift
+
+    then = SimpleNamespace(ref_materials=["a", "b"], size_kind="log_mm", density_kind="class",
+                           size_known={"a": 0.0, "b": 1.0}, density_known={"a": 0.0})  # fmt: skip
+    assert catalog_drift(then, Known(size={"a": 0.0, "b": 1.0, "c": 5.0})) is None
+    assert catalog_drift(then, Known(size={"a": math.log(4.0), "b": 1.0})) == (
+        "was calibrated on other catalog values (size of a: 1 mm then, 4 mm now)")  # fmt: skip
+    assert "(size of b: 2.718 mm then, not known now)" in str(
+        catalog_drift(then, Known(size={"a": 0.0}))
+    )
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    path = run_dir / "calibration.json"
+    if not path.is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    d = json.loads(path.read_text())
+    truth = dict(d["size_known"])
+    first = sorted(truth)[0]
+    d["size_known"][first] += 1.0  # as made on another catalog value
+    path.write_text(json.dumps(d))
+    data = Path(json.loads((run_dir / "config.json").read_text())["data"])
+    known = load_known(data, None)
+    assert catalog_drift(SimpleNamespace(**{**d, "size_kind": "log_mm"}), known) is not None
+    cal = load_calibration(run_dir, data)
+    assert cal.size_known == pytest.approx(truth) and catalog_drift(cal, known) is None
+    assert json.loads(path.read_text())["size_known"] == pytest.approx(truth)

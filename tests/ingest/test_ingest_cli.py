@@ -489,3 +489,38 @@ def test_a_re_ingest_keeps_the_clip_id_an_earlier_gmvh_gave(
     assert rc == 2 and "K_rner" in capsys.readouterr().err
     assert "ingested before as clip K_rner" in caplog.text
     assert sorted(p.name for p in (out / "sand").iterdir()) == ["K_rner"]
+
+
+def test_a_material_of_unknown_size_and_density_is_left_unknown(
+    tmp_path, mp4, force_csv, catalog, capsys
+) -> None:
+    """A recorded material whose size and density no one measured leaves them out of its
+    catalog table (a value made up to fill them was scored and calibrated on as the truth):
+    ingested, it is in no true value or class; the listing shows '-'; it cannot be simulated."""
+    from gmvh_core.analysis.known import from_dataset
+    from gmvh_core.catalog import load_catalog
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.sim.clip import SimConfig, check_grain_counts
+
+    text = catalog.read_text()
+    sand = text[text.index("[materials.sand]") :].split("\n[", 1)[0]
+    unknown = "\n".join(
+        line.replace("[materials.sand]", "[materials.red_lentil]")
+        for line in sand.splitlines()
+        if not line.startswith(("size_mm", "density_kg_m3", "size_class", "density_class"))
+    )
+    own = tmp_path / "lab.toml"
+    own.write_text(text + "\n" + unknown + "\n")
+    argv = ["ingest", "--material", "red_lentil", "--out", str(tmp_path / "DATA"), "--video",
+            str(mp4), "--force", str(force_csv), "--catalog", str(own)]  # fmt: skip
+    assert main(argv) == 0
+    known = from_dataset(load_dataset(tmp_path / "DATA"))
+    assert "red_lentil" not in known.size_mm and "red_lentil" not in known.density_kg_m3
+    assert "red_lentil" not in known.size_class and "red_lentil" not in known.density_class
+    capsys.readouterr()
+    assert main(["materials", "--catalog", str(own)]) == 0
+    row = next(r for r in capsys.readouterr().out.splitlines() if r.startswith("red_lentil"))
+    assert row.split()[1] == "-" and row.endswith("-/-")
+    cat = load_catalog(own)
+    with pytest.raises(GmvhError, match="materials.red_lentil has no size_mm or density_kg_m3"):
+        check_grain_counts([cat.materials["red_lentil"]], SimConfig(), own)
