@@ -14,6 +14,14 @@ from gmvh_core.recording import EDGES
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
 
 
+def bed_arg(text: str) -> str:
+    """A bed's name: printable, on one line, not empty."""
+    name = text.strip()
+    if not name or not name.isprintable():
+        raise argparse.ArgumentTypeError("a bed's name must be printable text on one line")
+    return name
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "ingest",
@@ -59,6 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--roi", type=parse_roi, help="tracking ROI X,Y,W,H in source-video pixels")
     p.add_argument("--depth-m", type=finite_float(positive=True), help="probe depth (m)")
     p.add_argument("--speed-mps", type=finite_float(positive=True), help="drag speed (m/s)")
+    p.add_argument("--bed", type=bed_arg, default=None,
+                   help="name of the bed preparation the drag went through: drags of one bed "
+                   "share it, and `gmvh train --split-by bed` keeps them on one side of the "
+                   "split (default: the clip is its own bed)")  # fmt: skip
     p.add_argument(
         "--first-frame", type=int_at_least(0), default=0, help="first video frame to keep"
     )
@@ -127,6 +139,7 @@ def config_from_args(args: argparse.Namespace) -> IngestConfig:
         roi=args.roi,
         depth_m=args.depth_m,
         speed_mps=args.speed_mps,
+        bed=args.bed,
         max_side=args.max_side,
         first_frame=args.first_frame,
         frames=args.frames,

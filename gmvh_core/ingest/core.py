@@ -74,6 +74,7 @@ class IngestConfig:
     roi: list[int] | None = None  # tracking ROI x, y, w, h in source-video pixels
     depth_m: float | None = None  # probe depth (m)
     speed_mps: float | None = None  # drag speed (m/s)
+    bed: str | None = None  # the bed preparation the drag went through (train --split-by bed)
     max_side: int = 1280  # longest side of the stored video; larger videos are scaled down
     force_rate_hz: float = 100.0  # rate of the stored, resampled force
     overwrite: bool = False  # replace an existing clip of the same id
@@ -185,8 +186,16 @@ def plan_phase(
             cfg.force or cfg.video,
             f"phase {asked[0]:.3f}..{asked[1]:.3f} s does not overlap the video "
             f"({t0:.3f}..{t1:.3f} s)"
-            + (" (check --force-offset-s and --time-unit)" if detected else ""),
-        )
+            + (" (detected: check --force-offset-s and --time-unit, or give the phase with "
+               "--phase-start-s and --phase-end-s)" if detected else ""),
+        )  # fmt: skip
+    if force is not None and cfg.tare_s > 0 and float(force.t_s[0]) + cfg.tare_s > start:
+        raise GmvhError(
+            cfg.force or cfg.video,
+            f"--tare-s {cfg.tare_s:g} averages the force up to {force.t_s[0] + cfg.tare_s:.3f} "
+            f"s, past the drag's phase start {start:.3f} s: the tare must end before the probe "
+            "touches the grains (a shorter --tare-s)",
+        )  # fmt: skip
     return start, end, detected
 
 
@@ -382,6 +391,7 @@ def build_meta(
                 "source_frames": [first, first + n],
             },
             "provenance": code_provenance(),
+            **({"bed": cfg.bed} if cfg.bed is not None else {}),
         },
     )
 

@@ -361,7 +361,7 @@ def test_variable_frame_rate_is_measured(tmp_path, catalog, caplog) -> None:
     assert "variable frame rate" in caplog.text
 
 
-def test_tare_removes_sensor_offset(tmp_path, mp4, catalog) -> None:
+def test_tare_removes_sensor_offset(tmp_path, mp4, catalog, capsys) -> None:
     t = np.arange(0, 3, 0.005)
     f = drag_force(t - 0.3, 0.3, 1.2)  # contact at 0.3 s
     csv = write_columns(tmp_path / "off.csv", t, f - 1.5, np.full_like(t, 0.7), "t_s,fx_n,fy_n")
@@ -373,6 +373,13 @@ def test_tare_removes_sensor_offset(tmp_path, mp4, catalog) -> None:
     force = clip.load_force()
     assert abs(force.fy_n).max() < 1e-5 and abs(force.fx_n[:20]).max() < 1e-5
     assert 0.55 <= clip.meta.phase_start_s <= 0.7 and 1.4 <= clip.meta.phase_end_s <= 1.55
+    # a tare that reaches into the drag is refused (it lowered the stored force in silence)
+    args = ["--video", mp4, "--force", csv, "--catalog", catalog, "--tare-s", "0.9",
+            "--clip-id", "late"]  # fmt: skip
+    rc, out = run(tmp_path, *args)
+    assert rc == 2 and not (out / "sand" / "late").exists()
+    err = capsys.readouterr().err
+    assert "--tare-s 0.9 averages the force up to 0.900 s, past the drag's phase start" in err
 
 
 def test_data_catalog_governs(tmp_path, mp4, catalog, capsys) -> None:
@@ -524,3 +531,17 @@ def test_a_material_of_unknown_size_and_density_is_left_unknown(
     cat = load_catalog(own)
     with pytest.raises(GmvhError, match="materials.red_lentil has no size_mm or density_kg_m3"):
         check_grain_counts([cat.materials["red_lentil"]], SimConfig(), own)
+
+
+def test_a_recording_names_its_bed(tmp_path, mp4, force_csv, catalog) -> None:
+    """`--bed` names the bed preparation (it could be set only by editing meta.json), which
+    `gmvh train --split-by bed` reads; without it the clip is its own bed."""
+    from gmvh_core.learn.data import bed_of
+
+    base = ["--video", mp4, "--force", force_csv, "--catalog", catalog]
+    assert run(tmp_path, *base, "--clip-id", "d1", "--bed", "tray A")[0] == 0
+    assert run(tmp_path, *base, "--clip-id", "d2")[0] == 0
+    data = tmp_path / "DATA" / "sand"
+    assert bed_of(load_clip(data / "d1")) == "tray A" and bed_of(load_clip(data / "d2")) is None
+    with pytest.raises(SystemExit):
+        run(tmp_path, *base, "--clip-id", "d3", "--bed", " ")
