@@ -15,7 +15,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.io import writing
 from gmvh_core.presets import MIN_CLIPS
-from gmvh_core.recording import DATASET_NAME, EDGES
+from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -154,6 +154,11 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         help="raw video: the force time of its frame 0 (as gmvh ingest)",
     )  # fmt: skip
     p.add_argument(
+        "--tare-s", type=finite_float(0.0), default=0.0,
+        help="zero --force on its first T s, before the probe touches the grains (as gmvh "
+        "ingest; default: 0, not tared)",
+    )  # fmt: skip
+    p.add_argument(
         "--video-only",
         action="store_true",
         help="score the OOD flag from the video alone, also where the clip folder holds a "
@@ -233,6 +238,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         force_unit=args.force_unit,
         skip_rows=args.skip_rows,
         force_offset_s=args.force_offset_s,
+        tare_s=args.tare_s,
         video_only=args.video_only,
         roi=args.roi,
         entry_edge=args.entry_edge,
@@ -265,6 +271,15 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         raise GmvhError(None, f"{' and '.join(given)} {verb} one video, not {many}: "
                         "ingest each raw video with its own (`gmvh ingest --video V ... --out "
                         "DATA`), then estimate the data set (`--video DATA`)")  # fmt: skip
+    raw_only = [f"--{f.replace('_', '-')}" for f in ("entry_edge", "max_side")
+                if getattr(cfg, f) is not None]  # fmt: skip
+    folders = [v for v in videos if v.is_dir() or (v.parent / META_NAME).is_file()]
+    if raw_only and folders:  # (each clip folder's estimate failed on it, one by one)
+        verb = "is" if len(raw_only) == 1 else "are"
+        raise GmvhError(None, f"{' and '.join(raw_only)} {verb} for raw videos, and "
+                        f"{len(folders)} of the {len(videos)} videos are clip folders, whose "
+                        f"meta.json gives it (e.g. {folders[0]}): estimate the raw videos "
+                        "apart")  # fmt: skip
     try:
         reports = estimate_many(args.run, cfg, videos)
     except KeyboardInterrupt as stop:  # the estimates finished are kept, the rest said

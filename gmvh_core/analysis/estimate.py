@@ -56,6 +56,7 @@ class EstimateConfig:
     force_unit: str = "N"  # the force CSV's force unit (N, mN or kN)
     skip_rows: int = 0  # the force CSV's lines above its header (an instrument's preamble)
     force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
+    tare_s: float = 0.0  # zero --force on its first tare_s seconds, as gmvh ingest's (0: not)
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
     # raw video: where new grains enter the view (None: ingest's default, bottom; a clip folder
@@ -189,7 +190,7 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
         mapping=ColumnMapping(
             time_unit=cfg.time_unit, force_unit=cfg.force_unit, skip_rows=cfg.skip_rows
         ),
-        force_offset_s=cfg.force_offset_s,
+        force_offset_s=cfg.force_offset_s, tare_s=cfg.tare_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
@@ -501,10 +502,12 @@ def check_force_flags(cfg: EstimateConfig) -> None:
     """The flags that go with --force, checked before any work."""
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
-    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows):
+    if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows
+                              or cfg.tare_s):  # fmt: skip
         raise GmvhError(
-            None, "--time-unit, --force-unit and --skip-rows describe --force; give --force too "
-            "(a clip folder's force.csv is in seconds and newtons, with no preamble)",
+            None, "--time-unit, --force-unit, --skip-rows and --tare-s describe --force; give "
+            "--force too (a clip folder's force.csv is in seconds and newtons, with no "
+            "preamble, and tared by ingest)",
         )  # fmt: skip
 
 
@@ -535,6 +538,10 @@ def estimate(
     force_csv = None if cfg.force is None else read_force(
         cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows
     )  # fmt: skip
+    if force_csv is not None:
+        from gmvh_core.ingest.core import tare_force
+
+        force_csv = tare_force(force_csv, cfg.tare_s, cfg.force, {})
     with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
         train_view = training_view(run)
         try:

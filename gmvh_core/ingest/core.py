@@ -127,18 +127,23 @@ def load_force(cfg: IngestConfig) -> tuple[Force | None, dict[str, Any]]:
 
 def tare(force: Force, cfg: IngestConfig, note: dict[str, Any]) -> Force:
     """Subtract the sensor offset: the mean of the first `cfg.tare_s` seconds (before contact)."""
-    if cfg.tare_s <= 0:
+    return tare_force(force, cfg.tare_s, cfg.force, note)
+
+
+def tare_force(force: Force, tare_s: float, where: Path | None, note: dict[str, Any]) -> Force:
+    """`force` less the mean of its first `tare_s` seconds (0: as it is), noted as `tare_n`."""
+    if tare_s <= 0:
         return force
     span = float(force.t_s[-1] - force.t_s[0])
-    if cfg.tare_s >= span / 2:
+    if tare_s >= span / 2:
         raise GmvhError(
-            cfg.force,
-            f"--tare-s {cfg.tare_s:g} is not short of the force record ({span:.3f} s): "
+            where,
+            f"--tare-s {tare_s:g} is not short of the force record ({span:.3f} s): "
             "it should cover only the time before the probe touches the grains",
         )
-    head = force.t_s < force.t_s[0] + cfg.tare_s
+    head = force.t_s < force.t_s[0] + tare_s
     if head.sum() < 2:
-        raise GmvhError(cfg.force, f"--tare-s {cfg.tare_s:g} covers fewer than 2 force samples")
+        raise GmvhError(where, f"--tare-s {tare_s:g} covers fewer than 2 force samples")
     fx0, fy0 = float(force.fx_n[head].mean()), float(force.fy_n[head].mean())
     note["tare_n"] = [fx0, fy0]
     return Force(t_s=force.t_s, fx_n=force.fx_n - fx0, fy_n=force.fy_n - fy0)

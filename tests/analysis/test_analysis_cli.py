@@ -663,6 +663,20 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     assert "check --force-offset-s and --time-unit" in capsys.readouterr().err
     assert main([*base[:3], str(clip), "--force-offset-s", "1.0"]) == 2  # a clip keeps its times
     assert "--force-offset-s is for a raw video" in capsys.readouterr().err
+    # an untared log (a sensor offset, at rest for 1.25 s before the video): --tare-s zeroes it
+    off = ["t_s,fx_n,fy_n"] + [f"{t / 100:.2f},0.05,-0.02" for t in range(125)]
+    for row in rows:
+        t, fx, fy = (float(v) for v in row.split(","))
+        off.append(f"{t + 1.25:.6f},{fx + 0.05!r},{fy - 0.02!r}")
+    (tmp_path / "untared.csv").write_text("\n".join(off) + "\n")
+    late = ["--force-offset-s", "1.25", "--phase-start-s", "1.27", "--phase-end-s", "2.2"]
+    assert main([*base, "--force", str(tmp_path / "untared.csv"), *late, "--tare-s", "1"]) == 0
+    tared = json.loads(capsys.readouterr().out)
+    assert tared["force_mean_n"] == pytest.approx(plain["force_mean_n"], rel=1e-3)
+    assert main([*base, "--force", str(tmp_path / "untared.csv"), *late]) == 0
+    assert json.loads(capsys.readouterr().out)["force_mean_n"] != pytest.approx(
+        plain["force_mean_n"], rel=1e-3
+    )
 
 
 def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
@@ -1493,8 +1507,11 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
     # a flag mistake is one refusal, not a failure per video
     assert main([*base, "--video", str(data), "--time-unit", "ms"]) == 2
     err = capsys.readouterr().err
-    assert "--time-unit, --force-unit and --skip-rows describe --force" in err
+    assert "--time-unit, --force-unit, --skip-rows and --tare-s describe --force" in err
     assert "videos failed" not in err
+    assert main([*base, "--video", str(data), "--entry-edge", "left"]) == 2  # (raw videos')
+    err = capsys.readouterr().err
+    assert "--entry-edge is for raw videos, and 3 of the 3 videos are clip folders" in err
     # the same recording twice (its folder, its video): estimated once
     args = [*base, "--video", str(one), "--video", str(one / "video.mp4"), "--out", str(out)]
     assert main(args) == 0
