@@ -496,6 +496,8 @@ def ood_report(
 
 
 NO_FORCE_NOTE = "needs the drag's force: --force F.csv"
+OWN_FORCE_NOTE = ("this clip folder's force.csv feeds the OOD score only: give it as --force "
+                  "for the density")  # fmt: skip
 
 
 def check_force_flags(cfg: EstimateConfig) -> None:
@@ -592,7 +594,8 @@ def estimate(
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
                       or rep["view_unlike_training"])  # fmt: skip
     if force is None and not rep.get("density_force_note"):  # (the JSON says why, as the text)
-        rep["density_force_note"] = NO_FORCE_NOTE
+        own = (rep.get("ood_score") or {}).get("force_source", "") or ""
+        rep["density_force_note"] = OWN_FORCE_NOTE if "OOD score only" in own else NO_FORCE_NOTE
     return rep
 
 
@@ -885,7 +888,8 @@ def format_report(d: dict[str, Any]) -> str:
     """Human-readable summary of an estimate report."""
     lines = [f"video: {d['video']}"]
     if d.get("ingested"):
-        lines[0] += f" (raw video, ingested; material label {d['material']!r}, not a known one)"
+        lines[0] += (f" (raw video, ingested; material label {d['material']!r}: a name only, "
+                     "no catalog's values are read for it)")  # fmt: skip
     ph = d.get("phase")
     if ph:
         lines.append(f"phase: {ph['start_s']:.2f}..{ph['end_s']:.2f} s from {ph['source']}")
@@ -896,7 +900,7 @@ def format_report(d: dict[str, Any]) -> str:
                        ("density_force", "density (force)")):  # fmt: skip
         iv = d.get(key)
         note = d.get("density_force_note") if key == "density_force" else None
-        if key == "density_force" and d.get("force_mean_n") is None:
+        if key == "density_force" and d.get("force_mean_n") is None and not note:
             note = NO_FORCE_NOTE
         if iv is None:
             lines.append(f"{label}: not available" + (f" ({note})" if note else ""))

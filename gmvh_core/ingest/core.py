@@ -314,6 +314,9 @@ def phase_window(cfg: IngestConfig, src: SourceVideo, margin_s: float) -> tuple[
     recording (a 2-minute video converted whole to use its 7 seconds); None when that is the
     whole video, or the phase is not inside it (for the checks after to say so)."""
     assert cfg.phase_start_s is not None and cfg.phase_end_s is not None
+    start_v, end_v = cfg.phase_start_s - cfg.force_offset_s, cfg.phase_end_s - cfg.force_offset_s
+    if start_v < -1e-6 or end_v > src.n_frames / src.fps + 1e-6:  # (said on the whole video)
+        return None
     margin = max(2, math.ceil(margin_s * src.fps))
     first = math.floor((cfg.phase_start_s - cfg.force_offset_s) * src.fps) - margin
     stop = math.ceil((cfg.phase_end_s - cfg.force_offset_s) * src.fps) + margin + 1

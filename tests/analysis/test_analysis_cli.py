@@ -350,7 +350,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert main(args[:4] + ["--bootstrap", "20", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["density_force"] is None and rep["ood_score"]["inputs"] == "video + force"
-    assert rep["density_force_note"] == "needs the drag's force: --force F.csv"  # (was null)
+    assert rep["density_force_note"] == ("this clip folder's force.csv feeds the OOD score "
+                                         "only: give it as --force for the density")  # fmt: skip
     assert "force.csv" in rep["ood_score"]["force_source"]
     # --video-only leaves it out: the flag from the video alone, as for a phone video
     assert main(args[:4] + ["--bootstrap", "20", "--json", "--video-only"]) == 0
@@ -1454,6 +1455,12 @@ def test_estimate_converts_only_the_given_phase_of_a_long_video(
     assert main([*argv, "--force", str(clip / "force.csv")]) == 2
     assert "density from force needs the probe depth (--depth-m)" in capsys.readouterr().err
     assert spans == []
+    # a phase past the video's end is said against the video's whole span, not the cut's
+    monkeypatch.setattr(E, "PHASE_MARGIN_S", 0.25)
+    n = len(source)
+    past = [*argv[:-4], "--phase-start-s", f"{start:.4f}", "--phase-end-s", f"{n / fps + 2:.4f}"]
+    assert main(past) == 2
+    assert f"is outside the video (0.0000..{n / fps:.4f} s" in capsys.readouterr().err
 
 
 def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
