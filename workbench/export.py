@@ -295,7 +295,7 @@ def _ranking_table(bench: Workbench) -> str:
     if not bench.ranking:
         return ""
     by = "the class marks (the session's over the catalog's)" if bench.ranked_by == "marks" \
-        else "`gmvh embed` (the run's classes)"  # fmt: skip
+        else "`gmvh embed` (the catalog's sizes and densities)"  # fmt: skip
     rows = [
         f"Axis pairs ranked by {by}:",
         "",

@@ -99,6 +99,9 @@ def _score_one(
     return spearman(means[idx] @ u, vals), _loo_rho(means[idx], vals), u
 
 
+FEW_RANKED = 4  # materials with a value: at most this many, the ranking's ties are said
+
+
 def unranked_notes(
     materials: list[str],
     size_by_material: dict[str, float],
@@ -120,6 +123,10 @@ def unranked_notes(
         elif np.ptp(vals) == 0:
             notes.append(f"{what}: every ranked material has the same {what} (class or value), "
                          f"so no pair is ranked by {what}")  # fmt: skip
+        elif len(vals) <= FEW_RANKED:
+            notes.append(f"{what}: only {len(vals)} ranked materials have a {what}: a rank "
+                         "correlation over so few takes few values (over 3: -1, -0.5, 0.5, 1), "
+                         "so many pairs tie and the best says little")  # fmt: skip
     if len(notes) == 2:
         shown = ("the first pair is shown (give --pair I,J)" if pair is None
                  else f"the pair --pair {pair[0]},{pair[1]} is shown")  # fmt: skip
