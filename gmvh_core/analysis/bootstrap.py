@@ -88,7 +88,9 @@ def force_level_check(
     return (
         f"the force implies a density {factor:.3g} times {side} seen material's "
         f"({off:.1f} log units, the force law's held-out error is {err:.2f}): check that the "
-        f"force is in newtons (or give its --force-unit) and the probe depth in metres"
+        "force is in newtons (or give its --force-unit) and the probe depth in metres; if they "
+        "are, the material is unlike the seen ones (cohesion or friction adding force), and "
+        "its density from force is outside what the law was fit on"
     )
 
 

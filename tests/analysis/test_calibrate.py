@@ -126,6 +126,7 @@ def test_density_from_force_recovers_density() -> None:
     assert e.density_force is not None and e.force_level_out
     assert e.density_force_note is not None and "newtons" in e.density_force_note
     assert "above the largest" in e.density_force_note
+    assert "the material is unlike the seen ones" in e.density_force_note  # (or it is that)
     # no drag force at all: no estimate, and the reason
     e = estimate_latent(cal, cal.normalize(raw[i]), 20, 0, (0.0, 0.06))
     assert e.density_force is None and not e.force_level_out
