@@ -217,6 +217,7 @@ def _map_ray(
         # one Ray for the command's every map (a study's stages started and stopped a local
         # one 6 times, 120 s against 81 s), stopped by release_ray or when the command ends
         _OWN_RAY_CPUS = None if address else max(workers, 1)
+        atexit.unregister(release_ray)  # (once, however many Rays the command starts)
         atexit.register(release_ray)
         if address:
             _check_cluster_code(ray)
