@@ -240,7 +240,7 @@ def decode(
                         n += 1
                         yield frame
                 return
-            log.info("%s: no key frame found before frame %d; decoding from the start", path,
+            log.info("%s: the seek to frame %d landed past it; decoding from the start", path,
                      start)  # fmt: skip
     with av.open(ffmpeg_name(path)) as container:
         stream = _open_decoder(container)

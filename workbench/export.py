@@ -295,7 +295,8 @@ def _ranking_table(bench: Workbench) -> str:
     if not bench.ranking:
         return ""
     by = "the class marks (the session's over the catalog's)" if bench.ranked_by == "marks" \
-        else "`gmvh embed` (the catalog's sizes and densities)"  # fmt: skip
+        else ("`gmvh embed` (its axis_pairs.json: by the catalog's sizes and densities, or "
+              "by the marks it was given)")  # fmt: skip
     rows = [
         f"Axis pairs ranked by {by}:",
         "",

@@ -455,13 +455,13 @@ def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration 
     path = run_dir / CALIBRATION_NAME
     if not path.is_file():
         return None
-    from gmvh_core.analysis.known import catalog_drift
+    from gmvh_core.analysis.known import data_set_drift
     from gmvh_core.learn.run import load_run
 
     cal = Calibration.load(path)
     if cal.stale(run_dir) is not None or cal.settings() != wanted:
         return None
-    why = catalog_drift(cal, load_known(load_run(run_dir).cfg.data, None))
+    why = data_set_drift(cal, Path(load_run(run_dir).cfg.data))
     if why is not None:
         log.info("%s %s: calibrating again", path, why)
     return cal if why is None else None

@@ -107,13 +107,10 @@ def load_calibration(run_dir: Path, data: Path | None = None) -> Calibration:
     cfg = CalibrationConfig()
 
     def stale(cal: Calibration) -> str | None:
-        why = cal.stale(run_dir)
-        if why is None and data is not None and (data / DATASET_NAME).is_file():
-            from gmvh_core.analysis.embed import load_known  # (a run sent alone: not there)
-            from gmvh_core.analysis.known import catalog_drift
+        from gmvh_core.analysis.known import data_set_drift
 
-            why = catalog_drift(cal, load_known(data, None))
-        return why
+        why = cal.stale(run_dir)
+        return why if why is not None or data is None else data_set_drift(cal, data)
 
     if path.is_file():
         cal = Calibration.load(path)
@@ -386,13 +383,14 @@ def phase_force_curve(
     if ingested:
         return clip.phase_force(n), "--force"
     assert force is not None  # (read from cfg.force before tracking)
+    from gmvh_core.ingest.core import check_sampling, check_tare  # (as ingest checks them)
+
+    check_tare(force, cfg.tare_s, clip.meta.phase_start_s, cfg.force)
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
         hint = f" (its times read as {cfg.time_unit}: check --time-unit)"
         raise GmvhError(cfg.force, exc.problem + hint) from None
-    from gmvh_core.ingest.core import check_sampling  # (as ingest checks a raw video's)
-
     m = clip.meta
     # (over the phase, which is what is read: a few samples give its mean, but a clock in ms
     # read as seconds leaves one or two)
@@ -509,7 +507,7 @@ def check_force_flags(cfg: EstimateConfig) -> None:
         raise GmvhError(
             None, "--time-unit, --force-unit, --skip-rows and --tare-s describe --force; give "
             "--force too (a clip folder's force.csv is in seconds and newtons, with no "
-            "preamble, and tared by ingest)",
+            "preamble, tared where ingest was given --tare-s)",
         )  # fmt: skip
 
 
@@ -536,6 +534,8 @@ def estimate(
     run_dir = Path(run_dir)
     run, cal = loaded if loaded is not None else load_estimator(run_dir)
     check_force_flags(cfg)
+    if cfg.cotracker_checkpoint is not None or cfg.cotracker_device is not None:
+        run_track_config(run, cfg, need_file=False)  # (also where stored tracks are taken)
     # (read before tracking, so a bad file fails at once)
     force_csv = None if cfg.force is None else read_force(
         cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows

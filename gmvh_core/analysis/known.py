@@ -83,8 +83,8 @@ def density_only_groups(params: dict[str, dict]) -> list[list[str]]:
     groups: dict[str, list[str]] = {}
     for name, p in params.items():
         rest = {k: v for k, v in p.items() if k not in DENSITY_KEYS}
-        if "size_mm" not in rest:
-            continue
+        if rest.get("size_mm") is None or p.get("density_kg_m3") is None:
+            continue  # (a material whose size or density is not known)
         groups.setdefault(repr(sorted(rest.items())), []).append(name)
     out = []
     for names in groups.values():
@@ -194,6 +194,21 @@ def apply_marks(
     known.size, known.size_kind = sizes, "class"
     known.density, known.density_kind = dens, "class"
     return known
+
+
+def data_set_drift(cal: Any, data: Path) -> str | None:
+    """`catalog_drift` of `cal` against the data set `data`'s catalog values; None as well
+    when that data set is not there or cannot be read (a run sent alone: its calibration is
+    what there is), or the calibration was made on class marks."""
+    from gmvh_core.recording import DATASET_NAME, load_dataset
+
+    if "class" in (cal.size_kind, cal.density_kind) or not (data / DATASET_NAME).is_file():
+        return None
+    try:
+        return catalog_drift(cal, from_dataset(load_dataset(data)))
+    except GmvhError as exc:  # (a clip of it damaged: not this estimate's problem)
+        log.info("%s: catalog values not compared with the calibration's (%s)", data, exc)
+        return None
 
 
 def catalog_drift(cal: Any, known: Known) -> str | None:

@@ -112,22 +112,24 @@ def unranked_notes(
     materials with a value, and not all of one value (`_score_one`). One line per such
     property, and a last one on the pair shown (`pair`: the user's --pair) when none ranks."""
     names = set(materials)
-    notes = []
+    notes, unranked = [], 0
     for what, known in (("size", size_by_material), ("density", density_by_material)):
         vals = [v for m, v in known.items() if m in names]
         if len(vals) < 3:
+            unranked += 1
             notes.append(
                 f"{what}: {len(vals)} of the {len(names)} ranked materials have a {what} "
                 f"(at least 3 are needed), so no pair is ranked by {what}"
             )
         elif np.ptp(vals) == 0:
+            unranked += 1
             notes.append(f"{what}: every ranked material has the same {what} (class or value), "
                          f"so no pair is ranked by {what}")  # fmt: skip
         elif len(vals) <= FEW_RANKED:
             notes.append(f"{what}: only {len(vals)} ranked materials have a {what}: a rank "
                          "correlation over so few takes few values (over 3: -1, -0.5, 0.5, 1), "
                          "so many pairs tie and the best says little")  # fmt: skip
-    if len(notes) == 2:
+    if unranked == 2:
         shown = ("the first pair is shown (give --pair I,J)" if pair is None
                  else f"the pair --pair {pair[0]},{pair[1]} is shown")  # fmt: skip
         notes.append(f"no property ranks the pairs: {shown}")

@@ -194,14 +194,21 @@ def plan_phase(
             + (" (detected: check --force-offset-s and --time-unit, or give the phase with "
                "--phase-start-s and --phase-end-s)" if detected else ""),
         )  # fmt: skip
-    if force is not None and cfg.tare_s > 0 and float(force.t_s[0]) + cfg.tare_s > start:
-        raise GmvhError(
-            cfg.force or cfg.video,
-            f"--tare-s {cfg.tare_s:g} averages the force up to {force.t_s[0] + cfg.tare_s:.3f} "
-            f"s, past the drag's phase start {start:.3f} s: the tare must end before the probe "
-            "touches the grains (a shorter --tare-s)",
-        )  # fmt: skip
+    if force is not None:
+        check_tare(force, cfg.tare_s, start, cfg.force or cfg.video)
     return start, end, detected
+
+
+def check_tare(force: Force, tare_s: float, start: float, where: Path | None) -> None:
+    """The tare window (the force's first `tare_s` s) must end by the phase start `start`
+    (on the force's clock): one reaching into the drag lowers the stored force in silence."""
+    if tare_s > 0 and float(force.t_s[0]) + tare_s > start:
+        raise GmvhError(
+            where,
+            f"--tare-s {tare_s:g} averages the force up to {force.t_s[0] + tare_s:.3f} s, past "
+            f"the drag's phase start {start:.3f} s: the tare must end before the probe touches "
+            "the grains (a shorter --tare-s)",
+        )  # fmt: skip
 
 
 def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
@@ -487,6 +494,8 @@ def _ingest(cfg: IngestConfig) -> Clip:
     # (before the transcode, on the container's frame count, give or take a frame)
     t1_est, frame_s = t0 + (span_frames(src, span) - 1) / src.fps, 1 / src.fps
     check_phase_flags(cfg, force is not None, t0, t1_est, frame_s, slack=frame_s)
+    if force is not None and cfg.phase_start_s is not None:  # (before the long transcode)
+        check_tare(force, cfg.tare_s, cfg.phase_start_s, cfg.force)
     if force is not None and cfg.force is not None:
         check_coverage(force, cfg.force, t0, t1_est)
         check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)

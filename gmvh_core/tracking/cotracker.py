@@ -106,7 +106,7 @@ def check_available(config: TrackConfig) -> None:
     load_predictor(config.cotracker_checkpoint, config.cotracker_device, config.cotracker_weights)
 
 
-_LOADED: dict[tuple[str, str], Any] = {}  # (checkpoint, device) -> predictor, per process
+_LOADED: dict[tuple[str, str, str | None], Any] = {}  # (checkpoint, device, weights) -> predictor
 
 
 def load_predictor(checkpoint: str | None, device: str = "cpu", weights: str | None = None) -> Any:
@@ -117,16 +117,18 @@ def load_predictor(checkpoint: str | None, device: str = "cpu", weights: str | N
     resets CoTracker's online state."""
     path = _checkpoint_file(checkpoint)
     predictor_class = _predictor_class()
+    key = (str(path), device, weights)
+    if key in _LOADED:  # (its weights checked when it was loaded)
+        return _LOADED[key]
     if weights is not None and weights_digest(path) != weights:
-        raise GmvhError(path, "its weights changed since these tracks' settings were "
-                        "recorded (another file under the same name): track again into a new "
-                        "--out")  # fmt: skip
-    if (str(path), device) in _LOADED:
-        return _LOADED[(str(path), device)]
+        raise GmvhError(path, "holds other weights than the tracks' settings record (another "
+                        "file under the same name): give the checkpoint they were made with "
+                        "(estimate: --cotracker-checkpoint PATH), or track again into a new "
+                        "tracks folder")  # fmt: skip
     _check_weights_only(path)
     try:
-        _LOADED[(str(path), device)] = predictor_class(checkpoint=str(path)).to(device)
-        return _LOADED[(str(path), device)]
+        _LOADED[key] = predictor_class(checkpoint=str(path)).to(device)
+        return _LOADED[key]
     except Exception as exc:  # noqa: BLE001 - the user's install may raise anything
         raise GmvhError(
             path, f"CoTracker could not build its predictor from this checkpoint on {device} "

@@ -193,7 +193,8 @@ def test_pairs_with_class_marks(
     capsys.readouterr()
     assert main(["pairs", str(tiny_run.run), "--marks", str(marks), "--pair", "0,1"]) == 0
     out = capsys.readouterr().out
-    assert "*z0,z1" in out and out.count("\n") == 9  # header, 6 pairs, a note, chosen line
+    assert "*z0,z1" in out and out.count("\n") == 10  # header, 6 pairs, 2 notes, chosen line
+    assert "size: only 3 ranked materials have a size" in out  # (their rhos tie)
     assert "note: density: 0 of the " in out  # no density marks: no pair ranked by density
     # "unmarked" is no mark: the same table
     unmarked = {"fine": {"size": "small", "density": "unmarked"}, "bean": {"size": "medium"},
@@ -1672,6 +1673,11 @@ def test_a_calibration_on_other_catalog_values_is_made_again(
     data = Path(json.loads((run_dir / "config.json").read_text())["data"])
     known = load_known(data, None)
     assert catalog_drift(SimpleNamespace(**{**d, "size_kind": "log_mm"}), known) is not None
+    from gmvh_core.analysis.known import data_set_drift
+
+    assert (
+        data_set_drift(SimpleNamespace(**{**d, "size_kind": "log_mm"}), tmp_path / "gone") is None
+    )
     cal = load_calibration(run_dir, data)
     assert cal.size_known == pytest.approx(truth) and catalog_drift(cal, known) is None
     assert json.loads(path.read_text())["size_known"] == pytest.approx(truth)

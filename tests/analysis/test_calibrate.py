@@ -169,6 +169,10 @@ def test_density_only_groups_and_report() -> None:
     }
     groups = density_only_groups(params)
     assert groups == [["base", "heavy"]]
+    unknown = {"name": "u", "size_mm": None, "friction": 0.5}  # (recorded: no size, density)
+    assert density_only_groups({**params, "u": {**unknown, "density_kg_m3": 800.0},
+                                "v": {**unknown, "density_kg_m3": None}}) == groups  # fmt: skip
+    assert density_only_groups({**params, "w": {**base, "density_kg_m3": None}}) == groups
     rng = np.random.default_rng(0)
     mats = ["base"] * 10 + ["heavy"] * 10
     z = rng.normal(size=(20, 3))  # the video latent cannot tell them apart

@@ -80,6 +80,7 @@ def test_bad_marks() -> None:
     three = {m: sizes[m] for m in ("m0", "m1", "m2")}  # (ranked, but every rho is +-1 or 0.5)
     notes = unranked_notes(mats[:30], three, {m: dens[m] for m in mats[:30]})
     assert notes[0].startswith("size: only 3 ranked materials have a size") and "tie" in notes[0]
+    assert len(notes) == 2 and not any("no property ranks" in n for n in notes)  # (both rank)
     with pytest.raises(GmvhError, match="not one of"):
         class_values({"m0": "huge"}, "size")
     assert class_values({"a": "small", "b": "large"}, "size") == {"a": 0.0, "b": 2.0}

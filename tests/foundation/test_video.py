@@ -7,6 +7,7 @@ import threading
 from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import av
 import cv2
@@ -302,16 +303,47 @@ def _moving_video(path: Path, codec: str, options: dict[str, str], vfr: bool = F
     ],
 )
 def test_a_seek_to_a_later_frame_gives_the_frames_a_full_decode_gives(
-    tmp_path: Path, name: str, codec: str, options: dict[str, str], vfr: bool
+    tmp_path: Path,
+    name: str,
+    codec: str,
+    options: dict[str, str],
+    vfr: bool,
+    monkeypatch,
+    caplog,
 ) -> None:
     """`decode(seek=True)` (ingest's cut of a long video) yields the very frames, counted as
     decoded, that decoding every frame from the first yields: at and between key frames, to a
-    stop and to the end."""
-    from gmvh_core.video import decode
+    stop and to the end; in MP4 and MKV by a seek (AVI may fall back to decoding them all)."""
+    import gmvh_core.video as V
 
+    seeks: list[int] = []
+    real_open = V.av.open
+
+    class Counting:  # (counts the seeks the decoder's containers make)
+        def __init__(self, container: Any) -> None:
+            self.c = container
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.c, name)
+
+        def __enter__(self) -> Counting:
+            self.c.__enter__()
+            return self
+
+        def __exit__(self, *exc: Any) -> None:
+            self.c.__exit__(*exc)
+
+        def seek(self, *a: Any, **k: Any) -> None:
+            seeks.append(1)
+            self.c.seek(*a, **k)
+
+    monkeypatch.setattr(V.av, "open", lambda *a, **k: Counting(real_open(*a, **k)))
     path = _moving_video(tmp_path / name, codec, options, vfr)
+    caplog.set_level("INFO", logger="gmvh_core.video")
     for start, stop in [(1, 4), (11, 13), (12, 20), (25, None), (47, 52), (59, None)]:
-        full = [f.to_ndarray(format="rgb24") for f in decode(path, start, stop)]
-        sought = [f.to_ndarray(format="rgb24") for f in decode(path, start, stop, seek=True)]
+        full = [f.to_ndarray(format="rgb24") for f in V.decode(path, start, stop)]
+        sought = [f.to_ndarray(format="rgb24") for f in V.decode(path, start, stop, seek=True)]
         assert len(full) == len(sought) == min(stop or 60, 60) - start
         assert all(np.array_equal(a, b) for a, b in zip(full, sought, strict=True)), (start, stop)
+    if not name.endswith(".avi"):  # (each start reached by a seek, none decoded from 0)
+        assert len(seeks) == 6 and "landed past it" not in caplog.text

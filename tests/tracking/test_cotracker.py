@@ -265,10 +265,16 @@ def test_the_checkpoint_is_pinned_by_its_absolute_path_and_weights(
     assert pinned.cotracker_checkpoint == str(ckpt) and pinned.cotracker_weights
     assert cot.pin_checkpoint(config.with_(cotracker_checkpoint=str(ckpt))) == pinned
     assert pinned.key() != TINY.with_(backend="cotracker", cotracker_checkpoint=str(ckpt)).key()
-    assert TINY.key() == TINY.with_(cotracker_weights=None).key()  # (lk keys as before)
+    import hashlib
+    import json
+
+    before = {k: v for k, v in TINY.to_json().items() if k != "cotracker_weights"}
+    text = json.dumps(before, sort_keys=True)  # (the key as it was before the field came)
+    assert TINY.key() == hashlib.sha256(text.encode()).hexdigest()[:16]  # (lk keys as before)
     load_predictor(pinned.cotracker_checkpoint, "cpu", pinned.cotracker_weights)
     torch.save({"model": {"w": torch.ones(2)}}, ckpt)  # new weights under the same name
-    with pytest.raises(GmvhError, match="its weights changed since"):
+    monkeypatch.setattr(cot, "_LOADED", {})  # (another process: the one loaded had the old)
+    with pytest.raises(GmvhError, match="holds other weights than the tracks' settings record"):
         load_predictor(pinned.cotracker_checkpoint, "cpu", pinned.cotracker_weights)
     with pytest.raises(GmvhError, match="holds other weights .* than the run's tracks"):
         cot.pin_checkpoint(pinned, str(ckpt))
