@@ -358,10 +358,13 @@ class Panel:
         if self.bench.ranked_by == "marks":
             how = (
                 "**ranking by the class marks** (by class, ties and all, on the seen "
-                "materials; `gmvh embed` ranks by the catalog's sizes and densities):"
+                "materials; `gmvh embed` ranks by the catalog's values, or by its --marks):"
             )
         else:
-            how = "**ranking by `gmvh embed`** (the catalog's sizes and densities):"
+            how = (
+                "**ranking by `gmvh embed`** (its axis_pairs.json: the catalog's sizes and "
+                "densities, or the marks it was given):"
+            )
         return how + "\n\n" + "\n".join(lines)
 
     def _clip_note(self) -> str:

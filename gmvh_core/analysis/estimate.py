@@ -270,6 +270,15 @@ def track_config_of(
     return config, max(found[1], 1)
 
 
+def _warn_unpinned(tcfg: Any, path: Path) -> None:
+    if tcfg.cotracker_weights is None:  # (tracks of a gmvh before the pinning)
+        log.warning(
+            "%s: the run's tracks recorded no SHA-1 of their CoTracker checkpoint, so "
+            "this one cannot be checked to hold the weights they were made with",
+            path,
+        )
+
+
 def run_track_config(
     run: Any, cfg: EstimateConfig | None = None, need_file: bool = True
 ) -> tuple[Any, int]:
@@ -287,6 +296,8 @@ def run_track_config(
     if cfg is not None and cfg.cotracker_checkpoint is not None:
         from gmvh_core.tracking.cotracker import pin_checkpoint
 
+        if need_file:  # (said once per video tracked)
+            _warn_unpinned(tcfg, cfg.cotracker_checkpoint)
         tcfg = pin_checkpoint(tcfg, str(cfg.cotracker_checkpoint))
     elif need_file and not Path(tcfg.cotracker_checkpoint or "").is_file():
         raise GmvhError(tcfg.cotracker_checkpoint, "the CoTracker checkpoint this run's "
@@ -596,6 +607,15 @@ def estimate(
     if force is None and not rep.get("density_force_note"):  # (the JSON says why, as the text)
         own = (rep.get("ood_score") or {}).get("force_source", "") or ""
         rep["density_force_note"] = OWN_FORCE_NOTE if "OOD score only" in own else NO_FORCE_NOTE
+    least = int(cal.config.get("min_materials", 2))
+    for key, what, known in (("size", "size", cal.size_known),
+                             ("density_video", "density", cal.density_known)):  # fmt: skip
+        if rep.get(key) is None:  # (why: the JSON says it, as the text)
+            rep[f"{key}_note"] = (
+                f"{len(known)} seen material(s) with a known {what} in the calibration, at "
+                f"least {least} needed (the catalog's values, or class marks: `gmvh embed RUN "
+                "--marks FILE`)"
+            )
     return rep
 
 
@@ -899,7 +919,7 @@ def format_report(d: dict[str, Any]) -> str:
     for key, label in (("size", "size"), ("density_video", "density (video alone)"),
                        ("density_force", "density (force)")):  # fmt: skip
         iv = d.get(key)
-        note = d.get("density_force_note") if key == "density_force" else None
+        note = d.get(f"{key}_note")
         if key == "density_force" and d.get("force_mean_n") is None and not note:
             note = NO_FORCE_NOTE
         if iv is None:

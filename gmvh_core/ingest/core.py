@@ -138,8 +138,9 @@ def tare_force(force: Force, tare_s: float, where: Path | None, note: dict[str, 
     if tare_s >= span / 2:
         raise GmvhError(
             where,
-            f"--tare-s {tare_s:g} is not short of the force record ({span:.3f} s): "
-            "it should cover only the time before the probe touches the grains",
+            f"--tare-s {tare_s:g} is not short of the force record ({span:.3f} s; at most "
+            "half of it is taken): it should cover only the time before the probe touches the "
+            "grains",
         )
     head = force.t_s < force.t_s[0] + tare_s
     if head.sum() < 2:

@@ -27,7 +27,7 @@ def _checkpoint_file(checkpoint: str | None) -> Path:
     """The checkpoint's path, after checking it is a file with bytes in it."""
     if checkpoint is None:
         raise GmvhError(None, "backend 'cotracker' needs --cotracker-checkpoint PATH")
-    path = Path(checkpoint)
+    path = Path(checkpoint).expanduser()  # (a quoted ~ reaches here as it is)
     if path.is_dir():
         raise GmvhError(path, "is a folder, not a CoTracker checkpoint file (e.g. "
                         "scaled_online.pth)")  # fmt: skip
@@ -259,10 +259,13 @@ def _checked_output(got: Any, t_n: int, n_q: int) -> tuple[np.ndarray, np.ndarra
         raise GmvhError(None, f"CoTracker returned tracks of {xy.shape[0]} frames for the "
                         f"{t_n} it was given")  # fmt: skip
     if v.dtype.kind == "f":
-        if not np.isfinite(v).all() or v.min() < 0 or v.max() > 1:
+        finite = v[np.isfinite(v)]
+        if finite.size < v.size or finite.min() < 0 or finite.max() > 1:
+            span = f"from {finite.min():.3g} to {finite.max():.3g}" if finite.size else ""
+            nan = f"{v.size - finite.size} NaN" if finite.size < v.size else ""
             raise GmvhError(None, "CoTracker returned a visibility that is not a probability "
-                            f"(from {np.nanmin(v):.3g} to {np.nanmax(v):.3g}, or NaN: logits?); "
-                            "gmvh takes a bool or a value in [0, 1]")  # fmt: skip
+                            f"({', '.join(w for w in (span, nan) if w)}: logits?); gmvh takes "
+                            "a bool or a value in [0, 1]")  # fmt: skip
         v = v > 0.5
     else:
         v = v.astype(bool)

@@ -341,9 +341,13 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
     if not isinstance(old, dict):
         raise GmvhError(path, "not a tracks folder's record (not a JSON object)")
     if old.get("key") != record["key"]:
+        was: dict[str, Any] = old["config"] if isinstance(old.get("config"), dict) else {}
+        why = ("; CoTracker tracks made before gmvh recorded the checkpoint's SHA-1 are other "
+               "settings" if was.get("backend") == "cotracker"
+               and was.get("cotracker_weights") is None else "")  # fmt: skip
         raise GmvhError(
-            path, "these tracks were made with other settings (config or --roi): give another "
-            "--out, or remove the folder to track it again",
+            path, f"these tracks were made with other settings (config or --roi){why}: give "
+            "another --out, or remove the folder to track it again",
         )  # fmt: skip
     made_for = old.get("data")
     verdict = made_for_verdict(made_for, record["data"])

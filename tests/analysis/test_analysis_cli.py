@@ -1149,6 +1149,19 @@ def test_a_run_with_two_seen_materials_is_embedded_without_a_ranking(
     assert pairs[0].label() == "z0/z1: score n/a (leave-one-material-out: size n/a, density n/a)"
     why = classifier_pairs(load_run(run))["why_none"]
     assert why.startswith("size: 2 of the 2 ranked materials") and "density: 2 of the 2" in why
+    # one material marked: no size can be read, and the estimate says why
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"fine": {"size": "small"}, "bean": {"density": "light"}}))
+    assert main(["embed", str(run), "--marks", str(marks)]) == 0
+    capsys.readouterr()
+    clip = tiny_run.data / "fine" / "c00"
+    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "10", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["size"] is None and rep["size_note"].startswith(
+        "1 seen material(s) with a known size in the calibration, at least 2 needed"
+    )
+    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "10"]) == 0
+    assert "size: not available (1 seen material(s) with a known size" in capsys.readouterr().out
 
 
 def test_a_data_set_named_by_material_never_takes_the_runs_own_file_name(tmp_path: Path) -> None:

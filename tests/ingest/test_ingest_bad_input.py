@@ -309,7 +309,7 @@ def case_one_column_for_two_roles(tmp, a):
 def case_tare_longer_than_the_record(tmp, a):
     a["force"] = _csv(GOOD)(tmp)  # 3 s
     a["extra"] = ["--tare-s", "2"]
-    return a["force"], "--tare-s 2 is not short of the force record (2.990 s)"
+    return a["force"], "--tare-s 2 is not short of the force record (2.990 s; at most half"
 
 
 def case_reversed_phase(tmp, a):

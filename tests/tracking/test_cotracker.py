@@ -174,8 +174,8 @@ class Garbling(StandInOnline):
         ("raises", "CoTracker failed (RuntimeError: CUDA out of memory.; Tried to allocate 2 GiB)"),
         ("three", "CoTracker returned a 3-tuple, not (tracks, visibility)"),
         ("nan", "CoTracker returned 1 visible points that are NaN or infinite"),
-        ("logits", "not a probability (from -3 to 3, or NaN: logits?)"),
-        ("nan_vis", "not a probability"),
+        ("logits", "not a probability (from -3 to 3: logits?)"),
+        ("nan_vis", "not a probability (1200 NaN: logits?)"),
         ("short", "CoTracker returned tracks of 2 frames for the 24 it was given"),
     ],
 )
