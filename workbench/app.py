@@ -58,6 +58,11 @@ def register(sub: Any) -> None:
         default=None,
         help="serve this long, then stop",
     )
+    p.add_argument(
+        "--cotracker-checkpoint", type=Path, default=None,
+        help="tracks made by CoTracker: its checkpoint's path here, for re-tracking (default: "
+        "the one they recorded; the weights must be the same)",
+    )  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -178,6 +183,13 @@ def run(args: argparse.Namespace) -> int:
             None, "--save and --export are written by a --headless run; add --headless (the "
             "live workbench exports from its panel)",
         )  # fmt: skip
+    if args.cotracker_checkpoint is not None:  # (before any server starts)
+        from gmvh_core.tracking.cotracker import checkpoint_file
+
+        if args.headless:
+            raise GmvhError(None, "--cotracker-checkpoint is for re-tracking in the live "
+                            "workbench; a --headless run tracks nothing")  # fmt: skip
+        args.cotracker_checkpoint = checkpoint_file(str(args.cotracker_checkpoint))
     if args.headless:  # the outputs first, before the run and its data are loaded
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")
@@ -268,6 +280,8 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     try:
         factory = viewer.grpc_factory(rerun_viewer.grpc_url, blueprint, controller.APP_ID)
         bench = controller.Workbench(state, factory)
+        if args.cotracker_checkpoint is not None:
+            bench.cotracker_checkpoint = str(args.cotracker_checkpoint)
         bench.show_clip()
         port = args.viser_port or viewer.free_port(args.host)
         server = viser.ViserServer(host=args.host, port=port, verbose=False)

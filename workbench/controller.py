@@ -69,6 +69,8 @@ class Workbench:
         self.load_retracked()
         self.retrack = Retrack()
         self.last_logged_s = 0.0  # wall time of the last log call (for the latency bench)
+        # where the CoTracker checkpoint the tracks recorded is now (`--cotracker-checkpoint`)
+        self.cotracker_checkpoint: str | None = None
         self.lock = threading.RLock()  # held while logging (GUI, re-tracking, export threads)
         state.listeners.append(self.on_change)
 
@@ -344,6 +346,14 @@ class Workbench:
         return " Also: ".join(said) or None
 
     def _track_config(self, key: str, preset: str) -> Any:
+        cfg = self._tracker_config(key, preset)
+        if cfg.backend == "cotracker" and self.cotracker_checkpoint is not None:
+            from gmvh_core.tracking.cotracker import pin_checkpoint
+
+            return pin_checkpoint(cfg, self.cotracker_checkpoint)  # (the same weights)
+        return cfg
+
+    def _tracker_config(self, key: str, preset: str) -> Any:
         from gmvh_core.learn.inputs import read_inputs
         from gmvh_core.tracking.config import BACKEND_NAMES, TrackConfig
         from gmvh_core.tracking.config import preset as track_preset

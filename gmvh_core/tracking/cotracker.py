@@ -23,7 +23,7 @@ from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import QueryPlan
 
 
-def _checkpoint_file(checkpoint: str | None) -> Path:
+def checkpoint_file(checkpoint: str | None) -> Path:
     """The checkpoint's path, after checking it is a file with bytes in it."""
     if checkpoint is None:
         raise GmvhError(None, "backend 'cotracker' needs --cotracker-checkpoint PATH")
@@ -73,16 +73,25 @@ def problem_line(exc: BaseException, limit: int = 300) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+_DIGESTS: dict[tuple[str, int, int], str] = {}  # (path, mtime ns, size) -> SHA-1, per process
+
+
 def weights_digest(path: Path) -> str:
     """SHA-1 of the checkpoint file: recorded with the tracks, so that new weights saved under
-    the same name are not taken for the old (a cache of the old tracks)."""
+    the same name are not taken for the old (a cache of the old tracks). Kept per process
+    while the file's time and size stay (the workbench asks on each preset's check)."""
     import hashlib
 
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
     h = hashlib.sha1()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return h.hexdigest()
+    _DIGESTS[key] = h.hexdigest()
+    return _DIGESTS[key]
 
 
 def pin_checkpoint(config: TrackConfig, checkpoint: str | None = None) -> TrackConfig:
@@ -90,7 +99,7 @@ def pin_checkpoint(config: TrackConfig, checkpoint: str | None = None) -> TrackC
     SHA-1: the tracks' record then names the file wherever the command was run from, and
     new weights under the same path are other settings. Given a `checkpoint` for a config
     that records weights (a run's, from `gmvh estimate`), the file must hold those weights."""
-    path = _checkpoint_file(checkpoint or config.cotracker_checkpoint).expanduser().resolve()
+    path = checkpoint_file(checkpoint or config.cotracker_checkpoint).expanduser().resolve()
     digest = weights_digest(path)
     if checkpoint is not None and config.cotracker_weights not in (None, digest):
         raise GmvhError(path, f"holds other weights (SHA-1 {digest[:12]}) than the run's tracks "
@@ -115,7 +124,7 @@ def load_predictor(checkpoint: str | None, device: str = "cpu", weights: str | N
 
     Loaded once per process and reused: every clip starts with `is_first_step=True`, which
     resets CoTracker's online state."""
-    path = _checkpoint_file(checkpoint)
+    path = checkpoint_file(checkpoint)
     predictor_class = _predictor_class()
     key = (str(path), device, weights)
     if key in _LOADED:  # (its weights checked when it was loaded)

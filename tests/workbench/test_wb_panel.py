@@ -515,3 +515,31 @@ def test_a_preset_re_tracks_with_the_clips_own_tracker(demo: DemoRun, tmp_path: 
         cfg = bench._track_config(key, preset)
         assert {k: getattr(cfg, k) for k in theirs} == theirs, preset
     assert bench._track_config(key, "tiny").steps == 24  # the preset's grid and steps
+
+
+def test_a_moved_cotracker_checkpoint_is_given_for_re_tracking(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """`gmvh workbench --cotracker-checkpoint PATH`: a CoTracker clip re-tracks with the
+    checkpoint where it is now, which must hold the weights its tracks recorded."""
+    import torch
+
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.cotracker import weights_digest
+
+    ckpt = tmp_path / "moved.pth"
+    torch.save({"model": {"w": torch.zeros(2)}}, ckpt)
+    _, bench, _ = make_bench(demo.run, tmp_path / "sessions", "moved")
+    key = bench.current_key()
+    tracks = bench.tracks_of(key)
+    assert tracks is not None
+    theirs = {"backend": "cotracker", "cotracker_weights": weights_digest(ckpt),
+              "cotracker_checkpoint": "/gone/scaled_online.pth"}  # fmt: skip
+    tracks.config = {**tracks.config, **theirs}
+    bench.tracks[key] = tracks
+    assert bench._track_config(key, "tiny").cotracker_checkpoint == "/gone/scaled_online.pth"
+    bench.cotracker_checkpoint = str(ckpt)
+    assert bench._track_config(key, "tiny").cotracker_checkpoint == str(ckpt.resolve())
+    torch.save({"model": {"w": torch.ones(2)}}, ckpt)  # other weights
+    with pytest.raises(GmvhError, match="holds other weights"):
+        bench._track_config(key, "as tracked")
