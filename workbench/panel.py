@@ -300,6 +300,8 @@ class Panel:
                 self.state.set_clip(keys[0])
         if what in (S.CLASSES, S.LOADED):
             self.ranking.content = self._ranking_text()
+        if what in (S.CLASSES, S.AXES):  # (another tab's change may have rewritten them from
+            self._sync_choices()  # the state before this one: they show what was saved)
         if what == S.LOADED:
             self.status.content = self._warnings()  # (the loaded session's re-trackings')
         if what in (S.LOADED, S.CLIP):

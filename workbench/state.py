@@ -7,12 +7,13 @@ Rerun is a listener: it is a function of the state, never of the GUI.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
 import re
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar, cast
@@ -205,6 +206,29 @@ def _locked(method: F) -> F:
     return cast(F, wrapper)
 
 
+@contextlib.contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock (`.NAME.json.lock` beside the session file) while a session is
+    checked and written, so that two workbenches (processes) on one session cannot both pass
+    the check and the second overwrite the first. Where no lock file can be made (a read-only
+    folder), none is held: the write then fails with its own line."""
+    import fcntl
+
+    lock = path.with_name(f".{path.name}.lock")
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        f = open(lock, "a")  # noqa: SIM115 - held open for the lock's span
+    except OSError:
+        yield
+        return
+    with f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _as_saved(session: Session) -> Any:
     """The session as its file reads back (JSON turns tuples into lists)."""
     return json.loads(json.dumps(session.to_json()))
@@ -353,13 +377,14 @@ class WorkbenchState:
         """Save under a new name; later changes go to that file. Another session of that
         name is never replaced (load it, or pick another name)."""
         target = session_path(self.sessions_dir, name)
-        if name != self.name and target.is_file():
-            raise GmvhError(
-                target, "a saved session of that name exists: load it, or pick another name"
-            )
-        if name == self.name and self.autosave:
-            self._check_unchanged(target)
-        path = self._write(name, self.session)
+        with _file_lock(target):  # (another workbench's check and write wait for this one's)
+            if name != self.name and target.is_file():
+                raise GmvhError(
+                    target, "a saved session of that name exists: load it, or pick another name"
+                )
+            if name == self.name and self.autosave:
+                self._check_unchanged(target)
+            path = self._write(name, self.session)
         self.name = name
         log.info("session saved to %s", path)
         return path
@@ -390,8 +415,10 @@ class WorkbenchState:
         (a session that cannot be written leaves the panel and the views as they were)."""
         changed = replace(self.session, **values)
         if self.autosave:
-            self._check_unchanged(session_path(self.sessions_dir, self.name))
-            self._write(self.name, changed)
+            path = session_path(self.sessions_dir, self.name)
+            with _file_lock(path):  # (two workbenches' edits at once: the second is refused)
+                self._check_unchanged(path)
+                self._write(self.name, changed)
         self.session = changed
         self._notify(what)
 

@@ -543,3 +543,14 @@ def test_a_moved_cotracker_checkpoint_is_given_for_re_tracking(
     torch.save({"model": {"w": torch.ones(2)}}, ckpt)  # other weights
     with pytest.raises(GmvhError, match="holds other weights"):
         bench._track_config(key, "as tracked")
+
+
+def test_a_mark_saved_after_another_tabs_sync_is_shown(panel: tuple[Panel, Any]) -> None:
+    """Another tab's clip change rewrote the dropdowns from the state before a mark was saved:
+    they showed the old class while the session held the new. A saved mark writes them again."""
+    p, _ = panel
+    p.size["millet"].value = "large"
+    with p._mute():  # (as a sync from the state before the next mark leaves them)
+        p.size["millet"].value = "small"
+    p.state.set_density_class("millet", "heavy")  # (the mark that waited for the lock)
+    assert p.size["millet"].value == "large" and p.density["millet"].value == "heavy"

@@ -281,3 +281,34 @@ def test_a_session_file_deleted_while_open_is_saved_anew(
     assert "was deleted since it was read; saved anew" in caplog.text
     saved = S.load_session(tmp_path, "gone")
     assert saved.notes == "kept" and saved.size_class == {"millet": "large"}
+
+
+def test_two_workbenches_editing_at_the_same_instant_refuse_the_second(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Both passed the check before either wrote (3 of 12 tries lost a mark, each panel still
+    showing its own): the check and the write are one step under a lock on the file, so the
+    second is refused as changed by another workbench."""
+    import threading
+    import time
+
+    a, _, _ = make_bench(demo.run, tmp_path, "race")
+    b, _, _ = make_bench(demo.run, tmp_path, "race")
+    real_write = S.WorkbenchState._write
+    in_write = threading.Event()
+
+    def slow_write(self: S.WorkbenchState, name: str, session: S.Session):  # type: ignore[no-untyped-def]
+        if self is a:  # a is between its check and its write when b edits
+            in_write.set()
+            time.sleep(0.5)
+        return real_write(self, name, session)
+
+    monkeypatch.setattr(S.WorkbenchState, "_write", slow_write)
+    first = threading.Thread(target=a.set_size_class, args=("millet", "large"))
+    first.start()
+    assert in_write.wait(5)
+    with pytest.raises(GmvhError, match="changed by another workbench"):
+        b.set_density_class("coffee_bean", "heavy")
+    first.join()
+    saved = S.load_session(tmp_path, "race")
+    assert saved.size_class == {"millet": "large"} and saved.density_class == {}
