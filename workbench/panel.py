@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -54,7 +55,10 @@ class Panel:
         self.bench = bench
         self.state = bench.state
         self.export = export
-        self._muted = False
+        # the thread writing state into the handles: viser calls a handle's callbacks in the
+        # thread that sets its value, and those are muted; a browser's events come on viser's
+        # thread pool and are never dropped (a shared flag dropped another tab's mark)
+        self._muting = threading.local()
         gui = server.gui
         # docked beside the canvas, not floating over its right part (frame 0's right ~12%
         # was under the panel, where no ROI could be dragged)
@@ -170,7 +174,7 @@ class Panel:
         that works."""
 
         def cb(event: Any) -> None:
-            if self._muted:
+            if getattr(self._muting, "on", False):
                 return
             msg = where if where is not None else self.session_msg
             shown = msg.content
@@ -317,11 +321,12 @@ class Panel:
 
     @contextlib.contextmanager
     def _mute(self) -> Iterator[None]:
-        self._muted = True
+        before = getattr(self._muting, "on", False)  # (nested: the outer one stays muted)
+        self._muting.on = True
         try:
             yield
         finally:
-            self._muted = False
+            self._muting.on = before
 
     def sync(self) -> None:
         """Write the whole state into the handles (no callbacks fire)."""

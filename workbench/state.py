@@ -206,27 +206,41 @@ def _locked(method: F) -> F:
     return cast(F, wrapper)
 
 
+SESSION_LOCK_WAIT_S = 5.0  # how long an edit waits for another workbench's save of the file
+
+
 @contextlib.contextmanager
 def _file_lock(path: Path) -> Iterator[None]:
     """Hold an exclusive lock (`.NAME.json.lock` beside the session file) while a session is
     checked and written, so that two workbenches (processes) on one session cannot both pass
-    the check and the second overwrite the first. Where no lock file can be made (a read-only
-    folder), none is held: the write then fails with its own line."""
-    import fcntl
+    the check and the second overwrite the first. Waits up to SESSION_LOCK_WAIT_S for the
+    other's save (a workbench stopped mid-save must not freeze this one), then refuses. Where
+    no lock can be had (a folder this user cannot write a lock file in, a file system without
+    locks) none is held, and the check alone guards the file, as before."""
+    from gmvh_core.io import _flock_within
 
     lock = path.with_name(f".{path.name}.lock")
-    try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        f = open(lock, "a")  # noqa: SIM115 - held open for the lock's span
-    except OSError:
+    f = None
+    for mode in ("a", "r"):  # (another user's lock file in a shared folder: read-only will do)
+        try:
+            f = open(lock, mode)  # noqa: SIM115 - held open for the lock's span
+            break
+        except OSError:
+            continue
+    if f is None:
         yield
         return
     with f:
-        fcntl.flock(f, fcntl.LOCK_EX)
         try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+            got = _flock_within(f, path.parent, SESSION_LOCK_WAIT_S, say=False)
+        except OSError as exc:  # (ENOLCK, EOPNOTSUPP: a network file system without locks)
+            log.debug("%s: not locked (%s)", lock, exc)
+            got = None
+        if got is False:
+            raise GmvhError(path, f"session not saved: another workbench has held it for "
+                            f"{SESSION_LOCK_WAIT_S:g} s (Load it again, or Save as another "
+                            "name)")  # fmt: skip
+        yield  # (unlocked when the file closes)
 
 
 def _as_saved(session: Session) -> Any:

@@ -73,7 +73,7 @@ def problem_line(exc: BaseException, limit: int = 300) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-_DIGESTS: dict[tuple[str, int, int], str] = {}  # (path, mtime ns, size) -> SHA-1, per process
+_DIGESTS: dict[tuple[str, int, int, int, int], str] = {}  # (path, inode, times, size) -> SHA-1
 
 
 def weights_digest(path: Path) -> str:
@@ -82,8 +82,8 @@ def weights_digest(path: Path) -> str:
     while the file's time and size stay (the workbench asks on each preset's check)."""
     import hashlib
 
-    st = path.stat()
-    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    st = path.stat()  # (ctime moves on any write, also one that keeps the mtime: cp -p)
+    key = (str(path.resolve()), st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size)
     if key in _DIGESTS:
         return _DIGESTS[key]
     h = hashlib.sha1()

@@ -554,3 +554,19 @@ def test_a_mark_saved_after_another_tabs_sync_is_shown(panel: tuple[Panel, Any])
         p.size["millet"].value = "small"
     p.state.set_density_class("millet", "heavy")  # (the mark that waited for the lock)
     assert p.size["millet"].value == "large" and p.density["millet"].value == "heavy"
+
+
+def test_another_tabs_mark_is_not_dropped_while_the_panel_writes_its_handles(
+    panel: tuple[Panel, Any],
+) -> None:
+    """The panel mutes the callbacks its own writes of state into the handles fire (viser
+    calls them in the writing thread); a mark coming from another tab on viser's thread pool
+    meanwhile was dropped by the shared flag, its dropdown showing it, the session without."""
+    import threading
+
+    p, _ = panel
+    with p._mute():  # (this thread is syncing the handles)
+        other = threading.Thread(target=lambda: setattr(p.size["millet"], "value", "large"))
+        other.start()
+        other.join()
+    assert p.state.session.size_class.get("millet") == "large"

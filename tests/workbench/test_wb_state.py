@@ -312,3 +312,22 @@ def test_two_workbenches_editing_at_the_same_instant_refuse_the_second(
     first.join()
     saved = S.load_session(tmp_path, "race")
     assert saved.size_class == {"millet": "large"} and saved.density_class == {}
+
+
+def test_an_edit_waits_a_bounded_time_for_another_workbenchs_lock(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A workbench stopped while it held the session's lock must not freeze this one: the
+    edit waits SESSION_LOCK_WAIT_S, then is refused with one line, the session as it was."""
+    import fcntl
+
+    a, _, _ = make_bench(demo.run, tmp_path, "held")
+    a.set_notes("before")  # (the session saved once)
+    monkeypatch.setattr(S, "SESSION_LOCK_WAIT_S", 0.3)
+    with open(tmp_path / ".held.json.lock", "a") as other:  # (another process's hold)
+        fcntl.flock(other, fcntl.LOCK_EX)
+        with pytest.raises(GmvhError, match="another workbench has held it for 0.3 s"):
+            a.set_size_class("millet", "large")
+    assert S.load_session(tmp_path, "held").size_class == {}
+    a.set_size_class("millet", "large")  # (released: saved)
+    assert S.load_session(tmp_path, "held").size_class == {"millet": "large"}
