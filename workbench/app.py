@@ -173,6 +173,24 @@ def _default_name(run: Path, sessions_dir: Path) -> str:
     return f"{bare[:55]}-{digest}"
 
 
+def _check_run_tracker(run: Path, checkpoint: Path) -> None:
+    """A run whose tracks were made by CoTracker (RUN/inputs.json), and `checkpoint` holding
+    the weights they recorded: said before any server starts (it was ignored for an LK run,
+    and wrong weights showed only when a re-tracking started)."""
+    from gmvh_core.learn.inputs import read_inputs
+    from gmvh_core.tracking.config import TrackConfig
+    from gmvh_core.tracking.cotracker import pin_checkpoint
+
+    rec = read_inputs(run)
+    if rec is None:  # (a run of an older gmvh: checked when a re-tracking starts)
+        return
+    cfg = TrackConfig.from_json(rec["track_config"])
+    if cfg.backend != "cotracker":
+        raise GmvhError(None, "--cotracker-checkpoint is for a run tracked with CoTracker; "
+                        f"this run's tracks are {cfg.backend}'s")  # fmt: skip
+    pin_checkpoint(cfg, str(checkpoint))
+
+
 def run(args: argparse.Namespace) -> int:
     from workbench import controller, export, viewer
     from workbench import log as L
@@ -190,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
             raise GmvhError(None, "--cotracker-checkpoint is for re-tracking in the live "
                             "workbench; a --headless run tracks nothing")  # fmt: skip
         args.cotracker_checkpoint = checkpoint_file(str(args.cotracker_checkpoint))
+        _check_run_tracker(args.run, args.cotracker_checkpoint)
     if args.headless:  # the outputs first, before the run and its data are loaded
         if args.save is None and args.export is None:
             raise GmvhError(None, "--headless needs --save FILE.rrd or --export DIR")

@@ -570,3 +570,36 @@ def test_another_tabs_mark_is_not_dropped_while_the_panel_writes_its_handles(
         other.start()
         other.join()
     assert p.state.session.size_class.get("millet") == "large"
+
+
+def test_workbench_checks_a_given_cotracker_checkpoint_before_serving(
+    demo: DemoRun, tmp_path: Path, capsys
+) -> None:
+    """Given for an LK run it was ignored; of the wrong weights it showed only when a
+    re-tracking started: both are one line before any server starts."""
+    import torch
+
+    from gmvh_core.io import atomic_write_json
+    from gmvh_core.tracking.cotracker import weights_digest
+    from workbench.cli import main
+
+    ckpt = tmp_path / "c.pth"
+    torch.save({"model": {"w": torch.zeros(2)}}, ckpt)
+    base = ["workbench", str(demo.run), "--sessions-dir", str(tmp_path / "s"), "--seconds",
+            "0.1", "--cotracker-checkpoint", str(ckpt)]  # fmt: skip
+    inputs = demo.run / "inputs.json"
+    rec = json.loads(inputs.read_text()) if inputs.is_file() else None
+    if rec is None:  # (the demo run's own record, as train writes it)
+        from gmvh_core.tracking.config import preset
+
+        rec = {"view": None, "track_config": preset("tiny").to_json(), "frame_stride": 1}
+    atomic_write_json(inputs, rec)
+    assert main(base) == 2
+    assert "is for a run tracked with CoTracker; this run's tracks are lk's" in (
+        capsys.readouterr().err
+    )
+    other = {**rec["track_config"], "backend": "cotracker", "cotracker_weights": "ab" * 20}
+    atomic_write_json(inputs, {**rec, "track_config": other})
+    assert main(base) == 2
+    assert "holds other weights" in capsys.readouterr().err
+    assert weights_digest(ckpt) != "ab" * 20
