@@ -359,8 +359,10 @@ class Workbench:
         from gmvh_core.tracking.config import preset as track_preset
 
         old = self.tracks_of(key)
-        if preset != "as tracked":  # (the preset's grid and steps, by the clip's own tracker)
-            cfg = old.config if old is not None else {}
+        if preset != "as tracked":  # (the preset's grid and steps, by the clip's own tracker,
+            # or the run's where the clip has no tracks that can be read)
+            rec = read_inputs(self.run.run) if old is None else None
+            cfg = old.config if old is not None else rec["track_config"] if rec else {}
             if cfg.get("backend") not in BACKEND_NAMES:
                 return track_preset(preset)
             tracker = ("backend", "cotracker_checkpoint", "cotracker_device", "cotracker_weights")

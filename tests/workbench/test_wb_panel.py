@@ -515,6 +515,15 @@ def test_a_preset_re_tracks_with_the_clips_own_tracker(demo: DemoRun, tmp_path: 
         cfg = bench._track_config(key, preset)
         assert {k: getattr(cfg, k) for k in theirs} == theirs, preset
     assert bench._track_config(key, "tiny").steps == 24  # the preset's grid and steps
+    # a clip without tracks that can be read: the run's tracker (inputs.json), not LK
+    from gmvh_core.io import atomic_write_json
+
+    atomic_write_json(demo.run / "inputs.json", {"view": None, "track_config": {
+        **tracks.config, **theirs}, "frame_stride": 1})  # fmt: skip
+    bench.tracks.pop(key)
+    bench.tracks_of = lambda k: None  # type: ignore[method-assign]
+    cfg = bench._track_config(key, "default")
+    assert {k: getattr(cfg, k) for k in theirs} == theirs
 
 
 def test_a_moved_cotracker_checkpoint_is_given_for_re_tracking(
