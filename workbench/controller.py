@@ -375,9 +375,8 @@ class Workbench:
         # tracked by something else: keep its grid and its steps, use the default tracker
         names = {f.name for f in fields(TrackConfig)} - {"backend"}
         kept = {k: v for k, v in old.config.items() if k in names}
-        idx = [int(i) for i in old.frame_index]
-        kept.setdefault("steps", len(idx))
-        kept.setdefault("frame_stride", idx[1] - idx[0] if len(idx) > 1 else 1)
+        kept.setdefault("steps", len(old.frame_index))
+        kept.setdefault("frame_stride", old.frame_stride)
         return TrackConfig.from_json(kept)
 
     def _retrack(self, key: str, config: Any, roi: list[int] | None) -> None:

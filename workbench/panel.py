@@ -395,13 +395,10 @@ def _made_with(tracks: TrackResult) -> str:
     """What a re-tracking was made with, from its own arrays (after a restart the preset chosen
     is not known: its grid, steps, ROI and backend are)."""
     steps, rows, per_row = tracks.visible.shape
-    idx = tracks.frame_index
-    stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
     roi = ",".join(str(int(v)) for v in tracks.roi)
     backend = tracks.config.get("backend", "lk")
-    return (
-        f"{backend}, {rows} rows of {per_row} points, {steps} steps of {stride} frame(s), ROI {roi}"
-    )
+    return (f"{backend}, {rows} rows of {per_row} points, {steps} steps of "
+            f"{tracks.frame_stride} frame(s), ROI {roi}")  # fmt: skip
 
 
 def _opt(value: str, allowed: tuple[str, ...]) -> str:

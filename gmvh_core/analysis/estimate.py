@@ -823,9 +823,7 @@ def view_report(
     if train is None:
         return view
     fps = train.get("fps")
-    idx = np.asarray(result.frame_index)
-    stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
-    view["frame_stride"] = stride
+    stride = view["frame_stride"] = result.frame_stride
     if isinstance(fps, (int, float)) and fps > 0:
         step, train_step = stride / m.fps, max(train_stride, 1) / fps
         if abs(step / train_step - 1) > FPS_TOLERANCE:

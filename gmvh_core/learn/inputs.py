@@ -18,8 +18,6 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import check_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
@@ -58,9 +56,7 @@ def tracks_config_of(tracks: str | Path, keys: list[str]) -> tuple[dict[str, Any
         path = tracks_path(tracks, mat, cid)
         if path.is_file():
             result = TrackResult.load(path)
-            idx = np.asarray(result.frame_index)
-            stride = int(idx[1] - idx[0]) if len(idx) > 1 else 1
-            return dict(result.config), max(stride, 1)
+            return dict(result.config), max(result.frame_stride, 1)
     return None
 
 

@@ -34,6 +34,12 @@ class TrackResult:
         p = self.points.shape
         return (p[0], p[1], p[2], p[3])
 
+    @property
+    def frame_stride(self) -> int:
+        """Video frames per tracked step: the gap between its first two steps (1 for one)."""
+        idx = self.frame_index
+        return int(idx[1] - idx[0]) if len(idx) > 1 else 1
+
     def validate(self, where: Path | str = "tracks") -> None:
         if self.points.ndim != 4 or self.points.shape[0] != 2:
             raise GmvhError(where, f"points have shape {self.points.shape}, expected (2, T, R, N)")
