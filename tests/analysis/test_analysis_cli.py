@@ -580,7 +580,9 @@ def test_view_note_gives_the_roi_of_an_odd_sized_video_as_roi_takes_it() -> None
         meta = SimpleNamespace(width=stored[0], height=stored[1], entry_edge="right",
                                roi_px=None, fps=30.0,
                                extra={"ingest": {"video": {"size": size}}})  # fmt: skip
-        result = SimpleNamespace(config={}, roi=[321, 161, 319, 319], frame_index=[0, 1])
+        result = SimpleNamespace(
+            config={}, roi=[321, 161, 319, 319], frame_index=[0, 1], frame_stride=1
+        )
         view = view_report(SimpleNamespace(meta=meta), result, None, True, 1, raw=True)
         return view["roi_video_px"]
 
@@ -601,7 +603,7 @@ def test_a_frame_of_another_shape_compares_the_roi_by_its_size_in_pixels() -> No
     def view_of(roi: list[int]) -> dict:
         meta = SimpleNamespace(width=640, height=360, entry_edge="right", roi_px=roi, fps=30.0,
                                extra={})  # fmt: skip
-        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1])
+        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1], frame_stride=1)
         return view_report(SimpleNamespace(meta=meta), result, train, True, 1)
 
     same = view_of([112, 90, 120, 180])
@@ -623,7 +625,7 @@ def test_an_roi_of_another_size_in_the_same_frame_is_unlike_training() -> None:
     def note_of(roi: list[int]) -> str | None:
         meta = SimpleNamespace(width=640, height=480, entry_edge="right", roi_px=roi, fps=30.0,
                                extra={})  # fmt: skip
-        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1])
+        result = SimpleNamespace(config={}, roi=roi, frame_index=[0, 1], frame_stride=1)
         return view_report(SimpleNamespace(meta=meta), result, train, True, 1)["note"]
 
     assert note_of([112, 160, 120, 180]) is None
