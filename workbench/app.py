@@ -179,16 +179,12 @@ def _check_run_tracker(run: Path, checkpoint: Path) -> None:
     and wrong weights showed only when a re-tracking started)."""
     from gmvh_core.learn.inputs import read_inputs
     from gmvh_core.tracking.config import TrackConfig
-    from gmvh_core.tracking.cotracker import pin_checkpoint
+    from gmvh_core.tracking.cotracker import relocated
 
     rec = read_inputs(run)
-    if rec is None:  # (a run of an older gmvh: checked when a re-tracking starts)
-        return
-    cfg = TrackConfig.from_json(rec["track_config"])
-    if cfg.backend != "cotracker":
-        raise GmvhError(None, "--cotracker-checkpoint is for a run tracked with CoTracker; "
-                        f"this run's tracks are {cfg.backend}'s")  # fmt: skip
-    pin_checkpoint(cfg, str(checkpoint))
+    if rec is not None:  # (a run of an older gmvh: checked when a re-tracking starts)
+        relocated(TrackConfig.from_json(rec["track_config"]), checkpoint, None,
+                  "--cotracker-checkpoint")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

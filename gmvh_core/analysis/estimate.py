@@ -270,41 +270,33 @@ def track_config_of(
     return config, max(found[1], 1)
 
 
-def _warn_unpinned(tcfg: Any, path: Path) -> None:
-    if tcfg.cotracker_weights is None:  # (tracks of a gmvh before the pinning)
-        log.warning(
-            "%s: the run's tracks recorded no SHA-1 of their CoTracker checkpoint, so "
-            "this one cannot be checked to hold the weights they were made with",
-            path,
-        )
-
-
 def run_track_config(
     run: Any, cfg: EstimateConfig | None = None, need_file: bool = True
 ) -> tuple[Any, int]:
     """`track_config_of` the run, with `cfg`'s CoTracker checkpoint and device over the ones
     its tracks recorded (a run sent to a collaborator, or a checkpoint moved); with
     `need_file`, the checkpoint must be there (tracking is to come)."""
-    tcfg, stride = track_config_of(run.cfg, run.split.train, run.path)
-    given = cfg is not None and (cfg.cotracker_checkpoint or cfg.cotracker_device) is not None
-    if tcfg.backend != "cotracker":
-        if given:
-            raise GmvhError(None, "--cotracker-checkpoint and --cotracker-device are for a "
-                            "run tracked with CoTracker; this run's tracks are "
-                            f"{tcfg.backend}'s")  # fmt: skip
-        return tcfg, stride
-    if cfg is not None and cfg.cotracker_checkpoint is not None:
-        from gmvh_core.tracking.cotracker import pin_checkpoint
+    from gmvh_core.tracking.cotracker import relocated
 
-        if need_file:  # (said once per video tracked)
-            _warn_unpinned(tcfg, cfg.cotracker_checkpoint)
-        tcfg = pin_checkpoint(tcfg, str(cfg.cotracker_checkpoint))
-    elif need_file and not Path(tcfg.cotracker_checkpoint or "").is_file():
+    tcfg, stride = track_config_of(run.cfg, run.split.train, run.path)
+    if cfg is not None and (cfg.cotracker_checkpoint or cfg.cotracker_device) is not None:
+        unpinned = tcfg.cotracker_weights is None
+        tcfg = relocated(tcfg, cfg.cotracker_checkpoint, cfg.cotracker_device,
+                         "--cotracker-checkpoint and --cotracker-device")  # fmt: skip
+        if need_file and unpinned and cfg.cotracker_checkpoint is not None:  # (once a video)
+            log.warning("%s: the run's tracks recorded no SHA-1 of their CoTracker checkpoint, "
+                        "so this one cannot be checked to hold the weights they were made "
+                        "with", cfg.cotracker_checkpoint)  # fmt: skip
+    moved = cfg is not None and cfg.cotracker_checkpoint is not None  # (checked by relocated)
+    if (
+        tcfg.backend == "cotracker"
+        and need_file
+        and not moved
+        and not Path(tcfg.cotracker_checkpoint or "").is_file()
+    ):
         raise GmvhError(tcfg.cotracker_checkpoint, "the CoTracker checkpoint this run's "
                         "tracks were made with is not there: give it with "
                         "--cotracker-checkpoint PATH")  # fmt: skip
-    if cfg is not None and cfg.cotracker_device is not None:
-        tcfg = tcfg.with_(cotracker_device=cfg.cotracker_device)
     return tcfg, stride
 
 

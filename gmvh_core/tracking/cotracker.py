@@ -108,6 +108,21 @@ def pin_checkpoint(config: TrackConfig, checkpoint: str | None = None) -> TrackC
     return config.with_(cotracker_checkpoint=str(path), cotracker_weights=digest)
 
 
+def relocated(
+    config: TrackConfig, checkpoint: str | Path | None, device: str | None, flags: str
+) -> TrackConfig:
+    """A run's tracking `config` with its CoTracker checkpoint where it is now (`checkpoint`,
+    which must hold the weights its tracks recorded) and `device`; refused for tracks of
+    another backend, naming the `flags` given."""
+    if config.backend != "cotracker":
+        verb = "are" if " and " in flags else "is"
+        raise GmvhError(None, f"{flags} {verb} for a run tracked with CoTracker; this run's "
+                        f"tracks are {config.backend}'s")  # fmt: skip
+    if checkpoint is not None:
+        config = pin_checkpoint(config, str(checkpoint))
+    return config if device is None else config.with_(cotracker_device=device)
+
+
 def check_available(config: TrackConfig) -> None:
     """GmvhError unless a CoTracker install is there and builds its predictor from the
     checkpoint (loaded weights-only first): checked once before a data set is tracked (a bad
