@@ -366,7 +366,7 @@ def lock_folder() -> Path:
 LOCK_GRACE_S = 0.5  # a held lock is tried again this long before a refusal (held_by's look)
 
 
-def _flock_within(handle: Any, folder: str | Path, wait_s: float, say: bool = True) -> bool:
+def flock_within(handle: Any, folder: str | Path, wait_s: float, say: bool = True) -> bool:
     """An exclusive flock on `handle`, waited for up to `wait_s` (polled; said in the log
     once when `say`): whether it was got."""
     import fcntl
@@ -448,7 +448,7 @@ def _take_lock(path: Path, folder: str | Path, wait_s: float) -> Any:
         except OSError:
             return None
         # (a command's `held_by` look holds it for an instant: not a writer)
-        if not _flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
+        if not flock_within(handle, folder, max(wait_s, LOCK_GRACE_S), say=wait_s > 0):
             other = _holder(handle)
             handle.close()
             raise GmvhError(folder, f"{other} is writing this folder now: wait for it to end, "

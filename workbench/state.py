@@ -217,7 +217,7 @@ def _file_lock(path: Path) -> Iterator[None]:
     other's save (a workbench stopped mid-save must not freeze this one), then refuses. Where
     no lock can be had (a folder this user cannot write a lock file in, a file system without
     locks) none is held, and the check alone guards the file, as before."""
-    from gmvh_core.io import _flock_within
+    from gmvh_core.io import flock_within
 
     lock = path.with_name(f".{path.name}.lock")
     f = None
@@ -232,7 +232,7 @@ def _file_lock(path: Path) -> Iterator[None]:
         return
     with f:
         try:
-            got = _flock_within(f, path.parent, SESSION_LOCK_WAIT_S, say=False)
+            got = flock_within(f, path.parent, SESSION_LOCK_WAIT_S, say=False)
         except OSError as exc:  # (ENOLCK, EOPNOTSUPP: a network file system without locks)
             log.debug("%s: not locked (%s)", lock, exc)
             got = None
