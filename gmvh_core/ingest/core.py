@@ -195,8 +195,8 @@ def plan_phase(
             + (" (detected: check --force-offset-s and --time-unit, or give the phase with "
                "--phase-start-s and --phase-end-s)" if detected else ""),
         )  # fmt: skip
-    if force is not None:
-        check_tare(force, cfg.tare_s, start, cfg.force or cfg.video)
+    if force is not None and cfg.phase_start_s is None:  # (a given start: checked by _ingest
+        check_tare(force, cfg.tare_s, start, cfg.force or cfg.video)  # before the transcode)
     return start, end, detected
 
 
@@ -326,8 +326,8 @@ def phase_window(cfg: IngestConfig, src: SourceVideo, margin_s: float) -> tuple[
     if start_v < -1e-6 or end_v > src.n_frames / src.fps + 1e-6:  # (said on the whole video)
         return None
     margin = max(2, math.ceil(margin_s * src.fps))
-    first = math.floor((cfg.phase_start_s - cfg.force_offset_s) * src.fps) - margin
-    stop = math.ceil((cfg.phase_end_s - cfg.force_offset_s) * src.fps) + margin + 1
+    first = math.floor(start_v * src.fps) - margin
+    stop = math.ceil(end_v * src.fps) + margin + 1
     first, stop = max(first, 0), min(stop, src.n_frames)
     if not first < stop or (first == 0 and stop == src.n_frames):
         return None
