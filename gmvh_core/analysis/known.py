@@ -217,11 +217,12 @@ def catalog_drift(cal: Any, known: Known) -> str | None:
     materials: a value corrected, given or left out since (None: the same). One made on class
     marks is not compared (the marks are not kept)."""
     seen = set(cal.ref_materials)
-    for what, kind, then, now, unit in (
-        ("size", cal.size_kind, cal.size_known, known.size, "mm"),
-        ("density", cal.density_kind, cal.density_known, known.density, "kg/m^3"),
-    ):
-        if kind == "class" or known.size_kind == "class" and what == "size":
+    for what, kinds, then, now, unit in (
+        ("size", (cal.size_kind, known.size_kind), cal.size_known, known.size, "mm"),
+        ("density", (cal.density_kind, known.density_kind), cal.density_known, known.density,
+         "kg/m^3"),
+    ):  # fmt: skip
+        if "class" in kinds:  # (marks on either side: no catalog values to compare)
             continue
         now = {m: v for m, v in now.items() if m in seen}
         for m in sorted(set(then) | set(now)):
