@@ -121,6 +121,18 @@ def check_out_folder(
         _probe_writable(nearest, out, flag)
 
 
+def feed_file(h: Any, path: Path) -> None:
+    """Feed a file's bytes to the hash `h`, 1 MiB at a time; GmvhError naming it if unreadable."""
+    from gmvh_core.errors import GmvhError
+
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+
+
 def _probe_writable(folder: Path, named: Path, flag: str) -> None:
     """GmvhError (naming `named`, the output asked for) when `folder` takes no new file: tried
     with an empty temporary file, removed at once."""

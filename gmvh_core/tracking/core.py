@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import read_json
+from gmvh_core.io import feed_file, read_json
 from gmvh_core.recording import META_NAME, Clip
 from gmvh_core.tracking.backend import BackendOutput, Progress
 from gmvh_core.tracking.config import TrackConfig
@@ -60,13 +60,8 @@ def clip_inputs(clip: Clip) -> str:
 
 
 def _hash_file(h: Any, path: Path) -> None:
-    """Feed a file's bytes to hash `h`, 1 MiB at a time, and a separator."""
-    try:
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    except OSError as exc:
-        raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+    """Feed a file's bytes to hash `h`, and a separator."""
+    feed_file(h, path)
     h.update(b"|")
 
 

@@ -86,10 +86,10 @@ def weights_digest(path: Path) -> str:
     key = (str(path.resolve()), st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size)
     if key in _DIGESTS:
         return _DIGESTS[key]
+    from gmvh_core.io import feed_file
+
     h = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
+    feed_file(h, path)
     _DIGESTS[key] = h.hexdigest()
     return _DIGESTS[key]
 
@@ -99,7 +99,7 @@ def pin_checkpoint(config: TrackConfig, checkpoint: str | None = None) -> TrackC
     SHA-1: the tracks' record then names the file wherever the command was run from, and
     new weights under the same path are other settings. Given a `checkpoint` for a config
     that records weights (a run's, from `gmvh estimate`), the file must hold those weights."""
-    path = checkpoint_file(checkpoint or config.cotracker_checkpoint).expanduser().resolve()
+    path = checkpoint_file(checkpoint or config.cotracker_checkpoint).resolve()
     digest = weights_digest(path)
     if checkpoint is not None and config.cotracker_weights not in (None, digest):
         raise GmvhError(path, f"holds other weights (SHA-1 {digest[:12]}) than the run's tracks "
