@@ -1,8 +1,9 @@
 """The material catalog: TOML presets of granular materials that the simulator draws.
 
 A catalog file holds one `[materials.<name>]` table per material with the fields of
-`Material`. Users extend it by copying a shipped catalog (`gmvh materials --json`, or
-`gmvh_core/catalogs/gm15.toml`) and passing `--catalog FILE`.
+`Material`. Users extend it by copying a shipped catalog (`gmvh materials --toml > my.toml`
+writes `gmvh_core/catalogs/gm15.toml`, comments and all), editing it and passing
+`--catalog FILE`.
 """
 
 from __future__ import annotations

@@ -24,8 +24,8 @@ COMMAND_MODULES = (
     "gmvh_core.ingest",  # ingest
     "gmvh_core.tracking.command",  # track
     "gmvh_core.learn.command",  # train, evaluate
-    "gmvh_core.analysis.command",  # embed, estimate, analyze
-    "workbench.demo",  # demo, reproduce
+    "gmvh_core.analysis.command",  # embed, pairs, estimate, analyze
+    "workbench.demo",  # demo, reproduce, publish
     "workbench.app",  # workbench
     "gmvh_core.benchcmd",  # bench
 )
@@ -116,7 +116,7 @@ def _main(argv: list[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill` cleans up as Ctrl-C does
     try:
-        parser = build_parser()  # (imports torch: seconds, during which Ctrl-C may come)
+        parser = build_parser()  # (light: no torch, rerun or viser; test_cli_flags.py checks)
         args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
         logging.basicConfig(  # other libraries' warnings; gmvh's own lines from INFO on
             level=logging.DEBUG if args.verbose else logging.WARNING,

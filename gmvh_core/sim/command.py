@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +53,14 @@ def register(sub: Any) -> None:
 
     m = sub.add_parser("materials", help="list the material catalog")
     m.add_argument("--catalog", type=Path, help="catalog TOML (default: shipped gm15)")
-    m.add_argument("--json", action="store_true", help="print the full entries as JSON")
+    shown = m.add_mutually_exclusive_group()
+    shown.add_argument("--json", action="store_true", help="print the full entries as JSON")
+    shown.add_argument(
+        "--toml",
+        action="store_true",
+        help="print the catalog file itself, comments and all: the start of your own catalog "
+        "(gmvh materials --toml > my.toml, edit, then --catalog my.toml)",
+    )
     m.set_defaults(func=cmd_materials)
 
     ph = sub.add_parser("physics", help="physical sanity report of the simulated drag")
@@ -111,14 +119,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     held = len(load_dataset(args.out).clips)  # (earlier runs' other materials or clips too)
     print(
-        f"{len(paths)} clips asked for are in {args.out}"
-        + (f" (it holds {held})" if held != len(paths) else "")
+        f"{len(paths)} clip{' asked for is' if len(paths) == 1 else 's asked for are'} in "
+        f"{args.out}" + (f" (it holds {held})" if held != len(paths) else "")
     )
     return 0
 
 
 def cmd_materials(args: argparse.Namespace) -> int:
     catalog = load_catalog(args.catalog)
+    if args.toml:  # (the text load_catalog read and checked)
+        sys.stdout.write(catalog.text)
+        return 0
     if args.json:
         print(json.dumps({n: m.to_dict() for n, m in catalog.materials.items()}, indent=2))
         return 0

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from gmvh_core.catalog import load_catalog
 from gmvh_core.recording import load_dataset
 from gmvh_core.sim import derive_seed
 from workbench.cli import main
@@ -42,7 +43,7 @@ def test_simulate_tiny_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[
     one = args[:3] + args[5:]  # gravel only
     assert main(one) == 0  # what the run asked for, and what the data set holds besides
     assert capsys.readouterr().out.splitlines()[-1] == (
-        f"1 clips asked for are in {out} (it holds 2)"
+        f"1 clip asked for is in {out} (it holds 2)"
     )
     runs = json.loads((out / "dataset.json").read_text())["runs"]  # which commands made it
     assert [(r["made"], r["seed"], r["simulated"], r["materials"]) for r in runs] == [
@@ -106,6 +107,28 @@ def test_materials_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["materials", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["crushed_peanut"]["cohesion"] > 0 and len(d) == 18
+
+
+def test_materials_toml_is_the_start_of_a_catalog(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["materials", "--toml"]) == 0
+    text = capsys.readouterr().out
+    mine = tmp_path / "my.toml"
+    mine.write_text(text + "\n[materials.lentil]\n" + _table_of(text, "millet"))
+    assert main(["materials", "--catalog", str(mine), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    shipped = {n: m.to_dict() for n, m in load_catalog().materials.items()}
+    assert {n: v for n, v in d.items() if n != "lentil"} == shipped  # the same entries
+    assert d["lentil"] == {**shipped["millet"], "name": "lentil"}
+
+
+def _table_of(text: str, name: str) -> str:
+    """The lines of `[materials.NAME]`'s table in a catalog's text."""
+    lines = text.split("\n")
+    start = lines.index(f"[materials.{name}]") + 1
+    end = next((i for i in range(start, len(lines)) if lines[i].startswith("[")), len(lines))
+    return "\n".join(lines[start:end]) + "\n"
 
 
 def test_physics_command_writes_a_report(tmp_path: Path) -> None:
