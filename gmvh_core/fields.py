@@ -4,6 +4,7 @@ line naming the field, not a traceback where the value is first used."""
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable
 from dataclasses import MISSING, fields
 from pathlib import Path
@@ -70,3 +71,13 @@ def of_kind(value: Any, kind: str, finite: bool = True) -> bool:
             isinstance(k, str) and of_kind(v, kind[10:-1], finite) for k, v in value.items()
         )
     return True  # (a kind this check does not know: taken as it is)
+
+
+def paths_as_given(obj: Any) -> None:
+    """Make a str (or other path-like) value of each field of dataclass `obj` annotated as a
+    Path a Path, as the CLI's would be: a script may pass `video="clip/video.mp4"`."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if "Path" in str(f.type) and isinstance(value, str | os.PathLike):
+            if not isinstance(value, Path):
+                setattr(obj, f.name, Path(value))

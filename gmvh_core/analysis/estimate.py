@@ -32,6 +32,7 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import paths_as_given
 from gmvh_core.recording import (
     DATASET_NAME,
     FPS_TOLERANCE,
@@ -76,6 +77,15 @@ class EstimateConfig:
     cotracker_checkpoint: Path | None = None
     cotracker_device: str | None = None
 
+    def __post_init__(self) -> None:  # (the CLI's flags check these too, with its own words)
+        paths_as_given(self)
+        if self.roi is not None and (
+            len(self.roi) != 4 or not all(isinstance(v, int | np.integer) for v in self.roi)
+        ):
+            raise GmvhError(None, f"roi must be 4 integers x, y, w, h, not {self.roi!r}")
+        if not isinstance(self.n_bootstrap, int) or self.n_bootstrap < 1:
+            raise GmvhError(None, f"n_bootstrap must be an integer >= 1, not {self.n_bootstrap!r}")
+
 
 PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
 CALIBRATE_WAIT_S = 600.0  # how long an estimate waits for another command embedding the run
@@ -97,12 +107,13 @@ def check_calibration_dim(cal: Calibration, dim: int, path: Path) -> None:
             )  # fmt: skip
 
 
-def load_calibration(run_dir: Path, data: Path | None = None) -> Calibration:
+def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Calibration:
     """RUN/calibration.json, made (by embedding the run's own split) when missing, and made
     again with its own settings when an older gmvh wrote it, or (given the run's `data`) when
     the data set's catalog holds other values of its seen materials than it was made on. One
     calibrated on the user's class marks is not remade (the marks file is not kept): the
     error says how."""
+    run_dir, data = Path(run_dir), None if data is None else Path(data)
     path = run_dir / CALIBRATION_NAME
     cfg = CalibrationConfig()
 

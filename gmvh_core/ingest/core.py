@@ -15,6 +15,7 @@ import numpy as np
 from gmvh_core.args import ascii_letters
 from gmvh_core.catalog import Catalog, load_catalog
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import paths_as_given
 from gmvh_core.ingest.forcecsv import ColumnMapping, WideDrag, read_columns_csv, read_wide_csv
 from gmvh_core.ingest.phase import PhaseRule, detect_phase, resample_force, uniform_grid
 from gmvh_core.ingest.videoin import (
@@ -78,6 +79,9 @@ class IngestConfig:
     max_side: int = 1280  # longest side of the stored video; larger videos are scaled down
     force_rate_hz: float = 100.0  # rate of the stored, resampled force
     overwrite: bool = False  # replace an existing clip of the same id
+
+    def __post_init__(self) -> None:
+        paths_as_given(self)
 
 
 def _check_out(out: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,6 +156,11 @@ def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
             )
         values.update(PRESETS[preset])
     values.update({k: v for k, v in overrides.items() if v is not None})
+    for key in ("data", "tracks", "cache_dir"):  # (a script's Path, stored as the CLI's str)
+        if isinstance(values.get(key), os.PathLike):
+            values[key] = os.fspath(values[key])
+    if isinstance(values.get("unseen"), str):  # (one name, not its letters)
+        values["unseen"] = [values["unseen"]]
     cfg = TrainConfig(**values)
     cfg.validate()
     return cfg

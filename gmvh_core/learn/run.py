@@ -177,7 +177,8 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     missing = [k for k in ("model", "norm") if k not in blob]
     if missing or not isinstance(blob["model"], dict):
         raise GmvhError(path, f"not a gmvh checkpoint (no {' or '.join(missing) or 'weights'})")
-    model = build_model(cfg)
+    with torch.random.fork_rng(devices=[]):  # (its seeding stays here: a script's own draws
+        model = build_model(cfg)  # go on as they would have without loading a run)
     try:
         model.load_state_dict(blob["model"])
     except RuntimeError as exc:  # (torch's first line only names the model: add the next)

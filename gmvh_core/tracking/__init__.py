@@ -3,6 +3,8 @@
 from gmvh_core.tracking import PRESETS, track_clip, diagnose, track_dataset
 result = track_clip(clip, PRESETS["default"])        # TrackResult 2 x 155 x 49 x 12
 quality = diagnose(result, truth_like(clip, result))  # synthetic clips: error vs truth
+
+(a clip to encode with a trained run is tracked with the run's settings: docs/PYTHON.md)
 """
 
 from gmvh_core.tracking.config import PRESETS, TrackConfig

@@ -16,7 +16,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import feed_file, read_json
-from gmvh_core.recording import META_NAME, Clip
+from gmvh_core.recording import META_NAME, Clip, load_clip
 from gmvh_core.tracking.backend import BackendOutput, Progress
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.grid import (
@@ -174,7 +174,7 @@ def run_backend(
 
 
 def track_clip(
-    clip: Clip,
+    clip: Clip | str | Path,
     config: TrackConfig,
     roi: tuple[int, int, int, int] | None = None,
     progress: Progress | None = None,
@@ -182,9 +182,15 @@ def track_clip(
 ) -> TrackResult:
     """Track one clip's ROI grid through its constant-velocity phase.
 
-    `roi` (x, y, w, h on the first tracked frame) overrides the clip's `roi_px`; `progress`
-    gets the finished fraction; `predictor` injects a CoTracker-style online predictor.
+    `clip` is a loaded clip or its folder; `roi` (x, y, w, h on the first tracked frame)
+    overrides the clip's `roi_px`; `progress` gets the finished fraction; `predictor` injects
+    a CoTracker-style online predictor.
     """
+    if not isinstance(clip, Clip):
+        clip = load_clip(clip)
+    if not isinstance(config, TrackConfig):
+        raise GmvhError(None, "config must be a TrackConfig (tracking.PRESETS[name], or a "
+                        f"run's: docs/PYTHON.md), not {type(config).__name__}")  # fmt: skip
     config.validate()
     if config.backend == "cotracker" and predictor is None:
         from gmvh_core.tracking.cotracker import load_predictor

@@ -545,3 +545,16 @@ def test_a_recording_names_its_bed(tmp_path, mp4, force_csv, catalog) -> None:
     assert bed_of(load_clip(data / "d1")) == "tray A" and bed_of(load_clip(data / "d2")) is None
     with pytest.raises(SystemExit):
         run(tmp_path, *base, "--clip-id", "d3", "--bed", " ")
+
+
+def test_ingest_config_takes_a_scripts_str_paths(tmp_path: Path) -> None:
+    from gmvh_core.ingest.core import IngestConfig
+
+    cfg = IngestConfig(video=str(tmp_path / "v.mp4"), material="sand", out=str(tmp_path / "d"),  # type: ignore[arg-type]
+                       force=str(tmp_path / "f.csv"), catalog=None)  # fmt: skip
+    assert (cfg.video, cfg.out, cfg.force) == (
+        tmp_path / "v.mp4",
+        tmp_path / "d",
+        tmp_path / "f.csv",
+    )
+    assert cfg.catalog is None and cfg.material == "sand"  # (a str field stays a str)

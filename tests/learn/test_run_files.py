@@ -90,3 +90,16 @@ def test_a_split_and_checkpoints_edited_by_hand(
     torch.save(blob, out / "checkpoints" / "last.pt")
     with pytest.raises(GmvhError, match=rf"weights do not fit the model \(.*{name}"):
         load_run(out)  # (it named the model only: "Error(s) in loading state_dict for ...:")
+
+
+def test_loading_a_run_from_a_script(run: Path, tiny: Tiny) -> None:
+    """Loading a run leaves torch's global random state as it was (a notebook's own draws
+    go on the same), and a script's Path and one unseen name are taken as the CLI's."""
+    torch.manual_seed(5)
+    expected = torch.rand(4)
+    torch.manual_seed(5)
+    load_run(run)
+    assert torch.equal(torch.rand(4), expected)
+    cfg = make_config("tiny", data=tiny.data, tracks=tiny.tracks, unseen="litter")
+    assert cfg.data == str(tiny.data) and cfg.tracks == str(tiny.tracks)
+    assert cfg.unseen == ["litter"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from tracking_helpers import TINY, cut_frames, plain_clip
 
+from gmvh_core.errors import GmvhError
 from gmvh_core.recording import Clip
 from gmvh_core.tracking.core import track_clip, truth_like
 from gmvh_core.tracking.quality import diagnose
@@ -32,6 +33,15 @@ def test_shapes_and_reseeding_schedule(clip: Clip, lk_result: TrackResult) -> No
     entry_x = r.points[0, r.row_start_step[4:], np.arange(4, 10)]
     assert np.allclose(entry_x, entry_x[0, 0])  # added rows seeded on one line at the edge
     assert np.isnan(r.points[:, ~r.visible]).all()
+
+
+def test_a_clip_folder_as_str_and_a_config_that_is_not_one(
+    clip: Clip, lk_result: TrackResult
+) -> None:
+    again = track_clip(str(clip.path), TINY)  # (a script's path, not a loaded Clip)
+    assert np.array_equal(again.points, lk_result.points, equal_nan=True)
+    with pytest.raises(GmvhError, match="config must be a TrackConfig .* not str"):
+        track_clip(clip, "tiny")  # type: ignore[arg-type]
 
 
 def test_lk_matches_truth_within_a_pixel(clip: Clip, lk_result: TrackResult) -> None:

@@ -1,0 +1,69 @@
+"""docs/PYTHON.md's example runs as written, on the tiny trained run, and gives what the
+commands give."""
+
+from __future__ import annotations
+
+import csv
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from analysis_helpers import TinyRun
+
+from gmvh_core.analysis.estimate import EstimateConfig
+from gmvh_core.errors import GmvhError
+from gmvh_core.tracking.result import TrackResult, tracks_path
+from workbench.cli import main
+
+DOC = Path(__file__).parents[2] / "docs" / "PYTHON.md"
+
+
+def _example() -> str:
+    blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
+    assert len(blocks) == 1
+    return blocks[0]
+
+
+def test_the_documented_example_runs(tiny_run: TinyRun, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run)
+    (run / "calibration.json").unlink(missing_ok=True)  # made by the example, as documented
+    code, n = re.subn(
+        r"^RUN, CLIP = .*$",
+        f"RUN, CLIP = Path({str(run)!r}), Path({str(tiny_run.data / 'pea' / 'c00')!r})",
+        _example(),
+        flags=re.M,
+    )
+    assert n == 1
+    ns: dict = {}
+    exec(compile(code, str(DOC), "exec"), ns)  # noqa: S102 (the repository's own doc)
+
+    clip = ns["clip"]
+    assert ns["frames"].shape == (10, clip.meta.height, clip.meta.width, 3)
+    assert ns["curve"].shape == (405,) and np.isfinite(ns["curve"]).all()
+    stored = TrackResult.load(tracks_path(tiny_run.tracks, "pea", "c00"))
+    assert np.array_equal(ns["tracks"].points, stored.points, equal_nan=True)  # as `gmvh track`
+    assert (run / "calibration.json").is_file()
+    assert ns["data"].materials == sorted(["fine", "grit", "pea", "bean", "nut", "pebble"])
+
+    # the normalized latent is latents.csv's row for that clip
+    assert main(["embed", str(run), "--out", str(tmp_path / "latents.csv")]) == 0
+    with open(tmp_path / "latents.csv", newline="") as f:
+        row = next(r for r in csv.DictReader(f) if r["clip"] == "pea/c00")
+    z_csv = np.array([float(row[f"z{i}"]) for i in range(len(ns["z"]))])
+    np.testing.assert_allclose(ns["z_norm"], z_csv, rtol=1e-3, atol=1e-3)  # (float32 batches)
+    assert not np.allclose(ns["z"], z_csv, atol=1e-3)  # (the raw latent is not it)
+    assert set(ns["size"]) >= {"value", "lo", "hi", "unit"}
+    assert ns["flagged"] in (True, False)
+    assert "size" in ns["format_report"](ns["report"])
+
+
+def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
+    cfg = EstimateConfig(video=str(tmp_path / "v.mp4"), force=str(tmp_path / "f.csv"))  # type: ignore[arg-type]
+    assert cfg.video == tmp_path / "v.mp4" and cfg.force == tmp_path / "f.csv"
+    with pytest.raises(GmvhError, match="roi must be 4 integers"):
+        EstimateConfig(video=tmp_path, roi=[1, 2])
+    with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 1"):
+        EstimateConfig(video=tmp_path, n_bootstrap=0)
