@@ -19,6 +19,16 @@ README = REPO / "README.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
+def default_destination() -> tuple[Path, Path | None]:
+    """Where `gmvh bench` records by default: in a source checkout of gmvh its
+    `bench/results.json` and README's numbers table; installed from a wheel (no checkout
+    around the package) `bench/results.json` in the working folder, and no README (not a file
+    inside site-packages)."""
+    if (REPO / "pyproject.toml").is_file() and README.is_file():
+        return RESULTS, README
+    return Path("bench") / "results.json", None
+
+
 def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 1.0) -> float:
     """This machine's float32 matmul throughput with torch at its current thread count
     (GFLOP/s, the best of at least `repeats` products, timed for at least `min_seconds`)."""
@@ -41,7 +51,7 @@ def record(
     numbers: dict[str, Any],
     goals: dict[str, str] | None = None,
     results: Path = RESULTS,
-    readme: Path = README,
+    readme: Path | None = README,
     commit: str | None = None,
 ) -> dict[str, Any]:
     """Store one benchmark section (its numbers, goals, command, commit: the one the run
@@ -61,7 +71,7 @@ def record(
         all_results: dict[str, Any] = read_json(results) if results.is_file() else {}
         all_results[section] = entry
         atomic_write_json(results, all_results)
-        if readme.is_file():
+        if readme is not None and readme.is_file():
             _update_readme(readme, all_results)
     return entry
 

@@ -9,9 +9,10 @@ import argparse
 import importlib
 import shlex
 import sys
+from pathlib import Path
 from typing import Any
 
-from gmvh_core.bench import record
+from gmvh_core.bench import default_destination, record
 from gmvh_core.provenance import git_commit
 
 BENCHES = {
@@ -29,6 +30,14 @@ def register(sub: Any) -> None:
         bp = bsub.add_parser(name, help=f"benchmark {name}")
         module = importlib.import_module(module_name)
         module.add_arguments(bp)
+        bp.add_argument(
+            "--results",
+            type=Path,
+            default=None,
+            help="JSON file to record in (default: the source checkout's bench/results.json, "
+            "with README.md's numbers table refreshed; gmvh installed from a wheel: "
+            "bench/results.json in this folder); a file of your own leaves the README alone",
+        )
         bp.set_defaults(func=_runner(name, module))
 
 
@@ -39,9 +48,13 @@ def _runner(name: str, module: Any) -> Any:
         if git_commit() != commit:
             commit += " (the tree changed during the run)"
         command = "gmvh " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        record(name, command, numbers, goals, commit=commit)
+        results, readme = default_destination()
+        if args.results is not None:
+            results, readme = args.results, None
+        record(name, command, numbers, goals, results=results, readme=readme, commit=commit)
         for k, v in numbers.items():
             print(f"{name}.{k} = {v}")
+        print(f"recorded in {results}" + (f" and {readme.name}'s numbers table" if readme else ""))
         return 0
 
     return run

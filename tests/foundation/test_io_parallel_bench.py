@@ -198,6 +198,34 @@ def test_record_updates_results_and_readme(tmp_path: Path) -> None:
     assert "old" not in text and text.endswith("after\n")
 
 
+def test_bench_records_where_asked_and_never_inside_an_installed_package(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import argparse
+    import types
+
+    from gmvh_core import bench, benchcmd
+
+    assert bench.default_destination() == (bench.RESULTS, bench.README)  # (this checkout)
+    site = tmp_path / "site-packages"  # gmvh installed from a wheel: no checkout around it
+    (site / "gmvh_core").mkdir(parents=True)
+    monkeypatch.setattr(bench, "REPO", site)
+    monkeypatch.setattr(bench, "README", site / "README.md")
+    assert bench.default_destination() == (Path("bench") / "results.json", None)
+
+    fake = types.SimpleNamespace(run=lambda args: ({"x": 1.5}, {"x": "<= 2"}))
+    monkeypatch.chdir(tmp_path)
+    assert benchcmd._runner("fake", fake)(argparse.Namespace(results=None)) == 0
+    assert json.loads((tmp_path / "bench" / "results.json").read_text())["fake"]["numbers"] == {
+        "x": 1.5
+    }
+    assert "recorded in bench/results.json\n" in capsys.readouterr().out
+    mine = tmp_path / "mine.json"
+    assert benchcmd._runner("fake", fake)(argparse.Namespace(results=mine)) == 0
+    assert set(json.loads(mine.read_text())) == {"fake"}
+    assert not list(site.rglob("*.json"))
+
+
 def test_the_machine_record_says_which_vector_instructions_the_cpu_has(tmp_path: Path) -> None:
     info = tmp_path / "cpuinfo"
     cpu = "processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 17\n"
