@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 
@@ -26,10 +27,16 @@ class Terminated(KeyboardInterrupt):
 INTERRUPTED = "gmvh: interrupted; finished results are kept, nothing half-written"
 
 
+FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)  # a disk or quota full, a file-size limit
+
+
 def os_error_line(exc: OSError) -> str:
     """A path the system refused (not writable, not there, a file for a folder) as one line:
     the file it names and the system's reason."""
-    where = f"{exc.filename}: " if exc.filename is not None else ""
+    name = exc.filename
+    if exc.errno in FULL and exc.filename2 is not None:  # (a copy's: the file being written)
+        name = exc.filename2
+    where = f"{name}: " if name is not None else ""
     return f"{where}{exc.strerror or exc}"
 
 

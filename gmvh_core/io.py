@@ -228,10 +228,15 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_name(path)
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:  # (a full disk's write names no file: name the one being made)
+            if exc.filename is not None or exc.errno is None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -289,9 +294,47 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, final)
+    except OSError as exc:  # (a file of the temporary folder, removed now: name its final place)
+        shutil.rmtree(tmp, ignore_errors=True)
+        renamed = as_in_final(exc, tmp, final)
+        if renamed is None:
+            raise
+        raise renamed from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def as_in_final(exc: OSError, tmp: str | Path, final: str | Path) -> OSError | None:
+    """`exc` naming a file of the temporary folder `tmp` (soon gone) as naming the same file in
+    `final`, the folder it was being made for (a full disk: "DATA/millet/c000/video.mp4: No
+    space left on device", not ".c000.3rwl.partial/video.mp4"), or a full disk's error that
+    names no file (a plain write's) as naming `final`; None if it names another file."""
+    from gmvh_core.errors import FULL
+
+    tmp, final = Path(tmp), Path(final)
+    names = (exc.filename, exc.filename2)
+    if exc.errno in FULL and names == (None, None):
+        return OSError(exc.errno, exc.strerror, str(final))
+    inside = [n is not None and _within(n, tmp) for n in names]
+    if not any(inside) or exc.errno is None:
+        return None
+    a, b = (_final_of(n, tmp, final) if i else n for n, i in zip(names, inside, strict=True))
+    return OSError(exc.errno, exc.strerror, a, None, b)  # (the 4th argument is winerror)
+
+
+def _within(name: Any, folder: Path) -> bool:
+    """Whether path `name` is `folder` or lies in it (as written, not resolved: it may be gone)."""
+    try:
+        a, f = os.path.abspath(os.fsdecode(name)), os.path.abspath(folder)
+    except TypeError:  # (a file descriptor, not a path)
+        return False
+    return os.path.commonpath([a, f]) == f
+
+
+def _final_of(name: Any, tmp: Path, final: Path) -> str:
+    """A path inside `atomic_dir`'s temporary folder as the same path inside `final`."""
+    return str(final / Path(os.path.abspath(os.fsdecode(name))).relative_to(os.path.abspath(tmp)))
 
 
 def remove_leftovers(root: str | Path, depth: int = 3) -> int:

@@ -14,7 +14,6 @@ import argparse
 import hashlib
 import ipaddress
 import logging
-import os
 import signal
 import socket
 import threading
@@ -219,18 +218,9 @@ def run(args: argparse.Namespace) -> int:
     blueprint = L.blueprint()
     if args.headless:
         if args.save is not None:
-            save = Path(args.save)
-            save.parent.mkdir(parents=True, exist_ok=True)
-            tmp = save.with_name(f".{save.name}.partial")  # renamed once complete
-            try:
-                factory = viewer.file_factory(tmp, blueprint, controller.APP_ID)
-                bench = controller.Workbench(state, factory)
-                rec = bench.show_clip()
-                rec.flush()
-                rec.disconnect()
-                os.replace(tmp, save)
-            finally:
-                tmp.unlink(missing_ok=True)
+            rrd = viewer.RrdFile(Path(args.save), blueprint, controller.APP_ID)
+            controller.Workbench(state, rrd.factory).show_clip()
+            rrd.write()
             print(f"wrote {args.save}")
         if args.export is not None:
             bench = controller.Workbench(state, lambda key: _null_recording())

@@ -136,11 +136,13 @@ def _main(argv: list[str] | None) -> int:
             streamer = workbench.live.streamer_from_args(args)
             args.epoch_callbacks = [streamer]
             try:
-                return int(args.func(args) or 0)
+                code = int(args.func(args) or 0)
             except BaseException:  # a viewer started for a training that never streamed
                 if streamer.viewer is not None and streamer.epochs == 0:
                     streamer.viewer.stop()
-                raise
+                raise  # (--rerun-save's file is written at exit)
+            streamer.close()  # --rerun-save's file now: a full disk is one line, as any
+            return code
         return int(args.func(args) or 0)
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)

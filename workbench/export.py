@@ -13,6 +13,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
+    as_in_final,
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
@@ -34,24 +35,18 @@ REPORT_NAME, SESSION_NAME = "report.md", "session.json"
 
 def write_rrd(bench: Workbench, path: Path) -> Path:
     """The current clip and latent map as a `.rrd` file with the workbench blueprint."""
-    import rerun as rr
+    from workbench.viewer import RrdFile
 
-    rec = rr.RecordingStream(APP_ID, recording_id=f"export-{bench.current_key()}")
-    rec.save(str(path), default_blueprint=L.blueprint())
+    rrd = RrdFile(path, L.blueprint(), APP_ID)
+    rec = rrd.start(recording_id=f"export-{bench.current_key()}")
     with bench.lock:  # no GUI event may log into the export meanwhile
-        _log_into(bench, rec)
-    return path
-
-
-def _log_into(bench: Workbench, rec: Any) -> None:
-    live = bench.rec
-    bench.rec = rec
-    try:
-        bench.log_view(bench.current_key())
-    finally:
-        bench.rec = live
-        rec.flush()
-        rec.disconnect()
+        live = bench.rec
+        bench.rec = rec
+        try:
+            bench.log_view(bench.current_key())
+        finally:
+            bench.rec = live
+    return rrd.write()
 
 
 def plot_latent_map(bench: Workbench, path: Path) -> bool:
@@ -184,19 +179,30 @@ def export(bench: Workbench, folder: str | Path) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
             tmp = Path(name)
-            write_rrd(bench, tmp / RRD_NAME)
-            has_map = plot_latent_map(bench, tmp / LATENT_PNG)
-            force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-            retracked = _retracked_shown(bench)
-            shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
-            atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
-            atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
-            _copy_retracked(bench, retracked, folder)  # (before the session that names them)
-            for f in sorted(tmp.iterdir()):
-                f.chmod(0o644)  # for collaborators: readable like any shared file
-                os.replace(f, folder / f.name)
+            try:
+                _write_files(bench, tmp, folder)
+            except OSError as exc:  # (a full disk: name the file in the export folder)
+                renamed = as_in_final(exc, tmp, folder)
+                if renamed is None:
+                    raise
+                raise renamed from exc
     logger.info("exported to %s", folder)
     return folder
+
+
+def _write_files(bench: Workbench, tmp: Path, folder: Path) -> None:
+    """The export's files, made in `tmp` and then moved into `folder` one by one."""
+    write_rrd(bench, tmp / RRD_NAME)
+    has_map = plot_latent_map(bench, tmp / LATENT_PNG)
+    force_note = plot_force_fit(bench, tmp / FORCE_PNG)
+    retracked = _retracked_shown(bench)
+    shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
+    atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
+    atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+    _copy_retracked(bench, retracked, folder)  # (before the session that names them)
+    for f in sorted(tmp.iterdir()):
+        f.chmod(0o644)  # for collaborators: readable like any shared file
+        os.replace(f, folder / f.name)
 
 
 def report(bench: Workbench, has_map: bool, force_note: str) -> str:

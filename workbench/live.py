@@ -3,8 +3,8 @@
 `TrainingStreamer` is an epoch callback for `gmvh_core.learn.train` (it receives an `EpochInfo`:
 epoch, train_loss, val_loss, latents [K, l], keys, materials). Everything is logged on an
 `epoch` timeline, so scrubbing it replays how the property map formed. `--rerun-save FILE.rrd`
-writes the stream to a file (to a hidden `.FILE.rrd.partial` beside it, renamed when training
-ends or is stopped); `--rerun` sends it to a viewer on 127.0.0.1:9876 if one is running
+writes the stream to a file when training ends or is stopped (held in memory until then, and
+written whole: `viewer.RrdFile`); `--rerun` sends it to a viewer on 127.0.0.1:9876 if one is running
 (`rerun`), else starts a web viewer and leaves it running for you to keep watching.
 """
 
@@ -22,6 +22,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from workbench import log as L
+from workbench.viewer import RrdFile
 
 logger = logging.getLogger(__name__)
 
@@ -67,12 +68,13 @@ class TrainingStreamer:
         self.unseen = unseen or set()
         self.rec = recording or rr.RecordingStream(APP_ID)
         self.save = Path(save) if save is not None else None
-        self.partial: Path | None = None  # where the stream goes until it is closed
+        self.file: RrdFile | None = None  # the stream for --rerun-save, written by close()
         if recording is None:
             if self.save is not None:
-                self.partial = _partial_of(self.save)
-                self.rec.save(str(self.partial), default_blueprint=training_blueprint())
-                atexit.register(self.close)  # the file's footer is written even on Ctrl-C
+                _check_save(self.save)
+                self.file = RrdFile(self.save, training_blueprint(), APP_ID)
+                self.rec = self.file.start()
+                atexit.register(self._close_at_exit)  # the file is written even on Ctrl-C
             elif viewer_url is not None:
                 self.rec.connect_grpc(viewer_url, default_blueprint=training_blueprint())
         for name, color in (("train", (66, 133, 244, 255)), ("val", (234, 67, 53, 255))):
@@ -123,24 +125,30 @@ class TrainingStreamer:
         )
 
     def close(self) -> None:
-        """Finish the file: FILE.rrd is replaced only by a stream of at least one epoch (a
-        training that failed before its first epoch leaves an earlier FILE.rrd as it was)."""
+        """Write the file: FILE.rrd is replaced only by a stream of at least one epoch (a
+        training that failed before its first epoch leaves an earlier FILE.rrd as it was).
+        A file that cannot be written (a full disk) is an OSError naming it."""
         self.rec.flush()
-        if self.save is not None and not self._closed:
+        if self.file is not None and not self._closed:
             self._closed = True
-            self.rec.disconnect()
-            if self.partial is None:
-                return
             if self.epochs == 0:
-                self.partial.unlink(missing_ok=True)
+                self.rec.disconnect()
                 return
-            os.replace(self.partial, self.save)
+            self.file.write()
             logger.info("training stream written to %s", self.save)
 
+    def _close_at_exit(self) -> None:
+        try:
+            self.close()
+        except OSError as exc:  # (after the command's own line: one more, not a traceback)
+            from gmvh_core.errors import os_error_line
 
-def _partial_of(save: Path) -> Path:
-    """The hidden file beside FILE.rrd that the stream goes to until it is complete, after
-    FILE.rrd is checked: a Rerun recording's name, not a folder, its folder made."""
+            logger.error("training stream not written: %s", os_error_line(exc))
+
+
+def _check_save(save: Path) -> None:
+    """FILE.rrd checked before training: a Rerun recording's name, not a folder, not inside
+    a data set or run, its folder writable (and made)."""
     from gmvh_core.errors import GmvhError
     from gmvh_core.io import check_not_inside_outputs, check_out_file
 
@@ -149,7 +157,6 @@ def _partial_of(save: Path) -> Path:
     check_out_file(save, "--rerun-save", probe=True)
     check_not_inside_outputs(save, "--rerun-save")  # (as the workbench's --save)
     save.parent.mkdir(parents=True, exist_ok=True)
-    return save.with_name(f".{save.name}.partial")
 
 
 def streamer_from_args(args: Any) -> TrainingStreamer:

@@ -134,13 +134,42 @@ def grpc_factory(url: str, blueprint: rrb.Blueprint, app_id: str) -> Any:
     return new
 
 
-def file_factory(path: Path, blueprint: rrb.Blueprint, app_id: str) -> Any:
-    """One recording written to `path` (headless mode logs a single clip)."""
+class RrdFile:
+    """One recording kept in memory, then written to `path` whole by `write()` (a temporary
+    file and a rename). Rerun's own file sink writes from a thread of its own: on a full disk
+    it hung `flush()` for good, past SIGTERM and Ctrl-C, or raised "File-writer thread shut
+    down prematurely", and left its half-written file. Here a full disk is an OSError naming
+    the file, and nothing is left."""
 
-    def new(key: str) -> rr.RecordingStream:
-        rec = rr.RecordingStream(app_id, recording_id=key)
-        rec.save(str(path), default_blueprint=blueprint)
-        rec.send_recording_name(key)
+    def __init__(self, path: Path, blueprint: rrb.Blueprint | None, app_id: str) -> None:
+        self.path, self.blueprint, self.app_id = Path(path), blueprint, app_id
+        self.rec: rr.RecordingStream | None = None
+        self._memory: Any = None
+
+    def start(self, recording_id: str | None = None, name: str | None = None) -> Any:
+        """The recording to log into (one per file)."""
+        if self.rec is not None:
+            raise RuntimeError(f"{self.path}: one recording per file")
+        rec = rr.RecordingStream(self.app_id, recording_id=recording_id)
+        self._memory = rec.memory_recording()
+        if self.blueprint is not None:  # (as `save(default_blueprint=...)` sends it)
+            rec.send_blueprint(self.blueprint, make_active=False, make_default=True)
+        if name is not None:
+            rec.send_recording_name(name)
+        self.rec = rec
         return rec
 
-    return new
+    def factory(self, key: str) -> Any:
+        """`start` as a workbench recording factory (headless mode logs a single clip)."""
+        return self.start(recording_id=key, name=key)
+
+    def write(self) -> Path:
+        """Everything logged, written to the file; the recording is closed."""
+        from gmvh_core.io import atomic_write_bytes
+
+        if self.rec is None:
+            raise RuntimeError(f"{self.path}: nothing recorded")
+        self.rec.flush()
+        data = bytes(self._memory.drain_as_bytes())
+        self.rec.disconnect()
+        return atomic_write_bytes(self.path, data)

@@ -26,12 +26,13 @@ from gmvh_core.ingest.videoin import (
     span_frames,
     target_size,
 )
-from gmvh_core.io import check_out_folder, writing
+from gmvh_core.io import check_out_folder, removed_if_unfinished, writing
 from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
     EDGES,
+    META_NAME,
     TIME_SLACK_S,
     Clip,
     ClipMeta,
@@ -424,7 +425,9 @@ def ingest(cfg: IngestConfig) -> Clip:
     _check_out(cfg.out)
     with writing(cfg.out, "gmvh ingest"):
         _check_no_simulated(cfg.out)
-        return _ingest(cfg)
+        # a first ingest that fails (a full disk) leaves no skeleton data set behind
+        with removed_if_unfinished(cfg.out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):
+            return _ingest(cfg)
 
 
 def _check_no_simulated(out: Path) -> None:

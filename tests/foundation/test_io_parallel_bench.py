@@ -554,3 +554,47 @@ def test_a_killed_commands_temporary_files_are_removed_by_the_next(tmp_path: Pat
     left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
     assert left == [".notes.tmp", "millet", "millet/c000", "millet/c000/meta.json",
                     "mine.partial"]  # fmt: skip
+
+
+FULL_DISK_SCRIPT = """
+import resource, signal, sys
+from pathlib import Path
+from gmvh_core.errors import os_error_line
+from gmvh_core.io import atomic_dir, atomic_write_bytes
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # (a write past the limit fails with EFBIG)
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+out = Path(sys.argv[1])
+def clip(named):
+    with atomic_dir(out / "clip") as tmp:
+        if named:
+            atomic_write_bytes(tmp / "video.mp4", b"v" * 10_000)
+        else:
+            (tmp / "video.mp4").write_bytes(b"v" * 10_000)
+for make in (lambda: atomic_write_bytes(out / "x.json", b"x" * 10_000),
+             lambda: clip(False), lambda: clip(True)):
+    try:
+        make()
+    except OSError as exc:
+        print(os_error_line(exc))
+"""
+
+
+def test_a_file_size_limit_or_full_disk_names_the_file_being_written(tmp_path: Path) -> None:
+    """The system's error of a write on a full disk names no file, and one inside an
+    `atomic_dir` named its temporary folder: each names the file being made (a real limit)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    out.mkdir()
+    done = subprocess.run(
+        [sys.executable, "-c", FULL_DISK_SCRIPT, str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = done.stdout.splitlines()
+    assert lines[0] == f"{out / 'x.json'}: File too large"
+    assert lines[1] == f"{out / 'clip'}: File too large"  # (a plain write names no file)
+    assert lines[2] == f"{out / 'clip' / 'video.mp4'}: File too large"
+    assert list(out.iterdir()) == []  # no temporary file or folder left

@@ -558,3 +558,32 @@ def test_ingest_config_takes_a_scripts_str_paths(tmp_path: Path) -> None:
         tmp_path / "f.csv",
     )
     assert cfg.catalog is None and cfg.material == "sand"  # (a str field stays a str)
+
+
+def test_a_first_ingest_on_a_full_disk_leaves_nothing(
+    tmp_path, mp4, force_csv, catalog, monkeypatch, capsys
+) -> None:
+    """The disk fills while the video is copied into the clip (as CPython's copyfile says it:
+    the source as `filename`, the file being written as `filename2`): the line names the
+    clip's file, not the user's video, and no skeleton data set is left."""
+    import errno
+
+    import gmvh_core.recording as recording
+
+    def full(src, dst, **_):
+        raise OSError(errno.ENOSPC, "No space left on device", str(src), None, str(dst))
+
+    monkeypatch.setattr(recording.shutil, "copyfile", full)
+    rc, out = run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)
+    assert rc == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"gmvh: error: {out / 'sand' / 'drag' / 'video.mp4'}: No space left on device"
+    ]
+    assert not out.exists()
+    monkeypatch.undo()
+    assert run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)[0] == 0
+    kept = out / "sand" / "drag"
+    monkeypatch.setattr(recording.shutil, "copyfile", full)  # a second clip: the first stays
+    rc, _ = run(tmp_path, "--video", mp4, "--force", force_csv, "--clip-id", "two")
+    assert rc == 2 and load_clip(kept).meta.clip_id == "drag"
+    assert sorted(p.name for p in (out / "sand").iterdir()) == ["drag"]
