@@ -139,11 +139,15 @@ def map_tasks(
     results: list[Any] = [None] * len(tasks)
     bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=len(tasks) == 0)
     if workers <= 1 or len(tasks) <= 1:
-        for i, task in enumerate(tasks):
-            results[i] = fn(task)
-            if on_result:
-                on_result(task, results[i])
-            bar.update()
+        try:
+            for i, task in enumerate(tasks):
+                results[i] = fn(task)
+                if on_result:
+                    on_result(task, results[i])
+                bar.update()
+        except BaseException:
+            bar.close()  # (ends its line: the command's error line is not glued onto the bar)
+            raise
     else:
         # spawn, not fork: a forked child of a process whose threads (torch, FFmpeg) hold locks
         # can hang forever in its first decode.

@@ -52,6 +52,16 @@ class TrainedRun:
     def _net(self) -> Any:
         return cast(Any, self.model)
 
+    def unfinished(self) -> str | None:
+        """Why the run's training has not finished (stopped by a crash, a full disk, Ctrl-C,
+        or still running), or None: its best checkpoint so far is what is read."""
+        if self.history.get("finished", True):
+            return None
+        done = len(self.history.get("epochs") or [])
+        return (f"its training has not finished ({done} of {self.cfg.epochs} epochs; stopped, "
+                "or still running): its best checkpoint so far is read (the same `gmvh train "
+                "... --resume` finishes it)")  # fmt: skip
+
     def featurize(self, result: TrackResult, meta: ClipMeta) -> np.ndarray:
         """One clip's tracks as this run's input [C, T, R, N] (uses the run's features)."""
         return featurize_tracks(result, meta, self.cfg.features)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import FULL, GmvhError
 from gmvh_core.io import (
     NPZ_ERRORS,
     atomic_dir,
@@ -123,6 +123,8 @@ def track_one(task: ClipTask) -> dict[str, Any]:
     except GmvhError as exc:  # GmvhError does not pickle; carry it back as text
         return {"error": [exc.where, exc.problem]}
     except OSError as exc:  # a file system problem: one line under either executor
+        if exc.errno in FULL:  # a full disk: every clip after would fail the same, stop now
+            raise
         return {"error": [exc.filename, exc.strerror or str(exc)]}
 
 

@@ -103,3 +103,19 @@ def test_loading_a_run_from_a_script(run: Path, tiny: Tiny) -> None:
     cfg = make_config("tiny", data=tiny.data, tracks=tiny.tracks, unseen="litter")
     assert cfg.data == str(tiny.data) and cfg.tracks == str(tiny.tracks)
     assert cfg.unseen == ["litter"]
+
+
+def test_a_run_stopped_short_is_said_so_where_it_is_scored(
+    run: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from gmvh_core.learn.evaluate import evaluate_run
+
+    assert load_run(run).unfinished() is None
+    out = _copy(run, tmp_path)
+    _edit(out / "history.json", lambda d: d.update(finished=False))  # (a full disk, Ctrl-C)
+    note = load_run(out).unfinished()
+    assert note is not None and "has not finished (1 of 1 epochs" in note and "--resume" in note
+    with caplog.at_level("WARNING"):
+        path = evaluate_run(out, baselines=False, figures=False, both_norms=False)
+    assert json.loads(path.read_text())["training_finished"] is False
+    assert f"{out}: its training has not finished" in caplog.text

@@ -496,3 +496,28 @@ def test_a_misspelt_backend_is_named_before_its_flags(
     argv = ["track", str(data_root), "--out", str(tmp_path / "t"), "--backend", "CoTracker",
             "--cotracker-checkpoint", str(tmp_path / "x.pth")]  # fmt: skip
     _bad(argv, capsys, "unknown backend 'CoTracker' (choose from lk, cotracker, truth)")
+
+
+def test_a_full_disk_stops_the_tracking_at_once(
+    data_root: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A clip's tracks that cannot be saved on a full disk end the command (every clip after
+    would fail the same, each tracked for nothing); a clip's other file errors do not."""
+    import errno
+
+    tried: list[Path] = []
+
+    def full(self: TrackResult, path: Path) -> None:
+        tried.append(path)
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(TrackResult, "save", full)
+    out = tmp_path / "tracks"
+    assert main(["track", str(data_root), "--out", str(out), "--preset", "tiny"]) == 2
+    assert len(tried) == 1  # of the data set's 2 clips
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"gmvh: error: {out / 'disks' / 'c0' / 'tracks.npz'}: No space left on device"
+    assert not out.exists()  # (nothing was tracked: no folder)
