@@ -141,7 +141,11 @@ def _main(argv: list[str] | None) -> int:
                 if streamer.viewer is not None and streamer.epochs == 0:
                     streamer.viewer.stop()
                 raise  # (--rerun-save's file is written at exit)
-            streamer.close()  # --rerun-save's file now: a full disk is one line, as any
+            try:
+                streamer.close()  # --rerun-save's file now (else at exit)
+            except OSError as exc:  # (a full disk): one line, saying the run is not affected
+                raise GmvhError(exc.filename, f"{exc.strerror or exc}: the training stream is "
+                                f"not written (the run in {args.out} is)") from None  # fmt: skip
             return code
         return int(args.func(args) or 0)
     except GmvhError as exc:

@@ -49,6 +49,20 @@ def write_rrd(bench: Workbench, path: Path) -> Path:
     return rrd.write()
 
 
+def _save_figure(fig: Any, path: Path) -> None:
+    """A PNG written whole (matplotlib's own write names no file when the disk is full)."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    try:
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def plot_latent_map(bench: Workbench, path: Path) -> bool:
     table = bench.run.latents
     if table is None:
@@ -80,8 +94,7 @@ def plot_latent_map(bench: Workbench, path: Path) -> bool:
     ax.scatter([], [], color=np.asarray(L.UNMARKED_COLOR[:3]) / 255.0, s=60, label="unmarked")
     ax.legend(loc="best", fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save_figure(fig, path)
     return True
 
 
@@ -115,8 +128,7 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
     if ax.get_legend_handles_labels()[0]:  # (nothing drawn without a force: no legend)
         ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save_figure(fig, path)
     return what
 
 

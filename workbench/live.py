@@ -133,6 +133,8 @@ class TrainingStreamer:
             self._closed = True
             if self.epochs == 0:
                 self.rec.disconnect()
+                logger.warning("%s not written: no epoch was trained (a --resume of a "
+                               "finished run trains none)", self.save)  # fmt: skip
                 return
             self.file.write()
             logger.info("training stream written to %s", self.save)

@@ -230,6 +230,9 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
             raise GmvhError(args.out, "--out must end in .csv or .json")
         check_out_file(args.out, probe=True)
         check_not_inside_outputs(args.out, "--out")
+        if args.out.is_file() and not _is_estimates_file(args.out):
+            raise GmvhError(args.out, "exists and is not an estimates file gmvh wrote: give a "
+                            "new file for --out")  # fmt: skip
     videos = estimate_inputs(args.video)
     cfg = EstimateConfig(
         video=videos[0] if videos else args.video[0],
@@ -306,6 +309,22 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         raise GmvhError(None, f"{len(failed)} of {len(reports)} videos failed (first: "
                         f"{failed[0]['error']}){kept}")  # fmt: skip
     return 0
+
+
+def _is_estimates_file(path: Path) -> bool:
+    """Whether `path` holds estimates `gmvh estimate --out` wrote (so replacing it loses no
+    file of the user's): the CSV's header, or the JSON's `estimates` list."""
+    import json
+
+    try:
+        with path.open("rb") as f:
+            head = f.read(4096)
+        if path.suffix.lower() == ".csv":
+            return head.startswith(b"video,clip,material,")
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(d, dict) and isinstance(d.get("estimates"), list)
 
 
 def _estimates_json(reports: list[dict[str, Any]]) -> dict[str, Any]:

@@ -520,8 +520,14 @@ def _write_latents(
     text, means = latents_csv(emb, z), by_material_csv(emb, z, cal)
     targets = [lat_path] + ([default_out] if own and out else [])
     for path in targets:
+        new = not path.exists()
         atomic_write_text(path, text)
-        atomic_write_text(by_material_path(path), means)
+        try:
+            atomic_write_text(by_material_path(path), means)
+        except BaseException:  # (a full disk) a new latents CSV goes with its means
+            if new:
+                path.unlink(missing_ok=True)
+            raise
     return EmbedResult(lat_path, by_material_path(lat_path), cal_path, None, [], None)
 
 

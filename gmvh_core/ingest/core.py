@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import re
+import shutil
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -524,8 +526,22 @@ def _ingest(cfg: IngestConfig) -> Clip:
         meta.extra["ingest"].update(force=force_note or None, phase_detected=detected)
         meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None
         init_dataset(cfg.out, catalog.text)
-        clip = write_clip(cfg.out, meta, video, stored)
-        record_run(cfg.out, {"made": "ingest", "clip": clip.key, **provenance()})
+        new = not clip_exists(cfg.out, meta.material, meta.clip_id)
+        folder = cfg.out / meta.material
+        new_folder = not folder.exists()
+        try:
+            clip = write_clip(cfg.out, meta, video, stored)
+            try:
+                record_run(cfg.out, {"made": "ingest", "clip": clip.key, **provenance()})
+            except BaseException:  # (a full disk) the clip goes with its record: all or none
+                if new:
+                    shutil.rmtree(clip.path, ignore_errors=True)
+                raise
+        except BaseException:
+            if new_folder:  # (a material's folder made for this clip: not left empty)
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
     return clip
 

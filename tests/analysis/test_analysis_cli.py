@@ -1563,7 +1563,7 @@ def test_an_interrupted_estimate_of_several_keeps_the_finished(
 
     monkeypatch.setattr(E, "estimate", stopped)
     out = tmp_path / "est.csv"
-    out.write_text("an earlier run's\n")
+    out.write_text("video,clip,material,size\nan earlier run's,,,\n")
     clips = [tiny_run.data / "nut" / "c00", tiny_run.data / "pea" / "c01", tiny_run.data / "bean"
              / "c02"]  # fmt: skip
     argv = ["estimate", str(tiny_run.run), "--bootstrap", "30", "--out", str(out)]
@@ -1573,6 +1573,26 @@ def test_an_interrupted_estimate_of_several_keeps_the_finished(
         rows = list(csv.DictReader(f))
     assert [r["error"] for r in rows] == ["", *["not estimated: interrupted"] * 2]
     assert rows[0]["clip"] == "nut/c00" and rows[0]["size"] != ""
+
+
+def test_estimate_out_replaces_only_an_earlier_estimates_file(
+    tiny_run: TinyRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    clip = str(tiny_run.data / "nut" / "c00")
+    for name, text in (("notes.json", '{"earlier": 1}'), ("table.csv", "a,b\n1,2\n")):
+        mine = tmp_path / name
+        mine.write_text(text)
+        argv = ["estimate", str(tiny_run.run), "--video", clip, "--out", str(mine)]
+        assert main(argv) == 2
+        assert capsys.readouterr().err.strip() == (
+            f"gmvh: error: {mine}: exists and is not an estimates file gmvh wrote: give a new "
+            "file for --out"
+        )
+        assert mine.read_text() == text
+    out = tmp_path / "e.json"
+    argv = ["estimate", str(tiny_run.run), "--bootstrap", "20", "--video", clip, "--out", str(out)]
+    assert main(argv) == 0 and main(argv) == 0  # (its own earlier file is replaced)
+    assert json.loads(out.read_text())["estimates"][0]["clip"] == "nut/c00"
 
 
 def test_the_batch_table_tells_same_named_clips_of_two_data_sets_apart() -> None:
@@ -1696,3 +1716,28 @@ def test_a_calibration_on_other_catalog_values_is_made_again(
     cal = load_calibration(run_dir, data)
     assert cal.size_known == pytest.approx(truth) and catalog_drift(cal, known) is None
     assert json.loads(path.read_text())["size_known"] == pytest.approx(truth)
+
+
+def test_embed_out_on_a_full_disk_leaves_no_half(
+    tiny_run: TinyRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """The latents CSV and its per-material means go together: a new --out whose means could
+    not be written (a full disk) is not left alone."""
+    import errno
+
+    import gmvh_core.analysis.embed as embed
+
+    real = embed.atomic_write_text
+
+    def full(path, text):
+        if str(path).endswith(".by_material.csv"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, text)
+
+    monkeypatch.setattr(embed, "atomic_write_text", full)
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run)
+    out = tmp_path / "l.csv"
+    assert main(["embed", str(run), "--out", str(out)]) == 2
+    assert "l.by_material.csv: No space left on device" in capsys.readouterr().err
+    assert not out.exists()

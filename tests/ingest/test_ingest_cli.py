@@ -587,3 +587,34 @@ def test_a_first_ingest_on_a_full_disk_leaves_nothing(
     rc, _ = run(tmp_path, "--video", mp4, "--force", force_csv, "--clip-id", "two")
     assert rc == 2 and load_clip(kept).meta.clip_id == "drag"
     assert sorted(p.name for p in (out / "sand").iterdir()) == ["drag"]
+
+
+def test_an_ingest_whose_record_cannot_be_written_keeps_no_clip(
+    tmp_path, mp4, force_csv, catalog, monkeypatch, capsys
+) -> None:
+    """The disk fills at the last step, dataset.json's record of the ingest: the new clip goes
+    too (it had stayed, and the same command then said "clip exists"); a new material's
+    folder made for a clip that failed is not left empty."""
+    import errno
+
+    import gmvh_core.ingest.core as core
+    import gmvh_core.recording as recording
+
+    def full(root, entry):
+        raise OSError(errno.ENOSPC, "No space left on device", str(root / "dataset.json"))
+
+    monkeypatch.setattr(core, "record_run", full)
+    rc, out = run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)
+    assert rc == 2 and not out.exists()
+    assert capsys.readouterr().err.strip().endswith("dataset.json: No space left on device")
+    monkeypatch.undo()
+    assert run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)[0] == 0
+
+    def copy_full(src, dst, **_):
+        raise OSError(errno.ENOSPC, "No space left on device", str(src), None, str(dst))
+
+    monkeypatch.setattr(recording.shutil, "copyfile", copy_full)
+    argv = ["ingest", "--material", "millet", "--out", str(out), "--video", str(mp4),
+            "--force", str(force_csv)]  # fmt: skip
+    assert main(argv) == 2
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["sand"]  # no empty millet/

@@ -45,11 +45,20 @@ def test_headless_save_and_export_on_a_full_disk(
     assert sorted(p.name for p in out.iterdir()) == ["x.rrd"]  # no partial file
     assert (out / "x.rrd").read_bytes() == b"an earlier recording"
 
+    monkeypatch.undo()
     full_disk_for(monkeypatch, ".workbench.rrd.*.tmp")
     assert main([*base, "--export", str(tmp_path / "export")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"gmvh: error: {tmp_path / 'export' / 'workbench.rrd'}: No space left on device"]
     assert not (tmp_path / "export").exists() or not any((tmp_path / "export").iterdir())
+
+    monkeypatch.undo()
+    full_disk_for(monkeypatch, ".latent_map.png.*.tmp")  # (matplotlib's write named no file)
+    assert main([*base, "--export", str(tmp_path / "export")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"gmvh: error: {tmp_path / 'export' / 'latent_map.png'}: No space left on device"
+    ]
 
 
 def test_a_training_stream_on_a_full_disk(
@@ -62,7 +71,22 @@ def test_a_training_stream_on_a_full_disk(
             "--preset", "tiny", "--epochs", "2", "--rerun-save", str(out / "t.rrd")]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1] == f"gmvh: error: {out / 't.rrd'}: No space left on device"
+    assert err[-1] == (f"gmvh: error: {out / 't.rrd'}: No space left on device: the training "
+                       f"stream is not written (the run in {run} is)")  # fmt: skip
     assert not any("Traceback" in line for line in err)
     assert list(out.iterdir()) == []  # no partial file
     assert (run / "checkpoints" / "last.pt").is_file()  # the run itself is whole
+
+
+def test_a_resumed_finished_run_says_its_stream_is_not_written(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    demo = write_demo_run(tmp_path / "demo", clips_per_material=3)
+    run = tmp_path / "run"
+    argv = ["train", "--data", str(demo.data), "--tracks", str(demo.tracks), "--out", str(run),
+            "--preset", "tiny", "--epochs", "1"]  # fmt: skip
+    assert main(argv) == 0
+    with caplog.at_level("WARNING"):
+        assert main([*argv, "--resume", "--rerun-save", str(tmp_path / "t.rrd")]) == 0
+    assert not (tmp_path / "t.rrd").exists()
+    assert f"{tmp_path / 't.rrd'} not written: no epoch was trained" in caplog.text
