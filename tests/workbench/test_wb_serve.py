@@ -121,3 +121,29 @@ def test_a_port_in_use_is_refused_before_any_server_starts(
                               "--sessions-dir", str(tmp_path / "s"))  # fmt: skip
         with pytest.raises(GmvhError, match=rf"{flag} {port}: 127.0.0.1:{port} is in use"):
             args.func(args)
+
+
+def test_the_default_blueprint_goes_with_every_20th_recording(monkeypatch) -> None:
+    """Each clip shown is a new recording, which the SDK never frees (rerun-io/rerun#2116), and
+    a blueprint sent with one is a second stream: the viewer applies the default blueprint to
+    every recording of the application, so it goes with the first and every 20th only."""
+    from workbench import viewer
+
+    sent: list[tuple[str, bool]] = []
+
+    class Stream:
+        def __init__(self, app_id: str, recording_id: str) -> None:
+            self.id = recording_id
+
+        def connect_grpc(self, url: str, default_blueprint: object = None) -> None:
+            sent.append((self.id.split("-")[0], default_blueprint is not None))
+
+        def send_recording_name(self, name: str) -> None:
+            pass
+
+    monkeypatch.setattr(viewer.rr, "RecordingStream", Stream)
+    new = viewer.grpc_factory("rerun+http://127.0.0.1:1/proxy", object(), "app")  # type: ignore[arg-type]
+    for i in range(45):
+        new(f"clip{i}")
+    assert [k for k, with_blueprint in sent if with_blueprint] == ["clip0", "clip20", "clip40"]
+    assert len(sent) == 45
