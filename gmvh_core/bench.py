@@ -19,6 +19,17 @@ README = REPO / "README.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
+def check_results_file(path: Path) -> None:
+    """GmvhError unless `path` can take a benchmark's numbers: a new file in a writable folder,
+    or a results JSON (an object of sections) that is replaced with them merged in."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.io import check_out_file
+
+    check_out_file(path, "--results", probe=True)
+    if path.is_file() and not isinstance(read_json(path), dict):
+        raise GmvhError(path, "not a benchmark results file (not a JSON object of sections)")
+
+
 def default_destination() -> tuple[Path, Path | None]:
     """Where `gmvh bench` records by default: in a source checkout of gmvh its
     `bench/results.json` and README's numbers table; installed from a wheel (no checkout
@@ -68,6 +79,8 @@ def record(
     results.parent.mkdir(parents=True, exist_ok=True)
     with open(results.with_name(f".{results.name}.lock"), "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if results.is_file():
+            check_results_file(results)  # (a hand edit since the start)
         all_results: dict[str, Any] = read_json(results) if results.is_file() else {}
         all_results[section] = entry
         atomic_write_json(results, all_results)

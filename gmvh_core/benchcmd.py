@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.bench import default_destination, record
+from gmvh_core.bench import check_results_file, default_destination, record
 from gmvh_core.provenance import git_commit
 
 BENCHES = {
@@ -43,6 +43,8 @@ def register(sub: Any) -> None:
 
 def _runner(name: str, module: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
+        if args.results is not None:  # (before the measuring, which may take minutes)
+            check_results_file(args.results)
         commit = git_commit()  # the code measured: the commit the run starts at
         numbers, goals = module.run(args)
         if git_commit() != commit:

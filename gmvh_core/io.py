@@ -210,10 +210,16 @@ def _not_writable(folder: Path) -> Exception:
 
 
 def _tmp_name(path: Path) -> Path:
+    from gmvh_core.errors import FULL
+
     try:
         fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except PermissionError:
         raise _not_writable(path.parent) from None
+    except OSError as exc:  # (no inode left: name the file, not its temporary name)
+        if exc.errno not in FULL:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     try:  # mkstemp makes the file owner-only: give it the mode any new file gets
         os.fchmod(fd, 0o666 & ~umask())
     finally:
@@ -279,10 +285,16 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    from gmvh_core.errors import FULL
+
     try:
         made = tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent)
     except PermissionError:
         raise _not_writable(final.parent) from None
+    except OSError as exc:  # (no inode left: name the folder, not its temporary name)
+        if exc.errno not in FULL:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(final)) from None
     tmp = Path(made)
     try:
         tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)

@@ -236,7 +236,13 @@ def _map_ray(
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 i = index[done[0]]
-                results[i] = ray.get(done[0])
+                try:
+                    results[i] = ray.get(done[0])
+                except ray.exceptions.RayTaskError as exc:  # (its own error, not Ray's
+                    cause = getattr(exc, "cause", None)  # traceback of it: one line, as
+                    if isinstance(cause, OSError | GmvhError):  # under the process pool)
+                        raise cause from None
+                    raise
                 if on_result:
                     on_result(tasks[i], results[i])
                 bar.update()

@@ -52,19 +52,17 @@ def _sim_clip(data: Path, tracks: Path) -> str:
 
 def _log_once(bench: Any, key: str, path: Path) -> float:
     """Seconds to log one clip (video, tracks, quality, force, latents) into a finished .rrd."""
-    import rerun as rr
-
     from workbench import log as L
+    from workbench.viewer import RrdFile
 
-    rec = rr.RecordingStream("gmvh_bench", recording_id=f"bench-{time.time_ns()}")
-    rec.save(str(path), default_blueprint=L.blueprint())
+    rrd = RrdFile(path, L.blueprint(), "gmvh_bench")  # (as `--save` and exports write)
+    rec = rrd.start(recording_id=f"bench-{time.time_ns()}")
     t0 = time.perf_counter()
     bench.rec = rec
     L.log_clip(rec, bench.run.clip(key))
     bench.log_tracks(key)
     bench.log_latents()
-    rec.flush()
-    rec.disconnect()
+    rrd.write()
     return time.perf_counter() - t0
 
 

@@ -144,8 +144,8 @@ def _main(argv: list[str] | None) -> int:
             try:
                 streamer.close()  # --rerun-save's file now (else at exit)
             except OSError as exc:  # (a full disk): one line, saying the run is not affected
-                raise GmvhError(exc.filename, f"{exc.strerror or exc}: the training stream is "
-                                f"not written (the run in {args.out} is)") from None  # fmt: skip
+                raise GmvhError(None, f"{os_error_line(exc)}: the training stream is not "
+                                f"written (the run in {args.out} is)") from None  # fmt: skip
             return code
         return int(args.func(args) or 0)
     except GmvhError as exc:

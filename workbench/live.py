@@ -66,16 +66,18 @@ class TrainingStreamer:
     ) -> None:
         self.classes = classes or {}
         self.unseen = unseen or set()
-        self.rec = recording or rr.RecordingStream(APP_ID)
         self.save = Path(save) if save is not None else None
         self.file: RrdFile | None = None  # the stream for --rerun-save, written by close()
-        if recording is None:
-            if self.save is not None:
-                _check_save(self.save)
-                self.file = RrdFile(self.save, training_blueprint(), APP_ID)
-                self.rec = self.file.start()
-                atexit.register(self._close_at_exit)  # the file is written even on Ctrl-C
-            elif viewer_url is not None:
+        if recording is not None:
+            self.rec = recording
+        elif self.save is not None:
+            _check_save(self.save)
+            self.file = RrdFile(self.save, training_blueprint(), APP_ID)
+            self.rec = self.file.start()
+            atexit.register(self._close_at_exit)  # the file is written even on Ctrl-C
+        else:  # (a recording is never freed by the SDK: one made only when it is used)
+            self.rec = rr.RecordingStream(APP_ID)
+            if viewer_url is not None:
                 self.rec.connect_grpc(viewer_url, default_blueprint=training_blueprint())
         for name, color in (("train", (66, 133, 244, 255)), ("val", (234, 67, 53, 255))):
             self.rec.log(

@@ -317,11 +317,12 @@ def _is_estimates_file(path: Path) -> bool:
     import json
 
     try:
-        with path.open("rb") as f:
-            head = f.read(4096)
+        if path.stat().st_size == 0:  # (an empty file: `mktemp`'s, say)
+            return True
         if path.suffix.lower() == ".csv":
-            return head.startswith(b"video,clip,material,")
-        d = json.loads(path.read_text(encoding="utf-8"))
+            with path.open("rb") as f:
+                return f.read(64).removeprefix(b"\xef\xbb\xbf").startswith(b"video,clip,material,")
+        d = json.loads(path.read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError, ValueError):
         return False
     return isinstance(d, dict) and isinstance(d.get("estimates"), list)

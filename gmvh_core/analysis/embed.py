@@ -7,6 +7,7 @@ the same scale.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import io
@@ -38,6 +39,7 @@ from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
+    atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     check_not_inside_outputs,
@@ -520,13 +522,16 @@ def _write_latents(
     text, means = latents_csv(emb, z), by_material_csv(emb, z, cal)
     targets = [lat_path] + ([default_out] if own and out else [])
     for path in targets:
-        new = not path.exists()
+        old = path.read_bytes() if path.is_file() else None
         atomic_write_text(path, text)
         try:
             atomic_write_text(by_material_path(path), means)
-        except BaseException:  # (a full disk) a new latents CSV goes with its means
-            if new:
-                path.unlink(missing_ok=True)
+        except BaseException:  # (a full disk) the latents CSV goes with its means: put the
+            with contextlib.suppress(OSError):  # earlier one back, or none
+                if old is None:
+                    path.unlink(missing_ok=True)
+                else:
+                    atomic_write_bytes(path, old)
             raise
     return EmbedResult(lat_path, by_material_path(lat_path), cal_path, None, [], None)
 

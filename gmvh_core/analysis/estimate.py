@@ -83,7 +83,11 @@ class EstimateConfig:
             len(self.roi) != 4 or not all(isinstance(v, int | np.integer) for v in self.roi)
         ):
             raise GmvhError(None, f"roi must be 4 integers x, y, w, h, not {self.roi!r}")
-        if not isinstance(self.n_bootstrap, int) or self.n_bootstrap < 1:
+        if (
+            isinstance(self.n_bootstrap, bool)
+            or not isinstance(self.n_bootstrap, int)
+            or (self.n_bootstrap < 1)
+        ):
             raise GmvhError(None, f"n_bootstrap must be an integer >= 1, not {self.n_bootstrap!r}")
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from gmvh_core.args import ascii_letters
 from gmvh_core.catalog import Catalog, load_catalog
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, os_error_line
 from gmvh_core.fields import paths_as_given
 from gmvh_core.ingest.forcecsv import ColumnMapping, WideDrag, read_columns_csv, read_wide_csv
 from gmvh_core.ingest.phase import PhaseRule, detect_phase, resample_force, uniform_grid
@@ -423,7 +423,6 @@ def ingest(cfg: IngestConfig) -> Clip:
     """Check every input, then write DATA/<material>/<clip>/ atomically; returns the clip.
     One command at a time writes a data set (io.writing), as `gmvh simulate` does."""
     _check_args(cfg)
-    cfg.out = Path(cfg.out)
     _check_out(cfg.out)
     with writing(cfg.out, "gmvh ingest"):
         _check_no_simulated(cfg.out)
@@ -533,9 +532,12 @@ def _ingest(cfg: IngestConfig) -> Clip:
             clip = write_clip(cfg.out, meta, video, stored)
             try:
                 record_run(cfg.out, {"made": "ingest", "clip": clip.key, **provenance()})
-            except BaseException:  # (a full disk) the clip goes with its record: all or none
+            except BaseException as exc:  # (a full disk) the clip goes with its record
                 if new:
                     shutil.rmtree(clip.path, ignore_errors=True)
+                elif isinstance(exc, OSError):  # (--overwrite: the earlier clip is gone)
+                    raise GmvhError(None, f"{os_error_line(exc)}: clip {clip.key} is replaced, "
+                                    "but the data set's record of it is not") from None  # fmt: skip
                 raise
         except BaseException:
             if new_folder:  # (a material's folder made for this clip: not left empty)

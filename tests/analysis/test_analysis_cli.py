@@ -1590,6 +1590,7 @@ def test_estimate_out_replaces_only_an_earlier_estimates_file(
         )
         assert mine.read_text() == text
     out = tmp_path / "e.json"
+    out.touch()  # (an empty file, as `mktemp` makes, is taken)
     argv = ["estimate", str(tiny_run.run), "--bootstrap", "20", "--video", clip, "--out", str(out)]
     assert main(argv) == 0 and main(argv) == 0  # (its own earlier file is replaced)
     assert json.loads(out.read_text())["estimates"][0]["clip"] == "nut/c00"
@@ -1741,3 +1742,7 @@ def test_embed_out_on_a_full_disk_leaves_no_half(
     assert main(["embed", str(run), "--out", str(out)]) == 2
     assert "l.by_material.csv: No space left on device" in capsys.readouterr().err
     assert not out.exists()
+    earlier = "clip,material,split,z0,z1\nfine/c00,fine,train,0.1,0.2\n"
+    out.write_text(earlier)  # an earlier --out: put back as it was, not left beside old means
+    assert main(["embed", str(run), "--out", str(out)]) == 2
+    assert out.read_text() == earlier

@@ -65,5 +65,6 @@ def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
     assert cfg.video == tmp_path / "v.mp4" and cfg.force == tmp_path / "f.csv"
     with pytest.raises(GmvhError, match="roi must be 4 integers"):
         EstimateConfig(video=tmp_path, roi=[1, 2])
-    with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 1"):
-        EstimateConfig(video=tmp_path, n_bootstrap=0)
+    for bad in (0, True):
+        with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 1"):
+            EstimateConfig(video=tmp_path, n_bootstrap=bad)

@@ -223,6 +223,13 @@ def test_bench_records_where_asked_and_never_inside_an_installed_package(
     mine = tmp_path / "mine.json"
     assert benchcmd._runner("fake", fake)(argparse.Namespace(results=mine)) == 0
     assert set(json.loads(mine.read_text())) == {"fake"}
+    ran: list[int] = []
+    counted = types.SimpleNamespace(run=lambda args: ran.append(1) or ({"x": 1.0}, {}))
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    with pytest.raises(GmvhError, match="not a benchmark results file"):  # (before measuring)
+        benchcmd._runner("fake", counted)(argparse.Namespace(results=listed))
+    assert ran == [] and listed.read_text() == "[1, 2]"
     assert not list(site.rglob("*.json"))
 
 
@@ -598,3 +605,25 @@ def test_a_file_size_limit_or_full_disk_names_the_file_being_written(tmp_path: P
     assert lines[1] == f"{out / 'clip'}: File too large"  # (a plain write names no file)
     assert lines[2] == f"{out / 'clip' / 'video.mp4'}: File too large"
     assert list(out.iterdir()) == []  # no temporary file or folder left
+
+
+def test_no_inode_left_names_the_file_not_its_temporary_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+    import tempfile
+
+    from gmvh_core.errors import os_error_line
+    from gmvh_core.io import atomic_dir, atomic_write_bytes
+
+    def full(prefix: str = "", suffix: str = "", dir: str | None = None) -> object:
+        raise OSError(errno.ENOSPC, "No space left on device", f"{dir}/{prefix}xyz{suffix}")
+
+    monkeypatch.setattr(tempfile, "mkstemp", full)
+    monkeypatch.setattr(tempfile, "mkdtemp", full)
+    with pytest.raises(OSError) as caught:
+        atomic_write_bytes(tmp_path / "a.json", b"{}")
+    assert os_error_line(caught.value) == f"{tmp_path / 'a.json'}: No space left on device"
+    with pytest.raises(OSError) as caught, atomic_dir(tmp_path / "clip"):
+        pass
+    assert os_error_line(caught.value) == f"{tmp_path / 'clip'}: No space left on device"

@@ -609,6 +609,18 @@ def test_an_ingest_whose_record_cannot_be_written_keeps_no_clip(
     assert capsys.readouterr().err.strip().endswith("dataset.json: No space left on device")
     monkeypatch.undo()
     assert run(tmp_path, "--video", mp4, "--force", force_csv, "--catalog", catalog)[0] == 0
+    monkeypatch.setattr(core, "record_run", full)  # --overwrite: the earlier clip is gone
+    assert run(tmp_path, "--video", mp4, "--force", force_csv, "--overwrite")[0] == 2
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            "dataset.json: No space left on device: clip sand/drag is replaced, but the data set's "
+            "record of it is not"
+        )
+    )
+    assert load_clip(out / "sand" / "drag").meta.clip_id == "drag"
+    monkeypatch.undo()
 
     def copy_full(src, dst, **_):
         raise OSError(errno.ENOSPC, "No space left on device", str(src), None, str(dst))

@@ -32,6 +32,32 @@ def test_ray_executor_two_tiny_clips(tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert shares == [1, 1] and cpu_share() >= 1  # Ray gives each task one CPU
 
 
+def test_a_tasks_full_disk_under_ray_is_its_own_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ray hands a task's exception back wrapped (errno and file name gone): the command's
+    line was Ray's traceback. A tracking worker's full disk now reads as under the pool."""
+    import errno
+    import sys
+
+    from ray import cloudpickle
+
+    from gmvh_core.errors import os_error_line
+    from gmvh_core.parallel import map_tasks
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    with pytest.raises(OSError) as caught:
+        map_tasks(_full, [0], workers=1, executor="ray")
+    assert caught.value.errno == errno.ENOSPC
+    assert os_error_line(caught.value) == "/data/x/tracks.npz: No space left on device"
+
+
+def _full(_: int) -> int:
+    import errno
+
+    raise OSError(errno.ENOSPC, "No space left on device", "/data/x/tracks.npz")
+
+
 def _share(_: int) -> int:
     from gmvh_core.parallel import cpu_share
 
