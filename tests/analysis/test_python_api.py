@@ -42,7 +42,7 @@ def test_the_documented_example_runs(tiny_run: TinyRun, tmp_path: Path) -> None:
 
     clip = ns["clip"]
     assert ns["frames"].shape == (10, clip.meta.height, clip.meta.width, 3)
-    assert ns["curve"].shape == (405,) and np.isfinite(ns["curve"]).all()
+    assert ns["curve"].shape == (ns["run"].cfg.force_samples,) and np.isfinite(ns["curve"]).all()
     stored = TrackResult.load(tracks_path(tiny_run.tracks, "pea", "c00"))
     assert np.array_equal(ns["tracks"].points, stored.points, equal_nan=True)  # as `gmvh track`
     assert (run / "calibration.json").is_file()
