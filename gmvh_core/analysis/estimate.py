@@ -234,6 +234,10 @@ def resolve_clip(
     if not v.exists():
         raise GmvhError(v, "video not found")
     folder = v if v.is_dir() else v.parent
+    if v.is_dir() and (v / DATASET_NAME).is_file():  # (the command gives its clips one by one)
+        raise GmvhError(v, "a data set folder: estimate its clips (`gmvh estimate RUN "
+                        "--video DATA`; in Python estimate_many(RUN, cfg, "
+                        "estimate_inputs([DATA])))")  # fmt: skip
     if v.is_dir() and not (v / META_NAME).is_file():
         raise GmvhError(
             v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>), a "

@@ -68,3 +68,13 @@ def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
     for bad in (0, True):
         with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 1"):
             EstimateConfig(video=tmp_path, n_bootstrap=bad)
+
+
+def test_a_data_set_folder_to_estimate_says_how(tiny_run: TinyRun) -> None:
+    """The command takes a data set folder (each of its clips); `estimate` takes one video."""
+    from gmvh_core.analysis.estimate import estimate, estimate_inputs
+
+    with pytest.raises(GmvhError, match="a data set folder: estimate its clips .*estimate_inputs"):
+        estimate(tiny_run.run, EstimateConfig(video=tiny_run.data))
+    keys = estimate_inputs([tiny_run.data])
+    assert len(keys) == len(list(tiny_run.data.glob("*/*/meta.json")))
