@@ -22,12 +22,20 @@ BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 def check_results_file(path: Path) -> None:
     """GmvhError unless `path` can take a benchmark's numbers: a new file in a writable folder,
     or a results JSON (an object of sections) that is replaced with them merged in."""
-    from gmvh_core.errors import GmvhError
     from gmvh_core.io import check_out_file
 
     check_out_file(path, "--results", probe=True)
-    if path.is_file() and not isinstance(read_json(path), dict):
+    _results_in(path)
+
+
+def _results_in(path: Path) -> dict[str, Any]:
+    """The sections a results file holds ({} when there is none yet)."""
+    from gmvh_core.errors import GmvhError
+
+    found = read_json(path) if path.is_file() else {}
+    if not isinstance(found, dict):
         raise GmvhError(path, "not a benchmark results file (not a JSON object of sections)")
+    return found
 
 
 def default_destination() -> tuple[Path, Path | None]:
@@ -79,9 +87,7 @@ def record(
     results.parent.mkdir(parents=True, exist_ok=True)
     with open(results.with_name(f".{results.name}.lock"), "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        if results.is_file():
-            check_results_file(results)  # (a hand edit since the start)
-        all_results: dict[str, Any] = read_json(results) if results.is_file() else {}
+        all_results = _results_in(results)  # (checked again: a hand edit since the start)
         all_results[section] = entry
         atomic_write_json(results, all_results)
         if readme is not None and readme.is_file():

@@ -297,24 +297,32 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
         raise OSError(exc.errno, exc.strerror, str(final)) from None
     tmp = Path(made)
     try:
-        tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)
-        yield tmp
-        if final.exists():
-            old = final.with_name(f".{final.name}.old-{os.getpid()}")
-            os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except OSError as exc:  # (a file of the temporary folder, removed now: name its final place)
+        with named_in_final(tmp, final):
+            tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)
+            yield tmp
+            if final.exists():
+                old = final.with_name(f".{final.name}.old-{os.getpid()}")
+                os.replace(final, old)
+                os.replace(tmp, final)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, final)
+    except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextlib.contextmanager
+def named_in_final(tmp: str | Path, final: str | Path) -> Iterator[None]:
+    """Run the block that fills the temporary folder `tmp` for `final`; an OSError naming one
+    of its files (soon gone) is raised as naming that file in `final` (`as_in_final`)."""
+    try:
+        yield
+    except OSError as exc:
         renamed = as_in_final(exc, tmp, final)
         if renamed is None:
             raise
         raise renamed from exc
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def as_in_final(exc: OSError, tmp: str | Path, final: str | Path) -> OSError | None:

@@ -13,10 +13,10 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
-    as_in_final,
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
+    named_in_final,
     nested,
     output_around,
     removed_if_unfinished,
@@ -189,32 +189,24 @@ def export(bench: Workbench, folder: str | Path) -> Path:
                         "or simulate it again, or export another clip)")  # fmt: skip
     with removed_if_unfinished(folder, lambda d: any(d.iterdir())):  # no file written yet
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name:
+        with (
+            tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name,
+            named_in_final(name, folder),  # (a full disk: the file named in the export folder)
+        ):
             tmp = Path(name)
-            try:
-                _write_files(bench, tmp, folder)
-            except OSError as exc:  # (a full disk: name the file in the export folder)
-                renamed = as_in_final(exc, tmp, folder)
-                if renamed is None:
-                    raise
-                raise renamed from exc
+            write_rrd(bench, tmp / RRD_NAME)
+            has_map = plot_latent_map(bench, tmp / LATENT_PNG)
+            force_note = plot_force_fit(bench, tmp / FORCE_PNG)
+            retracked = _retracked_shown(bench)
+            shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
+            atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
+            atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
+            _copy_retracked(bench, retracked, folder)  # (before the session that names them)
+            for f in sorted(tmp.iterdir()):
+                f.chmod(0o644)  # for collaborators: readable like any shared file
+                os.replace(f, folder / f.name)
     logger.info("exported to %s", folder)
     return folder
-
-
-def _write_files(bench: Workbench, tmp: Path, folder: Path) -> None:
-    """The export's files, made in `tmp` and then moved into `folder` one by one."""
-    write_rrd(bench, tmp / RRD_NAME)
-    has_map = plot_latent_map(bench, tmp / LATENT_PNG)
-    force_note = plot_force_fit(bench, tmp / FORCE_PNG)
-    retracked = _retracked_shown(bench)
-    shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
-    atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
-    atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
-    _copy_retracked(bench, retracked, folder)  # (before the session that names them)
-    for f in sorted(tmp.iterdir()):
-        f.chmod(0o644)  # for collaborators: readable like any shared file
-        os.replace(f, folder / f.name)
 
 
 def report(bench: Workbench, has_map: bool, force_note: str) -> str:

@@ -34,13 +34,13 @@ from gmvh_core.recording import (
     CATALOG_NAME,
     DATASET_NAME,
     EDGES,
-    META_NAME,
     TIME_SLACK_S,
     Clip,
     ClipMeta,
     Force,
     check_dataset_version,
     clip_exists,
+    clip_meta_paths,
     first_clip_whose_source,
     init_dataset,
     record_run,
@@ -427,7 +427,7 @@ def ingest(cfg: IngestConfig) -> Clip:
     with writing(cfg.out, "gmvh ingest"):
         _check_no_simulated(cfg.out)
         # a first ingest that fails (a full disk) leaves no skeleton data set behind
-        with removed_if_unfinished(cfg.out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):
+        with removed_if_unfinished(cfg.out, lambda d: bool(clip_meta_paths(d))):
             return _ingest(cfg)
 
 

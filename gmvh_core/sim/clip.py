@@ -34,6 +34,7 @@ from gmvh_core.recording import (
     ClipMeta,
     Force,
     clip_exists,
+    clip_meta_paths,
     first_clip_whose_source,
     init_dataset,
     load_clip,
@@ -417,7 +418,7 @@ def _simulate_dataset(
     check_grain_counts(its_materials, cfg, cat.path)
     for line in too_large_for_view(its_materials, cfg):
         log.warning("%s", line)
-    with removed_if_unfinished(out, lambda d: any(d.glob(f"*/*/{META_NAME}"))):  # no clip done
+    with removed_if_unfinished(out, lambda d: bool(clip_meta_paths(d))):  # no clip done
         if left := remove_leftovers(out, depth=2):  # (held: none of another command's)
             log.info("%s: removed %d temporary folder(s) of a simulate that was killed", out, left)
         init_dataset(out, cat.text)
