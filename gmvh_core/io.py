@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
@@ -11,11 +12,12 @@ import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 # what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
+T = TypeVar("T")
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
@@ -116,9 +118,15 @@ def check_out_folder(
             raise GmvhError(out, f"holds other files ({named}) and no {marker}: choose a new or "
                             f"empty folder for {flag}")  # fmt: skip
     # (before any work: a folder that takes no file failed only when the first was written)
+    check_can_make(target, out, flag)
+
+
+def check_can_make(target: Path, named: Path, flag: str) -> None:
+    """GmvhError (naming `named`) when `target`, or the nearest folder above it that exists,
+    takes no new file."""
     nearest = next((p for p in (target, *target.parents) if p.is_dir()), None)
     if nearest is not None:
-        _probe_writable(nearest, out, flag)
+        _probe_writable(nearest, named, flag)
 
 
 def feed_file(h: Any, path: Path) -> None:
@@ -131,6 +139,23 @@ def feed_file(h: Any, path: Path) -> None:
                 h.update(block)
     except OSError as exc:
         raise GmvhError(path, f"unreadable ({exc.strerror})") from None
+
+
+def check_writes_into(folder: str | Path, command: str, what: str) -> None:
+    """GmvhError, before any work, when `command` is to write `what` into the existing
+    `folder` (a run) and it takes no new file: a read-only share, another user's run. (It
+    failed at the first file written, after minutes of work, naming a temporary file.)"""
+    from gmvh_core.errors import GmvhError
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".gmvh-probe-"):
+            pass
+    except (FileNotFoundError, NotADirectoryError):
+        return  # (the command says what is missing)
+    except OSError as exc:
+        raise GmvhError(folder, f"cannot write in it ({exc.strerror or exc}): `{command}` writes "
+                        f"{what} into the run folder; copy the run to a folder you can write, "
+                        "and give that") from None  # fmt: skip
 
 
 def _probe_writable(folder: Path, named: Path, flag: str) -> None:
@@ -200,26 +225,32 @@ def umask() -> int:
     return 0o022
 
 
-def _not_writable(folder: Path) -> Exception:
-    """The error of a folder a file or folder cannot be made in (it named the temporary
-    file, `.x.json.k7mbjdup.tmp: Permission denied`, not the user's folder)."""
-    from gmvh_core.errors import GmvhError
+def _made_in(final: Path, make: Callable[[], T]) -> T:
+    """`make()`, which makes a temporary file or folder beside `final`, with its errors naming
+    the user's folder or `final`, not the temporary name (`.x.json.k7mbjdup.tmp: Permission
+    denied`): a folder not writable (its permissions, or a read-only file system), or a full
+    disk with no inode left."""
+    from gmvh_core.errors import FULL, GmvhError
 
-    return GmvhError(folder, "folder not writable (permission denied): write elsewhere, or "
-                     "make it writable")  # fmt: skip
+    try:
+        return make()
+    except PermissionError:
+        why = "permission denied): write elsewhere, or make it writable"
+    except OSError as exc:
+        if exc.errno == errno.EROFS:
+            why = "a read-only file system): write elsewhere"
+        elif exc.errno in FULL:
+            raise OSError(exc.errno, exc.strerror, str(final)) from None
+        else:
+            raise
+    raise GmvhError(final.parent, f"folder not writable ({why}")
 
 
 def _tmp_name(path: Path) -> Path:
-    from gmvh_core.errors import FULL
+    def make() -> tuple[int, str]:
+        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
 
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except PermissionError:
-        raise _not_writable(path.parent) from None
-    except OSError as exc:  # (no inode left: name the file, not its temporary name)
-        if exc.errno not in FULL:
-            raise
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    fd, name = _made_in(path, make)
     try:  # mkstemp makes the file owner-only: give it the mode any new file gets
         os.fchmod(fd, 0o666 & ~umask())
     finally:
@@ -285,17 +316,12 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    from gmvh_core.errors import FULL
-
-    try:
-        made = tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent)
-    except PermissionError:
-        raise _not_writable(final.parent) from None
-    except OSError as exc:  # (no inode left: name the folder, not its temporary name)
-        if exc.errno not in FULL:
-            raise
-        raise OSError(exc.errno, exc.strerror, str(final)) from None
-    tmp = Path(made)
+    tmp = Path(
+        _made_in(
+            final,
+            lambda: tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent),
+        )  # fmt: skip
+    )
     try:
         with named_in_final(tmp, final):
             tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)

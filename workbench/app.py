@@ -23,7 +23,7 @@ from typing import Any
 
 from gmvh_core.args import finite_float, port
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_not_inside_outputs, check_out_file
+from gmvh_core.io import check_can_make, check_not_inside_outputs, check_out_file
 
 log = logging.getLogger(__name__)
 
@@ -279,6 +279,9 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
                         ("--viser-port", args.viser_port)):  # fmt: skip
         if asked:
             viewer.check_free(args.host, asked, flag)
+    # (a read-only working folder: every change would be refused, as its session is not saved)
+    sessions = state.sessions_dir.absolute()
+    check_can_make(sessions, sessions, "--sessions-dir (the session is saved on every change)")
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None

@@ -13,7 +13,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
-from gmvh_core.io import writing
+from gmvh_core.io import check_writes_into, writing
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
 
@@ -414,6 +414,7 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
         external=[(str(d), str(t)) for d, t in args.external],
         calibration=CalibrationConfig(ood_mode=args.ood_mode, force_form=args.force_form),
     )
+    check_writes_into(args.run, "gmvh analyze", "its controls, folds and properties")
     with writing(args.run, "gmvh analyze", ["analyze"]):  # (its controls, folds and properties)
         analyze(args.run, cfg)
     print((args.run / PROPERTIES_MD).read_text(encoding="utf-8"))

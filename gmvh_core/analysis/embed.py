@@ -44,6 +44,7 @@ from gmvh_core.io import (
     atomic_write_text,
     check_not_inside_outputs,
     check_out_file,
+    check_writes_into,
     read_json,
 )
 from gmvh_core.learn.data import dataset_beds
@@ -402,6 +403,10 @@ def run_embed(
             return _write_latents(emb, saved.normalize(emb.raw), saved, out,
                                   external_latents_path(run_dir, data),
                                   run_dir / CALIBRATION_NAME)  # fmt: skip
+    more = (
+        "" if data is None else " (with --data, only a run calibrated with these settings is not)"
+    )
+    check_writes_into(run_dir, "gmvh embed", f"its latents, calibration and axis ranking{more}")
     try:
         run, emb, known, cal = own_embedding(run_dir, marks, wanted, pair)
     except GmvhError as exc:  # the calibration's own problems name the run

@@ -141,7 +141,10 @@ def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Cal
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
     from gmvh_core.analysis.embed import run_embed
-    from gmvh_core.io import writing
+    from gmvh_core.io import check_writes_into, writing
+
+    check_writes_into(run_dir, "gmvh estimate", "the calibration it lacks (as `gmvh embed RUN` "
+                      "makes it)")  # fmt: skip
 
     # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it, holding
     # the run's "embed" part as that command does; another estimate calibrating it is waited

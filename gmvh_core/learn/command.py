@@ -11,7 +11,7 @@ from typing import Any
 from gmvh_core.args import int_at_least, int_list
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import writing
+from gmvh_core.io import check_writes_into, writing
 from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, SPLIT_BY, make_config
 
 log = logging.getLogger(__name__)
@@ -136,6 +136,7 @@ def evaluate(args: argparse.Namespace) -> int:
     sweep = list(args.sweep)
     if any(v < 1 for v in sweep):
         raise GmvhError(None, f"--sweep latent sizes must be >= 1, not {sweep}")
+    check_writes_into(args.run, "gmvh evaluate", "its metrics, report, figures and baseline runs")
     with writing(args.run, "gmvh evaluate", ["evaluate"]):  # (its baselines, metrics and report)
         metrics = evaluate_run(
             Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True

@@ -1746,3 +1746,45 @@ def test_embed_out_on_a_full_disk_leaves_no_half(
     out.write_text(earlier)  # an earlier --out: put back as it was, not left beside old means
     assert main(["embed", str(run), "--out", str(out)]) == 2
     assert out.read_text() == earlier
+
+
+def _listing(folder: Path) -> dict[str, float]:
+    return {str(p.relative_to(folder)): p.stat().st_mtime for p in sorted(folder.rglob("*"))}
+
+
+def test_a_read_only_run_is_refused_before_any_work(
+    tiny_run: TinyRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """A colleague's run on a read-only share: `gmvh analyze` trained its controls for minutes,
+    then failed naming `controls/first_frame/s0`; `gmvh embed RUN --out mine.csv` named
+    `RUN/.axis_pairs.json.9as6_nri.tmp`. Each command that writes into the run now says so
+    first. Root ignores mode bits, so the file system's refusal (EROFS) is stood in."""
+    import errno
+    import tempfile
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)  # the session's run stays as it is
+    (run_dir / "calibration.json").unlink(missing_ok=True)  # (estimate would make it)
+    real = tempfile.NamedTemporaryFile
+
+    def refused(*args: Any, **kwargs: Any) -> Any:
+        if Path(kwargs.get("dir", "")).resolve() == run_dir.resolve():
+            raise OSError(errno.EROFS, "Read-only file system")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", refused)
+    before = _listing(run_dir)
+    video = next(tiny_run.data.glob(f"{UNSEEN[0]}/*/video.mp4"))
+    for argv, command in (
+        (["evaluate", str(run_dir)], "gmvh evaluate"),
+        (["analyze", str(run_dir), "--seeds", "1"], "gmvh analyze"),
+        (["embed", str(run_dir), "--out", str(tmp_path / "mine.csv")], "gmvh embed"),
+        (["estimate", str(run_dir), "--video", str(video)], "gmvh estimate"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith(f"gmvh: error: {run_dir}: cannot write in it (Read-only file "
+                              f"system): `{command}` writes ")  # fmt: skip
+        assert err.endswith("copy the run to a folder you can write, and give that")
+    assert _listing(run_dir) == before
+    assert not (tmp_path / "mine.csv").exists()

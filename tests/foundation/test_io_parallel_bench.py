@@ -527,6 +527,32 @@ def test_a_folder_not_writable_is_named_not_its_temporary_file(
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_folder_on_a_read_only_file_system_is_named_not_its_temporary_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run on a read-only share: `gmvh embed RUN --out elsewhere.csv` said
+    `RUN/.axis_pairs.json.9as6_nri.tmp: Read-only file system` (EROFS is no PermissionError)."""
+    import errno
+    import tempfile
+
+    from gmvh_core.io import atomic_dir, atomic_write_json
+
+    def refused(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.EROFS, "Read-only file system", str(tmp_path / ".x.json.9as6.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refused)
+    monkeypatch.setattr(tempfile, "mkdtemp", refused)
+    with pytest.raises(GmvhError) as err:
+        atomic_write_json(tmp_path / "x.json", {})
+    assert str(err.value) == (f"{tmp_path}: folder not writable (a read-only file system): "
+                              "write elsewhere")  # fmt: skip
+    with pytest.raises(GmvhError, match=r"not writable \(a read-only") as err:
+        with atomic_dir(tmp_path / "clip"):
+            pass
+    assert err.value.where == str(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_an_out_folder_through_a_dangling_link_or_under_a_file_is_named(tmp_path: Path) -> None:
     """Both said only "File exists" when the folder was made (found by a walkthrough)."""
     from gmvh_core.io import check_out_folder

@@ -123,6 +123,43 @@ def test_a_port_in_use_is_refused_before_any_server_starts(
             args.func(args)
 
 
+def test_a_sessions_folder_that_takes_no_file_is_refused_before_any_server_starts(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Opened from a read-only folder, the workbench printed "saved on every change" and then
+    refused every change (its session could not be saved). Root ignores mode bits, so the file
+    system's refusal (EROFS) is stood in."""
+    import errno
+    import tempfile
+
+    from gmvh_core.errors import GmvhError
+    from workbench import viewer
+
+    shared = tmp_path / "share"
+    shared.mkdir()
+    real = tempfile.NamedTemporaryFile
+
+    def refused(*args: Any, **kwargs: Any) -> Any:
+        if Path(kwargs.get("dir", "")) == shared:
+            raise OSError(errno.EROFS, "Read-only file system")
+        return real(*args, **kwargs)
+
+    def no_viewer(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("the viewer was started")
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", refused)
+    monkeypatch.setattr(viewer, "start_viewer", no_viewer)
+    args = workbench_args(str(demo.run), "--seconds", "1", "--sessions-dir",
+                          str(shared / "sessions"))  # fmt: skip
+    with pytest.raises(GmvhError) as err:
+        args.func(args)
+    assert str(err.value) == (
+        f"{shared / 'sessions'}: --sessions-dir (the session is saved on every change): cannot "
+        f"write in {shared} (Read-only file system)"
+    )
+    assert list(shared.iterdir()) == []
+
+
 def test_the_default_blueprint_goes_with_every_20th_recording(monkeypatch) -> None:
     """Each clip shown is a new recording, which the SDK never frees (rerun-io/rerun#2116), and
     a blueprint sent with one is a second stream: the viewer applies the default blueprint to
