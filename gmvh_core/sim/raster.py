@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from gmvh_core.jit import njit
 
 # outlines grow by this much (px), as OpenCV's polygon fill, which also draws the edge pixels,
 # does: at 0.7 the covered area of a millet frame is within 0.5% of that fill's, and 96-97% of
@@ -23,7 +24,7 @@ import numpy as np
 GROW = 0.7
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(nogil=True, inline="always")
 def _bilinear(
     tiles: np.ndarray, g: int, u: float, v: float, frame: np.ndarray, y: int, x: int
 ) -> None:
@@ -41,7 +42,7 @@ def _bilinear(
         frame[y, x, c] = min(max(int(top * (1 - fv) + bot * fv + 0.5), 0), 255)
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+@njit(nogil=True, fastmath=True, error_model="numpy")
 def draw_grains(
     frame: np.ndarray,
     ids: np.ndarray,

@@ -27,9 +27,9 @@ import math
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
+from gmvh_core.jit import njit
 from gmvh_core.tracking.config import TrackConfig
 
 N_PARAMS = 5  # shift x, shift y, rotation, bias, gain
@@ -83,7 +83,7 @@ class Templates:
         )
 
 
-@numba.njit(cache=True, nogil=True, inline="always", fastmath=FAST)
+@njit(nogil=True, inline="always", fastmath=FAST)
 def _bilinear(img: np.ndarray, x: float, y: float) -> float:
     """img at (x, y), bilinear, the border replicated (pixel centres at integers)."""
     h, w = img.shape
@@ -96,7 +96,7 @@ def _bilinear(img: np.ndarray, x: float, y: float) -> float:
     return top * (1 - fy) + bot * fy
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(nogil=True)
 def _sample_flat(img: np.ndarray, x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
     for i in range(x.size):
         if math.isfinite(x[i]) and math.isfinite(y[i]):
@@ -145,7 +145,7 @@ def seed(tpl: Templates, win: Windows, frame: np.ndarray, mask: np.ndarray, xy: 
     tpl.angle[:, mask] = 0.0
 
 
-@numba.njit(cache=True, nogil=True, fastmath=FAST)
+@njit(nogil=True, fastmath=FAST)
 def _fit(
     img: np.ndarray,
     value: np.ndarray,
@@ -237,7 +237,7 @@ def _fit(
             out_rms[s, k] = math.sqrt(rms) if finite else math.nan
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(nogil=True)
 def _choose(
     q: np.ndarray,
     ang: np.ndarray,
