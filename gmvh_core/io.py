@@ -8,6 +8,7 @@ import io
 import json
 import os
 import shutil
+import stat
 import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
@@ -308,6 +309,14 @@ def atomic_save_npz(path: str | Path, **arrays: Any) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def folder_mode(parent: Path) -> int:
+    """The mode a folder made in `parent` by mkdir gets: 0o777 less the umask, and the
+    set-group-ID bit of a shared folder's (`chmod g+s`), so that what is made in it later keeps
+    the folder's group, as its other members need."""
+    inherit = parent.stat().st_mode & stat.S_ISGID
+    return (0o777 & ~umask()) | inherit
+
+
 @contextlib.contextmanager
 def atomic_dir(final: str | Path) -> Iterator[Path]:
     """Build a folder under a temporary name; rename it to `final` only if the block succeeds.
@@ -324,7 +333,7 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     )
     try:
         with named_in_final(tmp, final):
-            tmp.chmod(0o777 & ~umask())  # (mkdtemp's is owner-only: a shared data set is readable)
+            tmp.chmod(folder_mode(final.parent))  # (mkdtemp's is owner-only)
             yield tmp
             if final.exists():
                 old = final.with_name(f".{final.name}.old-{os.getpid()}")

@@ -309,6 +309,22 @@ def test_written_files_and_folders_get_the_usual_modes(tmp_path: Path) -> None:
         os.umask(old)
 
 
+def test_a_folder_made_in_a_shared_folder_keeps_its_set_group_id_bit(tmp_path: Path) -> None:
+    """In a lab's shared folder (`chmod g+s`), a clip folder made by atomic_dir lost the bit
+    (mkdtemp, then a chmod), so that what was made in it later took its maker's own group."""
+    import stat
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o2775)
+    with atomic_dir(shared / "clip") as d:
+        (d / "meta.json").write_text("{}")
+    assert (shared / "clip").stat().st_mode & stat.S_ISGID
+    with atomic_dir(tmp_path / "plain") as d:
+        pass
+    assert not (tmp_path / "plain").stat().st_mode & stat.S_ISGID
+
+
 def test_an_out_file_in_a_folder_that_takes_no_file_is_refused_before_work(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
