@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError, Terminated
+from gmvh_core.progress import hidden
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -137,7 +138,7 @@ def map_tasks(
     if executor == "ray":
         return _map_ray(fn, tasks, workers, desc, on_result)
     results: list[Any] = [None] * len(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=len(tasks) == 0)
+    bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=hidden(len(tasks) == 0))
     if workers <= 1 or len(tasks) <= 1:
         try:
             for i, task in enumerate(tasks):

@@ -27,6 +27,7 @@ from gmvh_core.analysis.calibrate import (
 )
 from gmvh_core.analysis.ood import knn_distance
 from gmvh_core.analysis.stats import pooled_within_cov
+from gmvh_core.progress import hidden
 
 
 @dataclass
@@ -177,7 +178,7 @@ def bootstrap_draws(
     if pcs is not None and cal.ref_track_pcs is not None:
         pcov = pooled_within_cov(np.asarray(cal.ref_track_pcs), cal.ref_materials)
     out = np.full((n, 3), math.nan)
-    for b in tqdm(range(n), desc="bootstrap", unit="draw", disable=n < 200, leave=False):
+    for b in tqdm(range(n), desc="bootstrap", unit="draw", disable=hidden(n < 200), leave=False):
         boot, _ = _refit(cal, rng)
         zb = z + rng.multivariate_normal(np.zeros(len(z)), cov)
         pb = None if pcov is None or pcs is None else pcs + rng.multivariate_normal(

@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.progress import hidden
 from gmvh_core.recording import check_roi
 from gmvh_core.video import decode, decoder_errors, ffmpeg_name, probe_video, write_video
 
@@ -220,7 +221,7 @@ def convert_video(
                 log.info("%s is H.264 yuv420p %s without B-frames: copied as is", src.path, kind)
                 total = span_frames(src, span)  # (read through: its times and damage)
                 with tqdm(decode(src.path, *span), total=total, desc="check", unit="frame",
-                          disable=total < 1000) as bar:  # fmt: skip
+                          disable=hidden(total < 1000)) as bar:  # fmt: skip
                     for frame in bar:
                         _note_frame(frame, times, corrupt)
                 path = src.path

@@ -21,6 +21,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.fields import of_kind
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
 from gmvh_core.learn.config import SPLIT_BY
+from gmvh_core.progress import hidden
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
@@ -309,7 +310,7 @@ def load_examples(
     xs: list[np.ndarray] = []
     forces: list[np.ndarray] = []
     where: list[Path] = []
-    for key in tqdm(keys, desc="tracks", unit="clip", disable=len(keys) < 50):
+    for key in tqdm(keys, desc="tracks", unit="clip", disable=hidden(len(keys) < 50)):
         clip = dataset.clip(key)
         xs.append(load_track_input(tracks_root, clip, features))
         where.append(tracks_path(tracks_root, clip.material, clip.clip_id))
@@ -430,7 +431,7 @@ def load_frame_examples(
     dataset = load_dataset(data_root)
     xs: list[np.ndarray] = []
     forces: list[np.ndarray] = []
-    for key in tqdm(keys, desc="frames", unit="clip", disable=len(keys) < 20):
+    for key in tqdm(keys, desc="frames", unit="clip", disable=hidden(len(keys) < 20)):
         clip = dataset.clip(key)
         arr = clip_frames(clip, frames, width, height, cache_dir)
         arr = arr[:1] if first_only else arr

@@ -41,6 +41,7 @@ from gmvh_core.learn.inputs import INPUTS_NAME, record_inputs
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.memory import keep_freed_memory
+from gmvh_core.progress import hidden
 from gmvh_core.provenance import provenance
 from gmvh_core.recording import load_dataset, unfinished_note
 
@@ -501,7 +502,7 @@ def fit(
     bar = tqdm(
         desc=f"train {name}",
         unit="epoch",
-        disable=rank != 0,
+        disable=hidden(rank != 0),
         initial=st.epoch,
         total=cfg.epochs,
     )

@@ -669,3 +669,22 @@ def test_no_inode_left_names_the_file_not_its_temporary_name(
     with pytest.raises(OSError) as caught, atomic_dir(tmp_path / "clip"):
         pass
     assert os_error_line(caught.value) == f"{tmp_path / 'clip'}: No space left on device"
+
+
+@pytest.mark.parametrize("value", ["1", "True", " yes "])
+def test_tqdm_disable_hides_gmvh_s_own_bars(
+    value: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """gmvh's bars pass `disable=`, which tqdm prefers to its TQDM_DISABLE: a notebook could not
+    hide them. Each passes `progress.hidden(rule)` now."""
+    from gmvh_core.parallel import map_tasks
+    from gmvh_core.progress import hidden
+
+    map_tasks(abs, [-1, -2], desc="shown")
+    assert "shown" in capsys.readouterr().err
+    monkeypatch.setenv("TQDM_DISABLE", value)
+    assert map_tasks(abs, [-1, -2], desc="hidden") == [1, 2]
+    assert capsys.readouterr().err == ""
+    assert hidden(False) and hidden(True)
+    monkeypatch.setenv("TQDM_DISABLE", "0")
+    assert not hidden(False) and hidden(True)
