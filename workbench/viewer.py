@@ -168,8 +168,10 @@ class RrdFile:
             raise RuntimeError(f"{self.path}: one recording per file")
         rec = rr.RecordingStream(self.app_id, recording_id=recording_id)
         self._memory = rec.memory_recording()
-        if self.blueprint is not None:  # (as `save(default_blueprint=...)` sends it)
-            rec.send_blueprint(self.blueprint, make_active=False, make_default=True)
+        if self.blueprint is not None:  # active too: opened in the web viewer (`rerun
+            # --serve-web FILE`), a file whose layout was only the default (as
+            # `save(default_blueprint=...)` sends it) showed Rerun's automatic grid instead
+            rec.send_blueprint(self.blueprint, make_active=True, make_default=True)
         if name is not None:
             rec.send_recording_name(name)
         self.rec = rec

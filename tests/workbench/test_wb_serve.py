@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 from test_wb_log import workbench_args
 
+from workbench import log as L
 from workbench.demo_data import DemoRun
 
 
@@ -158,6 +159,29 @@ def test_a_sessions_folder_that_takes_no_file_is_refused_before_any_server_start
         f"write in {shared} (Read-only file system)"
     )
     assert list(shared.iterdir()) == []
+
+
+def test_a_recording_file_opens_with_its_layout(tmp_path: Path, monkeypatch) -> None:
+    """An export's workbench.rrd, opened in the web viewer (`rerun --serve-web FILE`, Debian's
+    chromium), showed Rerun's automatic grid: its layout was sent as the default only, which
+    that viewer does not apply to a file. It is sent as the active layout too (seen with the
+    same viewer in chromium: the workbench's views)."""
+    import rerun as rr
+
+    from workbench import viewer
+
+    sent: list[dict[str, bool]] = []
+    real = rr.RecordingStream.send_blueprint
+
+    def send(self: Any, blueprint: Any, **flags: bool) -> None:
+        sent.append(flags)
+        real(self, blueprint, **flags)
+
+    monkeypatch.setattr(rr.RecordingStream, "send_blueprint", send)
+    rrd = viewer.RrdFile(tmp_path / "x.rrd", L.blueprint(), "gmvh_test")
+    rrd.start("clip").log("a", rr.Scalars(1.0))
+    assert rrd.write().stat().st_size > 0
+    assert sent == [{"make_active": True, "make_default": True}]
 
 
 def test_the_default_blueprint_goes_with_every_20th_recording(monkeypatch) -> None:
