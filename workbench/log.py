@@ -31,6 +31,7 @@ LATENT_UNSEEN = "latent/map/unseen"
 LATENT_CURRENT = "latent/map/current"
 LATENT_AXES = "latent/map/axes"
 LATENT_AXIS_LABELS = "latent/map/axis_labels"  # at the axes' ends (a strip's label sits mid-way)
+LATENT_LEGEND = "latent/map/legend"  # colour = size class, radius = density class, beside the map
 LATENT_CURRENT_LABEL = "latent/map/current_label"  # above the current clip's ring, not on it
 LABEL_LIFT = 0.35  # how far (normalized latent units) a label stands above its marker
 LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
@@ -133,7 +134,11 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
         rr.TimeColumn(TIME, duration=video_seconds(clip, frames)),
     ]
     log_track_legend(rec)
-    rec.log(POINTS, rr.Points2D.from_fields(radii=[POINT_RADIUS_PX]), static=True)
+    # (no class label beside every point: a small ROI's grid was hidden under "tracked" texts;
+    # the class shows on hover, and the colours are in the README's table)
+    rec.log(
+        POINTS, rr.Points2D.from_fields(radii=[POINT_RADIUS_PX], show_labels=False), static=True
+    )
     shown_mask = cls != HIDDEN  # T K: only points that are tracked or just lost are sent
     ids = np.broadcast_to(np.arange(k, dtype=np.uint16), (t, k))
     rec.send_columns(
@@ -316,9 +321,37 @@ def log_latents(
         ),
         static=True,
     )
+    log_legend(rec, span)
     _log_latent_3d(rec, zn, pair, colors, radii, labels)
     _log_parallel(rec, zn, colors)
     return len(keys)
+
+
+def legend_entries() -> list[tuple[str, tuple[int, int, int, int], float]]:
+    """(label, colour, radius) of each class the latent map draws: sizes by colour, densities
+    by radius, and the unmarked."""
+    mid = DENSITY_RADII["medium"]
+    return [
+        *((f"size {name}", color, mid) for name, color in SIZE_COLORS.items()),
+        *((f"density {name}", UNMARKED_COLOR, r) for name, r in DENSITY_RADII.items()),
+        ("not marked", UNMARKED_COLOR, UNMARKED_RADIUS),
+    ]
+
+
+def log_legend(rec: rr.RecordingStream, span: float) -> None:
+    """The map's key, a column right of its axes (the map had none: its colours were
+    guessed, and read wrong)."""
+    entries = legend_entries()
+    step = 2 * span / max(len(entries) - 1, 1)
+    rec.log(
+        LATENT_LEGEND,
+        rr.Points2D(
+            [(1.7 * span, -span + n * step) for n in range(len(entries))],
+            colors=[c for _, c, _ in entries], radii=[r for _, _, r in entries],
+            labels=[name for name, _, _ in entries], show_labels=True,
+        ),
+        static=True,
+    )  # fmt: skip
 
 
 def log_current(

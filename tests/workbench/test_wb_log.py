@@ -84,7 +84,17 @@ def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
     assert list(ents[L.LATENT_CURRENT_LABEL].last["Points2D:labels"]) == [key]
     ends = np.array(list(ents[L.LATENT_AXIS_LABELS].last["Points2D:positions"]), dtype=float)
     assert ends[0, 0] > 0 == ends[0, 1] and ends[1, 1] < 0 == ends[1, 0]
+    # the map's key, right of the axes' ends: every size colour and density radius it draws
+    key_xy = np.array(list(ents[L.LATENT_LEGEND].last["Points2D:positions"]), dtype=float)
+    assert list(ents[L.LATENT_LEGEND].last["Points2D:labels"]) == [
+        "size small", "size medium", "size large", "density light", "density medium",
+        "density heavy", "not marked"]  # fmt: skip
+    assert (key_xy[:, 0] > ends[0, 0]).all()
+    radii = list(ents[L.LATENT_LEGEND].last["Points2D:radii"])
+    assert radii[3:6] == sorted(radii[3:6]) and len(set(radii[3:6])) == 3
     assert ents[L.LATENT_3D].instances["Points3D:positions"] == len(demo.keys)
+    # no class label beside each tracked point (they hid a small ROI's grid)
+    assert list(ents[L.POINTS].last["Points2D:show_labels"]) == [False]
 
 
 def test_track_quality_classes() -> None:
