@@ -88,10 +88,12 @@ class Workbench:
             elif what == S.AXES:
                 self.log_latents()
             elif what == S.ROI:  # the panel edits the shown clip's ROI (current_key)
-                roi = self.state.roi_for(self.current_key())
+                key = self.current_key()
+                roi = self.state.roi_for(key)
                 if roi is not None:
-                    L.log_roi(self.rec, roi)
+                    L.log_roi(self.rec, roi, self.tracked_roi(key))
                     self.rec.flush()
+                self._note(key)
 
     def current_key(self) -> str:
         key = self.state.session.clip
@@ -139,7 +141,7 @@ class Workbench:
         L.log_clip(self.rec, self.run.clip(key))
         roi = self.state.roi_for(key)
         if roi is not None:
-            L.log_roi(self.rec, roi)
+            L.log_roi(self.rec, roi, self.tracked_roi(key))
         self.log_tracks(key)
         self.log_latents()
 
@@ -158,10 +160,26 @@ class Workbench:
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
 
+    def tracked_roi(self, key: str) -> list[int] | None:
+        """The ROI clip `key`'s shown tracks were made in (None: no tracks shown)."""
+        tracks = self.tracks_of(key)
+        return None if tracks is None else [int(v) for v in tracks.roi]
+
+    def roi_change(self, key: str) -> str | None:
+        """A note when clip `key`'s ROI is not the one its shown tracks were made in."""
+        roi, tracked = self.state.roi_for(key), self.tracked_roi(key)
+        if roi is None or tracked is None or roi == tracked:
+            return None
+        return (f"the points shown were tracked in ROI {','.join(map(str, tracked))}, not in its "
+                f"ROI {','.join(map(str, roi))} (Re-track clip to track in it)")  # fmt: skip
+
     def _note(self, key: str) -> None:
-        """The panel's note of what clip `key`'s view lacks: its video's damage, its tracks'."""
+        """The panel's note of what clip `key`'s view lacks: its video's damage, its tracks',
+        an ROI its tracks were not made in."""
         damage = self.video_checks.get(key)
-        notes = [*([f"its video: {damage}"] if damage else []), *self._view_notes.get(key, [])]
+        changed = self.roi_change(key)
+        notes = [*([f"its video: {damage}"] if damage else []), *self._view_notes.get(key, []),
+                 *([changed] if changed else [])]  # fmt: skip
         if notes:
             self.clip_notes[key] = "; ".join(notes)
         else:

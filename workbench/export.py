@@ -235,7 +235,8 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
         f"{len(bench.run.dataset.materials)} materials)",
         f"- clip shown: `{key}`, ROI "
-        + (f"x {roi[0]}, y {roi[1]}, w {roi[2]}, h {roi[3]} px" if roi else "none"),
+        + (f"x {roi[0]}, y {roi[1]}, w {roi[2]}, h {roi[3]} px" if roi else "none")
+        + (f": {changed}" if (changed := bench.roi_change(key)) else ""),
         *([f"- latent axes: z{i} (right) and z{j} (up)"] if has_map else []),
         f"- unseen materials: {', '.join(sorted(bench.run.unseen)) or 'none'}",
         "",

@@ -20,6 +20,7 @@ from gmvh_core.tracking.result import TrackResult
 FRAME, TIME, EPOCH = "frame", "time", "epoch"
 VIDEO = "clip/video"
 ROI = "clip/roi"
+ROI_TRACKED = "clip/roi_tracked"  # the tracks' own ROI, where the ROI was changed since
 POINTS = "clip/tracks/points"
 TRAILS = "clip/tracks/trails"
 FORCE_N = "force/newtons/resultant"
@@ -80,9 +81,36 @@ def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
     return len(ts_ns)
 
 
-def log_roi(rec: rr.RecordingStream, roi: Sequence[float]) -> None:
+ROI_COLOR, ROI_PENDING_COLOR = (255, 255, 255, 200), (255, 170, 0, 230)
+
+
+def log_roi(
+    rec: rr.RecordingStream, roi: Sequence[float], tracked: Sequence[float] | None = None
+) -> None:
+    """The clip's ROI (white); one changed since its tracks were made (`tracked`, their own
+    ROI, drawn grey beside it) amber and labelled, so that the points shown are not read as
+    tracked in it."""
     x, y, w, h = (float(v) for v in roi)
-    rec.log(ROI, rr.Boxes2D(mins=[x, y], sizes=[w, h], colors=[(255, 255, 255, 200)]), static=True)
+    pending = tracked is not None and [int(v) for v in tracked] != [int(v) for v in roi]
+    rec.log(
+        ROI,
+        rr.Boxes2D(
+            mins=[x, y], sizes=[w, h], colors=[ROI_PENDING_COLOR if pending else ROI_COLOR],
+            labels=["ROI not tracked yet (re-track)" if pending else "ROI"], show_labels=pending,
+        ),
+        static=True,
+    )  # fmt: skip
+    if pending:
+        assert tracked is not None
+        tx, ty, tw, th = (float(v) for v in tracked)
+        rec.log(
+            ROI_TRACKED,
+            rr.Boxes2D(mins=[tx, ty], sizes=[tw, th], colors=[(170, 170, 170, 160)],
+                       labels=["ROI of the tracks shown"], show_labels=False),
+            static=True,
+        )  # fmt: skip
+    else:
+        rec.log(ROI_TRACKED, rr.Clear(recursive=False), static=True)
 
 
 def _quality_classes(tracks: TrackResult) -> tuple[np.ndarray, ...]:

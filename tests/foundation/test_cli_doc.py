@@ -10,9 +10,15 @@ from workbench.clidoc import _commands, reference
 DOC = Path(__file__).resolve().parents[2] / "docs" / "CLI.md"
 
 
+def _words(text: str) -> list[str]:
+    """The text without its layout: argparse's column widths differ between Python versions
+    (3.13 aligns a subcommand list its own way)."""
+    return text.split()
+
+
 def test_cli_reference_is_current() -> None:
     want = reference()
-    assert DOC.read_text(encoding="utf-8") == want, (
+    assert _words(DOC.read_text(encoding="utf-8")) == _words(want), (
         "docs/CLI.md is out of date: run `python -m workbench.clidoc > docs/CLI.md`"
     )
 

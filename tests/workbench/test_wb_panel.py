@@ -250,6 +250,43 @@ def test_roi_of_the_first_clip_reaches_rerun_and_the_export(
     assert p.roi_scene.roi_handle is None
 
 
+def test_an_roi_its_tracks_were_not_made_in_is_drawn_and_said_so(
+    panel: tuple[Panel, Any], tmp_path: Path
+) -> None:
+    """A user changed a clip's ROI and saw the new box over points tracked in the old one (some
+    above it), and the export named the new ROI alone. Until it is re-tracked, the new box is
+    amber and labelled, the tracks' own ROI is drawn beside it, and the panel and the export
+    say so; re-tracked, all three go."""
+    from wb_helpers import read_rrd
+
+    p, mems = panel
+    key = p.bench.current_key()
+    old = p.bench.tracked_roi(key)
+    assert old is not None and p.state.roi_for(key) == old and p.bench.roi_change(key) is None
+    mems.read_last(tmp_path / "drain.rrd")
+    p.roi.value = "12, 22, 60, 30"
+    p.apply_roi.value = True
+    p.poll()
+    ents = mems.read_last(tmp_path / "roi.rrd")
+    assert list(ents[L.ROI].last["Boxes2D:labels"]) == ["ROI not tracked yet (re-track)"]
+    assert list(ents[L.ROI].last["Boxes2D:show_labels"]) == [True]
+    tracked = ents[L.ROI_TRACKED].last["Boxes2D:half_sizes"][0]
+    assert list(tracked) == [old[2] / 2, old[3] / 2]
+    said = f"tracked in ROI {','.join(map(str, old))}, not in its ROI 12,22,60,30"
+    assert said in p.clip_msg.content
+    p.export_dir.value = str(tmp_path / "exp")
+    p.export_button.value = True
+    report = (tmp_path / "exp" / "report.md").read_text(encoding="utf-8")
+    assert f"ROI x 12, y 22, w 60, h 30 px: the points shown were {said}" in report
+    assert L.ROI_TRACKED in read_rrd(tmp_path / "exp" / "workbench.rrd")
+    _retrack_tiny(p)
+    assert p.bench.tracked_roi(key) == [12, 22, 60, 30] and p.bench.roi_change(key) is None
+    assert "not in its ROI" not in p.clip_msg.content
+    ents = mems.read_last(tmp_path / "retracked.rrd")
+    assert list(ents[L.ROI].last["Boxes2D:labels"]) == ["ROI"]
+    assert "Boxes2D:half_sizes" not in ents[L.ROI_TRACKED].last  # (cleared)
+
+
 def test_marks_of_held_out_materials_do_not_move_the_ranking(panel: tuple[Panel, Any]) -> None:
     """The panel ranks on the seen materials' clips, as `gmvh embed` does."""
     p, _ = panel
