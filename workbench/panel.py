@@ -8,6 +8,7 @@ state back into the handles with the callbacks muted.
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import threading
 from collections.abc import Callable, Iterator
@@ -157,7 +158,8 @@ class Panel:
             self.session_name = gui.add_text("session name", self.state.name)
             self.save = gui.add_button("Save session")
             self.load = gui.add_button("Load session")
-            self.export_dir = gui.add_text("export folder", "exports/" + self.state.name)
+            self._export_default = self._default_export()  # (the default last shown)
+            self.export_dir = gui.add_text("export folder", self._export_default)
             self.export_button = gui.add_button("Export for collaborators")
             self.session_msg = gui.add_markdown("")
         self.notes.on_update(self._guard(lambda _: self.state.set_notes(self.notes.value)))
@@ -260,26 +262,36 @@ class Panel:
         return name[: -len(".json")] if name.endswith(".json") else name
 
     def _save_as(self) -> None:
-        old = self.state.name
         path = self.state.save_as(self._typed_name())
-        self._follow_name(old)
+        self._follow_name()
         self._say(f"saved `{path}`; later changes go there")
 
     def _load(self) -> None:
         if self.bench.retrack.running:  # (its result would be shown, and saved, in the other)
             raise GmvhError(None, f"wait for the re-tracking of {self.bench.retrack.key} to "
                             "end, then load")  # fmt: skip
-        old = self.state.name
         self.state.load(self._typed_name())
-        self._follow_name(old)
+        self._follow_name()
         self._say(f"loaded `{self.state.sessions_dir / (self.state.name + '.json')}`")
 
-    def _follow_name(self, old: str) -> None:
-        """The export folder's default follows the session's name (a folder typed stays)."""
+    def _default_export(self) -> str:
+        """exports/SESSION/MATERIAL-CLIP: one folder per clip shown (a second clip's export
+        replaced the first's, in exports/SESSION, without a word)."""
+        return f"exports/{self.state.name}/{self.bench.current_key().replace('/', '-')}"
+
+    def _follow_default(self) -> None:
+        """The export folder's default follows the session's name and the clip shown (a folder
+        typed stays)."""
+        new = self._default_export()
+        with self._mute():
+            if self.export_dir.value.strip() == self._export_default:
+                self.export_dir.value = new
+        self._export_default = new
+
+    def _follow_name(self) -> None:
         with self._mute():
             self.session_name.value = self.state.name
-            if self.export_dir.value.strip() == f"exports/{old}":
-                self.export_dir.value = f"exports/{self.state.name}"
+        self._follow_default()
 
     def _export(self) -> None:
         if self.export is None:
@@ -287,7 +299,10 @@ class Panel:
         folder = self.export_dir.value.strip()
         if not folder:  # (it exported into the server's working folder)
             raise GmvhError(None, "give an export folder (a new one)")
-        self._say(f"exported to `{Path(self.export(folder)).resolve()}`")
+        earlier = _exported_clip(Path(folder))
+        done = Path(self.export(folder)).resolve()
+        replaced = "" if earlier is None else f" (replacing the export of `{earlier}` there)"
+        self._say(f"exported to `{done}`{replaced}")
 
     def _say(self, text: str) -> None:
         self.session_msg.content = text
@@ -309,6 +324,7 @@ class Panel:
         if what == S.LOADED:
             self.status.content = self._warnings()  # (the loaded session's re-trackings')
         if what in (S.LOADED, S.CLIP):
+            self._follow_default()
             self.sync()
             self.clip_msg.content = self._clip_note()
             self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
@@ -389,6 +405,20 @@ class Panel:
     def _warnings(self) -> str:
         w = [*self.bench.run.warnings, *self.bench.retrack_warnings]
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
+
+
+def _exported_clip(folder: Path) -> str | None:
+    """The clip an earlier export in `folder` shows (its session.json's), or None: no export
+    there ("?" for one whose session cannot be read)."""
+    from workbench.export import RRD_NAME, SESSION_NAME
+
+    if not (folder / RRD_NAME).is_file():
+        return None
+    try:
+        clip = json.loads((folder / SESSION_NAME).read_text(encoding="utf-8")).get("clip")
+    except (OSError, ValueError, AttributeError):
+        return "?"
+    return str(clip) if clip else "?"
 
 
 def _made_with(tracks: TrackResult) -> str:

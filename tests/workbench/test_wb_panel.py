@@ -120,7 +120,8 @@ def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     p.session_name.value = "kept"
     p.save.value = True
     assert (tmp_path / "sessions" / "kept.json").is_file()
-    assert p.export_dir.value == "exports/kept"  # (its default follows the session's name)
+    key = p.bench.current_key().replace("/", "-")  # (its default follows the session's name)
+    assert p.export_dir.value == f"exports/kept/{key}"
     p.notes.value = "second"
     p.load.value = True
     assert p.state.session.notes == "second"  # autosave went to kept.json after save-as
@@ -140,6 +141,17 @@ def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     }
     assert "old" in (tmp_path / "exp" / "report.md").read_text()
     assert (tmp_path / "exp" / "latent_map.png").read_bytes()[:4] == b"\x89PNG"
+    # another clip: a folder of its own by default; an export over an earlier one says so
+    first = p.bench.current_key()
+    p.export_dir.value = p._export_default
+    other = next(k for k in p.state.clip_keys() if k != first)
+    p.clip.value = other
+    assert p.export_dir.value == f"exports/old/{other.replace('/', '-')}"
+    p.export_dir.value = str(tmp_path / "exp")  # (typed: it stays)
+    p.export_button.value = True
+    assert p.session_msg.content.endswith(f"(replacing the export of `{first}` there)")
+    p.clip.value = first
+    assert p.export_dir.value == str(tmp_path / "exp")
 
 
 def _retrack_tiny(p: Panel) -> None:
