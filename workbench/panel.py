@@ -56,6 +56,7 @@ class Panel:
         self.bench = bench
         self.state = bench.state
         self.export = export
+        self._refused = False  # the chosen preset cannot re-track the shown clip as it is
         # the thread writing state into the handles: viser calls a handle's callbacks in the
         # thread that sets its value, and those are muted; a browser's events come on viser's
         # thread pool and are never dropped (a shared flag dropped another tab's mark)
@@ -221,9 +222,16 @@ class Panel:
     def _say_roi_fit(self) -> None:
         """Whether the shown clip's ROI fits the chosen preset's grid: a warning (the ROI is
         kept: another preset's grid may fit), or none, clearing one shown before."""
-        warning = self.bench.roi_warning(self.bench.current_key(), self.preset.value)
+        key = self.bench.current_key()
+        warning = self.bench.roi_warning(key, self.preset.value)
+        self._refused = warning is not None  # (Re-track is disabled: it would only fail)
+        self.retrack.disabled = self._refused or self.bench.retrack.running
         if warning is not None:
-            self.roi_msg.content = f"**{WARNING}** {warning}"
+            fit = [p for p in PRESETS if p != self.preset.value
+                   and self.bench.roi_warning(key, p) is None]  # fmt: skip
+            other = (f" Presets that fit this clip as it is: {', '.join(fit)}." if fit
+                     else " No preset fits it as it is.")  # fmt: skip
+            self.roi_msg.content = f"**{WARNING}** {warning}.{other}"
         elif self.roi_msg.content.startswith(f"**{WARNING}**"):
             self.roi_msg.content = ""
 
@@ -250,7 +258,7 @@ class Panel:
         message = r.message if shown else ""
         if self.retrack_msg.content != message:
             self.retrack_msg.content = message
-        self.retrack.disabled = r.running
+        self.retrack.disabled = r.running or self._refused
         self.drop.disabled = r.running or self.bench.current_key() not in self.bench.tracks
         note = self._clip_note()  # (a re-tracking may change it)
         if self.clip_msg.content != note:

@@ -98,15 +98,19 @@ def test_clip_filter_roi_and_notes(panel: tuple[Panel, Any], demo: DemoRun, tmp_
     assert p.state.roi_for(p.state.session.clip) == [3, 4, 2, 2]
     msg = p.roi_msg.content
     assert msg.startswith("**warning:**") and "ROI 2x2 is too small for a" in msg
-    assert msg.endswith("re-tracking it with the 'as tracked' grid would be refused")
+    assert msg.endswith("re-tracking it with the 'as tracked' grid would be refused. No preset "
+                        "fits it as it is.")  # fmt: skip
+    assert p.retrack.disabled  # (it would only fail)
     p.roi.value = "10, 20, 50, 40"  # one that fits clears the warning
     p.apply_roi.value = True
-    assert p.roi_msg.content == ""
+    assert p.roi_msg.content == "" and not p.retrack.disabled
     p.preset.value = "default"  # 11 x 12 cells of 4 px: 48 px across the right edge, not 40
     assert "ROI 50x40 is too small for a 11 x 12 grid" in p.roi_msg.content
     assert "with the 'default' grid would be refused" in p.roi_msg.content
+    assert "Presets that fit this clip as it is: as tracked" in p.roi_msg.content
+    assert p.retrack.disabled
     p.preset.value = "as tracked"
-    assert p.roi_msg.content == ""
+    assert p.roi_msg.content == "" and not p.retrack.disabled
     p.roi.value = "1, 2, 3"
     p.apply_roi.value = True
     assert "four numbers" in p.roi_msg.content
@@ -189,11 +193,16 @@ def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
     p.apply_roi.value = True
     _retrack_tiny(p)
     assert p.retrack_msg.content.startswith("failed:")
-    assert p.retrack.disabled is False  # the button comes back
+    assert p.retrack.disabled is True  # (said before: it stays off while the ROI does not fit)
     p.preset.value = "default"  # another preset: the failure of the last one goes; this
     assert p.retrack_msg.content == ""  # one's phase is too long for the clip: said before
     assert "constant-velocity phase has" in p.roi_msg.content
     assert "re-tracking it with the 'default' preset would be refused" in p.roi_msg.content
+    p.roi.value = "10, 20, 50, 40"
+    p.apply_roi.value = True  # (fits 'as tracked' and 'tiny' but not the default's steps)
+    assert p.retrack.disabled and "Presets that fit this clip as it is:" in p.roi_msg.content
+    p.preset.value = "tiny"
+    assert p.roi_msg.content == "" and p.retrack.disabled is False  # the button comes back
 
 
 def test_panel_without_latents(demo: DemoRun, tmp_path: Path) -> None:
