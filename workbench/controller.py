@@ -35,7 +35,12 @@ def tracking_failed(tracks: TrackResult) -> str | None:
     from gmvh_core.tracking.quality import diagnose
 
     q = diagnose(tracks)
-    return f"tracking failed ({', '.join(q['fail_reasons'])})" if q["failed"] else None
+    if not q["failed"]:
+        return None
+    return (f"tracking failed ({', '.join(q['fail_reasons'])}): the points may not follow the "
+            "grains (grains that stick in clumps, an oil film, large grains with grid points in "
+            "pores, or blank, dark or blurred frames); watch the lost (yellow) points on the "
+            "video, or try another ROI")  # fmt: skip
 
 
 @dataclass

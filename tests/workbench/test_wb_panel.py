@@ -386,6 +386,7 @@ def test_a_failed_tracking_is_noted_beside_the_clip(demo: DemoRun, tmp_path: Pat
     lost.points[:, 1:] = np.nan  # every track lost after the first step, inside the frame
     why = tracking_failed(lost)
     assert why is not None and why.startswith("tracking failed (")
+    assert "grains that stick in clumps, an oil film" in why  # (what may cause it)
     bench.tracks[key] = lost
     bench.log_tracks(key)
     assert bench.clip_notes[key].startswith(why)
