@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numpy as np
 import rerun as rr
 
 from gmvh_core.errors import GmvhError
@@ -70,6 +71,8 @@ class Workbench:
         self.video_checks: dict[str, str | None] = {}  # clip -> its video's damage ("": none;
         # None: being checked)
         self._view_notes: dict[str, list[str]] = {}  # clip -> what its tracks and fit lack
+        self._calibration: Any = None  # RUN/calibration.json, once read (False: none)
+        self._moved: dict[str, tuple[Any, Any]] = {}  # clip -> (re-tracking, its latent)
         self.rerank()
         self.load_retracked()
         self.retrack = Retrack()
@@ -242,9 +245,46 @@ class Workbench:
             self.state.classes(),
             self.run.unseen,
             self.current_key(),
+            self.retracked_latents(),
         )
         self.rec.flush()
         self.last_logged_s = time.perf_counter()
+
+    def retracked_latents(self) -> dict[str, np.ndarray]:
+        """Each re-tracked clip's latent from its new tracks, in latents.csv's units (the run's
+        model, then its calibration's normalization, as `gmvh embed` makes them); {} without
+        a points model or a calibration. A re-tracking the model cannot take is left out (its
+        clip note says why)."""
+        model = self.run.model
+        if model is None or not self.tracks or getattr(model.cfg, "model", None) != "points":
+            return {}
+        if self._calibration is None:
+            from gmvh_core.analysis.calibrate import Calibration
+
+            try:
+                self._calibration = Calibration.load(self.run.run / "calibration.json")
+            except (GmvhError, OSError, ValueError) as exc:
+                logger.info("%s: re-tracked clips stay where they are on the map (%s)",
+                            self.run.run, exc)  # fmt: skip
+                self._calibration = False
+        if self._calibration is False:
+            return {}
+        out = {}
+        for key, tracks in self.tracks.items():
+            done = self._moved.get(key)
+            if done is None or done[0] is not tracks:
+                try:
+                    x = model.featurize(tracks, self.run.clip(key).meta)[None]
+                    model.check_input(x, key)
+                    z = self._calibration.normalize(model.encode(x))[0]
+                except (GmvhError, ValueError, RuntimeError) as exc:
+                    logger.debug("%s: no latent from its re-tracking (%s)", key, exc)
+                    z = None
+                done = (tracks, z if z is not None and np.isfinite(z).all() else None)
+                self._moved[key] = done
+            if done[1] is not None:
+                out[key] = done[1]
+        return out
 
     def rerank(self) -> None:
         """The run's own axis-pair ranking (`gmvh embed`) while the session's marks change no

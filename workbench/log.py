@@ -33,6 +33,8 @@ LATENT_CURRENT = "latent/map/current"
 LATENT_AXES = "latent/map/axes"
 LATENT_AXIS_LABELS = "latent/map/axis_labels"  # at the axes' ends (a strip's label sits mid-way)
 LATENT_LEGEND = "latent/map/legend"  # colour = size class, radius = density class, beside the map
+LATENT_MOVED = "latent/map/retracked"  # a re-tracked clip's latent, from its new tracks
+LATENT_MOVES = "latent/map/retracked_moves"  # an arrow from its place on the map to it
 LATENT_CURRENT_LABEL = "latent/map/current_label"  # above the current clip's ring, not on it
 LABEL_LIFT = 0.35  # how far (normalized latent units) a label stands above its marker
 LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
@@ -296,11 +298,14 @@ def log_latents(
     classes: Mapping[str, tuple[str, str]],
     unseen: set[str],
     current: str | None = None,
+    moved: Mapping[str, np.ndarray] | None = None,
 ) -> int:
     """The latent map on axis pair (i, j) (z_j drawn upward), unseen materials boxed, the
-    current clip ringed; a 3-D view and parallel coordinates of all dims. Static: a change
-    replaces it. Returns the number of clips drawn."""
-    zn = normalize_latents(np.asarray(z, dtype=np.float64))
+    current clip ringed, and each re-tracked clip's latent from its new tracks (`moved`, in
+    the units of `z`) with an arrow from its place; a 3-D view and parallel coordinates of
+    all dims. Static: a change replaces it. Returns the number of clips drawn."""
+    z = np.asarray(z, dtype=np.float64)
+    zn = normalize_latents(z)
     i, j = pair
     xy = np.stack([zn[:, i], -zn[:, j]], axis=1)
     colors, radii = class_style(materials, classes)
@@ -350,9 +355,49 @@ def log_latents(
         static=True,
     )
     log_legend(rec, span)
+    log_moved(rec, keys, xy, z, pair, moved or {})
     _log_latent_3d(rec, zn, pair, colors, radii, labels)
     _log_parallel(rec, zn, colors)
     return len(keys)
+
+
+def log_moved(
+    rec: rr.RecordingStream,
+    keys: Sequence[str],
+    xy: np.ndarray,
+    z: np.ndarray,
+    pair: tuple[int, int],
+    moved: Mapping[str, np.ndarray],
+) -> None:
+    """Where each re-tracked clip's new tracks put it on the map (normalized as the map's
+    clips are), with an arrow from where the tracks folder's put it (a re-tracking had left
+    the clip's point where it was); cleared when there is none."""
+    if not moved:
+        for path in (LATENT_MOVED, LATENT_MOVES):
+            rec.log(path, rr.Clear(recursive=False), static=True)
+        return
+    sd = z.std(axis=0)
+    i, j = pair
+    names = sorted(moved)
+    new = np.array([(np.asarray(moved[k], dtype=np.float64) - z.mean(axis=0))
+                    / np.where(sd > 0, sd, 1.0) for k in names])  # fmt: skip
+    to = np.stack([new[:, i], -new[:, j]], axis=1)
+    rec.log(
+        LATENT_MOVED,
+        rr.Points2D(to, radii=[0.08], colors=[(255, 170, 0, 230)],
+                    labels=[f"{k} re-tracked" for k in names], show_labels=True),
+        static=True,
+    )  # fmt: skip
+    where = {k: n for n, k in enumerate(keys)}
+    origins = [xy[where[k]] for k in names if k in where]
+    ends = [to[n] for n, k in enumerate(names) if k in where]
+    rec.log(
+        LATENT_MOVES,
+        rr.Arrows2D(origins=np.reshape(origins, (-1, 2)),
+                    vectors=np.reshape(ends, (-1, 2)) - np.reshape(origins, (-1, 2)),
+                    colors=[(255, 170, 0, 200)], radii=[0.01]),
+        static=True,
+    )  # fmt: skip
 
 
 def legend_entries() -> list[tuple[str, tuple[int, int, int, int], float]]:

@@ -88,3 +88,45 @@ def test_retracked_with_another_grid_gives_no_prediction(trained: Trained, tmp_p
     assert bench.clip_notes[key] == why
     original = bench.run.load_tracks(bench.run.clip(key))
     assert original is not None and bench.fit_of(key, original)[0] is not None
+
+
+def test_a_retracked_clip_is_drawn_where_its_new_tracks_put_it(
+    trained: Trained, tmp_path: Path
+) -> None:
+    """A re-tracking left the clip's point where the tracks folder's tracks had put it. Its new
+    latent is drawn with an arrow from there: encoded and normalized as `gmvh embed` does, so
+    that the tracks folder's own tracks, given as a re-tracking, land on the clip's point."""
+    from wb_helpers import make_bench
+
+    from gmvh_core.tracking.core import track_clip
+
+    _, bench, mems = make_bench(trained.run, tmp_path / "s", with_model=True)
+    key = bench.current_key()
+    ents = mems.read_last(tmp_path / "none.rrd")
+    assert "Points2D:positions" not in ents[L.LATENT_MOVED].last  # (none re-tracked: cleared)
+    original = bench.run.load_tracks(bench.run.clip(key))
+    assert original is not None
+    bench.tracks[key] = original  # the same tracks as a re-tracking: the same place
+    bench.show_clip()
+    ents = mems.read_last(tmp_path / "same.rrd")
+    at = np.array(list(ents[L.LATENT_MOVED].last["Points2D:positions"]), dtype=float)
+    table = bench.run.latents
+    assert table is not None
+    i, j = bench.state.axis_pair
+    zn = L.normalize_latents(table.z)
+    row = table.keys.index(key)
+    np.testing.assert_allclose(at, [[zn[row, i], -zn[row, j]]], atol=1e-4)
+    assert list(ents[L.LATENT_MOVED].last["Points2D:labels"]) == [f"{key} re-tracked"]
+    as_tracked = bench._track_config(key, "as tracked")  # (the grid and steps the model takes)
+    bench.tracks[key] = track_clip(bench.run.clip(key), as_tracked, roi=(10, 10, 120, 90))
+    bench.show_clip()
+    ents = mems.read_last(tmp_path / "moved.rrd")
+    to = np.array(list(ents[L.LATENT_MOVED].last["Points2D:positions"]), dtype=float)
+    origin = np.array(list(ents[L.LATENT_MOVES].last["Arrows2D:origins"]), dtype=float)
+    vector = np.array(list(ents[L.LATENT_MOVES].last["Arrows2D:vectors"]), dtype=float)
+    np.testing.assert_allclose(origin, at, atol=1e-4)
+    np.testing.assert_allclose(origin + vector, to, atol=1e-4)
+    assert np.abs(to - at).max() > 1e-3  # (another ROI: another latent)
+    bench.tracks.clear()  # back to the tracks folder's: the marker goes
+    bench.show_clip()
+    assert "Points2D:positions" not in mems.read_last(tmp_path / "back.rrd")[L.LATENT_MOVED].last
