@@ -19,7 +19,7 @@ system-deps:
 	  elif command -v sudo >/dev/null 2>&1; then SUDO=sudo; \
 	  else echo "make: the browser test needs Debian's chromium: run 'apt-get install chromium' as root" >&2; exit 1; fi; \
 	  echo "installing Debian chromium for the browser test"; \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
+	  $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
 demo: $(STAMP)
 	$(BIN)/gmvh demo

@@ -17,8 +17,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-# what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
 T = TypeVar("T")
+# what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.tracking.result import TrackResult
+from gmvh_core.tracking.result import TrackResult, tracks_path
 from workbench import log as L
 from workbench import state as S
 from workbench.sources import PairScore, RunData, predict_force, rank_axis_pairs
@@ -73,6 +73,7 @@ class Workbench:
         self._view_notes: dict[str, list[str]] = {}  # clip -> what its tracks and fit lack
         self._calibration: Any = None  # RUN/calibration.json, once read (False: none)
         self._moved: dict[str, tuple[Any, Any]] = {}  # clip -> (re-tracking, its latent)
+        self._folder_tracks: dict[str, tuple[Any, Any]] = {}  # clip -> (file stamp, tracks)
         self.rerank()
         self.load_retracked()
         self.retrack = Retrack()
@@ -117,7 +118,9 @@ class Workbench:
         self.run.clip(key)  # an unknown key fails here, before a new recording replaces the old
         if self.rec is not None:
             self.rec.flush()
-        rec = self.new_recording(key)
+        # (a re-tracked clip's recording is named so: in the viewer's list it stood beside the
+        # same clip's earlier one under the same name)
+        rec = self.new_recording(f"{key} (re-tracked)" if key in self.tracks else key)
         self.rec = rec
         self.log_view(key)
         if key not in self.video_checks:  # (decoded once per clip, beside the viewing)
@@ -199,15 +202,32 @@ class Workbench:
         `tracks_problems` names: the clip is shown without them and can be re-tracked."""
         if key in self.tracks:
             return self.tracks[key]
+        clip = self.run.clip(key)
+        stamp = self._tracks_stamp(clip)  # (read once while the file stays as it is: a clip
+        hit = self._folder_tracks.get(key)  # shown read it three times, warning each time)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
         try:
-            found = self.run.load_tracks(self.run.clip(key))
+            found = self.run.load_tracks(clip)
         except GmvhError as exc:
             if self.tracks_problems.get(key) != str(exc):
                 logger.warning("%s (the clip is shown without tracks)", exc)
             self.tracks_problems[key] = str(exc)
-            return None
-        self.tracks_problems.pop(key, None)
+            found = None
+        else:
+            self.tracks_problems.pop(key, None)
+        self._folder_tracks[key] = (stamp, found)
         return found
+
+    def _tracks_stamp(self, clip: Any) -> tuple[int, int] | None:
+        """The tracks folder's file of `clip` as (mtime ns, size), None when there is none."""
+        if self.run.tracks is None:
+            return None
+        try:
+            st = tracks_path(self.run.tracks, clip.material, clip.clip_id).stat()
+        except OSError:
+            return None
+        return st.st_mtime_ns, st.st_size
 
     def fit_of(self, key: str, tracks: TrackResult | None) -> tuple[Any, str | None]:
         """(true, predicted) force of clip `key` from `tracks`, or None; and, without one,

@@ -187,7 +187,9 @@ def export(bench: Workbench, folder: str | Path) -> Path:
     if problem is not None:
         raise GmvhError(bench.run.clip(key).video_path, f"{problem}: {key} not exported (ingest "
                         "or simulate it again, or export another clip)")  # fmt: skip
-    with removed_if_unfinished(folder, lambda d: any(d.iterdir())):  # no file written yet
+    # (the lock for the whole export: a re-tracking that ended between the .rrd and the report
+    # had them describe two sets of tracks)
+    with bench.lock, removed_if_unfinished(folder, lambda d: any(d.iterdir())):
         folder.mkdir(parents=True, exist_ok=True)
         with (
             tempfile.TemporaryDirectory(prefix=".export-", dir=folder) as name,

@@ -81,6 +81,8 @@ class Panel:
                 lambda _: self._dragged_roi(roi, clipped), self.roi_msg)(None)
         )  # fmt: skip
         self.roi_scene.show(self.bench.run.clip(self.bench.current_key()), self._roi())
+        self._was_running = False  # (a re-tracking's end recomputes what "as tracked" means)
+        self._say_roi_fit()  # (a session reopened with an ROI that cannot be re-tracked)
         self.state.listeners.append(self._on_state)
 
     # ---- building ------------------------------------------------------------------------
@@ -113,7 +115,7 @@ class Panel:
             self._guard(lambda _: self._dragged_roi(parse_roi(self.roi.value)), roi)
         )
         self.retrack.on_click(self._guard(lambda _: self._start_retrack(), roi))
-        self.drop.on_click(self._guard(lambda _: self.bench.drop_retracked(), roi))
+        self.drop.on_click(self._guard(lambda _: self._drop(), roi))
         self.preset.on_update(self._guard(lambda _: self._preset_changed(), roi))
 
     def _latent_folder(self, gui: Any) -> None:
@@ -214,6 +216,10 @@ class Panel:
         self.roi_msg.content = f"note: the dragged rectangle was cut to frame 0: {roi}" * clipped
         self._say_roi_fit()
 
+    def _drop(self) -> None:
+        self.bench.drop_retracked()
+        self._say_roi_fit()  # ("as tracked" is the tracks folder's again)
+
     def _preset_changed(self) -> None:
         self.bench.forget_failed_retrack()
         self.poll()
@@ -253,6 +259,9 @@ class Panel:
     def poll(self) -> None:
         """Mirror the background re-tracking into the progress bar (called by the app loop)."""
         r = self.bench.retrack
+        if self._was_running and not r.running:
+            self._say_roi_fit()
+        self._was_running = r.running
         shown = r.running or r.key in (None, self.bench.current_key())  # (not another clip's)
         self.progress.value = round(100 * r.fraction, 1) if shown else 0.0
         message = r.message if shown else ""

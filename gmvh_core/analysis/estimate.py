@@ -127,11 +127,13 @@ def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Cal
         why = cal.stale(run_dir)
         return why if why is not None or data is None else data_set_drift(cal, data)
 
+    what = "the calibration it lacks"
     if path.is_file():
         cal = Calibration.load(path)
         why = stale(cal)
         if why is None:
             return cal
+        what = f"its calibration again (calibration.json {why})"
         if "class" in (cal.size_kind, cal.density_kind):
             again = f"gmvh embed {shlex.quote(str(run_dir))} --marks FILE"
             raise GmvhError(path, f"{why} and was calibrated on class marks: run `{again}` "
@@ -143,8 +145,7 @@ def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Cal
     from gmvh_core.analysis.embed import run_embed
     from gmvh_core.io import check_writes_into, writing
 
-    check_writes_into(run_dir, "gmvh estimate", "the calibration it lacks (as `gmvh embed RUN` "
-                      "makes it)")  # fmt: skip
+    check_writes_into(run_dir, "gmvh estimate", f"{what}, as `gmvh embed RUN` makes it,")
 
     # (as `gmvh embed RUN` makes it: with the run's latents and axis pairs beside it, holding
     # the run's "embed" part as that command does; another estimate calibrating it is waited

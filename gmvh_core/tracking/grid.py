@@ -75,8 +75,8 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
             f"constant-velocity phase has {n_phase} frames ({first}..{stop - 1}) but tracking "
             f"needs steps x frame_stride = {config.steps} x {stride} = {need} (a recording: "
             "ingest a longer part of it, or leave the clip out of the data set; simulated "
-            "clips: track them with the preset they were simulated with, `gmvh track --preset "
-            "tiny` for tiny ones, or simulate more --frames)",
+            "clips: `gmvh track --preset tiny` for clips of `gmvh simulate --preset tiny` (40 "
+            "frames), or simulate more --frames)",
         )
     return (first + np.arange(config.steps) * stride).astype(np.int32)
 

@@ -83,3 +83,43 @@ def test_other_numba_errors_are_not_hidden(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(jit, "_compile", broken)
     with pytest.raises(RuntimeError, match="something else"):
         jit.njit()(lambda: None)
+
+
+def test_numba_s_own_refusal_is_met_by_a_cache_of_the_users_own(tmp_path: Path) -> None:
+    """The real refusal, in a fresh process: Numba's locators limited to the one that needs
+    NUMBA_CACHE_DIR (unset), as where neither the package's folder nor a home can be written.
+    The tracker and the renderer import, run, and cache their compiled code in
+    TMP/gmvh-numba-UID, which a second process loads."""
+    import subprocess
+    import sys
+
+    script = (
+        "import numba.core.caching as c\n"
+        "c.CacheImpl._locator_classes = [c.UserProvidedCacheLocator]\n"
+        "import numpy as np\n"
+        "from gmvh_core.tracking import refine\n"
+        "from gmvh_core.sim import raster\n"
+        "img = np.zeros((8, 8), np.float32); x = np.full(3, 2.5, np.float32)\n"
+        "out = np.zeros(3, np.float32)\n"
+        "refine._sample_flat(img + 1, x, x, out)\n"
+        "print(out.tolist(), refine._sample_flat.stats.cache_hits)\n"
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", script],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    assert [r.returncode for r in runs] == [0, 0], runs[0].stderr[-2000:]
+    first, second = (r.stdout.split("] ") for r in runs)
+    assert first[0] == second[0] == "[1.0, 1.0, 1.0"
+    own = tmp_path / f"gmvh-numba-{os.getuid()}"
+    assert any(own.rglob("*.nbi")) and any(own.rglob("*.nbc"))
+    assert second[1].strip() != "Counter()"  # the second process loaded the first's code

@@ -178,6 +178,7 @@ def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None
     result = p.bench.tracks[key]
     assert result.points.shape[1] == 24  # the tiny preset's steps
     assert len(mems.recordings) == n_before + 1
+    assert mems.recordings[-1][0] == f"{key} (re-tracked)"  # (named apart in the viewer)
     ents = mems.read_last(tmp_path / "retracked.rrd")
     assert ents[L.POINTS].rows == result.points.shape[1] + 1
 
@@ -671,3 +672,20 @@ def test_workbench_checks_a_given_cotracker_checkpoint_before_serving(
     assert main(base) == 2
     assert "holds other weights" in capsys.readouterr().err
     assert weights_digest(ckpt) != "ab" * 20
+
+
+def test_a_session_reopened_with_an_roi_that_cannot_be_re_tracked_says_so_at_once(
+    demo: DemoRun, tmp_path: Path
+) -> None:
+    """Re-track was offered until the first ROI or preset change: the refusal was only
+    worked out then. A panel built on such a session disables it at once, with the warning."""
+    state, bench, _ = make_bench(demo.run, tmp_path / "sessions", "small")
+    state.set_roi(bench.current_key(), [3, 4, 2, 2])
+    server = viser.ViserServer(host="127.0.0.1", port=free_port("127.0.0.1"), verbose=False)
+    try:
+        p = Panel(server, bench)
+        assert p.retrack.disabled and "ROI 2x2 is too small" in p.roi_msg.content
+        p.poll()
+        assert p.retrack.disabled
+    finally:
+        server.stop()
