@@ -74,6 +74,7 @@ class Workbench:
         self._calibration: Any = None  # RUN/calibration.json, once read (False: none)
         self._moved: dict[str, tuple[Any, Any]] = {}  # clip -> (re-tracking, its latent)
         self._folder_tracks: dict[str, tuple[Any, Any]] = {}  # clip -> (file stamp, tracks)
+        self.clip_facts: dict[str, str] = {}  # clip -> its split and force MSE, for the panel
         self.rerank()
         self.load_retracked()
         self.retrack = Retrack()
@@ -168,8 +169,21 @@ class Workbench:
         fit, why = self.fit_of(key, tracks)
         self._view_notes[key] = [n for n in (failed, why) if n]  # (a failed tracking was shown
         self._note(key)  # as if fine)
+        self.clip_facts[key] = self._facts(key, fit)
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
+
+    def _facts(self, key: str, fit: Any) -> str:
+        """Which part of the run's split clip `key` is in, and its force fit's MSE (the live
+        view said neither: only an export's report gave the MSE)."""
+        part = next((name for name in ("train", "val", "test", "unseen")
+                     if key in (self.run.split.get(name) or [])), None)  # fmt: skip
+        facts = [f"split: {part}" if part else "not in the run's split"]
+        if fit is not None:
+            true, predicted = fit
+            mse = float(np.mean((np.asarray(true) - np.asarray(predicted)) ** 2))
+            facts.append(f"force MSE {mse:.4f} (normalized)")
+        return "; ".join(facts)
 
     def tracked_roi(self, key: str) -> list[int] | None:
         """The ROI clip `key`'s shown tracks were made in (None: no tracks shown)."""

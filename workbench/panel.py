@@ -410,7 +410,8 @@ class Panel:
     def _clip_note(self) -> str:
         key = self.bench.current_key()
         note = self.bench.clip_notes.get(key)
-        lines = [f"⚠ {note}"] if note else []
+        facts = self.bench.clip_facts.get(key)
+        lines = ([facts] if facts else []) + ([f"⚠ {note}"] if note else [])
         if key in self.bench.tracks:
             kept = self.bench.kept_retracking(key)
             where = f"kept with the session as `{kept}`" if kept else "this session only"

@@ -323,7 +323,9 @@ def test_the_panel_says_what_the_shown_clips_view_lacks(panel: tuple[Panel, Any]
     """It was a log line only (no tracks, no predicted force and why)."""
     p, _ = panel
     assert p.bench.run.model is None  # (the demo run has no trained model)
-    assert p.clip_msg.content == "⚠ no predicted force: no model in the run"
+    key = p.bench.current_key()
+    part = next(n for n in ("train", "val", "test", "unseen") if key in p.bench.run.split[n])
+    assert p.clip_msg.content == f"split: {part}\n\n⚠ no predicted force: no model in the run"
     other = next(k for k in p.state.clip_keys() if k != p.bench.current_key())
     p.clip.value = other
     assert p.bench.current_key() == other and "no model in the run" in p.clip_msg.content

@@ -68,6 +68,10 @@ def test_workbench_logs_the_predicted_force(trained: Trained, tmp_path: Path) ->
     np.testing.assert_allclose(ents[L.FIT_TRUE].scalars(), true, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(ents[L.FIT_PRED].scalars(), predicted, rtol=1e-5, atol=1e-6)
     assert np.abs(true - predicted).max() > 1e-3
+    # the panel's clip line says its split and this fit's MSE (only the export's report did)
+    mse = float(np.mean((true - predicted) ** 2))
+    part = next(n for n in ("train", "val", "test", "unseen") if key in bench.run.split[n])
+    assert bench.clip_facts[key] == f"split: {part}; force MSE {mse:.4f} (normalized)"
     clips = len((trained.run / "latents.csv").read_text().splitlines()) - 1  # from embed
     assert clips == 16 and ents[L.LATENT_CLIPS].instances["Points2D:positions"] == clips
 
