@@ -148,28 +148,31 @@ def check_writes_into(folder: str | Path, command: str, what: str) -> None:
     failed at the first file written, after minutes of work, naming a temporary file.)"""
     from gmvh_core.errors import GmvhError
 
+    exc = _probe(folder)
+    if exc is None or isinstance(exc, FileNotFoundError | NotADirectoryError):
+        return  # (writable, or not there: the command says what is missing)
+    raise GmvhError(folder, f"cannot write in it ({exc.strerror or exc}): `{command}` writes "
+                    f"{what} into the run folder; copy the run to a folder you can write, "
+                    "and give that")  # fmt: skip
+
+
+def _probe(folder: str | Path) -> OSError | None:
+    """Why `folder` takes no new file (tried with an empty temporary file, removed at once),
+    or None: it does."""
     try:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".gmvh-probe-"):
-            pass
-    except (FileNotFoundError, NotADirectoryError):
-        return  # (the command says what is missing)
+            return None
     except OSError as exc:
-        raise GmvhError(folder, f"cannot write in it ({exc.strerror or exc}): `{command}` writes "
-                        f"{what} into the run folder; copy the run to a folder you can write, "
-                        "and give that") from None  # fmt: skip
+        return exc
 
 
 def _probe_writable(folder: Path, named: Path, flag: str) -> None:
-    """GmvhError (naming `named`, the output asked for) when `folder` takes no new file: tried
-    with an empty temporary file, removed at once."""
+    """GmvhError (naming `named`, the output asked for) when `folder` takes no new file."""
     from gmvh_core.errors import GmvhError
 
-    try:
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".gmvh-probe-"):
-            pass
-    except OSError as exc:
-        raise GmvhError(named, f"{flag}: cannot write in {folder} ({exc.strerror or exc})"
-                        ) from None  # fmt: skip
+    exc = _probe(folder)
+    if exc is not None:
+        raise GmvhError(named, f"{flag}: cannot write in {folder} ({exc.strerror or exc})")
 
 
 def output_around(

@@ -8,6 +8,7 @@ background thread and streams the new tracks and predicted force when it is done
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -19,6 +20,7 @@ import numpy as np
 import rerun as rr
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.learn.data import SPLITS
 from gmvh_core.tracking.result import TrackResult, tracks_path
 from workbench import log as L
 from workbench import state as S
@@ -71,7 +73,6 @@ class Workbench:
         self.video_checks: dict[str, str | None] = {}  # clip -> its video's damage ("": none;
         # None: being checked)
         self._view_notes: dict[str, list[str]] = {}  # clip -> what its tracks and fit lack
-        self._calibration: Any = None  # RUN/calibration.json, once read (False: none)
         self._moved: dict[str, tuple[Any, Any]] = {}  # clip -> (re-tracking, its latent)
         self._folder_tracks: dict[str, tuple[Any, Any]] = {}  # clip -> (file stamp, tracks)
         self.clip_facts: dict[str, str] = {}  # clip -> its split and force MSE, for the panel
@@ -176,8 +177,7 @@ class Workbench:
     def _facts(self, key: str, fit: Any) -> str:
         """Which part of the run's split clip `key` is in, and its force fit's MSE (the live
         view said neither: only an export's report gave the MSE)."""
-        part = next((name for name in ("train", "val", "test", "unseen")
-                     if key in (self.run.split.get(name) or [])), None)  # fmt: skip
+        part = next((name for name in SPLITS if key in (self.run.split.get(name) or [])), None)
         facts = [f"split: {part}" if part else "not in the run's split"]
         if fit is not None:
             true, predicted = fit
@@ -292,16 +292,8 @@ class Workbench:
         model = self.run.model
         if model is None or not self.tracks or getattr(model.cfg, "model", None) != "points":
             return {}
-        if self._calibration is None:
-            from gmvh_core.analysis.calibrate import Calibration
-
-            try:
-                self._calibration = Calibration.load(self.run.run / "calibration.json")
-            except (GmvhError, OSError, ValueError) as exc:
-                logger.info("%s: re-tracked clips stay where they are on the map (%s)",
-                            self.run.run, exc)  # fmt: skip
-                self._calibration = False
-        if self._calibration is False:
+        cal = self._calibration
+        if cal is None:
             return {}
         out = {}
         for key, tracks in self.tracks.items():
@@ -310,7 +302,7 @@ class Workbench:
                 try:
                     x = model.featurize(tracks, self.run.clip(key).meta)[None]
                     model.check_input(x, key)
-                    z = self._calibration.normalize(model.encode(x))[0]
+                    z = cal.normalize(model.encode(x))[0]
                 except (GmvhError, ValueError, RuntimeError) as exc:
                     logger.debug("%s: no latent from its re-tracking (%s)", key, exc)
                     z = None
@@ -319,6 +311,18 @@ class Workbench:
             if done[1] is not None:
                 out[key] = done[1]
         return out
+
+    @functools.cached_property
+    def _calibration(self) -> Any:
+        """RUN/calibration.json, read once (None: none that can be read)."""
+        from gmvh_core.analysis.calibrate import Calibration
+
+        try:
+            return Calibration.load(self.run.run / "calibration.json")
+        except (GmvhError, OSError, ValueError) as exc:
+            logger.info("%s: re-tracked clips stay where they are on the map (%s)", self.run.run,
+                        exc)  # fmt: skip
+            return None
 
     def rerank(self) -> None:
         """The run's own axis-pair ranking (`gmvh embed`) while the session's marks change no

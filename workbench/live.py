@@ -105,9 +105,7 @@ class TrainingStreamer:
         labels = [f"{k} ({m})" for k, m in zip(keys, materials, strict=True)]
         self.rec.log(
             L.LATENT_CLIPS,
-            rr.Points2D(
-                np.stack([zn[:, 0], -zn[:, 1]], 1), colors=colors, radii=radii, labels=labels
-            ),
+            rr.Points2D(L.map_xy(zn, (0, 1)), colors=colors, radii=radii, labels=labels),
         )
         mask = np.array([m in self.unseen for m in materials], dtype=bool)
         self.rec.log(

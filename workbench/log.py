@@ -273,10 +273,17 @@ def log_quality(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int
     return 3 * t
 
 
-def normalize_latents(z: np.ndarray) -> np.ndarray:
-    """Each dimension to zero mean and unit spread (as the paper reads the map): [C, l]."""
+def normalize_latents(z: np.ndarray, like: np.ndarray | None = None) -> np.ndarray:
+    """Each dimension to zero mean and unit spread (as the paper reads the map): [C, l]. With
+    `like`, those rows on `z`'s scale instead (a re-tracked clip beside the map's clips)."""
     sd = z.std(axis=0)
-    return (z - z.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+    return ((z if like is None else like) - z.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+
+
+def map_xy(zn: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
+    """Normalized latents [C, l] as the map's points [C, 2]: z_i right, z_j drawn upward."""
+    i, j = pair
+    return np.stack([zn[:, i], -zn[:, j]], axis=1)
 
 
 def class_style(
@@ -307,7 +314,7 @@ def log_latents(
     z = np.asarray(z, dtype=np.float64)
     zn = normalize_latents(z)
     i, j = pair
-    xy = np.stack([zn[:, i], -zn[:, j]], axis=1)
+    xy = map_xy(zn, pair)
     colors, radii = class_style(materials, classes)
     labels = [
         f"{k} ({'/'.join(classes.get(m, ('?', '?')))})"
@@ -376,12 +383,9 @@ def log_moved(
         for path in (LATENT_MOVED, LATENT_MOVES):
             rec.log(path, rr.Clear(recursive=False), static=True)
         return
-    sd = z.std(axis=0)
-    i, j = pair
     names = sorted(moved)
-    new = np.array([(np.asarray(moved[k], dtype=np.float64) - z.mean(axis=0))
-                    / np.where(sd > 0, sd, 1.0) for k in names])  # fmt: skip
-    to = np.stack([new[:, i], -new[:, j]], axis=1)
+    new = np.array([np.asarray(moved[k], dtype=np.float64) for k in names])
+    to = map_xy(normalize_latents(z, like=new), pair)
     rec.log(
         LATENT_MOVED,
         rr.Points2D(to, radii=[0.08], colors=[(255, 170, 0, 230)],

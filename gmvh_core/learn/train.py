@@ -36,7 +36,14 @@ from gmvh_core.io import (
     writing,
 )
 from gmvh_core.learn.config import TrainConfig
-from gmvh_core.learn.data import Examples, Split, load_examples, load_frame_examples, make_split
+from gmvh_core.learn.data import (
+    SPLITS,
+    Examples,
+    Split,
+    load_examples,
+    load_frame_examples,
+    make_split,
+)
 from gmvh_core.learn.inputs import INPUTS_NAME, record_inputs
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
@@ -91,7 +98,7 @@ def world() -> tuple[int, int]:
 def load_split_examples(cfg: TrainConfig, split: Split, cache: Path) -> dict[str, Examples]:
     """The model inputs of every non-empty part of the split (tracks are read in one go, so
     that a clip tracked with another grid is named in whichever part it is)."""
-    parts = [(name, getattr(split, name)) for name in ("train", "val", "test", "unseen")]
+    parts = [(name, getattr(split, name)) for name in SPLITS]
     parts = [(name, keys) for name, keys in parts if keys]
     if cfg.model != "points":
         return {name: examples_for(cfg, keys, cache) for name, keys in parts}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 from pathlib import Path
 
@@ -518,51 +519,38 @@ def test_a_waiter_takes_the_new_lock_file_after_its_holder_removed_the_old(
     assert not _lock_file(data).exists()
 
 
+@pytest.mark.parametrize(
+    ("refusal", "said", "match"),
+    [  # a read-only output folder gave `.x.json.k7mbjdup.tmp: Permission denied`, a name the
+        # user never gave; a run on a read-only share: `gmvh embed RUN --out elsewhere.csv`
+        # said `RUN/.axis_pairs.json.9as6_nri.tmp: Read-only file system` (EROFS is no
+        # PermissionError)
+        (PermissionError(13, "Permission denied"),
+         "folder not writable (permission denied): write elsewhere, or make it writable",
+         "folder not writable"),
+        (OSError(errno.EROFS, "Read-only file system"),
+         "folder not writable (a read-only file system): write elsewhere",
+         r"not writable \(a read-only"),
+    ],
+)  # fmt: skip
 def test_a_folder_not_writable_is_named_not_its_temporary_file(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, refusal: OSError, said: str, match: str
 ) -> None:
-    """A read-only output folder gave `.x.json.k7mbjdup.tmp: Permission denied` (a name the
-    user never gave). Root ignores the mode bits, so the refusal is the system's, stood in."""
+    """The folder is named, not the temporary file. Root ignores the mode bits, so the refusal
+    is the system's, stood in."""
     import tempfile
 
     from gmvh_core.io import atomic_dir, atomic_write_json
 
     def refused(*args: object, **kwargs: object) -> None:
-        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.json.k7mb.tmp"))
+        raise type(refusal)(refusal.errno, refusal.strerror, str(tmp_path / ".x.json.k7mb.tmp"))
 
     monkeypatch.setattr(tempfile, "mkstemp", refused)
     monkeypatch.setattr(tempfile, "mkdtemp", refused)
     with pytest.raises(GmvhError) as err:
         atomic_write_json(tmp_path / "x.json", {})
-    assert str(err.value) == (f"{tmp_path}: folder not writable (permission denied): write "
-                              "elsewhere, or make it writable")  # fmt: skip
-    with pytest.raises(GmvhError, match="folder not writable") as err:
-        with atomic_dir(tmp_path / "clip"):
-            pass
-    assert err.value.where == str(tmp_path)
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_a_folder_on_a_read_only_file_system_is_named_not_its_temporary_file(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A run on a read-only share: `gmvh embed RUN --out elsewhere.csv` said
-    `RUN/.axis_pairs.json.9as6_nri.tmp: Read-only file system` (EROFS is no PermissionError)."""
-    import errno
-    import tempfile
-
-    from gmvh_core.io import atomic_dir, atomic_write_json
-
-    def refused(*args: object, **kwargs: object) -> None:
-        raise OSError(errno.EROFS, "Read-only file system", str(tmp_path / ".x.json.9as6.tmp"))
-
-    monkeypatch.setattr(tempfile, "mkstemp", refused)
-    monkeypatch.setattr(tempfile, "mkdtemp", refused)
-    with pytest.raises(GmvhError) as err:
-        atomic_write_json(tmp_path / "x.json", {})
-    assert str(err.value) == (f"{tmp_path}: folder not writable (a read-only file system): "
-                              "write elsewhere")  # fmt: skip
-    with pytest.raises(GmvhError, match=r"not writable \(a read-only") as err:
+    assert str(err.value) == f"{tmp_path}: {said}"
+    with pytest.raises(GmvhError, match=match) as err:
         with atomic_dir(tmp_path / "clip"):
             pass
     assert err.value.where == str(tmp_path)
