@@ -8,7 +8,7 @@ import logging
 import math
 import time
 from collections.abc import Iterable
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -146,6 +146,16 @@ def check_stable(drag: DragResult, cfg: SimConfig, where: Path) -> None:
         )
 
 
+def clip_material(material: Material, config: SimConfig, seed: int) -> Material:
+    """The material as this clip's drag has it: its friction times a per-clip factor when
+    `config.friction_jitter` > 0 (from its own seed, so the clip's other draws are as without)."""
+    if config.friction_jitter <= 0:
+        return material
+    j = config.friction_jitter
+    factor = np.random.default_rng(derive_seed(seed, "friction")).uniform(1 - j, 1 + j)
+    return replace(material, friction=float(material.friction * factor))
+
+
 def simulate_clip(
     material: Material,
     config: SimConfig,
@@ -162,7 +172,8 @@ def simulate_clip(
     bed = settled_bed(material, config, bed_seed)
     t_bed = time.perf_counter() - t0
     start_x = config.bed_behind_mm + rng.uniform(0, config.start_jitter_mm)
-    drag = run_drag(bed, material, config, start_x)
+    dragged = clip_material(material, config, seed)
+    drag = run_drag(bed, dragged, config, start_x)
     check_stable(drag, config, Path(out_root) / material.name / clip_id)
     cam = make_camera(drag, config)
     truth = make_truth(drag, bed, cam, config)
@@ -170,6 +181,8 @@ def simulate_clip(
     force = sensor_force(drag, config, rng)
     meta = _meta(material, config, seed, clip_id, bed, drag, truth)
     meta.extra["bed"] = str(bed_seed)  # clips of one settled bed share it (learn/data.bed_of)
+    if dragged is not material:
+        meta.extra["friction"] = dragged.friction  # this clip's (SimConfig.friction_jitter)
     t1 = time.perf_counter()
     clip = write_clip(out_root, meta, iter_video(look, truth, config), force, truth, crf=config.crf)
     meta.extra["timings_s"] = {

@@ -46,6 +46,9 @@ def register(sub: Any) -> None:
                    help="settled beds per material, reused by its clips in turn (default: the "
                         "preset's, 4 for demo and gm15; --beds equal to --clips gives every "
                         "clip its own bed, at one bed's settling more per clip)")  # fmt: skip
+    p.add_argument("--friction-jitter", type=finite_float(low=0),
+                   help="vary each clip's grain friction by a factor in [1 - J, 1 + J], as "
+                        "day-to-day conditions do (default 0: the catalog's friction)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="data set folder")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel workers")
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
@@ -86,6 +89,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         sim_speed_mps=args.sim_speed_mps,
         frames=args.frames,
         beds_per_material=args.beds,
+        friction_jitter=args.friction_jitter,
     )
     cfg.validate()
     if args.workers < 1:

@@ -58,6 +58,10 @@ class SimConfig:
     roi_w_px: int = 120  # default ROI width in front of the probe, px
     roi_above_px: int = 20  # ROI top above the surface, px
     start_jitter_mm: float = 15.0  # random shift of the probe start along the bed, per clip
+    # per-clip grain friction factor, uniform in [1 - j, 1 + j] (day-to-day conditions such as
+    # humidity; 0: every clip has its material's friction). The bed is settled with the
+    # catalog's friction; the clip's factor applies from the probe's insertion on
+    friction_jitter: float = 0.0
     beds_per_material: int = 4  # distinct settled beds per material (reused across clips)
     force_hz: float = 120.0  # force sampling rate (represented time)
     force_noise_n: float = 0.02  # sensor white noise, N (std)
@@ -105,6 +109,9 @@ class SimConfig:
         if self.sim_speed_mps > 5.0:
             raise GmvhError(None, f"sim config: sim_speed_mps {self.sim_speed_mps:g} m/s is "
                             "over 5 m/s: grains would be flung, not dragged")  # fmt: skip
+        if not 0.0 <= self.friction_jitter < 1.0:
+            raise GmvhError(None, f"sim config: friction_jitter {self.friction_jitter:g} must be "
+                            "in [0, 1) (the clip's friction factor is 1 +- it)")  # fmt: skip
         if self.ramp_s >= (self.frames - 1) / self.fps:
             raise GmvhError(
                 None,

@@ -165,6 +165,18 @@ def test_too_few_frames_is_a_clear_error(
     assert not (tmp_path / "d").exists()
 
 
+def test_friction_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["simulate", "--preset", "tiny", "--material", "glass_beads", "--out"]
+    assert main([*base, str(tmp_path / "d"), "--friction-jitter", "1"]) == 2
+    assert "friction_jitter 1 must be in [0, 1)" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+    assert main([*base, str(tmp_path / "d"), "--friction-jitter", "0.2"]) == 0
+    meta = json.loads((tmp_path / "d" / "glass_beads" / "c000" / "meta.json").read_text())
+    assert meta["extra"]["sim_config"]["friction_jitter"] == 0.2
+    mu = load_catalog()["glass_beads"].friction
+    assert 0.8 * mu <= meta["extra"]["friction"] <= 1.2 * mu != meta["extra"]["friction"]
+
+
 def test_bench_numbers_on_the_tiny_preset() -> None:
     import argparse
 

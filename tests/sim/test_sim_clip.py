@@ -139,6 +139,28 @@ def test_same_seed_same_clip(tmp_path: Path) -> None:
     assert (a / "force.csv").read_text() == (b / "force.csv").read_text()
 
 
+def test_friction_jitter_varies_each_clips_drag_and_records_it(tmp_path: Path) -> None:
+    from gmvh_core.sim.clip import clip_material
+
+    mat, tiny = load_catalog()["glass_beads"], PRESETS["tiny"]
+    assert clip_material(mat, tiny, 11) is mat  # off by default: the catalog's friction
+    shaky = tiny.with_(friction_jitter=0.3)
+    got = [clip_material(mat, shaky, s).friction for s in range(40)]
+    assert min(got) >= 0.7 * mat.friction and max(got) <= 1.3 * mat.friction
+    assert np.ptp(got) > 0.4 * mat.friction and len(set(got)) == 40
+    assert clip_material(mat, shaky, 11) == clip_material(mat, shaky, 11)  # from the seed
+    plain = simulate_clip(mat, tiny, 11, "c000", tmp_path / "a")
+    varied = simulate_clip(mat, shaky, 11, "c000", tmp_path / "b")
+    meta = json.loads((varied / "meta.json").read_text())
+    assert meta["extra"]["friction"] == clip_material(mat, shaky, 11).friction
+    assert meta["material_params"]["friction"] == mat.friction  # the catalog's, as before
+    assert "friction" not in json.loads((plain / "meta.json").read_text())["extra"]
+    assert (plain / "force.csv").read_text() != (varied / "force.csv").read_text()
+    for bad in (-0.1, 1.0):
+        with pytest.raises(GmvhError, match="friction_jitter"):
+            tiny.with_(friction_jitter=bad).validate()
+
+
 def test_interrupted_clip_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def boom(*args: object) -> object:
         yield np.zeros((480, 640, 3), np.uint8)
