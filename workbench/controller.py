@@ -64,6 +64,8 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
+        self._folder_verdicts: dict[str, bool] = {}  # key -> the tracks folder's "failed"
+        self._retrack_verdicts: dict[str, tuple[TrackResult, bool]] = {}  # (tracks, failed)
         self.track_names: dict[str, str] = {}  # their file names (state.retracked_name), once
         self.retrack_warnings: list[str] = []  # the session's re-trackings that are not read
         self.tracks_problems: dict[str, str] = {}  # clip -> why its tracks file is not shown
@@ -184,6 +186,21 @@ class Workbench:
             mse = float(np.mean((np.asarray(true) - np.asarray(predicted)) ** 2))
             facts.append(f"force MSE {mse:.4f} (normalized)")
         return "; ".join(facts)
+
+    def tracking_failed_of(self, key: str) -> bool:
+        """Whether the tracks shown for clip `key` failed `gmvh track`'s quality check: this
+        session's re-tracking's verdict, else the tracks folder's (its quality.json, read once;
+        the clip picker marks these clips)."""
+        if key in self.tracks:
+            tracks = self.tracks[key]
+            hit = self._retrack_verdicts.get(key)
+            if hit is None or hit[0] is not tracks:
+                hit = (tracks, tracking_failed(tracks) is not None)
+                self._retrack_verdicts[key] = hit
+            return hit[1]
+        if key not in self._folder_verdicts:
+            self._folder_verdicts[key] = self.run.folder_failed(self.run.clip(key))
+        return self._folder_verdicts[key]
 
     def tracked_roi(self, key: str) -> list[int] | None:
         """The ROI clip `key`'s shown tracks were made in (None: no tracks shown)."""

@@ -30,6 +30,7 @@ ALL = "(all materials)"
 PRESETS = ("as tracked", "tiny", "default")
 ERROR = "error:"  # (the panel message of a refused change starts **error:**)
 WARNING = "warning:"  # (a change kept, with what it will not do)
+FAILED_MARK = "  (tracking failed)"  # after a clip key in the picker
 
 
 def parse_roi(text: str) -> list[int]:
@@ -93,11 +94,12 @@ class Panel:
                 [ALL, *self.bench.run.dataset.materials],
                 initial_value=self.state.session.material_filter or ALL,
             )
-            keys = self.state.clip_keys()
-            self.clip = gui.add_dropdown("clip", keys, initial_value=self.bench.current_key())
+            labels = self._clip_labels(self.state.clip_keys())
+            current = self._clip_label(self.bench.current_key())
+            self.clip = gui.add_dropdown("clip", labels, initial_value=current)
             self.clip_msg = gui.add_markdown(self._clip_note())  # what its view lacks
         self.material.on_update(self._guard(lambda _: self._set_filter()))
-        self.clip.on_update(self._guard(lambda _: self.state.set_clip(self.clip.value)))
+        self.clip.on_update(self._guard(lambda _: self.state.set_clip(_key_of(self.clip.value))))
 
     def _roi_folder(self, gui: Any) -> None:
         with gui.add_folder("ROI and re-tracking"):
@@ -219,11 +221,26 @@ class Panel:
     def _drop(self) -> None:
         self.bench.drop_retracked()
         self._say_roi_fit()  # ("as tracked" is the tracks folder's again)
+        self._mark_clips()
 
     def _preset_changed(self) -> None:
         self.bench.forget_failed_retrack()
         self.poll()
         self._say_roi_fit()
+
+    def _clip_label(self, key: str) -> str:
+        """A clip as the picker names it: marked when its shown tracks failed the quality
+        check (the clips to inspect: an oil film, grains that stick)."""
+        return key + FAILED_MARK if self.bench.tracking_failed_of(key) else key
+
+    def _clip_labels(self, keys: list[str]) -> list[str]:
+        return [self._clip_label(k) for k in keys]
+
+    def _mark_clips(self) -> None:
+        """The picker's marks again (a re-tracking, or its undoing, changed one)."""
+        with self._mute(), self.server.atomic():
+            self.clip.options = self._clip_labels(self.state.clip_keys())
+            self.clip.value = self._clip_label(self.bench.current_key())
 
     def _say_roi_fit(self) -> None:
         """Whether the shown clip's ROI fits the chosen preset's grid: a warning (the ROI is
@@ -261,6 +278,7 @@ class Panel:
         r = self.bench.retrack
         if self._was_running and not r.running:
             self._say_roi_fit()
+            self._mark_clips()  # (the re-tracked clip's verdict is its new tracks')
         self._was_running = r.running
         shown = r.running or r.key in (None, self.bench.current_key())  # (not another clip's)
         self.progress.value = round(100 * r.fraction, 1) if shown else 0.0
@@ -329,9 +347,9 @@ class Panel:
         if what in (S.FILTER, S.LOADED):
             keys = self.state.clip_keys()
             with self._mute():
-                self.clip.options = keys
-                if self.clip.value not in keys and keys:
-                    self.clip.value = keys[0]
+                self.clip.options = labels = self._clip_labels(keys)
+                if self.clip.value not in labels and labels:
+                    self.clip.value = labels[0]
             if keys and self.state.session.clip not in keys:
                 self.state.set_clip(keys[0])
         if what in (S.CLASSES, S.LOADED):
@@ -377,7 +395,7 @@ class Panel:
         s = self.state.session
         with self._mute(), self.server.atomic():
             self.material.value = s.material_filter or ALL
-            self.clip.value = self.bench.current_key()
+            self.clip.value = self._clip_label(self.bench.current_key())
             self.axis_i.value, self.axis_j.value = (f"z{d}" for d in self.state.axis_pair)
             for m, (size, density) in self.state.classes().items():
                 if m in self.size:
@@ -447,6 +465,11 @@ def _made_with(tracks: TrackResult) -> str:
     backend = tracks.config.get("backend", "lk")
     return (f"{backend}, {rows} rows of {per_row} points, {steps} steps of "
             f"{tracks.frame_stride} frame(s), ROI {roi}")  # fmt: skip
+
+
+def _key_of(label: str) -> str:
+    """The clip key of a picker label (`Panel._clip_label`)."""
+    return label.removesuffix(FAILED_MARK)
 
 
 def _opt(value: str, allowed: tuple[str, ...]) -> str:

@@ -6,6 +6,7 @@ a RUN without latents shows no latent map, one without a model shows no predicte
 
 from __future__ import annotations
 
+import json
 import logging
 import shlex
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from gmvh_core.analysis.stats import DENSITY_CLASSES, SEEN_SPLITS, SIZE_CLASSES
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.recording import Clip, Dataset, load_dataset
-from gmvh_core.tracking.result import TrackResult, tracks_path
+from gmvh_core.tracking.result import QUALITY_NAME, TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +104,18 @@ class RunData:
             log.warning("%s: no tracks for %s (run `gmvh track`)", path, clip.key)
             return None
         return self._read_tracks(clip, path)
+
+    def folder_failed(self, clip: Clip) -> bool:
+        """Whether `gmvh track` judged this clip's tracking in the tracks folder failed (its
+        quality.json; False where there is none or it does not load: nothing to mark)."""
+        if self.tracks is None:
+            return False
+        path = tracks_path(self.tracks, clip.material, clip.clip_id).parent / QUALITY_NAME
+        try:
+            quality = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(quality, dict) and bool(quality.get("failed"))
 
     @staticmethod
     def _read_tracks(clip: Clip, path: Path) -> TrackResult:

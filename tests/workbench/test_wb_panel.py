@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +19,7 @@ from workbench import log as L
 from workbench import state as S
 from workbench.demo_data import DemoRun
 from workbench.export import export
-from workbench.panel import ALL, Panel, parse_roi
+from workbench.panel import ALL, FAILED_MARK, Panel, parse_roi
 from workbench.viewer import free_port
 
 
@@ -689,5 +690,46 @@ def test_a_session_reopened_with_an_roi_that_cannot_be_re_tracked_says_so_at_onc
         assert p.retrack.disabled and "ROI 2x2 is too small" in p.roi_msg.content
         p.poll()
         assert p.retrack.disabled
+    finally:
+        server.stop()
+
+
+def test_the_clip_picker_marks_clips_whose_tracking_failed(demo: DemoRun, tmp_path: Path) -> None:
+    from wb_helpers import MemoryRecordings
+
+    from gmvh_core.tracking.result import QUALITY_NAME, tracks_path
+    from workbench.controller import Workbench, tracking_failed
+    from workbench.sources import load_run_data
+
+    tracks = tmp_path / "tracks"  # (a copy: the demo's tracks folder is shared)
+    shutil.copytree(demo.tracks, tracks)
+    good, bad = demo.keys[0], demo.keys[1]
+    for key, failed in ((good, False), (bad, True)):  # `gmvh track`'s verdicts
+        where = tracks_path(tracks, *key.split("/")).parent / QUALITY_NAME
+        where.write_text(json.dumps({"failed": failed, "fail_reasons": ["lost 0.56"]}))
+    data = load_run_data(demo.run, tracks=tracks, with_model=False)
+    state = S.WorkbenchState(S.Session(run=str(demo.run)), "marks", tmp_path / "s", data)
+    bench = Workbench(state, MemoryRecordings())
+    bench.show_clip()
+    server = viser.ViserServer(host="127.0.0.1", port=free_port("127.0.0.1"), verbose=False)
+    try:
+        p = Panel(server, bench, export=lambda folder: export(bench, folder))
+        marked = [o for o in p.clip.options if o.endswith(FAILED_MARK)]
+        assert marked == [bad + FAILED_MARK] and good in p.clip.options
+        assert len(p.clip.options) == len(demo.keys)
+        p.clip.value = bad + FAILED_MARK  # picking a marked clip shows that clip
+        assert p.state.session.clip == bad and p.clip.value == bad + FAILED_MARK
+        p.material.value = bad.split("/")[0]  # the filter keeps the marks
+        assert bad + FAILED_MARK in p.clip.options
+        # a re-tracking's own verdict replaces the folder's; undone, the folder's is back
+        retracked = bench.run.load_tracks(bench.run.clip(bad))
+        assert retracked is not None
+        bench.tracks[bad] = retracked
+        p._mark_clips()
+        now = bad + FAILED_MARK if tracking_failed(retracked) else bad
+        assert now in p.clip.options and p.clip.value == now
+        bench.tracks.pop(bad)
+        p._mark_clips()
+        assert p.clip.value == bad + FAILED_MARK
     finally:
         server.stop()
