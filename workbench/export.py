@@ -64,9 +64,19 @@ def _save_figure(fig: Any, path: Path) -> None:
 
 
 def plot_latent_map(bench: Workbench, path: Path) -> bool:
+    fig = latent_map_figure(bench)
+    if fig is None:
+        return False
+    _save_figure(fig, path)
+    return True
+
+
+def latent_map_figure(bench: Workbench) -> Any:
+    """The latent map as a matplotlib figure (None: the run has no latents), with the clip
+    shown ringed and named, as the live map marks it."""
     table = bench.run.latents
     if table is None:
-        return False
+        return None
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,6 +94,11 @@ def plot_latent_map(bench: Workbench, path: Path) -> bool:
     for m in sorted(set(table.materials)):
         sel = np.array(table.materials) == m
         ax.annotate(m, (zn[sel, i].mean(), zn[sel, j].mean()), fontsize=8)
+    key = bench.current_key()
+    if key in table.keys:  # (the export is of this clip: where it sits, for the report)
+        k = table.keys.index(key)
+        ax.scatter([zn[k, i]], [zn[k, j]], s=320, facecolors="none", edgecolors="red",
+                   linewidths=2, label=f"this clip: {key}")  # fmt: skip
     ax.set_xlabel(f"z{i} (normalized)")
     ax.set_ylabel(f"z{j} (normalized)")
     ax.set_title("latent map: colour = size class, marker size = density class")
@@ -94,8 +109,7 @@ def plot_latent_map(bench: Workbench, path: Path) -> bool:
     ax.scatter([], [], color=np.asarray(L.UNMARKED_COLOR[:3]) / 255.0, s=60, label="unmarked")
     ax.legend(loc="best", fontsize=7, ncol=2)
     fig.tight_layout()
-    _save_figure(fig, path)
-    return True
+    return fig
 
 
 def plot_force_fit(bench: Workbench, path: Path) -> str:

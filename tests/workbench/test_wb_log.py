@@ -546,3 +546,25 @@ def test_a_damaged_video_is_not_exported_and_is_said_in_the_panel(
     assert bench.video_problem(other) is None
     state.set_clip(other)
     assert "its video" not in bench.clip_notes.get(other, "")
+
+
+def test_the_exported_latent_map_rings_the_clip_shown(demo: DemoRun, tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+    from wb_helpers import make_bench
+
+    from workbench.export import latent_map_figure
+
+    state, bench, _ = make_bench(demo.run, tmp_path / "s")
+    table = bench.run.latents
+    zn, (i, j) = L.normalize_latents(table.z), state.axis_pair
+    for key in (bench.current_key(), demo.keys[-1]):
+        state.set_clip(key)
+        fig = latent_map_figure(bench)
+        try:
+            rings = [c for c in fig.axes[0].collections
+                     if str(c.get_label()).startswith("this clip:")]  # fmt: skip
+            assert [r.get_label() for r in rings] == [f"this clip: {key}"]
+            k = table.keys.index(key)
+            np.testing.assert_allclose(rings[0].get_offsets(), [[zn[k, i], zn[k, j]]])
+        finally:
+            plt.close(fig)
