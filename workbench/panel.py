@@ -335,9 +335,11 @@ class Panel:
         if not folder:  # (it exported into the server's working folder)
             raise GmvhError(None, "give an export folder (a new one)")
         earlier = _exported_clip(Path(folder))
+        key = self.bench.current_key()
         done = Path(self.export(folder)).resolve()
         replaced = "" if earlier is None else f" (replacing the export of `{earlier}` there)"
-        self._say(f"exported to `{done}`{replaced}")
+        # (the clip named: the line stays up while other clips are shown)
+        self._say(f"exported `{key}` to `{done}`{replaced}")
 
     def _say(self, text: str) -> None:
         self.session_msg.content = text

@@ -155,6 +155,7 @@ def test_save_load_export(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     p.export_dir.value = str(tmp_path / "exp")  # (typed: it stays)
     p.export_button.value = True
     assert p.session_msg.content.endswith(f"(replacing the export of `{first}` there)")
+    assert p.session_msg.content.startswith(f"exported `{other}` to `{tmp_path / 'exp'}`")
     p.clip.value = first
     assert p.export_dir.value == str(tmp_path / "exp")
 
