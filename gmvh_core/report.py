@@ -36,6 +36,19 @@ def classifier_epochs(c: dict[str, Any]) -> str:
     return f"{c['epochs']} epochs ({why})"
 
 
+def classifier_input_text(c: dict[str, Any]) -> str:
+    """How the classifier saw the force (metrics before session 29 recorded none: it was
+    scaled per clip, without branch norms)."""
+    if c.get("force_norm") == "dataset" and c.get("branch_norm"):
+        return "force scaled over the data set, branch norms"
+    if "force_norm" not in c:
+        return "force scaled per clip, no branch norms (its force went unused)"
+    norms = "branch norms" if c.get("branch_norm") else "no branch norms"
+    return (
+        f"force scaled {'per clip' if c['force_norm'] == 'clip' else 'over the data set'}, {norms}"
+    )
+
+
 def classifier_pairs_text(c: dict[str, Any]) -> str:
     """How the classifier's hidden layer orders the seen materials (evaluate's `pairs`)."""
     size = c.get("latent_dim")
@@ -298,7 +311,7 @@ def _write_report(out: Path, state: dict[str, Any]) -> Path:
             "",
             f"Test accuracy {_fmt(c.get('test_accuracy'), 3)} (chance "
             f"{_fmt(c.get('chance'), 3)}) after {classifier_epochs(c)}; "
-            f"{classifier_pairs_text(c)}.",
+            f"{classifier_input_text(c)}; {classifier_pairs_text(c)}.",
             "",
         ]
     lines += sweep_section(metrics, paper)

@@ -27,7 +27,10 @@ ARCH_FIELDS = (
     "image_width",
     "image_height",
     "n_classes",
+    "branch_norm",
 )
+# what a checkpoint or config.json made before one of these fields existed was made with
+ARCH_BEFORE: dict[str, Any] = {"branch_norm": False}
 
 
 def _check_value(key: str, value: Any, default: Any, where: Path | str | None) -> None:
@@ -82,6 +85,9 @@ class TrainConfig:
     split_by: str = "bed"  # val/test take whole settled beds ("bed") or single clips ("clip")
     cache_dir: str = ""  # where downsampled frames are cached ("" -> RUN/cache)
     threads: int = 0  # torch threads (0: torch's default)
+    # classifier: a LayerNorm on its video and on its force features before they join (runs
+    # before this field: none; their force branch went unused, docs/RESULTS.md)
+    branch_norm: bool = True
 
     def validate(self, where: Path | str | None = None) -> None:
         if self.model not in MODELS:
@@ -114,7 +120,8 @@ class TrainConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
-        d = {"split_by": "clip", **d}  # runs made before split_by were split by clip
+        d = {"split_by": "clip", **ARCH_BEFORE, **d}  # runs made before split_by were split
+        # by clip; before an architecture field, they were made as ARCH_BEFORE says
         defaults = cls()
         for f in dataclasses.fields(cls):
             if f.name in d:

@@ -41,6 +41,12 @@ METRICS_NAME = "metrics.json"
 # though it barely raised the accuracy (README: the held-out beds, not the epochs, limit it).
 CLASSIFIER_EPOCHS = 10
 CLASSIFIER_PATIENCE = 20
+# The classifier sees the force scaled over the data set (its level tells materials apart; per
+# clip it is gone) through branch norms. Before session 29 it was trained per-clip scaled and
+# without them in RUN/ablations/classifier, which is left as it was: its force branch went
+# unused (holding the force flat did not change its accuracy; docs/RESULTS.md).
+CLASSIFIER = "classifier_dataset"
+CLASSIFIER_CHANGES: dict[str, Any] = {"force_norm": "dataset", "branch_norm": True}
 # Paper (Zhang et al.), average normalized MSE: (test, unseen)
 
 
@@ -142,6 +148,8 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
         "epochs": len(run.history.get("epochs", [])),
         "max_epochs": run.cfg.epochs,
         "stopped_early": bool(run.history.get("stopped_early", False)),
+        "force_norm": run.cfg.force_norm,  # (before session 29: per clip, no branch norms)
+        "branch_norm": run.cfg.branch_norm,
         "ms_per_case": ms_per_case(run, ex),
         "latent_dim": run.cfg.latent_dim,
     }
@@ -216,8 +224,8 @@ def _allows_more(out: Path, cfg: TrainConfig) -> bool:
 def classifier_run(main: TrainedRun) -> TrainedRun:
     """The classifier baseline on the main run's split, trained until validation stops it."""
     return ablation(
-        main, "classifier", model="classifier", epochs=main.cfg.epochs * CLASSIFIER_EPOCHS,
-        patience=max(main.cfg.patience, CLASSIFIER_PATIENCE),
+        main, CLASSIFIER, model="classifier", epochs=main.cfg.epochs * CLASSIFIER_EPOCHS,
+        patience=max(main.cfg.patience, CLASSIFIER_PATIENCE), **CLASSIFIER_CHANGES,
     )  # fmt: skip
 
 

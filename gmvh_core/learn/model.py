@@ -125,14 +125,18 @@ class Classifier(nn.Module):
         with torch.no_grad():
             flat = self.force(torch.zeros(1, 1, cfg.force_samples)).shape[1]
         self.force_fc = nn.Linear(flat, feat)
+        # (without the norms the force features, much smaller than the video's, went unused:
+        # holding the force flat left the test accuracy as it was)
+        self.video_ln: nn.Module = nn.LayerNorm(feat) if cfg.branch_norm else nn.Identity()
+        self.force_ln: nn.Module = nn.LayerNorm(feat) if cfg.branch_norm else nn.Identity()
         self.hidden = nn.Linear(2 * feat, cfg.latent_dim)
         self.head = nn.Linear(cfg.latent_dim, max(cfg.n_classes, 1))
 
     def encode(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
         if force is None:
             raise ValueError("the classifier needs the (normalized) force as well as the video")
-        v = torch.relu(self.video(x))
-        f = torch.relu(self.force_fc(self.force(force[:, None, :])))
+        v = torch.relu(self.video_ln(self.video(x)))
+        f = torch.relu(self.force_ln(self.force_fc(self.force(force[:, None, :]))))
         return torch.tanh(self.hidden(torch.cat([v, f], dim=1)))  # B l
 
     def forward(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:

@@ -10,7 +10,7 @@ import numpy as np
 
 from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
-from gmvh_core.report import classifier_epochs, classifier_pairs_text
+from gmvh_core.report import classifier_epochs, classifier_input_text, classifier_pairs_text
 
 
 def _png(fig: Any) -> bytes:
@@ -191,7 +191,7 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
             "## Classifier baseline (video + force -> material)",
             "",
             f"Test accuracy {c['test_accuracy']:.3f} (chance {c['chance']:.3f}) after "
-            f"{classifier_epochs(c)}; {classifier_pairs_text(c)}.",
+            f"{classifier_epochs(c)}; {classifier_input_text(c)}; {classifier_pairs_text(c)}.",
         ]
     if "latent_sweep" in metrics:
         lines += [

@@ -35,7 +35,7 @@ from gmvh_core.io import (
     removed_if_unfinished,
     writing,
 )
-from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.config import ARCH_BEFORE, TrainConfig
 from gmvh_core.learn.data import (
     SPLITS,
     Examples,
@@ -173,7 +173,7 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     if not isinstance(blob, dict):
         raise GmvhError(path, f"not a gmvh checkpoint (holds a {type(blob).__name__})")
     if cfg is not None:
-        want, got = cfg.arch(), blob.get("arch", {})
+        want, got = cfg.arch(), {**ARCH_BEFORE, **blob.get("arch", {})}
         diff = [
             f"{k}={got.get(k)!r} (config says {want[k]!r})" for k in want if got.get(k) != want[k]
         ]

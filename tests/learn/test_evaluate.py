@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 from conftest import Tiny
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import make_config
 from gmvh_core.learn.evaluate import (
+    CLASSIFIER,
+    CLASSIFIER_CHANGES,
     CLASSIFIER_EPOCHS,
     CLASSIFIER_PATIENCE,
     ablation,
@@ -65,7 +70,7 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     assert m["split_by"] == "clip" and "split by clip: test clips may share" in report
     ablations = sorted(p.name for p in (run / "ablations").iterdir())
     assert ablations == [
-        "classifier",
+        CLASSIFIER,
         "if_clip",
         "if_dataset",
         "latent_2",
@@ -131,19 +136,47 @@ def test_classifier_pairs_text_for_old_and_unrankable_metrics() -> None:
 def test_classifier_resumes_a_run_stopped_by_a_smaller_cap(tiny: Tiny, tmp_path: Path) -> None:
     cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=2)
     main = load_run(train_run(cfg, tmp_path / "run"))
-    capped = ablation(main, "classifier", model="classifier", epochs=2)  # as before the cap
+    same = {"model": "classifier", **CLASSIFIER_CHANGES}
+    capped = ablation(main, CLASSIFIER, epochs=2, **same)  # as before the cap
     assert len(capped.history["epochs"]) == 2 and capped.history["finished"]
     first = capped.history["epochs"][:2]
-    again = ablation(main, "classifier", model="classifier", epochs=2)  # same cap: reused
+    again = ablation(main, CLASSIFIER, epochs=2, **same)  # same cap: reused
     assert again.history == capped.history
     run = classifier_run(main)
     assert run.cfg.epochs == 2 * CLASSIFIER_EPOCHS and run.cfg.patience >= CLASSIFIER_PATIENCE
+    assert run.cfg.force_norm == "dataset" and run.cfg.branch_norm  # (main: per clip)
     # resumed from its last checkpoint: the first two epochs are the capped run's
     assert len(run.history["epochs"]) > 2 and run.history["epochs"][:2] == first
     assert run.split == main.split and run.classes == sorted(main.split.seen_materials)
     # one trained with other settings is refused, not reused or retrained over
-    with pytest.raises(GmvhError, match=r"ablation classifier was trained with other settings "
-                       r"\(lr\): move .* away") as err:  # fmt: skip
-        ablation(main, "classifier", model="classifier", epochs=2, lr=1e-4)
-    assert err.value.where == str(tmp_path / "run" / "ablations" / "classifier" / "config.json")
-    assert ablation(main, "classifier", model="classifier", epochs=2).history == run.history
+    with pytest.raises(GmvhError, match=rf"ablation {CLASSIFIER} was trained with other "
+                       r"settings \(lr\): move .* away") as err:  # fmt: skip
+        ablation(main, CLASSIFIER, epochs=2, lr=1e-4, **same)
+    assert err.value.where == str(tmp_path / "run" / "ablations" / CLASSIFIER / "config.json")
+    assert ablation(main, CLASSIFIER, epochs=2, **same).history == run.history
+
+
+def test_a_classifier_of_before_its_branch_norms_still_loads(tiny: Tiny, tmp_path: Path) -> None:
+    """A run whose config.json and checkpoints predate `branch_norm` was made without the
+    norms: it loads as such (the same predictions), and a config that asks for them is told
+    the checkpoint is of another config."""
+    from gmvh_core.learn.train import LAST, read_checkpoint
+
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=1,
+                      model="classifier", branch_norm=False)  # fmt: skip
+    out = train_run(cfg, tmp_path / "old")
+    before = load_run(out)
+    ex = before.examples(before.split.test)
+    want = before.predict(ex.x, ex.force)
+    conf = json.loads((out / "config.json").read_text())
+    del conf["branch_norm"]  # as such a run wrote it
+    (out / "config.json").write_text(json.dumps(conf))
+    for ck in (out / "checkpoints").glob("*.pt"):
+        blob = torch.load(ck, weights_only=True)
+        del blob["arch"]["branch_norm"]
+        torch.save(blob, ck)
+    old = load_run(out)
+    assert old.cfg.branch_norm is False
+    np.testing.assert_array_equal(old.predict(ex.x, ex.force), want)
+    with pytest.raises(GmvhError, match=r"another config: branch_norm=False \(config says True\)"):
+        read_checkpoint(out / LAST, replace(old.cfg, branch_norm=True))

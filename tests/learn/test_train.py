@@ -41,6 +41,14 @@ def test_model_shapes() -> None:
     c = build_model(TrainConfig(model="classifier", n_classes=5, latent_dim=4))
     v, f = torch.zeros(2, 1, 32, 48, 64), torch.zeros(2, 405)
     assert c(v, f).shape == (2, 5) and c.encode(v, f).shape == (2, 4)  # type: ignore[operator]
+    # its branch norms put the force's features on the video's scale whatever the force's
+    # (without them a small force branch went unused); a run made before them has none
+    v, f = torch.randn(2, 1, 32, 48, 64), 1e-3 * torch.randn(2, 405)
+    feats = c.force_ln(c.force_fc(c.force(f[:, None, :])))  # type: ignore[operator]
+    assert torch.allclose(feats.std(1, unbiased=False), torch.ones(2), atol=1e-2)
+    old = build_model(TrainConfig(model="classifier", n_classes=5, branch_norm=False))
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in old.modules())
+    assert set(old.state_dict()) < set(c.state_dict())  # (the same weights, and the norms')
 
 
 def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
