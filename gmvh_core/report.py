@@ -39,8 +39,6 @@ def classifier_epochs(c: dict[str, Any]) -> str:
 def classifier_input_text(c: dict[str, Any]) -> str:
     """How the classifier saw the force (metrics before session 29 recorded none: it was
     scaled per clip, without branch norms)."""
-    if c.get("force_norm") == "dataset" and c.get("branch_norm"):
-        return "force scaled over the data set, branch norms"
     if "force_norm" not in c:
         return "force scaled per clip, no branch norms (its force went unused)"
     norms = "branch norms" if c.get("branch_norm") else "no branch norms"

@@ -64,8 +64,10 @@ class Workbench:
         self.new_recording = new_recording
         self.rec: rr.RecordingStream | None = None
         self.tracks: dict[str, TrackResult] = {}  # re-tracked results of this session
-        self._folder_verdicts: dict[str, bool] = {}  # key -> the tracks folder's "failed"
-        self._retrack_verdicts: dict[str, tuple[TrackResult, bool]] = {}  # (tracks, failed)
+        # clip -> (its tracks file's stamp, the folder's "failed"): read again when the file
+        # changes, as the tracks are (_folder_tracks)
+        self._folder_verdicts: dict[str, tuple[Any, bool]] = {}
+        self._retrack_verdicts: dict[str, tuple[TrackResult, str | None]] = {}  # (tracks, note)
         self.track_names: dict[str, str] = {}  # their file names (state.retracked_name), once
         self.retrack_warnings: list[str] = []  # the session's re-trackings that are not read
         self.tracks_problems: dict[str, str] = {}  # clip -> why its tracks file is not shown
@@ -168,7 +170,7 @@ class Workbench:
         if tracks is not None:
             L.log_tracks(self.rec, clip, tracks)
             L.log_quality(self.rec, clip, tracks)
-            failed = tracking_failed(tracks)
+            failed = self._failed_note(key, tracks)
         fit, why = self.fit_of(key, tracks)
         self._view_notes[key] = [n for n in (failed, why) if n]  # (a failed tracking was shown
         self._note(key)  # as if fine)
@@ -192,15 +194,25 @@ class Workbench:
         session's re-tracking's verdict, else the tracks folder's (its quality.json, read once;
         the clip picker marks these clips)."""
         if key in self.tracks:
-            tracks = self.tracks[key]
-            hit = self._retrack_verdicts.get(key)
-            if hit is None or hit[0] is not tracks:
-                hit = (tracks, tracking_failed(tracks) is not None)
-                self._retrack_verdicts[key] = hit
-            return hit[1]
-        if key not in self._folder_verdicts:
-            self._folder_verdicts[key] = self.run.folder_failed(self.run.clip(key))
-        return self._folder_verdicts[key]
+            return self._failed_note(key, self.tracks[key]) is not None
+        clip = self.run.clip(key)
+        stamp = self._tracks_stamp(clip)
+        hit = self._folder_verdicts.get(key)
+        if hit is None or hit[0] != stamp:
+            hit = (stamp, self.run.folder_failed(clip))
+            self._folder_verdicts[key] = hit
+        return hit[1]
+
+    def _failed_note(self, key: str, tracks: TrackResult) -> str | None:
+        """`tracking_failed` of these tracks; a re-tracking's is worked out once (the clip's
+        view and the picker both ask)."""
+        if key not in self.tracks or self.tracks[key] is not tracks:
+            return tracking_failed(tracks)
+        hit = self._retrack_verdicts.get(key)
+        if hit is None or hit[0] is not tracks:
+            hit = (tracks, tracking_failed(tracks))
+            self._retrack_verdicts[key] = hit
+        return hit[1]
 
     def tracked_roi(self, key: str) -> list[int] | None:
         """The ROI clip `key`'s shown tracks were made in (None: no tracks shown)."""

@@ -6,7 +6,6 @@ a RUN without latents shows no latent map, one without a model shows no predicte
 
 from __future__ import annotations
 
-import json
 import logging
 import shlex
 from dataclasses import dataclass, field
@@ -112,8 +111,8 @@ class RunData:
             return False
         path = tracks_path(self.tracks, clip.material, clip.clip_id).parent / QUALITY_NAME
         try:
-            quality = json.loads(path.read_text())
-        except (OSError, ValueError):
+            quality = read_json(path)
+        except (GmvhError, OSError):
             return False
         return isinstance(quality, dict) and bool(quality.get("failed"))
 

@@ -32,8 +32,9 @@ from gmvh_core.recording import load_dataset
 RIDGE = 100.0  # the motion summary's ridge (40 features, 20 clips a material)
 
 
-def friction_factors(run_dir: str, keys: list[str]) -> np.ndarray:
-    ds = load_dataset(load_run(run_dir).cfg.data)
+def friction_factors(data: str, keys: list[str]) -> np.ndarray:
+    """Each clip's friction over its material's (1 where the data set varied none)."""
+    ds = load_dataset(data)
     out = []
     for k in keys:
         meta = ds.clip(k).meta
@@ -94,7 +95,7 @@ def main(runs: list[str]) -> None:
         ex = run.examples(sorted(run.split.part_of()))
         z = run.encode(ex.x)
         mats = np.array(ex.materials)
-        f = friction_factors(run_dir, ex.keys)
+        f = friction_factors(run.cfg.data, ex.keys)
         varied = np.ptp(f) > 0
         r2 = loo_r2(z, f, mats) if varied else float("nan")
         r2_motion = loo_r2(motion_summary(ex.x), f, mats, RIDGE) if varied else float("nan")

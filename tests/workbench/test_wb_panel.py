@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import threading
 from collections.abc import Iterator
@@ -732,5 +733,12 @@ def test_the_clip_picker_marks_clips_whose_tracking_failed(demo: DemoRun, tmp_pa
         bench.tracks.pop(bad)
         p._mark_clips()
         assert p.clip.value == bad + FAILED_MARK
+        # `gmvh track` run again into the folder (the tracks file changes): its new verdict
+        folder = tracks_path(tracks, *bad.split("/"))
+        (folder.parent / QUALITY_NAME).write_text(json.dumps({"failed": False}))
+        st = folder.stat()
+        os.utime(folder, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+        p._mark_clips()
+        assert p.clip.value == bad and not any(o.endswith(FAILED_MARK) for o in p.clip.options)
     finally:
         server.stop()
