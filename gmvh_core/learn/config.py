@@ -13,6 +13,10 @@ from gmvh_core.errors import GmvhError
 MODELS = ("points", "if", "vf", "classifier")
 FORCE_NORMS = ("clip", "dataset")
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
+# how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
+# had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
+# per material are often so)
+SPLIT_MADE = (*SPLIT_BY, "mixed")
 # Fields that change the network or the meaning of its outputs: a checkpoint made with other
 # values of these cannot be loaded into this config.
 ARCH_FIELDS = (

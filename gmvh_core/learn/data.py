@@ -20,7 +20,7 @@ from tqdm import tqdm
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import of_kind
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
-from gmvh_core.learn.config import SPLIT_BY
+from gmvh_core.learn.config import SPLIT_BY, SPLIT_MADE
 from gmvh_core.progress import hidden
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -64,8 +64,9 @@ class Split:
             raise GmvhError(path, "clips must be named MATERIAL/CLIP")
         if len(set(keys)) != len(keys):
             raise GmvhError(path, "a clip is named in more than one place")
-        if d.get("split_by", "clip") not in SPLIT_BY:
-            raise GmvhError(path, f"split_by must be 'bed' or 'clip', not {d['split_by']!r}")
+        if d.get("split_by", "clip") not in SPLIT_MADE:
+            raise GmvhError(path, f"split_by must be 'bed', 'clip' or 'mixed', not "
+                            f"{d['split_by']!r}")  # fmt: skip
         if not of_kind(d.get("seed", 0), "int"):
             raise GmvhError(path, f"seed must be a whole number, not {d['seed']!r}")
         if not of_kind(d.get("unseen_materials", []), "list[str]"):

@@ -134,6 +134,22 @@ def test_split_by_bed_falls_back_to_clips_with_one_or_unknown_beds(
         TrainConfig.from_json({**old, "split_by": "material"})
 
 
+def test_a_split_by_bed_with_some_materials_by_clip_is_mixed_and_reads_back(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    # (a leave-one-material-out fold's 12 clips per material: some materials have too few
+    # beds; its split.json could not be read back, and the study's analyze stopped)
+    root = shutil.copytree(tiny.data, tmp_path / "d")
+    for path in root.glob("sand/*/meta.json"):
+        meta = json.loads(path.read_text())
+        path.write_text(json.dumps({**meta, "extra": {"sim_config": {"beds_per_material": 3}}}))
+    split = make_split(load_dataset(root), ["litter"], seed=3, split_by="bed")
+    assert split.split_by == "mixed"
+    sand_beds = {bed_of(c) for c in load_dataset(root).clips if c.key in split.val + split.test}
+    assert len(sand_beds - {None}) == 1  # sand held out one whole bed; the others by clip
+    assert Split.load(split.save(tmp_path / "split.json")) == split
+
+
 @pytest.mark.parametrize(
     ("key", "value", "message"),
     [

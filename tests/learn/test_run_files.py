@@ -77,8 +77,10 @@ def test_a_split_and_checkpoints_edited_by_hand(
 ) -> None:
     out = _copy(run, tmp_path)
     _edit(out / "split.json", lambda d: d.update(split_by="banana"))
-    with pytest.raises(GmvhError, match="split_by must be 'bed' or 'clip', not 'banana'"):
+    with pytest.raises(GmvhError, match="split_by must be 'bed', 'clip' or 'mixed', not 'banana'"):
         load_run(out)
+    _edit(out / "split.json", lambda d: d.update(split_by="mixed"))  # (made so: it reads)
+    assert load_run(out).split.split_by == "mixed"
     shutil.copyfile(run / "split.json", out / "split.json")
     (out / "checkpoints" / "best.pt").unlink()  # silently scored last.pt before
     with caplog.at_level("WARNING"):
