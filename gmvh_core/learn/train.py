@@ -285,8 +285,12 @@ def frame_cache(cfg: TrainConfig, run: Path) -> str:
     if not cfg.cache_dir:
         return str((run / "cache").resolve())
     was = Path(cfg.cache_dir)
-    homes = [p for p in [run.resolve(), *run.resolve().parents][:4] if (p / CONFIG_NAME).is_file()]
-    home = homes[-1] if homes else run.resolve()  # the main run (RUN/lomo/<material>/s0: RUN)
+    # the main run: the highest run folder up to 4 levels up (the deepest is a fold's control,
+    # RUN/lomo/<material>/s0/first_frame; with 3 levels its home was the fold, whose own
+    # cache then decoded every clip again in each of a study's 45 folds)
+    up = [run.resolve(), *run.resolve().parents][:5]
+    homes = [p for p in up if (p / CONFIG_NAME).is_file()]
+    home = homes[-1] if homes else run.resolve()
     if was == home / "cache" or was.name != "cache":
         return cfg.cache_dir  # (its own, or one the user chose)
     if (

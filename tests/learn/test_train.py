@@ -385,6 +385,13 @@ def test_frame_cache_follows_a_moved_run_and_keeps_a_chosen_one(tmp_path: Path) 
     assert frame_cache(TrainConfig(cache_dir=""), run) == own
     assert frame_cache(TrainConfig(cache_dir=old), run) == own
     assert frame_cache(TrainConfig(cache_dir=old), run / "lomo" / "sand" / "s0") == own
+    fold = run / "lomo" / "sand" / "s0"  # a fold and its first-frame control are runs too:
+    (fold / "first_frame").mkdir()  # they share the main run's cache, not the fold's own
+    (fold / "config.json").write_text("{}")
+    (fold / "first_frame" / "config.json").write_text("{}")
+    for sub in (fold, fold / "first_frame"):
+        assert frame_cache(TrainConfig(cache_dir=own), sub) == own
+        assert frame_cache(TrainConfig(cache_dir=old), sub) == own
     chosen = str(tmp_path / "frames")
     assert frame_cache(TrainConfig(cache_dir=chosen), run) == chosen
     (tmp_path / "old" / "run").mkdir(parents=True)  # `cp -r run run2`: the original is there
