@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import errno
 import io
 import json
@@ -18,6 +19,10 @@ from typing import Any, TypeVar
 import numpy as np
 
 T = TypeVar("T")
+# the renames an `atomic_group` holds back: (temporary file, final path), in write order
+_GROUP: contextvars.ContextVar[list[tuple[Path, Path]] | None] = contextvars.ContextVar(
+    "gmvh_atomic_group", default=None
+)
 # what np.load raises on a missing, truncated or foreign .npz (a cut zip is BadZipFile or EOFError)
 NPZ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
@@ -278,11 +283,44 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             if exc.filename is not None or exc.errno is None:
                 raise
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        group = _GROUP.get()
+        if group is not None:  # (written and synced: only the rename waits for the group)
+            group.append((tmp, path))
+            return path
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+@contextlib.contextmanager
+def atomic_group() -> Iterator[None]:
+    """The files `atomic_write_*` writes inside the block appear together when it ends, or
+    none of them when it raises (a full disk, Ctrl-C): each is written and synced to its
+    temporary file at once, and only the renames wait. A group inside a group is the outer
+    one's. Readers see the earlier files until the end: what the block writes it cannot read
+    back."""
+    if _GROUP.get() is not None:
+        yield
+        return
+    pending: list[tuple[Path, Path]] = []
+    token = _GROUP.set(pending)
+    try:
+        yield
+    except BaseException:
+        for tmp, _ in pending:
+            tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        _GROUP.reset(token)
+    for k, (tmp, final) in enumerate(pending):
+        try:
+            os.replace(tmp, final)
+        except BaseException:  # (renames in one folder do not fail for want of space)
+            for left, _ in pending[k:]:
+                left.unlink(missing_ok=True)
+            raise
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

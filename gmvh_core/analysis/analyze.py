@@ -319,11 +319,12 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "provenance": provenance(),
         "notes": [few] if few else [],
     }  # fmt: skip
-    atomic_write_json(run_dir / PROPERTIES_JSON, _clean(result))
     from gmvh_core.analysis.report import properties_markdown
-    from gmvh_core.io import atomic_write_text
+    from gmvh_core.io import atomic_group, atomic_write_text
 
-    atomic_write_text(run_dir / PROPERTIES_MD, properties_markdown(result))
+    with atomic_group():  # (properties.json and its markdown together, or neither)
+        atomic_write_json(run_dir / PROPERTIES_JSON, _clean(result))
+        atomic_write_text(run_dir / PROPERTIES_MD, properties_markdown(result))
     return result
 
 

@@ -7,7 +7,6 @@ the same scale.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import functools
 import io
@@ -39,7 +38,7 @@ from gmvh_core.analysis.stats import SEEN_SPLITS
 from gmvh_core.analysis.trackpca import BASIS_NAME, TrackBasis
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
-    atomic_write_bytes,
+    atomic_group,
     atomic_write_json,
     atomic_write_text,
     check_not_inside_outputs,
@@ -434,25 +433,26 @@ def run_embed(
         # (on the basis this calibration was made with; a bad --data fails before anything
         # is written)
         ext = embed_external(run, data, tracks, emb.new_basis)
-    # calibration.json (with the model it is of: what says the run's results are stale) is
-    # written last, so that an embed cut short in between leaves it the older one, and the
-    # files written before it are said to be stale with it
+    # the latents, their axis ranking, the tracks basis and calibration.json (with the model it
+    # is of: what says the run's results are stale) appear together: an embed cut short, or
+    # stopped by a full disk, leaves the run's earlier files as they were
     cal_path = run_dir / CALIBRATION_NAME
-    pairs_path = atomic_write_json(
-        run_dir / PAIRS_NAME,
-        {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
-         "projection": "least-squares direction of value ranks on per-material means",
-         "provenance": provenance()},
-    )  # fmt: skip
-    own_out = run_dir / LATENTS_NAME
-    res = _write_latents(emb, z_own, cal, out if ext is None else None, own_out, cal_path,
-                         own=True)  # fmt: skip
-    if ext is None:
+    with atomic_group():
+        pairs_path = atomic_write_json(
+            run_dir / PAIRS_NAME,
+            {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
+             "projection": "least-squares direction of value ranks on per-material means",
+             "provenance": provenance()},
+        )  # fmt: skip
+        own_out = run_dir / LATENTS_NAME
+        res = _write_latents(emb, z_own, cal, out if ext is None else None, own_out, cal_path,
+                             own=True)  # fmt: skip
+        if ext is None:
+            save_calibration(run_dir, emb, cal)
+            return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
+        default_out = external_latents_path(run_dir, str(data))  # (ext: data is given)
+        res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
         save_calibration(run_dir, emb, cal)
-        return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
-    default_out = external_latents_path(run_dir, str(data))  # (ext: data is given)
-    res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
-    save_calibration(run_dir, emb, cal)
     return replace(res, pairs=pairs_path)  # (no ranking shown: it is of the run's own clips)
 
 
@@ -526,18 +526,10 @@ def _write_latents(
     lat_path = Path(out) if out else default_out
     text, means = latents_csv(emb, z), by_material_csv(emb, z, cal)
     targets = [lat_path] + ([default_out] if own and out else [])
-    for path in targets:
-        old = path.read_bytes() if path.is_file() else None
-        atomic_write_text(path, text)
-        try:
+    with atomic_group():  # (a full disk) each latents CSV goes with its means, or neither
+        for path in targets:
+            atomic_write_text(path, text)
             atomic_write_text(by_material_path(path), means)
-        except BaseException:  # (a full disk) the latents CSV goes with its means: put the
-            with contextlib.suppress(OSError):  # earlier one back, or none
-                if old is None:
-                    path.unlink(missing_ok=True)
-                else:
-                    atomic_write_bytes(path, old)
-            raise
     return EmbedResult(lat_path, by_material_path(lat_path), cal_path, None, [], None)
 
 

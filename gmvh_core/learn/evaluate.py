@@ -351,11 +351,13 @@ def evaluate_run(
         k: {"test_mse": paper[name]["test"], "unseen_mse": paper[name]["unseen"]}
         for k, name in (("if", "IF"), ("vf", "VF"), ("points", "points"))
     }
-    if figures:  # the report and figures first, so new metrics never sit beside an old report
-        from gmvh_core.learn.report import write_report
-
-        write_report(main, metrics)
+    from gmvh_core.io import atomic_group
     from gmvh_core.provenance import provenance
 
-    metrics["provenance"] = provenance()  # (the run's own is of its training)
-    return atomic_write_json(main.path / METRICS_NAME, metrics)
+    with atomic_group():  # the report, its figures and metrics.json together, or none of them
+        if figures:
+            from gmvh_core.learn.report import write_report
+
+            write_report(main, metrics)
+        metrics["provenance"] = provenance()  # (the run's own is of its training)
+        return atomic_write_json(main.path / METRICS_NAME, metrics)

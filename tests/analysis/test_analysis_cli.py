@@ -1338,12 +1338,14 @@ def test_estimate_calibrating_a_run_holds_its_embed_part(
     assert (run_dir / "calibration.json").stat().st_mtime_ns == stamps[0]  # taken, not remade
 
 
-def test_embed_writes_the_calibration_it_marks_stale_by_last(
+def test_an_embed_cut_short_leaves_the_runs_files_as_they_were(
     tiny_run: TinyRun, tmp_path: Path, monkeypatch
 ) -> None:
     """calibration.json names the model the results are of (`stale_results` reads it): written
     first, an embed cut short after it left the older latents.csv and axis_pairs.json looking
-    current (found by a walkthrough with an injected Ctrl-C)."""
+    current (found by a walkthrough with an injected Ctrl-C). Written last, the cut left new
+    latents and a new axis ranking beside the older calibration. Now they appear together
+    (`atomic_group`): a Ctrl-C just before the calibration leaves every file as it was."""
     from gmvh_core.analysis import embed
     from gmvh_core.learn.evaluate import stale_results
 
@@ -1354,20 +1356,26 @@ def test_embed_writes_the_calibration_it_marks_stale_by_last(
         assert main(["embed", str(run_dir)]) == 0
     cal.write_text(cal.read_text().replace('"model": "', '"model": "older-', 1))
     assert stale_results(run_dir)  # (as after `gmvh train --resume`)
-    before = {n: (run_dir / n).stat().st_mtime_ns for n in ("latents.csv", "axis_pairs.json")}
-    seen: list[str] = []
+    names = ("latents.csv", "latents_by_material.csv", "axis_pairs.json", "calibration.json")
+    before = {n: (run_dir / n).read_bytes() for n in names}
+    listing = sorted(p.name for p in run_dir.iterdir())
+    real = embed.save_calibration
 
-    def cut_short(*args: object) -> None:  # an interrupt just before the calibration
-        seen.extend(n for n, t in before.items() if (run_dir / n).stat().st_mtime_ns != t)
+    def cut_short(*args: Any) -> None:  # an interrupt just after the calibration's own write
+        real(*args)
         raise KeyboardInterrupt
 
     monkeypatch.setattr(embed, "save_calibration", cut_short)
     with pytest.raises(KeyboardInterrupt):
         embed.run_embed(run_dir)
-    assert seen == ["latents.csv", "axis_pairs.json"]  # (rewritten before it)
-    assert "older-" in cal.read_text()
+    assert {n: (run_dir / n).read_bytes() for n in names} == before
+    assert sorted(p.name for p in run_dir.iterdir()) == listing  # (no temporary file left)
     assert any("latents.csv and calibration.json are of an earlier" in s
                for s in stale_results(run_dir))  # fmt: skip
+    monkeypatch.setattr(embed, "save_calibration", real)
+    embed.run_embed(run_dir)  # not cut short: the calibration is of the run's model again
+    assert "older-" not in cal.read_text()
+    assert not any("calibration.json are of an earlier" in s for s in stale_results(run_dir))
 
 
 def test_a_run_stopped_before_its_first_checkpoint_says_so(

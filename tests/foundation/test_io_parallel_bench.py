@@ -47,6 +47,32 @@ def test_atomic_dir_failure_keeps_old(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
 
 
+def test_an_atomic_group_writes_all_its_files_or_none(tmp_path: Path) -> None:
+    """Files written in one group appear when it ends, together; a failure part way (a full
+    disk on the second file) or a Ctrl-C leaves the earlier files and no temporary one."""
+    from gmvh_core.io import atomic_group, atomic_write_text
+
+    a, b = tmp_path / "a.csv", tmp_path / "b.json"
+    a.write_text("old a")
+    with pytest.raises(KeyboardInterrupt), atomic_group():
+        atomic_write_text(a, "new a")
+        assert a.read_text() == "old a"  # (held back until the group ends)
+        atomic_write_text(b, "new b")
+        raise KeyboardInterrupt
+    assert a.read_text() == "old a" and not b.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv"]
+    with atomic_group():
+        atomic_write_text(a, "first")
+        with atomic_group():  # (the inner group is the outer one's)
+            atomic_write_text(b, "new b")
+        assert not b.exists()
+        atomic_write_text(a, "new a")  # (the last write of a path wins)
+    assert (a.read_text(), b.read_text()) == ("new a", "new b")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.json"]
+    atomic_write_text(a, "alone")  # (outside a group: at once)
+    assert a.read_text() == "alone"
+
+
 def test_read_json_errors(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="not found"):
         read_json(tmp_path / "x.json")

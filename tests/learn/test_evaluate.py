@@ -119,6 +119,19 @@ def test_a_failed_figure_leaves_the_old_report_and_figures_whole(
         evaluate_run(run, baselines=False)
     assert files() == before  # the last figure failed, so none was written
     assert not list(run.rglob("*.tmp*"))
+    monkeypatch.undo()
+    import errno
+
+    from gmvh_core.learn import evaluate
+
+    def full(path: object, obj: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(evaluate, "atomic_write_json", full)  # (after the report and figures)
+    with pytest.raises(OSError, match="No space left"):
+        evaluate_run(run, baselines=False)
+    assert files() == before  # no new report beside the old metrics.json
+    assert not list(run.rglob("*.tmp*"))
 
 
 def test_classifier_pairs_text_for_old_and_unrankable_metrics() -> None:
