@@ -215,6 +215,21 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
     return lines
 
 
+def stage_commits(s: dict[str, Any]) -> str:
+    """The code a stage's runs were: each commit with the seconds its runs took, the most
+    first (`a1b2c3d` 2100.4 s, `e4f5a6b` 3.1 s), so that a resumed study's quick check of
+    finished outputs is not read as the code that made them. A pipeline.json from before
+    the runs were listed names its last run's commit alone."""
+    seconds: dict[str, float] = {}
+    for run in s.get("history") or []:
+        c = str(run.get("commit") or "n/a")
+        seconds[c] = seconds.get(c, 0.0) + float(run.get("seconds") or 0.0)
+    if not seconds:
+        return f"`{s.get('commit', 'n/a')}` (last run)"
+    ranked = sorted(seconds.items(), key=lambda kv: -kv[1])
+    return ", ".join(f"`{c}` {v:.1f} s" for c, v in ranked)
+
+
 def timing_section(state: dict[str, Any]) -> list[str]:
     lines = [
         "## Stage timings (this machine)",
@@ -224,13 +239,13 @@ def timing_section(state: dict[str, Any]) -> list[str]:
         "could not record their time, are not in it).",
         "",
         "| stage | seconds (all runs) | seconds (last run) | runs | interrupted runs | "
-        "commit of the last run |",
+        "code (commit, seconds of its runs) |",
         "|---|---|---|---|---|---|",
     ]
     for name, s in state.get("stages", {}).items():
         lines.append(
             f"| {name} | {s.get('seconds_total')} | {s.get('seconds_last')} | {s.get('runs')} | "
-            f"{s.get('interrupted_runs', 0)} | `{s.get('commit', 'n/a')}` |"
+            f"{s.get('interrupted_runs', 0)} | {stage_commits(s)} |"
         )
     side = state.get("side_by_side")
     if side:
@@ -483,14 +498,16 @@ def _published_readme(
         f"    {study_command(state, out)}",
         "",
         f"and published by `gmvh publish` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} "
-        f"(gmvh at `{git_commit()}`). Each stage's code is the commit of its last run:",
+        f"(gmvh at `{git_commit()}`). Each stage's code is the commits its runs were, with the "
+        "seconds each took (a stage run again after it finished only checks its outputs):",
         "",
-        "| stage | commit | seconds (all runs) | runs | interrupted runs |",
+        "| stage | code (commit, seconds of its runs) | seconds (all runs) | runs | "
+        "interrupted runs |",
         "|---|---|---|---|---|",
     ]
     for name, s in state.get("stages", {}).items():
         lines.append(
-            f"| {name} | `{s.get('commit', 'n/a')}` | {s.get('seconds_total')} | "
+            f"| {name} | {stage_commits(s)} | {s.get('seconds_total')} | "
             f"{s.get('runs')} | {s.get('interrupted_runs', 0)} |"
         )
     lines += ["", "Files (copies of what the run wrote; path in the study folder -> here):", ""]

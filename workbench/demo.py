@@ -456,5 +456,11 @@ def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any
             entry["last_run"] = "finished"
     finally:
         with _STATE_LOCK:
-            entry["seconds_total"] = round(entry["seconds_total"] + time.perf_counter() - t0, 1)
+            took = time.perf_counter() - t0
+            entry["seconds_total"] = round(entry["seconds_total"] + took, 1)
+            # each run's commit with its seconds: a resumed study's stage that only checks its
+            # outputs takes seconds, and must not read as the code that did its hours of work
+            entry.setdefault("history", []).append(
+                {"commit": commit, "seconds": round(took, 1), "run": entry.get("last_run")}
+            )
             atomic_write_json(out / "pipeline.json", state)

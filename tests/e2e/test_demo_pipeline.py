@@ -158,7 +158,7 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     state = json.loads((demo_out / "pipeline.json").read_text())
     assert "gmvh reproduce --preset tiny" in readme  # the demo runs the same stages
     for name, stage in state["stages"].items():
-        assert f"| {name} | `{stage['commit']}` |" in readme
+        assert f"| {name} | `{stage['commit']}` {stage['history'][-1]['seconds']:.1f} s" in readme
     # an existing folder is never overwritten, and the first copy stays whole
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     assert main(["publish", str(demo_out), str(dest)]) != 0

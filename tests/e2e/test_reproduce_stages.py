@@ -66,6 +66,34 @@ def test_an_interrupted_stage_keeps_its_time(tmp_path: Path, monkeypatch) -> Non
     assert "| simulate |" in table and "| 1 | 1 |" in table
 
 
+def test_a_resumed_stage_names_the_code_that_did_its_work(tmp_path: Path, monkeypatch) -> None:
+    """A study resumed at a later commit: its finished stages only check their outputs, in
+    seconds. The table named the new commit alone, as if it had made them."""
+    state: dict[str, Any] = {"stages": {}}
+    clock, commit = [0.0], ["aaaa111"]
+    monkeypatch.setattr(demo, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
+    monkeypatch.setattr(demo, "git_commit", lambda: commit[0])
+
+    def takes(seconds: float) -> Any:
+        def stage() -> None:
+            clock[0] += seconds
+
+        return stage
+
+    _run_stage(state, tmp_path, "simulate", takes(2100.0))
+    commit[0] = "bbbb222"  # (resumed after a fix)
+    _run_stage(state, tmp_path, "simulate", takes(3.0))
+    saved = json.loads((tmp_path / "pipeline.json").read_text())["stages"]["simulate"]
+    assert saved["commit"] == "bbbb222"  # (the last run's, as before)
+    assert [(r["commit"], r["seconds"]) for r in saved["history"]] == [
+        ("aaaa111", 2100.0), ("bbbb222", 3.0)]  # fmt: skip
+    row = next(r for r in timing_section(state) if r.startswith("| simulate |"))
+    assert row.endswith("| `aaaa111` 2100.0 s, `bbbb222` 3.0 s |")
+    older = {"stages": {"track": {"commit": "cccc333", "seconds_total": 5.0, "runs": 1}}}
+    row = next(r for r in timing_section(older) if r.startswith("| track |"))
+    assert row.endswith("| `cccc333` (last run) |")  # (a pipeline.json from before the list)
+
+
 def test_frames_and_skip_baselines_reach_their_stages(tmp_path: Path) -> None:
     from workbench.cli import build_parser
 
