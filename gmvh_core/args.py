@@ -88,6 +88,15 @@ def int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(msg) from None
 
 
+def positive_int_list(text: str) -> list[int]:
+    """An argparse `type`: comma-separated integers of at least 1 ('' for none), such as
+    latent sizes."""
+    values = int_list(text)
+    if any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"must be integers of at least 1, not {text!r}")
+    return values
+
+
 def max_side_arg(text: str) -> int:
     """0 (keep the full size) or a side of at least 16 px."""
     value = int_at_least(0)(text)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import fcntl
 import re
 import time
 from pathlib import Path
@@ -10,31 +9,40 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.io import atomic_write_json, atomic_write_text, read_json
+from gmvh_core.io import atomic_write_json, atomic_write_text, read_json, writing
 from gmvh_core.provenance import git_commit
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "bench" / "results.json"
 README = REPO / "README.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+RECORD_WAIT_S = 600.0  # how long a benchmark waits for another one recording its numbers
 
 
 def check_results_file(path: Path) -> None:
     """GmvhError unless `path` can take a benchmark's numbers: a new file in a writable folder,
     or a results JSON (an object of sections) that is replaced with them merged in."""
-    from gmvh_core.io import check_out_file
+    from gmvh_core.io import check_not_inside_outputs, check_out_file
 
     check_out_file(path, "--results", probe=True)
+    check_not_inside_outputs(path, "--results")  # (a clip's meta.json, a run's split.json)
     _results_in(path)
 
 
+SECTION_KEYS = ("command", "commit", "numbers")  # what every section `record` writes holds
+
+
 def _results_in(path: Path) -> dict[str, Any]:
-    """The sections a results file holds ({} when there is none yet)."""
+    """The sections a results file holds ({} when there is none yet). Any other JSON object
+    (a config, a clip's meta.json) is refused, not merged into."""
     from gmvh_core.errors import GmvhError
 
     found = read_json(path) if path.is_file() else {}
-    if not isinstance(found, dict):
-        raise GmvhError(path, "not a benchmark results file (not a JSON object of sections)")
+    if not isinstance(found, dict) or not all(
+        isinstance(v, dict) and all(k in v for k in SECTION_KEYS) for v in found.values()
+    ):
+        raise GmvhError(path, "not a benchmark results file (not a JSON object of sections "
+                        "`gmvh bench` wrote): give a new file for --results")  # fmt: skip
     return found
 
 
@@ -85,8 +93,8 @@ def record(
         "machine": _machine(),
     }
     results.parent.mkdir(parents=True, exist_ok=True)
-    with open(results.with_name(f".{results.name}.lock"), "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+    # (the lock is in gmvh's lock folder, not a file left beside the results)
+    with writing(results, "gmvh bench", wait_s=RECORD_WAIT_S):
         all_results = _results_in(results)  # (checked again: a hand edit since the start)
         all_results[section] = entry
         atomic_write_json(results, all_results)

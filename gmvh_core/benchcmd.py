@@ -36,7 +36,8 @@ def register(sub: Any) -> None:
             default=None,
             help="JSON file to record in (default: the source checkout's bench/results.json, "
             "with README.md's numbers table refreshed; gmvh installed from a wheel: "
-            "bench/results.json in this folder); a file of your own leaves the README alone",
+            "bench/results.json in this folder); a file of your own (new, or one gmvh bench "
+            "wrote) leaves the README alone",
         )
         bp.set_defaults(func=_runner(name, module))
 

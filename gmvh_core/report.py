@@ -417,7 +417,12 @@ def publish_study(out: Path, dest: Path) -> Path:
     commit. The folder appears complete or not at all; an existing `dest` is never touched."""
     out, dest = Path(out), Path(dest)
     if not out.is_dir():
-        raise GmvhError(out, "study folder not found")
+        raise GmvhError(
+            out,
+            "a file, not a study folder: publish the folder that `gmvh reproduce --out` wrote"
+            if out.exists()
+            else "study folder not found",
+        )
     if not (out / "pipeline.json").is_file():
         what = "a training run" if (out / "config.json").is_file() else "a folder"
         raise GmvhError(out, f"{what}, not a study (no pipeline.json): publish the folder that "

@@ -214,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
                 raise GmvhError(args.save, "--save writes a Rerun recording: give a FILE.rrd")
             check_out_file(args.save, "--save", probe=True)
             check_not_inside_outputs(Path(args.save), "--save")
+            viewer.check_rrd_out(Path(args.save), "--save")
     state = open_state(args)
     blueprint = L.blueprint()
     if args.headless:
@@ -310,9 +311,10 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
         while end is None or time.monotonic() < end:
             panel.poll()
             time.sleep(0.2)
-        log.info("--seconds %g over: stopping the workbench; the session is saved", args.seconds)
+        log.info("--seconds %g over: stopping the workbench; %s", args.seconds,
+                 _session_said(state))  # fmt: skip
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM or SIGHUP, whenever it comes
-        log.info("stopping the workbench; the session is saved")
+        log.info("stopping the workbench; %s", _session_said(state))
     finally:
         if server is not None:
             server.stop()
@@ -324,3 +326,12 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
                 log.info("Rerun viewer already closed (%s)", exc)
         rerun_viewer.stop()
     return 0
+
+
+def _session_said(state: Any) -> str:
+    """What the stop line says of the session: saved (on every change), or that nothing was
+    changed, so no file was written (it said "saved" of a file that was not there)."""
+    path = state.sessions_dir / (state.name + ".json")
+    if path.is_file():
+        return f"the session is saved in {path}"
+    return f"nothing was changed, so no session file was written ({path})"

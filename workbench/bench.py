@@ -27,7 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--repeats", type=int_at_least(1), default=3, help="timed logging runs (median)"
     )
     parser.add_argument("--changes", type=int_at_least(1), default=20, help="GUI changes timed")
-    parser.add_argument("--workdir", type=Path, default=None, help="keep the files here")
+    parser.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="keep the files here (a new or empty folder, or an earlier --workdir)",
+    )
 
 
 def _sim_clip(data: Path, tracks: Path) -> str:
@@ -84,10 +89,29 @@ def _latency(bench: Any, panel: Any, n: int) -> list[float]:
     return out
 
 
+WORKDIR_MARKER = "bench_workbench.json"  # what says a --workdir is this benchmark's own
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    if args.workdir is not None:  # a new or empty folder, or this benchmark's own: it writes
+        keep_workdir(Path(args.workdir))  # a demo data set, tracks and run there
     with tempfile.TemporaryDirectory(prefix="gmvh-bench-wb-") as tmp:
         root = Path(args.workdir or tmp)
         return _run(args, root)
+
+
+def keep_workdir(workdir: Path) -> None:
+    """Refuse a --workdir that holds other files (a user's study: its run was overwritten and
+    clips mixed into its data set), before any work; mark it as this benchmark's own."""
+    from gmvh_core.io import atomic_write_json, check_out_folder
+    from gmvh_core.provenance import provenance
+
+    check_out_folder(workdir, WORKDIR_MARKER, flag="--workdir")
+    atomic_write_json(workdir / WORKDIR_MARKER, {
+        "made_by": provenance()["command"],
+        "what": "scratch files of `gmvh bench workbench`: a demo data set, tracks, run, "
+                "session and recording, made again by each run with this --workdir",
+    })  # fmt: skip
 
 
 def _run(args: argparse.Namespace, root: Path) -> tuple[dict[str, Any], dict[str, str]]:

@@ -158,6 +158,9 @@ def _check_save(save: Path) -> None:
         raise GmvhError(save, "--rerun-save writes a Rerun recording: give a FILE.rrd")
     check_out_file(save, "--rerun-save", probe=True)
     check_not_inside_outputs(save, "--rerun-save")  # (as the workbench's --save)
+    from workbench.viewer import check_rrd_out
+
+    check_rrd_out(save, "--rerun-save")
     save.parent.mkdir(parents=True, exist_ok=True)
 
 

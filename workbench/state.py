@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
+from gmvh_core.analysis.known import SESSION_READS_VERSIONS, check_session_version
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
 from gmvh_core.recording import check_roi
@@ -32,7 +33,7 @@ from workbench.sources import (
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 2  # 2: `retracked` (written as 1 while it has none; 1 is read too)
-READS_VERSIONS = (1, 2)
+READS_VERSIONS = SESSION_READS_VERSIONS
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 RETRACKED_DIR = "tracks"  # re-trackings, beside the session files: tracks/<sha256[:16]>.npz
@@ -86,13 +87,7 @@ class Session:
     def from_json(cls, d: Any, where: Path) -> Session:
         if not isinstance(d, dict):
             raise GmvhError(where, "a session must be a JSON object")
-        version = d.get("schema_version")
-        if type(version) is not int or version not in READS_VERSIONS:  # (True == 1 in Python)
-            raise GmvhError(
-                where,
-                f"schema version {version!r} is not supported "
-                f"(this gmvh reads versions {', '.join(map(str, READS_VERSIONS))})",
-            )
+        version = check_session_version(d, where)
         if version < 2 and "retracked" in d:
             raise GmvhError(where, "'retracked' is a key of schema version 2, not 1")
         # (an export's provenance: what wrote it; the version: to_json says it again)

@@ -150,6 +150,24 @@ def grpc_factory(url: str, blueprint: rrb.Blueprint, app_id: str) -> Any:
     return new
 
 
+RRD_MAGIC = b"RRF"  # how a Rerun recording file starts (RRF2 in this SDK)
+
+
+def check_rrd_out(path: Path, flag: str) -> None:
+    """Refuse an existing FILE.rrd that is not a Rerun recording (a user's file named so):
+    only an earlier recording, or an empty file, is replaced."""
+    if not path.is_file():
+        return
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except OSError as exc:
+        raise GmvhError(path, f"cannot read it ({exc.strerror})") from None
+    if head and head != RRD_MAGIC:
+        raise GmvhError(path, f"exists and is not a Rerun recording: give a new FILE.rrd for "
+                        f"{flag}")  # fmt: skip
+
+
 class RrdFile:
     """One recording kept in memory, then written to `path` whole by `write()` (a temporary
     file and a rename). Rerun's own file sink writes from a thread of its own: on a full disk

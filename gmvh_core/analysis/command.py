@@ -389,6 +389,21 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_analyze_cmd)
 
 
+def check_external_tracks(data: Path, tracks: Path) -> None:
+    """--external's tracks are of its data set and hold every clip's file: refused after the
+    controls had trained, it cost minutes (found by a walkthrough)."""
+    from gmvh_core.recording import load_dataset
+    from gmvh_core.tracking.dataset import check_tracks_of
+    from gmvh_core.tracking.result import tracks_path
+
+    check_tracks_of(tracks, data)
+    for clip in load_dataset(data).clips:
+        path = tracks_path(tracks, clip.material, clip.clip_id)
+        if not path.is_file():
+            raise GmvhError(path, f"tracks file not found, of {data}'s clip {clip.key} (run "
+                            f"`gmvh track {data} --out {tracks}`)")  # fmt: skip
+
+
 def run_analyze_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.analyze import PROPERTIES_JSON, PROPERTIES_MD, AnalyzeConfig, analyze
     from gmvh_core.analysis.calibrate import CalibrationConfig
@@ -405,6 +420,7 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
                             "scored as seen or unseen already); give another data set")  # fmt: skip
         if not Path(tracks).is_dir():
             raise GmvhError(tracks, "tracks folder not found (run `gmvh track`)")
+        check_external_tracks(Path(data), Path(tracks))
     cfg = AnalyzeConfig(
         seeds=args.seeds,
         seed_epochs=args.seed_epochs,

@@ -114,9 +114,26 @@ def from_dataset(dataset: Dataset) -> Known:
 UNMARKED = "unmarked"  # a material the user has not put in a class (as the workbench writes)
 
 
+SESSION_READS_VERSIONS = (1, 2)  # the workbench session schema versions gmvh reads
+
+
+def check_session_version(raw: dict[str, Any], where: str | Path) -> int:
+    """A saved session's schema version, or a GmvhError for one this gmvh does not read (the
+    workbench refused a session `gmvh pairs` and `gmvh embed --marks` took)."""
+    version = raw.get("schema_version")
+    if type(version) is not int or version not in SESSION_READS_VERSIONS:  # (True == 1)
+        raise GmvhError(
+            where,
+            f"schema version {version!r} is not supported "
+            f"(this gmvh reads versions {', '.join(map(str, SESSION_READS_VERSIONS))})",
+        )
+    return version
+
+
 def session_marks(raw: dict[str, Any], marks_path: str | Path) -> dict[str, dict[str, str]]:
     """The class marks of a saved workbench session (its `size_class` and `density_class`
     maps) in the marks layout material -> {"size": .., "density": ..}."""
+    check_session_version(raw, marks_path)
     out: dict[str, dict[str, str]] = {}
     for key, kind in (("size_class", "size"), ("density_class", "density")):
         marks = raw.get(key, {})

@@ -153,12 +153,30 @@ def cmd_materials(args: argparse.Namespace) -> int:
     return 0
 
 
+PHYSICS_KEYS = ("depth_force", "density_ratio", "checks")  # what every physics report holds
+
+
+def check_physics_out(out: Path) -> None:
+    """Refuse an --out that exists and is not an earlier physics report (a user's notes were
+    replaced by one: found by a walkthrough)."""
+    if not out.exists():
+        return
+    try:
+        found = json.loads(out.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        found = None
+    if not (isinstance(found, dict) and all(k in found for k in PHYSICS_KEYS)):
+        raise GmvhError(out, "exists and is not a physics report gmvh wrote: give a new file "
+                        "for --out")  # fmt: skip
+
+
 def cmd_physics(args: argparse.Namespace) -> int:
     from gmvh_core.sim.physics import PhysicsConfig, physics_report
 
     if args.out:
         check_out_file(args.out, probe=True)
         check_not_inside_outputs(Path(args.out), "--out")
+        check_physics_out(Path(args.out))
     report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
     d = report.to_dict()
     if args.out:

@@ -228,6 +228,13 @@ def test_pairs_with_class_marks(
     other.rmdir()  # its run gone: read for this run, with a warning
     assert main(["pairs", str(tiny_run.run), "--marks", str(session)]) == 0
     assert capsys.readouterr().out == from_session and "which is gone" in caplog.text
+    # a session of a schema this gmvh does not read is refused, as the workbench refuses it
+    session.write_text(json.dumps({**with_gone, "schema_version": 99}))
+    for argv in (["pairs", str(tiny_run.run)], ["embed", str(tiny_run.run)]):
+        assert main([*argv, "--marks", str(session)]) == 2
+        err = capsys.readouterr().err
+        assert f"{session}: schema version 99 is not supported (this gmvh reads versions" in err
+    session.write_text(json.dumps(with_gone))
     spelled = {m: {"size": s, "density": d} for m, (_, _, s, d) in MATERIALS.items()}
     spelled["fine"]["size"] = "large"
     spelled["pebble"]["density"] = "unmarked"
@@ -681,6 +688,37 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     assert json.loads(capsys.readouterr().out)["force_mean_n"] != pytest.approx(
         plain["force_mean_n"], rel=1e-3
     )
+
+
+def test_analyze_refuses_external_tracks_of_another_data_set_before_any_work(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """It trained IF and the controls first (minutes on a full run), then refused (found by a
+    walkthrough). Tracks of another data set, or missing a clip's file, are refused at once."""
+    other = tmp_path / "other_data"  # another data set: one clip's force differs
+    shutil.copytree(tiny_run.data, other)
+    force = next(other.glob("*/*/force.csv"))
+    *rows, last = force.read_text().splitlines()
+    cells = last.split(",")
+    force.write_text("\n".join([*rows, ",".join([cells[0], f"{float(cells[1]) + 0.01!r}",
+                                                 *cells[2:]])]) + "\n")  # fmt: skip
+    tracks = tmp_path / "tracks"  # (as `gmvh track` makes them: naming their data set)
+    shutil.copytree(tiny_run.tracks, tracks)
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(tiny_run.data)}))
+    before = _listing(tiny_run.run)
+    argv = ["analyze", str(tiny_run.run), "--seeds", "1", "--external", str(other), str(tracks)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{tracks}: these tracks are of the data set {tiny_run.data}, not {other}" in err
+    copy = tmp_path / "copy_data"  # the same recordings, but a clip's tracks file is gone
+    shutil.copytree(tiny_run.data, copy)
+    gone = next(tracks.glob("*/*/tracks.npz"))
+    gone.unlink()
+    argv = ["analyze", str(tiny_run.run), "--seeds", "1", "--external", str(copy), str(tracks)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{gone}: tracks file not found, of {copy}'s clip" in err
+    assert _listing(tiny_run.run) == before
 
 
 def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:

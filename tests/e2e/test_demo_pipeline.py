@@ -12,6 +12,7 @@ import pytest
 
 from gmvh_core.presets import get_preset
 from gmvh_core.recording import load_dataset
+from gmvh_core.report import stage_commits
 from gmvh_core.tracking.result import TrackResult
 from workbench.cli import main
 
@@ -158,7 +159,8 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     state = json.loads((demo_out / "pipeline.json").read_text())
     assert "gmvh reproduce --preset tiny" in readme  # the demo runs the same stages
     for name, stage in state["stages"].items():
-        assert f"| {name} | `{stage['commit']}` {stage['history'][-1]['seconds']:.1f} s" in readme
+        assert f"| {name} | {stage_commits(stage)} |" in readme  # (every run's commit)
+        assert stage_commits(stage).startswith(f"`{stage['commit']}` ")  # (one commit here)
     # an existing folder is never overwritten, and the first copy stays whole
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     assert main(["publish", str(demo_out), str(dest)]) != 0

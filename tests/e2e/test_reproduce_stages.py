@@ -243,3 +243,17 @@ def test_a_users_files_in_the_export_folder_are_refused_before_any_stage(
         "export",
         "export/report.md",
     ]
+
+
+def test_publish_of_a_file_says_it_is_a_file(tmp_path: Path) -> None:
+    """It said "study folder not found" of a path that was there (found by a walkthrough)."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.report import publish_study
+
+    report = tmp_path / "REPORT.md"
+    report.write_text("# a study's report\n")
+    with pytest.raises(GmvhError, match="a file, not a study folder"):
+        publish_study(report, tmp_path / "dest")
+    with pytest.raises(GmvhError, match="study folder not found"):
+        publish_study(tmp_path / "none", tmp_path / "dest")
+    assert not (tmp_path / "dest").exists()

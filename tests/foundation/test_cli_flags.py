@@ -128,6 +128,7 @@ def test_lazy_package_names_still_import() -> None:
         (["track", "d", "--out", "t", "--frame-stride", "1.5"], "--frame-stride"),
         (["physics", "--beds", "0"], "--beds"),
         (["evaluate", "r", "--sweep", "a,b"], "--sweep"),
+        (["evaluate", "r", "--sweep", "2,0"], "--sweep"),  # (a plain error without usage)
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--force-offset-s", "nan"],
          "--force-offset-s"),
         (["workbench", "r", "--rerun-port", "99999"], "--rerun-port"),

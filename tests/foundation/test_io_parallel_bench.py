@@ -260,6 +260,31 @@ def test_bench_records_where_asked_and_never_inside_an_installed_package(
     assert not list(site.rglob("*.json"))
 
 
+def test_bench_results_never_merge_into_a_file_it_did_not_write(tmp_path: Path) -> None:
+    """`--results` took any JSON object: a user's config got a "train" section, a clip's
+    meta.json or a run's split.json one that broke the data set or run (found by a
+    walkthrough). A lock file was left beside every results file too."""
+    from gmvh_core.bench import check_results_file
+
+    mine = tmp_path / "app.json"
+    mine.write_text('{"name": "my-app", "version": "1.0"}')
+    with pytest.raises(GmvhError, match="not a benchmark results file"):
+        check_results_file(mine)
+    with pytest.raises(GmvhError, match="not a benchmark results file"):
+        record("train", "gmvh bench train", {"x": 1.0}, results=mine, readme=None)
+    assert mine.read_text() == '{"name": "my-app", "version": "1.0"}'
+    clip = tmp_path / "data" / "millet" / "c000"
+    clip.mkdir(parents=True)
+    (tmp_path / "data" / "dataset.json").write_text("{}")
+    with pytest.raises(GmvhError, match="--results lies inside a data set"):
+        check_results_file(clip / "meta.json")
+    new = tmp_path / "new.json"
+    check_results_file(new)
+    record("train", "gmvh bench train", {"x": 1.0}, results=new, readme=None)
+    check_results_file(new)  # (its own file: taken again, merged into)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["app.json", "data", "new.json"]
+
+
 def test_the_machine_record_says_which_vector_instructions_the_cpu_has(tmp_path: Path) -> None:
     info = tmp_path / "cpuinfo"
     cpu = "processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 17\n"

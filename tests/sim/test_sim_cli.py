@@ -142,6 +142,22 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
         "force rises with friction",
         "speed change < 10%",
     }
+    from gmvh_core.sim.command import check_physics_out
+
+    check_physics_out(out)  # (an earlier report: written again)
+
+
+def test_physics_out_never_replaces_a_users_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A user's notes were replaced by the report (found by a walkthrough)."""
+    for name, text in (("notes.json", "my precious notes\n"), ("cfg.json", '{"a": 1}')):
+        mine = tmp_path / name
+        mine.write_text(text)
+        assert main(["physics", "--beds", "1", "--out", str(mine)]) == 2
+        err = capsys.readouterr().err
+        assert f"{mine}: exists and is not a physics report gmvh wrote" in err
+        assert mine.read_text() == text
 
 
 def test_physics_out_inside_a_data_set_is_refused_before_work(

@@ -31,3 +31,22 @@ def test_bench_workbench_logs_the_clip_it_times(tmp_path: Path) -> None:
     assert min(ms) - 0.05 <= numbers["gui_to_rerun_ms_median"] <= max(ms) + 0.05
     assert numbers["log_clip_s"] > 0
     assert set(goals) <= set(numbers)
+
+
+def test_bench_workbench_keeps_out_of_a_folder_of_other_files(tmp_path: Path) -> None:
+    """`--workdir` of a user's finished study: its run was overwritten and the benchmark's
+    clips mixed into its data set (found by a walkthrough). Now refused before any work."""
+    from gmvh_core.errors import GmvhError
+
+    study = tmp_path / "study"
+    (study / "run").mkdir(parents=True)
+    (study / "run" / "config.json").write_text("{}")
+    args = argparse.Namespace(source="demo", repeats=1, changes=1, workdir=study)
+    with pytest.raises(GmvhError, match="holds other files \\(run\\) and no bench_workbench.json"):
+        bench.run(args)
+    assert sorted(p.name for p in study.rglob("*")) == ["config.json", "run"]
+    own = tmp_path / "own"
+    bench.keep_workdir(own)  # a new folder: made and marked as the benchmark's own
+    (own / "clip.rrd").write_bytes(b"x")  # (what a run leaves there)
+    bench.keep_workdir(own)  # taken again
+    assert sorted(p.name for p in own.iterdir()) == ["bench_workbench.json", "clip.rrd"]

@@ -36,14 +36,14 @@ def test_headless_save_and_export_on_a_full_disk(
 ) -> None:
     out = tmp_path / "out"
     out.mkdir()
-    (out / "x.rrd").write_bytes(b"an earlier recording")
+    (out / "x.rrd").write_bytes(b"RRF2 an earlier recording")
     full_disk_for(monkeypatch, ".x.rrd.*.tmp")
     base = ["workbench", str(demo.run), "--headless", "--sessions-dir", str(tmp_path / "s")]
     assert main([*base, "--save", str(out / "x.rrd")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"gmvh: error: {out / 'x.rrd'}: No space left on device"]
     assert sorted(p.name for p in out.iterdir()) == ["x.rrd"]  # no partial file
-    assert (out / "x.rrd").read_bytes() == b"an earlier recording"
+    assert (out / "x.rrd").read_bytes() == b"RRF2 an earlier recording"
 
     monkeypatch.undo()
     full_disk_for(monkeypatch, ".workbench.rrd.*.tmp")

@@ -49,22 +49,26 @@ def test_rerun_save_replaces_a_recording_only_with_a_whole_stream(tmp_path: Path
     from gmvh_core.errors import GmvhError
 
     out = tmp_path / "train.rrd"
-    out.write_bytes(b"an earlier recording")
+    out.write_bytes(b"RRF2 an earlier recording")
     streamer = TrainingStreamer(save=out)  # a training that fails before its first epoch
-    assert out.read_bytes() == b"an earlier recording"  # while it streams, the old one stays
+    assert out.read_bytes() == b"RRF2 an earlier recording"  # while it streams, the old one stays
     streamer.close()
-    assert out.read_bytes() == b"an earlier recording"
+    assert out.read_bytes() == b"RRF2 an earlier recording"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["train.rrd"]
     streamer = TrainingStreamer(save=out)
     streamer(EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "b/1"], ["a", "b"]))
-    assert out.read_bytes() == b"an earlier recording"
+    assert out.read_bytes() == b"RRF2 an earlier recording"
     streamer.close()
     assert read_rrd(out)[f"{L.LOSS}/train"].instances["Scalars:scalars"] == 1
     (tmp_path / "a_folder.rrd").mkdir()
+    (tmp_path / "notes.rrd").write_text("keep me")  # (a user's file, named so)
     for bad, message in ((tmp_path / "config.json", "give a FILE.rrd"),
-                         (tmp_path / "a_folder.rrd", "is a folder")):  # fmt: skip
+                         (tmp_path / "a_folder.rrd", "is a folder"),
+                         (tmp_path / "notes.rrd", "exists and is not a Rerun recording: give a "
+                          "new FILE.rrd for --rerun-save")):  # fmt: skip
         with pytest.raises(GmvhError, match=message):
             TrainingStreamer(save=bad)
+    assert (tmp_path / "notes.rrd").read_text() == "keep me"
     nested = tmp_path / "new" / "folder" / "t.rrd"  # its folder is made
     streamer = TrainingStreamer(save=nested)
     streamer(EpochInfo(1, 0.5, 0.6, np.ones((2, 4), np.float32), ["a/1", "b/1"], ["a", "b"]))

@@ -224,6 +224,7 @@ def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> N
         ("--save", str(demo.run / "config.json")): "give a FILE.rrd",
         ("--save", str(demo.run / "x.rrd")): "--save lies inside a training run",
         ("--save", str(demo.data / "x.rrd")): "--save lies inside a data set",
+        ("--save", str(tmp_path / "notes.rrd")): "notes.rrd: exists and is not a Rerun recording",
         ("--export", str(sessions)): "apart from the sessions folder",
         ("--export", str(demo.run)): "apart from the run folder",
         ("--export", str(demo.data)): "the export folder is a data set",
@@ -232,6 +233,7 @@ def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> N
     }
     (tmp_path / "tracks").mkdir()  # (as `gmvh track` writes one)
     (tmp_path / "tracks" / "tracking.json").write_text("{}")
+    (tmp_path / "notes.rrd").write_text("keep me")  # (a user's file, named so)
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "report.md").write_text("my own report")
@@ -242,6 +244,7 @@ def test_outputs_never_replace_a_users_files(demo: DemoRun, tmp_path: Path) -> N
             args.func(args)
     assert (sessions / "session.json").read_bytes() == kept
     assert (mine / "report.md").read_text() == "my own report"
+    assert (tmp_path / "notes.rrd").read_text() == "keep me"
 
 
 def test_session_of_another_run_and_out_of_frame_values(demo: DemoRun, tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import re
 import signal
 import socket
@@ -26,8 +27,9 @@ def _get(url: str) -> int:
 
 
 def test_serve_prints_urls_and_both_answer(
-    demo: DemoRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    demo: DemoRun, tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog
 ) -> None:
+    caplog.set_level(logging.INFO, logger="workbench.app")
     args = workbench_args(
         str(demo.run),
         "--seconds",
@@ -55,6 +57,10 @@ def test_serve_prints_urls_and_both_answer(
     assert _get(viser_url) == 200
     thread.join(timeout=30)
     assert result == [0]
+    # nothing was changed: it said "the session is saved" of a file that was not there
+    session = tmp_path / "sessions" / "served.json"
+    assert not session.exists()
+    assert f"nothing was changed, so no session file was written ({session})" in caplog.text
 
 
 def _port_open(port: int) -> bool:
