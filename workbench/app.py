@@ -95,8 +95,6 @@ def open_state(args: argparse.Namespace) -> Any:
         named = " and ".join(f"{flag} {p}" for flag, p in kept)
         raise GmvhError(exc.where, f"{exc.problem} ({named}: from the session {path}; give "
                         "them on the command line)") from None  # fmt: skip
-    if adopted:
-        run_data.warnings.append(adopted)  # (shown in the panel, not only in the log)
     if session is None:
         session = S.Session(run=str(run), data=_str(args.data), tracks=_str(args.tracks))
         chosen = _first_pair(run, run_data)
@@ -120,6 +118,8 @@ def open_state(args: argparse.Namespace) -> Any:
             f"{exc.problem} (the session is kept as it is: open the run with another "
             "--session NAME, or edit or remove that file)",
         ) from None
+    if adopted:  # (shown in the panel, not only in the log, until another session is loaded)
+        state.session_warnings.insert(0, adopted)
     if path.is_file():  # (said once it is checked against the run: a refused one is not)
         log.info("session %s loaded from %s", name, path)
     return state

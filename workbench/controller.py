@@ -374,6 +374,13 @@ class Workbench:
         self.tracks, self.track_names, self.retrack_warnings = {}, {}, []
         for key, name in self.state.session.retracked.items():
             path = self.state.retracked_path(name)
+            if not path.is_file():  # (`gmvh track`, which TrackResult.load names, makes none)
+                message = (f"{path}: the session's re-tracking of {key} is not there (re-track "
+                           f"the clip to make it again); {key} is shown with the tracks "
+                           "folder's tracks")  # fmt: skip
+                logger.warning("%s", message)
+                self.retrack_warnings.append(message)
+                continue
             try:
                 tracks = TrackResult.load(path)
                 tracks.check_frames_of(self.run.clip(key).meta.n_frames, path)

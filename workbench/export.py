@@ -179,15 +179,27 @@ def _retracked_shown(bench: Workbench) -> dict[str, str]:
     return {k: n for k in bench.state.session.retracked if (n := bench.kept_retracking(k))}
 
 
-def _copy_retracked(bench: Workbench, retracked: dict[str, str], folder: Path) -> None:
-    """Copy re-trackings into `folder/tracks/`, each file written once under its digest: the
-    export's session file reads them as the workbench did."""
-    for name in retracked.values():
-        target = folder / name
-        if not target.is_file():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(target, bench.state.retracked_path(name).read_bytes())
-            target.chmod(0o644)
+def _copy_retracked(
+    bench: Workbench, retracked: dict[str, str], tmp: Path, folder: Path
+) -> list[Path]:
+    """Re-trackings the export's session names, under their digests (the session file reads
+    them as the workbench did), written into the temporary folder `tmp` for each one not in
+    `folder` yet: a copy of the session's file, or the tracks shown where that file has gone
+    from the sessions folder since (it failed the export, leaving an empty tracks/ folder)."""
+    made = []
+    for key, name in retracked.items():
+        if (folder / name).is_file():
+            continue
+        target = tmp / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        source = bench.state.retracked_path(name)
+        if source.is_file():
+            atomic_write_bytes(target, source.read_bytes())
+        else:
+            bench.tracks[key].save(target)
+        target.chmod(0o644)
+        made.append(target)
+    return made
 
 
 def export(bench: Workbench, folder: str | Path) -> Path:
@@ -217,8 +229,12 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             shown = replace(bench.state.session, clip=bench.current_key(), retracked=retracked)
             atomic_write_json(tmp / SESSION_NAME, {**shown.to_json(), "provenance": provenance()})
             atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
-            _copy_retracked(bench, retracked, folder)  # (before the session that names them)
-            for f in sorted(tmp.iterdir()):
+            # (re-trackings first, before the session that names them; all of it is made
+            # before anything is put in the export folder)
+            for f in _copy_retracked(bench, retracked, tmp, folder):
+                (folder / f.parent.name).mkdir(exist_ok=True)
+                os.replace(f, folder / f.parent.name / f.name)
+            for f in sorted(p for p in tmp.iterdir() if p.is_file()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file
                 os.replace(f, folder / f.name)
     logger.info("exported to %s", folder)
@@ -235,7 +251,7 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     roi = bench.state.roi_for(key)
     made = code_provenance()
     versions = made["packages"]
-    lacks = [*bench.run.warnings, *bench.retrack_warnings,
+    lacks = [*bench.run.warnings, *bench.state.session_warnings, *bench.retrack_warnings,
              *([bench.clip_notes[key]] if key in bench.clip_notes else [])]  # fmt: skip
     if key in bench.tracks:
         name = bench.kept_retracking(key)

@@ -38,7 +38,7 @@ def parse_roi(text: str) -> list[int]:
     parts = text.replace(",", " ").split()
     try:
         values = [int(round(float(p))) for p in parts]
-    except ValueError:
+    except (ValueError, OverflowError):  # (nan; inf, 1e400: no integer)
         raise GmvhError(None, f"ROI {text!r}: type four numbers x, y, w, h") from None
     if len(values) != 4:
         raise GmvhError(None, f"ROI {text!r}: type four numbers x, y, w, h, not {len(values)}")
@@ -261,6 +261,12 @@ class Panel:
     def _set_axes(self) -> None:
         """The pair the dropdowns show; one set to the other's dim swaps the two (a swap
         needed a step through a third dim: the same dim twice is no pair)."""
+        run = self.bench.run
+        choices = [f"z{k}" for k in range(run.latents.dim if run.latents is not None else 0)]
+        for handle in (self.axis_i, self.axis_j):  # (a browser offers only these; a crafted
+            if handle.value not in choices:  # client's value raised out of the callback)
+                raise GmvhError(None, f"latent axis {handle.value!r} is not one of "
+                                f"{', '.join(choices)}")  # fmt: skip
         i, j = int(self.axis_i.value[1:]), int(self.axis_j.value[1:])
         old_i, old_j = self.state.axis_pair
         if i == j:
@@ -441,7 +447,7 @@ class Panel:
         return "\n\n".join(lines)
 
     def _warnings(self) -> str:
-        w = [*self.bench.run.warnings, *self.bench.retrack_warnings]
+        w = [*self.bench.run.warnings, *self.state.session_warnings, *self.bench.retrack_warnings]
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
 
 

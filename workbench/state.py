@@ -271,7 +271,9 @@ class WorkbenchState:
         self._lock = threading.RLock()
         # (the name is checked now, not at the first save)
         path = session_path(self.sessions_dir, name)
-        self._check_against_run(session, path)
+        # what the panel's status and an export's report say of this session (its marks of
+        # materials not in the data set, a run it was adopted from): replaced on each load
+        self.session_warnings: list[str] = self._check_against_run(session, path)
         self._disk = _on_disk(path)  # the file as this workbench last read or wrote it
 
     # ---- reading -------------------------------------------------------------------------
@@ -311,8 +313,11 @@ class WorkbenchState:
 
     def clip_keys(self) -> list[str]:
         """The clips in the picker (filtered by material when a filter is set)."""
+        return self._keys_of(self.session)
+
+    def _keys_of(self, session: Session) -> list[str]:
         keys = [c.key for c in self.run.dataset.clips]
-        f = self.session.material_filter
+        f = session.material_filter
         return [k for k in keys if f is None or k.split("/")[0] == f]
 
     def roi_for(self, key: str) -> list[int] | None:
@@ -404,7 +409,7 @@ class WorkbenchState:
         path = session_path(self.sessions_dir, name)
         disk = read_json(path)  # the file as read (a hand-written one may leave keys out)
         session = Session.from_json(disk, path)
-        adopt_run(session, Path(self.run.run), path)
+        adopted = adopt_run(session, Path(self.run.run), path)
         for what in ("data", "tracks"):  # its ROIs and marks were made on those
             saved, here = getattr(session, what), getattr(self.session, what)
             own = self.run.config.get(what)  # (None in a session: the run's own folder)
@@ -414,8 +419,13 @@ class WorkbenchState:
                     path, f"saved with --{what} {saved or own}, but this workbench shows "
                     f"{here or own}: open it with that --{what}",
                 )  # fmt: skip
-        self._check_against_run(session, path)
+        warnings = self._check_against_run(session, path)
+        keys = self._keys_of(session)
+        if keys and session.clip not in keys:  # (none picked yet: the picker's first, chosen
+            session.clip = keys[0]  # here, not by a change the listeners save after the load)
+        # (nothing of a refused load is kept: it raised above)
         self.session, self.name, self._disk = session, name, disk
+        self.session_warnings = [*([adopted] if adopted else []), *warnings]
         self._notify(LOADED)
 
     # ---- internals -----------------------------------------------------------------------
@@ -463,9 +473,11 @@ class WorkbenchState:
         if material not in self.run.dataset.materials:
             raise GmvhError(None, f"no material {material!r} in the data set")
 
-    def _check_against_run(self, session: Session, where: Path | str) -> None:
+    def _check_against_run(self, session: Session, where: Path | str) -> list[str]:
         """A session's values against this run: its clip and ROIs' clips in the data set, each
-        ROI inside its clip's frame, its axis pair inside the latent."""
+        ROI inside its clip's frame, its axis pair inside the latent. Returns what is to be
+        said of it (kept, but ranking nothing here); a refused one changes nothing."""
+        said: list[str] = []
         session.validate(where)
         clips = {c.key: c for c in self.run.dataset.clips}
         if session.clip is not None and session.clip not in clips:
@@ -489,8 +501,7 @@ class WorkbenchState:
             names = ", ".join(unknown)
             message = f"{where}: class marks for materials not in the data set: {names}"
             log.warning("%s", message)
-            if message not in self.run.warnings:
-                self.run.warnings.append(message)
+            said.append(message)
         stray = sorted(set(session.rois) - set(clips))
         if stray:
             raise GmvhError(where, f"ROIs for clips not in the data set: {', '.join(stray)}")
@@ -505,3 +516,4 @@ class WorkbenchState:
                 where, f"axis_pair {session.axis_pair} is outside the run's "
                 f"{self.run.latents.dim}-D latent",
             )  # fmt: skip
+        return said

@@ -403,9 +403,55 @@ def test_an_adopted_session_and_marks_of_absent_materials_are_said_in_the_panel(
     args = workbench_args(str(demo.run), "--sessions-dir", str(sessions), "--session", "old")
     state = app.open_state(args)
     assert state.session.size_class == {"snad": "small"}  # kept, as the user wrote it
-    said = " | ".join(state.run.warnings)
+    said = " | ".join(state.session_warnings)
     assert f"saved for the run {gone}, which is gone; now this run's" in said
     assert "class marks for materials not in the data set: snad" in said
+    assert not any("snad" in w or "gone" in w for w in state.run.warnings)
+    # what is said is of the session shown: replaced by each load, kept by a refused one
+    key = demo.keys[0]
+    S.save_session(sessions, "refused", S.Session(
+        run=str(demo.run), size_class={"sand": "large"}, rois={key: [0, 0, 9999, 10]}))  # fmt: skip
+    with pytest.raises(GmvhError, match="not inside"):
+        state.load("refused")
+    assert state.name == "old" and " | ".join(state.session_warnings) == said
+    S.save_session(sessions, "plain", S.Session(run=str(demo.run)))
+    state.load("plain")
+    assert state.session_warnings == []
+    S.save_session(sessions, "adopted", S.Session(run=str(gone), notes="x"))
+    state.load("adopted")  # (the panel said only "loaded")
+    assert state.session_warnings == [
+        f"{sessions / 'adopted.json'}: saved for the run {gone}, which is gone; now this run's"
+    ]
+
+
+def test_a_session_with_no_clip_loads_whole_into_a_folder_that_takes_no_file(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A session saved before any clip was picked (clip null) into a sessions folder that
+    could not be written: the load went through, then the panel's pick of the first clip
+    failed to save, so the panel kept the other session's notes, which the next edit wrote
+    into the loaded one's file (found by a walkthrough). The first clip is now chosen by the
+    load itself, which writes nothing."""
+    from workbench import state as S
+
+    sessions = tmp_path / "s"
+    S.save_session(sessions, "b", S.Session(run=str(demo.run), notes="B's notes"))
+    assert json.loads((sessions / "b.json").read_text())["clip"] is None
+    args = workbench_args(str(demo.run), "--sessions-dir", str(sessions), "--session", "a")
+    state = app.open_state(args)
+    seen: list[str] = []
+    state.listeners.append(seen.append)
+
+    def refused(path: object, obj: object) -> None:
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(S, "atomic_write_json", refused)
+    state.load("b")
+    assert seen == [S.LOADED]  # (no change to save after it)
+    assert state.session.clip == state.clip_keys()[0] and state.session.notes == "B's notes"
+    monkeypatch.undo()
+    state.set_notes("B's notes, more")
+    assert json.loads((sessions / "b.json").read_text())["notes"] == "B's notes, more"
 
 
 def test_a_clip_whose_tracks_cannot_be_shown_is_shown_without_them_and_re_tracked(

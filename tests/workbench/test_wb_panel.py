@@ -51,6 +51,9 @@ def test_axis_pair_dropdowns_relog_the_map(panel: tuple[Panel, Any], tmp_path: P
     assert p.state.axis_pair == (2, 1) and (p.axis_i.value, p.axis_j.value) == ("z2", "z1")
     p.axis_j.value = "z3"
     assert p.state.axis_pair == (2, 3) and p.session_msg.content == ""
+    p.axis_i.value = "junk"  # (a crafted client's value raised out of the callback)
+    assert "latent axis 'junk' is not one of z0" in p.session_msg.content
+    assert p.state.axis_pair == (2, 3) and (p.axis_i.value, p.axis_j.value) == ("z2", "z3")
     p.session_name.value = "no-such-session"
     p.load.value = True  # a typed name that fails stays in its field to be corrected
     assert "no-such-session" in p.session_msg.content and p.session_name.value == "no-such-session"
@@ -189,6 +192,9 @@ def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None
 def test_parse_roi() -> None:
     assert parse_roi("1,2, 3 4") == [1, 2, 3, 4]
     assert parse_roi("1.4 2 3 4.6") == [1, 2, 3, 5]
+    for text in ("inf,0,10,10", "1e400,0,1,1", "nan 0 1 1"):  # (inf raised OverflowError)
+        with pytest.raises(GmvhError, match="type four numbers"):
+            parse_roi(text)
 
 
 def test_failed_retrack_is_reported(panel: tuple[Panel, Any]) -> None:
@@ -445,6 +451,36 @@ def test_retracking_is_kept_with_the_session(
     folder_tracks = p.bench.tracks_of(key)
     assert folder_tracks is not None and folder_tracks.points.shape[1] != 24
     assert (sessions / name).is_file()  # (other sessions may name it)
+
+
+def test_an_export_after_the_retracking_file_went_carries_the_tracks_shown(
+    panel: tuple[Panel, Any], demo: DemoRun, tmp_path: Path
+) -> None:
+    """The session's re-tracking file deleted while it is shown: the export failed and left an
+    empty tracks/ folder in the new export folder (found by a walkthrough). It now writes the
+    tracks shown; a session naming a missing file says to re-track, not to run `gmvh track`."""
+    p, _ = panel
+    sessions = tmp_path / "sessions"
+    key = p.bench.current_key()
+    _retrack_tiny(p)
+    name = S.load_session(sessions, "gui").retracked[key]
+    shown = p.bench.tracks[key].digest()
+    (sessions / name).unlink()
+    folder = tmp_path / "new" / "exp"
+    p.export_dir.value = str(folder)
+    p.export_button.value = True
+    assert "exported" in p.session_msg.content, p.session_msg.content
+    saved = S.Session.from_json(json.loads((folder / "session.json").read_text()), folder)
+    assert saved.retracked == {key: name}
+    from gmvh_core.tracking.result import TrackResult
+
+    assert TrackResult.load(folder / name).digest() == shown
+    assert not [p.name for p in folder.iterdir() if p.name.startswith(".")]
+    again = _reopen(demo.run, sessions, "gui")
+    assert key not in again.tracks
+    said = " | ".join(again.retrack_warnings)
+    assert f"{sessions / name}: the session's re-tracking of {key} is not there (re-track" in said
+    assert "gmvh track" not in said
 
 
 def test_unreadable_retracking_is_said(
