@@ -23,7 +23,7 @@ from typing import Any
 
 from gmvh_core.args import finite_float, port
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_can_make, check_not_inside_outputs, check_out_file
+from gmvh_core.io import check_can_make, check_not_inside_outputs, check_out_file, output_around
 
 log = logging.getLogger(__name__)
 
@@ -283,6 +283,11 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     # (a read-only working folder: every change would be refused, as its session is not saved)
     sessions = state.sessions_dir.absolute()
     check_can_make(sessions, sessions, "--sessions-dir (the session is saved on every change)")
+    around = output_around(sessions, itself=True)  # (a sessions/ folder in a data set reads as
+    if around is not None:  # a material; in a run, as a file `gmvh train --resume` refuses)
+        folder, marker, kind = around
+        raise GmvhError(sessions, f"--sessions-dir lies inside {kind} {folder} ({marker}): give "
+                        "a folder outside it, or run the workbench from another folder")  # fmt: skip
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None

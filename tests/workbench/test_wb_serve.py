@@ -167,6 +167,27 @@ def test_a_sessions_folder_that_takes_no_file_is_refused_before_any_server_start
     assert list(shared.iterdir()) == []
 
 
+def test_a_sessions_folder_inside_a_data_set_or_run_is_refused_before_any_server_starts(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`--sessions-dir DATA/millet` (or the default `sessions/` with the workbench started in
+    the run folder) was taken: a session saved there is a stray material folder of the data
+    set, or a file in the run that `gmvh train --resume` refuses."""
+    from gmvh_core.errors import GmvhError
+    from workbench import viewer
+
+    def no_viewer(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("the viewer was started")
+
+    monkeypatch.setattr(viewer, "start_viewer", no_viewer)
+    material = demo.keys[0].split("/")[0]
+    for inside, kind in ((demo.data / material, "a data set"), (demo.run / "s", "a training run")):
+        args = workbench_args(str(demo.run), "--seconds", "1", "--sessions-dir", str(inside))
+        with pytest.raises(GmvhError, match=f"--sessions-dir lies inside {kind} "):
+            args.func(args)
+        assert not (inside / "gui.json").exists()
+
+
 def test_a_recording_file_opens_with_its_layout(tmp_path: Path, monkeypatch) -> None:
     """An export's workbench.rrd, opened in the web viewer (`rerun --serve-web FILE`, Debian's
     chromium), showed Rerun's automatic grid: its layout was sent as the default only, which
