@@ -286,8 +286,8 @@ def serve(args: argparse.Namespace, state: Any, blueprint: Any) -> int:
     around = output_around(sessions, itself=True)  # (a sessions/ folder in a data set reads as
     if around is not None:  # a material; in a run, as a file `gmvh train --resume` refuses)
         folder, marker, kind = around
-        raise GmvhError(sessions, f"--sessions-dir lies inside {kind} {folder} ({marker}): give "
-                        "a folder outside it, or run the workbench from another folder")  # fmt: skip
+        raise GmvhError(sessions, f"--sessions-dir lies inside {kind} {folder} ({marker}): "
+                        "give a folder outside it, or start the workbench elsewhere")  # fmt: skip
     _stop_on_signals()
     rerun_viewer = viewer.start_viewer(args.host, args.rerun_port, args.web_port, args.native)
     server, bench = None, None
