@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import threading
 from pathlib import Path
 
 
@@ -22,6 +23,12 @@ class GmvhError(Exception):
 class Terminated(KeyboardInterrupt):
     """SIGTERM (`kill`), raised as an interrupt so that the same cleanup runs as for Ctrl-C.
     Unlike Ctrl-C it reaches only this process, not the commands it started."""
+
+
+# set by the CLI's SIGTERM handler with the Terminated it raises: Python prints and ignores an
+# exception raised in a __del__ or weakref callback (tqdm's), so the command went on and
+# exited 0; a command, and a study between its stages, stop on it as well
+TERMINATED = threading.Event()
 
 
 INTERRUPTED = "gmvh: interrupted; finished results are kept, nothing half-written"

@@ -91,15 +91,26 @@ def _worker_init(parent: int) -> None:
     of the command), so that it does not go on writing into a folder whose lock died with it."""
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    if sys.platform.startswith("linux"):
-        import ctypes
+    die_with_parent(parent)
 
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
-        except (OSError, AttributeError):  # (no prctl in this libc: the worker lives on)
-            return
-        if os.getppid() != parent:  # (the parent died before the request was made)
-            os._exit(128 + signal.SIGTERM)
+
+DIE_WITH_ENV = "GMVH_DIE_WITH"  # a study's stage command: the pid of the study that started it
+
+
+def die_with_parent(parent: int) -> None:
+    """On Linux, SIGTERM to this process when `parent` dies (a `kill -9` of the command that
+    started it), so that it does not go on writing into a folder whose lock died with it;
+    exit at once if `parent` is gone already. Elsewhere, nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+    except (OSError, AttributeError):  # (no prctl in this libc: the process lives on)
+        return
+    if os.getppid() != parent:  # (the parent died before the request was made)
+        os._exit(128 + signal.SIGTERM)
 
 
 def _in_share(fn: Callable[[T], R], share: int, task: T) -> R:

@@ -17,7 +17,7 @@ import sys
 import threading
 from typing import Any
 
-from gmvh_core.errors import INTERRUPTED, GmvhError, Terminated, os_error_line
+from gmvh_core.errors import INTERRUPTED, TERMINATED, GmvhError, Terminated, os_error_line
 
 COMMAND_MODULES = (
     "gmvh_core.sim.command",  # simulate, materials, physics
@@ -98,6 +98,7 @@ def _silence_stdout() -> None:
 
 
 def _interrupt(signum: int, frame: object) -> None:
+    TERMINATED.set()  # (what stops the command should this raise be swallowed: errors.py)
     raise Terminated  # (a KeyboardInterrupt) so that temporary files are removed on the way out
 
 
@@ -115,6 +116,12 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill` cleans up as Ctrl-C does
+    if _DEPTH.n == 1:
+        TERMINATED.clear()  # (a command's own; a study's stages keep the study's)
+        if parent := os.environ.pop("GMVH_DIE_WITH", None):  # a study's stage command
+            from gmvh_core.parallel import die_with_parent  # (parallel.DIE_WITH_ENV)
+
+            die_with_parent(int(parent))
     try:
         parser = build_parser()  # (light: no torch, rerun or viser; test_cli_flags.py checks)
         args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
@@ -147,7 +154,10 @@ def _main(argv: list[str] | None) -> int:
                 raise GmvhError(None, f"{os_error_line(exc)}: the training stream is not "
                                 f"written (the run in {args.out} is)") from None  # fmt: skip
             return code
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if TERMINATED.is_set():  # (its Terminated was swallowed: errors.TERMINATED)
+            raise Terminated
+        return code
     except GmvhError as exc:
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2

@@ -26,9 +26,9 @@ from typing import Any
 from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
-from gmvh_core.errors import GmvhError, Terminated
+from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
-from gmvh_core.parallel import EXECUTORS, release_ray
+from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import code_provenance, command_line, git_commit, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
@@ -323,7 +323,8 @@ class _Children:
 def _child(
     name: str, commands: list[list[str]], logs: Path, threads: int, children: _Children
 ) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
+           DIE_WITH_ENV: str(os.getpid())}  # (a `kill -9` of the study stops them too)  # fmt: skip
     path = logs / f"{name}.log"
     with open(path, "a", encoding="utf-8") as f:
         for argv in commands:
@@ -353,6 +354,8 @@ def _each(gmvh: Callable[[list[str]], int], commands: list[list[str]]) -> Callab
 
 
 def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
+    if TERMINATED.is_set():  # (a SIGTERM Python swallowed in a __del__ or weakref callback)
+        raise Terminated
     log.info("$ gmvh %s", shlex.join(argv))
     with command_line(["gmvh", *argv]):  # (what the stage's outputs record as their command)
         code = gmvh(argv)

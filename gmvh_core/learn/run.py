@@ -155,6 +155,22 @@ def check_data_there(run: TrainedRun) -> None:
             raise GmvhError(path, f"the run's {what} folder is not there (moved?): point the "
                             f"run at where its data set and tracks are now with `{follow}` (a "
                             "finished run trains nothing; its settings stay)")  # fmt: skip
+    check_not_being_written(run.cfg.data, run.cfg.tracks if run.cfg.model == "points" else None)
+
+
+def check_not_being_written(data: str | Path, tracks: str | Path | None) -> None:
+    """GmvhError naming the command that is writing the data set or tracks folder now (a
+    `gmvh track` still running): their clips would be read half made, and a missing tracks
+    file was said to need `gmvh track`, while it was running."""
+    from gmvh_core.io import held_by
+
+    for what, path in (("data set", data), ("tracks folder", tracks)):
+        if path is None or not Path(path).is_dir():
+            continue
+        writer = held_by(path)
+        if writer is not None:
+            raise GmvhError(path, f"{writer} is writing this {what} now: wait for it to "
+                            "finish, then run this again")  # fmt: skip
 
 
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:

@@ -32,6 +32,7 @@ from gmvh_core.io import (
     atomic_write_json,
     check_out_folder,
     read_json,
+    remove_leftovers,
     removed_if_unfinished,
     writing,
 )
@@ -217,11 +218,18 @@ def _prepare(
         cfg.cache_dir = str((out / "cache").resolve())
     if resume:
         if not (out / LAST).is_file():
-            raise GmvhError(out / LAST, "nothing to resume (no checkpoint)")
+            why = ("its training stopped before the first epoch ended (run the same `gmvh "
+                   "train` again without --resume)" if (out / CONFIG_NAME).is_file()
+                   else "no checkpoint")  # fmt: skip
+            raise GmvhError(out / LAST, f"nothing to resume: {why}")
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
         diff = resume_diff(old, cfg)
         if diff:
             raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
+        if old.threads != cfg.threads:  # (allowed: another machine may have other cores)
+            log.warning("%s: --threads %d, the run trained with %d: the resumed run is not "
+                        "bit for bit an unbroken one (sums in another order)", out, cfg.threads,
+                        old.threads)  # fmt: skip
         # (the frame cache is the one asked for now: a moved run's old one may be another's)
         cfg.input_shape, cfg.n_classes, cfg.split_by = old.input_shape, old.n_classes, old.split_by
         done = int(read_checkpoint(out / LAST, cfg)["state"]["epoch"])  # (checked before any write)
@@ -390,8 +398,19 @@ def train_run(
         if world()[0] == 0
         else contextlib.nullcontext()
     )
+    from gmvh_core.learn.run import check_not_being_written
+
+    check_not_being_written(cfg.data, cfg.tracks if cfg.model == "points" else None)
     with hold, removed_if_unfinished(out, _holds_work):  # (a new run stopped before it saved)
+        if world()[0] == 0 and out.is_dir():  # (held whole: no other command's are there)
+            if left := remove_leftovers(out, depth=RUN_DEPTH):
+                log.info("%s: removed %d temporary file(s) a killed command left", out, left)
         return _train(cfg, out, callbacks, resume, split)
+
+
+# how deep a run's temporary files lie: RUN/lomo/<material>/s0/checkpoints/.last.pt.x.tmp,
+# RUN/cache/<material>/<clip>/.frames_*.npz.x.tmp
+RUN_DEPTH = 5
 
 
 def _holds_work(out: Path) -> bool:

@@ -432,7 +432,9 @@ def _simulate_dataset(
     for line in too_large_for_view(its_materials, cfg):
         log.warning("%s", line)
     with removed_if_unfinished(out, lambda d: bool(clip_meta_paths(d))):  # no clip done
-        if left := remove_leftovers(out, depth=2):  # (held: none of another command's)
+        # (held: none of another command's; depth 3: a finished clip's meta.json is written
+        # again with its timings, and a kill then leaves `.meta.json.x.tmp` in its folder)
+        if left := remove_leftovers(out, depth=3):
             log.info("%s: removed %d temporary folder(s) of a simulate that was killed", out, left)
         init_dataset(out, cat.text)
         done = [clip_exists(t.out_root, t.material.name, t.clip_id) for t in tasks]

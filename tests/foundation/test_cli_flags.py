@@ -22,7 +22,46 @@ def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> Non
             cli._interrupt(signal.SIGTERM, None)
     finally:
         signal.signal(signal.SIGTERM, before)
+        from gmvh_core.errors import TERMINATED
+
+        TERMINATED.clear()  # (the handler's flag: of this process's command, not of others)
     assert "materials from" in capsys.readouterr().out
+
+
+def test_a_sigterm_swallowed_on_its_way_still_stops_the_command(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Found by a walkthrough: a SIGTERM that landed in a weakref callback (tqdm's WeakSet)
+    had its Terminated printed and ignored by Python; the study ran on and exited 0. The
+    handler's flag now stops the command when it returns, and a study before its next stage."""
+    import argparse
+
+    from gmvh_core.errors import TERMINATED, Terminated
+    from workbench import demo
+
+    def swallowed(args: argparse.Namespace) -> int:
+        try:
+            cli._interrupt(signal.SIGTERM, None)
+        except Terminated:  # (as Python does with an exception raised in a __del__)
+            pass
+        return 0
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--verbose", action="store_true")
+    parser.set_defaults(func=swallowed, command="stand-in")
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    try:
+        assert cli.main([]) == 143
+        assert "gmvh: interrupted" in capsys.readouterr().err
+        ran: list[list[str]] = []
+        with pytest.raises(Terminated):  # the study's next stage is not started
+            demo._call(lambda argv: ran.append(argv) or 0, ["train"])
+        assert ran == []
+    finally:
+        TERMINATED.clear()
+    parser.set_defaults(func=lambda args: 0)
+    TERMINATED.set()  # (an earlier command's, in this process: each starts with it down)
+    assert cli.main([]) == 0 and not TERMINATED.is_set()
 
 
 def test_kill_exits_143_and_ctrl_c_130(

@@ -145,3 +145,44 @@ def test_an_idle_worker_and_a_worker_killed_alone_end_without_a_traceback(tmp_pa
         assert names[0].startswith(".c000.") and names[0].endswith(".partial")  # (SIGKILL's)
     finally:
         _end(proc)
+
+
+MIDDLE = """
+import os, subprocess, sys, time
+env = {**os.environ, "GMVH_DIE_WITH": str(os.getpid())}  # (as a study gives its stage commands)
+child = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=env)
+print(child.pid, flush=True)
+time.sleep(120)
+"""
+STAGE = """
+import os, time
+from gmvh_core.parallel import die_with_parent
+die_with_parent(int(os.environ["GMVH_DIE_WITH"]))  # (what the CLI does with it)
+time.sleep(120)
+"""
+
+
+def test_a_studys_stage_command_ends_when_the_study_is_killed(tmp_path: Path) -> None:
+    """Found by a walkthrough: after `kill -9` of `gmvh demo --workers 2`, its evaluate and
+    embed commands ran on with no parent and wrote the run, whose lock had died with the
+    study; the next study then failed on that lock."""
+    proc = subprocess.Popen([sys.executable, "-c", MIDDLE, STAGE], stdout=subprocess.PIPE,
+                            start_new_session=True)  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        child = int(proc.stdout.readline())
+        time.sleep(2.0)  # (the child has made its request)
+        assert _alive(child)
+        proc.kill()
+        _wait_dead([child])
+    finally:
+        _end(proc)
+
+
+def test_a_stage_command_whose_study_is_gone_does_not_start() -> None:
+    """`gmvh` run with GMVH_DIE_WITH naming a process that is not its parent (the study died
+    before the command made its request) stops at once, as a SIGTERM'd command does."""
+    env = {**os.environ, "GMVH_DIE_WITH": "1"}
+    done = subprocess.run([sys.executable, "-m", "workbench.cli", "materials"], env=env,
+                          capture_output=True, timeout=60)  # fmt: skip
+    assert done.returncode == 143 and done.stdout == b""

@@ -403,3 +403,53 @@ def test_frame_cache_follows_a_moved_run_and_keeps_a_chosen_one(tmp_path: Path) 
     (tmp_path / "data" / "frames").mkdir(parents=True)  # a chosen folder named cache: kept
     mine = str(tmp_path / "data" / "frames" / "cache")
     assert frame_cache(TrainConfig(cache_dir=mine), copy) == mine
+
+
+def test_a_run_is_cleared_of_the_temporary_files_a_killed_command_left(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """A `kill -9` while a checkpoint, the history or a clip's frame cache was being written
+    left its `.NAME.x.tmp`; no later command removed it (found by a walkthrough: 18 KB a clip
+    in a vf run's cache). `gmvh train`, which holds the whole run, now removes them."""
+    out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    left = [out / ".history.json.k7m.tmp", out / "checkpoints" / ".last.pt.x1y.tmp",
+            out / "cache" / "bean" / "c01" / ".frames_32x64x48_ab.npz.q2w.tmp",
+            out / "lomo" / "bean" / "s0" / "checkpoints" / ".best.pt.z9z.tmp"]  # fmt: skip
+    for p in left:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"half")
+    mine = out / "notes.tmp"  # (not a name the atomic writers give: kept)
+    mine.write_text("mine")
+    train_run(_cfg(tiny, epochs=2), out, resume=True)
+    assert not any(p.exists() for p in left) and mine.read_text() == "mine"
+
+
+def test_train_waits_for_no_one_and_names_who_writes_its_tracks(tiny: Tiny, tmp_path: Path) -> None:
+    """`gmvh train` on tracks `gmvh track` was still writing said a clip's tracks file was not
+    found, "run `gmvh track` first" (found by a walkthrough). It now names the writer."""
+    from gmvh_core.io import writing
+
+    with writing(tiny.tracks, "gmvh track"):
+        with pytest.raises(GmvhError, match="`gmvh track` \\(process \\d+\\) is writing this "
+                           "tracks folder now: wait for it"):  # fmt: skip
+            train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_of_a_run_killed_in_its_first_epoch_and_with_other_threads(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Found by a walkthrough: a run killed before its first checkpoint said only "nothing to
+    resume (no checkpoint)"; `--threads` changed on resume was taken silently, while the
+    resumed weights then differ from an unbroken run's (by about 3e-8)."""
+    import logging
+    import shutil
+
+    out = train_run(_cfg(tiny, epochs=1, threads=1), tmp_path / "run")
+    caplog.set_level(logging.WARNING, logger="gmvh_core.learn.train")
+    train_run(_cfg(tiny, epochs=2, threads=2), out, resume=True)
+    assert "--threads 2, the run trained with 1: the resumed run is not bit for bit" in caplog.text
+    shutil.rmtree(out / "checkpoints")  # (as a `kill -9` in the first epoch leaves it)
+    with pytest.raises(GmvhError, match="nothing to resume: its training stopped before the "
+                       "first epoch ended \\(run the same `gmvh train` again without"):  # fmt: skip
+        train_run(_cfg(tiny, epochs=2, threads=2), out, resume=True)

@@ -312,3 +312,15 @@ def test_the_data_sets_own_catalog_and_its_checks(
     with pytest.raises(GmvhError, match=r"materials.millet.size_mm is 9.0, but millet/c000 was "
                        r"simulated with 2.0 \(its meta.json\)"):  # fmt: skip
         from_dataset(load_dataset(out))
+
+
+def test_a_killed_simulates_temporary_file_in_a_finished_clip_is_removed(tmp_path: Path) -> None:
+    """A finished clip's meta.json is written again with its timings; a kill then left an
+    empty `.meta.json.x.tmp` in the clip's folder, which no later run removed (found by a
+    walkthrough: the clean-up looked 2 levels deep)."""
+    base = ["simulate", "--preset", "tiny", "--material", "glass_beads", "--out", str(tmp_path)]
+    assert main(base) == 0
+    left = tmp_path / "glass_beads" / "c000" / ".meta.json.5yfa7og0.tmp"
+    left.write_bytes(b"")
+    assert main(base) == 0
+    assert not left.exists() and (left.parent / "meta.json").is_file()
