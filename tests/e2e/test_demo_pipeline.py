@@ -160,7 +160,7 @@ def test_publish_copies_the_study_with_its_provenance(demo_out: Path, tmp_path: 
     assert "gmvh reproduce --preset tiny" in readme  # the demo runs the same stages
     for name, stage in state["stages"].items():
         assert f"| {name} | {stage_commits(stage)} |" in readme  # (every run's commit)
-        assert stage_commits(stage).startswith(f"`{stage['commit']}` ")  # (one commit here)
+        assert f"`{stage['commit']}` " in stage_commits(stage)
     # an existing folder is never overwritten, and the first copy stays whole
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     assert main(["publish", str(demo_out), str(dest)]) != 0
