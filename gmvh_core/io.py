@@ -205,6 +205,15 @@ def check_not_inside_outputs(path: Path, flag: str) -> None:
                         "outside it")  # fmt: skip
 
 
+def check_replaces_own(path: Path, ours: Callable[[Path], bool], what: str, flag: str) -> None:
+    """Refuse, before any work, an output file that exists and is not `what` (`ours(path)` is
+    false): a user's file that has the name is never replaced."""
+    from gmvh_core.errors import GmvhError
+
+    if path.exists() and not ours(path):
+        raise GmvhError(path, f"exists and is not {what}: give a new file for {flag}")
+
+
 def check_out_file(path: str | Path, flag: str = "--out", probe: bool = False) -> None:
     """Refuse, before any work, an output file path that is a folder or lies under a file;
     with `probe`, also one whose nearest existing folder takes no new file (tried with an

@@ -156,16 +156,18 @@ RRD_MAGIC = b"RRF"  # how a Rerun recording file starts (RRF2 in this SDK)
 def check_rrd_out(path: Path, flag: str) -> None:
     """Refuse an existing FILE.rrd that is not a Rerun recording (a user's file named so):
     only an earlier recording, or an empty file, is replaced."""
-    if not path.is_file():
-        return
+    from gmvh_core.io import check_replaces_own
+
+    check_replaces_own(path, _is_recording, "a Rerun recording", flag)
+
+
+def _is_recording(path: Path) -> bool:
     try:
         with path.open("rb") as f:
             head = f.read(len(RRD_MAGIC))
-    except OSError as exc:
-        raise GmvhError(path, f"cannot read it ({exc.strerror})") from None
-    if head and head != RRD_MAGIC:
-        raise GmvhError(path, f"exists and is not a Rerun recording: give a new FILE.rrd for "
-                        f"{flag}")  # fmt: skip
+    except OSError:
+        return False
+    return head in (b"", RRD_MAGIC)
 
 
 class RrdFile:

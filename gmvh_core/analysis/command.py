@@ -13,7 +13,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
-from gmvh_core.io import check_writes_into, writing
+from gmvh_core.io import check_replaces_own, check_writes_into, writing
 from gmvh_core.presets import MIN_CLIPS
 from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
 
@@ -230,9 +230,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
             raise GmvhError(args.out, "--out must end in .csv or .json")
         check_out_file(args.out, probe=True)
         check_not_inside_outputs(args.out, "--out")
-        if args.out.is_file() and not _is_estimates_file(args.out):
-            raise GmvhError(args.out, "exists and is not an estimates file gmvh wrote: give a "
-                            "new file for --out")  # fmt: skip
+        check_replaces_own(args.out, _is_estimates_file, "an estimates file gmvh wrote", "--out")
     videos = estimate_inputs(args.video)
     cfg = EstimateConfig(
         video=videos[0] if videos else args.video[0],

@@ -43,6 +43,7 @@ from gmvh_core.io import (
     atomic_write_text,
     check_not_inside_outputs,
     check_out_file,
+    check_replaces_own,
     check_writes_into,
     read_json,
 )
@@ -503,9 +504,8 @@ def check_latents_out(out: Path) -> None:
     check_out_file(out, probe=True)
     check_not_inside_outputs(out, "--out")
     for path, header in ((out, LATENTS_HEADER), (by_material_path(out), BY_MATERIAL_HEADER)):
-        if path.exists() and not _starts_with(path, header):
-            raise GmvhError(path, "exists and is not a latents CSV gmvh wrote: give a new file "
-                            "for --out")  # fmt: skip
+        check_replaces_own(path, functools.partial(_starts_with, header=header),
+                           "a latents CSV gmvh wrote", "--out")  # fmt: skip
 
 
 def _starts_with(path: Path, header: str) -> bool:

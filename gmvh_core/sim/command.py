@@ -13,7 +13,12 @@ from gmvh_core.args import finite_float, int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, check_not_inside_outputs, check_out_file
+from gmvh_core.io import (
+    atomic_write_json,
+    check_not_inside_outputs,
+    check_out_file,
+    check_replaces_own,
+)
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.recording import CATALOG_NAME, DATASET_NAME
 from gmvh_core.sim.config import PRESETS, get_preset
@@ -159,15 +164,15 @@ PHYSICS_KEYS = ("depth_force", "density_ratio", "checks")  # what every physics 
 def check_physics_out(out: Path) -> None:
     """Refuse an --out that exists and is not an earlier physics report (a user's notes were
     replaced by one: found by a walkthrough)."""
-    if not out.exists():
-        return
+    check_replaces_own(out, _is_physics_report, "a physics report gmvh wrote", "--out")
+
+
+def _is_physics_report(path: Path) -> bool:
     try:
-        found = json.loads(out.read_text(encoding="utf-8"))
+        found = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        found = None
-    if not (isinstance(found, dict) and all(k in found for k in PHYSICS_KEYS)):
-        raise GmvhError(out, "exists and is not a physics report gmvh wrote: give a new file "
-                        "for --out")  # fmt: skip
+        return False
+    return isinstance(found, dict) and all(k in found for k in PHYSICS_KEYS)
 
 
 def cmd_physics(args: argparse.Namespace) -> int:

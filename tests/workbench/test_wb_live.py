@@ -65,7 +65,7 @@ def test_rerun_save_replaces_a_recording_only_with_a_whole_stream(tmp_path: Path
     for bad, message in ((tmp_path / "config.json", "give a FILE.rrd"),
                          (tmp_path / "a_folder.rrd", "is a folder"),
                          (tmp_path / "notes.rrd", "exists and is not a Rerun recording: give a "
-                          "new FILE.rrd for --rerun-save")):  # fmt: skip
+                          "new file for --rerun-save")):  # fmt: skip
         with pytest.raises(GmvhError, match=message):
             TrainingStreamer(save=bad)
     assert (tmp_path / "notes.rrd").read_text() == "keep me"
