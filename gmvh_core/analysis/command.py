@@ -387,15 +387,14 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_analyze_cmd)
 
 
-def check_external_tracks(data: Path, tracks: Path) -> None:
-    """--external's tracks are of its data set and hold every clip's file: refused after the
-    controls had trained, it cost minutes (found by a walkthrough)."""
-    from gmvh_core.recording import load_dataset
+def check_external_tracks(data: Path, clips: list[Any], tracks: Path) -> None:
+    """--external's tracks are of its data set (`clips`, as loaded) and hold every clip's
+    file: refused after the controls had trained, it cost minutes (found by a walkthrough)."""
     from gmvh_core.tracking.dataset import check_tracks_of
     from gmvh_core.tracking.result import tracks_path
 
     check_tracks_of(tracks, data)
-    for clip in load_dataset(data).clips:
+    for clip in clips:
         path = tracks_path(tracks, clip.material, clip.clip_id)
         if not path.is_file():
             raise GmvhError(path, f"tracks file not found, of {data}'s clip {clip.key} (run "
@@ -412,13 +411,13 @@ def run_analyze_cmd(args: argparse.Namespace) -> int:
     raw = read_json(run_cfg) if run_cfg.is_file() else None  # (load_run names a bad one)
     own = raw.get("data") if isinstance(raw, dict) else None
     for data, tracks in args.external:  # before the controls train for minutes
-        load_dataset(data)
+        clips = load_dataset(data).clips
         if own and Path(data).resolve() == Path(str(own)).resolve():
             raise GmvhError(data, "--external: this is the run's own data set (its clips are "
                             "scored as seen or unseen already); give another data set")  # fmt: skip
         if not Path(tracks).is_dir():
             raise GmvhError(tracks, "tracks folder not found (run `gmvh track`)")
-        check_external_tracks(Path(data), Path(tracks))
+        check_external_tracks(Path(data), clips, Path(tracks))
     cfg = AnalyzeConfig(
         seeds=args.seeds,
         seed_epochs=args.seed_epochs,
