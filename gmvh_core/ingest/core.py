@@ -8,7 +8,7 @@ import math
 import re
 import shutil
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -324,10 +324,13 @@ def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
     return cfg.first_frame, None if cfg.frames is None else cfg.first_frame + cfg.frames
 
 
-def phase_window(cfg: IngestConfig, src: SourceVideo, margin_s: float) -> tuple[int, int] | None:
-    """The frames (first, stop) of the given phase and `margin_s` on each side, not the whole
-    recording (a 2-minute video converted whole to use its 7 seconds); None when that is the
-    whole video, or the phase is not inside it (for the checks after to say so)."""
+def phase_window(
+    cfg: IngestConfig, src: SourceVideo, margin_s: float, what: str = "given"
+) -> tuple[int, int] | None:
+    """The frames (first, stop) of the phase (`what`: given, or detected) and `margin_s` on
+    each side, not the whole recording (a 2-minute video converted whole to use its 7
+    seconds); None when that is the whole video, or the phase is not inside it (for the
+    checks after to say so)."""
     assert cfg.phase_start_s is not None and cfg.phase_end_s is not None
     start_v, end_v = cfg.phase_start_s - cfg.force_offset_s, cfg.phase_end_s - cfg.force_offset_s
     if start_v < -1e-6 or end_v > src.n_frames / src.fps + 1e-6:  # (said on the whole video)
@@ -338,8 +341,8 @@ def phase_window(cfg: IngestConfig, src: SourceVideo, margin_s: float) -> tuple[
     first, stop = max(first, 0), min(stop, src.n_frames)
     if not first < stop or (first == 0 and stop == src.n_frames):
         return None
-    log.info("%s: converting frames %d..%d, the given phase and %g s on each side", cfg.video,
-             first, stop - 1, margin_s)  # fmt: skip
+    log.info("%s: converting frames %d..%d, the %s phase and %g s on each side", cfg.video,
+             first, stop - 1, what, margin_s)  # fmt: skip
     return first, stop
 
 
@@ -509,9 +512,17 @@ def _ingest(cfg: IngestConfig) -> Clip:
         check_coverage(force, cfg.force, t0, t1_est)
         check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
     if force is not None and (cfg.phase_start_s is None or cfg.phase_end_s is None):
-        plan_phase(force, cfg, t0, t1_est, frame_s)  # (a phase it cannot find is said before
-        # the long transcode: a 4K minute took 52 s to say so; found again after it, on the
-        # video's exact span)
+        start, end, _ = plan_phase(force, cfg, t0, t1_est, frame_s)  # (a phase it cannot find
+        # is said before the long transcode: a 4K minute took 52 s to say so; found again
+        # after it, on the video's exact span)
+        if cfg.phase_margin_s is not None:  # (estimate's query clip: the detected phase's
+            # part, as a given one's; a 1800-frame video was converted whole for 511)
+            found = replace(cfg, phase_start_s=start, phase_end_s=end)
+            window = phase_window(found, src, cfg.phase_margin_s, "detected")
+            if window is not None:
+                span = window
+                t0 = cfg.force_offset_s + span[0] / src.fps
+                t1_est = t0 + (span_frames(src, span) - 1) / src.fps
     _hint_cut(cfg, src, span, t0, t1_est)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)

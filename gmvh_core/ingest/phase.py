@@ -5,8 +5,9 @@ The rule (documented in docs/INGEST.md) works for a force that plateaus along th
 1. Resample the resultant force on a uniform grid and smooth it with a centred moving average
    of `smooth_s` seconds; its noise is 1.4826 x the median absolute raw-minus-smoothed
    residual, over sqrt(window).
-2. Rough span: `lo` the lower of the medians of the first and last `edge_frac` of the record,
-   `L` the median of the smoothed force above the midpoint between `lo` and its maximum; the
+2. Rough span: `lo` the lowest of the medians of the first and last `edge_frac` of the
+   record and of its first and last `edge_s` seconds (a short rest in a long record), `L` the
+   median of the smoothed force above the midpoint between `lo` and its maximum; the
    span runs from the first to the last sample at half way from `lo` to `L`. `L - lo` must
    exceed `min_contrast` noise units, else a GmvhError asks for the phase.
 3. Start: a continuous three-piece line (flat baseline, ramp, drag of any slope) is fitted by
@@ -37,6 +38,7 @@ class PhaseRule:
 
     smooth_s: float = 0.1  # width of the moving-average smoothing window (s)
     edge_frac: float = 0.05  # share of the record at each end that gives the rough baseline
+    edge_s: float = 0.25  # and the time at each end (a 0.5 s rest in a 60 s record)
     min_contrast: float = 8.0  # least rise of the drag level over the baseline, in noise units
     rise_frac: float = 0.1  # share of the rise from baseline to drag level that anchors the ramp
     step_s: float = 0.02  # grid of the breakpoints of the piecewise-linear fit (s)
@@ -163,14 +165,16 @@ def detect_phase(
     window = max(1, int(round(rule.smooth_s * rule.rate_hz)))
     s = _moving_average(f, window)
     noise = 1.4826 * float(np.median(np.abs(f - s))) / np.sqrt(window)  # of the smoothed force
-    m = max(2, int(round(rule.edge_frac * len(s))))
-    lo = min(float(np.median(s[:m])), float(np.median(s[-m:])))
+    lo = min(
+        min(float(np.median(s[:m])), float(np.median(s[-m:])))
+        for m in (max(2, round(rule.edge_frac * len(s))), max(2, round(rule.edge_s * rule.rate_hz)))
+    )
     level = float(np.median(s[s >= 0.5 * (lo + float(s.max()))]))
     if not level - lo > rule.min_contrast * noise:
         share = f"{rule.edge_frac:.0%}"
         raise _no_phase(where, f"no clear rise of the force above its baseline (read from the "
-                        f"first and last {share} of the record: a rest at both ends shorter "
-                        "than that reads as the drag)")  # fmt: skip
+                        f"first and last {share} and {rule.edge_s:g} s of the record: a record "
+                        "with no rest at either end reads as all drag)")  # fmt: skip
     half = np.flatnonzero(s >= 0.5 * (lo + level))
     i_up, i_down = int(half[0]), int(half[-1])
     rise = max(rule.rise_frac * (level - lo), 4.0 * noise)  # above the baseline's noise

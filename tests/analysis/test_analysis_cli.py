@@ -1527,6 +1527,56 @@ def test_estimate_converts_only_the_given_phase_of_a_long_video(
     assert f"is outside the video (0.0000..{n / fps:.4f} s" in capsys.readouterr().err
 
 
+def test_estimate_converts_only_the_detected_phase_of_a_long_video(
+    tiny_run: TinyRun, tmp_path: Path, capsys, caplog, monkeypatch
+) -> None:
+    """With --force and no phase flags, the phase detected from the force is converted with
+    its margin, as a given one is (the whole 1800-frame video was converted for 511), and
+    the report's phase is the one detected on the whole video."""
+    import gmvh_core.analysis.estimate as E
+    import gmvh_core.ingest.core as C
+
+    clip = tiny_run.data / "pebble" / "c01"
+    fps, frames = (
+        json.loads((clip / "meta.json").read_text())["fps"],
+        read_frames(clip / "video.mp4"),
+    )
+    pad = int(3 * fps)  # 3 s of a still bed before and after the drag
+    long = tmp_path / "long.mp4"
+    write_video(long, [frames[0]] * pad + list(frames) + [frames[-1]] * pad, fps)
+    n = 2 * pad + len(frames)
+    t = np.arange(0, n / fps, 0.01)
+    on, off = pad / fps, (pad + len(frames)) / fps  # the drag's plateau, after its ramp
+    f = 0.1 + 2.0 * np.clip((t - on + 0.3) / 0.3, 0, 1) * np.clip((off + 0.1 - t) / 0.1, 0, 1)
+    force = tmp_path / "long.csv"
+    rows = "".join(f"{a:.4f},{b:.5f},0\n" for a, b in zip(t, f, strict=True))
+    force.write_text("t_s,fx_n,fy_n\n" + rows)
+    argv = ["estimate", str(tiny_run.run), "--video", str(long), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20", "--json", "--force", str(force),
+            "--depth-m", "0.05"]  # fmt: skip
+    spans: list[tuple[int, int | None]] = []
+    convert = C.convert_video
+
+    def converting(src, out, w, h, span):  # type: ignore[no-untyped-def]
+        spans.append(span)
+        return convert(src, out, w, h, span)
+
+    monkeypatch.setattr(C, "convert_video", converting)
+    with caplog.at_level("INFO"):
+        assert main(argv) == 0
+    cut = json.loads(capsys.readouterr().out)
+    assert cut["phase"]["source"] == "the force (detected)"
+    start, end = cut["phase"]["start_s"], cut["phase"]["end_s"]
+    assert on - 0.2 <= start <= on + 0.2 and off - 0.2 <= end <= off + 0.1
+    margin = max(2, math.ceil(E.PHASE_MARGIN_S * fps))
+    assert spans == [(math.floor(start * fps) - margin, math.ceil(end * fps) + margin + 1)]
+    assert "the detected phase and 0.25 s on each side" in caplog.text
+    monkeypatch.setattr(E, "PHASE_MARGIN_S", None)  # the whole video
+    assert main(argv) == 0
+    whole = json.loads(capsys.readouterr().out)
+    assert spans[-1] == (0, None) and whole["phase"] == cut["phase"]
+
+
 def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     """A data set folder (each of its clips) and more --video: the run read once, a table, a
     CSV row per video; one that fails is its row's error, and the command says so."""

@@ -516,4 +516,4 @@ def test_a_force_without_a_phase_is_refused_before_the_transcode(
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "cannot detect the constant-velocity phase (no clear rise of the force above its " \
-        "baseline (read from the first and last 5% of the record" in err  # fmt: skip
+        "baseline (read from the first and last 5% and 0.25 s of the record" in err  # fmt: skip

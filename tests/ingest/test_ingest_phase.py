@@ -157,3 +157,16 @@ def test_resample_interpolates_sparse_force() -> None:
     t = np.array([0.0, 1.0, 2.0])
     out = resample_force(make(t, np.array([0.0, 10.0, 0.0])), np.array([0.25, 1.5]))
     np.testing.assert_allclose(out.fx_n, [2.5, 5.0])
+
+
+@pytest.mark.parametrize(("length", "rest"), [(60.0, 0.5), (120.0, 1.0), (90.0, 0.3)])
+def test_a_short_rest_in_a_long_record(length: float, rest: float) -> None:
+    """A 0.5 s rest at each end of a 60 s record lay inside the first and last 5% that gave
+    the baseline, which then read as the drag ("no clear rise")."""
+    t = np.arange(0, length, 0.01)
+    ramp, stop = rest + 0.4, length - rest
+    f = np.clip((t - rest) / 0.4, 0, 1) * np.clip((stop - t) / 0.1, 0, 1) * 4.0 + 0.2
+    f = f + 0.05 * np.random.default_rng(1).standard_normal(len(t))
+    start, end = detect_phase(make(t, f), "f.csv")
+    assert ramp - 0.2 <= start <= ramp + 0.2
+    assert stop - 0.3 <= end <= stop + 0.05
