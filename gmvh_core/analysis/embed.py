@@ -49,7 +49,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.learn.data import dataset_beds
 from gmvh_core.provenance import provenance
-from gmvh_core.recording import load_dataset
+from gmvh_core.recording import DATASET_NAME, load_dataset
 
 log = logging.getLogger(__name__)
 LATENTS_NAME, BY_MATERIAL_NAME, PAIRS_NAME = (
@@ -618,7 +618,7 @@ def rank_from_file(
     split = read_json(run_dir / "split.json")  # (as written: the lists it holds)
     split = split if isinstance(split, dict) else {}
     check_latents_of_run(run_dir / LATENTS_NAME, cfg.latent_dim, split, keys, mats, splits, z)
-    known = load_known(Path(cfg.data), marks, run_dir)
+    known, notes = known_for_ranking(run_dir, Path(cfg.data), marks, sorted(set(mats)))
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
     try:
         ranking = seen_pairs(emb, z, known)
@@ -627,5 +627,32 @@ def rank_from_file(
             raise
         raise GmvhError(run_dir / LATENTS_NAME, exc.problem) from None
     seen = [m for m, sp in zip(mats, splits, strict=True) if sp in SEEN_SPLITS]
-    notes = unranked_notes(seen, known.size, known.density, pair)
+    notes += unranked_notes(seen, known.size, known.density, pair)
     return ranking, choose_pair(ranking, pair, z.shape[1]), notes
+
+
+def known_for_ranking(
+    run_dir: Path, data: Path, marks: str | Path | None, materials: list[str]
+) -> tuple[Known, list[str]]:
+    """What ranks a run's axis pairs: the catalog of its data set `data`, or the class marks
+    over it; for a run sent without its data set, the marks alone (their names checked against
+    the run's `materials`) or the catalog values its calibration was made on (`gmvh pairs` of
+    such a run failed naming the data set). Notes say which, when the data set is not there."""
+    if (data / DATASET_NAME).is_file():
+        return load_known(data, marks, run_dir), []
+    gone = f"the run's data set {data} is not here: "
+    if marks:
+        known = apply_marks(Known(), marks, materials, run_dir)
+        return known, [gone + "the marks alone rank the pairs (a session's marks without the "
+                       "catalog's classes under them)"]  # fmt: skip
+    path = run_dir / CALIBRATION_NAME
+    if not path.is_file():
+        raise GmvhError(data, "the run's data set is not here, nor a calibration of the run "
+                        f"({path}) holding its catalog values: give --marks, or the data set "
+                        "at this path")  # fmt: skip
+    cal = Calibration.load(path)
+    if "class" in (cal.size_kind, cal.density_kind):
+        raise GmvhError(path, f"was made on class marks and the run's data set {data} is not "
+                        "here to give the catalog's values: give --marks")  # fmt: skip
+    known = Known(size=dict(cal.size_known), density=dict(cal.density_known))
+    return known, [gone + f"the catalog values its calibration ({path}) was made on rank the pairs"]

@@ -113,6 +113,45 @@ def test_embed_out_keeps_the_run_whole(
     assert (basis.read_bytes(), basis.stat().st_mtime_ns) == before
 
 
+def test_pairs_of_a_run_sent_without_its_data_set(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """A run sent alone re-ranks its pairs on the catalog values of its calibration, or on
+    the marks alone (it failed naming the data set, with --marks too)."""
+    assert main(["embed", str(tiny_run.run)]) == 0
+    capsys.readouterr()
+    assert main(["pairs", str(tiny_run.run)]) == 0
+    here = capsys.readouterr().out
+    sent = tmp_path / "sent"
+    shutil.copytree(tiny_run.run, sent)
+    cfg = json.loads((sent / "config.json").read_text())
+    cfg["data"] = str(tmp_path / "gone")  # (the sender's path, not on this machine)
+    (sent / "config.json").write_text(json.dumps(cfg))
+    assert main(["pairs", str(sent)]) == 0
+    out = capsys.readouterr().out
+    assert f"note: the run's data set {tmp_path / 'gone'} is not here: the catalog values" in out
+    assert [s for s in out.splitlines() if not s.startswith("note")] == [
+        s for s in here.splitlines() if not s.startswith("note")
+    ]
+    marks = tmp_path / "marks.json"
+    seen = [m for m in MATERIALS if m not in UNSEEN]
+    marks.write_text(json.dumps({seen[0]: {"size": "small"}, seen[1]: {"size": "large"}}))
+    assert main(["pairs", str(sent), "--marks", str(marks)]) == 0
+    assert "is not here: the marks alone rank the pairs" in capsys.readouterr().out
+    marks.write_text(json.dumps({"ghost": {"size": "small"}}))
+    assert main(["pairs", str(sent), "--marks", str(marks)]) == 2
+    assert "unknown material(s) in class marks: ghost" in capsys.readouterr().err
+    cal = json.loads((sent / "calibration.json").read_text())
+    (sent / "calibration.json").write_text(json.dumps({**cal, "size_kind": "class"}))
+    assert main(["pairs", str(sent)]) == 2
+    assert "calibration.json: was made on class marks and the run's data set" in (
+        capsys.readouterr().err
+    )
+    (sent / "calibration.json").unlink()
+    assert main(["pairs", str(sent)]) == 2
+    assert "is not here, nor a calibration of the run" in capsys.readouterr().err
+
+
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
     run_files = ["calibration.json", "track_basis.npz", "latents.csv", "axis_pairs.json"]
