@@ -494,6 +494,18 @@ def read_json(path: str | Path) -> Any:
         raise GmvhError(path, f"not valid JSON ({short(str(exc))})") from None
 
 
+def read_json_object(path: str | Path) -> dict[str, Any] | None:
+    """A JSON object's file, or None where there is no file, it cannot be read or holds
+    no object (for records that count as absent then: a run's history or provenance)."""
+    from gmvh_core.errors import GmvhError
+
+    try:
+        rec = read_json(path) if Path(path).is_file() else None
+    except GmvhError:
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
 def short(text: str, limit: int = 200) -> str:
     """`text` cut to `limit` characters for a one-line message (a 1 MB CSV cell, a 100 KB name
     was echoed whole)."""

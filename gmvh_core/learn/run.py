@@ -14,7 +14,7 @@ from torch import nn
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import of_kind
-from gmvh_core.io import read_json
+from gmvh_core.io import read_json, read_json_object
 from gmvh_core.learn.clips import check_clips_of
 from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import Examples, Split, featurize_tracks
@@ -177,11 +177,8 @@ def check_not_being_written(data: str | Path, tracks: str | Path | None) -> None
 
 def _trained_epochs(path: Path) -> int:
     """How many epochs history.json records (0: none, or no readable file)."""
-    try:
-        rec = read_json(path) if path.is_file() else None
-    except GmvhError:
-        return 0
-    epochs = rec.get("epochs") if isinstance(rec, dict) else None
+    rec = read_json_object(path)
+    epochs = rec.get("epochs") if rec is not None else None
     return len(epochs) if isinstance(epochs, list) else 0
 
 

@@ -34,6 +34,7 @@ from gmvh_core.io import (
     atomic_write_json,
     check_out_folder,
     read_json,
+    read_json_object,
     remove_leftovers,
     removed_if_unfinished,
     writing,
@@ -552,11 +553,8 @@ def _train(
 def _with_resume(path: Path, now: dict[str, Any]) -> dict[str, Any]:
     """provenance.json with `now` appended to its `resumed` list (a run folder from before
     provenance.json existed, or with an unreadable one, starts a new record)."""
-    try:
-        first = read_json(path) if path.is_file() else None
-    except GmvhError:
-        first = None
-    if not isinstance(first, dict):
+    first = read_json_object(path)
+    if first is None:
         return {"first_run": "not recorded", "resumed": [now]}
     resumed: list[Any] = first["resumed"] if isinstance(first.get("resumed"), list) else []
     return {**first, "resumed": [*resumed, now]}
@@ -793,11 +791,8 @@ def world_note() -> dict[str, Any]:
 def _threads_used(path: Path) -> int | None:
     """The torch threads the run's last training (its first run or latest resume) used, as
     provenance.json records them; None where it does not (a run from before they were)."""
-    try:
-        rec = read_json(path) if path.is_file() else None
-    except GmvhError:
-        return None
-    if not isinstance(rec, dict):
+    rec = read_json_object(path)
+    if rec is None:
         return None
     last = rec["resumed"][-1] if isinstance(rec.get("resumed"), list) and rec["resumed"] else rec
     threads = last.get("torch_threads") if isinstance(last, dict) else None
