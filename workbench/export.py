@@ -83,7 +83,7 @@ def latent_map_figure(bench: Workbench) -> Any:
     import matplotlib.pyplot as plt
 
     i, j = bench.state.axis_pair
-    zn = L.normalize_latents(table.z)
+    zn = table.z  # (latents.csv's: normalized by the run's calibration)
     colors, radii = L.class_style(table.materials, bench.state.classes())
     fig, ax = plt.subplots(figsize=(6, 5), dpi=120)
     ax.scatter(zn[:, i], zn[:, j], c=colors[:, :3] / 255.0, s=(radii / 0.05) ** 2 * 18)

@@ -38,7 +38,7 @@ LATENT_MOVED = "latent/map/retracked"  # a re-tracked clip's latent, from its ne
 LATENT_MOVES = "latent/map/retracked_moves"  # an arrow from its place on the map to it
 LATENT_CURRENT_LABEL = "latent/map/current_label"  # above the current clip's ring, not on it
 LABEL_LIFT = 0.35  # how far (normalized latent units) a label stands above its marker
-LATENT_PARALLEL = "latent/parallel"  # + /<material>: per-material mean over dims z0..z{l-1}
+LATENT_PARALLEL = "latent/parallel"  # + /clips (a line per clip through z0..z{l-1}), /axes
 LATENT_3D = "latent/space3d"
 LATENT_DIM = "latent_dim"  # the x-axis of the parallel-coordinate series
 LOSS = "training/loss"  # + /<name>
@@ -166,14 +166,24 @@ def log_track_legend(rec: rr.RecordingStream) -> None:
     )
 
 
+PIXEL_CENTER = 0.5  # gmvh's pixel centres are at whole coordinates (OpenCV's, the tracks'),
+# Rerun draws a pixel's centre at +0.5 (rerun-io/rerun#3896): added to every point on an image
+
+
 def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
-    """Tracked grid per step (stable keypoint id per track) with short trails; points logged."""
+    """Tracked grid per step (stable keypoint id per track) with short trails; points logged.
+    The frame after the last step shows none: Rerun kept drawing the last step's points over
+    the frames that play on (16 px off their grains 10 frames later). Between the steps of a
+    frame stride over 1, the last step's points stay."""
     held, shown, cls, last = _quality_classes(tracks)
+    held, shown = held + PIXEL_CENTER, shown + PIXEL_CENTER
     t, k = cls.shape
     frames = tracks.frame_index.astype(np.int64)
+    after = frames[-1] + (int(frames[-1] - frames[-2]) if t > 1 else 1)  # (none shown from it)
+    ends = np.append(frames, after)
     indexes = [
-        rr.TimeColumn(FRAME, sequence=frames),
-        rr.TimeColumn(TIME, duration=video_seconds(clip, frames)),
+        rr.TimeColumn(FRAME, sequence=ends),
+        rr.TimeColumn(TIME, duration=video_seconds(clip, ends)),
     ]
     log_track_legend(rec)
     # (no class label beside every point: a small ROI's grid was hidden under "tracked" texts;
@@ -190,7 +200,7 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
             positions=shown[shown_mask],
             class_ids=cls[shown_mask],
             keypoint_ids=ids[shown_mask],  # the stable id of each track (its grid index)
-        ).partition(shown_mask.sum(axis=1)),
+        ).partition(np.append(shown_mask.sum(axis=1), 0)),
     )
     # trails: the last TRAIL_STEPS positions of every track alive now (held where unseen)
     alive = (cls == CLASS_GOOD) | (cls == CLASS_BAD_FB)  # T K
@@ -207,7 +217,7 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
     rec.send_columns(
         TRAILS,
         indexes=indexes,
-        columns=rr.LineStrips2D.columns(strips=strips).partition(alive.sum(axis=1)),
+        columns=rr.LineStrips2D.columns(strips=strips).partition(np.append(alive.sum(axis=1), 0)),
     )
     return int(shown_mask.sum())
 
@@ -285,11 +295,13 @@ def log_quality(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int
     return 3 * t
 
 
-def normalize_latents(z: np.ndarray, like: np.ndarray | None = None) -> np.ndarray:
-    """Each dimension to zero mean and unit spread (as the paper reads the map): [C, l]. With
-    `like`, those rows on `z`'s scale instead (a re-tracked clip beside the map's clips)."""
+def normalize_latents(z: np.ndarray) -> np.ndarray:
+    """Each dimension to zero mean and unit spread over the clips given: [C, l]. For the raw
+    latents of a training's live view only: the map of a trained run draws latents.csv's, which
+    the run's calibration normalized (a second normalization over every clip shown moved the
+    seen clips whenever other ones were added, and pulled unseen ones to the centre)."""
     sd = z.std(axis=0)
-    return ((z if like is None else like) - z.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+    return (z - z.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
 
 
 def map_xy(zn: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
@@ -319,12 +331,12 @@ def log_latents(
     current: str | None = None,
     moved: Mapping[str, np.ndarray] | None = None,
 ) -> int:
-    """The latent map on axis pair (i, j) (z_j drawn upward), unseen materials boxed, the
-    current clip ringed, and each re-tracked clip's latent from its new tracks (`moved`, in
-    the units of `z`) with an arrow from its place; a 3-D view and parallel coordinates of
-    all dims. Static: a change replaces it. Returns the number of clips drawn."""
-    z = np.asarray(z, dtype=np.float64)
-    zn = normalize_latents(z)
+    """The latent map on axis pair (i, j) (z_j drawn upward) of the normalized latents `z`
+    (latents.csv's, as they are), unseen materials boxed, the current clip ringed, and each
+    re-tracked clip's latent from its new tracks (`moved`, normalized by the same calibration)
+    with an arrow from its place; a 3-D view and parallel coordinates of all dims. Static: a
+    change replaces it. Returns the number of clips drawn."""
+    zn = np.asarray(z, dtype=np.float64)
     i, j = pair
     xy = map_xy(zn, pair)
     colors, radii = class_style(materials, classes)
@@ -374,7 +386,7 @@ def log_latents(
         static=True,
     )
     log_legend(rec, span)
-    log_moved(rec, keys, xy, z, pair, moved or {})
+    log_moved(rec, keys, xy, pair, moved or {})
     _log_latent_3d(rec, zn, pair, colors, radii, labels)
     _log_parallel(rec, zn, colors)
     return len(keys)
@@ -384,12 +396,11 @@ def log_moved(
     rec: rr.RecordingStream,
     keys: Sequence[str],
     xy: np.ndarray,
-    z: np.ndarray,
     pair: tuple[int, int],
     moved: Mapping[str, np.ndarray],
 ) -> None:
-    """Where each re-tracked clip's new tracks put it on the map (normalized as the map's
-    clips are), with an arrow from where the tracks folder's put it (a re-tracking had left
+    """Where each re-tracked clip's new tracks put it on the map (normalized by the run's
+    calibration, as the map's clips are), with an arrow from where the tracks folder's put it (a re-tracking had left
     the clip's point where it was); cleared when there is none."""
     if not moved:
         for path in (LATENT_MOVED, LATENT_MOVES):
@@ -397,7 +408,7 @@ def log_moved(
         return
     names = sorted(moved)
     new = np.array([np.asarray(moved[k], dtype=np.float64) for k in names])
-    to = map_xy(normalize_latents(z, like=new), pair)
+    to = map_xy(new, pair)
     rec.log(
         LATENT_MOVED,
         rr.Points2D(to, radii=[0.08], colors=[(255, 170, 0, 230)],
@@ -474,6 +485,7 @@ def _log_latent_3d(
     radii: np.ndarray,
     labels: list[str],
 ) -> None:
+    """The clips in 3-D: x, y the axis pair (z_i, z_j), z the lowest other dimension."""
     dims = list(pair) + [d for d in range(zn.shape[1]) if d not in pair][:1]
     xyz = np.zeros((len(zn), 3))
     xyz[:, : len(dims)] = zn[:, dims]

@@ -50,20 +50,30 @@ def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
     assert {L.FRAME, L.TIME} <= ents[L.VIDEO].timelines
     # tracked points: one row per step; as many points as alive or just lost
     t_steps = tracks.points.shape[1]
-    assert ents[L.POINTS].rows == t_steps + 1  # + the static radius
+    assert ents[L.POINTS].rows == t_steps + 2  # + the static radius, + none after the last
     alive = int(np.isfinite(tracks.points[0]).sum())
     n_points = ents[L.POINTS].instances["Points2D:positions"]
     assert alive <= n_points <= alive + L.TRAIL_STEPS * tracks.points[0, 0].size
     assert ents[L.POINTS].instances["Points2D:keypoint_ids"] == n_points
-    # ... at the tracks' own positions: each logged id where the track is, every step
+    # ... at the tracks' own frames, and none from the frame after the last step on (the last
+    # step's points stayed drawn while the video played on)
+    at = sorted(f for f, _ in ents[L.POINTS].rows_of["Points2D:positions"])
+    stride = int(tracks.frame_index[-1] - tracks.frame_index[-2])
+    assert at == [*tracks.frame_index.tolist(), int(tracks.frame_index[-1]) + stride]
+    positions = ents[L.POINTS].series("Points2D:positions")
+    assert positions[-1] == [] and ents[L.TRAILS].series("LineStrips2D:strips")[-1] == []
+    # ... at the tracks' own positions (Rerun's pixel centres at +0.5): each logged id where
+    # the track is, every step
     xy = np.stack([tracks.points[0], tracks.points[1]], axis=-1).reshape(t_steps, -1, 2)
-    rows = zip(ents[L.POINTS].series("Points2D:positions"),
-               ents[L.POINTS].series("Points2D:keypoint_ids"), strict=True)  # fmt: skip
+    rows = zip(positions[:-1], ents[L.POINTS].series("Points2D:keypoint_ids")[:-1],
+               strict=True)  # fmt: skip
     for step, (pos, ids) in enumerate(rows):
         alive_ids = np.flatnonzero(np.isfinite(xy[step, :, 0]))
         assert set(alive_ids) <= set(ids)
         logged = dict(zip(ids, map(tuple, pos), strict=True))
-        np.testing.assert_allclose([logged[i] for i in alive_ids], xy[step, alive_ids], atol=1e-4)
+        np.testing.assert_allclose(
+            [logged[i] for i in alive_ids], xy[step, alive_ids] + L.PIXEL_CENTER, atol=1e-4
+        )
     assert ents[L.TRAILS].instances["LineStrips2D:strips"] == alive
     # force: every sample of force.csv, in one column, on frame and time
     force = clip.load_force()
@@ -605,7 +615,7 @@ def test_the_exported_latent_map_rings_the_clip_shown(demo: DemoRun, tmp_path: P
 
     state, bench, _ = make_bench(demo.run, tmp_path / "s")
     table = bench.run.latents
-    zn, (i, j) = L.normalize_latents(table.z), state.axis_pair
+    zn, (i, j) = table.z, state.axis_pair
     for key in (bench.current_key(), demo.keys[-1]):
         state.set_clip(key)
         fig = latent_map_figure(bench)

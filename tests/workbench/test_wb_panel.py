@@ -42,8 +42,9 @@ def test_axis_pair_dropdowns_relog_the_map(panel: tuple[Panel, Any], tmp_path: P
     ents = mems.read_last(tmp_path / "after.rrd")
     table = p.bench.run.latents
     xy = np.array(list(ents[L.LATENT_CLIPS].last["Points2D:positions"]), dtype=float)
-    np.testing.assert_allclose(xy[:, 0], L.normalize_latents(table.z)[:, 2], atol=1e-5)
-    np.testing.assert_allclose(xy[:, 1], -L.normalize_latents(table.z)[:, 1], atol=1e-5)
+    # latents.csv as it is (the map normalized it again over the clips shown)
+    np.testing.assert_allclose(xy[:, 0], table.z[:, 2], atol=1e-5)
+    np.testing.assert_allclose(xy[:, 1], -table.z[:, 1], atol=1e-5)
     p.axis_j.value = "z2"  # y set to x's dim: the two swap (the same dim twice is no pair)
     assert p.state.axis_pair == (1, 2)
     assert (p.axis_i.value, p.axis_j.value) == ("z1", "z2")  # the dropdowns show the state
@@ -186,7 +187,7 @@ def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None
     assert len(mems.recordings) == n_before + 1
     assert mems.recordings[-1][0] == f"{key} (re-tracked)"  # (named apart in the viewer)
     ents = mems.read_last(tmp_path / "retracked.rrd")
-    assert ents[L.POINTS].rows == result.points.shape[1] + 1
+    assert ents[L.POINTS].rows == result.points.shape[1] + 2  # (+ static, + none after)
 
 
 def test_parse_roi() -> None:

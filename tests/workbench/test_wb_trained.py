@@ -117,7 +117,7 @@ def test_a_retracked_clip_is_drawn_where_its_new_tracks_put_it(
     table = bench.run.latents
     assert table is not None
     i, j = bench.state.axis_pair
-    zn = L.normalize_latents(table.z)
+    zn = table.z
     row = table.keys.index(key)
     np.testing.assert_allclose(at, [[zn[row, i], -zn[row, j]]], atol=1e-4)
     assert list(ents[L.LATENT_MOVED].last["Points2D:labels"]) == [f"{key} re-tracked"]
