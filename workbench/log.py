@@ -400,8 +400,8 @@ def log_moved(
     moved: Mapping[str, np.ndarray],
 ) -> None:
     """Where each re-tracked clip's new tracks put it on the map (normalized by the run's
-    calibration, as the map's clips are), with an arrow from where the tracks folder's put it (a re-tracking had left
-    the clip's point where it was); cleared when there is none."""
+    calibration, as the map's clips are), with an arrow from where the tracks folder's put
+    it (a re-tracking had left the clip's point where it was); cleared when there is none."""
     if not moved:
         for path in (LATENT_MOVED, LATENT_MOVES):
             rec.log(path, rr.Clear(recursive=False), static=True)
