@@ -4,7 +4,7 @@ Methods scored on the same clips and the same calibration rule (evaluate.score_l
 `trained` (the run, plus retrained seeds under RUN/seeds/), `pca_tracks` (a), `visibility_pca`
 (a': the tracks' visibility mask alone, PCA), `untrained` (b),
 `first_frame` (c: the IF model, one frame -> force, trained with the run's recipe and the same
-seeds under RUN/controls/first_frame/), `first_step_pca` (the first time step of the tracks,
+seeds under RUN/controls/first_frame/), `first_step_pca` (the tracks' first step of motion,
 PCA) and `chance` (d). Optional: the leave-one-material-out evaluation
 (lomo.py) and an external data set for the OOD flag (e.g. beach sand).
 """
@@ -41,8 +41,8 @@ METRICS = (
     "unseen_force_level_rho",
     "all_size_rho",
     "ood_rate_unseen",
-    "ood_rate_seen_heldout",
     "ood_rate_seen_heldout_loo",
+    "ood_rate_seen_heldout_loo_force",
 )
 
 

@@ -27,6 +27,8 @@ from gmvh_core.analysis.calibrate import (
 )
 from gmvh_core.analysis.ood import knn_distance
 from gmvh_core.analysis.stats import pooled_within_cov
+from gmvh_core.errors import GmvhError
+from gmvh_core.presets import MIN_BOOTSTRAP
 from gmvh_core.progress import hidden
 
 
@@ -39,6 +41,8 @@ class Interval:
     hi: float  # 95% bootstrap quantile
     relative: float  # value placed on the seen materials' range: 0 = smallest, 1 = largest
     unit: str  # "log_mm", "log_kg_m3" or "class"
+    draws: int = 0  # bootstrap draws the interval is over (a draw whose refit gave no fit is
+    # left out: a resample of materials that all share one class)
 
 
 @dataclass
@@ -59,6 +63,7 @@ class PropertyEstimate:
     # why density from force is not available, or a warning that its level is implausible
     density_force_note: str | None = None
     force_level_out: bool = False  # the force's level lies far outside the seen materials'
+    interval_note: str | None = None  # what the intervals leave out (bootstrap_note)
 
 
 # a density from force further outside the seen materials' range than this many times the
@@ -101,7 +106,24 @@ def _interval(value: float, draws: np.ndarray, known: dict[str, float], unit: st
     rel = (value - float(vals.min())) / span if span > 0 else math.nan
     draws = draws[np.isfinite(draws)]
     lo, hi = np.quantile(draws, [0.05, 0.95]) if len(draws) else (math.nan, math.nan)
-    return Interval(float(value), float(lo), float(hi), float(rel), unit)
+    return Interval(float(value), float(lo), float(hi), float(rel), unit, len(draws))
+
+
+def bootstrap_note(cal: Calibration, n: int, intervals: dict[str, Interval | None]) -> str | None:
+    """What the intervals of `n` draws leave out: the calibration's uncertainty with only two
+    seen materials (every resample of two that holds two is the same pair), and the draws
+    whose refit gave no fit (the interval is over the others)."""
+    notes = []
+    if len(set(cal.ref_materials)) == 2:
+        notes.append("with 2 seen materials every bootstrap draw refits on the same two: the "
+                     "intervals hold the clip's latent noise, not the calibration's "
+                     "uncertainty")  # fmt: skip
+    for name, iv in intervals.items():
+        if iv is not None and iv.draws < n:
+            notes.append(f"{name}: {iv.draws} of {n} draws gave a fit (the others drew "
+                         "seen materials without two values to fit); the interval is over "
+                         "those")  # fmt: skip
+    return "; ".join(notes) or None
 
 
 def _refit(cal: Calibration, rng: np.random.Generator) -> tuple[Calibration, np.ndarray]:
@@ -217,6 +239,9 @@ def estimate_latent(
 ) -> PropertyEstimate:
     """Estimate properties of one clip from its normalized latent z [l] (and force, depth; and
     its tracks' principal components `pcs` [P] for the force law's tracks form)."""
+    if n_bootstrap < MIN_BOOTSTRAP:
+        raise GmvhError(None, f"{n_bootstrap} bootstrap draws give no 5-95% interval: take at "
+                        f"least {MIN_BOOTSTRAP}")  # fmt: skip
     draws = bootstrap_draws(cal, z, n_bootstrap, seed, force, pcs)
     size_v = float(predict(cal, "size", z[None])[0])
     dens_v = float(predict(cal, "density", z[None])[0])
@@ -252,6 +277,9 @@ def estimate_latent(
         density_force_form=form,
         density_force_note=note,
         force_level_out=dforce is not None and note is not None,
+        interval_note=bootstrap_note(
+            cal, n_bootstrap, {"size": size, "density (video)": dens, "density (force)": dforce}
+        ),
     )
 
 

@@ -241,6 +241,10 @@ def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(raw) < 2:
         raise GmvhError(None, f"need at least 2 clips to normalize latents, got {len(raw)}")
     std = raw.std(axis=0)
+    if not (std > 1e-8).any():  # (it read every clip in distribution, at distance 0 of 0)
+        raise GmvhError(None, f"the latent is the same for all {len(raw)} seen-train clips (a "
+                        "collapsed encoder, or tracks that do not differ): nothing to "
+                        "calibrate on")  # fmt: skip
     return raw.mean(axis=0), np.where(std > 1e-8, std, 1.0)
 
 

@@ -59,10 +59,18 @@ def visibility_pca(emb: Embedding, dim: int) -> np.ndarray:
 
 
 def first_step_pca(emb: Embedding, dim: int) -> np.ndarray:
-    """(c) PCA of the tracks' first time step only (what the first frame's grid holds)."""
+    """(c') PCA of the tracks' first step of motion only: each point's move from the first
+    tracked frame to the next, and which points are alive then. (The first time step itself
+    is the seeding grid, the same for every clip: a PCA of it read nothing, n/a in every
+    report.)"""
     if emb.x is None:
         raise GmvhError(None, "the embedding was made without its inputs (keep_x)")
-    flat = emb.x[:, :, 0].reshape(len(emb.x), -1)
+    x = emb.x  # B C T R N: positions (and displacements), then the visibility mask
+    if x.shape[2] < 2:
+        raise GmvhError(None, "tracks of one step have no first step of motion")
+    alive = x[:, -1, 1] > 0.5  # B R N
+    move = np.where(alive[:, None], x[:, :-1, 1] - x[:, :-1, 0], 0.0)  # B C-1 R N
+    flat = np.concatenate([move, x[:, -1:, 1]], axis=1).reshape(len(x), -1)
     return pca_fit_project(flat[_train_mask(emb)], flat, dim)
 
 

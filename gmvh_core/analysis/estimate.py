@@ -33,6 +33,7 @@ from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, Calibrat
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import paths_as_given
+from gmvh_core.presets import MIN_BOOTSTRAP
 from gmvh_core.recording import (
     DATASET_NAME,
     FPS_TOLERANCE,
@@ -86,9 +87,10 @@ class EstimateConfig:
         if (
             isinstance(self.n_bootstrap, bool)
             or not isinstance(self.n_bootstrap, int)
-            or (self.n_bootstrap < 1)
+            or (self.n_bootstrap < MIN_BOOTSTRAP)
         ):
-            raise GmvhError(None, f"n_bootstrap must be an integer >= 1, not {self.n_bootstrap!r}")
+            raise GmvhError(None, f"n_bootstrap must be an integer >= {MIN_BOOTSTRAP} (fewer "
+                            f"give no 5-95% interval), not {self.n_bootstrap!r}")  # fmt: skip
 
 
 PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
@@ -950,6 +952,8 @@ def format_report(d: dict[str, Any]) -> str:
             lines.append(f"  warning: {note}")
     for name, vals in d["extra"].items():
         lines.append(f"  {name}: {vals[0]:.4g} (90% {vals[1]:.4g}..{vals[2]:.4g})")
+    if d.get("interval_note"):
+        lines.append(f"  note: {d['interval_note']}")
     near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])
     lines.append(f"nearest seen materials (calibrated on): {near}")
     if d.get("nearest_heldout"):

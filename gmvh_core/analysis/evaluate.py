@@ -73,6 +73,7 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
     flags = ood_flags(emb, cal, z)
     split = np.asarray(emb.splits)
+    loo = loo_false_alarms(cal.ood_score)
     return {
         "unseen_materials": unseen,
         "unseen_size_rho": rho_on(size_m, true_size, unseen),
@@ -86,8 +87,10 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_force_level_rho": rho_on(level_m, true_dens, unseen),
         "all_size_rho": rho_on(size_m, true_size, sorted(size_m)),
         "ood_rate_unseen": _rate(flags[split == "unseen"]),
-        "ood_rate_seen_heldout": _rate(flags[np.isin(split, ("val", "test"))]),
-        "ood_rate_seen_heldout_loo": _loo_rate(loo_false_alarms(cal.ood_score)),
+        # (the held-out seen clips against their own threshold read its alpha quantile by
+        # construction, 0.045 of 200 for every method and seed: only leave-one-out rates)
+        "ood_rate_seen_heldout_loo": _loo_rate(loo, "video"),
+        "ood_rate_seen_heldout_loo_force": _loo_rate(loo, "video_force"),
         "tracking_failed_by_material": per_material(
             (np.asarray(emb.alive) < cfg.min_alive).astype(float), emb.materials
         )
@@ -115,11 +118,12 @@ def ood_flags(emb: Embedding, cal: Calibration, z: np.ndarray) -> np.ndarray:
     return np.asarray(flags)
 
 
-def _loo_rate(loo: dict[str, Any] | None) -> float:
-    """The video-alone leave-one-out false-alarm rate of the held-out seen clips."""
-    if not loo or not loo["video"][1]:
+def _loo_rate(loo: dict[str, Any] | None, part: str) -> float:
+    """The leave-one-out false-alarm rate of the held-out seen clips, video alone or video +
+    force (`part`, loo_false_alarms' keys; the latter over the clips with force)."""
+    if not loo or part not in loo or not loo[part][1]:
         return math.nan
-    return loo["video"][0] / loo["video"][1]
+    return loo[part][0] / loo[part][1]
 
 
 def _rate(flags: np.ndarray) -> float:

@@ -14,7 +14,7 @@ METHOD_NOTES = {
     "when; no positions, no force)",
     "untrained": "(b) the same encoder, untrained (seeded init)",
     "first_frame": "(c) first-frame-only model (IF: one image -> force, same recipe and seeds)",
-    "first_step_pca": "(c') first time step of the tracks only (PCA, untrained)",
+    "first_step_pca": "(c') the tracks' first step of motion only (PCA, untrained)",
     "chance": "(d) random latents",
 }
 LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_size",
@@ -30,11 +30,14 @@ COLUMNS = (
         "density rho, force / the law `gmvh estimate` uses (chosen on seen materials; unseen)",
     ),
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
-    ("ood_rate_unseen", "OOD rate unseen"),
-    ("ood_rate_seen_heldout", "OOD rate seen held-out (the threshold's calibration sample)"),
+    ("ood_rate_unseen", "OOD rate unseen (video + force where recorded, or tracking failed)"),
     (
         "ood_rate_seen_heldout_loo",
         "false alarms, seen held-out, each clip against the others (leave-one-out, video alone)",
+    ),
+    (
+        "ood_rate_seen_heldout_loo_force",
+        "false alarms, seen held-out, leave-one-out, video + force (the clips with force)",
     ),
 )
 
@@ -46,8 +49,11 @@ def _f(v: Any) -> str:
 
 
 def _ms(cell: list[float]) -> str:
+    """mean ± sd (n): one value (a method with no seed, as PCA) has no spread to show."""
     mean, std, n = cell
-    return "n/a" if n == 0 else f"{_f(mean)} ± {_f(std)} (n={int(n)})"
+    if n == 0:
+        return "n/a"
+    return f"{_f(mean)} (n=1)" if n == 1 else f"{_f(mean)} ± {_f(std)} (n={int(n)})"
 
 
 def _summary_table(summary: dict[str, Any]) -> list[str]:
@@ -68,7 +74,8 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         f"{lomo.get('clips_per_material')} clips per material, "
         f"{lomo.get('epochs')} epochs per run.",
         "",
-        "Video estimates scored by their place among the fold's seen materials (lomo.py).",
+        "Video estimates scored by their place among the fold's seen materials (lomo.py); "
+        "mean ± the population sd over seeds.",
         "",
         "| method | size rho | density rho, video | density rho, force (latent law) "
         "| density rho, force (size law) | density rho, force (tracks law) "
@@ -184,7 +191,8 @@ def _force_law_note(res: dict[str, Any]) -> list[str]:
 def properties_markdown(res: dict[str, Any]) -> str:
     out = [f"# Property estimation: {res['run']}", "",
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
-           f"materials; mean ± std over seeds (up to {res['seeds']}).", "",
+           f"materials; mean ± sd over seeds (up to {res['seeds']}; the population sd, "
+           "ddof 0: over 3 seeds the sample sd is 1.22 times it).", "",
            *(f"Note: {n}." for n in res.get("notes") or []),
            *([""] if res.get("notes") else []),
            *_summary_table(res["summary"]), "", *_force_law_note(res), "",

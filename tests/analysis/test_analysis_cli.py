@@ -778,6 +778,8 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert set(res["summary"]) == {"trained", "pca_tracks", "visibility_pca", "first_frame",
                                    "first_step_pca", "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
+    # (c') reads the first step of motion (the first step itself, the seeding grid, read n/a)
+    assert res["summary"]["first_step_pca"]["unseen_size_rho"][2] == 1
     # (c) is a trained first-frame (IF) model per seed, with the trained seeds' splits
     assert len(res["per_seed"]["first_frame"]) == 2
     for s in (0, 1):
@@ -842,6 +844,9 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert n == own["score"]["n_heldout_video"] and 0 <= flagged <= n
     assert res["summary"]["trained"]["ood_rate_seen_heldout_loo"][0] == pytest.approx(
         np.mean([r["ood_rate_seen_heldout_loo"] for r in res["per_seed"]["trained"]]))  # fmt: skip
+    for r in res["per_seed"]["trained"]:  # (against their own threshold the held-out clips
+        # read its alpha quantile, 0.045 of 200 for every method: no such rate is reported)
+        assert "ood_rate_seen_heldout" not in r and 0 <= r["ood_rate_seen_heldout_loo_force"] <= 1
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
@@ -1029,7 +1034,7 @@ def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, caps
     d = json.loads(cal_path.read_text())
     d["latent_mean"], d["latent_std"] = d["latent_mean"][:-1], d["latent_std"][:-1]
     cal_path.write_text(json.dumps(d))
-    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "10"]) == 2
+    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert err.startswith(f"gmvh: error: {cal_path}: not a calibration of this shape")
@@ -1235,12 +1240,12 @@ def test_a_run_with_two_seen_materials_is_embedded_without_a_ranking(
     assert main(["embed", str(run), "--marks", str(marks)]) == 0
     capsys.readouterr()
     clip = tiny_run.data / "fine" / "c00"
-    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "10", "--json"]) == 0
+    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "20", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["size"] is None and rep["size_note"].startswith(
         "1 seen material(s) with a known size in the calibration, at least 2 needed"
     )
-    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "10"]) == 0
+    assert main(["estimate", str(run), "--video", str(clip), "--bootstrap", "20"]) == 0
     assert "size: not available (1 seen material(s) with a known size" in capsys.readouterr().out
 
 
@@ -1316,7 +1321,9 @@ def test_a_hand_edited_calibration_is_one_line_naming_the_field(
         with pytest.raises(GmvhError, match=re.escape(message)):
             Calibration.load(cal_path)
         clip = tiny_run.data / "nut" / "c00"
-        assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2, name
+        assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]) == 2, (
+            name
+        )
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and err.startswith(f"gmvh: error: {cal_path}: "), err
     dim = len(good["latent_mean"])  # a whole calibration of another latent size
@@ -1331,7 +1338,7 @@ def test_a_hand_edited_calibration_is_one_line_naming_the_field(
     cal_path.write_text(json.dumps(other))
     assert len(Calibration.load(cal_path).latent_mean) == dim - 1  # consistent in itself
     clip = tiny_run.data / "nut" / "c00"
-    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]) == 2
+    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]) == 2
     assert "belongs to another run" in capsys.readouterr().err
 
 
@@ -1387,7 +1394,7 @@ def test_estimate_calibrating_a_run_holds_its_embed_part(
         assert main(["embed", str(run_dir)]) == 0
     shutil.move(run_dir / "calibration.json", made)
     clip = tiny_run.data / "nut" / "c00"
-    argv = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "5"]
+    argv = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]
     monkeypatch.setattr(estimate, "CALIBRATE_WAIT_S", 0.5)
     caplog.set_level("INFO")
     with writing(run_dir, "gmvh embed", ["embed"]):
@@ -1796,7 +1803,7 @@ def test_a_run_tracked_with_cotracker_estimates_with_its_checkpoint_where_it_is_
     shutil.copytree(tiny_run.run, run_dir)
     clip = tmp_path / "new" / "nut" / "c00"  # (not the run's own clip: tracked here)
     shutil.copytree(tiny_run.data / "nut" / "c00", clip)
-    base = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "10"]
+    base = ["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]
     assert main([*base, "--cotracker-checkpoint", str(tmp_path / "c.pth")]) == 2
     assert "are for a run tracked with CoTracker; this run's tracks are lk's" in (
         capsys.readouterr().err

@@ -84,6 +84,37 @@ def test_bootstrap_is_seeded_and_interval_grows_with_noise() -> None:
     assert e3.size.hi - e3.size.lo > 2 * (e1.size.hi - e1.size.lo)
 
 
+def test_the_intervals_say_what_they_leave_out() -> None:
+    """Two seen materials: every draw refit on the same pair, and nothing said so; draws
+    whose refit gave no fit were dropped in silence; one draw gave a one-point interval."""
+    raw, mats, splits = _embedding()
+    keep = np.isin(mats, ["a", "e", "u1"])
+    two = _cal(raw[keep], [m for m, k in zip(mats, keep, strict=True) if k],
+               [s for s, k in zip(splits, keep, strict=True) if k])  # fmt: skip
+    e = estimate_latent(two, two.normalize(raw[0]), n_bootstrap=40, seed=1)
+    assert e.interval_note is not None and "with 2 seen materials" in e.interval_note
+    assert e.size is not None and e.size.draws == 40
+    cal = _cal(raw, mats, splits)
+    classes = Calibration(**{**cal.__dict__, "size_known": {"a": 0.0, "b": 0.0, "c": 0.0,
+                                                            "d": 2.0, "e": 2.0}})  # fmt: skip
+    e = estimate_latent(classes, cal.normalize(raw[0]), n_bootstrap=200, seed=1)
+    assert e.size is not None and 0 < e.size.draws < 200  # (a resample of only a, b and c)
+    assert e.interval_note == (
+        f"size: {e.size.draws} of 200 draws gave a fit (the others drew seen materials "
+        "without two values to fit); the interval is over those"
+    )
+    assert estimate_latent(cal, cal.normalize(raw[0]), n_bootstrap=50).interval_note is None
+    with pytest.raises(GmvhError, match="1 bootstrap draws give no 5-95% interval"):
+        estimate_latent(cal, cal.normalize(raw[0]), n_bootstrap=1)
+
+
+def test_a_collapsed_latent_is_not_calibrated() -> None:
+    """Every clip at one latent read "in distribution" at distance 0 of a threshold 0."""
+    raw, mats, splits = _embedding()
+    with pytest.raises(GmvhError, match="the latent is the same for all 80 seen-train clips"):
+        _cal(np.ones_like(raw), mats, splits)
+
+
 def test_ood_flags_off_manifold_cluster_only() -> None:
     raw, mats, splits = _embedding(far=True)
     cal = _cal(raw, mats, splits)
@@ -91,7 +122,7 @@ def test_ood_flags_off_manifold_cluster_only() -> None:
     flags = {}
     for name in ("wet", "u2", "c"):
         zs = cal.normalize(raw[m == name])
-        flags[name] = np.mean([estimate_latent(cal, z, n_bootstrap=5).ood for z in zs])
+        flags[name] = np.mean([estimate_latent(cal, z, n_bootstrap=20).ood for z in zs])
     assert flags["wet"] == 1.0
     assert flags["u2"] <= 0.1 and flags["c"] <= 0.1
     assert set(cal.ood_thresholds) == {"materials", "clips"}
@@ -320,7 +351,7 @@ def test_force_law_form_is_chosen_on_seen_materials_and_reads_unseen_density() -
         assert math.exp(e.density_force.value) == pytest.approx(dens_all[name], rel=0.15)
         assert e.density_force.lo <= e.density_force.value <= e.density_force.hi
         # without the clip's components the estimate says it fell back to the latent form
-        e2 = estimate_latent(cal, cal.normalize(raw[i]), 5, 0, (float(force[i]), 0.06))
+        e2 = estimate_latent(cal, cal.normalize(raw[i]), 20, 0, (float(force[i]), 0.06))
         assert e2.density_force_form == "latent"
     # the saved calibration keeps the law, its CV table and the reference components
     with tempfile.TemporaryDirectory() as tmp:

@@ -65,8 +65,8 @@ def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
     assert cfg.video == tmp_path / "v.mp4" and cfg.force == tmp_path / "f.csv"
     with pytest.raises(GmvhError, match="roi must be 4 integers"):
         EstimateConfig(video=tmp_path, roi=[1, 2])
-    for bad in (0, True):
-        with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 1"):
+    for bad in (0, True, 1, 19):  # (1 draw gave [1.196, 1.196] around an estimate of 0.979)
+        with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 20"):
             EstimateConfig(video=tmp_path, n_bootstrap=bad)
 
 

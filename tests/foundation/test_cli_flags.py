@@ -184,6 +184,7 @@ def test_lazy_package_names_still_import() -> None:
         (["analyze", "r", "--lomo-epochs", "0"], "--lomo-epochs"),
         (["analyze", "r", "--seeds", "0"], "--seeds"),
         (["estimate", "r", "--video", "v", "--bootstrap", "0"], "--bootstrap"),
+        (["estimate", "r", "--video", "v", "--bootstrap", "19"], "--bootstrap"),
         (["train", "--data", "d", "--tracks", "t", "--out", "r", "--threads", "0"], "--threads"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--row", "-1"], "--row"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--first-frame", "-5"],
