@@ -573,9 +573,9 @@ def flock_within(handle: Any, folder: str | Path, wait_s: float, say: bool = Tru
                 return False
         if not said and say:
             other = _holder(handle)
-            logging.getLogger(__name__).info(
+            logging.getLogger(__name__).warning(  # (a script's wait said too: at INFO a
                 "%s: %s is writing it now; waiting up to %g s", folder, other, wait_s
-            )
+            )  # notebook showed none, and a call hung for the length of a training)
             said = True
         time.sleep(min(0.2, max(0.0, end - time.monotonic())))
 

@@ -53,13 +53,8 @@ def _save_figure(fig: Any, path: Path) -> None:
     """A PNG written whole (matplotlib's own write names no file when the disk is full)."""
     import io
 
-    import matplotlib.pyplot as plt
-
-    try:
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png")
-    finally:
-        plt.close(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")  # (a `matplotlib.figure.Figure`: pyplot holds none)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -77,15 +72,13 @@ def latent_map_figure(bench: Workbench) -> Any:
     table = bench.run.latents
     if table is None:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # (no pyplot: a notebook's backend stays its own)
 
     i, j = bench.state.axis_pair
     zn = table.z  # (latents.csv's: normalized by the run's calibration)
     colors, radii = L.class_style(table.materials, bench.state.classes())
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=120)
+    fig = Figure(figsize=(6, 5), dpi=120)
+    ax = fig.subplots()
     ax.scatter(zn[:, i], zn[:, j], c=colors[:, :3] / 255.0, s=(radii / 0.05) ** 2 * 18)
     unseen = np.array([m in bench.run.unseen for m in table.materials], dtype=bool)
     ax.scatter(
@@ -114,15 +107,13 @@ def latent_map_figure(bench: Workbench) -> Any:
 
 def plot_force_fit(bench: Workbench, path: Path) -> str:
     """True vs predicted force of the current clip (or the measured force alone)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # (no pyplot: a notebook's backend stays its own)
 
     clip = bench.run.clip(bench.current_key())
     tracks = bench.tracks_of(clip.key)
     fit, why = bench.fit_of(clip.key, tracks)
-    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
+    fig = Figure(figsize=(7, 3.5), dpi=120)
+    ax = fig.subplots()
     if fit is not None:
         true, pred = fit
         t = np.linspace(clip.meta.phase_start_s, clip.meta.phase_end_s, len(true))

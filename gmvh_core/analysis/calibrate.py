@@ -155,7 +155,13 @@ class Calibration:
     model: str = ""  # the run's checkpoint it was made from (model_id); empty in older files
 
     def normalize(self, raw: np.ndarray) -> np.ndarray:
-        return (np.asarray(raw) - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
+        """Raw latents [..., l] (TrainedRun.encode's) in the calibration's units."""
+        raw = np.asarray(raw)
+        if raw.ndim == 0 or raw.shape[-1] != len(self.latent_mean):
+            raise GmvhError(None, f"a latent of shape {raw.shape} for a calibration of "
+                            f"{len(self.latent_mean)} dimensions: give the run's raw latents "
+                            "[..., l]")  # fmt: skip
+        return (raw - np.asarray(self.latent_mean)) / np.asarray(self.latent_std)
 
     def save(self, path: str | Path) -> Path:
         from gmvh_core.provenance import provenance

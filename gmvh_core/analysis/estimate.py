@@ -563,6 +563,10 @@ def estimate(
     the run's `load_estimator`, read before (else it is read now)."""
     run_dir = Path(run_dir)
     run, cal = loaded if loaded is not None else load_estimator(run_dir)
+    if Path(run.path).resolve() != run_dir.resolve():  # (another run's estimate, reported
+        # under this run's path)
+        raise GmvhError(run_dir, f"the estimator given was loaded from another run "
+                        f"({run.path}): load_estimator(RUN) of this one")  # fmt: skip
     check_force_flags(cfg)
     if cfg.cotracker_checkpoint is not None or cfg.cotracker_device is not None:
         run_track_config(run, cfg, need_file=False)  # (also where stored tracks are taken)

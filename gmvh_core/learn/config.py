@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -101,7 +101,8 @@ class TrainConfig:
                 where,
                 f"force_norm must be one of {', '.join(FORCE_NORMS)}, not {self.force_norm!r}",
             )
-        for key, least in (("latent_dim", 1), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
+        # (a latent of 1 trained, then no calibration could take it: an axis pair needs 2)
+        for key, least in (("latent_dim", 2), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
@@ -172,6 +173,9 @@ def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
             values[key] = os.fspath(values[key])
     if isinstance(values.get("unseen"), str):  # (one name, not its letters)
         values["unseen"] = [values["unseen"]]
+    odd = sorted(set(values) - {f.name for f in fields(TrainConfig)})
+    if odd:  # (a TypeError of the dataclass's)
+        raise GmvhError(None, f"unknown training setting(s): {', '.join(odd)}")
     cfg = TrainConfig(**values)
     cfg.validate()
     return cfg

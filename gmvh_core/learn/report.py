@@ -14,29 +14,22 @@ from gmvh_core.report import classifier_epochs, classifier_input_text, classifie
 
 
 def _png(fig: Any) -> bytes:
-    """The figure as PNG bytes (and closed)."""
-    import matplotlib.pyplot as plt
-
-    try:
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-        return buf.getvalue()
-    finally:
-        plt.close(fig)
+    """The figure as PNG bytes (a `matplotlib.figure.Figure`: pyplot holds none to close)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    return buf.getvalue()
 
 
 def plot_forces(run: TrainedRun, per_part: int = 3) -> bytes:
     """Predicted vs true normalized force of a few test and unseen clips."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # (no pyplot: a notebook's backend stays its own)
 
     keys = run.split.test[:: max(1, len(run.split.test) // per_part)][:per_part]
     keys += run.split.unseen[:: max(1, len(run.split.unseen) // per_part)][:per_part]
     ex = run.examples(keys)
     pred, true = run.predict(ex.x), run.normalize_force(ex.force)
-    fig, axes = plt.subplots(len(keys), 1, figsize=(7, 1.6 * len(keys)), sharex=True, squeeze=False)
+    fig = Figure(figsize=(7, 1.6 * len(keys)))
+    axes = fig.subplots(len(keys), 1, sharex=True, squeeze=False)
     for ax, k, p, t in zip(axes[:, 0], keys, pred, true, strict=True):
         part = "unseen" if k in run.split.unseen else "test"
         ax.plot(t, color="k", lw=1, label="true")
@@ -49,14 +42,12 @@ def plot_forces(run: TrainedRun, per_part: int = 3) -> bytes:
 
 def plot_errors(main: dict[str, Any]) -> bytes:
     """Per-material MSE (mean +- std over clips), test and unseen."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # (no pyplot: a notebook's backend stays its own)
 
     rows = [(m, v, "test") for m, v in main.get("test_per_material", {}).items()]
     rows += [(m, v, "unseen") for m, v in main.get("unseen_per_material", {}).items()]
-    fig, ax = plt.subplots(figsize=(max(4, 0.6 * len(rows)), 3))
+    fig = Figure(figsize=(max(4, 0.6 * len(rows)), 3))
+    ax = fig.subplots()
     colors = ["tab:blue" if p == "test" else "tab:orange" for _, _, p in rows]
     ax.bar(
         range(len(rows)),
@@ -73,10 +64,7 @@ def plot_errors(main: dict[str, Any]) -> bytes:
 
 def plot_latents(run: TrainedRun) -> bytes:
     """Latent codes of test and unseen clips: every pair of the first four dimensions."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # (no pyplot: a notebook's backend stays its own)
 
     keys = run.split.test + run.split.unseen
     ex = run.examples(keys)
@@ -84,9 +72,12 @@ def plot_latents(run: TrainedRun) -> bytes:
     z = (z - z.mean(0)) / np.where(z.std(0) > 0, z.std(0), 1)
     dims = min(z.shape[1], 4)
     pairs = [(i, j) for i in range(dims) for j in range(i + 1, dims)] or [(0, 0)]
-    fig, axes = plt.subplots(1, len(pairs), figsize=(3 * len(pairs), 3), squeeze=False)
+    fig = Figure(figsize=(3 * len(pairs), 3))
+    axes = fig.subplots(1, len(pairs), squeeze=False)
     mats = sorted(set(ex.materials))
-    cmap = plt.get_cmap("tab20")
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab20"]
     for ax, (i, j) in zip(axes[0], pairs, strict=True):
         for c, m in enumerate(mats):
             sel = [k for k, x in enumerate(ex.materials) if x == m]

@@ -70,12 +70,18 @@ class TrainedRun:
     def check_input(self, x: np.ndarray, where: str | Path | None = None) -> None:
         """GmvhError unless `x` is a batch of this model's inputs (e.g. tracks of its shape)."""
         want = input_shape(self.cfg)
+        if x.ndim == 4 and tuple(x.shape) == want:  # (one clip's: "of shape (24, 10, 5)")
+            raise GmvhError(where or self.path, f"input of shape {tuple(x.shape)} has no batch "
+                            "axis: give x[None] (a batch of one clip)")  # fmt: skip
         if x.ndim != 5 or tuple(x.shape[1:]) != want:
             raise GmvhError(
                 where or self.path,
                 f"input of shape {tuple(x.shape[1:])} does not fit this run's model "
                 f"(it takes {want}; tracks must be tracked with the same grid and steps)",
             )
+        if x.dtype != np.float32:  # (torch's "Input type (double) and bias type (float)")
+            raise GmvhError(where or self.path, f"input of dtype {x.dtype}: the model takes "
+                            "float32 (featurize gives it)")  # fmt: skip
 
     @torch.no_grad()
     def encode(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
@@ -111,7 +117,8 @@ class TrainedRun:
         """The same run with freshly initialized weights from `seed` (the untrained control)."""
         cfg = TrainConfig(**self.cfg.to_json())
         cfg.seed = seed
-        model = build_model(cfg).eval()
+        with torch.random.fork_rng(devices=[]):  # (seeded here, not in the caller's draws)
+            model = build_model(cfg).eval()
         return TrainedRun(self.path, cfg, self.split, model, self.norm, self.classes, {})
 
     def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:

@@ -490,7 +490,8 @@ def train_run(
         if world()[0] == 0 and out.is_dir():  # (held whole: no other command's are there)
             if left := remove_leftovers(out, depth=RUN_DEPTH):
                 log.info("%s: removed %d temporary file(s) a killed command left", out, left)
-        return _train(cfg, out, callbacks, resume, split)
+        with torch.random.fork_rng(devices=[]):  # (its seeding stays inside: a script's own
+            return _train(cfg, out, callbacks, resume, split)  # draws go on as before it)
 
 
 # how deep a run's temporary files lie: RUN/lomo/<material>/s0/checkpoints/.last.pt.x.tmp,

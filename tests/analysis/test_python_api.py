@@ -70,6 +70,20 @@ def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
             EstimateConfig(video=tmp_path, n_bootstrap=bad)
 
 
+def test_an_estimator_of_another_run_is_refused(tiny_run: TinyRun, tmp_path: Path) -> None:
+    """Another run's estimator gave its latent and size, reported under this run's path."""
+    from gmvh_core.analysis.calibrate import Calibration
+    from gmvh_core.analysis.estimate import estimate, load_estimator
+
+    clip = tiny_run.data / "pebble" / "c01"
+    loaded = load_estimator(tiny_run.run)
+    with pytest.raises(GmvhError, match="the estimator given was loaded from another run"):
+        estimate(tmp_path, EstimateConfig(video=clip), loaded)
+    cal: Calibration = loaded[1]
+    with pytest.raises(GmvhError, match="a latent of shape \\(3,\\) for a calibration of 4"):
+        cal.normalize(np.zeros(3))
+
+
 def test_a_data_set_folder_to_estimate_says_how(tiny_run: TinyRun) -> None:
     """The command takes a data set folder (each of its clips); `estimate` takes one video."""
     from gmvh_core.analysis.estimate import estimate, estimate_inputs

@@ -72,6 +72,44 @@ def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
         train_run(_cfg(tiny), out)
 
 
+def test_a_script_keeps_its_random_state_and_plot_backend(tiny: Tiny, tmp_path: Path) -> None:
+    """train_run and TrainedRun.untrained reseeded torch's global generator; evaluate's
+    figures set matplotlib's backend to Agg (a notebook's inline plots stopped)."""
+    import matplotlib
+
+    from gmvh_core.learn.report import plot_errors
+
+    torch.manual_seed(1234)
+    before = torch.get_rng_state()
+    out = train_run(_cfg(tiny), tmp_path / "run")
+    assert torch.equal(torch.get_rng_state(), before)
+    load_run(out).untrained(99)
+    assert torch.equal(torch.get_rng_state(), before)
+    was = matplotlib.get_backend()
+    matplotlib.use("svg")
+    try:
+        png = plot_errors({"test_per_material": {"sand": {"mean": 0.1, "std": 0.01}}})
+        assert png.startswith(b"\x89PNG") and matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(was)
+
+
+def test_a_script_s_bad_settings_and_inputs_are_one_error(tiny: Tiny, tmp_path: Path) -> None:
+    """A TypeError, a latent of 1 trained and then refused by the calibration, a shape said
+    without its batch axis, torch's dtype error."""
+    with pytest.raises(GmvhError, match="unknown training setting\\(s\\): nope"):
+        make_config("tiny", nope=1)
+    with pytest.raises(GmvhError, match="latent_dim must be >= 2, not 1"):
+        make_config("tiny", latent_dim=1)
+    run = load_run(train_run(_cfg(tiny), tmp_path / "run"))
+    x = run.examples(run.split.test[:1]).x
+    with pytest.raises(GmvhError, match="has no batch axis: give x\\[None\\]"):
+        run.encode(x[0])
+    with pytest.raises(GmvhError, match="input of dtype float64: the model takes float32"):
+        run.encode(x.astype(np.float64))
+    assert run.encode(x).shape == (1, 4)
+
+
 def test_resume_is_bit_for_bit(
     tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
