@@ -10,6 +10,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -201,7 +202,30 @@ def ray_init_options(workers: int, env: Mapping[str, str]) -> dict[str, Any]:
     cluster it names (whose CPUs Ray schedules on: a cluster refuses num_cpus)."""
     if env.get("RAY_ADDRESS"):
         return {"log_to_driver": False}
-    return {"num_cpus": max(workers, 1), "include_dashboard": False, "log_to_driver": False}
+    # (address "local": a new Ray of its own; without it ray.init joined any cluster running
+    # on the machine, found through /tmp/ray/ray_current_cluster, even one stopped since,
+    # and refused num_cpus there)
+    return {"address": "local", "num_cpus": max(workers, 1), "include_dashboard": False,
+            "log_to_driver": False}  # fmt: skip
+
+
+def _ray_task(fn: Callable[[T], R], task: T) -> tuple[R, list[tuple[str, int, str]]]:
+    """`fn(task)` in a Ray worker, with the log records of WARNING and above it made (name,
+    level, message), for the command to log: a worker's stderr does not reach it
+    (log_to_driver is off: its progress bars would interleave with the command's)."""
+    said: list[tuple[str, int, str]] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            said.append((record.name, record.levelno, record.getMessage()))
+
+    keep = Keep(logging.WARNING)
+    root = logging.getLogger()
+    root.addHandler(keep)
+    try:
+        return _in_share(fn, 1, task), said
+    finally:
+        root.removeHandler(keep)
 
 
 def _map_ray(
@@ -223,8 +247,12 @@ def _map_ray(
         if address:
             check_ray_address(address)
         where = address or "a local Ray"
+        term = signal.getsignal(signal.SIGTERM)  # (ray.init puts sys.exit(15) there: a
+        # `kill` then exited 15 with Ray's dump, not the command's one line and 143)
         try:
             ray.init(**ray_init_options(workers, os.environ))
+            if term is not None and threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, term)
         except (ConnectionError, ValueError, RuntimeError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise GmvhError(
@@ -239,8 +267,8 @@ def _map_ray(
             _check_cluster_code(ray)
     pending: list[Any] = []
     try:
-        remote: Any = ray.remote(_in_share)  # (Ray takes functions, not partials)
-        refs = [remote.remote(fn, 1, task) for task in tasks]
+        remote: Any = ray.remote(_ray_task)  # (Ray takes functions, not partials)
+        refs = [remote.remote(fn, task) for task in tasks]
         index = {ref: i for i, ref in enumerate(refs)}
         results: list[Any] = [None] * len(tasks)
         pending = list(refs)
@@ -249,12 +277,14 @@ def _map_ray(
                 done, pending = ray.wait(pending, num_returns=1)
                 i = index[done[0]]
                 try:
-                    results[i] = ray.get(done[0])
+                    results[i], said = ray.get(done[0])
                 except ray.exceptions.RayTaskError as exc:  # (its own error, not Ray's
                     cause = getattr(exc, "cause", None)  # traceback of it: one line, as
                     if isinstance(cause, OSError | GmvhError):  # under the process pool)
                         raise cause from None
                     raise
+                for name, level, message in said:  # (as the process pool's workers say them)
+                    logging.getLogger(name).log(level, "%s", message)
                 if on_result:
                     on_result(tasks[i], results[i])
                 bar.update()

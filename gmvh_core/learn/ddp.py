@@ -10,10 +10,17 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
 
-from gmvh_core.errors import INTERRUPTED, GmvhError, os_error_line
+from gmvh_core.errors import INTERRUPTED, TERMINATED, GmvhError, Terminated, os_error_line
 from gmvh_core.learn.command import add_train_arguments, train
+
+
+def _terminate(signum: int, frame: object) -> None:
+    TERMINATED.set()
+    raise Terminated  # (torchrun stops the other ranks with SIGTERM when one dies: a new run
+    # folder was left with its config and no checkpoint, as `gmvh train` leaves none)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -21,7 +28,23 @@ def main(argv: list[str] | None = None) -> int:
     add_train_arguments(parser)
     args = parser.parse_args(argv)
     args.ddp = True
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    rank = os.environ.get("RANK", "0")
+    # every rank said each line (rank 0 speaks for them; an error is said by the rank it is of)
+    logging.basicConfig(level=logging.INFO if rank == "0" else logging.ERROR,
+                        format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
+    ours = logging.getLogger("gmvh_core")
+    level, term = ours.level, signal.signal(signal.SIGTERM, _terminate)
+    if rank != "0":
+        ours.setLevel(logging.ERROR)
+    try:
+        return _main(args, rank)
+    finally:  # (as they were: a script's, or a test's, process goes on)
+        ours.setLevel(level)
+        if term is not None:
+            signal.signal(signal.SIGTERM, term)
+
+
+def _main(args: argparse.Namespace, rank: str) -> int:
     try:
         if getattr(args, "rerun", False) or getattr(args, "rerun_save", None):
             raise GmvhError(None, "--rerun / --rerun-save stream from `gmvh train`; under "
@@ -33,11 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # a path the system refuses, as `gmvh train` reports it
         print(f"gmvh: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C reaches every rank: one line, from rank 0 (each rank
-        # printed its traceback); the last checkpoint is whole (written atomically)
-        if os.environ.get("RANK", "0") == "0":
+    except KeyboardInterrupt as exc:  # Ctrl-C reaches every rank: one line, from rank 0
+        # (each rank printed its traceback); the last checkpoint is whole (written atomically)
+        if rank == "0":
             print(f"{INTERRUPTED} (resume with --resume)", file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130
 
 
 if __name__ == "__main__":

@@ -295,6 +295,11 @@ def _prepare(
             log.warning("%s: %s, the run trained with %d: the resumed run is not bit for bit "
                         "an unbroken one (sums in another order)", out, said.format(now),
                         then)  # fmt: skip
+        size = _processes_used(out / PROV_NAME)
+        if size is not None and size != world()[1]:  # (accepted in silence, as threads were)
+            log.warning("%s: %d training process(es) now, the run trained with %d: the resumed "
+                        "run is not bit for bit an unbroken one (the batches split otherwise)",
+                        out, world()[1], size)  # fmt: skip
         # (the frame cache is the one asked for now: a moved run's old one may be another's)
         cfg.input_shape, cfg.n_classes, cfg.split_by = old.input_shape, old.n_classes, old.split_by
         done = int(read_resumable(out / LAST, cfg)["state"]["epoch"])  # (before any write)
@@ -789,12 +794,31 @@ def world_note() -> dict[str, Any]:
     return {**note, "ddp": {"world_size": size, "backend": "gloo"}} if size > 1 else note
 
 
-def _threads_used(path: Path) -> int | None:
-    """The torch threads the run's last training (its first run or latest resume) used, as
-    provenance.json records them; None where it does not (a run from before they were)."""
+def _last_training(path: Path) -> dict[str, Any] | None:
+    """provenance.json's record of the run's last training (its first run or latest resume)."""
     rec = read_json_object(path)
     if rec is None:
         return None
     last = rec["resumed"][-1] if isinstance(rec.get("resumed"), list) and rec["resumed"] else rec
-    threads = last.get("torch_threads") if isinstance(last, dict) else None
-    return threads if isinstance(threads, int) and not isinstance(threads, bool) else None
+    return last if isinstance(last, dict) else None
+
+
+def _count(value: Any) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _threads_used(path: Path) -> int | None:
+    """The torch threads the run's last training used, as provenance.json records them; None
+    where it does not (a run from before they were)."""
+    last = _last_training(path)
+    return None if last is None else _count(last.get("torch_threads"))
+
+
+def _processes_used(path: Path) -> int | None:
+    """The processes (torchrun's world size) the run's last training used; None where
+    provenance.json does not say (a run from before it recorded the threads)."""
+    last = _last_training(path)
+    if last is None or "torch_threads" not in last:
+        return None
+    ddp = last.get("ddp")
+    return _count(ddp.get("world_size")) if isinstance(ddp, dict) else 1

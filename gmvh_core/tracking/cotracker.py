@@ -166,6 +166,11 @@ def _check_weights_only(path: Path) -> None:
     plain containers is refused before any of its code could run."""
     import torch
 
+    with open(path, "rb") as f:  # (a text file read "not a weights-only checkpoint
+        head = f.read(4)  # (KeyError: 105)", as if it held code)
+    if not (head.startswith(b"PK\x03\x04") or head.startswith(b"\x80")):
+        raise GmvhError(path, "not a torch checkpoint (neither torch.save's zip archive nor "
+                        f"its older pickle: it begins {head!r}); not loaded")  # fmt: skip
     try:
         torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a bad file

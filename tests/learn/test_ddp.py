@@ -23,7 +23,9 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
+def test_ddp_two_processes_match_one(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     """Two ranks with half batches each see the same samples per step as one process."""
     out = tmp_path / "ddp"
     cmd = [
@@ -84,6 +86,12 @@ def test_ddp_two_processes_match_one(tiny: Tiny, tmp_path: Path) -> None:
     hs = json.loads((single / "history.json").read_text())["epochs"]
     for x, y in zip(hist["epochs"], hs, strict=True):
         assert abs(x["train_loss"] - y["train_loss"]) < 1e-4
+    # resumed by one process: said (it was accepted in silence; the batches split otherwise)
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), unseen=["litter"],
+                      epochs=3, threads=1)  # fmt: skip
+    with caplog.at_level("WARNING"):
+        train_run(cfg, out, resume=True)
+    assert "1 training process(es) now, the run trained with 2" in caplog.text
 
 
 def test_ddp_refuses_the_live_view_and_names_a_path_it_cannot_write(
@@ -116,6 +124,34 @@ def test_world_size_without_torchrun_is_one_line(monkeypatch: pytest.MonkeyPatch
         match=r"WORLD_SIZE=2 without a process group \(.*RANK.*\): start it with `torchrun",
     ):
         distributed_setup()
+
+
+def test_a_killed_ddp_rank_cleans_up_as_gmvh_train_does(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """torchrun stops the other ranks with SIGTERM when one dies: rank 0 died at once,
+    leaving a new run folder with its config and no checkpoint. The signal is now the
+    interrupt `gmvh train` makes of it (its cleanup runs), and the process's own handler and
+    log level come back after."""
+    import logging
+    import os
+    import signal
+    import time
+
+    import gmvh_core.learn.ddp as ddp
+
+    def killed(args: object) -> int:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        raise AssertionError("SIGTERM did not interrupt")
+
+    monkeypatch.setattr(ddp, "train", killed)
+    before, level = signal.getsignal(signal.SIGTERM), logging.getLogger("gmvh_core").level
+    monkeypatch.setenv("RANK", "1")
+    assert ddp.main(["--data", "d", "--tracks", "t", "--out", "r"]) == 143
+    assert capsys.readouterr().err == ""  # (rank 0 says it)
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert logging.getLogger("gmvh_core").level == level
 
 
 def test_ctrl_c_of_a_ddp_rank_is_one_line_from_rank_0(

@@ -64,12 +64,54 @@ def _share(_: int) -> int:
     return cpu_share()
 
 
+def test_a_tasks_warnings_and_a_kill_under_ray_are_the_commands(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A worker's warnings were lost (its stderr does not reach the command), and ray.init
+    replaced the command's SIGTERM handler with sys.exit(15)."""
+    import signal
+    import sys
+
+    from ray import cloudpickle
+
+    from gmvh_core.parallel import map_tasks
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+    def mine(signum: int, frame: object) -> None:
+        raise AssertionError("not called")
+
+    before = signal.signal(signal.SIGTERM, mine)
+    try:
+        import ray
+
+        ray.shutdown()  # (a new Ray's init is what replaced it)
+        with caplog.at_level("WARNING"):
+            assert map_tasks(_warn, [3], workers=1, executor="ray") == [3]
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert "clip 3: not a JSON object: tracking it again" in caplog.text
+
+
+def _warn(k: int) -> int:
+    import logging
+
+    logging.getLogger("gmvh_core.tracking.dataset").warning("clip %d: not a JSON object: "
+                                                             "tracking it again", k)  # fmt: skip
+    return k
+
+
 def test_ray_on_a_cluster_leaves_its_cpus_to_the_cluster() -> None:
     """With RAY_ADDRESS, ray.init connects to that cluster, which refuses num_cpus."""
     from gmvh_core.parallel import ray_init_options
 
     local = ray_init_options(3, {})
     assert local["num_cpus"] == 3 and local["include_dashboard"] is False
+    assert local["address"] == "local"  # (else a cluster found in /tmp/ray, even a stopped
+    # one, was joined, and refused num_cpus: "When connecting to an existing cluster...")
     assert ray_init_options(0, {})["num_cpus"] == 1
     cluster = ray_init_options(3, {"RAY_ADDRESS": "ray://head:10001"})
     assert "num_cpus" not in cluster and "include_dashboard" not in cluster

@@ -111,6 +111,10 @@ def test_checkpoint_is_loaded_weights_only_first(
         load_predictor(str(unsafe))
     assert "\n" not in str(err.value) and "weights_only=False" not in str(err.value)
     assert built == []  # upstream's loader never saw it
+    text = tmp_path / "notes.pth"
+    text.write_text("ice cream")  # (read "not a weights-only checkpoint (KeyError: 105)")
+    with pytest.raises(GmvhError, match="not a torch checkpoint .* it begins b'ice '"):
+        load_predictor(str(text))
     good = tmp_path / "good.pth"
     torch.save({"model": {"w": torch.zeros(2)}}, good)
     assert isinstance(load_predictor(str(good)), Predictor) and built == [str(good)]
