@@ -172,11 +172,45 @@ class Workbench:
             L.log_quality(self.rec, clip, tracks)
             failed = self._failed_note(key, tracks)
         fit, why = self.fit_of(key, tracks)
-        self._view_notes[key] = [n for n in (failed, why) if n]  # (a failed tracking was shown
-        self._note(key)  # as if fine)
+        pace = None if tracks is None or fit is None else self.step_note(clip, tracks)
+        # (a failed tracking was shown as if fine)
+        self._view_notes[key] = [n for n in (failed, why, pace) if n]
+        self._note(key)
         self.clip_facts[key] = self._facts(key, fit)
         L.log_force(self.rec, clip, fit)
         self.rec.flush()
+
+    def step_note(self, clip: Any, tracks: TrackResult) -> str | None:
+        """A note when a tracked step of `tracks` spans another time of the drag than the
+        run's training tracks' steps (another frame stride or frame rate): the predicted force
+        was drawn from tracks of stride 2 for a run of stride 1, and nothing said so."""
+        from gmvh_core.analysis.estimate import FPS_TOLERANCE
+
+        train = self._train_step_s
+        if train is None or len(tracks.frame_index) < 2 or clip.meta.fps <= 0:
+            return None
+        step = float(tracks.frame_index[1] - tracks.frame_index[0]) / clip.meta.fps
+        if abs(step / train - 1) <= FPS_TOLERANCE:
+            return None
+        return (f"its tracked steps span {step * 1e3:.1f} ms of the drag, the run's training "
+                f"tracks' {train * 1e3:.1f} ms: the predicted force reads the motion at another "
+                "speed")  # fmt: skip
+
+    @functools.cached_property
+    def _train_step_s(self) -> float | None:
+        """The time (s) a step of the run's training tracks spans, or None where unknown."""
+        from gmvh_core.analysis.estimate import track_config_of, training_view
+
+        model = self.run.model
+        if model is None or not hasattr(model, "split"):
+            return None
+        try:
+            _, stride = track_config_of(model.cfg, model.split.train, model.path)
+            view = training_view(model)
+        except GmvhError:  # (no training tracks nor inputs.json: nothing to compare with)
+            return None
+        fps = (view or {}).get("fps")
+        return stride / fps if isinstance(fps, int | float) and fps > 0 else None
 
     def _facts(self, key: str, fit: Any) -> str:
         """Which part of the run's split clip `key` is in, and its force fit's MSE (the live

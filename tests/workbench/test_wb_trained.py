@@ -94,6 +94,32 @@ def test_retracked_with_another_grid_gives_no_prediction(trained: Trained, tmp_p
     assert original is not None and bench.fit_of(key, original)[0] is not None
 
 
+def test_tracks_of_another_step_time_are_said_beside_their_prediction(
+    trained: Trained, tmp_path: Path
+) -> None:
+    """The predicted force of tracks of frame stride 2, for a run trained on stride 1, was
+    drawn with no word."""
+    from dataclasses import replace
+
+    from wb_helpers import make_bench
+
+    _, bench, _ = make_bench(trained.run, tmp_path / "s", with_model=True)
+    key = bench.current_key()
+    original = bench.run.load_tracks(bench.run.clip(key))
+    assert original is not None
+    bench.tracks[key] = original
+    bench.show_clip()
+    assert "tracked steps span" not in bench.clip_notes.get(key, "")
+    first = int(original.frame_index[0])
+    stride2 = first + 2 * (original.frame_index - first)
+    bench.tracks[key] = replace(original, frame_index=stride2.astype(original.frame_index.dtype))
+    assert bench.fit_of(key, bench.tracks[key])[0] is not None  # (the shape fits the model)
+    bench.show_clip()
+    fps = bench.run.clip(key).meta.fps
+    assert (f"its tracked steps span {2e3 / fps:.1f} ms of the drag, the run's training tracks' "
+            f"{1e3 / fps:.1f} ms") in bench.clip_notes[key]  # fmt: skip
+
+
 def test_a_retracked_clip_is_drawn_where_its_new_tracks_put_it(
     trained: Trained, tmp_path: Path
 ) -> None:
