@@ -27,7 +27,7 @@ COMMAND_MODULES = (
     "gmvh_core.analysis.command",  # embed, pairs, estimate, analyze
     "workbench.demo",  # demo, reproduce, publish
     "workbench.app",  # workbench
-    "gmvh_core.benchcmd",  # bench
+    "workbench.benchcmd",  # bench
 )
 
 

@@ -231,7 +231,8 @@ def test_bench_records_where_asked_and_never_inside_an_installed_package(
     import argparse
     import types
 
-    from gmvh_core import bench, benchcmd
+    from gmvh_core import bench
+    from workbench import benchcmd
 
     assert bench.default_destination() == (bench.RESULTS, bench.README)  # (this checkout)
     site = tmp_path / "site-packages"  # gmvh installed from a wheel: no checkout around it

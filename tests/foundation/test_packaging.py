@@ -47,3 +47,31 @@ def test_the_installed_versions_are_the_pinned_ones() -> None:
     for name, version in _pins().items():
         installed = importlib.metadata.version(name)  # (torch's local label: 2.13.0+cpu)
         assert SpecifierSet(f"=={version}").contains(installed), (name, installed)
+
+
+def test_gmvh_core_never_imports_rerun_viser_or_the_workbench() -> None:
+    """The layering rule: gmvh_core is the library, the workbench (Rerun, viser, the CLI) is
+    built on it. Read from every source file (a lazy import inside a function too), and seen
+    in a process that imports every gmvh_core module."""
+    import ast
+    import subprocess
+    import sys
+
+    core = ROOT / "gmvh_core"
+    banned = ("rerun", "viser", "workbench")
+    found = []
+    for path in sorted(core.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])  # fmt: skip
+            found += [f"{path.name}: {n}" for n in names if n.split(".")[0] in banned]
+    assert found == []
+    script = (
+        "import importlib, pkgutil, sys, gmvh_core\n"
+        "for m in pkgutil.walk_packages(gmvh_core.__path__, 'gmvh_core.'):\n"
+        "    importlib.import_module(m.name)\n"
+        f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {banned!r})))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300, check=True)  # fmt: skip
+    assert out.stdout.strip() == ""
