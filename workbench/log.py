@@ -223,16 +223,34 @@ def log_tracks(rec: rr.RecordingStream, clip: Clip, tracks: TrackResult) -> int:
 
 
 def _series(
-    rec: rr.RecordingStream, entity: str, frames: np.ndarray, seconds: np.ndarray, y: np.ndarray
+    rec: rr.RecordingStream,
+    entity: str,
+    frames: np.ndarray,
+    seconds: np.ndarray,
+    y: np.ndarray,
+    n_frames: int | None = None,
 ) -> None:
+    """A scalar series on both timelines; samples outside the video's `n_frames` frames on the
+    time timeline only (they were put on frame 0 and on the frame after the last)."""
+    y = np.asarray(y, dtype=np.float64)
+    frames, seconds = np.asarray(frames), np.asarray(seconds)
+    inside = np.ones(len(y), dtype=bool)
+    if n_frames is not None:
+        inside = (frames >= 0) & (frames < n_frames)
     rec.send_columns(
         entity,
         indexes=[
-            rr.TimeColumn(FRAME, sequence=frames.astype(np.int64)),
-            rr.TimeColumn(TIME, duration=seconds),
+            rr.TimeColumn(FRAME, sequence=frames[inside].astype(np.int64)),
+            rr.TimeColumn(TIME, duration=seconds[inside]),
         ],
-        columns=rr.Scalars.columns(scalars=np.asarray(y, dtype=np.float64)),
+        columns=rr.Scalars.columns(scalars=y[inside]),
     )
+    if not inside.all():
+        rec.send_columns(
+            entity,
+            indexes=[rr.TimeColumn(TIME, duration=seconds[~inside])],
+            columns=rr.Scalars.columns(scalars=y[~inside]),
+        )
 
 
 def _style(rec: rr.RecordingStream, entity: str, name: str, color: tuple[int, ...]) -> None:
@@ -248,9 +266,9 @@ def log_force(
         return 0
     force = clip.load_force()
     video_t = force.t_s - clip.meta.video_start_s
-    frames = np.clip(np.round(video_t * clip.meta.fps), 0, None)
+    frames = np.round(video_t * clip.meta.fps)
     _style(rec, FORCE_N, "resultant force (N)", (30, 30, 30, 255))
-    _series(rec, FORCE_N, frames, video_t, force.resultant)
+    _series(rec, FORCE_N, frames, video_t, force.resultant, clip.meta.n_frames)
     n = len(force.t_s)
     if fit is not None:
         n += log_force_fit(rec, clip, *fit)

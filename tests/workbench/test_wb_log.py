@@ -78,7 +78,9 @@ def test_headless_rrd_has_everything(demo: DemoRun, tmp_path: Path) -> None:
     # force: every sample of force.csv, in one column, on frame and time
     force = clip.load_force()
     assert ents[L.FORCE_N].instances["Scalars:scalars"] == len(force.t_s)
-    np.testing.assert_allclose(ents[L.FORCE_N].scalars(), force.resultant)
+    np.testing.assert_allclose(np.sort(ents[L.FORCE_N].scalars()), np.sort(force.resultant))
+    at = [f for f, _ in ents[L.FORCE_N].rows_of["Scalars:scalars"] if f != -1]
+    assert at and min(at) >= 0 and max(at) < clip.meta.n_frames  # (outside: time timeline only)
     assert {L.FRAME, L.TIME} <= ents[L.FORCE_N].timelines
     for q in (L.ALIVE, L.FB_MEDIAN, L.FB_P90):
         assert ents[q].instances["Scalars:scalars"] == t_steps
