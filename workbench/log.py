@@ -8,7 +8,10 @@ time, frame `i` at `i / fps`). Long series go in columns (`send_columns`), never
 from __future__ import annotations
 
 import logging
+import math
+import tempfile
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
@@ -62,26 +65,46 @@ def video_seconds(clip: Clip, frames: np.ndarray) -> np.ndarray:
     return np.asarray(frames, dtype=np.float64) / clip.meta.fps
 
 
-BIG_VIDEO_BYTES = 200 * 2**20  # a video this large is said: it goes into the recording whole
+BIG_VIDEO_BYTES = 200 * 2**20  # a video larger than this goes into the recording cut
+SHOWN_MARGIN_S = 0.5  # video kept on each side of a big clip's phase in the recording
+
+
+def _video_asset(clip: Clip) -> tuple[rr.AssetVideo, int]:
+    """The clip's MP4 as a Rerun asset and the clip frame its first frame is: the file, or
+    for one over BIG_VIDEO_BYTES its phase and SHOWN_MARGIN_S on each side, transcoded (the
+    whole 816 MB clip went into the recording: an 820 MB .rrd and a 3.85 GB peak, for the
+    5 s tracked)."""
+    size = clip.video_path.stat().st_size if clip.video_path.is_file() else 0
+    if size <= BIG_VIDEO_BYTES:
+        return rr.AssetVideo(path=clip.video_path), 0
+    from gmvh_core.video import iter_frames, write_video
+
+    m = clip.meta
+    margin = math.ceil(SHOWN_MARGIN_S * m.fps)
+    first, stop = m.phase_frames()
+    first, stop = max(first - margin, 0), min(stop + margin, m.n_frames)
+    logging.getLogger(__name__).warning(
+        "%s: %.0f MB of video; its phase and %g s on each side (frames %d..%d) go into the "
+        "Rerun recording, not the whole video", clip.video_path, size / 2**20,
+        SHOWN_MARGIN_S, first, stop - 1)  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="gmvh-view-") as tmp:
+        part = Path(tmp) / "part.mp4"
+        write_video(part, iter_frames(clip.video_path, first, stop), m.fps)
+        return rr.AssetVideo(contents=part.read_bytes(), media_type="video/mp4"), first
 
 
 def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
-    """The clip's MP4 as one static video asset plus a frame reference per frame; frame count.
-    The whole file goes into the recording (an 816 MB clip: an 820 MB .rrd and about 4.5 times
-    the file in memory at the peak), so a big one is said, with the way to keep it small."""
-    size = clip.video_path.stat().st_size if clip.video_path.is_file() else 0
-    if size > BIG_VIDEO_BYTES:
-        logging.getLogger(__name__).warning(
-            "%s: %.0f MB of video go into the Rerun recording whole (memory about 4.5 times "
-            "that at the peak): ingest the recording with --max-side (e.g. 1280) to keep it "
-            "small", clip.video_path, size / 2**20)  # fmt: skip
+    """The clip's MP4 as one static video asset plus a frame reference per frame (a big one:
+    its phase's, `_video_asset`); the number of frames logged."""
     try:
-        asset = rr.AssetVideo(path=clip.video_path)
+        asset, first = _video_asset(clip)
         ts_ns = asset.read_frame_timestamps_nanos()
+    except GmvhError:
+        raise
     except Exception as exc:  # rerun raises its own error types for unreadable video
         raise GmvhError(clip.video_path, f"video not readable by Rerun ({exc})") from None
     rec.log(VIDEO, asset, static=True)
-    frames = np.arange(len(ts_ns))
+    frames = first + np.arange(len(ts_ns))
     rec.send_columns(
         VIDEO,
         indexes=[

@@ -631,22 +631,38 @@ def test_the_exported_latent_map_rings_the_clip_shown(demo: DemoRun, tmp_path: P
             plt.close(fig)
 
 
-def test_a_big_video_is_said_before_it_goes_into_the_recording(
-    demo: DemoRun, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
-) -> None:
-    """An 816 MB clip made an 820 MB .rrd and a 3.85 GB peak without a word."""
+def test_a_big_video_goes_into_the_recording_as_its_phase(
+    demo: DemoRun, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+    tmp_path: Path,
+) -> None:  # fmt: skip
+    """An 816 MB clip went into the recording whole: an 820 MB .rrd and a 3.85 GB peak, for
+    the 5 s tracked. A big one goes in as its phase and a margin, at its own frame numbers."""
     import rerun as rr
+    from wb_helpers import rrd_from_memory
 
     from gmvh_core.recording import load_clip
 
     clip = load_clip(next(demo.data.glob("*/*/meta.json")).parent)
-    rec = rr.RecordingStream("gmvh_test_big_video")
-    rec.memory_recording()
+
+    def logged(name: str) -> tuple[int, list[int]]:
+        rec = rr.RecordingStream(f"gmvh_test_{name}")
+        mem = rec.memory_recording()
+        n = L.log_clip(rec, clip)
+        rec.flush()
+        ents = rrd_from_memory(mem, tmp_path / f"{name}.rrd")
+        return n, sorted(f for f, _ in ents[L.VIDEO].rows_of["VideoFrameReference:timestamp"])
+
     with caplog.at_level("WARNING", logger="workbench.log"):
-        assert L.log_clip(rec, clip) > 0
-    assert "go into the Rerun recording whole" not in caplog.text  # (a small one: nothing)
+        n, at = logged("small")
+    assert n == clip.meta.n_frames and at == list(range(n))
+    assert "go into the Rerun recording" not in caplog.text  # (a small one: whole, no word)
     monkeypatch.setattr(L, "BIG_VIDEO_BYTES", 1)
+    monkeypatch.setattr(L, "SHOWN_MARGIN_S", 2 / clip.meta.fps)  # (two frames)
     with caplog.at_level("WARNING", logger="workbench.log"):
-        L.log_clip(rec, clip)
-    assert "MB of video go into the Rerun recording whole" in caplog.text
-    assert "ingest the recording with --max-side" in caplog.text
+        n, at = logged("big")
+    first, stop = clip.meta.phase_frames()
+    want = list(range(max(first - 2, 0), min(stop + 2, clip.meta.n_frames)))
+    assert at == want and n == len(want) < clip.meta.n_frames
+    assert f"(frames {want[0]}..{want[-1]}) go into the Rerun recording, not the whole" in (
+        caplog.text
+    )
