@@ -7,6 +7,7 @@ time, frame `i` at `i / fps`). Long series go in columns (`send_columns`), never
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import tempfile
@@ -77,8 +78,6 @@ def _video_asset(clip: Clip) -> tuple[rr.AssetVideo, int]:
     size = clip.video_path.stat().st_size if clip.video_path.is_file() else 0
     if size <= BIG_VIDEO_BYTES:
         return rr.AssetVideo(path=clip.video_path), 0
-    from gmvh_core.video import iter_frames, write_video
-
     m = clip.meta
     margin = math.ceil(SHOWN_MARGIN_S * m.fps)
     first, stop = m.phase_frames()
@@ -87,10 +86,22 @@ def _video_asset(clip: Clip) -> tuple[rr.AssetVideo, int]:
         "%s: %.0f MB of video; its phase and %g s on each side (frames %d..%d) go into the "
         "Rerun recording, not the whole video", clip.video_path, size / 2**20,
         SHOWN_MARGIN_S, first, stop - 1)  # fmt: skip
+    st = clip.video_path.stat()
+    data = _video_part(str(clip.video_path), st.st_size, st.st_mtime_ns, first, stop, m.fps)
+    return rr.AssetVideo(contents=data, media_type="video/mp4"), first
+
+
+@functools.lru_cache(maxsize=4)
+def _video_part(path: str, size: int, mtime_ns: int, first: int, stop: int, fps: float) -> bytes:
+    """Frames first..stop-1 of the video at `path` as an MP4's bytes, kept for the clip's next
+    showing (a 1080p clip's 91 frames of noise took a minute to encode; `size` and `mtime_ns`
+    tell a changed file)."""
+    from gmvh_core.video import iter_frames, write_video
+
     with tempfile.TemporaryDirectory(prefix="gmvh-view-") as tmp:
         part = Path(tmp) / "part.mp4"
-        write_video(part, iter_frames(clip.video_path, first, stop), m.fps)
-        return rr.AssetVideo(contents=part.read_bytes(), media_type="video/mp4"), first
+        write_video(part, iter_frames(path, first, stop), fps)
+        return part.read_bytes()
 
 
 def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
