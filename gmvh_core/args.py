@@ -88,12 +88,12 @@ def int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(msg) from None
 
 
-def positive_int_list(text: str) -> list[int]:
-    """An argparse `type`: comma-separated integers of at least 1 ('' for none), such as
-    latent sizes."""
+def latent_sizes(text: str) -> list[int]:
+    """An argparse `type`: comma-separated latent sizes of at least 2 ('' for none; a latent of
+    1 has no axis pair, and a run of it is refused)."""
     values = int_list(text)
-    if any(v < 1 for v in values):
-        raise argparse.ArgumentTypeError(f"must be integers of at least 1, not {text!r}")
+    if any(v < 2 for v in values):
+        raise argparse.ArgumentTypeError(f"must be latent sizes of at least 2, not {text!r}")
     return values
 
 

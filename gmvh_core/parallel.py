@@ -332,12 +332,16 @@ def check_ray_address(address: str) -> None:
                         "--head`), or unset RAY_ADDRESS for a local Ray") from None  # fmt: skip
 
 
-def _code_of() -> tuple[str, str]:
-    """(the folder gmvh_core is imported from, its git commit), where this runs."""
+TASK_PROTOCOL = 2  # how map_tasks calls a Ray worker: 2, `_ray_task` (its result and its log
+# records); a worker whose `_code_of` says none is of an older gmvh, which has no `_ray_task`
+
+
+def _code_of() -> tuple[str, str, int]:
+    """(the folder gmvh_core is imported from, its git commit, TASK_PROTOCOL), where this runs."""
     import gmvh_core
     from gmvh_core.provenance import git_commit
 
-    return str(Path(gmvh_core.__file__).resolve().parent), git_commit()
+    return str(Path(gmvh_core.__file__).resolve().parent), git_commit(), TASK_PROTOCOL
 
 
 def _check_cluster_code(ray: Any) -> None:
@@ -352,6 +356,11 @@ def _check_cluster_code(ray: Any) -> None:
                     "need this gmvh (e.g. its PYTHONPATH) and a shared file system",
                     first[:200])  # fmt: skip
         return
+    if len(theirs) < 3 or theirs[2] != TASK_PROTOCOL:  # (every task failed with Ray's
+        # deserialization traceback)
+        raise GmvhError(None, f"the Ray cluster's workers run an older gmvh ({theirs[0]}, commit "
+                        f"{theirs[1]}) whose tasks this command cannot call: start the "
+                        "cluster with this gmvh's code (e.g. its PYTHONPATH)")  # fmt: skip
     if theirs != ours and (theirs[1] != ours[1] or "unknown" in ours[1]):
         log.warning("the Ray cluster's workers run gmvh %s (commit %s), this command %s (commit "
                     "%s): start the cluster with the same code (e.g. its PYTHONPATH) and a "

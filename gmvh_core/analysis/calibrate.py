@@ -247,11 +247,18 @@ def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(raw) < 2:
         raise GmvhError(None, f"need at least 2 clips to normalize latents, got {len(raw)}")
     std = raw.std(axis=0)
-    if not (std > 1e-8).any():  # (it read every clip in distribution, at distance 0 of 0)
-        raise GmvhError(None, f"the latent is the same for all {len(raw)} seen-train clips (a "
+    return raw.mean(axis=0), np.where(std > 1e-8, std, 1.0)
+
+
+def check_latent_spread(raw: np.ndarray, where: Path | str | None) -> None:
+    """GmvhError when a run's seen-train latents [K, l] are all one point (a collapsed
+    encoder: every clip read "in distribution" at distance 0 of a threshold 0). For the run's
+    own calibration only: a control whose latent is constant (a visibility mask of tracks
+    that lose no point) scores n/a, as before."""
+    if len(raw) >= 2 and not (raw.std(axis=0) > 1e-8).any():
+        raise GmvhError(where, f"the latent is the same for all {len(raw)} seen-train clips (a "
                         "collapsed encoder, or tracks that do not differ): nothing to "
                         "calibrate on")  # fmt: skip
-    return raw.mean(axis=0), np.where(std > 1e-8, std, 1.0)
 
 
 def fit_property(

@@ -68,7 +68,8 @@ def first_step_pca(emb: Embedding, dim: int) -> np.ndarray:
     x = emb.x  # B C T R N: positions (and displacements), then the visibility mask
     if x.shape[2] < 2:
         raise GmvhError(None, "tracks of one step have no first step of motion")
-    alive = x[:, -1, 1] > 0.5  # B R N
+    alive = (x[:, -1, 0] > 0.5) & (x[:, -1, 1] > 0.5)  # B R N: at both steps (a point's
+    # entries are 0 where it is not alive: its position would read as its move)
     move = np.where(alive[:, None], x[:, :-1, 1] - x[:, :-1, 0], 0.0)  # B C-1 R N
     flat = np.concatenate([move, x[:, -1:, 1]], axis=1).reshape(len(x), -1)
     return pca_fit_project(flat[_train_mask(emb)], flat, dim)

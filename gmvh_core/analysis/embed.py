@@ -24,6 +24,7 @@ from gmvh_core.analysis.calibrate import (
     CalibrationConfig,
     ClipForces,
     build_calibration,
+    check_latent_spread,
 )
 from gmvh_core.analysis.known import Known, apply_marks, from_dataset
 from gmvh_core.analysis.motion import clip_motion_features
@@ -365,6 +366,7 @@ def own_embedding(
     if pair is not None:
         check_pair(pair, run.cfg.latent_dim)
     emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
+    check_latent_spread(emb.raw[np.asarray(emb.splits) == "train"], run_dir)
     return run, emb, known, calibrate(emb, known, cfg)
 
 

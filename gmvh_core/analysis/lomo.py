@@ -59,6 +59,8 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
 
 
 # every method a fold scores (_fold_methods)
+METHODS_VERSION = 2  # of the fold methods' definitions: 2, first_step_pca reads the first
+# step of motion (1: the first time step, the seeding grid, which read nothing)
 FOLD_METHODS = ("trained", "pca_tracks", "visibility_pca", "first_step_pca", "untrained",
                 "chance", "first_frame")  # fmt: skip
 
@@ -104,9 +106,11 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
             "density_force_auto" not in methods.get("trained", {})
             or any(m not in methods for m in FOLD_METHODS)
             or res.get("calibration") != asdict(cfg)
-        ):  # made before the tracks form of the force law, before a control was added or with
-            # other calibration settings: estimate again from the fold's trained models
-            res["calibration"] = asdict(cfg)
+            or res.get("methods_version", 1) < METHODS_VERSION
+        ):  # made before the tracks form of the force law, before a control was added or
+            # changed, or with other calibration settings: estimate again from the fold's
+            # trained models
+            res["calibration"], res["methods_version"] = asdict(cfg), METHODS_VERSION
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
             atomic_write_json(out / RESULT_NAME, res)
         return res
@@ -117,6 +121,7 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
         "epochs": epochs,
         "clips_per_material": clips,
         "calibration": asdict(cfg),
+        "methods_version": METHODS_VERSION,
         "methods": _fold_methods(run, out, material, seed, changes, known, cfg),
     }
     atomic_write_json(out / RESULT_NAME, res)

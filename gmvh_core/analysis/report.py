@@ -201,7 +201,9 @@ def properties_markdown(res: dict[str, Any]) -> str:
     if res.get("ood_own"):
         out += ["## Out-of-distribution flag on the run's own clips", "",
                 "Seen materials: their val/test clips (the sample the threshold is a quantile "
-                "of); unseen materials: all clips.", ""]  # fmt: skip
+                "of: their rates are in-sample, near alpha by construction; the leave-one-out "
+                "line below is the false-alarm rate); unseen materials: all clips.",
+                ""]  # fmt: skip
         out += [*_ood_table(res["ood_own"]), "", *_loo_note(res["ood_own"].get("heldout_loo"))]
     for ext in res.get("external") or []:
         out += [f"## Another data set: {ext['data']}", "", *_ood_table(ext), "",

@@ -68,9 +68,9 @@ class IngestConfig:
     force_offset_s: float = 0.0  # force time (s) of video frame 0
     first_frame: int = 0  # first video frame to keep (cut a segment, as the paper's 300 frames)
     frames: int | None = None  # number of frames to keep from first_frame; None: to the end
-    phase_margin_s: float | None = None  # with both phase flags: keep only the phase and this
-    # much video on each side (estimate's query clip; first_frame and frames are not read
-    # then); None: first_frame and frames say
+    phase_margin_s: float | None = None  # keep only the phase (both phase flags given, or the
+    # ends not given detected from the force) and this much video on each side (estimate's
+    # query clip; first_frame and frames are not read then); None: first_frame and frames say
     tare_s: float = 0.0  # subtract the mean fx, fy of the first tare_s seconds (0: no tare)
     phase_start_s: float | None = None  # phase start (force time axis); None: detect
     phase_end_s: float | None = None  # phase end (force time axis); None: detect
@@ -518,7 +518,9 @@ def _ingest(cfg: IngestConfig) -> Clip:
         if cfg.phase_margin_s is not None:  # (estimate's query clip: the detected phase's
             # part, as a given one's; a 1800-frame video was converted whole for 511)
             found = replace(cfg, phase_start_s=start, phase_end_s=end)
-            window = phase_window(found, src, cfg.phase_margin_s, "detected")
+            given = cfg.phase_start_s is not None or cfg.phase_end_s is not None
+            window = phase_window(found, src, cfg.phase_margin_s,
+                                  "given and detected" if given else "detected")  # fmt: skip
             if window is not None:
                 span = window
                 t0 = cfg.force_offset_s + span[0] / src.fps

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.args import int_at_least, positive_int_list
+from gmvh_core.args import int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_writes_into, writing
@@ -133,7 +133,7 @@ def _check_resumed_split_by(out: Path, split_by: str) -> None:
 def evaluate(args: argparse.Namespace) -> int:
     from gmvh_core.learn.evaluate import evaluate_run
 
-    sweep = list(args.sweep)  # (sizes of at least 1: positive_int_list)
+    sweep = list(args.sweep)  # (sizes of at least 2: latent_sizes)
     check_writes_into(args.run, "gmvh evaluate", "its metrics, report, figures and baseline runs")
     with writing(args.run, "gmvh evaluate", ["evaluate"]):  # (its baselines, metrics and report)
         metrics = evaluate_run(
@@ -151,6 +151,6 @@ def register(sub: Any) -> None:
     e.add_argument("run", help="run folder from `gmvh train`")
     e.add_argument("--skip-baselines", action="store_true", help="no IF/VF/classifier/norm runs")
     e.add_argument(
-        "--sweep", type=positive_int_list, default=DEFAULT_SWEEP, help="latent sizes ('' for none)"
+        "--sweep", type=latent_sizes, default=DEFAULT_SWEEP, help="latent sizes ('' for none)"
     )
     e.set_defaults(func=evaluate)

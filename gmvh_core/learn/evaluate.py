@@ -326,6 +326,8 @@ def evaluate_run(
     both_norms: bool = True,
 ) -> Path:
     """Write `RUN/metrics.json` (+ `report.md` and `figures/`); returns the metrics path."""
+    if sweep and min(sweep) < 2:  # (said before the baselines train, not after)
+        raise GmvhError(None, f"latent sizes of the sweep must be at least 2, not {min(sweep)}")
     main = load_run(run_dir)
     if main.cfg.model != "points":
         raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")

@@ -811,12 +811,18 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     older = json.loads(done[1].read_text())  # and one from before the visibility control
     del older["methods"]["visibility_pca"]
     done[1].write_text(json.dumps(older))
+    oldest = json.loads(done[2].read_text())  # and one of the first time step's control
+    del oldest["methods_version"]
+    oldest["methods"]["first_step_pca"] = {"stale": True}
+    done[2].write_text(json.dumps(oldest))
     ckpt = done[0].parent / "checkpoints" / "best.pt"
     ckpt_stamp = ckpt.stat().st_mtime_ns
     assert main(args) == 0
     again = json.loads(done[0].read_text())
     assert "density_force_auto" in again["methods"]["trained"]
     assert "visibility_pca" in json.loads(done[1].read_text())["methods"]
+    redone = json.loads(done[2].read_text())
+    assert redone["methods_version"] == 2 and "stale" not in redone["methods"]["first_step_pca"]
     assert set(lomo["methods"]) == set(FOLD_METHODS)
     assert ckpt.stat().st_mtime_ns == ckpt_stamp
     # other LOMO settings never reuse these folds silently

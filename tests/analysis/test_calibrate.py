@@ -109,10 +109,16 @@ def test_the_intervals_say_what_they_leave_out() -> None:
 
 
 def test_a_collapsed_latent_is_not_calibrated() -> None:
-    """Every clip at one latent read "in distribution" at distance 0 of a threshold 0."""
+    """Every clip at one latent read "in distribution" at distance 0 of a threshold 0: a run's
+    own is refused; a control's constant latent still calibrates (and scores n/a)."""
+    from gmvh_core.analysis.calibrate import check_latent_spread
+
     raw, mats, splits = _embedding()
+    train = np.asarray(splits) == "train"
     with pytest.raises(GmvhError, match="the latent is the same for all 80 seen-train clips"):
-        _cal(np.ones_like(raw), mats, splits)
+        check_latent_spread(np.ones_like(raw)[train], "run")
+    check_latent_spread(raw[train], "run")
+    assert _cal(np.ones_like(raw), mats, splits).latent_std == [1.0, 1.0, 1.0]
 
 
 def test_ood_flags_off_manifold_cluster_only() -> None:

@@ -168,6 +168,8 @@ def test_lazy_package_names_still_import() -> None:
         (["physics", "--beds", "0"], "--beds"),
         (["evaluate", "r", "--sweep", "a,b"], "--sweep"),
         (["evaluate", "r", "--sweep", "2,0"], "--sweep"),  # (a plain error without usage)
+        (["evaluate", "r", "--sweep", "1,4"], "--sweep"),  # (a latent of 1: refused at once,
+        # not after the baselines trained)
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--force-offset-s", "nan"],
          "--force-offset-s"),
         (["workbench", "r", "--rerun-port", "99999"], "--rerun-port"),

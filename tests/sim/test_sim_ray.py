@@ -166,3 +166,25 @@ def test_one_local_ray_serves_the_command_and_grows_when_asked(
     assert ray.cluster_resources()["CPU"] == 2.0 and parallel._OWN_RAY_CPUS == 2
     release_ray()
     assert not ray.is_initialized() and parallel._OWN_RAY_CPUS is None
+
+
+def test_a_cluster_of_an_older_gmvh_is_one_line() -> None:
+    """Workers of an older gmvh have no `_ray_task`: every task failed with Ray's traceback."""
+    import types
+
+    from gmvh_core import parallel
+    from gmvh_core.errors import GmvhError
+
+    class Cluster:
+        def __init__(self, says: tuple) -> None:
+            self.says = says
+
+        def remote(self, fn: object) -> types.SimpleNamespace:
+            return types.SimpleNamespace(remote=lambda: None)
+
+        def get(self, ref: object, timeout: float | None = None) -> tuple:
+            return self.says
+
+    with pytest.raises(GmvhError, match=r"run an older gmvh \(/old/gmvh_core, commit abc\) whose"):
+        parallel._check_cluster_code(Cluster(("/old/gmvh_core", "abc")))
+    parallel._check_cluster_code(Cluster(parallel._code_of()))  # (the same code: nothing)
