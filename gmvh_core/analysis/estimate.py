@@ -222,8 +222,13 @@ def phase_note(clip: Clip, cfg: EstimateConfig, ingested: bool) -> dict[str, Any
     """Where the constant-velocity phase came from, and its span (s)."""
     if not ingested:
         source = "the clip's meta.json"
-    elif cfg.phase_start_s is not None or cfg.phase_end_s is not None:
+    elif cfg.phase_start_s is not None and cfg.phase_end_s is not None:
         source = "--phase-start-s/--phase-end-s"
+    elif cfg.phase_start_s is not None or cfg.phase_end_s is not None:
+        given = "start" if cfg.phase_start_s is not None else "end"
+        other = "end" if given == "start" else "start"
+        source = (f"--phase-{given}-s and, for its {other}, the force (detected)" if cfg.force
+                  else f"--phase-{given}-s and, for its {other}, the whole video")  # fmt: skip
     elif clip.meta.extra.get("ingest", {}).get("phase_detected"):
         source = "the force (detected)"
     else:

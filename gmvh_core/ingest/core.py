@@ -222,14 +222,17 @@ def check_tare(force: Force, tare_s: float, start: float, where: Path | None) ->
 def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
     """The force must cover the video t0..t1, to within half of its sampling step at each end
     (a sensor that reports each bin at its centre, as the simulator's does, starts half a step
-    after frame 0; the end values are held over that gap), and never more than 50 ms."""
+    after frame 0; the end values are held over that gap) and 2% of a step for the rounding of
+    its times (a 120 Hz log written in ms to 2 decimals starts at 4.17, not 4.1667 ms), and
+    never more than 50 ms."""
     step = float(np.median(np.diff(force.t_s))) if len(force.t_s) > 1 else 0.0
-    slack = min(0.5 * step, 0.05) + TIME_SLACK_S
+    slack = min(0.52 * step, 0.05) + TIME_SLACK_S
     if force.t_s[0] > t0 + slack or force.t_s[-1] < t1 - slack:
         raise GmvhError(
             where,
-            f"force covers {force.t_s[0]:.3f}..{force.t_s[-1]:.3f} s, not the video "
-            f"{t0:.3f}..{t1:.3f} s (check --force-offset-s and --time-unit)",
+            f"force covers {force.t_s[0]:.4f}..{force.t_s[-1]:.4f} s, not the video "
+            f"{t0:.4f}..{t1:.4f} s to within {slack * 1e3:.2f} ms at each end (check "
+            "--force-offset-s and --time-unit)",
         )
 
 

@@ -70,13 +70,21 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
     stride = config.frame_stride or max(n_phase // config.steps, 1)
     need = config.steps * stride
     if n_phase < need:
+        ingest = clip.meta.extra.get("ingest") or {}
+        if ingest.get("phase_detected"):  # (the whole recording was ingested: its phase was
+            # found too short from the force, often a late start on a short record)
+            fix = ("a recording whose phase was detected from its force: give the phase, "
+                   "`gmvh ingest ... --phase-start-s A --phase-end-s B --overwrite`, or leave "
+                   "the clip out of the data set")  # fmt: skip
+        elif ingest:
+            fix = "a recording: ingest a longer part of it, or leave the clip out of the data set"
+        else:
+            fix = ("simulated clips: `gmvh track --preset tiny` for clips of `gmvh simulate "
+                   "--preset tiny` (40 frames), or simulate more --frames")  # fmt: skip
         raise GmvhError(
             clip.video_path,
             f"constant-velocity phase has {n_phase} frames ({first}..{stop - 1}) but tracking "
-            f"needs steps x frame_stride = {config.steps} x {stride} = {need} (a recording: "
-            "ingest a longer part of it, or leave the clip out of the data set; simulated "
-            "clips: `gmvh track --preset tiny` for clips of `gmvh simulate --preset tiny` (40 "
-            "frames), or simulate more --frames)",
+            f"needs steps x frame_stride = {config.steps} x {stride} = {need} ({fix})",
         )
     return (first + np.arange(config.steps) * stride).astype(np.int32)
 

@@ -1627,6 +1627,13 @@ def test_estimate_converts_only_the_detected_phase_of_a_long_video(
     assert main(argv) == 0
     whole = json.loads(capsys.readouterr().out)
     assert spans[-1] == (0, None) and whole["phase"] == cut["phase"]
+    monkeypatch.setattr(E, "PHASE_MARGIN_S", 0.25)
+    with caplog.at_level("INFO"):
+        assert main([*argv, "--phase-start-s", f"{start:.4f}"]) == 0
+    half = json.loads(capsys.readouterr().out)["phase"]  # (it read "from --phase-start-s/
+    # --phase-end-s", the end detected)
+    assert half["source"] == "--phase-start-s and, for its end, the force (detected)"
+    assert "the given and detected phase and 0.25 s on each side" in caplog.text
 
 
 def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:

@@ -170,13 +170,13 @@ def case_row_out_of_range(tmp, a):
 
 def case_force_too_short(tmp, a):
     a["force"] = _csv("t_s,fx_n,fy_n\n0,1,0\n1,1,0\n")(tmp)
-    return a["force"], "not the video 0.000..1.967 s"
+    return a["force"], "not the video 0.0000..1.9667 s"
 
 
 def case_force_offset_too_late(tmp, a):
     a["force"] = _csv(GOOD)(tmp)
     a["extra"] = ["--force-offset-s", "2.0"]
-    return a["force"], "not the video 2.000..3.967 s"
+    return a["force"], "not the video 2.0000..3.9667 s"
 
 
 def case_no_phase_in_force(tmp, a):
@@ -398,7 +398,9 @@ def test_force_time_not_covering_short_csv(
     argv += ["--out", str(tmp_path / "D"), "--catalog", str(catalog)]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"gmvh: error: {csv}: force covers 0.500..4.990 s, not the video 0.000")
+    assert err.startswith(
+        f"gmvh: error: {csv}: force covers 0.5000..4.9900 s, not the video 0.0000"
+    )
     assert len(err.splitlines()) == 1
     assert not (tmp_path / "D" / "sand").exists()
 

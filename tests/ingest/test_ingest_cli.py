@@ -442,7 +442,14 @@ def test_a_force_reported_at_bin_centres_covers_the_video(tmp_path, mp4, catalog
     late = write_columns(tmp_path / "late.csv", t + 0.02, f, 0.25 * f, "t_s,fx_n,fy_n")
     rc, _ = run(tmp_path, "--video", mp4, "--force", late, "--catalog", catalog, "--overwrite")
     assert rc == 2
-    assert "force covers 0.025..2.515 s, not the video 0.000..1.967 s" in capsys.readouterr().err
+    assert ("force covers 0.0250..2.5150 s, not the video 0.0000..1.9667 s to within 5.20 ms at "
+            "each end") in capsys.readouterr().err  # fmt: skip
+    # a 120 Hz log written in ms to 2 decimals starts at 4.17 ms, 3 us past half a step
+    t = np.round(np.arange(1 / 240, 2.5, 1 / 120) * 1000, 2) / 1000
+    rounded = write_columns(tmp_path / "rounded.csv", t, drag_force(t, 0.3, 1.5),
+                            0.25 * drag_force(t, 0.3, 1.5), "t_s,fx_n,fy_n")  # fmt: skip
+    rc, _ = run(tmp_path, "--video", mp4, "--force", rounded, "--catalog", catalog, "--overwrite")
+    assert rc == 0
 
 
 def test_a_short_given_phase_names_the_cut_that_stores_it_alone(

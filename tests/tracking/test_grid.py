@@ -79,3 +79,21 @@ def test_measured_inflow_matches_the_known_drift() -> None:
     roi = (40, 10, 100, 100)
     assert measure_drift(frames[0], frames[4], roi, "right", 4, 4) == pytest.approx(1.0, abs=0.05)
     assert measure_drift(frames[0], frames[4], roi, "left", 4, 4) == pytest.approx(-1.0, abs=0.05)
+
+
+def test_a_phase_too_short_says_what_fixes_it(clip) -> None:  # type: ignore[no-untyped-def]
+    """An ingested recording whose detected phase came out short was told to "ingest a longer
+    part of it", though it was ingested whole: the fix is to give the phase."""
+    from dataclasses import replace as with_
+
+    from gmvh_core.tracking.grid import tracked_frames
+
+    long = TrackConfig(steps=10_000)
+    with pytest.raises(GmvhError, match="simulate more --frames"):
+        tracked_frames(clip, long)
+    detected = "--phase-start-s A --phase-end-s B --overwrite"
+    for ingest, fix in (({"phase_detected": True}, detected),
+                        ({"phase_detected": False}, "ingest a longer part")):  # fmt: skip
+        meta = with_(clip.meta, extra={**clip.meta.extra, "ingest": ingest})
+        with pytest.raises(GmvhError, match=fix):
+            tracked_frames(with_(clip, meta=meta), long)
