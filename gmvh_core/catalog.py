@@ -20,6 +20,7 @@ from gmvh_core.errors import GmvhError
 CATALOG_DIR = Path(__file__).resolve().parent / "catalogs"
 SHAPES = ("round", "polygon")
 NAME_RE = re.compile(r"[a-z0-9_]*[a-z0-9][a-z0-9_]*")  # (snake_case ASCII, as earlier ones)
+NAME_MAX = 100  # characters of a material name (a folder name: 255 bytes at most)
 SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
 
@@ -128,6 +129,9 @@ def _parse_material(name: str, entry: Any, path: Path) -> Material:
     if not NAME_RE.fullmatch(name):  # (isalnum took accented letters, ², into folder names)
         raise GmvhError(path, f"{where}: name must be snake_case ASCII: a-z, 0-9 and _, with "
                         "a letter or digit")  # fmt: skip
+    if len(name) > NAME_MAX:  # (300 characters failed later: "meta.json: File name too long")
+        raise GmvhError(path, f"materials.{name[:40]}...: a name of {len(name)} characters; "
+                        f"at most {NAME_MAX} (it names the data set's folders)")  # fmt: skip
     known = {f.name for f in fields(Material)} - {"name"}
     unknown = sorted(entry.keys() - known)
     if unknown:
@@ -189,4 +193,7 @@ def _check_field(name: str, value: Any, where: str, path: Path) -> Any:
         raise GmvhError(path, f"{where} must be in 0..1")
     if name in _NONNEG and not v >= 0:
         raise GmvhError(path, f"{where} must be >= 0")
+    if name == "aspect" and v < 1:  # (0.1 drew needles of grains simulated as disks)
+        raise GmvhError(path, f"{where} is {v:g}: it is length / width, at least 1 (for "
+                        f"grains {1 / v:g} times as long as wide give {1 / v:g})")  # fmt: skip
     return v

@@ -108,6 +108,20 @@ def too_large_for_view(materials: Iterable[Material], cfg: SimConfig) -> list[st
     ]
 
 
+def floored_by_preset(materials: Iterable[Material], cfg: SimConfig) -> str | None:
+    """A line naming the materials whose sim_radius_mm is under the preset's smallest grain
+    radius (`min_radius_mm`, the tiny preset's 3 mm): they are simulated at that radius, so
+    the preset does not tell them apart by size (a 0.01 mm and a 3 mm material gave the same
+    clips to the last digit, and their meta.json records the radius asked for)."""
+    small = sorted(m.name for m in materials if m.sim_radius_mm < cfg.min_radius_mm)
+    if not small:
+        return None
+    names = ", ".join(small[:8]) + (f" and {len(small) - 8} more" if len(small) > 8 else "")
+    return (f"grains of sim_radius_mm under this preset's smallest, {cfg.min_radius_mm:g} mm "
+            f"(min_radius_mm), are simulated at {cfg.min_radius_mm:g} mm: {names}; their "
+            "sizes are not told apart here (the demo and gm15 presets have no floor)")  # fmt: skip
+
+
 def sensor_force(drag: DragResult, cfg: SimConfig, rng: np.random.Generator) -> Force:
     """The drag force as an F/T sensor records it: binned, with noise and an offset."""
     n = int(np.floor(cfg.duration_s * cfg.force_hz))
@@ -142,7 +156,8 @@ def check_stable(drag: DragResult, cfg: SimConfig, where: Path) -> None:
             where,
             f"the simulation blew up: {share:.0%} of the grains moved over "
             f"{UNSTABLE_SPEED:g}x the probe's travel in one frame (lower the material's "
-            "cohesion or the time step dt); no clip written",
+            "cohesion or adhesion, or make its grains rounder; strong bonds and slender "
+            "polygons need a smaller time step than the preset's dt); no clip written",
         )
 
 
@@ -431,6 +446,8 @@ def _simulate_dataset(
     check_grain_counts(its_materials, cfg, cat.path)
     for line in too_large_for_view(its_materials, cfg):
         log.warning("%s", line)
+    if floor := floored_by_preset(its_materials, cfg):
+        log.warning("%s", floor)
     with removed_if_unfinished(out, lambda d: bool(clip_meta_paths(d))):  # no clip done
         # (held: none of another command's; depth 3: a finished clip's meta.json is written
         # again with its timings, and a kill then leaves `.meta.json.x.tmp` in its folder)

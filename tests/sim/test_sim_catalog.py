@@ -96,6 +96,7 @@ BAD = [
     ('[materials."lentil²"]\nlabel = "A"\n', "name must be snake_case ASCII"),
     ("[materials.a]\nlabel = 'A'\n", "missing field"),
     ("[materials.a]\nfoo = 1\n", "unknown field"),
+    (f"[materials.{'a' * 300}]\nlabel = 'A'\n", "a name of 300 characters; at most 100"),
     ("x = " + "[" * 50_000 + "]" * 50_000 + "\n", "not valid TOML (nested too deeply)"),
 ]
 
@@ -121,6 +122,13 @@ def test_bad_catalog_names_the_file_and_problem(tmp_path: Path, text: str, probl
         ("sim_radius_mm", "60", "materials.millet.sim_radius_mm is 60: at most 20 is taken"),
         ("size_mm", "-inf", "materials.millet.size_mm must be a finite number"),
         ("label", '" "', "materials.millet.label must not be empty"),
+        # (0.1 drew needles of grains simulated as disks)
+        (
+            "aspect",
+            "0.1",
+            "materials.millet.aspect is 0.1: it is length / width, at least 1 "
+            "\\(for grains 10 times as long as wide give 10\\)",
+        ),
     ],
 )
 def test_bad_field_is_named(tmp_path: Path, field: str, value: str, problem: str) -> None:

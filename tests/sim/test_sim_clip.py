@@ -318,3 +318,16 @@ def test_grains_wider_than_the_roi_are_warned_about() -> None:
     huge = replace(cat["millet"], name="huge", sim_radius_mm=19.0)
     (line,) = too_large_for_view([huge, cat["millet"]], PRESETS["tiny"])
     assert line.startswith("huge: grains of 38 mm") and "ROI's 25 mm side" in line
+
+
+def test_grains_under_a_presets_floor_are_named() -> None:
+    """The tiny preset simulates every grain of radius under 3 mm at 3 mm: a 0.01 mm
+    material gave the 3 mm one's clips to the last digit, with no word."""
+    from gmvh_core.sim.clip import floored_by_preset
+
+    cat = load_catalog()
+    fine = replace(cat["millet"], name="flour", sim_radius_mm=0.01)
+    line = floored_by_preset([fine, replace(cat["millet"], sim_radius_mm=3.0)], PRESETS["tiny"])
+    assert line is not None and line.endswith("3 mm: flour; their sizes are not told apart "
+                                              "here (the demo and gm15 presets have no floor)")  # fmt: skip
+    assert floored_by_preset(cat.materials.values(), PRESETS["demo"]) is None
