@@ -328,6 +328,6 @@ def test_grains_under_a_presets_floor_are_named() -> None:
     cat = load_catalog()
     fine = replace(cat["millet"], name="flour", sim_radius_mm=0.01)
     line = floored_by_preset([fine, replace(cat["millet"], sim_radius_mm=3.0)], PRESETS["tiny"])
-    assert line is not None and line.endswith("3 mm: flour; their sizes are not told apart "
-                                              "here (the demo and gm15 presets have no floor)")  # fmt: skip
+    said = "3 mm: flour; their sizes are not told apart here (the demo and gm15 presets have no"
+    assert line is not None and line.endswith(f"{said} floor)")
     assert floored_by_preset(cat.materials.values(), PRESETS["demo"]) is None
