@@ -11,7 +11,7 @@ from typing import Any
 from gmvh_core.args import int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_writes_into, writing
+from gmvh_core.io import check_writes_into, read_json, writing
 from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, SPLIT_BY, make_config
 
 log = logging.getLogger(__name__)
@@ -56,7 +56,6 @@ def config_from_args(args: argparse.Namespace) -> Any:
     of it as it was set up."""
     import dataclasses
 
-    from gmvh_core.io import read_json
     from gmvh_core.learn.config import TrainConfig
     from gmvh_core.learn.train import CONFIG_NAME
 
@@ -118,7 +117,6 @@ def train(args: argparse.Namespace) -> int:
 
 def _check_resumed_split_by(out: Path, split_by: str) -> None:
     """`--resume --split-by X` on a run split another way: refused (the split is the run's)."""
-    from gmvh_core.io import read_json
     from gmvh_core.learn.train import CONFIG_NAME
 
     path = out / CONFIG_NAME
@@ -139,8 +137,36 @@ def evaluate(args: argparse.Namespace) -> int:
         metrics = evaluate_run(
             Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True
         )
-    print(f"metrics written to {metrics}")
+    for line in evaluate_summary(read_json(metrics)):  # (it printed no result at all)
+        print(line)
+    print(f"metrics written to {metrics}, the report to {metrics.parent / 'report.md'}")
     return 0
+
+
+def evaluate_summary(m: dict[str, Any]) -> list[str]:
+    """A few lines of `metrics.json`: the force MSE of test and unseen clips (normalized
+    force), beside IF and VF on the same split where they were trained, and the classifier."""
+
+    def f(v: Any) -> str:
+        return "n/a" if not isinstance(v, int | float) else f"{v:.4f}"
+
+    main = m.get("main") or {}
+    lines = [f"force MSE (normalized units), tracked points: test {f(main.get('test_mse'))}, "
+             f"unseen {f(main.get('unseen_mse'))}"]  # fmt: skip
+    row = (m.get("comparison") or {}).get(str(main.get("force_norm")), {})
+    for model, name in (("if", "IF (one frame)"), ("vf", "VF (video)")):
+        r = row.get(model)
+        if r:
+            lines.append(f"  {name}: test {f(r.get('test_mse'))}, unseen {f(r.get('unseen_mse'))}")
+    points = row.get("points") or {}
+    if points:
+        test, unseen = f(points.get("test_ratio_to_if")), f(points.get("unseen_ratio_to_if"))
+        lines.append(f"  points / IF: test {test}, unseen {unseen} (below 1: points do better)")
+    cls = m.get("classifier") or {}
+    if "test_accuracy" in cls:
+        lines.append(f"classifier (video + force -> material): test accuracy "
+                     f"{f(cls['test_accuracy'])}")  # fmt: skip
+    return lines
 
 
 def register(sub: Any) -> None:

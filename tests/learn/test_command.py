@@ -29,7 +29,9 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
+def test_train_resume_evaluate_via_cli(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
     base = [
         "train",
@@ -76,9 +78,14 @@ def test_train_resume_evaluate_via_cli(tiny: Tiny, tmp_path: Path) -> None:
     assert sorted(cfg["unseen"]) == ["litter", "sand"]
     assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
     args = _parse(["evaluate", str(out), "--skip-baselines", "--sweep", ""])
+    capsys.readouterr()
     assert args.func(args) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["main"]["unseen_per_material"]) == {"litter", "sand"}
+    said = capsys.readouterr().out  # (it said only where metrics.json was)
+    m = metrics["main"]
+    assert (f"force MSE (normalized units), tracked points: test {m['test_mse']:.4f}, unseen "
+            f"{m['unseen_mse']:.4f}") in said and f"the report to {out / 'report.md'}" in said  # fmt: skip
     assert "comparison" not in metrics and "latent_sweep" not in metrics
     run = load_run(out)
     ex = run.examples(run.split.test)
@@ -398,3 +405,22 @@ def test_a_run_whose_config_lost_its_folders_is_named(
                 err = capsys.readouterr().err.strip()
                 said = f'no {key} folder recorded (a hand edit?): put back its "{key}" path'
                 assert err.endswith(f"{out / 'config.json'}: {said}, or train again"), err
+
+
+def test_the_evaluate_summary_reads_the_comparison() -> None:
+    from gmvh_core.learn.command import evaluate_summary
+
+    row = {"test_mse": 0.06, "unseen_mse": 0.1}
+    metrics = {
+        "main": {"force_norm": "clip", "test_mse": 0.05, "unseen_mse": 0.08},
+        "comparison": {"clip": {"if": row, "vf": {"test_mse": 0.07, "unseen_mse": None},
+                                "points": {"test_ratio_to_if": 0.8333, "unseen_ratio_to_if": 0.8}}},
+        "classifier": {"test_accuracy": 1.0},
+    }  # fmt: skip
+    assert evaluate_summary(metrics) == [
+        "force MSE (normalized units), tracked points: test 0.0500, unseen 0.0800",
+        "  IF (one frame): test 0.0600, unseen 0.1000",
+        "  VF (video): test 0.0700, unseen n/a",
+        "  points / IF: test 0.8333, unseen 0.8000 (below 1: points do better)",
+        "classifier (video + force -> material): test accuracy 1.0000",
+    ]
