@@ -85,7 +85,8 @@ def test_train_resume_evaluate_via_cli(
     said = capsys.readouterr().out  # (it said only where metrics.json was)
     m = metrics["main"]
     assert (f"force MSE (normalized units), tracked points: test {m['test_mse']:.4f}, unseen "
-            f"{m['unseen_mse']:.4f}") in said and f"the report to {out / 'report.md'}" in said  # fmt: skip
+            f"{m['unseen_mse']:.4f}") in said  # fmt: skip
+    assert f"the report to {out / 'report.md'}" in said
     assert "comparison" not in metrics and "latent_sweep" not in metrics
     run = load_run(out)
     ex = run.examples(run.split.test)
