@@ -228,7 +228,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"wrote {args.save}")
         if args.export is not None:
             bench = controller.Workbench(state, lambda key: _null_recording())
-            print(f"exported to {export.export(bench, args.export)}")
+            earlier = export.exported_clip(Path(args.export))  # (the panel said it; this did not)
+            done = export.export(bench, args.export)
+            print(f"exported to {done}{export.replaced_note(earlier)}")
         return 0
     return serve(args, state, blueprint)
 

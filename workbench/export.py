@@ -16,6 +16,7 @@ from gmvh_core.io import (
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
+    json_loads,
     named_in_final,
     nested,
     output_around,
@@ -191,6 +192,23 @@ def _copy_retracked(
         target.chmod(0o644)
         made.append(target)
     return made
+
+
+def exported_clip(folder: Path) -> str | None:
+    """The clip an earlier export in `folder` shows (its session.json's), or None: no export
+    there ("?" for one whose session cannot be read)."""
+    if not (folder / RRD_NAME).is_file():
+        return None
+    try:
+        clip = json_loads((folder / SESSION_NAME).read_text(encoding="utf-8")).get("clip")
+    except (OSError, ValueError, AttributeError):
+        return "?"
+    return str(clip) if clip else "?"
+
+
+def replaced_note(earlier: str | None) -> str:
+    """What an export says of the earlier one it replaced (`exported_clip`'s), or ""."""
+    return "" if earlier is None else f" (replacing the export of `{earlier}` there)"
 
 
 def export(bench: Workbench, folder: str | Path) -> Path:

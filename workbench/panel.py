@@ -17,7 +17,6 @@ from typing import Any
 import viser
 
 from gmvh_core.errors import GmvhError, os_error_line
-from gmvh_core.io import json_loads
 from gmvh_core.tracking.result import TrackResult
 from workbench import state as S
 from workbench.controller import Workbench
@@ -340,10 +339,12 @@ class Panel:
         folder = self.export_dir.value.strip()
         if not folder:  # (it exported into the server's working folder)
             raise GmvhError(None, "give an export folder (a new one)")
-        earlier = _exported_clip(Path(folder))
+        from workbench.export import exported_clip, replaced_note
+
+        earlier = exported_clip(Path(folder))
         key = self.bench.current_key()
         done = Path(self.export(folder)).resolve()
-        replaced = "" if earlier is None else f" (replacing the export of `{earlier}` there)"
+        replaced = replaced_note(earlier)
         # (the clip named: the line stays up while other clips are shown)
         self._say(f"exported `{key}` to `{done}`{replaced}")
 
@@ -449,20 +450,6 @@ class Panel:
     def _warnings(self) -> str:
         w = [*self.bench.run.warnings, *self.state.session_warnings, *self.bench.retrack_warnings]
         return "\n".join(f"- ⚠ {m}" for m in w) if w else "_run, data and tracks loaded_"
-
-
-def _exported_clip(folder: Path) -> str | None:
-    """The clip an earlier export in `folder` shows (its session.json's), or None: no export
-    there ("?" for one whose session cannot be read)."""
-    from workbench.export import RRD_NAME, SESSION_NAME
-
-    if not (folder / RRD_NAME).is_file():
-        return None
-    try:
-        clip = json_loads((folder / SESSION_NAME).read_text(encoding="utf-8")).get("clip")
-    except (OSError, ValueError, AttributeError):
-        return "?"
-    return str(clip) if clip else "?"
 
 
 def _made_with(tracks: TrackResult) -> str:

@@ -149,7 +149,9 @@ def test_run_without_latents_degrades(
     assert "no predicted force" in caplog.text
 
 
-def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
+def test_headless_export_folder(
+    demo: DemoRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from workbench import state as S
 
     out = tmp_path / "for_collaborators"
@@ -159,6 +161,7 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
         str(demo.run), "--headless", "--export", str(out), "--sessions-dir", str(tmp_path / "s")
     )
     assert args.func(args) == 0
+    assert "replacing the export" not in capsys.readouterr().out
     assert sorted(f.name for f in out.iterdir()) == [
         "force_fit.png",
         "latent_map.png",
@@ -179,6 +182,8 @@ def test_headless_export_folder(demo: DemoRun, tmp_path: Path) -> None:
     shown = exported["clip"]  # (null before)
     assert exported["provenance"]["git_commit"]  # (and it still opens as a session:)
     assert S.Session.from_json(exported, out / "session.json").clip == shown
+    assert args.func(args) == 0  # again: said whose export it replaced, as the panel says
+    assert f"(replacing the export of `{shown}` there)" in capsys.readouterr().out
     roi = json.loads((demo.data / shown / "meta.json").read_text())["roi_px"]
     assert f"clip shown: `{shown}`, ROI x {roi[0]}, y {roi[1]}, w {roi[2]}" in report
     from importlib.metadata import version
