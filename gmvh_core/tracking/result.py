@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, json_loads, npz_problem
+from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, json_loads, npz_problem, read_json_object
 
 TRACKS_NAME, QUALITY_NAME = "tracks.npz", "quality.json"
 MAX_SIDE_PX = 1 << 16  # no video frame is larger: an ROI past it is no ROI
@@ -174,3 +174,15 @@ class TrackResult:
 def tracks_path(tracks_root: str | Path, material: str, clip_id: str) -> Path:
     """Where the tracks of `DATA/<material>/<clip_id>` live under a tracks folder."""
     return Path(tracks_root) / material / clip_id / TRACKS_NAME
+
+
+def failed_clips(tracks_root: str | Path, keys: list[str]) -> list[str]:
+    """The clips (`material/clip` keys) whose quality.json in the tracks folder says `gmvh
+    track`'s quality check failed them (none where there is no readable verdict)."""
+    out = []
+    for key in keys:
+        material, _, clip = key.partition("/")
+        rec = read_json_object(tracks_path(tracks_root, material, clip).parent / QUALITY_NAME)
+        if rec is not None and rec.get("failed") is True:
+            out.append(key)
+    return out
