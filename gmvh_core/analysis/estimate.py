@@ -960,7 +960,7 @@ def format_report(d: dict[str, Any]) -> str:
         if note:
             lines.append(f"  warning: {note}")
     for name, vals in d["extra"].items():
-        lines.append(f"  {name}: {vals[0]:.4g} (90% {vals[1]:.4g}..{vals[2]:.4g})")
+        lines.append(f"  {name}: {vals[0]:#.4g} (90% {vals[1]:#.4g}..{vals[2]:#.4g})")
     if d.get("interval_note"):
         lines.append(f"  note: {d['interval_note']}")
     near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])
@@ -988,7 +988,16 @@ def format_report(d: dict[str, Any]) -> str:
         lines.append(f"frame rate: {view['fps_matched']}")
     if view.get("shape_note"):
         lines.append(f"frame shape: {view['shape_note']}")
+    lines.append(READING)
     return "\n".join(lines)
+
+
+READING = (  # (a new user could not read the numbers above)
+    "(how to read it: log_mm and log_kg_m3 are natural logs of mm and kg/m^3; [lo, hi] is the "
+    "90% bootstrap interval; relative places the estimate on the seen materials' range, 0 the "
+    "smallest and 1 the largest, beyond 0..1 outside it; a material's distance is the "
+    "Mahalanobis distance of the latent, in spreads of the clips within one material)"
+)
 
 
 def _ood_line(d: dict[str, Any]) -> str:

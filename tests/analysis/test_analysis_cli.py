@@ -16,7 +16,7 @@ import pytest
 from analysis_helpers import MATERIALS, UNSEEN, TinyRun
 
 from gmvh_core.analysis.embed import read_latents
-from gmvh_core.analysis.estimate import format_report
+from gmvh_core.analysis.estimate import READING, format_report
 from gmvh_core.analysis.lomo import FOLD_METHODS
 from gmvh_core.analysis.trackpca import TrackBasis
 from gmvh_core.errors import GmvhError
@@ -360,6 +360,10 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert rep["tracking_check"] == {k: want[k] for k in rep["tracking_check"]}
     assert set(rep["tracking_check"]) == {"lost_fraction", "coverage", "failed", "fail_reasons"}
     assert "tracking quality check fails" not in format_report(rep)
+    text = format_report(rep)  # (its numbers read for a new user, mm with their zeros)
+    assert text.endswith(READING) and "log_mm and log_kg_m3 are natural logs" in text
+    mm = rep["extra"]["size_mm"]
+    assert f"size_mm: {mm[0]:#.4g} (90% {mm[1]:#.4g}..{mm[2]:#.4g})" in text
     bad = {**rep, "tracking_check": {**rep["tracking_check"], "failed": True,
                                      "fail_reasons": ["lost_fraction 0.41 > 0.35"]}}  # fmt: skip
     assert "tracking quality check fails (lost_fraction 0.41 > 0.35)" in format_report(bad)
