@@ -15,7 +15,7 @@ import os
 import signal
 import sys
 import threading
-from typing import Any
+from typing import Any, NoReturn
 
 from gmvh_core.errors import INTERRUPTED, TERMINATED, GmvhError, Terminated, os_error_line
 
@@ -51,10 +51,25 @@ class _HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
+INGEST_ONLY = ("--time-col", "--fx-col", "--fy-col", "--force-col", "--layout", "--row")
+
+
 class _Parser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        """argparse's error, with the way on for a force CSV's column flags given where only
+        `gmvh ingest` reads them (`estimate --time-col stamp` was a bare "unrecognized")."""
+        words = message.split()
+        if message.startswith("unrecognized arguments") and any(
+            w.split("=")[0] in INGEST_ONLY for w in words
+        ):
+            message += ("; a force CSV of other column names or layouts is read by `gmvh "
+                        "ingest` (docs/INGEST.md): ingest the recording, then estimate its clip "
+                        "folder")  # fmt: skip
+        super().error(message)
 
 
 class _Version(argparse.Action):

@@ -215,6 +215,21 @@ def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFi
     assert f"argument {flag}:" in err and "Traceback" not in err
 
 
+def test_a_force_csvs_column_flags_where_only_ingest_reads_them(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`estimate --time-col stamp` was a bare "unrecognized arguments"."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["estimate", "r", "--video", "v.mp4", "--time-col", "stamp", "--fx-col=Fx"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments: --time-col stamp --fx-col=Fx; a force CSV of other column " \
+        "names or layouts is read by `gmvh ingest`" in err  # fmt: skip
+    with pytest.raises(SystemExit):
+        cli.main(["estimate", "r", "--video", "v.mp4", "--colour", "red"])
+    assert "gmvh ingest" not in capsys.readouterr().err  # (another unknown flag: as argparse)
+
+
 def test_a_closed_pipe_ends_quietly() -> None:
     """`gmvh materials | head`: the reader goes early; no error line, the SIGPIPE status."""
     code = "import sys; from workbench import cli; sys.exit(cli.main(['materials', '--json']))"
