@@ -18,7 +18,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from gmvh_core.errors import GmvhError
+from gmvh_core.errors import GmvhError, os_error_line
 from gmvh_core.recording import Clip
 from gmvh_core.tracking.result import TrackResult
 
@@ -82,6 +82,8 @@ def _video_asset(clip: Clip) -> tuple[rr.AssetVideo, int]:
     margin = math.ceil(SHOWN_MARGIN_S * m.fps)
     first, stop = m.phase_frames()
     first, stop = max(first - margin, 0), min(stop + margin, m.n_frames)
+    if not first < stop:  # (a phase outside the video: shown whole, as a small one is)
+        return rr.AssetVideo(path=clip.video_path), 0
     logging.getLogger(__name__).warning(
         "%s: %.0f MB of video; its phase and %g s on each side (frames %d..%d) go into the "
         "Rerun recording, not the whole video", clip.video_path, size / 2**20,
@@ -112,6 +114,8 @@ def log_clip(rec: rr.RecordingStream, clip: Clip) -> int:
         ts_ns = asset.read_frame_timestamps_nanos()
     except GmvhError:
         raise
+    except OSError as exc:  # (a full disk while a big clip's part is written: not the video's)
+        raise GmvhError(None, os_error_line(exc)) from None
     except Exception as exc:  # rerun raises its own error types for unreadable video
         raise GmvhError(clip.video_path, f"video not readable by Rerun ({exc})") from None
     rec.log(VIDEO, asset, static=True)

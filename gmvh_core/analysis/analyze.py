@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.analysis import controls
-from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
+from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, check_latent_spread
 from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
@@ -301,6 +301,8 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
                f"rank correlations need at least 3 and read n/a ({how})")  # fmt: skip
         log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
+    check_latent_spread(emb.raw[np.asarray(emb.splits) == "train"], run_dir)  # (the run's own:
+    # a control's constant latent scores n/a)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
     groups = density_only_groups(material_params(dataset))

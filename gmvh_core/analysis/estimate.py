@@ -960,7 +960,7 @@ def format_report(d: dict[str, Any]) -> str:
         if note:
             lines.append(f"  warning: {note}")
     for name, vals in d["extra"].items():
-        lines.append(f"  {name}: {vals[0]:#.4g} (90% {vals[1]:#.4g}..{vals[2]:#.4g})")
+        lines.append(f"  {name}: {_g4(vals[0])} (90% {_g4(vals[1])}..{_g4(vals[2])})")
     if d.get("interval_note"):
         lines.append(f"  note: {d['interval_note']}")
     near = ", ".join(f"{n} ({dist:.2f})" for n, dist, _ in d["nearest"])
@@ -992,8 +992,14 @@ def format_report(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _g4(v: float) -> str:
+    """4 significant digits with their zeros (1.800, not 1.8; 1437, not "1437.")."""
+    return f"{v:#.4g}".rstrip(".")
+
+
 READING = (  # (a new user could not read the numbers above)
-    "(how to read it: log_mm and log_kg_m3 are natural logs of mm and kg/m^3; [lo, hi] is the "
+    "(how to read it: log_mm and log_kg_m3 are natural logs of mm and kg/m^3, class the "
+    "classes' ranks 0, 1, 2 (small/medium/large, light/medium/heavy); [lo, hi] is the "
     "90% bootstrap interval; relative places the estimate on the seen materials' range, 0 the "
     "smallest and 1 the largest, beyond 0..1 outside it; a material's distance is the "
     "Mahalanobis distance of the latent, in spreads of the clips within one material)"

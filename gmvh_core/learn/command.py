@@ -111,8 +111,34 @@ def train(args: argparse.Namespace) -> int:
         if started and dist.is_initialized():
             dist.destroy_process_group()
     if rank == 0:
+        if cfg.model == "points":
+            warn_failed_tracks(cfg, out)
         print(f"run written to {out}")
     return 0
+
+
+def warn_failed_tracks(cfg: Any, out: Path) -> None:
+    """Training clips whose tracking `gmvh track` judged failed are said, once for the
+    command (the tiny demo trained on 14 such clips of 20 with no word; inside `_train` it was
+    said again for every ablation, seed and fold). The simulator's true motion (`--backend
+    truth`) follows the grains whatever the check says of its coverage."""
+    from gmvh_core.io import read_json_object
+    from gmvh_core.learn.data import Split
+    from gmvh_core.learn.train import SPLIT_NAME
+    from gmvh_core.tracking.dataset import CONFIG_NAME as TRACKING_NAME
+    from gmvh_core.tracking.result import failed_clips
+
+    made = read_json_object(Path(cfg.tracks) / TRACKING_NAME) or {}
+    if (made.get("config") or {}).get("backend") == "truth":
+        return
+    train = Split.load(out / SPLIT_NAME).train
+    failed = failed_clips(cfg.tracks, train)
+    if failed:
+        mats = sorted({k.split("/", 1)[0] for k in failed})
+        log.warning("%d of the %d training clips failed gmvh track's quality check (%s): the "
+                    "model learned from tracks that may not follow the grains; inspect them "
+                    "with `gmvh workbench`, or leave them out", len(failed), len(train),
+                    ", ".join(mats[:8]) + (" ..." if len(mats) > 8 else ""))  # fmt: skip
 
 
 def _check_resumed_split_by(out: Path, split_by: str) -> None:

@@ -56,7 +56,6 @@ from gmvh_core.memory import keep_freed_memory
 from gmvh_core.progress import hidden
 from gmvh_core.provenance import provenance
 from gmvh_core.recording import load_dataset, unfinished_note
-from gmvh_core.tracking.result import failed_clips
 
 log = logging.getLogger(__name__)
 CONFIG_NAME, SPLIT_NAME, PROV_NAME, HISTORY_NAME = (
@@ -540,8 +539,6 @@ def _train(
             atomic_write_json(out / CONFIG_NAME, cfg.to_json())
         if cfg.model == "points" and (not resume or not (out / INPUTS_NAME).is_file()):
             record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
-        if cfg.model == "points" and not done:
-            _warn_failed_tracks(cfg, split)
         if not resume:
             split.save(out / SPLIT_NAME)
             record_clips(out, cfg.data, [*split.train, *split.val, *split.test, *split.unseen])
@@ -557,18 +554,6 @@ def _train(
         for line in stale_results(out):
             log.warning("%s", line)
     return out
-
-
-def _warn_failed_tracks(cfg: TrainConfig, split: Split) -> None:
-    """Training clips whose tracking `gmvh track` judged failed are said (the tiny demo
-    trained on 14 such clips of 20, and nothing downstream said so)."""
-    failed = failed_clips(cfg.tracks, split.train)
-    if failed:
-        mats = sorted({k.split("/", 1)[0] for k in failed})
-        log.warning("%d of the %d training clips failed gmvh track's quality check (%s): the "
-                    "model learns from tracks that may not follow the grains; inspect them "
-                    "with `gmvh workbench`, or leave them out", len(failed), len(split.train),
-                    ", ".join(mats[:8]) + (" ..." if len(mats) > 8 else ""))  # fmt: skip
 
 
 def _with_resume(path: Path, now: dict[str, Any]) -> dict[str, Any]:

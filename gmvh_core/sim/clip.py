@@ -110,12 +110,14 @@ def too_large_for_view(materials: Iterable[Material], cfg: SimConfig) -> list[st
 
 def floored_by_preset(materials: Iterable[Material], cfg: SimConfig) -> str | None:
     """A line naming the materials whose sim_radius_mm is under the preset's smallest grain
-    radius (`min_radius_mm`, the tiny preset's 3 mm): they are simulated at that radius, so
-    the preset does not tell them apart by size (a 0.01 mm and a 3 mm material gave the same
-    clips to the last digit, and their meta.json records the radius asked for)."""
-    small = sorted(m.name for m in materials if m.sim_radius_mm < cfg.min_radius_mm)
-    if not small:
-        return None
+    radius (`min_radius_mm`, the tiny preset's 3 mm), where they are of more than one size:
+    they are simulated at that radius, so the preset does not tell them apart by size (a
+    0.01 mm and a 3 mm material gave the same clips to the last digit, and their meta.json
+    records the radius asked for)."""
+    floored = [m for m in materials if m.sim_radius_mm < cfg.min_radius_mm]
+    if len({m.sim_radius_mm for m in floored}) < 2:  # (one of them, or grains of one size
+        return None  # anyway, as a pair that differs in density only: nothing lost here)
+    small = sorted(m.name for m in floored)
     names = ", ".join(small[:8]) + (f" and {len(small) - 8} more" if len(small) > 8 else "")
     return (f"grains of sim_radius_mm under this preset's smallest, {cfg.min_radius_mm:g} mm "
             f"(min_radius_mm), are simulated at {cfg.min_radius_mm:g} mm: {names}; their "

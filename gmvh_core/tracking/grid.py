@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -70,12 +71,20 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
     stride = config.frame_stride or max(n_phase // config.steps, 1)
     need = config.steps * stride
     if n_phase < need:
-        ingest = clip.meta.extra.get("ingest") or {}
-        if ingest.get("phase_detected"):  # (the whole recording was ingested: its phase was
-            # found too short from the force, often a late start on a short record)
+        raw = clip.meta.extra.get("ingest")
+        ingest: dict[str, Any] = raw if isinstance(raw, dict) else {}
+        video: dict[str, Any] = ingest["video"] if isinstance(ingest.get("video"), dict) else {}
+        kept = ingest.get("source_frames")
+        cut = isinstance(kept, list) and len(kept) == 2 and (
+            kept[0] > 0 or kept[1] < (video.get("frames") or kept[1]))  # fmt: skip
+        if ingest.get("phase_detected") and not cut:  # (the whole recording was ingested: its
+            # phase was found too short from the force, often a late start on a short record)
             fix = ("a recording whose phase was detected from its force: give the phase, "
                    "`gmvh ingest ... --phase-start-s A --phase-end-s B --overwrite`, or leave "
                    "the clip out of the data set")  # fmt: skip
+        elif ingest.get("phase_detected"):
+            fix = ("a part of a recording, its phase detected from its force: ingest a longer "
+                   "part of it, or give the phase (--phase-start-s, --phase-end-s)")  # fmt: skip
         elif ingest:
             fix = "a recording: ingest a longer part of it, or leave the clip out of the data set"
         else:

@@ -152,6 +152,27 @@ def test_pairs_of_a_run_sent_without_its_data_set(
     assert "is not here, nor a calibration of the run" in capsys.readouterr().err
 
 
+def test_a_collapsed_run_is_refused_by_embed_and_analyze(
+    tiny_run: TinyRun, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """Every clip at one latent read "in distribution" at distance 0 of a threshold 0; the
+    refusal is the run's own (a control's constant latent scores n/a)."""
+    import gmvh_core.analysis.analyze as A
+    import gmvh_core.analysis.embed as E
+
+    real = E.embed_run
+
+    def collapsed(*args: Any, **kwargs: Any) -> Any:
+        emb = real(*args, **kwargs)
+        return emb.with_raw(np.ones_like(emb.raw))
+
+    monkeypatch.setattr(E, "embed_run", collapsed)
+    monkeypatch.setattr(A, "embed_run", collapsed)
+    for argv in (["embed", str(tiny_run.run)], ["analyze", str(tiny_run.run), "--seeds", "1"]):
+        assert main(argv) == 2
+        assert "the latent is the same for all" in capsys.readouterr().err
+
+
 def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
     run_files = ["calibration.json", "track_basis.npz", "latents.csv", "axis_pairs.json"]
@@ -364,6 +385,8 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert text.endswith(READING) and "log_mm and log_kg_m3 are natural logs" in text
     mm = rep["extra"]["size_mm"]
     assert f"size_mm: {mm[0]:#.4g} (90% {mm[1]:#.4g}..{mm[2]:#.4g})" in text
+    dense = {**rep, "extra": {"density_video_kg_m3": [1437.2, 1102.3, 1893.1]}}
+    assert "density_video_kg_m3: 1437 (90% 1102..1893)" in format_report(dense)  # ("1437.")
     bad = {**rep, "tracking_check": {**rep["tracking_check"], "failed": True,
                                      "fail_reasons": ["lost_fraction 0.41 > 0.35"]}}  # fmt: skip
     assert "tracking quality check fails (lost_fraction 0.41 > 0.35)" in format_report(bad)

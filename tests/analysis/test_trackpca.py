@@ -111,3 +111,29 @@ def test_visibility_control_reads_the_mask_alone() -> None:
     other = x.copy()
     other[:, -1] = rng.random(other[:, -1].shape) < 0.7  # another mask
     assert not np.allclose(z, visibility_pca(SimpleNamespace(x=other, splits=splits), 2))  # type: ignore[arg-type]
+
+
+def test_first_step_control_reads_the_first_step_of_motion() -> None:
+    """(c') read the seeding grid, the same for every clip (n/a in every report); a point not
+    alive at the first step read its position as its move."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.controls import first_step_pca
+
+    rng = np.random.default_rng(2)
+    x = _inputs()
+    x[:, -1] = 1.0
+    x[:, :-1, 0] = x[:1, :-1, 0]  # the first step: one grid for every clip
+    splits = ["train"] * 30 + ["test"] * 10
+    z = first_step_pca(SimpleNamespace(x=x, splits=splits), 2)  # type: ignore[arg-type]
+    assert z.std(axis=0).min() > 0  # (the first step alone: 0)
+    hidden = x.copy()
+    hidden[:, :, 0, 0, 0] = 0.0  # one point not alive at the first step (its entries 0)
+    hidden[:, :-1, 1, 0, 0] = rng.normal(size=hidden[:, :-1, 1, 0, 0].shape)  # anywhere next
+    clean = hidden.copy()
+    clean[:, :-1, 1, 0, 0] = 0.0
+    np.testing.assert_allclose(
+        first_step_pca(SimpleNamespace(x=hidden, splits=splits), 2),  # type: ignore[arg-type]
+        first_step_pca(SimpleNamespace(x=clean, splits=splits), 2),  # type: ignore[arg-type]
+        atol=1e-5,
+    )

@@ -425,3 +425,29 @@ def test_the_evaluate_summary_reads_the_comparison() -> None:
         "  points / IF: test 0.8333, unseen 0.8000 (below 1: points do better)",
         "classifier (video + force -> material): test accuracy 1.0000",
     ]
+
+
+def test_training_clips_whose_tracking_failed_are_said_once(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The tiny demo trained on 14 clips of 20 that `gmvh track` judged failed, no word; said
+    by the command, not again by each ablation or seed it trains."""
+    import shutil
+
+    from gmvh_core.learn.data import Split
+    from gmvh_core.tracking.result import QUALITY_NAME, tracks_path
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    for clip in (f"c{c:02d}" for c in range(6)):  # (every millet clip)
+        path = tracks_path(tracks, "millet", clip).parent / QUALITY_NAME
+        path.write_text(json.dumps({"failed": True, "fail_reasons": ["lost 0.6"]}))
+    out = tmp_path / "run"
+    args = _parse(["train", "--data", str(tiny.data), "--tracks", str(tracks), "--out", str(out),
+                   "--preset", "tiny", "--unseen", "litter", "--epochs", "1"])  # fmt: skip
+    with caplog.at_level("WARNING"):
+        assert args.func(args) == 0
+    train = Split.load(out / "split.json").train
+    failed = sum(k.startswith("millet/") for k in train)
+    said = f"{failed} of the {len(train)} training clips failed gmvh track's quality check "
+    assert failed > 0 and caplog.text.count(said + "(millet)") == 1

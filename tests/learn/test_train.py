@@ -549,24 +549,3 @@ def test_resume_of_a_run_killed_in_its_first_epoch_and_with_other_threads(
     with pytest.raises(GmvhError, match="nothing to resume: its training stopped before the "
                        "first epoch ended \\(run the same `gmvh train` again without"):  # fmt: skip
         train_run(_cfg(tiny, epochs=2, threads=2), out, resume=True)
-
-
-def test_training_clips_whose_tracking_failed_are_said(
-    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
-) -> None:
-    """The tiny demo trained on 14 clips of 20 that `gmvh track` judged failed, no word."""
-    import shutil
-
-    from gmvh_core.tracking.result import QUALITY_NAME, tracks_path
-
-    tracks = tmp_path / "tracks"
-    shutil.copytree(tiny.tracks, tracks)
-    for clip in (f"c{c:02d}" for c in range(6)):  # (every millet clip)
-        path = tracks_path(tracks, "millet", clip).parent / QUALITY_NAME
-        path.write_text(json.dumps({"failed": True, "fail_reasons": ["lost 0.6"]}))
-    cfg = replace(_cfg(tiny), tracks=str(tracks))
-    with caplog.at_level("WARNING"):
-        run = load_run(train_run(cfg, tmp_path / "run"))
-    failed = sum(k.startswith("millet/") for k in run.split.train)
-    said = f"{failed} of the {len(run.split.train)} training clips failed gmvh track's quality"
-    assert failed > 0 and said in caplog.text and "check (millet)" in caplog.text

@@ -327,7 +327,10 @@ def test_grains_under_a_presets_floor_are_named() -> None:
 
     cat = load_catalog()
     fine = replace(cat["millet"], name="flour", sim_radius_mm=0.01)
-    line = floored_by_preset([fine, replace(cat["millet"], sim_radius_mm=3.0)], PRESETS["tiny"])
-    said = "3 mm: flour; their sizes are not told apart here (the demo and gm15 presets have no"
-    assert line is not None and line.endswith(f"{said} floor)")
+    grit = replace(cat["millet"], name="grit", sim_radius_mm=2.0)
+    line = floored_by_preset([fine, grit, cat["coffee_bean"]], PRESETS["tiny"])
+    said = "3 mm: flour, grit; their sizes are not told apart here (the demo and gm15 presets"
+    assert line is not None and line.endswith(f"{said} have no floor)")
     assert floored_by_preset(cat.materials.values(), PRESETS["demo"]) is None
+    pair = [fine, replace(fine, name="flour_heavy", density_kg_m3=900.0)]  # (one size: no word)
+    assert floored_by_preset(pair, PRESETS["tiny"]) is None

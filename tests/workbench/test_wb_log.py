@@ -671,3 +671,8 @@ def test_a_big_video_goes_into_the_recording_as_its_phase(
     assert f"(frames {want[0]}..{want[-1]}) go into the Rerun recording, not the whole" in (
         caplog.text
     )
+    from dataclasses import replace  # a phase outside the video (a hand edit): shown whole
+
+    late = replace(clip.meta, phase_start_s=100.0, phase_end_s=101.0)
+    clip = replace(clip, meta=late)
+    assert logged("outside") == (clip.meta.n_frames, list(range(clip.meta.n_frames)))
