@@ -75,8 +75,10 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
         ingest: dict[str, Any] = raw if isinstance(raw, dict) else {}
         video: dict[str, Any] = ingest["video"] if isinstance(ingest.get("video"), dict) else {}
         kept = ingest.get("source_frames")
-        cut = isinstance(kept, list) and len(kept) == 2 and (
-            kept[0] > 0 or kept[1] < (video.get("frames") or kept[1]))  # fmt: skip
+        whole = video.get("frames")
+        cut = (isinstance(kept, list) and len(kept) == 2
+               and all(isinstance(v, int) for v in kept)
+               and (kept[0] > 0 or (isinstance(whole, int) and kept[1] < whole)))  # fmt: skip
         if ingest.get("phase_detected") and not cut:  # (the whole recording was ingested: its
             # phase was found too short from the force, often a late start on a short record)
             fix = ("a recording whose phase was detected from its force: give the phase, "
