@@ -16,10 +16,10 @@ from gmvh_core.io import (
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
-    json_loads,
     named_in_final,
     nested,
     output_around,
+    read_json_object,
     removed_if_unfinished,
 )
 from gmvh_core.provenance import code_label, provenance
@@ -200,8 +200,8 @@ def exported_clip(folder: Path) -> str | None:
     if not (folder / RRD_NAME).is_file():
         return None
     try:
-        clip = json_loads((folder / SESSION_NAME).read_text(encoding="utf-8")).get("clip")
-    except (OSError, ValueError, AttributeError):
+        clip = (read_json_object(folder / SESSION_NAME) or {}).get("clip")
+    except OSError:
         return "?"
     return str(clip) if clip else "?"
 

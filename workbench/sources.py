@@ -21,7 +21,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json
 from gmvh_core.learn.clips import check_clips_of, compare_clips
 from gmvh_core.recording import Clip, Dataset, load_dataset
-from gmvh_core.tracking.result import QUALITY_NAME, TrackResult, tracks_path
+from gmvh_core.tracking.result import TrackResult, failed_clips, tracks_path
 
 log = logging.getLogger(__name__)
 
@@ -110,12 +110,10 @@ class RunData:
         quality.json; False where there is none or it does not load: nothing to mark)."""
         if self.tracks is None:
             return False
-        path = tracks_path(self.tracks, clip.material, clip.clip_id).parent / QUALITY_NAME
         try:
-            quality = read_json(path)
-        except (GmvhError, OSError):
+            return bool(failed_clips(self.tracks, [clip.key]))
+        except OSError:
             return False
-        return isinstance(quality, dict) and bool(quality.get("failed"))
 
     @staticmethod
     def _read_tracks(clip: Clip, path: Path) -> TrackResult:
