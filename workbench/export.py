@@ -273,11 +273,12 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         f"- made by {code_label(made['git_commit'], versions['gmvh'])} (rerun-sdk "
         f"{versions['rerun-sdk']}, viser {versions['viser']})",
         f"- run: `{bench.run.run.resolve()}`",
-        f"- data: `{bench.run.dataset.root}` ({len(bench.run.dataset.clips)} clips, "
+        f"- data: `{bench.run.dataset.root.resolve()}` ({len(bench.run.dataset.clips)} clips, "
         f"{len(bench.run.dataset.materials)} materials)",
         f"- clip shown: `{key}`, ROI "
         + (f"x {roi[0]}, y {roi[1]}, w {roi[2]}, h {roi[3]} px" if roi else "none")
         + (f": {changed}" if (changed := bench.roi_change(key)) else ""),
+        *([f"- the clip's {facts}"] if (facts := bench.clip_facts.get(key)) else []),
         *([f"- latent axes: z{i} (right) and z{j} (up)"] if has_map else []),
         f"- unseen materials: {', '.join(sorted(bench.run.unseen)) or 'none'}",
         "",
@@ -297,7 +298,11 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         )
         + " and run `gmvh workbench RUN --session NAME`",
         "",
-        *(["## Missing from this view", "", *(f"- {m}" for m in lacks), ""] if lacks else []),
+        *(
+            ["## Missing from this view, and warnings", "", *(f"- {m}" for m in lacks), ""]
+            if lacks
+            else []
+        ),
         "## Latent map",
         "",
         f"![latent map]({LATENT_PNG})" if has_map else "_no latents in this run_",
@@ -308,6 +313,10 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         f"![force fit]({FORCE_PNG})",
         "",
         force_note,
+        "",
+        "(The force is in the model's normalized units: each curve scaled to [-1, 1] over its "
+        "clip, or over the data set, as the run was trained; the MSE is the mean squared "
+        "difference of the two curves in those units.)",
         "",
         "## Class marks",
         "",
@@ -361,4 +370,8 @@ def _ranking_table(bench: Workbench) -> str:
         f"{fmt(p.size_rho)} | {fmt(p.density_rho)} |"
         for p in bench.ranking[:6]
     ]
+    rows += ["", "(rho: Spearman's rank correlation of the materials' places along the pair "
+             "with their classes; LOO places each material by a fit on the others, as a new "
+             "material meets it; in-sample fits on all; the score is the mean of the LOO "
+             "ones.)"]  # fmt: skip
     return "\n".join(rows) + "\n"

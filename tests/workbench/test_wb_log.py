@@ -177,6 +177,8 @@ def test_headless_export_folder(
     assert "| millet | small | medium | no |" in report  # (the catalog's classes)
     assert "## What this export holds" in report and "--session NAME" in report
     assert "Axis pairs ranked by `gmvh embed`" in report
+    assert "\n- the clip's split: " in report  # (a collaborator read no split, no word for rho)
+    assert "(rho: Spearman's rank correlation" in report and "normalized units" in report
     assert "no predicted force (model not loadable" in report.split("## Missing")[1]  # (no model)
     exported = json.loads((out / "session.json").read_text())
     shown = exported["clip"]  # (null before)
