@@ -886,6 +886,11 @@ def view_report(
             f"same view the grains span {ratio:.2g} times the pixels, which the latent reads as "
             f"another size ({fix}, to match)"
         )
+        if tw and th and abs(m.width / m.height - tw / th) > VIEW_TOLERANCE * tw / th:
+            view["scale_note"] += (  # (a 16:9 video of the training view: "1.3 times")
+                "; the frames are of another shape, compared by their longest sides: if the "
+                "view is only wider, not nearer, its grains are not larger"
+            )
     if train["roi_px"] is None:
         return view
     rel = np.array(roi, float) / [m.width, m.height, m.width, m.height]
@@ -904,11 +909,18 @@ def view_report(
     resized = np.abs(rel[-2:] / np.maximum(trel[-2:], 1e-9) - 1).max() > VIEW_TOLERANCE
     if edge != train["entry_edge"] or np.abs(rel - trel).max() > VIEW_TOLERANCE or resized:
         t_roi = ",".join(str(int(v)) for v in train["roi_px"])
+        fix = "pass --roi and --entry-edge to match"
+        if "shape_note" in view and edge == train["entry_edge"]:  # (the same ROI printed
+            # twice, and --roi given: the frame's scaling had shrunk it)
+            fix += (f"; or, as the frames are of another shape and their longest side is "
+                    f"scaled to the training clips' {max(tw, th)} px with the ROI, where the "
+                    "grains are as large in pixels as in the training clips give --max-side "
+                    "of the video's own longest side")  # fmt: skip
         view["note"] = (
             f"this view (ROI {','.join(map(str, shown))} of {fw}x{fh}, {source}; entry "
             f"edge {edge}) is unlike the run's training clips' (ROI {t_roi} of {tw}x{th}, entry "
             f"edge {train['entry_edge']}): the latent and the OOD score then see the view as "
-            f"well as the material; pass --roi and --entry-edge to match"
+            f"well as the material; {fix}"
         )
     return view
 

@@ -685,8 +685,16 @@ def test_a_frame_of_another_shape_compares_the_roi_by_its_size_in_pixels() -> No
 
     same = view_of([112, 90, 120, 180])
     assert same["note"] is None and "another shape" in same["shape_note"]
-    assert "pass --roi and --entry-edge" in view_of([112, 90, 60, 90])["note"]  # half the size
+    half = view_of([112, 90, 60, 90])["note"]  # half the size: its ROI, or the frame's scale
+    assert "pass --roi and --entry-edge" in half and "give --max-side of the video's own" in half
     assert view_of([112, 90, 90, 135])["note"] is not None  # three quarters (missed before)
+    wide = SimpleNamespace(
+        width=854, height=480, entry_edge="right", roi_px=None, fps=30.0, extra={}
+    )  # (a 16:9 video of the training view: "1.3 times")
+    result = SimpleNamespace(config={}, roi=[112, 160, 120, 180], frame_index=[0, 1],
+                             frame_stride=1)  # fmt: skip
+    note = view_report(SimpleNamespace(meta=wide), result, train, True, 1)["scale_note"]
+    assert "span 1.3 times the pixels" in note and "if the view is only wider" in note
 
 
 def test_an_roi_of_another_size_in_the_same_frame_is_unlike_training() -> None:
