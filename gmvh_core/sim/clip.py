@@ -108,6 +108,22 @@ def too_large_for_view(materials: Iterable[Material], cfg: SimConfig) -> list[st
     ]
 
 
+def wider_than_the_bed_below(materials: Iterable[Material], cfg: SimConfig) -> list[str]:
+    """A line for each material whose grains (2 x sim_radius_mm, or the preset's floor) are
+    as wide as the bed below the probe tip (`below_tip_mm`): they wedge between the tip and
+    the floor (a radius-8 grain in the tiny preset's 10 mm: force spikes of 100-184 N against
+    a mean of 0.1-10 N)."""
+    out = []
+    for m in materials:
+        width = 2 * max(m.sim_radius_mm, cfg.min_radius_mm)
+        if width >= cfg.below_tip_mm:
+            out.append(f"{m.name}: grains of {width:g} mm are at least as wide as the "
+                       f"{cfg.below_tip_mm:g} mm of bed below the probe tip in this preset: "
+                       "they wedge under the tip, and its force spikes (a deeper preset: demo "
+                       "or gm15)")  # fmt: skip
+    return out
+
+
 def floored_by_preset(materials: Iterable[Material], cfg: SimConfig) -> str | None:
     """A line naming the materials whose sim_radius_mm is under the preset's smallest grain
     radius (`min_radius_mm`, the tiny preset's 3 mm), where they are of more than one size:
@@ -446,7 +462,8 @@ def _simulate_dataset(
     _check_catalog_of(Path(out), cat, [t.material for t in tasks])
     its_materials = {t.material.name: t.material for t in tasks}.values()
     check_grain_counts(its_materials, cfg, cat.path)
-    for line in too_large_for_view(its_materials, cfg):
+    for line in [*too_large_for_view(its_materials, cfg),
+                 *wider_than_the_bed_below(its_materials, cfg)]:  # fmt: skip
         log.warning("%s", line)
     if floor := floored_by_preset(its_materials, cfg):
         log.warning("%s", floor)

@@ -320,6 +320,19 @@ def test_grains_wider_than_the_roi_are_warned_about() -> None:
     assert line.startswith("huge: grains of 38 mm") and "ROI's 25 mm side" in line
 
 
+def test_grains_as_wide_as_the_bed_below_the_tip_are_named() -> None:
+    """A radius-8 gravel in the tiny preset's 10 mm of bed below the tip wedged under it:
+    force spikes of 100-184 N, no word. The shipped materials in demo and gm15: none."""
+    from gmvh_core.sim.clip import wider_than_the_bed_below
+
+    cat = load_catalog()
+    for name in ("demo", "gm15"):
+        assert wider_than_the_bed_below(cat.materials.values(), PRESETS[name]) == []
+    coarse = replace(cat["millet"], name="coarse_gravel", sim_radius_mm=8.0)
+    (line,) = wider_than_the_bed_below([coarse, cat["millet"]], PRESETS["tiny"])
+    assert line.startswith("coarse_gravel: grains of 16 mm are at least as wide as the 10 mm")
+
+
 def test_grains_under_a_presets_floor_are_named() -> None:
     """The tiny preset simulates every grain of radius under 3 mm at 3 mm: a 0.01 mm
     material gave the 3 mm one's clips to the last digit, with no word."""
