@@ -314,9 +314,9 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
         force_note,
         "",
-        "(The force is in the model's normalized units: each curve scaled to [-1, 1] over its "
-        "clip, or over the data set, as the run was trained; the MSE is the mean squared "
-        "difference of the two curves in those units.)",
+        "(The force is in the model's normalized units: the true curve scaled to [-1, 1] over "
+        "its clip, or over the data set, as the run was trained, and the predicted one the "
+        "model's output in those units; the MSE is the mean squared difference of the two.)",
         "",
         "## Class marks",
         "",
@@ -370,8 +370,10 @@ def _ranking_table(bench: Workbench) -> str:
         f"{fmt(p.size_rho)} | {fmt(p.density_rho)} |"
         for p in bench.ranking[:6]
     ]
-    rows += ["", "(rho: Spearman's rank correlation of the materials' places along the pair "
-             "with their classes; LOO places each material by a fit on the others, as a new "
+    against = "their classes" if bench.ranked_by == "marks" else (
+        "their sizes and densities (or the classes `gmvh embed` was given)")  # fmt: skip
+    rows += ["", f"(rho: Spearman's rank correlation of the materials' places along the pair "
+             f"with {against}; LOO places each material by a fit on the others, as a new "
              "material meets it; in-sample fits on all; the score is the mean of the LOO "
              "ones.)"]  # fmt: skip
     return "\n".join(rows) + "\n"
