@@ -220,7 +220,8 @@ class Workbench:
         if fit is not None:
             true, predicted = fit
             mse = float(np.mean((np.asarray(true) - np.asarray(predicted)) ** 2))
-            facts.append(f"force MSE {mse:.4f} (normalized)")
+            of = ", from the re-tracking shown" if key in self.tracks else ""
+            facts.append(f"force MSE {mse:.4f} (normalized{of})")
         return "; ".join(facts)
 
     def tracking_failed_of(self, key: str) -> bool:

@@ -93,6 +93,14 @@ def latent_map_figure(bench: Workbench) -> Any:
         k = table.keys.index(key)
         ax.scatter([zn[k, i]], [zn[k, j]], s=320, facecolors="none", edgecolors="red",
                    linewidths=2, label=f"this clip: {key}")  # fmt: skip
+    for n, (clip, z) in enumerate(sorted(bench.retracked_latents().items())):  # (the live map
+        # drew them; the PNG did not)
+        ax.scatter([z[i]], [z[j]], s=90, color=np.asarray(L.RETRACKED_COLOR[:3]) / 255.0,
+                   marker="D", label="re-tracked here" if n == 0 else None)  # fmt: skip
+        if clip in table.keys:
+            k = table.keys.index(clip)
+            ax.annotate("", (z[i], z[j]), (zn[k, i], zn[k, j]),
+                        arrowprops={"arrowstyle": "->", "color": "tab:orange"})  # fmt: skip
     ax.set_xlabel(f"z{i} (normalized)")
     ax.set_ylabel(f"z{j} (normalized)")
     ax.set_title("latent map: colour = size class, marker size = density class")

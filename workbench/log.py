@@ -54,6 +54,7 @@ SIZE_COLORS = {
     "large": (234, 67, 53, 255),
 }
 UNMARKED_COLOR = (150, 150, 150, 255)
+RETRACKED_COLOR = (255, 170, 0, 230)  # a re-tracked clip's new place on the map (amber)
 DENSITY_RADII = {"light": 0.05, "medium": 0.09, "heavy": 0.14}
 UNMARKED_RADIUS = 0.07
 HIDDEN, CLASS_GOOD, CLASS_BAD_FB, CLASS_LOST = 0, 1, 2, 3  # class ids of tracked points
@@ -467,7 +468,7 @@ def log_moved(
     to = map_xy(new, pair)
     rec.log(
         LATENT_MOVED,
-        rr.Points2D(to, radii=[0.08], colors=[(255, 170, 0, 230)],
+        rr.Points2D(to, radii=[0.08], colors=[RETRACKED_COLOR],
                     labels=[f"{k} re-tracked" for k in names], show_labels=True),
         static=True,
     )  # fmt: skip

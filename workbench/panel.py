@@ -274,6 +274,9 @@ class Panel:
         self._sync_choices()
 
     def _start_retrack(self) -> None:
+        typed = self.roi.value.strip()  # (an ROI typed and not applied was left out in
+        if typed and parse_roi(typed) != self._roi():  # silence: re-tracked in the old one)
+            self._dragged_roi(parse_roi(typed))
         self.bench.start_retrack(self.preset.value)
         self.retrack.disabled = True
         self.progress.value = 0.0

@@ -133,8 +133,8 @@ class RoiScene:
         """`on_roi(roi, clipped)`; `on_roi(None, True)` for a rectangle beside the frame."""
         w, h = self.size
         roi, clipped = dragged_roi(event.client.camera, event.screen_min, event.screen_max, w, h)
-        log.info("ROI dragged on frame 0: %s%s", roi, " (clipped to the frame)" * clipped)
-        if roi[2] > 0 and roi[3] > 0:
+        if roi[2] > 0 and roi[3] > 0:  # (logged only so: one beside the frame read as dragged)
+            log.info("ROI dragged on frame 0: %s%s", roi, " (clipped to the frame)" * clipped)
             self.on_roi(roi, clipped)
         elif clipped:  # (beside the frame; a click on it, with no area, is no ROI: ignored)
             self.on_roi(None, True)

@@ -175,6 +175,20 @@ def _retrack_tiny(p: Panel) -> None:
     p.poll()
 
 
+def test_an_roi_typed_and_not_applied_is_what_retrack_tracks(
+    panel: tuple[Panel, Any],
+) -> None:
+    """Re-track used the last applied ROI while the field showed another, with no word."""
+    p, _ = panel
+    key = p.bench.current_key()
+    x, y, w, h = p.state.roi_for(key) or p._roi() or [0, 0, 0, 0]
+    typed = [x, y, w - 2, h]
+    p.roi.value = ", ".join(map(str, typed))  # (typed; Apply not pressed)
+    _retrack_tiny(p)
+    assert p.state.roi_for(key) == typed
+    assert [int(v) for v in p.bench.tracks[key].roi] == typed
+
+
 def test_retrack_in_background(panel: tuple[Panel, Any], tmp_path: Path) -> None:
     p, mems = panel
     n_before = len(mems.recordings)
@@ -376,6 +390,9 @@ def test_panel_messages_stand_where_they_belong(panel: tuple[Panel, Any], tmp_pa
     p.apply_roi.value = True
     assert "is not inside the" in p.roi_msg.content
     assert p.session_msg.content == before  # (not written there)
+    p.retrack.value = True  # (the refused ROI still typed: Re-track applies it, and says why not)
+    assert "is not inside the" in p.roi_msg.content and p.bench.retrack.thread is None
+    p.roi.value = p._roi_text()  # (corrected: the one applied)
     _retrack_tiny(p)
     assert "re-tracked" in p.retrack_msg.content
     first = p.bench.current_key()

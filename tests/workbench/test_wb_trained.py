@@ -110,6 +110,12 @@ def test_tracks_of_another_step_time_are_said_beside_their_prediction(
     bench.tracks[key] = original
     bench.show_clip()
     assert "tracked steps span" not in bench.clip_notes.get(key, "")
+    assert "(normalized, from the re-tracking shown)" in bench.clip_facts[key]  # (unlabelled)
+    from workbench.export import latent_map_figure  # (the live map drew the re-tracked place,
+    # the exported PNG did not)
+
+    labels = [str(c.get_label()) for c in latent_map_figure(bench).axes[0].collections]
+    assert "re-tracked here" in labels
     first = int(original.frame_index[0])
     stride2 = first + 2 * (original.frame_index - first)
     bench.tracks[key] = replace(original, frame_index=stride2.astype(original.frame_index.dtype))
