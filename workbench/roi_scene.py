@@ -120,7 +120,10 @@ class RoiScene:
         """Look straight at frame 0's face (from -z), image top up on the screen (-y up)."""
         w, h = self.size
         fov = math.radians(50.0)
-        dist = 0.7 * max(h, w * 0.75) * SCALE / math.tan(fov / 2)
+        aspect = getattr(camera, "aspect", None)  # (the canvas's width / height: a narrow one
+        # cropped a 640 x 480 frame, its left and right columns out of the drag's reach)
+        wide = w / aspect if isinstance(aspect, int | float) and aspect > 0 else w * 0.75
+        dist = 0.7 * max(h, wide, w * 0.75) * SCALE / math.tan(fov / 2)
         camera.fov = fov
         camera.position = (0.0, 0.0, -dist)
         camera.look_at = (0.0, 0.0, 0.0)

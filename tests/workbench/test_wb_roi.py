@@ -36,6 +36,24 @@ def _look_at_wxyz(position: Any, look_at: Any, up: Any) -> np.ndarray:
                      (r[1, 0] - r[0, 1]) / (4 * w)])  # fmt: skip
 
 
+def test_a_narrow_canvas_sees_the_whole_frame() -> None:
+    """A 960 px window's canvas (about 0.95:1) cropped frame 0's left and right columns."""
+    from types import SimpleNamespace
+
+    from workbench.roi_scene import RoiScene
+
+    scene = RoiScene.__new__(RoiScene)
+    scene.size = (640, 480)
+    for aspect in (0.6, 0.95, 4 / 3, 2.0):
+        cam = SimpleNamespace(fov=0.0, position=(0.0, 0.0, 0.0), look_at=(0, 0, 0),
+                              up=(0, 0, 0), aspect=aspect)  # fmt: skip
+        scene._aim(cam)
+        dist = -cam.position[2]
+        half_w = dist * math.tan(cam.fov / 2) * aspect  # what the canvas shows either side
+        half_h = dist * math.tan(cam.fov / 2)
+        assert half_w >= 320 * SCALE and half_h >= 240 * SCALE
+
+
 def test_the_aimed_camera_sees_the_image_upright() -> None:
     """RoiScene's camera: the screen's top is the image's top and its left the image's left,
     with frame 0 drawn as viser draws an image (turned by pi about x: top row at -y)."""
