@@ -722,10 +722,13 @@ def estimate_many(
     return out
 
 
+EXTRA = ("size_mm", "density_video_kg_m3", "density_force_kg_m3")  # the report's `extra`
+EXTRA_COLUMNS = tuple(f"{k}{end}" for k in EXTRA for end in ("", "_lo", "_hi"))  # (the CSV
+# held log units only, which the text report gives in mm and kg/m^3)
 SUMMARY_COLUMNS = (
     "video", "clip", "material", "size", "size_lo", "size_hi", "size_unit", "size_relative",
     "density_video", "density_video_lo", "density_video_hi", "density_force",
-    "density_force_lo", "density_force_hi", "density_unit", "ood", "ood_score",
+    "density_force_lo", "density_force_hi", "density_unit", *EXTRA_COLUMNS, "ood", "ood_score",
     "ood_threshold", "tracking_failed", "view_unlike_training", "nearest", "error",
 )  # fmt: skip
 
@@ -746,6 +749,9 @@ def summary_row(rep: dict[str, Any]) -> dict[str, Any]:
         row["size_unit" if key == "size" else "density_unit"] = iv["unit"]
         if key == "size":
             row["size_relative"] = iv["relative"]
+    for key, vals in (rep.get("extra") or {}).items():
+        if key in EXTRA and isinstance(vals, list) and len(vals) == 3:
+            row[key], row[f"{key}_lo"], row[f"{key}_hi"] = vals
     sc = rep.get("ood_score") or {}
     row["ood"], row["tracking_failed"] = bool(rep["ood"]), bool(rep.get("tracking_failed"))
     row["view_unlike_training"] = bool(rep.get("view_unlike_training"))

@@ -1712,6 +1712,8 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
                                  "bootstrap": 40}  # fmt: skip
     assert alone["provenance"]["git_commit"]
     assert float(rows[3]["size"]) == pytest.approx(alone["size"]["value"], rel=1e-6)
+    mm = [float(rows[3][k]) for k in ("size_mm", "size_mm_lo", "size_mm_hi")]  # (log units only)
+    assert mm == pytest.approx([math.exp(alone["size"][k]) for k in ("value", "lo", "hi")])
     assert rows[3]["ood"] == str(alone["ood"]) and rows[3]["nearest"].split(";")[0] == \
         alone["nearest"][0][0]  # fmt: skip
     # the full reports as JSON; a flag of one video with several is refused before any work
