@@ -592,12 +592,17 @@ def warn_if_too_short(clip: Clip) -> None:
     (`gmvh ingest`'s; estimate tracks with its run's own config and says so itself.)"""
     from gmvh_core.tracking.config import preset
 
-    steps = preset("default").steps
+    steps, tiny = preset("default").steps, preset("tiny").steps
     first, stop = clip.meta.phase_frames()
     if stop - first < steps:
+        fits = (
+            f"; `gmvh track --preset tiny` ({tiny} steps) can, for data sets tracked so"
+            if stop - first >= tiny
+            else ""
+        )  # (said to a user who tracks with tiny too)
         log.warning(
             "%s: its constant-velocity phase holds %d frames, and gmvh track's default preset "
             "tracks %d steps of at least one frame: it cannot track this clip (ingest a longer "
-            "part of the recording: --first-frame, --frames, the phase flags)",
-            clip.path, stop - first, steps,
+            "part of the recording: --first-frame, --frames, the phase flags)%s",
+            clip.path, stop - first, steps, fits,
         )  # fmt: skip

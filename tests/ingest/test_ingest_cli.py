@@ -637,3 +637,16 @@ def test_an_ingest_whose_record_cannot_be_written_keeps_no_clip(
             "--force", str(force_csv)]  # fmt: skip
     assert main(argv) == 2
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["sand"]  # no empty millet/
+
+
+def test_a_phase_too_short_for_the_default_preset_names_the_one_that_fits(
+    tmp_path, mp4, catalog, caplog
+) -> None:
+    """The warning that the default preset's 155 steps do not fit was given to a user who
+    tracks with `tiny` too, without a word that tiny fits."""
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, "--video", mp4, "--catalog", catalog, "--phase-start-s", "0",
+                    "--phase-end-s", "1.9")  # fmt: skip
+    assert rc == 0
+    assert "default preset tracks 155 steps" in caplog.text
+    assert "`gmvh track --preset tiny` (24 steps) can, for data sets tracked so" in caplog.text
