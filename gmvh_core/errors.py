@@ -31,6 +31,14 @@ class Terminated(KeyboardInterrupt):
 TERMINATED = threading.Event()
 
 
+def terminate(signum: int, frame: object) -> None:
+    """The SIGTERM handler of a command (the CLI's, and each torchrun rank's): `kill` cleans
+    up as Ctrl-C does, a Terminated (a KeyboardInterrupt) raised so that temporary files are
+    removed on the way out, and TERMINATED set should that raise be swallowed."""
+    TERMINATED.set()
+    raise Terminated
+
+
 INTERRUPTED = "gmvh: interrupted; finished results are kept, nothing half-written"
 
 

@@ -17,7 +17,14 @@ import sys
 import threading
 from typing import Any, NoReturn
 
-from gmvh_core.errors import INTERRUPTED, TERMINATED, GmvhError, Terminated, os_error_line
+from gmvh_core.errors import (
+    INTERRUPTED,
+    TERMINATED,
+    GmvhError,
+    Terminated,
+    os_error_line,
+    terminate,
+)
 
 COMMAND_MODULES = (
     "gmvh_core.sim.command",  # simulate, materials, physics
@@ -112,11 +119,6 @@ def _silence_stdout() -> None:
         pass
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    TERMINATED.set()  # (what stops the command should this raise be swallowed: errors.py)
-    raise Terminated  # (a KeyboardInterrupt) so that temporary files are removed on the way out
-
-
 _DEPTH = threading.local()  # how many main() calls this thread is inside (a study's stages)
 
 
@@ -130,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _interrupt)  # `kill` cleans up as Ctrl-C does
+        signal.signal(signal.SIGTERM, terminate)  # `kill` cleans up as Ctrl-C does
     if _DEPTH.n == 1:
         TERMINATED.clear()  # (a command's own; a study's stages keep the study's)
         if parent := os.environ.pop("GMVH_DIE_WITH", None):  # a study's stage command

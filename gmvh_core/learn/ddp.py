@@ -13,14 +13,8 @@ import os
 import signal
 import sys
 
-from gmvh_core.errors import INTERRUPTED, TERMINATED, GmvhError, Terminated, os_error_line
+from gmvh_core.errors import INTERRUPTED, GmvhError, Terminated, os_error_line, terminate
 from gmvh_core.learn.command import add_train_arguments, train
-
-
-def _terminate(signum: int, frame: object) -> None:
-    TERMINATED.set()
-    raise Terminated  # (torchrun stops the other ranks with SIGTERM when one dies: a new run
-    # folder was left with its config and no checkpoint, as `gmvh train` leaves none)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if rank == "0" else logging.ERROR,
                         format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
     ours = logging.getLogger("gmvh_core")
-    level, term = ours.level, signal.signal(signal.SIGTERM, _terminate)
+    # (torchrun stops the other ranks with SIGTERM when one dies: a new run folder was left
+    # with its config and no checkpoint, as `gmvh train` leaves none)
+    level, term = ours.level, signal.signal(signal.SIGTERM, terminate)
     if rank != "0":
         ours.setLevel(logging.ERROR)
     try:

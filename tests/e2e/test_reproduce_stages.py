@@ -135,7 +135,7 @@ DRIVER = """
 import signal, sys
 from pathlib import Path
 from workbench import cli, demo
-signal.signal(signal.SIGTERM, cli._interrupt)
+signal.signal(signal.SIGTERM, cli.terminate)
 sys.executable = sys.argv[1]  # the stage commands: a stand-in that waits to be stopped
 plan = {name: [[name]] for name in ("evaluate", "embed", "analyze")}
 Path(sys.argv[2]).mkdir()

@@ -17,9 +17,9 @@ def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> Non
     before = signal.getsignal(signal.SIGTERM)
     try:
         assert cli.main(["materials"]) == 0
-        assert signal.getsignal(signal.SIGTERM) is cli._interrupt
+        assert signal.getsignal(signal.SIGTERM) is cli.terminate
         with pytest.raises(KeyboardInterrupt):
-            cli._interrupt(signal.SIGTERM, None)
+            cli.terminate(signal.SIGTERM, None)
     finally:
         signal.signal(signal.SIGTERM, before)
         from gmvh_core.errors import TERMINATED
@@ -41,7 +41,7 @@ def test_a_sigterm_swallowed_on_its_way_still_stops_the_command(
 
     def swallowed(args: argparse.Namespace) -> int:
         try:
-            cli._interrupt(signal.SIGTERM, None)
+            cli.terminate(signal.SIGTERM, None)
         except Terminated:  # (as Python does with an exception raised in a __del__)
             pass
         return 0
