@@ -122,14 +122,13 @@ def warn_failed_tracks(cfg: Any, out: Path) -> None:
     command (the tiny demo trained on 14 such clips of 20 with no word; inside `_train` it was
     said again for every ablation, seed and fold). The simulator's true motion (`--backend
     truth`) follows the grains whatever the check says of its coverage."""
-    from gmvh_core.io import read_json_object
     from gmvh_core.learn.data import Split
+    from gmvh_core.learn.inputs import read_inputs
     from gmvh_core.learn.train import SPLIT_NAME
-    from gmvh_core.tracking.dataset import CONFIG_NAME as TRACKING_NAME
     from gmvh_core.tracking.result import failed_clips
 
-    made = read_json_object(Path(cfg.tracks) / TRACKING_NAME) or {}
-    if (made.get("config") or {}).get("backend") == "truth":
+    made = read_inputs(out) or {}  # (the run's own record of its tracks' config)
+    if (made.get("track_config") or {}).get("backend") == "truth":
         return
     train = Split.load(out / SPLIT_NAME).train
     failed = failed_clips(cfg.tracks, train)
