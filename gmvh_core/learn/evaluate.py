@@ -334,8 +334,7 @@ def evaluate_run(
     check_data_there(main)
     from gmvh_core.analysis.calibrate import model_id
 
-    if (note := main.unfinished()) is not None:
-        log.warning("%s: %s", main.path, note)
+    note = main.unfinished()  # (load_run said it)
     metrics: dict[str, Any] = {"run": str(main.path), "split_by": main.split.split_by,
                                "model_id": model_id(main.path),
                                "training_finished": note is None,

@@ -235,7 +235,7 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     norm = ForceNorm.from_json(blob["norm"], path)
     history = read_json(run_dir / HISTORY_NAME) if (run_dir / HISTORY_NAME).is_file() else {}
     check_history(history, run_dir / HISTORY_NAME)
-    return TrainedRun(
+    run = TrainedRun(
         path=run_dir,
         cfg=cfg,
         split=split,
@@ -244,3 +244,6 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
         classes=list(blob.get("classes", [])),
         history=history,
     )
+    if (note := run.unfinished()) is not None:  # (said where it is read: a notebook's too)
+        log.warning("%s: %s", run_dir, note)
+    return run

@@ -81,8 +81,12 @@ def register(sub: Any) -> None:
     ph.add_argument(
         "--material",
         default="base",
-        help="material of the controlled catalog (default base: disks; base_polygon: polygons)",
+        help="material of the catalog (default base: disks; base_polygon: polygons)",
     )
+    ph.add_argument(
+        "--catalog", type=Path,
+        help="catalog TOML of --material (default: the shipped controlled catalog)",
+    )  # fmt: skip
     ph.set_defaults(func=cmd_physics)
 
 
@@ -183,8 +187,11 @@ def cmd_physics(args: argparse.Namespace) -> int:
         check_out_file(args.out, probe=True)
         check_not_inside_outputs(Path(args.out), "--out")
         check_physics_out(Path(args.out))
-    report = physics_report(PhysicsConfig(material=args.material, seed=args.seed, n_beds=args.beds))
-    d = report.to_dict()
+    catalog = str(args.catalog) if args.catalog else None
+    report = physics_report(
+        PhysicsConfig(material=args.material, catalog=catalog, seed=args.seed, n_beds=args.beds)
+    )
+    d = {"material": args.material, "catalog": catalog or "shipped controlled", **report.to_dict()}
     if args.out:
         atomic_write_json(args.out, d)
     print(f"{args.material}: mean force over travel H..2H (N), {report.n_grains} grains per bed")

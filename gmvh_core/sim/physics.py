@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ from tqdm import tqdm
 
 from gmvh_core.catalog import Material, load_catalog, shipped_catalog_path
 from gmvh_core.sim.bed import pour_and_settle
+from gmvh_core.sim.clip import check_grain_counts
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import MN_TO_N, DragResult, run_drag
 
@@ -27,7 +29,8 @@ log = logging.getLogger(__name__)
 class PhysicsConfig:
     """What the sanity report simulates (a small bed; lengths in cm or mm as named)."""
 
-    material: str = "base"  # material of the shipped controlled catalog
+    material: str = "base"  # material of the catalog
+    catalog: str | None = None  # catalog TOML (None: the shipped controlled catalog)
     depths_cm: tuple[float, ...] = (2.0, 3.0, 4.0)  # probe depths for the exponent fit
     speeds_mps: tuple[float, ...] = (0.015, 0.1)  # simulated speeds (slowest first)
     frictions: tuple[float, float] = (0.3, 0.6)  # friction coefficients compared
@@ -100,14 +103,16 @@ def _force(beds: list[Any], material: Material, depth_cm: float, speed: float) -
 def physics_report(config: PhysicsConfig | None = None) -> PhysicsReport:
     """Run the sanity drags on one small settled bed and judge them."""
     pc = config or PhysicsConfig()
-    base = load_catalog(shipped_catalog_path("controlled"))[pc.material]
+    path = Path(pc.catalog) if pc.catalog else shipped_catalog_path("controlled")
+    base = load_catalog(path)[pc.material]
     h_ref = pc.depths_cm[-1]
     bed_cfg = drag_config(max(pc.depths_cm), pc.sim_speed_mps)
+    check_grain_counts([base], bed_cfg, path)  # (no density, or a bed of too many grains)
     beds = [pour_and_settle(base, bed_cfg, pc.seed + i) for i in range(pc.n_beds)]
     runs: list[tuple[str, Material, float, float]] = [
         (f"depth:{h}", base, h, pc.sim_speed_mps) for h in pc.depths_cm
     ]
-    assert base.density_kg_m3 is not None  # (the shipped controlled catalog's)
+    assert base.density_kg_m3 is not None  # (check_grain_counts refuses a material without)
     heavy = replace(base, density_kg_m3=base.density_kg_m3 * pc.density_factor)
     runs.append(("density", heavy, h_ref, pc.sim_speed_mps))
     runs += [

@@ -137,12 +137,15 @@ def test_a_run_stopped_short_is_said_so_where_it_is_scored(
     assert load_run(run).unfinished() is None
     out = _copy(run, tmp_path)
     _edit(out / "history.json", lambda d: d.update(finished=False))  # (a full disk, Ctrl-C)
-    note = load_run(out).unfinished()
+    with caplog.at_level("WARNING"):  # (a notebook's load_run says it too, not only commands)
+        note = load_run(out).unfinished()
     assert note is not None and "has not finished (1 of 1 epochs" in note and "--resume" in note
+    assert caplog.text.count(f"{out}: its training has not finished") == 1
+    caplog.clear()
     with caplog.at_level("WARNING"):
         path = evaluate_run(out, baselines=False, figures=False, both_norms=False)
     assert json.loads(path.read_text())["training_finished"] is False
-    assert f"{out}: its training has not finished" in caplog.text
+    assert caplog.text.count(f"{out}: its training has not finished") == 1
 
 
 def test_a_run_refuses_other_recordings_under_its_clip_names(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -145,6 +146,29 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
     from gmvh_core.sim.command import check_physics_out
 
     check_physics_out(out)  # (an earlier report: written again)
+
+
+def test_physics_takes_a_users_catalog(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`gmvh physics` read the shipped controlled catalog only: a user's own material could
+    not be checked before simulating a data set of it."""
+    from gmvh_core.catalog import shipped_catalog_path
+
+    text = shipped_catalog_path("controlled").read_text()
+    mine = tmp_path / "mine.toml"
+    mine.write_text(text.replace("[materials.base]", "[materials.my_sand]", 1))
+    out = tmp_path / "physics.json"
+    code = main(["physics", "--catalog", str(mine), "--material", "my_sand", "--beds", "1",
+                 "--out", str(out)])  # fmt: skip
+    d = json.loads(out.read_text())
+    assert code == (0 if d["ok"] else 1)
+    assert d["material"] == "my_sand" and d["catalog"] == str(mine) and d["n_grains"] > 0
+    assert capsys.readouterr().out.startswith("my_sand: mean force")
+    assert main(["physics", "--catalog", str(mine), "--beds", "1"]) == 2  # (base is renamed)
+    assert f"{mine}: unknown material 'base'" in capsys.readouterr().err
+    lacking = tmp_path / "lacking.toml"  # (a material of recordings only: no density)
+    lacking.write_text(re.sub(r"(?m)^density_kg_m3 = .*\n", "", text))
+    assert main(["physics", "--catalog", str(lacking), "--beds", "1"]) == 2
+    assert "materials.base has no density_kg_m3" in capsys.readouterr().err
 
 
 def test_physics_out_never_replaces_a_users_file(
