@@ -57,11 +57,30 @@ def is_disk(material: Material) -> bool:
     return material.shape == "round" and material.aspect <= 1.1
 
 
+RADIUS_RANGE = (0.55, 1.6)  # a grain's radius / the mean radius is clipped into this range
+
+
+def simulated_spread(rel_std: float) -> float:
+    """The relative standard deviation of the radii `make_outlines` draws for a material of
+    `size_rel_std` rel_std (a normal clipped into RADIUS_RANGE: 0.3 gives 0.275, 0.5 0.360)."""
+    if rel_std <= 0:
+        return 0.0
+    a, b = RADIUS_RANGE
+    lo, hi = (a - 1) / rel_std, (b - 1) / rel_std
+    cdf = [0.5 * (1 + math.erf(z / math.sqrt(2))) for z in (lo, hi)]
+    pdf = [math.exp(-z * z / 2) / math.sqrt(2 * math.pi) for z in (lo, hi)]
+    inner = cdf[1] - cdf[0]
+    mean = a * cdf[0] + b * (1 - cdf[1]) + inner + rel_std * (pdf[0] - pdf[1])
+    square = a * a * cdf[0] + b * b * (1 - cdf[1]) + inner + 2 * rel_std * (pdf[0] - pdf[1]) \
+        + rel_std**2 * (inner + lo * pdf[0] - hi * pdf[1])  # fmt: skip
+    return math.sqrt(max(square - mean * mean, 0.0)) / mean
+
+
 def make_outlines(
     material: Material, n: int, r_mean: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """Area-equivalent radii [n] and convex outlines [n, V, 2] (mm, grain-local, angle 0)."""
-    r = r_mean * np.clip(1 + material.size_rel_std * rng.standard_normal(n), 0.55, 1.6)
+    r = r_mean * np.clip(1 + material.size_rel_std * rng.standard_normal(n), *RADIUS_RANGE)
     disk = is_disk(material)
     nv = N_OUTLINE if disk else material.n_vertices  # round but elongated: an n-gon ellipse
     base = np.linspace(0, 2 * np.pi, nv, endpoint=False) + (0 if disk else np.pi / nv)  # flat sides

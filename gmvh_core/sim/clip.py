@@ -124,6 +124,22 @@ def wider_than_the_bed_below(materials: Iterable[Material], cfg: SimConfig) -> l
     return out
 
 
+def narrowed_spread(materials: Iterable[Material]) -> list[str]:
+    """A line for each material whose size_rel_std the simulator cannot give: radii are
+    clipped to 0.55-1.6x the mean (RADIUS_RANGE), which narrows a spread over about 0.33 by
+    more than 10% (0.5 gives 0.36)."""
+    from gmvh_core.sim.bed import RADIUS_RANGE, simulated_spread
+
+    out = []
+    for m in materials:
+        got = simulated_spread(m.size_rel_std)
+        if got < 0.9 * m.size_rel_std:
+            out.append(f"{m.name}: size_rel_std {m.size_rel_std:g} is simulated as {got:.2f} "
+                       f"(grain radii are kept within {RADIUS_RANGE[0]:g}-{RADIUS_RANGE[1]:g} "
+                       "times the mean)")  # fmt: skip
+    return out
+
+
 def floored_by_preset(materials: Iterable[Material], cfg: SimConfig) -> str | None:
     """A line naming the materials whose sim_radius_mm is under the preset's smallest grain
     radius (`min_radius_mm`, the tiny preset's 3 mm), where they are of more than one size:
@@ -463,7 +479,8 @@ def _simulate_dataset(
     its_materials = {t.material.name: t.material for t in tasks}.values()
     check_grain_counts(its_materials, cfg, cat.path)
     for line in [*too_large_for_view(its_materials, cfg),
-                 *wider_than_the_bed_below(its_materials, cfg)]:  # fmt: skip
+                 *wider_than_the_bed_below(its_materials, cfg),
+                 *narrowed_spread(its_materials)]:  # fmt: skip
         log.warning("%s", line)
     if floor := floored_by_preset(its_materials, cfg):
         log.warning("%s", floor)

@@ -333,6 +333,23 @@ def test_grains_as_wide_as_the_bed_below_the_tip_are_named() -> None:
     assert line.startswith("coarse_gravel: grains of 16 mm are at least as wide as the 10 mm")
 
 
+def test_a_spread_the_simulator_narrows_is_named() -> None:
+    """Radii are clipped to 0.55-1.6x the mean: a size_rel_std of 0.5 was simulated as 0.36
+    without a word. The formula is checked against the radii make_outlines draws."""
+    from gmvh_core.sim.bed import make_outlines, simulated_spread
+    from gmvh_core.sim.clip import narrowed_spread
+
+    cat = load_catalog()
+    assert narrowed_spread(cat.materials.values()) == []  # (the widest shipped: 0.3 -> 0.275)
+    for rel in (0.1, 0.3, 0.5):
+        wide = replace(cat["millet"], size_rel_std=rel)
+        r, _ = make_outlines(wide, 100_000, 2.0, np.random.default_rng(0))
+        assert abs(float(r.std() / r.mean()) - simulated_spread(rel)) < 0.003
+    (line,) = narrowed_spread([replace(cat["millet"], name="mixed", size_rel_std=0.5)])
+    assert line == ("mixed: size_rel_std 0.5 is simulated as 0.36 (grain radii are kept within "
+                    "0.55-1.6 times the mean)")  # fmt: skip
+
+
 def test_grains_under_a_presets_floor_are_named() -> None:
     """The tiny preset simulates every grain of radius under 3 mm at 3 mm: a 0.01 mm
     material gave the 3 mm one's clips to the last digit, with no word."""
