@@ -29,6 +29,7 @@ from workbench.sources import PairScore, RunData, predict_force, rank_axis_pairs
 logger = logging.getLogger(__name__)
 
 APP_ID = "gmvh_workbench"
+ESTIMATE_DRAWS = 200  # bootstrap draws of an export's clip estimate (gmvh estimate's default)
 RecordingFactory = Callable[[str], rr.RecordingStream]
 
 
@@ -375,6 +376,29 @@ class Workbench:
             if done[1] is not None:
                 out[key] = done[1]
         return out
+
+    def clip_estimate(self, key: str, draws: int = ESTIMATE_DRAWS) -> tuple[Any, str] | None:
+        """The size and density estimate of a clip from its latent, video alone, as `gmvh
+        estimate` reads a latent (`estimate_latent`: the run's calibration, `draws` bootstrap
+        draws, seed 0), and where the latent is from; None without a calibration or a latent
+        of the clip. No OOD score: that needs the clip's motion and appearance statistics."""
+        cal, table = self._calibration, self.run.latents
+        moved = self.retracked_latents().get(key)
+        if moved is not None:
+            z, source = moved, "its re-tracking in the workbench"
+        elif table is not None and key in table.keys:
+            z, source = table.z[table.keys.index(key)], "its latent in latents.csv"
+        else:
+            return None
+        if cal is None or len(z) != len(cal.latent_mean):
+            return None
+        from gmvh_core.analysis.bootstrap import estimate_latent
+
+        try:
+            return estimate_latent(cal, np.asarray(z, dtype=float), draws, 0), source
+        except (GmvhError, ValueError, np.linalg.LinAlgError) as exc:
+            logger.info("%s: no estimate of the clip (%s)", key, exc)
+            return None
 
     @functools.cached_property
     def _calibration(self) -> Any:

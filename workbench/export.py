@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import tempfile
 from dataclasses import replace
@@ -24,7 +25,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.provenance import code_label, provenance
 from workbench import log as L
-from workbench.controller import APP_ID, Workbench
+from workbench.controller import APP_ID, ESTIMATE_DRAWS, Workbench
 from workbench.sources import fmt
 from workbench.state import RETRACKED_DIR
 
@@ -316,6 +317,7 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         f"![latent map]({LATENT_PNG})" if has_map else "_no latents in this run_",
         "",
         _ranking_table(bench) if has_map else "",
+        *_estimate_lines(bench, key),
         "## Force fit",
         "",
         f"![force fit]({FORCE_PNG})",
@@ -345,6 +347,42 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _estimate_lines(bench: Workbench, key: str) -> list[str]:
+    """The clip shown's size and density estimate, video alone (bench.clip_estimate), as a
+    section of the report: what `gmvh estimate` would give from the same latent."""
+    got = bench.clip_estimate(key)
+    if got is None:
+        return []
+    est, source = got
+    lines = ["## Estimate of the clip shown (video alone)", ""]
+    for label, iv in (("size", est.size), ("density (video alone)", est.density_video)):
+        if iv is None:
+            lines.append(f"- {label}: not available (too few seen materials with it known)")
+            continue
+        rel = "" if math.isnan(iv.relative) else f", {iv.relative:.2f} of the seen range"
+        lines.append(f"- {label}: {iv.value:.3f} (90% {iv.lo:.3f}..{iv.hi:.3f}) {iv.unit}{rel}")
+    for name, vals in est.extra.items():
+        v, lo, hi = (f"{x:#.4g}".rstrip(".") for x in vals)  # (as gmvh estimate prints them)
+        lines.append(f"  - {name}: {v} (90% {lo}..{hi})")
+    if est.interval_note:
+        lines.append(f"  - note: {est.interval_note}")
+    near = ", ".join(f"{n} ({d:.2f})" for n, d, _ in est.nearest)
+    lines.append(f"- nearest seen materials (calibrated on): {near}")
+    material = key.split("/")[0]
+    if material not in bench.run.unseen:
+        lines.append(f"- `{material}` is a seen material: the calibration was fit on its "
+                     "clips, so this estimate is no test of the model (an unseen one's "
+                     "is)")  # fmt: skip
+    lines += [
+        f"- from {source}, with the run's calibration ({ESTIMATE_DRAWS} bootstrap draws over "
+        "the seen materials, seed 0); log_mm and log_kg_m3 are natural logs of "
+        "mm and kg/m^3, class the classes' ranks 0, 1, 2. No out-of-distribution score here "
+        "and no density from a force: `gmvh estimate RUN --video VIDEO [--force F]` gives them",
+        "",
+    ]
+    return lines
 
 
 def _marks(bench: Workbench) -> list[tuple[str, tuple[str, str]]]:

@@ -247,7 +247,19 @@ def _fit_neighbour(
         return None
     scale = np.maximum(res.std(axis=0), 1e-9)
     _, loo = _neighbour_part(rz, rf, rz, rf, inv, k, scale, self_ref=True)
-    return np.flatnonzero(ok), rf, scale, float(max(np.median(loo), 1e-9))
+    return np.flatnonzero(ok), rf, scale, _typical(loo)
+
+
+def _typical(loo: np.ndarray) -> float:
+    """The unit of a part: the median of its leave-one-out values, or where that is 0 (most
+    seen-train clips and their neighbours read the same, e.g. no hole in most beds) the median
+    of the positive ones: a part in units of 1e-9 read 2.1e9 in an estimate's printout. (The
+    score divides each part by its held-out scale, so the unit changes no score or flag.)"""
+    med = float(np.median(loo))
+    if med > 1e-9:
+        return med
+    pos = loo[loo > 1e-9]
+    return float(np.median(pos)) if len(pos) else 1.0
 
 
 def appearance_part(o: OodScore, ref_z: np.ndarray, z: np.ndarray, a: np.ndarray,

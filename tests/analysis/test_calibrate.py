@@ -2,6 +2,7 @@
 
 import math
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -475,6 +476,32 @@ def test_an_appearance_no_seen_clip_shows_is_left_out_not_scaled_by_nothing() ->
     ref_a[:, 0] = rng.lognormal(0, 0.3, 20)  # a part the seen clips do show is kept
     o = fit_ood_score(ref_z, held_z, np.eye(2), 3, 0.05, ref_a=ref_a, held_a=held_a)
     assert o.appearance_unit is not None and o.appearance_unit > 1e-6
+
+
+def test_a_part_most_seen_clips_read_0_has_a_unit_of_its_values_not_1e9() -> None:
+    """Beds of which most seen-train clips open no hole gave the appearance part a unit of
+    1e-9 (the median): an estimate printed a held-out scale of 2.1e9. The unit is now the
+    median of the positive values, and the scores and flags are the same under either unit."""
+    from gmvh_core.analysis.ood import fit_ood_score, ood_scores
+
+    rng = np.random.default_rng(4)
+    ref_z, held_z = rng.normal(size=(30, 2)), rng.normal(size=(12, 2))
+    ref_a, held_a = np.zeros((30, 1)), np.zeros((12, 1))
+    ref_a[:6, 0] = rng.uniform(0.5, 1.5, 6)  # 6 of 30 beds open holes
+    held_a[:3, 0] = rng.uniform(0.5, 1.5, 3)
+    o = fit_ood_score(ref_z, held_z, np.eye(2), 3, 0.1, ref_a=ref_a, held_a=held_a)
+    assert o.appearance_unit is not None and 0.1 < o.appearance_unit < 10
+    held_parts = np.array([row[2] for row in o.heldout_video], dtype=float)
+    assert np.nanmax(held_parts) < 100
+    z = rng.normal(size=(5, 2))
+    a = np.array([[0.0], [0.3], [1.0], [3.0], [math.nan]])
+    got = ood_scores(o, ref_z, z, np.eye(2), None, None, a)
+    unit = o.appearance_unit
+    rows = [[r[0], r[1], None if r[2] is None else r[2] * unit / 1e-9] for r in o.heldout_video]
+    tiny_unit = replace(o, appearance_unit=1e-9, heldout_video=rows)  # (as it was fit before)
+    old = ood_scores(tiny_unit, ref_z, z, np.eye(2), None, None, a)
+    assert np.allclose(got.score, old.score) and (got.flag == old.flag).all()
+    assert np.nanmax(got.scales[:, 2]) < 100
 
 
 def test_a_calibration_with_unknown_force_values_loads_back(tmp_path: Path) -> None:

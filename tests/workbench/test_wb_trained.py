@@ -166,3 +166,40 @@ def test_a_retracked_clip_is_drawn_where_its_new_tracks_put_it(
     bench.tracks.clear()  # back to the tracks folder's: the marker goes
     bench.show_clip()
     assert "Points2D:positions" not in mems.read_last(tmp_path / "back.rrd")[L.LATENT_MOVED].last
+
+
+def test_an_export_gives_the_clip_shown_estimate(trained: Trained, tmp_path: Path) -> None:
+    """An export's report gave no size or density of the clip shown (`gmvh estimate` did): it
+    now gives the estimate from the clip's latent, the numbers `estimate_latent` reads from
+    latents.csv with the run's calibration, and says when the material is a seen one."""
+    import json
+    import shutil
+
+    from gmvh_core.analysis.bootstrap import estimate_latent
+    from gmvh_core.analysis.calibrate import Calibration
+    from workbench.demo_data import DEMO_MATERIALS
+    from workbench.sources import read_latents
+
+    run = tmp_path / "run"  # (its data set has no catalog: class marks give the sizes)
+    shutil.copytree(trained.run, run)
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({m: {"size": s, "density": d}
+                                 for m, (s, d) in DEMO_MATERIALS.items()}))  # fmt: skip
+    run_embed(run, marks=marks)
+    table = read_latents(run / "latents.csv")
+    cal = Calibration.load(run / "calibration.json")
+    for key in (next(k for k in table.keys if k.startswith("macaroni/")), table.keys[0]):
+        out = tmp_path / key.replace("/", "-")
+        args = workbench_args(str(run), "--headless", "--clip", key, "--export",
+                              str(out), "--sessions-dir", str(tmp_path / "s"))  # fmt: skip
+        assert args.func(args) == 0
+        report = (out / "report.md").read_text()
+        part = report.split("## Estimate of the clip shown (video alone)\n")[1].split("\n## ")[0]
+        want = estimate_latent(cal, table.z[table.keys.index(key)], 200, 0)
+        assert want.size is not None
+        iv = want.size
+        assert f"- size: {iv.value:.3f} (90% {iv.lo:.3f}..{iv.hi:.3f}) {iv.unit}" in part
+        assert "- nearest seen materials (calibrated on): " + want.nearest[0][0] in part
+        assert "from its latent in latents.csv" in part and "`gmvh estimate RUN" in part
+        seen = not key.startswith("macaroni/")
+        assert ("is a seen material: the calibration was fit on its clips" in part) == seen
