@@ -85,6 +85,28 @@ class Catalog:
     def names(self) -> list[str]:
         return list(self.materials)
 
+    def class_contradictions(self) -> list[str]:
+        """A line for each class that contradicts the values: a material of a smaller size
+        (or lighter density) class than another but a larger size_mm (density_kg_m3). The
+        axis-pair ranking reads the classes and the calibration the values, so they would
+        disagree. Materials without a class or a value take no part."""
+        out = []
+        for cls, val, order in (("size_class", "size_mm", SIZE_CLASSES),
+                                ("density_class", "density_kg_m3", DENSITY_CLASSES)):  # fmt: skip
+            have = [m for m in self.materials.values()
+                    if getattr(m, cls) is not None and getattr(m, val) is not None]  # fmt: skip
+            rank = {m.name: order.index(getattr(m, cls)) for m in have}
+            for a in have:
+                v = getattr(a, val)
+                above = [b for b in have if rank[b.name] > rank[a.name] and getattr(b, val) < v]
+                if above:
+                    b = min(above, key=lambda m: getattr(m, val))
+                    more = f" (and {len(above) - 1} more)" if len(above) > 1 else ""
+                    out.append(f"materials.{a.name}: {cls} {getattr(a, cls)!r} with {val} {v:g}, "
+                               f"more than {b.name}'s {getattr(b, val):g} of class "
+                               f"{getattr(b, cls)!r}{more}")  # fmt: skip
+        return out
+
 
 def shipped_catalog_path(name: str = "gm15") -> Path:
     """Path of a catalog shipped with gmvh: "gm15" or "controlled"."""

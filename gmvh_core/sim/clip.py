@@ -484,6 +484,8 @@ def _simulate_dataset(
         log.warning("%s", line)
     if floor := floored_by_preset(its_materials, cfg):
         log.warning("%s", floor)
+    for line in cat.class_contradictions():  # (the classes rank axis pairs, the values calibrate)
+        log.warning("%s: %s", cat.path, line)
     with removed_if_unfinished(out, lambda d: bool(clip_meta_paths(d))):  # no clip done
         # (held: none of another command's; depth 3: a finished clip's meta.json is written
         # again with its timings, and a kill then leaves `.meta.json.x.tmp` in its folder)

@@ -160,6 +160,8 @@ def cmd_materials(args: argparse.Namespace) -> int:
             f"{m.size_class or '-'}/{m.density_class or '-'}"
         )
     print(f"({len(catalog.materials)} materials from {catalog.path})")
+    for line in catalog.class_contradictions():
+        log.warning("%s: %s", catalog.path, line)
     return 0
 
 

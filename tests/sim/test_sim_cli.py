@@ -148,6 +148,32 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
     check_physics_out(out)  # (an earlier report: written again)
 
 
+def test_classes_that_contradict_the_values_are_said(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A catalog whose "small" material is larger than a "large" one was taken without a
+    word: the axis-pair ranking reads the classes, the calibration the values."""
+    from gmvh_core.catalog import shipped_catalog_path
+
+    assert load_catalog().class_contradictions() == []
+    assert load_catalog(shipped_catalog_path("controlled")).class_contradictions() == []
+    text = shipped_catalog_path("gm15").read_text()
+    start = text.index("[materials.millet]")
+    end = text.index("[materials.", start + 1)
+    millet = text[start:end].replace('size_class = "small"', 'size_class = "large"')
+    assert millet != text[start:end]
+    mine = tmp_path / "mine.toml"
+    mine.write_text(text[:start] + millet + text[end:])
+    lines = load_catalog(mine).class_contradictions()  # (every small and medium one is larger)
+    assert len(lines) > 3 and all("more than millet's 2 of class 'large'" in x for x in lines)
+    assert any(
+        x.startswith("materials.cassia_seed: size_class 'small' with size_mm 3.6") for x in lines
+    )
+    with caplog.at_level("WARNING"):
+        assert main(["materials", "--catalog", str(mine)]) == 0
+    assert all(f"{mine}: {x}" in caplog.text for x in lines)
+
+
 def test_physics_takes_a_users_catalog(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`gmvh physics` read the shipped controlled catalog only: a user's own material could
     not be checked before simulating a data set of it."""
