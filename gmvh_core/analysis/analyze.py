@@ -199,7 +199,7 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
     mats = np.asarray(ext.materials)
     names = sorted(set(ext.materials))
     dataset = load_dataset(data)
-    groups = density_only_groups(material_params(dataset))
+    groups = density_only_groups(material_params(dataset, as_simulated=True))
     form = cal.force_law.form if cal.force_law else None  # the form `gmvh estimate` uses
     fd = force_density(ext, cal, predict(cal, "size", z), z, form)
     failed = np.asarray(ext.alive) < float(cal.config.get("min_alive", 0.1))
@@ -305,7 +305,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     # a control's constant latent scores n/a)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
-    groups = density_only_groups(material_params(dataset))
+    groups = density_only_groups(material_params(dataset, as_simulated=True))
     result = {
         "run": str(run_dir),
         "seeds": cfg.seeds,

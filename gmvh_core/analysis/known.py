@@ -42,8 +42,11 @@ def said_names(names: list[str], most: int = 10) -> str:
     return shown + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
-def material_params(dataset: Dataset) -> dict[str, dict]:
-    """Catalog entry of each material of the data set (catalog.toml, else clip meta params)."""
+def material_params(dataset: Dataset, as_simulated: bool = False) -> dict[str, dict]:
+    """Catalog entry of each material of the data set (catalog.toml, else clip meta params).
+    `as_simulated`: a simulated material's entry is the one its clips were made with (their
+    meta.json), whatever catalog.toml says now (an edit of a field that is not scored, such as
+    friction, is allowed there, and said)."""
     params: dict[str, dict] = {}
     if (dataset.root / CATALOG_NAME).is_file():
         from gmvh_core.catalog import load_catalog
@@ -52,8 +55,9 @@ def material_params(dataset: Dataset) -> dict[str, dict]:
         params = {n: m.to_dict() for n, m in cat.materials.items() if n in dataset.materials}
         _check_catalog_matches_clips(dataset, params)
     for clip in dataset.clips:
-        if clip.material not in params and clip.meta.material_params:
-            params[clip.material] = clip.meta.material_params
+        made = clip.meta.material_params
+        if made and (clip.material not in params or as_simulated):
+            params[clip.material] = made
     return params
 
 
@@ -71,6 +75,14 @@ def _check_catalog_matches_clips(dataset: Dataset, params: dict[str, dict]) -> N
         if not made or clip.material in checked or clip.material not in params:
             continue
         checked.add(clip.material)
+        edited = sorted(k for k in made if k not in (*SCORED_KEYS, *UNSIMULATED_KEYS)
+                        and k in params[clip.material]
+                        and _as_list(params[clip.material][k]) != _as_list(made[k]))  # fmt: skip
+        if edited:
+            log.warning("%s: materials.%s's %s differ from what its clips were simulated with "
+                        "(%s's meta.json): the clips' values are what groups materials that "
+                        "differ only in density", dataset.root / CATALOG_NAME, clip.material,
+                        ", ".join(edited), clip.key)  # fmt: skip
         for key in SCORED_KEYS:
             if key in made and params[clip.material].get(key) != made[key]:
                 raise GmvhError(
@@ -83,6 +95,12 @@ def _check_catalog_matches_clips(dataset: Dataset, params: dict[str, dict]) -> N
 
 
 DENSITY_KEYS = ("name", "label", "density_kg_m3", "density_class", "note", "colour")
+UNSIMULATED_KEYS = ("name", "label", "note")  # what a catalog may say of a material freely
+
+
+def _as_list(v: Any) -> Any:
+    """A value as JSON holds it (the catalog's colour tuple is meta.json's list)."""
+    return list(v) if isinstance(v, tuple) else v
 
 
 def density_only_groups(params: dict[str, dict]) -> list[list[str]]:

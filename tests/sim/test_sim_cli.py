@@ -331,7 +331,7 @@ def test_an_unfinished_mark_whose_clips_are_all_there_says_nothing(tmp_path: Pat
 
 
 def test_the_data_sets_own_catalog_and_its_checks(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
 ) -> None:
     """A custom material: simulate took gm15 without --catalog, though the data set had its
     own; a true sand radius hung for minutes; an edited catalog scored clips silently against
@@ -343,7 +343,10 @@ def test_the_data_sets_own_catalog_and_its_checks(
     text = shipped_catalog_path().read_text()
     mine = tmp_path / "mine.toml"
     lentil = text.split("[materials.millet]", 1)[1].split("\n[materials.", 1)[0]
-    mine.write_text(text + "\n[materials.lentil]" + lentil.replace('"Millet"', '"Lentil"'))
+    lentil = lentil.replace('"Millet"', '"Lentil"').replace(
+        "density_kg_m3 = 760", "density_kg_m3 = 900"
+    )
+    mine.write_text(text + "\n[materials.lentil]" + lentil)  # (millet's twin, but for density)
     out = tmp_path / "data"
     base = ["simulate", "--preset", "tiny", "--clips", "1", "--frames", "12", "--out", str(out)]
     assert main([*base, "--material", "millet", "--catalog", str(mine)]) == 0
@@ -362,6 +365,22 @@ def test_the_data_sets_own_catalog_and_its_checks(
     with pytest.raises(GmvhError, match=r"materials.millet.size_mm is 9.0, but millet/c000 was "
                        r"simulated with 2.0 \(its meta.json\)"):  # fmt: skip
         from_dataset(load_dataset(out))
+    # a field that is not scored may be edited, but the clips' values group the materials that
+    # differ only in density (an edited friction split millet from its twin without a word)
+    from gmvh_core.analysis.known import density_only_groups, material_params
+
+    catalog.write_text(catalog.read_text().replace("size_mm = 9.0", "size_mm = 2.0", 1))
+    assert density_only_groups(material_params(load_dataset(out), as_simulated=True)) == [
+        ["lentil", "millet"]
+    ]
+    catalog.write_text(catalog.read_text().replace("friction = 0.35", "friction = 0.5", 1))
+    with caplog.at_level("WARNING"):
+        params = material_params(load_dataset(out), as_simulated=True)
+    assert params["millet"]["friction"] == 0.35 and density_only_groups(params) == [
+        ["lentil", "millet"]
+    ]
+    assert "materials.lentil's friction differ from what its clips were simulated with" in \
+        caplog.text or "materials.millet's friction differ" in caplog.text  # fmt: skip
 
 
 def test_a_killed_simulates_temporary_file_in_a_finished_clip_is_removed(tmp_path: Path) -> None:
