@@ -68,8 +68,10 @@ class PropertyEstimate:
 
 # a density from force further outside the seen materials' range than this many times the
 # force law's held-out error, and than a factor LEVEL_FACTOR, is reported as a force level out
-# of distribution: a force in mN or kN read as N is a factor 1000 off, one in kgf 9.8; a new
-# material a little denser than every seen one is not flagged for its level
+# of distribution: a force in mN or kN read as N is a factor 1000 off, and flagged; one in kgf
+# (9.8) or lbf (4.4) read as N is flagged only where it takes the density that far out of the
+# seen range, not where it lands inside it (measured: a kgf record read 293 kg/m^3 against
+# 2877, in distribution); a new material a little denser than every seen one is not flagged
 LEVEL_ERRORS = 4.0
 LEVEL_FACTOR = 3.0
 

@@ -18,7 +18,13 @@ from gmvh_core.args import ascii_letters
 from gmvh_core.catalog import Catalog, load_catalog
 from gmvh_core.errors import GmvhError, os_error_line
 from gmvh_core.fields import paths_as_given
-from gmvh_core.ingest.forcecsv import ColumnMapping, WideDrag, read_columns_csv, read_wide_csv
+from gmvh_core.ingest.forcecsv import (
+    FORCE_UNITS,
+    ColumnMapping,
+    WideDrag,
+    read_columns_csv,
+    read_wide_csv,
+)
 from gmvh_core.ingest.phase import PhaseRule, detect_phase, resample_force, uniform_grid
 from gmvh_core.ingest.videoin import (
     SourceVideo,
@@ -541,6 +547,9 @@ def _ingest(cfg: IngestConfig) -> Clip:
             stored = resample_force(force, uniform_grid(t0, t1, cfg.force_rate_hz))
             t1 = float(stored.t_s[-1])
         start, end, detected = plan_phase(force, cfg, t0, t1, 1.0 / src.fps)
+        if force is not None and cfg.force is not None:
+            for line in force_warnings(force, start, end, cfg.mapping.force_unit):
+                log.warning("%s: %s", cfg.force, line)
         meta.phase_start_s, meta.phase_end_s = start, end
         meta.extra["ingest"].update(force=force_note or None, phase_detected=detected)
         meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None
@@ -566,6 +575,50 @@ def _ingest(cfg: IngestConfig) -> Clip:
             raise
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
     return clip
+
+
+PLAUSIBLE_N = (1e-3, 1e3)  # a probe drag's typical force through grains, N: outside, a unit?
+SATURATED_RUN, SATURATED_SHARE = 5, 0.02  # samples in a row, and share, at a component's extreme
+
+
+def force_warnings(force: Force, start: float, end: float, unit: str) -> list[str]:
+    """What the force's numbers say of how it was recorded, on the phase [start, end] (its
+    clock): a typical level no probe drag has (raw sensor counts, a unit not given), and a
+    component that stays at its largest or smallest value (a saturated sensor, whose drag force
+    is cut flat there). Lines to warn with; the force is stored as it is."""
+    on = (force.t_s >= start) & (force.t_s <= end)
+    if on.sum() < 2:
+        return []
+    out = []
+    level = float(np.median(force.resultant[on]))
+    if not PLAUSIBLE_N[0] <= level <= PLAUSIBLE_N[1]:
+        out.append(f"its typical drag force reads {level:.3g} N (read in {unit}), outside the "
+                   f"{PLAUSIBLE_N[0]:g}-{PLAUSIBLE_N[1]:g} N of a probe drag: is --force-unit "
+                   f"right ({', '.join(FORCE_UNITS)})? Raw sensor counts must be converted "
+                   "to a force first")  # fmt: skip
+    for name, comp in (("fx", force.fx_n), ("fy", force.fy_n)):
+        v = comp[on]
+        span = float(v.max() - v.min())
+        if span <= 0:  # (a resultant-only record's fy = 0, or a constant)
+            continue
+        for side, extreme in (("largest", float(v.max())), ("smallest", float(v.min()))):
+            at = np.abs(v - extreme) <= 1e-9 * span
+            run = _longest_run(at)
+            if run >= SATURATED_RUN and at.mean() >= SATURATED_SHARE:
+                out.append(f"{name} stays at its {side} value, {extreme:.4g} in N, for "
+                           f"{int(at.sum())} of {len(v)} samples of the phase ({run} in a row): "
+                           "a saturated sensor? Its force is cut flat there, and the stored "
+                           "curve and its mean are lower than the drag's")  # fmt: skip
+    return out
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    """The longest run of True in `flags` [n]."""
+    best = cur = 0
+    for f in flags.tolist():
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
 
 
 def _hint_cut(

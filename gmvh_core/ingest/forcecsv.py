@@ -30,8 +30,11 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.io import short
 from gmvh_core.recording import Force
 
-TIME_UNITS = {"s": 1.0, "ms": 1e-3}
-FORCE_UNITS = {"N": 1.0, "mN": 1e-3, "kN": 1e3}  # to newtons
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+# to newtons: gram-force and kilogram-force (standard gravity) and pound-force, as load cells
+# and force gauges report them
+FORCE_UNITS = {"N": 1.0, "mN": 1e-3, "kN": 1e3, "gf": 9.80665e-3, "kgf": 9.80665,
+               "lbf": 4.4482216152605}  # fmt: skip
 WIDE_PARAM_NAMES = ("a", "v", "d")
 
 
@@ -43,8 +46,8 @@ class ColumnMapping:
     fx_col: str = "fx_n"  # header name of the horizontal force (N); unused if force_col is set
     fy_col: str = "fy_n"  # header name of the vertical force (N); unused if force_col is set
     force_col: str | None = None  # header name of a resultant-only column: stored as fx=F, fy=0
-    time_unit: str = "s"  # unit of the time column: "s" or "ms"
-    force_unit: str = "N"  # unit of the force columns: "N", "mN" or "kN"
+    time_unit: str = "s"  # unit of the time column: "s", "ms" or "us"
+    force_unit: str = "N"  # unit of the force columns: one of FORCE_UNITS (N, mN, ... lbf)
     skip_rows: int = 0  # lines above the header (an instrument's preamble), taken as comments
 
     def columns(self) -> tuple[str, ...]:

@@ -61,8 +61,11 @@ class _Knee:
 
 
 def uniform_grid(t0: float, t1: float, rate_hz: float) -> np.ndarray:
-    """Times `t0, t0 + 1/rate, ...` up to `t1` (inclusive within a micro-second): [n]."""
-    n = int(np.floor((t1 - t0) * rate_hz + 1e-6)) + 1
+    """Times `t0, t0 + 1/rate, ...` up to `t1` (inclusive within a micro-second, and within
+    the float error of times as large as t0 and t1: a clock of Unix seconds, 1.7e9, lost its
+    last sample): [n]."""
+    slack = 1e-6 + 8 * np.finfo(np.float64).eps * max(abs(t0), abs(t1)) * rate_hz
+    n = int(np.floor((t1 - t0) * rate_hz + slack)) + 1
     return t0 + np.arange(n) / rate_hz
 
 

@@ -141,6 +141,70 @@ def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
     assert logger.meta.extra["ingest"]["force"]["columns"]["skip_rows"] == 3
 
 
+def test_a_load_cells_units_and_an_epoch_clock(tmp_path, mp4, catalog, caplog) -> None:
+    """Gram-force, kilogram-force, pound-force and microseconds were not taken (a gauge's
+    kgf was stored as newtons); a clock of Unix seconds lost the record's last sample."""
+    t = np.arange(0, 4.0, 0.005)
+    f = drag_force(t, 0.4, 3.0)
+    base = ["--video", mp4, "--catalog", catalog, "--force-offset-s", "0.2"]
+    csv = write_columns(tmp_path / "n.csv", t, f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    rc, out = run(tmp_path, *base, "--force", csv, "--clip-id", "newtons")
+    assert rc == 0
+    want = load_clip(out / "sand" / "newtons").load_force()
+    for unit, per_newton in (
+        ("gf", 1 / 9.80665e-3),
+        ("kgf", 1 / 9.80665),
+        ("lbf", 1 / 4.4482216152605),
+    ):
+        csv = write_columns(tmp_path / f"{unit}.csv", t, f * per_newton, np.zeros_like(t),
+                            "t_s,fx_n,fy_n")  # fmt: skip
+        rc, _ = run(tmp_path, *base, "--force", csv, "--force-unit", unit, "--clip-id", unit)
+        assert rc == 0
+        got = load_clip(out / "sand" / unit).load_force()
+        np.testing.assert_allclose(got.fx_n, want.fx_n, rtol=1e-5, atol=1e-6)
+    csv = write_columns(tmp_path / "us.csv", t * 1e6, f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    rc, _ = run(tmp_path, *base, "--force", csv, "--time-unit", "us", "--clip-id", "micro")
+    assert rc == 0
+    np.testing.assert_allclose(load_clip(out / "sand" / "micro").load_force().fx_n, want.fx_n,
+                               atol=1e-5)  # fmt: skip
+    epoch = 1766494800.0  # (23 Dec 2026, 13:00 UTC)
+    csv = write_columns(tmp_path / "epoch.csv", t + epoch, f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    args = ["--video", mp4, "--catalog", catalog, "--force-offset-s", str(epoch + 0.2)]
+    rc, _ = run(tmp_path, *args, "--force", csv, "--clip-id", "epoch")
+    assert rc == 0
+    got = load_clip(out / "sand" / "epoch").load_force()
+    assert len(got.t_s) == len(want.t_s)
+    np.testing.assert_allclose(got.fx_n, want.fx_n, atol=1e-5)
+    assert "outside the" not in caplog.text and "saturated" not in caplog.text
+
+
+def test_raw_counts_and_a_saturated_sensor_are_said(tmp_path, mp4, catalog, caplog) -> None:
+    """A load cell's raw counts were stored as 85,747 N, and a force clipped flat at the
+    sensor's range as the drag's, each without a word."""
+    t = np.arange(0, 4.0, 0.005)
+    f = drag_force(t, 0.4, 3.0) * (1 + 0.1 * np.sin(40 * t))
+    base = ["--video", mp4, "--catalog", catalog, "--force-offset-s", "0.2"]
+    csv = write_columns(tmp_path / "counts.csv", t, 21437 * f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, *base, "--force", csv, "--clip-id", "counts")
+    assert rc == 0
+    assert f"{csv}: its typical drag force reads 8" in caplog.text
+    assert "outside the 0.001-1000 N of a probe drag: is --force-unit right" in caplog.text
+    caplog.clear()
+    clipped = np.minimum(f, 0.9 * f.max())
+    csv = write_columns(tmp_path / "flat.csv", t, clipped, np.zeros_like(t), "t_s,fx_n,fy_n")
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, *base, "--force", csv, "--clip-id", "flat")
+    assert rc == 0
+    assert f"{csv}: fx stays at its largest value" in caplog.text and "saturated" in caplog.text
+    assert "outside the" not in caplog.text
+    caplog.clear()
+    csv = write_columns(tmp_path / "free.csv", t, f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, *base, "--force", csv, "--clip-id", "free")
+    assert rc == 0 and "saturated" not in caplog.text and "outside the" not in caplog.text
+
+
 @pytest.mark.parametrize(
     "layout, head", [("gm10ts", ["12"]), ("gm10ts-avd", ["12", "1", "0.015", "0.06"])]
 )

@@ -280,5 +280,7 @@ def test_forces_in_millinewtons_or_kilonewtons_are_read_as_newtons(tmp_path: Pat
     assert np.allclose(plain.fx_n, [1500, 2000]) and np.allclose(milli.t_s, [0, 0.01])
     wide = parse_wide_csv("A,0,1,2,3,4,5\n", "w.csv", False, force_unit="kN")
     assert np.allclose(wide[0].force, [3000, 4000, 5000])
-    with pytest.raises(GmvhError, match="force unit must be one of N, mN, kN"):
-        parse_columns_csv(text, "f.csv", replace(mapping, force_unit="lbf"))
+    pounds = parse_columns_csv(text, "f.csv", replace(mapping, force_unit="lbf"))
+    assert np.allclose(pounds.fx_n, [1500 * 4.4482216152605, 2000 * 4.4482216152605])
+    with pytest.raises(GmvhError, match="force unit must be one of N, mN, kN, gf, kgf, lbf"):
+        parse_columns_csv(text, "f.csv", replace(mapping, force_unit="ozf"))
