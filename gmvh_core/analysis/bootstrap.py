@@ -63,6 +63,7 @@ class PropertyEstimate:
     # why density from force is not available, or a warning that its level is implausible
     density_force_note: str | None = None
     force_level_out: bool = False  # the force's level lies far outside the seen materials'
+    depth_note: str | None = None  # the force's probe depth is outside the seen clips' depths
     interval_note: str | None = None  # what the intervals leave out (bootstrap_note)
 
 
@@ -278,11 +279,37 @@ def estimate_latent(
         extra=extra,
         density_force_form=form,
         density_force_note=note,
+        depth_note=None if dforce is None or force is None else depth_note(cal, force[1]),
         force_level_out=dforce is not None and note is not None,
         interval_note=bootstrap_note(
             cal, n_bootstrap, {"size": size, "density (video)": dens, "density (force)": dforce}
         ),
     )
+
+
+DEPTH_SLACK = 0.1  # a depth within 10% of the seen clips' range is not an extrapolation
+
+
+def depth_note(cal: Calibration, depth_m: float) -> str | None:
+    """Why a density from force at probe depth `depth_m` rests on an untested assumption: the
+    depth lies outside the seen clips' depths, and the force law scales the force with H^2 from
+    there (a review measured the simulator's phase-mean force growing as H^1.6 over 2-6 cm:
+    its phase is a fixed travel, not one of H..2H, so a clip half as deep as the calibration's
+    reads 1.4 times denser). None: inside, or no seen clip's depth is known."""
+    if cal.ref_forces is None:
+        return None
+    depths = np.asarray(cal.ref_forces["depth_m"], dtype=float)
+    depths = depths[np.isfinite(depths) & (depths > 0)]
+    if not len(depths):
+        return None
+    lo, hi = float(depths.min()), float(depths.max())
+    if lo * (1 - DEPTH_SLACK) <= depth_m <= hi * (1 + DEPTH_SLACK):
+        return None
+    seen = f"{lo:g} m" if hi - lo < 1e-9 else f"{lo:g}-{hi:g} m"
+    return (f"the probe depth, {depth_m:g} m, is outside the seen clips' {seen}: the force law "
+            "takes the force as growing with depth squared there, untested (over a drag of "
+            "fixed length the simulated force grows more slowly, so a clip shallower than the "
+            "calibration's reads denser, a deeper one lighter)")  # fmt: skip
 
 
 def _force_estimate(

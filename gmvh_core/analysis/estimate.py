@@ -975,6 +975,8 @@ def format_report(d: dict[str, Any]) -> str:
         )
         if key == "density_force" and d.get("density_force_form"):
             lines[-1] += f" (force law: {d['density_force_form']} form)"
+        if key == "density_force" and d.get("depth_note"):
+            lines.append(f"  warning: {d['depth_note']}")
         if note:
             lines.append(f"  warning: {note}")
     for name, vals in d["extra"].items():

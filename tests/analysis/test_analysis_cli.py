@@ -744,6 +744,17 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
                  "--phase-end-s", "2.2"]) == 0  # fmt: skip
     moved = json.loads(capsys.readouterr().out)
     assert moved["phase"]["start_s"] == pytest.approx(plain["phase"]["start_s"] + 1.25, abs=1e-3)
+    # a depth the seen clips (6 cm) were not dragged at: the law's depth squared, untested
+    assert plain["depth_note"].startswith(
+        "the probe depth, 0.03 m, is outside the seen clips' 0.06 m"
+    )
+    at_its_depth = [*base[:-2], "0.06", "--force", str(clip / "force.csv"), *phase]
+    assert main([*at_its_depth, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["depth_note"] is None
+    assert main(at_its_depth) == 0
+    assert "warning: the probe depth" not in capsys.readouterr().out
+    assert main([*base[:-1], "--force", str(clip / "force.csv"), *phase]) == 0
+    assert "  warning: the probe depth, 0.03 m, is outside" in capsys.readouterr().out
     assert moved["force_mean_n"] == pytest.approx(plain["force_mean_n"], rel=1e-3)
     assert moved["density_force"]["value"] == pytest.approx(plain["density_force"]["value"])
     # without the offset the log does not line up with the video, and the error says how
