@@ -403,6 +403,7 @@ def build_meta(
         "rotation_deg": src.rotation,
         "mirrored": src.flip,
         "scale": scale,
+        **({"capture_fps": src.capture_fps} if src.capture_fps is not None else {}),
     }
     return ClipMeta(
         clip_id=cid,
@@ -506,6 +507,8 @@ def _ingest(cfg: IngestConfig) -> Clip:
         raise GmvhError(cfg.force or cfg.video, f"phase end {cfg.phase_end_s:.3f} s is not after "
                         f"its start {cfg.phase_start_s:.3f} s")  # fmt: skip
     src = inspect_video(cfg.video)
+    if slow := src.slow_motion_note():
+        log.warning("%s: %s", cfg.video, slow)
     size = target_size(src, cfg.max_side)
     if cfg.roi is not None:
         scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode

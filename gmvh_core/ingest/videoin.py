@@ -35,9 +35,25 @@ class SourceVideo:
     b_frames: bool  # whether the decoder reports B-frame reordering
     rotation: int  # display rotation (degrees counterclockwise) from the first frame
     flip: bool = False  # mirrored left-right after the rotation (the display matrix's flip)
+    capture_fps: float | None = None  # the rate a phone says it filmed at (slow motion), if any
+
+    def slow_motion_note(self) -> str | None:
+        """Why the frame times are not real time: the file says it was captured at another
+        rate than it plays at (an Android slow-motion video: 240 fps played at 30), or None."""
+        if self.capture_fps is None or abs(self.capture_fps / self.fps - 1) <= FPS_MATCH:
+            return None
+        factor = self.capture_fps / self.fps
+        return (f"its com.android.capture.fps tag says it was filmed at {self.capture_fps:g} fps, "
+                f"and it plays at {self.fps:g}: a slow-motion video, whose frames are "
+                f"{1 / self.capture_fps:.4g} s apart in real time, not {1 / self.fps:.4g}; it is "
+                f"read as played, its motion {factor:.3g} times too slow for the model and its "
+                "times off a force log's clock: re-time it to its capture rate first (`ffmpeg "
+                f"-itsscale {1 / factor:.6g} -i IN -c copy OUT.mp4`)")  # fmt: skip
 
 
 MIN_FPS = 1.0  # below this a video's frame rate is taken as broken timestamps
+FPS_MATCH = 0.02  # a capture rate within 2% of the playback rate is the same rate
+CAPTURE_FPS_TAG = "com.android.capture.fps"  # what Android's camera writes for slow motion
 
 
 def inspect_video(path: Path) -> SourceVideo:
@@ -62,6 +78,7 @@ def inspect_video(path: Path) -> SourceVideo:
             if first is None:
                 raise GmvhError(path, "video has no decodable frames")
             rotation, flip = _orientation(first)
+            capture = _capture_fps({**container.metadata, **stream.metadata})
             w, h = first.width, first.height
             if rotation in (90, 270):
                 w, h = h, w
@@ -79,9 +96,19 @@ def inspect_video(path: Path) -> SourceVideo:
                 b_frames=bool(cc.has_b_frames),
                 rotation=rotation,
                 flip=flip,
+                capture_fps=capture,
             )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+
+
+def _capture_fps(tags: dict[str, str]) -> float | None:
+    """The capture rate a phone's tag gives (None: no tag, or not a positive number)."""
+    try:
+        value = float(tags.get(CAPTURE_FPS_TAG, ""))
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and value > 0 else None
 
 
 def _orientation(frame: av.VideoFrame) -> tuple[int, bool]:

@@ -178,6 +178,40 @@ def test_a_load_cells_units_and_an_epoch_clock(tmp_path, mp4, catalog, caplog) -
     assert "outside the" not in caplog.text and "saturated" not in caplog.text
 
 
+def test_a_phones_slow_motion_video_is_said(tmp_path, catalog, caplog) -> None:
+    """An Android slow-motion file (filmed at 240 fps, played at 30) was read as real time
+    without a word: its motion read 8 times too slow (a size estimate 4 times too large)."""
+
+    def write(path: Path, capture: str | None) -> Path:
+        with av.open(str(path), "w", options={"movflags": "use_metadata_tags"}) as c:
+            if capture is not None:
+                c.metadata["com.android.capture.fps"] = capture
+            s = c.add_stream("libx264", rate=30)
+            s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+            for img in frames(30, 48, 64):
+                for pk in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                    c.mux(pk)
+            for pk in s.encode():
+                c.mux(pk)
+        return path
+
+    slow = write(tmp_path / "slow.mp4", "240.000000")
+    with caplog.at_level("WARNING"):
+        rc, out = run(tmp_path, "--video", slow, "--catalog", catalog, "--clip-id", "slow")
+    assert rc == 0
+    assert f"{slow}: its com.android.capture.fps tag says it was filmed at 240 fps, and it " \
+        "plays at 30: a slow-motion video" in caplog.text  # fmt: skip
+    assert "motion 8 times too slow" in caplog.text and "-itsscale 0.125" in caplog.text
+    m = load_clip(out / "sand" / "slow").meta
+    assert m.extra["ingest"]["video"]["capture_fps"] == 240.0 and m.fps == 30.0
+    caplog.clear()
+    for name, tag in (("normal", "30.000000"), ("untagged", None)):  # (a phone's normal video)
+        with caplog.at_level("WARNING"):
+            video = write(tmp_path / f"{name}.mp4", tag)
+            assert run(tmp_path, "--video", video, "--catalog", catalog, "--clip-id", name)[0] == 0
+        assert "slow-motion" not in caplog.text
+
+
 def test_raw_counts_and_a_saturated_sensor_are_said(tmp_path, mp4, catalog, caplog) -> None:
     """A load cell's raw counts were stored as 85,747 N, and a force clipped flat at the
     sensor's range as the drag's, each without a word."""
