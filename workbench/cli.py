@@ -75,7 +75,7 @@ class _Parser(argparse.ArgumentParser):
         ):
             message += ("; a force CSV of other column names or layouts is read by `gmvh "
                         "ingest` (docs/INGEST.md): ingest the recording, then estimate its clip "
-                        "folder")  # fmt: skip
+                        "folder, with `--force CLIP/force.csv` for a density")  # fmt: skip
         super().error(message)
 
 

@@ -112,6 +112,13 @@ DECIMAL_COMMA_HINT = (
 )
 
 
+GARBLED_HINT = (
+    " (a garbled line, or two samples run together, as a serial log can write them: mend or "
+    "remove it, or start it with #)"
+)
+DATE_TIME = re.compile(r"\d{4}-\d{2}-\d{2}[T ]\d{1,2}:\d{2}")  # an ISO 8601 date and time
+
+
 WHITESPACE = " "  # (the separator of a file whose columns are spaces apart, any number)
 
 
@@ -190,8 +197,11 @@ def _number(cell: str, where: Path | str, line: int, col: str) -> float:
     try:
         value = float(cell)
     except ValueError:
+        clock = (" (a date and time: give a time column of seconds from any start, e.g. made "
+                 "from the sample number and rate; wall-clock times are not read)"
+                 if DATE_TIME.match(cell) else "")  # fmt: skip
         raise GmvhError(
-            where, f"line {line}: {short(repr(cell))} in column {col} is not a number"
+            where, f"line {line}: {short(repr(cell))} in column {col} is not a number{clock}"
         ) from None
     if not math.isfinite(value):
         raise GmvhError(
@@ -206,12 +216,17 @@ def _check_time(t: np.ndarray, lines: Sequence[int], where: Path | str, what: st
     bad = np.flatnonzero(np.diff(t) <= 0)
     if len(bad):
         i = int(bad[0])
-        coarse = (" (a clock coarser than the sampling repeats its times: give a time column "
-                  "made from the sample number and rate)" if t[i + 1] == t[i] else "")  # fmt: skip
+        if t[i + 1] == t[i]:
+            why = (" (a clock coarser than the sampling repeats its times: give a time column "
+                   "made from the sample number and rate)")  # fmt: skip
+        else:
+            why = (" (the clock went back: a logger restarted, or its counter wrapped around, as "
+                   "a 32-bit millisecond one does after 49.7 days: cut the file there, or give "
+                   "a time column made from the sample number and rate)")  # fmt: skip
         raise GmvhError(
             where,
             f"{what}: time is not strictly increasing at line {lines[i + 1]} "
-            f"({t[i]:g} then {t[i + 1]:g}){coarse}",
+            f"({t[i]:g} s then {t[i + 1]:g} s, in seconds){why}",
         )
 
 
@@ -251,14 +266,16 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
             cells = cells[:-1]
         if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
-            hint = DECIMAL_COMMA_HINT if delim == "," else ""
+            # (decimal commas split every row from the first; one row further down is a
+            # garbled line, or two of a serial log's samples run together)
+            hint = DECIMAL_COMMA_HINT if delim == "," and not lines else GARBLED_HINT
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )
         try:
             values.extend([_number(cells[i], where, no, header[i]) for i in idx])
         except GmvhError as exc:
-            if lines or "is not a number" not in exc.problem:
+            if lines or "is not a number" not in exc.problem or "a date and time" in exc.problem:
                 raise
             raise GmvhError(where, f"{exc.problem} (a units row under the header? remove it, "
                             "or start it with #)") from None  # fmt: skip

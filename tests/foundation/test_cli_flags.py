@@ -225,6 +225,7 @@ def test_a_force_csvs_column_flags_where_only_ingest_reads_them(
     err = capsys.readouterr().err
     assert "unrecognized arguments: --time-col stamp --fx-col=Fx; a force CSV of other column " \
         "names or layouts is read by `gmvh ingest`" in err  # fmt: skip
+    assert "estimate its clip folder, with `--force CLIP/force.csv` for a density" in err
     with pytest.raises(SystemExit):
         cli.main(["estimate", "r", "--video", "v.mp4", "--colour", "red"])
     assert "gmvh ingest" not in capsys.readouterr().err  # (another unknown flag: as argparse)

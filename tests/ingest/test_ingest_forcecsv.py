@@ -203,8 +203,25 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
         (
             "t_s,fx_n,fy_n\n0,1,2\n0,1,2\n",
-            "not strictly increasing at line 3 (0 then 0) (a "
+            "not strictly increasing at line 3 (0 s then 0 s, in seconds) (a "
             "clock coarser than the sampling repeats its times",
+        ),
+        (  # (a millis() counter that wrapped, read in ms: the clock went back, not "coarse")
+            "t_s,fx_n,fy_n\n0,1,2\n4294967.2,1,2\n0.01,1,2\n",
+            "at line 4 (4.29497e+06 s then 0.01 s, in seconds) (the clock went back: a logger "
+            "restarted, or its counter wrapped around",
+        ),
+        (  # (wall-clock times: the units-row hint was wrong)
+            "t_s,fx_n,fy_n\n2026-12-23T13:00:00.004,1,2\n",
+            "in column t_s is not a number (a date and time: give a time column of seconds",
+        ),
+        (  # (decimal commas in a comma-separated file split every row from the first)
+            "t_s,fx_n,fy_n\n0,1,25,2,5\n0,1,1,25,2,5\n",
+            "line 2 has 5 values, the header 3: decimal commas (0,25) cannot be told from",
+        ),
+        (  # (two samples of a serial log run together: no decimal commas in the file)
+            "t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,20.3,1,2\n0.4,1,2\n",
+            "line 4 has 5 values, the header 3 (a garbled line, or two samples run together",
         ),
         ("time,fx_n,fy_n\n0,1,2\n0.1,1,2\n", "missing column(s) t_s"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,a,2\n", "'a' in column fx_n is not a number"),
