@@ -83,9 +83,17 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for method, props in lomo["methods"].items():
-        cells = [f"{_f(props[p]['mean'])} ± {_f(props[p]['std'])}" for p in LOMO_PROPS]
+        cells = [_mean_sd(props[p]) for p in LOMO_PROPS]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _mean_sd(cell: dict[str, Any]) -> str:
+    """A LOMO cell's mean ± sd, or n/a alone where no seed gave a value ("n/a ± n/a")."""
+    mean, sd = cell.get("mean"), cell.get("std")
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "n/a"
+    return f"{_f(mean)} ± {_f(sd)}"
 
 
 def _density_only(groups: list[dict[str, Any]]) -> list[str]:
@@ -165,7 +173,8 @@ def _loo_note(loo: dict[str, Any] | None) -> list[str]:
              for k, (a, n) in loo.items()]  # fmt: skip
     return ["False alarms on the held-out seen clips, each scored with the scales and the "
             "threshold of the other held-out clips (leave-one-out; the rates above count each "
-            "clip in its own threshold's sample, which with few clips cannot flag it): "
+            "clip in its own threshold's sample, so their share flagged is set by alpha and "
+            "their number, not measured): "
             f"{', '.join(parts)}.", ""]  # fmt: skip
 
 
@@ -184,8 +193,9 @@ def _force_law_note(res: dict[str, Any]) -> list[str]:
     return ["Density from force: `gmvh estimate` uses the force-law form with the smallest "
             "leave-one-seen-material-out error (unseen materials play no part in the choice). "
             "The tracks law reads the principal components of the clip's tracks, not the "
-            "method's latents, so its column is the same for every method whose clips have "
-            "tracks (the first-frame model's do not).", "", *rows]  # fmt: skip
+            "method's latents: its column is the same for every control of one run whose clips "
+            "have tracks (the first-frame model's do not), while each seed of the trained run "
+            "fits its own tracks basis and law, and may read another.", "", *rows]  # fmt: skip
 
 
 def properties_markdown(res: dict[str, Any]) -> str:
@@ -201,8 +211,9 @@ def properties_markdown(res: dict[str, Any]) -> str:
     if res.get("ood_own"):
         out += ["## Out-of-distribution flag on the run's own clips", "",
                 "Seen materials: their val/test clips (the sample the threshold is a quantile "
-                "of: their rates are in-sample, near alpha by construction; the leave-one-out "
-                "line below is the false-alarm rate); unseen materials: all clips.",
+                "of: their rates are in-sample, set by alpha and their number, 0 with fewer "
+                "than 2/alpha - 1 of them and near alpha with many; the leave-one-out line below "
+                "is the false-alarm rate); unseen materials: all clips.",
                 ""]  # fmt: skip
         out += [*_ood_table(res["ood_own"]), "", *_loo_note(res["ood_own"].get("heldout_loo"))]
     for ext in res.get("external") or []:

@@ -276,8 +276,12 @@ def material_mean(
     return _floor("material_mean", norm, mse, None)
 
 
-def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
-    """norm -> model -> scores, for IF, VF and tracked points on the main run's split."""
+def comparison(
+    main: TrainedRun, both_norms: bool, main_score: dict[str, Any] | None = None
+) -> dict[str, dict[str, Any]]:
+    """norm -> model -> scores, for IF, VF and tracked points on the main run's split.
+    `main_score`: the main run's `score_force_run`, already made (its row takes a copy: one run
+    timed twice gave two ms/case, 1.76 and 2.17, and the report printed the second)."""
     norms = [main.cfg.force_norm]
     if both_norms:
         norms += [n for n in ("clip", "dataset") if n != main.cfg.force_norm]
@@ -287,9 +291,9 @@ def comparison(main: TrainedRun, both_norms: bool) -> dict[str, dict[str, Any]]:
         row: dict[str, Any] = {}
         for model in ("if", "vf", "points"):
             if model == "points" and norm == main.cfg.force_norm:
-                run = main
-            else:
-                run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
+                row[model] = dict(main_score) if main_score is not None else score_force_run(main)
+                continue
+            run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
         row["mean_curve"] = mean_curve(train, held, norm)
         row["material_mean"] = material_mean(main, train, held["test"], norm)
@@ -340,7 +344,7 @@ def evaluate_run(
                                "training_finished": note is None,
                                "main": score_force_run(main)}  # fmt: skip
     if baselines:
-        metrics["comparison"] = comparison(main, both_norms)
+        metrics["comparison"] = comparison(main, both_norms, metrics["main"])
         cls = classifier_run(main)
         metrics["classifier"] = {**score_classifier(cls), "pairs": classifier_pairs(cls)}
     if sweep:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from gmvh_core.analysis.report import _ms
 
 
@@ -12,3 +14,38 @@ def test_a_cell_of_one_value_shows_no_spread() -> None:
     assert _ms([0.9, 0.0, 1]) == "0.900 (n=1)"
     assert _ms([0.9, 0.05, 3]) == "0.900 ± 0.050 (n=3)"
     assert _ms([math.nan, math.nan, 0]) == "n/a"
+
+
+def test_a_lomo_cell_without_a_value_reads_n_a_alone() -> None:
+    """A leave-one-material-out cell that no seed gave a value printed "n/a ± n/a"."""
+    from gmvh_core.analysis.report import LOMO_PROPS, _lomo_table
+
+    props = {p: {"mean": 0.8, "std": 0.05} for p in LOMO_PROPS}
+    props["density_force_tracks"] = {"mean": None, "std": None}
+    lomo = {"materials": ["a", "b", "c", "d"], "seeds": [0, 1], "methods": {"trained": props}}
+    row = _lomo_table(lomo)[-1]
+    assert row.startswith("| trained | 0.800 ± 0.050 | 0.800 ± 0.050 |")
+    assert "| n/a |" in row and "n/a ±" not in row
+
+
+def test_the_in_sample_ood_note_is_true_for_few_and_many_clips() -> None:
+    """The note said in-sample rates were "near alpha by construction" (0 with 12 clips) and,
+    below it, that "with few clips" a clip "cannot flag" itself (1 of 50 was flagged): the
+    share the split-conformal threshold flags in its own sample is set by alpha and n."""
+    from gmvh_core.analysis.ood import conformal_threshold
+    from gmvh_core.analysis.report import properties_markdown
+
+    alpha = 0.05
+    for n in (12, 38, 39, 50, 200):
+        scores = np.arange(n, dtype=float)
+        thr, _ = conformal_threshold(scores, alpha)
+        flagged = int((scores > thr).sum())
+        assert (flagged == 0) == (n < 2 / alpha - 1), n
+        if n >= 200:
+            assert abs(flagged / n - alpha) < 0.01
+    own = {"flag_rate": {}, "threshold": 1.0, "heldout_loo": {"video": [1, 12]}}
+    res = {"run": "R", "seeds": 1, "summary": {}, "density_only": [], "ood_own": own}
+    text = properties_markdown(res)
+    assert "0 with fewer than 2/alpha - 1 of them and near alpha with many" in text
+    assert "set by alpha and their number, not measured): video alone 1 of 12." in text
+    assert "cannot flag it" not in text and "near alpha by construction" not in text

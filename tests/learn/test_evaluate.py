@@ -59,6 +59,9 @@ def test_evaluate_writes_everything_and_reuses_ablations(
         trained = [row[k] for k in ("if", "vf", "points")]
         assert all(math.isfinite(s["unseen_mse"]) and s["train_minutes"] > 0 for s in trained)
     assert m["comparison"]["clip"]["points"]["test_mse"] == main["test_mse"]
+    # one run, one timing: it was timed twice (1.76 and 2.17 ms), the report printing the second
+    assert m["comparison"]["clip"]["points"]["ms_per_case"] == main["ms_per_case"]
+    assert "test_ratio_to_if" not in main  # (the row's copy takes the ratios, not the main's)
     assert 0.0 <= m["classifier"]["test_accuracy"] <= 1.0
     assert set(m["latent_sweep"]) == {"2", "4"}
     assert m["latent_sweep"]["4"]["val_mse"] == main["best_val_loss"]
