@@ -134,7 +134,8 @@ def comparison_section(
             )
         lines.append("")
     lines += [
-        "MSE in units of the scaled force; compare rows within one scaling only. Train min: "
+        "MSE in units of the scaled force, the mean over the clips; compare rows within one "
+        "scaling only. Train min: "
         "the epoch loop's wall time (frame decoding, caching and tracking not included). The "
         "main points run trains in the study's train stage; every other row trains inside "
         + (

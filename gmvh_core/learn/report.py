@@ -116,7 +116,8 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         f"# Evaluation of `{metrics['run']}`",
         "",
         f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
-        f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])}."
+        f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])} (each the mean "
+        "over the clips, not over the materials)."
         + (
             f" Model `{metrics['model_id']}` (SHA-1 of the weights in checkpoints/best.pt)."
             if metrics.get("model_id")
