@@ -40,6 +40,7 @@ from gmvh_core.recording import (
     META_NAME,
     VIEW_TOLERANCE,
     Clip,
+    ClipMeta,
     Force,
     load_clip,
 )
@@ -628,6 +629,7 @@ def estimate(
         # material's clip in the default view in distribution with a wrong size
         view_unlike_training=bool(
             view.get("note") or view.get("fps_note") or view.get("scale_note")
+            or view.get("speed_note") or view.get("zoom_note")
         ),
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
@@ -874,6 +876,7 @@ def view_report(
                 f"{m.fps:g} fps: every {stride} frames tracked, so a step spans the "
                 f"{train_step * 1e3:.1f} ms of the training clips' {fps:g} fps"
             )
+    view.update(_drag_notes(m, train))
     tw, th = train["frame"]
     ratio = max(m.width, m.height) / max(tw, th) if tw and th else 1.0
     if abs(ratio - 1) > VIEW_TOLERANCE:
@@ -929,6 +932,30 @@ def view_report(
             f"well as the material; {fix}"
         )
     return view
+
+
+def _drag_notes(m: ClipMeta, train: dict[str, Any]) -> dict[str, str]:
+    """A `speed_note` when the clip's drag speed, and a `zoom_note` when its image scale
+    (px per m), differ from the training clips' where both are recorded (simulated clips, or
+    recordings ingested with --speed-mps): the grains then move other distances a step, or
+    span other pixels, whatever the frame's size (a clip dragged twice as fast read a size
+    of 2.3 mm against 1.5 with no word, a 2x zoom 17 mm against 6.3)."""
+    out = {}
+    for key, what, fix in (
+        ("speed_mps", "drag speed", "the same grains move {r:.2g} times as far a tracked step"),
+        ("px_per_m", "image scale", "the same grains span {r:.2g} times the pixels"),
+    ):  # fmt: skip
+        mine, theirs = getattr(m, key), train.get(key)
+        if not (isinstance(mine, (int, float)) and isinstance(theirs, (int, float))):
+            continue
+        if mine > 0 and theirs > 0 and abs(mine / theirs - 1) > VIEW_TOLERANCE:
+            unit = "m/s" if key == "speed_mps" else "px/m"
+            name = "speed_note" if key == "speed_mps" else "zoom_note"
+            out[name] = (f"this clip's {what} is {mine:g} {unit}, the run's training clips' "
+                         f"{theirs:g} {unit}: {fix.format(r=mine / theirs)}, which the latent "
+                         "reads as another material (compare clips of the training clips' "
+                         f"{what})")  # fmt: skip
+    return out
 
 
 def report(
@@ -1001,7 +1028,7 @@ def format_report(d: dict[str, Any]) -> str:
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")
-    for key in ("fps_note", "scale_note", "timing_note"):
+    for key in ("fps_note", "scale_note", "speed_note", "zoom_note", "timing_note"):
         if view.get(key):
             lines.append(f"note: {view[key]}")
     if view.get("fps_matched"):
@@ -1031,8 +1058,8 @@ def _ood_line(d: dict[str, Any]) -> str:
     if d.get("force_level_out"):
         flag += " (the force's level: see the warning above)"
     if d.get("view_unlike_training"):
-        flag += (" (the view, frame rate, frame timing or scale is unlike the training "
-                 "clips': see the note below)")  # fmt: skip
+        flag += (" (the view, frame rate, frame timing, scale or drag speed is unlike the "
+                 "training clips': see the note below)")  # fmt: skip
     sc = d.get("ood_score")
     track = (
         f"track entries alive {d['alive_fraction']:.2f}, over every row and step, "

@@ -30,7 +30,8 @@ INPUTS_NAME = "inputs.json"
 
 
 def views_of(data: str | Path, keys: list[str], limit: int = 200) -> dict[str, Any] | None:
-    """The commonest view (frame size, ROI, entry edge, fps) of the clips `keys` of the data
+    """The commonest view (frame size, ROI, entry edge, fps, drag speed and image scale where
+    their meta.json records them) of the clips `keys` of the data
     set `data`: the first `limit` of them, read from their meta.json; None when none can be
     read."""
     seen: Counter[str] = Counter()  # each view as its JSON text
@@ -40,7 +41,8 @@ def views_of(data: str | Path, keys: list[str], limit: int = 200) -> dict[str, A
         except (GmvhError, OSError):
             continue
         v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
-             "entry_edge": m.get("entry_edge"), "fps": m.get("fps")}  # fmt: skip
+             "entry_edge": m.get("entry_edge"), "fps": m.get("fps"),
+             "speed_mps": m.get("speed_mps"), "px_per_m": m.get("px_per_m")}  # fmt: skip
         seen[json.dumps(v, sort_keys=True)] += 1
     if not seen:
         return None

@@ -491,6 +491,40 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert "a folder without meta.json: give a clip folder" in capsys.readouterr().err
 
 
+def test_estimate_notes_another_drag_speed_or_image_scale(
+    tiny_run: TinyRun, tmp_path: Path
+) -> None:
+    """A clip dragged twice as fast, or filmed at twice the zoom, as the training clips was
+    estimated in distribution without a word, though both meta.json record it (a review:
+    2.3 mm against 1.5, 17 mm against 6.3)."""
+    from gmvh_core.analysis.estimate import view_report
+    from gmvh_core.learn.inputs import views_of
+    from gmvh_core.recording import load_clip
+    from gmvh_core.tracking.result import TrackResult, tracks_path
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_run.data, data)
+    keys = []
+    for path in sorted(data.glob("*/*/meta.json")):
+        meta = json.loads(path.read_text())
+        path.write_text(json.dumps({**meta, "speed_mps": 0.015, "px_per_m": 4000.0}))
+        keys.append(f"{path.parent.parent.name}/{path.parent.name}")
+    train = views_of(data, keys)
+    assert train is not None and train["speed_mps"] == 0.015 and train["px_per_m"] == 4000.0
+    clip = load_clip(data / keys[0])
+    result = TrackResult.load(tracks_path(tiny_run.tracks, *keys[0].split("/")))
+    same = view_report(clip, result, train, False)
+    assert "speed_note" not in same and "zoom_note" not in same
+    for key, note, value in (("speed_mps", "speed_note", 0.03), ("px_per_m", "zoom_note", 8000.0)):
+        meta = json.loads((clip.path / "meta.json").read_text())
+        (clip.path / "meta.json").write_text(json.dumps({**meta, key: value}))
+        got = view_report(load_clip(clip.path), result, train, False)
+        assert got[note].startswith("this clip's ") and "2 times" in got[note], got[note]
+        (clip.path / "meta.json").write_text(json.dumps(meta))
+    old = {k: v for k, v in train.items() if k not in ("speed_mps", "px_per_m")}  # (runs
+    assert "speed_note" not in view_report(clip, result, old, False)  # trained before: none)
+
+
 def test_estimate_matches_or_notes_another_frame_rate(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
