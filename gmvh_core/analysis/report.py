@@ -210,7 +210,9 @@ def properties_markdown(res: dict[str, Any]) -> str:
            *_density_only(res["density_only"]), ""]  # fmt: skip
     if res.get("ood_own"):
         out += ["## Out-of-distribution flag on the run's own clips", "",
-                "Seen materials: their val/test clips (the sample the threshold is a quantile "
+                "The analyzed run itself only, not the seeds trained beside it: the summary's "
+                "OOD columns above are means over the seeds. Seen materials: their val/test "
+                "clips (the sample the threshold is a quantile "
                 "of: their rates are in-sample, set by alpha and their number, 0 with fewer "
                 "than 2/alpha - 1 of them and near alpha with many; the leave-one-out line below "
                 "is the false-alarm rate); unseen materials: all clips.",
