@@ -953,6 +953,24 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert len(list((tiny_run.run / "lomo").glob("*/s*/first_frame/done.json"))) == 12
 
 
+def test_lomo_places_the_held_out_material_among_the_seen_ones() -> None:
+    """`size_rel` is the fraction of the seen materials whose mean prediction lies below the
+    held-out one's (ties count half): counting those above it turned the smallest into 1 and
+    the largest into 0."""
+    from gmvh_core.analysis.lomo import _place
+
+    pred = np.array([1.0, 1.2, 2.0, 3.0, 3.0, 5.0, 2.0, math.nan])  # clips' predictions
+    mats = ["a", "a", "b", "c", "c", "d", "x", "x"]  # the held-out x's mean: 2.0 (NaN left out)
+    seen = ["a", "b", "c", "d"]  # means 1.1, 2.0, 3.0, 5.0
+    assert _place(pred, mats, "x", seen) == 0.375  # a below, b tied (half), c and d above
+    assert _place(pred, mats, "a", ["b", "c", "d"]) == 0.0  # the smallest
+    assert _place(pred, mats, "d", ["a", "b", "c"]) == 1.0  # the largest
+    assert _place(pred, mats, "c", ["a", "d"]) == 0.5
+    assert _place(pred, mats, "b", ["x"]) == 0.5  # all tied
+    assert math.isnan(_place(pred, mats, "x", []))
+    assert math.isnan(_place(np.full(8, math.nan), mats, "x", seen))
+
+
 def test_ood_sample_counts_settled_beds(tiny_run: TinyRun) -> None:
     from gmvh_core.analysis.calibrate import CalibrationConfig
     from gmvh_core.analysis.embed import calibrate, embed_run

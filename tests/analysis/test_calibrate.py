@@ -109,6 +109,24 @@ def test_the_intervals_say_what_they_leave_out() -> None:
         estimate_latent(cal, cal.normalize(raw[0]), n_bootstrap=1)
 
 
+def test_nearest_materials_are_the_k_nearest_nearest_first() -> None:
+    """With more seen materials than k, the list is the k nearest in order: sorted on the
+    negated distance it listed the farthest ones (and not the clip's own material)."""
+    from gmvh_core.analysis.bootstrap import nearest_materials
+
+    raw, mats, splits = _embedding()
+    cal = _cal(raw, mats, splits)
+    z = cal.normalize(raw[np.asarray(mats) == "a"][0])  # a clip of the smallest material
+    near = nearest_materials(cal, z, k=3)
+    assert [n for n, _, _ in near] == ["a", "b", "c"]  # sizes 1, 2, 3 mm of 1 .. 6
+    dist = [d for _, d, _ in near]
+    assert dist == sorted(dist) and dist[0] < 0.5 * dist[1]
+    assert {s for _, _, s in near} == {"seen"}
+    far = nearest_materials(cal, z, k=5)  # every seen one: the same order, extended
+    assert [n for n, _, _ in far] == ["a", "b", "c", "d", "e"]
+    assert [n for n, _, _ in nearest_materials(cal, z, k=1, seen=False)] == ["u1"]
+
+
 def test_a_collapsed_latent_is_not_calibrated() -> None:
     """Every clip at one latent read "in distribution" at distance 0 of a threshold 0: a run's
     own is refused; a control's constant latent still calibrates (and scores n/a)."""
@@ -171,6 +189,33 @@ def test_density_from_force_recovers_density() -> None:
     assert e.density_force_note is not None and "mean force over the phase is 0 N" in (
         e.density_force_note
     )
+
+
+def test_density_from_force_of_the_size_form_divides_out_the_size() -> None:
+    """F = c rho d^beta g H^2 with a large beta (0.8), the size form forced: the density is
+    the level less log c less beta log d. With + beta log d it came out a factor d^(2 beta)
+    too large (1.9x for u1 at 1.5 mm, 13x for u3 at 5 mm)."""
+    raw, mats, splits = _embedding()
+    rng = np.random.default_rng(0)
+    true_size = {**SEEN, **UNSEEN}
+    dens_all = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
+    depth = np.full(len(mats), 0.06)
+    rho = np.array([dens_all[m] for m in mats])
+    size = np.array([true_size[m] for m in mats])
+    force = 2.0 * G * rho * depth**2 * size**0.8 * np.exp(rng.normal(0, 0.03, len(mats)))
+    known = np.array([m in SEEN for m in mats])
+    forces = ClipForces(force, depth, np.where(known, size, np.nan), np.where(known, rho, np.nan))
+    cal = _cal_pcs(raw, mats, splits, forces, None, form="size")
+    law = cal.force_law
+    assert law is not None and law.form == "size"
+    assert law.beta == pytest.approx(0.8, abs=0.05) and law.log_c == pytest.approx(
+        math.log(2.0), abs=0.1
+    )
+    for name in UNSEEN:
+        i = int(np.flatnonzero(np.asarray(mats) == name)[0])
+        e = estimate_latent(cal, cal.normalize(raw[i]), 50, 0, (float(force[i]), 0.06))
+        assert e.density_force is not None and e.density_force_form == "size"
+        assert math.exp(e.density_force.value) == pytest.approx(dens_all[name], rel=0.15)
 
 
 def test_bad_calibration_input() -> None:

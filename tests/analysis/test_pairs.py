@@ -95,3 +95,33 @@ def test_leave_one_out_rho_of_chance_latents_is_not_pulled_negative() -> None:
     rhos = [_loo_rho(rng.normal(size=(15, 2)), rng.permutation(15).astype(float))
             for _ in range(400)]  # fmt: skip
     assert np.mean(rhos) > -0.13  # what is left is the small bias of any leave-one-out fit
+
+
+def test_leave_one_out_rho_of_chance_latents_is_not_pulled_positive() -> None:
+    """Each fold fits on the other materials only: a fold that also fits on the held-out one
+    predicts it in-sample, and chance latents then sort their materials (about +0.33 on
+    average here, where the real leave-one-out gives about -0.06)."""
+    from gmvh_core.analysis.pairs import _loo_rho
+
+    rng = np.random.default_rng(0)
+    rhos = [_loo_rho(rng.normal(size=(15, 2)), rng.permutation(15).astype(float))
+            for _ in range(400)]  # fmt: skip
+    assert abs(np.mean(rhos)) < 0.13
+
+
+def test_a_pair_whose_held_out_predictions_run_backwards_ranks_last() -> None:
+    """The score is the signed mean of the leave-one-out rhos: a pair whose held-out
+    predictions anti-correlate with the truth (rho -1) ranked first when the score took their
+    absolute values."""
+    sizes = {f"m{k}": float(k) for k in range(6)}
+    # (z0, z1): each material's rank, fit on the other five, comes out in reverse order
+    anti = [[-1, 0], [0, 1], [0, 0], [1, 0], [-2, -1], [-2, 2]]
+    # (z2, z3): size along z2 with a wobble on z3 (an order leave-one-out keeps, nearly)
+    good = [[0, 0], [2, 1], [1, -1], [3, 0], [4, 1], [5, -1]]
+    z = np.hstack([np.array(anti, float), np.array(good, float)])  # one clip per material
+    ranking = rank_axis_pairs(z, list(sizes), sizes, {})
+    assert [(p.i, p.j) for p in ranking][0] == (2, 3)
+    last = ranking[-1]
+    assert (last.i, last.j) == (0, 1)
+    assert last.size_loo == pytest.approx(-1.0) and last.score == pytest.approx(-1.0)
+    assert all(p.score == p.size_loo for p in ranking)  # (size only: the score is its rho)

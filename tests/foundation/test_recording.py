@@ -210,6 +210,21 @@ def test_force_csv_round_trip(values: list[tuple[float, float]]) -> None:
     np.testing.assert_allclose(back.fy_n, fy, rtol=1e-5, atol=1e-3)
 
 
+def test_resample_spans_the_phase_from_its_start_to_its_end() -> None:
+    """The n samples of a phase run from t0 to t1 inclusive: stopping one step short of t1
+    (endpoint=False) stretched every curve in time and lost the force at the phase's end."""
+    t = np.linspace(0.0, 2.0, 201)
+    ramp = Force(t, 1.0 + 3.0 * t, 4.0 * t)  # resultant 1 + 3 t along x, 4 t along y
+    got = ramp.resample(0.5, 1.5, 11)
+    want = np.hypot(1.0 + 3.0 * np.linspace(0.5, 1.5, 11), 4.0 * np.linspace(0.5, 1.5, 11))
+    assert got.dtype == np.float32 and got.shape == (11,)
+    assert got[0] == pytest.approx(np.hypot(2.5, 2.0), rel=1e-5)  # the force at t0
+    assert got[-1] == pytest.approx(np.hypot(5.5, 6.0), rel=1e-5)  # the force at t1
+    np.testing.assert_allclose(got, want, rtol=1e-3)  # (interpolated between 10 ms samples)
+    whole = ramp.resample(0.0, 2.0, 3)  # the whole recording: its first, middle, last sample
+    np.testing.assert_allclose(whole, [1.0, np.hypot(4.0, 4.0), np.hypot(7.0, 8.0)], rtol=1e-5)
+
+
 def test_same_recordings_tells_a_copy_from_another_data_set(data: Path, tmp_path: Path) -> None:
     """Tracks and runs key clips by name: a copy (a study sent on) holds the same recordings
     under those names; another recording under the same name, or no shared name, does not."""

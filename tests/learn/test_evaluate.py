@@ -22,6 +22,8 @@ from gmvh_core.learn.evaluate import (
     ablation,
     classifier_run,
     evaluate_run,
+    mean_curve,
+    per_clip_mse,
 )
 from gmvh_core.learn.run import load_run
 from gmvh_core.learn.train import train_run
@@ -196,3 +198,40 @@ def test_a_classifier_of_before_its_branch_norms_still_loads(tiny: Tiny, tmp_pat
     np.testing.assert_array_equal(old.predict(ex.x, ex.force), want)
     with pytest.raises(GmvhError, match=r"another config: branch_norm=False \(config says True\)"):
         read_checkpoint(out / LAST, replace(old.cfg, branch_norm=True))
+
+
+def test_the_mean_curve_floor_predicts_the_mean_training_curve_step_by_step() -> None:
+    """The floor predicts the training curves' mean at each time step: the mean over all
+    steps (one constant) scored another, worse floor (25/36 for 5/12 below)."""
+    train = np.array([[0.0, 2.0, 4.0], [2.0, 2.0, 0.0]])  # dataset scale: 0 .. 4 N
+    test = np.array([[0.0, 2.0, 4.0]])
+    got = mean_curve(train, {"test": test, "unseen": None}, "dataset")
+    # normalized: train [-1, 0, 1] and [0, 0, -1], mean [-0.5, 0, 0]; test [-1, 0, 1]
+    assert got["test_mse"] == pytest.approx((0.25 + 0 + 1) / 3)
+    assert got["unseen_mse"] is None
+    assert got["model"] == "mean_curve" and got["force_norm"] == "dataset"
+    # per clip: train [-1, 0, 1] and [1, 1, -1], mean [0, 0.5, 0]
+    clip = mean_curve(train, {"test": test, "unseen": 2 * test}, "clip")
+    assert clip["test_mse"] == pytest.approx((1 + 0.25 + 1) / 3) == clip["unseen_mse"]
+
+
+def test_a_dataset_scaled_run_scores_with_its_stored_scale(tiny: Tiny, tmp_path: Path) -> None:
+    """A run trained with force_norm="dataset" normalizes every force it is given (for the
+    MSE, the classifier's input) with the training set's lo and hi it stored, not each curve
+    by its own min and max."""
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), epochs=1,
+                      unseen=["litter"], force_norm="dataset")  # fmt: skip
+    run = load_run(train_run(cfg, tmp_path / "run"))
+    train = run.examples(run.split.train).force
+    assert run.norm.mode == "dataset"
+    assert (run.norm.lo, run.norm.hi) == (float(train.min()), float(train.max()))
+    ex = run.examples(run.split.test + run.split.unseen)
+    lo, hi = run.norm.lo, run.norm.hi
+    by_hand = 2.0 * (ex.force.astype(np.float64) - lo) / (hi - lo) - 1.0
+    got = run.normalize_force(ex.force)
+    np.testing.assert_allclose(got, by_hand, rtol=0, atol=1e-5)
+    # a curve spans [-1, 1] only on a per-clip scale; the unseen litter pulls harder than
+    # any training clip, so on the stored scale it lies above 1
+    assert got[len(run.split.test) :].max() > 1.0
+    want = ((run.predict(ex.x) - by_hand) ** 2).mean(axis=1)
+    np.testing.assert_allclose(per_clip_mse(run, ex), want, rtol=1e-5)

@@ -159,6 +159,46 @@ def test_resume_of_a_stopped_run_trains_nothing(
     assert {"git_commit", "packages", "command"} <= set(prov["resumed"][0])
 
 
+def test_early_stopping_stops_patience_epochs_after_the_best(tiny: Tiny, tmp_path: Path) -> None:
+    """`patience` is the number of epochs without a better validation loss that ends a run:
+    it stops after best_epoch + patience epochs, not one later."""
+    from gmvh_core.learn.train import TrainState, _update
+
+    cfg = _cfg(tiny, epochs=20, patience=2)
+    st = TrainState()
+    for epoch, val in enumerate([1.0, 0.8, 0.9, 0.7, 0.75, 0.7, 0.9, 0.6]):
+        _update(st, epoch, 1.0, val, 0.1, cfg)
+        if st.finished:
+            break
+    # a bad epoch (3) is forgiven by a better one (4); an equal loss (6) is no better
+    assert (st.epoch, st.best_epoch, st.bad_epochs) == (6, 4, 2)
+    # lr 0: no epoch improves on the first, so a run with patience 2 trains 3 of its 10
+    out = train_run(_cfg(tiny, epochs=10, patience=2, lr=0.0), tmp_path / "run")
+    hist = json.loads((out / "history.json").read_text())
+    assert hist["finished"] and hist["best_epoch"] == 1
+    assert len(hist["epochs"]) == hist["best_epoch"] + 2 == 3
+
+
+def test_a_resume_with_another_learning_rate_seed_or_batch_size_is_refused(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """How a run trains (its lr, seed, batch size) is part of what it is, not of how long it
+    trains (RESUME_FREE): a resume with another one would go on as another run, half of each.
+    It is refused like another latent size, naming the field, and rewrites nothing."""
+    out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    config = (out / "config.json").read_bytes()
+    last = (out / "checkpoints" / "last.pt").read_bytes()
+    for change, named in (({"lr": 1e-4}, "lr"), ({"seed": 3}, "seed"),
+                          ({"batch_size": 2}, "batch_size"),
+                          ({"lr": 1e-4, "seed": 3}, "seed, lr")):  # fmt: skip
+        with pytest.raises(GmvhError, match=rf"resume with another config \({named}\)$"):
+            train_run(_cfg(tiny, epochs=2, **change), out, resume=True)
+    assert (out / "config.json").read_bytes() == config
+    assert (out / "checkpoints" / "last.pt").read_bytes() == last
+    train_run(_cfg(tiny, epochs=2, patience=5), out, resume=True)  # (how long: free)
+    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+
+
 def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> None:
     a = train_run(_cfg(tiny, epochs=1), tmp_path / "a")
     b = train_run(_cfg(tiny, epochs=1), tmp_path / "b")

@@ -87,6 +87,74 @@ def test_forward_backward_check_drops_points_at_a_cut(tmp_path: Path) -> None:
     assert q["lost_fraction"] > 0.35 and q["failed"]
 
 
+def _scripted_flow(
+    monkeypatch: pytest.MonkeyPatch, move: np.ndarray, back_off: np.ndarray
+) -> list[str]:
+    """Replace LK by a scripted flow: forward moves each point by `move` [K, 2], backward
+    returns it to its start plus `back_off` [K, 2] (its forward-backward error)."""
+    from gmvh_core.tracking import lk
+
+    calls: list[str] = []
+
+    def flow(
+        a: np.ndarray, b: np.ndarray, p0: np.ndarray, config: object
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ok, err = np.ones(len(p0), bool), np.zeros(len(p0), np.float32)
+        calls.append("forward" if not calls else "backward")
+        if calls[-1] == "forward":
+            return (p0 + move).astype(np.float32), ok, err
+        return (p0 - move + back_off).astype(np.float32), ok, err
+
+    monkeypatch.setattr(lk, "_flow", flow)
+    return calls
+
+
+def test_a_point_is_lost_once_its_forward_backward_error_passes_the_threshold(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """fb_threshold_px is the largest forward-backward error a point survives: a point 1.5x
+    past it must be lost (a check at twice the threshold kept it)."""
+    from gmvh_core.tracking.lk import _step
+
+    cfg = TINY.with_(refine_iters=0)
+    thr = cfg.fb_threshold_px
+    xy = np.array([[[20.0, 20.0], [30.0, 30.0], [40.0, 25.0]]], np.float32)  # R=1, N=3
+    alive = np.ones((1, 3), bool)
+    move = np.array([[1.0, 0.0]] * 3)
+    back_off = np.array([[0.5 * thr, 0.0], [0.0, 1.5 * thr], [thr, 0.0]])
+    calls = _scripted_flow(monkeypatch, move, back_off)
+    frame = np.zeros((48, 64), np.uint8)
+    live, pos, fb, _ = _step(frame, frame, xy, alive, cfg, None)
+    assert calls == ["forward", "backward"]
+    assert alive.tolist() == [[True, False, True]]  # (an error of exactly the threshold stays)
+    assert live.tolist() == [[0, 0], [0, 2]]
+    np.testing.assert_allclose(fb, [0.5 * thr, thr], rtol=1e-5)
+    np.testing.assert_allclose(pos, [[21.0, 20.0], [41.0, 25.0]])
+    assert np.isnan(xy[0, 1]).all() and xy[0, 0].tolist() == [21.0, 20.0]
+
+
+def test_a_point_that_leaves_the_view_is_lost_without_refinement(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With refine_iters 0 there is no re-alignment (nor its border check after it): the
+    check right after LK is the only one that drops a point moved within border_px of the
+    image's edge."""
+    from gmvh_core.tracking.lk import _step
+
+    cfg = TINY.with_(refine_iters=0)
+    w, h, border = 64, 48, cfg.border_px
+    xy = np.array([[[w - 4.0, 20.0], [30.0, 30.0], [20.0, 3.0]]], np.float32)
+    alive = np.ones((1, 3), bool)
+    # to 1 px past the right margin, 1 px on, and to half a pixel above the top margin
+    move = np.array([[(w - 1 - border + 1.0) - (w - 4.0), 0.0], [1.0, 0.0], [0.0, border - 3.5]])
+    _scripted_flow(monkeypatch, move, np.zeros((3, 2)))  # (a perfect forward-backward)
+    frame = np.zeros((h, w), np.uint8)
+    live, pos, _, _ = _step(frame, frame, xy, alive, cfg, None)
+    assert alive.tolist() == [[False, True, False]]
+    assert live.tolist() == [[0, 1]] and pos.tolist() == [[31.0, 30.0]]
+    assert np.isnan(xy[0, [0, 2]]).all()
+
+
 def test_progress_reaches_one_and_stride_picks_frames(clip: Clip) -> None:
     seen: list[float] = []
     cfg = TINY.with_(steps=10, extra_rows=2, frame_stride=0)  # auto: phase 4..36 -> stride 3
