@@ -17,6 +17,8 @@ the line before), is reported as a truncated file.
 from __future__ import annotations
 
 import csv
+import io
+import logging
 import math
 import re
 from array import array
@@ -36,6 +38,7 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 FORCE_UNITS = {"N": 1.0, "mN": 1e-3, "kN": 1e3, "gf": 9.80665e-3, "kgf": 9.80665,
                "lbf": 4.4482216152605}  # fmt: skip
 WIDE_PARAM_NAMES = ("a", "v", "d")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,48 @@ def _cells(line: str, delim: str) -> list[str]:
     return cells
 
 
+AMBIGUOUS_COMMA = re.compile(r"[+-]?[1-9]\d{0,2},\d{3}")  # 85,747: a thousands mark or 3 decimals
+THOUSANDS_DOT = re.compile(r"[+-]?\d{1,3}(?:\.\d{3})+")  # 85.747, 1.234.567
+SCANNED_LINES = 2000  # data lines the number style is judged on
+
+
+def number_style(text: str, delim: str, skip: int, where: Path | str) -> str | None:
+    """In a ;- or tab-separated file that writes decimal commas: GmvhError for a cell whose
+    dot can only be a thousands mark (85.747 beside 0,0120 elsewhere: read as 85.747 before);
+    a warning line when every decimal comma could be a thousands mark instead (85,747, never
+    0,25 or 1,5), as a load cell's raw counts are written, else None."""
+    if delim not in (";", "\t"):
+        return None
+    ambiguous = clear = 0
+    first_comma: tuple[int, str] | None = None
+    dotted: tuple[int, str] | None = None
+    stream = io.StringIO(text)
+    for no, line in enumerate(stream, start=1):
+        if no > skip + SCANNED_LINES:
+            break
+        if no <= skip or not _is_data(line):
+            continue
+        for cell in (c.strip() for c in line.split(delim)):
+            if DECIMAL_COMMA.fullmatch(cell):
+                first_comma = first_comma or (no, cell)
+                if AMBIGUOUS_COMMA.fullmatch(cell):
+                    ambiguous += 1
+                else:
+                    clear += 1
+            elif dotted is None and THOUSANDS_DOT.fullmatch(cell):
+                dotted = (no, cell)
+    if first_comma is not None and dotted is not None:
+        raise GmvhError(where, f"line {dotted[0]}: {dotted[1]!r} has a dot where the file writes "
+                        f"decimal commas (line {first_comma[0]}: {first_comma[1]!r}): a thousands "
+                        "mark? Remove the marks (or write every decimal one way)")  # fmt: skip
+    if ambiguous and not clear:
+        return (f"every decimal comma in it reads like {first_comma[1] if first_comma else ''!r}: "
+                "three digits after a comma, which may be a thousands mark instead (raw counts "
+                "written as 85,747); they are read as decimals (85.747): if they are thousands, "
+                "remove the marks")  # fmt: skip
+    return None
+
+
 def _header_further_down(text: str, columns: tuple[str, ...], skip: int) -> int | None:
     """The line number of a later line that holds every one of `columns` (a header under an
     instrument's preamble), or None."""
@@ -234,6 +279,8 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     _check_units(mapping.time_unit, mapping.force_unit, where)
     delim, rows = _iter_rows(text, where, mapping.skip_rows)
+    if style := number_style(text, delim, mapping.skip_rows, where):
+        log.warning("%s: %s", where, style)
     first = next(rows, None)
     if first is None:
         raise GmvhError(where, "empty force CSV")

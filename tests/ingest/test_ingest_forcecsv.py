@@ -301,3 +301,27 @@ def test_forces_in_millinewtons_or_kilonewtons_are_read_as_newtons(tmp_path: Pat
     assert np.allclose(pounds.fx_n, [1500 * 4.4482216152605, 2000 * 4.4482216152605])
     with pytest.raises(GmvhError, match="force unit must be one of N, mN, kN, gf, kgf, lbf"):
         parse_columns_csv(text, "f.csv", replace(mapping, force_unit="ozf"))
+
+
+def test_thousands_marks_in_a_decimal_comma_file(caplog: pytest.LogCaptureFixture) -> None:
+    """A load cell's counts written 85,747 in a tab file were read as 85.747 N without a word,
+    and a semicolon file's 85.747 beside decimal commas as 85.747 (a walkthrough of real
+    instruments' files)."""
+    mapping = ColumnMapping(time_col="t", fx_col="F", fy_col="G")
+    counts = "t\tF\tG\n0\t85,747\t1,250\n1\t86,001\t1,300\n"
+    with caplog.at_level("WARNING"):
+        f = parse_columns_csv(counts, "counts.tsv", mapping)
+    assert np.allclose(f.fx_n, [85.747, 86.001])  # (read as written: decimals)
+    assert "counts.tsv: every decimal comma in it reads like '85,747'" in caplog.text
+    assert "may be a thousands mark instead" in caplog.text
+    caplog.clear()
+    plain = "t;F;G\n0,0;85,747;0,25\n0,1;86,001;0,30\n"  # (0,25: decimals, clearly)
+    with caplog.at_level("WARNING"):
+        parse_columns_csv(plain, "plain.csv", mapping)
+    assert "thousands" not in caplog.text
+    dotted = "t;F;G\n0,0120;85.747;1\n0,0240;86.001;1\n"
+    with pytest.raises(GmvhError, match=r"line 2: '85.747' has a dot where the file writes "
+                       r"decimal commas \(line 2: '0,0120'\): a thousands mark\?"):  # fmt: skip
+        parse_columns_csv(dotted, "dotted.csv", mapping)
+    points = "t;F;G\n0.0;85.747;1\n0.1;86.001;1\n"  # (decimal points throughout: as written)
+    assert np.allclose(parse_columns_csv(points, "p.csv", mapping).fx_n, [85.747, 86.001])
