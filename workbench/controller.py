@@ -24,7 +24,7 @@ from gmvh_core.learn.data import SPLITS
 from gmvh_core.tracking.result import TrackResult, tracks_path
 from workbench import log as L
 from workbench import state as S
-from workbench.sources import PairScore, RunData, predict_force, rank_axis_pairs
+from workbench.sources import PairScore, RunData, fit_span, predict_force, rank_axis_pairs
 
 logger = logging.getLogger(__name__)
 
@@ -178,7 +178,8 @@ class Workbench:
         self._view_notes[key] = [n for n in (failed, why, pace) if n]
         self._note(key)
         self.clip_facts[key] = self._facts(key, fit)
-        L.log_force(self.rec, clip, fit)
+        span = None if fit is None or tracks is None else fit_span(self.run.model, tracks, clip)
+        L.log_force(self.rec, clip, fit, span)
         self.rec.flush()
 
     def step_note(self, clip: Any, tracks: TrackResult) -> str | None:

@@ -26,7 +26,7 @@ from gmvh_core.io import (
 from gmvh_core.provenance import code_label, provenance
 from workbench import log as L
 from workbench.controller import APP_ID, ESTIMATE_DRAWS, Workbench
-from workbench.sources import fmt
+from workbench.sources import fit_span, fmt
 from workbench.state import RETRACKED_DIR
 
 logger = logging.getLogger(__name__)
@@ -126,7 +126,8 @@ def plot_force_fit(bench: Workbench, path: Path) -> str:
     ax = fig.subplots()
     if fit is not None:
         true, pred = fit
-        t = np.linspace(clip.meta.phase_start_s, clip.meta.phase_end_s, len(true))
+        assert tracks is not None  # (a fit is of tracks)
+        t = np.linspace(*fit_span(bench.run.model, tracks, clip), len(true))
         ax.plot(t, true, "k-", label="true")
         ax.plot(t, pred, "r-", label="predicted")
         ax.set_ylabel("force (normalized)")

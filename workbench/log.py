@@ -297,7 +297,10 @@ def _style(rec: rr.RecordingStream, entity: str, name: str, color: tuple[int, ..
 
 
 def log_force(
-    rec: rr.RecordingStream, clip: Clip, fit: tuple[np.ndarray, np.ndarray] | None = None
+    rec: rr.RecordingStream,
+    clip: Clip,
+    fit: tuple[np.ndarray, np.ndarray] | None = None,
+    span: tuple[float, float] | None = None,
 ) -> int:
     """Measured resultant force (N) over the whole drag and, if given, the phase force fit
     (true and predicted, normalized units); returns the number of samples logged."""
@@ -310,15 +313,18 @@ def log_force(
     _series(rec, FORCE_N, frames, video_t, force.resultant, clip.meta.n_frames)
     n = len(force.t_s)
     if fit is not None:
-        n += log_force_fit(rec, clip, *fit)
+        n += log_force_fit(rec, clip, *fit, span=span)
     return n
 
 
 def log_force_fit(
-    rec: rr.RecordingStream, clip: Clip, true: np.ndarray, predicted: np.ndarray
-) -> int:
-    """True and predicted phase force (normalized), T_f samples each spanning the phase."""
-    t = np.linspace(clip.meta.phase_start_s, clip.meta.phase_end_s, len(true))
+    rec: rr.RecordingStream, clip: Clip, true: np.ndarray, predicted: np.ndarray,
+    span: tuple[float, float] | None = None,
+) -> int:  # fmt: skip
+    """True and predicted force (normalized), T_f samples each spanning `span` (the model's
+    force window, on the force's clock; None: the phase)."""
+    t0, t1 = span or (clip.meta.phase_start_s, clip.meta.phase_end_s)
+    t = np.linspace(t0, t1, len(true))
     video_t = t - clip.meta.video_start_s
     frames = np.round(video_t * clip.meta.fps)
     _style(rec, FIT_TRUE, "true (normalized)", (30, 30, 30, 255))

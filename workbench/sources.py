@@ -458,5 +458,21 @@ def predict_force(
     if hasattr(model, "check_input"):  # e.g. re-tracked with another grid: explain, not crash
         model.check_input(x, clip.key)
     predicted = np.asarray(model.predict(x), dtype=np.float64).reshape(-1)
-    true = np.asarray(model.normalize_force(clip.phase_force(len(predicted))), dtype=np.float64)
+    from gmvh_core.learn.data import target_force
+
+    window = fit_window(model)
+    raw = target_force(clip, len(predicted), window, np.asarray(tracks.frame_index))
+    true = np.asarray(model.normalize_force(raw), dtype=np.float64)
     return true.reshape(-1), predicted
+
+
+def fit_window(model: Any) -> str:
+    """The force window a model was trained on (runs before the field: the phase)."""
+    return str(getattr(getattr(model, "cfg", None), "force_window", "phase"))
+
+
+def fit_span(model: Any, tracks: TrackResult, clip: Clip) -> tuple[float, float]:
+    """The span (s, the force's clock) of a force fit's T_f samples: its model's window."""
+    from gmvh_core.learn.data import force_span
+
+    return force_span(clip, fit_window(model), np.asarray(tracks.frame_index))

@@ -122,7 +122,7 @@ def embed_keys(
     )  # fmt: skip
     x = ex.x if keep_x else None
     alive = alive_fraction(ex.x) if run.cfg.model == "points" else None
-    feats = clip_force_features(run, ex.x, clips)
+    feats = clip_force_features(run, ex.x, clips, tracks)
     motion = clip_motion_features(ex.x) if run.cfg.model == "points" else None
     pcs, appear, new_basis = None, None, None
     if run.cfg.model == "points":
@@ -214,7 +214,7 @@ def load_track_basis(run) -> TrackBasis:
     return fit_track_basis(run)
 
 
-def clip_force_features(run, x: np.ndarray, clips: list) -> np.ndarray | None:
+def clip_force_features(run, x: np.ndarray, clips: list, tracks=None) -> np.ndarray | None:
     """ood.force_features of clips (model inputs x [K, ...]) with a force recording: [K, 2]
     (NaN rows for clips without force); None for a run that does not predict force."""
     from gmvh_core.analysis.ood import FORCE_FEATURES, force_features
@@ -224,7 +224,7 @@ def clip_force_features(run, x: np.ndarray, clips: list) -> np.ndarray | None:
     out = np.full((len(clips), len(FORCE_FEATURES)), np.nan)
     have = [k for k, c in enumerate(clips) if c.meta.has_force]
     if have:
-        raw = np.stack([clips[k].phase_force(run.cfg.force_samples) for k in have])
+        raw = run.force_targets([clips[k] for k in have], tracks)  # (the model's window)
         pred = run.predict(x[have])
         out[have] = force_features(raw, pred, run.normalize_force(raw))
     return out

@@ -436,6 +436,24 @@ def phase_force_curve(
     return f, "--force"
 
 
+def window_curve(
+    run: Any, clip: Clip, result: TrackResult, curve: np.ndarray | None, given: Force | None,
+    cfg: EstimateConfig, ingested: bool,
+) -> np.ndarray | None:  # fmt: skip
+    """The force over the run's force window (what its model predicts, for the OOD score's
+    force part): the phase curve itself, or for "tracked" the same force over the tracked
+    frames' span. (The density from force reads the phase's mean, as its law was fit on.)"""
+    window = getattr(run.cfg, "force_window", "phase")
+    if curve is None or window == "phase":
+        return curve
+    from gmvh_core.learn.data import force_span
+
+    src = given if cfg.force is not None and not ingested and given is not None else (
+        clip.load_force())  # fmt: skip
+    t0, t1 = force_span(clip, window, np.asarray(result.frame_index))
+    return src.resample(t0, t1, len(curve))
+
+
 def read_force(
     path: Path, time_unit: str = "s", force_unit: str = "N", skip_rows: int = 0
 ) -> Force:
@@ -618,7 +636,15 @@ def estimate(
     rep = report(est, cal, z, clip, ingested, force)
     alive = float(x[0, -1].mean())  # the mask channel
     failed = alive < float(cal.config.get("min_alive", 0.1))
-    score = ood_report(run, cal, x, z, curve, source, appear)
+    score = ood_report(
+        run,
+        cal,
+        x,
+        z,
+        window_curve(run, clip, result, curve, force_csv, cfg, ingested),
+        source,
+        appear,
+    )
     rep.update(
         video=str(cfg.video) if ingested else rep["video"], ingested=ingested, phase=phase,
         material=clip.material if ingested else None, alive_fraction=alive,

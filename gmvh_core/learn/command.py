@@ -12,7 +12,14 @@ from gmvh_core.args import int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_writes_into, read_json, writing
-from gmvh_core.learn.config import FORCE_NORMS, MODELS, PRESETS, SPLIT_BY, make_config
+from gmvh_core.learn.config import (
+    FORCE_NORMS,
+    FORCE_WINDOWS,
+    MODELS,
+    PRESETS,
+    SPLIT_BY,
+    make_config,
+)
 
 log = logging.getLogger(__name__)
 DEFAULT_SWEEP = "2,3,4,5,6,8,10,20"
@@ -37,6 +44,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
         help="latent size l (default 4; at least 2: embed and estimate read pairs of axes)",
     )
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
+    p.add_argument("--force-window", choices=FORCE_WINDOWS,
+                   help="the force target's span: tracked (default: from the first to the last "
+                   "tracked frame, the force during the motion the model sees) or phase (the "
+                   "whole constant-velocity phase, as runs before 23 Dec 2026)")  # fmt: skip
     p.add_argument("--batch-size", type=int_at_least(1), help="clips per step (default 32)")
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--split-by", choices=SPLIT_BY,
@@ -83,6 +94,7 @@ def _asked(args: argparse.Namespace) -> dict[str, Any]:
         model=args.model,
         latent_dim=args.latent_dim,
         force_norm=args.force_norm,
+        force_window=args.force_window,
         batch_size=args.batch_size,
         max_clips_per_material=args.max_clips,
         split_by=args.split_by,

@@ -12,6 +12,11 @@ from gmvh_core.errors import GmvhError
 
 MODELS = ("points", "if", "vf", "classifier")
 FORCE_NORMS = ("clip", "dataset")
+# the span of the force target: "tracked", from the first to the last tracked frame (the force
+# during the motion the model sees), or "phase", the whole constant-velocity phase (runs before
+# the field; the gm15 preset's 155 one-frame steps cover 54% of it, and the force of the rest
+# was learnt from no motion)
+FORCE_WINDOWS = ("tracked", "phase")
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
@@ -32,9 +37,10 @@ ARCH_FIELDS = (
     "image_height",
     "n_classes",
     "branch_norm",
+    "force_window",
 )
 # what a checkpoint or config.json made before one of these fields existed was made with
-ARCH_BEFORE: dict[str, Any] = {"branch_norm": False}
+ARCH_BEFORE: dict[str, Any] = {"branch_norm": False, "force_window": "phase"}
 
 
 def _check_value(key: str, value: Any, default: Any, where: Path | str | None) -> None:
@@ -75,7 +81,8 @@ class TrainConfig:
     force_norm: str = "clip"  # "clip": each curve to [-1, 1]; "dataset": train-set min/max
     model: str = "points"  # "points" (tracks), "if" (one frame), "vf" (video), "classifier"
     patience: int = 10  # early stopping: epochs without a better validation loss
-    force_samples: int = 405  # force samples per clip over the constant-velocity phase
+    force_samples: int = 405  # force samples per clip over its force window
+    force_window: str = "tracked"  # the force target's span: FORCE_WINDOWS
     channels: int = 32  # channels of both encoder convolutions and of the decoder
     features: str = "pos"  # points input: "pos" (x, y, mask) or "pos_disp" (+ displacement)
     input_shape: list[int] = field(default_factory=lambda: [3, 155, 49, 12])  # points C,T,R,N
@@ -107,6 +114,9 @@ class TrainConfig:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
             raise GmvhError(where, f"seed must be an integer from 0 to 2**32 - 1, not {self.seed}")
+        if self.force_window not in FORCE_WINDOWS:
+            raise GmvhError(where, f"force_window must be one of {', '.join(FORCE_WINDOWS)}, "
+                            f"not {self.force_window!r}")  # fmt: skip
         if self.features not in ("pos", "pos_disp"):
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
         if self.split_by not in SPLIT_BY:

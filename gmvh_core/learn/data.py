@@ -280,10 +280,53 @@ class Examples:
         )
 
 
-def _clip_force(clip: Clip, n: int) -> np.ndarray:
+def force_span(clip: Clip, window: str, frame_index: np.ndarray | None) -> tuple[float, float]:
+    """The force target's span on the force's clock (s): the phase, or ("tracked") from the
+    first to the last tracked frame (`frame_index`, the tracks' video frames)."""
+    m = clip.meta
+    if window == "phase":
+        return m.phase_start_s, m.phase_end_s
+    if frame_index is None or len(frame_index) < 2:
+        raise GmvhError(clip.path, "the force window 'tracked' needs the clip's tracked frames")
+    return (m.video_start_s + float(frame_index[0]) / m.fps,
+            m.video_start_s + float(frame_index[-1]) / m.fps)  # fmt: skip
+
+
+def target_force(
+    clip: Clip, n: int, window: str = "phase", frame_index: np.ndarray | None = None
+) -> np.ndarray:
+    """The clip's resultant force over its force window (`force_span`), `n` samples (N)."""
+    if window == "phase":
+        return clip.phase_force(n)
+    t0, t1 = force_span(clip, window, frame_index)
+    try:
+        return clip.load_force().resample(t0, t1, n)
+    except GmvhError as exc:
+        raise GmvhError(clip.force_path, exc.problem) from None
+
+
+def tracked_frame_index(tracks_root: str | Path, clip: Clip) -> np.ndarray:
+    """The video frames a clip's tracks were tracked at (their `frame_index`), read alone."""
+    path = tracks_path(tracks_root, clip.material, clip.clip_id)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return np.asarray(z["frame_index"])
+    except FileNotFoundError:
+        raise GmvhError(
+            path,
+            "no tracks of this clip: the force window 'tracked' reads its "
+            "tracked frames (track it, or train with force_window 'phase')",
+        ) from None
+    except (KeyError, ValueError, OSError) as exc:
+        raise GmvhError(path, f"unreadable tracks ({exc})") from None
+
+
+def _clip_force(
+    clip: Clip, n: int, window: str = "phase", frame_index: np.ndarray | None = None
+) -> np.ndarray:
     if not clip.meta.has_force:
         raise GmvhError(clip.path, "clip has no force recording; it cannot be trained on")
-    f = clip.phase_force(n)
+    f = target_force(clip, n, window, frame_index)
     if not np.isfinite(f).all():
         raise GmvhError(clip.force_path, "force has NaN or infinite values in the phase")
     return f
@@ -291,8 +334,16 @@ def _clip_force(clip: Clip, n: int) -> np.ndarray:
 
 def load_track_input(tracks_root: str | Path, clip: Clip, features: str = "pos") -> np.ndarray:
     """One clip's featurized tracks [C, T, R, N]."""
+    return _track_input(tracks_root, clip, features)[0]
+
+
+def _track_input(
+    tracks_root: str | Path, clip: Clip, features: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """One clip's featurized tracks [C, T, R, N] and their video frames [T]."""
     path = tracks_path(tracks_root, clip.material, clip.clip_id)
-    return featurize_tracks(TrackResult.load(path), clip.meta, features)
+    result = TrackResult.load(path)
+    return featurize_tracks(result, clip.meta, features), np.asarray(result.frame_index)
 
 
 def load_examples(
@@ -303,8 +354,10 @@ def load_examples(
     force_samples: int = 405,
     expect_shape: tuple[int, ...] | None = None,
     features: str = "pos",
+    force_window: str = "phase",
 ) -> Examples:
-    """Featurized tracks of `keys` (+ raw phase forces): x [B, 3, T, R, N], force [B, S]."""
+    """Featurized tracks of `keys` (+ raw forces over `force_window`): x [B, 3, T, R, N],
+    force [B, S]."""
     if not keys:
         raise GmvhError(data_root, "no clips to load (an empty part of the split)")
     dataset = load_dataset(data_root)
@@ -313,12 +366,14 @@ def load_examples(
     where: list[Path] = []
     for key in tqdm(keys, desc="tracks", unit="clip", disable=hidden(len(keys) < 50)):
         clip = dataset.clip(key)
-        xs.append(load_track_input(tracks_root, clip, features))
+        x, frame_index = _track_input(tracks_root, clip, features)
+        xs.append(x)
         where.append(tracks_path(tracks_root, clip.material, clip.clip_id))
         if expect_shape is not None and xs[-1].shape != tuple(expect_shape):
             raise GmvhError(where[-1], f"tracks have shape {xs[-1].shape[1:]} (T, R, N), the "
                             f"model's {tuple(expect_shape)[1:]}")  # fmt: skip
-        forces.append(_clip_force(clip, force_samples) if need_force else np.zeros(0, np.float32))
+        forces.append(_clip_force(clip, force_samples, force_window, frame_index)
+                      if need_force else np.zeros(0, np.float32))  # fmt: skip
     _check_one_shape(xs, where)
     return _stack(xs, forces, keys)
 
@@ -427,8 +482,12 @@ def load_frame_examples(
     need_force: bool = True,
     force_samples: int = 405,
     first_only: bool = False,
+    force_window: str = "phase",
+    tracks_root: str | Path | None = None,
 ) -> Examples:
-    """Downsampled video of `keys`: x [B, 1, F, H, W] in [-1, 1] (F = 1 if `first_only`)."""
+    """Downsampled video of `keys`: x [B, 1, F, H, W] in [-1, 1] (F = 1 if `first_only`);
+    the force over `force_window` (for "tracked", the tracked frames of `tracks_root`'s tracks:
+    the same target as the points model's)."""
     dataset = load_dataset(data_root)
     xs: list[np.ndarray] = []
     forces: list[np.ndarray] = []
@@ -437,5 +496,14 @@ def load_frame_examples(
         arr = clip_frames(clip, frames, width, height, cache_dir)
         arr = arr[:1] if first_only else arr
         xs.append((arr.astype(np.float32) / 127.5 - 1.0)[None])
-        forces.append(_clip_force(clip, force_samples) if need_force else np.zeros(0, np.float32))
+        if not need_force:
+            forces.append(np.zeros(0, np.float32))
+            continue
+        frames_at = None
+        if force_window != "phase":
+            if not tracks_root:
+                raise GmvhError(clip.path, "the force window 'tracked' reads the clip's tracked "
+                                "frames: give the run's tracks folder")  # fmt: skip
+            frames_at = tracked_frame_index(tracks_root, clip)
+        forces.append(_clip_force(clip, force_samples, force_window, frames_at))
     return _stack(xs, forces, keys)

@@ -230,8 +230,9 @@ def classifier_run(main: TrainedRun) -> TrainedRun:
 
 
 def _phase_forces(run: TrainedRun, keys: list[str]) -> np.ndarray:
+    """The raw force targets of `keys` [K, S] over the run's force window."""
     ds = load_dataset(run.cfg.data)
-    return np.stack([ds.clip(k).phase_force(run.cfg.force_samples) for k in keys])
+    return run.force_targets([ds.clip(k) for k in keys])
 
 
 def held_out_forces(main: TrainedRun) -> dict[str, np.ndarray | None]:

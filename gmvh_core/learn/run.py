@@ -121,6 +121,17 @@ class TrainedRun:
             model = build_model(cfg).eval()
         return TrainedRun(self.path, cfg, self.split, model, self.norm, self.classes, {})
 
+    def force_targets(self, clips: list[Any], tracks: str | Path | None = None) -> np.ndarray:
+        """The raw force targets [K, S] of clips with force, over this run's force window
+        (for "tracked", each clip's tracked frames in `tracks`, default the run's own)."""
+        from gmvh_core.learn.data import target_force, tracked_frame_index
+
+        window, n = self.cfg.force_window, self.cfg.force_samples
+        root = tracks or self.cfg.tracks
+        rows = [target_force(c, n, window, None if window == "phase"
+                             else tracked_frame_index(root, c)) for c in clips]  # fmt: skip
+        return np.stack(rows) if rows else np.zeros((0, n))
+
     def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:
         """Raw newtons [B, S] -> the model's normalized units."""
         return self.norm.normalize(force_raw)

@@ -123,9 +123,8 @@ def examples_for(
     """Inputs of `cfg.model` for `keys` (tracks for points, cached frames otherwise)."""
     if cfg.model == "points":
         shape = tuple(cfg.input_shape) if cfg.input_shape else None
-        return load_examples(
-            cfg.data, cfg.tracks, keys, need_force, cfg.force_samples, shape, cfg.features
-        )
+        return load_examples(cfg.data, cfg.tracks, keys, need_force, cfg.force_samples, shape,
+                             cfg.features, cfg.force_window)  # fmt: skip
     return load_frame_examples(
         cfg.data,
         keys,
@@ -136,6 +135,8 @@ def examples_for(
         need_force,
         cfg.force_samples,
         first_only=cfg.model == "if",
+        force_window=cfg.force_window,
+        tracks_root=cfg.tracks or None,
     )
 
 

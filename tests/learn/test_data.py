@@ -224,6 +224,40 @@ def test_load_examples_shapes(tiny: Tiny) -> None:
     assert ex.materials == [k.split("/")[0] for k in keys]
 
 
+def test_the_force_target_spans_the_tracked_frames(tiny: Tiny, tmp_path: Path) -> None:
+    """The force target spanned the whole phase while the tracks covered its first 54% (the
+    gm15 preset's 155 one-frame steps of 285): the second half was learnt from no motion, and
+    a motion-to-force regression read R^2 -0.02 misaligned, 0.10 over the tracked span. New
+    runs learn the force from the first to the last tracked frame; runs before the field, and
+    force_window "phase", the phase."""
+    from gmvh_core.learn.data import force_span, load_frame_examples, tracked_frame_index
+
+    ds = load_dataset(tiny.data)
+    keys = [c.key for c in ds.clips[:3]]
+    tracked = load_examples(tiny.data, tiny.tracks, keys, force_window="tracked")
+    phase = load_examples(tiny.data, tiny.tracks, keys, force_window="phase")
+    for k, key in enumerate(keys):
+        clip = ds.clip(key)
+        fi = TrackResult.load(tracks_path(tiny.tracks, *key.split("/"))).frame_index
+        assert np.array_equal(tracked_frame_index(tiny.tracks, clip), fi)
+        t0, t1 = force_span(clip, "tracked", fi)
+        m = clip.meta
+        assert t0 == m.video_start_s + fi[0] / m.fps and t1 == m.video_start_s + fi[-1] / m.fps
+        np.testing.assert_allclose(tracked.force[k], clip.load_force().resample(t0, t1, 405))
+        np.testing.assert_allclose(phase.force[k], clip.phase_force(405))
+        assert force_span(clip, "phase", None) == (m.phase_start_s, m.phase_end_s)
+    assert not np.allclose(tracked.force, phase.force)  # (the tiny tracks cover part of it)
+    frames = load_frame_examples(tiny.data, keys, 2, 16, 12, tmp_path / "cache",
+                                 force_window="tracked", tracks_root=tiny.tracks)  # fmt: skip
+    np.testing.assert_allclose(frames.force, tracked.force)  # (IF and VF learn the same target)
+    with pytest.raises(GmvhError, match="give the run's tracks folder"):
+        load_frame_examples(tiny.data, keys, 2, 16, 12, tmp_path / "cache", force_window="tracked")
+    assert TrainConfig().force_window == "tracked"
+    assert TrainConfig.from_json({}).force_window == "phase"  # (a run made before the field)
+    with pytest.raises(GmvhError, match="force_window must be one of tracked, phase"):
+        TrainConfig(force_window="drag").validate()
+
+
 def test_bad_tracks_shape_and_nan_force(tmp_path: Path) -> None:
     tiny = build_tiny(tmp_path / "bad", seed=1)
     ds = load_dataset(tiny.data)
