@@ -155,6 +155,10 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
         return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
     ok = True
+    if key in _OPT_NUMBER and number(value) and value <= 0:  # (a depth of -0.02 read as a size
+        # form needing a size estimate; 0 went into calibration.json as NaN)
+        raise GmvhError(where, f"{key} must be > 0, or null where it is not known, not "
+                        f"{json.dumps(value)}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
         ok = number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"

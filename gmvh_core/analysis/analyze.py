@@ -301,8 +301,10 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
                f"rank correlations need at least 3 and read n/a ({how})")  # fmt: skip
         log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
-    check_latent_spread(emb.raw[np.asarray(emb.splits) == "train"], run_dir)  # (the run's own:
-    # a control's constant latent scores n/a)
+    own = np.asarray(emb.splits) == "train"  # (the run's own: a control's constant latent
+    # scores n/a)
+    check_latent_spread(emb.raw[own], run_dir,
+                        [m for m, t in zip(emb.materials, own, strict=True) if t])  # fmt: skip
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
     groups = density_only_groups(material_params(dataset, as_simulated=True))

@@ -85,9 +85,12 @@ def force_level_check(
     form and more than a factor LEVEL_FACTOR."""
     cv = (law.cv_rmse or {}).get(form)
     fit = {"size": law.rmse, "latent": law.latent_rmse, "tracks": law.track_rmse}.get(form)
-    err = cv if cv is not None and math.isfinite(cv) else fit
+    held_out = cv is not None and math.isfinite(cv)
+    err = cv if held_out else fit
     if err is None or not math.isfinite(err) or not known:
         return None
+    said = ("held-out error" if held_out
+            else "fit error (in-sample: too few seen materials for a held-out one)")  # fmt: skip
     lo, hi = min(known.values()), max(known.values())
     off = max(lo - log_density, log_density - hi, 0.0)
     if off <= max(LEVEL_ERRORS * err, math.log(LEVEL_FACTOR)):
@@ -96,7 +99,7 @@ def force_level_check(
     side = "above the largest" if log_density > hi else "below the smallest"
     return (
         f"the force implies a density {factor:.3g} times {side} seen material's "
-        f"({off:.1f} log units, the force law's held-out error is {err:.2f}): check that the "
+        f"({off:.1f} log units, the force law's {said} is {err:.2f}): check that the "
         "force is in newtons (or give its --force-unit) and the probe depth in metres; if they "
         "are, the material is unlike the seen ones (cohesion or friction adding force), and "
         "its density from force is outside what the law was fit on"

@@ -250,15 +250,34 @@ def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return raw.mean(axis=0), np.where(std > 1e-8, std, 1.0)
 
 
-def check_latent_spread(raw: np.ndarray, where: Path | str | None) -> None:
+SAME = 1e-6  # latents closer than this, relative to their size, are one point (float32 noise)
+
+
+def check_latent_spread(
+    raw: np.ndarray, where: Path | str | None, materials: list[str] | None = None
+) -> None:
     """GmvhError when a run's seen-train latents [K, l] are all one point (a collapsed
-    encoder: every clip read "in distribution" at distance 0 of a threshold 0). For the run's
-    own calibration only: a control whose latent is constant (a visibility mask of tracks
-    that lose no point) scores n/a, as before."""
-    if len(raw) >= 2 and not (raw.std(axis=0) > 1e-8).any():
+    encoder: every clip read "in distribution" at distance 0 of a threshold 0), or (given
+    their `materials`) when every material's clips share one latent (copies of one clip: the
+    spread within a material, which distances, intervals and the OOD threshold are measured
+    in, is 0; its covariance read 1e-15 and distances 1e7, without a word). For the run's own
+    calibration only: a control whose latent is constant (a visibility mask of tracks that
+    lose no point) scores n/a, as before."""
+    raw = np.asarray(raw, dtype=np.float64)  # (float32 copies of one value read a std of 1.5e-8)
+    tol = SAME * max(float(np.abs(raw).max(initial=0.0)), 1.0)
+    if len(raw) >= 2 and not (np.ptp(raw, axis=0) > tol).any():
         raise GmvhError(where, f"the latent is the same for all {len(raw)} seen-train clips (a "
                         "collapsed encoder, or tracks that do not differ): nothing to "
                         "calibrate on")  # fmt: skip
+    if materials is None or len(set(materials)) == len(materials):
+        return
+    mats = np.asarray(materials)
+    resid = np.concatenate([raw[mats == m] - raw[mats == m].mean(axis=0) for m in set(materials)])
+    if not np.abs(resid).max() > tol:
+        raise GmvhError(where, "the training clips of every seen material have the same latent "
+                        "(copies of one clip?): the spread within a material, which distances, "
+                        "intervals and the OOD threshold are measured in, is 0; use clips "
+                        "recorded apart")  # fmt: skip
 
 
 def fit_property(

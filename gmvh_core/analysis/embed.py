@@ -366,7 +366,9 @@ def own_embedding(
     if pair is not None:
         check_pair(pair, run.cfg.latent_dim)
     emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
-    check_latent_spread(emb.raw[np.asarray(emb.splits) == "train"], run_dir)
+    own = np.asarray(emb.splits) == "train"
+    check_latent_spread(emb.raw[own], run_dir,
+                        [m for m, t in zip(emb.materials, own, strict=True) if t])  # fmt: skip
     return run, emb, known, calibrate(emb, known, cfg)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -112,6 +113,9 @@ class TrainConfig:
         for key, least in (("latent_dim", 2), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
+        if not (isinstance(self.lr, int | float) and math.isfinite(self.lr) and self.lr >= 0):
+            raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r} (nan was "
+                            "a torch traceback)")  # fmt: skip
         if not 0 <= self.seed < 2**32:  # numpy's seed range
             raise GmvhError(where, f"seed must be an integer from 0 to 2**32 - 1, not {self.seed}")
         if self.force_window not in FORCE_WINDOWS:

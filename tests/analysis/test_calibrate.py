@@ -138,6 +138,18 @@ def test_a_collapsed_latent_is_not_calibrated() -> None:
         check_latent_spread(np.ones_like(raw)[train], "run")
     check_latent_spread(raw[train], "run")
     assert _cal(np.ones_like(raw), mats, splits).latent_std == [1.0, 1.0, 1.0]
+    # float32 copies of one clip read a std of 1.5e-8, over the 1e-8 the check took: passed
+    same = np.tile(np.float32([0.3, -1.7, 2.9]), (80, 1)) * np.float32(1.0000001)
+    with pytest.raises(GmvhError, match="the latent is the same for all 80 seen-train clips"):
+        check_latent_spread(same.astype(np.float32), "run")
+    # every material's clips one latent each (copies of one clip per material): refused too
+    train_mats = [m for m, t in zip(mats, train, strict=True) if t]
+    means = {m: raw[train][np.asarray(train_mats) == m].mean(axis=0) for m in set(train_mats)}
+    copies = np.stack([means[m] for m in train_mats]).astype(np.float32)
+    check_latent_spread(copies, "run")  # (without the materials: the clips differ)
+    with pytest.raises(GmvhError, match="the training clips of every seen material have the same"):
+        check_latent_spread(copies, "run", train_mats)
+    check_latent_spread(raw[train], "run", train_mats)
 
 
 def test_ood_flags_off_manifold_cluster_only() -> None:
@@ -566,3 +578,20 @@ def test_a_calibration_with_unknown_force_values_loads_back(tmp_path: Path) -> N
     assert "NaN" in path.read_text()
     back = Calibration.load(path)
     assert back.ref_forces is not None and math.isnan(back.ref_forces["force_n"][0])
+
+
+def test_the_force_level_warning_says_which_error_it_measures_by() -> None:
+    """With too few seen materials for a leave-one-out error, the warning called the force
+    law's in-sample fit residual its "held-out error"."""
+    from gmvh_core.analysis.bootstrap import force_level_check
+    from gmvh_core.analysis.calibrate import ForceLaw
+
+    known = {"a": math.log(500.0), "b": math.log(900.0)}
+    far = math.log(30000.0)
+    fit_only = ForceLaw(log_c=0.0, beta=0.0, rmse=0.08, n_clips=8, cv_rmse={})
+    line = force_level_check(fit_only, "size", far, known)
+    assert line is not None and "the force law's fit error (in-sample: too few seen" in line
+    held = ForceLaw(log_c=0.0, beta=0.0, rmse=0.08, n_clips=8, cv_rmse={"size": 0.3})
+    line = force_level_check(held, "size", far, known)
+    assert line is not None and "the force law's held-out error is 0.30" in line
+    assert force_level_check(held, "size", math.log(700.0), known) is None  # (inside: no word)

@@ -107,6 +107,9 @@ def test_video_only_clip(tmp_path: Path) -> None:
         (lambda m: m.update(width=64.5), "width must be an integer"),
         (lambda m: m.update(has_force="yes"), "has_force must be true or false"),
         (lambda m: m.update(roi_px=[1, 2]), r"roi_px must be \[x, y, w, h\]"),
+        (lambda m: m.update(depth_m=-0.02), "depth_m must be > 0, or null where it is not known"),
+        (lambda m: m.update(depth_m=0), "depth_m must be > 0, or null where it is not kn.*not 0"),
+        (lambda m: m.update(speed_mps=-1.0), "speed_mps must be > 0"),
     ],
 )
 def test_bad_meta(data: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]

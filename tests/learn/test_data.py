@@ -160,6 +160,9 @@ def test_a_split_by_bed_with_some_materials_by_clip_is_mixed_and_reads_back(
         ("unseen", "rice", "'unseen' must be a list like []"),
         ("input_shape", [3, 155, 49, 12.5], "'input_shape' must be a list like [3, 155, 49, 12]"),
         ("model", 3, "'model' must be str, not 3"),
+        ("lr", float("nan"), "lr must be a finite number >= 0, not nan"),  # (a torch traceback)
+        ("lr", -1.0, "lr must be a finite number >= 0, not -1.0"),
+        ("force_window", "drag", "force_window must be one of tracked, phase, not 'drag'"),
     ],
 )
 def test_config_json_of_the_wrong_type_names_the_key(key: str, value: Any, message: str) -> None:
