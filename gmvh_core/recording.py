@@ -217,7 +217,7 @@ class Force:
             raise GmvhError(
                 None,
                 f"force covers {self.t_s[0]:.3f}..{self.t_s[-1]:.3f} s, "
-                f"not the phase {t0:.3f}..{t1:.3f} s",
+                f"not the span {t0:.3f}..{t1:.3f} s it is read over",
             )
         return np.interp(np.linspace(t0, t1, n), self.t_s, self.resultant).astype(np.float32)
 

@@ -302,8 +302,9 @@ def log_force(
     fit: tuple[np.ndarray, np.ndarray] | None = None,
     span: tuple[float, float] | None = None,
 ) -> int:
-    """Measured resultant force (N) over the whole drag and, if given, the phase force fit
-    (true and predicted, normalized units); returns the number of samples logged."""
+    """Measured resultant force (N) over the whole drag and, if given, the force fit (true and
+    predicted, normalized units, over `span`: the model's force window); returns the number of
+    samples logged."""
     if not clip.meta.has_force:
         return 0
     force = clip.load_force()

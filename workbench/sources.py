@@ -446,7 +446,8 @@ def load_run_data(
 def predict_force(
     model: Any, tracks: TrackResult, clip: Clip
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(true, predicted) phase force in the model's normalized units: [T_f] each, or None."""
+    """(true, predicted) force over the model's force window (`fit_span`), in its normalized
+    units: [T_f] each, or None."""
     if model is None or not clip.meta.has_force:
         return None
     if hasattr(model, "featurize"):  # the run's own features (pos, pos_disp, ...)

@@ -25,6 +25,7 @@ from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
+from gmvh_core.analysis.pairs import FEW_RANKED
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json
 from gmvh_core.provenance import provenance
@@ -299,6 +300,11 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         how = "train with more --unseen" + ("" if cfg.lomo else ", or use --lomo")
         few = (f"{len(unseen)} unseen material(s) ({', '.join(unseen) or 'none'}): the unseen "
                f"rank correlations need at least 3 and read n/a ({how})")  # fmt: skip
+        log.warning("%s: %s", run_dir, few)
+    elif len(unseen) <= FEW_RANKED:  # (1.000 over 3 was printed as if it meant much)
+        few = (f"{len(unseen)} unseen materials ({', '.join(unseen)}): a rank correlation over "
+               "so few takes few values (over 3: -1, -0.5, 0.5, 1), so a 1.000 says little; "
+               "--lomo scores every material")  # fmt: skip
         log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
     own = np.asarray(emb.splits) == "train"  # (the run's own: a control's constant latent

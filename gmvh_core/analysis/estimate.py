@@ -448,8 +448,7 @@ def window_curve(
         return curve
     from gmvh_core.learn.data import force_span
 
-    src = given if cfg.force is not None and not ingested and given is not None else (
-        clip.load_force())  # fmt: skip
+    src = given if cfg.force is not None and given is not None else clip.load_force()
     t0, t1 = force_span(clip, window, np.asarray(result.frame_index))
     return src.resample(t0, t1, len(curve))
 
@@ -971,7 +970,7 @@ def _drag_notes(m: ClipMeta, train: dict[str, Any]) -> dict[str, str]:
         ("speed_mps", "drag speed", "the same grains move {r:.2g} times as far a tracked step"),
         ("px_per_m", "image scale", "the same grains span {r:.2g} times the pixels"),
     ):  # fmt: skip
-        mine, theirs = getattr(m, key), train.get(key)
+        mine, theirs = getattr(m, key, None), train.get(key)
         if not (isinstance(mine, (int, float)) and isinstance(theirs, (int, float))):
             continue
         if mine > 0 and theirs > 0 and abs(mine / theirs - 1) > VIEW_TOLERANCE:

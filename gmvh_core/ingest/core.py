@@ -602,17 +602,32 @@ def force_warnings(force: Force, start: float, end: float, unit: str) -> list[st
     for name, comp in (("fx", force.fx_n), ("fy", force.fy_n)):
         v = comp[on]
         span = float(v.max() - v.min())
-        if span <= 0:  # (a resultant-only record's fy = 0, or a constant)
+        # (a resultant-only record's fy = 0, a constant, or a gauge of a few levels: a coarse
+        # display logged faster than it updates repeats each level, the extremes too)
+        if span <= 0 or len(np.unique(v)) < SATURATED_LEVELS:
             continue
-        for side, extreme in (("largest", float(v.max())), ("smallest", float(v.min()))):
+        typical = float(np.median(_runs(v)))  # (a 100 Hz gauge logged at 1 kHz: 10)
+        for side, extreme, cut in (("largest", float(v.max()), "lower"),
+                                   ("smallest", float(v.min()), "higher")):  # fmt: skip
             at = np.abs(v - extreme) <= 1e-9 * span
             run = _longest_run(at)
-            if run >= SATURATED_RUN and at.mean() >= SATURATED_SHARE:
+            if run >= max(SATURATED_RUN, 5 * typical) and at.mean() >= SATURATED_SHARE:
                 out.append(f"{name} stays at its {side} value, {extreme:.4g} in N, for "
-                           f"{int(at.sum())} of {len(v)} samples of the phase ({run} in a row): "
-                           "a saturated sensor? Its force is cut flat there, and the stored "
-                           "curve and its mean are lower than the drag's")  # fmt: skip
+                           f"{int(at.sum())} of {len(v)} samples of the phase ({run} in a row, "
+                           f"where a value elsewhere repeats {typical:g}): a saturated sensor? "
+                           f"Its force is cut flat there, and the stored curve and its mean read "
+                           f"{cut} than the drag's")  # fmt: skip
     return out
+
+
+SATURATED_LEVELS = 20  # a component of fewer distinct values is not judged (a coarse gauge)
+
+
+def _runs(v: np.ndarray) -> np.ndarray:
+    """The lengths of the runs of equal consecutive values of `v` [n]."""
+    change = np.flatnonzero(np.diff(v) != 0)
+    edges = np.concatenate([[-1], change, [len(v) - 1]])
+    return np.diff(edges)
 
 
 def _longest_run(flags: np.ndarray) -> int:

@@ -179,7 +179,7 @@ def _cells(line: str, delim: str) -> list[str]:
 
 
 AMBIGUOUS_COMMA = re.compile(r"[+-]?[1-9]\d{0,2},\d{3}")  # 85,747: a thousands mark or 3 decimals
-THOUSANDS_DOT = re.compile(r"[+-]?\d{1,3}(?:\.\d{3})+")  # 85.747, 1.234.567
+THOUSANDS_DOT = re.compile(r"[+-]?[1-9]\d{0,2}(?:\.\d{3})+")  # 85.747, 1.234.567 (not 0.125)
 SCANNED_LINES = 2000  # data lines the number style is judged on
 
 

@@ -43,12 +43,14 @@ class SourceVideo:
         if self.capture_fps is None or abs(self.capture_fps / self.fps - 1) <= FPS_MATCH:
             return None
         factor = self.capture_fps / self.fps
+        kind, pace = (("a slow-motion video", f"{factor:.3g} times too slow") if factor > 1
+                      else ("a time-lapse video", f"{1 / factor:.3g} times too fast"))  # fmt: skip
         return (f"its com.android.capture.fps tag says it was filmed at {self.capture_fps:g} fps, "
-                f"and it plays at {self.fps:g}: a slow-motion video, whose frames are "
+                f"and it plays at {self.fps:g}: {kind}, whose frames are "
                 f"{1 / self.capture_fps:.4g} s apart in real time, not {1 / self.fps:.4g}; it is "
-                f"read as played, its motion {factor:.3g} times too slow for the model and its "
-                "times off a force log's clock: re-time it to its capture rate first (`ffmpeg "
-                f"-itsscale {1 / factor:.6g} -i IN -c copy OUT.mp4`)")  # fmt: skip
+                f"read as played, its motion {pace} for the model and its times off a force "
+                "log's clock: re-time it to its capture rate first (`ffmpeg -itsscale "
+                f"{1 / factor:.6g} -i IN -c copy OUT.mp4`)")  # fmt: skip
 
 
 MIN_FPS = 1.0  # below this a video's frame rate is taken as broken timestamps

@@ -80,7 +80,18 @@ def config_from_args(args: argparse.Namespace) -> Any:
         cfg = dataclasses.replace(old, **{k: v for k, v in asked.items() if v is not None})
         cfg.validate()
         return cfg
-    return make_config(args.preset, **asked)
+    cfg = make_config(args.preset, **asked)
+    if args.resume and own.is_file():  # (a run made before a field of ARCH_BEFORE keeps what
+        # it was made with, unless a flag asks: a study's `--preset X --resume` of a run from
+        # before force_window was refused as "another config (force_window)")
+        from gmvh_core.learn.config import ARCH_BEFORE
+
+        made = read_json(own)
+        for key, before in ARCH_BEFORE.items():
+            if asked.get(key) is None and isinstance(made, dict) and key not in made:
+                setattr(cfg, key, before)
+        cfg.validate()
+    return cfg
 
 
 def _asked(args: argparse.Namespace) -> dict[str, Any]:

@@ -72,7 +72,8 @@ class TrainConfig:
     """Everything one training run depends on; saved as `RUN/config.json`."""
 
     data: str = ""  # data set folder (absolute path once a run is made)
-    tracks: str = ""  # tracks folder (absolute path once a run is made); unused by if/vf
+    tracks: str = ""  # tracks folder (absolute path once a run is made); if/vf read only the
+    # tracked frames there, for force_window "tracked"
     unseen: list[str] = field(default_factory=list)  # materials held out of training
     seed: int = 0  # seed of the split, the initial weights and the batch order
     epochs: int = 60  # most epochs to train

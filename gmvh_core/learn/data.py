@@ -288,8 +288,11 @@ def force_span(clip: Clip, window: str, frame_index: np.ndarray | None) -> tuple
         return m.phase_start_s, m.phase_end_s
     if frame_index is None or len(frame_index) < 2:
         raise GmvhError(clip.path, "the force window 'tracked' needs the clip's tracked frames")
-    return (m.video_start_s + float(frame_index[0]) / m.fps,
-            m.video_start_s + float(frame_index[-1]) / m.fps)  # fmt: skip
+    t0 = m.video_start_s + float(frame_index[0]) / m.fps
+    t1 = m.video_start_s + float(frame_index[-1]) / m.fps
+    # (`gmvh track` keeps its steps inside the phase; tracks made otherwise, as a workbench
+    # re-tracking of another stride, are read within it, where the force is recorded)
+    return max(t0, m.phase_start_s), min(t1, m.phase_end_s)
 
 
 def target_force(

@@ -116,6 +116,7 @@ def score_force_run(run: TrainedRun) -> dict[str, Any]:
     res: dict[str, Any] = {
         "model": run.cfg.model,
         "force_norm": run.cfg.force_norm,
+        "force_window": run.cfg.force_window,
         "latent_dim": run.cfg.latent_dim,
     }
     ex = None
@@ -236,8 +237,8 @@ def _phase_forces(run: TrainedRun, keys: list[str]) -> np.ndarray:
 
 
 def held_out_forces(main: TrainedRun) -> dict[str, np.ndarray | None]:
-    """The raw phase force curves of the main run's test and unseen clips (None for an empty
-    part), loaded once for the floors below."""
+    """The raw force curves (over the run's force window) of the main run's test and unseen
+    clips (None for an empty part), loaded once for the floors below."""
     return {
         part: _phase_forces(main, keys) if (keys := getattr(main.split, part)) else None
         for part in ("test", "unseen")

@@ -18,6 +18,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import check_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
@@ -35,19 +37,23 @@ def views_of(data: str | Path, keys: list[str], limit: int = 200) -> dict[str, A
     set `data`: the first `limit` of them, read from their meta.json; None when none can be
     read."""
     seen: Counter[str] = Counter()  # each view as its JSON text
+    drag: dict[str, list[float]] = {"speed_mps": [], "px_per_m": []}
     for key in keys[:limit]:
         try:
             m = read_json(Path(data) / key / META_NAME)
         except (GmvhError, OSError):
             continue
         v = {"frame": [m.get("width"), m.get("height")], "roi_px": m.get("roi_px"),
-             "entry_edge": m.get("entry_edge"), "fps": m.get("fps"),
-             "speed_mps": m.get("speed_mps"), "px_per_m": m.get("px_per_m")}  # fmt: skip
+             "entry_edge": m.get("entry_edge"), "fps": m.get("fps")}  # fmt: skip
         seen[json.dumps(v, sort_keys=True)] += 1
+        for name, values in drag.items():  # (measured per recording, 0.0148, 0.0152, ...: their
+            if isinstance(m.get(name), int | float):  # median, not a view of each value)
+                values.append(float(m[name]))
     if not seen:
         return None
     k, n = seen.most_common(1)[0]
-    return {**json.loads(k), "clips": n, "of": sum(seen.values())}
+    medians = {name: float(np.median(v)) if v else None for name, v in drag.items()}
+    return {**json.loads(k), **medians, "clips": n, "of": sum(seen.values())}
 
 
 def tracks_config_of(tracks: str | Path, keys: list[str]) -> tuple[dict[str, Any], int] | None:

@@ -12,6 +12,9 @@ from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
 from gmvh_core.report import classifier_epochs, classifier_input_text, classifier_pairs_text
 
+# how a report names a run's force window (metrics made before the field: the phase)
+WINDOW_WORDS = {"tracked": "the tracked frames' span", "phase": "the whole phase"}
+
 
 def _png(fig: Any) -> bytes:
     """The figure as PNG bytes (a `matplotlib.figure.Figure`: pyplot holds none to close)."""
@@ -36,7 +39,7 @@ def plot_forces(run: TrainedRun, per_part: int = 3) -> bytes:
         ax.plot(p, color="tab:red", lw=1, label="predicted")
         ax.set_title(f"{k} ({part}), MSE {float(((p - t) ** 2).mean()):.4f}", fontsize=8)
     axes[0, 0].legend(fontsize=7)
-    axes[-1, 0].set_xlabel("force sample over the constant-velocity phase")
+    axes[-1, 0].set_xlabel(f"force sample over {WINDOW_WORDS[run.cfg.force_window]}")
     return _png(fig)
 
 
@@ -115,7 +118,9 @@ def report_markdown(metrics: dict[str, Any]) -> str:
     lines = [
         f"# Evaluation of `{metrics['run']}`",
         "",
-        f"Tracked points, force scaled per {m['force_norm']}, latent {m['latent_dim']}: "
+        f"Tracked points, force scaled per {m['force_norm']} over "
+        f"{WINDOW_WORDS.get(m.get('force_window', 'phase'), m.get('force_window'))}, latent "
+        f"{m['latent_dim']}: "
         f"test MSE {_fmt(m['test_mse'])}, unseen MSE {_fmt(m['unseen_mse'])} (each the mean "
         "over the clips, not over the materials)."
         + (

@@ -190,6 +190,10 @@ def cmd_physics(args: argparse.Namespace) -> int:
         check_not_inside_outputs(Path(args.out), "--out")
         check_physics_out(Path(args.out))
     catalog = str(args.catalog) if args.catalog else None
+    if catalog and args.material not in load_catalog(catalog):  # (the default, base, is the
+        known = ", ".join(load_catalog(catalog).names())  # shipped controlled catalog's)
+        raise GmvhError(args.catalog, f"no material {args.material!r} here (known: {known}): "
+                        "give --material NAME")  # fmt: skip
     report = physics_report(
         PhysicsConfig(material=args.material, catalog=catalog, seed=args.seed, n_beds=args.beds)
     )

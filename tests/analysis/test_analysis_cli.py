@@ -1378,12 +1378,21 @@ def test_analyze_checks_its_materials_before_any_training(
     assert main(["analyze", str(tiny_run.run), "--lomo", "--lomo-clips", "4"]) == 2
     assert f"--lomo needs at least {len(MATERIALS) + 1} materials" in capsys.readouterr().err
     run = R.load_run(tiny_run.run)
+    three = list(run.split.unseen_materials)
     run.split.unseen_materials = run.split.unseen_materials[:2]
     monkeypatch.setattr(R, "load_run", lambda _: run)
     with caplog.at_level("WARNING"), pytest.raises(TypeError):  # (past the checks: embed_run)
         A.analyze(tiny_run.run, A.AnalyzeConfig(seeds=1))
     assert "2 unseen material(s)" in caplog.text
     assert "the unseen rank correlations need at least 3 and read n/a" in caplog.text
+    run.split.unseen_materials = three  # (3 of them:
+    caplog.clear()  # a 1.000 over 3 was printed as if it meant much)
+    assert len(run.split.unseen_materials) == 3
+    with caplog.at_level("WARNING"), pytest.raises(TypeError):
+        A.analyze(tiny_run.run, A.AnalyzeConfig(seeds=1))
+    assert (
+        "3 unseen materials (grit, nut, pea): a rank correlation over so few takes" in caplog.text
+    )
     from gmvh_core.analysis.report import properties_markdown  # (and properties.md says so)
 
     note = "2 unseen material(s) (a, b): ... read n/a"

@@ -237,6 +237,21 @@ def test_raw_counts_and_a_saturated_sensor_are_said(tmp_path, mp4, catalog, capl
     with caplog.at_level("WARNING"):
         rc, _ = run(tmp_path, *base, "--force", csv, "--clip-id", "free")
     assert rc == 0 and "saturated" not in caplog.text and "outside the" not in caplog.text
+    # a coarse gauge (0.1 N steps, updated every 10 ms, logged every 1 ms) repeats its levels,
+    # its extremes too: not a saturated sensor (a review found it warned twice)
+    fine = np.arange(0, 4.0, 0.001)
+    gauge = np.round(drag_force(np.floor(fine * 100) / 100, 0.4, 3.0) / 0.1) * 0.1
+    csv = write_columns(tmp_path / "gauge.csv", fine, gauge, np.zeros_like(fine), "t_s,fx_n,fy_n")
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, *base, "--force", csv, "--clip-id", "gauge")
+    assert rc == 0 and "saturated" not in caplog.text
+    low = np.maximum(f, np.quantile(f[(t > 0.6) & (t < 2.8)], 0.3))  # (cut at its smallest)
+    csv = write_columns(tmp_path / "low.csv", t, low, np.zeros_like(t), "t_s,fx_n,fy_n")
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        assert run(tmp_path, *base, "--force", csv, "--clip-id", "low")[0] == 0
+    assert "fx stays at its smallest value" in caplog.text and "read higher than" in caplog.text
 
 
 @pytest.mark.parametrize(

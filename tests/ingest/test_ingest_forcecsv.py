@@ -323,5 +323,7 @@ def test_thousands_marks_in_a_decimal_comma_file(caplog: pytest.LogCaptureFixtur
     with pytest.raises(GmvhError, match=r"line 2: '85.747' has a dot where the file writes "
                        r"decimal commas \(line 2: '0,0120'\): a thousands mark\?"):  # fmt: skip
         parse_columns_csv(dotted, "dotted.csv", mapping)
+    times = "t;F;G\n0.125;0,0130;1\n0.250;0,0140;1\n"  # (0.125 is no thousands mark: read)
+    assert np.allclose(parse_columns_csv(times, "t.csv", mapping).fx_n, [0.013, 0.014])
     points = "t;F;G\n0.0;85.747;1\n0.1;86.001;1\n"  # (decimal points throughout: as written)
     assert np.allclose(parse_columns_csv(points, "p.csv", mapping).fx_n, [85.747, 86.001])

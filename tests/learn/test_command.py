@@ -349,6 +349,30 @@ def test_a_frames_run_needs_no_tracks_folder() -> None:
             check_data_there(run)  # type: ignore[arg-type]
 
 
+def test_a_run_made_before_force_window_resumes_under_a_preset(tiny: Tiny, tmp_path: Path) -> None:
+    """A study's `gmvh train ... --preset X --resume` of a run made before force_window (its
+    config.json and checkpoints without the field) was refused as "another config
+    (force_window)": the preset's default, "tracked", met the run's "phase"."""
+    import torch
+
+    out = tmp_path / "run"
+    base = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--unseen", "sand"]  # fmt: skip
+    args = _parse([*base, "--epochs", "1", "--force-window", "phase"])
+    assert args.func(args) == 0
+    config = json.loads((out / "config.json").read_text())
+    del config["force_window"]  # (as a run of before 23 Dec 2026 wrote it)
+    (out / "config.json").write_text(json.dumps(config))
+    for ckpt in (out / "checkpoints").glob("*.pt"):
+        blob = torch.load(ckpt, weights_only=True)
+        del blob["config"]["force_window"], blob["arch"]["force_window"]
+        torch.save(blob, ckpt)
+    args = _parse([*base, "--epochs", "2", "--resume"])
+    assert args.func(args) == 0
+    assert json.loads((out / "config.json").read_text())["force_window"] == "phase"
+    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+
+
 def test_a_resume_at_tracks_of_other_settings_is_refused(tiny: Tiny, tmp_path: Path) -> None:
     """With the old tracks folder gone, any folder of tracks of the same shape was taken as
     the run's own; RUN/inputs.json says which settings they were tracked with."""

@@ -190,7 +190,8 @@ def test_physics_takes_a_users_catalog(tmp_path: Path, capsys: pytest.CaptureFix
     assert d["material"] == "my_sand" and d["catalog"] == str(mine) and d["n_grains"] > 0
     assert capsys.readouterr().out.startswith("my_sand: mean force")
     assert main(["physics", "--catalog", str(mine), "--beds", "1"]) == 2  # (base is renamed)
-    assert f"{mine}: unknown material 'base'" in capsys.readouterr().err
+    err = capsys.readouterr().err  # (the default material is the controlled catalog's)
+    assert f"{mine}: no material 'base' here (known: " in err and "give --material NAME" in err
     lacking = tmp_path / "lacking.toml"  # (a material of recordings only: no density)
     lacking.write_text(re.sub(r"(?m)^density_kg_m3 = .*\n", "", text))
     assert main(["physics", "--catalog", str(lacking), "--beds", "1"]) == 2
