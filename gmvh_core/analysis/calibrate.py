@@ -474,6 +474,13 @@ def build_calibration(
             "needs 2 or more of some material to measure the spread within a material "
             "(distances, intervals and the OOD threshold rest on it); use more clips",
         )
+    dof = len(mats_train) - len(seen)
+    if dof < 2 * z.shape[1]:  # (l 20 over 5 degrees of freedom: distances 20 times as large)
+        log.warning("the spread within a material rests on %d degrees of freedom (%d training "
+                    "clips of %d seen materials) for a latent of %d: the covariance distances, "
+                    "intervals and the OOD threshold are measured in is poorly known; use more "
+                    "clips, or a smaller latent", dof, len(mats_train), len(seen),
+                    z.shape[1])  # fmt: skip
     cov = pooled_within_cov(z[train], mats_train)
     thresholds = _ood_thresholds(z[train], mats_train, z[held], np.linalg.inv(cov), cfg)
     score = _fit_score(z, train, held, cov, cfg, force_feats, motion_feats, appearance_feats)

@@ -666,12 +666,21 @@ def estimate(
     for key, what, known in (("size", "size", cal.size_known),
                              ("density_video", "density", cal.density_known)):  # fmt: skip
         if rep.get(key) is None:  # (why: the JSON says it, as the text)
-            rep[f"{key}_note"] = (
-                f"{len(known)} seen material(s) with a known {what} in the calibration, at "
-                f"least {least} needed (the catalog's values, or class marks: `gmvh embed RUN "
-                "--marks FILE`)"
-            )
+            rep[f"{key}_note"] = unknown_note(what, known, least)
     return rep
+
+
+def unknown_note(what: str, known: dict[str, float], least: int) -> str:
+    """Why a calibration gives no `what` (size or density): too few seen materials with it
+    known, or all of one value ("4 seen material(s) with a known size, at least 2 needed" was
+    said of 4 materials of one size)."""
+    if len(known) >= least and len(set(known.values())) < 2:
+        return (f"the {len(known)} seen materials with a known {what} all have the same {what}: "
+                f"nothing to order the latent by (give materials of other {what}s, or class "
+                "marks: `gmvh embed RUN --marks FILE`)")  # fmt: skip
+    return (f"{len(known)} seen material(s) with a known {what} in the calibration, at least "
+            f"{least} needed (the catalog's values, or class marks: `gmvh embed RUN --marks "
+            "FILE`)")  # fmt: skip
 
 
 # flags that describe one video (or its one force recording): refused with several inputs
@@ -756,7 +765,8 @@ SUMMARY_COLUMNS = (
     "video", "clip", "material", "size", "size_lo", "size_hi", "size_unit", "size_relative",
     "density_video", "density_video_lo", "density_video_hi", "density_force",
     "density_force_lo", "density_force_hi", "density_unit", *EXTRA_COLUMNS, "ood", "ood_score",
-    "ood_threshold", "tracking_failed", "view_unlike_training", "nearest", "error",
+    "ood_threshold", "tracking_failed", "view_unlike_training", "nearest", "interval_note",
+    "error",
 )  # fmt: skip
 
 
@@ -784,6 +794,7 @@ def summary_row(rep: dict[str, Any]) -> dict[str, Any]:
     row["view_unlike_training"] = bool(rep.get("view_unlike_training"))
     row["ood_score"], row["ood_threshold"] = sc.get("score", ""), sc.get("threshold", "")
     row["nearest"] = ";".join(str(n[0]) for n in rep.get("nearest", []))
+    row["interval_note"] = rep.get("interval_note") or ""  # (2 seen materials: latent noise only)
     return row
 
 
@@ -819,7 +830,9 @@ def format_summary(reports: list[dict[str, Any]]) -> str:
     if said:
         full = "`gmvh estimate RUN --video V` for one video's full report (why it is OUT)"
         lines.append(f"\n{', '.join(said)}; {full}")
-    return "\n".join(lines)
+    notes = sorted({r["interval_note"] for r in reports if r.get("interval_note")})
+    lines += [f"note: {n}" for n in notes]  # (a table of intervals of latent noise alone, 20
+    return "\n".join(lines)  # times narrower than the clips' spread, said nothing)
 
 
 def tracking_check(result: TrackResult) -> dict[str, Any]:

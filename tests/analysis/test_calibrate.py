@@ -595,3 +595,24 @@ def test_the_force_level_warning_says_which_error_it_measures_by() -> None:
     line = force_level_check(held, "size", far, known)
     assert line is not None and "the force law's held-out error is 0.30" in line
     assert force_level_check(held, "size", math.log(700.0), known) is None  # (inside: no word)
+
+
+def test_a_latent_larger_than_its_within_material_spread_is_said(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A latent of 20 over 3 seen materials of 3 training clips (6 degrees of freedom) gave
+    distances 20 times those at l = 4, with no word."""
+    raw, mats, splits = _embedding()
+    keep = [i for i, (m, s) in enumerate(zip(mats, splits, strict=True))
+            if m in ("a", "b", "c") and (s != "train" or i % 20 < 3)]  # fmt: skip
+    rng = np.random.default_rng(1)
+    wide = np.column_stack([raw[keep], rng.normal(size=(len(keep), 17))])
+    sub_m, sub_s = [mats[i] for i in keep], [splits[i] for i in keep]
+    with caplog.at_level("WARNING"):
+        _cal(wide, sub_m, sub_s)
+    assert "rests on 6 degrees of freedom (9 training clips of 3 seen materials) for a latent " \
+        "of 20" in caplog.text  # fmt: skip
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        _cal(raw, mats, splits)  # (16 clips each of 5 materials, l = 3: no word)
+    assert "degrees of freedom" not in caplog.text

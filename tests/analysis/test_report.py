@@ -49,3 +49,28 @@ def test_the_in_sample_ood_note_is_true_for_few_and_many_clips() -> None:
     assert "0 with fewer than 2/alpha - 1 of them and near alpha with many" in text
     assert "set by alpha and their number, not measured): video alone 1 of 12." in text
     assert "cannot flag it" not in text and "near alpha by construction" not in text
+
+
+def test_a_table_of_estimates_says_what_its_intervals_leave_out() -> None:
+    """With 2 seen materials the intervals are latent noise alone (20 times narrower than the
+    clips' spread in a review's run): one video's report said so, the table and CSV did not."""
+    from gmvh_core.analysis.estimate import SUMMARY_COLUMNS, format_summary, summary_row
+
+    note = "with 2 seen materials the intervals hold the latent noise, not the calibration's"
+    iv = {"value": 0.9, "lo": 0.89, "hi": 0.91, "relative": 0.5, "unit": "log_mm"}
+    rep = {"video": "v.mp4", "clip": "a/c00", "size": iv, "ood": False, "nearest": [],
+           "interval_note": note, "extra": {}}  # fmt: skip
+    assert summary_row(rep)["interval_note"] == note and "interval_note" in SUMMARY_COLUMNS
+    assert format_summary([rep, {**rep, "clip": "a/c01"}]).endswith(f"\nnote: {note}")
+    assert "note:" not in format_summary([{**rep, "interval_note": None}])
+
+
+def test_no_size_is_said_for_what_it_lacks() -> None:
+    """Four seen materials of one size were said to be too few ("4 seen material(s) with a
+    known size in the calibration, at least 2 needed")."""
+    from gmvh_core.analysis.estimate import unknown_note
+
+    same = unknown_note("size", {m: 1.2 for m in "abcd"}, 2)
+    assert same.startswith("the 4 seen materials with a known size all have the same size")
+    few = unknown_note("density", {"a": 6.5}, 2)
+    assert few.startswith("1 seen material(s) with a known density in the calibration, at least 2")
