@@ -245,7 +245,10 @@ def test_the_force_target_spans_the_tracked_frames(tiny: Tiny, tmp_path: Path) -
         assert np.array_equal(tracked_frame_index(tiny.tracks, clip), fi)
         t0, t1 = force_span(clip, "tracked", fi)
         m = clip.meta
-        assert t0 == m.video_start_s + fi[0] / m.fps and t1 == m.video_start_s + fi[-1] / m.fps
+        first, last = m.video_start_s + fi[0] / m.fps, m.video_start_s + fi[-1] / m.fps
+        # (within the phase, where the force is read: these synthetic tracks start at frame 0)
+        assert (t0, t1) == (max(first, m.phase_start_s), min(last, m.phase_end_s))
+        assert t1 - t0 < m.phase_end_s - m.phase_start_s
         np.testing.assert_allclose(tracked.force[k], clip.load_force().resample(t0, t1, 405))
         np.testing.assert_allclose(phase.force[k], clip.phase_force(405))
         assert force_span(clip, "phase", None) == (m.phase_start_s, m.phase_end_s)
