@@ -166,17 +166,27 @@ def test_ood_flags_off_manifold_cluster_only() -> None:
     assert cal.ood_thresholds["clips"] < cal.ood_thresholds["materials"]
 
 
-def test_density_from_force_recovers_density() -> None:
-    raw, mats, splits = _embedding()
+DENS_ALL = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
+
+
+def _forces_of(mats: list[str], beta: float) -> tuple[np.ndarray, ClipForces]:
+    """Forces F = 2 rho g H^2 d^beta (3% noise) of clips of `mats` at 6 cm, and what the
+    calibration knows of them (sizes and densities of the seen materials only)."""
     rng = np.random.default_rng(0)
     true_size = {**SEEN, **UNSEEN}
-    dens_all = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
     depth = np.full(len(mats), 0.06)
-    rho = np.array([dens_all[m] for m in mats])
+    rho = np.array([DENS_ALL[m] for m in mats])
     size = np.array([true_size[m] for m in mats])
-    force = 2.0 * G * rho * depth**2 * size**0.1 * np.exp(rng.normal(0, 0.03, len(mats)))
+    force = 2.0 * G * rho * depth**2 * size**beta * np.exp(rng.normal(0, 0.03, len(mats)))
     known = np.array([m in SEEN for m in mats])
-    forces = ClipForces(force, depth, np.where(known, size, np.nan), np.where(known, rho, np.nan))
+    return force, ClipForces(force, depth, np.where(known, size, np.nan),
+                             np.where(known, rho, np.nan))  # fmt: skip
+
+
+def test_density_from_force_recovers_density() -> None:
+    raw, mats, splits = _embedding()
+    dens_all = DENS_ALL
+    force, forces = _forces_of(mats, 0.1)
     cal = _cal(raw, mats, splits, forces)
     assert cal.force_law is not None
     assert cal.force_law.beta == pytest.approx(0.1, abs=0.05)
@@ -208,15 +218,8 @@ def test_density_from_force_of_the_size_form_divides_out_the_size() -> None:
     the level less log c less beta log d. With + beta log d it came out a factor d^(2 beta)
     too large (1.9x for u1 at 1.5 mm, 13x for u3 at 5 mm)."""
     raw, mats, splits = _embedding()
-    rng = np.random.default_rng(0)
-    true_size = {**SEEN, **UNSEEN}
-    dens_all = {**DENS, "u1": 700.0, "u2": 1800.0, "u3": 900.0}
-    depth = np.full(len(mats), 0.06)
-    rho = np.array([dens_all[m] for m in mats])
-    size = np.array([true_size[m] for m in mats])
-    force = 2.0 * G * rho * depth**2 * size**0.8 * np.exp(rng.normal(0, 0.03, len(mats)))
-    known = np.array([m in SEEN for m in mats])
-    forces = ClipForces(force, depth, np.where(known, size, np.nan), np.where(known, rho, np.nan))
+    dens_all = DENS_ALL
+    force, forces = _forces_of(mats, 0.8)
     cal = _cal_pcs(raw, mats, splits, forces, None, form="size")
     law = cal.force_law
     assert law is not None and law.form == "size"
