@@ -450,7 +450,10 @@ def window_curve(
 
     src = given if cfg.force is not None and given is not None else clip.load_force()
     t0, t1 = force_span(clip, window, np.asarray(result.frame_index))
-    return src.resample(t0, t1, len(curve))
+    try:
+        return src.resample(t0, t1, len(curve))
+    except GmvhError as exc:  # (the message named no file)
+        raise GmvhError(cfg.force if given is not None else clip.force_path, exc.problem) from None
 
 
 def read_force(

@@ -140,6 +140,19 @@ def examples_for(
     )
 
 
+def warn_flat_forces(train: Examples, out: Path, rank: int = 0) -> None:
+    """Training clips whose force is constant over its window are said (a flat force.csv
+    trained without a word: per-clip scaling maps it to 0, and the OOD score's force part and
+    the force law lose it)."""
+    if rank or not train.force.size:
+        return
+    flat = [k for k, f in zip(train.keys, train.force, strict=True) if np.ptp(f) <= 0]
+    if flat:
+        log.warning("%s: %d of the %d training clips have a constant force over their force "
+                    "window (first %s): a force.csv that records nothing? Their target is "
+                    "flat", out, len(flat), len(train.keys), flat[0])  # fmt: skip
+
+
 def save_checkpoint(
     path: Path,
     model: nn.Module,
@@ -611,6 +624,7 @@ def fit(
     rank, size = world()
     classes = sorted(set(data["train"].materials))
     norm = ForceNorm.fit(cfg.force_norm, data["train"].force)
+    warn_flat_forces(data["train"], out, rank)
     model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     st = _restore(cfg, out, model, opt) if resume else TrainState()

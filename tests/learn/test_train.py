@@ -589,3 +589,31 @@ def test_resume_of_a_run_killed_in_its_first_epoch_and_with_other_threads(
     with pytest.raises(GmvhError, match="nothing to resume: its training stopped before the "
                        "first epoch ended \\(run the same `gmvh train` again without"):  # fmt: skip
         train_run(_cfg(tiny, epochs=2, threads=2), out, resume=True)
+
+
+def test_a_training_clip_with_a_flat_force_is_said(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A force.csv that recorded a constant trained without a word (per-clip scaling maps it
+    to 0, and the OOD force part and the force law lose it)."""
+    import shutil
+
+    from gmvh_core.learn.data import Split
+    from gmvh_core.recording import load_dataset
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny.data, data)
+    out = train_run(_cfg(tiny, data=str(data), epochs=1), tmp_path / "run")
+    first = Split.load(out / "split.json").train[0]
+    path = data / first / "force.csv"
+    rows = path.read_text().splitlines()
+    path.write_text("\n".join([rows[0], *(f"{r.split(',')[0]},0.5,0" for r in rows[1:])]) + "\n")
+    assert load_dataset(data).clip(first).load_force().resultant.std() == 0
+    with caplog.at_level("WARNING"):
+        train_run(_cfg(tiny, data=str(data), epochs=1), tmp_path / "again")
+    assert f"1 of the {len(Split.load(out / 'split.json').train)} training clips have a " \
+        f"constant force over their force window (first {first})" in caplog.text  # fmt: skip
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        train_run(_cfg(tiny, epochs=1), tmp_path / "clean")
+    assert "constant force" not in caplog.text
