@@ -20,8 +20,15 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.analysis import controls
-from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig, check_latent_spread
-from gmvh_core.analysis.embed import Embedding, calibrate, embed_external, embed_run, load_known
+from gmvh_core.analysis.calibrate import Calibration, CalibrationConfig
+from gmvh_core.analysis.embed import (
+    Embedding,
+    calibrate,
+    check_own_latents,
+    embed_external,
+    embed_run,
+    load_known,
+)
 from gmvh_core.analysis.evaluate import score_latents
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
@@ -307,10 +314,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
                "--lomo scores every material")  # fmt: skip
         log.warning("%s: %s", run_dir, few)
     emb = embed_run(run, keep_x=True)
-    own = np.asarray(emb.splits) == "train"  # (the run's own: a control's constant latent
-    # scores n/a)
-    check_latent_spread(emb.raw[own], run_dir,
-                        [m for m, t in zip(emb.materials, own, strict=True) if t])  # fmt: skip
+    check_own_latents(emb, run_dir)  # (the run's own: a control's constant latent scores n/a)
     per_seed = method_scores(run, emb, known, cfg)
     cal = calibrate(emb, known, cfg.calibration)
     groups = density_only_groups(material_params(dataset, as_simulated=True))

@@ -214,6 +214,13 @@ def load_track_basis(run) -> TrackBasis:
     return fit_track_basis(run)
 
 
+def check_own_latents(emb: Embedding, where: Path | str | None) -> None:
+    """`check_latent_spread` of a run's own seen-train latents, with their materials."""
+    own = np.asarray(emb.splits) == "train"
+    check_latent_spread(emb.raw[own], where,
+                        [m for m, t in zip(emb.materials, own, strict=True) if t])  # fmt: skip
+
+
 def clip_force_features(run, x: np.ndarray, clips: list, tracks=None) -> np.ndarray | None:
     """ood.force_features of clips (model inputs x [K, ...]) with a force recording: [K, 2]
     (NaN rows for clips without force); None for a run that does not predict force."""
@@ -366,9 +373,7 @@ def own_embedding(
     if pair is not None:
         check_pair(pair, run.cfg.latent_dim)
     emb = embed_run(run, refit_basis=True)  # the basis saved with this calibration
-    own = np.asarray(emb.splits) == "train"
-    check_latent_spread(emb.raw[own], run_dir,
-                        [m for m, t in zip(emb.materials, own, strict=True) if t])  # fmt: skip
+    check_own_latents(emb, run_dir)
     return run, emb, known, calibrate(emb, known, cfg)
 
 

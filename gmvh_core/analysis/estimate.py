@@ -438,7 +438,7 @@ def phase_force_curve(
 
 def window_curve(
     run: Any, clip: Clip, result: TrackResult, curve: np.ndarray | None, given: Force | None,
-    cfg: EstimateConfig, ingested: bool,
+    cfg: EstimateConfig,
 ) -> np.ndarray | None:  # fmt: skip
     """The force over the run's force window (what its model predicts, for the OOD score's
     force part): the phase curve itself, or for "tracked" the same force over the tracked
@@ -643,7 +643,7 @@ def estimate(
         cal,
         x,
         z,
-        window_curve(run, clip, result, curve, force_csv, cfg, ingested),
+        window_curve(run, clip, result, curve, force_csv, cfg),
         source,
         appear,
     )
@@ -982,16 +982,16 @@ def _drag_notes(m: ClipMeta, train: dict[str, Any]) -> dict[str, str]:
     span other pixels, whatever the frame's size (a clip dragged twice as fast read a size
     of 2.3 mm against 1.5 with no word, a 2x zoom 17 mm against 6.3)."""
     out = {}
-    for key, what, fix in (
-        ("speed_mps", "drag speed", "the same grains move {r:.2g} times as far a tracked step"),
-        ("px_per_m", "image scale", "the same grains span {r:.2g} times the pixels"),
+    for key, name, what, unit, fix in (
+        ("speed_mps", "speed_note", "drag speed", "m/s",
+         "the same grains move {r:.2g} times as far a tracked step"),
+        ("px_per_m", "zoom_note", "image scale", "px/m",
+         "the same grains span {r:.2g} times the pixels"),
     ):  # fmt: skip
         mine, theirs = getattr(m, key, None), train.get(key)
         if not (isinstance(mine, (int, float)) and isinstance(theirs, (int, float))):
             continue
         if mine > 0 and theirs > 0 and abs(mine / theirs - 1) > VIEW_TOLERANCE:
-            unit = "m/s" if key == "speed_mps" else "px/m"
-            name = "speed_note" if key == "speed_mps" else "zoom_note"
             out[name] = (f"this clip's {what} is {mine:g} {unit}, the run's training clips' "
                          f"{theirs:g} {unit}: {fix.format(r=mine / theirs)}, which the latent "
                          "reads as another material (compare clips of the training clips' "

@@ -582,6 +582,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
 
 PLAUSIBLE_N = (1e-3, 1e3)  # a probe drag's typical force through grains, N: outside, a unit?
 SATURATED_RUN, SATURATED_SHARE = 5, 0.02  # samples in a row, and share, at a component's extreme
+SATURATED_LEVELS = 20  # a component of fewer distinct values is not judged (a coarse gauge)
 
 
 def force_warnings(force: Force, start: float, end: float, unit: str) -> list[str]:
@@ -620,9 +621,6 @@ def force_warnings(force: Force, start: float, end: float, unit: str) -> list[st
     return out
 
 
-SATURATED_LEVELS = 20  # a component of fewer distinct values is not judged (a coarse gauge)
-
-
 def _runs(v: np.ndarray) -> np.ndarray:
     """The lengths of the runs of equal consecutive values of `v` [n]."""
     change = np.flatnonzero(np.diff(v) != 0)
@@ -631,12 +629,11 @@ def _runs(v: np.ndarray) -> np.ndarray:
 
 
 def _longest_run(flags: np.ndarray) -> int:
-    """The longest run of True in `flags` [n]."""
-    best = cur = 0
-    for f in flags.tolist():
-        cur = cur + 1 if f else 0
-        best = max(best, cur)
-    return best
+    """The longest run of True in `flags` [n] (of `_runs`, those that start on a True)."""
+    lengths = _runs(flags)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    on = lengths[flags[starts]]
+    return int(on.max()) if len(on) else 0
 
 
 def _hint_cut(

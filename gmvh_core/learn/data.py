@@ -299,8 +299,6 @@ def target_force(
     clip: Clip, n: int, window: str = "phase", frame_index: np.ndarray | None = None
 ) -> np.ndarray:
     """The clip's resultant force over its force window (`force_span`), `n` samples (N)."""
-    if window == "phase":
-        return clip.phase_force(n)
     t0, t1 = force_span(clip, window, frame_index)
     try:
         return clip.load_force().resample(t0, t1, n)
@@ -322,6 +320,17 @@ def tracked_frame_index(tracks_root: str | Path, clip: Clip) -> np.ndarray:
         ) from None
     except (KeyError, ValueError, OSError) as exc:
         raise GmvhError(path, f"unreadable tracks ({exc})") from None
+
+
+def window_frames(tracks_root: str | Path | None, clip: Clip, window: str) -> np.ndarray | None:
+    """The tracked frames a force window needs (None for the phase): the clip's tracks'
+    `frame_index` in `tracks_root`, which "tracked" needs."""
+    if window == "phase":
+        return None
+    if not tracks_root:
+        raise GmvhError(clip.path, "the force window 'tracked' reads the clip's tracked frames: "
+                        "give the run's tracks folder")  # fmt: skip
+    return tracked_frame_index(tracks_root, clip)
 
 
 def _clip_force(
@@ -502,11 +511,6 @@ def load_frame_examples(
         if not need_force:
             forces.append(np.zeros(0, np.float32))
             continue
-        frames_at = None
-        if force_window != "phase":
-            if not tracks_root:
-                raise GmvhError(clip.path, "the force window 'tracked' reads the clip's tracked "
-                                "frames: give the run's tracks folder")  # fmt: skip
-            frames_at = tracked_frame_index(tracks_root, clip)
+        frames_at = window_frames(tracks_root, clip, force_window)
         forces.append(_clip_force(clip, force_samples, force_window, frames_at))
     return _stack(xs, forces, keys)

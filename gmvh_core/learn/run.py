@@ -124,12 +124,11 @@ class TrainedRun:
     def force_targets(self, clips: list[Any], tracks: str | Path | None = None) -> np.ndarray:
         """The raw force targets [K, S] of clips with force, over this run's force window
         (for "tracked", each clip's tracked frames in `tracks`, default the run's own)."""
-        from gmvh_core.learn.data import target_force, tracked_frame_index
+        from gmvh_core.learn.data import target_force, window_frames
 
         window, n = self.cfg.force_window, self.cfg.force_samples
         root = tracks or self.cfg.tracks
-        rows = [target_force(c, n, window, None if window == "phase"
-                             else tracked_frame_index(root, c)) for c in clips]  # fmt: skip
+        rows = [target_force(c, n, window, window_frames(root, c, window)) for c in clips]
         return np.stack(rows) if rows else np.zeros((0, n))
 
     def normalize_force(self, force_raw: np.ndarray) -> np.ndarray:
