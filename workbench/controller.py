@@ -21,6 +21,7 @@ import rerun as rr
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.data import SPLITS
+from gmvh_core.presets import BOOTSTRAP_DRAWS
 from gmvh_core.tracking.result import TrackResult, tracks_path
 from workbench import log as L
 from workbench import state as S
@@ -29,7 +30,7 @@ from workbench.sources import PairScore, RunData, fit_span, predict_force, rank_
 logger = logging.getLogger(__name__)
 
 APP_ID = "gmvh_workbench"
-ESTIMATE_DRAWS = 200  # bootstrap draws of an export's clip estimate (gmvh estimate's default)
+ESTIMATE_DRAWS = BOOTSTRAP_DRAWS  # bootstrap draws of an export's clip estimate
 RecordingFactory = Callable[[str], rr.RecordingStream]
 
 
@@ -358,7 +359,7 @@ class Workbench:
         model = self.run.model
         if model is None or not self.tracks or getattr(model.cfg, "model", None) != "points":
             return {}
-        cal = self._calibration
+        cal = self.calibration
         if cal is None:
             return {}
         out = {}
@@ -383,7 +384,7 @@ class Workbench:
         estimate` reads a latent (`estimate_latent`: the run's calibration, `draws` bootstrap
         draws, seed 0), and where the latent is from; None without a calibration or a latent
         of the clip. No OOD score: that needs the clip's motion and appearance statistics."""
-        cal, table = self._calibration, self.run.latents
+        cal, table = self.calibration, self.run.latents
         moved = self.retracked_latents().get(key)
         if moved is not None:
             z, source = moved, "its re-tracking in the workbench"
@@ -402,7 +403,7 @@ class Workbench:
             return None
 
     @functools.cached_property
-    def _calibration(self) -> Any:
+    def calibration(self) -> Any:
         """RUN/calibration.json, read once (None: none that can be read)."""
         from gmvh_core.analysis.calibrate import Calibration
 

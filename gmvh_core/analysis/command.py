@@ -14,7 +14,7 @@ from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, writing
-from gmvh_core.presets import MIN_BOOTSTRAP, MIN_CLIPS
+from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
 from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
 
 if TYPE_CHECKING:
@@ -195,7 +195,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         "0: the video's own)",
     )
     p.add_argument(
-        "--bootstrap", type=int_at_least(MIN_BOOTSTRAP), default=200,
+        "--bootstrap", type=int_at_least(MIN_BOOTSTRAP), default=BOOTSTRAP_DRAWS,
         help=f"bootstrap draws (at least {MIN_BOOTSTRAP}: the interval is their 5-95%% quantiles)",
     )  # fmt: skip
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap")

@@ -33,7 +33,7 @@ from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, Calibrat
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import paths_as_given
-from gmvh_core.presets import MIN_BOOTSTRAP
+from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP
 from gmvh_core.recording import (
     DATASET_NAME,
     FPS_TOLERANCE,
@@ -72,7 +72,7 @@ class EstimateConfig:
     # raw video: longest side of its frames as tracked, scaled down only (None: the training
     # clips' longest side, so that grains of the same view span as many pixels; 0: its own)
     max_side: int | None = None
-    n_bootstrap: int = 200  # bootstrap draws
+    n_bootstrap: int = BOOTSTRAP_DRAWS  # bootstrap draws
     seed: int = 0  # seed of the bootstrap
     # a run tracked with CoTracker: where its checkpoint is now (it must hold the same weights),
     # and the torch device to run it on (None: as the run's tracks recorded)

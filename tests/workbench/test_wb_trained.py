@@ -203,3 +203,26 @@ def test_an_export_gives_the_clip_shown_estimate(trained: Trained, tmp_path: Pat
         assert "from its latent in latents.csv" in part and "`gmvh estimate RUN" in part
         seen = not key.startswith("macaroni/")
         assert ("is a seen material: the calibration was fit on its clips" in part) == seen
+
+
+def test_an_export_says_why_a_property_is_not_estimated(trained: Trained, tmp_path: Path) -> None:
+    """Marks with sizes only give no density: the export said "too few seen materials with it
+    known" of any cause; it now gives `gmvh estimate`'s reason (how many, and how to give it)."""
+    import json
+    import shutil
+
+    from workbench.demo_data import DEMO_MATERIALS
+
+    run = tmp_path / "run"
+    shutil.copytree(trained.run, run)
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({m: {"size": s} for m, (s, _) in DEMO_MATERIALS.items()}))
+    run_embed(run, marks=marks)
+    out = tmp_path / "export"
+    args = workbench_args(str(run), "--headless", "--export", str(out),
+                          "--sessions-dir", str(tmp_path / "s"))  # fmt: skip
+    assert args.func(args) == 0
+    part = (out / "report.md").read_text().split("## Estimate of the clip shown")[1]
+    assert "- size: " in part and "not available" not in part.split("- density")[0]
+    assert ("- density (video alone): not available (0 seen material(s) with a known density "
+            "in the calibration, at least 2 needed") in part  # fmt: skip
