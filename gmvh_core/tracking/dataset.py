@@ -360,6 +360,35 @@ def fingerprints_agree(
     return True if checked else None
 
 
+def changed_since_tracked(
+    tracks_root: str | Path, data_root: str | Path, sample: int = 5
+) -> str | None:
+    """The first clip of `data_root` whose fingerprint is not the one its tracks keep (the
+    data set simulated again in place, a clip ingested again with --overwrite), of the first
+    `sample` tracked clips and every clip whose meta.json or video is newer than its tracks
+    file: None where there is none. Only those are hashed (about 7 ms a 2.4 MB video here;
+    training calls this once a fold)."""
+    for meta_path in clip_meta_paths(Path(data_root)):
+        clip_dir = meta_path.parent
+        key = clip_dir.relative_to(data_root).as_posix()
+        path = tracks_path(tracks_root, *key.split("/", 1))
+        try:
+            made = path.stat().st_mtime
+            clip = load_clip(clip_dir, check_video=False)
+            newer = max(meta_path.stat().st_mtime, clip.video_path.stat().st_mtime) > made
+        except (GmvhError, OSError):
+            continue  # (no tracks, or an unreadable clip: the loader's to name)
+        sample -= 1
+        if sample < 0 and not newer:
+            continue
+        meta = cached_meta(path) or {}
+        kept = meta.get("inputs")
+        if (isinstance(kept, str) and kept and meta.get("inputs_version") == INPUTS_VERSION
+                and not same_inputs(kept, clip)):  # fmt: skip
+            return key
+    return None
+
+
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     """Tracks are read by clip name: a tracks folder made for another data set (its
     tracking.json names the data set it tracked, and that folder is still there) would give
@@ -373,6 +402,9 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
         raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
     made_for = rec.get("data")
     verdict, clip = tracks_verdict(tracks_root, made_for, data_root)
+    if verdict == "same":  # (the same folder may hold other recordings since)
+        clip = changed_since_tracked(tracks_root, data_root)
+        verdict = "mismatch" if clip else verdict
     if verdict == "mismatch":
         raise GmvhError(tracks_root, other_recordings(data_root, clip))
     if verdict == "gone":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -37,20 +38,29 @@ def test_a_processs_first_tracking_is_reported_apart_not_as_a_clips(
     data_root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One-time costs (compiled code loaded, OpenCV started) would raise the first clip's ratio:
-    they are timed on an untimed-for-the-ratio first run and said as startup_s."""
+    they are timed on an untimed-for-the-ratio first run and said as startup_s. The bench's
+    clock is a fake one, so that the machine's load cannot move the numbers (a loaded
+    machine's first tracking read 9.5 s against the real 0.5 s sleep this test gave)."""
     calls: list[float] = []
     real = bench.track_clip
+    clock = [0.0]
+
+    def tick() -> float:
+        clock[0] += 1e-4  # (every reading moves on a little: no 0-second decode)
+        return clock[0]
 
     def slow_first(*a: object, **k: object) -> object:
-        if not calls:
-            time.sleep(0.5)
-        calls.append(0.0)
+        clock[0] += 0.25 + (1.0 if not calls else 0.0)  # (each tracking 0.25 s; the first 1 s
+        calls.append(0.0)  # more)
         return real(*a, **k)  # type: ignore[arg-type]
 
+    monkeypatch.setattr(bench, "time", SimpleNamespace(perf_counter=tick,
+                                                       process_time=time.process_time))  # fmt: skip
     monkeypatch.setattr(bench, "track_clip", slow_first)
     p = argparse.ArgumentParser()
     bench.add_arguments(p)
     numbers, _ = bench.run(p.parse_args(["--data", str(data_root), "--preset", "tiny"]))
     assert len(calls) == 3  # the first run, then each of the 2 clips
-    assert 0.45 < numbers["startup_s"] < 1.5
-    assert numbers["track_s_per_300_frames"] * numbers["frames_decoded_per_clip"] / 300 < 0.45
+    assert numbers["startup_s"] == pytest.approx(1.0, abs=0.01)
+    per_clip = numbers["track_s_per_300_frames"] * numbers["frames_decoded_per_clip"] / 300
+    assert per_clip == pytest.approx(0.25, abs=0.01)

@@ -601,3 +601,32 @@ def test_a_data_set_made_again_by_a_newer_gmvh_keeps_its_tracks(
     assert "of the same recordings as" in caplog.text
     assert main(["track", str(again), "--out", str(tracks), "--preset", "tiny"]) == 0
     assert "0 clips tracked, 1 cached" in capsys.readouterr().out
+
+
+def test_tracks_of_a_data_set_made_again_in_place_are_refused(tmp_path: Path) -> None:
+    """Tracks whose data set folder was simulated again (other seeds, the same clip names and
+    path) were taken: training paired the old motion with the new forces. Refused now by the
+    clips' fingerprints: the first few always, and every clip changed since its tracks."""
+    import os
+
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    data = tmp_path / "data"
+    for i in range(7):
+        write_synthetic_clip(data, f"c{i}", seed=10 + i, cfg=SYNTH)
+    tracks = tmp_path / "tracks"
+    assert main(["track", str(data), "--out", str(tracks), "--preset", "tiny"]) == 0
+    check_tracks_of(tracks, data)  # (its own: taken)
+    write_synthetic_clip(data, "c6", seed=99, cfg=SYNTH)  # (the last clip made again, later)
+    with pytest.raises(
+        GmvhError, match=r"made from other recordings than .*data's \(e.g. disks/c6"
+    ):
+        check_tracks_of(tracks, data)
+    write_synthetic_clip(data, "c6", seed=16, cfg=SYNTH)  # (as it was: its fingerprint agrees)
+    check_tracks_of(tracks, data)
+    write_synthetic_clip(data, "c0", seed=98, cfg=SYNTH)  # (the first, with its old times:
+    made = (tracks / "disks" / "c0" / "tracks.npz").stat().st_mtime - 60  # a copy that kept
+    for name in ("meta.json", "video.mp4"):  # them, `cp -a`)
+        os.utime(data / "disks" / "c0" / name, (made, made))
+    with pytest.raises(GmvhError, match=r"\(e.g. disks/c0"):
+        check_tracks_of(tracks, data)
