@@ -99,6 +99,7 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
 
     cal = cfg.calibration
     dim = emb.raw.shape[1]
+    seeds = [run.cfg.seed + s for s in range(cfg.seeds)]
     out: dict[str, list] = {"trained": [score_latents(emb, known, cal)]}
     for s in range(1, cfg.seeds):
         other = embed_run(load_run(seed_run(run, run.cfg.seed + s, cfg.seed_epochs)))
@@ -115,12 +116,12 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
         score_latents(emb.with_raw(controls.first_step_pca(emb, dim)), known, cal)
     ]
     out["untrained"] = [
-        score_latents(emb.with_raw(controls.untrained_encoder(emb, run.cfg, s)), known, cal)
-        for s in range(cfg.seeds)
+        score_latents(emb.with_raw(controls.untrained_encoder(emb, run.cfg, seed)), known, cal)
+        for seed in seeds
     ]
-    out["chance"] = [
-        score_latents(emb.with_raw(controls.chance(emb, dim, s)), known, cal)
-        for s in range(cfg.seeds)
+    out["chance"] = [  # (the run's seeds, as leave-one-material-out's: another --seed's run
+        score_latents(emb.with_raw(controls.chance(emb, dim, seed)), known, cal)  # had the
+        for seed in seeds  # same chance latents)
     ]
     return out
 
@@ -321,6 +322,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     result = {
         "run": str(run_dir),
         "seeds": cfg.seeds,
+        "seed_values": [run.cfg.seed + s for s in range(cfg.seeds)],  # (every seeded method's)
         "config": {k: v for k, v in asdict(cfg).items() if k != "calibration"},
         "calibration": asdict(cfg.calibration),
         "summary": summarize(per_seed),

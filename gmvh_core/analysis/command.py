@@ -336,17 +336,21 @@ def _is_estimates_file(path: Path) -> bool:
     return isinstance(d, dict) and isinstance(d.get("estimates"), list)
 
 
-SETTINGS_COLUMNS = ("model_id", "seed", "bootstrap")  # the CSV's last columns, each row's
+# the CSV's last columns, each row's: a CSV holds no provenance block (the JSON's)
+SETTINGS_COLUMNS = ("model_id", "seed", "bootstrap", "gmvh_commit")
 
 
 def _settings(run: Path, cfg: Any) -> dict[str, Any]:
     """What the estimates were made with, beside each output: the run and its model (the
     SHA-1 of its weights, as metrics.json's), and the bootstrap's seed and draws (its
-    intervals depend on them; given by default, they were recorded nowhere)."""
+    intervals depend on them; given by default, they were recorded nowhere), and the gmvh
+    commit that made them (a CSV has no other place for it)."""
     from gmvh_core.analysis.calibrate import model_id
+    from gmvh_core.provenance import code_provenance
 
     return {"run": str(run.resolve()), "model_id": model_id(run), "seed": cfg.seed,
-            "bootstrap": cfg.n_bootstrap}  # fmt: skip
+            "bootstrap": cfg.n_bootstrap,
+            "gmvh_commit": code_provenance()["git_commit"]}  # fmt: skip
 
 
 def _estimates_json(reports: list[dict[str, Any]], settings: dict[str, Any]) -> dict[str, Any]:

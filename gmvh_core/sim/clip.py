@@ -508,8 +508,10 @@ def _simulate_dataset(
         earlier, _ = unfinished_mark(out)  # an earlier simulate's plan, if it did not finish
         planned = earlier | {f"{t.material.name}/{t.clip_id}" for t in tasks}
         _mark_unfinished(marker, planned, out)
-        map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
-        _mark_unfinished(marker, planned, out)
+        try:
+            map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+        finally:  # (a Ctrl-C's mark names the clips still to go, not the whole plan)
+            _mark_unfinished(marker, planned, out)
         record_run(out, {
             "made": "simulate", "seed": seed, "clips_per_material": clips_per_material,
             "materials": sorted({t.material.name for t in tasks}), "simulated": len(todo),

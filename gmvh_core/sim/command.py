@@ -21,6 +21,7 @@ from gmvh_core.io import (
     json_loads,
 )
 from gmvh_core.parallel import EXECUTORS
+from gmvh_core.provenance import provenance
 from gmvh_core.recording import CATALOG_NAME, DATASET_NAME
 from gmvh_core.sim.config import PRESETS, get_preset
 
@@ -197,7 +198,9 @@ def cmd_physics(args: argparse.Namespace) -> int:
     report = physics_report(
         PhysicsConfig(material=args.material, catalog=catalog, seed=args.seed, n_beds=args.beds)
     )
-    d = {"material": args.material, "catalog": catalog or "shipped controlled", **report.to_dict()}
+    d = {"material": args.material, "catalog": catalog or "shipped controlled",
+         "seed": args.seed, "beds": args.beds, **report.to_dict(),
+         "provenance": provenance()}  # fmt: skip
     if args.out:
         atomic_write_json(args.out, d)
     print(f"{args.material}: mean force over travel H..2H (N), {report.n_grains} grains per bed")

@@ -1775,14 +1775,17 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
     assert all(r["error"] == "" and r["size"] != "" for r in rows[::2])
     assert [r["material"] for r in rows] == ["fine", "fine", "nut", "pebble"]
     from gmvh_core.analysis.calibrate import model_id
+    from gmvh_core.provenance import code_provenance
 
-    made_with = {"model_id": model_id(tiny_run.run), "seed": "3", "bootstrap": "40"}
+    commit = code_provenance()["git_commit"]  # (the CSV's provenance: it has no other place)
+    made_with = {"model_id": model_id(tiny_run.run), "seed": "3", "bootstrap": "40",
+                 "gmvh_commit": commit}  # fmt: skip
     assert made_with["model_id"] and all({k: r[k] for k in made_with} == made_with for r in rows)
     assert main([*base, "--video", str(one), "--json"]) == 0  # the same as estimated alone
     alone = json.loads(capsys.readouterr().out)
     assert alone["settings"] == {"run": str(tiny_run.run.resolve()), **made_with, "seed": 3,
                                  "bootstrap": 40}  # fmt: skip
-    assert alone["provenance"]["git_commit"]
+    assert alone["provenance"]["git_commit"] == commit and commit
     assert float(rows[3]["size"]) == pytest.approx(alone["size"]["value"], rel=1e-6)
     mm = [float(rows[3][k]) for k in ("size_mm", "size_mm_lo", "size_mm_hi")]  # (log units only)
     assert mm == pytest.approx([math.exp(alone["size"][k]) for k in ("value", "lo", "hi")])
@@ -2072,3 +2075,31 @@ def test_a_read_only_run_is_refused_before_any_work(
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "cannot write in it (Read-only file system): `gmvh embed --data` writes the other" in err
+
+
+def test_every_seeded_control_takes_the_runs_seeds(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The untrained and chance controls drew seeds 0, 1, ... whatever the run's --seed (the
+    trained seeds, the first-frame control and leave one material out took the run's seed and
+    the next ones): runs that differed only in --seed had the very same chance latents."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis import analyze as A
+    from gmvh_core.learn import run as learn_run
+
+    drawn: dict[str, list[int]] = {"untrained": [], "chance": [], "trained": [], "first": []}
+    emb = SimpleNamespace(raw=np.zeros((6, 4)), with_raw=lambda z: z)
+    monkeypatch.setattr(A, "score_latents", lambda z, known, cal: z)
+    monkeypatch.setattr(A, "embed_run", lambda r: r)
+    monkeypatch.setattr(learn_run, "load_run", lambda r: r)
+    monkeypatch.setattr(A, "seed_run", lambda run, s, e: drawn["trained"].append(s) or s)
+    monkeypatch.setattr(A, "first_frame_seed", lambda run, s, c: drawn["first"].append(s) or s)
+    for name in ("tracks_pca", "visibility_pca", "first_step_pca"):
+        monkeypatch.setattr(A.controls, name, lambda e, d: None)
+    monkeypatch.setattr(A.controls, "untrained_encoder",
+                        lambda e, c, s: drawn["untrained"].append(s) or s)  # fmt: skip
+    monkeypatch.setattr(A.controls, "chance", lambda e, d, s: drawn["chance"].append(s) or s)
+    run = SimpleNamespace(cfg=SimpleNamespace(seed=5))
+    out = A.method_scores(run, emb, None, A.AnalyzeConfig(seeds=3))
+    assert drawn == {"untrained": [5, 6, 7], "chance": [5, 6, 7], "trained": [6, 7],
+                     "first": [5, 6, 7]}  # fmt: skip
+    assert out["chance"] == [5, 6, 7] and out["untrained"] == [5, 6, 7]

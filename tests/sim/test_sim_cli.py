@@ -143,6 +143,9 @@ def test_physics_command_writes_a_report(tmp_path: Path) -> None:
         "force rises with friction",
         "speed change < 10%",
     }
+    # (the numbers depend on the seed and beds: it said neither, nor the code that made it)
+    assert d["seed"] == 0 and d["beds"] == 1 and d["provenance"]["git_commit"]
+    assert "numpy" in d["provenance"]["packages"] and d["provenance"]["command"]
     from gmvh_core.sim.command import check_physics_out
 
     check_physics_out(out)  # (an earlier report: written again)
@@ -295,6 +298,8 @@ def test_a_data_set_whose_simulate_did_not_finish_says_so(
     monkeypatch.setattr(sim_clip, "run_task", second_fails)
     assert main(args) == 130
     assert len(load_dataset(out).clips) == 1 and (out / UNFINISHED_NAME).is_file()
+    # (the file itself names the clip still to go, not the whole plan, for other readers)
+    assert json.loads((out / UNFINISHED_NAME).read_text())["clips"] == ["millet/c001"]
     note = unfinished_note(out)
     assert note is not None
     assert "did not finish (1 of 2 planned clips to go, millet/c001)" in note
