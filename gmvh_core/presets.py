@@ -11,8 +11,8 @@ from gmvh_core.errors import GmvhError
 # test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
 MIN_CLIPS = 4
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
-BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
+BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)
 
 
 @dataclass(frozen=True)

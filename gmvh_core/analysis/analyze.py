@@ -93,24 +93,31 @@ def first_frame_seed(run: Any, seed: int, cfg: AnalyzeConfig) -> Path:
     return controls.first_frame_run(run, out, seed, epochs=cfg.seed_epochs or run.cfg.epochs)
 
 
+def seed_values(run: Any, cfg: AnalyzeConfig) -> list[int]:
+    """The seeds of every seeded method: the run's seed and the next ones, as leave one
+    material out's (the untrained and chance controls took 0, 1, ... whatever the run's seed:
+    runs that differed only in --seed had the same chance latents)."""
+    return [run.cfg.seed + s for s in range(cfg.seeds)]
+
+
 def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) -> dict[str, list]:
     """Scores of every method, one entry per seed (deterministic methods: one entry)."""
     from gmvh_core.learn.run import load_run
 
     cal = cfg.calibration
     dim = emb.raw.shape[1]
-    seeds = [run.cfg.seed + s for s in range(cfg.seeds)]
+    seeds = seed_values(run, cfg)  # (every seeded method's; the first is the run's own)
     out: dict[str, list] = {"trained": [score_latents(emb, known, cal)]}
-    for s in range(1, cfg.seeds):
-        other = embed_run(load_run(seed_run(run, run.cfg.seed + s, cfg.seed_epochs)))
+    for seed in seeds[1:]:
+        other = embed_run(load_run(seed_run(run, seed, cfg.seed_epochs)))
         out["trained"].append(score_latents(other, known, cal))
     out["pca_tracks"] = [score_latents(emb.with_raw(controls.tracks_pca(emb, dim)), known, cal)]
     out["visibility_pca"] = [
         score_latents(emb.with_raw(controls.visibility_pca(emb, dim)), known, cal)
     ]
     out["first_frame"] = [
-        score_latents(embed_run(load_run(first_frame_seed(run, run.cfg.seed + s, cfg))), known, cal)
-        for s in range(cfg.seeds)
+        score_latents(embed_run(load_run(first_frame_seed(run, seed, cfg))), known, cal)
+        for seed in seeds
     ]
     out["first_step_pca"] = [
         score_latents(emb.with_raw(controls.first_step_pca(emb, dim)), known, cal)
@@ -119,9 +126,8 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
         score_latents(emb.with_raw(controls.untrained_encoder(emb, run.cfg, seed)), known, cal)
         for seed in seeds
     ]
-    out["chance"] = [  # (the run's seeds, as leave-one-material-out's: another --seed's run
-        score_latents(emb.with_raw(controls.chance(emb, dim, seed)), known, cal)  # had the
-        for seed in seeds  # same chance latents)
+    out["chance"] = [
+        score_latents(emb.with_raw(controls.chance(emb, dim, seed)), known, cal) for seed in seeds
     ]
     return out
 
@@ -322,7 +328,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
     result = {
         "run": str(run_dir),
         "seeds": cfg.seeds,
-        "seed_values": [run.cfg.seed + s for s in range(cfg.seeds)],  # (every seeded method's)
+        "seed_values": seed_values(run, cfg),
         "config": {k: v for k, v in asdict(cfg).items() if k != "calibration"},
         "calibration": asdict(cfg.calibration),
         "summary": summarize(per_seed),

@@ -28,7 +28,7 @@ from gmvh_core.analysis.calibrate import (
 from gmvh_core.analysis.ood import knn_distance
 from gmvh_core.analysis.stats import pooled_within_cov
 from gmvh_core.errors import GmvhError
-from gmvh_core.presets import MIN_BOOTSTRAP
+from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP
 from gmvh_core.progress import hidden
 
 
@@ -238,7 +238,7 @@ def nearest_materials(
 def estimate_latent(
     cal: Calibration,
     z: np.ndarray,
-    n_bootstrap: int = 200,
+    n_bootstrap: int = BOOTSTRAP_DRAWS,
     seed: int = 0,
     force: tuple[float, float] | None = None,
     pcs: np.ndarray | None = None,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -510,8 +511,11 @@ def _simulate_dataset(
         _mark_unfinished(marker, planned, out)
         try:
             map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
-        finally:  # (a Ctrl-C's mark names the clips still to go, not the whole plan)
-            _mark_unfinished(marker, planned, out)
+        except BaseException:  # (a Ctrl-C's mark names the clips still to go, not the plan;
+            with contextlib.suppress(Exception):  # its failure, a full disk, is not the error)
+                _mark_unfinished(marker, planned, out)
+            raise
+        _mark_unfinished(marker, planned, out)
         record_run(out, {
             "made": "simulate", "seed": seed, "clips_per_material": clips_per_material,
             "materials": sorted({t.material.name for t in tasks}), "simulated": len(todo),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +102,18 @@ def _cached_quality(out: Path, config: TrackConfig) -> dict[str, Any] | None:
     return quality
 
 
+def _mark_checked(path: Path, clip: Any) -> None:
+    """Tracks found to be of their clip's recording (its fingerprint) but older than its files
+    (a data set copied after its tracks) take the time now: `changed_since_tracked` hashed
+    such a clip at every check (5-10 s a training on 1,500 clips)."""
+    try:
+        made = path.stat().st_mtime
+        if max((clip.path / META_NAME).stat().st_mtime, clip.video_path.stat().st_mtime) > made:
+            os.utime(path)
+    except OSError:
+        pass  # (a read-only tracks folder: checked again next time)
+
+
 def track_one(task: ClipTask) -> dict[str, Any]:
     """Track one clip unless cached; its diagnostics (with truth errors on synthetic clips)."""
     try:
@@ -116,6 +129,7 @@ def track_one(task: ClipTask) -> dict[str, Any]:
         ):
             quality = _cached_quality(out, config)
             if quality is not None:
+                _mark_checked(out, clip)
                 return {**row, "cached": True, "quality": quality}
         check_video_of(clip)  # (its video as meta.json says, before tracking it)
         result = track_clip(clip, config, task.roi)
@@ -321,7 +335,8 @@ def corrected_verdict(
 def other_recordings(data: str | Path, clip: str | None) -> str:
     return (f"these tracks were made from other recordings than {Path(data)}'s (e.g. {clip}: "
             "its meta.json or video differ from what was tracked): give the tracks of that data "
-            "set (gmvh track DATA --out TRACKS)")  # fmt: skip
+            "set (gmvh track DATA --out TRACKS; into this tracks folder, it tracks again only "
+            "the clips that changed)")  # fmt: skip
 
 
 def fingerprints_agree(
@@ -367,7 +382,9 @@ def changed_since_tracked(
     data set simulated again in place, a clip ingested again with --overwrite), of the first
     `sample` tracked clips and every clip whose meta.json or video is newer than its tracks
     file: None where there is none. Only those are hashed (about 7 ms a 2.4 MB video here;
-    training calls this once a fold)."""
+    training calls this once a fold). `gmvh track` marks the tracks of a clip it found the same
+    as new again, so that a data set copied after its tracks is hashed once."""
+    checked = 0
     for meta_path in clip_meta_paths(Path(data_root)):
         clip_dir = meta_path.parent
         key = clip_dir.relative_to(data_root).as_posix()
@@ -378,8 +395,8 @@ def changed_since_tracked(
             newer = max(meta_path.stat().st_mtime, clip.video_path.stat().st_mtime) > made
         except (GmvhError, OSError):
             continue  # (no tracks, or an unreadable clip: the loader's to name)
-        sample -= 1
-        if sample < 0 and not newer:
+        checked += 1
+        if checked > sample and not newer:
             continue
         meta = cached_meta(path) or {}
         kept = meta.get("inputs")
@@ -402,8 +419,8 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
         raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
     made_for = rec.get("data")
     verdict, clip = tracks_verdict(tracks_root, made_for, data_root)
-    if verdict == "same":  # (the same folder may hold other recordings since)
-        clip = changed_since_tracked(tracks_root, data_root)
+    if verdict in ("same", "gone", "copy"):  # (clips made again since they were tracked,
+        clip = changed_since_tracked(tracks_root, data_root)  # in place or after a move)
         verdict = "mismatch" if clip else verdict
     if verdict == "mismatch":
         raise GmvhError(tracks_root, other_recordings(data_root, clip))

@@ -630,3 +630,16 @@ def test_tracks_of_a_data_set_made_again_in_place_are_refused(tmp_path: Path) ->
         os.utime(data / "disks" / "c0" / name, (made, made))
     with pytest.raises(GmvhError, match=r"\(e.g. disks/c0"):
         check_tracks_of(tracks, data)
+    write_synthetic_clip(data, "c0", seed=10, cfg=SYNTH)  # (as it was, with new times)
+    check_tracks_of(tracks, data)
+    npz = tracks / "disks" / "c0" / "tracks.npz"
+    assert npz.stat().st_mtime < (data / "disks" / "c0" / "video.mp4").stat().st_mtime
+    assert main(["track", str(data), "--out", str(tracks), "--preset", "tiny"]) == 0
+    # (a cached clip found the same takes the time now: it is not hashed at every check)
+    assert npz.stat().st_mtime >= (data / "disks" / "c0" / "video.mp4").stat().st_mtime
+    moved = tmp_path / "moved"  # (a moved pair: the recorded folder is gone)
+    data.rename(moved)
+    check_tracks_of(tracks, moved)
+    write_synthetic_clip(moved, "c6", seed=99, cfg=SYNTH)
+    with pytest.raises(GmvhError, match=r"\(e.g. disks/c6"):
+        check_tracks_of(tracks, moved)
