@@ -29,6 +29,13 @@ MODEL_NAMES = {
 }
 
 
+def made_by(rec: dict[str, Any]) -> list[str]:
+    """The code a report's numbers were made with, from its JSON's provenance (a markdown
+    report named none: only its JSON did), as a paragraph; none without a record."""
+    commit = (rec.get("provenance") or {}).get("git_commit")
+    return [f"Made by gmvh at commit `{commit}`.", ""] if commit else []
+
+
 def classifier_epochs(c: dict[str, Any]) -> str:
     """'N epochs (stopped by validation)' or 'N epochs (the cap)'; metrics before these keys."""
     if "epochs" not in c:

@@ -29,6 +29,7 @@ from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.stats import spearman
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
+from gmvh_core.provenance import provenance
 
 log = logging.getLogger(__name__)
 RESULT_NAME = "lomo_result.json"
@@ -112,6 +113,7 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
             # trained models
             res["calibration"], res["methods_version"] = asdict(cfg), METHODS_VERSION
             res["methods"] = _fold_methods(run, out, material, seed, changes, known, cfg)
+            res["provenance"] = provenance()  # (of the scoring: the fold's training has its own)
             atomic_write_json(out / RESULT_NAME, res)
         return res
     train_run(tcfg, out, resume=(out / "checkpoints" / "last.pt").is_file())
@@ -123,6 +125,7 @@ def lomo_one(run: Any, material: str, seed: int, epochs: int, clips: int, known:
         "calibration": asdict(cfg),
         "methods_version": METHODS_VERSION,
         "methods": _fold_methods(run, out, material, seed, changes, known, cfg),
+        "provenance": provenance(),
     }
     atomic_write_json(out / RESULT_NAME, res)
     return res

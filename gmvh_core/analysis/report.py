@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from gmvh_core.analysis.ood import scale_quantile
+from gmvh_core.report import made_by
 
 METHOD_NOTES = {
     "trained": "the run's encoder (force-supervised), retrained seeds",
@@ -199,7 +200,7 @@ def _force_law_note(res: dict[str, Any]) -> list[str]:
 
 
 def properties_markdown(res: dict[str, Any]) -> str:
-    out = [f"# Property estimation: {res['run']}", "",
+    out = [f"# Property estimation: {res['run']}", "", *made_by(res),
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
            f"materials; mean ± sd over seeds (up to {res['seeds']}; the population sd, "
            "ddof 0: over 3 seeds the sample sd is 1.22 times it).", "",

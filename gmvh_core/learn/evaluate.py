@@ -361,10 +361,10 @@ def evaluate_run(
     from gmvh_core.io import atomic_group
     from gmvh_core.provenance import provenance
 
+    metrics["provenance"] = provenance()  # (the run's own is of its training; report.md's too)
     with atomic_group():  # the report, its figures and metrics.json together, or none of them
         if figures:
             from gmvh_core.learn.report import write_report
 
             write_report(main, metrics)
-        metrics["provenance"] = provenance()  # (the run's own is of its training)
         return atomic_write_json(main.path / METRICS_NAME, metrics)

@@ -10,7 +10,12 @@ import numpy as np
 
 from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
-from gmvh_core.report import classifier_epochs, classifier_input_text, classifier_pairs_text
+from gmvh_core.report import (
+    classifier_epochs,
+    classifier_input_text,
+    classifier_pairs_text,
+    made_by,
+)
 
 # how a report names a run's force window (metrics made before the field: the phase)
 WINDOW_WORDS = {"tracked": "the tracked frames' span", "phase": "the whole phase"}
@@ -118,6 +123,7 @@ def report_markdown(metrics: dict[str, Any]) -> str:
     lines = [
         f"# Evaluation of `{metrics['run']}`",
         "",
+        *made_by(metrics),
         f"Tracked points, force scaled per {m['force_norm']} over "
         f"{WINDOW_WORDS.get(m.get('force_window', 'phase'), m.get('force_window'))}, latent "
         f"{m['latent_dim']}: "

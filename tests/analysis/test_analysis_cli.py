@@ -878,6 +878,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert lomo["methods"]["trained"]["density_force"]["mean"] > 0.8
     done = sorted((tiny_run.run / "lomo").glob("*/s*/lomo_result.json"))
     assert len(done) == 2 * len(MATERIALS)
+    assert all(json.loads(p.read_text())["provenance"]["git_commit"] for p in done)
     stamps = [p.stat().st_mtime_ns for p in done]
     assert main(args) == 0  # resumes: nothing retrained
     assert [p.stat().st_mtime_ns for p in done] == stamps
@@ -935,6 +936,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
         assert "ood_rate_seen_heldout" not in r and 0 <= r["ood_rate_seen_heldout_loo_force"] <= 1
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
+    assert f"Made by gmvh at commit `{res['provenance']['git_commit']}`." in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
     assert "(leave-one-out; the rates above" in md and f"video alone {flagged} of {n}" in md
     assert "heldout_video" not in ext["score"]  # the held-out parts stay in calibration.json
