@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from collections.abc import Iterable
@@ -29,6 +30,7 @@ from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     FPS_TOLERANCE,
     META_NAME,
+    VIDEO_NAME,
     VIEW_TOLERANCE,
     Clip,
     check_roi,
@@ -102,16 +104,23 @@ def _cached_quality(out: Path, config: TrackConfig) -> dict[str, Any] | None:
     return quality
 
 
+def _changed_since(clip_dir: Path, tracks: Path) -> bool:
+    """Whether a clip's meta.json or video is newer than its tracks file (False where one of
+    them is not there)."""
+    try:
+        made = tracks.stat().st_mtime
+        return max((clip_dir / n).stat().st_mtime for n in (META_NAME, VIDEO_NAME)) > made
+    except OSError:
+        return False
+
+
 def _mark_checked(path: Path, clip: Any) -> None:
     """Tracks found to be of their clip's recording (its fingerprint) but older than its files
-    (a data set copied after its tracks) take the time now: `changed_since_tracked` hashed
-    such a clip at every check (5-10 s a training on 1,500 clips)."""
-    try:
-        made = path.stat().st_mtime
-        if max((clip.path / META_NAME).stat().st_mtime, clip.video_path.stat().st_mtime) > made:
+    (a data set copied after its tracks) take the time now: `fingerprints_agree` hashed such a
+    clip at every check (5-10 s a training on 1,500 clips)."""
+    if _changed_since(clip.path, path):
+        with contextlib.suppress(OSError):  # (a read-only tracks folder: hashed next time)
             os.utime(path)
-    except OSError:
-        pass  # (a read-only tracks folder: checked again next time)
 
 
 def track_one(task: ClipTask) -> dict[str, Any]:
@@ -311,8 +320,10 @@ def tracks_verdict(
 ) -> tuple[str, str | None]:
     """`made_for_verdict`, corrected by the clips' own fingerprints where the tracks keep
     them. Tracks whose recorded data set is gone are a "mismatch" (with the first clip that
-    is not) when one of up to 5 clips' tracks was made from another recording (another seed's
-    tracks were taken for a moved data set's), and a "copy" when those agree. Tracks whose
+    is not) when one of the first 5 clips' tracks, or a clip's changed since its tracks, was
+    made from another recording (another seed's tracks were taken for a moved data set's),
+    and a "copy" when those agree; tracks of `data` itself, or of a folder of the same
+    recordings, are a "mismatch" so too (the folder made again in place). Tracks whose
     recorded data set is another folder, holding other recordings, are a "copy" only when
     every tracked clip's fingerprint is `data`'s (a correct copy was refused once other data
     lay at the old path): each video is read then, in this case alone."""
@@ -322,13 +333,14 @@ def tracks_verdict(
 def corrected_verdict(
     verdict: str, tracks_root: str | Path, data: str | Path
 ) -> tuple[str, str | None]:
-    """`tracks_verdict` of the path's `verdict` (`made_for_verdict`) already made."""
-    if verdict in ("gone", "other"):
-        agree = fingerprints_agree(tracks_root, data, sample=5 if verdict == "gone" else None)
-        if agree is True:
-            return "copy", None
-        if isinstance(agree, str) and verdict == "gone":
-            return "mismatch", agree
+    """`tracks_verdict` of the path's `verdict` (`made_for_verdict`) already made. Tracks of
+    the folder given, or of one holding the same recordings, are a "mismatch" too where a
+    sampled or changed clip's fingerprint is not theirs (the folder made again in place)."""
+    agree = fingerprints_agree(tracks_root, data, sample=None if verdict == "other" else 5)
+    if isinstance(agree, str) and verdict != "other":
+        return "mismatch", agree
+    if agree is True and verdict in ("gone", "other"):
+        return "copy", None
     return verdict, None
 
 
@@ -342,16 +354,21 @@ def other_recordings(data: str | Path, clip: str | None) -> str:
 def fingerprints_agree(
     tracks_root: str | Path, data_root: str | Path, sample: int | None = 5
 ) -> bool | str | None:
-    """Whether the tracks of the first `sample` clips of `data_root` that have tracks (None:
-    of every one, each of which must keep a fingerprint) were made from those clips'
-    recordings, by the fingerprint each tracks file keeps of its clip's meta.json and video
-    (`clip_inputs`): True, the first clip whose tracks were not, or None where none of them
-    has tracks with a fingerprint (older tracks), or with `sample` None one has none."""
+    """Whether the tracks of the first `sample` clips of `data_root` that have tracks, and of
+    every clip whose meta.json or video is newer than its tracks file (None: of every one,
+    each of which must keep a fingerprint), were made from those clips' recordings, by the
+    fingerprint each tracks file keeps of its clip's meta.json and video (`clip_inputs`):
+    True, the first clip whose tracks were not, or None where none of them has tracks with a
+    fingerprint (older tracks), or with `sample` None one has none. Only those clips are
+    hashed (about 7 ms a 2.4 MB video here; training asks once a fold): the changed ones
+    catch a data set made again in place or a clip ingested again with --overwrite."""
     checked = 0
     for meta_path in clip_meta_paths(Path(data_root)):
         clip_dir = meta_path.parent
         key = clip_dir.relative_to(data_root).as_posix()
         path = tracks_path(tracks_root, *key.split("/", 1))
+        if sample is not None and checked >= sample and not _changed_since(clip_dir, path):
+            continue
         if not path.is_file():
             continue
         meta = cached_meta(path) or {}
@@ -370,40 +387,7 @@ def fingerprints_agree(
         if not same:
             return key
         checked += 1
-        if sample is not None and checked >= sample:
-            break
     return True if checked else None
-
-
-def changed_since_tracked(
-    tracks_root: str | Path, data_root: str | Path, sample: int = 5
-) -> str | None:
-    """The first clip of `data_root` whose fingerprint is not the one its tracks keep (the
-    data set simulated again in place, a clip ingested again with --overwrite), of the first
-    `sample` tracked clips and every clip whose meta.json or video is newer than its tracks
-    file: None where there is none. Only those are hashed (about 7 ms a 2.4 MB video here;
-    training calls this once a fold). `gmvh track` marks the tracks of a clip it found the same
-    as new again, so that a data set copied after its tracks is hashed once."""
-    checked = 0
-    for meta_path in clip_meta_paths(Path(data_root)):
-        clip_dir = meta_path.parent
-        key = clip_dir.relative_to(data_root).as_posix()
-        path = tracks_path(tracks_root, *key.split("/", 1))
-        try:
-            made = path.stat().st_mtime
-            clip = load_clip(clip_dir, check_video=False)
-            newer = max(meta_path.stat().st_mtime, clip.video_path.stat().st_mtime) > made
-        except (GmvhError, OSError):
-            continue  # (no tracks, or an unreadable clip: the loader's to name)
-        checked += 1
-        if checked > sample and not newer:
-            continue
-        meta = cached_meta(path) or {}
-        kept = meta.get("inputs")
-        if (isinstance(kept, str) and kept and meta.get("inputs_version") == INPUTS_VERSION
-                and not same_inputs(kept, clip)):  # fmt: skip
-            return key
-    return None
 
 
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
@@ -419,9 +403,6 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
         raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
     made_for = rec.get("data")
     verdict, clip = tracks_verdict(tracks_root, made_for, data_root)
-    if verdict in ("same", "gone", "copy"):  # (clips made again since they were tracked,
-        clip = changed_since_tracked(tracks_root, data_root)  # in place or after a move)
-        verdict = "mismatch" if clip else verdict
     if verdict == "mismatch":
         raise GmvhError(tracks_root, other_recordings(data_root, clip))
     if verdict == "gone":
