@@ -358,16 +358,14 @@ def _estimate_lines(bench: Workbench, key: str) -> list[str]:
         return []
     est, source = got
     lines = ["## Estimate of the clip shown (video alone)", ""]
-    from gmvh_core.analysis.estimate import unknown_note
+    from gmvh_core.analysis.estimate import unknown_notes
 
-    cal = bench.calibration  # (there is one: clip_estimate gave an estimate)
-    least = int(cal.config.get("min_materials", 2))
-    for label, iv, what, known in (
-        ("size", est.size, "size", cal.size_known),
-        ("density (video alone)", est.density_video, "density", cal.density_known),
-    ):
+    props = {"size": est.size, "density_video": est.density_video}
+    why = unknown_notes(bench.calibration, props)  # (one there: clip_estimate gave an estimate)
+    for label, prop in (("size", "size"), ("density (video alone)", "density_video")):
+        iv = props[prop]
         if iv is None:  # (why, in gmvh estimate's words)
-            lines.append(f"- {label}: not available ({unknown_note(what, known, least)})")
+            lines.append(f"- {label}: not available ({why[prop]})")
             continue
         rel = "" if math.isnan(iv.relative) else f", {iv.relative:.2f} of the seen range"
         lines.append(f"- {label}: {iv.value:.3f} (90% {iv.lo:.3f}..{iv.hi:.3f}) {iv.unit}{rel}")

@@ -665,12 +665,18 @@ def estimate(
     if force is None and not rep.get("density_force_note"):  # (the JSON says why, as the text)
         own = (rep.get("ood_score") or {}).get("force_source", "") or ""
         rep["density_force_note"] = OWN_FORCE_NOTE if "OOD score only" in own else NO_FORCE_NOTE
-    least = int(cal.config.get("min_materials", 2))
-    for key, what, known in (("size", "size", cal.size_known),
-                             ("density_video", "density", cal.density_known)):  # fmt: skip
-        if rep.get(key) is None:  # (why: the JSON says it, as the text)
-            rep[f"{key}_note"] = unknown_note(what, known, least)
+    for key, note in unknown_notes(cal, rep).items():  # (why: the JSON says it, as the text)
+        rep[f"{key}_note"] = note
     return rep
+
+
+def unknown_notes(cal: Calibration, got: dict[str, Any]) -> dict[str, str]:
+    """`unknown_note` of each of "size" and "density_video" that `got` holds as None: why the
+    calibration gives no estimate of it (gmvh estimate's JSON and the workbench's export)."""
+    least = int(cal.config.get("min_materials", 2))
+    known = {"size": ("size", cal.size_known), "density_video": ("density", cal.density_known)}
+    return {key: unknown_note(what, values, least)
+            for key, (what, values) in known.items() if got.get(key) is None}  # fmt: skip
 
 
 def unknown_note(what: str, known: dict[str, float], least: int) -> str:
