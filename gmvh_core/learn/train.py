@@ -650,6 +650,7 @@ def fit(
             t0 = time.perf_counter()
             train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
             val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
+            _check_finite(out, epoch, train_loss, val_loss, cfg)
             _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
             bar.update(1)
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
@@ -664,6 +665,21 @@ def fit(
                     bar.set_postfix_str(f"stopped early: best epoch {st.best_epoch}")
                 break
     return st
+
+
+def _check_finite(out: Path, epoch: int, tr: float, va: float, cfg: TrainConfig) -> None:
+    """A training or validation loss that is not a number stops the run before its epoch is
+    written, so the run folder keeps the last finite epoch (early stopping would count NaN
+    epochs as merely not better, train on to the patience and call the run finished)."""
+    bad = [f"the {n} loss is {v}" for n, v in (("training", tr), ("validation", va))
+           if not np.isfinite(v)]  # fmt: skip
+    if bad:
+        kept = f"the checkpoints hold epoch {epoch}" if epoch else "no epoch was saved"
+        raise GmvhError(
+            out,
+            f"epoch {epoch + 1}: {' and '.join(bad)}: training diverged at lr {cfg.lr:g} "
+            f"(a lower lr, or forces of a sane size?); {kept}",
+        )
 
 
 def _update(

@@ -617,3 +617,26 @@ def test_a_training_clip_with_a_flat_force_is_said(
     with caplog.at_level("WARNING"):
         train_run(_cfg(tiny, epochs=1), tmp_path / "clean")
     assert "constant force" not in caplog.text
+
+
+def test_a_diverging_run_stops_with_the_epoch_and_keeps_the_last_finite_one(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """A loss that is not a number (an lr of 1e6) stops training at once with a one-line error
+    naming the run, the epoch and the lr; it does not train on to the patience and call a NaN
+    run finished. A resumed run that diverges keeps the epochs it had."""
+    with pytest.raises(GmvhError, match=r"run: epoch 1: the training loss is nan .*diverged at "
+                       r"lr 1e\+06.*no epoch was saved") as err:  # fmt: skip
+        train_run(_cfg(tiny, epochs=4, lr=1e6), tmp_path / "run")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "run").exists()  # a new run that saved nothing is not left behind
+    out = train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "ok")
+    last = out / "checkpoints" / "last.pt"
+    blob = torch.load(last, weights_only=True)  # weights gone bad: epoch 3 diverges
+    blob["model"]["encoder.fc.weight"][0, 0] = float("inf")
+    torch.save(blob, last)
+    before = last.read_bytes()
+    with pytest.raises(GmvhError, match=r"epoch 3: the training loss is nan.*hold epoch 2"):
+        train_run(_cfg(tiny, epochs=4, patience=10), out, resume=True)
+    assert (out / "checkpoints" / "last.pt").read_bytes() == before
+    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
