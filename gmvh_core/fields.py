@@ -73,6 +73,29 @@ def of_kind(value: Any, kind: str, finite: bool = True) -> bool:
     return True  # (a kind this check does not know: taken as it is)
 
 
+def nan_for_null(value: Any, kind: str) -> Any:
+    """A JSON value of annotation `kind` with null read as NaN where a float is asked (not
+    `float | None`): gmvh writes a number that is not known as null (JSON has no NaN)."""
+    kind = kind.strip()
+    if kind.endswith("| None"):
+        return None if value is None else nan_for_null(value, kind[: -len("| None")])
+    if kind == "float":
+        return math.nan if value is None else value
+    if kind.startswith("list[") and kind.endswith("]") and isinstance(value, list):
+        return [nan_for_null(v, kind[5:-1]) for v in value]
+    if kind.startswith("dict[str, ") and kind.endswith("]") and isinstance(value, dict):
+        return {k: nan_for_null(v, kind[10:-1]) for k, v in value.items()}
+    return value
+
+
+def nan_for_null_fields(cls: type, d: Any) -> Any:
+    """`d` (a record of dataclass `cls`) with nan_for_null applied to each field it holds."""
+    if not isinstance(d, dict):
+        return d
+    kinds = {f.name: str(f.type) for f in fields(cls)}
+    return {k: nan_for_null(v, kinds[k]) if k in kinds else v for k, v in d.items()}
+
+
 def paths_as_given(obj: Any) -> None:
     """Make a str (or other path-like) value of each field of dataclass `obj` annotated as a
     Path a Path, as the CLI's would be: a script may pass `video="clip/video.mp4"`."""

@@ -7,6 +7,7 @@ import contextvars
 import errno
 import io
 import json
+import math
 import os
 import shutil
 import stat
@@ -337,19 +338,37 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> Path:
-    return atomic_write_text(
-        path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n"
-    )
+    """`obj` as standard JSON: a number that is not finite (NaN, an infinity: "not known")
+    is written as null, since JSON has no token for it (Python's NaN made files that other
+    languages' parsers refuse). Readers take null where a number may be unknown as NaN."""
+    return atomic_write_text(path, json_text(obj) + "\n")
 
 
-def _json_default(obj: Any) -> Any:
+def json_text(obj: Any, indent: int | None = 2) -> str:
+    """`obj` as standard JSON text (see atomic_write_json): for files and printed output."""
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False)
+
+
+def number(value: Any) -> float:
+    """A number read from JSON that may be unknown: null (or absent: None) is NaN."""
+    return math.nan if value is None else float(value)
+
+
+def _finite(obj: Any) -> Any:
+    """`obj` with numpy values as Python's and every non-finite float as None."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist())
     if isinstance(obj, np.generic):
         return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
     if isinstance(obj, Path):
         return str(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+    return obj
 
 
 def atomic_save_npz(path: str | Path, **arrays: Any) -> Path:

@@ -18,7 +18,7 @@ from gmvh_core.analysis import rank_axis_pairs as core_rank
 from gmvh_core.analysis.known import UNMARKED
 from gmvh_core.analysis.stats import DENSITY_CLASSES, SEEN_SPLITS, SIZE_CLASSES
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import read_json
+from gmvh_core.io import number, read_json
 from gmvh_core.learn.clips import check_clips_of, compare_clips
 from gmvh_core.recording import Clip, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, failed_clips, tracks_path
@@ -187,9 +187,6 @@ def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | No
     return chosen[0], chosen[1]
 
 
-NAN = float("nan")
-
-
 def read_axis_pairs(path: Path) -> list[PairScore]:
     """`RUN/axis_pairs.json`: a list of {i, j, size_rho, density_rho, score}, or {"pairs": [..]}."""
     raw = read_json(path)
@@ -201,11 +198,11 @@ def read_axis_pairs(path: Path) -> list[PairScore]:
             PairScore(
                 int(p["i"]),
                 int(p["j"]),
-                float(p.get("size_rho", NAN)),  # (left out of the file where undefined)
-                float(p.get("density_rho", NAN)),
-                float(p.get("score", NAN)),
-                float(p.get("size_loo", NAN)),
-                float(p.get("density_loo", NAN)),
+                number(p.get("size_rho")),  # (left out of the file where undefined)
+                number(p.get("density_rho")),
+                number(p.get("score")),
+                number(p.get("size_loo")),
+                number(p.get("density_loo")),
             )
             for p in items
         ]

@@ -22,7 +22,7 @@ import numpy as np
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
-from gmvh_core.fields import check_fields, of_kind
+from gmvh_core.fields import check_fields, nan_for_null, nan_for_null_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
@@ -193,8 +193,9 @@ class Calibration:
         d = read_json(path)
         if not isinstance(d, dict):
             raise GmvhError(path, "not a calibration file (not a JSON object)")
-        law = d.pop("force_law", None)
-        score = d.pop("ood_score", None)
+        # (an unknown number is null in the file: NaN here)
+        law = nan_for_null_fields(ForceLaw, d.pop("force_law", None))
+        score = nan_for_null_fields(OodScore, d.pop("ood_score", None))
         known = {f.name for f in fields(OodScore)}
         if isinstance(score, dict) and set(score) - known:  # another gmvh's: made again
             log.info("%s: an OOD score of another gmvh version; it is fit again", path)
@@ -203,7 +204,7 @@ class Calibration:
         # (the latent's own arrays must be finite; the force records, force law and OOD score
         # hold NaN where a value is not known: a clip without force, a material without size)
         check_fields(cls, d, path, what, fix, skip={"force_law", "ood_score", "ref_forces"})
-        forces = d.get("ref_forces")
+        forces = d["ref_forces"] = nan_for_null(d.get("ref_forces"), "dict[str, list[float]]")
         if forces is not None and not of_kind(forces, "dict[str, list[float]]", finite=False):
             raise GmvhError(
                 path, f"ref_forces is not a dict[str, list[float]] (a hand edit?): {fix}"

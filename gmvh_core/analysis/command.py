@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -13,7 +12,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
-from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, writing
+from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, json_text, writing
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
 from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
 
@@ -267,7 +266,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
             from gmvh_core.provenance import provenance
 
             full = {**reports[0], "settings": settings, "provenance": provenance()}
-            print(json.dumps(full, indent=2))
+            print(json_text(full))
         else:
             print(format_report(reports[0]))
         if args.out is not None:
@@ -306,7 +305,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
             )
         raise  # (as it came: a kill stays a kill, exit 143)
     settings = _settings(args.run, cfg)
-    print(json.dumps(_estimates_json(reports, settings), indent=2) if args.json
+    print(json_text(_estimates_json(reports, settings)) if args.json
           else format_summary(reports))  # fmt: skip
     if args.out is not None:
         _write_estimates(args.out, reports, settings)

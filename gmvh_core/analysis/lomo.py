@@ -28,7 +28,7 @@ from gmvh_core.analysis.evaluate import force_density
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.stats import spearman
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, read_json
+from gmvh_core.io import atomic_write_json, number, read_json
 from gmvh_core.provenance import provenance
 
 log = logging.getLogger(__name__)
@@ -197,7 +197,7 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
         for prop, truth in true.items():
             rhos = []
             for s in seeds:
-                est = {r["material"]: r["methods"][meth].get(prop, math.nan)
+                est = {r["material"]: number(r["methods"][meth].get(prop))
                        for r in results if r["seed"] == s}  # fmt: skip
                 names = [n for n in materials if n in truth and math.isfinite(est.get(n, math.nan))]
                 rhos.append(spearman(np.array([est[n] for n in names]),

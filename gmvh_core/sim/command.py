@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from gmvh_core.io import (
     check_out_file,
     check_replaces_own,
     json_loads,
+    json_text,
 )
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.provenance import provenance
@@ -146,7 +146,7 @@ def cmd_materials(args: argparse.Namespace) -> int:
         sys.stdout.write(catalog.text)
         return 0
     if args.json:
-        print(json.dumps({n: m.to_dict() for n, m in catalog.materials.items()}, indent=2))
+        print(json_text({n: m.to_dict() for n, m in catalog.materials.items()}))
         return 0
     head = ("name", "size mm", "sim r mm", "kg/m^3", "mu", "coh kPa")
     print(f"{head[0]:16} {head[1]:>8} {head[2]:>8} {head[3]:>7} {head[4]:>5} {head[5]:>7}  classes")

@@ -1,5 +1,6 @@
 """Calibration, bootstrap and OOD threshold on synthetic latents with known size."""
 
+import json
 import math
 import tempfile
 from dataclasses import replace
@@ -578,9 +579,16 @@ def test_a_calibration_with_unknown_force_values_loads_back(tmp_path: Path) -> N
                             ({"a": 7.3, "b": 7.3, "c": 7.3}, "log_kg_m3"), CalibrationConfig(),
                             forces)  # fmt: skip
     path = cal.save(tmp_path / "calibration.json")
-    assert "NaN" in path.read_text()
+    text = path.read_text()
+    assert "NaN" not in text and json.loads(text, parse_constant=_refuse)["ref_forces"]
+    assert json.loads(text)["ref_forces"]["force_n"][0] is None  # (standard JSON: null)
     back = Calibration.load(path)
     assert back.ref_forces is not None and math.isnan(back.ref_forces["force_n"][0])
+    assert np.isfinite(back.ref_forces["force_n"][1:]).all()  # (only the unknown one)
+
+
+def _refuse(token: str) -> None:
+    raise ValueError(f"{token} is not JSON")
 
 
 def test_the_force_level_warning_says_which_error_it_measures_by() -> None:

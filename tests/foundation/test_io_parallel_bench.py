@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gmvh_core.bench import BEGIN, END, cpu_description, record
@@ -15,6 +17,7 @@ from gmvh_core.io import (
     atomic_write_json,
     check_out_file,
     check_out_folder,
+    number,
     read_json,
 )
 from gmvh_core.parallel import map_tasks
@@ -765,3 +768,25 @@ def test_read_json_names_every_problem_of_the_file_in_one_line(tmp_path: Path) -
         assert str(path) in str(err.value) and len(str(err.value)) < 500
     path.write_text('\ufeff{"millet": {"size": "small"}}')  # (a Windows editor's BOM)
     assert read_json(path) == {"millet": {"size": "small"}}
+
+
+def test_json_files_are_standard_json_with_null_for_an_unknown_number(tmp_path: Path) -> None:
+    """Python's json writes NaN and Infinity tokens, which JSON has not (JavaScript's and R's
+    parsers refuse the file): every non-finite float, numpy's too, is written as null, and a
+    reader takes null as NaN where a number may be unknown."""
+    obj = {"rho": math.nan, "inf": -math.inf, "f32": np.float32("nan"), "ok": np.float64(0.5),
+           "rows": np.array([[1.0, np.nan]]), "n": np.int64(3), "flag": np.bool_(True),
+           "nested": [(1.5, float("inf"))], "path": tmp_path}  # fmt: skip
+    path = atomic_write_json(tmp_path / "x.json", obj)
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"{token} in the file")
+
+    back = json.loads(path.read_text(), parse_constant=refuse)
+    want = {"rho": None, "inf": None, "f32": None, "ok": 0.5, "rows": [[1.0, None]], "n": 3,
+            "flag": True, "nested": [[1.5, None]], "path": str(tmp_path)}  # fmt: skip
+    assert back == want
+    assert math.isnan(number(back["rho"])) and number(back["ok"]) == 0.5
+    with pytest.raises(TypeError):  # (what JSON cannot hold is still refused, not dropped)
+        atomic_write_json(tmp_path / "y.json", {"x": object()})
+    assert not (tmp_path / "y.json").exists()
