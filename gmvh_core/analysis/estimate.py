@@ -545,8 +545,27 @@ def ood_report(
         },
         "inputs": "video + force" if has_force else "video alone",
         "force_source": source if has_force else None,
+        # (a force was read but the score could not use it: said, not dropped without a word)
+        "force_note": None if has_force or curve is None else _unused_force(o, curve),
         "flag": bool(res.flag[0]),
     }
+
+
+def _unused_force(o: Any, curve: np.ndarray) -> str:
+    """Why the OOD score left out the force part of a clip whose force it had."""
+    f = np.asarray(curve, dtype=float)
+    if not o.force_ref:
+        return ("the calibration has no force part (its seen clips had no force): the score "
+                "is the video's alone")  # fmt: skip
+    if not np.isfinite(f).all():
+        return "the force over the tracked span has gaps (NaN): the score is the video's alone"
+    if np.ptp(f) <= 0:
+        return (f"the force is constant ({f[0]:.4g} N) over the tracked span: a sensor that "
+                "recorded nothing? Its fluctuation, a statistic of the force part, is "
+                "undefined, so the score is the video's alone")  # fmt: skip
+    return (f"the force averages {f.mean():.2g} N over the tracked span: its relative "
+            "fluctuation, a statistic of the force part, is undefined, so the score is the "
+            "video's alone")  # fmt: skip
 
 
 NO_FORCE_NOTE = "needs the drag's force: --force F.csv"
@@ -1128,8 +1147,9 @@ def _ood_line(d: dict[str, Any]) -> str:
     parts = ", ".join(shown)
     if sc["force_part"] is not None:
         parts += f" [force: {sc['force_source']}]"
-    return (
+    line = (
         f"OOD: {flag}: score {sc['score']:.2f} vs threshold {sc['threshold']:.2f} "
         f"({sc['inputs']}; false-alarm bound {sc['false_alarm_bound']:.3f} on {_sample(sc)}; "
         f"score = the largest part over its held-out scale: {parts}); {track}"
     )
+    return line + (f"\n  warning: {sc['force_note']}" if sc.get("force_note") else "")

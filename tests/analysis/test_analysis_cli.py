@@ -438,6 +438,17 @@ def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     assert sc["inputs"] == "video alone" and sc["force_part"] is None
     assert sc["heldout_clips"] == o["n_heldout_video"]
     assert alone["size"] == rep["size"]  # the estimate itself does not use the force
+    assert sc["force_note"] is None  # (no force was given: nothing left out)
+    # a force that records a constant: the score is the video's alone, and it says why (it
+    # dropped the force part without a word)
+    flat = tiny_run.run.parent / "force_flat.csv"
+    flat.write_text("\n".join([rows[0]] + [f"{r.split(',')[0]},0.5,0" for r in rows[1:]]) + "\n")
+    assert main(args[:5] + [str(flat), "--bootstrap", "20", "--json"]) == 0
+    sc = json.loads(capsys.readouterr().out)["ood_score"]
+    assert sc["inputs"] == "video alone" and sc["force_part"] is None
+    assert sc["force_note"].startswith("the force is constant (0.5 N) over the tracked span")
+    assert main(args[:5] + [str(flat), "--bootstrap", "20"]) == 0
+    assert "\n  warning: the force is constant (0.5 N)" in capsys.readouterr().out
     assert main(args + ["--video-only"]) == 2
     assert "--force and --video-only exclude each other" in capsys.readouterr().err
     assert main(args[:4] + ["--phase-start-s", "0.1"]) == 2
