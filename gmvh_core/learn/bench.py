@@ -89,22 +89,28 @@ def step_flops(cfg: Any, batch: int) -> tuple[float, float]:
     return float(train), float(fc.get_total_flops() / batch)
 
 
-def inference_ms(cfg: Any, cases: int = 50) -> float:
-    """Median time of the encoder-decoder on one clip (batch of 1), ms."""
+def inference_ms(cfg: Any, cases: int = 40, blocks: int = 5, batch: int = 1) -> list[float]:
+    """The encoder-decoder's time per clip at a batch of `batch`, ms: the median of each of
+    `blocks` blocks of `cases` calls, after a warm-up (on a shared machine one median of 50
+    calls moved 2x minutes apart: the blocks' spread says how much of it is the machine's)."""
     import torch
 
     from gmvh_core.learn.model import build_model
 
     model = build_model(cfg).eval()
-    x = torch.randn(1, *SHAPE)
-    times = []
+    x = torch.randn(batch, *SHAPE)
+    out = []
     with torch.no_grad():
-        for i in range(cases + 5):
-            t0 = time.perf_counter()
+        for _ in range(5):
             model(x)
-            if i >= 5:
-                times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
+        for _ in range(blocks):
+            times = []
+            for _ in range(cases):
+                t0 = time.perf_counter()
+                model(x)
+                times.append((time.perf_counter() - t0) * 1e3 / batch)
+            out.append(float(np.median(times)))
+    return out
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
@@ -116,6 +122,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
 
     if args.default_malloc:
         leave_default()
+    estimate_threads = torch.get_num_threads()  # (gmvh estimate's: torch's default)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cfg = make_config(args.preset, input_shape=list(SHAPE))
@@ -136,12 +143,20 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     per_train, per_infer = step_flops(cfg, cfg.batch_size)
     flops = st.epoch * (per_train * args.train_clips + per_infer * args.val_clips)
     achieved = flops / seconds / 1e9
-    ms = inference_ms(cfg)
+    ms_blocks = inference_ms(cfg)
+    ms = float(np.median(ms_blocks))
+    batched = float(np.median(inference_ms(cfg, cases=8, blocks=3, batch=cfg.batch_size)))
+    threads = torch.get_num_threads()
+    at_estimate = ms
+    if threads != estimate_threads:  # (timed as `gmvh estimate` runs the model too)
+        torch.set_num_threads(estimate_threads)
+        at_estimate = float(np.median(inference_ms(cfg)))
+        torch.set_num_threads(threads)
     numbers = {
         "data": f"synthetic arrays {'x'.join(map(str, SHAPE))}, {args.train_clips} train + "
         f"{args.val_clips} val clips (random values of the tracks' shape: the cost does not "
         "depend on them)",
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": threads,
         "load_average_1min_before": load_before,
         # fit() raised glibc's mmap/trim thresholds (gmvh_core.memory): False where it could not
         "freed_memory_kept": keep_freed_memory(),
@@ -149,7 +164,13 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "train_minutes": seconds / 60,
         "seconds_per_epoch": seconds / max(st.epoch, 1),
         "inference_batch": 1,
-        "ms_per_case": ms,
+        "ms_per_case": ms,  # (the median of the blocks' medians)
+        "ms_per_case_blocks_min": min(ms_blocks),
+        "ms_per_case_blocks_max": max(ms_blocks),
+        "estimate_torch_threads": estimate_threads,
+        "ms_per_case_estimate_threads": at_estimate,  # (batch 1 at those threads)
+        "batched_inference_batch": cfg.batch_size,  # (throughput, as over a data set's clips)
+        "ms_per_case_batched": batched,
         "train_gflops_per_s": achieved,
         "matmul_gflops_per_s_before": peak_before,
         "matmul_gflops_per_s_after": peak_after,

@@ -153,6 +153,25 @@ def warn_flat_forces(train: Examples, out: Path, rank: int = 0) -> None:
                     "flat", out, len(flat), len(train.keys), flat[0])  # fmt: skip
 
 
+LOST = 0.05  # a clip with fewer of its grid's entries alive than this has lost its tracks
+
+
+def warn_lost_tracks(cfg: TrainConfig, train: Examples, out: Path, rank: int = 0) -> None:
+    """Training clips whose tracks are (almost) all lost are said: their input is zeros and a
+    mask of zeros, so the model learns nothing of their motion (they trained without a word;
+    only each clip's quality.json said it). Lost points are masked, not an error."""
+    if rank or cfg.model != "points" or not len(train.keys):
+        return
+    alive = train.x[:, -1].reshape(len(train.keys), -1).mean(axis=1)  # (the mask channel)
+    lost = [k for k, a in zip(train.keys, alive, strict=True) if a < LOST]
+    if lost:
+        log.warning("%s: %d of the %d training clips have under %.0f%% of their tracked "
+                    "points alive (first %s: %.1f%%): their motion is lost (see the clip's "
+                    "quality.json in %s; an ROI off the grains, or a video the tracker cannot "
+                    "follow?)", out, len(lost), len(train.keys), LOST * 100, lost[0],
+                    alive[train.keys.index(lost[0])] * 100, cfg.tracks)  # fmt: skip
+
+
 def save_checkpoint(
     path: Path,
     model: nn.Module,
@@ -625,6 +644,7 @@ def fit(
     classes = sorted(set(data["train"].materials))
     norm = ForceNorm.fit(cfg.force_norm, data["train"].force)
     warn_flat_forces(data["train"], out, rank)
+    warn_lost_tracks(cfg, data["train"], out, rank)
     model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     st = _restore(cfg, out, model, opt) if resume else TrainState()

@@ -251,6 +251,10 @@ def test_bench_train_small() -> None:
     numbers, goals = bench.run(args)
     assert numbers["epochs"] == 1 and numbers["train_minutes"] > 0
     assert numbers["ms_per_case"] > 0 and 0 < numbers["flops_fraction"] < 5
+    lo, hi = numbers["ms_per_case_blocks_min"], numbers["ms_per_case_blocks_max"]
+    assert 0 < lo <= numbers["ms_per_case"] <= hi  # (the median of the blocks' medians)
+    assert numbers["ms_per_case_batched"] > 0 and numbers["batched_inference_batch"] == 8
+    assert numbers["ms_per_case_estimate_threads"] > 0
     assert set(goals) <= set(numbers)
     assert numbers["freed_memory_kept"] is True  # fit() raised glibc's thresholds
 
@@ -640,3 +644,33 @@ def test_a_diverging_run_stops_with_the_epoch_and_keeps_the_last_finite_one(
         train_run(_cfg(tiny, epochs=4, patience=10), out, resume=True)
     assert (out / "checkpoints" / "last.pt").read_bytes() == before
     assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+
+
+def test_a_training_clip_whose_tracks_are_all_lost_is_said(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A clip whose every tracked point was lost (an ROI off the grains) trained without a word
+    on an input of zeros: only its quality.json said so."""
+    import shutil
+
+    from gmvh_core.learn.data import Split
+    from gmvh_core.tracking.result import TrackResult, tracks_path
+
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    out = train_run(_cfg(tiny, tracks=str(tracks), epochs=1), tmp_path / "run")
+    first = Split.load(out / "split.json").train[0]
+    path = tracks_path(tracks, *first.split("/"))
+    res = TrackResult.load(path)
+    res.visible[:] = False
+    res.points[:] = np.nan
+    res.save(path)
+    with caplog.at_level("WARNING"):
+        train_run(_cfg(tiny, tracks=str(tracks), epochs=1), tmp_path / "again")
+    n = len(Split.load(out / "split.json").train)
+    assert f"1 of the {n} training clips have under 5% of their tracked points alive " \
+        f"(first {first}: 0.0%)" in caplog.text  # fmt: skip
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        train_run(_cfg(tiny, epochs=1), tmp_path / "clean")
+    assert "points alive" not in caplog.text
