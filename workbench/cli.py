@@ -128,6 +128,32 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv)
     finally:
         _DEPTH.n -= 1
+        if _DEPTH.n == 0:
+            for handler, once in _ONCE:
+                handler.removeFilter(once)
+            _ONCE.clear()
+
+
+class SaidOnce(logging.Filter):
+    """Drops a warning whose text this command already said: a warning about the data (the
+    spread within a material resting on few degrees of freedom) was said at every calibration
+    an analyze makes, 20 times for its seeds and controls."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.said: set[tuple[str, int, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        key = (record.name, record.levelno, record.getMessage())
+        if key in self.said:
+            return False
+        self.said.add(key)
+        return True
+
+
+_ONCE: list[tuple[logging.Handler, SaidOnce]] = []  # the filters the running command added
 
 
 def _main(argv: list[str] | None) -> int:
@@ -146,6 +172,10 @@ def _main(argv: list[str] | None) -> int:
             level=logging.DEBUG if args.verbose else logging.WARNING,
             format="%(levelname)s %(name)s: %(message)s",
         )
+        if _DEPTH.n == 1:  # each warning once a command (a study's stages: once a study)
+            for handler in logging.getLogger().handlers:
+                _ONCE.append((handler, SaidOnce()))  # (each handler its own: they see the
+                handler.addFilter(_ONCE[-1][1])  # same record one after the other)
         # (torch logs cache stats at INFO on exit); a study's stage commands run in-process
         # and keep its -v: a level once set is changed only by -v
         for ours in ("gmvh_core", "workbench"):

@@ -306,3 +306,33 @@ def test_material_takes_several_names_as_track_does() -> None:
         assert args.material == ["millet", "coffee_bean"]
         again = parser.parse_args([*argv, "--material", "millet", "--material", "rice"])
         assert again.material == ["millet", "rice"]
+
+
+def test_a_command_says_each_warning_once(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A warning about the data was said at every calibration an analyze makes (20 times over
+    its seeds and controls): a command says each warning's text once, other warnings and
+    INFO lines as often as they come, and the next command says it again."""
+    import logging
+
+    from gmvh_core.sim import command as sim_command
+
+    log = logging.getLogger("gmvh_core.analysis.calibrate")
+
+    def noisy(args: object) -> int:
+        for text in ("few degrees of freedom", "few degrees of freedom", "another one"):
+            log.warning("%s", text)
+        log.info("a step")
+        log.info("a step")
+        return 0
+
+    monkeypatch.setattr(sim_command, "cmd_materials", noisy)
+    with caplog.at_level(logging.INFO):
+        assert cli.main(["materials"]) == 0
+        assert cli.main(["materials"]) == 0
+    said = [r.getMessage() for r in caplog.records]
+    once = ["few degrees of freedom", "another one", "a step", "a step"]
+    assert said == once + once
+    assert not any(isinstance(f, cli.SaidOnce) for h in logging.getLogger().handlers
+                   for f in h.filters)  # (taken off when the command ends)  # fmt: skip
