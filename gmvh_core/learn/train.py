@@ -10,6 +10,7 @@ Under torchrun (WORLD_SIZE > 1) the same loop runs data-parallel over gloo; rank
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import io
 import logging
@@ -91,6 +92,7 @@ class TrainState:
     bad_epochs: int = 0  # epochs since the best one
     history: list[dict[str, Any]] = field(default_factory=list)
     finished: bool = False
+    diverged: int = 0  # the epoch whose loss was not a number, where training stopped (0: none)
 
 
 def world() -> tuple[int, int]:
@@ -153,7 +155,10 @@ def warn_flat_forces(train: Examples, out: Path, rank: int = 0) -> None:
                     "flat", out, len(flat), len(train.keys), flat[0])  # fmt: skip
 
 
-LOST = 0.05  # a clip with fewer of its grid's entries alive than this has lost its tracks
+# a clip with fewer of its grid's entries alive has lost its tracks: `gmvh estimate` calls
+# its tracking failed under the same share (CalibrationConfig.min_alive; a clip tracked well
+# reads 0.25-0.6 here, rows not yet entered counting as not alive)
+LOST = 0.1
 
 
 def warn_lost_tracks(cfg: TrainConfig, train: Examples, out: Path, rank: int = 0) -> None:
@@ -250,7 +255,8 @@ def _malformed(blob: dict[str, Any]) -> str | None:
         known = {f.name for f in fields(TrainState)} - {"history"}
         if "epoch" not in state or not set(state) <= known:  # (older ones may lack a field)
             return f"its state holds {sorted(map(str, state))}, not {sorted(known)}"
-        if not all(is_int(state[k]) for k in ("epoch", "best_epoch", "bad_epochs") if k in state):
+        counts = ("epoch", "best_epoch", "bad_epochs", "diverged")
+        if not all(is_int(state[k]) for k in counts if k in state):
             return "its state's epochs are not counts"
         if not isinstance(state.get("finished", False), bool):
             return "its state's finished is not true or false"
@@ -610,7 +616,8 @@ def _targets(cfg: TrainConfig, ex: Examples, norm: ForceNorm, classes: list[str]
 def _stays_finished(cfg: TrainConfig, out: Path) -> bool:
     """Whether a resumed run has nothing left to train (as _restore decides it)."""
     st = read_resumable(out / LAST, cfg)["state"]
-    return bool(st["finished"]) and (st["epoch"] >= cfg.epochs or st["bad_epochs"] >= cfg.patience)
+    more = st["epoch"] >= cfg.epochs or st["bad_epochs"] >= cfg.patience
+    return bool(st["finished"]) and (more or bool(st.get("diverged")))
 
 
 def _restore(
@@ -626,8 +633,10 @@ def _restore(
                         f"({' '.join(lines[:2])[:300]})") from None  # fmt: skip
     st = TrainState(**blob["state"])
     st.history = list(blob["history"])
-    # finished stays finished unless the config now allows more (more epochs or patience)
-    st.finished = st.finished and (st.epoch >= cfg.epochs or st.bad_epochs >= cfg.patience)
+    # finished stays finished unless the config now allows more (more epochs or patience); a
+    # diverged run stays so (its next epoch is the same one again: the batch order is seeded)
+    more = st.epoch >= cfg.epochs or st.bad_epochs >= cfg.patience
+    st.finished = st.finished and (more or bool(st.diverged))
     return st
 
 
@@ -668,9 +677,17 @@ def fit(
     with bar:  # counts finished epochs (an iterating bar stops one short when the loop breaks)
         for epoch in range(st.epoch, cfg.epochs):
             t0 = time.perf_counter()
+            before = copy.deepcopy((model.state_dict(), opt.state_dict()))  # (~0.1 M numbers)
             train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
             val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
-            _check_finite(out, epoch, train_loss, val_loss, cfg)
+            if bad := _not_finite(train_loss, val_loss):
+                _stop_diverged(out, epoch, bad, cfg, st)  # (raises where no epoch is finite)
+                model.load_state_dict(before[0])  # the last finite epoch's, as last.pt holds
+                opt.load_state_dict(before[1])
+                bar.set_postfix_str(f"diverged at epoch {epoch + 1}: best epoch {st.best_epoch}")
+                if rank == 0:
+                    _write_epoch(out, model, opt, st, cfg, norm, classes, False)
+                break
             _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
             bar.update(1)
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
@@ -687,19 +704,26 @@ def fit(
     return st
 
 
-def _check_finite(out: Path, epoch: int, tr: float, va: float, cfg: TrainConfig) -> None:
-    """A training or validation loss that is not a number stops the run before its epoch is
-    written, so the run folder keeps the last finite epoch (early stopping would count NaN
-    epochs as merely not better, train on to the patience and call the run finished)."""
+def _not_finite(tr: float, va: float) -> str:
+    """What of an epoch's losses is not a number ("" where both are)."""
     bad = [f"the {n} loss is {v}" for n, v in (("training", tr), ("validation", va))
            if not np.isfinite(v)]  # fmt: skip
-    if bad:
-        kept = f"the checkpoints hold epoch {epoch}" if epoch else "no epoch was saved"
-        raise GmvhError(
-            out,
-            f"epoch {epoch + 1}: {' and '.join(bad)}: training diverged at lr {cfg.lr:g} "
-            f"(a lower lr, or forces of a sane size?); {kept}",
-        )
+    return " and ".join(bad)
+
+
+def _stop_diverged(out: Path, epoch: int, bad: str, cfg: TrainConfig, st: TrainState) -> None:
+    """A loss that is not a number ends training, as early stopping does, at the epoch before
+    it (early stopping counted NaN epochs as merely not better, trained on to the patience
+    and called the run finished; NaN weights then made every estimate NaN): best.pt keeps the
+    best finite epoch, and the run is finished with `diverged` set, so that a resume does not
+    train the same epoch again. Where no epoch is finite there is nothing to keep: an error."""
+    what = f"epoch {epoch + 1}: {bad}: training diverged at lr {cfg.lr:g}"
+    if st.epoch == 0:
+        raise GmvhError(out, f"{what} (config.json's lr: lower it, or look at the tracks' and "
+                        "forces' values); no epoch was saved")  # fmt: skip
+    st.diverged, st.finished = epoch + 1, True
+    log.warning("%s: %s; stopped there, as early stopping: best.pt holds epoch %d (the best "
+                "finite one) and last.pt epoch %d", out, what, st.best_epoch, st.epoch)  # fmt: skip
 
 
 def _update(
@@ -736,6 +760,7 @@ def _write_epoch(
             "best_val_loss": st.best_val,
             "finished": st.finished,
             "stopped_early": st.finished and st.epoch < cfg.epochs,
+            "diverged_at_epoch": st.diverged or None,  # (a loss not a number: it stopped there)
             "train_seconds": float(sum(h["seconds"] for h in st.history)),
         },
     )

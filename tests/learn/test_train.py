@@ -623,27 +623,39 @@ def test_a_training_clip_with_a_flat_force_is_said(
     assert "constant force" not in caplog.text
 
 
-def test_a_diverging_run_stops_with_the_epoch_and_keeps_the_last_finite_one(
-    tiny: Tiny, tmp_path: Path
+def test_a_diverging_run_stops_at_its_last_finite_epoch(
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    """A loss that is not a number (an lr of 1e6) stops training at once with a one-line error
-    naming the run, the epoch and the lr; it does not train on to the patience and call a NaN
-    run finished. A resumed run that diverges keeps the epochs it had."""
+    """A loss that is not a number ends training as early stopping does (it counted NaN
+    epochs as not better, trained on to the patience and called the run finished): a run
+    with no finite epoch is an error naming the run, the epoch and the lr; one that diverges
+    later keeps its finite epochs, says so, and a resume does not train the same epoch
+    again."""
     with pytest.raises(GmvhError, match=r"run: epoch 1: the training loss is nan .*diverged at "
-                       r"lr 1e\+06.*no epoch was saved") as err:  # fmt: skip
+                       r"lr 1e\+06 \(config.json's lr.*no epoch was saved") as err:  # fmt: skip
         train_run(_cfg(tiny, epochs=4, lr=1e6), tmp_path / "run")
     assert "\n" not in str(err.value)
     assert not (tmp_path / "run").exists()  # a new run that saved nothing is not left behind
     out = train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "ok")
-    last = out / "checkpoints" / "last.pt"
+    last, best = out / "checkpoints" / "last.pt", out / "checkpoints" / "best.pt"
+    kept = best.read_bytes()
     blob = torch.load(last, weights_only=True)  # weights gone bad: epoch 3 diverges
     blob["model"]["encoder.fc.weight"][0, 0] = float("inf")
     torch.save(blob, last)
+    with caplog.at_level("WARNING"):
+        train_run(_cfg(tiny, epochs=6, patience=10), out, resume=True)
+    assert f"{out}: epoch 3: the training loss is nan" in caplog.text
+    assert "stopped there, as early stopping: best.pt holds epoch" in caplog.text
+    hist = json.loads((out / "history.json").read_text())
+    assert len(hist["epochs"]) == 2 and hist["diverged_at_epoch"] == 3
+    assert hist["finished"] and hist["stopped_early"]
+    assert best.read_bytes() == kept  # (the best finite epoch)
+    state = torch.load(last, weights_only=True)["state"]
+    assert state["epoch"] == 2 and state["diverged"] == 3 and state["finished"]
     before = last.read_bytes()
-    with pytest.raises(GmvhError, match=r"epoch 3: the training loss is nan.*hold epoch 2"):
-        train_run(_cfg(tiny, epochs=4, patience=10), out, resume=True)
-    assert (out / "checkpoints" / "last.pt").read_bytes() == before
-    assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+    train_run(_cfg(tiny, epochs=8, patience=10), out, resume=True)  # (more epochs: the same)
+    assert last.read_bytes() == before
+    assert load_run(out, "best").history["diverged_at_epoch"] == 3
 
 
 def test_a_training_clip_whose_tracks_are_all_lost_is_said(
@@ -668,7 +680,7 @@ def test_a_training_clip_whose_tracks_are_all_lost_is_said(
     with caplog.at_level("WARNING"):
         train_run(_cfg(tiny, tracks=str(tracks), epochs=1), tmp_path / "again")
     n = len(Split.load(out / "split.json").train)
-    assert f"1 of the {n} training clips have under 5% of their tracked points alive " \
+    assert f"1 of the {n} training clips have under 10% of their tracked points alive " \
         f"(first {first}: 0.0%)" in caplog.text  # fmt: skip
     caplog.clear()
     with caplog.at_level("WARNING"):
