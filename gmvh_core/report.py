@@ -199,7 +199,10 @@ def estimates_section(estimates: dict[str, Any] | None, catalog: Any) -> list[st
 
         def iv(key: str, extra: dict[str, Any] = extra) -> str:
             v = extra.get(key)
-            return "n/a" if not v else f"{v[0]:.3g} [{v[1]:.3g}, {v[2]:.3g}]"
+            if not v:
+                return "n/a"
+            lo, hi = ("n/a" if b is None else f"{b:.3g}" for b in v[1:3])  # (no finite draw)
+            return "n/a" if v[0] is None else f"{v[0]:.3g} [{lo}, {hi}]"
 
         material = name.rsplit("-", 1)[0]
         m = catalog.materials.get(material) if catalog is not None else None

@@ -22,6 +22,7 @@ import numpy as np
 
 from gmvh_core.analysis.stats import spearman
 from gmvh_core.catalog import load_catalog
+from gmvh_core.io import number
 from gmvh_core.learn.run import load_run
 from gmvh_core.recording import load_dataset
 
@@ -33,7 +34,7 @@ def rhos(res: list[dict], size: dict[str, float], method: str, drop: set[str]) -
     out = []
     parts = method.split("+")
     for seed in sorted({r["seed"] for r in res}):
-        est = {r["material"]: float(np.mean([r["methods"][k]["size_rel"] for k in parts]))
+        est = {r["material"]: float(np.mean([number(r["methods"][k]["size_rel"]) for k in parts]))
                for r in res if r["seed"] == seed}  # fmt: skip
         names = [m for m in est if m not in drop]
         out.append(spearman(np.array([est[m] for m in names]), np.array([size[m] for m in names])))
@@ -52,7 +53,7 @@ def main(run_dir: str, drop: list[str]) -> None:
     methods = [k for k in METHODS if all(k in r["methods"] for r in res)]  # (older folds: fewer)
     print(f"{'material':16} size_mm " + " ".join(f"{m[:11]:>11}" for m in methods))
     for m in sorted(size, key=size.get):
-        places = [np.mean([r["methods"][k]["size_rel"] for r in res if r["material"] == m])
+        places = [np.mean([number(r["methods"][k]["size_rel"]) for r in res if r["material"] == m])
                   for k in methods]  # fmt: skip
         print(f"{m:16} {np.exp(size[m]):7.1f} " + " ".join(f"{v:11.2f}" for v in places))
     for label, left_out in (("all materials", set()), (f"without {', '.join(drop)}", set(drop))):

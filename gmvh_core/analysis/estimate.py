@@ -552,20 +552,24 @@ def ood_report(
 
 
 def _unused_force(o: Any, curve: np.ndarray) -> str:
-    """Why the OOD score left out the force part of a clip whose force it had."""
+    """Why the OOD score left out the force part of a clip whose force it had (the order of
+    `ood.ood_scores`' and `force_features`' own conditions; the curve is the resultant, so a
+    mean of 0 N is a constant 0)."""
     f = np.asarray(curve, dtype=float)
-    if not o.force_ref:
-        return ("the calibration has no force part (its seen clips had no force): the score "
-                "is the video's alone")  # fmt: skip
+    video = "the score is the video's alone"
+    if not (o.force_ref and o.force_unit and o.force_scale):
+        return (f"the calibration has no force part (too few of its seen clips had a force to "
+                f"scale one by): {video}")  # fmt: skip
     if not np.isfinite(f).all():
-        return "the force over the tracked span has gaps (NaN): the score is the video's alone"
+        return f"the force over the tracked span has gaps (NaN): {video}"
     if np.ptp(f) <= 0:
         return (f"the force is constant ({f[0]:.4g} N) over the tracked span: a sensor that "
                 "recorded nothing? Its fluctuation, a statistic of the force part, is "
-                "undefined, so the score is the video's alone")  # fmt: skip
-    return (f"the force averages {f.mean():.2g} N over the tracked span: its relative "
-            "fluctuation, a statistic of the force part, is undefined, so the score is the "
-            "video's alone")  # fmt: skip
+                f"undefined, so {video}")  # fmt: skip
+    return (
+        f"the model's force prediction for this clip is not finite, so the force part "
+        f"(how well the model predicts the force) is undefined: {video}"
+    )
 
 
 NO_FORCE_NOTE = "needs the drag's force: --force F.csv"

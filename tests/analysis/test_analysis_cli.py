@@ -2116,3 +2116,23 @@ def test_every_seeded_control_takes_the_runs_seeds(monkeypatch: pytest.MonkeyPat
     assert drawn == {"untrained": [5, 6, 7], "chance": [5, 6, 7], "trained": [6, 7],
                      "first": [5, 6, 7]}  # fmt: skip
     assert out["chance"] == [5, 6, 7] and out["untrained"] == [5, 6, 7]
+
+
+def test_the_reason_a_given_force_is_left_out_of_the_ood_score() -> None:
+    """Each way the force part drops out is named, not only the constant force (the last
+    reason said "averages 0 N" for a prediction that was not finite)."""
+    from types import SimpleNamespace
+
+    from gmvh_core.analysis.estimate import _unused_force
+
+    full = SimpleNamespace(force_ref=[[0.0, 0.0]], force_unit=1.0, force_scale=[1.0, 1.0])
+    varying = np.linspace(1.0, 2.0, 50)
+    assert _unused_force(SimpleNamespace(force_ref=None, force_unit=None, force_scale=None),
+                         varying).startswith("the calibration has no force part")  # fmt: skip
+    assert _unused_force(SimpleNamespace(**{**vars(full), "force_unit": 0.0}),
+                         varying).startswith("the calibration has no force part")  # fmt: skip
+    gaps = varying.copy()
+    gaps[3] = np.nan
+    assert _unused_force(full, gaps).startswith("the force over the tracked span has gaps")
+    assert _unused_force(full, np.full(50, 2.5)).startswith("the force is constant (2.5 N)")
+    assert _unused_force(full, varying).startswith("the model's force prediction for this clip")

@@ -212,6 +212,15 @@ def test_the_estimates_table_says_why_each_clip_has_its_own_threshold() -> None:
     text = "\n".join(lines)
     assert "| beach_near-c000 |" in text and "**yes** (7.47 / 4.71, video alone; no)" in text
     assert "scales made with the clip itself" in text and "`gmvh estimate RUN --video V`" in text
+    # an interval bound no draw gave is null in estimates.json (standard JSON): n/a, not a
+    # failed report ("a stage's output lacks what REPORT.md reads")
+    extra = {"size_mm": [7.39, None, None], "density_force_kg_m3": [None, None, None]}
+    lines = estimates_section(
+        {"rice-force": {"estimate": {"ood": False, "ood_score": est, "nearest": [],
+                                     "extra": extra}, "command": "gmvh estimate"}}, None,
+    )  # fmt: skip
+    row = next(ln for ln in lines if ln.startswith("| rice-force |"))
+    assert "| 7.39 [n/a, n/a] |" in row and row.count("| n/a |") >= 2
 
 
 def test_a_study_never_replaces_a_users_report_or_estimates(tmp_path: Path) -> None:
