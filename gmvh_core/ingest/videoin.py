@@ -105,9 +105,12 @@ def inspect_video(path: Path) -> SourceVideo:
 
 
 def _capture_fps(tags: dict[str, str]) -> float | None:
-    """The capture rate a phone's tag gives (None: no tag, or not a positive number)."""
+    """The capture rate a phone's tag gives (None: no tag, or not a positive number). Its
+    name in any case: FFmpeg reads a Matroska file's tags back in upper case (an Android
+    video remuxed with `ffmpeg -c copy x.mkv` read as real time)."""
+    found = [v for k, v in tags.items() if k.lower() == CAPTURE_FPS_TAG]
     try:
-        value = float(tags.get(CAPTURE_FPS_TAG, ""))
+        value = float(found[0] if found else "")
     except ValueError:
         return None
     return value if math.isfinite(value) and value > 0 else None

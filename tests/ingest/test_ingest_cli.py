@@ -15,6 +15,7 @@ import pytest
 from ingest_helpers import drag_force, frames, tag_matrix, tag_rotate_clockwise, write_columns
 
 from gmvh_core.catalog import shipped_catalog_path
+from gmvh_core.ingest.videoin import inspect_video
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.video import probe_video, read_frames, write_video
 from workbench.cli import main
@@ -204,6 +205,19 @@ def test_a_phones_slow_motion_video_is_said(tmp_path, catalog, caplog) -> None:
     assert "motion 8 times too slow" in caplog.text and "-itsscale 0.125" in caplog.text
     m = load_clip(out / "sand" / "slow").meta
     assert m.extra["ingest"]["video"]["capture_fps"] == 240.0 and m.fps == 30.0
+    # the same remuxed to Matroska: FFmpeg reads its tag names back in upper case (it was
+    # read as real time)
+    mkv = tmp_path / "slow.mkv"
+    with av.open(str(slow)) as src, av.open(str(mkv), "w") as dst:
+        dst.metadata.update(src.metadata)
+        out_s = dst.add_stream_from_template(src.streams.video[0])
+        for pk in src.demux(src.streams.video[0]):
+            if pk.dts is not None:
+                pk.stream = out_s
+                dst.mux(pk)
+    with av.open(str(mkv)) as c:
+        assert "COM.ANDROID.CAPTURE.FPS" in {**c.metadata, **c.streams.video[0].metadata}
+    assert inspect_video(mkv).capture_fps == 240.0
     caplog.clear()
     for name, tag in (("normal", "30.000000"), ("untagged", None)):  # (a phone's normal video)
         with caplog.at_level("WARNING"):
