@@ -28,6 +28,24 @@ from gmvh_core.video import probe_video, read_frames
 from workbench.cli import main
 
 
+def _noise_video(path: Path, codec: str, n: int, options: dict[str, str] | None = None,
+                 stream_options: dict[str, str] | None = None) -> Path:  # fmt: skip
+    """`n` frames of seeded noise, 64 x 48 at 30 fps (noise: every frame differs)."""
+    with av.open(str(path), "w", options=options or {}) as c:
+        s = c.add_stream(codec, rate=30)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        if stream_options:
+            s.options = stream_options
+        rng = np.random.default_rng(0)
+        for _ in range(n):
+            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(packet)
+        for packet in s.encode():
+            c.mux(packet)
+    return path
+
+
 def run(tmp_path: Path, *args: str | Path) -> tuple[int, Path]:
     out = tmp_path / "DATA"
     argv = ["ingest", "--material", "sand", "--out", str(out), *(str(a) for a in args)]
@@ -149,18 +167,8 @@ def test_a_video_cut_short_inside_its_frames_is_refused(
     stands before its frames, cut at 90% of its bytes, decodes about a tenth fewer frames
     than its index counts (more than the 2% a container count may be off), and nothing is
     written."""
-    video = tmp_path / "fs.mp4"
-    with av.open(str(video), "w", options={"movflags": "faststart"}) as c:
-        s = c.add_stream("libx264", rate=30)
-        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
-        s.options = {"bf": "0", "g": "10"}
-        rng = np.random.default_rng(0)
-        for _ in range(60):
-            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                c.mux(packet)
-        for packet in s.encode():
-            c.mux(packet)
+    video = _noise_video(tmp_path / "fs.mp4", "libx264", 60, {"movflags": "faststart"},
+                         {"bf": "0", "g": "10"})  # fmt: skip
     data = video.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: int(len(data) * 0.9)])
@@ -174,17 +182,7 @@ def test_a_matroska_video_cut_a_tenth_short_is_refused(
 ) -> None:
     """A Matroska/WebM file whose streams end before its header's duration is refused as
     truncated (docs/INGEST.md), not only one cut in half: 90% of a 3 s MKV's bytes."""
-    full = tmp_path / "full.mkv"
-    with av.open(str(full), "w") as c:
-        s = c.add_stream("mpeg4", rate=30)
-        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
-        rng = np.random.default_rng(0)
-        for _ in range(90):
-            img = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-            for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                c.mux(packet)
-        for packet in s.encode():
-            c.mux(packet)
+    full = _noise_video(tmp_path / "full.mkv", "mpeg4", 90)
     cut = tmp_path / "cut.mkv"
     cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.9)])
     rc, out = run(tmp_path, "--video", cut, "--catalog", catalog)
