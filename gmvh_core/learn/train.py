@@ -10,7 +10,6 @@ Under torchrun (WORLD_SIZE > 1) the same loop runs data-parallel over gloo; rank
 from __future__ import annotations
 
 import contextlib
-import copy
 import functools
 import io
 import logging
@@ -677,15 +676,13 @@ def fit(
     with bar:  # counts finished epochs (an iterating bar stops one short when the loop breaks)
         for epoch in range(st.epoch, cfg.epochs):
             t0 = time.perf_counter()
-            before = copy.deepcopy((model.state_dict(), opt.state_dict()))  # (~0.1 M numbers)
             train_loss = _train_epoch(cfg, net, opt, tensors["train"], forces["train"], epoch)
             val_loss = evaluate_loss(cfg, model, *tensors["val"], forces["val"])
             if bad := _not_finite(train_loss, val_loss):
                 _stop_diverged(out, epoch, bad, cfg, st)  # (raises where no epoch is finite)
-                model.load_state_dict(before[0])  # the last finite epoch's, as last.pt holds
-                opt.load_state_dict(before[1])
                 bar.set_postfix_str(f"diverged at epoch {epoch + 1}: best epoch {st.best_epoch}")
-                if rank == 0:
+                if rank == 0:  # last.pt, the last finite epoch, marked finished and diverged
+                    _restore(cfg, out, model, opt)
                     _write_epoch(out, model, opt, st, cfg, norm, classes, False)
                 break
             _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
