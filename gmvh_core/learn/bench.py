@@ -100,7 +100,7 @@ def inference_ms(cfg: Any, cases: int = 40, blocks: int = 5, batch: int = 1) -> 
     model = build_model(cfg).eval()
     x = torch.randn(batch, *SHAPE)
     out = []
-    with torch.no_grad():
+    with torch.inference_mode():  # (as TrainedRun.encode and .predict run it)
         for _ in range(5):
             model(x)
         for _ in range(blocks):
@@ -158,6 +158,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "depend on them)",
         "torch_threads": threads,
         "load_average_1min_before": load_before,
+        # (after the inference timing: near 1 with one thread busy, higher with other work)
+        "load_average_1min_after": round(os.getloadavg()[0], 2),
         # fit() raised glibc's mmap/trim thresholds (gmvh_core.memory): False where it could not
         "freed_memory_kept": keep_freed_memory(),
         "epochs": st.epoch,

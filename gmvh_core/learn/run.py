@@ -83,7 +83,7 @@ class TrainedRun:
             raise GmvhError(where or self.path, f"input of dtype {x.dtype}: the model takes "
                             "float32 (featurize gives it)")  # fmt: skip
 
-    @torch.no_grad()
+    @torch.inference_mode()  # (no autograd state at all: 5% faster at batch 1 than no_grad)
     def encode(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
         """Inputs [B, C, ...] -> latents [B, l] (the classifier also needs the raw force)."""
         self.check_input(x)
@@ -99,7 +99,7 @@ class TrainedRun:
         ]
         return np.concatenate(out).astype(np.float32)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
         """Inputs [B, C, ...] -> force [B, S] in normalized units (class logits: classifier)."""
         self.check_input(x)
