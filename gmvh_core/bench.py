@@ -76,6 +76,23 @@ def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 1.0) -> 
     return 2 * n**3 / best / 1e9
 
 
+def matmul_sample(n: int = 1024, repeats: int = 10) -> float:
+    """A quick sample of the matmul throughput (GFLOP/s, the median of `repeats` products), to
+    pair with another timing made next to it: on this shared machine both move together with
+    the neighbours' load (1024 x 1024 at 53-82 GFLOP/s minutes apart on one thread)."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    times.sort()
+    return 2 * n**3 / times[len(times) // 2] / 1e9
+
+
 def record(
     section: str,
     command: str,

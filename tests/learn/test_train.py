@@ -253,6 +253,11 @@ def test_bench_train_small() -> None:
     assert numbers["ms_per_case"] > 0 and 0 < numbers["flops_fraction"] < 5
     lo, hi = numbers["ms_per_case_blocks_min"], numbers["ms_per_case_blocks_max"]
     assert 0 < lo <= numbers["ms_per_case"] <= hi  # (the median of the blocks' medians)
+    slow, fast = (numbers[f"matmul_gflops_per_s_around_blocks_{k}"] for k in ("min", "max"))
+    assert 0 < slow <= fast
+    # scaled to the fastest sample, no block reads slower than it ran, nor faster than
+    # the fastest block would at the slowest ratio of speeds
+    assert lo * slow / fast <= numbers["ms_per_case_at_fastest_matmul"] <= hi
     assert numbers["ms_per_case_batched"] > 0 and numbers["batched_inference_batch"] == 8
     assert numbers["ms_per_case_estimate_threads"] > 0
     assert set(goals) <= set(numbers)
