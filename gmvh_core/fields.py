@@ -46,6 +46,17 @@ def check_fields(
             raise GmvhError(path, f"{prefix}{name} is not a {f.type} (a hand edit?): {fix}")
 
 
+def finite_number(value: Any) -> bool:
+    """Whether a JSON value is a finite number (bool is not; nor is an integer past a float's
+    range, such as 10**400 in a hand edit, where math.isfinite raises OverflowError)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def of_kind(value: Any, kind: str, finite: bool = True) -> bool:
     """Whether a JSON value is of an annotation written as text (float: a number, finite
     unless `finite` is False)."""
@@ -55,11 +66,8 @@ def of_kind(value: Any, kind: str, finite: bool = True) -> bool:
     if kind == "Any":
         return True
     if kind == "float":
-        return (
-            isinstance(value, (int, float))
-            and not isinstance(value, bool)
-            and (math.isfinite(value) or not finite)
-        )
+        # (not finite: inf and nan are taken as asked; an int still within a float's range)
+        return finite_number(value) or (not finite and isinstance(value, float))
     if kind == "int":
         return isinstance(value, int) and not isinstance(value, bool)
     if kind in ("str", "bool"):

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import finite_number
 from gmvh_core.io import (
     NPZ_ERRORS,
     atomic_dir,
@@ -151,8 +152,7 @@ _STR = ("clip_id", "material", "source", "entry_edge")
 def _check_type(key: str, value: Any, where: Path | str) -> None:
     """One meta.json value against its field's type (numbers finite; bool is not a number)."""
 
-    def number(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    number = finite_number
 
     ok = True
     if key in _OPT_NUMBER and number(value) and value <= 0:  # (a depth of -0.02 read as a size
