@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import finite_number
 
 MODELS = ("points", "if", "vf", "classifier")
 FORCE_NORMS = ("clip", "dataset")
@@ -114,7 +114,7 @@ class TrainConfig:
         for key, least in (("latent_dim", 2), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
-        if not (isinstance(self.lr, int | float) and math.isfinite(self.lr) and self.lr >= 0):
+        if not (finite_number(self.lr) and self.lr >= 0):
             raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r} (nan was "
                             "a torch traceback)")  # fmt: skip
         if not 0 <= self.seed < 2**32:  # numpy's seed range
@@ -126,6 +126,11 @@ class TrainConfig:
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
         if self.split_by not in SPLIT_BY:
             raise GmvhError(where, f"split_by must be 'bed' or 'clip', not {self.split_by!r}")
+        fracs = (self.val_frac, self.test_frac)
+        if not (all(finite_number(f) and f >= 0 for f in fracs) and sum(fracs) < 1):
+            got = f"{self.val_frac!r} and {self.test_frac!r}"
+            raise GmvhError(where, "val_frac and test_frac must be >= 0 with a sum below 1 (the "
+                            f"rest trains), not {got}")  # fmt: skip
         if len(self.input_shape) != 4:
             raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")
 
@@ -191,6 +196,9 @@ def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
     odd = sorted(set(values) - {f.name for f in fields(TrainConfig)})
     if odd:  # (a TypeError of the dataclass's)
         raise GmvhError(None, f"unknown training setting(s): {', '.join(odd)}")
+    defaults = TrainConfig()
+    for key, value in values.items():  # (a string for epochs was a TypeError in validate)
+        _check_value(key, value, getattr(defaults, key), None)
     cfg = TrainConfig(**values)
     cfg.validate()
     return cfg

@@ -176,7 +176,9 @@ def make_split(
         if len(keys) - n_val - n_test < 1:
             raise GmvhError(
                 dataset.root / mat,
-                f"{len(keys)} clips with force are too few for a train/val/test split (need >= 3)",
+                f"{len(keys)} clips with force are too few for a train/val/test split: "
+                f"{n_val} val and {n_test} test clips (val_frac {val_frac:g}, test_frac "
+                f"{test_frac:g}, at least one each) leave none to train on",
             )
         if split_by == "bed":
             beds = {k: b or "" for k, b in beds_of(by_mat[mat]).items()}
@@ -318,7 +320,7 @@ def tracked_frame_index(tracks_root: str | Path, clip: Clip) -> np.ndarray:
             "no tracks of this clip: the force window 'tracked' reads its "
             "tracked frames (track it, or train with force_window 'phase')",
         ) from None
-    except (KeyError, ValueError, OSError) as exc:
+    except NPZ_ERRORS as exc:  # (a cut file: zipfile.BadZipFile)
         raise GmvhError(path, f"unreadable tracks ({exc})") from None
 
 
