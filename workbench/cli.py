@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="gmvh",
         description="gmvh: learn granular-material properties from video and force "
-        "(simulate or ingest, track, train, evaluate, estimate, inspect).",
+        "(simulate or ingest, track, train, evaluate, estimate; inspect in the workbench).",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--version", action=_Version, nargs=0, help="version and git commit")

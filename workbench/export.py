@@ -377,7 +377,8 @@ def _estimate_lines(bench: Workbench, key: str) -> list[str]:
     near = ", ".join(f"{n} ({d:.2f})" for n, d, _ in est.nearest)
     lines.append(f"- nearest seen materials (calibrated on): {near}")
     material = key.split("/")[0]
-    if material not in bench.run.unseen:
+    if material in set(bench.calibration.ref_materials):  # (not "not unseen": another
+        # data set's clip of a material the run never saw is not one the calibration took)
         lines.append(f"- `{material}` is a seen material: the calibration was fit on its "
                      "clips, so this estimate is no test of the model (an unseen one's "
                      "is)")  # fmt: skip

@@ -226,3 +226,33 @@ def test_an_export_says_why_a_property_is_not_estimated(trained: Trained, tmp_pa
     assert "- size: " in part and "not available" not in part.split("- density")[0]
     assert ("- density (video alone): not available (0 seen material(s) with a known density "
             "in the calibration, at least 2 needed") in part  # fmt: skip
+
+
+def test_an_export_calls_only_a_calibrated_material_seen(trained: Trained, tmp_path: Path) -> None:
+    """The export said "`m` is a seen material: the calibration was fit on its clips" of every
+    material the run did not hold out, so also of another data set's material the run never
+    saw (`gmvh workbench RUN --data OTHER`); it is said now of the calibration's own materials
+    only."""
+    import json
+    import shutil
+
+    from wb_helpers import make_bench
+
+    from workbench import export
+    from workbench.demo_data import DEMO_MATERIALS
+
+    run = tmp_path / "run"
+    shutil.copytree(trained.run, run)
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({m: {"size": s, "density": d}
+                                 for m, (s, d) in DEMO_MATERIALS.items()}))  # fmt: skip
+    run_embed(run, marks=marks)
+    _, bench, _ = make_bench(run, tmp_path / "s")
+    seen = next(k for k in bench.run.latents.keys if not k.startswith("macaroni/"))
+    got = bench.clip_estimate(seen)
+    assert got is not None and seen.split("/")[0] in bench.calibration.ref_materials
+    said = "is a seen material: the calibration was fit on its clips"
+    assert said in "\n".join(export._estimate_lines(bench, seen))
+    bench.clip_estimate = lambda key, draws=0: got  # (the same latent, of a new material)
+    other = "\n".join(export._estimate_lines(bench, "gravel/c0001"))
+    assert "## Estimate of the clip shown" in other and said not in other
