@@ -333,6 +333,8 @@ def _force_estimate(
     df = density_from_force(cal.force_law, *force, _size_mm(cal, size_v), z, form, pcs)
     if not force[0] > 0:
         return None, form, f"the mean force over the phase is {force[0]:.3g} N (a drag pushes: > 0)"
+    if not force[1] > 0:  # (the Python API's: the CLI and meta.json refuse such a depth)
+        return None, form, f"the probe depth is {force[1]:.3g} m (the force law needs > 0)"
     if math.isnan(df):
         return None, form, f"the {form} form of the force law needs a size estimate"
     known = dict(cal.density_known)

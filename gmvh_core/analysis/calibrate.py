@@ -180,6 +180,9 @@ class Calibration:
             return f"predates the OOD score's version {OOD_SCORE_VERSION}"
         if self.force_law is not None and self.force_law.cv_rmse is None:
             return "predates the force law's tracks form"
+        if self.force_law is not None and self.ref_forces is None:  # (under class density
+            # marks the force's density was then placed on the class scale, unflagged)
+            return "predates the seen clips' forces kept beside its force law"
         return None
 
     def settings(self) -> CalibrationConfig:
