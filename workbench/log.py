@@ -330,8 +330,8 @@ def log_force_fit(
     frames = np.round(video_t * clip.meta.fps)
     _style(rec, FIT_TRUE, "true (normalized)", (30, 30, 30, 255))
     _style(rec, FIT_PRED, "predicted (normalized)", (234, 67, 53, 255))
-    _series(rec, FIT_TRUE, frames, video_t, true)
-    _series(rec, FIT_PRED, frames, video_t, predicted)
+    _series(rec, FIT_TRUE, frames, video_t, true, clip.meta.n_frames)
+    _series(rec, FIT_PRED, frames, video_t, predicted, clip.meta.n_frames)
     return len(true) + len(predicted)
 
 
@@ -426,7 +426,10 @@ def log_latents(
         static=True,
     )
     log_current(rec, keys, xy, current)
-    span = float(np.abs(xy).max()) * 1.1 if len(xy) else 1.0
+    # (1.0 without a clip, or with every clip at the origin: the axes and the legend were
+    # drawn at zero length on top of the clip)
+    span = float(np.abs(xy).max()) * 1.1 if len(xy) else 0.0
+    span = span if span > 0 and math.isfinite(span) else 1.0
     rec.log(
         LATENT_AXES,
         rr.LineStrips2D(
