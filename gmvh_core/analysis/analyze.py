@@ -183,7 +183,9 @@ def density_only_groups_report(
             "video_nearest_centroid_accuracy": _centroid_accuracy(z[m], mats[m]),
             "chance_accuracy": 1.0 / len(group),
             "force_density_estimate_kg_m3": est,
-            "force_assignment_accuracy": float(np.mean(np.array(force_pick) == mats[m])),
+            # (no clip with a force estimate: not known, not 0; a clip without one is a miss)
+            "force_assignment_accuracy": float(np.mean(np.array(force_pick) == mats[m]))
+            if np.isfinite(fd[m]).any() else math.nan,
         })  # fmt: skip
     return out
 
