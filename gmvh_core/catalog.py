@@ -195,7 +195,9 @@ def _check_field(name: str, value: Any, where: str, path: Path) -> Any:
         return value
     if name == "colour":
         ok = isinstance(value, list) and len(value) == 3
-        if not ok or not all(isinstance(c, int) and 0 <= c <= 255 for c in value):
+        if not ok or not all(
+            isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value
+        ):  # (true, false was taken as 1, 0 and written to meta.json as true, false)
             raise GmvhError(path, f"{where} must be [r, g, b] with integers 0..255")
         return (value[0], value[1], value[2])
     if name == "n_vertices":

@@ -94,6 +94,7 @@ class TrackBasis:
             raise GmvhError(path, f"inconsistent tracks basis (mean {mean.shape}, components "
                                   f"{comps.shape}, scale {scale.shape})")  # fmt: skip
         if int(np.prod(shape)) != len(mean):
-            raise GmvhError(path, f"tracks basis shape {tuple(shape)} does not match its "
+            raise GmvhError(path, f"tracks basis shape {tuple(int(v) for v in shape)} does not "
+                                  "match its "
                                   f"{len(mean)} values")  # fmt: skip
         return cls(mean, comps, scale, tuple(int(v) for v in shape))
