@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from test_ood_calibration_contracts import DENS, SIZES
+from test_ood_calibration_contracts import _embedding as _ood_embedding
 
 from gmvh_core.analysis.bootstrap import bootstrap_draws, estimate_latent, force_level_check
 from gmvh_core.analysis.calibrate import (
@@ -20,8 +22,6 @@ from gmvh_core.analysis.calibrate import (
     law_log_density,
 )
 
-SIZES = {"a": 1.0, "b": 2.0, "c": 3.0, "d": 4.5, "e": 6.0}  # seen, mm
-DENS = {"a": 800.0, "b": 1500.0, "c": 600.0, "d": 1200.0, "e": 1000.0}  # kg/m^3
 SIZE_CLASS = {"a": 0.0, "b": 0.0, "c": 1.0, "d": 1.0, "e": 2.0}  # marks: small..large
 DENS_CLASS = {"a": 0.0, "b": 2.0, "c": 0.0, "d": 1.0, "e": 1.0}  # marks: light..heavy
 DEPTH = 0.06
@@ -29,15 +29,7 @@ DEPTH = 0.06
 
 def _embedding(seed: int = 0, clips: int = 10) -> tuple[np.ndarray, list[str], list[str]]:
     """Raw latents [K, 3] on one log-size line plus clip noise; 2 clips a material held out."""
-    rng = np.random.default_rng(seed)
-    raw, mats, splits = [], [], []
-    for name, size in SIZES.items():
-        for k in range(clips):
-            s = math.log(size)
-            raw.append(np.array([3 * s + 1, 3 * s - 2, 0.0]) + rng.normal(0, 0.15, 3))
-            mats.append(name)
-            splits.append("train" if k < clips - 2 else "val")
-    return np.array(raw), mats, splits
+    return _ood_embedding(seed, clips, ("val", "val"))
 
 
 def _forces(

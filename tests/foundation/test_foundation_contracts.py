@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_recording import _force, _frames, _meta
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
@@ -20,7 +21,6 @@ from gmvh_core.io import (
     removed_if_unfinished,
 )
 from gmvh_core.recording import (
-    ClipMeta,
     Force,
     init_dataset,
     load_clip,
@@ -162,25 +162,6 @@ def test_an_npz_of_pickled_objects_or_another_kind_of_file_is_said_so(tmp_path: 
         "it holds pickled Python objects, which gmvh never loads: not a file gmvh wrote",
         "not an .npz file (corrupt, or another kind of file)",
     ]
-
-
-def _meta(**kw: object) -> ClipMeta:
-    base: dict[str, object] = dict(
-        clip_id="c000", material="sand", source="synthetic", fps=10.0, width=64, height=48,
-        n_frames=8, phase_start_s=0.1, phase_end_s=0.6, seed=1, roi_px=[10, 10, 20, 20],
-    )  # fmt: skip
-    base.update(kw)
-    return ClipMeta(**base)  # type: ignore[arg-type]
-
-
-def _frames(n: int = 8) -> list[np.ndarray]:
-    rng = np.random.default_rng(0)
-    return [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(n)]
-
-
-def _force() -> Force:
-    t = np.linspace(0, 0.8, 81)
-    return Force(t_s=t, fx_n=np.sin(t) + 1, fy_n=0.5 * t)
 
 
 @pytest.fixture
