@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -178,6 +179,18 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def _plain(value: Any) -> Any:
+    """A numpy number as Python's (np.int64 -> int, np.float32 -> float), in a list too; the
+    rest as it is."""
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, numbers.Integral) and type(value) not in (bool, int):
+        return int(value)
+    if isinstance(value, numbers.Real) and type(value) not in (bool, int, float):
+        return float(value)  # (np.float64 too: a float subclass, printed as np.float64(...))
+    return value
+
+
 def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
     """A TrainConfig from a preset name plus overrides (None values are ignored)."""
     values: dict[str, Any] = {}
@@ -196,6 +209,7 @@ def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
     odd = sorted(set(values) - {f.name for f in fields(TrainConfig)})
     if odd:  # (a TypeError of the dataclass's)
         raise GmvhError(None, f"unknown training setting(s): {', '.join(odd)}")
+    values = {k: _plain(v) for k, v in values.items()}  # (a script's np.int64 seed)
     defaults = TrainConfig()
     for key, value in values.items():  # (a string for epochs was a TypeError in validate)
         _check_value(key, value, getattr(defaults, key), None)

@@ -516,3 +516,15 @@ def test_a_cut_tracks_file_is_named_when_its_tracked_frames_are_read(tmp_path: P
     with pytest.raises(GmvhError, match=r"unreadable tracks \(") as err:
         tracked_frame_index(tmp_path, clip)  # type: ignore[arg-type]
     assert err.value.where == str(path)
+
+
+def test_make_config_takes_numpy_numbers_as_pythons() -> None:
+    """A script's `for seed in np.arange(3)` gave make_config np.int64 seeds, taken before its
+    type checks and to be taken still: as Python numbers, so config.json holds plain ones."""
+    cfg = make_config("tiny", seed=np.int64(3), epochs=np.int64(2), val_frac=np.float32(0.25),
+                      input_shape=list(np.array([3, 155, 49, 12])))  # fmt: skip
+    assert (cfg.seed, cfg.epochs, cfg.input_shape) == (3, 2, [3, 155, 49, 12])
+    assert type(cfg.seed) is int and type(cfg.val_frac) is float and cfg.val_frac == 0.25
+    assert all(type(v) is int for v in cfg.input_shape)
+    with pytest.raises(GmvhError, match="config key 'seed' must be int, not 2.5"):
+        make_config("tiny", seed=np.float64(2.5))
