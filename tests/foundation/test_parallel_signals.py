@@ -71,11 +71,17 @@ def _start(tmp_path: Path, n: int, slow: str) -> subprocess.Popen[bytes]:
 
 
 def _wait_started(tmp_path: Path, proc: subprocess.Popen[bytes], n: int) -> list[int]:
+    """The pids of the first n workers to mark a start (whole marks only: a worker's hidden
+    `.i` is its mark being written, and was read empty once when counted)."""
+
+    def marks() -> list[Path]:
+        return [p for p in (tmp_path / "started").iterdir() if not p.name.startswith(".")]
+
     deadline = time.monotonic() + 120
-    while len(list((tmp_path / "started").iterdir())) < n:
+    while len(marks()) < n:
         assert time.monotonic() < deadline and proc.poll() is None, "workers never started"
         time.sleep(0.05)
-    return [int(p.read_text()) for p in (tmp_path / "started").iterdir()]
+    return [int(p.read_text()) for p in marks()]
 
 
 def _wait_dead(pids: list[int]) -> None:
