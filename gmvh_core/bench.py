@@ -60,36 +60,33 @@ def default_destination() -> tuple[Path, Path | None]:
     return Path("bench") / "results.json", None
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 1.0) -> float:
-    """This machine's float32 matmul throughput with torch at its current thread count
-    (GFLOP/s, the best of at least `repeats` products, timed for at least `min_seconds`)."""
+def _matmul_times(n: int, repeats: int, min_seconds: float = 0.0) -> list[float]:
+    """Seconds of each n x n float32 product with torch at its current thread count, after one
+    warm-up: at least `repeats` of them, over at least `min_seconds`."""
     import torch
 
     a, b = torch.randn(n, n), torch.randn(n, n)
     a @ b
-    best, k, start = float("inf"), 0, time.perf_counter()
-    while k < repeats or time.perf_counter() - start < min_seconds:
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < repeats or time.perf_counter() - start < min_seconds:
         t = time.perf_counter()
         a @ b
-        best = min(best, time.perf_counter() - t)
-        k += 1
-    return 2 * n**3 / best / 1e9
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 1.0) -> float:
+    """This machine's float32 matmul throughput with torch at its current thread count
+    (GFLOP/s, the best of at least `repeats` products, timed for at least `min_seconds`)."""
+    return 2 * n**3 / min(_matmul_times(n, repeats, min_seconds)) / 1e9
 
 
 def matmul_sample(n: int = 1024, repeats: int = 10) -> float:
     """A quick sample of the matmul throughput (GFLOP/s, the median of `repeats` products), to
     pair with another timing made next to it: on this shared machine both move together with
     the neighbours' load (1024 x 1024 at 53-82 GFLOP/s minutes apart on one thread)."""
-    import torch
-
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    times.sort()
+    times = sorted(_matmul_times(n, repeats))
     return 2 * n**3 / times[len(times) // 2] / 1e9
 
 

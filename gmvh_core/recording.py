@@ -151,16 +151,14 @@ _STR = ("clip_id", "material", "source", "entry_edge")
 
 def _check_type(key: str, value: Any, where: Path | str) -> None:
     """One meta.json value against its field's type (numbers finite; bool is not a number)."""
-
-    number = finite_number
-
     ok = True
-    if key in _OPT_NUMBER and number(value) and value <= 0:  # (a depth of -0.02 read as a size
-        # form needing a size estimate; 0 went into calibration.json as NaN)
+    # (a depth of -0.02 read as a size form needing a size estimate; 0 went into
+    # calibration.json as NaN)
+    if key in _OPT_NUMBER and finite_number(value) and value <= 0:
         raise GmvhError(where, f"{key} must be > 0, or null where it is not known, not "
                         f"{json.dumps(value)}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
-        ok = number(value) or (key in _OPT_NUMBER and value is None)
+        ok = finite_number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"
     elif key in _INT or key == "seed":
         ok = (isinstance(value, int) and not isinstance(value, bool)) or (
@@ -173,7 +171,7 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
         ok, want = isinstance(value, bool), "true or false"
     elif key == "roi_px":
         ok = value is None or (
-            isinstance(value, list) and len(value) == 4 and all(number(v) for v in value)
+            isinstance(value, list) and len(value) == 4 and all(finite_number(v) for v in value)
         )
         want = "[x, y, w, h] (4 numbers) or null"
     elif key in ("material_params", "extra"):

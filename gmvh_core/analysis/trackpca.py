@@ -93,8 +93,8 @@ class TrackBasis:
         if comps.ndim != 2 or mean.shape != (comps.shape[0],) or scale.shape != (comps.shape[1],):
             raise GmvhError(path, f"inconsistent tracks basis (mean {mean.shape}, components "
                                   f"{comps.shape}, scale {scale.shape})")  # fmt: skip
-        if int(np.prod(shape)) != len(mean):
-            raise GmvhError(path, f"tracks basis shape {tuple(int(v) for v in shape)} does not "
-                                  "match its "
-                                  f"{len(mean)} values")  # fmt: skip
-        return cls(mean, comps, scale, tuple(int(v) for v in shape))
+        dims = tuple(int(v) for v in shape)
+        if int(np.prod(dims)) != len(mean):
+            raise GmvhError(path, f"tracks basis shape {dims} does not match its {len(mean)} "
+                                  "values")  # fmt: skip
+        return cls(mean, comps, scale, dims)
