@@ -42,6 +42,18 @@ def _tracks(rng: np.random.Generator, step: float) -> TrackResult:
     )
 
 
+def _three_rows() -> TrackResult:
+    """Tracks of 3 grid rows, where every other clip's have R: a clip of another shape."""
+    t = _tracks(np.random.default_rng(0), 1.0)
+    t.points, t.visible = t.points[:, :, :3], t.visible[:, :3]
+    t.fb_error, t.app_error, t.row_start_step = (
+        t.fb_error[:, :3],
+        t.app_error[:, :3],
+        t.row_start_step[:3],
+    )
+    return t
+
+
 def build_tiny(root: Path, seed: int = 0) -> Tiny:
     data, tracks = root / "data", root / "tracks"
     init_dataset(data)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import CLIPS, MATERIALS, N, R, T, Tiny, _tracks, build_tiny
+from conftest import CLIPS, MATERIALS, N, R, T, Tiny, _three_rows, build_tiny
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -268,13 +268,7 @@ def test_bad_tracks_shape_and_nan_force(tmp_path: Path) -> None:
     tiny = build_tiny(tmp_path / "bad", seed=1)
     ds = load_dataset(tiny.data)
     odd = ds.clips[1]
-    t = _tracks(np.random.default_rng(0), 1.0)
-    t.points, t.visible = t.points[:, :, :3], t.visible[:, :3]
-    t.fb_error, t.app_error, t.row_start_step = (
-        t.fb_error[:, :3],
-        t.app_error[:, :3],
-        t.row_start_step[:3],
-    )
+    t = _three_rows()
     t.save(tracks_path(tiny.tracks, odd.material, odd.clip_id))
     keys = [c.key for c in ds.clips[:3]]
     with pytest.raises(GmvhError, match=f"{odd.clip_id}.*tracks have shape"):

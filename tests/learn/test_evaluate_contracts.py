@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import CLIPS, N, R, T, Tiny, _tracks
+from conftest import CLIPS, N, R, T, Tiny, _three_rows
 
 import gmvh_core.learn.evaluate as evaluate_mod
 from gmvh_core.errors import GmvhError
@@ -225,13 +225,7 @@ def test_the_odd_shape_is_named_even_when_its_clip_comes_first(tiny: Tiny, tmp_p
     the first one read."""
     tracks = shutil.copytree(tiny.tracks, tmp_path / "tracks")
     keys = [c.key for c in load_dataset(tiny.data).clips[:3]]
-    t = _tracks(np.random.default_rng(0), 1.0)
-    t.points, t.visible = t.points[:, :, :3], t.visible[:, :3]
-    t.fb_error, t.app_error, t.row_start_step = (
-        t.fb_error[:, :3],
-        t.app_error[:, :3],
-        t.row_start_step[:3],
-    )
+    t = _three_rows()
     odd = tracks_path(tracks, *keys[0].split("/"))
     t.save(odd)
     with pytest.raises(GmvhError, match=re.escape(f"shape {(T, 3, N)} (T, R, N), the other 2 "

@@ -131,16 +131,6 @@ def test_rois_and_density_marks_of_several_clips_are_all_kept(
     assert saved["density_class"] == {"millet": "heavy", "macaroni": "medium"}
 
 
-def test_loading_a_session_made_on_other_tracks_is_refused(demo: DemoRun, tmp_path: Path) -> None:
-    """A session saved with another --tracks is refused on load (its ROIs were made on those)."""
-    state, _, _ = make_bench(demo.run, tmp_path)
-    other = S.Session(run=str(demo.run), tracks=str(tmp_path / "phone_tracks"), notes="phone")
-    S.save_session(tmp_path, "phone", other)
-    with pytest.raises(GmvhError, match=r"phone\.json: saved with --tracks .*phone_tracks, but"):
-        state.load("phone")
-    assert state.name == "test" and state.session.notes == ""
-
-
 @pytest.mark.parametrize(
     ("values", "message"),
     [

@@ -221,11 +221,16 @@ def test_changes_from_several_threads_at_once_are_all_kept(
     assert S.load_session(tmp_path, "test").size_class == {m: "large" for m in materials}
 
 
-def test_loading_a_session_of_another_data_set_is_refused(demo: DemoRun, tmp_path: Path) -> None:
+@pytest.mark.parametrize("flag", ["data", "tracks"])
+def test_loading_a_session_of_another_data_set_is_refused(
+    demo: DemoRun, tmp_path: Path, flag: str
+) -> None:
+    """A session saved with another --data or --tracks is refused on load (its ROIs and marks
+    were made on those)."""
     state, _, _ = make_bench(demo.run, tmp_path)
-    other = S.Session(run=str(demo.run), data=str(tmp_path / "phone_data"), notes="phone")
+    other = S.Session(run=str(demo.run), notes="phone", **{flag: str(tmp_path / f"phone_{flag}")})
     S.save_session(tmp_path, "phone", other)
-    with pytest.raises(GmvhError, match=r"phone\.json: saved with --data .*phone_data, but"):
+    with pytest.raises(GmvhError, match=rf"phone\.json: saved with --{flag} .*phone_{flag}, but"):
         state.load("phone")
     assert state.name == "test" and state.session.notes == ""
 
