@@ -26,6 +26,7 @@ from gmvh_core.io import (
     json_loads,
     npz_problem,
     read_json,
+    short,
 )
 
 log = logging.getLogger(__name__)
@@ -156,7 +157,7 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
     # calibration.json as NaN)
     if key in _OPT_NUMBER and finite_number(value) and value <= 0:
         raise GmvhError(where, f"{key} must be > 0, or null where it is not known, not "
-                        f"{json.dumps(value)}")  # fmt: skip
+                        f"{short(json.dumps(value))}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
         ok = finite_number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"
@@ -178,7 +179,7 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
         ok = isinstance(value, dict) or (key == "material_params" and value is None)
         want = "a JSON object"
     if not ok:
-        raise GmvhError(where, f"{key} must be {want}, not {json.dumps(value)}")
+        raise GmvhError(where, f"{key} must be {want}, not {short(json.dumps(value))}")
 
 
 def check_roi(roi: Iterable[float], width: int, height: int, where: Path | str) -> None:

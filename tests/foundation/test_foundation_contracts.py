@@ -535,3 +535,11 @@ def test_an_integer_past_a_floats_range_is_no_finite_number() -> None:
     )
     assert finite_number(10**300) and of_kind(3, "float") and not of_kind(True, "float")
     assert of_kind(math.inf, "float", finite=False) and not of_kind(math.inf, "float")
+
+
+def test_a_huge_value_in_meta_json_is_named_in_one_short_line(clip_dir: Path) -> None:
+    """The 401 digits of 10**400 were echoed whole in the error; the value is cut (io.short)."""
+    _edit_meta(clip_dir, depth_m=10**400)
+    with pytest.raises(GmvhError, match=r"depth_m must be a finite number, not 1000") as err:
+        load_clip(clip_dir)
+    assert "... (401 characters)" in str(err.value) and len(str(err.value)) < 400
