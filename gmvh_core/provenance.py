@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import importlib.metadata
 import platform
 import subprocess
@@ -67,6 +68,32 @@ def git_commit(repo: Path | None = None) -> str:
         return "unknown"
 
 
+def git_diff_digest(repo: Path | None = None) -> str | None:
+    """What `+dirty` leaves out: a digest of the uncommitted changes (`git diff HEAD` of the
+    tracked files, and the untracked files in the code folders, names and bytes), so that two
+    runs made from differently changed trees of one commit can be told apart. None where the
+    tree is clean or `git_commit` does not know it."""
+    where = (repo or Path(__file__).resolve().parent.parent).resolve()
+    if not git_commit(where).endswith("+dirty"):
+        return None
+
+    def git(*args: str) -> bytes:
+        return subprocess.run(
+            ["git", *args], cwd=where, capture_output=True, timeout=30, check=True
+        ).stdout
+
+    try:
+        digest = hashlib.sha256(git("diff", "HEAD", "--binary", "--no-color", "--no-ext-diff"))
+        names = git("ls-files", "-z", "--others", "--exclude-standard", "--", *CODE_DIRS)
+        for name in sorted(n for n in names.split(b"\0") if n):
+            digest.update(b"\0" + name + b"\0")
+            with contextlib.suppress(OSError):  # (removed meanwhile: its name alone)
+                digest.update((where / name.decode()).read_bytes())
+        return "sha256:" + digest.hexdigest()[:16]
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def code_label(commit: str, version: str) -> str:
     """How a report that people read names the code that made it: the package version and
     its commit, or the version alone where the commit is not known (a wheel install, no git,
@@ -108,5 +135,9 @@ def provenance() -> dict[str, Any]:
 def code_provenance() -> dict[str, Any]:
     """The gmvh commit and package versions (asked once per process): stored with each clip and
     each clip's tracks, so a data set or tracks folder made over several runs shows which code
-    made each part."""
-    return {"git_commit": git_commit(), "packages": package_versions()}
+    made each part. `git_diff` tells apart the changes of two `+dirty` trees (None: clean)."""
+    return {
+        "git_commit": git_commit(),
+        "git_diff": git_diff_digest(),
+        "packages": package_versions(),
+    }

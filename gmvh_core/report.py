@@ -32,8 +32,12 @@ MODEL_NAMES = {
 def made_by(rec: dict[str, Any]) -> list[str]:
     """The code a report's numbers were made with, from its JSON's provenance (a markdown
     report named none: only its JSON did), as a paragraph; none without a record."""
-    commit = (rec.get("provenance") or {}).get("git_commit")
-    return [f"Made by gmvh at commit `{commit}`.", ""] if commit else []
+    prov = rec.get("provenance") or {}
+    commit, diff = prov.get("git_commit"), prov.get("git_diff")
+    if not commit:
+        return []
+    changes = f" (its uncommitted changes: `{diff}`)" if diff else ""
+    return [f"Made by gmvh at commit `{commit}`{changes}.", ""]
 
 
 def classifier_epochs(c: dict[str, Any]) -> str:

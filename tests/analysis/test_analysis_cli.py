@@ -947,7 +947,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
         assert "ood_rate_seen_heldout" not in r and 0 <= r["ood_rate_seen_heldout_loo_force"] <= 1
     md = (tiny_run.run / "properties.md").read_text()
     assert "Leave-one-material-out" in md and "pca_tracks" in md
-    assert f"Made by gmvh at commit `{res['provenance']['git_commit']}`." in md
+    assert f"Made by gmvh at commit `{res['provenance']['git_commit']}`" in md
     assert "Out-of-distribution flag on the run's own clips" in md and "conformal" in md
     assert "(leave-one-out; the rates above" in md and f"video alone {flagged} of {n}" in md
     assert "heldout_video" not in ext["score"]  # the held-out parts stay in calibration.json

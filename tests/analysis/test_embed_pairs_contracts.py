@@ -284,3 +284,8 @@ def test_a_report_names_the_commit_of_its_numbers() -> None:
         "",
     ]
     assert made_by({}) == [] and made_by({"provenance": None}) == []
+    dirty = {"git_commit": "abc1234+dirty", "git_diff": "sha256:0123456789abcdef"}
+    assert made_by({"provenance": dirty})[0] == (
+        "Made by gmvh at commit `abc1234+dirty` "
+        "(its uncommitted changes: `sha256:0123456789abcdef`)."
+    )

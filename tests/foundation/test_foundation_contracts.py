@@ -474,6 +474,36 @@ def test_a_changed_tracked_file_anywhere_in_the_tree_makes_the_commit_dirty(
     assert git_commit(tree) == sha + "+dirty"
 
 
+def test_the_diff_digest_tells_two_changed_trees_of_one_commit_apart(tmp_path: Path) -> None:
+    """git_diff_digest is None on a clean tree and differs between two changes of one commit
+    (a tracked file's edit, an untracked code file), the same again for the same change."""
+    from gmvh_core.provenance import git_diff_digest
+
+    tree = tmp_path / "gmvh"
+    (tree / "gmvh_core").mkdir(parents=True)
+    code = tree / "gmvh_core" / "a.py"
+    code.write_text("x = 1\n")
+    _git(tree, "init", "-q")
+    _git(tree, "add", ".")
+    _git(tree, "commit", "-qm", "one")
+    assert git_diff_digest(tree) is None
+    code.write_text("x = 2\n")
+    two = git_diff_digest(tree)
+    code.write_text("x = 3\n")
+    three = git_diff_digest(tree)
+    assert two is not None and three is not None and two != three
+    code.write_text("x = 2\n")
+    assert git_diff_digest(tree) == two
+    (tree / "gmvh_core" / "new.py").write_text("y = 2\n")  # untracked code a run may import
+    with_new = git_diff_digest(tree)
+    assert with_new not in (None, two)
+    (tree / "gmvh_core" / "new.py").write_text("y = 3\n")
+    assert git_diff_digest(tree) not in (None, two, with_new)
+    code.write_text("x = 1\n")
+    (tree / "gmvh_core" / "new.py").unlink()
+    assert git_diff_digest(tree) is None
+
+
 def test_a_command_run_in_process_is_recorded_with_its_caller(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -74,7 +74,7 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     report = (run / "report.md").read_text()
     assert "| if |" in report and "Latent size sweep" in report
     # (the markdown names the code, as metrics.json does: it named none)
-    assert f"Made by gmvh at commit `{m['provenance']['git_commit']}`." in report
+    assert f"Made by gmvh at commit `{m['provenance']['git_commit']}`" in report
     # the tiny clips have no settled beds on record: split by clip, and the report says so
     assert m["split_by"] == "clip" and "split by clip: test clips may share" in report
     ablations = sorted(p.name for p in (run / "ablations").iterdir())
