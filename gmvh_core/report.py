@@ -301,7 +301,7 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
-    return shlex.join([*argv, "--out", out.name])
+    return shlex.join([*argv, "--out", out.resolve().name])  # (`gmvh publish .`: not '')
 
 
 def write_report(out: Path, state: dict[str, Any]) -> Path:
@@ -461,6 +461,15 @@ def _check_report_is_newest(out: Path) -> None:
     if recorded is not None:  # (by content: a copy's files all have new times)
         now = _source_digests(out)
         later = [n for n in names if now.get(n) != recorded.get(n)]
+        # a file it describes removed since: its numbers would be published without the file
+        # they are from (not the checkpoints, which are not published: removed to save room,
+        # they change no number)
+        gone = [n for n in recorded if n not in now and not n.startswith("run/checkpoints/")]
+        if gone:
+            raise GmvhError(out / "REPORT.md", f"describes {', '.join(sorted(gone)[:3])}"
+                            f"{f' (+{len(gone) - 3} more)' if len(gone) > 3 else ''}, removed "
+                            "since it was written: run `gmvh reproduce` again with the study's "
+                            "flags to write them and the report anew, then publish")  # fmt: skip
     else:
         report_time = (out / "REPORT.md").stat().st_mtime
         later = [n for n in names if (out / n).stat().st_mtime > report_time]
