@@ -47,20 +47,49 @@ def cpu_share() -> int:
     return max(1, min(cores, quota) if quota else cores)
 
 
-def _cgroup_cpus(root: str = "/sys/fs/cgroup") -> int | None:
+def _cgroup_cpus(root: str = "/sys/fs/cgroup", own: str = "/proc/self/cgroup") -> int | None:
     """The CPUs a cgroup quota allows this process (rounded up), or None where none is set:
-    cgroup v2's cpu.max ("200000 100000"), else v1's cpu.cfs_quota_us / cpu.cfs_period_us."""
-    base = Path(root)
-    for files in (["cpu.max"], ["cpu/cpu.cfs_quota_us", "cpu/cpu.cfs_period_us"]):
-        try:
-            text = [w for f in files for w in (base / f).read_text().split()]
-            quota, period = text[0], text[1]
-            if quota in ("max", "-1"):
-                return None
-            return max(1, -(-int(quota) // int(period)))
-        except (OSError, ValueError, IndexError):
-            continue
+    cgroup v2's cpu.max ("200000 100000"), else v1's cpu.cfs_quota_us / cpu.cfs_period_us. The
+    quota is the smallest along the process's own cgroup (`own` names it: a systemd slice's
+    CPUQuota sits on a nested one) and its parents up to `root` (a container's own)."""
+    v2, v1 = _own_cgroups(own)
+    v1_files = ("cpu.cfs_quota_us", "cpu.cfs_period_us")
+    for top, files, path in ((Path(root), ("cpu.max",), v2), (Path(root, "cpu"), v1_files, v1)):
+        parts = [p for p in path.split("/") if p not in ("", ".", "..")]
+        # (the process's own cgroup first, then its parents)
+        read = [_quota(top.joinpath(*parts[:d]), files) for d in range(len(parts), -1, -1)]
+        if any(found for found, _ in read):  # (a file of this cgroup version was there)
+            return min((cpus for _, cpus in read if cpus is not None), default=None)
     return None
+
+
+def _quota(folder: Path, files: tuple[str, ...]) -> tuple[bool, int | None]:
+    """(its files are there, one cgroup's CPU quota in whole CPUs rounded up: None for none,
+    "max" or "-1")."""
+    try:
+        words = [w for f in files for w in (folder / f).read_text().split()]
+        quota, period = words[0], words[1]
+        return True, None if quota in ("max", "-1") else max(1, -(-int(quota) // int(period)))
+    except (OSError, ValueError, IndexError):
+        return False, None
+
+
+def _own_cgroups(own: str) -> tuple[str, str]:
+    """This process's cgroup v2 path and v1 cpu controller's path, from /proc/self/cgroup
+    ("0::/user.slice/x.scope", "4:cpu,cpuacct:/docker/abc"); "/" where it names none."""
+    v2 = v1 = "/"
+    try:
+        lines = Path(own).read_text().splitlines()
+    except OSError:
+        return v2, v1
+    for line in lines:
+        hier, _, rest = line.partition(":")
+        controllers, _, path = rest.partition(":")
+        if hier == "0" and not controllers:
+            v2 = path or "/"
+        elif "cpu" in controllers.split(","):
+            v1 = path or "/"
+    return v2, v1
 
 
 _BUSY = False  # a pool worker: inside a task (set by _in_share)
