@@ -43,7 +43,9 @@ def quat_matrix(wxyz: Any) -> np.ndarray:
 def screen_to_pixel(
     camera: Any, u: float, v: float, width: int, height: int
 ) -> tuple[float, float]:
-    """A screen point (0..1, OpenCV) -> image pixel (x, y) where its ray meets frame 0."""
+    """A screen point (0..1, OpenCV) -> image pixel (x, y) where its ray meets frame 0's
+    plane; (nan, nan) where it does not (a ray along the plane, or one that meets it only
+    behind the camera: a view turned away from the frame)."""
     t = math.tan(float(camera.fov) / 2)
     d_cam = np.array([(2 * u - 1) * t * float(camera.aspect), (2 * v - 1) * t, 1.0])
     d = quat_matrix(camera.wxyz) @ d_cam
@@ -51,6 +53,8 @@ def screen_to_pixel(
     if abs(d[2]) < 1e-9:
         return (math.nan, math.nan)
     s = -p[2] / d[2]
+    if not s > 0:
+        return (math.nan, math.nan)
     wx, wy = p[0] + s * d[0], p[1] + s * d[1]
     return (wx / SCALE + width / 2, wy / SCALE + height / 2)
 
@@ -66,8 +70,11 @@ def dragged_roi(
     camera: Any, lo: tuple[float, float], hi: tuple[float, float], width: int, height: int
 ) -> tuple[list[int], bool]:
     """Two screen corners -> (x, y, w, h in pixels clipped to the frame, whether the
-    rectangle reached past the frame and was clipped)."""
+    rectangle reached past the frame and was clipped). A corner whose ray misses the frame's
+    plane gives no area, clipped: beside the frame."""
     (x0, y0), (x1, y1) = (screen_to_pixel(camera, *c, width, height) for c in (lo, hi))
+    if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+        return [0, 0, 0, 0], True
     xa, xb = sorted((min(max(x0, 0), width), min(max(x1, 0), width)))
     ya, yb = sorted((min(max(y0, 0), height), min(max(y1, 0), height)))
     roi = [int(round(xa)), int(round(ya)), int(round(xb - xa)), int(round(yb - ya))]
