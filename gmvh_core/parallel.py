@@ -55,7 +55,11 @@ def _cgroup_cpus(root: str = "/sys/fs/cgroup", own: str = "/proc/self/cgroup") -
     v2, v1 = _own_cgroups(own)
     v1_files = ("cpu.cfs_quota_us", "cpu.cfs_period_us")
     for top, files, path in ((Path(root), ("cpu.max",), v2), (Path(root, "cpu"), v1_files, v1)):
-        parts = [p for p in path.split("/") if p not in ("", ".", "..")]
+        # (a path with '..' lies outside this namespace's root, where its name may be
+        # another cgroup's: the root's own quota alone then)
+        parts = (
+            [] if ".." in path.split("/") else [p for p in path.split("/") if p not in ("", ".")]
+        )
         # (the process's own cgroup first, then its parents)
         read = [_quota(top.joinpath(*parts[:d]), files) for d in range(len(parts), -1, -1)]
         if any(found for found, _ in read):  # (a file of this cgroup version was there)

@@ -6,6 +6,7 @@ import contextlib
 import functools
 import hashlib
 import importlib.metadata
+import os
 import platform
 import subprocess
 import sys
@@ -13,6 +14,9 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from gmvh_core.errors import GmvhError
+from gmvh_core.io import feed_file
 
 _PACKAGES = (
     "gmvh",
@@ -69,12 +73,14 @@ def git_commit(repo: Path | None = None) -> str:
 
 
 def git_diff_digest(repo: Path | None = None) -> str | None:
-    """What `+dirty` leaves out: a digest of the uncommitted changes (`git diff HEAD` of the
-    tracked files, and the untracked files in the code folders, names and bytes), so that two
-    runs made from differently changed trees of one commit can be told apart. None where the
-    tree is clean or `git_commit` does not know it."""
+    """What `+dirty` leaves out: a digest of the uncommitted changes (the tracked files' diff
+    against HEAD, and the untracked files in the code folders: names and bytes, a link's
+    target as git records it), so that two runs made from differently changed trees of one
+    commit can be told apart. None where the tree is clean or `git_commit` does not know it.
+    Plumbing commands, so that a user's diff settings (diff.noprefix, textconv drivers) do
+    not change it."""
     where = (repo or Path(__file__).resolve().parent.parent).resolve()
-    if not git_commit(where).endswith("+dirty"):
+    if not git_commit(where).endswith("+dirty"):  # (its `git status` refreshed the index)
         return None
 
     def git(*args: str) -> bytes:
@@ -83,30 +89,36 @@ def git_diff_digest(repo: Path | None = None) -> str | None:
         ).stdout
 
     try:
-        digest = hashlib.sha256(git("diff", "HEAD", "--binary", "--no-color", "--no-ext-diff"))
+        digest = hashlib.sha256(git("diff-index", "-p", "--binary", "--full-index",
+                                    "--no-textconv", "--no-ext-diff", "HEAD", "--"))  # fmt: skip
         names = git("ls-files", "-z", "--others", "--exclude-standard", "--", *CODE_DIRS)
         for name in sorted(n for n in names.split(b"\0") if n):
             digest.update(b"\0" + name + b"\0")
+            path = where / os.fsdecode(name)
             with contextlib.suppress(OSError):  # (removed meanwhile: its name alone)
-                digest.update((where / name.decode()).read_bytes())
+                if path.is_symlink():  # (not followed: a link to a FIFO would hang)
+                    digest.update(b"link " + os.fsencode(os.readlink(path)))
+                elif path.is_file():
+                    feed_file(digest, path)
         return "sha256:" + digest.hexdigest()[:16]
-    except (OSError, subprocess.SubprocessError):
+    except (OSError, subprocess.SubprocessError, GmvhError):
         return None
 
 
-def code_label(commit: str, version: str) -> str:
+def code_label(commit: str, version: str, diff: str | None = None) -> str:
     """How a report that people read names the code that made it: the package version and
-    its commit, or the version alone where the commit is not known (a wheel install, no git,
-    a checkout git refuses to read), since commit "unknown" alone would make two versions'
-    runs look the same."""
+    its commit (with the digest of its uncommitted changes, `git_diff_digest`, where given),
+    or the version alone where the commit is not known (a wheel install, no git, a checkout
+    git refuses to read), since commit "unknown" alone would make two versions' runs look the
+    same."""
     if commit == "unknown":
         return f"gmvh {version} (commit unknown)"
-    return f"gmvh {version} at commit `{commit}`"
+    return f"gmvh {version} at commit `{commit}`" + (f" (changes `{diff}`)" if diff else "")
 
 
 def this_code() -> str:
     """`code_label` of the code running now."""
-    return code_label(git_commit(), package_versions()["gmvh"])
+    return code_label(git_commit(), package_versions()["gmvh"], git_diff_digest())
 
 
 _CALLED = threading.local()  # the gmvh command a caller (`gmvh demo`'s stages) runs in-process

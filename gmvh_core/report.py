@@ -7,6 +7,7 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shlex
 import shutil
@@ -239,6 +240,8 @@ def stage_commits(s: dict[str, Any]) -> str:
     seconds: dict[str, float] = {}
     for run in s.get("history") or []:
         c = f"`{run.get('commit') or 'n/a'}`"
+        if run.get("git_diff"):  # (two changed trees of one commit are two codes)
+            c += f" (changes `{run['git_diff']}`)"
         if run.get("commit") == "unknown" and run.get("gmvh"):  # (no checkout: its version)
             c = f"gmvh {run['gmvh']} (commit unknown)"
         seconds[c] = seconds.get(c, 0.0) + float(run.get("seconds") or 0.0)
@@ -301,7 +304,8 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
-    return shlex.join([*argv, "--out", out.resolve().name])  # (`gmvh publish .`: not '')
+    # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
+    return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 
 
 def write_report(out: Path, state: dict[str, Any]) -> Path:

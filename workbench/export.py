@@ -280,7 +280,8 @@ def report(bench: Workbench, has_map: bool, force_note: str) -> str:
     lines = [
         f"# gmvh workbench report: {bench.run.run.name}",
         "",
-        f"- made by {code_label(made['git_commit'], versions['gmvh'])} (rerun-sdk "
+        f"- made by {code_label(made['git_commit'], versions['gmvh'], made.get('git_diff'))} "
+        f"(rerun-sdk "
         f"{versions['rerun-sdk']}, viser {versions['viser']})",
         f"- run: `{bench.run.run.resolve()}`",
         f"- data: `{bench.run.dataset.root.resolve()}` ({len(bench.run.dataset.clips)} clips, "

@@ -17,10 +17,10 @@ The rule (documented in docs/INGEST.md) works for a force that plateaus along th
 4. End: the same fit on the time-reversed record around the last crossing (flat tail, fall,
    drag). The fall is the stop only when the tail stays at most `drop_frac` of the way from the
    baseline to the drag level (the median force between the two knees), more than
-   `min_contrast` noise units below the force at the fall's knee, and for at least
-   `min_tail_s`; the phase then ends where the force was last `end_frac` (80%) of the way up
-   from the tail to the drag level.
-   Otherwise the drag runs to the end of the record, and so does the phase.
+   `min_contrast` noise units below the force at the fall's knee, and the record goes on
+   for at least `min_tail_s` after the fall begins; the phase then ends where the force was
+   last `end_frac` (80%) of the way up from the tail to the drag level. Otherwise the drag
+   runs to the end of the record, and so does the phase.
 """
 
 from __future__ import annotations

@@ -358,3 +358,32 @@ def test_publish_of_the_current_folder_names_the_study_in_its_command(
     dest = publish_study(Path("."), tmp_path / "pub")
     readme = (dest / "README.md").read_text()
     assert "gmvh reproduce --preset tiny --out study\n" in readme
+
+
+def test_a_study_published_through_a_symlink_keeps_the_links_name(tmp_path: Path) -> None:
+    """The README's reproduce command names the folder as the user gave it (a symlink's own
+    name), not the place the link points to."""
+    out = _study(tmp_path)
+    (tmp_path / "mystudy").symlink_to(out)
+    dest = publish_study(tmp_path / "mystudy", tmp_path / "pub")
+    assert "gmvh reproduce --preset tiny --out mystudy\n" in (dest / "README.md").read_text()
+
+
+def test_two_changed_trees_of_one_commit_are_two_codes_in_the_stage_table() -> None:
+    """stage_commits: runs of one commit with other uncommitted changes (git_diff) are listed
+    apart, each with its seconds; code_label names the changes beside the commit."""
+    from gmvh_core.provenance import code_label
+    from gmvh_core.report import stage_commits
+
+    stage = {"history": [
+        {"commit": "abc+dirty", "git_diff": "sha256:1111", "seconds": 10.0},
+        {"commit": "abc+dirty", "git_diff": "sha256:2222", "seconds": 5.0},
+        {"commit": "abc+dirty", "git_diff": "sha256:1111", "seconds": 2.5},
+    ]}  # fmt: skip
+    assert stage_commits(stage) == (
+        "`abc+dirty` (changes `sha256:1111`) 12.5 s, `abc+dirty` (changes `sha256:2222`) 5.0 s"
+    )
+    assert code_label("abc+dirty", "0.1.0", "sha256:1111") == (
+        "gmvh 0.1.0 at commit `abc+dirty` (changes `sha256:1111`)"
+    )
+    assert code_label("abc", "0.1.0") == "gmvh 0.1.0 at commit `abc`"

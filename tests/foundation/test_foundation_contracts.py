@@ -504,6 +504,36 @@ def test_the_diff_digest_tells_two_changed_trees_of_one_commit_apart(tmp_path: P
     assert git_diff_digest(tree) is None
 
 
+def test_the_diff_digest_is_the_changes_own_not_the_users_git_settings(tmp_path: Path) -> None:
+    """git_diff_digest reads the same with diff.noprefix set; an untracked code file with a
+    name that is not UTF-8, or a link to a FIFO (not followed), gives a digest, not a hang or
+    a traceback."""
+    from gmvh_core.provenance import git_diff_digest
+
+    tree = tmp_path / "gmvh"
+    (tree / "gmvh_core").mkdir(parents=True)
+    code = tree / "gmvh_core" / "a.py"
+    code.write_text("x = 1\n")
+    _git(tree, "init", "-q")
+    _git(tree, "add", ".")
+    _git(tree, "commit", "-qm", "one")
+    code.write_text("x = 2\n")
+    plain = git_diff_digest(tree)
+    _git(tree, "config", "diff.noprefix", "true")
+    _git(tree, "config", "diff.mnemonicPrefix", "true")
+    assert git_diff_digest(tree) == plain is not None
+    os.utime(code, (1, 1))  # (a new file time alone changes nothing)
+    assert git_diff_digest(tree) == plain
+    (tree / "gmvh_core").joinpath(os.fsdecode(b"caf\xe9.py")).write_text("y = 1\n")
+    odd = git_diff_digest(tree)
+    assert odd not in (None, plain)
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    (tree / "gmvh_core" / "link").symlink_to(fifo)
+    linked = git_diff_digest(tree)  # (a read of the FIFO would block here)
+    assert linked not in (None, plain, odd)
+
+
 def test_a_command_run_in_process_is_recorded_with_its_caller(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -109,6 +109,13 @@ def test_a_quota_on_the_process_own_nested_cgroup_is_read(tmp_path: Path) -> Non
     (v1 / "cpu" / "docker" / "abc" / "cpu.cfs_period_us").write_text("100000\n")
     assert parallel._cgroup_cpus(str(v1), str(own)) == 3
     assert parallel._cgroup_cpus(str(v1), str(tmp_path / "no_such_file")) is None
+    # a cgroup outside this namespace's root ("/../other.scope"): not one of the same name
+    # below the root, whose quota is another's; the root's own counts
+    (root / "other.scope").mkdir()
+    (root / "other.scope" / "cpu.max").write_text("100000 100000\n")
+    (root / "cpu.max").write_text("400000 100000\n")
+    own.write_text("0::/../other.scope\n")
+    assert parallel._cgroup_cpus(str(root), str(own)) == 4
 
 
 def test_one_worker_runs_the_tasks_in_this_process() -> None:
