@@ -183,8 +183,9 @@ def evaluate(args: argparse.Namespace) -> int:
     check_writes_into(args.run, "gmvh evaluate", "its metrics, report, figures and baseline runs")
     with writing(args.run, "gmvh evaluate", ["evaluate"]):  # (its baselines, metrics and report)
         metrics = evaluate_run(
-            Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True
-        )
+            Path(args.run), baselines=not args.skip_baselines, sweep=sweep, figures=True,
+            inits=args.inits,
+        )  # fmt: skip
     for line in evaluate_summary(read_json(metrics)):  # (it printed no result at all)
         print(line)
     print(f"metrics written to {metrics}, the report to {metrics.parent / 'report.md'}")
@@ -210,6 +211,16 @@ def evaluate_summary(m: dict[str, Any]) -> list[str]:
     if points:
         test, unseen = f(points.get("test_ratio_to_if")), f(points.get("unseen_ratio_to_if"))
         lines.append(f"  points / IF: test {test}, unseen {unseen} (below 1: points do better)")
+    inits = m.get("comparison_inits") or {}
+    if inits.get("models"):
+        p = inits["models"]["points"]
+        lines.append(
+            f"  points / IF over {inits['inits']} trainings each: mean MSE test "
+            f"{f(p.get('test_mse_mean_ratio_to_if'))}, unseen "
+            f"{f(p.get('unseen_mse_mean_ratio_to_if'))}; ensembles test "
+            f"{f(p.get('ensemble_test_mse_ratio_to_if'))}, unseen "
+            f"{f(p.get('ensemble_unseen_mse_ratio_to_if'))}"
+        )
     cls = m.get("classifier") or {}
     if "test_accuracy" in cls:
         lines.append(f"classifier (video + force -> material): test accuracy "
@@ -227,4 +238,9 @@ def register(sub: Any) -> None:
     e.add_argument(
         "--sweep", type=latent_sizes, default=DEFAULT_SWEEP, help="latent sizes ('' for none)"
     )
+    e.add_argument(
+        "--inits", type=int_at_least(1), default=1, metavar="N",
+        help="train IF, VF and the points N times each on the split (other training seeds): "
+        "their mean MSE and their ensemble's, beside the first training's",
+    )  # fmt: skip
     e.set_defaults(func=evaluate)

@@ -308,6 +308,53 @@ def comparison(
     return table
 
 
+# the training seed of a comparison model's j-th extra training (its split stays the main run's)
+INIT_SEED_STEP = 1000
+
+
+def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
+    """IF, VF and tracked points each trained `inits` times on the main run's split and force
+    scaling, differing only in their training seed (initialization and batch order): each
+    training's test and unseen MSE, their mean and sd, and the MSE of the trainings' mean
+    predicted curve (an ensemble), with the ratios of both to IF's. One training's ratio moves
+    with its luck: on the 20-clip study it read 0.937 to 1.033 where 5 trainings' means read
+    0.974 to 0.989 (docs/RESULTS.md). The first training of each is the one `comparison`
+    scores; the others train into `RUN/ablations/<model>_<norm>_init<j>`."""
+    norm = main.cfg.force_norm
+    seeds = [main.cfg.seed + INIT_SEED_STEP * j for j in range(inits)]
+    out: dict[str, Any] = {"inits": inits, "force_norm": norm, "seeds": seeds, "models": {}}
+    for model in ("if", "vf", "points"):
+        runs = [main if model == "points" else ablation(main, f"{model}_{norm}", model=model,
+                                                        force_norm=norm)]  # fmt: skip
+        runs += [ablation(main, f"{model}_{norm}_init{j}", model=model, force_norm=norm,
+                          seed=seeds[j]) for j in range(1, inits)]  # fmt: skip
+        row: dict[str, Any] = {}
+        for part in ("test", "unseen"):
+            keys = getattr(main.split, part)
+            if not keys:
+                row.update({f"{part}_mse": None, f"{part}_mse_mean": None,
+                            f"{part}_mse_sd": None, f"ensemble_{part}_mse": None})  # fmt: skip
+                continue
+            preds, truth = [], None
+            for run in runs:
+                ex = run.examples(keys)
+                truth = run.normalize_force(ex.force)
+                preds.append(run.predict(ex.x))
+            each = [float(((p - truth) ** 2).mean()) for p in preds]
+            row[f"{part}_mse"] = each
+            row[f"{part}_mse_mean"] = float(np.mean(each))
+            row[f"{part}_mse_sd"] = float(np.std(each))
+            row[f"ensemble_{part}_mse"] = float(((np.mean(preds, axis=0) - truth) ** 2).mean())
+        out["models"][model] = row
+    ref = out["models"]["if"]
+    for row in out["models"].values():
+        for part in ("test", "unseen"):
+            for key in (f"{part}_mse_mean", f"ensemble_{part}_mse"):
+                got, base = row[key], ref[key]
+                row[f"{key}_ratio_to_if"] = got / base if got is not None and base else None
+    return out
+
+
 def latent_sweep(main: TrainedRun, sizes: list[int]) -> dict[str, Any]:
     """Best validation MSE of the points model for each latent size."""
     out: dict[str, Any] = {}
@@ -330,10 +377,17 @@ def evaluate_run(
     sweep: list[int] | None = None,
     figures: bool = True,
     both_norms: bool = True,
+    inits: int = 1,
 ) -> Path:
-    """Write `RUN/metrics.json` (+ `report.md` and `figures/`); returns the metrics path."""
+    """Write `RUN/metrics.json` (+ `report.md` and `figures/`); returns the metrics path.
+    `inits` > 1 trains IF, VF and the points that many times each (`init_comparison`)."""
     if sweep and min(sweep) < 2:  # (said before the baselines train, not after)
         raise GmvhError(None, f"latent sizes of the sweep must be at least 2, not {min(sweep)}")
+    if inits < 1:
+        raise GmvhError(None, f"--inits must be at least 1, not {inits}")
+    if inits > 1 and not baselines:
+        raise GmvhError(None, f"--inits {inits} trains the baselines {inits} times each: "
+                        "not with --skip-baselines")  # fmt: skip
     main = load_run(run_dir)
     if main.cfg.model != "points":
         raise GmvhError(main.path, f"evaluate a tracked-points run, not a {main.cfg.model!r} run")
@@ -349,6 +403,8 @@ def evaluate_run(
         metrics["comparison"] = comparison(main, both_norms, metrics["main"])
         cls = classifier_run(main)
         metrics["classifier"] = {**score_classifier(cls), "pairs": classifier_pairs(cls)}
+        if inits > 1:
+            metrics["comparison_inits"] = init_comparison(main, inits)
     if sweep:
         metrics["latent_sweep"] = latent_sweep(main, sweep)
     from gmvh_core.report import paper_reference

@@ -177,6 +177,43 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
             "ms/case times the model alone on one clip already in memory (no video decoding, "
             "no tracking); train min is this machine's wall time.",
         ]
+    lines += _inits_lines(metrics)
+    return lines
+
+
+def _inits_lines(metrics: dict[str, Any]) -> list[str]:
+    """`gmvh evaluate --inits N`: each model trained N times on the split."""
+    block = metrics.get("comparison_inits")
+    if not block:
+        return []
+
+    def pm(row: dict[str, Any], part: str) -> str:
+        mean, sd = row.get(f"{part}_mse_mean"), row.get(f"{part}_mse_sd")
+        return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
+
+    n, norm = block["inits"], block["force_norm"]
+    lines = [
+        "",
+        f"## {n} trainings of each model (force scaled per {norm})",
+        "",
+        f"Each model trained {n} times on the same split with training seeds "
+        f"{', '.join(str(v) for v in block['seeds'])} (initialization and batch order; the "
+        "first is the training above): the mean ± sd of their MSEs, and the MSE of their mean "
+        "predicted curve (the ensemble). One training's ratio to IF moves with its luck.",
+        "",
+        "| method | test MSE | ensemble test | unseen MSE | ensemble unseen | test / IF (mean, "
+        "ensemble) | unseen / IF (mean, ensemble) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for model, row in block["models"].items():
+        lines.append(
+            f"| {model} | {pm(row, 'test')} | {_fmt(row['ensemble_test_mse'])} | "
+            f"{pm(row, 'unseen')} | {_fmt(row['ensemble_unseen_mse'])} | "
+            f"{_fmt(row['test_mse_mean_ratio_to_if'])}, "
+            f"{_fmt(row['ensemble_test_mse_ratio_to_if'])} | "
+            f"{_fmt(row['unseen_mse_mean_ratio_to_if'])}, "
+            f"{_fmt(row['ensemble_unseen_mse_ratio_to_if'])} |"
+        )
     return lines
 
 

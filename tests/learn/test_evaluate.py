@@ -239,3 +239,49 @@ def test_a_dataset_scaled_run_scores_with_its_stored_scale(tiny: Tiny, tmp_path:
     assert got[len(run.split.test) :].max() > 1.0
     want = ((run.predict(ex.x) - by_hand) ** 2).mean(axis=1)
     np.testing.assert_allclose(per_clip_mse(run, ex), want, rtol=1e-5)
+
+
+def test_several_trainings_of_each_model_give_means_and_an_ensemble(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """--inits 2: IF, VF and points each trained again on the same split with another
+    training seed; metrics hold each training's MSE, their mean and sd, the MSE of their mean
+    curve, and the ratios of both to IF; the report has their table."""
+    cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), unseen=["litter"],
+                      epochs=2, batch_size=4)  # fmt: skip
+    run = train_run(cfg, tmp_path / "run")
+    m = json.loads(evaluate_run(run, sweep=None, both_norms=False, inits=2).read_text())
+    block = m["comparison_inits"]
+    assert block["inits"] == 2 and block["seeds"] == [cfg.seed, cfg.seed + 1000]
+    main = load_run(run)
+    for model in ("if", "vf", "points"):
+        first = main if model == "points" else load_run(run / "ablations" / f"{model}_clip")
+        again = load_run(run / "ablations" / f"{model}_clip_init1")
+        assert again.cfg.seed == cfg.seed + 1000 and again.cfg.model == model
+        assert again.split == main.split
+        row = block["models"][model]
+        assert row["test_mse"][0] == pytest.approx(m["comparison"]["clip"][model]["test_mse"])
+        for part in ("test", "unseen"):
+            keys = getattr(main.split, part)
+            ex = first.examples(keys)
+            truth = first.normalize_force(ex.force)
+            p1, p2 = first.predict(ex.x), again.predict(again.examples(keys).x)
+            each = [float(((p - truth) ** 2).mean()) for p in (p1, p2)]
+            assert row[f"{part}_mse"] == pytest.approx(each)
+            assert row[f"{part}_mse_mean"] == pytest.approx((each[0] + each[1]) / 2)
+            assert row[f"{part}_mse_sd"] == pytest.approx(abs(each[0] - each[1]) / 2)
+            ens = float((((p1 + p2) / 2 - truth) ** 2).mean())
+            assert row[f"ensemble_{part}_mse"] == pytest.approx(ens)
+            assert ens <= max(each)  # (the mean curve's error is at most the worse one's)
+    points, ref = block["models"]["points"], block["models"]["if"]
+    assert points["test_mse_mean_ratio_to_if"] == pytest.approx(
+        points["test_mse_mean"] / ref["test_mse_mean"]
+    )
+    assert ref["ensemble_unseen_mse_ratio_to_if"] == 1.0
+    report = (run / "report.md").read_text()
+    assert "## 2 trainings of each model (force scaled per clip)" in report
+    assert f"| points | {points['test_mse_mean']:.4f} ± {points['test_mse_sd']:.4f} |" in report
+    with pytest.raises(GmvhError, match="not with --skip-baselines"):
+        evaluate_run(run, baselines=False, inits=2)
+    with pytest.raises(GmvhError, match="at least 1, not 0"):
+        evaluate_run(run, inits=0)
