@@ -161,7 +161,10 @@ def _run(args: argparse.Namespace, root: Path) -> tuple[dict[str, Any], dict[str
         "mp4_bytes": clip.video_path.stat().st_size,
         "rrd_minus_mp4_mb": (rrd.stat().st_size - clip.video_path.stat().st_size) / 1e6,
         "gui_to_rerun_ms_median": statistics.median(ms),
-        "gui_to_rerun_ms_p90": statistics.quantiles(ms, n=10)[-1] if len(ms) > 1 else ms[0],
+        # (inclusive: the default's exclusive method reads past the largest of a few changes)
+        "gui_to_rerun_ms_p90": (
+            statistics.quantiles(ms, n=10, method="inclusive")[-1] if len(ms) > 1 else ms[0]
+        ),
         "gui_to_rerun_ms_max": max(ms),
         "gui_to_rerun_ms_all": [round(v, 1) for v in ms],
     }
