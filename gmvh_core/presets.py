@@ -34,6 +34,7 @@ class PipelineConfig:
     controlled_clips: int = 2  # clips per controlled material
     sweep: tuple[int, ...] = ()  # latent sizes of the validation-loss sweep (empty: skip)
     baselines: bool = True  # train IF, VF and classifier baselines in evaluate
+    inits: int = 1  # trainings of IF, VF and the points in evaluate (`gmvh evaluate --inits`)
     analyze_seeds: int = 3  # seeds of the controls in analyze
     lomo: bool = False  # leave-one-material-out evaluation in analyze
     lomo_clips: int = 10  # clips per material in the LOMO runs

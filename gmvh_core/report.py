@@ -162,6 +162,41 @@ def comparison_section(
     return lines
 
 
+def inits_section(metrics: dict[str, Any]) -> list[str]:
+    """`--inits N`: each model trained N times; one training's ratio is part luck."""
+    block = metrics.get("comparison_inits")
+    if not block:
+        return []
+    n, rows = block["inits"], block["models"]
+    lines = [
+        f"### {n} trainings of each model (force scaled per "
+        f"{'clip' if block['force_norm'] == 'clip' else 'data set'})",
+        "",
+        f"IF, VF and the points trained {n} times each on the same split (training seeds "
+        f"{', '.join(str(v) for v in block['seeds'])}): the mean of their MSEs, and the MSE of "
+        "their mean predicted curve (the ensemble), over IF's.",
+        "",
+        "| method | test MSE (mean ± sd) | unseen MSE (mean ± sd) | test / IF, mean | "
+        "test / IF, ensemble | unseen / IF, mean | unseen / IF, ensemble |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for model in ("if", "vf", "points"):
+        r = rows[model]
+
+        def pm(part: str, r: dict[str, Any] = r) -> str:
+            mean, sd = r.get(f"{part}_mse_mean"), r.get(f"{part}_mse_sd")
+            return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
+
+        lines.append(
+            f"| {MODEL_NAMES[model]} | {pm('test')} | {pm('unseen')}"
+            f" | {_fmt(r.get('test_mse_mean_ratio_to_if'), 3)}"
+            f" | {_fmt(r.get('ensemble_test_mse_ratio_to_if'), 3)}"
+            f" | {_fmt(r.get('unseen_mse_mean_ratio_to_if'), 3)}"
+            f" | {_fmt(r.get('ensemble_unseen_mse_ratio_to_if'), 3)} |"
+        )
+    return [*lines, ""]
+
+
 def sweep_section(metrics: dict[str, Any], paper: dict[str, Any]) -> list[str]:
     sweep = metrics.get("latent_sweep")
     if not sweep:
@@ -304,6 +339,9 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
+    inits = cfg.get("inits", 1)  # (absent in studies from before 24 Dec 2026: 1)
+    if inits != (default.inits if default is not None else 1):
+        argv += ["--inits", str(inits)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
     return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 
@@ -339,6 +377,7 @@ def _write_report(out: Path, state: dict[str, Any]) -> Path:
     ]
     lines += timing_section(state)
     lines += comparison_section(metrics, paper, bool(state.get("side_by_side")))
+    lines += inits_section(metrics)
     if "classifier" in metrics:
         c = metrics["classifier"]
         lines += [

@@ -81,6 +81,9 @@ def register(sub: Any) -> None:
         p.add_argument("--skip-baselines", action="store_true",
                        help="evaluate without the comparison: no IF, VF, classifier or "
                             "other-force-scaling runs, no floor rows")  # fmt: skip
+        p.add_argument("--inits", type=int_at_least(1), metavar="N",
+                       help="train IF, VF and the points N times each in evaluate (`gmvh "
+                            "evaluate --inits`; default: the preset's, 1)")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"
@@ -145,6 +148,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     evaluate += ["--sweep", ",".join(map(str, cfg.sweep))] if cfg.sweep else ["--sweep", ""]
     if not cfg.baselines:
         evaluate.append("--skip-baselines")
+    elif cfg.inits > 1:
+        evaluate += ["--inits", str(cfg.inits)]
     return [
         ("simulate", sims),
         ("track", tracks_cmds),
@@ -182,6 +187,11 @@ def run_demo(args: argparse.Namespace) -> int:
         changes["sim_frames"] = args.frames
     if args.skip_baselines:
         changes["baselines"] = False
+    if args.inits:
+        if args.skip_baselines and args.inits > 1:
+            raise GmvhError(None, f"--inits {args.inits} trains the baselines {args.inits} "
+                            "times each: not with --skip-baselines")  # fmt: skip
+        changes["inits"] = args.inits
     cfg = get_preset(
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
@@ -403,7 +413,7 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
 RESUME_FREE = ("workers", "executor")  # how a study runs, not what it makes
 
 
-FLAGS = {"clips": "--clips", "sim_frames": "--frames", "seed": "--seed"}
+FLAGS = {"clips": "--clips", "sim_frames": "--frames", "seed": "--seed", "inits": "--inits"}
 
 
 def _setting(key: str, made: Any, now: Any) -> str:

@@ -107,6 +107,44 @@ def test_frames_and_skip_baselines_reach_their_stages(tmp_path: Path) -> None:
     assert "--skip-baselines" not in default["evaluate"][0]
 
 
+def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Path) -> None:
+    """`gmvh reproduce --inits 5`: evaluate trains each model 5 times, the study's command
+    spells it out, REPORT.md shows the trainings' table; without it, none of them."""
+    from workbench.cli import build_parser
+    from workbench.demo import FLAGS
+
+    assert build_parser().parse_args(["reproduce", "--inits", "5"]).inits == 5
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--inits", "0"])
+    plan = dict(stages(get_preset("gm15", inits=5), tmp_path))
+    assert _option(plan["evaluate"][0], "--inits") == "5"
+    assert "--inits" not in dict(stages(get_preset("gm15"), tmp_path))["evaluate"][0]
+    assert FLAGS["inits"] == "--inits"
+    from gmvh_core.report import inits_section, study_command
+
+    config = json.loads(json.dumps(get_preset("gm15", inits=5).__dict__))
+    state = {"preset": "gm15", "config": config}
+    assert study_command(state, tmp_path / "s").endswith("--inits 5 --out s")
+    old = {k: v for k, v in config.items() if k != "inits"}  # (a study before the setting)
+    assert "--inits" not in study_command({"preset": "gm15", "config": old}, tmp_path / "s")
+    models = {m: {"test_mse_mean": 0.1 + i / 100, "test_mse_sd": 0.002, "unseen_mse_mean": 0.2,
+                  "unseen_mse_sd": 0.004, "test_mse_mean_ratio_to_if": 1.0 + i / 10,
+                  "ensemble_test_mse_ratio_to_if": 0.9, "unseen_mse_mean_ratio_to_if": None,
+                  "ensemble_unseen_mse_ratio_to_if": 0.95}
+              for i, m in enumerate(("if", "vf", "points"))}  # fmt: skip
+    block = {"inits": 5, "force_norm": "clip", "seeds": [0, 1000], "models": models}
+    text = "\n".join(inits_section({"comparison_inits": block}))
+    assert "### 5 trainings of each model (force scaled per clip)" in text
+    assert "| tracked points -> force | 0.1200 ± 0.0020 | 0.2000 ± 0.0040 | 1.200 | 0.900 |" in text
+    assert "| n/a | 0.950 |" in text
+    assert inits_section({}) == []
+    from workbench.cli import main as gmvh
+
+    out = tmp_path / "refused"
+    assert gmvh(["reproduce", "--inits", "2", "--skip-baselines", "--out", str(out)]) == 2
+    assert not out.exists()  # (refused before any stage)
+
+
 def test_report_reads_its_stage_files_or_names_them(tmp_path: Path) -> None:
     from gmvh_core.errors import GmvhError
     from gmvh_core.report import write_report
