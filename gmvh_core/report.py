@@ -173,8 +173,9 @@ def inits_section(metrics: dict[str, Any]) -> list[str]:
         f"{'clip' if block['force_norm'] == 'clip' else 'data set'})",
         "",
         f"IF, VF and the points trained {n} times each on the same split (training seeds "
-        f"{', '.join(str(v) for v in block['seeds'])}): the mean of their MSEs, and the MSE of "
-        "their mean predicted curve (the ensemble), over IF's.",
+        f"{', '.join(str(v) for v in block['seeds'])}): the mean ± sd of their MSEs (population "
+        "sd), and the ratios to IF's of the means and of the MSE of their mean predicted curve "
+        "(the ensemble; its MSEs are in `run/report.md`).",
         "",
         "| method | test MSE (mean ± sd) | unseen MSE (mean ± sd) | test / IF, mean | "
         "test / IF, ensemble | unseen / IF, mean | unseen / IF, ensemble |",

@@ -438,6 +438,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         new = json.loads(json.dumps(cfg.__dict__))  # (tuples as lists, as stored)
         cfg_old = old.get("config")
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
+        if made and "inits" not in made:  # (a study from before the setting trained each once)
+            made = {**made, "inits": 1}
         diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         stages_old = old.get("stages", {})

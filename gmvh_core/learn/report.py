@@ -177,7 +177,6 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
             "ms/case times the model alone on one clip already in memory (no video decoding, "
             "no tracking); train min is this machine's wall time.",
         ]
-    lines += _inits_lines(metrics)
     return lines
 
 
@@ -198,8 +197,9 @@ def _inits_lines(metrics: dict[str, Any]) -> list[str]:
         "",
         f"Each model trained {n} times on the same split with training seeds "
         f"{', '.join(str(v) for v in block['seeds'])} (initialization and batch order; the "
-        "first is the training above): the mean ± sd of their MSEs, and the MSE of their mean "
-        "predicted curve (the ensemble). One training's ratio to IF moves with its luck.",
+        "first is the training above): the mean ± sd of their MSEs (population sd, ddof 0), and "
+        "the MSE of their mean predicted curve (the ensemble). One training's ratio to IF moves "
+        "with its luck.",
         "",
         "| method | test MSE | ensemble test | unseen MSE | ensemble unseen | test / IF (mean, "
         "ensemble) | unseen / IF (mean, ensemble) |",
@@ -223,6 +223,7 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
         "Paper (normalized MSE test / unseen): "
         + ", ".join(f"{k} {v['test_mse']} / {v['unseen_mse']}" for k, v in metrics["paper"].items())
         + "; its ratios to IF: 0.956 test, 0.81 unseen.",
+        *_inits_lines(metrics),
     ]
     if "classifier" in metrics:
         c = metrics["classifier"]

@@ -111,7 +111,7 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
     """`gmvh reproduce --inits 5`: evaluate trains each model 5 times, the study's command
     spells it out, REPORT.md shows the trainings' table; without it, none of them."""
     from workbench.cli import build_parser
-    from workbench.demo import FLAGS
+    from workbench.demo import _setting
 
     assert build_parser().parse_args(["reproduce", "--inits", "5"]).inits == 5
     with pytest.raises(SystemExit):
@@ -119,7 +119,18 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
     plan = dict(stages(get_preset("gm15", inits=5), tmp_path))
     assert _option(plan["evaluate"][0], "--inits") == "5"
     assert "--inits" not in dict(stages(get_preset("gm15"), tmp_path))["evaluate"][0]
-    assert FLAGS["inits"] == "--inits"
+    assert _setting("inits", 1, 5) == "made with --inits 1, not 5"
+    from gmvh_core.errors import GmvhError
+    from workbench.demo import _load_state
+
+    made = {k: v for k, v in json.loads(json.dumps(get_preset("gm15").__dict__)).items()
+            if k != "inits"}  # (a study of before the setting, one stage finished)  # fmt: skip
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "pipeline.json").write_text(json.dumps(
+        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
+    assert _load_state(tmp_path / "old", get_preset("gm15"))["stages"]  # (resumed as made)
+    with pytest.raises(GmvhError, match="made with --inits 1, not 5"):
+        _load_state(tmp_path / "old", get_preset("gm15", inits=5))
     from gmvh_core.report import inits_section, study_command
 
     config = json.loads(json.dumps(get_preset("gm15", inits=5).__dict__))
