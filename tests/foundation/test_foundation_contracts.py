@@ -474,11 +474,8 @@ def test_a_changed_tracked_file_anywhere_in_the_tree_makes_the_commit_dirty(
     assert git_commit(tree) == sha + "+dirty"
 
 
-def test_the_diff_digest_tells_two_changed_trees_of_one_commit_apart(tmp_path: Path) -> None:
-    """git_diff_digest is None on a clean tree and differs between two changes of one commit
-    (a tracked file's edit, an untracked code file), the same again for the same change."""
-    from gmvh_core.provenance import git_diff_digest
-
+def _one_commit_tree(tmp_path: Path) -> tuple[Path, Path]:
+    """A git tree of one commit holding gmvh_core/a.py ("x = 1"): (tree, that file)."""
     tree = tmp_path / "gmvh"
     (tree / "gmvh_core").mkdir(parents=True)
     code = tree / "gmvh_core" / "a.py"
@@ -486,6 +483,15 @@ def test_the_diff_digest_tells_two_changed_trees_of_one_commit_apart(tmp_path: P
     _git(tree, "init", "-q")
     _git(tree, "add", ".")
     _git(tree, "commit", "-qm", "one")
+    return tree, code
+
+
+def test_the_diff_digest_tells_two_changed_trees_of_one_commit_apart(tmp_path: Path) -> None:
+    """git_diff_digest is None on a clean tree and differs between two changes of one commit
+    (a tracked file's edit, an untracked code file), the same again for the same change."""
+    from gmvh_core.provenance import git_diff_digest
+
+    tree, code = _one_commit_tree(tmp_path)
     assert git_diff_digest(tree) is None
     code.write_text("x = 2\n")
     two = git_diff_digest(tree)
@@ -510,13 +516,7 @@ def test_the_diff_digest_is_the_changes_own_not_the_users_git_settings(tmp_path:
     a traceback."""
     from gmvh_core.provenance import git_diff_digest
 
-    tree = tmp_path / "gmvh"
-    (tree / "gmvh_core").mkdir(parents=True)
-    code = tree / "gmvh_core" / "a.py"
-    code.write_text("x = 1\n")
-    _git(tree, "init", "-q")
-    _git(tree, "add", ".")
-    _git(tree, "commit", "-qm", "one")
+    tree, code = _one_commit_tree(tmp_path)
     code.write_text("x = 2\n")
     plain = git_diff_digest(tree)
     _git(tree, "config", "diff.noprefix", "true")

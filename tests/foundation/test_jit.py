@@ -18,7 +18,7 @@ def test_no_cache_folder_falls_back_to_one_of_the_users_own(
 ) -> None:
     """Installed by another user and run with no writable home, importing the tracker raised
     "cannot cache function '_bilinear': no locator available". Numba's refusal is stood in
-    for the first decoration."""
+    for the first decoration. The fallback compiles with the caller's options."""
     monkeypatch.setattr(jit.tempfile, "gettempdir", lambda: str(tmp_path))
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     real, calls = jit._compile, []
@@ -31,11 +31,12 @@ def test_no_cache_folder_falls_back_to_one_of_the_users_own(
 
     monkeypatch.setattr(jit, "_compile", refusing)
 
-    @jit.njit(nogil=True)
+    @jit.njit(nogil=True, fastmath=True)
     def twice(x: np.ndarray) -> np.ndarray:
         return 2 * x
 
     assert calls == [True, True]
+    assert twice.targetoptions["nogil"] is True and twice.targetoptions["fastmath"]
     own = tmp_path / f"gmvh-numba-{os.getuid()}"
     assert numba.config.CACHE_DIR == str(own)
     assert (own.stat().st_mode & 0o777) == 0o700

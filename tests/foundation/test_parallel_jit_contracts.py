@@ -9,8 +9,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numba
-import numpy as np
 import pytest
 
 from gmvh_core import jit, memory, parallel
@@ -238,30 +236,6 @@ def test_release_ray_forgets_the_local_rays_cpus(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(parallel, "_OWN_RAY_CPUS", 4)
     parallel.release_ray()
     assert parallel._OWN_RAY_CPUS is None
-
-
-def test_the_fallback_cache_compiles_with_the_callers_options(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """After Numba's refusal, the function is compiled with the options the decorator got."""
-    monkeypatch.setattr(jit.tempfile, "gettempdir", lambda: str(tmp_path))
-    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
-    real, calls = jit._compile, []
-
-    def refusing(fn: Any, cache: bool, options: dict[str, Any]) -> Any:
-        calls.append(cache)
-        if len(calls) == 1:
-            raise RuntimeError("cannot cache function 'f': no locator available for file 'x'")
-        return real(fn, cache, options)
-
-    monkeypatch.setattr(jit, "_compile", refusing)
-
-    @jit.njit(nogil=True, fastmath=True)
-    def halve(x: np.ndarray) -> np.ndarray:
-        return x / 2
-
-    assert halve.targetoptions["nogil"] is True and halve.targetoptions["fastmath"]
-    assert halve(np.array([4.0])).tolist() == [2.0]
 
 
 def test_a_cache_folder_of_another_user_or_writable_by_others_is_not_taken(

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from gmvh_core.learn.config import TrainConfig, make_config
 from gmvh_core.recording import ClipMeta, Force, init_dataset, write_clip
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
@@ -86,3 +87,11 @@ def build_tiny(root: Path, seed: int = 0) -> Tiny:
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> Tiny:
     torch.set_num_threads(1)
     return build_tiny(tmp_path_factory.mktemp("tiny"))
+
+
+def tiny_config(tiny: Tiny, **kw: object) -> TrainConfig:
+    """The tiny preset's config on `tiny`'s clips, litter held out, batches of 4; `kw` on top."""
+    base: dict[str, object] = {"data": str(tiny.data), "tracks": str(tiny.tracks),
+                               "unseen": ["litter"], "batch_size": 4}  # fmt: skip
+    base.update(kw)
+    return make_config("tiny", **base)

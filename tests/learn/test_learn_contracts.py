@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 import torch
 from conftest import N, R, T, Tiny
+from conftest import tiny_config as _cfg
 from torch import nn
 
 import gmvh_core.learn.train as train_mod
 from gmvh_core.errors import GmvhError
-from gmvh_core.learn.config import TrainConfig, make_config
+from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.data import featurize_tracks, load_examples, make_split
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
@@ -34,13 +35,6 @@ from gmvh_core.learn.train import (
 )
 from gmvh_core.recording import ClipMeta, load_dataset
 from gmvh_core.tracking.result import TrackResult
-
-
-def _cfg(tiny: Tiny, **kw: object) -> TrainConfig:
-    base: dict[str, object] = {"data": str(tiny.data), "tracks": str(tiny.tracks),
-                               "unseen": ["litter"], "batch_size": 4}  # fmt: skip
-    base.update(kw)
-    return make_config("tiny", **base)
 
 
 def _scripted_val(monkeypatch: pytest.MonkeyPatch, losses: list[float]) -> None:

@@ -10,23 +10,13 @@ import numpy as np
 import pytest
 import torch
 from conftest import N, R, T, Tiny
+from conftest import tiny_config as _cfg
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import TrainConfig, make_config
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.run import load_run
 from gmvh_core.learn.train import EpochInfo, train_run
-
-
-def _cfg(tiny: Tiny, **kw: object) -> TrainConfig:
-    base: dict[str, object] = {
-        "data": str(tiny.data),
-        "tracks": str(tiny.tracks),
-        "unseen": ["litter"],
-        "batch_size": 4,
-    }
-    base.update(kw)
-    return make_config("tiny", **base)
 
 
 def test_model_shapes() -> None:

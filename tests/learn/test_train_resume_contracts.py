@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import torch
 from conftest import N, R, T, Tiny
+from conftest import tiny_config as _cfg
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest import detect_phase, resample_force
-from gmvh_core.learn.config import TrainConfig, make_config
+from gmvh_core.learn.config import TrainConfig
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.train import (
@@ -32,13 +33,6 @@ from gmvh_core.learn.train import (
     world_note,
 )
 from gmvh_core.recording import Force
-
-
-def _cfg(tiny: Tiny, **kw: object) -> TrainConfig:
-    base: dict[str, object] = {"data": str(tiny.data), "tracks": str(tiny.tracks),
-                               "unseen": ["litter"], "batch_size": 4}  # fmt: skip
-    base.update(kw)
-    return make_config("tiny", **base)
 
 
 @pytest.fixture
