@@ -52,7 +52,7 @@ def git_commit(repo: Path | None = None) -> str:
     own (an installed copy inside some other repository, even at that repository's root as a
     `pip install --target .` puts it, records nothing of that one: its code is not tracked
     there)."""
-    where = (repo or Path(__file__).resolve().parent.parent).resolve()
+    where = _tree(repo)
 
     def git(*args: str) -> str:
         return subprocess.run(
@@ -72,6 +72,18 @@ def git_commit(repo: Path | None = None) -> str:
         return "unknown"
 
 
+def _tree(repo: Path | None) -> Path:
+    """The gmvh source tree: `repo`, or the one this module lies in."""
+    return (repo or Path(__file__).resolve().parent.parent).resolve()
+
+
+def git_state(repo: Path | None = None) -> tuple[str, str | None]:
+    """(`git_commit`, `git_diff_digest`) of the tree, its commit asked once."""
+    where = _tree(repo)
+    commit = git_commit(where)  # (its `git status` refreshed the index the digest reads)
+    return commit, _diff_digest(where) if commit.endswith("+dirty") else None
+
+
 def git_diff_digest(repo: Path | None = None) -> str | None:
     """What `+dirty` leaves out: a digest of the uncommitted changes (the tracked files' diff
     against HEAD, and the untracked files in the code folders: names and bytes, a link's
@@ -79,9 +91,11 @@ def git_diff_digest(repo: Path | None = None) -> str | None:
     commit can be told apart. None where the tree is clean or `git_commit` does not know it.
     Plumbing commands, so that a user's diff settings (diff.noprefix, textconv drivers) do
     not change it."""
-    where = (repo or Path(__file__).resolve().parent.parent).resolve()
-    if not git_commit(where).endswith("+dirty"):  # (its `git status` refreshed the index)
-        return None
+    return git_state(repo)[1]
+
+
+def _diff_digest(where: Path) -> str | None:
+    """`git_diff_digest` of a tree `git_commit` calls +dirty (None where git fails)."""
 
     def git(*args: str) -> bytes:
         return subprocess.run(
@@ -118,7 +132,8 @@ def code_label(commit: str, version: str, diff: str | None = None) -> str:
 
 def this_code() -> str:
     """`code_label` of the code running now."""
-    return code_label(git_commit(), package_versions()["gmvh"], git_diff_digest())
+    commit, diff = git_state()
+    return code_label(commit, package_versions()["gmvh"], diff)
 
 
 _CALLED = threading.local()  # the gmvh command a caller (`gmvh demo`'s stages) runs in-process
@@ -148,8 +163,5 @@ def code_provenance() -> dict[str, Any]:
     """The gmvh commit and package versions (asked once per process): stored with each clip and
     each clip's tracks, so a data set or tracks folder made over several runs shows which code
     made each part. `git_diff` tells apart the changes of two `+dirty` trees (None: clean)."""
-    return {
-        "git_commit": git_commit(),
-        "git_diff": git_diff_digest(),
-        "packages": package_versions(),
-    }
+    commit, diff = git_state()
+    return {"git_commit": commit, "git_diff": diff, "packages": package_versions()}

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.bench import check_results_file, default_destination, record
-from gmvh_core.provenance import git_commit, git_diff_digest
+from gmvh_core.provenance import git_state
 
 BENCHES = {
     "sim": "gmvh_core.sim.bench",
@@ -46,12 +46,10 @@ def _runner(name: str, module: Any) -> Any:
     def run(args: argparse.Namespace) -> int:
         if args.results is not None:  # (before the measuring, which may take minutes)
             check_results_file(args.results)
-        commit = git_commit()  # the code measured: the commit the run starts at
-        diff = git_diff_digest() if commit.endswith("+dirty") else None
+        commit, diff = git_state()  # the code measured: the commit the run starts at
         numbers, goals = module.run(args)
-        now = git_commit()
-        if now != commit or (now.endswith("+dirty") and git_diff_digest() != diff):
-            commit += " (the tree changed during the run)"  # (a +dirty one changed further too)
+        if git_state() != (commit, diff):  # (a +dirty one changed further too)
+            commit += " (the tree changed during the run)"
         elif diff:
             commit += f" (changes {diff})"
         command = "gmvh " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -30,13 +30,7 @@ from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
-from gmvh_core.provenance import (
-    code_provenance,
-    command_line,
-    git_commit,
-    git_diff_digest,
-    provenance,
-)
+from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
 log = logging.getLogger(__name__)
@@ -457,8 +451,7 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
 
 
 def _run_stage(state: dict[str, Any], out: Path, name: str, fn: Callable[[], Any]) -> None:
-    commit = git_commit()  # of the code this stage runs (it is imported now)
-    diff = git_diff_digest() if commit.endswith("+dirty") else None
+    commit, diff = git_state()  # of the code this stage runs (it is imported now)
     t0 = time.perf_counter()
     with _STATE_LOCK:
         entry = state["stages"].setdefault(name, {"seconds_total": 0.0, "runs": 0})

@@ -26,7 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from gmvh_core.learn import train
-from gmvh_core.learn.evaluate import _phase_forces, held_out_forces, material_mean
+from gmvh_core.learn.evaluate import (
+    _phase_forces,
+    ensemble_mse,
+    held_out_forces,
+    material_mean,
+)
 from gmvh_core.learn.run import TrainedRun, load_run
 
 
@@ -44,11 +49,8 @@ def members(root: Path, first: TrainedRun, name: str, k: int, count: int) -> lis
 
 def mse(runs: list[TrainedRun], keys: list[str]) -> tuple[float, float, float]:
     """(one training's MSE, the members' mean MSE, the MSE of their mean curve)."""
-    ex = runs[0].examples(keys)
-    truth = runs[0].normalize_force(ex.force)
-    preds = [r.predict(r.examples(keys).x) for r in runs]
-    single = [float(((p - truth) ** 2).mean()) for p in preds]
-    return single[0], float(np.mean(single)), float(((np.mean(preds, axis=0) - truth) ** 2).mean())
+    each, ensemble = ensemble_mse(runs, keys)
+    return each[0], float(np.mean(each)), ensemble
 
 
 def main(argv: list[str]) -> None:

@@ -335,16 +335,10 @@ def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
                 row.update({f"{part}_mse": None, f"{part}_mse_mean": None,
                             f"{part}_mse_sd": None, f"ensemble_{part}_mse": None})  # fmt: skip
                 continue
-            preds, truth = [], None
-            for run in runs:
-                ex = run.examples(keys)
-                truth = run.normalize_force(ex.force)
-                preds.append(run.predict(ex.x))
-            each = [float(((p - truth) ** 2).mean()) for p in preds]
+            each, row[f"ensemble_{part}_mse"] = ensemble_mse(runs, keys)
             row[f"{part}_mse"] = each
             row[f"{part}_mse_mean"] = float(np.mean(each))
             row[f"{part}_mse_sd"] = float(np.std(each))
-            row[f"ensemble_{part}_mse"] = float(((np.mean(preds, axis=0) - truth) ** 2).mean())
         out["models"][model] = row
     ref = out["models"]["if"]
     for row in out["models"].values():
@@ -353,6 +347,17 @@ def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
                 got, base = row[key], ref[key]
                 row[f"{key}_ratio_to_if"] = got / base if got is not None and base else None
     return out
+
+
+def ensemble_mse(runs: list[TrainedRun], keys: list[str]) -> tuple[list[float], float]:
+    """Trainings of one recipe on one split (their seeds differ): each one's normalized-force
+    MSE on the clips `keys`, and the MSE of their mean predicted curve (the ensemble). The
+    clips' inputs and force scale are the same for all of them: read once."""
+    ex = runs[0].examples(keys)
+    truth = runs[0].normalize_force(ex.force)
+    preds = [run.predict(ex.x) for run in runs]
+    each = [float(((p - truth) ** 2).mean()) for p in preds]
+    return each, float(((np.mean(preds, axis=0) - truth) ** 2).mean())
 
 
 def latent_sweep(main: TrainedRun, sizes: list[int]) -> dict[str, Any]:

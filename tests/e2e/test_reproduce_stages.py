@@ -72,7 +72,7 @@ def test_a_resumed_stage_names_the_code_that_did_its_work(tmp_path: Path, monkey
     state: dict[str, Any] = {"stages": {}}
     clock, commit = [0.0], ["aaaa111"]
     monkeypatch.setattr(demo, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
-    monkeypatch.setattr(demo, "git_commit", lambda: commit[0])
+    monkeypatch.setattr(demo, "git_state", lambda: (commit[0], None))
 
     def takes(seconds: float) -> Any:
         def stage() -> None:

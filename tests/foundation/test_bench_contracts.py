@@ -154,7 +154,7 @@ def test_bench_command_records_its_start_commit_and_command_line(
     monkeypatch.setattr(benchcmd, "default_destination", lambda: (tmp_path / "r.json", readme))
     monkeypatch.setattr(sys, "argv", ["/x/gmvh", "bench", "fake", "--results", str(mine)])
     commits = iter(["aaa", "aaa", "aaa", "bbb"])
-    monkeypatch.setattr(benchcmd, "git_commit", lambda: next(commits))
+    monkeypatch.setattr(benchcmd, "git_state", lambda: (next(commits), None))
     run = benchcmd._runner("fake", _fake_bench())
     assert run(argparse.Namespace(results=mine)) == 0
     entry = json.loads(mine.read_text())["fake"]
@@ -163,9 +163,8 @@ def test_bench_command_records_its_start_commit_and_command_line(
     assert run(argparse.Namespace(results=mine)) == 0
     assert json.loads(mine.read_text())["fake"]["commit"] == "aaa (the tree changed during the run)"
     # a tree with uncommitted changes: named by their digest, and changed further is marked
-    monkeypatch.setattr(benchcmd, "git_commit", lambda: "ccc+dirty")
     diffs = iter(["sha256:1", "sha256:1", "sha256:1", "sha256:2"])
-    monkeypatch.setattr(benchcmd, "git_diff_digest", lambda: next(diffs))
+    monkeypatch.setattr(benchcmd, "git_state", lambda: ("ccc+dirty", next(diffs)))
     assert run(argparse.Namespace(results=mine)) == 0
     assert json.loads(mine.read_text())["fake"]["commit"] == "ccc+dirty (changes sha256:1)"
     assert run(argparse.Namespace(results=mine)) == 0
