@@ -162,6 +162,12 @@ def comparison_section(
     return lines
 
 
+def mean_sd(row: dict[str, Any], part: str) -> str:
+    """'mean ± sd' of a `comparison_inits` row's MSEs on `part` (test, unseen); n/a without."""
+    mean, sd = row.get(f"{part}_mse_mean"), row.get(f"{part}_mse_sd")
+    return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
+
+
 def inits_section(metrics: dict[str, Any]) -> list[str]:
     """`--inits N`: each model trained N times; one training's ratio is part luck."""
     block = metrics.get("comparison_inits")
@@ -183,13 +189,8 @@ def inits_section(metrics: dict[str, Any]) -> list[str]:
     ]
     for model in ("if", "vf", "points"):
         r = rows[model]
-
-        def pm(part: str, r: dict[str, Any] = r) -> str:
-            mean, sd = r.get(f"{part}_mse_mean"), r.get(f"{part}_mse_sd")
-            return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
-
         lines.append(
-            f"| {MODEL_NAMES[model]} | {pm('test')} | {pm('unseen')}"
+            f"| {MODEL_NAMES[model]} | {mean_sd(r, 'test')} | {mean_sd(r, 'unseen')}"
             f" | {_fmt(r.get('test_mse_mean_ratio_to_if'), 3)}"
             f" | {_fmt(r.get('ensemble_test_mse_ratio_to_if'), 3)}"
             f" | {_fmt(r.get('unseen_mse_mean_ratio_to_if'), 3)}"

@@ -15,6 +15,7 @@ from gmvh_core.report import (
     classifier_input_text,
     classifier_pairs_text,
     made_by,
+    mean_sd,
 )
 
 # how a report names a run's force window (metrics made before the field: the phase)
@@ -185,11 +186,6 @@ def _inits_lines(metrics: dict[str, Any]) -> list[str]:
     block = metrics.get("comparison_inits")
     if not block:
         return []
-
-    def pm(row: dict[str, Any], part: str) -> str:
-        mean, sd = row.get(f"{part}_mse_mean"), row.get(f"{part}_mse_sd")
-        return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
-
     n, norm = block["inits"], block["force_norm"]
     lines = [
         "",
@@ -207,8 +203,8 @@ def _inits_lines(metrics: dict[str, Any]) -> list[str]:
     ]
     for model, row in block["models"].items():
         lines.append(
-            f"| {model} | {pm(row, 'test')} | {_fmt(row['ensemble_test_mse'])} | "
-            f"{pm(row, 'unseen')} | {_fmt(row['ensemble_unseen_mse'])} | "
+            f"| {model} | {mean_sd(row, 'test')} | {_fmt(row['ensemble_test_mse'])} | "
+            f"{mean_sd(row, 'unseen')} | {_fmt(row['ensemble_unseen_mse'])} | "
             f"{_fmt(row['test_mse_mean_ratio_to_if'])}, "
             f"{_fmt(row['ensemble_test_mse_ratio_to_if'])} | "
             f"{_fmt(row['unseen_mse_mean_ratio_to_if'])}, "
