@@ -8,11 +8,12 @@ import os
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.args import int_at_least, latent_sizes
+from gmvh_core.args import finite_float, int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_writes_into, read_json, writing
 from gmvh_core.learn.config import (
+    FEATURES,
     FORCE_NORMS,
     FORCE_WINDOWS,
     MODELS,
@@ -49,6 +50,22 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    "tracked frame, the force during the motion the model sees) or phase (the "
                    "whole constant-velocity phase, as runs before 23 Dec 2026)")  # fmt: skip
     p.add_argument("--batch-size", type=int_at_least(1), help="clips per step (default 32)")
+    p.add_argument(
+        "--lr", type=finite_float(positive=True), help="Adam learning rate (default 1e-3)"
+    )
+    p.add_argument(
+        "--patience",
+        type=int_at_least(1),
+        help="early stopping: epochs without a better validation loss (default 10)",
+    )
+    p.add_argument(
+        "--channels",
+        type=int_at_least(1),
+        help="channels of the encoder convolutions and the decoder (default 32)",
+    )
+    p.add_argument("--features", choices=FEATURES,
+                   help="points input: pos (x, y, visibility; default) or pos_disp (+ each "
+                   "step's displacement)")  # fmt: skip
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--split-by", choices=SPLIT_BY,
                    help="val/test take whole settled beds (default; clips whose bed is not "
@@ -107,6 +124,10 @@ def _asked(args: argparse.Namespace) -> dict[str, Any]:
         force_norm=args.force_norm,
         force_window=args.force_window,
         batch_size=args.batch_size,
+        lr=args.lr,
+        patience=args.patience,
+        channels=args.channels,
+        features=args.features,
         max_clips_per_material=args.max_clips,
         split_by=args.split_by,
         threads=args.threads,

@@ -19,6 +19,7 @@ FORCE_NORMS = ("clip", "dataset")
 # the field; the gm15 preset's 155 one-frame steps cover 54% of it, and the force of the rest
 # was learnt from no motion)
 FORCE_WINDOWS = ("tracked", "phase")
+FEATURES = ("pos", "pos_disp")  # points input: (x, y, visibility), or + each step's displacement
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
@@ -112,7 +113,13 @@ class TrainConfig:
                 f"force_norm must be one of {', '.join(FORCE_NORMS)}, not {self.force_norm!r}",
             )
         # (a latent of 1 trained, then no calibration could take it: an axis pair needs 2)
-        for key, least in (("latent_dim", 2), ("batch_size", 1), ("patience", 1), ("epochs", 0)):
+        for key, least in (
+            ("latent_dim", 2),
+            ("batch_size", 1),
+            ("patience", 1),
+            ("epochs", 0),
+            ("channels", 1),
+        ):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
         if not (finite_number(self.lr) and self.lr >= 0):
@@ -123,7 +130,7 @@ class TrainConfig:
         if self.force_window not in FORCE_WINDOWS:
             raise GmvhError(where, f"force_window must be one of {', '.join(FORCE_WINDOWS)}, "
                             f"not {self.force_window!r}")  # fmt: skip
-        if self.features not in ("pos", "pos_disp"):
+        if self.features not in FEATURES:
             raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
         if self.split_by not in SPLIT_BY:
             raise GmvhError(where, f"split_by must be 'bed' or 'clip', not {self.split_by!r}")

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import of_kind
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
-from gmvh_core.learn.config import SPLIT_BY, SPLIT_MADE
+from gmvh_core.learn.config import FEATURES, SPLIT_BY, SPLIT_MADE
 from gmvh_core.progress import hidden
 from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -222,9 +222,6 @@ def _extend(split: Split, val: list[str], test: list[str], train: list[str]) -> 
     split.val.extend(sorted(val))
     split.test.extend(sorted(test))
     split.train.extend(sorted(train))
-
-
-FEATURES = ("pos", "pos_disp")
 
 
 def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos") -> np.ndarray:

@@ -475,3 +475,44 @@ def test_training_clips_whose_tracking_failed_are_said_once(
     failed = sum(k.startswith("millet/") for k in train)
     said = f"{failed} of the {len(train)} training clips failed gmvh track's quality check "
     assert failed > 0 and caplog.text.count(said + "(millet)") == 1
+
+
+def test_train_takes_the_learning_rate_patience_channels_and_features(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """The optimizer's and the network's settings that config.json holds have flags too: the
+    run trains with them, records them, and a resume at another learning rate is refused."""
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--epochs", "1", "--lr", "3e-4", "--patience", "4",
+            "--channels", "8", "--features", "pos_disp"]  # fmt: skip
+    args = _parse(argv)
+    assert args.func(args) == 0
+    made = json.loads((out / "config.json").read_text())
+    assert (made["lr"], made["patience"], made["channels"], made["features"]) == (
+        3e-4, 4, 8, "pos_disp")  # fmt: skip
+    run = load_run(out)
+    first = cast(Any, run.model).encoder.convs[0]
+    assert (first.in_channels, first.out_channels) == (5, 8)  # x, y, visibility, dx, dy
+    own = argv[:7]  # (no --preset: a resume keeps the run's own settings but those given)
+    again = _parse([*own, "--epochs", "2", "--lr", "1e-3", "--resume"])
+    with pytest.raises(GmvhError, match=r"resume with another config \(lr\)"):
+        again.func(again)
+    longer = _parse([*own, "--epochs", "2", "--patience", "6", "--resume"])
+    assert longer.func(longer) == 0  # (patience is how long it trains, not what)
+    assert json.loads((out / "config.json").read_text())["patience"] == 6
+
+
+@pytest.mark.parametrize("flag", ["--lr", "--channels", "--patience"])
+def test_train_refuses_a_zero_learning_rate_channels_or_patience(flag: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        _parse(["train", "--data", "d", "--tracks", "t", "--out", "r", flag, "0"])
+    assert exc.value.code == 2
+
+
+def test_a_config_of_no_channels_is_refused() -> None:
+    """(a torch error in the first convolution before)"""
+    from gmvh_core.learn.config import TrainConfig
+
+    with pytest.raises(GmvhError, match="channels must be >= 1, not 0"):
+        TrainConfig(channels=0).validate()
