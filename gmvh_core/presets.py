@@ -43,6 +43,14 @@ class PipelineConfig:
     workers: int = 2  # local processes for simulate and track
     executor: str = "process"  # simulate and track: local processes or a Ray cluster ("ray")
 
+    def __post_init__(self) -> None:
+        if isinstance(self.inits, bool) or not isinstance(self.inits, int) or self.inits < 1:
+            raise GmvhError(None, f"inits must be an integer >= 1, not {self.inits!r}")
+        if not self.baselines and self.inits > 1:  # (the CLI's --skip-baselines said so; a
+            # script's preset trained each once without a word)
+            raise GmvhError(None, f"inits={self.inits} trains the baselines {self.inits} times "
+                            "each: not with baselines=False")  # fmt: skip
+
     @property
     def materials(self) -> tuple[str, ...]:
         return self.seen + self.unseen

@@ -121,6 +121,15 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
     assert "--inits" not in dict(stages(get_preset("gm15"), tmp_path))["evaluate"][0]
     assert _setting("inits", 1, 5) == "made with --inits 1, not 5"
     from gmvh_core.errors import GmvhError
+
+    # (a script's preset, as the CLI refuses --inits with --skip-baselines)
+    with pytest.raises(GmvhError, match="inits=3 trains the baselines 3 times each: not with "
+                       "baselines=False"):  # fmt: skip
+        get_preset("gm15", baselines=False, inits=3)
+    assert get_preset("gm15", baselines=False, inits=1).inits == 1
+    for odd in (0, True, 2.0):
+        with pytest.raises(GmvhError, match="inits must be an integer >= 1"):
+            get_preset("gm15", inits=odd)
     from workbench.demo import _load_state
 
     made = {k: v for k, v in json.loads(json.dumps(get_preset("gm15").__dict__)).items()
