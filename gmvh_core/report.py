@@ -168,6 +168,47 @@ def mean_sd(row: dict[str, Any], part: str) -> str:
     return "n/a" if mean is None else f"{mean:.4f} ± {sd:.4f}"
 
 
+def diverged_trainings(metrics: dict[str, Any]) -> list[str]:
+    """Each training of metrics.json that diverged (a loss not a number: it stopped there and
+    is scored at its best finite epoch), named as `what at epoch N`. Metrics made before the
+    field name none."""
+
+    def at(entry: Any) -> Any:
+        return entry.get("diverged_at_epoch") if isinstance(entry, dict) else None
+
+    found = []
+    if at(metrics.get("main")):
+        found.append(f"the tracked points model at epoch {at(metrics['main'])}")
+    for norm, row in (metrics.get("comparison") or {}).items():
+        for model, entry in row.items():
+            if at(entry) and not (model == "points" and at(metrics.get("main"))
+                                  and norm == metrics["main"].get("force_norm")):  # fmt: skip
+                found.append(f"{model} (force scaled per {norm}) at epoch {at(entry)}")
+    block = metrics.get("comparison_inits") or {}
+    for model, row in (block.get("models") or {}).items():
+        for j, epoch in enumerate(row.get("diverged_at_epoch") or []):
+            if epoch and j > 0:  # (the first is the comparison's training, named above)
+                found.append(f"{model} training {j + 1} of {block.get('inits')} at epoch {epoch}")
+    if at(metrics.get("classifier")):
+        found.append(f"the classifier at epoch {at(metrics['classifier'])}")
+    for size, entry in (metrics.get("latent_sweep") or {}).items():
+        if at(entry) and not (at(metrics.get("main"))
+                              and str(metrics["main"].get("latent_dim")) == size):  # fmt: skip
+            found.append(f"latent size {size} at epoch {at(entry)}")
+    return found
+
+
+def diverged_note(metrics: dict[str, Any]) -> str | None:
+    """A warning paragraph naming `diverged_trainings` (None: none diverged)."""
+    found = diverged_trainings(metrics)
+    if not found:
+        return None
+    return (
+        "**Diverged** (a loss not a number; each stopped there and is scored at its best "
+        f"finite epoch, so its numbers are of a model trained less): {'; '.join(found)}."
+    )
+
+
 def inits_section(metrics: dict[str, Any]) -> list[str]:
     """`--inits N`: each model trained N times; one training's ratio is part luck."""
     block = metrics.get("comparison_inits")
@@ -379,6 +420,8 @@ def _write_report(out: Path, state: dict[str, Any]) -> Path:
     ]
     lines += timing_section(state)
     lines += comparison_section(metrics, paper, bool(state.get("side_by_side")))
+    if (note := diverged_note(metrics)) is not None:
+        lines += [note, ""]
     lines += inits_section(metrics)
     if "classifier" in metrics:
         c = metrics["classifier"]

@@ -246,6 +246,10 @@ def evaluate_summary(m: dict[str, Any]) -> list[str]:
     if "test_accuracy" in cls:
         lines.append(f"classifier (video + force -> material): test accuracy "
                      f"{f(cls['test_accuracy'])}")  # fmt: skip
+    from gmvh_core.report import diverged_trainings
+
+    if found := diverged_trainings(m):
+        lines.append(f"diverged (scored at the best finite epoch): {'; '.join(found)}")
     return lines
 
 

@@ -132,8 +132,17 @@ def score_force_run(run: TrainedRun) -> dict[str, Any]:
     res["train_minutes"] = float(run.history.get("train_seconds", 0.0)) / 60
     res["epochs"] = len(run.history.get("epochs", []))
     res["best_val_loss"] = run.history.get("best_val_loss")
+    res["diverged_at_epoch"] = diverged_at(run)
     res["ms_per_case"] = ms_per_case(run, ex) if ex is not None else None
     return res
+
+
+def diverged_at(run: TrainedRun) -> int | None:
+    """The epoch whose loss was not a number, where the run stopped and kept its best finite
+    epoch (history.json's; None: it did not diverge). metrics.json carries it beside each
+    score, so that a diverged baseline is not read as a trained one."""
+    at = run.history.get("diverged_at_epoch")
+    return int(at) if isinstance(at, int) and not isinstance(at, bool) and at > 0 else None
 
 
 def score_classifier(run: TrainedRun) -> dict[str, Any]:
@@ -149,6 +158,7 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
         "epochs": len(run.history.get("epochs", [])),
         "max_epochs": run.cfg.epochs,
         "stopped_early": bool(run.history.get("stopped_early", False)),
+        "diverged_at_epoch": diverged_at(run),
         "force_norm": run.cfg.force_norm,  # (before session 29: per clip, no branch norms)
         "branch_norm": run.cfg.branch_norm,
         "ms_per_case": ms_per_case(run, ex),
@@ -328,7 +338,7 @@ def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
                                                         force_norm=norm)]  # fmt: skip
         runs += [ablation(main, f"{model}_{norm}_init{j}", model=model, force_norm=norm,
                           seed=seeds[j]) for j in range(1, inits)]  # fmt: skip
-        row: dict[str, Any] = {}
+        row: dict[str, Any] = {"diverged_at_epoch": [diverged_at(r) for r in runs]}
         for part in ("test", "unseen"):
             keys = getattr(main.split, part)
             if not keys:
@@ -372,6 +382,7 @@ def latent_sweep(main: TrainedRun, sizes: list[int]) -> dict[str, Any]:
         out[str(size)] = {
             "val_mse": run.history.get("best_val_loss"),
             "epochs": len(run.history.get("epochs", [])),
+            "diverged_at_epoch": diverged_at(run),
         }
     return out
 

@@ -14,6 +14,7 @@ from gmvh_core.report import (
     classifier_epochs,
     classifier_input_text,
     classifier_pairs_text,
+    diverged_note,
     made_by,
     mean_sd,
 )
@@ -145,6 +146,8 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         for mat, v in m.get(f"{part}_per_material", {}).items():
             lines.append(f"| {mat} | {part} | {v['mean']:.4f} | {v['std']:.4f} | {v['clips']} |")
     lines += _comparison_lines(metrics)
+    if (note := diverged_note(metrics)) is not None:
+        lines += ["", note]
     lines += _extra_lines(metrics)
     lines += ["", "Figures: `figures/forces.png`, `figures/errors.png`, `figures/latents.png`.", ""]
     return "\n".join(lines)

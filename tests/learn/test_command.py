@@ -451,6 +451,68 @@ def test_the_evaluate_summary_reads_the_comparison() -> None:
     ]
 
 
+def test_diverged_trainings_are_named_in_the_summary_and_both_reports(tmp_path: Path) -> None:
+    """A training whose loss went NaN stops at its best finite epoch: metrics.json's
+    `diverged_at_epoch` beside its score is named in `gmvh evaluate`'s summary, the run's
+    report.md and the study's REPORT.md, each training once; none is named when none
+    diverged (and metrics made before the field name none)."""
+    from gmvh_core.learn.command import evaluate_summary
+    from gmvh_core.learn.report import report_markdown
+    from gmvh_core.report import diverged_trainings, write_report
+
+    row = {"test_mse": 0.06, "unseen_mse": 0.1, "test_ratio_to_if": 1.0,
+           "unseen_ratio_to_if": 1.0, "train_minutes": 0.1, "ms_per_case": 1.0}  # fmt: skip
+    main = {**row, "force_norm": "clip", "latent_dim": 4, "diverged_at_epoch": None}
+    keys = (("", "_mse_mean"), ("", "_mse_sd"), ("ensemble_", "_mse"),
+            ("", "_mse_mean_ratio_to_if"), ("ensemble_", "_mse_ratio_to_if"))  # fmt: skip
+    inits = {f"{a}{part}{b}": 0.1 for part in ("test", "unseen") for a, b in keys}
+    metrics: dict[str, Any] = {
+        "run": "r", "main": main, "paper": {},
+        "comparison": {
+            "clip": {"if": {**row, "diverged_at_epoch": 7},
+                     "vf": {**row, "diverged_at_epoch": None},
+                     "points": {**row, "diverged_at_epoch": None}},
+            "dataset": {"if": row, "vf": {**row, "diverged_at_epoch": 2}, "points": row},
+        },
+        "comparison_inits": {"inits": 3, "force_norm": "clip", "seeds": [0, 1000, 2000],
+                             "models": {"if": {**inits, "diverged_at_epoch": [7, None, None]},
+                                        "vf": {**inits, "diverged_at_epoch": [None] * 3},
+                                        "points": {**inits,
+                                                   "diverged_at_epoch": [None, None, 12]}}},
+        "classifier": {"test_accuracy": 0.5, "chance": 0.5, "epochs": 3, "max_epochs": 9,
+                       "diverged_at_epoch": 5},
+        "latent_sweep": {"2": {"val_mse": 0.1, "epochs": 3, "diverged_at_epoch": 3},
+                         "4": {"val_mse": 0.1, "epochs": 3, "diverged_at_epoch": None}},
+    }  # fmt: skip
+    want = ["if (force scaled per clip) at epoch 7", "vf (force scaled per dataset) at epoch 2",
+            "points training 3 of 3 at epoch 12", "the classifier at epoch 5",
+            "latent size 2 at epoch 3"]  # fmt: skip
+    assert diverged_trainings(metrics) == want
+    named = "; ".join(want)
+    assert evaluate_summary(metrics)[-1] == (
+        f"diverged (scored at the best finite epoch): {named}")  # fmt: skip
+    assert f"finite epoch, so its numbers are of a model trained less): {named}." in (
+        report_markdown(metrics))  # fmt: skip
+    metrics["main"] = {**main, "diverged_at_epoch": 9}  # (the main run is its sweep's and
+    # its comparison's points row too: named once)
+    metrics["comparison"]["clip"]["points"]["diverged_at_epoch"] = 9
+    metrics["latent_sweep"]["4"]["diverged_at_epoch"] = 9
+    assert diverged_trainings(metrics)[0] == "the tracked points model at epoch 9"
+    assert len(diverged_trainings(metrics)) == len(want) + 1
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(metrics))
+    text = write_report(tmp_path, {"preset": "tiny", "config": {}, "stages": {}}).read_text()
+    assert "**Diverged**" in text and "the tracked points model at epoch 9; if (force" in text
+    calm = json.loads(json.dumps(metrics))
+    for entry in [calm["main"], calm["classifier"], *calm["latent_sweep"].values(),
+                  *(e for r in calm["comparison"].values() for e in r.values())]:  # fmt: skip
+        entry.pop("diverged_at_epoch", None)
+    calm.pop("comparison_inits")
+    assert diverged_trainings(calm) == []
+    assert "Diverged" not in report_markdown(calm) and not evaluate_summary(calm)[-1].startswith(
+        "diverged")  # fmt: skip
+
+
 def test_training_clips_whose_tracking_failed_are_said_once(
     tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -651,6 +651,10 @@ def test_a_diverging_run_stops_at_its_last_finite_epoch(
     train_run(_cfg(tiny, epochs=8, patience=10), out, resume=True)  # (more epochs: the same)
     assert last.read_bytes() == before
     assert load_run(out, "best").history["diverged_at_epoch"] == 3
+    from gmvh_core.learn.evaluate import score_force_run
+
+    # metrics.json says so beside its scores (a diverged baseline read as a trained one)
+    assert score_force_run(load_run(out, "best"))["diverged_at_epoch"] == 3
 
 
 def test_a_training_clip_whose_tracks_are_all_lost_is_said(
