@@ -19,7 +19,8 @@ FORCE_NORMS = ("clip", "dataset")
 # the field; the gm15 preset's 155 one-frame steps cover 54% of it, and the force of the rest
 # was learnt from no motion)
 FORCE_WINDOWS = ("tracked", "phase")
-FEATURES = ("pos", "pos_disp")  # points input: (x, y, visibility), or + each step's displacement
+FEATURES = ("pos", "pos_disp")  # points input: (x, y, visibility), or + the displacement since
+# each point's first visible step
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips

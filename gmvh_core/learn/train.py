@@ -320,7 +320,14 @@ def _prepare(
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
         diff = resume_diff(old, cfg, out)
         if diff:
-            raise GmvhError(out / CONFIG_NAME, f"resume with another config ({', '.join(diff)})")
+            what = ", ".join(diff)
+            raise GmvhError(out / CONFIG_NAME, f"resume with another config ({what}): without "
+                            "--preset and those flags it resumes as it was set up")  # fmt: skip
+        for key in ("epochs", "patience"):  # (free to change; a --preset resets them to its
+            # own without a flag: said, so that a chosen patience is not lost unseen)
+            if getattr(cfg, key) != getattr(old, key):
+                log.info("%s: resumed with %s %d (the run was set up with %d)", out, key,
+                         getattr(cfg, key), getattr(old, key))  # fmt: skip
         # (allowed: another machine has other cores) the threads the run trained with, as
         # provenance.json records them (the default, 0, is the machine's cores: another machine
         # or OMP_NUM_THREADS changed it without a word), else as its --threads

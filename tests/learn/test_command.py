@@ -556,6 +556,8 @@ def test_train_takes_the_learning_rate_patience_channels_and_features(
     run = load_run(out)
     first = cast(Any, run.model).encoder.convs[0]
     assert (first.in_channels, first.out_channels) == (5, 8)  # x, y, visibility, dx, dy
+    blob = torch.load(out / "checkpoints" / "last.pt", weights_only=True)
+    assert blob["optim"]["param_groups"][0]["lr"] == 3e-4  # (what Adam stepped with)
     own = argv[:7]  # (no --preset: a resume keeps the run's own settings but those given)
     again = _parse([*own, "--epochs", "2", "--lr", "1e-3", "--resume"])
     with pytest.raises(GmvhError, match=r"resume with another config \(lr\)"):
@@ -565,11 +567,19 @@ def test_train_takes_the_learning_rate_patience_channels_and_features(
     assert json.loads((out / "config.json").read_text())["patience"] == 6
 
 
-@pytest.mark.parametrize("flag", ["--lr", "--channels", "--patience"])
-def test_train_refuses_a_zero_learning_rate_channels_or_patience(flag: str) -> None:
+@pytest.mark.parametrize(
+    ("flag", "value", "said"),
+    [("--lr", "0", "must be > 0, not 0"), ("--lr", "nan", "must be a finite number"),
+     ("--channels", "0", "must be >= 1"), ("--patience", "0", "must be >= 1"),
+     ("--features", "disp", "invalid choice: 'disp'")],
+)  # fmt: skip
+def test_train_refuses_a_zero_learning_rate_channels_or_patience(
+    flag: str, value: str, said: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     with pytest.raises(SystemExit) as exc:
-        _parse(["train", "--data", "d", "--tracks", "t", "--out", "r", flag, "0"])
+        _parse(["train", "--data", "d", "--tracks", "t", "--out", "r", flag, value])
     assert exc.value.code == 2
+    assert f"argument {flag}: {said}" in capsys.readouterr().err
 
 
 def test_a_config_of_no_channels_is_refused() -> None:

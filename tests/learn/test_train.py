@@ -170,7 +170,7 @@ def test_early_stopping_stops_patience_epochs_after_the_best(tiny: Tiny, tmp_pat
 
 
 def test_a_resume_with_another_learning_rate_seed_or_batch_size_is_refused(
-    tiny: Tiny, tmp_path: Path
+    tiny: Tiny, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     """How a run trains (its lr, seed, batch size) is part of what it is, not of how long it
     trains (RESUME_FREE): a resume with another one would go on as another run, half of each.
@@ -181,12 +181,20 @@ def test_a_resume_with_another_learning_rate_seed_or_batch_size_is_refused(
     for change, named in (({"lr": 1e-4}, "lr"), ({"seed": 3}, "seed"),
                           ({"batch_size": 2}, "batch_size"),
                           ({"lr": 1e-4, "seed": 3}, "seed, lr")):  # fmt: skip
-        with pytest.raises(GmvhError, match=rf"resume with another config \({named}\)$"):
+        with pytest.raises(
+            GmvhError,
+            match=rf"resume with another config \({named}\): "
+            "without --preset and those flags it resumes as it was set up$",
+        ):
             train_run(_cfg(tiny, epochs=2, **change), out, resume=True)
     assert (out / "config.json").read_bytes() == config
     assert (out / "checkpoints" / "last.pt").read_bytes() == last
-    train_run(_cfg(tiny, epochs=2, patience=5), out, resume=True)  # (how long: free)
+    with caplog.at_level("INFO"):
+        train_run(_cfg(tiny, epochs=2, patience=5), out, resume=True)  # (how long: free)
     assert len(json.loads((out / "history.json").read_text())["epochs"]) == 2
+    # (said: a --preset resets a patience chosen by flag without one)
+    assert f"{out}: resumed with patience 5 (the run was set up with 3)" in caplog.text
+    assert f"{out}: resumed with epochs 2 (the run was set up with 1)" in caplog.text
 
 
 def test_seeded_determinism_and_config_mismatch(tiny: Tiny, tmp_path: Path) -> None:
