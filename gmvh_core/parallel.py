@@ -47,6 +47,9 @@ def cpu_share() -> int:
     return max(1, min(cores, quota) if quota else cores)
 
 
+V1_CPU_FOLDERS = ("cpu", "cpu,cpuacct", "cpuacct,cpu")  # where cgroup v1 mounts cpu
+
+
 def _cgroup_cpus(root: str = "/sys/fs/cgroup", own: str = "/proc/self/cgroup") -> int | None:
     """The CPUs a cgroup quota allows this process (rounded up), or None where none is set:
     cgroup v2's cpu.max ("200000 100000"), else v1's cpu.cfs_quota_us / cpu.cfs_period_us. The
@@ -54,7 +57,11 @@ def _cgroup_cpus(root: str = "/sys/fs/cgroup", own: str = "/proc/self/cgroup") -
     CPUQuota sits on a nested one) and its parents up to `root` (a container's own)."""
     v2, v1 = _own_cgroups(own)
     v1_files = ("cpu.cfs_quota_us", "cpu.cfs_period_us")
-    for top, files, path in ((Path(root), ("cpu.max",), v2), (Path(root, "cpu"), v1_files, v1)):
+    # (v1's cpu controller is mounted as cpu/, often a link to cpu,cpuacct/; some hosts have
+    # only the joint folder)
+    v1_top = next((Path(root, d) for d in V1_CPU_FOLDERS if Path(root, d).is_dir()),
+                  Path(root, "cpu"))  # fmt: skip
+    for top, files, path in ((Path(root), ("cpu.max",), v2), (v1_top, v1_files, v1)):
         # (a path with '..' lies outside this namespace's root, where its name may be
         # another cgroup's: the root's own quota alone then)
         parts = (

@@ -107,6 +107,8 @@ def test_a_quota_on_the_process_own_nested_cgroup_is_read(tmp_path: Path) -> Non
     (v1 / "cpu" / "docker" / "abc" / "cpu.cfs_period_us").write_text("100000\n")
     assert parallel._cgroup_cpus(str(v1), str(own)) == 3
     assert parallel._cgroup_cpus(str(v1), str(tmp_path / "no_such_file")) is None
+    (v1 / "cpu").rename(v1 / "cpu,cpuacct")  # (a host with only the joint folder, no cpu/)
+    assert parallel._cgroup_cpus(str(v1), str(own)) == 3
     # a cgroup outside this namespace's root ("/../other.scope"): not one of the same name
     # below the root, whose quota is another's; the root's own counts
     (root / "other.scope").mkdir()
