@@ -19,8 +19,9 @@ FORCE_NORMS = ("clip", "dataset")
 # the field; the gm15 preset's 155 one-frame steps cover 54% of it, and the force of the rest
 # was learnt from no motion)
 FORCE_WINDOWS = ("tracked", "phase")
-FEATURES = ("pos", "pos_disp")  # points input: (x, y, visibility), or + the displacement since
-# each point's first visible step
+# points input: (x, y, visibility), + the displacement since each point's first visible step,
+# or + each step's displacement (its velocity)
+FEATURES = ("pos", "pos_disp", "pos_vel")
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
@@ -89,7 +90,7 @@ class TrainConfig:
     force_samples: int = 405  # force samples per clip over its force window
     force_window: str = "tracked"  # the force target's span: FORCE_WINDOWS
     channels: int = 32  # channels of both encoder convolutions and of the decoder
-    features: str = "pos"  # points input: "pos" (x, y, mask) or "pos_disp" (+ displacement)
+    features: str = "pos"  # points input: "pos" (x, y, mask), "pos_disp" or "pos_vel": FEATURES
     input_shape: list[int] = field(default_factory=lambda: [3, 155, 49, 12])  # points C,T,R,N
     frames: int = 32  # vf/classifier: frames sampled evenly over the phase
     image_width: int = 64  # if/vf/classifier: frame width after downsampling (gray)
@@ -132,7 +133,8 @@ class TrainConfig:
             raise GmvhError(where, f"force_window must be one of {', '.join(FORCE_WINDOWS)}, "
                             f"not {self.force_window!r}")  # fmt: skip
         if self.features not in FEATURES:
-            raise GmvhError(where, f"features must be 'pos' or 'pos_disp', not {self.features!r}")
+            raise GmvhError(where, f"features must be one of {', '.join(FEATURES)}, not "
+                            f"{self.features!r}")  # fmt: skip
         if self.split_by not in SPLIT_BY:
             raise GmvhError(where, f"split_by must be 'bed' or 'clip', not {self.split_by!r}")
         fracs = (self.val_frac, self.test_frac)

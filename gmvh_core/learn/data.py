@@ -230,7 +230,9 @@ def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos")
     "pos" (the paper's input, C = 3): x and y relative to the tracking ROI, scaled to [-1, 1]
     over the ROI, and a visibility mask (1 where the point is alive, visible and finite).
     "pos_disp" (C = 5) adds each point's displacement since its first alive step, in the same
-    units, before the mask. Entries of points that are not alive are 0; the mask says so.
+    units, before the mask. "pos_vel" (C = 5) adds instead each step's displacement (from the
+    step before, where the point is alive at both; else 0) times VEL_SCALE. Entries of points
+    that are not alive are 0; the mask says so.
     """
     pts = result.points.astype(np.float32)  # 2 T R N
     alive = result.visible & np.isfinite(pts).all(axis=0)  # T R N
@@ -243,11 +245,28 @@ def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos")
     chans = [xn, yn]
     if features == "pos_disp":
         chans += list(_displacement(np.stack([xn, yn]), alive))
+    elif features == "pos_vel":
+        chans += list(_velocity(np.stack([xn, yn]), alive))
     elif features != "pos":
         raise GmvhError(None, f"unknown track features {features!r} (choose from {FEATURES})")
     out = np.stack([*chans, alive.astype(np.float32)])
     out[:-1][:, ~alive] = 0.0
     return out.astype(np.float32)
+
+
+# "pos_vel"'s factor on a step's displacement: an LK point of the 20-clip study moves 0.006 ROI
+# units a step (sd over its test clips' alive steps; the ROI is 2 wide), its position's sd is
+# 0.5: x100 brings the two to one order for the first convolution
+VEL_SCALE = 100.0
+
+
+def _velocity(pos: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """pos [2, T, R, N]: each step's displacement from the step before, times VEL_SCALE, where
+    the point is alive at both steps (0 elsewhere, and at the first step)."""
+    both = alive[1:] & alive[:-1]  # T-1 R N
+    out = np.zeros_like(pos)
+    out[:, 1:] = np.where(both[None], (pos[:, 1:] - pos[:, :-1]) * VEL_SCALE, 0.0)
+    return out
 
 
 def _displacement(pos: np.ndarray, alive: np.ndarray) -> np.ndarray:

@@ -359,6 +359,35 @@ def test_pos_disp_features(tiny: Tiny) -> None:
         featurize_tracks(result, clip.meta, "velocity")
 
 
+def test_pos_vel_features_are_each_steps_displacement(tiny: Tiny) -> None:
+    """Channels 2-3 of "pos_vel": x and y minus the step before's, x VEL_SCALE, where the point
+    is alive at both steps; 0 at its first alive step, after a gap and where it is not alive."""
+    from gmvh_core.learn.data import VEL_SCALE
+
+    clip = load_dataset(tiny.data).clips[2]
+    result = TrackResult.load(tracks_path(tiny.tracks, clip.material, clip.clip_id))
+    x = featurize_tracks(result, clip.meta, "pos_vel")
+    assert x.shape == (5, T, R, N) and np.isfinite(x).all()
+    pos = featurize_tracks(result, clip.meta, "pos")
+    np.testing.assert_array_equal(x[[0, 1, 4]], pos)  # (the positions and mask as "pos")
+    alive = x[4] == 1
+    moved = 0
+    for t in range(T):
+        for r in range(R):
+            for n in range(N):
+                both = t > 0 and alive[t, r, n] and alive[t - 1, r, n]
+                step = x[0:2, t, r, n] - x[0:2, t - 1, r, n]
+                want = step * VEL_SCALE if both else np.zeros(2)
+                np.testing.assert_allclose(x[2:4, t, r, n], want, atol=1e-4)
+                moved += bool(np.any(want != 0))
+    assert moved > T  # (the tiny clips' points move: the check is not of zeros alone)
+    r, n = np.argwhere(alive[2:5].all(axis=0))[0]  # a point alive at steps 2-4
+    assert np.any(x[2:4, 4, r, n] != 0)
+    result.visible[3, r, n] = False  # a gap at step 3: neither it nor step 4 has a velocity
+    gap = featurize_tracks(result, clip.meta, "pos_vel")
+    assert (gap[2:4, 3, r, n] == 0).all() and (gap[2:4, 4, r, n] == 0).all()
+
+
 def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
     """A clip whose video is replaced in place (ingested again) is decoded again, not served
     from the cache of its old video."""
