@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,19 @@ def members(root: Path, first: TrainedRun, name: str, k: int, count: int) -> lis
     return runs
 
 
+def study_splits(run_dir: Path, seeds: int) -> Iterator[tuple[int, TrainedRun, TrainedRun]]:
+    """(seed, the study's points run, its first-frame IF control) of each of `seeds` splits:
+    RUN, RUN/seeds/s1, ... and RUN/controls/first_frame/sK."""
+    main_run = load_run(run_dir)
+    for k in range(seeds):
+        seed = main_run.cfg.seed + k
+        points = main_run if k == 0 else load_run(run_dir / "seeds" / f"s{seed}")
+        first = load_run(run_dir / "controls" / "first_frame" / f"s{seed}")
+        if points.split.test != first.split.test:
+            sys.exit(f"seed {seed}: the first-frame control is of another split")
+        yield seed, points, first
+
+
 def mse(runs: list[TrainedRun], keys: list[str]) -> tuple[float, float, float]:
     """(one training's MSE, the members' mean MSE, the MSE of their mean curve)."""
     each, ensemble = ensemble_mse(runs, keys)
@@ -59,14 +73,8 @@ def main(argv: list[str]) -> None:
     root, run_dir = Path(argv[0]), Path(argv[1])
     count = int(argv[2]) if len(argv) > 2 else 5
     seeds = int(argv[3]) if len(argv) > 3 else 3
-    main_run = load_run(run_dir)
     print(f"{count} members; MSE: one training / mean of the members' MSE / their mean curve")
-    for k in range(seeds):
-        seed = main_run.cfg.seed + k
-        points = main_run if k == 0 else load_run(run_dir / "seeds" / f"s{seed}")
-        first = load_run(run_dir / "controls" / "first_frame" / f"s{seed}")
-        if points.split.test != first.split.test:
-            sys.exit(f"seed {seed}: the first-frame control is of another split")
+    for k, (seed, points, first) in enumerate(study_splits(run_dir, seeds)):
         p_runs = members(root, points, "points", k, count)
         f_runs = members(root, first, "if", k, count)
         train_f, held = _phase_forces(points, points.split.train), held_out_forces(points)

@@ -26,25 +26,22 @@ from gmvh_core.learn import train
 from gmvh_core.learn.evaluate import _phase_forces, ensemble_mse, held_out_forces, material_mean
 from gmvh_core.learn.run import TrainedRun, load_run
 
-
-def trained(out: Path, cfg: train.TrainConfig, first: TrainedRun) -> TrainedRun:
-    if not (out / "checkpoints" / "best.pt").is_file():
-        train.train_run(cfg, out, split=first.split)
-    return load_run(out)
+sys.path.insert(0, str(Path(__file__).parent))  # (its sibling's members and splits)
+from ensemble_force import members, study_splits  # noqa: E402
 
 
-def members(root: Path, first: TrainedRun, name: str, k: int, count: int,
-            features: str | None = None) -> list[TrainedRun]:  # fmt: skip
-    """`count` trainings of `first`'s recipe on its split: the study's own and count - 1 more
-    (ensemble_force.py's names), or, with `features`, `count` new ones with that input."""
-    if features is None:
-        return [first] + [trained(root / f"{name}_s{k}_m{j}",
-                                  dataclasses.replace(first.cfg, seed=1000 * j + k), first)
-                          for j in range(1, count)]  # fmt: skip
-    return [trained(root / f"{features}_s{k}_m{j}",
-                    dataclasses.replace(first.cfg, seed=1000 * j + k, features=features,
-                                        cache_dir=""), first)
-            for j in range(count)]  # fmt: skip
+def with_input(root: Path, first: TrainedRun, features: str, k: int,
+               count: int) -> list[TrainedRun]:  # fmt: skip
+    """`count` trainings of `first`'s recipe with the input `features`, on its split."""
+    runs = []
+    for j in range(count):
+        out = root / f"{features}_s{k}_m{j}"
+        if not (out / "checkpoints" / "best.pt").is_file():
+            cfg = dataclasses.replace(first.cfg, seed=1000 * j + k, features=features,
+                                      cache_dir="")  # fmt: skip
+            train.train_run(cfg, out, split=first.split)
+        runs.append(load_run(out))
+    return runs
 
 
 def main(argv: list[str]) -> None:
@@ -53,16 +50,10 @@ def main(argv: list[str]) -> None:
     root, run_dir, features = Path(argv[0]), Path(argv[1]), argv[2]
     count = int(argv[3]) if len(argv) > 3 else 5
     seeds = int(argv[4]) if len(argv) > 4 else 3
-    main_run = load_run(run_dir)
     print(f"{count} members each; MSE: the members' mean / their ensemble (each over IF's)")
-    for k in range(seeds):
-        seed = main_run.cfg.seed + k
-        points = main_run if k == 0 else load_run(run_dir / "seeds" / f"s{seed}")
-        first = load_run(run_dir / "controls" / "first_frame" / f"s{seed}")
-        if points.split.test != first.split.test:
-            sys.exit(f"seed {seed}: the first-frame control is of another split")
+    for k, (seed, points, first) in enumerate(study_splits(run_dir, seeds)):
         runs = {"pos": members(root, points, "points", k, count),
-                features: members(root, points, "points", k, count, features),
+                features: with_input(root, points, features, k, count),
                 "if": members(root, first, "if", k, count)}  # fmt: skip
         train_f, held = _phase_forces(points, points.split.train), held_out_forces(points)
         oracle = material_mean(points, train_f, held["test"], points.cfg.force_norm)["test_mse"]
