@@ -35,6 +35,7 @@ class PipelineConfig:
     sweep: tuple[int, ...] = ()  # latent sizes of the validation-loss sweep (empty: skip)
     baselines: bool = True  # train IF, VF and classifier baselines in evaluate
     inits: int = 1  # trainings of IF, VF and the points in evaluate (`gmvh evaluate --inits`)
+    features: str = "pos"  # the points model's tracks input (`gmvh train --features`)
     analyze_seeds: int = 3  # seeds of the controls in analyze
     lomo: bool = False  # leave-one-material-out evaluation in analyze
     lomo_clips: int = 10  # clips per material in the LOMO runs
@@ -50,6 +51,11 @@ class PipelineConfig:
             # script's preset trained each once without a word)
             raise GmvhError(None, f"inits={self.inits} trains the baselines {self.inits} times "
                             "each: not with baselines=False")  # fmt: skip
+        from gmvh_core.learn.config import FEATURES
+
+        if self.features not in FEATURES:
+            raise GmvhError(None, f"features must be one of {', '.join(FEATURES)}, not "
+                            f"{self.features!r}")  # fmt: skip
 
     @property
     def materials(self) -> tuple[str, ...]:

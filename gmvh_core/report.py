@@ -385,6 +385,9 @@ def study_command(state: dict[str, Any], out: Path) -> str:
     inits = cfg.get("inits", 1)  # (absent in studies from before 24 Dec 2026: 1)
     if inits != (default.inits if default is not None else 1):
         argv += ["--inits", str(inits)]
+    features = cfg.get("features", "pos")  # (absent in studies from before 24 Dec 2026: pos)
+    if features != (default.features if default is not None else "pos"):
+        argv += ["--features", str(features)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
     return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 

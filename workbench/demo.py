@@ -28,6 +28,7 @@ from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
+from gmvh_core.learn.config import FEATURES
 from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
 from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
 from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
@@ -78,6 +79,9 @@ def register(sub: Any) -> None:
         p.add_argument("--inits", type=int_at_least(1), metavar="N",
                        help="train IF, VF and the points N times each in evaluate (`gmvh "
                             "evaluate --inits`; default: the preset's, 1)")  # fmt: skip
+        p.add_argument("--features", choices=FEATURES,
+                       help="the points model's tracks input (`gmvh train --features`; "
+                            "default: pos)")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"
@@ -135,6 +139,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
                    for d, t in [(data, tracks), *externals]]  # fmt: skip
     train = ["train", "--data", str(data), "--tracks", str(tracks), "--out", str(run)]
     train += ["--preset", cfg.train_preset, "--seed", str(cfg.seed)]
+    if cfg.features != "pos":
+        train += ["--features", cfg.features]
     train += [a for m in cfg.unseen for a in ("--unseen", m)]
     if (run / "checkpoints" / "last.pt").is_file():
         train.append("--resume")
@@ -186,6 +192,8 @@ def run_demo(args: argparse.Namespace) -> int:
             raise GmvhError(None, f"--inits {args.inits} trains the baselines {args.inits} "
                             "times each: not with --skip-baselines")  # fmt: skip
         changes["inits"] = args.inits
+    if args.features:
+        changes["features"] = args.features
     cfg = get_preset(
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
@@ -407,7 +415,13 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
 RESUME_FREE = ("workers", "executor")  # how a study runs, not what it makes
 
 
-FLAGS = {"clips": "--clips", "sim_frames": "--frames", "seed": "--seed", "inits": "--inits"}
+FLAGS = {
+    "clips": "--clips",
+    "sim_frames": "--frames",
+    "seed": "--seed",
+    "inits": "--inits",
+    "features": "--features",
+}
 
 
 def _setting(key: str, made: Any, now: Any) -> str:
@@ -434,6 +448,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
         if made and "inits" not in made:  # (a study from before the setting trained each once)
             made = {**made, "inits": 1}
+        if made and "features" not in made:  # (and its points read the positions)
+            made = {**made, "features": "pos"}
         diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         stages_old = old.get("stages", {})

@@ -324,3 +324,35 @@ def test_publish_of_a_file_says_it_is_a_file(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="study folder not found"):
         publish_study(tmp_path / "none", tmp_path / "dest")
     assert not (tmp_path / "dest").exists()
+
+
+def test_features_reach_the_train_stage_and_the_study_command(tmp_path: Path) -> None:
+    """`gmvh reproduce --features pos_disp`: the study's points model reads that input (its
+    train command says so), REPORT.md's command spells it out, and a study made before the
+    setting resumes as made (pos), not under another input."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.report import study_command
+    from workbench.cli import build_parser
+    from workbench.demo import _load_state
+
+    assert build_parser().parse_args(["reproduce", "--features", "pos_vel"]).features == "pos_vel"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--features", "vel"])
+    train = dict(stages(get_preset("gm15", features="pos_disp"), tmp_path))["train"][0]
+    assert _option(train, "--features") == "pos_disp"
+    assert "--features" not in dict(stages(get_preset("gm15"), tmp_path))["train"][0]
+    with pytest.raises(GmvhError, match="features must be one of pos, pos_disp, pos_vel"):
+        get_preset("gm15", features="vel")
+    config = json.loads(json.dumps(get_preset("gm15", features="pos_disp").__dict__))
+    assert study_command({"preset": "gm15", "config": config}, tmp_path / "s").endswith(
+        "--features pos_disp --out s")  # fmt: skip
+    old = {k: v for k, v in config.items() if k != "features"}  # (a study before the setting)
+    assert "--features" not in study_command({"preset": "gm15", "config": old}, tmp_path / "s")
+    made = {k: v for k, v in json.loads(json.dumps(get_preset("gm15").__dict__)).items()
+            if k != "features"}  # (a study of before the setting, one stage finished)  # fmt: skip
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "pipeline.json").write_text(json.dumps(
+        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
+    assert _load_state(tmp_path / "old", get_preset("gm15"))["stages"]  # (resumed as made)
+    with pytest.raises(GmvhError, match="made with --features pos, not pos_disp"):
+        _load_state(tmp_path / "old", get_preset("gm15", features="pos_disp"))
