@@ -10,6 +10,8 @@ from gmvh_core.errors import GmvhError
 # clips per material that leave 2 training clips after the default 80/10/10 split (1 val, 1
 # test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
 MIN_CLIPS = 4
+# what a study made before a setting existed (its pipeline.json without the key) was made with
+STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos"}
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
 BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)

@@ -177,12 +177,13 @@ def diverged_trainings(metrics: dict[str, Any]) -> list[str]:
         return entry.get("diverged_at_epoch") if isinstance(entry, dict) else None
 
     found = []
-    if at(metrics.get("main")):
-        found.append(f"the tracked points model at epoch {at(metrics['main'])}")
+    main = metrics.get("main") or {}
+    if main_at := at(main):  # (its own comparison row and sweep size are the same training)
+        found.append(f"the tracked points model at epoch {main_at}")
     for norm, row in (metrics.get("comparison") or {}).items():
         for model, entry in row.items():
-            if at(entry) and not (model == "points" and at(metrics.get("main"))
-                                  and norm == metrics["main"].get("force_norm")):  # fmt: skip
+            if at(entry) and not (main_at and model == "points"
+                                  and norm == main.get("force_norm")):  # fmt: skip
                 found.append(f"{model} (force scaled per {norm}) at epoch {at(entry)}")
     block = metrics.get("comparison_inits") or {}
     for model, row in (block.get("models") or {}).items():
@@ -192,8 +193,7 @@ def diverged_trainings(metrics: dict[str, Any]) -> list[str]:
     if at(metrics.get("classifier")):
         found.append(f"the classifier at epoch {at(metrics['classifier'])}")
     for size, entry in (metrics.get("latent_sweep") or {}).items():
-        if at(entry) and not (at(metrics.get("main"))
-                              and str(metrics["main"].get("latent_dim")) == size):  # fmt: skip
+        if at(entry) and not (main_at and str(main.get("latent_dim")) == size):
             found.append(f"latent size {size} at epoch {at(entry)}")
     return found
 
@@ -368,7 +368,7 @@ def _catalog(data: Path) -> Any:
 def study_command(state: dict[str, Any], out: Path) -> str:
     """The `gmvh reproduce` command line of the study in `state` (options that differ from the
     preset's defaults are spelled out)."""
-    from gmvh_core.presets import PRESETS
+    from gmvh_core.presets import PRESETS, STUDY_BEFORE
 
     preset = str(state.get("preset"))
     cfg = state.get("config", {})
@@ -382,12 +382,10 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
-    inits = cfg.get("inits", 1)  # (absent in studies from before 24 Dec 2026: 1)
-    if inits != (default.inits if default is not None else 1):
-        argv += ["--inits", str(inits)]
-    features = cfg.get("features", "pos")  # (absent in studies from before 24 Dec 2026: pos)
-    if features != (default.features if default is not None else "pos"):
-        argv += ["--features", str(features)]
+    for key, before in STUDY_BEFORE.items():  # (absent in studies from before the setting)
+        value = cfg.get(key, before)
+        if value != (getattr(default, key) if default is not None else before):
+            argv += [f"--{key}", str(value)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
     return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 

@@ -30,7 +30,7 @@ from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.learn.config import FEATURES
 from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
-from gmvh_core.presets import MIN_CLIPS, PRESETS, PipelineConfig, get_preset
+from gmvh_core.presets import MIN_CLIPS, PRESETS, STUDY_BEFORE, PipelineConfig, get_preset
 from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
@@ -446,10 +446,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         new = json.loads(json.dumps(cfg.__dict__))  # (tuples as lists, as stored)
         cfg_old = old.get("config")
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
-        if made and "inits" not in made:  # (a study from before the setting trained each once)
-            made = {**made, "inits": 1}
-        if made and "features" not in made:  # (and its points read the positions)
-            made = {**made, "features": "pos"}
+        if made:  # (a study from before a setting: as it was made)
+            made = {**STUDY_BEFORE, **made}
         diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         stages_old = old.get("stages", {})

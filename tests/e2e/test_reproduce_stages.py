@@ -19,6 +19,18 @@ def _option(argv: list[str], flag: str) -> str:
     return argv[argv.index(flag) + 1]
 
 
+def _study_before(tmp_path: Path, key: str) -> Path:
+    """A gm15 study folder made before the setting `key` existed (its pipeline.json without
+    it), one stage finished."""
+    made = json.loads(json.dumps(get_preset("gm15").__dict__))
+    del made[key]
+    out = tmp_path / f"before_{key}"
+    out.mkdir()
+    (out / "pipeline.json").write_text(json.dumps(
+        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
+    return out
+
+
 @pytest.mark.parametrize("executor", ["process", "ray"])
 def test_executor_and_workers_reach_simulate_and_track(tmp_path: Path, executor: str) -> None:
     cfg = get_preset("gm15", executor=executor, workers=5)
@@ -132,14 +144,10 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
             get_preset("gm15", inits=odd)
     from workbench.demo import _load_state
 
-    made = {k: v for k, v in json.loads(json.dumps(get_preset("gm15").__dict__)).items()
-            if k != "inits"}  # (a study of before the setting, one stage finished)  # fmt: skip
-    (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "pipeline.json").write_text(json.dumps(
-        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
-    assert _load_state(tmp_path / "old", get_preset("gm15"))["stages"]  # (resumed as made)
+    study = _study_before(tmp_path, "inits")
+    assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
     with pytest.raises(GmvhError, match="made with --inits 1, not 5"):
-        _load_state(tmp_path / "old", get_preset("gm15", inits=5))
+        _load_state(study, get_preset("gm15", inits=5))
     from gmvh_core.report import inits_section, study_command
 
     config = json.loads(json.dumps(get_preset("gm15", inits=5).__dict__))
@@ -348,11 +356,7 @@ def test_features_reach_the_train_stage_and_the_study_command(tmp_path: Path) ->
         "--features pos_disp --out s")  # fmt: skip
     old = {k: v for k, v in config.items() if k != "features"}  # (a study before the setting)
     assert "--features" not in study_command({"preset": "gm15", "config": old}, tmp_path / "s")
-    made = {k: v for k, v in json.loads(json.dumps(get_preset("gm15").__dict__)).items()
-            if k != "features"}  # (a study of before the setting, one stage finished)  # fmt: skip
-    (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "pipeline.json").write_text(json.dumps(
-        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
-    assert _load_state(tmp_path / "old", get_preset("gm15"))["stages"]  # (resumed as made)
+    study = _study_before(tmp_path, "features")
+    assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
     with pytest.raises(GmvhError, match="made with --features pos, not pos_disp"):
-        _load_state(tmp_path / "old", get_preset("gm15", features="pos_disp"))
+        _load_state(study, get_preset("gm15", features="pos_disp"))
