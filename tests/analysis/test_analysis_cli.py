@@ -350,6 +350,27 @@ def test_a_run_sent_alone_estimates(tiny_run: TinyRun, tmp_path: Path, capsys) -
     assert here["view"]["training"] is not None and (alone / "inputs.json").is_file()
 
 
+def _format_keys(heading: str) -> set[str]:
+    """The keys docs/FORMAT.md's table under `heading` names (first column, in backticks)."""
+    text = (Path(__file__).parents[2] / "docs" / "FORMAT.md").read_text(encoding="utf-8")
+    part = text.split(heading, 1)[1].split("\n#", 1)[0]
+    rows = [line.split("|")[1] for line in part.splitlines() if line.startswith("| `")]
+    return {key for row in rows for key in re.findall(r"`([^`]+)`", row)}
+
+
+def test_every_key_of_the_estimate_json_is_in_format_md(tiny_run: TinyRun, capsys) -> None:
+    """docs/FORMAT.md's estimate report table names each top-level key `gmvh estimate --json`
+    writes, with a force and from video alone (two keys were missing from it once)."""
+    documented = _format_keys("## The estimate report")
+    clip = tiny_run.data / "nut" / "c00"
+    base = ["estimate", str(tiny_run.run), "--video", str(clip), "--bootstrap", "20", "--json"]
+    for extra in (["--force", str(clip / "force.csv")], ["--video-only"]):
+        assert main([*base, *extra]) == 0
+        rep = json.loads(capsys.readouterr().out)
+        assert set(rep) - documented == set(), extra
+        assert {"size", "ood", "ood_score", "tracking_check"} <= set(rep)
+
+
 def test_estimate_clip_with_force(tiny_run: TinyRun, capsys) -> None:
     clip = tiny_run.data / "nut" / "c00"
     args = ["estimate", str(tiny_run.run), "--video", str(clip), "--force",
