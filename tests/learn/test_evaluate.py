@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -99,6 +100,13 @@ def test_evaluate_writes_everything_and_reuses_ablations(
         "why_none": "no size or density classes are known for the seen materials",
     }  # fmt: skip
     assert "could not be ranked: no size or density classes" in report
+    # docs/FORMAT.md's metrics.json row names each key written at the top and in `main` (it
+    # named none of main's once)
+    rows = (Path(__file__).parents[2] / "docs" / "FORMAT.md").read_text(encoding="utf-8")
+    row = next(line for line in rows.splitlines() if line.startswith("| `metrics.json`"))
+    named = set(re.findall(r"`([^`]+)`", row))
+    assert set(m) - named == set() and set(main) - named == set()
+    assert set(m["comparison"]["clip"]["if"]) - named == set()
 
 
 def test_a_failed_figure_leaves_the_old_report_and_figures_whole(
