@@ -358,6 +358,18 @@ def _format_keys(heading: str) -> set[str]:
     return {key for row in rows for key in re.findall(r"`([^`]+)`", row)}
 
 
+def test_every_key_of_calibration_json_is_in_format_md(tiny_run: TinyRun, tmp_path: Path) -> None:
+    """docs/FORMAT.md's calibration.json row names each key `gmvh embed` writes to it (ten of
+    them were missing once)."""
+    text = (Path(__file__).parents[2] / "docs" / "FORMAT.md").read_text(encoding="utf-8")
+    row = next(line for line in text.splitlines() if line.startswith("| `calibration.json`"))
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run)
+    assert main(["embed", str(run)]) == 0
+    written = json.loads((run / "calibration.json").read_text())
+    assert set(written) - set(re.findall(r"`([^`]+)`", row)) == set()
+
+
 def test_every_key_of_the_estimate_json_is_in_format_md(tiny_run: TinyRun, capsys) -> None:
     """docs/FORMAT.md's estimate report table names each top-level key `gmvh estimate --json`
     writes, with a force and from video alone (two keys were missing from it once)."""
