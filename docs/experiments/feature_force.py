@@ -44,6 +44,19 @@ def with_input(root: Path, first: TrainedRun, features: str, k: int,
     return runs
 
 
+def ratios_line(groups: dict[str, list[TrainedRun]], keys: list[str]) -> tuple[str, float]:
+    """Each group's members' mean MSE / their ensemble's on `keys`, and their ratios to the
+    "if" group's; and IF's ensemble MSE."""
+    res = {}
+    for name, group in groups.items():
+        each, ensemble = ensemble_mse(group, keys)
+        res[name] = (float(np.mean(each)), ensemble)
+    ref = res["if"]
+    return "   ".join(
+        f"{n} {m:.4f} / {e:.4f} ({m / ref[0]:.3f} / {e / ref[1]:.3f})" for n, (m, e) in res.items()
+    ), ref[1]
+
+
 def main(argv: list[str]) -> None:
     if len(argv) < 3:
         sys.exit(__doc__.split("\n\n")[1])
@@ -58,18 +71,10 @@ def main(argv: list[str]) -> None:
         train_f, held = _phase_forces(points, points.split.train), held_out_forces(points)
         oracle = material_mean(points, train_f, held["test"], points.cfg.force_norm)["test_mse"]
         for part in ("test", "unseen"):
-            keys = getattr(points.split, part)
-            res = {}
-            for name, group in runs.items():
-                each, ensemble = ensemble_mse(group, keys)
-                res[name] = (float(np.mean(each)), ensemble)
-            ref = res["if"]
-            line = f"seed {seed} {part:6s} " + "   ".join(
-                f"{n} {m:.4f} / {e:.4f} ({m / ref[0]:.3f} / {e / ref[1]:.3f})"
-                for n, (m, e) in res.items()
-            )
+            line, if_ensemble = ratios_line(runs, getattr(points.split, part))
+            line = f"seed {seed} {part:6s} " + line
             if part == "test":
-                line += f"   oracle {oracle:.4f} ({oracle / ref[1]:.3f} of the IF ensemble)"
+                line += f"   oracle {oracle:.4f} ({oracle / if_ensemble:.3f} of the IF ensemble)"
             print(line, flush=True)
 
 

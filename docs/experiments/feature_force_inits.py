@@ -18,11 +18,11 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from gmvh_core.learn import train
-from gmvh_core.learn.evaluate import ensemble_mse
 from gmvh_core.learn.run import TrainedRun, load_run
+
+sys.path.insert(0, str(Path(__file__).parent))  # (its sibling's line of ratios)
+from feature_force import ratios_line  # noqa: E402
 
 
 def study_members(run: Path, model: str, count: int) -> list[TrainedRun]:
@@ -51,15 +51,7 @@ def main(argv: list[str]) -> None:
     groups[features] = new
     print(f"{count} members each; MSE: the members' mean / their ensemble (each over IF's)")
     for part in ("test", "unseen"):
-        keys = getattr(points.split, part)
-        res = {}
-        for name, group in groups.items():
-            each, ensemble = ensemble_mse(group, keys)
-            res[name] = (float(np.mean(each)), ensemble)
-        ref = res["if"]
-        print(f"{part:6s} " + "   ".join(
-            f"{n} {m:.4f} / {e:.4f} ({m / ref[0]:.3f} / {e / ref[1]:.3f})"
-            for n, (m, e) in res.items()), flush=True)  # fmt: skip
+        print(f"{part:6s} " + ratios_line(groups, getattr(points.split, part))[0], flush=True)
 
 
 if __name__ == "__main__":
