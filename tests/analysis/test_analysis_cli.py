@@ -350,10 +350,12 @@ def test_a_run_sent_alone_estimates(tiny_run: TinyRun, tmp_path: Path, capsys) -
     assert here["view"]["training"] is not None and (alone / "inputs.json").is_file()
 
 
+FORMAT_MD = Path(__file__).parents[2] / "docs" / "FORMAT.md"
+
+
 def _format_keys(heading: str) -> set[str]:
     """The keys docs/FORMAT.md's table under `heading` names (first column, in backticks)."""
-    text = (Path(__file__).parents[2] / "docs" / "FORMAT.md").read_text(encoding="utf-8")
-    part = text.split(heading, 1)[1].split("\n#", 1)[0]
+    part = FORMAT_MD.read_text(encoding="utf-8").split(heading, 1)[1].split("\n#", 1)[0]
     rows = [line.split("|")[1] for line in part.splitlines() if line.startswith("| `")]
     return {key for row in rows for key in re.findall(r"`([^`]+)`", row)}
 
@@ -361,8 +363,8 @@ def _format_keys(heading: str) -> set[str]:
 def test_every_key_of_calibration_json_is_in_format_md(tiny_run: TinyRun, tmp_path: Path) -> None:
     """docs/FORMAT.md's calibration.json row names each key `gmvh embed` writes to it (ten of
     them were missing once)."""
-    text = (Path(__file__).parents[2] / "docs" / "FORMAT.md").read_text(encoding="utf-8")
-    row = next(line for line in text.splitlines() if line.startswith("| `calibration.json`"))
+    row = next(line for line in FORMAT_MD.read_text(encoding="utf-8").splitlines()
+               if line.startswith("| `calibration.json`"))  # fmt: skip
     run = tmp_path / "run"
     shutil.copytree(tiny_run.run, run)
     assert main(["embed", str(run)]) == 0
