@@ -65,8 +65,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--features", choices=FEATURES,
                    help="points input: pos (x, y, visibility; default), pos_disp (+ each "
-                   "point's displacement since its first visible step) or pos_vel (+ each step's "
-                   "displacement)")  # fmt: skip
+                   "point's displacement since its first visible step), pos_vel (+ each step's "
+                   "displacement) or pos_fill (lost points carried on by their neighbours' "
+                   "steps)")  # fmt: skip
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--split-by", choices=SPLIT_BY,
                    help="val/test take whole settled beds (default; clips whose bed is not "

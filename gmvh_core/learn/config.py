@@ -21,7 +21,7 @@ FORCE_NORMS = ("clip", "dataset")
 FORCE_WINDOWS = ("tracked", "phase")
 # points input: (x, y, visibility), + the displacement since each point's first visible step,
 # or + each step's displacement (its velocity)
-FEATURES = ("pos", "pos_disp", "pos_vel")
+FEATURES = ("pos", "pos_disp", "pos_vel", "pos_fill")
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
@@ -90,7 +90,7 @@ class TrainConfig:
     force_samples: int = 405  # force samples per clip over its force window
     force_window: str = "tracked"  # the force target's span: FORCE_WINDOWS
     channels: int = 32  # channels of both encoder convolutions and of the decoder
-    features: str = "pos"  # points input: "pos" (x, y, mask), "pos_disp" or "pos_vel": FEATURES
+    features: str = "pos"  # points input: "pos" (x, y, mask), "pos_disp", "pos_vel", "pos_fill"
     input_shape: list[int] = field(default_factory=lambda: [3, 155, 49, 12])  # points C,T,R,N
     frames: int = 32  # vf/classifier: frames sampled evenly over the phase
     image_width: int = 64  # if/vf/classifier: frame width after downsampling (gray)

@@ -232,7 +232,9 @@ def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos")
     "pos_disp" (C = 5) adds each point's displacement since its first alive step, in the same
     units, before the mask. "pos_vel" (C = 5) adds instead each step's displacement (from the
     step before, where the point is alive at both; else 0) times VEL_SCALE. Entries of points
-    that are not alive are 0; the mask says so.
+    that are not alive are 0; the mask says so. "pos_fill" (C = 3) is "pos" with each point,
+    once seeded, carried on after it is lost by the mean step of its alive grid neighbours
+    (`fill_lost`), so only the mask says which points the tracker holds.
     """
     pts = result.points.astype(np.float32)  # 2 T R N
     alive = result.visible & np.isfinite(pts).all(axis=0)  # T R N
@@ -243,15 +245,57 @@ def featurize_tracks(result: TrackResult, meta: ClipMeta, features: str = "pos")
     xn = (pts[0] - x) / w * 2.0 - 1.0
     yn = (pts[1] - y) / h * 2.0 - 1.0
     chans = [xn, yn]
-    if features == "pos_disp":
+    keep = alive
+    if features == "pos_fill":
+        xn, yn = fill_lost(np.stack([xn, yn]), alive)
+        chans, keep = [xn, yn], np.isfinite(xn)
+    elif features == "pos_disp":
         chans += list(_displacement(np.stack([xn, yn]), alive))
     elif features == "pos_vel":
         chans += list(_velocity(np.stack([xn, yn]), alive))
     elif features != "pos":
         raise GmvhError(None, f"unknown track features {features!r} (choose from {FEATURES})")
     out = np.stack([*chans, alive.astype(np.float32)])
-    out[:-1][:, ~alive] = 0.0
+    out[:-1][:, ~keep] = 0.0
     return out.astype(np.float32)
+
+
+FILL_REACH = 2  # "pos_fill": a lost point follows the alive points within 2 rows and columns
+
+
+def fill_lost(pos: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """pos [2, T, R, N] with each point from its first alive step on: where it is alive its own
+    position; after, the step before's plus the mean step of the points within FILL_REACH grid
+    rows and columns alive at both steps (of all alive points where none is near; held where
+    none is alive). NaN before a point's first alive step."""
+    t_n = pos.shape[1]
+    out = np.full_like(pos, np.nan)
+    seen = np.zeros(alive.shape[1:], dtype=bool)
+    k = 2 * FILL_REACH + 1
+    for t in range(t_n):
+        cur = np.where(alive[t][None], pos[:, t], np.nan)
+        if t > 0:
+            both = alive[t] & alive[t - 1]
+            step = np.where(both[None], pos[:, t] - pos[:, t - 1], 0.0)
+            near_n = _box_sum(both.astype(np.float64), k)
+            near = np.stack([_box_sum(step[c], k) for c in range(2)])
+            overall = step.sum(axis=(1, 2)) / max(int(both.sum()), 1)  # 2
+            mean = np.where(near_n[None] > 0, near / np.maximum(near_n, 1)[None],
+                            overall[:, None, None])  # fmt: skip
+            carried = out[:, t - 1] + mean
+            cur = np.where(alive[t][None] | ~seen[None], cur, carried)
+        seen |= alive[t]
+        out[:, t] = cur
+    return out
+
+
+def _box_sum(a: np.ndarray, k: int) -> np.ndarray:
+    """a [R, N] summed over the k x k window around each entry (zero beyond the edges)."""
+    h = k // 2
+    c = np.pad(a, h).cumsum(0).cumsum(1)
+    c = np.pad(c, ((1, 0), (1, 0)))
+    r, n = a.shape
+    return c[k:k + r, k:k + n] - c[:r, k:k + n] - c[k:k + r, :n] + c[:r, :n]  # fmt: skip
 
 
 # "pos_vel"'s factor on a step's displacement: an LK point of the 20-clip study moves 0.006 ROI

@@ -388,6 +388,54 @@ def test_pos_vel_features_are_each_steps_displacement(tiny: Tiny) -> None:
     assert (gap[2:4, 3, r, n] == 0).all() and (gap[2:4, 4, r, n] == 0).all()
 
 
+def test_fill_lost_carries_a_point_on_by_its_neighbours_steps() -> None:
+    """A point lost at step 3 follows the mean step of its alive neighbours within FILL_REACH
+    (here all move by (1, 0.5) a step, one far point by (5, 5)); a point never seeded stays
+    NaN until its first alive step; alive points keep their own positions."""
+    from gmvh_core.learn.data import FILL_REACH, fill_lost
+
+    t_n, r_n, n_n = 6, 3, 8
+    steps = np.arange(t_n, dtype=np.float64)
+    pos = np.zeros((2, t_n, r_n, n_n))
+    pos[0] = steps[:, None, None] + np.arange(n_n)[None, None, :] * 10.0
+    pos[1] = 0.5 * steps[:, None, None] + np.arange(r_n)[None, :, None] * 10.0
+    far = n_n - 1  # beyond FILL_REACH of column 0: moves by (5, 5) a step
+    assert far > FILL_REACH
+    pos[:, :, :, far] = 5.0 * steps[None, :, None] + 100.0
+    alive = np.ones((t_n, r_n, n_n), dtype=bool)
+    alive[3:, 1, 0] = False  # lost at step 3
+    alive[:2, 2, 3] = False  # seeded at step 2
+    out = fill_lost(pos, alive)
+    np.testing.assert_array_equal(out[:, alive], pos[:, alive])
+    for t in range(3, t_n):
+        np.testing.assert_allclose(out[:, t, 1, 0], pos[:, 2, 1, 0] + (t - 2) * np.array([1, 0.5]))
+    assert np.isnan(out[:, :2, 2, 3]).all()
+    none_near = alive.copy()
+    none_near[2:, :, : FILL_REACH + 1] = False  # column 0's neighbours lost too: every alive
+    alone = fill_lost(pos, none_near)  # point's mean step, columns FILL_REACH + 1 .. 7
+    cols = range(FILL_REACH + 1, n_n)
+    mean = np.mean([[1.0, 0.5] if c != far else [5.0, 5.0] for c in cols], axis=0)
+    np.testing.assert_allclose(alone[:, 3, 1, 0] - alone[:, 2, 1, 0], mean)
+
+
+def test_pos_fill_features(tiny: Tiny) -> None:
+    """ "pos_fill": the mask and the alive points' positions as "pos"; every point finite and,
+    once seeded, non-zero somewhere after it is lost (carried on, not zeroed)."""
+    clip = load_dataset(tiny.data).clips[2]
+    result = TrackResult.load(tracks_path(tiny.tracks, clip.material, clip.clip_id))
+    pos = featurize_tracks(result, clip.meta, "pos")
+    x = featurize_tracks(result, clip.meta, "pos_fill")
+    assert x.shape == pos.shape and np.isfinite(x).all()
+    alive = pos[2] == 1
+    np.testing.assert_array_equal(x[2], pos[2])
+    np.testing.assert_array_equal(x[:2, alive], pos[:2, alive])
+    seeded = np.maximum.accumulate(alive, axis=0)
+    lost = seeded & ~alive
+    assert lost.any()  # (the tiny clips lose points: the check is not of alive ones alone)
+    assert (x[:2, lost] != 0).any(axis=0).all()
+    assert (x[:2, ~seeded] == 0).all()
+
+
 def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
     """A clip whose video is replaced in place (ingested again) is decoded again, not served
     from the cache of its old video."""

@@ -62,6 +62,25 @@ def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
         train_run(_cfg(tiny), out)
 
 
+def test_a_pos_fill_run_reads_its_own_input(tiny: Tiny, tmp_path: Path) -> None:
+    """`--features pos_fill` trains, and its run featurizes a clip as pos_fill does (the carried
+    points, not zeros), where a `pos` run of the same seed reads other inputs."""
+    from gmvh_core.learn.data import featurize_tracks
+    from gmvh_core.recording import load_dataset
+    from gmvh_core.tracking.result import TrackResult, tracks_path
+
+    out = train_run(_cfg(tiny, features="pos_fill", epochs=1), tmp_path / "fill")
+    run = load_run(out)
+    assert run.cfg.features == "pos_fill" and run.cfg.input_shape == [3, T, R, N]
+    clip = load_dataset(tiny.data).clips[0]
+    result = TrackResult.load(tracks_path(tiny.tracks, clip.material, clip.clip_id))
+    x = run.featurize(result, clip.meta)
+    np.testing.assert_array_equal(x, featurize_tracks(result, clip.meta, "pos_fill"))
+    assert not np.array_equal(x, featurize_tracks(result, clip.meta, "pos"))
+    ex = run.examples(run.split.test)
+    assert np.isfinite(run.predict(ex.x)).all()
+
+
 def test_a_script_keeps_its_random_state_and_plot_backend(tiny: Tiny, tmp_path: Path) -> None:
     """train_run and TrainedRun.untrained reseeded torch's global generator; evaluate's
     figures set matplotlib's backend to Agg (a notebook's inline plots stopped)."""
