@@ -4,7 +4,8 @@ Usage: python docs/experiments/feature_force.py OUT_ROOT RUN FEATURES [MEMBERS] 
 
 The points model reads the tracked points as x, y and a visibility mask (`--features pos`, the
 paper's input). `pos_disp` adds each point's displacement since its first visible step and
-`pos_vel` each step's displacement (its velocity), as two more channels. For each seed k of a
+`pos_vel` each step's displacement (its velocity), as two more channels; `pos_fill` carries each
+lost point on by its alive neighbours' steps (the same 3 channels). For each seed k of a
 study (default 3: RUN, RUN/seeds/s1, ...; IF: RUN/controls/first_frame/sK, as
 `ensemble_force.py`) this trains MEMBERS (default 5) points models with FEATURES on the seed's
 split (training seeds 1000 j + k; into OUT_ROOT/<FEATURES>_s<k>_m<j>) and prints, over the run's

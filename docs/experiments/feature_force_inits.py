@@ -4,8 +4,8 @@ Usage: python docs/experiments/feature_force_inits.py RUN OUT_ROOT FEATURES [MEM
 
 `gmvh evaluate RUN --inits N` trains IF, VF and the points N times on the run's split
 (training seeds 0, 1000, ...; the run itself and `ablations/<model>_clip[_init<j>]`). This
-trains MEMBERS (default 5) points models with FEATURES (`pos_disp`, `pos_vel`) of the same
-recipe, seeds and split into OUT_ROOT/<FEATURES>_m<j>, and prints, on the seen test and the
+trains MEMBERS (default 5) points models with FEATURES (`pos_disp`, `pos_vel`, `pos_fill`) of
+the same recipe, seeds and split into OUT_ROOT/<FEATURES>_m<j>, and prints, on the seen test and the
 unseen clips, each group's members' mean MSE and the MSE of their mean curve (the ensemble),
 with their ratios to IF's. Unlike `feature_force.py` (3 splits of a study, IF from analyze's
 first-frame controls) it reads one split and evaluate's own IF and VF, so the `pos`, IF and
