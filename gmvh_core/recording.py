@@ -8,7 +8,7 @@ import json
 import logging
 import math
 import shutil
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,9 @@ VIDEO_NAME, FORCE_NAME, META_NAME, TRUTH_NAME = "video.mp4", "force.csv", "meta.
 DATASET_NAME, CATALOG_NAME = "dataset.json", "catalog.toml"
 UNFINISHED_NAME = ".unfinished.json"  # in DATA while a `gmvh simulate` into it has clips to go
 FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
+# a force beyond this (newtons) is no drag any sensor records: read as a corrupt value (1e308
+# passed as finite, then overflowed the phase fit and the force scale into NaN)
+MAX_FORCE_N = 1e6
 EDGES = ("right", "left", "top", "bottom")
 # clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
 # 10% (estimate's view checks, track's mixed-clips warning); ROI corners within 10% of the
@@ -221,6 +224,18 @@ class Force:
         return np.interp(np.linspace(t0, t1, n), self.t_s, self.resultant).astype(np.float32)
 
 
+def check_force_range(newtons: np.ndarray, where: Path | str, lines: Sequence[int],
+                      what: str = "line") -> None:  # fmt: skip
+    """GmvhError naming the first of `lines` (one per row of `newtons`) whose force is over
+    MAX_FORCE_N in size."""
+    size = np.abs(np.asarray(newtons, dtype=np.float64)).reshape(len(lines), -1).max(axis=1)
+    big = np.flatnonzero(size > MAX_FORCE_N)
+    if len(big):
+        row = int(big[0])
+        raise GmvhError(where, f"{what} {lines[row]}: a force of {size[row]:g} N in size, over "
+                        f"{MAX_FORCE_N:g} N: no drag reaches that (a corrupt value?)")  # fmt: skip
+
+
 def parse_force_csv(text: str, where: Path | str) -> Force:
     """Parse and validate a `t_s,fx_n,fy_n` CSV (as format_force_csv writes it: every row
     ends with a line end, so a last data row without one was cut short)."""
@@ -257,6 +272,7 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
     if not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise GmvhError(where, f"row {line[bad]} has a NaN or infinite value")
+    check_force_range(arr[:, 1:], where, line, "row")
     dt = np.diff(arr[:, 0])
     if (dt <= 0).any():
         bad = int(np.flatnonzero(dt <= 0)[0])

@@ -30,7 +30,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import short
-from gmvh_core.recording import Force
+from gmvh_core.recording import Force, check_force_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 # to newtons: gram-force and kilogram-force (standard gravity) and pound-force, as load cells
@@ -331,6 +331,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     t = arr[:, 0] * TIME_UNITS[mapping.time_unit]
     _check_time(t, lines, where, "force CSV")
     newtons = arr[:, 1:] * FORCE_UNITS[mapping.force_unit]
+    check_force_range(newtons, where, lines)
     if mapping.force_col is not None:
         return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=np.zeros(len(t)))
     return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=newtons[:, 1].copy())
@@ -389,6 +390,7 @@ def parse_wide_csv(
             ]
             params = dict(zip(WIDE_PARAM_NAMES, vals, strict=True))
         force = nums[k:] * FORCE_UNITS[force_unit]
+        check_force_range(force, where, [no] * k)
         drags.append(WideDrag(material_id=cells[0], params=params, t_s=t, force=force))
     return drags
 

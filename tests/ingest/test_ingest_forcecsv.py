@@ -200,6 +200,7 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1\n0.2,1,2\n", "line 3 has 2 values, the header 3"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,\n", "empty value in column fy_n"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "NaN or infinite"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1e308,2\n", "line 3: a force of 1e+308 N in size, over 1e+06"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
         (
             "t_s,fx_n,fy_n\n0,1,2\n0,1,2\n",
@@ -252,6 +253,7 @@ def test_columns_bad_input(tmp_path: Path, body: str, problem: str) -> None:
         ("1,0,0.1,0.2,5,6\n", False, "expected id, K times, K forces"),
         ("1,0,0.2,0.1,5,6,7\n", False, "not strictly increasing"),
         ("1,0,0.1,0.2,5,nan,7\n", False, "NaN or infinite"),
+        ("1,0,0.1,0.2,5,6,7\n2,0,0.1,0.2,5,-2e6,7\n", False, "line 2: a force of 2e+06 N"),
         ("1,1,2,0,0.1,5,6\n", True, "expected id, a, v, d"),
         ("1,x,2,3,0,0.1,5,6\n", True, "'x' in column a is not a number"),
     ],
