@@ -60,8 +60,10 @@ def port(text: str) -> int:
     return value
 
 
-def finite_float(low: float | None = None, positive: bool = False) -> Callable[[str], float]:
-    """An argparse `type`: a finite number (>= `low`, or > 0 with `positive`)."""
+def finite_float(
+    low: float | None = None, positive: bool = False, high: float | None = None
+) -> Callable[[str], float]:
+    """An argparse `type`: a finite number (>= `low`, or > 0 with `positive`; <= `high`)."""
 
     def parse(text: str) -> float:
         try:
@@ -74,6 +76,8 @@ def finite_float(low: float | None = None, positive: bool = False) -> Callable[[
             raise argparse.ArgumentTypeError(f"must be >= {low:g}, not {value:g}")
         if positive and value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0, not {value:g}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high:g}, not {value:g}")
         return value
 
     return parse

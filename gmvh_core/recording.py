@@ -38,6 +38,9 @@ FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
 # a force beyond this (newtons) is no drag any sensor records: read as a corrupt value (1e308
 # passed as finite, then overflowed the phase fit and the force scale into NaN)
 MAX_FORCE_N = 1e6
+# a probe depth (m) lies within these: the density from a force divides by depth squared, and
+# 1e308 (or 1e-300) gave an infinite density with numpy's overflow warning
+MIN_DEPTH_M, MAX_DEPTH_M = 1e-4, 10.0
 EDGES = ("right", "left", "top", "bottom")
 # clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
 # 10% (estimate's view checks, track's mixed-clips warning); ROI corners within 10% of the
@@ -161,6 +164,9 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
     if key in _OPT_NUMBER and finite_number(value) and value <= 0:
         raise GmvhError(where, f"{key} must be > 0, or null where it is not known, not "
                         f"{short(json.dumps(value))}")  # fmt: skip
+    if key == "depth_m" and finite_number(value) and not MIN_DEPTH_M <= value <= MAX_DEPTH_M:
+        raise GmvhError(where, f"depth_m must be {MIN_DEPTH_M:g}..{MAX_DEPTH_M:g} (m), or null "
+                        f"where it is not known, not {short(json.dumps(value))}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
         ok = finite_number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"

@@ -14,7 +14,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, json_text, writing
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
-from gmvh_core.recording import DATASET_NAME, EDGES, META_NAME
+from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, META_NAME, MIN_DEPTH_M
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -170,7 +170,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--depth-m",
-        type=finite_float(positive=True),
+        type=finite_float(MIN_DEPTH_M, high=MAX_DEPTH_M),
         help="probe depth (m); over the clip's own depth_m where it has one",
     )
     p.add_argument(

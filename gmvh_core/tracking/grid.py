@@ -68,6 +68,17 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
             f"phase {clip.meta.phase_start_s:.3f}..{clip.meta.phase_end_s:.3f} s holds no frame "
             f"of the video ({clip.meta.n_frames} frames at {clip.meta.fps:g} fps)",
         )
+    # (as `gmvh ingest` places it: the end up to a frame past the last one; a phase_end_s of
+    # 100 in a 1.3 s clip was tracked over the frames there were)
+    meta, frame_s = clip.meta, 1.0 / clip.meta.fps
+    video_end = meta.video_start_s + meta.n_frames * frame_s
+    if meta.phase_end_s > video_end + 1e-6 or meta.phase_start_s < meta.video_start_s - 1e-6:
+        raise GmvhError(
+            clip.path / META_NAME,
+            f"phase {meta.phase_start_s:.3f}..{meta.phase_end_s:.3f} s runs outside the video "
+            f"({meta.video_start_s:.3f}..{video_end:.3f} s: {meta.n_frames} frames at "
+            f"{meta.fps:g} fps)",
+        )
     stride = config.frame_stride or max(n_phase // config.steps, 1)
     need = config.steps * stride
     if n_phase < need:

@@ -159,6 +159,16 @@ def test_phase_past_the_video(tmp_path: Path, capsys) -> None:
     _bad(argv, capsys, "meta.json", "phase 5.000..5.333 s holds no frame", "30 frames at 30 fps")
 
 
+def test_a_phase_that_runs_on_past_the_video(tmp_path: Path, capsys) -> None:
+    """A phase_end_s of 100 in a 1 s clip was tracked over the frames there were (estimate's
+    force span and ingest refused it)."""
+    plain_clip(tmp_path / "d", "long", cut_frames(30, cut=99, seed=1), phase=(6, 3000))
+    argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, "meta.json", "phase 0.200..100.000 s runs outside the video (0.000..1.000 "
+         "s: 30 frames at 30 fps)")  # fmt: skip
+    assert not (tmp_path / "t").exists()
+
+
 def test_video_shorter_than_the_phase(tmp_path: Path, capsys) -> None:
     data = tmp_path / "d"
     clip = write_synthetic_clip(data, "trunc", seed=1, cfg=SYNTH)
