@@ -138,15 +138,11 @@ def write_demo_run(
 
 def _write_run(run: Path, data: Path, tracks: Path, keys: list[str]) -> None:
     run.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(
-        run / "config.json",
-        {
-            "data": str(data.resolve()),
-            "tracks": str(tracks.resolve()),
-            "latent_dim": 4,
-            "unseen": list(DEMO_UNSEEN),
-        },
-    )
+    from gmvh_core.learn.config import make_config
+
+    config = make_config(data=str(data.resolve()), tracks=str(tracks.resolve()), latent_dim=4,
+                         unseen=list(DEMO_UNSEEN))  # fmt: skip
+    atomic_write_json(run / "config.json", config.to_json())  # (as gmvh train writes it)
     seen = [k for k in keys if k.split("/")[0] not in DEMO_UNSEEN]
     split = {
         "train": seen[::2],

@@ -223,10 +223,21 @@ class Calibration:
 
     def check_shapes(self, path: str | Path) -> None:
         """GmvhError unless the arrays fit each other (a hand edit, another run's file)."""
-        dim, k = len(self.latent_mean), len(self.ref_latents)
+        # the latent size most arrays say (one cut array was blamed on the others, latent_mean's
+        # length taken as the truth)
+        says = [
+            len(self.latent_mean),
+            len(self.latent_std),
+            len(self.within_cov),
+            *(len(r) for r in self.ref_latents),
+            *(len(v) for v in self.material_means.values()),
+            *(len(w) - 1 for w in (self.size_weights, self.density_weights) if w is not None),
+        ]
+        dim, k = max(says, key=lambda n: (says.count(n), n)), len(self.ref_latents)
         problems = []
-        if dim < 2 or len(self.latent_std) != dim:
-            problems.append(f"latent_mean and latent_std must be {max(dim, 2)} numbers each")
+        for name in ("latent_mean", "latent_std"):
+            if len(getattr(self, name)) != dim or dim < 2:
+                problems.append(f"{name} must be {max(dim, 2)} numbers")
         if any(v <= 0 for v in self.latent_std):
             problems.append("latent_std must be positive")
         if any(len(r) != dim for r in self.ref_latents) or len(self.ref_materials) != k:

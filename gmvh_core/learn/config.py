@@ -46,6 +46,13 @@ ARCH_FIELDS = (
 )
 # what a checkpoint or config.json made before one of these fields existed was made with
 ARCH_BEFORE: dict[str, Any] = {"branch_norm": False, "force_window": "phase"}
+# the fields every config.json has held since the first: one without them was cut or edited
+# (a missing input_shape took the default's and blamed the checkpoint's "another config");
+# "data" and "tracks" too, whose absence the run's loader names with the way to put them back
+FIRST_FIELDS = ("unseen", "seed", "epochs", "batch_size", "lr", "latent_dim",
+                "force_norm", "model", "patience", "force_samples", "channels", "input_shape",
+                "frames", "image_width", "image_height", "n_classes", "val_frac", "test_frac",
+                "max_clips_per_material", "cache_dir", "threads")  # fmt: skip
 
 
 def _check_value(key: str, value: Any, default: Any, where: Path | str | None) -> None:
@@ -156,6 +163,10 @@ class TrainConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise GmvhError(where, f"unknown config keys: {', '.join(unknown)}")
+        missing = [k for k in FIRST_FIELDS if k not in d]
+        if missing:
+            raise GmvhError(where, f"missing config keys: {', '.join(missing)} (gmvh train "
+                            "writes every one: the file was cut or edited)")  # fmt: skip
         d = {"split_by": "clip", **ARCH_BEFORE, **d}  # runs made before split_by were split
         # by clip; before an architecture field, they were made as ARCH_BEFORE says
         defaults = cls()

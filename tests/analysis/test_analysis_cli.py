@@ -1190,7 +1190,11 @@ def test_estimate_refuses_foreign_inputs(tiny_run: TinyRun, tmp_path: Path, caps
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert err.startswith(f"gmvh: error: {cal_path}: not a calibration of this shape")
-    assert "ref_latents must be" in err and "run `gmvh embed RUN` to make it again" in err
+    assert "run `gmvh embed RUN` to make it again" in err
+    # (the cut fields named, of the size the other fields agree on: not the others, as when
+    # latent_mean's length was taken for the truth)
+    dim = len(d["ref_latents"][0])
+    assert f"(latent_mean must be {dim} numbers; latent_std must be {dim} numbers)" in err
     args = ["estimate", str(tiny_run.run), "--video", str(clip / "force.csv")]
     assert main(args) == 2
     assert f"{clip / 'force.csv'}: a file of the clip {clip}, not its video" in (

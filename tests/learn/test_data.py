@@ -259,7 +259,11 @@ def test_the_force_target_spans_the_tracked_frames(tiny: Tiny, tmp_path: Path) -
     with pytest.raises(GmvhError, match="give the run's tracks folder"):
         load_frame_examples(tiny.data, keys, 2, 16, 12, tmp_path / "cache", force_window="tracked")
     assert TrainConfig().force_window == "tracked"
-    assert TrainConfig.from_json({}).force_window == "phase"  # (a run made before the field)
+    before = TrainConfig().to_json()
+    del before["force_window"]
+    assert TrainConfig.from_json(before).force_window == "phase"  # (a run made before the field)
+    with pytest.raises(GmvhError, match="missing config keys: input_shape .*cut or edited"):
+        TrainConfig.from_json({k: v for k, v in before.items() if k != "input_shape"})
     with pytest.raises(GmvhError, match="force_window must be one of tracked, phase"):
         TrainConfig(force_window="drag").validate()
 
