@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import signal
 import sys
 import threading
@@ -119,19 +120,78 @@ def _silence_stdout() -> None:
         pass
 
 
+NEGATIVE_LIST = re.compile(r"-\d[\d.eE+-]*(,[\d.eE+-]*)+")  # "-10,0,50,50"
+
+
+def joined_lists(argv: list[str]) -> list[str]:
+    """`--roi -10,0,50,50` as `--roi=-10,0,50,50`: argparse reads a value that starts with
+    "-" and is no plain number as a flag ("expected one argument", where the ROI's own check
+    says what is wrong). A flag's parser may still raise GmvhError."""
+    out: list[str] = []
+    for token in argv:
+        if out and NEGATIVE_LIST.fullmatch(token) and out[-1].startswith("--") \
+                and "=" not in out[-1]:  # fmt: skip
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 _DEPTH = threading.local()  # how many main() calls this thread is inside (a study's stages)
 
 
 def main(argv: list[str] | None = None) -> int:
     _DEPTH.n = getattr(_DEPTH, "n", 0) + 1
+    outer = _DEPTH.n == 1 and threading.current_thread() is threading.main_thread()
+    stdout = sys.stdout
+    if outer and not isinstance(stdout, NamedStdout):
+        sys.stdout = NamedStdout(stdout)
     try:
-        return _main(argv)
+        code = _main(argv)
+        if outer:  # (what is still buffered: else a refusal at exit is said by no one)
+            sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141
+    except OSError as exc:  # the flush above
+        print(f"gmvh: error: {os_error_line(exc)}", file=sys.stderr)
+        return 2
     finally:
         _DEPTH.n -= 1
+        if outer:
+            sys.stdout = stdout
         if _DEPTH.n == 0:
             for handler, once in _ONCE:
                 handler.removeFilter(once)
             _ONCE.clear()
+
+
+class NamedStdout:
+    """sys.stdout whose refused writes name it: `gmvh materials > /dev/full` said "No space
+    left on device" and no file (a print's OSError has none)."""
+
+    NAME = "standard output"
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self._inner.write(text))
+        except OSError as exc:
+            exc.filename = exc.filename if exc.filename is not None else self.NAME
+            raise
+
+    def flush(self) -> None:
+        try:
+            self._inner.flush()
+        except OSError as exc:
+            exc.filename = exc.filename if exc.filename is not None else self.NAME
+            raise
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
 
 
 class SaidOnce(logging.Filter):
@@ -167,7 +227,7 @@ def _main(argv: list[str] | None) -> int:
             die_with_parent(int(parent))
     try:
         parser = build_parser()  # (light: no torch, rerun or viser; test_cli_flags.py checks)
-        args = parser.parse_args(argv)  # (a flag's parser may raise GmvhError)
+        args = parser.parse_args(joined_lists(sys.argv[1:] if argv is None else argv))
         logging.basicConfig(  # other libraries' warnings; gmvh's own lines from INFO on
             level=logging.DEBUG if args.verbose else logging.WARNING,
             format="%(levelname)s %(name)s: %(message)s",
@@ -192,9 +252,11 @@ def _main(argv: list[str] | None) -> int:
             try:
                 code = int(args.func(args) or 0)
             except BaseException:  # a viewer started for a training that never streamed
-                if streamer.viewer is not None and streamer.epochs == 0:
-                    streamer.viewer.stop()
-                raise  # (--rerun-save's file is written at exit)
+                if streamer.epochs == 0:
+                    if streamer.viewer is not None:
+                        streamer.viewer.stop()
+                    streamer.discard()  # (an earlier FILE.rrd stays as it was)
+                raise  # (else --rerun-save's file is written at exit)
             try:
                 streamer.close()  # --rerun-save's file now (else at exit)
             except OSError as exc:  # (a full disk): one line, saying the run is not affected

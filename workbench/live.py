@@ -139,6 +139,13 @@ class TrainingStreamer:
             self.file.write()
             logger.info("training stream written to %s", self.save)
 
+    def discard(self) -> None:
+        """A training that failed before its first epoch: nothing to write, and nothing to
+        say after the command's error line (its "a --resume of a finished run" was wrong)."""
+        if not self._closed:
+            self._closed = True
+            self.rec.disconnect()
+
     def _close_at_exit(self) -> None:
         try:
             self.close()
@@ -206,7 +213,11 @@ def _classes_of(data: str | None) -> dict[str, tuple[str, str]]:
     from workbench.sources import catalog_classes
 
     try:
-        return catalog_classes(load_dataset(data), [])
+        dataset = load_dataset(data)
+    except GmvhError:  # (the training says it next, once: a warning said it before it)
+        return {}
+    try:
+        return catalog_classes(dataset, [])
     except GmvhError as exc:
         logger.warning("latent colours without classes: %s", exc)
         return {}

@@ -10,6 +10,7 @@ from typing import Any
 
 from gmvh_core.args import finite_float, int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
+from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import check_writes_into, read_json, writing
 from gmvh_core.learn.config import (
@@ -21,6 +22,7 @@ from gmvh_core.learn.config import (
     SPLIT_BY,
     make_config,
 )
+from gmvh_core.recording import CATALOG_NAME
 
 log = logging.getLogger(__name__)
 DEFAULT_SWEEP = "2,3,4,5,6,8,10,20"
@@ -152,6 +154,8 @@ def train(args: argparse.Namespace) -> int:
     rank = world()[0]  # (before the process group is gone: every rank reads 0 after it)
     try:
         cfg = config_from_args(args)
+        if (own := Path(cfg.data) / CATALOG_NAME).is_file():  # (a corrupt one was found by
+            load_catalog(own)  # `gmvh embed`, after the training; the run's sizes come from it)
         out = train_run(cfg, Path(args.out), getattr(args, "epoch_callbacks", []), args.resume)
     finally:
         if started and dist.is_initialized():

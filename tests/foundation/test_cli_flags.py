@@ -7,6 +7,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -179,6 +180,9 @@ def test_lazy_package_names_still_import() -> None:
         (["reproduce", "--clips", "3"], "--clips"),  # 1 training clip each: no calibration
         (["reproduce", "--frames", "1"], "--frames"),
         (["estimate", "r", "--video", "v", "--depth-m", "0"], "--depth-m"),
+        (["estimate", "r", "--video", "v", "--depth-m", "1e308"], "--depth-m"),  # (an inf density)
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--depth-m", "1e-9"],
+         "--depth-m"),
         (["estimate", "r", "--video", "v", "--phase-start-s", "nan"], "--phase-start-s"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--phase-end-s", "inf"],
          "--phase-end-s"),
@@ -283,6 +287,17 @@ def test_max_side_zero_keeps_the_full_size(capsys: pytest.CaptureFixture[str]) -
         assert "argument --max-side: must be 0 (full size) or >= 16, not 8" in err
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this system")
+def test_a_full_standard_output_is_named() -> None:
+    """`gmvh materials > /dev/full` said "No space left on device", naming no file."""
+    code = "import sys; from workbench import cli; sys.exit(cli.main(['materials']))"
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-c", code], stdout=full, stderr=subprocess.PIPE,
+                              text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr == "gmvh: error: standard output: No space left on device\n"
+
+
 def test_grid_and_roi_values_must_be_whole_numbers() -> None:
     """2.5 used to round to 2 (half to even) without a word, where the error says integers."""
     from gmvh_core.args import parse_ints, parse_roi
@@ -336,3 +351,16 @@ def test_a_command_says_each_warning_once(
     assert said == once + once
     assert not any(isinstance(f, cli.SaidOnce) for h in logging.getLogger().handlers
                    for f in h.filters)  # (taken off when the command ends)  # fmt: skip
+
+
+def test_a_negative_roi_reaches_the_rois_own_check() -> None:
+    """`--roi -10,0,50,50` was argparse's "expected one argument", the ROI read as a flag."""
+    parser = cli.build_parser()
+    argv = ["track", "d", "--out", "t", "--roi", "-10,0,50,50", "--frame-stride", "2"]
+    assert cli.joined_lists(argv)[4] == "--roi=-10,0,50,50"
+    assert parser.parse_args(cli.joined_lists(argv)).roi == "-10,0,50,50"
+    args = parser.parse_args(cli.joined_lists(["estimate", "r", "--video", "v", "--roi",
+                                               "-1,-2,30,40"]))  # fmt: skip
+    assert args.roi == [-1, -2, 30, 40]
+    plain = ["simulate", "--out", "d", "--seed", "-1", "-v"]  # (no list: argparse's own way)
+    assert cli.joined_lists(plain) == plain

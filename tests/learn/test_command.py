@@ -588,3 +588,24 @@ def test_a_config_of_no_channels_is_refused() -> None:
 
     with pytest.raises(GmvhError, match="channels must be >= 1, not 0"):
         TrainConfig(channels=0).validate()
+
+
+def test_a_corrupt_catalog_stops_the_training_before_it_starts(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A data set's catalog.toml that is not TOML was found by `gmvh embed`, after the
+    training; the run's known sizes come from it, so train reads it first."""
+    import shutil
+
+    from workbench.cli import main
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny.data, data)
+    (data / "catalog.toml").write_text("[[broken\n")
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(data), "--tracks", str(tiny.tracks), "--out", str(out),
+            "--preset", "tiny", "--epochs", "1"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"gmvh: error: {data / 'catalog.toml'}: not valid TOML"), err
+    assert not out.exists()

@@ -7,6 +7,8 @@ from __future__ import annotations
 import errno
 import fnmatch
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -90,3 +92,20 @@ def test_a_resumed_finished_run_says_its_stream_is_not_written(
         assert main([*argv, "--resume", "--rerun-save", str(tmp_path / "t.rrd")]) == 0
     assert not (tmp_path / "t.rrd").exists()
     assert f"{tmp_path / 't.rrd'} not written: no epoch was trained" in caplog.text
+
+
+def test_a_training_that_fails_first_says_only_its_error(tmp_path: Path) -> None:
+    """A train that failed before its first epoch with --rerun-save said at exit, after its
+    error, "not written: ... (a --resume of a finished run trains none)": no resume was asked
+    for. An earlier FILE.rrd stays as it was. (A process of its own: the stream closes at
+    exit.)"""
+    old = tmp_path / "t.rrd"
+    old.write_bytes(b"RRF2 an earlier recording")
+    argv = ["train", "--data", str(tmp_path / "no_data"), "--tracks", str(tmp_path / "t"), "--out",
+            str(tmp_path / "run"), "--preset", "tiny", "--rerun-save", str(old)]  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "workbench.cli", *argv], capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 2
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"gmvh: error: {tmp_path / 'no_data'}: "), err
+    assert old.read_bytes() == b"RRF2 an earlier recording"
