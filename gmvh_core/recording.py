@@ -242,6 +242,21 @@ def check_force_range(newtons: np.ndarray, where: Path | str, lines: Sequence[in
                         f"{MAX_FORCE_N:g} N: no drag reaches that (a corrupt value?)")  # fmt: skip
 
 
+# a time beyond this (seconds, either sign) is no clock's: a Unix time is 1.8e9 s (1e308 passed
+# as finite, and its differences overflowed with numpy's warning: "one every inf s")
+MAX_TIME_S = 1e12
+
+
+def check_time_range(t_s: np.ndarray, where: Path | str, lines: Sequence[int],
+                     what: str = "line") -> None:  # fmt: skip
+    """GmvhError naming the first of `lines` whose time is over MAX_TIME_S in size."""
+    big = np.flatnonzero(np.abs(np.asarray(t_s, dtype=np.float64)) > MAX_TIME_S)
+    if len(big):
+        row = int(big[0])
+        raise GmvhError(where, f"{what} {lines[row]}: a time of {float(t_s[row]):g} s, over "
+                        f"{MAX_TIME_S:g} s in size: not a time in seconds (corrupt?)")  # fmt: skip
+
+
 def parse_force_csv(text: str, where: Path | str) -> Force:
     """Parse and validate a `t_s,fx_n,fy_n` CSV (as format_force_csv writes it: every row
     ends with a line end, so a last data row without one was cut short)."""
@@ -279,6 +294,7 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
         bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
         raise GmvhError(where, f"row {line[bad]} has a NaN or infinite value")
     check_force_range(arr[:, 1:], where, line, "row")
+    check_time_range(arr[:, 0], where, line, "row")
     dt = np.diff(arr[:, 0])
     if (dt <= 0).any():
         bad = int(np.flatnonzero(dt <= 0)[0])

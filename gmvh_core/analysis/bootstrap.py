@@ -235,6 +235,9 @@ def nearest_materials(
     return sorted(rows, key=lambda r: r[1])[:k]
 
 
+MAX_EXP = 700.0  # math.exp's range (e^709.8 overflows)
+
+
 def estimate_latent(
     cal: Calibration,
     z: np.ndarray,
@@ -264,11 +267,10 @@ def estimate_latent(
     dforce, form, note = _force_estimate(cal, force, size_v, z, pcs, draws[:, 2])
     inv = np.linalg.inv(np.asarray(cal.within_cov))
     dist = float(knn_distance(np.asarray(cal.ref_latents), z[None], inv, int(cal.config["knn"]))[0])
-    extra = {}
-    if size is not None and size.unit == "log_mm":
-        extra["size_mm"] = [math.exp(v) for v in (size.value, size.lo, size.hi)]
-    for name, iv in (("density_video_kg_m3", dens), ("density_force_kg_m3", dforce)):
-        if iv is not None and iv.unit == "log_kg_m3":
+    extra = {}  # (in units: where a log is past exp's range, an extreme clip, left out)
+    for name, iv, unit in (("size_mm", size, "log_mm"), ("density_video_kg_m3", dens, "log_kg_m3"),
+                           ("density_force_kg_m3", dforce, "log_kg_m3")):  # fmt: skip
+        if iv is not None and iv.unit == unit and max(iv.value, iv.lo, iv.hi) < MAX_EXP:
             extra[name] = [math.exp(v) for v in (iv.value, iv.lo, iv.hi)]
     return PropertyEstimate(
         size=size,

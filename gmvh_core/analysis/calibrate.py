@@ -22,7 +22,7 @@ import numpy as np
 from gmvh_core.analysis.ood import OOD_SCORE_VERSION, OodScore, fit_ood_score, heldout_distances
 from gmvh_core.analysis.stats import material_means, pooled_within_cov, ridge_fit, ridge_predict
 from gmvh_core.errors import GmvhError
-from gmvh_core.fields import check_fields, nan_for_null, nan_for_null_fields, of_kind
+from gmvh_core.fields import check_fields, finite_number, nan_for_null, nan_for_null_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
@@ -219,6 +219,7 @@ class Calibration:
         cal = cls(**d, force_law=ForceLaw(**law) if law else None,
                   ood_score=OodScore(**score) if score else None)  # fmt: skip
         cal.check_shapes(path)
+        check_values(cal, path)
         return cal
 
     def check_shapes(self, path: str | Path) -> None:
@@ -255,6 +256,38 @@ class Calibration:
         if problems:
             raise GmvhError(path, f"not a calibration of this shape ({'; '.join(problems)}): "
                             "run `gmvh embed RUN` to make it again")  # fmt: skip
+
+
+MAX_LATENT = 1e6  # normalized latents (in seen-train std units) are at most this in size
+MAX_PREDICTION_SPANS = 20.0  # a ridge's prediction for its own training clips stays within
+# this many spans of the known values (at least one unit) of their mean
+
+
+def check_values(cal: Calibration, path: str | Path) -> None:
+    """GmvhError unless the numbers can be what `gmvh embed` writes (a hand edit: weights of
+    1000 overflowed exp() in a traceback; a within_cov of -I gave NaN distances and numpy's
+    warnings): a covariance that is one, normalized latents of a sane size, and ridge weights
+    whose predictions for the calibration's own clips lie near the known values."""
+    fix = "run `gmvh embed RUN` to make it again"
+    cov = np.asarray(cal.within_cov, dtype=float)
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12) or np.linalg.eigvalsh(cov).min() <= 0:
+        raise GmvhError(path, "within_cov is not a covariance (symmetric, positive definite; a "
+                        f"hand edit?): {fix}")  # fmt: skip
+    ref = np.asarray(cal.ref_latents, dtype=float)
+    for name, arr in (("ref_latents", ref), ("material_means", list(cal.material_means.values()))):
+        if len(arr) and float(np.abs(np.asarray(arr, dtype=float)).max()) > MAX_LATENT:
+            raise GmvhError(path, f"{name} holds a latent over {MAX_LATENT:g} in size (they are "
+                            f"normalized: a hand edit?): {fix}")  # fmt: skip
+    for which, known in (("size", cal.size_known), ("density", cal.density_known)):
+        vals = np.asarray([v for v in known.values() if finite_number(v)], dtype=float)
+        if getattr(cal, f"{which}_weights") is None or not len(vals) or not len(ref):
+            continue
+        with np.errstate(all="ignore"):
+            pred = predict(cal, which, ref)
+        reach = MAX_PREDICTION_SPANS * max(float(vals.max() - vals.min()), 1.0)
+        if not (np.isfinite(pred).all() and (np.abs(pred - vals.mean()) <= reach).all()):
+            raise GmvhError(path, f"{which}_weights predict values far from every known {which} "
+                            f"for the calibration's own clips (a hand edit?): {fix}")  # fmt: skip
 
 
 def latent_norm(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from gmvh_core.analysis.calibrate import (
     CALIBRATION_NAME,
+    MAX_LATENT,
     Calibration,
     CalibrationConfig,
     ClipForces,
@@ -583,6 +584,11 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
     if not np.isfinite(z).all():
         row = int(np.flatnonzero(~np.isfinite(z).all(axis=1))[0])
         raise GmvhError(path, f"clip {body[row][0]}: latent not finite (NaN or infinite)")
+    if len(z) and (big := np.abs(z).max(axis=1) > MAX_LATENT).any():  # (1e308 overflowed
+        row = int(np.flatnonzero(big)[0])  # the pairs' ranking and the workbench's floats)
+        raise GmvhError(path, f"clip {body[row][0]}: latent {np.abs(z[row]).max():g} in size is "
+                        f"out of range (normalized latents lie within {MAX_LATENT:g}; a hand "
+                        "edit?)")  # fmt: skip
     return [r[0] for r in body], [r[1] for r in body], [r[2] for r in body], z
 
 

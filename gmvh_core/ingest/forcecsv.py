@@ -30,7 +30,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import short
-from gmvh_core.recording import Force, check_force_range
+from gmvh_core.recording import Force, check_force_range, check_time_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 # to newtons: gram-force and kilogram-force (standard gravity) and pound-force, as load cells
@@ -258,6 +258,7 @@ def _number(cell: str, where: Path | str, line: int, col: str) -> float:
 def _check_time(t: np.ndarray, lines: Sequence[int], where: Path | str, what: str) -> None:
     if len(t) < 2:
         raise GmvhError(where, f"{what} has fewer than 2 samples")
+    check_time_range(t, where, lines)
     bad = np.flatnonzero(np.diff(t) <= 0)
     if len(bad):
         i = int(bad[0])

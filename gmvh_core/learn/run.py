@@ -241,6 +241,10 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
         lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
         raise GmvhError(path, f"weights do not fit the model ({' '.join(lines[:2])[:300]})") \
             from None  # fmt: skip
+    bad = [k for k, v in blob["model"].items() if v.is_floating_point() and not v.isfinite().all()]
+    if bad:  # (`gmvh evaluate` wrote a metrics.json of nulls over the run's own, exit 0)
+        raise GmvhError(path, f"weights are not finite (NaN or infinite, first {bad[0]}): "
+                        "a training diverged or the file was edited: train again")  # fmt: skip
     model.eval()
     norm = ForceNorm.from_json(blob["norm"], path)
     history = read_json(run_dir / HISTORY_NAME) if (run_dir / HISTORY_NAME).is_file() else {}

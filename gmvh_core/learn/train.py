@@ -219,6 +219,9 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
     wrong = _malformed(blob)
     if wrong:
         raise GmvhError(path, f"not a gmvh checkpoint ({wrong})")
+    if cfg is not None and not {"model", "arch"} & set(blob):  # (an empty dict was "made with
+        # another config" of every field)
+        raise GmvhError(path, "not a gmvh checkpoint (no model weights, no arch)")
     if cfg is not None:
         want, got = cfg.arch(), {**ARCH_BEFORE, **blob.get("arch", {})}
         diff = [

@@ -217,6 +217,8 @@ def _track_dataset(
     _check_same_settings(root, record)
     for line in mixed_clips(clips, config):
         log.warning("%s", line)
+    _check_videos(clips)  # (one whose meta.json was wrong was found as its turn came, the
+    # clips before it tracked into a new folder; about 10 ms a clip, from the headers)
     tasks = [  # absolute paths: a Ray worker on another node starts in another folder
         ClipTask(
             str(c.path.resolve()),
@@ -249,6 +251,20 @@ def _track_dataset(
                "provenance": provenance()}  # fmt: skip
     atomic_write_json(root / SUMMARY_NAME, written)  # (the table printed is this run's)
     return summary
+
+
+def _check_videos(clips: list[Clip]) -> None:
+    """Each clip's video as its meta.json says (size, frames, frame rate), before any clip is
+    tracked: GmvhError naming the first one that is not (and how many more)."""
+    errors = []
+    for clip in clips:
+        try:
+            check_video_of(clip)
+        except GmvhError as exc:
+            errors.append(exc)
+    if errors:
+        more = f" (+{len(errors) - 1} more)" * (len(errors) > 1)
+        raise GmvhError(errors[0].where, f"{errors[0].problem}{more}")
 
 
 def _check_roi_fits(roi: tuple[int, int, int, int], clips: list[Clip]) -> None:

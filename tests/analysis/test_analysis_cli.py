@@ -2175,3 +2175,56 @@ def test_the_reason_a_given_force_is_left_out_of_the_ood_score() -> None:
     assert _unused_force(full, gaps).startswith("the force over the tracked span has gaps")
     assert _unused_force(full, np.full(50, 2.5)).startswith("the force is constant (2.5 N)")
     assert _unused_force(full, varying).startswith("the model's force prediction for this clip")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        # (weights of 1000 overflowed math.exp in a traceback)
+        (lambda d: d.update(size_weights=[1000.0] * len(d["size_weights"])),
+         "size_weights predict values far from every known size"),
+        # (-I gave NaN distances to the nearest materials, with numpy's warnings, and exit 0)
+        (lambda d: d.update(within_cov=(-np.eye(len(d["within_cov"]))).tolist()),
+         r"within_cov is not a covariance \(symmetric, positive definite"),
+        (lambda d: d["ref_latents"][0].__setitem__(0, 1e300), "ref_latents holds a latent over 1e"),
+    ],
+)  # fmt: skip
+def test_a_calibration_of_impossible_values_is_refused(
+    tiny_run: TinyRun, tmp_path: Path, capsys: pytest.CaptureFixture[str], edit, message: str
+) -> None:
+    clip = tiny_run.data / "nut" / "c00"
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    cal_path = run_dir / "calibration.json"
+    if not cal_path.is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    capsys.readouterr()
+    d = json.loads(cal_path.read_text())
+    edit(d)
+    cal_path.write_text(json.dumps(d))
+    assert main(["estimate", str(run_dir), "--video", str(clip), "--bootstrap", "20"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"gmvh: error: {cal_path}: "), err
+    assert re.search(message, err[0]) and "run `gmvh embed RUN` to make it again" in err[0]
+
+
+def test_a_latent_too_large_to_rank_is_refused(
+    tiny_run: TinyRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """1e308 in latents.csv overflowed the pairs' ranking (numpy's warnings, then an SVD
+    traceback)."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run_dir)
+    if not (run_dir / "latents.csv").is_file():
+        assert main(["embed", str(run_dir)]) == 0
+    capsys.readouterr()
+    rows = (run_dir / "latents.csv").read_text().splitlines()
+    cells = rows[1].split(",")
+    rows[1] = ",".join([*cells[:-1], "1e308"])
+    (run_dir / "latents.csv").write_text("\n".join(rows) + "\n")
+    assert main(["pairs", str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    said = "size is out of range (normalized latents lie within 1e+06; a hand edit?)"
+    assert err == [
+        f"gmvh: error: {run_dir / 'latents.csv'}: clip {cells[0]}: latent 1e+308 in {said}"
+    ]

@@ -190,6 +190,8 @@ def test_an_interrupted_writes_hidden_leftovers_are_no_clips(data: Path) -> None
         ("t_s,fx_n,fy_n\n0,1,2\n\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 5"),
         # finite but past any drag: 1e308 overflowed the phase fit and the scale into NaN
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,2,-1e308\n", r"row 3: a force of 1e\+308 N in size, over"),
+        # (its time differences overflowed with numpy's warning)
+        ("t_s,fx_n,fy_n\n0,1,2\n1e308,2,1\n", r"row 3: a time of 1e\+308 s, over 1e\+12 s"),
     ],
 )
 def test_bad_force_csv(text: str, message: str) -> None:

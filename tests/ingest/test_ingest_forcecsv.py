@@ -201,6 +201,7 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,\n", "empty value in column fy_n"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "NaN or infinite"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1e308,2\n", "line 3: a force of 1e+308 N in size, over 1e+06"),
+        ("t_s,fx_n,fy_n\n-1e308,1,1\n1e308,1,1\n", "line 2: a time of -1e+308 s, over 1e+12 s"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at line 4"),
         (
             "t_s,fx_n,fy_n\n0,1,2\n0,1,2\n",

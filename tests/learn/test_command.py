@@ -609,3 +609,28 @@ def test_a_corrupt_catalog_stops_the_training_before_it_starts(
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith(f"gmvh: error: {data / 'catalog.toml'}: not valid TOML"), err
     assert not out.exists()
+
+
+def test_weights_that_are_not_finite_leave_the_runs_metrics_as_they_were(
+    tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A best.pt of NaN weights was evaluated to a metrics.json of nulls over the run's own,
+    with exit 0 (embed and estimate refused it)."""
+    from workbench.cli import main
+
+    run = tmp_path / "run"
+    argv = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(run),
+            "--preset", "tiny", "--epochs", "1", "--unseen", "sand"]  # fmt: skip
+    assert main(argv) == 0
+    assert main(["evaluate", str(run), "--skip-baselines", "--sweep", ""]) == 0
+    metrics = (run / "metrics.json").read_bytes()
+    best = run / "checkpoints" / "best.pt"
+    blob = torch.load(best, weights_only=True)
+    next(v for v in blob["model"].values() if v.is_floating_point()).fill_(float("nan"))
+    torch.save(blob, best)
+    capsys.readouterr()
+    for cmd in (["evaluate", str(run), "--skip-baselines", "--sweep", ""], ["embed", str(run)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"gmvh: error: {best}: weights are not finite")
+    assert (run / "metrics.json").read_bytes() == metrics

@@ -135,6 +135,16 @@ def test_a_history_or_weights_of_other_things_are_refused(
         read_checkpoint(path)
 
 
+def test_an_empty_checkpoint_is_no_checkpoint_not_another_config(tmp_path: Path) -> None:
+    """`torch.save({})` was "made with another config: model=None (config says 'points'),
+    ..." for every field."""
+    path = tmp_path / "best.pt"
+    torch.save({}, path)
+    cfg = TrainConfig(input_shape=[3, T, R, N], channels=4)
+    with pytest.raises(GmvhError, match=r"not a gmvh checkpoint \(no model weights, no arch\)$"):
+        read_checkpoint(path, cfg)
+
+
 def test_the_order_of_the_unseen_materials_is_no_config_difference() -> None:
     """unseen is a set: the same materials in another order do not refuse a resume."""
     old = TrainConfig(unseen=["litter", "sand"])

@@ -653,3 +653,18 @@ def test_tracks_of_a_data_set_made_again_in_place_are_refused(tmp_path: Path) ->
     write_synthetic_clip(moved, "c6", seed=99, cfg=SYNTH)
     with pytest.raises(GmvhError, match=r"\(e.g. disks/c6"):
         check_tracks_of(tracks, moved)
+
+
+def test_a_wrong_meta_json_stops_the_track_before_any_clip_is_tracked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A width of 9999 for a 160-pixel video was found as its clip's turn came: the command
+    failed, leaving a new tracks folder with the clips before it tracked."""
+    data = tmp_path / "d"
+    write_synthetic_clip(data, "a", seed=1, cfg=SYNTH)
+    bad = write_synthetic_clip(data, "b", seed=2, cfg=SYNTH)
+    meta = json.loads((bad.path / "meta.json").read_text())
+    (bad.path / "meta.json").write_text(json.dumps({**meta, "width": 9999}))
+    argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
+    _bad(argv, capsys, f"{bad.video_path}: video is 160x120, meta.json says 9999x120")
+    assert not (tmp_path / "t").exists()
