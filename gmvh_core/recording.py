@@ -41,6 +41,7 @@ MAX_FORCE_N = 1e6
 # a probe depth (m) lies within these: the density from a force divides by depth squared, and
 # 1e308 (or 1e-300) gave an infinite density with numpy's overflow warning
 MIN_DEPTH_M, MAX_DEPTH_M = 1e-4, 10.0
+MAX_SPEED_MPS = 100.0  # a drag speed (m/s) is at most this (1e300 passed `gmvh track`)
 EDGES = ("right", "left", "top", "bottom")
 # clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
 # 10% (estimate's view checks, track's mixed-clips warning); ROI corners within 10% of the
@@ -167,6 +168,9 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
     if key == "depth_m" and finite_number(value) and not MIN_DEPTH_M <= value <= MAX_DEPTH_M:
         raise GmvhError(where, f"depth_m must be {MIN_DEPTH_M:g}..{MAX_DEPTH_M:g} (m), or null "
                         f"where it is not known, not {short(json.dumps(value))}")  # fmt: skip
+    if key in ("speed_mps", "sim_speed_mps") and finite_number(value) and value > MAX_SPEED_MPS:
+        raise GmvhError(where, f"{key} must be at most {MAX_SPEED_MPS:g} (m/s), or null where it "
+                        f"is not known, not {short(json.dumps(value))}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
         ok = finite_number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"

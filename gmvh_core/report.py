@@ -562,11 +562,12 @@ def _check_report_is_newest(out: Path) -> None:
     else:
         report_time = (out / "REPORT.md").stat().st_mtime
         later = [n for n in names if (out / n).stat().st_mtime > report_time]
-    if later:
+    if later:  # (a corrupt metrics.json was "a command ran on the study after it")
         raise GmvhError(out / "REPORT.md", f"older than {', '.join(later[:3])}"
-                        f"{f' (+{len(later) - 3} more)' if len(later) > 3 else ''} (a command "
-                        "ran on the study after it): run `gmvh reproduce` again with the study's "
-                        "flags to write it anew, then publish")  # fmt: skip
+                        f"{f' (+{len(later) - 3} more)' if len(later) > 3 else ''} (written or "
+                        "changed after it: a command ran on the study, or the file was edited): "
+                        "run `gmvh reproduce` again with the study's flags to write it anew, then "
+                        "publish")  # fmt: skip
 
 
 # every stage of `gmvh reproduce` / `gmvh demo` (workbench/demo.py), in order

@@ -444,7 +444,7 @@ class Workbench:
                 continue
             try:
                 tracks = TrackResult.load(path)
-                tracks.check_frames_of(self.run.clip(key).meta.n_frames, path)
+                tracks.check_fits(self.run.clip(key).meta, path)
             except GmvhError as exc:
                 message = f"{exc}; {key} is shown with the tracks folder's tracks"
                 logger.warning("%s", message)

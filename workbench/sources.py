@@ -118,7 +118,7 @@ class RunData:
     @staticmethod
     def _read_tracks(clip: Clip, path: Path) -> TrackResult:
         tracks = TrackResult.load(path)
-        tracks.check_frames_of(clip.meta.n_frames, path)
+        tracks.check_fits(clip.meta, path)
         return tracks
 
 
@@ -311,8 +311,9 @@ def _warn_if_older_than_the_model(run: Path, warnings: list[str]) -> None:
         return
     try:
         recorded = Calibration.load(path).model
-    except GmvhError:
-        return  # (the estimate path names a bad calibration itself)
+    except GmvhError as exc:  # (was said at INFO only, when a clip was re-tracked)
+        _warn(warnings, f"{exc}; re-tracked clips stay where they are on the map")
+        return
     if recorded and not made_from(run, recorded):
         again = f"gmvh embed {shlex.quote(str(run))}"
         _warn(warnings, f"{run / 'latents.csv'}: made from an earlier checkpoint of this run "

@@ -79,6 +79,9 @@ def run_pairs_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.embed import rank_from_file
     from gmvh_core.analysis.pairs import format_ranking
 
+    run = Path(args.run)
+    if not run.is_dir():  # (was "RUN/latents.csv: latents not found (run gmvh embed RUN first)")
+        raise GmvhError(run, "run folder not found" if not run.exists() else "not a run folder")
     ranking, chosen, notes = rank_from_file(args.run, args.marks, args.pair)
     print(format_ranking(ranking, chosen))
     for note in notes:

@@ -9,7 +9,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest, warn_if_too_short
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS, ColumnMapping
-from gmvh_core.recording import EDGES, MAX_DEPTH_M, MIN_DEPTH_M
+from gmvh_core.recording import EDGES, MAX_DEPTH_M, MAX_SPEED_MPS, MIN_DEPTH_M
 
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
 
@@ -68,7 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--depth-m", type=finite_float(MIN_DEPTH_M, high=MAX_DEPTH_M), help="probe depth (m)"
     )
-    p.add_argument("--speed-mps", type=finite_float(positive=True), help="drag speed (m/s)")
+    p.add_argument(
+        "--speed-mps", type=finite_float(positive=True, high=MAX_SPEED_MPS), help="drag speed (m/s)"
+    )
     p.add_argument("--bed", type=bed_arg, default=None,
                    help="name of the bed preparation the drag went through: drags of one bed "
                    "share it, and `gmvh train --split-by bed` keeps them on one side of the "

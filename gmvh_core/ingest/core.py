@@ -55,6 +55,7 @@ from gmvh_core.recording import (
 
 log = logging.getLogger(__name__)
 LAYOUTS = ("columns", "gm10ts", "gm10ts-avd")
+MIN_STORED_SIDE = 8  # pixels across a stored frame, at least (a grid of points needs some)
 _SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -510,6 +511,11 @@ def _ingest(cfg: IngestConfig) -> Clip:
     if slow := src.slow_motion_note():
         log.warning("%s: %s", cfg.video, slow)
     size = target_size(src, cfg.max_side)
+    if min(size[:2]) < MIN_STORED_SIDE:  # (a 10000x10 video was stored as 1280x2, exit 0)
+        raise GmvhError(cfg.video, f"frames of {src.width}x{src.height} would be stored as "
+                        f"{size[0]}x{size[1]} (--max-side {cfg.max_side}): fewer than "
+                        f"{MIN_STORED_SIDE} pixels across, too few for a tracking grid; crop the "
+                        "video to the bed, or give a larger --max-side")  # fmt: skip
     if cfg.roi is not None:
         scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode
     force, force_note = load_force(cfg)

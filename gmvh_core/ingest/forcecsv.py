@@ -109,6 +109,7 @@ def _check_complete(text: str, lines: list[str], where: Path | str) -> None:
 DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d*(?:[eE][+-]?\d+)?")  # one comma, no thousands mark
 
 
+DIGITS = re.compile(r"[+-]?\d*(?:[eE][+-]?\d+)?")  # what a comma leaves of a number's parts
 DECIMAL_COMMA_HINT = (
     ": decimal commas (0,25) cannot be told from the separator in a comma-separated file; "
     "write decimal points, or separate the values with ; or tabs"
@@ -316,7 +317,9 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
             # (decimal commas split every row from the first; one row further down is a
             # garbled line, or two of a serial log's samples run together)
-            hint = DECIMAL_COMMA_HINT if delim == "," and not lines else GARBLED_HINT
+            digits = all(DIGITS.fullmatch(c.strip()) for c in cells)  # (a comma split a number
+            # into digit groups; "0.1,1.0,0.5,αβγ" is an extra field, not decimal commas)
+            hint = DECIMAL_COMMA_HINT if delim == "," and not lines and digits else GARBLED_HINT
             raise GmvhError(
                 where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
             )

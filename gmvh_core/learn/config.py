@@ -131,9 +131,8 @@ class TrainConfig:
         ):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
-        if not (finite_number(self.lr) and self.lr >= 0):
-            raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r} (nan was "
-                            "a torch traceback)")  # fmt: skip
+        if not (finite_number(self.lr) and self.lr >= 0):  # (nan was a torch traceback)
+            raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
             raise GmvhError(where, f"seed must be an integer from 0 to 2**32 - 1, not {self.seed}")
         if self.force_window not in FORCE_WINDOWS:

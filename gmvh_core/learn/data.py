@@ -57,8 +57,9 @@ class Split:
         d = read_json(path)
         if not isinstance(d, dict) or not all(isinstance(d.get(s), list) for s in SPLITS):
             raise GmvhError(path, f"a split must hold the lists {', '.join(SPLITS)}")
-        if not d["train"] or not d["val"]:
-            raise GmvhError(path, "a split needs training and validation clips")
+        if not d["train"] or not d["val"] or not d["test"]:  # (make_split gives each seen
+            # material at least one of each; an empty test was "DATA: no clips to load")
+            raise GmvhError(path, "a split needs training, validation and test clips")
         keys = [k for s in SPLITS for k in d[s]]
         if not all(isinstance(k, str) and k.count("/") == 1 for k in keys):
             raise GmvhError(path, "clips must be named MATERIAL/CLIP")
@@ -417,6 +418,7 @@ def _track_input(
     """One clip's featurized tracks [C, T, R, N] and their video frames [T]."""
     path = tracks_path(tracks_root, clip.material, clip.clip_id)
     result = TrackResult.load(path)
+    result.check_fits(clip.meta, path)
     return featurize_tracks(result, clip.meta, features), np.asarray(result.frame_index)
 
 

@@ -129,12 +129,19 @@ def score_force_run(run: TrainedRun) -> dict[str, Any]:
         mse = per_clip_mse(run, ex)
         res[f"{part}_mse"] = float(mse.mean())
         res[f"{part}_per_material"] = _by_material(mse, ex.materials)
-    res["train_minutes"] = float(run.history.get("train_seconds", 0.0)) / 60
-    res["epochs"] = len(run.history.get("epochs", []))
+    res["train_minutes"] = train_minutes(run)
+    res["epochs"] = len(run.history["epochs"]) if "epochs" in run.history else None
     res["best_val_loss"] = run.history.get("best_val_loss")
     res["diverged_at_epoch"] = diverged_at(run)
     res["ms_per_case"] = ms_per_case(run, ex) if ex is not None else None
     return res
+
+
+def train_minutes(run: TrainedRun) -> float | None:
+    """The run's training time in minutes, from history.json (None where it is not known: a
+    run sent without its history.json was written as 0 minutes and 0 epochs)."""
+    seconds = run.history.get("train_seconds")
+    return None if seconds is None else float(seconds) / 60
 
 
 def diverged_at(run: TrainedRun) -> int | None:
@@ -154,8 +161,8 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
         "test_accuracy": float((logits.argmax(axis=1) == truth).mean()),
         "chance": 1.0 / max(len(run.classes), 1),
         "classes": run.classes,
-        "train_minutes": float(run.history.get("train_seconds", 0.0)) / 60,
-        "epochs": len(run.history.get("epochs", [])),
+        "train_minutes": train_minutes(run),
+        "epochs": len(run.history["epochs"]) if "epochs" in run.history else None,
         "max_epochs": run.cfg.epochs,
         "stopped_early": bool(run.history.get("stopped_early", False)),
         "diverged_at_epoch": diverged_at(run),

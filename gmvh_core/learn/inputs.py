@@ -23,7 +23,7 @@ import numpy as np
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import check_fields, of_kind
 from gmvh_core.io import atomic_write_json, read_json
-from gmvh_core.recording import META_NAME
+from gmvh_core.recording import EDGES, META_NAME
 from gmvh_core.tracking.config import TrackConfig
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
@@ -96,8 +96,9 @@ def read_inputs(run_dir: Path) -> dict[str, Any] | None:
     if not (of_kind(stride, "int") and stride >= 1):
         raise GmvhError(path, f"frame_stride must be a whole number of frames >= 1; {fix}")
     if view is not None and not _view_ok(view):
-        raise GmvhError(path, "view must hold frame [width, height], roi_px [x, y, w, h] (or "
-                        f"null), entry_edge and a positive fps; {fix}")  # fmt: skip
+        raise GmvhError(path, "view must hold frame [width, height], roi_px [x, y, w, h] inside "
+                        f"it (or null), entry_edge (one of {', '.join(EDGES)}) and a positive "
+                        f"fps; {fix}")  # fmt: skip
     return rec
 
 
@@ -108,7 +109,9 @@ def _view_ok(view: Any) -> bool:
     roi, fps, edge = (view.get(k) for k in ("roi_px", "fps", "entry_edge"))
     return (
         of_kind(frame, "list[int]") and len(frame) == 2 and min(frame) > 0
-        and (roi is None or (of_kind(roi, "list[float]") and len(roi) == 4))
+        and (roi is None or (of_kind(roi, "list[float]") and len(roi) == 4 and min(roi) >= 0
+                             and min(roi[2:]) > 0 and roi[0] + roi[2] <= frame[0]
+                             and roi[1] + roi[3] <= frame[1]))
         and (fps is None or (of_kind(fps, "float") and fps > 0))
-        and (edge is None or isinstance(edge, str))
+        and (edge is None or edge in EDGES)  # (a 'diagonal' edge was told to be given)
     )  # fmt: skip

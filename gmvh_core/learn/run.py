@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +31,7 @@ from gmvh_core.learn.train import (
     read_checkpoint,
 )
 from gmvh_core.learn.train import examples_for as _examples_for
-from gmvh_core.recording import ClipMeta
+from gmvh_core.recording import META_NAME, ClipMeta
 from gmvh_core.tracking.result import TrackResult
 
 log = logging.getLogger(__name__)
@@ -158,6 +159,21 @@ def check_history(history: Any, path: Path) -> None:
     ):
         if key in history and not of_kind(history[key], kind, finite):
             raise GmvhError(path, f"{key} is not a {said} (a hand edit?)")
+    # (-1e9 seconds went into metrics.json as -16666666.67 minutes; NaN as a best loss)
+    if "train_seconds" in history and history["train_seconds"] < 0:
+        raise GmvhError(path, f"train_seconds is negative ({history['train_seconds']:g}; a hand "
+                        "edit?)")  # fmt: skip
+    if isinstance(history.get("best_val_loss"), float) and math.isnan(history["best_val_loss"]):
+        raise GmvhError(path, "best_val_loss is NaN (a hand edit? a run whose losses were never "
+                        "finite records inf)")  # fmt: skip
+    for i, epoch in enumerate(history.get("epochs", [])):
+        if not isinstance(epoch, dict) or not all(
+            of_kind(epoch[k], "float | None", False)
+            for k in ("train_loss", "val_loss")
+            if k in epoch
+        ):
+            raise GmvhError(path, f"epoch {i + 1} of epochs is not a record of numbers (a hand "
+                            "edit?)")  # fmt: skip
 
 
 def check_data_there(run: TrainedRun) -> None:
@@ -174,6 +190,13 @@ def check_data_there(run: TrainedRun) -> None:
                             f"run at where its data set and tracks are now with `{follow}` (a "
                             "finished run trains nothing; its settings stay)")  # fmt: skip
     check_not_being_written(run.cfg.data, run.cfg.tracks if run.cfg.model == "points" else None)
+    split = run.split
+    named = [*split.train, *split.val, *split.test, *split.unseen]
+    missing = [k for k in named if not (Path(run.cfg.data) / k / META_NAME).is_file()]
+    if missing:  # (was "DATA: no clip 'sand/c999' in this data set", as if the data set erred)
+        raise GmvhError(run.path / SPLIT_NAME, f"names {len(missing)} clip(s) the data set "
+                        f"{run.cfg.data} does not hold (e.g. {missing[0]}): clips removed since "
+                        "the training, or split.json edited")  # fmt: skip
     check_clips_of(run.path, run.cfg.data)  # (another data set put at its path: read as its own)
 
 

@@ -22,7 +22,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.provenance import provenance
-from gmvh_core.recording import CATALOG_NAME, DATASET_NAME
+from gmvh_core.recording import CATALOG_NAME, DATASET_NAME, MAX_SPEED_MPS
 from gmvh_core.sim.config import PRESETS, get_preset
 
 log = logging.getLogger(__name__)
@@ -43,10 +43,14 @@ def register(sub: Any) -> None:
         "--depth-cm", type=finite_float(positive=True), help="probe depth, cm (overrides preset)"
     )
     p.add_argument(
-        "--speed-mps", type=finite_float(positive=True), help="drag speed the clips stand for, m/s"
+        "--speed-mps",
+        type=finite_float(positive=True, high=MAX_SPEED_MPS),
+        help="drag speed the clips stand for, m/s",
     )
     p.add_argument(
-        "--sim-speed-mps", type=finite_float(positive=True), help="drag speed simulated, m/s"
+        "--sim-speed-mps",
+        type=finite_float(positive=True, high=MAX_SPEED_MPS),
+        help="drag speed simulated, m/s",
     )
     p.add_argument("--frames", type=int_at_least(2), help="video frames per clip")
     p.add_argument("--beds", type=int_at_least(1),

@@ -207,7 +207,7 @@ def _track_dataset(
         _check_roi_fits(roi, clips)
     root = Path(tracks_root)
     record = {
-        "format_version": 1,
+        "format_version": RECORD_VERSION,
         "config": config.to_json(),
         "key": cache_key(config, roi),
         "roi": roi,
@@ -406,6 +406,22 @@ def fingerprints_agree(
     return True if checked else None
 
 
+RECORD_VERSION = 1  # tracking.json's format_version
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """A tracks folder's tracking.json: a JSON object of this format version (one of version
+    99 was read as this gmvh's, and tracked into)."""
+    rec = read_json(path)
+    if not isinstance(rec, dict):
+        raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
+    version = rec.get("format_version", RECORD_VERSION)  # (hand-made ones may lack it)
+    if version != RECORD_VERSION:
+        raise GmvhError(path, f"format version {version!r} is not supported (this gmvh reads "
+                        f"version {RECORD_VERSION})")  # fmt: skip
+    return rec
+
+
 def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     """Tracks are read by clip name: a tracks folder made for another data set (its
     tracking.json names the data set it tracked, and that folder is still there) would give
@@ -414,9 +430,7 @@ def check_tracks_of(tracks_root: str | Path, data_root: str | Path) -> None:
     path = Path(tracks_root) / CONFIG_NAME
     if not path.is_file():
         return  # (an older or hand-made tracks folder: nothing to check against)
-    rec = read_json(path)
-    if not isinstance(rec, dict):  # (as `gmvh track` refuses it)
-        raise GmvhError(path, "not a tracks folder's tracking.json (not a JSON object)")
+    rec = read_record(path)
     made_for = rec.get("data")
     verdict, clip = tracks_verdict(tracks_root, made_for, data_root)
     if verdict == "mismatch":
@@ -462,9 +476,7 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
     path = root / CONFIG_NAME
     if not path.is_file():
         return
-    old = read_json(path)
-    if not isinstance(old, dict):
-        raise GmvhError(path, "not a tracks folder's record (not a JSON object)")
+    old = read_record(path)
     if old.get("key") != record["key"]:
         was: dict[str, Any] = old["config"] if isinstance(old.get("config"), dict) else {}
         why = ("; CoTracker tracks made before gmvh recorded the checkpoint's SHA-1 are other "

@@ -45,6 +45,9 @@ class TrackResult:
         if self.points.ndim != 4 or self.points.shape[0] != 2:
             raise GmvhError(where, f"points have shape {self.points.shape}, expected (2, T, R, N)")
         _, t, r, n = self.points.shape
+        if t == 0:  # (was "the force window 'tracked' needs the clip's tracked frames")
+            raise GmvhError(where, "holds 0 time steps (tracks of a clip cut short? run `gmvh "
+                            "track` again)")  # fmt: skip
         expect = {
             "visible": (t, r, n),
             "frame_index": (t,),
@@ -81,6 +84,25 @@ class TrackResult:
         x, y, w, h = (int(v) for v in np.asarray(self.roi))
         if min(x, y) < 0 or min(w, h) <= 0 or max(x + w, y + h) > MAX_SIDE_PX:
             raise GmvhError(where, f"roi {[x, y, w, h]} is no box in a video frame")
+
+    def check_fits(self, meta: Any, where: Path | str = "tracks") -> None:
+        """GmvhError unless the tracks can be of a clip of `meta`'s (a ClipMeta) frames: steps
+        within its video, the ROI inside its frame, visible points within a frame's size of it
+        (points at -5000 px trained without a word; a ROI at 5000,5000 in a 640x480 clip)."""
+        self.check_frames_of(meta.n_frames, where)
+        x, y, w, h = (int(v) for v in np.asarray(self.roi))
+        if x + w > meta.width or y + h > meta.height:
+            raise GmvhError(where, f"roi {x},{y},{w},{h} is not inside the clip's {meta.width}x"
+                            f"{meta.height} frame: tracks of another clip? (run `gmvh track` "
+                            "again)")  # fmt: skip
+        pts = self.points[:, self.visible]  # [2, K] (lost points are NaN)
+        size = np.array([[meta.width], [meta.height]], dtype=np.float64)
+        out = (pts < -size) | (pts > 2 * size)
+        if out.any():
+            k = int(np.flatnonzero(out.any(axis=0))[0])
+            raise GmvhError(where, f"points lie far outside the clip's {meta.width}x{meta.height}"
+                            f" frame (e.g. {pts[0, k]:g}, {pts[1, k]:g}): tracks of another clip? "
+                            "(run `gmvh track` again)")  # fmt: skip
 
     def check_frames_of(self, n_frames: int, where: Path | str = "tracks") -> None:
         """GmvhError when a step is past the clip's last video frame (tracks of another,
@@ -176,13 +198,20 @@ def tracks_path(tracks_root: str | Path, material: str, clip_id: str) -> Path:
     return Path(tracks_root) / material / clip_id / TRACKS_NAME
 
 
-def failed_clips(tracks_root: str | Path, keys: list[str]) -> list[str]:
+def failed_clips(
+    tracks_root: str | Path, keys: list[str], unknown: list[Path] | None = None
+) -> list[str]:
     """The clips (`material/clip` keys) whose quality.json in the tracks folder says `gmvh
-    track`'s quality check failed them (none where there is no readable verdict)."""
+    track`'s quality check failed them (none where there is no readable verdict; a quality.json
+    that is there but holds none is added to `unknown`, when given)."""
     out = []
     for key in keys:
         material, _, clip = key.partition("/")
-        rec = read_json_object(tracks_path(tracks_root, material, clip).parent / QUALITY_NAME)
+        path = tracks_path(tracks_root, material, clip).parent / QUALITY_NAME
+        rec = read_json_object(path)
         if rec is not None and rec.get("failed") is True:
             out.append(key)
+        elif unknown is not None and path.is_file() and not isinstance((rec or {}).get("failed"),
+                                                                        bool):  # fmt: skip
+            unknown.append(path)
     return out

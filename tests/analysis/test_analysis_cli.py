@@ -2228,3 +2228,12 @@ def test_a_latent_too_large_to_rank_is_refused(
     assert err == [
         f"gmvh: error: {run_dir / 'latents.csv'}: clip {cells[0]}: latent 1e+308 in {said}"
     ]
+
+
+def test_pairs_of_no_run_folder_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`gmvh pairs nope` said "nope/latents.csv: latents not found (run gmvh embed RUN first)"."""
+    assert main(["pairs", str(tmp_path / "nope")]) == 2
+    assert capsys.readouterr().err == f"gmvh: error: {tmp_path / 'nope'}: run folder not found\n"
+    (tmp_path / "a_file").write_text("x")
+    assert main(["pairs", str(tmp_path / "a_file")]) == 2
+    assert capsys.readouterr().err == f"gmvh: error: {tmp_path / 'a_file'}: not a run folder\n"

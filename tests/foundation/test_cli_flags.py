@@ -209,6 +209,9 @@ def test_lazy_package_names_still_import() -> None:
         (["simulate", "--out", "d", "--depth-cm", "inf"], "--depth-cm"),
         (["simulate", "--out", "d", "--speed-mps", "-1"], "--speed-mps"),
         (["simulate", "--out", "d", "--sim-speed-mps", "inf"], "--sim-speed-mps"),
+        (["simulate", "--out", "d", "--speed-mps", "1e300"], "--speed-mps"),
+        (["ingest", "--video", "v", "--material", "m", "--out", "d", "--speed-mps", "1e300"],
+         "--speed-mps"),
     ],
 )  # fmt: skip
 def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -237,8 +237,9 @@ def test_a_file_written_after_the_report_is_named(tmp_path: Path) -> None:
     with pytest.raises(GmvhError) as err:
         publish_study(out, tmp_path / "pub")
     assert err.value.where == str(out / "REPORT.md")
-    assert "older than estimates.json, run/axis_pairs.json, run/split.json (+1 more) (a" in str(
-        err.value
+    assert (
+        "older than estimates.json, run/axis_pairs.json, run/split.json (+1 more) (written "
+        "or changed after it: a command ran on the study, or the file was edited)" in str(err.value)
     )
     assert not (tmp_path / "pub").exists()
 

@@ -270,6 +270,13 @@ def case_one_pixel_wide_video(tmp, a):
     return a["video"], "frames are 1x48 pixels: too small for a clip"
 
 
+def case_a_frame_too_thin_once_scaled(tmp, a):
+    """A 10000x10 video was stored as 1280x2, exit 0; `gmvh track` then failed on it."""
+    a["video"] = _png_mov(tmp / "wide.mov", 4000, 8, 25)
+    return a["video"], ("frames of 4000x8 would be stored as 1280x2 (--max-side 1280): fewer "
+                        "than 8 pixels across")  # fmt: skip
+
+
 def case_a_frame_rate_of_broken_timestamps(tmp, a):
     """Frames 100 s apart (a helper found 0.0097 fps ingested, with only a warning)."""
     from fractions import Fraction

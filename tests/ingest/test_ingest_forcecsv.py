@@ -221,6 +221,10 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
             "t_s,fx_n,fy_n\n0,1,25,2,5\n0,1,1,25,2,5\n",
             "line 2 has 5 values, the header 3: decimal commas (0,25) cannot be told from",
         ),
+        (  # (an extra field of text on the first row: no decimal commas, it was told so)
+            "t_s,fx_n,fy_n\n0.1,1.0,0.5,\u03b1\u03b2\u03b3\n0.2,1,1\n",
+            "line 2 has 4 values, the header 3 (a garbled line, or two samples run together",
+        ),
         (  # (two samples of a serial log run together: no decimal commas in the file)
             "t_s,fx_n,fy_n\n0,1,2\n0.1,1,2\n0.2,1,20.3,1,2\n0.4,1,2\n",
             "line 4 has 5 values, the header 3 (a garbled line, or two samples run together",

@@ -341,7 +341,8 @@ def test_a_frames_run_needs_no_tracks_folder() -> None:
     here = str(Path(__file__).parent)
     for model, refused in (("if", False), ("points", True)):
         cfg = SimpleNamespace(model=model, data=here, tracks="/no/such/tracks")
-        run = SimpleNamespace(path=Path("r"), cfg=cfg)
+        split = SimpleNamespace(train=[], val=[], test=[], unseen=[])
+        run = SimpleNamespace(path=Path("r"), cfg=cfg, split=split)
         if refused:
             with pytest.raises(GmvhError, match="the run's tracks folder is not there"):
                 check_data_there(run)  # type: ignore[arg-type]
@@ -528,6 +529,8 @@ def test_training_clips_whose_tracking_failed_are_said_once(
     for clip in (f"c{c:02d}" for c in range(6)):  # (every millet clip)
         path = tracks_path(tracks, "millet", clip).parent / QUALITY_NAME
         path.write_text(json.dumps({"failed": True, "fail_reasons": ["lost 0.6"]}))
+    for clip in (f"c{c:02d}" for c in range(6)):  # (no verdict: counted as passed, said)
+        (tracks_path(tracks, "sand", clip).parent / QUALITY_NAME).write_text("{oops")
     out = tmp_path / "run"
     args = _parse(["train", "--data", str(tiny.data), "--tracks", str(tracks), "--out", str(out),
                    "--preset", "tiny", "--unseen", "litter", "--epochs", "1"])  # fmt: skip
@@ -537,6 +540,10 @@ def test_training_clips_whose_tracking_failed_are_said_once(
     failed = sum(k.startswith("millet/") for k in train)
     said = f"{failed} of the {len(train)} training clips failed gmvh track's quality check "
     assert failed > 0 and caplog.text.count(said + "(millet)") == 1
+    sand = [k for k in train if k.startswith("sand/")]
+    first = tracks_path(tracks, *sand[0].split("/")).parent / QUALITY_NAME
+    said = f"{first}: no verdict of gmvh track's quality check in it (unreadable, or edited)"
+    assert caplog.text.count(f"{said} (and {len(sand) - 1} more)") == 1
 
 
 def test_train_takes_the_learning_rate_patience_channels_and_features(

@@ -23,6 +23,7 @@ from gmvh_core.learn.data import (
     dataset_beds,
     featurize_tracks,
     load_examples,
+    load_track_input,
     make_split,
 )
 from gmvh_core.learn.norm import ForceNorm
@@ -192,7 +193,8 @@ def test_split_errors(tiny: Tiny, tmp_path: Path) -> None:
         load_dataset(tmp_path / "empty")
     split = make_split(ds, [], seed=0)
     edits = {
-        "a split needs training and validation clips": {"val": []},
+        "a split needs training, validation and test clips": {"val": []},
+        "needs training, validation and test": {"test": []},  # (was "DATA: no clips to load")
         "clips must be named MATERIAL/CLIP": {"test": ["sand"]},
         "more than one place": {"test": [split.train[0]]},
     }
@@ -463,3 +465,42 @@ def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
     after = clip_frames(load_clip(a.path), 4, 16, 12, cache)
     assert np.array_equal(after, clip_frames(b, 4, 16, 12, tmp_path / "fresh"))
     assert not np.array_equal(after, before)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        # (points at -5000 px trained without a word)
+        (lambda t: t.points.__setitem__(np.s_[:, t.visible], -5000.0),
+         r"points lie far outside the clip's 64x48 frame \(e.g. -5000, -5000\)"),
+        (lambda t: setattr(t, "roi", np.array([5000, 5000, 10, 10], np.int32)),
+         "roi 5000,5000,10,10 is not inside the clip's 64x48 frame"),
+    ],
+)  # fmt: skip
+def test_tracks_that_cannot_be_of_their_clip_are_refused(
+    tiny: Tiny, tmp_path: Path, edit, message: str
+) -> None:
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    clip = load_dataset(tiny.data).clips[0]
+    path = tracks_path(tracks, clip.material, clip.clip_id)
+    result = TrackResult.load(path)
+    edit(result)
+    result.save(path)
+    with pytest.raises(GmvhError, match=message) as err:
+        load_track_input(tracks, clip)
+    assert err.value.where == str(path)
+
+
+def test_tracks_of_no_steps_are_named_as_such(tmp_path: Path) -> None:
+    """Tracks of 0 steps were "the force window 'tracked' needs the clip's tracked frames",
+    naming the clip."""
+    empty = np.zeros((2, 0, R, N), np.float32)
+    result = TrackResult(
+        points=empty, visible=np.zeros((0, R, N), bool), frame_index=np.zeros(0, np.int32),
+        row_start_step=np.zeros(R, np.int32), fb_error=empty[0], app_error=empty[0],
+        roi=np.array([5, 2, 54, 44], np.int32), config={"backend": "test"},
+    )  # fmt: skip
+    with pytest.raises(GmvhError, match=r"holds 0 time steps"):
+        result.save(tmp_path / "tracks.npz")
+    assert not (tmp_path / "tracks.npz").exists()

@@ -37,6 +37,7 @@ from gmvh_core.learn.evaluate import (
     evaluate_run,
     material_mean,
     score_classifier,
+    score_force_run,
 )
 from gmvh_core.learn.report import report_markdown
 from gmvh_core.learn.run import load_run
@@ -298,6 +299,14 @@ def test_per_material_scores_are_the_mean_and_std_of_each_clips_mse(
             assert v["std"] == pytest.approx(mine.std(), rel=1e-4, abs=1e-9)
     seconds = json.loads((run_dir / "history.json").read_text())["train_seconds"]
     assert metrics["main"]["train_minutes"] == pytest.approx(seconds / 60)
+    # a run sent without its history.json: its time and epochs are not known (were 0 and 0)
+    history = (run_dir / "history.json").read_bytes()
+    try:
+        (run_dir / "history.json").unlink()
+        row = score_force_run(load_run(run_dir))
+    finally:
+        (run_dir / "history.json").write_bytes(history)
+    assert row["train_minutes"] is None and row["epochs"] is None
 
 
 def test_the_classifier_scores_its_test_accuracy_against_chance(

@@ -43,6 +43,12 @@ def _edit(path: Path, change) -> None:
         (lambda d: d["view"].update(frame=[640]), "view must hold frame [width, height]"),
         (lambda d: d["view"].update(roi_px="abc"), "view must hold frame"),
         (lambda d: d["view"].update(fps="x"), "view must hold frame"),
+        # (every clip was then flagged "view unlike training", told to pass --entry-edge diagonal)
+        (lambda d: d["view"].update(entry_edge="diagonal"), "entry_edge .one of right, left, top"),
+        (
+            lambda d: d["view"].update(roi_px=[5000, 5000, 100, 100]),
+            "roi_px [x, y, w, h] inside it",
+        ),
         (lambda d: d["track_config"].update(steps="x"), "track_config.steps is not a int"),
         (lambda d: d.update(frame_stride=0), "frame_stride must be a whole number of frames"),
     ],
@@ -63,6 +69,14 @@ def test_a_hand_edited_inputs_record(run: Path, tmp_path: Path, change, message:
         ('{"train_seconds": "x"}', "train_seconds is not a float"),
         ('{"epochs": 3}', "epochs is not a list"),
         ('{"best_val_loss": "low"}', "best_val_loss is not a number"),
+        # (-1e9 went into metrics.json as -16666666.67 minutes)
+        ('{"train_seconds": -1e9}', r"train_seconds is negative \(-1e\+09; a hand edit\?\)"),
+        ('{"best_val_loss": NaN}', "best_val_loss is NaN"),
+        (
+            '{"epochs": [{"epoch": 1, "train_loss": 0.5}, {"epoch": 2, "train_loss": "x"}]}',
+            "epoch 2 of epochs is not a record of numbers",
+        ),
+        ('{"epochs": [3]}', "epoch 1 of epochs is not a record of numbers"),
     ],
 )
 def test_a_hand_edited_history(run: Path, tmp_path: Path, text: str, message: str) -> None:
@@ -196,3 +210,17 @@ def test_a_run_refuses_other_recordings_under_its_clip_names(tmp_path: Path) -> 
     meta.write_bytes(b"\xef\xbb\xbf" + meta.read_bytes())
     assert clip_identity(meta.parent) == before
     check_data_there(load_run(run))
+
+
+def test_a_split_naming_clips_the_data_set_lacks_is_named(run: Path, tmp_path: Path) -> None:
+    """A split.json naming sand/c999 was "DATA: no clip 'sand/c999' in this data set", as if
+    the data set were at fault."""
+    from gmvh_core.learn.run import check_data_there
+
+    out = _copy(run, tmp_path)
+    _edit(out / "split.json", lambda d: d["test"].append("sand/c999"))
+    with pytest.raises(GmvhError, match=r"names 1 clip\(s\) the data set .* does not hold "
+                       r"\(e.g. sand/c999\): clips removed since the training, or split.json "
+                       "edited") as err:  # fmt: skip
+        check_data_there(load_run(out))
+    assert err.value.where == str(out / "split.json")

@@ -668,3 +668,22 @@ def test_a_wrong_meta_json_stops_the_track_before_any_clip_is_tracked(
     argv = ["track", str(data), "--out", str(tmp_path / "t"), "--preset", "tiny"]
     _bad(argv, capsys, f"{bad.video_path}: video is 160x120, meta.json says 9999x120")
     assert not (tmp_path / "t").exists()
+
+
+def test_a_tracks_folder_of_another_format_version_is_refused(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A tracking.json of format_version 99 was read as this gmvh's (train took it, track
+    tracked into it)."""
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    out = tmp_path / "t"
+    argv = ["track", str(data_root), "--out", str(out), "--preset", "tiny", "--max-clips", "1"]
+    assert main(argv) == 0
+    record = json.loads((out / "tracking.json").read_text())
+    assert record["format_version"] == 1
+    (out / "tracking.json").write_text(json.dumps({**record, "format_version": 99}))
+    capsys.readouterr()
+    _bad(argv, capsys, f"{out / 'tracking.json'}: format version 99 is not supported")
+    with pytest.raises(GmvhError, match="format version 99 is not supported"):
+        check_tracks_of(out, data_root)

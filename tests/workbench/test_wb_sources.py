@@ -186,3 +186,11 @@ def test_with_the_runs_data_set_gone_only_one_holding_its_clips_is_its_own(
     shutil.rmtree(other / demo.keys[0])  # (not every clip of the run's split)
     shown = load_run_data(demo.run, data=other, with_model=False)
     assert any("not on the latent map" in w for w in shown.warnings)
+
+
+def test_an_unreadable_calibration_is_said(demo: DemoRun) -> None:
+    """It was logged at INFO only, when a clip was re-tracked: invisible without -v."""
+    (demo.run / "calibration.json").write_text("{")
+    run = load_run_data(demo.run, with_model=False)
+    said = [w for w in run.warnings if w.startswith(f"{demo.run / 'calibration.json'}: not valid")]
+    assert len(said) == 1 and said[0].endswith("; re-tracked clips stay where they are on the map")
