@@ -38,10 +38,14 @@ FORCE_COLUMNS = ("t_s", "fx_n", "fy_n")
 # a force beyond this (newtons) is no drag any sensor records: read as a corrupt value (1e308
 # passed as finite, then overflowed the phase fit and the force scale into NaN)
 MAX_FORCE_N = 1e6
-# a probe depth (m) lies within these: the density from a force divides by depth squared, and
-# 1e308 (or 1e-300) gave an infinite density with numpy's overflow warning
+# a probe depth (m) and drag speed (m/s) given as a flag lie within these (the density from a
+# force divides by depth squared: 1e308 or 1e-300 gave an infinite density with numpy's
+# overflow warning); `gmvh ingest` warns of a depth over 0.5 m or a speed over 2 m/s
 MIN_DEPTH_M, MAX_DEPTH_M = 1e-4, 10.0
-MAX_SPEED_MPS = 100.0  # a drag speed (m/s) is at most this (1e300 passed `gmvh track`)
+MAX_SPEED_MPS = 100.0
+# meta.json's: wider, so that a clip an older gmvh or the Python API wrote with a warning
+# still reads; past these no arithmetic on them is sound (1e300 passed `gmvh track`)
+META_RANGES = {"depth_m": (1e-9, 1e6), "speed_mps": (1e-9, 1e6), "sim_speed_mps": (1e-9, 1e6)}
 EDGES = ("right", "left", "top", "bottom")
 # clips "in the same view": frame rates within 2% (29.97 against 30) and longest sides within
 # 10% (estimate's view checks, track's mixed-clips warning); ROI corners within 10% of the
@@ -145,6 +149,11 @@ class ClipMeta:
                 f"phase_end_s ({self.phase_end_s}) must exceed "
                 f"phase_start_s ({self.phase_start_s})",
             )
+        for key, (low, high) in META_RANGES.items():  # (written and read: no clip gmvh
+            value = getattr(self, key)  # writes is refused when read)
+            if finite_number(value) and value > 0 and not low <= value <= high:
+                raise GmvhError(where, f"{key} must be {low:g}..{high:g}, or null where it is "
+                                f"not known, not {value:g}")  # fmt: skip
         if self.entry_edge not in EDGES:
             raise GmvhError(where, f"entry_edge must be one of {EDGES}, not {self.entry_edge!r}")
         if self.roi_px is not None:
@@ -165,12 +174,6 @@ def _check_type(key: str, value: Any, where: Path | str) -> None:
     if key in _OPT_NUMBER and finite_number(value) and value <= 0:
         raise GmvhError(where, f"{key} must be > 0, or null where it is not known, not "
                         f"{short(json.dumps(value))}")  # fmt: skip
-    if key == "depth_m" and finite_number(value) and not MIN_DEPTH_M <= value <= MAX_DEPTH_M:
-        raise GmvhError(where, f"depth_m must be {MIN_DEPTH_M:g}..{MAX_DEPTH_M:g} (m), or null "
-                        f"where it is not known, not {short(json.dumps(value))}")  # fmt: skip
-    if key in ("speed_mps", "sim_speed_mps") and finite_number(value) and value > MAX_SPEED_MPS:
-        raise GmvhError(where, f"{key} must be at most {MAX_SPEED_MPS:g} (m/s), or null where it "
-                        f"is not known, not {short(json.dumps(value))}")  # fmt: skip
     if key in _NUMBER or key in _OPT_NUMBER:
         ok = finite_number(value) or (key in _OPT_NUMBER and value is None)
         want = "a finite number"

@@ -43,7 +43,7 @@ def made_by(rec: dict[str, Any]) -> list[str]:
 
 def classifier_epochs(c: dict[str, Any]) -> str:
     """'N epochs (stopped by validation)' or 'N epochs (the cap)'; metrics before these keys."""
-    if "epochs" not in c:
+    if c.get("epochs") is None:  # (absent before these keys; null: the run's history.json gone)
         return "an unrecorded number of epochs"
     why = "stopped by validation" if c.get("stopped_early") else "the cap"
     return f"{c['epochs']} epochs ({why})"

@@ -128,7 +128,9 @@ def joined_lists(argv: list[str]) -> list[str]:
     "-" and is no plain number as a flag ("expected one argument", where the ROI's own check
     says what is wrong). A flag's parser may still raise GmvhError."""
     out: list[str] = []
-    for token in argv:
+    for k, token in enumerate(argv):
+        if token == "--":  # (what follows is positional, as argparse has it)
+            return out + argv[k:]
         if out and NEGATIVE_LIST.fullmatch(token) and out[-1].startswith("--") \
                 and "=" not in out[-1]:  # fmt: skip
             out[-1] = f"{out[-1]}={token}"
@@ -144,12 +146,13 @@ def main(argv: list[str] | None = None) -> int:
     _DEPTH.n = getattr(_DEPTH, "n", 0) + 1
     outer = _DEPTH.n == 1 and threading.current_thread() is threading.main_thread()
     stdout = sys.stdout
-    if outer and not isinstance(stdout, NamedStdout):
+    if outer and stdout is not None and not isinstance(stdout, NamedStdout):  # (None: closed
+        # at start, `gmvh ... >&-`, where print does nothing)
         sys.stdout = NamedStdout(stdout)
     try:
         code = _main(argv)
-        if outer:  # (what is still buffered: else a refusal at exit is said by no one)
-            sys.stdout.flush()
+        if outer and sys.stdout is not None:  # (what is still buffered: else a refusal at
+            sys.stdout.flush()  # exit is said by no one)
         return code
     except BrokenPipeError:
         _silence_stdout()
@@ -176,9 +179,9 @@ class NamedStdout:
     def __init__(self, inner: Any) -> None:
         self._inner = inner
 
-    def write(self, text: str) -> int:
+    def write(self, text: str) -> Any:
         try:
-            return int(self._inner.write(text))
+            return self._inner.write(text)  # (a script's tee may return None)
         except OSError as exc:
             exc.filename = exc.filename if exc.filename is not None else self.NAME
             raise

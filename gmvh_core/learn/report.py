@@ -242,7 +242,7 @@ def _extra_lines(metrics: dict[str, Any]) -> list[str]:
             "|---|---|---|",
         ]
         for size, v in metrics["latent_sweep"].items():
-            lines.append(f"| {size} | {_fmt(v['val_mse'])} | {v['epochs']} |")
+            lines.append(f"| {size} | {_fmt(v['val_mse'])} | {_fmt(v['epochs'])} |")
     return lines
 
 

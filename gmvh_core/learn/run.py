@@ -190,14 +190,14 @@ def check_data_there(run: TrainedRun) -> None:
                             f"run at where its data set and tracks are now with `{follow}` (a "
                             "finished run trains nothing; its settings stay)")  # fmt: skip
     check_not_being_written(run.cfg.data, run.cfg.tracks if run.cfg.model == "points" else None)
-    split = run.split
+    check_clips_of(run.path, run.cfg.data)  # (another data set put at its path: read as its own)
+    split = run.split  # (after: another data set at the path is named as such first)
     named = [*split.train, *split.val, *split.test, *split.unseen]
     missing = [k for k in named if not (Path(run.cfg.data) / k / META_NAME).is_file()]
     if missing:  # (was "DATA: no clip 'sand/c999' in this data set", as if the data set erred)
         raise GmvhError(run.path / SPLIT_NAME, f"names {len(missing)} clip(s) the data set "
                         f"{run.cfg.data} does not hold (e.g. {missing[0]}): clips removed since "
                         "the training, or split.json edited")  # fmt: skip
-    check_clips_of(run.path, run.cfg.data)  # (another data set put at its path: read as its own)
 
 
 def check_not_being_written(data: str | Path, tracks: str | Path | None) -> None:

@@ -22,7 +22,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.parallel import EXECUTORS
 from gmvh_core.provenance import provenance
-from gmvh_core.recording import CATALOG_NAME, DATASET_NAME, MAX_SPEED_MPS
+from gmvh_core.recording import CATALOG_NAME, DATASET_NAME, MAX_DEPTH_M, MAX_SPEED_MPS, MIN_DEPTH_M
 from gmvh_core.sim.config import PRESETS, get_preset
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,9 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=seed_arg, default=0, help="base seed")
     p.add_argument("--preset", default="gm15", choices=list(PRESETS), help="sim config preset")
     p.add_argument(
-        "--depth-cm", type=finite_float(positive=True), help="probe depth, cm (overrides preset)"
+        "--depth-cm",
+        type=finite_float(100 * MIN_DEPTH_M, high=100 * MAX_DEPTH_M),
+        help="probe depth, cm (overrides preset)",
     )
     p.add_argument(
         "--speed-mps",

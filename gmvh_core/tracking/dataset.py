@@ -217,8 +217,10 @@ def _track_dataset(
     _check_same_settings(root, record)
     for line in mixed_clips(clips, config):
         log.warning("%s", line)
-    _check_videos(clips)  # (one whose meta.json was wrong was found as its turn came, the
-    # clips before it tracked into a new folder; about 10 ms a clip, from the headers)
+    # (one whose meta.json was wrong was found as its turn came, the clips before it tracked
+    # into a new folder; about 10 ms a clip, from the headers: of the clips with no tracks
+    # yet, as a cached clip's video is not read, and one changed since is checked as it comes)
+    _check_videos([c for c in clips if not tracks_path(root, c.material, c.clip_id).is_file()])
     tasks = [  # absolute paths: a Ray worker on another node starts in another folder
         ClipTask(
             str(c.path.resolve()),

@@ -232,6 +232,8 @@ def test_classifier_epochs_and_input_say_what_happened() -> None:
         "7 epochs (stopped by validation)"
     )
     assert classifier_epochs({"epochs": 30, "stopped_early": False}) == "30 epochs (the cap)"
+    # (null: the run's history.json was gone; it read "None epochs (the cap)")
+    assert classifier_epochs({"epochs": None}) == "an unrecorded number of epochs"
     assert classifier_input_text({"force_norm": "dataset", "branch_norm": False}) == (
         "force scaled over the data set, no branch norms"
     )

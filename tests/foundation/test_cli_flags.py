@@ -210,6 +210,7 @@ def test_lazy_package_names_still_import() -> None:
         (["simulate", "--out", "d", "--speed-mps", "-1"], "--speed-mps"),
         (["simulate", "--out", "d", "--sim-speed-mps", "inf"], "--sim-speed-mps"),
         (["simulate", "--out", "d", "--speed-mps", "1e300"], "--speed-mps"),
+        (["simulate", "--out", "d", "--depth-cm", "1500"], "--depth-cm"),
         (["ingest", "--video", "v", "--material", "m", "--out", "d", "--speed-mps", "1e300"],
          "--speed-mps"),
     ],
@@ -367,3 +368,29 @@ def test_a_negative_roi_reaches_the_rois_own_check() -> None:
     assert args.roi == [-1, -2, 30, 40]
     plain = ["simulate", "--out", "d", "--seed", "-1", "-v"]  # (no list: argparse's own way)
     assert cli.joined_lists(plain) == plain
+    after = ["pairs", "--", "-1,2"]  # (positional after "--": as it is)
+    assert cli.joined_lists(after) == after
+
+
+def test_a_closed_or_odd_standard_output_is_left_as_it_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    """stdout closed at start (`gmvh ... >&-`: sys.stdout is None, print does nothing) was
+    wrapped, then every print failed with a traceback; a script's stdout whose write returns
+    None (a tee) failed at every print."""
+    monkeypatch.setattr(sys, "stdout", None)
+    assert cli.main(["materials"]) == 0
+    assert sys.stdout is None
+
+    class Tee:
+        def __init__(self) -> None:
+            self.text: list[str] = []
+
+        def write(self, text: str) -> None:
+            self.text.append(text)
+
+        def flush(self) -> None:
+            pass
+
+    tee = Tee()
+    monkeypatch.setattr(sys, "stdout", tee)
+    assert cli.main(["materials"]) == 0
+    assert sys.stdout is tee and "millet" in "".join(tee.text)

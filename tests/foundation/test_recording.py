@@ -110,8 +110,8 @@ def test_video_only_clip(tmp_path: Path) -> None:
         (lambda m: m.update(depth_m=-0.02), "depth_m must be > 0, or null where it is not known"),
         (lambda m: m.update(depth_m=0), "depth_m must be > 0, or null where it is not kn.*not 0"),
         (lambda m: m.update(speed_mps=-1.0), "speed_mps must be > 0"),
-        (lambda m: m.update(speed_mps=1e300), r"speed_mps must be at most 100 \(m/s\)"),
-        (lambda m: m.update(depth_m=1e308), r"depth_m must be 0.0001..10 \(m\), or null.*1e\+308"),
+        (lambda m: m.update(speed_mps=1e300), r"speed_mps must be 1e-09..1e\+06, or null.*1e\+300"),
+        (lambda m: m.update(depth_m=1e308), r"depth_m must be 1e-09..1e\+06, or null.*1e\+308"),
     ],
 )
 def test_bad_meta(data: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]

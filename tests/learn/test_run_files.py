@@ -224,3 +224,19 @@ def test_a_split_naming_clips_the_data_set_lacks_is_named(run: Path, tmp_path: P
                        "edited") as err:  # fmt: skip
         check_data_there(load_run(out))
     assert err.value.where == str(out / "split.json")
+
+
+def test_another_data_set_at_the_runs_path_is_named_before_its_missing_clips(
+    run: Path, tmp_path: Path
+) -> None:
+    """A data set of other recordings that also lacks a clip of the run's split: named as not
+    the run's data set (with the way on), not as a split.json that names clips it lacks."""
+    from gmvh_core.learn.run import check_data_there
+
+    out = _copy(run, tmp_path)
+    other = build_tiny(tmp_path / "other", seed=1)  # (the same clip names, other recordings)
+    test = json.loads((out / "split.json").read_text())["test"][0]
+    shutil.rmtree(other.data / test)
+    _edit(out / "config.json", lambda d: d.update(data=str(other.data), tracks=str(other.tracks)))
+    with pytest.raises(GmvhError, match="clips this run was trained on are other recordings here"):
+        check_data_there(load_run(out))
