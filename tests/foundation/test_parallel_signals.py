@@ -54,8 +54,8 @@ if __name__ == "__main__":
 def _alive(pid: int) -> bool:
     try:  # (a zombie nobody reaps, as in a container without an init, is dead)
         return "State:\\tZ" not in Path(f"/proc/{pid}/status").read_text()
-    except FileNotFoundError:
-        return False
+    except (FileNotFoundError, ProcessLookupError):  # (gone between the open and the read:
+        return False  # ESRCH, seen once in a CI run)
 
 
 def _start(tmp_path: Path, n: int, slow: str) -> subprocess.Popen[bytes]:
