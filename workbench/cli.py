@@ -79,6 +79,13 @@ class _Parser(argparse.ArgumentParser):
                         "folder, with `--force CLIP/force.csv` for a density")  # fmt: skip
         super().error(message)
 
+    def _print_message(self, message: str, file: Any = None) -> None:
+        """argparse's, without swallowing a refused write: `gmvh --help > /dev/full` exited 0
+        with nothing written (the OSError now becomes the one line about standard output)."""
+        target = file or sys.stderr
+        if message and target is not None:  # (None: closed at start, as argparse has it)
+            target.write(message)
+
 
 class _Version(argparse.Action):
     """`gmvh --version`: the package version and the commit of its source tree (git is asked

@@ -392,7 +392,9 @@ def clip_tracks(
     stored = tracks_path(run.cfg.tracks, clip.material, clip.clip_id)
     own = Path(run.cfg.data).resolve() == clip.path.parent.parent.resolve()
     if own and not ingested and roi is None and stored.is_file():
-        return TrackResult.load(stored)
+        result = TrackResult.load(stored)
+        result.check_fits(clip.meta, stored)  # (as training reads them)
+        return result
     tcfg, train_stride = run_track_config(run, cfg)
     stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), train_stride)
     if stride is not None:

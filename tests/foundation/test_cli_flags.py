@@ -300,6 +300,12 @@ def test_a_full_standard_output_is_named() -> None:
                               text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 2
     assert proc.stderr == "gmvh: error: standard output: No space left on device\n"
+    code = "import sys; from workbench import cli; sys.exit(cli.main(['--help']))"  # (argparse
+    with open("/dev/full", "w") as full:  # swallowed the refused write: exit 0, no word)
+        proc = subprocess.run([sys.executable, "-c", code], stdout=full, stderr=subprocess.PIPE,
+                              text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr == "gmvh: error: standard output: No space left on device\n"
 
 
 def test_grid_and_roi_values_must_be_whole_numbers() -> None:
