@@ -417,6 +417,17 @@ def phase_force_curve(
     if cfg.force is None:
         if ingested or not clip.meta.has_force or cfg.video_only:
             return None, None
+        from gmvh_core.ingest.core import check_sampling
+
+        m, own = clip.meta, clip.load_force()
+        try:  # (as --force is checked: one with no samples in the phase fed the OOD score a
+            # straight line bridged over it, without a word)
+            check_sampling(own, clip.force_path, m.phase_start_s, m.phase_end_s, 1 / m.fps, {},
+                           span="the clip's phase", fix="give a force recording without it",
+                           min_samples=PHASE_MIN_FORCE_SAMPLES)  # fmt: skip
+        except GmvhError as exc:
+            log.warning("%s; it is left out of the OOD score (video alone)", exc)
+            return None, None
         return clip.phase_force(n), "the clip's force.csv, used for the OOD score only"
     if ingested:
         return clip.phase_force(n), "--force"
@@ -1094,8 +1105,9 @@ def format_report(d: dict[str, Any]) -> str:
             f"warning: the tracking quality check fails ({'; '.join(check['fail_reasons'])}): "
             "the tracks may not follow the grains (grains that stick, an oil film, large "
             "grains with grid points in pores, or blank, dark or blurred frames in the phase: "
-            "give --phase-start-s/--phase-end-s to leave them out); inspect them with "
-            "`gmvh workbench`"
+            "a phase that leaves them out, --phase-start-s/--phase-end-s for a raw video, "
+            "`gmvh ingest` again with them for a clip folder); inspect them with `gmvh "
+            "workbench`"
         )
     view = d.get("view") or {}
     if view.get("note"):

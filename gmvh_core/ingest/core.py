@@ -520,6 +520,10 @@ def _ingest(cfg: IngestConfig) -> Clip:
         scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode
     force, force_note = load_force(cfg)
     span = segment(cfg, src)
+    if (counted := span_frames(src, span)) < 2:  # (before the force's checks: a 1-frame cut
+        # was "f.csv: only 0 force samples over the video's 0.000 s", the force blamed)
+        raise GmvhError(src.path, f"{counted} frame(s) from --first-frame {span[0]}: a drag "
+                        "needs at least 2")  # fmt: skip
     t0 = cfg.force_offset_s + span[0] / src.fps
     # (before the transcode, on the container's frame count, give or take a frame)
     t1_est, frame_s = t0 + (span_frames(src, span) - 1) / src.fps, 1 / src.fps

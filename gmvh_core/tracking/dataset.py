@@ -205,6 +205,10 @@ def _track_dataset(
     clips = ds.clips[:max_clips] if max_clips is not None else ds.clips
     if roi is not None:  # (before any work: each clip's worker said it, one line each)
         _check_roi_fits(roi, clips)
+    if config.backend == "truth" and (bare := [c for c in clips if not c.truth_path.is_file()]):
+        raise GmvhError(data_root, "--backend truth needs the simulator's ground truth: "
+                        f"{len(bare)} of the {len(clips)} clips have no truth.npz (e.g. "
+                        f"{bare[0].key}; only synthetic clips have it)")  # fmt: skip
     root = Path(tracks_root)
     record = {
         "format_version": RECORD_VERSION,

@@ -2237,3 +2237,26 @@ def test_pairs_of_no_run_folder_says_so(tmp_path: Path, capsys: pytest.CaptureFi
     (tmp_path / "a_file").write_text("x")
     assert main(["pairs", str(tmp_path / "a_file")]) == 2
     assert capsys.readouterr().err == f"gmvh: error: {tmp_path / 'a_file'}: not a run folder\n"
+
+
+def test_a_clip_folders_force_without_samples_in_its_phase_is_left_out(
+    tiny_run: TinyRun, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    caplog: pytest.LogCaptureFixture,
+) -> None:  # fmt: skip
+    """Its curve, a straight line bridged over the phase, fed the OOD score without a word
+    (the same file as --force is refused)."""
+    clip = tmp_path / "clip"
+    shutil.copytree(tiny_run.data / "nut" / "c00", clip)
+    meta = json.loads((clip / "meta.json").read_text())
+    rows = (clip / "force.csv").read_text().splitlines()
+    kept = [r for r in rows[1:] if not meta["phase_start_s"] <= float(r.split(",")[0])
+            <= meta["phase_end_s"]]  # fmt: skip
+    (clip / "force.csv").write_text("\n".join([rows[0], *kept]) + "\n")
+    with caplog.at_level("WARNING"):
+        code = main(["estimate", str(tiny_run.run), "--video", str(clip), "--bootstrap", "20",
+                     "--json"])  # fmt: skip
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert f"{clip / 'force.csv'}: only 0 force samples over the clip's phase" in caplog.text
+    assert "it is left out of the OOD score (video alone)" in caplog.text
+    assert out["ood_score"]["inputs"] == "video alone" and out["ood_score"]["force_source"] is None

@@ -189,6 +189,13 @@ def case_first_frame_out_of_range(tmp, a):
     return a["video"], "--first-frame 60 is outside its 60 frames"
 
 
+def case_one_frame_left_with_a_force(tmp, a):
+    """The force was blamed ("only 0 force samples over the video's 0.000 s")."""
+    a["force"] = _csv(GOOD)(tmp)
+    a["extra"] = ["--first-frame", "59"]
+    return a["video"], "1 frame(s) from --first-frame 59: a drag needs at least 2"
+
+
 def case_phase_outside_video(tmp, a):
     a["extra"] = ["--phase-start-s", "5", "--phase-end-s", "6"]
     return a["video"], "--phase-start-s 5 is outside the video (0.0000..1.9667 s"

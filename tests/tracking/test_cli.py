@@ -687,3 +687,19 @@ def test_a_tracks_folder_of_another_format_version_is_refused(
     _bad(argv, capsys, f"{out / 'tracking.json'}: format version 99 is not supported")
     with pytest.raises(GmvhError, match="format version 99 is not supported"):
         check_tracks_of(out, data_root)
+
+
+def test_the_truth_backend_on_clips_without_truth_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each clip without truth.npz said its own error line (25 for 25 real clips)."""
+    for i in range(3):
+        plain_clip(tmp_path / "d", f"r{i}", cut_frames(60, cut=99, seed=i), phase=(2, 50))
+    argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--backend", "truth",
+            "--preset", "tiny"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"gmvh: error: {tmp_path / 'd'}: --backend truth needs the simulator's ground "
+                   "truth: 3 of the 3 clips have no truth.npz (e.g. plain/r0; only synthetic "
+                   "clips have it)"]  # fmt: skip
+    assert not (tmp_path / "t").exists()
