@@ -77,7 +77,8 @@ def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: P
     simulation of hours and gigabytes that seemed to hang)."""
     from gmvh_core.sim.bed import bed_height_mm, bed_length_mm, grain_radius_mm
 
-    area = bed_length_mm(cfg) * bed_height_mm(cfg) * 0.8  # (as pour_and_settle counts them)
+    length, height = bed_length_mm(cfg), bed_height_mm(cfg)
+    area = length * height * 0.8  # (as pour_and_settle counts them)
     for m in materials:
         lacks = [f for f in ("size_mm", "density_kg_m3") if getattr(m, f) is None]
         if lacks:  # (the truth of a simulated material is known: it is made with it)
@@ -88,8 +89,10 @@ def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: P
         if n > MAX_GRAINS:
             raise GmvhError(
                 catalog, f"materials.{m.name}: grains of sim_radius_mm {m.sim_radius_mm:g} "
-                f"fill this preset's bed with about {n:,} grains (at most {MAX_GRAINS:,} are "
-                "taken: the 2-D simulation slows with their count); give a larger "
+                f"fill this preset's bed ({length:.0f} x {height:.0f} mm for {cfg.frames} frames "
+                f"at {cfg.depth_cm:g} cm) with about {n:,} grains (at most {MAX_GRAINS:,} are "
+                "taken: the 2-D simulation slows with their count); give fewer --frames or a "
+                "smaller --depth-cm where those made the bed long or deep, else a larger "
                 "sim_radius_mm, as the shipped catalog coarse-grains fine grains to 1.4-1.7 mm "
                 "(size_mm stays the true size that is scored)",
             )  # fmt: skip
