@@ -237,15 +237,20 @@ class Force:
         return np.interp(np.linspace(t0, t1, n), self.t_s, self.resultant).astype(np.float32)
 
 
+def _first_over(values: np.ndarray, limit: float, rows: int) -> tuple[int, float] | None:
+    """The first of `rows` rows of `values` holding one over `limit` in size, and that size."""
+    size = np.abs(np.asarray(values, dtype=np.float64)).reshape(rows, -1).max(axis=1)
+    big = np.flatnonzero(size > limit)
+    return (int(big[0]), float(size[big[0]])) if len(big) else None
+
+
 def check_force_range(newtons: np.ndarray, where: Path | str, lines: Sequence[int],
                       what: str = "line") -> None:  # fmt: skip
     """GmvhError naming the first of `lines` (one per row of `newtons`) whose force is over
     MAX_FORCE_N in size."""
-    size = np.abs(np.asarray(newtons, dtype=np.float64)).reshape(len(lines), -1).max(axis=1)
-    big = np.flatnonzero(size > MAX_FORCE_N)
-    if len(big):
-        row = int(big[0])
-        raise GmvhError(where, f"{what} {lines[row]}: a force of {size[row]:g} N in size, over "
+    if (over := _first_over(newtons, MAX_FORCE_N, len(lines))) is not None:
+        row, size = over
+        raise GmvhError(where, f"{what} {lines[row]}: a force of {size:g} N in size, over "
                         f"{MAX_FORCE_N:g} N: no drag reaches that (a corrupt value?)")  # fmt: skip
 
 
@@ -257,9 +262,8 @@ MAX_TIME_S = 1e12
 def check_time_range(t_s: np.ndarray, where: Path | str, lines: Sequence[int],
                      what: str = "line") -> None:  # fmt: skip
     """GmvhError naming the first of `lines` whose time is over MAX_TIME_S in size."""
-    big = np.flatnonzero(np.abs(np.asarray(t_s, dtype=np.float64)) > MAX_TIME_S)
-    if len(big):
-        row = int(big[0])
+    if (over := _first_over(t_s, MAX_TIME_S, len(lines))) is not None:
+        row = over[0]
         raise GmvhError(where, f"{what} {lines[row]}: a time of {float(t_s[row]):g} s, over "
                         f"{MAX_TIME_S:g} s in size: not a time in seconds (corrupt?)")  # fmt: skip
 

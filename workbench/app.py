@@ -79,9 +79,8 @@ def open_state(args: argparse.Namespace) -> Any:
     if args.session is not None and not args.session.strip():  # ("" took the default one)
         raise GmvhError(None, "--session '': give a session name, or leave the flag out for "
                         "the run's default session")  # fmt: skip
-    given = args.session.strip() if args.session is not None else None
-    if given is not None and given.endswith(".json"):  # (as the panel takes a file name typed
-        given = given[: -len(".json")]  # whole: `s.json` opened a new session s.json.json)
+    given = S.typed_session_name(args.session) if args.session is not None else None  # (as the
+    # panel takes it: `s.json` opened a new session s.json.json)
     name = given or _default_name(args.run, Path(args.sessions_dir))
     path = S.session_path(args.sessions_dir, name)
     run = Path(args.run).resolve()

@@ -186,19 +186,18 @@ class NamedStdout:
     def __init__(self, inner: Any) -> None:
         self._inner = inner
 
-    def write(self, text: str) -> Any:
+    def _named(self, method: str, *args: Any) -> Any:
         try:
-            return self._inner.write(text)  # (a script's tee may return None)
+            return getattr(self._inner, method)(*args)
         except OSError as exc:
             exc.filename = exc.filename if exc.filename is not None else self.NAME
             raise
 
+    def write(self, text: str) -> Any:
+        return self._named("write", text)  # (a script's tee may return None)
+
     def flush(self) -> None:
-        try:
-            self._inner.flush()
-        except OSError as exc:
-            exc.filename = exc.filename if exc.filename is not None else self.NAME
-            raise
+        self._named("flush")
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)

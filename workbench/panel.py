@@ -301,8 +301,7 @@ class Panel:
 
     def _typed_name(self) -> str:
         """The session name typed (a file name typed whole, `walk.json`, is taken as `walk`)."""
-        name = self.session_name.value.strip()
-        return name[: -len(".json")] if name.endswith(".json") else name
+        return S.typed_session_name(self.session_name.value)
 
     def _save_as(self) -> None:
         path = self.state.save_as(self._typed_name())

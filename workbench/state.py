@@ -146,6 +146,13 @@ def _check_marks(marks: Any, allowed: tuple[str, ...], key: str, where: Path | s
             )
 
 
+def typed_session_name(typed: str) -> str:
+    """A session name as typed in the panel or given as `--session`: a file name typed whole,
+    `walk.json`, is the session `walk`."""
+    name = typed.strip()
+    return name[: -len(".json")] if name.endswith(".json") else name
+
+
 def session_path(sessions_dir: str | Path, name: str) -> Path:
     if not NAME_RE.fullmatch(name):  # (match's `$` would let a trailing newline through)
         raise GmvhError(

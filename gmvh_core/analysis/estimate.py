@@ -417,14 +417,9 @@ def phase_force_curve(
     if cfg.force is None:
         if ingested or not clip.meta.has_force or cfg.video_only:
             return None, None
-        from gmvh_core.ingest.core import check_sampling
-
-        m, own = clip.meta, clip.load_force()
         try:  # (as --force is checked: one with no samples in the phase fed the OOD score a
             # straight line bridged over it, without a word)
-            check_sampling(own, clip.force_path, m.phase_start_s, m.phase_end_s, 1 / m.fps, {},
-                           span="the clip's phase", fix="give a force recording without it",
-                           min_samples=PHASE_MIN_FORCE_SAMPLES)  # fmt: skip
+            _check_phase_sampling(clip.load_force(), clip.force_path, clip.meta)
         except GmvhError as exc:
             log.warning("%s; it is left out of the OOD score (video alone)", exc)
             return None, None
@@ -432,7 +427,7 @@ def phase_force_curve(
     if ingested:
         return clip.phase_force(n), "--force"
     assert force is not None  # (read from cfg.force before tracking)
-    from gmvh_core.ingest.core import check_sampling, check_tare  # (as ingest checks them)
+    from gmvh_core.ingest.core import check_tare  # (as ingest checks it)
 
     check_tare(force, cfg.tare_s, clip.meta.phase_start_s, cfg.force)
     try:
@@ -440,13 +435,18 @@ def phase_force_curve(
     except GmvhError as exc:
         hint = f" (its times read as {cfg.time_unit}: check --time-unit)"
         raise GmvhError(cfg.force, exc.problem + hint) from None
-    m = clip.meta
-    # (over the phase, which is what is read: a few samples give its mean, but a clock in ms
-    # read as seconds leaves one or two)
-    check_sampling(force, cfg.force, m.phase_start_s, m.phase_end_s, 1 / m.fps, {},
-                   cfg.time_unit, span="the clip's phase", fix="give a force recording "
-                   "without it", min_samples=PHASE_MIN_FORCE_SAMPLES)  # fmt: skip
+    _check_phase_sampling(force, cfg.force, clip.meta, cfg.time_unit)
     return f, "--force"
+
+
+def _check_phase_sampling(force: Force, where: Path, meta: Any, time_unit: str = "s") -> None:
+    """ingest's check_sampling over the clip's phase, which is what is read (a few samples
+    give its mean, but a clock in ms read as seconds leaves one or two)."""
+    from gmvh_core.ingest.core import check_sampling
+
+    check_sampling(force, where, meta.phase_start_s, meta.phase_end_s, 1 / meta.fps, {},
+                   time_unit, span="the clip's phase", fix="give a force recording without it",
+                   min_samples=PHASE_MIN_FORCE_SAMPLES)  # fmt: skip
 
 
 def window_curve(

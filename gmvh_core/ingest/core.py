@@ -526,7 +526,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
                         "needs at least 2")  # fmt: skip
     t0 = cfg.force_offset_s + span[0] / src.fps
     # (before the transcode, on the container's frame count, give or take a frame)
-    t1_est, frame_s = t0 + (span_frames(src, span) - 1) / src.fps, 1 / src.fps
+    t1_est, frame_s = t0 + (counted - 1) / src.fps, 1 / src.fps
     check_phase_flags(cfg, force is not None, t0, t1_est, frame_s, slack=frame_s)
     if force is not None and cfg.phase_start_s is not None:  # (before the long transcode)
         check_tare(force, cfg.tare_s, cfg.phase_start_s, cfg.force)

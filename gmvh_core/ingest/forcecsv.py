@@ -394,7 +394,7 @@ def parse_wide_csv(
             ]
             params = dict(zip(WIDE_PARAM_NAMES, vals, strict=True))
         force = nums[k:] * FORCE_UNITS[force_unit]
-        check_force_range(force, where, [no] * k)
+        check_force_range(force, where, [no])  # (the line's K forces as one row)
         drags.append(WideDrag(material_id=cells[0], params=params, t_s=t, force=force))
     return drags
 

@@ -130,7 +130,7 @@ def score_force_run(run: TrainedRun) -> dict[str, Any]:
         res[f"{part}_mse"] = float(mse.mean())
         res[f"{part}_per_material"] = _by_material(mse, ex.materials)
     res["train_minutes"] = train_minutes(run)
-    res["epochs"] = len(run.history["epochs"]) if "epochs" in run.history else None
+    res["epochs"] = epoch_count(run)
     res["best_val_loss"] = run.history.get("best_val_loss")
     res["diverged_at_epoch"] = diverged_at(run)
     res["ms_per_case"] = ms_per_case(run, ex) if ex is not None else None
@@ -142,6 +142,11 @@ def train_minutes(run: TrainedRun) -> float | None:
     run sent without its history.json was written as 0 minutes and 0 epochs)."""
     seconds = run.history.get("train_seconds")
     return None if seconds is None else float(seconds) / 60
+
+
+def epoch_count(run: TrainedRun) -> int | None:
+    """The epochs the run trained, from history.json (None where it is not known)."""
+    return len(run.history["epochs"]) if "epochs" in run.history else None
 
 
 def diverged_at(run: TrainedRun) -> int | None:
@@ -162,7 +167,7 @@ def score_classifier(run: TrainedRun) -> dict[str, Any]:
         "chance": 1.0 / max(len(run.classes), 1),
         "classes": run.classes,
         "train_minutes": train_minutes(run),
-        "epochs": len(run.history["epochs"]) if "epochs" in run.history else None,
+        "epochs": epoch_count(run),
         "max_epochs": run.cfg.epochs,
         "stopped_early": bool(run.history.get("stopped_early", False)),
         "diverged_at_epoch": diverged_at(run),
