@@ -40,8 +40,23 @@ class Bed:
     settle_wall_s: float  # seconds spent settling
 
 
+# The heap the plate pushes grows with its travel and reaches further ahead of it: with the
+# tiny preset's 40 mm beyond the final position, a 1000-frame millet drag (travel 500 mm,
+# depth 20 mm) jammed its heap against the bed's end when the end was 1.26 sqrt(travel x
+# depth) ahead, and pressed grains through the floor ("the simulation blew up"); with 1.45 it
+# ran. The bed's end is kept at least this far ahead of the final position. The presets'
+# own margins are already as long (gm15 1.49, demo 2.04, tiny 2.08): their beds do not change.
+HEAP_AHEAD = 1.45
+
+
+def ahead_mm(cfg: SimConfig) -> float:
+    """Bed length ahead of the probe's final position: the config's, or longer where a long
+    travel's heap would reach the bed's end (HEAP_AHEAD)."""
+    return max(cfg.bed_ahead_mm, HEAP_AHEAD * math.sqrt(cfg.travel_mm * cfg.depth_mm))
+
+
 def bed_length_mm(cfg: SimConfig) -> float:
-    return cfg.bed_behind_mm + cfg.start_jitter_mm + cfg.travel_mm + cfg.bed_ahead_mm
+    return cfg.bed_behind_mm + cfg.start_jitter_mm + cfg.travel_mm + ahead_mm(cfg)
 
 
 def bed_height_mm(cfg: SimConfig) -> float:

@@ -42,7 +42,7 @@ class SimConfig:
     insert_settle_s: float = 0.08  # simulated time to relax after inserting the probe
     min_radius_mm: float = 0.0  # floor on grain radius (coarse-grain further for speed)
     bed_behind_mm: float = 40.0  # bed length behind the probe's start position
-    bed_ahead_mm: float = 140.0  # bed length ahead of the probe's final position
+    bed_ahead_mm: float = 140.0  # bed ahead of the probe's final position, at least (bed.ahead_mm)
     below_tip_mm: float = 20.0  # bed depth below the probe tip
     # simulate grains up to this many depths ahead of the probe (beyond: frozen). Measured on
     # millet at 6 cm: 2 depths read 5-15% more force late in the drag than 6, 3 depths 3-8%

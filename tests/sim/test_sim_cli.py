@@ -366,10 +366,11 @@ def test_the_data_sets_own_catalog_and_its_checks(
     err = capsys.readouterr().err
     assert "materials.millet: grains of sim_radius_mm 0.15 fill this preset's bed (" in err
     assert "at most 20,000 are taken" in err and not (tmp_path / "fine").exists()
-    # (a --frames that makes the bed long is named as a cause: the catalog was blamed alone)
+    # (a --frames that makes the bed long is named as a cause: the catalog was blamed alone;
+    # the bed: 500,000 mm of travel, 35 behind and 4,585 ahead for its heap, bed.ahead_mm)
     assert main([*base, "--material", "millet", "--frames", "1000000"]) == 2
     err = capsys.readouterr().err
-    assert "fill this preset's bed (500074 x 30 mm for 1000000 frames at 2 cm)" in err
+    assert "fill this preset's bed (504619 x 30 mm for 1000000 frames at 2 cm)" in err
     assert "give fewer --frames or a smaller --depth-cm where those made the bed long" in err
     catalog = out / "catalog.toml"
     catalog.write_text(catalog.read_text().replace("size_mm = 2.0", "size_mm = 9.0", 1))

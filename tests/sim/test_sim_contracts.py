@@ -21,7 +21,9 @@ from gmvh_core.sim import render as render_mod
 from gmvh_core.sim.bed import (
     Bed,
     add_grain,
+    ahead_mm,
     bed_height_mm,
+    bed_length_mm,
     make_outlines,
     pour_and_settle,
     surface_height,
@@ -373,3 +375,15 @@ def test_derived_seeds_fit_in_63_bits() -> None:
     ]
     assert all(0 <= s < 2**63 for s in seeds)
     assert max(seeds) >= 2**61  # (and they use those bits)
+
+
+def test_a_long_drag_gets_a_longer_bed_ahead_and_the_presets_keep_theirs() -> None:
+    # (a 1000-frame tiny drag jammed its heap against the bed's end 40 mm ahead and blew up)
+    for name, cfg in PRESETS.items():
+        assert ahead_mm(cfg) == cfg.bed_ahead_mm, name
+        parts = cfg.bed_behind_mm + cfg.start_jitter_mm + cfg.travel_mm + cfg.bed_ahead_mm
+        assert bed_length_mm(cfg) == parts, name
+    long = replace(PRESETS["tiny"], frames=1000)
+    assert ahead_mm(long) == pytest.approx(1.45 * math.sqrt(long.travel_mm * long.depth_mm))
+    assert ahead_mm(long) > 3 * long.bed_ahead_mm
+    assert bed_length_mm(long) - bed_length_mm(PRESETS["tiny"]) > long.travel_mm
