@@ -88,7 +88,14 @@ class TrackResult:
     def check_fits(self, meta: Any, where: Path | str = "tracks") -> None:
         """GmvhError unless the tracks can be of a clip of `meta`'s (a ClipMeta) frames: steps
         within its video, the ROI inside its frame, visible points within a frame's size of it
-        (points at -5000 px trained without a word; a ROI at 5000,5000 in a 640x480 clip)."""
+        (points at -5000 px trained without a word; a ROI at 5000,5000 in a 640x480 clip), and
+        of this clip where they name theirs (one clip's tracks.npz copied over another's, of
+        the same size and frames, trained as the other's)."""
+        made_of, key = self.config.get("clip"), f"{meta.material}/{meta.clip_id}"
+        if isinstance(made_of, str) and made_of and made_of != key:
+            raise GmvhError(where, f"these are the tracks of clip {made_of}, not of {key}: "
+                            "another clip's tracks put in its place? (run `gmvh track` "
+                            "again)")  # fmt: skip
         self.check_frames_of(meta.n_frames, where)
         x, y, w, h = (int(v) for v in np.asarray(self.roi))
         if x + w > meta.width or y + h > meta.height:

@@ -492,6 +492,23 @@ def test_tracks_that_cannot_be_of_their_clip_are_refused(
     assert err.value.where == str(path)
 
 
+def test_one_clips_tracks_copied_over_anothers_are_refused(tiny: Tiny, tmp_path: Path) -> None:
+    """A tracks.npz copied over another clip's of the same frames was trained as the other's
+    (the data set's fingerprint check samples 5 clips; the tracks name their clip)."""
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    a, b = load_dataset(tiny.data).clips[:2]
+    assert a.meta.n_frames == b.meta.n_frames
+    load_track_input(tracks, b)  # (its own tracks read)
+    own = TrackResult.load(tracks_path(tracks, a.material, a.clip_id))
+    own.config["clip"] = a.key  # (as `gmvh track` names it; this fixture's tracks are made)
+    own.save(tracks_path(tracks, b.material, b.clip_id))
+    with pytest.raises(GmvhError, match=f"the tracks of clip {a.key}, not of {b.key}: another "
+                       "clip's tracks put in its place") as err:  # fmt: skip
+        load_track_input(tracks, b)
+    assert err.value.where == str(tracks_path(tracks, b.material, b.clip_id))
+
+
 def test_tracks_of_no_steps_are_named_as_such(tmp_path: Path) -> None:
     """Tracks of 0 steps were "the force window 'tracked' needs the clip's tracked frames",
     naming the clip."""
