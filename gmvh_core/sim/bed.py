@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pymunk
@@ -38,6 +38,7 @@ class Bed:
     length_mm: float  # inner length of the box
     surface_mm: float  # bed surface height above the floor (median of the top profile)
     settle_wall_s: float  # seconds spent settling
+    pour_friction: float | None = None  # grain friction it was poured with (packing_jitter)
 
 
 # The heap the plate pushes grows with its travel and reaches further ahead of it: with the
@@ -221,9 +222,26 @@ def body_state(space: pymunk.Space, ids: np.ndarray, buf: pymunk.batch.Buffer) -
     return vals[idx][:, [p, p + 1, a, v, v + 1]]
 
 
+def pour_friction(material: Material, cfg: SimConfig, seed: int) -> float:
+    """The grain friction a bed of `seed` is poured with: the material's, times a factor
+    uniform in [1 - cfg.packing_jitter, 1] drawn from its own stream of the seed (the bed's
+    other draws are as without)."""
+    if cfg.packing_jitter <= 0:
+        return material.friction
+    u = float(np.random.default_rng([seed, PACKING_STREAM]).uniform())
+    return material.friction * (1.0 - cfg.packing_jitter * u)
+
+
+PACKING_STREAM = 0x9ACC  # the second seed word of the pouring friction's draw
+
+
 def pour_and_settle(material: Material, cfg: SimConfig, seed: int) -> Bed:
-    """Pour a bed of `material` into the box for `cfg` and let it come to rest."""
+    """Pour a bed of `material` into the box for `cfg` and let it come to rest (with the
+    friction `pour_friction` gives: packing_jitter)."""
     t0 = time.perf_counter()
+    poured_with = pour_friction(material, cfg, seed)
+    if poured_with != material.friction:
+        material = replace(material, friction=poured_with)
     rng = np.random.default_rng(seed)
     length, height = bed_length_mm(cfg), bed_height_mm(cfg)
     r_mean = grain_radius_mm(material, cfg)
@@ -268,6 +286,7 @@ def pour_and_settle(material: Material, cfg: SimConfig, seed: int) -> Bed:
         length_mm=length,
         surface_mm=surface_height(st[:, :2], bound, 10, length - 10, 4 * r_mean),
         settle_wall_s=time.perf_counter() - t0,
+        pour_friction=poured_with if cfg.packing_jitter > 0 else None,
     )
     log.debug("settled %d grains of %s in %.2f s", n, material.name, bed.settle_wall_s)
     return bed
@@ -292,6 +311,7 @@ def settled_bed(material: Material, cfg: SimConfig, bed_seed: int) -> Bed:
         cfg.settle_iterations,
         cfg.settle_s,
         cfg.packing,
+        cfg.packing_jitter,
         cfg.slab_mm,
         bed_seed,
     )

@@ -236,6 +236,8 @@ def simulate_clip(
     meta.extra["bed"] = str(bed_seed)  # clips of one settled bed share it (learn/data.bed_of)
     if dragged is not material:
         meta.extra["friction"] = dragged.friction  # this clip's (SimConfig.friction_jitter)
+    if bed.pour_friction is not None:
+        meta.extra["pour_friction"] = bed.pour_friction  # its bed's (SimConfig.packing_jitter)
     t1 = time.perf_counter()
     clip = write_clip(out_root, meta, iter_video(look, truth, config), force, truth, crf=config.crf)
     meta.extra["timings_s"] = {

@@ -62,6 +62,11 @@ def register(sub: Any) -> None:
     p.add_argument("--friction-jitter", type=finite_float(low=0),
                    help="vary each clip's grain friction by a factor in [1 - J, 1 + J], as "
                         "day-to-day conditions do (default 0: the catalog's friction)")  # fmt: skip
+    p.add_argument("--packing-jitter", type=finite_float(low=0, high=1),
+                   help="pour each settled bed with its grains' friction times a factor in "
+                        "[1 - P, 1]: a bed poured with less friction packs denser, as one "
+                        "raked and tapped between drags does (default 0: the catalog's "
+                        "friction)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="data set folder")
     p.add_argument("--workers", type=int_at_least(1), default=1, help="parallel workers")
     p.add_argument("--executor", default="process", choices=EXECUTORS, help="process pool or ray")
@@ -107,6 +112,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         frames=args.frames,
         beds_per_material=args.beds,
         friction_jitter=args.friction_jitter,
+        packing_jitter=args.packing_jitter,
     )
     cfg.validate()
     if args.workers < 1:

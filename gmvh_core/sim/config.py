@@ -62,6 +62,12 @@ class SimConfig:
     # humidity; 0: every clip has its material's friction). The bed is settled with the
     # catalog's friction; the clip's factor applies from the probe's insertion on
     friction_jitter: float = 0.0
+    # how each settled bed was prepared: it is poured with its grains' friction times a factor
+    # uniform in [1 - p, 1] (from the bed's seed), and dragged with the catalog's. A bed poured
+    # with less friction packs denser, as one raked and tapped between drags does (measured on
+    # glass beads, gm15: a 2-D packing of 0.82 poured without friction against 0.80 with it,
+    # 10% more drag force, a heap that rises more; 0: every bed poured with the catalog's)
+    packing_jitter: float = 0.0
     beds_per_material: int = 4  # distinct settled beds per material (reused across clips)
     force_hz: float = 120.0  # force sampling rate (represented time)
     force_noise_n: float = 0.02  # sensor white noise, N (std)
@@ -112,6 +118,9 @@ class SimConfig:
         if not 0.0 <= self.friction_jitter < 1.0:
             raise GmvhError(None, f"sim config: friction_jitter {self.friction_jitter:g} must be "
                             "in [0, 1) (the clip's friction factor is 1 +- it)")  # fmt: skip
+        if not 0.0 <= self.packing_jitter <= 1.0:
+            raise GmvhError(None, f"sim config: packing_jitter {self.packing_jitter:g} must be "
+                            "in [0, 1] (a bed's pouring friction factor is 1 - p..1)")  # fmt: skip
         if self.ramp_s >= (self.frames - 1) / self.fps:
             raise GmvhError(
                 None,

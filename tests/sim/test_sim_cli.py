@@ -247,6 +247,28 @@ def test_friction_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert 0.8 * mu <= meta["extra"]["friction"] <= 1.2 * mu != meta["extra"]["friction"]
 
 
+def test_packing_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["simulate", "--preset", "tiny", "--material", "glass_beads", "--out"]
+    with pytest.raises(SystemExit):
+        main([*base, str(tmp_path / "d"), "--packing-jitter", "1.5"])
+    assert "--packing-jitter: must be <= 1, not 1.5" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+    assert main([*base, str(tmp_path / "d"), "--packing-jitter", "0.5"]) == 0
+    meta = json.loads((tmp_path / "d" / "glass_beads" / "c000" / "meta.json").read_text())
+    assert meta["extra"]["sim_config"]["packing_jitter"] == 0.5
+    mu = load_catalog()["glass_beads"].friction
+    assert 0.5 * mu <= meta["extra"]["pour_friction"] <= mu
+    # a clip made before the option reads as made without it: resumed, not refused
+    assert main([*base, str(tmp_path / "e")]) == 0
+    path = tmp_path / "e" / "glass_beads" / "c000" / "meta.json"
+    old = json.loads(path.read_text())
+    del old["extra"]["sim_config"]["packing_jitter"]
+    path.write_text(json.dumps(old))
+    assert main([*base, str(tmp_path / "e"), "--clips", "2"]) == 0
+    assert main([*base, str(tmp_path / "e"), "--clips", "2", "--packing-jitter", "0.5"]) == 2
+    assert "simulated with other settings (packing_jitter)" in capsys.readouterr().err
+
+
 def test_bench_numbers_on_the_tiny_preset() -> None:
     import argparse
 

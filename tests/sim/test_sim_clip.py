@@ -161,6 +161,28 @@ def test_friction_jitter_varies_each_clips_drag_and_records_it(tmp_path: Path) -
             tiny.with_(friction_jitter=bad).validate()
 
 
+def test_packing_jitter_pours_each_bed_with_less_friction_and_records_it(tmp_path: Path) -> None:
+    from gmvh_core.sim.bed import pour_and_settle, pour_friction
+
+    mat, tiny = load_catalog()["glass_beads"], PRESETS["tiny"]
+    assert pour_friction(mat, tiny, 5) == mat.friction  # off by default
+    varied = tiny.with_(packing_jitter=1.0)
+    got = [pour_friction(mat, varied, s) for s in range(40)]
+    assert min(got) >= 0.0 and max(got) <= mat.friction and np.ptp(got) > 0.7 * mat.friction
+    assert pour_friction(mat, varied, 5) == pour_friction(mat, varied, 5)  # from the bed's seed
+    plain, loose = pour_and_settle(mat, tiny, 5), pour_and_settle(mat, varied, 5)
+    assert plain.pour_friction is None and loose.pour_friction == pour_friction(mat, varied, 5)
+    assert np.array_equal(plain.radius, loose.radius)  # the same grains, otherwise packed
+    assert not np.array_equal(plain.xy, loose.xy)
+    clip = simulate_clip(mat, varied, 11, "c000", tmp_path / "a", bed_seed=5)
+    meta = json.loads((clip / "meta.json").read_text())
+    assert meta["extra"]["pour_friction"] == loose.pour_friction
+    assert meta["material_params"]["friction"] == mat.friction  # dragged with the catalog's
+    for bad in (-0.1, 1.5):
+        with pytest.raises(GmvhError, match="packing_jitter"):
+            tiny.with_(packing_jitter=bad).validate()
+
+
 def test_interrupted_clip_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def boom(*args: object) -> object:
         yield np.zeros((480, 640, 3), np.uint8)
