@@ -76,11 +76,11 @@ def open_state(args: argparse.Namespace) -> Any:
     from workbench import state as S
     from workbench.sources import load_run_data
 
-    if args.session is not None and not args.session.strip():  # ("" took the default one)
-        raise GmvhError(None, "--session '': give a session name, or leave the flag out for "
-                        "the run's default session")  # fmt: skip
     given = S.typed_session_name(args.session) if args.session is not None else None  # (as the
     # panel takes it: `s.json` opened a new session s.json.json)
+    if given is not None and not given:  # ("" and ".json" took the default one)
+        raise GmvhError(None, f"--session {args.session!r}: give a session name, or leave the "
+                        "flag out for the run's default session")  # fmt: skip
     name = given or _default_name(args.run, Path(args.sessions_dir))
     path = S.session_path(args.sessions_dir, name)
     run = Path(args.run).resolve()

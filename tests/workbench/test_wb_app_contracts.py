@@ -60,16 +60,18 @@ def test_a_new_session_remembers_the_data_given_as_an_absolute_path(
 
 def test_a_session_name_typed_as_its_file_opens_that_session(demo: DemoRun, tmp_path: Path) -> None:
     """`--session s.json` opened a new session "s.json" (file s.json.json) beside the user's
-    s.json, as the panel already took it for `s`; `--session ''` took the default one."""
+    s.json, as the panel already took it for `s`; `--session ''` (or '.json') took the default
+    one."""
     sessions = tmp_path / "sessions"
     S.save_session(sessions, "s", S.Session(run=str(demo.run), notes="mine"))
     args = workbench_args(str(demo.run), "--session", "s.json", "--sessions-dir", str(sessions))
     state = app.open_state(args)
     assert state.name == "s" and state.session.notes == "mine"
     assert sorted(p.name for p in sessions.iterdir()) == ["s.json"]
-    args = workbench_args(str(demo.run), "--session", "", "--sessions-dir", str(sessions))
-    with pytest.raises(GmvhError, match="--session '': give a session name"):
-        app.open_state(args)
+    for typed in ("", ".json"):  # (".json" opened the default one)
+        args = workbench_args(str(demo.run), "--session", typed, "--sessions-dir", str(sessions))
+        with pytest.raises(GmvhError, match=f"--session '{typed}': give a session name"):
+            app.open_state(args)
 
 
 def test_a_clip_of_the_filtered_material_keeps_the_filter(demo: DemoRun, tmp_path: Path) -> None:
