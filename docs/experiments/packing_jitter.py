@@ -23,8 +23,8 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from scipy.stats import spearmanr
 from friction_jitter import RIDGE, force_effect, loo_r2, motion_summary
+from scipy.stats import spearmanr
 
 from gmvh_core.learn.evaluate import comparison
 from gmvh_core.learn.run import load_run
