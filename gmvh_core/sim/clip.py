@@ -43,7 +43,7 @@ from gmvh_core.recording import (
     unfinished_mark,
     write_clip,
 )
-from gmvh_core.sim.bed import settled_bed
+from gmvh_core.sim.bed import bed_length_mm, settled_bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult, run_drag
 from gmvh_core.sim.render import RENDER_VERSION, iter_video, make_camera, make_look, make_truth
@@ -190,13 +190,28 @@ def check_stable(drag: DragResult, cfg: SimConfig, where: Path) -> None:
     travel = cfg.speed_mps * 1000.0 / cfg.fps
     share = flung_share(drag.grain_xy, UNSTABLE_SPEED * travel)
     if share > UNSTABLE_SHARE:
+        why = ("lower the material's cohesion or adhesion, or make its grains rounder; "
+               "strong bonds and slender polygons need a smaller time step than the preset's "
+               "dt")  # fmt: skip
+        left = left_the_box(drag.grain_xy[-1], bed_length_mm(cfg))
+        if left >= share / 4:  # (a heap jammed against the bed's end pressed grains out)
+            why = (f"{left:.0%} of the grains ended outside the bed's box, pressed through its "
+                   "walls: a heap jammed against the bed's end? give fewer --frames or a "
+                   f"smaller --depth-cm; else {why}")  # fmt: skip
         raise GmvhError(
             where,
             f"the simulation blew up: {share:.0%} of the grains moved over "
-            f"{UNSTABLE_SPEED:g}x the probe's travel in one frame (lower the material's "
-            "cohesion or adhesion, or make its grains rounder; strong bonds and slender "
-            "polygons need a smaller time step than the preset's dt); no clip written",
+            f"{UNSTABLE_SPEED:g}x the probe's travel in one frame ({why}); no clip written",
         )
+
+
+def left_the_box(final_xy: np.ndarray, length_mm: float) -> float:
+    """Share of grains (final world centres [G, 2], mm) below the bed's floor or beyond its
+    end walls (x 0..length_mm): grains a jam or a blow-up pressed through a wall."""
+    if final_xy.shape[0] == 0:
+        return 0.0
+    x, y = final_xy[:, 0], final_xy[:, 1]
+    return float(((y < 0) | (x < 0) | (x > length_mm)).mean())
 
 
 def clip_material(material: Material, config: SimConfig, seed: int) -> Material:

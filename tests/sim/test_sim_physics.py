@@ -116,4 +116,12 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
     drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 100 * travel
     with pytest.raises(GmvhError, match=r"blew up: (49|50)% of the grains") as err:
         check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
-    assert "c000" in str(err.value)
+    assert "c000" in str(err.value) and "outside the bed's box" not in str(err.value)
+    # grains pressed through the floor (a 1000-frame tiny drag's heap jammed against the
+    # bed's end did that, and was told to lower the material's cohesion alone)
+    drag.grain_xy[-1, : drag.grain_xy.shape[1] // 4, 1] = -50.0
+    with pytest.raises(GmvhError, match=r"\(2[45]% of the grains ended outside the bed's box, "
+                       r"pressed through its walls: a heap jammed against the bed's end\? give "
+                       r"fewer --frames or a smaller --depth-cm; else lower the material's "
+                       "cohesion"):  # fmt: skip
+        check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
