@@ -444,7 +444,8 @@ class Workbench:
                 continue
             try:
                 tracks = TrackResult.load(path)
-                tracks.check_fits(self.run.clip(key).meta, path)
+                clip = self.run.clip(key)
+                tracks.check_fits(clip.meta, path, clip.path)
             except GmvhError as exc:
                 message = f"{exc}; {key} is shown with the tracks folder's tracks"
                 logger.warning("%s", message)

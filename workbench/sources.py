@@ -118,7 +118,7 @@ class RunData:
     @staticmethod
     def _read_tracks(clip: Clip, path: Path) -> TrackResult:
         tracks = TrackResult.load(path)
-        tracks.check_fits(clip.meta, path)
+        tracks.check_fits(clip.meta, path, clip.path)
         return tracks
 
 

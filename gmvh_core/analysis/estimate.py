@@ -393,7 +393,7 @@ def clip_tracks(
     own = Path(run.cfg.data).resolve() == clip.path.parent.parent.resolve()
     if own and not ingested and roi is None and stored.is_file():
         result = TrackResult.load(stored)
-        result.check_fits(clip.meta, stored)  # (as training reads them)
+        result.check_fits(clip.meta, stored, clip.path)  # (as training reads them)
         return result
     tcfg, train_stride = run_track_config(run, cfg)
     stride = matched_stride(clip.meta.fps, (train or {}).get("fps"), train_stride)

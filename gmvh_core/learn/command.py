@@ -185,9 +185,9 @@ def warn_failed_tracks(cfg: Any, out: Path) -> None:
     failed = failed_clips(cfg.tracks, train, unknown)
     if unknown:  # (counted as passed without a word)
         more = f" (and {len(unknown) - 1} more)" * (len(unknown) > 1)
-        log.warning("%s: no verdict of gmvh track's quality check in it (unreadable, or edited)"
-                    "%s: its clip is not counted as failed; `gmvh track` into the folder makes "
-                    "it again", unknown[0], more)  # fmt: skip
+        log.warning("%s: no verdict of gmvh track's quality check (the file unreadable, "
+                    "edited or missing)%s: its clip is not counted as failed; `gmvh track` "
+                    "into the folder makes it again", unknown[0], more)  # fmt: skip
     if failed:
         mats = sorted({k.split("/", 1)[0] for k in failed})
         log.warning("%d of the %d training clips failed gmvh track's quality check (%s): the "

@@ -418,7 +418,7 @@ def _track_input(
     """One clip's featurized tracks [C, T, R, N] and their video frames [T]."""
     path = tracks_path(tracks_root, clip.material, clip.clip_id)
     result = TrackResult.load(path)
-    result.check_fits(clip.meta, path)
+    result.check_fits(clip.meta, path, clip.path)
     return featurize_tracks(result, clip.meta, features), np.asarray(result.frame_index)
 
 

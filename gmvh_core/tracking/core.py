@@ -35,7 +35,7 @@ from gmvh_core.tracking.grid import (
     resolve_roi,
     tracked_frames,
 )
-from gmvh_core.tracking.result import TrackResult
+from gmvh_core.tracking.result import TrackResult, meta_inputs
 from gmvh_core.video import iter_frames, prefetch, probe_video
 
 log = logging.getLogger(__name__)
@@ -235,6 +235,7 @@ def _result(clip: Clip, plan: QueryPlan, out: BackendOutput, config: TrackConfig
         "key": key,
         "inputs": clip_inputs(clip),
         "inputs_version": INPUTS_VERSION,
+        "meta_inputs": meta_inputs(clip.path),
         "clip": clip.key,
         "image_size": [clip.meta.width, clip.meta.height],
         "entry_edge": plan.entry_edge,

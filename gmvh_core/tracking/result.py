@@ -85,17 +85,28 @@ class TrackResult:
         if min(x, y) < 0 or min(w, h) <= 0 or max(x + w, y + h) > MAX_SIDE_PX:
             raise GmvhError(where, f"roi {[x, y, w, h]} is no box in a video frame")
 
-    def check_fits(self, meta: Any, where: Path | str = "tracks") -> None:
+    def check_fits(self, meta: Any, where: Path | str = "tracks",
+                   clip_dir: Path | None = None) -> None:  # fmt: skip
         """GmvhError unless the tracks can be of a clip of `meta`'s (a ClipMeta) frames: steps
         within its video, the ROI inside its frame, visible points within a frame's size of it
         (points at -5000 px trained without a word; a ROI at 5000,5000 in a 640x480 clip), and
         of this clip where they name theirs (one clip's tracks.npz copied over another's, of
-        the same size and frames, trained as the other's)."""
+        the same size and frames, trained as the other's), and, given the clip's folder, of its
+        meta.json where they keep its fingerprint (`meta_inputs`: another data set's tracks
+        of the same clip name copied in, newer than the clip, passed the sampled check)."""
         made_of, key = self.config.get("clip"), f"{meta.material}/{meta.clip_id}"
         if isinstance(made_of, str) and made_of and made_of != key:
             raise GmvhError(where, f"these are the tracks of clip {made_of}, not of {key}: "
                             "another clip's tracks put in its place? (run `gmvh track` "
                             "again)")  # fmt: skip
+        kept = self.config.get("meta_inputs")
+        if clip_dir is not None and isinstance(kept, str) and kept \
+                and kept != meta_inputs(clip_dir):  # fmt: skip
+            raise GmvhError(where, f"these tracks were made from another recording of {key} "
+                            f"than the one in {clip_dir} (its meta.json differs from the one "
+                            "tracked: another data set's tracks?): track this data set "
+                            "(`gmvh track DATA --out TRACKS`; into this folder it tracks again "
+                            "only the clips that changed)")  # fmt: skip
         self.check_frames_of(meta.n_frames, where)
         x, y, w, h = (int(v) for v in np.asarray(self.roi))
         if x + w > meta.width or y + h > meta.height:
@@ -150,6 +161,9 @@ class TrackResult:
     @classmethod
     def load(cls, path: str | Path) -> TrackResult:
         path = Path(path)
+        if path.is_dir():
+            raise GmvhError(path, "a folder, not a tracks file (remove it and run `gmvh track` "
+                            "again)")  # fmt: skip
         if not path.is_file():
             raise GmvhError(path, "tracks file not found (run `gmvh track` first)")
         try:
@@ -200,6 +214,17 @@ class TrackResult:
         return result
 
 
+def meta_inputs(clip_dir: Path) -> str:
+    """Fingerprint of a clip's meta.json alone, as `clip_inputs` reads it (without the times and
+    code of its making): kept with the tracks as "meta_inputs", and cheap enough to check
+    wherever a clip's tracks are read (the whole fingerprint hashes the video too)."""
+    from gmvh_core.io import read_json
+    from gmvh_core.recording import MAKING_KEYS, META_NAME, meta_of_recording
+
+    meta = meta_of_recording(read_json(clip_dir / META_NAME), MAKING_KEYS)
+    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def tracks_path(tracks_root: str | Path, material: str, clip_id: str) -> Path:
     """Where the tracks of `DATA/<material>/<clip_id>` live under a tracks folder."""
     return Path(tracks_root) / material / clip_id / TRACKS_NAME
@@ -210,15 +235,21 @@ def failed_clips(
 ) -> list[str]:
     """The clips (`material/clip` keys) whose quality.json in the tracks folder says `gmvh
     track`'s quality check failed them (none where there is no readable verdict; a quality.json
-    that is there but holds none is added to `unknown`, when given)."""
+    that is there but holds none, or is missing beside tracks `gmvh track` made (a failed
+    clip's deleted quality.json dropped it from the count), is added to `unknown`, when
+    given)."""
     out = []
+    made_by_track = (Path(tracks_root) / "tracking.json").is_file()
     for key in keys:
         material, _, clip = key.partition("/")
         path = tracks_path(tracks_root, material, clip).parent / QUALITY_NAME
         rec = read_json_object(path)
         if rec is not None and rec.get("failed") is True:
             out.append(key)
-        elif unknown is not None and path.is_file() and not isinstance((rec or {}).get("failed"),
-                                                                        bool):  # fmt: skip
+        elif unknown is None:
+            continue
+        elif path.is_file() and not isinstance((rec or {}).get("failed"), bool):
+            unknown.append(path)
+        elif made_by_track and not path.exists() and (path.parent / TRACKS_NAME).is_file():
             unknown.append(path)
     return out

@@ -44,6 +44,7 @@ from gmvh_core.analysis.known import Known
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.run import load_run
 from gmvh_core.recording import init_dataset
+from gmvh_core.tracking.result import TrackResult, meta_inputs, tracks_path
 
 # --- read_latents, where the latents of another data set go -----------------------------------
 
@@ -139,8 +140,13 @@ def test_a_clip_of_unknown_depth_has_a_nan_depth(tiny_run: TinyRun, tmp_path: Pa
     meta_path = data / keys[0] / "meta.json"
     meta = json.loads(meta_path.read_text())
     meta_path.write_text(json.dumps({**meta, "depth_m": None}))
+    tracks = tmp_path / "tracks"  # (tracks of the edited clip, as tracking it again makes them)
+    shutil.copytree(tiny_run.tracks, tracks)
+    edited = TrackResult.load(tracks_path(tracks, *keys[0].split("/")))
+    edited.config["meta_inputs"] = meta_inputs(data / keys[0])
+    edited.save(tracks_path(tracks, *keys[0].split("/")))
     run = load_run(tiny_run.run)
-    emb = embed_keys(run, keys, ["external"] * 2, str(data), str(tiny_run.tracks))
+    emb = embed_keys(run, keys, ["external"] * 2, str(data), str(tracks))
     assert math.isnan(emb.depth_m[0]) and emb.depth_m[1] == DEPTH_M
 
 

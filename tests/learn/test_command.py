@@ -542,8 +542,29 @@ def test_training_clips_whose_tracking_failed_are_said_once(
     assert failed > 0 and caplog.text.count(said + "(millet)") == 1
     sand = [k for k in train if k.startswith("sand/")]
     first = tracks_path(tracks, *sand[0].split("/")).parent / QUALITY_NAME
-    said = f"{first}: no verdict of gmvh track's quality check in it (unreadable, or edited)"
+    said = (f"{first}: no verdict of gmvh track's quality check (the file unreadable, edited or "
+            "missing)")  # fmt: skip
     assert caplog.text.count(f"{said} (and {len(sand) - 1} more)") == 1
+
+
+def test_a_failed_clips_deleted_quality_file_is_not_counted_as_passed(tmp_path: Path) -> None:
+    """Deleting a failed clip's quality.json dropped it from the failed count without a word
+    (a QA sweep); beside tracks `gmvh track` made (tracking.json), a missing one is unknown."""
+    from gmvh_core.tracking.result import QUALITY_NAME, failed_clips, tracks_path
+
+    keys = ["m/c0", "m/c1"]
+    for key, failed in zip(keys, (True, False), strict=True):
+        path = tracks_path(tmp_path, *key.split("/"))
+        path.parent.mkdir(parents=True)
+        path.write_bytes(b"")  # (only its being there counts here)
+        (path.parent / QUALITY_NAME).write_text(json.dumps({"failed": failed}))
+    unknown: list[Path] = []
+    assert failed_clips(tmp_path, keys, unknown) == ["m/c0"] and unknown == []
+    gone = tracks_path(tmp_path, "m", "c0").parent / QUALITY_NAME
+    gone.unlink()
+    assert failed_clips(tmp_path, keys, unknown) == [] and unknown == []  # (hand-made tracks)
+    (tmp_path / "tracking.json").write_text(json.dumps({"format_version": 1}))
+    assert failed_clips(tmp_path, keys, unknown) == [] and unknown == [gone]
 
 
 def test_train_takes_the_learning_rate_patience_channels_and_features(

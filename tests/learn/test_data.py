@@ -509,6 +509,19 @@ def test_one_clips_tracks_copied_over_anothers_are_refused(tiny: Tiny, tmp_path:
     assert err.value.where == str(tracks_path(tracks, b.material, b.clip_id))
 
 
+def test_a_folder_in_place_of_a_tracks_file_is_named_as_one(tiny: Tiny, tmp_path: Path) -> None:
+    """It was "tracks file not found (run `gmvh track` first)"."""
+    tracks = tmp_path / "tracks"
+    shutil.copytree(tiny.tracks, tracks)
+    clip = load_dataset(tiny.data).clips[0]
+    path = tracks_path(tracks, clip.material, clip.clip_id)
+    path.unlink()
+    path.mkdir()
+    with pytest.raises(GmvhError, match=r"a folder, not a tracks file \(remove it") as err:
+        load_track_input(tracks, clip)
+    assert err.value.where == str(path)
+
+
 def test_tracks_of_no_steps_are_named_as_such(tmp_path: Path) -> None:
     """Tracks of 0 steps were "the force window 'tracked' needs the clip's tracked frames",
     naming the clip."""

@@ -11,6 +11,7 @@ import pytest
 from tracking_helpers import SYNTH, cut_frames, plain_clip
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.recording import load_clip
 from gmvh_core.tracking.result import TrackResult
 from gmvh_core.tracking.synthetic import write_synthetic_clip
 from workbench.cli import main
@@ -583,6 +584,36 @@ def test_tracks_are_known_by_the_fingerprints_of_the_clips_they_were_made_from(
     shutil.rmtree(copy)  # (gone: a data set of the same clip names given for it)
     with pytest.raises(GmvhError, match=r"made from other recordings than .*old's \(e.g. disks/c0"):
         check_tracks_of(copy_tracks, old)
+
+
+def test_another_data_sets_tracks_of_the_same_clip_name_are_refused_where_read(
+    tmp_path: Path,
+) -> None:
+    """Another seed's tracks of c1 copied into a tracks folder were newer than the clip, so
+    the sampled fingerprint check skipped them, and training took them (a QA sweep): the
+    tracks keep their clip's meta.json fingerprint, checked for every clip they are read of."""
+    from gmvh_core.learn.data import load_track_input
+    from gmvh_core.tracking.result import meta_inputs
+
+    ours, other = tmp_path / "ours", tmp_path / "other"
+    for i in range(2):
+        write_synthetic_clip(ours, f"c{i}", seed=10 + i, cfg=SYNTH)
+        write_synthetic_clip(other, f"c{i}", seed=20 + i, cfg=SYNTH)
+    tracks, others = tmp_path / "tracks", tmp_path / "other_tracks"
+    for data, out in ((ours, tracks), (other, others)):
+        assert main(["track", str(data), "--out", str(out), "--preset", "tiny"]) == 0
+    clip = load_clip(ours / "disks" / "c1")
+    kept = TrackResult.load(tracks / "disks" / "c1" / "tracks.npz").config["meta_inputs"]
+    assert kept == meta_inputs(clip.path)
+    load_track_input(tracks, clip)  # (its own tracks read)
+    copy = tmp_path / "copy"  # (a copy of the data set: the same recordings, its tracks taken)
+    shutil.copytree(ours, copy)
+    load_track_input(tracks, load_clip(copy / "disks" / "c1"))
+    shutil.copyfile(others / "disks" / "c1" / "tracks.npz", tracks / "disks" / "c1" / "tracks.npz")
+    with pytest.raises(GmvhError, match=r"made from another recording of disks/c1 than the one "
+                       r"in .*ours/disks/c1 \(its meta.json differs") as err:  # fmt: skip
+        load_track_input(tracks, clip)
+    assert err.value.where == str(tracks / "disks" / "c1" / "tracks.npz")
 
 
 def test_a_data_set_made_again_by_a_newer_gmvh_keeps_its_tracks(
