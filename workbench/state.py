@@ -150,14 +150,19 @@ def typed_session_name(typed: str) -> str:
     """A session name as typed in the panel or given as `--session`: a file name typed whole,
     `walk.json`, is the session `walk`."""
     name = typed.strip()
-    return name[: -len(".json")] if name.endswith(".json") else name
+    return name[: -len(".json")] if name.lower().endswith(".json") else name
 
 
 def session_path(sessions_dir: str | Path, name: str) -> Path:
     if not NAME_RE.fullmatch(name):  # (match's `$` would let a trailing newline through)
         raise GmvhError(
-            None, f"session name {name!r}: use letters, digits, '_', '-', '.' (64 at most)"
+            None,
+            f"session name {name!r}: use letters, digits, '_', '-', '.', starting with a "
+            "letter or digit (64 at most)",
         )
+    if Path(sessions_dir).exists() and not Path(sessions_dir).is_dir():
+        raise GmvhError(sessions_dir, "not a folder: sessions are saved in a folder (give "
+                        "--sessions-dir a folder)")  # fmt: skip
     path = Path(sessions_dir) / f"{name}.json"
     if path.is_dir():  # (it was taken for no session yet, and the first save failed)
         raise GmvhError(path, "a folder, not a session file: give another session name")

@@ -263,6 +263,8 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         raise GmvhError(args.video[0], "a data set without clips: nothing to estimate")
     sets = [v for v in args.video if (Path(v) / DATASET_NAME).is_file()]
     if len(videos) == 1 and not sets:  # (one video, given once or more)
+        if not Path(videos[0]).exists():  # (before the run's reference clips are read)
+            raise GmvhError(videos[0], "video not found")
         reports = [estimate(args.run, cfg)]  # (one video: its report, as ever)
         settings = _settings(args.run, cfg)
         if args.json:  # (with what it was made with, as --out FILE.json's)

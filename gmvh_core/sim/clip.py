@@ -379,9 +379,11 @@ def check_finished(task: ClipTask) -> None:
     # a field newer than the clip counts as its default (what the clip was made with)
     cfg_default = _as_json(SimConfig().to_dict())
     mat_default = {f.name: f.default for f in fields(Material) if f.default is not MISSING}
-    diffs = [k for k in sorted(want_cfg) if got_cfg.get(k, cfg_default.get(k)) != want_cfg[k]]
+    diffs = [f"{k} {_shown(got_cfg.get(k, cfg_default.get(k)))}, asked {_shown(want_cfg[k])}"
+             for k in sorted(want_cfg)
+             if got_cfg.get(k, cfg_default.get(k)) != want_cfg[k]]  # fmt: skip
     diffs += [
-        f"material {k}"
+        f"material {k} {_shown(got_mat.get(k, mat_default.get(k)))}, asked {_shown(want_mat[k])}"
         for k in sorted(want_mat)
         if got_mat.get(k, mat_default.get(k)) != want_mat[k]
     ]
@@ -398,6 +400,14 @@ def check_finished(task: ClipTask) -> None:
             "--out (or delete the old clips) rather than mix them",
         )
     _check_whole(path.parent)
+
+
+def _shown(value: Any) -> str:
+    """A setting as the resume refusal shows it: a number as %g, the rest as JSON (cut)."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    text = json.dumps(value) if not isinstance(value, str) else value
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _check_whole(folder: Path) -> None:

@@ -115,6 +115,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         packing_jitter=args.packing_jitter,
     )
     cfg.validate()
+    if cfg.packing_jitter > 0 and cfg.beds_per_material == 1 and args.clips > 1:
+        log.warning("--packing-jitter varies the packing from one settled bed to the next, and "
+                    "each material has one bed here (the %s preset's; --beds): its %d clips "
+                    "share one packing (give --beds, e.g. --beds %d)", args.preset, args.clips,
+                    args.clips)  # fmt: skip
     if args.workers < 1:
         raise GmvhError(None, "--workers must be >= 1")
     own = Path(args.out) / CATALOG_NAME  # (a data set's own catalog, as ingest takes it)

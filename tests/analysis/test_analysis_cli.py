@@ -532,7 +532,8 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert main([*args, "--material", "?!"]) == 2
     assert "has no ASCII letters or digits" in capsys.readouterr().err
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
-    assert "video not found" in capsys.readouterr().err
+    out = capsys.readouterr()  # (before the run's reference clips: an appearance pass ran)
+    assert out.err == f"gmvh: error: {tmp_path / 'none.mp4'}: video not found\n"
     assert main(["estimate", str(tiny_run.run), "--video", str(tiny_run.data / "nut")]) == 2
     assert "a folder without meta.json: give a clip folder" in capsys.readouterr().err
 

@@ -247,7 +247,9 @@ def test_friction_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert 0.8 * mu <= meta["extra"]["friction"] <= 1.2 * mu != meta["extra"]["friction"]
 
 
-def test_packing_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_packing_jitter_flag(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
     base = ["simulate", "--preset", "tiny", "--material", "glass_beads", "--out"]
     with pytest.raises(SystemExit):
         main([*base, str(tmp_path / "d"), "--packing-jitter", "1.5"])
@@ -258,6 +260,16 @@ def test_packing_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert meta["extra"]["sim_config"]["packing_jitter"] == 0.5
     mu = load_catalog()["glass_beads"].friction
     assert 0.5 * mu <= meta["extra"]["pour_friction"] <= mu
+    # (the tiny preset settles one bed a material: its clips share one packing, said)
+    with caplog.at_level("WARNING"):
+        assert main([*base, str(tmp_path / "one"), "--packing-jitter", "0.5", "--clips", "2"]) == 0
+    assert "each material has one bed here (the tiny preset's; --beds): its 2 clips share" \
+        in caplog.text  # fmt: skip
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        assert main([*base, str(tmp_path / "two"), "--packing-jitter", "0.5", "--clips", "2",
+                     "--beds", "2"]) == 0  # fmt: skip
+    assert "one bed here" not in caplog.text
     # a clip made before the option reads as made without it: resumed, not refused
     assert main([*base, str(tmp_path / "e")]) == 0
     path = tmp_path / "e" / "glass_beads" / "c000" / "meta.json"
@@ -266,7 +278,7 @@ def test_packing_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     path.write_text(json.dumps(old))
     assert main([*base, str(tmp_path / "e"), "--clips", "2"]) == 0
     assert main([*base, str(tmp_path / "e"), "--clips", "2", "--packing-jitter", "0.5"]) == 2
-    assert "simulated with other settings (packing_jitter)" in capsys.readouterr().err
+    assert "simulated with other settings (packing_jitter 0, asked 0.5)" in capsys.readouterr().err
 
 
 def test_bench_numbers_on_the_tiny_preset() -> None:

@@ -236,7 +236,8 @@ def test_resume_refuses_clips_of_other_settings(tmp_path: Path) -> None:
     simulate_dataset(tmp_path, cat, ["glass_beads"], 1, 3, tiny)
     meta = tmp_path / "glass_beads" / "c000" / "meta.json"
     with pytest.raises(
-        GmvhError, match=r"meta\.json: this clip was simulated with other settings \(depth_cm\)"
+        GmvhError,
+        match=r"meta\.json: this clip was simulated with other settings \(depth_cm 2, asked 3\)",
     ):
         simulate_dataset(tmp_path, cat, ["glass_beads"], 2, 3, tiny.with_(depth_cm=3.0))
     with pytest.raises(GmvhError, match=r"\(seed\)"):
@@ -289,7 +290,9 @@ def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Pat
     catalog: clips of two settings or two catalogs never share a data set."""
     cat, tiny = load_catalog(), PRESETS["tiny"]
     simulate_dataset(tmp_path, cat, ["millet"], 1, 0, tiny)
-    with pytest.raises(GmvhError, match=r"millet/c000/meta\.json: .*other settings \(frames, seed"):
+    with pytest.raises(
+        GmvhError, match=r"millet/c000/meta\.json: .*other settings \(frames 40, asked 20, seed"
+    ):
         simulate_dataset(tmp_path, cat, ["rice"], 1, 7, tiny.with_(frames=20))
     assert not (tmp_path / "rice").exists()
     simulate_dataset(tmp_path, cat, ["rice"], 1, 0, tiny)  # the same settings: added

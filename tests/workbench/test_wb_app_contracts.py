@@ -72,6 +72,18 @@ def test_a_session_name_typed_as_its_file_opens_that_session(demo: DemoRun, tmp_
         args = workbench_args(str(demo.run), "--session", typed, "--sessions-dir", str(sessions))
         with pytest.raises(GmvhError, match=f"--session '{typed}': give a session name"):
             app.open_state(args)
+    args = workbench_args(str(demo.run), "--session", "s.JSON", "--sessions-dir", str(sessions))
+    assert app.open_state(args).name == "s"  # (s.JSON.json was made)
+    args = workbench_args(str(demo.run), "--session", ".hidden", "--sessions-dir", str(sessions))
+    with pytest.raises(GmvhError, match="'.hidden': use letters, digits, '_', '-', '.', starting "
+                       "with a letter or digit"):  # fmt: skip
+        app.open_state(args)  # (the message listed '.' as allowed, and no more)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    args = workbench_args(str(demo.run), "--session", "s", "--sessions-dir", str(afile))
+    with pytest.raises(GmvhError, match="not a folder: sessions are saved in a folder") as err:
+        app.open_state(args)  # (taken: "session: afile/s.json", and no save could work)
+    assert err.value.where == str(afile)
 
 
 def test_a_clip_of_the_filtered_material_keeps_the_filter(demo: DemoRun, tmp_path: Path) -> None:
