@@ -121,6 +121,27 @@ class TrackResult:
             raise GmvhError(where, f"points lie far outside the clip's {meta.width}x{meta.height}"
                             f" frame (e.g. {pts[0, k]:g}, {pts[1, k]:g}): tracks of another clip? "
                             "(run `gmvh track` again)")  # fmt: skip
+        self._check_seeds_near_roi(where)
+
+    def _check_seeds_near_roi(self, where: Path | str) -> None:
+        """GmvhError when a point starts (its first visible step) more than the ROI's own size
+        away from it: the grid is seeded inside the ROI, and the model reads positions
+        relative to it (a roi edited to 0,0,10,10 put the points 20-45 ROI units out)."""
+        if not self.visible.any():
+            return
+        first = self.visible.argmax(axis=0)  # [R, N]: each point's first visible step
+        seeded = self.visible.any(axis=0)
+        start = np.take_along_axis(self.points, first[None, None], axis=1)[:, 0][:, seeded]
+        x, y, w, h = (float(v) for v in np.asarray(self.roi))
+        lo = np.array([[x - max(w, 1.0)], [y - max(h, 1.0)]])
+        hi = np.array([[x + 2 * max(w, 1.0)], [y + 2 * max(h, 1.0)]])
+        away = ((start < lo) | (start > hi)).any(axis=0)
+        if away.any():
+            k = int(np.flatnonzero(away)[0])
+            raise GmvhError(where, f"points start far from their roi {x:g},{y:g},{w:g},{h:g} "
+                            f"(e.g. at {start[0, k]:g}, {start[1, k]:g}), where the grid is "
+                            "seeded: the roi or the points edited? (run `gmvh track` "
+                            "again)")  # fmt: skip
 
     def check_frames_of(self, n_frames: int, where: Path | str = "tracks") -> None:
         """GmvhError when a step is past the clip's last video frame (tracks of another,

@@ -475,6 +475,10 @@ def test_frame_cache_follows_the_video(tiny: Tiny, tmp_path: Path) -> None:
          r"points lie far outside the clip's 64x48 frame \(e.g. -5000, -5000\)"),
         (lambda t: setattr(t, "roi", np.array([5000, 5000, 10, 10], np.int32)),
          "roi 5000,5000,10,10 is not inside the clip's 64x48 frame"),
+        # (a roi edited small left the points 20-45 roi units out, trained without a word)
+        (lambda t: setattr(t, "roi", np.array([0, 0, 2, 2], np.int32)),
+         r"points start far from their roi 0,0,2,2 \(e.g. at [\d.]+, [\d.]+\), where the grid "
+         r"is seeded: the roi or the points edited\?"),
     ],
 )  # fmt: skip
 def test_tracks_that_cannot_be_of_their_clip_are_refused(
