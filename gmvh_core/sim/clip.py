@@ -43,7 +43,7 @@ from gmvh_core.recording import (
     unfinished_mark,
     write_clip,
 )
-from gmvh_core.sim.bed import bed_length_mm, settled_bed
+from gmvh_core.sim.bed import bed_height_mm, bed_length_mm, grain_radius_mm, settled_bed
 from gmvh_core.sim.config import SimConfig
 from gmvh_core.sim.drag import DragResult, run_drag
 from gmvh_core.sim.render import RENDER_VERSION, iter_video, make_camera, make_look, make_truth
@@ -75,8 +75,6 @@ def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: P
     only), or one whose grains would fill this preset's bed
     with more than MAX_GRAINS (a true sand radius of 0.15 mm: 177,000 in the demo's bed, a
     simulation of hours and gigabytes that seemed to hang)."""
-    from gmvh_core.sim.bed import bed_height_mm, bed_length_mm, grain_radius_mm
-
     length, height = bed_length_mm(cfg), bed_height_mm(cfg)
     area = length * height * 0.8  # (as pour_and_settle counts them)
     for m in materials:

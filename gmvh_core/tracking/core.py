@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import itertools
-import json
 import logging
 from collections.abc import Generator, Iterator
 from pathlib import Path
@@ -15,14 +14,13 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import feed_file, read_json
+from gmvh_core.io import feed_file
 from gmvh_core.recording import (
     MAKING_KEYS,
     META_NAME,
     WALL_CLOCK_KEYS,
     Clip,
     load_clip,
-    meta_of_recording,
 )
 from gmvh_core.tracking.backend import BackendOutput, Progress
 from gmvh_core.tracking.config import TrackConfig
@@ -35,7 +33,7 @@ from gmvh_core.tracking.grid import (
     resolve_roi,
     tracked_frames,
 )
-from gmvh_core.tracking.result import TrackResult, meta_inputs
+from gmvh_core.tracking.result import TrackResult, meta_inputs, recording_meta_bytes
 from gmvh_core.video import iter_frames, prefetch, probe_video
 
 log = logging.getLogger(__name__)
@@ -57,8 +55,7 @@ def clip_inputs(clip: Clip, skip: tuple[str, ...] = MAKING_KEYS) -> str:
     another data set's clip of the same name, is tracked anew; one simulated again the same,
     by this gmvh or a newer one, is not)."""
     h = hashlib.sha256()
-    meta = meta_of_recording(read_json(clip.path / META_NAME), skip)
-    h.update(json.dumps(meta, sort_keys=True).encode())
+    h.update(recording_meta_bytes(clip.path, skip))
     h.update(b"|")
     _hash_file(h, clip.video_path)
     return h.hexdigest()[:16]

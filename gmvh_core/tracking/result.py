@@ -11,7 +11,14 @@ from typing import Any
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, json_loads, npz_problem, read_json_object
+from gmvh_core.io import (
+    NPZ_ERRORS,
+    TRACKS_MARKER,
+    atomic_save_npz,
+    json_loads,
+    npz_problem,
+    read_json_object,
+)
 
 TRACKS_NAME, QUALITY_NAME = "tracks.npz", "quality.json"
 MAX_SIDE_PX = 1 << 16  # no video frame is larger: an ROI past it is no ROI
@@ -235,15 +242,21 @@ class TrackResult:
         return result
 
 
-def meta_inputs(clip_dir: Path) -> str:
-    """Fingerprint of a clip's meta.json alone, as `clip_inputs` reads it (without the times and
-    code of its making): kept with the tracks as "meta_inputs", and cheap enough to check
-    wherever a clip's tracks are read (the whole fingerprint hashes the video too)."""
+def recording_meta_bytes(clip_dir: Path, skip: tuple[str, ...] | None = None) -> bytes:
+    """A clip's meta.json as its fingerprints read it: without `skip` (default MAKING_KEYS, the
+    times and code of its making), keys sorted."""
     from gmvh_core.io import read_json
     from gmvh_core.recording import MAKING_KEYS, META_NAME, meta_of_recording
 
-    meta = meta_of_recording(read_json(clip_dir / META_NAME), MAKING_KEYS)
-    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:16]
+    meta = meta_of_recording(read_json(clip_dir / META_NAME), MAKING_KEYS if skip is None else skip)
+    return json.dumps(meta, sort_keys=True).encode()
+
+
+def meta_inputs(clip_dir: Path) -> str:
+    """Fingerprint of a clip's meta.json alone, as `clip_inputs` reads it: kept with the tracks
+    as "meta_inputs", and cheap enough to check wherever a clip's tracks are read (the whole
+    fingerprint hashes the video too)."""
+    return hashlib.sha256(recording_meta_bytes(clip_dir)).hexdigest()[:16]
 
 
 def tracks_path(tracks_root: str | Path, material: str, clip_id: str) -> Path:
@@ -260,7 +273,7 @@ def failed_clips(
     clip's deleted quality.json dropped it from the count), is added to `unknown`, when
     given)."""
     out = []
-    made_by_track = (Path(tracks_root) / "tracking.json").is_file()
+    made_by_track = (Path(tracks_root) / TRACKS_MARKER).is_file()
     for key in keys:
         material, _, clip = key.partition("/")
         path = tracks_path(tracks_root, material, clip).parent / QUALITY_NAME
