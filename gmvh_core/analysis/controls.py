@@ -105,7 +105,7 @@ def first_frame_run(run: Any, out: Path, seed: int, **changes: Any) -> Path:
     from gmvh_core.learn.config import TrainConfig
     from gmvh_core.learn.train import follow_move, train_run
 
-    base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0}
+    base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0, "motion_path": 0}
     cfg = TrainConfig(**{**base, **changes})
     if check_done(out, {"epochs": cfg.epochs}, "--seed-epochs / --lomo-epochs"):
         follow_move(out, cfg)

@@ -70,6 +70,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    "point's displacement since its first visible step), pos_vel (+ each step's "
                    "displacement) or pos_fill (lost points carried on by their neighbours' "
                    "steps)")  # fmt: skip
+    p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
+                   help="points: add a path of C channels from the motion around each step to "
+                   "the force at that time (default 0: none, the paper's model)")  # fmt: skip
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--split-by", choices=SPLIT_BY,
                    help="val/test take whole settled beds (default; clips whose bed is not "
@@ -132,6 +135,7 @@ def _asked(args: argparse.Namespace) -> dict[str, Any]:
         patience=args.patience,
         channels=args.channels,
         features=args.features,
+        motion_path=args.motion_path,
         max_clips_per_material=args.max_clips,
         split_by=args.split_by,
         threads=args.threads,

@@ -43,9 +43,10 @@ ARCH_FIELDS = (
     "n_classes",
     "branch_norm",
     "force_window",
+    "motion_path",
 )
 # what a checkpoint or config.json made before one of these fields existed was made with
-ARCH_BEFORE: dict[str, Any] = {"branch_norm": False, "force_window": "phase"}
+ARCH_BEFORE: dict[str, Any] = {"branch_norm": False, "force_window": "phase", "motion_path": 0}
 # the fields every config.json has held since the first: one without them was cut or edited
 # (a missing input_shape took the default's and blamed the checkpoint's "another config");
 # "data" and "tracks" too, whose absence the run's loader names with the way to put them back
@@ -112,6 +113,10 @@ class TrainConfig:
     # classifier: a LayerNorm on its video and on its force features before they join (runs
     # before this field: none; their force branch went unused, docs/RESULTS.md)
     branch_norm: bool = True
+    # points: channels of a time-aligned path from each step's motion to the force at that
+    # time, added to the decoder's curve (0: none, the paper's model, whose 4-D latent cannot
+    # carry when in a clip its force rises and falls; docs/RESULTS.md)
+    motion_path: int = 0
 
     def validate(self, where: Path | str | None = None) -> None:
         if self.model not in MODELS:
@@ -148,6 +153,12 @@ class TrainConfig:
             got = f"{self.val_frac!r} and {self.test_frac!r}"
             raise GmvhError(where, "val_frac and test_frac must be >= 0 with a sum below 1 (the "
                             f"rest trains), not {got}")  # fmt: skip
+        if self.motion_path < 0:
+            raise GmvhError(where, f"motion_path must be >= 0, not {self.motion_path}")
+        if self.motion_path and (self.model != "points" or self.force_window != "tracked"):
+            raise GmvhError(where, "motion_path needs the points model and force_window "
+                            f"'tracked' (its force at the tracked steps), not model "
+                            f"{self.model!r} with force_window {self.force_window!r}")  # fmt: skip
         if len(self.input_shape) != 4:
             raise GmvhError(where, f"input_shape must be [C, T, R, N], not {self.input_shape}")
 

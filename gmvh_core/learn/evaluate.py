@@ -219,6 +219,8 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     hist = out / HISTORY_NAME
     base = TrainConfig(**main.cfg.to_json())
     cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
+    if cfg.model != "points":  # the baselines are the paper's: one frame or video, no tracks
+        cfg = replace(cfg, motion_path=0)
     if (out / CONFIG_NAME).is_file():
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
         diff = resume_diff(old, cfg, out)

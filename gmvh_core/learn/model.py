@@ -14,6 +14,11 @@ Decoder (paper: FC -> 32 channels, four ConvTranspose1d -> 405): FC l -> 32 x 25
 ConvTranspose1d kernel 4 stride 2 (x2 length) three times (25 -> 200) and kernel 8 stride 2
 (200 -> 406, cropped to 405). Every kernel is a multiple of its stride, so each output sample
 gets the same number of contributions (no checkerboard ripple, which a kernel of 7 showed).
+Motion path (`motion_path` C > 0, not the paper's): each step's displacement of every point
+alive at both ends (x VEL_SCALE) and that mask, Conv3d kernel (1, 3, 3) stride (1, 2, 2) to C
+channels, averaged over the grid's columns, then two Conv1d over time (kernel 5: +-4 steps)
+-> one value per step, interpolated to the force samples and added to the decoder's curve.
+It sees only the motion around each moment, so the latent still carries the whole curve.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import torch
 from torch import nn
 
 from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.data import VEL_SCALE
 
 Kernel = tuple[int, int, int]
 # model -> (conv1 kernel, conv1 stride, conv2 kernel, conv2 stride)
@@ -93,19 +99,46 @@ class Decoder(nn.Module):
         return self.deconvs(h)[:, 0, : self.n]  # B n
 
 
+class MotionPath(nn.Module):
+    """Tracked points [B, C, T, R, N] (x, y first, the mask last) -> a force term [B, n] from
+    the motion around each step."""
+
+    def __init__(self, in_shape: tuple[int, int, int, int], ch: int, n: int) -> None:
+        super().__init__()
+        self.n = n
+        self.grid = nn.Sequential(nn.Conv3d(3, ch, (1, 3, 3), (1, 2, 2), (0, 1, 1)), nn.ReLU())
+        with torch.no_grad():
+            rows = self.grid(torch.zeros(1, 3, 2, in_shape[2], in_shape[3])).shape[3]
+        self.time = nn.Sequential(
+            nn.Conv1d(ch * rows, ch, 5, 1, 2), nn.ReLU(), nn.Conv1d(ch, 1, 5, 1, 2)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        alive = x[:, -1:]
+        both = alive[:, :, 1:] * alive[:, :, :-1]  # B 1 T-1 R N
+        step = (x[:, :2, 1:] - x[:, :2, :-1]) * both * VEL_SCALE
+        h = self.grid(torch.cat([step, both], 1)).mean(-1)  # B ch T-1 R'
+        h = self.time(h.transpose(2, 3).flatten(1, 2))  # B 1 T-1
+        return nn.functional.interpolate(h, self.n, mode="linear", align_corners=True)[:, 0]
+
+
 class ForceModel(nn.Module):
-    """Input -> latent -> force curve (points, if, vf)."""
+    """Input -> latent -> force curve (points, if, vf), plus the motion path where asked."""
 
     def __init__(self, cfg: TrainConfig) -> None:
         super().__init__()
         self.encoder = Encoder(input_shape(cfg), cfg.model, cfg.channels, cfg.latent_dim)
         self.decoder = Decoder(cfg.latent_dim, cfg.channels, cfg.force_samples)
+        self.motion: nn.Module | None = None
+        if cfg.motion_path:
+            self.motion = MotionPath(input_shape(cfg), cfg.motion_path, cfg.force_samples)
 
     def encode(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
         return self.encoder(x)  # B l
 
     def forward(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
-        return self.decoder(self.encoder(x))  # B S
+        y = self.decoder(self.encoder(x))  # B S
+        return y if self.motion is None else y + self.motion(x)
 
 
 class Classifier(nn.Module):

@@ -41,6 +41,61 @@ def test_model_shapes() -> None:
     assert set(old.state_dict()) < set(c.state_dict())  # (the same weights, and the norms')
 
 
+def test_the_motion_path_adds_a_force_term_from_the_motion_around_each_step() -> None:
+    cfg = TrainConfig(input_shape=[3, 155, 49, 12], motion_path=8)
+    model = build_model(cfg)
+    x = torch.zeros(1, 3, 155, 49, 12)
+    x[:, 2] = 1.0  # every point alive, none moving
+    moved = x.clone()
+    moved[:, 0, 80:, 20:30] += 0.05  # some points step right between steps 79 and 80
+    with torch.no_grad():
+        assert torch.equal(model.encode(x), build_model(replace(cfg, motion_path=0)).encode(x))
+        path = model.motion(moved) - model.motion(x)  # type: ignore[operator]
+        total = model(moved) - model(x)
+        assert path.shape == (1, 405)
+        changed = torch.nonzero(path[0].abs() > 1e-7)[:, 0]
+        # (the step lies at force sample 79 / 153 * 404 = 209; two kernels of 5 see +-4 steps)
+        near = (209 - 14 <= int(changed.min())) and (int(changed.max()) <= 209 + 14)
+        assert changed.numel() > 0 and near
+        lost, still = moved.clone(), x.clone()
+        lost[:, 2, 80, 20:30] = still[:, 2, 80, 20:30] = 0.0  # lost by the tracker at step 80
+        # (their step there is not read: only the mask says they were lost)
+        assert torch.equal(model.motion(lost[:, :, :81]), model.motion(still[:, :, :81]))  # type: ignore[operator]
+    # the latent sees the whole clip and the path only its moment; the curve is their sum
+    assert not torch.allclose(total, path)
+    plain = build_model(TrainConfig(input_shape=[3, 155, 49, 12]))
+    assert not any("motion" in k for k in plain.state_dict())  # the paper's model, unchanged
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"motion_path": -1}, "motion_path must be >= 0"),
+        ({"motion_path": 4, "model": "if"}, "needs the points model"),
+        ({"motion_path": 4, "force_window": "phase"}, "force_window 'tracked'"),
+    ],
+)
+def test_a_motion_path_it_cannot_have_is_refused(changes: dict[str, object], match: str) -> None:
+    with pytest.raises(GmvhError, match=match):
+        TrainConfig(**changes).validate()  # type: ignore[arg-type]
+
+
+def test_a_motion_path_run_trains_its_baselines_without_one(tiny: Tiny, tmp_path: Path) -> None:
+    from gmvh_core.learn.evaluate import ablation
+
+    out = train_run(_cfg(tiny, epochs=2, motion_path=4), tmp_path / "run")
+    run = load_run(out)
+    assert run.cfg.motion_path == 4 and any("motion" in k for k in run.model.state_dict())
+    ex = run.examples(run.split.test)
+    assert run.predict(ex.x).shape == (len(ex), 405) and np.isfinite(run.predict(ex.x)).all()
+    assert ablation(run, "if_clip", model="if").cfg.motion_path == 0
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["motion_path"]  # a run made before the field was made without the path
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(GmvhError, match=r"best\.pt.*motion_path=4"):
+        load_run(out)
+
+
 def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
     seen: list[EpochInfo] = []
     out = train_run(_cfg(tiny), tmp_path / "run", callbacks=[seen.append])
