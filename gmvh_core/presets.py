@@ -11,7 +11,7 @@ from gmvh_core.errors import GmvhError
 # test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
 MIN_CLIPS = 4
 # what a study made before a setting existed (its pipeline.json without the key) was made with
-STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos"}
+STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos", "motion_path": 0}
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
 BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)
@@ -38,6 +38,7 @@ class PipelineConfig:
     baselines: bool = True  # train IF, VF and classifier baselines in evaluate
     inits: int = 1  # trainings of IF, VF and the points in evaluate (`gmvh evaluate --inits`)
     features: str = "pos"  # the points model's tracks input (`gmvh train --features`)
+    motion_path: int = 0  # the points model's motion path channels (`gmvh train --motion-path`)
     analyze_seeds: int = 3  # seeds of the controls in analyze
     lomo: bool = False  # leave-one-material-out evaluation in analyze
     lomo_clips: int = 10  # clips per material in the LOMO runs
@@ -58,6 +59,9 @@ class PipelineConfig:
         if self.features not in FEATURES:
             raise GmvhError(None, f"features must be one of {', '.join(FEATURES)}, not "
                             f"{self.features!r}")  # fmt: skip
+        mp = self.motion_path
+        if isinstance(mp, bool) or not isinstance(mp, int) or mp < 0:
+            raise GmvhError(None, f"motion_path must be an integer >= 0, not {mp!r}")
 
     @property
     def materials(self) -> tuple[str, ...]:

@@ -385,7 +385,7 @@ def study_command(state: dict[str, Any], out: Path) -> str:
     for key, before in STUDY_BEFORE.items():  # (absent in studies from before the setting)
         value = cfg.get(key, before)
         if value != (getattr(default, key) if default is not None else before):
-            argv += [f"--{key}", str(value)]
+            argv += [f"--{key.replace('_', '-')}", str(value)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
     return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 

@@ -82,6 +82,9 @@ def register(sub: Any) -> None:
         p.add_argument("--features", choices=FEATURES,
                        help="the points model's tracks input (`gmvh train --features`; "
                             "default: pos)")  # fmt: skip
+        p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
+                       help="the points model's motion path channels (`gmvh train "
+                            "--motion-path`; default: 0, none)")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"
@@ -141,6 +144,8 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     train += ["--preset", cfg.train_preset, "--seed", str(cfg.seed)]
     if cfg.features != "pos":
         train += ["--features", cfg.features]
+    if cfg.motion_path:
+        train += ["--motion-path", str(cfg.motion_path)]
     train += [a for m in cfg.unseen for a in ("--unseen", m)]
     if (run / "checkpoints" / "last.pt").is_file():
         train.append("--resume")
@@ -194,6 +199,8 @@ def run_demo(args: argparse.Namespace) -> int:
         changes["inits"] = args.inits
     if args.features:
         changes["features"] = args.features
+    if args.motion_path is not None:
+        changes["motion_path"] = args.motion_path
     cfg = get_preset(
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
@@ -421,6 +428,7 @@ FLAGS = {
     "seed": "--seed",
     "inits": "--inits",
     "features": "--features",
+    "motion_path": "--motion-path",
 }
 
 

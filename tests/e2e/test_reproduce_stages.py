@@ -360,3 +360,29 @@ def test_features_reach_the_train_stage_and_the_study_command(tmp_path: Path) ->
     assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
     with pytest.raises(GmvhError, match="made with --features pos, not pos_disp"):
         _load_state(study, get_preset("gm15", features="pos_disp"))
+
+
+def test_a_motion_path_reaches_the_train_stage_and_the_study_command(tmp_path: Path) -> None:
+    """`gmvh reproduce --motion-path 16`: the study's points model has the path (its train
+    command says so), REPORT.md's command spells it out, a study made before the setting
+    resumes as made (none), and a negative count is refused."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.report import study_command
+    from workbench.cli import build_parser
+    from workbench.demo import _load_state
+
+    assert build_parser().parse_args(["reproduce", "--motion-path", "16"]).motion_path == 16
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--motion-path", "-2"])
+    train = dict(stages(get_preset("gm15", motion_path=16), tmp_path))["train"][0]
+    assert _option(train, "--motion-path") == "16"
+    assert "--motion-path" not in dict(stages(get_preset("gm15"), tmp_path))["train"][0]
+    with pytest.raises(GmvhError, match="motion_path must be an integer >= 0"):
+        get_preset("gm15", motion_path=-1)
+    config = json.loads(json.dumps(get_preset("gm15", motion_path=16).__dict__))
+    assert study_command({"preset": "gm15", "config": config}, tmp_path / "s").endswith(
+        "--motion-path 16 --out s")  # fmt: skip
+    study = _study_before(tmp_path, "motion_path")
+    assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
+    with pytest.raises(GmvhError, match="made with --motion-path 0, not 16"):
+        _load_state(study, get_preset("gm15", motion_path=16))
