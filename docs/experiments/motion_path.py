@@ -12,7 +12,7 @@ adds a path from the motion around each step to the force at that time. For each
 and VF ablations: copy `ablations/` from one to the other first) this trains or reuses the IF
 and VF ablations on the run's split (as `gmvh evaluate` does, the run's force scaling only) and
 prints the seen test and unseen MSE of IF, VF, the points, the label oracle and the mean
-training curve, with their ratios to IF.
+training curve, with their ratios to IF, and each model's training minutes and ms per case.
 """
 
 from __future__ import annotations
@@ -42,6 +42,9 @@ def main(runs: list[str]) -> None:
         print(f"{head}: seen test MSE (/ IF): {cells(row, 'test')}", flush=True)
         if run.split.unseen:
             print(f"{head}: unseen MSE (/ IF): {cells(row, 'unseen')}", flush=True)
+        cost = ", ".join(f"{m} {row[m]['train_minutes']:.1f} min, {row[m]['ms_per_case']:.2f} ms"
+                         for m in ("if", "vf", "points"))  # fmt: skip
+        print(f"{head}: training minutes and ms per case: {cost}", flush=True)
 
 
 if __name__ == "__main__":
