@@ -2261,3 +2261,25 @@ def test_a_clip_folders_force_without_samples_in_its_phase_is_left_out(
     assert f"{clip / 'force.csv'}: only 0 force samples over the clip's phase" in caplog.text
     assert "it is left out of the OOD score (video alone)" in caplog.text
     assert out["ood_score"]["inputs"] == "video alone" and out["ood_score"]["force_source"] is None
+
+
+def test_a_motion_path_run_embeds_and_estimates_from_video(
+    tiny_run: TinyRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A run trained with `--motion-path` goes through embed and estimate as the paper's model
+    does: its latent is the encoder's, the path only adds to the force curve."""
+    out = tmp_path / "run"
+    args = ["train", "--data", str(tiny_run.data), "--tracks", str(tiny_run.tracks), "--out",
+            str(out), "--preset", "tiny", "--epochs", "2", "--threads", "1",
+            "--motion-path", "4", *[a for m in UNSEEN for a in ("--unseen", m)]]  # fmt: skip
+    assert main(args) == 0
+    assert main(["embed", str(out)]) == 0
+    rows = read_latents(out / "latents.csv")
+    assert len(rows) > 0
+    clip = tiny_run.data / "nut" / "c00"
+    capsys.readouterr()  # (train's and embed's lines)
+    assert main(["estimate", str(out), "--video", str(clip), "--bootstrap", "20", "--json",
+                 "--video-only"]) == 0  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["size"]["lo"] <= rep["size"]["value"] <= rep["size"]["hi"]
+    assert isinstance(rep["ood"], bool)
