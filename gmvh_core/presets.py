@@ -12,6 +12,15 @@ from gmvh_core.errors import GmvhError
 MIN_CLIPS = 4
 # what a study made before a setting existed (its pipeline.json without the key) was made with
 STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos", "motion_path": 0}
+# the `gmvh reproduce` flag of each study setting a user gives (the others come with --preset)
+STUDY_FLAGS = {
+    "clips": "--clips",
+    "sim_frames": "--frames",
+    "seed": "--seed",
+    "inits": "--inits",
+    "features": "--features",
+    "motion_path": "--motion-path",
+}
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
 BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)

@@ -368,7 +368,7 @@ def _catalog(data: Path) -> Any:
 def study_command(state: dict[str, Any], out: Path) -> str:
     """The `gmvh reproduce` command line of the study in `state` (options that differ from the
     preset's defaults are spelled out)."""
-    from gmvh_core.presets import PRESETS, STUDY_BEFORE
+    from gmvh_core.presets import PRESETS, STUDY_BEFORE, STUDY_FLAGS
 
     preset = str(state.get("preset"))
     cfg = state.get("config", {})
@@ -385,7 +385,7 @@ def study_command(state: dict[str, Any], out: Path) -> str:
     for key, before in STUDY_BEFORE.items():  # (absent in studies from before the setting)
         value = cfg.get(key, before)
         if value != (getattr(default, key) if default is not None else before):
-            argv += [f"--{key.replace('_', '-')}", str(value)]
+            argv += [STUDY_FLAGS[key], str(value)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)
     return shlex.join([*argv, "--out", Path(os.path.abspath(out)).name])
 

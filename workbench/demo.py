@@ -30,7 +30,14 @@ from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
 from gmvh_core.learn.config import FEATURES
 from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
-from gmvh_core.presets import MIN_CLIPS, PRESETS, STUDY_BEFORE, PipelineConfig, get_preset
+from gmvh_core.presets import (
+    MIN_CLIPS,
+    PRESETS,
+    STUDY_BEFORE,
+    STUDY_FLAGS,
+    PipelineConfig,
+    get_preset,
+)
 from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
@@ -422,22 +429,12 @@ def _estimate_all(gmvh: Callable[[list[str]], int], cfg: PipelineConfig, out: Pa
 RESUME_FREE = ("workers", "executor")  # how a study runs, not what it makes
 
 
-FLAGS = {
-    "clips": "--clips",
-    "sim_frames": "--frames",
-    "seed": "--seed",
-    "inits": "--inits",
-    "features": "--features",
-    "motion_path": "--motion-path",
-}
-
-
 def _setting(key: str, made: Any, now: Any) -> str:
     """A study setting that differs, in the flag a user gives."""
     if key == "baselines":
         return "made without --skip-baselines" if made else "made with --skip-baselines"
-    if key in FLAGS:
-        return f"made with {FLAGS[key]} {'(its default)' if made is None else made}, not " + (
+    if key in STUDY_FLAGS:
+        return f"made with {STUDY_FLAGS[key]} {'(its default)' if made is None else made}, not " + (
             "its default" if now is None else f"{now}"
         )
     return f"{key} {made!r}, not {now!r} (set by --preset)"
