@@ -11,7 +11,12 @@ from gmvh_core.errors import GmvhError
 # test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
 MIN_CLIPS = 4
 # what a study made before a setting existed (its pipeline.json without the key) was made with
-STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos", "motion_path": 0}
+STUDY_BEFORE: dict[str, Any] = {
+    "inits": 1,
+    "features": "pos",
+    "motion_path": 0,
+    "motion_design": "grid",  # (read only where motion_path is not 0)
+}
 # the `gmvh reproduce` flag of each study setting a user gives (the others come with --preset)
 STUDY_FLAGS = {
     "clips": "--clips",
@@ -20,6 +25,7 @@ STUDY_FLAGS = {
     "inits": "--inits",
     "features": "--features",
     "motion_path": "--motion-path",
+    "motion_design": "--motion-design",
 }
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
@@ -48,6 +54,7 @@ class PipelineConfig:
     inits: int = 1  # trainings of IF, VF and the points in evaluate (`gmvh evaluate --inits`)
     features: str = "pos"  # the points model's tracks input (`gmvh train --features`)
     motion_path: int = 0  # the points model's motion path channels (`gmvh train --motion-path`)
+    motion_design: str = "rows"  # how that path reads each step (`gmvh train --motion-design`)
     analyze_seeds: int = 3  # seeds of the controls in analyze
     lomo: bool = False  # leave-one-material-out evaluation in analyze
     lomo_clips: int = 10  # clips per material in the LOMO runs
@@ -71,6 +78,14 @@ class PipelineConfig:
         mp = self.motion_path
         if isinstance(mp, bool) or not isinstance(mp, int) or mp < 0:
             raise GmvhError(None, f"motion_path must be an integer >= 0, not {mp!r}")
+        from gmvh_core.learn.config import MOTION_DESIGNS
+
+        if self.motion_design not in MOTION_DESIGNS:
+            raise GmvhError(None, f"motion_design must be one of {', '.join(MOTION_DESIGNS)}, "
+                            f"not {self.motion_design!r}")  # fmt: skip
+        if not mp and self.motion_design != "rows":
+            raise GmvhError(None, f"motion_design {self.motion_design!r} needs a motion path "
+                            "(motion_path > 0)")  # fmt: skip
 
     @property
     def materials(self) -> tuple[str, ...]:

@@ -383,6 +383,8 @@ def study_command(state: dict[str, Any], out: Path) -> str:
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
     for key, before in STUDY_BEFORE.items():  # (absent in studies from before the setting)
+        if key == "motion_design" and not cfg.get("motion_path"):
+            continue  # (no path: no design read)
         value = cfg.get(key, before)
         if value != (getattr(default, key) if default is not None else before):
             argv += [STUDY_FLAGS[key], str(value)]

@@ -1,6 +1,7 @@
 """`gmvh bench {sim,track,train,workbench}`: each area's measurements, recorded in one place.
 
-An area provides a module with `add_arguments(parser)` and `run(args) -> (numbers, goals)`.
+An area provides a module with `add_arguments(parser)` and `run(args) -> (numbers, goals)`, and
+may provide `section(args) -> str`: the results section a run records (default: the area's name).
 """
 
 from __future__ import annotations
@@ -56,9 +57,10 @@ def _runner(name: str, module: Any) -> Any:
         results, readme = default_destination()
         if args.results is not None:
             results, readme = args.results, None
-        record(name, command, numbers, goals, results=results, readme=readme, commit=commit)
+        section = module.section(args) if hasattr(module, "section") else name
+        record(section, command, numbers, goals, results=results, readme=readme, commit=commit)
         for k, v in numbers.items():
-            print(f"{name}.{k} = {v}")
+            print(f"{section}.{k} = {v}")
         print(f"recorded in {results}" + (f" and {readme.name}'s numbers table" if readme else ""))
         return 0
 

@@ -28,7 +28,7 @@ from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import TERMINATED, GmvhError, Terminated
 from gmvh_core.io import atomic_write_json, check_out_folder, removed_if_unfinished, writing
-from gmvh_core.learn.config import FEATURES
+from gmvh_core.learn.config import FEATURES, MOTION_DESIGNS
 from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
 from gmvh_core.presets import (
     MIN_CLIPS,
@@ -92,6 +92,9 @@ def register(sub: Any) -> None:
         p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
                        help="the points model's motion path channels (`gmvh train "
                             "--motion-path`; default: 0, none)")  # fmt: skip
+        p.add_argument("--motion-design", choices=MOTION_DESIGNS,
+                       help="how the motion path reads each step (`gmvh train "
+                            "--motion-design`; default: rows)")  # fmt: skip
         p.set_defaults(func=run_demo, open_workbench=name == "demo")
     p = sub.add_parser(
         "publish", help="copy a finished study's report, numbers and figures into a new folder"
@@ -152,7 +155,7 @@ def stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     if cfg.features != "pos":
         train += ["--features", cfg.features]
     if cfg.motion_path:
-        train += ["--motion-path", str(cfg.motion_path)]
+        train += ["--motion-path", str(cfg.motion_path), "--motion-design", cfg.motion_design]
     train += [a for m in cfg.unseen for a in ("--unseen", m)]
     if (run / "checkpoints" / "last.pt").is_file():
         train.append("--resume")
@@ -208,6 +211,8 @@ def run_demo(args: argparse.Namespace) -> int:
         changes["features"] = args.features
     if args.motion_path is not None:
         changes["motion_path"] = args.motion_path
+    if args.motion_design is not None:
+        changes["motion_design"] = args.motion_design
     cfg = get_preset(
         args.preset, workers=args.workers, executor=args.executor, seed=args.seed, **changes
     )
@@ -453,6 +458,8 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
         if made:  # (a study from before a setting: as it was made)
             made = {**STUDY_BEFORE, **made}
+            if not made.get("motion_path") and not new["motion_path"]:
+                made["motion_design"] = new["motion_design"]  # (no path: no design read)
         diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         stages_old = old.get("stages", {})

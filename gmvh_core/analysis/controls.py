@@ -102,10 +102,10 @@ def first_frame_run(run: Any, out: Path, seed: int, **changes: Any) -> Path:
     trained into `out` (reused when done, resumed when interrupted). It sees one frame: size
     that it ranks is in the first image, not in the motion."""
     from gmvh_core.io import atomic_write_json
-    from gmvh_core.learn.config import TrainConfig
+    from gmvh_core.learn.config import NO_MOTION_PATH, TrainConfig
     from gmvh_core.learn.train import follow_move, train_run
 
-    base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0, "motion_path": 0}
+    base = {**run.cfg.to_json(), "model": "if", "seed": seed, "n_classes": 0, **NO_MOTION_PATH}
     cfg = TrainConfig(**{**base, **changes})
     if check_done(out, {"epochs": cfg.epochs}, "--seed-epochs / --lomo-epochs"):
         follow_move(out, cfg)

@@ -20,7 +20,7 @@ import numpy as np
 
 from gmvh_core.args import int_at_least
 from gmvh_core.args import seed as seed_arg
-from gmvh_core.learn.config import PRESETS, make_config
+from gmvh_core.learn.config import MOTION_DESIGNS, PRESETS, make_config
 
 if TYPE_CHECKING:
     from gmvh_core.learn.data import Examples
@@ -41,6 +41,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--epochs", type=int_at_least(1), help="epochs to time (default: the preset's)")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the synthetic arrays")
+    p.add_argument("--motion-path", type=int_at_least(0), default=0, metavar="C",
+                   help="time the points model with a motion path of C channels (`gmvh train "
+                   "--motion-path`; recorded as section train_motion_path; default 0: the "
+                   "paper's model, section train)")  # fmt: skip
+    p.add_argument(
+        "--motion-design",
+        choices=MOTION_DESIGNS,
+        default="rows",
+        help="that path's design (`gmvh train --motion-design`; default rows)",
+    )
     p.add_argument(
         "--threads", type=int_at_least(0), default=0, help="torch threads (0: torch's default)"
     )
@@ -50,6 +60,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="leave glibc's mmap and trim thresholds as they are (gmvh raises them for "
         "training), to measure what that gains",
     )
+
+
+def section(args: argparse.Namespace) -> str:
+    """The results section this run records: the paper's model and one with a motion path are
+    both kept."""
+    return "train_motion_path" if args.motion_path else "train"
 
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:
@@ -142,7 +158,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     estimate_threads = torch.get_num_threads()  # (gmvh estimate's: torch's default)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    cfg = make_config(args.preset, input_shape=list(SHAPE))
+    path = {"motion_path": args.motion_path, "motion_design": args.motion_design}
+    cfg = make_config(args.preset, input_shape=list(SHAPE), **path)
     cfg.epochs = args.epochs or cfg.epochs
     cfg.patience = cfg.epochs + 1  # time every epoch
     data = {
@@ -174,6 +191,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
         "data": f"synthetic arrays {'x'.join(map(str, SHAPE))}, {args.train_clips} train + "
         f"{args.val_clips} val clips (random values of the tracks' shape: the cost does not "
         "depend on them)",
+        "motion_path": f"{args.motion_path} ({args.motion_design})" if args.motion_path else 0,
         "torch_threads": threads,
         "load_average_1min_before": load_before,
         # (after the inference timing: near 1 with one thread busy, higher with other work)
@@ -205,7 +223,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     # (the ms goal is read at the machine's fastest speed in this run: the raw median moves
     # 1.8-3.3 ms with the neighbours' load, the time x matmul rate within +-15%; README)
     goals = {"ms_per_case_at_fastest_matmul": "<= 2", "flops_fraction": ">= 0.3"}
-    full = make_config(args.preset, input_shape=list(SHAPE)).epochs
+    full = make_config(args.preset, input_shape=list(SHAPE), **path).epochs
     if (args.train_clips, args.val_clips, st.epoch) == (800, 100, full):  # the GM15 run
         goals["train_minutes"] = "<= 10"
     if numbers["inference_fraction"] > 1 or numbers["flops_fraction"] > 1:

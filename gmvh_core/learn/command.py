@@ -18,6 +18,7 @@ from gmvh_core.learn.config import (
     FORCE_NORMS,
     FORCE_WINDOWS,
     MODELS,
+    MOTION_DESIGNS,
     PRESETS,
     SPLIT_BY,
     make_config,
@@ -73,6 +74,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
                    help="points: add a path of C channels from the motion around each step to "
                    "the force at that time (default 0: none, the paper's model)")  # fmt: skip
+    p.add_argument("--motion-design", choices=MOTION_DESIGNS,
+                   help="how the motion path reads each step: rows (each grid row's mean "
+                   "and mean absolute step and alive share; default) or grid (a learned 3 x 3 "
+                   "convolution over the grid; its path takes ~14 times as long)")  # fmt: skip
     p.add_argument("--max-clips", type=int_at_least(1), help="bounded mode: clips per material")
     p.add_argument("--split-by", choices=SPLIT_BY,
                    help="val/test take whole settled beds (default; clips whose bed is not "
@@ -108,11 +113,12 @@ def config_from_args(args: argparse.Namespace) -> Any:
     if args.resume and own.is_file():  # (a run made before a field of ARCH_BEFORE keeps what
         # it was made with, unless a flag asks: a study's `--preset X --resume` of a run from
         # before force_window was refused as "another config (force_window)")
-        from gmvh_core.learn.config import ARCH_BEFORE
+        from gmvh_core.learn.config import arch_before
 
         made = read_json(own)
-        for key, before in ARCH_BEFORE.items():
-            if asked.get(key) is None and isinstance(made, dict) and key not in made:
+        made = made if isinstance(made, dict) else {}
+        for key, before in arch_before(made).items():
+            if asked.get(key) is None and key not in made:
                 setattr(cfg, key, before)
         cfg.validate()
     return cfg
@@ -136,6 +142,7 @@ def _asked(args: argparse.Namespace) -> dict[str, Any]:
         channels=args.channels,
         features=args.features,
         motion_path=args.motion_path,
+        motion_design=args.motion_design,
         max_clips_per_material=args.max_clips,
         split_by=args.split_by,
         threads=args.threads,

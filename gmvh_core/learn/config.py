@@ -23,6 +23,10 @@ FORCE_WINDOWS = ("tracked", "phase")
 # or + each step's displacement (its velocity)
 FEATURES = ("pos", "pos_disp", "pos_vel", "pos_fill")
 SPLIT_BY = ("bed", "clip")  # how val/test are drawn: whole settled beds or single clips
+MOTION_DESIGNS = ("rows", "grid")  # how the motion path reads each step (motion_design)
+# the fields of a model without the motion path: the baselines (IF, VF, the first-frame
+# control), which read no tracks, are the paper's whatever the run's points model has
+NO_MOTION_PATH: dict[str, Any] = {"motion_path": 0, "motion_design": "rows"}
 # how a made split says it was drawn: as asked, or "mixed" (asked by bed, and some materials
 # had too few known beds, so they were split by clip; the leave-one-material-out folds' 12 clips
 # per material are often so)
@@ -44,9 +48,21 @@ ARCH_FIELDS = (
     "branch_norm",
     "force_window",
     "motion_path",
+    "motion_design",
 )
 # what a checkpoint or config.json made before one of these fields existed was made with
+# (motion_design: arch_before's, which depends on motion_path)
 ARCH_BEFORE: dict[str, Any] = {"branch_norm": False, "force_window": "phase", "motion_path": 0}
+
+
+def arch_before(made: dict[str, Any]) -> dict[str, Any]:
+    """ARCH_BEFORE for a config or checkpoint `made` (its fields as stored): a run with a
+    motion path made before motion_design read the grid (session 44's path), one without a
+    path has none to read and stands as a run made now without one."""
+    path = made.get("motion_path", ARCH_BEFORE["motion_path"])
+    return {**ARCH_BEFORE, "motion_design": "grid" if path else "rows"}
+
+
 # the fields every config.json has held since the first: one without them was cut or edited
 # (a missing input_shape took the default's and blamed the checkpoint's "another config");
 # "data" and "tracks" too, whose absence the run's loader names with the way to put them back
@@ -117,6 +133,10 @@ class TrainConfig:
     # time, added to the decoder's curve (0: none, the paper's model, whose 4-D latent cannot
     # carry when in a clip its force rises and falls; docs/RESULTS.md)
     motion_path: int = 0
+    # how the motion path reads each step: "rows" (each grid row's mean step, mean absolute
+    # step and alive share: the path ~0.5 ms a clip here) or "grid" (a learned 3 x 3
+    # convolution over the grid, session 44's design: the path ~7 ms; docs/RESULTS.md)
+    motion_design: str = "rows"
 
     def validate(self, where: Path | str | None = None) -> None:
         if self.model not in MODELS:
@@ -155,6 +175,13 @@ class TrainConfig:
                             f"rest trains), not {got}")  # fmt: skip
         if self.motion_path < 0:
             raise GmvhError(where, f"motion_path must be >= 0, not {self.motion_path}")
+        if self.motion_design not in MOTION_DESIGNS:
+            raise GmvhError(where, f"motion_design must be one of {', '.join(MOTION_DESIGNS)}, "
+                            f"not {self.motion_design!r}")  # fmt: skip
+        if not self.motion_path and self.motion_design != "rows":  # (two runs without a path
+            # would differ in a field that changes nothing)
+            raise GmvhError(where, f"motion_design {self.motion_design!r} needs a motion path "
+                            "(motion_path > 0)")  # fmt: skip
         if self.motion_path and (self.model != "points" or self.force_window != "tracked"):
             raise GmvhError(where, "motion_path needs the points model and force_window "
                             f"'tracked' (its force at the tracked steps), not model "
@@ -177,8 +204,8 @@ class TrainConfig:
         if missing:
             raise GmvhError(where, f"missing config keys: {', '.join(missing)} (gmvh train "
                             "writes every one: the file was cut or edited)")  # fmt: skip
-        d = {"split_by": "clip", **ARCH_BEFORE, **d}  # runs made before split_by were split
-        # by clip; before an architecture field, they were made as ARCH_BEFORE says
+        d = {"split_by": "clip", **arch_before(d), **d}  # runs made before split_by were
+        # split by clip; before an architecture field, they were made as arch_before says
         defaults = cls()
         for f in dataclasses.fields(cls):
             if f.name in d:

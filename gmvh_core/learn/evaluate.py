@@ -17,7 +17,7 @@ import numpy as np
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
-from gmvh_core.learn.config import TrainConfig
+from gmvh_core.learn.config import NO_MOTION_PATH, TrainConfig
 from gmvh_core.learn.data import Examples
 from gmvh_core.learn.norm import ForceNorm
 from gmvh_core.learn.run import TrainedRun, check_data_there, load_run
@@ -220,7 +220,7 @@ def ablation(main: TrainedRun, name: str, **changes: Any) -> TrainedRun:
     base = TrainConfig(**main.cfg.to_json())
     cfg = replace(base, n_classes=0, input_shape=list(base.input_shape), **changes)
     if cfg.model != "points":  # the baselines are the paper's: one frame or video, no tracks
-        cfg = replace(cfg, motion_path=0)
+        cfg = replace(cfg, **NO_MOTION_PATH)
     if (out / CONFIG_NAME).is_file():
         old = TrainConfig.from_json(read_json(out / CONFIG_NAME), out / CONFIG_NAME)
         diff = resume_diff(old, cfg, out)

@@ -15,9 +15,11 @@ ConvTranspose1d kernel 4 stride 2 (x2 length) three times (25 -> 200) and kernel
 (200 -> 406, cropped to 405). Every kernel is a multiple of its stride, so each output sample
 gets the same number of contributions (no checkerboard ripple, which a kernel of 7 showed).
 Motion path (`motion_path` C > 0, not the paper's): each step's displacement of every point
-alive at both ends (x VEL_SCALE) and that mask, Conv3d kernel (1, 3, 3) stride (1, 2, 2) to C
-channels, averaged over the grid's columns, then two Conv1d over time (kernel 5: +-4 steps)
--> one value per step, interpolated to the force samples and added to the decoder's curve.
+alive at both ends (x VEL_SCALE) and that mask; `motion_design` "rows": per grid row, the mean
+step (x, y), mean absolute step (x, y) and alive share (5 x 49 series); "grid": Conv3d kernel
+(1, 3, 3) stride (1, 2, 2) to C channels, averaged over the grid's columns (C x 25 series);
+then two Conv1d over time (kernel 5: +-4 steps, C channels) -> one value per step,
+interpolated to the force samples and added to the decoder's curve.
 It sees only the motion around each moment, so the latent still carries the whole curve.
 """
 
@@ -101,23 +103,31 @@ class Decoder(nn.Module):
 
 class MotionPath(nn.Module):
     """Tracked points [B, C, T, R, N] (x, y first, the mask last) -> a force term [B, n] from
-    the motion around each step."""
+    the motion around each step (`design` "grid": a learned 3 x 3 convolution over the grid
+    first; "rows": each row's mean step, mean absolute step and alive share)."""
 
-    def __init__(self, in_shape: tuple[int, int, int, int], ch: int, n: int) -> None:
+    def __init__(self, in_shape: tuple[int, int, int, int], ch: int, n: int, design: str) -> None:
         super().__init__()
         self.n = n
-        self.grid = nn.Sequential(nn.Conv3d(3, ch, (1, 3, 3), (1, 2, 2), (0, 1, 1)), nn.ReLU())
-        with torch.no_grad():
-            rows = self.grid(torch.zeros(1, 3, 2, in_shape[2], in_shape[3])).shape[3]
+        self.grid: nn.Module | None = None
+        rows, per_row = in_shape[2], 5
+        if design == "grid":
+            self.grid = nn.Sequential(nn.Conv3d(3, ch, (1, 3, 3), (1, 2, 2), (0, 1, 1)), nn.ReLU())
+            with torch.no_grad():
+                rows = self.grid(torch.zeros(1, 3, 2, in_shape[2], in_shape[3])).shape[3]
+            per_row = ch
         self.time = nn.Sequential(
-            nn.Conv1d(ch * rows, ch, 5, 1, 2), nn.ReLU(), nn.Conv1d(ch, 1, 5, 1, 2)
+            nn.Conv1d(per_row * rows, ch, 5, 1, 2), nn.ReLU(), nn.Conv1d(ch, 1, 5, 1, 2)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         alive = x[:, -1:]
         both = alive[:, :, 1:] * alive[:, :, :-1]  # B 1 T-1 R N
         step = (x[:, :2, 1:] - x[:, :2, :-1]) * both * VEL_SCALE
-        h = self.grid(torch.cat([step, both], 1)).mean(-1)  # B ch T-1 R'
+        if self.grid is not None:
+            h = self.grid(torch.cat([step, both], 1)).mean(-1)  # B ch T-1 R'
+        else:  # (lost points' steps are zeros: a row's means count them as still)
+            h = torch.cat([step.mean(-1), step.abs().mean(-1), both.mean(-1)], 1)  # B 5 T-1 R
         h = self.time(h.transpose(2, 3).flatten(1, 2))  # B 1 T-1
         return nn.functional.interpolate(h, self.n, mode="linear", align_corners=True)[:, 0]
 
@@ -131,7 +141,9 @@ class ForceModel(nn.Module):
         self.decoder = Decoder(cfg.latent_dim, cfg.channels, cfg.force_samples)
         self.motion: nn.Module | None = None
         if cfg.motion_path:
-            self.motion = MotionPath(input_shape(cfg), cfg.motion_path, cfg.force_samples)
+            self.motion = MotionPath(
+                input_shape(cfg), cfg.motion_path, cfg.force_samples, cfg.motion_design
+            )
 
     def encode(self, x: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
         return self.encoder(x)  # B l

@@ -40,7 +40,7 @@ from gmvh_core.io import (
     writing,
 )
 from gmvh_core.learn.clips import check_clips_of, holds_run_clips, record_clips
-from gmvh_core.learn.config import ARCH_BEFORE, TrainConfig
+from gmvh_core.learn.config import TrainConfig, arch_before
 from gmvh_core.learn.data import (
     SPLITS,
     Examples,
@@ -223,7 +223,8 @@ def read_checkpoint(path: Path, cfg: TrainConfig | None = None) -> dict[str, Any
         # another config" of every field)
         raise GmvhError(path, "not a gmvh checkpoint (no model weights, no arch)")
     if cfg is not None:
-        want, got = cfg.arch(), {**ARCH_BEFORE, **blob.get("arch", {})}
+        made = blob.get("arch", {})
+        want, got = cfg.arch(), {**arch_before(made), **made}
         diff = [
             f"{k}={got.get(k)!r} (config says {want[k]!r})" for k in want if got.get(k) != want[k]
         ]

@@ -389,3 +389,37 @@ def test_a_motion_path_reaches_the_train_stage_and_the_study_command(tmp_path: P
     assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
     with pytest.raises(GmvhError, match="made with --motion-path 0, not 16"):
         _load_state(study, get_preset("gm15", motion_path=16))
+
+
+def test_the_motion_paths_design_reaches_the_train_stage_and_resumes_as_made(
+    tmp_path: Path,
+) -> None:
+    """`gmvh reproduce --motion-path 16 --motion-design grid` trains that design; a study made
+    with a path before the design existed read the grid (session 44's) and resumes only as
+    that, while one made without a path resumes whatever the design."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.report import study_command
+    from workbench.demo import _load_state
+
+    rows = dict(stages(get_preset("gm15", motion_path=16), tmp_path))["train"][0]
+    assert _option(rows, "--motion-design") == "rows"
+    grid = get_preset("gm15", motion_path=16, motion_design="grid")
+    assert _option(dict(stages(grid, tmp_path))["train"][0], "--motion-design") == "grid"
+    assert "--motion-design" not in dict(stages(get_preset("gm15"), tmp_path))["train"][0]
+    with pytest.raises(GmvhError, match="motion_design must be one of rows, grid"):
+        get_preset("gm15", motion_path=16, motion_design="cols")
+    made = json.loads(json.dumps(get_preset("gm15", motion_path=16).__dict__))
+    del made["motion_design"]
+    out = tmp_path / "with_path"
+    out.mkdir()
+    (out / "pipeline.json").write_text(json.dumps(
+        {"preset": "gm15", "config": made, "stages": {"simulate": {"runs": 1}}}))  # fmt: skip
+    assert _load_state(out, grid)["stages"]  # (resumed as made)
+    with pytest.raises(GmvhError, match="made with --motion-design grid, not rows"):
+        _load_state(out, get_preset("gm15", motion_path=16))
+    assert study_command({"preset": "gm15", "config": made}, out).endswith(
+        "--motion-path 16 --motion-design grid --out with_path")  # fmt: skip
+    plain = _study_before(tmp_path, "motion_design")
+    assert _load_state(plain, get_preset("gm15"))["stages"]
+    assert "--motion-design" not in study_command(json.loads(
+        (plain / "pipeline.json").read_text()), plain)  # fmt: skip

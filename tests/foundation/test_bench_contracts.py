@@ -256,7 +256,8 @@ def test_inference_ms_is_per_clip_of_the_batch_with_a_rate_around_each_block(
 
 def _train_args(**kw: Any) -> argparse.Namespace:
     base = {"preset": "tiny", "train_clips": 10, "val_clips": 5, "epochs": 2, "seed": 0,
-            "threads": 0, "default_malloc": False}  # fmt: skip
+            "threads": 0, "default_malloc": False, "motion_path": 0,
+            "motion_design": "rows"}  # fmt: skip
     return argparse.Namespace(**{**base, **kw})
 
 
@@ -581,3 +582,34 @@ def test_the_latency_p90_of_a_few_changes_is_not_past_their_largest(
                                               workdir=tmp_path / "wb"))  # fmt: skip
     assert numbers["gui_to_rerun_ms_p90"] == pytest.approx(65.0)
     assert numbers["gui_to_rerun_ms_max"] == 80.0
+
+
+def test_bench_train_times_a_motion_path_in_a_section_of_its_own(
+    fake_training: list[Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`gmvh bench train --motion-path C` trains that model and records it beside the paper's
+    model's section, not over it."""
+    from gmvh_core.learn import bench
+    from workbench import benchcmd
+
+    args = _train_args(motion_path=4, motion_design="grid", results=tmp_path / "r.json")
+    assert bench.section(args) == "train_motion_path"
+    assert bench.section(_train_args()) == "train"
+    monkeypatch.setattr(sys, "argv", ["gmvh", "bench", "train", "--motion-path", "4"])
+    assert benchcmd._runner("train", bench)(args) == 0
+    assert (fake_training[0].motion_path, fake_training[0].motion_design) == (4, "grid")
+    got = json.loads((tmp_path / "r.json").read_text())
+    assert list(got) == ["train_motion_path"]
+    assert got["train_motion_path"]["numbers"]["motion_path"] == "4 (grid)"
+
+
+def test_the_row_design_of_the_motion_path_costs_less_than_the_grid() -> None:
+    """Its FLOPs per clip at inference: the row summaries take no convolution over the grid."""
+    from gmvh_core.learn.bench import SHAPE, step_flops
+    from gmvh_core.learn.config import make_config
+
+    cost = {d: step_flops(make_config("gm15", input_shape=list(SHAPE), motion_path=32,
+                                      motion_design=d), 1)[1]
+            for d in ("rows", "grid")}  # fmt: skip
+    plain = step_flops(make_config("gm15", input_shape=list(SHAPE)), 1)[1]
+    assert plain < cost["rows"] < plain + (cost["grid"] - plain) / 4

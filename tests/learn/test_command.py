@@ -575,13 +575,15 @@ def test_train_takes_the_learning_rate_patience_channels_and_features(
     out = tmp_path / "run"
     argv = ["train", "--data", str(tiny.data), "--tracks", str(tiny.tracks), "--out", str(out),
             "--preset", "tiny", "--epochs", "1", "--lr", "3e-4", "--patience", "4",
-            "--channels", "8", "--features", "pos_disp", "--motion-path", "3"]  # fmt: skip
+            "--channels", "8", "--features", "pos_disp", "--motion-path", "3",
+            "--motion-design", "grid"]  # fmt: skip
     args = _parse(argv)
     assert args.func(args) == 0
     made = json.loads((out / "config.json").read_text())
     assert (made["lr"], made["patience"], made["channels"], made["features"]) == (
         3e-4, 4, 8, "pos_disp")  # fmt: skip
-    assert made["motion_path"] == 3 and cast(Any, load_run(out).model).motion is not None
+    assert (made["motion_path"], made["motion_design"]) == (3, "grid")
+    assert cast(Any, load_run(out).model).motion.grid is not None
     run = load_run(out)
     first = cast(Any, run.model).encoder.convs[0]
     assert (first.in_channels, first.out_channels) == (5, 8)  # x, y, visibility, dx, dy
@@ -600,7 +602,8 @@ def test_train_takes_the_learning_rate_patience_channels_and_features(
     ("flag", "value", "said"),
     [("--lr", "0", "must be > 0, not 0"), ("--lr", "nan", "must be a finite number"),
      ("--channels", "0", "must be >= 1"), ("--patience", "0", "must be >= 1"),
-     ("--features", "disp", "invalid choice: 'disp'"), ("--motion-path", "-1", "must be >= 0")],
+     ("--features", "disp", "invalid choice: 'disp'"), ("--motion-path", "-1", "must be >= 0"),
+     ("--motion-design", "cols", "invalid choice: 'cols'")],
 )  # fmt: skip
 def test_train_refuses_a_zero_learning_rate_channels_or_patience(
     flag: str, value: str, said: str, capsys: pytest.CaptureFixture[str]

@@ -13,7 +13,7 @@ from conftest import N, R, T, Tiny
 from conftest import tiny_config as _cfg
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.learn.config import TrainConfig, make_config
+from gmvh_core.learn.config import NO_MOTION_PATH, TrainConfig, make_config
 from gmvh_core.learn.model import build_model
 from gmvh_core.learn.run import load_run
 from gmvh_core.learn.train import EpochInfo, train_run
@@ -41,15 +41,16 @@ def test_model_shapes() -> None:
     assert set(old.state_dict()) < set(c.state_dict())  # (the same weights, and the norms')
 
 
-def test_the_motion_path_adds_a_force_term_from_the_motion_around_each_step() -> None:
-    cfg = TrainConfig(input_shape=[3, 155, 49, 12], motion_path=8)
+@pytest.mark.parametrize("design", ["rows", "grid"])
+def test_the_motion_path_adds_a_force_term_from_the_motion_around_each_step(design: str) -> None:
+    cfg = TrainConfig(input_shape=[3, 155, 49, 12], motion_path=8, motion_design=design)
     model = build_model(cfg)
     x = torch.zeros(1, 3, 155, 49, 12)
     x[:, 2] = 1.0  # every point alive, none moving
     moved = x.clone()
     moved[:, 0, 80:, 20:30] += 0.05  # some points step right between steps 79 and 80
     with torch.no_grad():
-        assert torch.equal(model.encode(x), build_model(replace(cfg, motion_path=0)).encode(x))
+        assert torch.equal(model.encode(x), build_model(replace(cfg, **NO_MOTION_PATH)).encode(x))
         path = model.motion(moved) - model.motion(x)  # type: ignore[operator]
         total = model(moved) - model(x)
         assert path.shape == (1, 405)
@@ -73,6 +74,8 @@ def test_the_motion_path_adds_a_force_term_from_the_motion_around_each_step() ->
         ({"motion_path": -1}, "motion_path must be >= 0"),
         ({"motion_path": 4, "model": "if"}, "needs the points model"),
         ({"motion_path": 4, "force_window": "phase"}, "force_window 'tracked'"),
+        ({"motion_path": 4, "motion_design": "cols"}, "motion_design must be one of rows, grid"),
+        ({"motion_design": "grid"}, "motion_design 'grid' needs a motion path"),
     ],
 )
 def test_a_motion_path_it_cannot_have_is_refused(changes: dict[str, object], match: str) -> None:
@@ -80,20 +83,52 @@ def test_a_motion_path_it_cannot_have_is_refused(changes: dict[str, object], mat
         TrainConfig(**changes).validate()  # type: ignore[arg-type]
 
 
-def test_a_motion_path_run_trains_its_baselines_without_one(tiny: Tiny, tmp_path: Path) -> None:
+@pytest.mark.parametrize("design", ["rows", "grid"])
+def test_a_motion_path_run_trains_its_baselines_without_one(
+    tiny: Tiny, tmp_path: Path, design: str
+) -> None:
     from gmvh_core.learn.evaluate import ablation
 
-    out = train_run(_cfg(tiny, epochs=2, motion_path=4), tmp_path / "run")
+    out = train_run(_cfg(tiny, epochs=2, motion_path=4, motion_design=design), tmp_path / "run")
     run = load_run(out)
     assert run.cfg.motion_path == 4 and any("motion" in k for k in run.model.state_dict())
     ex = run.examples(run.split.test)
     assert run.predict(ex.x).shape == (len(ex), 405) and np.isfinite(run.predict(ex.x)).all()
-    assert ablation(run, "if_clip", model="if").cfg.motion_path == 0
+    baseline = ablation(run, "if_clip", model="if").cfg
+    assert (baseline.motion_path, baseline.motion_design) == (0, "rows")
+    assert run.cfg.motion_design == design
+    assert (run.model.motion.grid is None) == (design == "rows")  # type: ignore[union-attr]
+    if design == "grid":
+        return
     cfg = json.loads((out / "config.json").read_text())
-    del cfg["motion_path"]  # a run made before the field was made without the path
+    del cfg["motion_design"]  # a run made before the field read the grid (session 44's path)
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(GmvhError, match=r"best\.pt.*motion_design='rows'"):
+        load_run(out)
+    del cfg["motion_path"]  # a run made before that field was made without the path
     (out / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(GmvhError, match=r"best\.pt.*motion_path=4"):
         load_run(out)
+
+
+def test_a_run_without_a_path_from_before_the_design_stands_as_one_made_now(
+    tiny: Tiny, tmp_path: Path
+) -> None:
+    """A run without a motion path has no design to read: one made before motion_design loads
+    and its IF ablation is reused by a run made now, not refused as another config."""
+    from gmvh_core.learn.evaluate import ablation
+
+    out = train_run(_cfg(tiny, epochs=1), tmp_path / "run")
+    before = ablation(load_run(out), "if_clip", model="if")
+    made = out / "ablations" / "if_clip" / "config.json"
+    for path in (out / "config.json", made):
+        cfg = json.loads(path.read_text())
+        del cfg["motion_design"]
+        path.write_text(json.dumps(cfg))
+    run = load_run(out)
+    assert (run.cfg.motion_path, run.cfg.motion_design) == (0, "rows")
+    again = ablation(run, "if_clip", model="if")  # (reused: not trained again)
+    assert again.cfg == before.cfg and (made.parent / "checkpoints" / "best.pt").is_file()
 
 
 def test_run_folder_and_callbacks(tiny: Tiny, tmp_path: Path) -> None:
