@@ -25,6 +25,8 @@ MODEL_NAMES = {
     "if": "IF (one frame -> force)",
     "vf": "VF (raw video -> force)",
     "points": "tracked points -> force",
+    "points_path": "tracked points + motion path -> force (not the paper's)",
+    "points_paper": "tracked points -> force (the paper's model, no motion path)",
     "material_mean": "label oracle: the material's mean training curve",
     "mean_curve": "floor: the mean training curve for every clip",
 }
@@ -120,15 +122,25 @@ def comparison_section(
             "ms/case | paper test | paper unseen | paper test / IF | paper unseen / IF |",
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for model in ("if", "vf", "points"):
-            s, p = row[model], pm[model.upper() if model != "points" else "points"]
-            ref = pm["IF"]
+        main_has_path = "points_paper" in row  # (the study's points model has the path)
+        for model in ("if", "vf", "points", "points_path", "points_paper"):
+            if model.startswith("points_") and model not in row:  # (studies evaluated
+                continue  # before the other points row have none)
+            s, ref = row[model], pm["IF"]
+            name = MODEL_NAMES[model]
+            paper = {"if": "IF", "vf": "VF", "points": "points", "points_paper": "points"}
+            key = paper.get(model) if not (model == "points" and main_has_path) else None
+            if model == "points" and main_has_path:
+                name = MODEL_NAMES["points_path"]
+            cols = " | n/a | n/a | n/a | n/a |"
+            if key is not None:
+                p = pm[key]
+                cols = (f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
+                        f" | {p['unseen'] / ref['unseen']:.3f} |")  # fmt: skip
             lines.append(
-                f"| {MODEL_NAMES[model]} | {_fmt(s.get('test_mse'))} | {_fmt(s.get('unseen_mse'))}"
+                f"| {name} | {_fmt(s.get('test_mse'))} | {_fmt(s.get('unseen_mse'))}"
                 f" | {_fmt(s.get('test_ratio_to_if'), 3)} | {_fmt(s.get('unseen_ratio_to_if'), 3)}"
-                f" | {_fmt(s.get('train_minutes'), 2)} | {_fmt(s.get('ms_per_case'), 2)}"
-                f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
-                f" | {p['unseen'] / ref['unseen']:.3f} |"
+                f" | {_fmt(s.get('train_minutes'), 2)} | {_fmt(s.get('ms_per_case'), 2)}" + cols
             )
         floor = row.get("mean_curve")
         if floor:
@@ -159,7 +171,18 @@ def comparison_section(
         + "ms/case: the model alone on one clip (no decoding or tracking).",
         "",
     ]
+    if any({"points_path", "points_paper"} & set(row) for row in comp.values()):
+        lines += [PATH_NOTE, ""]
     return lines
+
+
+PATH_NOTE = (
+    "The motion path (not the paper's; `gmvh train --motion-path C`) adds to the decoder's "
+    "curve a term read from the tracked motion around each step: the paper's decoder sees only "
+    "the 4-D latent, a code of the whole clip, which cannot say when in the clip the force "
+    "rises and falls. The comparison trains the points both with it and without it on the same "
+    "split; the study's latent analysis reads the main run's latent (docs/RESULTS.md)."
+)
 
 
 def mean_sd(row: dict[str, Any], part: str) -> str:

@@ -11,8 +11,10 @@ adds a path from the motion around each step to the force at that time. For each
 (`gmvh train`, any --motion-path; runs of one seed share their split and may share their IF
 and VF ablations: copy `ablations/` from one to the other first) this trains or reuses the IF
 and VF ablations on the run's split (as `gmvh evaluate` does, the run's force scaling only) and
-prints the seen test and unseen MSE of IF, VF, the points, the label oracle and the mean
-training curve, with their ratios to IF, and each model's training minutes and ms per case.
+prints the seen test and unseen MSE of IF, VF, the points, the points the comparison trains
+beside them (with the path where RUN has none, without it where RUN has it), the label
+oracle and the mean training curve, with their ratios to IF, and each model's training
+minutes and ms per case.
 """
 
 from __future__ import annotations
@@ -22,12 +24,12 @@ import sys
 from gmvh_core.learn.evaluate import comparison
 from gmvh_core.learn.run import load_run
 
-ROWS = ("if", "vf", "points", "material_mean", "mean_curve")
+ROWS = ("if", "vf", "points", "points_path", "points_paper", "material_mean", "mean_curve")
 
 
 def cells(row: dict[str, dict[str, float | None]], part: str) -> str:
     out = []
-    for m in ROWS:
+    for m in (m for m in ROWS if m in row):
         got, ratio = row[m].get(f"{part}_mse"), row[m].get(f"{part}_ratio_to_if")
         if got is not None and ratio is not None:
             out.append(f"{m} {got:.4f} ({ratio:.3f})")
@@ -43,7 +45,7 @@ def main(runs: list[str]) -> None:
         if run.split.unseen:
             print(f"{head}: unseen MSE (/ IF): {cells(row, 'unseen')}", flush=True)
         cost = ", ".join(f"{m} {row[m]['train_minutes']:.1f} min, {row[m]['ms_per_case']:.2f} ms"
-                         for m in ("if", "vf", "points"))  # fmt: skip
+                         for m in ROWS[:5] if m in row)  # fmt: skip
         print(f"{head}: training minutes and ms per case: {cost}", flush=True)
 
 

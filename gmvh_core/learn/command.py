@@ -255,6 +255,11 @@ def evaluate_summary(m: dict[str, Any]) -> list[str]:
     if points:
         test, unseen = f(points.get("test_ratio_to_if")), f(points.get("unseen_ratio_to_if"))
         lines.append(f"  points / IF: test {test}, unseen {unseen} (below 1: points do better)")
+    for model, name in (("points_path", "with the motion path"), ("points_paper", "the paper's")):
+        r = row.get(model)
+        if r:
+            test, unseen = f(r.get("test_ratio_to_if")), f(r.get("unseen_ratio_to_if"))
+            lines.append(f"  points ({name}) / IF: test {test}, unseen {unseen}")
     inits = m.get("comparison_inits") or {}
     if inits.get("models"):
         p = inits["models"]["points"]

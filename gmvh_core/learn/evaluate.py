@@ -302,12 +302,33 @@ def material_mean(
     return _floor("material_mean", norm, mse, None)
 
 
+# the motion path of the comparison's "points_path" row (`gmvh train --motion-path 32`, the
+# rows design; what it reaches against the paper's model: docs/RESULTS.md)
+PATH_CHANNELS = 32
+
+
+def other_points(cfg: TrainConfig) -> tuple[str, dict[str, Any]] | None:
+    """The tracked-points model the comparison trains beside the main run: with the motion
+    path where the main run is the paper's model ("points_path"), the paper's where the main
+    run has the path ("points_paper"); None where no path can be had (force_window phase)."""
+    if cfg.model != "points" or cfg.force_window != "tracked":
+        return None
+    if cfg.motion_path:
+        return "points_paper", dict(NO_MOTION_PATH)
+    return "points_path", {"motion_path": PATH_CHANNELS, "motion_design": "rows"}
+
+
 def comparison(
-    main: TrainedRun, both_norms: bool, main_score: dict[str, Any] | None = None
+    main: TrainedRun,
+    both_norms: bool,
+    main_score: dict[str, Any] | None = None,
+    with_other: bool = True,
 ) -> dict[str, dict[str, Any]]:
-    """norm -> model -> scores, for IF, VF and tracked points on the main run's split.
-    `main_score`: the main run's `score_force_run`, already made (its row takes a copy: one run
-    timed twice gave two ms/case, 1.76 and 2.17, and the report printed the second)."""
+    """norm -> model -> scores, for IF, VF and tracked points on the main run's split, and (at
+    the main run's force scaling, unless `with_other` is False) the points with the motion path
+    or without it, whichever the main run is not (`other_points`). `main_score`: the main
+    run's `score_force_run`, already made (its row takes a copy: one run timed twice gave two
+    ms/case, 1.76 and 2.17, and the report printed the second)."""
     norms = [main.cfg.force_norm]
     if both_norms:
         norms += [n for n in ("clip", "dataset") if n != main.cfg.force_norm]
@@ -321,6 +342,9 @@ def comparison(
                 continue
             run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
+        other = other_points(main.cfg) if with_other and norm == main.cfg.force_norm else None
+        if other is not None:
+            row[other[0]] = score_force_run(ablation(main, f"{other[0]}_{norm}", **other[1]))
         row["mean_curve"] = mean_curve(train, held, norm)
         row["material_mean"] = material_mean(main, train, held["test"], norm)
         for part in ("test", "unseen"):

@@ -11,6 +11,7 @@ import numpy as np
 from gmvh_core.io import atomic_write_bytes, atomic_write_text
 from gmvh_core.learn.run import TrainedRun
 from gmvh_core.report import (
+    PATH_NOTE,
     classifier_epochs,
     classifier_input_text,
     classifier_pairs_text,
@@ -181,6 +182,11 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
             "ms/case times the model alone on one clip already in memory (no video decoding, "
             "no tracking); train min is this machine's wall time.",
         ]
+        rows = metrics["comparison"].values()
+        if any({"points_path", "points_paper"} & set(row) for row in rows):
+            which = ("`points_path` and `points_paper`: the points with and without the motion "
+                     "path, whichever the main run (`points`) is not. ")  # fmt: skip
+            lines += ["", which + PATH_NOTE]
     return lines
 
 

@@ -69,3 +69,33 @@ def test_a_crafted_report_sources_line_reads_as_none(tmp_path: Path) -> None:
     assert _recorded_sources(report) is None
     report.write_bytes(b"# study\n\xff\xfe not UTF-8\n")
     assert _recorded_sources(report) is None
+
+
+def _row(test: float) -> dict[str, float]:
+    return {"test_mse": test, "unseen_mse": 2 * test, "test_ratio_to_if": test / 0.1,
+            "unseen_ratio_to_if": test / 0.1, "train_minutes": 1.0, "ms_per_case": 1.0}  # fmt: skip
+
+
+def test_the_study_report_names_the_points_with_and_without_the_motion_path() -> None:
+    """REPORT.md's comparison: the points with the motion path are not the paper's (no paper
+    numbers beside them); the paper's model is, whichever of the two the study's main run is.
+    A study evaluated before the second points row shows the three rows it has."""
+    from gmvh_core.report import MODEL_NAMES, comparison_section, paper_reference
+
+    paper = paper_reference()
+    base = {"if": _row(0.1), "vf": _row(0.09), "points": _row(0.11)}
+    for other, main_is in (("points_path", "the paper's"), ("points_paper", "the path")):
+        lines = comparison_section({"comparison": {"clip": {**base, other: _row(0.08)}}}, paper)
+        rows = [ln for ln in lines if ln.startswith("| tracked points")]
+        path = next(ln for ln in rows if ln.startswith(f"| {MODEL_NAMES['points_path']}"))
+        plain = next(ln for ln in rows if ln.startswith(f"| {MODEL_NAMES['points']} |")
+                     or ln.startswith(f"| {MODEL_NAMES['points_paper']}"))  # fmt: skip
+        assert len(rows) == 2, main_is
+        assert path.endswith("| n/a | n/a | n/a | n/a |")
+        assert plain.endswith(f"| {paper['mse']['points']['test']} | "
+                              f"{paper['mse']['points']['unseen']} | 0.956 | 0.812 |")  # fmt: skip
+        assert ("0.0800" in path) == (other == "points_path"), main_is
+        assert any("cannot say when in the clip" in ln for ln in lines)
+    old = comparison_section({"comparison": {"clip": base}}, paper)
+    assert sum(ln.startswith("| tracked points") for ln in old) == 1
+    assert not any("cannot say when in the clip" in ln for ln in old)

@@ -440,7 +440,8 @@ def test_the_evaluate_summary_reads_the_comparison() -> None:
     metrics = {
         "main": {"force_norm": "clip", "test_mse": 0.05, "unseen_mse": 0.08},
         "comparison": {"clip": {"if": row, "vf": {"test_mse": 0.07, "unseen_mse": None},
-                                "points": {"test_ratio_to_if": 0.8333, "unseen_ratio_to_if": 0.8}}},
+                                "points": {"test_ratio_to_if": 0.8333, "unseen_ratio_to_if": 0.8},
+                                "points_path": {"test_ratio_to_if": 0.7, "unseen_ratio_to_if": 0.6}}},
         "classifier": {"test_accuracy": 1.0},
     }  # fmt: skip
     assert evaluate_summary(metrics) == [
@@ -448,6 +449,7 @@ def test_the_evaluate_summary_reads_the_comparison() -> None:
         "  IF (one frame): test 0.0600, unseen 0.1000",
         "  VF (video): test 0.0700, unseen n/a",
         "  points / IF: test 0.8333, unseen 0.8000 (below 1: points do better)",
+        "  points (with the motion path) / IF: test 0.7000, unseen 0.6000",
         "classifier (video + force -> material): test accuracy 1.0000",
     ]
 

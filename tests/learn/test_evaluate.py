@@ -20,6 +20,7 @@ from gmvh_core.learn.evaluate import (
     CLASSIFIER_CHANGES,
     CLASSIFIER_EPOCHS,
     CLASSIFIER_PATIENCE,
+    PATH_CHANNELS,
     ablation,
     classifier_run,
     evaluate_run,
@@ -52,8 +53,15 @@ def test_evaluate_writes_everything_and_reuses_ablations(
     assert math.isfinite(main["test_mse"]) and math.isfinite(main["unseen_mse"])
     assert main["ms_per_case"] > 0
     assert set(m["comparison"]) == {"clip", "dataset"}
+    floors = {"mean_curve", "material_mean"}
+    # the points with the motion path beside the paper's model, at the main run's scaling
+    assert set(m["comparison"]["clip"]) == {"if", "vf", "points", "points_path", *floors}
+    assert set(m["comparison"]["dataset"]) == {"if", "vf", "points", *floors}
+    path = load_run(run / "ablations" / "points_path_clip")
+    assert (path.cfg.motion_path, path.cfg.motion_design) == (PATH_CHANNELS, "rows")
+    assert path.split.test == load_run(run).split.test
+    assert math.isfinite(m["comparison"]["clip"]["points_path"]["test_ratio_to_if"])
     for row in m["comparison"].values():
-        assert set(row) == {"if", "vf", "points", "mean_curve", "material_mean"}
         assert row["mean_curve"]["test_mse"] > 0
         # (knowing each clip's material need not help with a few clips of each: the tiny set's
         # tracked span read 0.1050 against the mean curve's 0.1027)
@@ -74,6 +82,7 @@ def test_evaluate_writes_everything_and_reuses_ablations(
         assert (run / "figures" / f"{fig}.png").stat().st_size > 1000
     report = (run / "report.md").read_text()
     assert "| if |" in report and "Latent size sweep" in report
+    assert "| points_path |" in report and "cannot say when in the clip" in report
     # (the markdown names the code, as metrics.json does: it named none)
     assert f"Made by gmvh at commit `{m['provenance']['git_commit']}`" in report
     # the tiny clips have no settled beds on record: split by clip, and the report says so
@@ -85,6 +94,7 @@ def test_evaluate_writes_everything_and_reuses_ablations(
         "if_dataset",
         "latent_2",
         "points_dataset",
+        "points_path_clip",
         "vf_clip",
         "vf_dataset",
     ]

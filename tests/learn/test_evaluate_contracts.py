@@ -343,7 +343,7 @@ def test_each_method_is_compared_to_if_by_its_mse_over_ifs(evaluated: tuple[Path
     """comparison[norm][model][part_ratio_to_if] = the model's MSE / IF's (None where the
     model has none: the label oracle on unseen clips)."""
     row = evaluated[1]["comparison"]["clip"]
-    assert set(row) == {"if", "vf", "points", "mean_curve", "material_mean"}
+    assert set(row) == {"if", "vf", "points", "points_path", "mean_curve", "material_mean"}
     for model, s in row.items():
         for part in ("test", "unseen"):
             if s[f"{part}_mse"] is None:

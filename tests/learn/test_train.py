@@ -87,7 +87,7 @@ def test_a_motion_path_it_cannot_have_is_refused(changes: dict[str, object], mat
 def test_a_motion_path_run_trains_its_baselines_without_one(
     tiny: Tiny, tmp_path: Path, design: str
 ) -> None:
-    from gmvh_core.learn.evaluate import ablation
+    from gmvh_core.learn.evaluate import ablation, other_points
 
     out = train_run(_cfg(tiny, epochs=2, motion_path=4, motion_design=design), tmp_path / "run")
     run = load_run(out)
@@ -96,6 +96,11 @@ def test_a_motion_path_run_trains_its_baselines_without_one(
     assert run.predict(ex.x).shape == (len(ex), 405) and np.isfinite(run.predict(ex.x)).all()
     baseline = ablation(run, "if_clip", model="if").cfg
     assert (baseline.motion_path, baseline.motion_design) == (0, "rows")
+    # evaluate's comparison trains the paper's model beside it on the same split
+    name, changes = other_points(run.cfg)  # type: ignore[misc]
+    paper = ablation(run, f"{name}_clip", **changes)
+    assert name == "points_paper" and paper.cfg.motion_path == 0 and paper.model.motion is None  # type: ignore[union-attr]
+    assert other_points(replace(run.cfg, force_window="phase", **NO_MOTION_PATH)) is None
     assert run.cfg.motion_design == design
     assert (run.model.motion.grid is None) == (design == "rows")  # type: ignore[union-attr]
     if design == "grid":
