@@ -441,7 +441,8 @@ def test_the_evaluate_summary_reads_the_comparison() -> None:
         "main": {"force_norm": "clip", "test_mse": 0.05, "unseen_mse": 0.08},
         "comparison": {"clip": {"if": row, "vf": {"test_mse": 0.07, "unseen_mse": None},
                                 "points": {"test_ratio_to_if": 0.8333, "unseen_ratio_to_if": 0.8},
-                                "points_path": {"test_ratio_to_if": 0.7, "unseen_ratio_to_if": 0.6}}},
+                                "points_path": {"test_ratio_to_if": 0.7,
+                                                "unseen_ratio_to_if": 0.6}}},
         "classifier": {"test_accuracy": 1.0},
     }  # fmt: skip
     assert evaluate_summary(metrics) == [
