@@ -11,12 +11,8 @@ from gmvh_core.errors import GmvhError
 # test): the fewest `gmvh embed` can calibrate on (the spread within a material needs 2)
 MIN_CLIPS = 4
 # what a study made before a setting existed (its pipeline.json without the key) was made with
-STUDY_BEFORE: dict[str, Any] = {
-    "inits": 1,
-    "features": "pos",
-    "motion_path": 0,
-    "motion_design": "grid",  # (read only where motion_path is not 0)
-}
+# (motion_design: study_before's, which depends on motion_path)
+STUDY_BEFORE: dict[str, Any] = {"inits": 1, "features": "pos", "motion_path": 0}
 # the `gmvh reproduce` flag of each study setting a user gives (the others come with --preset)
 STUDY_FLAGS = {
     "clips": "--clips",
@@ -27,6 +23,16 @@ STUDY_FLAGS = {
     "motion_path": "--motion-path",
     "motion_design": "--motion-design",
 }
+
+
+def study_before(made: dict[str, Any]) -> dict[str, Any]:
+    """STUDY_BEFORE for a study's stored config `made`: its motion design as a run's is read
+    (`arch_before`: the grid where it had a path, as made now where it had none)."""
+    from gmvh_core.learn.config import arch_before
+
+    return {**STUDY_BEFORE, "motion_design": arch_before(made)["motion_design"]}
+
+
 MIN_BOOTSTRAP = 20  # `gmvh estimate`'s fewest bootstrap draws: fewer give no 5-95% interval
 # (one draw gave [1.196, 1.196] around an estimate of 0.979)
 BOOTSTRAP_DRAWS = 200  # `gmvh estimate`'s bootstrap draws unless told (the workbench's too)
@@ -78,14 +84,9 @@ class PipelineConfig:
         mp = self.motion_path
         if isinstance(mp, bool) or not isinstance(mp, int) or mp < 0:
             raise GmvhError(None, f"motion_path must be an integer >= 0, not {mp!r}")
-        from gmvh_core.learn.config import MOTION_DESIGNS
+        from gmvh_core.learn.config import check_motion_design
 
-        if self.motion_design not in MOTION_DESIGNS:
-            raise GmvhError(None, f"motion_design must be one of {', '.join(MOTION_DESIGNS)}, "
-                            f"not {self.motion_design!r}")  # fmt: skip
-        if not mp and self.motion_design != "rows":
-            raise GmvhError(None, f"motion_design {self.motion_design!r} needs a motion path "
-                            "(motion_path > 0)")  # fmt: skip
+        check_motion_design(mp, self.motion_design, None)
 
     @property
     def materials(self) -> tuple[str, ...]:

@@ -391,7 +391,7 @@ def _catalog(data: Path) -> Any:
 def study_command(state: dict[str, Any], out: Path) -> str:
     """The `gmvh reproduce` command line of the study in `state` (options that differ from the
     preset's defaults are spelled out)."""
-    from gmvh_core.presets import PRESETS, STUDY_BEFORE, STUDY_FLAGS
+    from gmvh_core.presets import PRESETS, STUDY_FLAGS, study_before
 
     preset = str(state.get("preset"))
     cfg = state.get("config", {})
@@ -405,10 +405,8 @@ def study_command(state: dict[str, Any], out: Path) -> str:
         argv += ["--frames", str(frames)]
     if cfg.get("baselines") is False and (default is None or default.baselines):
         argv.append("--skip-baselines")
-    for key, before in STUDY_BEFORE.items():  # (absent in studies from before the setting)
-        if key == "motion_design" and not cfg.get("motion_path"):
-            continue  # (no path: no design read)
-        value = cfg.get(key, before)
+    for key, before in study_before(cfg).items():  # (absent in studies from before the
+        value = cfg.get(key, before)  # setting)
         if value != (getattr(default, key) if default is not None else before):
             argv += [STUDY_FLAGS[key], str(value)]
     # (`gmvh publish .` names the folder, not ''; a symlink to the study keeps its own name)

@@ -33,10 +33,10 @@ from gmvh_core.parallel import DIE_WITH_ENV, EXECUTORS, release_ray
 from gmvh_core.presets import (
     MIN_CLIPS,
     PRESETS,
-    STUDY_BEFORE,
     STUDY_FLAGS,
     PipelineConfig,
     get_preset,
+    study_before,
 )
 from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
@@ -457,9 +457,7 @@ def _load_state(out: Path, cfg: PipelineConfig) -> dict[str, Any]:
         cfg_old = old.get("config")
         made: dict[str, Any] = cfg_old if isinstance(cfg_old, dict) else {}
         if made:  # (a study from before a setting: as it was made)
-            made = {**STUDY_BEFORE, **made}
-            if not made.get("motion_path") and not new["motion_path"]:
-                made["motion_design"] = new["motion_design"]  # (no path: no design read)
+            made = {**study_before(made), **made}
         diff = [_setting(k, made[k], new[k]) for k in new
                 if k in made and k not in RESUME_FREE and made[k] != new[k]]  # fmt: skip
         stages_old = old.get("stages", {})

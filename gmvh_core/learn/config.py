@@ -63,6 +63,16 @@ def arch_before(made: dict[str, Any]) -> dict[str, Any]:
     return {**ARCH_BEFORE, "motion_design": "grid" if path else "rows"}
 
 
+def check_motion_design(motion_path: int, design: Any, where: Path | str | None) -> None:
+    """A GmvhError unless `design` is a motion design, and "rows" where there is no path (two
+    runs without one would differ in a field that changes nothing)."""
+    if design not in MOTION_DESIGNS:
+        raise GmvhError(where, f"motion_design must be one of {', '.join(MOTION_DESIGNS)}, not "
+                        f"{design!r}")  # fmt: skip
+    if not motion_path and design != "rows":
+        raise GmvhError(where, f"motion_design {design!r} needs a motion path (motion_path > 0)")
+
+
 # the fields every config.json has held since the first: one without them was cut or edited
 # (a missing input_shape took the default's and blamed the checkpoint's "another config");
 # "data" and "tracks" too, whose absence the run's loader names with the way to put them back
@@ -175,13 +185,7 @@ class TrainConfig:
                             f"rest trains), not {got}")  # fmt: skip
         if self.motion_path < 0:
             raise GmvhError(where, f"motion_path must be >= 0, not {self.motion_path}")
-        if self.motion_design not in MOTION_DESIGNS:
-            raise GmvhError(where, f"motion_design must be one of {', '.join(MOTION_DESIGNS)}, "
-                            f"not {self.motion_design!r}")  # fmt: skip
-        if not self.motion_path and self.motion_design != "rows":  # (two runs without a path
-            # would differ in a field that changes nothing)
-            raise GmvhError(where, f"motion_design {self.motion_design!r} needs a motion path "
-                            "(motion_path > 0)")  # fmt: skip
+        check_motion_design(self.motion_path, self.motion_design, where)
         if self.motion_path and (self.model != "points" or self.force_window != "tracked"):
             raise GmvhError(where, "motion_path needs the points model and force_window "
                             f"'tracked' (its force at the tracked steps), not model "

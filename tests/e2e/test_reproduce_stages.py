@@ -382,9 +382,11 @@ def test_a_motion_path_reaches_the_train_stage_and_the_study_command(tmp_path: P
     config = json.loads(json.dumps(get_preset("gm15", motion_path=16).__dict__))
     assert study_command({"preset": "gm15", "config": config}, tmp_path / "s").endswith(
         "--motion-path 16 --out s")  # fmt: skip
-    from gmvh_core.presets import STUDY_BEFORE, STUDY_FLAGS
+    from gmvh_core.presets import STUDY_FLAGS, study_before
 
-    assert set(STUDY_BEFORE) <= set(STUDY_FLAGS)  # (REPORT.md's command spells each as its flag)
+    assert set(study_before({"motion_path": 16})) <= set(
+        STUDY_FLAGS
+    )  # (REPORT.md's command spells each as its flag)
     study = _study_before(tmp_path, "motion_path")
     assert _load_state(study, get_preset("gm15"))["stages"]  # (resumed as made)
     with pytest.raises(GmvhError, match="made with --motion-path 0, not 16"):
