@@ -30,6 +30,8 @@ MODEL_NAMES = {
     "material_mean": "label oracle: the material's mean training curve",
     "mean_curve": "floor: the mean training curve for every clip",
 }
+# the paper_reference.toml row of each comparison row the paper has
+PAPER_ROWS = {"if": "IF", "vf": "VF", "points": "points", "points_paper": "points"}
 
 
 def made_by(rec: dict[str, Any]) -> list[str]:
@@ -122,23 +124,21 @@ def comparison_section(
             "ms/case | paper test | paper unseen | paper test / IF | paper unseen / IF |",
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        main_has_path = "points_paper" in row  # (the study's points model has the path)
+        ref = pm["IF"]
         for model in ("if", "vf", "points", "points_path", "points_paper"):
             if model.startswith("points_") and model not in row:  # (studies evaluated
                 continue  # before the other points row have none)
-            s, ref = row[model], pm["IF"]
-            name = MODEL_NAMES[model]
-            paper = {"if": "IF", "vf": "VF", "points": "points", "points_paper": "points"}
-            key = paper.get(model) if not (model == "points" and main_has_path) else None
-            if model == "points" and main_has_path:
-                name = MODEL_NAMES["points_path"]
+            s = row[model]
+            # what the row is: the main run's points are the path's where the paper's model
+            # is the other row; the path has no paper numbers
+            shown = "points_path" if model == "points" and "points_paper" in row else model
             cols = " | n/a | n/a | n/a | n/a |"
-            if key is not None:
-                p = pm[key]
+            if shown in PAPER_ROWS:
+                p = pm[PAPER_ROWS[shown]]
                 cols = (f" | {p['test']} | {p['unseen']} | {p['test'] / ref['test']:.3f}"
                         f" | {p['unseen'] / ref['unseen']:.3f} |")  # fmt: skip
             lines.append(
-                f"| {name} | {_fmt(s.get('test_mse'))} | {_fmt(s.get('unseen_mse'))}"
+                f"| {MODEL_NAMES[shown]} | {_fmt(s.get('test_mse'))} | {_fmt(s.get('unseen_mse'))}"
                 f" | {_fmt(s.get('test_ratio_to_if'), 3)} | {_fmt(s.get('unseen_ratio_to_if'), 3)}"
                 f" | {_fmt(s.get('train_minutes'), 2)} | {_fmt(s.get('ms_per_case'), 2)}" + cols
             )

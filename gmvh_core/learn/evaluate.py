@@ -322,11 +322,10 @@ def comparison(
     main: TrainedRun,
     both_norms: bool,
     main_score: dict[str, Any] | None = None,
-    with_other: bool = True,
 ) -> dict[str, dict[str, Any]]:
     """norm -> model -> scores, for IF, VF and tracked points on the main run's split, and (at
-    the main run's force scaling, unless `with_other` is False) the points with the motion path
-    or without it, whichever the main run is not (`other_points`). `main_score`: the main
+    the main run's force scaling) the points with the motion path or without it, whichever the
+    main run is not (`other_points`). `main_score`: the main
     run's `score_force_run`, already made (its row takes a copy: one run timed twice gave two
     ms/case, 1.76 and 2.17, and the report printed the second)."""
     norms = [main.cfg.force_norm]
@@ -342,7 +341,7 @@ def comparison(
                 continue
             run = ablation(main, f"{model}_{norm}", model=model, force_norm=norm)
             row[model] = score_force_run(run)
-        other = other_points(main.cfg) if with_other and norm == main.cfg.force_norm else None
+        other = other_points(main.cfg) if norm == main.cfg.force_norm else None
         if other is not None:
             row[other[0]] = score_force_run(ablation(main, f"{other[0]}_{norm}", **other[1]))
         row["mean_curve"] = mean_curve(train, held, norm)
