@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 PROPERTIES_JSON, PROPERTIES_MD = "properties.json", "properties.md"
 METRICS = (
     "unseen_size_rho",
+    "unseen_size_rho_clips",
     "unseen_density_video_rho",
     "unseen_density_force_rho",
     "unseen_density_force_size_rho",

@@ -54,6 +54,17 @@ def force_density(
                            np.asarray(emb.depth_m, dtype=float), log_size, z, pcs)  # fmt: skip
 
 
+def clip_rho(
+    pred: np.ndarray, materials: list[str], truth: dict[str, float], names: list[str]
+) -> float:
+    """Spearman of every clip's estimate in `names`' materials against its material's truth
+    (ties in truth: one value a material): what single videos' estimates order, where
+    `rho_on` orders the materials' means (with 5 materials one swap moves that by 0.1)."""
+    mats = np.asarray(materials)
+    keep = np.isin(mats, [n for n in names if n in truth]) & np.isfinite(pred)
+    return spearman(pred[keep], np.array([truth[m] for m in mats[keep]]))
+
+
 def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[str, Any]:
     """Calibrate on seen-train, score on the unseen materials: rhos, OOD rates, estimates."""
     cal = calibrate(emb, known, cfg)
@@ -77,6 +88,7 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     return {
         "unseen_materials": unseen,
         "unseen_size_rho": rho_on(size_m, true_size, unseen),
+        "unseen_size_rho_clips": clip_rho(size_p, emb.materials, true_size, unseen),
         "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
         "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
         "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),

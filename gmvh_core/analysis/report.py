@@ -22,6 +22,7 @@ LOMO_PROPS = ("size_rel", "density_video_rel", "density_force", "density_force_s
               "density_force_tracks", "density_force_auto")  # fmt: skip
 COLUMNS = (
     ("unseen_size_rho", "size rho (unseen)"),
+    ("unseen_size_rho_clips", "size rho, each unseen clip (not its material's mean)"),
     ("unseen_density_video_rho", "density rho, video (unseen)"),
     ("unseen_density_force_rho", "density rho, force / latent law (unseen)"),
     ("unseen_density_force_size_rho", "density rho, force / size law (unseen)"),

@@ -905,6 +905,8 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert set(res["summary"]) == {"trained", "pca_tracks", "visibility_pca", "first_frame",
                                    "first_step_pca", "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
+    assert res["summary"]["trained"]["unseen_size_rho_clips"][2] == 2  # (and of every clip)
+    assert "size rho, each unseen clip" in (tiny_run.run / "properties.md").read_text()
     # (c') reads the first step of motion (the first step itself, the seeding grid, read n/a)
     assert res["summary"]["first_step_pca"]["unseen_size_rho"][2] == 1
     # (c) is a trained first-frame (IF) model per seed, with the trained seeds' splits

@@ -627,3 +627,21 @@ def test_a_latent_larger_than_its_within_material_spread_is_said(
     with caplog.at_level("WARNING"):
         _cal(raw, mats, splits)  # (16 clips each of 5 materials, l = 3: no word)
     assert "degrees of freedom" not in caplog.text
+
+
+def test_clip_rho_orders_single_clips_not_the_means() -> None:
+    from gmvh_core.analysis.evaluate import clip_rho, per_material, rho_on
+
+    truth = {"u1": 1.0, "u2": 2.0, "u3": 3.0, "seen": 9.0}
+    mats = ["u1"] * 3 + ["u2"] * 3 + ["u3"] * 3 + ["seen"] * 2
+    # every material's mean in order, but its clips spread over the others' ranges
+    pred = np.array([0.0, 1.0, 2.6, 1.5, 2.0, 2.5, 1.2, 3.0, 4.5, 0.0, 0.0])
+    names = ["u1", "u2", "u3"]
+    assert rho_on(per_material(pred, mats), truth, names) == pytest.approx(1.0)
+    got = clip_rho(pred, mats, truth, names)  # (the seen clips are left out)
+    want = spearman(pred[:9], np.repeat([1.0, 2.0, 3.0], 3))
+    assert got == pytest.approx(want) and 0.0 < got < 0.9
+    pred[1] = math.nan  # a clip without an estimate is left out, not ranked
+    assert clip_rho(pred, mats, truth, names) == pytest.approx(
+        spearman(np.delete(pred[:9], 1), np.delete(np.repeat([1.0, 2.0, 3.0], 3), 1))
+    )
