@@ -123,11 +123,15 @@ class MotionPath(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         alive = x[:, -1:]
         both = alive[:, :, 1:] * alive[:, :, :-1]  # B 1 T-1 R N
-        step = (x[:, :2, 1:] - x[:, :2, :-1]) * both * VEL_SCALE
+        # (in place where it can be: every temporary of the clip's size is a fresh allocation,
+        # which cost more at batch 1 than the arithmetic; VEL_SCALE after the rows' sums)
+        step = torch.diff(x[:, :2], dim=2).mul_(both)  # B 2 T-1 R N
         if self.grid is not None:
-            h = self.grid(torch.cat([step, both], 1)).mean(-1)  # B ch T-1 R'
+            h = self.grid(torch.cat([step.mul_(VEL_SCALE), both], 1)).mean(-1)  # B ch T-1 R'
         else:  # (lost points' steps are zeros: a row's means count them as still)
-            h = torch.cat([step.mean(-1), step.abs().mean(-1), both.mean(-1)], 1)  # B 5 T-1 R
+            k = VEL_SCALE / x.shape[-1]
+            mean, size = step.sum(-1).mul_(k), step.abs_().sum(-1).mul_(k)
+            h = torch.cat([mean, size, both.mean(-1)], 1)  # B 5 T-1 R
         h = self.time(h.transpose(2, 3).flatten(1, 2))  # B 1 T-1
         return nn.functional.interpolate(h, self.n, mode="linear", align_corners=True)[:, 0]
 
