@@ -29,7 +29,7 @@ from gmvh_core.analysis.embed import (
     embed_run,
     load_known,
 )
-from gmvh_core.analysis.evaluate import score_latents
+from gmvh_core.analysis.evaluate import paired_clip_bootstrap, score_latents, true_sizes
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.ood import knn_distance, loo_false_alarms, ood_scores
 from gmvh_core.analysis.pairs import FEW_RANKED
@@ -53,6 +53,7 @@ METRICS = (
     "ood_rate_seen_heldout_loo",
     "ood_rate_seen_heldout_loo_force",
 )
+CLIP_RESAMPLES = 2000  # bootstrap resamples of the unseen clips, trained against each control
 
 
 @dataclass
@@ -130,6 +131,25 @@ def method_scores(run: Any, emb: Embedding, known: Known, cfg: AnalyzeConfig) ->
     out["chance"] = [
         score_latents(emb.with_raw(controls.chance(emb, dim, seed)), known, cal) for seed in seeds
     ]
+    return out
+
+
+def clip_comparison(per_seed: dict[str, list], known: Known, seed: int) -> dict[str, list]:
+    """The trained latent against each control on every unseen clip's size estimate: one paired
+    bootstrap per trained seed (against the control's same seed, or its one entry where it has
+    no seeds), resampled with `seed` and the trained seed's index."""
+    truth = true_sizes(known)
+    trained = per_seed["trained"]
+    out: dict[str, list] = {}
+    for method, runs in per_seed.items():
+        if method == "trained":
+            continue
+        out[method] = [
+            paired_clip_bootstrap(t.get("unseen_size_by_clip") or {},
+                                  runs[min(i, len(runs) - 1)].get("unseen_size_by_clip") or {},
+                                  truth, CLIP_RESAMPLES, seed + i)
+            for i, t in enumerate(trained)
+        ]  # fmt: skip
     return out
 
 
@@ -335,6 +355,7 @@ def analyze(run_dir: str | Path, cfg: AnalyzeConfig) -> dict[str, Any]:
         "config": {k: v for k, v in asdict(cfg).items() if k != "calibration"},
         "calibration": asdict(cfg.calibration),
         "summary": summarize(per_seed),
+        "clip_comparison": clip_comparison(per_seed, known, run.cfg.seed),
         "per_seed": per_seed,
         "density_only": density_only_report(emb, known, groups, cfg.calibration),
         "ood_own": own_ood_report(emb, cal),

@@ -30,6 +30,11 @@ def per_material(values: np.ndarray, materials: list[str]) -> dict[str, float]:
     return out
 
 
+def true_sizes(known: Known) -> dict[str, float]:
+    """What a size estimate is ranked against: log mm from the catalog, else the class marks."""
+    return {m: math.log(v) for m, v in known.size_mm.items()} or dict(known.size_class)
+
+
 def rho_on(pred: dict[str, float], truth: dict[str, float], names: list[str]) -> float:
     names = [n for n in names if n in pred and n in truth]
     return spearman(np.array([pred[n] for n in names]), np.array([truth[n] for n in names]))
@@ -65,6 +70,37 @@ def clip_rho(
     return spearman(pred[keep], np.array([truth[m] for m in mats[keep]]))
 
 
+def paired_clip_bootstrap(
+    a: dict[str, float],
+    b: dict[str, float],
+    truth: dict[str, float],
+    resamples: int,
+    seed: int,
+) -> dict[str, float]:
+    """Spearman of a's clip estimates minus b's, over the clips both have (keys material/clip;
+    `truth` by material), with a bootstrap of the same resampled clips for both (drawn within
+    each material, so that every resample holds every material as often): the observed
+    difference, its 2.5 and 97.5 percentiles and the share of resamples where a ranks higher."""
+    keys = sorted(k for k in set(a) & set(b) if k.split("/")[0] in truth)
+    mats = np.array([k.split("/")[0] for k in keys])
+    va, vb = np.array([a[k] for k in keys]), np.array([b[k] for k in keys])
+    t = np.array([truth[m] for m in mats])
+    nan = {"diff": math.nan, "lo": math.nan, "hi": math.nan, "share_above": math.nan}
+    if len(set(mats)) < 3:
+        return {**nan, "clips": len(keys)}
+    rng = np.random.default_rng(seed)
+    groups = [np.flatnonzero(mats == m) for m in sorted(set(mats))]
+    diffs = np.empty(resamples)
+    for i in range(resamples):
+        idx = np.concatenate([rng.choice(g, len(g)) for g in groups])
+        diffs[i] = spearman(va[idx], t[idx]) - spearman(vb[idx], t[idx])
+    diffs = diffs[np.isfinite(diffs)]  # (a resample with one side constant: no rank)
+    lo, hi = np.percentile(diffs, [2.5, 97.5]) if len(diffs) else (math.nan, math.nan)
+    return {"diff": spearman(va, t) - spearman(vb, t), "lo": float(lo), "hi": float(hi),
+            "share_above": float((diffs > 0).mean()) if len(diffs) else math.nan,
+            "clips": len(keys)}  # fmt: skip
+
+
 def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[str, Any]:
     """Calibrate on seen-train, score on the unseen materials: rhos, OOD rates, estimates."""
     cal = calibrate(emb, known, cfg)
@@ -80,7 +116,7 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
     form = law.form if law is not None else None
     force_auto_m = per_material(force_density(emb, cal, size_p, z, form), emb.materials)
     level_m = per_material(np.log(emb.force_n / np.maximum(emb.depth_m, 1e-9) ** 2), emb.materials)
-    true_size = {m: math.log(v) for m, v in known.size_mm.items()} or known.size_class
+    true_size = true_sizes(known)
     true_dens = {m: math.log(v) for m, v in known.density_kg_m3.items()} or known.density_class
     flags = ood_flags(emb, cal, z)
     split = np.asarray(emb.splits)
@@ -89,6 +125,8 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_materials": unseen,
         "unseen_size_rho": rho_on(size_m, true_size, unseen),
         "unseen_size_rho_clips": clip_rho(size_p, emb.materials, true_size, unseen),
+        "unseen_size_by_clip": {k: float(v) for k, v, s in zip(emb.keys, size_p, emb.splits,
+                                strict=True) if s == "unseen" and math.isfinite(v)},  # fmt: skip
         "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
         "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
         "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),

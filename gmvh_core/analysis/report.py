@@ -200,6 +200,28 @@ def _force_law_note(res: dict[str, Any]) -> list[str]:
             "fits its own tracks basis and law, and may read another.", "", *rows]  # fmt: skip
 
 
+def _clip_table(comparison: dict[str, Any] | None, seeds: list[int]) -> list[str]:
+    """The trained latent against each control, clip by clip (analyze.clip_comparison)."""
+    if not comparison:  # (older files)
+        return []
+    lines = ["## The trained latent against each control, clip by clip", "",
+             "Spearman of every unseen clip's size estimate (not its material's mean) with its "
+             "material's size, the trained latent's minus the control's, for each trained seed "
+             "(against the control's same seed, or its one value), with the 2.5-97.5 percentiles "
+             "of a bootstrap that resamples the unseen clips within each material, the same "
+             "clips for both, and the share of resamples where the trained latent ranks higher.",
+             "", "| control | trained seed | clips | trained - control | 95% interval | share "
+             "of resamples above |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for method, rows in comparison.items():
+        for i, r in enumerate(rows):
+            lo, hi = _f(r["lo"]), _f(r["hi"])
+            interval = "n/a" if "n/a" in (lo, hi) else f"{lo} to {hi}"
+            seed = seeds[i] if i < len(seeds) else i
+            lines.append(f"| {method} | {seed} | {r['clips']} | {_f(r['diff'])} | {interval} | "
+                         f"{_f(r['share_above'])} |")  # fmt: skip
+    return [*lines, ""]
+
+
 def properties_markdown(res: dict[str, Any]) -> str:
     out = [f"# Property estimation: {res['run']}", "", *made_by(res),
            "Calibration on the seen-train clips only; rhos are Spearman over the unseen "
@@ -208,6 +230,7 @@ def properties_markdown(res: dict[str, Any]) -> str:
            *(f"Note: {n}." for n in res.get("notes") or []),
            *([""] if res.get("notes") else []),
            *_summary_table(res["summary"]), "", *_force_law_note(res), "",
+           *_clip_table(res.get("clip_comparison"), res.get("seed_values") or []),
            "## Materials that differ only in density", "",
            *_density_only(res["density_only"]), ""]  # fmt: skip
     if res.get("ood_own"):

@@ -906,7 +906,14 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
                                    "first_step_pca", "untrained", "chance"}  # fmt: skip
     assert res["summary"]["trained"]["unseen_size_rho"][2] == 2  # two seeds scored
     assert res["summary"]["trained"]["unseen_size_rho_clips"][2] == 2  # (and of every clip)
-    assert "size rho, each unseen clip" in (tiny_run.run / "properties.md").read_text()
+    md = (tiny_run.run / "properties.md").read_text()
+    assert "size rho, each unseen clip" in md and "against each control, clip by clip" in md
+    # the trained latent against each control on the same unseen clips, for each trained seed
+    unseen_clips = res["per_seed"]["trained"][0]["unseen_size_by_clip"]
+    assert unseen_clips and all(k.split("/")[0] in res["per_seed"]["trained"][0]
+                                ["unseen_materials"] for k in unseen_clips)  # fmt: skip
+    assert set(res["clip_comparison"]) == set(res["summary"]) - {"trained"}
+    assert all(len(rows) == 2 for rows in res["clip_comparison"].values())
     # (c') reads the first step of motion (the first step itself, the seeding grid, read n/a)
     assert res["summary"]["first_step_pca"]["unseen_size_rho"][2] == 1
     # (c) is a trained first-frame (IF) model per seed, with the trained seeds' splits

@@ -645,3 +645,26 @@ def test_clip_rho_orders_single_clips_not_the_means() -> None:
     assert clip_rho(pred, mats, truth, names) == pytest.approx(
         spearman(np.delete(pred[:9], 1), np.delete(np.repeat([1.0, 2.0, 3.0], 3), 1))
     )
+
+
+def test_paired_clip_bootstrap_tells_a_better_order_from_a_tie() -> None:
+    from gmvh_core.analysis.evaluate import paired_clip_bootstrap
+
+    rng = np.random.default_rng(0)
+    truth = {"u1": 1.0, "u2": 2.0, "u3": 3.0, "u4": 4.0}
+    keys = [f"{m}/c{i}" for m in truth for i in range(20)]
+    size = np.array([truth[k.split("/")[0]] for k in keys])
+    good = dict(zip(keys, size + rng.normal(0, 0.3, len(keys)), strict=True))
+    poor = dict(zip(keys, size + rng.normal(0, 2.0, len(keys)), strict=True))
+    r = paired_clip_bootstrap(good, poor, truth, 500, seed=1)
+    assert r["clips"] == 80 and r["lo"] > 0 and r["share_above"] > 0.99
+    assert r["lo"] <= r["diff"] <= r["hi"]
+    assert r == paired_clip_bootstrap(good, poor, truth, 500, seed=1)  # seeded
+    tie = paired_clip_bootstrap(good, dict(good), truth, 500, seed=1)
+    assert tie["diff"] == 0.0 and tie["lo"] == 0.0 == tie["hi"] and tie["share_above"] == 0.0
+    # only the clips both sides have, of materials with a truth; under 3 materials: no rank
+    part = paired_clip_bootstrap(good, {k: v for k, v in poor.items() if "u4" not in k},
+                                 truth, 100, seed=1)  # fmt: skip
+    assert part["clips"] == 60
+    few = paired_clip_bootstrap(good, good, {"u1": 1.0, "u2": 2.0}, 100, seed=1)
+    assert few["clips"] == 40 and math.isnan(few["diff"]) and math.isnan(few["lo"])
