@@ -125,8 +125,11 @@ def score_latents(emb: Embedding, known: Known, cfg: CalibrationConfig) -> dict[
         "unseen_materials": unseen,
         "unseen_size_rho": rho_on(size_m, true_size, unseen),
         "unseen_size_rho_clips": clip_rho(size_p, emb.materials, true_size, unseen),
-        "unseen_size_by_clip": {k: float(v) for k, v, s in zip(emb.keys, size_p, emb.splits,
-                                strict=True) if s == "unseen" and math.isfinite(v)},  # fmt: skip
+        "unseen_size_by_clip": {
+            k: float(v)
+            for k, v, s in zip(emb.keys, size_p, emb.splits, strict=True)
+            if s == "unseen" and math.isfinite(v)
+        },
         "unseen_density_video_rho": rho_on(dens_m, true_dens, unseen),
         "unseen_density_force_rho": rho_on(force_m, true_dens, unseen),
         "unseen_density_force_size_rho": rho_on(force_size_m, true_dens, unseen),
