@@ -139,7 +139,7 @@ def clip_comparison(per_seed: dict[str, list], known: Known, seed: int) -> dict[
     bootstrap per trained seed (against the control's same seed, or its one entry where it has
     no seeds), resampled with `seed` and the trained seed's index."""
     truth = true_sizes(known)
-    trained = per_seed["trained"]
+    trained = per_seed.get("trained") or []  # (none: nothing to compare)
     out: dict[str, list] = {}
     for method, runs in per_seed.items():
         if method == "trained":
