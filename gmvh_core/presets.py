@@ -87,6 +87,12 @@ class PipelineConfig:
         from gmvh_core.learn.config import check_motion_design
 
         check_motion_design(mp, self.motion_design, None)
+        if self.sim_frames is not None:  # (before a stage: the simulate stage's own refusal
+            # came with the study's "stage command failed" line after it)
+            from gmvh_core.sim.config import PRESETS as SIM_PRESETS
+
+            if self.sim_preset in SIM_PRESETS:
+                SIM_PRESETS[self.sim_preset].with_(frames=self.sim_frames).validate()
 
     @property
     def materials(self) -> tuple[str, ...]:

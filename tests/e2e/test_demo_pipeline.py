@@ -317,9 +317,24 @@ def test_a_study_killed_in_its_first_stage_resumes_and_one_that_failed_leaves_no
     that fails before any clip leaves no folder, so the corrected command runs."""
     out = tmp_path / "study"
     argv = ["reproduce", "--preset", "tiny", "--out", str(out), "--headless", "--workers", "1"]
-    assert main([*argv, "--frames", "3"]) == 2  # too few frames: the simulate stage fails
-    assert "frames" in capsys.readouterr().err and not out.exists()
+    assert main([*argv, "--frames", "3"]) == 2  # too few frames: refused before any stage
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == ["gmvh: error: sim config: 3 frames leave no "
+                                        "constant-speed phase after the 0.2 s start ramp (use "
+                                        "more frames)"] and not out.exists()  # fmt: skip
     import workbench.demo as D
+
+    real = D.stages
+
+    def too_few_frames(cfg: object, where: Path) -> list:  # (the simulate stage itself fails)
+        plan = real(cfg, where)  # type: ignore[arg-type]
+        (name, cmds), *rest = plan
+        return [(name, [[*cmds[0], "--frames", "3"], *cmds[1:]]), *rest]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(D, "stages", too_few_frames)
+        assert main(argv) == 2
+    assert "stage command failed" in capsys.readouterr().err and not out.exists()
 
     def killed(*_: object) -> None:  # as if the process died in the first stage, after a
         (out / "data" / "sand" / "c000").mkdir(parents=True)  # clip

@@ -142,6 +142,9 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
     for odd in (0, True, 2.0):
         with pytest.raises(GmvhError, match="inits must be an integer >= 1"):
             get_preset("gm15", inits=odd)
+    with pytest.raises(GmvhError, match="3 frames leave no constant-speed phase"):
+        get_preset("gm15", sim_frames=3)  # (a script's preset too, before any stage)
+    assert get_preset("gm15", sim_frames=60).sim_frames == 60
     from workbench.demo import _load_state
 
     study = _study_before(tmp_path, "inits")
