@@ -30,6 +30,20 @@ MODEL_NAMES = {
     "material_mean": "label oracle: the material's mean training curve",
     "mean_curve": "floor: the mean training curve for every clip",
 }
+OTHER_POINTS = ("points_path", "points_paper")  # the comparison's other points row (one of)
+
+
+def has_other_points(rows: Any) -> bool:
+    """Whether any of the comparison's `rows` (model -> scores) has the other points row."""
+    return any(set(OTHER_POINTS) & set(row) for row in rows)
+
+
+def shown_as(model: str, row: dict[str, Any]) -> str:
+    """What a comparison row is: the main run's points are the path's where the paper's model
+    is the other row (MODEL_NAMES' key)."""
+    return "points_path" if model == "points" and "points_paper" in row else model
+
+
 # the paper_reference.toml row of each comparison row the paper has
 PAPER_ROWS = {"if": "IF", "vf": "VF", "points": "points", "points_paper": "points"}
 
@@ -125,13 +139,11 @@ def comparison_section(
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         ref = pm["IF"]
-        for model in ("if", "vf", "points", "points_path", "points_paper"):
-            if model.startswith("points_") and model not in row:  # (studies evaluated
-                continue  # before the other points row have none)
+        for model in ("if", "vf", "points", *OTHER_POINTS):
+            if model in OTHER_POINTS and model not in row:  # (studies evaluated before
+                continue  # the other points row have none)
             s = row[model]
-            # what the row is: the main run's points are the path's where the paper's model
-            # is the other row; the path has no paper numbers
-            shown = "points_path" if model == "points" and "points_paper" in row else model
+            shown = shown_as(model, row)  # (the path has no paper numbers)
             cols = " | n/a | n/a | n/a | n/a |"
             if shown in PAPER_ROWS:
                 p = pm[PAPER_ROWS[shown]]
@@ -171,7 +183,7 @@ def comparison_section(
         + "ms/case: the model alone on one clip (no decoding or tracking).",
         "",
     ]
-    if any({"points_path", "points_paper"} & set(row) for row in comp.values()):
+    if has_other_points(comp.values()):
         lines += [PATH_NOTE, ""]
     return lines
 
@@ -242,7 +254,8 @@ def inits_section(metrics: dict[str, Any]) -> list[str]:
         f"### {n} trainings of each model (force scaled per "
         f"{'clip' if block['force_norm'] == 'clip' else 'data set'})",
         "",
-        f"IF, VF and the points trained {n} times each on the same split (training seeds "
+        f"IF, VF and the points (both points rows where there are two) trained {n} times each "
+        "on the same split (training seeds "
         f"{', '.join(str(v) for v in block['seeds'])}): the mean ± sd of their MSEs (population "
         "sd), and the ratios to IF's of the means and of the MSE of their mean predicted curve "
         "(the ensemble; its MSEs are in `run/report.md`).",
@@ -251,10 +264,13 @@ def inits_section(metrics: dict[str, Any]) -> list[str]:
         "test / IF, ensemble | unseen / IF, mean | unseen / IF, ensemble |",
         "|---|---|---|---|---|---|---|",
     ]
-    for model in ("if", "vf", "points"):
+    for model in ("if", "vf", "points", *OTHER_POINTS):
+        if model not in rows:  # (the other points row: trained as often since 24 Dec)
+            continue
         r = rows[model]
         lines.append(
-            f"| {MODEL_NAMES[model]} | {mean_sd(r, 'test')} | {mean_sd(r, 'unseen')}"
+            f"| {MODEL_NAMES[shown_as(model, rows)]} | {mean_sd(r, 'test')}"
+            f" | {mean_sd(r, 'unseen')}"
             f" | {_fmt(r.get('test_mse_mean_ratio_to_if'), 3)}"
             f" | {_fmt(r.get('ensemble_test_mse_ratio_to_if'), 3)}"
             f" | {_fmt(r.get('unseen_mse_mean_ratio_to_if'), 3)}"

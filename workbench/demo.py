@@ -84,8 +84,9 @@ def register(sub: Any) -> None:
                        help="evaluate without the comparison: no IF, VF, classifier or "
                             "other-force-scaling runs, no floor rows")  # fmt: skip
         p.add_argument("--inits", type=int_at_least(1), metavar="N",
-                       help="train IF, VF and the points N times each in evaluate (`gmvh "
-                            "evaluate --inits`; default: the preset's, 1)")  # fmt: skip
+                       help="train IF, VF and the points (both rows) N times each in "
+                            "evaluate (`gmvh evaluate --inits`; default: the preset's, "
+                            "1)")  # fmt: skip
         p.add_argument("--features", choices=FEATURES,
                        help="the points model's tracks input (`gmvh train --features`; "
                             "default: pos)")  # fmt: skip

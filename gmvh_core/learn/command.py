@@ -293,7 +293,7 @@ def register(sub: Any) -> None:
     )
     e.add_argument(
         "--inits", type=int_at_least(1), default=1, metavar="N",
-        help="train IF, VF and the points N times each on the split (other training seeds): "
-        "their mean MSE and their ensemble's, beside the first training's",
+        help="train IF, VF and the points (both points rows) N times each on the split (other "
+        "training seeds): their mean MSE and their ensemble's, beside the first training's",
     )  # fmt: skip
     e.set_defaults(func=evaluate)

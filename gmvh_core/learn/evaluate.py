@@ -360,8 +360,9 @@ INIT_SEED_STEP = 1000
 
 
 def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
-    """IF, VF and tracked points each trained `inits` times on the main run's split and force
-    scaling, differing only in their training seed (initialization and batch order): each
+    """IF, VF and tracked points (and the comparison's other points row, `other_points`) each
+    trained `inits` times on the main run's split and force scaling, differing only in their
+    training seed (initialization and batch order): each
     training's test and unseen MSE, their mean and sd, and the MSE of the trainings' mean
     predicted curve (an ensemble), with the ratios of both to IF's. One training's ratio moves
     with its luck: on the 20-clip study it read 0.937 to 1.033 where 5 trainings' means read
@@ -370,11 +371,15 @@ def init_comparison(main: TrainedRun, inits: int) -> dict[str, Any]:
     norm = main.cfg.force_norm
     seeds = [main.cfg.seed + INIT_SEED_STEP * j for j in range(inits)]
     out: dict[str, Any] = {"inits": inits, "force_norm": norm, "seeds": seeds, "models": {}}
-    for model in ("if", "vf", "points"):
-        runs = [main if model == "points" else ablation(main, f"{model}_{norm}", model=model,
-                                                        force_norm=norm)]  # fmt: skip
-        runs += [ablation(main, f"{model}_{norm}_init{j}", model=model, force_norm=norm,
-                          seed=seeds[j]) for j in range(1, inits)]  # fmt: skip
+    other = other_points(main.cfg)
+    recipes: dict[str, dict[str, Any]] = {m: {"model": m, "force_norm": norm}
+                                          for m in ("if", "vf", "points")}  # fmt: skip
+    if other is not None:  # (the comparison's other points row, trained as often)
+        recipes[other[0]] = dict(other[1])
+    for model, changes in recipes.items():
+        runs = [main if model == "points" else ablation(main, f"{model}_{norm}", **changes)]
+        runs += [ablation(main, f"{model}_{norm}_init{j}", **changes, seed=seeds[j])
+                 for j in range(1, inits)]  # fmt: skip
         row: dict[str, Any] = {"diverged_at_epoch": [diverged_at(r) for r in runs]}
         for part in ("test", "unseen"):
             keys = getattr(main.split, part)
@@ -433,7 +438,7 @@ def evaluate_run(
     inits: int = 1,
 ) -> Path:
     """Write `RUN/metrics.json` (+ `report.md` and `figures/`); returns the metrics path.
-    `inits` > 1 trains IF, VF and the points that many times each (`init_comparison`)."""
+    `inits` > 1 trains IF, VF and both points rows that many times each (`init_comparison`)."""
     if sweep and min(sweep) < 2:  # (said before the baselines train, not after)
         raise GmvhError(None, f"latent sizes of the sweep must be at least 2, not {min(sweep)}")
     if inits < 1:

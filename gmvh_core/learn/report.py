@@ -16,6 +16,7 @@ from gmvh_core.report import (
     classifier_input_text,
     classifier_pairs_text,
     diverged_note,
+    has_other_points,
     made_by,
     mean_sd,
 )
@@ -183,7 +184,7 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
             "no tracking); train min is this machine's wall time.",
         ]
         rows = metrics["comparison"].values()
-        if any({"points_path", "points_paper"} & set(row) for row in rows):
+        if has_other_points(rows):
             which = ("`points_path` and `points_paper`: the points with and without the motion "
                      "path, whichever the main run (`points`) is not. ")  # fmt: skip
             lines += ["", which + PATH_NOTE]

@@ -169,6 +169,15 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
     assert "| tracked points -> force | 0.1200 ± 0.0020 | 0.2000 ± 0.0040 | 1.200 | 0.900 |" in text
     assert "| n/a | 0.950 |" in text
     assert inits_section({}) == []
+    # the comparison's other points row: the path's where the main run is the paper's model,
+    # and the main run's points named as the path's where the other row is the paper's
+    with_path = {**block, "models": {**models, "points_path": models["vf"]}}
+    assert "| tracked points + motion path -> force (not the paper's) | 0.1100" in "\n".join(
+        inits_section({"comparison_inits": with_path}))  # fmt: skip
+    paper = {**block, "models": {**models, "points_paper": models["vf"]}}
+    text = "\n".join(inits_section({"comparison_inits": paper}))
+    assert "| tracked points + motion path -> force (not the paper's) | 0.1200" in text
+    assert "| tracked points -> force (the paper's model, no motion path) | 0.1100" in text
     from workbench.cli import main as gmvh
 
     out = tmp_path / "refused"

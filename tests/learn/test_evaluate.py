@@ -262,9 +262,9 @@ def test_a_dataset_scaled_run_scores_with_its_stored_scale(tiny: Tiny, tmp_path:
 def test_several_trainings_of_each_model_give_means_and_an_ensemble(
     tiny: Tiny, tmp_path: Path
 ) -> None:
-    """--inits 2: IF, VF and points each trained again on the same split with another
-    training seed; metrics hold each training's MSE, their mean and sd, the MSE of their mean
-    curve, and the ratios of both to IF; the report has their table."""
+    """--inits 2: IF, VF and points (both points rows) each trained again on the same split
+    with another training seed; metrics hold each training's MSE, their mean and sd, the MSE
+    of their mean curve, and the ratios of both to IF; the report has their table."""
     cfg = make_config("tiny", data=str(tiny.data), tracks=str(tiny.tracks), unseen=["litter"],
                       epochs=2, batch_size=4)  # fmt: skip
     run = train_run(cfg, tmp_path / "run")
@@ -272,11 +272,13 @@ def test_several_trainings_of_each_model_give_means_and_an_ensemble(
     block = m["comparison_inits"]
     assert block["inits"] == 2 and block["seeds"] == [cfg.seed, cfg.seed + 1000]
     main = load_run(run)
-    for model in ("if", "vf", "points"):
+    assert set(block["models"]) == {"if", "vf", "points", "points_path"}  # (the other row too)
+    for model in ("if", "vf", "points", "points_path"):
         first = main if model == "points" else load_run(run / "ablations" / f"{model}_clip")
         again = load_run(run / "ablations" / f"{model}_clip_init1")
-        assert again.cfg.seed == cfg.seed + 1000 and again.cfg.model == model
-        assert again.split == main.split
+        assert again.cfg.seed == cfg.seed + 1000 and again.split == main.split
+        assert again.cfg.model == model.split("_")[0]
+        assert again.cfg.motion_path == (32 if model == "points_path" else 0)
         row = block["models"][model]
         assert row["test_mse"][0] == pytest.approx(m["comparison"]["clip"][model]["test_mse"])
         for part in ("test", "unseen"):
