@@ -195,6 +195,26 @@ def _first_clip(material_dir: Path) -> Path:
     return clips[0]
 
 
+def check_beds(cfg: PipelineConfig, out: Path) -> None:
+    """The simulate stages' bed check (`check_grain_counts`) before any stage, in the catalog
+    each stage reads: a --frames that made a bed too long for a material's grains was refused
+    by the first stage, with the study's "stage command failed" line after it."""
+    from gmvh_core.catalog import load_catalog
+    from gmvh_core.sim.clip import check_grain_counts
+    from gmvh_core.sim.config import PRESETS as SIM_PRESETS
+
+    sim = SIM_PRESETS[cfg.sim_preset].with_(frames=cfg.sim_frames)
+    sets = [("data", cfg.materials, "gm15"), ("extra_data", cfg.extra, "gm15"),
+            ("controlled_data", cfg.controlled, "controlled")]  # fmt: skip
+    for folder, names, shipped in sets:
+        own = out / folder / "catalog.toml"  # (the data set's own copy, as `gmvh simulate`
+        # reads it without --catalog; the controlled stage names its catalog)
+        path = own if shipped == "gm15" and own.is_file() else shipped_catalog_path(shipped)
+        if names:
+            catalog = load_catalog(path)
+            check_grain_counts([catalog[n] for n in names], sim, path)
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from workbench.cli import main as gmvh
 
@@ -223,6 +243,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
     check_export_folder(out / "export", Path("sessions"), out / "run")  # (the last stage's, at
     # once: a user's report.md there would fail the study after every other stage)
+    check_beds(cfg, out)
     with writing(out, "gmvh reproduce"), removed_if_unfinished(out, _holds_work):  # (a first
         report = _run_study(gmvh, cfg, out)  # run that failed before any clip leaves nothing)
     print(
