@@ -61,9 +61,13 @@ def port(text: str) -> int:
 
 
 def finite_float(
-    low: float | None = None, positive: bool = False, high: float | None = None
+    low: float | None = None,
+    positive: bool = False,
+    high: float | None = None,
+    below: float | None = None,
 ) -> Callable[[str], float]:
-    """An argparse `type`: a finite number (>= `low`, or > 0 with `positive`; <= `high`)."""
+    """An argparse `type`: a finite number (>= `low`, or > 0 with `positive`; <= `high`, or
+    < `below`)."""
 
     def parse(text: str) -> float:
         try:
@@ -78,6 +82,8 @@ def finite_float(
             raise argparse.ArgumentTypeError(f"must be > 0, not {value:g}")
         if high is not None and value > high:
             raise argparse.ArgumentTypeError(f"must be <= {high:g}, not {value:g}")
+        if below is not None and value >= below:
+            raise argparse.ArgumentTypeError(f"must be under {below:g}, not {value:g}")
         return value
 
     return parse

@@ -59,9 +59,10 @@ def register(sub: Any) -> None:
                    help="settled beds per material, reused by its clips in turn (default: the "
                         "preset's, 4 for demo and gm15; --beds equal to --clips gives every "
                         "clip its own bed, at one bed's settling more per clip)")  # fmt: skip
-    p.add_argument("--friction-jitter", type=finite_float(low=0),
-                   help="vary each clip's grain friction by a factor in [1 - J, 1 + J], as "
-                        "day-to-day conditions do (default 0: the catalog's friction)")  # fmt: skip
+    p.add_argument("--friction-jitter", type=finite_float(low=0, below=1),
+                   help="vary each clip's grain friction by a factor in [1 - J, 1 + J] (J under "
+                        "1), as day-to-day conditions do (default 0: the catalog's "
+                        "friction)")  # fmt: skip
     p.add_argument("--packing-jitter", type=finite_float(low=0, high=1),
                    help="pour each settled bed with its grains' friction times a factor in "
                         "[1 - P, 1]: a bed poured with less friction packs denser, as one "
