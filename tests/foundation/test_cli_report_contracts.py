@@ -61,19 +61,11 @@ def test_a_number_flag_refuses_infinity_and_says_why() -> None:
         finite_float()("x")
 
 
-def test_friction_jitter_1_is_refused_as_a_flag(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """--friction-jitter must be under 1 (a clip's friction factor 1 - J would be 0 or less):
-    argparse's line names the flag, where the sim config's check named no flag."""
+def test_a_number_flag_may_have_an_open_upper_bound() -> None:
+    """`below`: under it, not at it (--friction-jitter: a friction factor 1 - J above 0)."""
     assert finite_float(low=0, below=1)("0.99") == 0.99
     with pytest.raises(argparse.ArgumentTypeError, match="must be under 1, not 1"):
         finite_float(low=0, below=1)("1")
-    with pytest.raises(SystemExit):
-        cli.main(["simulate", "--preset", "tiny", "--friction-jitter", "1",
-                  "--out", str(tmp_path / "d")])  # fmt: skip
-    assert "argument --friction-jitter: must be under 1, not 1" in capsys.readouterr().err
-    assert not (tmp_path / "d").exists()
 
 
 def test_a_word_for_an_integer_flag_is_named_as_not_an_integer(

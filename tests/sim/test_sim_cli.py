@@ -237,8 +237,9 @@ def test_too_few_frames_is_a_clear_error(
 
 def test_friction_jitter_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     base = ["simulate", "--preset", "tiny", "--material", "glass_beads", "--out"]
-    assert main([*base, str(tmp_path / "d"), "--friction-jitter", "1"]) == 2
-    assert "friction_jitter 1 must be in [0, 1)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # (a flag error naming the flag, as --packing-jitter's)
+        main([*base, str(tmp_path / "d"), "--friction-jitter", "1"])
+    assert "argument --friction-jitter: must be under 1, not 1" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
     assert main([*base, str(tmp_path / "d"), "--friction-jitter", "0.2"]) == 0
     meta = json.loads((tmp_path / "d" / "glass_beads" / "c000" / "meta.json").read_text())
