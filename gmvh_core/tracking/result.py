@@ -91,6 +91,25 @@ class TrackResult:
         x, y, w, h = (int(v) for v in np.asarray(self.roi))
         if min(x, y) < 0 or min(w, h) <= 0 or max(x + w, y + h) > MAX_SIDE_PX:
             raise GmvhError(where, f"roi {[x, y, w, h]} is no box in a video frame")
+        self._check_config_shape(where, t, r, n)
+
+    def _check_config_shape(self, where: Path | str, t: int, r: int, n: int) -> None:
+        """The tracking config's steps and grid against the points' shape: an edited `steps`
+        was taken, and the data read as if tracked so."""
+        cfg = self.config if isinstance(self.config, dict) else {}
+
+        def count(key: str) -> int | None:
+            v = cfg.get(key)
+            return v if isinstance(v, int) and not isinstance(v, bool) else None
+
+        seeded, added = count("grid_rows"), count("extra_rows")
+        rows = None if seeded is None or added is None else seeded + added
+        said = {"steps": (count("steps"), t), "grid_cols": (count("grid_cols"), n),
+                "grid_rows + extra_rows": (rows, r)}  # fmt: skip
+        for key, (want, have) in said.items():
+            if want is not None and want != have:
+                raise GmvhError(where, f"its config says {key} {want} where the points hold "
+                                f"{have} (the config or the points edited?)")  # fmt: skip
 
     def check_fits(self, meta: Any, where: Path | str = "tracks",
                    clip_dir: Path | None = None) -> None:  # fmt: skip

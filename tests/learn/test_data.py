@@ -538,3 +538,28 @@ def test_tracks_of_no_steps_are_named_as_such(tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match=r"holds 0 time steps"):
         result.save(tmp_path / "tracks.npz")
     assert not (tmp_path / "tracks.npz").exists()
+
+
+def test_an_edited_steps_in_a_tracks_config_is_refused(tiny: Tiny, tmp_path: Path) -> None:
+    """A tracks.npz whose config says other steps or another grid than its points hold was
+    read as tracked so; now named, where the tracks are read."""
+    clip = load_dataset(tiny.data).clips[0]
+    path = tracks_path(tiny.tracks, clip.material, clip.clip_id)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    _, t, r, n = arrays["points"].shape
+    config = {**json.loads(str(arrays["config_json"])), "steps": t, "grid_cols": n,
+              "grid_rows": r - 2, "extra_rows": 2}  # (as `gmvh track` writes them)  # fmt: skip
+
+    def saved(name: str, cfg: dict) -> Path:
+        out = tmp_path / f"{name}.npz"
+        np.savez(out, **{**arrays, "config_json": np.array(json.dumps(cfg))})
+        return out
+
+    assert TrackResult.load(saved("as_made", config)).points.shape == (2, t, r, n)
+    for key, value, said in (("steps", t + 5, f"steps {t + 5} where the points hold {t}"),
+                             ("grid_cols", n - 1, f"grid_cols {n - 1} where the points hold {n}"),
+                             ("extra_rows", 3, f"grid_rows \\+ extra_rows {r + 1} where the "
+                              f"points hold {r}")):  # fmt: skip
+        with pytest.raises(GmvhError, match=f"its config says {said} \\(the config or the"):
+            TrackResult.load(saved(key, {**config, key: value}))
