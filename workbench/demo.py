@@ -207,12 +207,13 @@ def check_beds(cfg: PipelineConfig, out: Path) -> None:
     sets = [("data", cfg.materials, "gm15"), ("extra_data", cfg.extra, "gm15"),
             ("controlled_data", cfg.controlled, "controlled")]  # fmt: skip
     for folder, names, shipped in sets:
+        if not names:
+            continue
         own = out / folder / "catalog.toml"  # (the data set's own copy, as `gmvh simulate`
         # reads it without --catalog; the controlled stage names its catalog)
         path = own if shipped == "gm15" and own.is_file() else shipped_catalog_path(shipped)
-        if names:
-            catalog = load_catalog(path)
-            check_grain_counts([catalog[n] for n in names], sim, path)
+        catalog = load_catalog(path)
+        check_grain_counts([catalog[n] for n in names], sim, path)
 
 
 def run_demo(args: argparse.Namespace) -> int:

@@ -123,8 +123,9 @@ class MotionPath(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         alive = x[:, -1:]
         both = alive[:, :, 1:] * alive[:, :, :-1]  # B 1 T-1 R N
-        # (in place where it can be: every temporary of the clip's size is a fresh allocation,
-        # which cost more at batch 1 than the arithmetic; VEL_SCALE after the rows' sums)
+        # (in place where it can be, VEL_SCALE after the rows' sums: fewer clip-sized
+        # temporaries, about 0.035 ms of the path's 0.5 at batch 1, docs/experiments/
+        # path_inplace_ab.py)
         step = torch.diff(x[:, :2], dim=2).mul_(both)  # B 2 T-1 R N
         if self.grid is not None:
             h = self.grid(torch.cat([step.mul_(VEL_SCALE), both], 1)).mean(-1)  # B ch T-1 R'
