@@ -171,6 +171,7 @@ def sensor_force(drag: DragResult, cfg: SimConfig, rng: np.random.Generator) -> 
 
 UNSTABLE_SPEED = 10.0  # a grain faster than this many drag travels per frame was flung
 UNSTABLE_SHARE = 0.1  # ... and a clip where this share of grains was is a numerical blow-up
+SPILL_SHARE = 0.01  # a clip where this share of grains climbed over the probe's top spilled
 
 
 def flung_share(grain_xy: np.ndarray, max_step_mm: float) -> float:
@@ -182,10 +183,32 @@ def flung_share(grain_xy: np.ndarray, max_step_mm: float) -> float:
     return float((step > max_step_mm).mean())
 
 
+def over_the_probe(drag: DragResult, max_step_mm: float) -> float:
+    """Share of grains whose centre climbed over the probe plate's top, never rising over
+    `max_step_mm` in one frame: a heap pushed ahead of a long drag that spilled behind the
+    probe (grains flung over it by a blow-up rise faster)."""
+    y = drag.grain_xy[..., 1]
+    if y.shape[0] < 2 or y.shape[1] == 0:
+        return 0.0
+    climbed = (y.max(axis=0) > drag.probe_top_y) & (np.diff(y, axis=0).max(axis=0) <= max_step_mm)
+    return float(climbed.mean())
+
+
 def check_stable(drag: DragResult, cfg: SimConfig, where: Path) -> None:
-    """GmvhError when the drag blew up: strong bonds or large steps can fling grains out of the
-    bed (measured: beach_near at 40 kPa flings half of them; the shipped materials under 1%)."""
+    """GmvhError when the drag blew up (strong bonds or large steps can fling grains out of the
+    bed; measured: beach_near at 40 kPa flings half of them, the shipped materials under 1%) or
+    when the heap it pushed ahead spilled over the probe (a tiny-preset drag of 1,000 frames: 14%
+    of its grains; the presets' own frames: none)."""
     travel = cfg.speed_mps * 1000.0 / cfg.fps
+    over = over_the_probe(drag, UNSTABLE_SPEED * travel)
+    if over > SPILL_SHARE:
+        raise GmvhError(
+            where,
+            f"the heap the probe pushed ahead spilled over it: {over:.0%} of the grains climbed "
+            f"over its top, {drag.probe_top_y - drag.surface_y:.0f} mm above the bed's surface "
+            "(a 2-D drag's heap grows with its length, where a real probe's sides shed grains); "
+            "give fewer --frames or a smaller --depth-cm; no clip written",
+        )
     share = flung_share(drag.grain_xy, UNSTABLE_SPEED * travel)
     if share > UNSTABLE_SHARE:
         why = ("lower the material's cohesion or adhesion, or make its grains rounder; "

@@ -38,6 +38,7 @@ class DragResult:
     time_scale: float  # represented seconds per simulated second
     tip_y: float  # probe tip height, mm
     surface_y: float  # local bed surface height before the drag, mm
+    probe_top_y: float = math.inf  # the probe plate's top, mm (grains over it spilled behind)
     bonds_start: int = 0  # cohesive bonds at the start of the drag
     bonds_end: int = 0  # bonds left at the end (re-formed ones included)
     bonds_reformed: int = 0  # bonds formed during the drag (wet grains, cohesion_reform)
@@ -56,6 +57,15 @@ class DragResult:
         ib = np.stack([np.interp(b, st, cum[:, k]) for k in range(2)], 1)
         sim_w = np.maximum(b - a, 1e-12)[:, None] / self.time_scale
         return (ib - ia) / sim_w * MN_TO_N
+
+
+PROBE_ABOVE_MM = 40.0  # the probe plate stands this far over the surface past the tip's depth
+
+
+def probe_top(surface: float, cfg: SimConfig) -> float:
+    """Height of the probe plate's top, mm: as far above the surface as the tip is under it,
+    plus PROBE_ABOVE_MM (a heap pushed ahead that rises past it spills behind the probe)."""
+    return surface + cfg.depth_mm + PROBE_ABOVE_MM
 
 
 def _probe(
@@ -247,7 +257,7 @@ def build_world(
     x0 = start_x - 15 * cfg.probe_thick_mm
     surface = _local_surface(bed, x0, start_x + cfg.depth_mm)
     tip = surface - cfg.depth_mm
-    probe, shape = _probe(space, material, cfg, start_x, tip, surface + cfg.depth_mm + 40)
+    probe, shape = _probe(space, material, cfg, start_x, tip, probe_top(surface, cfg))
     hit = {id(q.shape.body) for q in space.shape_query(shape) if q.shape.body is not None}
     keep = []
     for i, b in enumerate(bodies):
@@ -399,6 +409,7 @@ def run_drag(bed: Bed, material: Material, cfg: SimConfig, start_x: float) -> Dr
         time_scale=cfg.time_scale,
         tip_y=tip,
         surface_y=surface,
+        probe_top_y=probe_top(surface, cfg),
         bonds_start=bonds.n_initial if bonds else 0,
         bonds_end=bonds.n_intact if bonds else 0,
         bonds_reformed=len(bonds.joints) - bonds.n_initial if bonds else 0,

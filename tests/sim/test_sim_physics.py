@@ -113,7 +113,8 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
     mat = load_catalog()["glass_beads"]
     drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
     check_stable(drag, cfg, tmp_path)  # a normal drag passes
-    drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 100 * travel
+    drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 200 * travel  # (over the probe's top)
+    assert drag.grain_xy[..., 1].max() > drag.probe_top_y
     with pytest.raises(GmvhError, match=r"blew up: (49|50)% of the grains") as err:
         check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
     assert "c000" in str(err.value) and "outside the bed's box" not in str(err.value)
@@ -125,3 +126,35 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
                        r"fewer --frames or a smaller --depth-cm; else lower the material's "
                        "cohesion"):  # fmt: skip
         check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
+
+
+def test_a_heap_that_climbs_over_the_probe_is_a_spill_not_a_blow_up(tmp_path) -> None:
+    from gmvh_core.sim.clip import check_stable, over_the_probe
+
+    cfg = PRESETS["tiny"]
+    travel = cfg.speed_mps * 1000.0 / cfg.fps
+    mat = load_catalog()["glass_beads"]
+    drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
+    assert over_the_probe(drag, 10 * travel) == 0.0
+    n = drag.grain_xy.shape[1]
+    rise = drag.probe_top_y + 5.0 - drag.grain_xy[0, : n // 20, 1]  # 5% climb over its top
+    drag.grain_xy[:, : n // 20, 1] += np.linspace(0, 1, cfg.frames)[:, None] * rise
+    assert over_the_probe(drag, 10 * travel) == pytest.approx((n // 20) / n)
+    share = f"{(n // 20) / n:.0%}"
+    with pytest.raises(GmvhError, match=r"c000: the heap the probe pushed ahead spilled over "
+                       rf"it: {share} of the grains climbed over its top, 60 mm above the bed's "
+                       r"surface .* give fewer --frames or a smaller --depth-cm; no clip "
+                       "written"):  # fmt: skip
+        check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
+
+
+def test_a_long_tiny_drag_spills_its_heap_and_writes_no_clip(tmp_path) -> None:
+    """Measured: at 1,000 frames the tiny preset's heap rises 81 mm over the surface, past the
+    probe's 60, and 14% of millet's grains climb over it (only 3% fall fast enough to read as a
+    blow-up; at 3,000 frames 30% did, and it was told to lower the cohesion)."""
+    from gmvh_core.sim.clip import simulate_clip
+
+    with pytest.raises(GmvhError, match=r"c000: the heap the probe pushed ahead spilled over it"):
+        simulate_clip(load_catalog()["millet"], PRESETS["tiny"].with_(frames=1000), 1, "c000",
+                      tmp_path)  # fmt: skip
+    assert list(tmp_path.rglob("*")) == []  # (nothing, not even the material's folder)
