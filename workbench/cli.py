@@ -277,12 +277,16 @@ def _main(argv: list[str] | None) -> int:
             raise Terminated
         return code
     except GmvhError as exc:
+        if _DEPTH.n > 1:  # a study's stage command: the study says it, once, naming the stage
+            raise  # (it printed its line here, and the study a second one after it)
         print(f"gmvh: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `gmvh materials | head`: the reader has gone, nothing to say
         _silence_stdout()
         return 141  # 128 + SIGPIPE, as a shell tool killed by the signal reports
     except OSError as exc:  # a path the system refuses (not writable, a file for a folder, ...)
+        if _DEPTH.n > 1:
+            raise GmvhError(None, os_error_line(exc)) from None
         print(f"gmvh: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except Exception as exc:  # FFmpeg's own errors (PyAV's) that are not OSErrors: one line
@@ -290,6 +294,8 @@ def _main(argv: list[str] | None) -> int:
             raise
         name = getattr(exc, "filename", None)
         text = getattr(exc, "strerror", None) or str(exc)
+        if _DEPTH.n > 1:
+            raise GmvhError(name, f"{text} (FFmpeg)") from None
         print(f"gmvh: error: {f'{name}: ' if name else ''}{text} (FFmpeg)", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:

@@ -418,7 +418,10 @@ def _call(gmvh: Callable[[list[str]], int], argv: list[str]) -> int:
         raise Terminated
     log.info("$ gmvh %s", shlex.join(argv))
     with command_line(["gmvh", *argv]):  # (what the stage's outputs record as their command)
-        code = gmvh(argv)
+        try:
+            code = gmvh(argv)
+        except GmvhError as exc:  # (the stage's own error, raised past its CLI: one line)
+            raise GmvhError(exc.where, f"{exc.problem} (stage: gmvh {shlex.join(argv)})") from None
     if code == 143:  # the command was stopped (kill): so is the study
         raise Terminated
     if code == 130:  # the command was interrupted (Ctrl-C): so is the study

@@ -337,7 +337,9 @@ def test_a_study_killed_in_its_first_stage_resumes_and_one_that_failed_leaves_no
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(D, "stages", too_few_frames)
         assert main(argv) == 2
-    assert "stage command failed" in capsys.readouterr().err and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()  # one line: the stage's own, naming it
+    assert len(err) == 1 and "frames leave no constant-speed phase" in err[0], err
+    assert "(stage: gmvh simulate " in err[0] and not out.exists()
 
     def killed(*_: object) -> None:  # as if the process died in the first stage, after a
         (out / "data" / "sand" / "c000").mkdir(parents=True)  # clip

@@ -277,6 +277,13 @@ def test_an_interrupted_stage_command_interrupts_the_study() -> None:
     with pytest.raises(GmvhError, match="stage command failed \\(exit 2\\)"):
         demo._call(lambda argv: 2, ["train"])
 
+    def refused(argv: list[str]) -> int:  # (a stage's CLI raises its error past it, in a study)
+        raise GmvhError("/d/run/config.json", "not a run folder")
+
+    with pytest.raises(GmvhError) as err:  # one line: the stage's error, naming the stage
+        demo._call(refused, ["train", "--out", "/d/run"])
+    assert str(err.value) == "/d/run/config.json: not a run folder (stage: gmvh train --out /d/run)"
+
 
 def test_the_estimates_table_says_why_each_clip_has_its_own_threshold() -> None:
     from gmvh_core.report import estimates_section
