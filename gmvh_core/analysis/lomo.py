@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ from tqdm import tqdm
 from gmvh_core.analysis import controls
 from gmvh_core.analysis.calibrate import CalibrationConfig, predict
 from gmvh_core.analysis.embed import Embedding, calibrate, embed_run
-from gmvh_core.analysis.evaluate import force_density
+from gmvh_core.analysis.evaluate import force_density, ood_flags
 from gmvh_core.analysis.known import Known
 from gmvh_core.analysis.stats import spearman
 from gmvh_core.errors import GmvhError
@@ -46,6 +46,8 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
     fa = force_density(emb, cal, size, z, cal.force_law.form if cal.force_law else None)
     dv = predict(cal, "density", z)
     seen = [n for n, s in cal.material_split.items() if s == "seen"]
+    video = ood_flags(replace(emb, force_feats=None), cal, z)[m]  # (as `gmvh estimate --video`)
+    with_force = ood_flags(emb, cal, z)[m]
     return {
         "size": float(np.nanmean(size[m])),
         "size_rel": _place(size, emb.materials, material, seen),
@@ -56,12 +58,15 @@ def _heldout_estimates(emb: Embedding, known: Known, material: str, cfg: Calibra
         "density_force_tracks": _mean(ft[m]),
         "density_force_auto": _mean(fa[m]),
         "force_form": cal.force_law.form if cal.force_law else None,
+        "ood_rate_video": float(video.mean()) if len(video) else math.nan,
+        "ood_rate_force": float(with_force.mean()) if len(with_force) else math.nan,
     }
 
 
 # every method a fold scores (_fold_methods)
-METHODS_VERSION = 2  # of the fold methods' definitions: 2, first_step_pca reads the first
-# step of motion (1: the first time step, the seeding grid, which read nothing)
+METHODS_VERSION = 3  # of the fold methods' definitions: 2, first_step_pca reads the first
+# step of motion (1: the first time step, the seeding grid, which read nothing); 3, each
+# method's OOD flag rate of the held-out material's clips
 FOLD_METHODS = ("trained", "pca_tracks", "visibility_pca", "first_step_pca", "untrained",
                 "chance", "first_frame")  # fmt: skip
 
@@ -191,15 +196,21 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
             "density_force_auto": dens}  # fmt: skip
     seeds = sorted({r["seed"] for r in results})
     methods = sorted(results[0]["methods"]) if results else []
-    out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {}}
+    flagged = {s: flagged_materials(results, s) for s in seeds}
+    out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {},
+                           "flagged_video": {str(s): f for s, f in flagged.items()},
+                           "ood_rate_video": _flag_rates(results, materials)}  # fmt: skip
     for meth in methods:
         out["methods"][meth] = {}
-        for prop, truth in true.items():
+        for prop, truth in [*true.items(), ("size_rel_unflagged", size)]:
             rhos = []
             for s in seeds:
-                est = {r["material"]: number(r["methods"][meth].get(prop))
+                key = "size_rel" if prop == "size_rel_unflagged" else prop
+                est = {r["material"]: number(r["methods"][meth].get(key))
                        for r in results if r["seed"] == s}  # fmt: skip
                 names = [n for n in materials if n in truth and math.isfinite(est.get(n, math.nan))]
+                if prop == "size_rel_unflagged":
+                    names = [n for n in names if n not in flagged[s]]
                 rhos.append(spearman(np.array([est[n] for n in names]),
                                      np.array([truth[n] for n in names])))  # fmt: skip
             v = np.array([r for r in rhos if math.isfinite(r)])
@@ -214,3 +225,31 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
             results[0]["clips_per_material"],
         )
     return out
+
+
+FLAGGED_SHARE = 0.5  # a held-out material the trained model's OOD flag marks on more of its
+# clips than this is one `gmvh estimate` would call unlike every material it was trained on
+
+
+def flagged_materials(results: list[dict[str, Any]], seed: int) -> list[str]:
+    """The held-out materials of `seed`'s folds that the fold's trained model flags as out of
+    distribution from video alone on most of their clips (its calibrated threshold, fit on
+    the fold's seen clips: nothing here is chosen by the size order)."""
+    return sorted(
+        r["material"]
+        for r in results
+        if r["seed"] == seed
+        and number(r["methods"].get("trained", {}).get("ood_rate_video")) > FLAGGED_SHARE
+    )
+
+
+def _flag_rates(results: list[dict[str, Any]], materials: list[str]) -> dict[str, float]:
+    """Each held-out material's OOD flag rate from video alone by its folds' trained models,
+    the mean over seeds (NaN for folds scored before the rate was kept)."""
+    rates: dict[str, float] = {}
+    for name in materials:
+        v = [number(r["methods"].get("trained", {}).get("ood_rate_video"))
+             for r in results if r["material"] == name]  # fmt: skip
+        finite = [x for x in v if math.isfinite(x)]
+        rates[name] = float(np.mean(finite)) if finite else math.nan
+    return rates

@@ -81,13 +81,35 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         "",
         "| method | size rho | density rho, video | density rho, force (latent law) "
         "| density rho, force (size law) | density rho, force (tracks law) "
-        "| density rho, force (the law `gmvh estimate` uses, chosen on the fold's seen) |",
-        "|---|---|---|---|---|---|---|",
+        "| density rho, force (the law `gmvh estimate` uses, chosen on the fold's seen) "
+        "| size rho, the materials not flagged |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for method, props in lomo["methods"].items():
-        cells = [_mean_sd(props[p]) for p in LOMO_PROPS]
+        cells = [_mean_sd(props.get(p, {})) for p in (*LOMO_PROPS, "size_rel_unflagged")]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    return lines
+    flags = _lomo_flags(lomo)
+    return [*lines, "", *flags] if flags else lines
+
+
+def _lomo_flags(lomo: dict[str, Any]) -> list[str]:
+    """Which held-out materials each seed's trained folds flag out of distribution."""
+    rates = {k: v for k, v in lomo.get("ood_rate_video", {}).items() if v is not None}
+    if not rates:  # (folds scored before the flag rates were kept)
+        return []
+    flagged = lomo.get("flagged_video", {})
+    each = "; ".join(f"seed {s}: {', '.join(names) or 'none'}" for s, names in flagged.items())
+    listed = ", ".join(f"{k} {_f(v)}" for k, v in sorted(rates.items(), key=lambda kv: -kv[1]))
+    return [
+        "Each held-out material's share of clips its fold's trained model flags out of "
+        "distribution from video alone (`gmvh estimate --video`'s flag, its threshold "
+        "calibrated on the fold's seen clips), the mean over seeds: " + listed + ".",
+        "",
+        "A material flagged on most of its clips is one `gmvh estimate` would call unlike "
+        "every material it was trained on; the last column scores every method over the "
+        f"others (flagged, by seed: {each}). It is a reading beside the size rho over all "
+        "materials, not in place of it.",
+    ]
 
 
 def _mean_sd(cell: dict[str, Any]) -> str:

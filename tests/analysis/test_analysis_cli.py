@@ -934,6 +934,14 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert lomo["methods"]["trained"]["density_force"]["mean"] > 0.8
     done = sorted((tiny_run.run / "lomo").glob("*/s*/lomo_result.json"))
     assert len(done) == 2 * len(MATERIALS)
+    # each fold keeps each method's OOD flag rate of the held-out material's clips
+    for path in done:
+        for est in json.loads(path.read_text())["methods"].values():
+            assert 0.0 <= est["ood_rate_video"] <= 1.0 and 0.0 <= est["ood_rate_force"] <= 1.0
+    assert set(lomo["flagged_video"]) == {"0", "1"} and set(lomo["ood_rate_video"]) == set(
+        MATERIALS
+    )
+    assert "size rho, the materials not flagged" in md and "flagged, by seed: seed 0: " in md
     assert all(json.loads(p.read_text())["provenance"]["git_commit"] for p in done)
     stamps = [p.stat().st_mtime_ns for p in done]
     assert main(args) == 0  # resumes: nothing retrained
@@ -959,7 +967,7 @@ def test_analyze_controls_and_resumable_lomo(tiny_run: TinyRun, tmp_path: Path, 
     assert "density_force_auto" in again["methods"]["trained"]
     assert "visibility_pca" in json.loads(done[1].read_text())["methods"]
     redone = json.loads(done[2].read_text())
-    assert redone["methods_version"] == 2 and "stale" not in redone["methods"]["first_step_pca"]
+    assert redone["methods_version"] == 3 and "stale" not in redone["methods"]["first_step_pca"]
     assert set(lomo["methods"]) == set(FOLD_METHODS)
     assert ckpt.stat().st_mtime_ns == ckpt_stamp
     # other LOMO settings never reuse these folds silently

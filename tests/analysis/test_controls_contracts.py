@@ -60,7 +60,14 @@ def test_a_fold_scores_the_held_out_material_by_its_place_among_the_seen_ones(
         return np.full(len(e.materials), level)
 
     monkeypatch.setattr(lomo, "force_density", fake_force_density)
+
+    def fake_flags(e: Any, c: Any, z: Any) -> Any:  # (video alone: without the force features)
+        return np.array([0, 0, 0, 1, 1, 0 if e.force_feats is None else 1], dtype=bool)
+
+    monkeypatch.setattr(lomo, "ood_flags", fake_flags)
+    emb.force_feats = np.zeros((len(mats), 2))
     got = lomo._heldout_estimates(emb, Known(), "x", None)  # type: ignore[arg-type]
+    assert (got["ood_rate_video"], got["ood_rate_force"]) == (0.5, 1.0)  # x's own clips' rates
     assert got["size"] == pytest.approx(2.6)  # x's own clips' mean
     assert got["size_rel"] == pytest.approx(2 / 3)  # a, b below; c above (x not among them)
     assert got["density_video"] == pytest.approx(0.2)
@@ -255,7 +262,39 @@ def test_properties_md_shows_the_sd_it_is_given() -> None:
                          "methods": {"trained": props}})  # fmt: skip
     assert "seeds [3, 4]" in lines[0]
     cells = [c.strip() for c in lines[-1].strip("|").split("|")][1:]
-    assert cells == [f"{0.1 * (k + 1):.3f} ± {0.01 * (k + 1):.3f}" for k in range(len(LOMO_PROPS))]
+    want = [f"{0.1 * (k + 1):.3f} ± {0.01 * (k + 1):.3f}" for k in range(len(LOMO_PROPS))]
+    assert cells == [*want, "n/a"]  # (folds scored before the OOD flag rates: no such column)
+
+
+def test_lomo_scores_the_size_order_again_without_the_materials_the_trained_model_flags() -> None:
+    """lomo.aggregate: a held-out material whose fold's trained model flags most of its clips
+    out of distribution from video alone (over FLAGGED_SHARE) is left out of
+    `size_rel_unflagged` for that seed alone, for every method; `size_rel` keeps it."""
+    from gmvh_core.analysis.report import _lomo_table
+
+    size = {"a": 1.0, "b": 2.0, "c": 3.0, "d": 4.0, "e": 5.0}
+    known = Known(size_mm=size, density_kg_m3={m: 1000.0 + v for m, v in size.items()})
+    mats = list(size)
+    places = [0.0, 1.0, 0.25, 0.5, 0.75]  # b placed as the largest: rho 0.4
+    results = []
+    for seed, rate_b in ((0, 0.75), (1, 0.5)):  # flagged on 3 of 4 clips, then on 2 of 4
+        for m, place in zip(mats, places, strict=True):
+            fold = _fold(m, seed, place, place)
+            fold["methods"]["trained"]["ood_rate_video"] = rate_b if m == "b" else 0.0
+            fold["methods"]["chance"] = {"size_rel": place}  # (a control: scored alike)
+            results.append(fold)
+    out = lomo.aggregate(results, known, mats)
+    assert out["flagged_video"] == {"0": ["b"], "1": []}
+    assert out["ood_rate_video"] == pytest.approx({"a": 0.0, "b": 0.625, "c": 0.0, "d": 0.0,
+                                                   "e": 0.0})  # fmt: skip
+    rho_all = spearman(np.array(places), np.array([size[m] for m in mats]))
+    assert rho_all == pytest.approx(0.4)
+    for meth in ("trained", "chance"):
+        cell = out["methods"][meth]["size_rel_unflagged"]
+        assert cell["per_seed"] == pytest.approx([1.0, rho_all])  # without b: in order
+        assert out["methods"][meth]["size_rel"]["per_seed"] == pytest.approx([rho_all, rho_all])
+    text = "\n".join(_lomo_table(out))
+    assert "b 0.625, a 0.000" in text and "(flagged, by seed: seed 0: b; seed 1: none)" in text
 
 
 # ---------------------------------------------------------------- the controls
