@@ -7,12 +7,13 @@ import math
 from collections.abc import Callable
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.io import decimal
 
 
 def parse_ints(text: str, n: int, what: str) -> tuple[int, ...]:
     """`"1,2,3"` -> (1, 2, 3); exactly `n` integers or a GmvhError naming the flag."""
     try:
-        floats = [float(v) for v in text.split(",")]
+        floats = [decimal(v) for v in text.split(",")]
         vals = tuple(int(v) for v in floats if v == int(v))  # (2.5 is no integer: refused)
     except (ValueError, OverflowError):  # not a number, NaN, or infinite
         vals = ()
@@ -71,7 +72,7 @@ def finite_float(
 
     def parse(text: str) -> float:
         try:
-            value = float(text)
+            value = decimal(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
         if not math.isfinite(value):

@@ -9,6 +9,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -347,6 +348,20 @@ def atomic_write_json(path: str | Path, obj: Any) -> Path:
 def json_text(obj: Any, indent: int | None = 2) -> str:
     """`obj` as standard JSON text (see atomic_write_json): for files and printed output."""
     return json.dumps(_finite(obj), indent=indent, allow_nan=False)
+
+
+DECIMAL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf(?:inity)?)",
+                     re.IGNORECASE | re.ASCII)  # fmt: skip
+
+
+def decimal(text: str) -> float:
+    """A number written in plain ASCII decimal (1, -0.5, 2.5e-3; nan and inf for their
+    checks to name): ValueError for what Python's float takes besides, digit-group
+    underscores ("0_05" read as 5) and other scripts' digits (fullwidth "１.５")."""
+    cell = text.strip()
+    if not DECIMAL.fullmatch(cell):
+        raise ValueError(f"could not convert string to float: {text!r}")
+    return float(cell)
 
 
 def number(value: Any) -> float:

@@ -23,6 +23,7 @@ from gmvh_core.io import (
     atomic_save_npz,
     atomic_write_json,
     atomic_write_text,
+    decimal,
     json_loads,
     npz_problem,
     read_json,
@@ -290,12 +291,12 @@ def parse_force_csv(text: str, where: Path | str) -> Force:
             why = " (decimal commas? write decimal points)" if len(r) > 3 else " (truncated file?)"
             raise GmvhError(where, f"row {line[i]} has {len(r)} columns, expected 3{why}")
     try:
-        arr = np.array([[float(v) for v in r] for r in body], dtype=np.float64)
+        arr = np.array([[decimal(v) for v in r] for r in body], dtype=np.float64)
     except ValueError:
         for i, r in enumerate(body):  # name the first bad row
             for v in r:
                 try:
-                    float(v)
+                    decimal(v)
                 except ValueError:
                     cut = " (truncated file?)" if i == len(body) - 1 else ""
                     raise GmvhError(where, f"row {line[i]}: non-numeric value {v!r}{cut}") from None

@@ -47,6 +47,7 @@ from gmvh_core.io import (
     check_out_file,
     check_replaces_own,
     check_writes_into,
+    decimal,
     read_json,
 )
 from gmvh_core.learn.data import dataset_beds
@@ -578,7 +579,7 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
             raise GmvhError(path, f"line {line} has {len(r)} fields, not the header's "
                             f"{len(rows[0])}")  # fmt: skip
     try:
-        z = np.array([[float(v) for v in r[3:]] for r in body], dtype=float)
+        z = np.array([[decimal(v) for v in r[3:]] for r in body], dtype=float)
     except ValueError as exc:
         raise GmvhError(path, f"non-numeric latent ({exc})") from None
     if not np.isfinite(z).all():

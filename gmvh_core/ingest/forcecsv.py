@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import short
+from gmvh_core.io import decimal, short
 from gmvh_core.recording import Force, check_force_range, check_time_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
@@ -241,7 +241,7 @@ def _number(cell: str, where: Path | str, line: int, col: str) -> float:
     if cell == "":
         raise GmvhError(where, f"line {line}: empty value in column {col} (truncated file?)")
     try:
-        value = float(cell)
+        value = decimal(cell)
     except ValueError:
         clock = (" (a date and time: give a time column of seconds from any start, e.g. made "
                  "from the sample number and rate; wall-clock times are not read)"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -59,6 +60,24 @@ def test_a_number_flag_refuses_infinity_and_says_why() -> None:
             finite_float()(text)
     with pytest.raises(argparse.ArgumentTypeError, match="'x' is not a number"):
         finite_float()("x")
+    for text in ("1_000", "\uff11"):  # (Python's float takes digit groups and other digits)
+        with pytest.raises(argparse.ArgumentTypeError, match="is not a number"):
+            finite_float()(text)
+    assert finite_float()(" -2.5e-3 ") == -0.0025
+
+
+def test_decimal_reads_plain_ascii_numbers_only() -> None:
+    """io.decimal, the reader of every number in a user's CSV: what a spreadsheet or logger
+    writes, nan and inf for the finiteness checks to name, and nothing else float takes."""
+    from gmvh_core.io import decimal
+
+    for text, value in (("1", 1.0), ("-0.5", -0.5), (".5", 0.5), ("5.", 5.0), ("+2E3", 2000.0),
+                        (" 3 ", 3.0)):  # fmt: skip
+        assert decimal(text) == value
+    assert math.isnan(decimal("NaN")) and decimal("-Infinity") == -math.inf
+    for text in ("0_05", "\uff11.\uff15", "0x10", "1e", "--1", "", "e5", "1.2.3", "1,5"):
+        with pytest.raises(ValueError):
+            decimal(text)
 
 
 def test_a_number_flag_may_have_an_open_upper_bound() -> None:

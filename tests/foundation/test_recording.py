@@ -183,6 +183,7 @@ def test_an_interrupted_writes_hidden_leftovers_are_no_clips(data: Path) -> None
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,nan,2\n", "row 3 has a NaN"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.2,1,2\n0.1,1,2\n", "not strictly increasing at row 4"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,x,2\n0.2,1,2\n", "row 3: non-numeric value 'x'$"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1_0,2\n0.2,1,2\n", "row 3: non-numeric value '1_0'$"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,\n", r"row 3: non-numeric value '' \(truncated file\?\)"),
         ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2"),
         # rows are numbered by their line in the file, blank lines counted

@@ -231,6 +231,9 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ),
         ("time,fx_n,fy_n\n0,1,2\n0.1,1,2\n", "missing column(s) t_s"),
         ("t_s,fx_n,fy_n\n0,1,2\n0.1,a,2\n", "'a' in column fx_n is not a number"),
+        # (Python's float read "0_05" as 5 N and the fullwidth "１.５" as 1.5)
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,0_05,2\n", "line 3: '0_05' in column fx_n is not a number"),
+        ("t_s,fx_n,fy_n\n0,1,2\n0.1,1,\uff11.\uff15\n", "'\uff11.\uff15' in column fy_n is not a"),
         (  # (a 100 KB cell was echoed whole in the one-line message)
             "t_s,fx_n,fy_n\n0,1,2\n0.1," + "a" * 100_000 + ",2\n",
             "... (100002 characters) in column fx_n is not a number",
