@@ -21,6 +21,8 @@ The rule (documented in docs/INGEST.md) works for a force that plateaus along th
    for at least `min_tail_s` after the fall begins; the phase then ends where the force was
    last `end_frac` (80%) of the way up from the tail to the drag level. Otherwise the drag
    runs to the end of the record, and so does the phase.
+5. A rise (baseline to knee) longer than the phase after it is no drag's start: a record of
+   fluctuations with no clear rise is refused, asking for the phase.
 """
 
 from __future__ import annotations
@@ -198,4 +200,9 @@ def detect_phase(
         end = float(t[np.flatnonzero(s >= last.base + rule.end_frac * (drag - last.base))[-1]])
     if not end > start:
         raise _no_phase(where, f"detected phase {start:.3f}..{end:.3f} s is empty")
+    if first.t_knee - first.t_on > end - start:  # (a record of fluctuations with no clear
+        # rise: a 1.3 s simulated clip cut at its last frame was given a 0.11 s phase)
+        raise _no_phase(where, f"the rise the fit found, {first.t_on:.3f}..{first.t_knee:.3f} "
+                        f"s, is longer than the phase after it, {start:.3f}..{end:.3f} s: "
+                        "no clear rise from a resting baseline to the drag")  # fmt: skip
     return start, end

@@ -68,6 +68,26 @@ def test_no_drag_is_an_error(f: np.ndarray) -> None:
         detect_phase(make(t, f), "f.csv")
 
 
+def test_a_rise_longer_than_the_phase_after_it_is_refused(tmp_path: Path) -> None:
+    """A simulated tiny-preset millet clip's force (1.33 s, true phase 0.20..1.30 s, a force
+    that fluctuates by half its level): whole, its phase is found (0.204 s on); cut at 1.30 s
+    (its video's last frame), the fit put a rise over 0.00..1.18 s and a phase of 0.11 s after
+    it, which ingest took. Now refused, asking for the phase. (tiny_millet_force.csv: millet
+    c002 of `gmvh simulate --preset tiny --clips 6 --material millet glass_beads coffee_bean`.)"""
+    force = read_columns_csv(DATA / "tiny_millet_force.csv")
+    start, end = detect_phase(force, "f.csv")
+    assert start == pytest.approx(0.204, abs=0.01) and end == pytest.approx(1.324, abs=0.01)
+    keep = force.t_s <= 1.3
+    cut = Force(t_s=force.t_s[keep], fx_n=force.fx_n[keep], fy_n=force.fy_n[keep])
+    with pytest.raises(
+        GmvhError,
+        match=r"fcut.csv: cannot detect the constant-velocity phase "
+        r"\(the rise the fit found, 0.00\d..1.18\d s, is longer than the phase "
+        r"after it, 1.18\d..1.29\d s: .*give --phase-start-s and --phase-end-s",
+    ):
+        detect_phase(cut, "fcut.csv")  # fmt: skip
+
+
 def test_too_short_is_an_error() -> None:
     with pytest.raises(GmvhError, match="too short"):
         detect_phase(make(np.array([0.0, 0.05]), np.array([0.0, 1.0])), "f.csv")
