@@ -385,9 +385,12 @@ def load_run_data(
     gone = tracks is not None and tracks_root is not None and not tracks_root.is_dir()
     if gone:
         if not tracks_from_session:
-            raise GmvhError(tracks_root, "tracks folder not found")  # (a typo in --tracks)
-        _warn(warnings, f"the session's tracks folder {tracks_root} is not there (moved or "
-              "deleted?): no tracked points shown; give --tracks where they are now")  # fmt: skip
+            raise GmvhError(tracks_root, "a file, not a tracks folder" if tracks_root.exists()
+                            else "tracks folder not found")  # (a typo in --tracks)  # fmt: skip
+        what = ("is a file, not a folder" if tracks_root.exists() else
+                "is not there (moved or deleted?)")  # fmt: skip
+        _warn(warnings, f"the session's tracks folder {tracks_root} {what}: no tracked points "
+              "shown; give --tracks where they are now")  # fmt: skip
         tracks_root = None
     own_data = _path_from(config, "data", None)
     other_data = data is not None and (

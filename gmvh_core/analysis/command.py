@@ -14,7 +14,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
 from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, json_text, writing
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
-from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, META_NAME, MIN_DEPTH_M
+from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, MAX_TIME_S, META_NAME, MIN_DEPTH_M
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -152,7 +152,7 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         help="--force's lines above its header (an instrument's preamble)",
     )  # fmt: skip
     p.add_argument(
-        "--force-offset-s", type=finite_float(), default=0.0,
+        "--force-offset-s", type=finite_float(-MAX_TIME_S, high=MAX_TIME_S), default=0.0,
         help="raw video: the force time of its frame 0 (as gmvh ingest)",
     )  # fmt: skip
     p.add_argument(

@@ -9,7 +9,7 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.core import LAYOUTS, IngestConfig, ingest, warn_if_too_short
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS, ColumnMapping
-from gmvh_core.recording import EDGES, MAX_DEPTH_M, MAX_SPEED_MPS, MIN_DEPTH_M
+from gmvh_core.recording import EDGES, MAX_DEPTH_M, MAX_SPEED_MPS, MAX_TIME_S, MIN_DEPTH_M
 
 COLUMNS = ColumnMapping()  # the default column names of the columns layout
 
@@ -56,7 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--force-unit", choices=list(FORCE_UNITS), default=COLUMNS.force_unit, help="force unit"
     )
     p.add_argument(
-        "--force-offset-s", type=finite_float(), default=0.0, help="force time of frame 0"
+        "--force-offset-s",
+        type=finite_float(-MAX_TIME_S, high=MAX_TIME_S),
+        default=0.0,
+        help="force time of frame 0",
     )
     p.add_argument(
         "--tare-s", type=finite_float(0.0), default=0.0, help="zero the force on its first T s"

@@ -557,8 +557,12 @@ def _ingest(cfg: IngestConfig) -> Clip:
         stored = None
         if force is not None and cfg.force is not None:
             check_coverage(force, cfg.force, t0, t1)
-            stored = resample_force(force, uniform_grid(t0, t1, cfg.force_rate_hz))
-            t1 = float(stored.t_s[-1])
+            grid = uniform_grid(t0, t1, cfg.force_rate_hz)
+            if grid[-1] < t1 - TIME_SLACK_S:  # one sample more, to cover the last frame: a
+                grid = np.append(grid, grid[0] + len(grid) / cfg.force_rate_hz)  # stored clip
+                # of 30 fps ended 6.7 ms short of it at 100 Hz, so it could not be ingested again
+            stored = resample_force(force, grid)  # (past the record's end: its last value)
+            t1 = min(t1, float(stored.t_s[-1]))
         start, end, detected = plan_phase(force, cfg, t0, t1, 1.0 / src.fps)
         if force is not None and cfg.force is not None:
             for line in force_warnings(force, start, end, cfg.mapping.force_unit):

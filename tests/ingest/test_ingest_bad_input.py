@@ -427,6 +427,12 @@ def test_depth_and_speed_must_be_positive_and_look_like_metres(
         with pytest.raises(SystemExit) as stop:  # argparse's own usage error
             main([*base, "--out", str(tmp_path / "D"), f"{flag}={bad}"])
         assert stop.value.code == 2 and "must be" in capsys.readouterr().err
+    for sign in ("", "-"):  # (1e300 was taken, and its error printed 750 digits of it)
+        with pytest.raises(SystemExit) as stop:
+            main([*base, "--out", str(tmp_path / "D"), f"--force-offset-s={sign}1e300"])
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert stop.value.code == 2 and err.endswith(f"--force-offset-s: must be "
+                                                     f"{'<= 1e+12' if not sign else '>= -1e+12'}, not {sign}1e+300")  # fmt: skip
     assert not (tmp_path / "D").exists()
     with caplog.at_level("WARNING"):
         argv = [*base, "--out", str(tmp_path / "D"), "--depth-m", "6", "--speed-mps", "15"]

@@ -78,7 +78,9 @@ def test_large_frames_are_scaled(tmp_path, force_csv, catalog) -> None:
     assert (m.width, m.height, m.n_frames, m.fps) == (128, 64, 12, 60.0)
     assert m.extra["ingest"]["video"]["scale"] == pytest.approx(0.32)
     assert m.roi_px == [32, 16, 64, 32]
-    assert m.phase_start_s == 0.05 and m.phase_end_s == pytest.approx(0.18)
+    assert m.phase_start_s == 0.05 and m.phase_end_s == pytest.approx(11 / 60)  # its last frame
+    # (the stored force covers it: one 100 Hz sample past, at 0.19 s, so the clip ingests again)
+    assert load_clip(out / "sand" / "big").load_force().t_s[-1] == pytest.approx(0.19)
     # --max-side 0 keeps the full size, where the default (1280) or a smaller side would scale
     rc, full = run(tmp_path / "full", *args[:-1], "0", "--roi", "100,50,200,100",
                    "--phase-start-s", "0.05")  # fmt: skip
@@ -123,7 +125,16 @@ def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
     )
     assert np.all(force.fy_n == 0)
     assert m.extra["ingest"]["force"]["resultant_only"] is True
-    assert 0.3 <= m.phase_start_s <= 0.5 and m.phase_end_s == pytest.approx(force.t_s[-1])
+    assert 0.3 <= m.phase_start_s <= 0.5 and m.phase_end_s == pytest.approx(0.2 + 59 / 30)
+    assert force.t_s[-1] >= m.phase_end_s  # (the last frame's force: stored, not 6.7 ms short)
+    # so a stored clip goes through ingest again (its force ended one frame short and was
+    # refused: "force covers 0.2000..2.1600 s, not the video 0.2000..2.1667 s")
+    again = ["--video", clip.video_path, "--force", clip.path / "force.csv", "--catalog", catalog,
+             "--force-offset-s", "0.2", "--clip-id", "again"]  # fmt: skip
+    assert run(tmp_path, *again)[0] == 0
+    twice = load_clip(out / "sand" / "again").meta
+    assert (twice.phase_start_s, twice.phase_end_s) == pytest.approx((m.phase_start_s,
+                                                                      m.phase_end_s), abs=0.02)  # fmt: skip
     # the same log in millinewtons, said so: stored in newtons, the same phase
     write_columns(csv, t, 1000 * f, np.zeros_like(t), "stamp,F,unused")
     rc, _ = run(tmp_path, *args, "--force-unit", "mN", "--clip-id", "milli")

@@ -63,7 +63,13 @@ def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
     kept = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "no_tracks",
                          with_model=False, tracks_from_session=True)  # fmt: skip
     assert kept.tracks is None  # a session's folder gone since: said, the session still opens
-    assert any("the session's tracks folder" in w and "give --tracks" in w for w in kept.warnings)
+    assert any("the session's tracks folder" in w and "is not there" in w
+               and "give --tracks" in w for w in kept.warnings)  # fmt: skip
+    (tmp_path / "a_file").write_text("t_s\n")  # (a file there: said so, not "not there")
+    kept = load_run_data(demo.run, data=demo.data, tracks=tmp_path / "a_file",
+                         with_model=False, tracks_from_session=True)  # fmt: skip
+    assert kept.tracks is None and any("a_file is a file, not a folder: no tracked points"
+                                       in w for w in kept.warnings)  # fmt: skip
     run = load_run_data(demo.run, data=demo.data, with_model=False)  # the run names none
     assert run.tracks is None and any("no tracks folder" in w for w in run.warnings)
     assert run.load_tracks(run.dataset.clips[0]) is None
