@@ -384,11 +384,11 @@ def load_run_data(
     tracks_root = _path_from(config, "tracks", tracks)
     gone = tracks is not None and tracks_root is not None and not tracks_root.is_dir()
     if gone:
-        if not tracks_from_session:
-            raise GmvhError(tracks_root, "a file, not a tracks folder" if tracks_root.exists()
-                            else "tracks folder not found")  # (a typo in --tracks)  # fmt: skip
-        what = ("is a file, not a folder" if tracks_root.exists() else
-                "is not there (moved or deleted?)")  # fmt: skip
+        a_file = tracks_root is not None and tracks_root.exists()
+        if not tracks_from_session:  # (a typo in --tracks)
+            raise GmvhError(tracks_root, "a file, not a tracks folder" if a_file
+                            else "tracks folder not found")  # fmt: skip
+        what = "is a file, not a folder" if a_file else "is not there (moved or deleted?)"
         _warn(warnings, f"the session's tracks folder {tracks_root} {what}: no tracked points "
               "shown; give --tracks where they are now")  # fmt: skip
         tracks_root = None

@@ -431,8 +431,9 @@ def test_depth_and_speed_must_be_positive_and_look_like_metres(
         with pytest.raises(SystemExit) as stop:
             main([*base, "--out", str(tmp_path / "D"), f"--force-offset-s={sign}1e300"])
         err = capsys.readouterr().err.strip().splitlines()[-1]
-        assert stop.value.code == 2 and err.endswith(f"--force-offset-s: must be "
-                                                     f"{'<= 1e+12' if not sign else '>= -1e+12'}, not {sign}1e+300")  # fmt: skip
+        bound = "<= 1e+12" if not sign else ">= -1e+12"
+        assert stop.value.code == 2
+        assert err.endswith(f"--force-offset-s: must be {bound}, not {sign}1e+300")
     assert not (tmp_path / "D").exists()
     with caplog.at_level("WARNING"):
         argv = [*base, "--out", str(tmp_path / "D"), "--depth-m", "6", "--speed-mps", "15"]

@@ -133,8 +133,8 @@ def test_offset_ms_and_resultant_column(tmp_path, mp4, catalog) -> None:
              "--force-offset-s", "0.2", "--clip-id", "again"]  # fmt: skip
     assert run(tmp_path, *again)[0] == 0
     twice = load_clip(out / "sand" / "again").meta
-    assert (twice.phase_start_s, twice.phase_end_s) == pytest.approx((m.phase_start_s,
-                                                                      m.phase_end_s), abs=0.02)  # fmt: skip
+    first = (m.phase_start_s, m.phase_end_s)
+    assert (twice.phase_start_s, twice.phase_end_s) == pytest.approx(first, abs=0.02)
     # the same log in millinewtons, said so: stored in newtons, the same phase
     write_columns(csv, t, 1000 * f, np.zeros_like(t), "stamp,F,unused")
     rc, _ = run(tmp_path, *args, "--force-unit", "mN", "--clip-id", "milli")
