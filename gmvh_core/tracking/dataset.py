@@ -235,12 +235,14 @@ def _track_dataset(
         for c in clips
     ]
     reached = {c.material for c in clips}
-    kept = {m: e for m, e in _summary_of(root).items() if m not in reached}  # (keep their rows)
+    before = _summary_of(root)
+    kept = {m: e for m, e in before.items() if m not in reached}  # (keep their rows)
     try:
         with removed_if_unfinished(root, lambda d: any(d.rglob(TRACKS_NAME))):  # none tracked
             atomic_write_json(root / CONFIG_NAME, record)
             (root / SUMMARY_NAME).unlink(missing_ok=True)  # rewritten once every clip is done
             rows = map_tasks(track_one, tasks, workers=workers, executor=executor, desc="track")
+            kept |= untouched(before, rows, tasks, [c.material for c in clips])  # (if one fails)
             errors = [r["error"] for r in rows if "error" in r]
             for where, problem in errors[1:]:  # the first is the command's own error line
                 log.error("%s", problem if where is None else f"{where}: {problem}")
@@ -514,6 +516,21 @@ def _check_same_settings(root: Path, record: dict[str, Any]) -> None:
 def _mean(values: list[Any]) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.mean(vals)) if vals else None
+
+
+def untouched(
+    before: dict[str, Any], rows: list[dict[str, Any]], tasks: list[ClipTask], materials: list[str]
+) -> dict[str, Any]:
+    """The summary rows `before` of the materials this run changed no tracks of: each of their
+    clips cached, or failed with its earlier tracks still there (a resume that stopped on one
+    clip's missing video dropped the summary of tracks it had not touched)."""
+    changed = {
+        m
+        for r, task, m in zip(rows, tasks, materials, strict=True)
+        if ("error" in r and not Path(task.out_path).is_file())
+        or ("error" not in r and not r["cached"])
+    }
+    return {m: e for m, e in before.items() if m not in changed}
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:

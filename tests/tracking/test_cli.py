@@ -331,6 +331,22 @@ def test_a_failed_run_leaves_no_stale_summary(
     assert not (out / "summary.json").exists()
 
 
+def test_a_resume_that_fails_on_one_clip_keeps_the_summary_of_tracks_it_did_not_change(
+    data_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A clip's video gone since its tracks were made: the resume fails on it, and summary.json
+    keeps its material's row, as no tracks of it changed (it was deleted before the clips ran)."""
+    data, out = tmp_path / "d", tmp_path / "t"
+    shutil.copytree(data_root, data)
+    base = ["track", str(data), "--out", str(out), "--preset", "tiny"]
+    assert main(base) == 0
+    capsys.readouterr()
+    summary = json.loads((out / "summary.json").read_text())["materials"]
+    (data / "disks" / "c1" / "video.mp4").unlink()
+    assert main(base) == 2 and "video.mp4" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text())["materials"] == summary
+
+
 def test_every_failed_clip_is_named_not_only_the_first(tmp_path: Path, capsys, caplog) -> None:
     for name in ("a", "b"):
         plain_clip(tmp_path / "d", name, cut_frames(30, cut=99, seed=1), phase=(2, 20))
