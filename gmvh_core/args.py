@@ -27,8 +27,9 @@ def parse_roi(text: str) -> list[int]:
     return list(parse_ints(text, 4, "--roi X,Y,W,H"))
 
 
-def int_at_least(low: int) -> Callable[[str], int]:
-    """An argparse `type`: an integer >= `low` (argparse prints the flag and exits 2)."""
+def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse `type`: an integer >= `low` (and <= `high`; argparse prints the flag and
+    exits 2)."""
 
     def parse(text: str) -> int:
         try:
@@ -37,9 +38,17 @@ def int_at_least(low: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be >= {low}, not {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high}, not {value}")
         return value
 
     return parse
+
+
+# the widest latent, channel count or motion path a model is built with: the paper's latent
+# sweep reaches 100 and its channels are 32; a latent of 1,000,000 asked for 3.2 GB of weights
+# and was killed for memory with no message (a 42-line traceback under a memory limit)
+MAX_WIDTH = 1024
 
 
 SEED_MAX = 2**31 - 1  # below numpy's and torch's limit (2**32 - 1), with room for derived seeds
@@ -105,6 +114,9 @@ def latent_sizes(text: str) -> list[int]:
     values = int_list(text)
     if any(v < 2 for v in values):
         raise argparse.ArgumentTypeError(f"must be latent sizes of at least 2, not {text!r}")
+    if any(v > MAX_WIDTH for v in values):
+        raise argparse.ArgumentTypeError(f"must be latent sizes of at most {MAX_WIDTH}, not "
+                                         f"{text!r}")  # fmt: skip
     return values
 
 

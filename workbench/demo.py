@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.args import int_at_least
+from gmvh_core.args import MAX_WIDTH, int_at_least
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import shipped_catalog_path
 from gmvh_core.errors import TERMINATED, GmvhError, Terminated
@@ -90,7 +90,7 @@ def register(sub: Any) -> None:
         p.add_argument("--features", choices=FEATURES,
                        help="the points model's tracks input (`gmvh train --features`; "
                             "default: pos)")  # fmt: skip
-        p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
+        p.add_argument("--motion-path", type=int_at_least(0, MAX_WIDTH), metavar="C",
                        help="the points model's motion path channels (`gmvh train "
                             "--motion-path`; default: 0, none)")  # fmt: skip
         p.add_argument("--motion-design", choices=MOTION_DESIGNS,

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from gmvh_core.args import finite_float, int_at_least, latent_sizes
+from gmvh_core.args import MAX_WIDTH, finite_float, int_at_least, latent_sizes
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
@@ -44,7 +44,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=MODELS, help="points (default), if, vf or classifier")
     p.add_argument(
         "--latent-dim",
-        type=int_at_least(2),
+        type=int_at_least(2, MAX_WIDTH),
         help="latent size l (default 4; at least 2: embed and estimate read pairs of axes)",
     )
     p.add_argument("--force-norm", choices=FORCE_NORMS, help="force scaling (default clip)")
@@ -63,7 +63,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--channels",
-        type=int_at_least(1),
+        type=int_at_least(1, MAX_WIDTH),
         help="channels of the encoder convolutions and the decoder (default 32)",
     )
     p.add_argument("--features", choices=FEATURES,
@@ -71,7 +71,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    "point's displacement since its first visible step), pos_vel (+ each step's "
                    "displacement) or pos_fill (lost points carried on by their neighbours' "
                    "steps)")  # fmt: skip
-    p.add_argument("--motion-path", type=int_at_least(0), metavar="C",
+    p.add_argument("--motion-path", type=int_at_least(0, MAX_WIDTH), metavar="C",
                    help="points: add a path of C channels from the motion around each step to "
                    "the force at that time (default 0: none, the paper's model)")  # fmt: skip
     p.add_argument("--motion-design", choices=MOTION_DESIGNS,

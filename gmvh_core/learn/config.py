@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from gmvh_core.args import MAX_WIDTH
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import finite_number
 
@@ -166,6 +167,9 @@ class TrainConfig:
         ):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
+        for key in ("latent_dim", "channels", "motion_path"):  # (args.MAX_WIDTH: memory)
+            if getattr(self, key) > MAX_WIDTH:
+                raise GmvhError(where, f"{key} must be <= {MAX_WIDTH}, not {getattr(self, key)}")
         if not (finite_number(self.lr) and self.lr >= 0):  # (nan was a torch traceback)
             raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range

@@ -66,6 +66,18 @@ def test_a_number_flag_refuses_infinity_and_says_why() -> None:
     assert finite_float()(" -2.5e-3 ") == -0.0025
 
 
+def test_latent_sizes_and_integer_flags_have_an_upper_bound() -> None:
+    """--sweep 1000000 was killed for memory (3.2 GB of one latent's weights)."""
+    from gmvh_core.args import MAX_WIDTH, latent_sizes
+
+    assert latent_sizes(f"2,{MAX_WIDTH}") == [2, MAX_WIDTH]
+    with pytest.raises(argparse.ArgumentTypeError, match="at most 1024, not '4,1000000'"):
+        latent_sizes("4,1000000")
+    assert int_at_least(1, 10)("10") == 10
+    with pytest.raises(argparse.ArgumentTypeError, match="must be <= 10, not 11"):
+        int_at_least(1, 10)("11")
+
+
 def test_decimal_reads_plain_ascii_numbers_only() -> None:
     """io.decimal, the reader of every number in a user's CSV: what a spreadsheet or logger
     writes, nan and inf for the finiteness checks to name, and nothing else float takes."""

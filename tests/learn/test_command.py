@@ -206,6 +206,11 @@ def test_train_refuses_a_latent_of_one_and_names_a_missing_data_set(
     with pytest.raises(SystemExit) as stop:  # (argparse's own exit)
         main([*base, "--data", str(tiny.data), "--latent-dim", "1"])
     assert stop.value.code == 2 and "--latent-dim: must be >= 2" in capsys.readouterr().err
+    for flag in ("--latent-dim", "--channels", "--motion-path"):  # (1e6: killed for memory,
+        with pytest.raises(SystemExit) as stop:  # with a half-made run folder)
+            main([*base, "--data", str(tiny.data), flag, "1000000"])
+        assert stop.value.code == 2
+        assert f"{flag}: must be <= 1024, not 1000000" in capsys.readouterr().err
     assert main([*base, "--data", str(tmp_path / "nope")]) == 2
     assert capsys.readouterr().err.strip().endswith("nope: data set folder not found")
     assert not (tmp_path / "r").exists()

@@ -205,6 +205,8 @@ def test_a_script_s_bad_settings_and_inputs_are_one_error(tiny: Tiny, tmp_path: 
         make_config("tiny", nope=1)
     with pytest.raises(GmvhError, match="latent_dim must be >= 2, not 1"):
         make_config("tiny", latent_dim=1)
+    with pytest.raises(GmvhError, match="channels must be <= 1024, not 5000"):  # (memory)
+        make_config("tiny", channels=5000)
     run = load_run(train_run(_cfg(tiny), tmp_path / "run"))
     x = run.examples(run.split.test[:1]).x
     with pytest.raises(GmvhError, match="has no batch axis: give x\\[None\\]"):
