@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -92,7 +93,27 @@ class PipelineConfig:
             from gmvh_core.sim.config import PRESETS as SIM_PRESETS
 
             if self.sim_preset in SIM_PRESETS:
-                SIM_PRESETS[self.sim_preset].with_(frames=self.sim_frames).validate()
+                sim = SIM_PRESETS[self.sim_preset].with_(frames=self.sim_frames)
+                sim.validate()
+                self._check_trackable(sim)
+
+    def _check_trackable(self, sim: Any) -> None:
+        """GmvhError when the sim preset's clips at these frames hold a constant-speed phase
+        shorter than the track preset's steps (a stride of one frame): `gmvh reproduce
+        --frames 10` simulated three data sets, then every clip failed the track stage."""
+        from gmvh_core.tracking.config import PRESETS as TRACK_PRESETS
+
+        track = TRACK_PRESETS.get(self.track_preset)
+        if track is None:
+            return
+        first = math.ceil(sim.ramp_s * sim.fps - 1e-6)  # (ClipMeta.phase_frames of a sim clip)
+        n_phase = sim.frames - first
+        stride = track.frame_stride or 1
+        if n_phase < track.steps * stride:
+            raise GmvhError(None, f"--frames {sim.frames}: the clips' constant-speed phase holds "
+                            f"{n_phase} frames (after the {sim.ramp_s:g} s start ramp), and the "
+                            f"{self.track_preset!r} tracking preset needs {track.steps * stride} "
+                            "(its steps): give more --frames")  # fmt: skip
 
     @property
     def materials(self) -> tuple[str, ...]:

@@ -322,6 +322,11 @@ def test_a_study_killed_in_its_first_stage_resumes_and_one_that_failed_leaves_no
     assert err.strip().splitlines() == ["gmvh: error: sim config: 3 frames leave no "
                                         "constant-speed phase after the 0.2 s start ramp (use "
                                         "more frames)"] and not out.exists()  # fmt: skip
+    assert main([*argv, "--frames", "10"]) == 2  # a phase shorter than the tracking's steps:
+    err = capsys.readouterr().err.strip().splitlines()  # refused before simulating three sets
+    assert err == ["gmvh: error: --frames 10: the clips' constant-speed phase holds 4 frames "
+                   "(after the 0.2 s start ramp), and the 'tiny' tracking preset needs 24 (its "
+                   "steps): give more --frames"] and not out.exists()  # fmt: skip
     assert main([*argv, "--frames", "50000"]) == 2  # a bed too long for its grains: the same
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fill this preset's bed" in err[0] and not out.exists()

@@ -444,3 +444,14 @@ def test_the_motion_paths_design_reaches_the_train_stage_and_resumes_as_made(
     assert _load_state(plain, get_preset("gm15"))["stages"]
     assert "--motion-design" not in study_command(json.loads(
         (plain / "pipeline.json").read_text()), plain)  # fmt: skip
+
+
+def test_a_study_whose_clips_hold_fewer_phase_frames_than_the_tracking_steps_is_refused() -> None:
+    """The tiny preset's 0.2 s ramp takes 6 frames at 30 fps and its tracking 24 steps: 30
+    frames are the fewest a study of it can track."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.presets import get_preset
+
+    assert get_preset("tiny", sim_frames=30).sim_frames == 30
+    with pytest.raises(GmvhError, match="--frames 29: the clips' constant-speed phase holds 23"):
+        get_preset("tiny", sim_frames=29)
