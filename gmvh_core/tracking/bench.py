@@ -45,9 +45,9 @@ FALLBACK = SynthConfig(
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="use the clips of this data set (else simulate)")
-    p.add_argument("--materials", default=SIM_MATERIALS, help="materials to simulate")
-    p.add_argument("--clips", type=int_at_least(1), default=2, help="clips per material")
-    p.add_argument("--sim-preset", default="gm15", help="simulator preset (300 frames)")
+    p.add_argument("--materials", help=f"materials to simulate (default: {SIM_MATERIALS})")
+    p.add_argument("--clips", type=int_at_least(1), help="clips per material (default: 2)")
+    p.add_argument("--sim-preset", help="simulator preset (300 frames) (default: gm15)")
     p.add_argument(
         "--preset",
         default="default",
@@ -113,7 +113,18 @@ def _first_track_s(clip: Clip, args: argparse.Namespace) -> float:
     return time.perf_counter() - t
 
 
+SIM_FLAGS = {"materials": SIM_MATERIALS, "clips": 2, "sim_preset": "gm15"}  # (their defaults)
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    given = [k for k in SIM_FLAGS if getattr(args, k, None) is not None]
+    if args.data and given:  # (they were ignored, and recorded in the result's command)
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise GmvhError(None, f"{flags} choose the clips the bench simulates: not with --data "
+                        f"{args.data}, whose clips it benches")  # fmt: skip
+    for key, default in SIM_FLAGS.items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, default)
     with tempfile.TemporaryDirectory(prefix="gmvh-bench-track-") as tmp:
         if args.data:
             source, root = f"data set {args.data}", Path(args.data)
