@@ -144,7 +144,9 @@ def test_inits_reach_the_evaluate_stage_the_command_and_the_report(tmp_path: Pat
             get_preset("gm15", inits=odd)
     with pytest.raises(GmvhError, match="3 frames leave no constant-speed phase"):
         get_preset("gm15", sim_frames=3)  # (a script's preset too, before any stage)
-    assert get_preset("gm15", sim_frames=60).sim_frames == 60
+    assert get_preset("gm15", sim_frames=170).sim_frames == 170  # (a 0.5 s ramp + 155 steps)
+    with pytest.raises(GmvhError, match="--frames 169: .* holds 154 frames"):
+        get_preset("gm15", sim_frames=169)
     from workbench.demo import _load_state
 
     study = _study_before(tmp_path, "inits")
