@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -101,13 +100,15 @@ class PipelineConfig:
         """GmvhError when the sim preset's clips at these frames hold a constant-speed phase
         shorter than the track preset's steps (a stride of one frame): `gmvh reproduce
         --frames 10` simulated three data sets, then every clip failed the track stage."""
+        from gmvh_core.recording import phase_frame_span
         from gmvh_core.tracking.config import PRESETS as TRACK_PRESETS
 
         track = TRACK_PRESETS.get(self.track_preset)
         if track is None:
             return
-        first = math.ceil(sim.ramp_s * sim.fps - 1e-6)  # (ClipMeta.phase_frames of a sim clip)
-        n_phase = sim.frames - first
+        end_s = (sim.frames - 1) / sim.fps  # (a sim clip's phase, as sim.clip._meta writes it)
+        first, stop = phase_frame_span(sim.ramp_s, end_s, sim.fps, sim.frames)
+        n_phase = stop - first
         stride = track.frame_stride or 1
         if n_phase < track.steps * stride:
             raise GmvhError(None, f"--frames {sim.frames}: the clips' constant-speed phase holds "

@@ -64,6 +64,14 @@ TRUTH_KEYS = (
 )
 
 
+def phase_frame_span(start_s: float, end_s: float, fps: float, n_frames: int) -> tuple[int, int]:
+    """First and one-past-last frame of a phase from `start_s` to `end_s` after frame 0 (the
+    frames on or inside it, within a microsecond), in a video of `n_frames` at `fps`."""
+    first = math.ceil(start_s * fps - 1e-6)
+    last = math.floor(end_s * fps + 1e-6)
+    return max(first, 0), min(last + 1, n_frames)
+
+
 @dataclass
 class ClipMeta:
     """Everything `meta.json` holds (one field per key; see docs/FORMAT.md)."""
@@ -96,9 +104,8 @@ class ClipMeta:
 
     def phase_frames(self) -> tuple[int, int]:
         """First and one-past-last frame index inside the constant-velocity phase."""
-        first = math.ceil((self.phase_start_s - self.video_start_s) * self.fps - 1e-6)
-        last = math.floor((self.phase_end_s - self.video_start_s) * self.fps + 1e-6)
-        return max(first, 0), min(last + 1, self.n_frames)
+        start, end = self.phase_start_s - self.video_start_s, self.phase_end_s - self.video_start_s
+        return phase_frame_span(start, end, self.fps, self.n_frames)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)

@@ -200,17 +200,19 @@ def aggregate(results: list[dict[str, Any]], known: Known, materials: list[str])
     out: dict[str, Any] = {"materials": materials, "seeds": seeds, "methods": {},
                            "flagged_video": {str(s): f for s, f in flagged.items()},
                            "ood_rate_video": _flag_rates(results, materials)}  # fmt: skip
+    none: dict[int, list[str]] = {s: [] for s in seeds}
+    # each column: (its name, the fold estimate it ranks, the truth, the materials left out)
+    columns = [(p, p, truth, none) for p, truth in true.items()]
+    columns.append(("size_rel_unflagged", "size_rel", size, flagged))
     for meth in methods:
         out["methods"][meth] = {}
-        for prop, truth in [*true.items(), ("size_rel_unflagged", size)]:
+        for prop, key, truth, left_out in columns:
             rhos = []
             for s in seeds:
-                key = "size_rel" if prop == "size_rel_unflagged" else prop
                 est = {r["material"]: number(r["methods"][meth].get(key))
                        for r in results if r["seed"] == s}  # fmt: skip
-                names = [n for n in materials if n in truth and math.isfinite(est.get(n, math.nan))]
-                if prop == "size_rel_unflagged":
-                    names = [n for n in names if n not in flagged[s]]
+                names = [n for n in materials if n in truth and n not in left_out[s]
+                         and math.isfinite(est.get(n, math.nan))]  # fmt: skip
                 rhos.append(spearman(np.array([est[n] for n in names]),
                                      np.array([truth[n] for n in names])))  # fmt: skip
             v = np.array([r for r in rhos if math.isfinite(r)])
@@ -236,11 +238,13 @@ def flagged_materials(results: list[dict[str, Any]], seed: int) -> list[str]:
     distribution from video alone on most of their clips (its calibrated threshold, fit on
     the fold's seen clips: nothing here is chosen by the size order)."""
     return sorted(
-        r["material"]
-        for r in results
-        if r["seed"] == seed
-        and number(r["methods"].get("trained", {}).get("ood_rate_video")) > FLAGGED_SHARE
+        r["material"] for r in results if r["seed"] == seed and _flag_rate(r) > FLAGGED_SHARE
     )
+
+
+def _flag_rate(result: dict[str, Any]) -> float:
+    """A fold's OOD flag rate of its held-out material, video alone, by its trained model."""
+    return number(result["methods"].get("trained", {}).get("ood_rate_video"))
 
 
 def _flag_rates(results: list[dict[str, Any]], materials: list[str]) -> dict[str, float]:
@@ -248,8 +252,7 @@ def _flag_rates(results: list[dict[str, Any]], materials: list[str]) -> dict[str
     the mean over seeds (NaN for folds scored before the rate was kept)."""
     rates: dict[str, float] = {}
     for name in materials:
-        v = [number(r["methods"].get("trained", {}).get("ood_rate_video"))
-             for r in results if r["material"] == name]  # fmt: skip
+        v = [_flag_rate(r) for r in results if r["material"] == name]
         finite = [x for x in v if math.isfinite(x)]
         rates[name] = float(np.mean(finite)) if finite else math.nan
     return rates

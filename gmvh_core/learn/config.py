@@ -157,19 +157,20 @@ class TrainConfig:
                 where,
                 f"force_norm must be one of {', '.join(FORCE_NORMS)}, not {self.force_norm!r}",
             )
-        # (a latent of 1 trained, then no calibration could take it: an axis pair needs 2)
-        for key, least in (
-            ("latent_dim", 2),
-            ("batch_size", 1),
-            ("patience", 1),
-            ("epochs", 0),
-            ("channels", 1),
+        # (a latent of 1 trained, then no calibration could take it: an axis pair needs 2;
+        # the widths at most args.MAX_WIDTH, for memory)
+        for key, least, most in (
+            ("latent_dim", 2, MAX_WIDTH),
+            ("batch_size", 1, None),
+            ("patience", 1, None),
+            ("epochs", 0, None),
+            ("channels", 1, MAX_WIDTH),
+            ("motion_path", 0, MAX_WIDTH),
         ):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")
-        for key in ("latent_dim", "channels", "motion_path"):  # (args.MAX_WIDTH: memory)
-            if getattr(self, key) > MAX_WIDTH:
-                raise GmvhError(where, f"{key} must be <= {MAX_WIDTH}, not {getattr(self, key)}")
+            if most is not None and getattr(self, key) > most:
+                raise GmvhError(where, f"{key} must be <= {most}, not {getattr(self, key)}")
         if not (finite_number(self.lr) and self.lr >= 0):  # (nan was a torch traceback)
             raise GmvhError(where, f"lr must be a finite number >= 0, not {self.lr!r}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
@@ -187,8 +188,6 @@ class TrainConfig:
             got = f"{self.val_frac!r} and {self.test_frac!r}"
             raise GmvhError(where, "val_frac and test_frac must be >= 0 with a sum below 1 (the "
                             f"rest trains), not {got}")  # fmt: skip
-        if self.motion_path < 0:
-            raise GmvhError(where, f"motion_path must be >= 0, not {self.motion_path}")
         check_motion_design(self.motion_path, self.motion_design, where)
         if self.motion_path and (self.model != "points" or self.force_window != "tracked"):
             raise GmvhError(where, "motion_path needs the points model and force_window "

@@ -11,7 +11,7 @@ from gmvh_core.catalog import load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.sim.bed import pour_and_settle
 from gmvh_core.sim.config import PRESETS
-from gmvh_core.sim.drag import run_drag
+from gmvh_core.sim.drag import DragResult, run_drag
 from gmvh_core.sim.physics import PhysicsConfig, PhysicsReport, physics_report
 
 
@@ -100,7 +100,19 @@ def test_drag_speeds_far_apart_or_too_fast_are_refused_before_work() -> None:
     PRESETS["tiny"].with_(speed_mps=0.001).validate()  # 100 times: taken
 
 
-def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
+@pytest.fixture(scope="module")
+def beads_drag() -> DragResult:
+    """A normal tiny-preset drag of glass beads (each test edits a copy of its motion)."""
+    mat = load_catalog()["glass_beads"]
+    cfg = PRESETS["tiny"]
+    return run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
+
+
+def _copy(drag: DragResult) -> DragResult:
+    return replace(drag, grain_xy=drag.grain_xy.copy())
+
+
+def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path, beads_drag: DragResult) -> None:
     from gmvh_core.sim.clip import check_stable, flung_share
 
     cfg = PRESETS["tiny"]
@@ -110,8 +122,7 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
     assert flung_share(xy, 10 * travel) == 0.0
     xy[5:, :20, 1] += 30 * travel  # 20 of 50 grains jump 30 travels in one frame
     assert flung_share(xy, 10 * travel) == pytest.approx(0.4)
-    mat = load_catalog()["glass_beads"]
-    drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
+    drag = _copy(beads_drag)
     check_stable(drag, cfg, tmp_path)  # a normal drag passes
     drag.grain_xy[3:, : drag.grain_xy.shape[1] // 2, 1] += 200 * travel  # (over the probe's top)
     assert drag.grain_xy[..., 1].max() > drag.probe_top_y
@@ -128,13 +139,14 @@ def test_a_blown_up_drag_is_an_error_not_a_clip(tmp_path) -> None:
         check_stable(drag, cfg, tmp_path / "glass_beads" / "c000")
 
 
-def test_a_heap_that_climbs_over_the_probe_is_a_spill_not_a_blow_up(tmp_path) -> None:
+def test_a_heap_that_climbs_over_the_probe_is_a_spill_not_a_blow_up(
+    tmp_path, beads_drag: DragResult
+) -> None:
     from gmvh_core.sim.clip import check_stable, over_the_probe
 
     cfg = PRESETS["tiny"]
     travel = cfg.speed_mps * 1000.0 / cfg.fps
-    mat = load_catalog()["glass_beads"]
-    drag = run_drag(pour_and_settle(mat, cfg, 0), mat, cfg, cfg.bed_behind_mm)
+    drag = _copy(beads_drag)
     assert over_the_probe(drag, 10 * travel) == 0.0
     n = drag.grain_xy.shape[1]
     rise = drag.probe_top_y + 5.0 - drag.grain_xy[0, : n // 20, 1]  # 5% climb over its top
