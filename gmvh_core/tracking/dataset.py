@@ -49,6 +49,7 @@ from gmvh_core.tracking.core import (
     track_clip,
     truth_like,
 )
+from gmvh_core.tracking.grid import check_grid_fits, resolve_roi, tracked_frames
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
 from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, TrackResult, tracks_path
 
@@ -224,7 +225,9 @@ def _track_dataset(
     # (one whose meta.json was wrong was found as its turn came, the clips before it tracked
     # into a new folder; about 10 ms a clip, from the headers: of the clips with no tracks
     # yet, as a cached clip's video is not read, and one changed since is checked as it comes)
-    _check_videos([c for c in clips if not tracks_path(root, c.material, c.clip_id).is_file()])
+    fresh = [c for c in clips if not tracks_path(root, c.material, c.clip_id).is_file()]
+    _check_videos(fresh)
+    _check_plans(fresh, config, roi)  # (each clip's worker said it, one ERROR line each)
     tasks = [  # absolute paths: a Ray worker on another node starts in another folder
         ClipTask(
             str(c.path.resolve()),
@@ -269,10 +272,38 @@ def _check_videos(clips: list[Clip]) -> None:
         try:
             check_video_of(clip)
         except GmvhError as exc:
-            errors.append(exc)
-    if errors:
-        more = f" (+{len(errors) - 1} more)" * (len(errors) > 1)
-        raise GmvhError(errors[0].where, f"{errors[0].problem}{more}")
+            errors.append((clip.key, exc))
+    _raise_first(errors)
+
+
+def _raise_first(errors: list[tuple[str, GmvhError]], named: int = 5) -> None:
+    """One GmvhError: the first clip's, then the other clips it holds for too (up to `named`
+    of them by name, the rest counted)."""
+    if not errors:
+        return
+    first, others = errors[0][1], [key for key, _ in errors[1:]]
+    if others:
+        listed = ", ".join(others[:named]) + (
+            f" and {len(others) - named} more" if len(others) > named else ""
+        )
+        more = f" (+{len(others)} more: {listed})"
+    else:
+        more = ""
+    raise GmvhError(first.where, f"{first.problem}{more}")
+
+
+def _check_plans(clips: list[Clip], config: TrackConfig, roi: tuple[int, int, int, int] | None):
+    """The tracked frames and the grid of each clip, from its meta.json alone, before any clip
+    is tracked: GmvhError naming the first one that does not fit (and how many more)."""
+    errors = []
+    for clip in clips:
+        try:
+            tracked_frames(clip, config)
+            box = resolve_roi(clip, config, roi)
+            check_grid_fits(box, config.entry_edge or clip.meta.entry_edge, config, clip.video_path)
+        except GmvhError as exc:
+            errors.append((clip.key, exc))
+    _raise_first(errors)
 
 
 def _check_roi_fits(roi: tuple[int, int, int, int], clips: list[Clip]) -> None:

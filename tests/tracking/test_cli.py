@@ -348,13 +348,21 @@ def test_a_resume_that_fails_on_one_clip_keeps_the_summary_of_tracks_it_did_not_
 
 
 def test_every_failed_clip_is_named_not_only_the_first(tmp_path: Path, capsys, caplog) -> None:
-    for name in ("a", "b"):
+    """A phase too short for the preset's steps, or a grid too large for the ROI, is known from
+    meta.json: said before any clip is tracked, in one line naming every such clip (each
+    clip's worker used to print its own ERROR line first), and nothing is written."""
+    for name in ("a", "b", "c"):
         plain_clip(tmp_path / "d", name, cut_frames(30, cut=99, seed=1), phase=(2, 20))
+        plain_clip(tmp_path / "e", name, cut_frames(30, cut=99, seed=1), phase=(2, 29))
     argv = ["track", str(tmp_path / "d"), "--out", str(tmp_path / "t"), "--preset", "tiny"]
     with caplog.at_level("ERROR"):
-        _bad(argv, capsys, "phase has 19 frames", "(+1 more)")
-    logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
-    assert len(logged) == 1 and "phase has 19 frames" in logged[0]
+        _bad(argv, capsys, "phase has 19 frames", "(+2 more: plain/b, plain/c)")
+        assert not (tmp_path / "t").exists()
+        small = ["track", str(tmp_path / "e"), "--out", str(tmp_path / "t"), "--preset", "tiny",
+                 "--roi", "0,0,4,4"]  # fmt: skip
+        _bad(small, capsys, "ROI 4x4 is too small for a", "(+2 more: plain/b, plain/c)")
+    assert not [r for r in caplog.records if r.levelname == "ERROR"]
+    assert not (tmp_path / "t").exists()
 
 
 def test_clips_at_another_frame_rate_or_size_are_warned_about(tmp_path: Path, caplog) -> None:
