@@ -352,6 +352,36 @@ def run_task(task: ClipTask) -> str:
     return str(path)
 
 
+class DiskWatch:
+    """Warns once, as clips finish, when the clips still to simulate would need more disk than
+    is free, at the mean size of the clips written so far (a long simulate ran for hours and
+    then stopped at a full disk; its finished clips are kept either way)."""
+
+    def __init__(self, out: str | Path, todo: int) -> None:
+        self.out, self.left, self.sizes, self.warned = Path(out), todo, list[int](), False
+
+    def __call__(self, task: ClipTask, path: str) -> None:
+        import shutil
+
+        self.left -= 1
+        self.sizes.append(sum(f.stat().st_size for f in Path(path).iterdir() if f.is_file()))
+        if self.warned or self.left <= 0:
+            return
+        need, free = self.left * sum(self.sizes) / len(self.sizes), shutil.disk_usage(self.out).free
+        if need > free:
+            self.warned = True
+            each = sum(self.sizes) / len(self.sizes)
+            log.warning("%s: the %d clips still to simulate need about %s at the size of the "
+                        "%d written (%s each), and %s are free: it will stop at a full disk "
+                        "(the clips finished by then are kept)", self.out, self.left,
+                        _megabytes(need), len(self.sizes), _megabytes(each),
+                        _megabytes(free))  # fmt: skip
+
+
+def _megabytes(n: float) -> str:
+    return f"{n / 1e6:,.1f} MB"
+
+
 def plan_dataset(
     out: str | Path,
     catalog: Catalog,
@@ -561,7 +591,8 @@ def _simulate_dataset(
         planned = earlier | {f"{t.material.name}/{t.clip_id}" for t in tasks}
         _mark_unfinished(marker, planned, out)
         try:
-            map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate")
+            map_tasks(run_task, todo, workers=workers, executor=executor, desc="simulate",
+                      on_result=DiskWatch(out, len(todo)))  # fmt: skip
         except BaseException:  # (a Ctrl-C's mark names the clips still to go, not the plan;
             with contextlib.suppress(Exception):  # its failure, a full disk, is not the error)
                 _mark_unfinished(marker, planned, out)

@@ -440,3 +440,33 @@ def test_a_killed_simulates_temporary_file_in_a_finished_clip_is_removed(tmp_pat
     left.write_bytes(b"")
     assert main(base) == 0
     assert not left.exists() and (left.parent / "meta.json").is_file()
+
+
+def test_a_simulate_that_will_not_fit_on_the_disk_says_so_early(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The clips still to go, at the mean size of those written, against the free disk: said
+    once, after the first clip, not at the full disk hours later; a run that fits says nothing."""
+    import shutil
+    from collections import namedtuple
+
+    out = tmp_path / "data"
+    args = ["simulate", "--preset", "tiny", "--material", "millet", "--clips", "3"]
+    args += ["--frames", "40", "--depth-cm", "1.5", "--workers", "1", "--out", str(out)]
+    usage = namedtuple("usage", "total used free")
+    free = {"bytes": 10**12}
+    monkeypatch.setattr(shutil, "disk_usage", lambda _: usage(2 * 10**12, 0, free["bytes"]))
+    with caplog.at_level("WARNING"):
+        assert main(args) == 0
+    assert "to simulate need about" not in caplog.text
+    clip = sum(f.stat().st_size for f in (out / "millet" / "c000").iterdir())
+    shutil.rmtree(out)
+    caplog.clear()
+    free["bytes"] = clip  # (room for one more clip, not the two still to go)
+    with caplog.at_level("WARNING"):
+        assert main(args) == 0  # (a warning: the tmpfs of a test never fills)
+    said = [r.getMessage() for r in caplog.records if "to simulate need about" in r.getMessage()]
+    assert len(said) == 1, said
+    assert f"the 2 clips still to simulate need about {2 * clip / 1e6:,.1f} MB" in said[0]
+    assert f"of the 1 written ({clip / 1e6:,.1f} MB each), and {clip / 1e6:,.1f} MB are free"\
+        in said[0] and str(out) in said[0]  # fmt: skip
