@@ -103,6 +103,8 @@ def open_state(args: argparse.Namespace) -> Any:
         named = " and ".join(f"{flag} {p}" for flag, p in kept)
         raise GmvhError(exc.where, f"{exc.problem} ({named}: from the session {path}; give "
                         "them on the command line)") from None  # fmt: skip
+    if session is not None:
+        _check_same_sources(session, args, run_data, path)
     if session is None:
         session = S.Session(run=str(run), data=_str(args.data), tracks=_str(args.tracks))
         chosen = _first_pair(run, run_data)
@@ -128,9 +130,38 @@ def open_state(args: argparse.Namespace) -> Any:
         ) from None
     if adopted:  # (shown in the panel, not only in the log, until another session is loaded)
         state.session_warnings.insert(0, adopted)
+    if given is None and not path.is_file() and (orphans := _orphaned(Path(args.sessions_dir))):
+        said = (f"a new session {name}; " + ", ".join(orphans[:3])
+                + (f" and {len(orphans) - 3} more" if len(orphans) > 3 else "")
+                + " in the sessions folder name a run that is not there: if this run is it, "
+                "moved, open it with --session NAME (it is taken over by this run)")  # fmt: skip
+        log.warning("%s", said)
+        state.session_warnings.insert(0, said)
     if path.is_file():  # (said once it is checked against the run: a refused one is not)
         log.info("session %s loaded from %s", name, path)
     return state
+
+
+def _check_same_sources(session: Any, args: argparse.Namespace, run_data: Any, path: Path):
+    """A saved session's ROIs and marks were made on its data set's clips: --data of another
+    data set, while the session's own is still there, is refused (the session was moved onto
+    the other clips of those names, and its file rewritten at the first edit). Its data set
+    moved (the session's path gone, or the run's own set moved or copied) is taken: the new
+    path is saved. (--tracks of the same clips is taken: they are drawn over the same clips.)"""
+    given, saved = args.data, session.data
+    if not given:
+        return
+    if saved:
+        other = Path(saved).is_dir() and Path(saved).resolve() != Path(given).resolve()
+    else:  # (the run's own data set, unless it is the run's own moved or copied)
+        own = run_data.config.get("data")
+        other = bool(own) and Path(str(own)).is_dir() and run_data.external
+    if other:
+        was = saved or "the run's own"
+        raise GmvhError(path, f"saved with --data {was}, but --data "
+                        f"{given} is given: its ROIs and marks were made on those clips (open "
+                        "it without --data, or give another --session NAME; the session is "
+                        "kept as it is)")  # fmt: skip
 
 
 def _str(path: Any) -> str | None:
@@ -155,6 +186,23 @@ def _first_pair(run: Path, run_data: Any) -> tuple[int, int] | None:
     if chosen is None and run_data.axis_pairs:
         chosen = (run_data.axis_pairs[0].i, run_data.axis_pairs[0].j)
     return chosen
+
+
+def _orphaned(sessions_dir: Path) -> list[str]:
+    """Sessions (name, then the run they name) of the folder whose run is not there: a moved
+    run's default session is another name's (of its path), so it opened a new one without a
+    word and the old one looked lost."""
+    from workbench import state as S
+
+    found = []
+    for path in sorted(sessions_dir.glob("*.json")) if sessions_dir.is_dir() else []:
+        try:
+            run = S.load_session(sessions_dir, path.stem).run
+        except GmvhError:
+            continue  # (unreadable: opening it says why)
+        if run and not Path(run).is_dir():
+            found.append(f"{path.stem} (of {run})")
+    return found
 
 
 def _default_name(run: Path, sessions_dir: Path) -> str:
@@ -228,7 +276,10 @@ def run(args: argparse.Namespace) -> int:
     if args.headless:
         if args.save is not None:
             rrd = viewer.RrdFile(Path(args.save), blueprint, controller.APP_ID)
-            controller.Workbench(state, rrd.factory).show_clip()
+            shown = controller.Workbench(state, rrd.factory)
+            export.refuse_damaged(shown, shown.current_key(), "saved")  # (before any file:
+            # with --export too, the .rrd was written, then the export refused)
+            shown.show_clip()
             rrd.write()
             print(f"wrote {args.save}")
         if args.export is not None:

@@ -219,7 +219,10 @@ class Workbench:
         """Which part of the run's split clip `key` is in, and its force fit's MSE (the live
         view said neither: only an export's report gave the MSE)."""
         part = next((name for name in SPLITS if key in (self.run.split.get(name) or [])), None)
-        facts = [f"split: {part}" if part else "not in the run's split"]
+        if self.run.external:  # (its name's clip in the run's split is another recording)
+            facts = ["split: external (another data set than the run's)"]
+        else:
+            facts = [f"split: {part}" if part else "not in the run's split"]
         if fit is not None:
             true, predicted = fit
             mse = float(np.mean((np.asarray(true) - np.asarray(predicted)) ** 2))

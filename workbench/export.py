@@ -221,6 +221,15 @@ def replaced_note(earlier: str | None) -> str:
     return "" if earlier is None else f" (replacing the export of `{earlier}` there)"
 
 
+def refuse_damaged(bench: Any, key: str, what: str) -> None:
+    """GmvhError when clip `key`'s video does not decode to its end: its recording would hold
+    it garbled, as if fine (`what`: "exported", "saved")."""
+    problem = bench.video_problem(key)
+    if problem is not None:
+        raise GmvhError(bench.run.clip(key).video_path, f"{problem}: {key} not {what} (ingest "
+                        "or simulate it again, or choose another clip)")  # fmt: skip
+
+
 def export(bench: Workbench, folder: str | Path) -> Path:
     """Write rrd, figures, report and session into `folder/` (other files there are kept).
 
@@ -228,10 +237,7 @@ def export(bench: Workbench, folder: str | Path) -> Path:
     place file by file, so each file appears complete or not at all."""
     folder = Path(folder)
     key = bench.current_key()
-    problem = bench.video_problem(key)  # (its recording would hold it garbled, as if fine)
-    if problem is not None:
-        raise GmvhError(bench.run.clip(key).video_path, f"{problem}: {key} not exported (ingest "
-                        "or simulate it again, or export another clip)")  # fmt: skip
+    refuse_damaged(bench, key, "exported")
     # (the lock for the whole export: a re-tracking that ended between the .rrd and the report
     # had them describe two sets of tracks)
     with bench.lock, removed_if_unfinished(folder, lambda d: any(d.iterdir())):

@@ -82,6 +82,7 @@ class RunData:
     classes: dict[str, tuple[str, str]]  # material -> (size class, density class) from catalog
     model: Any | None
     warnings: list[str] = field(default_factory=list)
+    external: bool = False  # the data set shown is another than the run's own (--data)
 
     @property
     def unseen(self) -> set[str]:
@@ -269,13 +270,17 @@ def _moved_or_copied(own: Path, given: Path, split: dict[str, list[str]]) -> boo
     return bool(keys) and keys <= have
 
 
+RUN_PREFIX = "run:"  # a run's own clip on the map of another data set whose clip has its name
+
+
 def _with_external(
     own: LatentTable, run: Path, data: Path, tracks: Path | None, warnings: list[str]
 ) -> LatentTable:
     """The run's latent table and, after it, another data set's clips embedded with the run
     (`gmvh embed RUN --data DATA`: RUN/latents_<DATA>.csv, split `external`), so that its clips
     are placed on the latent map beside the run's materials; the run's own table alone (said)
-    when that file is not there."""
+    when that file is not there. The run's own clips named as one of its clips are keyed
+    `run:material/cNNN` (RUN_PREFIX), so that a clip's key finds the clip shown."""
     from gmvh_core.analysis.embed import external_latents_path
 
     path = external_latents_path(run, data)
@@ -293,8 +298,10 @@ def _with_external(
         _warn(warnings, f"{path}: {ext.dim}-D latents, not the run's {own.dim}-D: left out")
         return own
     log.info("%s: %d clips of %s placed on the latent map", path, len(ext.keys), data)
+    shown = set(ext.keys)  # (every data set names its clips material/c000...: the run's own
+    # clip of a shown clip's name was the one found, its latent and split reported for it)
     return LatentTable(
-        keys=own.keys + ext.keys,
+        keys=[f"{RUN_PREFIX}{k}" if k in shown else k for k in own.keys] + ext.keys,
         materials=own.materials + ext.materials,
         splits=own.splits + ext.splits,
         z=np.concatenate([own.z, ext.z]),
@@ -440,7 +447,17 @@ def load_run_data(
             _warn(warnings, f"{run / 'latents.csv'}: axis pairs not ranked ({exc.problem})")
     model = _load_model(run, warnings) if with_model else None
     return RunData(
-        run, dataset, tracks_root, config, split, latents, pairs, classes, model, warnings
+        run,
+        dataset,
+        tracks_root,
+        config,
+        split,
+        latents,
+        pairs,
+        classes,
+        model,
+        warnings,
+        external=other_data,
     )
 
 

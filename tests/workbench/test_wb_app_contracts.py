@@ -34,6 +34,59 @@ def test_data_given_wins_over_the_sessions_data(demo: DemoRun, tmp_path: Path) -
     assert sorted(state.clip_keys()) == sorted(demo.keys)
 
 
+def test_a_saved_session_is_not_moved_onto_another_data_set(demo: DemoRun, tmp_path: Path) -> None:
+    """`--session mine --data OTHER` applied the session's ROIs and marks, made on the run's own
+    clips, to OTHER's clips of those names, and its first edit rewrote the file onto OTHER (found
+    by a QA sweep): refused now, as the panel's Load refuses it, and the file is kept."""
+    import shutil
+
+    sessions = tmp_path / "s"
+    saved = S.save_session(sessions, "mine", S.Session(run=str(demo.run), notes="mine"))
+    before = saved.read_bytes()
+    other = tmp_path / "other"
+    shutil.copytree(demo.data, other)
+    meta = sorted(other.glob("*/*/meta.json"))[0]  # other recordings under the same names
+    meta.write_text(json.dumps({**json.loads(meta.read_text()), "seed": 12345}))
+    args = workbench_args(str(demo.run), "--data", str(other), "--sessions-dir", str(sessions),
+                          "--session", "mine")  # fmt: skip
+    with pytest.raises(GmvhError, match="saved with --data the run's own, but --data") as err:
+        app.open_state(args)
+    assert "give another --session NAME" in str(err.value) and saved.read_bytes() == before
+    S.save_session(sessions, "on", S.Session(run=str(demo.run), data=str(other.resolve())))
+    args = workbench_args(str(demo.run), "--data", str(demo.data), "--sessions-dir",
+                          str(sessions), "--session", "on")  # fmt: skip
+    with pytest.raises(GmvhError, match=f"saved with --data {other.resolve()}, but --data"):
+        app.open_state(args)
+    for same in (str(demo.data), ""):  # the run's own data set, given or not: opened
+        args = workbench_args(str(demo.run), *(["--data", same] if same else []),
+                              "--sessions-dir", str(sessions), "--session", "mine")  # fmt: skip
+        assert app.open_state(args).session.notes == "mine"
+
+
+def test_a_moved_runs_default_session_is_pointed_to(demo: DemoRun, tmp_path: Path) -> None:
+    """A run's default session is named by its path: a moved run opened a new, blank one with
+    no word, and its notes and marks looked lost (found by a QA sweep). The new session's
+    warning names the sessions whose run is gone, and `--session NAME` takes one over."""
+    import shutil
+
+    sessions, run_a, run_b = tmp_path / "s", tmp_path / "runA", tmp_path / "runB"
+    shutil.copytree(demo.run, run_a)
+    state = app.open_state(workbench_args(str(run_a), "--sessions-dir", str(sessions)))
+    state.set_notes("my notes")
+    old = state.name
+    assert not state.session_warnings or "name a run that is not there" not in str(
+        state.session_warnings)  # fmt: skip
+    run_a.rename(run_b)
+    moved = app.open_state(workbench_args(str(run_b), "--sessions-dir", str(sessions)))
+    assert moved.name != old and moved.session.notes == ""
+    said = moved.session_warnings[0]
+    assert f"{old} (of {run_a.resolve()})" in said and "open it with --session NAME" in said
+    taken = app.open_state(workbench_args(str(run_b), "--sessions-dir", str(sessions),
+                                          "--session", old))  # fmt: skip
+    assert taken.session.notes == "my notes"
+    assert Path(taken.session.run).resolve() == run_b.resolve()
+
+
 def test_a_tracks_folder_typed_that_is_not_there_is_an_error(demo: DemoRun, tmp_path: Path) -> None:
     """A `--tracks` typo is refused naming the folder (only a session's gone folder warns)."""
     missing = tmp_path / "trakcs"
@@ -101,6 +154,7 @@ def test_a_bare_name_session_of_another_run_is_not_taken(demo: DemoRun, tmp_path
     """A session saved under the bare name `run` for another run is not this run's default."""
     sessions = tmp_path / "s"
     other = tmp_path / "elsewhere" / "run"
+    other.mkdir(parents=True)  # (still there: a run gone is pointed to, as a moved one)
     S.save_session(sessions, "run", S.Session(run=str(other), notes="theirs"))
     state = app.open_state(workbench_args(str(demo.run), "--sessions-dir", str(sessions)))
     assert state.name != "run" and state.name.startswith("run-")

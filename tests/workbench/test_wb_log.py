@@ -598,9 +598,17 @@ def test_a_damaged_video_is_not_exported_and_is_said_in_the_panel(
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith(f"gmvh: error: {data / key / 'video.mp4'}: unreadable or corrupt video")
-    assert err.endswith(f"{key} not exported (ingest or simulate it again, or export another "
+    assert err.endswith(f"{key} not exported (ingest or simulate it again, or choose another "
                         "clip)")  # fmt: skip
     assert not out.exists()
+    rrd = tmp_path / "x.rrd"  # --save wrote it without a word (its check ran in a thread that
+    # the exit ended), and with --export too, before the export refused
+    for more in ([], ["--export", str(out)]):
+        assert main([*argv[:7], "--save", str(rrd), *more, *argv[9:]]) == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.endswith(f"{key} not saved (ingest or simulate it again, or choose another "
+                            "clip)")  # fmt: skip
+        assert not rrd.exists() and not out.exists()
     run_data = load_run_data(demo.run, data)  # live: said beside the clip, once decoded
     state = S.WorkbenchState(S.Session(run=str(demo.run), data=str(data), clip=key), "d",
                              tmp_path / "s", run_data)  # fmt: skip

@@ -132,9 +132,15 @@ def test_another_data_sets_embedded_clips_are_placed_on_the_latent_map(
     (demo.run / "latents_phone.csv").write_text(
         f"clip,material,split,{dims}\n" + "\n".join(rows) + "\n"
     )
-    placed = load_run_data(demo.run, data=phone, with_model=False).latents
-    assert placed is not None and placed.keys == own.keys + own.keys[:2]
-    assert placed.splits[-2:] == ["external", "external"] and placed.z.shape[0] == len(own.keys) + 2
+    data = load_run_data(demo.run, data=phone, with_model=False)
+    placed = data.latents
+    assert placed is not None and placed.z.shape[0] == len(own.keys) + 2 and data.external
+    # the run's own clips of the shown clips' names are keyed apart: a clip's key finds the
+    # clip shown (its own latent, split and ring were the run's clip of that name's)
+    assert placed.keys == [f"run:{k}" for k in own.keys[:2]] + own.keys[2:] + own.keys[:2]
+    assert placed.splits[-2:] == ["external", "external"]
+    assert placed.splits[placed.keys.index(own.keys[0])] == "external"
+    assert not load_run_data(demo.run, with_model=False).external
 
 
 def test_tracks_past_the_end_of_their_clips_video_are_refused(

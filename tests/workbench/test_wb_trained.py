@@ -256,3 +256,47 @@ def test_an_export_calls_only_a_calibrated_material_seen(trained: Trained, tmp_p
     bench.clip_estimate = lambda key, draws=0: got  # (the same latent, of a new material)
     other = "\n".join(export._estimate_lines(bench, "gravel/c0001"))
     assert "## Estimate of the clip shown" in other and said not in other
+
+
+def test_another_data_sets_clip_is_estimated_from_its_own_latent(
+    trained: Trained, tmp_path: Path
+) -> None:
+    """`gmvh workbench RUN --data OTHER`, OTHER embedded with the run: every data set names its
+    clips material/c000..., and the clip shown was estimated, ringed and called by the run's
+    own clip of its name (its split "unseen", its latent) while its force fit was its own
+    (found by a QA sweep). Its own row of RUN/latents_OTHER.csv is used now."""
+    import json
+    import shutil
+
+    from wb_helpers import MemoryRecordings
+
+    from gmvh_core.analysis.bootstrap import estimate_latent
+    from workbench.controller import ESTIMATE_DRAWS, Workbench
+    from workbench.sources import load_run_data
+    from workbench.state import Session, WorkbenchState
+
+    run, phone = tmp_path / "run", tmp_path / "phone"
+    shutil.copytree(trained.run, run)
+    own = load_run_data(run, with_model=False)
+    shutil.copytree(own.dataset.root, phone)
+    meta = sorted(phone.glob("macaroni/*/meta.json"))[0]  # another recording of that name
+    meta.write_text(json.dumps({**json.loads(meta.read_text()), "seed": 12345}))
+    key = f"macaroni/{meta.parent.name}"
+    assert own.latents is not None and key in own.latents.keys
+    z_own = own.latents.z[own.latents.keys.index(key)]
+    z_ext = z_own + 1.5
+    dims = ",".join(f"z{k}" for k in range(own.latents.dim))
+    (run / "latents_phone.csv").write_text(
+        f"clip,material,split,{dims}\n{key},macaroni,external,{','.join(map(str, z_ext))}\n"
+    )
+    data = load_run_data(run, data=phone, with_model=False)
+    state = WorkbenchState(Session(run=str(run), clip=key), "s", tmp_path / "sessions", data)
+    bench = Workbench(state, MemoryRecordings())
+    bench.show_clip()
+    assert bench.current_key() == key
+    got = bench.clip_estimate(key)
+    assert got is not None and got[1] == "its latent in latents.csv"
+    want = estimate_latent(bench.calibration, z_ext, ESTIMATE_DRAWS, 0)
+    was = estimate_latent(bench.calibration, z_own, ESTIMATE_DRAWS, 0)
+    assert got[0].nearest == want.nearest and got[0].nearest != was.nearest
+    assert bench.clip_facts[key] == "split: external (another data set than the run's)"
