@@ -59,7 +59,7 @@ class _HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
-INGEST_ONLY = ("--time-col", "--fx-col", "--fy-col", "--force-col", "--layout", "--row")
+INGEST_ONLY = ("--layout", "--row")  # (estimate names a CSV's columns as ingest does)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -68,13 +68,13 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
-        """argparse's error, with the way on for a force CSV's column flags given where only
-        `gmvh ingest` reads them (`estimate --time-col stamp` was a bare "unrecognized")."""
+        """argparse's error, with the way on for a force CSV's layout flags given where only
+        `gmvh ingest` reads them (`estimate --layout wide` was a bare "unrecognized")."""
         words = message.split()
         if message.startswith("unrecognized arguments") and any(
             w.split("=")[0] in INGEST_ONLY for w in words
         ):
-            message += ("; a force CSV of other column names or layouts is read by `gmvh "
+            message += ("; a force CSV of other layouts is read by `gmvh "
                         "ingest` (docs/INGEST.md): ingest the recording, then estimate its clip "
                         "folder, with `--force CLIP/force.csv` for a density")  # fmt: skip
         super().error(message)

@@ -151,6 +151,10 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
         "--skip-rows", type=int_at_least(0), default=0,
         help="--force's lines above its header (an instrument's preamble)",
     )  # fmt: skip
+    p.add_argument("--time-col", default="t_s", help="--force's time column (as gmvh ingest)")
+    p.add_argument("--fx-col", default="fx_n", help="--force's horizontal force column")
+    p.add_argument("--fy-col", default="fy_n", help="--force's vertical force column")
+    p.add_argument("--force-col", help="--force's resultant-force column instead of fx/fy")
     p.add_argument(
         "--force-offset-s", type=finite_float(-MAX_TIME_S, high=MAX_TIME_S), default=0.0,
         help="raw video: the force time of its frame 0 (as gmvh ingest)",
@@ -243,6 +247,10 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         time_unit=args.time_unit,
         force_unit=args.force_unit,
         skip_rows=args.skip_rows,
+        time_col=args.time_col,
+        fx_col=args.fx_col,
+        fy_col=args.fy_col,
+        force_col=args.force_col,
         force_offset_s=args.force_offset_s,
         tare_s=args.tare_s,
         video_only=args.video_only,

@@ -58,6 +58,10 @@ class EstimateConfig:
     time_unit: str = "s"  # the force CSV's time unit (s or ms)
     force_unit: str = "N"  # the force CSV's force unit (N, mN or kN)
     skip_rows: int = 0  # the force CSV's lines above its header (an instrument's preamble)
+    time_col: str = "t_s"  # the force CSV's columns, as gmvh ingest names them (--time-col...)
+    fx_col: str = "fx_n"
+    fy_col: str = "fy_n"
+    force_col: str | None = None  # a resultant-force column instead of fx/fy
     force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
     tare_s: float = 0.0  # zero --force on its first tare_s seconds, as gmvh ingest's (0: not)
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
@@ -176,6 +180,11 @@ def material_label(text: str) -> str:
     if not name:
         raise GmvhError(None, f"--material {text!r} has no ASCII letters or digits (it labels "
                         "the estimate's clip and catalog entry): give one that has")  # fmt: skip
+    from gmvh_core.catalog import NAME_MAX
+
+    if len(name) > NAME_MAX:  # (the query catalog's refusal named the video, not the flag)
+        raise GmvhError(None, f"--material {text[:40]!r}...: a label of {len(name)} characters; "
+                        f"at most {NAME_MAX}")  # fmt: skip
     return name
 
 
@@ -198,7 +207,6 @@ PHASE_MARGIN_S = 0.25  # raw video kept on each side of a given phase (estimate 
 
 def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     from gmvh_core.ingest.core import IngestConfig, ingest
-    from gmvh_core.ingest.forcecsv import ColumnMapping
 
     if cfg.force is not None and not cfg.depth_m:  # (a raw video gives none: said before its
         # conversion, minutes for a long one)
@@ -206,9 +214,7 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     name = material_label(cfg.material)
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
-        mapping=ColumnMapping(
-            time_unit=cfg.time_unit, force_unit=cfg.force_unit, skip_rows=cfg.skip_rows
-        ),
+        mapping=force_columns(cfg),
         force_offset_s=cfg.force_offset_s, tare_s=cfg.tare_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
@@ -469,21 +475,29 @@ def window_curve(
         raise GmvhError(cfg.force if given is not None else clip.force_path, exc.problem) from None
 
 
-def read_force(
-    path: Path, time_unit: str = "s", force_unit: str = "N", skip_rows: int = 0
-) -> Force:
-    """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #)."""
+def force_columns(cfg: EstimateConfig) -> Any:
+    """The `ColumnMapping` of cfg's --force (its columns, units and preamble)."""
+    from gmvh_core.ingest.forcecsv import ColumnMapping
+
+    return ColumnMapping(time_col=cfg.time_col, fx_col=cfg.fx_col, fy_col=cfg.fy_col,
+                         force_col=cfg.force_col, time_unit=cfg.time_unit,
+                         force_unit=cfg.force_unit, skip_rows=cfg.skip_rows)  # fmt: skip
+
+
+def read_force(path: Path, mapping: Any = None) -> Force:
+    """A `--force` CSV, read as `gmvh ingest --force` reads it (BOM, ; and #; `mapping`: its
+    columns, default t_s, fx_n, fy_n in s and N)."""
     from gmvh_core.ingest.forcecsv import ColumnMapping, read_columns_csv
 
-    mapping = ColumnMapping(time_unit=time_unit, force_unit=force_unit, skip_rows=skip_rows)
+    mapping = mapping or ColumnMapping()
     try:
         return read_columns_csv(path, mapping)
     except GmvhError as exc:
         if not exc.problem.startswith("missing column") or "--skip-rows" in exc.problem:
             raise  # (a preamble's hint says what to do)
         raise GmvhError(exc.where, exc.problem + (
-            " (estimate reads those columns only: `gmvh ingest` the video with this CSV and "
-            "--time-col/--fx-col/--fy-col or --force-col, then estimate the clip folder)"
+            " (name the columns with --time-col, --fx-col and --fy-col, or --force-col, as "
+            "`gmvh ingest` takes them)"
         )) from None  # fmt: skip
 
 
@@ -594,12 +608,19 @@ def check_force_flags(cfg: EstimateConfig) -> None:
     """The flags that go with --force, checked before any work."""
     if cfg.video_only and cfg.force is not None:
         raise GmvhError(cfg.force, "--force and --video-only exclude each other")
+    columns = (cfg.time_col, cfg.fx_col, cfg.fy_col, cfg.force_col)
+    if cfg.force_col is not None and (cfg.fx_col, cfg.fy_col) != ("fx_n", "fy_n"):
+        raise GmvhError(None, "--force-col replaces --fx-col and --fy-col: give one or the other")
     if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows
-                              or cfg.tare_s):  # fmt: skip
+                              or cfg.tare_s or cfg.force_offset_s
+                              or columns != ("t_s", "fx_n", "fy_n", None)):  # fmt: skip
+        # (--force-offset-s alone moved the video's clock that the phase flags are read on,
+        # as `gmvh ingest` refuses it)
         raise GmvhError(
-            None, "--time-unit, --force-unit, --skip-rows and --tare-s describe --force; give "
-            "--force too (a clip folder's force.csv is in seconds and newtons, with no "
-            "preamble, tared where ingest was given --tare-s)",
+            None, "--time-unit, --force-unit, --skip-rows, --tare-s, --force-offset-s and the "
+            "column flags describe --force; give --force too (a clip folder's force.csv is "
+            "t_s, fx_n, fy_n in seconds and newtons, with no preamble, tared where ingest was "
+            "given --tare-s)",
         )  # fmt: skip
 
 
@@ -633,9 +654,7 @@ def estimate(
     if cfg.cotracker_checkpoint is not None or cfg.cotracker_device is not None:
         run_track_config(run, cfg, need_file=False)  # (also where stored tracks are taken)
     # (read before tracking, so a bad file fails at once)
-    force_csv = None if cfg.force is None else read_force(
-        cfg.force, cfg.time_unit, cfg.force_unit, cfg.skip_rows
-    )  # fmt: skip
+    force_csv = None if cfg.force is None else read_force(cfg.force, force_columns(cfg))
     if force_csv is not None:
         from gmvh_core.ingest.core import tare_force
 
@@ -693,7 +712,7 @@ def estimate(
         # material's clip in the default view in distribution with a wrong size
         view_unlike_training=bool(
             view.get("note") or view.get("fps_note") or view.get("scale_note")
-            or view.get("speed_note") or view.get("zoom_note")
+            or view.get("speed_note") or view.get("zoom_note") or view.get("slow_motion_note")
         ),
     )  # fmt: skip
     rep["ood"] = bool(score["flag"] or failed or est.force_level_out
@@ -939,6 +958,13 @@ def view_report(
             "training clips were recorded so too (re-encode the video at a constant frame "
             "rate to compare)"
         )  # (a note, not a flag: the training clips' own timing is not recorded)
+    cap, played = ingested_video.get("capture_fps"), ingested_video.get("fps")
+    if isinstance(cap, (int, float)) and isinstance(played, (int, float)):
+        from gmvh_core.ingest.videoin import slow_motion_note
+
+        if slow := slow_motion_note(float(cap), float(played)):  # (ingest's warning was all:
+            # a 240 fps slow-motion clip was estimated as in distribution, exit 0)
+            view["slow_motion_note"] = slow
     if train is None:
         return view
     fps = train.get("fps")
@@ -1112,7 +1138,14 @@ def format_report(d: dict[str, Any]) -> str:
     view = d.get("view") or {}
     if view.get("note"):
         lines.append(f"note: {view['note']}")
-    for key in ("fps_note", "scale_note", "speed_note", "zoom_note", "timing_note"):
+    for key in (
+        "fps_note",
+        "scale_note",
+        "speed_note",
+        "zoom_note",
+        "timing_note",
+        "slow_motion_note",
+    ):
         if view.get(key):
             lines.append(f"note: {view[key]}")
     if view.get("fps_matched"):

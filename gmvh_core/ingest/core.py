@@ -226,18 +226,22 @@ def check_tare(force: Force, tare_s: float, start: float, where: Path | None) ->
         )  # fmt: skip
 
 
-def check_coverage(force: Force, where: Path, t0: float, t1: float) -> None:
-    """The force must cover the video t0..t1, to within half of its sampling step at each end
-    (a sensor that reports each bin at its centre, as the simulator's does, starts half a step
-    after frame 0; the end values are held over that gap) and 2% of a step for the rounding of
-    its times (a 120 Hz log written in ms to 2 decimals starts at 4.17, not 4.1667 ms), and
-    never more than 50 ms."""
+def check_coverage(
+    force: Force, where: Path, t0: float, t1: float, frame_s: float = 0.0,
+    what: str = "the video",
+) -> None:  # fmt: skip
+    """The force must cover the video t0..t1 (`what`), to within half of its sampling step at
+    each end (a sensor that reports each bin at its centre, as the simulator's does, starts
+    half a step after frame 0; the end values are held over that gap) or a quarter of a frame
+    (`frame_s`: a 1 kHz log starting 4 ms after frame 0 was refused where a 120 Hz one was
+    taken), and 2% of a step for the rounding of its times (a 120 Hz log written in ms to 2
+    decimals starts at 4.17, not 4.1667 ms), and never more than 50 ms."""
     step = float(np.median(np.diff(force.t_s))) if len(force.t_s) > 1 else 0.0
-    slack = min(0.52 * step, 0.05) + TIME_SLACK_S
+    slack = min(max(0.52 * step, 0.25 * frame_s), 0.05) + TIME_SLACK_S
     if force.t_s[0] > t0 + slack or force.t_s[-1] < t1 - slack:
         raise GmvhError(
             where,
-            f"force covers {force.t_s[0]:.4f}..{force.t_s[-1]:.4f} s, not the video "
+            f"force covers {force.t_s[0]:.4f}..{force.t_s[-1]:.4f} s, not {what} "
             f"{t0:.4f}..{t1:.4f} s to within {slack * 1e3:.2f} ms at each end (check "
             "--force-offset-s and --time-unit)",
         )
@@ -314,10 +318,12 @@ def clip_id_for(cfg: IngestConfig) -> str:
     return cid
 
 
-def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
+def segment(
+    cfg: IngestConfig, src: SourceVideo, force: Force | None = None
+) -> tuple[int, int | None]:
     """The source frames to keep, `first <= i < stop` (None: to the end)."""
     if cfg.phase_margin_s is not None and None not in (cfg.phase_start_s, cfg.phase_end_s):
-        window = phase_window(cfg, src, cfg.phase_margin_s)
+        window = phase_window(cfg, src, cfg.phase_margin_s, force=force)
         if window is not None:
             return window
     if cfg.first_frame < 0 or cfg.first_frame >= src.n_frames:
@@ -335,12 +341,14 @@ def segment(cfg: IngestConfig, src: SourceVideo) -> tuple[int, int | None]:
 
 
 def phase_window(
-    cfg: IngestConfig, src: SourceVideo, margin_s: float, what: str = "given"
-) -> tuple[int, int] | None:
+    cfg: IngestConfig, src: SourceVideo, margin_s: float, what: str = "given",
+    force: Force | None = None,
+) -> tuple[int, int] | None:  # fmt: skip
     """The frames (first, stop) of the phase (`what`: given, or detected) and `margin_s` on
     each side, not the whole recording (a 2-minute video converted whole to use its 7
     seconds); None when that is the whole video, or the phase is not inside it (for the
-    checks after to say so)."""
+    checks after to say so). With a `force`, the margins end where its record does (the
+    phase itself is never cut: the checks after say a force short of it)."""
     assert cfg.phase_start_s is not None and cfg.phase_end_s is not None
     start_v, end_v = cfg.phase_start_s - cfg.force_offset_s, cfg.phase_end_s - cfg.force_offset_s
     if start_v < -1e-6 or end_v > src.n_frames / src.fps + 1e-6:  # (said on the whole video)
@@ -348,6 +356,12 @@ def phase_window(
     margin = max(2, math.ceil(margin_s * src.fps))
     first = math.floor(start_v * src.fps) - margin
     stop = math.ceil(end_v * src.fps) + margin + 1
+    if force is not None and len(force.t_s):  # (a log that starts 0.1 s before the phase:
+        # its 0.25 s margin asked for force before the log, and was refused)
+        f0 = math.ceil((float(force.t_s[0]) - cfg.force_offset_s) * src.fps - 1e-6)
+        f1 = math.floor((float(force.t_s[-1]) - cfg.force_offset_s) * src.fps + 1e-6) + 1
+        first = max(first, min(f0, math.floor(start_v * src.fps)))
+        stop = min(stop, max(f1, math.ceil(end_v * src.fps) + 1))
     first, stop = max(first, 0), min(stop, src.n_frames)
     if not first < stop or (first == 0 and stop == src.n_frames):
         return None
@@ -519,7 +533,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
     if cfg.roi is not None:
         scale_roi(cfg.roi, src, size[0], size[1])  # fail before the long transcode
     force, force_note = load_force(cfg)
-    span = segment(cfg, src)
+    span = segment(cfg, src, force)
     if (counted := span_frames(src, span)) < 2:  # (before the force's checks: a 1-frame cut
         # was "f.csv: only 0 force samples over the video's 0.000 s", the force blamed)
         raise GmvhError(src.path, f"{counted} frame(s) from --first-frame {span[0]}: a drag "
@@ -530,10 +544,16 @@ def _ingest(cfg: IngestConfig) -> Clip:
     check_phase_flags(cfg, force is not None, t0, t1_est, frame_s, slack=frame_s)
     if force is not None and cfg.phase_start_s is not None:  # (before the long transcode)
         check_tare(force, cfg.tare_s, cfg.phase_start_s, cfg.force)
-    if force is not None and cfg.force is not None:
-        check_coverage(force, cfg.force, t0, t1_est)
+    detect = force is not None and (cfg.phase_start_s is None or cfg.phase_end_s is None)
+    # (estimate's query clip stores only the phase and its margins: a force that covers the
+    # phase, not the whole video, was refused before its phase was looked for)
+    part = cfg.phase_margin_s is not None and detect
+    if force is not None and cfg.force is not None and not part:
+        what = "the video" if span == (0, None) else "the part of the video to be stored"
+        check_coverage(force, cfg.force, t0, t1_est, frame_s, what)
         check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
-    if force is not None and (cfg.phase_start_s is None or cfg.phase_end_s is None):
+    if detect:
+        assert force is not None
         start, end, _ = plan_phase(force, cfg, t0, t1_est, frame_s)  # (a phase it cannot find
         # is said before the long transcode: a 4K minute took 52 s to say so; found again
         # after it, on the video's exact span)
@@ -542,11 +562,16 @@ def _ingest(cfg: IngestConfig) -> Clip:
             found = replace(cfg, phase_start_s=start, phase_end_s=end)
             given = cfg.phase_start_s is not None or cfg.phase_end_s is not None
             window = phase_window(found, src, cfg.phase_margin_s,
-                                  "given and detected" if given else "detected")  # fmt: skip
+                                  "given and detected" if given else "detected", force)  # fmt: skip
             if window is not None:
                 span = window
                 t0 = cfg.force_offset_s + span[0] / src.fps
                 t1_est = t0 + (span_frames(src, span) - 1) / src.fps
+    if part and cfg.force is not None:  # (on the part to be stored, before the transcode)
+        assert force is not None
+        what = "the video" if span == (0, None) else "the part of the video to be stored"
+        check_coverage(force, cfg.force, t0, t1_est, frame_s, what)
+        check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
     _hint_cut(cfg, src, span, t0, t1_est)
     with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
@@ -556,7 +581,8 @@ def _ingest(cfg: IngestConfig) -> Clip:
         meta.extra["ingest"]["video"].update(transcoded=video != src.path, time_dev_s=dev)
         stored = None
         if force is not None and cfg.force is not None:
-            check_coverage(force, cfg.force, t0, t1)
+            what = "the video" if span == (0, None) else "the part of the video stored"
+            check_coverage(force, cfg.force, t0, t1, 1.0 / src.fps, what)
             grid = uniform_grid(t0, t1, cfg.force_rate_hz)
             if grid[-1] < t1 - TIME_SLACK_S:  # one sample more, to cover the last frame: a
                 grid = np.append(grid, grid[0] + len(grid) / cfg.force_rate_hz)  # stored clip
@@ -568,6 +594,14 @@ def _ingest(cfg: IngestConfig) -> Clip:
             for line in force_warnings(force, start, end, cfg.mapping.force_unit):
                 log.warning("%s: %s", cfg.force, line)
         meta.phase_start_s, meta.phase_end_s = start, end
+        first, stop = meta.phase_frames()
+        if stop - first < 2:  # (stored with a warning, it was a clip no command could use,
+            # and `gmvh track` refused its whole data set for it)
+            raise GmvhError(cfg.force if detected else cfg.video,
+                            f"the phase {start:.3f}..{end:.3f} s holds {max(stop - first, 0)} "
+                            f"frame(s) of the video ({n} frames at {src.fps:g} fps from "
+                            f"{t0:.3f} s): motion needs at least 2; give a longer phase "
+                            "(--phase-start-s, --phase-end-s); no clip written")  # fmt: skip
         meta.extra["ingest"].update(force=force_note or None, phase_detected=detected)
         meta.extra["ingest"]["force_rate_hz"] = cfg.force_rate_hz if stored is not None else None
         init_dataset(cfg.out, catalog.text)

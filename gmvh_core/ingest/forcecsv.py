@@ -110,6 +110,7 @@ DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d*(?:[eE][+-]?\d+)?")  # one comma, no th
 
 
 DIGITS = re.compile(r"[+-]?\d*(?:[eE][+-]?\d+)?")  # what a comma leaves of a number's parts
+QUOTED_DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?")
 DECIMAL_COMMA_HINT = (
     ": decimal commas (0,25) cannot be told from the separator in a comma-separated file; "
     "write decimal points, or separate the values with ; or tabs"
@@ -246,6 +247,10 @@ def _number(cell: str, where: Path | str, line: int, col: str) -> float:
         clock = (" (a date and time: give a time column of seconds from any start, e.g. made "
                  "from the sample number and rate; wall-clock times are not read)"
                  if DATE_TIME.match(cell) else "")  # fmt: skip
+        if QUOTED_DECIMAL_COMMA.fullmatch(cell.strip()):  # (quoted in a comma-separated file;
+            # a units row was the hint)
+            clock = (" (a decimal comma: a comma-separated file is read with decimal points "
+                     "only; write 0.25, or separate the values with ; or tabs)")  # fmt: skip
         raise GmvhError(
             where, f"line {line}: {short(repr(cell))} in column {col} is not a number{clock}"
         ) from None
@@ -326,7 +331,8 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         try:
             values.extend([_number(cells[i], where, no, header[i]) for i in idx])
         except GmvhError as exc:
-            if lines or "is not a number" not in exc.problem or "a date and time" in exc.problem:
+            if (lines or "is not a number" not in exc.problem or "a date and time" in exc.problem
+                    or "a decimal comma" in exc.problem):  # fmt: skip
                 raise
             raise GmvhError(where, f"{exc.problem} (a units row under the header? remove it, "
                             "or start it with #)") from None  # fmt: skip

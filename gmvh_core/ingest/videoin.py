@@ -40,17 +40,23 @@ class SourceVideo:
     def slow_motion_note(self) -> str | None:
         """Why the frame times are not real time: the file says it was captured at another
         rate than it plays at (an Android slow-motion video: 240 fps played at 30), or None."""
-        if self.capture_fps is None or abs(self.capture_fps / self.fps - 1) <= FPS_MATCH:
-            return None
-        factor = self.capture_fps / self.fps
-        kind, pace = (("a slow-motion video", f"{factor:.3g} times too slow") if factor > 1
-                      else ("a time-lapse video", f"{1 / factor:.3g} times too fast"))  # fmt: skip
-        return (f"its com.android.capture.fps tag says it was filmed at {self.capture_fps:g} fps, "
-                f"and it plays at {self.fps:g}: {kind}, whose frames are "
-                f"{1 / self.capture_fps:.4g} s apart in real time, not {1 / self.fps:.4g}; it is "
-                f"read as played, its motion {pace} for the model and its times off a force "
-                "log's clock: re-time it to its capture rate first (`ffmpeg -itsscale "
-                f"{1 / factor:.6g} -i IN -c copy OUT.mp4`)")  # fmt: skip
+        return slow_motion_note(self.capture_fps, self.fps)
+
+
+def slow_motion_note(capture_fps: float | None, fps: float) -> str | None:
+    """`VideoSource.slow_motion_note` of a video that plays at `fps` and says it was captured
+    at `capture_fps` (also of an ingested clip, whose meta.json keeps both)."""
+    if capture_fps is None or not fps > 0 or abs(capture_fps / fps - 1) <= FPS_MATCH:
+        return None
+    factor = capture_fps / fps
+    kind, pace = (("a slow-motion video", f"{factor:.3g} times too slow") if factor > 1
+                  else ("a time-lapse video", f"{1 / factor:.3g} times too fast"))  # fmt: skip
+    return (f"its com.android.capture.fps tag says it was filmed at {capture_fps:g} fps, "
+            f"and it plays at {fps:g}: {kind}, whose frames are "
+            f"{1 / capture_fps:.4g} s apart in real time, not {1 / fps:.4g}; it is "
+            f"read as played, its motion {pace} for the model and its times off a force "
+            "log's clock: re-time it to its capture rate first (`ffmpeg -itsscale "
+            f"{1 / factor:.6g} -i IN -c copy OUT.mp4`)")  # fmt: skip
 
 
 MIN_FPS = 1.0  # below this a video's frame rate is taken as broken timestamps

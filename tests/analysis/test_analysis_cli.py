@@ -531,6 +531,9 @@ def test_estimate_raw_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
     assert err.startswith(f"gmvh: error: {tiny}: ") and "gmvh-estimate" not in err
     assert main([*args, "--material", "?!"]) == 2
     assert "has no ASCII letters or digits" in capsys.readouterr().err
+    assert main([*args, "--material", "a" * 150]) == 2  # (the video was named: a QA sweep)
+    assert f"gmvh: error: --material '{'a' * 40}'...: a label of 150 characters; at most 100" \
+        in capsys.readouterr().err  # fmt: skip
     assert main(["estimate", str(tiny_run.run), "--video", str(tmp_path / "none.mp4")]) == 2
     out = capsys.readouterr()  # (before the run's reference clips: an appearance pass ran)
     assert out.err == f"gmvh: error: {tmp_path / 'none.mp4'}: video not found\n"
@@ -648,6 +651,69 @@ def test_estimate_flags_a_variable_frame_rate_in_the_report(
     assert "on average" in rep["view"].get("fps_note", "on average")  # (if its mean is off)
     assert main(args) == 0
     assert "note: the video's frame times deviate" in capsys.readouterr().out
+
+
+def test_a_force_log_that_starts_with_the_drag_needs_no_force_before_it(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """A phone video started 1 s before the force logger: estimate stores the phase and 0.25 s
+    on each side, and a log that starts 0.02 s before the phase was refused for the margin's
+    missing force, its error naming a span that was not the user's video (found by a QA
+    sweep). The margin now ends where the log does; a log short of the phase itself is still
+    refused, naming the part of the video to be stored."""
+    clip = tiny_run.data / "pebble" / "c01"
+    frames = list(read_frames(clip / "video.mp4"))
+    rng = np.random.default_rng(0)
+    junk = [rng.integers(0, 255, frames[0].shape, dtype=np.uint8) for _ in range(30)]
+    raw = tmp_path / "late_logger.mp4"
+    write_video(raw, junk + frames, 30.0)
+    base = ["estimate", str(tiny_run.run), "--video", str(raw), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20", "--depth-m", "0.03", "--json",
+            "--force", str(clip / "force.csv"), "--force-offset-s", "-1"]  # fmt: skip
+    assert main([*base, "--phase-start-s", "0.02", "--phase-end-s", "0.95"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["phase"]["start_s"] == pytest.approx(0.02, abs=0.04)
+    assert main([*base, "--phase-start-s", "-0.3", "--phase-end-s", "0.95"]) == 2
+    err = capsys.readouterr().err
+    assert "not the part of the video to be stored" in err, err
+
+
+def test_estimate_flags_a_slow_motion_video(tiny_run: TinyRun, tmp_path: Path, capsys) -> None:
+    """A phone's slow-motion file (filmed at 240 fps, played at 30) was estimated in
+    distribution, exit 0: only ingest's warning on stderr said it, and of an ingested clip
+    nothing did (found by a QA sweep). Its report and JSON note it, and it is out of what the
+    model knows, as a video of another frame rate is."""
+    import av
+
+    from gmvh_core.recording import load_clip
+
+    clip = load_clip(tiny_run.data / "pebble" / "c01")
+    slow = tmp_path / "slow.mp4"
+    with (
+        av.open(str(clip.video_path)) as src,
+        av.open(str(slow), "w", options={"movflags": "use_metadata_tags"}) as dst,
+    ):  # (the same frames, tagged as Android tags its slow motion)
+        dst.metadata["com.android.capture.fps"] = f"{8 * clip.meta.fps:f}"
+        out_s = dst.add_stream_from_template(src.streams.video[0])
+        for pk in src.demux(src.streams.video[0]):
+            if pk.dts is not None:
+                pk.stream = out_s
+                dst.mux(pk)
+    args = ["estimate", str(tiny_run.run), "--entry-edge", "right", "--roi", "33,8,67,67",
+            "--bootstrap", "20"]  # fmt: skip
+    same = tmp_path / "plain.mp4"  # (a video in a clip folder is read as that clip)
+    same.write_bytes(clip.video_path.read_bytes())
+    assert main([*args, "--video", str(same), "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert "slow_motion_note" not in plain["view"] and not plain["view_unlike_training"]
+    assert main([*args, "--video", str(slow), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    note = rep["view"]["slow_motion_note"]
+    assert "filmed at 240 fps, and it plays at 30: a slow-motion video" in note
+    assert rep["view_unlike_training"] and rep["ood"]
+    assert main([*args, "--video", str(slow)]) == 0
+    assert "note: its com.android.capture.fps tag says it was filmed at 240 fps" in (
+        capsys.readouterr().out)  # fmt: skip
 
 
 def test_matched_stride_takes_whole_multiples_of_the_training_rate_only() -> None:
@@ -842,8 +908,27 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     assert main([*base, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
                  "--force-unit", "mN", *phase]) == 2  # fmt: skip
     assert "check --force-offset-s and --time-unit" in capsys.readouterr().err
-    assert main([*base[:3], str(clip), "--force-offset-s", "1.0"]) == 2  # a clip keeps its times
+    # a logger's own column names, as gmvh ingest takes them (estimate read t_s, fx_n, fy_n
+    # only, whatever --time-unit said; found by a QA sweep)
+    named = ["time_ms,Fx,Fy", *(tmp_path / "shifted.csv").read_text().splitlines()[1:]]
+    (tmp_path / "named.csv").write_text("\n".join(named) + "\n")
+    cols = ["--time-unit", "ms", "--force-unit", "mN", "--force-offset-s", "1.25",
+            "--phase-start-s", "1.27", "--phase-end-s", "2.2"]  # fmt: skip
+    assert main([*base, "--force", str(tmp_path / "named.csv"), *cols]) == 2
+    assert "missing column(s) t_s" in capsys.readouterr().err
+    assert main([*base, "--force", str(tmp_path / "named.csv"), *cols, "--time-col", "time_ms",
+                 "--fx-col", "Fx", "--fy-col", "Fy"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["force_mean_n"] == pytest.approx(
+        moved["force_mean_n"])  # fmt: skip
+    assert main([*base, "--time-col", "time_ms", *phase]) == 2  # (no --force to describe)
+    assert "the column flags describe --force; give --force too" in capsys.readouterr().err
+    assert main([*base[:3], str(clip), "--force", str(clip / "force.csv"), "--force-offset-s",
+                 "1.0"]) == 2  # a clip keeps its times  # fmt: skip
     assert "--force-offset-s is for a raw video" in capsys.readouterr().err
+    assert main([*base, "--force-offset-s", "1.0", *phase]) == 2  # (it moved the phase's
+    # clock, with no force to line up: as ingest refuses it; found by a QA sweep)
+    assert "--force-offset-s and the column flags describe --force; give --force too" in (
+        capsys.readouterr().err)  # fmt: skip
     # an untared log (a sensor offset, at rest for 1.25 s before the video): --tare-s zeroes it
     off = ["t_s,fx_n,fy_n"] + [f"{t / 100:.2f},0.05,-0.02" for t in range(125)]
     for row in rows:
@@ -1270,7 +1355,7 @@ def test_estimate_bad_inputs_are_one_line_errors(tiny_run: TinyRun, tmp_path: Pa
     assert main(["estimate", str(tiny_run.run), "--video", str(clip), "--force", str(named)]) == 2
     err = _error_line(capsys.readouterr().err)
     assert err.startswith(f"gmvh: error: {named}: missing column(s) t_s, fx_n, fy_n"), err
-    assert "`gmvh ingest` the video with this CSV and --time-col/--fx-col/--fy-col" in err
+    assert "(name the columns with --time-col, --fx-col and --fy-col, or --force-col" in err
     for unit in (["--time-unit", "ms"], ["--force-unit", "mN"], ["--skip-rows", "3"]):
         assert main(["estimate", str(tiny_run.run), "--video", str(clip), *unit]) == 2
         assert "describe --force; give --force too" in _error_line(capsys.readouterr().err)
@@ -1877,7 +1962,9 @@ def test_estimate_several_videos_a_row_each(tiny_run: TinyRun, tmp_path: Path, c
     # a flag mistake is one refusal, not a failure per video
     assert main([*base, "--video", str(data), "--time-unit", "ms"]) == 2
     err = capsys.readouterr().err
-    assert "--time-unit, --force-unit, --skip-rows and --tare-s describe --force" in err
+    assert (
+        "--time-unit, --force-unit, --skip-rows, --tare-s, --force-offset-s and the column" in err
+    )
     assert "videos failed" not in err
     assert main([*base, "--video", str(data), "--entry-edge", "left"]) == 2  # (raw videos')
     err = capsys.readouterr().err

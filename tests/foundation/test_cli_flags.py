@@ -226,13 +226,14 @@ def test_flags_out_of_range(argv: list[str], flag: str, capsys: pytest.CaptureFi
 def test_a_force_csvs_column_flags_where_only_ingest_reads_them(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """`estimate --time-col stamp` was a bare "unrecognized arguments"."""
+    """`estimate --layout wide` was a bare "unrecognized arguments" (its column flags are
+    estimate's own since session 48)."""
     with pytest.raises(SystemExit) as exc:
-        cli.main(["estimate", "r", "--video", "v.mp4", "--time-col", "stamp", "--fx-col=Fx"])
+        cli.main(["estimate", "r", "--video", "v.mp4", "--layout", "wide", "--row=2"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "unrecognized arguments: --time-col stamp --fx-col=Fx; a force CSV of other column " \
-        "names or layouts is read by `gmvh ingest`" in err  # fmt: skip
+    assert "unrecognized arguments: --layout wide --row=2; a force CSV of other layouts is " \
+        "read by `gmvh ingest`" in err  # fmt: skip
     assert "estimate its clip folder, with `--force CLIP/force.csv` for a density" in err
     with pytest.raises(SystemExit):
         cli.main(["estimate", "r", "--video", "v.mp4", "--colour", "red"])

@@ -162,9 +162,9 @@ def test_ffmpeg_errors_are_one_line_and_other_errors_are_not_hidden(
 
 
 def test_the_ingest_hint_is_for_unknown_flags_only(capsys: pytest.CaptureFixture[str]) -> None:
-    """`--fx-col=Fx` alone gets the way to `gmvh ingest`; ingest's own bad --row does not."""
+    """`--row=2` alone gets the way to `gmvh ingest`; ingest's own bad --row does not."""
     with pytest.raises(SystemExit):
-        cli.main(["estimate", "r", "--video", "v.mp4", "--fx-col=Fx"])
+        cli.main(["estimate", "r", "--video", "v.mp4", "--row=2"])
     assert "is read by `gmvh ingest`" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli.main(["ingest", "--video", "v", "--material", "m", "--out", "d", "--row", "-1"])

@@ -331,6 +331,18 @@ def case_reversed_phase(tmp, a):
     return a["video"], "phase end 0.500 s is not after its start 1.000 s"
 
 
+def case_a_phase_between_two_frames(tmp, a):
+    a["extra"] = ["--phase-start-s", "1.25", "--phase-end-s", "1.26"]  # (frames at 1.233, 1.267)
+    return a["video"], "the phase 1.250..1.260 s holds 0 frame(s) of the video (60 frames at 30"
+
+
+def case_quoted_decimal_commas(tmp, a):  # (a units row under the header was the hint)
+    body = "t_s,fx_n,fy_n\n" + "".join(f'"{i / 100:.2f}","1,5","0"\n'.replace(".", ",")
+                                        for i in range(300))  # fmt: skip
+    a["force"] = _csv(body)(tmp)
+    return a["force"], "'0,00' in column t_s is not a number (a decimal comma: a comma-separated"
+
+
 def case_force_flags_without_force(tmp, a):
     a["extra"] = ["--time-unit", "ms", "--force-unit", "mN", "--row", "3"]
     return "--row, --time-unit, --force-unit", "describe --force: give --force too"

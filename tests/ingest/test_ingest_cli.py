@@ -580,8 +580,17 @@ def test_a_force_reported_at_bin_centres_covers_the_video(tmp_path, mp4, catalog
     late = write_columns(tmp_path / "late.csv", t + 0.02, f, 0.25 * f, "t_s,fx_n,fy_n")
     rc, _ = run(tmp_path, "--video", mp4, "--force", late, "--catalog", catalog, "--overwrite")
     assert rc == 2
-    assert ("force covers 0.0250..2.5150 s, not the video 0.0000..1.9667 s to within 5.20 ms at "
-            "each end") in capsys.readouterr().err  # fmt: skip
+    assert (
+        "force covers 0.0250..2.5150 s, not the video 0.0000..1.9667 s to within 8.33 ms at "
+        "each end"
+    ) in capsys.readouterr().err  # fmt: skip (a quarter of a 30 fps frame)
+    # a 1 kHz log 4.2 ms after frame 0 was refused (half its step: 0.52 ms) where a 120 Hz
+    # log as late was taken (found by a QA sweep): a quarter frame is the least asked
+    t = np.arange(0.0042, 2.5, 0.001)
+    fast = write_columns(tmp_path / "fast.csv", t, drag_force(t, 0.3, 1.5),
+                         0.25 * drag_force(t, 0.3, 1.5), "t_s,fx_n,fy_n")  # fmt: skip
+    rc, _ = run(tmp_path, "--video", mp4, "--force", fast, "--catalog", catalog, "--overwrite")
+    assert rc == 0
     # a 120 Hz log written in ms to 2 decimals starts at 4.17 ms, 3 us past half a step
     t = np.round(np.arange(1 / 240, 2.5, 1 / 120) * 1000, 2) / 1000
     rounded = write_columns(tmp_path / "rounded.csv", t, drag_force(t, 0.3, 1.5),
