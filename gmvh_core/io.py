@@ -278,8 +278,9 @@ def _tmp_name(path: Path) -> Path:
     return Path(name)
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write `data` to `path` via a temporary file in the same folder and a rename."""
+def atomic_write_bytes(path: str | Path, data: bytes, mode: int | None = None) -> Path:
+    """Write `data` to `path` via a temporary file in the same folder and a rename (`mode`:
+    its permission bits, set before the rename; else the umask's)."""
     path = Path(path)
     check_out_file(path, "output")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -290,6 +291,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
                 f.write(data)
                 f.flush()
                 os.fsync(f.fileno())
+            if mode is not None:
+                os.chmod(tmp, mode)
         except OSError as exc:  # (a full disk's write names no file: name the one being made)
             if exc.filename is not None or exc.errno is None:
                 raise

@@ -252,6 +252,13 @@ def run(args: argparse.Namespace) -> int:
             None, "--save and --export are written by a --headless run; add --headless (the "
             "live workbench exports from its panel)",
         )  # fmt: skip
+    given = [(flag, n) for flag, n in (("--rerun-port", args.rerun_port),
+             ("--web-port", args.web_port), ("--viser-port", args.viser_port)) if n]  # fmt: skip
+    for k, (flag, n) in enumerate(given):  # (the viewer started, then "did not start", or
+        # "panel port was taken meanwhile: start the workbench again", which could not help)
+        if (other := next((f for f, m in given[k + 1 :] if m == n), None)) is not None:
+            raise GmvhError(None, f"{flag} and {other} are both {n}: each server needs a port "
+                            "of its own")  # fmt: skip
     if args.cotracker_checkpoint is not None:  # (before any server starts)
         from gmvh_core.tracking.cotracker import checkpoint_file
 

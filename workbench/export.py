@@ -17,6 +17,7 @@ from gmvh_core.io import (
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
+    check_can_make,
     named_in_final,
     nested,
     output_around,
@@ -153,6 +154,12 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
     run, a data set, tracks folder or run (or a folder inside one), or a folder holding a file
     of an export's names that no earlier export wrote (there is no workbench.rrd). Other
     files in the folder are kept."""
+    folder = Path(folder).expanduser()  # (typed in the panel, no shell expands `~`: a folder
+    # of that name was made in the server's working folder)
+    if folder.is_symlink() and not folder.exists():  # (it said "File exists", after the run
+        # and its model were loaded)
+        raise GmvhError(folder, f"the export folder is a symlink to {os.readlink(folder)}, "
+                        "which is not there: make that folder, or give another")  # fmt: skip
     target = folder.resolve()
     for other, what in ((sessions_dir, "the sessions folder"), (run, "the run folder")):
         if nested(target, other):
@@ -173,6 +180,8 @@ def check_export_folder(folder: Path, sessions_dir: Path, run: Path) -> None:
             mine_s = ", ".join(mine)
             raise GmvhError(folder, f"an export would replace your {mine_s} (no earlier export "
                             f"is there, no {RRD_NAME}): choose another folder")  # fmt: skip
+    check_can_make(target, folder, "the export folder")  # (a read-only one named the hidden
+    # temporary folder, after the run, model and estimate were loaded)
 
 
 def _retracked_shown(bench: Workbench) -> dict[str, str]:
@@ -235,7 +244,7 @@ def export(bench: Workbench, folder: str | Path) -> Path:
 
     Everything is built in a hidden temporary folder inside `folder` and then renamed into
     place file by file, so each file appears complete or not at all."""
-    folder = Path(folder)
+    folder = Path(folder).expanduser()  # (as check_export_folder takes it)
     key = bench.current_key()
     refuse_damaged(bench, key, "exported")
     # (the lock for the whole export: a re-tracking that ended between the .rrd and the report
@@ -256,14 +265,42 @@ def export(bench: Workbench, folder: str | Path) -> Path:
             atomic_write_text(tmp / REPORT_NAME, report(bench, has_map, force_note))
             # (re-trackings first, before the session that names them; all of it is made
             # before anything is put in the export folder)
-            for f in _copy_retracked(bench, retracked, tmp, folder):
-                (folder / f.parent.name).mkdir(exist_ok=True)
-                os.replace(f, folder / f.parent.name / f.name)
+            moves = [(f, folder / f.parent.name / f.name)
+                     for f in _copy_retracked(bench, retracked, tmp, folder)]  # fmt: skip
             for f in sorted(p for p in tmp.iterdir() if p.is_file()):
                 f.chmod(0o644)  # for collaborators: readable like any shared file
-                os.replace(f, folder / f.name)
+                moves.append((f, folder / f.name))
+            _replace_together(moves, tmp)
     logger.info("exported to %s", folder)
     return folder
+
+
+def _replace_together(moves: list[tuple[Path, Path]], spare: Path) -> None:
+    """Rename each (made, final) pair into place, all or none: a final name that is not a
+    file is refused before any, and a rename that fails (a file made immutable) puts back
+    the earlier export's files renamed before it (the report and figures of one clip were
+    left beside the .rrd of another). `spare`: a folder on the same file system for them."""
+    for _, final in moves:
+        if final.is_symlink() or (final.exists() and not final.is_file()):
+            raise GmvhError(final, f"is there and is not a file: the export writes its "
+                            f"{final.name} there (move it away); nothing was exported")  # fmt: skip
+    kept: list[tuple[Path, Path]] = []  # (the earlier file, where it was)
+    placed: list[Path] = []
+    try:
+        for n, (made, final) in enumerate(moves):
+            final.parent.mkdir(exist_ok=True)
+            if final.exists():
+                old = spare / f".earlier-{n}"
+                os.replace(final, old)
+                kept.append((old, final))
+            os.replace(made, final)
+            placed.append(final)
+    except BaseException:
+        for final in placed:
+            final.unlink(missing_ok=True)
+        for old, final in kept:
+            os.replace(old, final)
+        raise
 
 
 def report(bench: Workbench, has_map: bool, force_note: str) -> str:

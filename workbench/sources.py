@@ -188,6 +188,10 @@ def read_chosen_pair(path: Path, dim: int | None = None) -> tuple[int, int] | No
     return chosen[0], chosen[1]
 
 
+def _in_latent(pair: PairScore, dim: int) -> bool:
+    return 0 <= pair.i < dim and 0 <= pair.j < dim and pair.i != pair.j
+
+
 def read_axis_pairs(path: Path) -> list[PairScore]:
     """`RUN/axis_pairs.json`: a list of {i, j, size_rho, density_rho, score}, or {"pairs": [..]}."""
     raw = read_json(path)
@@ -254,6 +258,10 @@ def _checked_latents(
     except GmvhError as exc:
         _warn(warnings, f"{exc}; no latent map")
         return None
+    clips = sorted({k for part in split.values() for k in part if "/" in k} - set(table.keys))
+    if clips:  # (a hand-cut file was drawn with no word; the clip shown was off the map)
+        _warn(warnings, f"{run / 'latents.csv'}: no row for {len(clips)} of the run's clips "
+              f"(e.g. {clips[0]}): they are not on the latent map (run `gmvh embed`)")  # fmt: skip
     return table
 
 
@@ -424,8 +432,15 @@ def load_run_data(
             _warn(warnings, f"{run}: no tracks folder ({tracks_root}); no tracked points shown")
         tracks_root = None
     else:
+        from gmvh_core.io import TRACKS_MARKER, output_around
         from gmvh_core.tracking.dataset import check_tracks_of
 
+        around = output_around(tracks_root, itself=True)
+        if around is not None and around[1] != TRACKS_MARKER:  # (a data set given as
+            # --tracks was taken, every clip's tracks "not there")
+            where = "is" if around[0] == tracks_root.resolve() else f"lies inside {around[0]},"
+            raise GmvhError(tracks_root, f"this tracks folder {where} {around[2]} "
+                            f"({around[1]}), not the tracks of `gmvh track`")  # fmt: skip
         check_tracks_of(tracks_root, data_path)  # (tracks of another data set: refused)
     latents = None
     if (run / "latents.csv").is_file():
@@ -440,6 +455,12 @@ def load_run_data(
     pairs: list[PairScore] = []
     if (run / "axis_pairs.json").is_file():
         pairs = read_axis_pairs(run / "axis_pairs.json")
+        if latents is not None and (bad := [p for p in pairs if not _in_latent(p, latents.dim)]):
+            # (listed as z9/z2 of a 4-D latent in the report and the panel's ranking)
+            _warn(warnings, f"{run / 'axis_pairs.json'}: {len(bad)} pair(s) outside the run's "
+                  f"{latents.dim}-D latent (e.g. {bad[0].i},{bad[0].j}) left out of the "
+                  "ranking (run `gmvh embed` again)")  # fmt: skip
+            pairs = [p for p in pairs if _in_latent(p, latents.dim)]
     elif latents is not None:
         try:
             pairs = rank_axis_pairs(latents, classes)

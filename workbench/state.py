@@ -21,7 +21,7 @@ from typing import Any, TypeVar, cast
 from gmvh_core.analysis.known import SESSION_READS_VERSIONS, check_session_version
 from gmvh_core.catalog import NAME_RE as MATERIAL_NAME_RE
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, read_json, short
+from gmvh_core.io import atomic_write_bytes, json_text, read_json, short
 from gmvh_core.recording import check_roi
 from workbench.sources import (
     DENSITY_CLASSES,
@@ -175,9 +175,15 @@ def load_session(sessions_dir: str | Path, name: str) -> Session:
 
 
 def save_session(sessions_dir: str | Path, name: str, session: Session) -> Path:
+    """Write the session as NAME: through a symlink to the file it names, with the file's own
+    permissions (the rename replaced a link with a file, the shared session kept its old
+    marks, and a private session's file became readable by everyone)."""
     path = session_path(sessions_dir, name)
     session.validate(path)
-    return atomic_write_json(path, session.to_json())
+    target = path.resolve() if path.is_symlink() else path
+    mode = target.stat().st_mode & 0o7777 if target.is_file() else None
+    atomic_write_bytes(target, (json_text(session.to_json()) + "\n").encode(), mode)
+    return path
 
 
 def _resolved(path: str | None) -> Path | None:

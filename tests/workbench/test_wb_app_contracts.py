@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 from pathlib import Path
 from types import SimpleNamespace
@@ -85,6 +86,17 @@ def test_a_moved_runs_default_session_is_pointed_to(demo: DemoRun, tmp_path: Pat
                                           "--session", old))  # fmt: skip
     assert taken.session.notes == "my notes"
     assert Path(taken.session.run).resolve() == run_b.resolve()
+
+
+def test_a_data_set_given_as_tracks_is_refused(demo: DemoRun, tmp_path: Path) -> None:
+    """`--tracks DATA` was taken, each clip's tracks "not there" (the mirror typo, `--data
+    TRACKS`, was refused; found by a QA sweep)."""
+    for wrong, kind in ((demo.data, "a data set (dataset.json)"),
+                        (demo.run, "a training run (split.json)")):  # fmt: skip
+        args = workbench_args(str(demo.run), "--tracks", str(wrong), "--sessions-dir",
+                              str(tmp_path / "s"))  # fmt: skip
+        with pytest.raises(GmvhError, match=re.escape(f"this tracks folder is {kind}, not")):
+            app.open_state(args)
 
 
 def test_a_tracks_folder_typed_that_is_not_there_is_an_error(demo: DemoRun, tmp_path: Path) -> None:
@@ -222,6 +234,24 @@ def test_an_ipv6_bind_takes_its_own_page_in_brackets() -> None:
     origins = app.panel_origins("2001:db8::5", 8080)
     assert "http://[2001:db8::5]:8080" in origins and "https://[2001:db8::5]:8080" in origins
     assert "http://2001:db8::5:8080" not in origins
+
+
+def test_one_port_given_to_two_servers_is_refused_before_any_starts(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`--rerun-port 45111 --web-port 45111` started the viewer, then said it "did not start";
+    `--viser-port` and `--web-port` alike asked to start again, which could never help (found
+    by a QA sweep)."""
+    from workbench import viewer
+
+    monkeypatch.setattr(viewer, "start_viewer", lambda *a, **k: pytest.fail("a server started"))
+    for a, b in (("--rerun-port", "--web-port"), ("--web-port", "--viser-port"),
+                 ("--rerun-port", "--viser-port")):  # fmt: skip
+        args = workbench_args(str(demo.run), a, "45111", b, "45111", "--sessions-dir",
+                              str(tmp_path / "s"))  # fmt: skip
+        with pytest.raises(GmvhError, match=f"{a} and {b} are both 45111: each server needs"):
+            app.run(args)
+    assert not (tmp_path / "s").exists()
 
 
 def test_a_panel_that_moved_to_another_port_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:

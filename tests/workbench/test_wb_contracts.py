@@ -229,6 +229,38 @@ def test_an_export_never_replaces_a_users_session_json(demo: DemoRun, tmp_path: 
     del bench
 
 
+def test_export_folders_that_fail_late_are_refused_first(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A dangling link ("File exists") and a folder that takes no file (its hidden temporary
+    folder named) failed after the run and model were loaded; `~` typed in the panel made a
+    folder named `~` (found by a QA sweep)."""
+    import gmvh_core.io as gio
+    from workbench.export import check_export_folder, export
+
+    sessions = tmp_path / "s"
+    link = tmp_path / "dangl"
+    link.symlink_to(tmp_path / "nowhere")
+    with pytest.raises(GmvhError, match=f"is a symlink to {tmp_path / 'nowhere'}, which is not"):
+        check_export_folder(link, sessions, demo.run)
+    shut = tmp_path / "shut"
+    shut.mkdir()
+    real = gio._probe
+    monkeypatch.setattr(gio, "_probe", lambda d: PermissionError(1, "Operation not permitted")
+                        if Path(d) == shut else real(d))  # fmt: skip
+    with pytest.raises(GmvhError, match=f"cannot write in {shut} \\(Operation not permitted"):
+        check_export_folder(shut, sessions, demo.run)
+    with pytest.raises(GmvhError, match="cannot write in"):  # (not there yet: its parent's)
+        check_export_folder(shut / "new", sessions, demo.run)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path)
+    _, bench, _ = make_bench(demo.run, sessions)
+    check_export_folder(Path("~/exports/x"), sessions, demo.run)
+    assert export(bench, "~/exports/x") == tmp_path / "home" / "exports" / "x"
+    assert (tmp_path / "home" / "exports" / "x" / "report.md").is_file()
+    assert not (tmp_path / "~").exists()
+
+
 def test_the_report_lists_the_data_sets_materials_and_says_the_marks_ranking(
     demo: DemoRun, tmp_path: Path
 ) -> None:

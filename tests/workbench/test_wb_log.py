@@ -202,6 +202,47 @@ def test_headless_export_folder(
         load_run_data(out)
 
 
+def test_an_export_that_fails_over_an_earlier_one_leaves_it_whole(
+    demo: DemoRun, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A failed export over an earlier one left the new clip's report and figures beside the
+    old clip's .rrd (renamed file by file; found by a QA sweep): a name that is not a file
+    is refused before any rename, and a rename that fails puts the earlier files back."""
+    import os
+
+    from workbench import export
+
+    out = tmp_path / "exp"
+    base = [str(demo.run), "--headless", "--export", str(out), "--sessions-dir",
+            str(tmp_path / "s")]  # fmt: skip
+    args = workbench_args(*base, "--clip", demo.keys[0])
+    assert args.func(args) == 0
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    (out / "session.json").unlink()
+    (out / "session.json").mkdir()  # (where the export writes its session)
+    before.pop("session.json")
+    args = workbench_args(*base, "--clip", demo.keys[1])
+    with pytest.raises(GmvhError, match="is there and is not a file: the export writes its "
+                       "session.json there"):  # fmt: skip
+        args.func(args)
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before
+    (out / "session.json").rmdir()
+    real, calls = os.replace, []
+
+    def third_fails(src: object, dst: object) -> None:  # (an immutable report.md)
+        calls.append(dst)
+        if str(dst).endswith("report.md"):
+            raise PermissionError(1, "Operation not permitted", str(dst))
+        real(src, dst)
+
+    monkeypatch.setattr(export.os, "replace", third_fails)
+    with pytest.raises(PermissionError):
+        args.func(args)
+    monkeypatch.setattr(export.os, "replace", real)
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before
+    assert not [f for f in out.iterdir() if f.name.startswith(".")]  # (no temporary left)
+
+
 def test_an_export_says_what_its_view_lacks_and_why(demo: DemoRun, tmp_path: Path) -> None:
     """No latents: no axes nor ranking (the report printed both beside "no latents"); a clip
     without tracks: said, and the force figure says why there is no prediction (it blamed a
@@ -461,10 +502,10 @@ def test_a_session_with_no_clip_loads_whole_into_a_folder_that_takes_no_file(
     seen: list[str] = []
     state.listeners.append(seen.append)
 
-    def refused(path: object, obj: object) -> None:
+    def refused(path: object, *_: object) -> None:
         raise PermissionError(13, "Permission denied", str(path))
 
-    monkeypatch.setattr(S, "atomic_write_json", refused)
+    monkeypatch.setattr(S, "atomic_write_bytes", refused)
     state.load("b")
     assert seen == [S.LOADED]  # (no change to save after it)
     assert state.session.clip == state.clip_keys()[0] and state.session.notes == "B's notes"

@@ -52,6 +52,34 @@ def test_bad_axis_pairs(tmp_path: Path) -> None:
     assert read_chosen_pair(path, 4) is None
 
 
+def test_ranked_pairs_outside_the_latent_are_left_out(demo: DemoRun) -> None:
+    """A ranking holding z9/z2 of a 4-D latent was listed as it was in the report and the
+    panel (only the chosen pair was checked; found by a QA sweep)."""
+    path = demo.run / "axis_pairs.json"
+    raw = json.loads(path.read_text())
+    good = len(raw["pairs"])
+    raw["pairs"][0]["i"], raw["pairs"][1]["i"] = 9, -1
+    path.write_text(json.dumps(raw))
+    data = load_run_data(demo.run, with_model=False)
+    assert data.latents is not None and len(data.axis_pairs) == good - 2
+    assert all(0 <= p.i < data.latents.dim and 0 <= p.j < data.latents.dim
+               for p in data.axis_pairs)  # fmt: skip
+    assert any("2 pair(s) outside the run's 4-D latent (e.g. 9," in w for w in data.warnings)
+
+
+def test_a_latents_file_lacking_clips_says_so(demo: DemoRun) -> None:
+    """A latents.csv missing some of the run's clips was drawn with no word (found by a QA
+    sweep): the clips off the map are said."""
+    path = demo.run / "latents.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:-3]) + "\n")
+    gone = sorted(line.split(",")[0] for line in lines[-3:])
+    data = load_run_data(demo.run, with_model=False)
+    assert data.latents is not None and len(data.latents.keys) == len(lines) - 4
+    said = [w for w in data.warnings if "latents.csv: no row for 3 of the run's clips" in w]
+    assert len(said) == 1 and f"(e.g. {gone[0]})" in said[0]
+
+
 def test_bad_run_folder(demo: DemoRun, tmp_path: Path) -> None:
     with pytest.raises(GmvhError, match="run folder not found"):
         load_run_data(tmp_path / "nothing")

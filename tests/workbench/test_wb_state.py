@@ -98,6 +98,24 @@ def test_every_change_is_saved_at_once(demo: DemoRun, tmp_path: Path) -> None:
     assert state.classes()["millet"] == ("large", "light")
 
 
+def test_a_linked_or_private_session_file_stays_so(demo: DemoRun, tmp_path: Path) -> None:
+    """Autosave's rename replaced a symlinked session with a file (the shared one it named
+    kept the old marks) and gave a 600 session file the umask's 644 (found by a QA sweep)."""
+    sessions, shared = tmp_path / "sessions", tmp_path / "shared"
+    shared.mkdir()
+    S.save_session(shared, "real", S.Session(run=str(demo.run)))
+    sessions.mkdir()
+    (sessions / "link.json").symlink_to(shared / "real.json")
+    state, _, _ = make_bench(demo.run, sessions, "link")
+    state.set_notes("through the link")
+    assert (sessions / "link.json").is_symlink()
+    assert S.load_session(shared, "real").notes == "through the link"
+    (shared / "real.json").chmod(0o600)
+    state.set_notes("private")
+    assert (shared / "real.json").stat().st_mode & 0o777 == 0o600
+    assert S.load_session(sessions, "link").notes == "private"
+
+
 def test_state_rejects_what_the_run_lacks(demo: DemoRun, tmp_path: Path) -> None:
     state, _, _ = make_bench(demo.run, tmp_path)
     with pytest.raises(GmvhError, match="no material 'gravel'"):
@@ -162,7 +180,7 @@ def test_a_session_that_cannot_be_saved_changes_nothing(
     def full(*_: object, **__: object) -> None:
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(S, "atomic_write_json", full)
+    monkeypatch.setattr(S, "atomic_write_bytes", full)
     with pytest.raises(GmvhError, match=r"test\.json: session not saved \(No space left"):
         state.set_notes("second")
     assert state.session.notes == "first" and heard == [S.NOTES]
