@@ -133,8 +133,9 @@ def open_state(args: argparse.Namespace) -> Any:
     if given is None and not path.is_file() and (orphans := _orphaned(Path(args.sessions_dir))):
         said = (f"a new session {name}; " + ", ".join(orphans[:3])
                 + (f" and {len(orphans) - 3} more" if len(orphans) > 3 else "")
-                + " in the sessions folder name a run that is not there: if this run is it, "
-                "moved, open it with --session NAME (it is taken over by this run)")  # fmt: skip
+                + " in the sessions folder name a run that is not there: if one of them is "
+                "this run's, from before it moved, open it with --session NAME (this run takes "
+                "it over)")  # fmt: skip
         log.warning("%s", said)
         state.session_warnings.insert(0, said)
     if path.is_file():  # (said once it is checked against the run: a refused one is not)

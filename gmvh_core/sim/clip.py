@@ -364,10 +364,14 @@ class DiskWatch:
         import shutil
 
         self.left -= 1
-        self.sizes.append(sum(f.stat().st_size for f in Path(path).iterdir() if f.is_file()))
+        try:  # (a word of advice: never what stops a run)
+            self.sizes.append(sum(f.stat().st_size for f in Path(path).iterdir() if f.is_file()))
+            free = shutil.disk_usage(self.out).free
+        except OSError:
+            return
         if self.warned or self.left <= 0:
             return
-        need, free = self.left * sum(self.sizes) / len(self.sizes), shutil.disk_usage(self.out).free
+        need = self.left * sum(self.sizes) / len(self.sizes)
         if need > free:
             self.warned = True
             each = sum(self.sizes) / len(self.sizes)
