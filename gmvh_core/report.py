@@ -6,6 +6,7 @@ the paper's numbers come from `paper_reference.toml` (the paper's text, not our 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -13,11 +14,20 @@ import shlex
 import shutil
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_dir, atomic_write_text, json_loads, read_json
+from gmvh_core.io import (
+    atomic_dir,
+    atomic_write_text,
+    held_by,
+    json_loads,
+    output_around,
+    read_json,
+    short,
+)
 from gmvh_core.provenance import this_code
 
 PAPER_REFERENCE = Path(__file__).with_name("paper_reference.toml")
@@ -626,7 +636,26 @@ def read_pipeline_state(path: Path) -> dict[str, Any]:
         or not all(isinstance(v, dict) for v in stages.values())
     ):
         raise GmvhError(path, "not a gmvh pipeline record (an object with 'config' and 'stages')")
+    for name, entry in stages.items():  # (a hand-edited "runs": "x" read as finished, and a
+        # later stage's `+= 1` a traceback after the stage had run)
+        for key, kinds in STAGE_FIELDS.items():
+            value = entry.get(key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, kinds)):
+                raise GmvhError(path, f"stages.{name}.{key} is {short(repr(value))}, not "
+                                f"{STAGE_KINDS[key]} (a gmvh pipeline record: do not edit it "
+                                "by hand)")  # fmt: skip
+        if not all(isinstance(h, dict) for h in entry.get("history") or []):
+            raise GmvhError(path, f"stages.{name}.history holds a non-object (a gmvh pipeline "
+                            "record: do not edit it by hand)")  # fmt: skip
     return state
+
+
+STAGE_FIELDS: dict[str, tuple[type, ...]] = {  # a stage entry's fields `_run_stage` adds to
+    "runs": (int,), "interrupted_runs": (int,), "seconds_total": (int, float),
+    "seconds_last": (int, float), "history": (list,), "last_run": (str,),
+}  # fmt: skip
+STAGE_KINDS = {"runs": "a count", "interrupted_runs": "a count", "seconds_total": "seconds",
+               "seconds_last": "seconds", "history": "a list", "last_run": "a word"}  # fmt: skip
 
 
 def publish_study(out: Path, dest: Path) -> Path:
@@ -657,6 +686,13 @@ def publish_study(out: Path, dest: Path) -> Path:
         if (parent / "pipeline.json").is_file():
             raise GmvhError(dest, f"lies inside {parent}, a study or a published one: publish "
                             "into a folder of its own")  # fmt: skip
+    around = output_around(dest.resolve())  # (it was written into a run, a data set, one of
+    # its clips or a tracks folder, whose next command then skipped or mixed it)
+    if around is not None:
+        raise GmvhError(dest, f"lies inside {around[0]}, {around[2]} ({around[1]}): publish "
+                        "into a folder of its own")  # fmt: skip
+    if (writer := held_by(out)) is not None:  # (published while a stage rewrote its files)
+        raise GmvhError(out, f"{writer} is writing this study now: publish it when that ends")
     state = read_pipeline_state(out / "pipeline.json")
     if not (out / "REPORT.md").is_file():
         raise GmvhError(out / "REPORT.md", "file not found (run `gmvh reproduce` to the end)")
@@ -679,7 +715,9 @@ def publish_study(out: Path, dest: Path) -> Path:
         raise GmvhError(dest, "already exists; publish into a new folder")
     copied: list[tuple[str, str]] = []
     missing: list[str] = []
-    with atomic_dir(dest) as tmp:
+    made = [p for p in (dest.parent, *dest.parent.parents) if not p.exists()]  # (a failed
+    # publish into x/y/pub, a full disk, left x/y)
+    with _removed_on_failure(made), atomic_dir(dest) as tmp:
         for src, to in sorted(pairs, key=lambda p: p[1]):
             if not (out / src).is_file():
                 missing.append(src)
@@ -697,6 +735,18 @@ def publish_study(out: Path, dest: Path) -> Path:
         text = _published_readme(out, state, copied, missing)
         (tmp / "README.md").write_text(text, encoding="utf-8")
     return dest
+
+
+@contextlib.contextmanager
+def _removed_on_failure(made: list[Path]) -> Iterator[None]:
+    """The folders `made` (innermost first) that are empty when the block fails are removed."""
+    try:
+        yield
+    except BaseException:
+        for folder in made:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
 
 
 def _point_at_the_recording(report: Path) -> None:

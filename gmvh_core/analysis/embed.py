@@ -634,6 +634,17 @@ def rank_from_file(
     split = read_json(run_dir / "split.json")  # (as written: the lists it holds)
     split = split if isinstance(split, dict) else {}
     check_latents_of_run(run_dir / LATENTS_NAME, cfg.latent_dim, split, keys, mats, splits, z)
+    clips = {
+        k
+        for v in split.values()
+        if isinstance(v, list)
+        for k in v
+        if isinstance(k, str) and "/" in k
+    }  # fmt: skip (not unseen_materials' names)
+    if missing := sorted(clips - set(keys)):  # (a cut file was ranked on what it held)
+        raise GmvhError(run_dir / LATENTS_NAME, f"no row for {len(missing)} of the run's "
+                        f"{len(clips)} clips (e.g. {missing[0]}): not the run's whole "
+                        "embedding (run `gmvh embed RUN`)")  # fmt: skip
     known, notes = known_for_ranking(run_dir, Path(cfg.data), marks, sorted(set(mats)))
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
     try:

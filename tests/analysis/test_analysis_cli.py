@@ -1614,7 +1614,7 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
     tiny_run: TinyRun, tmp_path: Path, capsys
 ) -> None:
     """Another run's 2-D latents, an extra column, relabelled splits or materials, an
-    unknown or twice-listed clip were all ranked as they stood."""
+    unknown or twice-listed clip, a file cut short, were all ranked as they stood."""
     run_dir = tmp_path / "run"
     shutil.copytree(tiny_run.run, run_dir)
     if not (run_dir / "latents.csv").is_file():
@@ -1637,6 +1637,7 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
         "material": (relabel(0, 1, "unobtainium"), "this is not the run's own latents file"),
         "unknown": (good + ["nut/c99," + ",".join(rows[0][1:])], "is not in the run's split"),
         "twice": (good + [good[1]], "a clip is listed twice"),
+        "rows cut": (good[:-3], f"no row for 3 of the run's {len(rows)} clips (e.g. "),  # (QA)
     }
     for name, (lines, message) in cases.items():
         path.write_text("\n".join(lines) + "\n")

@@ -352,6 +352,58 @@ def test_publish_into_another_study_is_refused(tmp_path: Path) -> None:
     assert sorted(p.name for p in other.iterdir()) == ["pipeline.json"]
 
 
+def test_publish_into_a_run_data_set_or_tracks_folder_is_refused(tmp_path: Path) -> None:
+    """It published into a run, a data set (one of its clips) or a tracks folder, whose next
+    command skipped or mixed the folder (found by a QA sweep); a damaged pipeline record, or
+    a study another command is writing, is refused too."""
+    import json
+
+    from gmvh_core.io import writing
+
+    out = _study(tmp_path)
+    for name, marker, kind in (("run", "split.json", "a training run"),
+                               ("data", "dataset.json", "a data set"),
+                               ("tracks", "tracking.json", "a tracks folder")):  # fmt: skip
+        folder = tmp_path / f"theirs_{name}"
+        (folder / "m" / "c000").mkdir(parents=True)
+        (folder / marker).write_text("{}")
+        for dest in (folder / "pub", folder / "m" / "c000" / "pub"):
+            with pytest.raises(GmvhError, match=f"lies inside {folder}, {kind} \\({marker}\\)"):
+                publish_study(out, dest)
+            assert not dest.exists()
+    with writing(out, "gmvh reproduce"):
+        with pytest.raises(
+            GmvhError, match=r"`gmvh reproduce` \(process \d+\) is writing this study now"
+        ):
+            publish_study(out, tmp_path / "pub")
+    state = json.loads((out / "pipeline.json").read_text())
+    stage = next(iter(state["stages"]))
+    for key, bad in (("runs", "x"), ("history", 5), ("seconds_total", True)):
+        edited = json.loads(json.dumps(state))
+        edited["stages"][stage][key] = bad
+        (out / "pipeline.json").write_text(json.dumps(edited))
+        with pytest.raises(GmvhError, match=f"stages.{stage}.{key} is "):
+            publish_study(out, tmp_path / "pub")
+    assert not (tmp_path / "pub").exists()
+
+
+def test_a_failed_publish_leaves_no_folder_it_made(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A publish into x/y/pub that failed (a full disk) left x/y (found by a QA sweep)."""
+    import gmvh_core.report as R
+
+    out = _study(tmp_path)
+
+    def full(*_: object, **__: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(R.shutil, "copy2", full)
+    with pytest.raises(OSError, match="No space left"):
+        publish_study(out, tmp_path / "x" / "y" / "pub")
+    assert not (tmp_path / "x").exists()
+
+
 def test_publish_names_a_run_folder_as_a_training_run(tmp_path: Path) -> None:
     """`gmvh publish RUN`: a run folder (config.json, no pipeline.json) is called that."""
     out = _study(tmp_path)
