@@ -250,7 +250,7 @@ def _made_in(final: Path, make: Callable[[], T]) -> T:
     the user's folder or `final`, not the temporary name (`.x.json.k7mbjdup.tmp: Permission
     denied`): a folder not writable (its permissions, or a read-only file system), or a full
     disk with no inode left."""
-    from gmvh_core.errors import FULL, GmvhError
+    from gmvh_core.errors import GmvhError
 
     try:
         return make()
@@ -259,7 +259,8 @@ def _made_in(final: Path, make: Callable[[], T]) -> T:
     except OSError as exc:
         if exc.errno == errno.EROFS:
             why = "a read-only file system): write elsewhere"
-        elif exc.errno in FULL:
+        elif exc.errno is not None:  # (a full disk, or a place that takes no new file:
+            # `publish /proc/pub` named `.pub._npi7i7j.partial`)
             raise OSError(exc.errno, exc.strerror, str(final)) from None
         else:
             raise

@@ -425,7 +425,7 @@ def run_embed(
             emb = embed_external(load_run(run_dir), data, tracks)
             return _write_latents(emb, saved.normalize(emb.raw), saved, out,
                                   external_latents_path(run_dir, data),
-                                  run_dir / CALIBRATION_NAME)  # fmt: skip
+                                  run_dir / CALIBRATION_NAME, data=data)  # fmt: skip
     more = (
         "" if data is None else " (with --data, only a run calibrated with these settings is not)"
     )
@@ -475,7 +475,8 @@ def run_embed(
             save_calibration(run_dir, emb, cal)
             return replace(res, pairs=pairs_path, ranking=ranking, chosen=chosen, notes=notes)
         default_out = external_latents_path(run_dir, str(data))  # (ext: data is given)
-        res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path)
+        res = _write_latents(ext, cal.normalize(ext.raw), cal, out, default_out, cal_path,
+                             data=data)  # fmt: skip
         save_calibration(run_dir, emb, cal)
     return replace(res, pairs=pairs_path)  # (no ranking shown: it is of the run's own clips)
 
@@ -502,14 +503,59 @@ LATENTS_HEADER = "clip,material,split,"  # how a latents CSV (or its by-material
 BY_MATERIAL_HEADER = "material,"
 
 
+EXTERNAL_INDEX = "external_latents.json"  # RUN's {file name: the data set it embeds}
+
+
 def external_latents_path(run_dir: Path, data: str | Path) -> Path:
-    """Where `gmvh embed RUN --data DATA` writes by default: RUN/latents_<DATA's name>.csv, or
-    latents_data_<name>.csv for a name that would read as a by-material file (a data set
-    named by_material would replace the run's own latents_by_material.csv)."""
-    name = Path(str(data)).resolve().name
+    """Where `gmvh embed RUN --data DATA` writes by default, and the workbench finds DATA's
+    clips: the file RUN/external_latents.json records for DATA (by its resolved path), else
+    RUN/latents_<DATA's name>.csv, or latents_data_<name>.csv for a name that would read as a
+    by-material file (a data set named by_material would replace the run's own
+    latents_by_material.csv). When that name is recorded for another data set (two folders
+    named `data`: the second replaced the first's latents, which the workbench then placed
+    as the first's clips), latents_<name>-<8 hex digits of DATA's path>.csv."""
+    import hashlib
+
+    where = Path(str(data)).resolve()
+    index = read_external_index(Path(run_dir))
+    mine = [f for f, d in index.items() if d == str(where)]
+    if mine:
+        return Path(run_dir) / sorted(mine)[0]
+    name = where.name
     if name.startswith("by_material"):
         name = f"data_{name}"
-    return run_dir / f"latents_{name}.csv"
+    base = f"latents_{name}.csv"
+    if base in index:  # (of another data set)
+        return (
+            Path(run_dir)
+            / f"latents_{name}-{hashlib.sha256(str(where).encode()).hexdigest()[:8]}.csv"
+        )
+    return Path(run_dir) / base
+
+
+def read_external_index(run_dir: Path) -> dict[str, str]:
+    """RUN/external_latents.json's {latents file name: resolved data set path} ({} when none,
+    or unreadable: then names are as before it, by the data set's folder name alone)."""
+    path = run_dir / EXTERNAL_INDEX
+    if not path.is_file():
+        return {}
+    try:
+        raw = read_json(path)
+    except GmvhError:
+        return {}
+    files = raw.get("files") if isinstance(raw, dict) else None
+    if not isinstance(files, dict):
+        return {}
+    return {str(k): str(v) for k, v in files.items() if isinstance(v, str)}
+
+
+def _record_external(run_dir: Path, lat_path: Path, data: str | Path) -> None:
+    """Record in RUN/external_latents.json that `lat_path` holds `data`'s clips (in the
+    caller's atomic group, with the file itself)."""
+    index = read_external_index(run_dir)
+    index[lat_path.name] = str(Path(str(data)).resolve())
+    atomic_write_json(run_dir / EXTERNAL_INDEX, {"files": dict(sorted(index.items())),
+                                                 "provenance": provenance()})  # fmt: skip
 
 
 def by_material_path(lat_path: Path) -> Path:
@@ -541,11 +587,12 @@ def _starts_with(path: Path, header: str) -> bool:
 
 def _write_latents(
     emb: Embedding, z: np.ndarray, cal: Calibration, out: str | Path | None, default_out: Path,
-    cal_path: Path, own: bool = False,
+    cal_path: Path, own: bool = False, data: str | Path | None = None,
 ) -> EmbedResult:  # fmt: skip
     """The latents CSV and its per-material means at `out` (else `default_out`); a run's own
     clips (`own`) always go to `default_out` too, beside the calibration made from them (so
-    that `gmvh pairs RUN` reads what calibrated the run)."""
+    that `gmvh pairs RUN` reads what calibrated the run). Another data set's (`data`) written
+    to `default_out` is recorded in the run's external_latents.json."""
     lat_path = Path(out) if out else default_out
     text, means = latents_csv(emb, z), by_material_csv(emb, z, cal)
     targets = [lat_path] + ([default_out] if own and out else [])
@@ -553,6 +600,8 @@ def _write_latents(
         for path in targets:
             atomic_write_text(path, text)
             atomic_write_text(by_material_path(path), means)
+        if data is not None and not out:
+            _record_external(cal_path.parent, lat_path, data)
     return EmbedResult(lat_path, by_material_path(lat_path), cal_path, None, [], None)
 
 

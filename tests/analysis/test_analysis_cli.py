@@ -1519,6 +1519,38 @@ def test_a_data_set_named_by_material_never_takes_the_runs_own_file_name(tmp_pat
     assert external_latents_path(run, tmp_path / "phone").name == "latents_phone.csv"
 
 
+def test_two_data_sets_of_one_folder_name_keep_their_own_latents(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """Embedding a/data and then b/data into one run wrote both to RUN/latents_data.csv: the
+    second replaced the first's, and the workbench placed them as the first's clips (found in
+    session 48). RUN/external_latents.json records which data set each file holds."""
+    from gmvh_core.analysis.embed import external_latents_path, read_external_index
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run.run, run)
+    made = []
+    for side in ("a", "b"):
+        data, tracks = tmp_path / side / "data", tmp_path / side / "tracks"
+        shutil.copytree(tiny_run.data, data)
+        shutil.copytree(tiny_run.tracks, tracks)  # (its tracks: no record names a data set)
+        assert main(["embed", str(run), "--data", str(data), "--tracks", str(tracks)]) == 0
+        capsys.readouterr()
+        made.append(external_latents_path(run, data))
+    assert made[0].name == "latents_data.csv" and made[1].name.startswith("latents_data-")
+    assert made[0].is_file() and made[1].is_file()
+    assert read_external_index(run) == {
+        made[0].name: str((tmp_path / "a" / "data").resolve()),
+        made[1].name: str((tmp_path / "b" / "data").resolve()),
+    }
+    # embedding a/data again goes to its own file, not to the name's next free one
+    assert main(["embed", str(run), "--data", str(tmp_path / "a" / "data"), "--tracks",
+                 str(tmp_path / "a" / "tracks")]) == 0  # fmt: skip
+    assert sorted(p.name for p in run.glob("latents*data*.csv")) == sorted(
+        [made[0].name, made[1].name, made[0].name.replace("latents", "latents_by_material"),
+         made[1].name.replace("latents", "latents_by_material")])  # fmt: skip
+
+
 def test_analyze_checks_its_materials_before_any_training(
     tiny_run: TinyRun, monkeypatch: pytest.MonkeyPatch, capsys, caplog
 ) -> None:

@@ -50,6 +50,22 @@ def test_atomic_dir_failure_keeps_old(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
 
 
+def test_a_place_that_takes_no_folder_is_named_as_the_users_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`gmvh publish STUDY /proc/pub` said `/proc/.pub._npi7i7j.partial: No such file or
+    directory` (found by a QA sweep): the error names the folder asked for."""
+    import tempfile
+
+    def refused(*_: object, dir: str = "", **__: object) -> str:
+        raise FileNotFoundError(2, "No such file or directory", f"{dir}/.pub.x.partial")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refused)
+    with pytest.raises(FileNotFoundError) as err, atomic_dir(tmp_path / "pub"):
+        pass
+    assert err.value.filename == str(tmp_path / "pub")
+
+
 def test_an_atomic_group_writes_all_its_files_or_none(tmp_path: Path) -> None:
     """Files written in one group appear when it ends, together; a failure part way (a full
     disk on the second file) or a Ctrl-C leaves the earlier files and no temporary one."""
