@@ -248,17 +248,21 @@ def _checked_latents(
 ) -> LatentTable | None:
     """The run's latents when they are its own (`gmvh pairs` checks the same), else None and
     a warning: another run's or a hand-edited file is not drawn as this run's map."""
-    from gmvh_core.analysis.embed import check_latents_of_run
+    from gmvh_core.analysis.embed import check_latents_of_calibration, check_latents_of_run
     from gmvh_core.learn.config import TrainConfig
 
     try:
         dim = TrainConfig.from_json(config, run / "config.json").latent_dim
         check_latents_of_run(run / "latents.csv", dim, split, table.keys, table.materials,
                              table.splits, table.z)  # fmt: skip
+        clips = sorted({k for part in split.values() for k in part if "/" in k} - set(table.keys))
+        if not clips:  # (a cut file's training clips are fewer than the calibration's: said
+            # below, and drawn; a whole one of another run's is not this run's map)
+            check_latents_of_calibration(run / "latents.csv", run / "calibration.json",
+                                         table.materials, table.splits, table.z)  # fmt: skip
     except GmvhError as exc:
         _warn(warnings, f"{exc}; no latent map")
         return None
-    clips = sorted({k for part in split.values() for k in part if "/" in k} - set(table.keys))
     if clips:  # (a hand-cut file was drawn with no word; the clip shown was off the map)
         _warn(warnings, f"{run / 'latents.csv'}: no row for {len(clips)} of the run's clips "
               f"(e.g. {clips[0]}): they are not on the latent map (run `gmvh embed`)")  # fmt: skip

@@ -670,6 +670,41 @@ def check_latents_of_run(
                             "own latents file (`gmvh embed RUN` writes it again)")  # fmt: skip
 
 
+def check_latents_of_calibration(
+    path: Path, cal_path: Path, mats: list[str], splits: list[str], z: np.ndarray
+) -> None:
+    """GmvhError unless the training clips' latents in the file at `path` are those the run's
+    calibration (`cal_path`, written with it by `gmvh embed`) was made from, material by
+    material to the file's 6 decimals: another run of the same data and split passed every
+    check of clips and splits, and was ranked as this run's. Nothing is said without a
+    calibration, or of one that does not hold its reference latents (its reader says so)."""
+    if not cal_path.is_file():
+        return
+    try:
+        raw = read_json(cal_path)
+    except GmvhError:
+        return
+    ref, ref_mats = raw.get("ref_latents"), raw.get("ref_materials")
+    if not isinstance(ref, list) or not isinstance(ref_mats, list) or len(ref) != len(ref_mats):
+        return
+    try:
+        ref_z = np.asarray(ref, dtype=np.float64).reshape(len(ref), -1)
+    except (TypeError, ValueError):
+        return
+    if ref_z.shape[1] != z.shape[1]:
+        return  # (check_calibration_dim's to say)
+    train, names = np.asarray(splits) == "train", np.asarray(mats)
+    for mat in sorted(set(map(str, ref_mats)) | set(names[train])):
+        mine, theirs = z[train & (names == mat)], ref_z[np.asarray(ref_mats) == mat]
+        same = len(mine) == len(theirs) and np.allclose(
+            mine.sum(0), theirs.sum(0), atol=1e-5 * max(len(mine), 1)
+        )
+        if not same:
+            raise GmvhError(path, f"its training clips' latents ({mat}) are not those "
+                            f"{cal_path.name} was made from: another run's file, or edited "
+                            "(`gmvh embed RUN` writes both again)")  # fmt: skip
+
+
 def rank_from_file(
     run_dir: str | Path, marks: str | Path | None, pair: tuple[int, int] | None
 ) -> tuple[list[PairScore], PairScore, list[str]]:
@@ -683,17 +718,14 @@ def rank_from_file(
     split = read_json(run_dir / "split.json")  # (as written: the lists it holds)
     split = split if isinstance(split, dict) else {}
     check_latents_of_run(run_dir / LATENTS_NAME, cfg.latent_dim, split, keys, mats, splits, z)
-    clips = {
-        k
-        for v in split.values()
-        if isinstance(v, list)
-        for k in v
-        if isinstance(k, str) and "/" in k
-    }  # fmt: skip (not unseen_materials' names)
+    clips = {k for v in split.values() if isinstance(v, list)
+             for k in v if isinstance(k, str) and "/" in k}  # fmt: skip
     if missing := sorted(clips - set(keys)):  # (a cut file was ranked on what it held)
         raise GmvhError(run_dir / LATENTS_NAME, f"no row for {len(missing)} of the run's "
                         f"{len(clips)} clips (e.g. {missing[0]}): not the run's whole "
                         "embedding (run `gmvh embed RUN`)")  # fmt: skip
+    check_latents_of_calibration(run_dir / LATENTS_NAME, run_dir / CALIBRATION_NAME, mats,
+                                 splits, z)  # fmt: skip
     known, notes = known_for_ranking(run_dir, Path(cfg.data), marks, sorted(set(mats)))
     emb = Embedding(keys, mats, splits, z, np.zeros(len(z)), np.zeros(len(z)))
     try:

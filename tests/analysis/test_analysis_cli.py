@@ -1657,6 +1657,7 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
     good = path.read_text().splitlines()
     head, rows = good[0], [r.split(",") for r in good[1:]]
     unseen = next(k for k, r in enumerate(rows) if r[2] == "unseen")
+    train = next(k for k, r in enumerate(rows) if r[2] == "train")
 
     def relabel(k: int, col: int, value: str) -> list[str]:
         return [head] + [",".join(r[:col] + [value] + r[col + 1:]) if i == k else ",".join(r)
@@ -1670,6 +1671,12 @@ def test_pairs_refuses_a_latents_file_that_is_not_the_runs(
         "unknown": (good + ["nut/c99," + ",".join(rows[0][1:])], "is not in the run's split"),
         "twice": (good + [good[1]], "a clip is listed twice"),
         "rows cut": (good[:-3], f"no row for 3 of the run's {len(rows)} clips (e.g. "),  # (QA)
+        # another run's of the same data, split and seed passed all the above (QA): its
+        # training clips' latents are not those the calibration was made from
+        "another run's": (
+            relabel(train, 3, f"{float(rows[train][3]) + 0.01:.6f}"),
+            "its training clips' latents (" + rows[train][1] + ") are not those",
+        ),
     }
     for name, (lines, message) in cases.items():
         path.write_text("\n".join(lines) + "\n")

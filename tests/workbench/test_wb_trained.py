@@ -300,3 +300,28 @@ def test_another_data_sets_clip_is_estimated_from_its_own_latent(
     was = estimate_latent(bench.calibration, z_own, ESTIMATE_DRAWS, 0)
     assert got[0].nearest == want.nearest and got[0].nearest != was.nearest
     assert bench.clip_facts[key] == "split: external (another data set than the run's)"
+
+
+def test_another_runs_latents_are_not_drawn_as_this_runs_map(
+    trained: Trained, tmp_path: Path
+) -> None:
+    """A latents.csv of another run of the same data and split passed every check of clips
+    and splits (found by a QA sweep): its training clips' latents are not those the run's
+    calibration.json was made from, so it is said and not drawn; the run's own is."""
+    import shutil
+
+    from workbench.sources import load_run_data
+
+    run = tmp_path / "run"
+    shutil.copytree(trained.run, run)
+    assert load_run_data(run, with_model=False).latents is not None
+    lines = (run / "latents.csv").read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.split(",")[2] == "train")
+    cells = lines[k].split(",")
+    cells[3] = f"{float(cells[3]) + 0.01:.6f}"
+    lines[k] = ",".join(cells)
+    (run / "latents.csv").write_text("\n".join(lines) + "\n")
+    data = load_run_data(run, with_model=False)
+    assert data.latents is None
+    assert any("are not those calibration.json was made from" in w and "no latent map" in w
+               for w in data.warnings)  # fmt: skip
