@@ -480,6 +480,32 @@ def _final_of(name: Any, tmp: Path, final: Path) -> str:
     return str(final / Path(os.path.abspath(os.fsdecode(name))).relative_to(os.path.abspath(tmp)))
 
 
+@contextlib.contextmanager
+def scratch_dir(kind: str) -> Iterator[str]:
+    """A temporary folder (its path, as TemporaryDirectory gives it) in the system's temporary
+    directory, named `gmvh-KIND-PID-*`, removed when the block ends. Those of a process that
+    is gone (killed with SIGKILL: a half-converted phone video of hundreds of MB stayed in
+    /tmp) are removed first."""
+    prefix = f"gmvh-{kind}-"
+    for old in Path(tempfile.gettempdir()).glob(f"{prefix}*-*"):
+        pid = old.name[len(prefix) :].split("-", 1)[0]
+        if pid.isdigit() and old.is_dir() and not old.is_symlink() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=f"{prefix}{os.getpid()}-") as name:
+        yield name
+
+
+def _alive(pid: int) -> bool:
+    """Whether process `pid` runs (or is another user's: then it is not ours to judge)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def remove_leftovers(root: str | Path, depth: int = 3) -> int:
     """Remove the temporary folders and files (`.NAME.*.partial`, `.NAME.*.tmp`) that
     `atomic_dir` and the atomic writers leave only when their process was killed (SIGKILL, a

@@ -20,7 +20,6 @@ import logging
 import math
 import re
 import shlex
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -659,7 +658,9 @@ def estimate(
         from gmvh_core.ingest.core import tare_force
 
         force_csv = tare_force(force_csv, cfg.tare_s, cfg.force, {})
-    with tempfile.TemporaryDirectory(prefix="gmvh-estimate-") as tmp:
+    from gmvh_core.io import scratch_dir
+
+    with scratch_dir("estimate") as tmp:
         train_view = training_view(run)
         try:
             side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None

@@ -7,7 +7,6 @@ import logging
 import math
 import re
 import shutil
-import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from gmvh_core.ingest.videoin import (
     span_frames,
     target_size,
 )
-from gmvh_core.io import check_out_folder, removed_if_unfinished, writing
+from gmvh_core.io import check_out_folder, removed_if_unfinished, scratch_dir, writing
 from gmvh_core.provenance import code_provenance, provenance
 from gmvh_core.recording import (
     CATALOG_NAME,
@@ -573,7 +572,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
         check_coverage(force, cfg.force, t0, t1_est, frame_s, what)
         check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
     _hint_cut(cfg, src, span, t0, t1_est)
-    with tempfile.TemporaryDirectory(prefix="gmvh-ingest-") as tmp:
+    with scratch_dir("ingest") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
         _check_decoded(src, n, span, damage)
         t1 = t0 + (n - 1) / src.fps

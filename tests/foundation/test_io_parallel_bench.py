@@ -806,3 +806,32 @@ def test_json_files_are_standard_json_with_null_for_an_unknown_number(tmp_path: 
     with pytest.raises(TypeError):  # (what JSON cannot hold is still refused, not dropped)
         atomic_write_json(tmp_path / "y.json", {"x": object()})
     assert not (tmp_path / "y.json").exists()
+
+
+def test_a_killed_commands_scratch_folder_is_removed_by_the_next(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`kill -9` of `gmvh ingest` mid-conversion left its half-written video in /tmp, and
+    nothing removed it (found by a QA sweep): the next command's scratch folder of that kind
+    removes those of processes that are gone, never a living one's."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    from gmvh_core.io import scratch_dir
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    dead = tmp_path / f"gmvh-ingest-{gone.stdout.strip()}-abc"
+    (dead / "video.mp4").parent.mkdir()
+    (dead / "video.mp4").write_bytes(b"half")
+    living = tmp_path / f"gmvh-ingest-{os.getpid()}-def"  # (this process: another command's)
+    living.mkdir()
+    other = tmp_path / f"gmvh-estimate-{gone.stdout.strip()}-ghi"  # (another kind: its own)
+    other.mkdir()
+    with scratch_dir("ingest") as made:
+        assert Path(made).is_dir() and Path(made).name.startswith(f"gmvh-ingest-{os.getpid()}-")
+        assert not dead.exists() and living.is_dir() and other.is_dir()
+    assert not Path(made).exists()
