@@ -338,15 +338,16 @@ def atomic_group() -> Iterator[None]:
             raise
 
 
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path: str | Path, text: str, mode: int | None = None) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"), mode)
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> Path:
+def atomic_write_json(path: str | Path, obj: Any, mode: int | None = None) -> Path:
     """`obj` as standard JSON: a number that is not finite (NaN, an infinity: "not known")
     is written as null, since JSON has no token for it (Python's NaN made files that other
-    languages' parsers refuse). Readers take null where a number may be unknown as NaN."""
-    return atomic_write_text(path, json_text(obj) + "\n")
+    languages' parsers refuse). Readers take null where a number may be unknown as NaN.
+    (`mode`: as atomic_write_bytes'.)"""
+    return atomic_write_text(path, json_text(obj) + "\n", mode)
 
 
 def json_text(obj: Any, indent: int | None = 2) -> str:

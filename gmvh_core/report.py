@@ -638,24 +638,24 @@ def read_pipeline_state(path: Path) -> dict[str, Any]:
         raise GmvhError(path, "not a gmvh pipeline record (an object with 'config' and 'stages')")
     for name, entry in stages.items():  # (a hand-edited "runs": "x" read as finished, and a
         # later stage's `+= 1` a traceback after the stage had run)
-        for key, kinds in STAGE_FIELDS.items():
+        for key, (kinds, word) in STAGE_FIELDS.items():
             value = entry.get(key)
             if value is not None and (isinstance(value, bool) or not isinstance(value, kinds)):
                 raise GmvhError(path, f"stages.{name}.{key} is {short(repr(value))}, not "
-                                f"{STAGE_KINDS[key]} (a gmvh pipeline record: do not edit it "
-                                "by hand)")  # fmt: skip
+                                f"{word} (a gmvh pipeline record: do not edit it by "
+                                "hand)")  # fmt: skip
         if not all(isinstance(h, dict) for h in entry.get("history") or []):
             raise GmvhError(path, f"stages.{name}.history holds a non-object (a gmvh pipeline "
                             "record: do not edit it by hand)")  # fmt: skip
     return state
 
 
-STAGE_FIELDS: dict[str, tuple[type, ...]] = {  # a stage entry's fields `_run_stage` adds to
-    "runs": (int,), "interrupted_runs": (int,), "seconds_total": (int, float),
-    "seconds_last": (int, float), "history": (list,), "last_run": (str,),
+# a stage entry's fields `_run_stage` adds to: (their types, what the error calls them)
+STAGE_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
+    "runs": ((int,), "a count"), "interrupted_runs": ((int,), "a count"),
+    "seconds_total": ((int, float), "seconds"), "seconds_last": ((int, float), "seconds"),
+    "history": ((list,), "a list"), "last_run": ((str,), "a word"),
 }  # fmt: skip
-STAGE_KINDS = {"runs": "a count", "interrupted_runs": "a count", "seconds_total": "seconds",
-               "seconds_last": "seconds", "history": "a list", "last_run": "a word"}  # fmt: skip
 
 
 def publish_study(out: Path, dest: Path) -> Path:

@@ -248,14 +248,18 @@ def _checked_latents(
 ) -> LatentTable | None:
     """The run's latents when they are its own (`gmvh pairs` checks the same), else None and
     a warning: another run's or a hand-edited file is not drawn as this run's map."""
-    from gmvh_core.analysis.embed import check_latents_of_calibration, check_latents_of_run
+    from gmvh_core.analysis.embed import (
+        check_latents_of_calibration,
+        check_latents_of_run,
+        split_clips,
+    )
     from gmvh_core.learn.config import TrainConfig
 
     try:
         dim = TrainConfig.from_json(config, run / "config.json").latent_dim
         check_latents_of_run(run / "latents.csv", dim, split, table.keys, table.materials,
                              table.splits, table.z)  # fmt: skip
-        clips = sorted({k for part in split.values() for k in part if "/" in k} - set(table.keys))
+        clips = sorted(split_clips(split) - set(table.keys))
         if not clips:  # (a cut file's training clips are fewer than the calibration's: said
             # below, and drawn; a whole one of another run's is not this run's map)
             check_latents_of_calibration(run / "latents.csv", run / "calibration.json",
@@ -273,11 +277,12 @@ def _moved_or_copied(own: Path, given: Path, split: dict[str, list[str]]) -> boo
     """Whether `given` is the run's own data set at another place: its old folder holds the
     same recordings, or (gone) `given` holds every clip of the run's `split` (another data
     set, e.g. one embedded with `gmvh embed RUN --data`, does not)."""
+    from gmvh_core.analysis.embed import split_clips
     from gmvh_core.recording import clip_meta_paths, same_recordings
 
     if own.is_dir():
         return same_recordings(own, given)
-    keys = {k for v in split.values() for k in v if "/" in k}  # (not unseen_materials' names)
+    keys = split_clips(split)
     have = {p.parent.relative_to(given).as_posix() for p in clip_meta_paths(given)}
     return bool(keys) and keys <= have
 

@@ -21,7 +21,7 @@ from typing import Any, TypeVar, cast
 from gmvh_core.analysis.known import SESSION_READS_VERSIONS, check_session_version
 from gmvh_core.catalog import NAME_RE as MATERIAL_NAME_RE
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_bytes, json_text, read_json, short
+from gmvh_core.io import atomic_write_json, read_json, short
 from gmvh_core.recording import check_roi
 from workbench.sources import (
     DENSITY_CLASSES,
@@ -182,7 +182,7 @@ def save_session(sessions_dir: str | Path, name: str, session: Session) -> Path:
     session.validate(path)
     target = path.resolve() if path.is_symlink() else path
     mode = target.stat().st_mode & 0o7777 if target.is_file() else None
-    atomic_write_bytes(target, (json_text(session.to_json()) + "\n").encode(), mode)
+    atomic_write_json(target, session.to_json(), mode)
     return path
 
 

@@ -642,6 +642,13 @@ def read_latents(path: str | Path) -> tuple[list[str], list[str], list[str], np.
     return [r[0] for r in body], [r[1] for r in body], [r[2] for r in body], z
 
 
+def split_clips(split: dict[str, Any]) -> set[str]:
+    """The clip keys (material/clip) a run's split.json lists, as written (not
+    `unseen_materials`' names)."""
+    return {k for v in split.values() if isinstance(v, list)
+            for k in v if isinstance(k, str) and "/" in k}  # fmt: skip
+
+
 def check_latents_of_run(
     path: Path,
     latent_dim: int,
@@ -718,8 +725,7 @@ def rank_from_file(
     split = read_json(run_dir / "split.json")  # (as written: the lists it holds)
     split = split if isinstance(split, dict) else {}
     check_latents_of_run(run_dir / LATENTS_NAME, cfg.latent_dim, split, keys, mats, splits, z)
-    clips = {k for v in split.values() if isinstance(v, list)
-             for k in v if isinstance(k, str) and "/" in k}  # fmt: skip
+    clips = split_clips(split)
     if missing := sorted(clips - set(keys)):  # (a cut file was ranked on what it held)
         raise GmvhError(run_dir / LATENTS_NAME, f"no row for {len(missing)} of the run's "
                         f"{len(clips)} clips (e.g. {missing[0]}): not the run's whole "

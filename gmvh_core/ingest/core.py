@@ -548,9 +548,7 @@ def _ingest(cfg: IngestConfig) -> Clip:
     # phase, not the whole video, was refused before its phase was looked for)
     part = cfg.phase_margin_s is not None and detect
     if force is not None and cfg.force is not None and not part:
-        what = "the video" if span == (0, None) else "the part of the video to be stored"
-        check_coverage(force, cfg.force, t0, t1_est, frame_s, what)
-        check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
+        _check_force_over(cfg, force, force_note, span, t0, t1_est, frame_s)
     if detect:
         assert force is not None
         start, end, _ = plan_phase(force, cfg, t0, t1_est, frame_s)  # (a phase it cannot find
@@ -566,11 +564,9 @@ def _ingest(cfg: IngestConfig) -> Clip:
                 span = window
                 t0 = cfg.force_offset_s + span[0] / src.fps
                 t1_est = t0 + (span_frames(src, span) - 1) / src.fps
-    if part and cfg.force is not None:  # (on the part to be stored, before the transcode)
-        assert force is not None
-        what = "the video" if span == (0, None) else "the part of the video to be stored"
-        check_coverage(force, cfg.force, t0, t1_est, frame_s, what)
-        check_sampling(force, cfg.force, t0, t1_est, frame_s, force_note, cfg.mapping.time_unit)
+    if part and force is not None and cfg.force is not None:  # (on the part to be stored,
+        # before the transcode)
+        _check_force_over(cfg, force, force_note, span, t0, t1_est, frame_s)
     _hint_cut(cfg, src, span, t0, t1_est)
     with scratch_dir("ingest") as tmp:
         video, n, dev, damage = convert_video(src, Path(tmp) / "video.mp4", *size[:2], span)
@@ -625,6 +621,18 @@ def _ingest(cfg: IngestConfig) -> Clip:
             raise
     log.info("wrote %s (%d frames, phase %.2f..%.2f s)", clip.path, n, start, end)
     return clip
+
+
+def _check_force_over(
+    cfg: IngestConfig, force: Force, note: dict[str, Any], span: tuple[int, int | None],
+    t0: float, t1: float, frame_s: float,
+) -> None:  # fmt: skip
+    """check_coverage and check_sampling of `cfg.force` over the video's frames `span` to be
+    stored (t0..t1 on the force's clock), before the transcode."""
+    assert cfg.force is not None
+    what = "the video" if span == (0, None) else "the part of the video to be stored"
+    check_coverage(force, cfg.force, t0, t1, frame_s, what)
+    check_sampling(force, cfg.force, t0, t1, frame_s, note, cfg.mapping.time_unit)
 
 
 PLAUSIBLE_N = (1e-3, 1e3)  # a probe drag's typical force through grains, N: outside, a unit?

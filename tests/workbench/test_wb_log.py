@@ -505,7 +505,7 @@ def test_a_session_with_no_clip_loads_whole_into_a_folder_that_takes_no_file(
     def refused(path: object, *_: object) -> None:
         raise PermissionError(13, "Permission denied", str(path))
 
-    monkeypatch.setattr(S, "atomic_write_bytes", refused)
+    monkeypatch.setattr(S, "atomic_write_json", refused)
     state.load("b")
     assert seen == [S.LOADED]  # (no change to save after it)
     assert state.session.clip == state.clip_keys()[0] and state.session.notes == "B's notes"

@@ -180,7 +180,7 @@ def test_a_session_that_cannot_be_saved_changes_nothing(
     def full(*_: object, **__: object) -> None:
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(S, "atomic_write_bytes", full)
+    monkeypatch.setattr(S, "atomic_write_json", full)
     with pytest.raises(GmvhError, match=r"test\.json: session not saved \(No space left"):
         state.set_notes("second")
     assert state.session.notes == "first" and heard == [S.NOTES]
