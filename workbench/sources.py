@@ -451,6 +451,8 @@ def load_run_data(
             raise GmvhError(tracks_root, f"this tracks folder {where} {around[2]} "
                             f"({around[1]}), not the tracks of `gmvh track`")  # fmt: skip
         check_tracks_of(tracks_root, data_path)  # (tracks of another data set: refused)
+        if other_data:  # (truth tracks of another data set were fit and mapped as LK ones)
+            _warn_other_tracking(run, tracks_root, dataset, warnings)
     latents = None
     if (run / "latents.csv").is_file():
         latents = read_latents(run / "latents.csv")
@@ -489,6 +491,19 @@ def load_run_data(
         warnings,
         external=other_data,
     )
+
+
+def _warn_other_tracking(run: Path, tracks: Path, dataset: Any, warnings: list[str]) -> None:
+    """Warn where another data set's tracks were tracked with other settings than the run's
+    own (RUN/inputs.json): the model's force fit of them, and the latent, read another kind
+    of input (`gmvh embed --data` refuses them; the clips and tracks are still shown)."""
+    from gmvh_core.learn.inputs import check_tracked_alike
+
+    try:
+        check_tracked_alike(run, tracks, [c.key for c in dataset.clips],
+                            "its force fits are not the model's reading of such clips")  # fmt: skip
+    except GmvhError as exc:
+        _warn(warnings, str(exc))
 
 
 def predict_force(

@@ -232,7 +232,7 @@ def external_report(run: Any, cal: Calibration, data: str, tracks: str) -> dict[
     from gmvh_core.analysis.known import density_only_groups, from_dataset, material_params
     from gmvh_core.recording import load_dataset
 
-    ext = embed_external(run, data, tracks)
+    ext = embed_external(run, data, tracks, flag="--external")
     z = cal.normalize(ext.raw.astype(float))
     mats = np.asarray(ext.materials)
     names = sorted(set(ext.materials))

@@ -445,20 +445,16 @@ def check_external_tracks(data: Path, clips: list[Any], tracks: Path) -> None:
 def run_analyze_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.analyze import PROPERTIES_JSON, PROPERTIES_MD, AnalyzeConfig, analyze
     from gmvh_core.analysis.calibrate import CalibrationConfig
-    from gmvh_core.io import read_json
+    from gmvh_core.analysis.embed import check_external, check_not_own
     from gmvh_core.recording import load_dataset
 
-    run_cfg = Path(args.run) / "config.json"
-    raw = read_json(run_cfg) if run_cfg.is_file() else None  # (load_run names a bad one)
-    own = raw.get("data") if isinstance(raw, dict) else None
     for data, tracks in args.external:  # before the controls train for minutes
         clips = load_dataset(data).clips
-        if own and Path(data).resolve() == Path(str(own)).resolve():
-            raise GmvhError(data, "--external: this is the run's own data set (its clips are "
-                            "scored as seen or unseen already); give another data set")  # fmt: skip
+        check_not_own(args.run, data, "--external")
         if not Path(tracks).is_dir():
             raise GmvhError(tracks, "tracks folder not found (run `gmvh track`)")
         check_external_tracks(Path(data), clips, Path(tracks))
+        check_external(args.run, data, tracks, "--external")
     cfg = AnalyzeConfig(
         seeds=args.seeds,
         seed_epochs=args.seed_epochs,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import functools
 import io
+import json
 import logging
 import math
 from dataclasses import dataclass, field, replace
@@ -251,15 +252,38 @@ def embed_run(run, keep_x: bool = False, refit_basis: bool = False) -> Embedding
     return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x, refit_basis=refit_basis)
 
 
+def check_not_own(run_dir: str | Path, data: str | Path, flag: str) -> None:
+    """GmvhError when `data` (given as `flag`) is the run's own data set: `gmvh embed --data`
+    of it wrote every clip again as "external", exit 0."""
+    cfg_path = Path(run_dir) / "config.json"
+    raw = read_json(cfg_path) if cfg_path.is_file() else None  # (load_run names a bad one)
+    own = raw.get("data") if isinstance(raw, dict) else None
+    if isinstance(own, str) and Path(data).resolve() == Path(own).resolve():
+        raise GmvhError(data, f"{flag}: this is the run's own data set (its clips are scored "
+                        "as seen or unseen already); give another data set")  # fmt: skip
+
+
+def check_external(run_dir: str | Path, data: str | Path, tracks: str | Path, flag: str) -> None:
+    """GmvhError unless `data` (given as `flag`) is another data set than the run's own and
+    its `tracks` are of it and tracked as the run's own were (RUN/inputs.json): tracks of
+    another backend of the same shape gave latents of another kind of input, exit 0."""
+    from gmvh_core.learn.inputs import check_tracked_alike
+    from gmvh_core.tracking.dataset import check_tracks_of
+
+    check_not_own(run_dir, data, flag)
+    keys = [c.key for c in load_dataset(data).clips]
+    check_tracks_of(tracks, data)
+    fix = f"track {data} as the run's own clips were (inputs.json's track_config)"
+    check_tracked_alike(Path(run_dir), tracks, keys, fix)
+
+
 def embed_external(
-    run, data: str | Path, tracks: str | Path, basis: TrackBasis | None = None
+    run, data: str | Path, tracks: str | Path, basis: TrackBasis | None = None, flag: str = "--data"
 ) -> Embedding:
     """Every clip of another data set (split "external"), on `basis` (a points run's; its
     saved one when not given)."""
-    from gmvh_core.tracking.dataset import check_tracks_of
-
+    check_external(run.path, data, tracks, flag)
     dataset = load_dataset(data)
-    check_tracks_of(tracks, data)
     keys = [c.key for c in dataset.clips]
     if basis is None and run.cfg.model == "points":
         basis = load_track_basis(run)
@@ -412,6 +436,8 @@ def run_embed(
             "--pair chooses the axis pair of the run's own embedding, and with --data no "
             "ranking is made: run `gmvh embed RUN --pair I,J`",
         )
+    if data is not None and tracks is not None:  # (before minutes of the run's own clips)
+        check_external(run_dir, data, tracks, "--data")
     wanted = cfg or CalibrationConfig()
     if data is not None and marks is None:
         saved = _fresh_calibration(run_dir, wanted)
@@ -464,7 +490,8 @@ def run_embed(
     with atomic_group():
         pairs_path = atomic_write_json(
             run_dir / PAIRS_NAME,
-            {"chosen": [chosen.i, chosen.j], "pairs": [p.to_json() for p in ranking],
+            {"chosen": [chosen.i, chosen.j], "chosen_by": "ranking" if pair is None else "--pair",
+             "pairs": [p.to_json() for p in ranking],
              "projection": "least-squares direction of value ranks on per-material means",
              "provenance": provenance()},
         )  # fmt: skip
@@ -501,6 +528,23 @@ def _fresh_calibration(run_dir: Path, wanted: CalibrationConfig) -> Calibration 
 
 LATENTS_HEADER = "clip,material,split,"  # how a latents CSV (or its by-material one) starts
 BY_MATERIAL_HEADER = "material,"
+
+
+def users_pair(run_dir: str | Path) -> tuple[int, int] | None:
+    """The axis pair RUN/axis_pairs.json holds where the user chose it (`gmvh embed --pair`;
+    in a file of before `chosen_by`, a chosen pair that is not the ranking's first), else None
+    (also for a file that is not one of `gmvh embed`'s: it is made again anyway)."""
+    path = Path(run_dir) / PAIRS_NAME
+    try:
+        rec = json.loads(path.read_text())
+        chosen = tuple(rec["chosen"])
+        ranked = [(p["i"], p["j"]) for p in rec["pairs"]]
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    by = rec.get("chosen_by")
+    if chosen not in ranked or by == "ranking" or (by is None and chosen == ranked[0]):
+        return None
+    return int(chosen[0]), int(chosen[1])
 
 
 EXTERNAL_INDEX = "external_latents.json"  # RUN's {file name: the data set it embeds}

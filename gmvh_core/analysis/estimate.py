@@ -148,7 +148,7 @@ def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Cal
         log.info("%s %s: calibrating again with its settings", path, why)
     else:
         log.info("%s missing: embedding the run's clips to calibrate", path)
-    from gmvh_core.analysis.embed import run_embed
+    from gmvh_core.analysis.embed import run_embed, users_pair
     from gmvh_core.io import check_writes_into, writing
 
     check_writes_into(run_dir, "gmvh estimate", f"{what}, as `gmvh embed RUN` makes it,")
@@ -161,7 +161,8 @@ def load_calibration(run_dir: str | Path, data: str | Path | None = None) -> Cal
             made = Calibration.load(path)
             if stale(made) is None:  # (made meanwhile)
                 return made
-        return Calibration.load(run_embed(run_dir, cfg=cfg).calibration)
+        pair = users_pair(run_dir)  # (the pair chosen with `gmvh embed --pair` was reset)
+        return Calibration.load(run_embed(run_dir, cfg=cfg, pair=pair).calibration)
 
 
 PLACEHOLDER = {  # (the simulator's fields; its size, density and classes are not known)

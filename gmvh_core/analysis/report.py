@@ -29,7 +29,7 @@ COLUMNS = (
     ("unseen_density_force_tracks_rho", "density rho, force / tracks law (unseen)"),
     (
         "unseen_density_force_auto_rho",
-        "density rho, force / the law `gmvh estimate` uses (chosen on seen materials; unseen)",
+        "density rho, force / the law of `--force-form` (auto: chosen on seen materials; unseen)",
     ),
     ("unseen_force_level_rho", "rho of F/H^2 alone"),
     ("ood_rate_unseen", "OOD rate unseen (video + force where recorded, or tracking failed)"),
@@ -81,7 +81,7 @@ def _lomo_table(lomo: dict[str, Any]) -> list[str]:
         "",
         "| method | size rho | density rho, video | density rho, force (latent law) "
         "| density rho, force (size law) | density rho, force (tracks law) "
-        "| density rho, force (the law `gmvh estimate` uses, chosen on the fold's seen) "
+        "| density rho, force (the law of `--force-form`; auto: chosen on the fold's seen) "
         "| size rho, the materials not flagged |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -214,12 +214,21 @@ def _force_law_note(res: dict[str, Any]) -> list[str]:
                        else ""))  # fmt: skip
     if not rows:
         return []
-    return ["Density from force: `gmvh estimate` uses the force-law form with the smallest "
-            "leave-one-seen-material-out error (unseen materials play no part in the choice). "
-            "The tracks law reads the principal components of the clip's tracks, not the "
-            "method's latents: its column is the same for every control of one run whose clips "
-            "have tracks (the first-frame model's do not), while each seed of the trained run "
-            "fits its own tracks basis and law, and may read another.", "", *rows]  # fmt: skip
+    form = (res.get("calibration") or {}).get("force_form", "auto")
+    chosen = (
+        "Density from force: the force law's form is the one with the smallest "
+        "leave-one-seen-material-out error (unseen materials play no part in the choice), as "
+        "`gmvh estimate` chooses it with a calibration of `gmvh embed`'s default. "
+        if form == "auto"  # (another form was written up as the chosen one: QA sweep)
+        else f'Density from force: every method\'s "law of `--force-form`" is the {form} '
+        f"form, as `gmvh analyze --force-form {form}` asked, whatever its error below; `gmvh "
+        "estimate` uses the form of RUN/calibration.json (`gmvh embed --force-form`). "
+    )
+    tracks = ("The tracks law reads the principal components of the clip's tracks, not the "
+              "method's latents: its column is the same for every control of one run whose "
+              "clips have tracks (the first-frame model's do not), while each seed of the "
+              "trained run fits its own tracks basis and law, and may read another.")  # fmt: skip
+    return [chosen + tracks, "", *rows]
 
 
 def _clip_table(comparison: dict[str, Any] | None, seeds: list[int]) -> list[str]:

@@ -278,6 +278,8 @@ def make_config(preset: str | None = None, **overrides: Any) -> TrainConfig:
     defaults = TrainConfig()
     for key, value in values.items():  # (a string for epochs was a TypeError in validate)
         _check_value(key, value, getattr(defaults, key), None)
+    if isinstance(values.get("unseen"), list):  # (--unseen X twice was recorded twice, and the
+        values["unseen"] = list(dict.fromkeys(values["unseen"]))  # run's resume with X refused)
     cfg = TrainConfig(**values)
     cfg.validate()
     return cfg

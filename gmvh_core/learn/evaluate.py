@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import atomic_write_json, read_json
@@ -56,16 +57,27 @@ def per_clip_mse(run: TrainedRun, ex: Examples) -> np.ndarray:
     return np.asarray(((pred - run.normalize_force(ex.force)) ** 2).mean(axis=1))
 
 
+TIMING_THREADS = 1  # torch threads of every ms/case (as `gmvh bench train`'s batch-1 figure)
+
+
 def ms_per_case(run: TrainedRun, ex: Examples, cases: int = 32) -> float:
-    """Median inference time of one clip (batch of 1, after one warm-up), in ms."""
+    """Median inference time of one clip (batch of 1, after one warm-up, on TIMING_THREADS
+    torch threads), in ms. (The rows were timed at whatever count the process had: the main
+    run's at torch's default, the rest at the --threads each ablation's training had set, and a
+    busy 2-core machine read 92 ms for one against 0.3 ms for the same model in another.)"""
     xs = ex.x[: max(1, min(cases, len(ex)))]
     force = ex.force[:1] if run.cfg.model == "classifier" else None
-    run.predict(xs[:1], force)
-    times = []
-    for i in range(max(cases, len(xs))):
-        t0 = time.perf_counter()
-        run.predict(xs[i % len(xs) : i % len(xs) + 1], force)
-        times.append((time.perf_counter() - t0) * 1e3)
+    was = torch.get_num_threads()
+    torch.set_num_threads(TIMING_THREADS)
+    try:
+        run.predict(xs[:1], force)
+        times = []
+        for i in range(max(cases, len(xs))):
+            t0 = time.perf_counter()
+            run.predict(xs[i % len(xs) : i % len(xs) + 1], force)
+            times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        torch.set_num_threads(was)
     return float(np.median(times))
 
 
@@ -455,7 +467,7 @@ def evaluate_run(
     note = main.unfinished()  # (load_run said it)
     metrics: dict[str, Any] = {"run": str(main.path), "split_by": main.split.split_by,
                                "model_id": model_id(main.path),
-                               "training_finished": note is None,
+                               "training_finished": note is None, "training_note": note,
                                "main": score_force_run(main)}  # fmt: skip
     if baselines:
         metrics["comparison"] = comparison(main, both_norms, metrics["main"])

@@ -68,6 +68,30 @@ def tracks_config_of(tracks: str | Path, keys: list[str]) -> tuple[dict[str, Any
     return None
 
 
+OWN_SETTINGS = {"entry_edge", "cotracker_checkpoint"}  # (a clip's own; where weights lie)
+
+
+def settings_diff(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
+    """The tracking settings (both records hold) in which `theirs` differs from `ours`."""
+    return sorted(k for k in ours if k in theirs and k not in OWN_SETTINGS and ours[k] != theirs[k])
+
+
+def check_tracked_alike(run_dir: Path, tracks: str | Path, keys: list[str], fix: str) -> None:
+    """GmvhError (naming `tracks`) when the first of `keys` with tracks there was tracked with
+    other settings (backend, grid, key, ...) than the run's own training tracks, as
+    RUN/inputs.json records them: the model would read another kind of input (truth tracks
+    of the same shape read as LK ones, without a word). Nothing to check for a run trained
+    before inputs.json was written. `fix` ends the message."""
+    rec = read_inputs(run_dir)
+    found = tracks_config_of(tracks, keys) if rec is not None else None
+    if rec is None or found is None:
+        return
+    diff = settings_diff(rec["track_config"], found[0])
+    if diff:
+        raise GmvhError(tracks, f"tracked with other settings than this run's tracks "
+                        f"({', '.join(diff)}; see {run_dir / INPUTS_NAME}): {fix}")  # fmt: skip
+
+
 def record_inputs(out: Path, data: str, tracks: str, train_keys: list[str]) -> None:
     """Write RUN/inputs.json from the training clips (nothing when their tracks hold none)."""
     found = tracks_config_of(tracks, train_keys)

@@ -121,6 +121,15 @@ _SPLIT_NOTE = {
 }
 
 
+def _unfinished_lines(metrics: dict[str, Any]) -> list[str]:
+    """A warning first where the run's training had not finished when it was evaluated
+    (metrics.json said so; the report read as a finished run's: QA sweep)."""
+    if metrics.get("training_finished", True):
+        return []
+    why = metrics.get("training_note") or "its training has not finished"
+    return [f"**Not a finished run:** {why}. Every number below is of that checkpoint.", ""]
+
+
 def report_markdown(metrics: dict[str, Any]) -> str:
     """The report's text from metrics.json."""
     m = metrics["main"]
@@ -128,6 +137,7 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         f"# Evaluation of `{metrics['run']}`",
         "",
         *made_by(metrics),
+        *_unfinished_lines(metrics),
         f"Tracked points, force scaled per {m['force_norm']} over "
         f"{WINDOW_WORDS.get(m.get('force_window', 'phase'), m.get('force_window'))}, latent "
         f"{m['latent_dim']}: "
@@ -180,8 +190,8 @@ def _comparison_lines(metrics: dict[str, Any]) -> list[str]:
             "on seen clips (undefined on unseen ones). MSEs compare within one force "
             "scaling, not across: per-clip scaling removes the force level (mostly "
             "density), data-set scaling keeps it. "
-            "ms/case times the model alone on one clip already in memory (no video decoding, "
-            "no tracking); train min is this machine's wall time.",
+            "ms/case times the model alone on one clip already in memory, on one torch "
+            "thread (no video decoding, no tracking); train min is this machine's wall time.",
         ]
         rows = metrics["comparison"].values()
         if has_other_points(rows):

@@ -290,7 +290,7 @@ RESUME_FREE = ("epochs", "patience", "threads", "input_shape", "n_classes", "cac
 def config_diff(old: TrainConfig, new: TrainConfig) -> list[str]:
     """The config fields (other than RESUME_FREE) in which `new` differs from `old`."""
     a, b = old.to_json(), new.to_json()
-    a["unseen"], b["unseen"] = sorted(a["unseen"]), sorted(b["unseen"])  # (a set)
+    a["unseen"], b["unseen"] = sorted(set(a["unseen"])), sorted(set(b["unseen"]))  # (a set)
     return [k for k in a if k not in RESUME_FREE and a[k] != b.get(k)]
 
 
@@ -383,7 +383,7 @@ def _check_moved_inputs(
     still hold this run's clips (`there`: the data set's clip keys), and tracks of its
     tracking settings (RUN/inputs.json): a data set simulated again under the same clip
     names, or tracks of another preset of the same shape, were taken as the run's own."""
-    from gmvh_core.learn.inputs import read_inputs, tracks_config_of
+    from gmvh_core.learn.inputs import check_tracked_alike
 
     check_clips_of(out, cfg.data)  # (at its old path too: other recordings may lie there now)
     if cfg.data != old.data:
@@ -392,16 +392,8 @@ def _check_moved_inputs(
         if missing:
             raise GmvhError(cfg.data, f"lacks {len(missing)} of this run's {len(keys)} clips "
                             f"(e.g. {missing[0]}): not the data set it was trained on")  # fmt: skip
-    rec = read_inputs(out) if cfg.model == "points" and cfg.tracks != old.tracks else None
-    found = tracks_config_of(cfg.tracks, split.train) if rec is not None else None
-    if rec is not None and found is not None:
-        ours, theirs = rec["track_config"], found[0]
-        skip = {"entry_edge", "cotracker_checkpoint"}  # (a clip's own; where weights lie)
-        diff = sorted(k for k in ours if k in theirs and k not in skip and ours[k] != theirs[k])
-        if diff:
-            raise GmvhError(cfg.tracks, f"tracked with other settings than this run's tracks "
-                            f"({', '.join(diff)}; see {out / INPUTS_NAME}): not its "
-                            "tracks")  # fmt: skip
+    if cfg.model == "points" and cfg.tracks != old.tracks:
+        check_tracked_alike(out, cfg.tracks, split.train, "not its tracks")
 
 
 def frame_cache(cfg: TrainConfig, run: Path) -> str:

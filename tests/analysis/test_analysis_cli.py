@@ -91,8 +91,9 @@ def test_embed_out_keeps_the_run_whole(
     # another data set through a run calibrated again: its own latents and pairs come anew too
     for name in ("latents.csv", "calibration.json", "axis_pairs.json"):
         (tiny_run.run / name).unlink()
-    ext = tmp_path / "ext.csv"
-    argv = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
+    ext, ext_data = tmp_path / "ext.csv", tmp_path / "ext_data"
+    shutil.copytree(tiny_run.data, ext_data)  # (the run's own is refused as --data)
+    argv = ["embed", str(tiny_run.run), "--data", str(ext_data), "--tracks",
             str(tiny_run.tracks), "--out", str(ext)]  # fmt: skip
     assert main(argv) == 0
     assert "calibrated again: the run's own latents in" in capsys.readouterr().out
@@ -177,8 +178,9 @@ def test_embed_external_and_bad_input(tiny_run: TinyRun, tmp_path: Path, capsys)
     assert main(["embed", str(tiny_run.run)]) == 0  # `pairs` below reads its latents.csv
     run_files = ["calibration.json", "track_basis.npz", "latents.csv", "axis_pairs.json"]
     before = {n: (tiny_run.run / n).stat().st_mtime_ns for n in run_files}
-    out = tmp_path / "ext.csv"
-    args = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
+    out, ext_data = tmp_path / "ext.csv", tmp_path / "ext_data"
+    shutil.copytree(tiny_run.data, ext_data)  # (the run's own is refused as --data)
+    args = ["embed", str(tiny_run.run), "--data", str(ext_data), "--tracks",
             str(tiny_run.tracks), "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     # another data set goes through the run as it is calibrated: the run's files stay
@@ -1216,11 +1218,13 @@ def test_stale_calibration_is_made_again_with_its_own_settings(
         d["config"]["an_old_setting"] = 1  # settings this gmvh no longer has are left out
         path.write_text(json.dumps(d))
 
-    assert main(["embed", str(run_dir), "--force-form", "size"]) == 0
+    assert main(["embed", str(run_dir), "--force-form", "size", "--pair", "1,3"]) == 0
     make_stale()
     cal = load_calibration(run_dir)
     assert cal.ood_score is not None and cal.ood_score.version == OOD_SCORE_VERSION
     assert cal.config["force_form"] == "size" and "an_old_setting" not in cal.config
+    pairs = json.loads((run_dir / "axis_pairs.json").read_text())  # (it was reset: QA sweep)
+    assert pairs["chosen"] == [1, 3] and pairs["chosen_by"] == "--pair"
     assert Calibration.load(path).config == cal.config  # written back
     marks = tmp_path / "marks.json"
     marks.write_text(json.dumps({"fine": {"size": "small"}, "bean": {"size": "medium"},
@@ -2268,7 +2272,9 @@ def test_a_read_only_run_is_refused_before_any_work(
     # another data set through a calibrated run: its latents go into the run (it embedded
     # every clip, then failed to write them)
     (run_dir / "calibration.json").write_bytes(calibrated)
-    argv = ["embed", str(run_dir), "--data", str(tiny_run.data), "--tracks", str(tiny_run.tracks)]
+    ext_data = tmp_path / "ext_data"  # (the run's own is refused as --data)
+    shutil.copytree(tiny_run.data, ext_data)
+    argv = ["embed", str(run_dir), "--data", str(ext_data), "--tracks", str(tiny_run.tracks)]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "cannot write in it (Read-only file system): `gmvh embed --data` writes the other" in err
@@ -2427,3 +2433,53 @@ def test_a_motion_path_run_embeds_and_estimates_from_video(
     rep = json.loads(capsys.readouterr().out)
     assert rep["size"]["lo"] <= rep["size"]["value"] <= rep["size"]["hi"]
     assert isinstance(rep["ood"], bool)
+
+
+def test_embed_data_and_analyze_external_refuse_the_own_data_set_and_other_tracking(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """`gmvh embed --data` of the run's own data set wrote all its clips again as "external",
+    and tracks of other settings of the same shape (another backend) gave latents of another
+    kind of input, both exit 0 (QA sweep). Both are refused before any work, as `analyze
+    --external` refused the first."""
+    before = _listing(tiny_run.run)
+    own = ["embed", str(tiny_run.run), "--data", str(tiny_run.data), "--tracks",
+           str(tiny_run.tracks)]  # fmt: skip
+    assert main(own) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{tiny_run.data}: --data: this is the run's own data set" in err
+    other, tracks = tmp_path / "other_data", tmp_path / "tracks"  # the same recordings' copy
+    shutil.copytree(tiny_run.data, other)
+    shutil.copytree(tiny_run.tracks, tracks)
+    for path in tracks.glob("*/*/tracks.npz"):  # tracked with another forward-backward check
+        res = TrackResult.load(path)
+        replace(res, config={**res.config, "fb_threshold_px": 2.5}).save(path)
+    inputs = tiny_run.run / "inputs.json"
+    said = (f"{tracks}: tracked with other settings than this run's tracks (fb_threshold_px; "
+            f"see {inputs}): track {other} as the run's own clips were")  # fmt: skip
+    for argv in (["embed", str(tiny_run.run), "--data", str(other), "--tracks", str(tracks),
+                  "--out", str(tmp_path / "lat.csv")],
+                 ["analyze", str(tiny_run.run), "--seeds", "1", "--external", str(other),
+                  str(tracks)]):  # fmt: skip
+        assert main(argv) == 2
+        assert said in capsys.readouterr().err.strip().splitlines()[-1]
+    assert _listing(tiny_run.run) == before and not (tmp_path / "lat.csv").exists()
+
+
+def test_the_users_pair_is_told_from_the_rankings_in_old_and_new_files(tmp_path: Path) -> None:
+    from gmvh_core.analysis.embed import users_pair
+
+    ranked = [{"i": 0, "j": 2}, {"i": 1, "j": 3}]
+    path = tmp_path / "axis_pairs.json"
+    for rec, want in (
+        ({"chosen": [1, 3], "pairs": ranked}, (1, 3)),  # (before chosen_by: not the first)
+        ({"chosen": [0, 2], "pairs": ranked}, None),  # (the ranking's own first)
+        ({"chosen": [0, 2], "chosen_by": "--pair", "pairs": ranked}, (0, 2)),
+        ({"chosen": [1, 3], "chosen_by": "ranking", "pairs": ranked}, None),
+        ({"chosen": [5, 6], "chosen_by": "--pair", "pairs": ranked}, None),  # (not ranked)
+        (ranked, None),  # (a hand-made list of pairs: no choice in it)
+    ):
+        path.write_text(json.dumps(rec))
+        assert users_pair(tmp_path) == want
+    path.write_text("{cut")
+    assert users_pair(tmp_path) is None and users_pair(tmp_path / "none") is None

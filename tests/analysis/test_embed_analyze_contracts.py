@@ -311,8 +311,9 @@ def test_embed_data_names_the_by_material_file_it_wrote_at_out(
     run = tmp_path / "run"
     shutil.copytree(tiny_run.run, run)
     copy.deepcopy(own.cal).save(run / CALIBRATION_NAME)
-    out = tmp_path / "ext.csv"
-    res = run_embed(run, tiny_run.data, tiny_run.tracks, out=out)
+    out, data = tmp_path / "ext.csv", tmp_path / "ext_data"
+    shutil.copytree(tiny_run.data, data)  # (the run's own is refused as --data)
+    res = run_embed(run, data, tiny_run.tracks, out=out)
     assert res.latents == out and res.by_material == tmp_path / "ext.by_material.csv"
     assert res.by_material.read_text().startswith("material,kind,n_clips,z0,")
 

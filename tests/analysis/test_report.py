@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -74,3 +75,17 @@ def test_no_size_is_said_for_what_it_lacks() -> None:
     assert same.startswith("the 4 seen materials with a known size all have the same size")
     few = unknown_note("density", {"a": 6.5}, 2)
     assert few.startswith("1 seen material(s) with a known density in the calibration, at least 2")
+
+
+def test_the_force_law_note_says_which_form_was_asked() -> None:
+    """With `--force-form latent` properties.md said every method used the form of the
+    smallest error, beside a seed whose listed errors put another first (QA sweep)."""
+    from gmvh_core.analysis.report import _force_law_note
+
+    seed = {"force_form": "latent", "force_cv_rmse": {"size": 0.2, "latent": 0.5}}
+    res: dict[str, Any] = {"per_seed": {"trained": [seed]}, "calibration": {"force_form": "latent"}}
+    text = " ".join(_force_law_note(res))
+    assert "is the latent form, as `gmvh analyze --force-form latent` asked" in text
+    assert "smallest" not in text and "seed 0: latent (" in text
+    res["calibration"]["force_form"] = "auto"
+    assert "the one with the smallest leave-one-seen-material-out error" in _force_law_note(res)[0]

@@ -7,6 +7,7 @@ import math
 import re
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -15,16 +16,19 @@ from conftest import Tiny
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.learn.config import make_config
+from gmvh_core.learn.data import Examples
 from gmvh_core.learn.evaluate import (
     CLASSIFIER,
     CLASSIFIER_CHANGES,
     CLASSIFIER_EPOCHS,
     CLASSIFIER_PATIENCE,
     PATH_CHANNELS,
+    TIMING_THREADS,
     ablation,
     classifier_run,
     evaluate_run,
     mean_curve,
+    ms_per_case,
     per_clip_mse,
 )
 from gmvh_core.learn.run import load_run
@@ -305,3 +309,25 @@ def test_several_trainings_of_each_model_give_means_and_an_ensemble(
         evaluate_run(run, baselines=False, inits=2)
     with pytest.raises(GmvhError, match="at least 1, not 0"):
         evaluate_run(run, inits=0)
+
+
+def test_every_ms_per_case_is_timed_on_one_torch_thread_and_the_count_is_put_back() -> None:
+    class Timed:  # a run whose model records the threads each call ran on
+        cfg = replace(make_config("tiny"), model="points")
+        seen: list[int] = []
+
+        def predict(self, x: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+            self.seen.append(torch.get_num_threads())
+            return np.zeros((len(x), 4), dtype=np.float32)
+
+    was = torch.get_num_threads()
+    torch.set_num_threads(2)  # (an ablation's training sets its --threads for the process)
+    try:
+        run = Timed()
+        ex = Examples(np.zeros((3, 1), np.float32), np.zeros((3, 0), np.float32), ["a"] * 3,
+                      ["a/c0", "a/c1", "a/c2"])  # fmt: skip
+        assert ms_per_case(cast(Any, run), ex, cases=4) >= 0
+        assert run.seen and set(run.seen) == {TIMING_THREADS} and TIMING_THREADS == 1
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(was)

@@ -503,6 +503,8 @@ def test_make_config_takes_a_path_and_one_unseen_name() -> None:
     cfg = make_config("tiny", data=Path("/d/data"), tracks=Path("/d/tracks"), unseen="rice")
     assert (cfg.data, cfg.tracks, cfg.unseen) == ("/d/data", "/d/tracks", ["rice"])
     json.dumps(cfg.to_json())
+    # a name given twice (--unseen rice --unseen rice) is held out once, in the order given
+    assert make_config("tiny", unseen=["sand", "rice", "sand"]).unseen == ["sand", "rice"]
 
 
 def test_a_cut_tracks_file_is_named_when_its_tracked_frames_are_read(tmp_path: Path) -> None:

@@ -158,8 +158,14 @@ def test_a_run_stopped_short_is_said_so_where_it_is_scored(
     caplog.clear()
     with caplog.at_level("WARNING"):
         path = evaluate_run(out, baselines=False, figures=False, both_norms=False)
-    assert json.loads(path.read_text())["training_finished"] is False
+    metrics = json.loads(path.read_text())
+    assert metrics["training_finished"] is False and metrics["training_note"] == note
     assert caplog.text.count(f"{out}: its training has not finished") == 1
+    from gmvh_core.learn.report import report_markdown  # (it read as a finished run's)
+
+    assert f"**Not a finished run:** {note}." in report_markdown(metrics)
+    metrics["training_finished"] = True
+    assert "Not a finished run" not in report_markdown(metrics)
 
 
 def test_a_run_refuses_other_recordings_under_its_clip_names(tmp_path: Path) -> None:

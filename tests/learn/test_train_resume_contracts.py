@@ -150,6 +150,8 @@ def test_the_order_of_the_unseen_materials_is_no_config_difference() -> None:
     old = TrainConfig(unseen=["litter", "sand"])
     assert config_diff(old, TrainConfig(unseen=["sand", "litter"])) == []
     assert config_diff(old, TrainConfig(unseen=["sand"])) == ["unseen"]
+    # a run made before --unseen X twice was recorded once resumes with X given once
+    assert config_diff(TrainConfig(unseen=["sand", "sand"]), TrainConfig(unseen=["sand"])) == []
 
 
 def test_a_diverged_run_resumed_with_more_epochs_rewrites_nothing(

@@ -234,3 +234,32 @@ def test_an_unreadable_calibration_is_said(demo: DemoRun) -> None:
     run = load_run_data(demo.run, with_model=False)
     said = [w for w in run.warnings if w.startswith(f"{demo.run / 'calibration.json'}: not valid")]
     assert len(said) == 1 and said[0].endswith("; re-tracked clips stay where they are on the map")
+
+
+def test_another_data_sets_tracks_of_other_settings_are_said(demo: DemoRun, tmp_path: Path) -> None:
+    """Another data set's tracks made with other tracking settings than the run's (truth
+    tracks of the same shape) were fit by the model and mapped as its own kind of input,
+    without a word; `gmvh embed --data` refuses them, the workbench shows them with a warning."""
+    import shutil
+    from dataclasses import replace
+
+    from gmvh_core.learn.inputs import record_inputs
+    from gmvh_core.tracking.result import TrackResult
+
+    record_inputs(demo.run, str(demo.data), str(demo.tracks), demo.keys)  # (as gmvh train)
+    other = tmp_path / "phone_data"
+    shutil.copytree(demo.data, other)
+    force = sorted(other.glob("*/*/force.csv"))[0]  # another recording under a clip's name
+    force.write_text(force.read_text().replace("0", "1", 3))
+    tracks = tmp_path / "tracks"
+    shutil.copytree(demo.tracks, tracks)
+    (tracks / "tracking.json").write_text(json.dumps({"data": str(other.resolve())}))
+    said = "tracked with other settings than this run's tracks (backend; see"
+    alike = load_run_data(demo.run, data=other, tracks=tracks, with_model=False)
+    assert alike.tracks == tracks and not any(said in w for w in alike.warnings)
+    for path in tracks.glob("*/*/tracks.npz"):
+        res = TrackResult.load(path)
+        replace(res, config={**res.config, "backend": "truth"}).save(path)
+    shown = load_run_data(demo.run, data=other, tracks=tracks, with_model=False)
+    assert shown.tracks == tracks
+    assert any(f"{tracks}: {said}" in w and "its force fits are not" in w for w in shown.warnings)
