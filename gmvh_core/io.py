@@ -61,15 +61,25 @@ def nested(a: str | Path, b: str | Path) -> bool:
 def removed_if_unfinished(folder: str | Path, finished: Callable[[Path], bool]) -> Iterator[None]:
     """Run the block; should it fail, remove `folder` if the block's run created it and
     `finished(folder)` says nothing in it is complete (a first run leaves no skeleton), and
-    the parent folders it made for it, as long as they are empty (`--out new/a/b`)."""
+    the parent folders it made for it, as long as they are empty (`--out new/a/b`). A folder
+    that was there but empty (`mkdir out` first) is emptied again instead: a failed first
+    track left its tracking.json there, which then refused other settings as "tracks made"."""
     folder = Path(folder)
     created = not folder.exists()
+    was_empty = not created and folder.is_dir() and not any(folder.iterdir())
     made = [p for p in Path(os.path.abspath(folder)).parents if not p.exists()]  # innermost first
     try:
         yield
     except BaseException:
-        if created and folder.is_dir() and not finished(folder):
-            shutil.rmtree(folder, ignore_errors=True)
+        if (created or was_empty) and folder.is_dir() and not finished(folder):
+            if was_empty:
+                for entry in folder.iterdir():
+                    if entry.is_dir() and not entry.is_symlink():
+                        shutil.rmtree(entry, ignore_errors=True)
+                    else:
+                        entry.unlink(missing_ok=True)
+            else:
+                shutil.rmtree(folder, ignore_errors=True)
             for parent in made:
                 try:
                     parent.rmdir()  # (only if empty: something else may have been put there)

@@ -301,8 +301,8 @@ def _map_ray(
         # one Ray for the command's every map (a study's stages started and stopped a local
         # one 6 times, 120 s against 81 s), stopped by release_ray or when the command ends
         _OWN_RAY_CPUS = None if address else max(workers, 1)
-        atexit.unregister(release_ray)  # (once, however many Rays the command starts)
-        atexit.register(release_ray)
+        atexit.unregister(release_ray_at_exit)  # (once, however many Rays the command starts)
+        atexit.register(release_ray_at_exit)
         if address:
             _check_cluster_code(ray)
     pending: list[Any] = []
@@ -349,6 +349,15 @@ def release_ray() -> None:
     ray = sys.modules.get("ray")
     if ray is not None and ray.is_initialized():
         ray.shutdown()
+
+
+def release_ray_at_exit() -> None:
+    """release_ray as the command ends, deaf to Ctrl-C: its work is done and said, and a
+    Ctrl-C during Ray's shutdown printed a KeyboardInterrupt traceback ("Exception ignored in
+    atexit callback") after the command's own last line (QA sweep)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    release_ray()
 
 
 RAY_CANCEL_WAIT_S = 10.0  # how long cancelled Ray tasks are given to clean up

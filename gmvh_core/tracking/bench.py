@@ -47,15 +47,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="use the clips of this data set (else simulate)")
     p.add_argument("--materials", help=f"materials to simulate (default: {SIM_MATERIALS})")
     p.add_argument("--clips", type=int_at_least(1), help="clips per material (default: 2)")
-    p.add_argument("--sim-preset", help="simulator preset (300 frames) (default: gm15)")
+    p.add_argument("--sim-preset", help="simulator preset (default: gm15, 300 frames)")
     p.add_argument(
         "--preset",
         default="default",
         choices=sorted(PRESETS),
         help=f"tracking preset, one of {', '.join(PRESETS)} (the one named 'default' unless given)",
     )
-    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the simulated clips")
-    p.add_argument("--workers", type=int_at_least(1), default=2, help="processes simulating clips")
+    p.add_argument("--seed", type=seed_arg, help="seed of the simulated clips (default: 0)")
+    p.add_argument("--workers", type=int_at_least(1),
+                   help="processes simulating clips (default: 2)")  # fmt: skip
 
 
 def _simulate(root: Path, args: argparse.Namespace) -> str:
@@ -113,7 +114,8 @@ def _first_track_s(clip: Clip, args: argparse.Namespace) -> float:
     return time.perf_counter() - t
 
 
-SIM_FLAGS = {"materials": SIM_MATERIALS, "clips": 2, "sim_preset": "gm15"}  # (their defaults)
+SIM_FLAGS = {"materials": SIM_MATERIALS, "clips": 2, "sim_preset": "gm15", "seed": 0,
+             "workers": 2}  # (their defaults)  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:

@@ -8,8 +8,21 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.fields import of_kind
+from gmvh_core.recording import EDGES
 
 BACKEND_NAMES = ("lk", "cotracker", "truth")
+
+
+def checked(config: Any) -> TrackConfig:
+    """`config` validated, or a GmvhError where it is no TrackConfig (a preset's name)."""
+    if not isinstance(config, TrackConfig):
+        raise GmvhError(None, "config must be a TrackConfig (tracking.PRESETS[name], or a "
+                        f"run's: docs/PYTHON.md), not {type(config).__name__}")  # fmt: skip
+    config.validate()
+    return config
+
+
 SPACINGS = ("drift", "roi")
 
 
@@ -40,6 +53,10 @@ class TrackConfig:
     cotracker_weights: str | None = None  # SHA-1 of the checkpoint file (cotracker.pin_checkpoint)
 
     def validate(self) -> None:
+        for f in fields(self):  # (a script's "24" for steps, 4.0 for rows: TypeErrors deep in)
+            if not of_kind(getattr(self, f.name), str(f.type)):
+                raise GmvhError(None, f"tracking option {f.name} must be of type {f.type}, not "
+                                f"{getattr(self, f.name)!r}")  # fmt: skip
         if self.backend not in BACKEND_NAMES:
             raise GmvhError(
                 None, f"unknown backend {self.backend!r} (choose from {', '.join(BACKEND_NAMES)})"
@@ -67,6 +84,23 @@ class TrackConfig:
             )
         if self.win_size < 3 or self.win_size % 2 == 0:
             raise GmvhError(None, f"win_size must be odd and at least 3, not {self.win_size}")
+        self._check_ranges()
+
+    def _check_ranges(self) -> None:
+        """The LK and grid numbers that OpenCV refused with an assertion, or took and lost
+        every point with (a negative forward-backward threshold), or took as no check at all."""
+        bad = [f"{name} {value:g} (must be {want})" for name, value, ok, want in (
+            ("levels", self.levels, self.levels >= 0, "0 or more"),
+            ("lk_iters", self.lk_iters, self.lk_iters >= 1, "at least 1"),
+            ("fb_threshold_px", self.fb_threshold_px, self.fb_threshold_px > 0, "positive"),
+            ("min_cell_px", self.min_cell_px, self.min_cell_px > 0, "positive"),
+            ("border_px", self.border_px, self.border_px >= 0, "0 or more"),
+        ) if not ok]  # fmt: skip
+        if bad:
+            raise GmvhError(None, f"tracking option {', '.join(bad)}")
+        if self.entry_edge is not None and self.entry_edge not in EDGES:
+            raise GmvhError(None, f"entry_edge must be one of {', '.join(EDGES)} (or None: the "
+                            f"clip's own), not {self.entry_edge!r}")  # fmt: skip
 
     @property
     def n_rows(self) -> int:

@@ -23,10 +23,11 @@ from gmvh_core.recording import (
     load_clip,
 )
 from gmvh_core.tracking.backend import BackendOutput, Progress
-from gmvh_core.tracking.config import TrackConfig
+from gmvh_core.tracking.config import TrackConfig, checked
 from gmvh_core.tracking.grid import (
     QueryPlan,
     check_grid_fits,
+    checked_roi,
     make_plan,
     measure_drift,
     plan_from_result,
@@ -202,10 +203,8 @@ def track_clip(
     """
     if not isinstance(clip, Clip):
         clip = load_clip(clip)
-    if not isinstance(config, TrackConfig):
-        raise GmvhError(None, "config must be a TrackConfig (tracking.PRESETS[name], or a "
-                        f"run's: docs/PYTHON.md), not {type(config).__name__}")  # fmt: skip
-    config.validate()
+    config = checked(config)
+    roi = checked_roi(roi)
     if config.backend == "cotracker" and predictor is None:
         from gmvh_core.tracking.cotracker import load_predictor
 

@@ -41,7 +41,7 @@ from gmvh_core.recording import (
     same_recordings,
     unfinished_note,
 )
-from gmvh_core.tracking.config import TrackConfig
+from gmvh_core.tracking.config import TrackConfig, checked
 from gmvh_core.tracking.core import (
     INPUTS_VERSION,
     cache_key,
@@ -49,7 +49,7 @@ from gmvh_core.tracking.core import (
     track_clip,
     truth_like,
 )
-from gmvh_core.tracking.grid import check_grid_fits, resolve_roi, tracked_frames
+from gmvh_core.tracking.grid import check_grid_fits, checked_roi, resolve_roi, tracked_frames
 from gmvh_core.tracking.quality import FAIL_COVERAGE, FAIL_LOST_FRACTION, THRESHOLDS_PX, diagnose
 from gmvh_core.tracking.result import QUALITY_NAME, TRACKS_NAME, TrackResult, tracks_path
 
@@ -187,7 +187,7 @@ def _track_dataset(
     max_clips: int | None,
     roi: tuple[int, int, int, int] | None,
 ) -> dict[str, Any]:
-    config.validate()
+    config, roi = checked(config), checked_roi(roi)
     check_out_folder(tracks_root, CONFIG_NAME, [data_root])  # (--out DATA: before the look,
     # which would find this command's own hold on it)
     if left := remove_leftovers(tracks_root, depth=3):  # (held: none of another command's)

@@ -111,6 +111,21 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
     return (first + np.arange(config.steps) * stride).astype(np.int32)
 
 
+def checked_roi(roi: Any) -> tuple[int, int, int, int] | None:
+    """A given ROI as four whole pixel numbers (x, y, w, h), or a GmvhError: a script's
+    (10.5, 0, 100, 100) was cut to 10 without a word, and three numbers were a ValueError."""
+    if roi is None:
+        return None
+    try:
+        values = [float(v) for v in roi]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) != 4 or not all(math.isfinite(v) and v == int(v) for v in values):
+        raise GmvhError(None, f"roi must be four whole pixel numbers x, y, w, h, not {roi!r}")
+    x, y, w, h = (int(v) for v in values)
+    return x, y, w, h
+
+
 def resolve_roi(
     clip: Clip, config: TrackConfig, roi: tuple[int, int, int, int] | None
 ) -> tuple[int, int, int, int]:

@@ -455,19 +455,21 @@ def test_bench_sim_refuses_an_unknown_material_before_timing_any(
 
 
 def test_bench_track_refuses_simulation_flags_with_a_data_set(tmp_path: Path) -> None:
-    """--materials, --clips and --sim-preset choose the clips the bench simulates: with
-    --data they were ignored and still recorded in the result's command line."""
+    """--materials, --clips, --sim-preset, --seed and --workers choose or make the clips the
+    bench simulates: with --data they were ignored and still recorded in the result's command
+    line."""
     from gmvh_core.tracking import bench
 
     p = argparse.ArgumentParser()
     bench.add_arguments(p)
-    for extra in (["--materials", "millet"], ["--clips", "1"], ["--sim-preset", "nosuch"]):
+    for extra in (["--materials", "millet"], ["--clips", "1"], ["--sim-preset", "nosuch"],
+                  ["--seed", "5"], ["--workers", "7"]):  # fmt: skip
         args = p.parse_args(["--data", str(tmp_path), *extra])
         with pytest.raises(GmvhError, match=f"^{extra[0]} choose the clips the bench simulates: "
                            f"not with --data {tmp_path}, whose clips it benches$"):  # fmt: skip
             bench.run(args)
     args = p.parse_args([])
-    assert (args.materials, args.clips, args.sim_preset) == (None, None, None)
+    assert (args.materials, args.clips, args.sim_preset, args.seed, args.workers) == (None,) * 5
 
 
 def test_bench_track_ratios_are_per_clip_against_each_decode(

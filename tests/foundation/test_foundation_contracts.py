@@ -30,13 +30,23 @@ from gmvh_core.recording import (
 
 
 def test_a_failed_run_keeps_an_output_folder_that_was_there_before(tmp_path: Path) -> None:
-    """removed_if_unfinished removes only the folder the failed block created."""
+    """removed_if_unfinished removes only the folder the failed block created; one that was
+    there empty is left empty again (a failed first `gmvh track` into `mkdir out` left its
+    tracking.json, which then refused other settings as "tracks made with other settings"),
+    and one that held anything keeps all of it."""
     out = tmp_path / "run"
     out.mkdir()
     with pytest.raises(KeyboardInterrupt), removed_if_unfinished(out, lambda d: False):
         (out / "config.json").write_text("{}")
+        (out / "millet").mkdir()
+        (out / "millet" / "part").write_text("x")
         raise KeyboardInterrupt
-    assert out.is_dir() and (out / "config.json").read_text() == "{}"
+    assert out.is_dir() and not any(out.iterdir())
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(KeyboardInterrupt), removed_if_unfinished(out, lambda d: False):
+        (out / "config.json").write_text("{}")
+        raise KeyboardInterrupt
+    assert (out / "notes.txt").read_text() == "mine" and (out / "config.json").read_text() == "{}"
 
 
 def test_a_failed_run_keeps_a_new_folder_that_holds_finished_work(tmp_path: Path) -> None:

@@ -240,6 +240,28 @@ def test_release_ray_forgets_the_local_rays_cpus(monkeypatch: pytest.MonkeyPatch
     assert parallel._OWN_RAY_CPUS is None
 
 
+def test_ray_is_stopped_at_exit_deaf_to_ctrl_c(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C during Ray's shutdown as the command ended printed a KeyboardInterrupt
+    traceback from the atexit callback after the command's last line (QA sweep)."""
+    import signal
+    import sys
+    import types
+
+    during: list[Any] = []
+
+    def shutdown() -> None:
+        during.append(signal.getsignal(signal.SIGINT))
+
+    fake = types.SimpleNamespace(is_initialized=lambda: True, shutdown=shutdown)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    was = signal.getsignal(signal.SIGINT)
+    try:
+        parallel.release_ray_at_exit()
+    finally:
+        signal.signal(signal.SIGINT, was)
+    assert during == [signal.SIG_IGN]
+
+
 def test_a_cache_folder_of_another_user_or_writable_by_others_is_not_taken(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -758,3 +758,24 @@ def test_the_truth_backend_on_clips_without_truth_is_one_line(
                    "truth: 3 of the 3 clips have no truth.npz (e.g. plain/r0; only synthetic "
                    "clips have it)"]  # fmt: skip
     assert not (tmp_path / "t").exists()
+
+
+def test_a_first_track_that_fails_into_an_empty_folder_leaves_it_empty(
+    data_root: Path, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`mkdir out` first, then a track that failed while tracking (a video corrupt midway,
+    Ctrl-C): its tracking.json stayed, and the next track with other settings was refused as
+    "these tracks were made with other settings" where there were none."""
+    import gmvh_core.tracking.dataset as D
+
+    def broken(*args: object, **kwargs: object) -> list[dict[str, object]]:
+        raise KeyboardInterrupt  # (stopped while the clips were being tracked)
+
+    made = tmp_path / "made"
+    made.mkdir()
+    argv = ["track", str(data_root), "--out", str(made), "--preset", "tiny"]
+    with monkeypatch.context() as mp:
+        mp.setattr(D, "map_tasks", broken)
+        assert main(argv) == 130
+    assert made.is_dir() and not any(made.iterdir())
+    assert main([*argv, "--grid", "3,5"]) == 0  # other settings: a first track

@@ -7,6 +7,7 @@ the module docstrings of `gmvh_core.tracking`), through the public functions or 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import fields
 from pathlib import Path
 
@@ -342,3 +343,49 @@ def test_the_clips_whose_tracking_failed_are_named(
     }
     assert verdicts == {"cut": True, "smooth": False}
     assert failed_clips(out, ["plain/cut", "plain/smooth"]) == ["plain/cut"]
+
+
+@pytest.mark.parametrize(
+    ("changes", "said"),
+    [
+        ({"levels": -1}, "tracking option levels -1 (must be 0 or more)"),
+        ({"lk_iters": 0}, "lk_iters 0 (must be at least 1)"),
+        ({"fb_threshold_px": -1.0}, "fb_threshold_px -1 (must be positive)"),
+        ({"fb_threshold_px": float("nan")}, "tracking option fb_threshold_px must be of type"),
+        ({"min_cell_px": 0.0}, "min_cell_px 0 (must be positive)"),
+        ({"border_px": -5.0}, "border_px -5 (must be 0 or more)"),
+        ({"entry_edge": "diagonal"}, "entry_edge must be one of right, left, top, bottom"),
+        ({"steps": "24"}, "tracking option steps must be of type int, not '24'"),
+        ({"grid_rows": 4.0}, "tracking option grid_rows must be of type int, not 4.0"),
+    ],
+)
+def test_a_scripts_bad_tracking_config_is_one_line_before_any_tracking(
+    changes: dict[str, object], said: str, tmp_path: Path
+) -> None:
+    """A script's TrackConfig: OpenCV's assertion for levels -1, a KeyError for an unknown
+    edge, TypeErrors for a string or float count, and a negative or NaN forward-backward
+    threshold tracked every clip with every point lost (QA sweep)."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.dataset import track_dataset
+
+    cfg = TINY.with_(**changes)
+    with pytest.raises(GmvhError, match=re.escape(said)):
+        cfg.validate()
+    with pytest.raises(GmvhError, match=re.escape(said)):
+        track_dataset(tmp_path / "data", tmp_path / "t", cfg)
+    assert not (tmp_path / "t").exists()
+
+
+def test_a_given_roi_and_config_of_another_kind_are_refused(tmp_path: Path) -> None:
+    """roi (10.5, 0, 100, 100) was cut to 10 without a word, (1, 2, 3) was a ValueError, and
+    a preset's name for track_dataset's config an AttributeError."""
+    from gmvh_core.errors import GmvhError
+    from gmvh_core.tracking.dataset import track_dataset
+    from gmvh_core.tracking.grid import checked_roi
+
+    assert checked_roi(None) is None and checked_roi((1, 2, 30.0, np.int64(40))) == (1, 2, 30, 40)
+    for roi in ((10.5, 0, 100, 100), (1, 2, 3), "0,0,8,8x", (0, 0, float("inf"), 4)):
+        with pytest.raises(GmvhError, match="roi must be four whole pixel numbers x, y, w, h"):
+            checked_roi(roi)
+    with pytest.raises(GmvhError, match="config must be a TrackConfig .* not str"):
+        track_dataset(tmp_path / "data", tmp_path / "t", "tiny")  # type: ignore[arg-type]
