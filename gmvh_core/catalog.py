@@ -23,6 +23,7 @@ NAME_RE = re.compile(r"[a-z0-9_]*[a-z0-9][a-z0-9_]*")  # (snake_case ASCII, as e
 NAME_MAX = 100  # characters of a material name (a folder name: 255 bytes at most)
 SIZE_CLASSES = ("small", "medium", "large")
 DENSITY_CLASSES = ("light", "medium", "heavy")
+UNSIMULATED_KEYS = ("name", "label", "note")  # what a catalog may say of a material freely
 
 
 @dataclass(frozen=True, kw_only=True)

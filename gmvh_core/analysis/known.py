@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gmvh_core.analysis.pairs import class_values
+from gmvh_core.catalog import UNSIMULATED_KEYS
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import read_json, short
 from gmvh_core.recording import CATALOG_NAME, Dataset
@@ -95,7 +96,6 @@ def _check_catalog_matches_clips(dataset: Dataset, params: dict[str, dict]) -> N
 
 
 DENSITY_KEYS = ("name", "label", "density_kg_m3", "density_class", "note", "colour")
-UNSIMULATED_KEYS = ("name", "label", "note")  # what a catalog may say of a material freely
 
 
 def _as_list(v: Any) -> Any:

@@ -15,10 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from gmvh_core.catalog import Catalog, Material, load_catalog
+from gmvh_core.catalog import UNSIMULATED_KEYS, Catalog, Material, load_catalog
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import (
     atomic_write_json,
+    atomic_write_text,
     check_out_folder,
     read_json,
     remove_leftovers,
@@ -83,12 +84,14 @@ def check_grain_counts(materials: Iterable[Material], cfg: SimConfig, catalog: P
             raise GmvhError(catalog, f"materials.{m.name} has no {' or '.join(lacks)}: a "
                             "material of recordings only, which cannot be simulated; give "
                             "the value")  # fmt: skip
-        n = int(area / (math.pi * grain_radius_mm(m, cfg) ** 2))
+        disk = math.pi * grain_radius_mm(m, cfg) ** 2  # (0.0 for 1e-300 mm: ZeroDivisionError)
+        n = area / disk if disk > 0 else math.inf
         if n > MAX_GRAINS:
+            many = f"about {n:,.0f}" if math.isfinite(n) else "more than can be counted"
             raise GmvhError(
                 catalog, f"materials.{m.name}: grains of sim_radius_mm {m.sim_radius_mm:g} "
                 f"fill this preset's bed ({length:.0f} x {height:.0f} mm for {cfg.frames} frames "
-                f"at {cfg.depth_cm:g} cm) with about {n:,} grains (at most {MAX_GRAINS:,} are "
+                f"at {cfg.depth_cm:g} cm) with {many} grains (at most {MAX_GRAINS:,} are "
                 "taken: the 2-D simulation slows with their count); give fewer --frames or a "
                 "smaller --depth-cm where those made the bed long or deep, else a larger "
                 "sim_radius_mm, as the shipped catalog coarse-grains fine grains to 1.4-1.7 mm "
@@ -439,8 +442,8 @@ def check_finished(task: ClipTask) -> None:
              if got_cfg.get(k, cfg_default.get(k)) != want_cfg[k]]  # fmt: skip
     diffs += [
         f"material {k} {_shown(got_mat.get(k, mat_default.get(k)))}, asked {_shown(want_mat[k])}"
-        for k in sorted(want_mat)
-        if got_mat.get(k, mat_default.get(k)) != want_mat[k]
+        for k in sorted(want_mat)  # (a label or note edited is no other simulation)
+        if k not in UNSIMULATED_KEYS and got_mat.get(k, mat_default.get(k)) != want_mat[k]
     ]
     if meta.get("seed") != task.seed:
         diffs.append("seed")
@@ -477,28 +480,61 @@ def _check_whole(folder: Path) -> None:
         raise GmvhError(exc.where, f"{why}; delete its folder to simulate it again") from None
 
 
-def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> None:
-    """A data set has one catalog.toml: a resumed run's materials must be in it, unchanged
-    (another --catalog would leave clips that the data set's catalog does not describe)."""
+def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> list[str]:
+    """A data set has one catalog.toml: a resumed run's materials with clips already must be
+    in it, unchanged (another --catalog would leave clips that the data set's catalog does not
+    describe). A planned material with no clip yet may take the given catalog's table (a
+    material that blew up, its values lowered: the advice was a new --out, losing the other
+    clips): the names of those whose table the data set's file lacks or holds otherwise."""
     path = out / CATALOG_NAME
     if not path.is_file():
-        return
-    have = load_catalog(path)
+        return []
+    have, anew = load_catalog(path), []
     for mat in {m.name: m for m in planned}.values():
-        if mat.name not in have.materials:
+        old = have.materials.get(mat.name)
+        diffs = [] if old is None else [
+            f"material {f.name}" for f in fields(Material) if f.name not in UNSIMULATED_KEYS
+            and getattr(old, f.name) != getattr(mat, f.name)]  # fmt: skip
+        if (old is None or diffs) and not any(out.glob(f"{mat.name}/c[0-9][0-9][0-9]/{META_NAME}")):
+            anew.append(mat.name)
+        elif old is None:
             raise GmvhError(
                 path, f"has no material {mat.name!r}: this data set was made from another "
                 "catalog; simulate into a new --out, or add its table to this file (its other "
                 "materials unchanged) and give it as --catalog",
             )  # fmt: skip
-        old = have.materials[mat.name]
-        diffs = [f"material {f.name}" for f in fields(Material)
-                 if getattr(old, f.name) != getattr(mat, f.name)]  # fmt: skip
-        if diffs:
+        elif diffs:
             raise GmvhError(
                 path, f"{mat.name!r} differs from the catalog given to this run "
                 f"({', '.join(diffs)}); simulate into a new --out",
             )  # fmt: skip
+    return anew
+
+
+def _take_catalog(out: Path, cat: Catalog, anew: list[str]) -> None:
+    """DATA/catalog.toml becomes the given catalog where materials without clips took its
+    tables (every material with clips was checked to be the same in both)."""
+    if not anew or cat.path is None or Path(cat.path).resolve() == (out / CATALOG_NAME).resolve():
+        return
+    atomic_write_text(out / CATALOG_NAME, cat.text)
+    log.warning("%s: now %s (%s, with no clip yet, take its tables; the materials with clips "
+                "are the same in both)", out / CATALOG_NAME, cat.path, ", ".join(anew))  # fmt: skip
+
+
+def _check_clips_in_catalog(out: Path, cat: Catalog) -> None:
+    """Every clip already in the data set must be of a material of the catalog this run uses:
+    with DATA/catalog.toml deleted, or a material's table taken out, a clip of it escaped the
+    same-settings-and-seed check (_other_clips), so a demo clip of seed 9 went in beside tiny
+    ones of seed 0, and the catalog written lacked the data set's own materials (QA sweep)."""
+    for meta in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}")):
+        name = meta.parent.parent.name
+        if name not in cat.materials:
+            fix = ("put DATA/catalog.toml back" if not (out / CATALOG_NAME).is_file()
+                   else "add its table to the catalog")  # fmt: skip
+            raise GmvhError(meta, f"a clip of material {name!r}, which the catalog {cat.path} "
+                            f"lacks: more clips with it would mix clips its catalog does not "
+                            f"describe; give the catalog the data set was made with as "
+                            f"--catalog ({fix}), or simulate into a new --out")  # fmt: skip
 
 
 def _other_clips(
@@ -510,7 +546,7 @@ def _other_clips(
     mine = {(t.material.name, t.clip_id) for t in planned}
     found = [(m.parent.parent.name, m.parent.name)
              for m in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}"))]  # fmt: skip
-    # (a material the catalog lacks is _check_catalog_of's concern)
+    # (a material the catalog lacks is refused before: _check_clips_in_catalog)
     return [_task(cat[name], cfg, seed, int(cid[1:]), out) for name, cid in found
             if (name, cid) not in mine and name in cat.materials]  # fmt: skip
 
@@ -561,7 +597,8 @@ def _simulate_dataset(
     check_out_folder(out, DATASET_NAME)
     _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
-    _check_catalog_of(Path(out), cat, [t.material for t in tasks])
+    anew = _check_catalog_of(Path(out), cat, [t.material for t in tasks])
+    _check_clips_in_catalog(Path(out), cat)
     its_materials = {t.material.name: t.material for t in tasks}.values()
     check_grain_counts(its_materials, cfg, cat.path)
     for line in [*too_large_for_view(its_materials, cfg),
@@ -583,6 +620,7 @@ def _simulate_dataset(
             check_finished(t)
         for t in _other_clips(Path(out), cat, tasks, seed, cfg):  # not in this run's plan
             check_finished(t)
+        _take_catalog(Path(out), cat, anew)
         todo = [t for t, d in zip(tasks, done, strict=True) if not d]
         log.info(
             "%d clips planned, %d already there, %d to simulate",

@@ -401,6 +401,16 @@ def test_the_data_sets_own_catalog_and_its_checks(
     err = capsys.readouterr().err
     assert "materials.millet: grains of sim_radius_mm 0.15 fill this preset's bed (" in err
     assert "at most 20,000 are taken" in err and not (tmp_path / "fine").exists()
+    for radius, said in (("1e-300", "more than can be counted"), ("1e-160", "more than can")):
+        # (r^2 underflowed: a ZeroDivisionError; or the count overflowed int())
+        dust = tmp_path / f"dust{radius}.toml"
+        dust.write_text(text.replace("sim_radius_mm = 1.5", f"sim_radius_mm = {radius}", 1))
+        argv = [*demo, "--catalog", str(dust), "--out", str(tmp_path / "dust")]
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert (
+            "fill this preset's bed (" in err and f"with {said}" in err and "Traceback" not in err
+        )
     # (a --frames that makes the bed long is named as a cause: the catalog was blamed alone;
     # the bed: 500,000 mm of travel, 35 behind and 4,585 ahead for its heap, bed.ahead_mm)
     assert main([*base, "--material", "millet", "--frames", "1000000"]) == 2
@@ -470,3 +480,93 @@ def test_a_simulate_that_will_not_fit_on_the_disk_says_so_early(
     assert f"the 2 clips still to simulate need about {2 * clip / 1e6:,.1f} MB" in said[0]
     assert f"of the 1 written ({clip / 1e6:,.1f} MB each), and {clip / 1e6:,.1f} MB are free"\
         in said[0] and str(out) in said[0]  # fmt: skip
+
+
+def test_a_materials_label_or_note_edited_is_no_other_simulation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Editing a material's label in DATA/catalog.toml refused more clips of it as "simulated
+    with other settings (material label ...)", and the same catalog given as --catalog as
+    "differs from the catalog given to this run", while the analysis takes the edit (a label
+    and a note say nothing of the simulation: UNSIMULATED_KEYS). QA sweep."""
+    from gmvh_core.recording import load_dataset
+
+    out = tmp_path / "data"
+    base = ["simulate", "--preset", "tiny", "--frames", "12", "--material", "millet", "--out",
+            str(out)]  # fmt: skip
+    assert main([*base, "--clips", "1"]) == 0
+    catalog = out / "catalog.toml"
+    text = catalog.read_text()
+    assert 'label = "Millet"' in text
+    catalog.write_text(text.replace('label = "Millet"', 'label = "Millet (hulled)"', 1))
+    assert main([*base, "--clips", "2"]) == 0
+    edited = tmp_path / "edited.toml"
+    edited.write_text(catalog.read_text().replace('"Millet (hulled)"', '"Proso millet"', 1))
+    assert main([*base, "--clips", "3", "--catalog", str(edited)]) == 0
+    assert len(load_dataset(out).clips) == 3
+    capsys.readouterr()
+    edited.write_text(re.sub(r"friction = [0-9.]+", "friction = 0.01", edited.read_text(), count=1))
+    assert main([*base, "--clips", "4", "--catalog", str(edited)]) == 2  # (what is simulated)
+    assert (
+        "differs from the catalog given to this run (material friction)" in capsys.readouterr().err
+    )
+
+
+def test_clips_of_a_material_the_catalog_lacks_refuse_more_clips(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """With DATA/catalog.toml deleted, a custom material's clips escaped the same-settings
+    check: a demo clip of seed 9 went in beside tiny clips of seed 0, exit 0, and gm15's
+    catalog (without the custom material) was written as the data set's (QA sweep)."""
+    from gmvh_core.catalog import shipped_catalog_path
+
+    text = shipped_catalog_path().read_text()
+    lentil = text.split("[materials.millet]", 1)[1].split("\n[materials.", 1)[0]
+    mine = tmp_path / "mine.toml"
+    mine.write_text(text + "\n[materials.lentil]" + lentil.replace('"Millet"', '"Lentil"'))
+    out = tmp_path / "data"
+    tiny = ["simulate", "--preset", "tiny", "--frames", "12", "--clips", "1", "--out", str(out)]
+    assert main([*tiny, "--material", "lentil", "--catalog", str(mine)]) == 0
+    (out / "catalog.toml").unlink()
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    argv = ["simulate", "--preset", "demo", "--material", "millet", "--seed", "9", "--out",
+            str(out)]  # fmt: skip
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'lentil' / 'c000' / 'meta.json'}: a clip of material 'lentil', which" in err
+    assert "(put DATA/catalog.toml back)" in err
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing written
+
+
+def test_a_material_without_clips_takes_the_given_catalogs_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    """A material that blew up (no clip written) could not be simulated again with lowered
+    values: "differs from the catalog given to this run; simulate into a new --out", losing
+    the other materials' clips (QA sweep). With no clip of it yet it takes the new table, and
+    DATA/catalog.toml becomes that catalog; a material with clips still refuses a change."""
+    from gmvh_core.catalog import load_catalog, shipped_catalog_path
+
+    text = shipped_catalog_path().read_text()
+    lentil = text.split("[materials.millet]", 1)[1].split("\n[materials.", 1)[0]
+    mine = tmp_path / "mine.toml"
+    mine.write_text(text + "\n[materials.lentil]" + lentil.replace('"Millet"', '"Lentil"'))
+    out = tmp_path / "data"
+    tiny = ["simulate", "--preset", "tiny", "--frames", "12", "--clips", "1", "--out", str(out),
+            "--catalog"]  # fmt: skip
+    assert main([*tiny, str(mine), "--material", "millet"]) == 0  # (lentil: in it, no clip)
+    fixed = tmp_path / "fixed.toml"
+    table = "[materials.lentil]"
+    head, rest = mine.read_text().split(table)
+    fixed.write_text(head + table + re.sub(r"friction = [0-9.]+", "friction = 0.2", rest, count=1))
+    with caplog.at_level("WARNING"):
+        assert main([*tiny, str(fixed), "--material", "lentil"]) == 0
+    assert f"{out / 'catalog.toml'}: now {fixed} (lentil, with no clip yet" in caplog.text
+    assert load_catalog(out / "catalog.toml").materials["lentil"].friction == 0.2
+    assert (out / "lentil" / "c000" / "meta.json").is_file()
+    capsys.readouterr()
+    assert main([*tiny, str(mine), "--material", "lentil", "millet"]) == 2  # lentil has a clip
+    assert "'lentil' differs from the catalog given to this run (material friction)" in (
+        capsys.readouterr().err
+    )

@@ -299,7 +299,8 @@ def test_resume_with_other_settings_for_other_materials_is_refused(tmp_path: Pat
     assert (tmp_path / "rice" / "c000" / "meta.json").is_file()
     root = Path(__file__).parents[2]
     controlled = load_catalog(root / "gmvh_core" / "catalogs" / "controlled.toml")
-    with pytest.raises(GmvhError, match=r"catalog\.toml: has no material 'base'"):
+    with pytest.raises(GmvhError, match=r"millet/c000/meta\.json: a clip of material 'millet', "
+                       "which the catalog .*controlled.toml lacks"):  # fmt: skip
         simulate_dataset(tmp_path, controlled, ["base"], 1, 0, tiny)
     assert not (tmp_path / "base").exists()
 
