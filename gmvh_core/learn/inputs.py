@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 from collections import Counter
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -68,12 +69,18 @@ def tracks_config_of(tracks: str | Path, keys: list[str]) -> tuple[dict[str, Any
     return None
 
 
-OWN_SETTINGS = {"entry_edge", "cotracker_checkpoint"}  # (a clip's own; where weights lie)
+OWN_SETTINGS = {"entry_edge", "cotracker_checkpoint", "cotracker_device"}  # (a clip's own; where
+# the weights lie, and on what they ran: their SHA-1, cotracker_weights, is compared)
+
+
+SETTINGS = {f.name for f in fields(TrackConfig)} - OWN_SETTINGS
 
 
 def settings_diff(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
-    """The tracking settings (both records hold) in which `theirs` differs from `ours`."""
-    return sorted(k for k in ours if k in theirs and k not in OWN_SETTINGS and ours[k] != theirs[k])
+    """The tracking settings (TrackConfig's fields both records hold) in which `theirs`
+    differs from `ours`; not what a clip's tracks record of the clip itself (its key, inputs,
+    measured drift), which differ between any two clips."""
+    return sorted(k for k in ours if k in theirs and k in SETTINGS and ours[k] != theirs[k])
 
 
 def check_tracked_alike(run_dir: Path, tracks: str | Path, keys: list[str], fix: str) -> None:

@@ -325,3 +325,19 @@ def test_each_part_of_the_split_is_trained_and_validated_on_its_own_clips(
         alone = examples_for(cfg, keys, tmp_path / "cache")
         np.testing.assert_array_equal(ex.x, alone.x)
         np.testing.assert_array_equal(ex.force, alone.force)
+
+
+def test_tracks_of_other_clips_differ_in_what_they_record_of_each_clip_not_in_settings() -> None:
+    """check_tracked_alike compares tracking settings, not a clip's own record (its key,
+    inputs, measured drift): the demo's external data set, other clips tracked alike, was
+    refused as "tracked with other settings (clip, drift_px_per_step, inputs, meta_inputs)"."""
+    from gmvh_core.learn.inputs import settings_diff
+
+    ours = {"backend": "lk", "grid_rows": 11, "clip": "a/c000", "drift_px_per_step": 1.5,
+            "inputs": "x", "meta_inputs": "y", "entry_edge": "right",
+            "cotracker_device": "cpu"}  # fmt: skip
+    theirs = {**ours, "clip": "b/c003", "drift_px_per_step": 2.5, "inputs": "z",
+              "meta_inputs": "w", "entry_edge": "left", "cotracker_device": "cuda"}  # fmt: skip
+    assert settings_diff(ours, theirs) == []
+    assert settings_diff(ours, {**theirs, "backend": "truth", "grid_rows": 9}) == [
+        "backend", "grid_rows"]  # fmt: skip
