@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import shlex
 from dataclasses import asdict, dataclass, replace
@@ -31,7 +32,7 @@ from gmvh_core.analysis.bootstrap import PropertyEstimate, estimate_latent
 from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, CalibrationConfig
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
-from gmvh_core.fields import paths_as_given
+from gmvh_core.fields import finite_number, paths_as_given
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP
 from gmvh_core.recording import (
     DATASET_NAME,
@@ -95,6 +96,14 @@ class EstimateConfig:
         ):
             raise GmvhError(None, f"n_bootstrap must be an integer >= {MIN_BOOTSTRAP} (fewer "
                             f"give no 5-95% interval), not {self.n_bootstrap!r}")  # fmt: skip
+        if self.video is None or not isinstance(self.video, str | os.PathLike):
+            raise GmvhError(None, f"video must be a path, not {self.video!r}")
+        if self.depth_m is not None and not (finite_number(self.depth_m) and self.depth_m > 0):
+            # (0.0 read as "not given" and the clip's own depth taken; inf gave a -inf density)
+            raise GmvhError(None, f"depth_m must be a positive number of metres (or None: the "
+                            f"clip's own), not {self.depth_m!r}")  # fmt: skip
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise GmvhError(None, f"seed must be an integer, not {self.seed!r}")
 
 
 PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
@@ -645,6 +654,10 @@ def estimate(
     """Track, featurize, encode and read one video; returns the JSON-ready report. `loaded`:
     the run's `load_estimator`, read before (else it is read now)."""
     run_dir = Path(run_dir)
+    if not isinstance(cfg, EstimateConfig):  # (a dict: "no attribute 'video_only'")
+        raise GmvhError(None, f"cfg must be an EstimateConfig, not {type(cfg).__name__}")
+    if loaded is not None and not (isinstance(loaded, tuple) and len(loaded) == 2):
+        raise GmvhError(None, "loaded must be load_estimator(RUN)'s (run, calibration) pair")
     run, cal = loaded if loaded is not None else load_estimator(run_dir)
     if Path(run.path).resolve() != run_dir.resolve():  # (another run's estimate, reported
         # under this run's path)
@@ -758,6 +771,8 @@ def estimate_inputs(videos: list[Path]) -> list[Path]:
     stands for each of its clips, in the data set's order."""
     from gmvh_core.recording import load_dataset
 
+    if isinstance(videos, str | os.PathLike):  # (one path: a str was split into its letters)
+        videos = [Path(videos)]
     out: list[Path] = []
     for v in videos:
         if Path(v).is_dir() and (Path(v) / DATASET_NAME).is_file():
@@ -804,6 +819,8 @@ def estimate_many(
     """`estimate` of each video with the same settings, the run read once. A video that
     fails gives a report holding its `video` and `error` line (logged), and the others go on;
     Ctrl-C stops them all (the KeyboardInterrupt holds the reports finished)."""
+    if isinstance(videos, str | os.PathLike):  # (one path: "'str' has no attribute is_dir")
+        videos = [Path(videos)]
     loaded = load_estimator(run_dir)
     run_track_config(loaded[0], cfg, need_file=False)  # (a flag wrong: once, not per video)
     out: list[dict[str, Any]] = []

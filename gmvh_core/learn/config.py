@@ -166,6 +166,14 @@ class TrainConfig:
             ("epochs", 0, None),
             ("channels", 1, MAX_WIDTH),
             ("motion_path", 0, MAX_WIDTH),
+            # (a force_samples of 0 was a numpy "zero-size array" traceback in train_run)
+            ("force_samples", 2, None),
+            ("frames", 1, None),
+            ("image_width", 8, None),
+            ("image_height", 8, None),
+            ("threads", 0, None),
+            ("max_clips_per_material", 0, None),
+            ("n_classes", 0, None),
         ):
             if getattr(self, key) < least:
                 raise GmvhError(where, f"{key} must be >= {least}, not {getattr(self, key)}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,9 +21,9 @@ from tqdm import tqdm
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import of_kind
 from gmvh_core.io import NPZ_ERRORS, atomic_save_npz, atomic_write_json, read_json
-from gmvh_core.learn.config import FEATURES, SPLIT_BY, SPLIT_MADE
+from gmvh_core.learn.config import FEATURES, FORCE_WINDOWS, SPLIT_BY, SPLIT_MADE
 from gmvh_core.progress import hidden
-from gmvh_core.recording import Clip, ClipMeta, Dataset, load_dataset
+from gmvh_core.recording import Clip, ClipMeta, Dataset, load_clip, load_dataset
 from gmvh_core.tracking.result import TrackResult, tracks_path
 
 log = logging.getLogger(__name__)
@@ -347,10 +348,17 @@ def force_span(clip: Clip, window: str, frame_index: np.ndarray | None) -> tuple
     """The force target's span on the force's clock (s): the phase, or ("tracked") from the
     first to the last tracked frame (`frame_index`, the tracks' video frames)."""
     m = clip.meta
+    if window not in FORCE_WINDOWS:  # (any other word was read as "tracked")
+        raise GmvhError(None, f"force window must be one of {', '.join(FORCE_WINDOWS)}, not "
+                        f"{window!r}")  # fmt: skip
     if window == "phase":
         return m.phase_start_s, m.phase_end_s
     if frame_index is None or len(frame_index) < 2:
         raise GmvhError(clip.path, "the force window 'tracked' needs the clip's tracked frames")
+    first, last = (float(frame_index[0]), float(frame_index[-1]))
+    if not (math.isfinite(first) and math.isfinite(last) and last > first):
+        raise GmvhError(clip.path, f"tracked frames must rise from the first to the last, not "
+                        f"{first:g} .. {last:g}")  # fmt: skip
     t0 = m.video_start_s + float(frame_index[0]) / m.fps
     t1 = m.video_start_s + float(frame_index[-1]) / m.fps
     # (`gmvh track` keeps its steps inside the phase; tracks made otherwise, as a workbench
@@ -361,7 +369,10 @@ def force_span(clip: Clip, window: str, frame_index: np.ndarray | None) -> tuple
 def target_force(
     clip: Clip, n: int, window: str = "phase", frame_index: np.ndarray | None = None
 ) -> np.ndarray:
-    """The clip's resultant force over its force window (`force_span`), `n` samples (N)."""
+    """The clip's resultant force over its force window (`force_span`), `n` samples (N).
+    `clip`: a loaded clip or its folder."""
+    if not isinstance(clip, Clip):
+        clip = load_clip(clip)
     t0, t1 = force_span(clip, window, frame_index)
     try:
         return clip.load_force().resample(t0, t1, n)

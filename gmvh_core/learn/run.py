@@ -83,6 +83,11 @@ class TrainedRun:
         if x.dtype != np.float32:  # (torch's "Input type (double) and bias type (float)")
             raise GmvhError(where or self.path, f"input of dtype {x.dtype}: the model takes "
                             "float32 (featurize gives it)")  # fmt: skip
+        if not np.isfinite(x).all():  # (one NaN made the whole latent and force curve NaN)
+            bad = int((~np.isfinite(x)).any(axis=tuple(range(1, x.ndim))).sum())
+            raise GmvhError(where or self.path, f"input of {bad} of {len(x)} clip(s) holds NaN "
+                            "or infinite values: featurize fills lost points with zeros and a "
+                            "visibility channel")  # fmt: skip
 
     @torch.inference_mode()  # (no autograd state at all: 5% faster at batch 1 than no_grad)
     def encode(self, x: np.ndarray, force_raw: np.ndarray | None = None) -> np.ndarray:
@@ -98,6 +103,8 @@ class TrainedRun:
             .numpy()
             for i in range(0, len(x), 64)
         ]
+        if not out:  # (no clip: "need at least one array to concatenate")
+            return np.zeros((0, self.cfg.latent_dim), np.float32)
         return np.concatenate(out).astype(np.float32)
 
     @torch.inference_mode()
@@ -112,6 +119,9 @@ class TrainedRun:
             ).numpy()
             for i in range(0, len(x), 64)
         ]
+        if not out:  # (no clip: as many rows, each of the model's output size)
+            n = max(self.cfg.n_classes, 1) if self.cfg.model == "classifier" else None
+            return np.zeros((0, n or self.cfg.force_samples), np.float32)
         return np.concatenate(out).astype(np.float32)
 
     def untrained(self, seed: int) -> TrainedRun:

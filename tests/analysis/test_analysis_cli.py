@@ -2483,3 +2483,25 @@ def test_the_users_pair_is_told_from_the_rankings_in_old_and_new_files(tmp_path:
         assert users_pair(tmp_path) == want
     path.write_text("{cut")
     assert users_pair(tmp_path) is None and users_pair(tmp_path / "none") is None
+
+
+def test_a_scripts_estimate_inputs_are_checked(tiny_run: TinyRun) -> None:
+    """A depth of 0.0 was read as not given (the clip's own taken), inf gave a -inf density in
+    the report; a dict config, a video of None and a seed of "x" were raw tracebacks; one
+    path given to estimate_inputs was split into its letters (QA sweep of the Python API)."""
+    from gmvh_core.analysis.estimate import EstimateConfig, estimate, estimate_inputs
+
+    clip = next(tiny_run.data.glob("*/c00"))
+    for bad, said in (({"depth_m": 0.0}, "depth_m must be a positive number of metres"),
+                      ({"depth_m": float("inf")}, "depth_m must be a positive number"),
+                      ({"video": None}, "video must be a path, not None"),
+                      ({"seed": "x"}, "seed must be an integer, not 'x'")):  # fmt: skip
+        with pytest.raises(GmvhError, match=re.escape(said)):
+            EstimateConfig(**{"video": clip, **bad})
+    with pytest.raises(GmvhError, match="cfg must be an EstimateConfig, not dict"):
+        estimate(tiny_run.run, {"video": clip})  # type: ignore[arg-type]
+    with pytest.raises(GmvhError, match=r"loaded must be load_estimator\(RUN\)'s"):
+        estimate(tiny_run.run, EstimateConfig(video=clip), ({},))  # type: ignore[arg-type]
+    listed = estimate_inputs([tiny_run.data])
+    assert len(listed) > 1 and estimate_inputs(str(tiny_run.data)) == listed  # type: ignore[arg-type]
+    assert estimate_inputs(tiny_run.data) == listed  # type: ignore[arg-type]

@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import Tiny, build_tiny
@@ -16,6 +17,7 @@ from gmvh_core.learn.config import make_config
 from gmvh_core.learn.inputs import read_inputs
 from gmvh_core.learn.run import load_run
 from gmvh_core.learn.train import train_run
+from gmvh_core.recording import load_dataset
 
 
 @pytest.fixture(scope="module")
@@ -246,3 +248,40 @@ def test_another_data_set_at_the_runs_path_is_named_before_its_missing_clips(
     _edit(out / "config.json", lambda d: d.update(data=str(other.data), tracks=str(other.tracks)))
     with pytest.raises(GmvhError, match="clips this run was trained on are other recordings here"):
         check_data_there(load_run(out))
+
+
+def test_a_batch_of_no_clip_or_of_values_not_finite(run: Path) -> None:
+    """encode and predict of 0 clips were numpy's "need at least one array to concatenate";
+    one NaN in a clip's input made its whole latent and force curve NaN, without a word (QA
+    sweep of the Python API)."""
+    loaded = load_run(run)
+    shape = tuple(loaded.cfg.input_shape)
+    empty = np.zeros((0, *shape), np.float32)
+    assert loaded.encode(empty).shape == (0, loaded.cfg.latent_dim)
+    assert loaded.predict(empty).shape == (0, loaded.cfg.force_samples)
+    x = np.zeros((3, *shape), np.float32)
+    x[1, 0, 0, 0, 0] = np.nan
+    x[2, 1, 0, 0, 0] = np.inf
+    for call in (loaded.encode, loaded.predict):
+        with pytest.raises(GmvhError, match=r"input of 2 of 3 clip\(s\) holds NaN or infinite"):
+            call(x)
+
+
+def test_a_scripts_training_numbers_and_force_window_are_checked(tiny: Tiny) -> None:
+    """make_config took force_samples 0 (train_run then failed in numpy), and target_force
+    read any window but "phase" as "tracked", a NaN or reversed frame index as a NaN or
+    reversed curve, and no clip folder (QA sweep of the Python API)."""
+    from gmvh_core.learn.config import make_config
+    from gmvh_core.learn.data import target_force
+
+    for key, value in (("force_samples", 0), ("frames", 0), ("image_width", 2), ("threads", -7),
+                       ("max_clips_per_material", -1), ("n_classes", -2)):  # fmt: skip
+        with pytest.raises(GmvhError, match=f"{key} must be >= "):
+            make_config("tiny", **{key: value})
+    clip = load_dataset(tiny.data).clips[0]
+    np.testing.assert_array_equal(target_force(clip.path, 5, "phase"), target_force(clip, 5))
+    with pytest.raises(GmvhError, match="force window must be one of tracked, phase, not 'Phase'"):
+        target_force(clip, 5, "Phase")
+    for frames in (np.array([6.0, np.nan]), np.array([29, 6])):
+        with pytest.raises(GmvhError, match="tracked frames must rise from the first to the last"):
+            target_force(clip, 5, "tracked", frames)
