@@ -86,7 +86,10 @@ class EstimateConfig:
     def __post_init__(self) -> None:  # (the CLI's flags check these too, with its own words)
         paths_as_given(self)
         if self.roi is not None and (
-            len(self.roi) != 4 or not all(isinstance(v, int | np.integer) for v in self.roi)
+            len(self.roi) != 4
+            or not all(
+                isinstance(v, int | np.integer) and not isinstance(v, bool) for v in self.roi
+            )
         ):
             raise GmvhError(None, f"roi must be 4 integers x, y, w, h, not {self.roi!r}")
         if (

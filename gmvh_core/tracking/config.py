@@ -55,7 +55,8 @@ class TrackConfig:
     def validate(self) -> None:
         for f in fields(self):  # (a script's "24" for steps, 4.0 for rows: TypeErrors deep in)
             if not of_kind(getattr(self, f.name), str(f.type)):
-                raise GmvhError(None, f"tracking option {f.name} must be of type {f.type}, not "
+                kind = "a finite number" if f.type == "float" else f"of type {f.type}"
+                raise GmvhError(None, f"tracking option {f.name} must be {kind}, not "
                                 f"{getattr(self, f.name)!r}")  # fmt: skip
         if self.backend not in BACKEND_NAMES:
             raise GmvhError(

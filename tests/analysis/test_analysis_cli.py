@@ -2495,7 +2495,8 @@ def test_a_scripts_estimate_inputs_are_checked(tiny_run: TinyRun) -> None:
     for bad, said in (({"depth_m": 0.0}, "depth_m must be a positive number of metres"),
                       ({"depth_m": float("inf")}, "depth_m must be a positive number"),
                       ({"video": None}, "video must be a path, not None"),
-                      ({"seed": "x"}, "seed must be an integer, not 'x'")):  # fmt: skip
+                      ({"seed": "x"}, "seed must be an integer, not 'x'"),
+                      ({"roi": [True] * 4}, "roi must be 4 integers")):  # fmt: skip
         with pytest.raises(GmvhError, match=re.escape(said)):
             EstimateConfig(**{"video": clip, **bad})
     with pytest.raises(GmvhError, match="cfg must be an EstimateConfig, not dict"):

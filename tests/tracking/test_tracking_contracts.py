@@ -351,7 +351,7 @@ def test_the_clips_whose_tracking_failed_are_named(
         ({"levels": -1}, "tracking option levels -1 (must be 0 or more)"),
         ({"lk_iters": 0}, "lk_iters 0 (must be at least 1)"),
         ({"fb_threshold_px": -1.0}, "fb_threshold_px -1 (must be positive)"),
-        ({"fb_threshold_px": float("nan")}, "tracking option fb_threshold_px must be of type"),
+        ({"fb_threshold_px": float("nan")}, "option fb_threshold_px must be a finite number"),
         ({"min_cell_px": 0.0}, "min_cell_px 0 (must be positive)"),
         ({"border_px": -5.0}, "border_px -5 (must be 0 or more)"),
         ({"entry_edge": "diagonal"}, "entry_edge must be one of right, left, top, bottom"),
