@@ -429,12 +429,11 @@ def _register_analyze(subparsers: argparse._SubParsersAction) -> None:
 
 
 def check_external_tracks(data: Path, clips: list[Any], tracks: Path) -> None:
-    """--external's tracks are of its data set (`clips`, as loaded) and hold every clip's
-    file: refused after the controls had trained, it cost minutes (found by a walkthrough)."""
-    from gmvh_core.tracking.dataset import check_tracks_of
+    """--external's tracks hold every clip's file (`clips`, as loaded; that they are of its
+    data set, check_external says): refused after the controls had trained, it cost minutes
+    (found by a walkthrough)."""
     from gmvh_core.tracking.result import tracks_path
 
-    check_tracks_of(tracks, data)
     for clip in clips:
         path = tracks_path(tracks, clip.material, clip.clip_id)
         if not path.is_file():
@@ -445,16 +444,13 @@ def check_external_tracks(data: Path, clips: list[Any], tracks: Path) -> None:
 def run_analyze_cmd(args: argparse.Namespace) -> int:
     from gmvh_core.analysis.analyze import PROPERTIES_JSON, PROPERTIES_MD, AnalyzeConfig, analyze
     from gmvh_core.analysis.calibrate import CalibrationConfig
-    from gmvh_core.analysis.embed import check_external, check_not_own
-    from gmvh_core.recording import load_dataset
+    from gmvh_core.analysis.embed import check_external
 
     for data, tracks in args.external:  # before the controls train for minutes
-        clips = load_dataset(data).clips
-        check_not_own(args.run, data, "--external")
+        clips = check_external(args.run, data, tracks, "--external").clips
         if not Path(tracks).is_dir():
             raise GmvhError(tracks, "tracks folder not found (run `gmvh track`)")
         check_external_tracks(Path(data), clips, Path(tracks))
-        check_external(args.run, data, tracks, "--external")
     cfg = AnalyzeConfig(
         seeds=args.seeds,
         seed_epochs=args.seed_epochs,

@@ -53,7 +53,7 @@ from gmvh_core.io import (
 )
 from gmvh_core.learn.data import dataset_beds
 from gmvh_core.provenance import provenance
-from gmvh_core.recording import DATASET_NAME, load_dataset
+from gmvh_core.recording import DATASET_NAME, Dataset, load_dataset
 
 log = logging.getLogger(__name__)
 LATENTS_NAME, BY_MATERIAL_NAME, PAIRS_NAME = (
@@ -252,29 +252,25 @@ def embed_run(run, keep_x: bool = False, refit_basis: bool = False) -> Embedding
     return embed_keys(run, keys, [part[k] for k in keys], keep_x=keep_x, refit_basis=refit_basis)
 
 
-def check_not_own(run_dir: str | Path, data: str | Path, flag: str) -> None:
-    """GmvhError when `data` (given as `flag`) is the run's own data set: `gmvh embed --data`
-    of it wrote every clip again as "external", exit 0."""
+def check_external(run_dir: str | Path, data: str | Path, tracks: str | Path, flag: str) -> Dataset:
+    """Another data set (given as `flag`), loaded, once it is not the run's own (`gmvh embed
+    --data` of it wrote every clip again as "external", exit 0) and its `tracks` are of it
+    and tracked as the run's own were (RUN/inputs.json: tracks of another backend of the same
+    shape gave latents of another kind of input, exit 0); else a GmvhError."""
+    from gmvh_core.learn.inputs import check_tracked_alike
+    from gmvh_core.tracking.dataset import check_tracks_of
+
     cfg_path = Path(run_dir) / "config.json"
     raw = read_json(cfg_path) if cfg_path.is_file() else None  # (load_run names a bad one)
     own = raw.get("data") if isinstance(raw, dict) else None
     if isinstance(own, str) and Path(data).resolve() == Path(own).resolve():
         raise GmvhError(data, f"{flag}: this is the run's own data set (its clips are scored "
                         "as seen or unseen already); give another data set")  # fmt: skip
-
-
-def check_external(run_dir: str | Path, data: str | Path, tracks: str | Path, flag: str) -> None:
-    """GmvhError unless `data` (given as `flag`) is another data set than the run's own and
-    its `tracks` are of it and tracked as the run's own were (RUN/inputs.json): tracks of
-    another backend of the same shape gave latents of another kind of input, exit 0."""
-    from gmvh_core.learn.inputs import check_tracked_alike
-    from gmvh_core.tracking.dataset import check_tracks_of
-
-    check_not_own(run_dir, data, flag)
-    keys = [c.key for c in load_dataset(data).clips]
+    dataset = load_dataset(data)
     check_tracks_of(tracks, data)
     fix = f"track {data} as the run's own clips were (inputs.json's track_config)"
-    check_tracked_alike(Path(run_dir), tracks, keys, fix)
+    check_tracked_alike(Path(run_dir), tracks, [c.key for c in dataset.clips], fix)
+    return dataset
 
 
 def embed_external(
@@ -282,9 +278,7 @@ def embed_external(
 ) -> Embedding:
     """Every clip of another data set (split "external"), on `basis` (a points run's; its
     saved one when not given)."""
-    check_external(run.path, data, tracks, flag)
-    dataset = load_dataset(data)
-    keys = [c.key for c in dataset.clips]
+    keys = [c.key for c in check_external(run.path, data, tracks, flag).clips]
     if basis is None and run.cfg.model == "points":
         basis = load_track_basis(run)
     return embed_keys(run, keys, ["external"] * len(keys), str(data), str(tracks), basis=basis)
@@ -436,8 +430,6 @@ def run_embed(
             "--pair chooses the axis pair of the run's own embedding, and with --data no "
             "ranking is made: run `gmvh embed RUN --pair I,J`",
         )
-    if data is not None and tracks is not None:  # (before minutes of the run's own clips)
-        check_external(run_dir, data, tracks, "--data")
     wanted = cfg or CalibrationConfig()
     if data is not None and marks is None:
         saved = _fresh_calibration(run_dir, wanted)
@@ -456,6 +448,8 @@ def run_embed(
         "" if data is None else " (with --data, only a run calibrated with these settings is not)"
     )
     check_writes_into(run_dir, "gmvh embed", f"its latents, calibration and axis ranking{more}")
+    if data is not None and tracks is not None:  # (embed_external checks it too, but only
+        check_external(run_dir, data, tracks, "--data")  # after minutes of the run's clips)
     try:
         run, emb, known, cal = own_embedding(run_dir, marks, wanted, pair)
     except GmvhError as exc:  # the calibration's own problems name the run

@@ -99,7 +99,7 @@ class EstimateConfig:
         ):
             raise GmvhError(None, f"n_bootstrap must be an integer >= {MIN_BOOTSTRAP} (fewer "
                             f"give no 5-95% interval), not {self.n_bootstrap!r}")  # fmt: skip
-        if self.video is None or not isinstance(self.video, str | os.PathLike):
+        if not isinstance(self.video, str | os.PathLike):
             raise GmvhError(None, f"video must be a path, not {self.video!r}")
         if self.depth_m is not None and not (finite_number(self.depth_m) and self.depth_m > 0):
             # (0.0 read as "not given" and the clip's own depth taken; inf gave a -inf density)
@@ -769,15 +769,19 @@ def unknown_note(what: str, known: dict[str, float], least: int) -> str:
 ONE_VIDEO_FLAGS = ("force", "roi", "phase_start_s", "phase_end_s", "force_offset_s", "material")
 
 
+def _listed(videos: Any) -> list[Path]:
+    """One path given for a list of them, as a list of one (a str was split into its letters,
+    a Path was "not iterable")."""
+    return [Path(videos)] if isinstance(videos, str | os.PathLike) else list(videos)
+
+
 def estimate_inputs(videos: list[Path]) -> list[Path]:
     """The `--video` values as the inputs to estimate: a data set folder (its dataset.json)
     stands for each of its clips, in the data set's order."""
     from gmvh_core.recording import load_dataset
 
-    if isinstance(videos, str | os.PathLike):  # (one path: a str was split into its letters)
-        videos = [Path(videos)]
     out: list[Path] = []
-    for v in videos:
+    for v in _listed(videos):
         if Path(v).is_dir() and (Path(v) / DATASET_NAME).is_file():
             clips = load_dataset(v).clips if _has_clips(Path(v)) else []
             if not clips:
@@ -822,8 +826,7 @@ def estimate_many(
     """`estimate` of each video with the same settings, the run read once. A video that
     fails gives a report holding its `video` and `error` line (logged), and the others go on;
     Ctrl-C stops them all (the KeyboardInterrupt holds the reports finished)."""
-    if isinstance(videos, str | os.PathLike):  # (one path: "'str' has no attribute is_dir")
-        videos = [Path(videos)]
+    videos = _listed(videos)
     loaded = load_estimator(run_dir)
     run_track_config(loaded[0], cfg, need_file=False)  # (a flag wrong: once, not per video)
     out: list[dict[str, Any]] = []

@@ -83,7 +83,9 @@ class TrainedRun:
         if x.dtype != np.float32:  # (torch's "Input type (double) and bias type (float)")
             raise GmvhError(where or self.path, f"input of dtype {x.dtype}: the model takes "
                             "float32 (featurize gives it)")  # fmt: skip
-        if not np.isfinite(x).all():  # (one NaN made the whole latent and force curve NaN)
+        # (one NaN made the whole latent and force curve NaN; a float64 sum, which NaN and inf
+        # reach, checks without a bool copy of the whole batch: 300 MB for 1100 clips)
+        if not np.isfinite(x.sum(dtype=np.float64)):
             bad = int((~np.isfinite(x)).any(axis=tuple(range(1, x.ndim))).sum())
             raise GmvhError(where or self.path, f"input of {bad} of {len(x)} clip(s) holds NaN "
                             "or infinite values: featurize fills lost points with zeros and a "
@@ -119,9 +121,10 @@ class TrainedRun:
             ).numpy()
             for i in range(0, len(x), 64)
         ]
-        if not out:  # (no clip: as many rows, each of the model's output size)
-            n = max(self.cfg.n_classes, 1) if self.cfg.model == "classifier" else None
-            return np.zeros((0, n or self.cfg.force_samples), np.float32)
+        if not out:  # (no clip: no row, each of the model's output size)
+            classifier = self.cfg.model == "classifier"
+            width = max(self.cfg.n_classes, 1) if classifier else self.cfg.force_samples
+            return np.zeros((0, width), np.float32)
         return np.concatenate(out).astype(np.float32)
 
     def untrained(self, seed: int) -> TrainedRun:

@@ -480,12 +480,21 @@ def _check_whole(folder: Path) -> None:
         raise GmvhError(exc.where, f"{why}; delete its folder to simulate it again") from None
 
 
-def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> list[str]:
-    """A data set has one catalog.toml: a resumed run's materials with clips already must be
-    in it, unchanged (another --catalog would leave clips that the data set's catalog does not
-    describe). A planned material with no clip yet may take the given catalog's table (a
-    material that blew up, its values lowered: the advice was a new --out, losing the other
-    clips): the names of those whose table the data set's file lacks or holds otherwise."""
+def _first_clips(out: Path) -> dict[str, Path]:
+    """Each material's first simulated clip (its meta.json) already in the data set `out`."""
+    first: dict[str, Path] = {}
+    for meta in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}")):
+        first.setdefault(meta.parent.parent.name, meta)
+    return first
+
+
+def _check_catalog_of(out: Path, planned: list[Material], held: dict[str, Path]) -> list[str]:
+    """A data set has one catalog.toml: a resumed run's materials with clips already (`held`)
+    must be in it, unchanged (another --catalog would leave clips that the data set's catalog
+    does not describe). A planned material with no clip yet may take the given catalog's
+    table (a material that blew up, its values lowered: the advice was a new --out, losing
+    the other clips): the names of those whose table the data set's file lacks or holds
+    otherwise."""
     path = out / CATALOG_NAME
     if not path.is_file():
         return []
@@ -495,8 +504,9 @@ def _check_catalog_of(out: Path, cat: Catalog, planned: list[Material]) -> list[
         diffs = [] if old is None else [
             f"material {f.name}" for f in fields(Material) if f.name not in UNSIMULATED_KEYS
             and getattr(old, f.name) != getattr(mat, f.name)]  # fmt: skip
-        if (old is None or diffs) and not any(out.glob(f"{mat.name}/c[0-9][0-9][0-9]/{META_NAME}")):
-            anew.append(mat.name)
+        if mat.name not in held:
+            if old is None or diffs:
+                anew.append(mat.name)
         elif old is None:
             raise GmvhError(
                 path, f"has no material {mat.name!r}: this data set was made from another "
@@ -521,13 +531,13 @@ def _take_catalog(out: Path, cat: Catalog, anew: list[str]) -> None:
                 "are the same in both)", out / CATALOG_NAME, cat.path, ", ".join(anew))  # fmt: skip
 
 
-def _check_clips_in_catalog(out: Path, cat: Catalog) -> None:
-    """Every clip already in the data set must be of a material of the catalog this run uses:
-    with DATA/catalog.toml deleted, or a material's table taken out, a clip of it escaped the
-    same-settings-and-seed check (_other_clips), so a demo clip of seed 9 went in beside tiny
-    ones of seed 0, and the catalog written lacked the data set's own materials (QA sweep)."""
-    for meta in sorted(out.glob(f"*/c[0-9][0-9][0-9]/{META_NAME}")):
-        name = meta.parent.parent.name
+def _check_clips_in_catalog(out: Path, cat: Catalog, held: dict[str, Path]) -> None:
+    """Every clip already in the data set (`held`: each material's first) must be of a
+    material of the catalog this run uses: with DATA/catalog.toml deleted, or a material's
+    table taken out, a clip of it escaped the same-settings-and-seed check (_other_clips), so
+    a demo clip of seed 9 went in beside tiny ones of seed 0, and the catalog written lacked
+    the data set's own materials (QA sweep)."""
+    for name, meta in held.items():
         if name not in cat.materials:
             fix = ("put DATA/catalog.toml back" if not (out / CATALOG_NAME).is_file()
                    else "add its table to the catalog")  # fmt: skip
@@ -597,8 +607,9 @@ def _simulate_dataset(
     check_out_folder(out, DATASET_NAME)
     _check_no_recordings(Path(out))
     tasks = plan_dataset(out, cat, materials, clips_per_material, seed, cfg)
-    anew = _check_catalog_of(Path(out), cat, [t.material for t in tasks])
-    _check_clips_in_catalog(Path(out), cat)
+    held = _first_clips(Path(out))
+    anew = _check_catalog_of(Path(out), [t.material for t in tasks], held)
+    _check_clips_in_catalog(Path(out), cat, held)
     its_materials = {t.material.name: t.material for t in tasks}.values()
     check_grain_counts(its_materials, cfg, cat.path)
     for line in [*too_large_for_view(its_materials, cfg),

@@ -12,17 +12,6 @@ from gmvh_core.fields import of_kind
 from gmvh_core.recording import EDGES
 
 BACKEND_NAMES = ("lk", "cotracker", "truth")
-
-
-def checked(config: Any) -> TrackConfig:
-    """`config` validated, or a GmvhError where it is no TrackConfig (a preset's name)."""
-    if not isinstance(config, TrackConfig):
-        raise GmvhError(None, "config must be a TrackConfig (tracking.PRESETS[name], or a "
-                        f"run's: docs/PYTHON.md), not {type(config).__name__}")  # fmt: skip
-    config.validate()
-    return config
-
-
 SPACINGS = ("drift", "roi")
 
 
@@ -131,6 +120,15 @@ class TrackConfig:
     def from_json(cls, d: dict[str, Any]) -> TrackConfig:
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def checked(config: Any) -> TrackConfig:
+    """`config` validated, or a GmvhError where it is no TrackConfig (a preset's name)."""
+    if not isinstance(config, TrackConfig):
+        raise GmvhError(None, "config must be a TrackConfig (tracking.PRESETS[name], or a "
+                        f"run's: docs/PYTHON.md), not {type(config).__name__}")  # fmt: skip
+    config.validate()
+    return config
 
 
 PRESETS: dict[str, TrackConfig] = {

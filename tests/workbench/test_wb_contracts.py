@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from wb_helpers import make_bench
+from wb_helpers import make_bench, other_recordings
 
 from gmvh_core.errors import GmvhError
 from workbench import state as S
@@ -186,12 +186,8 @@ def test_held_out_clips_latents_do_not_move_the_ranking(demo: DemoRun) -> None:
 
 def test_embedded_latents_of_another_dimension_are_left_out(demo: DemoRun, tmp_path: Path) -> None:
     """RUN/latents_<DATA>.csv of 3-D latents beside a 4-D run is left out, with a warning."""
-    import shutil
 
-    phone = tmp_path / "phone"
-    shutil.copytree(demo.data, phone)
-    force = sorted(phone.glob("*/*/force.csv"))[0]  # other recordings under the run's names
-    force.write_text(force.read_text().replace("0", "1", 3))
+    phone = other_recordings(demo.data, tmp_path / "phone")
     keys = json.loads((demo.run / "split.json").read_text())["train"][:2]
     rows = [f"{k},{k.split('/')[0]},external,0.5,0.5,0.5" for k in keys]
     path = demo.run / "latents_phone.csv"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from wb_helpers import read_rrd
+from wb_helpers import other_recordings, read_rrd
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.tracking.result import TrackResult, tracks_path
@@ -573,10 +573,7 @@ def test_paths_that_came_from_the_session_are_named_as_such(demo: DemoRun, tmp_p
     with pytest.raises(GmvhError, match=r"names the data set .*nope, which is not there") as err:
         app.open_state(workbench_args(*base, "gone"))
     assert str(err.value.where) == str(sessions / "gone.json")
-    other = tmp_path / "other"
-    shutil.copytree(demo.data, other)
-    force = sorted(other.glob("*/*/force.csv"))[0]  # another recording under a clip's name
-    force.write_text(force.read_text().replace("0", "1", 3))
+    other = other_recordings(demo.data, tmp_path / "other")
     tracks = tmp_path / "tracks"
     shutil.copytree(demo.tracks, tracks)
     (tracks / "tracking.json").write_text(json.dumps({"data": str(demo.data.resolve())}))

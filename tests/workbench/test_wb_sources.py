@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from wb_helpers import alter_a_force, other_recordings
 
 from gmvh_core.errors import GmvhError
 from workbench.demo_data import DemoRun
@@ -108,10 +109,7 @@ def test_tracks_of_one_data_set_are_never_shown_on_another(demo: DemoRun, tmp_pa
     them (the run's own tracks, or a tracks folder whose tracking.json names another set)."""
     import shutil
 
-    other = tmp_path / "phone_data"
-    shutil.copytree(demo.data, other)
-    force = sorted(other.glob("*/*/force.csv"))[0]  # a clip of that name is another recording
-    force.write_text(force.read_text().replace("0", "1", 3))
+    other = other_recordings(demo.data, tmp_path / "phone_data")
     run = load_run_data(demo.run, data=other, with_model=False)
     assert run.tracks is None
     assert any("without --tracks: no tracked points shown" in w for w in run.warnings)
@@ -150,8 +148,7 @@ def test_another_data_sets_embedded_clips_are_placed_on_the_latent_map(
     copied = load_run_data(demo.run, data=phone, with_model=False)  # the run's own recordings
     assert not any("not on the latent map" in w for w in copied.warnings)  # (a copied study)
     assert copied.latents is not None and copied.latents.keys == own.keys
-    force = sorted(phone.glob("*/*/force.csv"))[0]  # now other recordings under its names
-    force.write_text(force.read_text().replace("0", "1", 3))
+    alter_a_force(phone)  # now other recordings under its names
     shown = load_run_data(demo.run, data=phone, with_model=False)
     assert shown.latents is not None and shown.latents.keys == own.keys
     assert any("clips are not on the latent map (`gmvh embed" in w for w in shown.warnings)
@@ -247,10 +244,7 @@ def test_another_data_sets_tracks_of_other_settings_are_said(demo: DemoRun, tmp_
     from gmvh_core.tracking.result import TrackResult
 
     record_inputs(demo.run, str(demo.data), str(demo.tracks), demo.keys)  # (as gmvh train)
-    other = tmp_path / "phone_data"
-    shutil.copytree(demo.data, other)
-    force = sorted(other.glob("*/*/force.csv"))[0]  # another recording under a clip's name
-    force.write_text(force.read_text().replace("0", "1", 3))
+    other = other_recordings(demo.data, tmp_path / "phone_data")
     tracks = tmp_path / "tracks"
     shutil.copytree(demo.tracks, tracks)
     (tracks / "tracking.json").write_text(json.dumps({"data": str(other.resolve())}))

@@ -1,7 +1,9 @@
-"""Reading `.rrd` files back in tests (RrdReader: entities, timelines, counts, last values)."""
+"""Reading `.rrd` files back in tests (RrdReader: entities, timelines, counts, last values);
+another data set of the demo's clip names made of other recordings."""
 
 from __future__ import annotations
 
+import shutil
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,3 +99,18 @@ def make_bench(
     bench = Workbench(state, mems)
     bench.show_clip()
     return state, bench, mems
+
+
+def alter_a_force(data: Path) -> None:
+    """Make the first clip of data set `data` another recording (its force changed), so that
+    a data set of the same clip names is not taken as the same recordings."""
+    force = sorted(data.glob("*/*/force.csv"))[0]
+    force.write_text(force.read_text().replace("0", "1", 3))
+
+
+def other_recordings(data: Path, dest: Path) -> Path:
+    """A copy of data set `data` at `dest` whose first clip is another recording: another data
+    set under the same clip names (a phone's, a colleague's)."""
+    shutil.copytree(data, dest)
+    alter_a_force(dest)
+    return dest
