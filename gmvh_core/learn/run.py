@@ -27,6 +27,7 @@ from gmvh_core.learn.train import (
     HISTORY_NAME,
     LAST,
     SPLIT_NAME,
+    config_diff,
     frame_cache,
     read_checkpoint,
 )
@@ -235,6 +236,24 @@ def _trained_epochs(path: Path) -> int:
     return len(epochs) if isinstance(epochs, list) else 0
 
 
+def _check_own_checkpoint(blob: dict[str, Any], cfg: TrainConfig, path: Path) -> None:
+    """GmvhError when the checkpoint's own config differs from the run's config.json in more
+    than the data set's and tracks' paths (a moved run) and what a resume may change: a
+    checkpoint of the same architecture copied from another run (another seed, other unseen
+    materials) would be scored on this run's split, whose test clips it may have trained on.
+    A checkpoint without a config (none gmvh writes) is left to the architecture check."""
+    made = blob.get("config")
+    if not isinstance(made, dict) or not made:
+        return
+    theirs = TrainConfig.from_json(made, path)
+    diff = [k for k in config_diff(theirs, cfg) if k not in ("data", "tracks")]
+    if diff:
+        shown = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in diff[:3])
+        raise GmvhError(path, f"a checkpoint of another run ({shown}; config.json says "
+                        f"otherwise): copied from another run? Put back this run's own, or "
+                        "train again")  # fmt: skip
+
+
 def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     """Load `RUN/` with its best (or `last`) checkpoint; errors name the file at fault."""
     run_dir = Path(run_dir)
@@ -269,6 +288,7 @@ def load_run(run_dir: str | Path, checkpoint: str = "best") -> TrainedRun:
     missing = [k for k in ("model", "norm") if k not in blob]
     if missing or not isinstance(blob["model"], dict):
         raise GmvhError(path, f"not a gmvh checkpoint (no {' or '.join(missing) or 'weights'})")
+    _check_own_checkpoint(blob, cfg, path)
     with torch.random.fork_rng(devices=[]):  # (its seeding stays here: a script's own draws
         model = build_model(cfg)  # go on as they would have without loading a run)
     try:

@@ -285,3 +285,34 @@ def test_a_scripts_training_numbers_and_force_window_are_checked(tiny: Tiny) -> 
     for frames in (np.array([6.0, np.nan]), np.array([29, 6])):
         with pytest.raises(GmvhError, match="tracked frames must rise from the first to the last"):
             target_force(clip, 5, "tracked", frames)
+
+
+def test_a_checkpoint_copied_from_another_run_is_refused(
+    run: Path, tiny: Tiny, tmp_path: Path
+) -> None:
+    """The weights of another run of the same architecture (another seed, another unseen
+    material) put in a run's checkpoints/ were scored on this run's split, whose test clips
+    they may have trained on: refused, naming the file and what differs. A moved run (its
+    config.json naming the data set's new path) still loads."""
+    other = train_run(
+        make_config(
+            "tiny",
+            data=str(tiny.data),
+            tracks=str(tiny.tracks),
+            unseen=["sand"],
+            batch_size=4,
+            epochs=1,
+            seed=7,
+        ),  # fmt: skip
+        tmp_path / "other",
+    )
+    out = _copy(run, tmp_path / "copy")
+    shutil.copy(other / "checkpoints" / "best.pt", out / "checkpoints" / "best.pt")
+    with pytest.raises(GmvhError, match=r"best\.pt: a checkpoint of another run \(.*seed=7"):
+        load_run(out)
+    assert load_run(out, "last").cfg.seed == load_run(run).cfg.seed  # (its own, untouched)
+    moved_data = tmp_path / "moved_data"
+    shutil.copytree(tiny.data, moved_data)
+    _edit(out / "config.json", lambda d: d.update(data=str(moved_data)))
+    shutil.copy(run / "checkpoints" / "best.pt", out / "checkpoints" / "best.pt")
+    assert load_run(out).cfg.data == str(moved_data)
