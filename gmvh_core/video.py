@@ -259,6 +259,10 @@ def iter_frames(
     path = Path(path)
     if not path.is_file():
         raise GmvhError(path, "video file not found")
+    if start < 0 or step < 1:  # (a negative start
+        # decoded from frame 0 and numbered the frames as if from `start`)
+        raise GmvhError(path, f"no such frame range: from {start} in steps of {step} (frames "
+                        "count from 0, steps from 1)")  # fmt: skip
     fmt = "gray" if gray else "rgb24"
     try:
         for i, frame in enumerate(decode(path, start, stop)):

@@ -38,7 +38,9 @@ def register(sub: Any) -> None:
             help="JSON file to record in (default: the source checkout's bench/results.json, "
             "with README.md's numbers table refreshed; gmvh installed from a wheel: "
             "bench/results.json in this folder); a file of your own (new, or one gmvh bench "
-            "wrote) leaves the README alone",
+            "wrote) leaves the README alone. A run of another setup than the README's "
+            "(another preset, other clips or epochs) records in a section of its own, named "
+            "by what differs",
         )
         bp.set_defaults(func=_runner(name, module))
 

@@ -64,8 +64,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def section(args: argparse.Namespace) -> str:
     """The results section this run records: the paper's model and one with a motion path are
-    both kept."""
-    return "train_motion_path" if args.motion_path else "train"
+    both kept, and a run of another setup than the goals' (another preset, other clip counts,
+    fewer or more epochs than the preset's) records beside them, named by what differs: a tiny
+    run to try the command replaced the GM15 numbers in bench/results.json and the README."""
+    base = "train_motion_path" if args.motion_path else "train"
+    parts = [base]
+    if args.preset != "gm15":
+        parts.append(args.preset)
+    if (args.train_clips, args.val_clips) != (800, 100):
+        parts.append(f"{args.train_clips}+{args.val_clips}clips")
+    if args.epochs is not None and args.epochs != PRESETS[args.preset].get("epochs"):
+        parts.append(f"{args.epochs}epochs")
+    return "_".join(parts)
 
 
 def synthetic(n: int, seed: int, force_samples: int = 405) -> Examples:

@@ -160,6 +160,20 @@ def convergence(mat: Material, cfg: SimConfig, beds: int, seed: int) -> dict[str
     return out
 
 
+def section(args: argparse.Namespace) -> str:
+    """The results section this run records: `sim` for the README's setup (gm15, millet and
+    cassia seed, every core check on), else named by what differs, so that a quick tiny run
+    does not replace those numbers."""
+    parts = ["sim"]
+    if args.preset != "gm15":
+        parts.append(args.preset)
+    if args.material and list(args.material) != ["millet", "cassia_seed"]:
+        parts.append("+".join(args.material))
+    if args.convergence_beds != 3:
+        parts.append(f"{args.convergence_beds}beds")
+    return "_".join(parts)
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     pinned = False if args.all_cores else _pin_one_core()
     cfg = get_preset(args.preset)

@@ -118,6 +118,21 @@ SIM_FLAGS = {"materials": SIM_MATERIALS, "clips": 2, "sim_preset": "gm15", "seed
              "workers": 2}  # (their defaults)  # fmt: skip
 
 
+def section(args: argparse.Namespace) -> str:
+    """The results section this run records: `track` for the README's setup (the default
+    tracking preset on the default simulated clips), else named by what differs, so that a
+    quick run of another preset or on a user's own clips does not replace those numbers."""
+    parts = ["track"]
+    if args.preset != "default":
+        parts.append(args.preset)
+    if args.data:
+        parts.append("data")
+    else:
+        parts += [f"{k}_{getattr(args, k)}".replace(",", "+") for k in ("materials", "clips",
+                  "sim_preset") if getattr(args, k, None) not in (None, SIM_FLAGS[k])]  # fmt: skip
+    return "_".join(parts)
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
     given = [k for k in SIM_FLAGS if getattr(args, k, None) is not None]
     if args.data and given:  # (they were ignored, and recorded in the result's command)

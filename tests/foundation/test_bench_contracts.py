@@ -611,14 +611,42 @@ def test_bench_train_times_a_motion_path_in_a_section_of_its_own(
     from workbench import benchcmd
 
     args = _train_args(motion_path=4, motion_design="grid", results=tmp_path / "r.json")
-    assert bench.section(args) == "train_motion_path"
-    assert bench.section(_train_args()) == "train"
+    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None}
+    assert bench.section(_train_args(**goals, motion_path=4)) == "train_motion_path"
+    assert bench.section(_train_args(**goals)) == "train"
     monkeypatch.setattr(sys, "argv", ["gmvh", "bench", "train", "--motion-path", "4"])
     assert benchcmd._runner("train", bench)(args) == 0
     assert (fake_training[0].motion_path, fake_training[0].motion_design) == (4, "grid")
     got = json.loads((tmp_path / "r.json").read_text())
-    assert list(got) == ["train_motion_path"]
-    assert got["train_motion_path"]["numbers"]["motion_path"] == "4 (grid)"
+    assert list(got) == ["train_motion_path_tiny_10+5clips_2epochs"]
+    assert got["train_motion_path_tiny_10+5clips_2epochs"]["numbers"]["motion_path"] == "4 (grid)"
+
+
+def test_a_bench_of_another_setup_records_beside_the_goals_numbers() -> None:
+    """A tiny `gmvh bench train` or a `gmvh bench track` of another preset or of a user's own
+    clips replaced the README's GM15 numbers: each records in a section named by what
+    differs from the goals' setup (the preset's own epoch count is the default's)."""
+    from gmvh_core.learn import bench
+    from gmvh_core.tracking import bench as track_bench
+
+    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None}
+    assert bench.section(_train_args(**{**goals, "epochs": 60})) == "train"
+    assert bench.section(_train_args(**{**goals, "epochs": 5})) == "train_5epochs"
+    assert bench.section(_train_args(**{**goals, "preset": "demo"})) == "train_demo"
+    assert bench.section(_train_args(**{**goals, "train_clips": 80})) == "train_80+100clips"
+    sim = dict(track_bench.SIM_FLAGS)
+    plain = argparse.Namespace(preset="default", data=None, **sim)
+    assert track_bench.section(plain) == "track"
+    assert track_bench.section(argparse.Namespace(**{**vars(plain), "data": "D"})) == "track_data"
+    other = argparse.Namespace(**{**vars(plain), "preset": "tiny", "clips": 1,
+                                  "materials": "millet,sand"})  # fmt: skip
+    assert track_bench.section(other) == "track_tiny_materials_millet+sand_clips_1"
+    from gmvh_core.sim import bench as sim_bench
+
+    sim_goals = {"preset": "gm15", "material": None, "convergence_beds": 3}
+    assert sim_bench.section(argparse.Namespace(**sim_goals)) == "sim"
+    tiny = {**sim_goals, "preset": "tiny", "material": ["sand"], "convergence_beds": 0}
+    assert sim_bench.section(argparse.Namespace(**tiny)) == "sim_tiny_sand_0beds"
 
 
 def test_the_row_design_of_the_motion_path_costs_less_than_the_grid() -> None:

@@ -79,6 +79,10 @@ def test_iter_frames_with_a_step_yields_every_step_th_frame(tmp_path: Path) -> N
     got = [int(round(float(f.mean()) / 10)) for f in iter_frames(path, 3, 17, step=5)]
     assert got == [3, 8, 13]
     assert len(list(iter_frames(path, 3, 17))) == 14
+    # (a negative start decoded from frame 0, read as if it were frame -2)
+    for start, step in ((-2, 1), (0, 0)):
+        with pytest.raises(GmvhError, match=rf"v\.mp4: no such frame range: from {start} in "):
+            list(iter_frames(path, start, 5, step=step))
 
 
 def test_prefetch_yields_the_same_frames_in_order(tmp_path: Path) -> None:
