@@ -111,7 +111,7 @@ def probe_video(path: str | Path) -> VideoInfo:
             raise GmvhError(path, "an MP4 whose index (its moov box, written when recording "
                             "stops) is not there: the file is truncated, or was copied while "
                             "still being recorded") from None  # fmt: skip
-        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+        raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None
 
 
 def _mp4_index_missing(path: Path) -> bool:
@@ -251,6 +251,13 @@ def decode(
                 yield frame
 
 
+def ffmpeg_problem(exc: Exception) -> str:
+    """What FFmpeg said of a file, for a message that already names it: its own words,
+    without PyAV's `[Errno 1094995529]` and the path said a second time."""
+    words = getattr(exc, "strerror", None)
+    return words.strip() if isinstance(words, str) and words.strip() else str(exc)
+
+
 def iter_frames(
     path: str | Path, start: int = 0, stop: int | None = None, gray: bool = False, step: int = 1
 ) -> Iterator[np.ndarray]:
@@ -269,7 +276,7 @@ def iter_frames(
             if i % step == 0:
                 yield frame.to_ndarray(format=fmt)
     except av.error.FFmpegError as exc:
-        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+        raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None
 
 
 def video_damage(path: str | Path) -> str | None:
@@ -286,7 +293,7 @@ def video_damage(path: str | Path) -> str | None:
             frames += 1
             corrupt += bool(frame.is_corrupt)
     except av.error.FFmpegError as exc:
-        return f"unreadable or corrupt video ({exc})"
+        return f"unreadable or corrupt video ({ffmpeg_problem(exc)})"
     if corrupt:
         return (f"corrupt video: {corrupt} of its {frames} frames decode damaged (FFmpeg "
                 "concealed the damage and decoded on)")  # fmt: skip

@@ -15,7 +15,14 @@ from tqdm import tqdm
 from gmvh_core.errors import GmvhError
 from gmvh_core.progress import hidden
 from gmvh_core.recording import check_roi
-from gmvh_core.video import decode, decoder_errors, ffmpeg_name, probe_video, write_video
+from gmvh_core.video import (
+    decode,
+    decoder_errors,
+    ffmpeg_name,
+    ffmpeg_problem,
+    probe_video,
+    write_video,
+)
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +114,7 @@ def inspect_video(path: Path) -> SourceVideo:
                 capture_fps=capture,
             )
     except av.error.FFmpegError as exc:
-        raise GmvhError(path, f"unreadable or corrupt video ({exc})") from None
+        raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None
 
 
 def _capture_fps(tags: dict[str, str]) -> float | None:
@@ -274,7 +281,9 @@ def convert_video(
                     write_video(dest, bar, src.fps)
                 path = dest
         except av.error.FFmpegError as exc:
-            raise GmvhError(src.path, f"unreadable or corrupt video ({exc})") from None
+            raise GmvhError(
+                src.path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})"
+            ) from None
         except GmvhError:
             raise GmvhError(src.path, "video has no decodable frames") from None
     if corrupt:

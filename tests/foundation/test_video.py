@@ -236,8 +236,11 @@ def test_an_mp4_cut_before_its_index_is_named_truncated(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(np.random.default_rng(0).bytes(5000))
     assert not _mp4_index_missing(junk)
-    with pytest.raises(GmvhError, match="unreadable or corrupt video"):
+    with pytest.raises(GmvhError, match="unreadable or corrupt video") as err:
         probe_video(junk)
+    # FFmpeg's own words, once: not PyAV's "[Errno 1094995529]" and the path a second time
+    assert str(err.value) == f"{junk}: unreadable or corrupt video (Invalid data found when " \
+        "processing input)"  # fmt: skip
 
 
 def test_a_relative_name_with_a_colon_is_a_file_not_a_protocol(
