@@ -70,7 +70,10 @@ def plot_errors(main: dict[str, Any]) -> bytes:
     )
     ax.set_xticks(range(len(rows)), [m for m, _, _ in rows], rotation=45, ha="right")
     ax.set_ylabel("MSE (normalized force)")
-    ax.set_title("per-material error (blue: test, orange: unseen)", fontsize=9)
+    ax.set_title(
+        "per-material error, mean ± population sd over clips (blue: test, orange: unseen)",
+        fontsize=9,
+    )
     return _png(fig)
 
 
@@ -151,7 +154,7 @@ def report_markdown(metrics: dict[str, Any]) -> str:
         "",
         _SPLIT_NOTE.get(metrics.get("split_by", "clip"), ""),
         "",
-        "| material | split | MSE mean | std | clips |",
+        "| material | split | MSE mean | sd (population) | clips |",
         "|---|---|---|---|---|",
     ]
     for part in ("test", "unseen"):

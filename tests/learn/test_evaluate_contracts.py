@@ -452,9 +452,9 @@ def test_the_report_prints_each_number_in_its_column() -> None:
         "0.1235, unseen MSE n/a (each the mean over the clips, not over the materials)."
     )
     assert main in lines
-    assert lines[lines.index("| material | split | MSE mean | std | clips |") - 2].startswith(
-        "Seen materials split by clip: test clips may share"
-    )
+    assert lines[
+        lines.index("| material | split | MSE mean | sd (population) | clips |") - 2
+    ].startswith("Seen materials split by clip: test clips may share")
     assert "| sand | test | 0.5000 | 0.2500 | 2 |" in lines
     assert "| if | 0.2000 | 0.3000 | 1.0000 | 1.0000 | 0.5000 | 2.0000 |" in lines
     assert "| 2 | 0.0100 | 7 |" in lines
