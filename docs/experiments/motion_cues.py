@@ -9,6 +9,9 @@ ROI units and the visibility mask), per clip:
 - `nb_fluct` (`nb_fluct_l2`): the median over windows of 8 (2) steps of the median relative
   displacement of grid neighbours, over the window's 90th-percentile displacement (large grains
   put neighbouring grid points on different grains);
+- `strain_kurt_l4`: the median over windows of 4 steps of the log kurtosis of the edges' strains
+  (an edge's relative displacement over its length; the motion statistics' `log_strain_kurtosis`
+  takes 8-step windows and its own edge scale);
 - `t_jitter`, `t_jitter2`: a point's step-to-step change of velocity over its speed (median over
   the 90th percentile; mean over mean): the motion's own high-frequency part, as the force's
   relative fluctuation (which orders size at 0.97) is the force's;
@@ -25,6 +28,7 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from scipy.stats import kurtosis
 
 from gmvh_core.analysis.embed import clip_motion_features
 from gmvh_core.analysis.motion import MOTION_FEATURES, grid_edges
@@ -51,6 +55,23 @@ def neighbour_fluct(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -
     return float(np.median(vals)) if vals else float("nan")
 
 
+def strain_kurtosis(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -> float:
+    """Median over windows of `lag` steps of the log Pearson kurtosis of the edges' strains
+    (relative displacement over the edge's length at the window's start)."""
+    vals = []
+    for t in range(0, p.shape[1] - lag, lag):
+        ok = a[t] & a[t + lag]
+        e = edges[ok[edges[:, 0]] & ok[edges[:, 1]]]
+        if len(e) < MIN_EDGES:
+            continue
+        d = p[:, t + lag] - p[:, t]
+        length = np.linalg.norm(p[:, t, e[:, 0]] - p[:, t, e[:, 1]], axis=0)
+        strain = np.linalg.norm(d[:, e[:, 0]] - d[:, e[:, 1]], axis=0) / np.maximum(length, 1e-6)
+        if strain.std() > 0:
+            vals.append(np.log(kurtosis(strain, fisher=False)))
+    return float(np.median(vals)) if vals else float("nan")
+
+
 def jitter(p: np.ndarray, a: np.ndarray) -> tuple[float, float, float]:
     """t_jitter, t_jitter2 and speed_cv of one clip (NaN where too few points move)."""
     v = np.diff(p, axis=1)
@@ -68,13 +89,14 @@ def cues_of(x: np.ndarray) -> dict[str, np.ndarray]:
     """Every cue of every clip (model inputs x [K, C, T, R, N], the mask last): name -> [K]."""
     k_all, _, t_all, rows, cols = x.shape
     edges = grid_edges(rows, cols)
-    names = ("nb_fluct", "nb_fluct_l2", "t_jitter", "t_jitter2", "speed_cv")
+    names = ("nb_fluct", "nb_fluct_l2", "strain_kurt_l4", "t_jitter", "t_jitter2", "speed_cv")
     out = {n: np.full(k_all, np.nan) for n in names}
     for k in range(k_all):
         p = x[k, :2].astype(np.float64).reshape(2, t_all, rows * cols)
         a = (x[k, -1] > 0.5).reshape(t_all, rows * cols)
         out["nb_fluct"][k] = neighbour_fluct(p, a, edges, 8)
         out["nb_fluct_l2"][k] = neighbour_fluct(p, a, edges, 2)
+        out["strain_kurt_l4"][k] = strain_kurtosis(p, a, edges, 4)
         out["t_jitter"][k], out["t_jitter2"][k], out["speed_cv"][k] = jitter(p, a)
     motion = clip_motion_features(x)
     out |= {n: motion[:, j] for j, n in enumerate(MOTION_FEATURES)}
