@@ -31,12 +31,42 @@ class Terminated(KeyboardInterrupt):
 TERMINATED = threading.Event()
 
 
+REPEAT_S = 5.0  # a stop signal this soon after the first is let pass (see _stopping)
+_FIRST_STOP: list[float] = []  # when this command got its first SIGINT or SIGTERM
+
+
 def terminate(signum: int, frame: object) -> None:
     """The SIGTERM handler of a command (the CLI's, and each torchrun rank's): `kill` cleans
     up as Ctrl-C does, a Terminated (a KeyboardInterrupt) raised so that temporary files are
     removed on the way out, and TERMINATED set should that raise be swallowed."""
     TERMINATED.set()
-    raise Terminated
+    _stopping(Terminated)
+
+
+def interrupt(signum: int, frame: object) -> None:
+    """The SIGINT handler of a command: Ctrl-C raises KeyboardInterrupt, as Python's own."""
+    _stopping(KeyboardInterrupt)
+
+
+def _stopping(kind: type[KeyboardInterrupt]) -> None:
+    """Raise `kind`, unless this command was stopped less than REPEAT_S ago: one signal is
+    enough, and a second that comes with it (`timeout` signals the command and its process
+    group; torchrun sends SIGTERM to ranks that had the group's Ctrl-C) raised inside the
+    first one's cleanup, leaving a temporary file and a traceback. A later one raises again
+    (the first's KeyboardInterrupt may have been swallowed, in a __del__ or a callback)."""
+    import time
+
+    now = time.monotonic()
+    if _FIRST_STOP and now - _FIRST_STOP[0] < REPEAT_S:
+        return
+    _FIRST_STOP[:] = [now]
+    raise kind
+
+
+def new_command_signals() -> None:
+    """A command starts: no stop signal yet (a study's stage commands keep the study's)."""
+    TERMINATED.clear()
+    _FIRST_STOP.clear()
 
 
 INTERRUPTED = "gmvh: interrupted; finished results are kept, nothing half-written"

@@ -23,6 +23,8 @@ from gmvh_core.errors import (
     TERMINATED,
     GmvhError,
     Terminated,
+    interrupt,
+    new_command_signals,
     os_error_line,
     terminate,
 )
@@ -156,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     if outer and stdout is not None and not isinstance(stdout, NamedStdout):  # (None: closed
         # at start, `gmvh ... >&-`, where print does nothing)
         sys.stdout = NamedStdout(stdout)
+    sigint = None  # (Python's own handler, put back after: a script's process goes on)
+    if outer and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        sigint = signal.signal(signal.SIGINT, interrupt)  # (a second one let pass: see there)
     try:
         code = _main(argv)
         if outer and sys.stdout is not None:  # (what is still buffered: else a refusal at
@@ -171,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
         _DEPTH.n -= 1
         if outer:
             sys.stdout = stdout
+        if sigint is not None:
+            signal.signal(signal.SIGINT, sigint)
         if _DEPTH.n == 0:
             for handler, once in _ONCE:
                 handler.removeFilter(once)
@@ -229,7 +236,7 @@ def _main(argv: list[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, terminate)  # `kill` cleans up as Ctrl-C does
     if _DEPTH.n == 1:
-        TERMINATED.clear()  # (a command's own; a study's stages keep the study's)
+        new_command_signals()  # (a command's own; a study's stages keep the study's)
         if parent := os.environ.pop("GMVH_DIE_WITH", None):  # a study's stage command
             from gmvh_core.parallel import die_with_parent  # (parallel.DIE_WITH_ENV)
 

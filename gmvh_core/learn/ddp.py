@@ -13,8 +13,17 @@ import os
 import signal
 import sys
 
-from gmvh_core.errors import INTERRUPTED, GmvhError, Terminated, os_error_line, terminate
+from gmvh_core.errors import (
+    INTERRUPTED,
+    GmvhError,
+    Terminated,
+    interrupt,
+    new_command_signals,
+    os_error_line,
+    terminate,
+)
 from gmvh_core.learn.command import add_train_arguments, train
+from gmvh_core.provenance import command_line
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,15 +38,31 @@ def main(argv: list[str] | None = None) -> int:
     ours = logging.getLogger("gmvh_core")
     # (torchrun stops the other ranks with SIGTERM when one dies: a new run folder was left
     # with its config and no checkpoint, as `gmvh train` leaves none)
+    new_command_signals()
     level, term = ours.level, signal.signal(signal.SIGTERM, terminate)
+    sigint = signal.signal(signal.SIGINT, interrupt)  # (a second signal let pass: see there)
     if rank != "0":
         ours.setLevel(logging.ERROR)
     try:
-        return _main(args, rank)
+        with command_line(torchrun_command(argv if argv is not None else sys.argv[1:])):
+            return _main(args, rank)
     finally:  # (as they were: a script's, or a test's, process goes on)
         ours.setLevel(level)
         if term is not None:
             signal.signal(signal.SIGTERM, term)
+        if sigint is not None:
+            signal.signal(signal.SIGINT, sigint)
+
+
+def torchrun_command(argv: list[str], env: dict[str, str] | None = None) -> list[str]:
+    """The command a run records (provenance.json's `command`): the torchrun line that starts
+    these ranks, as far as torchrun tells them (processes a node, nodes), not this module's
+    path, whose line run again trains in one process. The process's own is `called_by`."""
+    env = dict(os.environ) if env is None else env
+    line = ["torchrun", "--nproc_per_node", env.get("LOCAL_WORLD_SIZE", "1")]
+    if env.get("GROUP_WORLD_SIZE", "1") != "1":
+        line += ["--nnodes", env["GROUP_WORLD_SIZE"]]
+    return [*line, "-m", "gmvh_core.learn.ddp", *argv]
 
 
 def _main(args: argparse.Namespace, rank: str) -> int:

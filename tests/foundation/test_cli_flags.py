@@ -401,3 +401,73 @@ def test_a_closed_or_odd_standard_output_is_left_as_it_is(monkeypatch: pytest.Mo
     monkeypatch.setattr(sys, "stdout", tee)
     assert cli.main(["materials"]) == 0
     assert sys.stdout is tee and "millet" in "".join(tee.text)
+
+
+SECOND_SIGNAL = """
+import argparse, os, signal, sys, time
+from pathlib import Path
+from workbench import cli
+
+tmp = Path(sys.argv[1])
+
+def command(args):
+    tmp.write_text("half")
+    try:
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C ...
+        time.sleep(5)
+    except KeyboardInterrupt:
+        os.kill(os.getpid(), signal.SIGTERM)  # ... and `timeout`'s SIGTERM on top of it
+        time.sleep(0.2)  # (the handler runs here: it raised inside this cleanup)
+        tmp.unlink()
+        raise
+    return 0
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--verbose", action="store_true")
+parser.set_defaults(func=command, command="stand-in")
+cli.build_parser = lambda: parser
+before = signal.getsignal(signal.SIGINT)
+code = cli.main([])
+assert signal.getsignal(signal.SIGINT) is before  # (Python's own again after the command)
+sys.exit(code)
+"""
+
+
+def test_a_second_signal_during_the_cleanup_of_the_first_is_let_pass(tmp_path: Path) -> None:
+    """Found by a QA sweep: under `timeout` or torchrun a command gets two signals (the
+    command's and its group's); the second raised inside the first one's cleanup, which left
+    a temporary file (`.history.json.*.tmp`) and printed a traceback. Now the cleanup ends,
+    and the command says its one line and exits 130."""
+    tmp = tmp_path / ".x.tmp"
+    proc = subprocess.run([sys.executable, "-c", SECOND_SIGNAL, str(tmp)], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 130, proc.stderr
+    from gmvh_core.errors import INTERRUPTED
+
+    assert proc.stderr.strip().splitlines() == [INTERRUPTED], proc.stderr
+    assert not tmp.exists()
+
+
+def test_a_stop_signal_long_after_the_first_raises_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A first KeyboardInterrupt may be swallowed (in a __del__): one REPEAT_S later Ctrl-C
+    stops the command again, and each command starts with none had."""
+    from gmvh_core import errors
+
+    now = [100.0]
+    monkeypatch.setattr("time.monotonic", lambda: now[0])
+    errors.new_command_signals()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            errors.interrupt(signal.SIGINT, None)
+        now[0] += errors.REPEAT_S / 2
+        errors.terminate(signal.SIGTERM, None)  # (let pass: the first one's cleanup runs)
+        assert errors.TERMINATED.is_set()
+        now[0] += errors.REPEAT_S
+        with pytest.raises(KeyboardInterrupt):
+            errors.interrupt(signal.SIGINT, None)
+        errors.new_command_signals()
+        assert not errors.TERMINATED.is_set()
+        with pytest.raises(errors.Terminated):
+            errors.terminate(signal.SIGTERM, None)
+    finally:
+        errors.new_command_signals()

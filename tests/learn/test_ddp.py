@@ -58,8 +58,12 @@ def test_ddp_two_processes_match_one(
     hist = json.loads((out / "history.json").read_text())
     assert [h["epoch"] for h in hist["epochs"]] == [1, 2]
     # the run says it was data-parallel (nothing did: its command line was ddp.py's argv)
-    assert json.loads((out / "provenance.json").read_text())["ddp"] == {
-        "world_size": 2, "backend": "gloo"}  # fmt: skip
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["ddp"] == {"world_size": 2, "backend": "gloo"}
+    # its command is the torchrun line (ddp.py's own argv, run again, trained in one process)
+    assert prov["command"] == ["torchrun", "--nproc_per_node", "2", "-m", "gmvh_core.learn.ddp",
+                               *cmd[cmd.index("gmvh_core.learn.ddp") + 1:]]  # fmt: skip
+    assert prov["called_by"][0].endswith("ddp.py")
     # a batch that does not split over the processes is refused (each took ceil(B / 2))
     odd = [*cmd[:-1], "1", "--batch-size", "5"]
     odd[odd.index(str(out))] = str(tmp_path / "odd")
@@ -172,3 +176,12 @@ def test_ctrl_c_of_a_ddp_rank_is_one_line_from_rank_0(
         assert (err == "gmvh: interrupted; finished results are kept, nothing half-written "
                 "(resume with --resume)\n") is said, err  # fmt: skip
         assert said or err == ""
+
+
+def test_the_recorded_torchrun_line_names_the_nodes_where_there_are_several() -> None:
+    from gmvh_core.learn.ddp import torchrun_command
+
+    env = {"LOCAL_WORLD_SIZE": "4", "GROUP_WORLD_SIZE": "2", "WORLD_SIZE": "8"}
+    assert torchrun_command(["--out", "R"], env) == [
+        "torchrun", "--nproc_per_node", "4", "--nnodes", "2", "-m", "gmvh_core.learn.ddp",
+        "--out", "R"]  # fmt: skip
