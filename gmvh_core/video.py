@@ -93,16 +93,23 @@ def probe_video(path: str | Path) -> VideoInfo:
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
                 n, end_s, cut = 0, 0.0, False
+                span: list[int] = []  # the first and last frames' times (time base units)
                 for p in container.demux():  # every stream: an audio track may run longer
                     if p.size > 0 and p.stream.index == s.index:
                         n += 1
                         cut = p.is_corrupt  # (a fragmented MP4 cut inside its last frame)
+                        if p.pts is not None:
+                            span = [min(span[0], p.pts), max(span[1], p.pts)] if span else \
+                                [p.pts, p.pts]  # fmt: skip
                     if p.pts is not None and p.time_base is not None:
                         end_s = max(end_s, float((p.pts + (p.duration or 0)) * p.time_base))
                 if cut:
                     raise GmvhError(path, f"its last frame's data (frame {n}) is cut short: the "
                                     "file is truncated")  # fmt: skip
+                fps = _rate_of_times(fps, n, span, s.time_base)
                 _check_not_cut(path, fmt, container.duration, end_s, fps)
+            else:
+                fps = _rate_of_times(fps, n, _first_last_times(container, s), s.time_base)
             return VideoInfo(
                 width=s.codec_context.width, height=s.codec_context.height, fps=fps, n_frames=int(n)
             )
@@ -112,6 +119,32 @@ def probe_video(path: str | Path) -> VideoInfo:
                             "stops) is not there: the file is truncated, or was copied while "
                             "still being recorded") from None  # fmt: skip
         raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None
+
+
+def _first_last_times(container: Any, s: Any) -> list[int]:
+    """The first and last frames' times of stream `s` (its time base units), from a seek to
+    its last key frame and a demux of the packets after it (no decode); [] where not known."""
+    if s.start_time is None or not s.duration:
+        return []
+    try:
+        container.seek(s.start_time + s.duration, stream=s, backward=True)
+        last = max((p.pts for p in container.demux(s) if p.size > 0 and p.pts is not None),
+                   default=None)  # fmt: skip
+    except av.error.FFmpegError:
+        return []
+    return [] if last is None else [int(s.start_time), int(last)]
+
+
+def _rate_of_times(fps: float, n: int, span: list[int], time_base: Any) -> float:
+    """The frame rate of `n` frames from their first to their last frame's time, (n - 1)
+    over that span, where it is known; else `fps`, the container's average rate, which counts
+    the last frame's own duration too: a file remuxed with `ffmpeg -itsscale` (as gmvh's
+    slow-motion advice says) keeps that frame's old duration, and 240 fps read as 234.5, a
+    variable rate, every frame tracked. The container's rate is kept where the two agree."""
+    if n < 2 or len(span) != 2 or time_base is None or span[1] <= span[0]:
+        return fps
+    rate = (n - 1) / float((span[1] - span[0]) * time_base)
+    return fps if fps > 0 and abs(rate / fps - 1) < 1e-4 else rate
 
 
 def _mp4_index_missing(path: Path) -> bool:

@@ -418,6 +418,7 @@ def build_meta(
         "mirrored": src.flip,
         "scale": scale,
         **({"capture_fps": src.capture_fps} if src.capture_fps is not None else {}),
+        **({"pixel_aspect": src.pixel_aspect} if src.pixel_aspect is not None else {}),
     }
     return ClipMeta(
         clip_id=cid,
@@ -523,6 +524,8 @@ def _ingest(cfg: IngestConfig) -> Clip:
     src = inspect_video(cfg.video)
     if slow := src.slow_motion_note():
         log.warning("%s: %s", cfg.video, slow)
+    if aspect := src.pixel_aspect_note():
+        log.warning("%s: %s", cfg.video, aspect)
     size = target_size(src, cfg.max_side)
     if min(size[:2]) < MIN_STORED_SIDE:  # (a 10000x10 video was stored as 1280x2, exit 0)
         raise GmvhError(cfg.video, f"frames of {src.width}x{src.height} would be stored as "

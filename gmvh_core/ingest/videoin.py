@@ -43,6 +43,20 @@ class SourceVideo:
     rotation: int  # display rotation (degrees counterclockwise) from the first frame
     flip: bool = False  # mirrored left-right after the rotation (the display matrix's flip)
     capture_fps: float | None = None  # the rate a phone says it filmed at (slow motion), if any
+    pixel_aspect: float | None = None  # the stored pixels' width over height where not 1 (SAR)
+
+    def pixel_aspect_note(self) -> str | None:
+        """What a file of non-square pixels (a sample aspect ratio other than 1:1) means here,
+        or None: gmvh tracks the stored pixels, so the frame is read narrower or wider than a
+        player shows it, and an ROI is given in stored pixels (one measured in a player lands
+        elsewhere)."""
+        if self.pixel_aspect is None:
+            return None
+        return (f"its pixels are not square (sample aspect ratio {self.pixel_aspect:.4g}): a "
+                "player stretches its frames by that along the stored rows; gmvh reads the "
+                "stored pixels as they are, and --roi is in them. Scale it to square pixels first "
+                "(`ffmpeg -i IN -vf scale=iw*sar:ih,setsar=1 OUT.mp4`) where the grains' shape "
+                "matters")  # fmt: skip
 
     def slow_motion_note(self) -> str | None:
         """Why the frame times are not real time: the file says it was captured at another
@@ -94,6 +108,8 @@ def inspect_video(path: Path) -> SourceVideo:
                 raise GmvhError(path, "video has no decodable frames")
             rotation, flip = _orientation(first)
             capture = _capture_fps({**container.metadata, **stream.metadata})
+            sar = stream.sample_aspect_ratio or cc.sample_aspect_ratio
+            aspect = float(sar) if sar is not None and sar > 0 and sar != 1 else None
             w, h = first.width, first.height
             if rotation in (90, 270):
                 w, h = h, w
@@ -112,6 +128,7 @@ def inspect_video(path: Path) -> SourceVideo:
                 rotation=rotation,
                 flip=flip,
                 capture_fps=capture,
+                pixel_aspect=aspect,
             )
     except av.error.FFmpegError as exc:
         raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None

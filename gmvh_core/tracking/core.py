@@ -125,7 +125,7 @@ def plan_clip(
             clip.video_path, f"frames are {info.width}x{info.height}, but {META_NAME} says {w}x{h}"
         )
     box = resolve_roi(clip, config, roi)
-    check_grid_fits(box, edge, config, clip.video_path)
+    check_grid_fits(box, edge, config, clip.video_path, clip)
     frames = iter_steps(clip, frame_index, gray)
     try:
         k = min(config.reseed_every, config.steps - 1)

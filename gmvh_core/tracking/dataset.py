@@ -300,7 +300,8 @@ def _check_plans(clips: list[Clip], config: TrackConfig, roi: tuple[int, int, in
         try:
             tracked_frames(clip, config)
             box = resolve_roi(clip, config, roi)
-            check_grid_fits(box, config.entry_edge or clip.meta.entry_edge, config, clip.video_path)
+            check_grid_fits(box, config.entry_edge or clip.meta.entry_edge, config, clip.video_path,
+                            clip)  # fmt: skip
         except GmvhError as exc:
             errors.append((clip.key, exc))
     _raise_first(errors)

@@ -153,16 +153,42 @@ def _depth_and_across(roi: tuple[int, int, int, int], edge: str) -> tuple[float,
     return (float(w), float(h)) if edge in ("right", "left") else (float(h), float(w))
 
 
-def check_grid_fits(roi: tuple[int, int, int, int], edge: str, config: TrackConfig, where: object):
+def check_grid_fits(
+    roi: tuple[int, int, int, int],
+    edge: str,
+    config: TrackConfig,
+    where: object,
+    clip: Clip | None = None,
+) -> None:
     depth, across = _depth_and_across(roi, edge)
     m, n, cell = config.grid_rows, config.grid_cols, config.min_cell_px
     if depth / m < cell or across / n < cell:
+        source = _source_pixels(clip, roi, m, n, cell)
         raise GmvhError(
             str(where),
             f"ROI {roi[2]}x{roi[3]} is too small for a {m} x {n} grid "
             f"(needs at least {cell:g} px per cell: {math.ceil(m * cell)} px deep, "
-            f"{math.ceil(n * cell)} px across the {edge} edge)",
+            f"{math.ceil(n * cell)} px across the {edge} edge){source}",
         )
+
+
+def _source_pixels(clip: Clip | None, roi: tuple[int, int, int, int], m: int, n: int,
+                   cell: float) -> str:  # fmt: skip
+    """For a clip whose ROI was given in a larger source video's pixels and scaled down at
+    ingest: the same said in those pixels (the user's 40x40 of a 4K video read as "ROI 7x7",
+    and a retry at the 48 px it named refused again). "" for any other clip or ROI."""
+    extra = clip.meta.extra.get("ingest") if clip is not None else None
+    if not isinstance(extra, dict) or clip is None or clip.meta.roi_px is None:
+        return ""
+    video, given = extra.get("video"), extra.get("roi_source_px")
+    scale = video.get("scale") if isinstance(video, dict) else None
+    own = tuple(int(v) for v in clip.meta.roi_px) == tuple(roi)
+    if not own or not isinstance(given, list) or len(given) != 4 or not isinstance(
+        scale, (int, float)) or not 0 < scale < 1:  # fmt: skip
+        return ""
+    return (f"; in the source video's pixels, which ingest scaled by {scale:.3g}: the ROI given "
+            f"is {given[2]}x{given[3]}, and the grid needs about {math.ceil(m * cell / scale)} "
+            f"px deep, {math.ceil(n * cell / scale)} px across")  # fmt: skip
 
 
 def measure_drift(

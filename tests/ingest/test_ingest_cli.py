@@ -15,6 +15,7 @@ import pytest
 from ingest_helpers import drag_force, frames, tag_matrix, tag_rotate_clockwise, write_columns
 
 from gmvh_core.catalog import shipped_catalog_path
+from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.videoin import inspect_video
 from gmvh_core.recording import load_clip, load_dataset
 from gmvh_core.video import probe_video, read_frames, write_video
@@ -88,6 +89,36 @@ def test_large_frames_are_scaled(tmp_path, force_csv, catalog) -> None:
     m = load_clip(full / "sand" / "big", check_video=True).meta
     assert (m.width, m.height) == (400, 200) and m.roi_px == [100, 50, 200, 100]
     assert m.extra["ingest"]["video"]["scale"] == 1.0
+
+
+def test_a_scaled_clips_roi_too_small_for_the_grid_is_said_in_the_source_pixels_too(
+    tmp_path, force_csv, catalog, capsys
+) -> None:
+    """Found by a QA sweep: an ROI given in a 4K video's pixels was refused in the stored
+    clip's ("ROI 7x7 ... needs 44 px deep"), so a retry at 48 px of the source was refused
+    again; the refusal now says the ROI given and the size needed in the source's pixels."""
+    from gmvh_core.tracking.config import TrackConfig
+    from gmvh_core.tracking.grid import check_grid_fits, resolve_roi
+
+    big = tmp_path / "big.mp4"
+    write_video(big, frames(12, 200, 400), 60.0)
+    args = ["--video", big, "--force", force_csv, "--catalog", catalog, "--max-side", "128"]
+    rc, out = run(tmp_path, *args, "--roi", "100,50,120,100", "--phase-start-s", "0.05")
+    assert rc == 0
+    clip = load_clip(out / "sand" / "big")
+    config = TrackConfig(grid_rows=11, grid_cols=12, min_cell_px=4.0)
+    box = resolve_roi(clip, config, None)
+    assert box == (32, 16, 38, 32)
+    with pytest.raises(GmvhError) as err:
+        check_grid_fits(box, "right", config, clip.video_path, clip)
+    assert str(err.value).endswith(
+        "ROI 38x32 is too small for a 11 x 12 grid (needs at least 4 px per cell: 44 px deep, 48 "
+        "px across the right edge); in the source video's pixels, which ingest scaled by 0.32: "
+        "the ROI given is 120x100, and the grid needs about 138 px deep, 150 px across"
+    )
+    with pytest.raises(GmvhError) as other:  # (another ROI than the one ingest scaled)
+        check_grid_fits((0, 0, 10, 10), "right", config, clip.video_path, clip)
+    assert "source video" not in str(other.value)
 
 
 def test_b_frame_h264_is_transcoded(tmp_path, force_csv, catalog) -> None:
@@ -190,6 +221,35 @@ def test_a_load_cells_units_and_an_epoch_clock(tmp_path, mp4, catalog, caplog) -
     assert "outside the" not in caplog.text and "saturated" not in caplog.text
 
 
+def test_a_video_of_non_square_pixels_is_said(tmp_path, catalog, caplog) -> None:
+    """Found by a QA sweep: a 48x48 file of 4:3 pixels (a player shows 64x48) was tracked
+    as stored without a word, and an ROI measured in a player landed elsewhere."""
+    from fractions import Fraction as F
+
+    path = tmp_path / "sar.mp4"
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=30)
+        s.width, s.height, s.pix_fmt = 48, 48, "yuv420p"
+        s.codec_context.sample_aspect_ratio = F(4, 3)
+        for img in frames(30, 48, 48):
+            for pk in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+    assert inspect_video(path).pixel_aspect == pytest.approx(4 / 3)
+    with caplog.at_level("WARNING"):
+        rc, out = run(tmp_path, "--video", path, "--catalog", catalog, "--clip-id", "sar")
+    assert rc == 0
+    assert f"{path}: its pixels are not square (sample aspect ratio 1.333)" in caplog.text
+    m = load_clip(out / "sand" / "sar").meta
+    assert (m.width, m.height) == (48, 48)
+    assert m.extra["ingest"]["video"]["pixel_aspect"] == pytest.approx(4 / 3)
+    caplog.clear()
+    square = tmp_path / "square.mp4"
+    write_video(square, frames(30, 48, 64), 30.0)
+    assert inspect_video(square).pixel_aspect is None
+
+
 def test_a_phones_slow_motion_video_is_said(tmp_path, catalog, caplog) -> None:
     """An Android slow-motion file (filmed at 240 fps, played at 30) was read as real time
     without a word: its motion read 8 times too slow (a size estimate 4 times too large)."""
@@ -235,6 +295,38 @@ def test_a_phones_slow_motion_video_is_said(tmp_path, catalog, caplog) -> None:
             video = write(tmp_path / f"{name}.mp4", tag)
             assert run(tmp_path, "--video", video, "--catalog", catalog, "--clip-id", name)[0] == 0
         assert "slow-motion" not in caplog.text
+
+
+def test_a_slow_motion_video_retimed_as_the_advice_says_reads_its_capture_rate(
+    tmp_path, catalog, caplog
+) -> None:
+    """Found by a QA sweep: `ffmpeg -itsscale 0.125 -c copy` (the slow-motion advice) keeps the
+    last frame's 30 fps duration, and the frame rate was read from the container's average
+    rate, which counts it: 240 fps read as 234.5, said to be a variable rate, and every frame
+    tracked. The rate is now (frames - 1) over the first to last frame's time."""
+    src = tmp_path / "src.mp4"
+    write_video(src, frames(30, 48, 64), 30.0)
+    fast = tmp_path / "retimed.mp4"
+    with av.open(str(src)) as a, av.open(str(fast), "w") as b:
+        ins = a.streams.video[0]
+        outs = b.add_stream_from_template(ins)
+        packets = [pk for pk in a.demux(ins) if pk.dts is not None]
+        for k, pk in enumerate(packets):
+            assert pk.pts % 8 == 0 and pk.dts % 8 == 0
+            pk.pts, pk.dts = pk.pts // 8, pk.dts // 8
+            if k < len(packets) - 1:  # (the last keeps its old duration, as -itsscale leaves it)
+                pk.duration = pk.duration // 8
+            pk.stream = outs
+            b.mux(pk)
+    with av.open(str(fast)) as c:
+        assert abs(float(c.streams.video[0].average_rate) - 240) > 1  # (what was read)
+    assert probe_video(fast).fps == pytest.approx(240.0)
+    assert probe_video(src).fps == 30.0  # (a constant-rate file: the container's own rate)
+    with caplog.at_level("WARNING"):
+        rc, out = run(tmp_path, "--video", fast, "--catalog", catalog, "--clip-id", "fast")
+    assert rc == 0
+    assert load_clip(out / "sand" / "fast").meta.fps == pytest.approx(240.0)
+    assert "variable frame rate" not in caplog.text
 
 
 def test_raw_counts_and_a_saturated_sensor_are_said(tmp_path, mp4, catalog, caplog) -> None:
