@@ -253,6 +253,10 @@ COARSE_FRAMES = 3  # force samples further apart than this many frames are warne
 FIX_DROPOUT = "use the frames before or after it (`gmvh ingest --first-frame`, `--frames`)"
 
 
+LONG_RECORD = 100  # a record this many times the span, sampled coarser than its frames: a unit?
+_FINER = {"s": "ms", "ms": "us", "us": "ns"}  # the time unit a 1000 times finer clock writes
+
+
 def check_sampling(
     force: Force, where: Path, t0: float, t1: float, frame_s: float, note: dict[str, Any],
     time_unit: str = "s", span: str = "the video", fix: str = FIX_DROPOUT,
@@ -272,6 +276,16 @@ def check_sampling(
     note["sample_step_s"] = step
     unit = ("; is its time column in milliseconds (--time-unit ms)?"
             if step >= 0.25 and time_unit == "s" else "")  # fmt: skip
+    record = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    if (next_unit := _FINER.get(time_unit)) and step > frame_s > 0 and \
+            record > LONG_RECORD * (t1 - t0) > 0:  # fmt: skip
+        # (a 10 kHz log in ms read as seconds: 0.1 s apart over 10,000 s, and a phase given
+        # took its first 10 ms stretched over the drag, exit 0)
+        raise GmvhError(where, f"the force record spans {record:.4g} s, {record / (t1 - t0):.0f} "
+                        f"times {span}'s {t1 - t0:.3g} s, with samples {step:.3g} s apart, "
+                        f"coarser than the video's frames: is its time column in {next_unit} "
+                        f"(--time-unit {next_unit})? If it is in {time_unit}, cut the record "
+                        "to the drag")  # fmt: skip
     n_in = int(((t >= t0) & (t <= t1)).sum())
     if n_in < min_samples:
         raise GmvhError(where, f"only {n_in} force samples over {span}'s {t1 - t0:.3f} s "
@@ -288,6 +302,9 @@ def check_sampling(
                     unit)  # fmt: skip
 
 
+MAX_CLIP_ID = 200  # characters (ASCII): a clip folder's temporary name adds 18
+
+
 def clip_id_for(cfg: IngestConfig) -> str:
     raw = cfg.clip_id if cfg.clip_id is not None else cfg.video.stem
     # (a file name's accented letters kept as plain ones: Körner_ü and Körner_ä were both
@@ -302,6 +319,12 @@ def clip_id_for(cfg: IngestConfig) -> str:
         )  # fmt: skip
     if not cid:
         raise GmvhError(cfg.video, f"cannot make a clip id from {raw!r}; give --clip-id")
+    if len(cid) > MAX_CLIP_ID:  # (the video was read, then "File name too long" at the write)
+        where, what = (None, "--clip-id") if cfg.clip_id is not None else (cfg.video, "its name")
+        raise GmvhError(where, f"the clip id from {what} is {len(cid)} characters, over "
+                        f"{MAX_CLIP_ID} (the clip's folder is named by it, and a folder's name "
+                        "is at most 255 bytes with its temporary name's): give a shorter "
+                        "--clip-id")  # fmt: skip
     before = _SAFE_ID.sub("_", raw).strip("._")  # (the id gmvh before session 24 made)
     here = Path(cfg.out) / cfg.material
     if (

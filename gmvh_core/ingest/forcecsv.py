@@ -32,7 +32,7 @@ from gmvh_core.errors import GmvhError
 from gmvh_core.io import decimal, short
 from gmvh_core.recording import Force, check_force_range, check_time_range
 
-TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # (ns: ROS `rostopic echo -p`)
 # to newtons: gram-force and kilogram-force (standard gravity) and pound-force, as load cells
 # and force gauges report them
 FORCE_UNITS = {"N": 1.0, "mN": 1e-3, "kN": 1e3, "gf": 9.80665e-3, "kgf": 9.80665,
@@ -49,7 +49,7 @@ class ColumnMapping:
     fx_col: str = "fx_n"  # header name of the horizontal force (N); unused if force_col is set
     fy_col: str = "fy_n"  # header name of the vertical force (N); unused if force_col is set
     force_col: str | None = None  # header name of a resultant-only column: stored as fx=F, fy=0
-    time_unit: str = "s"  # unit of the time column: "s", "ms" or "us"
+    time_unit: str = "s"  # unit of the time column: "s", "ms", "us" or "ns"
     force_unit: str = "N"  # unit of the force columns: one of FORCE_UNITS (N, mN, ... lbf)
     skip_rows: int = 0  # lines above the header (an instrument's preamble), taken as comments
 
@@ -92,7 +92,10 @@ def read_text(path: str | Path) -> str:
 
 
 def _is_data(line: str) -> bool:
-    return bool(line.strip()) and not line.lstrip().startswith("#")
+    """Not blank, not a comment, and not only separators (`;;`: the empty rows a spreadsheet
+    or LabVIEW writes below the data were refused as a truncated file)."""
+    text = line.strip()
+    return bool(text.strip(",;\t ")) and not text.startswith("#")
 
 
 def _check_complete(text: str, lines: list[str], where: Path | str) -> None:
@@ -186,11 +189,11 @@ SCANNED_LINES = 2000  # data lines the number style is judged on
 
 
 def number_style(text: str, delim: str, skip: int, where: Path | str) -> str | None:
-    """In a ;- or tab-separated file that writes decimal commas: GmvhError for a cell whose
+    """In a ;-, tab- or space-separated file that writes decimal commas: GmvhError for a cell whose
     dot can only be a thousands mark (85.747 beside 0,0120 elsewhere: read as 85.747 before);
     a warning line when every decimal comma could be a thousands mark instead (85,747, never
     0,25 or 1,5), as a load cell's raw counts are written, else None."""
-    if delim not in (";", "\t"):
+    if delim not in (";", "\t", WHITESPACE):  # (every separator _cells reads decimal commas in)
         return None
     ambiguous = clear = 0
     first_comma: tuple[int, str] | None = None
@@ -201,7 +204,8 @@ def number_style(text: str, delim: str, skip: int, where: Path | str) -> str | N
             break
         if no <= skip or not _is_data(line):
             continue
-        for cell in (c.strip() for c in line.split(delim)):
+        for cell in (c.strip() for c in (line.split() if delim == WHITESPACE else
+                                         line.split(delim))):  # fmt: skip
             if DECIMAL_COMMA.fullmatch(cell):
                 first_comma = first_comma or (no, cell)
                 if AMBIGUOUS_COMMA.fullmatch(cell):
@@ -306,6 +310,7 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
             where,
             f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}{hint}",
         )
+    check_header_units(mapping, where)
     twice = sorted({c for c in mapping.columns() if header.count(c) > 1})
     if twice:
         raise GmvhError(where, f"column(s) {', '.join(twice)} appear more than once in the header")
@@ -345,6 +350,53 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     if mapping.force_col is not None:
         return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=np.zeros(len(t)))
     return Force(t_s=t, fx_n=newtons[:, 0].copy(), fy_n=newtons[:, 1].copy())
+
+
+# a unit as an instrument's export writes it after a column's name: "Fx (lbf)", "Fx [N]"
+BRACKETED_UNIT = re.compile(r"[(\[]\s*([A-Za-zµμ]+)\s*[)\]]\s*$")
+EXACT_UNITS = {
+    "N": "N",
+    "mN": "mN",
+    "kN": "kN",
+    "gf": "gf",
+    "kgf": "kgf",
+    "lbf": "lbf",
+    "s": "s",
+    "ms": "ms",
+    "us": "us",
+    "ns": "ns",
+}  # (in their own case: not MN)
+UNIT_WORDS = {  # (lower case) -> the unit's name here
+    "n": "N", "newton": "N", "newtons": "N", "g": "gf", "kg": "kgf", "lb": "lbf", "lbs": "lbf",
+    "gf": "gf", "kgf": "kgf", "lbf": "lbf", "s": "s", "sec": "s", "secs": "s",
+    "seconds": "s", "ms": "ms", "msec": "ms", "us": "us", "µs": "us", "μs": "us",
+    "usec": "us", "ns": "ns", "nsec": "ns",
+}  # fmt: skip
+
+
+def header_unit(name: str) -> str | None:
+    """The unit a column's name states in brackets at its end ("Fx (lbf)" -> lbf, "t [ms]"
+    -> ms), or None. (A suffix such as gmvh's own fx_n is a name, not read as a unit: files
+    of gmvh's column names are read in the unit given.)"""
+    if found := BRACKETED_UNIT.search(name):
+        word = found.group(1)
+        return EXACT_UNITS.get(word) or UNIT_WORDS.get(word.lower())
+    return None
+
+
+def check_header_units(mapping: ColumnMapping, where: Path | str) -> None:
+    """GmvhError when a mapped column's name states another unit than the one it is read in
+    (`Fx (lbf)` read as newtons, the default: 4.45 times too small, exit 0, no word)."""
+    force_cols = (
+        [mapping.force_col] if mapping.force_col is not None else [mapping.fx_col, mapping.fy_col]
+    )
+    checks = [(mapping.time_col, mapping.time_unit, "--time-unit", TIME_UNITS)]
+    checks += [(c, mapping.force_unit, "--force-unit", FORCE_UNITS) for c in force_cols]
+    for col, unit, flag, units in checks:
+        said = header_unit(col)
+        if said is not None and said in units and said != unit:
+            raise GmvhError(where, f"column {col!r} says its unit is {said}, and it would be "
+                            f"read in {unit} ({flag} {unit}): give {flag} {said}")  # fmt: skip
 
 
 def _check_units(time_unit: str, force_unit: str, where: Path | str) -> None:

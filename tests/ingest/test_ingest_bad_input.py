@@ -72,9 +72,21 @@ def case_time_in_ms_read_as_seconds(tmp, a):
     a["force"] = _csv("t_s,fx_n,fy_n\n" + "".join(f"{i},1,0\n" for i in range(3000)))(tmp)
     a["extra"] = ["--phase-start-s", "0.2", "--phase-end-s", "1.8"]
     return a["force"], (
-        "only 2 force samples over the video's 1.967 s (one every 1 s): too few "
-        "for a drag's curve; is its time column in milliseconds (--time-unit ms)?"
+        "the force record spans 2999 s, 1525 times the video's 1.97 s, with samples 1 s apart, "
+        "coarser than the video's frames: is its time column in ms (--time-unit ms)? If it is "
+        "in s, cut the record to the drag"
     )
+
+
+def case_a_fast_loggers_ms_read_as_seconds(tmp, a):
+    """Found by a QA sweep: a 10 kHz log in ms under a seconds header left enough samples
+    over the video (0.1 s apart) to pass, and with the phase given its first 10 ms were
+    stored stretched over the drag, exit 0: its record reads 3000 s long for a 2 s video."""
+    rows = "".join(f"{i / 10:.1f},1,0\n" for i in range(30000))
+    a["force"] = _csv("t_s,fx_n,fy_n\n" + rows)(tmp)
+    a["extra"] = ["--phase-start-s", "0.2", "--phase-end-s", "1.8"]
+    return a["force"], "with samples 0.1 s apart, coarser than the video's frames: is its time "\
+        "column in ms (--time-unit ms)?"  # fmt: skip
 
 
 def case_dropout_in_the_force(tmp, a):
@@ -357,6 +369,13 @@ def case_a_preamble_above_the_header(tmp, a):
     a["force"] = tmp / "logger.csv"
     a["force"].write_text("Instrument: ATI Nano17\nRate: 1 kHz\n" + GOOD)
     return a["force"], "line 3 holds the columns: give --skip-rows 2"
+
+
+def case_a_clip_id_too_long_for_a_folder_name(tmp, a):
+    """Found by a QA sweep: a 240-character name was taken, the video read, then "File name
+    too long" at the write."""
+    a["extra"] = ["--clip-id", "L" * 240]
+    return "--clip-id", "the clip id from --clip-id is 240 characters, over 200"
 
 
 CASES = [v for k, v in sorted(globals().items()) if k.startswith("case_")]

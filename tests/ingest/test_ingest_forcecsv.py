@@ -313,6 +313,59 @@ def test_forces_in_millinewtons_or_kilonewtons_are_read_as_newtons(tmp_path: Pat
         parse_columns_csv(text, "f.csv", replace(mapping, force_unit="ozf"))
 
 
+def test_a_space_aligned_files_decimal_commas_get_the_same_checks(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Found by a QA sweep: columns aligned by spaces had their decimal commas read without
+    the thousands-mark checks a ;- or tab-separated file gets: 1,928 mN read as 1.928 mN
+    without a word, and 85.747 beside decimal commas as 85.747."""
+    mapping = ColumnMapping(time_col="t", fx_col="F", fy_col="G")
+    marks = "t   F   G\n0.004167   1,928   -3,019\n0.008333   1,930   -3,020\n"
+    with caplog.at_level("WARNING"):
+        parse_columns_csv(marks, "marks.txt", mapping)
+    assert "marks.txt: every decimal comma in it reads like '1,928'" in caplog.text
+    dotted = "t   F   G\n0,0120   85.747   1\n0,0240   86.001   1\n"
+    with pytest.raises(GmvhError, match=r"line 2: '85.747' has a dot where the file writes"):
+        parse_columns_csv(dotted, "dotted.txt", mapping)
+
+
+def test_a_unit_named_in_a_columns_header_must_be_the_one_given() -> None:
+    """Found by a QA sweep: `Fx (lbf)` read as newtons (the default), 4.45 times too small,
+    exit 0; `t [ms]` as seconds. A bracketed unit at a mapped column's end that is not the one
+    it is read in is refused, naming the flag; gmvh's own names (fx_n) are not read as units."""
+    text = "Time (s),Fx (lbf),Fy (lbf)\n0,1,0\n0.01,2,0\n"
+    mapping = ColumnMapping(time_col="Time (s)", fx_col="Fx (lbf)", fy_col="Fy (lbf)")
+    with pytest.raises(
+        GmvhError,
+        match=r"f.csv: column 'Fx \(lbf\)' says its unit is lbf, "
+        r"and it would be read in N \(--force-unit N\): give --force-unit lbf",
+    ):
+        parse_columns_csv(text, "f.csv", mapping)
+    got = parse_columns_csv(text, "f.csv", replace(mapping, force_unit="lbf"))
+    assert np.allclose(got.fx_n, [4.4482216152605, 2 * 4.4482216152605])
+    ms = "t [ms];F [N];G [N]\n0;1;0\n10;2;0\n"
+    timed = ColumnMapping(time_col="t [ms]", fx_col="F [N]", fy_col="G [N]")
+    with pytest.raises(GmvhError, match=r"column 't \[ms\]' says its unit is ms.*--time-unit ms"):
+        parse_columns_csv(ms, "m.csv", timed)
+    assert np.allclose(parse_columns_csv(ms, "m.csv", replace(timed, time_unit="ms")).t_s,
+                       [0, 0.01])  # fmt: skip
+    own = "t_s,fx_n,fy_n\n0,1,0\n0.01,2,0\n"  # (gmvh's names, values in kgf as a user says)
+    assert np.allclose(parse_columns_csv(own, "o.csv", ColumnMapping(force_unit="kgf")).fx_n,
+                       [9.80665, 2 * 9.80665])  # fmt: skip
+
+
+def test_rows_of_separators_alone_are_blank_and_nanoseconds_are_a_unit() -> None:
+    """Found by a QA sweep: the `;;` rows a spreadsheet or LabVIEW leaves under the data were
+    refused as a truncated file; ROS's `rostopic echo -p` writes nanoseconds, which no
+    --time-unit took."""
+    mapping = ColumnMapping(time_col="t", fx_col="F", fy_col="G")
+    got = parse_columns_csv("t;F;G\r\n0;1;0\r\n1;2;0\r\n;;\r\n;;\r\n", "x.csv", mapping)
+    assert np.allclose(got.fx_n, [1, 2])
+    ros = "t,F,G\n1766494800000000000,1,0\n1766494800001000000,2,0\n"
+    got = parse_columns_csv(ros, "ros.csv", replace(mapping, time_unit="ns"))
+    assert got.t_s[1] - got.t_s[0] == pytest.approx(1e-3, rel=1e-4)  # (a float64 of 1.8e9 s)
+
+
 def test_thousands_marks_in_a_decimal_comma_file(caplog: pytest.LogCaptureFixture) -> None:
     """A load cell's counts written 85,747 in a tab file were read as 85.747 N without a word,
     and a semicolon file's 85.747 beside decimal commas as 85.747 (a walkthrough of real
