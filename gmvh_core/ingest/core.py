@@ -210,7 +210,34 @@ def plan_phase(
         )  # fmt: skip
     if force is not None and cfg.phase_start_s is None:  # (a given start: checked by _ingest
         check_tare(force, cfg.tare_s, start, cfg.force or cfg.video)  # before the transcode)
+    if force is not None and cfg.tare_s <= 0:
+        warn_untared(force, start, end, cfg.force or cfg.video)
     return start, end, detected
+
+
+UNTARED_SHARE = 0.3  # a force at rest over this share of the drag's median: an offset?
+REST_SAMPLES = 10  # samples before the drag a resting force is read from
+
+
+def warn_untared(force: Force, start: float, end: float, where: Path | None) -> None:
+    """A warning when the force at rest (the first half of the record before the drag's
+    phase, before any contact ramp) reads over UNTARED_SHARE of the drag's median resultant:
+    a sensor offset that `--tare-s` would take off. It was kept without a word, and the stored
+    resultant of (fx + 5 N, fy - 3 N) is not the drag force. (The simulator's clips read
+    3-10% there: their probe starts moving at once.)"""
+    t = force.t_s
+    rest = t < t[0] + 0.5 * (start - t[0])
+    drag = (t >= start) & (t <= end)
+    if rest.sum() < REST_SAMPLES or not drag.any():
+        return
+    fx, fy = float(force.fx_n[rest].mean()), float(force.fy_n[rest].mean())
+    level = float(np.median(np.hypot(force.fx_n[drag], force.fy_n[drag])))
+    if level > 0 and math.hypot(fx, fy) > UNTARED_SHARE * level:
+        log.warning("%s: at rest, before the drag (to %.3f s), the force reads fx %.3g N, fy "
+                    "%.3g N, %.0f%% of the drag's median %.3g N: an untared sensor? --tare-s T "
+                    "subtracts the mean of the record's first T s (the stored resultant of an "
+                    "offset force is not the drag's)", where, t[0] + 0.5 * (start - t[0]), fx,
+                    fy, 100 * math.hypot(fx, fy) / level, level)  # fmt: skip
 
 
 def check_tare(force: Force, tare_s: float, start: float, where: Path | None) -> None:

@@ -612,6 +612,25 @@ def test_tare_removes_sensor_offset(tmp_path, mp4, catalog, capsys) -> None:
     assert "--tare-s 0.9 averages the force up to 0.900 s, past the drag's phase start" in err
 
 
+def test_an_untared_offset_is_warned_of(tmp_path, mp4, catalog, caplog) -> None:
+    """Found by a QA sweep: a sensor offset of (-1.5, +0.7) N against a 1.2 N drag was kept
+    without a word. The tared and the offset-free records are not warned of."""
+    t = np.arange(0, 3, 0.005)
+    f = drag_force(t - 0.3, 0.3, 1.2)
+    off = write_columns(tmp_path / "off.csv", t, f - 1.5, np.full_like(t, 0.7), "t_s,fx_n,fy_n")
+    base = ["--video", mp4, "--catalog", catalog]
+    with caplog.at_level("WARNING"):
+        assert run(tmp_path, *base, "--force", off, "--clip-id", "off")[0] == 0
+    assert f"{off}: at rest, before the drag" in caplog.text
+    assert "an untared sensor? --tare-s T subtracts" in caplog.text
+    caplog.clear()
+    clean = write_columns(tmp_path / "clean.csv", t, f, np.zeros_like(t), "t_s,fx_n,fy_n")
+    with caplog.at_level("WARNING"):
+        assert run(tmp_path, *base, "--force", off, "--tare-s", "0.2", "--clip-id", "tared")[0] == 0
+        assert run(tmp_path, *base, "--force", clean, "--clip-id", "clean")[0] == 0
+    assert "an untared sensor?" not in caplog.text
+
+
 def test_data_catalog_governs(tmp_path, mp4, catalog, capsys) -> None:
     assert run(tmp_path, "--video", mp4, "--catalog", catalog)[0] == 0
     other = shipped_catalog_path("gm15")  # has millet; DATA's own catalog does not
