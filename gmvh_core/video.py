@@ -93,19 +93,19 @@ def probe_video(path: str | Path) -> VideoInfo:
             n = s.frames
             if n == 0:  # container does not say: count by demuxing (cheap, no decode)
                 n, end_s, cut = 0, 0.0, False
-                span: list[int] = []  # the first and last frames' times (time base units)
+                times: list[int] = []  # the video frames' times (time base units)
                 for p in container.demux():  # every stream: an audio track may run longer
                     if p.size > 0 and p.stream.index == s.index:
                         n += 1
                         cut = p.is_corrupt  # (a fragmented MP4 cut inside its last frame)
                         if p.pts is not None:
-                            span = [min(span[0], p.pts), max(span[1], p.pts)] if span else \
-                                [p.pts, p.pts]  # fmt: skip
+                            times.append(int(p.pts))
                     if p.pts is not None and p.time_base is not None:
                         end_s = max(end_s, float((p.pts + (p.duration or 0)) * p.time_base))
                 if cut:
                     raise GmvhError(path, f"its last frame's data (frame {n}) is cut short: the "
                                     "file is truncated")  # fmt: skip
+                span = [min(times), max(times), _median_gap(times)] if times else []
                 fps = _rate_of_times(fps, n, span, s.time_base)
                 _check_not_cut(path, fmt, container.duration, end_s, fps)
             else:
@@ -121,29 +121,43 @@ def probe_video(path: str | Path) -> VideoInfo:
         raise GmvhError(path, f"unreadable or corrupt video ({ffmpeg_problem(exc)})") from None
 
 
+def _median_gap(times: list[int]) -> int:
+    """The median gap between frames' times (0: fewer than two)."""
+    ordered = sorted(times)
+    gaps = [b - a for a, b in itertools.pairwise(ordered) if b > a]
+    return int(np.median(gaps)) if gaps else 0
+
+
 def _first_last_times(container: Any, s: Any) -> list[int]:
-    """The first and last frames' times of stream `s` (its time base units), from a seek to
-    its last key frame and a demux of the packets after it (no decode); [] where not known."""
+    """Stream `s`'s first frame's time, its last's and the median gap between the frames of
+    its last key frame's group (its time base units), from a seek there and a demux of the
+    packets after it (no decode); [] where not known."""
     if s.start_time is None or not s.duration:
         return []
     try:
         container.seek(s.start_time + s.duration, stream=s, backward=True)
-        last = max((p.pts for p in container.demux(s) if p.size > 0 and p.pts is not None),
-                   default=None)  # fmt: skip
+        times = [int(p.pts) for p in container.demux(s) if p.size > 0 and p.pts is not None
+                 and p.pts >= s.start_time]  # fmt: skip
     except av.error.FFmpegError:
         return []
-    return [] if last is None else [int(s.start_time), int(last)]
+    return [int(s.start_time), max(times), _median_gap(times)] if times else []
 
 
 def _rate_of_times(fps: float, n: int, span: list[int], time_base: Any) -> float:
     """The frame rate of `n` frames from their first to their last frame's time, (n - 1)
-    over that span, where it is known; else `fps`, the container's average rate, which counts
-    the last frame's own duration too: a file remuxed with `ffmpeg -itsscale` (as gmvh's
-    slow-motion advice says) keeps that frame's old duration, and 240 fps read as 234.5, a
-    variable rate, every frame tracked. The container's rate is kept where the two agree."""
-    if n < 2 or len(span) != 2 or time_base is None or span[1] <= span[0]:
+    over that span, where it is known and the frames' own median gap agrees with it (within
+    1%); else `fps`, the container's average rate. That average counts the last frame's own
+    duration too: a file re-timed with `ffmpeg -itsscale` (as gmvh's slow-motion advice says)
+    keeps that frame's old duration, and 240 fps read as 234.5, a variable rate, every frame
+    tracked. (A file cut with `-ss T -c copy` keeps frames before the cut that its span does
+    not: its (n - 1) / span reads too high, and its frames' gap keeps the container's rate.)
+    The container's rate is kept where the two agree."""
+    if n < 2 or len(span) != 3 or time_base is None or span[1] <= span[0] or span[2] <= 0:
         return fps
     rate = (n - 1) / float((span[1] - span[0]) * time_base)
+    gap_rate = 1 / float(span[2] * time_base)
+    if abs(rate / gap_rate - 1) > 0.01:  # (the span holds other frames than the count's)
+        return fps
     return fps if fps > 0 and abs(rate / fps - 1) < 1e-4 else rate
 
 

@@ -159,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         # at start, `gmvh ... >&-`, where print does nothing)
         sys.stdout = NamedStdout(stdout)
     sigint = None  # (Python's own handler, put back after: a script's process goes on)
+    sigterm = signal.getsignal(signal.SIGTERM) if outer else None  # (_main sets it: put back)
     if outer and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         sigint = signal.signal(signal.SIGINT, interrupt)  # (a second one let pass: see there)
     try:
@@ -178,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout = stdout
         if sigint is not None:
             signal.signal(signal.SIGINT, sigint)
+        if sigterm is not None:
+            signal.signal(signal.SIGTERM, sigterm)
         if _DEPTH.n == 0:
             for handler, once in _ONCE:
                 handler.removeFilter(once)

@@ -280,7 +280,8 @@ COARSE_FRAMES = 3  # force samples further apart than this many frames are warne
 FIX_DROPOUT = "use the frames before or after it (`gmvh ingest --first-frame`, `--frames`)"
 
 
-LONG_RECORD = 100  # a record this many times the span, sampled coarser than its frames: a unit?
+LONG_RECORD = 100  # a record this many times the span, sampled coarser than its frames and
+# still covering it in a 1000 times finer unit: a clock read in too large a unit?
 _FINER = {"s": "ms", "ms": "us", "us": "ns"}  # the time unit a 1000 times finer clock writes
 
 
@@ -305,7 +306,9 @@ def check_sampling(
             if step >= 0.25 and time_unit == "s" else "")  # fmt: skip
     record = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     if (next_unit := _FINER.get(time_unit)) and step > frame_s > 0 and \
-            record > LONG_RECORD * (t1 - t0) > 0:  # fmt: skip
+            record > LONG_RECORD * (t1 - t0) > 0 and record / 1000 >= t1 - t0:  # fmt: skip
+        # (read in the finer unit it still covers the video: a 100 Hz log of a 10 min session
+        # for a 5 s drag at 240 fps does not, and is taken as seconds)
         # (a 10 kHz log in ms read as seconds: 0.1 s apart over 10,000 s, and a phase given
         # took its first 10 ms stretched over the drag, exit 0)
         raise GmvhError(where, f"the force record spans {record:.4g} s, {record / (t1 - t0):.0f} "

@@ -66,7 +66,8 @@ def section(args: argparse.Namespace) -> str:
     """The results section this run records: the paper's model and one with a motion path are
     both kept, and a run of another setup than the goals' (another preset, other clip counts,
     fewer or more epochs than the preset's) records beside them, named by what differs: a tiny
-    run to try the command replaced the GM15 numbers in bench/results.json and the README."""
+    run to try the command replaced the GM15 numbers in bench/results.json and the README.
+    The goals' setup is the README's command: `--threads 1`, the rows design, gmvh's malloc."""
     base = "train_motion_path" if args.motion_path else "train"
     parts = [base]
     if args.preset != "gm15":
@@ -75,6 +76,12 @@ def section(args: argparse.Namespace) -> str:
         parts.append(f"{args.train_clips}+{args.val_clips}clips")
     if args.epochs is not None and args.epochs != PRESETS[args.preset].get("epochs"):
         parts.append(f"{args.epochs}epochs")
+    if args.motion_path and args.motion_design != "rows":
+        parts.append(args.motion_design)
+    if args.threads != 1:  # (the README's numbers are of one thread: `--threads 1`)
+        parts.append(f"{args.threads}threads" if args.threads else "defaultthreads")
+    if args.default_malloc:
+        parts.append("defaultmalloc")
     return "_".join(parts)
 
 

@@ -167,10 +167,12 @@ def section(args: argparse.Namespace) -> str:
     parts = ["sim"]
     if args.preset != "gm15":
         parts.append(args.preset)
-    if args.material and list(args.material) != ["millet", "cassia_seed"]:
+    if args.material and sorted(args.material) != ["cassia_seed", "millet"]:
         parts.append("+".join(args.material))
     if args.convergence_beds != 3:
         parts.append(f"{args.convergence_beds}beds")
+    if getattr(args, "all_cores", False):
+        parts.append("allcores")
     return "_".join(parts)
 
 

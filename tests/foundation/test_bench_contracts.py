@@ -611,15 +611,17 @@ def test_bench_train_times_a_motion_path_in_a_section_of_its_own(
     from workbench import benchcmd
 
     args = _train_args(motion_path=4, motion_design="grid", results=tmp_path / "r.json")
-    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None}
+    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None,
+             "threads": 1}  # fmt: skip
     assert bench.section(_train_args(**goals, motion_path=4)) == "train_motion_path"
     assert bench.section(_train_args(**goals)) == "train"
     monkeypatch.setattr(sys, "argv", ["gmvh", "bench", "train", "--motion-path", "4"])
     assert benchcmd._runner("train", bench)(args) == 0
     assert (fake_training[0].motion_path, fake_training[0].motion_design) == (4, "grid")
     got = json.loads((tmp_path / "r.json").read_text())
-    assert list(got) == ["train_motion_path_tiny_10+5clips_2epochs"]
-    assert got["train_motion_path_tiny_10+5clips_2epochs"]["numbers"]["motion_path"] == "4 (grid)"
+    name = "train_motion_path_tiny_10+5clips_2epochs_grid_defaultthreads"
+    assert list(got) == [name]
+    assert got[name]["numbers"]["motion_path"] == "4 (grid)"
 
 
 def test_a_bench_of_another_setup_records_beside_the_goals_numbers() -> None:
@@ -629,8 +631,12 @@ def test_a_bench_of_another_setup_records_beside_the_goals_numbers() -> None:
     from gmvh_core.learn import bench
     from gmvh_core.tracking import bench as track_bench
 
-    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None}
+    goals = {"preset": "gm15", "train_clips": 800, "val_clips": 100, "epochs": None,
+             "threads": 1}  # fmt: skip
     assert bench.section(_train_args(**{**goals, "epochs": 60})) == "train"
+    assert bench.section(_train_args(**{**goals, "threads": 0})) == "train_defaultthreads"
+    assert bench.section(_train_args(**{**goals, "default_malloc": True})) == \
+        "train_defaultmalloc"  # fmt: skip
     assert bench.section(_train_args(**{**goals, "epochs": 5})) == "train_5epochs"
     assert bench.section(_train_args(**{**goals, "preset": "demo"})) == "train_demo"
     assert bench.section(_train_args(**{**goals, "train_clips": 80})) == "train_80+100clips"
@@ -647,6 +653,9 @@ def test_a_bench_of_another_setup_records_beside_the_goals_numbers() -> None:
     assert sim_bench.section(argparse.Namespace(**sim_goals)) == "sim"
     tiny = {**sim_goals, "preset": "tiny", "material": ["sand"], "convergence_beds": 0}
     assert sim_bench.section(argparse.Namespace(**tiny)) == "sim_tiny_sand_0beds"
+    swapped = {**sim_goals, "material": ["cassia_seed", "millet"]}  # (the default pair)
+    assert sim_bench.section(argparse.Namespace(**swapped)) == "sim"
+    assert sim_bench.section(argparse.Namespace(**sim_goals, all_cores=True)) == "sim_allcores"
 
 
 def test_the_row_design_of_the_motion_path_costs_less_than_the_grid() -> None:

@@ -14,18 +14,33 @@ import pytest
 from workbench import cli
 
 
-def test_sigterm_becomes_an_interrupt(capsys: pytest.CaptureFixture[str]) -> None:
+def test_sigterm_becomes_an_interrupt(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """During a command SIGTERM raises an interrupt; after it the process's own handlers are
+    back (a script that called main() kept gmvh's SIGTERM handler: found by a review)."""
+    from gmvh_core.errors import TERMINATED, new_command_signals
+
     before = signal.getsignal(signal.SIGTERM)
+    during: list[object] = []
+    materials = cli.build_parser
+
+    def watched() -> object:
+        during.append(signal.getsignal(signal.SIGTERM))
+        return materials()
+
+    monkeypatch.setattr(cli, "build_parser", watched)
     try:
         assert cli.main(["materials"]) == 0
-        assert signal.getsignal(signal.SIGTERM) is cli.terminate
+        assert during == [cli.terminate]
+        assert signal.getsignal(signal.SIGTERM) is before
+        new_command_signals()
         with pytest.raises(KeyboardInterrupt):
             cli.terminate(signal.SIGTERM, None)
     finally:
         signal.signal(signal.SIGTERM, before)
-        from gmvh_core.errors import TERMINATED
-
         TERMINATED.clear()  # (the handler's flag: of this process's command, not of others)
+        new_command_signals()
     assert "materials from" in capsys.readouterr().out
 
 

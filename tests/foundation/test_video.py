@@ -354,3 +354,17 @@ def test_a_seek_to_a_later_frame_gives_the_frames_a_full_decode_gives(
         assert all(np.array_equal(a, b) for a, b in zip(full, sought, strict=True)), (start, stop)
     if not name.endswith(".avi"):  # (each start reached by a seek, none decoded from 0)
         assert len(seeks) == 6 and "landed past it" not in caplog.text
+
+
+def test_the_frame_rate_from_frame_times_is_taken_only_where_their_gaps_agree() -> None:
+    """(n - 1) over the first to last frame's time is the rate where the frames' own median
+    gap says the same (a file re-timed by -itsscale: its container's average counts the last
+    frame's old duration); a file cut with `-ss T -c copy` counts frames before the cut that
+    its span does not hold, and keeps the container's rate (found by a review: 41.5 for 30)."""
+    from gmvh_core.video import _rate_of_times
+
+    tb = Fraction(1, 15360)
+    assert _rate_of_times(234.53, 300, [0, 299 * 64, 64], tb) == pytest.approx(240.0)
+    assert _rate_of_times(30.0, 120, [0, 85 * 512, 512], tb) == 30.0  # (35 frames not in it)
+    assert _rate_of_times(30.0, 300, [0, 299 * 512, 512], tb) == 30.0  # (they agree: its own)
+    assert _rate_of_times(30.0, 300, [], tb) == 30.0

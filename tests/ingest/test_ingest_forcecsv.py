@@ -390,3 +390,20 @@ def test_thousands_marks_in_a_decimal_comma_file(caplog: pytest.LogCaptureFixtur
     assert np.allclose(parse_columns_csv(times, "t.csv", mapping).fx_n, [0.013, 0.014])
     points = "t;F;G\n0.0;85.747;1\n0.1;86.001;1\n"  # (decimal points throughout: as written)
     assert np.allclose(parse_columns_csv(points, "p.csv", mapping).fx_n, [85.747, 86.001])
+
+
+def test_a_long_coarse_record_that_a_finer_unit_would_not_fit_is_taken_as_seconds() -> None:
+    """Found by a review: a 100 Hz log of a 10 min session for a 5 s drag filmed at 240 fps
+    was refused as a clock in ms, which would make it 0.6 s long; a 10 kHz log in ms read as
+    seconds still is."""
+    from gmvh_core.ingest.core import check_sampling
+    from gmvh_core.recording import Force
+
+    t = np.arange(0, 600, 0.01)
+    session = Force(t_s=t, fx_n=np.ones_like(t), fy_n=np.zeros_like(t))
+    note: dict[str, float] = {}
+    check_sampling(session, Path("f.csv"), 100.0, 105.0, 1 / 240, note)
+    assert note["sample_step_s"] == pytest.approx(0.01)
+    ms = Force(t_s=t * 10, fx_n=np.ones_like(t), fy_n=np.zeros_like(t))  # (10 kHz, in ms)
+    with pytest.raises(GmvhError, match=r"is its time column in ms \(--time-unit ms\)"):
+        check_sampling(ms, Path("f.csv"), 100.0, 105.0, 1 / 240, {})
