@@ -354,23 +354,12 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
 
 # a unit as an instrument's export writes it after a column's name: "Fx (lbf)", "Fx [N]"
 BRACKETED_UNIT = re.compile(r"[(\[]\s*([A-Za-zµμ]+)\s*[)\]]\s*$")
-EXACT_UNITS = {
-    "N": "N",
-    "mN": "mN",
-    "kN": "kN",
-    "gf": "gf",
-    "kgf": "kgf",
-    "lbf": "lbf",
-    "s": "s",
-    "ms": "ms",
-    "us": "us",
-    "ns": "ns",
-}  # (in their own case: not MN)
-UNIT_WORDS = {  # (lower case) -> the unit's name here
+UNITS = (*FORCE_UNITS, *TIME_UNITS)  # a bracketed word in its own case (mN, kN: not MN)
+UNIT_WORDS = {  # (lower case) -> the unit's name here: the units whose case does not matter
+    **{u: u for u in UNITS if u == u.lower()},
     "n": "N", "newton": "N", "newtons": "N", "g": "gf", "kg": "kgf", "lb": "lbf", "lbs": "lbf",
-    "gf": "gf", "kgf": "kgf", "lbf": "lbf", "s": "s", "sec": "s", "secs": "s",
-    "seconds": "s", "ms": "ms", "msec": "ms", "us": "us", "µs": "us", "μs": "us",
-    "usec": "us", "ns": "ns", "nsec": "ns",
+    "sec": "s", "secs": "s", "seconds": "s", "msec": "ms", "µs": "us", "μs": "us",
+    "usec": "us", "nsec": "ns",
 }  # fmt: skip
 
 
@@ -380,7 +369,7 @@ def header_unit(name: str) -> str | None:
     of gmvh's column names are read in the unit given.)"""
     if found := BRACKETED_UNIT.search(name):
         word = found.group(1)
-        return EXACT_UNITS.get(word) or UNIT_WORDS.get(word.lower())
+        return word if word in UNITS else UNIT_WORDS.get(word.lower())
     return None
 
 

@@ -303,7 +303,7 @@ def test_a_checkpoint_copied_from_another_run_is_refused(
             batch_size=4,
             epochs=1,
             seed=7,
-        ),  # fmt: skip
+        ),
         tmp_path / "other",
     )
     out = _copy(run, tmp_path / "copy")
