@@ -156,8 +156,9 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fy-col", default="fy_n", help="--force's vertical force column")
     p.add_argument("--force-col", help="--force's resultant-force column instead of fx/fy")
     p.add_argument(
-        "--force-offset-s", type=finite_float(-MAX_TIME_S, high=MAX_TIME_S), default=0.0,
-        help="raw video: the force time of its frame 0 (as gmvh ingest)",
+        "--force-offset-s", type=finite_float(-MAX_TIME_S, high=MAX_TIME_S), default=None,
+        help="the force time of the video's frame 0: a raw video's (as gmvh ingest; default "
+        "0), or a clip folder's --force recorded on another clock (default: the clip's own)",
     )  # fmt: skip
     p.add_argument(
         "--tare-s", type=finite_float(0.0), default=0.0,

@@ -62,7 +62,9 @@ class EstimateConfig:
     fx_col: str = "fx_n"
     fy_col: str = "fy_n"
     force_col: str | None = None  # a resultant-force column instead of fx/fy
-    force_offset_s: float = 0.0  # raw video: force time (s) of its frame 0, as gmvh ingest's
+    # the force time (s) of the video's frame 0: a raw video's, as gmvh ingest's (None: 0); a
+    # clip folder's --force recorded on another clock than its meta.json's (None: the same)
+    force_offset_s: float | None = None
     tare_s: float = 0.0  # zero --force on its first tare_s seconds, as gmvh ingest's (0: not)
     video_only: bool = False  # leave a clip folder's own force.csv out of the OOD score too
     roi: list[int] | None = None  # tracking ROI X,Y,W,H (source pixels of a raw video)
@@ -107,6 +109,9 @@ class EstimateConfig:
                             f"clip's own), not {self.depth_m!r}")  # fmt: skip
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise GmvhError(None, f"seed must be an integer, not {self.seed!r}")
+        if self.force_offset_s is not None and not finite_number(self.force_offset_s):
+            raise GmvhError(None, f"force_offset_s must be a finite number of seconds (or None: "
+                            f"the video's own clock), not {self.force_offset_s!r}")  # fmt: skip
 
 
 PHASE_MIN_FORCE_SAMPLES = 5  # a --force over a clip folder's phase: fewer are no drag's
@@ -227,7 +232,7 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
     icfg = IngestConfig(
         video=cfg.video, material=name, out=tmp / "data", force=cfg.force,
         mapping=force_columns(cfg),
-        force_offset_s=cfg.force_offset_s, tare_s=cfg.tare_s,
+        force_offset_s=cfg.force_offset_s or 0.0, tare_s=cfg.tare_s,
         clip_id="query", catalog=query_catalog(tmp, name),
         entry_edge=cfg.entry_edge or IngestConfig.entry_edge, roi=cfg.roi, depth_m=cfg.depth_m,
         phase_start_s=cfg.phase_start_s, phase_end_s=cfg.phase_end_s,
@@ -281,9 +286,6 @@ def resolve_clip(
             raise GmvhError(v, "--material is for a raw video; this clip's meta.json names it")
         if cfg.entry_edge is not None:
             raise GmvhError(v, "--entry-edge is for a raw video; this clip's meta.json gives it")
-        if cfg.force_offset_s != 0.0:
-            raise GmvhError(v, "--force-offset-s is for a raw video; a clip's --force is read "
-                            "on its meta.json's times")  # fmt: skip
         if cfg.max_side is not None:
             raise GmvhError(v, "--max-side is for a raw video; a clip folder is tracked at the "
                             "size it was ingested at")  # fmt: skip
@@ -451,10 +453,21 @@ def phase_force_curve(
     try:
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
-        hint = f" (its times read as {cfg.time_unit}: check --time-unit)"
+        hint = (f" (its times read as {cfg.time_unit}: check --time-unit, and --force-offset-s "
+                "T where it was recorded on another clock, T the force time of the video's "
+                "frame 0)")  # fmt: skip
         raise GmvhError(cfg.force, exc.problem + hint) from None
     _check_phase_sampling(force, cfg.force, clip.meta, cfg.time_unit)
     return f, "--force"
+
+
+def on_clip_clock(force: Force, clip: Clip, offset_s: float | None) -> Force:
+    """A clip folder's --force on the clip's own clock (its meta.json's times): `offset_s`,
+    the force time of the video's frame 0, goes where meta.json puts that frame
+    (`video_start_s`); None leaves the force's times as they are."""
+    if offset_s is None:
+        return force
+    return replace(force, t_s=force.t_s + (clip.meta.video_start_s - offset_s))
 
 
 def _check_phase_sampling(force: Force, where: Path, meta: Any, time_unit: str = "s") -> None:
@@ -682,6 +695,8 @@ def estimate(
         try:
             side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None
             clip, ingested = resolve_clip(cfg, Path(tmp), side)
+            if force_csv is not None and not ingested:
+                force_csv = on_clip_clock(force_csv, clip, cfg.force_offset_s)
             phase = phase_note(clip, cfg, ingested)
             # (before tracking: a --force on another clock or without --depth-m fails at once)
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,

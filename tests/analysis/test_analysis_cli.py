@@ -924,9 +924,19 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
         moved["force_mean_n"])  # fmt: skip
     assert main([*base, "--time-col", "time_ms", *phase]) == 2  # (no --force to describe)
     assert "the column flags describe --force; give --force too" in capsys.readouterr().err
-    assert main([*base[:3], str(clip), "--force", str(clip / "force.csv"), "--force-offset-s",
-                 "1.0"]) == 2  # a clip keeps its times  # fmt: skip
-    assert "--force-offset-s is for a raw video" in capsys.readouterr().err
+    # a clip folder's --force on another clock (the log 1.25 s ahead): --force-offset-s puts
+    # it on the clip's own (it was refused: the sweep's "only --time-unit is suggested")
+    folder = [*base[:3], str(clip), "--bootstrap", "20", "--depth-m", "0.03", "--json"]
+    assert main([*folder, "--force", str(clip / "force.csv")]) == 0
+    own = json.loads(capsys.readouterr().out)
+    ahead = [*folder, "--force", str(tmp_path / "shifted.csv"), "--time-unit", "ms",
+             "--force-unit", "mN"]  # fmt: skip
+    assert main(ahead) == 2
+    err = capsys.readouterr().err
+    assert "check --time-unit, and --force-offset-s T where it was recorded on another" in err
+    assert main([*ahead, "--force-offset-s", "1.25"]) == 0
+    assert json.loads(capsys.readouterr().out)["force_mean_n"] == pytest.approx(
+        own["force_mean_n"], rel=1e-3)  # fmt: skip
     assert main([*base, "--force-offset-s", "1.0", *phase]) == 2  # (it moved the phase's
     # clock, with no force to line up: as ingest refuses it; found by a QA sweep)
     assert "--force-offset-s and the column flags describe --force; give --force too" in (

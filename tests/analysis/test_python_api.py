@@ -68,6 +68,10 @@ def test_configs_take_str_paths_and_check_their_values(tmp_path: Path) -> None:
     for bad in (0, True, 1, 19):  # (1 draw gave [1.196, 1.196] around an estimate of 0.979)
         with pytest.raises(GmvhError, match="n_bootstrap must be an integer >= 20"):
             EstimateConfig(video=tmp_path, n_bootstrap=bad)
+    for bad_offset in (float("nan"), "1.0", True):  # (NaN moved every force time to NaN)
+        with pytest.raises(GmvhError, match="force_offset_s must be a finite number"):
+            EstimateConfig(video=tmp_path, force_offset_s=bad_offset)  # type: ignore[arg-type]
+    assert EstimateConfig(video=tmp_path, force_offset_s=-2).force_offset_s == -2
 
 
 def test_an_estimator_of_another_run_is_refused(tiny_run: TinyRun, tmp_path: Path) -> None:
