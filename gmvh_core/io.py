@@ -277,9 +277,25 @@ def _made_in(final: Path, make: Callable[[], T]) -> T:
     raise GmvhError(final.parent, f"folder not writable ({why}")
 
 
+NAME_MAX = 255  # bytes of one file name (Linux's file systems, macOS's)
+RANDOM_CHARS = 8  # tempfile's random part of a name
+
+
+def temp_prefix(name: str, suffix: str) -> str:
+    """tempfile's prefix for a temporary beside the file or folder `name`: `.NAME.`, NAME cut
+    so that the temporary's whole name (`suffix` and the random part more) fits NAME_MAX
+    bytes. (A 250-byte --out name was refused "File name too long" after all the work, its
+    temporary's name being 14 bytes longer.)"""
+    room = NAME_MAX - 2 - RANDOM_CHARS - len(os.fsencode(suffix))
+    while len(os.fsencode(name)) > room:
+        name = name[:-1]
+    return f".{name}."
+
+
 def _tmp_name(path: Path) -> Path:
     def make() -> tuple[int, str]:
-        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        prefix = temp_prefix(path.name, ".tmp")
+        return tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=path.parent)
 
     fd, name = _made_in(path, make)
     try:  # mkstemp makes the file owner-only: give it the mode any new file gets
@@ -349,7 +365,10 @@ def atomic_group() -> Iterator[None]:
 
 
 def atomic_write_text(path: str | Path, text: str, mode: int | None = None) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"), mode)
+    """`text` as UTF-8. A path's bytes that are not UTF-8 (Python holds them as surrogates,
+    as os.fsdecode made them) are written back as they were: an estimates.csv naming a video
+    under such a folder failed with a traceback after all the work."""
+    return atomic_write_bytes(path, text.encode("utf-8", "surrogateescape"), mode)
 
 
 def atomic_write_json(path: str | Path, obj: Any, mode: int | None = None) -> Path:
@@ -427,7 +446,9 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     tmp = Path(
         _made_in(
             final,
-            lambda: tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent),
+            lambda: tempfile.mkdtemp(
+                prefix=temp_prefix(final.name, ".partial"), suffix=".partial", dir=final.parent
+            ),
         )  # fmt: skip
     )
     try:
@@ -435,7 +456,8 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
             tmp.chmod(folder_mode(final.parent))  # (mkdtemp's is owner-only)
             yield tmp
             if final.exists():
-                old = final.with_name(f".{final.name}.old-{os.getpid()}")
+                old_suffix = f"old-{os.getpid()}"
+                old = final.with_name(temp_prefix(final.name, old_suffix) + old_suffix)
                 os.replace(final, old)
                 os.replace(tmp, final)
                 shutil.rmtree(old, ignore_errors=True)
@@ -555,12 +577,40 @@ def json_loads(text: str) -> Any:
         raise ValueError("nested too deeply") from None
 
 
+def special_file(path: str | Path) -> str | None:
+    """What `path` is where it is there but neither a regular file nor a folder: "a named
+    pipe (FIFO)", "a socket" or "a device" (reading a FIFO waits for a writer forever: a FIFO
+    as a clip's meta.json hung `gmvh track` until it was killed); else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a named pipe (FIFO)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return None
+
+
+def check_regular(path: str | Path, what: str = "file") -> None:
+    """A GmvhError naming `path` where it is a special file (`special_file`), before it is
+    read: "a named pipe (FIFO), not a video file"."""
+    from gmvh_core.errors import GmvhError
+
+    kind = special_file(path)
+    if kind is not None:
+        raise GmvhError(path, f"{kind}, not a {what}")
+
+
 def read_json(path: str | Path) -> Any:
     """Read a JSON file (a byte-order mark first is skipped, as Windows editors save one),
     raising GmvhError naming the file on any problem."""
     from gmvh_core.errors import GmvhError
 
     path = Path(path)
+    check_regular(path, "JSON file")
     try:
         return json_loads(path.read_text(encoding="utf-8-sig"))
     except FileNotFoundError:
@@ -591,7 +641,7 @@ def _lock_file(folder: str | Path, part: str = "") -> Path:
     import hashlib
 
     where = str(Path(folder).resolve()) + (f"::{part}" if part else "")
-    return lock_folder() / f"{hashlib.sha1(where.encode()).hexdigest()[:16]}.lock"
+    return lock_folder() / f"{hashlib.sha1(os.fsencode(where)).hexdigest()[:16]}.lock"
 
 
 def _holder(handle: Any) -> str:

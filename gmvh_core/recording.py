@@ -7,6 +7,7 @@ import io
 import json
 import logging
 import math
+import os
 import shutil
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -23,6 +24,7 @@ from gmvh_core.io import (
     atomic_save_npz,
     atomic_write_json,
     atomic_write_text,
+    check_regular,
     decimal,
     json_loads,
     npz_problem,
@@ -364,6 +366,7 @@ class Clip:
     def load_force(self) -> Force:
         if not self.meta.has_force:
             raise GmvhError(self.path, "clip has no force recording (video only)")
+        check_regular(self.force_path, "force file")
         try:
             text = self.force_path.read_text(encoding="utf-8")
         except FileNotFoundError:
@@ -424,6 +427,7 @@ def load_clip(path: str | Path, check_video: bool = True) -> Clip:
     meta = ClipMeta.from_json(read_json(path / META_NAME), path / META_NAME)
     clip = Clip(path=path, meta=meta)
     if meta.has_force and not clip.force_path.is_file():
+        check_regular(clip.force_path, "force file")
         raise GmvhError(clip.force_path, "file not found (meta.json says has_force)")
     if check_video:
         check_video_of(clip)
@@ -616,8 +620,9 @@ def clip_identity(clip_dir: Path) -> str:
 
     h = hashlib.sha256()
     try:
+        check_regular(clip_dir / META_NAME)  # (a FIFO's read waits forever)
         meta = json_loads((clip_dir / META_NAME).read_text(encoding="utf-8-sig"))
-    except (OSError, ValueError):  # (a BOM, as an editor saves it, is none)
+    except (OSError, ValueError, GmvhError):  # (a BOM, as an editor saves it, is none)
         meta = None
     h.update(json.dumps(meta_of_recording(meta), sort_keys=True).encode())
     for name in (FORCE_NAME, VIDEO_NAME):
@@ -651,6 +656,7 @@ def load_dataset(
     if not root.is_dir():
         raise GmvhError(root, "data set folder not found")
     marker = root / DATASET_NAME
+    check_regular(marker)
     if not marker.is_file():
         raise GmvhError(root, f"not a gmvh data set (no {DATASET_NAME})")
     check_dataset_version(marker)
@@ -683,9 +689,27 @@ def load_dataset(
             "%s: %d clip folder(s) without %s skipped (%s%s)", root, len(bare), META_NAME,
             bare[0].relative_to(root), ", ..." if len(bare) > 1 else "",
         )  # fmt: skip
+    if dangling := dangling_links(root):
+        log.warning(
+            "%s: %d link(s) to nothing skipped (%s -> %s%s): a drive not mounted, or a folder "
+            "moved? Their clips are not read", root, len(dangling),
+            dangling[0].relative_to(root), os.readlink(dangling[0]),
+            ", ..." if len(dangling) > 1 else "",
+        )  # fmt: skip
     if not clips:
         raise GmvhError(root, "data set holds no clips")
     return Dataset(root=root, clips=clips)
+
+
+def dangling_links(root: Path) -> list[Path]:
+    """The material and clip folders of `root` that are symbolic links to nothing, sorted: a
+    data set's material linked to a drive not mounted read as one without it (track, train
+    and estimate went on over the other materials, exit 0, without a word)."""
+    out = []
+    for p in sorted([*root.glob("*"), *root.glob("*/*")]):
+        if p.is_symlink() and not p.exists() and not p.name.startswith("."):
+            out.append(p)
+    return out
 
 
 def unfinished_mark(root: str | Path) -> tuple[set[str], set[str]]:

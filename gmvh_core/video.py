@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from gmvh_core.errors import GmvhError
+from gmvh_core.io import check_regular, special_file
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,7 @@ def probe_video(path: str | Path) -> VideoInfo:
     path = Path(path)
     if path.is_dir():
         raise GmvhError(path, "is a folder, not a video file")
+    check_regular(path, "video file")
     if not path.is_file():
         raise GmvhError(path, "video file not found")
     if path.stat().st_size == 0:
@@ -311,6 +313,7 @@ def iter_frames(
     """Decode frames `start <= i < stop` as RGB (H x W x 3) or gray (H x W) uint8 arrays; with
     `step` > 1 only every step-th of them from `start` (the others are decoded, not converted)."""
     path = Path(path)
+    check_regular(path, "video file")
     if not path.is_file():
         raise GmvhError(path, "video file not found")
     if start < 0 or step < 1:  # (a negative start
@@ -332,6 +335,8 @@ def video_damage(path: str | Path) -> str | None:
     frames garbled: FFmpeg marks such frames corrupt); None when every frame decodes clean.
     (Each frame's own mark: FFmpeg's log is the process's, and another thread may decode.)"""
     path = Path(path)
+    if (kind := special_file(path)) is not None:
+        return f"{kind}, not a video file"
     if not path.is_file():
         return "video file not found"
     frames = corrupt = 0

@@ -21,7 +21,7 @@ from typing import Any, TypeVar, cast
 from gmvh_core.analysis.known import SESSION_READS_VERSIONS, check_session_version
 from gmvh_core.catalog import NAME_RE as MATERIAL_NAME_RE
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import atomic_write_json, read_json, short
+from gmvh_core.io import atomic_write_json, read_json, short, temp_prefix
 from gmvh_core.recording import check_roi
 from workbench.sources import (
     DENSITY_CLASSES,
@@ -236,7 +236,7 @@ def _file_lock(path: Path) -> Iterator[None]:
     locks) none is held, and the check alone guards the file, as before."""
     from gmvh_core.io import flock_within
 
-    lock = path.with_name(f".{path.name}.lock")
+    lock = path.with_name(temp_prefix(path.name, "lock") + "lock")
     f = None
     for mode in ("a", "r"):  # (another user's lock file in a shared folder: read-only will do)
         try:

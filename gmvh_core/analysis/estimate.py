@@ -33,6 +33,7 @@ from gmvh_core.analysis.calibrate import CALIBRATION_NAME, Calibration, Calibrat
 from gmvh_core.analysis.ood import OodScore
 from gmvh_core.errors import GmvhError
 from gmvh_core.fields import finite_number, paths_as_given
+from gmvh_core.io import check_regular
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP
 from gmvh_core.recording import (
     DATASET_NAME,
@@ -273,6 +274,8 @@ def resolve_clip(
         raise GmvhError(v, "a data set folder: estimate its clips (`gmvh estimate RUN "
                         "--video DATA`; in Python estimate_many(RUN, cfg, "
                         "estimate_inputs([DATA])))")  # fmt: skip
+    if v.is_dir():
+        check_regular(v / META_NAME)
     if v.is_dir() and not (v / META_NAME).is_file():
         raise GmvhError(
             v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>), a "

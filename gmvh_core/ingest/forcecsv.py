@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import decimal, short
+from gmvh_core.io import check_regular, decimal, short
 from gmvh_core.recording import Force, check_force_range, check_time_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # (ns: ROS `rostopic echo -p`)
@@ -75,6 +75,7 @@ class WideDrag:
 
 def read_text(path: str | Path) -> str:
     path = Path(path)
+    check_regular(path, "force file")
     try:
         return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:

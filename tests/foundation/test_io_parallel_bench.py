@@ -835,3 +835,30 @@ def test_a_killed_commands_scratch_folder_is_removed_by_the_next(
         assert Path(made).is_dir() and Path(made).name.startswith(f"gmvh-ingest-{os.getpid()}-")
         assert not dead.exists() and living.is_dir() and other.is_dir()
     assert not Path(made).exists()
+
+
+def test_names_of_255_bytes_and_names_that_are_not_utf8_are_written(tmp_path: Path) -> None:
+    """A QA sweep: a 251-byte `--out x.csv` (valid: 255 bytes) was refused "File name too long"
+    after the work, its temporary's name being 14 bytes longer; a folder named with a byte
+    that is not UTF-8 gave a UnicodeEncodeError traceback from the lock's file name, and an
+    estimates.csv naming a video under it another from the writer."""
+    import os
+
+    from gmvh_core.io import atomic_dir, atomic_write_text, writing
+
+    long = tmp_path / ("y" * 251 + ".csv")
+    atomic_write_text(long, "a\n")
+    assert long.read_text() == "a\n"
+    with atomic_dir(tmp_path / ("p" * 255)) as folder:
+        (folder / "x").write_text("1")
+    atomic_write_text(long, "b\n")  # (a second write replaces the first)
+    with atomic_dir(tmp_path / ("p" * 255)) as folder:  # (the old folder is moved aside first)
+        (folder / "x").write_text("2")
+    assert long.read_text() == "b\n" and (tmp_path / ("p" * 255) / "x").read_text() == "2"
+    odd = Path(os.fsdecode(os.fsencode(tmp_path) + b"/D\xfe"))
+    with writing(odd, "gmvh estimate"):
+        atomic_write_text(odd / "e.csv", f"{odd}/c000\n")
+    raw = os.fsencode(odd) + b"/e.csv"
+    with open(raw, "rb") as f:
+        assert f.read() == os.fsencode(odd) + b"/c000\n"  # the path's own bytes
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []

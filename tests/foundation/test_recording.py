@@ -254,3 +254,45 @@ def test_same_recordings_tells_a_copy_from_another_data_set(data: Path, tmp_path
     shutil.copytree(data, redone)
     write_clip(redone, _meta(), [f // 3 for f in _frames()], _force())  # another video only
     assert not same_recordings(data, redone)
+
+
+def test_a_named_pipe_in_place_of_a_file_is_refused_not_read(data: Path) -> None:
+    """A QA sweep: a FIFO as a clip's meta.json hung `gmvh track`, `simulate` and `train` until
+    they were killed (a FIFO's read waits for a writer), and a FIFO video or force.csv was
+    "file not found". Each is now named for what it is, before it is read."""
+    import os
+
+    from gmvh_core.ingest.forcecsv import read_text
+    from gmvh_core.video import iter_frames, probe_video, video_damage
+
+    clip = data / "sand" / "c000"
+    os.mkfifo(data / "pipe.mp4")
+    for call in (probe_video, lambda p: next(iter_frames(p))):
+        with pytest.raises(GmvhError, match="a named pipe \\(FIFO\\), not a video file"):
+            call(data / "pipe.mp4")
+    assert video_damage(data / "pipe.mp4") == "a named pipe (FIFO), not a video file"
+    with pytest.raises(GmvhError, match="pipe.mp4: a named pipe \\(FIFO\\), not a force file"):
+        read_text(data / "pipe.mp4")
+    (clip / "force.csv").unlink()
+    os.mkfifo(clip / "force.csv")
+    with pytest.raises(GmvhError, match="force.csv: a named pipe \\(FIFO\\), not a force file"):
+        load_clip(clip, check_video=False)
+    (clip / "force.csv").unlink()
+    (clip / "meta.json").rename(clip / "meta.kept")
+    os.mkfifo(clip / "meta.json")
+    with pytest.raises(GmvhError, match="meta.json: a named pipe \\(FIFO\\), not a JSON file"):
+        load_dataset(data)
+
+
+def test_a_link_to_nothing_in_a_data_set_is_said(data: Path, tmp_path: Path, caplog) -> None:
+    """A QA sweep: a material linked to a drive not mounted (or a clip linked to a folder
+    since moved) read as a data set without it, exit 0, without a word."""
+    write_clip(data, _meta(material="rice", clip_id="c000"), _frames(), _force())
+    (data / "rice").rename(tmp_path / "elsewhere")
+    (data / "rice").symlink_to(tmp_path / "unmounted" / "rice")
+    (data / "sand" / "c001").symlink_to(tmp_path / "gone")
+    with caplog.at_level("WARNING"):
+        clips = load_dataset(data).clips
+    assert [c.key for c in clips] == ["sand/c000"]
+    assert "2 link(s) to nothing skipped (rice -> " in caplog.text
+    assert "a drive not mounted, or a folder moved?" in caplog.text
