@@ -572,11 +572,12 @@ def _train(
     if cfg.model == "points":
         cfg.input_shape = list(data["train"].x.shape[1:])
     rank, _ = world()
+    saved: Callable[[], None] | None = None
     if rank == 0:
         done = resume and _stays_finished(cfg, out)
         if done:  # nothing to train: config.json keeps the epochs it trained to (a moved run's
             follow_move(out, cfg)  # paths are followed)
-        else:
+        elif not resume:
             atomic_write_json(out / CONFIG_NAME, cfg.to_json())
         if cfg.model == "points" and (not resume or not (out / INPUTS_NAME).is_file()):
             record_inputs(out, cfg.data, cfg.tracks, split.train)  # (estimate needs them)
@@ -584,11 +585,16 @@ def _train(
             split.save(out / SPLIT_NAME)
             record_clips(out, cfg.data, [*split.train, *split.val, *split.test, *split.unseen])
             atomic_write_json(out / PROV_NAME, {**provenance(), **world_note()})
-        elif not done:  # each resume that trains records its own code and command beside the
-            # first run's
+        elif not done:  # each resume that trains records its own config, code and command
+            # beside the first run's, once it has saved an epoch: one that failed before (a
+            # full disk) said `epochs` 6 and "resumed" of a run still finished after 3
             now = {**provenance(), **world_note()}
-            atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, now))
-    fit(cfg, data, out, callbacks, resume)
+
+            def saved() -> None:
+                atomic_write_json(out / CONFIG_NAME, cfg.to_json())
+                atomic_write_json(out / PROV_NAME, _with_resume(out / PROV_NAME, now))
+
+    fit(cfg, data, out, callbacks, resume, saved)
     if rank == 0 and resume:
         from gmvh_core.learn.evaluate import stale_results
 
@@ -648,8 +654,10 @@ def fit(
     out: Path,
     callbacks: Sequence[Callable[[EpochInfo], None]] = (),
     resume: bool = False,
+    saved: Callable[[], None] | None = None,
 ) -> TrainState:
-    """The epoch loop: Adam, MSE (cross-entropy for the classifier), early stopping."""
+    """The epoch loop: Adam, MSE (cross-entropy for the classifier), early stopping. `saved`
+    is called once, after the first epoch this call writes (rank 0)."""
     keep_freed_memory()  # each step's activations reuse the last step's pages
     rank, size = world()
     classes = sorted(set(data["train"].materials))
@@ -687,12 +695,17 @@ def fit(
                 if rank == 0:  # last.pt, the last finite epoch, marked finished and diverged
                     _restore(cfg, out, model, opt)
                     _write_epoch(out, model, opt, st, cfg, norm, classes, False)
+                    if saved is not None:
+                        saved()
                 break
             _update(st, epoch, train_loss, val_loss, time.perf_counter() - t0, cfg)
             bar.update(1)
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
             if rank == 0:
                 _write_epoch(out, model, opt, st, cfg, norm, classes, st.best_epoch == st.epoch)
+                if saved is not None:
+                    saved()
+                    saved = None
                 if callbacks:
                     info = _epoch_info(cfg, model, data, forces, epoch, train_loss, val_loss)
                     for cb in callbacks:

@@ -234,6 +234,33 @@ def test_resume_is_bit_for_bit(
     assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
 
 
+def test_a_resume_that_saves_no_epoch_leaves_the_runs_records(
+    tiny: Tiny, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A QA sweep: `train --resume --epochs 6` on a full disk failed at its first checkpoint,
+    exit 2, but config.json already said 6 epochs and provenance.json "resumed", of a run
+    still finished after 3 (a plain --resume then said "already finished after 3 epochs").
+    Those records are written once the resume has saved an epoch."""
+    import errno
+
+    import gmvh_core.learn.train as train
+
+    out = train_run(_cfg(tiny, epochs=2, patience=10), tmp_path / "run")
+    kept = {n: (out / n).read_bytes() for n in ("config.json", "provenance.json")}
+
+    def full(path: Path, *args: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    with monkeypatch.context() as m:
+        m.setattr(train, "save_checkpoint", full)
+        with pytest.raises(OSError, match="No space left"):
+            train_run(_cfg(tiny, epochs=4, patience=10), out, resume=True)
+    assert {n: (out / n).read_bytes() for n in kept} == kept
+    train_run(_cfg(tiny, epochs=4, patience=10), out, resume=True)
+    assert json.loads((out / "config.json").read_text())["epochs"] == 4
+    assert len(json.loads((out / "provenance.json").read_text())["resumed"]) == 1
+
+
 def test_resume_of_a_stopped_run_trains_nothing(
     tiny: Tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
