@@ -151,6 +151,7 @@ def feed_file(h: Any, path: Path) -> None:
     """Feed a file's bytes to the hash `h`, 1 MiB at a time; GmvhError naming it if unreadable."""
     from gmvh_core.errors import GmvhError
 
+    check_regular(path)  # (a FIFO video.mp4 hung a repeat `gmvh track` and `gmvh train` here)
     try:
         with open(path, "rb") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
@@ -596,7 +597,8 @@ def special_file(path: str | Path) -> str | None:
 
 def check_regular(path: str | Path, what: str = "file") -> None:
     """A GmvhError naming `path` where it is a special file (`special_file`), before it is
-    read: "a named pipe (FIFO), not a video file"."""
+    read: "a named pipe (FIFO), not a video file". For the files gmvh finds in a folder (a
+    clip's, a run's): a file the user names may come through a pipe (`--force <(...)`)."""
     from gmvh_core.errors import GmvhError
 
     kind = special_file(path)
@@ -604,13 +606,16 @@ def check_regular(path: str | Path, what: str = "file") -> None:
         raise GmvhError(path, f"{kind}, not a {what}")
 
 
-def read_json(path: str | Path) -> Any:
+def read_json(path: str | Path, pipe_ok: bool = False) -> Any:
     """Read a JSON file (a byte-order mark first is skipped, as Windows editors save one),
-    raising GmvhError naming the file on any problem."""
+    raising GmvhError naming the file on any problem. A special file (`special_file`) is
+    refused unless `pipe_ok`: a file the user names may come through a pipe (`--marks
+    <(...)`), one gmvh finds in a folder (a clip's meta.json) may not."""
     from gmvh_core.errors import GmvhError
 
     path = Path(path)
-    check_regular(path, "JSON file")
+    if not pipe_ok:
+        check_regular(path, "JSON file")
     try:
         return json_loads(path.read_text(encoding="utf-8-sig"))
     except FileNotFoundError:

@@ -689,7 +689,9 @@ def load_dataset(
             "%s: %d clip folder(s) without %s skipped (%s%s)", root, len(bare), META_NAME,
             bare[0].relative_to(root), ", ..." if len(bare) > 1 else "",
         )  # fmt: skip
-    if dangling := dangling_links(root):
+    dangling = [p for p in dangling_links(root)
+                if wanted is None or p.relative_to(root).parts[0] in wanted]  # fmt: skip
+    if dangling:
         log.warning(
             "%s: %d link(s) to nothing skipped (%s -> %s%s): a drive not mounted, or a folder "
             "moved? Their clips are not read", root, len(dangling),
@@ -707,7 +709,8 @@ def dangling_links(root: Path) -> list[Path]:
     and estimate went on over the other materials, exit 0, without a word)."""
     out = []
     for p in sorted([*root.glob("*"), *root.glob("*/*")]):
-        if p.is_symlink() and not p.exists() and not p.name.startswith("."):
+        hidden = any(part.startswith(".") for part in p.relative_to(root).parts)
+        if p.is_symlink() and not p.exists() and not hidden:
             out.append(p)
     return out
 

@@ -197,7 +197,7 @@ def apply_marks(
     the session's marks over them. The session must be of `run_dir` (when given); its marks of
     materials not in the data set rank nothing and are said and left out, as the workbench
     keeps them (a marks file naming an unknown material is an error: a typo, most likely)."""
-    raw = read_json(marks_path)
+    raw = read_json(marks_path, pipe_ok=True)  # (the user's own file: `--marks <(...)`)
     if not isinstance(raw, dict):
         raise GmvhError(marks_path, "class marks must be a JSON object material -> marks")
     sizes: dict[str, float] = {}

@@ -259,10 +259,10 @@ def test_same_recordings_tells_a_copy_from_another_data_set(data: Path, tmp_path
 def test_a_named_pipe_in_place_of_a_file_is_refused_not_read(data: Path) -> None:
     """A QA sweep: a FIFO as a clip's meta.json hung `gmvh track`, `simulate` and `train` until
     they were killed (a FIFO's read waits for a writer), and a FIFO video or force.csv was
-    "file not found". Each is now named for what it is, before it is read."""
+    "file not found". Each is now named for what it is, before it is read (a video read in
+    several passes cannot come through a pipe; a --force the user names may, below)."""
     import os
 
-    from gmvh_core.ingest.forcecsv import read_text
     from gmvh_core.video import iter_frames, probe_video, video_damage
 
     clip = data / "sand" / "c000"
@@ -271,8 +271,6 @@ def test_a_named_pipe_in_place_of_a_file_is_refused_not_read(data: Path) -> None
         with pytest.raises(GmvhError, match="a named pipe \\(FIFO\\), not a video file"):
             call(data / "pipe.mp4")
     assert video_damage(data / "pipe.mp4") == "a named pipe (FIFO), not a video file"
-    with pytest.raises(GmvhError, match="pipe.mp4: a named pipe \\(FIFO\\), not a force file"):
-        read_text(data / "pipe.mp4")
     (clip / "force.csv").unlink()
     os.mkfifo(clip / "force.csv")
     with pytest.raises(GmvhError, match="force.csv: a named pipe \\(FIFO\\), not a force file"):
@@ -296,3 +294,33 @@ def test_a_link_to_nothing_in_a_data_set_is_said(data: Path, tmp_path: Path, cap
     assert [c.key for c in clips] == ["sand/c000"]
     assert "2 link(s) to nothing skipped (rice -> " in caplog.text
     assert "a drive not mounted, or a folder moved?" in caplog.text
+
+
+def test_a_file_the_user_names_may_come_through_a_pipe(data: Path) -> None:
+    """A review: refusing every FIFO also refused `--force <(...)` and `--marks <(...)`, which
+    worked before. A file the user names is read from a pipe; one gmvh finds in a data set
+    (a video it fingerprints: a repeat `gmvh track` and `gmvh train` hung there) is not."""
+    import hashlib
+    import os
+    import threading
+
+    from gmvh_core.ingest.forcecsv import read_text
+    from gmvh_core.io import feed_file, read_json
+
+    pipe = data / "pipe"
+    for text, read in (
+        ("t_s,fx_n,fy_n\n0,1,2\n", read_text),
+        ('{"sand": {"size_class": 0}}', lambda p: read_json(p, pipe_ok=True)),
+    ):
+        os.mkfifo(pipe)
+        writer = threading.Thread(target=pipe.write_text, args=(text,))
+        writer.start()
+        got = read(pipe)
+        writer.join(timeout=10)
+        assert got in (text, {"sand": {"size_class": 0}})
+        pipe.unlink()
+    os.mkfifo(pipe)
+    with pytest.raises(GmvhError, match="pipe: a named pipe \\(FIFO\\), not a file"):
+        feed_file(hashlib.sha256(), pipe)
+    with pytest.raises(GmvhError, match="pipe: a named pipe \\(FIFO\\), not a JSON file"):
+        read_json(pipe)
