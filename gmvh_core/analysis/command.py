@@ -12,7 +12,14 @@ from gmvh_core.args import finite_float, int_at_least, max_side_arg, parse_roi
 from gmvh_core.args import seed as seed_arg
 from gmvh_core.errors import GmvhError
 from gmvh_core.ingest.forcecsv import FORCE_UNITS, TIME_UNITS
-from gmvh_core.io import check_replaces_own, check_writes_into, json_loads, json_text, writing
+from gmvh_core.io import (
+    check_replaces_own,
+    check_writes_into,
+    json_loads,
+    json_text,
+    read_json_object,
+    writing,
+)
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
 from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, MAX_TIME_S, META_NAME, MIN_DEPTH_M
 
@@ -120,6 +127,11 @@ def run_embed_cmd(args: argparse.Namespace) -> int:
             print(f"OOD threshold ({inputs}): {n} held-out seen clips{on}")
     if law is not None:
         print(f"density from force: {force_law_line(law)}")
+    model = (read_json_object(Path(args.run) / "config.json") or {}).get("model", "points")
+    if model != "points":  # (estimate then refused it, naming the model, after this said
+        # "calibration: ..." as of any run)
+        print(f"note: a {model!r} run: its latents and calibration are for comparing with a "
+              "tracked-points run's; gmvh estimate reads tracked-points runs only")  # fmt: skip
     return 0
 
 
@@ -158,7 +170,8 @@ def _register_estimate(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--force-offset-s", type=finite_float(-MAX_TIME_S, high=MAX_TIME_S), default=None,
         help="the force time of the video's frame 0: a raw video's (as gmvh ingest; default "
-        "0), or a clip folder's --force recorded on another clock (default: the clip's own)",
+        "0), or, for a clip folder's --force recorded on another clock, of the video it was "
+        "ingested from (the T gmvh ingest was given; default: the clip's own clock)",
     )  # fmt: skip
     p.add_argument(
         "--tare-s", type=finite_float(0.0), default=0.0,

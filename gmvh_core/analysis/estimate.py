@@ -457,20 +457,37 @@ def phase_force_curve(
         f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
     except GmvhError as exc:
         hint = (f" (its times read as {cfg.time_unit}: check --time-unit, and --force-offset-s "
-                "T where it was recorded on another clock, T the force time of the video's "
-                "frame 0)")  # fmt: skip
+                "T where it was recorded on another clock, T the force time of frame 0 of the "
+                "video the clip was ingested from)")  # fmt: skip
         raise GmvhError(cfg.force, exc.problem + hint) from None
     _check_phase_sampling(force, cfg.force, clip.meta, cfg.time_unit)
     return f, "--force"
 
 
 def on_clip_clock(force: Force, clip: Clip, offset_s: float | None) -> Force:
-    """A clip folder's --force on the clip's own clock (its meta.json's times): `offset_s`,
-    the force time of the video's frame 0, goes where meta.json puts that frame
-    (`video_start_s`); None leaves the force's times as they are."""
+    """A clip folder's --force on the clip's own clock (its meta.json's times). `offset_s` is
+    the force time of the source video's frame 0, as `gmvh ingest --force-offset-s` took it:
+    the clip's video.mp4 starts `source_frames[0]` frames into that video (ingest keeps the
+    phase and a margin), and meta.json puts its frame 0 at `video_start_s`. So a clip ingested
+    with the same log and offset reads its log unmoved. None leaves the force's times as they
+    are."""
     if offset_s is None:
         return force
-    return replace(force, t_s=force.t_s + (clip.meta.video_start_s - offset_s))
+    first = source_first_frame(clip.meta)
+    shift = clip.meta.video_start_s - (offset_s + first / clip.meta.fps)
+    return replace(force, t_s=force.t_s + shift)
+
+
+def source_first_frame(meta: Any) -> int:
+    """The source video's frame that an ingested clip's video.mp4 starts at (meta.json's
+    extra.ingest.source_frames[0]); 0 for a clip made whole (the simulator's) or a hand edit
+    that does not say."""
+    ingest = meta.extra.get("ingest") if isinstance(meta.extra, dict) else None
+    frames = ingest.get("source_frames") if isinstance(ingest, dict) else None
+    first = frames[0] if isinstance(frames, list) and frames else None
+    if isinstance(first, int) and not isinstance(first, bool) and first >= 0:
+        return first
+    return 0
 
 
 def _check_phase_sampling(force: Force, where: Path, meta: Any, time_unit: str = "s") -> None:
@@ -685,8 +702,12 @@ def estimate(
     check_force_flags(cfg)
     if cfg.cotracker_checkpoint is not None or cfg.cotracker_device is not None:
         run_track_config(run, cfg, need_file=False)  # (also where stored tracks are taken)
-    # (read before tracking, so a bad file fails at once)
-    force_csv = None if cfg.force is None else read_force(cfg.force, force_columns(cfg))
+    # a clip folder's --force is read before tracking, so a bad file fails at once; a raw
+    # video's by its ingest, which checks it and the depth before converting (read twice, a
+    # 5-million-row log took 39 s for 26, and a missing --depth-m was said after it)
+    own_clock = Path(cfg.video).is_dir() or (Path(cfg.video).parent / META_NAME).is_file()
+    given = cfg.force if own_clock else None
+    force_csv = None if given is None else read_force(given, force_columns(cfg))
     if force_csv is not None:
         from gmvh_core.ingest.core import tare_force
 
@@ -700,6 +721,9 @@ def estimate(
             clip, ingested = resolve_clip(cfg, Path(tmp), side)
             if force_csv is not None and not ingested:
                 force_csv = on_clip_clock(force_csv, clip, cfg.force_offset_s)
+            elif cfg.force is not None and ingested:  # (as its ingest stored it, on the
+                # force's clock; the scratch folder is gone when the force window is read)
+                force_csv = clip.load_force()
             phase = phase_note(clip, cfg, ingested)
             # (before tracking: a --force on another clock or without --depth-m fails at once)
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,

@@ -2516,3 +2516,50 @@ def test_a_scripts_estimate_inputs_are_checked(tiny_run: TinyRun) -> None:
     listed = estimate_inputs([tiny_run.data])
     assert len(listed) > 1 and estimate_inputs(str(tiny_run.data)) == listed  # type: ignore[arg-type]
     assert estimate_inputs(tiny_run.data) == listed  # type: ignore[arg-type]
+
+
+def test_embed_of_a_run_estimate_does_not_read_says_so(
+    tiny_run: TinyRun, tmp_path: Path, capsys
+) -> None:
+    """`gmvh embed` of an IF run wrote its calibration and said so as of any run, and `gmvh
+    estimate` then refused the run, naming its model: embed now says what the calibration is
+    for."""
+    from gmvh_core.learn.config import make_config
+    from gmvh_core.learn.train import train_run
+
+    cfg = make_config("tiny", data=str(tiny_run.data), tracks=str(tiny_run.tracks),
+                      unseen=list(UNSEEN), epochs=1, threads=1, model="if")  # fmt: skip
+    run = train_run(cfg, tmp_path / "if")
+    assert main(["embed", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "note: a 'if' run: its latents and calibration are for comparing" in out
+    assert (run / "calibration.json").is_file()
+    clip = tiny_run.data / UNSEEN[0] / "c00"
+    assert main(["estimate", str(run), "--video", str(clip)]) == 2
+    assert "estimate needs a tracked-points run, not model 'if'" in capsys.readouterr().err
+    assert main(["embed", str(tiny_run.run), "--out", str(tmp_path / "p.csv")]) == 0
+    assert "note: a " not in capsys.readouterr().out
+
+
+def test_a_raw_videos_force_is_read_once_and_its_depth_asked_first(
+    tiny_run: TinyRun, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    """A QA sweep: estimate read a raw video's --force itself and then its ingest read it
+    again (a 5-million-row log: 39 s against ingest's 26), and only then said that the
+    density from force needs --depth-m. Its ingest alone reads it now."""
+    import gmvh_core.analysis.estimate as estimate
+
+    def second_read(*args: object) -> None:
+        raise AssertionError("a raw video's --force read by estimate too")
+
+    clip = tiny_run.data / "pebble" / "c01"
+    raw = tmp_path / "phone.mp4"
+    shutil.copyfile(clip / "video.mp4", raw)
+    monkeypatch.setattr(estimate, "read_force", second_read)
+    base = ["estimate", str(tiny_run.run), "--video", str(raw), "--entry-edge", "right",
+            "--roi", "33,8,67,67", "--bootstrap", "20", "--force", str(clip / "force.csv"),
+            "--phase-start-s", "0.02", "--phase-end-s", "0.95", "--json"]  # fmt: skip
+    assert main(base) == 2
+    assert "density from force needs the probe depth (--depth-m)" in capsys.readouterr().err
+    assert main([*base, "--depth-m", "0.06"]) == 0
+    assert json.loads(capsys.readouterr().out)["force_mean_n"] > 0

@@ -96,3 +96,29 @@ def test_a_data_set_folder_to_estimate_says_how(tiny_run: TinyRun) -> None:
         estimate(tiny_run.run, EstimateConfig(video=tiny_run.data))
     keys = estimate_inputs([tiny_run.data])
     assert len(keys) == len(list(tiny_run.data.glob("*/*/meta.json")))
+
+
+def test_a_clip_folders_force_offset_is_the_source_videos_as_ingest_took_it() -> None:
+    """A review: --force-offset-s T on a clip folder was read as the force time of the clip's
+    own video.mp4 frame 0, so an ingested clip (which starts some frames into its source, at
+    video_start_s = T + first / fps) read the very log and T ingest was given moved by those
+    frames (0.28 N for 0.82). T is the source video's, as ingest takes it."""
+    from gmvh_core.analysis.estimate import on_clip_clock
+    from gmvh_core.recording import Clip, ClipMeta, Force
+
+    def clip(start: float, extra: dict) -> Clip:
+        meta = ClipMeta(clip_id="q", material="m", source="real", fps=30.0, width=8, height=8,
+                        n_frames=34, phase_start_s=1.5, phase_end_s=2.0, video_start_s=start,
+                        extra=extra)  # fmt: skip
+        return Clip(path=Path("c"), meta=meta)
+
+    log = Force(t_s=np.linspace(0.0, 4.0, 401), fx_n=np.ones(401), fy_n=np.zeros(401))
+    ingested = clip(1.25 + 6 / 30, {"ingest": {"source_frames": [6, 40]}})
+    assert np.array_equal(on_clip_clock(log, ingested, 1.25).t_s, log.t_s)  # (unmoved)
+    assert on_clip_clock(log, ingested, None) is log
+    made_whole = clip(0.0, {})  # (the simulator's: frame 0 of the clip is the source's)
+    np.testing.assert_allclose(on_clip_clock(log, made_whole, 1.25).t_s, log.t_s - 1.25)
+    hand_edits = [{"ingest": {"source_frames": "6"}}, {"ingest": [6]},
+                  {"ingest": {"source_frames": [True, 2]}}]  # fmt: skip
+    for odd in hand_edits:  # (read as a clip made whole)
+        np.testing.assert_allclose(on_clip_clock(log, clip(0.0, odd), 1.25).t_s, log.t_s - 1.25)
