@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gmvh_core.errors import GmvhError
-from gmvh_core.io import check_regular, decimal, short
+from gmvh_core.io import decimal, short
 from gmvh_core.recording import Force, check_force_range, check_time_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # (ns: ROS `rostopic echo -p`)
@@ -75,8 +75,7 @@ class WideDrag:
 
 def read_text(path: str | Path) -> str:
     path = Path(path)
-    check_regular(path, "force file")
-    try:
+    try:  # (the user's own file: it may come through a pipe, `--force <(...)`)
         return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise GmvhError(path, "force file not found") from None
@@ -309,7 +308,8 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
         )  # fmt: skip
         raise GmvhError(
             where,
-            f"missing column(s) {', '.join(missing)}; the header has {','.join(header)}{hint}",
+            f"missing column(s) {short(', '.join(missing))}; the header has "
+            f"{short(','.join(header))}{hint}",  # (a 1e6-column header was echoed: 7.9 MB)
         )
     check_header_units(mapping, where)
     twice = sorted({c for c in mapping.columns() if header.count(c) > 1})

@@ -240,6 +240,10 @@ def test_wide_file_with_params(tmp_path: Path) -> None:
         ),
         ("t_s,fx_n,fy_n\n0,1,2\n", "fewer than 2 samples"),
         ("", "empty force CSV"),
+        (  # (a 1e6-column header was echoed whole: one error line of 7.9 MB)
+            ",".join(f"c{i}" for i in range(100_000)) + "\n" + "0," * 99_999 + "0\n",
+            "missing column(s) t_s, fx_n, fy_n; the header has c0,c1,c2,",
+        ),
     ],
 )
 def test_columns_bad_input(tmp_path: Path, body: str, problem: str) -> None:
@@ -248,6 +252,7 @@ def test_columns_bad_input(tmp_path: Path, body: str, problem: str) -> None:
     with pytest.raises(GmvhError) as err:
         read_columns_csv(p)
     assert problem in err.value.problem
+    assert len(err.value.problem) < 1000
     assert err.value.where == str(p)
 
 
