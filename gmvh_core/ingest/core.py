@@ -785,3 +785,19 @@ def warn_if_too_short(clip: Clip) -> None:
             "part of the recording: --first-frame, --frames, the phase flags)%s",
             clip.path, stop - first, steps, fits,
         )  # fmt: skip
+    warn_if_grid_does_not_fit(clip)
+
+
+def warn_if_grid_does_not_fit(clip: Clip) -> None:
+    """An ROI too small for `gmvh track`'s default grid, said at ingest (a 16x16 video was
+    ingested without a word, and only `gmvh track` refused it)."""
+    from gmvh_core.tracking.config import preset
+    from gmvh_core.tracking.grid import check_grid_fits, resolve_roi
+
+    config = preset("default")
+    try:
+        box = resolve_roi(clip, config, None)
+        check_grid_fits(box, clip.meta.entry_edge, config, clip.path, clip)
+    except GmvhError as exc:
+        log.warning("%s: gmvh track cannot track this clip (a larger --roi, or a video of more "
+                    "pixels)", exc)  # fmt: skip

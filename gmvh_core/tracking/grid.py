@@ -90,7 +90,11 @@ def tracked_frames(clip: Clip, config: TrackConfig) -> np.ndarray:
         cut = (isinstance(kept, list) and len(kept) == 2
                and all(isinstance(v, int) for v in kept)
                and (kept[0] > 0 or (isinstance(whole, int) and kept[1] < whole)))  # fmt: skip
-        if ingest.get("phase_detected") and not cut:  # (the whole recording was ingested: its
+        if isinstance(whole, int) and 0 < whole < need:  # (no phase and no longer part would
+            # do: a 20-frame video was told to give the phase)
+            fix = (f"a recording of {whole} frames in all: record a longer drag, or at a "
+                   "higher frame rate, or leave the clip out of the data set")  # fmt: skip
+        elif ingest.get("phase_detected") and not cut:  # (the whole recording was ingested: its
             # phase was found too short from the force, often a late start on a short record)
             fix = ("a recording whose phase was detected from its force: give the phase, "
                    "`gmvh ingest ... --phase-start-s A --phase-end-s B --overwrite`, or leave "

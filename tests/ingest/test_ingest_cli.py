@@ -412,6 +412,13 @@ def test_a_phase_too_short_to_track_is_said_at_ingest(tmp_path, avi, catalog, ca
     assert rc == 0  # kept (a video-only clip), but a user learns now that track will refuse it
     assert "its constant-velocity phase holds 38 frames" in caplog.text
     assert "default preset tracks 155 steps" in caplog.text
+    # an ROI too small for the default grid, said too (a 16x16 video was kept without a word)
+    assert "ROI 74x27 is too small for a 11 x 12 grid" in caplog.text
+    assert "gmvh track cannot track this clip (a larger --roi" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        rc, _ = run(tmp_path, "--video", avi, "--clip-id", "fits", "--roi", "0,0,83,61")
+    assert rc == 0 and "too small for a" not in caplog.text
 
 
 def test_a_phase_end_at_the_videos_duration_is_its_last_frame(tmp_path, avi, catalog) -> None:

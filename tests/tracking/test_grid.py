@@ -92,10 +92,12 @@ def test_a_phase_too_short_says_what_fixes_it(clip) -> None:  # type: ignore[no-
     with pytest.raises(GmvhError, match="simulate more --frames"):
         tracked_frames(clip, long)
     detected = "--phase-start-s A --phase-end-s B --overwrite"
-    part = {"phase_detected": True, "source_frames": [30, 90], "video": {"frames": 600}}
+    part = {"phase_detected": True, "source_frames": [30, 90], "video": {"frames": 20_000}}
     for ingest, fix in (({"phase_detected": True}, detected),
                         ({"phase_detected": False}, "ingest a longer part"),
                         (part, "a part of a recording, its phase detected"),
+                        ({**part, "video": {"frames": 90}}, "a recording of 90 frames in all: "
+                         "record a longer drag, or at a higher frame rate"),
                         ("yes", "simulate more --frames")):  # fmt: skip
         meta = with_(clip.meta, extra={**clip.meta.extra, "ingest": ingest})
         with pytest.raises(GmvhError, match=fix):
