@@ -27,9 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from gmvh_core.errors import GmvhError
 from gmvh_core.io import decimal, short
+from gmvh_core.progress import hidden
 from gmvh_core.recording import Force, check_force_range, check_time_range
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # (ns: ROS `rostopic echo -p`)
@@ -286,6 +288,10 @@ def _check_time(t: np.ndarray, lines: Sequence[int], where: Path | str, what: st
         )
 
 
+BAR_LINES = 200_000  # a force CSV of this many lines or more shows a progress bar (a second
+# or more: a 5-million-line log read for 26 s without a word)
+
+
 def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> Force:
     """Parse a header-row force CSV through `mapping`; times converted to seconds."""
     _check_units(mapping.time_unit, mapping.force_unit, where)
@@ -318,31 +324,39 @@ def parse_columns_csv(text: str, where: Path | str, mapping: ColumnMapping) -> F
     idx = [header.index(c) for c in mapping.columns()]
     values = array("d")  # (row after row, flat: a list of lists took 30 times the file's size)
     lines = array("q")
-    for no, cells in rows:
-        if len(cells) < len(header):
-            raise GmvhError(
-                where, f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)"
-            )
-        while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
-            cells = cells[:-1]
-        if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
-            # (decimal commas split every row from the first; one row further down is a
-            # garbled line, or two of a serial log's samples run together)
-            digits = all(DIGITS.fullmatch(c.strip()) for c in cells)  # (a comma split a number
-            # into digit groups; "0.1,1.0,0.5,αβγ" is an extra field, not decimal commas)
-            hint = DECIMAL_COMMA_HINT if delim == "," and not lines and digits else GARBLED_HINT
-            raise GmvhError(
-                where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
-            )
-        try:
-            values.extend([_number(cells[i], where, no, header[i]) for i in idx])
-        except GmvhError as exc:
-            if (lines or "is not a number" not in exc.problem or "a date and time" in exc.problem
-                    or "a decimal comma" in exc.problem):  # fmt: skip
-                raise
-            raise GmvhError(where, f"{exc.problem} (a units row under the header? remove it, "
-                            "or start it with #)") from None  # fmt: skip
-        lines.append(no)
+    n_lines = text.count("\n")
+    with tqdm(rows, total=max(n_lines - first[0], 0), desc=f"read {Path(str(where)).name}",
+              unit="line", unit_scale=True, leave=False,
+              disable=hidden(n_lines < BAR_LINES)) as bar:  # fmt: skip
+        for no, cells in bar:
+            if len(cells) < len(header):
+                raise GmvhError(
+                    where,
+                    f"line {no} has {len(cells)} values, the header {len(header)} (truncated?)",
+                )
+            while len(cells) > cells_in_header and cells[-1] == "":  # a separator ending the row
+                cells = cells[:-1]
+            if len(cells) > cells_in_header:  # (its extra values were dropped silently before)
+                # (decimal commas split every row from the first; one row further down is a
+                # garbled line, or two of a serial log's samples run together)
+                # (a comma split a number into digit groups; "0.1,1.0,0.5,αβγ" is an extra
+                # field, not decimal commas)
+                digits = all(DIGITS.fullmatch(c.strip()) for c in cells)
+                commas = delim == "," and not lines and digits
+                hint = DECIMAL_COMMA_HINT if commas else GARBLED_HINT
+                raise GmvhError(
+                    where, f"line {no} has {len(cells)} values, the header {cells_in_header}{hint}"
+                )
+            try:
+                values.extend([_number(cells[i], where, no, header[i]) for i in idx])
+            except GmvhError as exc:
+                problem = exc.problem
+                if (lines or "is not a number" not in problem or "a date and time" in problem
+                        or "a decimal comma" in problem):  # fmt: skip
+                    raise
+                raise GmvhError(where, f"{problem} (a units row under the header? remove it, "
+                                "or start it with #)") from None  # fmt: skip
+            lines.append(no)
     arr = np.frombuffer(values, dtype=np.float64).reshape(-1, len(idx))
     t = arr[:, 0] * TIME_UNITS[mapping.time_unit]
     _check_time(t, lines, where, "force CSV")

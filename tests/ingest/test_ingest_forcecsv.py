@@ -412,3 +412,18 @@ def test_a_long_coarse_record_that_a_finer_unit_would_not_fit_is_taken_as_second
     ms = Force(t_s=t * 10, fx_n=np.ones_like(t), fy_n=np.zeros_like(t))  # (10 kHz, in ms)
     with pytest.raises(GmvhError, match=r"is its time column in ms \(--time-unit ms\)"):
         check_sampling(ms, Path("f.csv"), 100.0, 105.0, 1 / 240, {})
+
+
+def test_a_long_force_csv_shows_its_progress(tmp_path: Path, capsys, monkeypatch) -> None:
+    """A QA sweep: a 5-million-line log was read for 26 s without a word. One of BAR_LINES
+    lines or more shows a bar; a short one none."""
+    from gmvh_core.ingest import forcecsv
+
+    monkeypatch.setattr(forcecsv, "BAR_LINES", 1000)
+    rows = "".join(f"{i / 1000:.3f},1,2\n" for i in range(1000))
+    (tmp_path / "long.csv").write_text("t_s,fx_n,fy_n\n" + rows)
+    (tmp_path / "short.csv").write_text("t_s,fx_n,fy_n\n" + rows[: rows.index("0.998")])
+    assert len(read_columns_csv(tmp_path / "long.csv").t_s) == 1000
+    assert "read long.csv" in capsys.readouterr().err
+    assert len(read_columns_csv(tmp_path / "short.csv").t_s) == 998
+    assert "read short.csv" not in capsys.readouterr().err
