@@ -6,6 +6,7 @@ import contextlib
 import functools
 import hashlib
 import importlib.metadata
+import json
 import os
 import platform
 import subprocess
@@ -151,10 +152,40 @@ def command_line(argv: list[str]) -> Iterator[None]:
         _CALLED.argv = before
 
 
+# a stage of `gmvh demo` run in a child process (`python -m workbench.cli ...`): JSON of its
+# command as a user would run it again and the study's own argv (the child's argv named
+# workbench/cli.py, with no `called_by`)
+CALLED_ENV = "GMVH_STAGE_OF"
+
+
+def stage_env(argv: list[str], threads: int) -> dict[str, str]:
+    """The environment that makes a child process's files record `argv`, run with `threads`
+    torch threads, as the stage of this process's command it is: its command is the line
+    that gives back its numbers (the thread count moves their last bits)."""
+    line = ["env", f"OMP_NUM_THREADS={threads}", f"MKL_NUM_THREADS={threads}", *argv]
+    return {CALLED_ENV: json.dumps([line, sys.argv])}
+
+
+def _stage_of() -> tuple[Any, Any] | None:
+    raw = os.environ.get(CALLED_ENV)
+    try:
+        rec: Any = json.loads(raw) if raw else None
+    except ValueError:
+        return None
+    if isinstance(rec, list) and len(rec) == 2 and all(isinstance(r, list) for r in rec):
+        return rec[0], rec[1]
+    return None
+
+
 def provenance() -> dict[str, Any]:
     """What a run folder records: the code (commit, packages), the command and the platform."""
     called = getattr(_CALLED, "argv", None)
-    command = {"command": called, "called_by": sys.argv} if called else {"command": sys.argv}
+    stage = _stage_of()
+    command: dict[str, Any] = {"command": sys.argv}
+    if called:
+        command = {"command": called, "called_by": sys.argv}
+    elif stage is not None:
+        command = {"command": stage[0], "called_by": stage[1]}
     return {**code_provenance(), **command, "platform": platform.platform()}
 
 

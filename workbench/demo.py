@@ -38,7 +38,7 @@ from gmvh_core.presets import (
     get_preset,
     study_before,
 )
-from gmvh_core.provenance import code_provenance, command_line, git_state, provenance
+from gmvh_core.provenance import code_provenance, command_line, git_state, provenance, stage_env
 from gmvh_core.report import publish_study, read_pipeline_state, write_report
 
 log = logging.getLogger(__name__)
@@ -388,6 +388,7 @@ def _child(
     path = logs / f"{name}.log"
     with open(path, "a", encoding="utf-8") as f:
         for argv in commands:
+            env.update(stage_env(["gmvh", *argv], threads))
             log.info("$ gmvh %s  (log: %s)", shlex.join(argv), path)
             f.write(f"$ gmvh {shlex.join(argv)}\n")
             f.flush()

@@ -113,6 +113,15 @@ def test_workbench_export_and_report(demo_out: Path) -> None:
         assert stages[name]["runs"] >= 1 and stages[name]["seconds_last"] > 0
         assert stages[name]["packages"]["torch"] == version("torch")  # (what the stage ran)
     assert "ran side by side" in report
+    # each side-by-side stage records the line that gives back its numbers (one torch thread
+    # each) and the study's own command (it recorded the child's workbench/cli.py argv)
+    for made in (
+        json.loads((demo_out / "run" / "metrics.json").read_text())["provenance"],
+        json.loads((demo_out / "run" / "calibration.json").read_text())["provenance"],
+    ):
+        assert made["command"][:5] == ["env", "OMP_NUM_THREADS=1", "MKL_NUM_THREADS=1", "gmvh",
+                                       made["command"][4]] and "called_by" in made  # fmt: skip
+        assert made["command"][4] in ("evaluate", "embed")
 
 
 def test_side_by_side_stage_failure_names_its_log(tmp_path: Path) -> None:

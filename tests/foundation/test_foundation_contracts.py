@@ -562,6 +562,32 @@ def test_a_command_run_in_process_is_recorded_with_its_caller(
     assert {"git_commit", "packages", "platform"} <= set(after)
 
 
+def test_a_stage_run_in_a_child_process_is_recorded_as_its_study_ran_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A QA sweep: `gmvh demo`'s side-by-side stages (evaluate, embed, analyze, each in a
+    child `python -m workbench.cli`) recorded `[".../workbench/cli.py", "evaluate", ...]` and
+    no `called_by`, and that command, at the machine's thread count, did not give back their
+    numbers (one torch thread each moves the last bits). They record the line that does."""
+    import sys
+
+    from gmvh_core.provenance import CALLED_ENV, provenance, stage_env
+
+    monkeypatch.setattr(sys, "argv", ["gmvh", "demo", "--out", "D"])
+    env = stage_env(["gmvh", "evaluate", "D/run"], 1)
+    monkeypatch.setattr(sys, "argv", ["/x/workbench/cli.py", "evaluate", "D/run"])  # the child
+    monkeypatch.setenv(CALLED_ENV, env[CALLED_ENV])
+    rec = provenance()
+    assert rec["command"] == ["env", "OMP_NUM_THREADS=1", "MKL_NUM_THREADS=1", "gmvh",
+                              "evaluate", "D/run"]  # fmt: skip
+    assert rec["called_by"] == ["gmvh", "demo", "--out", "D"]
+    for bad in ("not json", "[1, 2]", '{"a": 1}'):  # (a stray variable: the process's own)
+        monkeypatch.setenv(CALLED_ENV, bad)
+        rec = provenance()
+        assert rec["command"] == ["/x/workbench/cli.py", "evaluate", "D/run"]
+        assert "called_by" not in rec
+
+
 def test_a_reports_code_label_says_the_version_and_its_commit() -> None:
     """code_label names the version always, and the commit where it is known."""
     from gmvh_core.provenance import code_label
