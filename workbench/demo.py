@@ -58,7 +58,8 @@ def register(sub: Any) -> None:
             type=int_at_least(1),
             default=2,
             help="local processes (sim, track); 2 or more also runs evaluate beside "
-            "embed -> analyze",
+            "embed -> analyze, each with its share of the torch threads (which moves the "
+            "last bits of their numbers: their files record the thread count)",
         )
         p.add_argument(
             "--executor",
