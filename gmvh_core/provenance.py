@@ -31,6 +31,7 @@ _PACKAGES = (
     "rerun-sdk",
     "viser",
     "matplotlib",
+    "ray",  # (`--executor ray`: a QA sweep found runs made with it that did not name it)
 )
 
 

@@ -599,9 +599,12 @@ def test_a_reports_code_label_says_the_version_and_its_commit() -> None:
 def test_package_versions_say_which_are_not_installed(monkeypatch: pytest.MonkeyPatch) -> None:
     """package_versions lists python and every package, "not installed" for one missing."""
     import platform
+    from importlib.metadata import version
 
     from gmvh_core import provenance
 
+    # the executors' engine too (runs made with --executor ray did not name it)
+    assert provenance.package_versions()["ray"] == version("ray")
     monkeypatch.setattr(provenance, "_PACKAGES", ("numpy", "gmvh-no-such-package"))
     got = provenance.package_versions()
     assert got == {"python": platform.python_version(), "numpy": np.__version__,
