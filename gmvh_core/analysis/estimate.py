@@ -240,7 +240,13 @@ def _ingest(cfg: EstimateConfig, tmp: Path, max_side: int | None) -> Clip:
         max_side=IngestConfig.max_side if max_side is None else max_side,
         phase_margin_s=PHASE_MARGIN_S,
     )  # fmt: skip
-    return ingest(icfg)
+    try:
+        return ingest(icfg)
+    except GmvhError as exc:  # (the hint estimate's own read of --force gave, before its
+        # ingest alone read a raw video's)
+        if cfg.force is not None and exc.where == str(cfg.force):
+            raise GmvhError(exc.where, column_hint(exc.problem)) from None
+        raise
 
 
 def phase_note(clip: Clip, cfg: EstimateConfig, ingested: bool) -> dict[str, Any]:
@@ -432,11 +438,13 @@ def clip_tracks(
 
 
 def phase_force_curve(
-    clip: Clip, cfg: EstimateConfig, ingested: bool, n: int, force: Force | None
-) -> tuple[np.ndarray | None, str | None]:
+    clip: Clip, cfg: EstimateConfig, ingested: bool, n: int, force: Force | None,
+    shift: float = 0.0,
+) -> tuple[np.ndarray | None, str | None]:  # fmt: skip
     """The clip's force over its phase [n] (N) and where it came from: `--force` (`force`, as
-    read_force read it), else the clip's own force recording (then it feeds the OOD score
-    only), else (None, None)."""
+    read_force read it; its clock `shift` s behind the clip's, `clock_shift`), else the clip's
+    own force recording (then it feeds the OOD score only), else (None, None). Errors name
+    the log's own times."""
     if cfg.force is None:
         if ingested or not clip.meta.has_force or cfg.video_only:
             return None, None
@@ -452,30 +460,33 @@ def phase_force_curve(
     assert force is not None  # (read from cfg.force before tracking)
     from gmvh_core.ingest.core import check_tare  # (as ingest checks it)
 
-    check_tare(force, cfg.tare_s, clip.meta.phase_start_s, cfg.force)
+    meta = clip.meta  # (its phase on the log's clock)
+    if shift:
+        meta = replace(meta, phase_start_s=meta.phase_start_s - shift,
+                       phase_end_s=meta.phase_end_s - shift)  # fmt: skip
+    check_tare(force, cfg.tare_s, meta.phase_start_s, cfg.force)
     try:
-        f = force.resample(clip.meta.phase_start_s, clip.meta.phase_end_s, n)
+        f = force.resample(meta.phase_start_s, meta.phase_end_s, n)
     except GmvhError as exc:
         hint = (f" (its times read as {cfg.time_unit}: check --time-unit, and --force-offset-s "
                 "T where it was recorded on another clock, T the force time of frame 0 of the "
                 "video the clip was ingested from)")  # fmt: skip
         raise GmvhError(cfg.force, exc.problem + hint) from None
-    _check_phase_sampling(force, cfg.force, clip.meta, cfg.time_unit)
+    _check_phase_sampling(force, cfg.force, meta, cfg.time_unit)
     return f, "--force"
 
 
-def on_clip_clock(force: Force, clip: Clip, offset_s: float | None) -> Force:
-    """A clip folder's --force on the clip's own clock (its meta.json's times). `offset_s` is
-    the force time of the source video's frame 0, as `gmvh ingest --force-offset-s` took it:
-    the clip's video.mp4 starts `source_frames[0]` frames into that video (ingest keeps the
-    phase and a margin), and meta.json puts its frame 0 at `video_start_s`. So a clip ingested
-    with the same log and offset reads its log unmoved. None leaves the force's times as they
-    are."""
+def clock_shift(clip: Clip, offset_s: float | None) -> float:
+    """How far a clip folder's --force clock runs behind the clip's own (its meta.json's
+    times): a time t of the clip is t - shift of the log. `offset_s` is the force time of the
+    source video's frame 0, as `gmvh ingest --force-offset-s` took it: the clip's video.mp4
+    starts `source_frames[0]` frames into that video (ingest keeps the phase and a margin),
+    and meta.json puts its frame 0 at `video_start_s`. So a clip ingested with the same log
+    and offset reads it unmoved. None: the same clock (0)."""
     if offset_s is None:
-        return force
+        return 0.0
     first = source_first_frame(clip.meta)
-    shift = clip.meta.video_start_s - (offset_s + first / clip.meta.fps)
-    return replace(force, t_s=force.t_s + shift)
+    return clip.meta.video_start_s - (offset_s + first / clip.meta.fps)
 
 
 def source_first_frame(meta: Any) -> int:
@@ -502,7 +513,7 @@ def _check_phase_sampling(force: Force, where: Path, meta: Any, time_unit: str =
 
 def window_curve(
     run: Any, clip: Clip, result: TrackResult, curve: np.ndarray | None, given: Force | None,
-    cfg: EstimateConfig,
+    cfg: EstimateConfig, shift: float = 0.0,
 ) -> np.ndarray | None:  # fmt: skip
     """The force over the run's force window (what its model predicts, for the OOD score's
     force part): the phase curve itself, or for "tracked" the same force over the tracked
@@ -514,6 +525,8 @@ def window_curve(
 
     src = given if cfg.force is not None and given is not None else clip.load_force()
     t0, t1 = force_span(clip, window, np.asarray(result.frame_index))
+    if src is given:  # (on the log's clock)
+        t0, t1 = t0 - shift, t1 - shift
     try:
         return src.resample(t0, t1, len(curve))
     except GmvhError as exc:  # (the message named no file)
@@ -538,12 +551,16 @@ def read_force(path: Path, mapping: Any = None) -> Force:
     try:
         return read_columns_csv(path, mapping)
     except GmvhError as exc:
-        if not exc.problem.startswith("missing column") or "--skip-rows" in exc.problem:
-            raise  # (a preamble's hint says what to do)
-        raise GmvhError(exc.where, exc.problem + (
-            " (name the columns with --time-col, --fx-col and --fy-col, or --force-col, as "
-            "`gmvh ingest` takes them)"
-        )) from None  # fmt: skip
+        raise GmvhError(exc.where, column_hint(exc.problem)) from None
+
+
+def column_hint(problem: str) -> str:
+    """A --force's missing-column problem with estimate's flags for it (a preamble's hint
+    says what to do already); any other problem as it is."""
+    if not problem.startswith("missing column") or "--skip-rows" in problem:
+        return problem
+    return problem + (" (name the columns with --time-col, --fx-col and --fy-col, or "
+                      "--force-col, as `gmvh ingest` takes them)")  # fmt: skip
 
 
 def clip_force(
@@ -657,7 +674,7 @@ def check_force_flags(cfg: EstimateConfig) -> None:
     if cfg.force_col is not None and (cfg.fx_col, cfg.fy_col) != ("fx_n", "fy_n"):
         raise GmvhError(None, "--force-col replaces --fx-col and --fy-col: give one or the other")
     if cfg.force is None and (cfg.time_unit != "s" or cfg.force_unit != "N" or cfg.skip_rows
-                              or cfg.tare_s or cfg.force_offset_s
+                              or cfg.tare_s or cfg.force_offset_s is not None
                               or columns != ("t_s", "fx_n", "fy_n", None)):  # fmt: skip
         # (--force-offset-s alone moved the video's clock that the phase flags are read on,
         # as `gmvh ingest` refuses it)
@@ -719,15 +736,14 @@ def estimate(
         try:
             side = max(train_view["frame"]) if train_view and all(train_view["frame"]) else None
             clip, ingested = resolve_clip(cfg, Path(tmp), side)
-            if force_csv is not None and not ingested:
-                force_csv = on_clip_clock(force_csv, clip, cfg.force_offset_s)
-            elif cfg.force is not None and ingested:  # (as its ingest stored it, on the
+            shift = 0.0 if ingested else clock_shift(clip, cfg.force_offset_s)
+            if cfg.force is not None and ingested:  # (as its ingest stored it, on the
                 # force's clock; the scratch folder is gone when the force window is read)
                 force_csv = clip.load_force()
             phase = phase_note(clip, cfg, ingested)
             # (before tracking: a --force on another clock or without --depth-m fails at once)
             curve, source = phase_force_curve(clip, cfg, ingested, run.cfg.force_samples,
-                                              force_csv)  # fmt: skip
+                                              force_csv, shift)  # fmt: skip
             force = clip_force(clip, cfg, curve)
             result = clip_tracks(clip, run, ingested, cfg.roi, train_view,
                                  phase["source"] if ingested else None, cfg)  # fmt: skip
@@ -758,7 +774,7 @@ def estimate(
         cal,
         x,
         z,
-        window_curve(run, clip, result, curve, force_csv, cfg),
+        window_curve(run, clip, result, curve, force_csv, cfg, shift),
         source,
         appear,
     )

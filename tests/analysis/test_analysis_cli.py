@@ -917,7 +917,9 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     cols = ["--time-unit", "ms", "--force-unit", "mN", "--force-offset-s", "1.25",
             "--phase-start-s", "1.27", "--phase-end-s", "2.2"]  # fmt: skip
     assert main([*base, "--force", str(tmp_path / "named.csv"), *cols]) == 2
-    assert "missing column(s) t_s" in capsys.readouterr().err
+    err = capsys.readouterr().err  # (with the flags that name them: a QA sweep found the hint
+    # lost when estimate's ingest alone read a raw video's --force)
+    assert "missing column(s) t_s" in err and "name the columns with --time-col" in err
     assert main([*base, "--force", str(tmp_path / "named.csv"), *cols, "--time-col", "time_ms",
                  "--fx-col", "Fx", "--fy-col", "Fy"]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out)["force_mean_n"] == pytest.approx(
@@ -934,9 +936,15 @@ def test_estimate_raw_video_with_a_shifted_force_in_ms(
     assert main(ahead) == 2
     err = capsys.readouterr().err
     assert "check --time-unit, and --force-offset-s T where it was recorded on another" in err
+    assert main([*ahead, "--force-offset-s", "0.5"]) == 2  # a wrong T: said in the log's
+    # own times (they were quoted moved by the T guessed, 0.750.. for 1.250..)
+    assert "force covers 1.250.." in capsys.readouterr().err
     assert main([*ahead, "--force-offset-s", "1.25"]) == 0
     assert json.loads(capsys.readouterr().out)["force_mean_n"] == pytest.approx(
         own["force_mean_n"], rel=1e-3)  # fmt: skip
+    for given in ("0", "1.0"):  # (0 too: with several videos it was "given", alone not)
+        assert main([*base, "--force-offset-s", given, *phase]) == 2
+        assert "give --force too" in capsys.readouterr().err
     assert main([*base, "--force-offset-s", "1.0", *phase]) == 2  # (it moved the phase's
     # clock, with no force to line up: as ingest refuses it; found by a QA sweep)
     assert "--force-offset-s and the column flags describe --force; give --force too" in (

@@ -103,8 +103,8 @@ def test_a_clip_folders_force_offset_is_the_source_videos_as_ingest_took_it() ->
     own video.mp4 frame 0, so an ingested clip (which starts some frames into its source, at
     video_start_s = T + first / fps) read the very log and T ingest was given moved by those
     frames (0.28 N for 0.82). T is the source video's, as ingest takes it."""
-    from gmvh_core.analysis.estimate import on_clip_clock
-    from gmvh_core.recording import Clip, ClipMeta, Force
+    from gmvh_core.analysis.estimate import clock_shift
+    from gmvh_core.recording import Clip, ClipMeta
 
     def clip(start: float, extra: dict) -> Clip:
         meta = ClipMeta(clip_id="q", material="m", source="real", fps=30.0, width=8, height=8,
@@ -112,13 +112,12 @@ def test_a_clip_folders_force_offset_is_the_source_videos_as_ingest_took_it() ->
                         extra=extra)  # fmt: skip
         return Clip(path=Path("c"), meta=meta)
 
-    log = Force(t_s=np.linspace(0.0, 4.0, 401), fx_n=np.ones(401), fy_n=np.zeros(401))
     ingested = clip(1.25 + 6 / 30, {"ingest": {"source_frames": [6, 40]}})
-    assert np.array_equal(on_clip_clock(log, ingested, 1.25).t_s, log.t_s)  # (unmoved)
-    assert on_clip_clock(log, ingested, None) is log
+    assert clock_shift(ingested, 1.25) == pytest.approx(0.0, abs=1e-12)  # (read unmoved)
+    assert clock_shift(ingested, None) == 0.0
     made_whole = clip(0.0, {})  # (the simulator's: frame 0 of the clip is the source's)
-    np.testing.assert_allclose(on_clip_clock(log, made_whole, 1.25).t_s, log.t_s - 1.25)
+    assert clock_shift(made_whole, 1.25) == -1.25  # (its time t is t + 1.25 of the log)
     hand_edits = [{"ingest": {"source_frames": "6"}}, {"ingest": [6]},
                   {"ingest": {"source_frames": [True, 2]}}]  # fmt: skip
     for odd in hand_edits:  # (read as a clip made whole)
-        np.testing.assert_allclose(on_clip_clock(log, clip(0.0, odd), 1.25).t_s, log.t_s - 1.25)
+        assert clock_shift(clip(0.0, odd), 1.25) == -1.25
