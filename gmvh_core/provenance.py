@@ -160,11 +160,13 @@ CALLED_ENV = "GMVH_STAGE_OF"
 
 
 def stage_env(argv: list[str], threads: int) -> dict[str, str]:
-    """The environment that makes a child process's files record `argv`, run with `threads`
-    torch threads, as the stage of this process's command it is: its command is the line
-    that gives back its numbers (the thread count moves their last bits)."""
-    line = ["env", f"OMP_NUM_THREADS={threads}", f"MKL_NUM_THREADS={threads}", *argv]
-    return {CALLED_ENV: json.dumps([line, sys.argv])}
+    """The environment of a child process that runs `argv` with `threads` torch threads as a
+    stage of this process's command: its thread variables, and what makes its files record
+    it so, with the line that gives back its numbers (the thread count moves their last
+    bits)."""
+    threads_env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    line = ["env", *(f"{k}={v}" for k, v in threads_env.items()), *argv]
+    return {**threads_env, CALLED_ENV: json.dumps([line, sys.argv])}
 
 
 def _stage_of() -> tuple[Any, Any] | None:

@@ -384,8 +384,8 @@ class _Children:
 def _child(
     name: str, commands: list[list[str]], logs: Path, threads: int, children: _Children
 ) -> None:
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
-           DIE_WITH_ENV: str(os.getpid())}  # (a `kill -9` of the study stops them too)  # fmt: skip
+    env = {**os.environ, DIE_WITH_ENV: str(os.getpid())}  # (a `kill -9` of the study stops
+    # them too; each command's stage_env gives its torch threads)
     path = logs / f"{name}.log"
     with open(path, "a", encoding="utf-8") as f:
         for argv in commands:

@@ -21,7 +21,7 @@ from gmvh_core.io import (
     writing,
 )
 from gmvh_core.presets import BOOTSTRAP_DRAWS, MIN_BOOTSTRAP, MIN_CLIPS
-from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, MAX_TIME_S, META_NAME, MIN_DEPTH_M
+from gmvh_core.recording import DATASET_NAME, EDGES, MAX_DEPTH_M, MAX_TIME_S, MIN_DEPTH_M
 
 if TYPE_CHECKING:
     from gmvh_core.analysis.calibrate import ForceLaw
@@ -245,6 +245,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
         estimate_many,
         format_report,
         format_summary,
+        names_clip,
     )
     from gmvh_core.io import check_not_inside_outputs, check_out_file
 
@@ -310,7 +311,7 @@ def run_estimate_cmd(args: argparse.Namespace) -> int:
                         "DATA`), then estimate the data set (`--video DATA`)")  # fmt: skip
     raw_only = [f"--{f.replace('_', '-')}" for f in ("entry_edge", "max_side")
                 if getattr(cfg, f) is not None]  # fmt: skip
-    folders = [v for v in videos if v.is_dir() or (v.parent / META_NAME).is_file()]
+    folders = [v for v in videos if names_clip(v)]
     if raw_only and folders:  # (each clip folder's estimate failed on it, one by one)
         verb = "is" if len(raw_only) == 1 else "are"
         raise GmvhError(None, f"{' and '.join(raw_only)} {verb} for raw videos, and "

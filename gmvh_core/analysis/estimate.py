@@ -282,12 +282,12 @@ def resolve_clip(
                         "estimate_inputs([DATA])))")  # fmt: skip
     if v.is_dir():
         check_regular(v / META_NAME)
-    if v.is_dir() and not (v / META_NAME).is_file():
-        raise GmvhError(
-            v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>), a "
-            "data set folder (each of its clips) or a video file",
-        )  # fmt: skip
-    if v.is_dir() or (folder / META_NAME).is_file():
+        if not (v / META_NAME).is_file():
+            raise GmvhError(
+                v, f"a folder without {META_NAME}: give a clip folder (DATA/<material>/<clip>), "
+                "a data set folder (each of its clips) or a video file",
+            )  # fmt: skip
+    if names_clip(v):
         if cfg.phase_start_s is not None or cfg.phase_end_s is not None:
             raise GmvhError(v, "--phase-start-s/--phase-end-s are for a raw video; this clip's "
                             "meta.json gives its phase")  # fmt: skip
@@ -306,6 +306,11 @@ def resolve_clip(
             )  # fmt: skip
         return clip, False
     return _ingest(cfg, tmp, train_side if cfg.max_side is None else cfg.max_side), True
+
+
+def names_clip(video: Path) -> bool:
+    """Whether a --video names a clip folder (or a file in one), not a raw video."""
+    return video.is_dir() or (video.parent / META_NAME).is_file()
 
 
 def track_config_of(
@@ -722,8 +727,7 @@ def estimate(
     # a clip folder's --force is read before tracking, so a bad file fails at once; a raw
     # video's by its ingest, which checks it and the depth before converting (read twice, a
     # 5-million-row log took 39 s for 26, and a missing --depth-m was said after it)
-    own_clock = Path(cfg.video).is_dir() or (Path(cfg.video).parent / META_NAME).is_file()
-    given = cfg.force if own_clock else None
+    given = cfg.force if names_clip(Path(cfg.video)) else None
     force_csv = None if given is None else read_force(given, force_columns(cfg))
     if force_csv is not None:
         from gmvh_core.ingest.core import tare_force
