@@ -23,23 +23,25 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.stats import kurtosis
 
-import gmvh_core.tracking.lk as lk
-from gmvh_core.analysis.motion import grid_edges
-from gmvh_core.analysis.stats import spearman
-from gmvh_core.catalog import load_catalog
-from gmvh_core.recording import load_dataset
-from gmvh_core.tracking.backend import BackendOutput, Progress, inside_image
-from gmvh_core.tracking.config import TrackConfig
-from gmvh_core.tracking.core import track_clip
-from gmvh_core.tracking.grid import QueryPlan
-from gmvh_core.tracking.refine import Refiner
+sys.path.insert(0, str(Path(__file__).parent))
+from lk_strain import material_clips  # noqa: E402
+from motion_cues import window_strains  # noqa: E402
 
-MIN_EDGES = 20
+import gmvh_core.tracking.lk as lk  # noqa: E402
+from gmvh_core.analysis.motion import grid_edges  # noqa: E402
+from gmvh_core.analysis.stats import spearman  # noqa: E402
+from gmvh_core.tracking.backend import BackendOutput, Progress, inside_image  # noqa: E402
+from gmvh_core.tracking.config import TrackConfig  # noqa: E402
+from gmvh_core.tracking.core import track_clip  # noqa: E402
+from gmvh_core.tracking.grid import QueryPlan  # noqa: E402
+from gmvh_core.tracking.refine import Refiner  # noqa: E402
+
 LK = lk.track_lk
 LAG = 4
 REACH = 24  # px of margin around the points' box the flow is computed on
@@ -125,22 +127,6 @@ def flow_backend(variant: str):
     return track
 
 
-def strains(p: np.ndarray, a: np.ndarray, edges: np.ndarray) -> list[np.ndarray]:
-    """The edges' strains of each LAG-step window with enough live edges."""
-    out = []
-    for t in range(0, p.shape[1] - LAG, LAG):
-        ok = a[t] & a[t + LAG]
-        e = edges[ok[edges[:, 0]] & ok[edges[:, 1]]]
-        if len(e) < MIN_EDGES:
-            continue
-        d = p[:, t + LAG] - p[:, t]
-        length = np.linalg.norm(p[:, t, e[:, 0]] - p[:, t, e[:, 1]], axis=0)
-        s = np.linalg.norm(d[:, e[:, 0]] - d[:, e[:, 1]], axis=0) / np.maximum(length, 1e-6)
-        if s.std() > 0:
-            out.append(s)
-    return out
-
-
 def stats_of(windows: list[np.ndarray]) -> tuple[float, float, float]:
     if not windows:
         return (float("nan"),) * 3
@@ -169,18 +155,11 @@ def one(task: tuple[str, str]) -> tuple[float, float, float, float]:
     tp = truth.points.astype(np.float64).reshape(2, t, r * n)
     both = vis & truth.visible.reshape(t, r * n)
     err = float(np.median(np.linalg.norm(pts - tp, axis=0)[both])) if both.any() else np.nan
-    return (err, *stats_of(strains(pts, vis, grid_edges(r, n))))
+    return (err, *stats_of(window_strains(pts, vis, grid_edges(r, n), LAG)))
 
 
 def main(data: str, clips_per_material: int, variants: list[str]) -> None:
-    dataset = load_dataset(data)
-    catalog = load_catalog(dataset.catalog_path)
-    names = sorted({c.meta.material for c in dataset.clips})
-    clips = [c for m in names for c in [x for x in dataset.clips if x.meta.material == m]
-             [:clips_per_material]]  # fmt: skip
-    mats = np.array([c.meta.material for c in clips])
-    size = np.array([np.log(catalog.materials[m].size_mm) for m in names])
-    rest = np.array([m != "crushed_peanut" for m in names])
+    names, clips, mats, size, rest = material_clips(data, clips_per_material)
     cp = names.index("crushed_peanut")
     true_place = int((size < size[cp]).sum()) + 1
     print(f"{len(names)} materials x {clips_per_material} clips; the crushed peanut is "

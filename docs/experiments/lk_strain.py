@@ -50,7 +50,12 @@ def cue(task: tuple[str, str]) -> float:
     return strain_kurtosis(points, result.visible.reshape(t, r * n), grid_edges(r, n), 4)
 
 
-def main(data: str, clips_per_material: int, variants: list[str]) -> None:
+Materials = tuple[list[str], list, np.ndarray, np.ndarray, np.ndarray]
+
+
+def material_clips(data: str, clips_per_material: int) -> Materials:
+    """DATA's material names (sorted), the first clips of each, the clips' materials, the
+    materials' log sizes and which are not the crushed peanut."""
     dataset = load_dataset(data)
     catalog = load_catalog(dataset.catalog_path)
     names = sorted({c.meta.material for c in dataset.clips})
@@ -59,6 +64,11 @@ def main(data: str, clips_per_material: int, variants: list[str]) -> None:
     mats = np.array([c.meta.material for c in clips])
     size = np.array([np.log(catalog.materials[m].size_mm) for m in names])
     rest = np.array([m != "crushed_peanut" for m in names])
+    return names, clips, mats, size, rest
+
+
+def main(data: str, clips_per_material: int, variants: list[str]) -> None:
+    names, clips, mats, size, rest = material_clips(data, clips_per_material)
     with ProcessPoolExecutor(2) as pool:
         for variant in variants:
             v = np.array(list(pool.map(cue, [(str(c.path), variant) for c in clips])))

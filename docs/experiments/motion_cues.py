@@ -55,10 +55,10 @@ def neighbour_fluct(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -
     return float(np.median(vals)) if vals else float("nan")
 
 
-def strain_kurtosis(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -> float:
-    """Median over windows of `lag` steps of the log Pearson kurtosis of the edges' strains
-    (relative displacement over the edge's length at the window's start)."""
-    vals = []
+def window_strains(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -> list[np.ndarray]:
+    """The live edges' strains (relative displacement over the edge's length at the window's
+    start) of each window of `lag` steps with MIN_EDGES of them and some spread."""
+    out = []
     for t in range(0, p.shape[1] - lag, lag):
         ok = a[t] & a[t + lag]
         e = edges[ok[edges[:, 0]] & ok[edges[:, 1]]]
@@ -68,7 +68,13 @@ def strain_kurtosis(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -
         length = np.linalg.norm(p[:, t, e[:, 0]] - p[:, t, e[:, 1]], axis=0)
         strain = np.linalg.norm(d[:, e[:, 0]] - d[:, e[:, 1]], axis=0) / np.maximum(length, 1e-6)
         if strain.std() > 0:
-            vals.append(np.log(kurtosis(strain, fisher=False)))
+            out.append(strain)
+    return out
+
+
+def strain_kurtosis(p: np.ndarray, a: np.ndarray, edges: np.ndarray, lag: int) -> float:
+    """Median over windows of `lag` steps of the log Pearson kurtosis of the edges' strains."""
+    vals = [np.log(kurtosis(s, fisher=False)) for s in window_strains(p, a, edges, lag)]
     return float(np.median(vals)) if vals else float("nan")
 
 
